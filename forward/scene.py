@@ -1,0 +1,400 @@
+"""Scene description: wall, hidden monitor, camera, optional ambient light and occluder.
+
+World frame (metres): the wall is the plane z = 0 with normal N = +z; everything that lights
+or sees the wall lies at z > 0. Wall coordinates (x, y) are world x and y.
+
+Ordering conventions shared by every LTM and image in the project:
+
+* monitor pixel l = r * cols + c, row r = 0 at the top (along ``+up``), column c = 0 at the
+  left as seen by a viewer facing the screen (``right = up x normal``);
+* wall patch v = r * nx + c over the camera's region of interest, row 0 at the top (+y),
+  column 0 at the left (-x); patch centres are the sample points.
+
+Scenes load from TOML (:func:`load_scene`); every field is validated and an invalid one
+raises :class:`SceneError` naming it. Built-in scenes live in ``forward/scenes/*.toml``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+SCENE_DIR = Path(__file__).parent / "scenes"
+
+
+class SceneError(ValueError):
+    """An invalid scene description; the message names the offending field."""
+
+
+def _unit(v, name: str) -> np.ndarray:
+    v = np.asarray(v, dtype=float)
+    n = np.linalg.norm(v)
+    if not np.isfinite(n) or n == 0:
+        raise SceneError(f"{name}: must be a non-zero finite 3-vector, got {v.tolist()}")
+    return v / n
+
+
+@dataclass(frozen=True)
+class Wall:
+    """Rough diffuse wall in the plane z = 0 (polarised Cook-Torrance material)."""
+
+    material: str = "laminate"
+    m: float = 0.3  #: Beckmann rms slope (roughness), > 0
+    n: float = 1.5  #: refractive index, > 1
+    gamma_s: float = 0.3  #: specular weight in [0, 1]; gamma_d = 1 - gamma_s
+    eps_d: float = 0.8  #: diffuse attenuation in [0, 1]
+    delta_d: float = 0.1  #: diffuse depolarisation coefficient in [0, 1]
+
+    @property
+    def gamma_d(self) -> float:
+        return 1.0 - self.gamma_s
+
+
+@dataclass(frozen=True)
+class Monitor:
+    """Hidden emissive monitor: a planar grid of pixels facing the wall."""
+
+    center: tuple = (0.0, 0.0, 0.5)  #: screen centre, m
+    normal: tuple = (0.0, 0.0, -1.0)  #: outward screen normal (emission side)
+    up: tuple = (0.0, 1.0, 0.0)  #: screen "up" direction (made perpendicular to normal)
+    rows: int = 30
+    cols: int = 30
+    pixel_pitch: float = 0.01  #: m
+    falloff: float = 1.0  #: emission fall-off exponent: radiance ~ cos(theta_e)**falloff
+    I_max: float = 1.0  #: maximum pixel intensity (radiance units of the unknowns)
+    black_level: float = 0.0  #: black pixels' intensity as a fraction of I_max, [0, 1)
+    polarisation_angle_deg: float = 0.0  #: angle of linear polarisation from the rows, degrees
+    polarisation_degree: float = 0.6  #: degree of linear polarisation of the emitted light
+    polarisation_known: bool = False  #: angle and degree known: one unknown per pixel suffices
+
+    @property
+    def axes(self):
+        """(right, up, normal) unit vectors of the screen."""
+        nrm = _unit(self.normal, "monitor.normal")
+        up = np.asarray(self.up, float)
+        up = _unit(up - (up @ nrm) * nrm, "monitor.up")
+        return np.cross(up, nrm), up, nrm
+
+    @property
+    def n_pixels(self) -> int:
+        return self.rows * self.cols
+
+    def pixel_centers(self) -> np.ndarray:
+        """Pixel centres, shape (rows * cols, 3), m."""
+        right, up, _ = self.axes
+        c = (np.arange(self.cols) - (self.cols - 1) / 2) * self.pixel_pitch
+        r = ((self.rows - 1) / 2 - np.arange(self.rows)) * self.pixel_pitch
+        pts = (np.asarray(self.center, float)[None, None, :]
+               + r[:, None, None] * up + c[None, :, None] * right)
+        return pts.reshape(-1, 3)
+
+    @property
+    def stokes_direction(self) -> np.ndarray:
+        """Emitted Stokes vector per unit intensity in the monitor frame, shape (4,)."""
+        a = np.deg2rad(self.polarisation_angle_deg)
+        p = self.polarisation_degree
+        return np.array([1.0, p * np.cos(2 * a), p * np.sin(2 * a), 0.0])
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Camera looking at a rectangular region of interest (ROI) of the wall.
+
+    ``polariser`` is ``"linear"`` (rotating linear polariser: s0, s1, s2), ``"full"``
+    (polarimeter that also measures s3) or ``"none"`` (intensity only).
+    """
+
+    position: tuple = (0.4, 0.0, 1.0)  #: m
+    look_at: tuple = (0.0, 0.0, 0.0)
+    up: tuple = (0.0, 1.0, 0.0)
+    roi_center: tuple = (0.0, 0.0)  #: wall (x, y) of the ROI centre, m
+    roi_size: tuple = (0.4, 0.4)  #: ROI (width, height), m
+    patches: tuple = (40, 40)  #: patch grid (nx, ny) over the ROI
+    polariser: str = "linear"
+    polariser_angles_deg: tuple = (0.0, 45.0, 90.0, 135.0)
+    intrinsics: tuple | None = None  #: optional (fx, fy, cx, cy, width, height), pixels
+
+    @property
+    def axes(self):
+        """(x_right, y_down, z_forward) unit vectors (OpenCV camera convention)."""
+        f = _unit(np.subtract(self.look_at, self.position), "camera.look_at")
+        right = np.cross(f, np.asarray(self.up, float))
+        right = _unit(right, "camera.up")
+        return right, np.cross(f, right), f
+
+    @property
+    def n_patches(self) -> int:
+        return int(self.patches[0] * self.patches[1])
+
+    def patch_centers(self) -> np.ndarray:
+        """Wall patch centres, shape (nx * ny, 3), m (z = 0)."""
+        nx, ny = self.patches
+        w, h = self.roi_size
+        x = self.roi_center[0] - w / 2 + (np.arange(nx) + 0.5) * w / nx
+        y = self.roi_center[1] + h / 2 - (np.arange(ny) + 0.5) * h / ny
+        X, Y = np.meshgrid(x, y)
+        return np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], axis=1)
+
+    @property
+    def patch_area(self) -> float:
+        return self.roi_size[0] * self.roi_size[1] / self.n_patches
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """Pinhole projection of world points (k, 3) to pixel coordinates (k, 2).
+
+        Requires ``intrinsics``; points behind the camera give NaN.
+        """
+        if self.intrinsics is None:
+            raise SceneError("camera.intrinsics: needed to project points to pixels")
+        fx, fy, cx, cy, _, _ = self.intrinsics
+        R = np.stack(self.axes)  # rows: camera axes in world coordinates
+        pc = (np.asarray(points, float) - np.asarray(self.position, float)) @ R.T
+        z = np.where(pc[:, 2] > 0, pc[:, 2], np.nan)
+        return np.stack([fx * pc[:, 0] / z + cx, fy * pc[:, 1] / z + cy], axis=1)
+
+
+@dataclass(frozen=True)
+class Ambient:
+    """Uniform ambient light; reflected by the ideal depolariser R_a (eq 3.3)."""
+
+    intensity: float = 0.0  #: s0 added to every wall patch, same units as the LTM output
+
+
+@dataclass(frozen=True)
+class Occluder:
+    """Opaque rectangle that blocks rays between monitor pixels and wall patches."""
+
+    center: tuple = (0.0, 0.0, 0.25)
+    normal: tuple = (1.0, 0.0, 0.0)
+    up: tuple = (0.0, 1.0, 0.0)
+    width: float = 0.1  #: m
+    height: float = 0.1  #: m
+
+
+@dataclass(frozen=True)
+class Noise:
+    """Camera noise model parameters (see :mod:`forward.measure`)."""
+
+    full_well: float = 20000.0  #: electrons at the brightest expected polariser image value
+    read_noise: float = 5.0  #: electrons rms
+    bit_depth: int = 14
+    exposure: float = 0.8  #: brightest noiseless value as a fraction of full scale
+
+
+@dataclass(frozen=True)
+class Scene:
+    name: str
+    wall: Wall = field(default_factory=Wall)
+    monitor: Monitor = field(default_factory=Monitor)
+    camera: Camera = field(default_factory=Camera)
+    ambient: Ambient | None = None
+    occluder: Occluder | None = None
+    noise: Noise = field(default_factory=Noise)
+    rho_max: float = 0.6  #: maximum degree of polarisation of a monitor pixel, (0, 1]
+    description: str = ""
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def content_hash(self) -> str:
+        """SHA-256 (first 16 hex digits) of the scene's content, for caches and results."""
+        blob = json.dumps(self.to_dict(), sort_keys=True, default=str).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+    def with_changes(self, **sections) -> "Scene":
+        """Copy with some section fields replaced: ``with_changes(monitor={"black_level": .07})``."""
+        kw = {}
+        for sec, changes in sections.items():
+            cur = getattr(self, sec)
+            if isinstance(changes, dict):
+                base = cur if cur is not None else _SECTIONS[sec]()
+                kw[sec] = dataclasses.replace(base, **changes)
+            else:
+                kw[sec] = changes
+        new = dataclasses.replace(self, **kw)
+        validate_scene(new)
+        return new
+
+
+_SECTIONS = {"wall": Wall, "monitor": Monitor, "camera": Camera, "ambient": Ambient,
+             "occluder": Occluder, "noise": Noise}
+_TOP_KEYS = {"name", "description", "rho_max"} | set(_SECTIONS)
+
+# field -> (kind, length) where kind in {"float", "int", "bool", "str"}; length for tuples.
+_VEC_LEN = {"center": 3, "normal": 3, "up": 3, "position": 3, "look_at": 3,
+            "roi_center": 2, "roi_size": 2, "patches": 2, "intrinsics": 6}
+
+
+def _coerce(section: str, key: str, value, default):
+    where = f"{section}.{key}"
+    if key in _VEC_LEN or isinstance(default, tuple):
+        n = _VEC_LEN.get(key, len(default) if isinstance(default, tuple) else None)
+        if not isinstance(value, (list, tuple)) or (n is not None and key != "polariser_angles_deg"
+                                                    and len(value) != n):
+            raise SceneError(f"{where}: expected a list of {n} numbers, got {value!r}")
+        out = []
+        for x in value:
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                raise SceneError(f"{where}: expected numbers, got {x!r}")
+            out.append(int(x) if key == "patches" else float(x))
+        if key == "patches" and any(not float(x).is_integer() for x in value):
+            raise SceneError(f"{where}: expected integers, got {value!r}")
+        return tuple(out)
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise SceneError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise SceneError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise SceneError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise SceneError(f"{where}: expected a string, got {value!r}")
+        return value
+    raise SceneError(f"{where}: unsupported value {value!r}")
+
+
+def _section(name: str, data) -> object:
+    cls = _SECTIONS[name]
+    if not isinstance(data, dict):
+        raise SceneError(f"{name}: expected a table, got {type(data).__name__}")
+    defaults = {f.name: (f.default if f.default is not dataclasses.MISSING else None)
+                for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(defaults))
+    if unknown:
+        raise SceneError(f"{name}: unknown key(s) {unknown}; allowed: {sorted(defaults)}")
+    kw = {}
+    for k, v in data.items():
+        d = defaults[k]
+        if k == "intrinsics":
+            d = (0.0,) * 6
+        kw[k] = _coerce(name, k, v, d)
+    return cls(**kw)
+
+
+def scene_from_dict(data: dict, name: str | None = None) -> Scene:
+    """Build and validate a :class:`Scene` from a parsed TOML/JSON mapping."""
+    if not isinstance(data, dict):
+        raise SceneError("scene: expected a table")
+    unknown = sorted(set(data) - _TOP_KEYS)
+    if unknown:
+        raise SceneError(f"scene: unknown key(s) {unknown}; allowed: {sorted(_TOP_KEYS)}")
+    kw = {"name": data.get("name", name or "scene")}
+    if not isinstance(kw["name"], str):
+        raise SceneError(f"name: expected a string, got {kw['name']!r}")
+    if "description" in data:
+        kw["description"] = _coerce("scene", "description", data["description"], "")
+    if "rho_max" in data:
+        kw["rho_max"] = _coerce("scene", "rho_max", data["rho_max"], 0.0)
+    for sec in _SECTIONS:
+        if sec in data:
+            kw[sec] = _section(sec, data[sec])
+    scene = Scene(**kw)
+    validate_scene(scene)
+    return scene
+
+
+def _check(cond: bool, field_name: str, msg: str, value) -> None:
+    if not cond:
+        raise SceneError(f"{field_name}: {msg}, got {value!r}")
+
+
+def _finite(vals, field_name: str) -> None:
+    arr = np.asarray(vals, dtype=float)
+    _check(bool(np.all(np.isfinite(arr))), field_name, "must be finite", vals)
+
+
+def validate_scene(s: Scene) -> Scene:
+    """Check every field; raise :class:`SceneError` naming the first invalid one."""
+    w, mo, ca = s.wall, s.monitor, s.camera
+    _check(0 < s.rho_max <= 1, "rho_max", "must be in (0, 1]", s.rho_max)
+    _check(w.m > 0 and np.isfinite(w.m), "wall.m", "roughness must be > 0", w.m)
+    _check(w.n > 1 and np.isfinite(w.n), "wall.n", "refractive index must be > 1", w.n)
+    _check(0 <= w.gamma_s <= 1, "wall.gamma_s", "must be in [0, 1]", w.gamma_s)
+    _check(0 <= w.eps_d <= 1, "wall.eps_d", "must be in [0, 1]", w.eps_d)
+    _check(0 <= w.delta_d <= 1, "wall.delta_d", "must be in [0, 1]", w.delta_d)
+    for f in ("center", "normal", "up"):
+        _finite(getattr(mo, f), f"monitor.{f}")
+    _check(mo.rows >= 1, "monitor.rows", "must be >= 1", mo.rows)
+    _check(mo.cols >= 1, "monitor.cols", "must be >= 1", mo.cols)
+    _check(mo.pixel_pitch > 0 and np.isfinite(mo.pixel_pitch), "monitor.pixel_pitch",
+           "must be > 0", mo.pixel_pitch)
+    _check(mo.falloff >= 0 and np.isfinite(mo.falloff), "monitor.falloff", "must be >= 0", mo.falloff)
+    _check(mo.I_max > 0 and np.isfinite(mo.I_max), "monitor.I_max", "must be > 0", mo.I_max)
+    _check(0 <= mo.black_level < 1, "monitor.black_level", "must be in [0, 1)", mo.black_level)
+    _check(0 <= mo.polarisation_degree <= 1, "monitor.polarisation_degree", "must be in [0, 1]",
+           mo.polarisation_degree)
+    _finite(mo.polarisation_angle_deg, "monitor.polarisation_angle_deg")
+    right, up, nrm = mo.axes
+    pix = mo.pixel_centers()
+    _check(bool(np.all(pix[:, 2] > 0)), "monitor.center",
+           "monitor is behind (or cuts) the wall plane z = 0: every pixel needs z > 0", mo.center)
+    _check(nrm[2] < 0, "monitor.normal", "the screen must face the wall (normal z < 0)", mo.normal)
+    for f in ("position", "look_at", "up", "roi_center", "roi_size"):
+        _finite(getattr(ca, f), f"camera.{f}")
+    _check(ca.roi_size[0] > 0 and ca.roi_size[1] > 0, "camera.roi_size", "must be > 0", ca.roi_size)
+    _check(ca.patches[0] >= 1 and ca.patches[1] >= 1, "camera.patches", "must be >= 1", ca.patches)
+    _check(ca.polariser in ("linear", "full", "none"), "camera.polariser",
+           "must be 'linear', 'full' or 'none'", ca.polariser)
+    _check(len(ca.polariser_angles_deg) >= 3 or ca.polariser == "none", "camera.polariser_angles_deg",
+           "need at least 3 polariser angles", ca.polariser_angles_deg)
+    _check(ca.position[2] > 0, "camera.position", "camera must be in front of the wall (z > 0)",
+           ca.position)
+    cam_right, _, fwd = ca.axes
+    patches = ca.patch_centers()
+    rel = patches - np.asarray(ca.position)
+    _check(bool(np.any(rel @ fwd > 0)), "camera.look_at", "camera sees none of the wall ROI",
+           ca.look_at)
+    if ca.intrinsics is not None:
+        fx, fy, cx, cy, wd, ht = ca.intrinsics
+        _check(fx > 0 and fy > 0 and wd >= 1 and ht >= 1, "camera.intrinsics",
+               "need fx, fy > 0 and width, height >= 1", ca.intrinsics)
+        uv = ca.project(patches)
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] < wd) & (uv[:, 1] >= 0) & (uv[:, 1] < ht)
+        _check(bool(np.any(inside)), "camera.intrinsics",
+               "no wall patch of the ROI falls inside the image", ca.intrinsics)
+    if s.ambient is not None:
+        _check(s.ambient.intensity >= 0 and np.isfinite(s.ambient.intensity), "ambient.intensity",
+               "must be >= 0", s.ambient.intensity)
+    if s.occluder is not None:
+        o = s.occluder
+        _finite(o.center, "occluder.center")
+        _check(o.width > 0 and o.height > 0, "occluder.width", "width and height must be > 0",
+               (o.width, o.height))
+        _unit(o.normal, "occluder.normal")
+    nz = s.noise
+    _check(nz.full_well > 0, "noise.full_well", "must be > 0", nz.full_well)
+    _check(nz.read_noise >= 0, "noise.read_noise", "must be >= 0", nz.read_noise)
+    _check(1 <= nz.bit_depth <= 32, "noise.bit_depth", "must be in [1, 32]", nz.bit_depth)
+    _check(0 < nz.exposure <= 1, "noise.exposure", "must be in (0, 1]", nz.exposure)
+    return s
+
+
+def load_scene(path_or_name: str | Path) -> Scene:
+    """Load a scene from a TOML file or by built-in name (``thesis``, ``tiny``, ...)."""
+    p = Path(path_or_name)
+    if not p.suffix and (SCENE_DIR / f"{p.name}.toml").exists():
+        p = SCENE_DIR / f"{p.name}.toml"
+    if not p.exists():
+        raise SceneError(f"scene: no built-in scene or file named {str(path_or_name)!r}; "
+                         f"built-in: {builtin_scenes()}")
+    try:
+        data = tomllib.loads(p.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise SceneError(f"scene file {p}: not valid TOML ({e})") from None
+    return scene_from_dict(data, name=p.stem)
+
+
+def builtin_scenes() -> list[str]:
+    return sorted(q.stem for q in SCENE_DIR.glob("*.toml"))

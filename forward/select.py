@@ -1,0 +1,89 @@
+"""Choose the smallest model that captures what the scene and camera can show.
+
+"Model no more than a scene needs": s3 is dropped when the camera has a linear polariser
+(it never measures s3 and s3 never mixes into s0..s2), polarisation is dropped when the
+camera has none, the per-pixel Stokes unknowns collapse to one intensity when the monitor's
+polarisation angle and degree are known, the ambient term is included only when the scene
+has ambient light and occlusion only when it has an occluder. Every choice comes with its
+reason; larger models stay available on request and are reported as over-modelled.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .ltm import MODELS, model_shape
+from .scene import Scene
+
+
+@dataclass(frozen=True)
+class ModelChoice:
+    model: str
+    n_in: int  #: unknowns per monitor pixel
+    n_out: int  #: measured components per wall patch
+    n_unknowns: int
+    ambient: bool
+    occluder: bool
+    reasons: tuple
+    warnings: tuple = field(default=())
+
+    def as_dict(self) -> dict:
+        return {"model": self.model, "n_in": self.n_in, "n_out": self.n_out,
+                "n_unknowns": self.n_unknowns, "ambient": self.ambient, "occluder": self.occluder,
+                "reasons": list(self.reasons), "warnings": list(self.warnings)}
+
+
+def adequate_model(scene: Scene) -> tuple[str, list[str]]:
+    """The smallest adequate model name and the reasons for it."""
+    cam, mo = scene.camera.polariser, scene.monitor
+    reasons = []
+    if cam == "none":
+        reasons.append("camera has no polariser: only s0 is measured, so the intensity model")
+        return "intensity", reasons
+    if mo.polarisation_known:
+        reasons.append(f"monitor polarisation known (angle {mo.polarisation_angle_deg:g} deg, degree "
+                       f"{mo.polarisation_degree:g}): one unknown (intensity) per pixel")
+        return "known-angle", reasons
+    if cam == "linear":
+        reasons.append("linear-polariser camera never measures s3, and s3 is decoupled from s0..s2: "
+                       "s3 dropped (3 unknowns per pixel)")
+        return "linear", reasons
+    reasons.append("full polarimeter camera measures s3: 4 unknowns per pixel")
+    return "full", reasons
+
+
+_SIZE = {"known-angle": 1, "intensity": 1, "linear": 3, "full": 4}
+
+
+def select_model(scene: Scene, requested: str | None = None) -> ModelChoice:
+    """The model to use: the adequate one, or ``requested`` with warnings if it over-models.
+
+    Raises ValueError for an unknown model name.
+    """
+    if requested is not None and requested not in MODELS:
+        raise ValueError(f"model: must be one of {MODELS}, got {requested!r}")
+    best, reasons = adequate_model(scene)
+    warnings = []
+    model = requested or best
+    if requested and requested != best:
+        if _SIZE[requested] > _SIZE[best]:
+            warnings.append(f"over-modelled: {requested} has {_SIZE[requested]} unknowns per pixel, "
+                            f"{best} ({_SIZE[best]}) is adequate for this scene")
+        if requested == "full" and scene.camera.polariser != "full":
+            warnings.append("s3 is unobservable with this camera: its unknowns are fixed only by "
+                            "the regulariser and constraints")
+        if requested == "known-angle" and not scene.monitor.polarisation_known:
+            warnings.append("known-angle assumes the monitor's polarisation angle and degree, but the "
+                            "scene marks them unknown (monitor.polarisation_known = false)")
+        if requested == "intensity" and scene.camera.polariser != "none":
+            warnings.append("intensity model discards the measured s1, s2 (the thesis's comparison)")
+        reasons.append(f"model {requested} requested explicitly")
+    ambient = scene.ambient is not None and scene.ambient.intensity > 0
+    reasons.append("ambient term C included (scene has ambient light)" if ambient
+                   else "no ambient term (scene has no ambient light)")
+    occl = scene.occluder is not None
+    reasons.append("occluder visibility included" if occl else "no occluder in the scene")
+    n_in, n_out = model_shape(scene, model)
+    return ModelChoice(model=model, n_in=n_in, n_out=n_out,
+                       n_unknowns=n_in * scene.monitor.n_pixels, ambient=ambient, occluder=occl,
+                       reasons=tuple(reasons), warnings=tuple(warnings))
