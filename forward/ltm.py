@@ -37,16 +37,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from .mueller import beckmann_D, fresnel_abc, shadowing_G
+from ._kernel import MODEL_CODES, fill_blocks, occluder_array
 from .scene import Scene
 
 MODELS = ("full", "linear", "intensity", "known-angle")
 FRAMES = ("exact", "thesis")
 FORMATS = ("dense", "bsr")
 
-#: float64 scratch arrays of shape (patches_in_chunk, pixels) alive at once while building.
-_SCRATCH_ARRAYS = 48
-_STRUCTURAL = [(0, 0), (0, 1), (0, 2), (1, 0), (1, 1), (1, 2), (2, 0), (2, 1), (2, 2), (3, 3)]
 
 
 def model_shape(scene: Scene, model: str) -> tuple[int, int]:
@@ -87,151 +84,49 @@ class LTM:
 
 
 class _Geometry:
-    """Per-scene constants shared by every chunk."""
+    """Per-scene constants shared by every chunk, packed for the compiled kernel."""
 
     def __init__(self, scene: Scene):
-        self.scene = scene
         mo, ca, wall = scene.monitor, scene.camera, scene.wall
         self.P = ca.patch_centers()
         self.Q = mo.pixel_centers()
-        self.u_m, _, self.n_m = mo.axes
-        cam = np.asarray(ca.position, float)
-        V = cam - self.P
+        u_m, _, n_m = mo.axes
+        V = np.asarray(ca.position, float) - self.P
         self.V = V / np.linalg.norm(V, axis=1, keepdims=True)
         x_cam = ca.axes[0]
+        self.vectors = (np.ascontiguousarray(x_cam), np.ascontiguousarray(u_m), np.ascontiguousarray(n_m))
         self.xc_cross_V = np.cross(x_cam, self.V)
-        self.x_cam = x_cam
-        self.A_pix = mo.pixel_pitch ** 2
-        self.wall = wall
-        self.falloff = mo.falloff
-        self.occluder = scene.occluder
+        self.params = np.array([mo.pixel_pitch ** 2, mo.falloff, wall.m, wall.n, wall.gamma_s,
+                                wall.gamma_d * wall.eps_d, wall.gamma_d * wall.eps_d * wall.delta_d])
+        self.occ = occluder_array(scene.occluder)
+        self.kvec = mo.stokes_direction
 
-
-def _block3(Co, So, Ci, Si, f00, f01, f11, f22):
-    """Rot(out) [[f00, f01, 0], [f01, f11, 0], [0, 0, f22]] Rot(in), 3x3 part, as 9 arrays.
-
-    C*, S* are cos 2 theta and sin 2 theta of the two rotations.
-    """
-    r1 = (f11 * Ci, f11 * Si)
-    r2 = (-f22 * Si, f22 * Ci)
-    return {
-        (0, 0): f00, (0, 1): f01 * Ci, (0, 2): f01 * Si,
-        (1, 0): Co * f01, (1, 1): Co * r1[0] + So * r2[0], (1, 2): Co * r1[1] + So * r2[1],
-        (2, 0): -So * f01, (2, 1): -So * r1[0] + Co * r2[0], (2, 2): -So * r1[1] + Co * r2[1],
-    }
-
-
-def _double_angle(c, s):
-    """cos 2 theta, sin 2 theta from an unnormalised (cos theta, sin theta) pair."""
-    n2 = c * c + s * s
-    n2 = np.where(n2 > 0, n2, 1.0)
-    return (c * c - s * s) / n2, 2 * c * s / n2
-
-
-def _occlusion(g: _Geometry, P, d):
-    """1 where the segment patch -> pixel misses the occluder, else 0; shape d.shape[:-1]."""
-    o = g.occluder
-    if o is None:
-        return 1.0
-    on = np.asarray(o.normal, float)
-    on = on / np.linalg.norm(on)
-    ou = np.asarray(o.up, float)
-    ou = ou - (ou @ on) * on
-    ou = ou / np.linalg.norm(ou)
-    orr = np.cross(ou, on)
-    oc = np.asarray(o.center, float)
-    denom = d @ on
-    num = ((oc - P) @ on)[:, None]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(np.abs(denom) > 1e-15, num / denom, -1.0)
-    rel = P[:, None, :] + t[..., None] * d - oc
-    hit = (t > 0) & (t < 1) & (np.abs(rel @ ou) <= o.height / 2) & (np.abs(rel @ orr) <= o.width / 2)
-    return (~hit).astype(float)
-
-
-def mueller_entries(g: _Geometry, v0: int, v1: int, frames: str = "exact") -> dict:
-    """Structural non-zero entries of the 4x4 blocks for patches v0..v1 and all pixels.
-
-    Returns {(i, j): array (v1 - v0, n_pixels)}; the six other entries are structurally zero.
-    """
-    wall = g.wall
-    P = g.P[v0:v1]
-    V = g.V[v0:v1]
-    d = g.Q[None, :, :] - P[:, None, :]
-    r2 = np.einsum("vlk,vlk->vl", d, d)
-    Ld = d / np.sqrt(r2)[..., None]
-    NL = Ld[..., 2]
-    NV = V[:, 2][:, None]
-    H = Ld + V[:, None, :]
-    H /= np.linalg.norm(H, axis=-1, keepdims=True)
-    NH = H[..., 2]
-    VH = np.einsum("vlk,vk->vl", H, V)
-    cos_e = -(Ld @ g.n_m)
-    vis = (NL > 0) & (cos_e > 0) & (NV > 0)
-    cos_e = np.where(vis, cos_e, 0.0)
-    w = g.A_pix * cos_e ** (1.0 + g.falloff) / r2 * np.where(vis, NL, 0.0)
-    w = w * _occlusion(g, P, d)
-    NLs = np.where(vis, NL, 1.0)
-    D = beckmann_D(NH, wall.m)
-    G = shadowing_G(NH, NV, NLs, VH)
-    a, b, c = fresnel_abc(VH, wall.n)
-    spec = wall.gamma_s * D * G / (NLs * NV)
-    s = np.cross(Ld, V[:, None, :])
-    degenerate = np.einsum("vlk,vlk->vl", s, s) < 1e-24
-    if np.any(degenerate):
-        s_fallback = g.u_m - (Ld @ g.u_m)[..., None] * Ld
-        s = np.where(degenerate[..., None], s_fallback, s)
-    Ci, Si = _double_angle(s @ g.u_m, np.einsum("vlk,vlk->vl", s, np.cross(g.u_m, Ld)))
-    Co, So = _double_angle(np.einsum("vlk,k->vl", s, g.x_cam),
-                           np.einsum("vlk,vk->vl", s, g.xc_cross_V[v0:v1]))
-    ed = wall.gamma_d * wall.eps_d
-    edd = ed * wall.delta_d
-    if frames == "exact":
-        f22 = spec * c + edd
-        ent = _block3(Co, So, Ci, Si, spec * a + ed, spec * b, spec * a + edd, f22)
-        ent[(3, 3)] = f22
-    elif frames == "thesis":
-        ent = _block3(Ci, -Si, Ci, Si, 2 * spec * a, -2 * spec * b, 2 * spec * a, 2 * spec * c)
-        ent[(0, 0)] = ent[(0, 0)] + ed
-        ent[(1, 1)] = ent[(1, 1)] + edd
-        ent[(2, 2)] = ent[(2, 2)] + edd
-        ent[(3, 3)] = 2 * spec * c + edd
-    else:
-        raise ValueError(f"frames: must be one of {FRAMES}, got {frames!r}")
-    return {k: w * v for k, v in ent.items()}
-
-
-def _model_entries(ent: dict, model: str, n_out: int, k: np.ndarray) -> dict:
-    """Entries (i, j) of the model's n_out x n_in blocks from the 4x4 structural entries."""
-    if model == "known-angle":
-        out = {}
-        for i in range(n_out):
-            acc = 0.0
-            for j in range(4):
-                if (i, j) in ent and k[j] != 0:
-                    acc = acc + ent[(i, j)] * k[j]
-            out[(i, 0)] = acc if not np.isscalar(acc) else np.zeros_like(ent[(0, 0)])
-        return out
-    n = {"full": 4, "linear": 3, "intensity": 1}[model]
-    return {ij: v for ij, v in ent.items() if ij[0] < n and ij[1] < n}
+    def fill(self, out4: np.ndarray, v0: int, v1: int, model: str, frames: str) -> None:
+        """Write the blocks of patches v0..v1 into ``out4`` (v1 - v0, n_out, L, n_in)."""
+        x_cam, u_m, n_m = self.vectors
+        fill_blocks(self.P[v0:v1], self.V[v0:v1], self.xc_cross_V[v0:v1], x_cam, self.Q, u_m, n_m,
+                    self.params, self.occ, frames == "thesis", MODEL_CODES[model], self.kvec, out4)
 
 
 def estimate_memory(scene: Scene, model: str = "full", dtype=np.float64, fmt: str = "dense",
                     chunk_bytes: int = 32 * 2**20) -> dict:
-    """Bytes of the output array and of the per-chunk scratch, and the chunk size used.
+    """Bytes of the output and of the build's scratch, and the chunk size used.
 
-    The chunk is limited both by ``chunk_bytes`` and by half the output size, so peak memory
-    stays below 1.5x the output (plus the scene's geometry, O(patches + pixels)).
+    The dense build writes straight into the output (no scratch). The BSR build fills one
+    dense chunk of blocks at a time, limited by ``chunk_bytes`` and by half the stored size
+    of a fully dense result, then keeps its nonzero blocks.
     """
     n_in, n_out = model_shape(scene, model)
     V, L = scene.camera.n_patches, scene.monitor.n_pixels
     itemsize = np.dtype(dtype).itemsize
     out_bytes = V * n_out * L * n_in * itemsize
-    per_patch = _SCRATCH_ARRAYS * L * 8 + (L * n_out * n_in * (8 + itemsize) if fmt == "bsr" else 0)
+    if fmt == "dense":
+        return {"output_bytes": out_bytes, "scratch_bytes": 0, "patches_per_chunk": V, "n_chunks": 1}
+    per_patch = L * n_out * n_in * itemsize + L * 9
     budget = min(chunk_bytes, max(out_bytes // 2, per_patch))
-    patches_per_chunk = int(max(1, min(V, budget // per_patch)))
-    return {"output_bytes": out_bytes, "scratch_bytes": patches_per_chunk * per_patch,
-            "patches_per_chunk": patches_per_chunk, "n_chunks": -(-V // patches_per_chunk)}
+    step = int(max(1, min(V, budget // per_patch)))
+    return {"output_bytes": out_bytes, "scratch_bytes": step * per_patch,
+            "patches_per_chunk": step, "n_chunks": -(-V // step)}
 
 
 def build_ltm(scene: Scene, model: str = "linear", *, dtype=np.float64, fmt: str = "dense",
@@ -256,7 +151,6 @@ def build_ltm(scene: Scene, model: str = "linear", *, dtype=np.float64, fmt: str
     V, L = scene.camera.n_patches, scene.monitor.n_pixels
     mem = estimate_memory(scene, model, dtype, fmt, chunk_bytes)
     g = _Geometry(scene)
-    k = scene.monitor.stokes_direction
     shape = (V * n_out, L * n_in)
     if fmt == "dense":
         if out is None:
@@ -265,23 +159,19 @@ def build_ltm(scene: Scene, model: str = "linear", *, dtype=np.float64, fmt: str
             raise ValueError(f"out: expected shape {shape} and dtype {dtype}, got {out.shape} {out.dtype}")
         view = out.reshape(V, n_out, L, n_in)
     data, indices, counts = [], [], []
-    step = mem["patches_per_chunk"]
-    for v0 in range(0, V, step):
-        v1 = min(V, v0 + step)
-        ent = _model_entries(mueller_entries(g, v0, v1, frames), model, n_out, k)
-        if fmt == "dense":
-            view[v0:v1] = 0
-            for (i, j), val in ent.items():
-                view[v0:v1, i, :, j] = val
-        else:
-            blocks = np.zeros((v1 - v0, L, n_out, n_in), dtype=dtype)
-            for (i, j), val in ent.items():
-                blocks[:, :, i, j] = val
-            keep = np.abs(blocks).max(axis=(2, 3)) > zero_tol
-            data.append(blocks[keep])
+    if fmt == "dense":
+        g.fill(view, 0, V, model, frames)
+    else:
+        step = mem["patches_per_chunk"]
+        blocks = np.empty((step, n_out, L, n_in), dtype=dtype)
+        for v0 in range(0, V, step):
+            v1 = min(V, v0 + step)
+            chunk = blocks[: v1 - v0]
+            g.fill(chunk, v0, v1, model, frames)
+            keep = np.abs(chunk).max(axis=(1, 3)) > zero_tol
+            data.append(chunk.transpose(0, 2, 1, 3)[keep])
             indices.append(np.nonzero(keep)[1])
             counts.append(keep.sum(axis=1))
-        del ent
     if fmt == "bsr":
         indptr = np.concatenate([[0], np.cumsum(np.concatenate(counts))])
         matrix = sp.bsr_matrix((np.concatenate(data), np.concatenate(indices), indptr),
