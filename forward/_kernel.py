@@ -114,7 +114,9 @@ def fill_blocks(P, Vdir, xcV, xcam, Q, um, nm, params, occ, thesis, model, kvec,
             Co, So = _double_angle(sx * xcam[0] + sy * xcam[1] + sz * xcam[2],
                                    sx * xcV[v, 0] + sy * xcV[v, 1] + sz * xcV[v, 2])
             if thesis:
-                f00, f01, f11, f22 = 2 * spec * a, -2 * spec * b, 2 * spec * a, 2 * spec * c
+                # Rot(-theta_p) R_f^(3.8) Rot(theta_p), theta_p = theta_in + 90 deg (the p-first
+                # frame of eq 3.8) equals 2 Rot(-theta_in) R_f Rot(theta_in) in the s-first frame.
+                f00, f01, f11, f22 = 2 * spec * a, 2 * spec * b, 2 * spec * a, 2 * spec * c
                 Co, So = Ci, -Si
             else:
                 f00, f01, f11, f22 = spec * a + ed, spec * b, spec * a + edd, spec * c + edd

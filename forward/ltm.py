@@ -10,8 +10,10 @@ k_in = -L from the monitor frame (x along the monitor rows) to the s axis s = L 
 theta_out the angle about k_out = V from s to the camera frame (x along the image rows).
 The diffuse depolariser sits inside the same rotation chain; it commutes with rotations, so
 this equals ``R_d Rot(theta_in + theta_out)``. ``frames="thesis"`` is the thesis's shortcut
-``Rot(-theta_in) R_f^(3.8) Rot(theta_in)`` with the printed (p-first, no 1/2) R_f and an
-unrotated R_d; :func:`build_ltm` builds either, so their difference can be measured.
+``Rot(-theta_p) R_f^(3.8) Rot(theta_p)`` with the printed (p-first, no 1/2) R_f, theta_p the
+angle from the monitor frame to the p axis (theta_in + 90 deg, as eq 3.8's frame is p-first)
+and an unrotated R_d; it equals ``2 Rot(-theta_in) R_f Rot(theta_in)`` (a single angle and a
+doubled specular term). :func:`build_ltm` builds either, so their difference can be measured.
 
 Models (unknowns per pixel ``n_in``, measured components per patch ``n_out``):
 

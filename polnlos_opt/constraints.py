@@ -1,0 +1,198 @@
+"""Per-pixel Stokes constraint sets: exact projection, the thesis's clipping, violations.
+
+Unknowns are ordered pixel by pixel, s0 first, ``c`` components per pixel (1, 3 or 4).
+For c = 1 (intensity, known-angle) both sets are the box 0 <= s0 <= I_max.
+
+* :class:`StokesCone` (``"exact"``): 0 <= s0 <= I_max and |(s1, s2[, s3])| <= rho s0.
+  Its Euclidean projection reduces to projecting (s0, |s|) onto the triangle
+  {0 <= t <= I_max, 0 <= r <= rho t} (closed form, :func:`project_triangle`).
+* :class:`ThesisConstraints` (``"thesis"``): our reading of the garbled thesis eq 3.12,
+  ``-s0 rho <= s1 <= s0 rho`` and ``-s1^2 <= s2^2 <= s0^2 - s1^2``: the first bounds s1
+  by rho s0, the second (its left side always holds) is the realisability bound
+  s1^2 + s2^2 (+ s3^2) <= s0^2, i.e. degree of polarisation <= 1 (the thesis's "law of
+  conservation of energy"), plus 0 <= s0 <= I_max. Convex, but looser than the cone in s2.
+  :meth:`clip` is the thesis's "impose constraints" step (s0, then s1, then s2 (then s3)
+  clipped into range one after another); :meth:`project` is the exact Euclidean projection
+  by Dykstra's algorithm over its two closed-form pieces.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def project_triangle(t, r, t_max: float, rho: float):
+    """Euclidean projection of points (t, r >= 0) onto {0 <= t <= t_max, 0 <= r <= rho t}.
+
+    Vectorised; returns (t', r'). Exact: the nearest of the three clamped edge projections
+    for points outside, the point itself inside.
+    """
+    t = np.asarray(t, float)
+    r = np.asarray(r, float)
+    inside = (t >= 0) & (t <= t_max) & (r <= rho * t)
+    # bottom edge r = 0, t in [0, t_max]
+    tb = np.clip(t, 0.0, t_max)
+    db = (t - tb) ** 2 + r ** 2
+    # right edge t = t_max, r in [0, rho t_max]
+    rr = np.clip(r, 0.0, rho * t_max)
+    dr = (t - t_max) ** 2 + (r - rr) ** 2
+    # slanted edge r = rho t, t in [0, t_max]
+    ts = np.clip((t + rho * r) / (1 + rho * rho), 0.0, t_max)
+    ds = (t - ts) ** 2 + (r - rho * ts) ** 2
+    best_t = np.where(db <= dr, tb, t_max)
+    best_r = np.where(db <= dr, 0.0, rr)
+    best_d = np.minimum(db, dr)
+    best_t = np.where(ds < best_d, ts, best_t)
+    best_r = np.where(ds < best_d, rho * ts, best_r)
+    return np.where(inside, t, best_t), np.where(inside, r, best_r)
+
+
+def project_soc(t, s):
+    """Projection onto the second-order cone {|s| <= t}; t (k,), s (k, d)."""
+    norm = np.linalg.norm(s, axis=1)
+    t_new = np.where(norm <= t, t, np.where(norm <= -t, 0.0, 0.5 * (t + norm)))
+    scale = np.where(norm <= t, 1.0, np.where(norm <= -t, 0.0, t_new / np.maximum(norm, 1e-300)))
+    return t_new, s * scale[:, None]
+
+
+class ConstraintSet:
+    """Per-pixel convex set; subclasses define projection, clipping and violations."""
+
+    name = "abstract"
+
+    def __init__(self, n_components: int, I_max: float, rho_max: float):
+        if n_components not in (1, 3, 4):
+            raise ValueError(f"n_components: must be 1, 3 or 4, got {n_components}")
+        if not (I_max > 0 and np.isfinite(I_max)):
+            raise ValueError(f"I_max: must be > 0 and finite, got {I_max}")
+        if not (0 < rho_max <= 1):
+            raise ValueError(f"rho_max: must be in (0, 1], got {rho_max}")
+        self.c, self.I_max, self.rho = n_components, float(I_max), float(rho_max)
+
+    def _split(self, x):
+        X = np.asarray(x, float).reshape(-1, self.c)
+        return X[:, 0], X[:, 1:]
+
+    def project(self, x) -> np.ndarray:
+        raise NotImplementedError
+
+    def clip(self, x) -> np.ndarray:
+        raise NotImplementedError
+
+    def violations(self, x) -> dict:
+        """Largest violation of each kind, in the units of x (0 when satisfied)."""
+        raise NotImplementedError
+
+    def max_violation(self, x) -> float:
+        return max(self.violations(x).values())
+
+    def entry_bounds(self, n: int):
+        """(lower, upper) per-entry bounds implied by the set, each shape (n,)."""
+        lo = np.full((n // self.c, self.c), -np.inf)
+        hi = np.full((n // self.c, self.c), np.inf)
+        lo[:, 0], hi[:, 0] = 0.0, self.I_max
+        if self.c > 1:
+            lo[:, 1:], hi[:, 1:] = -self.I_max, self.I_max
+        return lo.ravel(), hi.ravel()
+
+    def _box_violations(self, s0) -> dict:
+        return {"s0_lower": float(np.max(-s0, initial=0.0)),
+                "s0_upper": float(np.max(s0 - self.I_max, initial=0.0))}
+
+
+class StokesCone(ConstraintSet):
+    """0 <= s0 <= I_max and |(s1, s2[, s3])| <= rho_max s0 (the exact convex set)."""
+
+    name = "exact"
+
+    def project(self, x) -> np.ndarray:
+        s0, s = self._split(x)
+        if self.c == 1:
+            return np.clip(s0, 0.0, self.I_max)
+        r = np.linalg.norm(s, axis=1)
+        t_new, r_new = project_triangle(s0, r, self.I_max, self.rho)
+        scale = np.where(r > 0, r_new / np.maximum(r, 1e-300), 0.0)
+        return np.column_stack([t_new, s * scale[:, None]]).ravel()
+
+    def clip(self, x) -> np.ndarray:
+        """Thesis-style reset into range: clip s0, then shrink |s| radially to rho s0."""
+        s0, s = self._split(x)
+        s0 = np.clip(s0, 0.0, self.I_max)
+        if self.c == 1:
+            return s0
+        r = np.linalg.norm(s, axis=1)
+        scale = np.where(r > self.rho * s0, self.rho * s0 / np.maximum(r, 1e-300), 1.0)
+        return np.column_stack([s0, s * scale[:, None]]).ravel()
+
+    def violations(self, x) -> dict:
+        s0, s = self._split(x)
+        v = self._box_violations(s0)
+        if self.c > 1:
+            v["cone"] = float(np.max(np.linalg.norm(s, axis=1) - self.rho * s0, initial=0.0))
+        return v
+
+
+class ThesisConstraints(ConstraintSet):
+    """0 <= s0 <= I_max, |s1| <= rho s0, s1^2 + s2^2 (+ s3^2) <= s0^2 (see module docstring)."""
+
+    name = "thesis"
+
+    def clip(self, x) -> np.ndarray:
+        s0, s = self._split(x)
+        s0 = np.clip(s0, 0.0, self.I_max)
+        if self.c == 1:
+            return s0
+        s = s.copy()
+        s[:, 0] = np.clip(s[:, 0], -self.rho * s0, self.rho * s0)
+        used = s[:, 0] ** 2
+        for k in range(1, s.shape[1]):
+            lim = np.sqrt(np.maximum(s0 ** 2 - used, 0.0))
+            s[:, k] = np.clip(s[:, k], -lim, lim)
+            used = used + s[:, k] ** 2
+        return np.column_stack([s0, s]).ravel()
+
+    def _project_c1(self, X):
+        t, r = project_triangle(X[:, 0], np.abs(X[:, 1]), self.I_max, self.rho)
+        Y = X.copy()
+        Y[:, 0], Y[:, 1] = t, np.sign(X[:, 1]) * r
+        return Y
+
+    def _project_c2(self, X):
+        t, s = project_soc(X[:, 0], X[:, 1:])
+        return np.column_stack([t, s])
+
+    def project(self, x, iterations: int = 500, tol: float = 1e-15) -> np.ndarray:
+        """Euclidean projection by Dykstra's alternating projections (per pixel, vectorised)."""
+        s0, _ = self._split(x)
+        if self.c == 1:
+            return np.clip(s0, 0.0, self.I_max)
+        X = np.asarray(x, float).reshape(-1, self.c)
+        P = np.zeros_like(X)
+        Qd = np.zeros_like(X)
+        for _ in range(iterations):
+            Y = self._project_c1(X + P)
+            P = X + P - Y
+            X_new = self._project_c2(Y + Qd)
+            Qd = Y + Qd - X_new
+            done = np.max(np.abs(X_new - X), initial=0.0) <= tol * self.I_max
+            X = X_new
+            if done and self.max_violation(X.ravel()) <= 1e-14 * self.I_max:
+                break
+        return X.ravel()
+
+    def violations(self, x) -> dict:
+        s0, s = self._split(x)
+        v = self._box_violations(s0)
+        if self.c > 1:
+            v["s1_bound"] = float(np.max(np.abs(s[:, 0]) - self.rho * s0, initial=0.0))
+            v["dop_bound"] = float(np.max(np.linalg.norm(s, axis=1) - s0, initial=0.0))
+        return v
+
+
+CONSTRAINT_SETS = {"exact": StokesCone, "thesis": ThesisConstraints}
+
+
+def make_constraints(name: str, n_components: int, I_max: float, rho_max: float) -> ConstraintSet:
+    if name not in CONSTRAINT_SETS:
+        raise ValueError(f"constraints: must be one of {sorted(CONSTRAINT_SETS)}, got {name!r}")
+    return CONSTRAINT_SETS[name](n_components, I_max, rho_max)

@@ -1,0 +1,93 @@
+"""One interface for every backend: ``solve(problem, options) -> Result``.
+
+A backend module defines ``NAME``, ``supports(problem) -> (bool, reason)`` and
+``solve(problem, options) -> Result``. Backends work on ``problem.scaled`` and return x in the
+problem's units. :func:`polnlos_opt.solvers.run` wraps every call: it refuses unsupported
+problems, turns exceptions into status ``failed`` and recomputes ``objective`` with the one
+definition in :mod:`polnlos_opt.problem`. A backend's own claims are kept in ``status`` and
+``message``; the independent checks live in ``Problem.evaluate``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: optimal: the backend claims success; max_iter / time_limit: stopped at a limit with its
+#: best iterate; failed: error or non-success answer; unsupported: refused before solving;
+#: crashed: the worker process died (set by the harness).
+STATUSES = ("optimal", "max_iter", "time_limit", "failed", "unsupported", "crashed")
+
+
+@dataclass
+class SolverOptions:
+    tol: float = 1e-8  #: backend's own stopping tolerance (meaning documented per backend)
+    max_iter: int = 20000
+    time_limit: float = 60.0  #: wall-clock seconds, hard where the backend allows it
+    trace: bool = True  #: sample iterates along the path (objective computed afterwards)
+    verbose: bool = False
+    extra: dict = field(default_factory=dict)  #: backend-specific options
+
+    def __post_init__(self):
+        if not (self.tol > 0):
+            raise ValueError(f"tol: must be > 0, got {self.tol}")
+        if not (self.max_iter >= 1):
+            raise ValueError(f"max_iter: must be >= 1, got {self.max_iter}")
+        if not (self.time_limit > 0):
+            raise ValueError(f"time_limit: must be > 0, got {self.time_limit}")
+
+
+@dataclass
+class Result:
+    backend: str
+    x: np.ndarray  #: solution in the problem's units and ordering
+    status: str
+    objective: float = float("nan")  #: Problem.objective(x), set by the wrapper
+    iterations: int = 0
+    build_seconds: float = 0.0  #: model building (e.g. CasADi graph, factorisations)
+    solve_seconds: float = 0.0
+    trace: list = field(default_factory=list)  #: (seconds, objective, max_violation) samples
+    message: str = ""
+    info: dict = field(default_factory=dict)
+
+    def summary(self) -> dict:
+        return {"backend": self.backend, "status": self.status, "objective": self.objective,
+                "iterations": self.iterations, "build_seconds": self.build_seconds,
+                "solve_seconds": self.solve_seconds, "message": self.message}
+
+
+class Tracer:
+    """Samples (time, iterate) at roughly geometric iteration counts, cheaply.
+
+    The objective and violations of each sample are computed after the solve by
+    :meth:`finish`, outside the timed region.
+    """
+
+    def __init__(self, enabled: bool = True, per_decade: int = 12):
+        self.enabled = enabled
+        self.samples: list[tuple[float, np.ndarray]] = []
+        self.t0 = time.perf_counter()
+        self._next = 1
+        self._ratio = 10 ** (1 / per_decade)
+
+    def start(self) -> None:
+        self.t0 = time.perf_counter()
+
+    def maybe(self, iteration: int, u: np.ndarray) -> None:
+        if self.enabled and iteration >= self._next:
+            self.samples.append((time.perf_counter() - self.t0, np.array(u, dtype=float)))
+            self._next = max(self._next + 1, int(self._next * self._ratio))
+
+    def add(self, u: np.ndarray) -> None:
+        if self.enabled:
+            self.samples.append((time.perf_counter() - self.t0, np.array(u, dtype=float)))
+
+    def finish(self, problem) -> list:
+        out = []
+        for t, u in self.samples:
+            x = problem.from_scaled(u)
+            if np.all(np.isfinite(x)):
+                out.append((t, problem.objective(x), problem.max_violation(x)))
+        return out
