@@ -1,0 +1,146 @@
+"""Scene validation, model selection, structure report and the CLI's error behaviour."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import forward
+from forward.report import structure_report
+from forward.select import select_model
+
+
+
+def tiny_toml():
+    from forward.scene import SCENE_DIR
+    return (SCENE_DIR / "tiny.toml").read_text()
+
+
+@pytest.mark.parametrize("section, key, value, field", [
+    ("monitor", "rows", "-3", "monitor.rows"),
+    ("monitor", "pixel_pitch", "-0.01", "monitor.pixel_pitch"),
+    ("wall", "m", "0.0", "wall.m"),
+    ("wall", "n", "1.0", "wall.n"),
+    ("wall", "gamma_s", "1.5", "wall.gamma_s"),
+    ("monitor", "center", "[0.0, 0.0, -0.5]", "monitor.center"),
+    ("camera", "position", "[0.5, 0.0, -1.0]", "camera.position"),
+    ("camera", "look_at", "[0.5, 0.0, 2.0]", "camera.look_at"),
+    ("monitor", "rows", '"eight"', "monitor.rows"),
+    ("wall", "eps_d", '"high"', "wall.eps_d"),
+    ("monitor", "colour", "1", "monitor"),
+    ("camera", "patches", "[12]", "camera.patches"),
+    ("monitor", "black_level", "1.0", "monitor.black_level"),
+])
+def test_invalid_scene_field_named(tmp_path, section, key, value, field):
+    text = tiny_toml()
+    lines, out, in_sec, done = text.splitlines(), [], None, False
+    for line in lines:
+        if line.startswith("["):
+            if in_sec == section and not done:
+                out.append(f"{key} = {value}")
+                done = True
+            in_sec = line.strip("[]")
+        if in_sec == section and line.split("=")[0].strip() == key:
+            out.append(f"{key} = {value}")
+            done = True
+            continue
+        out.append(line)
+    if not done:
+        out.append(f"[{section}]" if in_sec != section else "")
+        out.append(f"{key} = {value}")
+    path = tmp_path / "bad.toml"
+    path.write_text("\n".join(out) + "\n")
+    with pytest.raises(forward.SceneError, match=field.replace(".", r"\.")):
+        forward.load_scene(path)
+
+
+def test_unknown_top_level_key_and_bad_toml(tmp_path):
+    p = tmp_path / "x.toml"
+    p.write_text(tiny_toml() + "\nfoo = 1\n")
+    with pytest.raises(forward.SceneError, match="unknown key"):
+        forward.load_scene(p)
+    p.write_text("[wall\nm = ")
+    with pytest.raises(forward.SceneError, match="not valid TOML"):
+        forward.load_scene(p)
+
+
+def test_camera_intrinsics_that_see_nothing():
+    s = forward.load_scene("tiny")
+    with pytest.raises(forward.SceneError, match="camera.intrinsics"):
+        s.with_changes(camera={"intrinsics": (800.0, 800.0, -5000.0, -5000.0, 640.0, 480.0)})
+    ok = s.with_changes(camera={"intrinsics": (800.0, 800.0, 320.0, 240.0, 640.0, 480.0)})
+    assert ok.camera.intrinsics[0] == 800.0
+
+
+def test_model_selection_smallest_adequate():
+    s = forward.load_scene("tiny")
+    assert select_model(s).model == "linear"
+    assert "s3 dropped" in " ".join(select_model(s).reasons)
+    assert select_model(s.with_changes(monitor={"polarisation_known": True})).model == "known-angle"
+    assert select_model(s.with_changes(camera={"polariser": "none"})).model == "intensity"
+    assert select_model(s.with_changes(camera={"polariser": "full"})).model == "full"
+    over = select_model(s, "full")
+    assert any("over-modelled" in w for w in over.warnings)
+    assert not select_model(s).ambient and not select_model(s).occluder
+    amb = select_model(s.with_changes(ambient={"intensity": 0.1}))
+    assert amb.ambient
+
+
+def test_structure_report_thesis_claim_definitions():
+    """Full 4x4 blocks are 10/16 = 62.5% nonzero (the thesis's '63%'); s3 unobservable."""
+    s = forward.load_scene("tiny")
+    full = structure_report(forward.build_ltm(s, "full"))
+    assert full["nonzero_fraction"] == pytest.approx(10 / 16)
+    assert full["unobservable_components"] == ["s3"]
+    img = np.zeros((8, 8))
+    img[:4] = 1.0
+    x = forward.true_unknowns(s, img, "intensity")
+    rep = structure_report(forward.build_ltm(s, "intensity"), x)
+    assert rep["active_nonzero_fraction"] == pytest.approx(0.5)
+    x07 = forward.true_unknowns(s, 0.07 + 0.93 * img, "intensity")
+    assert structure_report(forward.build_ltm(s, "intensity"), x07)["active_nonzero_fraction"] == 1.0
+    assert rep["effective_rank"]["0.001"] < rep["effective_rank"]["1e-12"]
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "polnlos_opt.cli", *args], capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_cli_ltm_json():
+    r = run_cli("ltm", "--scene", "tiny", "--model", "full", "--json")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(r.stdout)
+    for key in ("shape", "nonzero_fraction", "block_nonzero_fraction", "effective_rank",
+                "condition_number", "build_seconds"):
+        assert key in rep
+    assert rep["shape"] == [576, 256]
+
+
+def test_cli_bad_input_exits_nonzero_without_traceback(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[wall]\nn = 0.5\n")
+    for args in (["ltm", "--scene", str(bad)], ["ltm", "--scene", "nosuchscene"],
+                 ["solve", "--problem", str(tmp_path / "none.npz")],
+                 ["solve", "--scene", "tiny", "--lam", "-1"],
+                 ["solve", "--scene", "tiny", "--backend", "nosuch"]):
+        r = run_cli(*args)
+        assert r.returncode != 0
+        assert "Traceback" not in r.stderr
+        assert r.stderr.startswith("error:")
+
+
+def test_cli_solve_writes_outputs(tmp_path):
+    r = run_cli("solve", "--scene", "tiny", "--backend", "clarabel", "--noise", "0.01", "--json",
+                "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    for key in ("status", "objective", "relative_gap", "max_violation", "relative_error", "psnr",
+                "iterations", "build_seconds", "solve_seconds"):
+        assert key in out
+    assert out["status"] == "optimal"
+    x = np.load(tmp_path / "x.npy")
+    assert x.shape == (192,)
+    assert (tmp_path / "reconstruction.png").stat().st_size > 0
