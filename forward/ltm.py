@@ -74,7 +74,7 @@ class LTM:
     frames: str
     offset: np.ndarray
     build_seconds: float
-    scene_hash: str
+    scene_hash: str  #: Scene.ltm_hash() of the scene it was built for
     info: dict = field(default_factory=dict)
 
     @property
@@ -186,7 +186,7 @@ def build_ltm(scene: Scene, model: str = "linear", *, dtype=np.float64, fmt: str
         offset[0::n_out] = scene.ambient.intensity
     return LTM(matrix=matrix, model=model, n_in=n_in, n_out=n_out, n_patches=V, n_pixels=L,
                frames=frames, offset=offset, build_seconds=time.perf_counter() - t0,
-               scene_hash=scene.content_hash(), info=mem)
+               scene_hash=scene.ltm_hash(), info=mem)
 
 
 def reduction_matrix(scene: Scene, n_components: int = 3) -> sp.csr_matrix:

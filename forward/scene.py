@@ -207,6 +207,15 @@ class Scene:
         blob = json.dumps(self.to_dict(), sort_keys=True, default=str).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
+    def ltm_hash(self) -> str:
+        """Hash of only what the LTM depends on (not the name, noise, black level or I_max)."""
+        d = self.to_dict()
+        for k in ("name", "description", "noise"):
+            d.pop(k)
+        for k in ("black_level", "I_max"):
+            d["monitor"].pop(k)
+        return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
     def with_changes(self, **sections) -> "Scene":
         """Copy with some section fields replaced: ``with_changes(monitor={"black_level": .07})``."""
         kw = {}

@@ -31,7 +31,7 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
     choice = select_model(scene, model)
     if ltm is None:
         ltm = forward.build_ltm(scene, choice.model, frames=frames)
-    elif ltm.model != choice.model or ltm.scene_hash != scene.content_hash():
+    elif ltm.model != choice.model or ltm.scene_hash != scene.ltm_hash():
         raise ProblemError("ltm: built for another scene or model")
     mo = scene.monitor
     img = make_image(image, mo.rows, mo.cols, black_level=mo.black_level)

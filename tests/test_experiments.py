@@ -1,0 +1,56 @@
+"""Smoke runs of the thesis-finding experiments on the tiny scene (tables and figures written)."""
+
+import csv
+import importlib
+import sys
+from pathlib import Path
+
+import pytest
+
+EXP = Path(__file__).resolve().parent.parent / "experiments"
+
+
+@pytest.fixture(autouse=True)
+def experiments_on_path(monkeypatch):
+    monkeypatch.syspath_prepend(str(EXP))
+
+
+def read(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def run(name, tmp_path, *extra):
+    mod = importlib.import_module(name)
+    assert mod.main(["--quick", "--out", str(tmp_path), *extra]) == 0
+
+
+def test_finding1(tmp_path):
+    run("finding1_black_level", tmp_path)
+    rows = read(tmp_path / "finding1_structure.csv")
+    full = [r for r in rows if r["model"] == "full"]
+    assert all(abs(float(r["nonzero_fraction"]) - 0.625) < 1e-12 for r in full)
+    inten = {float(r["black_level"]): float(r["active_nonzero_fraction"]) for r in rows
+             if r["model"] == "intensity"}
+    assert inten[0.07] == 1.0 and inten[0.0] < 1.0
+    solved = read(tmp_path / "finding1_black_level.csv")
+    assert {r["status"] for r in solved} == {"optimal"}
+    assert (tmp_path / "finding1_black_level.png").stat().st_size > 0
+
+
+def test_finding3(tmp_path):
+    run("finding3_tikhonov", tmp_path)
+    rows = read(tmp_path / "finding3_tikhonov.csv")
+    lit = {(r["model"], r["gamma"], float(r["lam"])): float(r["lit_brightness_ratio"]) for r in rows}
+    # a heavier Tikhonov weight darkens the lit pixels
+    assert lit[("intensity", "s0", 1e-3)] < lit[("intensity", "s0", 1e-6)]
+
+
+def test_finding2_and_frames(tmp_path):
+    run("finding2_colour", tmp_path)
+    rows = read(tmp_path / "finding2_colour.csv")
+    assert {r["channel"] for r in rows} == {"R", "G", "B"}
+    run("frames_shortcut", tmp_path)
+    diff = {r["entry"]: float(r["relative_difference"]) for r in read(tmp_path / "frames_shortcut.csv")}
+    assert diff["M[0,1]"] == pytest.approx(1.0)  # the shortcut doubles the specular s0 <- s1 term
+    assert 0 < diff["whole LTM"] < 1
