@@ -1,0 +1,651 @@
+"""Camera calibration with a ChArUco board (OpenCV contrib aruco, modern >= 4.7 API).
+
+Two steps, both from photographs of one printed ChArUco board (:class:`BoardSpec`):
+
+1. Intrinsics and lens distortion from several views of the board held at different poses
+   (:func:`calibrate_intrinsics`: ``cv2.aruco.CharucoDetector`` finds the chessboard corners,
+   ``CharucoBoard.matchImagePoints`` pairs them with board coordinates,
+   ``cv2.calibrateCameraExtended`` fits the pinhole + distortion model and reports the RMS
+   reprojection error, overall and per view).
+2. The wall's pose from one photograph taken from the capture position with the board flat on
+   the wall (:func:`estimate_wall_pose`: ``cv2.solvePnP`` with the planar IPPE solver, refined by
+   Levenberg-Marquardt).
+
+Frames and conventions
+----------------------
+* Wall frame = the scene's world frame (:mod:`forward.scene`): wall plane z = 0, +z towards the
+  camera, wall (x, y) in metres.
+* OpenCV board frame: origin at the board's top-left outer corner, x along the board's columns
+  (to the right in the printed pattern), y along its rows (downwards in the print), z = x cross y
+  pointing into the wall.
+* Board-to-wall offset convention: the board is mounted printed side out with its top-left
+  outer corner at wall ``board_origin = (x0, y0)`` and its rows turned by ``board_rotation_deg``
+  counter-clockwise (seen from the camera side) from the wall's +x axis; with rotation 0 the
+  print is upright: board x = wall +x, board y = wall -y, board z = wall -z. Explicitly
+  ``X_wall = Rz(rotation) diag(1, -1, -1) X_board + (x0, y0, 0)``.
+* Camera frame: OpenCV (x right along the image rows, y down, z forward), as
+  :attr:`forward.scene.Camera.axes`. A :class:`Calibration` stores the wall-to-camera pose
+  ``X_cam = R X_wall + t`` as a Rodrigues vector ``rvec`` and ``tvec`` (metres).
+* Pixels: OpenCV coordinates, (0, 0) is the centre of the top-left pixel.
+
+The homography :attr:`Calibration.homography` ``H = K [r1 r2 t]`` maps homogeneous wall
+(x, y, 1) to *undistorted* pixel coordinates; :meth:`Calibration.wall_to_pixels` additionally
+applies the lens distortion (``cv2.projectPoints``) and is what image sampling uses; with zero
+distortion both agree. Calibrations are saved to and loaded from JSON (:meth:`Calibration.save`,
+:meth:`Calibration.load`) with every field validated.
+
+:func:`render_charuco_views` synthesises photographs of the board from known cameras (for tests):
+each output pixel's ray, undistorted with the lens model, is intersected with the board plane
+and the printed board is sampled there, with 2 x 2 supersampling and area averaging.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+__all__ = [
+    "CalibrationError",
+    "BoardSpec",
+    "Calibration",
+    "detect_board",
+    "calibrate_intrinsics",
+    "estimate_wall_pose",
+    "calibrate",
+    "calibration_from_camera",
+    "board_to_wall",
+    "board_pose_in_camera",
+    "pose_looking_at",
+    "render_charuco_views",
+    "read_board_image",
+]
+
+FORMAT = "polnlos-calibration"
+VERSION = 1
+MIN_CORNERS = 6  #: fewest ChArUco corners accepted in one view
+MIN_VIEWS = 3  #: fewest usable views for intrinsics
+_DIST_LENGTHS = (4, 5, 8, 12, 14)
+
+
+class CalibrationError(ValueError):
+    """Bad calibration input or result; the message names the file or field."""
+
+
+@dataclass(frozen=True)
+class BoardSpec:
+    """A printed ChArUco board: ``squares_x`` columns by ``squares_y`` rows of squares."""
+
+    squares_x: int = 7
+    squares_y: int = 5
+    square_length: float = 0.05  #: m, side of one chessboard square as printed
+    marker_length: float = 0.0375  #: m, side of one ArUco marker, < square_length
+    dictionary: str = "DICT_4X4_50"  #: name of a predefined cv2.aruco dictionary
+    legacy_pattern: bool = False  #: OpenCV < 4.6 / calib.io pattern for even row counts
+
+    def __post_init__(self):
+        for name in ("squares_x", "squares_y"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 2:
+                raise CalibrationError(f"board.{name}: must be an integer >= 2, got {v!r}")
+        if not (np.isfinite(self.square_length) and self.square_length > 0):
+            raise CalibrationError(f"board.square_length: must be > 0 m, got "
+                                   f"{self.square_length!r}")
+        if not (np.isfinite(self.marker_length) and 0 < self.marker_length < self.square_length):
+            raise CalibrationError(f"board.marker_length: must be in (0, square_length = "
+                                   f"{self.square_length}), got {self.marker_length!r}")
+        if not isinstance(self.dictionary, str) or not self.dictionary.startswith("DICT_") or \
+                not hasattr(cv2.aruco, self.dictionary):
+            raise CalibrationError(f"board.dictionary: unknown ArUco dictionary "
+                                   f"{self.dictionary!r}")
+        n_markers = (self.squares_x * self.squares_y) // 2
+        capacity = int(self.dictionary.rsplit("_", 1)[-1]) if self.dictionary.rsplit(
+            "_", 1)[-1].isdigit() else None
+        if capacity is not None and n_markers > capacity:
+            raise CalibrationError(f"board: {n_markers} markers do not fit dictionary "
+                                   f"{self.dictionary} ({capacity} markers)")
+
+    @property
+    def size(self) -> tuple[float, float]:
+        """(width, height) of the chessboard area, m."""
+        return self.squares_x * self.square_length, self.squares_y * self.square_length
+
+    def cv_board(self):
+        """The ``cv2.aruco.CharucoBoard``."""
+        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+        b = cv2.aruco.CharucoBoard((int(self.squares_x), int(self.squares_y)),
+                                   float(self.square_length), float(self.marker_length), d)
+        b.setLegacyPattern(bool(self.legacy_pattern))
+        return b
+
+    def to_dict(self) -> dict:
+        return {"squares_x": int(self.squares_x), "squares_y": int(self.squares_y),
+                "square_length": float(self.square_length),
+                "marker_length": float(self.marker_length), "dictionary": self.dictionary,
+                "legacy_pattern": bool(self.legacy_pattern)}
+
+    @classmethod
+    def from_dict(cls, d) -> "BoardSpec":
+        if not isinstance(d, dict):
+            raise CalibrationError(f"board: expected an object, got {type(d).__name__}")
+        allowed = {"squares_x", "squares_y", "square_length", "marker_length", "dictionary",
+                   "legacy_pattern"}
+        unknown = sorted(set(d) - allowed)
+        if unknown:
+            raise CalibrationError(f"board: unknown key(s) {unknown}; allowed {sorted(allowed)}")
+        return cls(**d)
+
+
+def _rows_times(points: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """``points @ M`` for many (k, 3) rows (einsum: faster than BLAS matmul for 3 columns)."""
+    return np.einsum("ki,ij->kj", points, M)
+
+
+def _rot_z(deg: float) -> np.ndarray:
+    a = np.deg2rad(deg)
+    return np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+
+
+def board_to_wall(board_origin=(0.0, 0.0), board_rotation_deg: float = 0.0):
+    """(B, t) with ``X_wall = B @ X_board + t`` (see the module's board-to-wall convention)."""
+    B = _rot_z(board_rotation_deg) @ np.diag([1.0, -1.0, -1.0])
+    return B, np.array([board_origin[0], board_origin[1], 0.0], float)
+
+
+def board_pose_in_camera(R_wc, t_wc, board_origin=(0.0, 0.0), board_rotation_deg: float = 0.0):
+    """Board-to-camera pose (R, t) of a board on the wall, given the wall-to-camera pose."""
+    B, tb = board_to_wall(board_origin, board_rotation_deg)
+    R_wc = np.asarray(R_wc, float)
+    return R_wc @ B, R_wc @ tb + np.asarray(t_wc, float).ravel()
+
+
+def pose_looking_at(position, look_at, up=(0.0, 1.0, 0.0)):
+    """World-to-camera (R, t) of a camera at ``position`` looking at ``look_at``.
+
+    Same axes as :attr:`forward.scene.Camera.axes` (x right, y down, z forward):
+    ``X_cam = R (X - position)``, so ``t = -R position``.
+    """
+    c = np.asarray(position, float)
+    f = np.asarray(look_at, float) - c
+    f = f / np.linalg.norm(f)
+    right = np.cross(f, np.asarray(up, float))
+    n = np.linalg.norm(right)
+    if n < 1e-12:
+        raise CalibrationError("pose_looking_at: up is parallel to the viewing direction")
+    right = right / n
+    R = np.stack([right, np.cross(f, right), f])
+    return R, -R @ c
+
+
+def _as_vec(v, n: int, name: str) -> np.ndarray:
+    try:
+        a = np.asarray(v, dtype=float).ravel()
+    except (TypeError, ValueError):
+        raise CalibrationError(f"{name}: expected {n} numbers, got {v!r}") from None
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise CalibrationError(f"{name}: expected {n} finite numbers, got {v!r}")
+    return a
+
+
+@dataclass
+class Calibration:
+    """Intrinsics, distortion and wall pose of the capture camera (see the module docstring)."""
+
+    camera_matrix: np.ndarray  #: (3, 3) K, pixels
+    dist_coeffs: np.ndarray  #: OpenCV order (k1, k2, p1, p2[, k3, ...]), length 4/5/8/12/14
+    image_size: tuple  #: (width, height), pixels
+    rvec: np.ndarray  #: (3,) Rodrigues vector of the wall-to-camera rotation
+    tvec: np.ndarray  #: (3,) wall-to-camera translation, m
+    board: BoardSpec | None = None
+    board_origin: tuple = (0.0, 0.0)  #: wall (x, y) of the board's top-left corner, m
+    board_rotation_deg: float = 0.0
+    rms_intrinsics: float = float("nan")  #: RMS reprojection error of calibrateCamera, px
+    rms_wall_pose: float = float("nan")  #: RMS reprojection error of the wall-pose view, px
+    per_view_rms: tuple = ()  #: px, per intrinsics view used
+    n_views: int = 0  #: views used for the intrinsics
+    n_wall_corners: int = 0  #: corners used for the wall pose
+    radiometric_scale: float | None = None  #: linear image units per radiance unit (optional)
+    notes: dict = field(default_factory=dict)  #: provenance (file names, rejected views, ...)
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> "Calibration":
+        """Raise :class:`CalibrationError` naming the first invalid field."""
+        K = np.asarray(self.camera_matrix, dtype=float)
+        if K.shape != (3, 3) or not np.all(np.isfinite(K)):
+            raise CalibrationError(f"camera_matrix: expected a finite 3 x 3 matrix, got shape "
+                                   f"{K.shape}")
+        if not (K[0, 0] > 0 and K[1, 1] > 0) or np.any(K[2] != [0, 0, 1]) or K[1, 0] != 0:
+            raise CalibrationError(f"camera_matrix: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]] "
+                                   f"with fx, fy > 0, got {K.tolist()}")
+        self.camera_matrix = K
+        d = np.asarray(self.dist_coeffs, dtype=float).ravel()
+        if d.size not in _DIST_LENGTHS or not np.all(np.isfinite(d)):
+            raise CalibrationError(f"dist_coeffs: expected {_DIST_LENGTHS} finite numbers, got "
+                                   f"{d.size}")
+        self.dist_coeffs = d
+        try:
+            w, h = (int(v) for v in self.image_size)
+        except (TypeError, ValueError):
+            raise CalibrationError(f"image_size: expected (width, height), got "
+                                   f"{self.image_size!r}") from None
+        if w < 1 or h < 1 or tuple(self.image_size) != (w, h):
+            raise CalibrationError(f"image_size: expected positive integers (width, height), got "
+                                   f"{self.image_size!r}")
+        self.image_size = (w, h)
+        self.rvec = _as_vec(self.rvec, 3, "rvec")
+        self.tvec = _as_vec(self.tvec, 3, "tvec")
+        self.board_origin = tuple(_as_vec(self.board_origin, 2, "board_origin"))
+        if not np.isfinite(self.board_rotation_deg):
+            raise CalibrationError(f"board_rotation_deg: must be finite, got "
+                                   f"{self.board_rotation_deg!r}")
+        for name in ("rms_intrinsics", "rms_wall_pose"):
+            v = float(getattr(self, name))
+            if not (np.isnan(v) or v >= 0):
+                raise CalibrationError(f"{name}: must be >= 0 (or NaN if unknown), got {v!r}")
+        if self.radiometric_scale is not None and not (
+                np.isfinite(self.radiometric_scale) and self.radiometric_scale > 0):
+            raise CalibrationError(f"radiometric_scale: must be > 0 or null, got "
+                                   f"{self.radiometric_scale!r}")
+        if self.camera_position[2] <= 0:
+            raise CalibrationError(
+                f"wall pose: the camera lies behind the wall (z = {self.camera_position[2]:.3g} m "
+                f"in the wall frame); check the board-to-wall convention (printed side out, "
+                f"board_origin = its top-left corner, board_rotation_deg)")
+        return self
+
+    # --- geometry -------------------------------------------------------------------------
+    @property
+    def rotation(self) -> np.ndarray:
+        """R (3, 3): X_cam = R X_wall + t."""
+        return cv2.Rodrigues(self.rvec)[0]
+
+    @property
+    def camera_position(self) -> np.ndarray:
+        """Camera centre in the wall frame, m."""
+        return -self.rotation.T @ self.tvec
+
+    @property
+    def camera_axes(self) -> np.ndarray:
+        """Rows: camera x (right), y (down), z (forward) axes in the wall frame."""
+        return self.rotation
+
+    @property
+    def homography(self) -> np.ndarray:
+        """H (3, 3): homogeneous wall (x, y, 1) -> undistorted pixel coordinates."""
+        R = self.rotation
+        H = self.camera_matrix @ np.column_stack([R[:, 0], R[:, 1], self.tvec])
+        return H / H[2, 2]
+
+    @property
+    def intrinsics(self) -> tuple:
+        """(fx, fy, cx, cy, width, height) as :attr:`forward.scene.Camera.intrinsics`."""
+        K = self.camera_matrix
+        return (float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]),
+                float(self.image_size[0]), float(self.image_size[1]))
+
+    def wall_to_pixels(self, xy) -> np.ndarray:
+        """Pixel coordinates (k, 2) of wall points (k, 2), lens distortion included.
+
+        Points behind the camera give NaN.
+        """
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        pts = np.column_stack([xy, np.zeros(len(xy))])
+        uv = cv2.projectPoints(pts.reshape(-1, 1, 3), self.rvec, self.tvec, self.camera_matrix,
+                               self.dist_coeffs)[0].reshape(-1, 2)
+        z = pts @ self.rotation[2] + self.tvec[2]
+        uv[z <= 0] = np.nan
+        return uv
+
+    def pixels_to_wall(self, uv) -> np.ndarray:
+        """Wall (x, y) (k, 2) seen at pixel coordinates (k, 2); NaN where rays miss the wall."""
+        uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+        n = cv2.undistortPoints(uv.reshape(-1, 1, 2), self.camera_matrix,
+                                self.dist_coeffs).reshape(-1, 2)
+        rays = _rows_times(np.column_stack([n, np.ones(len(n))]), self.rotation)  # wall frame
+        c = self.camera_position
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam = -c[2] / rays[:, 2]
+        out = c[None, :2] + lam[:, None] * rays[:, :2]
+        out[~(lam > 0)] = np.nan
+        return out
+
+    def compare_camera(self, camera) -> dict:
+        """Differences to a scene camera's pose (and intrinsics if it has them)."""
+        R_scene = np.stack(camera.axes)
+        cos = np.clip((np.trace(R_scene @ self.rotation.T) - 1) / 2, -1.0, 1.0)
+        x_s, x_c = R_scene[0], self.rotation[0]
+        f = self.rotation[2]
+        roll = np.degrees(np.arctan2(np.cross(x_s, x_c) @ f, x_s @ x_c))
+        out = {"position_error_m": float(np.linalg.norm(self.camera_position
+                                                        - np.asarray(camera.position, float))),
+               "rotation_error_deg": float(np.degrees(np.arccos(cos))),
+               "x_axis_roll_deg": float(roll)}
+        if camera.intrinsics is not None:
+            out["intrinsics_difference"] = [float(a - b) for a, b in
+                                            zip(self.intrinsics, camera.intrinsics)]
+        return out
+
+    def scene_camera_changes(self) -> dict:
+        """``Scene.with_changes(camera=...)`` fields that put the scene camera at this pose."""
+        R = self.rotation
+        c = self.camera_position
+        return {"position": tuple(map(float, c)), "look_at": tuple(map(float, c + R[2])),
+                "up": tuple(map(float, -R[1])), "intrinsics": self.intrinsics}
+
+    # --- files ----------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        def num(v):
+            return None if v is None or (isinstance(v, float) and np.isnan(v)) else float(v)
+        return {"format": FORMAT, "version": VERSION,
+                "camera_matrix": self.camera_matrix.tolist(),
+                "dist_coeffs": self.dist_coeffs.tolist(),
+                "image_size": list(self.image_size),
+                "wall_rvec": self.rvec.tolist(), "wall_tvec": self.tvec.tolist(),
+                "board": self.board.to_dict() if self.board is not None else None,
+                "board_origin": list(self.board_origin),
+                "board_rotation_deg": float(self.board_rotation_deg),
+                "reprojection": {"intrinsics_rms_px": num(self.rms_intrinsics),
+                                 "wall_pose_rms_px": num(self.rms_wall_pose),
+                                 "per_view_rms_px": [float(v) for v in self.per_view_rms]},
+                "n_views": int(self.n_views), "n_wall_corners": int(self.n_wall_corners),
+                "radiometric_scale": num(self.radiometric_scale),
+                "camera_position_m": self.camera_position.tolist(),
+                "notes": self.notes}
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str = "calibration") -> "Calibration":
+        if not isinstance(d, dict):
+            raise CalibrationError(f"{source}: expected a JSON object")
+        if d.get("format") != FORMAT:
+            raise CalibrationError(f"{source}: not a polnlos calibration file (format "
+                                   f"{d.get('format')!r}, expected {FORMAT!r})")
+        if d.get("version") != VERSION:
+            raise CalibrationError(f"{source}: unsupported version {d.get('version')!r}")
+        required = ("camera_matrix", "dist_coeffs", "image_size", "wall_rvec", "wall_tvec")
+        missing = [k for k in required if k not in d]
+        if missing:
+            raise CalibrationError(f"{source}: missing field(s) {missing}")
+        rep = d.get("reprojection") or {}
+        if not isinstance(rep, dict):
+            raise CalibrationError(f"{source}: reprojection: expected an object")
+
+        def num(v, name):
+            if v is None:
+                return float("nan")
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise CalibrationError(f"{source}: {name}: expected a number, got {v!r}")
+            return float(v)
+        try:
+            return cls(camera_matrix=np.asarray(d["camera_matrix"], dtype=float),
+                       dist_coeffs=np.asarray(d["dist_coeffs"], dtype=float),
+                       image_size=tuple(d["image_size"]), rvec=d["wall_rvec"], tvec=d["wall_tvec"],
+                       board=BoardSpec.from_dict(d["board"]) if d.get("board") else None,
+                       board_origin=tuple(d.get("board_origin", (0.0, 0.0))),
+                       board_rotation_deg=num(d.get("board_rotation_deg", 0.0),
+                                              "board_rotation_deg"),
+                       rms_intrinsics=num(rep.get("intrinsics_rms_px"), "intrinsics_rms_px"),
+                       rms_wall_pose=num(rep.get("wall_pose_rms_px"), "wall_pose_rms_px"),
+                       per_view_rms=tuple(num(v, "per_view_rms_px")
+                                          for v in rep.get("per_view_rms_px", [])),
+                       n_views=int(d.get("n_views", 0)),
+                       n_wall_corners=int(d.get("n_wall_corners", 0)),
+                       radiometric_scale=(None if d.get("radiometric_scale") is None else
+                                          num(d["radiometric_scale"], "radiometric_scale")),
+                       notes=d.get("notes") or {})
+        except CalibrationError as e:
+            raise CalibrationError(f"{source}: {e}") from None
+        except (TypeError, ValueError) as e:
+            raise CalibrationError(f"{source}: invalid field ({e})") from None
+
+    def save(self, path) -> Path:
+        p = Path(path)
+        p.write_text(json.dumps(self.to_dict(), indent=2, allow_nan=False))
+        return p
+
+    @classmethod
+    def load(cls, path) -> "Calibration":
+        p = Path(path)
+        if not p.is_file():
+            raise CalibrationError(f"calibration file {str(p)!r}: not found")
+        try:
+            data = json.loads(p.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise CalibrationError(f"calibration file {str(p)!r}: not valid JSON ({e})") from None
+        return cls.from_dict(data, source=f"calibration file {str(p)!r}")
+
+
+def calibration_from_camera(camera, dist_coeffs=None, **kw) -> Calibration:
+    """Exact :class:`Calibration` of a scene camera with ``intrinsics`` (for synthetic data)."""
+    if camera.intrinsics is None:
+        raise CalibrationError("camera.intrinsics: needed to build a calibration from a scene "
+                               "camera")
+    fx, fy, cx, cy, w, h = camera.intrinsics
+    if not (float(w).is_integer() and float(h).is_integer()):
+        raise CalibrationError(f"camera.intrinsics: width and height must be integers, got "
+                               f"{w}, {h}")
+    R, t = pose_looking_at(camera.position, camera.look_at, camera.up)
+    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    d = np.zeros(5) if dist_coeffs is None else np.asarray(dist_coeffs, float)
+    return Calibration(camera_matrix=K, dist_coeffs=d, image_size=(int(w), int(h)),
+                       rvec=cv2.Rodrigues(R)[0].ravel(), tvec=t, **kw)
+
+
+# --- detection and calibration ------------------------------------------------------------
+def read_board_image(path) -> np.ndarray:
+    """A board photograph as 8-bit grey (16-bit and colour images are converted)."""
+    p = Path(path)
+    if not p.is_file():
+        raise CalibrationError(f"board image {str(p)!r}: file not found")
+    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise CalibrationError(f"board image {str(p)!r}: unreadable (not an image OpenCV can "
+                               f"decode)")
+    return _to_gray8(img, str(p))
+
+
+def _to_gray8(img: np.ndarray, name: str) -> np.ndarray:
+    img = np.asarray(img)
+    if img.ndim == 3 and img.shape[2] in (3, 4):
+        img = cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2GRAY)
+    if img.ndim != 2:
+        raise CalibrationError(f"board image {name}: expected a grey or colour image, got shape "
+                               f"{img.shape}")
+    if img.dtype == np.uint8:
+        return img
+    if img.dtype == np.uint16 or np.issubdtype(img.dtype, np.floating):
+        f = img.astype(np.float64)
+        top = float(np.nanmax(f)) if f.size else 0.0
+        if not np.isfinite(top) or top <= 0:
+            raise CalibrationError(f"board image {name}: blank (no positive pixel values)")
+        return np.clip(np.rint(255.0 * f / top), 0, 255).astype(np.uint8)
+    raise CalibrationError(f"board image {name}: unsupported pixel type {img.dtype}")
+
+
+def _load_view(view, name: str) -> tuple[np.ndarray, str]:
+    if isinstance(view, (str, Path)):
+        return read_board_image(view), str(view)
+    return _to_gray8(view, name), name
+
+
+def detect_board(image, board: BoardSpec, name: str = "image",
+                 min_corners: int = MIN_CORNERS) -> tuple[np.ndarray, np.ndarray]:
+    """Matched (object points (k, 3) board frame m, image points (k, 2) px) of one view.
+
+    Raises :class:`CalibrationError` naming ``name`` when fewer than ``min_corners`` ChArUco
+    corners are found (board not in view, too small, blurred or a different board).
+    """
+    gray, name = _load_view(image, name)
+    cvb = board.cv_board()
+    corners, ids, marker_corners, _ = cv2.aruco.CharucoDetector(cvb).detectBoard(gray)
+    n_markers = 0 if marker_corners is None else len(marker_corners)
+    n = 0 if ids is None else len(ids)
+    if n < min_corners:
+        raise CalibrationError(
+            f"{name}: ChArUco board not found ({n} corners from {n_markers} markers, need "
+            f">= {min_corners}); check the board spec ({board.squares_x} x {board.squares_y} "
+            f"squares, {board.dictionary}, legacy_pattern={board.legacy_pattern}) and focus")
+    obj, img = cvb.matchImagePoints(corners, ids)
+    return obj.reshape(-1, 3).astype(np.float64), img.reshape(-1, 2).astype(np.float64)
+
+
+def calibrate_intrinsics(views, board: BoardSpec, *, fix_k3: bool = True, flags: int = 0,
+                         min_corners: int = MIN_CORNERS, names=None) -> dict:
+    """Intrinsics and distortion from board views (paths or arrays).
+
+    Views where the board is not found are skipped and listed in ``rejected``; fewer than
+    :data:`MIN_VIEWS` usable views, or views of different sizes, raise. Returns a dict with
+    ``camera_matrix``, ``dist_coeffs`` (k1, k2, p1, p2, k3; k3 fixed at 0 with ``fix_k3``),
+    ``image_size``, ``rms`` (px), ``per_view_rms`` (px), ``used`` and ``rejected``
+    (name, reason) lists.
+    """
+    obj_pts, img_pts, used, rejected = [], [], [], []
+    size = None
+    size_from = None
+    for i, v in enumerate(views):
+        if names is not None:
+            nm = names[i]
+        else:
+            nm = str(v) if isinstance(v, (str, Path)) else f"view {i}"
+        gray, nm = _load_view(v, nm)
+        s = (gray.shape[1], gray.shape[0])
+        if size is None:
+            size, size_from = s, nm
+        elif s != size:
+            raise CalibrationError(f"{nm}: image size {s[0]} x {s[1]} differs from {size_from} "
+                                   f"({size[0]} x {size[1]}); all views must come from one camera "
+                                   f"at one resolution")
+        try:
+            o, p = detect_board(gray, board, nm, min_corners)
+        except CalibrationError as e:
+            rejected.append((nm, str(e)))
+            continue
+        obj_pts.append(o.astype(np.float32).reshape(-1, 1, 3))
+        img_pts.append(p.astype(np.float32).reshape(-1, 1, 2))
+        used.append(nm)
+    if len(used) < MIN_VIEWS:
+        raise CalibrationError(f"intrinsics: only {len(used)} usable board view(s), need >= "
+                               f"{MIN_VIEWS}; rejected: {[r[0] for r in rejected]}")
+    fl = flags | (cv2.CALIB_FIX_K3 if fix_k3 else 0)
+    rms, K, dist, _, _, _, _, per_view = cv2.calibrateCameraExtended(
+        obj_pts, img_pts, size, None, None, flags=fl)[:8]
+    return {"camera_matrix": K, "dist_coeffs": dist.ravel(),
+            "image_size": size, "rms": float(rms),
+            "per_view_rms": [float(e) for e in np.asarray(per_view).ravel()],
+            "used": used, "rejected": rejected}
+
+
+def estimate_wall_pose(image, board: BoardSpec, camera_matrix, dist_coeffs,
+                       board_origin=(0.0, 0.0), board_rotation_deg: float = 0.0,
+                       name: str = "wall image", min_corners: int = MIN_CORNERS) -> dict:
+    """Wall-to-camera pose from a photograph of the board on the wall.
+
+    Returns ``rvec``, ``tvec`` (wall frame), ``rms`` (px), ``n_corners``. The board-to-wall
+    convention is the module's; a pose with the camera behind the wall raises.
+    """
+    obj, img = detect_board(image, board, name, min_corners)
+    K = np.asarray(camera_matrix, float)
+    d = np.asarray(dist_coeffs, float).ravel()
+    ok, rvec, tvec = cv2.solvePnP(obj, img, K, d, flags=cv2.SOLVEPNP_IPPE)
+    if not ok:
+        raise CalibrationError(f"{name}: solvePnP failed for {len(obj)} corners")
+    rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, d, rvec, tvec)
+    proj = cv2.projectPoints(obj, rvec, tvec, K, d)[0].reshape(-1, 2)
+    rms = float(np.sqrt(np.mean(np.sum((proj - img) ** 2, axis=1))))
+    R_bc = cv2.Rodrigues(rvec)[0]
+    B, tb = board_to_wall(board_origin, board_rotation_deg)
+    R_wc = R_bc @ B.T
+    t_wc = tvec.ravel() - R_wc @ tb
+    return {"rvec": cv2.Rodrigues(R_wc)[0].ravel(), "tvec": t_wc, "rms": rms,
+            "n_corners": int(len(obj))}
+
+
+def calibrate(views, wall_image, board: BoardSpec, *, board_origin=(0.0, 0.0),
+              board_rotation_deg: float = 0.0, fix_k3: bool = True,
+              radiometric_scale: float | None = None) -> Calibration:
+    """The whole calibration: intrinsics from ``views``, wall pose from ``wall_image``."""
+    intr = calibrate_intrinsics(views, board, fix_k3=fix_k3)
+    gray, wname = _load_view(wall_image, "wall image")
+    if (gray.shape[1], gray.shape[0]) != tuple(intr["image_size"]):
+        raise CalibrationError(f"{wname}: image size {gray.shape[1]} x {gray.shape[0]} differs "
+                               f"from the calibration views {intr['image_size']}")
+    pose = estimate_wall_pose(gray, board, intr["camera_matrix"], intr["dist_coeffs"],
+                              board_origin, board_rotation_deg, name=wname)
+    return Calibration(camera_matrix=intr["camera_matrix"], dist_coeffs=intr["dist_coeffs"],
+                       image_size=intr["image_size"], rvec=pose["rvec"], tvec=pose["tvec"],
+                       board=board, board_origin=tuple(board_origin),
+                       board_rotation_deg=board_rotation_deg, rms_intrinsics=intr["rms"],
+                       rms_wall_pose=pose["rms"], per_view_rms=tuple(intr["per_view_rms"]),
+                       n_views=len(intr["used"]), n_wall_corners=pose["n_corners"],
+                       radiometric_scale=radiometric_scale,
+                       notes={"views": intr["used"], "rejected_views": intr["rejected"],
+                              "wall_image": wname})
+
+
+# --- synthetic board photographs ----------------------------------------------------------
+def render_charuco_views(board: BoardSpec, camera_matrix, image_size, poses, dist_coeffs=None,
+                         *, supersample: int = 2, texels_per_square: int = 80,
+                         background: int = 110, blur_sigma: float = 0.0, noise_std: float = 0.0,
+                         rng: np.random.Generator | None = None) -> list[np.ndarray]:
+    """8-bit grey photographs of the printed board seen from ``poses``.
+
+    ``poses``: iterable of board-to-camera (R (3, 3) or rvec (3,), t (3,)) with
+    ``X_cam = R X_board + t``. The print has a white paper margin of half a square around
+    the pattern; everything else is ``background``. Optional Gaussian blur (px) and additive
+    Gaussian noise (grey levels) make the views less ideal.
+    """
+    if supersample < 1:
+        raise CalibrationError(f"supersample: must be >= 1, got {supersample}")
+    if noise_std > 0 and rng is None:
+        raise CalibrationError("rng: needed when noise_std > 0")
+    w, h = (int(v) for v in image_size)
+    K = np.asarray(camera_matrix, float)
+    d = np.zeros(5) if dist_coeffs is None else np.asarray(dist_coeffs, float).ravel()
+    tps = int(texels_per_square)
+    margin = tps // 2
+    cvb = board.cv_board()
+    tex = cvb.generateImage((board.squares_x * tps + 2 * margin,
+                             board.squares_y * tps + 2 * margin), marginSize=margin, borderBits=1)
+    s = int(supersample)
+    us = (np.arange(w * s) + 0.5) / s - 0.5
+    vs = (np.arange(h * s) + 0.5) / s - 0.5
+    if np.any(d):
+        U, V = np.meshgrid(us, vs)
+        pix = np.stack([U.ravel(), V.ravel()], axis=1).reshape(-1, 1, 2)
+        nrm = cv2.undistortPoints(pix, K, d, criteria=(
+            cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)).reshape(h * s, w * s, 2)
+        xn, yn = nrm[..., 0].astype(np.float32), nrm[..., 1].astype(np.float32)
+    else:
+        yn_1d = (vs - K[1, 2]) / K[1, 1]
+        xn = ((us[None, :] - K[0, 2] - K[0, 1] * yn_1d[:, None]) / K[0, 0]).astype(np.float32)
+        yn = np.broadcast_to(yn_1d[:, None], xn.shape).astype(np.float32)
+    texel = np.array([[tps / board.square_length, 0.0, margin - 0.5],
+                      [0.0, tps / board.square_length, margin - 0.5], [0.0, 0.0, 1.0]])
+    out = []
+    for R, t in poses:
+        R = np.asarray(R, float)
+        if R.shape != (3, 3):
+            R = cv2.Rodrigues(R.reshape(3))[0]
+        t = np.asarray(t, float).ravel()
+        # board plane z = 0: normalised camera coords ~ [r1 r2 t] (bx, by, 1); invert that
+        M = (texel @ np.linalg.inv(np.column_stack([R[:, 0], R[:, 1], t]))).astype(np.float32)
+        wgt = M[2, 0] * xn + M[2, 1] * yn + M[2, 2]  # 1 / depth: > 0 in front of the camera
+        with np.errstate(divide="ignore", invalid="ignore"):
+            col = (M[0, 0] * xn + M[0, 1] * yn + M[0, 2]) / wgt
+            row = (M[1, 0] * xn + M[1, 1] * yn + M[1, 2]) / wgt
+        bad = ~(wgt > 0)
+        col[bad] = -1e6
+        row[bad] = -1e6
+        big = cv2.remap(tex, col, row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                        borderValue=int(background))
+        img = cv2.resize(big.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
+        if blur_sigma > 0:
+            img = cv2.GaussianBlur(img, (0, 0), blur_sigma)
+        if noise_std > 0:
+            img = img + rng.normal(0.0, noise_std, img.shape)
+        out.append(np.clip(np.rint(img), 0, 255).astype(np.uint8))
+    return out
