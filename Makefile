@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/polnlos ltm --scene thesis
+	$(VENV)/bin/polnlos bench
 
 test: $(STAMP)
 	$(PY) -m pytest $(if $(RUNSLOW),--runslow,) $(PYTEST_ARGS)

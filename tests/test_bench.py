@@ -1,0 +1,342 @@
+"""Benchmark harness: end to end on ``quick``, resume after SIGKILL, hard time limits and
+crashes, bad benchmark files, dask, and the report's statistics."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from polnlos_opt import bench
+from polnlos_opt.bench import (BenchmarkError, Table, benchmark_from_dict, execute_task, expand,
+                               load_benchmark, load_cached_problem, run_benchmark, success_flags)
+from polnlos_opt.bench_cli import build_parser, main as cli_main
+from polnlos_opt.bench_report import (fitted_slope, load_results, pareto_front,
+                                      performance_profile, shifted_geometric_mean, write_report)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+TEST_BACKENDS = '''
+"""Backends that misbehave on purpose (harness tests)."""
+import ctypes, os, time
+import numpy as np
+from polnlos_opt.solvers.base import Result
+
+NAME = "misbehaving"
+
+def supports_named(problem, name):
+    return True, ""
+
+def solve_named(problem, options, name):
+    if name == "sleeper":
+        time.sleep(600)
+    if name == "exiter":
+        os._exit(3)
+    if name == "segfault":
+        ctypes.string_at(0)
+    if name == "napper":
+        time.sleep(0.4)
+    # the projection of 0 is feasible but far from optimal
+    return Result(backend=name, x=problem.project(np.zeros(problem.n)), status="optimal",
+                  trace=[(0.01, problem.objective(problem.project(np.zeros(problem.n))), 0.0)],
+                  message="claims optimal")
+'''
+
+
+def tiny_benchmark(name, backends, *, models=("intensity",), seeds=(0,), time_limit=5.0,
+                   black_levels=(0.0,)) -> dict:
+    return {"name": name, "time_limit": time_limit, "reference_time_limit": 60.0, "tier": "low",
+            "backends": list(backends),
+            "grid": {"scenes": ["tiny"], "models": list(models), "images": ["smiley"],
+                     "black_levels": list(black_levels), "noise_levels": [0.01], "lams": [1e-4],
+                     "constraints": ["exact"], "seeds": list(seeds)}}
+
+
+def toml_text(d: dict) -> str:
+    def val(v):
+        if isinstance(v, str):
+            return f'"{v}"'
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {val(x)}" for k, x in v.items()) + " }"
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        return repr(v)
+
+    top = [f"{k} = {val(v)}" for k, v in d.items() if k != "grid"]
+    grid = [f"{k} = {val(v)}" for k, v in d.get("grid", {}).items()]
+    return "\n".join(top + (["[grid]"] + grid if "grid" in d else [])) + "\n"
+
+
+@pytest.fixture(scope="module")
+def backend_file(tmp_path_factory) -> str:
+    p = tmp_path_factory.mktemp("backends") / "misbehaving.py"
+    p.write_text(TEST_BACKENDS)
+    return str(p)
+
+
+def custom(name, path, **kw):
+    return {"name": name, "module": path, **kw}
+
+
+# --- end to end on the built-in quick benchmark --------------------------------------------
+def test_quick_end_to_end(tmp_path):
+    out = tmp_path / "quick"
+    assert cli_main(["bench", "quick", "--out", str(out), "--quiet", "--jobs", "2"]) == 0
+    b = load_benchmark("quick")
+    problems, runs = expand(b)
+    res, traces, refs = load_results(out)
+    assert sorted(res["run_id"]) == sorted(r.run_id for r in runs)
+    assert len(Table(out / "results.csv", bench.RESULT_COLUMNS).read()) == len(runs)
+    assert set(res["backend"]) == set(bench.solvers.BACKENDS)
+    assert len(refs) == len(problems) and (refs["status"] == "optimal").all()
+    assert set(res["status"]) <= set(bench.solvers.STATUSES)
+    # metadata recorded on every row
+    for col in ("numpy", "scipy", "clarabel", "scene_hash", "git_commit", "host"):
+        assert res[col].astype(str).str.len().gt(0).all() or col == "git_commit"
+    assert (res["blas_threads"].dropna() == 1).all()
+    # success flags agree with the independent check, recomputed from the table ...
+    for _, r in res.iterrows():
+        flags = success_flags(r["status"], r["relative_gap"], r["max_violation"])
+        assert r["success"] == flags[r["tier"]]
+        assert (r["success_low"], r["success_mid"], r["success_high"]) == \
+            (flags["low"], flags["mid"], flags["high"])
+        assert not r["success"] or (r["status"] == "optimal"
+                                    and r["relative_gap"] <= 1e-3 and r["max_violation"] <= 1e-3)
+    # ... and from the saved x, the cached problem and the reference objective
+    checked = 0
+    for _, r in res[res["x_path"].astype(str).str.len() > 0].iterrows():
+        p = load_cached_problem(out / "cache" / "problems" / f"{r['problem_key']}.npz")
+        ev = p.evaluate(np.load(out / r["x_path"]), r["f_ref"])
+        assert math.isclose(ev["relative_gap"], r["relative_gap"], rel_tol=1e-9, abs_tol=1e-15)
+        assert math.isclose(ev["max_violation"], r["max_violation"], rel_tol=1e-9, abs_tol=1e-15)
+        checked += 1
+    assert checked >= len(problems)
+    # the reference backend solves every problem, and is its own reference
+    clar = res[res["backend"] == "clarabel"]
+    assert clar["success"].all() and (clar["relative_gap"].abs() < 1e-9).all()
+    # report and charts
+    md = (out / "report.md").read_text()
+    assert "Performance profile" in md and "shifted geometric mean" in md
+    for stem in ("profile", "reconstructions", "scaling", "accuracy-S1", "convergence-S1",
+                 "failure-map-linear", "failure-map-intensity"):
+        for ext in ("png", "svg"):
+            assert (out / "figures" / f"{stem}.{ext}").stat().st_size > 1000
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") >= 8 and "src='figures" not in html
+    # rerun: every run is already done, nothing is added
+    before = (out / "results.csv").read_bytes()
+    s = run_benchmark(b, out, jobs=2, quiet=True)
+    assert s.done == 0 and s.skipped == len(runs)
+    assert (out / "results.csv").read_bytes() == before
+
+
+# --- misbehaving backends ------------------------------------------------------------------
+def test_time_limit_crash_and_false_claims_are_recorded(tmp_path, backend_file):
+    broken = tmp_path / "broken.py"
+    broken.write_text("this is not python (\n")
+    d = tiny_benchmark("misbehaving", [
+        custom("sleeper", backend_file, time_limit=0.5), custom("exiter", backend_file),
+        custom("segfault", backend_file), custom("liar", backend_file),
+        custom("broken", str(broken)), "clarabel"])
+    b = benchmark_from_dict(d, allow_custom_backends=True)
+    t0 = time.monotonic()
+    s = run_benchmark(b, tmp_path / "out", jobs=2, quiet=True)
+    assert s.done == 6 and time.monotonic() - t0 < 60
+    res, traces, _ = load_results(tmp_path / "out")
+    by = {r["backend"]: r for _, r in res.iterrows()}
+    assert by["sleeper"]["status"] == "time_limit" and by["sleeper"]["killed"]
+    assert 0.5 <= by["sleeper"]["seconds"] < 10
+    assert by["exiter"]["status"] == "crashed" and "exit code 3" in by["exiter"]["message"]
+    assert by["segfault"]["status"] == "crashed" and "SIGSEGV" in by["segfault"]["message"]
+    assert by["liar"]["status"] == "optimal" and not by["liar"]["success"]
+    assert by["liar"]["relative_gap"] > 1e-3
+    assert by["broken"]["status"] == "failed" and "import failed" in by["broken"]["message"]
+    assert by["clarabel"]["success"]
+    assert not any(by[k]["success"] for k in ("sleeper", "exiter", "segfault", "broken"))
+    assert set(traces["backend"]) >= {"liar", "clarabel"}
+
+    # the subprocess isolation (used inside daemonic dask workers) behaves the same
+    problem_path = tmp_path / "out" / "cache" / "problems" / f"{by['liar']['problem_key']}.npz"
+    base = {"kind": "run", "problem_path": str(problem_path), "module": backend_file,
+            "options": {"tol": 1e-4, "max_iter": 100, "time_limit": 0.3, "trace": True,
+                        "verbose": False, "extra": {}}, "f_ref": None, "time_limit": 0.3,
+            "hard_limit": 1.0, "x_path": None, "threads": 1}
+    for name, status in (("sleeper", "time_limit"), ("exiter", "crashed"), ("liar", "optimal")):
+        r = execute_task({**base, "id": name, "backend_name": name,
+                          "log_path": str(tmp_path / f"{name}.log")}, isolation="subprocess")
+        assert r["status"] == status, r
+
+
+# --- resume after SIGKILL ------------------------------------------------------------------
+def test_resume_after_sigkill_runs_each_run_once(tmp_path, backend_file):
+    d = tiny_benchmark("resume", [custom("napper", backend_file), "clarabel"],
+                       seeds=(0, 1, 2, 3, 4))
+    f = tmp_path / "resume.toml"
+    f.write_text(toml_text(d))
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "polnlos_opt.bench_cli", "bench", str(f), "--out", str(out),
+           "--jobs", "1", "--quiet", "--no-report", "--allow-custom-backends"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    table = Table(out / "results.csv", bench.RESULT_COLUMNS)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and proc.poll() is None:
+        if len(table.read()) >= 3:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the sweep finished before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    n_before = len(table.read())
+    assert 3 <= n_before < 10
+    b = benchmark_from_dict(tomllib.loads(f.read_text()), allow_custom_backends=True)
+    s = run_benchmark(b, out, timing_mode=True, quiet=True)
+    assert s.skipped == n_before and s.done == 10 - n_before
+    rows = table.read()
+    ids = [r["run_id"] for r in rows]
+    assert len(ids) == len(set(ids)) == 10
+    assert set(ids) == {r.run_id for r in expand(b)[1]}
+    new = [r for r in rows[n_before:]]
+    assert all(r["threads"] == "1" and r["blas_threads"] == "1" for r in new)
+    # every line of every table is a complete record
+    for name, cols in (("results.csv", bench.RESULT_COLUMNS), ("traces.csv", bench.TRACE_COLUMNS)):
+        lines = (out / name).read_text().splitlines()
+        assert len(Table(out / name, cols).read()) == len(lines) - 1
+
+
+# --- bad benchmark files -------------------------------------------------------------------
+BAD = [
+    (lambda d: d.update(backends=["nosuch"]), "unknown backend 'nosuch'"),
+    (lambda d: d.update(colour="red"), r"unknown key\(s\) \['colour'\]"),
+    (lambda d: d["grid"].update(speed=1), r"grid: unknown key\(s\) \['speed'\]"),
+    (lambda d: d.update(backends=[{"name": "admm", "rho": 1}]), r"backends\[0\]: unknown key"),
+    (lambda d: d["grid"].update(seeds=[]), "grid.seeds: empty list"),
+    (lambda d: d.update(backends=[]), "backends: empty list"),
+    (lambda d: d.update(time_limit=-1.0), "time_limit: must be > 0, got -1.0"),
+    (lambda d: d.update(backends=[{"name": "x", "module": "m.py"}]), "allowed only with"),
+    (lambda d: d.update(tier="ultra"), "tier: each must be one of"),
+    (lambda d: d["grid"].update(models=["colour"]), "grid.models: unknown model 'colour'"),
+    (lambda d: d["grid"].update(black_levels=[1.5]), r"grid.black_levels: each must be in \[0, 1\)"),
+    (lambda d: d["grid"].update(scenes=[{"scene": "tiny", "monitor": {"rows": 0}}]),
+     r"grid.scenes\[0\]: monitor.rows"),
+    (lambda d: d["grid"].update(scenes=["nowhere"]), r"grid.scenes\[0\]: scene: no built-in"),
+    (lambda d: d["grid"].pop("lams"), "grid.lams: missing"),
+]
+
+
+@pytest.mark.parametrize("edit,message", BAD, ids=[m for _, m in BAD])
+def test_bad_benchmark_is_rejected_before_anything_runs(tmp_path, edit, message, capsys):
+    d = tiny_benchmark("bad", ["clarabel"])
+    edit(d)
+    with pytest.raises(BenchmarkError, match=message):
+        benchmark_from_dict(d)
+    f = tmp_path / "bad.toml"
+    f.write_text(toml_text(d))
+    assert cli_main(["bench", str(f), "--out", str(tmp_path / "out")]) == 2
+    assert "error:" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_bad_files_and_cli_defaults(tmp_path, capsys):
+    f = tmp_path / "x.toml"
+    f.write_text("name = [unclosed\n")
+    with pytest.raises(BenchmarkError, match="not valid TOML"):
+        load_benchmark(f)
+    with pytest.raises(BenchmarkError, match="no built-in benchmark or file named 'nope'"):
+        load_benchmark("nope")
+    f.write_text('name = "b"\n[grid]\nbackends = ["clarabel"]\n')
+    with pytest.raises(BenchmarkError, match="top-level key; write it before the"):
+        load_benchmark(f)
+    assert cli_main(["report", str(tmp_path)]) == 2
+    assert "no results.csv" in capsys.readouterr().err
+    args = build_parser().parse_args(["bench"])
+    assert args.benchmark == "default" and args.out is None and not args.timing_mode
+    for name in ("default", "quick", "scaling"):
+        b = load_benchmark(name)
+        assert b.n_runs() > 0 and set(b.backends[i].name for i in range(len(b.backends))) \
+            == set(bench.solvers.BACKENDS)
+    default = load_benchmark("default")
+    assert {s.resolve(0.0).monitor.rows for s in default.scenes} == {30}
+    assert default.black_levels == [0.0, 0.07] and default.models == ["linear", "intensity"]
+    assert len(default.seeds) == 2
+    scaling = load_benchmark("scaling")
+    sizes = sorted({s.resolve(0.0).monitor.rows for s in scaling.scenes})
+    assert {10, 20, 30, 50} <= set(sizes)
+
+
+def test_another_benchmark_in_the_same_folder_is_refused(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "benchmark.json").write_text('{"name": "other"}')
+    with pytest.raises(BenchmarkError, match="holds results of benchmark 'other'"):
+        run_benchmark(benchmark_from_dict(tiny_benchmark("mine", ["clarabel"])), out, quiet=True)
+
+
+# --- dask -----------------------------------------------------------------------------------
+def test_dask_local_cluster_runs_quick(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    d = tomllib.loads((Path(bench.BENCH_DIR) / "quick.toml").read_text())
+    d["backends"] = ["clarabel", "scipy"]
+    d["grid"]["models"] = ["intensity"]
+    b = benchmark_from_dict(d)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
+                                  dashboard_address=None) as cluster:
+        s = run_benchmark(b, tmp_path / "out", dask=cluster.scheduler_address, quiet=True)
+    assert s.done == len(expand(b)[1]) == 4
+    res, _, _ = load_results(tmp_path / "out")
+    assert res[res["backend"] == "clarabel"]["success"].all()
+
+
+# --- pieces ---------------------------------------------------------------------------------
+def test_table_cuts_a_torn_last_line(tmp_path):
+    t = Table(tmp_path / "t.csv", ["a", "b"])
+    t.repair()
+    t.append([{"a": 1, "b": "x, y\nz"}, {"a": 2.5, "b": None}])
+    with open(t.path, "ab") as f:
+        f.write(b"3,half")
+    assert [r["a"] for r in t.read()] == ["1", "2.5"]
+    t.repair()
+    t.append([{"a": 4, "b": True}])
+    rows = t.read()
+    assert [r["a"] for r in rows] == ["1", "2.5", "4"] and rows[0]["b"] == "x, y | z"
+    assert rows[2]["b"] == "true"
+    with pytest.raises(BenchmarkError, match="other columns"):
+        Table(t.path, ["a", "c"]).repair()
+
+
+def test_success_needs_claim_gap_and_feasibility():
+    assert success_flags("optimal", 5e-4, 1e-7) == {"low": True, "mid": False, "high": False}
+    assert success_flags("optimal", -1.0, 0.0)["high"]
+    assert not any(success_flags("max_iter", 0.0, 0.0).values())
+    assert not any(success_flags("optimal", 0.0, 2e-3).values())
+    assert not any(success_flags("optimal", float("nan"), 0.0).values())
+
+
+def test_statistics():
+    assert shifted_geometric_mean([1.0, 1.0]) == pytest.approx(1.0)
+    assert shifted_geometric_mean([0.0, 90.0]) == pytest.approx(math.sqrt(10 * 100) - 10)
+    assert pareto_front([(1, 5), (2, 1), (3, 3), (0.5, 9), (2, 0.5)]) == [3, 0, 4]
+    assert fitted_slope([10, 100, 1000], [1, 100, 1e4]) == pytest.approx(2.0)
+    assert math.isnan(fitted_slope([10, 10], [1, 2]))
+    import pandas as pd
+
+    res = pd.DataFrame({"scenario": ["a"] * 3 + ["b"] * 3, "seed": 0, "tier": "low",
+                        "backend": ["x", "y", "z"] * 2,
+                        "seconds": [1.0, 2.0, 4.0, 3.0, 1.0, 9.0],
+                        "success": [True, True, False, True, True, True]})
+    taus, prof, n = performance_profile(res)
+    assert n == 2
+    at = lambda b, t: prof[b][np.searchsorted(taus, t, side="right") - 1]  # noqa: E731
+    assert at("x", 1.0) == 0.5 and at("x", 2.9) == 0.5 and at("x", 3.05) == 1.0
+    assert at("y", 1.0) == 0.5 and at("y", 1.95) == 0.5 and at("y", 2.05) == 1.0
+    assert at("z", 8.9) == 0.0 and at("z", 9.1) == 0.5 and prof["z"][-1] == 0.5
