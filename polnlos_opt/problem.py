@@ -159,11 +159,8 @@ class Problem:
 
     @cached_property
     def a_norm(self) -> float:
-        """Spectral norm ||A||_2."""
-        if min(self.A.shape) <= 3000 and not sp.issparse(self.A):
-            return float(np.linalg.norm(self.A, 2))
-        return float(spla.svds(sp.csr_matrix(self.A) if sp.issparse(self.A) else self.A, k=1,
-                               return_singular_vectors=False)[0])
+        """Spectral norm ||A||_2 (see :func:`spectral_norm`)."""
+        return spectral_norm(self.A)
 
     @property
     def alpha(self) -> float:
@@ -256,6 +253,17 @@ class Problem:
         if not np.all(np.isfinite(x)):
             raise ProblemError("x: contains NaN or Inf")
         return x
+
+
+def spectral_norm(A) -> float:
+    """||A||_2 by Lanczos (ARPACK svds, k = 1, fixed start vector: deterministic), rel. tol 1e-12.
+
+    A few dozen products with A and A^T instead of a full SVD; dense SVD for tiny matrices.
+    """
+    if min(A.shape) <= 2:
+        return float(np.linalg.norm(A.toarray() if sp.issparse(A) else A, 2))
+    v0 = np.ones(min(A.shape))
+    return float(spla.svds(A, k=1, v0=v0, tol=1e-12, return_singular_vectors=False)[0])
 
 
 def tikhonov_weights(n_pixels: int, n_components: int, kind: str = "s0") -> np.ndarray:

@@ -9,7 +9,7 @@ from forward.images import make_image
 from forward.measure import simulate_measurement
 from forward.select import select_model
 
-from .problem import Problem, ProblemError, tikhonov_weights
+from .problem import Problem, ProblemError, spectral_norm, tikhonov_weights
 
 
 def make_problem(scene: forward.Scene, model: str | None = None, *, image: str = "smiley",
@@ -48,7 +48,7 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
         y = y_clean + rng.normal(0.0, noise * float(np.max(y_clean[0::ltm.n_out])), y_clean.shape)
     else:
         y = y_clean
-    a_norm = float(np.linalg.norm(A, 2))
+    a_norm = spectral_norm(A)
     meta = {"scene": scene.name, "scene_hash": scene.content_hash(), "model": choice.model,
             "black_level": mo.black_level, "image": image, "noise": noise,
             "camera_noise": camera_noise, "seed": seed, "lam_relative": lam, "tikhonov": tikhonov,
