@@ -1,0 +1,370 @@
+"""IPOPT (MUMPS) through CasADi nlpsol/MX on the scaled problem.
+
+Two formulations of f_hat(u) = u^T Q u - 2 q^T u + y_hat^T y_hat (Q = problem.scaled.gram,
+q = A_hat^T y_hat), chosen by ``options.extra["formulation"]``:
+
+* ``"factor"`` (default): a pivoted Cholesky factor W (r x n) of A_hat^T A_hat, truncated once
+  the trace of the remainder E = A_hat^T A_hat - W^T W is <= ``rank_tol`` (default 1e-14;
+  ||A_hat||_2 = 1), and extra variables z = W u:
+  minimise z^T z + sum(lam d^2 u^2) - 2 q^T u + const s.t. W u - z = 0 (linear rows,
+  ``jac_c_constant``). The Lagrangian Hessian is block diagonal and cheap; the truncation
+  changes the objective by u^T E u <= trace(E) ||u||^2 (E is PSD), recorded as
+  ``info["truncation_bound"]`` (and ``_rel``, relative to f_hat); f is recomputed exactly by
+  the wrapper. MUMPS does not exploit the low rank: its ordering eliminates the W rows first,
+  which leaves a dense n x n front anyway (about the same flops as "dense"). What the factor
+  form buys is a cheaper build (no dense n x n symbolic Hessian) and cheaper evaluations.
+* ``"dense"``: the quadratic form itself, Hessian 2 triu(Q).
+
+All matrices and vectors (W or Q, q, lam d^2, rho, the constant) are NLP *parameters*, so one
+built solver serves every problem of the same structure. Models are cached in this module by
+(n, n_components, constraints, cone form, formulation, r), r rounded up to a multiple of
+``RANK_BUCKET`` (W padded with zero rows, which changes nothing), and their nlpsol instances
+by the IPOPT options (tol, verbose, extra pass-through); ``max_iter`` and ``time_limit`` are
+enforced by the iteration callback, so they never force a rebuild. ``info["cache_hit"]``
+says whether this call reused a built solver.
+
+Constraints, per pixel (s0, s = (s1, s2[, s3])): 0 <= s0 <= 1 as variable bounds and
+
+* ``"exact"``:  |s|^2 - (rho s0)^2 <= 0,
+* ``"thesis"``: s1 - rho s0 <= 0, s1 + rho s0 >= 0 and |s|^2 - s0^2 <= 0,
+* 1-component models: bounds only.
+
+With s0 >= 0 these squared forms describe exactly the convex sets of
+:mod:`polnlos_opt.constraints`. ``extra["cone_form"] = "perspective"`` writes the cone rows as
+|s|^2 / s0 - a s0 <= 0 instead (convex, non-degenerate at the apex, with
+``bound_relax_factor`` 0 so s0 > 0 stays strict): fewer iterations on the tiny scene but
+far more on the thesis scene, so "squared" is the default. The apex (s0 = 0, s = 0) is
+degenerate for the squared form, so the default start is the interior point s0 = 0.5, s = 0;
+``extra["x0"]`` (problem units) overrides it. A squared row met to IPOPT's tolerance delta
+still allows |s| - rho s0 ~ sqrt(delta) near the apex, so the returned x is IPOPT's last
+iterate *projected* onto the exact set (:meth:`Problem.project`); ``info
+["ipopt_max_violation"]`` and ``info["projection_shift"]`` record the raw violation and shift.
+
+Derivatives are supplied: grad f, the Lagrangian Hessian's upper triangle (constraint part
+derived by CasADi on the small per-pixel graph) and the constraint Jacobian; the dense
+parameters are never differentiated (``calc_lam_p`` off).
+
+Status: Solve_Succeeded -> optimal; the callback's stops (User_Requested_Stop) -> max_iter
+or time_limit; IPOPT's own Maximum_Iterations_Exceeded -> max_iter and Maximum_WallTime /
+CpuTime_Exceeded -> time_limit (reachable through ``extra``); everything else -> failed,
+including Solved_To_Acceptable_Level (IPOPT's looser ``acceptable_tol``, not the requested
+``tol``). The (projected) last iterate is returned in every case.
+
+Options: ``tol`` -> IPOPT tol (its scaled NLP error); constr_viol_tol and compl_inf_tol are
+tol^1.5 (the squared rows' violation is quadratic in distance); ``max_iter`` counts IPOPT
+iterations; ``time_limit`` (wall seconds from the IPOPT call) is checked once per iteration,
+like IPOPT's max_wall_time: a factorisation in progress is never cut short; ``verbose`` ->
+print_level 5. ``extra``: "x0", "formulation", "cone_form", "rank_tol"; any other key is an
+IPOPT option (its own cached nlpsol). MUMPS runs with ``mumps_permuting_scaling`` 0 and AMD
+ordering (``mumps_pivot_order`` 0): the default matching-based compressed ordering merges
+constraint rows into the dense block (about 2x the flops on the thesis scene).
+``build_seconds`` covers model/solver construction, the factor W and parameter packing;
+``solve_seconds`` the IPOPT call alone.
+"""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+
+from .base import Result, SolverOptions, Tracer
+
+NAME = "ipopt"
+START_S0 = 0.5  #: default interior start for s0 (scaled units); s components start at 0
+RANK_TOL = 1e-14  #: default trace(A^T A - W^T W) bound, scaled units (||A_hat||_2 = 1)
+RANK_BUCKET = 32  #: factor rank rounded up to a multiple of this for cache reuse
+IPOPT_MAX_ITER = 10 ** 8  #: IPOPT's own cap; options.max_iter is enforced by the callback
+FORMULATIONS = ("dense", "factor")
+DEFAULT_FORMULATION = "dense"
+DEFAULT_CONE_FORM = "squared"
+CONE_FORMS = ("squared", "perspective")
+OWN_EXTRA = ("x0", "formulation", "rank_tol", "cone_form")
+
+STATUS_MAP = {
+    "Solve_Succeeded": "optimal",
+    "Maximum_Iterations_Exceeded": "max_iter",
+    "Maximum_WallTime_Exceeded": "time_limit",
+    "Maximum_CpuTime_Exceeded": "time_limit",
+}
+
+_MODELS: dict = {}  #: structure key -> _Model
+
+
+def supports(problem):
+    return True, ""
+
+
+def clear_cache() -> None:
+    """Forget every built model and solver."""
+    _MODELS.clear()
+
+
+def pivoted_cholesky(G: np.ndarray, trace_tol: float) -> tuple[np.ndarray, float]:
+    """Low-rank factor W (r, n) with G ~ W^T W, greedy diagonal pivoting.
+
+    Stops when the trace of the PSD remainder G - W^T W is <= trace_tol (or at r = n);
+    returns (W, remainder trace). Cost O(n r^2).
+    """
+    n = G.shape[0]
+    diag = G.diagonal().astype(float).copy()
+    W = np.zeros((n, n))
+    r = 0
+    remainder = float(np.sum(np.maximum(diag, 0.0)))
+    while r < n and remainder > trace_tol:
+        j = int(np.argmax(diag))
+        if diag[j] <= 0.0:
+            break
+        row = (G[j] - W[:r, j] @ W[:r]) / np.sqrt(diag[j])
+        W[r] = row
+        diag -= row ** 2
+        diag[j] = 0.0
+        r += 1
+        remainder = float(np.sum(np.maximum(diag, 0.0)))
+    return W[:r].copy(), remainder
+
+
+class _IterationMonitor(ca.Callback):
+    """IPOPT iteration callback: samples u = x[:n] into a Tracer and enforces the budgets.
+
+    Called once per IPOPT iteration (0, 1, ...); asks IPOPT to stop (User_Requested_Stop)
+    once ``max_iter`` iterations are done or ``deadline`` (perf_counter seconds) has passed,
+    recording why in ``stop_reason``. Budgets live here, not in the IPOPT options, so one
+    cached nlpsol serves every max_iter / time_limit.
+    """
+
+    def __init__(self, name: str, nx: int, ng: int, n: int):
+        ca.Callback.__init__(self)
+        self.nx, self.ng, self.n = nx, ng, n
+        self.reset(None, 1, float("inf"))
+        self.construct(name, {})
+
+    def reset(self, tracer: Tracer | None, max_iter: int, deadline: float) -> None:
+        self.tracer, self.max_iter, self.deadline = tracer, max_iter, deadline
+        self.iteration, self.stop_reason = -1, None
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        name = ca.nlpsol_out(i)
+        if name == "f":
+            return ca.Sparsity.scalar()
+        if name in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.nx)
+        if name in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.ng)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        self.iteration += 1
+        if self.tracer is not None and self.tracer.enabled:
+            self.tracer.maybe(self.iteration, np.asarray(arg[0], float).ravel()[:self.n])
+        if self.iteration >= self.max_iter:
+            self.stop_reason = "max_iter"
+        elif time.perf_counter() >= self.deadline:
+            self.stop_reason = "time_limit"
+        return [1 if self.stop_reason else 0]
+
+
+def _cone(u, c: int, constraints: str, cone_form: str, rho):
+    """Per-pixel constraint rows g(u) (MX, pixel-major blocks) and their bounds (lbg, ubg)."""
+    L = u.shape[0] // c
+    if c == 1:
+        return ca.MX(0, 1), [], []
+    X = ca.reshape(u, c, L)  # column l = pixel l
+    s0, s = X[0, :], X[1:, :]
+    norm2 = ca.sum1(s ** 2)
+    a = rho ** 2 if constraints == "exact" else 1.0
+    # |s|^2 <= a s0^2 (squared) or |s|^2 / s0 <= a s0 (perspective, s0 > 0 kept by IPOPT)
+    cone = (norm2 - a * s0 ** 2) if cone_form == "squared" else (norm2 / s0 - a * s0)
+    if constraints == "exact":
+        return cone.T, [-np.inf] * L, [0.0] * L
+    g = ca.vertcat((s[0, :] - rho * s0).T, (s[0, :] + rho * s0).T, cone.T)
+    return g, [-np.inf] * L + [0.0] * L + [-np.inf] * L, [0.0] * L + [np.inf] * L + [0.0] * L
+
+
+class _Model:
+    """The symbolic NLP for one structure key and its IPOPT instances by options."""
+
+    def __init__(self, n: int, c: int, constraints: str, cone_form: str, formulation: str, r: int):
+        self.key = (n, c, constraints, cone_form, formulation, r)
+        self.n, self.r, self.formulation = n, r, formulation
+        u = ca.MX.sym("u", n)
+        z = ca.MX.sym("z", r)
+        x = ca.vertcat(u, z)
+        n_mat = r * n if formulation == "factor" else n * n
+        p = ca.MX.sym("p", n_mat + 2 * n + 2)
+        M = ca.reshape(p[:n_mat], r if formulation == "factor" else n, n)
+        q, lamd2 = p[n_mat:n_mat + n], p[n_mat + n:n_mat + 2 * n]
+        rho, const = p[n_mat + 2 * n], p[n_mat + 2 * n + 1]
+        g_cone, lbg, ubg = _cone(u, c, constraints, cone_form, rho)
+        n_cone = g_cone.shape[0]
+        lam_cone = ca.MX.sym("lam_cone", n_cone)
+        if c > 1:  # per-pixel c x c blocks, derived on the small constraint graph only
+            jac_cone = ca.jacobian(g_cone, u)
+            hess_cone = ca.triu(ca.hessian(ca.dot(lam_cone, g_cone), u)[0])
+        else:
+            jac_cone, hess_cone = ca.MX(0, n), ca.MX(n, n)
+        lam_f = ca.MX.sym("lam_f")
+        if formulation == "factor":
+            f = ca.dot(z, z) + ca.dot(lamd2, u ** 2) - 2.0 * ca.dot(q, u) + const
+            grad = ca.vertcat(2.0 * (lamd2 * u - q), 2.0 * z)
+            g = ca.vertcat(ca.mtimes(M, u) - z, g_cone)
+            jac = ca.vertcat(ca.horzcat(M, -ca.MX.eye(r)),
+                             ca.horzcat(jac_cone, ca.MX(g_cone.shape[0], r)))
+            self.lbg = np.concatenate([np.zeros(r), lbg])
+            self.ubg = np.concatenate([np.zeros(r), ubg])
+            lam_g = ca.MX.sym("lam_g", g.shape[0])
+            hess_u = ca.substitute(hess_cone, lam_cone, lam_g[r:]) + ca.diag(2.0 * lam_f * lamd2)
+            hess = ca.diagcat(hess_u, ca.diag(2.0 * lam_f * ca.MX.ones(r)))
+        else:
+            Mu = ca.mtimes(M, u)
+            f = ca.dot(u, Mu) - 2.0 * ca.dot(q, u) + const
+            grad = 2.0 * (Mu - q)
+            g, jac = g_cone, jac_cone
+            self.lbg, self.ubg = np.asarray(lbg, float), np.asarray(ubg, float)
+            lam_g = lam_cone
+            hess = 2.0 * lam_f * ca.triu(M) + hess_cone
+        self.ng = g.shape[0]
+        self.functions = {
+            "grad_f": ca.Function("grad_f", [x, p], [f, grad], ["x", "p"], ["f", "grad_f_x"]),
+            "jac_g": ca.Function("jac_g", [x, p], [g, jac], ["x", "p"], ["g", "jac_g_x"]),
+            "hess_lag": ca.Function("hess_lag", [x, p, lam_f, lam_g], [hess],
+                                    ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]),
+        }
+        self.nlp = {"x": x, "p": p, "f": f, "g": g}
+        self.callback = _IterationMonitor("ipopt_monitor_" + "_".join(map(str, self.key)),
+                                          n + r, self.ng, n)
+        self.solvers: dict = {}
+
+    def solver(self, ipopt_options: dict):
+        """(nlpsol, cache_hit) for these IPOPT options."""
+        key = tuple(sorted((k, repr(v)) for k, v in ipopt_options.items()))
+        hit = key in self.solvers
+        if not hit:
+            opts = {"ipopt": dict(ipopt_options), "print_time": False, "calc_lam_p": False,
+                    "iteration_callback": self.callback, **self.functions}
+            self.solvers[key] = ca.nlpsol("ipopt_" + "_".join(map(str, self.key)), "ipopt",
+                                          self.nlp, opts)
+        return self.solvers[key], hit
+
+
+def ipopt_options(options: SolverOptions, formulation: str, cone_form: str) -> dict:
+    """The IPOPT option dict for ``options`` (``extra`` keys not in OWN_EXTRA pass through)."""
+    tol = float(options.tol)
+    opts = {"tol": tol, "constr_viol_tol": tol ** 1.5, "compl_inf_tol": tol ** 1.5,
+            "max_iter": IPOPT_MAX_ITER, "print_level": 5 if options.verbose else 0, "sb": "yes",
+            "linear_solver": "mumps", "hessian_approximation": "exact",
+            "mu_strategy": "adaptive", "mumps_permuting_scaling": 0, "mumps_pivot_order": 0}
+    if cone_form == "perspective":
+        opts["bound_relax_factor"] = 0.0  # keeps s0 > 0 strictly, where |s|^2 / s0 is defined
+    if formulation == "factor":
+        opts["jac_c_constant"] = "yes"  # the equality rows W u - z = 0 are linear
+    opts.update({k: v for k, v in options.extra.items() if k not in OWN_EXTRA})
+    return opts
+
+
+def start_point(problem, options: SolverOptions) -> np.ndarray:
+    """Scaled start u0: ``extra["x0"]`` (problem units) or s0 = 0.5, s = 0 per pixel."""
+    if "x0" in options.extra:
+        x0 = np.asarray(options.extra["x0"], float)
+        if x0.shape != (problem.n,) or not np.all(np.isfinite(x0)):
+            raise ValueError(f"extra['x0']: expected a finite array of shape ({problem.n},), "
+                             f"got shape {x0.shape}")
+        return problem.to_scaled(x0)
+    u0 = np.zeros((problem.n_pixels, problem.n_components))
+    u0[:, 0] = START_S0
+    return u0.ravel()
+
+
+def _parameters(problem, formulation: str, rank_tol: float):
+    """(matrix block of p, bucketed rank r, info) for the chosen formulation."""
+    sc = problem.scaled
+    n = problem.n
+    lamd2 = sc.lam * sc.d ** 2
+    if formulation == "dense":
+        return sc.gram.ravel(order="F"), 0, {}
+    AtA = sc.gram.copy()
+    AtA[np.diag_indices_from(AtA)] -= lamd2
+    W, remainder = pivoted_cholesky(AtA, rank_tol)
+    rank = W.shape[0]
+    r = min(n, -(-max(rank, 1) // RANK_BUCKET) * RANK_BUCKET)
+    Wp = np.zeros((r, n))
+    Wp[:rank] = W
+    return Wp.ravel(order="F"), r, {"rank": rank, "remainder_trace": remainder}
+
+
+def solve(problem, options: SolverOptions) -> Result:
+    t0 = time.perf_counter()
+    formulation = options.extra.get("formulation", DEFAULT_FORMULATION)
+    if formulation not in FORMULATIONS:
+        raise ValueError(f"extra['formulation']: must be one of {FORMULATIONS}, "
+                         f"got {formulation!r}")
+    cone_form = options.extra.get("cone_form", DEFAULT_CONE_FORM)
+    if cone_form not in CONE_FORMS:
+        raise ValueError(f"extra['cone_form']: must be one of {CONE_FORMS}, got {cone_form!r}")
+    rank_tol = float(options.extra.get("rank_tol", RANK_TOL))
+    if not rank_tol >= 0:
+        raise ValueError(f"extra['rank_tol']: must be >= 0, got {rank_tol}")
+    n, c = problem.n, problem.n_components
+    sc = problem.scaled
+    matrix, r, info = _parameters(problem, formulation, rank_tol)
+    key = (n, c, problem.constraints if c > 1 else "box", cone_form if c > 1 else "none",
+           formulation, r)
+    if key not in _MODELS:
+        _MODELS[key] = _Model(*key)
+    model = _MODELS[key]
+    solver, cache_hit = model.solver(ipopt_options(options, formulation, cone_form))
+    params = np.concatenate([matrix, sc.Aty, sc.lam * sc.d ** 2, [problem.rho_max, sc.yty]])
+    u0 = start_point(problem, options)
+    x0 = np.concatenate([u0, np.reshape(matrix, (r, n), order="F") @ u0]) if r else u0
+    lbu, ubu = sc.constraints.entry_bounds(n)
+    if c > 1:
+        free = np.arange(n) % c != 0  # s components: bounded through the cone rows only
+        lbu[free], ubu[free] = -np.inf, np.inf
+    lbx = np.concatenate([lbu, np.full(r, -np.inf)])
+    ubx = np.concatenate([ubu, np.full(r, np.inf)])
+    tracer = Tracer(options.trace)
+    build = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    tracer.start()
+    monitor = model.callback
+    monitor.reset(tracer, int(options.max_iter), t1 + float(options.time_limit))
+    try:
+        sol = solver(x0=x0, p=params, lbx=lbx, ubx=ubx, lbg=model.lbg, ubg=model.ubg)
+    finally:
+        monitor.tracer = None
+    solve_s = time.perf_counter() - t1
+    stats = solver.stats()
+    status = str(stats.get("return_status", "unknown"))
+    ours = status == "User_Requested_Stop" and monitor.stop_reason is not None
+    mapped = monitor.stop_reason if ours else STATUS_MAP.get(status, "failed")
+    u_raw = np.asarray(sol["x"], float).ravel()[:n]
+    x_raw = problem.from_scaled(u_raw)
+    finite = bool(np.all(np.isfinite(x_raw)))
+    x = problem.project(x_raw) if finite else x_raw
+    if finite:
+        info["ipopt_max_violation"] = problem.max_violation(x_raw)
+        info["projection_shift"] = float(np.max(np.abs(x - x_raw)) / problem.I_max)
+        tracer.add(problem.to_scaled(x))
+    if formulation == "factor" and finite:
+        u = problem.to_scaled(x)
+        info["truncation_bound"] = info["remainder_trace"] * float(u @ u)
+        info["truncation_bound_rel"] = info["truncation_bound"] / max(sc.objective(u), 1e-300)
+    info.update({"ipopt_status": status, "cache_hit": cache_hit, "formulation": formulation,
+                 "cone_form": cone_form, "structure": key, "tol": float(options.tol)})
+    message = f"ipopt status {status}" + (f" ({monitor.stop_reason} reached)" if ours else "")
+    return Result(backend=NAME, x=x, status=mapped, iterations=max(monitor.iteration, 0),
+                  build_seconds=build, solve_seconds=solve_s, trace=tracer.finish(problem),
+                  message=message, info=info)
