@@ -1,0 +1,282 @@
+"""Benchmark: every registered solver backend on one reconstruction problem, side by side.
+
+Problem: the thesis scene (30 x 30 monitor, 40 x 40 wall patches), linear model, exact
+constraints, smiley image, seeded Gaussian noise 0.01, make_problem's default lambda. Clarabel
+runs first and gives the reference optimum f* (if it fails, the best objective found is used and
+the table says so). Every registered backend (``BACKENDS``; ``available_backends()`` would drop
+an unimportable one silently, here it gets a row with its import error) then runs on a fresh copy of the problem (no shared caches: each
+pays for its own A^T A, reported as build time) in its own forked process, stopped hard at
+2 x time limit + 60 s; a backend that cannot be imported, raises, crashes or hangs gets a row with
+its status and message, and the run goes on.
+
+Per backend: status, solve and build seconds (the backend's own split), time to reach relative
+gaps 1e-4 and 1e-6 read from its trace (first sample with gap <= level and max violation <=
+1e-8, seconds from the start of its solve; "-" = not reached; traces are sampled at ~12 points
+per decade of iterations, so these are upper bounds), final gap, max violation (relative to
+I_max), relative s0-image error and PSNR against the truth. Target ratios:
+admm t(1e-6) / clarabel solve (target <= 0.1) and ipopt solve / clarabel solve (target <= 1).
+Writes results/bench_solvers.csv and .md. BLAS threads are limited to ``--blas-threads`` in every
+backend's process (default 1: on 2 shared cores multi-threaded OpenBLAS was measured up to 20x
+slower than single-threaded; 0 = library default).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import multiprocessing as mp
+import os
+import platform
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+import forward
+from polnlos_opt.problem import GAP_FLOOR, Problem
+from polnlos_opt.problem_scene import make_problem
+from polnlos_opt.solvers import BACKENDS, Result, SolverOptions, backend_module, run
+
+LEVELS = (1e-4, 1e-6)
+VIOLATION_TOL = 1e-8
+TARGETS = {"admm_t1e-6_over_clarabel": 0.1, "ipopt_over_clarabel": 1.0}
+COLUMNS = ["backend", "status", "solve_s", "build_s", "t_gap_1e-4", "t_gap_1e-6", "final_gap",
+           "max_violation", "rel_image_error", "psnr_db", "iterations", "objective", "message"]
+
+
+def fresh_copy(p: Problem) -> Problem:
+    """The same problem data without any cached derived quantity (A^T A, scaled twin)."""
+    q = Problem(A=p.A, y=p.y, n_components=p.n_components, I_max=p.I_max, rho_max=p.rho_max,
+                lam=p.lam, tikhonov_diag=p.tikhonov_diag, constraints=p.constraints,
+                image_shape=p.image_shape, x_true=p.x_true, meta=dict(p.meta))
+    q.__dict__["a_norm"] = p.a_norm  # problem data (its scaling), not solver work
+    return q
+
+
+def _child(conn, problem, backend, options, blas_threads):
+    try:
+        if blas_threads:
+            from threadpoolctl import threadpool_limits
+            threadpool_limits(limits=blas_threads, user_api="blas")
+        backend_module(backend)
+        res = run(fresh_copy(problem), backend, options)
+        res.info = {k: v for k, v in res.info.items() if k != "history"}
+        conn.send(res)
+    except BaseException as e:  # reported to the parent, which records it
+        conn.send(f"{type(e).__name__}: {e}\n{traceback.format_exc(limit=3)}")
+    finally:
+        conn.close()
+
+
+def run_isolated(problem, backend, options, blas_threads, hard_timeout, isolate=True) -> Result:
+    """run() in a forked process with a hard timeout; failures become a Result status."""
+    nan_x = np.full(problem.n, np.nan)
+    if not isolate:
+        try:
+            backend_module(backend)
+            return run(fresh_copy(problem), backend, options)
+        except Exception as e:
+            return Result(backend=backend, x=nan_x, status="failed",
+                          message=f"{type(e).__name__}: {e}")
+    ctx = mp.get_context("fork")
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child, args=(child, problem, backend, options, blas_threads))
+    t0 = time.perf_counter()
+    proc.start()
+    child.close()
+    got = None
+    try:
+        if parent.poll(hard_timeout):
+            got = parent.recv()
+    except EOFError:
+        got = None
+    elapsed = time.perf_counter() - t0
+    if proc.is_alive():
+        proc.kill()
+    proc.join(10)
+    if isinstance(got, Result):
+        return got
+    if isinstance(got, str):
+        return Result(backend=backend, x=nan_x, status="failed", message=got.strip())
+    if elapsed >= hard_timeout:
+        return Result(backend=backend, x=nan_x, status="time_limit", solve_seconds=elapsed,
+                      message=f"killed by the benchmark after {elapsed:.0f} s (hard timeout)")
+    return Result(backend=backend, x=nan_x, status="crashed", solve_seconds=elapsed,
+                  message=f"worker process died (exit code {proc.exitcode})")
+
+
+def relative_gap_of(problem, f, f_ref) -> float:
+    return (f - f_ref) / max(abs(f_ref), GAP_FLOOR * float(problem.y @ problem.y),
+                             np.finfo(float).tiny)
+
+
+def time_to_gap(problem, trace, f_ref, level) -> float:
+    """First trace time with relative gap <= level and max violation <= VIOLATION_TOL (or NaN)."""
+    for t, f, viol in trace:
+        if viol <= VIOLATION_TOL and relative_gap_of(problem, f, f_ref) <= level:
+            return float(t)
+    return float("nan")
+
+
+def row_of(problem, res: Result, f_ref) -> dict:
+    finite = res.x is not None and np.all(np.isfinite(res.x))
+    row = {"backend": res.backend, "status": res.status, "solve_s": res.solve_seconds,
+           "build_s": res.build_seconds, "iterations": res.iterations,
+           "objective": problem.objective(res.x) if finite else float("nan"),
+           "message": " ".join(str(res.message).split())[:300]}
+    for level in LEVELS:
+        row[f"t_gap_{level:.0e}".replace("e-0", "e-")] = (
+            time_to_gap(problem, res.trace, f_ref, level) if finite else float("nan"))
+    row["final_gap"] = relative_gap_of(problem, row["objective"], f_ref) if finite else float("nan")
+    row["max_violation"] = problem.max_violation(res.x) if finite else float("nan")
+    row["rel_image_error"] = problem.relative_error(res.x) if finite else float("nan")
+    row["psnr_db"] = problem.psnr(res.x) if finite else float("nan")
+    return row
+
+
+def fmt(v, kind="g") -> str:
+    if isinstance(v, str):
+        return v
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "-"
+    if kind == "s":
+        return f"{v:.2f}"
+    if kind == "e":
+        return f"{v:.1e}"
+    if kind == "f":
+        return f"{v:.1f}"
+    return f"{v}"
+
+
+def table_lines(rows) -> list[str]:
+    head = ["backend", "status", "solve s", "build s", "t(1e-4)", "t(1e-6)", "final gap",
+            "max viol", "rel img err", "PSNR dB", "iters"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [r["backend"], r["status"], fmt(r["solve_s"], "s"), fmt(r["build_s"], "s"),
+                 fmt(r["t_gap_1e-4"], "s"), fmt(r["t_gap_1e-6"], "s"), fmt(r["final_gap"], "e"),
+                 fmt(r["max_violation"], "e"), fmt(r["rel_image_error"], "e"),
+                 fmt(r["psnr_db"], "f"), fmt(r["iterations"])]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def ratios_of(rows) -> dict:
+    """Target ratios: name -> (value, note); NaN when an ingredient is missing."""
+    by = {r["backend"]: r for r in rows}
+    clar = by.get("clarabel")
+    base = clar["solve_s"] if clar and clar["status"] == "optimal" and clar["solve_s"] > 0 \
+        else float("nan")
+    out = {}
+    admm_row = by.get("admm")
+    t6 = admm_row["t_gap_1e-6"] if admm_row else float("nan")
+    out["admm_t1e-6_over_clarabel"] = (t6 / base, "" if np.isfinite(t6) else
+                                       "admm did not reach 1e-6")
+    ip = by.get("ipopt")
+    if ip is None or not np.isfinite(ip["solve_s"]) or ip["status"] in ("failed", "unsupported",
+                                                                         "crashed"):
+        out["ipopt_over_clarabel"] = (float("nan"), f"ipopt {ip['status'] if ip else 'not run'}")
+    else:
+        note = "" if ip["status"] == "optimal" else \
+            f"lower bound: ipopt stopped with status {ip['status']}; its t(1e-6) / clarabel = " \
+            f"{ip['t_gap_1e-6'] / base:.2f}"
+        out["ipopt_over_clarabel"] = (ip["solve_s"] / base, note)
+    return out
+
+
+def ratio_line(name, value, note) -> str:
+    v = f"{value:.3g}" if np.isfinite(value) else "n/a"
+    return f"{name} = {v} (target <= {TARGETS[name]})" + (f"; {note}" if note else "")
+
+
+def write_outputs(rows, ratios, header: list[str], out_csv: Path) -> None:
+    out_csv.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_csv.with_suffix(".tmp")
+    with tmp.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=COLUMNS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r.get(k) for k in COLUMNS})
+    tmp.replace(out_csv)
+    md = out_csv.with_suffix(".md")
+    lines = ["# Solver benchmark", ""] + [f"- {h}" for h in header] + [""] + table_lines(rows)
+    lines += ["", "Target ratios:", ""]
+    lines += [f"- {ratio_line(k, *v)}" for k, v in ratios.items()]
+    lines += ["", "Messages:", ""] + [f"- {r['backend']}: {r['message']}" for r in rows]
+    tmp = md.with_suffix(".mdtmp")
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(md)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", default="thesis", help="built-in scene name or TOML file")
+    ap.add_argument("--time-limit", type=float, default=120.0, help="per backend, seconds")
+    ap.add_argument("--backends", nargs="+", default=None,
+                    help="subset (default: every registered backend; clarabel always first)")
+    ap.add_argument("--noise", type=float, default=0.01)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--blas-threads", type=int, default=1, help="0 = library default")
+    ap.add_argument("--no-isolate", action="store_true", help="run backends in this process")
+    ap.add_argument("--out", default="results/bench_solvers.csv")
+    args = ap.parse_args(argv)
+    names = list(args.backends) if args.backends else list(BACKENDS)
+    unknown = [b for b in names if b not in BACKENDS]
+    if unknown:
+        ap.error(f"--backends: unknown {unknown}; registered: {sorted(BACKENDS)}")
+    names = ["clarabel"] + [b for b in names if b != "clarabel"]
+
+    t0 = time.perf_counter()
+    scene = forward.load_scene(args.scene)
+    problem = make_problem(scene, "linear", image="smiley", noise=args.noise, seed=args.seed,
+                           constraints="exact")
+    setup_s = time.perf_counter() - t0
+    header = [f"scene {scene.name}: monitor {scene.monitor.rows}x{scene.monitor.cols}, "
+              f"patches {scene.camera.patches[0]}x{scene.camera.patches[1]}, model linear, "
+              f"constraints exact, image smiley, noise {args.noise}, seed {args.seed}, "
+              f"lam {problem.lam:.3e} (relative {problem.meta['lam_relative']})",
+              f"A {problem.m} x {problem.n}; problem built in {setup_s:.1f} s",
+              f"time limit {args.time_limit:.0f} s per backend; BLAS threads "
+              f"{args.blas_threads or 'library default'}; {os.cpu_count()} CPUs, load average at "
+              f"start {os.getloadavg()[0]:.1f}; {platform.platform()}",
+              f"gaps relative to clarabel's objective; t(level): first trace sample with gap <= "
+              f"level and max violation <= {VIOLATION_TOL:g}, seconds from the start of the "
+              f"backend's solve (upper bounds: traces are sampled)"]
+    for h in header:
+        print(h)
+    hard = 2 * args.time_limit + 60
+    options = SolverOptions(time_limit=args.time_limit)
+    results = []
+    for name in names:
+        print(f"running {name} ...", flush=True)
+        res = run_isolated(problem, name, options, args.blas_threads, hard,
+                           isolate=not args.no_isolate)
+        results.append(res)
+        print(f"  {res.status} solve {res.solve_seconds:.2f} s build {res.build_seconds:.2f} s: "
+              f"{' '.join(str(res.message).split())[:200]}", flush=True)
+    ref = results[0]
+    if ref.status == "optimal" and np.all(np.isfinite(ref.x)):
+        f_ref = problem.objective(ref.x)
+    else:
+        finite = [problem.objective(r.x) for r in results
+                  if np.all(np.isfinite(r.x)) and problem.max_violation(r.x) <= VIOLATION_TOL]
+        f_ref = min(finite) if finite else float("nan")
+        header.append("WARNING: clarabel did not solve; f* = best feasible objective found")
+    header.append(f"f* = {f_ref:.12e}")
+    rows = [row_of(problem, r, f_ref) for r in results]
+    ratios = ratios_of(rows)
+    print()
+    for line in table_lines(rows):
+        print(line)
+    print("\ntarget ratios:")
+    for k, v in ratios.items():
+        print(f"  {ratio_line(k, *v)}")
+    out = Path(args.out)
+    write_outputs(rows, ratios, header, out)
+    print(f"written {out} and {out.with_suffix('.md')}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

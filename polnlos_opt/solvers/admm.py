@@ -1,0 +1,411 @@
+"""Fast exact ADMM on the scaled problem, one spectral factorisation for every penalty.
+
+Scaled problem (:class:`polnlos_opt.problem.ScaledProblem`, all quantities dimensionless):
+
+    minimise f(u) = u^T Q u - 2 b^T u + y^T y,  Q = A^T A + lam diag(d^2),  b = A^T y,  u in K
+
+Splitting x = z, z in K, with the exact Euclidean projection P_K: ``StokesCone.project`` for
+the exact set (and the box for one-component models), :func:`project_thesis_set` (closed form,
+below) for the thesis set. Iteration (scaled dual w = y / rho, over-relaxation alpha):
+
+    x~ = (2Q + rho I)^-1 (2b + rho (z - w))
+    v  = alpha x~ + (1 - alpha) z
+    z  = P_K(v + w),   w <- w + v - z
+
+Linear algebra (``extra["factor"]``): ``"lowrank"`` (default) is a pivoted Cholesky
+Q ~ F F^T (LAPACK dpstrf, stopped when the largest remaining pivot is below ``rank_tol`` times
+a bound of ||Q||_2; the remainder E = Q - F F^T is a Schur complement, so PSD) and the
+eigendecomposition F^T F = V diag(S) V^T; with M = F V, by Woodbury
+
+    (2 F F^T + rho I)^-1 v = (v - M diag(1 / (S + rho/2)) M^T v) / rho
+
+for every rho: a new penalty costs nothing, an iteration costs 4 n r flops (r = rank; the
+thesis-size linear LTM has r ~ 970 of n = 2700) and the formula never divides by small S.
+``"eig"`` does the same with a full eigendecomposition of Q, ``"chol"`` caches a Cholesky factor
+of 2Q + rho I and refactorises whenever rho changes. Measured on the thesis-size problem (linear
+model, noise 0.01, 2 shared cores, 1 BLAS thread; 100 iterations, 3 rho changes): time to a 1e-6
+relative gap lowrank 2.2 s (factorisation 1.1-1.7 s, then ~4 ms per iteration), chol 3.0 s
+(each refactorisation ~0.9 s, ~10 ms per iteration), eig 9.9 s (the eigendecomposition alone
+9 s). Woodbury with a small Cholesky of rho/2 I + F^T F per rho instead of the eigendecomposition
+saves 0.5 s of setup but costs 0.05 s per rho change and 1.9 ms more per iteration: no gain.
+
+Penalty: residual balancing every ``adapt_every`` iterations, rho <- rho sqrt(r_p / r_b) with
+r_p = |x~ - z| / max(|x~|, |z|) and r_b = |s| / |rho w| (s the dual residual below), applied when
+it moves rho by more than a factor ``adapt_ratio`` (w rescaled, Anderson memory cleared).
+Anderson acceleration (``anderson`` = memory, 0 = off; type II on the map (z, w) -> (z+, w+));
+an extrapolated state whose fixed-point residual grows by more than ``anderson_guard`` over the
+previous one is discarded for the plain ADMM iterate it replaced.
+
+Stopping, checked every ``check_every`` iterations (infinity norms; OSQP's definitions):
+primal residual |x~ - z| <= eps_abs + eps_rel max(|x~|, |z|) and dual residual
+|s| = |2Q~ x~ - 2b + rho w| <= eps_abs + eps_rel max(|2Q~ x~|, |2b|, |rho w|); or a certified
+relative duality gap <= ``options.tol``. The certificate: y^ = -grad f~(x~) = 2b - 2Q~ x~ comes
+free from the x-step and gives the dual bound d(y^) = y^T y - x~^T Q~ x~ - sigma_K(y^) <=
+min f~ <= min f (Q~ <= Q), so
+
+    f(z) - min f <= f(z) - d(y^) = (z - x~)^T Q~ (z - x~) + z^T (Q - Q~) z + sigma_K(y^) - y^^T z,
+
+every term >= 0 (evaluated in this form: no cancellation), relative to max(f(z),
+GAP_FLOOR y^T y). The returned x is always z (exactly feasible); limits give "max_iter" /
+"time_limit" with that iterate. Time: ``build_seconds`` covers forming Q (cached on the
+problem); ``solve_seconds`` and the trace include the factorisation.
+
+Threads: Q is formed with the BLAS library's default threads (build); the factorisation and
+the iterations run with ``blas_threads`` (default 1) BLAS threads. On the project's 2 shared
+cores, multi-threaded OpenBLAS was measured 2-20x slower for dpstrf / eigh / Cholesky / gemv
+than single-threaded when other processes compete (oversubscription); None = library default.
+
+Options in ``SolverOptions.extra`` (defaults in ``DEFAULTS``): x0 (warm start, problem units;
+projected; the dual starts at -grad f(x0)), rho0, alpha, factor, rank_tol, eps_abs, eps_rel,
+adapt_every, adapt_ratio, check_every, anderson, anderson_guard, blas_threads.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.linalg as sla
+from scipy.linalg import lapack
+from threadpoolctl import threadpool_limits
+
+from ..constraints import project_triangle
+from ..problem import GAP_FLOOR
+from .base import Result, SolverOptions, Tracer
+
+NAME = "admm"
+
+DEFAULTS = {"rho0": 1e-2, "alpha": 1.6, "factor": "lowrank", "rank_tol": 1e-13,
+            "eps_abs": 1e-7, "eps_rel": 1e-7, "adapt_every": 10, "adapt_ratio": 2.0,
+            "check_every": 10, "anderson": 5, "anderson_guard": 2.0, "blas_threads": 1,
+            "x0": None}
+FACTORS = ("lowrank", "eig", "chol")
+
+
+def supports(problem):
+    return True, ""
+
+
+# --- linear algebra: (2 Q + rho I)^-1 for changing rho -----------------------------------
+class SpectralSolver:
+    """Q~ = M M^T with M (n x r) of orthogonal columns, |M_j|^2 = S_j; any rho at no cost."""
+
+    def __init__(self, M: np.ndarray, S: np.ndarray, kind: str):
+        self.M, self.S, self.kind = M, S, kind
+        self.MT = M.T  # a view: one copy of M serves both products
+        self.rank = S.size
+        self._rho, self._coef = None, None
+
+    def solve(self, v, rho):
+        """(2 Q~ + rho I)^-1 v."""
+        if rho != self._rho:
+            self._rho, self._coef = rho, 1.0 / (self.S + 0.5 * rho)
+        return (v - self.M @ (self._coef * (self.MT @ v))) / rho
+
+    def quad(self, v) -> float:
+        """v^T Q~ v."""
+        m = self.MT @ v
+        return float(m @ m)
+
+
+class CholeskySolver:
+    """Cached Cholesky factor of 2Q + rho I, refactorised when rho changes (Q~ = Q)."""
+
+    kind = "chol"
+
+    def __init__(self, Q: np.ndarray):
+        self.Q = Q
+        self.rank = Q.shape[0]
+        self.factorisations = 0
+        self._rho, self._factor = None, None
+
+    def solve(self, v, rho):
+        if rho != self._rho:
+            M = 2.0 * self.Q
+            M[np.diag_indices_from(M)] += rho
+            self._factor = sla.cho_factor(M, overwrite_a=True, check_finite=False)
+            self._rho = rho
+            self.factorisations += 1
+        return sla.cho_solve(self._factor, v, check_finite=False)
+
+    def quad(self, v) -> float:
+        return float(v @ (self.Q @ v))
+
+
+def lowrank_factor(Q: np.ndarray, rank_tol: float):
+    """(M, S) with Q ~ M M^T = F F^T, F the pivoted Cholesky factor, M = F V (module docstring).
+
+    Q - F F^T is PSD; ``rank_tol`` is relative to the largest row 1-norm of Q (>= ||Q||_2).
+    """
+    n = Q.shape[0]
+    bound = float(np.max(np.sum(np.abs(Q), axis=1)))
+    L, piv, rank, info = lapack.dpstrf(np.array(Q, order="F"), tol=rank_tol * bound, lower=1)
+    if info < 0:
+        raise RuntimeError(f"dpstrf: illegal argument {-info}")
+    F = np.zeros((n, rank))
+    F[piv - 1] = np.tril(L[:, :rank])
+    S, V = np.linalg.eigh(F.T @ F)
+    return F @ V, np.maximum(S, 0.0)
+
+
+def make_gram_solver(Q: np.ndarray, factor: str, rank_tol: float):
+    if factor == "lowrank":
+        M, S = lowrank_factor(Q, rank_tol)
+        return SpectralSolver(M, S, "lowrank")
+    if factor == "eig":
+        w, U = np.linalg.eigh(Q)
+        w = np.maximum(w, 0.0)
+        return SpectralSolver(U * np.sqrt(w), w, "eig")
+    if factor == "chol":
+        return CholeskySolver(Q)
+    raise ValueError(f"factor: must be one of {FACTORS}, got {factor!r}")
+
+
+# --- constraint pieces (scaled units) -----------------------------------------------------
+def project_thesis_set(x, c: int, rho: float, t_max: float) -> np.ndarray:
+    """Exact Euclidean projection onto the thesis set, closed form, vectorised over pixels.
+
+    Set per pixel: 0 <= t <= t_max, |s1| <= rho t, |s| <= t (t = s0, s = (s1, s2[, s3])).
+    By symmetry the projection keeps the signs of s1 and the direction of the rest, so it is
+    the projection of p = (t, a = |s1|, b = |s2[, s3]|) onto T = {t <= t_max, a <= rho t,
+    a^2 + b^2 <= t^2} (a, b >= 0). T is the union of its interior and the closures of three
+    faces, each with an exact nearest point; the projection is the nearest of them:
+    top (t = t_max: a disc cut by a <= rho t_max), slab (a = rho t: onto the plane, then onto
+    the triangle |b| <= sqrt(1 - rho^2) t in it) and the cone patch (a^2 + b^2 = t^2 with
+    polar angle >= arccos(rho): nearest generator angle, then the nearest point along it).
+    ``ThesisConstraints.project`` (Dykstra) agrees where it has converged.
+    """
+    X = np.asarray(x, float).reshape(-1, c)
+    t0, s1, rest = X[:, 0], X[:, 1], X[:, 2:]
+    a0 = np.abs(s1)
+    b0 = np.linalg.norm(rest, axis=1)
+    r0 = np.hypot(a0, b0)
+    inside = (t0 >= 0) & (t0 <= t_max) & (a0 <= rho * t0) & (r0 <= t0)
+    # top face
+    shrink = t_max / np.maximum(r0, t_max)
+    da, db = a0 * shrink, b0 * shrink
+    la, lb = np.full_like(a0, rho * t_max), np.clip(b0, 0.0, t_max * np.sqrt(1 - rho * rho))
+    d_disc = np.where(da <= rho * t_max, (a0 - da) ** 2 + (b0 - db) ** 2, np.inf)
+    d_line = (a0 - la) ** 2 + (b0 - lb) ** 2
+    use_disc = d_disc <= d_line
+    top = (np.full_like(t0, t_max), np.where(use_disc, da, la), np.where(use_disc, db, lb))
+    d_top = (t0 - t_max) ** 2 + np.minimum(d_disc, d_line)
+    # slab face: u = position along the generator (1, rho, 0) / h
+    h = np.sqrt(1 + rho * rho)
+    u = (t0 + rho * a0) / h
+    us, bs = project_triangle(u, b0, h * t_max, np.sqrt(1 - rho * rho) / h)
+    slab = (us / h, rho * us / h, bs)
+    d_slab = (a0 - rho * t0) ** 2 / (h * h) + (u - us) ** 2 + (b0 - bs) ** 2
+    # cone patch
+    theta_p = np.arctan2(b0, a0)
+    theta = np.maximum(theta_p, np.arccos(rho))
+    tau = np.clip(0.5 * (t0 + r0 * np.cos(theta - theta_p)), 0.0, t_max)
+    cone = (tau, tau * np.cos(theta), tau * np.sin(theta))
+    d_cone = (t0 - tau) ** 2 + (a0 - cone[1]) ** 2 + (b0 - cone[2]) ** 2
+    best = np.argmin(np.stack([d_top, d_slab, d_cone]), axis=0)
+    t, a, b = (np.where(inside, p0, np.choose(best, [top[i], slab[i], cone[i]]))
+               for i, p0 in enumerate((t0, a0, b0)))
+    out = np.empty_like(X)
+    out[:, 0] = t
+    out[:, 1] = np.sign(s1) * a
+    out[:, 2:] = rest * np.where(b0 > 0, b / np.maximum(b0, 1e-300), 0.0)[:, None]
+    return out.ravel()
+
+
+def projector(constraints):
+    """The exact projection onto the constraint set (a function of one flat vector)."""
+    if constraints.name == "thesis" and constraints.c > 1:
+        c, rho, t_max = constraints.c, constraints.rho, constraints.I_max
+        return lambda u: project_thesis_set(u, c, rho, t_max)
+    return constraints.project
+
+
+def support_function(constraints, y) -> float:
+    """sigma_K(y) = max over u in K of y^T u (closed form per pixel)."""
+    c, rho, t_max = constraints.c, constraints.rho, constraints.I_max
+    Y = np.asarray(y).reshape(-1, c)
+    if c == 1:
+        lead = Y[:, 0]
+    elif constraints.name == "exact":
+        lead = Y[:, 0] + rho * np.linalg.norm(Y[:, 1:], axis=1)
+    else:  # max of g.s over |s1| <= rho, |s| <= 1
+        g1 = np.abs(Y[:, 1])
+        g_all = np.linalg.norm(Y[:, 1:], axis=1)
+        g_rest = np.linalg.norm(Y[:, 2:], axis=1)
+        lead = Y[:, 0] + np.where(g1 <= rho * g_all, g_all,
+                                  rho * g1 + np.sqrt(1 - rho * rho) * g_rest)
+    return float(t_max * np.sum(np.maximum(lead, 0.0)))
+
+
+# --- the solver ---------------------------------------------------------------------------
+class Anderson:
+    """Type-II Anderson acceleration of a fixed-point map s -> g(s), memory ``m``.
+
+    ``extrapolate(s, g)`` records the pair and returns g - dG gamma, gamma the least-squares
+    fit of the latest residual g - s by the residual differences (Walker & Ni 2011).
+    """
+
+    def __init__(self, memory: int):
+        if memory < 1:
+            raise ValueError(f"anderson: memory must be >= 1, got {memory}")
+        self.m = memory
+        self.reset()
+
+    def reset(self):
+        self.S, self.G = [], []
+
+    def extrapolate(self, s: np.ndarray, g: np.ndarray) -> np.ndarray:
+        self.S.append(s)
+        self.G.append(g)
+        if len(self.S) > self.m + 1:
+            self.S.pop(0)
+            self.G.pop(0)
+        if len(self.S) < 2:
+            return g
+        G = np.array(self.G)
+        F = G - np.array(self.S)
+        gamma = np.linalg.lstsq(np.diff(F, axis=0).T, F[-1], rcond=1e-12)[0]
+        out = g - gamma @ np.diff(G, axis=0)
+        return out if np.all(np.isfinite(out)) else g
+
+
+def _options(options: SolverOptions) -> dict:
+    unknown = set(options.extra) - set(DEFAULTS)
+    if unknown:
+        raise ValueError(f"extra: unknown admm options {sorted(unknown)}; known {sorted(DEFAULTS)}")
+    o = {**DEFAULTS, **options.extra}
+    if o["factor"] not in FACTORS:
+        raise ValueError(f"factor: must be one of {FACTORS}, got {o['factor']!r}")
+    if not (0 < o["alpha"] < 2):
+        raise ValueError(f"alpha: must be in (0, 2), got {o['alpha']}")
+    for key in ("rho0", "rank_tol", "anderson_guard"):
+        if not (o[key] > 0):
+            raise ValueError(f"{key}: must be > 0, got {o[key]}")
+    if not (o["adapt_ratio"] >= 1):
+        raise ValueError(f"adapt_ratio: must be >= 1, got {o['adapt_ratio']}")
+    for key in ("eps_abs", "eps_rel"):
+        if not (o[key] >= 0):
+            raise ValueError(f"{key}: must be >= 0, got {o[key]}")
+    for key in ("adapt_every", "check_every"):
+        if int(o[key]) < 1:
+            raise ValueError(f"{key}: must be >= 1, got {o[key]}")
+    if o["blas_threads"] is not None and int(o["blas_threads"]) < 1:
+        raise ValueError(f"blas_threads: must be >= 1 or None, got {o['blas_threads']}")
+    if int(o["anderson"]) < 0:
+        raise ValueError(f"anderson: must be >= 0, got {o['anderson']}")
+    return o
+
+
+def solve(problem, options: SolverOptions) -> Result:
+    o = _options(options)
+    t_build = time.perf_counter()
+    sc = problem.scaled
+    _ = (sc.gram, sc.Aty, sc.yty)  # built with the library's threads (BLAS-3), timed as build
+    build_seconds = time.perf_counter() - t_build
+    with threadpool_limits(limits=o["blas_threads"], user_api="blas"):
+        return _solve(problem, options, o, build_seconds)
+
+
+def _solve(problem, options: SolverOptions, o: dict, build_seconds: float) -> Result:
+    sc = problem.scaled
+    Q, b, yty = sc.gram, sc.Aty, sc.yty
+    n = sc.n
+    K = sc.constraints
+    project = projector(K)
+    z = np.zeros(n)
+    if o["x0"] is not None:
+        x0 = np.asarray(o["x0"], float).reshape(-1)
+        if x0.shape != (n,) or not np.all(np.isfinite(x0)):
+            raise ValueError(f"x0: expected {n} finite entries, got shape {x0.shape}")
+        z = project(problem.to_scaled(x0))
+
+    tracer = Tracer(options.trace)
+    tracer.start()
+    t0 = tracer.t0
+    deadline = t0 + options.time_limit
+    gram = make_gram_solver(Q, o["factor"], o["rank_tol"])
+    factor_seconds = time.perf_counter() - t0
+
+    rho, alpha = float(o["rho0"]), float(o["alpha"])
+    b2 = 2.0 * b
+    floor = max(GAP_FLOOR * yty, np.finfo(float).tiny)
+    accel = Anderson(int(o["anderson"])) if o["anderson"] else None
+    # (z, w): state of the (possibly accelerated) map; a warm start also sets the dual to its
+    # optimality value y = -grad f(z) (exact at the optimum, where -grad f is normal to K)
+    w = np.zeros(n) if o["x0"] is None else (b2 - 2.0 * (Q @ z)) / rho
+    z_out = z.copy()  # the latest plain ADMM z: always exactly feasible
+    fallback, res_prev = None, np.inf
+    status, k = "max_iter", 0
+    r_prim = r_dual = gap = float("inf")
+    counts = {"rho_changes": 0, "anderson_rejected": 0}
+    history = []
+    for k in range(1, options.max_iter + 1):
+        xt = gram.solve(b2 + rho * (z - w), rho)
+        v = alpha * xt + (1 - alpha) * z
+        zp = project(v + w)
+        wp = w + v - zp
+        z_out = zp
+        tracer.maybe(k, zp)
+        check = k % o["check_every"] == 0 or k == options.max_iter
+        adapt = k % o["adapt_every"] == 0
+        if check or adapt:
+            y_hat = rho * (xt - z + w)  # = 2b - 2 Q~ x~
+            prim = float(np.max(np.abs(xt - zp)))
+            dual = rho * float(np.max(np.abs(z - zp + (alpha - 1) * (xt - z))))
+            y_abs = rho * float(np.max(np.abs(wp)))
+            scale_p = max(float(np.max(np.abs(xt))), float(np.max(np.abs(zp))), 1e-300)
+            scale_d = max(float(np.max(np.abs(b2 - y_hat))), float(np.max(np.abs(b2))), y_abs,
+                          1e-300)
+            r_prim, r_dual = prim / scale_p, dual / scale_d
+        if check:
+            Qz = Q @ zp
+            zQz = float(zp @ Qz)
+            f_z = zQz - float(b2 @ zp) + yty
+            cert = (gram.quad(zp - xt) + max(zQz - gram.quad(zp), 0.0)
+                    + support_function(K, y_hat) - float(y_hat @ zp))
+            gap = cert / max(f_z, floor)
+            history.append((k, time.perf_counter() - t0, gap, r_prim, r_dual, rho))
+            if options.verbose:
+                print(f"admm {k:6d} f {f_z:.12e} gap {gap:.2e} r_p {r_prim:.2e} "
+                      f"r_d {r_dual:.2e} rho {rho:.2e}")
+            if gap <= options.tol or (prim <= o["eps_abs"] + o["eps_rel"] * scale_p
+                                      and dual <= o["eps_abs"] + o["eps_rel"] * scale_d):
+                status = "optimal"
+                break
+        if time.perf_counter() > deadline:
+            status = "time_limit"
+            break
+
+        # next state: a penalty change, or Anderson extrapolation (safeguarded), or plain
+        res = float(np.sqrt(np.sum((zp - z) ** 2) + np.sum((wp - w) ** 2)))
+        if adapt and prim > 0 and dual > 0 and y_abs > 0:
+            new = float(np.clip(rho * np.sqrt(r_prim / (dual / y_abs)), 1e-10, 1e10))
+            if new > o["adapt_ratio"] * rho or new < rho / o["adapt_ratio"]:
+                z, w, rho = zp, wp * (rho / new), new
+                counts["rho_changes"] += 1
+                fallback, res_prev = None, np.inf
+                if accel is not None:
+                    accel.reset()
+                continue
+        if accel is None:
+            z, w = zp, wp
+        elif fallback is not None and res > o["anderson_guard"] * res_prev:
+            accel.reset()
+            counts["anderson_rejected"] += 1
+            (z, w), fallback, res_prev = fallback, None, np.inf
+        else:
+            nxt = accel.extrapolate(np.concatenate([z, w]), np.concatenate([zp, wp]))
+            fallback, res_prev = (zp, wp), res
+            z, w = nxt[:n], nxt[n:]
+
+    tracer.add(z_out)
+    solve_seconds = time.perf_counter() - t0
+    info = {"r_prim": r_prim, "r_dual": r_dual, "certified_gap": gap, "rho": rho, **counts,
+            "factor": gram.kind, "rank": gram.rank, "factor_seconds": factor_seconds,
+            "eps_abs": o["eps_abs"], "eps_rel": o["eps_rel"], "gap_tol": options.tol,
+            "anderson": int(o["anderson"]), "history": history}
+    return Result(backend=NAME, x=problem.from_scaled(z_out), status=status, iterations=k,
+                  build_seconds=build_seconds, solve_seconds=solve_seconds,
+                  trace=tracer.finish(problem),
+                  message=f"admm {status} after {k} iterations (certified gap {gap:.2e})",
+                  info=info)
