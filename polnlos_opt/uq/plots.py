@@ -1,0 +1,118 @@
+"""Figures and tables of posterior samples (matplotlib, Agg; no corner package needed).
+
+* :func:`posterior_maps`: intensity (s0) images of the truth, posterior mean, standard
+  deviation and the central credible interval's bounds and width.
+* :func:`corner_plot`: pairwise 2-D histograms and 1-D marginals of a few unknowns.
+* :func:`trace_plot`: per-chain traces of a few unknowns.
+* :func:`coverage_table`: credible-interval coverage per level with its binomial error (markdown).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .diagnostics import LEVELS, credible_interval  # noqa: E402
+
+
+def _save(fig, path):
+    if path is not None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=110, bbox_inches="tight")
+    return fig
+
+
+def posterior_maps(samples: np.ndarray, problem, path=None, level: float = 0.9, title: str = ""):
+    """s0 maps (image_shape) of truth, mean, std, interval bounds and width; samples (S, n)."""
+    c = problem.n_components
+    s0 = np.asarray(samples)[:, 0::c]
+    shape = problem.image_shape or (s0.shape[1],)
+    if len(shape) == 1:
+        shape = (1, shape[0])
+    lo, hi = credible_interval(s0, level)
+    panels = [("posterior mean", s0.mean(0)), ("posterior std", s0.std(0)),
+              (f"{level:.0%} lower", lo), (f"{level:.0%} upper", hi), (f"{level:.0%} width", hi - lo)]
+    if problem.x_true is not None:
+        panels.insert(0, ("truth", problem.x_true[0::c]))
+    fig, axes = plt.subplots(1, len(panels), figsize=(2.6 * len(panels), 2.8), squeeze=False)
+    for ax, (name, img) in zip(axes[0], panels):
+        spread = name.startswith("posterior std") or name.endswith("width")
+        im = ax.imshow(np.reshape(img, shape), cmap="magma" if spread else "gray",
+                       vmin=0, vmax=None if spread else problem.I_max)
+        ax.set_title(name, fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return _save(fig, path)
+
+
+def corner_plot(samples: np.ndarray, indices, labels=None, truth=None, path=None, bins: int = 40):
+    """Corner plot of ``samples[:, indices]``; ``truth`` (n,) marks the true values."""
+    idx = list(indices)
+    k = len(idx)
+    if k < 1:
+        raise ValueError("indices: give at least one unknown")
+    labels = labels or [f"x[{i}]" for i in idx]
+    X = np.asarray(samples)[:, idx]
+    fig, axes = plt.subplots(k, k, figsize=(2.2 * k, 2.2 * k), squeeze=False)
+    for r in range(k):
+        for c in range(k):
+            ax = axes[r, c]
+            if c > r:
+                ax.axis("off")
+                continue
+            if r == c:
+                ax.hist(X[:, r], bins=bins, color="0.3", histtype="step", density=True)
+                if truth is not None:
+                    ax.axvline(truth[idx[r]], color="tab:red", lw=1)
+                ax.set_yticks([])
+            else:
+                ax.hist2d(X[:, c], X[:, r], bins=bins, cmap="Greys")
+                if truth is not None:
+                    ax.plot(truth[idx[c]], truth[idx[r]], "+", color="tab:red", ms=8)
+            if r == k - 1:
+                ax.set_xlabel(labels[c], fontsize=8)
+            if c == 0 and r > 0:
+                ax.set_ylabel(labels[r], fontsize=8)
+            ax.tick_params(labelsize=6)
+    return _save(fig, path)
+
+
+def trace_plot(chains: np.ndarray, indices, labels=None, path=None):
+    """Traces of ``chains[:, :, i]`` for i in ``indices``; chains (n_chains, n_draws, n)."""
+    idx = list(indices)
+    labels = labels or [f"x[{i}]" for i in idx]
+    fig, axes = plt.subplots(len(idx), 1, figsize=(7, 1.6 * len(idx)), sharex=True, squeeze=False)
+    for ax, i, lab in zip(axes[:, 0], idx, labels):
+        for ch in range(chains.shape[0]):
+            ax.plot(chains[ch, :, i], lw=0.5, alpha=0.8)
+        ax.set_ylabel(lab, fontsize=8)
+        ax.tick_params(labelsize=6)
+    axes[-1, 0].set_xlabel("draw")
+    return _save(fig, path)
+
+
+def coverage_table(rows, levels=LEVELS, path=None) -> str:
+    """Markdown table: one row per dict {"label", "coverage": {level: frac}, "n": checks}."""
+    head = "| run | checks | " + " | ".join(f"{lv:.0%} (nominal)" for lv in levels) + " |"
+    lines = [head, "|" + "---|" * (2 + len(levels))]
+    for row in rows:
+        n = int(row["n"])
+        cells = []
+        for lv in levels:
+            p = row["coverage"].get(float(lv), float("nan"))
+            err = np.sqrt(lv * (1 - lv) / n) if n > 0 else float("nan")
+            cells.append(f"{p:.3f} ± {err:.3f}")
+        lines.append(f"| {row['label']} | {n} | " + " | ".join(cells) + " |")
+    text = "\n".join(lines) + "\n\n± is the binomial standard error at the nominal level.\n"
+    if path is not None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(text)
+    return text

@@ -1,0 +1,299 @@
+"""The Bayesian posterior of a reconstruction problem: a Gaussian truncated to the Stokes set.
+
+Model (physical units, x ordered pixel by pixel as in :class:`~polnlos_opt.problem.Problem`)::
+
+    likelihood   y = A x + e,  e ~ N(0, sigma^2 I)
+    prior        p(x) ∝ exp(-lam ||d * x||^2 / (2 sigma^2)) * exp(-|x_w|^2 / (2 (w I_max)^2)) * 1_K(x)
+    posterior    p(x | y) ∝ exp(-f(x) / (2 sigma^2) - |x_w|^2 / (2 (w I_max)^2)) * 1_K(x)
+
+f is the problem's own objective ||A x - y||^2 + lam ||d x||^2, so the MAP is the problem's
+minimiser. K is the per-pixel box + cone set of ``problem.constraints``. The posterior is a
+truncated Gaussian N(mu, Sigma) restricted to K with
+
+    P = (A^T A + lam diag(d^2)) / sigma^2 + W,   Sigma = P^-1,   mu = Sigma A^T y / sigma^2.
+
+x_w are the components the Tikhonov term leaves unpenalised (d = 0: s1, s2, s3 under the
+thesis's Gamma; every component when lam = 0). They get a weak Gaussian prior of standard
+deviation ``weak_prior_std * I_max`` (default 10), W = diag of its precision, so that the
+Gaussian part is proper and Sigma exists; on the bounded set K (|s| <= rho s0 <= I_max) it
+changes any one component's density by less than exp(-1/200). ``weak_prior_std=None`` leaves
+it out (then P must be positive definite).
+
+sigma comes from, in order: the ``sigma`` argument; ``problem.meta["noise_sigma"]``
+(absolute; :func:`uq_problem` stores it); the relative ``meta["noise"]`` of
+:func:`~polnlos_opt.problem_scene.make_problem` when the scene it names can be loaded and its
+hash matches; otherwise it is estimated from the MAP's residual,
+sigma^2 = ||A x_map - y||^2 / (m - edf), edf = trace(Q^-1 A^T A) (the ridge's effective
+degrees of freedom; an approximation when constraints are active).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+
+from ..problem import Problem, ProblemError
+
+WEAK_PRIOR_STD = 10.0  #: weak prior std of unpenalised components, in units of I_max
+
+
+@dataclass
+class TruncatedGaussian:
+    """N(mean, cov) restricted to {F x + g >= 0} ∩ {sum_j w_j x[index[l, j]]^2 >= 0 for all l}.
+
+    ``F`` (k, n) CSR, ``g`` (k,); ``quad_index`` (L, c) int and ``quad_weights`` (c,) or None.
+    ``cov_factor`` R with R R^T = cov (upper triangular, R = L_P^-T for P = L_P L_P^T).
+    ``scale`` is the size of the set (I_max): feasibility tolerances are relative to it.
+    """
+
+    mean: np.ndarray
+    precision: np.ndarray
+    cov: np.ndarray
+    cov_factor: np.ndarray
+    F: sp.csr_matrix
+    g: np.ndarray
+    quad_index: np.ndarray | None = None
+    quad_weights: np.ndarray | None = None
+    scale: float = 1.0
+    interior: np.ndarray | None = None  #: a strictly feasible point
+
+    @property
+    def n(self) -> int:
+        return self.mean.shape[0]
+
+    @classmethod
+    def from_precision(cls, mean, precision, F, g, quad_index=None, quad_weights=None,
+                       scale: float = 1.0, interior=None) -> "TruncatedGaussian":
+        """Factorise ``precision`` (must be symmetric positive definite)."""
+        precision = np.asarray(precision, float)
+        precision = 0.5 * (precision + precision.T)
+        try:
+            L = np.linalg.cholesky(precision)
+        except np.linalg.LinAlgError:
+            raise ProblemError("posterior precision is not positive definite: A has a null space "
+                               "that neither the Tikhonov prior nor a weak prior covers") from None
+        L_inv = sla.solve_triangular(L, np.eye(L.shape[0]), lower=True)
+        R = np.ascontiguousarray(L_inv.T)
+        cov = R @ R.T
+        return cls(mean=np.asarray(mean, float), precision=precision, cov=0.5 * (cov + cov.T),
+                   cov_factor=R, F=sp.csr_matrix(F), g=np.asarray(g, float),
+                   quad_index=quad_index, quad_weights=None if quad_weights is None
+                   else np.asarray(quad_weights, float), scale=float(scale),
+                   interior=None if interior is None else np.asarray(interior, float))
+
+    def constraint_values(self, X) -> tuple[np.ndarray, np.ndarray | None]:
+        """(linear (N, k), quadratic (N, L) or None) values; >= 0 means satisfied."""
+        X = np.atleast_2d(np.asarray(X, float))
+        lin = (self.F @ X.T).T + self.g
+        quad = None
+        if self.quad_index is not None:
+            quad = np.einsum("nlc,c->nl", X[:, self.quad_index] ** 2, self.quad_weights)
+        return lin, quad
+
+    def violation(self, X) -> np.ndarray:
+        """Largest violation per row of X (N,), relative to ``scale`` (quadratics to scale^2)."""
+        lin, quad = self.constraint_values(X)
+        v = np.max(-lin, axis=1, initial=0.0) / self.scale
+        if quad is not None:
+            v = np.maximum(v, np.max(-quad, axis=1, initial=0.0) / self.scale ** 2)
+        return v
+
+    def feasible(self, X, tol: float = 1e-9) -> np.ndarray:
+        return self.violation(X) <= tol
+
+    def log_density(self, X) -> np.ndarray:
+        """Unnormalised log density per row of X (N, n): -(x-mu)^T P (x-mu)/2, -inf outside."""
+        X = np.atleast_2d(np.asarray(X, float))
+        D = X - self.mean
+        out = -0.5 * np.einsum("ij,ij->i", D @ self.precision, D)
+        return np.where(self.feasible(X, tol=0.0), out, -np.inf)
+
+    def sample_unconstrained(self, rng, size: int) -> np.ndarray:
+        return self.mean + rng.standard_normal((size, self.n)) @ self.cov_factor.T
+
+    def rejection_sample(self, rng, size: int, max_draws: int = 10_000_000) -> np.ndarray:
+        """Exact reference: draw from N(mean, cov), keep the feasible draws (small n only)."""
+        out, drawn = [], 0
+        batch = 4096
+        while sum(len(o) for o in out) < size:
+            if drawn >= max_draws:
+                raise RuntimeError(f"rejection_sample: acceptance too low ({drawn} draws)")
+            X = self.sample_unconstrained(rng, batch)
+            drawn += batch
+            out.append(X[self.feasible(X, tol=0.0)])
+        return np.concatenate(out)[:size]
+
+
+def constraint_rows(problem: Problem):
+    """(F, g, quad_index, quad_weights, interior) for ``problem``'s set, physical units.
+
+    Per pixel: s0 >= 0 and I_max - s0 >= 0; exact cone: rho^2 s0^2 - |s|^2 >= 0 (with s0 >= 0
+    this is |s| <= rho s0); thesis set: rho s0 -+ s1 >= 0 and s0^2 - |s|^2 >= 0.
+    """
+    c, L, n = problem.n_components, problem.n_pixels, problem.n
+    s0 = np.arange(L) * c
+    rho = problem.rho_max
+    # one block of L rows per linear constraint kind: ([(column, coefficient)], constant)
+    blocks = [([(s0, 1.0)], 0.0), ([(s0, -1.0)], problem.I_max)]
+    quad_index = quad_weights = None
+    if c > 1:
+        if problem.constraints == "thesis":
+            blocks += [([(s0, rho), (s0 + 1, -1.0)], 0.0), ([(s0, rho), (s0 + 1, 1.0)], 0.0)]
+            lead = 1.0
+        else:
+            lead = rho ** 2
+        quad_index = s0[:, None] + np.arange(c)[None, :]
+        quad_weights = np.array([lead] + [-1.0] * (c - 1))
+    rows, cols, vals, g = [], [], [], []
+    for b, (terms, const) in enumerate(blocks):
+        for col, coef in terms:
+            rows.append(b * L + np.arange(L))
+            cols.append(col)
+            vals.append(np.full(L, coef))
+        g.append(np.full(L, const, dtype=float))
+    F = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(len(blocks) * L, n))
+    interior = np.zeros((L, c))
+    interior[:, 0] = 0.5 * problem.I_max
+    return F, np.concatenate(g), quad_index, quad_weights, interior.ravel()
+
+
+@dataclass
+class Posterior:
+    """The posterior of ``problem`` (see the module docstring); ``target`` is what samplers use."""
+
+    problem: Problem
+    sigma: float
+    sigma_source: str
+    target: TruncatedGaussian
+    weak_prior_std: float | None
+    weak_components: int  #: how many components carry the weak prior
+    info: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return self.problem.n
+
+    @property
+    def unconstrained_mean(self) -> np.ndarray:
+        """Closed-form mean of the untruncated Gaussian (physical units)."""
+        return self.target.mean
+
+    @property
+    def unconstrained_cov(self) -> np.ndarray:
+        return self.target.cov
+
+    def log_density(self, X) -> np.ndarray:
+        return self.target.log_density(X)
+
+    def initial_points(self, rng, size: int, shrink: float = 1e-3) -> np.ndarray:
+        """Dispersed strictly feasible points (size, n): draws of the untruncated Gaussian;
+        infeasible ones are projected onto the set and pulled a fraction ``shrink`` towards
+        its centre (strictly inside by convexity). Pulling every draw instead would move the
+        walkers many standard deviations off a narrow posterior."""
+        X = self.target.sample_unconstrained(rng, size)
+        outside = self.target.violation(X) > 0
+        for i in np.flatnonzero(outside):
+            X[i] = (1.0 - shrink) * self.problem.project(X[i]) + shrink * self.target.interior
+        return X
+
+
+def noise_sigma(problem: Problem) -> tuple[float, str] | None:
+    """The measurement noise std from the problem's metadata, or None (see module docstring)."""
+    meta = problem.meta or {}
+    if meta.get("noise_sigma") is not None:
+        return float(meta["noise_sigma"]), "meta.noise_sigma"
+    rel = meta.get("noise")
+    if rel and meta.get("scene") and meta.get("model") and problem.x_true is not None:
+        import forward
+
+        try:
+            scene = forward.load_scene(meta["scene"])
+        except (forward.SceneError, OSError, ValueError):
+            return None
+        if meta.get("scene_hash") and scene.content_hash() != meta["scene_hash"]:
+            return None
+        _, n_out = forward.model_shape(scene, meta["model"])
+        y_clean = problem.A @ problem.x_true
+        return float(rel) * float(np.max(y_clean[0::n_out])), "meta.noise (relative, scene)"
+    return None
+
+
+def estimate_sigma(problem: Problem, x_map: np.ndarray) -> float:
+    """sigma from the MAP's residual: ||A x_map - y||^2 / (m - edf), edf of the ridge."""
+    A = problem.A.toarray() if sp.issparse(problem.A) else np.asarray(problem.A)
+    AtA = A.T @ A
+    Q = AtA + problem.lam * np.diag(problem.tikhonov_diag ** 2)
+    edf = float(np.trace(np.linalg.lstsq(Q, AtA, rcond=None)[0]))
+    r = A @ x_map - problem.y
+    dof = max(problem.m - edf, 1.0)
+    return float(np.sqrt(r @ r / dof))
+
+
+def map_estimate(problem: Problem) -> np.ndarray:
+    """The constrained MAP (the problem's minimiser) from the certified Clarabel backend."""
+    from ..solvers import run
+
+    res = run(problem, "clarabel")
+    if res.status != "optimal":
+        raise RuntimeError(f"MAP for the sigma estimate failed: {res.status} {res.message}")
+    return res.x
+
+
+def build_posterior(problem: Problem, sigma: float | None = None, *,
+                    weak_prior_std: float | None = WEAK_PRIOR_STD,
+                    x_map: np.ndarray | None = None) -> Posterior:
+    """The truncated-Gaussian posterior of ``problem`` (module docstring); sigma absolute."""
+    info = {}
+    if sigma is not None:
+        if not (np.isfinite(sigma) and sigma > 0):
+            raise ProblemError(f"sigma: must be > 0 and finite, got {sigma}")
+        source = "argument"
+    else:
+        known = noise_sigma(problem)
+        if known is not None and known[0] > 0:
+            sigma, source = known
+        else:
+            x_map = map_estimate(problem) if x_map is None else x_map
+            sigma = estimate_sigma(problem, x_map)
+            source = "estimated from the MAP residual"
+            if not sigma > 1e-12 * max(np.linalg.norm(problem.y), np.finfo(float).tiny):
+                raise ProblemError("sigma: the MAP fits y exactly (noise-free data?): give sigma")
+    A = problem.A.toarray() if sp.issparse(problem.A) else np.asarray(problem.A)
+    pen = problem.lam * problem.tikhonov_diag ** 2
+    P = (A.T @ A + np.diag(pen)) / sigma ** 2
+    weak = pen == 0
+    if weak_prior_std is not None:
+        if not weak_prior_std > 0:
+            raise ProblemError(f"weak_prior_std: must be > 0 or None, got {weak_prior_std}")
+        P[np.diag_indices_from(P)] += np.where(weak, 1.0 / (weak_prior_std * problem.I_max) ** 2, 0)
+    F, g, qi, qw, interior = constraint_rows(problem)
+    target = TruncatedGaussian.from_precision(np.zeros(problem.n), P, F, g, qi, qw,
+                                              scale=problem.I_max, interior=interior)
+    target.mean = sla.cho_solve(sla.cho_factor(target.precision, lower=True),
+                                A.T @ problem.y / sigma ** 2)
+    info["sigma"] = sigma
+    return Posterior(problem=problem, sigma=float(sigma), sigma_source=source, target=target,
+                     weak_prior_std=weak_prior_std, weak_components=int(np.sum(weak)
+                                                                         if weak_prior_std else 0),
+                     info=info)
+
+
+def uq_problem(scene, model: str | None = None, *, image: str = "smiley", noise: float = 0.01,
+               seed: int = 0, lam: float = 1e-4, constraints: str = "exact") -> Problem:
+    """:func:`~polnlos_opt.problem_scene.make_problem` with noise, recording the absolute
+    noise std as ``meta["noise_sigma"]`` (noise * max s0 of the clean measurement)."""
+    import forward
+
+    from ..problem_scene import make_problem
+
+    if not noise > 0:
+        raise ProblemError(f"noise: uncertainty quantification needs noise > 0, got {noise}")
+    p = make_problem(scene, model, image=image, noise=noise, seed=seed, lam=lam,
+                     constraints=constraints)
+    _, n_out = forward.model_shape(scene, p.meta["model"])
+    p.meta["noise_sigma"] = noise * float(np.max((p.A @ p.x_true)[0::n_out]))
+    return p

@@ -1,0 +1,163 @@
+"""``polnlos uq``: sample a scene's reconstruction posterior and report how far to trust it.
+
+Prints ess_per_second, acceptance, tau, rhat_max, coverage_90 (fraction of the true unknowns
+inside their 90% credible intervals) and reliable (with the reason). Exit status 0 when the
+run is reliable, 1 when it ran (or was refused) but is flagged unreliable; bad input raises
+ValueError (the main CLI prints it as one ``error:`` line, status 2).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+import forward
+
+from .uq import SAMPLERS, build_posterior, run_uq, uq_problem
+
+KEYS = ("ess_per_second", "acceptance", "tau", "rhat_max", "coverage_90", "reliable")
+
+
+def add_parsers(subparsers) -> None:
+    """Register the ``uq`` command on an argparse ``add_subparsers()`` object."""
+    s = subparsers.add_parser("uq", help="posterior sampling and calibrated credible intervals",
+                              description=__doc__.splitlines()[0])
+    s.add_argument("--scene", default="tiny", help="built-in scene name or TOML file")
+    s.add_argument("--model", choices=forward.MODELS, default=None,
+                   help="model (default: the smallest adequate one for the scene)")
+    s.add_argument("--sampler", choices=SAMPLERS, default="exact-hmc")
+    s.add_argument("--samples", type=int, default=None, metavar="N",
+                   help="exact-hmc: draws per chain (default 1000); emcee: maximum steps per "
+                        "ensemble (default 200000; it stops earlier once N > 50 tau)")
+    s.add_argument("--chains", type=int, default=4, help="independent chains / ensembles (>= 4)")
+    s.add_argument("--seed", type=int, default=0, help="seeds the noise and the samplers")
+    s.add_argument("--noise", type=float, default=0.01, metavar="SIGMA",
+                   help="measurement noise std relative to the clean measurement's max s0 "
+                        "(the likelihood uses the same sigma)")
+    s.add_argument("--sigma", type=float, default=None,
+                   help="absolute noise std assumed by the likelihood (default: the simulated one)")
+    s.add_argument("--lam", type=float, default=1e-4, help="relative Tikhonov weight")
+    s.add_argument("--image", default="smiley")
+    s.add_argument("--black-level", type=float, default=None)
+    s.add_argument("--constraints", choices=("exact", "thesis"), default="exact")
+    s.add_argument("--time-limit", type=float, default=300.0, help="sampling budget, s")
+    s.add_argument("--force", action="store_true",
+                   help="emcee: sample even above its dimension limit (flagged unreliable)")
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--out", default=None, metavar="DIR",
+                   help="write summary.json, posterior maps, corner and trace plots, coverage table")
+    s.set_defaults(func=cmd_uq)
+
+
+def _scene(args):
+    scene = forward.load_scene(args.scene)
+    if args.black_level is not None:
+        scene = scene.with_changes(monitor={"black_level": args.black_level})
+    return scene
+
+
+def _check(args) -> None:
+    if args.samples is not None and args.samples < 1:
+        raise ValueError(f"--samples: must be >= 1, got {args.samples}")
+    if args.chains < 2:
+        raise ValueError(f"--chains: must be >= 2 (4 recommended), got {args.chains}")
+    if not args.noise > 0:
+        raise ValueError(f"--noise: must be > 0 for uncertainty quantification, got {args.noise}")
+    if args.time_limit <= 0:
+        raise ValueError(f"--time-limit: must be > 0, got {args.time_limit}")
+
+
+def run(args) -> tuple[dict, object]:
+    """Build the problem and posterior, sample, and return (summary dict, UQRun)."""
+    from .uq.emcee_sampler import EmceeSettings
+
+    _check(args)
+    scene = _scene(args)
+    problem = uq_problem(scene, args.model, image=args.image, noise=args.noise, seed=args.seed,
+                         lam=args.lam, constraints=args.constraints)
+    post = build_posterior(problem, args.sigma)
+    emcee_settings = None
+    if args.sampler == "emcee":
+        emcee_settings = EmceeSettings(n_ensembles=args.chains, seed=args.seed,
+                                       time_limit=args.time_limit, force=args.force,
+                                       max_steps=args.samples or 200_000)
+    res = run_uq(post, args.sampler, n_samples=args.samples or 1000, n_chains=args.chains,
+                 seed=args.seed, time_limit=args.time_limit, emcee_settings=emcee_settings)
+    diag = res.diagnostics.as_dict()
+    summary = {k: diag[k] for k in KEYS}
+    summary.update({"reason": diag["reason"], "sampler": args.sampler, "scene": scene.name,
+                    "scene_hash": scene.content_hash(), "model": problem.meta["model"],
+                    "unknowns": problem.n, "sigma": post.sigma, "sigma_source": post.sigma_source,
+                    "n_chains": diag["n_chains"], "n_draws": diag["n_draws"],
+                    "seconds": diag["seconds"], "ess_bulk_min": diag["ess_bulk_min"],
+                    "ess_tail_min": diag["ess_tail_min"], "n_over_tau": diag["n_over_tau"],
+                    "coverage": diag["coverage"], "info": diag["info"]})
+    return summary, res
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def write_outputs(out_dir, summary: dict, res) -> list[str]:
+    """Write summary.json, posterior_maps.png, corner.png, trace.png, coverage.md and
+    posterior_summary.npz (mean, std, 90% interval) into ``out_dir``; returns the paths."""
+    import matplotlib.pyplot as plt
+
+    from .uq import plots
+    from .uq.diagnostics import credible_interval
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = [out / "summary.json"]
+    written[0].write_text(json.dumps(summary, default=_json_default, indent=1))
+    flat = res.chains.flat
+    if flat.shape[0] == 0:
+        return [str(p) for p in written]
+    problem = res.posterior.problem
+    std = flat.std(0)
+    s0_idx = np.arange(0, problem.n, problem.n_components)
+    order = s0_idx[np.argsort(std[s0_idx])]
+    picks = sorted({int(order[-1]), int(order[len(order) // 2]), int(order[0])})
+    for name, fig in (("posterior_maps.png", plots.posterior_maps(flat, problem)),
+                      ("corner.png", plots.corner_plot(flat, picks, truth=problem.x_true)),
+                      ("trace.png", plots.trace_plot(res.chains.chains, picks))):
+        fig.savefig(out / name, dpi=110, bbox_inches="tight")
+        plt.close(fig)
+        written.append(out / name)
+    if summary.get("coverage"):
+        plots.coverage_table([{"label": f"{summary['sampler']} on {summary['scene']}",
+                               "coverage": summary["coverage"], "n": problem.n}],
+                             path=out / "coverage.md")
+        written.append(out / "coverage.md")
+    lo, hi = credible_interval(flat, 0.9)
+    np.savez(out / "posterior_summary.npz", mean=flat.mean(0), std=std, lower_90=lo, upper_90=hi)
+    written.append(out / "posterior_summary.npz")
+    return [str(p) for p in written]
+
+
+def cmd_uq(args) -> int:
+    summary, res = run(args)
+    if args.out:
+        summary["written"] = write_outputs(args.out, summary, res)
+    if args.json:
+        print(json.dumps(summary, default=_json_default, allow_nan=True))
+    else:
+        print(f"scene {summary['scene']} ({summary['scene_hash']}), model {summary['model']}, "
+              f"{summary['unknowns']} unknowns, sigma {summary['sigma']:.3g} "
+              f"({summary['sigma_source']})")
+        print(f"sampler {summary['sampler']}: {summary['n_chains']} chains x "
+              f"{summary['n_draws']} draws in {summary['seconds']:.2f} s")
+        for k in KEYS[:-1]:
+            v = summary[k]
+            print(f"  {k:15s} {'n/a' if v is None else f'{v:.4g}'}")
+        print(f"  {'reliable':15s} {str(summary['reliable']).lower()} ({summary['reason']})")
+        for p in summary.get("written", []):
+            print(f"  wrote {p}")
+    return 0 if summary["reliable"] else 1
