@@ -69,7 +69,7 @@ import scipy.linalg as sla
 from scipy.linalg import lapack
 from threadpoolctl import threadpool_limits
 
-from ..constraints import project_triangle
+from ..constraints import project_triangle, project_thesis_set
 from ..problem import GAP_FLOOR
 from .base import Result, SolverOptions, Tracer
 
@@ -162,56 +162,6 @@ def make_gram_solver(Q: np.ndarray, factor: str, rank_tol: float):
 
 
 # --- constraint pieces (scaled units) -----------------------------------------------------
-def project_thesis_set(x, c: int, rho: float, t_max: float) -> np.ndarray:
-    """Exact Euclidean projection onto the thesis set, closed form, vectorised over pixels.
-
-    Set per pixel: 0 <= t <= t_max, |s1| <= rho t, |s| <= t (t = s0, s = (s1, s2[, s3])).
-    By symmetry the projection keeps the signs of s1 and the direction of the rest, so it is
-    the projection of p = (t, a = |s1|, b = |s2[, s3]|) onto T = {t <= t_max, a <= rho t,
-    a^2 + b^2 <= t^2} (a, b >= 0). T is the union of its interior and the closures of three
-    faces, each with an exact nearest point; the projection is the nearest of them:
-    top (t = t_max: a disc cut by a <= rho t_max), slab (a = rho t: onto the plane, then onto
-    the triangle |b| <= sqrt(1 - rho^2) t in it) and the cone patch (a^2 + b^2 = t^2 with
-    polar angle >= arccos(rho): nearest generator angle, then the nearest point along it).
-    ``ThesisConstraints.project`` (Dykstra) agrees where it has converged.
-    """
-    X = np.asarray(x, float).reshape(-1, c)
-    t0, s1, rest = X[:, 0], X[:, 1], X[:, 2:]
-    a0 = np.abs(s1)
-    b0 = np.linalg.norm(rest, axis=1)
-    r0 = np.hypot(a0, b0)
-    inside = (t0 >= 0) & (t0 <= t_max) & (a0 <= rho * t0) & (r0 <= t0)
-    # top face
-    shrink = t_max / np.maximum(r0, t_max)
-    da, db = a0 * shrink, b0 * shrink
-    la, lb = np.full_like(a0, rho * t_max), np.clip(b0, 0.0, t_max * np.sqrt(1 - rho * rho))
-    d_disc = np.where(da <= rho * t_max, (a0 - da) ** 2 + (b0 - db) ** 2, np.inf)
-    d_line = (a0 - la) ** 2 + (b0 - lb) ** 2
-    use_disc = d_disc <= d_line
-    top = (np.full_like(t0, t_max), np.where(use_disc, da, la), np.where(use_disc, db, lb))
-    d_top = (t0 - t_max) ** 2 + np.minimum(d_disc, d_line)
-    # slab face: u = position along the generator (1, rho, 0) / h
-    h = np.sqrt(1 + rho * rho)
-    u = (t0 + rho * a0) / h
-    us, bs = project_triangle(u, b0, h * t_max, np.sqrt(1 - rho * rho) / h)
-    slab = (us / h, rho * us / h, bs)
-    d_slab = (a0 - rho * t0) ** 2 / (h * h) + (u - us) ** 2 + (b0 - bs) ** 2
-    # cone patch
-    theta_p = np.arctan2(b0, a0)
-    theta = np.maximum(theta_p, np.arccos(rho))
-    tau = np.clip(0.5 * (t0 + r0 * np.cos(theta - theta_p)), 0.0, t_max)
-    cone = (tau, tau * np.cos(theta), tau * np.sin(theta))
-    d_cone = (t0 - tau) ** 2 + (a0 - cone[1]) ** 2 + (b0 - cone[2]) ** 2
-    best = np.argmin(np.stack([d_top, d_slab, d_cone]), axis=0)
-    t, a, b = (np.where(inside, p0, np.choose(best, [top[i], slab[i], cone[i]]))
-               for i, p0 in enumerate((t0, a0, b0)))
-    out = np.empty_like(X)
-    out[:, 0] = t
-    out[:, 1] = np.sign(s1) * a
-    out[:, 2:] = rest * np.where(b0 > 0, b / np.maximum(b0, 1e-300), 0.0)[:, None]
-    return out.ravel()
-
-
 def projector(constraints):
     """The exact projection onto the constraint set (a function of one flat vector)."""
     if constraints.name == "thesis" and constraints.c > 1:
