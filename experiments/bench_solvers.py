@@ -113,7 +113,7 @@ def relative_gap_of(problem, f, f_ref) -> float:
 
 def time_to_gap(problem, trace, f_ref, level) -> float:
     """First trace time with relative gap <= level and max violation <= VIOLATION_TOL (or NaN)."""
-    for t, f, viol in trace:
+    for t, f, viol, *_ in trace:
         if viol <= VIOLATION_TOL and relative_gap_of(problem, f, f_ref) <= level:
             return float(t)
     return float("nan")

@@ -48,7 +48,8 @@ class Result:
     iterations: int = 0
     build_seconds: float = 0.0  #: model building (e.g. CasADi graph, factorisations)
     solve_seconds: float = 0.0
-    trace: list = field(default_factory=list)  #: (seconds, objective, max_violation) samples
+    #: (seconds, objective, max_violation[, relative_error]) samples along the path
+    trace: list = field(default_factory=list)
     message: str = ""
     info: dict = field(default_factory=dict)
 
@@ -89,5 +90,6 @@ class Tracer:
         for t, u in self.samples:
             x = problem.from_scaled(u)
             if np.all(np.isfinite(x)):
-                out.append((t, problem.objective(x), problem.max_violation(x)))
+                out.append((t, problem.objective(x), problem.max_violation(x),
+                            problem.relative_error(x)))
         return out
