@@ -181,7 +181,7 @@ def test_start_point_x0_is_used(problems):
 def test_trace_is_sampled_and_ends_at_the_result(problems, default_runs):
     p, _ = problems("linear", "exact")
     res = default_runs("linear", "exact")
-    times = [t for t, _, _ in res.trace]
+    times = [s[0] for s in res.trace]
     assert len(res.trace) >= 5
     assert times == sorted(times)
     assert res.trace[-1][1] == pytest.approx(res.objective, rel=1e-12)
