@@ -42,6 +42,11 @@ def add_parsers(subparsers) -> None:
     s.add_argument("--image", default="smiley")
     s.add_argument("--black-level", type=float, default=None)
     s.add_argument("--constraints", choices=("exact", "thesis"), default="exact")
+    s.add_argument("--weak-prior-std", type=float, default=10.0,
+                   help="std (units of I_max) of the weak Gaussian prior on the components the "
+                        "Tikhonov term leaves free (s1, s2): polarised models only; exact HMC's "
+                        "bounces grow in proportion to it (about 3200 per draw at 1, 9200 at 3 "
+                        "on the tiny scene's linear model)")
     s.add_argument("--time-limit", type=float, default=300.0, help="sampling budget, s")
     s.add_argument("--force", action="store_true",
                    help="emcee: sample even above its dimension limit (flagged unreliable)")
@@ -77,7 +82,7 @@ def run(args) -> tuple[dict, object]:
     scene = _scene(args)
     problem = uq_problem(scene, args.model, image=args.image, noise=args.noise, seed=args.seed,
                          lam=args.lam, constraints=args.constraints)
-    post = build_posterior(problem, args.sigma)
+    post = build_posterior(problem, args.sigma, weak_prior_std=args.weak_prior_std)
     emcee_settings = None
     if args.sampler == "emcee":
         emcee_settings = EmceeSettings(n_ensembles=args.chains, seed=args.seed,

@@ -19,6 +19,7 @@ BACKENDS = {
     "nlopt-ccsaq": "polnlos_opt.solvers.nlopt_solver",
     "scipy": "polnlos_opt.solvers.scipy_solver",
     "clarabel": "polnlos_opt.solvers.clarabel_solver",
+    "emcee": "polnlos_opt.uq.emcee_sampler",
 }
 
 

@@ -137,7 +137,8 @@ def assess(sampler: str, rhat_chains: np.ndarray, seconds: float, *, tau: np.nda
         r_max = float(np.nanmax(rhat(rhat_chains)))
         e_bulk = float(np.nanmin(ess(ess_src, "bulk")))
         e_tail = float(np.nanmin(ess(ess_src, "tail")))
-    tau_max = float(np.nanmax(tau)) if np.size(tau) else float("nan")
+    tau = np.asarray(tau, float)
+    tau_max = float(np.max(tau)) if tau.size and not np.any(np.isnan(tau)) else float("nan")
     n_over = chain_length / tau_max if tau_max > 0 else float("nan")
     if not np.isfinite(tau_max):
         reasons.append("the integrated autocorrelation time could not be estimated (a chain "
