@@ -16,6 +16,8 @@ import forward
 from forward.report import format_report, structure_report
 from forward.select import select_model
 
+from .jsonio import json_default
+
 
 class CLIError(Exception):
     """A user-facing error: printed as one line, exit status 2."""
@@ -28,16 +30,8 @@ def _scene(args):
     return scene
 
 
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
-
-
 def _print_json(obj) -> None:
-    print(json.dumps(obj, default=_json_default, allow_nan=True))
+    print(json.dumps(obj, default=json_default, allow_nan=True))
 
 
 def cmd_scenes(args) -> int:

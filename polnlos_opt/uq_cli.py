@@ -15,6 +15,7 @@ import numpy as np
 
 import forward
 
+from .jsonio import json_default
 from .uq import SAMPLERS, build_posterior, run_uq, uq_problem
 
 KEYS = ("ess_per_second", "acceptance", "tau", "rhat_max", "coverage_90", "reliable")
@@ -102,14 +103,6 @@ def run(args) -> tuple[dict, object]:
     return summary, res
 
 
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
-
-
 def write_outputs(out_dir, summary: dict, res) -> list[str]:
     """Write summary.json, posterior_maps.png, corner.png, trace.png, coverage.md and
     posterior_summary.npz (mean, std, 90% interval) into ``out_dir``; returns the paths."""
@@ -121,7 +114,7 @@ def write_outputs(out_dir, summary: dict, res) -> list[str]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written = [out / "summary.json"]
-    written[0].write_text(json.dumps(summary, default=_json_default, indent=1))
+    written[0].write_text(json.dumps(summary, default=json_default, indent=1))
     flat = res.chains.flat
     if flat.shape[0] == 0:
         return [str(p) for p in written]
@@ -152,7 +145,7 @@ def cmd_uq(args) -> int:
     if args.out:
         summary["written"] = write_outputs(args.out, summary, res)
     if args.json:
-        print(json.dumps(summary, default=_json_default, allow_nan=True))
+        print(json.dumps(summary, default=json_default, allow_nan=True))
     else:
         print(f"scene {summary['scene']} ({summary['scene_hash']}), model {summary['model']}, "
               f"{summary['unknowns']} unknowns, sigma {summary['sigma']:.3g} "
