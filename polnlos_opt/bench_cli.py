@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from .bench import BenchmarkError, builtin_benchmarks, load_benchmark, run_benchmark
-from .bench_report import ReportError, write_report
+from .bench_report import write_report
 
 
 def cmd_bench(args) -> int:
@@ -71,15 +71,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        return args.func(args)
-    except (BenchmarkError, ReportError, ValueError, OSError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("error: interrupted (rerun the same command to resume)", file=sys.stderr)
-        return 130
+    """``python -m polnlos_opt.bench_cli``: the same entry point and error handling as ``polnlos``."""
+    from .cli import main as polnlos_main
+
+    return polnlos_main(argv)
 
 
 if __name__ == "__main__":

@@ -242,7 +242,7 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("error: interrupted", file=sys.stderr)
+        print("error: interrupted (rerunning a bench command resumes it)", file=sys.stderr)
         return 130
 
 
