@@ -35,7 +35,7 @@ import numpy as np
 
 import forward
 from polnlos_opt.problem import GAP_FLOOR, Problem
-from polnlos_opt.problem_scene import make_problem
+from polnlos_opt.problem.assemble import make_problem
 from polnlos_opt.solvers import BACKENDS, Result, SolverOptions, backend_module, run
 
 LEVELS = (1e-4, 1e-6)

@@ -23,7 +23,7 @@ import numpy as np
 import forward
 from forward.images import make_image
 from forward.report import structure_report
-from polnlos_opt.problem_scene import make_problem
+from polnlos_opt.problem.assemble import make_problem
 
 from common import markdown_table, parser, save_figure, scene_of, solve, write_table, write_text
 

@@ -35,7 +35,7 @@ def channel_problem(template: Problem, scene, ltm, channel_img, noise, seed):
 
 
 def main(argv=None) -> int:
-    from polnlos_opt.problem_scene import make_problem
+    from polnlos_opt.problem.assemble import make_problem
 
     ap = parser(__doc__.splitlines()[0])
     ap.add_argument("--images", nargs="+", default=["coin", "candy", "pumpkin"])

@@ -19,7 +19,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import forward
-from polnlos_opt.problem_scene import make_problem
+from polnlos_opt.problem.assemble import make_problem
 
 from common import markdown_table, parser, save_figure, scene_of, solve, write_table, write_text
 

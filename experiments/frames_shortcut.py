@@ -15,7 +15,7 @@ import numpy as np
 
 import forward
 from polnlos_opt.problem import Problem
-from polnlos_opt.problem_scene import make_problem
+from polnlos_opt.problem.assemble import make_problem
 
 from common import markdown_table, parser, scene_of, solve, write_table, write_text
 

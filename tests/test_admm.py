@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 import forward
-from polnlos_opt.constraints import ThesisConstraints, make_constraints
-from polnlos_opt.problem_scene import make_problem
+from polnlos_opt.problem.constraints import ThesisConstraints, make_constraints
+from polnlos_opt.problem.assemble import make_problem
 from polnlos_opt.solvers import SolverOptions, run
 from polnlos_opt.solvers import admm
 

@@ -16,11 +16,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from polnlos_opt import bench
-from polnlos_opt.bench import (BenchmarkError, Table, benchmark_from_dict, execute_task, expand,
+from polnlos_opt.bench import sweep as bench
+from polnlos_opt.bench.sweep import (BenchmarkError, Table, benchmark_from_dict, execute_task, expand,
                                load_benchmark, load_cached_problem, run_benchmark, success_flags)
-from polnlos_opt.bench_cli import build_parser, main as cli_main
-from polnlos_opt.bench_report import (fitted_slope, load_results, pareto_front,
+from polnlos_opt.cli.bench import build_parser, main as cli_main
+from polnlos_opt.bench.report import (fitted_slope, load_results, pareto_front,
                                       performance_profile, shifted_geometric_mean, write_report)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -185,7 +185,7 @@ def test_resume_after_sigkill_runs_each_run_once(tmp_path, backend_file):
     f = tmp_path / "resume.toml"
     f.write_text(toml_text(d))
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "polnlos_opt.bench_cli", "bench", str(f), "--out", str(out),
+    cmd = [sys.executable, "-m", "polnlos_opt.cli.bench", "bench", str(f), "--out", str(out),
            "--jobs", "1", "--quiet", "--no-report", "--allow-custom-backends"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     table = Table(out / "results.csv", bench.RESULT_COLUMNS)

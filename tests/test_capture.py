@@ -20,17 +20,17 @@ import pytest
 from threadpoolctl import threadpool_limits
 
 import forward
-from forward.calibration import (BoardSpec, Calibration, CalibrationError, board_pose_in_camera,
+from forward.camera.calibration import (BoardSpec, Calibration, CalibrationError, board_pose_in_camera,
                                  board_to_wall, calibrate, calibrate_intrinsics,
                                  calibration_from_camera, detect_board, pose_looking_at,
                                  render_charuco_views)
-from forward.capture import (CaptureError, load_polariser_images, render_polariser_photos,
+from forward.camera.capture import (CaptureError, load_polariser_images, render_polariser_photos,
                              sample_wall_patches)
 from forward.measure import NoiseModel
 from polnlos_opt import solvers
-from polnlos_opt.problem_scene import make_problem
-from polnlos_opt.reconstruct import reconstruct, truth_for
-from polnlos_opt.reconstruct_cli import add_parsers
+from polnlos_opt.problem.assemble import make_problem
+from polnlos_opt.reconstruct.pipeline import reconstruct, truth_for
+from polnlos_opt.cli.reconstruct import add_parsers
 
 W, H, F = 640, 480, 600.0
 INTRINSICS = (F, F, W / 2 - 0.5 + 3.0, H / 2 - 0.5 - 2.0, W, H)

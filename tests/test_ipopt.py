@@ -5,7 +5,7 @@ import pytest
 
 import forward
 from polnlos_opt import solvers
-from polnlos_opt.problem_scene import make_problem
+from polnlos_opt.problem.assemble import make_problem
 from polnlos_opt.solvers import SolverOptions, ipopt_casadi
 
 GAP_TOL = 1e-6  # |f_ipopt - f_clarabel| / f_clarabel at the default tol = 1e-8

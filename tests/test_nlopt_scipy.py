@@ -20,7 +20,7 @@ import pytest
 
 import forward
 from polnlos_opt.problem import Problem, tikhonov_weights
-from polnlos_opt.problem_scene import make_problem
+from polnlos_opt.problem.assemble import make_problem
 from polnlos_opt.solvers import SolverOptions, run
 from polnlos_opt.solvers import nlopt_solver, scipy_solver
 from polnlos_opt.solvers.scipy_solver import (CONE_MAX_UNKNOWNS, _constraint_hessian,

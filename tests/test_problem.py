@@ -7,10 +7,10 @@ from scipy.optimize import minimize
 
 import forward
 from polnlos_opt import solvers
-from polnlos_opt.constraints import StokesCone, ThesisConstraints, project_soc, project_triangle
+from polnlos_opt.problem.constraints import StokesCone, ThesisConstraints, project_soc, project_triangle
 from polnlos_opt.problem import Problem, ProblemError, tikhonov_weights
-from polnlos_opt.problem_io import load_problem, save_problem
-from polnlos_opt.problem_scene import make_problem
+from polnlos_opt.problem.io import load_problem, save_problem
+from polnlos_opt.problem.assemble import make_problem
 
 RNG = np.random.default_rng(0)
 

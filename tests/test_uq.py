@@ -21,7 +21,7 @@ from polnlos_opt.uq.diagnostics import coverage, credible_interval
 from polnlos_opt.uq.exact_hmc import (ExactHMC, _move, _quad_first_root, diagnose,
                                       sample_posterior)
 from polnlos_opt.uq.posterior import estimate_sigma, noise_sigma
-from polnlos_opt.uq_cli import add_parsers, cmd_uq
+from polnlos_opt.cli.uq import add_parsers, cmd_uq
 
 
 def make_problem(L, c, x_true, *, m=None, sigma=0.1, lam=0.5, I_max=1.0, rho=0.6,

@@ -69,8 +69,8 @@ import scipy.linalg as sla
 from scipy.linalg import lapack
 from threadpoolctl import threadpool_limits
 
-from ..constraints import project_triangle, project_thesis_set
-from ..problem import GAP_FLOOR
+from ..problem.constraints import project_triangle, project_thesis_set
+from ..problem.core import GAP_FLOOR
 from .base import Result, SolverOptions, Tracer
 
 NAME = "admm"

@@ -21,7 +21,7 @@ it out (then P must be positive definite).
 
 sigma comes from, in order: the ``sigma`` argument; ``problem.meta["noise_sigma"]``
 (absolute; :func:`uq_problem` stores it); the relative ``meta["noise"]`` of
-:func:`~polnlos_opt.problem_scene.make_problem` when the scene it names can be loaded and its
+:func:`~polnlos_opt.problem.assemble.make_problem` when the scene it names can be loaded and its
 hash matches; otherwise it is estimated from the MAP's residual,
 sigma^2 = ||A x_map - y||^2 / (m - edf), edf = trace(Q^-1 A^T A) (the ridge's effective
 degrees of freedom; an approximation when constraints are active).
@@ -284,11 +284,11 @@ def build_posterior(problem: Problem, sigma: float | None = None, *,
 
 def uq_problem(scene, model: str | None = None, *, image: str = "smiley", noise: float = 0.01,
                seed: int = 0, lam: float = 1e-4, constraints: str = "exact") -> Problem:
-    """:func:`~polnlos_opt.problem_scene.make_problem` with noise, recording the absolute
+    """:func:`~polnlos_opt.problem.assemble.make_problem` with noise, recording the absolute
     noise std as ``meta["noise_sigma"]`` (noise * max s0 of the clean measurement)."""
     import forward
 
-    from ..problem_scene import make_problem
+    from ..problem.assemble import make_problem
 
     if not noise > 0:
         raise ProblemError(f"noise: uncertainty quantification needs noise > 0, got {noise}")

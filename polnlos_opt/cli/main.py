@@ -74,8 +74,8 @@ def cmd_ltm(args) -> int:
 
 
 def _problem_from_args(args):
-    from .problem_io import load_problem
-    from .problem_scene import make_problem
+    from ..problem.io import load_problem
+    from ..problem.assemble import make_problem
 
     if getattr(args, "problem", None):
         return load_problem(args.problem)
@@ -85,7 +85,7 @@ def _problem_from_args(args):
 
 
 def cmd_export_problem(args) -> int:
-    from .problem_io import save_problem
+    from ..problem.io import save_problem
 
     p = _problem_from_args(args)
     path = save_problem(p, args.out)
@@ -129,7 +129,7 @@ def _write_solution(out_dir, p, res) -> None:
 
 
 def cmd_solve(args) -> int:
-    from . import solvers
+    from .. import solvers
 
     p = _problem_from_args(args)
     opts = solvers.SolverOptions(tol=args.tol, max_iter=args.max_iter, time_limit=args.time_limit)
@@ -220,16 +220,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_plugin_parsers(sub) -> None:
-    """Commands of the harness layers (bench, report, uq, reconstruct), where present."""
-    import importlib
+    """Commands of the harness layers: bench, report, uq, calibrate, reconstruct."""
+    from . import bench, reconstruct, uq
 
-    for mod in ("bench_cli", "uq_cli", "reconstruct_cli"):
-        try:
-            m = importlib.import_module(f"polnlos_opt.{mod}")
-        except ModuleNotFoundError as e:
-            if e.name != f"polnlos_opt.{mod}":
-                raise
-            continue
+    for m in (bench, uq, reconstruct):
         m.add_parsers(sub)
 
 

@@ -15,11 +15,11 @@ from __future__ import annotations
 import json
 import sys
 
-from forward.calibration import BoardSpec, calibrate
+from forward.camera.calibration import BoardSpec, calibrate
 
-from .reconstruct import to_jsonable, format_report, reconstruct
-from .solvers import BACKENDS
-from .solvers.base import SolverOptions
+from ..reconstruct.pipeline import to_jsonable, format_report, reconstruct
+from ..solvers import BACKENDS
+from ..solvers.base import SolverOptions
 
 
 def cmd_calibrate(args) -> int:

@@ -22,7 +22,7 @@ A benchmark is a TOML file (built-in ones in ``polnlos_opt/benchmarks/``)::
     images = ["smiley"]
     black_levels = [0.0, 0.07]
     noise_levels = [0.01]         # Gaussian noise, fraction of max(s0 of y)
-    lams = [1e-4]                 # relative Tikhonov weight (problem_scene.make_problem)
+    lams = [1e-4]                 # relative Tikhonov weight (problem.assemble.make_problem)
     constraints = ["exact"]
     seeds = [0, 1]                # noise seed (problems with noise 0 ignore it)
 
@@ -54,7 +54,7 @@ run's time limit: :func:`reuses_reference`.)
 
 Isolation: every task runs in its own worker process, forked from a forkserver that has
 numpy, scipy and the problem layer preloaded (or, inside a daemonic process such as a dask
-nanny worker, a ``python -m polnlos_opt.bench --worker`` subprocess). The worker starts its
+nanny worker, a ``python -m polnlos_opt.bench.sweep --worker`` subprocess). The worker starts its
 own session, pins BLAS threads (environment and threadpoolctl) and reports ``started`` just
 before the timed region, ``solved`` right after and ``done`` with the metrics. Scripts that
 call :func:`run_benchmark` need the usual ``if __name__ == "__main__":`` guard. The parent
@@ -104,9 +104,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import solvers
-from .problem import GAP_FLOOR, Problem
-from .solvers.clarabel_solver import REFERENCE_TOL
+from .. import solvers
+from ..problem import GAP_FLOOR, Problem
+from ..solvers.clarabel_solver import REFERENCE_TOL
 
 BENCH_DIR = Path(__file__).parent / "benchmarks"
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]
@@ -636,7 +636,7 @@ def run_metadata() -> dict:
 # --- problem cache -------------------------------------------------------------------------
 def save_cached_problem(p: Problem, path: Path) -> dict:
     """Write p with its precomputed quadratic form (see module docstring) atomically."""
-    from .problem_io import problem_arrays
+    from ..problem.io import problem_arrays
 
     sc = p.scaled
     arrays = problem_arrays(p)
@@ -652,7 +652,7 @@ def save_cached_problem(p: Problem, path: Path) -> dict:
 
 def load_cached_problem(path: Path) -> Problem:
     """The problem of ``path`` with Q, A^T y, ||A||_2 and L already in its caches."""
-    from .problem_io import load_problem
+    from ..problem.io import load_problem
 
     p = load_problem(path)
     with np.load(path, allow_pickle=False) as z:
@@ -713,7 +713,7 @@ def _register_custom(label: str, module: str) -> None:
 def _worker_prepare(task: dict, send) -> dict:
     """Build (or load) the LTM once and every listed problem on it."""
     import forward
-    from .problem_scene import make_problem
+    from ..problem.assemble import make_problem
 
     send({"event": "started"})
     spec = SceneSpec(**task["scene"])
@@ -839,7 +839,7 @@ def _worker_body(task: dict, conn) -> None:
 
 
 def worker_main(fd: int) -> int:
-    """Entry of ``python -m polnlos_opt.bench --worker FD``: task JSON on stdin, events on FD."""
+    """Entry of ``python -m polnlos_opt.bench.sweep --worker FD``: task JSON on stdin, events on FD."""
     from multiprocessing.connection import Connection
 
     task = json.loads(sys.stdin.read())
@@ -851,7 +851,7 @@ def worker_main(fd: int) -> int:
 _LIVE: set = set()
 _LIVE_LOCK = threading.Lock()
 _FORKSERVER_PRELOAD = ["numpy", "scipy.sparse", "scipy.linalg", "threadpoolctl",
-                       "polnlos_opt.problem_io", "polnlos_opt.solvers", "polnlos_opt.bench"]
+                       "polnlos_opt.problem.io", "polnlos_opt.solvers", "polnlos_opt.bench.sweep"]
 _CONTEXT = {}
 
 
@@ -897,7 +897,7 @@ class _Worker:
                 env[k] = str(task.get("threads", 1))
             with open(task["log_path"], "ab") as log:
                 self.proc = subprocess.Popen(
-                    [sys.executable, "-m", "polnlos_opt.bench", "--worker", str(w)],
+                    [sys.executable, "-m", "polnlos_opt.bench.sweep", "--worker", str(w)],
                     stdin=subprocess.PIPE, stdout=log, stderr=subprocess.STDOUT, pass_fds=(w,),
                     env=env, start_new_session=True, cwd=str(PACKAGE_ROOT))
             os.close(w)
@@ -1357,6 +1357,6 @@ def _record_run(tbl, r: RunSpec, res, ref, info, bench, meta, threads) -> bool:
 if __name__ == "__main__":
     if len(sys.argv) == 3 and sys.argv[1] == "--worker":
         sys.exit(worker_main(int(sys.argv[2])))
-    print("usage: python -m polnlos_opt.bench --worker FD (internal; use `polnlos bench`)",
+    print("usage: python -m polnlos_opt.bench.sweep --worker FD (internal; use `polnlos bench`)",
           file=sys.stderr)
     sys.exit(2)

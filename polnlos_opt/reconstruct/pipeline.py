@@ -2,8 +2,8 @@
 
 Steps (:func:`reconstruct`):
 
-1. Load the scene (:func:`forward.load_scene`), the calibration (:class:`forward.calibration.
-   Calibration`) and the polariser images (:mod:`forward.capture`: linearised, saturated pixels
+1. Load the scene (:func:`forward.load_scene`), the calibration (:class:`forward.camera.calibration.
+   Calibration`) and the polariser images (:mod:`forward.camera.capture`: linearised, saturated pixels
    masked, Stokes images per eq 4.1, sampled on the scene's wall patches with noise estimates).
 2. Convert to the LTM's radiance units with the radiometric scale ``k`` (linear image units per
    radiance unit): from ``scale=``, else fitted to a reference capture with the monitor
@@ -13,7 +13,7 @@ Steps (:func:`reconstruct`):
    ambient term is subtracted: ``y = values / k - C``.
 3. Rows of masked patches (outside the image, saturated) are removed from A and y and
    reported; more than ``max_masked_fraction`` masked patches stop the path.
-4. The problem follows :func:`polnlos_opt.problem_scene.make_problem`'s conventions: rows patch
+4. The problem follows :func:`polnlos_opt.problem.assemble.make_problem`'s conventions: rows patch
    by patch (s0, s1, s2), unknowns pixel by pixel, ``lam`` relative (stored lambda = lam *
    ||A||_2^2 of the kept rows), Tikhonov on s0 only (eq 3.13), constraints "exact" by default.
 5. :func:`polnlos_opt.solvers.run` (default backend ``clarabel``), then the report: calibration
@@ -36,15 +36,15 @@ import cv2
 import numpy as np
 
 import forward
-from forward.calibration import Calibration
-from forward.capture import (CaptureError, PatchStokes, PolarisationCapture, fit_radiometric_scale,
+from forward.camera.calibration import Calibration
+from forward.camera.capture import (CaptureError, PatchStokes, PolarisationCapture, fit_radiometric_scale,
                              load_polariser_images, read_image, sample_wall_patches)
 from forward.images import make_image
 from forward.select import select_model
 
-from . import solvers
-from .problem import Problem, ProblemError, tikhonov_weights
-from .solvers.base import Result, SolverOptions
+from .. import solvers
+from ..problem import Problem, ProblemError, tikhonov_weights
+from ..solvers.base import Result, SolverOptions
 
 __all__ = ["Reconstruction", "reconstruct", "default_max_code", "format_report", "to_jsonable",
            "truth_for", "write_outputs", "POSE_TOLERANCES"]

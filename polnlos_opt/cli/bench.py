@@ -1,7 +1,7 @@
 """``polnlos bench`` and ``polnlos report``: run a benchmark sweep, write its report.
 
 ``add_parsers(subparsers)`` registers both commands on the main CLI; ``python -m
-polnlos_opt.bench_cli ...`` runs them standalone. Bad input is one ``error: ...`` line on
+polnlos_opt.cli.bench ...`` runs them standalone. Bad input is one ``error: ...`` line on
 stderr and exit status 2.
 """
 
@@ -11,8 +11,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from .bench import BenchmarkError, builtin_benchmarks, load_benchmark, run_benchmark
-from .bench_report import write_report
+from ..bench.sweep import BenchmarkError, builtin_benchmarks, load_benchmark, run_benchmark
+from ..bench.report import write_report
 
 
 def cmd_bench(args) -> int:
@@ -71,8 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    """``python -m polnlos_opt.bench_cli``: the same entry point and error handling as ``polnlos``."""
-    from .cli import main as polnlos_main
+    """``python -m polnlos_opt.cli.bench``: the same entry point and error handling as ``polnlos``."""
+    from .main import main as polnlos_main
 
     return polnlos_main(argv)
 

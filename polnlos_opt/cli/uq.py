@@ -16,7 +16,7 @@ import numpy as np
 import forward
 
 from .jsonio import json_default
-from .uq import SAMPLERS, build_posterior, run_uq, uq_problem
+from ..uq import SAMPLERS, build_posterior, run_uq, uq_problem
 
 KEYS = ("ess_per_second", "acceptance", "tau", "rhat_max", "coverage_90", "reliable")
 
@@ -77,7 +77,7 @@ def _check(args) -> None:
 
 def run(args) -> tuple[dict, object]:
     """Build the problem and posterior, sample, and return (summary dict, UQRun)."""
-    from .uq.emcee_sampler import EmceeSettings
+    from ..uq.emcee_sampler import EmceeSettings
 
     _check(args)
     scene = _scene(args)
@@ -108,8 +108,8 @@ def write_outputs(out_dir, summary: dict, res) -> list[str]:
     posterior_summary.npz (mean, std, 90% interval) into ``out_dir``; returns the paths."""
     import matplotlib.pyplot as plt
 
-    from .uq import plots
-    from .uq.diagnostics import credible_interval
+    from ..uq import plots
+    from ..uq.diagnostics import credible_interval
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -32,7 +32,7 @@ import numpy as np
 import scipy.io as sio
 import scipy.sparse as sp
 
-from .problem import Problem, ProblemError
+from .core import Problem, ProblemError
 
 SCHEMA_VERSION = 1
 

@@ -9,7 +9,7 @@ from forward.images import make_image
 from forward.measure import simulate_measurement
 from forward.select import select_model
 
-from .problem import Problem, ProblemError, spectral_norm, tikhonov_weights
+from .core import Problem, ProblemError, spectral_norm, tikhonov_weights
 
 
 def make_problem(scene: forward.Scene, model: str | None = None, *, image: str = "smiley",

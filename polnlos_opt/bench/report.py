@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .bench import REFERENCE_COLUMNS, RESULT_COLUMNS, TIERS, TRACE_COLUMNS, Table
+from .sweep import REFERENCE_COLUMNS, RESULT_COLUMNS, TIERS, TRACE_COLUMNS, Table
 
 SHIFT = 10.0  #: s, shift of the shifted geometric mean (qpbenchmark)
 GAP_FLOOR_PLOT = 1e-16  #: relative gaps below this (or negative) are drawn at this value

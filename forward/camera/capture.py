@@ -17,7 +17,7 @@ Pipeline (:func:`load_polariser_images`, then :func:`sample_wall_patches`):
 3. Mask: a pixel is invalid when it is saturated (raw >= ``saturation_level``, default
    ``max_code``) in any of the images, or saturated in the dark frame (hot pixel).
 4. Stokes images per thesis eq 4.1 (``forward.measure.images_to_stokes``), in linear units.
-5. Sample on the scene's wall patches via the calibration (:mod:`forward.calibration`): each
+5. Sample on the scene's wall patches via the calibration (:mod:`forward.camera.calibration`): each
    patch's footprint is sampled on an ``S x S`` grid of wall points (``S`` about one sample per
    image pixel across the footprint, 3..24), kept ``edge_margin_px`` (default 1.5) image pixels
    inside the footprint's border so that pixels straddling two patches (and the bilinear
@@ -51,8 +51,8 @@ import numpy as np
 from scipy.ndimage import map_coordinates
 
 from .calibration import Calibration
-from .measure import STANDARD_ANGLES, NoiseModel, images_to_stokes, stokes_to_images
-from .scene import Noise, Scene
+from ..measure import STANDARD_ANGLES, NoiseModel, images_to_stokes, stokes_to_images
+from ..scene import Noise, Scene
 
 __all__ = [
     "CaptureError",
@@ -459,7 +459,7 @@ def render_polariser_photos(scene: Scene, calibration: Calibration, x_true, nois
     model's exposure rule applied to the patch images, so several captures can share one
     exposure by passing the first one's gain. ``pedestal`` (codes) is added after the ADC.
     """
-    from .ltm import build_ltm
+    from ..ltm import build_ltm
 
     cam = scene.camera
     if cam.polariser != "linear":

@@ -1,0 +1,1 @@
+"""The camera pipeline: ChArUco calibration, polariser captures, synthetic photographs (OpenCV)."""

@@ -1,0 +1,1 @@
+"""Benchmark harness: TOML sweeps, isolated workers, crash-safe tables, reports."""

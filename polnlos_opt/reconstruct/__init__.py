@@ -1,0 +1,1 @@
+"""From photographs (a calibrated polariser capture) to a reconstruction."""
