@@ -36,7 +36,7 @@ import numpy as np
 import forward
 from polnlos_opt.problem import GAP_FLOOR, Problem
 from polnlos_opt.problem.assemble import make_problem
-from polnlos_opt.solvers import BACKENDS, Result, SolverOptions, backend_module, run
+from polnlos_opt.backends import BACKENDS, Result, SolverOptions, backend_module, run
 
 LEVELS = (1e-4, 1e-6)
 VIOLATION_TOL = 1e-8

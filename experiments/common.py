@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 import forward
-from polnlos_opt import solvers
+from polnlos_opt import backends as solvers
 
 RESULTS = Path(__file__).resolve().parent.parent / "results"
 

@@ -104,7 +104,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import solvers
+from .. import backends as solvers
 from ..problem import GAP_FLOOR, Problem
 from ..solvers.clarabel_solver import REFERENCE_TOL
 
@@ -707,7 +707,7 @@ def _register_custom(label: str, module: str) -> None:
             sys.modules[modname] = mod
             spec.loader.exec_module(mod)
         module = modname
-    solvers.BACKENDS[label] = module
+    solvers.register(label, module)
 
 
 def _worker_prepare(task: dict, send) -> dict:

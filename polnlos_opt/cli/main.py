@@ -129,7 +129,7 @@ def _write_solution(out_dir, p, res) -> None:
 
 
 def cmd_solve(args) -> int:
-    from .. import solvers
+    from .. import backends as solvers
 
     p = _problem_from_args(args)
     opts = solvers.SolverOptions(tol=args.tol, max_iter=args.max_iter, time_limit=args.time_limit)

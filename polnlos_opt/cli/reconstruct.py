@@ -18,7 +18,7 @@ import sys
 from forward.camera.calibration import BoardSpec, calibrate
 
 from ..reconstruct.pipeline import to_jsonable, format_report, reconstruct
-from ..solvers import BACKENDS
+from ..backends import BACKENDS
 from ..solvers.base import SolverOptions
 
 

@@ -42,7 +42,7 @@ from forward.camera.capture import (CaptureError, PatchStokes, PolarisationCaptu
 from forward.images import make_image
 from forward.select import select_model
 
-from .. import solvers
+from .. import backends as solvers
 from ..problem import Problem, ProblemError, tikhonov_weights
 from ..solvers.base import Result, SolverOptions
 

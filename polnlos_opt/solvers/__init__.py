@@ -1,4 +1,9 @@
-"""Solver backends, one module each, behind one interface (see :mod:`.base`)."""
+"""Optimisation backends, one module each, behind one interface (see :mod:`.base`).
+
+This registry holds the optimisers only; :mod:`polnlos_opt.backends` (the layer above) adds
+the samplers of :mod:`polnlos_opt.uq` that also answer the interface, so nothing here imports
+from above.
+"""
 
 from __future__ import annotations
 
@@ -19,31 +24,35 @@ BACKENDS = {
     "nlopt-ccsaq": "polnlos_opt.solvers.nlopt_solver",
     "scipy": "polnlos_opt.solvers.scipy_solver",
     "clarabel": "polnlos_opt.solvers.clarabel_solver",
-    "emcee": "polnlos_opt.uq.emcee_sampler",
 }
 
 
-def backend_module(name: str):
-    if name not in BACKENDS:
-        raise ValueError(f"backend: unknown {name!r}; available: {sorted(BACKENDS)}")
-    return importlib.import_module(BACKENDS[name])
+def backend_module(name: str, registry: dict | None = None):
+    """The module of backend ``name`` in ``registry`` (default: the optimisers)."""
+    registry = BACKENDS if registry is None else registry
+    if name not in registry:
+        raise ValueError(f"backend: unknown {name!r}; available: {sorted(registry)}")
+    return importlib.import_module(registry[name])
 
 
-def available_backends() -> list[str]:
+def available_backends(registry: dict | None = None) -> list[str]:
+    """Names of ``registry`` whose module (and its library) imports."""
     out = []
-    for name in BACKENDS:
+    for name in (BACKENDS if registry is None else registry):
         try:
-            backend_module(name)
+            backend_module(name, registry)
             out.append(name)
         except ImportError:
             pass
     return out
 
 
-def run(problem, backend: str, options: SolverOptions | None = None) -> Result:
-    """Solve ``problem`` with ``backend``; never raises for a solver's own failure."""
+def run(problem, backend: str, options: SolverOptions | None = None, *,
+        registry: dict | None = None) -> Result:
+    """Solve ``problem`` with ``backend`` (looked up in ``registry``, default the optimisers);
+    never raises for a solver's own failure."""
     options = options or SolverOptions()
-    mod = backend_module(backend)
+    mod = backend_module(backend, registry)
     ok, reason = mod.supports(problem) if not hasattr(mod, "supports_named") else \
         mod.supports_named(problem, backend)
     if not ok:

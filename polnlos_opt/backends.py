@@ -1,0 +1,37 @@
+"""Every backend behind the one solve interface: the optimisers of :mod:`.solvers` and the
+samplers of :mod:`.uq` that report a posterior mean as their answer.
+
+This module sits above both (the harness and the CLI use it), so neither imports the other's
+registry: ``solvers`` never imports from ``uq``.
+"""
+
+from __future__ import annotations
+
+from . import solvers
+from .solvers import STATUSES, Result, SolverOptions
+
+#: backend name -> module, imported on first use (a missing library disables its backend only)
+BACKENDS = {**solvers.BACKENDS, "emcee": "polnlos_opt.uq.emcee_sampler"}
+
+
+def backend_module(name: str):
+    """The module of backend ``name``; ValueError naming the choices for an unknown one."""
+    return solvers.backend_module(name, BACKENDS)
+
+
+def available_backends() -> list[str]:
+    return solvers.available_backends(BACKENDS)
+
+
+def register(name: str, module: str) -> None:
+    """Add a backend module (``solve(problem, options)`` and ``supports(problem)``) by name."""
+    BACKENDS[name] = module
+
+
+def run(problem, backend: str, options: SolverOptions | None = None) -> Result:
+    """:func:`polnlos_opt.solvers.run` over every backend, samplers included."""
+    return solvers.run(problem, backend, options, registry=BACKENDS)
+
+
+__all__ = ["BACKENDS", "STATUSES", "Result", "SolverOptions", "available_backends", "backend_module",
+           "register", "run"]
