@@ -7,7 +7,9 @@ photographs) to a :class:`Problem`.
 """
 
 from .constraints import ConstraintSet, StokesCone, ThesisConstraints, make_constraints
-from .core import GAP_FLOOR, Problem, ProblemError, ScaledProblem, spectral_norm, tikhonov_weights
+from .core import Problem, ProblemError, ScaledProblem, spectral_norm, tikhonov_weights
 
-__all__ = ["GAP_FLOOR", "ConstraintSet", "Problem", "ProblemError", "ScaledProblem", "StokesCone",
+from .verdict import GAP_FLOOR, TIERS, relative_gap_value, success_flags
+
+__all__ = ["GAP_FLOOR", "TIERS", "relative_gap_value", "success_flags", "ConstraintSet", "Problem", "ProblemError", "ScaledProblem", "StokesCone",
            "ThesisConstraints", "make_constraints", "spectral_norm", "tikhonov_weights"]

@@ -24,8 +24,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .constraints import ConstraintSet, make_constraints
+from .verdict import relative_gap_value
 
-GAP_FLOOR = 1e-9  #: relative_gap divides by max(|f_ref|, GAP_FLOOR * ||y||^2)
 
 
 class ProblemError(ValueError):
@@ -212,9 +212,9 @@ class Problem:
         return float(np.max(np.abs(u - sc.constraints.project(step))))
 
     def relative_gap(self, x, f_ref: float) -> float:
-        """(f(x) - f_ref) / max(|f_ref|, GAP_FLOOR ||y||^2); negative means better than f_ref."""
-        floor = GAP_FLOOR * float(self.y @ self.y)
-        return (self.objective(x) - f_ref) / max(abs(f_ref), floor, np.finfo(float).tiny)
+        """(f(x) - f_ref) / max(|f_ref|, GAP_FLOOR ||y||^2) (:mod:`.verdict`); negative means
+        better than f_ref."""
+        return relative_gap_value(self.objective(x), f_ref, float(self.y @ self.y))
 
     def image(self, x) -> np.ndarray:
         """The s0 (intensity) image of x, shape image_shape (or (n_pixels,))."""

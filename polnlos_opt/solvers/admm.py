@@ -70,7 +70,7 @@ from scipy.linalg import lapack
 from threadpoolctl import threadpool_limits
 
 from ..problem.constraints import project_triangle, project_thesis_set
-from ..problem.core import GAP_FLOOR
+from ..problem.verdict import GAP_FLOOR
 from .base import Result, SolverOptions, Tracer
 
 NAME = "admm"
