@@ -20,12 +20,11 @@ import pytest
 from threadpoolctl import threadpool_limits
 
 import forward
-from forward.camera.calibration import (BoardSpec, Calibration, CalibrationError, board_pose_in_camera,
-                                 board_to_wall, calibrate, calibrate_intrinsics,
-                                 calibration_from_camera, detect_board, pose_looking_at,
-                                 render_charuco_views)
-from forward.camera.capture import (CaptureError, load_polariser_images, render_polariser_photos,
-                             sample_wall_patches)
+from forward.camera import (BoardSpec, Calibration, CalibrationError, CaptureError,
+                            board_pose_in_camera, board_to_wall, calibrate, calibrate_intrinsics,
+                            calibration_from_camera, detect_board, load_polariser_images,
+                            pose_looking_at, render_charuco_views, render_polariser_photos,
+                            sample_wall_patches)
 from forward.measure import NoiseModel
 from polnlos_opt import solvers
 from polnlos_opt.problem.assemble import make_problem
@@ -256,6 +255,28 @@ def test_sampled_patches_match_the_forward_model(scene, true_cal, x_true):
                                  true_cal, scene.camera)
     bias = np.mean(nodark.values[:, 0] - pat.values[:, 0])
     assert bias == pytest.approx(2 * 200 / ph.max_code, rel=0.02)
+
+
+def test_prebuilt_ltm_accepted_for_its_scene_only(scene, true_cal, x_true):
+    """A prebuilt 'linear' LTM is checked against ``Scene.ltm_hash()`` (what ``LTM.scene_hash``
+    holds), so the LTM of a scene differing only in noise is accepted and gives the same
+    photographs as the one built inside; another scene's LTM, or another model's, is refused."""
+    noiseless = NoiseModel(full_well=1e9, read_noise=0.0, bit_depth=16)
+    same_geometry = scene.with_changes(noise={"full_well": 2 * FULL_WELL})
+    ltm = forward.build_ltm(same_geometry, "linear")
+    assert ltm.scene_hash == scene.ltm_hash()
+    assert same_geometry.content_hash() != scene.content_hash()
+    given = render_polariser_photos(scene, true_cal, x_true, noiseless, np.random.default_rng(7),
+                                    ltm=ltm)
+    built = render_polariser_photos(scene, true_cal, x_true, noiseless, np.random.default_rng(7))
+    assert all(np.array_equal(a, b) for a, b in zip(given.images, built.images))
+    other = forward.build_ltm(scene.with_changes(wall={"m": 0.2}), "linear")
+    with pytest.raises(CaptureError, match="'linear' LTM of this scene"):
+        render_polariser_photos(scene, true_cal, x_true, noiseless, np.random.default_rng(7),
+                                ltm=other)
+    with pytest.raises(CaptureError, match="'linear' LTM of this scene"):
+        render_polariser_photos(scene, true_cal, x_true, noiseless, np.random.default_rng(7),
+                                ltm=forward.build_ltm(scene, "full"))
 
 
 def test_linearisation_gamma_colour_and_saturation():

@@ -34,9 +34,8 @@ applies the lens distortion (``cv2.projectPoints``) and is what image sampling u
 distortion both agree. Calibrations are saved to and loaded from JSON (:meth:`Calibration.save`,
 :meth:`Calibration.load`) with every field validated.
 
-:func:`render_charuco_views` synthesises photographs of the board from known cameras (for tests):
-each output pixel's ray, undistorted with the lens model, is intersected with the board plane
-and the printed board is sampled there, with 2 x 2 supersampling and area averaging.
+Synthetic photographs of the board from known cameras are rendered by
+:func:`forward.camera.synthetic.render_charuco_views`.
 """
 
 from __future__ import annotations
@@ -60,7 +59,6 @@ __all__ = [
     "board_to_wall",
     "board_pose_in_camera",
     "pose_looking_at",
-    "render_charuco_views",
     "read_board_image",
 ]
 
@@ -584,68 +582,3 @@ def calibrate(views, wall_image, board: BoardSpec, *, board_origin=(0.0, 0.0),
                        radiometric_scale=radiometric_scale,
                        notes={"views": intr["used"], "rejected_views": intr["rejected"],
                               "wall_image": wname})
-
-
-# --- synthetic board photographs ----------------------------------------------------------
-def render_charuco_views(board: BoardSpec, camera_matrix, image_size, poses, dist_coeffs=None,
-                         *, supersample: int = 2, texels_per_square: int = 80,
-                         background: int = 110, blur_sigma: float = 0.0, noise_std: float = 0.0,
-                         rng: np.random.Generator | None = None) -> list[np.ndarray]:
-    """8-bit grey photographs of the printed board seen from ``poses``.
-
-    ``poses``: iterable of board-to-camera (R (3, 3) or rvec (3,), t (3,)) with
-    ``X_cam = R X_board + t``. The print has a white paper margin of half a square around
-    the pattern; everything else is ``background``. Optional Gaussian blur (px) and additive
-    Gaussian noise (grey levels) make the views less ideal.
-    """
-    if supersample < 1:
-        raise CalibrationError(f"supersample: must be >= 1, got {supersample}")
-    if noise_std > 0 and rng is None:
-        raise CalibrationError("rng: needed when noise_std > 0")
-    w, h = (int(v) for v in image_size)
-    K = np.asarray(camera_matrix, float)
-    d = np.zeros(5) if dist_coeffs is None else np.asarray(dist_coeffs, float).ravel()
-    tps = int(texels_per_square)
-    margin = tps // 2
-    cvb = board.cv_board()
-    tex = cvb.generateImage((board.squares_x * tps + 2 * margin,
-                             board.squares_y * tps + 2 * margin), marginSize=margin, borderBits=1)
-    s = int(supersample)
-    us = (np.arange(w * s) + 0.5) / s - 0.5
-    vs = (np.arange(h * s) + 0.5) / s - 0.5
-    if np.any(d):
-        U, V = np.meshgrid(us, vs)
-        pix = np.stack([U.ravel(), V.ravel()], axis=1).reshape(-1, 1, 2)
-        nrm = cv2.undistortPoints(pix, K, d, criteria=(
-            cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)).reshape(h * s, w * s, 2)
-        xn, yn = nrm[..., 0].astype(np.float32), nrm[..., 1].astype(np.float32)
-    else:
-        yn_1d = (vs - K[1, 2]) / K[1, 1]
-        xn = ((us[None, :] - K[0, 2] - K[0, 1] * yn_1d[:, None]) / K[0, 0]).astype(np.float32)
-        yn = np.broadcast_to(yn_1d[:, None], xn.shape).astype(np.float32)
-    texel = np.array([[tps / board.square_length, 0.0, margin - 0.5],
-                      [0.0, tps / board.square_length, margin - 0.5], [0.0, 0.0, 1.0]])
-    out = []
-    for R, t in poses:
-        R = np.asarray(R, float)
-        if R.shape != (3, 3):
-            R = cv2.Rodrigues(R.reshape(3))[0]
-        t = np.asarray(t, float).ravel()
-        # board plane z = 0: normalised camera coords ~ [r1 r2 t] (bx, by, 1); invert that
-        M = (texel @ np.linalg.inv(np.column_stack([R[:, 0], R[:, 1], t]))).astype(np.float32)
-        wgt = M[2, 0] * xn + M[2, 1] * yn + M[2, 2]  # 1 / depth: > 0 in front of the camera
-        with np.errstate(divide="ignore", invalid="ignore"):
-            col = (M[0, 0] * xn + M[0, 1] * yn + M[0, 2]) / wgt
-            row = (M[1, 0] * xn + M[1, 1] * yn + M[1, 2]) / wgt
-        bad = ~(wgt > 0)
-        col[bad] = -1e6
-        row[bad] = -1e6
-        big = cv2.remap(tex, col, row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                        borderValue=int(background))
-        img = cv2.resize(big.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
-        if blur_sigma > 0:
-            img = cv2.GaussianBlur(img, (0, 0), blur_sigma)
-        if noise_std > 0:
-            img = img + rng.normal(0.0, noise_std, img.shape)
-        out.append(np.clip(np.rint(img), 0, 255).astype(np.uint8))
-    return out

@@ -36,9 +36,8 @@ Pipeline (:func:`load_polariser_images`, then :func:`sample_wall_patches`):
    with less than ``min_valid_fraction`` valid samples are masked, with the reason
    (``outside`` the image or ``saturated``/masked pixels).
 
-:func:`render_polariser_photos` is the inverse for tests: the forward model's patch Stokes
-vectors, Malus's law, each image pixel painted with the patch it sees (nearest patch; the
-background elsewhere), then the camera noise model of :mod:`forward.measure`.
+The inverse, photographs rendered from the forward model, is
+:func:`forward.camera.synthetic.render_polariser_photos`.
 """
 
 from __future__ import annotations
@@ -51,19 +50,16 @@ import numpy as np
 from scipy.ndimage import map_coordinates
 
 from .calibration import Calibration
-from ..measure import STANDARD_ANGLES, NoiseModel, images_to_stokes, stokes_to_images
-from ..scene import Noise, Scene
+from ..measure import STANDARD_ANGLES, images_to_stokes
 
 __all__ = [
     "CaptureError",
     "PolarisationCapture",
     "PatchStokes",
-    "PolariserPhotos",
     "read_image",
     "load_polariser_images",
     "sample_wall_patches",
     "fit_radiometric_scale",
-    "render_polariser_photos",
 ]
 
 MIN_SAMPLES = 6  #: fewest valid samples for a patch's plane fit
@@ -261,7 +257,9 @@ class PatchStokes:
                 "median_count": float(np.median(self.count[v])) if v.any() else None}
 
 
-def _patch_grid(camera):
+def roi_patch_grid(camera) -> tuple:
+    """(nx, ny, x0, y_top, pw, ph) of ``camera``'s ROI patches: counts, left and top edges and
+    patch width and height on the wall, m; patch (row, col) is number row * nx + col."""
     nx, ny = (int(v) for v in camera.patches)
     w, h = camera.roi_size
     x0 = camera.roi_center[0] - w / 2
@@ -271,7 +269,7 @@ def _patch_grid(camera):
 
 def _footprints(calibration: Calibration, camera) -> np.ndarray:
     """Image-pixel area (P,) of every patch's footprint (NaN where a corner is not visible)."""
-    nx, ny, x0, y_top, pw, ph = _patch_grid(camera)
+    nx, ny, x0, y_top, pw, ph = roi_patch_grid(camera)
     X, Y = np.meshgrid(x0 + np.arange(nx + 1) * pw, y_top - np.arange(ny + 1) * ph)
     uv = calibration.wall_to_pixels(np.column_stack([X.ravel(), Y.ravel()]))
     uv = uv.reshape(ny + 1, nx + 1, 2)
@@ -297,7 +295,7 @@ def sample_wall_patches(capture: PolarisationCapture, calibration: Calibration, 
                            f"{calibration.image_size[0]} x {calibration.image_size[1]}")
     if not 0 < min_valid_fraction <= 1:
         raise CaptureError(f"min_valid_fraction: must be in (0, 1], got {min_valid_fraction!r}")
-    nx, ny, x0, y_top, pw, ph = _patch_grid(camera)
+    nx, ny, x0, y_top, pw, ph = roi_patch_grid(camera)
     P = nx * ny
     footprint = _footprints(calibration, camera)
     if samples_per_patch is None:
@@ -411,112 +409,3 @@ def fit_radiometric_scale(patches: PatchStokes, y_model, n_components: int = 3
                            f"not look like the model's prediction")
     resid = float(np.linalg.norm(m - k * y) / max(np.linalg.norm(m), np.finfo(float).tiny))
     return k, {"scale": k, "relative_residual": resid, "n_patches": int(patches.valid.sum())}
-
-
-@dataclass
-class PolariserPhotos:
-    """Synthetic photographs from :func:`render_polariser_photos`."""
-
-    images: list  #: one (H, W) uint16 (uint8 for <= 8 bits) raw image per angle
-    dark: np.ndarray  #: (H, W) dark frame (pedestal + read noise)
-    angles_deg: tuple
-    gain: float  #: electrons per radiance unit
-    radiometric_scale: float  #: linear image units per radiance unit: gain / full_well
-    max_code: int  #: full-scale code, 2**bit_depth - 1
-    pedestal: int  #: black offset added to every code
-    patch_stokes: np.ndarray  #: (P, 3) noiseless patch Stokes, radiance units
-    patch_index: np.ndarray  #: (H, W) int: patch seen by each pixel, -1 for background
-
-    def write(self, directory, prefix: str = "pol", ext: str = "png") -> dict:
-        """Write ``{prefix}_{angle}.{ext}`` and ``{prefix}_dark.{ext}``; returns name -> path."""
-        d = Path(directory)
-        d.mkdir(parents=True, exist_ok=True)
-        out = {}
-        for a, img in zip(self.angles_deg, self.images):
-            p = d / f"{prefix}_{a:g}.{ext}"
-            if not cv2.imwrite(str(p), img):
-                raise CaptureError(f"{p}: could not write image")
-            out[f"{a:g}"] = p
-        p = d / f"{prefix}_dark.{ext}"
-        if not cv2.imwrite(str(p), self.dark):
-            raise CaptureError(f"{p}: could not write image")
-        out["dark"] = p
-        return out
-
-
-def render_polariser_photos(scene: Scene, calibration: Calibration, x_true, noise=None,
-                            rng: np.random.Generator | None = None, *, background: float = 0.5,
-                            pedestal: int = 0, gain: float | None = None,
-                            ltm=None) -> PolariserPhotos:
-    """The four polariser photographs of the wall predicted by the forward model.
-
-    ``x_true`` (n_pixels * 3,) are the monitor's Stokes unknowns of the linear model;
-    ``noise`` a :class:`forward.measure.NoiseModel`, a scene :class:`forward.scene.Noise` or
-    None (the scene's); ``rng`` a numpy Generator. Patch Stokes ``build_ltm(scene, 'linear')
-    @ x + C`` go through Malus's law; a pixel whose ray meets the wall inside the ROI shows
-    its patch, any other pixel an unpolarised background of ``background`` times the
-    brightest patch's s0. ``gain`` (electrons per radiance unit) defaults to the noise
-    model's exposure rule applied to the patch images, so several captures can share one
-    exposure by passing the first one's gain. ``pedestal`` (codes) is added after the ADC.
-    """
-    from ..ltm import build_ltm
-
-    cam = scene.camera
-    if cam.polariser != "linear":
-        raise CaptureError(f"camera.polariser={cam.polariser!r}: polariser photographs need a "
-                           f"'linear' polariser camera")
-    if not isinstance(rng, np.random.Generator):
-        raise CaptureError("rng: expected a numpy.random.Generator (np.random.default_rng(seed))")
-    if noise is None:
-        model = NoiseModel.from_scene(scene.noise)
-    elif isinstance(noise, Noise):
-        model = NoiseModel.from_scene(noise)
-    elif isinstance(noise, NoiseModel):
-        model = noise
-    else:
-        raise CaptureError(f"noise: expected a NoiseModel, a scene Noise or None, got "
-                           f"{type(noise).__name__}")
-    if model.bit_depth > 16:
-        raise CaptureError(f"noise.bit_depth={model.bit_depth}: image files hold at most 16 bits")
-    if not 0 <= background < 1:
-        raise CaptureError(f"background: must be in [0, 1), got {background!r}")
-    if ltm is None:
-        ltm = build_ltm(scene, "linear")
-    elif ltm.model != "linear" or ltm.scene_hash != scene.content_hash():
-        raise CaptureError("ltm: must be the 'linear' LTM of this scene")
-    x = np.asarray(x_true, float)
-    if x.shape != (ltm.shape[1],):
-        raise CaptureError(f"x_true: expected shape ({ltm.shape[1]},) (linear model), got "
-                           f"{x.shape}")
-    stokes = (ltm.dense() @ x + ltm.offset).reshape(-1, 3)
-    angles = tuple(float(a) for a in cam.polariser_angles_deg)
-    patch_images = stokes_to_images(stokes, angles)  # (k, P)
-    W, H = calibration.image_size
-    U, V = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
-    xy = calibration.pixels_to_wall(np.column_stack([U.ravel(), V.ravel()]))
-    nx, ny, x0, y_top, pw, ph = _patch_grid(cam)
-    with np.errstate(invalid="ignore"):
-        col = np.floor((xy[:, 0] - x0) / pw)
-        row = np.floor((y_top - xy[:, 1]) / ph)
-    inside = np.isfinite(col) & np.isfinite(row) & (col >= 0) & (col < nx) & (row >= 0) & (row < ny)
-    index = np.full(H * W, -1, dtype=np.int64)
-    index[inside] = (row[inside] * nx + col[inside]).astype(np.int64)
-    if not inside.any():
-        raise CaptureError("render: no image pixel sees the wall ROI")
-    bg = background * float(stokes[:, 0].max()) / 2.0
-    clean = np.full((len(angles), H * W), bg)
-    clean[:, inside] = patch_images[:, index[inside]]
-    if gain is None:
-        gain = model.gain_for(patch_images)
-    meas = model.apply(clean, rng, scale=gain)
-    top = model.max_count
-    dtype = np.uint8 if model.bit_depth <= 8 else np.uint16
-    if not 0 <= pedestal < top:
-        raise CaptureError(f"pedestal: must be in [0, {top}), got {pedestal!r}")
-    codes = np.minimum(meas.digital + int(pedestal), top).astype(dtype).reshape(len(angles), H, W)
-    q = model.electrons_per_count
-    dark = np.clip(int(pedestal) + np.rint(rng.normal(0.0, model.read_noise, (H, W)) / q), 0, top)
-    return PolariserPhotos(images=[c for c in codes], dark=dark.astype(dtype), angles_deg=angles,
-                           gain=float(gain), radiometric_scale=float(gain) / model.full_well,
-                           max_code=top, pedestal=int(pedestal), patch_stokes=stokes,
-                           patch_index=index.reshape(H, W))
