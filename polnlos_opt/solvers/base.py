@@ -21,6 +21,17 @@ import numpy as np
 STATUSES = ("optimal", "max_iter", "time_limit", "failed", "unsupported", "crashed")
 
 
+#: the fields of one trace sample, in order
+TRACE_FIELDS = ("seconds", "objective", "max_violation", "relative_error")
+
+
+def trace_point(problem, x, seconds: float) -> list:
+    """A one-sample trace [(seconds, f(x), max violation, relative error)] of a finite x."""
+    if not np.all(np.isfinite(x)):
+        return []
+    return [(seconds, problem.objective(x), problem.max_violation(x), problem.relative_error(x))]
+
+
 @dataclass
 class SolverOptions:
     tol: float = 1e-8  #: backend's own stopping tolerance (meaning documented per backend)
@@ -48,7 +59,8 @@ class Result:
     iterations: int = 0
     build_seconds: float = 0.0  #: model building (e.g. CasADi graph, factorisations)
     solve_seconds: float = 0.0
-    #: (seconds, objective, max_violation[, relative_error]) samples along the path
+    #: (seconds, objective, max_violation, relative_error) samples along the path
+    #: (:data:`TRACE_FIELDS`; relative_error NaN without a truth)
     trace: list = field(default_factory=list)
     message: str = ""
     info: dict = field(default_factory=dict)

@@ -15,7 +15,7 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-from .base import Result, SolverOptions
+from .base import Result, SolverOptions, trace_point
 
 NAME = "clarabel"
 REFERENCE_TOL = 1e-10
@@ -88,7 +88,6 @@ def solve(problem, options: SolverOptions) -> Result:
         st = "failed"
     return Result(backend=NAME, x=problem.from_scaled(u), status=st, iterations=int(sol.iterations),
                   build_seconds=build, solve_seconds=solve_s,
-                  trace=[(solve_s, problem.objective(problem.from_scaled(u)),
-                          problem.max_violation(problem.from_scaled(u)))],
+                  trace=trace_point(problem, problem.from_scaled(u), solve_s) if options.trace else [],
                   message=f"clarabel status {status}",
                   info={"clarabel_status": status, "tol": tol})

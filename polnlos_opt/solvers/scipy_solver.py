@@ -38,7 +38,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import Bounds, LinearConstraint, NonlinearConstraint, lsq_linear, minimize
 
-from .base import Result, SolverOptions, Tracer
+from .base import Result, SolverOptions, Tracer, trace_point
 
 NAME = "scipy"
 BVLS_MAX_UNKNOWNS = 1000  #: lsq_linear uses "bvls" up to this many unknowns, "trf" beyond
@@ -150,7 +150,13 @@ def supports(problem):
     return True, ""
 
 
+EXTRA_KEYS = ("x0",)  #: the only ``options.extra`` key (cone models; the box solver has none)
+
+
 def solve(problem, options: SolverOptions) -> Result:
+    unknown = sorted(set(options.extra) - set(EXTRA_KEYS))
+    if unknown:
+        raise ValueError(f"extra: unknown scipy options {unknown}; known {list(EXTRA_KEYS)}")
     ok, reason = supports(problem)
     if not ok:
         raise ValueError(reason)
@@ -178,7 +184,7 @@ def _solve_box(problem, options: SolverOptions) -> Result:
     solve_s = time.perf_counter() - t1
     status = "optimal" if res.status >= 1 else "max_iter" if res.status == 0 else "failed"
     x = problem.from_scaled(np.clip(res.x, lo, hi))
-    trace = [(solve_s, problem.objective(x), problem.max_violation(x))] if options.trace else []
+    trace = trace_point(problem, x, solve_s) if options.trace else []
     return Result(backend=NAME, x=x, status=status, iterations=int(res.nit), build_seconds=build,
                   solve_seconds=solve_s, trace=trace,
                   message=f"lsq_linear {method} status {res.status}: {res.message}",

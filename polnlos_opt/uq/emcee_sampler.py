@@ -45,7 +45,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..solvers.base import Result, SolverOptions
+from ..solvers.base import Result, SolverOptions, trace_point
 from .diagnostics import TAU_RULE, Diagnostics, assess, integrated_time
 from .exact_hmc import ChainSet
 from .posterior import Posterior, build_posterior
@@ -214,14 +214,14 @@ def sample(post: Posterior, settings: EmceeSettings | None = None) -> EmceeRun:
     rng = np.random.default_rng([settings.seed, 2])
     max_rows = max(100, int(MEMORY_BUDGET // (8 * W * d)))
     per_budget = settings.time_limit / settings.n_ensembles
-    kept, accept, taus, lengths, stopped = [], [], [], [], []
+    kept, accept, taus, lengths, stopped, step_counts = [], [], [], [], [], []
     t_all = time.perf_counter()
     for e in range(settings.n_ensembles):
         x0 = post.initial_points(rng, W)
         state = fmap.inverse(x0) if fmap is not None else x0
         rs = np.random.RandomState(int(rng.integers(2 ** 31)))
         rows, acc_counts, thin, steps = [], [], 1, 0
-        tau_prev, chunk = np.inf, min(settings.first_chunk, PROBE_STEPS)
+        tau_prev, chunk = np.inf, min(settings.first_chunk, PROBE_STEPS, settings.max_steps)
         t0 = time.perf_counter()
         reason = "max_steps"
         while True:
@@ -266,6 +266,7 @@ def sample(post: Posterior, settings: EmceeSettings | None = None) -> EmceeRun:
         lengths.append(len(rest) * thin)
         accept.append(float(np.mean(acc_counts)))
         stopped.append(reason)
+        step_counts.append(steps)
     seconds = time.perf_counter() - t_all
     n_rows = min(len(k) for k in kept)
     kept = [k[len(k) - n_rows:] for k in kept]
@@ -277,7 +278,7 @@ def sample(post: Posterior, settings: EmceeSettings | None = None) -> EmceeRun:
     reasons = pre_reasons + [f"ensemble {i} stopped at its {r} budget before converging"
                              for i, r in enumerate(stopped) if r != "converged"]
     info = {"walkers": W, "param": param, "stopped": stopped, "tau_per_ensemble": taus,
-            "kept_steps_per_ensemble": lengths, "acceptance_per_ensemble": accept,
+            "kept_steps_per_ensemble": lengths, "steps_per_ensemble": step_counts, "acceptance_per_ensemble": accept,
             "draws_per_ensemble": int(per_ensemble.shape[1])}
     diag = assess(NAME, per_ensemble, seconds, tau=np.array([taus[worst]]),
                   chain_length=lengths[worst], ess_chains=walker_chains,
@@ -302,7 +303,7 @@ def solve(problem, options: SolverOptions) -> Result:
     ``info`` holds the diagnostics, sigma and the posterior standard deviation per unknown.
 
     ``options.time_limit`` is the sampling budget, ``options.max_iter`` the steps per
-    ensemble; ``options.extra`` may set ``sigma`` and any :class:`EmceeSettings` field.
+    ensemble (``iterations`` reports the most any ensemble took); ``options.extra`` may set ``sigma`` and any :class:`EmceeSettings` field.
     """
     extra = dict(options.extra)
     sigma = extra.pop("sigma", None)
@@ -320,9 +321,10 @@ def solve(problem, options: SolverOptions) -> Result:
         stops = run.info["stopped"]
         status = ("optimal" if diag.reliable else "time_limit" if "time_limit" in stops
                   else "max_iter" if "max_steps" in stops else "failed")
-    return Result(backend=NAME, x=x, status=status, iterations=int(sum(
-                  run.info.get("kept_steps_per_ensemble", [0]))), build_seconds=build,
+    return Result(backend=NAME, x=x, status=status,
+                  iterations=int(max(run.info.get("steps_per_ensemble", [0]))), build_seconds=build,
                   solve_seconds=diag.seconds,
+                  trace=trace_point(problem, x, diag.seconds) if options.trace else [],
                   message=f"posterior mean (not the MAP); reliable={diag.reliable}: {diag.reason}",
                   info={"diagnostics": diag.as_dict(), "sigma": post.sigma,
                         "sigma_source": post.sigma_source,
