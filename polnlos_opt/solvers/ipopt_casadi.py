@@ -3,7 +3,7 @@
 Two formulations of f_hat(u) = u^T Q u - 2 q^T u + y_hat^T y_hat (Q = problem.scaled.gram,
 q = A_hat^T y_hat), chosen by ``options.extra["formulation"]``:
 
-* ``"factor"`` (default): a pivoted Cholesky factor W (r x n) of A_hat^T A_hat, truncated once
+* ``"factor"``: a pivoted Cholesky factor W (r x n) of A_hat^T A_hat, truncated once
   the trace of the remainder E = A_hat^T A_hat - W^T W is <= ``rank_tol`` (default 1e-14;
   ||A_hat||_2 = 1), and extra variables z = W u:
   minimise z^T z + sum(lam d^2 u^2) - 2 q^T u + const s.t. W u - z = 0 (linear rows,
@@ -13,7 +13,7 @@ q = A_hat^T y_hat), chosen by ``options.extra["formulation"]``:
   the wrapper. MUMPS does not exploit the low rank: its ordering eliminates the W rows first,
   which leaves a dense n x n front anyway (about the same flops as "dense"). What the factor
   form buys is a cheaper build (no dense n x n symbolic Hessian) and cheaper evaluations.
-* ``"dense"``: the quadratic form itself, Hessian 2 triu(Q).
+* ``"dense"`` (default, ``DEFAULT_FORMULATION``): the quadratic form itself, Hessian 2 triu(Q).
 
 All matrices and vectors (W or Q, q, lam d^2, rho, the constant) are NLP *parameters*, so one
 built solver serves every problem of the same structure. Models are cached in this module by
