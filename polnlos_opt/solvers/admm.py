@@ -5,8 +5,9 @@ Scaled problem (:class:`polnlos_opt.problem.ScaledProblem`, all quantities dimen
     minimise f(u) = u^T Q u - 2 b^T u + y^T y,  Q = A^T A + lam diag(d^2),  b = A^T y,  u in K
 
 Splitting x = z, z in K, with the exact Euclidean projection P_K: ``StokesCone.project`` for
-the exact set (and the box for one-component models), :func:`~polnlos_opt.problem.constraints.project_thesis_set` (closed
-form, in :mod:`polnlos_opt.problem.constraints`) for the thesis set. Iteration (scaled dual w = y / rho, over-relaxation alpha):
+the exact set (and the box for one-component models), ``project_thesis_set`` (closed form, in
+:mod:`polnlos_opt.problem.constraints`) for the thesis set. Iteration (scaled dual w = y / rho,
+over-relaxation alpha):
 
     x~ = (2Q + rho I)^-1 (2b + rho (z - w))
     v  = alpha x~ + (1 - alpha) z
