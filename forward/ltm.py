@@ -42,9 +42,7 @@ import scipy.sparse as sp
 from ._kernel import MODEL_CODES, fill_blocks, occluder_array
 from .scene import Scene
 
-MODELS = ("full", "linear", "intensity", "known-angle")
-FRAMES = ("exact", "thesis")
-FORMATS = ("dense", "bsr")
+from .models import FORMATS, FRAMES, MODELS
 
 
 

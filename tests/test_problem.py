@@ -229,3 +229,42 @@ def test_clarabel_reports_limits(tiny_problem):
 def test_unknown_backend_is_clear():
     with pytest.raises(ValueError, match="unknown"):
         solvers.backend_module("gurobi")
+
+
+def test_make_problem_checks_the_ltm_frames():
+    scene = forward.load_scene("tiny")
+    ltm = forward.build_ltm(scene, "linear", frames="thesis")
+    with pytest.raises(ProblemError, match="frames"):
+        make_problem(scene, "linear", ltm=ltm)
+    p = make_problem(scene, "linear", ltm=ltm, frames="thesis", camera_noise=False)
+    assert p.meta["frames"] == "thesis"
+
+
+def test_model_data_path_is_the_old_inverse_crime_and_physics_is_the_default():
+    scene = forward.load_scene("tiny")
+    old = make_problem(scene, "linear", data="model", camera_noise=False)
+    np.testing.assert_array_equal(old.y, old.A @ old.x_true)
+    assert old.meta["model_mismatch"] == 0.0
+    new = make_problem(scene, "linear", camera_noise=False)
+    assert new.meta["data"] == "physics" and new.meta["simulation"]["subdivide"] == 2
+    assert 0 < new.meta["model_mismatch"] < 0.5
+    assert np.linalg.norm(new.y - old.y) > 0
+
+
+def test_intensity_data_see_the_polarised_part_of_the_monitor():
+    """A camera without polariser sees M00 s0 + M01 s1 + M02 s2: the intensity model's data
+    differ from the (0, 0)-only prediction when the monitor is polarised."""
+    scene = forward.load_scene("tiny")
+    p = make_problem(scene, "intensity", camera_noise=False, subdivide=1)
+    q = make_problem(scene.with_changes(monitor={"polarisation_degree": 0.0}), "intensity",
+                     camera_noise=False, subdivide=1)
+    assert p.meta["model_mismatch"] > 1e-3
+    assert q.meta["model_mismatch"] < 1e-12
+
+
+def test_precomputed_norm_is_passed_explicitly():
+    p = make_problem(forward.load_scene("tiny"), "known-angle", camera_noise=False)
+    assert p.a_norm_given == pytest.approx(np.linalg.norm(p.A, 2), rel=1e-9)
+    with pytest.raises(ProblemError, match="a_norm"):
+        Problem(A=p.A, y=p.y, n_components=1, I_max=1.0, rho_max=0.6, lam=0.0,
+                tikhonov_diag=np.ones(p.n), a_norm_given=-1.0)

@@ -123,9 +123,12 @@ def test_sigma_sources():
 
 
 def test_uq_problem_records_noise_sigma():
-    p = uq_problem(forward.load_scene("tiny"), "known-angle", noise=0.02, seed=1)
+    p = uq_problem(forward.load_scene("tiny"), "known-angle", noise=0.02, seed=1, data="model")
     y_clean = p.A @ p.x_true
     assert p.meta["noise_sigma"] == pytest.approx(0.02 * y_clean[0::3].max())
+    q = uq_problem(forward.load_scene("tiny"), "known-angle", noise=0.02, seed=1)
+    assert q.meta["data"] == "physics" and np.ptp(q.noise_std) == 0
+    assert q.meta["noise_sigma"] == pytest.approx(q.noise_std[0])
     del p.meta["noise_sigma"]  # the relative meta["noise"] resolves through the named scene
     assert noise_sigma(p) == (pytest.approx(0.02 * y_clean[0::3].max()),
                               "meta.noise (relative, scene)")

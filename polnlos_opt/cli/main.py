@@ -13,8 +13,7 @@ import sys
 import numpy as np
 
 import forward
-from forward.report import format_report, structure_report
-from forward.select import select_model
+from forward.models import FRAMES, MODELS
 
 from .jsonio import json_default
 
@@ -46,6 +45,8 @@ def cmd_scenes(args) -> int:
 
 def cmd_ltm(args) -> int:
     from forward.images import make_image
+    from forward.report import format_report, structure_report
+    from forward.select import select_model
 
     scene = _scene(args)
     choice = select_model(scene, args.model)
@@ -81,7 +82,8 @@ def _problem_from_args(args):
         return load_problem(args.problem)
     return make_problem(_scene(args), args.model, image=args.image, noise=args.noise,
                         camera_noise=args.camera_noise, seed=args.seed, lam=args.lam,
-                        constraints=args.constraints, tikhonov=args.tikhonov, frames=args.frames)
+                        constraints=args.constraints, tikhonov=args.tikhonov, frames=args.frames,
+                        data=args.data, subdivide=args.subdivide)
 
 
 def cmd_export_problem(args) -> int:
@@ -164,18 +166,26 @@ def cmd_solve(args) -> int:
 def _add_problem_args(s) -> None:
     s.add_argument("--scene", default="thesis", help="built-in scene name or TOML file")
     s.add_argument("--problem", default=None, help="solve a problem file (.npz/.mat) instead")
-    s.add_argument("--model", choices=forward.MODELS, default=None,
+    s.add_argument("--model", choices=MODELS, default=None,
                    help="model (default: the smallest adequate one for the scene)")
     s.add_argument("--image", default="smiley")
     s.add_argument("--black-level", type=float, default=None)
     s.add_argument("--noise", type=float, default=0.0,
-                   help="Gaussian noise std as a fraction of max s0 of y")
-    s.add_argument("--camera-noise", action="store_true", help="simulate the scene's camera instead")
+                   help="extra Gaussian noise, std as a fraction of max s0 of y (default 0)")
+    s.add_argument("--camera-noise", action=argparse.BooleanOptionalAction, default=True,
+                   help="simulate the scene's camera: polariser images, shot and read noise, "
+                        "quantisation (default on)")
+    s.add_argument("--data", choices=("physics", "model"), default="physics",
+                   help="physics: y from the full Mueller model on a finer grid (default); "
+                        "model: y = A x_true with the inverting LTM (the inverse crime, for "
+                        "comparison only)")
+    s.add_argument("--subdivide", type=int, default=2,
+                   help="physics data: monitor pixels and wall patches split N x N (default 2)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--lam", type=float, default=1e-4, help="Tikhonov weight relative to ||A||_2^2")
     s.add_argument("--tikhonov", choices=("s0", "identity"), default="s0")
-    s.add_argument("--constraints", choices=("exact", "thesis"), default="exact")
-    s.add_argument("--frames", choices=("exact", "thesis"), default="exact")
+    s.add_argument("--constraints", choices=FRAMES, default="exact")
+    s.add_argument("--frames", choices=FRAMES, default="exact")
     s.add_argument("--json", action="store_true")
 
 
@@ -189,11 +199,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("ltm", help="build a scene's LTM and print its structure report")
     s.add_argument("--scene", default="thesis", help="built-in scene name or TOML file")
-    s.add_argument("--model", choices=forward.MODELS, default=None,
+    s.add_argument("--model", choices=MODELS, default=None,
                    help="model (default: the smallest adequate one for the scene)")
     s.add_argument("--black-level", type=float, default=None)
     s.add_argument("--image", default="smiley")
-    s.add_argument("--frames", choices=("exact", "thesis"), default="exact")
+    s.add_argument("--frames", choices=FRAMES, default="exact")
     s.add_argument("--zero-tol", type=float, default=1e-12)
     s.add_argument("--float32", action="store_true")
     s.add_argument("--no-spectrum", action="store_true")
@@ -232,7 +242,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (forward.SceneError, ValueError, CLIError, OSError) as e:
+    except (ValueError, CLIError, OSError) as e:  # SceneError and ProblemError are ValueErrors
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -15,14 +15,13 @@ from __future__ import annotations
 import json
 import sys
 
-from forward.camera.calibration import BoardSpec, calibrate
-
-from ..reconstruct.pipeline import to_jsonable, format_report, reconstruct
 from ..backends import BACKENDS
-from ..solvers.base import SolverOptions
 
 
 def cmd_calibrate(args) -> int:
+    from forward.camera.calibration import BoardSpec, calibrate
+
+    from ..reconstruct.pipeline import to_jsonable
     board = BoardSpec(squares_x=args.squares[0], squares_y=args.squares[1],
                       square_length=args.square_length, marker_length=args.marker_length,
                       dictionary=args.dictionary, legacy_pattern=args.legacy_pattern)
@@ -47,6 +46,8 @@ def cmd_calibrate(args) -> int:
 
 
 def cmd_reconstruct(args) -> int:
+    from ..reconstruct.pipeline import format_report, reconstruct, to_jsonable
+    from ..solvers.base import SolverOptions
     options = SolverOptions(time_limit=args.time_limit)
     rec = reconstruct(args.scene, args.calibration, args.images, dark=args.dark,
                       backend=args.backend, lam=args.lam, out=args.out, scale=args.scale,

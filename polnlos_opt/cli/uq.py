@@ -14,9 +14,10 @@ from pathlib import Path
 import numpy as np
 
 import forward
+from forward.models import MODELS
 
+from ..uq import SAMPLERS
 from .jsonio import json_default
-from ..uq import SAMPLERS, build_posterior, run_uq, uq_problem
 
 KEYS = ("ess_per_second", "acceptance", "tau", "rhat_max", "coverage_90", "reliable")
 
@@ -26,7 +27,7 @@ def add_parsers(subparsers) -> None:
     s = subparsers.add_parser("uq", help="posterior sampling and calibrated credible intervals",
                               description=__doc__.splitlines()[0])
     s.add_argument("--scene", default="tiny", help="built-in scene name or TOML file")
-    s.add_argument("--model", choices=forward.MODELS, default=None,
+    s.add_argument("--model", choices=MODELS, default=None,
                    help="model (default: the smallest adequate one for the scene)")
     s.add_argument("--sampler", choices=SAMPLERS, default="exact-hmc")
     s.add_argument("--samples", type=int, default=None, metavar="N",
@@ -77,6 +78,7 @@ def _check(args) -> None:
 
 def run(args) -> tuple[dict, object]:
     """Build the problem and posterior, sample, and return (summary dict, UQRun)."""
+    from ..uq import build_posterior, run_uq, uq_problem
     from ..uq.emcee_sampler import EmceeSettings
 
     _check(args)

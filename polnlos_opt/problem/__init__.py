@@ -3,13 +3,27 @@
 ``core``: :class:`Problem` (objective, gradient, violations, optimality, gaps, image metrics,
 scaling); ``constraints``: Stokes constraint sets with exact projections; ``verdict``: tiers
 and the success rule; ``io``: problem files; ``assemble``: the one path from a scene (or from
-photographs) to a :class:`Problem`.
+photographs) to a :class:`Problem`. Names load on first use, so the light ``verdict`` can be
+imported without scipy.
 """
 
-from .constraints import ConstraintSet, StokesCone, ThesisConstraints, make_constraints
-from .core import Problem, ProblemError, ScaledProblem, spectral_norm, tikhonov_weights
+from importlib import import_module
 
-from .verdict import GAP_FLOOR, TIERS, relative_gap_value, success_flags
+_EXPORTS = {
+    "ConstraintSet": "constraints", "StokesCone": "constraints",
+    "ThesisConstraints": "constraints", "make_constraints": "constraints",
+    "Problem": "core", "ProblemError": "core", "ScaledProblem": "core",
+    "spectral_norm": "core", "tikhonov_weights": "core",
+    "GAP_FLOOR": "verdict", "TIERS": "verdict", "relative_gap_value": "verdict",
+    "success_flags": "verdict",
+}
 
-__all__ = ["GAP_FLOOR", "TIERS", "relative_gap_value", "success_flags", "ConstraintSet", "Problem", "ProblemError", "ScaledProblem", "StokesCone",
-           "ThesisConstraints", "make_constraints", "spectral_norm", "tikhonov_weights"]
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        value = getattr(import_module(f".{_EXPORTS[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,4 +1,18 @@
-"""Build a :class:`~polnlos_opt.problem.Problem` from a scene: LTM, truth, measurement, noise."""
+"""The one path from a scene to a :class:`~polnlos_opt.problem.core.Problem`.
+
+:func:`assemble_problem` turns an inversion LTM and a measurement into a Problem (row
+selection, ||A||_2 by Lanczos, the relative Tikhonov weight, the metadata); both the
+simulation (:func:`make_problem`) and the photographs (:mod:`polnlos_opt.reconstruct`) go
+through it. :func:`make_problem` simulates the measurement.
+
+Data without the inverse crime (``data="physics"``, the default): y comes from the most
+complete physics the scene describes (:func:`forward.simulate.simulate_data`: the full 4 x 4
+Mueller LTM with the monitor's true polarisation, monitor pixels and wall patches subdivided
+``subdivide`` x ``subdivide`` and averaged, the scene's camera and its noise), never from the
+matrix that inverts it. ``data="model"`` is the old path, ``y = A x_true`` with the
+inversion's own LTM, kept only so its effect can be measured. The relative model mismatch
+``||A x_true - y_clean|| / ||y_clean||`` is recorded in ``meta["model_mismatch"]``.
+"""
 
 from __future__ import annotations
 
@@ -7,55 +21,105 @@ import numpy as np
 import forward
 from forward.images import make_image
 from forward.measure import simulate_measurement
-from forward.select import select_model
+from forward.select import ModelChoice, select_model
 
 from .core import Problem, ProblemError, spectral_norm, tikhonov_weights
 
+DATA_PATHS = ("physics", "model")
+
+
+def assemble_problem(scene: forward.Scene, choice: ModelChoice, ltm: forward.LTM, y: np.ndarray, *,
+                     lam: float, tikhonov: str = "s0", constraints: str = "exact",
+                     rows: np.ndarray | None = None, x_true: np.ndarray | None = None,
+                     noise_std: np.ndarray | None = None, meta: dict | None = None) -> Problem:
+    """A Problem from an inversion LTM and a measurement y (ambient offset already removed).
+
+    ``rows`` (indices into the LTM's rows) keeps only measured rows (masked patches dropped);
+    ``y`` and ``noise_std`` are given for the kept rows. ``lam`` is relative: the stored
+    weight is ``lam * ||A||_2^2``. ``noise_std`` (per entry of y, radiance units) is stored
+    as ``Problem.noise_std`` and its rms as ``meta["noise_sigma"]``.
+    """
+    if lam < 0 or not np.isfinite(lam):
+        raise ProblemError(f"lam: must be >= 0, got {lam}")
+    A = ltm.dense()
+    if rows is not None:
+        A = A[np.asarray(rows)]
+    a_norm = spectral_norm(A)
+    mo = scene.monitor
+    info = {"scene": scene.name, "scene_hash": scene.content_hash(), "model": choice.model,
+            "black_level": mo.black_level, "lam_relative": lam, "tikhonov": tikhonov,
+            "frames": ltm.frames, "model_reasons": list(choice.reasons),
+            "model_warnings": list(choice.warnings)}
+    if noise_std is not None:
+        noise_std = np.asarray(noise_std, float)
+        info["noise_sigma"] = float(np.sqrt(np.mean(noise_std ** 2)))
+    info.update(meta or {})
+    return Problem(A=A, y=y, n_components=ltm.n_in, I_max=mo.I_max, rho_max=scene.rho_max,
+                   lam=lam * a_norm ** 2,
+                   tikhonov_diag=tikhonov_weights(ltm.n_pixels, ltm.n_in, tikhonov),
+                   constraints=constraints, image_shape=(mo.rows, mo.cols), x_true=x_true,
+                   meta=info, a_norm_given=a_norm, noise_std=noise_std)
+
 
 def make_problem(scene: forward.Scene, model: str | None = None, *, image: str = "smiley",
-                 noise: float = 0.0, camera_noise: bool = False, seed: int = 0, lam: float = 1e-4,
+                 noise: float = 0.0, camera_noise: bool | None = None, seed: int = 0, lam: float = 1e-4,
                  constraints: str = "exact", tikhonov: str = "s0", frames: str = "exact",
+                 data: str = "physics", subdivide: int = 2,
                  ltm: forward.LTM | None = None) -> Problem:
     """The reconstruction problem of ``scene`` showing ``image`` at the scene's black level.
 
-    ``lam`` is relative: the stored lambda is ``lam * ||A||_2^2`` (so ``lam`` is the weight in
-    the scaled problem). ``noise`` > 0 adds seeded Gaussian noise of standard deviation
-    ``noise * max(s0 of y)``; ``camera_noise`` instead simulates the scene's camera (four
-    polariser images, shot/read noise, quantisation: ``forward.measure``). An ambient term
-    is subtracted from y (it is known from the scene). ``ltm`` reuses a built LTM.
+    ``model`` is the inversion model (default: the smallest adequate one, with its reasons).
+    ``data`` chooses how y is simulated (module docstring). ``camera_noise`` runs the scene's
+    camera (four polariser images, or one unpolarised image for an intensity model; shot and
+    read noise, quantisation: :mod:`forward.measure`); the default None means on whenever the
+    camera can measure the model's rows (not for s3 rows: those are then noise-free, and
+    ``meta["camera_noise"]`` says so). ``noise`` > 0 adds seeded Gaussian noise of std
+    ``noise * max(s0 of y)`` on top. ``lam`` is relative (the stored weight is
+    ``lam * ||A||_2^2``). An ambient term is subtracted from y (it is known from the scene).
+    ``ltm`` reuses a built inversion LTM (checked against the scene, model and frames).
     """
     if noise < 0 or not np.isfinite(noise):
         raise ProblemError(f"noise: must be >= 0, got {noise}")
-    if lam < 0 or not np.isfinite(lam):
-        raise ProblemError(f"lam: must be >= 0, got {lam}")
+    if data not in DATA_PATHS:
+        raise ProblemError(f"data: must be one of {DATA_PATHS}, got {data!r}")
     choice = select_model(scene, model)
     if ltm is None:
         ltm = forward.build_ltm(scene, choice.model, frames=frames)
     elif ltm.model != choice.model or ltm.scene_hash != scene.ltm_hash():
         raise ProblemError("ltm: built for another scene or model")
+    elif ltm.frames != frames:
+        raise ProblemError(f"ltm: built with frames={ltm.frames!r}, but frames={frames!r} asked")
+    if camera_noise is None:
+        camera_noise = ltm.n_out != 4
+    elif camera_noise and ltm.n_out == 4:
+        raise ProblemError("camera_noise: a linear-polariser camera cannot measure s3 "
+                           "(use the linear model, or camera_noise=False)")
     mo = scene.monitor
     img = make_image(image, mo.rows, mo.cols, black_level=mo.black_level)
     x_true = forward.true_unknowns(scene, img, choice.model)
-    A = ltm.dense()
-    y_clean = A @ x_true
+    y_model = ltm.dense() @ x_true
     rng = np.random.default_rng(seed)
-    if camera_noise:
-        if ltm.n_out == 4:
-            raise ProblemError("camera_noise: a linear-polariser camera cannot measure s3")
-        y, _, _ = simulate_measurement(y_clean + ltm.offset, scene, rng, n_components=ltm.n_out)
-        y = y - ltm.offset
-    elif noise > 0:
-        y = y_clean + rng.normal(0.0, noise * float(np.max(y_clean[0::ltm.n_out])), y_clean.shape)
+    meta = {"image": image, "noise": noise, "camera_noise": camera_noise, "seed": seed,
+            "data": data}
+    if data == "physics":
+        sim = forward.simulate_data(scene, img, n_out=ltm.n_out, subdivide=subdivide,
+                                    camera_noise=camera_noise, frames=frames, rng=rng)
+        y, y_clean, std = sim.y - sim.ambient, sim.y_clean - sim.ambient, sim.std
+        meta["simulation"] = sim.info
     else:
-        y = y_clean
-    a_norm = spectral_norm(A)
-    meta = {"scene": scene.name, "scene_hash": scene.content_hash(), "model": choice.model,
-            "black_level": mo.black_level, "image": image, "noise": noise,
-            "camera_noise": camera_noise, "seed": seed, "lam_relative": lam, "tikhonov": tikhonov,
-            "frames": frames, "model_reasons": list(choice.reasons),
-            "model_warnings": list(choice.warnings)}
-    p = Problem(A=A, y=y, n_components=ltm.n_in, I_max=mo.I_max, rho_max=scene.rho_max,
-                lam=lam * a_norm ** 2, tikhonov_diag=tikhonov_weights(ltm.n_pixels, ltm.n_in, tikhonov),
-                constraints=constraints, image_shape=(mo.rows, mo.cols), x_true=x_true, meta=meta)
-    p.__dict__["a_norm"] = a_norm
-    return p
+        y_clean = y_model
+        if camera_noise:
+            y, _, std = simulate_measurement(y_clean + ltm.offset, scene, rng,
+                                             n_components=ltm.n_out)
+            y = y - ltm.offset
+        else:
+            y, std = y_clean.copy(), np.zeros_like(y_clean)
+    if noise > 0:
+        sigma = noise * float(np.max(y_clean[0::ltm.n_out]))
+        y = y + rng.normal(0.0, sigma, y.shape)
+        std = np.sqrt(std ** 2 + sigma ** 2)
+    meta["model_mismatch"] = float(np.linalg.norm(y_model - y_clean)
+                                   / max(np.linalg.norm(y_clean), np.finfo(float).tiny))
+    return assemble_problem(scene, choice, ltm, y, lam=lam, tikhonov=tikhonov,
+                            constraints=constraints, x_true=x_true,
+                            noise_std=std if (camera_noise or noise > 0) else None, meta=meta)

@@ -91,6 +91,10 @@ class Problem:
     image_shape: tuple = ()
     x_true: np.ndarray | None = None
     meta: dict = field(default_factory=dict)
+    #: ||A||_2 when the caller has it (validated > 0); else computed by Lanczos on first use
+    a_norm_given: float | None = None
+    #: per-entry noise std of y (radiance units), when known from the simulation or camera
+    noise_std: np.ndarray | None = None
 
     def __post_init__(self):
         self.validate()
@@ -134,6 +138,15 @@ class Problem:
         if self.image_shape and int(np.prod(self.image_shape)) * self.n_components != n:
             raise ProblemError(f"image_shape: {self.image_shape} x {self.n_components} components "
                                f"does not match {n} unknowns")
+        if self.a_norm_given is not None and not (np.isfinite(self.a_norm_given)
+                                                  and self.a_norm_given > 0):
+            raise ProblemError(f"a_norm: must be > 0 and finite, got {self.a_norm_given}")
+        if self.noise_std is not None:
+            self.noise_std = np.asarray(self.noise_std, dtype=float)
+            if self.noise_std.shape != (m,):
+                raise ProblemError(f"noise_std: expected shape ({m},), got {self.noise_std.shape}")
+            if not np.all(np.isfinite(self.noise_std)) or np.any(self.noise_std < 0):
+                raise ProblemError("noise_std: must be finite and >= 0")
         if self.x_true is not None:
             self.x_true = np.asarray(self.x_true, dtype=float)
             if self.x_true.shape != (n,):
@@ -159,8 +172,8 @@ class Problem:
 
     @cached_property
     def a_norm(self) -> float:
-        """Spectral norm ||A||_2 (see :func:`spectral_norm`)."""
-        return spectral_norm(self.A)
+        """Spectral norm ||A||_2: ``a_norm_given``, else :func:`spectral_norm`."""
+        return self.a_norm_given if self.a_norm_given is not None else spectral_norm(self.A)
 
     @property
     def alpha(self) -> float:

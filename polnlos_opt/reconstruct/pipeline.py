@@ -43,7 +43,8 @@ from forward.images import make_image
 from forward.select import select_model
 
 from .. import backends as solvers
-from ..problem import Problem, ProblemError, tikhonov_weights
+from ..problem import Problem, ProblemError
+from ..problem.assemble import assemble_problem
 from ..solvers.base import Result, SolverOptions
 
 __all__ = ["Reconstruction", "reconstruct", "default_max_code", "format_report", "to_jsonable",
@@ -216,19 +217,14 @@ def reconstruct(scene, calibration, images, *, dark=None, backend: str = "clarab
     std = patches.std[:, :n_out] / k
     y_all = meas.reshape(-1) - ltm.offset
     rows = _rows(kept, n_out)
-    A = A_full[rows]
     y = y_all[rows]
-    a_norm = float(np.linalg.norm(A, 2))
     mo = scene.monitor
-    meta = {"scene": scene.name, "scene_hash": scene.content_hash(), "model": choice.model,
-            "lam_relative": lam, "tikhonov": "s0", "frames": frames, "source": "photographs",
-            "kept_patches": kept.tolist()}
-    problem = Problem(A=A, y=y, n_components=ltm.n_in, I_max=mo.I_max, rho_max=scene.rho_max,
-                      lam=lam * a_norm ** 2,
-                      tikhonov_diag=tikhonov_weights(ltm.n_pixels, ltm.n_in, "s0"),
-                      constraints=constraints, image_shape=(mo.rows, mo.cols),
-                      x_true=None if x_true is None else np.asarray(x_true, float), meta=meta)
-    problem.__dict__["a_norm"] = a_norm
+    problem = assemble_problem(
+        scene, choice, ltm, y, lam=lam, tikhonov="s0", constraints=constraints, rows=rows,
+        x_true=None if x_true is None else np.asarray(x_true, float),
+        noise_std=std.reshape(-1)[rows],
+        meta={"source": "photographs", "kept_patches": kept.tolist()})
+    A, a_norm = problem.A, problem.a_norm
     result = solvers.run(problem, backend, options)
 
     x = result.x

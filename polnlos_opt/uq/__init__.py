@@ -10,12 +10,22 @@ flagged unreliable otherwise). :func:`run_uq` runs either and returns samples + 
 from __future__ import annotations
 
 from dataclasses import dataclass
-
-from .diagnostics import Diagnostics
-from .exact_hmc import ChainSet
-from .posterior import Posterior, TruncatedGaussian, build_posterior, uq_problem
+from importlib import import_module
 
 SAMPLERS = ("exact-hmc", "emcee")
+
+#: names loaded from their submodule on first use (keeps ``import polnlos_opt.uq`` cheap)
+_EXPORTS = {"Posterior": "posterior", "TruncatedGaussian": "posterior",
+            "build_posterior": "posterior", "uq_problem": "posterior",
+            "Diagnostics": "diagnostics", "ChainSet": "exact_hmc"}
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        value = getattr(import_module(f".{_EXPORTS[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass
@@ -25,7 +35,7 @@ class UQRun:
     diagnostics: Diagnostics
 
 
-def run_uq(post: Posterior, sampler: str = "exact-hmc", *, n_samples: int = 1000,
+def run_uq(post, sampler: str = "exact-hmc", *, n_samples: int = 1000,
            n_chains: int = 4, seed: int = 0, time_limit: float = 300.0,
            emcee_settings=None) -> UQRun:
     """Sample ``post`` with ``sampler``. exact-hmc: ``n_samples`` draws per chain; emcee:

@@ -283,17 +283,15 @@ def build_posterior(problem: Problem, sigma: float | None = None, *,
 
 
 def uq_problem(scene, model: str | None = None, *, image: str = "smiley", noise: float = 0.01,
-               seed: int = 0, lam: float = 1e-4, constraints: str = "exact") -> Problem:
-    """:func:`~polnlos_opt.problem.assemble.make_problem` with noise, recording the absolute
-    noise std as ``meta["noise_sigma"]`` (noise * max s0 of the clean measurement)."""
-    import forward
-
+               seed: int = 0, lam: float = 1e-4, constraints: str = "exact",
+               data: str = "physics") -> Problem:
+    """:func:`~polnlos_opt.problem.assemble.make_problem` with Gaussian noise only (std
+    ``noise`` * max s0 of the clean measurement, recorded as ``meta["noise_sigma"]``): the
+    noise model the posterior's likelihood states. ``data="model"`` simulates with the
+    inversion's own LTM (no model mismatch: for calibration checks such as SBC)."""
     from ..problem.assemble import make_problem
 
     if not noise > 0:
         raise ProblemError(f"noise: uncertainty quantification needs noise > 0, got {noise}")
-    p = make_problem(scene, model, image=image, noise=noise, seed=seed, lam=lam,
-                     constraints=constraints)
-    _, n_out = forward.model_shape(scene, p.meta["model"])
-    p.meta["noise_sigma"] = noise * float(np.max((p.A @ p.x_true)[0::n_out]))
-    return p
+    return make_problem(scene, model, image=image, noise=noise, seed=seed, lam=lam,
+                        constraints=constraints, camera_noise=False, data=data)

@@ -1,0 +1,6 @@
+"""Names of the inversion models, frame conventions and LTM storage formats (no heavy imports,
+so a command line can offer them as choices without loading the physics)."""
+
+MODELS = ("full", "linear", "intensity", "known-angle")
+FRAMES = ("exact", "thesis")
+FORMATS = ("dense", "bsr")
