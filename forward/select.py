@@ -37,13 +37,16 @@ def adequate_model(scene: Scene) -> tuple[str, list[str]]:
     """The smallest adequate model name and the reasons for it."""
     cam, mo = scene.camera.polariser, scene.monitor
     reasons = []
+    if mo.polarisation_known:
+        seen = ("s0 = M00 k0 + M01 k1 + M02 k2 per pair" if cam == "none"
+                else "every measured Stokes component")
+        reasons.append(f"monitor polarisation known (angle {mo.polarisation_angle_deg:g} deg, degree "
+                       f"{mo.polarisation_degree:g}): one unknown (intensity) per pixel, the "
+                       f"polarised light's share of {seen} included")
+        return "known-angle", reasons
     if cam == "none":
         reasons.append("camera has no polariser: only s0 is measured, so the intensity model")
         return "intensity", reasons
-    if mo.polarisation_known:
-        reasons.append(f"monitor polarisation known (angle {mo.polarisation_angle_deg:g} deg, degree "
-                       f"{mo.polarisation_degree:g}): one unknown (intensity) per pixel")
-        return "known-angle", reasons
     if cam == "linear":
         reasons.append("linear-polariser camera never measures s3, and s3 is decoupled from s0..s2: "
                        "s3 dropped (3 unknowns per pixel)")
@@ -78,6 +81,13 @@ def select_model(scene: Scene, requested: str | None = None) -> ModelChoice:
         if requested == "intensity" and scene.camera.polariser != "none":
             warnings.append("intensity model discards the measured s1, s2 (the thesis's comparison)")
         reasons.append(f"model {requested} requested explicitly")
+    if model == "intensity" and scene.monitor.polarisation_degree > 0:
+        warnings.append(f"under-modelled: the monitor emits light of degree of polarisation "
+                        f"{scene.monitor.polarisation_degree:g}, and a camera without polariser "
+                        f"still sees M01 s1 + M02 s2 in s0, which the intensity model (M00 only) "
+                        f"ignores; the data's model mismatch is reported"
+                        + ("; the known-angle model includes it" if scene.monitor.polarisation_known
+                           else ""))
     ambient = scene.ambient is not None and scene.ambient.intensity > 0
     reasons.append("ambient term C included (scene has ambient light)" if ambient
                    else "no ambient term (scene has no ambient light)")

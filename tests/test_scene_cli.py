@@ -144,3 +144,18 @@ def test_cli_solve_writes_outputs(tmp_path):
     x = np.load(tmp_path / "x.npy")
     assert x.shape == (192,)
     assert (tmp_path / "reconstruction.png").stat().st_size > 0
+
+
+def test_intensity_model_of_a_polarised_monitor_is_reported_under_modelled():
+    scene = forward.load_scene("tiny")
+    warn = " ".join(select_model(scene, "intensity").warnings)
+    assert "under-modelled" in warn and "M01 s1 + M02 s2" in warn
+    flat = scene.with_changes(monitor={"polarisation_degree": 0.0})
+    assert not any("under-modelled" in w for w in select_model(flat, "intensity").warnings)
+
+
+def test_known_polarisation_without_polariser_keeps_one_unknown_and_the_polarised_share():
+    scene = forward.load_scene("tiny").with_changes(camera={"polariser": "none"},
+                                                    monitor={"polarisation_known": True})
+    choice = select_model(scene)
+    assert choice.model == "known-angle" and (choice.n_in, choice.n_out) == (1, 1)
