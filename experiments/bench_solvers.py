@@ -4,10 +4,12 @@ Problem: the thesis scene (30 x 30 monitor, 40 x 40 wall patches), linear model,
 constraints, smiley image, seeded Gaussian noise 0.01, make_problem's default lambda. Clarabel
 runs first and gives the reference optimum f* (if it fails, the best objective found is used and
 the table says so). Every registered backend (``BACKENDS``; ``available_backends()`` would drop
-an unimportable one silently, here it gets a row with its import error) then runs on a fresh copy of the problem (no shared caches: each
-pays for its own A^T A, reported as build time) in its own forked process, stopped hard at
-2 x time limit + 60 s; a backend that cannot be imported, raises, crashes or hangs gets a row with
-its status and message, and the run goes on.
+an unimportable one silently, here it gets a row with its import error) then runs on the
+problem read from a file that holds ||A||_2 but no A^T A (each backend pays for its own,
+reported as build time), in its own worker process of the benchmark harness
+(:func:`polnlos_opt.bench.isolation.execute_task`), killed at 2 x time limit + 60 s; a backend
+that cannot be imported, raises, crashes or hangs gets a row with its status and message, and
+the run goes on.
 
 Per backend: status, solve and build seconds (the backend's own split), time to reach relative
 gaps 1e-4 and 1e-6 read from its trace (first sample with gap <= level and max violation <=
@@ -24,19 +26,22 @@ from __future__ import annotations
 
 import argparse
 import csv
-import multiprocessing as mp
+import dataclasses
 import os
 import platform
+import tempfile
 import time
-import traceback
 from pathlib import Path
 
 import numpy as np
 
 import forward
-from polnlos_opt.problem import GAP_FLOOR, Problem
+from polnlos_opt.backends import BACKENDS, SolverOptions
+from polnlos_opt.bench.cache import save_cached_problem
+from polnlos_opt.bench.isolation import execute_task
+from polnlos_opt.bench.worker import solve as solve_in_process
 from polnlos_opt.problem.assemble import make_problem
-from polnlos_opt.backends import BACKENDS, Result, SolverOptions, backend_module, run
+from polnlos_opt.problem.verdict import relative_gap_value
 
 LEVELS = (1e-4, 1e-6)
 VIOLATION_TOL = 1e-8
@@ -45,93 +50,53 @@ COLUMNS = ["backend", "status", "solve_s", "build_s", "t_gap_1e-4", "t_gap_1e-6"
            "max_violation", "rel_image_error", "psnr_db", "iterations", "objective", "message"]
 
 
-def fresh_copy(p: Problem) -> Problem:
-    """The same problem data without any cached derived quantity (A^T A, scaled twin)."""
-    q = Problem(A=p.A, y=p.y, n_components=p.n_components, I_max=p.I_max, rho_max=p.rho_max,
-                lam=p.lam, tikhonov_diag=p.tikhonov_diag, constraints=p.constraints,
-                image_shape=p.image_shape, x_true=p.x_true, meta=dict(p.meta))
-    q.__dict__["a_norm"] = p.a_norm  # problem data (its scaling), not solver work
-    return q
+def solve_task(problem_path: Path, work: Path, backend: str, options: SolverOptions,
+               blas_threads: int, hard_timeout: float) -> dict:
+    """The harness's run task of one backend (see :mod:`polnlos_opt.bench.isolation`)."""
+    return {"kind": "run", "id": backend, "problem_path": str(problem_path),
+            "backend_name": backend, "module": None, "options": dataclasses.asdict(options),
+            "f_ref": None, "time_limit": options.time_limit, "hard_limit": hard_timeout,
+            "x_path": None, "log_path": str(work / f"{backend}.log"), "threads": blas_threads}
 
 
-def _child(conn, problem, backend, options, blas_threads):
+def run_backend(task: dict, isolate: bool = True) -> dict:
+    """The outcome of ``task``: in a harness worker process with a hard timeout (status
+    time_limit, crashed or failed instead of an exception), or in this process."""
+    if isolate:
+        return execute_task(task)
     try:
-        if blas_threads:
-            from threadpoolctl import threadpool_limits
-            threadpool_limits(limits=blas_threads, user_api="blas")
-        backend_module(backend)
-        res = run(fresh_copy(problem), backend, options)
-        res.info = {k: v for k, v in res.info.items() if k != "history"}
-        conn.send(res)
-    except BaseException as e:  # reported to the parent, which records it
-        conn.send(f"{type(e).__name__}: {e}\n{traceback.format_exc(limit=3)}")
-    finally:
-        conn.close()
+        return solve_in_process(task, lambda msg: None)
+    except Exception as e:
+        return {"status": "failed", "message": f"{type(e).__name__}: {e}"}
 
 
-def run_isolated(problem, backend, options, blas_threads, hard_timeout, isolate=True) -> Result:
-    """run() in a forked process with a hard timeout; failures become a Result status."""
-    nan_x = np.full(problem.n, np.nan)
-    if not isolate:
-        try:
-            backend_module(backend)
-            return run(fresh_copy(problem), backend, options)
-        except Exception as e:
-            return Result(backend=backend, x=nan_x, status="failed",
-                          message=f"{type(e).__name__}: {e}")
-    ctx = mp.get_context("fork")
-    parent, child = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_child, args=(child, problem, backend, options, blas_threads))
-    t0 = time.perf_counter()
-    proc.start()
-    child.close()
-    got = None
-    try:
-        if parent.poll(hard_timeout):
-            got = parent.recv()
-    except EOFError:
-        got = None
-    elapsed = time.perf_counter() - t0
-    if proc.is_alive():
-        proc.kill()
-    proc.join(10)
-    if isinstance(got, Result):
-        return got
-    if isinstance(got, str):
-        return Result(backend=backend, x=nan_x, status="failed", message=got.strip())
-    if elapsed >= hard_timeout:
-        return Result(backend=backend, x=nan_x, status="time_limit", solve_seconds=elapsed,
-                      message=f"killed by the benchmark after {elapsed:.0f} s (hard timeout)")
-    return Result(backend=backend, x=nan_x, status="crashed", solve_seconds=elapsed,
-                  message=f"worker process died (exit code {proc.exitcode})")
-
-
-def relative_gap_of(problem, f, f_ref) -> float:
-    return (f - f_ref) / max(abs(f_ref), GAP_FLOOR * float(problem.y @ problem.y),
-                             np.finfo(float).tiny)
-
-
-def time_to_gap(problem, trace, f_ref, level) -> float:
+def time_to_gap(trace: list[dict], f_ref, yty: float, level: float) -> float:
     """First trace time with relative gap <= level and max violation <= VIOLATION_TOL (or NaN)."""
-    for t, f, viol, *_ in trace:
-        if viol <= VIOLATION_TOL and relative_gap_of(problem, f, f_ref) <= level:
-            return float(t)
+    for t in trace:
+        if t["max_violation"] <= VIOLATION_TOL and \
+                relative_gap_value(t["objective"], f_ref, yty) <= level:
+            return float(t["seconds"])
     return float("nan")
 
 
-def row_of(problem, res: Result, f_ref) -> dict:
-    finite = res.x is not None and np.all(np.isfinite(res.x))
-    row = {"backend": res.backend, "status": res.status, "solve_s": res.solve_seconds,
-           "build_s": res.build_seconds, "iterations": res.iterations,
-           "objective": problem.objective(res.x) if finite else float("nan"),
-           "message": " ".join(str(res.message).split())[:300]}
+def _num(v) -> float:
+    return float("nan") if v is None else float(v)
+
+
+def row_of(name: str, res: dict, f_ref, yty: float) -> dict:
+    """The table row of one backend's outcome (gaps against ``f_ref``)."""
+    objective = _num(res.get("objective"))
+    row = {"backend": name, "status": res.get("status", "failed"),
+           "solve_s": _num(res.get("solve_seconds", res.get("seconds"))),
+           "build_s": _num(res.get("build_seconds")), "iterations": res.get("iterations"),
+           "objective": objective, "message": " ".join(str(res.get("message", "")).split())[:300]}
     for level in LEVELS:
-        row[f"t_gap_{level:.0e}".replace("e-0", "e-")] = (
-            time_to_gap(problem, res.trace, f_ref, level) if finite else float("nan"))
-    row["final_gap"] = relative_gap_of(problem, row["objective"], f_ref) if finite else float("nan")
-    row["max_violation"] = problem.max_violation(res.x) if finite else float("nan")
-    row["rel_image_error"] = problem.relative_error(res.x) if finite else float("nan")
-    row["psnr_db"] = problem.psnr(res.x) if finite else float("nan")
+        row[f"t_gap_{level:.0e}".replace("e-0", "e-")] = time_to_gap(res.get("trace", []), f_ref,
+                                                                     yty, level)
+    row["final_gap"] = relative_gap_value(objective, f_ref, yty)
+    row["max_violation"] = _num(res.get("max_violation"))
+    row["rel_image_error"] = _num(res.get("relative_error"))
+    row["psnr_db"] = _num(res.get("psnr"))
     return row
 
 
@@ -247,24 +212,32 @@ def main(argv=None) -> int:
         print(h)
     hard = 2 * args.time_limit + 60
     options = SolverOptions(time_limit=args.time_limit)
-    results = []
-    for name in names:
-        print(f"running {name} ...", flush=True)
-        res = run_isolated(problem, name, options, args.blas_threads, hard,
-                           isolate=not args.no_isolate)
-        results.append(res)
-        print(f"  {res.status} solve {res.solve_seconds:.2f} s build {res.build_seconds:.2f} s: "
-              f"{' '.join(str(res.message).split())[:200]}", flush=True)
-    ref = results[0]
-    if ref.status == "optimal" and np.all(np.isfinite(ref.x)):
-        f_ref = problem.objective(ref.x)
+    yty = float(problem.y @ problem.y)
+    outcomes = {}
+    with tempfile.TemporaryDirectory(prefix="bench_solvers-") as tmp:
+        work = Path(tmp)
+        # ||A||_2 is problem data (its scaling); A^T A is not stored: each backend pays for it
+        problem_path = work / "problem.npz"
+        save_cached_problem(problem, problem_path, quadratic_form=False)
+        for name in names:
+            print(f"running {name} ...", flush=True)
+            res = run_backend(solve_task(problem_path, work, name, options, args.blas_threads,
+                                         hard), isolate=not args.no_isolate)
+            outcomes[name] = res
+            print(f"  {res.get('status')} solve {fmt(res.get('solve_seconds'), 's')} s build "
+                  f"{fmt(res.get('build_seconds'), 's')} s: "
+                  f"{' '.join(str(res.get('message', '')).split())[:200]}", flush=True)
+    ref = outcomes["clarabel"]
+    if ref.get("status") == "optimal" and np.isfinite(_num(ref.get("objective"))):
+        f_ref = float(ref["objective"])
     else:
-        finite = [problem.objective(r.x) for r in results
-                  if np.all(np.isfinite(r.x)) and problem.max_violation(r.x) <= VIOLATION_TOL]
+        finite = [_num(r.get("objective")) for r in outcomes.values()
+                  if np.isfinite(_num(r.get("objective")))
+                  and _num(r.get("max_violation")) <= VIOLATION_TOL]
         f_ref = min(finite) if finite else float("nan")
         header.append("WARNING: clarabel did not solve; f* = best feasible objective found")
     header.append(f"f* = {f_ref:.12e}")
-    rows = [row_of(problem, r, f_ref) for r in results]
+    rows = [row_of(name, res, f_ref, yty) for name, res in outcomes.items()]
     ratios = ratios_of(rows)
     print()
     for line in table_lines(rows):

@@ -8,7 +8,6 @@ import os
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 import tomllib
 from pathlib import Path
@@ -16,12 +15,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from polnlos_opt.bench import sweep as bench
-from polnlos_opt.bench.sweep import (BenchmarkError, Table, benchmark_from_dict, execute_task, expand,
-                               load_benchmark, load_cached_problem, run_benchmark, success_flags)
-from polnlos_opt.cli.bench import build_parser, main as cli_main
+from polnlos_opt import backends
+from polnlos_opt.bench import (BENCH_DIR, RESULT_COLUMNS, TRACE_COLUMNS, BenchmarkError, Table,
+                               benchmark_from_dict, execute_task, expand, load_benchmark,
+                               run_benchmark)
+from polnlos_opt.bench.cache import load_cached_problem
 from polnlos_opt.bench.report import (fitted_slope, load_results, pareto_front,
-                                      performance_profile, shifted_geometric_mean, write_report)
+                                      performance_profile, shifted_geometric_mean)
+from polnlos_opt.cli.bench import build_parser, main as cli_main
+from polnlos_opt.problem.verdict import success_flags
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -97,10 +99,10 @@ def test_quick_end_to_end(tmp_path):
     problems, runs = expand(b)
     res, traces, refs = load_results(out)
     assert sorted(res["run_id"]) == sorted(r.run_id for r in runs)
-    assert len(Table(out / "results.csv", bench.RESULT_COLUMNS).read()) == len(runs)
-    assert set(res["backend"]) == set(bench.solvers.BACKENDS)
+    assert len(Table(out / "results.csv", RESULT_COLUMNS).read()) == len(runs)
+    assert set(res["backend"]) == set(backends.BACKENDS)
     assert len(refs) == len(problems) and (refs["status"] == "optimal").all()
-    assert set(res["status"]) <= set(bench.solvers.STATUSES)
+    assert set(res["status"]) <= set(backends.STATUSES)
     # metadata recorded on every row
     for col in ("numpy", "scipy", "clarabel", "scene_hash", "git_commit", "host"):
         assert res[col].astype(str).str.len().gt(0).all() or col == "git_commit"
@@ -188,7 +190,7 @@ def test_resume_after_sigkill_runs_each_run_once(tmp_path, backend_file):
     cmd = [sys.executable, "-m", "polnlos_opt.cli.bench", "bench", str(f), "--out", str(out),
            "--jobs", "1", "--quiet", "--no-report", "--allow-custom-backends"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    table = Table(out / "results.csv", bench.RESULT_COLUMNS)
+    table = Table(out / "results.csv", RESULT_COLUMNS)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and proc.poll() is None:
         if len(table.read()) >= 3:
@@ -209,7 +211,7 @@ def test_resume_after_sigkill_runs_each_run_once(tmp_path, backend_file):
     new = [r for r in rows[n_before:]]
     assert all(r["threads"] == "1" and r["blas_threads"] == "1" for r in new)
     # every line of every table is a complete record
-    for name, cols in (("results.csv", bench.RESULT_COLUMNS), ("traces.csv", bench.TRACE_COLUMNS)):
+    for name, cols in (("results.csv", RESULT_COLUMNS), ("traces.csv", TRACE_COLUMNS)):
         lines = (out / name).read_text().splitlines()
         assert len(Table(out / name, cols).read()) == len(lines) - 1
 
@@ -264,7 +266,7 @@ def test_bad_files_and_cli_defaults(tmp_path, capsys):
     for name in ("default", "quick", "scaling"):
         b = load_benchmark(name)
         assert b.n_runs() > 0 and set(b.backends[i].name for i in range(len(b.backends))) \
-            == set(bench.solvers.BACKENDS)
+            == set(backends.BACKENDS)
     default = load_benchmark("default")
     assert {s.resolve(0.0).monitor.rows for s in default.scenes} == {30}
     assert default.black_levels == [0.0, 0.07] and default.models == ["linear", "intensity"]
@@ -285,7 +287,7 @@ def test_another_benchmark_in_the_same_folder_is_refused(tmp_path):
 # --- dask -----------------------------------------------------------------------------------
 def test_dask_local_cluster_runs_quick(tmp_path):
     distributed = pytest.importorskip("distributed")
-    d = tomllib.loads((Path(bench.BENCH_DIR) / "quick.toml").read_text())
+    d = tomllib.loads((Path(BENCH_DIR) / "quick.toml").read_text())
     d["backends"] = ["clarabel", "scipy"]
     d["grid"]["models"] = ["intensity"]
     b = benchmark_from_dict(d)

@@ -11,8 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..bench.sweep import BenchmarkError, builtin_benchmarks, load_benchmark, run_benchmark
-from ..bench.report import write_report
+from ..bench import BenchmarkError, builtin_benchmarks, load_benchmark, run_benchmark, write_report
 
 
 def cmd_bench(args) -> int:

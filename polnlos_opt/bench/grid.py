@@ -1,0 +1,114 @@
+"""The scenario grid: a benchmark expands to problems and runs, each keyed by a content hash.
+
+Problems are keyed by a content hash of scene content, model, image, noise, seed, lambda and
+constraints; runs by problem, backend label and options, tier, time limit and seed, so a
+rerun finds the runs it has already done. Problems that share a light-transport matrix
+(same ``Scene.ltm_hash()``, model and frames: black level, noise and I_max do not change it)
+share one ``ltm_key`` and are built by one prepare task.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+
+from .spec import BackendSpec, Benchmark, BenchmarkError, SceneSpec
+
+
+def _hash(obj) -> str:
+    """16 hex digits of the SHA-256 of ``obj`` as sorted JSON."""
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class ProblemSpec:
+    """One problem of the grid: a scene at a black level, a model, an image, a noise draw."""
+
+    key: str  #: content hash of scene content, model, image, noise, seed, lambda, constraints
+    ltm_key: str  #: hash of Scene.ltm_hash(), model and frames: problems sharing one LTM
+    scene: SceneSpec
+    scene_hash: str
+    model: str
+    image: str
+    black_level: float
+    noise: float
+    seed: int  #: noise seed (0 when the problem has no random noise)
+    lam: float
+    constraints: str
+    camera_noise: bool
+    frames: str
+    tikhonov: str
+
+    @property
+    def scenario(self) -> str:
+        """Everything but the seed: runs of one scenario differ only by their noise draw."""
+        return (f"{self.scene.label}|{self.model}|bl={self.black_level:g}|noise={self.noise:g}"
+                f"|lam={self.lam:g}|{self.constraints}|{self.image}")
+
+    def task_fields(self) -> dict:
+        """The fields a prepare task needs to build this problem (JSON-serialisable)."""
+        return {"key": self.key, "model": self.model, "image": self.image, "noise": self.noise,
+                "seed": self.seed, "lam": self.lam, "constraints": self.constraints,
+                "camera_noise": self.camera_noise, "frames": self.frames, "tikhonov": self.tikhonov,
+                "black_level": self.black_level}
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run: a problem, a backend and its options at a tier."""
+
+    run_id: str  #: hash of problem, backend label and options, tier, time limit, seed
+    problem: ProblemSpec
+    backend: BackendSpec
+    tier: str
+    seed: int
+    options: dict
+
+
+def expand(bench: Benchmark) -> tuple[dict, list]:
+    """(problems by key, runs) of the grid, in a deterministic order."""
+    problems, runs = {}, []
+    scene_hash, ltm_hash = {}, {}
+    for sc in bench.scenes:
+        for bl in bench.black_levels:
+            scene = sc.resolve(bl)
+            scene_hash[sc.label, bl] = scene.content_hash()
+            ltm_hash[sc.label, bl] = scene.ltm_hash()
+    for sc in bench.scenes:
+        for model in bench.models:
+            for bl in bench.black_levels:
+                h = scene_hash[sc.label, bl]
+                ltm_key = _hash({"ltm": ltm_hash[sc.label, bl], "model": model,
+                                 "frames": bench.frames})
+                for image in bench.images:
+                    for noise in bench.noise_levels:
+                        for lam in bench.lams:
+                            for cons in bench.constraints:
+                                for seed in bench.seeds:
+                                    random = noise > 0 or bench.camera_noise
+                                    pseed = seed if random else 0
+                                    fields = {"scene": h, "model": model, "image": image,
+                                              "noise": noise, "seed": pseed, "lam": lam,
+                                              "constraints": cons, "camera_noise": bench.camera_noise,
+                                              "frames": bench.frames, "tikhonov": bench.tikhonov}
+                                    key = _hash(fields)
+                                    ps = problems.setdefault(key, ProblemSpec(
+                                        key=key, ltm_key=ltm_key, scene=sc, scene_hash=h,
+                                        model=model, image=image, black_level=bl, noise=noise,
+                                        seed=pseed, lam=lam, constraints=cons,
+                                        camera_noise=bench.camera_noise, frames=bench.frames,
+                                        tikhonov=bench.tikhonov))
+                                    for tier in bench.tiers:
+                                        for b in bench.backends:
+                                            opts = b.options(tier, bench)
+                                            rid = _hash({"problem": key, "backend": b.label,
+                                                         "name": b.name, "module": b.module,
+                                                         "options": opts, "tier": tier,
+                                                         "seed": seed})
+                                            runs.append(RunSpec(run_id=rid, problem=ps, backend=b,
+                                                                tier=tier, seed=seed, options=opts))
+    ids = [r.run_id for r in runs]
+    if len(set(ids)) != len(ids):
+        raise BenchmarkError("grid: two runs are identical (repeated grid values?)")
+    return problems, runs

@@ -1,0 +1,192 @@
+"""The worker side of a task: prepare (LTM and problems) or solve (a run or a reference).
+
+A worker starts its own session, writes stdout and stderr to the task's log, pins BLAS
+threads (environment and threadpoolctl) and reports events to the parent as JSON messages:
+``started`` just before the timed region, ``solved`` right after and ``done`` with its
+result (the *outcome* dict). Only ``backends.run`` is timed (``seconds``; the backend's own
+build/solve split is kept); metrics (:meth:`Problem.evaluate`, traces) are computed after
+it. A watchdog thread exits the worker when its parent dies.
+
+Entry points: :func:`worker_body` (the forkserver's process target) and
+``python -m polnlos_opt.bench.worker --worker FD`` (task JSON on stdin, events on FD; the
+subprocess isolation of :mod:`.isolation`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import json
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .. import backends
+from .cache import load_cached_problem, load_or_build_ltm, save_cached_problem
+from .record import trace_rows
+from .spec import BenchmarkError, SceneSpec
+
+#: thread-count variables of the BLAS / OpenMP libraries, set to the task's threads
+THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
+              "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS", "NUMBA_NUM_THREADS",
+              "RAYON_NUM_THREADS")
+
+
+def pin_threads(n: int | None) -> tuple[int, str]:
+    """Limit BLAS/OpenMP pools to n threads (None or 0: leave the library default);
+    returns (max threads seen, "lib:threads ...")."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    if n:
+        threadpool_limits(n)
+    info = threadpool_info()
+    desc = " ".join(f"{i.get('internal_api')}:{i.get('num_threads')}" for i in info)
+    return max([int(i.get("num_threads", 0)) for i in info] or [0]), desc
+
+
+def _register_custom(label: str, module: str) -> None:
+    if module.endswith(".py"):
+        modname = f"polnlos_bench_custom_{hashlib.sha1(module.encode()).hexdigest()[:10]}"
+        if modname not in sys.modules:
+            spec = importlib.util.spec_from_file_location(modname, module)
+            mod = importlib.util.module_from_spec(spec)
+            sys.modules[modname] = mod
+            spec.loader.exec_module(mod)
+        module = modname
+    backends.register(label, module)
+
+
+def prepare(task: dict, send) -> dict:
+    """Build (or load) the LTM once and every listed problem on it.
+
+    Returns ``{"problems": {key: problem_info}, "errors": {key: why}}``.
+    """
+    import forward
+    from ..problem.assemble import make_problem
+
+    send({"event": "started"})
+    spec = SceneSpec(**task["scene"])
+    ltm_path = Path(task["ltm_path"])
+    out = {"problems": {}, "errors": {}}
+    ltm = None
+    for pt in task["problems"]:
+        try:
+            scene = spec.resolve(pt["black_level"])
+            if scene.content_hash() != pt["scene_hash"]:
+                raise BenchmarkError(f"scene {spec.label}: content changed since the sweep started")
+            if ltm is None:
+                ltm = load_or_build_ltm(scene, pt["model"], pt["frames"], ltm_path)
+            p = make_problem(scene, pt["model"], image=pt["image"], noise=pt["noise"],
+                             camera_noise=pt["camera_noise"], seed=pt["seed"], lam=pt["lam"],
+                             constraints=pt["constraints"], tikhonov=pt["tikhonov"],
+                             frames=pt["frames"], ltm=ltm)
+            out["problems"][pt["key"]] = save_cached_problem(p, Path(pt["path"]))
+        except (forward.SceneError, ValueError, MemoryError) as e:
+            out["errors"][pt["key"]] = f"{type(e).__name__}: {e}"
+    return out
+
+
+def solve(task: dict, send) -> dict:
+    """One timed solve (a run, or the reference), then its metrics outside the timed region.
+
+    Returns the outcome: status, message, iterations, seconds (of ``backends.run``),
+    build/solve seconds, and for a finite x objective, max_violation, optimality,
+    relative_error, psnr, relative_gap (against ``task["f_ref"]``, NaN without it), x_path;
+    always yty (= y^T y) and the trace rows (:func:`.record.trace_rows`).
+    """
+    problem = load_cached_problem(Path(task["problem_path"]))
+    try:
+        if task.get("module"):
+            _register_custom(task["backend_name"], task["module"])
+        backends.backend_module(task["backend_name"])
+    except Exception as e:  # an unfinished or broken backend is a recorded status
+        send({"event": "started"})
+        return {"status": "failed", "message": f"backend import failed: {type(e).__name__}: {e}",
+                "seconds": 0.0}
+    options = backends.SolverOptions(**task["options"])
+    send({"event": "started"})
+    t0 = time.perf_counter()
+    res = backends.run(problem, task["backend_name"], options)
+    seconds = time.perf_counter() - t0
+    send({"event": "solved", "seconds": seconds})
+    f_ref = task.get("f_ref")
+    out = {"status": res.status, "message": res.message, "iterations": int(res.iterations),
+           "seconds": seconds, "build_seconds": float(res.build_seconds),
+           "solve_seconds": float(res.solve_seconds)}
+    if np.all(np.isfinite(res.x)):
+        ev = problem.evaluate(res.x, f_ref)
+        out.update(objective=ev["objective"], max_violation=ev["max_violation"],
+                   optimality=ev["optimality"], relative_error=ev["relative_error"],
+                   psnr=ev["psnr"],
+                   relative_gap=ev["relative_gap"] if ev["relative_gap"] is not None else float("nan"))
+        if task.get("x_path"):
+            xp = Path(task["x_path"])
+            xp.parent.mkdir(parents=True, exist_ok=True)
+            tmp = xp.with_name(xp.name + f".{os.getpid()}.tmp.npy")
+            np.save(tmp, res.x)
+            os.replace(tmp, xp)
+            out["x_path"] = str(xp)
+    out["yty"] = float(problem.y @ problem.y)
+    out["trace"] = trace_rows(res.trace, f_ref, out["yty"])
+    return out
+
+
+def _parent_watchdog(parent: int) -> None:
+    """Exit when the parent dies (a SIGKILLed runner leaves no orphan solver running long)."""
+    while True:
+        time.sleep(0.5)
+        if os.getppid() != parent:
+            os._exit(70)
+
+
+def worker_body(task: dict, conn) -> None:
+    """Everything a worker does: own session, log, pinned threads, the task, ``done``."""
+    try:
+        os.setsid()
+    except OSError:
+        pass  # already a session leader (subprocess isolation)
+    log = os.open(task["log_path"], os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+    os.dup2(log, 1)
+    os.dup2(log, 2)
+    os.close(log)
+    n_threads = task.get("threads", 1)
+    if n_threads:
+        for k in THREAD_ENV:
+            os.environ[k] = str(n_threads)
+
+    def send(msg):
+        conn.send_bytes(json.dumps(msg, default=float).encode())
+
+    threading.Thread(target=_parent_watchdog, args=(os.getppid(),), daemon=True).start()
+    threads, blas = pin_threads(int(n_threads) if n_threads else None)
+    try:
+        out = prepare(task, send) if task["kind"] == "prepare" else solve(task, send)
+    except Exception as e:  # harness trouble inside the worker: reported, never a hang
+        out = {"status": "failed", "message": f"worker error: {type(e).__name__}: {e}"}
+    out.update(blas_threads=threads, blas=blas, worker_pid=os.getpid())
+    send({"event": "done", "result": out})
+    conn.close()
+    sys.stdout.flush()
+    sys.stderr.flush()
+
+
+def worker_main(fd: int) -> int:
+    """Entry of ``python -m polnlos_opt.bench.worker --worker FD``: task JSON on stdin,
+    events on FD."""
+    from multiprocessing.connection import Connection
+
+    task = json.loads(sys.stdin.read())
+    worker_body(task, Connection(fd, readable=False))
+    return 0
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "--worker":
+        sys.exit(worker_main(int(sys.argv[2])))
+    print("usage: python -m polnlos_opt.bench.worker --worker FD (internal; use `polnlos bench`)",
+          file=sys.stderr)
+    sys.exit(2)
