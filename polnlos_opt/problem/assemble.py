@@ -26,6 +26,23 @@ from forward.select import ModelChoice, select_model
 from .core import Problem, ProblemError, spectral_norm, tikhonov_weights
 
 DATA_PATHS = ("physics", "model")
+_CLEAN_CACHE: dict = {}  #: noiseless physics data of recent (scene, image, grid) choices
+_CLEAN_CACHE_SIZE = 16
+
+
+def clean_physics_data(scene: forward.Scene, image: str, n_out: int, subdivide: int,
+                       frames: str) -> forward.SimulatedData:
+    """Noiseless :func:`forward.simulate_data` of ``scene`` showing test image ``image``,
+    cached: seeds and weights of one scene share one fine-grid simulation."""
+    key = (scene.content_hash(), image, n_out, subdivide, frames)
+    if key not in _CLEAN_CACHE:
+        mo = scene.monitor
+        img = make_image(image, mo.rows, mo.cols, black_level=mo.black_level)
+        if len(_CLEAN_CACHE) >= _CLEAN_CACHE_SIZE:
+            _CLEAN_CACHE.pop(next(iter(_CLEAN_CACHE)))
+        _CLEAN_CACHE[key] = forward.simulate_data(scene, img, n_out=n_out, subdivide=subdivide,
+                                                  camera_noise=False, frames=frames)
+    return _CLEAN_CACHE[key]
 
 
 def assemble_problem(scene: forward.Scene, choice: ModelChoice, ltm: forward.LTM, y: np.ndarray, *,
@@ -44,7 +61,11 @@ def assemble_problem(scene: forward.Scene, choice: ModelChoice, ltm: forward.LTM
     A = ltm.dense()
     if rows is not None:
         A = A[np.asarray(rows)]
-    a_norm = spectral_norm(A)
+        a_norm = spectral_norm(A)
+    else:  # a property of the LTM: computed once per LTM, shared by its problems
+        if "a_norm" not in ltm.info:
+            ltm.info["a_norm"] = spectral_norm(A)
+        a_norm = ltm.info["a_norm"]
     mo = scene.monitor
     info = {"scene": scene.name, "scene_hash": scene.content_hash(), "model": choice.model,
             "black_level": mo.black_level, "lam_relative": lam, "tikhonov": tikhonov,
@@ -102,18 +123,16 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
     meta = {"image": image, "noise": noise, "camera_noise": camera_noise, "seed": seed,
             "data": data}
     if data == "physics":
-        sim = forward.simulate_data(scene, img, n_out=ltm.n_out, subdivide=subdivide,
-                                    camera_noise=camera_noise, frames=frames, rng=rng)
-        y, y_clean, std = sim.y - sim.ambient, sim.y_clean - sim.ambient, sim.std
-        meta["simulation"] = sim.info
+        sim = clean_physics_data(scene, image, ltm.n_out, subdivide, frames)
+        y_clean = sim.y_clean - sim.ambient
+        meta["simulation"] = dict(sim.info)
     else:
         y_clean = y_model
-        if camera_noise:
-            y, _, std = simulate_measurement(y_clean + ltm.offset, scene, rng,
-                                             n_components=ltm.n_out)
-            y = y - ltm.offset
-        else:
-            y, std = y_clean.copy(), np.zeros_like(y_clean)
+    if camera_noise:
+        y, _, std = simulate_measurement(y_clean + ltm.offset, scene, rng, n_components=ltm.n_out)
+        y = y - ltm.offset
+    else:
+        y, std = y_clean.copy(), np.zeros_like(y_clean)
     if noise > 0:
         sigma = noise * float(np.max(y_clean[0::ltm.n_out]))
         y = y + rng.normal(0.0, sigma, y.shape)
