@@ -206,7 +206,8 @@ def model_mismatch(data: SimulatedData, y_model) -> dict:
     ``y_model`` (n_patches * n_out,): ``A @ x_true`` of the inversion LTM, without the ambient
     term. Returns ``relative`` = ||y_clean - ambient - y_model|| / ||y_clean - ambient||, the
     same per component (``per_component``, s0 first) and ``to_noise``, the rms difference over
-    the rms predicted noise std (``inf`` without noise): above 1 the model error dominates.
+    the rms predicted noise std (``inf`` without noise unless the two agree): above 1 the
+    model error dominates the noise.
     """
     y_model = np.asarray(y_model, dtype=float)
     truth = data.y_clean - data.ambient
@@ -219,4 +220,4 @@ def model_mismatch(data: SimulatedData, y_model) -> dict:
     diff_rms = float(np.sqrt(np.mean(diff ** 2)))
     return {"relative": float(np.linalg.norm(diff) / max(np.linalg.norm(truth), 1e-300)),
             "per_component": per,
-            "to_noise": diff_rms / noise_rms if noise_rms > 0 else float("inf")}
+            "to_noise": diff_rms / noise_rms if noise_rms > 0 else (0.0 if diff_rms == 0 else float("inf"))}
