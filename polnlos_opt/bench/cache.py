@@ -51,12 +51,9 @@ def load_cached_problem(path: Path):
     p = load_problem(path)
     with np.load(path, allow_pickle=False) as z:
         if "a_norm" in z.files:
-            p.__dict__["a_norm"] = float(z["a_norm"])
+            p.use_precomputed(a_norm=float(z["a_norm"]))
         if "gram" in z.files:
-            sc = p.scaled
-            sc.__dict__["gram"] = z["gram"]
-            sc.__dict__["Aty"] = z["Aty"]
-            sc.__dict__["lipschitz"] = float(z["lipschitz"])
+            p.use_precomputed(gram=z["gram"], Aty=z["Aty"], lipschitz=float(z["lipschitz"]))
     return p
 
 

@@ -188,6 +188,29 @@ class Problem:
                              constraints=make_constraints(self.constraints, self.n_components, 1.0,
                                                           self.rho_max))
 
+    def use_precomputed(self, *, a_norm: float | None = None, gram=None, Aty=None,
+                        lipschitz: float | None = None) -> "Problem":
+        """Install quantities computed earlier for this very problem (e.g. read from a cache
+        file): ||A||_2, and the scaled Q = A_hat^T A_hat + lam_hat diag(d^2) (n, n),
+        A_hat^T y_hat (n,) and the Lipschitz constant. The one place such caches are set."""
+        if a_norm is not None:
+            if "a_norm" in self.__dict__ or "scaled" in self.__dict__:
+                raise ProblemError("a_norm: must be installed before the scaling is used")
+            self.a_norm_given = float(a_norm)
+            self.validate()
+        if gram is not None or Aty is not None or lipschitz is not None:
+            if gram is None or Aty is None or lipschitz is None:
+                raise ProblemError("gram, Aty, lipschitz: install all three or none")
+            gram, Aty = np.asarray(gram, float), np.asarray(Aty, float)
+            if gram.shape != (self.n, self.n) or Aty.shape != (self.n,):
+                raise ProblemError(f"gram/Aty: expected shapes ({self.n}, {self.n}) and "
+                                   f"({self.n},), got {gram.shape} and {Aty.shape}")
+            if not (np.isfinite(lipschitz) and lipschitz > 0):
+                raise ProblemError(f"lipschitz: must be > 0 and finite, got {lipschitz}")
+            sc = self.scaled
+            sc.__dict__.update(gram=gram, Aty=Aty, lipschitz=float(lipschitz))
+        return self
+
     def to_scaled(self, x) -> np.ndarray:
         return np.asarray(x, float) / self.I_max
 
