@@ -54,3 +54,27 @@ def test_finding2_and_frames(tmp_path):
     diff = {r["entry"]: float(r["relative_difference"]) for r in read(tmp_path / "frames_shortcut.csv")}
     assert diff["M[0,1]"] == pytest.approx(1.0)  # the shortcut doubles the specular s0 <- s1 term
     assert 0 < diff["whole LTM"] < 1
+
+
+def test_scene_library(tmp_path):
+    run("scene_library", tmp_path)
+    rows = read(tmp_path / "scene_library.csv")
+    scenes = {r["scene"] for r in rows}
+    assert scenes == {"tiny", "glossy-close-tiny", "occluder-tiny"}
+    for r in rows:
+        assert r["statuses"] == "optimal" and int(r["n_ok"]) == 2
+        assert 0 < float(r["err_min"]) <= float(r["err_mean"]) <= float(r["err_max"])
+        assert float(r["model_mismatch"]) > 0  # honest data: never the inverting model's own
+    inten = {r["scene"]: float(r["model_mismatch"]) for r in rows if r["pipeline"] == "intensity"}
+    polar = {r["scene"]: float(r["model_mismatch"]) for r in rows if r["pipeline"] == "polarised"}
+    assert all(inten[s] > polar[s] for s in scenes)  # M01 s1 + M02 s2 missing from M00 alone
+    assert (tmp_path / "scene_library.png").stat().st_size > 0
+
+
+def test_scene_sweep(tmp_path):
+    run("scene_sweep", tmp_path)
+    rows = read(tmp_path / "scene_sweep.csv")
+    assert {r["parameter"] for r in rows} == {"wall.m", "wall.gamma_s"}
+    assert {r["pipeline"] for r in rows} == {"polarised", "intensity"}
+    assert all(int(r["n_ok"]) == 1 for r in rows)
+    assert (tmp_path / "scene_sweep.png").stat().st_size > 0
