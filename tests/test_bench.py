@@ -270,7 +270,7 @@ def test_bad_files_and_cli_defaults(tmp_path, capsys):
     default = load_benchmark("default")
     assert {s.resolve(0.0).monitor.rows for s in default.scenes} == {30}
     assert default.black_levels == [0.0, 0.07] and default.models == ["linear", "intensity"]
-    assert len(default.seeds) == 2
+    assert default.seeds == [0] and {s.label for s in default.scenes} == {"thesis-32", "glossy-close"}
     scaling = load_benchmark("scaling")
     sizes = sorted({s.resolve(0.0).monitor.rows for s in scaling.scenes})
     assert {10, 20, 30, 50} <= set(sizes)
