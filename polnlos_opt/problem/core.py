@@ -1,17 +1,34 @@
 """The reconstruction problem and its independent checks: one definition for every backend.
 
-    minimise  f(x) = ||A x - y||^2 + lam ||tikhonov_diag * x||^2   subject to x in K
+    minimise  f(x) = ||A x - y||^2 + lam ||tikhonov_diag * x||^2 + tv_weight TV(x)
+              subject to x in K
 
-K is a per-pixel :mod:`polnlos_opt.constraints` set. Everything is stated in the units the
+K is a per-pixel :mod:`polnlos_opt.constraints` set. TV(x) = sum over the ``tv_components``
+(default s0) and pixels of ||(D x_k)_p||_2, isotropic total variation with forward differences
+on the ``image_shape`` grid (:mod:`.regularisers`); ``tv_weight`` = 0 (default) is the plain
+Tikhonov problem. Everything is stated in the units the
 problem is stored in ("physical" units). Backends solve the scaled twin
 (:attr:`Problem.scaled`), x = I_max u, A_hat = A I_max / alpha, y_hat = y / alpha with
 alpha = ||A||_2 I_max, so u lies in [0, 1]-sized sets, ||A_hat||_2 = 1 and
-f(x) = alpha^2 f_hat(u) with lam_hat = lam / ||A||_2^2.
+f(x) = alpha^2 f_hat(u) with lam_hat = lam / ||A||_2^2 and tv_hat = tv_weight / (||A||_2^2 I_max).
 
 Independent checks (used by the harness, never trusting a backend's own claim):
 ``objective``, ``gradient``, ``violations`` / ``max_violation`` (relative: divided by I_max),
-``optimality`` (projected-gradient step in scaled units, 0 exactly at an optimum),
-``relative_gap`` and image metrics ``relative_error`` and ``psnr``.
+``optimality`` (projected-gradient step in scaled units, 0 exactly at an optimum; for TV
+problems, where f has no gradient on flat regions, the certified relative duality gap of
+:meth:`Problem.certified_gap` instead), ``relative_gap`` and image metrics ``relative_error``
+and ``psnr``.
+
+The certificate (any problem; scaled units, g the smooth part, G = grad g(u), p the TV dual
+with ||p_g|| <= tv_hat per group, op the stacked gradient): for u in K
+
+    f(u) - min f <= f(u) - L(u, p),  L(u, p) = g(u) - G^T u - sigma_K(-(G + op^T p)),
+
+and f(u) - L(u, p) = [sigma_K(v) - v^T u] + [tv_hat TV(u) - p^T op u] with v = -(G + op^T p),
+both brackets >= 0 (:func:`dual_gap`). It is 0 exactly at an optimum with its optimal p.
+``certified_gap`` chooses the p with the smallest bound by a sparse conic program (Clarabel,
+no dense matrix: min h^T lam s.t. C^T lam + op^T p = -G, lam in K*, ||p_g|| <= tv_hat, the
+conic dual of sigma_K written with :func:`conic_constraints`).
 """
 
 from __future__ import annotations
@@ -24,7 +41,9 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .constraints import ConstraintSet, make_constraints
-from .verdict import relative_gap_value
+from .regularisers import (group_norms, parse_components, project_groups, total_variation,
+                           tv_operator, tv_subgradient)
+from .verdict import GAP_FLOOR, relative_gap_value
 
 
 
@@ -34,13 +53,16 @@ class ProblemError(ValueError):
 
 @dataclass
 class ScaledProblem:
-    """The numerically scaled twin: f_hat(u) = ||A u - y||^2 + lam ||d * u||^2, u in K_hat."""
+    """The numerically scaled twin: f_hat(u) = ||A u - y||^2 + lam ||d * u||^2
+    + tv_weight sum_g ||(tv_op u)_g||_2, u in K_hat."""
 
     A: np.ndarray | sp.spmatrix
     y: np.ndarray
     lam: float
     d: np.ndarray
     constraints: ConstraintSet  #: with I_max = 1
+    tv_weight: float = 0.0  #: tv_hat (dimensionless)
+    tv_op: sp.spmatrix | None = None  #: stacked gradient (2 P k, n), None without TV
 
     @cached_property
     def gram(self) -> np.ndarray:
@@ -68,12 +90,30 @@ class ScaledProblem:
     def n(self) -> int:
         return self.A.shape[1]
 
-    def objective(self, u) -> float:
+    @property
+    def has_tv(self) -> bool:
+        return self.tv_op is not None and self.tv_weight > 0
+
+    def smooth_objective(self, u) -> float:
+        """g(u) = ||A u - y||^2 + lam ||d * u||^2 (the objective without TV)."""
         r = self.A @ u - self.y
         return float(r @ r + self.lam * np.sum((self.d * u) ** 2))
 
-    def gradient(self, u) -> np.ndarray:
+    def smooth_gradient(self, u) -> np.ndarray:
         return 2.0 * (np.asarray(self.A.T @ (self.A @ u - self.y)).ravel() + self.lam * self.d ** 2 * u)
+
+    def tv_value(self, u) -> float:
+        """sum_g ||(tv_op u)_g||_2 (0 without TV)."""
+        return total_variation(u, self.tv_op) if self.tv_op is not None else 0.0
+
+    def objective(self, u) -> float:
+        f = self.smooth_objective(u)
+        return f + self.tv_weight * self.tv_value(u) if self.has_tv else f
+
+    def gradient(self, u) -> np.ndarray:
+        """grad f_hat where it exists; on flat TV groups the TV part contributes 0."""
+        g = self.smooth_gradient(u)
+        return g + self.tv_weight * tv_subgradient(u, self.tv_op) if self.has_tv else g
 
 
 @dataclass
@@ -95,6 +135,10 @@ class Problem:
     a_norm_given: float | None = None
     #: per-entry noise std of y (radiance units), when known from the simulation or camera
     noise_std: np.ndarray | None = None
+    #: weight of the TV term (units of f per unit of x: radiance^2 / I_max), >= 0; 0 = no TV
+    tv_weight: float = 0.0
+    #: Stokes components carrying TV (0 = s0, 1 = s1, 2 = s2; names accepted), sorted tuple
+    tv_components: tuple = (0,)
 
     def __post_init__(self):
         self.validate()
@@ -151,6 +195,24 @@ class Problem:
             self.x_true = np.asarray(self.x_true, dtype=float)
             if self.x_true.shape != (n,):
                 raise ProblemError(f"x_true: expected shape ({n},), got {self.x_true.shape}")
+        try:
+            self.tv_weight = float(self.tv_weight)
+        except (TypeError, ValueError):
+            raise ProblemError(f"tv_weight: must be a number, got {self.tv_weight!r}") from None
+        if not (np.isfinite(self.tv_weight) and self.tv_weight >= 0):
+            raise ProblemError(f"tv_weight: must be >= 0 and finite, got {self.tv_weight}")
+        try:
+            self.tv_components = parse_components(self.tv_components, self.n_components)
+        except (TypeError, ValueError) as e:
+            raise ProblemError(str(e) if str(e).startswith("tv_components") else
+                               f"tv_components: {e}") from None
+        if self.tv_weight > 0:
+            if len(self.image_shape) != 2 or min(self.image_shape) < 1:
+                raise ProblemError(f"image_shape: a TV problem (tv_weight > 0) needs the "
+                                   f"(rows, cols) of the monitor, got {self.image_shape!r}")
+            if int(np.prod(self.image_shape)) < 2:
+                raise ProblemError(f"image_shape: TV needs at least 2 pixels, got "
+                                   f"{self.image_shape}")
         return self
 
     # --- sizes and sets -------------------------------------------------------------------
@@ -165,6 +227,24 @@ class Problem:
     @property
     def n_pixels(self) -> int:
         return self.n // self.n_components
+
+    @property
+    def has_tv(self) -> bool:
+        """True when the objective has a TV term (tv_weight > 0)."""
+        return self.tv_weight > 0
+
+    @cached_property
+    def tv_op(self) -> sp.csr_matrix | None:
+        """The stacked gradient (2 P k, n) of the TV components (None without TV)."""
+        if not self.has_tv:
+            return None
+        return tv_operator(self.image_shape, self.n_components, self.tv_components)
+
+    def total_variation(self, x) -> float:
+        """TV(x) = sum over TV components and pixels of ||(D x_k)_p||_2 (units of x)."""
+        op = self.tv_op if self.has_tv else tv_operator(self.image_shape, self.n_components,
+                                                        self.tv_components)
+        return total_variation(self._check_x(x), op)
 
     @cached_property
     def constraint_set(self) -> ConstraintSet:
@@ -186,7 +266,9 @@ class Problem:
         return ScaledProblem(A=A_hat, y=self.y / a, lam=self.lam / self.a_norm ** 2,
                              d=self.tikhonov_diag,
                              constraints=make_constraints(self.constraints, self.n_components, 1.0,
-                                                          self.rho_max))
+                                                          self.rho_max),
+                             tv_weight=self.tv_weight / (self.a_norm ** 2 * self.I_max),
+                             tv_op=self.tv_op)
 
     def use_precomputed(self, *, a_norm: float | None = None, gram=None, Aty=None,
                         lipschitz: float | None = None) -> "Problem":
@@ -219,15 +301,19 @@ class Problem:
 
     # --- the one definition of objective, residuals and checks ---------------------------
     def objective(self, x) -> float:
-        """f(x) in the problem's units."""
+        """f(x) in the problem's units (TV term included when tv_weight > 0)."""
         x = self._check_x(x)
         r = self.A @ x - self.y
-        return float(r @ r + self.lam * np.sum((self.tikhonov_diag * x) ** 2))
+        f = float(r @ r + self.lam * np.sum((self.tikhonov_diag * x) ** 2))
+        return f + self.tv_weight * total_variation(x, self.tv_op) if self.has_tv else f
 
     def gradient(self, x) -> np.ndarray:
+        """grad f(x); with TV only where it exists: flat TV groups contribute 0 (a subgradient
+        choice; use :meth:`certified_gap` to judge optimality of a TV problem)."""
         x = self._check_x(x)
-        return 2.0 * (np.asarray(self.A.T @ (self.A @ x - self.y)).ravel()
-                      + self.lam * self.tikhonov_diag ** 2 * x)
+        g = 2.0 * (np.asarray(self.A.T @ (self.A @ x - self.y)).ravel()
+                   + self.lam * self.tikhonov_diag ** 2 * x)
+        return g + self.tv_weight * tv_subgradient(x, self.tv_op) if self.has_tv else g
 
     def violations(self, x) -> dict:
         """Largest violation of each constraint kind, relative to I_max (dimensionless)."""
@@ -241,11 +327,26 @@ class Problem:
         return self.constraint_set.project(self._check_x(x))
 
     def optimality(self, x) -> float:
-        """||u - P(u - grad f_hat(u) / L)||_inf in scaled units: 0 iff x is optimal."""
+        """0 iff x is optimal. Without TV: ||u - P(u - grad f_hat(u) / L)||_inf in scaled
+        units. With TV: the certified relative gap :meth:`certified_gap` (dimensionless)."""
+        if self.has_tv:
+            return self.certified_gap(x)
         sc = self.scaled
         u = self.to_scaled(self._check_x(x))
         step = u - sc.gradient(u) / sc.lipschitz
         return float(np.max(np.abs(u - sc.constraints.project(step))))
+
+    def certified_gap(self, x) -> float:
+        """(f(x) - L) / max(f(x), GAP_FLOOR ||y||^2), L the best dual bound at x (module
+        docstring): an upper bound on the relative gap to the optimum for a feasible x,
+        computed from x alone (a sparse conic program, Clarabel). NaN if that fails."""
+        sc = self.scaled
+        u = self.to_scaled(self._check_x(x))
+        p = best_tv_dual(sc, u)
+        if p is None:
+            return float("nan")
+        cert, f = dual_gap(sc, u, p)
+        return cert / max(f, GAP_FLOOR * float(sc.y @ sc.y), np.finfo(float).tiny)
 
     def relative_gap(self, x, f_ref: float) -> float:
         """(f(x) - f_ref) / max(|f_ref|, GAP_FLOOR ||y||^2) (:mod:`.verdict`); negative means
@@ -300,6 +401,116 @@ def spectral_norm(A) -> float:
         return float(np.linalg.norm(A.toarray() if sp.issparse(A) else A, 2))
     v0 = np.ones(min(A.shape))
     return float(spla.svds(A, k=1, v0=v0, tol=1e-12, return_singular_vectors=False)[0])
+
+
+def support_function(constraints: ConstraintSet, v) -> float:
+    """sigma_K(v) = max over u in K of v^T u (closed form per pixel; units of v times x)."""
+    c, rho, t_max = constraints.c, constraints.rho, constraints.I_max
+    V = np.asarray(v).reshape(-1, c)
+    if c == 1:
+        lead = V[:, 0]
+    elif constraints.name == "exact":
+        lead = V[:, 0] + rho * np.linalg.norm(V[:, 1:], axis=1)
+    else:  # max of g.s over |s1| <= rho, |s| <= 1
+        g1 = np.abs(V[:, 1])
+        g_all = np.linalg.norm(V[:, 1:], axis=1)
+        g_rest = np.linalg.norm(V[:, 2:], axis=1)
+        lead = V[:, 0] + np.where(g1 <= rho * g_all, g_all,
+                                  rho * g1 + np.sqrt(1 - rho * rho) * g_rest)
+    return float(t_max * np.sum(np.maximum(lead, 0.0)))
+
+
+def dual_gap(sc: ScaledProblem, u: np.ndarray, p: np.ndarray | None) -> tuple[float, float]:
+    """(f_hat(u) - L(u, p), f_hat(u)) in scaled units, as the sum of the two nonnegative
+    brackets of the module docstring (no cancellation). ``p`` (2 P k,) is the TV dual,
+    projected onto the discs of radius tv_hat; None or ignored without TV."""
+    G = sc.smooth_gradient(u)
+    f = sc.smooth_objective(u)
+    v = -G
+    tv_bracket = 0.0
+    if sc.has_tv:
+        p = project_groups(np.asarray(p, float), sc.tv_weight)
+        Du = sc.tv_op @ u
+        tv_val = float(np.sum(group_norms(Du)))
+        f += sc.tv_weight * tv_val
+        v = v - np.asarray(sc.tv_op.T @ p).ravel()
+        tv_bracket = max(sc.tv_weight * tv_val - float(p @ Du), 0.0)
+    return support_function(sc.constraints, v) - float(v @ u) + tv_bracket, f
+
+
+def conic_constraints(n_components: int, n_pixels: int, rho: float, constraints: str):
+    """(C, h, cones) with C u + s = h, s in cones (Clarabel cone objects), describing the
+    scaled constraint set (I_max = 1): the s0 box (nonnegative rows), for the thesis set
+    |s1| <= rho s0 (two nonnegative rows), and per pixel (rho s0, s) (exact) or (s0, s)
+    (thesis) in a second-order cone. Column order: x's."""
+    import clarabel
+
+    c, L = n_components, n_pixels
+    n = c * L
+    s0 = np.arange(L) * c
+    rows, cols, vals, h = [], [], [], []
+    r = 0
+    rows += list(range(r, r + L)); cols += list(s0); vals += [-1.0] * L; h += [0.0] * L; r += L
+    rows += list(range(r, r + L)); cols += list(s0); vals += [1.0] * L; h += [1.0] * L; r += L
+    cones = [clarabel.NonnegativeConeT(2 * L)]
+    if c > 1 and constraints == "thesis":
+        for sign in (1.0, -1.0):
+            rows += list(range(r, r + L)) * 2
+            cols += list(s0 + 1) + list(s0)
+            vals += [sign] * L + [-rho] * L
+            h += [0.0] * L
+            r += L
+        cones = [clarabel.NonnegativeConeT(4 * L)]
+    if c > 1:
+        lead = 1.0 if constraints == "thesis" else rho
+        for l in range(L):
+            rows += list(range(r, r + c))
+            cols += list(range(l * c, l * c + c))
+            vals += [-lead] + [-1.0] * (c - 1)
+            h += [0.0] * c
+            r += c
+        cones += [clarabel.SecondOrderConeT(c)] * L
+    C = sp.csc_matrix((vals, (rows, cols)), shape=(r, n))
+    return C, np.asarray(h, float), cones
+
+
+def best_tv_dual(sc: ScaledProblem, u: np.ndarray, tol: float = 1e-12) -> np.ndarray | None:
+    """The TV dual p (2 P k,) minimising the bound sigma_K(-(grad g(u) + op^T p)) over
+    ||p_g|| <= tv_hat (module docstring), by Clarabel on the sparse conic program; an empty
+    array without TV; None when Clarabel does not solve it."""
+    if not sc.has_tv:
+        return np.zeros(0)
+    import clarabel
+
+    K = sc.constraints
+    n = u.size
+    C, h, cones = conic_constraints(K.c, n // K.c, K.rho, K.name)
+    op = sp.csc_matrix(sc.tv_op)
+    n_lam, n_p = C.shape[0], op.shape[0]
+    n_groups = n_p // 2
+    # variables (lam, p): lam in K* (K*'s cones equal K's: nonnegative and SOC are
+    # self-dual); (tv_hat, p_g) in SOC(3) per group
+    eq = sp.hstack([C.T, op.T], format="csc")
+    lam_cone_rows = sp.hstack([-sp.identity(n_lam), sp.csc_matrix((n_lam, n_p))], format="csc")
+    groups = np.arange(n_groups)
+    sel = sp.csc_matrix((-np.ones(n_p), (np.column_stack([3 * groups + 1, 3 * groups + 2]).ravel(),
+                                         np.arange(n_p))), shape=(3 * n_groups, n_p))
+    p_rows = sp.hstack([sp.csc_matrix((3 * n_groups, n_lam)), sel], format="csc")
+    A_con = sp.vstack([eq, lam_cone_rows, p_rows], format="csc")
+    b_con = np.concatenate([-sc.smooth_gradient(u), np.zeros(n_lam),
+                            np.tile([sc.tv_weight, 0.0, 0.0], n_groups)])
+    all_cones = [clarabel.ZeroConeT(n)] + list(cones) + [clarabel.SecondOrderConeT(3)] * n_groups
+    q = np.concatenate([h, np.zeros(n_p)])
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = tol
+    settings.max_iter = 200
+    solver = clarabel.DefaultSolver(sp.csc_matrix((n_lam + n_p, n_lam + n_p)), q, A_con, b_con,
+                                    all_cones, settings)
+    sol = solver.solve()
+    if str(sol.status) not in ("Solved", "AlmostSolved"):
+        return None
+    return np.asarray(sol.x, float)[n_lam:]
 
 
 def tikhonov_weights(n_pixels: int, n_components: int, kind: str = "s0") -> np.ndarray:

@@ -5,6 +5,13 @@ pixel, the box on s0 and the Stokes cone (rho s0, s1, s2[, s3]) in SOC, or for t
 |s1| <= rho s0 (two linear rows) and (s0, s1, s2[, s3]) in SOC. Tolerances default to 1e-10
 (``options.tol`` is used when tighter). "Almost solved" counts as failure. Provides f* for
 relative gaps.
+
+TV problems: the conic epigraph, one variable t_g per TV group with (t_g, (op u)_g) in SOC(3)
+and tv_hat sum t added to the objective. Clarabel's own gap is relative to its objective,
+which leaves out y^T y; so a TV solve is certified on the full objective instead: the dual
+of its TV cones is the TV dual p of :func:`polnlos_opt.problem.core.dual_gap`, and the
+returned ``info["certified_gap"]`` is (f(u) - L(u, p)) / f(u). Status is ``optimal`` only if
+Clarabel solved it and that gap is <= max(``options.tol``, ``CERTIFY_FLOOR``).
 """
 
 from __future__ import annotations
@@ -15,10 +22,15 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
+from ..problem import core
 from .base import Result, SolverOptions, trace_point
 
 NAME = "clarabel"
 REFERENCE_TOL = 1e-10
+#: the certified full-objective gap a TV solve must reach to count as optimal: Clarabel's
+#: tolerance is relative to its objective without y^T y, and at REFERENCE_TOL the full-objective
+#: certificate measured 2e-9 to 2e-8 on small TV problems
+CERTIFY_FLOOR = 1e-7
 
 
 def supports(problem):
@@ -27,34 +39,23 @@ def supports(problem):
 
 def conic_constraints(problem):
     """(G, h, cones) with G u + s = h, s in cones, for the problem's constraint set (scaled)."""
-    c, L, rho = problem.n_components, problem.n_pixels, problem.rho_max
-    n = problem.n
-    s0 = np.arange(L) * c
-    rows, cols, vals, h = [], [], [], []
-    r = 0
-    # box: -s0 <= 0 and s0 <= 1
-    rows += list(range(r, r + L)); cols += list(s0); vals += [-1.0] * L; h += [0.0] * L; r += L
-    rows += list(range(r, r + L)); cols += list(s0); vals += [1.0] * L; h += [1.0] * L; r += L
-    cones = [clarabel.NonnegativeConeT(2 * L)]
-    if c > 1 and problem.constraints == "thesis":
-        for sign in (1.0, -1.0):
-            rows += list(range(r, r + L)) * 2
-            cols += list(s0 + 1) + list(s0)
-            vals += [sign] * L + [-rho] * L
-            h += [0.0] * L
-            r += L
-        cones = [clarabel.NonnegativeConeT(4 * L)]
-    if c > 1:
-        lead = 1.0 if problem.constraints == "thesis" else rho
-        for l in range(L):
-            rows += list(range(r, r + c))
-            cols += list(range(l * c, l * c + c))
-            vals += [-lead] + [-1.0] * (c - 1)
-            h += [0.0] * c
-            r += c
-        cones += [clarabel.SecondOrderConeT(c)] * L
-    G = sp.csc_matrix((vals, (rows, cols)), shape=(r, n))
-    return G, np.asarray(h, float), cones
+    return core.conic_constraints(problem.n_components, problem.n_pixels, problem.rho_max,
+                                  problem.constraints)
+
+
+def tv_epigraph(problem, G: sp.spmatrix, h: np.ndarray, cones: list):
+    """Append the TV epigraph: variables t (one per TV group) after u, rows
+    (t_g, (op u)_g) in SOC(3); returns (G, h, cones, number of t)."""
+    op = sp.csc_matrix(problem.scaled.tv_op)
+    n_t = op.shape[0] // 2
+    groups = np.arange(n_t)
+    t_rows = sp.csc_matrix((-np.ones(n_t), (3 * groups, groups)), shape=(3 * n_t, n_t))
+    spread = sp.csc_matrix((np.ones(2 * n_t), (np.column_stack([3 * groups + 1,
+                                                                3 * groups + 2]).ravel(),
+                                               np.arange(2 * n_t))), shape=(3 * n_t, 2 * n_t))
+    G_tv = sp.hstack([-(spread @ op), t_rows], format="csc")
+    G = sp.vstack([sp.hstack([G, sp.csc_matrix((G.shape[0], n_t))]), G_tv], format="csc")
+    return G, np.concatenate([h, np.zeros(3 * n_t)]), cones + [clarabel.SecondOrderConeT(3)] * n_t, n_t
 
 
 def solve(problem, options: SolverOptions) -> Result:
@@ -63,6 +64,11 @@ def solve(problem, options: SolverOptions) -> Result:
     P = sp.triu(sp.csc_matrix(2.0 * sc.gram), format="csc")
     q = -2.0 * sc.Aty
     G, h, cones = conic_constraints(problem)
+    n_t = 0
+    if sc.has_tv:
+        G, h, cones, n_t = tv_epigraph(problem, G, h, cones)
+        P = sp.block_diag([P, sp.csc_matrix((n_t, n_t))], format="csc")
+        q = np.concatenate([q, np.full(n_t, sc.tv_weight)])
     settings = clarabel.DefaultSettings()
     tol = min(REFERENCE_TOL, options.tol)
     settings.tol_gap_abs = tol
@@ -82,12 +88,22 @@ def solve(problem, options: SolverOptions) -> Result:
     status = str(sol.status)
     mapping = {"Solved": "optimal", "MaxIterations": "max_iter", "MaxTime": "time_limit"}
     st = mapping.get(status, "failed")
-    u = np.asarray(sol.x, float)
+    u = np.asarray(sol.x, float)[:problem.n]
+    info = {"clarabel_status": status, "tol": tol}
+    message = f"clarabel status {status}"
     if not np.all(np.isfinite(u)) or u.shape != (problem.n,):
         u = np.zeros(problem.n)
         st = "failed"
+    elif sc.has_tv:
+        z = np.asarray(sol.z, float)[-3 * n_t:].reshape(n_t, 3)
+        cert, f = core.dual_gap(sc, u, -z[:, 1:].ravel())  # p = -z (stationarity)
+        gap = cert / max(f, core.GAP_FLOOR * sc.yty, np.finfo(float).tiny)
+        info["certified_gap"] = gap
+        message += f", certified gap {gap:.2e}"
+        if st == "optimal" and not gap <= max(options.tol, CERTIFY_FLOOR):
+            st = "failed"
+            message += f" above {max(options.tol, CERTIFY_FLOOR):.0e}"
     return Result(backend=NAME, x=problem.from_scaled(u), status=st, iterations=int(sol.iterations),
                   build_seconds=build, solve_seconds=solve_s,
                   trace=trace_point(problem, problem.from_scaled(u), solve_s) if options.trace else [],
-                  message=f"clarabel status {status}",
-                  info={"clarabel_status": status, "tol": tol})
+                  message=message, info=info)
