@@ -21,6 +21,11 @@ def _hash(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
+#: how the worker simulates y (make_problem's defaults: full Mueller physics, 2x2 subdivision);
+#: part of every problem key, so a cache from another data path is never reused
+DATA_ID = "physics/subdivide=2"
+
+
 @dataclass(frozen=True)
 class ProblemSpec:
     """One problem of the grid: a scene at a black level, a model, an image, a noise draw."""
@@ -91,7 +96,8 @@ def expand(bench: Benchmark) -> tuple[dict, list]:
                                     fields = {"scene": h, "model": model, "image": image,
                                               "noise": noise, "seed": pseed, "lam": lam,
                                               "constraints": cons, "camera_noise": bench.camera_noise,
-                                              "frames": bench.frames, "tikhonov": bench.tikhonov}
+                                              "frames": bench.frames, "tikhonov": bench.tikhonov,
+                                              "data": DATA_ID}
                                     key = _hash(fields)
                                     ps = problems.setdefault(key, ProblemSpec(
                                         key=key, ltm_key=ltm_key, scene=sc, scene_hash=h,
