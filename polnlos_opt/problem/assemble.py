@@ -48,16 +48,21 @@ def clean_physics_data(scene: forward.Scene, image: str, n_out: int, subdivide: 
 def assemble_problem(scene: forward.Scene, choice: ModelChoice, ltm: forward.LTM, y: np.ndarray, *,
                      lam: float, tikhonov: str = "s0", constraints: str = "exact",
                      rows: np.ndarray | None = None, x_true: np.ndarray | None = None,
-                     noise_std: np.ndarray | None = None, meta: dict | None = None) -> Problem:
+                     noise_std: np.ndarray | None = None, meta: dict | None = None,
+                     tv_weight: float = 0.0, tv_components=("s0",)) -> Problem:
     """A Problem from an inversion LTM and a measurement y (ambient offset already removed).
 
     ``rows`` (indices into the LTM's rows) keeps only measured rows (masked patches dropped);
     ``y`` and ``noise_std`` are given for the kept rows. ``lam`` is relative: the stored
     weight is ``lam * ||A||_2^2``. ``noise_std`` (per entry of y, radiance units) is stored
-    as ``Problem.noise_std`` and its rms as ``meta["noise_sigma"]``.
+    as ``Problem.noise_std`` and its rms as ``meta["noise_sigma"]``. ``tv_weight`` is relative:
+    the stored ``Problem.tv_weight`` is ``tv_weight * ||A||_2^2 * I_max`` (the scaled
+    problem's weight, like ``lam``), on the ``tv_components`` (names or indices).
     """
     if lam < 0 or not np.isfinite(lam):
         raise ProblemError(f"lam: must be >= 0, got {lam}")
+    if not (np.isfinite(tv_weight) and tv_weight >= 0):
+        raise ProblemError(f"tv_weight: must be >= 0 and finite, got {tv_weight}")
     A = ltm.dense()
     if rows is not None:
         A = A[np.asarray(rows)]
@@ -69,7 +74,7 @@ def assemble_problem(scene: forward.Scene, choice: ModelChoice, ltm: forward.LTM
     mo = scene.monitor
     info = {"scene": scene.name, "scene_hash": scene.content_hash(), "model": choice.model,
             "black_level": mo.black_level, "lam_relative": lam, "tikhonov": tikhonov,
-            "frames": ltm.frames, "model_reasons": list(choice.reasons),
+            "frames": ltm.frames, "model_reasons": list(choice.reasons), "tv_relative": tv_weight,
             "model_warnings": list(choice.warnings)}
     if noise_std is not None:
         noise_std = np.asarray(noise_std, float)
@@ -79,14 +84,16 @@ def assemble_problem(scene: forward.Scene, choice: ModelChoice, ltm: forward.LTM
                    lam=lam * a_norm ** 2,
                    tikhonov_diag=tikhonov_weights(ltm.n_pixels, ltm.n_in, tikhonov),
                    constraints=constraints, image_shape=(mo.rows, mo.cols), x_true=x_true,
-                   meta=info, a_norm_given=a_norm, noise_std=noise_std)
+                   meta=info, a_norm_given=a_norm, noise_std=noise_std,
+                   tv_weight=tv_weight * a_norm ** 2 * mo.I_max, tv_components=tv_components)
 
 
 def make_problem(scene: forward.Scene, model: str | None = None, *, image: str = "smiley",
                  noise: float = 0.0, camera_noise: bool | None = None, seed: int = 0, lam: float = 1e-4,
                  constraints: str = "exact", tikhonov: str = "s0", frames: str = "exact",
                  data: str = "physics", subdivide: int = 2,
-                 ltm: forward.LTM | None = None) -> Problem:
+                 ltm: forward.LTM | None = None, tv_weight: float = 0.0,
+                 tv_components=("s0",)) -> Problem:
     """The reconstruction problem of ``scene`` showing ``image`` at the scene's black level.
 
     ``model`` is the inversion model (default: the smallest adequate one, with its reasons).
@@ -98,6 +105,7 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
     ``noise * max(s0 of y)`` on top. ``lam`` is relative (the stored weight is
     ``lam * ||A||_2^2``). An ambient term is subtracted from y (it is known from the scene).
     ``ltm`` reuses a built inversion LTM (checked against the scene, model and frames).
+    ``tv_weight`` is the relative TV weight on ``tv_components`` (see :func:`assemble_problem`).
     """
     if noise < 0 or not np.isfinite(noise):
         raise ProblemError(f"noise: must be >= 0, got {noise}")
@@ -141,4 +149,5 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
                                    / max(np.linalg.norm(y_clean), np.finfo(float).tiny))
     return assemble_problem(scene, choice, ltm, y, lam=lam, tikhonov=tikhonov,
                             constraints=constraints, x_true=x_true,
-                            noise_std=std if (camera_noise or noise > 0) else None, meta=meta)
+                            noise_std=std if (camera_noise or noise > 0) else None, meta=meta,
+                            tv_weight=tv_weight, tv_components=tv_components)

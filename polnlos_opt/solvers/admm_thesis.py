@@ -45,6 +45,9 @@ DUAL_UPDATES = {"ascent": -1.0, "as-printed": 1.0}
 
 
 def supports(problem):
+    if problem.has_tv:
+        return False, "admm-thesis: the thesis's ADMM has no total-variation term; solve TV " \
+                      "problems with admm, clarabel or ipopt"
     return True, ""
 
 

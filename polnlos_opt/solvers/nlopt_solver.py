@@ -71,12 +71,15 @@ CODE_NAMES = {nlopt.SUCCESS: "SUCCESS", nlopt.STOPVAL_REACHED: "STOPVAL_REACHED"
 
 
 def supports(problem):
-    return True, ""
+    return supports_named(problem, "nlopt-mma")
 
 
 def supports_named(problem, name: str):
     if name not in ALGORITHMS:
         return False, f"nlopt: unknown registry name {name!r}; serves {sorted(ALGORITHMS)}"
+    if problem.has_tv:
+        return False, (f"{name}: total variation is nonsmooth on flat regions, where MMA / CCSAQ "
+                       "need a gradient; solve TV problems with admm, clarabel or ipopt")
     return True, ""
 
 

@@ -144,6 +144,9 @@ def start_point(problem, options: SolverOptions) -> np.ndarray:
 
 
 def supports(problem):
+    if problem.has_tv:
+        return False, ("scipy: lsq_linear / trust-constr take no total-variation term; solve TV "
+                       "problems with admm, clarabel or ipopt")
     if problem.n_components > 1 and problem.n > CONE_MAX_UNKNOWNS:
         return False, (f"scipy trust-constr is limited to n <= {CONE_MAX_UNKNOWNS} unknowns for "
                        f"cone models (dense Newton steps); this problem has n = {problem.n}")

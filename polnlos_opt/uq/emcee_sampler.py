@@ -292,6 +292,9 @@ def sample(post: Posterior, settings: EmceeSettings | None = None) -> EmceeRun:
 # --- solver-interface backend: the posterior mean -------------------------------------------
 
 def supports(problem):
+    if problem.has_tv:
+        return False, ("emcee: samples the Gaussian (Tikhonov) posterior only; a TV prior is not "
+                       "implemented")
     if problem.n > MAX_DIM:
         return False, dimension_advice(problem.n, MAX_DIM)
     return True, ""
