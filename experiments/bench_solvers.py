@@ -1,7 +1,9 @@
 """Benchmark: every registered solver backend on one reconstruction problem, side by side.
 
 Problem: the thesis scene (30 x 30 monitor, 40 x 40 wall patches), linear model, exact
-constraints, smiley image, seeded Gaussian noise 0.01, make_problem's default lambda. Clarabel
+constraints, smiley image, honest data (make_problem's default: full Mueller physics on a 2x2
+finer grid through the scene's camera) plus seeded Gaussian noise 0.01, make_problem's default
+lambda. Clarabel
 runs first and gives the reference optimum f* (if it fails, the best objective found is used and
 the table says so). Every registered backend (``BACKENDS``; ``available_backends()`` would drop
 an unimportable one silently, here it gets a row with its import error) then runs on the
