@@ -51,6 +51,27 @@ GAP_FLOOR y^T y). The returned x is always z (exactly feasible); limits give "ma
 "time_limit" with that iterate. Time: ``build_seconds`` covers forming Q (cached on the
 problem); ``solve_seconds`` and the trace include the factorisation.
 
+Total variation (``problem.has_tv``; ``_solve_tv``): f(u) + tv_hat sum_g ||(op u)_g||, split
+as E u = (z1, z2), E = [I; beta op], z1 in K, the TV term on z2 (weight tv_hat / beta):
+
+    x~ = (2Q~ + rho H)^-1 (2b + rho (z1 - w1) + rho beta op^T (z2 - w2)),  H = I + beta^2 op^T op
+    v1 = alpha x~ + (1 - alpha) z1,  v2 = alpha beta op x~ + (1 - alpha) z2
+    z1 = P_K(v1 + w1),  z2 = shrink(v2 + w2, tv_hat / (beta rho)),  w += v - z
+
+One penalty for both blocks keeps a new rho free: with Q~ = M M^T (the low-rank factor above)
+and H sparse (one sparse LU), Woodbury gives (2 Q~ + rho H)^-1 v = (H^-1 v - N diag(1 /
+(S_H + rho / 2)) N^T v) / rho, where M^T H^-1 M = W diag(S_H) W^T and N = H^-1 M W: per
+iteration one sparse solve and 4 n r flops. ``tv_scale`` = beta (default 0.35 ~ 1 / ||op||_2)
+balances the two blocks once. Certificate (the same idea on the full objective): the TV dual
+p = beta rho w2 lies in the discs of radius tv_hat after the shrink step, and with
+v = -(grad g~(x~) + op^T p)
+
+    f(z1) - min f <= (z1 - x~)^T Q~ (z1 - x~) + z1^T (Q - Q~) z1 + [sigma_K(v) - v^T z1]
+                     + [tv_hat TV(z1) - p^T op z1],
+
+every term >= 0; a TV run claims ``optimal`` only when this certified relative gap is
+<= ``options.tol`` (no residual-based stop). ``factor="chol"`` is not available with TV.
+
 Threads: Q is formed with the BLAS library's default threads (build); the factorisation and
 the iterations run with ``blas_threads`` (default 1) BLAS threads. On the project's 2 shared
 cores, multi-threaded OpenBLAS was measured 2-20x slower for dpstrf / eigh / Cholesky / gemv
@@ -67,10 +88,13 @@ import time
 
 import numpy as np
 import scipy.linalg as sla
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 from scipy.linalg import lapack
 from threadpoolctl import threadpool_limits
 
 from ..problem.constraints import project_triangle, project_thesis_set
+from ..problem.regularisers import group_norms, project_groups, shrink_groups
 from ..problem.verdict import GAP_FLOOR
 from .base import Result, SolverOptions, Tracer
 
@@ -79,7 +103,7 @@ NAME = "admm"
 DEFAULTS = {"rho0": 1e-2, "alpha": 1.6, "factor": "lowrank", "rank_tol": 1e-13,
             "eps_abs": 1e-7, "eps_rel": 1e-7, "adapt_every": 10, "adapt_ratio": 2.0,
             "check_every": 10, "anderson": 5, "anderson_guard": 2.0, "blas_threads": 1,
-            "x0": None}
+            "x0": None, "tv_scale": 0.35}
 FACTORS = ("lowrank", "eig", "chol")
 
 
@@ -229,7 +253,7 @@ def _options(options: SolverOptions) -> dict:
         raise ValueError(f"factor: must be one of {FACTORS}, got {o['factor']!r}")
     if not (0 < o["alpha"] < 2):
         raise ValueError(f"alpha: must be in (0, 2), got {o['alpha']}")
-    for key in ("rho0", "rank_tol", "anderson_guard"):
+    for key in ("rho0", "rank_tol", "anderson_guard", "tv_scale"):
         if not (o[key] > 0):
             raise ValueError(f"{key}: must be > 0, got {o[key]}")
     if not (o["adapt_ratio"] >= 1):
@@ -254,6 +278,8 @@ def solve(problem, options: SolverOptions) -> Result:
     _ = (sc.gram, sc.Aty, sc.yty)  # built with the library's threads (BLAS-3), timed as build
     build_seconds = time.perf_counter() - t_build
     with threadpool_limits(limits=o["blas_threads"], user_api="blas"):
+        if sc.has_tv:
+            return _solve_tv(problem, options, o, build_seconds)
         return _solve(problem, options, o, build_seconds)
 
 
@@ -359,4 +385,157 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float) -> Re
                   build_seconds=build_seconds, solve_seconds=solve_seconds,
                   trace=tracer.finish(problem),
                   message=f"admm {status} after {k} iterations (certified gap {gap:.2e})",
+                  info=info)
+
+
+# --- total variation ----------------------------------------------------------------------
+class TVSpectralSolver:
+    """(2 M M^T + rho H)^-1 for any rho, H = I + beta^2 op^T op (module docstring)."""
+
+    def __init__(self, M: np.ndarray, H: sp.spmatrix):
+        self.M, self.MT = M, M.T
+        self.H_solve = spla.factorized(sp.csc_matrix(H))
+        N0 = self.H_solve(M) if M.shape[1] else np.zeros_like(M)
+        S, W = np.linalg.eigh(M.T @ N0)
+        self.N, self.S = N0 @ W, np.maximum(S, 0.0)
+        self.NT = self.N.T
+        self.rank = S.size
+        self._rho, self._coef = None, None
+
+    def solve(self, v, rho):
+        if rho != self._rho:
+            self._rho, self._coef = rho, 1.0 / (self.S + 0.5 * rho)
+        return (self.H_solve(v) - self.N @ (self._coef * (self.NT @ v))) / rho
+
+    def quad(self, v) -> float:
+        """v^T Q~ v."""
+        m = self.MT @ v
+        return float(m @ m)
+
+    def gram_times(self, v) -> np.ndarray:
+        """Q~ v."""
+        return self.M @ (self.MT @ v)
+
+
+def _solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> Result:
+    sc = problem.scaled
+    Q, b, yty = sc.gram, sc.Aty, sc.yty
+    n = sc.n
+    K = sc.constraints
+    project = projector(K)
+    op = sp.csr_matrix(sc.tv_op)
+    opT = sp.csr_matrix(op.T)
+    tv, beta = float(sc.tv_weight), float(o["tv_scale"])
+    if o["factor"] == "chol":
+        raise ValueError("factor: 'chol' is not available for TV problems; use 'lowrank' or 'eig'")
+    z1 = np.zeros(n)
+    if o["x0"] is not None:
+        x0 = np.asarray(o["x0"], float).reshape(-1)
+        if x0.shape != (n,) or not np.all(np.isfinite(x0)):
+            raise ValueError(f"x0: expected {n} finite entries, got shape {x0.shape}")
+        z1 = project(problem.to_scaled(x0))
+    z2 = beta * (op @ z1)
+    n1, n2 = n, z2.size
+
+    tracer = Tracer(options.trace)
+    tracer.start()
+    t0 = tracer.t0
+    deadline = t0 + options.time_limit
+    gram0 = make_gram_solver(Q, o["factor"], o["rank_tol"])
+    H = sp.identity(n, format="csc") + beta ** 2 * (opT @ op)
+    gram = TVSpectralSolver(gram0.M, H)
+    del gram0
+    factor_seconds = time.perf_counter() - t0
+
+    rho, alpha = float(o["rho0"]), float(o["alpha"])
+    b2 = 2.0 * b
+    floor = max(GAP_FLOOR * yty, np.finfo(float).tiny)
+    accel = Anderson(int(o["anderson"])) if o["anderson"] else None
+    w1, w2 = np.zeros(n1), np.zeros(n2)
+    z_out = z1.copy()
+    fallback, res_prev = None, np.inf
+    status, k = "max_iter", 0
+    r_prim = r_dual = gap = float("inf")
+    counts = {"rho_changes": 0, "anderson_rejected": 0}
+    history = []
+    for k in range(1, options.max_iter + 1):
+        xt = gram.solve(b2 + rho * (z1 - w1) + (rho * beta) * (opT @ (z2 - w2)), rho)
+        e2 = beta * (op @ xt)
+        v1 = alpha * xt + (1 - alpha) * z1
+        v2 = alpha * e2 + (1 - alpha) * z2
+        z1p = project(v1 + w1)
+        z2p = shrink_groups(v2 + w2, tv / (beta * rho))
+        w1p, w2p = w1 + v1 - z1p, w2 + v2 - z2p
+        z_out = z1p
+        tracer.maybe(k, z1p)
+        check = k % o["check_every"] == 0 or k == options.max_iter
+        adapt = k % o["adapt_every"] == 0
+        if check or adapt:
+            prim = max(float(np.max(np.abs(xt - z1p))), float(np.max(np.abs(e2 - z2p))))
+            d1 = z1 - z1p + (alpha - 1) * (xt - z1)
+            d2 = z2 - z2p + (alpha - 1) * (e2 - z2)
+            dual = rho * float(np.max(np.abs(d1 + beta * (opT @ d2))))
+            y_abs = rho * float(np.max(np.abs(w1p + beta * (opT @ w2p))))
+            scale_p = max(float(np.max(np.abs(xt))), float(np.max(np.abs(z1p))),
+                          float(np.max(np.abs(e2))), float(np.max(np.abs(z2p))), 1e-300)
+            scale_d = max(float(np.max(np.abs(b2))), y_abs, 1e-300)
+            r_prim, r_dual = prim / scale_p, dual / scale_d
+        if check:
+            Qz = Q @ z1p
+            zQz = float(z1p @ Qz)
+            Dz = op @ z1p
+            tv_z = float(np.sum(group_norms(Dz)))
+            f_z = zQz - float(b2 @ z1p) + yty + tv * tv_z
+            p = project_groups((beta * rho) * w2p, tv)
+            v = b2 - 2.0 * gram.gram_times(xt) - opT @ p
+            cert = (gram.quad(z1p - xt) + max(zQz - gram.quad(z1p), 0.0)
+                    + max(support_function(K, v) - float(v @ z1p), 0.0)
+                    + max(tv * tv_z - float(p @ Dz), 0.0))
+            gap = cert / max(f_z, floor)
+            history.append((k, time.perf_counter() - t0, gap, r_prim, r_dual, rho))
+            if options.verbose:
+                print(f"admm-tv {k:6d} f {f_z:.12e} gap {gap:.2e} r_p {r_prim:.2e} "
+                      f"r_d {r_dual:.2e} rho {rho:.2e}")
+            if gap <= options.tol:
+                status = "optimal"
+                break
+        if time.perf_counter() > deadline:
+            status = "time_limit"
+            break
+
+        res = float(np.sqrt(np.sum((z1p - z1) ** 2) + np.sum((z2p - z2) ** 2)
+                            + np.sum((w1p - w1) ** 2) + np.sum((w2p - w2) ** 2)))
+        if adapt and prim > 0 and dual > 0 and y_abs > 0:
+            new = float(np.clip(rho * np.sqrt(r_prim / (dual / y_abs)), 1e-10, 1e10))
+            if new > o["adapt_ratio"] * rho or new < rho / o["adapt_ratio"]:
+                z1, z2, w1, w2 = z1p, z2p, w1p * (rho / new), w2p * (rho / new)
+                rho = new
+                counts["rho_changes"] += 1
+                fallback, res_prev = None, np.inf
+                if accel is not None:
+                    accel.reset()
+                continue
+        if accel is None:
+            z1, z2, w1, w2 = z1p, z2p, w1p, w2p
+        elif fallback is not None and res > o["anderson_guard"] * res_prev:
+            accel.reset()
+            counts["anderson_rejected"] += 1
+            (z1, z2, w1, w2), fallback, res_prev = fallback, None, np.inf
+        else:
+            nxt = accel.extrapolate(np.concatenate([z1, z2, w1, w2]),
+                                    np.concatenate([z1p, z2p, w1p, w2p]))
+            fallback, res_prev = (z1p, z2p, w1p, w2p), res
+            z1, z2 = nxt[:n1], nxt[n1:n1 + n2]
+            w1, w2 = nxt[n1 + n2:2 * n1 + n2], nxt[2 * n1 + n2:]
+
+    tracer.add(z_out)
+    solve_seconds = time.perf_counter() - t0
+    info = {"r_prim": r_prim, "r_dual": r_dual, "certified_gap": gap, "rho": rho, **counts,
+            "factor": o["factor"], "rank": gram.rank, "factor_seconds": factor_seconds,
+            "gap_tol": options.tol, "tv_scale": beta, "anderson": int(o["anderson"]),
+            "history": history}
+    return Result(backend=NAME, x=problem.from_scaled(z_out), status=status, iterations=k,
+                  build_seconds=build_seconds, solve_seconds=solve_seconds,
+                  trace=tracer.finish(problem),
+                  message=f"admm (TV) {status} after {k} iterations (certified gap {gap:.2e})",
                   info=info)
