@@ -23,7 +23,7 @@ from polnlos_opt.bench.cache import load_cached_problem
 from polnlos_opt.bench.report import (fitted_slope, load_results, pareto_front,
                                       performance_profile, shifted_geometric_mean)
 from polnlos_opt.cli.bench import build_parser, main as cli_main
-from polnlos_opt.problem.verdict import success_flags
+from polnlos_opt.problem.verdict import TIERS, success_flags
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -110,6 +110,7 @@ def test_quick_end_to_end(tmp_path):
     # success flags agree with the independent check, recomputed from the table ...
     for _, r in res.iterrows():
         flags = success_flags(r["status"], r["relative_gap"], r["max_violation"])
+        flags = {t: f and r["reference_certified_gap"] <= TIERS[t] for t, f in flags.items()}
         assert r["success"] == flags[r["tier"]]
         assert (r["success_low"], r["success_mid"], r["success_high"]) == \
             (flags["low"], flags["mid"], flags["high"])
@@ -124,9 +125,19 @@ def test_quick_end_to_end(tmp_path):
         assert math.isclose(ev["max_violation"], r["max_violation"], rel_tol=1e-9, abs_tol=1e-15)
         checked += 1
     assert checked >= len(problems)
-    # the reference backend solves every problem, and is its own reference
+    # every reference carries a certified gap on the full objective, <= 1e-10, and no run
+    # beats it by more than that certificate
+    assert (refs["certified_gap"] <= 1e-10).all() and (refs["bound"] <= refs["objective"]).all()
+    assert (res["reference_certified_gap"] <= 1e-10).all()
+    assert (res["relative_gap"].dropna() >= -res["reference_certified_gap"].max() - 1e-12).all()
+    # Clarabel solves every problem close to (not exactly at) the certified optimum
     clar = res[res["backend"] == "clarabel"]
-    assert clar["success"].all() and (clar["relative_gap"].abs() < 1e-9).all()
+    assert clar["success"].all() and (clar["relative_gap"].abs() < 1e-7).all()
+    # verdicts: success exactly when the tier is verifiable and the check passes
+    for _, r in res.iterrows():
+        assert r["verdict"] == r[f"verdict_{r['tier']}"]
+        assert r["success"] == (r["verdict"] == "success")
+        assert (r["verdict"] == "n/a") == (r["status"] == "unsupported")
     # report and charts
     md = (out / "report.md").read_text()
     assert "Performance profile" in md and "shifted geometric mean" in md

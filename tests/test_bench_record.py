@@ -27,12 +27,17 @@ LEGACY_RESULT_COLUMNS = [
 
 
 def test_columns_are_the_record_fields_in_the_legacy_order():
-    assert record.RESULT_COLUMNS == LEGACY_RESULT_COLUMNS
+    n = len(LEGACY_RESULT_COLUMNS)
+    assert record.RESULT_COLUMNS[:n] == LEGACY_RESULT_COLUMNS
+    assert record.RESULT_COLUMNS[n:] == ["reference_certified_gap", "verdict", "verdict_low",
+                                         "verdict_mid", "verdict_high", "lower_bound"]
     assert record.TRACE_COLUMNS == ["run_id", "attempt", "backend", "problem_key", "k", "seconds",
                                     "objective", "max_violation", "relative_gap", "relative_error"]
     assert record.REFERENCE_COLUMNS == ["problem_key", "scenario", "status", "objective",
                                         "seconds", "max_violation", "optimality", "iterations",
-                                        "message", "x_path", "finished_at"]
+                                        "message", "x_path", "finished_at", "certified_gap",
+                                        "bound", "source", "clarabel_status",
+                                        "clarabel_objective", "certify_seconds"]
     kinds = record.kinds(RunRecord)
     assert kinds["exit_code"] is int and kinds["seconds"] is float and kinds["killed"] is bool
     assert kinds["options"] is dict and kinds["status"] is str
@@ -44,6 +49,14 @@ def test_machine_metadata_fills_exactly_the_machine_columns():
 
     meta = run_metadata()
     assert set(meta) == set(LEGACY_RESULT_COLUMNS[LEGACY_RESULT_COLUMNS.index("host"):])
+
+
+def test_verdicts_never_call_an_unverifiable_tier_a_success():
+    v = record.run_verdicts("optimal", 1e-12, 0.0, 5e-8)
+    assert v == {"low": "success", "mid": "success", "high": "unverifiable"}
+    assert record.run_verdicts("optimal", 1e-12, 0.0, None) == {t: "unverifiable" for t in v}
+    assert record.run_verdicts("max_iter", 0.0, 0.0, 1e-12) == {t: "failed" for t in v}
+    assert record.run_verdicts("unsupported", None, None, 1e-12) == {t: "n/a" for t in v}
 
 
 def test_a_record_survives_the_table_and_json(tmp_path):

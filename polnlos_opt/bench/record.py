@@ -14,7 +14,9 @@ Clarabel reference) are dataclasses; everything else is derived from their field
 
 Success (qpbenchmark) is :func:`polnlos_opt.problem.verdict.success_flags`: the backend's
 status is ``optimal`` AND relative_gap <= tol AND max_violation <= tol at the tier's tol;
-``success_low/mid/high`` give all three tiers.
+``success_low/mid/high`` give all three tiers. ``verdict*`` (:func:`run_verdicts`) adds
+``unverifiable`` (a tier tighter than the reference's certified gap: never a success) and
+``n/a`` (an unsupported run). Columns added after the legacy ones come last.
 
 Traces: a backend's ``Result.trace`` is a list of samples ``(seconds, objective,
 max_violation, relative_error)`` (:data:`polnlos_opt.solvers.base.TRACE_FIELDS`, what
@@ -125,6 +127,15 @@ class RunRecord(Record):
     clarabel: str
     emcee: str
     git_commit: str
+    #: the reference's certified gap on the full objective (:mod:`..problem.certificate`)
+    reference_certified_gap: float | None = None
+    #: at the run's tier: success, failed, unverifiable (tier tighter than the reference's
+    #: certified gap) or n/a (unsupported: excluded from rates and means)
+    verdict: str = ""
+    verdict_low: str = ""
+    verdict_mid: str = ""
+    verdict_high: str = ""
+    lower_bound: float | None = None  #: the reference's dual bound d <= f*, problem units
 
 
 @dataclass
@@ -145,7 +156,8 @@ class TraceRecord(Record):
 
 @dataclass
 class ReferenceRecord(Record):
-    """One row of ``references.csv``: the Clarabel reference solve of a problem."""
+    """One row of ``references.csv``: the certified reference of a problem (objective and
+    status of the best-certified point; Clarabel's own answer in clarabel_*)."""
 
     problem_key: str
     scenario: str
@@ -158,12 +170,27 @@ class ReferenceRecord(Record):
     message: str
     x_path: str | None
     finished_at: str
+    certified_gap: float | None = None  #: (f(x_ref) - d) / f(x_ref), d <= f* a dual bound
+    bound: float | None = None  #: d, problem units
+    source: str = ""  #: which backends produced x_ref (e.g. clarabel+admm+polish)
+    clarabel_status: str = ""
+    clarabel_objective: float | None = None
+    certify_seconds: float | None = None
 
 
 #: the fields of a worker's outcome (its result dict) copied into a RunRecord as they are
 OUTCOME_FIELDS = ("status", "message", "exit_code", "iterations", "seconds", "build_seconds",
                   "solve_seconds", "objective", "relative_gap", "max_violation", "optimality",
                   "relative_error", "psnr", "blas_threads", "blas", "worker_pid")
+
+
+def run_verdicts(status: str, gap, violation, certified_gap) -> dict:
+    """Tier -> "success" / "failed" / "unverifiable" / "n/a" (status ``unsupported``)."""
+    from ..problem.certificate import tier_verdicts
+
+    if status == "unsupported":
+        return {t: "n/a" for t in ("low", "mid", "high")}
+    return tier_verdicts(status, gap, violation, certified_gap)
 
 
 def kinds(cls) -> dict:

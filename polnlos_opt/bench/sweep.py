@@ -2,8 +2,11 @@
 
 Pipeline (:func:`run_benchmark`): the grid expands to problems and runs (:mod:`.grid`). Per
 LTM one *prepare* task builds the LTM and every problem on it (:mod:`.cache`). Per problem
-one *reference* task runs Clarabel at 1e-10 (its objective f_ref is the reference of the
-relative gap; only an ``optimal`` reference counts). Then every *run* task solves the
+one *reference* task runs Clarabel at 1e-10 (unless the problem is too large for it), then
+certifies and polishes (:mod:`.reference`): f_ref is the objective of the best point with a
+certified gap on the full objective, whichever backend found it; only a certified reference
+(status ``optimal``: certified gap within the low tier) counts, and a tier tighter than its
+certified gap is ``unverifiable``, never a success. Then every *run* task solves the
 problem with one backend. Every task runs in its own worker process (:mod:`.isolation`),
 on local threads or dask (:mod:`.executors`); the parent alone appends the records
 (:mod:`.record`) to the crash-safe tables (:mod:`.tables`).
@@ -12,7 +15,8 @@ on local threads or dask (:mod:`.executors`); the parent alone appends the recor
 run's time limit: :func:`reuses_reference`.)
 
 Success (qpbenchmark, :func:`polnlos_opt.problem.verdict.success_flags`): the backend's
-status is ``optimal`` AND relative_gap <= tol AND max_violation <= tol at the tier's tol.
+status is ``optimal`` AND relative_gap <= tol AND max_violation <= tol at the tier's tol, and
+the tier is verifiable (:func:`.record.run_verdicts`); ``unsupported`` runs are ``n/a``.
 Rerunning skips run ids already in ``results.csv``; one sweep at a time writes a folder
 (an exclusive lock, released by the kernel if the sweep is killed).
 """
@@ -27,13 +31,14 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..problem.verdict import TIERS, relative_gap_value, success_flags
+from ..problem.verdict import TIERS, relative_gap_value
 from .cache import cached_problem_info
 from .executors import DaskExecutor, LocalExecutor
 from .grid import ProblemSpec, RunSpec, expand
 from .isolation import hard_limit, kill_live_workers
 from .metadata import run_metadata
-from .record import OUTCOME_FIELDS, ReferenceRecord, RunRecord, TraceRecord, regap_trace
+from .record import (OUTCOME_FIELDS, ReferenceRecord, RunRecord, TraceRecord, regap_trace,
+                     run_verdicts)
 from .spec import Benchmark, BenchmarkError
 from .tables import atomic_write, open_tables
 
@@ -145,6 +150,7 @@ def run_benchmark(bench: Benchmark, out: str | Path, *, jobs: int | None = None,
                 "backend_name": "clarabel", "module": None,
                 "options": reference_options(bench.reference_time_limit),
                 "time_limit": bench.reference_time_limit,
+                "certify_time_limit": bench.reference_time_limit,
                 "hard_limit": hard_limit(bench.reference_time_limit),
                 "x_path": str(out / "cache" / "references" / f"{key}.npy"),
                 "log_path": str(out / "logs" / f"ref-{key}.log"), "scenario": ps.scenario})
@@ -152,7 +158,7 @@ def run_benchmark(bench: Benchmark, out: str | Path, *, jobs: int | None = None,
     def submit_runs(key):
         nonlocal n_done, n_fail
         ref = refs[key]
-        f_ref = ref.objective if ref.status == "optimal" and ref.objective is not None else None
+        f_ref = reference_objective(ref)
         ref_json = out / "cache" / "references" / f"{key}.json"
         full_ref = json.loads(ref_json.read_text()) if ref_json.exists() else None
         for r in runs_of.get(key, []):
@@ -211,13 +217,7 @@ def run_benchmark(bench: Benchmark, out: str | Path, *, jobs: int | None = None,
                         else:
                             fail_problem(k, res.get("errors", {}).get(k) or res.get("message", "?"))
                 elif task["kind"] == "reference":
-                    rec = ReferenceRecord(
-                        problem_key=task["id"], scenario=task["scenario"],
-                        status=res.get("status"), objective=res.get("objective"),
-                        seconds=res.get("seconds"), max_violation=res.get("max_violation"),
-                        optimality=res.get("optimality"), iterations=res.get("iterations"),
-                        message=res.get("message"), x_path=res.get("x_path"),
-                        finished_at=time.strftime("%Y-%m-%dT%H:%M:%S"))
+                    rec = reference_record(task, res)
                     atomic_write(out / "cache" / "references" / f"{task['id']}.json",
                                  json.dumps(res, default=float))
                     tbl["references"].append([rec.row()])
@@ -240,6 +240,29 @@ def run_benchmark(bench: Benchmark, out: str | Path, *, jobs: int | None = None,
     os.close(lock)
     return SweepSummary(out=out, total=len(runs), skipped=len(runs) - len(todo), done=n_done,
                         failures=n_fail, problem_errors=errors, seconds=time.monotonic() - t_begin)
+
+
+def reference_record(task: dict, res: dict) -> ReferenceRecord:
+    """The references.csv row of a reference task's outcome: the certified point's objective
+    and status (:func:`.reference.certified_reference`), Clarabel's own in clarabel_*."""
+    cert = res.get("certificate") or {}
+    return ReferenceRecord(
+        problem_key=task["id"], scenario=task["scenario"],
+        status=cert.get("status", "failed"), objective=cert.get("objective"),
+        seconds=res.get("seconds"), max_violation=cert.get("max_violation"),
+        optimality=res.get("optimality"), iterations=res.get("iterations"),
+        message=res.get("message"), x_path=cert.get("x_path") or res.get("x_path"),
+        finished_at=time.strftime("%Y-%m-%dT%H:%M:%S"),
+        certified_gap=cert.get("certified_gap"), bound=cert.get("bound"),
+        source=cert.get("source", ""), clarabel_status=res.get("status", ""),
+        clarabel_objective=res.get("objective"), certify_seconds=cert.get("seconds"))
+
+
+def reference_objective(ref: ReferenceRecord):
+    """f_ref: the reference's objective when it is certified (status optimal), else None."""
+    if ref.status == "optimal" and ref.objective is not None and math.isfinite(ref.objective):
+        return ref.objective
+    return None
 
 
 def prepare_task(group: list[ProblemSpec], out: Path, threads: int = 1) -> dict:
@@ -305,7 +328,11 @@ def record_run(tbl: dict, r: RunSpec, res: dict, ref: ReferenceRecord, info: dic
     ps = r.problem
     attempt = uuid.uuid4().hex[:12]
     status = res.get("status", "failed")
-    flags = success_flags(status, _float(res.get("relative_gap")), _float(res.get("max_violation")))
+    f_ref = reference_objective(ref)
+    cert_gap = ref.certified_gap if f_ref is not None else None
+    verdicts = run_verdicts(status, _float(res.get("relative_gap")),
+                            _float(res.get("max_violation")), cert_gap)
+    flags = {t: v == "success" for t, v in verdicts.items()}
     trace = res.get("trace", [])
     tbl["traces"].append([TraceRecord(run_id=r.run_id, attempt=attempt, backend=r.backend.label,
                                       problem_key=ps.key, **t).row() for t in trace])
@@ -319,11 +346,14 @@ def record_run(tbl: dict, r: RunSpec, res: dict, ref: ReferenceRecord, info: dic
         backend_name=r.backend.name, options=r.options, tier=r.tier, tier_tol=TIERS[r.tier],
         time_limit=r.options["time_limit"], **outcome, killed=bool(res.get("killed", False)),
         reused_reference=bool(res.get("reused_reference", False)),
-        f_ref=_float(ref.objective) if ref.status == "optimal" else None,
+        f_ref=f_ref,
         reference_status=ref.status, success=flags[r.tier], success_low=flags["low"],
         success_mid=flags["mid"], success_high=flags["high"], trace_points=len(trace),
         x_path=os.path.relpath(res["x_path"], tbl["results"].path.parent)
         if res.get("x_path") else "", threads=threads,
-        started_at=time.strftime("%Y-%m-%dT%H:%M:%S"), **meta)
+        started_at=time.strftime("%Y-%m-%dT%H:%M:%S"), **meta,
+        reference_certified_gap=cert_gap, verdict=verdicts[r.tier],
+        verdict_low=verdicts["low"], verdict_mid=verdicts["mid"], verdict_high=verdicts["high"],
+        lower_bound=ref.bound if f_ref is not None else None)
     tbl["results"].append([rec.row()])
     return flags[r.tier]

@@ -27,7 +27,9 @@ import numpy as np
 
 from .. import backends
 from .cache import load_cached_problem, load_or_build_ltm, save_cached_problem
+from .isolation import METRICS_TIMEOUT
 from .record import trace_rows
+from .reference import CLARABEL_MAX_N, certified_reference
 from .spec import BenchmarkError, SceneSpec
 
 #: thread-count variables of the BLAS / OpenMP libraries, set to the task's threads
@@ -108,6 +110,15 @@ def solve(task: dict, send) -> dict:
         return {"status": "failed", "message": f"backend import failed: {type(e).__name__}: {e}",
                 "seconds": 0.0}
     options = backends.SolverOptions(**task["options"])
+    is_reference = task.get("kind") == "reference"
+    if is_reference and problem.n > CLARABEL_MAX_N:
+        send({"event": "started"})
+        send({"event": "solved", "seconds": 0.0})
+        out = {"status": "unsupported", "seconds": 0.0, "iterations": 0,
+               "message": f"clarabel not tried: n = {problem.n} > {CLARABEL_MAX_N} (cost ~ n^3)",
+               "yty": float(problem.y @ problem.y), "trace": []}
+        out["certificate"] = _certify_reference(problem, task, None, 0.0)
+        return out
     send({"event": "started"})
     t0 = time.perf_counter()
     res = backends.run(problem, task["backend_name"], options)
@@ -132,7 +143,28 @@ def solve(task: dict, send) -> dict:
             out["x_path"] = str(xp)
     out["yty"] = float(problem.y @ problem.y)
     out["trace"] = trace_rows(res.trace, f_ref, out["yty"])
+    if is_reference:
+        x_clar = res.x if np.all(np.isfinite(res.x)) else None
+        out["certificate"] = _certify_reference(problem, task, x_clar, seconds)
     return out
+
+
+def _certify_reference(problem, task: dict, clarabel_x, clarabel_seconds: float) -> dict:
+    """The certified reference (:func:`.reference.certified_reference`) as JSON fields; its
+    x is saved next to the task's x_path as ``<key>.certified.npy``."""
+    limit = min(float(task.get("certify_time_limit", task["time_limit"])),
+                0.8 * METRICS_TIMEOUT)
+    ref = certified_reference(problem, time_limit=limit, clarabel_x=clarabel_x,
+                              clarabel_seconds=clarabel_seconds)
+    x = ref.pop("x")
+    if x is not None and task.get("x_path"):
+        xp = Path(task["x_path"]).with_suffix(".certified.npy")
+        xp.parent.mkdir(parents=True, exist_ok=True)
+        tmp = xp.with_name(xp.name + f".{os.getpid()}.tmp.npy")
+        np.save(tmp, x)
+        os.replace(tmp, xp)
+        ref["x_path"] = str(xp)
+    return ref
 
 
 def _parent_watchdog(parent: int) -> None:

@@ -1,0 +1,92 @@
+"""The certified reference of a problem: the best solution that carries a certified gap on the
+full objective (:mod:`polnlos_opt.problem.certificate`), whichever backend produced it.
+
+Pipeline (:func:`certified_reference`): Clarabel at 1e-10 on the quadratic form when the
+problem is small enough to finish (its interior-point answer was measured 0.8-1.1e-8 above the
+optimum on the shipped problems: the quadratic form's own gap leaves y^T y out), then exact
+``admm`` warm-started from the best point so far until its certified gap reaches
+``ADMM_TARGET``, then the reduced-Newton :func:`~polnlos_opt.problem.certificate.polish`.
+Every candidate is certified independently of the backend that produced it; the one with the
+smallest certified gap is the reference. Measured on the default benchmark's thesis-32 linear
+problem (n = 2700, 1 core): Clarabel 12 s, certified gap 2.4e-8; + admm + polish 2.3e-11.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from ..problem.certificate import certify, polish
+from ..problem.verdict import TIERS
+
+#: the certified gap every reference should reach (tighter than the high tier's 1e-9)
+CERTIFIED_TARGET = 1e-10
+#: the admm polish stops at this certified gap (its own, on a low-rank Q~ <= Q)
+ADMM_TARGET = 2e-11
+#: Clarabel's cost grows ~ n^3 (9-60 s at 2700 unknowns): above this it is not tried
+CLARABEL_MAX_N = 6000
+
+
+def certified_reference(problem, *, time_limit: float, clarabel_x=None,
+                        clarabel_seconds: float = 0.0) -> dict:
+    """The reference of ``problem``: {x, objective, bound, certified_gap, source, status,
+    seconds, candidates}. ``clarabel_x`` is Clarabel's answer when the caller already ran it
+    (``clarabel_seconds`` its time); otherwise Clarabel runs here if n <= CLARABEL_MAX_N.
+    ``status`` is "optimal" when the certified gap is within the loosest tier."""
+    from .. import backends
+
+    t0 = time.perf_counter()
+    deadline = t0 + time_limit
+    candidates = []
+
+    def add(source, x, seconds):
+        if x is None or not np.all(np.isfinite(x)):
+            return
+        cert = certify(problem, x)
+        candidates.append({"source": source, "x": np.asarray(x, float), "cert": cert,
+                           "seconds": seconds})
+
+    if clarabel_x is None and problem.n <= CLARABEL_MAX_N:
+        res = backends.run(problem, "clarabel", backends.SolverOptions(
+            tol=1e-10, time_limit=max(1.0, 0.5 * time_limit)))
+        clarabel_seconds = res.solve_seconds + res.build_seconds
+        clarabel_x = res.x if res.status in ("optimal", "max_iter", "time_limit") else None
+    add("clarabel", clarabel_x, clarabel_seconds)
+    start = min(candidates, key=lambda c: c["cert"].certified_gap)["x"] if candidates else None
+    remaining = deadline - time.perf_counter()
+    if remaining > 0.5:
+        t1 = time.perf_counter()
+        extra = {"eps_abs": 0.0, "eps_rel": 0.0}
+        if start is not None:
+            extra["x0"] = start
+        res = backends.run(problem, "admm", backends.SolverOptions(
+            tol=ADMM_TARGET, max_iter=100_000, time_limit=remaining, extra=extra))
+        label = "clarabel+admm" if start is not None else "admm"
+        add(label, res.x, time.perf_counter() - t1)
+    for c in sorted(candidates, key=lambda c: c["source"] == "clarabel"):  # admm's first
+        best_gap = min(c["cert"].certified_gap for c in candidates)
+        if best_gap <= CERTIFIED_TARGET / 10 or time.perf_counter() > deadline:
+            break
+        t1 = time.perf_counter()
+        x_pol, cert = polish(problem, c["x"], target=CERTIFIED_TARGET / 10)
+        candidates.append({"source": c["source"] + "+polish", "x": x_pol, "cert": cert,
+                           "seconds": time.perf_counter() - t1})
+    if not candidates:
+        return {"x": None, "objective": None, "bound": None, "certified_gap": None,
+                "source": "", "status": "failed", "seconds": time.perf_counter() - t0,
+                "candidates": []}
+    best = min(candidates, key=lambda c: (c["cert"].certified_gap, c["cert"].objective))
+    gap = best["cert"].certified_gap
+    return {"x": best["x"], "objective": best["cert"].objective, "bound": best["cert"].bound,
+            "certified_gap": gap, "source": best["source"],
+            "status": "optimal" if math.isfinite(gap) and gap <= TIERS["low"] else "failed",
+            "max_violation": best["cert"].max_violation,
+            "seconds": time.perf_counter() - t0,
+            "candidates": [{"source": c["source"], "certified_gap": c["cert"].certified_gap,
+                            "objective": c["cert"].objective, "seconds": c["seconds"]}
+                           for c in candidates]}
+
+
+__all__ = ["ADMM_TARGET", "CERTIFIED_TARGET", "CLARABEL_MAX_N", "certified_reference"]

@@ -1,0 +1,220 @@
+"""A certificate of optimality on the full objective (y^T y included), computed outside the
+backends: a dual bound d <= f* from a dual feasible point, and a polish that makes it tight.
+
+Problem (scaled units, :attr:`Problem.scaled`): f(u) = ||A u - y||^2 + lam ||d * u||^2 over
+K. For ANY point v (feasible or not) f is convex, so with g = grad f(v) and sigma_K the
+support function of the compact K (closed form per pixel),
+
+    f* >= f(v) + min_{u in K} g^T (u - v) = f(v) - g^T v - sigma_K(-g) =: d(v)
+
+(the Fenchel dual at the dual point 2 (A v - y), the bound the ``admm`` backend uses). The
+certified gap of a feasible x = u is then evaluated as a sum of non-negative terms (no
+cancellation against y^T y):
+
+    f(u) - d(v) = ||A (u - v)||^2 + lam ||d * (u - v)||^2 + sum_pixels [sigma_Ki(-g_i) + g_i^T u_i]
+
+With v = u this is the Frank-Wolfe gap: 0 exactly at an optimum, but only first order in the
+distance to it (an interior pixel with a gradient of size e contributes ~ e). :func:`polish`
+makes it second order: it identifies the active face of every pixel (apex, cone surface, top
+face, edge), takes reduced Newton steps on those faces (one Cholesky of the reduced Hessian
+plus a tiny proximal term, so a rank-deficient A^T A is no obstacle), and uses the unprojected
+Newton point as v: its gradient vanishes on every free direction and lies in the normal cone
+on the active ones, so both terms are quadratic in the step. Faces are identified exactly for
+the ``exact`` Stokes cone and the box; for the ``thesis`` set only interior pixels move (the
+bound stays valid, only looser).
+
+``certified_gap = (f(x) - d) / max(f(x), GAP_FLOOR y^T y)``: dimensionless, the same
+normalisation as :func:`~polnlos_opt.problem.verdict.relative_gap_value`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+
+from .verdict import GAP_FLOOR
+
+#: a pixel's constraint counts as active when it is within this distance (scaled units)
+ACTIVE_TOL = 1e-7
+
+
+@dataclass
+class Certificate:
+    """f(x), the dual bound d <= f* (both in the problem's units) and the certified gap."""
+
+    objective: float  #: f(x), problem units
+    bound: float  #: d <= f*, problem units
+    certified_gap: float  #: (f(x) - d) / max(f(x), GAP_FLOOR y^T y), dimensionless
+    bregman: float  #: ||A (x - v)||^2 + lam ||d (x - v)||^2 share of the scaled gap
+    support: float  #: sum of the per-pixel support terms (scaled), >= 0 for a feasible x
+    max_violation: float  #: of x, relative to I_max
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def pixel_support_terms(constraints, g: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """sigma_Ki(-g_i) + g_i^T u_i per pixel (n_pixels,): >= 0 for u_i in K_i."""
+    c, rho, t_max = constraints.c, constraints.rho, constraints.I_max
+    H = -np.asarray(g).reshape(-1, c)
+    U = np.asarray(u).reshape(-1, c)
+    if c == 1:
+        lead = H[:, 0]
+    elif constraints.name == "exact":
+        lead = H[:, 0] + rho * np.linalg.norm(H[:, 1:], axis=1)
+    else:  # thesis set: max of h_s . s over |s1| <= rho, |s| <= 1
+        h1 = np.abs(H[:, 1])
+        h_all = np.linalg.norm(H[:, 1:], axis=1)
+        h_rest = np.linalg.norm(H[:, 2:], axis=1)
+        lead = H[:, 0] + np.where(h1 <= rho * h_all, h_all,
+                                  rho * h1 + np.sqrt(1 - rho * rho) * h_rest)
+    return t_max * np.maximum(lead, 0.0) - np.sum(H * U, axis=1)
+
+
+def _scaled_gap(sc, u: np.ndarray, v: np.ndarray) -> tuple[float, float]:
+    """(Bregman term, support term) of f(u) - d(v) in scaled units."""
+    du = u - v
+    Adu = np.asarray(sc.A @ du).ravel()
+    bregman = math.fsum(Adu * Adu) + sc.lam * math.fsum((sc.d * du) ** 2)
+    support = math.fsum(pixel_support_terms(sc.constraints, sc.gradient(v), u))
+    return bregman, support
+
+
+def certify(problem, x, dual_point=None) -> Certificate:
+    """The certificate of x (problem units) from the bound at ``dual_point`` (problem units;
+    default x itself, the Frank-Wolfe bound). Valid for any dual point."""
+    sc = problem.scaled
+    u = problem.to_scaled(problem._check_x(x))
+    v = u if dual_point is None else problem.to_scaled(problem._check_x(dual_point))
+    r = np.asarray(sc.A @ u).ravel() - sc.y
+    f_hat = math.fsum(r * r) + sc.lam * math.fsum((sc.d * u) ** 2)
+    bregman, support = _scaled_gap(sc, u, v)
+    gap_hat = bregman + support
+    scale = problem.alpha ** 2
+    floor = max(f_hat, GAP_FLOOR * sc.yty, np.finfo(float).tiny)
+    return Certificate(objective=scale * f_hat, bound=scale * (f_hat - gap_hat),
+                       certified_gap=gap_hat / floor, bregman=bregman, support=support,
+                       max_violation=problem.max_violation(x))
+
+
+# --- the polish: reduced Newton steps on the active faces ---------------------------------
+def face_basis(constraints, u: np.ndarray, tol: float = ACTIVE_TOL) -> sp.csr_matrix:
+    """Z (n, n_free), sparse, orthonormal columns: the directions along the active face of
+    every pixel of u (scaled units); a pixel at the apex contributes none."""
+    c, rho, t_max = constraints.c, constraints.rho, constraints.I_max
+    U = np.asarray(u).reshape(-1, c)
+    rows, cols, vals = [], [], []
+    col = 0
+
+    def add(pixel, vec):
+        nonlocal col
+        nz = np.flatnonzero(vec)
+        rows.extend(pixel * c + nz)
+        cols.extend([col] * nz.size)
+        vals.extend(vec[nz])
+        col += 1
+
+    eye = np.eye(c)
+    for i, p in enumerate(U):
+        t = p[0]
+        low, top = t <= tol, t >= t_max - tol
+        if c == 1:
+            if not (low or top):
+                add(i, eye[0])
+            continue
+        s = p[1:]
+        r = float(np.linalg.norm(s))
+        if low and r <= tol:
+            continue
+        if constraints.name != "exact":
+            inside = (not low and not top and abs(s[0]) < rho * t - tol and r < t - tol)
+            if inside:
+                for k in range(c):
+                    add(i, eye[k])
+            continue
+        on_cone = r >= rho * t - tol and r > 0
+        if not on_cone:
+            for k in range(0 if not (low or top) else 1, c):
+                add(i, eye[k])
+            continue
+        sh = s / r
+        perp = sla.null_space(sh[None, :])  # (c-1, c-2) orthonormal
+        for k in range(perp.shape[1]):
+            add(i, np.concatenate([[0.0], perp[:, k]]))
+        if not top and not low:
+            gen = np.concatenate([[1.0], rho * sh])
+            add(i, gen / np.linalg.norm(gen))
+    return sp.csr_matrix((vals, (rows, cols)), shape=(U.size, col))
+
+
+def _newton_point(sc, u: np.ndarray, tol: float, prox: float, sweeps: int) -> np.ndarray:
+    """v = u + Z q, q a (proximal) minimiser of f(u + Z q): the reduced Newton point."""
+    Z = face_basis(sc.constraints, u, tol)
+    if Z.shape[1] == 0:
+        return u.copy()
+    Q = sc.gram
+    ZtQ = np.asarray((Z.T @ Q))
+    H = np.asarray(Z.T @ ZtQ.T)
+    H = 0.5 * (H + H.T)
+    mu = prox * max(float(np.max(np.diag(H))), np.finfo(float).tiny)
+    Hmu = H.copy()
+    Hmu[np.diag_indices_from(Hmu)] += mu
+    factor = sla.cho_factor(Hmu, lower=True, check_finite=False)
+    rhs = -0.5 * np.asarray(Z.T @ sc.gradient(u)).ravel()
+    q = np.zeros_like(rhs)
+    for _ in range(sweeps):  # proximal-point iterations on H q = rhs
+        q = q + sla.cho_solve(factor, rhs - H @ q, check_finite=False)
+    return u + np.asarray(Z @ q).ravel()
+
+
+def polish(problem, x, *, rounds: int = 4, tol: float = ACTIVE_TOL, prox: float = 1e-12,
+           sweeps: int = 3, target: float = 0.0) -> tuple[np.ndarray, Certificate]:
+    """The best-certified of x and its reduced-Newton polishes (problem units), with the
+    certificate; never worse-certified than x itself (module docstring). Stops early once
+    the certified gap is <= ``target``. Start from an exactly projected point (e.g. admm's):
+    an interior-point answer sits ~1e-7 inside its active faces, which then go unrecognised."""
+    sc = problem.scaled
+    project = sc.constraints.project
+    best_x = problem.project(problem._check_x(x)) if problem.max_violation(x) > 0 else \
+        np.asarray(x, float)
+    best = certify(problem, best_x)
+    u = problem.to_scaled(best_x)
+    for _ in range(rounds):
+        v = _newton_point(sc, u, tol, prox, sweeps)
+        u_new = project(v)
+        x_new, v_x = problem.from_scaled(u_new), problem.from_scaled(v)
+        cert = certify(problem, x_new, v_x)
+        for cand_x, cand in ((x_new, cert), (problem.from_scaled(u), certify(
+                problem, problem.from_scaled(u), v_x))):
+            if cand.certified_gap < best.certified_gap:
+                best_x, best = cand_x, cand
+        if best.certified_gap <= target:
+            break
+        u = u_new
+    return best_x, best
+
+
+def tier_verdicts(status: str, gap, violation, certified_gap) -> dict:
+    """Per tier: "success" (claimed optimal, gap and violation within tol), "failed", or
+    "unverifiable" when the tier is tighter than the reference's certified gap (a gap to a
+    reference is only known to within that reference's certificate). Without a certified
+    reference every tier is "unverifiable"."""
+    from .verdict import TIERS, success_flags
+
+    flags = success_flags(status, gap, violation)
+    ok_cert = certified_gap is not None and math.isfinite(certified_gap)
+    out = {}
+    for tier, tol in TIERS.items():
+        if not ok_cert or certified_gap > tol:
+            out[tier] = "unverifiable"
+        else:
+            out[tier] = "success" if flags[tier] else "failed"
+    return out
+
+
+__all__ = ["ACTIVE_TOL", "Certificate", "certify", "face_basis", "pixel_support_terms", "polish",
+           "tier_verdicts"]
