@@ -61,8 +61,10 @@ as E u = (z1, z2), E = [I; beta op], z1 in K, the TV term on z2 (weight tv_hat /
 One penalty for both blocks keeps a new rho free: with Q~ = M M^T (the low-rank factor above)
 and H sparse (one sparse LU), Woodbury gives (2 Q~ + rho H)^-1 v = (H^-1 v - N diag(1 /
 (S_H + rho / 2)) N^T v) / rho, where M^T H^-1 M = W diag(S_H) W^T and N = H^-1 M W: per
-iteration one sparse solve and 4 n r flops. ``tv_scale`` = beta (default 0.35 ~ 1 / ||op||_2)
-balances the two blocks once. Certificate (the same idea on the full objective): the TV dual
+iteration one sparse solve and 4 n r flops. ``tv_scale`` = beta (default 4) balances the two
+blocks once; measured on the thesis scene (linear model, noise 1e-3, relative TV weight 1e-3,
+6 s budget) the certified gap reached 2e-4 (beta 0.35), 7e-5 (1), 1.4e-5 (2), 1.1e-5 (4);
+balancing rho on the scale-normalised dual residual instead was 100x worse. Certificate (the same idea on the full objective): the TV dual
 p = beta rho w2 lies in the discs of radius tv_hat after the shrink step, and with
 v = -(grad g~(x~) + op^T p)
 
@@ -103,7 +105,7 @@ NAME = "admm"
 DEFAULTS = {"rho0": 1e-2, "alpha": 1.6, "factor": "lowrank", "rank_tol": 1e-13,
             "eps_abs": 1e-7, "eps_rel": 1e-7, "adapt_every": 10, "adapt_ratio": 2.0,
             "check_every": 10, "anderson": 5, "anderson_guard": 2.0, "blas_threads": 1,
-            "x0": None, "tv_scale": 0.35}
+            "x0": None, "tv_scale": 4.0}
 FACTORS = ("lowrank", "eig", "chol")
 
 

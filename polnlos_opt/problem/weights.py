@@ -1,0 +1,150 @@
+"""Choosing a regularisation weight without the truth: Morozov's discrepancy principle.
+
+Rule (the user can run it on photographs: it needs the data's noise std, which the camera
+model gives, ``Problem.noise_std``): pick the relative weight w (``lam`` or ``tv_weight`` as
+:func:`~polnlos_opt.problem.assemble.make_problem` takes them) whose reconstruction x(w)
+leaves a residual the size of the noise,
+
+    ||A x(w) - y||^2 = tau * sum_i noise_std_i^2        (tau = 1 by default)
+
+The residual of a convex penalised least-squares problem does not decrease as its weight
+grows, so the weight is found by bracketing on a factor-``grid_ratio`` grid from ``lo`` up,
+then bisection in log w until the bracket is narrower than a factor 1 + ``rtol``; the
+answer interpolates log w linearly in log residual inside the last bracket. Each step is
+one solve by the caller's ``solve`` (any backend; the problem layer imports none). When even
+``hi`` leaves a residual below the target the largest weight is returned, when ``lo``
+already exceeds it the smallest, both flagged in ``WeightChoice.bracketed``.
+
+A model mismatch between the data and the inversion model adds to the residual (it is not
+noise), which pushes the rule towards larger weights; the experiments report the rule's
+weight beside the oracle's (best error against the truth), never the oracle alone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .core import Problem, ProblemError
+
+WEIGHT_KINDS = ("lam", "tv_weight")
+
+
+def reweighted(problem: Problem, kind: str, relative: float) -> Problem:
+    """A copy of ``problem`` with its ``kind`` ("lam" or "tv_weight") set from a relative
+    value (stored lam = w ||A||_2^2, stored tv_weight = w ||A||_2^2 I_max); the other weight,
+    the data and ||A||_2 are shared. A TV reweighting keeps the cached quadratic form."""
+    if kind not in WEIGHT_KINDS:
+        raise ProblemError(f"kind: must be one of {WEIGHT_KINDS}, got {kind!r}")
+    if not (math.isfinite(relative) and relative >= 0):
+        raise ProblemError(f"{kind}: relative weight must be >= 0 and finite, got {relative}")
+    a2 = problem.a_norm ** 2
+    stored = relative * a2 if kind == "lam" else relative * a2 * problem.I_max
+    meta = dict(problem.meta, **{("lam_relative" if kind == "lam" else "tv_relative"): relative})
+    out = dataclasses.replace(problem, meta=meta, a_norm_given=problem.a_norm, **{kind: stored})
+    if kind == "tv_weight" and "scaled" in problem.__dict__ and "gram" in problem.scaled.__dict__:
+        sc = problem.scaled
+        out.use_precomputed(gram=sc.gram, Aty=sc.Aty, lipschitz=sc.lipschitz)
+    return out
+
+
+def noise_energy(problem: Problem) -> float:
+    """sum_i noise_std_i^2 (radiance^2): the expected ||noise||^2 of y."""
+    if problem.noise_std is None:
+        raise ProblemError("noise_std: the discrepancy principle needs the data's noise std "
+                           "(Problem.noise_std, recorded by make_problem and the camera model)")
+    return float(np.sum(problem.noise_std ** 2))
+
+
+def residual_sq(problem: Problem, x) -> float:
+    """||A x - y||^2 (radiance^2)."""
+    r = problem.A @ np.asarray(x, float) - problem.y
+    return float(r @ r)
+
+
+@dataclass
+class WeightChoice:
+    """The chosen relative weight, its solution and every evaluation (w, ||A x - y||^2)."""
+
+    kind: str
+    weight: float
+    x: np.ndarray
+    residual_sq: float
+    target_sq: float
+    bracketed: bool
+    evaluations: list = field(default_factory=list)
+
+
+def discrepancy_weight(problem: Problem, kind: str, solve: Callable[[Problem], np.ndarray], *,
+                       tau: float = 1.0, lo: float = 1e-8, hi: float = 1.0,
+                       grid_ratio: float = 10.0, rtol: float = 0.05,
+                       max_solves: int = 30) -> WeightChoice:
+    """The discrepancy-principle weight of ``kind`` for ``problem`` (module docstring).
+
+    ``solve(problem) -> x`` (problem units); ``tau`` scales the target; ``lo``, ``hi``
+    bound the relative weight. The problem's other weight stays as it is.
+    """
+    if not (tau > 0 and 0 < lo < hi and grid_ratio > 1 and rtol > 0 and max_solves >= 3):
+        raise ProblemError("discrepancy_weight: needs tau > 0, 0 < lo < hi, grid_ratio > 1, "
+                           "rtol > 0 and max_solves >= 3")
+    target = tau * noise_energy(problem)
+    evaluations = []
+
+    def evaluate(w):
+        p = reweighted(problem, kind, w)
+        x = np.asarray(solve(p), float)
+        evaluations.append((w, residual_sq(p, x)))
+        return x, evaluations[-1][1]
+
+    w_lo, (x_lo, r_lo) = lo, evaluate(lo)
+    if r_lo >= target:
+        return WeightChoice(kind, lo, x_lo, r_lo, target, False, evaluations)
+    w_hi = None
+    w = lo
+    while w < hi and len(evaluations) < max_solves:
+        w = min(w * grid_ratio, hi)
+        x, r = evaluate(w)
+        if r >= target:
+            w_hi, x_hi, r_hi = w, x, r
+            break
+        w_lo, x_lo, r_lo = w, x, r
+    if w_hi is None:
+        return WeightChoice(kind, w_lo, x_lo, r_lo, target, False, evaluations)
+    while w_hi / w_lo > 1 + rtol and len(evaluations) < max_solves:
+        w = math.sqrt(w_lo * w_hi)
+        x, r = evaluate(w)
+        if r >= target:
+            w_hi, x_hi, r_hi = w, x, r
+        else:
+            w_lo, x_lo, r_lo = w, x, r
+    t = (math.log(target) - math.log(max(r_lo, 1e-300))) / max(
+        math.log(max(r_hi, 1e-300)) - math.log(max(r_lo, 1e-300)), 1e-300)
+    w = math.exp(math.log(w_lo) + min(max(t, 0.0), 1.0) * math.log(w_hi / w_lo))
+    x, r = evaluate(w)
+    return WeightChoice(kind, w, x, r, target, True, evaluations)
+
+
+def oracle_weight(problem: Problem, kind: str, solve: Callable[[Problem], np.ndarray],
+                  weights) -> tuple[float, np.ndarray, list]:
+    """(best relative weight, its x, [(w, relative s0 error)]) over ``weights`` against the
+    truth: the comparison the rule is judged by, never a rule itself."""
+    if problem.x_true is None:
+        raise ProblemError("x_true: the oracle weight needs the ground truth")
+    rows = []
+    best = (math.inf, None, None)
+    for w in weights:
+        p = reweighted(problem, kind, float(w))
+        x = np.asarray(solve(p), float)
+        err = p.relative_error(x)
+        rows.append((float(w), err))
+        if err < best[0]:
+            best = (err, float(w), x)
+    return best[1], best[2], rows
+
+
+__all__ = ["WEIGHT_KINDS", "WeightChoice", "discrepancy_weight", "noise_energy",
+           "oracle_weight", "residual_sq", "reweighted"]
