@@ -22,7 +22,8 @@ from polnlos_opt.bench import (BENCH_DIR, RESULT_COLUMNS, TRACE_COLUMNS, Benchma
 from polnlos_opt.bench.cache import load_cached_problem
 from polnlos_opt.bench.report import (fitted_slope, load_results, pareto_front,
                                       performance_profile, shifted_geometric_mean)
-from polnlos_opt.cli.bench import build_parser, main as cli_main
+from polnlos_opt.cli.bench import build_parser
+from polnlos_opt.cli.main import main as cli_main
 from polnlos_opt.problem.verdict import TIERS, success_flags
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -198,7 +199,7 @@ def test_resume_after_sigkill_runs_each_run_once(tmp_path, backend_file):
     f = tmp_path / "resume.toml"
     f.write_text(toml_text(d))
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "polnlos_opt.cli.bench", "bench", str(f), "--out", str(out),
+    cmd = [sys.executable, "-m", "polnlos_opt.cli", "bench", str(f), "--out", str(out),
            "--jobs", "1", "--quiet", "--no-report", "--allow-custom-backends"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     table = Table(out / "results.csv", RESULT_COLUMNS)

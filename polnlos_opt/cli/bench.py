@@ -1,8 +1,8 @@
 """``polnlos bench`` and ``polnlos report``: run a benchmark sweep, write its report.
 
-``add_parsers(subparsers)`` registers both commands on the main CLI; ``python -m
-polnlos_opt.cli.bench ...`` runs them standalone. Bad input is one ``error: ...`` line on
-stderr and exit status 2.
+``add_parsers(subparsers)`` registers both commands on the main CLI (``polnlos`` or
+``python -m polnlos_opt.cli``). Bad input is one ``error: ...`` line on stderr and exit
+status 2.
 """
 
 from __future__ import annotations
@@ -68,13 +68,3 @@ def build_parser() -> argparse.ArgumentParser:
     add_parsers(p.add_subparsers(dest="command", required=True))
     return p
 
-
-def main(argv=None) -> int:
-    """``python -m polnlos_opt.cli.bench``: the same entry point and error handling as ``polnlos``."""
-    from .main import main as polnlos_main
-
-    return polnlos_main(argv)
-
-
-if __name__ == "__main__":
-    sys.exit(main())
