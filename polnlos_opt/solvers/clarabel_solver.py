@@ -11,7 +11,9 @@ and tv_hat sum t added to the objective. Clarabel's own gap is relative to its o
 which leaves out y^T y; so a TV solve is certified on the full objective instead: the dual
 of its TV cones is the TV dual p of :func:`polnlos_opt.problem.core.dual_gap`, and the
 returned ``info["certified_gap"]`` is (f(u) - L(u, p)) / f(u). Status is ``optimal`` only if
-Clarabel solved it and that gap is <= max(``options.tol``, ``CERTIFY_FLOOR``).
+that gap is <= max(``options.tol``, ``CERTIFY_FLOOR``) and Clarabel solved it; when the
+first solve misses the floor, one polish solve at ``POLISH_TOL`` follows (its
+"AlmostSolved" accepted, since the certificate is checked independently).
 """
 
 from __future__ import annotations
@@ -58,6 +60,34 @@ def tv_epigraph(problem, G: sp.spmatrix, h: np.ndarray, cones: list):
     return G, np.concatenate([h, np.zeros(3 * n_t)]), cones + [clarabel.SecondOrderConeT(3)] * n_t, n_t
 
 
+STATUS_MAP = {"Solved": "optimal", "MaxIterations": "max_iter", "MaxTime": "time_limit"}
+#: second, tighter solve of a TV problem whose certificate missed CERTIFY_FLOOR; its
+#: "AlmostSolved" is accepted when the certificate then passes
+POLISH_TOL = 1e-12
+
+
+def _clarabel(P, q, G, h, cones, options: SolverOptions, tol: float, time_limit: float):
+    settings = clarabel.DefaultSettings()
+    settings.tol_gap_abs = tol
+    settings.tol_gap_rel = tol
+    settings.tol_feas = tol
+    settings.tol_ktratio = min(1e-8, tol)
+    settings.max_iter = min(options.max_iter, 500)
+    settings.time_limit = float(time_limit)
+    settings.verbose = options.verbose
+    for k, v in options.extra.items():
+        setattr(settings, k, v)
+    sol = clarabel.DefaultSolver(P, q, G, h, cones, settings).solve()
+    return sol, str(sol.status)
+
+
+def _tv_certificate(sc, sol, u, n_t: int) -> float:
+    """Certified relative gap on the full objective from the TV cones' duals (p = -z)."""
+    z = np.asarray(sol.z, float)[-3 * n_t:].reshape(n_t, 3)
+    cert, f = core.dual_gap(sc, u, -z[:, 1:].ravel())  # p = -z_D (stationarity in u)
+    return cert / max(f, core.GAP_FLOOR * sc.yty, np.finfo(float).tiny)
+
+
 def solve(problem, options: SolverOptions) -> Result:
     t0 = time.perf_counter()
     sc = problem.scaled
@@ -69,25 +99,11 @@ def solve(problem, options: SolverOptions) -> Result:
         G, h, cones, n_t = tv_epigraph(problem, G, h, cones)
         P = sp.block_diag([P, sp.csc_matrix((n_t, n_t))], format="csc")
         q = np.concatenate([q, np.full(n_t, sc.tv_weight)])
-    settings = clarabel.DefaultSettings()
     tol = min(REFERENCE_TOL, options.tol)
-    settings.tol_gap_abs = tol
-    settings.tol_gap_rel = tol
-    settings.tol_feas = tol
-    settings.tol_ktratio = min(1e-8, tol)
-    settings.max_iter = min(options.max_iter, 500)
-    settings.time_limit = float(options.time_limit)
-    settings.verbose = options.verbose
-    for k, v in options.extra.items():
-        setattr(settings, k, v)
-    solver = clarabel.DefaultSolver(P, q, G, h, cones, settings)
     build = time.perf_counter() - t0
     t1 = time.perf_counter()
-    sol = solver.solve()
-    solve_s = time.perf_counter() - t1
-    status = str(sol.status)
-    mapping = {"Solved": "optimal", "MaxIterations": "max_iter", "MaxTime": "time_limit"}
-    st = mapping.get(status, "failed")
+    sol, status = _clarabel(P, q, G, h, cones, options, tol, options.time_limit)
+    st = STATUS_MAP.get(status, "failed")
     u = np.asarray(sol.x, float)[:problem.n]
     info = {"clarabel_status": status, "tol": tol}
     message = f"clarabel status {status}"
@@ -95,14 +111,26 @@ def solve(problem, options: SolverOptions) -> Result:
         u = np.zeros(problem.n)
         st = "failed"
     elif sc.has_tv:
-        z = np.asarray(sol.z, float)[-3 * n_t:].reshape(n_t, 3)
-        cert, f = core.dual_gap(sc, u, -z[:, 1:].ravel())  # p = -z (stationarity)
-        gap = cert / max(f, core.GAP_FLOOR * sc.yty, np.finfo(float).tiny)
+        floor = max(options.tol, CERTIFY_FLOOR)
+        gap = _tv_certificate(sc, sol, u, n_t)
+        if st in ("optimal", "failed") and not gap <= floor \
+                and time.perf_counter() - t1 < options.time_limit:
+            sol2, status2 = _clarabel(P, q, G, h, cones, options, POLISH_TOL,
+                                      options.time_limit - (time.perf_counter() - t1))
+            u2 = np.asarray(sol2.x, float)[:problem.n]
+            gap2 = _tv_certificate(sc, sol2, u2, n_t) if np.all(np.isfinite(u2)) else np.inf
+            info["polish_status"] = status2
+            if gap2 < gap:
+                sol, u, gap, status = sol2, u2, gap2, status2
+                message = f"clarabel status {status} (polished at tol {POLISH_TOL:g})"
+            st = "optimal" if gap <= floor and status in ("Solved", "AlmostSolved") else "failed"
         info["certified_gap"] = gap
         message += f", certified gap {gap:.2e}"
-        if st == "optimal" and not gap <= max(options.tol, CERTIFY_FLOOR):
+        if st == "optimal" and not gap <= floor:
             st = "failed"
-            message += f" above {max(options.tol, CERTIFY_FLOOR):.0e}"
+        if st == "failed":
+            message += f" (needs <= {floor:.0e})"
+    solve_s = time.perf_counter() - t1
     return Result(backend=NAME, x=problem.from_scaled(u), status=st, iterations=int(sol.iterations),
                   build_seconds=build, solve_seconds=solve_s,
                   trace=trace_point(problem, problem.from_scaled(u), solve_s) if options.trace else [],

@@ -1,0 +1,154 @@
+"""Issue 11: total variation beside Tikhonov, weights by the discrepancy principle and the
+oracle, and the certified speed of admm against Clarabel on TV problems; one run.
+
+Data: ``make_problem(scene, "linear", noise, seed)`` (full Mueller physics on a finer grid
+through the scene's camera, plus Gaussian noise ``noise``). Configurations on the same data:
+
+* ``thesis``: the thesis's recipe, Tikhonov on s0, thesis constraints, ``admm-thesis``;
+* ``tikhonov``: Tikhonov on s0, exact Stokes cone, ``admm``;
+* ``tv-s0``: isotropic TV on s0 (lam = ``--tv-lam``), exact cone, ``admm``;
+* ``tv-s012``: TV on s0, s1 and s2 with one weight.
+
+Each weight is chosen twice: by the discrepancy principle (:mod:`polnlos_opt.problem.weights`,
+noise std only) and by the oracle (best s0 error on a log grid), both reported. Speed: admm
+and Clarabel on the TV problem at the rule's weight, each to a certified gap of 1e-6 (admm)
+/ its reference tolerance (Clarabel, certified on the full objective), times in seconds.
+Writes ``tv_regularisers.{csv,md,png}`` into ``--out``.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+import forward
+from polnlos_opt import backends as solvers
+from polnlos_opt.problem.assemble import make_problem
+from polnlos_opt.problem.weights import discrepancy_weight, oracle_weight, reweighted
+
+from common import markdown_table, save_figure, write_table, write_text, parser
+
+CONFIGS = {  # name -> (backend, constraints, weight kind, TV components)
+    "thesis": ("admm-thesis", "thesis", "lam", None),
+    "tikhonov": ("admm", "exact", "lam", None),
+    "tv-s0": ("admm", "exact", "tv_weight", ("s0",)),
+    "tv-s012": ("admm", "exact", "tv_weight", ("s0", "s1", "s2")),
+}
+
+
+def solver_of(backend: str, tol: float, time_limit: float):
+    opts = solvers.SolverOptions(tol=tol, time_limit=time_limit, trace=False)
+    return lambda p: solvers.run(p, backend, opts).x
+
+
+def main(argv=None) -> int:
+    ap = parser(__doc__.splitlines()[0])
+    ap.set_defaults(scene="glossy-close")
+    ap.add_argument("--noise", type=float, default=1e-3)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--tv-lam", type=float, default=1e-7, help="relative lam beside TV")
+    ap.add_argument("--speed-scene", default="thesis", help="scene of the admm/Clarabel timing")
+    args = ap.parse_args(argv)
+    scene = forward.load_scene("glossy-close-tiny" if args.quick else args.scene)
+    speed_scene = forward.load_scene("glossy-close-tiny" if args.quick else args.speed_scene)
+    grid = np.logspace(-7, -1, 4 if args.quick else 13)
+    search_tol, limit = (1e-5, 20.0) if args.quick else (1e-5, 30.0)
+    base = {}
+    rows, images = [], {}
+    t_start = time.perf_counter()
+    for name, (backend, constraints, kind, comps) in CONFIGS.items():
+        key = (constraints, comps is not None)
+        tv_kw = {"tv_weight": 1e-3, "tv_components": comps} if comps else {}
+        p0 = make_problem(scene, "linear", noise=args.noise, seed=args.seed,
+                          lam=args.tv_lam if comps else 1e-4, constraints=constraints, **tv_kw)
+        base[name] = p0
+        solve = solver_of(backend, search_tol, limit)
+        rule = discrepancy_weight(p0, kind, solve, lo=1e-8, hi=1e-1, rtol=0.1)
+        w_or, x_or, _ = oracle_weight(p0, kind, solve, grid)
+        for how, w, x in (("discrepancy", rule.weight, rule.x), ("oracle", w_or, x_or)):
+            p = reweighted(p0, kind, w)
+            rows.append({"config": name, "backend": backend, "constraints": constraints,
+                         "weight_kind": kind, "weight_rule": how, "weight_relative": w,
+                         "relative_error": p.relative_error(x), "psnr": p.psnr(x),
+                         "residual_to_noise": float(np.sqrt(rule.residual_sq / rule.target_sq))
+                         if how == "discrepancy" else float("nan"),
+                         "solves": len(rule.evaluations) if how == "discrepancy" else len(grid)})
+            images[(name, how)] = p.image(x)
+        print(f"{name}: rule w={rule.weight:.3g} err={rows[-2]['relative_error']:.4f}  "
+              f"oracle w={w_or:.3g} err={rows[-1]['relative_error']:.4f}", flush=True)
+    err = {(r["config"], r["weight_rule"]): r["relative_error"] for r in rows}
+    best = min((r for r in rows), key=lambda r: r["relative_error"])
+    best_rule = min((r for r in rows if r["weight_rule"] == "discrepancy"),
+                    key=lambda r: r["relative_error"])
+
+    # speed: admm vs Clarabel on the TV problem at the rule's weight
+    w_tv = next(r["weight_relative"] for r in rows
+                if r["config"] == "tv-s0" and r["weight_rule"] == "discrepancy")
+    sp = make_problem(speed_scene, "linear", noise=args.noise, seed=args.seed, lam=args.tv_lam,
+                      tv_weight=w_tv)
+    _ = sp.scaled.gram
+    ref = solvers.run(sp, "clarabel", solvers.SolverOptions(time_limit=600, trace=False))
+    fast = solvers.run(sp, "admm", solvers.SolverOptions(tol=1e-6, time_limit=120, trace=False))
+    speed = {"speed_scene": speed_scene.name, "speed_n": sp.n, "tv_relative": w_tv,
+             "clarabel_status": ref.status, "clarabel_seconds": ref.solve_seconds + ref.build_seconds,
+             "clarabel_certified_gap": ref.info.get("certified_gap"),
+             "admm_status": fast.status, "admm_seconds": fast.solve_seconds + fast.build_seconds,
+             "admm_certified_gap": fast.info.get("certified_gap"),
+             "admm_gap_to_clarabel": sp.relative_gap(fast.x, ref.objective),
+             "admm_iterations": fast.iterations}
+    speed["time_ratio_admm_to_clarabel"] = speed["admm_seconds"] / speed["clarabel_seconds"]
+    ratios = {
+        "best_error": best["relative_error"], "best_config": f"{best['config']}/{best['weight_rule']}",
+        "best_over_thesis_oracle": best["relative_error"] / err[("thesis", "oracle")],
+        "rule_over_oracle_tv_s0": err[("tv-s0", "discrepancy")] / err[("tv-s0", "oracle")],
+        "rule_over_oracle_tikhonov": err[("tikhonov", "discrepancy")] / err[("tikhonov", "oracle")],
+        "best_rule_error": best_rule["relative_error"],
+        "best_rule_over_thesis_oracle": best_rule["relative_error"] / err[("thesis", "oracle")],
+    }
+    for k, v in {**ratios, **speed}.items():
+        print(f"{k}: {v:.4g}" if isinstance(v, float) else f"{k}: {v}")
+    for r in rows:
+        r.update(scene=scene.name, noise=args.noise, seed=args.seed)
+    out = __import__("pathlib").Path(args.out)
+    write_table(rows + [{"config": "speed", **speed}, {"config": "ratios", **ratios}],
+                out / "tv_regularisers.csv")
+    keys = ["config", "backend", "weight_rule", "weight_relative", "relative_error", "psnr",
+            "residual_to_noise", "solves"]
+    fmt = {"weight_relative": "{:.3g}", "relative_error": "{:.4f}", "psnr": "{:.2f}",
+           "residual_to_noise": "{:.3f}"}
+    md = (f"# Total variation vs Tikhonov (issue 11)\n\nScene `{scene.name}`, linear model, "
+          f"noise {args.noise:g} plus camera noise, seed {args.seed}; data from the full "
+          f"Mueller physics on a 2x2-finer grid. Weights: discrepancy principle (noise std "
+          f"only) and oracle (best s0 error on a grid of {len(grid)} weights). Run took "
+          f"{time.perf_counter() - t_start:.0f} s.\n\n"
+          + markdown_table(rows, keys, fmt) + "\n## Ratios\n\n"
+          + "\n".join(f"- {k}: {v:.4g}" if isinstance(v, float) else f"- {k}: {v}"
+                      for k, v in ratios.items())
+          + f"\n\n## admm vs Clarabel on a TV problem (`{speed_scene.name}`, n = {sp.n})\n\n"
+          + "\n".join(f"- {k}: {v:.4g}" if isinstance(v, float) else f"- {k}: {v}"
+                      for k, v in speed.items()) + "\n")
+    write_text(md, out / "tv_regularisers.md")
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, axes = plt.subplots(2, len(CONFIGS) + 1, figsize=(2.6 * (len(CONFIGS) + 1), 5.4))
+    truth = base["tikhonov"].image(base["tikhonov"].x_true)
+    for row_i, how in enumerate(("discrepancy", "oracle")):
+        axes[row_i, 0].imshow(truth, cmap="gray", vmin=0, vmax=scene.monitor.I_max)
+        axes[row_i, 0].set_title("truth", fontsize=8)
+        for j, name in enumerate(CONFIGS, start=1):
+            axes[row_i, j].imshow(images[(name, how)], cmap="gray", vmin=0,
+                                  vmax=scene.monitor.I_max)
+            axes[row_i, j].set_title(f"{name} ({how})\nerr {err[(name, how)]:.3f}", fontsize=8)
+    for a in axes.ravel():
+        a.set_xticks([]), a.set_yticks([])
+    fig.tight_layout()
+    save_figure(fig, out / "tv_regularisers.png")
+    plt.close(fig)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
