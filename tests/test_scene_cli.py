@@ -140,7 +140,9 @@ def test_cli_solve_writes_outputs(tmp_path):
     for key in ("status", "objective", "relative_gap", "max_violation", "relative_error", "psnr",
                 "iterations", "build_seconds", "solve_seconds"):
         assert key in out
-    assert out["status"] == "optimal"
+    assert out["status"] == "optimal" and out["verified"] and out["verdict"] == "success"
+    assert out["reference"]["certified_gap"] <= 1e-10
+    assert 0 <= out["relative_gap"] <= out["certified_gap"] + 1e-12 and out["tier"] == "mid"
     x = np.load(tmp_path / "x.npy")
     assert x.shape == (192,)
     assert (tmp_path / "reconstruction.png").stat().st_size > 0
@@ -159,3 +161,24 @@ def test_known_polarisation_without_polariser_keeps_one_unknown_and_the_polarise
                                                     monitor={"polarisation_known": True})
     choice = select_model(scene)
     assert choice.model == "known-angle" and (choice.n_in, choice.n_out) == (1, 1)
+
+
+def test_cli_solve_says_when_a_claimed_optimum_fails_the_check():
+    r = run_cli("solve", "--backend", "admm", "--tol", "1e-2", "--max-iter", "20",
+                "--tier", "high", "--json")
+    out = json.loads(r.stdout)
+    assert r.returncode == 1 and not out["verified"]
+    if out["status"] == "optimal":
+        assert "claims an optimum but the independent check fails" in out["verdict_reason"]
+    text = run_cli("solve", "--backend", "admm", "--tol", "1e-2", "--max-iter", "20",
+                   "--tier", "high")
+    assert text.returncode == 1 and "NOT verified" in text.stdout
+
+
+def test_cli_solve_default_is_small_and_noisy():
+    from polnlos_opt.cli.main import build_parser
+
+    args = build_parser().parse_args(["solve"])
+    assert args.scene == "tiny" and args.noise > 0 and args.tier == "mid"
+    assert "exit status: 0 verified" in build_parser()._subparsers._group_actions[0] \
+        .choices["solve"].format_help()

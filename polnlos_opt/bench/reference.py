@@ -4,8 +4,9 @@ full objective (:mod:`polnlos_opt.problem.certificate`), whichever backend produ
 Pipeline (:func:`certified_reference`): Clarabel at 1e-10 on the quadratic form when the
 problem is small enough to finish (its interior-point answer was measured 0.8-1.1e-8 above the
 optimum on the shipped problems: the quadratic form's own gap leaves y^T y out), then exact
-``admm`` warm-started from the best point so far until its certified gap reaches
-``ADMM_TARGET``, then the reduced-Newton :func:`~polnlos_opt.problem.certificate.polish`.
+``admm`` warm-started from the best point so far until its own certified gap reaches
+``ADMM_TARGET`` (time-boxed: max(20 s, 3 x Clarabel's time)), then the reduced-Newton
+:func:`~polnlos_opt.problem.certificate.polish`; admm and polish once more if still short.
 Every candidate is certified independently of the backend that produced it; the one with the
 smallest certified gap is the reference. Measured on the default benchmark's thesis-32 linear
 problem (n = 2700, 1 core): Clarabel 12 s, certified gap 2.4e-8; + admm + polish 2.3e-11.
@@ -23,8 +24,9 @@ from ..problem.verdict import TIERS
 
 #: the certified gap every reference should reach (tighter than the high tier's 1e-9)
 CERTIFIED_TARGET = 1e-10
-#: the admm polish stops at this certified gap (its own, on a low-rank Q~ <= Q)
-ADMM_TARGET = 2e-11
+#: the admm stage stops at this certified gap (its own, on a low-rank Q~ <= Q; the polish
+#: after it closes the rest)
+ADMM_TARGET = 1e-10
 #: Clarabel's cost grows ~ n^3 (9-60 s at 2700 unknowns): above this it is not tried
 CLARABEL_MAX_N = 6000
 
@@ -54,25 +56,26 @@ def certified_reference(problem, *, time_limit: float, clarabel_x=None,
         clarabel_seconds = res.solve_seconds + res.build_seconds
         clarabel_x = res.x if res.status in ("optimal", "max_iter", "time_limit") else None
     add("clarabel", clarabel_x, clarabel_seconds)
-    start = min(candidates, key=lambda c: c["cert"].certified_gap)["x"] if candidates else None
-    remaining = deadline - time.perf_counter()
-    if remaining > 0.5:
+    for _ in range(2):  # admm (time-boxed) then polish; twice when still short
+        if candidates and min(c["cert"].certified_gap for c in candidates) <= CERTIFIED_TARGET:
+            break
+        start = min(candidates, key=lambda c: c["cert"].certified_gap) if candidates else None
+        box = min(deadline - time.perf_counter(), max(20.0, 3.0 * clarabel_seconds))
+        if box < 0.5:
+            break
         t1 = time.perf_counter()
         extra = {"eps_abs": 0.0, "eps_rel": 0.0}
         if start is not None:
-            extra["x0"] = start
+            extra["x0"] = start["x"]
         res = backends.run(problem, "admm", backends.SolverOptions(
-            tol=ADMM_TARGET, max_iter=100_000, time_limit=remaining, extra=extra))
-        label = "clarabel+admm" if start is not None else "admm"
+            tol=ADMM_TARGET, max_iter=1_000_000, time_limit=box, extra=extra))
+        label = (start["source"] + "+admm") if start is not None else "admm"
         add(label, res.x, time.perf_counter() - t1)
-    for c in sorted(candidates, key=lambda c: c["source"] == "clarabel"):  # admm's first
-        best_gap = min(c["cert"].certified_gap for c in candidates)
-        if best_gap <= CERTIFIED_TARGET / 10 or time.perf_counter() > deadline:
-            break
-        t1 = time.perf_counter()
-        x_pol, cert = polish(problem, c["x"], target=CERTIFIED_TARGET / 10)
-        candidates.append({"source": c["source"] + "+polish", "x": x_pol, "cert": cert,
-                           "seconds": time.perf_counter() - t1})
+        if time.perf_counter() < deadline:
+            t1 = time.perf_counter()
+            x_pol, cert = polish(problem, candidates[-1]["x"], target=CERTIFIED_TARGET / 10)
+            candidates.append({"source": label + "+polish", "x": x_pol, "cert": cert,
+                               "seconds": time.perf_counter() - t1})
     if not candidates:
         return {"x": None, "objective": None, "bound": None, "certified_gap": None,
                 "source": "", "status": "failed", "seconds": time.perf_counter() - t0,

@@ -130,48 +130,129 @@ def _write_solution(out_dir, p, res) -> None:
     (out / "reconstruction.png.tmp.png").replace(out / "reconstruction.png")
 
 
+SOLVE_EPILOG = """verdict: the solver's claim (status) is checked independently. The reference is
+the best point with a certified gap on the full objective (Clarabel, then admm and a polish:
+polnlos_opt.bench.reference); the answer's relative gap to it and its max violation must be
+within the tier's tolerance (--tier: low 1e-3, mid 1e-6, high 1e-9), and the tier must not be
+tighter than the reference's own certified gap (else "unverifiable"). Without a reference
+(--no-reference) the answer's own certified gap (a dual bound, never above the true gap) is
+used. exit status: 0 verified at the tier; 1 ran but not verified (failed, unverifiable or not
+claimed optimal); 2 bad input."""
+
+
+def solve_verdict(p, res, tier: str, *, reference=None) -> dict:
+    """The independent verdict on ``res`` at ``tier``: gap to the certified ``reference``
+    (:func:`polnlos_opt.bench.reference.certified_reference` output, or None: the answer's own
+    certificate), violation, ``verified`` and a sentence saying why."""
+    from ..problem.certificate import certify, polish, tier_verdicts
+    from ..problem.verdict import TIERS, relative_gap_value
+
+    tol = TIERS[tier]
+    if not np.all(np.isfinite(res.x)):
+        return {"tier": tier, "tol": tol, "verified": False, "result": "failed",
+                "reason": "the answer contains NaN or Inf", "relative_gap": None,
+                "certified_gap": None, "max_violation": None, "reference": None}
+    viol = p.max_violation(res.x)
+    f = p.objective(res.x)
+    bounds = [certify(p, res.x).bound]
+    if reference is not None and reference.get("bound") is not None:
+        bounds.append(reference["bound"])
+    else:
+        bounds.append(polish(p, p.project(res.x))[1].bound)
+    own_gap = relative_gap_value(f, max(bounds), float(p.y @ p.y))  #: >= the true gap (d <= f*)
+    if reference is not None and reference.get("status") == "optimal":
+        gap = p.relative_gap(res.x, reference["objective"])
+        ref_cert = reference["certified_gap"]
+        basis = (f"relative gap {gap:.2e} to the certified reference (its certified gap "
+                 f"{ref_cert:.1e}, from {reference['source']})")
+    else:
+        gap, ref_cert = own_gap, 0.0
+        basis = f"certified gap {own_gap:.2e} of the answer itself (dual bound, no reference)"
+    result = tier_verdicts(res.status, gap, viol, ref_cert)[tier]
+    claim = "claims an optimum" if res.status == "optimal" else f"stopped with {res.status}"
+    if result == "success":
+        reason = f"verified at the {tier} tier (tol {tol:g}): {basis}, max violation {viol:.1e}"
+    elif result == "unverifiable":
+        reason = (f"unverifiable at the {tier} tier (tol {tol:g}): the reference's certified gap "
+                  f"{ref_cert:.1e} is looser than the tier")
+    else:
+        why = []
+        if res.status != "optimal":
+            why.append(f"the solver {claim}")
+        if not (gap <= tol):
+            why.append(f"{basis} exceeds {tol:g}")
+        if not (viol <= tol):
+            why.append(f"max violation {viol:.1e} exceeds {tol:g}")
+        lead = ("NOT verified: the solver claims an optimum but the independent check fails"
+                if res.status == "optimal" else "NOT verified")
+        reason = f"{lead} at the {tier} tier: " + "; ".join(why)
+    return {"tier": tier, "tol": tol, "verified": result == "success", "result": result,
+            "reason": reason, "relative_gap": gap, "certified_gap": own_gap,
+            "max_violation": viol,
+            "reference": None if reference is None else {
+                k: reference.get(k) for k in ("status", "objective", "bound", "certified_gap",
+                                              "source", "seconds")}}
+
+
 def cmd_solve(args) -> int:
     from .. import backends as solvers
 
     p = _problem_from_args(args)
     opts = solvers.SolverOptions(tol=args.tol, max_iter=args.max_iter, time_limit=args.time_limit)
-    ref = None
-    if args.reference and args.backend != "clarabel":
-        ref = solvers.run(p, "clarabel", solvers.SolverOptions(time_limit=args.time_limit))
     res = solvers.run(p, args.backend, opts)
-    if res.status == "optimal" and args.backend == "clarabel":
-        f_ref = res.objective
-    else:
-        f_ref = ref.objective if ref is not None and ref.status == "optimal" else None
+    reference = None
+    if args.reference:
+        from ..bench.reference import certified_reference
+
+        clar_x = res.x if args.backend == "clarabel" else None
+        reference = certified_reference(p, time_limit=args.time_limit, clarabel_x=clar_x,
+                                        clarabel_seconds=res.solve_seconds)
+        reference.pop("x", None)
+    verdict = solve_verdict(p, res, args.tier, reference=reference)
     finite = np.all(np.isfinite(res.x))
-    ev = p.evaluate(res.x, f_ref) if finite else {}
-    out = {"backend": args.backend, "status": res.status, "objective": res.objective,
-           "relative_gap": ev.get("relative_gap"), "max_violation": ev.get("max_violation"),
+    ev = p.evaluate(res.x) if finite else {}
+    out = {"backend": args.backend, "status": res.status, "claim": res.message,
+           "verified": verdict["verified"], "verdict": verdict["result"],
+           "verdict_reason": verdict["reason"], "tier": args.tier, "tier_tol": verdict["tol"],
+           "objective": res.objective, "relative_gap": verdict["relative_gap"],
+           "certified_gap": verdict["certified_gap"], "max_violation": ev.get("max_violation"),
            "optimality": ev.get("optimality"), "relative_error": ev.get("relative_error"),
            "psnr": ev.get("psnr"), "iterations": res.iterations,
            "build_seconds": res.build_seconds, "solve_seconds": res.solve_seconds,
-           "message": res.message, "model": p.meta.get("model"), "n_unknowns": p.n,
-           "constraints": p.constraints, "reference_status": ref.status if ref else None}
+           "model": p.meta.get("model"), "n_unknowns": p.n, "constraints": p.constraints,
+           "reference": verdict["reference"],
+           "reference_status": reference["status"] if reference else None}
     if args.out and finite:
         _write_solution(args.out, p, res)
         out["out"] = args.out
     if args.json:
         _print_json(out)
     else:
-        for k, v in out.items():
-            print(f"{k:16s} {v}")
-    return 0 if res.status in ("optimal", "max_iter", "time_limit") else 1
+        print(f"{args.backend}: {res.status} ({res.message})")
+        print(f"verdict: {verdict['reason']}")
+        for k in ("objective", "relative_gap", "certified_gap", "max_violation", "optimality",
+                  "relative_error", "psnr", "iterations", "build_seconds", "solve_seconds",
+                  "model", "n_unknowns", "constraints"):
+            v = out[k]
+            print(f"  {k:16s} {f'{v:.6g}' if isinstance(v, float) else v}")
+        if reference:
+            print(f"  {'reference':16s} f {reference['objective']:.12g}, certified gap "
+                  f"{reference['certified_gap']:.1e} ({reference['source']})")
+        if out.get("out"):
+            print(f"  wrote {out['out']}")
+    return 0 if verdict["verified"] else 1
 
 
-def _add_problem_args(s) -> None:
-    s.add_argument("--scene", default="thesis", help="built-in scene name or TOML file")
+def _add_problem_args(s, scene: str = "thesis", noise: float = 0.0) -> None:
+    s.add_argument("--scene", default=scene, help=f"built-in scene name or TOML file "
+                                                   f"(default {scene})")
     s.add_argument("--problem", default=None, help="solve a problem file (.npz/.mat) instead")
     s.add_argument("--model", choices=MODELS, default=None,
                    help="model (default: the smallest adequate one for the scene)")
     s.add_argument("--image", default="smiley")
     s.add_argument("--black-level", type=float, default=None)
-    s.add_argument("--noise", type=float, default=0.0,
-                   help="extra Gaussian noise, std as a fraction of max s0 of y (default 0)")
+    s.add_argument("--noise", type=float, default=noise,
+                   help=f"extra Gaussian noise, std as a fraction of max s0 of y (default {noise:g})")
     s.add_argument("--camera-noise", action=argparse.BooleanOptionalAction, default=True,
                    help="simulate the scene's camera: polariser images, shot and read noise, "
                         "quantisation (default on)")
@@ -215,14 +296,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="P.npz or P.mat")
     s.set_defaults(func=cmd_export_problem)
 
-    s = sub.add_parser("solve", help="solve a scene's problem (or a problem file) with a backend")
-    _add_problem_args(s)
+    s = sub.add_parser("solve", help="solve a scene's problem (or a problem file) with a backend "
+                                     "and verify the answer independently",
+                       description="Solve one problem (default: the tiny scene with 1%% noise, "
+                                   "seconds) and check the answer independently.",
+                       epilog=SOLVE_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _add_problem_args(s, scene="tiny", noise=0.01)
     s.add_argument("--backend", default="clarabel")
+    s.add_argument("--tier", choices=("low", "mid", "high"), default="mid",
+                   help="accuracy tier of the verdict: low 1e-3, mid 1e-6 (default), high 1e-9")
     s.add_argument("--tol", type=float, default=1e-8)
     s.add_argument("--max-iter", type=int, default=20000)
     s.add_argument("--time-limit", type=float, default=120.0)
     s.add_argument("--no-reference", dest="reference", action="store_false",
-                   help="skip the Clarabel reference (no relative_gap)")
+                   help="skip the certified reference: the verdict then uses the answer's own "
+                        "certified gap")
     s.add_argument("--out", default=None, help="write x.npy and reconstruction.png here")
     s.set_defaults(func=cmd_solve)
     _add_plugin_parsers(sub)

@@ -9,7 +9,8 @@ support function of the compact K (closed form per pixel),
 
 (the Fenchel dual at the dual point 2 (A v - y), the bound the ``admm`` backend uses). The
 certified gap of a feasible x = u is then evaluated as a sum of non-negative terms (no
-cancellation against y^T y):
+cancellation against y^T y; residuals, gradients and sums in extended precision,
+np.longdouble, for a dense A):
 
     f(u) - d(v) = ||A (u - v)||^2 + lam ||d * (u - v)||^2 + sum_pixels [sigma_Ki(-g_i) + g_i^T u_i]
 
@@ -61,7 +62,7 @@ def pixel_support_terms(constraints, g: np.ndarray, u: np.ndarray) -> np.ndarray
     """sigma_Ki(-g_i) + g_i^T u_i per pixel (n_pixels,): >= 0 for u_i in K_i."""
     c, rho, t_max = constraints.c, constraints.rho, constraints.I_max
     H = -np.asarray(g).reshape(-1, c)
-    U = np.asarray(u).reshape(-1, c)
+    U = np.asarray(u, H.dtype).reshape(-1, c)
     if c == 1:
         lead = H[:, 0]
     elif constraints.name == "exact":
@@ -75,12 +76,35 @@ def pixel_support_terms(constraints, g: np.ndarray, u: np.ndarray) -> np.ndarray
     return t_max * np.maximum(lead, 0.0) - np.sum(H * U, axis=1)
 
 
+def _extended(sc):
+    """(A, y, d) of the scaled problem in extended precision (np.longdouble) when A is dense:
+    residuals of a low-residual problem then keep their digits (y^T y >> f)."""
+    if sp.issparse(sc.A):
+        return sc.A, sc.y, sc.d
+    cache = sc.__dict__.setdefault("_certificate_extended", {})
+    if not cache:
+        cache.update(A=np.asarray(sc.A, np.longdouble), y=np.asarray(sc.y, np.longdouble),
+                     d=np.asarray(sc.d, np.longdouble))
+    return cache["A"], cache["y"], cache["d"]
+
+
+def _residual_and_gradient(sc, u):
+    """r = A u - y and grad f(u) = 2 (A^T r + lam d^2 u), in extended precision."""
+    A, y, d = _extended(sc)
+    u = np.asarray(u, A.dtype if not sp.issparse(A) else float)
+    r = np.asarray(A @ u).ravel() - y
+    return r, 2 * (np.asarray(A.T @ r).ravel() + sc.lam * d * d * u)
+
+
 def _scaled_gap(sc, u: np.ndarray, v: np.ndarray) -> tuple[float, float]:
-    """(Bregman term, support term) of f(u) - d(v) in scaled units."""
-    du = u - v
-    Adu = np.asarray(sc.A @ du).ravel()
-    bregman = math.fsum(Adu * Adu) + sc.lam * math.fsum((sc.d * du) ** 2)
-    support = math.fsum(pixel_support_terms(sc.constraints, sc.gradient(v), u))
+    """(Bregman term, support term) of f(u) - d(v) in scaled units (extended precision)."""
+    A, _, d = _extended(sc)
+    uu = np.asarray(u, A.dtype if not sp.issparse(A) else float)
+    du = uu - np.asarray(v, uu.dtype)
+    Adu = np.asarray(A @ du).ravel()
+    bregman = float(np.sum(Adu * Adu) + sc.lam * np.sum((d * du) ** 2))
+    _, g = _residual_and_gradient(sc, v)
+    support = float(np.sum(pixel_support_terms(sc.constraints, g, uu)))
     return bregman, support
 
 
@@ -90,8 +114,8 @@ def certify(problem, x, dual_point=None) -> Certificate:
     sc = problem.scaled
     u = problem.to_scaled(problem._check_x(x))
     v = u if dual_point is None else problem.to_scaled(problem._check_x(dual_point))
-    r = np.asarray(sc.A @ u).ravel() - sc.y
-    f_hat = math.fsum(r * r) + sc.lam * math.fsum((sc.d * u) ** 2)
+    r, _ = _residual_and_gradient(sc, u)
+    f_hat = float(np.sum(r * r) + sc.lam * np.sum((np.asarray(sc.d, r.dtype) * u) ** 2))
     bregman, support = _scaled_gap(sc, u, v)
     gap_hat = bregman + support
     scale = problem.alpha ** 2
