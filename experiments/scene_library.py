@@ -10,7 +10,11 @@ Data: :func:`polnlos_opt.problem.assemble.make_problem` with the default physics
 * known-angle: one unknown per pixel (the monitor's angle and degree assumed known) from the
   same four polariser images;
 * intensity: the intensity model (M00 only) from one image without polariser, which still
-  contains the monitor's polarised light through M01 s1 + M02 s2 (the mismatch column).
+  contains the monitor's polarised light through M01 s1 + M02 s2 (the mismatch column);
+* intensity, known angle: the same single unpolarised image inverted with the monitor's
+  polarisation assumed known (one unknown per pixel, M00 k0 + M01 k1 + M02 k2 per pair), so
+  the intensity pipeline is not handicapped by the mismatch: what is left of the polarised
+  pipeline's advantage is information, not modelling.
 
 Inversion: Tikhonov on s0 with the exact Stokes cone, solved by ``admm`` to a certified gap
 of ``--tol``. The weight is the oracle (best error on seed 0 over ``--lams``), stated as
@@ -39,7 +43,8 @@ from common import markdown_table, save_figure, write_table, write_text, parser
 
 SCENES = ["thesis", "occluder", "glossy", "lcd", "unpolarised", "close", "glossy-close"]
 QUICK_SCENES = ["tiny", "glossy-close-tiny", "occluder-tiny"]
-PIPELINES = {"polarised": "linear", "known-angle": "known-angle", "intensity": "intensity"}
+PIPELINES = {"polarised": "linear", "known-angle": "known-angle", "intensity": "intensity",
+             "intensity-known-angle": "known-angle"}
 
 
 def pipelines_for(scene: forward.Scene) -> dict:
@@ -47,12 +52,20 @@ def pipelines_for(scene: forward.Scene) -> dict:
     then assumed known), the polarised and known-angle ones a polariser camera."""
     out = {}
     for name, model in PIPELINES.items():
-        if name != "intensity" and scene.camera.polariser == "none":
+        if not name.startswith("intensity") and scene.camera.polariser == "none":
             continue
-        if name == "known-angle" and scene.monitor.polarisation_degree == 0:
+        if "known-angle" in name and scene.monitor.polarisation_degree == 0:
             continue
         out[name] = model
     return out
+
+
+def camera_scene(scene: forward.Scene, pipeline: str) -> forward.Scene:
+    """The scene as the pipeline's camera sees it: the intensity-known-angle pipeline takes
+    its one image without polariser (the intensity model's data are one image already)."""
+    if pipeline == "intensity-known-angle":
+        return scene.with_changes(camera={"polariser": "none"})
+    return scene
 
 
 def solve_one(scene, model, ltm, *, noise, seed, lam, tol, time_limit):
@@ -77,8 +90,9 @@ def main(argv=None) -> int:
     out = Path(args.out)
     rows, images = [], {}
     for name in names:
-        scene = forward.load_scene(name)
-        for pipe, model in pipelines_for(scene).items():
+        base = forward.load_scene(name)
+        for pipe, model in pipelines_for(base).items():
+            scene = camera_scene(base, pipe)
             ltm = forward.build_ltm(scene, model)
             best = None
             for lam in args.lams:
@@ -115,7 +129,7 @@ def main(argv=None) -> int:
                 "model_mismatch": float(np.mean(mism)),
                 "solve_seconds": float(np.median(secs)) if secs else np.nan,
                 "n_ok": len(errs), "statuses": ",".join(sorted(set(statuses)))})
-            print(f"{name:18s} {pipe:12s} lam {lam:g}: error {rows[-1]['err_mean']:.3f} "
+            print(f"{name:18s} {pipe:21s} lam {lam:g}: error {rows[-1]['err_mean']:.3f} "
                   f"[{rows[-1]['err_min']:.3f}, {rows[-1]['err_max']:.3f}] over {len(errs)} "
                   f"seeds, mismatch {rows[-1]['model_mismatch']:.2e}, "
                   f"{rows[-1]['solve_seconds']:.2f} s", flush=True)

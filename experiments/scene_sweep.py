@@ -8,7 +8,10 @@ runs in minutes) each parameter is varied alone. Every point: honest data (full 
 model on a 2 x 2 finer grid, camera noise plus Gaussian ``--noise`` x peak s0), Tikhonov on
 s0 with the exact cone solved by ``admm``, the oracle weight of seed 0 over ``--lams``, the
 mean and spread of the relative s0 error over ``--seeds`` seeds. Polarised = linear model from
-four polariser images; intensity = intensity model from one unpolarised image. Writes
+four polariser images; intensity = intensity model (M00 only) from one unpolarised image;
+intensity-known-angle = the same unpolarised image inverted with the monitor's polarisation
+assumed known (M00 k0 + M01 k1 + M02 k2: no model mismatch), which separates the information
+polarisation adds from the intensity model's mismatch. Writes
 results/scene_sweep.{csv,md,png}.
 """
 
@@ -37,7 +40,8 @@ SWEEPS = {
     "monitor.polarisation_degree": [0.0, 0.3, 0.6, 0.9, 1.0],
     "monitor.distance_scale": [0.6, 0.8, 1.0, 1.5, 2.0],
 }
-PIPELINES = {"polarised": "linear", "intensity": "intensity"}
+PIPELINES = {"polarised": "linear", "intensity": "intensity",
+             "intensity-known-angle": "known-angle"}
 
 
 def base_scene(name: str, quick: bool) -> forward.Scene:
@@ -110,10 +114,14 @@ def main(argv=None) -> int:
         for value in values:
             scene = vary(base, param, value)
             for pipe, model in PIPELINES.items():
-                st = point(scene, model, noise=args.noise, seeds=args.seeds, lams=args.lams,
+                if pipe == "intensity-known-angle":
+                    scene_seen = scene.with_changes(camera={"polariser": "none"})
+                else:
+                    scene_seen = scene
+                st = point(scene_seen, model, noise=args.noise, seeds=args.seeds, lams=args.lams,
                            tol=args.tol, time_limit=args.time_limit)
                 rows.append({"parameter": param, "value": value, "pipeline": pipe, **st})
-                print(f"{param:28s} {value:6g} {pipe:10s} error {st['err_mean']:.3f} "
+                print(f"{param:28s} {value:6g} {pipe:21s} error {st['err_mean']:.3f} "
                       f"(lam {st['lam_oracle']:g})", flush=True)
     out = Path(args.out)
     write_table(rows, out / "scene_sweep.csv")
@@ -128,7 +136,7 @@ def main(argv=None) -> int:
                                             "n_ok"], fmt), out / "scene_sweep.md")
     fig, axes = plt.subplots(1, len(sweeps), figsize=(3.4 * len(sweeps), 3.2), squeeze=False)
     for ax, param in zip(axes[0], sweeps):
-        for pipe, marker in zip(PIPELINES, ("o-", "s--")):
+        for pipe, marker in zip(PIPELINES, ("o-", "s--", "^:")):
             pts = [r for r in rows if r["parameter"] == param and r["pipeline"] == pipe]
             x = [r["value"] for r in pts]
             y = np.array([r["err_mean"] for r in pts])

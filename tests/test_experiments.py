@@ -75,6 +75,6 @@ def test_scene_sweep(tmp_path):
     run("scene_sweep", tmp_path)
     rows = read(tmp_path / "scene_sweep.csv")
     assert {r["parameter"] for r in rows} == {"wall.m", "wall.gamma_s"}
-    assert {r["pipeline"] for r in rows} == {"polarised", "intensity"}
+    assert {r["pipeline"] for r in rows} == {"polarised", "intensity", "intensity-known-angle"}
     assert all(int(r["n_ok"]) == 1 for r in rows)
     assert (tmp_path / "scene_sweep.png").stat().st_size > 0
