@@ -38,8 +38,9 @@ CONFIGS = {  # name -> (backend, constraints, weight kind, TV components)
 }
 
 
-def solver_of(backend: str, tol: float, time_limit: float):
-    opts = solvers.SolverOptions(tol=tol, time_limit=time_limit, trace=False)
+def solver_of(backend: str, tol: float, time_limit: float, max_iter: int):
+    """x of ``backend`` (its last iterate also at a limit: the weight search needs images)."""
+    opts = solvers.SolverOptions(tol=tol, time_limit=time_limit, max_iter=max_iter, trace=False)
     return lambda p: solvers.run(p, backend, opts).x
 
 
@@ -53,8 +54,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     scene = forward.load_scene("glossy-close-tiny" if args.quick else args.scene)
     speed_scene = forward.load_scene("glossy-close-tiny" if args.quick else args.speed_scene)
-    grid = np.logspace(-7, -1, 4 if args.quick else 13)
-    search_tol, limit = (1e-5, 20.0) if args.quick else (1e-5, 30.0)
+    grid = np.logspace(-7, -1, 3 if args.quick else 13)
+    search_tol, limit, rtol, max_iter = ((1e-4, 5.0, 0.5, 500) if args.quick
+                                         else (1e-5, 30.0, 0.1, 20000))
     base = {}
     rows, images = [], {}
     t_start = time.perf_counter()
@@ -64,8 +66,9 @@ def main(argv=None) -> int:
         p0 = make_problem(scene, "linear", noise=args.noise, seed=args.seed,
                           lam=args.tv_lam if comps else 1e-4, constraints=constraints, **tv_kw)
         base[name] = p0
-        solve = solver_of(backend, search_tol, limit)
-        rule = discrepancy_weight(p0, kind, solve, lo=1e-8, hi=1e-1, rtol=0.1)
+        solve = solver_of(backend, search_tol, limit, max_iter)
+        rule = discrepancy_weight(p0, kind, solve, lo=1e-8, hi=1e-1, rtol=rtol,
+                                  grid_ratio=100.0 if args.quick else 10.0)
         w_or, x_or, _ = oracle_weight(p0, kind, solve, grid)
         for how, w, x in (("discrepancy", rule.weight, rule.x), ("oracle", w_or, x_or)):
             p = reweighted(p0, kind, w)

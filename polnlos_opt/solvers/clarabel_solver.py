@@ -125,6 +125,7 @@ def solve(problem, options: SolverOptions) -> Result:
                 message = f"clarabel status {status} (polished at tol {POLISH_TOL:g})"
             st = "optimal" if gap <= floor and status in ("Solved", "AlmostSolved") else "failed"
         info["certified_gap"] = gap
+        info["epigraph_objective_scaled"] = float(sol.obj_val) + sc.yty
         message += f", certified gap {gap:.2e}"
         if st == "optimal" and not gap <= floor:
             st = "failed"

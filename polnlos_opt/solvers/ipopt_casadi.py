@@ -93,6 +93,9 @@ _MODELS: dict = {}  #: structure key -> _Model
 
 
 def supports(problem):
+    if problem.has_tv:
+        return False, ("ipopt: the total variation epigraph is not implemented yet; solve TV "
+                       "problems with admm or clarabel")
     return True, ""
 
 
