@@ -347,7 +347,7 @@ def test_a_emcee_solve_matches_closed_form_far_from_walls():
     assert res.backend == "emcee" and res.x.shape == (2,)
     assert res.status == "optimal", res.message
     d = res.info["diagnostics"]
-    assert d["reliable"] and d["n_over_tau"] > 50
+    assert d["converged"] and d["n_over_tau"] > 50
     post = build_posterior(p)
     sd = np.sqrt(np.diag(post.unconstrained_cov))
     ess = d["ess_bulk_min"]
@@ -386,11 +386,16 @@ def test_cli_exact_hmc_json_and_outputs(tmp_path, capsys):
                                  "--json", "--out", str(tmp_path)])
     code = cmd_uq(args)
     out = json.loads(capsys.readouterr().out)
-    for key in ("ess_per_second", "acceptance", "tau", "rhat_max", "coverage_90", "reliable",
-                "reason"):
+    for key in ("ess_per_second", "acceptance", "tau", "rhat_max", "coverage_90", "converged",
+                "reason", "calibrated", "calibration", "interval"):
         assert key in out
+    assert "reliable" not in out and "highest-density" in out["interval"]
     assert out["unknowns"] == 64 and out["acceptance"] == 1.0
-    assert code == (0 if out["reliable"] else 1)
+    assert code == (0 if out["converged"] else 1)
+    cal = out["calibration"]
+    assert cal["calibrated"] == (not any(r["low"] for r in cal["levels"].values()))
+    if not cal["calibrated"]:
+        assert "not a sampler failure" in cal["meaning"]
     assert out["ess_per_second"] > 0 and 0 <= out["coverage_90"] <= 1
     for name in ("summary.json", "posterior_maps.png", "corner.png", "trace.png", "coverage.md",
                  "posterior_summary.npz"):
@@ -401,8 +406,8 @@ def test_cli_emcee_refusal_text(capsys):
     args = _parser().parse_args(["uq", "--scene", "tiny", "--model", "linear", "--sampler", "emcee"])
     assert cmd_uq(args) == 1
     text = capsys.readouterr().out
-    assert "reliable        false (refused: dimension 192 > " in text
-    assert "ess_per_second" in text and "coverage_90" in text
+    assert "converged       false (refused: dimension 192 > " in text
+    assert "did the sampler converge?" in text and "do the intervals contain the truth?" in text
 
 
 def test_cli_bad_input():
@@ -415,3 +420,26 @@ def test_cli_bad_input():
 def test_run_uq_unknown_sampler():
     with pytest.raises(ValueError, match="sampler"):
         run_uq(build_posterior(truncated_problem()), "gibbs")
+
+
+def test_highest_density_interval_reaches_the_bound():
+    """A truth on the wall (s0 = 0) is inside the one-sided interval, never an equal-tailed one."""
+    rng = np.random.default_rng(0)
+    samples = np.abs(rng.normal(size=(4000, 3)))  # half-normal: mass piled at the bound 0
+    lo, hi = credible_interval(samples, 0.9, lower=np.zeros(3))
+    assert np.all(lo == 0.0) and np.allclose(hi, 1.645, atol=0.1)
+    truth = np.zeros(3)
+    assert coverage(samples, truth, (0.9,), lower=np.zeros(3))[0.9] == 1.0
+    assert coverage(samples, truth, (0.9,))[0.9] == 0.0  # no bound given: not covered
+    centred = rng.normal(size=(4000, 2))  # symmetric: the shortest interval is central
+    lo, hi = credible_interval(centred, 0.9)
+    assert np.allclose(lo, -1.645, atol=0.2) and np.allclose(hi, 1.645, atol=0.2)
+
+
+def test_calibration_is_a_separate_answer():
+    from polnlos_opt.uq.diagnostics import calibration
+
+    low = calibration({0.9: 0.4}, 64)
+    assert low["calibrated"] is False and "prior" in low["meaning"]
+    assert calibration({0.9: 0.9}, 64)["calibrated"] is True
+    assert calibration(None, 64)["calibrated"] is None

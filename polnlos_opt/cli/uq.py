@@ -1,9 +1,16 @@
-"""``polnlos uq``: sample a scene's reconstruction posterior and report how far to trust it.
+"""``polnlos uq``: sample a scene's reconstruction posterior and answer two separate questions.
 
-Prints ess_per_second, acceptance, tau, rhat_max, coverage_90 (fraction of the true unknowns
-inside their 90% credible intervals) and reliable (with the reason). Exit status 0 when the
-run is reliable, 1 when it ran (or was refused) but is flagged unreliable; bad input raises
-ValueError (the main CLI prints it as one ``error:`` line, status 2).
+1. Did the sampler converge? ``converged`` (with ``reason``) from R-hat across independent
+   chains, bulk/tail ESS, the chain length in autocorrelation times tau, acceptance.
+2. Do the intervals contain the truth? ``coverage_90`` and ``calibration``: the fraction of
+   the true unknowns inside their 90% highest-density intervals (one-sided where the interval
+   reaches a constraint bound, so a black pixel's s0 = 0 can be covered), against nominal.
+   A low coverage from a converged sampler means the posterior (prior or noise model) does
+   not match how the data were made, not that the sampler failed.
+
+Exit status 0 when the sampler converged, 1 when it ran (or was refused) but did not; the
+exit status says nothing about calibration. Bad input raises ValueError (the main CLI
+prints it as one ``error:`` line, status 2).
 """
 
 from __future__ import annotations
@@ -19,7 +26,9 @@ from forward.models import MODELS
 from ..uq import SAMPLERS
 from .jsonio import json_default
 
-KEYS = ("ess_per_second", "acceptance", "tau", "rhat_max", "coverage_90", "reliable")
+#: convergence of the sampler, then calibration of its intervals: two separate answers
+CONVERGENCE_KEYS = ("ess_per_second", "acceptance", "tau", "n_over_tau", "rhat_max")
+KEYS = CONVERGENCE_KEYS + ("converged", "coverage_90", "calibrated")
 
 
 def add_parsers(subparsers) -> None:
@@ -93,7 +102,11 @@ def run(args) -> tuple[dict, object]:
                                        max_steps=args.samples or 200_000)
     res = run_uq(post, args.sampler, n_samples=args.samples or 1000, n_chains=args.chains,
                  seed=args.seed, time_limit=args.time_limit, emcee_settings=emcee_settings)
+    if problem.x_true is not None and res.chains.flat.shape[0] > 0:
+        lower, upper = problem.constraint_set.entry_bounds(problem.n)
+        res.diagnostics.calibrate(res.chains.flat, problem.x_true, lower, upper)
     diag = res.diagnostics.as_dict()
+    diag["calibrated"] = diag["calibration"].get("calibrated")
     summary = {k: diag[k] for k in KEYS}
     summary.update({"reason": diag["reason"], "sampler": args.sampler, "scene": scene.name,
                     "scene_hash": scene.content_hash(), "model": problem.meta["model"],
@@ -101,7 +114,8 @@ def run(args) -> tuple[dict, object]:
                     "n_chains": diag["n_chains"], "n_draws": diag["n_draws"],
                     "seconds": diag["seconds"], "ess_bulk_min": diag["ess_bulk_min"],
                     "ess_tail_min": diag["ess_tail_min"], "n_over_tau": diag["n_over_tau"],
-                    "coverage": diag["coverage"], "info": diag["info"]})
+                    "coverage": diag["coverage"], "calibration": diag["calibration"],
+                    "interval": diag["calibration"]["interval"], "info": diag["info"]})
     return summary, res
 
 
@@ -136,7 +150,7 @@ def write_outputs(out_dir, summary: dict, res) -> list[str]:
                                "coverage": summary["coverage"], "n": problem.n}],
                              path=out / "coverage.md")
         written.append(out / "coverage.md")
-    lo, hi = credible_interval(flat, 0.9)
+    lo, hi = credible_interval(flat, 0.9, *problem.constraint_set.entry_bounds(problem.n))
     np.savez(out / "posterior_summary.npz", mean=flat.mean(0), std=std, lower_90=lo, upper_90=hi)
     written.append(out / "posterior_summary.npz")
     return [str(p) for p in written]
@@ -154,10 +168,18 @@ def cmd_uq(args) -> int:
               f"({summary['sigma_source']})")
         print(f"sampler {summary['sampler']}: {summary['n_chains']} chains x "
               f"{summary['n_draws']} draws in {summary['seconds']:.2f} s")
-        for k in KEYS[:-1]:
+        print("did the sampler converge?")
+        for k in CONVERGENCE_KEYS:
             v = summary[k]
             print(f"  {k:15s} {'n/a' if v is None else f'{v:.4g}'}")
-        print(f"  {'reliable':15s} {str(summary['reliable']).lower()} ({summary['reason']})")
+        print(f"  {'converged':15s} {str(summary['converged']).lower()} ({summary['reason']})")
+        cal = summary["calibration"]
+        print(f"do the intervals contain the truth? ({cal['interval']} intervals)")
+        for lev, row in (cal.get("levels") or {}).items():
+            print(f"  coverage_{int(round(100 * lev)):<6d} {row['coverage']:.3f} (nominal "
+                  f"{lev:g}, band +-{row['band']:.3f}{', LOW' if row['low'] else ''})")
+        calibrated = "n/a" if cal["calibrated"] is None else str(cal["calibrated"]).lower()
+        print(f"  {'calibrated':15s} {calibrated}: {cal['meaning']}")
         for p in summary.get("written", []):
             print(f"  wrote {p}")
-    return 0 if summary["reliable"] else 1
+    return 0 if summary["converged"] else 1

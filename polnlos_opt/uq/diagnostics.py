@@ -6,7 +6,11 @@
   is a chain: walkers of one ensemble are weakly dependent, so it is approximate).
 * tau: integrated autocorrelation time (emcee's estimator, averaged over chains or walkers);
   trusted only when each chain is longer than ``TAU_RULE`` tau.
-* reliable: every check passes; otherwise ``reasons`` says which failed, in words.
+* converged (field ``reliable``): every convergence check passes; otherwise ``reasons``
+  says which failed, in words. It answers "did the sampler converge", nothing more.
+* calibration: "do the intervals contain the truth" (coverage against x_true of highest-
+  density intervals, one-sided at a constraint bound, against nominal; :func:`calibration`
+  says what a low value means). A separate question from convergence.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ RHAT_MAX = 1.01  #: rank-normalised split R-hat must stay below this
 MIN_ESS = 400  #: bulk and tail ESS (total over chains) must reach this
 TAU_RULE = 50  #: chain length must exceed TAU_RULE integrated autocorrelation times
 MIN_CHAINS = 4  #: independent chains (emcee: ensembles) needed for a trusted R-hat
-LEVELS = (0.5, 0.9, 0.95)  #: central credible-interval levels reported
+LEVELS = (0.5, 0.9, 0.95)  #: credible-interval levels reported
 
 
 def _arviz():
@@ -67,21 +71,75 @@ def integrated_time(chains: np.ndarray) -> np.ndarray:
         log.setLevel(level)
 
 
-def credible_interval(samples: np.ndarray, level: float) -> tuple[np.ndarray, np.ndarray]:
-    """Central credible interval per parameter; samples (S, d)."""
+#: a one-sided interval at a bound is used when at most this factor wider than the shortest
+ONE_SIDED_SLACK = 1.1
+#: the interval kind every coverage uses (it can reach the constraint boundary)
+INTERVAL_KIND = "highest-density (shortest), one-sided at a bound"
+
+
+def credible_interval(samples: np.ndarray, level: float, lower=None,
+                      upper=None) -> tuple[np.ndarray, np.ndarray]:
+    """Highest-density credible interval per parameter: the shortest window holding ``level``
+    of the samples (S, d). When that window starts at the smallest sample and a ``lower``
+    bound (d,) is given (or ends at the largest with ``upper``), it is one-sided and reaches
+    the bound: a truncated posterior piles its mass at the wall, and a truth on the wall
+    (a black pixel, s0 = 0) lies outside every equal-tailed interval by construction.
+    "About as short": within ``ONE_SIDED_SLACK`` of the shortest window's width (the shortest
+    window of a finite sample starts a few draws above the wall by chance)."""
     if not 0 < level < 1:
         raise ValueError(f"level: must be in (0, 1), got {level}")
-    lo, hi = np.quantile(samples, [(1 - level) / 2, (1 + level) / 2], axis=0)
+    X = np.sort(np.asarray(samples, float), axis=0)
+    S = X.shape[0]
+    k = min(S - 1, max(1, int(np.ceil(level * S)) - 1))
+    widths = X[k:] - X[:S - k]
+    start = np.argmin(widths, axis=0)
+    cols = np.arange(X.shape[1])
+    lo, hi = X[start, cols].copy(), X[start + k, cols].copy()
+    width = hi - lo
+    if lower is not None:  # one-sided [bound, q_level] when about as short as the HPD window
+        lower = np.broadcast_to(np.asarray(lower, float), lo.shape)
+        at = np.isfinite(lower) & (X[k] - lower <= ONE_SIDED_SLACK * width)
+        lo[at], hi[at] = lower[at], X[k][at]
+    if upper is not None:
+        upper = np.broadcast_to(np.asarray(upper, float), hi.shape)
+        at = np.isfinite(upper) & (upper - X[S - 1 - k] <= ONE_SIDED_SLACK * width)
+        lo[at], hi[at] = X[S - 1 - k][at], upper[at]
     return lo, hi
 
 
-def coverage(samples: np.ndarray, truth: np.ndarray, levels=LEVELS) -> dict:
-    """Fraction of parameters whose true value lies in the central interval, per level."""
+def coverage(samples: np.ndarray, truth: np.ndarray, levels=LEVELS, lower=None,
+             upper=None) -> dict:
+    """Fraction of parameters whose true value lies in its :func:`credible_interval`."""
     out = {}
     for lev in levels:
-        lo, hi = credible_interval(samples, lev)
+        lo, hi = credible_interval(samples, lev, lower, upper)
         out[float(lev)] = float(np.mean((truth >= lo) & (truth <= hi)))
     return out
+
+
+def calibration(cov: dict | None, n: int) -> dict:
+    """Do the intervals contain the truth? Coverage per level against its nominal value with
+    a 3-sigma binomial band over ``n`` unknowns (indicative: neighbouring pixels are not
+    independent), a verdict and what a low value means."""
+    if cov is None:
+        return {"interval": INTERVAL_KIND, "checked": False, "calibrated": None,
+                "meaning": "no truth known: coverage cannot be measured"}
+    rows = {}
+    for lev, frac in cov.items():
+        band = 3.0 * np.sqrt(lev * (1 - lev) / max(n, 1))
+        rows[float(lev)] = {"coverage": frac, "nominal": float(lev),
+                            "low": bool(frac < lev - band), "band": float(band)}
+    low = [lev for lev, r in rows.items() if r["low"]]
+    if low:
+        meaning = (f"coverage below nominal at level(s) {', '.join(f'{v:g}' for v in low)}: the "
+                   "intervals miss the truth too often. With a converged sampler this means "
+                   "the posterior itself is wrong for these data: the prior (Tikhonov weight, "
+                   "flat Stokes set) or the noise model (sigma, the LTM's model error) does not "
+                   "match how the data were made; it is not a sampler failure")
+    else:
+        meaning = "coverage within the binomial band of nominal at every level"
+    return {"interval": INTERVAL_KIND, "checked": True, "calibrated": not low,
+            "levels": rows, "meaning": meaning}
 
 
 @dataclass
@@ -101,18 +159,36 @@ class Diagnostics:
     ess_tail_min: float
     ess_per_second: float  #: ess_bulk_min / seconds
     coverage: dict | None = None  #: {level: fraction of x_true inside}, when x_true is known
+    #: the sampler converged (every R-hat / ESS / tau check passed); NOT that the intervals
+    #: are right: that is :attr:`calibration`
     reliable: bool = True
-    reasons: list = field(default_factory=list)
+    reasons: list = field(default_factory=list)  #: convergence checks that failed, in words
     info: dict = field(default_factory=dict)
+    calibration: dict = field(default_factory=dict)  #: :func:`calibration` of the coverage
+
+    @property
+    def converged(self) -> bool:
+        return self.reliable
 
     @property
     def reason(self) -> str:
-        return "; ".join(self.reasons) if self.reasons else "all diagnostics passed"
+        return "; ".join(self.reasons) if self.reasons else "all convergence checks passed"
+
+    def calibrate(self, samples, truth, lower=None, upper=None) -> "Diagnostics":
+        """Set coverage (highest-density intervals, one-sided at the bounds) and calibration."""
+        if truth is not None:
+            self.coverage = coverage(samples, np.asarray(truth, float), lower=lower, upper=upper)
+        self.calibration = calibration(self.coverage, self.dim)
+        return self
 
     def as_dict(self) -> dict:
+        """JSON form: ``converged`` (+ ``reason``) and ``calibration`` are separate answers."""
         d = asdict(self)
+        d.pop("reliable")
+        d["converged"] = self.converged
         d["reason"] = self.reason
         d["coverage_90"] = None if self.coverage is None else self.coverage.get(0.9)
+        d["calibration"] = self.calibration or calibration(self.coverage, self.dim)
         return d
 
 
@@ -120,10 +196,12 @@ def assess(sampler: str, rhat_chains: np.ndarray, seconds: float, *, tau: np.nda
            chain_length: int, ess_chains: np.ndarray | None = None, acceptance: float = 1.0,
            acceptance_range: tuple | None = None, truth: np.ndarray | None = None,
            reasons: list | None = None, rhat_max: float = RHAT_MAX, min_ess: float = MIN_ESS,
-           tau_rule: float = TAU_RULE, info: dict | None = None) -> Diagnostics:
+           tau_rule: float = TAU_RULE, info: dict | None = None,
+           bounds: tuple | None = None) -> Diagnostics:
     """Run every check. ``rhat_chains`` (C, N, d) independent chains; ``ess_chains`` the
     array ESS is computed on (default the same); ``tau`` per parameter in steps of a chain
-    of ``chain_length`` steps; ``reasons`` already known failures (kept first)."""
+    of ``chain_length`` steps; ``reasons`` already known failures (kept first); ``bounds``
+    (lower, upper) per parameter make the intervals one-sided at a bound."""
     rhat_chains = np.asarray(rhat_chains, float)
     C, N, d = rhat_chains.shape
     ess_src = rhat_chains if ess_chains is None else ess_chains
@@ -153,11 +231,14 @@ def assess(sampler: str, rhat_chains: np.ndarray, seconds: float, *, tau: np.nda
     if acceptance_range is not None and not (acceptance_range[0] <= acceptance
                                              <= acceptance_range[1]):
         reasons.append(f"acceptance fraction {acceptance:.3f} outside {acceptance_range}")
+    lower, upper = bounds if bounds is not None else (None, None)
     cov = None
     if truth is not None:
-        cov = coverage(rhat_chains.reshape(-1, d), np.asarray(truth, float))
+        cov = coverage(rhat_chains.reshape(-1, d), np.asarray(truth, float), lower=lower,
+                       upper=upper)
     return Diagnostics(sampler=sampler, dim=d, n_chains=C, n_draws=N, seconds=float(seconds),
                        acceptance=float(acceptance), tau=tau_max, n_over_tau=float(n_over),
                        rhat_max=r_max, ess_bulk_min=e_bulk, ess_tail_min=e_tail,
                        ess_per_second=e_bulk / seconds if seconds > 0 else float("nan"),
-                       coverage=cov, reliable=not reasons, reasons=reasons, info=dict(info or {}))
+                       coverage=cov, reliable=not reasons, reasons=reasons, info=dict(info or {}),
+                       calibration=calibration(cov, d))

@@ -322,7 +322,8 @@ def sample_posterior(post: Posterior, n_samples: int, *, n_chains: int = 4, seed
         n_samples, n_chains=n_chains, warmup=warmup, seed=seed, x0=x0, time_limit=time_limit)
 
 
-def diagnose(chains: ChainSet, truth: np.ndarray | None = None) -> Diagnostics:
+def diagnose(chains: ChainSet, truth: np.ndarray | None = None,
+             bounds: tuple | None = None) -> Diagnostics:
     """Diagnostics of an exact-HMC run (acceptance is 1: nothing is ever rejected)."""
     reasons = []
     info = chains.info
@@ -336,4 +337,5 @@ def diagnose(chains: ChainSet, truth: np.ndarray | None = None) -> Diagnostics:
     C, N, _ = chains.chains.shape
     tau = integrated_time(chains.chains) if N >= 8 else np.array([np.inf])
     return assess(NAME, chains.chains, chains.seconds, tau=tau, chain_length=N,
-                  acceptance=1.0, truth=truth, reasons=reasons, info=dict(info))
+                  acceptance=1.0, truth=truth, reasons=reasons, info=dict(info),
+                  bounds=bounds)
