@@ -142,6 +142,18 @@ def test_quick_end_to_end(tmp_path):
     # report and charts
     md = (out / "report.md").read_text()
     assert "Performance profile" in md and "shifted geometric mean" in md
+    # the report opens with the verdict; unsupported runs are n/a, not failures
+    assert md.index("## Verdict") < md.index("## Scenarios")
+    verdict = md[md.index("## Verdict"):md.index("## Scenarios")]
+    assert verdict.count("tier low") == len(problems) and "faster than" in verdict
+    unsupported = res[res["status"] == "unsupported"]
+    if len(unsupported):
+        assert "n/a (unsupported, not counted)" in verdict
+        from polnlos_opt.bench.report.statistics import backend_table
+        bt = backend_table(res)
+        for name in set(unsupported["backend"]):
+            row = bt[bt["backend"] == name].iloc[0]
+            assert row["n/a"] == (res["backend"] == name).sum() - row["runs"]
     for stem in ("profile", "reconstructions", "scaling", "accuracy-S1", "convergence-S1",
                  "failure-map-linear", "failure-map-intensity"):
         for ext in ("png", "svg"):

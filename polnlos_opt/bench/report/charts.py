@@ -68,6 +68,10 @@ def _log_axes(ax, x=True, y=True) -> None:
             axis.set_minor_locator(NullLocator())
 
 
+#: where a run without a finite answer is drawn (the top edge of a log axis)
+NO_ANSWER_Y = 1.0
+
+
 def _clip_gap(v):
     v = np.asarray(v, float)
     return np.where(np.isfinite(v), np.maximum(v, GAP_FLOOR_PLOT), np.nan)
@@ -78,7 +82,7 @@ def chart_accuracy(res, tr, scenario: str, colours, figdir: Path, stem: str) -> 
     plt = _plt()
     g = res[res["scenario"] == scenario]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    for ax, col, label in ((axes[0], "relative_gap", "relative gap to the Clarabel reference"),
+    for ax, col, label in ((axes[0], "relative_gap", "relative gap to the certified reference"),
                            (axes[1], "relative_error", "relative image error ||s0 - s0*|| / ||s0*||")):
         medians = []
         for backend, gb in g.groupby("backend", sort=False):
@@ -92,10 +96,17 @@ def chart_accuracy(res, tr, scenario: str, colours, figdir: Path, stem: str) -> 
                     ax.plot(np.maximum(t["seconds"], 1e-4), y, "-", color=c, alpha=0.8, lw=1.2,
                             label=backend if first else None)
                     first = False
+                if r["status"] == "unsupported":
+                    continue
                 fy = _clip_gap([r[col]])[0] if col == "relative_gap" else r[col]
-                finals.append((r["seconds"], fy))
-                ax.plot([max(r["seconds"], 1e-4)], [fy], "o" if r["success"] else "x", color=c,
-                        ms=6, label=backend if first else None)
+                t_run = r["seconds"] if np.isfinite(r["seconds"]) else r["time_limit"]
+                finals.append((t_run, fy))
+                if np.isfinite(fy):
+                    marker = "o" if r["success"] else "x"
+                else:  # killed or no answer: drawn at its time on the top edge
+                    fy, marker = NO_ANSWER_Y, "^" if r["killed"] else "v"
+                ax.plot([max(t_run, 1e-4)], [fy], marker, color=c, ms=6,
+                        label=backend if first else None)
                 first = False
             medians.append((nanmedian([f[0] for f in finals]), nanmedian([f[1] for f in finals])))
         front = pareto_front(medians)
@@ -104,13 +115,20 @@ def chart_accuracy(res, tr, scenario: str, colours, figdir: Path, stem: str) -> 
             fy = [medians[i][1] for i in front]
             ax.step(fx, fy, where="post", color="k", ls="--", lw=1, alpha=0.6)
             ax.plot(fx, fy, "s", mfc="none", mec="k", ms=10, label="Pareto front")
+        if col == "relative_gap":
+            for tol in sorted(set(g["tier_tol"].dropna())):
+                ax.axhline(tol, color="0.3", ls=":", lw=1.2, label=f"tier threshold {tol:g}")
         _log_axes(ax, y=col == "relative_gap")
         ax.set_xlabel("time (s, log)")
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
+    na = sorted(set(g[g["status"] == "unsupported"]["backend"]))
+    if na:
+        axes[0].text(0.01, 0.01, "unsupported (not run): " + ", ".join(na),
+                     transform=axes[0].transAxes, fontsize=7, va="bottom")
     axes[0].legend(fontsize=7, loc="best")
-    fig.suptitle(f"accuracy against time: {scenario}\n(curves: traces; o success, x failure)",
-                 fontsize=9)
+    fig.suptitle(f"accuracy against time: {scenario}\n(curves: traces; o success, x failure, "
+                 f"^ killed, v no answer: at the run's time on the top edge)", fontsize=9)
     fig.tight_layout()
     return _save(fig, figdir, stem)
 
@@ -137,6 +155,8 @@ def chart_convergence(res, tr, scenario: str, colours, figdir: Path, stem: str) 
                 ax.text(0.5, 0.5, r["status"], transform=ax.transAxes, ha="center", fontsize=8)
         _log_axes(ax)
         ax.set_title(b, fontsize=9)
+        ax.set_xlabel("time (s, log)", fontsize=8)
+        ax.set_ylabel("gap (solid), violation (dashed)", fontsize=8)
         ax.grid(True, alpha=0.3)
     for ax in list(axes.flat)[len(backends):]:
         ax.axis("off")

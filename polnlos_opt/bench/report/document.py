@@ -10,7 +10,7 @@ from .charts import (PROFILE_NOTE, chart_accuracy, chart_convergence, chart_fail
                      chart_profile, chart_reconstructions, chart_scaling, colours_of)
 from .loading import ReportError, load_results
 from .render import fmt, render_html, render_md, table_rows
-from .statistics import SHIFT, backend_table, nanmedian, summary_table
+from .statistics import SHIFT, backend_table, nanmedian, summary_table, verdict_rows
 
 
 def write_report(out: str | Path) -> Path:
@@ -37,24 +37,32 @@ def write_report(out: str | Path) -> Path:
     n_status = res["status"].value_counts()
     blocks.append(("p", f"{len(res)} runs over {len(scenarios)} scenarios and {len(backends)} "
                         f"backends; statuses: " + ", ".join(f"{k} {v}" for k, v in n_status.items())
-                   + ". Success = the backend says optimal AND relative gap to the Clarabel "
+                   + ". Success = the backend says optimal AND relative gap to the certified "
                      "reference and max violation (relative to I_max) within the tier's "
-                     f"tolerance ({', '.join(f'{k} {v:g}' for k, v in TIERS.items())})."))
+                     f"tolerance ({', '.join(f'{k} {v:g}' for k, v in TIERS.items())}), at a "
+                     "tier no tighter than the reference's certified gap (else unverifiable). "
+                     "Unsupported runs are n/a: excluded from success rates and time means."))
+    blocks += verdict_blocks(res, refs, scenarios)
     env = {k: first[k] for k in ("host", "cpu", "cpu_count", "python", "numpy", "scipy", "casadi",
                                  "nlopt", "clarabel", "emcee", "git_commit", "blas", "threads")}
     blocks.append(("table", [["item", "value"]] + [[k, fmt(v)] for k, v in env.items()]))
 
     blocks.append(("h", 2, "Scenarios"))
-    blocks.append(("table", [["#", "scenario", "n", "m", "reference", "f_ref", "ref seconds"]] + [
+    blocks.append(("table", [["#", "scenario", "n", "m", "reference", "f_ref", "certified gap (max)",
+                              "source", "ref seconds"]] + [
         [f"S{i + 1}", s, fmt(float(res[res.scenario == s]["n"].iloc[0])),
          fmt(float(res[res.scenario == s]["m"].iloc[0])),
          ", ".join(sorted(set(res[res.scenario == s]["reference_status"].astype(str)))),
          fmt(nanmedian(res[res.scenario == s]["f_ref"])),
-         fmt(nanmedian(refs[refs.scenario == s]["seconds"]))] for i, s in enumerate(scenarios)]))
+         fmt(float(refs[refs.scenario == s]["certified_gap"].max())),
+         ", ".join(sorted(set(refs[refs.scenario == s]["source"].astype(str)))),
+         fmt(nanmedian(refs[refs.scenario == s]["seconds"] + refs[refs.scenario == s]
+                       ["certify_seconds"].fillna(0)))] for i, s in enumerate(scenarios)]))
 
     blocks.append(("h", 2, "Backends over all scenarios"))
-    bt = backend_table(res)
-    blocks.append(("table", table_rows(bt, ["tier", "backend", "runs", "success_rate",
+    bt = backend_table(res).sort_values(["tier", "success_rate", "sgm_seconds"],
+                                        ascending=[True, False, True], kind="stable")
+    blocks.append(("table", table_rows(bt, ["tier", "backend", "runs", "n/a", "success_rate",
                                             "success_low", "success_mid", "success_high",
                                             "sgm_seconds", "median_error", "crashed", "killed"],
                                        rate_cols=("success_rate", "success_low", "success_mid",
@@ -64,12 +72,13 @@ def write_report(out: str | Path) -> Path:
                         "runs checked at each tier."))
     blocks.append(("h", 2, "Per scenario"))
     st = summary_table(res)
-    st["order"] = [(scenarios.index(s), tier, backends.index(b))
-                   for s, tier, b in zip(st["scenario"], st["tier"], st["backend"])]
+    st["order"] = [(scenarios.index(s), tier, -(r if r == r else -1), t if t == t else 1e300)
+                   for s, tier, r, t in zip(st["scenario"], st["tier"], st["success_rate"],
+                                            st["sgm_seconds"])]
     st = st.sort_values("order").reset_index(drop=True)
     st["scenario"] = [f"S{scenarios.index(s) + 1}" for s in st["scenario"]]
-    blocks.append(("table", table_rows(st, ["scenario", "tier", "backend", "runs",
-                                            "success_rate", "sgm_seconds", "median_seconds",
+    blocks.append(("table", table_rows(st, ["scenario", "tier", "backend", "runs", "n/a",
+                                            "unverifiable", "success_rate", "sgm_seconds", "median_seconds",
                                             "median_gap", "median_violation", "median_error",
                                             "median_psnr", "statuses"],
                                        rate_cols=("success_rate",))))
@@ -132,6 +141,40 @@ def write_report(out: str | Path) -> Path:
     (out / "report.md").write_text(md)
     (out / "report.html").write_text(render_html(blocks, figdir, meta.get("name", "benchmark")))
     return out / "report.md"
+
+
+def verdict_blocks(res, refs, scenarios) -> list:
+    """The report's opening: per scenario and tier the fastest backend that solved every run
+    and its margin over the next, one reason per failed backend, the n/a ones, and the
+    samplers judged by their posterior mean's image error (not an optimisation gap)."""
+    blocks = [("h", 2, "Verdict")]
+    items = []
+    for v in verdict_rows(res):
+        label = f"S{scenarios.index(v['scenario']) + 1} {v['scenario']}, tier {v['tier']}"
+        if v["winner"] is None:
+            head = f"{label}: no backend solved every run."
+        elif v["runner_up"] is None:
+            head = (f"{label}: **{v['winner']}** is the only backend that solved every run "
+                    f"({v['winner_seconds']:.3g} s shifted geometric mean).")
+        else:
+            head = (f"{label}: **{v['winner']}** is fastest among the backends that solved every "
+                    f"run ({v['winner_seconds']:.3g} s), {v['margin']:.3g}x faster than "
+                    f"{v['runner_up']}; ranked: {', '.join(v['ranked'])}.")
+        parts = [head] + [f"{b} failed: {why.rstrip('.')}."
+                          for b, why in sorted(v["failed"].items())]
+        if v["na"]:
+            parts.append(f"n/a (unsupported, not counted): {', '.join(v['na'])}.")
+        for b, err in v["samplers"].items():
+            parts.append(f"{b} is a sampler, judged by what it estimates: posterior mean image "
+                         f"error {err:.3g} (coverage and ESS per second: `polnlos uq`).")
+        items.append(" ".join(parts))
+    blocks.append(("list", items))
+    if len(refs) and "certified_gap" in refs:
+        worst = refs["certified_gap"].max()
+        blocks.append(("p", f"Every reference carries a certified gap on the full objective "
+                            f"(y^T y included); the largest is {worst:.1e}, so tiers tighter "
+                            f"than that are unverifiable, never a success."))
+    return blocks
 
 
 def _ordered(preferred, values) -> list:

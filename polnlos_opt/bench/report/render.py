@@ -28,7 +28,7 @@ def fmt(v) -> str:
 def table_rows(df, cols, rate_cols=()) -> list[list[str]]:
     out = [list(cols)]
     for _, r in df.iterrows():
-        out.append([f"{100 * r[c]:.0f}%" if c in rate_cols and np.isfinite(r[c]) else fmt(r[c])
+        out.append([(f"{100 * r[c]:.0f}%" if np.isfinite(r[c]) else "n/a") if c in rate_cols else fmt(r[c])
                     for c in cols])
     return out
 

@@ -1,9 +1,12 @@
 """Statistics of a benchmark's runs (qpbenchmark's conventions).
 
 * Summary per backend and scenario: success rate
-  (:func:`polnlos_opt.problem.verdict.success_flags`),
+  (:func:`polnlos_opt.problem.verdict.success_flags`, verifiable tiers only),
   shifted geometric mean of time (shift 10 s; a failed run is charged its time limit), median
-  relative gap, image error and PSNR.
+  relative gap, image error and PSNR. ``unsupported`` runs are n/a: excluded from rates and
+  means, counted apart.
+* The verdict (:func:`verdict_rows`): per scenario and tier the fastest backend that solved
+  every run, its margin over the next, a reason per failed backend.
 * Dolan-More performance profiles over the instances (scenario x seed x tier): for solver s,
   rho_s(tau) = fraction of instances solved within tau times the fastest solver's time.
 * The Pareto front of (time, error) points and the fitted scaling exponent.
@@ -30,16 +33,32 @@ def charged_times(df) -> np.ndarray:
     return np.where(np.isfinite(t), t, df["time_limit"].to_numpy(float))
 
 
+def supported(g):
+    """The runs that count: ``unsupported`` ones are n/a (excluded from rates and means)."""
+    return g[g["status"] != "unsupported"]
+
+
+def _rate(g, col: str = "success") -> float:
+    return float(g[col].mean()) if len(g) else float("nan")
+
+
+def _sgm(g) -> float:
+    return shifted_geometric_mean(charged_times(g)) if len(g) else float("nan")
+
+
 def summary_table(res):
-    """One row per (scenario, tier, backend)."""
+    """One row per (scenario, tier, backend); rates and time means over supported runs."""
     import pandas as pd
 
     rows = []
-    for (scen, tier, backend), g in res.groupby(["scenario", "tier", "backend"], sort=False):
-        statuses = g["status"].value_counts()
+    for (scen, tier, backend), g_all in res.groupby(["scenario", "tier", "backend"], sort=False):
+        statuses = g_all["status"].value_counts()
+        g = supported(g_all)
         rows.append({"scenario": scen, "tier": tier, "backend": backend, "runs": len(g),
-                     "success_rate": float(g["success"].mean()),
-                     "sgm_seconds": shifted_geometric_mean(charged_times(g)),
+                     "n/a": len(g_all) - len(g),
+                     "unverifiable": int((g_all["verdict"] == "unverifiable").sum()),
+                     "success_rate": _rate(g),
+                     "sgm_seconds": _sgm(g),
                      "median_seconds": float(np.nanmedian(g["seconds"])) if g["seconds"].notna().any()
                      else float("nan"),
                      "median_gap": nanmedian(g["relative_gap"]),
@@ -55,17 +74,66 @@ def backend_table(res):
     import pandas as pd
 
     rows = []
-    for (tier, backend), g in res.groupby(["tier", "backend"], sort=False):
+    for (tier, backend), g_all in res.groupby(["tier", "backend"], sort=False):
+        g = supported(g_all)
         rows.append({"tier": tier, "backend": backend, "runs": len(g),
-                     "success_rate": float(g["success"].mean()),
-                     "success_low": float(g["success_low"].mean()),
-                     "success_mid": float(g["success_mid"].mean()),
-                     "success_high": float(g["success_high"].mean()),
-                     "sgm_seconds": shifted_geometric_mean(charged_times(g)),
+                     "n/a": len(g_all) - len(g),
+                     "success_rate": _rate(g),
+                     "success_low": _rate(g, "success_low"),
+                     "success_mid": _rate(g, "success_mid"),
+                     "success_high": _rate(g, "success_high"),
+                     "sgm_seconds": _sgm(g),
                      "median_error": nanmedian(g["relative_error"]),
                      "crashed": int((g["status"] == "crashed").sum()),
                      "killed": int(g["killed"].sum())})
     return pd.DataFrame(rows)
+
+
+def verdict_rows(res, samplers=("emcee",)) -> list[dict]:
+    """Per (scenario, tier): the fastest backend whose every supported run succeeded
+    (shifted geometric mean of time), its margin over the next (time ratio), one reason per
+    backend that failed, and the backends that are n/a (unsupported). Samplers (backend_name
+    in ``samplers``) are judged by what they estimate, not ranked on the gap."""
+    rows = []
+    for (scen, tier), g in res.groupby(["scenario", "tier"], sort=False):
+        times, failed, na, sampled = {}, {}, [], {}
+        for backend, gb in g.groupby("backend", sort=False):
+            sup = supported(gb)
+            if not len(sup):
+                na.append(backend)
+                continue
+            if set(gb["backend_name"]) & set(samplers):
+                sampled[backend] = nanmedian(sup["relative_error"])
+                continue
+            if sup["success"].all():
+                times[backend] = _sgm(sup)
+            else:
+                failed[backend] = failure_reason(sup[~sup["success"]])
+        ranked = sorted(times, key=times.get)
+        winner = ranked[0] if ranked else None
+        margin = (times[ranked[1]] / max(times[winner], 1e-12)) if len(ranked) > 1 else None
+        rows.append({"scenario": scen, "tier": tier, "winner": winner,
+                     "winner_seconds": times.get(winner), "runner_up": ranked[1] if len(ranked) > 1
+                     else None, "margin": margin, "ranked": ranked, "failed": failed, "na": na,
+                     "samplers": sampled})
+    return rows
+
+
+def failure_reason(bad) -> str:
+    """One line for a backend's failed runs: the most common verdict/status and its message."""
+    verdict = bad["verdict"].astype(str).replace("", "failed")
+    top = verdict.value_counts().index[0]
+    sub = bad[verdict == top]
+    status = sub["status"].value_counts().index[0]
+    gap = nanmedian(sub["relative_gap"])
+    if top == "unverifiable":
+        return (f"{len(sub)} of {len(bad)} unverifiable: the tier is tighter than the "
+                f"reference's certified gap")
+    if status == "optimal":
+        return (f"claims optimal but fails the check ({len(sub)} run(s), median gap {gap:.1e}, "
+                f"violation {nanmedian(sub['max_violation']):.1e})")
+    msg = str(sub["message"].iloc[0]).split(" | ")[0][:90]
+    return f"{status} in {len(sub)} run(s): {msg}"
 
 
 def nanmedian(s) -> float:
