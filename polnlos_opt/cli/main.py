@@ -135,7 +135,7 @@ the best point with a certified gap on the full objective (Clarabel, then admm a
 polnlos_opt.bench.reference); the answer's relative gap to it and its max violation must be
 within the tier's tolerance (--tier: low 1e-3, mid 1e-6, high 1e-9), and the tier must not be
 tighter than the reference's own certified gap (else "unverifiable"). Without a reference
-(--no-reference) the answer's own certified gap (a dual bound, never above the true gap) is
+(--no-reference) the answer's own certified gap (from a dual bound: never below the true gap) is
 used. exit status: 0 verified at the tier; 1 ran but not verified (failed, unverifiable or not
 claimed optimal); 2 bad input."""
 
