@@ -92,12 +92,16 @@ def cmd_export_problem(args) -> int:
     p = _problem_from_args(args)
     path = save_problem(p, args.out)
     info = {"out": str(path), "m": p.m, "n": p.n, "n_components": p.n_components, "lam": p.lam,
-            "constraints": p.constraints, "model": p.meta.get("model")}
+            "constraints": p.constraints, "model": p.meta.get("model"),
+            "data": p.meta.get("data"), "model_mismatch": p.meta.get("model_mismatch")}
     if args.json:
         _print_json(info)
     else:
         print(f"wrote {path}: A {p.m} x {p.n}, {p.n_components} component(s) per pixel, "
               f"lam {p.lam:.4g}, constraints {p.constraints}")
+        if p.meta.get("model_mismatch") is not None:
+            print(f"data: {p.meta.get('data')}; model mismatch ||A x_true - y_clean|| / "
+                  f"||y_clean|| = {p.meta['model_mismatch']:.3g}")
     return 0
 
 
@@ -220,6 +224,8 @@ def cmd_solve(args) -> int:
            "psnr": ev.get("psnr"), "iterations": res.iterations,
            "build_seconds": res.build_seconds, "solve_seconds": res.solve_seconds,
            "model": p.meta.get("model"), "n_unknowns": p.n, "constraints": p.constraints,
+           "data": p.meta.get("data"), "model_mismatch": p.meta.get("model_mismatch"),
+           "model_warnings": p.meta.get("model_warnings", []),
            "reference": verdict["reference"],
            "reference_status": reference["status"] if reference else None}
     if args.out and finite:
@@ -232,9 +238,11 @@ def cmd_solve(args) -> int:
         print(f"verdict: {verdict['reason']}")
         for k in ("objective", "relative_gap", "certified_gap", "max_violation", "optimality",
                   "relative_error", "psnr", "iterations", "build_seconds", "solve_seconds",
-                  "model", "n_unknowns", "constraints"):
+                  "model", "n_unknowns", "constraints", "data", "model_mismatch"):
             v = out[k]
             print(f"  {k:16s} {f'{v:.6g}' if isinstance(v, float) else v}")
+        for w in out["model_warnings"]:
+            print(f"  warning: {w}")
         if reference:
             print(f"  {'reference':16s} f {reference['objective']:.12g}, certified gap "
                   f"{reference['certified_gap']:.1e} ({reference['source']})")
