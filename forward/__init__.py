@@ -4,7 +4,7 @@ Knows nothing of solvers; ``polnlos_opt`` builds on it, never the other way roun
 loaded on first use (the LTM kernel compiles with numba), so ``import forward`` is cheap.
 """
 
-from importlib import import_module
+from .lazy import lazy_getattr
 
 #: public name -> submodule that defines it
 _EXPORTS = {
@@ -19,12 +19,7 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        value = getattr(import_module(f".{_EXPORTS[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'forward' has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _EXPORTS)
 
 
 def __dir__():

@@ -7,7 +7,7 @@ photographs) to a :class:`Problem`. Names load on first use, so the light ``verd
 imported without scipy.
 """
 
-from importlib import import_module
+from forward.lazy import lazy_getattr
 
 _EXPORTS = {
     "ConstraintSet": "constraints", "StokesCone": "constraints",
@@ -21,9 +21,4 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        value = getattr(import_module(f".{_EXPORTS[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _EXPORTS)

@@ -10,7 +10,7 @@ flagged unreliable otherwise). :func:`run_uq` runs either and returns samples + 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from importlib import import_module
+from forward.lazy import lazy_getattr
 
 SAMPLERS = ("exact-hmc", "emcee")
 
@@ -20,12 +20,7 @@ _EXPORTS = {"Posterior": "posterior", "TruncatedGaussian": "posterior",
             "Diagnostics": "diagnostics", "ChainSet": "exact_hmc"}
 
 
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        value = getattr(import_module(f".{_EXPORTS[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _EXPORTS)
 
 
 @dataclass
