@@ -196,9 +196,15 @@ def _truth(out: Path, problem_key: str):
             tuple(z["image_shape"].tolist()), float(z["I_max"])
 
 
-def chart_reconstructions(res, out: Path, figdir: Path, stem: str) -> str | None:
-    """Truth and each backend's s0 image, one row per (model, black level) (first of the rest)."""
+def chart_reconstructions(res, out: Path, figdir: Path, stem: str,
+                          scene: str | None = None) -> str | None:
+    """Truth and each backend's s0 image of one scene (default: the first), one row per
+    (model, black level); the first value of every other grid axis."""
     plt = _plt()
+    if scene is not None:
+        res = res[res["scene"] == scene]
+    if not len(res):
+        return None
     first = res.iloc[0]
     g = res[(res["scene"] == first["scene"]) & (res["noise"] == first["noise"])
             & (res["lam"] == first["lam"]) & (res["constraints"] == first["constraints"])

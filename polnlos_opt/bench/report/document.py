@@ -121,9 +121,14 @@ def write_report(out: str | Path) -> Path:
         blocks.append(("img", chart_convergence(res, tr, s, colours, figdir, f"convergence-S{i + 1}"),
                        "Convergence of each backend (all seeds)."))
     blocks.append(("h", 2, "Reconstructions"))
-    rec = chart_reconstructions(res, out, figdir, "reconstructions")
-    if rec:
-        blocks.append(("img", rec, "s0 images of the first seed, truth first."))
+    scenes = list(dict.fromkeys(res["scene"]))
+    for k, scene in enumerate(scenes):
+        stem = "reconstructions" if len(scenes) == 1 else f"reconstructions-{k + 1}"
+        rec = chart_reconstructions(res, out, figdir, stem, scene=scene)
+        if rec:
+            blocks.append(("img", rec, f"Scene {scene}: s0 images of the first seed, truth "
+                                       f"first (the benchmark's description says what each "
+                                       f"scene can show)."))
     blocks.append(("h", 2, "Failure and stability maps"))
     for model in dict.fromkeys(res["model"]):
         f = chart_failure_maps(res, figdir, f"failure-map-{model}", model)
