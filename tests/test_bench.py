@@ -292,9 +292,16 @@ def test_bad_files_and_cli_defaults(tmp_path, capsys):
         assert b.n_runs() > 0 and set(b.backends[i].name for i in range(len(b.backends))) \
             == set(backends.BACKENDS)
     default = load_benchmark("default")
-    assert {s.resolve(0.0).monitor.rows for s in default.scenes} == {30}
+    assert {s.resolve(0.0).monitor.rows for s in default.scenes} == {30, 3}
     assert default.black_levels == [0.0, 0.07] and default.models == ["linear", "intensity"]
-    assert default.seeds == [0] and {s.label for s in default.scenes} == {"thesis-32", "glossy-close"}
+    assert default.seeds == [0]
+    assert {s.label for s in default.scenes} == {"thesis-32", "glossy-close", "tiny-3x3"}
+    emcee = next(b for b in default.backends if b.name == "emcee")
+    assert emcee.scenes == ("tiny-3x3",)  # the sampler is scheduled where it can run
+    _, runs = expand(default)
+    assert {r.problem.scene.label for r in runs if r.backend.name == "emcee"} == {"tiny-3x3"}
+    assert max(r.problem.scene.resolve(0.0).monitor.n_pixels * 3 for r in runs
+               if r.backend.name == "emcee") <= 32
     scaling = load_benchmark("scaling")
     sizes = sorted({s.resolve(0.0).monitor.rows for s in scaling.scenes})
     assert {10, 20, 30, 50} <= set(sizes)
@@ -366,3 +373,19 @@ def test_statistics():
     assert at("x", 1.0) == 0.5 and at("x", 2.9) == 0.5 and at("x", 3.05) == 1.0
     assert at("y", 1.0) == 0.5 and at("y", 1.95) == 0.5 and at("y", 2.05) == 1.0
     assert at("z", 8.9) == 0.0 and at("z", 9.1) == 0.5 and prof["z"][-1] == 0.5
+
+
+def test_backend_scheduling_filter(tmp_path):
+    """A backend table's scenes / models restrict where it runs; unknown names are refused."""
+    text = ('name = "f"\ntime_limit = 5.0\nbackends = ["admm", { name = "clarabel", '
+            'models = ["intensity"] }]\n[grid]\nscenes = ["tiny"]\nmodels = ["linear", '
+            '"intensity"]\nimages = ["smiley"]\nblack_levels = [0.0]\nnoise_levels = [0.01]\n'
+            'lams = [1e-4]\nconstraints = ["exact"]\nseeds = [0]\n')
+    f = tmp_path / "f.toml"
+    f.write_text(text)
+    _, runs = expand(load_benchmark(f))
+    pairs = {(r.backend.label, r.problem.model) for r in runs}
+    assert pairs == {("admm", "linear"), ("admm", "intensity"), ("clarabel", "intensity")}
+    f.write_text(text.replace('models = ["intensity"]', 'scenes = ["thesis"]'))
+    with pytest.raises(BenchmarkError, match=r"backends\[clarabel\]\.scenes"):
+        load_benchmark(f)

@@ -107,6 +107,8 @@ def expand(bench: Benchmark) -> tuple[dict, list]:
                                         tikhonov=bench.tikhonov))
                                     for tier in bench.tiers:
                                         for b in bench.backends:
+                                            if not b.scheduled(sc.label, model):
+                                                continue
                                             opts = b.options(tier, bench)
                                             rid = _hash({"problem": key, "backend": b.label,
                                                          "name": b.name, "module": b.module,

@@ -136,6 +136,13 @@ class RunRecord(Record):
     verdict_mid: str = ""
     verdict_high: str = ""
     lower_bound: float | None = None  #: the reference's dual bound d <= f*, problem units
+    #: samplers only (what they estimate, :mod:`polnlos_opt.uq.diagnostics`): bulk ESS per
+    #: second of the worst unknown, the 90% highest-density intervals' coverage of x_true,
+    #: the largest R-hat and whether every convergence check passed
+    ess_per_second: float | None = None
+    coverage_90: float | None = None
+    rhat_max: float | None = None
+    converged: bool | None = None
 
 
 @dataclass
@@ -181,7 +188,8 @@ class ReferenceRecord(Record):
 #: the fields of a worker's outcome (its result dict) copied into a RunRecord as they are
 OUTCOME_FIELDS = ("status", "message", "exit_code", "iterations", "seconds", "build_seconds",
                   "solve_seconds", "objective", "relative_gap", "max_violation", "optimality",
-                  "relative_error", "psnr", "blas_threads", "blas", "worker_pid")
+                  "relative_error", "psnr", "blas_threads", "blas", "worker_pid",
+                  "ess_per_second", "coverage_90", "rhat_max", "converged")
 
 
 def run_verdicts(status: str, gap, violation, certified_gap) -> dict:

@@ -12,7 +12,8 @@ A benchmark is a TOML file (built-in ones in ``polnlos_opt/bench/benchmarks/``):
     threads = 1                   # BLAS threads per worker (pinned, recorded)
     trace = true                  # iterative backends sample their path
     save_x = true                 # every run's x as x/<run_id>.npy (reconstruction grid)
-    camera_noise = false          # simulate the camera instead of Gaussian noise
+    camera_noise = true           # the scene's camera (shot, read noise, quantisation) under
+                                  # the Gaussian noise_levels; false: Gaussian noise only
     frames = "exact"              # LTM frame chain (forward.ltm)
     tikhonov = "s0"               # Gamma of eq 3.13
 
@@ -21,7 +22,7 @@ A benchmark is a TOML file (built-in ones in ``polnlos_opt/bench/benchmarks/``):
     models = ["linear", "intensity"]
     images = ["smiley"]
     black_levels = [0.0, 0.07]
-    noise_levels = [0.01]         # Gaussian noise, fraction of max(s0 of y)
+    noise_levels = [0.01]         # Gaussian noise on top, fraction of max(s0 of y)
     lams = [1e-4]                 # relative Tikhonov weight (problem.assemble.make_problem)
     constraints = ["exact"]
     seeds = [0, 1]                # noise seed (problems with noise 0 ignore it)
@@ -34,6 +35,11 @@ backend code, accepted only with ``allow_custom_backends`` / ``--allow-custom-ba
     name = "admm"
     label = "admm-tight"
     tol = 1e-9
+
+A backend table may restrict where it is scheduled: ``scenes = ["tiny-3x3"]`` (scene labels)
+and ``models = ["intensity"]``; the list form takes such inline tables too
+(``backends = ["admm", { name = "emcee", scenes = ["tiny-3x3"] }]``). Runs it is not
+scheduled for do not exist (neither rows nor n/a), unlike ``unsupported`` runs.
 
 Relative scene files are resolved against the benchmark file's folder. Every key and value
 is validated by :func:`load_benchmark` before anything runs (:class:`BenchmarkError` names
@@ -58,7 +64,8 @@ _TOP_KEYS = {"name", "description", "time_limit", "reference_time_limit", "tier"
              "trace", "save_x", "camera_noise", "frames", "tikhonov", "grid", "backends"}
 _GRID_KEYS = ("scenes", "models", "images", "black_levels", "noise_levels", "lams",
               "constraints", "seeds")
-_BACKEND_KEYS = {"name", "label", "module", "tol", "max_iter", "time_limit", "trace", "extra"}
+_BACKEND_KEYS = {"name", "label", "module", "tol", "max_iter", "time_limit", "trace", "extra",
+                 "scenes", "models"}
 _SCENE_KEYS = {"scene", "label", "rho_max", "wall", "monitor", "camera", "ambient", "occluder",
                "noise"}
 
@@ -101,6 +108,13 @@ class BackendSpec:
     time_limit: float | None = None  #: None: the benchmark's time_limit
     trace: bool | None = None
     extra: dict = field(default_factory=dict)
+    scenes: tuple = ()  #: scene labels it is scheduled on (empty: every scene)
+    models: tuple = ()  #: models it is scheduled on (empty: every model)
+
+    def scheduled(self, scene_label: str, model: str) -> bool:
+        """Whether the grid runs this backend on a problem of ``scene_label`` and ``model``."""
+        return ((not self.scenes or scene_label in self.scenes)
+                and (not self.models or model in self.models))
 
     def options(self, tier: str, bench: "Benchmark") -> dict:
         """SolverOptions fields for a run at ``tier``."""
@@ -277,8 +291,14 @@ def _backend_spec(entry, i: int, allow_custom: bool) -> list[BackendSpec]:
     extra = entry.get("extra", {})
     if not isinstance(extra, dict):
         raise BenchmarkError(f"{where}.extra: expected a table, got {extra!r}")
+    only = {}
+    for key in ("scenes", "models"):
+        v = entry.get(key, [])
+        if not isinstance(v, list) or not all(isinstance(x, str) and x for x in v):
+            raise BenchmarkError(f"{where}.{key}: expected a list of names, got {v!r}")
+        only[key] = tuple(v)
     return [BackendSpec(label=label, name=name, module=module, tol=tol, max_iter=max_iter,
-                        time_limit=tl, trace=trace, extra=extra)]
+                        time_limit=tl, trace=trace, extra=extra, **only)]
 
 
 def benchmark_from_dict(data: dict, *, base_dir: Path = Path("."), source: str = "",
@@ -352,6 +372,12 @@ def benchmark_from_dict(data: dict, *, base_dir: Path = Path("."), source: str =
     dup = sorted({x for x in blabels if blabels.count(x) > 1})
     if dup:
         raise BenchmarkError(f"backends: labels must be unique, repeated: {dup} (set 'label')")
+    for i, b in enumerate(backend_specs):
+        for key, allowed in (("scenes", [sc.label for sc in scenes]), ("models", models)):
+            bad = sorted(set(getattr(b, key)) - set(allowed))
+            if bad:
+                raise BenchmarkError(f"backends[{b.label}].{key}: {bad} not in the grid's "
+                                     f"{key} {allowed}")
     for ax, vals in (("models", models), ("images", images), ("black_levels", bls),
                      ("noise_levels", noise), ("lams", lams), ("constraints", cons), ("seeds", seeds)):
         if len(set(vals)) != len(vals):
@@ -359,7 +385,7 @@ def benchmark_from_dict(data: dict, *, base_dir: Path = Path("."), source: str =
     return Benchmark(name=name, description=str(data.get("description", "")), time_limit=time_limit,
                      reference_time_limit=ref_limit, tiers=tiers, threads=threads,
                      trace=_flag(data, "trace", True), save_x=_flag(data, "save_x", True),
-                     camera_noise=_flag(data, "camera_noise", False), frames=frames,
+                     camera_noise=_flag(data, "camera_noise", True), frames=frames,
                      tikhonov=tikhonov, scenes=scenes, models=models, images=images,
                      black_levels=bls, noise_levels=noise, lams=lams, constraints=cons,
                      seeds=seeds, backends=backend_specs, source=source)

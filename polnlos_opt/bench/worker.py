@@ -141,6 +141,10 @@ def solve(task: dict, send) -> dict:
             np.save(tmp, res.x)
             os.replace(tmp, xp)
             out["x_path"] = str(xp)
+    diag = res.info.get("diagnostics") if isinstance(res.info, dict) else None
+    if isinstance(diag, dict):  # a sampler: record what it estimates
+        out.update({k: diag.get(k) for k in ("ess_per_second", "coverage_90", "rhat_max")},
+                   converged=bool(diag.get("converged")))
     out["yty"] = float(problem.y @ problem.y)
     out["trace"] = trace_rows(res.trace, f_ref, out["yty"])
     if is_reference:

@@ -169,9 +169,12 @@ def verdict_blocks(res, refs, scenarios) -> list:
                           for b, why in sorted(v["failed"].items())]
         if v["na"]:
             parts.append(f"n/a (unsupported, not counted): {', '.join(v['na'])}.")
-        for b, err in v["samplers"].items():
-            parts.append(f"{b} is a sampler, judged by what it estimates: posterior mean image "
-                         f"error {err:.3g} (coverage and ESS per second: `polnlos uq`).")
+        for b, est in v["samplers"].items():
+            parts.append(f"{b} is a sampler, judged by what it estimates (medians over runs): "
+                         f"posterior mean image error {est['relative_error']:.3g}, coverage of "
+                         f"the 90% highest-density intervals {est['coverage_90']:.3g}, "
+                         f"{est['ess_per_second']:.3g} ESS/s, R-hat {est['rhat_max']:.3g}, "
+                         f"converged in {est['converged']} runs.")
         items.append(" ".join(parts))
     blocks.append(("list", items))
     if len(refs) and "certified_gap" in refs:

@@ -103,7 +103,11 @@ def verdict_rows(res, samplers=("emcee",)) -> list[dict]:
                 na.append(backend)
                 continue
             if set(gb["backend_name"]) & set(samplers):
-                sampled[backend] = nanmedian(sup["relative_error"])
+                sampled[backend] = {
+                    k: nanmedian(sup[k]) if k in sup else float("nan")
+                    for k in ("relative_error", "coverage_90", "ess_per_second", "rhat_max")}
+                sampled[backend]["converged"] = (f"{int(sup['converged'].fillna(False).sum())}"
+                                                 f"/{len(sup)}" if "converged" in sup else "?")
                 continue
             if sup["success"].all():
                 times[backend] = _sgm(sup)
