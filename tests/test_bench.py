@@ -389,3 +389,23 @@ def test_backend_scheduling_filter(tmp_path):
     f.write_text(text.replace('models = ["intensity"]', 'scenes = ["thesis"]'))
     with pytest.raises(BenchmarkError, match=r"backends\[clarabel\]\.scenes"):
         load_benchmark(f)
+
+
+def test_profile_counts_unsupported_runs_as_na_not_unsolved():
+    import pandas as pd
+
+    from polnlos_opt.bench.report.statistics import performance_profile
+
+    rows = []
+    for scen in ("S1", "S2"):
+        rows.append(dict(scenario=scen, seed=0, tier="mid", backend="a", backend_name="admm",
+                         status="optimal", success=True, seconds=1.0))
+        rows.append(dict(scenario=scen, seed=0, tier="mid", backend="s", backend_name="scipy",
+                         status="optimal" if scen == "S1" else "unsupported",
+                         success=scen == "S1", seconds=2.0))
+        rows.append(dict(scenario=scen, seed=0, tier="mid", backend="e", backend_name="emcee",
+                         status="optimal", success=False, seconds=5.0))
+    taus, prof, n = performance_profile(pd.DataFrame(rows))
+    assert set(prof) == {"a", "s"}  # the sampler is judged elsewhere
+    assert prof["a"][0] == 1.0
+    assert prof["s"][-1] == 1.0  # solved every instance it supports

@@ -20,7 +20,9 @@ from .statistics import fitted_slope, nanmedian, pareto_front, performance_profi
 GAP_FLOOR_PLOT = 1e-16  #: relative gaps below this (or negative) are drawn at this value
 PROFILE_NOTE = ("With three or more solvers the order of the non-best curves depends on "
                 "which solvers are compared: adding or removing a solver can swap them "
-                "(the ratios are to the best solver of each instance).")
+                "(the ratios are to the best solver of each instance). Each curve is over the "
+                "instances its backend supports (unsupported runs are n/a); samplers are "
+                "judged in the verdict instead.")
 
 
 def _plt():

@@ -147,8 +147,14 @@ def nanmedian(s) -> float:
     return float(np.median(v)) if v.size else float("nan")
 
 
-def performance_profile(res):
-    """(taus, {backend: rho(tau)}, n_instances): Dolan-More over scenario x seed x tier."""
+def performance_profile(res, samplers=("emcee",)):
+    """(taus, {backend: rho(tau)}, n_instances): Dolan-More over scenario x seed x tier.
+
+    Each backend's fraction is over the instances it was run on and supports: unsupported
+    runs are n/a and unscheduled ones absent, neither counts as unsolved. Samplers are not
+    ranked on the time to an optimum they never target."""
+    res = supported(res)
+    res = res[~res["backend_name"].isin(samplers)]
     backends = list(dict.fromkeys(res["backend"]))
     inst = {}
     for _, r in res.iterrows():
@@ -157,8 +163,7 @@ def performance_profile(res):
     ratios = {b: [] for b in backends}
     for times in inst.values():
         best = min(times.values())
-        for b in backends:
-            t = times.get(b, np.inf)
+        for b, t in times.items():
             ratios[b].append(t / best if np.isfinite(best) else np.inf)
     finite = [r for v in ratios.values() for r in v if np.isfinite(r)]
     top = max(finite + [2.0]) * 1.5
