@@ -20,7 +20,7 @@ from polnlos_opt.problem.regularisers import (gradient, gradient_adjoint, gradie
 from polnlos_opt.problem.weights import discrepancy_weight, reweighted
 from polnlos_opt.solvers import SolverOptions
 
-TV_BACKENDS = ("admm", "clarabel")
+TV_BACKENDS = ("admm", "clarabel", "ipopt")
 
 
 def _tv_problem(seed=0, tv_weight=0.05, comps=(0,), shape=(3, 4), c=3) -> Problem:

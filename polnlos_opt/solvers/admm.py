@@ -81,7 +81,11 @@ than single-threaded when other processes compete (oversubscription); None = lib
 
 Options in ``SolverOptions.extra`` (defaults in ``DEFAULTS``): x0 (warm start, problem units;
 projected; the dual starts at -grad f(x0)), rho0, alpha, factor, rank_tol, eps_abs, eps_rel,
-adapt_every, adapt_ratio, check_every, anderson, anderson_guard, blas_threads.
+adapt_every, adapt_ratio, check_every, anderson, anderson_guard, blas_threads, tv_scale,
+reuse_factor (TV only, default False: keep the last TV factorisation in this module and reuse
+it when the next TV run has the very same Q and TV operator objects, as a weight search over
+``reweighted`` copies of one problem has; ``info["factor_reused"]`` says so, and the reused
+run's time then excludes the factorisation, so benchmarks leave it off).
 """
 
 from __future__ import annotations
@@ -105,7 +109,7 @@ NAME = "admm"
 DEFAULTS = {"rho0": 1e-2, "alpha": 1.6, "factor": "lowrank", "rank_tol": 1e-13,
             "eps_abs": 1e-7, "eps_rel": 1e-7, "adapt_every": 10, "adapt_ratio": 2.0,
             "check_every": 10, "anderson": 5, "anderson_guard": 2.0, "blas_threads": 1,
-            "x0": None, "tv_scale": 4.0}
+            "x0": None, "tv_scale": 4.0, "reuse_factor": False}
 FACTORS = ("lowrank", "eig", "chol")
 
 
@@ -419,6 +423,29 @@ class TVSpectralSolver:
         return self.M @ (self.MT @ v)
 
 
+#: the last TV factorisation, kept only for runs with ``reuse_factor`` (module docstring)
+_TV_FACTOR_CACHE: dict = {}
+
+
+def _tv_gram_solver(Q, tv_op, op, opT, beta: float, o: dict):
+    """(TVSpectralSolver for Q and beta, reused?). With ``o["reuse_factor"]`` the last one is
+    kept and reused when Q and the TV operator are the very same objects (a TV reweighting of
+    one problem, :func:`polnlos_opt.problem.weights.reweighted`) and factor, rank_tol and beta
+    agree."""
+    key = (o["factor"], float(o["rank_tol"]), beta)
+    last = _TV_FACTOR_CACHE.get("last")
+    if o["reuse_factor"] and last is not None and last[0] is Q and last[1] is tv_op \
+            and last[2] == key:
+        return last[3], True
+    gram0 = make_gram_solver(Q, o["factor"], o["rank_tol"])
+    H = sp.identity(Q.shape[0], format="csc") + beta ** 2 * (opT @ op)
+    gram = TVSpectralSolver(gram0.M, H)
+    del gram0
+    if o["reuse_factor"]:
+        _TV_FACTOR_CACHE["last"] = (Q, tv_op, key, gram)
+    return gram, False
+
+
 def _solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> Result:
     sc = problem.scaled
     Q, b, yty = sc.gram, sc.Aty, sc.yty
@@ -443,10 +470,7 @@ def _solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) ->
     tracer.start()
     t0 = tracer.t0
     deadline = t0 + options.time_limit
-    gram0 = make_gram_solver(Q, o["factor"], o["rank_tol"])
-    H = sp.identity(n, format="csc") + beta ** 2 * (opT @ op)
-    gram = TVSpectralSolver(gram0.M, H)
-    del gram0
+    gram, reused = _tv_gram_solver(Q, sc.tv_op, op, opT, beta, o)
     factor_seconds = time.perf_counter() - t0
 
     rho, alpha = float(o["rho0"]), float(o["alpha"])
@@ -534,7 +558,7 @@ def _solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) ->
     solve_seconds = time.perf_counter() - t0
     info = {"r_prim": r_prim, "r_dual": r_dual, "certified_gap": gap, "rho": rho, **counts,
             "factor": o["factor"], "rank": gram.rank, "factor_seconds": factor_seconds,
-            "gap_tol": options.tol, "tv_scale": beta, "anderson": int(o["anderson"]),
+            "factor_reused": reused, "gap_tol": options.tol, "tv_scale": beta, "anderson": int(o["anderson"]),
             "history": history}
     return Result(backend=NAME, x=problem.from_scaled(z_out), status=status, iterations=k,
                   build_seconds=build_seconds, solve_seconds=solve_seconds,

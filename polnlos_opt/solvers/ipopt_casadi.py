@@ -17,7 +17,7 @@ q = A_hat^T y_hat), chosen by ``options.extra["formulation"]``:
 
 All matrices and vectors (W or Q, q, lam d^2, rho, the constant) are NLP *parameters*, so one
 built solver serves every problem of the same structure. Models are cached in this module by
-(n, n_components, constraints, cone form, formulation, r), r rounded up to a multiple of
+(n, n_components, constraints, cone form, formulation, TV structure or None, r), r rounded up to a multiple of
 ``RANK_BUCKET`` (W padded with zero rows, which changes nothing), and their nlpsol instances
 by the IPOPT options (tol, verbose, extra pass-through); ``max_iter`` and ``time_limit`` are
 enforced by the iteration callback, so they never force a rebuild. ``info["cache_hit"]``
@@ -40,6 +40,18 @@ still allows |s| - rho s0 ~ sqrt(delta) near the apex, so the returned x is IPOP
 iterate *projected* onto the exact set (:meth:`Problem.project`); ``info
 ["ipopt_max_violation"]`` and ``info["projection_shift"]`` record the raw violation and shift.
 
+Total variation (``problem.has_tv``): the epigraph, one variable t_g >= 0 per TV group (after
+u and z), objective + tv_hat sum t and rows a_g^2 + b_g^2 - t_g^2 <= 0 with (a_g, b_g) =
+(op u)_g (the sparse TV operator a constant of the model, whose cache key adds the image shape
+and TV components; tv_hat is a parameter). ``extra["tv_form"]``: "perspective" (default,
+``DEFAULT_TV_FORM``) writes the rows as (a_g^2 + b_g^2) / t_g - t_g <= 0 with t_g > 0 kept by
+``bound_relax_factor`` 0, "squared" as a_g^2 + b_g^2 - t_g^2 <= 0 (t_g >= 0). Both are exactly
+the convex epigraph; the squared rows are degenerate at the apex (flat groups, where the
+optimum puts many t_g = 0): on the test problems at tol 1e-8 they stopped 1e-6 to 5e-6 above
+Clarabel's optimum, the perspective rows 1e-10 to 1e-8. t starts at ||(op u0)_g|| +
+``TV_START_MARGIN``. The certified gap of a TV
+answer is the problem's own (:meth:`Problem.certified_gap`), never IPOPT's claim.
+
 Derivatives are supplied: grad f, the Lagrangian Hessian's upper triangle (constraint part
 derived by CasADi on the small per-pixel graph) and the constraint Jacobian; the dense
 parameters are never differentiated (``calc_lam_p`` off).
@@ -54,7 +66,7 @@ Options: ``tol`` -> IPOPT tol (its scaled NLP error); constr_viol_tol and compl_
 tol^1.5 (the squared rows' violation is quadratic in distance); ``max_iter`` counts IPOPT
 iterations; ``time_limit`` (wall seconds from the IPOPT call) is checked once per iteration,
 like IPOPT's max_wall_time: a factorisation in progress is never cut short; ``verbose`` ->
-print_level 5. ``extra``: "x0", "formulation", "cone_form", "rank_tol"; any other key is an
+print_level 5. ``extra``: "x0", "formulation", "cone_form", "tv_form", "rank_tol"; any other key is an
 IPOPT option (its own cached nlpsol). MUMPS runs with ``mumps_permuting_scaling`` 0 and AMD
 ordering (``mumps_pivot_order`` 0): the default matching-based compressed ordering merges
 constraint rows into the dense block (about 2x the flops on the thesis scene).
@@ -68,6 +80,9 @@ import time
 
 import casadi as ca
 import numpy as np
+import scipy.sparse as sp
+
+from ..problem.regularisers import tv_operator
 
 from .base import Result, SolverOptions, Tracer
 
@@ -80,7 +95,9 @@ FORMULATIONS = ("dense", "factor")
 DEFAULT_FORMULATION = "dense"
 DEFAULT_CONE_FORM = "squared"
 CONE_FORMS = ("squared", "perspective")
-OWN_EXTRA = ("x0", "formulation", "rank_tol", "cone_form")
+OWN_EXTRA = ("x0", "formulation", "rank_tol", "cone_form", "tv_form")
+DEFAULT_TV_FORM = "perspective"
+TV_START_MARGIN = 1e-2  #: t_g starts at ||(op u0)_g|| + this (scaled units): strictly inside
 
 STATUS_MAP = {
     "Solve_Succeeded": "optimal",
@@ -93,9 +110,6 @@ _MODELS: dict = {}  #: structure key -> _Model
 
 
 def supports(problem):
-    if problem.has_tv:
-        return False, ("ipopt: the total variation epigraph is not implemented yet; solve TV "
-                       "problems with admm or clarabel")
     return True, ""
 
 
@@ -200,14 +214,19 @@ def _cone(u, c: int, constraints: str, cone_form: str, rho):
 class _Model:
     """The symbolic NLP for one structure key and its IPOPT instances by options."""
 
-    def __init__(self, n: int, c: int, constraints: str, cone_form: str, formulation: str, r: int):
-        self.key = (n, c, constraints, cone_form, formulation, r)
+    def __init__(self, n: int, c: int, constraints: str, cone_form: str, formulation: str,
+                 tv: tuple | None, r: int):
+        self.key = (n, c, constraints, cone_form, formulation, tv, r)
         self.n, self.r, self.formulation = n, r, formulation
         u = ca.MX.sym("u", n)
         z = ca.MX.sym("z", r)
-        x = ca.vertcat(u, z)
+        # TV epigraph (module docstring): t_g >= ||(op u)_g||, rows a^2 + b^2 - t^2 <= 0
+        op = tv_operator(tv[0], c, tv[1]) if tv else None
+        self.nt = nt = op.shape[0] // 2 if tv else 0
+        t = ca.MX.sym("t", nt)
+        x = ca.vertcat(u, z, t)
         n_mat = r * n if formulation == "factor" else n * n
-        p = ca.MX.sym("p", n_mat + 2 * n + 2)
+        p = ca.MX.sym("p", n_mat + 2 * n + 2 + (1 if tv else 0))
         M = ca.reshape(p[:n_mat], r if formulation == "factor" else n, n)
         q, lamd2 = p[n_mat:n_mat + n], p[n_mat + n:n_mat + 2 * n]
         rho, const = p[n_mat + 2 * n], p[n_mat + 2 * n + 1]
@@ -219,26 +238,58 @@ class _Model:
             hess_cone = ca.triu(ca.hessian(ca.dot(lam_cone, g_cone), u)[0])
         else:
             jac_cone, hess_cone = ca.MX(0, n), ca.MX(n, n)
+        lam_tv = ca.MX.sym("lam_tv", nt)
+        if tv:
+            tv_w = p[n_mat + 2 * n + 2]
+            op = sp.csc_matrix(op)
+            a = ca.mtimes(ca.DM(op[0::2]), u)
+            b = ca.mtimes(ca.DM(op[1::2]), u)
+            g_tv = (a ** 2 + b ** 2 - t ** 2 if tv[2] == "squared"
+                    else (a ** 2 + b ** 2) / t - t)
+            jac_tv_u, jac_tv_t = ca.jacobian(g_tv, u), ca.jacobian(g_tv, t)
+            hess_tv_u = ca.triu(ca.hessian(ca.dot(lam_tv, g_tv), u)[0])
+            hess_tv_t = ca.triu(ca.hessian(ca.dot(lam_tv, g_tv), t)[0])
+            hess_tv_ut = ca.jacobian(ca.gradient(ca.dot(lam_tv, g_tv), u), t)
+            f_tv, grad_t = tv_w * ca.sum1(t), tv_w * ca.MX.ones(nt)
+        else:
+            g_tv, jac_tv_u, jac_tv_t = ca.MX(0, 1), ca.MX(0, n), ca.MX(0, 0)
+            hess_tv_u, hess_tv_t, hess_tv_ut = ca.MX(n, n), ca.MX(0, 0), ca.MX(n, 0)
+            f_tv, grad_t = 0.0, ca.MX(0, 1)
+        lbg = list(lbg) + [-np.inf] * nt
+        ubg = list(ubg) + [0.0] * nt
         lam_f = ca.MX.sym("lam_f")
         if formulation == "factor":
-            f = ca.dot(z, z) + ca.dot(lamd2, u ** 2) - 2.0 * ca.dot(q, u) + const
-            grad = ca.vertcat(2.0 * (lamd2 * u - q), 2.0 * z)
-            g = ca.vertcat(ca.mtimes(M, u) - z, g_cone)
-            jac = ca.vertcat(ca.horzcat(M, -ca.MX.eye(r)),
-                             ca.horzcat(jac_cone, ca.MX(g_cone.shape[0], r)))
+            f = ca.dot(z, z) + ca.dot(lamd2, u ** 2) - 2.0 * ca.dot(q, u) + const + f_tv
+            grad = ca.vertcat(2.0 * (lamd2 * u - q), 2.0 * z, grad_t)
+            g = ca.vertcat(ca.mtimes(M, u) - z, g_cone, g_tv)
+            jac = ca.vertcat(ca.horzcat(M, -ca.MX.eye(r), ca.MX(r, nt)),
+                             ca.horzcat(jac_cone, ca.MX(n_cone, r), ca.MX(n_cone, nt)),
+                             ca.horzcat(jac_tv_u, ca.MX(nt, r), jac_tv_t))
             self.lbg = np.concatenate([np.zeros(r), lbg])
             self.ubg = np.concatenate([np.zeros(r), ubg])
             lam_g = ca.MX.sym("lam_g", g.shape[0])
-            hess_u = ca.substitute(hess_cone, lam_cone, lam_g[r:]) + ca.diag(2.0 * lam_f * lamd2)
-            hess = ca.diagcat(hess_u, ca.diag(2.0 * lam_f * ca.MX.ones(r)))
+            hess_u = (ca.substitute(hess_cone, lam_cone, lam_g[r:r + n_cone])
+                      + ca.substitute(hess_tv_u, lam_tv, lam_g[r + n_cone:])
+                      + ca.diag(2.0 * lam_f * lamd2))
+            lt = lam_g[r + n_cone:]
+            hess = ca.blockcat([[hess_u, ca.MX(n, r), ca.substitute(hess_tv_ut, lam_tv, lt)],
+                                [ca.MX(r, n), ca.diag(2.0 * lam_f * ca.MX.ones(r)), ca.MX(r, nt)],
+                                [ca.MX(nt, n), ca.MX(nt, r), ca.substitute(hess_tv_t, lam_tv, lt)]])
         else:
             Mu = ca.mtimes(M, u)
-            f = ca.dot(u, Mu) - 2.0 * ca.dot(q, u) + const
-            grad = 2.0 * (Mu - q)
-            g, jac = g_cone, jac_cone
+            f = ca.dot(u, Mu) - 2.0 * ca.dot(q, u) + const + f_tv
+            grad = ca.vertcat(2.0 * (Mu - q), grad_t)
+            g = ca.vertcat(g_cone, g_tv)
+            jac = ca.vertcat(ca.horzcat(jac_cone, ca.MX(n_cone, nt)),
+                             ca.horzcat(jac_tv_u, jac_tv_t))
             self.lbg, self.ubg = np.asarray(lbg, float), np.asarray(ubg, float)
-            lam_g = lam_cone
-            hess = 2.0 * lam_f * ca.triu(M) + hess_cone
+            lam_g = ca.MX.sym("lam_g", g.shape[0])
+            lt = lam_g[n_cone:]
+            hess = ca.blockcat([[2.0 * lam_f * ca.triu(M)
+                                 + ca.substitute(hess_cone, lam_cone, lam_g[:n_cone])
+                                 + ca.substitute(hess_tv_u, lam_tv, lt),
+                                 ca.substitute(hess_tv_ut, lam_tv, lt)],
+                                [ca.MX(nt, n), ca.substitute(hess_tv_t, lam_tv, lt)]])
         self.ng = g.shape[0]
         self.functions = {
             "grad_f": ca.Function("grad_f", [x, p], [f, grad], ["x", "p"], ["f", "grad_f_x"]),
@@ -247,8 +298,10 @@ class _Model:
                                     ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]),
         }
         self.nlp = {"x": x, "p": p, "f": f, "g": g}
-        self.callback = _IterationMonitor("ipopt_monitor_" + "_".join(map(str, self.key)),
-                                          n + r, self.ng, n)
+        self.name = "_".join(map(str, self.key[:5] + (r,))) + (
+            "_tv" + "x".join(map(str, tv[0])) + "_" + "".join(map(str, tv[1])) + "_" + tv[2]
+            if tv else "")
+        self.callback = _IterationMonitor("ipopt_monitor_" + self.name, n + r + nt, self.ng, n)
         self.solvers: dict = {}
 
     def solver(self, ipopt_options: dict):
@@ -258,19 +311,20 @@ class _Model:
         if not hit:
             opts = {"ipopt": dict(ipopt_options), "print_time": False, "calc_lam_p": False,
                     "iteration_callback": self.callback, **self.functions}
-            self.solvers[key] = ca.nlpsol("ipopt_" + "_".join(map(str, self.key)), "ipopt",
+            self.solvers[key] = ca.nlpsol("ipopt_" + self.name, "ipopt",
                                           self.nlp, opts)
         return self.solvers[key], hit
 
 
-def ipopt_options(options: SolverOptions, formulation: str, cone_form: str) -> dict:
+def ipopt_options(options: SolverOptions, formulation: str, cone_form: str,
+                  tv_form: str | None = None) -> dict:
     """The IPOPT option dict for ``options`` (``extra`` keys not in OWN_EXTRA pass through)."""
     tol = float(options.tol)
     opts = {"tol": tol, "constr_viol_tol": tol ** 1.5, "compl_inf_tol": tol ** 1.5,
             "max_iter": IPOPT_MAX_ITER, "print_level": 5 if options.verbose else 0, "sb": "yes",
             "linear_solver": "mumps", "hessian_approximation": "exact",
             "mu_strategy": "adaptive", "mumps_permuting_scaling": 0, "mumps_pivot_order": 0}
-    if cone_form == "perspective":
+    if cone_form == "perspective" or tv_form == "perspective":
         opts["bound_relax_factor"] = 0.0  # keeps s0 > 0 strictly, where |s|^2 / s0 is defined
     if formulation == "factor":
         opts["jac_c_constant"] = "yes"  # the equality rows W u - z = 0 are linear
@@ -323,21 +377,31 @@ def solve(problem, options: SolverOptions) -> Result:
     n, c = problem.n, problem.n_components
     sc = problem.scaled
     matrix, r, info = _parameters(problem, formulation, rank_tol)
+    tv_form = options.extra.get("tv_form", DEFAULT_TV_FORM)
+    if tv_form not in CONE_FORMS:
+        raise ValueError(f"extra['tv_form']: must be one of {CONE_FORMS}, got {tv_form!r}")
+    tv = ((tuple(int(v) for v in problem.image_shape), tuple(problem.tv_components), tv_form)
+          if problem.has_tv else None)
     key = (n, c, problem.constraints if c > 1 else "box", cone_form if c > 1 else "none",
-           formulation, r)
+           formulation, tv, r)
     if key not in _MODELS:
         _MODELS[key] = _Model(*key)
     model = _MODELS[key]
-    solver, cache_hit = model.solver(ipopt_options(options, formulation, cone_form))
-    params = np.concatenate([matrix, sc.Aty, sc.lam * sc.d ** 2, [problem.rho_max, sc.yty]])
+    solver, cache_hit = model.solver(ipopt_options(options, formulation, cone_form, tv[2] if tv else None))
+    params = np.concatenate([matrix, sc.Aty, sc.lam * sc.d ** 2, [problem.rho_max, sc.yty]]
+                            + ([[sc.tv_weight]] if tv else []))
     u0 = start_point(problem, options)
     x0 = np.concatenate([u0, np.reshape(matrix, (r, n), order="F") @ u0]) if r else u0
+    nt = model.nt
+    if nt:  # strictly inside the TV epigraph
+        Du = sc.tv_op @ u0
+        x0 = np.concatenate([x0, np.hypot(Du[0::2], Du[1::2]) + TV_START_MARGIN])
     lbu, ubu = sc.constraints.entry_bounds(n)
     if c > 1:
         free = np.arange(n) % c != 0  # s components: bounded through the cone rows only
         lbu[free], ubu[free] = -np.inf, np.inf
-    lbx = np.concatenate([lbu, np.full(r, -np.inf)])
-    ubx = np.concatenate([ubu, np.full(r, np.inf)])
+    lbx = np.concatenate([lbu, np.full(r, -np.inf), np.zeros(nt)])
+    ubx = np.concatenate([ubu, np.full(r, np.inf), np.full(nt, np.inf)])
     tracer = Tracer(options.trace)
     build = time.perf_counter() - t0
     t1 = time.perf_counter()
