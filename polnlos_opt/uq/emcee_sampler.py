@@ -301,7 +301,9 @@ def supports(problem):
 
 
 def solve(problem, options: SolverOptions) -> Result:
-    """Posterior mean (not the MAP) by :func:`sample`; status ``optimal`` only when reliable.
+    """Posterior mean (not the MAP) by :func:`sample`; status ``optimal`` only when every
+    convergence check passed (which says nothing of the intervals' coverage: see
+    ``info["diagnostics"]["calibration"]``).
 
     ``info`` holds the diagnostics, sigma and the posterior standard deviation per unknown.
 
@@ -328,7 +330,7 @@ def solve(problem, options: SolverOptions) -> Result:
                   iterations=int(max(run.info.get("steps_per_ensemble", [0]))), build_seconds=build,
                   solve_seconds=diag.seconds,
                   trace=trace_point(problem, x, diag.seconds) if options.trace else [],
-                  message=f"posterior mean (not the MAP); reliable={diag.reliable}: {diag.reason}",
+                  message=f"posterior mean (not the MAP); converged={diag.converged}: {diag.reason}",
                   info={"diagnostics": diag.as_dict(), "sigma": post.sigma,
                         "sigma_source": post.sigma_source,
                         "posterior_std": run.chains.flat.std(axis=0) if run.chains.flat.size
