@@ -326,7 +326,7 @@ def test_emcee_refuses_high_dimension_with_advice():
     assert not d.reliable and d.reason.startswith("refused") and "coarser monitor grid" in d.reason
     assert run.chains.chains.shape[1] == 0
     res = es.solve(p, es.SolverOptions())
-    assert res.status == "unsupported" and "reliable=False" in res.message
+    assert res.status == "unsupported" and "converged=False" in res.message
 
 
 def test_emcee_flags_short_runs():
