@@ -10,9 +10,16 @@ through the scene's camera, plus Gaussian noise ``noise``). Configurations on th
 * ``tv-s012``: TV on s0, s1 and s2 with one weight.
 
 Each weight is chosen twice: by the discrepancy principle (:mod:`polnlos_opt.problem.weights`,
-noise std only) and by the oracle (best s0 error on a log grid), both reported. Speed: admm
+noise std only) and by the oracle (best s0 error over every weight solved: a half-decade log
+grid plus the rule's own evaluations), both reported. Cost: every solve of one
+configuration is memoised by weight; the weight search runs at certified gap ``--search-tol``
+(default 1e-4: the residual and the error move by far less than the bracket); TV solves of
+``admm`` reuse one factorisation (``reuse_factor``: only the TV weight changes) and start
+from the solution of the nearest weight already solved (``x0``, the TV dual from its
+gradient), the grid is solved from the largest weight down. Speed: admm
 and Clarabel on the TV problem at the rule's weight, each to a certified gap of 1e-6 (admm)
-/ its reference tolerance (Clarabel, certified on the full objective), times in seconds.
+/ its reference tolerance (Clarabel, certified on the full objective), and IPOPT (TV epigraph,
+tol 1e-8, its certified gap computed afterwards), times in seconds (build included).
 Writes ``tv_regularisers.{csv,md,png}`` into ``--out``.
 """
 
@@ -26,7 +33,7 @@ import numpy as np
 import forward
 from polnlos_opt import backends as solvers
 from polnlos_opt.problem.assemble import make_problem
-from polnlos_opt.problem.weights import discrepancy_weight, oracle_weight, reweighted
+from polnlos_opt.problem.weights import discrepancy_weight, reweighted
 
 from common import markdown_table, save_figure, write_table, write_text, parser
 
@@ -38,10 +45,36 @@ CONFIGS = {  # name -> (backend, constraints, weight kind, TV components)
 }
 
 
-def solver_of(backend: str, tol: float, time_limit: float, max_iter: int):
-    """x of ``backend`` (its last iterate also at a limit: the weight search needs images)."""
-    opts = solvers.SolverOptions(tol=tol, time_limit=time_limit, max_iter=max_iter, trace=False)
-    return lambda p: solvers.run(p, backend, opts).x
+class Search:
+    """Memoised solves of one base problem's reweightings (module docstring): ``search(p)``
+    returns x of ``backend`` (its last iterate also at a limit: the search needs images)."""
+
+    def __init__(self, backend: str, kind: str, tol: float, time_limit: float, max_iter: int):
+        self.backend, self.kind = backend, kind
+        self.tol, self.time_limit, self.max_iter = tol, time_limit, max_iter
+        self.memo = {}  #: relative weight -> (x, status, seconds, iterations)
+
+    def __call__(self, p) -> np.ndarray:
+        w = float(f'{p.meta["lam_relative" if self.kind == "lam" else "tv_relative"]:.6g}')
+        if w not in self.memo:
+            extra = {}
+            if self.backend == "admm" and p.has_tv:
+                extra["reuse_factor"] = True
+                if self.memo:
+                    near = min(self.memo, key=lambda v: abs(np.log(v / w)))
+                    extra["x0"] = self.memo[near][0]
+            opts = solvers.SolverOptions(tol=self.tol, time_limit=self.time_limit,
+                                         max_iter=self.max_iter, trace=False, extra=extra)
+            res = solvers.run(p, self.backend, opts)
+            self.memo[w] = (res.x, res.status, res.solve_seconds, res.iterations)
+        return self.memo[w][0]
+
+    def oracle(self, base) -> tuple[float, np.ndarray]:
+        """(weight, x) with the best s0 error among every weight solved."""
+        errs = {w: reweighted(base, self.kind, w).relative_error(v[0])
+                for w, v in self.memo.items() if np.all(np.isfinite(v[0]))}
+        w = min(errs, key=errs.get)
+        return w, self.memo[w][0]
 
 
 def main(argv=None) -> int:
@@ -51,25 +84,35 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--tv-lam", type=float, default=1e-7, help="relative lam beside TV")
     ap.add_argument("--speed-scene", default="thesis", help="scene of the admm/Clarabel timing")
+    ap.add_argument("--image", default="smiley", help="test image (forward.images.IMAGE_NAMES)")
+    ap.add_argument("--search-tol", type=float, default=1e-4,
+                    help="certified gap of each weight-search solve")
     args = ap.parse_args(argv)
     scene = forward.load_scene("glossy-close-tiny" if args.quick else args.scene)
     speed_scene = forward.load_scene("glossy-close-tiny" if args.quick else args.speed_scene)
-    grid = np.logspace(-7, -1, 3 if args.quick else 13)
+    grids = {"lam": np.logspace(-9, -3, 3 if args.quick else 13),
+             "tv_weight": np.logspace(-6, -2, 3 if args.quick else 9)}
     search_tol, limit, rtol, max_iter = ((1e-4, 5.0, 0.5, 500) if args.quick
-                                         else (1e-5, 30.0, 0.1, 20000))
+                                         else (args.search_tol, 60.0, 0.1, 20000))
     base = {}
     rows, images = [], {}
     t_start = time.perf_counter()
     for name, (backend, constraints, kind, comps) in CONFIGS.items():
         key = (constraints, comps is not None)
         tv_kw = {"tv_weight": 1e-3, "tv_components": comps} if comps else {}
-        p0 = make_problem(scene, "linear", noise=args.noise, seed=args.seed,
+        p0 = make_problem(scene, "linear", image=args.image, noise=args.noise, seed=args.seed,
                           lam=args.tv_lam if comps else 1e-4, constraints=constraints, **tv_kw)
+        _ = p0.scaled.gram  # shared by every TV reweighting
         base[name] = p0
-        solve = solver_of(backend, search_tol, limit, max_iter)
-        rule = discrepancy_weight(p0, kind, solve, lo=1e-8, hi=1e-1, rtol=rtol,
-                                  grid_ratio=100.0 if args.quick else 10.0)
-        w_or, x_or, _ = oracle_weight(p0, kind, solve, grid)
+        grid = grids[kind]
+        solve = Search(backend, kind, search_tol, limit, max_iter)
+        t_conf = time.perf_counter()
+        for w in sorted(grid, reverse=True):
+            solve(reweighted(p0, kind, float(w)))
+        rule = discrepancy_weight(p0, kind, solve, lo=1e-9 if kind == "lam" else 1e-7,
+                                  hi=1e-1, rtol=rtol, grid_ratio=100.0 if args.quick else 10.0)
+        w_or, x_or = solve.oracle(p0)
+        seconds = time.perf_counter() - t_conf
         for how, w, x in (("discrepancy", rule.weight, rule.x), ("oracle", w_or, x_or)):
             p = reweighted(p0, kind, w)
             rows.append({"config": name, "backend": backend, "constraints": constraints,
@@ -77,7 +120,9 @@ def main(argv=None) -> int:
                          "relative_error": p.relative_error(x), "psnr": p.psnr(x),
                          "residual_to_noise": float(np.sqrt(rule.residual_sq / rule.target_sq))
                          if how == "discrepancy" else float("nan"),
-                         "solves": len(rule.evaluations) if how == "discrepancy" else len(grid)})
+                         "solves": len(rule.evaluations) if how == "discrepancy" else len(solve.memo),
+                         "config_seconds": seconds,
+                         "statuses": ",".join(sorted({v[1] for v in solve.memo.values()}))})
             images[(name, how)] = p.image(x)
         print(f"{name}: rule w={rule.weight:.3g} err={rows[-2]['relative_error']:.4f}  "
               f"oracle w={w_or:.3g} err={rows[-1]['relative_error']:.4f}", flush=True)
@@ -101,6 +146,10 @@ def main(argv=None) -> int:
              "admm_certified_gap": fast.info.get("certified_gap"),
              "admm_gap_to_clarabel": sp.relative_gap(fast.x, ref.objective),
              "admm_iterations": fast.iterations}
+    ip = solvers.run(sp, "ipopt", solvers.SolverOptions(tol=1e-8, time_limit=120, trace=False))
+    speed.update({"ipopt_status": ip.status, "ipopt_seconds": ip.solve_seconds + ip.build_seconds,
+                  "ipopt_certified_gap": sp.certified_gap(ip.x) if np.all(np.isfinite(ip.x))
+                  else float("nan"), "ipopt_iterations": ip.iterations})
     speed["time_ratio_admm_to_clarabel"] = speed["admm_seconds"] / speed["clarabel_seconds"]
     ratios = {
         "best_error": best["relative_error"], "best_config": f"{best['config']}/{best['weight_rule']}",
@@ -121,10 +170,14 @@ def main(argv=None) -> int:
             "residual_to_noise", "solves"]
     fmt = {"weight_relative": "{:.3g}", "relative_error": "{:.4f}", "psnr": "{:.2f}",
            "residual_to_noise": "{:.3f}"}
-    md = (f"# Total variation vs Tikhonov (issue 11)\n\nScene `{scene.name}`, linear model, "
+    md = (f"# Total variation vs Tikhonov (issue 11)\n\nScene `{scene.name}`, image "
+          f"`{args.image}`, linear model, "
           f"noise {args.noise:g} plus camera noise, seed {args.seed}; data from the full "
           f"Mueller physics on a 2x2-finer grid. Weights: discrepancy principle (noise std "
-          f"only) and oracle (best s0 error on a grid of {len(grid)} weights). Run took "
+          f"only) and oracle (best s0 error over every weight solved: half-decade grids "
+          f"lam {grids['lam'][0]:g}..{grids['lam'][-1]:g}, TV {grids['tv_weight'][0]:g}.."
+          f"{grids['tv_weight'][-1]:g}, plus the rule's evaluations); search solves to "
+          f"certified gap {search_tol:g}, lam beside TV {args.tv_lam:g}. Run took "
           f"{time.perf_counter() - t_start:.0f} s.\n\n"
           + markdown_table(rows, keys, fmt) + "\n## Ratios\n\n"
           + "\n".join(f"- {k}: {v:.4g}" if isinstance(v, float) else f"- {k}: {v}"

@@ -7,6 +7,7 @@ with a failure status.
 """
 
 import math
+import re
 import time
 
 import numpy as np
@@ -22,7 +23,7 @@ FEASIBLE_TOL = 1e-6  #: max violation (relative to I_max) of any returned x
 LIMIT_SLACK = 5.0  #: s of start-up a time-limited run may take beyond its limit
 
 
-def _small_problem(c: int, n_pixels: int, m: int, seed: int) -> Problem:
+def _small_problem(c: int, n_pixels: int, m: int, seed: int, **kw) -> Problem:
     rng = np.random.default_rng(seed)
     A = rng.random((m, n_pixels * c))
     x = np.zeros((n_pixels, c))
@@ -32,13 +33,16 @@ def _small_problem(c: int, n_pixels: int, m: int, seed: int) -> Problem:
     x = x.ravel()
     return Problem(A=A, y=A @ x + 0.01 * rng.standard_normal(m), n_components=c, I_max=1.0,
                    rho_max=0.6, lam=1e-3, tikhonov_diag=tikhonov_weights(n_pixels, c, "s0"),
-                   x_true=x)
+                   x_true=x, **kw)
 
 
-@pytest.fixture(scope="module", params=["cone", "box"])
+@pytest.fixture(scope="module", params=["cone", "box", "tv"])
 def small_problem(request):
-    """A 4-pixel Stokes-cone problem (12 unknowns) and a 9-pixel box problem: every backend,
-    the sampler included, can run them in well under a second per call."""
+    """A 4-pixel Stokes-cone problem (12 unknowns), a 9-pixel box problem and the cone
+    problem with isotropic TV on s0 of its 2 x 2 image: every backend, the sampler included,
+    can run them in well under a second per call (or refuses TV as ``unsupported``)."""
+    if request.param == "tv":
+        return _small_problem(3, 4, 24, 0, image_shape=(2, 2), tv_weight=0.5)
     return _small_problem(3, 4, 24, 0) if request.param == "cone" else _small_problem(1, 9, 18, 1)
 
 
@@ -88,7 +92,13 @@ def test_unknown_option_is_refused(name, small_problem):
 def test_optimisers_solve_the_small_problem(name, small_problem):
     res = backends.run(small_problem, name, SolverOptions(tol=1e-8, time_limit=30))
     _check_result(small_problem, res)
+    if small_problem.has_tv and res.status == "unsupported":  # a backend without TV says so
+        assert re.search("total.variation|TV", res.message), res.message
+        assert np.all(np.isnan(res.x))
+        return
     assert res.status == "optimal", res.message
+    if small_problem.has_tv:  # every backend that solves TV claims a certified gap
+        assert small_problem.certified_gap(res.x) <= 1e-5, (name, res.message)
     ref = backends.run(small_problem, "clarabel", SolverOptions(tol=1e-10))
     tol = 1e-2 if name == "admm-thesis" else 1e-4
     assert small_problem.relative_gap(res.x, ref.objective) <= tol

@@ -478,6 +478,14 @@ def _solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) ->
     floor = max(GAP_FLOOR * yty, np.finfo(float).tiny)
     accel = Anderson(int(o["anderson"])) if o["anderson"] else None
     w1, w2 = np.zeros(n1), np.zeros(n2)
+    if o["x0"] is not None:
+        # dual warm start: p = tv_hat (op x0)_g / ||(op x0)_g|| (0 on flat groups) and the
+        # box/cone multiplier from stationarity, rho w1 = 2b - 2Q x0 - op^T p (as in _solve)
+        Dz = op @ z1
+        norms = np.repeat(group_norms(Dz), 2)
+        p0 = np.where(norms > 0, tv * Dz / np.maximum(norms, 1e-300), 0.0)
+        w2 = p0 / (beta * float(o["rho0"]))
+        w1 = (2.0 * b - 2.0 * (Q @ z1) - opT @ p0) / float(o["rho0"])
     z_out = z1.copy()
     fallback, res_prev = None, np.inf
     status, k = "max_iter", 0
