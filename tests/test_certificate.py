@@ -11,7 +11,8 @@ from polnlos_opt import backends
 from polnlos_opt.bench.reference import CERTIFIED_TARGET, certified_reference
 from polnlos_opt.problem import Problem
 from polnlos_opt.problem.assemble import make_problem
-from polnlos_opt.problem.certificate import certify, pixel_support_terms, polish, tier_verdicts
+from polnlos_opt.problem.certificate import certify, pixel_support_terms, polish
+from polnlos_opt.problem.verdict import tier_verdicts
 
 
 def random_cone_problem(n_pixels=64, m=300, noise=1e-3, seed=0, lam=1e-6):

@@ -194,7 +194,7 @@ OUTCOME_FIELDS = ("status", "message", "exit_code", "iterations", "seconds", "bu
 
 def run_verdicts(status: str, gap, violation, certified_gap) -> dict:
     """Tier -> "success" / "failed" / "unverifiable" / "n/a" (status ``unsupported``)."""
-    from ..problem.certificate import tier_verdicts
+    from ..problem.verdict import tier_verdicts
 
     if status == "unsupported":
         return {t: "n/a" for t in ("low", "mid", "high")}

@@ -148,7 +148,8 @@ def solve_verdict(p, res, tier: str, *, reference=None) -> dict:
     """The independent verdict on ``res`` at ``tier``: gap to the certified ``reference``
     (:func:`polnlos_opt.bench.reference.certified_reference` output, or None: the answer's own
     certificate), violation, ``verified`` and a sentence saying why."""
-    from ..problem.certificate import certify, polish, tier_verdicts
+    from ..problem.certificate import certify, polish
+    from ..problem.verdict import tier_verdicts
     from ..problem.verdict import TIERS, relative_gap_value
 
     tol = TIERS[tier]

@@ -30,7 +30,6 @@ normalisation as :func:`~polnlos_opt.problem.verdict.relative_gap_value`.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -222,23 +221,4 @@ def polish(problem, x, *, rounds: int = 4, tol: float = ACTIVE_TOL, prox: float 
     return best_x, best
 
 
-def tier_verdicts(status: str, gap, violation, certified_gap) -> dict:
-    """Per tier: "success" (claimed optimal, gap and violation within tol), "failed", or
-    "unverifiable" when the tier is tighter than the reference's certified gap (a gap to a
-    reference is only known to within that reference's certificate). Without a certified
-    reference every tier is "unverifiable"."""
-    from .verdict import TIERS, success_flags
-
-    flags = success_flags(status, gap, violation)
-    ok_cert = certified_gap is not None and math.isfinite(certified_gap)
-    out = {}
-    for tier, tol in TIERS.items():
-        if not ok_cert or certified_gap > tol:
-            out[tier] = "unverifiable"
-        else:
-            out[tier] = "success" if flags[tier] else "failed"
-    return out
-
-
-__all__ = ["ACTIVE_TOL", "Certificate", "certify", "face_basis", "pixel_support_terms", "polish",
-           "tier_verdicts"]
+__all__ = ["ACTIVE_TOL", "Certificate", "certify", "face_basis", "pixel_support_terms", "polish"]

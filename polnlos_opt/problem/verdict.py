@@ -33,4 +33,20 @@ def success_flags(status: str, gap, violation) -> dict:
     return {t: bool(ok and gap <= tol and violation <= tol) for t, tol in TIERS.items()}
 
 
-__all__ = ["GAP_FLOOR", "TIERS", "relative_gap_value", "success_flags"]
+def tier_verdicts(status: str, gap, violation, certified_gap) -> dict:
+    """Per tier: "success" (claimed optimal, gap and violation within tol), "failed", or
+    "unverifiable" when the tier is tighter than the reference's certified gap (a gap to a
+    reference is only known to within that reference's certificate). Without a certified
+    reference every tier is "unverifiable"."""
+    flags = success_flags(status, gap, violation)
+    ok_cert = certified_gap is not None and math.isfinite(certified_gap)
+    out = {}
+    for tier, tol in TIERS.items():
+        if not ok_cert or certified_gap > tol:
+            out[tier] = "unverifiable"
+        else:
+            out[tier] = "success" if flags[tier] else "failed"
+    return out
+
+
+__all__ = ["GAP_FLOOR", "TIERS", "relative_gap_value", "success_flags", "tier_verdicts"]
