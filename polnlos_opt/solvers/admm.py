@@ -80,7 +80,9 @@ cores, multi-threaded OpenBLAS was measured 2-20x slower for dpstrf / eigh / Cho
 than single-threaded when other processes compete (oversubscription); None = library default.
 
 Options in ``SolverOptions.extra`` (defaults in ``DEFAULTS``): x0 (warm start, problem units;
-projected; the dual starts at -grad f(x0)), rho0, alpha, factor, rank_tol, eps_abs, eps_rel,
+projected; the dual starts at -grad f(x0); with TV the TV dual starts at
+tv_hat (op x0)_g / ||(op x0)_g|| (0 on flat groups) and the constraint dual takes the rest of
+-grad g(x0)), rho0, alpha, factor, rank_tol, eps_abs, eps_rel,
 adapt_every, adapt_ratio, check_every, anderson, anderson_guard, blas_threads, tv_scale,
 reuse_factor (TV only, default False: keep the last TV factorisation in this module and reuse
 it when the next TV run has the very same Q and TV operator objects, as a weight search over
