@@ -77,33 +77,17 @@ class Search:
         return w, self.memo[w][0]
 
 
-def main(argv=None) -> int:
-    ap = parser(__doc__.splitlines()[0])
-    ap.set_defaults(scene="glossy-close")
-    ap.add_argument("--noise", type=float, default=1e-3)
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--tv-lam", type=float, default=1e-7, help="relative lam beside TV")
-    ap.add_argument("--speed-scene", default="thesis", help="scene of the admm/Clarabel timing")
-    ap.add_argument("--image", default="smiley", help="test image (forward.images.IMAGE_NAMES)")
-    ap.add_argument("--search-tol", type=float, default=1e-4,
-                    help="certified gap of each weight-search solve")
-    args = ap.parse_args(argv)
-    scene = forward.load_scene("glossy-close-tiny" if args.quick else args.scene)
-    speed_scene = forward.load_scene("glossy-close-tiny" if args.quick else args.speed_scene)
-    grids = {"lam": np.logspace(-9, -3, 3 if args.quick else 13),
-             "tv_weight": np.logspace(-6, -2, 3 if args.quick else 9)}
-    search_tol, limit, rtol, max_iter = ((1e-4, 5.0, 0.5, 500) if args.quick
-                                         else (args.search_tol, 60.0, 0.1, 20000))
-    base = {}
-    rows, images = [], {}
-    t_start = time.perf_counter()
+def run_configs(scene, image, args, grids, search, base, images) -> list[dict]:
+    """The rows of every configuration (rule and oracle weight) on ``image``'s data."""
+    search_tol, limit, rtol, max_iter = search
+    rows = []
     for name, (backend, constraints, kind, comps) in CONFIGS.items():
         key = (constraints, comps is not None)
         tv_kw = {"tv_weight": 1e-3, "tv_components": comps} if comps else {}
-        p0 = make_problem(scene, "linear", image=args.image, noise=args.noise, seed=args.seed,
+        p0 = make_problem(scene, "linear", image=image, noise=args.noise, seed=args.seed,
                           lam=args.tv_lam if comps else 1e-4, constraints=constraints, **tv_kw)
         _ = p0.scaled.gram  # shared by every TV reweighting
-        base[name] = p0
+        base[(image, name)] = p0
         grid = grids[kind]
         solve = Search(backend, kind, search_tol, limit, max_iter)
         t_conf = time.perf_counter()
@@ -115,7 +99,7 @@ def main(argv=None) -> int:
         seconds = time.perf_counter() - t_conf
         for how, w, x in (("discrepancy", rule.weight, rule.x), ("oracle", w_or, x_or)):
             p = reweighted(p0, kind, w)
-            rows.append({"config": name, "backend": backend, "constraints": constraints,
+            rows.append({"image": image, "config": name, "backend": backend, "constraints": constraints,
                          "weight_kind": kind, "weight_rule": how, "weight_relative": w,
                          "relative_error": p.relative_error(x), "psnr": p.psnr(x),
                          "residual_to_noise": float(np.sqrt(rule.residual_sq / rule.target_sq))
@@ -123,17 +107,64 @@ def main(argv=None) -> int:
                          "solves": len(rule.evaluations) if how == "discrepancy" else len(solve.memo),
                          "config_seconds": seconds,
                          "statuses": ",".join(sorted({v[1] for v in solve.memo.values()}))})
-            images[(name, how)] = p.image(x)
-        print(f"{name}: rule w={rule.weight:.3g} err={rows[-2]['relative_error']:.4f}  "
+            images[(image, name, how)] = p.image(x)
+        print(f"{image} {name}: rule w={rule.weight:.3g} err={rows[-2]['relative_error']:.4f}  "
               f"oracle w={w_or:.3g} err={rows[-1]['relative_error']:.4f}", flush=True)
-    err = {(r["config"], r["weight_rule"]): r["relative_error"] for r in rows}
-    best = min((r for r in rows), key=lambda r: r["relative_error"])
-    best_rule = min((r for r in rows if r["weight_rule"] == "discrepancy"),
-                    key=lambda r: r["relative_error"])
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = parser(__doc__.splitlines()[0])
+    ap.set_defaults(scene="glossy-close")
+    ap.add_argument("--noise", type=float, default=1e-3)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--tv-lam", type=float, default=1e-7, help="relative lam beside TV")
+    ap.add_argument("--speed-scene", default="thesis", help="scene of the admm/Clarabel timing")
+    ap.add_argument("--images", default="smiley,bar",
+                    help="comma-separated test images (forward.images.IMAGE_NAMES), each its own data")
+    ap.add_argument("--search-tol", type=float, default=1e-4,
+                    help="certified gap of each weight-search solve")
+    args = ap.parse_args(argv)
+    scene = forward.load_scene("glossy-close-tiny" if args.quick else args.scene)
+    speed_scene = forward.load_scene("glossy-close-tiny" if args.quick else args.speed_scene)
+    grids = {"lam": np.logspace(-9, -4, 3 if args.quick else 6),
+             "tv_weight": np.logspace(-6, -3, 3 if args.quick else 7)}
+    search_tol, limit, rtol, max_iter = ((1e-4, 5.0, 0.5, 500) if args.quick
+                                         else (args.search_tol, 30.0, 0.1, 20000))
+    base = {}
+    rows, images = [], {}
+    t_start = time.perf_counter()
+    image_names = ["smiley"] if args.quick else [i for i in args.images.split(",") if i]
+    for image in image_names:
+        rows += run_configs(scene, image, args, grids, (search_tol, limit, rtol, max_iter),
+                            base, images)
+    err = {(r["image"], r["config"], r["weight_rule"]): r["relative_error"] for r in rows}
+    ratios = {}
+    for image in image_names:
+        mine = [r for r in rows if r["image"] == image]
+        best = min(mine, key=lambda r: r["relative_error"])
+        best_rule = min((r for r in mine if r["weight_rule"] == "discrepancy"),
+                        key=lambda r: r["relative_error"])
+        thesis = err[(image, "thesis", "oracle")]
+        ratios.update({
+            f"{image}:thesis_oracle_error": thesis,
+            f"{image}:best_error": best["relative_error"],
+            f"{image}:best_config": f"{best['config']}/{best['weight_rule']}",
+            f"{image}:best_over_thesis_oracle": best["relative_error"] / thesis,
+            f"{image}:rule_over_oracle_tv_s0": err[(image, "tv-s0", "discrepancy")]
+            / err[(image, "tv-s0", "oracle")],
+            f"{image}:rule_over_oracle_tikhonov": err[(image, "tikhonov", "discrepancy")]
+            / err[(image, "tikhonov", "oracle")],
+            f"{image}:best_rule_config": best_rule["config"],
+            f"{image}:best_rule_error": best_rule["relative_error"],
+            f"{image}:best_rule_over_thesis_oracle": best_rule["relative_error"] / thesis,
+            f"{image}:best_rule_over_its_oracle": best_rule["relative_error"]
+            / err[(image, best_rule["config"], "oracle")],
+        })
 
     # speed: admm vs Clarabel on the TV problem at the rule's weight
     w_tv = next(r["weight_relative"] for r in rows
-                if r["config"] == "tv-s0" and r["weight_rule"] == "discrepancy")
+                if r["config"] == "tv-s0" and r["weight_rule"] == "discrepancy")  # first image
     sp = make_problem(speed_scene, "linear", noise=args.noise, seed=args.seed, lam=args.tv_lam,
                       tv_weight=w_tv)
     _ = sp.scaled.gram
@@ -151,14 +182,6 @@ def main(argv=None) -> int:
                   "ipopt_certified_gap": sp.certified_gap(ip.x) if np.all(np.isfinite(ip.x))
                   else float("nan"), "ipopt_iterations": ip.iterations})
     speed["time_ratio_admm_to_clarabel"] = speed["admm_seconds"] / speed["clarabel_seconds"]
-    ratios = {
-        "best_error": best["relative_error"], "best_config": f"{best['config']}/{best['weight_rule']}",
-        "best_over_thesis_oracle": best["relative_error"] / err[("thesis", "oracle")],
-        "rule_over_oracle_tv_s0": err[("tv-s0", "discrepancy")] / err[("tv-s0", "oracle")],
-        "rule_over_oracle_tikhonov": err[("tikhonov", "discrepancy")] / err[("tikhonov", "oracle")],
-        "best_rule_error": best_rule["relative_error"],
-        "best_rule_over_thesis_oracle": best_rule["relative_error"] / err[("thesis", "oracle")],
-    }
     for k, v in {**ratios, **speed}.items():
         print(f"{k}: {v:.4g}" if isinstance(v, float) else f"{k}: {v}")
     for r in rows:
@@ -166,12 +189,12 @@ def main(argv=None) -> int:
     out = __import__("pathlib").Path(args.out)
     write_table(rows + [{"config": "speed", **speed}, {"config": "ratios", **ratios}],
                 out / "tv_regularisers.csv")
-    keys = ["config", "backend", "weight_rule", "weight_relative", "relative_error", "psnr",
+    keys = ["image", "config", "backend", "weight_rule", "weight_relative", "relative_error", "psnr",
             "residual_to_noise", "solves"]
     fmt = {"weight_relative": "{:.3g}", "relative_error": "{:.4f}", "psnr": "{:.2f}",
            "residual_to_noise": "{:.3f}"}
-    md = (f"# Total variation vs Tikhonov (issue 11)\n\nScene `{scene.name}`, image "
-          f"`{args.image}`, linear model, "
+    md = (f"# Total variation vs Tikhonov (issue 11)\n\nScene `{scene.name}`, images "
+          f"{', '.join(f'`{i}`' for i in image_names)} (each its own data), linear model, "
           f"noise {args.noise:g} plus camera noise, seed {args.seed}; data from the full "
           f"Mueller physics on a 2x2-finer grid. Weights: discrepancy principle (noise std "
           f"only) and oracle (best s0 error over every weight solved: half-decade grids "
@@ -189,15 +212,18 @@ def main(argv=None) -> int:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(2, len(CONFIGS) + 1, figsize=(2.6 * (len(CONFIGS) + 1), 5.4))
-    truth = base["tikhonov"].image(base["tikhonov"].x_true)
-    for row_i, how in enumerate(("discrepancy", "oracle")):
+    pairs = [(image, how) for image in image_names for how in ("discrepancy", "oracle")]
+    fig, axes = plt.subplots(len(pairs), len(CONFIGS) + 1,
+                             figsize=(2.6 * (len(CONFIGS) + 1), 2.7 * len(pairs)), squeeze=False)
+    for row_i, (image, how) in enumerate(pairs):
+        truth = base[(image, "tikhonov")].image(base[(image, "tikhonov")].x_true)
         axes[row_i, 0].imshow(truth, cmap="gray", vmin=0, vmax=scene.monitor.I_max)
-        axes[row_i, 0].set_title("truth", fontsize=8)
+        axes[row_i, 0].set_title(f"truth ({image})", fontsize=8)
         for j, name in enumerate(CONFIGS, start=1):
-            axes[row_i, j].imshow(images[(name, how)], cmap="gray", vmin=0,
+            axes[row_i, j].imshow(images[(image, name, how)], cmap="gray", vmin=0,
                                   vmax=scene.monitor.I_max)
-            axes[row_i, j].set_title(f"{name} ({how})\nerr {err[(name, how)]:.3f}", fontsize=8)
+            axes[row_i, j].set_title(f"{name} ({how})\nerr {err[(image, name, how)]:.3f}",
+                                     fontsize=8)
     for a in axes.ravel():
         a.set_xticks([]), a.set_yticks([])
     fig.tight_layout()
