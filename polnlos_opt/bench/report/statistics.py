@@ -153,8 +153,10 @@ def performance_profile(res, samplers=("emcee",)):
     Each backend's fraction is over the instances it was run on and supports: unsupported
     runs are n/a and unscheduled ones absent, neither counts as unsolved. Samplers are not
     ranked on the time to an optimum they never target."""
-    res = supported(res)
-    res = res[~res["backend_name"].isin(samplers)]
+    if "status" in res:
+        res = supported(res)
+    if "backend_name" in res:
+        res = res[~res["backend_name"].isin(samplers)]
     backends = list(dict.fromkeys(res["backend"]))
     inst = {}
     for _, r in res.iterrows():
