@@ -51,9 +51,16 @@ def test_finding2_and_frames(tmp_path):
     rows = read(tmp_path / "finding2_colour.csv")
     assert {r["channel"] for r in rows} == {"R", "G", "B"}
     run("frames_shortcut", tmp_path)
-    diff = {r["entry"]: float(r["relative_difference"]) for r in read(tmp_path / "frames_shortcut.csv")}
+    rows = {r["entry"]: r for r in read(tmp_path / "frames_shortcut.csv")}
+    diff = {k: float(r["shortcut"]) for k, r in rows.items()}
     assert diff["M[0,1]"] == pytest.approx(1.0)  # the shortcut doubles the specular s0 <- s1 term
     assert 0 < diff["whole LTM"] < 1
+    # s0 rows do not see the output frame: the frame part leaves them exact, the doubling not
+    for j in range(3):
+        assert float(rows[f"M[0,{j}]"]["frame_part"]) == pytest.approx(0.0, abs=1e-12)
+        assert float(rows[f"M[0,{j}]"]["factor2_part"]) == pytest.approx(diff[f"M[0,{j}]"])
+    recon = read(tmp_path / "frames_shortcut_recon.csv")
+    assert len(recon) == 3 and all(r["statuses"] == "optimal" for r in recon)
 
 
 def test_scene_library(tmp_path):
