@@ -291,18 +291,24 @@ def solve(problem, options: SolverOptions) -> Result:
         return _solve(problem, options, o, build_seconds)
 
 
+def _start(problem, x0, project) -> np.ndarray:
+    """Scaled start: zero, or the warm start ``x0`` (problem units) projected onto K."""
+    n = problem.n
+    if x0 is None:
+        return np.zeros(n)
+    x0 = np.asarray(x0, float).reshape(-1)
+    if x0.shape != (n,) or not np.all(np.isfinite(x0)):
+        raise ValueError(f"x0: expected {n} finite entries, got shape {x0.shape}")
+    return project(problem.to_scaled(x0))
+
+
 def _solve(problem, options: SolverOptions, o: dict, build_seconds: float) -> Result:
     sc = problem.scaled
     Q, b, yty = sc.gram, sc.Aty, sc.yty
     n = sc.n
     K = sc.constraints
     project = projector(K)
-    z = np.zeros(n)
-    if o["x0"] is not None:
-        x0 = np.asarray(o["x0"], float).reshape(-1)
-        if x0.shape != (n,) or not np.all(np.isfinite(x0)):
-            raise ValueError(f"x0: expected {n} finite entries, got shape {x0.shape}")
-        z = project(problem.to_scaled(x0))
+    z = _start(problem, o["x0"], project)
 
     tracer = Tracer(options.trace)
     tracer.start()
@@ -459,12 +465,7 @@ def _solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) ->
     tv, beta = float(sc.tv_weight), float(o["tv_scale"])
     if o["factor"] == "chol":
         raise ValueError("factor: 'chol' is not available for TV problems; use 'lowrank' or 'eig'")
-    z1 = np.zeros(n)
-    if o["x0"] is not None:
-        x0 = np.asarray(o["x0"], float).reshape(-1)
-        if x0.shape != (n,) or not np.all(np.isfinite(x0)):
-            raise ValueError(f"x0: expected {n} finite entries, got shape {x0.shape}")
-        z1 = project(problem.to_scaled(x0))
+    z1 = _start(problem, o["x0"], project)
     z2 = beta * (op @ z1)
     n1, n2 = n, z2.size
 
