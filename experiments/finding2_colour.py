@@ -1,7 +1,8 @@
 """Finding 2: on colourful 8-bit art, intensity recovers colour and shading better (fig. 4.3).
 
 Each RGB channel of the coin, candy and pumpkin images is its own problem (same LTM, the monitor
-shows the channel); polarised (linear model) vs intensity reconstructions are compared per
+shows the channel; honest data: full Mueller physics on a finer grid, not the inverting LTM);
+polarised (linear model) vs intensity reconstructions are compared per
 channel (relative error) and by "flatness": the std of the reconstructed s0 image over the std
 of the truth (1 = as much shading as the truth, < 1 = flatter). Writes
 results/finding2_colour.{csv,md,png}.
@@ -9,6 +10,7 @@ results/finding2_colour.{csv,md,png}.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import matplotlib
@@ -25,13 +27,14 @@ from common import markdown_table, parser, save_figure, scene_of, solve, write_t
 
 
 def channel_problem(template: Problem, scene, ltm, channel_img, noise, seed):
+    """The template's problem with the monitor showing one colour channel: honest data (full
+    Mueller physics on a 2x2 finer grid, :func:`forward.simulate_data`) plus seeded Gaussian
+    noise of ``noise`` x peak s0, never the inverting LTM's own prediction."""
     x_true = forward.true_unknowns(scene, channel_img, ltm.model)
-    y = template.A @ x_true
-    rng = np.random.default_rng(seed)
-    y = y + rng.normal(0, noise * float(np.max(y[0::ltm.n_out])), y.shape)
-    return Problem(A=template.A, y=y, n_components=template.n_components, I_max=template.I_max,
-                   rho_max=template.rho_max, lam=template.lam, tikhonov_diag=template.tikhonov_diag,
-                   constraints=template.constraints, image_shape=template.image_shape, x_true=x_true)
+    sim = forward.simulate_data(scene, channel_img, n_out=ltm.n_out, camera_noise=False,
+                                noise=noise, rng=seed)
+    return dataclasses.replace(template, y=sim.y - sim.ambient, x_true=x_true,
+                               noise_std=sim.std, meta={**template.meta, "image": "channel"})
 
 
 def main(argv=None) -> int:
