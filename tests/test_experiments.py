@@ -85,3 +85,10 @@ def test_scene_sweep(tmp_path):
     assert {r["pipeline"] for r in rows} == {"polarised", "intensity", "intensity-known-angle"}
     assert all(int(r["n_ok"]) == 1 for r in rows)
     assert (tmp_path / "scene_sweep.png").stat().st_size > 0
+
+
+def test_cli_startup_benchmark(tmp_path):
+    run("bench_cli_startup", tmp_path)
+    rows = {r["command"]: float(r["median_seconds"]) for r in read(tmp_path / "bench_cli_startup.csv")}
+    assert set(rows) == {"python -c pass", "python -c 'import numpy'", "polnlos --help"}
+    assert all(v > 0 for v in rows.values())
