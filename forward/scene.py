@@ -11,7 +11,17 @@ Ordering conventions shared by every LTM and image in the project:
   column 0 at the left (-x); patch centres are the sample points.
 
 Scenes load from TOML (:func:`load_scene`); every field is validated and an invalid one
-raises :class:`SceneError` naming it. Built-in scenes live in ``forward/scenes/*.toml``.
+raises :class:`SceneError` naming it by its dotted name (``occluder.width``), the file too.
+Built-in scenes live in ``forward/scenes/*.toml``.
+
+A scene file states every field: ``rho_max`` and the sections ``[wall]``, ``[monitor]``,
+``[camera]`` and ``[noise]`` with all their fields. The only defaults are these, and what
+they mean: ``name`` = the file's stem, ``description`` = "", no ``[ambient]`` section = no
+ambient light, no ``[occluder]`` section = nothing blocks the light, no
+``camera.intrinsics`` = no pixel projection (the camera sees wall patches only). An empty
+file, a missing field, an unknown key, a wrong type (numeric strings, booleans where numbers
+go, floats where integers go), a non-finite number or an out-of-range value is an error.
+Grids are limited to :data:`MAX_GRID` monitor pixels and wall patches.
 """
 
 from __future__ import annotations
@@ -234,38 +244,59 @@ class Scene:
 _SECTIONS = {"wall": Wall, "monitor": Monitor, "camera": Camera, "ambient": Ambient,
              "occluder": Occluder, "noise": Noise}
 _TOP_KEYS = {"name", "description", "rho_max"} | set(_SECTIONS)
+#: sections a scene file must have; ``ambient`` and ``occluder`` absent mean none
+REQUIRED_SECTIONS = ("wall", "monitor", "camera", "noise")
+#: the only fields of a present section that may be left out, and what leaving them out means
+OPTIONAL_FIELDS = {"camera.intrinsics": "no pixel projection (wall patches only)"}
+#: at most this many monitor pixels and this many wall patches (an LTM of 10^6 x 10^6 blocks
+#: is far beyond any memory; larger grids are refused before anything is allocated)
+MAX_GRID = 10 ** 6
 
 # field -> (kind, length) where kind in {"float", "int", "bool", "str"}; length for tuples.
 _VEC_LEN = {"center": 3, "normal": 3, "up": 3, "position": 3, "look_at": 3,
             "roi_center": 2, "roi_size": 2, "patches": 2, "intrinsics": 6}
+_INT_VECTORS = {"patches"}
+
+
+def _number_ok(x, integer: bool) -> bool:
+    if isinstance(x, (bool, np.bool_)):
+        return False
+    if integer:
+        return isinstance(x, (int, np.integer))
+    return isinstance(x, (int, float, np.integer, np.floating)) and bool(np.isfinite(x))
 
 
 def _coerce(section: str, key: str, value, default):
+    """The TOML ``value`` of ``section.key`` in the type of ``default``; SceneError naming the
+    field for a wrong type (numeric strings and booleans are not numbers) or a non-finite
+    number."""
     where = f"{section}.{key}"
     if key in _VEC_LEN or isinstance(default, tuple):
         n = _VEC_LEN.get(key, len(default) if isinstance(default, tuple) else None)
-        if not isinstance(value, (list, tuple)) or (n is not None and key != "polariser_angles_deg"
-                                                    and len(value) != n):
-            raise SceneError(f"{where}: expected a list of {n} numbers, got {value!r}")
-        out = []
+        if key == "polariser_angles_deg":
+            n = None
+        integer = key in _INT_VECTORS
+        kind = "integers" if integer else "finite numbers"
+        if not isinstance(value, (list, tuple)) or (n is not None and len(value) != n):
+            raise SceneError(f"{where}: expected a list of {n if n else 'some'} {kind}, "
+                             f"got {value!r}")
         for x in value:
-            if isinstance(x, bool) or not isinstance(x, (int, float)):
-                raise SceneError(f"{where}: expected numbers, got {x!r}")
-            out.append(int(x) if key == "patches" else float(x))
-        if key == "patches" and any(not float(x).is_integer() for x in value):
-            raise SceneError(f"{where}: expected integers, got {value!r}")
-        return tuple(out)
+            if not _number_ok(x, integer):
+                raise SceneError(f"{where}: expected {kind}, got {x!r}")
+        return tuple(int(x) if integer else float(x) for x in value)
     if isinstance(default, bool):
         if not isinstance(value, bool):
             raise SceneError(f"{where}: expected true or false, got {value!r}")
         return value
     if isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, int):
+        if not _number_ok(value, True):
             raise SceneError(f"{where}: expected an integer, got {value!r}")
-        return value
+        return int(value)
     if isinstance(default, float):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise SceneError(f"{where}: expected a number, got {value!r}")
+        if not np.isfinite(value):
+            raise SceneError(f"{where}: must be finite, got {value!r}")
         return float(value)
     if isinstance(default, str):
         if not isinstance(value, str):
@@ -283,6 +314,10 @@ def _section(name: str, data) -> object:
     unknown = sorted(set(data) - set(defaults))
     if unknown:
         raise SceneError(f"{name}: unknown key(s) {unknown}; allowed: {sorted(defaults)}")
+    missing = [k for k in defaults if k not in data and f"{name}.{k}" not in OPTIONAL_FIELDS]
+    if missing:
+        raise SceneError(f"{name}.{missing[0]}: missing (every field of [{name}] must be given; "
+                         f"missing: {', '.join(missing)})")
     kw = {}
     for k, v in data.items():
         d = defaults[k]
@@ -293,19 +328,32 @@ def _section(name: str, data) -> object:
 
 
 def scene_from_dict(data: dict, name: str | None = None) -> Scene:
-    """Build and validate a :class:`Scene` from a parsed TOML/JSON mapping."""
+    """Build and validate a :class:`Scene` from a parsed TOML/JSON mapping.
+
+    Every field is required except the documented defaults: ``name`` (``name`` argument,
+    else "scene"), ``description`` (""), the ``ambient`` and ``occluder`` sections (absent:
+    none) and :data:`OPTIONAL_FIELDS`. SceneError names the first missing, unknown, mistyped,
+    non-finite or out-of-range field by its dotted name.
+    """
     if not isinstance(data, dict):
         raise SceneError("scene: expected a table")
+    if not data:
+        raise SceneError(f"scene: empty; a scene needs rho_max and the sections "
+                         f"{', '.join(f'[{s}]' for s in REQUIRED_SECTIONS)}")
     unknown = sorted(set(data) - _TOP_KEYS)
     if unknown:
         raise SceneError(f"scene: unknown key(s) {unknown}; allowed: {sorted(_TOP_KEYS)}")
+    missing = [k for k in ("rho_max", *REQUIRED_SECTIONS) if k not in data]
+    if missing:
+        raise SceneError(f"{missing[0]}: missing (a scene needs rho_max and the sections "
+                         f"{', '.join(f'[{s}]' for s in REQUIRED_SECTIONS)}; missing: "
+                         f"{', '.join(missing)})")
     kw = {"name": data.get("name", name or "scene")}
-    if not isinstance(kw["name"], str):
-        raise SceneError(f"name: expected a string, got {kw['name']!r}")
+    if not isinstance(kw["name"], str) or not kw["name"]:
+        raise SceneError(f"name: expected a non-empty string, got {kw['name']!r}")
     if "description" in data:
         kw["description"] = _coerce("scene", "description", data["description"], "")
-    if "rho_max" in data:
-        kw["rho_max"] = _coerce("scene", "rho_max", data["rho_max"], 0.0)
+    kw["rho_max"] = _coerce("scene", "rho_max", data["rho_max"], 0.0)
     for sec in _SECTIONS:
         if sec in data:
             kw[sec] = _section(sec, data[sec])
@@ -324,9 +372,48 @@ def _finite(vals, field_name: str) -> None:
     _check(bool(np.all(np.isfinite(arr))), field_name, "must be finite", vals)
 
 
+def _check_types(section: str, obj) -> None:
+    """Every field of a section dataclass has its declared type and finite numbers (catches
+    bad values passed through :meth:`Scene.with_changes` as well as from files)."""
+    for f in dataclasses.fields(obj):
+        v, d, where = getattr(obj, f.name), f.default, f"{section}.{f.name}"
+        if f.name == "intrinsics" and v is None:
+            continue
+        if isinstance(d, tuple) or f.name == "intrinsics":
+            integer, n = f.name in _INT_VECTORS, _VEC_LEN.get(f.name)
+            ok = (isinstance(v, (tuple, list)) and len(v) > 0 and (n is None or len(v) == n)
+                  and all(_number_ok(x, integer) for x in v))
+            _check(ok, where, f"expected a list of {n or 'some'} "
+                              f"{'integers' if integer else 'finite numbers'}", v)
+        elif isinstance(d, bool):
+            _check(isinstance(v, (bool, np.bool_)), where, "expected true or false", v)
+        elif isinstance(d, int):
+            _check(_number_ok(v, True), where, "expected an integer", v)
+        elif isinstance(d, float):
+            _check(_number_ok(v, False), where, "expected a finite number", v)
+        elif isinstance(d, str):
+            _check(isinstance(v, str), where, "expected a string", v)
+
+
+def _grid_corners(n_first: int, n_second: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of the first/last entries of a grid's two axes (its corner samples)."""
+    return np.unique([0, n_first - 1]), np.unique([0, n_second - 1])
+
+
 def validate_scene(s: Scene) -> Scene:
     """Check every field; raise :class:`SceneError` naming the first invalid one."""
     w, mo, ca = s.wall, s.monitor, s.camera
+    _check(isinstance(s.name, str) and bool(s.name), "name", "expected a non-empty string", s.name)
+    _check(isinstance(s.description, str), "description", "expected a string", s.description)
+    _check(_number_ok(s.rho_max, False), "rho_max", "expected a finite number", s.rho_max)
+    for sec in _SECTIONS:
+        obj = getattr(s, sec)
+        if obj is None and sec in REQUIRED_SECTIONS:
+            raise SceneError(f"{sec}: missing")
+        if obj is not None:
+            _check(isinstance(obj, _SECTIONS[sec]), sec, f"expected a {_SECTIONS[sec].__name__}",
+                   obj)
+            _check_types(sec, obj)
     _check(0 < s.rho_max <= 1, "rho_max", "must be in (0, 1]", s.rho_max)
     _check(w.m > 0 and np.isfinite(w.m), "wall.m", "roughness must be > 0", w.m)
     _check(w.n > 1 and np.isfinite(w.n), "wall.n", "refractive index must be > 1", w.n)
@@ -337,6 +424,8 @@ def validate_scene(s: Scene) -> Scene:
         _finite(getattr(mo, f), f"monitor.{f}")
     _check(mo.rows >= 1, "monitor.rows", "must be >= 1", mo.rows)
     _check(mo.cols >= 1, "monitor.cols", "must be >= 1", mo.cols)
+    _check(mo.rows * mo.cols <= MAX_GRID, "monitor.rows", f"rows x cols must be at most "
+           f"{MAX_GRID} pixels", (mo.rows, mo.cols))
     _check(mo.pixel_pitch > 0 and np.isfinite(mo.pixel_pitch), "monitor.pixel_pitch",
            "must be > 0", mo.pixel_pitch)
     _check(mo.falloff >= 0 and np.isfinite(mo.falloff), "monitor.falloff", "must be >= 0", mo.falloff)
@@ -346,26 +435,45 @@ def validate_scene(s: Scene) -> Scene:
            mo.polarisation_degree)
     _finite(mo.polarisation_angle_deg, "monitor.polarisation_angle_deg")
     right, up, nrm = mo.axes
-    pix = mo.pixel_centers()
+    # z is linear over the pixel grid: its corners bound every pixel
+    rr, cc = _grid_corners(mo.rows, mo.cols)
+    pix = (np.asarray(mo.center, float)[None, None, :]
+           + (((mo.rows - 1) / 2 - rr) * mo.pixel_pitch)[:, None, None] * up
+           + ((cc - (mo.cols - 1) / 2) * mo.pixel_pitch)[None, :, None] * right).reshape(-1, 3)
     _check(bool(np.all(pix[:, 2] > 0)), "monitor.center",
            "monitor is behind (or cuts) the wall plane z = 0: every pixel needs z > 0", mo.center)
     _check(nrm[2] < 0, "monitor.normal", "the screen must face the wall (normal z < 0)", mo.normal)
     for f in ("position", "look_at", "up", "roi_center", "roi_size"):
         _finite(getattr(ca, f), f"camera.{f}")
     _check(ca.roi_size[0] > 0 and ca.roi_size[1] > 0, "camera.roi_size", "must be > 0", ca.roi_size)
-    _check(ca.patches[0] >= 1 and ca.patches[1] >= 1, "camera.patches", "must be >= 1", ca.patches)
+    _check(len(ca.patches) == 2 and ca.patches[0] >= 1 and ca.patches[1] >= 1, "camera.patches",
+           "must be two integers >= 1", ca.patches)
+    _check(ca.n_patches <= MAX_GRID, "camera.patches", f"nx x ny must be at most {MAX_GRID} patches",
+           ca.patches)
     _check(ca.polariser in ("linear", "full", "none"), "camera.polariser",
            "must be 'linear', 'full' or 'none'", ca.polariser)
-    _check(len(ca.polariser_angles_deg) >= 3 or ca.polariser == "none", "camera.polariser_angles_deg",
-           "need at least 3 polariser angles", ca.polariser_angles_deg)
+    if ca.polariser != "none":
+        from .measure import analysis_matrix
+
+        try:
+            analysis_matrix(ca.polariser_angles_deg)
+        except ValueError as e:
+            raise SceneError(f"camera.polariser_angles_deg: {str(e).split(': ', 1)[-1]}") from None
     _check(ca.position[2] > 0, "camera.position", "camera must be in front of the wall (z > 0)",
            ca.position)
     cam_right, _, fwd = ca.axes
-    patches = ca.patch_centers()
-    rel = patches - np.asarray(ca.position)
+    # the depth along fwd is linear over the patch grid: some patch is in front of the
+    # camera exactly when some corner patch is
+    w_roi, h_roi = ca.roi_size
+    ix, iy = _grid_corners(ca.patches[0], ca.patches[1])
+    X, Y = np.meshgrid(ca.roi_center[0] - w_roi / 2 + (ix + 0.5) * w_roi / ca.patches[0],
+                       ca.roi_center[1] + h_roi / 2 - (iy + 0.5) * h_roi / ca.patches[1])
+    corners = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], axis=1)
+    rel = corners - np.asarray(ca.position)
     _check(bool(np.any(rel @ fwd > 0)), "camera.look_at", "camera sees none of the wall ROI",
            ca.look_at)
     if ca.intrinsics is not None:
+        patches = ca.patch_centers()
         fx, fy, cx, cy, wd, ht = ca.intrinsics
         _check(fx > 0 and fy > 0 and wd >= 1 and ht >= 1, "camera.intrinsics",
                "need fx, fy > 0 and width, height >= 1", ca.intrinsics)
@@ -379,9 +487,11 @@ def validate_scene(s: Scene) -> Scene:
     if s.occluder is not None:
         o = s.occluder
         _finite(o.center, "occluder.center")
-        _check(o.width > 0 and o.height > 0, "occluder.width", "width and height must be > 0",
-               (o.width, o.height))
-        _unit(o.normal, "occluder.normal")
+        _check(o.width > 0, "occluder.width", "must be > 0", o.width)
+        _check(o.height > 0, "occluder.height", "must be > 0", o.height)
+        onrm = _unit(o.normal, "occluder.normal")
+        oup = _unit(o.up, "occluder.up")
+        _unit(oup - (oup @ onrm) * onrm, "occluder.up")
     nz = s.noise
     _check(nz.full_well > 0, "noise.full_well", "must be > 0", nz.full_well)
     _check(nz.read_noise >= 0, "noise.read_noise", "must be >= 0", nz.read_noise)
@@ -399,10 +509,15 @@ def load_scene(path_or_name: str | Path) -> Scene:
         raise SceneError(f"scene: no built-in scene or file named {str(path_or_name)!r}; "
                          f"built-in: {builtin_scenes()}")
     try:
-        data = tomllib.loads(p.read_text())
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise SceneError(f"scene file {p}: not valid TOML ({e})") from None
-    return scene_from_dict(data, name=p.stem)
+    except OSError as e:
+        raise SceneError(f"scene file {p}: unreadable ({e.strerror or e})") from None
+    try:
+        return scene_from_dict(data, name=p.stem)
+    except SceneError as e:
+        raise SceneError(f"scene file {p}: {e}") from None
 
 
 def builtin_scenes() -> list[str]:
