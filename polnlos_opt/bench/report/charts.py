@@ -6,6 +6,12 @@ convergence curves, performance profile, reconstructions (truth and each backend
 level and model), failure / stability maps (success rate and image error over noise level x
 black level), scaling (time against unknowns, log-log, fitted slope). Each ``chart_*``
 returns the PNG's file name in ``figdir``.
+
+Every backend has its own colour, line style and marker (:func:`styles_of`), so curves that
+lie on top of each other stay distinguishable; :func:`overlapping_curves` finds them, and the
+charts say so in a note. Figures are at most :data:`FIG_MAX_WIDTH_IN` wide at :data:`DPI`, the
+HTML page's content width, so their text is shown at its drawn size (no smaller than 7 pt,
+about 11 px).
 """
 
 from __future__ import annotations
@@ -18,6 +24,11 @@ import numpy as np
 from .statistics import fitted_slope, nanmedian, pareto_front, performance_profile
 
 GAP_FLOOR_PLOT = 1e-16  #: relative gaps below this (or negative) are drawn at this value
+DPI = 110  #: PNG resolution, pixels per inch
+FIG_MAX_WIDTH_IN = 9.6  #: widest figure (in); at DPI this is the report page's content width
+LINESTYLES = ("-", "--", "-.", ":")
+#: per-backend markers; o, x, ^, v and s mean run outcomes and the Pareto front in chart_accuracy
+MARKERS = ("D", "P", "*", "h", "<", ">", "p", "d", "H", "8")
 PROFILE_NOTE = ("With three or more solvers the order of the non-best curves depends on "
                 "which solvers are compared: adding or removing a solver can swap them "
                 "(the ratios are to the best solver of each instance). Each curve is over the "
@@ -41,9 +52,68 @@ def colours_of(backends):
     return {b: cmap(i % 10) for i, b in enumerate(backends)}
 
 
+def styles_of(backends) -> dict:
+    """Per backend the matplotlib keywords color, ls, marker and markevery: colours, line
+    styles and markers all differ between neighbours in the list, and each backend's markers
+    sit at its own offset along a curve, so identical curves still show every backend."""
+    colours = colours_of(backends)
+    return {b: {"color": colours[b], "ls": LINESTYLES[i % len(LINESTYLES)],
+                "marker": MARKERS[i % len(MARKERS)], "markevery": (0.03 + 0.09 * (i % 10), 0.25)}
+            for i, b in enumerate(backends)}
+
+
+def overlapping_curves(curves: dict, rtol: float = 1e-3, min_fraction: float = 0.8) -> list:
+    """Pairs of curves drawn (almost) on top of each other.
+
+    ``curves``: name -> (x, y) arrays with x increasing (steps or polylines; log-spaced x is
+    fine). Both are sampled as step functions on the union of their x values inside the
+    common x range; a pair overlaps when ``|ya - yb| <= rtol * max(|ya|, |yb|, 1e-300)`` at
+    ``min_fraction`` of those samples or more and the common range is at least half of the
+    wider one (in log x when every x > 0). Returns (a, b, fraction) with fraction in [0, 1].
+    """
+    names = list(curves)
+    prepared = {}
+    for n in names:
+        x, y = (np.asarray(v, float) for v in curves[n])
+        ok = np.isfinite(x) & np.isfinite(y)
+        if ok.sum() >= 1:
+            prepared[n] = (x[ok], y[ok])
+    out = []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            if a not in prepared or b not in prepared:
+                continue
+            (xa, ya), (xb, yb) = prepared[a], prepared[b]
+            logx = min(xa.min(), xb.min()) > 0
+            tx = np.log if logx else (lambda v: v)
+            lo, hi = max(xa.min(), xb.min()), min(xa.max(), xb.max())
+            wide = max(tx(max(xa.max(), xb.max())) - tx(min(xa.min(), xb.min())), 0.0)
+            if hi < lo or (wide > 0 and (tx(hi) - tx(lo)) < 0.5 * wide):
+                continue
+            grid = np.union1d(xa, xb)
+            grid = grid[(grid >= lo) & (grid <= hi)]
+            va = ya[np.clip(np.searchsorted(xa, grid, side="right") - 1, 0, len(xa) - 1)]
+            vb = yb[np.clip(np.searchsorted(xb, grid, side="right") - 1, 0, len(xb) - 1)]
+            same = np.abs(va - vb) <= rtol * np.maximum(np.maximum(np.abs(va), np.abs(vb)), 1e-300)
+            frac = float(same.mean()) if grid.size else 0.0
+            if frac >= min_fraction:
+                out.append((a, b, frac))
+    return out
+
+
+def overlap_note(pairs, what: str = "curves") -> str:
+    """One sentence naming the overlapping pairs ('' when there are none)."""
+    if not pairs:
+        return ""
+    said = "; ".join(f"{a} and {b}" + ("" if f >= 0.999 else f" (over {100 * f:.0f}% of it)")
+                     for a, b, f in pairs)
+    return (f"Overlapping {what} (drawn on top of each other; told apart by line style and "
+            f"marker): {said}.")
+
+
 def _save(fig, figdir: Path, stem: str) -> str:
     figdir.mkdir(parents=True, exist_ok=True)
-    fig.savefig(figdir / f"{stem}.png", dpi=110)
+    fig.savefig(figdir / f"{stem}.png", dpi=DPI)
     fig.savefig(figdir / f"{stem}.svg")
     _plt().close(fig)
     return f"{stem}.png"
@@ -79,23 +149,30 @@ def _clip_gap(v):
     return np.where(np.isfinite(v), np.maximum(v, GAP_FLOOR_PLOT), np.nan)
 
 
-def chart_accuracy(res, tr, scenario: str, colours, figdir: Path, stem: str) -> str:
-    """Time (log) against relative gap and image error for every backend of one scenario."""
+def chart_accuracy(res, tr, scenario: str, styles, figdir: Path, stem: str) -> tuple[str, str]:
+    """Time (log) against relative gap and image error for every backend of one scenario.
+
+    Returns (PNG name, note on overlapping traces or '')."""
     plt = _plt()
     g = res[res["scenario"] == scenario]
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, axes = plt.subplots(1, 2, figsize=(FIG_MAX_WIDTH_IN, 4.4))
+    notes = []
     for ax, col, label in ((axes[0], "relative_gap", "relative gap to the certified reference"),
                            (axes[1], "relative_error", "relative image error ||s0 - s0*|| / ||s0*||")):
-        medians = []
+        medians, curves = [], {}
         for backend, gb in g.groupby("backend", sort=False):
             finals = []
-            c = colours[backend]
+            st = styles[backend]
+            c = st["color"]
             first = True
             for _, r in gb.iterrows():
                 t = tr[tr["run_id"] == r["run_id"]].sort_values("seconds")
                 y = _clip_gap(t[col]) if col == "relative_gap" else t[col].to_numpy(float)
                 if len(t) > 1 and np.isfinite(y).sum() > 1:
-                    ax.plot(np.maximum(t["seconds"], 1e-4), y, "-", color=c, alpha=0.8, lw=1.2,
+                    x = np.maximum(t["seconds"].to_numpy(float), 1e-4)
+                    curves.setdefault(backend, (x, y))
+                    ax.plot(x, y, color=c, ls=st["ls"], marker=st["marker"],
+                            markevery=st["markevery"], ms=4, alpha=0.85, lw=1.2,
                             label=backend if first else None)
                     first = False
                 if r["status"] == "unsupported":
@@ -120,6 +197,9 @@ def chart_accuracy(res, tr, scenario: str, colours, figdir: Path, stem: str) -> 
         if col == "relative_gap":
             for tol in sorted(set(g["tier_tol"].dropna())):
                 ax.axhline(tol, color="0.3", ls=":", lw=1.2, label=f"tier threshold {tol:g}")
+        note = overlap_note(overlapping_curves(curves, rtol=1e-3), f"traces of the {col}")
+        if note:
+            notes.append(note)
         _log_axes(ax, y=col == "relative_gap")
         ax.set_xlabel("time (s, log)")
         ax.set_ylabel(label)
@@ -132,33 +212,36 @@ def chart_accuracy(res, tr, scenario: str, colours, figdir: Path, stem: str) -> 
     fig.suptitle(f"accuracy against time: {scenario}\n(curves: traces; o success, x failure, "
                  f"^ killed, v no answer: at the run's time on the top edge)", fontsize=9)
     fig.tight_layout()
-    return _save(fig, figdir, stem)
+    return _save(fig, figdir, stem), " ".join(notes)
 
 
-def chart_convergence(res, tr, scenario: str, colours, figdir: Path, stem: str) -> str:
+def chart_convergence(res, tr, scenario: str, styles, figdir: Path, stem: str) -> str:
     """Relative gap (solid) and max violation (dashed) against time, one panel per backend."""
     plt = _plt()
     g = res[res["scenario"] == scenario]
     backends = list(dict.fromkeys(g["backend"]))
     cols = min(4, len(backends))
     rows = math.ceil(len(backends) / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.6 * rows), squeeze=False,
-                             sharex=True, sharey=True)
+    fig, axes = plt.subplots(rows, cols, figsize=(FIG_MAX_WIDTH_IN * cols / 4, 2.6 * rows),
+                             squeeze=False, sharex=True, sharey=True)
     for ax, b in zip(axes.flat, backends):
         for _, r in g[g["backend"] == b].iterrows():
             t = tr[tr["run_id"] == r["run_id"]].sort_values("seconds")
             if len(t):
                 x = np.maximum(t["seconds"], 1e-4)
                 mk = "o" if len(t) < 3 else None
-                ax.plot(x, _clip_gap(t["relative_gap"]), "-", color=colours[b], lw=1, marker=mk)
-                ax.plot(x, np.maximum(t["max_violation"], GAP_FLOOR_PLOT), "--", color=colours[b],
+                ax.plot(x, _clip_gap(t["relative_gap"]), "-", color=styles[b]["color"], lw=1,
+                        marker=mk)
+                ax.plot(x, np.maximum(t["max_violation"], GAP_FLOOR_PLOT), "--",
+                        color=styles[b]["color"],
                         lw=0.8, alpha=0.6, marker=mk, mfc="none")
             else:
                 ax.text(0.5, 0.5, r["status"], transform=ax.transAxes, ha="center", fontsize=8)
         _log_axes(ax)
         ax.set_title(b, fontsize=9)
         ax.set_xlabel("time (s, log)", fontsize=8)
-        ax.set_ylabel("gap (solid), violation (dashed)", fontsize=8)
+        ax.set_ylabel("gap (solid), violation (dashed)", fontsize=7)
+        ax.tick_params(labelsize=7)
         ax.grid(True, alpha=0.3)
     for ax in list(axes.flat)[len(backends):]:
         ax.axis("off")
@@ -168,14 +251,26 @@ def chart_convergence(res, tr, scenario: str, colours, figdir: Path, stem: str) 
     return _save(fig, figdir, stem)
 
 
-def chart_profile(res, colours, figdir: Path, stem: str) -> str:
+def chart_profile(res, styles, figdir: Path, stem: str) -> tuple[str, str]:
+    """The Dolan-More performance profile; returns (PNG name, note on overlapping curves or '').
+
+    A curve identical to an earlier one is labelled ``name (= other)`` in the legend."""
     from matplotlib.ticker import FuncFormatter
 
     plt = _plt()
     taus, prof, n_inst = performance_profile(res)
-    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    pairs = overlapping_curves({b: (taus, rho) for b, rho in prof.items()}, rtol=1e-12,
+                               min_fraction=0.5)
+    same_as = {}
+    for a, b, frac in pairs:
+        if frac >= 0.999:
+            same_as.setdefault(b, a)
+    fig, ax = plt.subplots(figsize=(7.5, 4.4))
     for b, rho in prof.items():
-        ax.step(taus, rho, where="post", color=colours[b], label=b)
+        st = styles[b]
+        ax.step(taus, rho, where="post", color=st["color"], ls=st["ls"], marker=st["marker"],
+                markevery=st["markevery"], ms=5, lw=1.4,
+                label=b + (f" (= {same_as[b]})" if b in same_as else ""))
     ax.set_xscale("log", base=2)
     ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
     ax.set_ylim(-0.02, 1.02)
@@ -183,10 +278,9 @@ def chart_profile(res, colours, figdir: Path, stem: str) -> str:
     ax.set_ylabel("fraction of instances solved")
     ax.set_title(f"Dolan-More performance profile ({n_inst} instances)", fontsize=9)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, loc="lower right")
-    fig.text(0.01, 0.01, PROFILE_NOTE, fontsize=6.5, wrap=True)
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
-    return _save(fig, figdir, stem)
+    ax.legend(fontsize=7.5, loc="lower right")
+    fig.tight_layout()
+    return _save(fig, figdir, stem), overlap_note(pairs)
 
 
 def _truth(out: Path, problem_key: str):
@@ -216,8 +310,10 @@ def chart_reconstructions(res, out: Path, figdir: Path, stem: str,
     backends = list(dict.fromkeys(g["backend"]))
     if not combos:
         return None
-    fig, axes = plt.subplots(len(combos), len(backends) + 1,
-                             figsize=(1.7 * (len(backends) + 1), 1.9 * len(combos)), squeeze=False)
+    ncols = len(backends) + 1
+    panel = min(1.7, FIG_MAX_WIDTH_IN / ncols)  # in: the titles stay at their drawn size
+    fig, axes = plt.subplots(len(combos), ncols, figsize=(panel * ncols, (panel + 0.45)
+                                                          * len(combos) + 0.4), squeeze=False)
     for i, (model, bl) in enumerate(combos):
         gi = g[(g["model"] == model) & (g["black_level"] == bl)]
         truth = _truth(out, gi["problem_key"].iloc[0])
@@ -243,7 +339,7 @@ def chart_reconstructions(res, out: Path, figdir: Path, stem: str,
                     title = f"{b}\n{rb['status'].iloc[0]}"
             if img is not None:
                 ax.imshow(img, cmap="gray", vmin=0, vmax=vmax, interpolation="nearest")
-            ax.set_title(title, fontsize=7)
+            ax.set_title(title, fontsize=8)
     fig.suptitle(f"reconstructions (s0): {first['scene']}, noise {first['noise']:g}, "
                  f"seed {first['seed']:g}", fontsize=9)
     fig.tight_layout()
@@ -271,7 +367,8 @@ def chart_failure_maps(res, figdir: Path, stem: str, model: str) -> str | None:
     errs = np.concatenate([m[1].ravel() for m in maps.values()])
     emax = float(np.nanmax(errs)) if np.isfinite(errs).any() else 1.0
     fig, axes = plt.subplots(2, len(backends), squeeze=False,
-                             figsize=(0.6 + (0.55 * len(noise) + 0.5) * len(backends),
+                             figsize=(min(FIG_MAX_WIDTH_IN,
+                                          0.6 + (0.55 * len(noise) + 0.5) * len(backends)),
                                       1.2 + 0.9 * len(bls)))
     for j, b in enumerate(backends):
         for i, (data, cmap, vmax, fmt) in enumerate(((maps[b][0], "RdYlGn", 1.0, "{:.0%}"),
@@ -283,8 +380,8 @@ def chart_failure_maps(res, figdir: Path, stem: str, model: str) -> str | None:
                                            v / max(vmax, 1e-12) > 0.6)
                 ax.text(c, r, "-" if not np.isfinite(v) else fmt.format(v), ha="center",
                         va="center", fontsize=7, color="w" if dark else "k")
-            ax.set_xticks(range(len(noise)), [f"{v:g}" for v in noise], fontsize=6)
-            ax.set_yticks(range(len(bls)), [f"{v:g}" for v in bls] if j == 0 else [], fontsize=6)
+            ax.set_xticks(range(len(noise)), [f"{v:g}" for v in noise], fontsize=7)
+            ax.set_yticks(range(len(bls)), [f"{v:g}" for v in bls] if j == 0 else [], fontsize=7)
             if i == 0:
                 ax.set_title(b, fontsize=7)
             else:
@@ -296,10 +393,10 @@ def chart_failure_maps(res, figdir: Path, stem: str, model: str) -> str | None:
     return _save(fig, figdir, stem)
 
 
-def chart_scaling(res, colours, figdir: Path, stem: str) -> tuple[str, dict]:
+def chart_scaling(res, styles, figdir: Path, stem: str) -> tuple[str, dict]:
     """Median time against unknowns n per backend (and model), log-log, with fitted slopes."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.5, 4.4))
+    fig, ax = plt.subplots(figsize=(7.5, 4.4))
     slopes = {}
     markers = "osD^v<>"
     for (b, model), g in res.groupby(["backend", "model"], sort=False):
@@ -310,7 +407,7 @@ def chart_scaling(res, colours, figdir: Path, stem: str) -> tuple[str, dict]:
         s = fitted_slope(med.index, med.to_numpy())
         slopes[f"{b} ({model})"] = s
         mk = markers[sorted(res["model"].unique()).index(model) % len(markers)]
-        ax.plot(med.index, med.to_numpy(), "-" + mk, color=colours[b],
+        ax.plot(med.index, med.to_numpy(), mk, ls=styles[b]["ls"], color=styles[b]["color"],
                 label=f"{b} {model}" + (f" slope {s:.2f}" if np.isfinite(s) else ""))
     _log_axes(ax)
     ax.set_xlabel("unknowns n (log)")
@@ -318,7 +415,7 @@ def chart_scaling(res, colours, figdir: Path, stem: str) -> tuple[str, dict]:
     ax.set_title("scaling: time against problem size (slope = fitted exponent)", fontsize=9)
     ax.grid(True, alpha=0.3)
     if slopes:
-        ax.legend(fontsize=6, loc="best")
+        ax.legend(fontsize=7, loc="best")
     else:
         ax.text(0.5, 0.5, "no successful runs", transform=ax.transAxes, ha="center")
     fig.tight_layout()

@@ -7,14 +7,17 @@ from pathlib import Path
 
 from ...problem.verdict import TIERS
 from .charts import (PROFILE_NOTE, chart_accuracy, chart_convergence, chart_failure_maps,
-                     chart_profile, chart_reconstructions, chart_scaling, colours_of)
+                     chart_profile, chart_reconstructions, chart_scaling, styles_of)
 from .loading import ReportError, load_results
 from .render import fmt, render_html, render_md, table_rows
 from .statistics import SHIFT, backend_table, nanmedian, summary_table, verdict_rows
 
 
 def write_report(out: str | Path) -> Path:
-    """Write ``report.md``, ``report.html`` and ``figures/`` for the folder; returns report.md."""
+    """Write ``report.md``, ``report.html`` and ``figures/`` for the folder; returns report.md.
+
+    The page opens with the verdict (per scenario the winner and its independent check), then
+    a table of contents; the per-scenario charts and the long tables are folded sections."""
     out = Path(out)
     res, tr, refs = load_results(out)
     if res.empty:
@@ -23,33 +26,37 @@ def write_report(out: str | Path) -> Path:
     meta_path = out / "benchmark.json"
     meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     backends = _ordered(meta.get("backends", []), res["backend"])
-    colours = colours_of(backends)
+    styles = styles_of(backends)
     scenarios = _ordered(meta.get("scenarios", []), res["scenario"])
     res = res.assign(_s=[scenarios.index(v) for v in res["scenario"]],
                      _b=[backends.index(v) for v in res["backend"]])
     res = res.sort_values(["_s", "_b", "seed"], kind="stable").reset_index(drop=True)
-    blocks = []  # (kind, ...): h level text, p text, list items, table rows, img file caption
-
+    verdicts = verdict_rows(res)
     first = res.iloc[0]
-    blocks.append(("h", 1, f"Benchmark report: {meta.get('name', first['benchmark'])}"))
-    if meta.get("description"):
-        blocks.append(("p", meta["description"]))
+
+    blocks = [("h", 1, f"Benchmark report: {meta.get('name', first['benchmark'])}"),
+              ("p", run_summary(res, meta, scenarios, backends))]
+    blocks.append(("section", "verdict", "Verdict",
+                   verdict_blocks(res, refs, scenarios, verdicts), False))
+    blocks.append(("toc",))
+
     n_status = res["status"].value_counts()
-    blocks.append(("p", f"{len(res)} runs over {len(scenarios)} scenarios and {len(backends)} "
-                        f"backends; statuses: " + ", ".join(f"{k} {v}" for k, v in n_status.items())
-                   + ". Success = the backend says optimal AND relative gap to the certified "
-                     "reference and max violation (relative to I_max) within the tier's "
-                     f"tolerance ({', '.join(f'{k} {v:g}' for k, v in TIERS.items())}), at a "
-                     "tier no tighter than the reference's certified gap (else unverifiable). "
-                     "Unsupported runs are n/a: excluded from success rates and time means."))
-    blocks += verdict_blocks(res, refs, scenarios)
     env = {k: first[k] for k in ("host", "cpu", "cpu_count", "python", "numpy", "scipy", "casadi",
                                  "nlopt", "clarabel", "emcee", "git_commit", "blas", "threads")}
-    blocks.append(("table", [["item", "value"]] + [[k, fmt(v)] for k, v in env.items()]))
+    about = ([("p", meta["description"])] if meta.get("description") else []) + [
+        ("p", f"{len(res)} runs over {len(scenarios)} scenarios and {len(backends)} backends; "
+              f"statuses: " + ", ".join(f"{k} {v}" for k, v in n_status.items())
+         + ". Success = the backend says optimal AND relative gap to the certified "
+           "reference and max violation (relative to I_max) within the tier's "
+           f"tolerance ({', '.join(f'{k} {v:g}' for k, v in TIERS.items())}), at a "
+           "tier no tighter than the reference's certified gap (else unverifiable). "
+           "Unsupported runs are n/a: excluded from success rates and time means."),
+        ("table", [["item", "value"]] + [[k, fmt(v)] for k, v in env.items()])]
+    blocks.append(("section", "about", "About this benchmark", about, True))
 
-    blocks.append(("h", 2, "Scenarios"))
-    blocks.append(("table", [["#", "scenario", "n", "m", "reference", "f_ref", "certified gap (max)",
-                              "source", "ref seconds"]] + [
+    blocks.append(("section", "scenarios", "Scenarios", [("table", [
+        ["#", "scenario", "n", "m", "reference", "f_ref", "certified gap (max)", "source",
+         "ref seconds"]] + [
         [f"S{i + 1}", s, fmt(float(res[res.scenario == s]["n"].iloc[0])),
          fmt(float(res[res.scenario == s]["m"].iloc[0])),
          ", ".join(sorted(set(res[res.scenario == s]["reference_status"].astype(str)))),
@@ -57,32 +64,134 @@ def write_report(out: str | Path) -> Path:
          fmt(float(refs[refs.scenario == s]["certified_gap"].max())),
          ", ".join(sorted(set(refs[refs.scenario == s]["source"].astype(str)))),
          fmt(nanmedian(refs[refs.scenario == s]["seconds"] + refs[refs.scenario == s]
-                       ["certify_seconds"].fillna(0)))] for i, s in enumerate(scenarios)]))
+                       ["certify_seconds"].fillna(0)))] for i, s in enumerate(scenarios)])],
+        False))
 
-    blocks.append(("h", 2, "Backends over all scenarios"))
     bt = backend_table(res).sort_values(["tier", "success_rate", "sgm_seconds"],
                                         ascending=[True, False, True], kind="stable")
-    blocks.append(("table", table_rows(bt, ["tier", "backend", "runs", "n/a", "success_rate",
-                                            "success_low", "success_mid", "success_high",
-                                            "sgm_seconds", "median_error", "crashed", "killed"],
-                                       rate_cols=("success_rate", "success_low", "success_mid",
-                                                  "success_high"))))
-    blocks.append(("p", f"sgm_seconds: shifted geometric mean of time (shift {SHIFT:g} s), a "
-                        "failed run charged its time limit. success_low/mid/high: the same "
-                        "runs checked at each tier."))
-    blocks.append(("h", 2, "Per scenario"))
+    blocks.append(("section", "backends", "Backends over all scenarios", [
+        ("table", table_rows(bt, ["tier", "backend", "runs", "n/a", "success_rate",
+                                  "success_low", "success_mid", "success_high",
+                                  "sgm_seconds", "median_error", "crashed", "killed"],
+                             rate_cols=("success_rate", "success_low", "success_mid",
+                                        "success_high"))),
+        ("p", f"sgm_seconds: shifted geometric mean of time (shift {SHIFT:g} s), a "
+              "failed run charged its time limit. success_low/mid/high: the same "
+              "runs checked at each tier.")], False))
     st = summary_table(res)
     st["order"] = [(scenarios.index(s), tier, -(r if r == r else -1), t if t == t else 1e300)
                    for s, tier, r, t in zip(st["scenario"], st["tier"], st["success_rate"],
                                             st["sgm_seconds"])]
     st = st.sort_values("order").reset_index(drop=True)
     st["scenario"] = [f"S{scenarios.index(s) + 1}" for s in st["scenario"]]
-    blocks.append(("table", table_rows(st, ["scenario", "tier", "backend", "runs", "n/a",
-                                            "unverifiable", "success_rate", "sgm_seconds", "median_seconds",
-                                            "median_gap", "median_violation", "median_error",
-                                            "median_psnr", "statuses"],
-                                       rate_cols=("success_rate",))))
+    blocks.append(("section", "per-scenario", "Per scenario", [("table", table_rows(
+        st, ["scenario", "tier", "backend", "runs", "n/a", "unverifiable", "success_rate",
+             "sgm_seconds", "median_seconds", "median_gap", "median_violation", "median_error",
+             "median_psnr", "statuses"], rate_cols=("success_rate",)))], True))
+    blocks.append(("section", "checks", "Checks", [("list", consistency_checks(res))], False))
 
+    png, note = chart_profile(res, styles, figdir, "profile")
+    blocks.append(("section", "profile", "Performance profile",
+                   [("img", png, PROFILE_NOTE + (" " + note if note else ""))], False))
+    winners = {}
+    for v in verdicts:
+        if v["winner"]:
+            winners.setdefault(v["scenario"], []).append(f"{v['winner']} ({v['tier']})")
+    for i, s in enumerate(scenarios):
+        png, note = chart_accuracy(res, tr, s, styles, figdir, f"accuracy-S{i + 1}")
+        won = ", ".join(winners.get(s, [])) or "no backend solved every run"
+        blocks.append(("section", f"S{i + 1}", f"S{i + 1}: {s} (won by {won})", [
+            ("img", png, "Accuracy against time. Traces as curves (each backend its own colour, "
+                         "line style and marker), final answers as points (o success, x "
+                         "failure); squares and dashed steps: the Pareto front of the backends "
+                         "(median time and accuracy over seeds). Gaps <= 0 drawn at 1e-16."
+             + (" " + note if note else "")),
+            ("img", chart_convergence(res, tr, s, styles, figdir, f"convergence-S{i + 1}"),
+             "Convergence of each backend (all seeds).")], True))
+    recs = []
+    scenes = list(dict.fromkeys(res["scene"]))
+    for k, scene in enumerate(scenes):
+        stem = "reconstructions" if len(scenes) == 1 else f"reconstructions-{k + 1}"
+        rec = chart_reconstructions(res, out, figdir, stem, scene=scene)
+        if rec:
+            recs.append(("img", rec, f"Scene {scene}: s0 images of the first seed, truth "
+                                     f"first (the benchmark's description says what each "
+                                     f"scene can show)."))
+    blocks.append(("section", "reconstructions", "Reconstructions", recs, False))
+    maps = []
+    for model in dict.fromkeys(res["model"]):
+        f = chart_failure_maps(res, figdir, f"failure-map-{model}", model)
+        if f:
+            maps.append(("img", f, f"Model {model}: success rate and median image error over "
+                                   f"noise level x black level (all seeds)."))
+    blocks.append(("section", "failure-maps", "Failure and stability maps", maps, True))
+    sc, slopes = chart_scaling(res, styles, figdir, "scaling")
+    scaling = [("img", sc, "Median time of successful runs against the number of unknowns.")]
+    if slopes:
+        scaling.append(("table", [["backend (model)", "fitted slope of log t vs log n"]]
+                        + [[k, fmt(v)] for k, v in slopes.items()]))
+    blocks.append(("section", "scaling", "Scaling", scaling, True))
+
+    md = render_md(blocks)
+    (out / "report.md").write_text(md)
+    (out / "report.html").write_text(render_html(blocks, figdir, meta.get("name", "benchmark")))
+    return out / "report.md"
+
+
+def run_summary(res, meta: dict, scenarios, backends) -> str:
+    """One line: runs, scenarios, backends, tiers, time limit, and the job and repeat counts
+    when ``benchmark.json`` records them (``jobs``, ``repeat``)."""
+    tiers = ", ".join(dict.fromkeys(res["tier"].astype(str)))
+    parts = [f"{len(res)} runs: {len(scenarios)} scenarios x {len(backends)} backends, tier "
+             f"{tiers}"]
+    if meta.get("time_limit") is not None:
+        parts.append(f"time limit {fmt(float(meta['time_limit']))} s per run")
+    jobs, repeat = meta.get("jobs"), meta.get("repeat")
+    if jobs is not None:
+        try:
+            concurrent = int(jobs) > 1
+        except (TypeError, ValueError):
+            concurrent = False
+        parts.append(f"**{jobs} concurrent jobs: the timings are of runs sharing the machine**"
+                     if concurrent else f"jobs {jobs} (one run at a time)")
+    if repeat is not None:
+        parts.append(f"each timed run repeated {repeat} times")
+    return "; ".join(parts) + "."
+
+
+def winner_check(res, refs, v) -> str:
+    """The independent check behind a verdict row: the winner's worst relative gap and max
+    violation over its runs against the tier's tolerance, and the reference's certificate."""
+    g = res[(res["scenario"] == v["scenario"]) & (res["tier"] == v["tier"])
+            & (res["backend"] == v["winner"]) & (res["status"] != "unsupported")]
+    tol = float(g["tier_tol"].max())
+    cert = refs[refs["scenario"] == v["scenario"]]["certified_gap"]
+    cert_txt = f"; reference certified to {float(cert.max()):.1e}" if len(cert) else ""
+    return (f"{int(g['success'].sum())}/{len(g)} runs verified: worst gap "
+            f"{float(g['relative_gap'].max()):.1e}, worst violation "
+            f"{max(float(g['max_violation'].max()), 0.0):.1e} (tolerance {tol:g}){cert_txt}")
+
+
+def verdict_table(res, refs, scenarios, verdicts) -> list[list[str]]:
+    rows = [["#", "scenario", "winner", "time (s)", "margin", "independent check of the winner",
+             "did not solve every run"]]
+    for v in verdicts:
+        lost = sorted(v["failed"])
+        if v["winner"] is None:
+            win, t, margin, check = "none", "-", "-", "no backend solved every run"
+        else:
+            win, t = v["winner"], fmt(v["winner_seconds"])
+            margin = (f"{v['margin']:.3g}x over {v['runner_up']}" if v["runner_up"]
+                      else "only one")
+            check = winner_check(res, refs, v)
+        rows.append([f"S{scenarios.index(v['scenario']) + 1}", f"{v['scenario']} ({v['tier']})",
+                     win, t, margin, check, ", ".join(lost) or "-"])
+    return rows
+
+
+def consistency_checks(res) -> list[str]:
+    """Lines on runs that contradict the reference, crashed, timed out, failed to import or
+    claimed an optimum the check refutes."""
     checks = []
     better = res[(res["relative_gap"] < -res["tier_tol"]) & (res["max_violation"] <= res["tier_tol"])]
     if len(better):
@@ -106,55 +215,17 @@ def write_report(out: str | Path) -> Path:
     if len(reused):
         checks.append(f"{len(reused)} Clarabel run(s) are the reference solve itself (same settings, "
                       f"finished within the time limit), not solved twice.")
-    blocks.append(("h", 2, "Checks"))
-    blocks.append(("list", checks or ["No crashes, kills or inconsistent claims."]))
-
-    blocks.append(("h", 2, "Performance profile"))
-    blocks.append(("img", chart_profile(res, colours, figdir, "profile"), PROFILE_NOTE))
-    for i, s in enumerate(scenarios):
-        blocks.append(("h", 2, f"S{i + 1}: {s}"))
-        blocks.append(("img", chart_accuracy(res, tr, s, colours, figdir, f"accuracy-S{i + 1}"),
-                       "Accuracy against time. Traces as curves, final answers as points "
-                       "(o success, x failure); squares and dashed steps: the Pareto front of "
-                       "the backends (median time and accuracy over seeds). Gaps <= 0 drawn at "
-                       "1e-16."))
-        blocks.append(("img", chart_convergence(res, tr, s, colours, figdir, f"convergence-S{i + 1}"),
-                       "Convergence of each backend (all seeds)."))
-    blocks.append(("h", 2, "Reconstructions"))
-    scenes = list(dict.fromkeys(res["scene"]))
-    for k, scene in enumerate(scenes):
-        stem = "reconstructions" if len(scenes) == 1 else f"reconstructions-{k + 1}"
-        rec = chart_reconstructions(res, out, figdir, stem, scene=scene)
-        if rec:
-            blocks.append(("img", rec, f"Scene {scene}: s0 images of the first seed, truth "
-                                       f"first (the benchmark's description says what each "
-                                       f"scene can show)."))
-    blocks.append(("h", 2, "Failure and stability maps"))
-    for model in dict.fromkeys(res["model"]):
-        f = chart_failure_maps(res, figdir, f"failure-map-{model}", model)
-        if f:
-            blocks.append(("img", f, f"Model {model}: success rate and median image error over "
-                                     f"noise level x black level (all seeds)."))
-    blocks.append(("h", 2, "Scaling"))
-    sc, slopes = chart_scaling(res, colours, figdir, "scaling")
-    blocks.append(("img", sc, "Median time of successful runs against the number of unknowns."))
-    if slopes:
-        blocks.append(("table", [["backend (model)", "fitted slope of log t vs log n"]]
-                       + [[k, fmt(v)] for k, v in slopes.items()]))
-
-    md = render_md(blocks)
-    (out / "report.md").write_text(md)
-    (out / "report.html").write_text(render_html(blocks, figdir, meta.get("name", "benchmark")))
-    return out / "report.md"
+    return checks or ["No crashes, kills or inconsistent claims."]
 
 
-def verdict_blocks(res, refs, scenarios) -> list:
-    """The report's opening: per scenario and tier the fastest backend that solved every run
-    and its margin over the next, one reason per failed backend, the n/a ones, and the
-    samplers judged by their posterior mean's image error (not an optimisation gap)."""
-    blocks = [("h", 2, "Verdict")]
+def verdict_blocks(res, refs, scenarios, verdicts) -> list:
+    """The report's opening: a table with per scenario and tier the fastest backend that
+    solved every run, its margin over the next and its independent check; then in words one
+    reason per failed backend, the n/a ones, and the samplers judged by their posterior
+    mean's image error (not an optimisation gap)."""
+    blocks = [("table", verdict_table(res, refs, scenarios, verdicts), "verdict")]
     items = []
-    for v in verdict_rows(res):
+    for v in verdicts:
         label = f"S{scenarios.index(v['scenario']) + 1} {v['scenario']}, tier {v['tier']}"
         if v["winner"] is None:
             head = f"{label}: no backend solved every run."
@@ -176,12 +247,13 @@ def verdict_blocks(res, refs, scenarios) -> list:
                          f"{est['ess_per_second']:.3g} ESS/s, R-hat {est['rhat_max']:.3g}, "
                          f"converged in {est['converged']} runs.")
         items.append(" ".join(parts))
-    blocks.append(("list", items))
     if len(refs) and "certified_gap" in refs:
         worst = refs["certified_gap"].max()
         blocks.append(("p", f"Every reference carries a certified gap on the full objective "
                             f"(y^T y included); the largest is {worst:.1e}, so tiers tighter "
                             f"than that are unverifiable, never a success."))
+    blocks.append(("section", "verdict-details", "Verdict in words: why the others lost",
+                   [("list", items)], True))
     return blocks
 
 
