@@ -34,7 +34,7 @@ import json
 import math
 import types
 import typing
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from ..problem.verdict import relative_gap_value
 from ..solvers.base import TRACE_FIELDS
@@ -58,91 +58,104 @@ class Record:
                 for k, v in self.row().items()}
 
 
+def col(doc: str, default=dataclasses.MISSING):
+    """A record field with its documentation (``metadata["doc"]``: meaning and unit), the one
+    place a column is described (:func:`column_docs`, the Parquet schema, the README)."""
+    return field(default=default, metadata={"doc": doc})
+
+
 @dataclass
 class RunRecord(Record):
     """One row of ``results.csv``: a run's problem, backend, outcome, checks and machine."""
 
-    run_id: str
-    attempt: str  #: random id of this attempt; trace rows carry it
-    benchmark: str
-    scenario: str
-    problem_key: str
-    scene: str  #: scene label
-    scene_hash: str  #: Scene.content_hash()
-    model: str
-    image: str
-    black_level: float
-    noise: float
-    lam: float  #: relative Tikhonov weight
-    constraints: str
-    seed: int
-    n: int  #: unknowns
-    m: int  #: measurements
-    n_components: int
-    image_rows: int
-    image_cols: int
-    backend: str  #: label
-    backend_name: str  #: registry name
-    options: dict  #: SolverOptions fields
-    tier: str
-    tier_tol: float
-    time_limit: float  #: s
-    status: str
-    message: str
-    killed: bool  #: by the harness (hard time limit or no progress)
-    exit_code: int | None
-    reused_reference: bool
-    iterations: int | None
-    seconds: float | None  #: wall time of backends.run, s
-    build_seconds: float | None
-    solve_seconds: float | None
-    objective: float | None
-    f_ref: float | None  #: the reference objective (only an optimal reference counts)
-    reference_status: str | None
-    relative_gap: float | None
-    max_violation: float | None  #: relative to I_max
-    optimality: float | None
-    relative_error: float | None  #: ||s0 - s0*|| / ||s0*||
-    psnr: float | None  #: dB
-    success: bool  #: at the run's tier
-    success_low: bool
-    success_mid: bool
-    success_high: bool
-    trace_points: int
-    x_path: str  #: relative to the output folder, "" if not saved
-    blas_threads: int | None
-    blas: str | None
-    threads: int
-    worker_pid: int | None
-    started_at: str
-    host: str
-    machine: str
-    cpu: str
-    cpu_count: int | None
-    python: str
-    numpy: str
-    scipy: str
-    casadi: str
-    nlopt: str
-    clarabel: str
-    emcee: str
-    git_commit: str
-    #: the reference's certified gap on the full objective (:mod:`..problem.certificate`)
-    reference_certified_gap: float | None = None
-    #: at the run's tier: success, failed, unverifiable (tier tighter than the reference's
-    #: certified gap) or n/a (unsupported: excluded from rates and means)
-    verdict: str = ""
-    verdict_low: str = ""
-    verdict_mid: str = ""
-    verdict_high: str = ""
-    lower_bound: float | None = None  #: the reference's dual bound d <= f*, problem units
-    #: samplers only (what they estimate, :mod:`polnlos_opt.uq.diagnostics`): bulk ESS per
-    #: second of the worst unknown, the 90% highest-density intervals' coverage of x_true,
-    #: the largest R-hat and whether every convergence check passed
-    ess_per_second: float | None = None
-    coverage_90: float | None = None
-    rhat_max: float | None = None
-    converged: bool | None = None
+    run_id: str = col("id of the run: hash of problem, backend label and options, tier, time "
+                      "limit and seed; repetition k >= 1 of --repeat N is '<hash>-r<k>'")
+    attempt: str = col("random id of this attempt (a --force rerun is a new attempt); trace "
+                       "rows carry it")
+    benchmark: str = col("benchmark name")
+    scenario: str = col("scene label|model|bl=black level|noise=|lam=|constraints|image: "
+                        "everything but the seed")
+    problem_key: str = col("content hash of the problem (cache/problems/<key>.npz)")
+    scene: str = col("scene label in the benchmark")
+    scene_hash: str = col("Scene.content_hash() of the resolved scene")
+    model: str = col("inversion model: full, linear, intensity or known-angle")
+    image: str = col("test image on the hidden monitor")
+    black_level: float = col("monitor black level, fraction of I_max")
+    noise: float = col("extra Gaussian noise std, fraction of the peak s0 of y")
+    lam: float = col("relative Tikhonov weight (stored weight: lam * ||A||_2^2)")
+    constraints: str = col("constraint set: exact (Stokes cone) or thesis (clipped)")
+    seed: int = col("noise seed")
+    n: int = col("unknowns")
+    m: int = col("measurements")
+    n_components: int = col("Stokes components per pixel")
+    image_rows: int = col("monitor rows, pixels")
+    image_cols: int = col("monitor columns, pixels")
+    backend: str = col("backend label (unique in the benchmark)")
+    backend_name: str = col("registry name of the backend (polnlos_opt/backends.py)")
+    options: dict = col("SolverOptions fields of the run (JSON text in Parquet)")
+    tier: str = col("accuracy tier of the run: low 1e-3, mid 1e-6, high 1e-9")
+    tier_tol: float = col("tolerance of the tier")
+    time_limit: float = col("the backend's time limit, s")
+    status: str = col("optimal, max_iter, time_limit, failed, crashed or unsupported")
+    message: str = col("the backend's or the harness's message")
+    killed: bool = col("killed by the harness (hard time limit or no progress)")
+    exit_code: int | None = col("exit code of the worker process")
+    reused_reference: bool = col("a default Clarabel run that is the reference solve itself")
+    iterations: int | None = col("iterations the backend reports")
+    seconds: float | None = col("wall time of backends.run, s")
+    build_seconds: float | None = col("time to build the backend's model, s")
+    solve_seconds: float | None = col("time in the backend's solve, s")
+    objective: float | None = col("objective of the answer, problem units")
+    f_ref: float | None = col("the certified reference objective (only an optimal reference "
+                              "counts)")
+    reference_status: str | None = col("status of the reference: optimal = certified within "
+                                       "the low tier")
+    relative_gap: float | None = col("(f - f_ref) / max(|f_ref|, GAP_FLOOR y^T y) "
+                                          "(problem.verdict.relative_gap_value)")
+    max_violation: float | None = col("largest constraint violation, relative to I_max")
+    optimality: float | None = col("projected-gradient step in scaled units, 0 exactly at an "
+                                         "optimum (problem.core)")
+    relative_error: float | None = col("||s0 - s0*|| / ||s0*|| against the true image")
+    psnr: float | None = col("PSNR of s0 against the true image, dB")
+    success: bool = col("successful at the run's tier: status optimal, gap and violation "
+                        "within the tier, tier verifiable")
+    success_low: bool = col("success checked at the low tier (1e-3)")
+    success_mid: bool = col("success checked at the mid tier (1e-6)")
+    success_high: bool = col("success checked at the high tier (1e-9)")
+    trace_points: int = col("rows of the run in traces.csv")
+    x_path: str = col("the answer x (.npy) relative to the output folder, '' if not saved")
+    blas_threads: int | None = col("BLAS threads the worker ran with")
+    blas: str | None = col("BLAS library of the worker")
+    threads: int = col("BLAS threads asked for per worker")
+    worker_pid: int | None = col("process id of the worker")
+    started_at: str = col("local time the run was recorded, YYYY-MM-DDTHH:MM:SS")
+    host: str = col("machine name")
+    machine: str = col("CPU architecture")
+    cpu: str = col("CPU model")
+    cpu_count: int | None = col("logical CPUs of the machine")
+    python: str = col("Python version")
+    numpy: str = col("numpy version")
+    scipy: str = col("scipy version")
+    casadi: str = col("casadi version ('' if not installed)")
+    nlopt: str = col("nlopt version")
+    clarabel: str = col("clarabel version")
+    emcee: str = col("emcee version")
+    git_commit: str = col("git HEAD of the code, '' outside a checkout")
+    reference_certified_gap: float | None = col(
+        "the reference's certified gap on the full objective (problem.certificate)", None)
+    verdict: str = col("at the run's tier: success, failed, unverifiable (tier tighter than "
+                       "the reference's certified gap) or n/a (unsupported: excluded from rates "
+                       "and means)", "")
+    verdict_low: str = col("verdict at the low tier", "")
+    verdict_mid: str = col("verdict at the mid tier", "")
+    verdict_high: str = col("verdict at the high tier", "")
+    lower_bound: float | None = col("the reference's dual bound d <= f*, problem units", None)
+    ess_per_second: float | None = col("samplers: bulk ESS of the worst unknown per second, 1/s",
+                                       None)
+    coverage_90: float | None = col("samplers: fraction of x_true inside the 90% highest-density "
+                                    "intervals", None)
+    rhat_max: float | None = col("samplers: largest R-hat", None)
+    converged: bool | None = col("samplers: every convergence check passed", None)
 
 
 @dataclass
@@ -209,6 +222,14 @@ def kinds(cls) -> dict:
             tp = next(a for a in typing.get_args(tp) if a is not type(None))
         out[name] = tp
     return out
+
+
+def column_docs(cls) -> list[tuple[str, str, str]]:
+    """(column, type, meaning and unit) of every field of a record class, in column order;
+    the type is the Parquet one (string, float64, Int64, boolean; dict as JSON string)."""
+    names = {str: "string", float: "float64", int: "Int64", bool: "boolean", dict: "string (JSON)"}
+    k = kinds(cls)
+    return [(f.name, names[k[f.name]], f.metadata.get("doc", "")) for f in dataclasses.fields(cls)]
 
 
 def columns(cls) -> list[str]:

@@ -17,8 +17,12 @@ run's time limit: :func:`reuses_reference`.)
 Success (qpbenchmark, :func:`polnlos_opt.problem.verdict.success_flags`): the backend's
 status is ``optimal`` AND relative_gap <= tol AND max_violation <= tol at the tier's tol, and
 the tier is verifiable (:func:`.record.run_verdicts`); ``unsupported`` runs are ``n/a``.
-Rerunning skips run ids already in ``results.csv``; one sweep at a time writes a folder
-(an exclusive lock, released by the kernel if the sweep is killed).
+Rerunning skips run ids already in ``results.csv`` (``force``: reruns them); a reference
+that hit its time limit is not final: the next sweep computes it again and, once it is
+certified, reruns the runs that were judged without it. One sweep at a time writes a folder:
+an exclusive lock (released by the kernel if the sweep is killed) is taken before
+benchmark.json is read or written, and held until results.parquet, timings.csv and the
+report are written.
 """
 
 from __future__ import annotations
@@ -40,7 +44,8 @@ from .metadata import run_metadata
 from .record import (OUTCOME_FIELDS, ReferenceRecord, RunRecord, TraceRecord, regap_trace,
                      run_verdicts)
 from .spec import Benchmark, BenchmarkError
-from .tables import atomic_write, open_tables
+from .tables import (atomic_write, open_tables, repeat_run_id, runs_frame, split_run_id,
+                     write_parquet, write_timings)
 
 PREPARE_TIME_LIMIT = 3600.0  #: s for building one LTM and its problems
 
@@ -50,39 +55,96 @@ class SweepSummary:
     """What one :func:`run_benchmark` call did."""
 
     out: Path
-    total: int
+    total: int  #: runs selected (repetitions included)
     skipped: int  #: already in results.csv
     done: int  #: written by this call
     failures: int  #: of those, not successful at their tier
     problem_errors: dict  #: problem key -> why it could not be built
     seconds: float
+    jobs: int = 1  #: runs executing at once
+    report: Path | None = None  #: report.md, when the sweep wrote the report
+    report_error: str = ""  #: why the report was not written
 
     def line(self) -> str:
         """One line for the terminal."""
         return (f"{self.done} runs written ({self.failures} not successful), {self.skipped} already "
-                f"done, {len(self.problem_errors)} problem(s) not built, {self.seconds:.1f} s -> "
-                f"{self.out}")
+                f"done, {len(self.problem_errors)} problem(s) not built, {self.seconds:.1f} s "
+                f"with {self.jobs} job(s) -> {self.out}")
 
 
-def _check_out_dir(out: Path, bench: Benchmark) -> None:
-    """Refuse a folder of another benchmark; write benchmark.json and benchmark.toml."""
-    out.mkdir(parents=True, exist_ok=True)
+def scenario_names(problems: dict) -> list[str]:
+    """The scenarios of a grid in order; ``S1`` is the first (the report's numbering)."""
+    return list(dict.fromkeys(p.scenario for p in problems.values()))
+
+
+def select_runs(runs: list, problems: dict, *, backends=None, scenarios=None) -> list:
+    """The runs of the chosen backends (labels or registry names) and scenarios (``S3``,
+    a scenario name, or a shell pattern such as ``thesis-32|*`` or ``*intensity*``); None
+    keeps all. BenchmarkError naming the flag and the choices for a selector matching
+    nothing."""
+    import fnmatch
+
+    if backends:
+        labels = list(dict.fromkeys(r.backend.label for r in runs))
+        names = set(r.backend.name for r in runs)
+        for b in backends:
+            if b not in labels and b not in names:
+                raise BenchmarkError(f"--backends: {b!r} is not a backend of this benchmark; "
+                                     f"choose from {', '.join(labels)}")
+        runs = [r for r in runs if r.backend.label in backends or r.backend.name in backends]
+    if scenarios:
+        names = scenario_names(problems)
+        keep = set()
+        for sel in scenarios:
+            if sel[:1] in "Ss" and sel[1:].isdigit():
+                k = int(sel[1:])
+                if not 1 <= k <= len(names):
+                    raise BenchmarkError(f"--scenarios: {sel!r}: this benchmark has S1 to "
+                                         f"S{len(names)} (polnlos bench NAME --list)")
+                keep.add(names[k - 1])
+                continue
+            hit = [n for n in names if n == sel or fnmatch.fnmatchcase(n, sel)]
+            if not hit:
+                raise BenchmarkError(f"--scenarios: {sel!r} matches no scenario of this benchmark "
+                                     f"(polnlos bench NAME --list shows them)")
+            keep.update(hit)
+        runs = [r for r in runs if r.problem.scenario in keep]
+    return runs
+
+
+def _read_benchmark_json(path: Path) -> dict:
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise BenchmarkError(f"{path}: not a readable benchmark.json ({e}); move the folder "
+                             f"away or use another --out") from None
+    if not isinstance(meta, dict):
+        raise BenchmarkError(f"{path}: not a benchmark.json (expected a JSON object)")
+    return meta
+
+
+def _write_benchmark_json(out: Path, bench: Benchmark, problems: dict, sweep: dict) -> None:
+    """Refuse a folder of another benchmark; write benchmark.json and benchmark.toml.
+
+    Called with the folder's lock held (:func:`_lock_out_dir`), so two sweeps never both pass
+    the name check. ``sweep`` describes this sweep (jobs, repeat, timing_mode, executor,
+    selection); the keys ``jobs``, ``repeat`` and ``timing_mode`` are the latest sweep's,
+    ``sweeps`` the history of every sweep into the folder."""
     meta = out / "benchmark.json"
+    history = []
     if meta.exists():
-        prev = json.loads(meta.read_text())
+        prev = _read_benchmark_json(meta)
         if prev.get("name") != bench.name:
             raise BenchmarkError(f"--out {out}: holds results of benchmark {prev.get('name')!r}, "
                                  f"not {bench.name!r}; use another folder")
-    tmp = out / "benchmark.json.tmp"
-    problems, _ = expand(bench)
-    tmp.write_text(json.dumps({"name": bench.name, "description": bench.description,
-                               "time_limit": bench.time_limit, "tiers": bench.tiers,
-                               "threads": bench.threads,
-                               "backends": [b.label for b in bench.backends],
-                               "scenarios": list(dict.fromkeys(p.scenario for p in problems.values()))},
-                              indent=1))
-    os.replace(tmp, meta)
-    (out / "benchmark.toml").write_text(bench.source)
+        history = prev.get("sweeps") if isinstance(prev.get("sweeps"), list) else []
+    data = {"name": bench.name, "description": bench.description,
+            "time_limit": bench.time_limit, "tiers": bench.tiers, "threads": bench.threads,
+            "backends": [b.label for b in bench.backends], "scenarios": scenario_names(problems),
+            "jobs": sweep["jobs"], "repeat": sweep["repeat"], "timing_mode": sweep["timing_mode"],
+            "executor": sweep["executor"], "sweeps": history + [sweep]}
+    atomic_write(meta, json.dumps(data, indent=1))
+    atomic_write(out / "benchmark.toml", bench.source)
 
 
 def _lock_out_dir(out: Path) -> int:
@@ -98,47 +160,168 @@ def _lock_out_dir(out: Path) -> int:
     return fd
 
 
+def prepare_out_dir(out: str | Path) -> Path:
+    """The output folder, created and checked writable before anything runs."""
+    out = Path(out).resolve()
+    if out.exists() and not out.is_dir():
+        raise BenchmarkError(f"--out {out}: exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise BenchmarkError(f"--out {out}: cannot create the folder ({e.strerror or e})") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise BenchmarkError(f"--out {out}: the folder is not writable")
+    return out
+
+
+def reference_is_final(ref: ReferenceRecord, time_limit: float) -> bool:
+    """Whether a recorded reference is kept on resume: a certified one is; one that hit its
+    time limit (Clarabel's status time_limit, killed by the harness, or the certification
+    using >= 90% of ``time_limit``) is retried by the next sweep; a quick failure is kept."""
+    if ref.status == "optimal":
+        return True
+    spent = (ref.seconds or 0.0) + (ref.certify_seconds or 0.0)
+    timed_out = (ref.clarabel_status == "time_limit" or "killed" in (ref.message or "")
+                 or spent >= 0.9 * time_limit)
+    return not timed_out
+
+
+class Progress:
+    """Progress of a sweep on stderr: a tqdm bar on a terminal; otherwise (a log file, CI)
+    one line per finished run, so a log never holds a bar of thousands of characters."""
+
+    def __init__(self, total: int, name: str, *, quiet: bool = False, stream=None):
+        import sys
+
+        self.stream = stream if stream is not None else sys.stderr
+        self.total, self.name, self.quiet = total, name, quiet
+        self.n = self.failures = 0
+        self.bar = None
+        if not quiet and hasattr(self.stream, "isatty") and self.stream.isatty():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, unit="run", desc=f"bench {name}", smoothing=0.05,
+                            file=self.stream)
+
+    def problems(self, ready: int, needed: int) -> None:
+        """``ready`` of ``needed`` problems are built."""
+        if self.bar is not None:
+            self.bar.set_description_str(f"bench {self.name} (problems {ready}/{needed})")
+
+    def _line(self, text: str) -> None:
+        if not self.quiet and self.bar is None:
+            self.stream.write(f"[{time.strftime('%H:%M:%S')}] bench {self.name} "
+                              f"{self.n}/{self.total}: {text}\n")
+            self.stream.flush()
+
+    def run_done(self, run, status: str, seconds, ok: bool) -> None:
+        """One run is recorded (``ok``: successful at its tier)."""
+        self.n += 1
+        self.failures += not ok
+        if self.bar is not None:
+            self.bar.update(1)
+            self.bar.set_postfix(failures=self.failures, refresh=False)
+            return
+        t = f"{seconds:.3g} s" if isinstance(seconds, (int, float)) and math.isfinite(seconds) \
+            else "no time"
+        self._line(f"{run.backend.label} on {run.problem.scenario} seed {run.seed}: {status}, "
+                   f"{t}, {'success' if ok else 'not successful'}")
+
+    def skipped(self, n_runs: int, why: str) -> None:
+        """``n_runs`` runs end without a record (their problem could not be built)."""
+        self.n += n_runs
+        if self.bar is not None:
+            self.bar.update(n_runs)
+        else:
+            self._line(f"{n_runs} run(s) skipped: {why}")
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
 def run_benchmark(bench: Benchmark, out: str | Path, *, jobs: int | None = None,
                   dask: str | None = None, timing_mode: bool = False,
-                  quiet: bool = False) -> SweepSummary:
-    """Run (or resume) the sweep into ``out``; see the module docstring."""
-    from tqdm import tqdm
+                  quiet: bool = False, backends: list | None = None,
+                  scenarios: list | None = None, force: bool = False, repeat: int = 1,
+                  report: bool = False) -> SweepSummary:
+    """Run (or resume) the sweep into ``out``; see the module docstring.
 
+    ``backends`` / ``scenarios`` select runs (:func:`select_runs`); ``force`` reruns the
+    selected runs even when results.csv has them (a new attempt; the report keeps the last);
+    ``repeat`` runs each selected run N times (run ids :func:`.tables.repeat_run_id`; median
+    and spread in timings.csv). ``jobs`` defaults to 1 with ``timing_mode`` or ``repeat`` > 1,
+    else to the number of CPUs. ``report`` writes the report before the folder's lock is
+    released. results.parquet and timings.csv are written at the end of every sweep.
+    """
+    import dataclasses
     import multiprocessing as mp
 
     if mp.parent_process() is not None:
         raise BenchmarkError("run_benchmark: called while a worker process starts (the caller's "
                              "script re-ran on import); guard it with if __name__ == '__main__':")
     t_begin = time.monotonic()
-    out = Path(out).resolve()
+    if jobs is not None and jobs < 1:
+        raise BenchmarkError(f"--jobs: must be >= 1, got {jobs}")
+    if not isinstance(repeat, int) or isinstance(repeat, bool) or repeat < 1:
+        raise BenchmarkError(f"--repeat: must be an integer >= 1, got {repeat!r}")
     problems, runs = expand(bench)
-    _check_out_dir(out, bench)
+    runs = select_runs(runs, problems, backends=backends, scenarios=scenarios)
+    runs = [dataclasses.replace(r, run_id=repeat_run_id(r.run_id, k))
+            for r in runs for k in range(repeat)]
+    out = prepare_out_dir(out)
     lock = _lock_out_dir(out)
-    tbl = open_tables(out)
-    for t in tbl.values():
-        t.repair()
-    finished = {r["run_id"] for r in tbl["results"].read()}
-    refs = {r["problem_key"]: ReferenceRecord.from_row(r) for r in tbl["references"].read()}
-    todo = [r for r in runs if r.run_id not in finished]
-    meta = run_metadata()
+    try:
+        return _sweep(bench, out, problems, runs, jobs=jobs, dask=dask, timing_mode=timing_mode,
+                      quiet=quiet, force=force, repeat=repeat, report=report, t_begin=t_begin,
+                      selection={"backends": list(backends or []),
+                                 "scenarios": list(scenarios or [])})
+    finally:
+        os.close(lock)
+
+
+def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force, repeat, report,
+           t_begin, selection) -> SweepSummary:
+    """:func:`run_benchmark` with the folder's lock held."""
     if timing_mode:
         jobs, threads = 1, 1
     else:
         threads = bench.threads
-    if jobs is not None and jobs < 1:
-        raise BenchmarkError(f"--jobs: must be >= 1, got {jobs}")
-    executor = DaskExecutor(dask) if dask else LocalExecutor(jobs or os.cpu_count() or 1)
+    if jobs is None:
+        jobs = 1 if repeat > 1 else (os.cpu_count() or 1)
+    executor = DaskExecutor(dask) if dask else LocalExecutor(jobs)
+    try:
+        _write_benchmark_json(out, bench, problems, {
+            "started_at": time.strftime("%Y-%m-%dT%H:%M:%S"), "jobs": executor.jobs,
+            "repeat": repeat, "timing_mode": timing_mode, "force": force,
+            "executor": "dask" if dask else "local", "threads": threads, **selection})
+        tbl = open_tables(out)
+        for t in tbl.values():
+            t.repair()
+    except BaseException:
+        executor.close(cancel=True)
+        raise
+    finished = {r["run_id"]: r["reference_status"] for r in tbl["results"].read()}
+    all_refs = {r["problem_key"]: ReferenceRecord.from_row(r) for r in tbl["references"].read()}
+    refs = {k: v for k, v in all_refs.items()
+            if reference_is_final(v, bench.reference_time_limit)}
+    retried = set(all_refs) - set(refs)  # their reference is computed again
+    todo = [r for r in runs if force or r.run_id not in finished]
+    # runs judged without a certified reference are rerun once its retry certifies it
+    rejudge = {} if force else {k: [r for r in runs if r.problem.key == k
+                                    and finished.get(r.run_id, "optimal") != "optimal"]
+                                for k in retried}
+    meta = run_metadata()
 
     ppath = {k: out / "cache" / "problems" / f"{k}.npz" for k in problems}
-    needed = {r.problem.key for r in todo}
+    needed = {r.problem.key for r in todo} | {k for k, v in rejudge.items() if v}
     info = {k: v for k in needed if (v := cached_problem_info(ppath[k])) is not None}
     runs_of = {}
     for r in todo:
         runs_of.setdefault(r.problem.key, []).append(r)
     errors, pending, ready = {}, {}, set()
     n_done = n_fail = 0
-    bar = tqdm(total=len(todo), unit="run", disable=quiet, desc=f"bench {bench.name}",
-               smoothing=0.05)
+    progress = Progress(len(todo), bench.name, quiet=quiet)
 
     def submit(task, run=None):
         task.setdefault("threads", threads)
@@ -161,13 +344,16 @@ def run_benchmark(bench: Benchmark, out: str | Path, *, jobs: int | None = None,
         f_ref = reference_objective(ref)
         ref_json = out / "cache" / "references" / f"{key}.json"
         full_ref = json.loads(ref_json.read_text()) if ref_json.exists() else None
-        for r in runs_of.get(key, []):
-            if reuses_reference(r, full_ref):
+        again = rejudge.get(key, []) if f_ref is not None else []
+        if again:
+            progress.total += len(again)
+        for r in runs_of.get(key, []) + again:
+            if split_run_id(r.run_id)[1] == 0 and reuses_reference(r, full_ref):
                 ok = record_run(tbl, r, _reused(full_ref, f_ref), ref, info[key], bench, meta,
                                 threads)
                 n_done += 1
                 n_fail += not ok
-                bar.update(1)
+                progress.run_done(r, full_ref.get("status", "?"), full_ref.get("seconds"), ok)
                 continue
             submit({"kind": "run", "id": r.run_id, "problem_path": str(ppath[key]),
                     "backend_name": r.backend.label if r.backend.module else r.backend.name,
@@ -179,7 +365,7 @@ def run_benchmark(bench: Benchmark, out: str | Path, *, jobs: int | None = None,
 
     def problem_ready(key):
         ready.add(key)
-        bar.set_description_str(f"bench {bench.name} (problems {len(ready)}/{len(needed)})")
+        progress.problems(len(ready), len(needed))
         if key in refs:
             submit_runs(key)
         else:
@@ -196,7 +382,7 @@ def run_benchmark(bench: Benchmark, out: str | Path, *, jobs: int | None = None,
 
     def fail_problem(key, why):
         errors[key] = why
-        bar.update(len(runs_of.get(key, [])))
+        progress.skipped(len(runs_of.get(key, [])), f"problem {key} not built: {why}")
 
     try:
         while pending:
@@ -228,18 +414,30 @@ def run_benchmark(bench: Benchmark, out: str | Path, *, jobs: int | None = None,
                                     bench, meta, threads)
                     n_done += 1
                     n_fail += not ok
-                    bar.update(1)
-                    bar.set_postfix(failures=n_fail, refresh=False)
+                    progress.run_done(run, res.get("status", "failed"), res.get("seconds"), ok)
     except KeyboardInterrupt:
         executor.close(cancel=True)
         kill_live_workers()
         raise
     finally:
-        bar.close()
+        progress.close()
     executor.close()
-    os.close(lock)
-    return SweepSummary(out=out, total=len(runs), skipped=len(runs) - len(todo), done=n_done,
-                        failures=n_fail, problem_errors=errors, seconds=time.monotonic() - t_begin)
+    summary = SweepSummary(out=out, total=len(runs), skipped=len(runs) - len(todo), done=n_done,
+                           failures=n_fail, problem_errors=errors,
+                           seconds=time.monotonic() - t_begin, jobs=executor.jobs)
+    if tbl["results"].read():
+        runs_table = runs_frame(tbl["results"].read())
+        write_parquet(out)
+        write_timings(out, runs_table)
+    if report:
+        from .report import ReportError, write_report
+
+        try:
+            summary.report = write_report(out)
+        except ReportError as e:
+            summary.report_error = str(e)
+    summary.seconds = time.monotonic() - t_begin
+    return summary
 
 
 def reference_record(task: dict, res: dict) -> ReferenceRecord:

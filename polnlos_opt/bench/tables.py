@@ -6,6 +6,13 @@ the next start): ``results.csv`` (one row per run, with versions, machine, threa
 commit, seed, scene hash), ``traces.csv`` (rows tagged with the run's ``attempt``; the
 report keeps only attempts that have a results row), ``references.csv``. Their columns are
 the fields of the records in :mod:`.record`.
+
+For other tools (written at the end of every sweep, atomically): ``results.parquet``, the
+typed table of the runs (the last row of each run id; the columns of
+:class:`.record.RunRecord` with Parquet types and each column's description in the schema,
+plus :data:`DERIVED_COLUMNS`), loading in one line: ``pd.read_parquet("results.parquet")``;
+and ``timings.csv``, the median and spread of ``seconds`` over the repetitions of each run
+(``--repeat N``, :func:`timing_summary`).
 """
 
 from __future__ import annotations
@@ -16,7 +23,7 @@ import json
 import os
 from pathlib import Path
 
-from .record import REFERENCE_COLUMNS, RESULT_COLUMNS, TRACE_COLUMNS
+from .record import REFERENCE_COLUMNS, RESULT_COLUMNS, TRACE_COLUMNS, RunRecord, column_docs, kinds
 from .spec import BenchmarkError
 
 
@@ -102,3 +109,100 @@ def atomic_write(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
     tmp.write_text(text)
     os.replace(tmp, path)
+
+
+#: columns results.parquet adds to RunRecord's (derived from run_id): (name, type, meaning)
+DERIVED_COLUMNS = [
+    ("run_group", "string", "run_id of repetition 0 (run_id without '-r<k>'): group by it to "
+                            "aggregate the repetitions of --repeat N"),
+    ("repeat", "Int64", "repetition of the run, 0 to N-1 under --repeat N (0 without it)"),
+]
+#: the suffix of repetition k >= 1 of a run id
+REPEAT_SUFFIX = "-r"
+
+
+def repeat_run_id(run_id: str, k: int) -> str:
+    """The run id of repetition ``k`` (0: the run id itself) of ``run_id``."""
+    return run_id if k == 0 else f"{run_id}{REPEAT_SUFFIX}{k}"
+
+
+def split_run_id(run_id: str) -> tuple[str, int]:
+    """(run_group, repeat) of a run id (:func:`repeat_run_id` inverted)."""
+    base, sep, k = run_id.rpartition(REPEAT_SUFFIX)
+    if sep and k.isdigit():
+        return base, int(k)
+    return run_id, 0
+
+
+def runs_frame(rows: list[dict]):
+    """The results rows (text cells, :meth:`Table.read`) as a typed DataFrame: the last row of
+    each run id, RunRecord's columns with pandas nullable types (string, float64, Int64,
+    boolean; dict columns as JSON text), then :data:`DERIVED_COLUMNS`."""
+    import pandas as pd
+
+    df = pd.DataFrame(rows, columns=RESULT_COLUMNS).drop_duplicates("run_id", keep="last")
+    out = {}
+    for c, kind in kinds(RunRecord).items():
+        v = df[c]
+        if kind is float:
+            out[c] = pd.to_numeric(v, errors="coerce").astype("float64")
+        elif kind is int:
+            out[c] = pd.to_numeric(v, errors="coerce").round().astype("Int64")
+        elif kind is bool:
+            out[c] = v.map({"true": True, "false": False}).astype("boolean")
+        else:
+            out[c] = v.astype("string")
+    frame = pd.DataFrame(out).reset_index(drop=True)
+    groups = [split_run_id(r) for r in frame["run_id"]]
+    frame["run_group"] = pd.array([g for g, _ in groups], dtype="string")
+    frame["repeat"] = pd.array([k for _, k in groups], dtype="Int64")
+    return frame
+
+
+def write_parquet(out: Path) -> Path:
+    """Write ``results.parquet`` of an output folder (temp file + rename) from its
+    ``results.csv``; each column's description is in the Parquet schema's field metadata."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    out = Path(out)
+    df = runs_frame(Table(out / "results.csv", RESULT_COLUMNS).read())
+    table = pa.Table.from_pandas(df, preserve_index=False)
+    docs = {name: doc for name, _, doc in column_docs(RunRecord) + DERIVED_COLUMNS}
+    schema = pa.schema([f.with_metadata({"description": docs[f.name]}) for f in table.schema],
+                       metadata=table.schema.metadata)
+    path = out / "results.parquet"
+    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+    pq.write_table(pa.Table.from_arrays(table.columns, schema=schema), tmp)
+    os.replace(tmp, path)
+    return path
+
+
+#: the columns of timings.csv
+TIMING_COLUMNS = ["run_group", "scenario", "backend", "tier", "repeats", "seconds_median",
+                  "seconds_min", "seconds_max", "seconds_iqr", "status"]
+
+
+def timing_summary(runs):
+    """Per run (``run_group`` of :func:`runs_frame`): scenario, backend, tier, the number of
+    repetitions, the median, min, max and interquartile range of ``seconds`` (s) and the
+    statuses seen (comma-separated)."""
+    import pandas as pd
+
+    rows = []
+    for group, g in runs.groupby("run_group", sort=False):
+        t = g["seconds"].dropna().astype(float)
+        q = t.quantile([0.25, 0.5, 0.75]) if len(t) else None
+        first = g.iloc[0]
+        rows.append([group, first["scenario"], first["backend"], first["tier"], len(g),
+                     *((q[0.5], t.min(), t.max(), q[0.75] - q[0.25]) if q is not None
+                       else (float("nan"),) * 4),
+                     ",".join(sorted(set(g["status"].astype(str))))])
+    return pd.DataFrame(rows, columns=TIMING_COLUMNS)
+
+
+def write_timings(out: Path, runs) -> Path:
+    """Write ``timings.csv`` (:func:`timing_summary` of ``runs``) atomically."""
+    path = Path(out) / "timings.csv"
+    atomic_write(path, timing_summary(runs).to_csv(index=False, float_format="%.6g"))
+    return path

@@ -8,63 +8,149 @@ status 2.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
-from ..bench import BenchmarkError, builtin_benchmarks, load_benchmark, run_benchmark, write_report
+BENCH_EPILOG = """examples:
+  polnlos bench                                  # the default benchmark -> results/bench-default/
+  polnlos bench quick --list                     # its scenarios (S1, S2, ...) and backends
+  polnlos bench quick --backends admm,clarabel --scenarios S1,S3
+  polnlos bench default --scenarios 'glossy-close|*' --force     # rerun those runs
+  polnlos bench scaling --backends admm --repeat 5 --jobs 1      # median and spread of 5 runs
+  polnlos bench FILE.toml --out out/ --timing-mode
+
+Output folder: results.csv (crash-safe journal, one row per run), traces.csv, references.csv,
+results.parquet (typed; pandas.read_parquet), timings.csv (median and spread over --repeat),
+benchmark.json (benchmark, jobs, repeat, sweeps), report.md and report.html. Rerunning the
+same command resumes: runs already in results.csv are skipped (unless --force)."""
+
+
+def _names(text: str) -> list[str]:
+    """A comma-separated list ("admm,clarabel") as its non-empty items."""
+    return [t.strip() for t in text.split(",") if t.strip()]
 
 
 def cmd_bench(args) -> int:
+    from ..bench import BenchmarkError, expand, load_benchmark, run_benchmark
+    from ..bench.sweep import prepare_out_dir, select_runs
+
     bench = load_benchmark(args.benchmark, allow_custom_backends=args.allow_custom_backends)
-    out = Path(args.out) if args.out else Path("results") / f"bench-{bench.name}"
-    if args.jobs is not None and args.jobs < 1:
-        raise BenchmarkError(f"--jobs: must be >= 1, got {args.jobs}")
+    if args.list:
+        return list_benchmark(bench)
     if args.timing_mode and (args.dask or (args.jobs or 1) > 1):
         raise BenchmarkError("--timing-mode runs one worker at a time: drop --jobs/--dask")
-    summary = run_benchmark(bench, out, jobs=args.jobs, dask=args.dask,
-                            timing_mode=args.timing_mode, quiet=args.quiet)
+    problems, runs = expand(bench)
+    if not select_runs(runs, problems, backends=args.backends, scenarios=args.scenarios):
+        raise BenchmarkError("--backends/--scenarios: no run of the benchmark has both "
+                             "(polnlos bench NAME --list)")
+    out = Path(args.out) if args.out else Path("results") / f"bench-{bench.name}"
+    prepare_out_dir(out)
+    jobs = args.jobs
+    if jobs is None and not args.dask:
+        jobs = 1 if (args.timing_mode or args.repeat > 1) else (os.cpu_count() or 1)
+    if not args.dask and jobs > 1:
+        print(f"note: {jobs} runs at once (--jobs {jobs}): their times are of concurrent runs "
+              f"sharing {os.cpu_count()} CPUs; for timings use --jobs 1 or --timing-mode",
+              file=sys.stderr)
+    summary = run_benchmark(bench, out, jobs=jobs, dask=args.dask, timing_mode=args.timing_mode,
+                            quiet=args.quiet, backends=args.backends, scenarios=args.scenarios,
+                            force=args.force, repeat=args.repeat, report=not args.no_report)
     for key, why in summary.problem_errors.items():
         print(f"error: problem {key} not built: {why}", file=sys.stderr)
     print(summary.line())
-    if not args.no_report:
-        print(f"report: {write_report(out)}")
+    if summary.report is not None:
+        print(f"report: {summary.report.with_suffix('.html')} (and report.md)")
+    elif summary.report_error:
+        print(f"error: report not written: {summary.report_error}", file=sys.stderr)
     return 1 if summary.problem_errors else 0
 
 
+def list_benchmark(bench) -> int:
+    """Print a benchmark's scenarios (S1, ...: the selectors of --scenarios) and backends."""
+    from ..bench import expand
+    from ..bench.sweep import scenario_names
+
+    problems, runs = expand(bench)
+    print(f"benchmark {bench.name}: {len(runs)} runs, {len(problems)} problems")
+    print("scenarios (--scenarios S1,S3 or a pattern such as 'tiny|*'):")
+    for i, name in enumerate(scenario_names(problems)):
+        n = sum(r.problem.scenario == name for r in runs)
+        print(f"  S{i + 1:<3d} {name}  ({n} runs)")
+    print("backends (--backends a,b):")
+    for b in bench.backends:
+        n = sum(r.backend.label == b.label for r in runs)
+        extra = f" (registry name {b.name})" if b.name != b.label else ""
+        print(f"  {b.label}{extra}  ({n} runs)")
+    return 0
+
+
 def cmd_report(args) -> int:
+    from ..bench import write_report
+
     print(f"report: {write_report(args.dir)}")
     return 0
 
 
 def add_parsers(subparsers) -> None:
     """Register ``bench`` and ``report`` on an argparse subparsers object."""
+    from ..bench.spec import builtin_benchmarks
+    from .main import COUNT
+
     s = subparsers.add_parser("bench", help="run a benchmark sweep (resumable) and write its report",
                               description="Run every (problem, backend) of a benchmark in its own "
-                                          "worker process with a hard time limit; rerunning resumes.")
-    s.add_argument("benchmark", nargs="?", default="default",
+                                          "worker process with a hard time limit, check every "
+                                          "answer against a certified reference, write the "
+                                          "report; rerunning resumes.",
+                              epilog=BENCH_EPILOG)
+    s.add_argument("benchmark", nargs="?", default="default", metavar="NAME|FILE.toml",
                    help=f"built-in benchmark ({', '.join(builtin_benchmarks())}) or a TOML file "
                         f"(default: default)")
-    s.add_argument("--out", default=None, help="output folder (default results/bench-<NAME>/)")
-    s.add_argument("--jobs", type=int, default=None,
-                   help="worker processes at once (default: number of CPUs)")
+    s.add_argument("--out", default=None, metavar="DIR",
+                   help="output folder (default: results/bench-NAME/)")
+    s.add_argument("--list", action="store_true",
+                   help="print the benchmark's scenarios (S1, S2, ...) and backends, run nothing")
+    s.add_argument("--backends", type=_names, default=None, metavar="A,B",
+                   help="run only these backends (labels or registry names, comma-separated; "
+                        "default: all of the benchmark)")
+    s.add_argument("--scenarios", type=_names, default=None, metavar="S1,S3",
+                   help="run only these scenarios: S<k> as numbered by --list and the report, a "
+                        "scenario name, or a shell pattern such as 'thesis-32|*' (default: all)")
+    s.add_argument("--force", action="store_true",
+                   help="rerun the selected runs even when results.csv has them (new rows; the "
+                        "report keeps the last)")
+    s.add_argument("--repeat", type=COUNT, default=1, metavar="N",
+                   help="run every selected run N times; timings.csv and results.parquet give "
+                        "the median and spread (implies --jobs 1 unless given)")
+    s.add_argument("--jobs", type=COUNT, default=None, metavar="N",
+                   help="worker processes at once (default: 1 with --timing-mode or --repeat > 1, "
+                        "else the number of CPUs, with a note that timings are concurrent)")
     s.add_argument("--dask", default=None, metavar="ADDRESS",
                    help="run the tasks on a dask.distributed scheduler (shared file system)")
     s.add_argument("--timing-mode", action="store_true",
                    help="one worker at a time with one BLAS thread, for clean timings")
-    s.add_argument("--quiet", action="store_true", help="no progress bar (for logs)")
+    s.add_argument("--quiet", action="store_true",
+                   help="no progress output (otherwise a bar on a terminal, one line per "
+                        "finished run in a log)")
     s.add_argument("--no-report", action="store_true", help="skip writing the report at the end")
     s.add_argument("--allow-custom-backends", action="store_true",
                    help="allow backend tables with 'module' (runs that code in the workers)")
     s.set_defaults(func=cmd_bench)
 
     s = subparsers.add_parser("report", help="write report.md, report.html and charts of a "
-                                             "benchmark output folder")
-    s.add_argument("dir", help="benchmark output folder (holding results.csv)")
+                                             "benchmark output folder",
+                              description="Write report.md, report.html and figures/ of a "
+                                          "benchmark output folder (bench writes them itself "
+                                          "at the end of a sweep).",
+                              epilog="example:\n  polnlos report results/bench-default/")
+    s.add_argument("dir", metavar="DIR", help="benchmark output folder (holding results.csv)")
     s.set_defaults(func=cmd_report)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="polnlos", description=__doc__.splitlines()[0])
-    add_parsers(p.add_subparsers(dest="command", required=True))
-    return p
+    """A parser with only ``bench`` and ``report`` (the tests use it)."""
+    from .main import Parser
 
+    p = Parser(prog="polnlos", description="Benchmark sweeps and their reports.")
+    add_parsers(p.add_subparsers(dest="command", required=True, parser_class=Parser))
+    return p

@@ -1,25 +1,121 @@
 """Command-line interface ``polnlos`` (machine-readable with ``--json``).
 
 Every command turns bad input into one ``error: ...`` line on stderr and exit status 2,
-never a traceback.
+never a traceback: a malformed flag (:class:`Parser`, the checked types :func:`number` and
+:func:`writable_dir`) as well as a malformed file (a ValueError subclass raised by the layers
+below). With ``--json`` stdout carries exactly one line of standard JSON (no NaN: null, with
+the record's status saying why); anything a library prints goes to stderr
+(:mod:`.jsonio`).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import math
+import os
 import sys
+from pathlib import Path
 
 import numpy as np
 
 import forward
+from forward.images import IMAGE_NAMES
 from forward.models import FRAMES, MODELS
 
-from .jsonio import json_default
+from .. import __version__
+from ..backends import BACKENDS
+from .jsonio import library_output_to_stderr, print_json
 
 
 class CLIError(Exception):
     """A user-facing error: printed as one line, exit status 2."""
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Help with every option's default (unless its text already says it, or it has none)
+    and epilogs (examples) kept as written."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if ("default" in text or action.default is None or action.default is False
+                or action.default == argparse.SUPPRESS or not action.option_strings):
+            return text
+        return text + " (default: %(default)s)"
+
+
+class Parser(argparse.ArgumentParser):
+    """An argparse parser whose usage errors are one ``error: ...`` line naming the flag,
+    exit status 2 (argparse's own form prints the whole usage first)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message):
+        self.exit(2, f"error: {message} (see: {self.prog} --help)\n")
+
+
+def number(kind=float, *, min=None, max=None, min_open=False, max_open=False, unit=""):
+    """An argparse type: a finite ``kind`` (float or int) in [min, max] (``min_open``: > min,
+    ``max_open``: < max); the error names the accepted range (argparse adds the flag)."""
+    lo = "" if min is None else (f"> {min:g}" if min_open else f">= {min:g}")
+    hi = "" if max is None else (f"< {max:g}" if max_open else f"<= {max:g}")
+    if max == 2**63 - 1:
+        hi = "< 2**63"
+    want = " and ".join(x for x in (lo, hi) if x)
+    what = "an integer" if kind is int else "a finite number"
+    msg = f"must be {what}{' ' + want if want else ''}{' (' + unit + ')' if unit else ''}"
+
+    def parse(text: str):
+        try:
+            v = int(text) if kind is int else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{msg}, got {text!r}") from None
+        bad = (not math.isfinite(v) or (min is not None and (v <= min if min_open else v < min))
+               or (max is not None and (v >= max if max_open else v > max)))
+        if bad:
+            raise argparse.ArgumentTypeError(f"{msg}, got {text!r}")
+        return v
+
+    parse.__name__ = kind.__name__  # argparse names the type in its messages
+    return parse
+
+
+def writable_dir(flag: str, path) -> Path:
+    """``path`` as a folder that exists (created here) and can be written; CLIError naming
+    ``flag`` otherwise. Called before any work, so a bad ``--out`` fails in the first second."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise CLIError(f"{flag} {out}: exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise CLIError(f"{flag} {out}: cannot create the folder ({e.strerror or e})") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise CLIError(f"{flag} {out}: the folder is not writable")
+    return out
+
+
+def writable_file(flag: str, path) -> Path:
+    """``path`` as a file whose folder exists (created here) and can be written; CLIError
+    naming ``flag`` otherwise (a folder given for a file, an unwritable parent)."""
+    out = Path(path)
+    if out.is_dir():
+        raise CLIError(f"{flag} {out}: is a folder, expected a file name")
+    writable_dir(flag, out.parent if str(out.parent) else ".")
+    if out.exists() and not os.access(out, os.W_OK):
+        raise CLIError(f"{flag} {out}: the file exists and is not writable")
+    return out
+
+
+#: checked argument types shared by the commands (each error names the flag)
+SEED = number(int, min=0, max=2**63 - 1)
+NONNEG = number(float, min=0)
+POSITIVE = number(float, min=0, min_open=True)
+SECONDS = number(float, min=0, min_open=True, max=1e7, unit="s")
+FRACTION = number(float, min=0, max=1)
+BLACK_LEVEL = number(float, min=0, max=1, max_open=True)
+COUNT = number(int, min=1)
 
 
 def _scene(args):
@@ -29,14 +125,10 @@ def _scene(args):
     return scene
 
 
-def _print_json(obj) -> None:
-    print(json.dumps(obj, default=json_default, allow_nan=True))
-
-
 def cmd_scenes(args) -> int:
     names = forward.builtin_scenes()
     if args.json:
-        _print_json([{"name": n, "description": forward.load_scene(n).description} for n in names])
+        print_json([{"name": n, "description": forward.load_scene(n).description} for n in names])
     else:
         for n in names:
             print(f"{n:10s} {forward.load_scene(n).description}")
@@ -62,7 +154,7 @@ def cmd_ltm(args) -> int:
     rep["black_level"] = mo.black_level
     if args.json:
         rep.pop("singular_values", None)
-        _print_json(rep)
+        print_json(rep)
     else:
         print(f"scene {scene.name} ({scene.content_hash()}), black level {mo.black_level:g}, "
               f"image {args.image}")
@@ -89,13 +181,16 @@ def _problem_from_args(args):
 def cmd_export_problem(args) -> int:
     from ..problem.io import save_problem
 
+    writable_file("--out", args.out)
+    if Path(args.out).suffix.lower() not in (".npz", ".mat"):
+        raise CLIError(f"--out {args.out}: the problem file must end in .npz or .mat")
     p = _problem_from_args(args)
     path = save_problem(p, args.out)
     info = {"out": str(path), "m": p.m, "n": p.n, "n_components": p.n_components, "lam": p.lam,
             "constraints": p.constraints, "model": p.meta.get("model"),
             "data": p.meta.get("data"), "model_mismatch": p.meta.get("model_mismatch")}
     if args.json:
-        _print_json(info)
+        print_json(info)
     else:
         print(f"wrote {path}: A {p.m} x {p.n}, {p.n_components} component(s) per pixel, "
               f"lam {p.lam:.4g}, constraints {p.constraints}")
@@ -110,7 +205,6 @@ def _write_solution(out_dir, p, res) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from pathlib import Path
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -202,6 +296,8 @@ def solve_verdict(p, res, tier: str, *, reference=None) -> dict:
 def cmd_solve(args) -> int:
     from .. import backends as solvers
 
+    if args.out:
+        writable_dir("--out", args.out)
     p = _problem_from_args(args)
     opts = solvers.SolverOptions(tol=args.tol, max_iter=args.max_iter, time_limit=args.time_limit)
     res = solvers.run(p, args.backend, opts)
@@ -233,7 +329,7 @@ def cmd_solve(args) -> int:
         _write_solution(args.out, p, res)
         out["out"] = args.out
     if args.json:
-        _print_json(out)
+        print_json(out)
     else:
         print(f"{args.backend}: {res.status} ({res.message})")
         print(f"verdict: {verdict['reason']}")
@@ -252,76 +348,130 @@ def cmd_solve(args) -> int:
     return 0 if verdict["verified"] else 1
 
 
-def _add_problem_args(s, scene: str = "thesis", noise: float = 0.0) -> None:
-    s.add_argument("--scene", default=scene, help=f"built-in scene name or TOML file "
-                                                   f"(default {scene})")
-    s.add_argument("--problem", default=None, help="solve a problem file (.npz/.mat) instead")
+def _add_scene_args(s, scene: str) -> None:
+    """--scene, --model, --image, --black-level, --frames: the scene a problem is built from."""
+    s.add_argument("--scene", default=scene, metavar="NAME|FILE.toml",
+                   help="built-in scene (polnlos scenes) or a scene TOML file")
     s.add_argument("--model", choices=MODELS, default=None,
-                   help="model (default: the smallest adequate one for the scene)")
-    s.add_argument("--image", default="smiley")
-    s.add_argument("--black-level", type=float, default=None)
-    s.add_argument("--noise", type=float, default=noise,
-                   help=f"extra Gaussian noise, std as a fraction of max s0 of y (default {noise:g})")
+                   help="inversion model; default: the smallest adequate one for the scene, "
+                        "with the reasons printed")
+    s.add_argument("--image", choices=IMAGE_NAMES, default="smiley",
+                   help="test image shown on the hidden monitor")
+    s.add_argument("--black-level", type=BLACK_LEVEL, default=None, metavar="FRACTION",
+                   help="monitor black level as a fraction of I_max, in [0, 1); default: the "
+                        "scene's")
+    s.add_argument("--frames", choices=FRAMES, default="exact",
+                   help="Stokes frame chain of the LTM: exact, or the thesis's shortcut")
+
+
+def _add_problem_args(s, scene: str = "thesis", noise: float = 0.0) -> None:
+    _add_scene_args(s, scene)
+    s.add_argument("--noise", type=FRACTION, default=noise, metavar="FRACTION",
+                   help="extra Gaussian noise on y: std as a fraction of the peak s0 of y, "
+                        "in [0, 1]")
     s.add_argument("--camera-noise", action=argparse.BooleanOptionalAction, default=True,
                    help="simulate the scene's camera: polariser images, shot and read noise, "
-                        "quantisation (default on)")
+                        "quantisation")
     s.add_argument("--data", choices=("physics", "model"), default="physics",
-                   help="physics: y from the full Mueller model on a finer grid (default); "
-                        "model: y = A x_true with the inverting LTM (the inverse crime, for "
+                   help="physics: y from the full Mueller model on a finer grid; model: "
+                        "y = A x_true with the inverting LTM (the inverse crime, for "
                         "comparison only)")
-    s.add_argument("--subdivide", type=int, default=2,
-                   help="physics data: monitor pixels and wall patches split N x N (default 2)")
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--lam", type=float, default=1e-4, help="Tikhonov weight relative to ||A||_2^2")
-    s.add_argument("--tikhonov", choices=("s0", "identity"), default="s0")
-    s.add_argument("--constraints", choices=FRAMES, default="exact")
-    s.add_argument("--frames", choices=FRAMES, default="exact")
-    s.add_argument("--json", action="store_true")
+    s.add_argument("--subdivide", type=number(int, min=1, max=8), default=2, metavar="N",
+                   help="physics data: monitor pixels and wall patches split N x N, 1 to 8")
+    s.add_argument("--seed", type=SEED, default=0, help="seed of the camera and Gaussian noise, >= 0")
+    s.add_argument("--lam", type=NONNEG, default=1e-4,
+                   help="Tikhonov weight relative to ||A||_2^2 (stored: lam * ||A||_2^2), >= 0")
+    s.add_argument("--tikhonov", choices=("s0", "identity"), default="s0",
+                   help="Tikhonov operator: s0 only, or every component")
+    s.add_argument("--constraints", choices=FRAMES, default="exact",
+                   help="exact Stokes cone, or the thesis's clipped form")
+    s.add_argument("--json", action="store_true", help="one line of JSON on stdout")
+
+
+LTM_EPILOG = """example:
+  polnlos ltm --scene thesis --model linear --json
+  polnlos ltm --scene glossy-close --no-spectrum"""
+
+EXPORT_EPILOG = """examples:
+  polnlos export-problem --scene thesis --model linear --out P.npz
+  polnlos export-problem --scene tiny --noise 0.01 --out P.mat
+The file's schema: polnlos_opt/problem/io.py (version 2)."""
+
+SOLVE_EXAMPLES = """
+examples:
+  polnlos solve                                   # tiny scene, 1% noise, Clarabel, verified
+  polnlos solve --scene glossy-close --backend admm --noise 1e-3 --lam 1e-5 --out out/
+  polnlos solve --problem P.npz --backend ipopt --json"""
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="polnlos", description=__doc__.splitlines()[0])
-    sub = p.add_subparsers(dest="command", required=True)
+    """The ``polnlos`` parser with every command (no solver library is imported)."""
+    p = Parser(prog="polnlos",
+               description="Polarised non-line-of-sight imaging: scenes, light-transport "
+                           "matrices, reconstruction problems, solver backends, benchmarks.",
+               epilog="Run 'polnlos COMMAND --help' for a command's options and examples. "
+                      "Bad input: one 'error:' line, exit status 2.")
+    p.add_argument("--version", action="version", version=f"polnlos {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                           parser_class=Parser)
 
-    s = sub.add_parser("scenes", help="list built-in scenes")
-    s.add_argument("--json", action="store_true")
-    s.set_defaults(func=cmd_scenes)
+    s = sub.add_parser("scenes", help="list the built-in scenes",
+                       description="List the built-in scenes (forward/scenes/*.toml) with their "
+                                   "descriptions.",
+                       epilog="example:\n  polnlos scenes --json")
+    s.add_argument("--json", action="store_true", help="a JSON list of {name, description}")
+    s.set_defaults(func=cmd_scenes, json_stdout=True)
 
-    s = sub.add_parser("ltm", help="build a scene's LTM and print its structure report")
-    s.add_argument("--scene", default="thesis", help="built-in scene name or TOML file")
-    s.add_argument("--model", choices=MODELS, default=None,
-                   help="model (default: the smallest adequate one for the scene)")
-    s.add_argument("--black-level", type=float, default=None)
-    s.add_argument("--image", default="smiley")
-    s.add_argument("--frames", choices=FRAMES, default="exact")
-    s.add_argument("--zero-tol", type=float, default=1e-12)
-    s.add_argument("--float32", action="store_true")
-    s.add_argument("--no-spectrum", action="store_true")
-    s.add_argument("--json", action="store_true")
-    s.set_defaults(func=cmd_ltm)
+    s = sub.add_parser("ltm", help="build a scene's LTM and print its structure report",
+                       description="Build a scene's light-transport matrix and print its "
+                                   "structure and conditioning report.",
+                       epilog=LTM_EPILOG)
+    _add_scene_args(s, "thesis")
+    s.add_argument("--zero-tol", type=NONNEG, default=1e-12,
+                   help="entries with |a| <= zero_tol * max|A| count as zero (sparsity), >= 0")
+    s.add_argument("--float32", action="store_true", help="build the LTM in float32")
+    s.add_argument("--no-spectrum", action="store_true",
+                   help="skip the singular values (faster on large scenes)")
+    s.add_argument("--json", action="store_true", help="one line of JSON on stdout")
+    s.set_defaults(func=cmd_ltm, json_stdout=True)
 
-    s = sub.add_parser("export-problem", help="write a problem file (.npz or .mat)")
+    s = sub.add_parser("export-problem", help="write a scene's reconstruction problem to a file "
+                                              "(.npz or .mat)",
+                       description="Build a scene's reconstruction problem (honest simulated "
+                                   "data, see README) and write it as a problem file for any "
+                                   "tool.",
+                       epilog=EXPORT_EPILOG)
     _add_problem_args(s)
-    s.add_argument("--out", required=True, help="P.npz or P.mat")
-    s.set_defaults(func=cmd_export_problem)
+    s.add_argument("--problem", default=None, metavar="FILE",
+                   help="re-export an existing problem file (.npz/.mat) instead of building "
+                        "one from --scene (e.g. .mat to .npz)")
+    s.add_argument("--out", required=True, metavar="FILE",
+                   help="problem file to write: P.npz or P.mat")
+    s.set_defaults(func=cmd_export_problem, json_stdout=True)
 
     s = sub.add_parser("solve", help="solve a scene's problem (or a problem file) with a backend "
                                      "and verify the answer independently",
-                       description="Solve one problem (default: the tiny scene with 1%% noise, "
+                       description="Solve one problem (default: the tiny scene with 1% noise, "
                                    "seconds) and check the answer independently.",
-                       epilog=SOLVE_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       epilog=SOLVE_EPILOG + "\n" + SOLVE_EXAMPLES)
     _add_problem_args(s, scene="tiny", noise=0.01)
-    s.add_argument("--backend", default="clarabel")
+    s.add_argument("--problem", default=None, metavar="FILE",
+                   help="solve a problem file (.npz/.mat) instead of building one from --scene")
+    s.add_argument("--backend", choices=list(BACKENDS), default="clarabel",
+                   help="solver backend (README: Backends)")
     s.add_argument("--tier", choices=("low", "mid", "high"), default="mid",
-                   help="accuracy tier of the verdict: low 1e-3, mid 1e-6 (default), high 1e-9")
-    s.add_argument("--tol", type=float, default=1e-8)
-    s.add_argument("--max-iter", type=int, default=20000)
-    s.add_argument("--time-limit", type=float, default=120.0)
+                   help="accuracy tier of the verdict: low 1e-3, mid 1e-6, high 1e-9")
+    s.add_argument("--tol", type=number(float, min=0, max=1, min_open=True), default=1e-8,
+                   help="the backend's own stopping tolerance, in (0, 1]")
+    s.add_argument("--max-iter", type=COUNT, default=20000, help="iteration cap of the backend, >= 1")
+    s.add_argument("--time-limit", type=SECONDS, default=120.0, metavar="SECONDS",
+                   help="wall-clock limit of the backend and of the reference, s, > 0")
     s.add_argument("--no-reference", dest="reference", action="store_false",
                    help="skip the certified reference: the verdict then uses the answer's own "
-                        "certified gap")
-    s.add_argument("--out", default=None, help="write x.npy and reconstruction.png here")
-    s.set_defaults(func=cmd_solve)
+                        "certified gap (default: the reference is computed)")
+    s.add_argument("--out", default=None, metavar="DIR",
+                   help="write x.npy and reconstruction.png into this folder")
+    s.set_defaults(func=cmd_solve, json_stdout=True)
     _add_plugin_parsers(sub)
     return p
 
@@ -335,12 +485,22 @@ def _add_plugin_parsers(sub) -> None:
 
 
 def main(argv=None) -> int:
+    """Run ``polnlos`` with ``argv`` (default sys.argv[1:]); returns the exit status."""
     parser = build_parser()
-    args = parser.parse_args(argv)
     try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help, --version (0) or a usage error (2, already printed)
+        return e.code if isinstance(e.code, int) else 2
+    try:
+        if getattr(args, "json", False) and getattr(args, "json_stdout", False):
+            with library_output_to_stderr():
+                return args.func(args)
         return args.func(args)
     except (ValueError, CLIError, OSError) as e:  # SceneError and ProblemError are ValueErrors
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print("error: out of memory (try a smaller scene, or --subdivide 1)", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("error: interrupted (rerunning a bench command resumes it)", file=sys.stderr)
