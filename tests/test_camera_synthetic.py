@@ -48,3 +48,15 @@ def test_supersampled_rays_and_points_behind_the_camera():
     np.testing.assert_allclose(x, xn, atol=1e-15)
     np.testing.assert_allclose(y, yn, atol=1e-15)
     assert not plane_coordinates(xn, yn, np.eye(3), [0.0, 0.0, -1.0])[2].any()
+
+
+def test_scene_toml_written_beside_photographs_loads_back_equal(tmp_path):
+    """Every built-in scene, with intrinsics added, survives write_scene_toml -> load_scene
+    with the same content hash (what caches and reports key on)."""
+    from forward.camera import write_scene_toml
+
+    for name in forward.builtin_scenes():
+        scene = forward.load_scene(name).with_changes(
+            camera={"intrinsics": (600.0, 601.0, 319.5, 239.5, 640.0, 480.0)})
+        back = forward.load_scene(write_scene_toml(scene, tmp_path / f"{name}.toml"))
+        assert back.content_hash() == scene.content_hash(), name

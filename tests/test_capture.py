@@ -24,7 +24,7 @@ from forward.camera import (BoardSpec, Calibration, CalibrationError, CaptureErr
                             board_pose_in_camera, board_to_wall, calibrate, calibrate_intrinsics,
                             calibration_from_camera, detect_board, load_polariser_images,
                             pose_looking_at, render_charuco_views, render_polariser_photos,
-                            sample_wall_patches)
+                            sample_wall_patches, write_scene_toml)
 from forward.measure import NoiseModel
 from polnlos_opt import solvers
 from polnlos_opt.problem.assemble import make_problem
@@ -51,29 +51,6 @@ def _one_blas_thread():
     two OpenBLAS threads on the shared, overloaded 2-core machine; one thread avoids that."""
     with threadpool_limits(1):
         yield
-
-
-def _toml_value(v):
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    return repr(float(v)) if isinstance(v, float) else str(v)
-
-
-def write_scene(scene, path):
-    """Minimal TOML writer for a Scene (sections that are None are left out)."""
-    d = scene.to_dict()
-    lines = [f"{k} = {_toml_value(d[k])}" for k in ("name", "description", "rho_max")]
-    for sec in ("wall", "monitor", "camera", "ambient", "occluder", "noise"):
-        if d.get(sec) is None:
-            continue
-        lines.append(f"\n[{sec}]")
-        lines += [f"{k} = {_toml_value(v)}" for k, v in d[sec].items() if v is not None]
-    path.write_text("\n".join(lines) + "\n")
-    return path
 
 
 def board_views(camera_matrix, dist, rng, poses=VIEW_POSES):
@@ -351,7 +328,7 @@ def test_end_to_end_photographs_to_reconstruction(scene, cal, true_cal, x_true, 
     files = ph.write(tmp_path / "photos")
     back = cv2.imread(str(files["0"]), cv2.IMREAD_UNCHANGED)
     assert back.dtype == np.uint16 and np.array_equal(back, ph.images[0])
-    scene_file = write_scene(scene, tmp_path / "scene.toml")
+    scene_file = write_scene_toml(scene, tmp_path / "scene.toml")
     cal_file = cal.save(tmp_path / "cal.json")
     out = tmp_path / "out"
     args = _parser().parse_args([

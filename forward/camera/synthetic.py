@@ -11,6 +11,8 @@ its ray is intersected with a plane, the board's or the wall's (:func:`plane_coo
 * :func:`render_charuco_views`: 8-bit grey shots of the printed board (the board's texture
   sampled bilinearly where each sub-pixel sees it, 2 x 2 supersampling and area averaging,
   optional Gaussian blur and additive noise).
+* :func:`write_scene_toml`: a Scene as a TOML file that :func:`forward.load_scene` reads back,
+  to ship the scene (with the camera intrinsics) beside its photographs.
 * :func:`render_polariser_photos`: the photographs through the polariser, inverse of
   :mod:`forward.camera.capture`: the forward model's patch Stokes vectors, Malus's law, each
   pixel painted with the wall patch it sees (nearest patch; an unpolarised background
@@ -21,6 +23,7 @@ Frames and conventions are those of :mod:`forward.camera.calibration`.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,6 +41,7 @@ __all__ = [
     "render_charuco_views",
     "PolariserPhotos",
     "render_polariser_photos",
+    "write_scene_toml",
 ]
 
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
@@ -255,3 +259,30 @@ def render_polariser_photos(scene: Scene, calibration: Calibration, x_true, nois
                            gain=float(gain), radiometric_scale=float(gain) / model.full_well,
                            max_code=top, pedestal=int(pedestal), patch_stokes=stokes,
                            patch_index=index.reshape(H, W))
+
+
+# --- the scene beside the photographs -----------------------------------------------------
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(float(v)) if isinstance(v, float) else str(v)
+
+
+def write_scene_toml(scene: Scene, path) -> Path:
+    """Write ``scene`` as TOML (sections and fields that are None left out); returns the path.
+    :func:`forward.load_scene` reads it back to an equal scene."""
+    d = scene.to_dict()
+    lines = [f"{k} = {_toml_value(d[k])}" for k in ("name", "description", "rho_max")]
+    for sec in ("wall", "monitor", "camera", "ambient", "occluder", "noise"):
+        if d.get(sec) is None:
+            continue
+        lines.append(f"\n[{sec}]")
+        lines += [f"{k} = {_toml_value(v)}" for k, v in d[sec].items() if v is not None]
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text("\n".join(lines) + "\n")
+    return p

@@ -4,7 +4,7 @@
 calibrates intrinsics, distortion and the wall pose from ChArUco photographs.
 
 ``polnlos reconstruct --scene FILE --calibration FILE --images I0 I45 I90 I135 [--dark FILE]
-[--backend B] [--lam L] [--out DIR] [--json]`` runs :func:`polnlos_opt.reconstruct.reconstruct`.
+[--backend B] [--lam L] [--truth FILE.npy] [--out DIR] [--json]`` runs :func:`polnlos_opt.reconstruct.reconstruct`.
 The radiometric scale comes from ``--scale``, ``--white-images`` or the calibration file.
 Exit status 0 when the solver reports success, 1 otherwise (the report is still written); bad
 input raises a ValueError subclass, which ``polnlos_opt.cli.main`` prints as one error line.
@@ -45,17 +45,30 @@ def cmd_calibrate(args) -> int:
     return 0
 
 
+def load_truth(path):
+    """The ``--truth`` file: a .npy array (monitor image or unknown vector), or None."""
+    if path is None:
+        return None
+    import numpy as np
+    try:
+        return np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as e:
+        raise ValueError(f"--truth {path!r}: not a readable .npy array ({e})") from None
+
+
 def cmd_reconstruct(args) -> int:
     from ..reconstruct.pipeline import format_report, reconstruct, to_jsonable
     from ..solvers.base import SolverOptions
     options = SolverOptions(time_limit=args.time_limit)
+    truth = load_truth(args.truth)
     rec = reconstruct(args.scene, args.calibration, args.images, dark=args.dark,
                       backend=args.backend, lam=args.lam, out=args.out, scale=args.scale,
                       white_images=args.white_images, model=args.model,
                       constraints=args.constraints, max_code=args.max_code, gamma=args.gamma,
                       min_valid_fraction=args.min_valid_fraction,
                       max_masked_fraction=args.max_masked_fraction,
-                      camera_from_calibration=args.camera_from_calibration, options=options)
+                      camera_from_calibration=args.camera_from_calibration, options=options,
+                      x_true=truth)
     if args.json:
         print(json.dumps(to_jsonable(rec.report)))
     else:
@@ -118,6 +131,9 @@ def add_parsers(subparsers) -> None:
     s.add_argument("--camera-from-calibration", action="store_true",
                    help="build the LTM with the calibrated camera pose instead of the scene's")
     s.add_argument("--time-limit", type=float, default=60.0, help="solver time limit, s")
+    s.add_argument("--truth", default=None, metavar="FILE.npy",
+                   help="the true monitor image (rows, cols; fractions of I_max), e.g. a "
+                        "synthetic capture's truth.npy: reports the relative error and PSNR")
     s.add_argument("--out", default=None, help="directory for x.npy, PNG and reports")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_reconstruct)

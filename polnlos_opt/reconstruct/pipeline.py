@@ -129,7 +129,8 @@ def reconstruct(scene, calibration, images, *, dark=None, backend: str = "clarab
     ``images``: the polariser images (paths or raw arrays) in the order of
     ``scene.camera.polariser_angles_deg``; ``camera_from_calibration`` builds the LTM with the
     calibrated camera pose and intrinsics instead of the scene's; ``x_true`` (optional,
-    synthetic tests) adds image metrics to the report. Bad input raises a ValueError subclass
+    synthetic captures) adds image metrics (relative error, PSNR) to the report: the model's
+    unknown vector, or the monitor image (rows, cols) in fractions of I_max. Bad input raises a ValueError subclass
     naming the problem; a solver failure is a recorded status.
     """
     t_start = time.perf_counter()
@@ -219,9 +220,17 @@ def reconstruct(scene, calibration, images, *, dark=None, backend: str = "clarab
     rows = _rows(kept, n_out)
     y = y_all[rows]
     mo = scene.monitor
+    if x_true is not None:
+        x_true = np.asarray(x_true, float)
+        if x_true.shape == (mo.rows, mo.cols):
+            x_true = forward.true_unknowns(scene, x_true, choice.model)
+        elif x_true.shape != (A_full.shape[1],):
+            raise ValueError(f"truth: expected the monitor image ({mo.rows}, {mo.cols}) or "
+                             f"the {choice.model} model's unknowns ({A_full.shape[1]},), got "
+                             f"shape {x_true.shape}")
     problem = assemble_problem(
         scene, choice, ltm, y, lam=lam, tikhonov="s0", constraints=constraints, rows=rows,
-        x_true=None if x_true is None else np.asarray(x_true, float),
+        x_true=x_true,
         noise_std=std.reshape(-1)[rows],
         meta={"source": "photographs", "kept_patches": kept.tolist()})
     A, a_norm = problem.A, problem.a_norm

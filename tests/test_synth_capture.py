@@ -1,0 +1,121 @@
+"""``polnlos synth-capture`` -> ``calibrate`` -> ``reconstruct``, end to end from the files.
+
+The tiny scene (8 x 8 monitor, 12 x 12 wall patches) showing "bar", seed 0, on a 640 x 480
+sensor: the commands the folder's README gives are run as written (shell glob expanded).
+Measured: calibration reprojection RMS 0.053 px (intrinsics) / 0.094 px (wall pose); the
+white capture fits the radiometric scale 39.317 against the true 39.3 (0.03%); relative s0
+error 0.0164 at lam 1e-8 (0.014 at 1e-9, 0.028 at 1e-7, 0.119 at 1e-6), residual 1.03 times
+the estimated noise. Tolerances are in the tests.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import shlex
+
+import numpy as np
+import pytest
+from threadpoolctl import threadpool_limits
+
+import forward
+from polnlos_opt.cli import capture, reconstruct
+from polnlos_opt.reconstruct.synthetic_capture import SyntheticCaptureError
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_blas_thread():
+    """One BLAS thread (see tests/test_capture.py: small LAPACK calls slow down on the
+    shared machine with two)."""
+    with threadpool_limits(1):
+        yield
+
+
+def _parser():
+    p = argparse.ArgumentParser(prog="polnlos")
+    sub = p.add_subparsers(dest="command", required=True)
+    capture.add_parsers(sub)
+    reconstruct.add_parsers(sub)
+    return p
+
+
+def _run(line: str, capsys) -> tuple[int, str]:
+    """Run one README command line (``polnlos ...``) in-process; (exit status, stdout)."""
+    words = shlex.split(line)
+    assert words[0] == "polnlos"
+    argv = [w2 for w in words[1:] for w2 in (sorted(glob.glob(w)) if "*" in w else [w])]
+    args = _parser().parse_args(argv)
+    rc = args.func(args)
+    return rc, capsys.readouterr().out
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    out = tmp_path_factory.mktemp("synth") / "capture"
+    args = _parser().parse_args(["synth-capture", "--out", str(out), "--scene", "tiny",
+                                 "--image", "bar", "--seed", "0"])
+    assert args.func(args) == 0
+    return out
+
+
+def test_folder_is_complete_and_says_what_each_file_is(folder):
+    m = json.loads((folder / "manifest.json").read_text())
+    readme = (folder / "README.md").read_text()
+    names = set(m["files"])
+    assert {"calibration/wall.png", "capture/pol_0.png", "capture/pol_135.png",
+            "capture/pol_dark.png", "white/white_90.png", "truth.npy", "scene.toml"} <= names
+    assert sum(n.startswith("calibration/view_") for n in names) == 8
+    for n in names:
+        assert (folder / n).stat().st_size > 0, n
+        assert f"`{n}`" in readme, n
+    for c in m["commands"]:
+        assert c in readme
+    # raw 16-bit codes of a 14-bit sensor with a pedestal; the dark frame holds the pedestal
+    from forward.camera import read_image
+    img, dark = read_image(folder / "capture/pol_0.png"), read_image(folder / "capture/pol_dark.png")
+    assert img.dtype == np.uint16 and img.max() <= 2 ** 14 - 1
+    assert abs(float(np.median(dark)) - m["pedestal"]) <= 1
+    # the scene file is the scene the photographs were rendered for, intrinsics included
+    scene = forward.load_scene(folder / "scene.toml")
+    assert scene.content_hash() == m["scene_hash"] and scene.camera.intrinsics is not None
+    truth = np.load(folder / "truth.npy")
+    assert truth.shape == (scene.monitor.rows, scene.monitor.cols)
+
+
+def test_readme_commands_calibrate_and_reconstruct_end_to_end(folder, capsys):
+    m = json.loads((folder / "manifest.json").read_text())
+    calibrate_cmd, reconstruct_cmd = m["commands"]
+    rc, text = _run(calibrate_cmd + " --json", capsys)
+    cal = json.loads(text)
+    assert rc == 0 and cal["n_views"] == 8 and not cal["rejected_views"]
+    assert cal["intrinsics_rms_px"] < 0.3 and cal["wall_pose_rms_px"] < 0.3
+    rc, text = _run(reconstruct_cmd + " --json", capsys)
+    rep = json.loads(text)
+    assert rc == 0 and rep["solver"]["status"] == "optimal"
+    assert rep["patches"]["masked_fraction"] == 0
+    assert rep["radiometric_scale"]["source"] == "white reference capture"
+    assert rep["radiometric_scale"]["scale"] == pytest.approx(m["radiometric_scale_true"],
+                                                              rel=5e-3)
+    assert 0.8 < rep["solver"]["residual_over_noise_rms"] < 1.3
+    # the error against the true image is reported, and small: a real recovery of the bar
+    assert rep["solver"]["relative_error"] < 0.03
+    assert (folder / "reconstruction" / "reconstruction.png").stat().st_size > 0
+    assert "against the truth: relative error" in (folder / "reconstruction/report.md").read_text()
+
+
+def test_bad_options_are_refused_by_name(folder, tmp_path):
+    p = _parser()
+    args = p.parse_args(["synth-capture", "--out", str(folder)])
+    with pytest.raises(SyntheticCaptureError, match="--out.*not empty.*--force"):
+        args.func(args)
+    args = p.parse_args(["synth-capture", "--out", str(tmp_path / "x"), "--image", "nope"])
+    with pytest.raises(ValueError, match="--image 'nope'"):
+        args.func(args)
+    args = p.parse_args(["synth-capture", "--out", str(tmp_path / "y"), "--width", "10"])
+    with pytest.raises(ValueError, match="--width"):
+        args.func(args)
+    args = p.parse_args(["reconstruct", "--scene", "tiny", "--calibration", "c.json",
+                         "--images", "a", "b", "c", "d", "--truth", str(tmp_path / "no.npy")])
+    with pytest.raises(ValueError, match="--truth"):
+        reconstruct.load_truth(args.truth)
