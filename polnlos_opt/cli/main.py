@@ -477,10 +477,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_plugin_parsers(sub) -> None:
-    """Commands of the harness layers: bench, report, uq, calibrate, reconstruct."""
-    from . import bench, reconstruct, uq
+    """Commands of the harness layers: bench, report, uq, calibrate, reconstruct,
+    synth-capture."""
+    from . import bench, capture, reconstruct, uq
 
-    for m in (bench, uq, reconstruct):
+    for m in (bench, uq, reconstruct, capture):
         m.add_parsers(sub)
 
 
