@@ -81,3 +81,60 @@ def save_figure(fig, path: Path) -> Path:
 
 def dump_json(obj, path: Path) -> Path:
     return write_text(json.dumps(obj, indent=2, default=float), path)
+
+
+def seed_statistics(build, *, lams, seeds: int, backend: str = "admm", tol: float = 1e-6,
+                    time_limit: float = 300.0, keep=None) -> dict:
+    """Oracle weight on seed 0, then every seed at that weight: the error statistics of one
+    configuration, with every solver status (a run that is not ``optimal`` is never averaged).
+
+    ``build(seed, lam)`` returns a Problem. ``keep(problem, x)`` (optional) adds per-seed
+    values (returned as lists under their keys). Returns lam_oracle, err_mean/min/max/std,
+    psnr_mean, seconds (median), n_ok, statuses, and ``first`` = (problem, x) of seed 0.
+    """
+    import time
+
+    opts = solvers.SolverOptions(tol=tol, time_limit=time_limit)
+    best = None
+    for lam in lams:
+        p = build(0, lam)
+        res = solvers.run(p, backend, opts)
+        if res.status == "optimal":
+            e = p.relative_error(res.x)
+            if best is None or e < best[0]:
+                best = (e, lam)
+    out = {"lam_oracle": np.nan, "err_mean": np.nan, "err_min": np.nan, "err_max": np.nan,
+           "err_std": np.nan, "psnr_mean": np.nan, "seconds": np.nan, "n_ok": 0,
+           "statuses": "no weight solved", "first": None}
+    if best is None:
+        return out
+    errs, psnrs, secs, statuses, extra = [], [], [], [], {}
+    for seed in range(seeds):
+        p = build(seed, best[1])
+        t0 = time.perf_counter()
+        res = solvers.run(p, backend, opts)
+        sec = time.perf_counter() - t0
+        statuses.append(res.status)
+        if res.status != "optimal":
+            continue
+        errs.append(p.relative_error(res.x))
+        psnrs.append(p.psnr(res.x))
+        secs.append(sec)
+        for k, v in (keep(p, res.x) if keep else {}).items():
+            extra.setdefault(k, []).append(v)
+        if out["first"] is None:
+            out["first"] = (p, res.x)
+    out.update(lam_oracle=best[1], n_ok=len(errs), statuses=",".join(sorted(set(statuses))),
+               **extra)
+    if errs:
+        out.update(err_mean=float(np.mean(errs)), err_min=float(np.min(errs)),
+                   err_max=float(np.max(errs)), err_std=float(np.std(errs)),
+                   psnr_mean=float(np.mean(psnrs)), seconds=float(np.median(secs)))
+    return out
+
+
+def spread(stats: dict, key: str = "err") -> str:
+    """'mean [min, max]' of a seed_statistics entry, or the statuses when nothing solved."""
+    if not stats.get("n_ok"):
+        return f"n/a ({stats.get('statuses')})"
+    return f"{stats[key + '_mean']:.3f} [{stats[key + '_min']:.3f}, {stats[key + '_max']:.3f}]"

@@ -4,7 +4,8 @@ Each RGB channel of the coin, candy and pumpkin images is its own problem (same 
 shows the channel; honest data: full Mueller physics on a finer grid, not the inverting LTM);
 polarised (linear model) vs intensity reconstructions are compared per
 channel (relative error) and by "flatness": the std of the reconstructed s0 image over the std
-of the truth (1 = as much shading as the truth, < 1 = flatter). Writes
+of the truth (1 = as much shading as the truth, < 1 = flatter), on the thesis scene and the
+informative glossy-close scene, five seeds per channel (mean, min, max). Writes
 results/finding2_colour.{csv,md,png}.
 """
 
@@ -26,78 +27,128 @@ from polnlos_opt.problem import Problem
 from common import markdown_table, parser, save_figure, scene_of, solve, write_table, write_text
 
 
-def channel_problem(template: Problem, scene, ltm, channel_img, noise, seed):
+def channel_problem(template: Problem, scene, ltm, channel_img, noise, seed, lam):
     """The template's problem with the monitor showing one colour channel: honest data (full
-    Mueller physics on a 2x2 finer grid, :func:`forward.simulate_data`) plus seeded Gaussian
-    noise of ``noise`` x peak s0, never the inverting LTM's own prediction."""
+    Mueller physics on a 2x2 finer grid through the scene's camera with its shot / read noise,
+    :func:`forward.simulate_data`) plus seeded Gaussian noise of ``noise`` x peak s0, never the
+    inverting LTM's own prediction. ``lam`` is relative to ||A||_2^2."""
+    rng = np.random.default_rng(seed)
     x_true = forward.true_unknowns(scene, channel_img, ltm.model)
-    sim = forward.simulate_data(scene, channel_img, n_out=ltm.n_out, camera_noise=False,
-                                noise=noise, rng=seed)
-    return dataclasses.replace(template, y=sim.y - sim.ambient, x_true=x_true,
-                               noise_std=sim.std, meta={**template.meta, "image": "channel"})
+    sim = forward.simulate_data(scene, channel_img, n_out=ltm.n_out, camera_noise=True, rng=rng)
+    y_clean = sim.y_clean - sim.ambient
+    sigma = noise * float(np.max(y_clean[0::ltm.n_out]))
+    y = sim.y - sim.ambient + rng.normal(0.0, sigma, sim.y.shape)
+    return dataclasses.replace(template, y=y, x_true=x_true, lam=lam * template.a_norm ** 2,
+                               noise_std=np.sqrt(sim.std ** 2 + sigma ** 2),
+                               meta={**template.meta, "image": "channel", "seed": seed})
 
 
 def main(argv=None) -> int:
     from polnlos_opt.problem.assemble import make_problem
 
     ap = parser(__doc__.splitlines()[0])
+    ap.add_argument("--scenes", nargs="+", default=["thesis", "glossy-close"])
     ap.add_argument("--images", nargs="+", default=["coin", "candy", "pumpkin"])
     ap.add_argument("--noise", type=float, default=1e-3)
-    ap.add_argument("--lam", type=float, default=1e-6)
+    ap.add_argument("--lams", type=float, nargs="+", default=[1e-7, 1e-6, 1e-5, 1e-4],
+                    help="relative weights; the oracle on the first image's R channel, seed 0")
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.set_defaults(backend="admm")
     args = ap.parse_args(argv)
-    scene = scene_of(args)
     if args.quick:
-        args.images = ["coin"]
+        args.scenes, args.images, args.lams, args.seeds = ["glossy-close-tiny"], ["coin"], [1e-5], 2
     out = Path(args.out)
-    mo = scene.monitor
     rows, recon = [], {}
-    for model in ("linear", "intensity"):
-        ltm = forward.build_ltm(scene, model)
-        template = make_problem(scene, model, lam=args.lam, ltm=ltm)
-        for name in args.images:
-            rgb = make_image(name, mo.rows, mo.cols, black_level=mo.black_level, rgb=True)
-            chans = []
-            for c, cname in enumerate("RGB"):
-                p = channel_problem(template, scene, ltm, rgb[..., c], args.noise, seed=10 + c)
-                res, ev = solve(p, args.backend, args.time_limit)
-                img, truth = p.image(res.x), p.image(p.x_true)
-                chans.append(img)
-                rows.append({"image": name, "model": model, "channel": cname, "status": res.status,
-                             "relative_error": ev.get("relative_error"), "psnr": ev.get("psnr"),
-                             "flatness": float(img.std() / max(truth.std(), 1e-12))})
-                print(f"{name:8s} {model:9s} {cname}: err {rows[-1]['relative_error']:.3f} "
-                      f"flatness {rows[-1]['flatness']:.3f}", flush=True)
-            recon[(name, model)] = np.clip(np.stack(chans, axis=-1) / mo.I_max, 0, 1)
-            recon[(name, "truth")] = rgb
+    for sname in args.scenes:
+        scene = forward.load_scene(sname)
+        mo = scene.monitor
+        for model in ("linear", "intensity"):
+            ltm = forward.build_ltm(scene, model)
+            template = make_problem(scene, model, lam=args.lams[0], ltm=ltm)
+            rgbs = {n: make_image(n, mo.rows, mo.cols, black_level=mo.black_level, rgb=True)
+                    for n in args.images}
+            first = rgbs[args.images[0]][..., 0]
+            lam = min(args.lams, key=lambda lm: _error(
+                channel_problem(template, scene, ltm, first, args.noise, 0, lm), args))
+            for name, rgb in rgbs.items():
+                chans = []
+                for c, cname in enumerate("RGB"):
+                    errs, flats, statuses = [], [], []
+                    for seed in range(args.seeds):
+                        p = channel_problem(template, scene, ltm, rgb[..., c], args.noise,
+                                            seed, lam)
+                        res, ev = solve(p, args.backend, args.time_limit)
+                        statuses.append(res.status)
+                        if res.status != "optimal":
+                            continue
+                        img, truth = p.image(res.x), p.image(p.x_true)
+                        errs.append(ev["relative_error"])
+                        flats.append(float(img.std() / max(truth.std(), 1e-12)))
+                        if len(errs) == 1:
+                            chans.append(img)
+                    rows.append({"scene": sname, "image": name, "model": model, "channel": cname,
+                                 "lam": lam, "n_ok": len(errs),
+                                 "statuses": ",".join(sorted(set(statuses))),
+                                 "err_mean": _stat(np.mean, errs), "err_min": _stat(np.min, errs),
+                                 "err_max": _stat(np.max, errs),
+                                 "flatness_mean": _stat(np.mean, flats),
+                                 "flatness_min": _stat(np.min, flats),
+                                 "flatness_max": _stat(np.max, flats)})
+                    print(f"{sname:14s} {name:8s} {model:9s} {cname}: err "
+                          f"{rows[-1]['err_mean']:.3f} flatness {rows[-1]['flatness_mean']:.3f} "
+                          f"({rows[-1]['statuses']})", flush=True)
+                if len(chans) == 3:
+                    recon[(sname, name, model)] = np.clip(np.stack(chans, -1) / mo.I_max, 0, 1)
+                recon[(sname, name, "truth")] = rgb
     write_table(rows, out / "finding2_colour.csv")
-    fig, axes = plt.subplots(len(args.images), 3, figsize=(6.5, 2.2 * len(args.images)), squeeze=False)
-    for i, name in enumerate(args.images):
+    keys = [(sn, n) for sn in args.scenes for n in args.images]
+    fig, axes = plt.subplots(len(keys), 3, figsize=(6.5, 2.2 * len(keys)), squeeze=False)
+    for i, (sn, name) in enumerate(keys):
         for j, key in enumerate(("truth", "linear", "intensity")):
-            axes[i, j].imshow(recon[(name, key)])
-            axes[i, j].set_title(f"{name}: {key}", fontsize=8)
+            if (sn, name, key) in recon:
+                axes[i, j].imshow(recon[(sn, name, key)])
+            axes[i, j].set_title(f"{sn} {name}: {key}", fontsize=8)
             axes[i, j].axis("off")
     fig.tight_layout()
     save_figure(fig, out / "finding2_colour.png")
     plt.close(fig)
     summary = []
-    for name in args.images:
+    for sn, name in keys:
         for model in ("linear", "intensity"):
-            sel = [r for r in rows if r["image"] == name and r["model"] == model]
-            summary.append({"image": name, "model": model,
-                            "mean_relative_error": float(np.mean([r["relative_error"] for r in sel])),
-                            "mean_flatness": float(np.mean([r["flatness"] for r in sel]))})
-    fmt = {k: "{:.4g}" for k in ("relative_error", "psnr", "flatness", "mean_relative_error",
+            sel = [r for r in rows if (r["scene"], r["image"], r["model"]) == (sn, name, model)]
+            summary.append({"scene": sn, "image": name, "model": model,
+                            "mean_relative_error": float(np.mean([r["err_mean"] for r in sel])),
+                            "mean_flatness": float(np.mean([r["flatness_mean"] for r in sel])),
+                            "flatness_range": f"{min(r['flatness_min'] for r in sel):.3f}-"
+                                              f"{max(r['flatness_max'] for r in sel):.3f}"})
+    fmt = {k: "{:.3f}" for k in ("err_mean", "err_min", "err_max", "flatness_mean",
+                                 "flatness_min", "flatness_max", "mean_relative_error",
                                  "mean_flatness")}
-    md = ["# Finding 2: colour and shading on 8-bit art (thesis fig. 4.3)", "",
-          f"Scene `{scene.name}`, noise {args.noise:g}, relative lam {args.lam:g}, backend "
-          f"{args.backend}. Flatness = std(reconstruction) / std(truth).", "",
-          markdown_table(summary, ["image", "model", "mean_relative_error", "mean_flatness"], fmt),
-          "## Per channel", "",
-          markdown_table(rows, ["image", "model", "channel", "status", "relative_error", "psnr",
-                                "flatness"], fmt),
+    fmt["lam"] = "{:.0e}"
+    md = ["# Finding 2: colour and shading on 8-bit art (thesis fig. 4.3), honest data", "",
+          f"Scenes {', '.join(args.scenes)}; data: full Mueller physics on a 2 x 2 finer grid "
+          f"through the scene's camera plus Gaussian noise {args.noise:g} x peak s0; Tikhonov on "
+          f"s0, exact cone, backend {args.backend}; weight: oracle on the first image's R channel "
+          f"(seed 0) over {args.lams}; {args.seeds} seeds per channel. Flatness = "
+          "std(reconstruction) / std(truth).", "",
+          markdown_table(summary, ["scene", "image", "model", "mean_relative_error",
+                                   "mean_flatness", "flatness_range"], fmt),
+          "## Per channel (mean, min, max over seeds)", "",
+          markdown_table(rows, ["scene", "image", "model", "channel", "lam", "err_mean",
+                                "err_min", "err_max", "flatness_mean", "flatness_min",
+                                "flatness_max", "n_ok", "statuses"], fmt),
           "![colour](finding2_colour.png)", ""]
     write_text("\n".join(md), out / "finding2_colour.md")
     return 0
+
+
+def _error(problem, args) -> float:
+    res, ev = solve(problem, args.backend, args.time_limit)
+    return ev.get("relative_error", np.inf) if res.status == "optimal" else np.inf
+
+
+def _stat(f, values) -> float:
+    return float(f(values)) if values else float("nan")
 
 
 if __name__ == "__main__":

@@ -29,12 +29,18 @@ def test_finding1(tmp_path):
     run("finding1_black_level", tmp_path)
     rows = read(tmp_path / "finding1_structure.csv")
     full = [r for r in rows if r["model"] == "full"]
-    assert all(abs(float(r["nonzero_fraction"]) - 0.625) < 1e-12 for r in full)
+    # 10 of 16 Mueller entries are structurally nonzero (62.5%); on the glossy wall the narrow
+    # specular lobe leaves more zeros (the polarised rows see only the lobe)
+    assert all(0 < float(r["nonzero_fraction"]) <= 0.625 + 1e-12 for r in full)
     inten = {float(r["black_level"]): float(r["active_nonzero_fraction"]) for r in rows
              if r["model"] == "intensity"}
     assert inten[0.07] == 1.0 and inten[0.0] < 1.0
     solved = read(tmp_path / "finding1_black_level.csv")
-    assert {r["status"] for r in solved} == {"optimal"}
+    assert {r["statuses"] for r in solved} == {"optimal"}
+    assert {r["pipeline"] for r in solved} == {"polarised", "known-angle", "intensity",
+                                               "intensity-known-angle"}
+    assert all(float(r["err_min"]) <= float(r["err_mean"]) <= float(r["err_max"])
+               for r in solved)
     assert (tmp_path / "finding1_black_level.png").stat().st_size > 0
 
 
@@ -92,3 +98,47 @@ def test_cli_startup_benchmark(tmp_path):
     rows = {r["command"]: float(r["median_seconds"]) for r in read(tmp_path / "bench_cli_startup.csv")}
     assert set(rows) == {"python -c pass", "python -c 'import numpy'", "polnlos --help"}
     assert all(v > 0 for v in rows.values())
+
+
+def test_scene_tables(tmp_path):
+    run("scene_tables", tmp_path)
+    rows = read(tmp_path / "scene_tables.csv")
+    assert {r["regulariser"] for r in rows} == {"tikhonov", "tv"}
+    assert {r["statuses"] for r in rows} == {"optimal"}
+    pol = [r for r in rows if r["pipeline"] == "polarised"]
+    assert pol and all(0 <= float(r["on_cone_fraction"]) <= 1 for r in pol)
+    assert all(float(r["s12_error"]) > 0 for r in pol)
+    md = (tmp_path / "scene_tables.md").read_text()
+    assert "Tanaka" in md and "glossy-close-tiny+card" in md
+
+
+def test_failure_maps(tmp_path):
+    run("failure_maps", tmp_path)
+    rows = read(tmp_path / "failure_maps.csv")
+    mod = importlib.import_module("failure_maps")
+    assert {r["backend"] for r in rows} == set(mod.BACKENDS)
+    assert {r["mode"] for r in rows} <= set(mod.MODES)
+    # emcee refuses a problem of hundreds of unknowns up front; the certified admm is solved
+    assert {r["mode"] for r in rows if r["backend"] == "emcee"} == {"refused"}
+    assert all(r["mode"] in ("ok", "amplifies noise", "model error") for r in rows
+               if r["backend"] == "admm")
+    assert (tmp_path / "failure_maps.png").stat().st_size > 0
+
+
+def test_failure_mode_rules():
+    mod = importlib.import_module("failure_maps")
+    ok = {"gap": 1e-9, "max_violation": 0.0, "error": 0.2, "objective_ratio": 1.0}
+    assert mod.failure_mode("optimal", ok, ref_low_err=0.2, true_low_err=0.2)[0] == "ok"
+    assert mod.failure_mode("time_limit", dict(ok, gap=1e-3), ref_low_err=0.2,
+                            true_low_err=0.2)[0] == "times out"
+    assert mod.failure_mode("optimal", dict(ok, gap=1e-3), ref_low_err=0.2,
+                            true_low_err=0.2)[0] == "stalls"
+    assert mod.failure_mode("optimal", dict(ok, max_violation=1e-3), ref_low_err=0.2,
+                            true_low_err=0.2)[0] == "violates"
+    assert mod.failure_mode("optimal", dict(ok, objective_ratio=50.0), ref_low_err=0.2,
+                            true_low_err=0.2)[0] == "diverges"
+    assert mod.failure_mode("optimal", dict(ok, error=0.8), ref_low_err=0.2,
+                            true_low_err=0.2)[0] == "amplifies noise"
+    assert mod.failure_mode("optimal", dict(ok, error=0.8), ref_low_err=0.7,
+                            true_low_err=0.2)[0] == "model error"
+    assert mod.failure_mode("unsupported", ok, ref_low_err=0.2, true_low_err=0.2)[0] == "refused"
