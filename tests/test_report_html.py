@@ -22,6 +22,7 @@ import pytest
 
 from polnlos_opt.bench import benchmark_from_dict, run_benchmark, write_report
 from polnlos_opt.bench.report.charts import PROFILE_NOTE, overlapping_curves, styles_of
+from polnlos_opt.bench.report.document import run_summary
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 needs_chromium = pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed "
@@ -42,9 +43,6 @@ def report_dir(tmp_path_factory):
                   "black_levels": [0.0], "noise_levels": [0.01], "lams": [1e-4],
                   "constraints": ["exact"], "seeds": [0]}}
     run_benchmark(benchmark_from_dict(d), out, jobs=1, quiet=True)
-    meta = json.loads((out / "benchmark.json").read_text())
-    meta.update(jobs=1, repeat=3)  # the keys `polnlos bench` records; shown when present
-    (out / "benchmark.json").write_text(json.dumps(meta))
     write_report(out)
     return out
 
@@ -122,9 +120,22 @@ def test_page_opens_with_the_verdict_and_is_navigable(report_dir):
         assert f"id='{t}'" in body, t
     # scenario sections are folded; the job and repeat counts are shown
     assert re.search(r"<details id='S1'><summary><h2>S1: tiny\|", body.replace("<wbr>", ""))
-    assert "jobs 1 (one run at a time)" in body and "repeated 3 times" in body
+    assert "jobs 1 (one run at a time)" in body and "each run timed once" in body
     # the profile's note is said once, in the caption (not also drawn into the figure)
     assert html.count(PROFILE_NOTE[:60]) == 1
+
+
+def test_summary_line_shows_jobs_and_repeat_when_recorded(report_dir):
+    from polnlos_opt.bench.report import load_results
+
+    res = load_results(report_dir)[0]
+    meta = json.loads((report_dir / "benchmark.json").read_text())
+    assert meta["jobs"] == 1 and meta["repeat"] == 1
+    line = run_summary(res, {**meta, "jobs": 2, "repeat": 3}, ["s"], ["a", "b"])
+    assert "**2 concurrent jobs: the timings are of runs sharing the machine**" in line
+    assert "each timed run repeated 3 times" in line
+    old = run_summary(res, {"time_limit": 5.0}, ["s"], ["a"])  # a folder from before the keys
+    assert "jobs" not in old and "repeat" not in old and "time limit 5 s" in old
 
 
 def test_coinciding_curves_are_found_and_styles_differ():

@@ -260,7 +260,7 @@ def chart_profile(res, styles, figdir: Path, stem: str) -> tuple[str, str]:
     plt = _plt()
     taus, prof, n_inst = performance_profile(res)
     pairs = overlapping_curves({b: (taus, rho) for b, rho in prof.items()}, rtol=1e-12,
-                               min_fraction=0.5)
+                               min_fraction=0.9)
     same_as = {}
     for a, b, frac in pairs:
         if frac >= 0.999:

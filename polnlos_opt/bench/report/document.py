@@ -155,7 +155,8 @@ def run_summary(res, meta: dict, scenarios, backends) -> str:
         parts.append(f"**{jobs} concurrent jobs: the timings are of runs sharing the machine**"
                      if concurrent else f"jobs {jobs} (one run at a time)")
     if repeat is not None:
-        parts.append(f"each timed run repeated {repeat} times")
+        parts.append("each run timed once" if str(repeat) == "1" else
+                     f"each timed run repeated {repeat} times (median and spread in timings.csv)")
     return "; ".join(parts) + "."
 
 
