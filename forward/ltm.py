@@ -40,6 +40,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ._kernel import MODEL_CODES, fill_blocks, occluder_array
+from .memory import format_bytes, require_memory
 from .scene import Scene
 
 from .models import FORMATS, FRAMES, MODELS
@@ -138,6 +139,9 @@ def build_ltm(scene: Scene, model: str = "linear", *, dtype=np.float64, fmt: str
     ``fmt="bsr"`` returns a scipy BSR matrix of n_out x n_in blocks that keeps the structural
     zeros inside blocks and drops blocks whose entries are all <= ``zero_tol`` in magnitude
     (invisible or occluded pairs). dtype float64 or float32 (computed in float64, stored as dtype).
+    The memory it needs (:func:`estimate_memory`, a fully dense result for BSR) is checked
+    against the machine's available memory first: a grid that does not fit raises
+    :class:`forward.memory.InsufficientMemoryError` with the estimate, before allocating.
     """
     if fmt not in FORMATS:
         raise ValueError(f"fmt: must be one of {FORMATS}, got {fmt!r}")
@@ -150,6 +154,10 @@ def build_ltm(scene: Scene, model: str = "linear", *, dtype=np.float64, fmt: str
     n_in, n_out = model_shape(scene, model)
     V, L = scene.camera.n_patches, scene.monitor.n_pixels
     mem = estimate_memory(scene, model, dtype, fmt, chunk_bytes)
+    need = (mem["output_bytes"] if out is None or fmt != "dense" else 0) + mem["scratch_bytes"]
+    require_memory(need, f"the {model} LTM ({V * n_out} x {L * n_in} {dtype.name}, "
+                         f"{format_bytes(mem['output_bytes'])} dense)",
+                   f"scene {scene.name!r} (monitor.rows x monitor.cols, camera.patches)")
     g = _Geometry(scene)
     shape = (V * n_out, L * n_in)
     if fmt == "dense":

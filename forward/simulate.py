@@ -26,7 +26,8 @@ import numpy as np
 
 from .ltm import FRAMES, _Geometry
 from .measure import simulate_measurement
-from .scene import Scene
+from .memory import format_bytes, require_memory
+from .scene import MAX_GRID, Scene
 
 __all__ = ["SimulatedData", "simulate_data", "model_mismatch", "fine_scene"]
 
@@ -58,6 +59,10 @@ def fine_scene(scene: Scene, subdivide: int) -> Scene:
     """
     s = _check_subdivide(subdivide)
     mo, ca = scene.monitor, scene.camera
+    if max(mo.n_pixels, ca.n_patches) * s * s > MAX_GRID:
+        raise ValueError(f"subdivide: {s} x {s} sub-pixels and sub-patches exceed the "
+                         f"{MAX_GRID} limit of a grid ({mo.n_pixels} pixels, {ca.n_patches} "
+                         f"patches); use a smaller subdivide")
     return scene.with_changes(
         monitor={"rows": mo.rows * s, "cols": mo.cols * s, "pixel_pitch": mo.pixel_pitch / s},
         camera={"patches": (ca.patches[0] * s, ca.patches[1] * s)})
@@ -118,6 +123,10 @@ def _clean_data(scene: Scene, image: np.ndarray, n_out: int, s: int, frames: str
     patches_per_coarse_row = s * nx_f
     bytes_per_coarse_row = patches_per_coarse_row * n_out * L_f * 8
     rows_per_chunk = int(max(1, min(ny, chunk_bytes // max(bytes_per_coarse_row, 1))))
+    require_memory(rows_per_chunk * bytes_per_coarse_row,
+                   f"the fine LTM's scratch ({rows_per_chunk} coarse patch row(s) of "
+                   f"{format_bytes(bytes_per_coarse_row)} on the {s} x {s} subdivided grid)",
+                   f"scene {scene.name!r} (subdivide, monitor.rows x monitor.cols, camera.patches)")
     scratch = np.empty((rows_per_chunk * patches_per_coarse_row, n_out, L_f, 1))
     y = np.empty((ny, nx, n_out))
     n_chunks = 0

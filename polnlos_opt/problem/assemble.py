@@ -21,6 +21,7 @@ import numpy as np
 import forward
 from forward.images import make_image
 from forward.measure import simulate_measurement
+from forward.memory import format_bytes, require_memory
 from forward.select import ModelChoice, select_model
 
 from .core import Problem, ProblemError, spectral_norm, tikhonov_weights
@@ -88,6 +89,27 @@ def assemble_problem(scene: forward.Scene, choice: ModelChoice, ltm: forward.LTM
                    tv_weight=tv_weight * a_norm ** 2 * mo.I_max, tv_components=tv_components)
 
 
+def problem_memory(scene: forward.Scene, model: str) -> dict:
+    """Bytes a problem of ``scene`` and ``model`` needs at its peak: the dense LTM, its copy
+    as the problem's A (row selection, the scaled twin) and the dense n x n quadratic form
+    every backend forms (``ScaledProblem.gram``)."""
+    n_in, n_out = forward.model_shape(scene, model)
+    m, n = scene.camera.n_patches * n_out, scene.monitor.n_pixels * n_in
+    return {"m": m, "n": n, "ltm_bytes": 8 * m * n, "gram_bytes": 8 * n * n,
+            "total_bytes": 2 * 8 * m * n + 8 * n * n}
+
+
+def check_problem_memory(scene: forward.Scene, model: str) -> None:
+    """Refuse (:class:`forward.memory.InsufficientMemoryError`, with the estimate and the
+    available memory) a problem that would not fit in memory, before building anything."""
+    est = problem_memory(scene, model)
+    require_memory(est["total_bytes"],
+                   f"its {model} problem (A {est['m']} x {est['n']}: {format_bytes(est['ltm_bytes'])}"
+                   f", twice, plus the {est['n']} x {est['n']} quadratic form: "
+                   f"{format_bytes(est['gram_bytes'])})",
+                   f"scene {scene.name!r} (monitor.rows x monitor.cols, camera.patches)")
+
+
 def make_problem(scene: forward.Scene, model: str | None = None, *, image: str = "smiley",
                  noise: float = 0.0, camera_noise: bool | None = None, seed: int = 0, lam: float = 1e-4,
                  constraints: str = "exact", tikhonov: str = "s0", frames: str = "exact",
@@ -112,6 +134,7 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
     if data not in DATA_PATHS:
         raise ProblemError(f"data: must be one of {DATA_PATHS}, got {data!r}")
     choice = select_model(scene, model)
+    check_problem_memory(scene, choice.model)
     if ltm is None:
         ltm = forward.build_ltm(scene, choice.model, frames=frames)
     elif ltm.model != choice.model or ltm.scene_hash != scene.ltm_hash():
