@@ -8,6 +8,11 @@
    A low coverage from a converged sampler means the posterior (prior or noise model) does
    not match how the data were made, not that the sampler failed.
 
+Sampler (``--sampler``; default: cone-gibbs for polarised models, exact-hmc for one unknown
+per pixel, the measured faster ones). Runs longer than a few seconds show progress on stderr,
+and a run whose budget ends before convergence says so there in one line. ``--out`` is
+checked (created, writable) before sampling starts.
+
 Exit status 0 when the sampler converged, 1 when it ran (or was refused) but did not; the
 exit status says nothing about calibration. Bad input raises ValueError (the main CLI
 prints it as one ``error:`` line, status 2).
@@ -23,7 +28,7 @@ import numpy as np
 import forward
 from forward.models import MODELS
 
-from ..uq import SAMPLERS
+from ..uq import DEFAULT_SAMPLES, SAMPLERS
 from .jsonio import json_default
 
 #: convergence of the sampler, then calibration of its intervals: two separate answers
@@ -38,10 +43,14 @@ def add_parsers(subparsers) -> None:
     s.add_argument("--scene", default="tiny", help="built-in scene name or TOML file")
     s.add_argument("--model", choices=MODELS, default=None,
                    help="model (default: the smallest adequate one for the scene)")
-    s.add_argument("--sampler", choices=SAMPLERS, default="exact-hmc")
+    s.add_argument("--sampler", choices=SAMPLERS, default=None,
+                   help="default: cone-gibbs for polarised models (linear, full), exact-hmc "
+                        "for one unknown per pixel (known-angle, intensity)")
     s.add_argument("--samples", type=int, default=None, metavar="N",
-                   help="exact-hmc: draws per chain (default 1000); emcee: maximum steps per "
-                        "ensemble (default 200000; it stops earlier once N > 50 tau)")
+                   help=f"cone-gibbs / exact-hmc: draws per chain (default "
+                        f"{DEFAULT_SAMPLES['cone-gibbs']} / {DEFAULT_SAMPLES['exact-hmc']}); "
+                        f"emcee: maximum steps per ensemble (default 200000; it stops earlier "
+                        f"once N > 50 tau)")
     s.add_argument("--chains", type=int, default=4, help="independent chains / ensembles (>= 4)")
     s.add_argument("--seed", type=int, default=0, help="seeds the noise and the samplers")
     s.add_argument("--noise", type=float, default=0.01, metavar="SIGMA",
@@ -55,9 +64,10 @@ def add_parsers(subparsers) -> None:
     s.add_argument("--constraints", choices=("exact", "thesis"), default="exact")
     s.add_argument("--weak-prior-std", type=float, default=10.0,
                    help="std (units of I_max) of the weak Gaussian prior on the components the "
-                        "Tikhonov term leaves free (s1, s2): polarised models only; exact HMC's "
-                        "bounces grow in proportion to it (about 3200 per draw at 1, 9200 at 3 "
-                        "on the tiny scene's linear model)")
+                        "Tikhonov term leaves free (s1, s2): polarised models only; on the cone "
+                        "(|s| <= rho s0 <= rho I_max) it is nearly flat, a modelling choice; "
+                        "exact HMC's bounces grow in proportion to it (about 3200 per draw at "
+                        "1, 9200 at 3 on the tiny scene's linear model), cone-gibbs's do not")
     s.add_argument("--time-limit", type=float, default=300.0, help="sampling budget, s")
     s.add_argument("--force", action="store_true",
                    help="emcee: sample even above its dimension limit (flagged unreliable)")
@@ -83,11 +93,28 @@ def _check(args) -> None:
         raise ValueError(f"--noise: must be > 0 for uncertainty quantification, got {args.noise}")
     if args.time_limit <= 0:
         raise ValueError(f"--time-limit: must be > 0, got {args.time_limit}")
+    if args.out:
+        check_out_dir(args.out)
+
+
+def check_out_dir(out_dir) -> None:
+    """Create ``out_dir`` if needed and prove it writable, before any sampling (ValueError)."""
+    import tempfile
+
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out: {out} exists and is not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-test-"):
+            pass
+    except OSError as exc:
+        raise ValueError(f"--out: cannot write to {out}: {exc.strerror or exc}") from None
 
 
 def run(args) -> tuple[dict, object]:
     """Build the problem and posterior, sample, and return (summary dict, UQRun)."""
-    from ..uq import build_posterior, run_uq, uq_problem
+    from ..uq import build_posterior, default_sampler, run_uq, uq_problem
     from ..uq.emcee_sampler import EmceeSettings
 
     _check(args)
@@ -95,20 +122,22 @@ def run(args) -> tuple[dict, object]:
     problem = uq_problem(scene, args.model, image=args.image, noise=args.noise, seed=args.seed,
                          lam=args.lam, constraints=args.constraints)
     post = build_posterior(problem, args.sigma, weak_prior_std=args.weak_prior_std)
+    sampler = args.sampler or default_sampler(problem.n_components)
     emcee_settings = None
-    if args.sampler == "emcee":
+    if sampler == "emcee":
         emcee_settings = EmceeSettings(n_ensembles=args.chains, seed=args.seed,
                                        time_limit=args.time_limit, force=args.force,
                                        max_steps=args.samples or 200_000)
-    res = run_uq(post, args.sampler, n_samples=args.samples or 1000, n_chains=args.chains,
-                 seed=args.seed, time_limit=args.time_limit, emcee_settings=emcee_settings)
+    res = run_uq(post, sampler, n_samples=args.samples, n_chains=args.chains,
+                 seed=args.seed, time_limit=args.time_limit, emcee_settings=emcee_settings,
+                 progress=getattr(args, "progress", True))
     if problem.x_true is not None and res.chains.flat.shape[0] > 0:
         lower, upper = problem.constraint_set.entry_bounds(problem.n)
         res.diagnostics.calibrate(res.chains.flat, problem.x_true, lower, upper)
     diag = res.diagnostics.as_dict()
     diag["calibrated"] = diag["calibration"].get("calibrated")
     summary = {k: diag[k] for k in KEYS}
-    summary.update({"reason": diag["reason"], "sampler": args.sampler, "scene": scene.name,
+    summary.update({"reason": diag["reason"], "sampler": sampler, "scene": scene.name,
                     "scene_hash": scene.content_hash(), "model": problem.meta["model"],
                     "unknowns": problem.n, "sigma": post.sigma, "sigma_source": post.sigma_source,
                     "n_chains": diag["n_chains"], "n_draws": diag["n_draws"],
@@ -157,7 +186,15 @@ def write_outputs(out_dir, summary: dict, res) -> list[str]:
 
 
 def cmd_uq(args) -> int:
+    import sys
+
     summary, res = run(args)
+    reason = summary["reason"]
+    budget_hit = (summary["info"].get("time_limited") or "time limit" in reason
+                  or "time_limit" in reason)
+    if not summary["converged"] and budget_hit:
+        print(f"uq: the {args.time_limit:g} s budget ended before the sampler converged "
+              f"({summary['reason']})", file=sys.stderr)
     if args.out:
         summary["written"] = write_outputs(args.out, summary, res)
     if args.json:

@@ -2,9 +2,11 @@
 
 The posterior of a :class:`~polnlos_opt.problem.Problem` (Gaussian likelihood, Tikhonov
 Gaussian prior, flat on the Stokes set) is a truncated Gaussian (:mod:`.posterior`). It is
-sampled exactly by :mod:`.exact_hmc` (the reference, and the sampler for full-size problems)
-or by the ensemble sampler emcee (:mod:`.emcee_sampler`: small dimensions only, refused or
-flagged unreliable otherwise). :func:`run_uq` runs either and returns samples + diagnostics.
+sampled by :mod:`.cone_gibbs` (blocked Gibbs: exact HMC on the pixels' s0 scales, exact
+per-pixel draws of the polarisation; the default for polarised models), by :mod:`.exact_hmc`
+(exact HMC on all of x: the reference, and the default for one unknown per pixel), or by the
+ensemble sampler emcee (:mod:`.emcee_sampler`: small dimensions only, refused or flagged
+unreliable otherwise). :func:`run_uq` runs any of them and returns samples + diagnostics.
 """
 
 from __future__ import annotations
@@ -12,7 +14,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 from forward.lazy import lazy_getattr
 
-SAMPLERS = ("exact-hmc", "emcee")
+SAMPLERS = ("cone-gibbs", "exact-hmc", "emcee")
+#: kept draws per chain when the caller gives none (cone-gibbs: tau about 12 iterations on
+#: the tiny scene's linear model, so 3000 draws give > 50 tau and bulk ESS > 400)
+DEFAULT_SAMPLES = {"cone-gibbs": 3000, "exact-hmc": 1000}
+
+
+def default_sampler(n_components: int) -> str:
+    """The measured better sampler (results/uq/README.md): cone-gibbs for polarised models,
+    exact-hmc for one unknown per pixel (there cone-gibbs is exact HMC plus extra sweeps)."""
+    return "cone-gibbs" if n_components > 1 else "exact-hmc"
 
 #: names loaded from their submodule on first use (keeps ``import polnlos_opt.uq`` cheap)
 _EXPORTS = {"Posterior": "posterior", "TruncatedGaussian": "posterior",
@@ -30,26 +41,37 @@ class UQRun:
     diagnostics: Diagnostics
 
 
-def run_uq(post, sampler: str = "exact-hmc", *, n_samples: int = 1000,
+def run_uq(post, sampler: str | None = None, *, n_samples: int | None = None,
            n_chains: int = 4, seed: int = 0, time_limit: float = 300.0,
-           emcee_settings=None) -> UQRun:
-    """Sample ``post`` with ``sampler``. exact-hmc: ``n_samples`` draws per chain; emcee:
-    ``n_chains`` ensembles run to the N > 50 tau rule (``emcee_settings`` overrides)."""
+           emcee_settings=None, progress: bool = False) -> UQRun:
+    """Sample ``post`` with ``sampler`` (None: :func:`default_sampler`). cone-gibbs and
+    exact-hmc: ``n_samples`` draws per chain (None: :data:`DEFAULT_SAMPLES`); emcee:
+    ``n_chains`` ensembles run to the N > 50 tau rule (``emcee_settings`` overrides).
+    ``progress``: a bar or progress lines on stderr for runs longer than a few seconds."""
+    sampler = sampler or default_sampler(post.problem.n_components)
+    if sampler in DEFAULT_SAMPLES:
+        n_samples = n_samples or DEFAULT_SAMPLES[sampler]
+    if sampler == "cone-gibbs":
+        from .cone_gibbs import diagnose, sample_posterior
+
+        cs = sample_posterior(post, n_samples, n_chains=n_chains, seed=seed,
+                              time_limit=time_limit, progress=progress)
+        return UQRun(post, cs, diagnose(cs, post.problem.x_true))
     if sampler == "exact-hmc":
         from .exact_hmc import diagnose, sample_posterior
 
         cs = sample_posterior(post, n_samples, n_chains=n_chains, seed=seed,
-                              time_limit=time_limit)
+                              time_limit=time_limit, progress=progress)
         return UQRun(post, cs, diagnose(cs, post.problem.x_true))
     if sampler == "emcee":
         from .emcee_sampler import EmceeSettings, sample
 
         settings = emcee_settings or EmceeSettings(n_ensembles=n_chains, seed=seed,
                                                    time_limit=time_limit)
-        run = sample(post, settings)
+        run = sample(post, settings, progress=progress)
         return UQRun(post, run.chains, run.diagnostics)
     raise ValueError(f"sampler: must be one of {SAMPLERS}, got {sampler!r}")
 
 
-__all__ = ["SAMPLERS", "Posterior", "TruncatedGaussian", "UQRun", "build_posterior", "run_uq",
+__all__ = ["DEFAULT_SAMPLES", "SAMPLERS", "default_sampler", "Posterior", "TruncatedGaussian", "UQRun", "build_posterior", "run_uq",
            "uq_problem"]

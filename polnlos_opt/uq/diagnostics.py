@@ -233,7 +233,7 @@ def assess(sampler: str, rhat_chains: np.ndarray, seconds: float, *, tau: np.nda
         reasons.append(f"acceptance fraction {acceptance:.3f} outside {acceptance_range}")
     lower, upper = bounds if bounds is not None else (None, None)
     cov = None
-    if truth is not None:
+    if truth is not None and N > 0:
         cov = coverage(rhat_chains.reshape(-1, d), np.asarray(truth, float), lower=lower,
                        upper=upper)
     return Diagnostics(sampler=sampler, dim=d, n_chains=C, n_draws=N, seconds=float(seconds),

@@ -49,6 +49,7 @@ from ..solvers.base import Result, SolverOptions, trace_point
 from .diagnostics import TAU_RULE, Diagnostics, assess, integrated_time
 from .exact_hmc import ChainSet
 from .posterior import Posterior, build_posterior
+from .progress import Progress
 
 NAME = "emcee"
 MAX_DIM = 32  #: larger problems are refused unless forced (see the module docstring)
@@ -175,8 +176,10 @@ def _refused(post: Posterior, settings: EmceeSettings, reason: str) -> EmceeRun:
                     info={"refused": True})
 
 
-def sample(post: Posterior, settings: EmceeSettings | None = None) -> EmceeRun:
-    """Sample ``post`` with independent emcee ensembles; see the module docstring."""
+def sample(post: Posterior, settings: EmceeSettings | None = None, *,
+           progress: bool = False) -> EmceeRun:
+    """Sample ``post`` with independent emcee ensembles; see the module docstring.
+    ``progress``: steps (all ensembles) on stderr, against the step budget."""
     import emcee
 
     settings = settings or EmceeSettings()
@@ -215,6 +218,8 @@ def sample(post: Posterior, settings: EmceeSettings | None = None) -> EmceeRun:
     max_rows = max(100, int(MEMORY_BUDGET // (8 * W * d)))
     per_budget = settings.time_limit / settings.n_ensembles
     kept, accept, taus, lengths, stopped, step_counts = [], [], [], [], [], []
+    bar = Progress(settings.n_ensembles * settings.max_steps, NAME, unit="step",
+                   enabled=progress)
     t_all = time.perf_counter()
     for e in range(settings.n_ensembles):
         x0 = post.initial_points(rng, W)
@@ -234,6 +239,7 @@ def sample(post: Posterior, settings: EmceeSettings | None = None) -> EmceeRun:
             rows.extend(sampler.get_chain())
             acc_counts.append(sampler.backend.accepted.mean() / n_store)
             steps += n_store * thin
+            bar.update(n_store * thin, f"ensemble {e + 1}/{settings.n_ensembles}")
             while len(rows) > max_rows:
                 rows = rows[1::2]
                 thin *= 2
@@ -268,6 +274,9 @@ def sample(post: Posterior, settings: EmceeSettings | None = None) -> EmceeRun:
         stopped.append(reason)
         step_counts.append(steps)
     seconds = time.perf_counter() - t_all
+    budget = sum(r == "time_limit" for r in stopped)
+    bar.close(f"the {settings.time_limit:g} s budget ended before {budget} of "
+              f"{settings.n_ensembles} ensembles converged" if budget else None)
     n_rows = min(len(k) for k in kept)
     kept = [k[len(k) - n_rows:] for k in kept]
     if fmap is not None:

@@ -44,6 +44,7 @@ from numba import njit
 
 from .diagnostics import Diagnostics, assess, integrated_time
 from .posterior import Posterior, TruncatedGaussian
+from .progress import Progress
 
 NAME = "exact-hmc"
 TWO_PI = 2.0 * np.pi
@@ -112,8 +113,8 @@ class ExactHMC:
         return self.mu + a, nb, finished
 
     def sample(self, n_samples: int, *, n_chains: int = 4, warmup: int | None = None,
-               seed: int = 0, x0: np.ndarray | None = None, time_limit: float | None = None
-               ) -> ChainSet:
+               seed: int = 0, x0: np.ndarray | None = None, time_limit: float | None = None,
+               progress: bool = False) -> ChainSet:
         """``n_chains`` independent chains of ``n_samples`` draws after ``warmup`` iterations.
 
         x0 (n_chains, n): feasible starts (default: the target's interior point).
@@ -136,6 +137,7 @@ class ExactHMC:
         bounces = np.zeros((n_chains, warmup + n_samples), dtype=np.int64)
         escapes = stuck = 0
         done = n_samples
+        bar = Progress(n_chains * (warmup + n_samples), NAME, enabled=progress)
         t0 = time.perf_counter()
         for ch in range(n_chains):
             t_chain = time.perf_counter()
@@ -153,10 +155,13 @@ class ExactHMC:
                     x = x_new
                 if it >= warmup:
                     out[ch, it - warmup] = x
+                bar.update(1, f"chain {ch + 1}/{n_chains}, {nb} bounces")
                 if time_limit is not None and time.perf_counter() - t_chain > time_limit / n_chains:
                     done = min(done, max(it - warmup + 1, 0))
                     break
         seconds = time.perf_counter() - t0
+        bar.close(f"the {time_limit:g} s budget ended after {done} of {n_samples} draws per "
+                  f"chain, before the run was complete" if done < n_samples else None)
         if done < n_samples:
             out = out[:, :done]
         return ChainSet(chains=out, seconds=seconds, sampler=NAME, setup_seconds=self.setup_seconds,
@@ -314,12 +319,13 @@ def _move(mu, a, b, T, indptr, indices, data, h0, G, Sigma, qi, qw, mMm, max_bou
 
 def sample_posterior(post: Posterior, n_samples: int, *, n_chains: int = 4, seed: int = 0,
                      warmup: int | None = None, trajectory: str = "random",
-                     time_limit: float | None = None) -> ChainSet:
+                     time_limit: float | None = None, progress: bool = False) -> ChainSet:
     """Exact HMC on ``post`` from dispersed feasible starts (one per chain)."""
     rng = np.random.default_rng([seed, 1])
     x0 = post.initial_points(rng, n_chains)
     return ExactHMC(post.target, trajectory=trajectory).sample(
-        n_samples, n_chains=n_chains, warmup=warmup, seed=seed, x0=x0, time_limit=time_limit)
+        n_samples, n_chains=n_chains, warmup=warmup, seed=seed, x0=x0, time_limit=time_limit,
+        progress=progress)
 
 
 def diagnose(chains: ChainSet, truth: np.ndarray | None = None,

@@ -1,0 +1,553 @@
+"""Blocked Gibbs sampler for the polarised posterior: exact HMC on the s0 block, exact
+per-pixel draws of the polarisation given s0.
+
+Target: the truncated Gaussian of :mod:`.posterior`, N(mu, P^-1) on the per-pixel Stokes set
+(exact: |s| <= rho s0, 0 <= s0 <= I_max; thesis: |s| <= s0, |s1| <= rho s0, 0 <= s0 <= I_max;
+s = (s1, ..., s_{c-1})). Exact HMC on all of x (:mod:`.exact_hmc`) bounces thousands of
+times per draw on the linear model: the Gaussian is far wider than the cone in the poorly
+measured s1, s2 directions (marginal std about 10 I_max, the weak prior, against a disc of
+radius rho s0 <= rho I_max), so every harmonic trajectory crosses many cone walls. Here the
+cone is never crossed by a trajectory; each iteration is a composition of exact conditional
+updates, each of which leaves the posterior invariant:
+
+1. **scale step** (every pixel's s0 | the normalised polarisation t_l = s_l / s0_l): x is
+   linear in the scales, x_l = s0_l (1, t_l), and the cone is invariant under scaling, so
+   no cone wall is in the way. The change of variables s = s0 t has Jacobian prod s0_l^(c-1);
+   a slice variable u_l ~ U(0, s0_l^(c-1)) turns it into the lower bound
+   s0_l >= u_l^(1/(c-1)), so s0 | t, u is a Gaussian (precision B^T P B, B the per-pixel
+   (1, t_l) columns) truncated to a box: exact HMC (the :func:`~.exact_hmc._move` kernel,
+   linear walls only, trajectory length uniform in [pi/4, 3 pi/4]; one Cholesky of the
+   L x L matrix per iteration). It moves the strongly correlated s0 image (the LTM's blur)
+   as a whole, together with the polarisation that rides on it. Holding s fixed instead
+   (s0 | s, box [|s|/rho, I_max]) was measured first: the mass sits near the cone surface
+   (mean |s| / (rho s0) 0.8-0.95 on the tiny scene), every pixel's s0 is pinned at its
+   wall, 2300-4600 bounces per iteration and tau about 100.
+2. ``sweeps`` times, pixel by pixel:
+   a. s0_l | rest: a 1-D Gaussian truncated to [lb_l, I_max], drawn exactly;
+   b. s_l | s0_l, rest: a (c-1)-D Gaussian N(m, Q^-1) (Q the pixel's block of P) truncated to
+      the ball |s| <= R = rho s0_l (thesis: R = s0_l, and the slab |s1| <= rho s0_l). Drawn
+      exactly by rejection, cycling three proposals in rounds: the Gaussian itself (good
+      when it is narrow against the ball); uniform in the ball, accepted with probability
+      exp(-((z - m)^T Q (z - m) - c_min) / 2) (good when it is wide), where c_min is a
+      certified lower bound of the quadratic over the ball (the Lagrangian dual of the
+      trust-region problem at a bisected multiplier; weak duality makes any multiplier
+      valid); and, when m lies outside the ball, exp(-gamma . z) on the ball (the tangent
+      plane of the convex quadratic at the dual's point z*, a lower bound everywhere),
+      accepted with exp(-(f(z) - tangent(z)) / 2) (good when the mass is a thin cap at the
+      ball's edge nearest m). Each accepted proposal is an exact draw, so the first is. After
+      ``PROPOSAL_ROUNDS`` rounds without one it falls back to one coordinate-wise Gibbs scan
+      (each coordinate a 1-D truncated Gaussian on its chord of the ball): the probability of
+      the fallback depends on the conditional only, not on the current s_l, so the mixture of
+      the two kernels is still invariant. ``info["fallback_fraction"]`` reports how often.
+
+1-D truncated normals: Robert (1995): normal rejection when the interval holds the mode and
+is wide, uniform rejection when narrow, a shifted exponential proposal in a tail. Randomness
+is numba's generator, reseeded per chunk of ``CHUNK`` iterations from (seed, chain, chunk):
+a run is reproducible and independent of timing. The running gradient r = P (x - mu) is
+updated per coordinate (O(n)) and recomputed per chunk, so an iteration costs
+O(n^2 sweeps + n0^2 + bounces) with n0 = n / c. For one component per pixel (known-angle,
+intensity models) step 1 is exact HMC on all of x and step 2b is absent.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.sparse as sp
+from numba import njit
+
+from .diagnostics import Diagnostics, assess, integrated_time
+from .exact_hmc import ChainSet, _move
+from .posterior import Posterior
+from .progress import Progress
+
+NAME = "cone-gibbs"
+CHUNK = 25  #: iterations per kernel call (the unit of reseeding, progress and time checks)
+PROPOSAL_ROUNDS = 16  #: rounds of (Gaussian, uniform, tilted) proposals before the fallback
+#: scale-step trajectories that fail (rounding escapes after thousands of bounces in a thin
+#: box, or the bounce limit) are rejected moves (state kept); more than this fraction of
+#: the iterations is a convergence failure
+REJECTED_FRACTION = 1e-3
+TWO_PI = 2.0 * np.pi
+
+
+class ConeGibbs:
+    """The blocked sampler on a :class:`~.posterior.Posterior` (see the module docstring)."""
+
+    def __init__(self, post: Posterior, *, sweeps: int = 1, max_bounces: int = 100_000,
+                 tol: float = 1e-8):
+        if sweeps < 1:
+            raise ValueError(f"sweeps: must be >= 1, got {sweeps}")
+        t0 = time.perf_counter()
+        problem, target = post.problem, post.target
+        self.post, self.target = post, target
+        self.c = c = int(problem.n_components)
+        self.L = L = problem.n // c
+        self.thesis = problem.constraints == "thesis" and c > 1
+        self.rho = float(problem.rho_max)
+        self.I_max = float(problem.I_max)
+        self.sweeps, self.max_bounces, self.tol = int(sweeps), int(max_bounces), float(tol)
+        self.P = np.ascontiguousarray(target.precision, float)
+        self.mu = np.ascontiguousarray(target.mean, float)
+        i0 = np.arange(L) * c
+        self.i0 = i0
+        self.Pmu = self.P @ self.mu
+        F = sp.vstack([sp.eye(L), -sp.eye(L)]).tocsr()
+        F.sort_indices()
+        self.F = F  #: the box rows [I; -I] of the s0 step
+        k = max(c - 1, 1)
+        self.Qinv = np.zeros((L, k, k))
+        self.Lq = np.zeros((L, k, k))
+        self.qe = np.ones((L, k))
+        self.Ue = np.tile(np.eye(k), (L, 1, 1))
+        if c > 1:
+            for l in range(L):
+                idx = i0[l] + 1 + np.arange(c - 1)
+                Q = self.P[np.ix_(idx, idx)]
+                Qi = np.linalg.inv(Q)
+                self.Qinv[l] = 0.5 * (Qi + Qi.T)
+                self.Lq[l] = np.linalg.cholesky(self.Qinv[l])
+                self.qe[l], self.Ue[l] = np.linalg.eigh(Q)
+        # compile (or load) the kernel on a throw-away copy of the interior point
+        x = np.array(target.interior if target.interior is not None else self.mu, float)
+        self._run_chunk(x, 1, 0)
+        self.setup_seconds = time.perf_counter() - t0
+
+    def _run_chunk(self, x: np.ndarray, n_iter: int, seed: int):
+        """Advance ``x`` (n,) in place by ``n_iter`` iterations; returns (draws (n_iter, n),
+        counters (5,): bounces, stuck, escapes, fallbacks, proposals)."""
+        r = self.P @ (x - self.mu)
+        return _chunk(x, r, self.P, self.mu, self.Pmu, self.i0, self.c, self.rho, self.I_max,
+                      self.thesis, n_iter, self.sweeps, seed, self.F.indptr, self.F.indices,
+                      self.F.data, self.Qinv, self.Lq, self.qe, self.Ue, self.max_bounces,
+                      self.tol, PROPOSAL_ROUNDS)
+
+    def sample(self, n_samples: int, *, n_chains: int = 4, warmup: int | None = None,
+               seed: int = 0, x0: np.ndarray | None = None, time_limit: float | None = None,
+               progress: bool = False) -> ChainSet:
+        """``n_chains`` chains of ``n_samples`` kept draws after ``warmup`` iterations.
+
+        The chains advance in turn, ``CHUNK`` iterations at a time, so a ``time_limit`` (s,
+        all chains together) cuts them to a common length. x0 (n_chains, n) feasible starts.
+        """
+        if n_samples < 1 or n_chains < 1:
+            raise ValueError("n_samples and n_chains must be >= 1")
+        warmup = max(20, n_samples // 10) if warmup is None else int(warmup)
+        n = self.mu.shape[0]
+        if x0 is None:
+            x0 = np.tile(self.target.interior, (n_chains, 1))
+        x0 = np.array(np.atleast_2d(x0), float)
+        if x0.shape != (n_chains, n):
+            raise ValueError(f"x0: expected shape ({n_chains}, {n}), got {x0.shape}")
+        if not np.all(self.target.feasible(x0, tol=0.0)):
+            raise ValueError("x0: every start must be feasible")
+        total = warmup + n_samples
+        out = np.empty((n_chains, n_samples, n))
+        counts = np.zeros(5, np.int64)
+        seeds = np.random.SeedSequence([seed, 3])
+        chunk_seeds = seeds.generate_state(n_chains * (total // CHUNK + 1) + 1, np.uint32)
+        bar = Progress(n_chains * total, NAME, enabled=progress)
+        t0 = time.perf_counter()
+        done, chunk_no, time_limited = 0, 0, False
+        while done < total:
+            step = min(CHUNK, total - done)
+            for ch in range(n_chains):
+                draws, cnt = self._run_chunk(x0[ch], step,
+                                             int(chunk_seeds[chunk_no * n_chains + ch]))
+                counts += cnt
+                keep_from = max(warmup - done, 0)
+                if keep_from < step:
+                    lo = done + keep_from - warmup
+                    out[ch, lo:lo + step - keep_from] = draws[keep_from:]
+            done += step
+            chunk_no += 1
+            iters = max(done * n_chains, 1)
+            bar.update(step * n_chains, f"{counts[0] / iters:.1f} bounces/it")
+            if time_limit is not None and time.perf_counter() - t0 > time_limit and done < total:
+                time_limited = True
+                break
+        seconds = time.perf_counter() - t0
+        kept = max(done - warmup, 0)
+        bar.close(f"the {time_limit:g} s budget ended after {kept} of {n_samples} draws per "
+                  f"chain, before the run was complete" if time_limited else None)
+        out = out[:, :kept]
+        iters = max(done * n_chains, 1)
+        pix_updates = max(iters * self.sweeps * self.L, 1) if self.c > 1 else 1
+        return ChainSet(chains=out, seconds=seconds, sampler=NAME, setup_seconds=self.setup_seconds,
+                        acceptance=1.0,
+                        info={"warmup": warmup, "sweeps": self.sweeps,
+                              "bounces_per_iteration": float(counts[0] / iters),
+                              "stuck": int(counts[1]), "escapes": int(counts[2]),
+                              "fallback_fraction": float(counts[3] / pix_updates),
+                              "proposals_per_pixel_update": float(counts[4] / pix_updates),
+                              "time_limited": time_limited, "iterations_per_chain": done})
+
+
+def sample_posterior(post: Posterior, n_samples: int, *, n_chains: int = 4, seed: int = 0,
+                     warmup: int | None = None, sweeps: int = 1, time_limit: float | None = None,
+                     progress: bool = False) -> ChainSet:
+    """The blocked sampler on ``post`` from dispersed feasible starts (one per chain)."""
+    rng = np.random.default_rng([seed, 1])
+    x0 = post.initial_points(rng, n_chains)
+    return ConeGibbs(post, sweeps=sweeps).sample(n_samples, n_chains=n_chains, warmup=warmup,
+                                                 seed=seed, x0=x0, time_limit=time_limit,
+                                                 progress=progress)
+
+
+def diagnose(chains: ChainSet, truth: np.ndarray | None = None) -> Diagnostics:
+    """Diagnostics of a run (acceptance 1: every update is an exact conditional draw)."""
+    info = chains.info
+    reasons = []
+    iters = max(info.get("iterations_per_chain", 0) * chains.chains.shape[0], 1)
+    failed = info.get("escapes", 0) + info.get("stuck", 0)
+    if failed > REJECTED_FRACTION * iters:
+        reasons.append(f"{failed} of {iters} scale-step trajectories failed (escaped the set "
+                       f"through rounding or hit the bounce limit) and were rejected")
+    if info.get("time_limited"):
+        reasons.append("stopped at the time limit")
+    C, N, _ = chains.chains.shape
+    tau = integrated_time(chains.chains) if N >= 8 else np.array([np.inf])
+    return assess(NAME, chains.chains, chains.seconds, tau=tau, chain_length=N,
+                  acceptance=1.0, truth=truth, reasons=reasons, info=dict(info))
+
+
+# --- kernels ---------------------------------------------------------------------------------
+
+@njit(cache=True)
+def _trunc_pos(a, b):
+    """Standard normal truncated to [a, b], 0 <= a < b <= inf (Robert 1995)."""
+    lam = 0.5 * (a + np.sqrt(a * a + 4.0))
+    if lam * (b - a) < 1.0:
+        while True:
+            z = a + (b - a) * np.random.random()
+            if np.random.random() <= np.exp(-0.5 * (z * z - a * a)):
+                return z
+    while True:
+        z = a + np.random.exponential(1.0) / lam
+        if z <= b and np.random.random() <= np.exp(-0.5 * (z - lam) ** 2):
+            return z
+
+
+@njit(cache=True)
+def _trunc_std(a, b):
+    """Standard normal truncated to [a, b] (a < b; either may be infinite)."""
+    if a >= 0.0:
+        return _trunc_pos(a, b)
+    if b <= 0.0:
+        return -_trunc_pos(-b, -a)
+    if b - a >= 2.5:
+        while True:
+            z = np.random.standard_normal()
+            if a <= z <= b:
+                return z
+    while True:
+        z = a + (b - a) * np.random.random()
+        if np.random.random() <= np.exp(-0.5 * z * z):
+            return z
+
+
+@njit(cache=True)
+def _trunc_normal(m, s, lo, hi):
+    """N(m, s^2) truncated to [lo, hi]; lo when the interval is empty or a point."""
+    if not hi > lo:
+        return lo
+    z = m + s * _trunc_std((lo - m) / s, (hi - m) / s)
+    return min(max(z, lo), hi)
+
+
+@njit(cache=True)
+def _s0_lower(x, base, c, rho, thesis):
+    """Smallest s0 the pixel's polarisation allows."""
+    ss = 0.0
+    for j in range(1, c):
+        ss += x[base + j] * x[base + j]
+    if thesis:
+        return max(np.sqrt(ss), abs(x[base + 1]) / rho)
+    return np.sqrt(ss) / rho
+
+
+@njit(cache=True)
+def _add_column(r, P, i, delta):
+    """r += P[:, i] delta (P symmetric: row i)."""
+    if delta != 0.0:
+        row = P[i]
+        for j in range(r.shape[0]):
+            r[j] += row[j] * delta
+
+
+@njit(cache=True)
+def _ball_min_lower(qe, Ue, m, R):
+    """(c_min, z_star): c_min a lower bound of min over |z| <= R of (z - m)^T Q (z - m),
+    Q = Ue diag(qe) Ue^T: the Lagrangian dual sum_i nu qe_i m_i^2 / (qe_i + nu) - nu R^2 at a
+    bisected nu >= 0 (valid at any nu); z_star = (Q + nu)^-1 Q m, about the minimiser."""
+    k = m.shape[0]
+    mm = np.zeros(k)
+    for i in range(k):
+        for j in range(k):
+            mm[i] += Ue[j, i] * m[j]
+    norm_m = np.sqrt(np.sum(mm * mm))
+    if norm_m <= R:
+        return 0.0, m.copy()
+    lo, hi = 0.0, np.max(qe) * norm_m / max(R, 1e-300)
+    for _ in range(60):  # the dual's derivative |z(nu)|^2 - R^2 decreases in nu
+        nu = 0.5 * (lo + hi)
+        s2 = 0.0
+        for i in range(k):
+            z = qe[i] * mm[i] / (qe[i] + nu)
+            s2 += z * z
+        if s2 > R * R:
+            lo = nu
+        else:
+            hi = nu
+    nu = lo
+    val = -nu * R * R
+    zs = np.zeros(k)
+    for i in range(k):
+        val += nu * qe[i] * mm[i] * mm[i] / (qe[i] + nu)
+        w = qe[i] * mm[i] / (qe[i] + nu)
+        for j in range(k):
+            zs[j] += Ue[j, i] * w
+    return max(val, 0.0), zs
+
+
+@njit(cache=True)
+def _quad(P, base, k, d):
+    """d^T Q d with Q the pixel's polarisation block of P."""
+    acc = 0.0
+    for i in range(k):
+        for j in range(k):
+            acc += d[i] * P[base + 1 + i, base + 1 + j] * d[j]
+    return acc
+
+
+@njit(cache=True)
+def _tilted_ball(gamma, R, z):
+    """z (k,) drawn from exp(-gamma . z) on the ball |z| <= R by rejection; False if rejected.
+    With e = gamma / |gamma| and u = e . z + R: u ~ Gamma((k+1)/2, rate |gamma|) on [0, 2R],
+    kept with probability ((2R - u) / 2R)^((k-1)/2); the rest of z uniform in the
+    perpendicular (k-1)-ball of radius sqrt(R^2 - (u - R)^2)."""
+    k = z.shape[0]
+    g = np.sqrt(np.sum(gamma * gamma))
+    e = -gamma / g
+    u = np.random.gamma(0.5 * (k + 1), 1.0 / g)
+    if u > 2.0 * R or np.random.random() > ((2.0 * R - u) / (2.0 * R)) ** (0.5 * (k - 1)):
+        return False
+    tau = R - u  # along -gamma: the mass sits where e . z is near +R
+    nrm = 0.0
+    for j in range(k):
+        z[j] = np.random.standard_normal()
+    proj = np.sum(z * e)
+    for j in range(k):
+        z[j] -= proj * e[j]
+        nrm += z[j] * z[j]
+    rad = np.sqrt(max(R * R - tau * tau, 0.0))
+    if k > 1 and nrm > 0.0:
+        scale = rad * np.random.random() ** (1.0 / (k - 1)) / np.sqrt(nrm)
+    else:
+        scale = 0.0
+    for j in range(k):
+        z[j] = tau * e[j] + scale * z[j]
+    return True
+
+
+@njit(cache=True)
+def _pixel_polarisation(x, r, P, base, k, R, W, thesis, Qinv, Lq, qe, Ue, rounds):
+    """Exact draw of the pixel's s = x[base+1 : base+1+k] given the rest (module docstring).
+    Returns (fallback used, proposals made)."""
+    s = x[base + 1:base + 1 + k].copy()
+    if R <= 0.0:
+        for j in range(k):
+            _add_column(r, P, base + 1 + j, -s[j])
+            x[base + 1 + j] = 0.0
+        return 0, 0
+    m = s - Qinv @ r[base + 1:base + 1 + k]
+    c_min, z_star = _ball_min_lower(qe, Ue, m, R)
+    outside = np.sum(m * m) > R * R
+    gamma = np.zeros(k)
+    f_star = 0.0
+    if outside:  # tangent plane of the convex quadratic at z_star: f >= f* + 2 gamma.(z - z*)
+        d = z_star - m
+        f_star = _quad(P, base, k, d)
+        for i in range(k):
+            for j in range(k):
+                gamma[i] += P[base + 1 + i, base + 1 + j] * d[j]
+    z = np.empty(k)
+    proposals = 0
+    for _ in range(rounds):
+        for kind in range(3):
+            if kind == 2 and not outside:
+                continue
+            proposals += 1
+            if kind == 0:  # the conditional Gaussian itself
+                e = np.empty(k)
+                for j in range(k):
+                    e[j] = np.random.standard_normal()
+                z[:] = m + Lq @ e
+            elif kind == 1:  # uniform in the ball
+                nrm = 0.0
+                for j in range(k):
+                    z[j] = np.random.standard_normal()
+                    nrm += z[j] * z[j]
+                z *= R * np.random.random() ** (1.0 / k) / np.sqrt(nrm)
+            elif not _tilted_ball(gamma, R, z):  # exp(-gamma.z) on the ball
+                continue
+            if np.sum(z * z) > R * R or (thesis and abs(z[0]) > W):
+                continue
+            if kind == 1:
+                if np.random.random() > np.exp(-0.5 * (_quad(P, base, k, z - m) - c_min)):
+                    continue
+            elif kind == 2:
+                gap = _quad(P, base, k, z - m) - f_star - 2.0 * np.sum(gamma * (z - z_star))
+                if np.random.random() > np.exp(-0.5 * gap):
+                    continue
+            for j in range(k):
+                _add_column(r, P, base + 1 + j, z[j] - s[j])
+                x[base + 1 + j] = z[j]
+            return 0, proposals
+    # fallback: one coordinate-wise scan, each coordinate on its chord of the ball (and slab)
+    for j in range(k):
+        i = base + 1 + j
+        rest = 0.0
+        for jj in range(k):
+            if jj != j:
+                rest += x[base + 1 + jj] * x[base + 1 + jj]
+        hw = np.sqrt(max(R * R - rest, 0.0))
+        lo, hi = -hw, hw
+        if thesis and j == 0:
+            lo, hi = max(lo, -W), min(hi, W)
+        p = P[i, i]
+        new = _trunc_normal(x[i] - r[i] / p, 1.0 / np.sqrt(p), lo, hi)
+        _add_column(r, P, i, new - x[i])
+        x[i] = new
+    return 1, proposals
+
+
+@njit(cache=True)
+def _forward_sub(Lc, z):
+    """Solve Lc y = z (Lc lower triangular)."""
+    n = z.shape[0]
+    y = np.empty(n)
+    for i in range(n):
+        acc = z[i]
+        for j in range(i):
+            acc -= Lc[i, j] * y[j]
+        y[i] = acc / Lc[i, i]
+    return y
+
+
+@njit(cache=True)
+def _back_sub_t(Lc, z):
+    """Solve Lc^T y = z (Lc lower triangular)."""
+    n = z.shape[0]
+    y = np.empty(n)
+    for i in range(n - 1, -1, -1):
+        acc = z[i]
+        for j in range(i + 1, n):
+            acc -= Lc[j, i] * y[j]
+        y[i] = acc / Lc[i, i]
+    return y
+
+
+@njit(cache=True)
+def _scale_step(x, P, Pmu, i0, c, I_max, indptr, indices, data, max_bounces, tol):
+    """Step 1: s0 = (s0_l) | t, with x_l = s0_l (1, t_l) and the slice variable u_l ~
+    U(0, s0_l^(c-1)) (the Jacobian of s = s0 t): a Gaussian in s0 truncated to the box
+    [s0_l U_l^(1/(c-1)), I_max], sampled by exact HMC. Returns (bounces, outcome):
+    0 moved, 1 stuck at the bounce limit, 2 escaped (rounding; state kept)."""
+    L = i0.shape[0]
+    k = c - 1
+    B = np.zeros((L, c))
+    s0 = np.empty(L)
+    for l in range(L):
+        s0[l] = x[i0[l]]
+        B[l, 0] = 1.0
+        if s0[l] > 0.0:
+            for j in range(1, c):
+                B[l, j] = x[i0[l] + j] / s0[l]
+    Pt = np.empty((L, L))
+    for l in range(L):
+        for m in range(l, L):
+            acc = 0.0
+            for a in range(c):
+                row = P[i0[l] + a]
+                for b in range(c):
+                    acc += B[l, a] * row[i0[m] + b] * B[m, b]
+            Pt[l, m] = acc
+            Pt[m, l] = acc
+    h = np.zeros(L)
+    for l in range(L):
+        for a in range(c):
+            h[l] += B[l, a] * Pmu[i0[l] + a]
+    Lc = np.linalg.cholesky(Pt)
+    mt = _back_sub_t(Lc, _forward_sub(Lc, h))
+    St = np.linalg.inv(Pt)
+    St = 0.5 * (St + St.T)
+    lb = np.zeros(L)
+    if k > 0:
+        for l in range(L):
+            lb[l] = s0[l] * np.random.random() ** (1.0 / k)
+    h0 = np.empty(2 * L)
+    z = np.empty(L)
+    for l in range(L):
+        h0[l] = mt[l] - lb[l]
+        h0[L + l] = I_max - mt[l]
+        z[l] = np.random.standard_normal()
+    G = np.empty((L, 2 * L))
+    G[:, :L] = St
+    G[:, L:] = -St
+    a = s0 - mt
+    b = _back_sub_t(Lc, z)
+    T = np.pi / 4 + (np.pi / 2) * np.random.random()
+    nb, finished = _move(mt, a, b, T, indptr, indices, data, h0, G, St, np.zeros((0, 1), np.int64),
+                         np.zeros(1), np.zeros(0), max_bounces)
+    if not finished:
+        return nb, 1
+    worst = 0.0
+    for l in range(L):
+        v = mt[l] + a[l]
+        worst = max(worst, lb[l] - v, v - I_max)
+    if worst > tol * I_max:
+        return nb, 2
+    for l in range(L):
+        v = min(max(mt[l] + a[l], lb[l]), I_max)
+        for j in range(c):
+            x[i0[l] + j] = v * B[l, j]
+    return nb, 0
+
+
+@njit(cache=True)
+def _chunk(x, r, P, mu, Pmu, i0, c, rho, I_max, thesis, n_iter, sweeps, seed, indptr,
+           indices, data, Qinv, Lq, qe, Ue, max_bounces, tol, rounds):
+    """``n_iter`` iterations from x (updated in place, r = P (x - mu) kept in step)."""
+    np.random.seed(seed)
+    n, L = x.shape[0], i0.shape[0]
+    k = c - 1
+    draws = np.empty((n_iter, n))
+    counts = np.zeros(5, np.int64)
+    for it in range(n_iter):
+        # 1. the s0 scales of every pixel at fixed normalised polarisation t = s / s0
+        nb, outcome = _scale_step(x, P, Pmu, i0, c, I_max, indptr, indices, data,
+                                  max_bounces, tol)
+        counts[0] += nb
+        if outcome > 0:
+            counts[outcome] += 1
+        else:
+            r[:] = P @ (x - mu)
+        # 2. per-pixel sweeps: s0_l | rest, then s_l | s0_l, rest
+        for _ in range(sweeps):
+            for l in range(L):
+                i = i0[l]
+                lo = _s0_lower(x, i, c, rho, thesis) if c > 1 else 0.0
+                p = P[i, i]
+                new = _trunc_normal(x[i] - r[i] / p, 1.0 / np.sqrt(p), lo, I_max)
+                _add_column(r, P, i, new - x[i])
+                x[i] = new
+                if c > 1:
+                    R = (1.0 if thesis else rho) * x[i]
+                    fb, props = _pixel_polarisation(x, r, P, i, k, R, rho * x[i], thesis,
+                                                    Qinv[l], Lq[l], qe[l], Ue[l], rounds)
+                    counts[3] += fb
+                    counts[4] += props
+        draws[it] = x
+    return draws, counts
