@@ -43,7 +43,11 @@ scheduled for do not exist (neither rows nor n/a), unlike ``unsupported`` runs.
 
 Relative scene files are resolved against the benchmark file's folder. Every key and value
 is validated by :func:`load_benchmark` before anything runs (:class:`BenchmarkError` names
-the offending key). Each backend is asked for tol = tier tol / 10 unless its table sets
+the file and the offending key): the file must be UTF-8 TOML, unknown keys and wrong types
+(numeric strings, booleans where numbers go) are errors. Documented defaults: the keys shown
+with values above other than ``name``, ``grid`` (every axis) and ``backends`` may be left
+out and then take the values shown; a grid axis given as a single value means a list of
+one. Each backend is asked for tol = tier tol / 10 unless its table sets
 ``tol`` (SCS's benchmark checks at 10x the solver tolerance).
 """
 
@@ -59,6 +63,7 @@ from .. import backends
 from ..problem.verdict import TIERS
 
 BENCH_DIR = Path(__file__).parent / "benchmarks"
+MAX_TIME_LIMIT = 1e6  #: s (11.6 days): a longer limit is a typo, and overflows timers
 
 _TOP_KEYS = {"name", "description", "time_limit", "reference_time_limit", "tier", "threads",
              "trace", "save_x", "camera_noise", "frames", "tikhonov", "grid", "backends"}
@@ -177,13 +182,20 @@ def benchmark_path(name_or_path: str | Path) -> Path:
 def load_benchmark(name_or_path: str | Path, *, allow_custom_backends: bool = False) -> Benchmark:
     """Read and validate a benchmark (built-in name or TOML file); nothing runs."""
     path = benchmark_path(name_or_path)
-    text = path.read_text()
     try:
+        text = path.read_text(encoding="utf-8")
         data = tomllib.loads(text)
+    except UnicodeDecodeError as e:
+        raise BenchmarkError(f"benchmark file {path}: not UTF-8 text ({e})") from None
     except tomllib.TOMLDecodeError as e:
         raise BenchmarkError(f"benchmark file {path}: not valid TOML ({e})") from None
-    return benchmark_from_dict(data, base_dir=path.parent, source=text,
-                               allow_custom_backends=allow_custom_backends)
+    except OSError as e:
+        raise BenchmarkError(f"benchmark file {path}: unreadable ({e.strerror or e})") from None
+    try:
+        return benchmark_from_dict(data, base_dir=path.parent, source=text,
+                                   allow_custom_backends=allow_custom_backends)
+    except BenchmarkError as e:
+        raise BenchmarkError(f"benchmark file {path}: {e}") from None
 
 
 def _number(data, key, default, *, positive=False, nonneg=False, kind=float):
@@ -204,6 +216,16 @@ def _flag(data, key, default):
     if not isinstance(v, bool):
         raise BenchmarkError(f"{key}: expected true or false, got {v!r}")
     return v
+
+
+def _names(values, where: str, valid, noun: str) -> list:
+    """``values`` (strings) each in ``valid``; BenchmarkError naming ``where`` otherwise."""
+    for v in values:
+        if not isinstance(v, str):
+            raise BenchmarkError(f"{where}: expected names (strings), got {v!r}")
+        if v not in valid:
+            raise BenchmarkError(f"{where}: unknown {noun} {v!r}; valid: {list(valid)}")
+    return values
 
 
 def _list(grid, key):
@@ -233,7 +255,12 @@ def _scene_spec(entry, i: int, base_dir: Path) -> SceneSpec:
     unknown = sorted(set(entry) - _SCENE_KEYS)
     if unknown:
         raise BenchmarkError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(_SCENE_KEYS)}")
-    base = str(entry["scene"])
+    base = entry["scene"]
+    if not isinstance(base, str) or not base:
+        raise BenchmarkError(f"{where}.scene: expected a scene name or file, got {base!r}")
+    for k, v in entry.items():
+        if k not in ("scene", "label", "rho_max") and not isinstance(v, dict):
+            raise BenchmarkError(f"{where}.{k}: expected a table of {k} fields, got {v!r}")
     if base.endswith(".toml"):
         p = Path(base)
         p = p if p.is_absolute() else (base_dir / p if (base_dir / p).exists() else p.resolve())
@@ -283,11 +310,15 @@ def _backend_spec(entry, i: int, allow_custom: bool) -> list[BackendSpec]:
     label = entry.get("label", name)
     if not isinstance(label, str) or not label:
         raise BenchmarkError(f"{where}.label: expected a non-empty string, got {label!r}")
-    sub = {k: entry[k] for k in ("tol", "max_iter", "time_limit") if k in entry}
-    tol = _number(sub, "tol", 1.0, positive=True) if "tol" in sub else None
-    max_iter = _number(sub, "max_iter", 20000, positive=True, kind=int)
-    tl = _number(sub, "time_limit", 1.0, positive=True) if "time_limit" in sub else None
-    trace = _flag(entry, "trace", True) if "trace" in entry else None
+    sub = {f"{where}.{k}": entry[k] for k in ("tol", "max_iter", "time_limit", "trace")
+           if k in entry}
+    tol = _number(sub, f"{where}.tol", 1.0, positive=True) if "tol" in entry else None
+    max_iter = _number(sub, f"{where}.max_iter", 20000, positive=True, kind=int)
+    tl = (_number(sub, f"{where}.time_limit", 1.0, positive=True) if "time_limit" in entry
+          else None)
+    if tl is not None and tl > MAX_TIME_LIMIT:
+        raise BenchmarkError(f"{where}.time_limit: at most {MAX_TIME_LIMIT:g} s, got {tl!r}")
+    trace = _flag(sub, f"{where}.trace", True) if "trace" in entry else None
     extra = entry.get("extra", {})
     if not isinstance(extra, dict):
         raise BenchmarkError(f"{where}.extra: expected a table, got {extra!r}")
@@ -313,18 +344,26 @@ def benchmark_from_dict(data: dict, *, base_dir: Path = Path("."), source: str =
     name = data.get("name")
     if not isinstance(name, str) or not name or "/" in name:
         raise BenchmarkError(f"name: expected a non-empty string without '/', got {name!r}")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise BenchmarkError(f"description: expected a string, got {description!r}")
     time_limit = _number(data, "time_limit", 60.0, positive=True)
     ref_limit = _number(data, "reference_time_limit", 600.0, positive=True)
+    for key, v in (("time_limit", time_limit), ("reference_time_limit", ref_limit)):
+        if v > MAX_TIME_LIMIT:
+            raise BenchmarkError(f"{key}: at most {MAX_TIME_LIMIT:g} s, got {v!r}")
     threads = _number(data, "threads", 1, positive=True, kind=int)
     tiers = data.get("tier", "low")
     tiers = tiers if isinstance(tiers, list) else [tiers]
-    if not tiers or any(t not in TIERS for t in tiers):
+    if not tiers or any(not isinstance(t, str) or t not in TIERS for t in tiers):
         raise BenchmarkError(f"tier: each must be one of {list(TIERS)}, got {data.get('tier')!r}")
+    if len(set(tiers)) != len(tiers):
+        raise BenchmarkError(f"tier: repeated values {tiers}")
     frames = data.get("frames", "exact")
-    if frames not in ("exact", "thesis"):
+    if not isinstance(frames, str) or frames not in ("exact", "thesis"):
         raise BenchmarkError(f"frames: must be 'exact' or 'thesis', got {frames!r}")
     tikhonov = data.get("tikhonov", "s0")
-    if tikhonov not in ("s0", "identity"):
+    if not isinstance(tikhonov, str) or tikhonov not in ("s0", "identity"):
         raise BenchmarkError(f"tikhonov: must be 's0' or 'identity', got {tikhonov!r}")
     grid = data.get("grid")
     if not isinstance(grid, dict):
@@ -339,14 +378,8 @@ def benchmark_from_dict(data: dict, *, base_dir: Path = Path("."), source: str =
     labels = [s.label for s in scenes]
     if len(set(labels)) != len(labels):
         raise BenchmarkError(f"grid.scenes: labels must be unique, got {labels}")
-    models = _list(grid, "models")
-    for m in models:
-        if m not in forward.MODELS:
-            raise BenchmarkError(f"grid.models: unknown model {m!r}; valid: {list(forward.MODELS)}")
-    images = _list(grid, "images")
-    for im in images:
-        if im not in IMAGE_NAMES:
-            raise BenchmarkError(f"grid.images: unknown image {im!r}; valid: {list(IMAGE_NAMES)}")
+    models = _names(_list(grid, "models"), "grid.models", forward.MODELS, "model")
+    images = _names(_list(grid, "images"), "grid.images", IMAGE_NAMES, "image")
     bls = [_number({"grid.black_levels": b}, "grid.black_levels", 0, nonneg=True)
            for b in _list(grid, "black_levels")]
     if any(b >= 1 for b in bls):
@@ -354,10 +387,8 @@ def benchmark_from_dict(data: dict, *, base_dir: Path = Path("."), source: str =
     noise = [_number({"grid.noise_levels": v}, "grid.noise_levels", 0, nonneg=True)
              for v in _list(grid, "noise_levels")]
     lams = [_number({"grid.lams": v}, "grid.lams", 0, nonneg=True) for v in _list(grid, "lams")]
-    cons = _list(grid, "constraints")
-    for c in cons:
-        if c not in ("exact", "thesis"):
-            raise BenchmarkError(f"grid.constraints: must be 'exact' or 'thesis', got {c!r}")
+    cons = _names(_list(grid, "constraints"), "grid.constraints", ("exact", "thesis"),
+                  "constraint set")
     seeds = [_number({"grid.seeds": s}, "grid.seeds", 0, nonneg=True, kind=int)
              for s in _list(grid, "seeds")]
     raw = data.get("backends")
@@ -382,7 +413,7 @@ def benchmark_from_dict(data: dict, *, base_dir: Path = Path("."), source: str =
                      ("noise_levels", noise), ("lams", lams), ("constraints", cons), ("seeds", seeds)):
         if len(set(vals)) != len(vals):
             raise BenchmarkError(f"grid.{ax}: repeated values {vals}")
-    return Benchmark(name=name, description=str(data.get("description", "")), time_limit=time_limit,
+    return Benchmark(name=name, description=description, time_limit=time_limit,
                      reference_time_limit=ref_limit, tiers=tiers, threads=threads,
                      trace=_flag(data, "trace", True), save_x=_flag(data, "save_x", True),
                      camera_noise=_flag(data, "camera_noise", True), frames=frames,
