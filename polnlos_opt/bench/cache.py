@@ -5,20 +5,33 @@ keyed and checked by ``Scene.ltm_hash()``, model and frames, so every black leve
 draw of a scene reuses it, and a rerun loads it) and every problem on it, with its
 quadratic form Q = A_hat^T A_hat + lam D^2, A_hat^T y, ||A||_2 and the Lipschitz constant
 (``cache/problems/<key>.npz``). These are problem data, as P and q are in qpbenchmark:
-computed once and not timed. All writes are atomic (temporary file, then rename); an
-unreadable or mismatching LTM file is rebuilt.
+computed once and not timed. All writes are atomic (temporary file, then rename). A cache
+file that is missing, truncated, CRC-corrupt, foreign (other keys, shapes or dtypes) or holds
+non-finite numbers counts as missing and is rebuilt, never a traceback: :func:`load_ltm`
+checks every array of an LTM file, :func:`cached_problem_info` the CRC of every member of a
+problem file and its keys (the worker's :func:`load_cached_problem` then validates every
+array, :func:`polnlos_opt.problem.io.load_problem`).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
 
 #: what a truncated, corrupt or foreign ``.npz`` raises on load
-_UNREADABLE = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
+_UNREADABLE = (OSError, ValueError, KeyError, EOFError, IndexError, TypeError,
+               zipfile.BadZipFile, zlib.error)
+#: members every cached problem file holds
+_PROBLEM_MEMBERS = ("y", "n_components", "I_max", "rho_max", "lam", "tikhonov_diag")
+
+
+class CacheFileError(ValueError):
+    """A cache file whose arrays do not fit the problem; the message names the file."""
 
 
 def _save_npz(path: Path, arrays: dict) -> None:
@@ -53,8 +66,24 @@ def load_cached_problem(path: Path):
         if "a_norm" in z.files:
             p.use_precomputed(a_norm=float(z["a_norm"]))
         if "gram" in z.files:
-            p.use_precomputed(gram=z["gram"], Aty=z["Aty"], lipschitz=float(z["lipschitz"]))
+            gram = _finite_array(z, "gram", (p.n, p.n), path)
+            Aty = _finite_array(z, "Aty", (p.n,), path)
+            lipschitz = float(_finite_array(z, "lipschitz", (), path))
+            if not lipschitz > 0:
+                raise CacheFileError(f"cache file {path}: lipschitz: must be > 0, got {lipschitz}")
+            p.use_precomputed(gram=gram, Aty=Aty, lipschitz=lipschitz)
     return p
+
+
+def _finite_array(z, key: str, shape: tuple, path) -> np.ndarray:
+    """Member ``key`` of an open ``.npz``: float of ``shape``, finite; CacheFileError if not."""
+    if key not in z.files:
+        raise CacheFileError(f"cache file {path}: {key}: missing")
+    a = z[key]
+    if a.dtype.kind != "f" or a.shape != shape or not np.all(np.isfinite(a)):
+        raise CacheFileError(f"cache file {path}: {key}: expected finite floats of shape {shape}, "
+                             f"got {a.dtype} {a.shape}")
+    return a
 
 
 def problem_info(path: Path) -> dict:
@@ -68,10 +97,27 @@ def problem_info(path: Path) -> dict:
 
 
 def cached_problem_info(path: Path) -> dict | None:
-    """:func:`problem_info` of a cached problem, or None if missing or unreadable (rebuild)."""
+    """:func:`problem_info` of a cached problem, or None if missing, truncated, CRC-corrupt
+    or without the problem's keys (then it is rebuilt)."""
+    if not Path(path).is_file():
+        return None
     try:
-        return problem_info(path) if Path(path).exists() else None
+        with zipfile.ZipFile(path) as zf:
+            members = {n[:-4] for n in zf.namelist() if n.endswith(".npy")}
+            if zf.testzip() is not None or not set(_PROBLEM_MEMBERS) <= members \
+                    or not ({"A"} <= members or {"A_data", "A_shape"} <= members):
+                return None
+        return problem_info(path)
     except _UNREADABLE:
+        return None
+
+
+def read_json_or_none(path: Path):
+    """The JSON value of a cache file, or None if it is missing, truncated or not JSON (a
+    reference outcome written before a crash: the sweep then recomputes it)."""
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
         return None
 
 
@@ -87,10 +133,14 @@ def load_ltm(scene, model: str, frames: str, path: Path):
     try:
         with np.load(path, allow_pickle=False) as z:
             if (str(z["scene_hash"]) != scene.ltm_hash() or str(z["model"]) != model
-                    or str(z["frames"]) != frames or z["matrix"].shape != shape):
+                    or str(z["frames"]) != frames):
                 return None
             matrix, offset = z["matrix"], z["offset"]
     except _UNREADABLE:
+        return None
+    if (matrix.shape != shape or matrix.dtype != np.float64 or offset.shape != (shape[0],)
+            or offset.dtype != np.float64 or not np.all(np.isfinite(matrix))
+            or not np.all(np.isfinite(offset))):
         return None
     return forward.LTM(matrix=matrix, model=model, n_in=n_in, n_out=n_out,
                        n_patches=scene.camera.n_patches, n_pixels=scene.monitor.n_pixels,
