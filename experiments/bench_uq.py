@@ -1,77 +1,172 @@
-"""Benchmark: exact HMC vs emcee on the reconstruction posterior, and where emcee breaks.
+"""Benchmark: cone-gibbs vs exact HMC vs emcee on the reconstruction posterior (issue 14).
 
-1. Side by side: ESS per second of each sampler on the 8 x 8 known-angle problem (scene
-   'tiny', 64 unknowns) and on the thesis scene's reduced model (known-angle, 900 unknowns).
-2. Dimension sweep: the 'tiny' scene with coarser/finer monitor grids (2x2 ... 16x16 pixels
-   over the same 0.24 m screen: d = 4, 16, 64, 256), known-angle model; emcee is forced past
-   its dimension limit and judged against a long exact-HMC reference (error of its posterior
-   means in reference standard deviations, ratio of its standard deviations).
+Side by side, in one run:
 
-ESS is arviz's minimum bulk ESS over the unknowns; seconds are sampling wall time only
-(posterior building and the HMC set-up excluded). Writes results/bench_uq.csv and .md.
+1. ESS per second of every sampler on the same posteriors: the tiny scene's linear model
+   (192 unknowns, ``polnlos uq --scene tiny`` defaults), its known-angle and intensity
+   models (64 unknowns: the one-component models must not regress). exact-hmc gets a
+   budget (``--hmc-time``); emcee is refused above its dimension limit, or forced
+   (``--force-emcee``) to show how it fails.
+2. Simulation-based calibration on the tiny linear model: truths drawn from the posterior's
+   own prior (Tikhonov Gaussian on s0, the weak Gaussian on s1, s2, flat on the Stokes set;
+   per pixel by rejection from the bounding box), y = A x + sigma e with the inverting LTM
+   (no model mismatch), one cone-gibbs chain per replicate. Coverage of the 50/90/95%
+   highest-density intervals pooled over unknowns and replicates, against nominal with
+   binomial 2-sigma bands (n = unknowns x replicates, and the replicate-level band from
+   the spread of per-replicate coverage, which allows for correlated pixels).
+3. The thesis scene's linear model (2700 unknowns): one chunk of cone-gibbs per chain is
+   timed; the full run goes ahead when the projection fits ``--thesis-budget``, else it is
+   refused with the measured projection.
 
-    python experiments/bench_uq.py [--quick] [--emcee-time S] [--skip-thesis]
+ESS is arviz's minimum bulk (and tail) ESS over the unknowns; seconds are sampling wall time
+(posterior building and sampler set-up excluded). Writes results/uq/bench_uq.{csv,md,json}.
+
+    python experiments/bench_uq.py [--quick] [--hmc-time S] [--sbc N] [--skip-thesis]
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import json
 import time
 from pathlib import Path
 
 import numpy as np
 
 import forward
+from polnlos_opt.problem import Problem
 from polnlos_opt.uq import build_posterior, run_uq, uq_problem
 from polnlos_opt.uq import emcee_sampler as es
+from polnlos_opt.uq.cone_gibbs import CHUNK, ConeGibbs, diagnose, sample_posterior
+from polnlos_opt.uq.diagnostics import LEVELS, coverage
 
-RESULTS = Path(__file__).resolve().parents[1] / "results"
-FORCE_DIM = 256
-FIELDS = ["case", "dim", "sampler", "param", "walkers", "reliable", "reason", "seconds",
-          "ess_bulk_min", "ess_tail_min", "ess_per_second", "acceptance", "tau", "n_over_tau",
-          "rhat_max", "coverage_50", "coverage_90", "coverage_95", "mean_err_max_sd",
-          "sd_ratio_min", "sd_ratio_max", "bounces_per_iteration"]
-
-
-def grid_scene(k: int):
-    base = forward.load_scene("tiny")
-    return base.with_changes(monitor={"rows": k, "cols": k, "pixel_pitch": 0.24 / k})
+RESULTS = Path(__file__).resolve().parents[1] / "results" / "uq"
+FIELDS = ["case", "model", "dim", "sampler", "converged", "reason", "draws", "seconds",
+          "ess_bulk_min", "ess_tail_min", "ess_per_second", "rhat_max", "tau",
+          "bounces_per_iteration", "coverage_50", "coverage_90", "coverage_95"]
 
 
-def row_from(case, res, reference=None, param="", walkers=""):
+def row_from(case, model, res):
     d = res.diagnostics
     cov = d.coverage or {}
-    row = {"case": case, "dim": d.dim, "sampler": d.sampler, "param": param, "walkers": walkers,
-           "reliable": d.reliable, "reason": d.reason, "seconds": d.seconds,
-           "ess_bulk_min": d.ess_bulk_min, "ess_tail_min": d.ess_tail_min,
-           "ess_per_second": d.ess_per_second, "acceptance": d.acceptance, "tau": d.tau,
-           "n_over_tau": d.n_over_tau, "rhat_max": d.rhat_max, "coverage_50": cov.get(0.5),
-           "coverage_90": cov.get(0.9), "coverage_95": cov.get(0.95),
-           "bounces_per_iteration": res.chains.info.get("bounces_per_iteration", "")}
-    flat = res.chains.flat
-    if reference is not None and flat.shape[0] > 0:
-        ref_mean, ref_sd = reference.mean(0), reference.std(0)
-        row["mean_err_max_sd"] = float(np.max(np.abs(flat.mean(0) - ref_mean) / ref_sd))
-        ratio = flat.std(0) / ref_sd
-        row["sd_ratio_min"], row["sd_ratio_max"] = float(ratio.min()), float(ratio.max())
-    return row
+    return {"case": case, "model": model, "dim": d.dim, "sampler": d.sampler,
+            "converged": d.reliable, "reason": d.reason, "draws": d.n_draws,
+            "seconds": d.seconds, "ess_bulk_min": d.ess_bulk_min,
+            "ess_tail_min": d.ess_tail_min, "ess_per_second": d.ess_per_second,
+            "rhat_max": d.rhat_max, "tau": d.tau,
+            "bounces_per_iteration": res.chains.info.get("bounces_per_iteration", ""),
+            "coverage_50": cov.get(0.5), "coverage_90": cov.get(0.9),
+            "coverage_95": cov.get(0.95)}
 
 
-def run_case(case, problem, hmc_samples, emcee_time, seed, rows, log):
+def compare(case, problem, args, rows, log):
+    """Every sampler on one posterior."""
     post = build_posterior(problem)
+    model = problem.meta["model"]
+    for sampler in ("cone-gibbs", "exact-hmc", "emcee"):
+        t0 = time.perf_counter()
+        if sampler == "emcee":
+            settings = es.EmceeSettings(seed=args.seed, time_limit=args.emcee_time,
+                                        force=args.force_emcee)
+            res = run_uq(post, "emcee", emcee_settings=settings, progress=True)
+        else:
+            budget = args.hmc_time if sampler == "exact-hmc" else args.gibbs_time
+            res = run_uq(post, sampler, seed=args.seed, time_limit=budget, progress=True)
+        rows.append(row_from(case, model, res))
+        log(rows[-1], time.perf_counter() - t0)
+
+
+def prior_draw(rng, post):
+    """x from the posterior's prior (diagonal precision: independent pixels), by rejection
+    from the box [0, I_max] x [-rho I_max, rho I_max]^(c-1) per pixel."""
+    p = post.problem
+    c, L, rho, I = p.n_components, p.n // p.n_components, p.rho_max, p.I_max
+    prec = p.lam * p.tikhonov_diag ** 2 / post.sigma ** 2
+    prec = prec + np.where(prec == 0, 1.0 / (post.weak_prior_std * I) ** 2, 0.0)
+    x = np.empty(p.n)
+    lo = np.array([0.0] + [-rho * I] * (c - 1))
+    hi = np.array([I] + [rho * I] * (c - 1))
+    for l in range(L):
+        pr = prec[l * c:(l + 1) * c]
+        while True:
+            z = rng.uniform(lo, hi)
+            if c > 1 and np.linalg.norm(z[1:]) > rho * z[0]:
+                continue
+            if np.log(rng.uniform()) < -0.5 * np.sum(pr * z ** 2):
+                x[l * c:(l + 1) * c] = z
+                break
+    return x
+
+
+def sbc(args, log_line):
+    """Coverage of prior draws (module docstring, part 2); returns the summary dict."""
+    base = uq_problem(forward.load_scene("tiny"), "linear", noise=0.01, seed=args.seed,
+                      data="model")
+    post0 = build_posterior(base)
+    sigma = post0.sigma
+    A = base.A.toarray() if hasattr(base.A, "toarray") else np.asarray(base.A)
+    rng = np.random.default_rng([args.seed, 14])
+    per_rep = []
     t0 = time.perf_counter()
-    hmc = run_uq(post, "exact-hmc", n_samples=hmc_samples, n_chains=4, seed=seed,
-                 time_limit=1800.0)
-    rows.append(row_from(case, hmc, hmc.chains.flat))
-    log(rows[-1], time.perf_counter() - t0)
-    # forced past its limit up to FORCE_DIM to show how it fails; beyond, the refusal is recorded
-    settings = es.EmceeSettings(seed=seed, time_limit=emcee_time, force=problem.n <= FORCE_DIM)
+    for r in range(args.sbc):
+        x = prior_draw(rng, post0)
+        y = A @ x + sigma * rng.standard_normal(A.shape[0])
+        p = Problem(A=A, y=y, n_components=base.n_components, I_max=base.I_max,
+                    rho_max=base.rho_max, lam=base.lam, tikhonov_diag=base.tikhonov_diag,
+                    constraints=base.constraints, image_shape=base.image_shape, x_true=x,
+                    meta={"noise_sigma": sigma})
+        post = build_posterior(p)
+        cs = sample_posterior(post, args.sbc_draws, n_chains=1, seed=1000 + r, warmup=200)
+        lower, upper = p.constraint_set.entry_bounds(p.n)
+        cov = coverage(cs.flat, x, LEVELS, lower=lower, upper=upper)
+        per_rep.append([cov[lv] for lv in LEVELS])
+        log_line(f"SBC replicate {r + 1}/{args.sbc}: coverage "
+                 + " ".join(f"{v:.3f}" for v in per_rep[-1]))
+    per_rep = np.array(per_rep)
+    n_pairs = per_rep.shape[0] * base.n
+    out = {"replicates": int(per_rep.shape[0]), "unknowns": base.n, "draws": args.sbc_draws,
+           "seconds": time.perf_counter() - t0, "levels": {}}
+    for j, lv in enumerate(LEVELS):
+        cov = float(per_rep[:, j].mean())
+        band_pairs = 2 * np.sqrt(lv * (1 - lv) / n_pairs)
+        band_reps = 2 * per_rep[:, j].std(ddof=1) / np.sqrt(len(per_rep)) if len(per_rep) > 1 \
+            else float("nan")
+        out["levels"][str(lv)] = {"coverage": cov, "nominal": lv,
+                                  "band_2sigma_binomial": float(band_pairs),
+                                  "within_binomial": bool(abs(cov - lv) <= band_pairs),
+                                  "band_2sigma_replicates": float(band_reps),
+                                  "within_replicates": bool(abs(cov - lv) <= band_reps)}
+    return out
+
+
+def thesis(args, log_line):
+    """Part 3: time one chunk per chain, run or refuse against the budget."""
     t0 = time.perf_counter()
-    em = run_uq(post, "emcee", emcee_settings=settings)
-    rows.append(row_from(case, em, hmc.chains.flat, param=em.diagnostics.info.get("param", ""),
-                         walkers=em.diagnostics.info.get("walkers", "")))
-    log(rows[-1], time.perf_counter() - t0)
+    problem = uq_problem(forward.load_scene("thesis"), "linear", noise=0.01, seed=args.seed)
+    post = build_posterior(problem)
+    built = time.perf_counter() - t0
+    sampler = ConeGibbs(post)
+    x = post.initial_points(np.random.default_rng([args.seed, 1]), 1)[0]
+    t1 = time.perf_counter()
+    sampler._run_chunk(x, CHUNK, 0)
+    per_iter = (time.perf_counter() - t1) / CHUNK
+    n_samples = 3000
+    iters = 4 * (n_samples + n_samples // 10)
+    projected = per_iter * iters
+    out = {"unknowns": problem.n, "build_seconds": built, "setup_seconds": sampler.setup_seconds,
+           "seconds_per_iteration": per_iter, "projected_seconds": projected,
+           "budget": args.thesis_budget}
+    log_line(f"thesis linear: built in {built:.0f} s, {per_iter * 1e3:.0f} ms per iteration, "
+             f"projected {projected:.0f} s for 4 x {n_samples} draws")
+    if projected > args.thesis_budget:
+        out["refused"] = (f"refused: projected {projected:.0f} s (measured {per_iter:.3f} s per "
+                          f"iteration x {iters} iterations) exceeds the {args.thesis_budget:g} s "
+                          f"budget")
+        return out, None
+    res = run_uq(post, "cone-gibbs", n_samples=n_samples, seed=args.seed,
+                 time_limit=args.thesis_budget, progress=True)
+    return out, row_from("thesis 30x30", "linear", res)
 
 
 def fmt(v):
@@ -80,65 +175,89 @@ def fmt(v):
     return "" if v is None else str(v)
 
 
-def write(rows, header):
-    RESULTS.mkdir(exist_ok=True)
-    with open(RESULTS / "bench_uq.csv", "w", newline="") as f:
+def write(out_dir, rows, sbc_out, thesis_out, header):
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with open(out_dir / "bench_uq.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=FIELDS)
         w.writeheader()
         for r in rows:
             w.writerow({k: r.get(k, "") for k in FIELDS})
-    cols = ["case", "dim", "sampler", "reliable", "ess_per_second", "ess_bulk_min", "seconds",
-            "acceptance", "tau", "n_over_tau", "rhat_max", "coverage_90", "mean_err_max_sd",
-            "sd_ratio_min", "sd_ratio_max"]
-    lines = [header, "", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    for r in rows:
-        lines.append("| " + " | ".join(fmt(r.get(c)) for c in cols) + " |")
-    lines += ["", "Reasons for every unreliable run:", ""]
-    lines += [f"- {r['case']} / {r['sampler']}: {r['reason']}" for r in rows if not r["reliable"]]
-    lines += ["", "mean_err_max_sd: largest |emcee mean - HMC mean| / HMC sd over the unknowns; "
-              "sd_ratio: emcee sd / HMC sd (1 is right). coverage_90: fraction of the true "
-              "unknowns (a test image, not a prior draw) inside their 90% intervals.", ""]
-    (RESULTS / "bench_uq.md").write_text("\n".join(lines))
+    (out_dir / "bench_uq.json").write_text(json.dumps(
+        {"rows": rows, "sbc": sbc_out, "thesis": thesis_out}, indent=1, default=str))
+    cols = ["case", "model", "dim", "sampler", "converged", "ess_per_second", "ess_bulk_min",
+            "ess_tail_min", "seconds", "draws", "rhat_max", "tau", "bounces_per_iteration",
+            "coverage_90"]
+    lines = [header, "", "## ESS per second, same posteriors", "",
+             "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(fmt(r.get(c)) for c in cols) + " |" for r in rows]
+    lines += ["", "Reasons for every run that did not converge:", ""]
+    lines += [f"- {r['case']} / {r['sampler']}: {r['reason']}" for r in rows if not r["converged"]]
+    if sbc_out:
+        lines += ["", f"## SBC, tiny linear model ({sbc_out['replicates']} replicates x "
+                  f"{sbc_out['unknowns']} unknowns, {sbc_out['draws']} draws each, "
+                  f"{sbc_out['seconds']:.0f} s)", "",
+                  "| level | coverage | binomial 2 sigma (n = pairs) | within | "
+                  "replicate-level 2 sigma | within |", "|---|---|---|---|---|---|"]
+        for lv, v in sbc_out["levels"].items():
+            lines.append(f"| {lv} | {v['coverage']:.4f} | ±{v['band_2sigma_binomial']:.4f} | "
+                         f"{v['within_binomial']} | ±{v['band_2sigma_replicates']:.4f} | "
+                         f"{v['within_replicates']} |")
+    if thesis_out:
+        lines += ["", "## Thesis scene, linear model", "",
+                  "```", json.dumps(thesis_out, indent=1, default=str), "```"]
+    (out_dir / "bench_uq.md").write_text("\n".join(lines) + "\n")
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small budgets (smoke run)")
-    ap.add_argument("--emcee-time", type=float, default=240.0, help="emcee budget per case, s")
+    ap.add_argument("--hmc-time", type=float, default=120.0, help="exact-hmc budget per case, s")
+    ap.add_argument("--gibbs-time", type=float, default=300.0, help="cone-gibbs budget, s")
+    ap.add_argument("--emcee-time", type=float, default=60.0, help="emcee budget per case, s")
+    ap.add_argument("--force-emcee", action="store_true",
+                    help="run emcee past its dimension limit (flagged unreliable)")
+    ap.add_argument("--sbc", type=int, default=60, help="SBC replicates (0: skip)")
+    ap.add_argument("--sbc-draws", type=int, default=600)
     ap.add_argument("--skip-thesis", action="store_true")
+    ap.add_argument("--thesis-budget", type=float, default=600.0)
+    ap.add_argument("--models", default="linear,known-angle,intensity")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args(argv)
-    emcee_time = 20.0 if args.quick else args.emcee_time
+    if args.quick:
+        args.hmc_time, args.emcee_time, args.sbc, args.sbc_draws = 10.0, 10.0, 3, 300
+        args.skip_thesis = True
     rows = []
 
-    def log(r, wall):
-        print(f"{r['case']:>22s} {r['sampler']:9s} d={r['dim']:4d} reliable={r['reliable']!s:5s} "
-              f"ess/s={fmt(r['ess_per_second']):>8s} tau={fmt(r['tau']):>7s} "
-              f"acc={fmt(r['acceptance']):>5s} wall={wall:.0f}s  {r['reason'][:90]}", flush=True)
+    def log_line(text):
+        print(text, flush=True)
 
-    # 1. side by side
-    tiny = uq_problem(forward.load_scene("tiny"), "known-angle", noise=0.01, seed=args.seed)
-    run_case("tiny 8x8 known-angle", tiny, 200 if args.quick else 1000, emcee_time, args.seed,
-             rows, log)
+    def log(r, wall):
+        log_line(f"{r['case']:>18s} {r['sampler']:10s} d={r['dim']:4d} "
+                 f"converged={r['converged']!s:5s} ess/s={fmt(r['ess_per_second']):>8s} "
+                 f"tau={fmt(r['tau']):>7s} wall={wall:.0f}s  {r['reason'][:90]}")
+
+    tiny = forward.load_scene("tiny")
+    for model in args.models.split(","):
+        compare(f"tiny 8x8 {model}", uq_problem(tiny, model, noise=0.01, seed=args.seed),
+                args, rows, log)
+    sbc_out = sbc(args, log_line) if args.sbc > 0 else None
+    thesis_out = None
     if not args.skip_thesis:
-        t0 = time.perf_counter()
-        thesis = uq_problem(forward.load_scene("thesis"), "known-angle", noise=0.01,
-                            seed=args.seed)
-        print(f"thesis problem built in {time.perf_counter() - t0:.0f} s", flush=True)
-        run_case("thesis 30x30 known-angle", thesis, 50 if args.quick else 1000, emcee_time,
-                 args.seed, rows, log)
-    # 2. dimension sweep
-    for k in (2, 4, 16) if not args.quick else (2, 4):
-        p = uq_problem(grid_scene(k), "known-angle", noise=0.01, seed=args.seed)
-        run_case(f"sweep {k}x{k} known-angle", p, 200 if args.quick else 1000, emcee_time,
-                 args.seed, rows, log)
-    header = (f"# Exact HMC vs emcee on the reconstruction posterior\n\n"
-              f"Known-angle model, noise 1% of max s0, lam 1e-4 (relative), image smiley, seed "
-              f"{args.seed}; 4 chains / 4 ensembles; emcee budget {emcee_time:g} s per case, "
-              f"forced past its dimension limit ({es.MAX_DIM}) up to {FORCE_DIM} unknowns. "
-              f"The 8x8 case of the sweep is the 'tiny 8x8' row. Machine: 2 shared cores.")
-    write(rows, header)
-    print(f"wrote {RESULTS / 'bench_uq.csv'} and {RESULTS / 'bench_uq.md'}")
+        thesis_out, row = thesis(args, log_line)
+        if row is not None:
+            rows.append(row)
+            log(row, row["seconds"])
+    header = (f"# cone-gibbs vs exact HMC vs emcee on the reconstruction posterior\n\n"
+              f"Scene tiny (8x8 monitor), noise 1% of max s0, lam 1e-4 (relative), image "
+              f"smiley, seed {args.seed}; 4 chains / ensembles; each sampler at its defaults "
+              f"(cone-gibbs 3000 draws per chain, exact-hmc 1000 within {args.hmc_time:g} s, "
+              f"emcee {args.emcee_time:g} s{', forced' if args.force_emcee else ''}). "
+              f"Machine: 2 cores shared with other jobs (load varies: compare within a run). "
+              f"`python experiments/bench_uq.py` reproduces it.")
+    write(args.out, rows, sbc_out, thesis_out, header)
+    print(f"wrote {args.out / 'bench_uq.md'}, .csv, .json")
+    return rows, sbc_out, thesis_out
 
 
 if __name__ == "__main__":
