@@ -31,6 +31,7 @@ from .metadata import REPO_ROOT
 
 STARTUP_TIMEOUT = 300.0  #: s for a worker to import, load its problem and start solving
 METRICS_TIMEOUT = 600.0  #: s for a worker's metrics after the solve
+_POLL_SECONDS = 60.0  #: longest single wait on a worker's pipe (deadlines are rechecked)
 
 _LIVE: set = set()
 _LIVE_LOCK = threading.Lock()
@@ -166,7 +167,7 @@ def execute_task(task: dict, isolation: str | None = None) -> dict:
                 worker.kill()
                 break
             try:
-                if not worker.conn.poll(timeout):
+                if not worker.conn.poll(min(timeout, _POLL_SECONDS)):
                     continue
                 msg = json.loads(worker.conn.recv_bytes())
             except (EOFError, OSError):
