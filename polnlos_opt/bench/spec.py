@@ -261,6 +261,9 @@ def _scene_spec(entry, i: int, base_dir: Path) -> SceneSpec:
     for k, v in entry.items():
         if k not in ("scene", "label", "rho_max") and not isinstance(v, dict):
             raise BenchmarkError(f"{where}.{k}: expected a table of {k} fields, got {v!r}")
+    if isinstance(entry.get("monitor"), dict) and "black_level" in entry["monitor"]:
+        raise BenchmarkError(f"{where}.monitor.black_level: the grid's black_levels set it; "
+                             f"an override here would be ignored")
     if base.endswith(".toml"):
         p = Path(base)
         p = p if p.is_absolute() else (base_dir / p if (base_dir / p).exists() else p.resolve())
