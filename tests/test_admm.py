@@ -144,7 +144,8 @@ def test_warm_start_from_the_optimum_is_fast():
 
 @pytest.mark.parametrize("extra,word", [({"factor": "qr"}, "factor"), ({"alpha": 2.5}, "alpha"),
                                         ({"rho0": -1.0}, "rho0"), ({"bogus": 1}, "bogus"),
-                                        ({"x0": np.zeros(3)}, "x0")])
+                                        ({"x0": np.zeros(3)}, "x0"),
+                                        ({"tv_factor": "qr"}, "tv_factor")])
 def test_bad_admm_options_are_reported(extra, word):
     p, _ = tiny_problem("linear", "exact")
     res = run(p, "admm", SolverOptions(extra=extra))
@@ -212,6 +213,36 @@ def test_lowrank_woodbury_solve_is_exact_for_every_rho():
         np.testing.assert_allclose(solver.solve(v, rho), exact, rtol=1e-6,
                                    atol=1e-8 * np.abs(exact).max())
     assert solver.quad(v) == pytest.approx(v @ Q @ v, rel=1e-10)
+
+
+def test_tv_split_woodbury_solve_is_exact_for_every_rho():
+    rng = np.random.default_rng(4)
+    B = rng.normal(size=(8, 60))
+    F = B.T / 3  # A^T A = F F^T of rank 8
+    diag = np.where(np.arange(60) % 3 == 0, 1e-3, 0.0)  # Tikhonov on s0 only
+    D = admm.sp.random(40, 60, density=0.1, random_state=5, format="csr")
+    H = (D.T @ D).toarray()
+    solver = admm.TVSplitSolver(F, diag, D.T @ D)
+    v = rng.normal(size=60)
+    for rho in (1e-5, 1e-2, 10.0):
+        exact = np.linalg.solve(2 * (F @ F.T + np.diag(diag)) + rho * (np.eye(60) + H), v)
+        np.testing.assert_allclose(solver.solve(v, rho), exact, rtol=1e-8,
+                                   atol=1e-10 * np.abs(exact).max())
+    assert solver.factorisations == 3
+    assert solver.quad(v) == pytest.approx(v @ (F @ F.T + np.diag(diag)) @ v, rel=1e-12)
+    np.testing.assert_allclose(solver.gram_times(v), (F @ F.T + np.diag(diag)) @ v, rtol=1e-12)
+
+
+@pytest.mark.parametrize("tv_factor", admm.TV_FACTORS)
+def test_tv_factorisations_reach_the_certified_optimum(tv_factor):
+    p = make_problem(forward.load_scene("glossy-close-tiny"), "linear", noise=1e-3, seed=2,
+                     lam=1e-6, tv_weight=1e-3)
+    ref = run(p, "clarabel", SolverOptions(tol=1e-10))
+    res = run(p, "admm", SolverOptions(tol=1e-7, extra={"tv_factor": tv_factor}))
+    assert res.status == "optimal", res.message
+    assert res.info["factor"] == ("split" if tv_factor == "split" else "lowrank")
+    assert res.info["certified_gap"] <= 1e-7
+    assert p.relative_gap(res.x, ref.objective) <= res.info["certified_gap"] + 1e-9
 
 
 def test_anderson_solves_a_linear_fixed_point_fast():

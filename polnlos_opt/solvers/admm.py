@@ -58,13 +58,28 @@ as E u = (z1, z2), E = [I; beta op], z1 in K, the TV term on z2 (weight tv_hat /
     v1 = alpha x~ + (1 - alpha) z1,  v2 = alpha beta op x~ + (1 - alpha) z2
     z1 = P_K(v1 + w1),  z2 = shrink(v2 + w2, tv_hat / (beta rho)),  w += v - z
 
-One penalty for both blocks keeps a new rho free: with Q~ = M M^T (the low-rank factor above)
-and H sparse (one sparse LU), Woodbury gives (2 Q~ + rho H)^-1 v = (H^-1 v - N diag(1 /
-(S_H + rho / 2)) N^T v) / rho, where M^T H^-1 M = W diag(S_H) W^T and N = H^-1 M W: per
-iteration one sparse solve and 4 n r flops. ``tv_scale`` = beta (default 4) balances the two
-blocks once; measured on the thesis scene (linear model, noise 1e-3, relative TV weight 1e-3,
-6 s budget) the certified gap reached 2e-4 (beta 0.35), 7e-5 (1), 1.4e-5 (2), 1.1e-5 (4);
-balancing rho on the scale-normalised dual residual instead was 100x worse. Certificate (the same idea on the full objective): the TV dual
+Linear algebra (``tv_factor``): ``"split"`` (default, :class:`TVSplitSolver`) factors A^T A
+alone, Q~ = F F^T + lam diag(d^2) with F of rank r (pivoted Cholesky as above; r = 102 on the
+thesis-size linear LTM, where Q's Tikhonov diagonal lifts the rank of Q to ~970), and puts the
+diagonal into the sparse part: per iteration one sparse solve and 4 n r flops, per new rho
+one sparse LU and r sparse solves. ``"spectral"`` (:class:`TVSpectralSolver`) keeps the
+low-rank factor M of Q (``factor``) and H sparse (one sparse LU), and Woodbury gives
+(2 Q~ + rho H)^-1 v = (H^-1 v - N diag(1 / (S_H + rho / 2)) N^T v) / rho, where
+M^T H^-1 M = W diag(S_H) W^T and N = H^-1 M W: a new rho is free, an iteration costs 4 n
+rank(Q) flops. ``tv_scale`` = beta (default 4) balances the two blocks once; measured on the
+thesis scene (linear model, noise 1e-3, relative TV weight 1e-3, 6 s budget) the certified
+gap reached 2e-4 (beta 0.35), 7e-5 (1), 1.4e-5 (2), 1.1e-5 (4); balancing rho on the
+scale-normalised dual residual instead was 100x worse. Defaults of TV runs (``TV_DEFAULTS``):
+alpha 1.8, adapt_every 50, no Anderson. Measured (thesis scene, linear model, noise 1e-3,
+relative TV weight 8.15e-5, 1e-6 certified gap, one loaded machine): spectral with the plain
+defaults 1620 iterations, 6.1 s; split 1670, 2.7 s (factor 0.3 s instead of 1.1 s, ~1.3 ms
+per iteration instead of 3.3); split with ``TV_DEFAULTS`` 870, 1.6 s. Measured and not
+adopted: a warm start from the Tikhonov solution (1310 instead of 1000 iterations on this
+problem, 1790 instead of 2020 on a second seed, and the Tikhonov solve costs a rank-970
+factorisation), separate residual-balanced penalties for the two blocks (no fewer
+iterations on four problems), Anderson memory 3 or 10.
+
+Certificate (the same idea on the full objective): the TV dual
 p = beta rho w2 lies in the discs of radius tv_hat after the shrink step, and with
 v = -(grad g~(x~) + op^T p)
 
@@ -72,7 +87,10 @@ v = -(grad g~(x~) + op^T p)
                      + [tv_hat TV(z1) - p^T op z1],
 
 every term >= 0; a TV run claims ``optimal`` only when this certified relative gap is
-<= ``options.tol`` (no residual-based stop). ``factor="chol"`` is not available with TV.
+<= ``options.tol`` (no residual-based stop). The checks evaluate it without the term
+z1^T (Q - Q~) z1 >= 0 (which needs a dense Q product, ~2 ms at n = 2700) and add it only once
+the rest is <= tol, so the gap that stops the run is always the full one; the ``history``
+gaps before that are the cheaper lower bound. ``factor="chol"`` is not available with TV.
 
 Threads: Q is formed with the BLAS library's default threads (build); the factorisation and
 the iterations run with ``blas_threads`` (default 1) BLAS threads. On the project's 2 shared
@@ -84,7 +102,7 @@ projected; the dual starts at -grad f(x0); with TV the TV dual starts at
 tv_hat (op x0)_g / ||(op x0)_g|| (0 on flat groups) and the constraint dual takes the rest of
 -grad g(x0)), rho0, alpha, factor, rank_tol, eps_abs, eps_rel,
 adapt_every, adapt_ratio, check_every, anderson, anderson_guard, blas_threads, tv_scale,
-reuse_factor (TV only, default False: keep the last TV factorisation in this module and reuse
+tv_factor (TV only: "split" or "spectral"), reuse_factor (TV only, default False: keep the last TV factorisation in this module and reuse
 it when the next TV run has the very same Q and TV operator objects, as a weight search over
 ``reweighted`` copies of one problem has; ``info["factor_reused"]`` says so, and the reused
 run's time then excludes the factorisation, so benchmarks leave it off).
@@ -111,8 +129,14 @@ NAME = "admm"
 DEFAULTS = {"rho0": 1e-2, "alpha": 1.6, "factor": "lowrank", "rank_tol": 1e-13,
             "eps_abs": 1e-7, "eps_rel": 1e-7, "adapt_every": 10, "adapt_ratio": 2.0,
             "check_every": 10, "anderson": 5, "anderson_guard": 2.0, "blas_threads": 1,
-            "x0": None, "tv_scale": 4.0, "reuse_factor": False}
+            "x0": None, "tv_scale": 4.0, "reuse_factor": False, "tv_factor": "split"}
 FACTORS = ("lowrank", "eig", "chol")
+#: defaults of TV runs where they differ (measured on the thesis scene, linear model, noise
+#: 1e-3, relative TV weights 2e-5 / 8e-5 / 3e-4 and a second seed: iterations to a 1e-6
+#: certified gap summed over the four 11330 with DEFAULTS, 9300 with these; Anderson costs
+#: ~0.4 ms per iteration there, a third of a split-factor iteration, for no fewer iterations)
+TV_DEFAULTS = {"alpha": 1.8, "adapt_every": 50, "anderson": 0}
+TV_FACTORS = ("split", "spectral")
 
 
 def supports(problem):
@@ -252,13 +276,15 @@ class Anderson:
         return out if np.all(np.isfinite(out)) else g
 
 
-def _options(options: SolverOptions) -> dict:
+def _options(options: SolverOptions, tv: bool = False) -> dict:
     unknown = set(options.extra) - set(DEFAULTS)
     if unknown:
         raise ValueError(f"extra: unknown admm options {sorted(unknown)}; known {sorted(DEFAULTS)}")
-    o = {**DEFAULTS, **options.extra}
+    o = {**DEFAULTS, **(TV_DEFAULTS if tv else {}), **options.extra}
     if o["factor"] not in FACTORS:
         raise ValueError(f"factor: must be one of {FACTORS}, got {o['factor']!r}")
+    if o["tv_factor"] not in TV_FACTORS:
+        raise ValueError(f"tv_factor: must be one of {TV_FACTORS}, got {o['tv_factor']!r}")
     if not (0 < o["alpha"] < 2):
         raise ValueError(f"alpha: must be in (0, 2), got {o['alpha']}")
     for key in ("rho0", "rank_tol", "anderson_guard", "tv_scale"):
@@ -280,7 +306,7 @@ def _options(options: SolverOptions) -> dict:
 
 
 def solve(problem, options: SolverOptions) -> Result:
-    o = _options(options)
+    o = _options(options, tv=problem.scaled.has_tv)
     t_build = time.perf_counter()
     sc = problem.scaled
     _ = (sc.gram, sc.Aty, sc.yty)  # built with the library's threads (BLAS-3), timed as build
@@ -431,24 +457,91 @@ class TVSpectralSolver:
         return self.M @ (self.MT @ v)
 
 
+class TVSplitSolver:
+    """(2 Q~ + rho (I + B))^-1 with B = beta^2 op^T op and Q~ = F F^T + lam diag(d^2):
+    the low-rank factor F of A^T A alone (pivoted Cholesky; r ~ 100 on the thesis-size linear
+    LTM instead of ~970 for Q, whose Tikhonov diagonal lifts the rank) and the diagonal moved
+    into the sparse part, H = rho (I + B) + 2 lam diag(d^2). By Woodbury
+
+        (2 F F^T + H)^-1 v = H^-1 v - G (G^T v),  G = H^-1 F L^-T,  L L^T = I / 2 + F^T H^-1 F,
+
+    so an iteration costs one sparse solve and 4 n r flops; a new rho costs one sparse LU,
+    r sparse solves and r^2 n flops for L (``factorisations`` counts them)."""
+
+    kind = "split"
+
+    def __init__(self, F: np.ndarray, diag: np.ndarray, B: sp.spmatrix):
+        self.F, self.FT, self.diag = F, F.T, np.asarray(diag, float)
+        self.B = sp.csc_matrix(B)
+        self.I = sp.identity(F.shape[0], format="csc")
+        self.rank = F.shape[1]
+        self.factorisations = 0
+        self._rho = None
+
+    def _factor(self, rho):
+        H = (rho * (self.I + self.B) + sp.diags(2.0 * self.diag)).tocsc()
+        self._H_solve = spla.factorized(H)
+        G = self._H_solve(self.F) if self.rank else np.zeros_like(self.F)
+        C = self.FT @ G
+        C[np.diag_indices_from(C)] += 0.5
+        L = sla.cholesky(0.5 * (C + C.T), lower=True, check_finite=False)
+        self.G = sla.solve_triangular(L, G.T, lower=True, check_finite=False).T
+        self.GT = self.G.T
+        self._rho = rho
+        self.factorisations += 1
+
+    def solve(self, v, rho):
+        if rho != self._rho:
+            self._factor(rho)
+        return self._H_solve(v) - self.G @ (self.GT @ v)
+
+    def quad(self, v) -> float:
+        """v^T Q~ v."""
+        m = self.FT @ v
+        return float(m @ m + v @ (self.diag * v))
+
+    def gram_times(self, v) -> np.ndarray:
+        """Q~ v."""
+        return self.F @ (self.FT @ v) + self.diag * v
+
+
+def lowrank_data_factor(sc, rank_tol: float) -> np.ndarray:
+    """F (n, r) with A^T A ~ F F^T (pivoted Cholesky of Q - lam diag(d^2), remainder PSD;
+    ``rank_tol`` relative to its largest row 1-norm)."""
+    AtA = np.array(sc.gram, order="F")
+    AtA[np.diag_indices_from(AtA)] -= sc.lam * sc.d ** 2
+    n = AtA.shape[0]
+    bound = float(np.max(np.sum(np.abs(AtA), axis=1)))
+    L, piv, rank, info = lapack.dpstrf(AtA, tol=rank_tol * bound, lower=1, overwrite_a=1)
+    if info < 0:
+        raise RuntimeError(f"dpstrf: illegal argument {-info}")
+    F = np.zeros((n, rank))
+    F[piv - 1] = np.tril(L[:, :rank])
+    return F
+
+
 #: the last TV factorisation, kept only for runs with ``reuse_factor`` (module docstring)
 _TV_FACTOR_CACHE: dict = {}
 
 
-def _tv_gram_solver(Q, tv_op, op, opT, beta: float, o: dict):
+def _tv_gram_solver(sc, op, opT, beta: float, o: dict):
     """(TVSpectralSolver for Q and beta, reused?). With ``o["reuse_factor"]`` the last one is
     kept and reused when Q and the TV operator are the very same objects (a TV reweighting of
     one problem, :func:`polnlos_opt.problem.weights.reweighted`) and factor, rank_tol and beta
     agree."""
-    key = (o["factor"], float(o["rank_tol"]), beta)
+    Q, tv_op = sc.gram, sc.tv_op
+    key = (o["tv_factor"], o["factor"], float(o["rank_tol"]), beta)
     last = _TV_FACTOR_CACHE.get("last")
     if o["reuse_factor"] and last is not None and last[0] is Q and last[1] is tv_op \
             and last[2] == key:
         return last[3], True
-    gram0 = make_gram_solver(Q, o["factor"], o["rank_tol"])
-    H = sp.identity(Q.shape[0], format="csc") + beta ** 2 * (opT @ op)
-    gram = TVSpectralSolver(gram0.M, H)
-    del gram0
+    B = beta ** 2 * (opT @ op)
+    if o["tv_factor"] == "split":
+        gram = TVSplitSolver(lowrank_data_factor(sc, o["rank_tol"]), sc.lam * sc.d ** 2, B)
+    else:
+        gram0 = make_gram_solver(Q, o["factor"], o["rank_tol"])
+        gram = TVSpectralSolver(gram0.M, sp.identity(Q.shape[0], format="csc") + B)
+        del gram0
     if o["reuse_factor"]:
         _TV_FACTOR_CACHE["last"] = (Q, tv_op, key, gram)
     return gram, False
@@ -463,8 +556,10 @@ def _solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) ->
     op = sp.csr_matrix(sc.tv_op)
     opT = sp.csr_matrix(op.T)
     tv, beta = float(sc.tv_weight), float(o["tv_scale"])
-    if o["factor"] == "chol":
-        raise ValueError("factor: 'chol' is not available for TV problems; use 'lowrank' or 'eig'")
+    if o["tv_factor"] == "spectral":
+        if o["factor"] == "chol":
+            raise ValueError("factor: 'chol' is not available for TV problems with tv_factor "
+                             "'spectral'; use 'lowrank' or 'eig'")
     z1 = _start(problem, o["x0"], project)
     z2 = beta * (op @ z1)
     n1, n2 = n, z2.size
@@ -473,7 +568,7 @@ def _solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) ->
     tracer.start()
     t0 = tracer.t0
     deadline = t0 + options.time_limit
-    gram, reused = _tv_gram_solver(Q, sc.tv_op, op, opT, beta, o)
+    gram, reused = _tv_gram_solver(sc, op, opT, beta, o)
     factor_seconds = time.perf_counter() - t0
 
     rho, alpha = float(o["rho0"]), float(o["alpha"])
@@ -487,13 +582,13 @@ def _solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) ->
         Dz = op @ z1
         norms = np.repeat(group_norms(Dz), 2)
         p0 = np.where(norms > 0, tv * Dz / np.maximum(norms, 1e-300), 0.0)
-        w2 = p0 / (beta * float(o["rho0"]))
-        w1 = (2.0 * b - 2.0 * (Q @ z1) - opT @ p0) / float(o["rho0"])
+        w2 = p0 / (beta * rho)
+        w1 = (2.0 * b - 2.0 * gram.gram_times(z1) - opT @ p0) / rho
     z_out = z1.copy()
     fallback, res_prev = None, np.inf
     status, k = "max_iter", 0
     r_prim = r_dual = gap = float("inf")
-    counts = {"rho_changes": 0, "anderson_rejected": 0}
+    counts = {"rho_changes": 0, "anderson_rejected": 0, "exact_checks": 0}
     history = []
     for k in range(1, options.max_iter + 1):
         xt = gram.solve(b2 + rho * (z1 - w1) + (rho * beta) * (opT @ (z2 - w2)), rho)
@@ -518,20 +613,24 @@ def _solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) ->
             scale_d = max(float(np.max(np.abs(b2))), y_abs, 1e-300)
             r_prim, r_dual = prim / scale_p, dual / scale_d
         if check:
-            Qz = Q @ z1p
-            zQz = float(z1p @ Qz)
+            # cheap bound first: z^T (Q - Q~) z >= 0 is left out until the rest certifies
+            zQz_low = gram.quad(z1p)
             Dz = op @ z1p
             tv_z = float(np.sum(group_norms(Dz)))
-            f_z = zQz - float(b2 @ z1p) + yty + tv * tv_z
+            lin = yty - float(b2 @ z1p) + tv * tv_z
             p = project_groups((beta * rho) * w2p, tv)
             v = b2 - 2.0 * gram.gram_times(xt) - opT @ p
-            cert = (gram.quad(z1p - xt) + max(zQz - gram.quad(z1p), 0.0)
-                    + max(support_function(K, v) - float(v @ z1p), 0.0)
+            cert = (gram.quad(z1p - xt) + max(support_function(K, v) - float(v @ z1p), 0.0)
                     + max(tv * tv_z - float(p @ Dz), 0.0))
-            gap = cert / max(f_z, floor)
+            gap = cert / max(zQz_low + lin, floor)
+            if gap <= options.tol:
+                counts["exact_checks"] += 1
+                zQz = float(z1p @ (Q @ z1p))
+                cert += max(zQz - zQz_low, 0.0)
+                gap = cert / max(zQz + lin, floor)
             history.append((k, time.perf_counter() - t0, gap, r_prim, r_dual, rho))
             if options.verbose:
-                print(f"admm-tv {k:6d} f {f_z:.12e} gap {gap:.2e} r_p {r_prim:.2e} "
+                print(f"admm-tv {k:6d} f {zQz_low + lin:.12e} gap {gap:.2e} r_p {r_prim:.2e} "
                       f"r_d {r_dual:.2e} rho {rho:.2e}")
             if gap <= options.tol:
                 status = "optimal"
@@ -568,11 +667,15 @@ def _solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) ->
     tracer.add(z_out)
     solve_seconds = time.perf_counter() - t0
     info = {"r_prim": r_prim, "r_dual": r_dual, "certified_gap": gap, "rho": rho, **counts,
-            "factor": o["factor"], "rank": gram.rank, "factor_seconds": factor_seconds,
-            "factor_reused": reused, "gap_tol": options.tol, "tv_scale": beta, "anderson": int(o["anderson"]),
+            "factor": "split" if isinstance(gram, TVSplitSolver) else o["factor"],
+            "rank": gram.rank,
+            "factorisations": getattr(gram, "factorisations", 1),
+            "factor_seconds": factor_seconds, "factor_reused": reused, "gap_tol": options.tol,
+            "tv_scale": beta, "anderson": int(o["anderson"]),
             "history": history}
     return Result(backend=NAME, x=problem.from_scaled(z_out), status=status, iterations=k,
                   build_seconds=build_seconds, solve_seconds=solve_seconds,
                   trace=tracer.finish(problem),
                   message=f"admm (TV) {status} after {k} iterations (certified gap {gap:.2e})",
                   info=info)
+
