@@ -138,3 +138,24 @@ def spread(stats: dict, key: str = "err") -> str:
     if not stats.get("n_ok"):
         return f"n/a ({stats.get('statuses')})"
     return f"{stats[key + '_mean']:.3f} [{stats[key + '_min']:.3f}, {stats[key + '_max']:.3f}]"
+
+
+def at_grid(scene: forward.Scene, rows: int | None, patches: int | None) -> forward.Scene:
+    """``scene`` with a rows x rows monitor (same screen size: the pitch scales) and
+    patches x patches wall patches (same ROI); None keeps the scene's own grid."""
+    changes = {}
+    if rows:
+        mo = scene.monitor
+        changes["monitor"] = {"rows": rows, "cols": rows,
+                              "pixel_pitch": mo.pixel_pitch * mo.rows / rows}
+    if patches:
+        changes["camera"] = {"patches": (patches, patches)}
+    return scene.with_changes(**changes) if changes else scene
+
+
+def add_grid_args(ap, rows: int | None = None, patches: int | None = None) -> None:
+    """--rows / --patches: run a scene at a smaller grid (stated in the output)."""
+    ap.add_argument("--rows", type=int, default=rows,
+                    help=f"monitor rows = cols (default {rows or 'the scene own'})")
+    ap.add_argument("--patches", type=int, default=patches,
+                    help=f"wall patches per side (default {patches or 'the scene own'})")

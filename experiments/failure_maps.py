@@ -139,6 +139,9 @@ def main(argv=None) -> int:
     ap.add_argument("--backends", nargs="+", default=BACKENDS)
     ap.add_argument("--lam", type=float, default=1e-5)
     ap.add_argument("--ref-seeds", type=int, default=5)
+    ap.add_argument("--resume", action="store_true",
+                    help="keep the cells already in --out's failure_maps.csv (written after "
+                         "every cell) and run only the missing ones")
     ap.set_defaults(time_limit=20.0)
     args = ap.parse_args(argv)
     base = base_scene(args.base, args.quick)
@@ -148,6 +151,9 @@ def main(argv=None) -> int:
         args.time_limit = min(args.time_limit, 2.0)
     out = Path(args.out)
     rows, refs = [], []
+    if args.resume and (out / "failure_maps_reference.csv").exists():
+        rows, refs = _read(out / "failure_maps.csv"), _read(out / "failure_maps_reference.csv")
+    done = {(r["black_level"], r["mismatch"], r["noise"]) for r in refs}
     for bl in args.black_levels:
         truth = base.with_changes(monitor={"black_level": bl})
         ltm_true = forward.build_ltm(truth, "linear")
@@ -157,6 +163,12 @@ def main(argv=None) -> int:
             ltm_assumed = ltm_true if assumed is truth else forward.build_ltm(assumed, "linear")
             ref_low = None
             for noise in args.noise:
+                if (bl, mm, noise) in done:
+                    old = next(r for r in refs if (r["black_level"], r["mismatch"], r["noise"])
+                               == (bl, mm, noise))
+                    ref_low = old["ref_err_mean"] if ref_low is None else ref_low
+                    low_true_err = ref_low if low_true_err is None else low_true_err
+                    continue
                 errs, ref = [], None
                 for seed in range(args.ref_seeds):
                     p = cell_problem(truth, assumed, ltm_true, ltm_assumed, noise=noise,
@@ -199,11 +211,29 @@ def main(argv=None) -> int:
                                  "mode": mode, "evidence": evidence,
                                  "message": getattr(res, "message", "")})
                     print(f"   {name:12s} {mode:16s} {evidence} ({sec:.1f} s)", flush=True)
+                write_table(rows, out / "failure_maps.csv")  # every finished cell is kept
+                write_table(refs, out / "failure_maps_reference.csv")
     write_table(rows, out / "failure_maps.csv")
     write_table(refs, out / "failure_maps_reference.csv")
     _figure(rows, args, out / "failure_maps.png")
     _markdown(rows, refs, args, base, out / "failure_maps.md")
     return 0
+
+
+def _read(path: Path) -> list[dict]:
+    """Rows of an earlier run's CSV, numbers as floats."""
+    import csv
+
+    def num(v):
+        try:
+            return float(v)
+        except ValueError:
+            return v
+
+    with path.open() as f:
+        return [{k: (num(v) if k not in ("backend", "mismatch", "mode", "evidence", "status",
+                                         "message", "ref_source") else v)
+                 for k, v in r.items()} for r in csv.DictReader(f)]
 
 
 def _figure(rows, args, path: Path) -> None:

@@ -24,7 +24,7 @@ import forward
 from forward.images import make_image
 from polnlos_opt.problem import Problem
 
-from common import markdown_table, parser, save_figure, scene_of, solve, write_table, write_text
+from common import add_grid_args, at_grid, markdown_table, parser, save_figure, scene_of, solve, write_table, write_text
 
 
 def channel_problem(template: Problem, scene, ltm, channel_img, noise, seed, lam):
@@ -54,13 +54,16 @@ def main(argv=None) -> int:
                     help="relative weights; the oracle on the first image's R channel, seed 0")
     ap.add_argument("--seeds", type=int, default=5)
     ap.set_defaults(backend="admm")
+    add_grid_args(ap, 16, 24)
     args = ap.parse_args(argv)
+    if args.quick:
+        args.rows = args.patches = None
     if args.quick:
         args.scenes, args.images, args.lams, args.seeds = ["glossy-close-tiny"], ["coin"], [1e-5], 2
     out = Path(args.out)
     rows, recon = [], {}
     for sname in args.scenes:
-        scene = forward.load_scene(sname)
+        scene = at_grid(forward.load_scene(sname), args.rows, args.patches)
         mo = scene.monitor
         for model in ("linear", "intensity"):
             ltm = forward.build_ltm(scene, model)

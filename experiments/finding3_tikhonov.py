@@ -22,7 +22,7 @@ import numpy as np
 import forward
 from polnlos_opt.problem.assemble import make_problem
 
-from common import markdown_table, parser, save_figure, scene_of, solve, write_table, write_text
+from common import add_grid_args, at_grid, markdown_table, parser, save_figure, scene_of, solve, write_table, write_text
 
 
 def main(argv=None) -> int:
@@ -33,13 +33,16 @@ def main(argv=None) -> int:
     ap.add_argument("--image", default="smiley")
     ap.add_argument("--seeds", type=int, default=5)
     ap.set_defaults(backend="admm")
+    add_grid_args(ap, 16, 24)
     args = ap.parse_args(argv)
+    if args.quick:
+        args.rows = args.patches = None
     if args.quick:
         args.scenes, args.lams, args.seeds = ["glossy-close-tiny"], [1e-6, 1e-3], 2
     out = Path(args.out)
     rows = []
     for sname in args.scenes:
-        scene = forward.load_scene(sname)
+        scene = at_grid(forward.load_scene(sname), args.rows, args.patches)
         ltms = {m: forward.build_ltm(scene, m) for m in ("linear", "intensity")}
         for model, ltm in ltms.items():
             for gamma in ("s0", "identity"):

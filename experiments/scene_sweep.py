@@ -30,7 +30,7 @@ import forward
 from polnlos_opt import backends
 from polnlos_opt.problem.assemble import make_problem
 
-from common import markdown_table, parser, save_figure, write_table, write_text
+from common import at_grid, markdown_table, parser, save_figure, write_table, write_text
 
 #: parameter -> (values, how to apply a value to a scene)
 SWEEPS = {
@@ -46,12 +46,7 @@ PIPELINES = {"polarised": "linear", "intensity": "intensity",
 
 def base_scene(name: str, quick: bool) -> forward.Scene:
     """The base scene at the sweep's grid size (screen size and ROI kept)."""
-    scene = forward.load_scene(name)
-    rows, patches = (6, 10) if quick else (16, 24)
-    mo = scene.monitor
-    pitch = mo.pixel_pitch * mo.rows / rows
-    return scene.with_changes(monitor={"rows": rows, "cols": rows, "pixel_pitch": pitch},
-                              camera={"patches": (patches, patches)})
+    return at_grid(forward.load_scene(name), *((6, 10) if quick else (16, 24)))
 
 
 def vary(scene: forward.Scene, param: str, value: float) -> forward.Scene:

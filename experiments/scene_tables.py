@@ -37,7 +37,7 @@ import forward
 from forward.scene import Occluder
 from polnlos_opt.problem.assemble import make_problem
 
-from common import markdown_table, parser, seed_statistics, spread, write_table, write_text
+from common import add_grid_args, at_grid, markdown_table, parser, seed_statistics, spread, write_table, write_text
 from scene_library import camera_scene, pipelines_for
 
 SCENES = ["thesis", "occluder", "glossy", "lcd", "unpolarised", "close", "glossy-close",
@@ -89,14 +89,17 @@ def main(argv=None) -> int:
     ap.add_argument("--regularisers", nargs="+", default=["tikhonov", "tv"])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--tol", type=float, default=1e-6)
+    add_grid_args(ap, 16, 24)
     args = ap.parse_args(argv)
+    if args.quick:
+        args.rows = args.patches = None
     names = args.scenes or (QUICK_SCENES if args.quick else SCENES)
     if args.quick:
         args.noise, args.lams, args.tvs, args.seeds = [1e-2], [1e-5], [1e-5], 2
     out = Path(args.out)
     rows = []
     for name in names:
-        base = load(name)
+        base = at_grid(load(name), args.rows, args.patches)
         for pipe, model in pipelines_for(base).items():
             scene = camera_scene(base, pipe)
             ltm = forward.build_ltm(scene, model)
