@@ -48,11 +48,11 @@ def format_bytes(n: float) -> str:
     return f"{int(n)} B"
 
 
-def require_memory(nbytes: float, what: str, field: str) -> None:
-    """Raise :class:`InsufficientMemoryError` naming ``field`` if ``nbytes`` (the estimate
-    for ``what``) exceeds :data:`HEADROOM` x the available memory."""
+def require_memory(nbytes: float, what: str, field: str, *, hint: str = "use a smaller grid",
+                   error: type = InsufficientMemoryError) -> None:
+    """Raise ``error`` (an :class:`InsufficientMemoryError`) naming ``field`` if ``nbytes``
+    (the estimate for ``what``) exceeds :data:`HEADROOM` x the available memory."""
     avail = available_bytes()
     if avail is not None and nbytes > HEADROOM * avail:
-        raise InsufficientMemoryError(
-            f"{field}: {what} would need about {format_bytes(nbytes)}, more than this machine's "
-            f"available memory ({format_bytes(avail)}); use a smaller grid")
+        raise error(f"{field}: {what} would need about {format_bytes(nbytes)}, more than this "
+                    f"machine's available memory ({format_bytes(avail)}); {hint}")

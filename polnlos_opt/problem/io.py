@@ -61,7 +61,7 @@ import numpy as np
 import scipy.io as sio
 import scipy.sparse as sp
 
-from forward.memory import require_memory
+from forward.memory import InsufficientMemoryError, require_memory
 
 from .core import Problem, ProblemError
 
@@ -87,6 +87,10 @@ _MAT_ITEMSIZE = {"double": 8, "single": 4, "int8": 1, "uint8": 1, "int16": 2, "u
 class ProblemFileError(ProblemError):
     """A problem file that cannot be read or breaks the schema; the message names the file
     and the key."""
+
+
+class ProblemFileTooLarge(ProblemFileError, InsufficientMemoryError):
+    """A problem file whose arrays (or quadratic form) would not fit in memory."""
 
 
 def problem_arrays(p: Problem) -> dict:
@@ -310,7 +314,8 @@ def _read_npz(path: Path) -> dict:
                            f"store a numeric array")
             headers[key] = (info, shape, dtype)
         total = sum(math.prod(shape) * dtype.itemsize for _, shape, dtype in headers.values())
-        require_memory(total, "reading its arrays", f"problem file {path}")
+        require_memory(total, "reading its arrays", f"problem file {path}",
+                       hint="the declared array sizes do not fit", error=ProblemFileTooLarge)
         arrays = {}
         for key, (info, _, _) in headers.items():
             try:
@@ -335,7 +340,8 @@ def _read_mat(path: Path) -> dict:
             raise fail(f"{name}: a MATLAB {cls} array is not accepted; store a numeric array "
                        f"or a string")
         total += math.prod(shape) * _MAT_ITEMSIZE.get(cls, 0)
-    require_memory(total, "reading its arrays", f"problem file {path}")
+    require_memory(total, "reading its arrays", f"problem file {path}",
+                   hint="the declared array sizes do not fit", error=ProblemFileTooLarge)
     try:
         d = sio.loadmat(path, squeeze_me=True, chars_as_strings=True)
     except Exception as e:  # truncated or corrupt data after a readable directory
@@ -389,7 +395,8 @@ def load_problem(path: str | Path) -> Problem:
         raise r.fail("A: missing; needs 'A' or 'A_data', 'A_indices', 'A_indptr', 'A_shape'")
     m, n = A.shape
     require_memory(8.0 * n * n, f"the dense n x n quadratic form of its n = {n} unknowns",
-                   f"problem file {path}: A")
+                   f"problem file {path}: A", hint="every backend forms it",
+                   error=ProblemFileTooLarge)
     version = r.scalar("schema_version", integer=True) if "schema_version" in d else 1
     if version < 1:
         raise r.fail(f"schema_version: must be >= 1, got {version}")
