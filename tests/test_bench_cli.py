@@ -153,8 +153,11 @@ def test_log_lines_instead_of_a_bar_when_not_a_terminal(tmp_path):
                         str(tmp_path / "out"), "--jobs", "1", "--no-report"], cwd=ROOT,
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    lines = [x for x in r.stderr.splitlines() if " bench small " in x]
-    assert len(lines) == 4 and all(len(x) < 200 for x in lines)
+    logged = [x for x in r.stderr.splitlines() if " bench small " in x]
+    assert all(len(x) < 200 for x in logged)
+    refs = [x for x in logged if "reference of tiny|intensity" in x]
+    lines = [x for x in logged if x not in refs]
+    assert len(refs) == 2 and all(": optimal" in x for x in refs)
     assert [x.split(" bench small ")[1].split(":")[0] for x in lines] == ["1/4", "2/4", "3/4", "4/4"]
     assert "\r" not in r.stderr and "it/s" not in r.stderr
 
@@ -172,6 +175,13 @@ def test_progress_uses_a_bar_only_on_a_terminal():
     p = Progress(3, "x", quiet=True, stream=quiet)
     p.skipped(3, "why")
     assert quiet.getvalue() == ""
+    log = io.StringIO()
+    p = Progress(3, "x", stream=log)
+    p.heartbeat(2)
+    assert log.getvalue() == ""
+    p.last_line -= Progress.HEARTBEAT
+    p.heartbeat(2)
+    assert "still running: 2 task(s)" in log.getvalue() and log.getvalue().count("\n") == 1
 
 
 def test_lock_is_taken_before_benchmark_json_is_written(tmp_path):
@@ -259,3 +269,17 @@ def test_timed_out_reference_is_retried_and_its_runs_rejudged(tmp_path):
 def test_repeat_run_ids_round_trip():
     assert repeat_run_id("abc", 0) == "abc" and split_run_id("abc") == ("abc", 0)
     assert split_run_id(repeat_run_id("abc", 3)) == ("abc", 3)
+
+
+def test_readme_leads_to_the_output_and_documents_every_column():
+    from polnlos_opt.bench.tables import columns_markdown
+
+    text = (ROOT / "README.md").read_text()
+    first_block = text.split("```sh\n", 1)[1].split("```", 1)[0].splitlines()
+    assert first_block[0].startswith("make run") and first_block[1].startswith("make test")
+    for needed in ("Python >= 3.11", ".venv/bin/polnlos", "source .venv/bin/activate",
+                   "results/bench-default/report.html", 'pd.read_parquet("results/bench-default/'
+                   'results.parquet")', "--backends admm,clarabel", "--scenarios S1,S3",
+                   "--force", "--repeat 5"):
+        assert needed in text, needed
+    assert columns_markdown() in text

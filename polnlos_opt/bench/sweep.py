@@ -188,7 +188,10 @@ def reference_is_final(ref: ReferenceRecord, time_limit: float) -> bool:
 
 class Progress:
     """Progress of a sweep on stderr: a tqdm bar on a terminal; otherwise (a log file, CI)
-    one line per finished run, so a log never holds a bar of thousands of characters."""
+    one line per finished run and per certified reference, and a line after
+    ``HEARTBEAT`` s without one, so a log never holds a bar of thousands of characters."""
+
+    HEARTBEAT = 60.0  #: s of silence after which a log gets a "still running" line
 
     def __init__(self, total: int, name: str, *, quiet: bool = False, stream=None):
         import sys
@@ -197,6 +200,7 @@ class Progress:
         self.total, self.name, self.quiet = total, name, quiet
         self.n = self.failures = 0
         self.bar = None
+        self.last_line = time.monotonic()
         if not quiet and hasattr(self.stream, "isatty") and self.stream.isatty():
             from tqdm import tqdm
 
@@ -213,6 +217,18 @@ class Progress:
             self.stream.write(f"[{time.strftime('%H:%M:%S')}] bench {self.name} "
                               f"{self.n}/{self.total}: {text}\n")
             self.stream.flush()
+            self.last_line = time.monotonic()
+
+    def reference_done(self, scenario: str, status: str, seconds) -> None:
+        """A problem's reference is recorded (its runs start now)."""
+        t = f", {seconds:.3g} s" if isinstance(seconds, (int, float)) and math.isfinite(seconds) \
+            else ""
+        self._line(f"reference of {scenario}: {status}{t}")
+
+    def heartbeat(self, running: int) -> None:
+        """Called while waiting: a line in a log after HEARTBEAT s of silence."""
+        if time.monotonic() - self.last_line >= self.HEARTBEAT:
+            self._line(f"still running: {running} task(s) (LTMs, references or runs)")
 
     def run_done(self, run, status: str, seconds, ok: bool) -> None:
         """One run is recorded (``ok``: successful at its tier)."""
@@ -387,6 +403,7 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
     try:
         while pending:
             done, _ = executor.wait(set(pending))
+            progress.heartbeat(len(pending))
             for fut in done:
                 task, run = pending.pop(fut)
                 try:
@@ -408,6 +425,8 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
                                  json.dumps(res, default=float))
                     tbl["references"].append([rec.row()])
                     refs[task["id"]] = rec
+                    progress.reference_done(rec.scenario, rec.status, _float(rec.seconds)
+                                            + _float(rec.certify_seconds or 0.0))
                     submit_runs(task["id"])
                 else:
                     ok = record_run(tbl, run, res, refs[run.problem.key], info[run.problem.key],
