@@ -114,7 +114,7 @@ def test_parquet_is_typed_and_documented(swept):
     assert str(df["seconds"].dtype) == "float64" and str(df["iterations"].dtype) == "Int64"
     assert str(df["success"].dtype) == "boolean" and str(df["backend"].dtype) == "string"
     assert json.loads(df["options"].iloc[0])["time_limit"] == 5.0
-    assert sorted(df["repeat"]) == [0, 1]
+    assert sorted(df["repeat"]) == [0, 1] and list(df["jobs"]) == [1, 1]
     schema = pq.read_schema(out / "results.parquet")
     for name, _, doc in docs + DERIVED_COLUMNS:
         assert doc and schema.field(name).metadata[b"description"].decode() == doc
@@ -144,6 +144,7 @@ def test_jobs_above_one_prints_a_note_and_is_recorded(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "note: 2 runs at once" in err and "--jobs 1" in err
     assert json.loads((out / "benchmark.json").read_text())["jobs"] == 2
+    assert list(pd.read_parquet(out / "results.parquet")["jobs"]) == [2, 2]
 
 
 def test_log_lines_instead_of_a_bar_when_not_a_terminal(tmp_path):

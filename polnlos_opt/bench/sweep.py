@@ -45,7 +45,7 @@ from .record import (OUTCOME_FIELDS, ReferenceRecord, RunRecord, TraceRecord, re
                      run_verdicts)
 from .spec import Benchmark, BenchmarkError
 from .tables import (atomic_write, open_tables, repeat_run_id, runs_frame, split_run_id,
-                     write_parquet, write_timings)
+                     sweeps_of, write_parquet, write_timings)
 
 PREPARE_TIME_LIMIT = 3600.0  #: s for building one LTM and its problems
 
@@ -445,8 +445,8 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
                            failures=n_fail, problem_errors=errors,
                            seconds=time.monotonic() - t_begin, jobs=executor.jobs)
     if tbl["results"].read():
-        runs_table = runs_frame(tbl["results"].read())
-        write_parquet(out)
+        runs_table = runs_frame(tbl["results"].read(), sweeps_of(out))
+        write_parquet(out, runs_table)
         write_timings(out, runs_table)
     if report:
         from .report import ReportError, write_report

@@ -116,6 +116,8 @@ DERIVED_COLUMNS = [
     ("run_group", "string", "run_id of repetition 0 (run_id without '-r<k>'): group by it to "
                             "aggregate the repetitions of --repeat N"),
     ("repeat", "Int64", "repetition of the run, 0 to N-1 under --repeat N (0 without it)"),
+    ("jobs", "Int64", "runs executing at once in the sweep that wrote the row (from "
+                      "benchmark.json's sweeps; empty for rows older than that record)"),
 ]
 #: the suffix of repetition k >= 1 of a run id
 REPEAT_SUFFIX = "-r"
@@ -134,10 +136,13 @@ def split_run_id(run_id: str) -> tuple[str, int]:
     return run_id, 0
 
 
-def runs_frame(rows: list[dict]):
+def runs_frame(rows: list[dict], sweeps: list | None = None):
     """The results rows (text cells, :meth:`Table.read`) as a typed DataFrame: the last row of
     each run id, RunRecord's columns with pandas nullable types (string, float64, Int64,
-    boolean; dict columns as JSON text), then :data:`DERIVED_COLUMNS`."""
+    boolean; dict columns as JSON text), then :data:`DERIVED_COLUMNS`; ``sweeps`` is
+    benchmark.json's list of sweeps ({started_at, jobs, ...}), the source of ``jobs``."""
+    import bisect
+
     import pandas as pd
 
     df = pd.DataFrame(rows, columns=RESULT_COLUMNS).drop_duplicates("run_id", keep="last")
@@ -156,17 +161,38 @@ def runs_frame(rows: list[dict]):
     groups = [split_run_id(r) for r in frame["run_id"]]
     frame["run_group"] = pd.array([g for g, _ in groups], dtype="string")
     frame["repeat"] = pd.array([k for _, k in groups], dtype="Int64")
+    marks = sorted((str(w.get("started_at", "")), w.get("jobs")) for w in sweeps or []
+                   if isinstance(w, dict) and isinstance(w.get("jobs"), int))
+    starts = [m for m, _ in marks]
+
+    def jobs_of(t):
+        i = bisect.bisect_right(starts, str(t)) - 1
+        return marks[i][1] if i >= 0 else None
+
+    frame["jobs"] = pd.array([jobs_of(t) for t in frame["started_at"]], dtype="Int64")
     return frame
 
 
-def write_parquet(out: Path) -> Path:
-    """Write ``results.parquet`` of an output folder (temp file + rename) from its
-    ``results.csv``; each column's description is in the Parquet schema's field metadata."""
+def sweeps_of(out: Path) -> list:
+    """benchmark.json's list of sweeps of an output folder ([] without a readable one)."""
+    try:
+        meta = json.loads((Path(out) / "benchmark.json").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return []
+    sweeps = meta.get("sweeps") if isinstance(meta, dict) else None
+    return sweeps if isinstance(sweeps, list) else []
+
+
+def write_parquet(out: Path, runs=None) -> Path:
+    """Write ``results.parquet`` of an output folder (temp file + rename): ``runs``
+    (:func:`runs_frame`), by default read from its ``results.csv``; each column's description
+    is in the Parquet schema's field metadata."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     out = Path(out)
-    df = runs_frame(Table(out / "results.csv", RESULT_COLUMNS).read())
+    df = runs if runs is not None else runs_frame(
+        Table(out / "results.csv", RESULT_COLUMNS).read(), sweeps_of(out))
     table = pa.Table.from_pandas(df, preserve_index=False)
     docs = {name: doc for name, _, doc in column_docs(RunRecord) + DERIVED_COLUMNS}
     schema = pa.schema([f.with_metadata({"description": docs[f.name]}) for f in table.schema],
