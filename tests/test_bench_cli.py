@@ -284,3 +284,31 @@ def test_readme_leads_to_the_output_and_documents_every_column():
                    "--force", "--repeat 5"):
         assert needed in text, needed
     assert columns_markdown() in text
+
+
+def test_report_is_written_while_the_lock_is_held(tmp_path, monkeypatch):
+    import fcntl
+    import os
+
+    import polnlos_opt.bench.report as report
+
+    seen = {}
+
+    def probe(out):
+        fd = os.open(Path(out) / ".lock", os.O_RDWR)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            seen["locked"] = False
+        except BlockingIOError:
+            seen["locked"] = True
+        finally:
+            os.close(fd)
+        return Path(out) / "report.md"
+
+    monkeypatch.setattr(report, "write_report", probe)
+    s = run_benchmark(benchmark_from_dict(small(backends=("clarabel",))), tmp_path / "out",
+                      jobs=1, quiet=True, scenarios=["S1"], report=True)
+    assert seen == {"locked": True} and s.report == tmp_path.resolve() / "out" / "report.md"
+    lock = _lock_out_dir(tmp_path / "out")  # released once run_benchmark returned
+    os.close(lock)
+

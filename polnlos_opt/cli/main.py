@@ -497,6 +497,10 @@ def main(argv=None) -> int:
             with library_output_to_stderr():
                 return args.func(args)
         return args.func(args)
+    except BrokenPipeError:  # stdout closed early (polnlos ... | head): not an error
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
     except (ValueError, CLIError, OSError) as e:  # SceneError and ProblemError are ValueErrors
         print(f"error: {e}", file=sys.stderr)
         return 2
