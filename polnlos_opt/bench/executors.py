@@ -116,7 +116,7 @@ class DaskExecutor:
             logging.getLogger(n).setLevel(logging.CRITICAL)
         try:
             self.client = Client(address, timeout=30)
-        except (OSError, TimeoutError) as e:
+        except Exception as e:  # OSError, TimeoutError, ValueError for a malformed address
             self._restore_logging()
             raise BenchmarkError(f"--dask: cannot connect to scheduler {address!r} ({e})") from None
         try:

@@ -87,7 +87,7 @@ def prepare(task: dict, send) -> dict:
                              constraints=pt["constraints"], tikhonov=pt["tikhonov"],
                              frames=pt["frames"], ltm=ltm)
             out["problems"][pt["key"]] = save_cached_problem(p, Path(pt["path"]))
-        except (forward.SceneError, ValueError, MemoryError) as e:
+        except (forward.SceneError, ValueError, MemoryError, OSError) as e:
             out["errors"][pt["key"]] = f"{type(e).__name__}: {e}"
     return out
 

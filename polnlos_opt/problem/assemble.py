@@ -164,10 +164,15 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
         y = y - ltm.offset
     else:
         y, std = y_clean.copy(), np.zeros_like(y_clean)
-    if noise > 0:
-        sigma = noise * float(np.max(y_clean[0::ltm.n_out]))
-        y = y + rng.normal(0.0, sigma, y.shape)
-        std = np.sqrt(std ** 2 + sigma ** 2)
+    with np.errstate(over="ignore", invalid="ignore"):
+        if noise > 0:
+            sigma = np.float64(noise) * np.max(y_clean[0::ltm.n_out])
+            y = y + rng.normal(0.0, sigma, y.shape) if np.isfinite(sigma) else y + np.inf
+            std = np.sqrt(std ** 2 + sigma ** 2)
+        finite = bool(np.all(np.isfinite(y)) and np.isfinite(y @ y) and np.all(np.isfinite(std)))
+    if not finite:
+        raise ProblemError(f"noise: {noise:g} x max(s0) makes the measurements too large for "
+                           f"float64 (y^T y overflows); use a noise fraction such as 0.01")
     meta["model_mismatch"] = float(np.linalg.norm(y_model - y_clean)
                                    / max(np.linalg.norm(y_clean), np.finfo(float).tiny))
     return assemble_problem(scene, choice, ltm, y, lam=lam, tikhonov=tikhonov,
