@@ -150,6 +150,12 @@ def build_ltm(scene: Scene, model: str = "linear", *, dtype=np.float64, fmt: str
     dtype = np.dtype(dtype)
     if dtype not in (np.float64, np.float32):
         raise ValueError(f"dtype: must be float64 or float32, got {dtype}")
+    if isinstance(zero_tol, bool) or not isinstance(zero_tol, (int, float, np.integer, np.floating)) \
+            or not np.isfinite(zero_tol) or zero_tol < 0:
+        raise ValueError(f"zero_tol: must be a finite number >= 0, got {zero_tol!r}")
+    if isinstance(chunk_bytes, bool) or not isinstance(chunk_bytes, (int, np.integer)) \
+            or chunk_bytes < 1:
+        raise ValueError(f"chunk_bytes: must be a positive integer, got {chunk_bytes!r}")
     t0 = time.perf_counter()
     n_in, n_out = model_shape(scene, model)
     V, L = scene.camera.n_patches, scene.monitor.n_pixels
