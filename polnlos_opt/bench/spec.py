@@ -282,6 +282,25 @@ def _scene_spec(entry, i: int, base_dir: Path) -> SceneSpec:
     return dataclasses.replace(spec, label=label)
 
 
+def _check_memory(scenes: list, models: list) -> None:
+    """Refuse, before anything runs, a scene whose problems would not fit in memory
+    (:func:`polnlos_opt.problem.assemble.check_problem_memory`)."""
+    from forward.memory import InsufficientMemoryError
+    from forward.select import select_model
+
+    from ..problem.assemble import check_problem_memory
+
+    for i, sc in enumerate(scenes):
+        scene = sc.resolve(0.0)
+        for m in models:
+            try:
+                check_problem_memory(scene, select_model(scene, m).model)
+            except InsufficientMemoryError as e:
+                raise BenchmarkError(f"grid.scenes[{i}] ({sc.label}), model {m}: {e}") from None
+            except ValueError:
+                continue  # a model the scene cannot use is reported where it is built
+
+
 def _backend_spec(entry, i: int, allow_custom: bool) -> list[BackendSpec]:
     where = f"backends[{i}]"
     if isinstance(entry, str):
@@ -382,6 +401,7 @@ def benchmark_from_dict(data: dict, *, base_dir: Path = Path("."), source: str =
     if len(set(labels)) != len(labels):
         raise BenchmarkError(f"grid.scenes: labels must be unique, got {labels}")
     models = _names(_list(grid, "models"), "grid.models", forward.MODELS, "model")
+    _check_memory(scenes, models)
     images = _names(_list(grid, "images"), "grid.images", IMAGE_NAMES, "image")
     bls = [_number({"grid.black_levels": b}, "grid.black_levels", 0, nonneg=True)
            for b in _list(grid, "black_levels")]
