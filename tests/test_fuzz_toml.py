@@ -319,6 +319,11 @@ def test_fuzz_benchmark_bytes(tmp_path, raw):
     (lambda d: d["grid"]["scenes"].append({"scene": "tiny", "label": "y", "monitor": 3}),
      "grid.scenes[2].monitor"),
     (lambda d: d.update(backends=[{"name": "admm", "max_iter": "100"}]), "backends[0].max_iter"),
+    (lambda d: d["grid"]["scenes"].append({"scene": "thesis", "label": "huge",
+                                           "camera": {"patches": [1000, 1000]},
+                                           "monitor": {"rows": 300, "cols": 300,
+                                                       "pixel_pitch": 0.001}}),
+     "available memory"),
 ])
 def test_benchmark_classes_of_the_issue(tmp_path, edit, field):
     d = base_benchmark()
