@@ -89,6 +89,7 @@ BAD_FLAGS = [
     (["solve", "--max-iter", "0"], "--max-iter"),
     (["solve", "--tol", "0"], "--tol"),
     (["solve", "--lam", "-1"], "--lam"),
+    (["solve", "--lam", "1e308"], "--lam"),
     (["solve", "--black-level", "1"], "--black-level"),
     (["solve", "--subdivide", "0"], "--subdivide"),
     (["solve", "--backend", "nosuch"], "--backend"),

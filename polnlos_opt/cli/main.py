@@ -379,8 +379,9 @@ def _add_problem_args(s, scene: str = "thesis", noise: float = 0.0) -> None:
     s.add_argument("--subdivide", type=number(int, min=1, max=8), default=2, metavar="N",
                    help="physics data: monitor pixels and wall patches split N x N, 1 to 8")
     s.add_argument("--seed", type=SEED, default=0, help="seed of the camera and Gaussian noise, >= 0")
-    s.add_argument("--lam", type=NONNEG, default=1e-4,
-                   help="Tikhonov weight relative to ||A||_2^2 (stored: lam * ||A||_2^2), >= 0")
+    s.add_argument("--lam", type=number(float, min=0, max=1e6), default=1e-4,
+                   help="Tikhonov weight relative to ||A||_2^2 (stored: lam * ||A||_2^2), 0 to "
+                        "1e6 (beyond, the regulariser alone decides and the scaling overflows)")
     s.add_argument("--tikhonov", choices=("s0", "identity"), default="s0",
                    help="Tikhonov operator: s0 only, or every component")
     s.add_argument("--constraints", choices=FRAMES, default="exact",
