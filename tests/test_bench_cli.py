@@ -240,6 +240,9 @@ def test_reference_finality():
     assert not reference_is_final(_ref(clarabel_status="time_limit"), 60.0)
     assert not reference_is_final(_ref(message="killed by the harness after 62 s"), 60.0)
     assert not reference_is_final(_ref(seconds=30.0, certify_seconds=25.0), 60.0)
+    from polnlos_opt.bench.executors import LOST_WORKER
+    assert not reference_is_final(_ref(status="optimal", objective=1.0,
+                                       message=f"{LOST_WORKER}: KilledWorker"), 60.0)
 
 
 def test_timed_out_reference_is_retried_and_its_runs_rejudged(tmp_path):

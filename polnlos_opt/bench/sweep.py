@@ -17,7 +17,8 @@ run's time limit: :func:`reuses_reference`.)
 Success (qpbenchmark, :func:`polnlos_opt.problem.verdict.success_flags`): the backend's
 status is ``optimal`` AND relative_gap <= tol AND max_violation <= tol at the tier's tol, and
 the tier is verifiable (:func:`.record.run_verdicts`); ``unsupported`` runs are ``n/a``.
-Rerunning skips run ids already in ``results.csv`` (``force``: reruns them); a reference
+Rerunning skips run ids already in ``results.csv`` (``force``: reruns them), except rows of
+tasks lost with their dask workers (:func:`.executors.retry_on_resume`); a reference
 that hit its time limit is not final: the next sweep computes it again and, once it is
 certified, reruns the runs that were judged without it. One sweep at a time writes a folder:
 an exclusive lock (released by the kernel if the sweep is killed) is taken before
@@ -37,7 +38,7 @@ from pathlib import Path
 
 from ..problem.verdict import TIERS, relative_gap_value
 from .cache import cached_problem_info
-from .executors import DaskExecutor, LocalExecutor
+from .executors import DaskExecutor, LocalExecutor, retry_on_resume
 from .grid import ProblemSpec, RunSpec, expand
 from .isolation import hard_limit, kill_live_workers
 from .metadata import run_metadata
@@ -177,7 +178,11 @@ def prepare_out_dir(out: str | Path) -> Path:
 def reference_is_final(ref: ReferenceRecord, time_limit: float) -> bool:
     """Whether a recorded reference is kept on resume: a certified one is; one that hit its
     time limit (Clarabel's status time_limit, killed by the harness, or the certification
-    using >= 90% of ``time_limit``) is retried by the next sweep; a quick failure is kept."""
+    using >= 90% of ``time_limit``) or was lost with its dask workers
+    (:func:`.executors.retry_on_resume`) is retried by the next sweep; a quick failure is
+    kept."""
+    if retry_on_resume({"message": ref.message}):  # lost with its dask workers
+        return False
     if ref.status == "optimal":
         return True
     spent = (ref.seconds or 0.0) + (ref.certify_seconds or 0.0)
@@ -317,7 +322,12 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
     except BaseException:
         executor.close(cancel=True)
         raise
-    finished = {r["run_id"]: r["reference_status"] for r in tbl["results"].read()}
+    finished = {}  # run id -> reference status of its last row, if that row is final
+    for r in tbl["results"].read():
+        if retry_on_resume(r):  # lost with its dask workers: run again
+            finished.pop(r["run_id"], None)
+        else:
+            finished[r["run_id"]] = r["reference_status"]
     all_refs = {r["problem_key"]: ReferenceRecord.from_row(r) for r in tbl["references"].read()}
     refs = {k: v for k, v in all_refs.items()
             if reference_is_final(v, bench.reference_time_limit)}
