@@ -2,7 +2,8 @@
 
 Each RGB channel of the coin, candy and pumpkin images is its own problem (same LTM, the monitor
 shows the channel; honest data: full Mueller physics on a finer grid, not the inverting LTM);
-polarised (linear model) vs intensity reconstructions are compared per
+polarised (linear model) vs intensity (M00-only) vs intensity with the monitor's polarisation
+known (one unpolarised image, no model mismatch) reconstructions are compared per
 channel (relative error) and by "flatness": the std of the reconstructed s0 image over the std
 of the truth (1 = as much shading as the truth, < 1 = flatter), on the thesis scene and the
 informative glossy-close scene, five seeds per channel (mean, min, max). Writes
@@ -24,7 +25,8 @@ import forward
 from forward.images import make_image
 from polnlos_opt.problem import Problem
 
-from common import add_grid_args, at_grid, markdown_table, parser, save_figure, scene_of, solve, write_table, write_text
+from common import (add_grid_args, at_grid, markdown_table, parser, save_figure, solve,
+                    write_table, write_text)
 
 
 def channel_problem(template: Problem, scene, ltm, channel_img, noise, seed, lam):
@@ -65,20 +67,21 @@ def main(argv=None) -> int:
     for sname in args.scenes:
         scene = at_grid(forward.load_scene(sname), args.rows, args.patches)
         mo = scene.monitor
-        for model in ("linear", "intensity"):
-            ltm = forward.build_ltm(scene, model)
-            template = make_problem(scene, model, lam=args.lams[0], ltm=ltm)
+        for label in pipelines(scene):
+            model, seen = pipeline_model(scene, label)
+            ltm = forward.build_ltm(seen, model)
+            template = make_problem(seen, model, lam=args.lams[0], ltm=ltm)
             rgbs = {n: make_image(n, mo.rows, mo.cols, black_level=mo.black_level, rgb=True)
                     for n in args.images}
             first = rgbs[args.images[0]][..., 0]
             lam = min(args.lams, key=lambda lm: _error(
-                channel_problem(template, scene, ltm, first, args.noise, 0, lm), args))
+                channel_problem(template, seen, ltm, first, args.noise, 0, lm), args))
             for name, rgb in rgbs.items():
                 chans = []
                 for c, cname in enumerate("RGB"):
                     errs, flats, statuses = [], [], []
                     for seed in range(args.seeds):
-                        p = channel_problem(template, scene, ltm, rgb[..., c], args.noise,
+                        p = channel_problem(template, seen, ltm, rgb[..., c], args.noise,
                                             seed, lam)
                         res, ev = solve(p, args.backend, args.time_limit)
                         statuses.append(res.status)
@@ -89,7 +92,7 @@ def main(argv=None) -> int:
                         flats.append(float(img.std() / max(truth.std(), 1e-12)))
                         if len(errs) == 1:
                             chans.append(img)
-                    rows.append({"scene": sname, "image": name, "model": model, "channel": cname,
+                    rows.append({"scene": sname, "image": name, "model": label, "channel": cname,
                                  "lam": lam, "n_ok": len(errs),
                                  "statuses": ",".join(sorted(set(statuses))),
                                  "err_mean": _stat(np.mean, errs), "err_min": _stat(np.min, errs),
@@ -97,17 +100,19 @@ def main(argv=None) -> int:
                                  "flatness_mean": _stat(np.mean, flats),
                                  "flatness_min": _stat(np.min, flats),
                                  "flatness_max": _stat(np.max, flats)})
-                    print(f"{sname:14s} {name:8s} {model:9s} {cname}: err "
+                    print(f"{sname:14s} {name:8s} {label:21s} {cname}: err "
                           f"{rows[-1]['err_mean']:.3f} flatness {rows[-1]['flatness_mean']:.3f} "
                           f"({rows[-1]['statuses']})", flush=True)
                 if len(chans) == 3:
-                    recon[(sname, name, model)] = np.clip(np.stack(chans, -1) / mo.I_max, 0, 1)
+                    recon[(sname, name, label)] = np.clip(np.stack(chans, -1) / mo.I_max, 0, 1)
                 recon[(sname, name, "truth")] = rgb
     write_table(rows, out / "finding2_colour.csv")
     keys = [(sn, n) for sn in args.scenes for n in args.images]
-    fig, axes = plt.subplots(len(keys), 3, figsize=(6.5, 2.2 * len(keys)), squeeze=False)
+    labels = list(dict.fromkeys(r["model"] for r in rows))
+    fig, axes = plt.subplots(len(keys), 1 + len(labels), figsize=(2.2 * (1 + len(labels)),
+                                                                  2.2 * len(keys)), squeeze=False)
     for i, (sn, name) in enumerate(keys):
-        for j, key in enumerate(("truth", "linear", "intensity")):
+        for j, key in enumerate(["truth", *labels]):
             if (sn, name, key) in recon:
                 axes[i, j].imshow(recon[(sn, name, key)])
             axes[i, j].set_title(f"{sn} {name}: {key}", fontsize=8)
@@ -117,8 +122,10 @@ def main(argv=None) -> int:
     plt.close(fig)
     summary = []
     for sn, name in keys:
-        for model in ("linear", "intensity"):
+        for model in labels:
             sel = [r for r in rows if (r["scene"], r["image"], r["model"]) == (sn, name, model)]
+            if not sel:
+                continue
             summary.append({"scene": sn, "image": name, "model": model,
                             "mean_relative_error": float(np.mean([r["err_mean"] for r in sel])),
                             "mean_flatness": float(np.mean([r["flatness_mean"] for r in sel])),
@@ -143,6 +150,21 @@ def main(argv=None) -> int:
           "![colour](finding2_colour.png)", ""]
     write_text("\n".join(md), out / "finding2_colour.md")
     return 0
+
+
+def pipelines(scene) -> list[str]:
+    """linear (four polariser images), intensity (M00-only model, one unpolarised image) and,
+    for a polarised monitor, intensity-known-angle (the same one image inverted with the
+    monitor's polarisation assumed known: no model mismatch)."""
+    return ["linear", "intensity"] + (["intensity-known-angle"]
+                                      if scene.monitor.polarisation_degree > 0 else [])
+
+
+def pipeline_model(scene, label: str):
+    """(inversion model, scene as that pipeline's camera sees it)."""
+    if label == "intensity-known-angle":
+        return "known-angle", scene.with_changes(camera={"polariser": "none"})
+    return label, scene
 
 
 def _error(problem, args) -> float:

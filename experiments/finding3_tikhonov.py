@@ -4,7 +4,8 @@ The thesis: with Gamma penalising s0 only, reconstructions come out much darker 
 polarised ones less so than intensity ones (s1, s2 "counteract" the penalty through the
 constraints). Measured: brightness ratio sum(s0_hat) / sum(s0_true) (1 = unbiased), over all
 pixels and over the lit ones, and the relative image error, against lambda, for Gamma = s0-only
-(thesis eq 3.13) and identity, polarised (linear) vs intensity model, on honest data
+(thesis eq 3.13) and identity, polarised (linear) vs intensity (M00-only) vs intensity with the
+monitor's polarisation known (:func:`finding2_colour.pipelines`), on honest data
 (full Mueller physics through the camera), thesis and glossy-close scenes, five seeds each.
 Writes results/finding3_tikhonov.{csv,md,png}.
 """
@@ -22,7 +23,9 @@ import numpy as np
 import forward
 from polnlos_opt.problem.assemble import make_problem
 
-from common import add_grid_args, at_grid, markdown_table, parser, save_figure, scene_of, solve, write_table, write_text
+from common import (add_grid_args, at_grid, markdown_table, parser, save_figure, solve,
+                    write_table, write_text)
+from finding2_colour import pipeline_model, pipelines
 
 
 def main(argv=None) -> int:
@@ -43,17 +46,18 @@ def main(argv=None) -> int:
     rows = []
     for sname in args.scenes:
         scene = at_grid(forward.load_scene(sname), args.rows, args.patches)
-        ltms = {m: forward.build_ltm(scene, m) for m in ("linear", "intensity")}
-        for model, ltm in ltms.items():
+        for label in pipelines(scene):
+            model, seen = pipeline_model(scene, label)
+            ltm = forward.build_ltm(seen, model)
             for gamma in ("s0", "identity"):
-                if model == "intensity" and gamma == "identity":
+                if model != "linear" and gamma == "identity":
                     continue  # identical to s0-only for one component
                 for lam in args.lams:
                     vals = {"brightness_ratio": [], "lit_brightness_ratio": [],
                             "relative_error": []}
                     statuses = []
                     for seed in range(args.seeds):
-                        p = make_problem(scene, model, image=args.image, noise=args.noise,
+                        p = make_problem(seen, model, image=args.image, noise=args.noise,
                                          seed=seed, lam=lam, tikhonov=gamma, ltm=ltm)
                         res, ev = solve(p, args.backend, args.time_limit)
                         statuses.append(res.status)
@@ -64,7 +68,7 @@ def main(argv=None) -> int:
                         vals["brightness_ratio"].append(float(s0.sum() / t0.sum()))
                         vals["lit_brightness_ratio"].append(float(s0[lit].sum() / t0[lit].sum()))
                         vals["relative_error"].append(ev["relative_error"])
-                    row = {"scene": sname, "model": model, "gamma": gamma, "lam": lam,
+                    row = {"scene": sname, "model": label, "gamma": gamma, "lam": lam,
                            "n_ok": len(vals["relative_error"]),
                            "statuses": ",".join(sorted(set(statuses)))}
                     for k, v in vals.items():
@@ -72,7 +76,7 @@ def main(argv=None) -> int:
                         row[k + "_min"] = float(np.min(v)) if v else float("nan")
                         row[k + "_max"] = float(np.max(v)) if v else float("nan")
                     rows.append(row)
-                    print(f"{sname:14s} {model:9s} gamma {gamma:8s} lam {lam:7.0e}: brightness "
+                    print(f"{sname:14s} {label:21s} gamma {gamma:8s} lam {lam:7.0e}: brightness "
                           f"{row['brightness_ratio']:.3f} lit {row['lit_brightness_ratio']:.3f} "
                           f"[{row['lit_brightness_ratio_min']:.3f}, "
                           f"{row['lit_brightness_ratio_max']:.3f}] err {row['relative_error']:.3f}"
