@@ -25,6 +25,8 @@ Writes ``tv_regularisers.{csv,md,png}`` into ``--out``.
 
 from __future__ import annotations
 
+import json
+import os
 import sys
 import time
 
@@ -33,7 +35,8 @@ import numpy as np
 import forward
 from polnlos_opt import backends as solvers
 from polnlos_opt.problem.assemble import make_problem
-from polnlos_opt.problem.weights import discrepancy_weight, reweighted
+from polnlos_opt.problem.weights import (discrepancy_weight, lcurve_weight,
+                                         quasi_optimal_weight, reweighted, weight_curve)
 
 from common import markdown_table, save_figure, write_table, write_text, parser
 
@@ -113,6 +116,56 @@ def run_configs(scene, image, args, grids, search, base, images) -> list[dict]:
     return rows
 
 
+RULES = ("discrepancy", "quasi-optimality", "l-curve")
+
+
+def rule_study(scene_names, seeds, args, grid, search) -> tuple[list[dict], dict]:
+    """Rows (scene, seed, rule) of TV on s0 with the weight of each rule without the truth
+    (:data:`RULES`) and the oracle (best error over every weight solved), and per scene and
+    rule the mean / max over seeds of rule error / oracle error."""
+    tol, limit, max_iter = search
+    rows = []
+    for scene_name in scene_names:
+        scene = forward.load_scene(scene_name)
+        for seed in seeds:
+            t0 = time.perf_counter()
+            p0 = make_problem(scene, "linear", image=args.rule_image, noise=args.noise, seed=seed,
+                              lam=args.tv_lam, tv_weight=float(grid[-1]), tv_components=("s0",))
+            _ = p0.scaled.gram
+            solve = Search("admm", "tv_weight", tol, limit, max_iter)
+            curve = weight_curve(p0, "tv_weight", solve, grid)
+            choices = {
+                "discrepancy": discrepancy_weight(p0, "tv_weight", solve, lo=float(grid[0]),
+                                                  hi=float(grid[-1]), rtol=0.5,
+                                                  grid_ratio=float(grid[1] / grid[0])),
+                "quasi-optimality": quasi_optimal_weight("tv_weight", curve),
+                "l-curve": lcurve_weight("tv_weight", curve)}
+            w_or, x_or = solve.oracle(p0)
+            err_or = reweighted(p0, "tv_weight", w_or).relative_error(x_or)
+            statuses = ",".join(sorted({v[1] for v in solve.memo.values()}))
+            for how, c in choices.items():
+                err = reweighted(p0, "tv_weight", c.weight).relative_error(c.x)
+                rows.append({"scene": scene_name, "seed": seed, "rule": how,
+                             "weight_relative": c.weight, "relative_error": err,
+                             "oracle_weight": w_or, "oracle_error": err_or,
+                             "rule_over_oracle": err / err_or, "interior": c.bracketed,
+                             "model_mismatch": p0.meta["model_mismatch"],
+                             "solves": len(solve.memo), "statuses": statuses,
+                             "seconds": time.perf_counter() - t0})
+            print(f"rules {scene_name} seed {seed}: oracle w={w_or:.3g} err={err_or:.4f}; "
+                  + "; ".join(f"{r['rule']} w={r['weight_relative']:.3g} "
+                              f"x{r['rule_over_oracle']:.3f}" for r in rows[-len(RULES):]),
+                  flush=True)
+    summary = {}
+    for scene_name in scene_names:
+        for how in RULES:
+            ratio = [r["rule_over_oracle"] for r in rows
+                     if r["scene"] == scene_name and r["rule"] == how]
+            summary[f"{scene_name}:{how}:mean_rule_over_oracle"] = float(np.mean(ratio))
+            summary[f"{scene_name}:{how}:max_rule_over_oracle"] = float(np.max(ratio))
+    return rows, summary
+
+
 def main(argv=None) -> int:
     ap = parser(__doc__.splitlines()[0])
     ap.set_defaults(scene="glossy-close")
@@ -120,24 +173,108 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--tv-lam", type=float, default=1e-7, help="relative lam beside TV")
     ap.add_argument("--speed-scene", default="thesis", help="scene of the admm/Clarabel timing")
+    ap.add_argument("--speed-tv", type=float, default=1e-4,
+                    help="relative TV weight of the timing when the configs section does not "
+                         "run (otherwise the rule's weight of tv-s0 on the first image)")
     ap.add_argument("--images", default="smiley,bar",
                     help="comma-separated test images (forward.images.IMAGE_NAMES), each its own data")
     ap.add_argument("--search-tol", type=float, default=1e-4,
                     help="certified gap of each weight-search solve")
+    ap.add_argument("--sections", default="configs,speed,rules",
+                    help="comma-separated parts to run: configs (images x configurations), "
+                         "speed (admm vs Clarabel), rules (weight rules over seeds)")
+    ap.add_argument("--rule-scenes", default="glossy-close,thesis",
+                    help="scenes of the weight-rule study")
+    ap.add_argument("--rule-seeds", default="1,2,3,4,5", help="seeds of the weight-rule study")
+    ap.add_argument("--rule-image", default="smiley", help="test image of the weight-rule study")
+    ap.add_argument("--rule-grid", default="1e-7,1e-4,7",
+                    help="lo,hi,count: the log grid of relative TV weights of the rule study")
+    ap.add_argument("--rule-time-limit", type=float, default=30.0,
+                    help="seconds per solve of the weight-rule study (statuses recorded)")
     args = ap.parse_args(argv)
+    sections = {x.strip() for x in args.sections.split(",") if x.strip()}
+    unknown = sections - {"configs", "speed", "rules"}
+    if unknown:
+        raise SystemExit(f"error: --sections: unknown {sorted(unknown)}")
     scene = forward.load_scene("glossy-close-tiny" if args.quick else args.scene)
     speed_scene = forward.load_scene("glossy-close-tiny" if args.quick else args.speed_scene)
     grids = {"lam": np.logspace(-9, -4, 3 if args.quick else 6),
              "tv_weight": np.logspace(-6, -3, 3 if args.quick else 7)}
     search_tol, limit, rtol, max_iter = ((1e-4, 5.0, 0.5, 500) if args.quick
                                          else (args.search_tol, 30.0, 0.1, 20000))
+    out = __import__("pathlib").Path(args.out)
+    t_start = time.perf_counter()
+    w_tv = args.speed_tv
+    if "configs" in sections:
+        w_tv = run_configs_section(scene, args, grids, (search_tol, limit, rtol, max_iter), out,
+                                   t_start)
+    if "speed" in sections:
+        speed = speed_section(speed_scene, args, w_tv)
+        write_text(json.dumps(speed, indent=1) + "\n", out / "tv_speed.json")
+    if "rules" in sections:
+        scenes = ["glossy-close-tiny"] if args.quick else [
+            x for x in args.rule_scenes.split(",") if x]
+        seeds = [1, 2] if args.quick else [int(x) for x in args.rule_seeds.split(",") if x]
+        lo, hi, count = args.rule_grid.split(",")
+        grid = np.logspace(-6, -3, 4) if args.quick else np.logspace(
+            np.log10(float(lo)), np.log10(float(hi)), int(count))
+        rows, summary = rule_study(scenes, seeds, args, grid,
+                                   (search_tol, 5.0 if args.quick else args.rule_time_limit,
+                                    max_iter))
+        for k, v in summary.items():
+            print(f"{k}: {v:.4g}")
+        write_table(rows, out / "tv_rules.csv")
+        write_text(json.dumps({"grid": [float(g) for g in grid], "search_tol": search_tol,
+                               "noise": args.noise, "image": args.rule_image,
+                               "summary": summary, "rows": rows}, indent=1) + "\n",
+                   out / "tv_rules.json")
+    return 0
+
+
+def speed_section(speed_scene, args, w_tv) -> dict:
+    """admm (defaults; and the previous TV defaults: spectral factor, Anderson, alpha 1.6,
+    adapt every 10) beside Clarabel and IPOPT on one TV problem, one run, each to a certified
+    gap of 1e-6 (Clarabel and IPOPT: their own tolerance, the certified gap recorded)."""
+    sp = make_problem(speed_scene, "linear", noise=args.noise, seed=args.seed, lam=args.tv_lam,
+                      tv_weight=w_tv)
+    _ = sp.scaled.gram
+    ref = solvers.run(sp, "clarabel", solvers.SolverOptions(time_limit=600, trace=False))
+    speed = {"speed_scene": speed_scene.name, "speed_n": sp.n, "tv_relative": w_tv,
+             "clarabel_status": ref.status, "clarabel_seconds": ref.solve_seconds + ref.build_seconds,
+             "clarabel_certified_gap": ref.info.get("certified_gap")}
+    previous = {"tv_factor": "spectral", "alpha": 1.6, "adapt_every": 10, "anderson": 5}
+    for name, extra in (("admm", {}), ("admm_previous_defaults", previous)):
+        fast = solvers.run(sp, "admm", solvers.SolverOptions(tol=1e-6, time_limit=120,
+                                                             trace=False, extra=extra))
+        speed.update({f"{name}_status": fast.status,
+                      f"{name}_seconds": fast.solve_seconds + fast.build_seconds,
+                      f"{name}_certified_gap": fast.info.get("certified_gap"),
+                      f"{name}_gap_to_clarabel": sp.relative_gap(fast.x, ref.objective),
+                      f"{name}_iterations": fast.iterations,
+                      f"{name}_factor_seconds": fast.info.get("factor_seconds"),
+                      f"{name}_rank": fast.info.get("rank")})
+    ip = solvers.run(sp, "ipopt", solvers.SolverOptions(tol=1e-8, time_limit=120, trace=False))
+    speed.update({"ipopt_status": ip.status, "ipopt_seconds": ip.solve_seconds + ip.build_seconds,
+                  "ipopt_certified_gap": sp.certified_gap(ip.x) if np.all(np.isfinite(ip.x))
+                  else float("nan"), "ipopt_iterations": ip.iterations})
+    speed["time_ratio_admm_to_clarabel"] = speed["admm_seconds"] / speed["clarabel_seconds"]
+    speed["time_ratio_admm_previous_to_clarabel"] = (speed["admm_previous_defaults_seconds"]
+                                                     / speed["clarabel_seconds"])
+    speed["load_average_1min"] = os.getloadavg()[0]
+    for k, v in speed.items():
+        print(f"{k}: {v:.4g}" if isinstance(v, float) else f"{k}: {v}")
+    return speed
+
+
+def run_configs_section(scene, args, grids, search, out, t_start) -> float:
+    """The images x configurations table and figure (module docstring); returns the rule's
+    TV weight of tv-s0 on the first image (the weight the speed section times)."""
+    search_tol = search[0]
     base = {}
     rows, images = [], {}
-    t_start = time.perf_counter()
     image_names = ["smiley"] if args.quick else [i for i in args.images.split(",") if i]
     for image in image_names:
-        rows += run_configs(scene, image, args, grids, (search_tol, limit, rtol, max_iter),
-                            base, images)
+        rows += run_configs(scene, image, args, grids, search, base, images)
     err = {(r["image"], r["config"], r["weight_rule"]): r["relative_error"] for r in rows}
     ratios = {}
     for image in image_names:
@@ -162,32 +299,9 @@ def main(argv=None) -> int:
             / err[(image, best_rule["config"], "oracle")],
         })
 
-    # speed: admm vs Clarabel on the TV problem at the rule's weight
-    w_tv = next(r["weight_relative"] for r in rows
-                if r["config"] == "tv-s0" and r["weight_rule"] == "discrepancy")  # first image
-    sp = make_problem(speed_scene, "linear", noise=args.noise, seed=args.seed, lam=args.tv_lam,
-                      tv_weight=w_tv)
-    _ = sp.scaled.gram
-    ref = solvers.run(sp, "clarabel", solvers.SolverOptions(time_limit=600, trace=False))
-    fast = solvers.run(sp, "admm", solvers.SolverOptions(tol=1e-6, time_limit=120, trace=False))
-    speed = {"speed_scene": speed_scene.name, "speed_n": sp.n, "tv_relative": w_tv,
-             "clarabel_status": ref.status, "clarabel_seconds": ref.solve_seconds + ref.build_seconds,
-             "clarabel_certified_gap": ref.info.get("certified_gap"),
-             "admm_status": fast.status, "admm_seconds": fast.solve_seconds + fast.build_seconds,
-             "admm_certified_gap": fast.info.get("certified_gap"),
-             "admm_gap_to_clarabel": sp.relative_gap(fast.x, ref.objective),
-             "admm_iterations": fast.iterations}
-    ip = solvers.run(sp, "ipopt", solvers.SolverOptions(tol=1e-8, time_limit=120, trace=False))
-    speed.update({"ipopt_status": ip.status, "ipopt_seconds": ip.solve_seconds + ip.build_seconds,
-                  "ipopt_certified_gap": sp.certified_gap(ip.x) if np.all(np.isfinite(ip.x))
-                  else float("nan"), "ipopt_iterations": ip.iterations})
-    speed["time_ratio_admm_to_clarabel"] = speed["admm_seconds"] / speed["clarabel_seconds"]
-    for k, v in {**ratios, **speed}.items():
-        print(f"{k}: {v:.4g}" if isinstance(v, float) else f"{k}: {v}")
     for r in rows:
         r.update(scene=scene.name, noise=args.noise, seed=args.seed)
-    out = __import__("pathlib").Path(args.out)
-    write_table(rows + [{"config": "speed", **speed}, {"config": "ratios", **ratios}],
+    write_table(rows + [{"config": "ratios", **ratios}],
                 out / "tv_regularisers.csv")
     keys = ["image", "config", "backend", "weight_rule", "weight_relative", "relative_error", "psnr",
             "residual_to_noise", "solves"]
@@ -204,10 +318,7 @@ def main(argv=None) -> int:
           f"{time.perf_counter() - t_start:.0f} s.\n\n"
           + markdown_table(rows, keys, fmt) + "\n## Ratios\n\n"
           + "\n".join(f"- {k}: {v:.4g}" if isinstance(v, float) else f"- {k}: {v}"
-                      for k, v in ratios.items())
-          + f"\n\n## admm vs Clarabel on a TV problem (`{speed_scene.name}`, n = {sp.n})\n\n"
-          + "\n".join(f"- {k}: {v:.4g}" if isinstance(v, float) else f"- {k}: {v}"
-                      for k, v in speed.items()) + "\n")
+                      for k, v in ratios.items()) + "\n")
     write_text(md, out / "tv_regularisers.md")
     import matplotlib
     matplotlib.use("Agg")
@@ -229,7 +340,10 @@ def main(argv=None) -> int:
     fig.tight_layout()
     save_figure(fig, out / "tv_regularisers.png")
     plt.close(fig)
-    return 0
+    return next(r["weight_relative"] for r in rows
+                if r["config"] == "tv-s0" and r["weight_rule"] == "discrepancy")
+
+
 
 
 if __name__ == "__main__":

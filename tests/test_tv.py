@@ -17,7 +17,8 @@ from polnlos_opt.problem.assemble import make_problem
 from polnlos_opt.problem.io import load_problem, save_problem
 from polnlos_opt.problem.regularisers import (gradient, gradient_adjoint, gradient_operator,
                                               shrink_groups, total_variation, tv_operator)
-from polnlos_opt.problem.weights import discrepancy_weight, reweighted
+from polnlos_opt.problem.weights import (CurvePoint, discrepancy_weight, lcurve_weight,
+                                         quasi_optimal_weight, reweighted, weight_curve)
 from polnlos_opt.solvers import SolverOptions
 
 TV_BACKENDS = ("admm", "clarabel", "ipopt")
@@ -198,6 +199,53 @@ def test_discrepancy_rule_needs_the_noise():
     p = _tv_problem()
     with pytest.raises(ProblemError, match="noise_std"):
         discrepancy_weight(p, "tv_weight", lambda q: np.zeros(q.n))
+
+
+def _curve_problem():
+    rng = np.random.default_rng(8)
+    A = rng.random((40, 16))
+    x = np.repeat([0.3, 0.9], 8)
+    return Problem(A=A, y=A @ x + 0.05 * rng.standard_normal(40), n_components=1, I_max=10.0,
+                   rho_max=0.6, lam=0.0, tikhonov_diag=np.ones(16), image_shape=(4, 4),
+                   tv_weight=1e-12, x_true=x)
+
+
+def test_weight_curve_solves_every_weight_largest_first_and_records_tv():
+    p = _curve_problem()
+    seen = []
+
+    def solve(q):
+        seen.append(q.meta["tv_relative"])
+        return np.full(q.n, q.meta["tv_relative"])
+
+    curve = weight_curve(p, "tv_weight", solve, [1e-3, 1e-1, 1e-2, 1e-2])
+    assert seen == [1e-1, 1e-2, 1e-3]
+    assert [c.weight for c in curve] == [1e-3, 1e-2, 1e-1]
+    assert curve[0].penalty == 0.0  # a constant image has no variation
+    with pytest.raises(ProblemError, match="weights"):
+        weight_curve(p, "tv_weight", solve, [1e-3, 1e-2])
+
+
+def _points(xs, residuals, penalties):
+    return [CurvePoint(10.0 ** -k, np.asarray(x, float), r, q)
+            for k, (x, r, q) in enumerate(zip(xs, residuals, penalties))][::-1]
+
+
+def test_quasi_optimality_picks_the_weight_where_the_solution_moves_least():
+    # solutions of weights 1e-4 .. 1: steps 1, 0.5, 0.01, 0.3 between neighbours
+    xs = [[0.0], [1.0], [1.5], [1.51], [1.81]]
+    curve = _points(xs[::-1], [1.0] * 5, [1.0] * 5)
+    choice = quasi_optimal_weight("tv_weight", curve)
+    assert choice.weight == pytest.approx(1e-2) and choice.bracketed
+
+
+def test_lcurve_picks_the_corner_of_an_l():
+    # increasing weight: the penalty falls at constant residual, then the residual grows
+    residuals = [1.0, 1.01, 1.02, 1.03, 10.0, 100.0]
+    penalties = [1000.0, 100.0, 10.0, 1.0, 0.99, 0.98]
+    curve = [CurvePoint(10.0 ** (k - 6), np.zeros(1), r, q)
+             for k, (r, q) in enumerate(zip(residuals, penalties))]
+    assert lcurve_weight("tv_weight", curve).weight == pytest.approx(1e-3)
 
 
 def test_make_problem_stores_relative_tv_weight():

@@ -18,6 +18,17 @@ already exceeds it the smallest, both flagged in ``WeightChoice.bracketed``.
 A model mismatch between the data and the inversion model adds to the residual (it is not
 noise), which pushes the rule towards larger weights; the experiments report the rule's
 weight beside the oracle's (best error against the truth), never the oracle alone.
+
+Two rules that need neither the truth nor the noise level, on the solutions of a geometric
+grid of weights w_1 < ... < w_K (:func:`weight_curve`, one solve per weight):
+
+* quasi-optimality (Tikhonov & Glasko 1965; Bauer & Lukas 2011): the w_k minimising
+  ||x(w_k) - x(w_k+1)||, where the solution moves least from one grid weight to the next
+  (:func:`quasi_optimal_weight`);
+* L-curve corner (Hansen & O'Leary 1993): the grid point of largest curvature of
+  (log ||A x - y||^2, log R(x)), R the regulariser (TV(x), or ||tikhonov_diag * x||^2 for
+  lam), curvature of the circle through each point and its two neighbours
+  (:func:`lcurve_weight`).
 """
 
 from __future__ import annotations
@@ -128,6 +139,69 @@ def discrepancy_weight(problem: Problem, kind: str, solve: Callable[[Problem], n
     return WeightChoice(kind, w, x, r, target, True, evaluations)
 
 
+@dataclass
+class CurvePoint:
+    """One grid weight's solution: relative weight, x (problem units), ||A x - y||^2 and the
+    regulariser R(x) (TV(x), or ||tikhonov_diag * x||^2 for lam)."""
+
+    weight: float
+    x: np.ndarray
+    residual_sq: float
+    penalty: float
+
+
+def regulariser_value(problem: Problem, kind: str, x) -> float:
+    """R(x) of the weight ``kind``: TV(x) for "tv_weight", ||tikhonov_diag * x||^2 for "lam"."""
+    x = np.asarray(x, float)
+    if kind == "tv_weight":
+        return problem.total_variation(x)
+    return float(np.sum((problem.tikhonov_diag * x) ** 2))
+
+
+def weight_curve(problem: Problem, kind: str, solve: Callable[[Problem], np.ndarray],
+                 weights) -> list[CurvePoint]:
+    """The solutions of ``problem`` reweighted to each relative weight (sorted ascending;
+    ``solve`` is called from the largest weight down, so a memoising caller can warm-start)."""
+    ws = sorted({float(w) for w in weights})
+    if len(ws) < 3 or ws[0] <= 0:
+        raise ProblemError(f"weights: need >= 3 distinct positive weights, got {len(ws)}")
+    points = []
+    for w in reversed(ws):
+        p = reweighted(problem, kind, w)
+        x = np.asarray(solve(p), float)
+        points.append(CurvePoint(w, x, residual_sq(p, x), regulariser_value(p, kind, x)))
+    return points[::-1]
+
+
+def _choice(kind, curve, i) -> WeightChoice:
+    c = curve[i]
+    return WeightChoice(kind, c.weight, c.x, c.residual_sq, float("nan"), 0 < i < len(curve) - 1,
+                        [(p.weight, p.residual_sq) for p in curve])
+
+
+def quasi_optimal_weight(kind: str, curve: list[CurvePoint]) -> WeightChoice:
+    """The quasi-optimality choice on a weight curve (module docstring): w_k with the smallest
+    ||x_k - x_k+1||; ``bracketed`` is False when it is an end of the grid."""
+    steps = [float(np.linalg.norm(curve[k].x - curve[k + 1].x)) for k in range(len(curve) - 1)]
+    return _choice(kind, curve, int(np.argmin(steps)))
+
+
+def lcurve_weight(kind: str, curve: list[CurvePoint]) -> WeightChoice:
+    """The L-curve corner on a weight curve (module docstring): the interior grid point of
+    largest signed curvature (the corner bends towards the origin) of (log residual, log R)."""
+    pts = np.array([[math.log(max(c.residual_sq, 1e-300)), math.log(max(c.penalty, 1e-300))]
+                    for c in curve])
+    best, best_k = -math.inf, 1
+    for k in range(1, len(curve) - 1):
+        a, b, c = pts[k - 1], pts[k], pts[k + 1]
+        cross = (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0])
+        denom = np.linalg.norm(b - a) * np.linalg.norm(c - b) * np.linalg.norm(c - a)
+        kappa = 2.0 * cross / denom if denom > 0 else 0.0
+        if kappa > best:
+            best, best_k = kappa, k
+    return _choice(kind, curve, best_k)
+
+
 def oracle_weight(problem: Problem, kind: str, solve: Callable[[Problem], np.ndarray],
                   weights) -> tuple[float, np.ndarray, list]:
     """(best relative weight, its x, [(w, relative s0 error)]) over ``weights`` against the
@@ -146,5 +220,6 @@ def oracle_weight(problem: Problem, kind: str, solve: Callable[[Problem], np.nda
     return best[1], best[2], rows
 
 
-__all__ = ["WEIGHT_KINDS", "WeightChoice", "discrepancy_weight", "noise_energy",
-           "oracle_weight", "residual_sq", "reweighted"]
+__all__ = ["WEIGHT_KINDS", "CurvePoint", "WeightChoice", "discrepancy_weight", "lcurve_weight",
+           "noise_energy", "oracle_weight", "quasi_optimal_weight", "regulariser_value",
+           "residual_sq", "reweighted", "weight_curve"]
