@@ -10,8 +10,9 @@ the estimated noise. Tolerances are in the tests.
 
 from __future__ import annotations
 
-import argparse
+import contextlib
 import glob
+import io
 import json
 import shlex
 
@@ -20,8 +21,8 @@ import pytest
 from threadpoolctl import threadpool_limits
 
 import forward
-from polnlos_opt.cli import capture, reconstruct
-from polnlos_opt.reconstruct.synthetic_capture import SyntheticCaptureError
+from polnlos_opt.cli import reconstruct
+from polnlos_opt.cli.main import main
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -32,31 +33,42 @@ def _one_blas_thread():
         yield
 
 
-def _parser():
-    p = argparse.ArgumentParser(prog="polnlos")
-    sub = p.add_subparsers(dest="command", required=True)
-    capture.add_parsers(sub)
-    reconstruct.add_parsers(sub)
-    return p
+def strict_json(text: str):
+    """json.loads that refuses NaN / Infinity (not JSON)."""
+    def refuse(c):
+        raise ValueError(f"not JSON: {c}")
+    return json.loads(text, parse_constant=refuse)
 
 
 def _run(line: str, capsys) -> tuple[int, str]:
-    """Run one README command line (``polnlos ...``) in-process; (exit status, stdout)."""
+    """Run one README command line (``polnlos ...``) in-process through the CLI's ``main``
+    (flags parsed and checked, --json output diverted as from the shell); (exit status,
+    stdout)."""
     words = shlex.split(line)
     assert words[0] == "polnlos"
     argv = [w2 for w in words[1:] for w2 in (sorted(glob.glob(w)) if "*" in w else [w])]
-    args = _parser().parse_args(argv)
-    rc = args.func(args)
+    rc = main(argv)
     return rc, capsys.readouterr().out
 
 
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
     out = tmp_path_factory.mktemp("synth") / "capture"
-    args = _parser().parse_args(["synth-capture", "--out", str(out), "--scene", "tiny",
-                                 "--image", "bar", "--seed", "0"])
-    assert args.func(args) == 0
+    assert main(["synth-capture", "--out", str(out), "--scene", "tiny", "--image", "bar",
+                 "--seed", "0"]) == 0
     return out
+
+
+@pytest.fixture(scope="module")
+def calibrated(folder):
+    """The README's calibrate command with --json: (exit status, its strict-JSON summary)."""
+    m = json.loads((folder / "manifest.json").read_text())
+    words = shlex.split(m["commands"][0] + " --json")
+    with contextlib.redirect_stdout(io.StringIO()) as buf:
+        rc = main([w2 for w in words[1:] for w2 in (sorted(glob.glob(w)) if "*" in w else [w])])
+    lines = buf.getvalue().splitlines()
+    assert len(lines) == 1, lines
+    return rc, strict_json(lines[0])
 
 
 def test_folder_is_complete_and_says_what_each_file_is(folder):
@@ -83,15 +95,15 @@ def test_folder_is_complete_and_says_what_each_file_is(folder):
     assert truth.shape == (scene.monitor.rows, scene.monitor.cols)
 
 
-def test_readme_commands_calibrate_and_reconstruct_end_to_end(folder, capsys):
+def test_readme_commands_calibrate_and_reconstruct_end_to_end(folder, calibrated, capsys):
     m = json.loads((folder / "manifest.json").read_text())
-    calibrate_cmd, reconstruct_cmd = m["commands"]
-    rc, text = _run(calibrate_cmd + " --json", capsys)
-    cal = json.loads(text)
+    reconstruct_cmd = m["commands"][1]
+    rc, cal = calibrated
     assert rc == 0 and cal["n_views"] == 8 and not cal["rejected_views"]
     assert cal["intrinsics_rms_px"] < 0.3 and cal["wall_pose_rms_px"] < 0.3
     rc, text = _run(reconstruct_cmd + " --json", capsys)
-    rep = json.loads(text)
+    assert len(text.splitlines()) == 1
+    rep = strict_json(text)
     assert rc == 0 and rep["solver"]["status"] == "optimal"
     assert rep["patches"]["masked_fraction"] == 0
     assert rep["radiometric_scale"]["source"] == "white reference capture"
@@ -104,18 +116,42 @@ def test_readme_commands_calibrate_and_reconstruct_end_to_end(folder, capsys):
     assert "against the truth: relative error" in (folder / "reconstruction/report.md").read_text()
 
 
-def test_bad_options_are_refused_by_name(folder, tmp_path):
-    p = _parser()
-    args = p.parse_args(["synth-capture", "--out", str(folder)])
-    with pytest.raises(SyntheticCaptureError, match="--out.*not empty.*--force"):
-        args.func(args)
-    args = p.parse_args(["synth-capture", "--out", str(tmp_path / "x"), "--image", "nope"])
-    with pytest.raises(ValueError, match="--image 'nope'"):
-        args.func(args)
-    args = p.parse_args(["synth-capture", "--out", str(tmp_path / "y"), "--width", "10"])
-    with pytest.raises(ValueError, match="--width"):
-        args.func(args)
-    args = p.parse_args(["reconstruct", "--scene", "tiny", "--calibration", "c.json",
-                         "--images", "a", "b", "c", "d", "--truth", str(tmp_path / "no.npy")])
+def _one_error_line(capsys, *names):
+    cap = capsys.readouterr()
+    lines = cap.err.strip().splitlines()
+    assert cap.out == "" and len(lines) == 1 and lines[0].startswith("error: "), cap.err
+    for n in names:
+        assert n in lines[0], (n, lines[0])
+    return lines[0]
+
+
+def test_bad_options_are_refused_by_name(folder, tmp_path, capsys):
+    assert main(["synth-capture", "--out", str(folder)]) == 2
+    _one_error_line(capsys, "--out", "not empty", "--force")
+    assert main(["synth-capture", "--out", str(tmp_path / "x"), "--image", "nope"]) == 2
+    _one_error_line(capsys, "--image", "nope")
+    for flag, value in (("--width", "10"), ("--height", "1e9"), ("--seed", "-1"),
+                        ("--lam", "nan")):
+        assert main(["synth-capture", "--out", str(tmp_path / "y"), flag, value]) == 2
+        _one_error_line(capsys, flag)
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert main(["synth-capture", "--out", str(blocker)]) == 2
+    _one_error_line(capsys, "--out", "not a folder")
     with pytest.raises(ValueError, match="--truth"):
-        reconstruct.load_truth(args.truth)
+        reconstruct.load_truth(str(tmp_path / "no.npy"))
+
+
+def test_failed_reconstruction_is_strict_json_and_exit_1(folder, calibrated, capsys, tmp_path):
+    """A backend that refuses the problem (emcee: 192 unknowns > 32) is a recorded status:
+    one line of strict JSON, exit status 1, the report still written."""
+    m = json.loads((folder / "manifest.json").read_text())
+    cmd = m["commands"][1].replace(f"--out {folder / 'reconstruction'}",
+                                   f"--backend emcee --json --out {tmp_path / 'rec'}")
+    assert "--backend emcee" in cmd
+    rc, text = _run(cmd, capsys)
+    assert rc == 1 and len(text.splitlines()) == 1
+    rep = strict_json(text)
+    assert rep["solver"]["backend"] == "emcee" and rep["solver"]["status"] == "unsupported"
+    assert (tmp_path / "rec" / "report.json").stat().st_size > 0
