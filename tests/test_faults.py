@@ -99,6 +99,22 @@ def test_truncated_and_corrupt_caches_are_rebuilt(tmp_path):
         assert load_cached_problem(p).n == int(before[0]["n"])
 
 
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, raises=ValueError, reason="bench/sweep.py reads "
+                   "cache/references/<key>.json with json.loads; it needs "
+                   "cache.read_json_or_none")
+def test_torn_reference_outcome_is_recomputed_not_a_traceback(tmp_path):
+    bench = benchmark_from_dict(small_benchmark("faults-ref", ["clarabel", "scipy"], seeds=(0,)))
+    out = tmp_path / "out"
+    run_benchmark(bench, out, jobs=1, quiet=True, backends=["clarabel"])
+    before = rows(out)
+    for ref in (out / "cache" / "references").glob("*.json"):
+        ref.write_text(ref.read_text()[:40])
+    second = run_benchmark(bench, out, jobs=1, quiet=True)
+    assert second.done == 1 and not second.problem_errors
+    assert_nothing_lost_or_mixed(out, bench, before)
+
+
 def test_torn_reference_outcome_reads_as_missing(tmp_path):
     p = tmp_path / "ref.json"
     p.write_text('{"status": "optimal", "objective": 1.')
@@ -112,7 +128,7 @@ def test_torn_reference_outcome_reads_as_missing(tmp_path):
 # --- dask --------------------------------------------------------------------------------------
 def test_scheduler_without_workers_fails_fast_with_a_message():
     distributed = pytest.importorskip("distributed")
-    with distributed.LocalCluster(n_workers=0, processes=False, dashboard_address=None) as c:
+    with distributed.LocalCluster(n_workers=0, processes=False, dashboard_address=":0") as c:
         t0 = time.monotonic()
         with pytest.raises(DaskNoWorkers, match="no worker joined the scheduler within 1 s"):
             DaskExecutor(c.scheduler_address, timeout=1.0)
@@ -122,7 +138,7 @@ def test_scheduler_without_workers_fails_fast_with_a_message():
 def test_workers_leaving_mid_sweep_end_the_wait_with_a_message():
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=1, processes=False, threads_per_worker=1,
-                                  dashboard_address=None) as c:
+                                  dashboard_address=":0") as c:
         ex = DaskExecutor(c.scheduler_address, timeout=1.0)
         task = _DaskTask(ex.client.submit(time.sleep, 60, pure=False))
         c.scale(0)
@@ -140,8 +156,6 @@ def test_lost_worker_rows_are_marked_for_retry():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="the resume half needs bench/sweep.py to leave rows with "
-                   "executors.retry_on_resume(row) out of the finished runs")
 def test_killed_workers_are_recorded_then_retried_on_resume(tmp_path, monkeypatch):
     distributed = pytest.importorskip("distributed")
     import dask
@@ -157,7 +171,7 @@ def test_killed_workers_are_recorded_then_retried_on_resume(tmp_path, monkeypatc
     out = tmp_path / "out"
     with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
         with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
-                                      dashboard_address=None) as c:
+                                      dashboard_address=":0") as c:
             run_benchmark(bench, out, dask=c.scheduler_address, quiet=True)
             first = rows(out)
             killed = [r for r in first if r["backend"] == "killer"]
