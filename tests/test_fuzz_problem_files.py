@@ -121,6 +121,37 @@ def test_fuzz_problem_keys_long(tmp_path, case):
     check_key_case(tmp_path / "P.npz", *case)
 
 
+def check_mat_key_case(path, key, value):
+    arrays = problem_arrays(base_problem())
+    if value is None:
+        arrays.pop(key, None)
+    else:
+        arrays[key] = value
+    try:
+        sio.savemat(path, arrays)
+    except Exception:  # a value MATLAB files cannot hold (datetime, ...): nothing to read
+        assume(False)
+    try:
+        p = load_problem(path)
+    except ProblemFileError as e:
+        assert_clean(e, path, key)
+        return
+    assert_valid(p)
+
+
+@FAST
+@given(key_mutations())
+def test_fuzz_problem_keys_mat(tmp_path, case):
+    check_mat_key_case(tmp_path / "P.mat", *case[1:])
+
+
+@pytest.mark.slow
+@SLOW
+@given(key_mutations())
+def test_fuzz_problem_keys_mat_long(tmp_path, case):
+    check_mat_key_case(tmp_path / "P.mat", *case[1:])
+
+
 @st.composite
 def csr_mutations(draw):
     """Corrupt CSR arrays: indices (negative, >= n, huge), indptr, shape, dtypes."""
