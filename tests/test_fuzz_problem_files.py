@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import scipy.io as sio
 import scipy.sparse as sp
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
@@ -104,8 +104,10 @@ def check_key_case(path, sparse, key, value):
         p = load_problem(path)
     except ProblemFileError as e:
         assert_clean(e, path, key)
+        event("rejected with a named error")
         return
     assert_valid(p)
+    event("documented acceptance")
 
 
 @FAST
@@ -135,8 +137,10 @@ def check_mat_key_case(path, key, value):
         p = load_problem(path)
     except ProblemFileError as e:
         assert_clean(e, path, key)
+        event("rejected with a named error")
         return
     assert_valid(p)
+    event("documented acceptance")
 
 
 @FAST
@@ -183,8 +187,10 @@ def check_csr_case(path, csr):
         p = load_problem(path)
     except ProblemFileError as e:
         assert_clean(e, path, "A")
+        event("rejected with a named error")
         return
     assert_valid(p)
+    event("documented acceptance")
 
 
 @FAST
@@ -231,8 +237,10 @@ def check_bytes_case(tmp_path, suffix, raw):
         p = load_problem(path)
     except ProblemFileError as e:
         assert_clean(e, path)
+        event("rejected with a named error")
         return
     assert_valid(p)  # a flip in a byte nothing reads (zip comment, padding)
+    event("documented acceptance")
 
 
 @FAST

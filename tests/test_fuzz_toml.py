@@ -14,7 +14,7 @@ import tomllib
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 import forward
@@ -156,14 +156,14 @@ def check_scene_case(path: Path, op, sec, key, value):
 @FAST
 @given(scene_mutations())
 def test_fuzz_scene_files(tmp_path, case):
-    check_scene_case(tmp_path / "fuzz.toml", *case)
+    event(check_scene_case(tmp_path / "fuzz.toml", *case))
 
 
 @pytest.mark.slow
 @SLOW
 @given(scene_mutations())
 def test_fuzz_scene_files_long(tmp_path, case):
-    check_scene_case(tmp_path / "fuzz.toml", *case)
+    event(check_scene_case(tmp_path / "fuzz.toml", *case))
 
 
 @FAST
@@ -268,7 +268,7 @@ def check_benchmark_case(path: Path, op, sec, key, value):
         assert str(path) in msg, msg
         name = {"backend": "backends", "scene": "grid.scenes"}.get(op, key)
         assert name in msg or (op == "unknown" and "unknown key" in msg), (op, key, msg)
-        return
+        return "rejected"
     # documented acceptances: a left-out key with a default, a valid value read back
     assert op in ("set", "delete", "backend", "scene"), (op, key, value)
     if op == "backend":
@@ -283,19 +283,20 @@ def check_benchmark_case(path: Path, op, sec, key, value):
     if op == "set" and key == "seeds":
         assert b.seeds == (value if isinstance(value, list) else [value])
         assert not any(isinstance(x, bool) for x in b.seeds)
+    return "accepted"
 
 
 @FAST
 @given(benchmark_mutations())
 def test_fuzz_benchmark_files(tmp_path, case):
-    check_benchmark_case(tmp_path / "bench.toml", *case)
+    event(check_benchmark_case(tmp_path / "bench.toml", *case))
 
 
 @pytest.mark.slow
 @SLOW
 @given(benchmark_mutations())
 def test_fuzz_benchmark_files_long(tmp_path, case):
-    check_benchmark_case(tmp_path / "bench.toml", *case)
+    event(check_benchmark_case(tmp_path / "bench.toml", *case))
 
 
 @FAST
