@@ -57,7 +57,8 @@ def test_ltm_cache_hits_across_black_levels_and_reruns(tmp_path, builds):
                           path) is None
 
 
-@pytest.mark.parametrize("damage", ["truncate", "garbage", "empty", "foreign"])
+@pytest.mark.parametrize("damage", ["truncate", "garbage", "empty", "foreign", "nan", "float32",
+                                    "crc"])
 def test_corrupt_ltm_cache_is_rebuilt(tmp_path, builds, damage):
     path = tmp_path / "ltm.npz"
     scene = forward.load_scene("tiny")
@@ -69,6 +70,18 @@ def test_corrupt_ltm_cache_is_rebuilt(tmp_path, builds, damage):
         path.write_bytes(b"not an npz" * 100)
     elif damage == "empty":
         path.write_bytes(b"")
+    elif damage in ("nan", "float32"):  # the right keys, numbers no problem can use
+        with np.load(path) as z:
+            arrays = {k: z[k] for k in z.files}
+        if damage == "nan":
+            arrays["matrix"][0, 0] = np.nan
+        else:
+            arrays["matrix"] = arrays["matrix"].astype(np.float32)
+        np.savez(path, **arrays)
+    elif damage == "crc":
+        raw = bytearray(data)
+        raw[raw.find(b"matrix.npy") + 400] ^= 0x10
+        path.write_bytes(bytes(raw))
     else:
         np.savez(path, matrix=np.zeros((2, 2)))  # an npz without the cache's keys
     assert cache.load_ltm(scene, "intensity", "exact", path) is None
@@ -99,3 +112,16 @@ def test_unreadable_problem_cache_counts_as_missing(tmp_path):
     assert cache.cached_problem_info(p) is None
     p.write_bytes(b"torn")
     assert cache.cached_problem_info(p) is None
+
+
+def test_problem_cache_with_a_corrupt_member_counts_as_missing(tmp_path):
+    """A CRC error in any member (not only those problem_info reads) means rebuild."""
+    group = tiny_group()
+    task = prepare_task(group[:1], tmp_path)
+    assert not prepare(task, lambda e: None)["errors"]
+    path = tmp_path / "cache" / "problems" / f"{group[0].key}.npz"
+    assert cache.cached_problem_info(path) is not None
+    raw = bytearray(path.read_bytes())
+    raw[raw.find(b"gram.npy") + 300] ^= 0x01
+    path.write_bytes(bytes(raw))
+    assert cache.cached_problem_info(path) is None
