@@ -11,18 +11,23 @@ Without Chromium on PATH the browser tests skip and say so (``.ci/run`` installs
 from __future__ import annotations
 
 import base64
+import csv
 import json
 import re
 import shutil
+import statistics
 import subprocess
 import tempfile
 from pathlib import Path
 
 import pytest
 
-from polnlos_opt.bench import benchmark_from_dict, run_benchmark, write_report
+from polnlos_opt.bench import ReportError, benchmark_from_dict, run_benchmark, write_report
 from polnlos_opt.bench.report.charts import PROFILE_NOTE, overlapping_curves, styles_of
 from polnlos_opt.bench.report.document import run_summary
+from polnlos_opt.bench.report.loading import group_repeats, load_results
+from polnlos_opt.bench.tables import split_run_id
+from polnlos_opt.cli.main import main
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 needs_chromium = pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed "
@@ -147,3 +152,114 @@ def test_coinciding_curves_are_found_and_styles_differ():
     st = styles_of(["a", "b", "c"])
     for k in ("ls", "marker", "markevery"):
         assert len({str(s[k]) for s in st.values()}) == 3, k
+
+
+# --- repeated runs, a corrupt benchmark.json, atomic writes ------------------------------
+REPEAT = 3
+
+
+@pytest.fixture(scope="module")
+def repeated_dir(tmp_path_factory):
+    """The tiny scene with clarabel and admm, every run repeated 3 times (about 10 s)."""
+    out = tmp_path_factory.mktemp("repeat") / "bench"
+    d = {"name": "repeat", "time_limit": 5.0, "reference_time_limit": 60.0, "tier": "low",
+         "threads": 1, "backends": ["clarabel", "admm"],
+         "grid": {"scenes": ["tiny"], "models": ["intensity"], "images": ["smiley"],
+                  "black_levels": [0.0], "noise_levels": [0.01], "lams": [1e-4],
+                  "constraints": ["exact"], "seeds": [0]}}
+    run_benchmark(benchmark_from_dict(d), out, jobs=1, quiet=True, repeat=REPEAT)
+    write_report(out)
+    return out
+
+
+def _md_table(md: str, heading: str) -> list[list[str]]:
+    """The table rows (header first, the |---| line dropped) of the section ``heading`` of
+    report.md, up to the next section."""
+    body = md[md.index(heading) + len(heading):]
+    body = body[:body.find("\n## ")] if "\n## " in body else body
+    rows = [[c.strip() for c in ln.strip("|").split("|")]
+            for ln in body.splitlines() if ln.startswith("|")]
+    return [rows[0]] + rows[2:]
+
+
+def test_repeated_runs_are_one_row_each_with_median_and_spread(repeated_dir):
+    with open(repeated_dir / "results.csv", newline="") as f:
+        raw = list(csv.DictReader(f))
+    times: dict[str, list[float]] = {}
+    for r in raw:
+        times.setdefault(split_run_id(r["run_id"])[0], []).append(float(r["seconds"]))
+    assert len(times) == 2 and all(len(t) == REPEAT for t in times.values())
+    md = (repeated_dir / "report.md").read_text()
+    html = (repeated_dir / "report.html").read_text()
+    assert md.splitlines()[2].startswith(f"2 runs: 1 scenarios x 2 backends, tier low "
+                                         f"({2 * REPEAT} timed solves)")
+    # the tables count runs, not repetitions
+    per = _md_table(md, "## Per scenario")
+    runs_col = per[0].index("runs")
+    assert [r[runs_col] for r in per[1:]] == ["1", "1"]
+    # one row per run with the median and spread of its repetitions' times
+    rep = _md_table(md, "## Repeated timings")
+    head = rep[0]
+    assert len(rep) == 1 + 2
+    got = sorted((r[head.index("backend")], r[head.index("repeats")], r[head.index("median (s)")],
+                  r[head.index("min (s)")], r[head.index("max (s)")]) for r in rep[1:])
+    by_backend = {r["backend"]: split_run_id(r["run_id"])[0] for r in raw}
+    want = sorted((b, str(REPEAT), _fmt(statistics.median(times[g])), _fmt(min(times[g])),
+                   _fmt(max(times[g]))) for b, g in by_backend.items())
+    assert got == want
+    assert "id='repeats'" in html and "<a href='#repeats'>" in html
+
+
+def _fmt(v: float) -> str:
+    from polnlos_opt.bench.report.render import fmt
+    return fmt(float(v))
+
+
+def test_group_repeats_keeps_the_first_answer_and_lists_mixed_statuses(repeated_dir):
+    res, tr, _ = load_results(repeated_dir)
+    k = res.index[res["run_id"].str.endswith("-r2")][0]
+    res.loc[k, "status"] = "time_limit"
+    runs, traces, timings = group_repeats(res, tr)
+    assert len(runs) == 2 and set(runs["run_id"]) == set(timings["run_group"])
+    assert not runs["run_id"].str.contains("-r").any()
+    assert set(traces["run_id"]) <= set(runs["run_id"]) and len(traces) < len(tr)
+    mixed = runs[runs["run_group"] == split_run_id(res.loc[k, "run_id"])[0]]
+    assert mixed["repeat_statuses"].iloc[0] == "optimal,time_limit"
+    assert mixed["status"].iloc[0] == "optimal"
+
+
+@pytest.mark.parametrize("content,why", [(b'{"name": "x", ', "not valid JSON"),
+                                          (b"\xff\xfe{}", "not UTF-8"),
+                                          (b"[1, 2]", "expected a JSON object")])
+def test_corrupt_benchmark_json_is_one_error_naming_the_file(report_dir, tmp_path, capsys,
+                                                            content, why):
+    out = tmp_path / "copy"
+    shutil.copytree(report_dir, out, ignore=shutil.ignore_patterns("cache"))
+    (out / "benchmark.json").write_bytes(content)
+    with pytest.raises(ReportError, match=why):
+        write_report(out)
+    assert main(["report", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and "benchmark.json" in err[0]
+    assert why in err[0] and "Traceback" not in err[0]
+
+
+def test_report_files_are_replaced_whole_or_not_at_all(report_dir, tmp_path, monkeypatch):
+    """A write that fails half-way (disk full) leaves the previous report.md and report.html
+    as they were: the text goes to a temporary file renamed over the report."""
+    out = tmp_path / "copy"
+    shutil.copytree(report_dir, out, ignore=shutil.ignore_patterns("cache"))
+    before = {n: (out / n).read_bytes() for n in ("report.md", "report.html")}
+    real_write = Path.write_text
+
+    def half_then_full(self, text, *a, **kw):
+        real_write(self, text[:len(text) // 2], *a, **kw)
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(Path, "write_text", half_then_full)
+    with pytest.raises(OSError, match="No space"):
+        write_report(out)
+    monkeypatch.undo()
+    assert {n: (out / n).read_bytes() for n in before} == before
+    write_report(out)
+    assert (out / "report.md").read_text().startswith("# Benchmark report: html")

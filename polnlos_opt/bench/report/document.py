@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from ...problem.verdict import TIERS
+from ..tables import atomic_write
 from .charts import (PROFILE_NOTE, chart_accuracy, chart_convergence, chart_failure_maps,
                      chart_profile, chart_reconstructions, chart_scaling, styles_of)
-from .loading import ReportError, load_results
+from .loading import ReportError, group_repeats, load_metadata, load_results
 from .render import fmt, render_html, render_md, table_rows
 from .statistics import SHIFT, backend_table, nanmedian, summary_table, verdict_rows
 
@@ -17,14 +17,17 @@ def write_report(out: str | Path) -> Path:
     """Write ``report.md``, ``report.html`` and ``figures/`` for the folder; returns report.md.
 
     The page opens with the verdict (per scenario the winner and its independent check), then
-    a table of contents; the per-scenario charts and the long tables are folded sections."""
+    a table of contents; the per-scenario charts and the long tables are folded sections.
+    The repetitions of ``bench --repeat N`` count as one run each, timed by their median
+    (:func:`.loading.group_repeats`), their spread in the section "Repeated timings". Both
+    files are written atomically; a corrupt ``benchmark.json`` is a ReportError naming it."""
     out = Path(out)
     res, tr, refs = load_results(out)
     if res.empty:
         raise ReportError(f"{out}: results.csv has no runs yet")
+    meta = load_metadata(out)
+    res, tr, _ = group_repeats(res, tr)
     figdir = out / "figures"
-    meta_path = out / "benchmark.json"
-    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     backends = _ordered(meta.get("backends", []), res["backend"])
     styles = styles_of(backends)
     scenarios = _ordered(meta.get("scenarios", []), res["scenario"])
@@ -88,6 +91,9 @@ def write_report(out: str | Path) -> Path:
         st, ["scenario", "tier", "backend", "runs", "n/a", "unverifiable", "success_rate",
              "sgm_seconds", "median_seconds", "median_gap", "median_violation", "median_error",
              "median_psnr", "statuses"], rate_cols=("success_rate",)))], True))
+    if res["repeats"].max() > 1:
+        blocks.append(("section", "repeats", "Repeated timings",
+                       repeat_blocks(res, scenarios), False))
     blocks.append(("section", "checks", "Checks", [("list", consistency_checks(res))], False))
 
     png, note = chart_profile(res, styles, figdir, "profile")
@@ -132,10 +138,30 @@ def write_report(out: str | Path) -> Path:
                         + [[k, fmt(v)] for k, v in slopes.items()]))
     blocks.append(("section", "scaling", "Scaling", scaling, True))
 
-    md = render_md(blocks)
-    (out / "report.md").write_text(md)
-    (out / "report.html").write_text(render_html(blocks, figdir, meta.get("name", "benchmark")))
+    atomic_write(out / "report.md", render_md(blocks))
+    atomic_write(out / "report.html", render_html(blocks, figdir, meta.get("name", "benchmark")))
     return out / "report.md"
+
+
+def repeat_blocks(res, scenarios) -> list:
+    """The section on ``--repeat``: per run (one row, whatever its repetitions) the median,
+    min, max and interquartile range of its time and the relative spread (max - min) /
+    median; the statuses when the repetitions disagree."""
+    rows = [["#", "backend", "tier", "seed", "repeats", "median (s)", "min (s)", "max (s)",
+             "IQR (s)", "spread (max-min)/median", "statuses"]]
+    for _, r in res.iterrows():
+        med = r["seconds"]
+        spread = (r["seconds_max"] - r["seconds_min"]) / med if med > 0 else float("nan")
+        rows.append([f"S{scenarios.index(r['scenario']) + 1}", r["backend"], r["tier"],
+                     fmt(r["seed"]), fmt(int(r["repeats"])), fmt(med), fmt(r["seconds_min"]),
+                     fmt(r["seconds_max"]), fmt(r["seconds_iqr"]),
+                     f"{100 * spread:.0f}%" if spread == spread else "-",
+                     str(r["repeat_statuses"])])
+    return [("p", "One row per run: its repetitions (bench --repeat, run ids <id>-r<k>) are "
+                  "folded into it. Every other table and chart uses the median time of the "
+                  "repetitions and the answer of the first; timings.csv holds the same "
+                  "numbers."),
+            ("table", rows)]
 
 
 def run_summary(res, meta: dict, scenarios, backends) -> str:
@@ -144,6 +170,8 @@ def run_summary(res, meta: dict, scenarios, backends) -> str:
     tiers = ", ".join(dict.fromkeys(res["tier"].astype(str)))
     parts = [f"{len(res)} runs: {len(scenarios)} scenarios x {len(backends)} backends, tier "
              f"{tiers}"]
+    if "repeats" in res and res["repeats"].max() > 1:
+        parts[0] += f" ({int(res['repeats'].sum())} timed solves)"
     if meta.get("time_limit") is not None:
         parts.append(f"time limit {fmt(float(meta['time_limit']))} s per run")
     jobs, repeat = meta.get("jobs"), meta.get("repeat")
@@ -156,7 +184,8 @@ def run_summary(res, meta: dict, scenarios, backends) -> str:
                      if concurrent else f"jobs {jobs} (one run at a time)")
     if repeat is not None:
         parts.append("each run timed once" if str(repeat) == "1" else
-                     f"each timed run repeated {repeat} times (median and spread in timings.csv)")
+                     f"each timed run repeated {repeat} times (times are medians; spread in "
+                     f"Repeated timings and timings.csv)")
     return "; ".join(parts) + "."
 
 
@@ -212,6 +241,13 @@ def consistency_checks(res) -> list[str]:
     if len(claimed):
         checks.append(f"{len(claimed)} run(s) claimed optimal but failed the independent check: "
                       + ", ".join(f"{b} x{c}" for b, c in claimed["backend"].value_counts().items()))
+    if "repeat_statuses" in res:
+        mixed = res[res["repeat_statuses"].astype(str).str.contains(",")]
+        if len(mixed):
+            checks.append(f"{len(mixed)} run(s) whose repetitions ended differently (their "
+                          f"first repetition is reported): " + ", ".join(
+                              f"{b} ({st})" for b, st in zip(mixed["backend"],
+                                                             mixed["repeat_statuses"])))
     reused = res[res["reused_reference"]]
     if len(reused):
         checks.append(f"{len(reused)} Clarabel run(s) are the reference solve itself (same settings, "

@@ -1,19 +1,23 @@
 """Reading a benchmark output folder back: the three tables as typed DataFrames.
 
 The column types come from the records of :mod:`polnlos_opt.bench.record` (:func:`frame`).
+:func:`group_repeats` folds the repetitions of ``bench --repeat N`` into one row per run;
+:func:`load_metadata` reads ``benchmark.json``.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from ..record import (REFERENCE_COLUMNS, RESULT_COLUMNS, TRACE_COLUMNS, ReferenceRecord, RunRecord,
                       TraceRecord, frame)
-from ..tables import Table
+from ..tables import Table, split_run_id, timing_summary
 
 
 class ReportError(ValueError):
-    """The folder holds no benchmark results; the message says what is missing."""
+    """The folder holds no benchmark results, or a file of it is unreadable; the message
+    names the folder or file and says what is wrong."""
 
 
 def load_results(out: str | Path):
@@ -30,3 +34,65 @@ def load_results(out: str | Path):
     refs = frame(Table(out / "references.csv", REFERENCE_COLUMNS).read(), ReferenceRecord)
     refs = refs.drop_duplicates("problem_key", keep="last")
     return res, tr, refs
+
+
+def load_metadata(out: str | Path) -> dict:
+    """``benchmark.json`` of the folder as a dict ({} when the folder has none, as folders
+    from before it did); ReportError naming the file when it is not UTF-8 JSON holding an
+    object."""
+    path = Path(out) / "benchmark.json"
+    if not path.exists():
+        return {}
+    try:
+        meta = json.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise ReportError(f"{path}: not UTF-8 text (byte {e.start}); the file is corrupt "
+                          f"(rerun the bench command to rewrite it)") from None
+    except json.JSONDecodeError as e:
+        raise ReportError(f"{path}: not valid JSON ({e.msg} at line {e.lineno} column "
+                          f"{e.colno}); the file is corrupt (rerun the bench command to "
+                          f"rewrite it)") from None
+    except OSError as e:
+        raise ReportError(f"{path}: cannot be read ({e.strerror or e})") from None
+    if not isinstance(meta, dict):
+        raise ReportError(f"{path}: expected a JSON object, got {type(meta).__name__}")
+    return meta
+
+
+#: columns :func:`group_repeats` adds to the results: (name, meaning)
+REPEAT_COLUMNS = [
+    ("run_group", "run id of repetition 0 (tables.split_run_id)"),
+    ("repeats", "repetitions of the run (1 without --repeat)"),
+    ("seconds_min", "fastest repetition, s"), ("seconds_max", "slowest repetition, s"),
+    ("seconds_iqr", "interquartile range of the repetitions' times, s"),
+    ("repeat_statuses", "statuses of the repetitions, comma-separated"),
+]
+
+
+def group_repeats(res, tr):
+    """(runs, traces, timings): one row per run of ``res`` whatever ``--repeat`` was.
+
+    The repetitions of a run (run ids ``<id>-r<k>``, grouped by ``run_group``) are folded
+    into the row of its first repetition (its answer, status and checks: runs are
+    deterministic, and repetitions whose statuses differ are listed in ``repeat_statuses``),
+    whose ``seconds`` becomes the median over the repetitions, with the columns of
+    :data:`REPEAT_COLUMNS`; traces are kept of the kept rows only. ``timings`` is
+    :func:`polnlos_opt.bench.tables.timing_summary` (median, min, max, IQR per run)."""
+    groups = [split_run_id(str(r)) for r in res["run_id"]]
+    res = res.assign(run_group=[g for g, _ in groups], _repeat=[k for _, k in groups])
+    timings = timing_summary(res)
+    first = (res.sort_values("_repeat", kind="stable").drop_duplicates("run_group")
+             .sort_index())
+    t = timings.set_index("run_group")
+    g = first["run_group"]
+    runs = first.assign(
+        seconds=g.map(t["seconds_median"]).to_numpy(float),
+        repeats=g.map(t["repeats"]).to_numpy(int),
+        seconds_min=g.map(t["seconds_min"]).to_numpy(float),
+        seconds_max=g.map(t["seconds_max"]).to_numpy(float),
+        seconds_iqr=g.map(t["seconds_iqr"]).to_numpy(float),
+        repeat_statuses=g.map(t["status"]).to_numpy(object),
+    ).drop(columns="_repeat").reset_index(drop=True)
+    keep = set(zip(runs["run_id"], runs["attempt"]))
+    tr = tr[[(a, b) in keep for a, b in zip(tr["run_id"], tr["attempt"])]].reset_index(drop=True)
+    return runs, tr, timings
