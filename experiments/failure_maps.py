@@ -18,7 +18,8 @@ candidate; its own certified gap is recorded and is far below the 1e-6 tolerance
 constraint violation (relative to I_max) and the s0 error. The failure mode, first match:
 
 * ``refused``: the backend declines the problem up front (status ``unsupported``);
-* ``crashed``: status ``failed``/``crashed`` or a non-finite answer;
+* ``reports failure``: status ``failed``/``crashed`` or a non-finite answer (the evidence shows
+  whether the answer it returned was good anyway);
 * ``diverges``: objective above 10 x the certified reference's (or error above 2);
 * ``violates``: max violation above 1e-6;
 * ``times out``: status ``time_limit`` and gap above 1e-6;
@@ -27,8 +28,8 @@ constraint violation (relative to I_max) and the s0 error. The failure mode, fir
 * ``amplifies noise``: solved (gap and violation within 1e-6) but the s0 error is above 0.5
   and at least 1.5 x the certified reference's error at the lowest noise of its row: the
   problem, not the solver, turns noise into error;
-* ``model error``: solved, error above 0.5 and the row's mismatch LTM doubles the error of
-  the true LTM at the lowest noise;
+* ``model error``: solved, and at the lowest noise the row's certified reference error is at
+  least 1.5 x the true LTM's: the calibration error, not the solver or the noise, sets it;
 * ``ok`` otherwise.
 
 The certified reference's error over ``--ref-seeds`` seeds gives each cell's spread. Writes
@@ -61,10 +62,10 @@ BACKENDS = ["admm", "admm-thesis", "clarabel", "ipopt", "nlopt-mma", "nlopt-ccsa
 MISMATCHES = {"none": {}, "roughness +20%": {"wall": "m"}, "index 1.6": {"wall": "n"},
               "monitor +5 mm": {"monitor": "center"}}
 MODES = ["ok", "amplifies noise", "model error", "stalls", "times out", "violates",
-         "diverges", "crashed", "refused"]
+         "diverges", "reports failure", "refused"]
 MODE_COLOURS = {"ok": "#4daf4a", "amplifies noise": "#ffff33", "model error": "#a6cee3",
                 "stalls": "#ff7f00", "times out": "#984ea3", "violates": "#e41a1c",
-                "diverges": "#000000", "crashed": "#999999", "refused": "#ffffff"}
+                "diverges": "#000000", "reports failure": "#999999", "refused": "#ffffff"}
 TOL = 1e-6
 
 
@@ -116,7 +117,7 @@ def failure_mode(status: str, c: dict, *, ref_low_err: float, true_low_err: floa
     if status == "unsupported":
         return "refused", f"status unsupported"
     if status in ("failed", "crashed") or not math.isfinite(err):
-        return "crashed", ev
+        return "reports failure", ev
     if ratio > 10 or err > 2:
         return "diverges", ev
     if viol > TOL:
@@ -125,7 +126,7 @@ def failure_mode(status: str, c: dict, *, ref_low_err: float, true_low_err: floa
         return ("times out" if status == "time_limit" else "stalls"), ev
     if err > 0.5 and err >= 1.5 * ref_low_err:
         return "amplifies noise", ev + f"; row's lowest-noise reference error {ref_low_err:.3f}"
-    if err > 0.5 and ref_low_err >= 2 * true_low_err:
+    if ref_low_err >= 1.5 * true_low_err:
         return "model error", ev + f"; true-LTM lowest-noise error {true_low_err:.3f}"
     return "ok", ev
 
@@ -213,11 +214,26 @@ def main(argv=None) -> int:
                     print(f"   {name:12s} {mode:16s} {evidence} ({sec:.1f} s)", flush=True)
                 write_table(rows, out / "failure_maps.csv")  # every finished cell is kept
                 write_table(refs, out / "failure_maps_reference.csv")
+    relabel(rows, refs)
     write_table(rows, out / "failure_maps.csv")
     write_table(refs, out / "failure_maps_reference.csv")
     _figure(rows, args, out / "failure_maps.png")
     _markdown(rows, refs, args, base, out / "failure_maps.md")
     return 0
+
+
+def relabel(rows: list[dict], refs: list[dict]) -> None:
+    """Recompute every row's mode and evidence from its recorded checks (so a resumed run's
+    earlier cells follow the same rule as its new ones)."""
+    low = {}
+    for r in refs:  # refs are in (black level, mismatch, ascending noise) order
+        low.setdefault((r["black_level"], r["mismatch"]), r["ref_err_mean"])
+    for r in rows:
+        ref_low = low[(r["black_level"], r["mismatch"])]
+        true_low = low.get((r["black_level"], "none"), ref_low)
+        c = {k: float(r[k]) for k in ("gap", "max_violation", "error", "objective_ratio")}
+        r["mode"], r["evidence"] = failure_mode(r["status"], c, ref_low_err=ref_low,
+                                                true_low_err=true_low)
 
 
 def _read(path: Path) -> list[dict]:
