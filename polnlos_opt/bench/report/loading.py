@@ -36,6 +36,11 @@ def load_results(out: str | Path):
     return res, tr, refs
 
 
+#: what to do about a corrupt benchmark.json (the report reads results.csv without it)
+FIX_HINT = ("restore it, or move it away to write the report without it (the order of "
+            "scenarios and backends and the job count are then unknown)")
+
+
 def load_metadata(out: str | Path) -> dict:
     """``benchmark.json`` of the folder as a dict ({} when the folder has none, as folders
     from before it did); ReportError naming the file when it is not UTF-8 JSON holding an
@@ -46,16 +51,16 @@ def load_metadata(out: str | Path) -> dict:
     try:
         meta = json.loads(path.read_bytes().decode("utf-8"))
     except UnicodeDecodeError as e:
-        raise ReportError(f"{path}: not UTF-8 text (byte {e.start}); the file is corrupt "
-                          f"(rerun the bench command to rewrite it)") from None
+        raise ReportError(f"{path}: not UTF-8 text (byte {e.start}); the file is corrupt: "
+                          f"{FIX_HINT}") from None
     except json.JSONDecodeError as e:
         raise ReportError(f"{path}: not valid JSON ({e.msg} at line {e.lineno} column "
-                          f"{e.colno}); the file is corrupt (rerun the bench command to "
-                          f"rewrite it)") from None
+                          f"{e.colno}); the file is corrupt: {FIX_HINT}") from None
     except OSError as e:
         raise ReportError(f"{path}: cannot be read ({e.strerror or e})") from None
     if not isinstance(meta, dict):
-        raise ReportError(f"{path}: expected a JSON object, got {type(meta).__name__}")
+        raise ReportError(f"{path}: expected a JSON object, got {type(meta).__name__}: "
+                          f"{FIX_HINT}")
     return meta
 
 
