@@ -100,9 +100,6 @@ def test_truncated_and_corrupt_caches_are_rebuilt(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, raises=ValueError, reason="bench/sweep.py reads "
-                   "cache/references/<key>.json with json.loads; it needs "
-                   "cache.read_json_or_none")
 def test_torn_reference_outcome_is_recomputed_not_a_traceback(tmp_path):
     bench = benchmark_from_dict(small_benchmark("faults-ref", ["clarabel", "scipy"], seeds=(0,)))
     out = tmp_path / "out"

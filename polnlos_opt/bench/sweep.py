@@ -37,7 +37,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..problem.verdict import TIERS, relative_gap_value
-from .cache import cached_problem_info
+from .cache import cached_problem_info, read_json_or_none
 from .executors import DaskExecutor, LocalExecutor, retry_on_resume
 from .grid import ProblemSpec, RunSpec, expand
 from .isolation import hard_limit, kill_live_workers
@@ -369,7 +369,7 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
         ref = refs[key]
         f_ref = reference_objective(ref)
         ref_json = out / "cache" / "references" / f"{key}.json"
-        full_ref = json.loads(ref_json.read_text()) if ref_json.exists() else None
+        full_ref = read_json_or_none(ref_json)
         again = rejudge.get(key, []) if f_ref is not None else []
         if again:
             progress.total += len(again)
