@@ -89,6 +89,8 @@ def main(argv=None) -> int:
     ap.add_argument("--regularisers", nargs="+", default=["tikhonov", "tv"])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--tol", type=float, default=1e-6)
+    ap.add_argument("--render-only", action="store_true",
+                    help="rewrite scene_tables.md from --out's scene_tables.csv, no solving")
     add_grid_args(ap, 16, 24)
     args = ap.parse_args(argv)
     if args.quick:
@@ -97,6 +99,11 @@ def main(argv=None) -> int:
     if args.quick:
         args.noise, args.lams, args.tvs, args.seeds = [1e-2], [1e-5], [1e-5], 2
     out = Path(args.out)
+    if args.render_only:
+        rows = _read(out / "scene_tables.csv")
+        names = list(dict.fromkeys(r["scene"] for r in rows))
+        write_text(_markdown(rows, names, args), out / "scene_tables.md")
+        return 0
     rows = []
     for name in names:
         base = at_grid(load(name), args.rows, args.patches)
@@ -140,6 +147,20 @@ def main(argv=None) -> int:
     return 0
 
 
+def _read(path: Path) -> list[dict]:
+    """The rows of an earlier run's CSV (numbers as floats, empty cells dropped)."""
+    import csv
+
+    def num(v):
+        try:
+            return float(v)
+        except ValueError:
+            return v
+
+    with path.open() as f:
+        return [{k: num(v) for k, v in r.items() if v != ""} for r in csv.DictReader(f)]
+
+
 def _markdown(rows, names, args) -> str:
     fmt = {k: "{:.3f}" for k in ("err_mean", "err_min", "err_max", "s12_error", "dop_lit",
                                  "on_cone_fraction")}
@@ -171,27 +192,49 @@ def _best(rows, scene, pipe, reg, noise):
                  == (scene, pipe, reg, noise)), None)
 
 
+def _compare(a, b) -> str:
+    """helps / hurts / ties of pipeline a against b from their seed spreads."""
+    if a["err_max"] < b["err_min"]:
+        return "helps"
+    if b["err_max"] < a["err_min"]:
+        return "hurts"
+    return "ties"
+
+
 def _sentence(mine) -> str:
-    """One sentence on when polarisation helps on this scene, from its own numbers."""
-    out = []
+    """One sentence on when polarisation helps on this scene, from its own numbers: the
+    polarised pipeline against the M00-only intensity model and against the same unpolarised
+    image inverted with the monitor's polarisation known (helps / ties / hurts = seed spreads
+    apart / overlapping / apart the other way)."""
+    scene = mine[0]["scene"]
+    vs_m00, vs_known, gains = [], [], []
     for reg in dict.fromkeys(r["regulariser"] for r in mine):
         for noise in dict.fromkeys(r["noise"] for r in mine):
-            pol = _best(mine, mine[0]["scene"], "polarised", reg, noise)
-            inten = _best(mine, mine[0]["scene"], "intensity", reg, noise)
-            known = _best(mine, mine[0]["scene"], "intensity-known-angle", reg, noise)
-            if not pol or not inten or not (pol["n_ok"] and inten["n_ok"]):
+            pol = _best(mine, scene, "polarised", reg, noise)
+            inten = _best(mine, scene, "intensity", reg, noise)
+            known = _best(mine, scene, "intensity-known-angle", reg, noise)
+            if not (pol and inten and pol["n_ok"] and inten["n_ok"]):
                 continue
-            p_lo, p_hi = pol["err_min"], pol["err_max"]
-            i_lo = inten["err_min"]
-            verdict = ("helps" if p_hi < i_lo else
-                       "hurts" if inten["err_max"] < p_lo else "ties (spreads overlap)")
-            text = (f"{reg}, noise {noise:g}: polarised {pol['err_mean']:.3f} vs intensity "
-                    f"{inten['err_mean']:.3f}: polarisation {verdict}")
+            vs_m00.append(_compare(pol, inten))
+            gains.append(inten["err_mean"] - pol["err_mean"])
             if known and known["n_ok"]:
-                text += f"; intensity with the angle known {known['err_mean']:.3f}"
-            out.append(text)
-    return ("When polarisation helps: " + "; ".join(out) + ".") if out else \
-        "No polarised pipeline on this scene (unpolarised camera or no result)."
+                vs_known.append(_compare(pol, known))
+    if not vs_m00:
+        return "No polarised pipeline on this scene (unpolarised camera or no result)."
+
+    def count(v):
+        return ", ".join(f"{k} {v.count(k)}" for k in ("helps", "ties", "hurts") if v.count(k))
+
+    text = (f"Against the M00-only intensity model the polarised pipeline {count(vs_m00)} of "
+            f"{len(vs_m00)} settings (error lower by {min(gains):+.3f} to {max(gains):+.3f})")
+    if vs_known:
+        text += (f"; against the same unpolarised image inverted with the angle known it "
+                 f"{count(vs_known)}: ")
+        text += ("its gain is information" if vs_known.count("helps") > len(vs_known) / 2 else
+                 "its gain is mostly the intensity model's mismatch, not information")
+    else:
+        text += " (unpolarised monitor: no angle to know)"
+    return text + "."
 
 
 def _tanaka(rows) -> list[dict]:
