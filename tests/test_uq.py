@@ -324,6 +324,7 @@ def test_emcee_refuses_high_dimension_with_advice():
     run = es.sample(build_posterior(p))
     d = run.diagnostics
     assert not d.reliable and d.reason.startswith("refused") and "coarser monitor grid" in d.reason
+    assert "--sampler exact-hmc" in d.reason  # one unknown per pixel
     assert run.chains.chains.shape[1] == 0
     res = es.solve(p, es.SolverOptions())
     assert res.status == "unsupported" and "converged=False" in res.message
@@ -407,6 +408,7 @@ def test_cli_emcee_refusal_text(capsys):
     assert cmd_uq(args) == 1
     text = capsys.readouterr().out
     assert "converged       false (refused: dimension 192 > " in text
+    assert "use --sampler cone-gibbs" in text  # the polarised model's sampler
     assert "did the sampler converge?" in text and "do the intervals contain the truth?" in text
 
 

@@ -33,7 +33,8 @@ R-hat across ensembles, bulk/tail ESS with each walker a chain.
 Refusal: a dimension above ``max_dim`` is refused (no sampling) unless ``force``; forced
 runs are always flagged unreliable. The stretch move is known to give wrong means and
 variances while its traces look converged beyond a few tens of dimensions (Huijser, Goodman
-& Brewer 2015): the message says to use the exact-hmc sampler, or model no more than the
+& Brewer 2015): the message names the sampler to use instead (cone-gibbs for polarised models, exact-hmc for
+one unknown per pixel), or says to model no more than the
 scene needs (known-angle model, a region of interest, a coarser monitor grid).
 """
 
@@ -61,9 +62,15 @@ PROBE_STEPS = 50  #: first chunk: measures the step rate so that later chunks fi
 MEMORY_BUDGET = 50e6  #: bytes of stored draws per ensemble
 
 
-def dimension_advice(dim: int, max_dim: int) -> str:
+def dimension_advice(dim: int, max_dim: int, n_components: int | None = None) -> str:
+    """Why emcee is refused at ``dim`` and what to use instead (the default sampler of the
+    model: cone-gibbs for polarised models, exact-hmc for one unknown per pixel)."""
+    if n_components is None:
+        use = "--sampler cone-gibbs (polarised models) or exact-hmc (one unknown per pixel)"
+    else:
+        use = "--sampler " + ("cone-gibbs" if n_components > 1 else "exact-hmc")
     return (f"dimension {dim} > {max_dim}: the ensemble stretch move is unreliable here (wrong "
-            f"means/variances while traces look converged); use --sampler exact-hmc, or model "
+            f"means/variances while traces look converged); use {use}, or model "
             f"no more than the scene needs: the known-angle model (one unknown per pixel), a "
             f"region of interest, or a coarser monitor grid")
 
@@ -185,10 +192,12 @@ def sample(post: Posterior, settings: EmceeSettings | None = None, *,
     settings = settings or EmceeSettings()
     d = post.n
     if d > settings.max_dim and not settings.force:
-        return _refused(post, settings, "refused: " + dimension_advice(d, settings.max_dim))
+        advice = dimension_advice(d, settings.max_dim, post.problem.n_components)
+        return _refused(post, settings, "refused: " + advice)
     pre_reasons = []
     if d > settings.max_dim:
-        pre_reasons.append("forced past the limit: " + dimension_advice(d, settings.max_dim))
+        pre_reasons.append("forced past the limit: "
+                           + dimension_advice(d, settings.max_dim, post.problem.n_components))
     W = settings.walkers or max(2 * d, 16)
     W += W % 2
     if W < 2 * d:
@@ -305,7 +314,7 @@ def supports(problem):
         return False, ("emcee: samples the Gaussian (Tikhonov) posterior only; a TV prior is not "
                        "implemented")
     if problem.n > MAX_DIM:
-        return False, dimension_advice(problem.n, MAX_DIM)
+        return False, dimension_advice(problem.n, MAX_DIM, problem.n_components)
     return True, ""
 
 
