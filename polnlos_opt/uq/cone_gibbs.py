@@ -54,7 +54,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import scipy.sparse as sp
 from numba import njit
 
 from .diagnostics import Diagnostics, assess, integrated_time
@@ -63,6 +62,9 @@ from .posterior import Posterior
 from .progress import Progress
 
 NAME = "cone-gibbs"
+#: largest pixel block of one scale step (larger images: shifted tiles of at most this many
+#: pixels, each an L_b x L_b factorisation instead of one of the whole image)
+BLOCK_PIXELS = 100
 CHUNK = 25  #: iterations per kernel call (the unit of reseeding, progress and time checks)
 PROPOSAL_ROUNDS = 16  #: rounds of (Gaussian, uniform, tilted) proposals before the fallback
 #: scale-step trajectories that fail (rounding escapes after thousands of bounces in a thin
@@ -75,10 +77,13 @@ TWO_PI = 2.0 * np.pi
 class ConeGibbs:
     """The blocked sampler on a :class:`~.posterior.Posterior` (see the module docstring)."""
 
-    def __init__(self, post: Posterior, *, sweeps: int = 1, max_bounces: int = 100_000,
-                 tol: float = 1e-8):
+    def __init__(self, post: Posterior, *, sweeps: int = 1, block_pixels: int = BLOCK_PIXELS,
+                 max_bounces: int = 100_000, tol: float = 1e-8):
         if sweeps < 1:
             raise ValueError(f"sweeps: must be >= 1, got {sweeps}")
+        if block_pixels < 1:
+            raise ValueError(f"block_pixels: must be >= 1, got {block_pixels}")
+        self.block_pixels = int(block_pixels)
         t0 = time.perf_counter()
         problem, target = post.problem, post.target
         self.post, self.target = post, target
@@ -92,10 +97,8 @@ class ConeGibbs:
         self.mu = np.ascontiguousarray(target.mean, float)
         i0 = np.arange(L) * c
         self.i0 = i0
-        self.Pmu = self.P @ self.mu
-        F = sp.vstack([sp.eye(L), -sp.eye(L)]).tocsr()
-        F.sort_indices()
-        self.F = F  #: the box rows [I; -I] of the s0 step
+        shape = tuple(int(v) for v in (problem.image_shape or ()))
+        self.ny, self.nx = shape if len(shape) == 2 and shape[0] * shape[1] == L else (1, L)
         k = max(c - 1, 1)
         self.Qinv = np.zeros((L, k, k))
         self.Lq = np.zeros((L, k, k))
@@ -116,11 +119,11 @@ class ConeGibbs:
 
     def _run_chunk(self, x: np.ndarray, n_iter: int, seed: int):
         """Advance ``x`` (n,) in place by ``n_iter`` iterations; returns (draws (n_iter, n),
-        counters (5,): bounces, stuck, escapes, fallbacks, proposals)."""
+        counters (6,): bounces, stuck, escapes, fallbacks, proposals, scale blocks)."""
         r = self.P @ (x - self.mu)
-        return _chunk(x, r, self.P, self.mu, self.Pmu, self.i0, self.c, self.rho, self.I_max,
-                      self.thesis, n_iter, self.sweeps, seed, self.F.indptr, self.F.indices,
-                      self.F.data, self.Qinv, self.Lq, self.qe, self.Ue, self.max_bounces,
+        return _chunk(x, r, self.P, self.mu, self.i0, self.c, self.rho, self.I_max,
+                      self.thesis, n_iter, self.sweeps, seed, self.ny, self.nx,
+                      self.block_pixels, self.Qinv, self.Lq, self.qe, self.Ue, self.max_bounces,
                       self.tol, PROPOSAL_ROUNDS)
 
     def sample(self, n_samples: int, *, n_chains: int = 4, warmup: int | None = None,
@@ -144,7 +147,7 @@ class ConeGibbs:
             raise ValueError("x0: every start must be feasible")
         total = warmup + n_samples
         out = np.empty((n_chains, n_samples, n))
-        counts = np.zeros(5, np.int64)
+        counts = np.zeros(6, np.int64)
         seeds = np.random.SeedSequence([seed, 3])
         chunk_seeds = seeds.generate_state(n_chains * (total // CHUNK + 1) + 1, np.uint32)
         bar = Progress(n_chains * total, NAME, enabled=progress)
@@ -177,6 +180,8 @@ class ConeGibbs:
         return ChainSet(chains=out, seconds=seconds, sampler=NAME, setup_seconds=self.setup_seconds,
                         acceptance=1.0,
                         info={"warmup": warmup, "sweeps": self.sweeps,
+                              "block_pixels": self.block_pixels,
+                              "scale_blocks_per_iteration": float(counts[5] / iters),
                               "bounces_per_iteration": float(counts[0] / iters),
                               "stuck": int(counts[1]), "escapes": int(counts[2]),
                               "fallback_fraction": float(counts[3] / pix_updates),
@@ -185,12 +190,13 @@ class ConeGibbs:
 
 
 def sample_posterior(post: Posterior, n_samples: int, *, n_chains: int = 4, seed: int = 0,
-                     warmup: int | None = None, sweeps: int = 1, time_limit: float | None = None,
+                     warmup: int | None = None, sweeps: int = 1,
+                     block_pixels: int = BLOCK_PIXELS, time_limit: float | None = None,
                      progress: bool = False) -> ChainSet:
     """The blocked sampler on ``post`` from dispersed feasible starts (one per chain)."""
     rng = np.random.default_rng([seed, 1])
     x0 = post.initial_points(rng, n_chains)
-    return ConeGibbs(post, sweeps=sweeps).sample(n_samples, n_chains=n_chains, warmup=warmup,
+    return ConeGibbs(post, sweeps=sweeps, block_pixels=block_pixels).sample(n_samples, n_chains=n_chains, warmup=warmup,
                                                  seed=seed, x0=x0, time_limit=time_limit,
                                                  progress=progress)
 
@@ -200,6 +206,7 @@ def diagnose(chains: ChainSet, truth: np.ndarray | None = None) -> Diagnostics:
     info = chains.info
     reasons = []
     iters = max(info.get("iterations_per_chain", 0) * chains.chains.shape[0], 1)
+    iters = max(int(round(iters * info.get("scale_blocks_per_iteration", 1.0))), 1)
     failed = info.get("escapes", 0) + info.get("stuck", 0)
     if failed > REJECTED_FRACTION * iters:
         reasons.append(f"{failed} of {iters} scale-step trajectories failed (escaped the set "
@@ -450,90 +457,138 @@ def _back_sub_t(Lc, z):
 
 
 @njit(cache=True)
-def _scale_step(x, P, Pmu, i0, c, I_max, indptr, indices, data, max_bounces, tol):
-    """Step 1: s0 = (s0_l) | t, with x_l = s0_l (1, t_l) and the slice variable u_l ~
-    U(0, s0_l^(c-1)) (the Jacobian of s = s0 t): a Gaussian in s0 truncated to the box
-    [s0_l U_l^(1/(c-1)), I_max], sampled by exact HMC. Returns (bounces, outcome):
-    0 moved, 1 stuck at the bounce limit, 2 escaped (rounding; state kept)."""
-    L = i0.shape[0]
-    k = c - 1
-    B = np.zeros((L, c))
-    s0 = np.empty(L)
+def _scale_blocks(L, ny, nx, block_pixels):
+    """Pixel blocks of this iteration's scale step: all pixels when L <= block_pixels, else
+    tiles of the (ny, nx) image of at most block_pixels pixels on a grid shifted by a random
+    offset (drawn here: the partition never depends on the state, so each block's update
+    and their composition leave the posterior invariant). Returns (order (L,), starts)."""
+    if L <= block_pixels:
+        starts = np.zeros(2, np.int64)
+        starts[1] = L
+        return np.arange(L), starts
+    th = max(int(np.sqrt(block_pixels)), 1)
+    tw = max(block_pixels // th, 1)
+    oy, ox = np.random.randint(0, th), np.random.randint(0, tw)
+    ntx = (nx + ox) // tw + 1
+    label = np.empty(L, np.int64)
     for l in range(L):
-        s0[l] = x[i0[l]]
-        B[l, 0] = 1.0
-        if s0[l] > 0.0:
-            for j in range(1, c):
-                B[l, j] = x[i0[l] + j] / s0[l]
-    Pt = np.empty((L, L))
-    for l in range(L):
-        for m in range(l, L):
-            acc = 0.0
-            for a in range(c):
-                row = P[i0[l] + a]
-                for b in range(c):
-                    acc += B[l, a] * row[i0[m] + b] * B[m, b]
-            Pt[l, m] = acc
-            Pt[m, l] = acc
-    h = np.zeros(L)
-    for l in range(L):
-        for a in range(c):
-            h[l] += B[l, a] * Pmu[i0[l] + a]
-    Lc = np.linalg.cholesky(Pt)
-    mt = _back_sub_t(Lc, _forward_sub(Lc, h))
-    St = np.linalg.inv(Pt)
-    St = 0.5 * (St + St.T)
-    lb = np.zeros(L)
-    if k > 0:
-        for l in range(L):
-            lb[l] = s0[l] * np.random.random() ** (1.0 / k)
-    h0 = np.empty(2 * L)
-    z = np.empty(L)
-    for l in range(L):
-        h0[l] = mt[l] - lb[l]
-        h0[L + l] = I_max - mt[l]
-        z[l] = np.random.standard_normal()
-    G = np.empty((L, 2 * L))
-    G[:, :L] = St
-    G[:, L:] = -St
-    a = s0 - mt
-    b = _back_sub_t(Lc, z)
-    T = np.pi / 4 + (np.pi / 2) * np.random.random()
-    nb, finished = _move(mt, a, b, T, indptr, indices, data, h0, G, St, np.zeros((0, 1), np.int64),
-                         np.zeros(1), np.zeros(0), max_bounces)
-    if not finished:
-        return nb, 1
-    worst = 0.0
-    for l in range(L):
-        v = mt[l] + a[l]
-        worst = max(worst, lb[l] - v, v - I_max)
-    if worst > tol * I_max:
-        return nb, 2
-    for l in range(L):
-        v = min(max(mt[l] + a[l], lb[l]), I_max)
-        for j in range(c):
-            x[i0[l] + j] = v * B[l, j]
-    return nb, 0
+        row, col = l // nx, l % nx
+        label[l] = ((row + oy) // th) * ntx + (col + ox) // tw
+    order = np.argsort(label, kind="mergesort")
+    starts = [0]
+    for q in range(1, L):
+        if label[order[q]] != label[order[q - 1]]:
+            starts.append(q)
+    starts.append(L)
+    return order, np.array(starts, np.int64)
 
 
 @njit(cache=True)
-def _chunk(x, r, P, mu, Pmu, i0, c, rho, I_max, thesis, n_iter, sweeps, seed, indptr,
-           indices, data, Qinv, Lq, qe, Ue, max_bounces, tol, rounds):
+def _scale_step(x, r, P, i0, c, I_max, pix, max_bounces, tol):
+    """Step 1 on the pixels ``pix`` (nb,) given the rest: s0_b | t, with x_l = s0_l (1, t_l)
+    and the slice variable u_l ~ U(0, s0_l^(c-1)) (the Jacobian of s = s0 t), is a Gaussian
+    (precision B^T P B over the block, mean s0_b - (B^T P B)^-1 B^T r with r = P (x - mu))
+    truncated to the box [s0_l U_l^(1/(c-1)), I_max], sampled by exact HMC; x and r are
+    updated (O(n c nb)). Returns (bounces, outcome): 0 moved, 1 stuck at the bounce limit,
+    2 escaped (rounding; state kept)."""
+    nb = pix.shape[0]
+    n = x.shape[0]
+    k = c - 1
+    B = np.zeros((nb, c))
+    s0 = np.empty(nb)
+    for q in range(nb):
+        base = i0[pix[q]]
+        s0[q] = x[base]
+        B[q, 0] = 1.0
+        if s0[q] > 0.0:
+            for j in range(1, c):
+                B[q, j] = x[base + j] / s0[q]
+    Pt = np.empty((nb, nb))
+    for q in range(nb):
+        bq = i0[pix[q]]
+        for w in range(q, nb):
+            bw = i0[pix[w]]
+            acc = 0.0
+            for a in range(c):
+                row = P[bq + a]
+                for b in range(c):
+                    acc += B[q, a] * row[bw + b] * B[w, b]
+            Pt[q, w] = acc
+            Pt[w, q] = acc
+    grad = np.zeros(nb)
+    for q in range(nb):
+        for a in range(c):
+            grad[q] += B[q, a] * r[i0[pix[q]] + a]
+    Lc = np.linalg.cholesky(Pt)
+    step = _back_sub_t(Lc, _forward_sub(Lc, grad))
+    mt = s0 - step
+    St = np.linalg.inv(Pt)
+    St = 0.5 * (St + St.T)
+    lb = np.zeros(nb)
+    if k > 0:
+        for q in range(nb):
+            lb[q] = s0[q] * np.random.random() ** (1.0 / k)
+    h0 = np.empty(2 * nb)
+    z = np.empty(nb)
+    for q in range(nb):
+        h0[q] = mt[q] - lb[q]
+        h0[nb + q] = I_max - mt[q]
+        z[q] = np.random.standard_normal()
+    G = np.empty((nb, 2 * nb))
+    G[:, :nb] = St
+    G[:, nb:] = -St
+    indptr = np.arange(2 * nb + 1)
+    indices = np.empty(2 * nb, np.int64)
+    data = np.empty(2 * nb)
+    for q in range(nb):
+        indices[q], indices[nb + q] = q, q
+        data[q], data[nb + q] = 1.0, -1.0
+    a = step.copy()
+    b = _back_sub_t(Lc, z)
+    T = np.pi / 4 + (np.pi / 2) * np.random.random()
+    nbounce, finished = _move(mt, a, b, T, indptr, indices, data, h0, G, St,
+                              np.zeros((0, 1), np.int64), np.zeros(1), np.zeros(0), max_bounces)
+    if not finished:
+        return nbounce, 1
+    worst = 0.0
+    for q in range(nb):
+        v = mt[q] + a[q]
+        worst = max(worst, lb[q] - v, v - I_max)
+    if worst > tol * I_max:
+        return nbounce, 2
+    for q in range(nb):
+        v = min(max(mt[q] + a[q], lb[q]), I_max)
+        base = i0[pix[q]]
+        for j in range(c):
+            new = v * B[q, j]
+            d = new - x[base + j]
+            if d != 0.0:
+                row = P[base + j]
+                for i in range(n):
+                    r[i] += row[i] * d
+            x[base + j] = new
+    return nbounce, 0
+
+
+@njit(cache=True)
+def _chunk(x, r, P, mu, i0, c, rho, I_max, thesis, n_iter, sweeps, seed, ny, nx,
+           block_pixels, Qinv, Lq, qe, Ue, max_bounces, tol, rounds):
     """``n_iter`` iterations from x (updated in place, r = P (x - mu) kept in step)."""
     np.random.seed(seed)
     n, L = x.shape[0], i0.shape[0]
     k = c - 1
     draws = np.empty((n_iter, n))
-    counts = np.zeros(5, np.int64)
+    counts = np.zeros(6, np.int64)
     for it in range(n_iter):
-        # 1. the s0 scales of every pixel at fixed normalised polarisation t = s / s0
-        nb, outcome = _scale_step(x, P, Pmu, i0, c, I_max, indptr, indices, data,
-                                  max_bounces, tol)
-        counts[0] += nb
-        if outcome > 0:
-            counts[outcome] += 1
-        else:
-            r[:] = P @ (x - mu)
+        # 1. the s0 scales at fixed normalised polarisation t = s / s0, block by block
+        order, starts = _scale_blocks(L, ny, nx, block_pixels)
+        for blk in range(starts.shape[0] - 1):
+            nb, outcome = _scale_step(x, r, P, i0, c, I_max, order[starts[blk]:starts[blk + 1]],
+                                      max_bounces, tol)
+            counts[0] += nb
+            counts[5] += 1
+            if outcome > 0:
+                counts[outcome] += 1
         # 2. per-pixel sweeps: s0_l | rest, then s_l | s0_l, rest
         for _ in range(sweeps):
             for l in range(L):
