@@ -7,16 +7,19 @@ Side by side, in one run:
    models (64 unknowns: the one-component models must not regress). exact-hmc gets a
    budget (``--hmc-time``); emcee is refused above its dimension limit, or forced
    (``--force-emcee``) to show how it fails.
-2. Simulation-based calibration on the tiny linear model: truths drawn from the posterior's
-   own prior (Tikhonov Gaussian on s0, the weak Gaussian on s1, s2, flat on the Stokes set;
-   per pixel by rejection from the bounding box), y = A x + sigma e with the inverting LTM
-   (no model mismatch), one cone-gibbs chain per replicate. Coverage of the 50/90/95%
-   highest-density intervals pooled over unknowns and replicates, against nominal with
-   binomial 2-sigma bands (n = unknowns x replicates, and the replicate-level band from
-   the spread of per-replicate coverage, which allows for correlated pixels).
-3. The thesis scene's linear model (2700 unknowns): one chunk of cone-gibbs per chain is
-   timed; the full run goes ahead when the projection fits ``--thesis-budget``, else it is
-   refused with the measured projection.
+2. Simulation-based calibration on the tiny linear model (:mod:`polnlos_opt.uq.sbc`): truths
+   drawn from the posterior's own prior including its truncation (Tikhonov Gaussian on s0,
+   the weak Gaussian on s1, s2, restricted to the Stokes set), y = A x + sigma e with the
+   inverting LTM and the posterior's sigma (no model mismatch), one cone-gibbs chain per
+   replicate thinned by ``--sbc-thin`` (well above its tau) to ``--sbc-ranks`` draws. Rank
+   coverage of the 50/90/95% order-statistic intervals (exactly nominal for an exact sampler)
+   and coverage of highest-density intervals from all the chain's draws, pooled over unknowns
+   and replicates, against nominal with binomial 2-sigma bands (n = unknowns x replicates,
+   and the replicate-level band from the spread of per-replicate coverage, which allows for
+   correlated pixels); a chi-square test of the pooled rank histogram.
+3. The thesis scene's linear model (2700 unknowns): cone-gibbs is timed on a warm-up chunk
+   and a second chunk from a dispersed start; the full run goes ahead when the projection
+   fits ``--thesis-budget``, else it is refused with the measured projection.
 
 ESS is arviz's minimum bulk (and tail) ESS over the unknowns; seconds are sampling wall time
 (posterior building and sampler set-up excluded). Writes results/uq/bench_uq.{csv,md,json}.
@@ -29,6 +32,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import time
 from pathlib import Path
 
@@ -39,7 +43,9 @@ from polnlos_opt.problem import Problem
 from polnlos_opt.uq import build_posterior, run_uq, uq_problem
 from polnlos_opt.uq import emcee_sampler as es
 from polnlos_opt.uq.cone_gibbs import CHUNK, ConeGibbs, diagnose, sample_posterior
-from polnlos_opt.uq.diagnostics import LEVELS, coverage
+from polnlos_opt.uq.diagnostics import LEVELS, coverage, integrated_time
+from polnlos_opt.uq.sbc import prior_draw, rank_coverage, ranks
+from scipy.stats import chi2 as chi2_dist
 
 RESULTS = Path(__file__).resolve().parents[1] / "results" / "uq"
 FIELDS = ["case", "model", "dim", "sampler", "converged", "reason", "draws", "seconds",
@@ -77,37 +83,16 @@ def compare(case, problem, args, rows, log):
         log(rows[-1], time.perf_counter() - t0)
 
 
-def prior_draw(rng, post):
-    """x from the posterior's prior (diagonal precision: independent pixels), by rejection
-    from the box [0, I_max] x [-rho I_max, rho I_max]^(c-1) per pixel."""
-    p = post.problem
-    c, L, rho, I = p.n_components, p.n // p.n_components, p.rho_max, p.I_max
-    prec = p.lam * p.tikhonov_diag ** 2 / post.sigma ** 2
-    prec = prec + np.where(prec == 0, 1.0 / (post.weak_prior_std * I) ** 2, 0.0)
-    x = np.empty(p.n)
-    lo = np.array([0.0] + [-rho * I] * (c - 1))
-    hi = np.array([I] + [rho * I] * (c - 1))
-    for l in range(L):
-        pr = prec[l * c:(l + 1) * c]
-        while True:
-            z = rng.uniform(lo, hi)
-            if c > 1 and np.linalg.norm(z[1:]) > rho * z[0]:
-                continue
-            if np.log(rng.uniform()) < -0.5 * np.sum(pr * z ** 2):
-                x[l * c:(l + 1) * c] = z
-                break
-    return x
-
-
 def sbc(args, log_line):
-    """Coverage of prior draws (module docstring, part 2); returns the summary dict."""
+    """Simulation-based calibration (module docstring, part 2); returns the summary dict."""
     base = uq_problem(forward.load_scene("tiny"), "linear", noise=0.01, seed=args.seed,
                       data="model")
     post0 = build_posterior(base)
     sigma = post0.sigma
     A = base.A.toarray() if hasattr(base.A, "toarray") else np.asarray(base.A)
     rng = np.random.default_rng([args.seed, 14])
-    per_rep = []
+    S, thin = args.sbc_ranks, args.sbc_thin
+    per_rep, per_rep_hpd, taus, all_ranks = [], [], [], []
     t0 = time.perf_counter()
     for r in range(args.sbc):
         x = prior_draw(rng, post0)
@@ -117,26 +102,39 @@ def sbc(args, log_line):
                     constraints=base.constraints, image_shape=base.image_shape, x_true=x,
                     meta={"noise_sigma": sigma})
         post = build_posterior(p)
-        cs = sample_posterior(post, args.sbc_draws, n_chains=1, seed=1000 + r, warmup=200)
+        cs = sample_posterior(post, S * thin, n_chains=1, seed=1000 + r, warmup=args.sbc_warmup)
+        chain = cs.chains[0]
+        taus.append(float(np.nanmax(integrated_time(cs.chains))))
+        thinned = chain[thin - 1::thin]
+        per_rep.append([v for v in rank_coverage(thinned, x, LEVELS).values()])
+        all_ranks.append(ranks(thinned, x))
         lower, upper = p.constraint_set.entry_bounds(p.n)
-        cov = coverage(cs.flat, x, LEVELS, lower=lower, upper=upper)
-        per_rep.append([cov[lv] for lv in LEVELS])
-        log_line(f"SBC replicate {r + 1}/{args.sbc}: coverage "
-                 + " ".join(f"{v:.3f}" for v in per_rep[-1]))
-    per_rep = np.array(per_rep)
+        cov = coverage(chain, x, LEVELS, lower=lower, upper=upper)
+        per_rep_hpd.append([cov[lv] for lv in LEVELS])
+        log_line(f"SBC replicate {r + 1}/{args.sbc}: rank coverage "
+                 + " ".join(f"{v:.3f}" for v in per_rep[-1]) + ", HPD coverage "
+                 + " ".join(f"{v:.3f}" for v in per_rep_hpd[-1]) + f", tau {taus[-1]:.1f}")
+    per_rep, per_rep_hpd = np.array(per_rep), np.array(per_rep_hpd)
     n_pairs = per_rep.shape[0] * base.n
-    out = {"replicates": int(per_rep.shape[0]), "unknowns": base.n, "draws": args.sbc_draws,
+    counts = np.bincount(np.concatenate(all_ranks) * 8 // (S + 1), minlength=8)
+    chi2 = float(np.sum((counts - n_pairs / 8) ** 2 / (n_pairs / 8)))
+    out = {"replicates": int(per_rep.shape[0]), "unknowns": base.n, "ranks": S, "thin": thin,
+           "warmup": args.sbc_warmup, "draws_per_replicate": S * thin,
+           "tau_max_median": float(np.median(taus)), "tau_max_max": float(np.max(taus)),
+           "rank_histogram_8_bins": counts.tolist(), "rank_chi2_7dof": chi2,
+           "rank_chi2_pvalue": float(chi2_dist.sf(chi2, 7)),
            "seconds": time.perf_counter() - t0, "levels": {}}
     for j, lv in enumerate(LEVELS):
-        cov = float(per_rep[:, j].mean())
         band_pairs = 2 * np.sqrt(lv * (1 - lv) / n_pairs)
-        band_reps = 2 * per_rep[:, j].std(ddof=1) / np.sqrt(len(per_rep)) if len(per_rep) > 1 \
-            else float("nan")
-        out["levels"][str(lv)] = {"coverage": cov, "nominal": lv,
-                                  "band_2sigma_binomial": float(band_pairs),
-                                  "within_binomial": bool(abs(cov - lv) <= band_pairs),
-                                  "band_2sigma_replicates": float(band_reps),
-                                  "within_replicates": bool(abs(cov - lv) <= band_reps)}
+        row = {"nominal": lv, "band_2sigma_binomial": float(band_pairs)}
+        for name, arr in (("rank", per_rep), ("hpd", per_rep_hpd)):
+            cov = float(arr[:, j].mean())
+            band_reps = 2 * arr[:, j].std(ddof=1) / np.sqrt(len(arr)) if len(arr) > 1 \
+                else float("nan")
+            row[name] = {"coverage": cov, "within_binomial": bool(abs(cov - lv) <= band_pairs),
+                         "band_2sigma_replicates": float(band_reps),
+                         "within_replicates": bool(abs(cov - lv) <= band_reps)}
+        out["levels"][str(lv)] = row
     return out
 
 
@@ -149,20 +147,33 @@ def thesis(args, log_line):
     sampler = ConeGibbs(post)
     x = post.initial_points(np.random.default_rng([args.seed, 1]), 1)[0]
     t1 = time.perf_counter()
-    sampler._run_chunk(x, CHUNK, 0)
+    _, first = sampler._run_chunk(x, CHUNK, 0)
+    first_per_iter = (time.perf_counter() - t1) / CHUNK
+    t1, c1 = time.perf_counter(), time.process_time()
+    _, second = sampler._run_chunk(x, CHUNK, 1)
     per_iter = (time.perf_counter() - t1) / CHUNK
+    cpu_per_iter = (time.process_time() - c1) / CHUNK
     n_samples = 3000
     iters = 4 * (n_samples + n_samples // 10)
     projected = per_iter * iters
     out = {"unknowns": problem.n, "build_seconds": built, "setup_seconds": sampler.setup_seconds,
-           "seconds_per_iteration": per_iter, "projected_seconds": projected,
-           "budget": args.thesis_budget}
-    log_line(f"thesis linear: built in {built:.0f} s, {per_iter * 1e3:.0f} ms per iteration, "
+           "block_pixels": sampler.block_pixels,
+           "scale_blocks_per_iteration": float(second[5] / CHUNK),
+           "first_chunk_seconds_per_iteration": first_per_iter,
+           "first_chunk_bounces_per_iteration": float(first[0] / CHUNK),
+           "seconds_per_iteration": per_iter, "cpu_seconds_per_iteration": cpu_per_iter,
+           "bounces_per_iteration": float(second[0] / CHUNK),
+           "projected_seconds": projected, "budget": args.thesis_budget,
+           "load_average": os.getloadavg()[0],
+           "projection_assumes": f"4 chains x {n_samples + n_samples // 10} iterations "
+                                 f"(the tiny scene's tau; the thesis scene's is not measured)"}
+    log_line(f"thesis linear: built in {built:.0f} s, {per_iter * 1e3:.0f} ms per iteration "
+             f"(cpu {cpu_per_iter * 1e3:.0f} ms; first chunk {first_per_iter * 1e3:.0f} ms), "
              f"projected {projected:.0f} s for 4 x {n_samples} draws")
     if projected > args.thesis_budget:
         out["refused"] = (f"refused: projected {projected:.0f} s (measured {per_iter:.3f} s per "
-                          f"iteration x {iters} iterations) exceeds the {args.thesis_budget:g} s "
-                          f"budget")
+                          f"iteration, {cpu_per_iter:.3f} s of it CPU, x {iters} iterations) "
+                          f"exceeds the {args.thesis_budget:g} s budget")
         return out, None
     res = run_uq(post, "cone-gibbs", n_samples=n_samples, seed=args.seed,
                  time_limit=args.thesis_budget, progress=True)
@@ -194,14 +205,26 @@ def write(out_dir, rows, sbc_out, thesis_out, header):
     lines += [f"- {r['case']} / {r['sampler']}: {r['reason']}" for r in rows if not r["converged"]]
     if sbc_out:
         lines += ["", f"## SBC, tiny linear model ({sbc_out['replicates']} replicates x "
-                  f"{sbc_out['unknowns']} unknowns, {sbc_out['draws']} draws each, "
+                  f"{sbc_out['unknowns']} unknowns; one chain per replicate, "
+                  f"{sbc_out['warmup']} warm-up + {sbc_out['draws_per_replicate']} draws thinned "
+                  f"by {sbc_out['thin']} to {sbc_out['ranks']}; worst-unknown tau median "
+                  f"{sbc_out['tau_max_median']:.1f}, max {sbc_out['tau_max_max']:.1f}; "
                   f"{sbc_out['seconds']:.0f} s)", "",
-                  "| level | coverage | binomial 2 sigma (n = pairs) | within | "
-                  "replicate-level 2 sigma | within |", "|---|---|---|---|---|---|"]
+                  "Rank coverage: truth between the j-th and (S+1-j)-th of the S thinned draws "
+                  "(exactly nominal for an exact sampler). HPD coverage: shortest-window "
+                  "intervals from all draws of the chain (biased low by the finite sample).", "",
+                  "| level | rank coverage | within binomial | within replicate-level | "
+                  "HPD coverage | within binomial | binomial 2 sigma (n = pairs) | "
+                  "replicate-level 2 sigma (rank) |", "|---|---|---|---|---|---|---|---|"]
         for lv, v in sbc_out["levels"].items():
-            lines.append(f"| {lv} | {v['coverage']:.4f} | ±{v['band_2sigma_binomial']:.4f} | "
-                         f"{v['within_binomial']} | ±{v['band_2sigma_replicates']:.4f} | "
-                         f"{v['within_replicates']} |")
+            rk, hp = v["rank"], v["hpd"]
+            lines.append(f"| {lv} | {rk['coverage']:.4f} | {rk['within_binomial']} | "
+                         f"{rk['within_replicates']} | {hp['coverage']:.4f} | "
+                         f"{hp['within_binomial']} | ±{v['band_2sigma_binomial']:.4f} | "
+                         f"±{rk['band_2sigma_replicates']:.4f} |")
+        lines += ["", f"Rank histogram (8 bins, all pairs): {sbc_out['rank_histogram_8_bins']}, "
+                  f"chi2 {sbc_out['rank_chi2_7dof']:.1f} on 7 dof, p = "
+                  f"{sbc_out['rank_chi2_pvalue']:.3g}."]
     if thesis_out:
         lines += ["", "## Thesis scene, linear model", "",
                   "```", json.dumps(thesis_out, indent=1, default=str), "```"]
@@ -217,7 +240,11 @@ def main(argv=None):
     ap.add_argument("--force-emcee", action="store_true",
                     help="run emcee past its dimension limit (flagged unreliable)")
     ap.add_argument("--sbc", type=int, default=60, help="SBC replicates (0: skip)")
-    ap.add_argument("--sbc-draws", type=int, default=600)
+    ap.add_argument("--sbc-ranks", type=int, default=79,
+                    help="SBC: thinned draws per replicate (S + 1 a multiple of 40)")
+    ap.add_argument("--sbc-thin", type=int, default=30,
+                    help="SBC: keep every k-th draw (well above the chain's tau)")
+    ap.add_argument("--sbc-warmup", type=int, default=300)
     ap.add_argument("--skip-thesis", action="store_true")
     ap.add_argument("--thesis-budget", type=float, default=600.0)
     ap.add_argument("--models", default="linear,known-angle,intensity")
@@ -225,7 +252,7 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args(argv)
     if args.quick:
-        args.hmc_time, args.emcee_time, args.sbc, args.sbc_draws = 10.0, 10.0, 3, 300
+        args.hmc_time, args.emcee_time, args.sbc, args.sbc_thin = 10.0, 10.0, 3, 5
         args.skip_thesis = True
     rows = []
 

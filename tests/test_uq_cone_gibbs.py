@@ -32,6 +32,33 @@ def test_marginals_match_rejection_sampling(constraints):
     assert cs.info["fallback_fraction"] < 0.01
 
 
+def test_tiled_scale_steps_match_rejection_sampling():
+    """block_pixels=1: one scale step per pixel on a shifted tiling (the large-image path)."""
+    post = build_posterior(truncated_problem())
+    ref = post.target.rejection_sample(np.random.default_rng(12), 20000)
+    cs = sample_posterior(post, 3000, n_chains=4, seed=4, block_pixels=1)
+    d = diagnose(cs)
+    assert d.reliable, d.reason
+    assert cs.info["scale_blocks_per_iteration"] == 2.0
+    assert ks_pvalues(cs.flat, ref, d.ess_bulk_min).min() > 1e-3
+    with pytest.raises(ValueError, match="block_pixels"):
+        ConeGibbs(post, block_pixels=0)
+
+
+def test_scale_blocks_partition_the_image():
+    from polnlos_opt.uq.cone_gibbs import _scale_blocks
+
+    order, starts = _scale_blocks(30, 5, 6, 64)
+    assert list(starts) == [0, 30] and sorted(order) == list(range(30))
+    for seed in range(5):
+        np.random.seed(seed)
+        order, starts = _scale_blocks(900, 30, 30, 100)
+        assert sorted(order) == list(range(900)) and np.all(np.diff(starts) <= 100)
+        for a, b in zip(starts[:-1], starts[1:]):  # each block is one compact tile
+            rows, cols = order[a:b] // 30, order[a:b] % 30
+            assert rows.max() - rows.min() < 10 and cols.max() - cols.min() < 10
+
+
 def test_one_component_model_matches_rejection_sampling():
     post = build_posterior(box_truncated())
     ref = post.target.rejection_sample(np.random.default_rng(3), 20000)
@@ -145,11 +172,12 @@ def test_bench_uq_tiny_variant(tmp_path):
     import bench_uq
 
     rows, sbc_out, _ = bench_uq.main(["--quick", "--models", "known-angle", "--sbc", "2",
-                                      "--sbc-draws", "200", "--hmc-time", "5",
+                                      "--hmc-time", "5",
                                       "--emcee-time", "2", "--out", str(tmp_path)])
     assert [r["sampler"] for r in rows] == ["cone-gibbs", "exact-hmc", "emcee"]
     assert rows[0]["converged"] and rows[2]["reason"].startswith("refused")
     assert set(sbc_out["levels"]) == {"0.5", "0.9", "0.95"}
+    assert {"rank", "hpd"} <= set(sbc_out["levels"]["0.9"]) and sbc_out["ranks"] == 79
     text = (tmp_path / "bench_uq.md").read_text()
     assert "| tiny 8x8 known-angle | known-angle | 64 | cone-gibbs | True |" in text
     assert "## SBC" in text and (tmp_path / "bench_uq.csv").exists()
