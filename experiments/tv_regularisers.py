@@ -19,8 +19,16 @@ from the solution of the nearest weight already solved (``x0``, the TV dual from
 gradient), the grid is solved from the largest weight down. Speed: admm
 and Clarabel on the TV problem at the rule's weight, each to a certified gap of 1e-6 (admm)
 / its reference tolerance (Clarabel, certified on the full objective), and IPOPT (TV epigraph,
-tol 1e-8, its certified gap computed afterwards), times in seconds (build included).
-Writes ``tv_regularisers.{csv,md,png}`` into ``--out``.
+tol 1e-8, its certified gap computed afterwards), times in seconds (build included), and
+``admm`` with its previous TV defaults (spectral factor of Q, Anderson 5, alpha 1.6, adapt
+every 10) in the same run; the 1-minute load average is recorded (the machine is shared).
+Rule study (:func:`rule_study`): TV on s0 over ``--rule-seeds`` and ``--rule-scenes``, each
+seed its own data, weights on a log grid (``--rule-grid``) by the discrepancy principle,
+quasi-optimality and the L-curve corner (:mod:`polnlos_opt.problem.weights`; the last two
+need neither the truth nor the noise level), each against the oracle over every weight
+solved; solves capped at ``--rule-time-limit`` seconds (statuses recorded).
+``--sections`` picks the parts. Writes ``tv_regularisers.{csv,md,png}`` (configs),
+``tv_speed.json`` (speed) and ``tv_rules.{csv,json}`` (rules) into ``--out``.
 """
 
 from __future__ import annotations
