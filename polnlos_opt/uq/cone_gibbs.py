@@ -16,9 +16,13 @@ updates, each of which leaves the posterior invariant:
    a slice variable u_l ~ U(0, s0_l^(c-1)) turns it into the lower bound
    s0_l >= u_l^(1/(c-1)), so s0 | t, u is a Gaussian (precision B^T P B, B the per-pixel
    (1, t_l) columns) truncated to a box: exact HMC (the :func:`~.exact_hmc._move` kernel,
-   linear walls only, trajectory length uniform in [pi/4, 3 pi/4]; one Cholesky of the
-   L x L matrix per iteration). It moves the strongly correlated s0 image (the LTM's blur)
-   as a whole, together with the polarisation that rides on it. Holding s fixed instead
+   linear walls only, trajectory length uniform in [pi/4, 3 pi/4]). It moves the strongly
+   correlated s0 image (the LTM's blur) as a whole, together with the polarisation that
+   rides on it. Images of more than ``BLOCK_PIXELS`` pixels are moved tile by tile (square
+   tiles of at most that many pixels on a grid shifted at random each iteration, each
+   tile's scales given the rest): a Cholesky and inverse of the whole L x L matrix per
+   iteration measured 6.1 s per iteration on the thesis scene (L = 900), tiles of 100
+   pixels about 0.4 s on the same loaded machine (results/uq/README.md). Holding s fixed instead
    (s0 | s, box [|s|/rho, I_max]) was measured first: the mass sits near the cone surface
    (mean |s| / (rho s0) 0.8-0.95 on the tiny scene), every pixel's s0 is pinned at its
    wall, 2300-4600 bounces per iteration and tau about 100.
@@ -45,7 +49,8 @@ is wide, uniform rejection when narrow, a shifted exponential proposal in a tail
 is numba's generator, reseeded per chunk of ``CHUNK`` iterations from (seed, chain, chunk):
 a run is reproducible and independent of timing. The running gradient r = P (x - mu) is
 updated per coordinate (O(n)) and recomputed per chunk, so an iteration costs
-O(n^2 sweeps + n0^2 + bounces) with n0 = n / c. For one component per pixel (known-angle,
+O(n^2 (sweeps + 1) + L b^2 + bounces), b <= ``BLOCK_PIXELS`` the tile size (P is dense: the
+LTM couples every pixel, so a per-pixel conditional costs O(n), not O(neighbours)). For one component per pixel (known-angle,
 intensity models) step 1 is exact HMC on all of x and step 2b is absent.
 """
 
