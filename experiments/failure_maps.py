@@ -20,7 +20,9 @@ constraint violation (relative to I_max) and the s0 error. The failure mode, fir
 * ``refused``: the backend declines the problem up front (status ``unsupported``);
 * ``reports failure``: status ``failed``/``crashed`` or a non-finite answer (the evidence shows
   whether the answer it returned was good anyway);
-* ``diverges``: objective above 10 x the certified reference's (or error above 2);
+* ``diverges``: error above 2, or objective above 10 x the certified reference's while moving
+  away from the best the backend's own trace reached (final / trace minimum above 2); an
+  objective far above the reference that is still falling or flat is ``times out`` / ``stalls``;
 * ``violates``: max violation above 1e-6;
 * ``times out``: status ``time_limit`` and gap above 1e-6;
 * ``stalls``: gap above 1e-6 otherwise (hit max_iter, or claimed optimal at a
@@ -99,13 +101,17 @@ def cell_problem(truth, assumed, ltm_true, ltm_assumed, *, noise, seed, lam, ima
 
 
 def checks(p, res, f_ref: float) -> dict:
-    """The independent checks of one answer (NaN where the answer is not finite)."""
+    """The independent checks of one answer (NaN where the answer is not finite), and the
+    trace's lowest objective relative to the reference's (``trace_min_ratio``)."""
     x = res.x
+    fs = [t[1] for t in (res.trace or []) if math.isfinite(t[1])]
+    trace_min = min(fs) / f_ref if fs else math.nan
     if x is None or not np.all(np.isfinite(x)):
         return {"gap": math.nan, "max_violation": math.nan, "error": math.nan,
-                "objective_ratio": math.nan}
+                "objective_ratio": math.nan, "trace_min_ratio": trace_min}
     return {"gap": p.relative_gap(x, f_ref), "max_violation": p.max_violation(x),
-            "error": p.relative_error(x), "objective_ratio": p.objective(x) / f_ref}
+            "error": p.relative_error(x), "objective_ratio": p.objective(x) / f_ref,
+            "trace_min_ratio": trace_min}
 
 
 def failure_mode(status: str, c: dict, *, ref_low_err: float, true_low_err: float) -> tuple[str, str]:
@@ -118,8 +124,9 @@ def failure_mode(status: str, c: dict, *, ref_low_err: float, true_low_err: floa
         return "refused", f"status unsupported"
     if status in ("failed", "crashed") or not math.isfinite(err):
         return "reports failure", ev
-    if ratio > 10 or err > 2:
-        return "diverges", ev
+    trace_min = c.get("trace_min_ratio", math.nan)
+    if err > 2 or (ratio > 10 and math.isfinite(trace_min) and ratio > 2 * trace_min):
+        return "diverges", ev + f"; trace minimum f/f_ref {trace_min:.3g}"
     if viol > TOL:
         return "violates", ev
     if not (gap <= TOL):
@@ -231,7 +238,8 @@ def relabel(rows: list[dict], refs: list[dict]) -> None:
     for r in rows:
         ref_low = low[(r["black_level"], r["mismatch"])]
         true_low = low.get((r["black_level"], "none"), ref_low)
-        c = {k: float(r[k]) for k in ("gap", "max_violation", "error", "objective_ratio")}
+        c = {k: float(r.get(k, math.nan)) for k in ("gap", "max_violation", "error",
+                                                    "objective_ratio", "trace_min_ratio")}
         r["mode"], r["evidence"] = failure_mode(r["status"], c, ref_low_err=ref_low,
                                                 true_low_err=true_low)
 

@@ -135,7 +135,12 @@ def test_failure_mode_rules():
                             true_low_err=0.2)[0] == "stalls"
     assert mod.failure_mode("optimal", dict(ok, max_violation=1e-3), ref_low_err=0.2,
                             true_low_err=0.2)[0] == "violates"
-    assert mod.failure_mode("optimal", dict(ok, objective_ratio=50.0), ref_low_err=0.2,
+    far = dict(ok, gap=49.0, objective_ratio=50.0)
+    assert mod.failure_mode("optimal", dict(far, trace_min_ratio=5.0), ref_low_err=0.2,
+                            true_low_err=0.2)[0] == "diverges"  # moving away from its best
+    assert mod.failure_mode("time_limit", dict(far, trace_min_ratio=45.0), ref_low_err=0.2,
+                            true_low_err=0.2)[0] == "times out"  # far, but still falling
+    assert mod.failure_mode("optimal", dict(ok, error=3.0), ref_low_err=0.2,
                             true_low_err=0.2)[0] == "diverges"
     assert mod.failure_mode("optimal", dict(ok, error=0.8), ref_low_err=0.2,
                             true_low_err=0.2)[0] == "amplifies noise"
