@@ -12,7 +12,8 @@ on local threads or dask (:mod:`.executors`); the parent alone appends the recor
 (:mod:`.record`) to the crash-safe tables (:mod:`.tables`).
 
 (A default-settings Clarabel run reuses the reference solve when that finished within the
-run's time limit: :func:`reuses_reference`.)
+run's time limit: :func:`reuses_reference`; not with ``--repeat`` > 1, where every repetition
+is timed afresh.)
 
 Success (qpbenchmark, :func:`polnlos_opt.problem.verdict.success_flags`): the backend's
 status is ``optimal`` AND relative_gap <= tol AND max_violation <= tol at the tier's tol, and
@@ -374,7 +375,7 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
         if again:
             progress.total += len(again)
         for r in runs_of.get(key, []) + again:
-            if split_run_id(r.run_id)[1] == 0 and reuses_reference(r, full_ref):
+            if repeat == 1 and reuses_reference(r, full_ref):  # repeats are all timed afresh
                 ok = record_run(tbl, r, _reused(full_ref, f_ref), ref, info[key], bench, meta,
                                 threads)
                 n_done += 1
