@@ -35,7 +35,7 @@ def _strict(text: str):
     return json.loads(text, parse_constant=refuse)
 
 
-MY_COMMANDS = ("scenes", "ltm", "export-problem", "solve", "bench", "report")
+MY_COMMANDS = ("scenes", "ltm", "export-problem", "solve", "bench", "report", "uq")
 
 
 @pytest.mark.parametrize("name", MY_COMMANDS)
@@ -98,6 +98,12 @@ BAD_FLAGS = [
     (["export-problem", "--seed", "-1", "--out", "P.npz"], "--seed"),
     (["bench", "--jobs", "0"], "--jobs"),
     (["bench", "--repeat", "-2"], "--repeat"),
+    (["uq", "--seed", "-1"], "--seed"),
+    (["uq", "--noise", "0"], "--noise"),
+    (["uq", "--chains", "1"], "--chains"),
+    (["uq", "--samples", "0"], "--samples"),
+    (["uq", "--time-limit", "0"], "--time-limit"),
+    (["uq", "--image", "nosuch"], "--image"),
 ]
 
 

@@ -412,9 +412,10 @@ def test_cli_emcee_refusal_text(capsys):
     assert "did the sampler converge?" in text and "do the intervals contain the truth?" in text
 
 
-def test_cli_bad_input():
-    with pytest.raises(ValueError, match="--noise"):
-        cmd_uq(_parser().parse_args(["uq", "--noise", "0"]))
+def test_cli_bad_input(capsys):
+    with pytest.raises(SystemExit):  # refused by the flag's type, before any work
+        _parser().parse_args(["uq", "--noise", "0"])
+    assert "--noise" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         _parser().parse_args(["uq", "--sampler", "metropolis"])
 

@@ -20,16 +20,18 @@ prints it as one ``error:`` line, status 2).
 
 from __future__ import annotations
 
-import json
+import textwrap
 from pathlib import Path
 
 import numpy as np
 
 import forward
+from forward.images import IMAGE_NAMES
 from forward.models import MODELS
 
 from ..uq import DEFAULT_SAMPLES, SAMPLERS
-from .jsonio import json_default
+from .jsonio import dumps, print_json
+from .main import BLACK_LEVEL, COUNT, POSITIVE, SECONDS, SEED, number
 
 #: convergence of the sampler, then calibration of its intervals: two separate answers
 CONVERGENCE_KEYS = ("ess_per_second", "acceptance", "tau", "n_over_tau", "rhat_max")
@@ -38,43 +40,63 @@ KEYS = CONVERGENCE_KEYS + ("converged", "coverage_90", "calibrated")
 
 def add_parsers(subparsers) -> None:
     """Register the ``uq`` command on an argparse ``add_subparsers()`` object."""
-    s = subparsers.add_parser("uq", help="posterior sampling and calibrated credible intervals",
-                              description=__doc__.splitlines()[0])
+    s = subparsers.add_parser(
+        "uq", help="posterior sampling and calibrated credible intervals",
+        description=textwrap.fill(
+            "Sample a scene's reconstruction posterior (truncated Gaussian: the Tikhonov prior, "
+            "the camera's noise, the Stokes cone) and answer two separate questions: did the "
+            "sampler converge (R-hat, bulk and tail ESS, chain length in autocorrelation times), "
+            "and do its credible intervals contain the truth (coverage against nominal).", 90),
+        epilog=UQ_EPILOG)
     s.add_argument("--scene", default="tiny", help="built-in scene name or TOML file")
     s.add_argument("--model", choices=MODELS, default=None,
                    help="model (default: the smallest adequate one for the scene)")
     s.add_argument("--sampler", choices=SAMPLERS, default=None,
                    help="default: cone-gibbs for polarised models (linear, full), exact-hmc "
                         "for one unknown per pixel (known-angle, intensity)")
-    s.add_argument("--samples", type=int, default=None, metavar="N",
+    s.add_argument("--samples", type=COUNT, default=None, metavar="N",
                    help=f"cone-gibbs / exact-hmc: draws per chain (default "
                         f"{DEFAULT_SAMPLES['cone-gibbs']} / {DEFAULT_SAMPLES['exact-hmc']}); "
                         f"emcee: maximum steps per ensemble (default 200000; it stops earlier "
                         f"once N > 50 tau)")
-    s.add_argument("--chains", type=int, default=4, help="independent chains / ensembles (>= 4)")
-    s.add_argument("--seed", type=int, default=0, help="seeds the noise and the samplers")
-    s.add_argument("--noise", type=float, default=0.01, metavar="SIGMA",
+    s.add_argument("--chains", type=number(int, min=2), default=4,
+                   help="independent chains / ensembles (>= 2; 4 recommended for R-hat)")
+    s.add_argument("--seed", type=SEED, default=0, help="seeds the noise and the samplers")
+    s.add_argument("--noise", type=number(float, min=0, min_open=True, max=1), default=0.01,
+                   metavar="SIGMA",
                    help="measurement noise std relative to the clean measurement's max s0 "
                         "(the likelihood uses the same sigma)")
-    s.add_argument("--sigma", type=float, default=None,
+    s.add_argument("--sigma", type=POSITIVE, default=None,
                    help="absolute noise std assumed by the likelihood (default: the simulated one)")
-    s.add_argument("--lam", type=float, default=1e-4, help="relative Tikhonov weight")
-    s.add_argument("--image", default="smiley")
-    s.add_argument("--black-level", type=float, default=None)
-    s.add_argument("--constraints", choices=("exact", "thesis"), default="exact")
-    s.add_argument("--weak-prior-std", type=float, default=10.0,
+    s.add_argument("--lam", type=number(float, min=0, max=1e6), default=1e-4,
+                   help="Tikhonov weight relative to ||A||_2^2 (the prior's precision on s0)")
+    s.add_argument("--image", choices=IMAGE_NAMES, default="smiley",
+                   help="test image shown on the monitor (the truth the coverage is judged on)")
+    s.add_argument("--black-level", type=BLACK_LEVEL, default=None,
+                   help="monitor black level as a fraction of I_max (default: the scene's)")
+    s.add_argument("--constraints", choices=("exact", "thesis"), default="exact",
+                   help="exact: the Stokes cone |s| <= rho s0; thesis: the thesis's relaxed set")
+    s.add_argument("--weak-prior-std", type=POSITIVE, default=10.0,
                    help="std (units of I_max) of the weak Gaussian prior on the components the "
                         "Tikhonov term leaves free (s1, s2): polarised models only; on the cone "
                         "(|s| <= rho s0 <= rho I_max) it is nearly flat, a modelling choice; "
                         "exact HMC's bounces grow in proportion to it (about 3200 per draw at "
                         "1, 9200 at 3 on the tiny scene's linear model), cone-gibbs's do not")
-    s.add_argument("--time-limit", type=float, default=300.0, help="sampling budget, s")
+    s.add_argument("--time-limit", type=SECONDS, default=300.0, help="sampling budget, s")
     s.add_argument("--force", action="store_true",
                    help="emcee: sample even above its dimension limit (flagged unreliable)")
-    s.add_argument("--json", action="store_true")
+    s.add_argument("--json", action="store_true",
+                   help="print the summary as one line of strict JSON (NaN as null)")
     s.add_argument("--out", default=None, metavar="DIR",
                    help="write summary.json, posterior maps, corner and trace plots, coverage table")
-    s.set_defaults(func=cmd_uq)
+    s.set_defaults(func=cmd_uq, json_stdout=True)
+
+
+UQ_EPILOG = """examples:
+  polnlos uq --scene tiny                      # polarised model, cone-gibbs, seconds
+  polnlos uq --scene tiny --model known-angle --sampler exact-hmc --json
+  polnlos uq --scene tiny --out uq-tiny/       # posterior maps, corner and trace plots
+exit status: 0 converged, 1 ran (or was refused) but did not converge, 2 bad input."""
 
 
 def _scene(args):
@@ -159,7 +181,7 @@ def write_outputs(out_dir, summary: dict, res) -> list[str]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written = [out / "summary.json"]
-    written[0].write_text(json.dumps(summary, default=json_default, indent=1))
+    written[0].write_text(dumps(summary, indent=1))
     flat = res.chains.flat
     if flat.shape[0] == 0:
         return [str(p) for p in written]
@@ -198,7 +220,7 @@ def cmd_uq(args) -> int:
     if args.out:
         summary["written"] = write_outputs(args.out, summary, res)
     if args.json:
-        print(json.dumps(summary, default=json_default, allow_nan=True))
+        print_json(summary)
     else:
         print(f"scene {summary['scene']} ({summary['scene_hash']}), model {summary['model']}, "
               f"{summary['unknowns']} unknowns, sigma {summary['sigma']:.3g} "
