@@ -50,6 +50,21 @@ def write_table(rows: list[dict], path: Path) -> Path:
     return path
 
 
+def read_table(path: Path, text_columns=()) -> list[dict]:
+    """Rows of a CSV written by :func:`write_table`: numbers as floats (except
+    ``text_columns``), empty cells dropped."""
+    def value(k, v):
+        if k in text_columns:
+            return v
+        try:
+            return float(v)
+        except ValueError:
+            return v
+
+    with Path(path).open() as f:
+        return [{k: value(k, v) for k, v in r.items() if v != ""} for r in csv.DictReader(f)]
+
+
 def write_text(text: str, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")

@@ -56,7 +56,7 @@ from polnlos_opt import backends
 from polnlos_opt.bench.reference import certified_reference
 from polnlos_opt.problem.assemble import assemble_problem, clean_physics_data, make_problem
 
-from common import markdown_table, parser, save_figure, write_table, write_text
+from common import markdown_table, parser, read_table, save_figure, write_table, write_text
 from scene_sweep import base_scene
 
 BACKENDS = ["admm", "admm-thesis", "clarabel", "ipopt", "nlopt-mma", "nlopt-ccsaq", "scipy",
@@ -69,6 +69,7 @@ MODE_COLOURS = {"ok": "#4daf4a", "amplifies noise": "#ffff33", "model error": "#
                 "stalls": "#ff7f00", "times out": "#984ea3", "violates": "#e41a1c",
                 "diverges": "#000000", "reports failure": "#999999", "refused": "#ffffff"}
 TOL = 1e-6
+TEXT = ("backend", "mismatch", "mode", "evidence", "status", "message", "ref_source")
 
 
 def perturbed(scene: forward.Scene, mismatch: str) -> forward.Scene:
@@ -160,7 +161,8 @@ def main(argv=None) -> int:
     out = Path(args.out)
     rows, refs = [], []
     if args.resume and (out / "failure_maps_reference.csv").exists():
-        rows, refs = _read(out / "failure_maps.csv"), _read(out / "failure_maps_reference.csv")
+        rows = read_table(out / "failure_maps.csv", TEXT)
+        refs = read_table(out / "failure_maps_reference.csv", TEXT)
     done = {(r["black_level"], r["mismatch"], r["noise"]) for r in refs}
     for bl in args.black_levels:
         truth = base.with_changes(monitor={"black_level": bl})
@@ -242,22 +244,6 @@ def relabel(rows: list[dict], refs: list[dict]) -> None:
                                                     "objective_ratio", "trace_min_ratio")}
         r["mode"], r["evidence"] = failure_mode(r["status"], c, ref_low_err=ref_low,
                                                 true_low_err=true_low)
-
-
-def _read(path: Path) -> list[dict]:
-    """Rows of an earlier run's CSV, numbers as floats."""
-    import csv
-
-    def num(v):
-        try:
-            return float(v)
-        except ValueError:
-            return v
-
-    with path.open() as f:
-        return [{k: (num(v) if k not in ("backend", "mismatch", "mode", "evidence", "status",
-                                         "message", "ref_source") else v)
-                 for k, v in r.items()} for r in csv.DictReader(f)]
 
 
 def _figure(rows, args, path: Path) -> None:

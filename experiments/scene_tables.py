@@ -37,7 +37,8 @@ import forward
 from forward.scene import Occluder
 from polnlos_opt.problem.assemble import make_problem
 
-from common import add_grid_args, at_grid, markdown_table, parser, seed_statistics, spread, write_table, write_text
+from common import (add_grid_args, at_grid, markdown_table, parser, read_table,
+                    seed_statistics, spread, write_table, write_text)
 from scene_library import camera_scene, pipelines_for
 
 SCENES = ["thesis", "occluder", "glossy", "lcd", "unpolarised", "close", "glossy-close",
@@ -100,7 +101,8 @@ def main(argv=None) -> int:
         args.noise, args.lams, args.tvs, args.seeds = [1e-2], [1e-5], [1e-5], 2
     out = Path(args.out)
     if args.render_only:
-        rows = _read(out / "scene_tables.csv")
+        rows = read_table(out / "scene_tables.csv",
+                          ("scene", "pipeline", "model", "regulariser", "statuses"))
         names = list(dict.fromkeys(r["scene"] for r in rows))
         write_text(_markdown(rows, names, args), out / "scene_tables.md")
         return 0
@@ -145,20 +147,6 @@ def main(argv=None) -> int:
     write_table(rows, out / "scene_tables.csv")
     write_text(_markdown(rows, names, args), out / "scene_tables.md")
     return 0
-
-
-def _read(path: Path) -> list[dict]:
-    """The rows of an earlier run's CSV (numbers as floats, empty cells dropped)."""
-    import csv
-
-    def num(v):
-        try:
-            return float(v)
-        except ValueError:
-            return v
-
-    with path.open() as f:
-        return [{k: num(v) for k, v in r.items() if v != ""} for r in csv.DictReader(f)]
 
 
 def _markdown(rows, names, args) -> str:
