@@ -147,3 +147,13 @@ def test_failure_mode_rules():
     assert mod.failure_mode("optimal", dict(ok, error=0.8), ref_low_err=0.7,
                             true_low_err=0.2)[0] == "model error"
     assert mod.failure_mode("unsupported", ok, ref_low_err=0.2, true_low_err=0.2)[0] == "refused"
+
+
+def test_bench_ltm_build(tmp_path):
+    mod = importlib.import_module("bench_ltm_build")
+    out = tmp_path / "ltm.csv"
+    assert mod.main(["--grids", "8", "--models", "full", "intensity", "--repeats", "1",
+                     "--out", str(out)]) == 0
+    rows = read(out)
+    assert {r["model"] for r in rows} >= {"full", "intensity"}
+    assert all(float(r["memory_ratio"]) > 0 and float(r["output_mb"]) > 0 for r in rows)
