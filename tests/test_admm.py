@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 import forward
 from polnlos_opt.problem.constraints import ThesisConstraints, make_constraints
 from polnlos_opt.problem.assemble import make_problem
 from polnlos_opt.solvers import SolverOptions, run
-from polnlos_opt.solvers import admm
+from polnlos_opt.solvers import admm, admm_tv
 
 MODELS = ("linear", "intensity", "known-angle", "full")
 SETS = ("exact", "thesis")
@@ -220,9 +221,9 @@ def test_tv_split_woodbury_solve_is_exact_for_every_rho():
     B = rng.normal(size=(8, 60))
     F = B.T / 3  # A^T A = F F^T of rank 8
     diag = np.where(np.arange(60) % 3 == 0, 1e-3, 0.0)  # Tikhonov on s0 only
-    D = admm.sp.random(40, 60, density=0.1, random_state=5, format="csr")
+    D = sp.random(40, 60, density=0.1, random_state=5, format="csr")
     H = (D.T @ D).toarray()
-    solver = admm.TVSplitSolver(F, diag, D.T @ D)
+    solver = admm_tv.TVSplitSolver(F, diag, D.T @ D)
     v = rng.normal(size=60)
     for rho in (1e-5, 1e-2, 10.0):
         exact = np.linalg.solve(2 * (F @ F.T + np.diag(diag)) + rho * (np.eye(60) + H), v)
