@@ -12,8 +12,8 @@ import pytest
 
 from polnlos_opt.cli.uq import add_parsers, cmd_uq
 from polnlos_opt.uq import build_posterior, default_sampler, run_uq
-from polnlos_opt.uq.cone_gibbs import (ConeGibbs, _ball_min_lower, _trunc_normal, diagnose,
-                                       sample_posterior)
+from polnlos_opt.uq.cone_gibbs import ConeGibbs, diagnose, sample_posterior
+from polnlos_opt.uq.truncated import ball_min_lower, trunc_normal
 from polnlos_opt.uq.progress import Progress
 from test_uq import box_truncated, ks_pvalues, truncated_problem
 
@@ -73,12 +73,12 @@ def test_truncated_normal_moments():
 
     for m, s, lo, hi in [(0.0, 1.0, 0.5, 4.0), (3.0, 0.1, -1.0, 0.2), (0.0, 1.0, -0.3, 0.2),
                          (0.0, 1.0, -5.0, 5.0), (1.0, 2.0, 1.5, 1.6)]:
-        z = np.array([_trunc_normal(m, s, lo, hi) for _ in range(20000)])
+        z = np.array([trunc_normal(m, s, lo, hi) for _ in range(20000)])
         a, b = (lo - m) / s, (hi - m) / s
         assert np.all((z >= lo) & (z <= hi))
         ref_mean, ref_sd = truncnorm.mean(a, b, m, s), truncnorm.std(a, b, m, s)
         assert abs(z.mean() - ref_mean) < 5 * ref_sd / np.sqrt(len(z))
-    assert _trunc_normal(0.0, 1.0, 0.3, 0.3) == 0.3
+    assert trunc_normal(0.0, 1.0, 0.3, 0.3) == 0.3
 
 
 def test_ball_bound_is_a_lower_bound():
@@ -89,7 +89,7 @@ def test_ball_bound_is_a_lower_bound():
         qe, Ue = np.linalg.eigh(Q)
         m = rng.normal(size=2) * 3
         R = rng.uniform(0.1, 1.5)
-        c_min, z_star = _ball_min_lower(qe, np.ascontiguousarray(Ue), m, R)
+        c_min, z_star = ball_min_lower(qe, np.ascontiguousarray(Ue), m, R)
         ang = np.linspace(0, 2 * np.pi, 4000)
         rad = np.sqrt(np.linspace(0, 1, 60))[:, None] * R
         Z = np.stack([(rad * np.cos(ang)).ravel(), (rad * np.sin(ang)).ravel()], 1)

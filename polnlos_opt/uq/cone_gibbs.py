@@ -44,7 +44,7 @@ updates, each of which leaves the posterior invariant:
       the fallback depends on the conditional only, not on the current s_l, so the mixture of
       the two kernels is still invariant. ``info["fallback_fraction"]`` reports how often.
 
-1-D truncated normals: Robert (1995): normal rejection when the interval holds the mode and
+1-D truncated normals (:mod:`.truncated`): Robert (1995): normal rejection when the interval holds the mode and
 is wide, uniform rejection when narrow, a shifted exponential proposal in a tail. Randomness
 is numba's generator, reseeded per chunk of ``CHUNK`` iterations from (seed, chain, chunk):
 a run is reproducible and independent of timing. The running gradient r = P (x - mu) is
@@ -65,6 +65,7 @@ from .diagnostics import Diagnostics, assess, integrated_time
 from .exact_hmc import ChainSet, _move
 from .posterior import Posterior
 from .progress import Progress
+from .truncated import back_sub_t, ball_min_lower, forward_sub, tilted_ball, trunc_normal
 
 NAME = "cone-gibbs"
 #: largest pixel block of one scale step (larger images: shifted tiles of at most this many
@@ -227,48 +228,6 @@ def diagnose(chains: ChainSet, truth: np.ndarray | None = None) -> Diagnostics:
 # --- kernels ---------------------------------------------------------------------------------
 
 @njit(cache=True)
-def _trunc_pos(a, b):
-    """Standard normal truncated to [a, b], 0 <= a < b <= inf (Robert 1995)."""
-    lam = 0.5 * (a + np.sqrt(a * a + 4.0))
-    if lam * (b - a) < 1.0:
-        while True:
-            z = a + (b - a) * np.random.random()
-            if np.random.random() <= np.exp(-0.5 * (z * z - a * a)):
-                return z
-    while True:
-        z = a + np.random.exponential(1.0) / lam
-        if z <= b and np.random.random() <= np.exp(-0.5 * (z - lam) ** 2):
-            return z
-
-
-@njit(cache=True)
-def _trunc_std(a, b):
-    """Standard normal truncated to [a, b] (a < b; either may be infinite)."""
-    if a >= 0.0:
-        return _trunc_pos(a, b)
-    if b <= 0.0:
-        return -_trunc_pos(-b, -a)
-    if b - a >= 2.5:
-        while True:
-            z = np.random.standard_normal()
-            if a <= z <= b:
-                return z
-    while True:
-        z = a + (b - a) * np.random.random()
-        if np.random.random() <= np.exp(-0.5 * z * z):
-            return z
-
-
-@njit(cache=True)
-def _trunc_normal(m, s, lo, hi):
-    """N(m, s^2) truncated to [lo, hi]; lo when the interval is empty or a point."""
-    if not hi > lo:
-        return lo
-    z = m + s * _trunc_std((lo - m) / s, (hi - m) / s)
-    return min(max(z, lo), hi)
-
-
-@njit(cache=True)
 def _s0_lower(x, base, c, rho, thesis):
     """Smallest s0 the pixel's polarisation allows."""
     ss = 0.0
@@ -289,41 +248,6 @@ def _add_column(r, P, i, delta):
 
 
 @njit(cache=True)
-def _ball_min_lower(qe, Ue, m, R):
-    """(c_min, z_star): c_min a lower bound of min over |z| <= R of (z - m)^T Q (z - m),
-    Q = Ue diag(qe) Ue^T: the Lagrangian dual sum_i nu qe_i m_i^2 / (qe_i + nu) - nu R^2 at a
-    bisected nu >= 0 (valid at any nu); z_star = (Q + nu)^-1 Q m, about the minimiser."""
-    k = m.shape[0]
-    mm = np.zeros(k)
-    for i in range(k):
-        for j in range(k):
-            mm[i] += Ue[j, i] * m[j]
-    norm_m = np.sqrt(np.sum(mm * mm))
-    if norm_m <= R:
-        return 0.0, m.copy()
-    lo, hi = 0.0, np.max(qe) * norm_m / max(R, 1e-300)
-    for _ in range(60):  # the dual's derivative |z(nu)|^2 - R^2 decreases in nu
-        nu = 0.5 * (lo + hi)
-        s2 = 0.0
-        for i in range(k):
-            z = qe[i] * mm[i] / (qe[i] + nu)
-            s2 += z * z
-        if s2 > R * R:
-            lo = nu
-        else:
-            hi = nu
-    nu = lo
-    val = -nu * R * R
-    zs = np.zeros(k)
-    for i in range(k):
-        val += nu * qe[i] * mm[i] * mm[i] / (qe[i] + nu)
-        w = qe[i] * mm[i] / (qe[i] + nu)
-        for j in range(k):
-            zs[j] += Ue[j, i] * w
-    return max(val, 0.0), zs
-
-
-@njit(cache=True)
 def _quad(P, base, k, d):
     """d^T Q d with Q the pixel's polarisation block of P."""
     acc = 0.0
@@ -331,36 +255,6 @@ def _quad(P, base, k, d):
         for j in range(k):
             acc += d[i] * P[base + 1 + i, base + 1 + j] * d[j]
     return acc
-
-
-@njit(cache=True)
-def _tilted_ball(gamma, R, z):
-    """z (k,) drawn from exp(-gamma . z) on the ball |z| <= R by rejection; False if rejected.
-    With e = gamma / |gamma| and u = e . z + R: u ~ Gamma((k+1)/2, rate |gamma|) on [0, 2R],
-    kept with probability ((2R - u) / 2R)^((k-1)/2); the rest of z uniform in the
-    perpendicular (k-1)-ball of radius sqrt(R^2 - (u - R)^2)."""
-    k = z.shape[0]
-    g = np.sqrt(np.sum(gamma * gamma))
-    e = -gamma / g
-    u = np.random.gamma(0.5 * (k + 1), 1.0 / g)
-    if u > 2.0 * R or np.random.random() > ((2.0 * R - u) / (2.0 * R)) ** (0.5 * (k - 1)):
-        return False
-    tau = R - u  # along -gamma: the mass sits where e . z is near +R
-    nrm = 0.0
-    for j in range(k):
-        z[j] = np.random.standard_normal()
-    proj = np.sum(z * e)
-    for j in range(k):
-        z[j] -= proj * e[j]
-        nrm += z[j] * z[j]
-    rad = np.sqrt(max(R * R - tau * tau, 0.0))
-    if k > 1 and nrm > 0.0:
-        scale = rad * np.random.random() ** (1.0 / (k - 1)) / np.sqrt(nrm)
-    else:
-        scale = 0.0
-    for j in range(k):
-        z[j] = tau * e[j] + scale * z[j]
-    return True
 
 
 @njit(cache=True)
@@ -374,7 +268,7 @@ def _pixel_polarisation(x, r, P, base, k, R, W, thesis, Qinv, Lq, qe, Ue, rounds
             x[base + 1 + j] = 0.0
         return 0, 0
     m = s - Qinv @ r[base + 1:base + 1 + k]
-    c_min, z_star = _ball_min_lower(qe, Ue, m, R)
+    c_min, z_star = ball_min_lower(qe, Ue, m, R)
     outside = np.sum(m * m) > R * R
     gamma = np.zeros(k)
     f_star = 0.0
@@ -402,7 +296,7 @@ def _pixel_polarisation(x, r, P, base, k, R, W, thesis, Qinv, Lq, qe, Ue, rounds
                     z[j] = np.random.standard_normal()
                     nrm += z[j] * z[j]
                 z *= R * np.random.random() ** (1.0 / k) / np.sqrt(nrm)
-            elif not _tilted_ball(gamma, R, z):  # exp(-gamma.z) on the ball
+            elif not tilted_ball(gamma, R, z):  # exp(-gamma.z) on the ball
                 continue
             if np.sum(z * z) > R * R or (thesis and abs(z[0]) > W):
                 continue
@@ -429,36 +323,10 @@ def _pixel_polarisation(x, r, P, base, k, R, W, thesis, Qinv, Lq, qe, Ue, rounds
         if thesis and j == 0:
             lo, hi = max(lo, -W), min(hi, W)
         p = P[i, i]
-        new = _trunc_normal(x[i] - r[i] / p, 1.0 / np.sqrt(p), lo, hi)
+        new = trunc_normal(x[i] - r[i] / p, 1.0 / np.sqrt(p), lo, hi)
         _add_column(r, P, i, new - x[i])
         x[i] = new
     return 1, proposals
-
-
-@njit(cache=True)
-def _forward_sub(Lc, z):
-    """Solve Lc y = z (Lc lower triangular)."""
-    n = z.shape[0]
-    y = np.empty(n)
-    for i in range(n):
-        acc = z[i]
-        for j in range(i):
-            acc -= Lc[i, j] * y[j]
-        y[i] = acc / Lc[i, i]
-    return y
-
-
-@njit(cache=True)
-def _back_sub_t(Lc, z):
-    """Solve Lc^T y = z (Lc lower triangular)."""
-    n = z.shape[0]
-    y = np.empty(n)
-    for i in range(n - 1, -1, -1):
-        acc = z[i]
-        for j in range(i + 1, n):
-            acc -= Lc[j, i] * y[j]
-        y[i] = acc / Lc[i, i]
-    return y
 
 
 @njit(cache=True)
@@ -525,7 +393,7 @@ def _scale_step(x, r, P, i0, c, I_max, pix, max_bounces, tol):
         for a in range(c):
             grad[q] += B[q, a] * r[i0[pix[q]] + a]
     Lc = np.linalg.cholesky(Pt)
-    step = _back_sub_t(Lc, _forward_sub(Lc, grad))
+    step = back_sub_t(Lc, forward_sub(Lc, grad))
     mt = s0 - step
     St = np.linalg.inv(Pt)
     St = 0.5 * (St + St.T)
@@ -549,7 +417,7 @@ def _scale_step(x, r, P, i0, c, I_max, pix, max_bounces, tol):
         indices[q], indices[nb + q] = q, q
         data[q], data[nb + q] = 1.0, -1.0
     a = step.copy()
-    b = _back_sub_t(Lc, z)
+    b = back_sub_t(Lc, z)
     T = np.pi / 4 + (np.pi / 2) * np.random.random()
     nbounce, finished = _move(mt, a, b, T, indptr, indices, data, h0, G, St,
                               np.zeros((0, 1), np.int64), np.zeros(1), np.zeros(0), max_bounces)
@@ -600,7 +468,7 @@ def _chunk(x, r, P, mu, i0, c, rho, I_max, thesis, n_iter, sweeps, seed, ny, nx,
                 i = i0[l]
                 lo = _s0_lower(x, i, c, rho, thesis) if c > 1 else 0.0
                 p = P[i, i]
-                new = _trunc_normal(x[i] - r[i] / p, 1.0 / np.sqrt(p), lo, I_max)
+                new = trunc_normal(x[i] - r[i] / p, 1.0 / np.sqrt(p), lo, I_max)
                 _add_column(r, P, i, new - x[i])
                 x[i] = new
                 if c > 1:
