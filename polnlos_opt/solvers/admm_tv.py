@@ -2,7 +2,7 @@
 :func:`polnlos_opt.solvers.admm.solve` when ``problem.has_tv``; options and their defaults are
 ``admm``'s, with ``TV_DEFAULTS`` on top).
 
-Total variation (``problem.has_tv``; ``_solve_tv``): f(u) + tv_hat sum_g ||(op u)_g||, split
+Total variation (``problem.has_tv``; :func:`solve_tv`): f(u) + tv_hat sum_g ||(op u)_g||, split
 as E u = (z1, z2), E = [I; beta op], z1 in K, the TV term on z2 (weight tv_hat / beta):
 
     x~ = (2Q~ + rho H)^-1 (2b + rho (z1 - w1) + rho beta op^T (z2 - w2)),  H = I + beta^2 op^T op
