@@ -142,8 +142,10 @@ def test_out_is_checked_before_sampling(tmp_path, monkeypatch):
     monkeypatch.setattr(uq, "run_uq", never)
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    for out in (blocker, blocker / "sub"):
-        with pytest.raises(ValueError, match="--out"):
+    from polnlos_opt.cli.main import CLIError
+
+    for out in (blocker, blocker / "sub"):  # the CLI prints either as one error: line, exit 2
+        with pytest.raises((ValueError, CLIError), match="--out"):
             cmd_uq(_parser().parse_args(["uq", "--out", str(out)]))
     fresh = tmp_path / "a" / "b"
     with pytest.raises(AssertionError, match="before --out"):

@@ -31,7 +31,7 @@ from forward.models import MODELS
 
 from ..uq import DEFAULT_SAMPLES, SAMPLERS
 from .jsonio import dumps, print_json
-from .main import BLACK_LEVEL, COUNT, POSITIVE, SECONDS, SEED, number
+from .main import BLACK_LEVEL, COUNT, POSITIVE, SECONDS, SEED, number, writable_dir
 
 #: convergence of the sampler, then calibration of its intervals: two separate answers
 CONVERGENCE_KEYS = ("ess_per_second", "acceptance", "tau", "n_over_tau", "rhat_max")
@@ -116,22 +116,7 @@ def _check(args) -> None:
     if args.time_limit <= 0:
         raise ValueError(f"--time-limit: must be > 0, got {args.time_limit}")
     if args.out:
-        check_out_dir(args.out)
-
-
-def check_out_dir(out_dir) -> None:
-    """Create ``out_dir`` if needed and prove it writable, before any sampling (ValueError)."""
-    import tempfile
-
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out: {out} exists and is not a directory")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-test-"):
-            pass
-    except OSError as exc:
-        raise ValueError(f"--out: cannot write to {out}: {exc.strerror or exc}") from None
+        writable_dir("--out", args.out)
 
 
 def run(args) -> tuple[dict, object]:
