@@ -27,10 +27,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import forward
-from polnlos_opt import backends
 from polnlos_opt.problem.assemble import make_problem
 
-from common import at_grid, markdown_table, parser, save_figure, write_table, write_text
+from common import (at_grid, markdown_table, parser, save_figure, seed_statistics, write_table,
+                    write_text)
 
 #: parameter -> (values, how to apply a value to a scene)
 SWEEPS = {
@@ -64,30 +64,17 @@ def vary(scene: forward.Scene, param: str, value: float) -> forward.Scene:
 
 
 def point(scene, model, *, noise, seeds, lams, tol, time_limit) -> dict:
-    """Oracle-weight error statistics of one pipeline on one scene."""
+    """Oracle-weight error statistics of one pipeline on one scene
+    (:func:`common.seed_statistics`, with the model mismatch of every solved seed)."""
     ltm = forward.build_ltm(scene, model)
-    opts = backends.SolverOptions(tol=tol, time_limit=time_limit)
-    best = None
-    for lam in lams:
-        p = make_problem(scene, model, noise=noise, seed=0, lam=lam, ltm=ltm)
-        res = backends.run(p, "admm", opts)
-        if res.status == "optimal":
-            e = p.relative_error(res.x)
-            best = (e, lam) if best is None or e < best[0] else best
-    if best is None:
-        return {"err_mean": np.nan, "err_min": np.nan, "err_max": np.nan, "lam_oracle": np.nan,
-                "n_ok": 0}
-    errs, mism = [], []
-    for seed in range(seeds):
-        p = make_problem(scene, model, noise=noise, seed=seed, lam=best[1], ltm=ltm)
-        res = backends.run(p, "admm", opts)
-        mism.append(p.meta["model_mismatch"])
-        if res.status == "optimal":
-            errs.append(p.relative_error(res.x))
-    return {"lam_oracle": best[1], "err_mean": float(np.mean(errs)) if errs else np.nan,
-            "err_min": float(np.min(errs)) if errs else np.nan,
-            "err_max": float(np.max(errs)) if errs else np.nan,
-            "model_mismatch": float(np.mean(mism)), "n_ok": len(errs)}
+    st = seed_statistics(
+        lambda seed, lam: make_problem(scene, model, noise=noise, seed=seed, lam=lam, ltm=ltm),
+        lams=lams, seeds=seeds, tol=tol, time_limit=time_limit,
+        keep=lambda p, x: {"model_mismatch": p.meta["model_mismatch"]})
+    out = {k: st[k] for k in ("lam_oracle", "err_mean", "err_min", "err_max", "n_ok")}
+    if st.get("model_mismatch"):
+        out["model_mismatch"] = float(np.mean(st["model_mismatch"]))
+    return out
 
 
 def main(argv=None) -> int:
