@@ -12,6 +12,8 @@ from .solvers import STATUSES, Result, SolverOptions
 
 #: backend name -> module, imported on first use (a missing library disables its backend only)
 BACKENDS = {**solvers.BACKENDS, "emcee": "polnlos_opt.uq.emcee_sampler"}
+#: backend name -> named formulations, default first (:data:`polnlos_opt.solvers.FORMULATIONS`)
+FORMULATIONS = {**solvers.FORMULATIONS, "emcee": ("posterior-mean",)}
 
 
 def backend_module(name: str):
@@ -28,10 +30,21 @@ def register(name: str, module: str) -> None:
     BACKENDS[name] = module
 
 
+def formulations(name: str) -> tuple:
+    """The named formulations of backend ``name`` (samplers included), its default first."""
+    return solvers.formulations(name, FORMULATIONS)
+
+
+def resolve_formulation(name: str, formulation: str = "") -> str:
+    """:func:`polnlos_opt.solvers.resolve_formulation` over every backend."""
+    return solvers.resolve_formulation(name, formulation, FORMULATIONS)
+
+
 def run(problem, backend: str, options: SolverOptions | None = None) -> Result:
     """:func:`polnlos_opt.solvers.run` over every backend, samplers included."""
-    return solvers.run(problem, backend, options, registry=BACKENDS)
+    return solvers.run(problem, backend, options, registry=BACKENDS,
+                       formulation_table=FORMULATIONS)
 
 
-__all__ = ["BACKENDS", "STATUSES", "Result", "SolverOptions", "available_backends", "backend_module",
-           "register", "run"]
+__all__ = ["BACKENDS", "FORMULATIONS", "STATUSES", "Result", "SolverOptions", "available_backends",
+           "backend_module", "formulations", "register", "resolve_formulation", "run"]

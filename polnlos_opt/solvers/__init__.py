@@ -7,6 +7,7 @@ from above.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import time
 
@@ -24,7 +25,50 @@ BACKENDS = {
     "nlopt-ccsaq": "polnlos_opt.solvers.nlopt_solver",
     "scipy": "polnlos_opt.solvers.scipy_solver",
     "clarabel": "polnlos_opt.solvers.clarabel_solver",
+    "nlopt": "polnlos_opt.solvers.nlopt_solver",
+    "cvxpy": "polnlos_opt.solvers.cvxpy_solver",
 }
+
+#: backend name -> its named formulations, the default (its best measured one,
+#: results/formulations.md) first. A formulation is a benchmark axis like the backend:
+#: ``name:formulation`` (e.g. ``ipopt:factor-perspective``) in the CLI and benchmark files,
+#: ``SolverOptions.formulation`` in code, recorded in every run. The backend module documents
+#: what each name means. Names not listed have the one formulation :data:`STANDARD`.
+FORMULATIONS = {
+    "admm-thesis": ("thesis-clipping",),
+    "admm": ("exact-projection",),
+    "ipopt": ("factor-perspective", "factor-squared", "dense-perspective", "dense-squared"),
+    "nlopt": ("lbfgs-polar", "auglag-lbfgs", "mma-constrained", "ccsaq-constrained"),
+    "nlopt-mma": ("mma-constrained",),
+    "nlopt-ccsaq": ("ccsaq-constrained",),
+    "scipy": ("lsq-trust-constr",),
+    "clarabel": ("quadratic-soc",),
+    "cvxpy": ("reduced-clarabel", "natural-clarabel", "reduced-scs", "natural-scs"),
+}
+STANDARD = "standard"  #: the formulation name of a backend without named alternatives
+
+
+def split_backend(spec: str) -> tuple[str, str]:
+    """``"ipopt:factor-perspective"`` -> ("ipopt", "factor-perspective"); no colon -> (spec, "")."""
+    name, _, formulation = str(spec).partition(":")
+    return name, formulation
+
+
+def formulations(name: str, table: dict | None = None) -> tuple:
+    """The named formulations of backend ``name``, its default first."""
+    return (FORMULATIONS if table is None else table).get(name, (STANDARD,))
+
+
+def resolve_formulation(name: str, formulation: str = "", table: dict | None = None) -> str:
+    """The formulation ``name`` runs: ``formulation`` if it is one of its names, its default
+    if empty; ValueError naming the choices otherwise."""
+    choices = formulations(name, table)
+    if not formulation:
+        return choices[0]
+    if formulation not in choices:
+        raise ValueError(f"formulation: {name} has no formulation {formulation!r}; "
+                         f"choices: {list(choices)} (default {choices[0]})")
+    return formulation
 
 
 def backend_module(name: str, registry: dict | None = None):
@@ -48,13 +92,30 @@ def available_backends(registry: dict | None = None) -> list[str]:
 
 
 def run(problem, backend: str, options: SolverOptions | None = None, *,
-        registry: dict | None = None) -> Result:
-    """Solve ``problem`` with ``backend`` (looked up in ``registry``, default the optimisers);
-    never raises for a solver's own failure."""
+        registry: dict | None = None, formulation_table: dict | None = None) -> Result:
+    """Solve ``problem`` with ``backend`` (looked up in ``registry``, default the optimisers;
+    ``name:formulation`` picks a named formulation, as does ``options.formulation``); never
+    raises for a solver's own failure (an unknown backend or formulation is a ValueError)."""
     options = options or SolverOptions()
+    backend, named = split_backend(backend)
+    if named and options.formulation and named != options.formulation:
+        raise ValueError(f"formulation: {named!r} (from the backend name) and "
+                         f"{options.formulation!r} (options.formulation) disagree")
+    formulation = resolve_formulation(backend, named or options.formulation, formulation_table)
+    options = dataclasses.replace(options, formulation=formulation)
+    res = _run(problem, backend, options, registry)
+    res.formulation = formulation
+    return res
+
+
+def _run(problem, backend: str, options: SolverOptions, registry: dict | None) -> Result:
     mod = backend_module(backend, registry)
-    ok, reason = mod.supports(problem) if not hasattr(mod, "supports_named") else \
-        mod.supports_named(problem, backend)
+    if hasattr(mod, "supports_formulation"):  # support that depends on the formulation
+        ok, reason = mod.supports_formulation(problem, backend, options.formulation)
+    elif hasattr(mod, "supports_named"):
+        ok, reason = mod.supports_named(problem, backend)
+    else:
+        ok, reason = mod.supports(problem)
     if not ok:
         return Result(backend=backend, x=np.full(problem.n, np.nan), status="unsupported",
                       message=reason)
@@ -78,5 +139,6 @@ def run(problem, backend: str, options: SolverOptions | None = None, *,
     return res
 
 
-__all__ = ["BACKENDS", "STATUSES", "Result", "SolverOptions", "Tracer", "available_backends",
-           "backend_module", "run"]
+__all__ = ["BACKENDS", "FORMULATIONS", "STATUSES", "Result", "SolverOptions", "Tracer",
+           "available_backends", "backend_module", "formulations", "resolve_formulation", "run",
+           "split_backend"]

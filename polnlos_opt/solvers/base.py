@@ -40,6 +40,9 @@ class SolverOptions:
     trace: bool = True  #: sample iterates along the path (objective computed afterwards)
     verbose: bool = False
     extra: dict = field(default_factory=dict)  #: backend-specific options
+    #: named formulation of the backend (:data:`polnlos_opt.solvers.FORMULATIONS`); "" = the
+    #: backend's default, its best measured one (``solvers.run`` fills in the name it ran)
+    formulation: str = ""
 
     def __post_init__(self):
         if not (self.tol > 0):
@@ -64,6 +67,7 @@ class Result:
     trace: list = field(default_factory=list)
     message: str = ""
     info: dict = field(default_factory=dict)
+    formulation: str = ""  #: the named formulation that ran (set by ``solvers.run``)
 
     def summary(self) -> dict:
         return {"backend": self.backend, "status": self.status, "objective": self.objective,
@@ -71,15 +75,30 @@ class Result:
                 "solve_seconds": self.solve_seconds, "message": self.message}
 
 
+#: process-wide receiver of trace samples as they are taken: ``sink(seconds, u)`` (scaled
+#: iterate) or None. The benchmark worker sets it (:func:`set_trace_sink`) to stream a run's
+#: path to the harness, so a run killed at its hard limit still has its trace.
+_TRACE_SINK = None
+
+
+def set_trace_sink(sink) -> None:
+    """Install ``sink(seconds, u)`` (or None) for every :class:`Tracer` created afterwards."""
+    global _TRACE_SINK
+    _TRACE_SINK = sink
+
+
 class Tracer:
     """Samples (time, iterate) at roughly geometric iteration counts, cheaply.
 
     The objective and violations of each sample are computed after the solve by
-    :meth:`finish`, outside the timed region.
+    :meth:`finish`, outside the timed region. With a trace sink installed
+    (:func:`set_trace_sink`) each sample is also handed to it when taken; the time the sink
+    takes is excluded from the samples' clock.
     """
 
     def __init__(self, enabled: bool = True, per_decade: int = 12):
         self.enabled = enabled
+        self.sink = _TRACE_SINK
         self.samples: list[tuple[float, np.ndarray]] = []
         self.t0 = time.perf_counter()
         self._next = 1
@@ -90,12 +109,16 @@ class Tracer:
 
     def maybe(self, iteration: int, u: np.ndarray) -> None:
         if self.enabled and iteration >= self._next:
-            self.samples.append((time.perf_counter() - self.t0, np.array(u, dtype=float)))
+            self.add(u)
             self._next = max(self._next + 1, int(self._next * self._ratio))
 
     def add(self, u: np.ndarray) -> None:
         if self.enabled:
-            self.samples.append((time.perf_counter() - self.t0, np.array(u, dtype=float)))
+            t = time.perf_counter()
+            self.samples.append((t - self.t0, np.array(u, dtype=float)))
+            if self.sink is not None:
+                self.sink(t - self.t0, self.samples[-1][1])
+                self.t0 += time.perf_counter() - t  # the sink's time is not the solver's
 
     def finish(self, problem) -> list:
         out = []

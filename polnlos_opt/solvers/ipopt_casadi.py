@@ -1,19 +1,28 @@
 """IPOPT (MUMPS) through CasADi nlpsol/MX on the scaled problem.
 
-Two formulations of f_hat(u) = u^T Q u - 2 q^T u + y_hat^T y_hat (Q = problem.scaled.gram,
-q = A_hat^T y_hat), chosen by ``options.extra["formulation"]``:
+Named formulations (``options.formulation``, :data:`FORMULATIONS`; ``ipopt:<name>`` on the
+command line and in benchmark files), each a Hessian form and a cone form:
 
-* ``"factor"``: a pivoted Cholesky factor W (r x n) of A_hat^T A_hat, truncated once
-  the trace of the remainder E = A_hat^T A_hat - W^T W is <= ``rank_tol`` (default 1e-14;
-  ||A_hat||_2 = 1), and extra variables z = W u:
+* ``factor-perspective`` (default, ``DEFAULT_FORMULATION``: the fastest measured,
+  results/formulations.md), ``factor-squared``: the low-rank factor W below, where A^T A has
+  one (rank <= ``FACTOR_MAX_SHARE`` n at the tolerance's truncation); otherwise the dense
+  Hessian (``info["hessian_form"]`` says which ran);
+* ``dense-perspective``, ``dense-squared``: the quadratic form itself.
+
+Hessian forms of f_hat(u) = u^T Q u - 2 q^T u + y_hat^T y_hat (Q = problem.scaled.gram,
+q = A_hat^T y_hat):
+
+* factor: a pivoted Cholesky factor W (r x n) of A_hat^T A_hat (:mod:`.lowrank`), truncated
+  once the trace of the remainder E = A_hat^T A_hat - W^T W is <= the tolerance's share
+  (:func:`.lowrank.trace_tolerance`: the bound trace(E) ||u||^2 on the objective change stays
+  below ``TRUNCATION_SHARE`` x ``options.tol`` relative to f; ``extra["rank_tol"]`` sets
+  trace(E) instead), and extra variables z = W u:
   minimise z^T z + sum(lam d^2 u^2) - 2 q^T u + const s.t. W u - z = 0 (linear rows,
-  ``jac_c_constant``). The Lagrangian Hessian is block diagonal and cheap; the truncation
-  changes the objective by u^T E u <= trace(E) ||u||^2 (E is PSD), recorded as
-  ``info["truncation_bound"]`` (and ``_rel``, relative to f_hat); f is recomputed exactly by
-  the wrapper. MUMPS does not exploit the low rank: its ordering eliminates the W rows first,
-  which leaves a dense n x n front anyway (about the same flops as "dense"). What the factor
-  form buys is a cheaper build (no dense n x n symbolic Hessian) and cheaper evaluations.
-* ``"dense"`` (default, ``DEFAULT_FORMULATION``): the quadratic form itself, Hessian 2 triu(Q).
+  ``jac_c_constant``). The Lagrangian Hessian is block diagonal and cheap; the bound at the
+  answer is recorded as ``info["truncation_bound"]`` (and ``_rel``, relative to f_hat); f is
+  recomputed exactly by the wrapper. MUMPS eliminates the W rows first, so the gain is in
+  the build (no dense n x n symbolic Hessian), the evaluations and a rank-r front.
+* dense: the quadratic form itself, Hessian 2 triu(Q).
 
 All matrices and vectors (W or Q, q, lam d^2, rho, the constant) are NLP *parameters*, so one
 built solver serves every problem of the same structure. Models are cached in this module by
@@ -32,8 +41,8 @@ Constraints, per pixel (s0, s = (s1, s2[, s3])): 0 <= s0 <= 1 as variable bounds
 With s0 >= 0 these squared forms describe exactly the convex sets of
 :mod:`polnlos_opt.constraints`. ``extra["cone_form"] = "perspective"`` writes the cone rows as
 |s|^2 / s0 - a s0 <= 0 instead (convex, non-degenerate at the apex, with
-``bound_relax_factor`` 0 so s0 > 0 stays strict): fewer iterations on the tiny scene but
-far more on the thesis scene, so "squared" is the default. The apex (s0 = 0, s = 0) is
+``bound_relax_factor`` 0 so s0 > 0 stays strict): with the factor Hessian the fastest form
+measured on the thesis and glossy-close scenes (results/formulations.md). The apex (s0 = 0, s = 0) is
 degenerate for the squared form, so the default start is the interior point s0 = 0.5, s = 0;
 ``extra["x0"]`` (problem units) overrides it. A squared row met to IPOPT's tolerance delta
 still allows |s| - rho s0 ~ sqrt(delta) near the apex, so the returned x is IPOPT's last
@@ -64,9 +73,13 @@ including Solved_To_Acceptable_Level (IPOPT's looser ``acceptable_tol``, not the
 
 Options: ``tol`` -> IPOPT tol (its scaled NLP error); constr_viol_tol and compl_inf_tol are
 tol^1.5 (the squared rows' violation is quadratic in distance); ``max_iter`` counts IPOPT
-iterations; ``time_limit`` (wall seconds from the IPOPT call) is checked once per iteration,
-like IPOPT's max_wall_time: a factorisation in progress is never cut short; ``verbose`` ->
-print_level 5. ``extra``: "x0", "formulation", "cone_form", "tv_form", "rank_tol"; any other key is an
+iterations; ``time_limit`` (wall seconds from the start of :func:`solve`, the model build
+included) is checked by the iteration callback once per iteration, like IPOPT's
+max_wall_time: a factorisation in progress is never cut short, and a build that used up the
+budget returns ``time_limit`` before IPOPT starts; so the harness's hard kill is left for a
+single iteration longer than its grace. Trace samples go to the trace sink as they are taken
+(:func:`.base.set_trace_sink`: the benchmark streams them, so a stopped run keeps its curve).
+``verbose`` -> print_level 5. ``extra``: "x0", "tv_form", "rank_tol"; any other key is an
 IPOPT option (its own cached nlpsol). MUMPS runs with ``mumps_permuting_scaling`` 0 and AMD
 ordering (``mumps_pivot_order`` 0): the default matching-based compressed ordering merges
 constraint rows into the dense block (about 2x the flops on the thesis scene).
@@ -85,17 +98,23 @@ import scipy.sparse as sp
 from ..problem.regularisers import tv_operator
 
 from .base import Result, SolverOptions, Tracer
+from .lowrank import capped_factor, pivoted_cholesky, trace_tolerance, truncation_bound
 
 NAME = "ipopt"
 START_S0 = 0.5  #: default interior start for s0 (scaled units); s components start at 0
-RANK_TOL = 1e-14  #: default trace(A^T A - W^T W) bound, scaled units (||A_hat||_2 = 1)
 RANK_BUCKET = 32  #: factor rank rounded up to a multiple of this for cache reuse
 IPOPT_MAX_ITER = 10 ** 8  #: IPOPT's own cap; options.max_iter is enforced by the callback
-FORMULATIONS = ("dense", "factor")
-DEFAULT_FORMULATION = "dense"
-DEFAULT_CONE_FORM = "squared"
+#: named formulation -> (Hessian form, cone form); the registry lists the same names
+FORMULATIONS = {"factor-perspective": ("factor", "perspective"),
+                "factor-squared": ("factor", "squared"),
+                "dense-perspective": ("dense", "perspective"),
+                "dense-squared": ("dense", "squared")}
+DEFAULT_FORMULATION = "factor-perspective"
 CONE_FORMS = ("squared", "perspective")
-OWN_EXTRA = ("x0", "formulation", "rank_tol", "cone_form", "tv_form")
+#: the factor form is used while its rank is <= this share of n (else the dense Hessian,
+#: cheaper at that rank; the greedy factorisation stops there too)
+FACTOR_MAX_SHARE = 0.25
+OWN_EXTRA = ("x0", "rank_tol", "tv_form")
 DEFAULT_TV_FORM = "perspective"
 TV_START_MARGIN = 1e-2  #: t_g starts at ||(op u0)_g|| + this (scaled units): strictly inside
 
@@ -116,30 +135,6 @@ def supports(problem):
 def clear_cache() -> None:
     """Forget every built model and solver."""
     _MODELS.clear()
-
-
-def pivoted_cholesky(G: np.ndarray, trace_tol: float) -> tuple[np.ndarray, float]:
-    """Low-rank factor W (r, n) with G ~ W^T W, greedy diagonal pivoting.
-
-    Stops when the trace of the PSD remainder G - W^T W is <= trace_tol (or at r = n);
-    returns (W, remainder trace). Cost O(n r^2).
-    """
-    n = G.shape[0]
-    diag = G.diagonal().astype(float).copy()
-    W = np.zeros((n, n))
-    r = 0
-    remainder = float(np.sum(np.maximum(diag, 0.0)))
-    while r < n and remainder > trace_tol:
-        j = int(np.argmax(diag))
-        if diag[j] <= 0.0:
-            break
-        row = (G[j] - W[:r, j] @ W[:r]) / np.sqrt(diag[j])
-        W[r] = row
-        diag -= row ** 2
-        diag[j] = 0.0
-        r += 1
-        remainder = float(np.sum(np.maximum(diag, 0.0)))
-    return W[:r].copy(), remainder
 
 
 class _IterationMonitor(ca.Callback):
@@ -326,6 +321,11 @@ def ipopt_options(options: SolverOptions, formulation: str, cone_form: str,
             "mu_strategy": "adaptive", "mumps_permuting_scaling": 0, "mumps_pivot_order": 0}
     if cone_form == "perspective" or tv_form == "perspective":
         opts["bound_relax_factor"] = 0.0  # keeps s0 > 0 strictly, where |s|^2 / s0 is defined
+    if cone_form == "perspective":
+        # measured on the thesis scene: the adaptive barrier drives mu to 1e-10 while apex
+        # pixels (s0 -> 0, |s|^2 / s0 ill-conditioned) are unresolved, and the dual
+        # infeasibility then grows to 1e5-1e17; the monotone (Fiacco-McCormick) rule converges
+        opts["mu_strategy"] = "monotone"
     if formulation == "factor":
         opts["jac_c_constant"] = "yes"  # the equality rows W u - z = 0 are linear
     opts.update({k: v for k, v in options.extra.items() if k not in OWN_EXTRA})
@@ -345,38 +345,45 @@ def start_point(problem, options: SolverOptions) -> np.ndarray:
     return u0.ravel()
 
 
-def _parameters(problem, formulation: str, rank_tol: float):
-    """(matrix block of p, bucketed rank r, info) for the chosen formulation."""
+def _parameters(problem, hessian_form: str, trace_tol: float):
+    """(matrix block of p, bucketed rank r, info) for the Hessian form; the factor falls back
+    to the dense form when its rank would exceed FACTOR_MAX_SHARE n."""
     sc = problem.scaled
     n = problem.n
-    lamd2 = sc.lam * sc.d ** 2
-    if formulation == "dense":
-        return sc.gram.ravel(order="F"), 0, {}
-    AtA = sc.gram.copy()
-    AtA[np.diag_indices_from(AtA)] -= lamd2
-    W, remainder = pivoted_cholesky(AtA, rank_tol)
-    rank = W.shape[0]
-    r = min(n, -(-max(rank, 1) // RANK_BUCKET) * RANK_BUCKET)
-    Wp = np.zeros((r, n))
-    Wp[:rank] = W
-    return Wp.ravel(order="F"), r, {"rank": rank, "remainder_trace": remainder}
+    info = {"hessian_form": "dense"}
+    if hessian_form == "factor":
+        W, remainder = capped_factor(sc, trace_tol, FACTOR_MAX_SHARE)
+        if W is not None:
+            rank = W.shape[0]
+            r = min(n, -(-max(rank, 1) // RANK_BUCKET) * RANK_BUCKET)
+            Wp = np.zeros((r, n))
+            Wp[:rank] = W
+            return Wp.ravel(order="F"), r, {"rank": rank, "remainder_trace": remainder,
+                                            "trace_tol": trace_tol, "hessian_form": "factor"}
+        info["hessian_form"] = (f"dense (factor rank > {FACTOR_MAX_SHARE:g} n at trace tol "
+                                f"{trace_tol:.1e})")
+    return sc.gram.ravel(order="F"), 0, info
 
 
 def solve(problem, options: SolverOptions) -> Result:
     t0 = time.perf_counter()
-    formulation = options.extra.get("formulation", DEFAULT_FORMULATION)
-    if formulation not in FORMULATIONS:
-        raise ValueError(f"extra['formulation']: must be one of {FORMULATIONS}, "
-                         f"got {formulation!r}")
-    cone_form = options.extra.get("cone_form", DEFAULT_CONE_FORM)
-    if cone_form not in CONE_FORMS:
-        raise ValueError(f"extra['cone_form']: must be one of {CONE_FORMS}, got {cone_form!r}")
-    rank_tol = float(options.extra.get("rank_tol", RANK_TOL))
-    if not rank_tol >= 0:
-        raise ValueError(f"extra['rank_tol']: must be >= 0, got {rank_tol}")
+    deadline = t0 + float(options.time_limit)  #: the build counts against the time limit
+    name = options.formulation or DEFAULT_FORMULATION
+    if name not in FORMULATIONS:
+        raise ValueError(f"formulation: ipopt has no formulation {name!r}; "
+                         f"choices: {list(FORMULATIONS)}")
+    hessian_form, cone_form = FORMULATIONS[name]
     n, c = problem.n, problem.n_components
     sc = problem.scaled
-    matrix, r, info = _parameters(problem, formulation, rank_tol)
+    u0 = start_point(problem, options)
+    if "rank_tol" in options.extra:
+        rank_tol = float(options.extra["rank_tol"])
+        if not rank_tol >= 0:
+            raise ValueError(f"extra['rank_tol']: must be >= 0, got {rank_tol}")
+    else:
+        rank_tol = trace_tolerance(sc, u0, float(options.tol))
+    matrix, r, info = _parameters(problem, hessian_form, rank_tol)
+    formulation = "factor" if r else "dense"
     tv_form = options.extra.get("tv_form", DEFAULT_TV_FORM)
     if tv_form not in CONE_FORMS:
         raise ValueError(f"extra['tv_form']: must be one of {CONE_FORMS}, got {tv_form!r}")
@@ -390,7 +397,6 @@ def solve(problem, options: SolverOptions) -> Result:
     solver, cache_hit = model.solver(ipopt_options(options, formulation, cone_form, tv[2] if tv else None))
     params = np.concatenate([matrix, sc.Aty, sc.lam * sc.d ** 2, [problem.rho_max, sc.yty]]
                             + ([[sc.tv_weight]] if tv else []))
-    u0 = start_point(problem, options)
     x0 = np.concatenate([u0, np.reshape(matrix, (r, n), order="F") @ u0]) if r else u0
     nt = model.nt
     if nt:  # strictly inside the TV epigraph
@@ -407,17 +413,20 @@ def solve(problem, options: SolverOptions) -> Result:
     t1 = time.perf_counter()
     tracer.start()
     monitor = model.callback
-    monitor.reset(tracer, int(options.max_iter), t1 + float(options.time_limit))
-    try:
-        sol = solver(x0=x0, p=params, lbx=lbx, ubx=ubx, lbg=model.lbg, ubg=model.ubg)
-    finally:
-        monitor.tracer = None
+    monitor.reset(tracer, int(options.max_iter), deadline)
+    if t1 >= deadline:  # the build used the budget: stop before IPOPT, with the start
+        status, u_raw, monitor.stop_reason, monitor.iteration = "not started", u0, "time_limit", 0
+        ours, mapped = True, "time_limit"
+    else:
+        try:
+            sol = solver(x0=x0, p=params, lbx=lbx, ubx=ubx, lbg=model.lbg, ubg=model.ubg)
+        finally:
+            monitor.tracer = None
+        status = str(solver.stats().get("return_status", "unknown"))
+        ours = status == "User_Requested_Stop" and monitor.stop_reason is not None
+        mapped = monitor.stop_reason if ours else STATUS_MAP.get(status, "failed")
+        u_raw = np.asarray(sol["x"], float).ravel()[:n]
     solve_s = time.perf_counter() - t1
-    stats = solver.stats()
-    status = str(stats.get("return_status", "unknown"))
-    ours = status == "User_Requested_Stop" and monitor.stop_reason is not None
-    mapped = monitor.stop_reason if ours else STATUS_MAP.get(status, "failed")
-    u_raw = np.asarray(sol["x"], float).ravel()[:n]
     x_raw = problem.from_scaled(u_raw)
     finite = bool(np.all(np.isfinite(x_raw)))
     x = problem.project(x_raw) if finite else x_raw
@@ -426,10 +435,8 @@ def solve(problem, options: SolverOptions) -> Result:
         info["projection_shift"] = float(np.max(np.abs(x - x_raw)) / problem.I_max)
         tracer.add(problem.to_scaled(x))
     if formulation == "factor" and finite:
-        u = problem.to_scaled(x)
-        info["truncation_bound"] = info["remainder_trace"] * float(u @ u)
-        info["truncation_bound_rel"] = info["truncation_bound"] / max(sc.objective(u), 1e-300)
-    info.update({"ipopt_status": status, "cache_hit": cache_hit, "formulation": formulation,
+        info.update(truncation_bound(info["remainder_trace"], sc, problem.to_scaled(x)))
+    info.update({"ipopt_status": status, "cache_hit": cache_hit, "formulation": name,
                  "cone_form": cone_form, "structure": key, "tol": float(options.tol)})
     message = f"ipopt status {status}" + (f" ({monitor.stop_reason} reached)" if ours else "")
     return Result(backend=NAME, x=x, status=mapped, iterations=max(monitor.iteration, 0),

@@ -1,5 +1,9 @@
 """NLopt backends: MMA ("nlopt-mma") and CCSAQ ("nlopt-ccsaq"), Svanberg's conservative
-convex separable approximations, on the scaled problem.
+convex separable approximations, on the scaled problem: the constrained formulations
+(``mma-constrained``, ``ccsaq-constrained``) of the ``nlopt`` family, kept as its
+constrained rows. The ``nlopt`` registry name runs any of the family's formulations
+(``options.formulation``): ``lbfgs-polar`` (its default, the fastest measured) and
+``auglag-lbfgs`` (:mod:`.nlopt_polar`), ``mma-constrained`` and ``ccsaq-constrained`` (here).
 
     f_hat(u) = u^T Q u - 2 q^T u + ||y_hat||^2,   grad = 2 (Q u - q)   (Q = scaled.gram, q = A^T y)
 
@@ -70,8 +74,25 @@ CODE_NAMES = {nlopt.SUCCESS: "SUCCESS", nlopt.STOPVAL_REACHED: "STOPVAL_REACHED"
               nlopt.FORCED_STOP: "FORCED_STOP"}
 
 
+#: formulation of the ``nlopt`` registry name -> the registry name that runs it here
+CONSTRAINED = {"mma-constrained": "nlopt-mma", "ccsaq-constrained": "nlopt-ccsaq"}
+DEFAULT_FORMULATION = "lbfgs-polar"
+
+
 def supports(problem):
     return supports_named(problem, "nlopt-mma")
+
+
+def supports_formulation(problem, name: str, formulation: str):
+    """Support of registry ``name`` in ``formulation`` (see :func:`solve_named`)."""
+    if name == "nlopt":
+        formulation = formulation or DEFAULT_FORMULATION
+        if formulation in CONSTRAINED:
+            return supports_named(problem, CONSTRAINED[formulation])
+        from .nlopt_polar import supports as polar_supports
+
+        return polar_supports(problem, formulation)
+    return supports_named(problem, name)
 
 
 def supports_named(problem, name: str):
@@ -100,6 +121,18 @@ def _dense_jacobian_filler(group, n: int):
 
 
 def solve_named(problem, options: SolverOptions, name: str) -> Result:
+    if name == "nlopt":
+        formulation = options.formulation or DEFAULT_FORMULATION
+        if formulation in CONSTRAINED:
+            return solve_named(problem, options, CONSTRAINED[formulation])
+        from . import nlopt_polar
+
+        solvers = {"lbfgs-polar": nlopt_polar.solve_polar,
+                   "auglag-lbfgs": nlopt_polar.solve_auglag}
+        if formulation not in solvers:
+            raise ValueError(f"formulation: nlopt has no formulation {formulation!r}; choices: "
+                             f"{sorted(solvers) + sorted(CONSTRAINED)}")
+        return solvers[formulation](problem, options)
     ok, reason = supports_named(problem, name)
     if not ok:
         raise ValueError(reason)

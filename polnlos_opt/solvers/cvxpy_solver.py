@@ -1,0 +1,188 @@
+"""CVXPY, the usual modelling route, in two formulations on two conic solvers.
+
+An optional dependency (``pip install 'polnlos-opt[cvxpy]'``: cvxpy with Clarabel and SCS);
+without it every formulation is ``unsupported`` with that instruction.
+
+* ``natural-clarabel``, ``natural-scs``: what a user writes first, in the problem's own units
+  and with the solver's default settings::
+
+      x = cp.Variable(n); X = cp.reshape(x, (L, c), order="C")
+      minimise cp.sum_squares(A @ x - y) + lam * cp.sum_squares(cp.multiply(d, x))
+      s.t. 0 <= X[:, 0] <= I_max, cp.SOC(rho * X[:, 0], X[:, 1:], axis=1)
+
+  (thesis set: |s1| <= rho s0 and cp.SOC(X[:, 0], X[:, 1:], axis=1)). CVXPY moves the m
+  residuals into a second-order cone of size m + 2 and hands the solver A itself; the
+  solvers' default tolerances (Clarabel 1e-8, SCS 1e-4) are relative to the objective
+  without y^T y, which a low-residual problem cancels almost entirely, so a "solved" status
+  can be far from the optimum (results/formulations.md).
+* ``reduced-clarabel``, ``reduced-scs``: the scaled problem (||A_hat||_2 = 1) through a
+  factor of its Gram matrix, f = ||R u - b||^2 + (y^T y - ||b||^2) with
+  Q = A^T A + lam D^2 = R^T R (LAPACK's pivoted Cholesky dpstrf, rank r <= n at pivots above
+  ``PIVOT_TOL`` max diag Q; R^T b = A^T y), i.e. the R u - Q^T y of a QR of the stacked data
+  at n^3 / 3 flops instead of m n^2; the solvers' tolerances are set to ``options.tol``
+  (Clarabel tol_gap_abs / rel and tol_feas; SCS eps_abs / rel).
+
+Status: CVXPY's ``optimal`` -> optimal; ``optimal_inaccurate`` -> failed (a near miss is no
+claim); ``user_limit`` -> time_limit (or max_iter if the time was not used up); others ->
+failed. ``time_limit`` and ``max_iter`` go to the solver (Clarabel time_limit / max_iter,
+SCS time_limit_secs / max_iters); ``build_seconds`` covers building the CVXPY problem and
+its compilation (``compilation_time``), ``solve_seconds`` the rest. Total variation is not
+written for these rows (``unsupported``). ``options.extra`` is passed to the solver as
+keyword settings.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import time
+
+import numpy as np
+
+from .base import Result, SolverOptions, trace_point
+
+NAME = "cvxpy"
+FORMULATIONS = ("reduced-clarabel", "natural-clarabel", "reduced-scs", "natural-scs")
+DEFAULT_FORMULATION = "reduced-clarabel"
+PIVOT_TOL = 1e-14  #: dpstrf's pivot tolerance, relative to the largest diagonal of Q
+INSTALL = "pip install 'polnlos-opt[cvxpy]' (cvxpy, with the Clarabel and SCS solvers)"
+
+
+def _missing(formulation: str) -> str | None:
+    """Why the formulation cannot run here (a library missing), or None."""
+    if importlib.util.find_spec("cvxpy") is None:
+        return f"cvxpy:{formulation}: cvxpy is not installed; {INSTALL}"
+    solver = formulation.split("-")[-1]
+    if importlib.util.find_spec(solver) is None:
+        return f"cvxpy:{formulation}: the {solver} solver is not installed; {INSTALL}"
+    return None
+
+
+def supports(problem):
+    return supports_formulation(problem, NAME, DEFAULT_FORMULATION)
+
+
+def supports_formulation(problem, name: str, formulation: str):
+    formulation = formulation or DEFAULT_FORMULATION
+    why = _missing(formulation)
+    if why:
+        return False, why
+    if problem.has_tv:
+        return False, f"cvxpy:{formulation}: total variation is not written for the cvxpy rows"
+    return True, ""
+
+
+def _cone_constraints(cp, x, c: int, L: int, rho: float, s0_max: float, constraints: str):
+    X = cp.reshape(x, (L, c), order="C")
+    s0 = X[:, 0]
+    cons = [s0 >= 0, s0 <= s0_max]
+    if c == 1:
+        return cons
+    if constraints == "exact":
+        return cons + [cp.SOC(rho * s0, X[:, 1:], axis=1)]
+    return cons + [cp.abs(X[:, 1]) <= rho * s0, cp.SOC(s0, X[:, 1:], axis=1)]
+
+
+def _reduced_factor(sc):
+    """(R (r, n), b (r,), constant) with u^T Q u - 2 q^T u + y^T y = ||R u - b||^2 + const."""
+    import scipy.linalg as sla
+    from scipy.linalg import lapack
+
+    Q = np.array(sc.gram, order="F")
+    n = Q.shape[0]
+    L, piv, rank, info = lapack.dpstrf(Q, tol=PIVOT_TOL * float(np.max(np.diag(Q))), lower=1)
+    if info < 0:
+        raise ValueError(f"dpstrf failed (info {info})")
+    rank = int(rank)
+    perm = np.asarray(piv, int) - 1
+    Lr = np.tril(L)[:, :rank]  # P^T Q P = Lr Lr^T
+    R = np.zeros((rank, n))
+    R[:, perm] = Lr.T
+    b = sla.solve_triangular(Lr[:rank, :rank], sc.Aty[perm][:rank], lower=True)
+    return R, b, float(sc.yty - b @ b)
+
+
+def _settings(solver: str, options: SolverOptions, natural: bool, time_limit: float) -> dict:
+    if solver == "clarabel":
+        s = {"max_iter": int(min(options.max_iter, 10 ** 6)), "time_limit": float(time_limit)}
+        if not natural:
+            tol = float(options.tol)
+            s.update(tol_gap_abs=tol, tol_gap_rel=tol, tol_feas=tol)
+    else:
+        s = {"max_iters": int(options.max_iter), "time_limit_secs": float(time_limit)}
+        if not natural:
+            s.update(eps_abs=float(options.tol), eps_rel=float(options.tol))
+    s.update(options.extra)
+    return s
+
+
+def solve(problem, options: SolverOptions) -> Result:
+    import cvxpy as cp
+
+    formulation = options.formulation or DEFAULT_FORMULATION
+    if formulation not in FORMULATIONS:
+        raise ValueError(f"formulation: cvxpy has no formulation {formulation!r}; "
+                         f"choices: {list(FORMULATIONS)}")
+    kind, solver = formulation.split("-")
+    natural = kind == "natural"
+    t0 = time.perf_counter()
+    n, c, L = problem.n, problem.n_components, problem.n_pixels
+    info = {"formulation": formulation}
+    if natural:
+        x = cp.Variable(n)
+        d = np.asarray(problem.tikhonov_diag, float)
+        objective = cp.sum_squares(problem.A @ x - problem.y) + \
+            float(problem.lam) * cp.sum_squares(cp.multiply(d, x))
+        cons = _cone_constraints(cp, x, c, L, problem.rho_max, problem.I_max, problem.constraints)
+        const = 0.0
+    else:
+        sc = problem.scaled
+        R, b, const = _reduced_factor(sc)
+        info["rank"] = int(R.shape[0])
+        x = cp.Variable(n)
+        objective = cp.sum_squares(R @ x - b)
+        cons = _cone_constraints(cp, x, c, L, problem.rho_max, 1.0, problem.constraints)
+    prob = cp.Problem(cp.Minimize(objective), cons)
+    setup = time.perf_counter() - t0
+    remaining = max(float(options.time_limit) - setup, 1e-3)
+    settings = _settings(solver, options, natural, remaining)
+    info["settings"] = {k: v for k, v in settings.items()}
+    t1 = time.perf_counter()
+    status_text = "not solved"
+    try:
+        prob.solve(solver=cp.CLARABEL if solver == "clarabel" else cp.SCS,
+                   verbose=bool(options.verbose), **settings)
+        status_text = str(prob.status)
+    except cp.error.SolverError as e:
+        status_text = f"solver error: {e}"
+    elapsed = time.perf_counter() - t1
+    compile_s = float(getattr(prob, "compilation_time", 0.0) or 0.0)
+    value = x.value
+    if value is None or not np.all(np.isfinite(value)):
+        xs = np.full(n, np.nan)
+    else:
+        xs = np.asarray(value, float).ravel()
+        xs = xs if natural else problem.from_scaled(xs)
+    if status_text == cp.OPTIMAL:
+        status = "optimal"
+    elif status_text == cp.USER_LIMIT:
+        status = "time_limit" if setup + elapsed >= 0.95 * float(options.time_limit) \
+            else "max_iter"
+    else:
+        status = "failed"
+    stats = prob.solver_stats
+    iterations = int(getattr(stats, "num_iters", 0) or 0) if stats is not None else 0
+    info.update(cvxpy_status=status_text, objective_reported=(
+        float(prob.value) + const if prob.value is not None else float("nan")),
+        compilation_seconds=compile_s)
+    build = setup + compile_s
+    solve_s = max(elapsed - compile_s, 0.0)
+    x_out = problem.project(xs) if np.all(np.isfinite(xs)) else xs
+    if np.all(np.isfinite(xs)):
+        info["projection_shift"] = float(np.max(np.abs(x_out - xs)) / problem.I_max)
+    return Result(backend=NAME, x=x_out, status=status, iterations=iterations,
+                  build_seconds=build, solve_seconds=solve_s,
+                  trace=trace_point(problem, x_out, solve_s) if options.trace else [],
+                  message=f"cvxpy {formulation}: {status_text}", info=info)
+
+
+__all__ = ["DEFAULT_FORMULATION", "FORMULATIONS", "solve", "supports", "supports_formulation"]

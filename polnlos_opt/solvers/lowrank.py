@@ -1,0 +1,92 @@
+"""A low-rank factor of the data Gram matrix whose truncation follows the accuracy asked for.
+
+The scaled objective f_hat(u) = u^T (A^T A + lam D^2) u - 2 q^T u + y^T y (||A_hat||_2 = 1)
+is replaced by f_W(u) with A^T A ~ W^T W, W (r, n) a greedy pivoted Cholesky factor; the
+remainder E = A^T A - W^T W is PSD, so for every u
+
+    0 <= f_hat(u) - f_W(u) = u^T E u <= trace(E) ||u||^2.
+
+The minimiser u_W of f_W over K then satisfies f_hat(u_W) - f* <= u_W^T E u_W <=
+trace(E) ||u_W||^2 (f_W <= f_hat everywhere and f_W(u_W) <= f_W(u*) <= f_hat(u*)). The
+truncation is chosen so that this bound, relative to the objective, is below ``tol``
+(:func:`trace_tolerance`: ``TRUNCATION_SHARE`` of it, from a start point's objective and norm),
+and the bound at the answer is recorded (:func:`truncation_bound`); a backend refactors
+tighter when the a-posteriori bound exceeds ``tol`` (the start's estimate was optimistic).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: share of the tolerance the a-priori truncation may use (the rest is the solver's)
+TRUNCATION_SHARE = 0.1
+#: ||u||^2 of the answer is estimated as this multiple of the start's (a-posteriori checked)
+NORM_GROWTH = 4.0
+#: the optimum's objective is estimated as this share of the start's (a-posteriori checked)
+F_DROP = 0.01
+
+
+def pivoted_cholesky(G: np.ndarray, trace_tol: float,
+                     max_rank: int | None = None) -> tuple[np.ndarray, float]:
+    """Low-rank factor W (r, n) with G ~ W^T W, greedy diagonal pivoting.
+
+    Stops when the trace of the PSD remainder G - W^T W is <= trace_tol, or at r = max_rank
+    (default n); returns (W, remainder trace). Cost O(n r^2).
+    """
+    n = G.shape[0]
+    max_rank = n if max_rank is None else min(n, int(max_rank))
+    diag = G.diagonal().astype(float).copy()
+    W = np.zeros((max_rank, n))
+    r = 0
+    remainder = float(np.sum(np.maximum(diag, 0.0)))
+    while r < max_rank and remainder > trace_tol:
+        j = int(np.argmax(diag))
+        if diag[j] <= 0.0:
+            break
+        row = (G[j] - W[:r, j] @ W[:r]) / np.sqrt(diag[j])
+        W[r] = row
+        diag -= row ** 2
+        diag[j] = 0.0
+        r += 1
+        remainder = float(np.sum(np.maximum(diag, 0.0)))
+    return W[:r].copy(), remainder
+
+
+def capped_factor(sc, trace_tol: float, max_share: float):
+    """(W, remainder trace) of A^T A at ``trace_tol`` if its rank is <= max_share n, else
+    (None, remainder at that rank): a factor of higher rank saves nothing over Q itself."""
+    cap = max(1, int(max_share * sc.n))
+    W, remainder = pivoted_cholesky(data_gram(sc), trace_tol, cap + 1)
+    if W.shape[0] > cap or remainder > trace_tol:
+        return None, remainder
+    return W, remainder
+
+
+def data_gram(sc) -> np.ndarray:
+    """A^T A of the scaled problem (Q without the Tikhonov diagonal), dense (n, n)."""
+    AtA = sc.gram.copy()
+    AtA[np.diag_indices_from(AtA)] -= sc.lam * sc.d ** 2
+    return AtA
+
+
+def trace_tolerance(sc, u0: np.ndarray, tol: float) -> float:
+    """trace(E) allowed so that trace(E) ||u||^2 <= TRUNCATION_SHARE tol f_hat, estimated at
+    the start u0 (scaled units): ||u||^2 ~ NORM_GROWTH ||u0||^2 (at least 1), f_hat ~
+    F_DROP f_hat(u0) (at least GAP_FLOOR y^T y, the gap's own floor)."""
+    from ..problem.verdict import GAP_FLOOR
+
+    f0 = float(sc.objective(u0))
+    norm2 = max(NORM_GROWTH * float(u0 @ u0), 1.0)
+    return TRUNCATION_SHARE * tol * max(F_DROP * f0, GAP_FLOOR * sc.yty) / norm2
+
+
+def truncation_bound(remainder: float, sc, u: np.ndarray) -> dict:
+    """The bound on f_hat(u) - f* due to the truncation at the answer u: absolute (scaled
+    units) and relative to f_hat(u)."""
+    bound = float(remainder) * float(u @ u)
+    return {"truncation_bound": bound,
+            "truncation_bound_rel": bound / max(float(sc.objective(u)), np.finfo(float).tiny)}
+
+
+__all__ = ["F_DROP", "NORM_GROWTH", "TRUNCATION_SHARE", "capped_factor", "data_gram", "pivoted_cholesky",
+           "trace_tolerance", "truncation_bound"]
