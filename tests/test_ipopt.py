@@ -62,42 +62,79 @@ def test_agrees_with_clarabel(problems, default_runs, model, constraints):
     assert res.iterations > 0 and res.solve_seconds > 0
 
 
-def test_squared_cone_iterate_is_projected(problems, default_runs):
+def test_squared_cone_iterate_is_projected(problems):
     """Squared rows leave ~sqrt(constr_viol_tol) cone violations at apex pixels: x is projected."""
     p, _ = problems("linear", "exact")
-    res = default_runs("linear", "exact")
-    assert res.info["cone_form"] == "squared"
+    res = solvers.run(p, "ipopt:dense-squared")
+    assert res.formulation == "dense-squared" and res.info["cone_form"] == "squared"
     assert res.info["ipopt_max_violation"] > 10 * VIOLATION_TOL
     assert 0 < res.info["projection_shift"] < 1e-4
     assert p.max_violation(res.x) <= VIOLATION_TOL
 
 
-@pytest.mark.parametrize("model, constraints, extra", [
-    ("full", "exact", {"formulation": "factor"}),
-    ("linear", "exact", {"cone_form": "perspective"}),
-    ("linear", "thesis", {"formulation": "factor", "cone_form": "perspective"}),
+@pytest.mark.parametrize("model, constraints, formulation", [
+    ("full", "exact", "factor-squared"),
+    ("linear", "exact", "dense-perspective"),
+    ("linear", "thesis", "factor-perspective"),
 ])
-def test_other_formulations_agree(problems, model, constraints, extra):
+def test_other_formulations_agree(problems, model, constraints, formulation):
     p, ref = problems(model, constraints)
-    res = solvers.run(p, "ipopt", SolverOptions(extra=extra))
+    res = solvers.run(p, "ipopt", SolverOptions(formulation=formulation))
     assert_matches_reference(p, res, ref)
     info = res.info
-    assert info["formulation"] == extra.get("formulation", ipopt_casadi.DEFAULT_FORMULATION)
-    if extra.get("cone_form") == "perspective":  # IPOPT keeps these iterates feasible
+    assert res.formulation == info["formulation"] == formulation
+    if formulation.endswith("perspective"):  # IPOPT keeps these iterates feasible
         assert info["ipopt_max_violation"] <= VIOLATION_TOL
-    if extra.get("formulation") == "factor":
+    if info["hessian_form"] == "factor":  # else the rank was above FACTOR_MAX_SHARE n
         r = info["structure"][-1]
         assert 0 < info["rank"] <= r <= p.n
         assert r % ipopt_casadi.RANK_BUCKET == 0 or r == p.n
-        assert info["remainder_trace"] <= ipopt_casadi.RANK_TOL
-        assert info["truncation_bound_rel"] < 1e-8
+        assert info["remainder_trace"] <= info["trace_tol"]
+        # the truncation follows the tolerance: its bound on the objective change is below it
+        assert info["truncation_bound_rel"] <= SolverOptions().tol
+
+
+def test_factor_truncation_follows_the_tolerance(problems):
+    """A looser tol truncates the factor more (lower rank), its bound still below the tol."""
+    from polnlos_opt.solvers import lowrank
+
+    p, ref = problems("linear", "exact")
+    sc = p.scaled
+    u = p.to_scaled(ref.x)
+    ranks = {}
+    for tol in (1e-3, 1e-10):
+        W, remainder = lowrank.capped_factor(sc, lowrank.trace_tolerance(sc, u, tol), 1.0)
+        bound = lowrank.truncation_bound(remainder, sc, u)["truncation_bound_rel"]
+        assert bound <= tol
+        # the bound holds: f_hat(u) - f_W(u) = u^T E u <= trace(E) ||u||^2
+        f_w = float(np.sum((W @ u) ** 2) + sc.lam * np.sum((sc.d * u) ** 2)
+                    - 2 * sc.Aty @ u + sc.yty)
+        assert 0 <= sc.objective(u) - f_w <= remainder * float(u @ u) * (1 + 1e-9) + 1e-15
+        ranks[tol] = W.shape[0]
+    assert ranks[1e-3] < ranks[1e-10]
+
+
+def test_time_limit_counts_the_build(problems, monkeypatch):
+    """A build that uses up the budget stops before IPOPT with time_limit (no harness kill)."""
+    p, _ = problems("linear", "exact")
+    real = ipopt_casadi.capped_factor
+
+    def slow_factor(*args):
+        import time
+        time.sleep(0.3)
+        return real(*args)
+
+    monkeypatch.setattr(ipopt_casadi, "capped_factor", slow_factor)
+    res = solvers.run(p, "ipopt:factor-perspective", SolverOptions(time_limit=0.2))
+    assert res.status == "time_limit" and "not started" in res.message
+    assert np.all(np.isfinite(res.x)) and p.max_violation(res.x) <= VIOLATION_TOL
 
 
 def test_pivoted_cholesky_reproduces_low_rank_gram():
     rng = np.random.default_rng(3)
     B = rng.normal(size=(7, 30))
     G = B.T @ B
-    W, remainder = ipopt_casadi.pivoted_cholesky(G, 1e-12)
+    W, remainder = ipopt_casadi.pivoted_cholesky(G, 1e-12)  # from .lowrank
     assert W.shape == (7, 30)
     assert remainder <= 1e-12
     np.testing.assert_allclose(W.T @ W, G, atol=1e-12)
@@ -190,9 +227,15 @@ def test_trace_is_sampled_and_ends_at_the_result(problems, default_runs):
     assert quiet.trace == []
 
 
+def test_unknown_formulation_is_refused_naming_the_choices(problems):
+    p, _ = problems("linear", "exact")
+    for call in (lambda: solvers.run(p, "ipopt", SolverOptions(formulation="sparse")),
+                 lambda: solvers.run(p, "ipopt:sparse")):
+        with pytest.raises(ValueError, match="factor-perspective"):
+            call()
+
+
 @pytest.mark.parametrize("extra, word", [({"x0": np.zeros(3)}, "x0"),
-                                         ({"formulation": "sparse"}, "formulation"),
-                                         ({"cone_form": "sqrt"}, "cone_form"),
                                          ({"rank_tol": -1.0}, "rank_tol")])
 def test_bad_extra_options_fail_with_a_clear_message(problems, extra, word):
     p, _ = problems("linear", "exact")

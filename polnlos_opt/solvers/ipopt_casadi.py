@@ -115,6 +115,13 @@ CONE_FORMS = ("squared", "perspective")
 #: cheaper at that rank; the greedy factorisation stops there too)
 FACTOR_MAX_SHARE = 0.25
 OWN_EXTRA = ("x0", "rank_tol", "tv_form")
+#: barrier rules of the perspective cone, tried in turn while one fails (neither a success
+#: nor a budget stop) and time remains. Measured: on the thesis scene the adaptive rule drives
+#: mu to 1e-11 while apex pixels (s0 -> 0, |s|^2 / s0 ill-conditioned) are unresolved and the
+#: dual infeasibility grows to 1e5-1e17, where the monotone (Fiacco-McCormick) rule converges
+#: in 42 iterations; on the tiny scene (linear, exact) monotone ends in
+#: Infeasible_Problem_Detected and adaptive converges in 38. ``extra["mu_strategy"]`` fixes one.
+PERSPECTIVE_MU_STRATEGIES = ("monotone", "adaptive")
 DEFAULT_TV_FORM = "perspective"
 TV_START_MARGIN = 1e-2  #: t_g starts at ||(op u0)_g|| + this (scaled units): strictly inside
 
@@ -322,10 +329,7 @@ def ipopt_options(options: SolverOptions, formulation: str, cone_form: str,
     if cone_form == "perspective" or tv_form == "perspective":
         opts["bound_relax_factor"] = 0.0  # keeps s0 > 0 strictly, where |s|^2 / s0 is defined
     if cone_form == "perspective":
-        # measured on the thesis scene: the adaptive barrier drives mu to 1e-10 while apex
-        # pixels (s0 -> 0, |s|^2 / s0 ill-conditioned) are unresolved, and the dual
-        # infeasibility then grows to 1e5-1e17; the monotone (Fiacco-McCormick) rule converges
-        opts["mu_strategy"] = "monotone"
+        opts["mu_strategy"] = PERSPECTIVE_MU_STRATEGIES[0]  # see PERSPECTIVE_MU_STRATEGIES
     if formulation == "factor":
         opts["jac_c_constant"] = "yes"  # the equality rows W u - z = 0 are linear
     opts.update({k: v for k, v in options.extra.items() if k not in OWN_EXTRA})
@@ -394,7 +398,10 @@ def solve(problem, options: SolverOptions) -> Result:
     if key not in _MODELS:
         _MODELS[key] = _Model(*key)
     model = _MODELS[key]
-    solver, cache_hit = model.solver(ipopt_options(options, formulation, cone_form, tv[2] if tv else None))
+    base_options = ipopt_options(options, formulation, cone_form, tv[2] if tv else None)
+    strategies = ([base_options["mu_strategy"]] if "mu_strategy" in options.extra or c == 1
+                  or cone_form != "perspective" else list(PERSPECTIVE_MU_STRATEGIES))
+    solver, cache_hit = model.solver(base_options)
     params = np.concatenate([matrix, sc.Aty, sc.lam * sc.d ** 2, [problem.rho_max, sc.yty]]
                             + ([[sc.tv_weight]] if tv else []))
     x0 = np.concatenate([u0, np.reshape(matrix, (r, n), order="F") @ u0]) if r else u0
@@ -414,17 +421,29 @@ def solve(problem, options: SolverOptions) -> Result:
     tracer.start()
     monitor = model.callback
     monitor.reset(tracer, int(options.max_iter), deadline)
+    iterations_before = 0
     if t1 >= deadline:  # the build used the budget: stop before IPOPT, with the start
         status, u_raw, monitor.stop_reason, monitor.iteration = "not started", u0, "time_limit", 0
         ours, mapped = True, "time_limit"
     else:
+        tried, iterations_before = [], 0
         try:
-            sol = solver(x0=x0, p=params, lbx=lbx, ubx=ubx, lbg=model.lbg, ubg=model.ubg)
+            for k, strategy in enumerate(strategies):
+                if k:  # the previous rule failed: the next one, from the start, same budget
+                    solver, _ = model.solver({**base_options, "mu_strategy": strategy})
+                    iterations_before += monitor.iteration + 1
+                    monitor.reset(tracer, max(int(options.max_iter) - iterations_before, 1),
+                                  deadline)
+                sol = solver(x0=x0, p=params, lbx=lbx, ubx=ubx, lbg=model.lbg, ubg=model.ubg)
+                status = str(solver.stats().get("return_status", "unknown"))
+                tried.append(f"{strategy}: {status}")
+                ours = status == "User_Requested_Stop" and monitor.stop_reason is not None
+                mapped = monitor.stop_reason if ours else STATUS_MAP.get(status, "failed")
+                if mapped != "failed" or time.perf_counter() >= deadline:
+                    break
         finally:
             monitor.tracer = None
-        status = str(solver.stats().get("return_status", "unknown"))
-        ours = status == "User_Requested_Stop" and monitor.stop_reason is not None
-        mapped = monitor.stop_reason if ours else STATUS_MAP.get(status, "failed")
+        info["mu_strategies"] = tried
         u_raw = np.asarray(sol["x"], float).ravel()[:n]
     solve_s = time.perf_counter() - t1
     x_raw = problem.from_scaled(u_raw)
@@ -439,6 +458,6 @@ def solve(problem, options: SolverOptions) -> Result:
     info.update({"ipopt_status": status, "cache_hit": cache_hit, "formulation": name,
                  "cone_form": cone_form, "structure": key, "tol": float(options.tol)})
     message = f"ipopt status {status}" + (f" ({monitor.stop_reason} reached)" if ours else "")
-    return Result(backend=NAME, x=x, status=mapped, iterations=max(monitor.iteration, 0),
+    return Result(backend=NAME, x=x, status=mapped, iterations=iterations_before + max(monitor.iteration, 0),
                   build_seconds=build, solve_seconds=solve_s, trace=tracer.finish(problem),
                   message=message, info=info)
