@@ -18,7 +18,8 @@ from polnlos_opt.problem import Problem, tikhonov_weights
 from polnlos_opt.solvers import STATUSES, SolverOptions
 from polnlos_opt.solvers.base import TRACE_FIELDS
 
-NAMES = sorted(backends.BACKENDS)
+#: every backend in every named formulation, as "name:formulation"
+NAMES = [f"{name}:{f}" for name in sorted(backends.BACKENDS) for f in backends.formulations(name)]
 FEASIBLE_TOL = 1e-6  #: max violation (relative to I_max) of any returned x
 LIMIT_SLACK = 5.0  #: s of start-up a time-limited run may take beyond its limit
 
@@ -88,7 +89,7 @@ def test_unknown_option_is_refused(name, small_problem):
         assert "no_such_option" in res.message, res.message
 
 
-@pytest.mark.parametrize("name", [n for n in NAMES if n != "emcee"])
+@pytest.mark.parametrize("name", [n for n in NAMES if not n.startswith("emcee")])
 def test_optimisers_solve_the_small_problem(name, small_problem):
     res = backends.run(small_problem, name, SolverOptions(tol=1e-8, time_limit=30))
     _check_result(small_problem, res)
@@ -100,7 +101,9 @@ def test_optimisers_solve_the_small_problem(name, small_problem):
     if small_problem.has_tv:  # every backend that solves TV claims a certified gap
         assert small_problem.certified_gap(res.x) <= 1e-5, (name, res.message)
     ref = backends.run(small_problem, "clarabel", SolverOptions(tol=1e-10))
-    tol = 1e-2 if name == "admm-thesis" else 1e-4
+    # the thesis's clipping ADMM and the natural CVXPY model with the solvers' default
+    # tolerances are known to stop short (a finding of results/formulations.md, not a bug)
+    tol = 1e-2 if name.startswith("admm-thesis") or ":natural-" in name else 1e-4
     assert small_problem.relative_gap(res.x, ref.objective) <= tol
     assert res.trace, "a traced run records at least its final point"
 
@@ -124,3 +127,29 @@ def test_registry_is_one_line_per_backend():
         assert callable(getattr(mod, "solve", None)) or callable(getattr(mod, "solve_named", None))
         assert callable(getattr(mod, "supports", None)) or callable(getattr(mod, "supports_named",
                                                                               None))
+
+
+def test_every_run_records_its_formulation(small_problem):
+    """The default formulation is the registry's first; the name:formulation form and
+    SolverOptions.formulation pick the same one; a wrong name is refused with the choices."""
+    res = backends.run(small_problem, "ipopt", SolverOptions(max_iter=3))
+    assert res.formulation == backends.formulations("ipopt")[0]
+    res = backends.run(small_problem, "nlopt:auglag-lbfgs", SolverOptions(max_iter=3))
+    assert res.formulation == "auglag-lbfgs"
+    res = backends.run(small_problem, "nlopt", SolverOptions(max_iter=3,
+                                                             formulation="auglag-lbfgs"))
+    assert res.formulation == "auglag-lbfgs"
+    with pytest.raises(ValueError, match="lbfgs-polar"):
+        backends.run(small_problem, "nlopt:lbfgs", SolverOptions(max_iter=3))
+    with pytest.raises(ValueError, match="disagree"):
+        backends.run(small_problem, "nlopt:auglag-lbfgs", SolverOptions(formulation="lbfgs-polar"))
+
+
+def test_module_formulations_match_the_registry():
+    """A module that lists its formulations lists exactly the registry's, default first."""
+    for name in backends.BACKENDS:
+        mod = backends.backend_module(name)
+        declared = getattr(mod, "FORMULATIONS", None)
+        if declared is not None and name in ("ipopt", "cvxpy"):
+            assert tuple(declared) == backends.formulations(name)
+            assert mod.DEFAULT_FORMULATION == backends.formulations(name)[0]

@@ -22,9 +22,9 @@ without it every formulation is ``unsupported`` with that instruction.
   at n^3 / 3 flops instead of m n^2; the solvers' tolerances are set to ``options.tol``
   (Clarabel tol_gap_abs / rel and tol_feas; SCS eps_abs / rel).
 
-Status: CVXPY's ``optimal`` -> optimal; ``optimal_inaccurate`` -> failed (a near miss is no
-claim); ``user_limit`` -> time_limit (or max_iter if the time was not used up); others ->
-failed. ``time_limit`` and ``max_iter`` go to the solver (Clarabel time_limit / max_iter,
+Status: CVXPY's ``optimal`` -> optimal; ``user_limit`` or ``optimal_inaccurate`` at the iteration
+cap -> max_iter, at the time limit -> time_limit, else failed (a near miss is no claim);
+others -> failed. ``time_limit`` and ``max_iter`` go to the solver (Clarabel time_limit / max_iter,
 SCS time_limit_secs / max_iters); ``build_seconds`` covers building the CVXPY problem and
 its compilation (``compilation_time``), ``solve_seconds`` the rest. Total variation is not
 written for these rows (``unsupported``). ``options.extra`` is passed to the solver as
@@ -162,15 +162,18 @@ def solve(problem, options: SolverOptions) -> Result:
     else:
         xs = np.asarray(value, float).ravel()
         xs = xs if natural else problem.from_scaled(xs)
-    if status_text == cp.OPTIMAL:
-        status = "optimal"
-    elif status_text == cp.USER_LIMIT:
-        status = "time_limit" if setup + elapsed >= 0.95 * float(options.time_limit) \
-            else "max_iter"
-    else:
-        status = "failed"
     stats = prob.solver_stats
     iterations = int(getattr(stats, "num_iters", 0) or 0) if stats is not None else 0
+    if status_text == cp.OPTIMAL:
+        status = "optimal"
+    elif status_text in (cp.USER_LIMIT, cp.OPTIMAL_INACCURATE) and \
+            iterations >= int(options.max_iter):
+        status = "max_iter"
+    elif status_text in (cp.USER_LIMIT, cp.OPTIMAL_INACCURATE) and \
+            setup + elapsed >= 0.95 * float(options.time_limit):
+        status = "time_limit"
+    else:
+        status = "failed"
     info.update(cvxpy_status=status_text, objective_reported=(
         float(prob.value) + const if prob.value is not None else float("nan")),
         compilation_seconds=compile_s)

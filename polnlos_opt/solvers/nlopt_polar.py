@@ -224,6 +224,8 @@ def solve_polar(problem, options: SolverOptions) -> Result:
     errors: list = []
 
     def objective(w, grad):
+        if evals[0] >= options.max_iter:  # NLopt's maxeval lets LBFGS evaluate once more
+            raise nlopt.ForcedStop()
         try:
             return _objective(w, grad)
         except Exception as e:  # NLopt re-raises a callback's error as a bare one: keep ours
@@ -358,6 +360,8 @@ def solve_auglag(problem, options: SolverOptions) -> Result:
     feas_tol = 1e-9
 
     def objective(u, grad):
+        if evals[0] >= options.max_iter:  # NLopt's maxeval lets LBFGS evaluate once more
+            raise nlopt.ForcedStop()
         Qu = Qm @ u
         if grad.size:
             grad[:] = 2.0 * (Qu - q)
@@ -405,6 +409,8 @@ def solve_auglag(problem, options: SolverOptions) -> Result:
     except Exception:  # NLopt's own stop by exception (roundoff, forced): the best is kept
         u_final, code = np.full(n, np.nan), nlopt.ROUNDOFF_LIMITED
     solve_s = time.perf_counter() - t1
+    if evals[0] >= options.max_iter and code not in OPTIMAL_CODES:
+        code = nlopt.MAXEVAL_REACHED  # our own stop at the cap (ForcedStop)
     cands = [u for u in (best["u"],) if u is not None]
     if np.all(np.isfinite(u_final)):
         cands.append(np.clip(sc.constraints.project(u_final), lo, hi))
@@ -414,8 +420,10 @@ def solve_auglag(problem, options: SolverOptions) -> Result:
     status = ("optimal" if code in OPTIMAL_CODES else "max_iter" if code == nlopt.MAXEVAL_REACHED
               else "time_limit" if code == nlopt.MAXTIME_REACHED else "failed")
     code_name = CODE_NAMES.get(code, str(code))
-    info.update({"nlopt_result": code_name, "evaluations": evals[0], "formulation": "auglag-lbfgs"})
-    return Result(backend="nlopt", x=problem.from_scaled(u), status=status, iterations=evals[0],
+    evaluations = evals[0]
+    info.update({"nlopt_result": code_name, "evaluations": evaluations,
+                 "formulation": "auglag-lbfgs"})
+    return Result(backend="nlopt", x=problem.from_scaled(u), status=status, iterations=evaluations,
                   build_seconds=build, solve_seconds=solve_s, trace=tracer.finish(problem),
                   message=f"nlopt AUGLAG + LD_LBFGS: {code_name}", info=info)
 
