@@ -210,8 +210,9 @@ def test_acceptable_level_is_not_optimal(problems):
 def test_start_point_x0_is_used(problems):
     """One iteration from the reference solution lands far closer than from the default start."""
     p, ref = problems("linear", "exact")
-    cold = solvers.run(p, "ipopt", SolverOptions(max_iter=1))
-    warm = solvers.run(p, "ipopt", SolverOptions(max_iter=1, extra={"x0": ref.x}))
+    # squared rows: the perspective form moves a start on the cone's apex inside first
+    cold = solvers.run(p, "ipopt:dense-squared", SolverOptions(max_iter=1))
+    warm = solvers.run(p, "ipopt:dense-squared", SolverOptions(max_iter=1, extra={"x0": ref.x}))
     assert p.relative_gap(warm.x, ref.objective) < 1e-2 * p.relative_gap(cold.x, ref.objective)
 
 

@@ -8,7 +8,8 @@ a ``python -m polnlos_opt.bench.worker --worker FD`` subprocess. Scripts that ca
 ``hard_limit`` s after ``started`` (:func:`hard_limit`: time_limit + grace; status
 ``time_limit``); a worker that dies (os._exit, a signal, a segfault) is ``crashed``, with
 its exit code and log tail; one that makes no progress while starting (STARTUP_TIMEOUT) or
-computing metrics (METRICS_TIMEOUT) is killed and ``failed``.
+computing metrics (METRICS_TIMEOUT) is killed and ``failed``. Trace rows a run streams while
+solving (``trace`` events) are kept: a run killed at its hard limit records them.
 
 A task is a JSON-serialisable dict: ``kind`` ("prepare", "reference" or "run"), ``id``,
 ``log_path``, ``hard_limit`` and ``time_limit`` (s), ``threads``, and for a solve
@@ -158,7 +159,7 @@ def execute_task(task: dict, isolation: str | None = None) -> dict:
         _LIVE.add(worker)
     t_solve = time.monotonic()
     phase, deadline, killed = "starting", t_solve + STARTUP_TIMEOUT, False
-    solved_seconds, result = None, None
+    solved_seconds, result, streamed = None, None, []
     try:
         while result is None:
             timeout = deadline - time.monotonic()
@@ -175,6 +176,8 @@ def execute_task(task: dict, isolation: str | None = None) -> dict:
             if msg["event"] == "started":
                 phase, deadline = "solving", time.monotonic() + task["hard_limit"]
                 t_solve = time.monotonic()
+            elif msg["event"] == "trace":
+                streamed.append({**msg["row"], "k": len(streamed)})
             elif msg["event"] == "solved":
                 phase, deadline = "metrics", time.monotonic() + METRICS_TIMEOUT
                 solved_seconds = msg["seconds"]
@@ -196,14 +199,16 @@ def execute_task(task: dict, isolation: str | None = None) -> dict:
         return result
     if killed and phase == "solving":
         return {"status": "time_limit", "killed": True, "exit_code": code,
-                "seconds": time.monotonic() - t_solve,
+                "seconds": time.monotonic() - t_solve, "trace": streamed,
                 "message": f"killed by the harness after {task['hard_limit']:.3g} s "
-                           f"(time limit {task.get('time_limit', 0):g} s + grace)"}
+                           f"(time limit {task.get('time_limit', 0):g} s + grace)"
+                           + (f"; {len(streamed)} trace samples streamed before" if streamed
+                              else "")}
     if killed:
         return {"status": "failed", "killed": True, "exit_code": code,
                 "seconds": solved_seconds if solved_seconds is not None else float("nan"),
                 "message": f"worker killed: no progress during {phase} | {tail}"}
-    return {"status": "crashed", "killed": False, "exit_code": code,
+    return {"status": "crashed", "killed": False, "exit_code": code, "trace": streamed,
             "seconds": (solved_seconds if solved_seconds is not None else
                         time.monotonic() - t_solve if phase == "solving" else float("nan")),
             "message": f"worker died during {phase} ({_exit_description(code)}) | {tail}"}

@@ -156,6 +156,8 @@ class RunRecord(Record):
                                     "intervals", None)
     rhat_max: float | None = col("samplers: largest R-hat", None)
     converged: bool | None = col("samplers: every convergence check passed", None)
+    formulation: str = col("named formulation the backend ran (polnlos_opt.backends."
+                           "FORMULATIONS; its default is the first)", "")
 
 
 @dataclass

@@ -27,8 +27,13 @@ A benchmark is a TOML file (built-in ones in ``polnlos_opt/bench/benchmarks/``):
     constraints = ["exact"]
     seeds = [0, 1]                # noise seed (problems with noise 0 ignore it)
 
-or, instead of the ``backends`` list, one table per backend (keys: name, label, tol,
-max_iter, time_limit, trace, extra; and ``module`` = "file.py" or "pkg.mod", custom
+A list entry ``"name:formulation"`` (e.g. ``"ipopt:factor-perspective"``,
+``"nlopt:mma-constrained"``) runs the backend in that named formulation
+(:data:`polnlos_opt.backends.FORMULATIONS`; label = the entry); a bare name runs its default
+(its best measured one). Every run records the formulation it ran.
+
+Or, instead of the ``backends`` list, one table per backend (keys: name, label, formulation,
+tol, max_iter, time_limit, trace, extra; and ``module`` = "file.py" or "pkg.mod", custom
 backend code, accepted only with ``allow_custom_backends`` / ``--allow-custom-backends``)::
 
     [[backends]]
@@ -70,7 +75,7 @@ _TOP_KEYS = {"name", "description", "time_limit", "reference_time_limit", "tier"
 _GRID_KEYS = ("scenes", "models", "images", "black_levels", "noise_levels", "lams",
               "constraints", "seeds")
 _BACKEND_KEYS = {"name", "label", "module", "tol", "max_iter", "time_limit", "trace", "extra",
-                 "scenes", "models"}
+                 "scenes", "models", "formulation"}
 _SCENE_KEYS = {"scene", "label", "rho_max", "wall", "monitor", "camera", "ambient", "occluder",
                "noise"}
 
@@ -115,6 +120,9 @@ class BackendSpec:
     extra: dict = field(default_factory=dict)
     scenes: tuple = ()  #: scene labels it is scheduled on (empty: every scene)
     models: tuple = ()  #: models it is scheduled on (empty: every model)
+    #: named formulation (backends.FORMULATIONS), resolved at load: never empty for a
+    #: registry backend
+    formulation: str = ""
 
     def scheduled(self, scene_label: str, model: str) -> bool:
         """Whether the grid runs this backend on a problem of ``scene_label`` and ``model``."""
@@ -127,7 +135,7 @@ class BackendSpec:
                 "max_iter": self.max_iter,
                 "time_limit": self.time_limit if self.time_limit is not None else bench.time_limit,
                 "trace": self.trace if self.trace is not None else bench.trace,
-                "verbose": False, "extra": dict(self.extra)}
+                "verbose": False, "extra": dict(self.extra), "formulation": self.formulation}
 
 
 @dataclass
@@ -305,8 +313,11 @@ def _backend_spec(entry, i: int, allow_custom: bool) -> list[BackendSpec]:
     where = f"backends[{i}]"
     if isinstance(entry, str):
         if entry == "all":
-            return [BackendSpec(label=n, name=n) for n in backends.BACKENDS]
-        entry = {"name": entry}
+            return [BackendSpec(label=n, name=n, formulation=backends.resolve_formulation(n))
+                    for n in backends.BACKENDS]
+        name, formulation = entry.partition(":")[::2]
+        entry = {"name": name, "label": entry, **({"formulation": formulation} if formulation
+                                                   else {})}
     if not isinstance(entry, dict) or "name" not in entry:
         raise BenchmarkError(f"{where}: expected a backend name or a table with 'name', got {entry!r}")
     unknown = sorted(set(entry) - _BACKEND_KEYS)
@@ -350,8 +361,18 @@ def _backend_spec(entry, i: int, allow_custom: bool) -> list[BackendSpec]:
         if not isinstance(v, list) or not all(isinstance(x, str) and x for x in v):
             raise BenchmarkError(f"{where}.{key}: expected a list of names, got {v!r}")
         only[key] = tuple(v)
+    formulation = entry.get("formulation", "")
+    if not isinstance(formulation, str):
+        raise BenchmarkError(f"{where}.formulation: expected a formulation name, got "
+                             f"{formulation!r}")
+    if module is None:
+        try:
+            formulation = backends.resolve_formulation(name, formulation)
+        except ValueError as e:
+            raise BenchmarkError(f"{where}.{e}") from None
     return [BackendSpec(label=label, name=name, module=module, tol=tol, max_iter=max_iter,
-                        time_limit=tl, trace=trace, extra=extra, **only)]
+                        time_limit=tl, trace=trace, extra=extra, formulation=formulation,
+                        **only)]
 
 
 def benchmark_from_dict(data: dict, *, base_dir: Path = Path("."), source: str = "",

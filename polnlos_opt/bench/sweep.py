@@ -582,6 +582,7 @@ def record_run(tbl: dict, r: RunSpec, res: dict, ref: ReferenceRecord, info: dic
         started_at=time.strftime("%Y-%m-%dT%H:%M:%S"), **meta,
         reference_certified_gap=cert_gap, verdict=verdicts[r.tier],
         verdict_low=verdicts["low"], verdict_mid=verdicts["mid"], verdict_high=verdicts["high"],
-        lower_bound=ref.bound if f_ref is not None else None)
+        lower_bound=ref.bound if f_ref is not None else None,
+        formulation=r.backend.formulation)
     tbl["results"].append([rec.row()])
     return flags[r.tier]

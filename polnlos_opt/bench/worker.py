@@ -3,7 +3,9 @@
 A worker starts its own session, writes stdout and stderr to the task's log, pins BLAS
 threads (environment and threadpoolctl) and reports events to the parent as JSON messages:
 ``started`` just before the timed region, ``solved`` right after and ``done`` with its
-result (the *outcome* dict). Only ``backends.run`` is timed (``seconds``; the backend's own
+result (the *outcome* dict); while a run solves, each trace sample its backend takes is
+also sent as a ``trace`` event (:func:`polnlos_opt.solvers.base.set_trace_sink`), so a run
+the parent kills at its hard limit keeps the path it had drawn. Only ``backends.run`` is timed (``seconds``; the backend's own
 build/solve split is kept); metrics (:meth:`Problem.evaluate`, traces) are computed after
 it. A watchdog thread exits the worker when its parent dies.
 
@@ -26,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import backends
+from ..solvers.base import set_trace_sink
 from .cache import load_cached_problem, load_or_build_ltm, save_cached_problem
 from .isolation import METRICS_TIMEOUT
 from .record import trace_rows
@@ -119,15 +122,20 @@ def solve(task: dict, send) -> dict:
                "yty": float(problem.y @ problem.y), "trace": []}
         out["certificate"] = _certify_reference(problem, task, None, 0.0)
         return out
+    f_ref = task.get("f_ref")
+    if not is_reference:
+        _stream_trace(problem, f_ref, send)
     send({"event": "started"})
     t0 = time.perf_counter()
-    res = backends.run(problem, task["backend_name"], options)
+    try:
+        res = backends.run(problem, task["backend_name"], options)
+    finally:
+        set_trace_sink(None)
     seconds = time.perf_counter() - t0
     send({"event": "solved", "seconds": seconds})
-    f_ref = task.get("f_ref")
     out = {"status": res.status, "message": res.message, "iterations": int(res.iterations),
            "seconds": seconds, "build_seconds": float(res.build_seconds),
-           "solve_seconds": float(res.solve_seconds)}
+           "solve_seconds": float(res.solve_seconds), "formulation": res.formulation}
     if np.all(np.isfinite(res.x)):
         ev = problem.evaluate(res.x, f_ref)
         out.update(objective=ev["objective"], max_violation=ev["max_violation"],
@@ -151,6 +159,20 @@ def solve(task: dict, send) -> dict:
         x_clar = res.x if np.all(np.isfinite(res.x)) else None
         out["certificate"] = _certify_reference(problem, task, x_clar, seconds)
     return out
+
+
+def _stream_trace(problem, f_ref, send) -> None:
+    """Install a trace sink that sends each sample as a ``trace`` event (a trace row)."""
+    yty = float(problem.y @ problem.y)
+
+    def sink(seconds: float, u) -> None:
+        x = problem.from_scaled(u)
+        if np.all(np.isfinite(x)):
+            sample = (seconds, problem.objective(x), problem.max_violation(x),
+                      problem.relative_error(x))
+            send({"event": "trace", "row": trace_rows([sample], f_ref, yty)[0]})
+
+    set_trace_sink(sink)
 
 
 def _certify_reference(problem, task: dict, clarabel_x, clarabel_seconds: float) -> dict:

@@ -80,8 +80,9 @@ def list_benchmark(bench) -> int:
     print("backends (--backends a,b):")
     for b in bench.backends:
         n = sum(r.backend.label == b.label for r in runs)
-        extra = f" (registry name {b.name})" if b.name != b.label else ""
-        print(f"  {b.label}{extra}  ({n} runs)")
+        extra = f" (registry name {b.name})" if b.name != b.label.partition(":")[0] else ""
+        form = f" [formulation {b.formulation}]" if b.formulation else ""
+        print(f"  {b.label}{extra}{form}  ({n} runs)")
     return 0
 
 

@@ -293,13 +293,31 @@ def solve_verdict(p, res, tier: str, *, reference=None) -> dict:
                                               "source", "seconds")}}
 
 
+def backend_and_formulation(backend: str, formulation: str | None) -> tuple[str, str]:
+    """(registry name, named formulation) of ``--backend NAME[:FORMULATION]`` and
+    ``--formulation``; ValueError naming the choices (exit status 2)."""
+    from ..backends import resolve_formulation
+
+    name, named = backend.partition(":")[::2]
+    if name not in BACKENDS:
+        raise ValueError(f"--backend: unknown {name!r}; choices: {', '.join(BACKENDS)}")
+    if named and formulation and named != formulation:
+        raise ValueError(f"--formulation: {formulation!r} contradicts --backend {backend}")
+    try:
+        return name, resolve_formulation(name, named or formulation or "")
+    except ValueError as e:
+        raise ValueError(f"--formulation: {str(e).split(': ', 1)[1]}") from None
+
+
 def cmd_solve(args) -> int:
     from .. import backends as solvers
 
     if args.out:
         writable_dir("--out", args.out)
+    args.backend, formulation = backend_and_formulation(args.backend, args.formulation)
     p = _problem_from_args(args)
-    opts = solvers.SolverOptions(tol=args.tol, max_iter=args.max_iter, time_limit=args.time_limit)
+    opts = solvers.SolverOptions(tol=args.tol, max_iter=args.max_iter, time_limit=args.time_limit,
+                                 formulation=formulation)
     res = solvers.run(p, args.backend, opts)
     reference = None
     if args.reference:
@@ -312,7 +330,8 @@ def cmd_solve(args) -> int:
     verdict = solve_verdict(p, res, args.tier, reference=reference)
     finite = np.all(np.isfinite(res.x))
     ev = p.evaluate(res.x) if finite else {}
-    out = {"backend": args.backend, "status": res.status, "claim": res.message,
+    out = {"backend": args.backend, "formulation": res.formulation, "status": res.status,
+           "claim": res.message,
            "verified": verdict["verified"], "verdict": verdict["result"],
            "verdict_reason": verdict["reason"], "tier": args.tier, "tier_tol": verdict["tol"],
            "objective": res.objective, "relative_gap": verdict["relative_gap"],
@@ -331,7 +350,7 @@ def cmd_solve(args) -> int:
     if args.json:
         print_json(out)
     else:
-        print(f"{args.backend}: {res.status} ({res.message})")
+        print(f"{args.backend} ({res.formulation}): {res.status} ({res.message})")
         print(f"verdict: {verdict['reason']}")
         for k in ("objective", "relative_gap", "certified_gap", "max_violation", "optimality",
                   "relative_error", "psnr", "iterations", "build_seconds", "solve_seconds",
@@ -458,8 +477,13 @@ def build_parser() -> argparse.ArgumentParser:
     _add_problem_args(s, scene="tiny", noise=0.01)
     s.add_argument("--problem", default=None, metavar="FILE",
                    help="solve a problem file (.npz/.mat) instead of building one from --scene")
-    s.add_argument("--backend", choices=list(BACKENDS), default="clarabel",
-                   help="solver backend (README: Backends)")
+    s.add_argument("--backend", default="clarabel", metavar="NAME[:FORMULATION]",
+                   help="solver backend (README: Backends): " + ", ".join(BACKENDS)
+                        + "; NAME:FORMULATION picks a named formulation")
+    s.add_argument("--formulation", default=None, metavar="NAME",
+                   help="named formulation of the backend (README: Formulations; default: "
+                        "its best measured one), e.g. ipopt: factor-perspective, "
+                        "dense-squared; nlopt: lbfgs-polar, mma-constrained")
     s.add_argument("--tier", choices=("low", "mid", "high"), default="mid",
                    help="accuracy tier of the verdict: low 1e-3, mid 1e-6, high 1e-9")
     s.add_argument("--tol", type=number(float, min=0, max=1, min_open=True), default=1e-8,

@@ -24,6 +24,8 @@ TRUNCATION_SHARE = 0.1
 NORM_GROWTH = 4.0
 #: the optimum's objective is estimated as this share of the start's (a-posteriori checked)
 F_DROP = 0.01
+#: the greedy factorisation runs to this rank at most; a higher rank is LAPACK's (dpstrf)
+GREEDY_MAX_RANK = 256
 
 
 def pivoted_cholesky(G: np.ndarray, trace_tol: float,
@@ -52,11 +54,34 @@ def pivoted_cholesky(G: np.ndarray, trace_tol: float,
     return W[:r].copy(), remainder
 
 
+def lapack_factor(G: np.ndarray, trace_tol: float) -> tuple[np.ndarray, float]:
+    """The same kind of factor by LAPACK's blocked pivoted Cholesky (dpstrf, far faster than
+    :func:`pivoted_cholesky` at high rank): stopped once every remaining pivot is below
+    trace_tol / n, so the remainder's trace is <= trace_tol; returns (W, a bound on it: the
+    smaller of (n - r) trace_tol / n and the computed trace(G) - ||W||_F^2 plus its rounding)."""
+    from scipy.linalg import lapack
+
+    n = G.shape[0]
+    pivot_tol = max(trace_tol, 0.0) / n
+    L, piv, rank, info = lapack.dpstrf(np.array(G, order="F"), tol=pivot_tol, lower=1)
+    if info < 0:
+        raise ValueError(f"dpstrf: illegal argument {-info}")
+    rank = int(rank)
+    W = np.zeros((rank, n))
+    W[:, np.asarray(piv, int) - 1] = np.tril(L)[:, :rank].T
+    trace = float(np.trace(G))
+    computed = max(trace - float(np.sum(W * W)), 0.0) + 64 * np.finfo(float).eps * abs(trace)
+    return W, min((n - rank) * pivot_tol, computed)
+
+
 def capped_factor(sc, trace_tol: float, max_share: float):
     """(W, remainder trace) of A^T A at ``trace_tol`` if its rank is <= max_share n, else
-    (None, remainder at that rank): a factor of higher rank saves nothing over Q itself."""
+    (None, remainder): a factor of higher rank saves nothing over Q itself."""
     cap = max(1, int(max_share * sc.n))
-    W, remainder = pivoted_cholesky(data_gram(sc), trace_tol, cap + 1)
+    G = data_gram(sc)
+    W, remainder = pivoted_cholesky(G, trace_tol, min(cap + 1, GREEDY_MAX_RANK))
+    if remainder > trace_tol and W.shape[0] < cap + 1:  # a high rank: LAPACK's blocked code
+        W, remainder = lapack_factor(G, trace_tol)
     if W.shape[0] > cap or remainder > trace_tol:
         return None, remainder
     return W, remainder
@@ -88,5 +113,6 @@ def truncation_bound(remainder: float, sc, u: np.ndarray) -> dict:
             "truncation_bound_rel": bound / max(float(sc.objective(u)), np.finfo(float).tiny)}
 
 
-__all__ = ["F_DROP", "NORM_GROWTH", "TRUNCATION_SHARE", "capped_factor", "data_gram", "pivoted_cholesky",
+__all__ = ["F_DROP", "NORM_GROWTH", "TRUNCATION_SHARE", "capped_factor", "data_gram", "lapack_factor",
+           "pivoted_cholesky",
            "trace_tolerance", "truncation_bound"]

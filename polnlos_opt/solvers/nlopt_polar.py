@@ -64,7 +64,7 @@ START_SHRINK = 0.999  #: |phi| of the start at most this (strictly inside the co
 START_T_FLOOR = 0.0  #: t of the start at least this (0: apex pixels start at the apex, their restarts decide)
 APEX_T = 1e-6  #: t at or below this: an apex pixel, tested for wanting to leave
 VECTOR_STORAGE = 10  #: LBFGS correction pairs
-FACTOR_MAX_SHARE = 0.25  #: the factor is used while its rank is <= this share of n
+FACTOR_MAX_SHARE = 0.4  #: the factor is used while its rank is <= this share of n (2 r n < n^2)
 MAX_ROUNDS = 20  #: LBFGS rounds (restarts) at most
 NORM_EPS = 1e-12  #: smoothing of |s| in the auglag norm rows (scaled units)
 OWN_EXTRA = ("x0", "rank_tol")
