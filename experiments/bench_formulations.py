@@ -12,7 +12,7 @@ Per run: status, time to the mid tier (build seconds plus the first trace sample
 gap <= 1e-6 and max violation <= 1e-6; '-' = never), final gap, and the ratio of the time to
 the mid tier to Clarabel's wall time in the same run (the goals: ipopt <= 1, an nlopt
 formulation <= 2). Writes results/formulations.csv and results/formulations.md.
-``--quick``: the tiny scene at 4 x 4 pixels (seconds), every formulation.
+``--quick``: the tiny scene at 4 x 4 pixels, every formulation, in this process (seconds).
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ from common import RESULTS, markdown_table, write_table, write_text
 from polnlos_opt import backends
 from polnlos_opt.bench.cache import save_cached_problem
 from polnlos_opt.bench.isolation import execute_task
+from polnlos_opt.bench.worker import solve as solve_in_process
 from polnlos_opt.problem.verdict import TIERS, relative_gap_value
 
 MID = TIERS["mid"]
@@ -60,16 +61,20 @@ def problems(quick: bool) -> dict:
 
 
 def run_task(path: Path, work: Path, backend: str, formulation: str, time_limit: float,
-             threads: int) -> dict:
-    """One harness run of backend:formulation (a fresh worker process, hard limit 2x + 30 s)."""
+             threads: int, isolate: bool = True) -> dict:
+    """One harness run of backend:formulation (a fresh worker process, hard limit 2x + 30 s;
+    ``isolate`` False: in this process, as the quick variant does)."""
     options = dataclasses.asdict(backends.SolverOptions(tol=MID / 10, time_limit=time_limit,
                                                         formulation=formulation))
     tag = f"{backend}-{formulation or 'default'}"
-    return execute_task({"kind": "run", "id": tag, "problem_path": str(path),
+    task = {"kind": "run", "id": tag, "problem_path": str(path),
                          "backend_name": backend, "module": None, "options": options,
                          "f_ref": None, "time_limit": time_limit,
                          "hard_limit": 2 * time_limit + 30, "x_path": None,
-                         "log_path": str(work / f"{tag}.log"), "threads": threads})
+                         "log_path": str(work / f"{tag}.log"), "threads": threads}
+    if not isolate:
+        return solve_in_process(task, lambda msg: None)
+    return execute_task(task)
 
 
 def time_to_tier(res: dict, f_ref: float, yty: float, level: float = MID) -> float:
@@ -80,18 +85,19 @@ def time_to_tier(res: dict, f_ref: float, yty: float, level: float = MID) -> flo
     return float("nan")
 
 
-def measure(label: str, problem, work: Path, rows, time_limit: float, threads: int) -> list[dict]:
+def measure(label: str, problem, work: Path, rows, time_limit: float, threads: int,
+            isolate: bool = True) -> list[dict]:
     path = work / f"{label}.npz"
     save_cached_problem(problem, path)
     yty = float(problem.y @ problem.y)
-    clar = run_task(path, work, "clarabel", "", max(time_limit, 300.0), threads)
+    clar = run_task(path, work, "clarabel", "", max(time_limit, 300.0), threads, isolate)
     f_ref = clar.get("objective", float("nan"))
     t_clar = float(clar.get("seconds", float("nan")))
     out = [{"problem": label, "backend": "clarabel", "formulation": "quadratic-soc",
             "status": clar.get("status"), "seconds": t_clar, "t_mid_s": t_clar,
             "ratio_to_clarabel": 1.0, "final_gap": 0.0, "message": clar.get("message", "")}]
     for backend, formulation in rows:
-        res = run_task(path, work, backend, formulation, time_limit, threads)
+        res = run_task(path, work, backend, formulation, time_limit, threads, isolate)
         gap = relative_gap_value(res.get("objective", float("nan")), f_ref, yty) \
             if res.get("objective") is not None else float("nan")
         t_mid = time_to_tier(res, f_ref, yty)
@@ -126,8 +132,8 @@ def main(argv=None) -> int:
     table = []
     with tempfile.TemporaryDirectory() as tmp:
         for label, p in problems(args.quick).items():
-            table += measure(label, p, Path(tmp), rows, 5.0 if args.quick else args.time_limit,
-                             args.blas_threads)
+            table += measure(label, p, Path(tmp), rows, 2.0 if args.quick else args.time_limit,
+                             args.blas_threads, isolate=not args.quick)
     out = Path(args.out)
     write_table(table, out / "formulations.csv")
     lines = [f"# Formulations: each family at each of its named formulations",
@@ -136,7 +142,7 @@ def main(argv=None) -> int:
              f"({time.strftime('%Y-%m-%d %H:%M')}, {platform.machine()}, "
              f"{os.cpu_count()} CPUs, load average {load:.1f} at the start, "
              f"{time.time() - t0:.0f} s in all; BLAS threads {args.blas_threads}; time limit "
-             f"{5.0 if args.quick else args.time_limit:g} s per run). Time to the mid tier = "
+             f"{2.0 if args.quick else args.time_limit:g} s per run{'' if not args.quick else ', in one process'}). Time to the mid tier = "
              "build + first trace sample with gap <= 1e-6 and violation <= 1e-6, against "
              "Clarabel's objective (tol 1e-10) in the same run; ratio = that time / Clarabel's "
              "wall time. '-' = the tier was never reached.",

@@ -157,3 +157,20 @@ def test_bench_ltm_build(tmp_path):
     rows = read(out)
     assert {r["model"] for r in rows} >= {"full", "intensity"}
     assert all(float(r["memory_ratio"]) > 0 and float(r["output_mb"]) > 0 for r in rows)
+
+
+def test_bench_formulations(tmp_path):
+    """Every formulation of ipopt, nlopt and cvxpy gets a row with its ratio to Clarabel; the
+    families' defaults reach the mid tier on the tiny scene."""
+    from polnlos_opt import backends
+
+    run("bench_formulations", tmp_path)
+    rows = read(tmp_path / "formulations.csv")
+    got = {(r["backend"], r["formulation"]) for r in rows}
+    for family in ("ipopt", "nlopt", "cvxpy"):
+        assert {(family, f) for f in backends.formulations(family)} <= got
+    by = {(r["backend"], r["formulation"]): r for r in rows}
+    assert float(by["clarabel", "quadratic-soc"]["ratio_to_clarabel"]) == 1.0
+    for key in (("ipopt", "factor-perspective"), ("nlopt", "lbfgs-polar")):
+        assert by[key]["t_mid_s"] not in ("", "nan") and float(by[key]["t_mid_s"]) > 0, by[key]
+    assert "ratio_to_clarabel" in (tmp_path / "formulations.md").read_text()
