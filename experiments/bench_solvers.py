@@ -48,7 +48,7 @@ from polnlos_opt.problem.verdict import relative_gap_value
 LEVELS = (1e-4, 1e-6)
 VIOLATION_TOL = 1e-8
 TARGETS = {"admm_t1e-6_over_clarabel": 0.1, "ipopt_over_clarabel": 1.0}
-COLUMNS = ["backend", "status", "solve_s", "build_s", "t_gap_1e-4", "t_gap_1e-6", "final_gap",
+COLUMNS = ["backend", "formulation", "status", "solve_s", "build_s", "t_gap_1e-4", "t_gap_1e-6", "final_gap",
            "max_violation", "rel_image_error", "psnr_db", "iterations", "objective", "message"]
 
 
@@ -88,7 +88,8 @@ def _num(v) -> float:
 def row_of(name: str, res: dict, f_ref, yty: float) -> dict:
     """The table row of one backend's outcome (gaps against ``f_ref``)."""
     objective = _num(res.get("objective"))
-    row = {"backend": name, "status": res.get("status", "failed"),
+    row = {"backend": name, "formulation": res.get("formulation", ""),
+           "status": res.get("status", "failed"),
            "solve_s": _num(res.get("solve_seconds", res.get("seconds"))),
            "build_s": _num(res.get("build_seconds")), "iterations": res.get("iterations"),
            "objective": objective, "message": " ".join(str(res.get("message", "")).split())[:300]}
@@ -117,11 +118,11 @@ def fmt(v, kind="g") -> str:
 
 
 def table_lines(rows) -> list[str]:
-    head = ["backend", "status", "solve s", "build s", "t(1e-4)", "t(1e-6)", "final gap",
+    head = ["backend", "formulation", "status", "solve s", "build s", "t(1e-4)", "t(1e-6)", "final gap",
             "max viol", "rel img err", "PSNR dB", "iters"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        cells = [r["backend"], r["status"], fmt(r["solve_s"], "s"), fmt(r["build_s"], "s"),
+        cells = [r["backend"], r.get("formulation") or "-", r["status"], fmt(r["solve_s"], "s"), fmt(r["build_s"], "s"),
                  fmt(r["t_gap_1e-4"], "s"), fmt(r["t_gap_1e-6"], "s"), fmt(r["final_gap"], "e"),
                  fmt(r["max_violation"], "e"), fmt(r["rel_image_error"], "e"),
                  fmt(r["psnr_db"], "f"), fmt(r["iterations"])]

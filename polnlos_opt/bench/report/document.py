@@ -73,12 +73,14 @@ def write_report(out: str | Path) -> Path:
     bt = backend_table(res).sort_values(["tier", "success_rate", "sgm_seconds"],
                                         ascending=[True, False, True], kind="stable")
     blocks.append(("section", "backends", "Backends over all scenarios", [
-        ("table", table_rows(bt, ["tier", "backend", "runs", "n/a", "success_rate",
+        ("table", table_rows(bt, ["tier", "backend", "formulation", "runs", "n/a", "success_rate",
                                   "success_low", "success_mid", "success_high",
                                   "sgm_seconds", "median_error", "crashed", "killed"],
                              rate_cols=("success_rate", "success_low", "success_mid",
                                         "success_high"))),
-        ("p", f"sgm_seconds: shifted geometric mean of time (shift {SHIFT:g} s), a "
+        ("p", "formulation: the named formulation each backend ran (its default is its best "
+              "measured one, results/formulations.md). "
+              f"sgm_seconds: shifted geometric mean of time (shift {SHIFT:g} s), a "
               "failed run charged its time limit. success_low/mid/high: the same "
               "runs checked at each tier.")], False))
     st = summary_table(res)

@@ -76,8 +76,11 @@ def backend_table(res):
     rows = []
     for (tier, backend), g_all in res.groupby(["tier", "backend"], sort=False):
         g = supported(g_all)
-        rows.append({"tier": tier, "backend": backend, "runs": len(g),
-                     "n/a": len(g_all) - len(g),
+        rows.append({"tier": tier, "backend": backend,
+                     "formulation": ", ".join(sorted({str(f) for f in g_all["formulation"]
+                                                      if isinstance(f, str) and f}))
+                     if "formulation" in g_all else "",
+                     "runs": len(g), "n/a": len(g_all) - len(g),
                      "success_rate": _rate(g),
                      "success_low": _rate(g, "success_low"),
                      "success_mid": _rate(g, "success_mid"),
