@@ -5,6 +5,11 @@
 :func:`require_memory` raises :class:`InsufficientMemoryError` (a ValueError, so the CLI
 prints it as one ``error:`` line) when an estimate exceeds the available memory times
 :data:`HEADROOM`.
+
+Measuring what a step really takes (Linux): :func:`rss_bytes` is the process's resident set
+now, :func:`peak_rss_bytes` its high-water mark since the last :func:`reset_peak_rss`; the
+difference of a step's peak and the resident set before it is the step's peak increment,
+the quantity the estimates of :mod:`polnlos_opt.problem.memory` predict.
 """
 
 from __future__ import annotations
@@ -56,3 +61,35 @@ def require_memory(nbytes: float, what: str, field: str, *, hint: str = "use a s
     if avail is not None and nbytes > HEADROOM * avail:
         raise error(f"{field}: {what} would need about {format_bytes(nbytes)}, more than this "
                     f"machine's available memory ({format_bytes(avail)}); {hint}")
+
+
+def _status_kb(field: str) -> int | None:
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith(field + ":"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def rss_bytes() -> int | None:
+    """Resident set size of this process now, bytes (None where /proc is missing)."""
+    return _status_kb("VmRSS")
+
+
+def peak_rss_bytes() -> int | None:
+    """Peak resident set size of this process since start or :func:`reset_peak_rss`, bytes."""
+    return _status_kb("VmHWM")
+
+
+def reset_peak_rss() -> bool:
+    """Reset the peak-RSS high-water mark to the current RSS (Linux >= 4.0,
+    ``/proc/self/clear_refs``); False when the system cannot."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False

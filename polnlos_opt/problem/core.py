@@ -66,9 +66,10 @@ class ScaledProblem:
 
     @cached_property
     def gram(self) -> np.ndarray:
-        """Q = A^T A + lam diag(d^2), dense (n, n)."""
+        """Q = A^T A + lam diag(d^2), dense (n, n): one n x n array (the product's own
+        result, the diagonal added in place; no second copy)."""
         AtA = self.A.T @ self.A
-        Q = AtA.toarray() if sp.issparse(AtA) else np.array(AtA)
+        Q = AtA.toarray() if sp.issparse(AtA) else np.asarray(AtA)
         Q[np.diag_indices_from(Q)] += self.lam * self.d ** 2
         return Q
 

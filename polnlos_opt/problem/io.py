@@ -177,13 +177,13 @@ class _Reader:
             raise self.fail(f"{key}: {why}")
         if a.dtype.kind == "f":
             with np.errstate(over="ignore"):
-                a = a.astype(np.float64)
-            bad = np.flatnonzero(~np.isfinite(a))
-            if bad.size:
+                a = a.astype(np.float64, copy=False)  # float64 as read: no copy
+            if not np.isfinite(a).all():  # only a failing array pays for the index search
+                bad = np.flatnonzero(~np.isfinite(a))
                 raise self.fail(f"{key}: contains NaN or Inf at {bad.size} entries "
                                 f"(first flat index {bad[0]})")
         if not integer:
-            return a.astype(np.float64)
+            return a.astype(np.float64, copy=False)
         if a.size and (a.min() < -_MAX_INT or a.max() > _MAX_INT):
             raise self.fail(f"{key}: integers out of range, got {_preview(a)}")
         if a.dtype.kind == "f" and np.any(a != np.round(a)):

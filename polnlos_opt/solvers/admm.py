@@ -89,7 +89,7 @@ DEFAULTS = {"rho0": 1e-2, "alpha": 1.6, "factor": "lowrank", "rank_tol": 1e-13,
             "eps_abs": 1e-7, "eps_rel": 1e-7, "adapt_every": 10, "adapt_ratio": 2.0,
             "check_every": 10, "anderson": 5, "anderson_guard": 2.0, "blas_threads": 1,
             "x0": None, "tv_scale": 4.0, "reuse_factor": False, "tv_factor": "split"}
-FACTORS = ("lowrank", "eig", "chol")
+FACTORS = ("lowrank", "lowrank-q", "eig", "chol")
 #: defaults of TV runs where they differ (measured on the thesis scene, linear model, noise
 #: 1e-3, relative TV weights 2e-5 / 8e-5 / 3e-4 and a second seed: iterations to a 1e-6
 #: certified gap summed over the four 11330 with DEFAULTS, 9300 with these; Anderson costs
@@ -154,8 +154,9 @@ def lowrank_factor(Q: np.ndarray, rank_tol: float):
     Q - F F^T is PSD; ``rank_tol`` is relative to the largest row 1-norm of Q (>= ||Q||_2).
     """
     n = Q.shape[0]
-    bound = float(np.max(np.sum(np.abs(Q), axis=1)))
-    L, piv, rank, info = lapack.dpstrf(np.array(Q, order="F"), tol=rank_tol * bound, lower=1)
+    bound = max_row_sum(Q)
+    L, piv, rank, info = lapack.dpstrf(np.array(Q, order="F"), tol=rank_tol * bound, lower=1,
+                                       overwrite_a=1)
     if info < 0:
         raise RuntimeError(f"dpstrf: illegal argument {-info}")
     F = np.zeros((n, rank))
@@ -164,8 +165,125 @@ def lowrank_factor(Q: np.ndarray, rank_tol: float):
     return F @ V, np.maximum(S, 0.0)
 
 
+def max_row_sum(Q: np.ndarray, block: int = 256) -> float:
+    """max_i sum_j |Q_ij| (>= ||Q||_2 for a symmetric Q), by blocks of rows: no n x n
+    temporary."""
+    return float(max(np.max(np.sum(np.abs(Q[i:i + block]), axis=1))
+                     for i in range(0, Q.shape[0], block)))
+
+
+def data_factor(sc, rank_tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """(Fp, perm) with A^T A ~ F F^T, F = Fp[inverse perm] (rows permuted: F[perm] = Fp), Fp
+    (n, r) the pivoted Cholesky factor of A_hat^T A_hat (dpstrf, stopped when the largest
+    remaining pivot is below ``rank_tol`` times its largest row 1-norm; the remainder is a
+    Schur complement, so PSD). Memory: one n x n array (A^T A formed, or Q copied when the
+    problem already holds it), factorised in place and shrunk to its first r columns, which
+    hold Fp (F-order): the peak is 8 n^2 bytes, after it 8 n r. Cached on ``sc`` per
+    ``rank_tol`` (the reference's admm runs reuse it)."""
+    cache = sc.__dict__.setdefault("_admm_data_factor", {})
+    if rank_tol in cache:
+        return cache[rank_tol]
+    n = sc.n
+    if "gram" in sc.__dict__:
+        AtA = np.array(sc.gram)
+        AtA[np.diag_indices_from(AtA)] -= sc.lam * sc.d ** 2
+    else:
+        A = sc.A
+        AtA = A.T @ A
+        AtA = AtA.toarray() if hasattr(AtA, "toarray") else np.ascontiguousarray(AtA)
+    bound = max_row_sum(AtA)
+    # AtA is symmetric and C-ordered: its transpose is the same matrix in F order, which
+    # dpstrf overwrites with L (lower) without a copy
+    L, piv, rank, info = lapack.dpstrf(AtA.T, tol=rank_tol * bound, lower=1, overwrite_a=1)
+    if info < 0:
+        raise RuntimeError(f"dpstrf: illegal argument {-info}")
+    if not np.shares_memory(L, AtA):
+        AtA = L.T.copy()  # a LAPACK wrapper that copied: keep its result
+    del L
+    rank = int(rank)
+    # columns 0..r-1 of the F-ordered L are the first r n entries of AtA's buffer: keep
+    # those (a shrinking realloc returns the rest to the system)
+    AtA.resize((rank * n,), refcheck=False)
+    Fp = AtA.reshape(rank, n).T  # (n, r), F order
+    for j in range(1, rank):  # L's upper triangle still holds A^T A's entries
+        Fp[:j, j] = 0.0
+    cache[rank_tol] = (Fp, np.asarray(piv, np.int64) - 1)
+    return cache[rank_tol]
+
+
+class DataFactorSolver:
+    """(2 Q~ + rho I)^-1 for any rho with Q~ = F F^T + lam diag(d^2), F the low-rank factor of
+    A^T A alone (:func:`data_factor`; its rank is that of the data, not lifted by the
+    Tikhonov diagonal). With h = rho + 2 lam d^2 (a diagonal) and Woodbury
+
+        (2 F F^T + diag(h))^-1 v = (v - F C^-1 F^T (v / h)) / h,  C = I / 2 + F^T diag(1/h) F,
+
+    an iteration costs 4 n r + 2 r^2 flops; a new rho one r x r Cholesky of C, assembled from
+    the r x r Grams F_k^T F_k of the rows sharing one value of d^2 (two values for the s0
+    Tikhonov: computed once), or, with more than ``MAX_GROUPS`` values, one n r^2 product."""
+
+    kind = "lowrank"
+    MAX_GROUPS = 4
+
+    def __init__(self, Fp: np.ndarray, perm: np.ndarray, diag: np.ndarray):
+        self.Fp, self.perm = Fp, perm
+        self.FpT = Fp.T
+        self.diag = np.asarray(diag, float)[perm]  #: lam d^2 in the factor's row order
+        self.rank = Fp.shape[1]
+        self.factorisations = 0
+        values, groups = np.unique(self.diag, return_inverse=True)
+        self.values = values
+        self.grams = None
+        if values.size <= self.MAX_GROUPS:
+            r = self.rank
+            self.grams = np.zeros((values.size, r, r))
+            for i0 in range(0, Fp.shape[0], 2048):  # by blocks of rows: no n x r temporary
+                block, g = Fp[i0:i0 + 2048], groups[i0:i0 + 2048]
+                for k in range(values.size):
+                    rows = block[g == k]
+                    self.grams[k] += rows.T @ rows
+        self._rho = None
+
+    def _factor(self, rho):
+        self._h = rho + 2.0 * self.diag
+        if self.grams is not None:
+            C = np.tensordot(1.0 / (rho + 2.0 * self.values), self.grams, axes=1)
+        else:
+            C = self.FpT @ (self.Fp / self._h[:, None])
+        C[np.diag_indices_from(C)] += 0.5
+        self._chol = sla.cho_factor(C, lower=True, overwrite_a=True, check_finite=False)
+        self._rho = rho
+        self.factorisations += 1
+
+    def solve(self, v, rho):
+        """(2 Q~ + rho I)^-1 v."""
+        if rho != self._rho:
+            self._factor(rho)
+        vp = v[self.perm]
+        t = self.FpT @ (vp / self._h) if self.rank else np.zeros(0)
+        xp = (vp - self.Fp @ sla.cho_solve(self._chol, t, check_finite=False)) / self._h \
+            if self.rank else vp / self._h
+        x = np.empty_like(xp)
+        x[self.perm] = xp
+        return x
+
+    def quad(self, v) -> float:
+        """v^T Q~ v."""
+        vp = v[self.perm]
+        m = self.FpT @ vp
+        return float(m @ m + vp @ (self.diag * vp))
+
+
+def gram_times(sc, v) -> np.ndarray:
+    """Q v: with the dense Q when the problem holds it, else A^T (A v) + lam d^2 v (Q is
+    then never formed)."""
+    if "gram" in sc.__dict__:
+        return sc.gram @ v
+    return np.asarray(sc.A.T @ (sc.A @ v)).ravel() + sc.lam * sc.d ** 2 * v
+
+
 def make_gram_solver(Q: np.ndarray, factor: str, rank_tol: float):
-    if factor == "lowrank":
+    if factor in ("lowrank", "lowrank-q"):
         M, S = lowrank_factor(Q, rank_tol)
         return SpectralSolver(M, S, "lowrank")
     if factor == "eig":
@@ -268,7 +386,10 @@ def solve(problem, options: SolverOptions) -> Result:
     o = _options(options, tv=problem.scaled.has_tv)
     t_build = time.perf_counter()
     sc = problem.scaled
-    _ = (sc.gram, sc.Aty, sc.yty)  # built with the library's threads (BLAS-3), timed as build
+    # built with the library's threads (BLAS-3), timed as build; the default Tikhonov path
+    # factors A^T A alone and needs no Q
+    _ = (sc.Aty, sc.yty) if o["factor"] == "lowrank" and not sc.has_tv else \
+        (sc.gram, sc.Aty, sc.yty)
     build_seconds = time.perf_counter() - t_build
     with threadpool_limits(limits=o["blas_threads"], user_api="blas"):
         if sc.has_tv:
@@ -291,7 +412,7 @@ def _start(problem, x0, project) -> np.ndarray:
 
 def _solve(problem, options: SolverOptions, o: dict, build_seconds: float) -> Result:
     sc = problem.scaled
-    Q, b, yty = sc.gram, sc.Aty, sc.yty
+    b, yty = sc.Aty, sc.yty
     n = sc.n
     K = sc.constraints
     project = projector(K)
@@ -301,7 +422,10 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float) -> Re
     tracer.start()
     t0 = tracer.t0
     deadline = t0 + options.time_limit
-    gram = make_gram_solver(Q, o["factor"], o["rank_tol"])
+    if o["factor"] == "lowrank":
+        gram = DataFactorSolver(*data_factor(sc, o["rank_tol"]), sc.lam * sc.d ** 2)
+    else:
+        gram = make_gram_solver(sc.gram, o["factor"], o["rank_tol"])
     factor_seconds = time.perf_counter() - t0
 
     rho, alpha = float(o["rho0"]), float(o["alpha"])
@@ -310,7 +434,7 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float) -> Re
     accel = Anderson(int(o["anderson"])) if o["anderson"] else None
     # (z, w): state of the (possibly accelerated) map; a warm start also sets the dual to its
     # optimality value y = -grad f(z) (exact at the optimum, where -grad f is normal to K)
-    w = np.zeros(n) if o["x0"] is None else (b2 - 2.0 * (Q @ z)) / rho
+    w = np.zeros(n) if o["x0"] is None else (b2 - 2.0 * gram_times(sc, z)) / rho
     z_out = z.copy()  # the latest plain ADMM z: always exactly feasible
     fallback, res_prev = None, np.inf
     status, k = "max_iter", 0
@@ -336,7 +460,7 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float) -> Re
                           1e-300)
             r_prim, r_dual = prim / scale_p, dual / scale_d
         if check:
-            Qz = Q @ zp
+            Qz = gram_times(sc, zp)
             zQz = float(zp @ Qz)
             f_z = zQz - float(b2 @ zp) + yty
             cert = (gram.quad(zp - xt) + max(zQz - gram.quad(zp), 0.0)

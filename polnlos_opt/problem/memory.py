@@ -1,0 +1,158 @@
+"""Memory estimates of every path a problem takes, derived from what each one allocates.
+
+Each function returns the bytes a step needs *on top of* what the process already holds (its
+peak increment), from the shapes alone (m measurements, n unknowns, float64 = 8 bytes):
+
+==================  ======================================================================
+step                what it allocates at its peak
+==================  ======================================================================
+build               the dense LTM, which becomes A (8 m n), plus the larger of the
+                    simulation's fine-grid chunk (:func:`forward.simulate.scratch_bytes`)
+                    and the finiteness check's boolean mask (m n); plus the compiled
+                    kernels and buffers of the first build (``BUILD_OVERHEAD``)
+export              a 16 MiB write buffer per array (numpy streams arrays into the zip)
+load                the arrays as declared in the file (A read once, in place) plus one
+                    boolean mask of A's size for the finiteness check
+gram                the scaled twin A_hat (8 m n) and Q = A_hat^T A_hat + lam D^2 (8 n^2)
+admm                the scaled twin if not held, and A^T A (8 n^2, factorised in place by
+                    pivoted Cholesky and shrunk to its first r columns); with Q held, Q
+                    is copied instead of formed (the same 8 n^2)
+clarabel            A_hat and Q if not held, the upper triangle of 2Q as CSC
+                    (12 n (n+1) / 2: values and int32 row indices) and Clarabel's KKT
+                    system and its LDL factor (``CLARABEL_KKT`` x 8 n^2, measured)
+reference           Clarabel (n <= CLARABEL_MAX_N) or admm, whichever is larger, and the
+                    polish's reduced Hessian (``POLISH`` x 8 n^2 at most)
+other backends      A_hat and Q if not held (the quadratic form every one of them uses),
+                    plus ``OTHER_EXTRA`` x 8 n^2
+==================  ======================================================================
+
+The commands add these up: ``solve`` = build (or load) + the larger of the backend and the
+reference (the backend's own workspace is freed before the reference starts; A_hat and Q stay
+cached on the problem), ``export-problem`` = build + export. Checked against measured peak
+RSS (``experiments/bench_memory.py``, ``tests/test_memory.py``): within 25% on 16 x 16 to
+48 x 48 glossy-close grids (results/memory.md).
+"""
+
+from __future__ import annotations
+
+import math
+import zipfile
+from pathlib import Path
+
+import forward
+from forward.memory import format_bytes, require_memory
+
+F64 = 8
+MiB = 2 ** 20
+#: the first LTM build in a process: numba's compiled kernels loaded from the cache, the
+#: kernel's thread buffers (measured 30-45 MB on a 16 x 16 grid)
+BUILD_OVERHEAD = 40 * MiB
+#: imported solver libraries and small buffers of one backend run (measured, MB)
+BACKEND_OVERHEAD = {"clarabel": 20 * MiB, "admm": 10 * MiB}
+DEFAULT_OVERHEAD = 30 * MiB
+#: Clarabel's KKT matrix and LDL factor of a dense P, in units of 8 n^2 (measured)
+CLARABEL_KKT = 2.2
+#: the polish's reduced Hessian Z^T Q (n_free x n) and H (n_free^2), worst case n_free = n
+POLISH = 2.0
+#: further n x n workspace of the backends without an entry here, in units of 8 n^2
+OTHER_EXTRA = 1.0
+#: Clarabel is not run above this many unknowns (:data:`polnlos_opt.bench.reference.CLARABEL_MAX_N`)
+CLARABEL_MAX_N = 6000
+
+
+def problem_shape(scene: forward.Scene, model: str) -> tuple[int, int]:
+    """(m, n) of the dense A of ``scene`` under ``model``."""
+    n_in, n_out = forward.model_shape(scene, model)
+    return scene.camera.n_patches * n_out, scene.monitor.n_pixels * n_in
+
+
+def build_bytes(scene: forward.Scene, model: str, subdivide: int = 2,
+                data: str = "physics") -> int:
+    """Peak increment of :func:`polnlos_opt.problem.assemble.make_problem` (module table)."""
+    from forward.simulate import scratch_bytes
+
+    m, n = problem_shape(scene, model)
+    n_out = forward.model_shape(scene, model)[1]
+    sim = scratch_bytes(scene, n_out, subdivide) if data == "physics" else 0
+    return F64 * m * n + max(sim, m * n) + BUILD_OVERHEAD
+
+
+def export_bytes(m: int, n: int) -> int:
+    """Peak increment of :func:`polnlos_opt.problem.io.save_problem` (a .npz: streamed)."""
+    return 16 * MiB + F64 * (m + 3 * n)
+
+
+def load_bytes(array_bytes: int, a_entries: int) -> int:
+    """Peak increment of :func:`polnlos_opt.problem.io.load_problem`: the arrays as declared
+    (``array_bytes``) and one boolean mask of A's ``a_entries``."""
+    return array_bytes + a_entries + 8 * MiB
+
+
+def load_bytes_of_file(path: str | Path) -> int:
+    """:func:`load_bytes` from a ``.npz`` file's headers (no data read)."""
+    import numpy as np
+
+    total, a_entries = 0, 0
+    with zipfile.ZipFile(path) as zf:
+        for info in zf.infolist():
+            with zf.open(info) as f:
+                version = np.lib.format.read_magic(f)
+                shape, _, dtype = np.lib.format._read_array_header(f, version)
+            size = math.prod(shape)
+            total += size * dtype.itemsize
+            if info.filename in ("A.npy", "A_data.npy"):
+                a_entries = size
+    return load_bytes(total, a_entries)
+
+
+def gram_bytes(m: int, n: int, *, held: dict | None = None) -> int:
+    """Peak increment of forming ``Problem.scaled.gram``: A_hat and Q unless held."""
+    held = held or {}
+    return (0 if held.get("scaled") else F64 * m * n) + (0 if held.get("gram") else F64 * n * n)
+
+
+def backend_bytes(backend: str, m: int, n: int, *, held: dict | None = None) -> int:
+    """Peak increment of one run of ``backend`` on a dense (m, n) problem; ``held`` says what
+    the problem already holds ({"scaled": bool, "gram": bool}, default nothing)."""
+    held = held or {}
+    scaled = 0 if held.get("scaled") else F64 * m * n
+    q = F64 * n * n
+    if backend == "admm":
+        return scaled + q + BACKEND_OVERHEAD["admm"]
+    gram = gram_bytes(m, n, held=held)
+    if backend == "clarabel":
+        return gram + 12 * n * (n + 1) // 2 + int(CLARABEL_KKT * q) + BACKEND_OVERHEAD["clarabel"]
+    return gram + int(OTHER_EXTRA * q) + DEFAULT_OVERHEAD
+
+
+def reference_bytes(m: int, n: int, *, held: dict | None = None) -> int:
+    """Peak increment of :func:`polnlos_opt.bench.reference.certified_reference`."""
+    held = held or {}
+    polish = gram_bytes(m, n, held=held) + int(POLISH * F64 * n * n)
+    runs = [backend_bytes("admm", m, n, held=held), polish]
+    if n <= CLARABEL_MAX_N:
+        runs.append(backend_bytes("clarabel", m, n, held=held))
+    return max(runs)
+
+
+def solve_bytes(m: int, n: int, backend: str, *, reference: bool = True) -> int:
+    """Peak increment of ``polnlos solve`` once A is built or loaded: the backend's run, then
+    the reference on top of what the run leaves cached on the problem (A_hat; Q unless the
+    backend is admm, which factors A^T A without keeping Q)."""
+    run = backend_bytes(backend, m, n)
+    if not reference:
+        return run
+    after = {"scaled": True, "gram": backend != "admm"}
+    kept = F64 * m * n + (F64 * n * n if after["gram"] else 0)
+    return max(run, kept + reference_bytes(m, n, held=after))
+
+
+def check_solve_memory(m: int, n: int, backend: str, *, build: int = 0, reference: bool = True,
+                       field: str = "problem") -> int:
+    """Refuse (InsufficientMemoryError naming ``field``) a solve that would not fit: ``build``
+    (bytes still to be allocated for A) plus :func:`solve_bytes`. Returns the estimate."""
+    need = build + solve_bytes(m, n, backend, reference=reference)
+    require_memory(need, f"building it ({format_bytes(build)}) and solving it with {backend}"
+                         f"{' and the certified reference' if reference else ''} (A {m} x {n}: "
+                         f"{format_bytes(F64 * m * n)}, Q {format_bytes(F64 * n * n)})", field)
+    return need
