@@ -14,7 +14,7 @@ estimates of :mod:`polnlos_opt.problem.memory` predict. Prints one JSON line:
 Steps: ``build`` (LTM, simulation, problem), ``export`` (write the problem file to
 ``--file``), ``load`` (read ``--file`` instead of building), ``gram`` (the scaled problem and
 its quadratic form), a backend name (``admm``, ``clarabel``, ...: its setup and solve with
-``--time-limit``), ``reference`` (the certified reference, :mod:`.reference`).
+``--time-limit``; ``admm:<factor>`` chooses admm's factorisation), ``reference`` (the certified reference, :mod:`.reference`).
 """
 
 from __future__ import annotations
@@ -89,11 +89,16 @@ def main(argv=None) -> int:
             estimate = est.reference_bytes(p.m, p.n, held=_held(p))
             ref = certified_reference(p, time_limit=args.time_limit)
             extra = {"certified_gap": ref["certified_gap"], "source": ref["source"]}
-        else:
-            estimate = est.backend_bytes(step, p.m, p.n, held=_held(p))
-            res = backends.run(p, step, backends.SolverOptions(time_limit=args.time_limit))
+        else:  # a backend, optionally "admm:<factor>"
+            name, _, factor = step.partition(":")
+            estimate = est.backend_bytes(name, p.m, p.n, held=_held(p), factor=factor or None)
+            res = backends.run(p, name, backends.SolverOptions(
+                time_limit=args.time_limit, extra={"factor": factor} if factor else {}))
             extra = {"status": res.status, "rank": res.info.get("rank"),
-                     "factor_seconds": res.info.get("factor_seconds")}
+                     "factor_seconds": res.info.get("factor_seconds"),
+                     "build_seconds": res.build_seconds, "solve_seconds": res.solve_seconds,
+                     "iterations": res.iterations,
+                     "certified_gap": res.info.get("certified_gap")}
         seconds = time.perf_counter() - t0
         peak = peak_rss_bytes()
         out.append({"step": step, "estimate_bytes": estimate, "rss_before": before,

@@ -5,11 +5,17 @@ Pipeline (:func:`certified_reference`): Clarabel at 1e-10 on the quadratic form 
 problem is small enough to finish (its interior-point answer was measured 0.8-1.1e-8 above the
 optimum on the shipped problems: the quadratic form's own gap leaves y^T y out), then exact
 ``admm`` warm-started from the best point so far until its own certified gap reaches
-``ADMM_TARGET`` (time-boxed: max(20 s, 3 x Clarabel's time)), then the reduced-Newton
+``ADMM_TARGET`` (time-boxed: max(20 s, 3 x Clarabel's time) after a Clarabel answer, else the
+rest of the budget), then the reduced-Newton
 :func:`~polnlos_opt.problem.certificate.polish`; admm and polish once more if still short.
 Every candidate is certified independently of the backend that produced it; the one with the
 smallest certified gap is the reference. Measured on the default benchmark's thesis-32 linear
 problem (n = 2700, 1 core): Clarabel 12 s, certified gap 2.4e-8; + admm + polish 2.3e-11.
+
+The budget is the reference's own (:func:`reference_time_limit`, scaled by the problem's
+size: a solver's time limit says nothing about what its reference needs). ``target`` stops
+the pipeline once the certified gap is below it (default ``CERTIFIED_TARGET``; ``polnlos
+solve`` asks for a tenth of its tier).
 """
 
 from __future__ import annotations
@@ -29,16 +35,34 @@ CERTIFIED_TARGET = 1e-10
 ADMM_TARGET = 1e-10
 #: Clarabel's cost grows ~ n^3 (9-60 s at 2700 unknowns): above this it is not tried
 CLARABEL_MAX_N = 6000
+#: the smallest reference budget, s
+REFERENCE_MIN_SECONDS = 120.0
+#: flop rate the budget assumes (one loaded core of the project's machine, BLAS-3; measured
+#: A^T A of the 48 x 48 glossy-close linear problem, 2 m n^2 = 1.2e12 flops, in 240-600 s
+#: on 2 shared cores): the budget is a limit, the pipeline stops at its target before it
+BUDGET_FLOPS_PER_SECOND = 2e9
 
 
-def certified_reference(problem, *, time_limit: float, clarabel_x=None,
-                        clarabel_seconds: float = 0.0) -> dict:
+def reference_time_limit(m: int, n: int) -> float:
+    """The reference's budget for a dense (m, n) problem, s: max(REFERENCE_MIN_SECONDS,
+    (2 m n^2 + n^3) / BUDGET_FLOPS_PER_SECOND), the cost of forming A^T A and of one dense
+    factorisation (Clarabel's or admm's) at the assumed rate."""
+    return max(REFERENCE_MIN_SECONDS, (2.0 * m * n * n + float(n) ** 3) / BUDGET_FLOPS_PER_SECOND)
+
+
+def certified_reference(problem, *, time_limit: float | None = None, clarabel_x=None,
+                        clarabel_seconds: float = 0.0, target: float = CERTIFIED_TARGET) -> dict:
     """The reference of ``problem``: {x, objective, bound, certified_gap, source, status,
-    seconds, candidates}. ``clarabel_x`` is Clarabel's answer when the caller already ran it
-    (``clarabel_seconds`` its time); otherwise Clarabel runs here if n <= CLARABEL_MAX_N.
-    ``status`` is "optimal" when the certified gap is within the loosest tier."""
+    seconds, time_limit, candidates}. ``time_limit`` is its budget, s (None:
+    :func:`reference_time_limit` of the problem's shape). ``clarabel_x`` is Clarabel's answer
+    when the caller already ran it (``clarabel_seconds`` its time); otherwise Clarabel runs
+    here if n <= CLARABEL_MAX_N. Stops once the certified gap is <= ``target``. ``status`` is
+    "optimal" when the certified gap is within the loosest tier."""
     from .. import backends
 
+    if time_limit is None:
+        time_limit = reference_time_limit(problem.m, problem.n)
+    target = min(float(target), TIERS["low"])
     t0 = time.perf_counter()
     deadline = t0 + time_limit
     candidates = []
@@ -57,10 +81,12 @@ def certified_reference(problem, *, time_limit: float, clarabel_x=None,
         clarabel_x = res.x if res.status in ("optimal", "max_iter", "time_limit") else None
     add("clarabel", clarabel_x, clarabel_seconds)
     for _ in range(2):  # admm (time-boxed) then polish; twice when still short
-        if candidates and min(c["cert"].certified_gap for c in candidates) <= CERTIFIED_TARGET:
+        if candidates and min(c["cert"].certified_gap for c in candidates) <= target:
             break
         start = min(candidates, key=lambda c: c["cert"].certified_gap) if candidates else None
-        box = min(deadline - time.perf_counter(), max(20.0, 3.0 * clarabel_seconds))
+        box = deadline - time.perf_counter()
+        if clarabel_x is not None:
+            box = min(box, max(20.0, 3.0 * clarabel_seconds))
         if box < 0.5:
             break
         t1 = time.perf_counter()
@@ -68,28 +94,29 @@ def certified_reference(problem, *, time_limit: float, clarabel_x=None,
         if start is not None:
             extra["x0"] = start["x"]
         res = backends.run(problem, "admm", backends.SolverOptions(
-            tol=ADMM_TARGET, max_iter=1_000_000, time_limit=box, extra=extra))
+            tol=min(ADMM_TARGET, target), max_iter=1_000_000, time_limit=box, extra=extra))
         label = (start["source"] + "+admm") if start is not None else "admm"
         add(label, res.x, time.perf_counter() - t1)
         if time.perf_counter() < deadline:
             t1 = time.perf_counter()
-            x_pol, cert = polish(problem, candidates[-1]["x"], target=CERTIFIED_TARGET / 10)
+            x_pol, cert = polish(problem, candidates[-1]["x"], target=target / 10)
             candidates.append({"source": label + "+polish", "x": x_pol, "cert": cert,
                                "seconds": time.perf_counter() - t1})
     if not candidates:
         return {"x": None, "objective": None, "bound": None, "certified_gap": None,
                 "source": "", "status": "failed", "seconds": time.perf_counter() - t0,
-                "candidates": []}
+                "time_limit": time_limit, "candidates": []}
     best = min(candidates, key=lambda c: (c["cert"].certified_gap, c["cert"].objective))
     gap = best["cert"].certified_gap
     return {"x": best["x"], "objective": best["cert"].objective, "bound": best["cert"].bound,
             "certified_gap": gap, "source": best["source"],
             "status": "optimal" if math.isfinite(gap) and gap <= TIERS["low"] else "failed",
             "max_violation": best["cert"].max_violation,
-            "seconds": time.perf_counter() - t0,
+            "seconds": time.perf_counter() - t0, "time_limit": time_limit,
             "candidates": [{"source": c["source"], "certified_gap": c["cert"].certified_gap,
                             "objective": c["cert"].objective, "seconds": c["seconds"]}
                            for c in candidates]}
 
 
-__all__ = ["ADMM_TARGET", "CERTIFIED_TARGET", "CLARABEL_MAX_N", "certified_reference"]
+__all__ = ["ADMM_TARGET", "CERTIFIED_TARGET", "CLARABEL_MAX_N", "certified_reference",
+           "reference_time_limit"]

@@ -294,7 +294,7 @@ def _check_memory(scenes: list, models: list) -> None:
         scene = sc.resolve(0.0)
         for m in models:
             try:
-                check_problem_memory(scene, select_model(scene, m).model)
+                check_problem_memory(scene, select_model(scene, m).model, backend="any")
             except InsufficientMemoryError as e:
                 raise BenchmarkError(f"grid.scenes[{i}] ({sc.label}), model {m}: {e}") from None
             except ValueError:

@@ -258,7 +258,8 @@ def solve_verdict(p, res, tier: str, *, reference=None) -> dict:
         bounds.append(reference["bound"])
     else:
         bounds.append(polish(p, p.project(res.x))[1].bound)
-    own_gap = relative_gap_value(f, max(bounds), float(p.y @ p.y))  #: >= the true gap (d <= f*)
+    #: >= the true gap: d <= f*, and f* >= 0 (a sum of squares and norms) bounds it too
+    own_gap = relative_gap_value(f, max(max(bounds), 0.0), float(p.y @ p.y))
     if reference is not None and reference.get("status") == "optimal":
         gap = p.relative_gap(res.x, reference["objective"])
         ref_cert = reference["certified_gap"]
@@ -268,6 +269,11 @@ def solve_verdict(p, res, tier: str, *, reference=None) -> dict:
         gap, ref_cert = own_gap, 0.0
         basis = f"certified gap {own_gap:.2e} of the answer itself (dual bound, no reference)"
     result = tier_verdicts(res.status, gap, viol, ref_cert)[tier]
+    if result == "unverifiable" and tier_verdicts(res.status, own_gap, viol, 0.0)[tier] == "success":
+        # the answer's own certified gap is within the tier: that is a certificate itself
+        gap, basis, result = own_gap, (f"certified gap {own_gap:.2e} of the answer itself (dual "
+                                       f"bound; the reference's certified gap {ref_cert:.1e} is "
+                                       f"looser)"), "success"
     claim = "claims an optimum" if res.status == "optimal" else f"stopped with {res.status}"
     if result == "success":
         reason = f"verified at the {tier} tier (tol {tol:g}): {basis}, max violation {viol:.1e}"
@@ -290,7 +296,22 @@ def solve_verdict(p, res, tier: str, *, reference=None) -> dict:
             "max_violation": viol,
             "reference": None if reference is None else {
                 k: reference.get(k) for k in ("status", "objective", "bound", "certified_gap",
-                                              "source", "seconds")}}
+                                              "source", "seconds", "time_limit")}}
+
+
+def _check_solve_memory(args) -> None:
+    """Refuse, before building anything, a scene whose problem would not fit in memory when
+    built and solved with ``args.backend`` (and the reference): the estimates of
+    :mod:`polnlos_opt.problem.memory`."""
+    if getattr(args, "problem", None):
+        return
+    from forward.select import select_model
+
+    from ..problem.assemble import check_problem_memory
+
+    scene = _scene(args)
+    check_problem_memory(scene, select_model(scene, args.model).model, args.backend,
+                         reference=args.reference, subdivide=args.subdivide, data=args.data)
 
 
 def cmd_solve(args) -> int:
@@ -298,16 +319,25 @@ def cmd_solve(args) -> int:
 
     if args.out:
         writable_dir("--out", args.out)
+    _check_solve_memory(args)
     p = _problem_from_args(args)
+    if args.problem:
+        from ..problem.memory import check_solve_memory
+
+        check_solve_memory(p.m, p.n, args.backend, reference=args.reference,
+                           field=f"problem file {args.problem}")
     opts = solvers.SolverOptions(tol=args.tol, max_iter=args.max_iter, time_limit=args.time_limit)
     res = solvers.run(p, args.backend, opts)
     reference = None
     if args.reference:
         from ..bench.reference import certified_reference
 
+        from ..problem.verdict import TIERS
+
         clar_x = res.x if args.backend == "clarabel" else None
-        reference = certified_reference(p, time_limit=args.time_limit, clarabel_x=clar_x,
-                                        clarabel_seconds=res.solve_seconds)
+        reference = certified_reference(p, time_limit=args.reference_time_limit,
+                                        clarabel_x=clar_x, clarabel_seconds=res.solve_seconds,
+                                        target=TIERS[args.tier] / 10)
         reference.pop("x", None)
     verdict = solve_verdict(p, res, args.tier, reference=reference)
     finite = np.all(np.isfinite(res.x))
@@ -342,7 +372,8 @@ def cmd_solve(args) -> int:
             print(f"  warning: {w}")
         if reference:
             print(f"  {'reference':16s} f {reference['objective']:.12g}, certified gap "
-                  f"{reference['certified_gap']:.1e} ({reference['source']})")
+                  f"{reference['certified_gap']:.1e} ({reference['source']}), "
+                  f"{reference['seconds']:.0f} s of its {reference['time_limit']:.0f} s budget")
         if out.get("out"):
             print(f"  wrote {out['out']}")
     return 0 if verdict["verified"] else 1
@@ -466,7 +497,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the backend's own stopping tolerance, in (0, 1]")
     s.add_argument("--max-iter", type=COUNT, default=20000, help="iteration cap of the backend, >= 1")
     s.add_argument("--time-limit", type=SECONDS, default=120.0, metavar="SECONDS",
-                   help="wall-clock limit of the backend and of the reference, s, > 0")
+                   help="wall-clock limit of the backend, s, > 0")
+    s.add_argument("--reference-time-limit", type=SECONDS, default=None, metavar="SECONDS",
+                   help="budget of the certified reference, s, > 0 (default: its own, scaled by "
+                        "the problem: polnlos_opt.bench.reference.reference_time_limit; stated "
+                        "in the output)")
     s.add_argument("--no-reference", dest="reference", action="store_false",
                    help="skip the certified reference: the verdict then uses the answer's own "
                         "certified gap (default: the reference is computed)")

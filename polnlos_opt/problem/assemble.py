@@ -89,23 +89,35 @@ def assemble_problem(scene: forward.Scene, choice: ModelChoice, ltm: forward.LTM
                    tv_weight=tv_weight * a_norm ** 2 * mo.I_max, tv_components=tv_components)
 
 
-def problem_memory(scene: forward.Scene, model: str) -> dict:
-    """Bytes a problem of ``scene`` and ``model`` needs at its peak: the dense LTM, its copy
-    as the problem's A (row selection, the scaled twin) and the dense n x n quadratic form
-    every backend forms (``ScaledProblem.gram``)."""
-    n_in, n_out = forward.model_shape(scene, model)
-    m, n = scene.camera.n_patches * n_out, scene.monitor.n_pixels * n_in
+def problem_memory(scene: forward.Scene, model: str, backend: str | None = None, *,
+                   reference: bool = False, subdivide: int = 2, data: str = "physics") -> dict:
+    """Bytes a problem of ``scene`` and ``model`` needs at its peak (:mod:`.memory`):
+    building it, then (``backend`` given) solving it with ``backend`` (and the certified
+    reference); ``backend`` None is the export path, which never forms the quadratic form."""
+    from . import memory
+
+    m, n = memory.problem_shape(scene, model)
+    build = memory.build_bytes(scene, model, subdivide, data)
+    after = memory.export_bytes(m, n) if backend is None else memory.solve_bytes(
+        m, n, backend, reference=reference)
     return {"m": m, "n": n, "ltm_bytes": 8 * m * n, "gram_bytes": 8 * n * n,
-            "total_bytes": 2 * 8 * m * n + 8 * n * n}
+            "build_bytes": build, "after_bytes": after,
+            "total_bytes": 8 * m * n + max(build - 8 * m * n, after)}
 
 
-def check_problem_memory(scene: forward.Scene, model: str) -> None:
+def check_problem_memory(scene: forward.Scene, model: str, backend: str | None = None, *,
+                         reference: bool = False, subdivide: int = 2,
+                         data: str = "physics") -> None:
     """Refuse (:class:`forward.memory.InsufficientMemoryError`, with the estimate and the
-    available memory) a problem that would not fit in memory, before building anything."""
-    est = problem_memory(scene, model)
+    available memory) a problem that would not fit in memory, before building anything:
+    :func:`problem_memory` of the path (build only for ``backend`` None)."""
+    est = problem_memory(scene, model, backend, reference=reference, subdivide=subdivide,
+                         data=data)
+    then = ("" if backend is None else f", then solving it with {backend}"
+            + (" and its certified reference" if reference else ""))
     require_memory(est["total_bytes"],
                    f"its {model} problem (A {est['m']} x {est['n']}: {format_bytes(est['ltm_bytes'])}"
-                   f", twice, plus the {est['n']} x {est['n']} quadratic form: "
+                   f"; building it{then}, the {est['n']} x {est['n']} quadratic form being "
                    f"{format_bytes(est['gram_bytes'])})",
                    f"scene {scene.name!r} (monitor.rows x monitor.cols, camera.patches)")
 
@@ -134,7 +146,7 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
     if data not in DATA_PATHS:
         raise ProblemError(f"data: must be one of {DATA_PATHS}, got {data!r}")
     choice = select_model(scene, model)
-    check_problem_memory(scene, choice.model)
+    check_problem_memory(scene, choice.model, subdivide=subdivide, data=data)
     if ltm is None:
         ltm = forward.build_ltm(scene, choice.model, frames=frames)
     elif ltm.model != choice.model or ltm.scene_hash != scene.ltm_hash():

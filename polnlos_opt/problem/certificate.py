@@ -10,7 +10,7 @@ support function of the compact K (closed form per pixel),
 (the Fenchel dual at the dual point 2 (A v - y), the bound the ``admm`` backend uses). The
 certified gap of a feasible x = u is then evaluated as a sum of non-negative terms (no
 cancellation against y^T y; residuals, gradients and sums in extended precision,
-np.longdouble, for a dense A):
+np.longdouble, for a dense A, converted by blocks of rows: no extended copy of A):
 
     f(u) - d(v) = ||A (u - v)||^2 + lam ||d * (u - v)||^2 + sum_pixels [sigma_Ki(-g_i) + g_i^T u_i]
 
@@ -75,32 +75,56 @@ def pixel_support_terms(constraints, g: np.ndarray, u: np.ndarray) -> np.ndarray
     return t_max * np.maximum(lead, 0.0) - np.sum(H * U, axis=1)
 
 
-def _extended(sc):
-    """(A, y, d) of the scaled problem in extended precision (np.longdouble) when A is dense:
-    residuals of a low-residual problem then keep their digits (y^T y >> f)."""
-    if sp.issparse(sc.A):
-        return sc.A, sc.y, sc.d
-    cache = sc.__dict__.setdefault("_certificate_extended", {})
-    if not cache:
-        cache.update(A=np.asarray(sc.A, np.longdouble), y=np.asarray(sc.y, np.longdouble),
-                     d=np.asarray(sc.d, np.longdouble))
-    return cache["A"], cache["y"], cache["d"]
+#: entries of a dense A converted to extended precision at a time (a block of rows)
+EXTENDED_BLOCK = 2 ** 21
+
+
+def _row_blocks(sc):
+    """(rows, A block in extended precision) over a dense A, or one (slice, sparse A): the
+    products keep their digits without an extended copy of A (which would be 2x its size)."""
+    A = sc.A
+    if sp.issparse(A):
+        yield slice(0, A.shape[0]), A
+        return
+    step = max(1, EXTENDED_BLOCK // max(A.shape[1], 1))
+    for i0 in range(0, A.shape[0], step):
+        rows = slice(i0, min(A.shape[0], i0 + step))
+        yield rows, np.asarray(A[rows], np.longdouble)
+
+
+def _dtype(sc):
+    return float if sp.issparse(sc.A) else np.longdouble
+
+
+def _matvec(sc, u) -> np.ndarray:
+    """A u in extended precision (dense A)."""
+    u = np.asarray(u, _dtype(sc))
+    out = np.empty(sc.A.shape[0], u.dtype)
+    for rows, Ab in _row_blocks(sc):
+        out[rows] = np.asarray(Ab @ u).ravel()
+    return out
 
 
 def _residual_and_gradient(sc, u):
-    """r = A u - y and grad f(u) = 2 (A^T r + lam d^2 u), in extended precision."""
-    A, y, d = _extended(sc)
-    u = np.asarray(u, A.dtype if not sp.issparse(A) else float)
-    r = np.asarray(A @ u).ravel() - y
-    return r, 2 * (np.asarray(A.T @ r).ravel() + sc.lam * d * d * u)
+    """r = A u - y and grad f(u) = 2 (A^T r + lam d^2 u), in extended precision (one pass
+    over A by blocks of rows)."""
+    dt = _dtype(sc)
+    u = np.asarray(u, dt)
+    y, d = np.asarray(sc.y, dt), np.asarray(sc.d, dt)
+    r = np.empty(sc.A.shape[0], dt)
+    Atr = np.zeros(sc.A.shape[1], dt)
+    for rows, Ab in _row_blocks(sc):
+        r[rows] = np.asarray(Ab @ u).ravel() - y[rows]
+        Atr += np.asarray(Ab.T @ r[rows]).ravel()
+    return r, 2 * (Atr + sc.lam * d * d * u)
 
 
 def _scaled_gap(sc, u: np.ndarray, v: np.ndarray) -> tuple[float, float]:
     """(Bregman term, support term) of f(u) - d(v) in scaled units (extended precision)."""
-    A, _, d = _extended(sc)
-    uu = np.asarray(u, A.dtype if not sp.issparse(A) else float)
+    uu = np.asarray(u, _dtype(sc))
+    d = np.asarray(sc.d, uu.dtype)
     du = uu - np.asarray(v, uu.dtype)
-    Adu = np.asarray(A @ du).ravel()
+    Adu = _matvec(sc, du)
     bregman = float(np.sum(Adu * Adu) + sc.lam * np.sum((d * du) ** 2))
     _, g = _residual_and_gradient(sc, v)
     support = float(np.sum(pixel_support_terms(sc.constraints, g, uu)))

@@ -45,8 +45,10 @@ entries are summed, as scipy does. A sparse ``A`` saved by MATLAB (a ``.mat`` sp
 variable) is accepted under the same checks. Documented defaults: ``constraints`` "exact",
 ``image_shape`` none, ``schema_version`` 1, ``tv_weight`` 0, ``tv_components`` (0,), no
 ``noise_std``, ``a_norm``, ``x_true`` or ``meta_json``. Any other key is refused, so a
-misspelt key is never silently ignored. Problems whose dense n x n quadratic form would not
-fit in memory are refused with the estimate.
+misspelt key is never silently ignored. A file whose arrays would not fit in memory when
+read (:func:`polnlos_opt.problem.memory.load_bytes`: the declared arrays, read once, and the
+finiteness check's mask) is refused with the estimate before any data is read; solving it is
+checked by the solver's caller (``polnlos solve``: :func:`polnlos_opt.problem.memory.check_solve_memory`).
 """
 
 from __future__ import annotations
@@ -62,6 +64,8 @@ import scipy.io as sio
 import scipy.sparse as sp
 
 from forward.memory import InsufficientMemoryError, require_memory
+
+from .memory import load_bytes
 
 from .core import Problem, ProblemError
 
@@ -314,7 +318,9 @@ def _read_npz(path: Path) -> dict:
                            f"store a numeric array")
             headers[key] = (info, shape, dtype)
         total = sum(math.prod(shape) * dtype.itemsize for _, shape, dtype in headers.values())
-        require_memory(total, "reading its arrays", f"problem file {path}",
+        a_entries = max((math.prod(headers[k][1]) for k in ("A", "A_data") if k in headers),
+                        default=0)
+        require_memory(load_bytes(total, a_entries), "reading its arrays", f"problem file {path}",
                        hint="the declared array sizes do not fit", error=ProblemFileTooLarge)
         arrays = {}
         for key, (info, _, _) in headers.items():
@@ -340,7 +346,7 @@ def _read_mat(path: Path) -> dict:
             raise fail(f"{name}: a MATLAB {cls} array is not accepted; store a numeric array "
                        f"or a string")
         total += math.prod(shape) * _MAT_ITEMSIZE.get(cls, 0)
-    require_memory(total, "reading its arrays", f"problem file {path}",
+    require_memory(load_bytes(total, total // 8), "reading its arrays", f"problem file {path}",
                    hint="the declared array sizes do not fit", error=ProblemFileTooLarge)
     try:
         d = sio.loadmat(path, squeeze_me=True, chars_as_strings=True)
@@ -394,9 +400,6 @@ def load_problem(path: str | Path) -> Problem:
     else:
         raise r.fail("A: missing; needs 'A' or 'A_data', 'A_indices', 'A_indptr', 'A_shape'")
     m, n = A.shape
-    require_memory(8.0 * n * n, f"the dense n x n quadratic form of its n = {n} unknowns",
-                   f"problem file {path}: A", hint="every backend forms it",
-                   error=ProblemFileTooLarge)
     version = r.scalar("schema_version", integer=True) if "schema_version" in d else 1
     if version < 1:
         raise r.fail(f"schema_version: must be >= 1, got {version}")

@@ -54,6 +54,9 @@ DEFAULT_OVERHEAD = 30 * MiB
 CLARABEL_KKT = 2.2
 #: the polish's reduced Hessian Z^T Q (n_free x n) and H (n_free^2), worst case n_free = n
 POLISH = 2.0
+#: the rank of admm's factor of A^T A as a fraction of min(m, n) (measured on glossy-close
+#: linear problems, noise 1e-3: 1899 of 2700 at 30 x 30, 3160 of 6912 at 48 x 48)
+ADMM_RANK_FRACTION = 0.6
 #: further n x n workspace of the backends without an entry here, in units of 8 n^2
 OTHER_EXTRA = 1.0
 #: Clarabel is not run above this many unknowns (:data:`polnlos_opt.bench.reference.CLARABEL_MAX_N`)
@@ -92,12 +95,13 @@ def load_bytes_of_file(path: str | Path) -> int:
     """:func:`load_bytes` from a ``.npz`` file's headers (no data read)."""
     import numpy as np
 
+    from .io import _read_header
+
     total, a_entries = 0, 0
     with zipfile.ZipFile(path) as zf:
         for info in zf.infolist():
             with zf.open(info) as f:
-                version = np.lib.format.read_magic(f)
-                shape, _, dtype = np.lib.format._read_array_header(f, version)
+                shape, _, dtype = _read_header(f, np.lib.format.read_magic(f))
             size = math.prod(shape)
             total += size * dtype.itemsize
             if info.filename in ("A.npy", "A_data.npy"):
@@ -111,15 +115,34 @@ def gram_bytes(m: int, n: int, *, held: dict | None = None) -> int:
     return (0 if held.get("scaled") else F64 * m * n) + (0 if held.get("gram") else F64 * n * n)
 
 
-def backend_bytes(backend: str, m: int, n: int, *, held: dict | None = None) -> int:
+def admm_rank(m: int, n: int) -> int:
+    """The rank r the estimates assume for admm's factor of A^T A: ``ADMM_RANK_FRACTION``
+    of min(m, n) (admm checks the real one before it allocates what depends on it)."""
+    return int(math.ceil(ADMM_RANK_FRACTION * min(m, n)))
+
+
+def admm_solver_bytes(n: int, r: int) -> int:
+    """admm's factor F (n x r) and its r x r matrices (two group Grams, C and its Cholesky
+    factor in place), bytes."""
+    return F64 * (n * r + 3 * r * r)
+
+
+def backend_bytes(backend: str, m: int, n: int, *, held: dict | None = None,
+                  factor: str | None = None) -> int:
     """Peak increment of one run of ``backend`` on a dense (m, n) problem; ``held`` says what
-    the problem already holds ({"scaled": bool, "gram": bool}, default nothing)."""
+    the problem already holds ({"scaled": bool, "gram": bool}, default nothing); ``factor``
+    is admm's factorisation (default "lowrank")."""
     held = held or {}
     scaled = 0 if held.get("scaled") else F64 * m * n
     q = F64 * n * n
-    if backend == "admm":
-        return scaled + q + BACKEND_OVERHEAD["admm"]
     gram = gram_bytes(m, n, held=held)
+    if backend == "admm":
+        r = admm_rank(m, n)
+        if factor in (None, "lowrank"):  # A^T A factorised in place; Q is not formed
+            work = max(q, admm_solver_bytes(n, r))
+            return scaled + work + BACKEND_OVERHEAD["admm"]
+        work = {"chol": q, "eig": 2 * q}.get(factor, q + 2 * F64 * n * r + F64 * r * r)
+        return gram + work + BACKEND_OVERHEAD["admm"]
     if backend == "clarabel":
         return gram + 12 * n * (n + 1) // 2 + int(CLARABEL_KKT * q) + BACKEND_OVERHEAD["clarabel"]
     return gram + int(OTHER_EXTRA * q) + DEFAULT_OVERHEAD

@@ -79,6 +79,8 @@ import scipy.linalg as sla
 from scipy.linalg import lapack
 from threadpoolctl import threadpool_limits
 
+from forward.memory import require_memory
+
 from ..problem.constraints import project_thesis_set
 from ..problem.verdict import GAP_FLOOR
 from .base import Result, SolverOptions, Tracer
@@ -172,25 +174,32 @@ def max_row_sum(Q: np.ndarray, block: int = 256) -> float:
                      for i in range(0, Q.shape[0], block)))
 
 
-def data_factor(sc, rank_tol: float) -> tuple[np.ndarray, np.ndarray]:
+def data_gram(sc) -> np.ndarray:
+    """A_hat^T A_hat, dense (n, n), C order, a fresh array :func:`data_factor` may overwrite
+    (Q copied with its diagonal removed when the problem already holds Q)."""
+    if "gram" in sc.__dict__:
+        AtA = np.array(sc.gram)
+        AtA[np.diag_indices_from(AtA)] -= sc.lam * sc.d ** 2
+        return AtA
+    AtA = sc.A.T @ sc.A
+    return AtA.toarray() if hasattr(AtA, "toarray") else np.ascontiguousarray(AtA)
+
+
+def data_factor(sc, rank_tol: float, AtA: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(Fp, perm) with A^T A ~ F F^T, F = Fp[inverse perm] (rows permuted: F[perm] = Fp), Fp
     (n, r) the pivoted Cholesky factor of A_hat^T A_hat (dpstrf, stopped when the largest
     remaining pivot is below ``rank_tol`` times its largest row 1-norm; the remainder is a
     Schur complement, so PSD). Memory: one n x n array (A^T A formed, or Q copied when the
     problem already holds it), factorised in place and shrunk to its first r columns, which
     hold Fp (F-order): the peak is 8 n^2 bytes, after it 8 n r. Cached on ``sc`` per
-    ``rank_tol`` (the reference's admm runs reuse it)."""
+    ``rank_tol`` (the reference's admm runs reuse it). ``AtA``: :func:`data_gram`'s result
+    when the caller formed it already (it is overwritten)."""
     cache = sc.__dict__.setdefault("_admm_data_factor", {})
     if rank_tol in cache:
         return cache[rank_tol]
     n = sc.n
-    if "gram" in sc.__dict__:
-        AtA = np.array(sc.gram)
-        AtA[np.diag_indices_from(AtA)] -= sc.lam * sc.d ** 2
-    else:
-        A = sc.A
-        AtA = A.T @ A
-        AtA = AtA.toarray() if hasattr(AtA, "toarray") else np.ascontiguousarray(AtA)
+    if AtA is None:
+        AtA = data_gram(sc)
     bound = max_row_sum(AtA)
     # AtA is symmetric and C-ordered: its transpose is the same matrix in F order, which
     # dpstrf overwrites with L (lower) without a copy
@@ -236,6 +245,9 @@ class DataFactorSolver:
         self.grams = None
         if values.size <= self.MAX_GROUPS:
             r = self.rank
+            require_memory(8.0 * (values.size + 1) * r * r, f"admm's {values.size + 1} "
+                           f"{r} x {r} matrices of its rank-{r} factor of A^T A", "problem",
+                           hint="use factor 'chol' or a smaller grid")
             self.grams = np.zeros((values.size, r, r))
             for i0 in range(0, Fp.shape[0], 2048):  # by blocks of rows: no n x r temporary
                 block, g = Fp[i0:i0 + 2048], groups[i0:i0 + 2048]
@@ -245,6 +257,7 @@ class DataFactorSolver:
         self._rho = None
 
     def _factor(self, rho):
+        self._chol = None  # the old factor goes before the new C is formed
         self._h = rho + 2.0 * self.diag
         if self.grams is not None:
             C = np.tensordot(1.0 / (rho + 2.0 * self.values), self.grams, axes=1)
@@ -388,15 +401,17 @@ def solve(problem, options: SolverOptions) -> Result:
     sc = problem.scaled
     # built with the library's threads (BLAS-3), timed as build; the default Tikhonov path
     # factors A^T A alone and needs no Q
-    _ = (sc.Aty, sc.yty) if o["factor"] == "lowrank" and not sc.has_tv else \
-        (sc.gram, sc.Aty, sc.yty)
+    data_path = o["factor"] == "lowrank" and not sc.has_tv
+    _ = (sc.Aty, sc.yty) if data_path else (sc.gram, sc.Aty, sc.yty)
+    AtA = data_gram(sc) if data_path and o["rank_tol"] not in sc.__dict__.get(
+        "_admm_data_factor", {}) else None
     build_seconds = time.perf_counter() - t_build
     with threadpool_limits(limits=o["blas_threads"], user_api="blas"):
         if sc.has_tv:
             from .admm_tv import solve_tv
 
             return solve_tv(problem, options, o, build_seconds)
-        return _solve(problem, options, o, build_seconds)
+        return _solve(problem, options, o, build_seconds, AtA)
 
 
 def _start(problem, x0, project) -> np.ndarray:
@@ -410,7 +425,8 @@ def _start(problem, x0, project) -> np.ndarray:
     return project(problem.to_scaled(x0))
 
 
-def _solve(problem, options: SolverOptions, o: dict, build_seconds: float) -> Result:
+def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
+           AtA: np.ndarray | None = None) -> Result:
     sc = problem.scaled
     b, yty = sc.Aty, sc.yty
     n = sc.n
@@ -423,7 +439,8 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float) -> Re
     t0 = tracer.t0
     deadline = t0 + options.time_limit
     if o["factor"] == "lowrank":
-        gram = DataFactorSolver(*data_factor(sc, o["rank_tol"]), sc.lam * sc.d ** 2)
+        gram = DataFactorSolver(*data_factor(sc, o["rank_tol"], AtA), sc.lam * sc.d ** 2)
+        del AtA
     else:
         gram = make_gram_solver(sc.gram, o["factor"], o["rank_tol"])
     factor_seconds = time.perf_counter() - t0

@@ -60,6 +60,26 @@ def tv_epigraph(problem, G: sp.spmatrix, h: np.ndarray, cones: list):
     return G, np.concatenate([h, np.zeros(3 * n_t)]), cones + [clarabel.SecondOrderConeT(3)] * n_t, n_t
 
 
+def upper_csc(Q: np.ndarray, scale: float = 1.0) -> sp.csc_matrix:
+    """The upper triangle of ``scale`` Q (symmetric, dense (n, n)) as CSC, built column by
+    column from Q's rows (column j of the upper triangle is row j's first j + 1 entries): no
+    dense or COO temporaries, 12 bytes per stored entry; exact zeros dropped."""
+    n = Q.shape[0]
+    indptr = np.zeros(n + 1, np.int64)
+    np.cumsum(np.arange(1, n + 1), out=indptr[1:])
+    idx_type = np.int32 if indptr[-1] < 2 ** 31 else np.int64
+    indices = np.empty(indptr[-1], idx_type)
+    data = np.empty(indptr[-1])
+    rows = np.arange(n, dtype=idx_type)
+    for j in range(n):
+        a, b = indptr[j], indptr[j + 1]
+        indices[a:b] = rows[:j + 1]
+        np.multiply(Q[j, :j + 1], scale, out=data[a:b])
+    P = sp.csc_matrix((data, indices, indptr.astype(idx_type)), shape=(n, n))
+    P.eliminate_zeros()
+    return P
+
+
 STATUS_MAP = {"Solved": "optimal", "MaxIterations": "max_iter", "MaxTime": "time_limit"}
 #: second, tighter solve of a TV problem whose certificate missed CERTIFY_FLOOR; its
 #: "AlmostSolved" is accepted when the certificate then passes
@@ -91,7 +111,7 @@ def _tv_certificate(sc, sol, u, n_t: int) -> float:
 def solve(problem, options: SolverOptions) -> Result:
     t0 = time.perf_counter()
     sc = problem.scaled
-    P = sp.triu(sp.csc_matrix(2.0 * sc.gram), format="csc")
+    P = upper_csc(sc.gram, 2.0)
     q = -2.0 * sc.Aty
     G, h, cones = conic_constraints(problem)
     n_t = 0
