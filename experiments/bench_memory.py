@@ -115,6 +115,8 @@ def admm_rows(grids, time_limit, threads, tmp: Path) -> list[dict]:
 
 
 def refusal_rows(grids, backend: str) -> list[dict]:
+    """The up-front check of ``polnlos solve --backend backend`` and of ``export-problem`` on
+    grids beyond the machine (nothing is built)."""
     from forward.memory import InsufficientMemoryError, available_bytes
 
     from polnlos_opt.bench.memory_probe import resized_scene
@@ -123,17 +125,18 @@ def refusal_rows(grids, backend: str) -> list[dict]:
     rows = []
     for g in grids:
         scene = resized_scene("glossy-close", g, patches_for(g))
-        est = problem_memory(scene, "linear", backend, reference=True)
-        try:
-            check_problem_memory(scene, "linear", backend, reference=True)
-            verdict = "accepted"
-        except InsufficientMemoryError:
-            verdict = "refused"
-        rows.append({"grid": f"{g}x{g}", "m": est["m"], "n": est["n"], "backend": backend,
-                     "estimate_GB": est["total_bytes"] / 1e9,
-                     "available_GB": (available_bytes() or 0) / 1e9, "verdict": verdict})
-        print(f"{g}x{g} solve --backend {backend}: estimate {est['total_bytes'] / 1e9:.2f} GB,"
-              f" available {rows[-1]['available_GB']:.2f} GB: {verdict}", flush=True)
+        for command, b in (("solve --backend " + backend, backend), ("export-problem", None)):
+            est = problem_memory(scene, "linear", b, reference=b is not None)
+            try:
+                check_problem_memory(scene, "linear", b, reference=b is not None)
+                verdict = "accepted"
+            except InsufficientMemoryError:
+                verdict = "refused"
+            rows.append({"grid": f"{g}x{g}", "m": est["m"], "n": est["n"], "command": command,
+                         "estimate_GB": est["total_bytes"] / 1e9,
+                         "available_GB": (available_bytes() or 0) / 1e9, "verdict": verdict})
+            print(f"{g}x{g} {command}: estimate {est['total_bytes'] / 1e9:.2f} GB, available "
+                  f"{rows[-1]['available_GB']:.2f} GB: {verdict}", flush=True)
     return rows
 
 
@@ -186,7 +189,7 @@ def main(argv=None) -> int:
                                         "increment_MB"], fmt)]
     if refuse:
         lines += ["", "## Grids beyond this machine", "",
-                  markdown_table(refuse, ["grid", "m", "n", "backend", "estimate_GB",
+                  markdown_table(refuse, ["grid", "m", "n", "command", "estimate_GB",
                                           "available_GB", "verdict"], fmt)]
     (out / f"memory{tag}.md").write_text("\n".join(lines) + "\n")
     bad = [r for r in mem if not r["ok"]]

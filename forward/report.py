@@ -24,6 +24,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 from .ltm import LTM
+from .threads import factorisation_threads
 
 COMPONENT_NAMES = ("s0", "s1", "s2", "s3")
 RANK_TOLS = (1e-3, 1e-6, 1e-9, 1e-12)
@@ -86,7 +87,8 @@ def structure_report(ltm: LTM, x_true: np.ndarray | None = None, *, zero_tol: fl
     rep["component_column_norms"] = col_norm
     rep["unobservable_components"] = unobservable
     if spectrum and A.size <= max_spectrum_entries:
-        sv = sla.svdvals(A[rowmask].astype(np.float64), check_finite=False)
+        with factorisation_threads():  # LAPACK SVD: slower with 2 threads (forward.threads)
+            sv = sla.svdvals(A[rowmask].astype(np.float64), check_finite=False)
         smax = float(sv[0]) if sv.size else 0.0
         smin = float(sv[-1]) if sv.size else 0.0
         rep["singular_values"] = sv.tolist()

@@ -36,6 +36,8 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
+from forward.threads import factorisation_threads
+
 from .verdict import GAP_FLOOR
 
 #: a pixel's constraint counts as active when it is within this distance (scaled units)
@@ -210,7 +212,8 @@ def _newton_point(sc, u: np.ndarray, tol: float, prox: float, sweeps: int) -> np
     mu = prox * max(float(np.max(np.diag(H))), np.finfo(float).tiny)
     Hmu = H.copy()
     Hmu[np.diag_indices_from(Hmu)] += mu
-    factor = sla.cho_factor(Hmu, lower=True, check_finite=False)
+    with factorisation_threads():  # LAPACK Cholesky: slower with 2 threads (forward.threads)
+        factor = sla.cho_factor(Hmu, lower=True, check_finite=False)
     rhs = -0.5 * np.asarray(Z.T @ sc.gradient(u)).ravel()
     q = np.zeros_like(rhs)
     for _ in range(sweeps):  # proximal-point iterations on H q = rhs

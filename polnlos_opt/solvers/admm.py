@@ -76,7 +76,7 @@ import time
 
 import numpy as np
 import scipy.linalg as sla
-from scipy.linalg import lapack
+from scipy.linalg import blas, lapack
 from threadpoolctl import threadpool_limits
 
 from forward.memory import require_memory
@@ -229,42 +229,54 @@ class DataFactorSolver:
 
     an iteration costs 4 n r + 2 r^2 flops; a new rho one r x r Cholesky of C, assembled from
     the r x r Grams F_k^T F_k of the rows sharing one value of d^2 (two values for the s0
-    Tikhonov: computed once), or, with more than ``MAX_GROUPS`` values, one n r^2 product."""
+    Tikhonov: computed once, by dsyrk over blocks of rows), or, with more than
+    ``MAX_GROUPS`` values, one n r^2 product per rho. Memory: F (8 n r bytes) and (groups + 1)
+    r x r matrices (the Grams' upper triangles and C, factorised in place), nothing else of
+    that size."""
 
     kind = "lowrank"
     MAX_GROUPS = 4
+    BLOCK = 1024  #: rows of F per dsyrk update
 
     def __init__(self, Fp: np.ndarray, perm: np.ndarray, diag: np.ndarray):
         self.Fp, self.perm = Fp, perm
         self.FpT = Fp.T
         self.diag = np.asarray(diag, float)[perm]  #: lam d^2 in the factor's row order
-        self.rank = Fp.shape[1]
+        self.rank = r = Fp.shape[1]
         self.factorisations = 0
         values, groups = np.unique(self.diag, return_inverse=True)
         self.values = values
         self.grams = None
-        if values.size <= self.MAX_GROUPS:
-            r = self.rank
-            require_memory(8.0 * (values.size + 1) * r * r, f"admm's {values.size + 1} "
-                           f"{r} x {r} matrices of its rank-{r} factor of A^T A", "problem",
-                           hint="use factor 'chol' or a smaller grid")
-            self.grams = np.zeros((values.size, r, r))
-            for i0 in range(0, Fp.shape[0], 2048):  # by blocks of rows: no n x r temporary
-                block, g = Fp[i0:i0 + 2048], groups[i0:i0 + 2048]
-                for k in range(values.size):
+        n_mats = (values.size if values.size <= self.MAX_GROUPS else 0) + 1
+        require_memory(8.0 * n_mats * r * r, f"admm's {n_mats} {r} x {r} matrices of its "
+                       f"rank-{r} factor of A^T A", "problem",
+                       hint="use factor 'chol' or a smaller grid")
+        if values.size <= self.MAX_GROUPS and r:
+            self.grams = [np.zeros((r, r), order="F") for _ in values]
+            for i0 in range(0, Fp.shape[0], self.BLOCK):
+                block, g = Fp[i0:i0 + self.BLOCK], groups[i0:i0 + self.BLOCK]
+                for k, G in enumerate(self.grams):
                     rows = block[g == k]
-                    self.grams[k] += rows.T @ rows
+                    if rows.shape[0]:  # G += rows^T rows, upper triangle, in place
+                        blas.dsyrk(1.0, rows.T, beta=1.0, c=G, trans=0, lower=0,
+                                   overwrite_c=1)
+        self._C = np.empty((r, r), order="F")
         self._rho = None
 
     def _factor(self, rho):
-        self._chol = None  # the old factor goes before the new C is formed
+        C, r = self._C, self.rank
         self._h = rho + 2.0 * self.diag
         if self.grams is not None:
-            C = np.tensordot(1.0 / (rho + 2.0 * self.values), self.grams, axes=1)
+            coef = 1.0 / (rho + 2.0 * self.values)
+            for j0 in range(0, r, 256):  # C = sum_k coef_k G_k, by column blocks
+                cols = slice(j0, min(r, j0 + 256))
+                C[:, cols] = coef[0] * self.grams[0][:, cols]
+                for c_k, G in zip(coef[1:], self.grams[1:]):
+                    C[:, cols] += c_k * G[:, cols]
         else:
-            C = self.FpT @ (self.Fp / self._h[:, None])
+            C[...] = self.FpT @ (self.Fp / self._h[:, None])
         C[np.diag_indices_from(C)] += 0.5
-        self._chol = sla.cho_factor(C, lower=True, overwrite_a=True, check_finite=False)
+        self._chol = sla.cho_factor(C, lower=False, overwrite_a=True, check_finite=False)
         self._rho = rho
         self.factorisations += 1
 
@@ -273,9 +285,11 @@ class DataFactorSolver:
         if rho != self._rho:
             self._factor(rho)
         vp = v[self.perm]
-        t = self.FpT @ (vp / self._h) if self.rank else np.zeros(0)
-        xp = (vp - self.Fp @ sla.cho_solve(self._chol, t, check_finite=False)) / self._h \
-            if self.rank else vp / self._h
+        if self.rank:
+            t = self.FpT @ (vp / self._h)
+            xp = (vp - self.Fp @ sla.cho_solve(self._chol, t, check_finite=False)) / self._h
+        else:
+            xp = vp / self._h
         x = np.empty_like(xp)
         x[self.perm] = xp
         return x
