@@ -48,10 +48,10 @@ MiB = 2 ** 20
 #: kernel's thread buffers (measured 30-45 MB on a 16 x 16 grid)
 BUILD_OVERHEAD = 40 * MiB
 #: imported solver libraries and small buffers of one backend run (measured, MB)
-BACKEND_OVERHEAD = {"clarabel": 20 * MiB, "admm": 10 * MiB}
+BACKEND_OVERHEAD = {"clarabel": 20 * MiB, "admm": 20 * MiB}
 DEFAULT_OVERHEAD = 30 * MiB
 #: Clarabel's KKT matrix and LDL factor of a dense P, in units of 8 n^2 (measured)
-CLARABEL_KKT = 2.2
+CLARABEL_KKT = 7.0
 #: the polish's reduced Hessian Z^T Q (n_free x n) and H (n_free^2), worst case n_free = n
 POLISH = 2.0
 #: the rank of admm's factor of A^T A as a fraction of min(m, n) (measured on glossy-close
@@ -122,8 +122,8 @@ def admm_rank(m: int, n: int) -> int:
 
 
 def admm_solver_bytes(n: int, r: int) -> int:
-    """admm's factor F (n x r) and its r x r matrices (two group Grams, C and its Cholesky
-    factor in place), bytes."""
+    """admm's factor F (n x r) and its r x r matrices (two group Grams, C factorised and
+    inverted in place), bytes."""
     return F64 * (n * r + 3 * r * r)
 
 
