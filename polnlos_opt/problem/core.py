@@ -40,6 +40,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from forward.threads import factorisation_threads
+
 from .constraints import ConstraintSet, make_constraints
 from .regularisers import (group_norms, parse_components, project_groups, total_variation,
                            tv_operator, tv_subgradient)
@@ -401,7 +403,8 @@ def spectral_norm(A) -> float:
     if min(A.shape) <= 2:
         return float(np.linalg.norm(A.toarray() if sp.issparse(A) else A, 2))
     v0 = np.ones(min(A.shape))
-    return float(spla.svds(A, k=1, v0=v0, tol=1e-12, return_singular_vectors=False)[0])
+    with factorisation_threads():  # measured 1.36x slower with 2 threads (forward.threads)
+        return float(spla.svds(A, k=1, v0=v0, tol=1e-12, return_singular_vectors=False)[0])
 
 
 def support_function(constraints: ConstraintSet, v) -> float:
