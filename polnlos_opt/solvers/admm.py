@@ -13,22 +13,31 @@ over-relaxation alpha):
     v  = alpha x~ + (1 - alpha) z
     z  = P_K(v + w),   w <- w + v - z
 
-Linear algebra (``extra["factor"]``): ``"lowrank"`` (default) is a pivoted Cholesky
-Q ~ F F^T (LAPACK dpstrf, stopped when the largest remaining pivot is below ``rank_tol`` times
-a bound of ||Q||_2; the remainder E = Q - F F^T is a Schur complement, so PSD) and the
-eigendecomposition F^T F = V diag(S) V^T; with M = F V, by Woodbury
+Linear algebra (``extra["factor"]``): ``"lowrank"`` (default) factors A^T A alone, never
+forming Q: a pivoted Cholesky A^T A ~ F F^T (LAPACK dpstrf on A^T A formed once in an n x n
+buffer, factorised in place and shrunk to F; stopped when the largest remaining pivot is below
+``rank_tol`` times a bound of ||A^T A||_2; the remainder is a Schur complement, so PSD), cached
+on the problem (the reference's admm runs reuse it), and the Tikhonov diagonal goes into
+h = rho + 2 lam d^2, so by Woodbury
+
+    (2 F F^T + diag(h))^-1 v = (v - F C^-1 F^T (v / h)) / h,  C = I / 2 + F^T diag(1 / h) F
+
+(:class:`DataFactorSolver`: C from the r x r Grams of the rows sharing a value of d^2, so a new
+rho costs one r x r Cholesky and inverse; an iteration 4 n r + r^2 flops). Its rank is the
+data's: the Tikhonov diagonal lifts the rank of Q, not of A^T A (glossy-close linear, noise
+1e-3: 1899 against 2355 for Q at 30 x 30; results/memory.md for 48 and 64). ``"lowrank-q"`` is
+the former default: the pivoted Cholesky of Q itself, Q ~ F F^T, and the eigendecomposition
+F^T F = V diag(S) V^T; with M = F V
 
     (2 F F^T + rho I)^-1 v = (v - M diag(1 / (S + rho/2)) M^T v) / rho
 
-for every rho: a new penalty costs nothing, an iteration costs 4 n r flops (r = rank; the
-thesis-size linear LTM has r ~ 970 of n = 2700) and the formula never divides by small S.
-``"eig"`` does the same with a full eigendecomposition of Q, ``"chol"`` caches a Cholesky factor
-of 2Q + rho I and refactorises whenever rho changes. Measured on the thesis-size problem (linear
-model, noise 0.01, 2 shared cores, 1 BLAS thread; 100 iterations, 3 rho changes): time to a 1e-6
-relative gap lowrank 2.2 s (factorisation 1.1-1.7 s, then ~4 ms per iteration), chol 3.0 s
-(each refactorisation ~0.9 s, ~10 ms per iteration), eig 9.9 s (the eigendecomposition alone
-9 s). Woodbury with a small Cholesky of rho/2 I + F^T F per rho instead of the eigendecomposition
-saves 0.5 s of setup but costs 0.05 s per rho change and 1.9 ms more per iteration: no gain.
+for every rho (the thesis-size linear LTM has r ~ 970 of n = 2700). ``"eig"`` does the same with
+a full eigendecomposition of Q, ``"chol"`` caches a Cholesky factor of 2Q + rho I and
+refactorises whenever rho changes. Measured on the thesis-size problem (linear model, noise
+0.01, 2 shared cores, 1 BLAS thread; 100 iterations, 3 rho changes; before ``"lowrank"``
+became the data factor): time to a 1e-6 relative gap lowrank-q 2.2 s (factorisation 1.1-1.7 s,
+then ~4 ms per iteration), chol 3.0 s (each refactorisation ~0.9 s, ~10 ms per iteration), eig
+9.9 s (the eigendecomposition alone 9 s).
 
 Penalty: residual balancing every ``adapt_every`` iterations, rho <- rho sqrt(r_p / r_b) with
 r_p = |x~ - z| / max(|x~|, |z|) and r_b = |s| / |rho w| (s the dual residual below), applied when
@@ -46,15 +55,18 @@ min f~ <= min f (Q~ <= Q), so
 
     f(z) - min f <= f(z) - d(y^) = (z - x~)^T Q~ (z - x~) + z^T (Q - Q~) z + sigma_K(y^) - y^^T z,
 
+(z^T Q z from A z when the problem holds no Q),
+
 every term >= 0 (evaluated in this form: no cancellation), relative to max(f(z),
 GAP_FLOOR y^T y). The returned x is always z (exactly feasible); limits give "max_iter" /
-"time_limit" with that iterate. Time: ``build_seconds`` covers forming Q (cached on the
+"time_limit" with that iterate. Time: ``build_seconds`` covers forming Q or A^T A (Q cached on the
 problem); ``solve_seconds`` and the trace include the factorisation.
 
 Total variation (``problem.has_tv``): the split, its linear algebra and its certificate are
 in :mod:`.admm_tv`; :func:`solve` dispatches there.
 
-Threads: Q is formed with the BLAS library's default threads (build); the factorisation and
+Threads: Q (or A^T A) is formed with the BLAS library's default threads (build, timed as
+``build_seconds``, outside ``time_limit``); the factorisation and
 the iterations run with ``blas_threads`` (default 1) BLAS threads. On the project's 2 shared
 cores, multi-threaded OpenBLAS was measured 2-20x slower for dpstrf / eigh / Cholesky / gemv
 than single-threaded when other processes compete (oversubscription); None = library default.
@@ -62,7 +74,7 @@ than single-threaded when other processes compete (oversubscription); None = lib
 Options in ``SolverOptions.extra`` (defaults in ``DEFAULTS``): x0 (warm start, problem units;
 projected; the dual starts at -grad f(x0); with TV the TV dual starts at
 tv_hat (op x0)_g / ||(op x0)_g|| (0 on flat groups) and the constraint dual takes the rest of
--grad g(x0)), rho0, alpha, factor, rank_tol, eps_abs, eps_rel,
+-grad g(x0)), rho0, alpha, factor (lowrank, lowrank-q, eig, chol), rank_tol, eps_abs, eps_rel,
 adapt_every, adapt_ratio, check_every, anderson, anderson_guard, blas_threads, tv_scale,
 tv_factor (TV only: "split" or "spectral"), reuse_factor (TV only, default False: keep the last TV factorisation in this module and reuse
 it when the next TV run has the very same Q and TV operator objects, as a weight search over
