@@ -208,12 +208,15 @@ def _newton_point(sc, u: np.ndarray, tol: float, prox: float, sweeps: int) -> np
     Q = sc.gram
     ZtQ = np.asarray((Z.T @ Q))
     H = np.asarray(Z.T @ ZtQ.T)
-    H = 0.5 * (H + H.T)
+    del ZtQ  # memory: at most two n_free x n_free arrays from here (H and the factor)
+    H += H.T
+    H *= 0.5
     mu = prox * max(float(np.max(np.diag(H))), np.finfo(float).tiny)
     Hmu = H.copy()
     Hmu[np.diag_indices_from(Hmu)] += mu
     with factorisation_threads():  # LAPACK Cholesky: slower with 2 threads (forward.threads)
-        factor = sla.cho_factor(Hmu, lower=True, check_finite=False)
+        factor = sla.cho_factor(Hmu, lower=True, overwrite_a=True, check_finite=False)
+    del Hmu
     rhs = -0.5 * np.asarray(Z.T @ sc.gradient(u)).ravel()
     q = np.zeros_like(rhs)
     for _ in range(sweeps):  # proximal-point iterations on H q = rhs
