@@ -12,9 +12,10 @@ scene's own 30 : 40), linear model, noise 1e-3:
 For every step the table gives the estimate (:mod:`polnlos_opt.problem.memory`), the measured
 increment (peak RSS minus the resident set before the step) and the process's peak RSS beside
 the estimated one (RSS before the step + estimate); ``ok`` = within 25% of the measured peak.
-``--admm-grids`` runs admm's default factor (A^T A alone, Tikhonov diagonal by Woodbury)
-beside the old one (``factor="lowrank-q"``: Q with its diagonal folded in) and prints ranks,
-times and their ratio. ``--refuse`` prints, for grids too large for this machine, the
+``--admm-grids`` runs admm's factor of A^T A alone (Tikhonov diagonal by Woodbury; formed and
+factorised in place, ``factor="lowrank"``, or from panels of A, ``"lowrank-panels"``) beside
+the former one (``"lowrank-q"``: Q with its diagonal folded in) and prints ranks, times and
+their ratio. ``--refuse`` prints, for grids too large for this machine, the
 estimate of ``polnlos solve`` and whether it is refused. Writes results/memory.csv and
 results/memory.md (``--out``). Heavy grids: run under ``flock /tmp/polnlos-heavy.lock``.
 """
@@ -90,7 +91,7 @@ def memory_rows(grids, paths, time_limit, threads, tmp: Path) -> list[dict]:
 def admm_rows(grids, time_limit, threads, tmp: Path) -> list[dict]:
     rows = []
     for g in grids:
-        for factor in ("lowrank-q", "lowrank"):
+        for factor in ("lowrank-q", "lowrank", "lowrank-panels"):
             t0 = time.perf_counter()
             d = probe(g, f"build,admm:{factor}", str(tmp / "unused.npz"), time_limit, threads)
             s = d["steps"][1]
@@ -108,9 +109,11 @@ def admm_rows(grids, time_limit, threads, tmp: Path) -> list[dict]:
                   f"  factor {r['factor_seconds']:7.1f} s  solve {r['solve_seconds']:7.1f} s"
                   f"  total {r['admm_seconds']:7.1f} s  {r['iterations']} it  {r['status']}"
                   f"  gap {r['certified_gap']:.1e}  +{r['increment_MB']:.0f} MB", flush=True)
-        old, new = rows[-2], rows[-1]
-        print(f"admm {g}x{g}: new / old total time {new['admm_seconds'] / old['admm_seconds']:.3f},"
-              f" rank {new['rank']} / {old['rank']}", flush=True)
+        old = rows[-3]
+        for new in rows[-2:]:
+            print(f"admm {g}x{g}: {new['factor']} / {old['factor']} total time "
+                  f"{new['admm_seconds'] / old['admm_seconds']:.3f}, rank {new['rank']} / "
+                  f"{old['rank']}", flush=True)
     return rows
 
 

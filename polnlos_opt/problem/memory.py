@@ -141,6 +141,9 @@ def backend_bytes(backend: str, m: int, n: int, *, held: dict | None = None,
         if factor in (None, "lowrank"):  # A^T A factorised in place; Q is not formed
             work = max(q, admm_solver_bytes(n, r))
             return scaled + work + BACKEND_OVERHEAD["admm"]
+        if factor == "lowrank-panels":  # no n x n array: the factor and one panel
+            panel = F64 * 256 * (m + 2 * n)
+            return scaled + admm_solver_bytes(n, r) + panel + BACKEND_OVERHEAD["admm"]
         work = {"chol": q, "eig": 2 * q}.get(factor, q + 2 * F64 * n * r + F64 * r * r)
         return gram + work + BACKEND_OVERHEAD["admm"]
     if backend == "clarabel":

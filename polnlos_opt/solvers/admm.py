@@ -103,7 +103,7 @@ DEFAULTS = {"rho0": 1e-2, "alpha": 1.6, "factor": "lowrank", "rank_tol": 1e-13,
             "eps_abs": 1e-7, "eps_rel": 1e-7, "adapt_every": 10, "adapt_ratio": 2.0,
             "check_every": 10, "anderson": 5, "anderson_guard": 2.0, "blas_threads": 1,
             "x0": None, "tv_scale": 4.0, "reuse_factor": False, "tv_factor": "split"}
-FACTORS = ("lowrank", "lowrank-q", "eig", "chol")
+FACTORS = ("lowrank", "lowrank-panels", "lowrank-q", "eig", "chol")
 #: defaults of TV runs where they differ (measured on the thesis scene, linear model, noise
 #: 1e-3, relative TV weights 2e-5 / 8e-5 / 3e-4 and a second seed: iterations to a 1e-6
 #: certified gap summed over the four 11330 with DEFAULTS, 9300 with these; Anderson costs
@@ -197,7 +197,8 @@ def data_gram(sc) -> np.ndarray:
     return AtA.toarray() if hasattr(AtA, "toarray") else np.ascontiguousarray(AtA)
 
 
-def data_factor(sc, rank_tol: float, AtA: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def data_factor(sc, rank_tol: float, AtA: np.ndarray | None = None, *,
+                panels: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """(Fp, perm) with A^T A ~ F F^T, F = Fp[inverse perm] (rows permuted: F[perm] = Fp), Fp
     (n, r) the pivoted Cholesky factor of A_hat^T A_hat (dpstrf, stopped when the largest
     remaining pivot is below ``rank_tol`` times its largest row 1-norm; the remainder is a
@@ -205,9 +206,13 @@ def data_factor(sc, rank_tol: float, AtA: np.ndarray | None = None) -> tuple[np.
     problem already holds it), factorised in place and shrunk to its first r columns, which
     hold Fp (F-order): the peak is 8 n^2 bytes, after it 8 n r. Cached on ``sc`` per
     ``rank_tol`` (the reference's admm runs reuse it). ``AtA``: :func:`data_gram`'s result
-    when the caller formed it already (it is overwritten)."""
+    when the caller formed it already (it is overwritten). ``panels``: factor from panels of A
+    instead (:func:`data_factor_panels`: no n x n array at all)."""
     cache = sc.__dict__.setdefault("_admm_data_factor", {})
     if rank_tol in cache:
+        return cache[rank_tol]
+    if panels:  # ``panels``: :func:`data_factor_panels`, A^T A never formed
+        cache[rank_tol] = data_factor_panels(sc.A, rank_tol)
         return cache[rank_tol]
     n = sc.n
     if AtA is None:
@@ -230,6 +235,57 @@ def data_factor(sc, rank_tol: float, AtA: np.ndarray | None = None) -> tuple[np.
         Fp[:j, j] = 0.0
     cache[rank_tol] = (Fp, np.asarray(piv, np.int64) - 1)
     return cache[rank_tol]
+
+
+def data_factor_panels(A: np.ndarray, rank_tol: float, block: int = 256):
+    """(Fp, perm) as :func:`data_factor`, without forming A^T A (dense A, ||A||_2 = 1 as the
+    scaled problem's): a blocked pivoted Cholesky whose panels are computed from A. Each step
+    takes the ``block`` columns with the largest remaining diagonal of E = A^T A - F F^T
+    (column norms of A minus F's row norms), forms E[:, P] = A^T A[:, P] - F F[P]^T (one m n k
+    product), factorises E[P, P] by pivoted Cholesky (dpstrf, absolute tolerance
+    ``rank_tol`` x ||A^T A||_2) and appends E[:, P'] L_P'^-T for the s kept pivots P'; it
+    stops when no remaining diagonal exceeds the tolerance. F F^T is the Nystrom
+    approximation of A^T A on the chosen pivots, so the remainder is their Schur complement,
+    PSD, as with dpstrf on A^T A. Flops r m n + n r^2 (against m n^2 for A^T A, then n r^2);
+    memory the factor (8 n r bytes, written into a buffer whose untouched columns are never
+    resident, then shrunk) and one panel (m k + 2 n k)."""
+    m, n = A.shape
+    tol = rank_tol * 1.0
+    res = np.einsum("ij,ij->j", A, A)  # diag of A^T A
+    r_max = min(m, n)
+    flat = np.zeros(n * r_max)  # calloc: pages become resident only when written
+    F = flat.reshape(r_max, n).T  # (n, r_max), F order
+    cols: list[int] = []
+    r = 0
+    while r < r_max:
+        cand = np.flatnonzero(res > tol)
+        if cand.size == 0:
+            break
+        P = cand[np.argsort(res[cand])[::-1][:min(block, r_max - r)]]
+        G = A.T @ A[:, P]  # (n, k)
+        if r:
+            G -= F[:, :r] @ F[P, :r].T
+        S = np.array(G[P], order="F")
+        S += S.T
+        S *= 0.5
+        L, piv, s, info = lapack.dpstrf(S, tol=tol, lower=1, overwrite_a=1)
+        if info < 0:
+            raise RuntimeError(f"dpstrf: illegal argument {-info}")
+        s = int(s)
+        if s == 0:
+            break
+        keep = np.asarray(piv[:s], np.int64) - 1
+        new = sla.solve_triangular(np.tril(L[:s, :s]), G[:, keep].T, lower=True,
+                                   check_finite=False).T
+        F[:, r:r + s] = new
+        res -= np.einsum("ij,ij->i", new, new)
+        res[P[keep]] = 0.0  # a pivot's remainder is exactly zero
+        cols.extend(P[keep].tolist())
+        r += s
+        del G, S, L, new
+    del F
+    flat.resize(n * r, refcheck=False)
+    return flat.reshape(r, n).T, np.arange(n)
 
 
 class DataFactorSolver:
@@ -434,10 +490,10 @@ def solve(problem, options: SolverOptions) -> Result:
     sc = problem.scaled
     # built with the library's threads (BLAS-3), timed as build; the default Tikhonov path
     # factors A^T A alone and needs no Q
-    data_path = o["factor"] == "lowrank" and not sc.has_tv
+    data_path = o["factor"] in ("lowrank", "lowrank-panels") and not sc.has_tv
     _ = (sc.Aty, sc.yty) if data_path else (sc.gram, sc.Aty, sc.yty)
-    AtA = data_gram(sc) if data_path and o["rank_tol"] not in sc.__dict__.get(
-        "_admm_data_factor", {}) else None
+    AtA = data_gram(sc) if o["factor"] == "lowrank" and data_path and o["rank_tol"] not in \
+        sc.__dict__.get("_admm_data_factor", {}) else None
     build_seconds = time.perf_counter() - t_build
     with threadpool_limits(limits=o["blas_threads"], user_api="blas"):
         if sc.has_tv:
@@ -471,8 +527,11 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
     tracer.start()
     t0 = tracer.t0
     deadline = t0 + options.time_limit
-    if o["factor"] == "lowrank":
-        gram = DataFactorSolver(*data_factor(sc, o["rank_tol"], AtA), sc.lam * sc.d ** 2)
+    if o["factor"] in ("lowrank", "lowrank-panels"):
+        panels = o["factor"] == "lowrank-panels" and AtA is None and "gram" not in sc.__dict__ \
+            and isinstance(sc.A, np.ndarray)
+        gram = DataFactorSolver(*data_factor(sc, o["rank_tol"], AtA, panels=panels),
+                                sc.lam * sc.d ** 2)
         del AtA
     else:
         gram = make_gram_solver(sc.gram, o["factor"], o["rank_tol"])
