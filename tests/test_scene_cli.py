@@ -141,7 +141,9 @@ def test_cli_solve_writes_outputs(tmp_path):
                 "iterations", "build_seconds", "solve_seconds"):
         assert key in out
     assert out["status"] == "optimal" and out["verified"] and out["verdict"] == "success"
-    assert out["reference"]["certified_gap"] <= 1e-10
+    # the reference stops at a tenth of the tier (mid: 1e-7), within its own stated budget
+    assert out["reference"]["certified_gap"] <= 1e-7
+    assert out["reference"]["seconds"] <= out["reference"]["time_limit"]
     assert 0 <= out["relative_gap"] <= out["certified_gap"] + 1e-12 and out["tier"] == "mid"
     x = np.load(tmp_path / "x.npy")
     assert x.shape == (192,)
