@@ -40,6 +40,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from forward.threads import factorisation_threads
+
 from .constraints import ConstraintSet, make_constraints
 from .regularisers import (group_norms, parse_components, project_groups, total_variation,
                            tv_operator, tv_subgradient)
@@ -66,9 +68,10 @@ class ScaledProblem:
 
     @cached_property
     def gram(self) -> np.ndarray:
-        """Q = A^T A + lam diag(d^2), dense (n, n)."""
+        """Q = A^T A + lam diag(d^2), dense (n, n): one n x n array (the product's own
+        result, the diagonal added in place; no second copy)."""
         AtA = self.A.T @ self.A
-        Q = AtA.toarray() if sp.issparse(AtA) else np.array(AtA)
+        Q = AtA.toarray() if sp.issparse(AtA) else np.asarray(AtA)
         Q[np.diag_indices_from(Q)] += self.lam * self.d ** 2
         return Q
 
@@ -400,7 +403,8 @@ def spectral_norm(A) -> float:
     if min(A.shape) <= 2:
         return float(np.linalg.norm(A.toarray() if sp.issparse(A) else A, 2))
     v0 = np.ones(min(A.shape))
-    return float(spla.svds(A, k=1, v0=v0, tol=1e-12, return_singular_vectors=False)[0])
+    with factorisation_threads():  # measured 1.36x slower with 2 threads (forward.threads)
+        return float(spla.svds(A, k=1, v0=v0, tol=1e-12, return_singular_vectors=False)[0])
 
 
 def support_function(constraints: ConstraintSet, v) -> float:

@@ -13,22 +13,31 @@ over-relaxation alpha):
     v  = alpha x~ + (1 - alpha) z
     z  = P_K(v + w),   w <- w + v - z
 
-Linear algebra (``extra["factor"]``): ``"lowrank"`` (default) is a pivoted Cholesky
-Q ~ F F^T (LAPACK dpstrf, stopped when the largest remaining pivot is below ``rank_tol`` times
-a bound of ||Q||_2; the remainder E = Q - F F^T is a Schur complement, so PSD) and the
-eigendecomposition F^T F = V diag(S) V^T; with M = F V, by Woodbury
+Linear algebra (``extra["factor"]``): ``"lowrank"`` (default) factors A^T A alone, never
+forming Q: a pivoted Cholesky A^T A ~ F F^T (LAPACK dpstrf on A^T A formed once in an n x n
+buffer, factorised in place and shrunk to F; stopped when the largest remaining pivot is below
+``rank_tol`` times a bound of ||A^T A||_2; the remainder is a Schur complement, so PSD), cached
+on the problem (the reference's admm runs reuse it), and the Tikhonov diagonal goes into
+h = rho + 2 lam d^2, so by Woodbury
+
+    (2 F F^T + diag(h))^-1 v = (v - F C^-1 F^T (v / h)) / h,  C = I / 2 + F^T diag(1 / h) F
+
+(:class:`DataFactorSolver`: C from the r x r Grams of the rows sharing a value of d^2, so a new
+rho costs one r x r Cholesky and inverse; an iteration 4 n r + r^2 flops). Its rank is the
+data's: the Tikhonov diagonal lifts the rank of Q, not of A^T A (glossy-close linear, noise
+1e-3: 1899 against 2355 for Q at 30 x 30; results/memory.md for 48 and 64). ``"lowrank-q"`` is
+the former default: the pivoted Cholesky of Q itself, Q ~ F F^T, and the eigendecomposition
+F^T F = V diag(S) V^T; with M = F V
 
     (2 F F^T + rho I)^-1 v = (v - M diag(1 / (S + rho/2)) M^T v) / rho
 
-for every rho: a new penalty costs nothing, an iteration costs 4 n r flops (r = rank; the
-thesis-size linear LTM has r ~ 970 of n = 2700) and the formula never divides by small S.
-``"eig"`` does the same with a full eigendecomposition of Q, ``"chol"`` caches a Cholesky factor
-of 2Q + rho I and refactorises whenever rho changes. Measured on the thesis-size problem (linear
-model, noise 0.01, 2 shared cores, 1 BLAS thread; 100 iterations, 3 rho changes): time to a 1e-6
-relative gap lowrank 2.2 s (factorisation 1.1-1.7 s, then ~4 ms per iteration), chol 3.0 s
-(each refactorisation ~0.9 s, ~10 ms per iteration), eig 9.9 s (the eigendecomposition alone
-9 s). Woodbury with a small Cholesky of rho/2 I + F^T F per rho instead of the eigendecomposition
-saves 0.5 s of setup but costs 0.05 s per rho change and 1.9 ms more per iteration: no gain.
+for every rho (the thesis-size linear LTM has r ~ 970 of n = 2700). ``"eig"`` does the same with
+a full eigendecomposition of Q, ``"chol"`` caches a Cholesky factor of 2Q + rho I and
+refactorises whenever rho changes. Measured on the thesis-size problem (linear model, noise
+0.01, 2 shared cores, 1 BLAS thread; 100 iterations, 3 rho changes; before ``"lowrank"``
+became the data factor): time to a 1e-6 relative gap lowrank-q 2.2 s (factorisation 1.1-1.7 s,
+then ~4 ms per iteration), chol 3.0 s (each refactorisation ~0.9 s, ~10 ms per iteration), eig
+9.9 s (the eigendecomposition alone 9 s).
 
 Penalty: residual balancing every ``adapt_every`` iterations, rho <- rho sqrt(r_p / r_b) with
 r_p = |x~ - z| / max(|x~|, |z|) and r_b = |s| / |rho w| (s the dual residual below), applied when
@@ -46,15 +55,18 @@ min f~ <= min f (Q~ <= Q), so
 
     f(z) - min f <= f(z) - d(y^) = (z - x~)^T Q~ (z - x~) + z^T (Q - Q~) z + sigma_K(y^) - y^^T z,
 
+(z^T Q z from A z when the problem holds no Q),
+
 every term >= 0 (evaluated in this form: no cancellation), relative to max(f(z),
 GAP_FLOOR y^T y). The returned x is always z (exactly feasible); limits give "max_iter" /
-"time_limit" with that iterate. Time: ``build_seconds`` covers forming Q (cached on the
+"time_limit" with that iterate. Time: ``build_seconds`` covers forming Q or A^T A (Q cached on the
 problem); ``solve_seconds`` and the trace include the factorisation.
 
 Total variation (``problem.has_tv``): the split, its linear algebra and its certificate are
 in :mod:`.admm_tv`; :func:`solve` dispatches there.
 
-Threads: Q is formed with the BLAS library's default threads (build); the factorisation and
+Threads: Q (or A^T A) is formed with the BLAS library's default threads (build, timed as
+``build_seconds``, outside ``time_limit``); the factorisation and
 the iterations run with ``blas_threads`` (default 1) BLAS threads. On the project's 2 shared
 cores, multi-threaded OpenBLAS was measured 2-20x slower for dpstrf / eigh / Cholesky / gemv
 than single-threaded when other processes compete (oversubscription); None = library default.
@@ -62,7 +74,7 @@ than single-threaded when other processes compete (oversubscription); None = lib
 Options in ``SolverOptions.extra`` (defaults in ``DEFAULTS``): x0 (warm start, problem units;
 projected; the dual starts at -grad f(x0); with TV the TV dual starts at
 tv_hat (op x0)_g / ||(op x0)_g|| (0 on flat groups) and the constraint dual takes the rest of
--grad g(x0)), rho0, alpha, factor, rank_tol, eps_abs, eps_rel,
+-grad g(x0)), rho0, alpha, factor (lowrank, lowrank-q, eig, chol), rank_tol, eps_abs, eps_rel,
 adapt_every, adapt_ratio, check_every, anderson, anderson_guard, blas_threads, tv_scale,
 tv_factor (TV only: "split" or "spectral"), reuse_factor (TV only, default False: keep the last TV factorisation in this module and reuse
 it when the next TV run has the very same Q and TV operator objects, as a weight search over
@@ -76,8 +88,10 @@ import time
 
 import numpy as np
 import scipy.linalg as sla
-from scipy.linalg import lapack
+from scipy.linalg import blas, lapack
 from threadpoolctl import threadpool_limits
+
+from forward.memory import require_memory
 
 from ..problem.constraints import project_thesis_set
 from ..problem.verdict import GAP_FLOOR
@@ -89,7 +103,7 @@ DEFAULTS = {"rho0": 1e-2, "alpha": 1.6, "factor": "lowrank", "rank_tol": 1e-13,
             "eps_abs": 1e-7, "eps_rel": 1e-7, "adapt_every": 10, "adapt_ratio": 2.0,
             "check_every": 10, "anderson": 5, "anderson_guard": 2.0, "blas_threads": 1,
             "x0": None, "tv_scale": 4.0, "reuse_factor": False, "tv_factor": "split"}
-FACTORS = ("lowrank", "eig", "chol")
+FACTORS = ("lowrank", "lowrank-panels", "lowrank-q", "eig", "chol")
 #: defaults of TV runs where they differ (measured on the thesis scene, linear model, noise
 #: 1e-3, relative TV weights 2e-5 / 8e-5 / 3e-4 and a second seed: iterations to a 1e-6
 #: certified gap summed over the four 11330 with DEFAULTS, 9300 with these; Anderson costs
@@ -154,8 +168,9 @@ def lowrank_factor(Q: np.ndarray, rank_tol: float):
     Q - F F^T is PSD; ``rank_tol`` is relative to the largest row 1-norm of Q (>= ||Q||_2).
     """
     n = Q.shape[0]
-    bound = float(np.max(np.sum(np.abs(Q), axis=1)))
-    L, piv, rank, info = lapack.dpstrf(np.array(Q, order="F"), tol=rank_tol * bound, lower=1)
+    bound = max_row_sum(Q)
+    L, piv, rank, info = lapack.dpstrf(np.array(Q, order="F"), tol=rank_tol * bound, lower=1,
+                                       overwrite_a=1)
     if info < 0:
         raise RuntimeError(f"dpstrf: illegal argument {-info}")
     F = np.zeros((n, rank))
@@ -164,8 +179,213 @@ def lowrank_factor(Q: np.ndarray, rank_tol: float):
     return F @ V, np.maximum(S, 0.0)
 
 
+def max_row_sum(Q: np.ndarray, block: int = 256) -> float:
+    """max_i sum_j |Q_ij| (>= ||Q||_2 for a symmetric Q), by blocks of rows: no n x n
+    temporary."""
+    return float(max(np.max(np.sum(np.abs(Q[i:i + block]), axis=1))
+                     for i in range(0, Q.shape[0], block)))
+
+
+def data_gram(sc) -> np.ndarray:
+    """A_hat^T A_hat, dense (n, n), C order, a fresh array :func:`data_factor` may overwrite
+    (Q copied with its diagonal removed when the problem already holds Q)."""
+    if "gram" in sc.__dict__:
+        AtA = np.array(sc.gram)
+        AtA[np.diag_indices_from(AtA)] -= sc.lam * sc.d ** 2
+        return AtA
+    AtA = sc.A.T @ sc.A
+    return AtA.toarray() if hasattr(AtA, "toarray") else np.ascontiguousarray(AtA)
+
+
+def data_factor(sc, rank_tol: float, AtA: np.ndarray | None = None, *,
+                panels: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(Fp, perm) with A^T A ~ F F^T, F = Fp[inverse perm] (rows permuted: F[perm] = Fp), Fp
+    (n, r) the pivoted Cholesky factor of A_hat^T A_hat (dpstrf, stopped when the largest
+    remaining pivot is below ``rank_tol`` times its largest row 1-norm; the remainder is a
+    Schur complement, so PSD). Memory: one n x n array (A^T A formed, or Q copied when the
+    problem already holds it), factorised in place and shrunk to its first r columns, which
+    hold Fp (F-order): the peak is 8 n^2 bytes, after it 8 n r. Cached on ``sc`` per
+    ``rank_tol`` (the reference's admm runs reuse it). ``AtA``: :func:`data_gram`'s result
+    when the caller formed it already (it is overwritten). ``panels``: factor from panels of A
+    instead (:func:`data_factor_panels`: no n x n array at all)."""
+    cache = sc.__dict__.setdefault("_admm_data_factor", {})
+    if rank_tol in cache:
+        return cache[rank_tol]
+    if panels:  # ``panels``: :func:`data_factor_panels`, A^T A never formed
+        cache[rank_tol] = data_factor_panels(sc.A, rank_tol)
+        return cache[rank_tol]
+    n = sc.n
+    if AtA is None:
+        AtA = data_gram(sc)
+    bound = max_row_sum(AtA)
+    # AtA is symmetric and C-ordered: its transpose is the same matrix in F order, which
+    # dpstrf overwrites with L (lower) without a copy
+    L, piv, rank, info = lapack.dpstrf(AtA.T, tol=rank_tol * bound, lower=1, overwrite_a=1)
+    if info < 0:
+        raise RuntimeError(f"dpstrf: illegal argument {-info}")
+    if not np.shares_memory(L, AtA):
+        AtA = L.T.copy()  # a LAPACK wrapper that copied: keep its result
+    del L
+    rank = int(rank)
+    # columns 0..r-1 of the F-ordered L are the first r n entries of AtA's buffer: keep
+    # those (a shrinking realloc returns the rest to the system)
+    AtA.resize((rank * n,), refcheck=False)
+    Fp = AtA.reshape(rank, n).T  # (n, r), F order
+    for j in range(1, rank):  # L's upper triangle still holds A^T A's entries
+        Fp[:j, j] = 0.0
+    cache[rank_tol] = (Fp, np.asarray(piv, np.int64) - 1)
+    return cache[rank_tol]
+
+
+def data_factor_panels(A: np.ndarray, rank_tol: float, block: int = 256):
+    """(Fp, perm) as :func:`data_factor`, without forming A^T A (dense A, ||A||_2 = 1 as the
+    scaled problem's): a blocked pivoted Cholesky whose panels are computed from A. Each step
+    takes the ``block`` columns with the largest remaining diagonal of E = A^T A - F F^T
+    (column norms of A minus F's row norms), forms E[:, P] = A^T A[:, P] - F F[P]^T (one m n k
+    product), factorises E[P, P] by pivoted Cholesky (dpstrf, absolute tolerance
+    ``rank_tol`` x ||A^T A||_2) and appends E[:, P'] L_P'^-T for the s kept pivots P'; it
+    stops when no remaining diagonal exceeds the tolerance. F F^T is the Nystrom
+    approximation of A^T A on the chosen pivots, so the remainder is their Schur complement,
+    PSD, as with dpstrf on A^T A. Flops r m n + n r^2 (against m n^2 for A^T A, then n r^2);
+    memory the factor (8 n r bytes, written into a buffer whose untouched columns are never
+    resident, then shrunk) and one panel (m k + 2 n k)."""
+    m, n = A.shape
+    tol = rank_tol * 1.0
+    res = np.einsum("ij,ij->j", A, A)  # diag of A^T A
+    r_max = min(m, n)
+    flat = np.zeros(n * r_max)  # calloc: pages become resident only when written
+    F = flat.reshape(r_max, n).T  # (n, r_max), F order
+    cols: list[int] = []
+    r = 0
+    while r < r_max:
+        cand = np.flatnonzero(res > tol)
+        if cand.size == 0:
+            break
+        P = cand[np.argsort(res[cand])[::-1][:min(block, r_max - r)]]
+        G = A.T @ A[:, P]  # (n, k)
+        if r:
+            G -= F[:, :r] @ F[P, :r].T
+        S = np.array(G[P], order="F")
+        S += S.T
+        S *= 0.5
+        L, piv, s, info = lapack.dpstrf(S, tol=tol, lower=1, overwrite_a=1)
+        if info < 0:
+            raise RuntimeError(f"dpstrf: illegal argument {-info}")
+        s = int(s)
+        if s == 0:
+            break
+        keep = np.asarray(piv[:s], np.int64) - 1
+        new = sla.solve_triangular(np.tril(L[:s, :s]), G[:, keep].T, lower=True,
+                                   check_finite=False).T
+        F[:, r:r + s] = new
+        res -= np.einsum("ij,ij->i", new, new)
+        res[P[keep]] = 0.0  # a pivot's remainder is exactly zero
+        cols.extend(P[keep].tolist())
+        r += s
+        del G, S, L, new
+    del F
+    flat.resize(n * r, refcheck=False)
+    return flat.reshape(r, n).T, np.arange(n)
+
+
+class DataFactorSolver:
+    """(2 Q~ + rho I)^-1 for any rho with Q~ = F F^T + lam diag(d^2), F the low-rank factor of
+    A^T A alone (:func:`data_factor`; its rank is that of the data, not lifted by the
+    Tikhonov diagonal). With h = rho + 2 lam d^2 (a diagonal) and Woodbury
+
+        (2 F F^T + diag(h))^-1 v = (v - F C^-1 F^T (v / h)) / h,  C = I / 2 + F^T diag(1/h) F,
+
+    an iteration costs 4 n r + 2 r^2 flops; a new rho one r x r Cholesky of C, assembled from
+    the r x r Grams F_k^T F_k of the rows sharing one value of d^2 (two values for the s0
+    Tikhonov: computed once, by dsyrk over blocks of rows), or, with more than
+    ``MAX_GROUPS`` values, one n r^2 product per rho. Memory: F (8 n r bytes) and (groups + 1)
+    r x r matrices (the Grams' upper triangles and C, factorised and inverted in place),
+    nothing else of that size."""
+
+    kind = "lowrank"
+    MAX_GROUPS = 4
+    BLOCK = 1024  #: rows of F per dsyrk update
+
+    def __init__(self, Fp: np.ndarray, perm: np.ndarray, diag: np.ndarray):
+        self.Fp, self.perm = Fp, perm
+        self.FpT = Fp.T
+        self.diag = np.asarray(diag, float)[perm]  #: lam d^2 in the factor's row order
+        self.rank = r = Fp.shape[1]
+        self.factorisations = 0
+        values, groups = np.unique(self.diag, return_inverse=True)
+        self.values = values
+        self.grams = None
+        n_mats = (values.size if values.size <= self.MAX_GROUPS else 0) + 1
+        require_memory(8.0 * n_mats * r * r, f"admm's {n_mats} {r} x {r} matrices of its "
+                       f"rank-{r} factor of A^T A", "problem",
+                       hint="use factor 'chol' or a smaller grid")
+        if values.size <= self.MAX_GROUPS and r:
+            self.grams = [np.zeros((r, r), order="F") for _ in values]
+            for i0 in range(0, Fp.shape[0], self.BLOCK):
+                block, g = Fp[i0:i0 + self.BLOCK], groups[i0:i0 + self.BLOCK]
+                for k, G in enumerate(self.grams):
+                    rows = block[g == k]
+                    if rows.shape[0]:  # G += rows^T rows, upper triangle, in place
+                        blas.dsyrk(1.0, rows.T, beta=1.0, c=G, trans=0, lower=0,
+                                   overwrite_c=1)
+        self._C = np.empty((r, r), order="F")
+        self._rho = None
+
+    def _factor(self, rho):
+        C, r = self._C, self.rank
+        self._h = rho + 2.0 * self.diag
+        if self.grams is not None:
+            coef = 1.0 / (rho + 2.0 * self.values)
+            for j0 in range(0, r, 256):  # C = sum_k coef_k G_k, by column blocks
+                cols = slice(j0, min(r, j0 + 256))
+                C[:, cols] = coef[0] * self.grams[0][:, cols]
+                for c_k, G in zip(coef[1:], self.grams[1:]):
+                    C[:, cols] += c_k * G[:, cols]
+        else:
+            C[...] = self.FpT @ (self.Fp / self._h[:, None])
+        C[np.diag_indices_from(C)] += 0.5
+        # C^-1 in place (upper triangle), applied by dsymv: 5x faster per iteration than two
+        # triangular solves (measured at r = 1899: 1.1 ms against 5.6 ms); C >= I / 2
+        U, info = lapack.dpotrf(C, lower=0, overwrite_a=1, clean=0)
+        if info != 0:
+            raise RuntimeError(f"dpotrf: C not positive definite (info {info})")
+        self._Cinv, info = lapack.dpotri(U, lower=0, overwrite_c=1)
+        if info != 0:
+            raise RuntimeError(f"dpotri: info {info}")
+        self._rho = rho
+        self.factorisations += 1
+
+    def solve(self, v, rho):
+        """(2 Q~ + rho I)^-1 v."""
+        if rho != self._rho:
+            self._factor(rho)
+        vp = v[self.perm]
+        if self.rank:
+            t = self.FpT @ (vp / self._h)
+            xp = (vp - self.Fp @ blas.dsymv(1.0, self._Cinv, t, lower=0)) / self._h
+        else:
+            xp = vp / self._h
+        x = np.empty_like(xp)
+        x[self.perm] = xp
+        return x
+
+    def quad(self, v) -> float:
+        """v^T Q~ v."""
+        vp = v[self.perm]
+        m = self.FpT @ vp
+        return float(m @ m + vp @ (self.diag * vp))
+
+
+def gram_times(sc, v) -> np.ndarray:
+    """Q v: with the dense Q when the problem holds it, else A^T (A v) + lam d^2 v (Q is
+    then never formed)."""
+    if "gram" in sc.__dict__:
+        return sc.gram @ v
+    return np.asarray(sc.A.T @ (sc.A @ v)).ravel() + sc.lam * sc.d ** 2 * v
+
+
 def make_gram_solver(Q: np.ndarray, factor: str, rank_tol: float):
-    if factor == "lowrank":
+    if factor in ("lowrank", "lowrank-q"):
         M, S = lowrank_factor(Q, rank_tol)
         return SpectralSolver(M, S, "lowrank")
     if factor == "eig":
@@ -268,14 +488,19 @@ def solve(problem, options: SolverOptions) -> Result:
     o = _options(options, tv=problem.scaled.has_tv)
     t_build = time.perf_counter()
     sc = problem.scaled
-    _ = (sc.gram, sc.Aty, sc.yty)  # built with the library's threads (BLAS-3), timed as build
+    # built with the library's threads (BLAS-3), timed as build; the default Tikhonov path
+    # factors A^T A alone and needs no Q
+    data_path = o["factor"] in ("lowrank", "lowrank-panels") and not sc.has_tv
+    _ = (sc.Aty, sc.yty) if data_path else (sc.gram, sc.Aty, sc.yty)
+    AtA = data_gram(sc) if o["factor"] == "lowrank" and data_path and o["rank_tol"] not in \
+        sc.__dict__.get("_admm_data_factor", {}) else None
     build_seconds = time.perf_counter() - t_build
     with threadpool_limits(limits=o["blas_threads"], user_api="blas"):
         if sc.has_tv:
             from .admm_tv import solve_tv
 
             return solve_tv(problem, options, o, build_seconds)
-        return _solve(problem, options, o, build_seconds)
+        return _solve(problem, options, o, build_seconds, AtA)
 
 
 def _start(problem, x0, project) -> np.ndarray:
@@ -289,9 +514,10 @@ def _start(problem, x0, project) -> np.ndarray:
     return project(problem.to_scaled(x0))
 
 
-def _solve(problem, options: SolverOptions, o: dict, build_seconds: float) -> Result:
+def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
+           AtA: np.ndarray | None = None) -> Result:
     sc = problem.scaled
-    Q, b, yty = sc.gram, sc.Aty, sc.yty
+    b, yty = sc.Aty, sc.yty
     n = sc.n
     K = sc.constraints
     project = projector(K)
@@ -301,7 +527,14 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float) -> Re
     tracer.start()
     t0 = tracer.t0
     deadline = t0 + options.time_limit
-    gram = make_gram_solver(Q, o["factor"], o["rank_tol"])
+    if o["factor"] in ("lowrank", "lowrank-panels"):
+        panels = o["factor"] == "lowrank-panels" and AtA is None and "gram" not in sc.__dict__ \
+            and isinstance(sc.A, np.ndarray)
+        gram = DataFactorSolver(*data_factor(sc, o["rank_tol"], AtA, panels=panels),
+                                sc.lam * sc.d ** 2)
+        del AtA
+    else:
+        gram = make_gram_solver(sc.gram, o["factor"], o["rank_tol"])
     factor_seconds = time.perf_counter() - t0
 
     rho, alpha = float(o["rho0"]), float(o["alpha"])
@@ -310,7 +543,7 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float) -> Re
     accel = Anderson(int(o["anderson"])) if o["anderson"] else None
     # (z, w): state of the (possibly accelerated) map; a warm start also sets the dual to its
     # optimality value y = -grad f(z) (exact at the optimum, where -grad f is normal to K)
-    w = np.zeros(n) if o["x0"] is None else (b2 - 2.0 * (Q @ z)) / rho
+    w = np.zeros(n) if o["x0"] is None else (b2 - 2.0 * gram_times(sc, z)) / rho
     z_out = z.copy()  # the latest plain ADMM z: always exactly feasible
     fallback, res_prev = None, np.inf
     status, k = "max_iter", 0
@@ -336,7 +569,7 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float) -> Re
                           1e-300)
             r_prim, r_dual = prim / scale_p, dual / scale_d
         if check:
-            Qz = Q @ zp
+            Qz = gram_times(sc, zp)
             zQz = float(zp @ Qz)
             f_z = zQz - float(b2 @ zp) + yty
             cert = (gram.quad(zp - xt) + max(zQz - gram.quad(zp), 0.0)
