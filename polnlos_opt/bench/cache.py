@@ -87,13 +87,31 @@ def _finite_array(z, key: str, shape: tuple, path) -> np.ndarray:
 
 
 def problem_info(path: Path) -> dict:
-    """Sizes of a problem file: n, m, n_components, image_rows, image_cols."""
+    """Sizes of a problem file (n, m, n_components, image_rows, image_cols) and its
+    regulariser and weight as its meta records them (regulariser, weight_rule, weight,
+    weight_rule_seconds; empty / None in files without them)."""
     with np.load(path, allow_pickle=False) as z:
         shape = z["image_shape"].tolist() if "image_shape" in z.files else []
         A_shape = z["A"].shape if "A" in z.files else tuple(z["A_shape"].tolist())
+        try:
+            meta = json.loads(str(z["meta_json"])) if "meta_json" in z.files else {}
+        except json.JSONDecodeError:
+            meta = {}
+        meta = meta if isinstance(meta, dict) else {}
         return {"n": int(A_shape[1]), "m": int(A_shape[0]), "n_components": int(z["n_components"]),
                 "image_rows": int(shape[0]) if shape else 0,
-                "image_cols": int(shape[1]) if len(shape) > 1 else 0}
+                "image_cols": int(shape[1]) if len(shape) > 1 else 0,
+                "regulariser": str(meta.get("regulariser", "")),
+                "weight_rule": str(meta.get("weight_rule", "")),
+                "weight": _float_or_none(meta.get("weight_relative")),
+                "weight_rule_seconds": _float_or_none(meta.get("weight_rule_seconds"))}
+
+
+def _float_or_none(v):
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return None
 
 
 def cached_problem_info(path: Path) -> dict | None:

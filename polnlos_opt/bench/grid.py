@@ -1,7 +1,7 @@
 """The scenario grid: a benchmark expands to problems and runs, each keyed by a content hash.
 
-Problems are keyed by a content hash of scene content, model, image, noise, seed, lambda and
-constraints; runs by problem, backend label and options, tier, time limit and seed, so a
+Problems are keyed by a content hash of scene content, model, image, noise, seed, lambda,
+constraints and (grid.regularisers other than Tikhonov at a number) regulariser and weight; runs by problem, backend label and options, tier, time limit and seed, so a
 rerun finds the runs it has already done. Problems that share a light-transport matrix
 (same ``Scene.ltm_hash()``, model and frames: black level, noise and I_max do not change it)
 share one ``ltm_key`` and are built by one prepare task.
@@ -44,19 +44,53 @@ class ProblemSpec:
     camera_noise: bool
     frames: str
     tikhonov: str
+    regulariser: str = ""  #: "" = Tikhonov at lam (files without grid.regularisers)
+    weight: float | str | None = None  #: a relative number or a rule (None: lam)
 
     @property
     def scenario(self) -> str:
         """Everything but the seed: runs of one scenario differ only by their noise draw."""
-        return (f"{self.scene.label}|{self.model}|bl={self.black_level:g}|noise={self.noise:g}"
+        text = (f"{self.scene.label}|{self.model}|bl={self.black_level:g}|noise={self.noise:g}"
                 f"|lam={self.lam:g}|{self.constraints}|{self.image}")
+        if self.regulariser:
+            w = self.weight if isinstance(self.weight, str) else f"{self.weight:g}"
+            text += f"|{self.regulariser}:{w}"
+        return text
 
     def task_fields(self) -> dict:
         """The fields a prepare task needs to build this problem (JSON-serialisable)."""
         return {"key": self.key, "model": self.model, "image": self.image, "noise": self.noise,
                 "seed": self.seed, "lam": self.lam, "constraints": self.constraints,
                 "camera_noise": self.camera_noise, "frames": self.frames, "tikhonov": self.tikhonov,
-                "black_level": self.black_level}
+                "black_level": self.black_level, "regulariser": self.regulariser,
+                "weight": self.weight}
+
+
+def regulariser_axis(bench: Benchmark, scene_label: str, model: str) -> list:
+    """(regulariser, weight, lam) of the grid for one scene and model: ("", None, lam) for
+    every lam of a file without ``grid.regularisers`` (and for "tikhonov" at a number: the
+    problem keys of the plain Tikhonov grid are unchanged); otherwise each applicable
+    regulariser at each of its weights, lam the weight (Tikhonov at a number), NaN (Tikhonov
+    at a rule: recorded once chosen) or TV_LAM (beside TV)."""
+    import math
+
+    from ..problem.regularisation import REGULARISERS, TV_LAM
+
+    if not bench.regularisers:
+        return [("", None, lam) for lam in bench.lams]
+    out = []
+    for r in bench.regularisers:
+        if not r.applies(scene_label, model):
+            continue
+        tikhonov = REGULARISERS[r.name].kind == "lam"
+        for w in (r.weights or tuple(bench.lams)):
+            if r.name == "tikhonov" and not isinstance(w, str):
+                out.append(("", None, float(w)))
+            elif tikhonov:
+                out.append((r.name, w, float(w) if not isinstance(w, str) else math.nan))
+            else:
+                out.append((r.name, w, TV_LAM))
+    return list(dict.fromkeys(out))
 
 
 @dataclass(frozen=True)
@@ -88,7 +122,7 @@ def expand(bench: Benchmark) -> tuple[dict, list]:
                                  "frames": bench.frames})
                 for image in bench.images:
                     for noise in bench.noise_levels:
-                        for lam in bench.lams:
+                        for reg, weight, lam in regulariser_axis(bench, sc.label, model):
                             for cons in bench.constraints:
                                 for seed in bench.seeds:
                                     random = noise > 0 or bench.camera_noise
@@ -98,13 +132,15 @@ def expand(bench: Benchmark) -> tuple[dict, list]:
                                               "constraints": cons, "camera_noise": bench.camera_noise,
                                               "frames": bench.frames, "tikhonov": bench.tikhonov,
                                               "data": DATA_ID}
+                                    if reg:
+                                        fields.update(regulariser=reg, weight=weight)
                                     key = _hash(fields)
                                     ps = problems.setdefault(key, ProblemSpec(
                                         key=key, ltm_key=ltm_key, scene=sc, scene_hash=h,
                                         model=model, image=image, black_level=bl, noise=noise,
                                         seed=pseed, lam=lam, constraints=cons,
                                         camera_noise=bench.camera_noise, frames=bench.frames,
-                                        tikhonov=bench.tikhonov))
+                                        tikhonov=bench.tikhonov, regulariser=reg, weight=weight))
                                     for tier in bench.tiers:
                                         for b in bench.backends:
                                             if not b.scheduled(sc.label, model):

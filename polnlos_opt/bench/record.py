@@ -156,6 +156,15 @@ class RunRecord(Record):
                                     "intervals", None)
     rhat_max: float | None = col("samplers: largest R-hat", None)
     converged: bool | None = col("samplers: every convergence check passed", None)
+    regulariser: str = col("regulariser: tikhonov, tikhonov-all, tv or tv-s012 "
+                           "(problem.regularisation)", "")
+    weight_rule: str = col("how the weight was set: 'number', or the rule that chose it "
+                           "(quasi-optimality, l-curve, discrepancy; oracle uses the truth)", "")
+    weight: float | None = col("relative weight of the regulariser (lam for Tikhonov, tv_weight "
+                               "for TV)", None)
+    weight_rule_seconds: float | None = col("time of the weight rule (all its search solves), "
+                                            "s, once per problem, outside the timed solves; 0 "
+                                            "for a number", None)
 
 
 @dataclass

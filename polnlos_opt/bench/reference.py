@@ -10,6 +10,8 @@ optimum on the shipped problems: the quadratic form's own gap leaves y^T y out),
 Every candidate is certified independently of the backend that produced it; the one with the
 smallest certified gap is the reference. Measured on the default benchmark's thesis-32 linear
 problem (n = 2700, 1 core): Clarabel 12 s, certified gap 2.4e-8; + admm + polish 2.3e-11.
+A TV problem is certified by its own Lagrangian bound (:func:`~polnlos_opt.problem.certificate.certify`)
+and stops at ``TV_CERTIFIED_TARGET`` (no polish).
 """
 
 from __future__ import annotations
@@ -27,6 +29,10 @@ CERTIFIED_TARGET = 1e-10
 #: the admm stage stops at this certified gap (its own, on a low-rank Q~ <= Q; the polish
 #: after it closes the rest)
 ADMM_TARGET = 1e-10
+#: TV problems: their certificate is the Lagrangian bound at the best TV dual (no polish);
+#: a reference certified to this gap verifies the mid tier (1e-6), and admm's last decades
+#: on TV cost minutes (results/tv/README.md), so the admm stage stops here
+TV_CERTIFIED_TARGET = 1e-7
 #: Clarabel's cost grows ~ n^3 (9-60 s at 2700 unknowns): above this it is not tried
 CLARABEL_MAX_N = 6000
 
@@ -42,6 +48,7 @@ def certified_reference(problem, *, time_limit: float, clarabel_x=None,
     t0 = time.perf_counter()
     deadline = t0 + time_limit
     candidates = []
+    target = TV_CERTIFIED_TARGET if problem.has_tv else CERTIFIED_TARGET
 
     def add(source, x, seconds):
         if x is None or not np.all(np.isfinite(x)):
@@ -57,7 +64,7 @@ def certified_reference(problem, *, time_limit: float, clarabel_x=None,
         clarabel_x = res.x if res.status in ("optimal", "max_iter", "time_limit") else None
     add("clarabel", clarabel_x, clarabel_seconds)
     for _ in range(2):  # admm (time-boxed) then polish; twice when still short
-        if candidates and min(c["cert"].certified_gap for c in candidates) <= CERTIFIED_TARGET:
+        if candidates and min(c["cert"].certified_gap for c in candidates) <= target:
             break
         start = min(candidates, key=lambda c: c["cert"].certified_gap) if candidates else None
         box = min(deadline - time.perf_counter(), max(20.0, 3.0 * clarabel_seconds))
@@ -68,10 +75,11 @@ def certified_reference(problem, *, time_limit: float, clarabel_x=None,
         if start is not None:
             extra["x0"] = start["x"]
         res = backends.run(problem, "admm", backends.SolverOptions(
-            tol=ADMM_TARGET, max_iter=1_000_000, time_limit=box, extra=extra))
+            tol=target if problem.has_tv else ADMM_TARGET, max_iter=1_000_000, time_limit=box,
+            extra=extra))
         label = (start["source"] + "+admm") if start is not None else "admm"
         add(label, res.x, time.perf_counter() - t1)
-        if time.perf_counter() < deadline:
+        if time.perf_counter() < deadline and not problem.has_tv:
             t1 = time.perf_counter()
             x_pol, cert = polish(problem, candidates[-1]["x"], target=CERTIFIED_TARGET / 10)
             candidates.append({"source": label + "+polish", "x": x_pol, "cert": cert,
@@ -92,4 +100,4 @@ def certified_reference(problem, *, time_limit: float, clarabel_x=None,
                            for c in candidates]}
 
 
-__all__ = ["ADMM_TARGET", "CERTIFIED_TARGET", "CLARABEL_MAX_N", "certified_reference"]
+__all__ = ["ADMM_TARGET", "CERTIFIED_TARGET", "TV_CERTIFIED_TARGET", "CLARABEL_MAX_N", "certified_reference"]

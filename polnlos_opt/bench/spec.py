@@ -26,6 +26,23 @@ A benchmark is a TOML file (built-in ones in ``polnlos_opt/bench/benchmarks/``):
     lams = [1e-4]                 # relative Tikhonov weight (problem.assemble.make_problem)
     constraints = ["exact"]
     seeds = [0, 1]                # noise seed (problems with noise 0 ignore it)
+    regularisers = ["tikhonov"]   # optional axis (this default): names or tables, see below
+
+``grid.regularisers`` (optional; default ``["tikhonov"]``, the Tikhonov weight axis being
+``lams``) names regularisers of :mod:`polnlos_opt.problem.regularisation` (tikhonov,
+tikhonov-all, tv, tv-s012). A plain name takes the weights ``lams`` (Tikhonov) or
+``["quasi-optimality"]`` (TV); a table sets its own weight axis and where it applies::
+
+    regularisers = ["tikhonov", { name = "tv", weights = ["quasi-optimality", 1e-5],
+                                  scenes = ["glossy-close"], models = ["linear"] }]
+
+A weight is a relative number >= 0 or a rule (quasi-optimality, l-curve, discrepancy, or
+oracle, which uses the truth). A rule is evaluated once per problem when the problem is
+built (the prepare task: admm search solves, each capped at the benchmark's ``time_limit``),
+outside every timed solve; its chosen weight and its time are recorded in every run row
+(``regulariser``, ``weight_rule``, ``weight``, ``weight_rule_seconds``). A TV problem keeps
+the small Tikhonov term ``TV_LAM`` beside TV. ``scenes`` / ``models`` restrict the
+regulariser to those scene labels and models (empty: everywhere).
 
 or, instead of the ``backends`` list, one table per backend (keys: name, label, tol,
 max_iter, time_limit, trace, extra; and ``module`` = "file.py" or "pkg.mod", custom
@@ -69,6 +86,8 @@ _TOP_KEYS = {"name", "description", "time_limit", "reference_time_limit", "tier"
              "trace", "save_x", "camera_noise", "frames", "tikhonov", "grid", "backends"}
 _GRID_KEYS = ("scenes", "models", "images", "black_levels", "noise_levels", "lams",
               "constraints", "seeds")
+_OPTIONAL_GRID_KEYS = ("regularisers",)
+_REGULARISER_KEYS = {"name", "weights", "scenes", "models"}
 _BACKEND_KEYS = {"name", "label", "module", "tol", "max_iter", "time_limit", "trace", "extra",
                  "scenes", "models"}
 _SCENE_KEYS = {"scene", "label", "rho_max", "wall", "monitor", "camera", "ambient", "occluder",
@@ -130,6 +149,21 @@ class BackendSpec:
                 "verbose": False, "extra": dict(self.extra)}
 
 
+@dataclass(frozen=True)
+class RegulariserSpec:
+    """A regulariser of the grid with its weight axis (numbers and rule names) and where it
+    applies (scene labels and models; empty: everywhere)."""
+
+    name: str
+    weights: tuple  #: relative numbers or rule names; () for "tikhonov": the grid's lams
+    scenes: tuple = ()
+    models: tuple = ()
+
+    def applies(self, scene_label: str, model: str) -> bool:
+        return ((not self.scenes or scene_label in self.scenes)
+                and (not self.models or model in self.models))
+
+
 @dataclass
 class Benchmark:
     """A validated benchmark (see the module docstring); the grid axes are lists."""
@@ -155,6 +189,8 @@ class Benchmark:
     seeds: list
     backends: list
     source: str = ""  #: the TOML text it was read from
+    #: RegulariserSpec list; empty: Tikhonov at the lams (files without grid.regularisers)
+    regularisers: list = field(default_factory=list)
 
     def n_runs(self) -> int:
         """Number of runs of the grid (:func:`.grid.expand`)."""
@@ -354,6 +390,65 @@ def _backend_spec(entry, i: int, allow_custom: bool) -> list[BackendSpec]:
                         time_limit=tl, trace=trace, extra=extra, **only)]
 
 
+def _regulariser_specs(grid: dict, scenes: list, models: list) -> list:
+    """The grid's ``regularisers`` axis (module docstring), validated."""
+    from ..problem.regularisation import DEFAULT_RULE, REGULARISERS, WEIGHT_RULES, parse_weight
+
+    raw = grid.get("regularisers")
+    if raw is None:
+        return []
+    raw = raw if isinstance(raw, list) else [raw]
+    if not raw:
+        raise BenchmarkError("grid.regularisers: empty list, so the grid has no runs")
+    out = []
+    for i, entry in enumerate(raw):
+        where = f"grid.regularisers[{i}]"
+        if isinstance(entry, str):
+            entry = {"name": entry}
+        if not isinstance(entry, dict) or "name" not in entry:
+            raise BenchmarkError(f"{where}: expected a regulariser name or a table with 'name', "
+                                 f"got {entry!r}")
+        unknown = sorted(set(entry) - _REGULARISER_KEYS)
+        if unknown:
+            raise BenchmarkError(f"{where}: unknown key(s) {unknown}; allowed: "
+                                 f"{sorted(_REGULARISER_KEYS)}")
+        name = entry["name"]
+        if not isinstance(name, str) or name not in REGULARISERS:
+            raise BenchmarkError(f"{where}.name: unknown regulariser {name!r}; valid: "
+                                 f"{list(REGULARISERS)}")
+        kind = REGULARISERS[name].kind
+        if "weights" in entry:
+            ws = entry["weights"] if isinstance(entry["weights"], list) else [entry["weights"]]
+            if not ws:
+                raise BenchmarkError(f"{where}.weights: empty list, so the grid has no runs")
+            for w in ws:
+                if isinstance(w, str) and w not in WEIGHT_RULES:
+                    raise BenchmarkError(f"{where}.weights: {w!r} is neither a number nor a "
+                                         f"rule {list(WEIGHT_RULES)}")
+            try:
+                ws = tuple(parse_weight(w) for w in ws)
+            except ValueError as e:
+                raise BenchmarkError(f"{where}.weights: {str(e).removeprefix('weight: ')}") from None
+            if len(set(ws)) != len(ws):
+                raise BenchmarkError(f"{where}.weights: repeated values {list(ws)}")
+        else:
+            ws = () if kind == "lam" else (DEFAULT_RULE,)
+        only = {}
+        for key, allowed in (("scenes", [sc.label for sc in scenes]), ("models", models)):
+            v = entry.get(key, [])
+            if not isinstance(v, list) or not all(isinstance(x, str) and x for x in v):
+                raise BenchmarkError(f"{where}.{key}: expected a list of names, got {v!r}")
+            bad = sorted(set(v) - set(allowed))
+            if bad:
+                raise BenchmarkError(f"{where}.{key}: {bad} not in the grid's {key} {allowed}")
+            only[key] = tuple(v)
+        out.append(RegulariserSpec(name=name, weights=ws, **only))
+    keys = [(r.name, r.weights, r.scenes, r.models) for r in out]
+    if len(set(keys)) != len(keys):
+        raise BenchmarkError("grid.regularisers: repeated entries")
+    return out
+
+
 def benchmark_from_dict(data: dict, *, base_dir: Path = Path("."), source: str = "",
                         allow_custom_backends: bool = False) -> Benchmark:
     """Validate a parsed benchmark mapping (see the module docstring for the schema)."""
@@ -390,12 +485,13 @@ def benchmark_from_dict(data: dict, *, base_dir: Path = Path("."), source: str =
     grid = data.get("grid")
     if not isinstance(grid, dict):
         raise BenchmarkError("grid: missing [grid] table")
-    unknown = sorted(set(grid) - set(_GRID_KEYS))
+    unknown = sorted(set(grid) - set(_GRID_KEYS) - set(_OPTIONAL_GRID_KEYS))
     if "backends" in unknown:
         raise BenchmarkError("grid.backends: 'backends' is a top-level key; write it before the "
                              "[grid] table (in TOML every key after [grid] belongs to it)")
     if unknown:
-        raise BenchmarkError(f"grid: unknown key(s) {unknown}; allowed: {list(_GRID_KEYS)}")
+        raise BenchmarkError(f"grid: unknown key(s) {unknown}; allowed: "
+                             f"{list(_GRID_KEYS) + list(_OPTIONAL_GRID_KEYS)}")
     scenes = [_scene_spec(e, i, Path(base_dir)) for i, e in enumerate(_list(grid, "scenes"))]
     labels = [s.label for s in scenes]
     if len(set(labels)) != len(labels):
@@ -442,4 +538,5 @@ def benchmark_from_dict(data: dict, *, base_dir: Path = Path("."), source: str =
                      camera_noise=_flag(data, "camera_noise", True), frames=frames,
                      tikhonov=tikhonov, scenes=scenes, models=models, images=images,
                      black_levels=bls, noise_levels=noise, lams=lams, constraints=cons,
-                     seeds=seeds, backends=backend_specs, source=source)
+                     seeds=seeds, backends=backend_specs, source=source,
+                     regularisers=_regulariser_specs(grid, scenes, models))

@@ -403,9 +403,12 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
         if key in info:
             problem_ready(key)
         else:
-            groups.setdefault(problems[key].ltm_key, []).append(problems[key])
+            # a regulariser's problems (their rules solve for long) prepare on their own
+            groups.setdefault((problems[key].ltm_key, problems[key].regulariser),
+                              []).append(problems[key])
     for group in groups.values():
-        submit(prepare_task(group, out, threads=max(1, (os.cpu_count() or 1) // executor.jobs)))
+        submit(prepare_task(group, out, threads=max(1, (os.cpu_count() or 1) // executor.jobs),
+                            rule_time_limit=bench.time_limit))
 
     def fail_problem(key, why):
         errors[key] = why
@@ -493,17 +496,20 @@ def reference_objective(ref: ReferenceRecord):
     return None
 
 
-def prepare_task(group: list[ProblemSpec], out: Path, threads: int = 1) -> dict:
-    """The prepare task of problems sharing one ``ltm_key``: LTM and problem files in ``out``."""
+def prepare_task(group: list[ProblemSpec], out: Path, threads: int = 1,
+                 rule_time_limit: float = 30.0) -> dict:
+    """The prepare task of problems sharing one ``ltm_key``: LTM and problem files in ``out``
+    (weight rules: each search solve capped at ``rule_time_limit`` s)."""
     sc, ltm_key = group[0].scene, group[0].ltm_key
-    return {"kind": "prepare", "id": ltm_key,
+    task_id = ltm_key + (f"-{group[0].regulariser}" if group[0].regulariser else "")
+    return {"kind": "prepare", "id": task_id, "rule_time_limit": rule_time_limit,
             "scene": {"label": sc.label, "base": sc.base, "overrides": sc.overrides},
             "ltm_path": str(out / "cache" / "ltm" / f"{ltm_key}.npz"),
             "problems": [{**ps.task_fields(), "scene_hash": ps.scene_hash,
                           "path": str(out / "cache" / "problems" / f"{ps.key}.npz")}
                          for ps in group],
             "hard_limit": PREPARE_TIME_LIMIT, "time_limit": PREPARE_TIME_LIMIT,
-            "log_path": str(out / "logs" / f"prepare-{ltm_key}.log"), "threads": threads}
+            "log_path": str(out / "logs" / f"prepare-{task_id}.log"), "threads": threads}
 
 
 def reference_options(time_limit: float) -> dict:
@@ -569,7 +575,8 @@ def record_run(tbl: dict, r: RunSpec, res: dict, ref: ReferenceRecord, info: dic
     rec = RunRecord(
         run_id=r.run_id, attempt=attempt, benchmark=bench.name, scenario=ps.scenario,
         problem_key=ps.key, scene=ps.scene.label, scene_hash=ps.scene_hash, model=ps.model,
-        image=ps.image, black_level=ps.black_level, noise=ps.noise, lam=ps.lam,
+        image=ps.image, black_level=ps.black_level, noise=ps.noise,
+        lam=ps.lam if math.isfinite(ps.lam) else info.get("weight"),
         constraints=ps.constraints, seed=r.seed, **info, backend=r.backend.label,
         backend_name=r.backend.name, options=r.options, tier=r.tier, tier_tol=TIERS[r.tier],
         time_limit=r.options["time_limit"], **outcome, killed=bool(res.get("killed", False)),

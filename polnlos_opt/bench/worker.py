@@ -63,7 +63,9 @@ def _register_custom(label: str, module: str) -> None:
 
 
 def prepare(task: dict, send) -> dict:
-    """Build (or load) the LTM once and every listed problem on it.
+    """Build (or load) the LTM once and every listed problem on it; a problem whose weight
+    is a rule has it evaluated here (admm search solves, each capped at
+    ``task["rule_time_limit"]``), outside every timed solve, its time in the problem's meta.
 
     Returns ``{"problems": {key: problem_info}, "errors": {key: why}}``.
     """
@@ -82,10 +84,24 @@ def prepare(task: dict, send) -> dict:
                 raise BenchmarkError(f"scene {spec.label}: content changed since the sweep started")
             if ltm is None:
                 ltm = load_or_build_ltm(scene, pt["model"], pt["frames"], ltm_path)
-            p = make_problem(scene, pt["model"], image=pt["image"], noise=pt["noise"],
-                             camera_noise=pt["camera_noise"], seed=pt["seed"], lam=pt["lam"],
-                             constraints=pt["constraints"], tikhonov=pt["tikhonov"],
-                             frames=pt["frames"], ltm=ltm)
+            def build(**kw):
+                kw.setdefault("tikhonov", pt["tikhonov"])
+                return make_problem(scene, pt["model"], image=pt["image"], noise=pt["noise"],
+                                    camera_noise=pt["camera_noise"], seed=pt["seed"],
+                                    constraints=pt["constraints"], frames=pt["frames"], ltm=ltm,
+                                    **kw)
+
+            if pt.get("regulariser"):  # grid.regularisers: a number, or a rule evaluated here
+                from ..solvers.weight_search import regularised_problem
+
+                lam = pt["lam"] if pt["lam"] == pt["lam"] else None
+                p, _ = regularised_problem(
+                    build, pt["regulariser"], pt["weight"], lam=lam,
+                    time_limit=float(task.get("rule_time_limit", 30.0)))
+            else:
+                p = build(lam=pt["lam"])
+                p.meta.update(regulariser="tikhonov", weight_rule="number",
+                              weight_relative=pt["lam"], weight_rule_seconds=0.0)
             out["problems"][pt["key"]] = save_cached_problem(p, Path(pt["path"]))
         except (forward.SceneError, ValueError, MemoryError, OSError) as e:
             out["errors"][pt["key"]] = f"{type(e).__name__}: {e}"

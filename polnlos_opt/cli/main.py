@@ -167,15 +167,140 @@ def cmd_ltm(args) -> int:
 
 
 def _problem_from_args(args):
+    """The problem of the command's flags (:func:`problem_and_rule`, without the rule)."""
+    return problem_and_rule(args)[0]
+
+
+def weight_type(text: str):
+    """The argparse type of ``--weight``: a finite number >= 0 or a rule name."""
+    from ..problem.regularisation import parse_weight
+
+    try:
+        return parse_weight(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e).removeprefix("weight: ")) from None
+
+
+def weight_grid_type(text: str) -> tuple:
+    """The argparse type of ``--weight-grid``: ``lo,hi,count``."""
+    from ..problem.regularisation import parse_grid
+
+    try:
+        return parse_grid(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e).removeprefix("weight grid: ")) from None
+
+
+def resolve_weight(args):
+    """(regulariser name, weight: a number or a rule, lam beside TV or None) of the flags.
+
+    ``--lam`` is the Tikhonov weight: with a Tikhonov regulariser it is the weight (given
+    together with a different ``--weight``, CLIError), beside TV the small Tikhonov term
+    (default :data:`~polnlos_opt.problem.regularisation.TV_LAM`). No weight given: the
+    default rule."""
+    from ..problem.regularisation import DEFAULT_RULE, regulariser
+
+    name = getattr(args, "regulariser", None) or "tikhonov"
+    if name == "tikhonov" and getattr(args, "tikhonov", "s0") == "identity":
+        name = "tikhonov-all"
+    kind = regulariser(name).kind
+    lam, weight = getattr(args, "lam", None), getattr(args, "weight", None)
+    if kind == "lam":
+        if lam is not None and weight is not None and weight != lam:
+            raise CLIError(f"--lam {lam:g} and --weight {weight}: both set the Tikhonov weight; "
+                           f"give one")
+        return name, (weight if weight is not None else lam if lam is not None
+                      else DEFAULT_RULE), None
+    return name, (weight if weight is not None else DEFAULT_RULE), lam
+
+
+def problem_and_rule(args):
+    """(problem, RuleOutcome or None) of a command's flags: the ``--problem`` file as it is
+    (``--weight`` a number reweights its own regulariser), or the scene's problem with
+    ``--regulariser`` at ``--weight`` (a rule is evaluated here, by admm search solves)."""
     from ..problem.io import load_problem
     from ..problem.assemble import make_problem
+    from ..problem.regularisation import check_rule_possible
 
     if getattr(args, "problem", None):
-        return load_problem(args.problem)
-    return make_problem(_scene(args), args.model, image=args.image, noise=args.noise,
-                        camera_noise=args.camera_noise, seed=args.seed, lam=args.lam,
-                        constraints=args.constraints, tikhonov=args.tikhonov, frames=args.frames,
-                        data=args.data, subdivide=args.subdivide)
+        p = load_problem(args.problem)
+        if getattr(args, "regulariser", None):
+            raise CLIError("--regulariser: a problem file carries its own regulariser; "
+                           "give --scene instead, or --weight to reweight the file's")
+        weight = getattr(args, "weight", None)
+        if weight is None:
+            return p, None
+        kind = "tv_weight" if p.has_tv else "lam"
+        if isinstance(weight, str):
+            check_rule_possible(weight, p)
+            raise CLIError(f"--weight {weight}: a rule needs the problem built from --scene "
+                           f"(a problem file is solved at its own weights)")
+        from ..problem.weights import reweighted
+        return reweighted(p, kind, weight), None
+    from ..solvers.weight_search import regularised_problem
+
+    name, weight, lam = resolve_weight(args)
+    scene = _scene(args)
+
+    def build(**kw):
+        return make_problem(scene, args.model, image=args.image, noise=args.noise,
+                            camera_noise=args.camera_noise, seed=args.seed,
+                            constraints=args.constraints, frames=args.frames,
+                            data=args.data, subdivide=args.subdivide, **kw)
+
+    return regularised_problem(build, name, weight, lam=lam,
+                               grid=getattr(args, "weight_grid", None),
+                               time_limit=min(getattr(args, "time_limit", 30.0), 30.0))
+
+
+def rule_fields(p, outcome) -> dict:
+    """The regulariser and weight of ``p`` for text and --json output (the rule's curve
+    when a rule chose the weight)."""
+    return {"regulariser": p.meta.get("regulariser"),
+            "weight_rule": p.meta.get("weight_rule"),
+            "weight": p.meta.get("weight_relative"),
+            "weight_rule_seconds": p.meta.get("weight_rule_seconds"),
+            "rule": outcome.summary() if outcome is not None else None}
+
+
+def print_rule(fields: dict) -> None:
+    """The chosen weight and, for a rule, its criterion over the weights tried."""
+    if fields.get("regulariser") is None:
+        return
+    rule = fields.get("rule")
+    if rule is None:
+        print(f"regulariser {fields['regulariser']}, weight {fields['weight']:.4g} (given)")
+        return
+    print(f"regulariser {fields['regulariser']}, weight {rule['weight']:.4g} chosen by "
+          f"{rule['label']} in {rule['seconds']:.1f} s ({rule['solves']} search solves, "
+          f"{'interior' if rule['interior'] else 'AT AN END of the grid'}; statuses "
+          f"{','.join(rule['statuses'])})")
+    print(f"  {'weight':>10s}  {rule['rule']}: {rule['criterion_name']}")
+    for w, c in zip(rule["weights"], rule["criterion"]):
+        mark = "  <- chosen" if w == rule["weight"] else ""
+        print(f"  {w:10.3g}  {'' if c is None else f'{c:.4g}'}{mark}")
+
+
+def write_rule(out_dir, fields: dict) -> list:
+    """weight_rule.json and weight_rule.png (the rule's criterion over the weights tried) in
+    ``out_dir`` when a rule chose the weight; returns the paths written."""
+    import json
+
+    from ..problem.regularisation import RuleOutcome, plot_rule
+
+    rule = fields.get("rule")
+    if rule is None:
+        return []
+    out = Path(out_dir)
+    tmp = out / "weight_rule.json.tmp"
+    tmp.write_text(json.dumps(fields, indent=1, allow_nan=False, default=str))
+    tmp.replace(out / "weight_rule.json")
+    curve = RuleOutcome(rule["rule"], rule["kind"], rule["weight"], np.zeros(0), rule["weights"],
+                        [np.nan if c is None else c for c in rule["criterion"]], [], [],
+                        rule["seconds"], rule["solves"], rule["interior"], rule["uses_truth"])
+    plot_rule(curve, out / "weight_rule.png",
+              f"{fields['regulariser']}: {rule['label']}, chosen {rule['weight']:.3g}")
+    return [str(out / "weight_rule.json"), str(out / "weight_rule.png")]
 
 
 def cmd_export_problem(args) -> int:
@@ -184,14 +309,21 @@ def cmd_export_problem(args) -> int:
     writable_file("--out", args.out)
     if Path(args.out).suffix.lower() not in (".npz", ".mat"):
         raise CLIError(f"--out {args.out}: the problem file must end in .npz or .mat")
-    p = _problem_from_args(args)
+    p, outcome = problem_and_rule(args)
     path = save_problem(p, args.out)
     info = {"out": str(path), "m": p.m, "n": p.n, "n_components": p.n_components, "lam": p.lam,
-            "constraints": p.constraints, "model": p.meta.get("model"),
-            "data": p.meta.get("data"), "model_mismatch": p.meta.get("model_mismatch")}
+            "tv_weight": p.tv_weight, "constraints": p.constraints, "model": p.meta.get("model"),
+            "data": p.meta.get("data"), "model_mismatch": p.meta.get("model_mismatch"),
+            **rule_fields(p, outcome)}
+    if outcome is not None:
+        rule_dir = Path(args.out).with_suffix("")
+        rule_dir = rule_dir.parent / (rule_dir.name + "_weight_rule")
+        rule_dir.mkdir(parents=True, exist_ok=True)
+        info["rule_files"] = write_rule(rule_dir, rule_fields(p, outcome))
     if args.json:
         print_json(info)
     else:
+        print_rule(info)
         print(f"wrote {path}: A {p.m} x {p.n}, {p.n_components} component(s) per pixel, "
               f"lam {p.lam:.4g}, constraints {p.constraints}")
         if p.meta.get("model_mismatch") is not None:
@@ -298,7 +430,7 @@ def cmd_solve(args) -> int:
 
     if args.out:
         writable_dir("--out", args.out)
-    p = _problem_from_args(args)
+    p, outcome = problem_and_rule(args)
     opts = solvers.SolverOptions(tol=args.tol, max_iter=args.max_iter, time_limit=args.time_limit)
     res = solvers.run(p, args.backend, opts)
     reference = None
@@ -324,13 +456,17 @@ def cmd_solve(args) -> int:
            "data": p.meta.get("data"), "model_mismatch": p.meta.get("model_mismatch"),
            "model_warnings": p.meta.get("model_warnings", []),
            "reference": verdict["reference"],
-           "reference_status": reference["status"] if reference else None}
+           "reference_status": reference["status"] if reference else None,
+           **rule_fields(p, outcome)}
     if args.out and finite:
         _write_solution(args.out, p, res)
         out["out"] = args.out
+    if args.out:
+        out["rule_files"] = write_rule(args.out, rule_fields(p, outcome))
     if args.json:
         print_json(out)
     else:
+        print_rule(out)
         print(f"{args.backend}: {res.status} ({res.message})")
         print(f"verdict: {verdict['reason']}")
         for k in ("objective", "relative_gap", "certified_gap", "max_violation", "optimality",
@@ -379,14 +515,36 @@ def _add_problem_args(s, scene: str = "thesis", noise: float = 0.0) -> None:
     s.add_argument("--subdivide", type=number(int, min=1, max=8), default=2, metavar="N",
                    help="physics data: monitor pixels and wall patches split N x N, 1 to 8")
     s.add_argument("--seed", type=SEED, default=0, help="seed of the camera and Gaussian noise, >= 0")
-    s.add_argument("--lam", type=number(float, min=0, max=1e6), default=1e-4,
+    s.add_argument("--lam", type=number(float, min=0, max=1e6), default=None,
                    help="Tikhonov weight relative to ||A||_2^2 (stored: lam * ||A||_2^2), 0 to "
-                        "1e6 (beyond, the regulariser alone decides and the scaling overflows)")
+                        "1e6 (beyond, the regulariser alone decides and the scaling overflows); "
+                        "with a Tikhonov --regulariser the same as --weight; beside TV the small "
+                        "Tikhonov term (default 1e-7)")
     s.add_argument("--tikhonov", choices=("s0", "identity"), default="s0",
                    help="Tikhonov operator: s0 only, or every component")
+    add_regulariser_args(s)
     s.add_argument("--constraints", choices=FRAMES, default="exact",
                    help="exact Stokes cone, or the thesis's clipped form")
     s.add_argument("--json", action="store_true", help="one line of JSON on stdout")
+
+
+def add_regulariser_args(s) -> None:
+    """--regulariser, --weight, --weight-grid (shared by solve, export-problem, uq,
+    reconstruct)."""
+    from ..problem.regularisation import DEFAULT_GRIDS, DEFAULT_RULE, REGULARISERS, WEIGHT_RULES
+
+    s.add_argument("--regulariser", choices=list(REGULARISERS), default=None,
+                   help="; ".join(f"{k}: {v.description}" for k, v in REGULARISERS.items())
+                        + " (default: tikhonov, or tikhonov-all with --tikhonov identity)")
+    s.add_argument("--weight", type=weight_type, default=None, metavar="NUMBER|RULE",
+                   help=f"the regulariser's weight, relative (as --lam): a number >= 0 or a "
+                        f"rule evaluated on this problem: {', '.join(WEIGHT_RULES)} (oracle "
+                        f"uses the ground truth: simulated scenes only). default: {DEFAULT_RULE} "
+                        f"(or --lam when given); the chosen weight and the rule's curve are "
+                        f"printed, and saved with --out")
+    grids = "; ".join(f"{k} {lo:g},{hi:g},{n}" for k, (lo, hi, n) in DEFAULT_GRIDS.items())
+    s.add_argument("--weight-grid", type=weight_grid_type, default=None, metavar="LO,HI,COUNT",
+                   help=f"geometric grid of relative weights a rule tries (default: {grids})")
 
 
 LTM_EPILOG = """example:
@@ -401,6 +559,7 @@ The file's schema: polnlos_opt/problem/io.py (version 2)."""
 SOLVE_EXAMPLES = """
 examples:
   polnlos solve                                   # tiny scene, 1% noise, Clarabel, verified
+  polnlos solve --scene glossy-close --regulariser tv --backend admm --out out/  # weight by rule
   polnlos solve --scene glossy-close --backend admm --noise 1e-3 --lam 1e-5 --out out/
   polnlos solve --problem P.npz --backend ipopt --json"""
 

@@ -2,7 +2,8 @@
 backends: a dual bound d <= f* from a dual feasible point, and a polish that makes it tight.
 
 Problem (scaled units, :attr:`Problem.scaled`): f(u) = ||A u - y||^2 + lam ||d * u||^2 over
-K. For ANY point v (feasible or not) f is convex, so with g = grad f(v) and sigma_K the
+K. (A TV problem is certified by its own Lagrangian bound instead, :func:`_certify_tv`:
+objective and bound include the TV term; :func:`polish` leaves it as it is.) For ANY point v (feasible or not) f is convex, so with g = grad f(v) and sigma_K the
 support function of the compact K (closed form per pixel),
 
     f* >= f(v) + min_{u in K} g^T (u - v) = f(v) - g^T v - sigma_K(-g) =: d(v)
@@ -112,6 +113,8 @@ def certify(problem, x, dual_point=None) -> Certificate:
     default x itself, the Frank-Wolfe bound). Valid for any dual point."""
     sc = problem.scaled
     u = problem.to_scaled(problem._check_x(x))
+    if sc.has_tv:
+        return _certify_tv(problem, x, u)
     v = u if dual_point is None else problem.to_scaled(problem._check_x(dual_point))
     r, _ = _residual_and_gradient(sc, u)
     f_hat = float(np.sum(r * r) + sc.lam * np.sum((np.asarray(sc.d, r.dtype) * u) ** 2))
@@ -121,6 +124,26 @@ def certify(problem, x, dual_point=None) -> Certificate:
     floor = max(f_hat, GAP_FLOOR * sc.yty, np.finfo(float).tiny)
     return Certificate(objective=scale * f_hat, bound=scale * (f_hat - gap_hat),
                        certified_gap=gap_hat / floor, bregman=bregman, support=support,
+                       max_violation=problem.max_violation(x))
+
+
+def _certify_tv(problem, x, u) -> Certificate:
+    """The certificate of a TV problem (:func:`polnlos_opt.problem.core.dual_gap` at the best
+    TV dual, :func:`~polnlos_opt.problem.core.best_tv_dual`): the objective includes the TV
+    term, the bound is the Lagrangian's; a failed dual program gives an infinite gap."""
+    from .core import best_tv_dual, dual_gap
+
+    sc = problem.scaled
+    scale = problem.alpha ** 2
+    p = best_tv_dual(sc, u)
+    if p is None:
+        f_hat = sc.objective(u)
+        return Certificate(objective=scale * f_hat, bound=-np.inf, certified_gap=np.inf,
+                           bregman=0.0, support=np.inf, max_violation=problem.max_violation(x))
+    gap_hat, f_hat = dual_gap(sc, u, p)
+    floor = max(f_hat, GAP_FLOOR * sc.yty, np.finfo(float).tiny)
+    return Certificate(objective=scale * f_hat, bound=scale * (f_hat - gap_hat),
+                       certified_gap=gap_hat / floor, bregman=0.0, support=gap_hat,
                        max_violation=problem.max_violation(x))
 
 
@@ -205,6 +228,8 @@ def polish(problem, x, *, rounds: int = 4, tol: float = ACTIVE_TOL, prox: float 
     best_x = problem.project(problem._check_x(x)) if problem.max_violation(x) > 0 else \
         np.asarray(x, float)
     best = certify(problem, best_x)
+    if sc.has_tv:  # the faces of a TV problem include its flat groups: no polish here
+        return best_x, best
     u = problem.to_scaled(best_x)
     for _ in range(rounds):
         v = _newton_point(sc, u, tol, prox, sweeps)

@@ -179,10 +179,30 @@ def _choice(kind, curve, i) -> WeightChoice:
                         [(p.weight, p.residual_sq) for p in curve])
 
 
-def quasi_optimal_weight(kind: str, curve: list[CurvePoint]) -> WeightChoice:
+def quasi_step(curve: list[CurvePoint], k: int, relative: bool = False) -> float:
+    """||x_k - x_k+1|| (problem units), divided by ||x_k|| when ``relative``."""
+    step = float(np.linalg.norm(curve[k].x - curve[k + 1].x))
+    return step / max(float(np.linalg.norm(curve[k].x)), np.finfo(float).tiny) if relative else step
+
+
+def quasi_optimal_weight(kind: str, curve: list[CurvePoint], *,
+                         interior: bool = False, relative: bool = False) -> WeightChoice:
     """The quasi-optimality choice on a weight curve (module docstring): w_k with the smallest
-    ||x_k - x_k+1||; ``bracketed`` is False when it is an end of the grid."""
-    steps = [float(np.linalg.norm(curve[k].x - curve[k + 1].x)) for k in range(len(curve) - 1)]
+    ||x_k - x_k+1||; ``bracketed`` is False when it is an end of the grid.
+
+    ``interior``: the largest weight at an *interior local minimum* of the steps instead
+    (the global minimum when there is none): the most regularised of the stable solutions.
+    On a constrained problem the steps also vanish at the low end of a wide grid for a reason
+    other than stability: there the regulariser no longer acts (x(w) tends to the constrained
+    least-squares answer), and the global minimum then sits at the grid's end. ``relative``:
+    the steps divided by ||x_k||, so that the shrinking of x(w) at large weights does not
+    read as stability."""
+    steps = [quasi_step(curve, k, relative) for k in range(len(curve) - 1)]
+    if interior:
+        local = [k for k in range(1, len(steps) - 1)
+                 if steps[k] <= steps[k - 1] and steps[k] <= steps[k + 1]]
+        if local:
+            return _choice(kind, curve, max(local))
     return _choice(kind, curve, int(np.argmin(steps)))
 
 
@@ -221,5 +241,5 @@ def oracle_weight(problem: Problem, kind: str, solve: Callable[[Problem], np.nda
 
 
 __all__ = ["WEIGHT_KINDS", "CurvePoint", "WeightChoice", "discrepancy_weight", "lcurve_weight",
-           "noise_energy", "oracle_weight", "quasi_optimal_weight", "regulariser_value",
+           "noise_energy", "oracle_weight", "quasi_optimal_weight", "quasi_step", "regulariser_value",
            "residual_sq", "reweighted", "weight_curve"]

@@ -1,0 +1,89 @@
+"""The solves of a weight rule: one problem reweighted many times, memoised and warm-started.
+
+:class:`WeightSearch` is the ``solve`` callable that
+:func:`polnlos_opt.problem.regularisation.choose_weight` (and the rules of
+:mod:`polnlos_opt.problem.weights`) call once per weight: each weight is solved once (memo by
+its relative value, 6 significant digits), by ``backend`` (default ``admm``, the fastest
+certified backend on both Tikhonov and TV problems) to a certified gap ``tol`` (default 1e-4:
+the image moves far less than between grid weights), each solve capped at ``time_limit``
+seconds; its last iterate is used also when a solve stops at a limit (the statuses are
+recorded). For TV problems admm keeps its factorisation between weights (``reuse_factor``:
+only the TV weight changes) and starts from the solution of the nearest weight solved so far.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..problem.regularisation import (DEFAULT_GRIDS, choose_weight, problem_arguments,
+                                      regulariser)
+from ..problem.weights import reweighted
+from . import run
+from .base import SolverOptions
+
+
+class WeightSearch:
+    """``search(problem) -> x`` for the reweightings of one base problem (module docstring)."""
+
+    def __init__(self, kind: str, *, backend: str = "admm", tol: float = 1e-4,
+                 time_limit: float = 30.0, max_iter: int = 20000):
+        self.kind, self.backend = kind, backend
+        self.tol, self.time_limit, self.max_iter = tol, time_limit, max_iter
+        self.memo = {}  #: relative weight -> (x, status, seconds, iterations)
+
+    def weight_of(self, p) -> float:
+        key = "lam_relative" if self.kind == "lam" else "tv_relative"
+        return float(f"{p.meta[key]:.6g}")
+
+    def __call__(self, p) -> np.ndarray:
+        w = self.weight_of(p)
+        if w not in self.memo:
+            extra = {}
+            if self.backend == "admm" and p.has_tv:
+                extra["reuse_factor"] = True
+                finite = [v for v in self.memo if np.all(np.isfinite(self.memo[v][0]))]
+                if finite:
+                    near = min(finite, key=lambda v: abs(np.log(max(v, 1e-300) / max(w, 1e-300))))
+                    extra["x0"] = self.memo[near][0]
+            opts = SolverOptions(tol=self.tol, time_limit=self.time_limit, max_iter=self.max_iter,
+                                 trace=False, extra=extra)
+            res = run(p, self.backend, opts)
+            if not np.all(np.isfinite(res.x)):
+                raise ValueError(f"weight rule: the {self.backend} search solve at weight {w:g} "
+                                 f"returned no answer ({res.status}: {res.message})")
+            self.memo[w] = (res.x, res.status, res.solve_seconds, res.iterations)
+        return self.memo[w][0]
+
+    def statuses(self) -> list:
+        """The distinct statuses of the solves so far (sorted)."""
+        return sorted({v[1] for v in self.memo.values()})
+
+
+def regularised_problem(build, name: str, weight, *, lam: float | None = None, grid=None,
+                        time_limit: float = 30.0, backend: str = "admm"):
+    """(problem, RuleOutcome or None): the problem ``build(**kwargs)`` makes with regulariser
+    ``name`` at ``weight`` (a relative number, or a rule name of
+    :data:`~polnlos_opt.problem.regularisation.WEIGHT_RULES` evaluated here by a
+    :class:`WeightSearch` over ``grid``, default the kind's
+    :data:`~polnlos_opt.problem.regularisation.DEFAULT_GRIDS`). ``build`` takes
+    make_problem's keyword arguments lam, tikhonov, tv_weight, tv_components. ``lam`` is the
+    Tikhonov weight beside TV. The problem's meta records ``regulariser``, ``weight_rule``
+    ("number" or the rule), ``weight_relative`` and ``weight_rule_seconds``."""
+    reg = regulariser(name)
+    if not isinstance(weight, str):
+        p = build(**problem_arguments(name, float(weight), lam=lam))
+        p.meta.update(regulariser=name, weight_rule="number", weight_relative=float(weight),
+                      weight_rule_seconds=0.0)
+        return p, None
+    spec = grid if grid is not None else DEFAULT_GRIDS[reg.kind]
+    hi = spec[1] if isinstance(spec, tuple) else max(spec)
+    base = build(**problem_arguments(name, float(hi), lam=lam))
+    search = WeightSearch(reg.kind, backend=backend, time_limit=time_limit)
+    outcome = choose_weight(base, reg.kind, weight, search, spec, statuses=search.statuses)
+    p = reweighted(base, reg.kind, outcome.weight)
+    p.meta.update(regulariser=name, weight_rule=weight, weight_relative=outcome.weight,
+                  weight_rule_seconds=outcome.seconds, weight_rule_curve=outcome.summary())
+    return p, outcome
+
+
+__all__ = ["WeightSearch", "regularised_problem"]
