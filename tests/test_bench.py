@@ -292,10 +292,13 @@ def test_bad_files_and_cli_defaults(tmp_path, capsys):
         assert b.n_runs() > 0 and set(b.backends[i].name for i in range(len(b.backends))) \
             == set(backends.BACKENDS)
     default = load_benchmark("default")
-    assert {s.resolve(0.0).monitor.rows for s in default.scenes} == {30, 3}
+    assert {s.resolve(0.0).monitor.rows for s in default.scenes} == {30, 3, 20}
     assert default.black_levels == [0.0, 0.07] and default.models == ["linear", "intensity"]
     assert default.seeds == [0]
-    assert {s.label for s in default.scenes} == {"thesis-32", "glossy-close", "tiny-3x3"}
+    assert {s.label for s in default.scenes} == {"thesis-32", "glossy-close", "tiny-3x3",
+                                                "glossy-close-tv"}
+    tv = {p.scene.label for p in expand(default)[0].values() if p.regulariser == "tv"}
+    assert tv == {"glossy-close-tv"}  # total variation where the image carries it
     emcee = next(b for b in default.backends if b.name == "emcee")
     assert emcee.scenes == ("tiny-3x3",)  # the sampler is scheduled where it can run
     _, runs = expand(default)

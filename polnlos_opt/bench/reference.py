@@ -38,11 +38,13 @@ CLARABEL_MAX_N = 6000
 
 
 def certified_reference(problem, *, time_limit: float, clarabel_x=None,
-                        clarabel_seconds: float = 0.0) -> dict:
+                        clarabel_seconds: float = 0.0, clarabel_tv_dual=None) -> dict:
     """The reference of ``problem``: {x, objective, bound, certified_gap, source, status,
     seconds, candidates}. ``clarabel_x`` is Clarabel's answer when the caller already ran it
     (``clarabel_seconds`` its time); otherwise Clarabel runs here if n <= CLARABEL_MAX_N.
-    ``status`` is "optimal" when the certified gap is within the loosest tier."""
+    ``status`` is "optimal" when the certified gap is within the loosest tier. TV problems:
+    each candidate's certificate also tries its backend's TV dual (``clarabel_tv_dual``
+    for a given ``clarabel_x``)."""
     from .. import backends
 
     t0 = time.perf_counter()
@@ -50,10 +52,10 @@ def certified_reference(problem, *, time_limit: float, clarabel_x=None,
     candidates = []
     target = TV_CERTIFIED_TARGET if problem.has_tv else CERTIFIED_TARGET
 
-    def add(source, x, seconds):
+    def add(source, x, seconds, tv_dual=None):
         if x is None or not np.all(np.isfinite(x)):
             return
-        cert = certify(problem, x)
+        cert = certify(problem, x, tv_dual=tv_dual)
         candidates.append({"source": source, "x": np.asarray(x, float), "cert": cert,
                            "seconds": seconds})
 
@@ -62,7 +64,8 @@ def certified_reference(problem, *, time_limit: float, clarabel_x=None,
             tol=1e-10, time_limit=max(1.0, 0.5 * time_limit)))
         clarabel_seconds = res.solve_seconds + res.build_seconds
         clarabel_x = res.x if res.status in ("optimal", "max_iter", "time_limit") else None
-    add("clarabel", clarabel_x, clarabel_seconds)
+        clarabel_tv_dual = res.info.get("tv_dual")
+    add("clarabel", clarabel_x, clarabel_seconds, clarabel_tv_dual)
     for _ in range(2):  # admm (time-boxed) then polish; twice when still short
         if candidates and min(c["cert"].certified_gap for c in candidates) <= target:
             break
@@ -78,7 +81,7 @@ def certified_reference(problem, *, time_limit: float, clarabel_x=None,
             tol=target if problem.has_tv else ADMM_TARGET, max_iter=1_000_000, time_limit=box,
             extra=extra))
         label = (start["source"] + "+admm") if start is not None else "admm"
-        add(label, res.x, time.perf_counter() - t1)
+        add(label, res.x, time.perf_counter() - t1, res.info.get("tv_dual"))
         if time.perf_counter() < deadline and not problem.has_tv:
             t1 = time.perf_counter()
             x_pol, cert = polish(problem, candidates[-1]["x"], target=CERTIFIED_TARGET / 10)

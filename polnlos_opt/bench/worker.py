@@ -165,17 +165,19 @@ def solve(task: dict, send) -> dict:
     out["trace"] = trace_rows(res.trace, f_ref, out["yty"])
     if is_reference:
         x_clar = res.x if np.all(np.isfinite(res.x)) else None
-        out["certificate"] = _certify_reference(problem, task, x_clar, seconds)
+        out["certificate"] = _certify_reference(problem, task, x_clar, seconds,
+                                                res.info.get("tv_dual"))
     return out
 
 
-def _certify_reference(problem, task: dict, clarabel_x, clarabel_seconds: float) -> dict:
+def _certify_reference(problem, task: dict, clarabel_x, clarabel_seconds: float,
+                       clarabel_tv_dual=None) -> dict:
     """The certified reference (:func:`.reference.certified_reference`) as JSON fields; its
     x is saved next to the task's x_path as ``<key>.certified.npy``."""
     limit = min(float(task.get("certify_time_limit", task["time_limit"])),
                 0.8 * METRICS_TIMEOUT)
     ref = certified_reference(problem, time_limit=limit, clarabel_x=clarabel_x,
-                              clarabel_seconds=clarabel_seconds)
+                              clarabel_seconds=clarabel_seconds, clarabel_tv_dual=clarabel_tv_dual)
     x = ref.pop("x")
     if x is not None and task.get("x_path"):
         xp = Path(task["x_path"]).with_suffix(".certified.npy")

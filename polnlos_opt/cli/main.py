@@ -385,7 +385,7 @@ def solve_verdict(p, res, tier: str, *, reference=None) -> dict:
                 "certified_gap": None, "max_violation": None, "reference": None}
     viol = p.max_violation(res.x)
     f = p.objective(res.x)
-    bounds = [certify(p, res.x).bound]
+    bounds = [certify(p, res.x, tv_dual=res.info.get("tv_dual")).bound]
     if reference is not None and reference.get("bound") is not None:
         bounds.append(reference["bound"])
     else:
@@ -439,7 +439,9 @@ def cmd_solve(args) -> int:
 
         clar_x = res.x if args.backend == "clarabel" else None
         reference = certified_reference(p, time_limit=args.time_limit, clarabel_x=clar_x,
-                                        clarabel_seconds=res.solve_seconds)
+                                        clarabel_seconds=res.solve_seconds,
+                                        clarabel_tv_dual=res.info.get("tv_dual")
+                                        if clar_x is not None else None)
         reference.pop("x", None)
     verdict = solve_verdict(p, res, args.tier, reference=reference)
     finite = np.all(np.isfinite(res.x))

@@ -15,12 +15,14 @@ from __future__ import annotations
 
 import sys
 import textwrap
+from pathlib import Path
 
 from forward.models import FRAMES, MODELS
 
 from ..backends import BACKENDS
 from .jsonio import print_json
-from .main import (COUNT, POSITIVE, SECONDS, CLIError, number, writable_dir,
+from .main import (COUNT, POSITIVE, SECONDS, CLIError, add_regulariser_args, number,
+                   print_rule, resolve_weight, write_rule, writable_dir,
                    writable_file)
 
 #: the relative Tikhonov weight, as ``polnlos solve --lam`` bounds it
@@ -107,17 +109,27 @@ def cmd_reconstruct(args) -> int:
 
     options = SolverOptions(time_limit=args.time_limit)
     truth = load_truth(args.truth)
+    name, weight, tv_lam = resolve_weight(args)
     rec = reconstruct(args.scene, args.calibration, args.images, dark=args.dark,
-                      backend=args.backend, lam=args.lam, out=args.out, scale=args.scale,
+                      backend=args.backend, out=args.out, scale=args.scale,
+                      regulariser=name, weight=weight, tv_lam=tv_lam,
+                      weight_grid=args.weight_grid,
                       white_images=args.white_images, model=args.model,
                       constraints=args.constraints, max_code=args.max_code, gamma=args.gamma,
                       min_valid_fraction=args.min_valid_fraction,
                       max_masked_fraction=args.max_masked_fraction,
                       camera_from_calibration=args.camera_from_calibration, options=options,
                       x_true=truth)
+    pr = rec.report["problem"]
+    fields = {"regulariser": pr["regulariser"], "weight_rule": pr["weight_rule"],
+              "weight": pr["weight_relative"], "rule": pr["rule"]}
+    if args.out is not None:
+        rec.report.setdefault("files", {}).update(
+            {Path(f).name: f for f in write_rule(args.out, fields)})
     if args.json:
         print_json(rec.report)
     else:
+        print_rule(fields)
         sys.stdout.write(format_report(rec.report))
         if rec.files:
             print(f"\nwritten: {', '.join(str(p) for p in rec.files.values())}")
@@ -203,9 +215,11 @@ def add_parsers(subparsers) -> None:
                         "(default: fitted to --white-images, else the calibration file's)")
     s.add_argument("--backend", choices=list(BACKENDS), default="clarabel",
                    help="solver backend (README: Backends)")
-    s.add_argument("--lam", type=LAM, default=1e-4,
+    s.add_argument("--lam", type=LAM, default=None,
                    help="Tikhonov weight relative to ||A||_2^2 of the kept rows (stored: "
-                        "lam * ||A||_2^2), 0 to 1e6")
+                        "lam * ||A||_2^2), 0 to 1e6: with a Tikhonov --regulariser the same as "
+                        "--weight, beside TV the small Tikhonov term (default 1e-7)")
+    add_regulariser_args(s)
     s.add_argument("--model", choices=MODELS, default=None,
                    help="inversion model; default: the smallest adequate one for the scene "
                         "(s3 is never available: the camera has a linear polariser)")

@@ -31,7 +31,8 @@ from forward.models import MODELS
 
 from ..uq import DEFAULT_SAMPLES, SAMPLERS
 from .jsonio import dumps, print_json
-from .main import BLACK_LEVEL, COUNT, POSITIVE, SECONDS, SEED, number, writable_dir
+from .main import (BLACK_LEVEL, COUNT, POSITIVE, SECONDS, SEED, add_regulariser_args, number,
+                   print_rule, resolve_weight, rule_fields, write_rule, writable_dir)
 
 #: convergence of the sampler, then calibration of its intervals: two separate answers
 CONVERGENCE_KEYS = ("ess_per_second", "acceptance", "tau", "n_over_tau", "rhat_max")
@@ -68,8 +69,10 @@ def add_parsers(subparsers) -> None:
                         "(the likelihood uses the same sigma)")
     s.add_argument("--sigma", type=POSITIVE, default=None,
                    help="absolute noise std assumed by the likelihood (default: the simulated one)")
-    s.add_argument("--lam", type=number(float, min=0, max=1e6), default=1e-4,
-                   help="Tikhonov weight relative to ||A||_2^2 (the prior's precision on s0)")
+    s.add_argument("--lam", type=number(float, min=0, max=1e6), default=None,
+                   help="Tikhonov weight relative to ||A||_2^2 (the prior's precision on s0); "
+                        "the same as --weight (default: the --weight rule)")
+    add_regulariser_args(s)
     s.add_argument("--image", choices=IMAGE_NAMES, default="smiley",
                    help="test image shown on the monitor (the truth the coverage is judged on)")
     s.add_argument("--black-level", type=BLACK_LEVEL, default=None,
@@ -124,10 +127,18 @@ def run(args) -> tuple[dict, object]:
     from ..uq import build_posterior, default_sampler, run_uq, uq_problem
     from ..uq.emcee_sampler import EmceeSettings
 
+    from ..solvers.weight_search import regularised_problem
+
     _check(args)
     scene = _scene(args)
-    problem = uq_problem(scene, args.model, image=args.image, noise=args.noise, seed=args.seed,
-                         lam=args.lam, constraints=args.constraints)
+    name, weight, _ = resolve_weight(args)
+    if name != "tikhonov":
+        raise ValueError(f"--regulariser {name}: the posterior's prior is Gaussian, Tikhonov on "
+                         f"s0 (and a weak prior on the other components); use tikhonov")
+    problem, outcome = regularised_problem(
+        lambda lam, **_: uq_problem(scene, args.model, image=args.image, noise=args.noise,
+                                    seed=args.seed, lam=lam, constraints=args.constraints),
+        name, weight, grid=args.weight_grid, time_limit=min(args.time_limit, 30.0))
     post = build_posterior(problem, args.sigma, weak_prior_std=args.weak_prior_std)
     sampler = args.sampler or default_sampler(problem.n_components)
     emcee_settings = None
@@ -151,7 +162,8 @@ def run(args) -> tuple[dict, object]:
                     "seconds": diag["seconds"], "ess_bulk_min": diag["ess_bulk_min"],
                     "ess_tail_min": diag["ess_tail_min"], "n_over_tau": diag["n_over_tau"],
                     "coverage": diag["coverage"], "calibration": diag["calibration"],
-                    "interval": diag["calibration"]["interval"], "info": diag["info"]})
+                    "interval": diag["calibration"]["interval"], "info": diag["info"],
+                    **rule_fields(problem, outcome)})
     return summary, res
 
 
@@ -203,13 +215,14 @@ def cmd_uq(args) -> int:
         print(f"uq: the {args.time_limit:g} s budget ended before the sampler converged "
               f"({summary['reason']})", file=sys.stderr)
     if args.out:
-        summary["written"] = write_outputs(args.out, summary, res)
+        summary["written"] = write_outputs(args.out, summary, res) + write_rule(args.out, summary)
     if args.json:
         print_json(summary)
     else:
         print(f"scene {summary['scene']} ({summary['scene_hash']}), model {summary['model']}, "
               f"{summary['unknowns']} unknowns, sigma {summary['sigma']:.3g} "
               f"({summary['sigma_source']})")
+        print_rule(summary)
         print(f"sampler {summary['sampler']}: {summary['n_chains']} chains x "
               f"{summary['n_draws']} draws in {summary['seconds']:.2f} s")
         print("did the sampler converge?")

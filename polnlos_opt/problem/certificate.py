@@ -108,13 +108,15 @@ def _scaled_gap(sc, u: np.ndarray, v: np.ndarray) -> tuple[float, float]:
     return bregman, support
 
 
-def certify(problem, x, dual_point=None) -> Certificate:
+def certify(problem, x, dual_point=None, tv_dual=None) -> Certificate:
     """The certificate of x (problem units) from the bound at ``dual_point`` (problem units;
-    default x itself, the Frank-Wolfe bound). Valid for any dual point."""
+    default x itself, the Frank-Wolfe bound). Valid for any dual point. TV problems: the
+    better of the bounds at the best TV dual and at ``tv_dual`` (a backend's TV dual, scaled
+    units; projected onto its feasible set here, so any value gives a valid bound)."""
     sc = problem.scaled
     u = problem.to_scaled(problem._check_x(x))
     if sc.has_tv:
-        return _certify_tv(problem, x, u)
+        return _certify_tv(problem, x, u, tv_dual)
     v = u if dual_point is None else problem.to_scaled(problem._check_x(dual_point))
     r, _ = _residual_and_gradient(sc, u)
     f_hat = float(np.sum(r * r) + sc.lam * np.sum((np.asarray(sc.d, r.dtype) * u) ** 2))
@@ -127,20 +129,32 @@ def certify(problem, x, dual_point=None) -> Certificate:
                        max_violation=problem.max_violation(x))
 
 
-def _certify_tv(problem, x, u) -> Certificate:
-    """The certificate of a TV problem (:func:`polnlos_opt.problem.core.dual_gap` at the best
-    TV dual, :func:`~polnlos_opt.problem.core.best_tv_dual`): the objective includes the TV
-    term, the bound is the Lagrangian's; a failed dual program gives an infinite gap."""
+def _certify_tv(problem, x, u, tv_dual=None) -> Certificate:
+    """The certificate of a TV problem (:func:`polnlos_opt.problem.core.dual_gap`, the
+    smallest over the best TV dual of :func:`~polnlos_opt.problem.core.best_tv_dual` and
+    ``tv_dual``): the objective includes the TV term, the bound is the Lagrangian's; no
+    usable dual gives an infinite gap. (The best-dual program is solved to ~1e-6 relative
+    accuracy on 1200+ unknowns, so a backend's own dual is often the tighter one.)"""
     from .core import best_tv_dual, dual_gap
 
     sc = problem.scaled
     scale = problem.alpha ** 2
-    p = best_tv_dual(sc, u)
-    if p is None:
+    n_p = sc.tv_op.shape[0]
+    duals = [best_tv_dual(sc, u)]
+    if tv_dual is not None:
+        duals.append(np.asarray(tv_dual, float).reshape(-1))
+    best = None
+    for p in duals:
+        if p is None or p.shape != (n_p,) or not np.all(np.isfinite(p)):
+            continue
+        gap_hat, f_hat = dual_gap(sc, u, p)
+        if best is None or gap_hat < best[0]:
+            best = (gap_hat, f_hat)
+    if best is None:
         f_hat = sc.objective(u)
         return Certificate(objective=scale * f_hat, bound=-np.inf, certified_gap=np.inf,
                            bregman=0.0, support=np.inf, max_violation=problem.max_violation(x))
-    gap_hat, f_hat = dual_gap(sc, u, p)
+    gap_hat, f_hat = best
     floor = max(f_hat, GAP_FLOOR * sc.yty, np.finfo(float).tiny)
     return Certificate(objective=scale * f_hat, bound=scale * (f_hat - gap_hat),
                        certified_gap=gap_hat / floor, bregman=0.0, support=gap_hat,

@@ -45,6 +45,7 @@ from forward.select import select_model
 from .. import backends as solvers
 from ..problem import Problem, ProblemError
 from ..problem.assemble import assemble_problem
+from ..solvers.weight_search import regularised_problem
 from ..solvers.base import Result, SolverOptions
 
 __all__ = ["Reconstruction", "reconstruct", "default_max_code", "format_report", "to_jsonable",
@@ -123,7 +124,9 @@ def reconstruct(scene, calibration, images, *, dark=None, backend: str = "clarab
                 gamma: float = 1.0, samples_per_patch: int | None = None,
                 edge_margin_px: float = 1.5, min_valid_fraction: float = 0.5,
                 max_masked_fraction: float = 0.5, camera_from_calibration: bool = False,
-                options: SolverOptions | None = None, x_true=None) -> Reconstruction:
+                options: SolverOptions | None = None, x_true=None,
+                regulariser: str = "tikhonov", weight=None, tv_lam: float | None = None,
+                weight_grid=None) -> Reconstruction:
     """Run the whole path (module docstring). ``scene``/``calibration``: objects or files.
 
     ``images``: the polariser images (paths or raw arrays) in the order of
@@ -131,7 +134,10 @@ def reconstruct(scene, calibration, images, *, dark=None, backend: str = "clarab
     calibrated camera pose and intrinsics instead of the scene's; ``x_true`` (optional,
     synthetic captures) adds image metrics (relative error, PSNR) to the report: the model's
     unknown vector, or the monitor image (rows, cols) in fractions of I_max. Bad input raises a ValueError subclass
-    naming the problem; a solver failure is a recorded status.
+    naming the problem; a solver failure is a recorded status. ``regulariser`` and ``weight``
+    (a relative number or a rule, :mod:`polnlos_opt.problem.regularisation`; default: ``lam``)
+    choose the regulariser; a rule is evaluated on the photographs' problem (``oracle`` only
+    with ``x_true``), ``tv_lam`` is the Tikhonov term beside TV.
     """
     t_start = time.perf_counter()
     if not (np.isfinite(lam) and lam >= 0):
@@ -228,11 +234,16 @@ def reconstruct(scene, calibration, images, *, dark=None, backend: str = "clarab
             raise ValueError(f"truth: expected the monitor image ({mo.rows}, {mo.cols}) or "
                              f"the {choice.model} model's unknowns ({A_full.shape[1]},), got "
                              f"shape {x_true.shape}")
-    problem = assemble_problem(
-        scene, choice, ltm, y, lam=lam, tikhonov="s0", constraints=constraints, rows=rows,
-        x_true=x_true,
-        noise_std=std.reshape(-1)[rows],
-        meta={"source": "photographs", "kept_patches": kept.tolist()})
+    def build(**kw):
+        return assemble_problem(scene, choice, ltm, y, constraints=constraints, rows=rows,
+                                x_true=x_true, noise_std=std.reshape(-1)[rows],
+                                meta={"source": "photographs", "kept_patches": kept.tolist()},
+                                **kw)
+
+    problem, rule = regularised_problem(
+        build, regulariser, lam if weight is None else weight, lam=tv_lam, grid=weight_grid,
+        time_limit=min(30.0, options.time_limit if options is not None else 30.0))
+    lam = problem.meta["lam_relative"]
     A, a_norm = problem.A, problem.a_norm
     result = solvers.run(problem, backend, options)
 
@@ -270,7 +281,12 @@ def reconstruct(scene, calibration, images, *, dark=None, backend: str = "clarab
         "problem": {"rows": problem.m, "rows_total": int(A_full.shape[0]), "unknowns": problem.n,
                     "rows_dropped": int(A_full.shape[0] - problem.m), "lam_relative": lam,
                     "lam": problem.lam, "a_norm": a_norm, "constraints": constraints,
-                    "I_max": mo.I_max, "rho_max": scene.rho_max},
+                    "I_max": mo.I_max, "rho_max": scene.rho_max,
+                    "regulariser": regulariser, "tv_weight": problem.tv_weight,
+                    "weight_rule": problem.meta.get("weight_rule"),
+                    "weight_relative": problem.meta.get("weight_relative"),
+                    "weight_rule_seconds": problem.meta.get("weight_rule_seconds"),
+                    "rule": rule.summary() if rule is not None else None},
         "solver": solved,
         "warnings": warnings,
         "seconds": time.perf_counter() - t_start,

@@ -297,7 +297,9 @@ def solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> 
 
     tracer.add(z_out)
     solve_seconds = time.perf_counter() - t0
+    tv_dual = project_groups((beta * rho) * w2p, tv) if k > 0 else None
     info = {"r_prim": r_prim, "r_dual": r_dual, "certified_gap": gap, "rho": rho, **counts,
+            "tv_dual": tv_dual,  #: the last TV dual (scaled units), for independent certificates
             "factor": "split" if isinstance(gram, TVSplitSolver) else o["factor"],
             "rank": gram.rank,
             "factorisations": getattr(gram, "factorisations", 1),

@@ -81,10 +81,15 @@ def _clarabel(P, q, G, h, cones, options: SolverOptions, tol: float, time_limit:
     return sol, str(sol.status)
 
 
+def _tv_dual(sol, n_t: int) -> np.ndarray:
+    """The TV dual p (scaled units) of the TV cones' duals: p = -z_D (stationarity in u)."""
+    z = np.asarray(sol.z, float)[-3 * n_t:].reshape(n_t, 3)
+    return -z[:, 1:].ravel()
+
+
 def _tv_certificate(sc, sol, u, n_t: int) -> float:
     """Certified relative gap on the full objective from the TV cones' duals (p = -z)."""
-    z = np.asarray(sol.z, float)[-3 * n_t:].reshape(n_t, 3)
-    cert, f = core.dual_gap(sc, u, -z[:, 1:].ravel())  # p = -z_D (stationarity in u)
+    cert, f = core.dual_gap(sc, u, _tv_dual(sol, n_t))
     return cert / max(f, core.GAP_FLOOR * sc.yty, np.finfo(float).tiny)
 
 
@@ -125,6 +130,7 @@ def solve(problem, options: SolverOptions) -> Result:
                 message = f"clarabel status {status} (polished at tol {POLISH_TOL:g})"
             st = "optimal" if gap <= floor and status in ("Solved", "AlmostSolved") else "failed"
         info["certified_gap"] = gap
+        info["tv_dual"] = _tv_dual(sol, n_t)  #: for the independent certificate (scaled units)
         info["epigraph_objective_scaled"] = float(sol.obj_val) + sc.yty
         message += f", certified gap {gap:.2e}"
         if st == "optimal" and not gap <= floor:

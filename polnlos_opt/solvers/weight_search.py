@@ -60,14 +60,15 @@ class WeightSearch:
 
 
 def regularised_problem(build, name: str, weight, *, lam: float | None = None, grid=None,
-                        time_limit: float = 30.0, backend: str = "admm"):
+                        time_limit: float = 30.0, backend: str = "admm", tol: float = 1e-4):
     """(problem, RuleOutcome or None): the problem ``build(**kwargs)`` makes with regulariser
     ``name`` at ``weight`` (a relative number, or a rule name of
     :data:`~polnlos_opt.problem.regularisation.WEIGHT_RULES` evaluated here by a
     :class:`WeightSearch` over ``grid``, default the kind's
     :data:`~polnlos_opt.problem.regularisation.DEFAULT_GRIDS`). ``build`` takes
     make_problem's keyword arguments lam, tikhonov, tv_weight, tv_components. ``lam`` is the
-    Tikhonov weight beside TV. The problem's meta records ``regulariser``, ``weight_rule``
+    Tikhonov weight beside TV; ``tol``, ``time_limit``: each search solve's certified gap and
+    cap. The problem's meta records ``regulariser``, ``weight_rule``
     ("number" or the rule), ``weight_relative`` and ``weight_rule_seconds``."""
     reg = regulariser(name)
     if not isinstance(weight, str):
@@ -78,7 +79,7 @@ def regularised_problem(build, name: str, weight, *, lam: float | None = None, g
     spec = grid if grid is not None else DEFAULT_GRIDS[reg.kind]
     hi = spec[1] if isinstance(spec, tuple) else max(spec)
     base = build(**problem_arguments(name, float(hi), lam=lam))
-    search = WeightSearch(reg.kind, backend=backend, time_limit=time_limit)
+    search = WeightSearch(reg.kind, backend=backend, time_limit=time_limit, tol=tol)
     outcome = choose_weight(base, reg.kind, weight, search, spec, statuses=search.statuses)
     p = reweighted(base, reg.kind, outcome.weight)
     p.meta.update(regulariser=name, weight_rule=weight, weight_relative=outcome.weight,

@@ -340,8 +340,11 @@ def chart_reconstructions(res, out: Path, figdir: Path, stem: str,
             if img is not None:
                 ax.imshow(img, cmap="gray", vmin=0, vmax=vmax, interpolation="nearest")
             ax.set_title(title, fontsize=8)
+    reg = str(first.get("regulariser") or "")
+    weight = (f" ({first['weight_rule']} {first['weight']:.3g})"
+              if reg and first.get("weight") == first.get("weight") else "")
     fig.suptitle(f"reconstructions (s0): {first['scene']}, noise {first['noise']:g}, "
-                 f"seed {first['seed']:g}", fontsize=9)
+                 f"seed {first['seed']:g}" + (f", {reg}{weight}" if reg else ""), fontsize=9)
     fig.tight_layout()
     return _save(fig, figdir, stem)
 

@@ -115,12 +115,14 @@ def write_report(out: str | Path) -> Path:
             ("img", chart_convergence(res, tr, s, styles, figdir, f"convergence-S{i + 1}"),
              "Convergence of each backend (all seeds).")], True))
     recs = []
-    scenes = list(dict.fromkeys(res["scene"]))
-    for k, scene in enumerate(scenes):
-        stem = "reconstructions" if len(scenes) == 1 else f"reconstructions-{k + 1}"
-        rec = chart_reconstructions(res, out, figdir, stem, scene=scene)
+    regs = res["regulariser"].fillna("").astype(str)
+    panels = list(dict.fromkeys(zip(res["scene"], regs)))  # one grid per scene and regulariser
+    for k, (scene, reg) in enumerate(panels):
+        stem = "reconstructions" if len(panels) == 1 else f"reconstructions-{k + 1}"
+        rec = chart_reconstructions(res[regs == reg], out, figdir, stem, scene=scene)
         if rec:
-            recs.append(("img", rec, f"Scene {scene}: s0 images of the first seed, truth "
+            what = f" with {reg}" if reg and len(set(regs)) > 1 else ""
+            recs.append(("img", rec, f"Scene {scene}{what}: s0 images of the first seed, truth "
                                      f"first (the benchmark's description says what each "
                                      f"scene can show)."))
     blocks.append(("section", "reconstructions", "Reconstructions", recs, False))
