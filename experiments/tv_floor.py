@@ -11,9 +11,15 @@ s0, data from the full Mueller physics on a 2 x 2-finer grid):
   of A alone leave;
 * ``fine-inversion``: the inverting LTM computed on the data's 2 x 2-finer grid (every
   sub-pixel and sub-patch, averaged back to the 30 x 30 unknowns and 40 x 40 patches as the
-  simulation does), honest noise: the discretisation share of the mismatch removed;
+  simulation does: :func:`forward.fine_ltm.build_subdivided_ltm`), honest noise: the
+  discretisation share of the mismatch removed (the model is then the data's own: an
+  inverse crime, a measurement of the cause only);
 * ``fine-inversion-noise-free``: the same without noise;
 * ``tv-s012``: TV on s0, s1 and s2 (one weight), honest data;
+* ``honest-data4``: ``honest`` with data simulated on a 4 x 4-finer grid;
+* ``ltm-subdivide-2``: the model change tested honestly: the inverting LTM integrated over
+  2 x 2 sub-pixels and sub-patches (:func:`forward.fine_ltm.build_subdivided_ltm`), the data
+  from the 4 x 4-finer physics (so the model is not the data's own), honest noise;
 * ``known-angle``: the polarisation direction shared by every pixel and known (the
   ``known-angle`` model: one unknown per pixel, s1 and s2 fixed multiples of s0), TV on s0,
   honest data. A model change, not a tuning: it uses what the scene states about the monitor.
@@ -35,7 +41,7 @@ import numpy as np
 
 import forward
 from forward.select import select_model
-from forward.simulate import fine_scene
+from forward.fine_ltm import build_subdivided_ltm
 from polnlos_opt.problem.assemble import assemble_problem, clean_physics_data, make_problem
 from polnlos_opt.problem.regularisation import choose_weight, grid_weights, parse_grid
 from polnlos_opt.problem.weights import reweighted
@@ -44,26 +50,8 @@ from polnlos_opt.solvers.weight_search import WeightSearch
 from common import RESULTS, markdown_table, parser, write_table, write_text
 
 VARIANTS = ("honest", "noise-free", "model-data", "model-data-noise-free", "fine-inversion",
-            "fine-inversion-noise-free", "tv-s012", "known-angle")
-
-
-def fine_inversion_ltm(scene: forward.Scene, model: str, s: int = 2) -> forward.LTM:
-    """The ``model`` LTM of ``scene`` computed on its s x s-finer grid and reduced to the
-    coarse unknowns and patches the way :func:`forward.simulate_data` averages: sub-patch rows
-    averaged, sub-pixel columns summed (a sub-pixel shows its pixel's radiance)."""
-    fine = fine_scene(scene, s)
-    A_f = forward.build_ltm(fine, model).dense()
-    n_in, n_out = forward.model_shape(scene, model)
-    nx, ny = scene.camera.patches
-    rows, cols = scene.monitor.rows, scene.monitor.cols
-    B = A_f.reshape(ny, s, nx, s, n_out, -1).mean(axis=(1, 3)).reshape(ny * nx * n_out, -1)
-    del A_f
-    C = B.reshape(-1, rows, s, cols, s, n_in).sum(axis=(2, 4)).reshape(B.shape[0], -1)
-    coarse = forward.build_ltm(scene, model)
-    return forward.LTM(matrix=np.ascontiguousarray(C), model=model, n_in=n_in, n_out=n_out,
-                       n_patches=scene.camera.n_patches, n_pixels=scene.monitor.n_pixels,
-                       frames="exact", offset=coarse.offset, build_seconds=0.0,
-                       scene_hash=scene.ltm_hash(), info={"fine_inversion": s})
+            "fine-inversion-noise-free", "tv-s012", "known-angle", "honest-data4",
+            "ltm-subdivide-2")
 
 
 def variant_problem(name: str, scene, image: str, seed: int, noise: float, tv_hi: float,
@@ -77,6 +65,10 @@ def variant_problem(name: str, scene, image: str, seed: int, noise: float, tv_hi
               camera_noise=False if quiet else None, **tv)
     if name == "known-angle":
         return make_problem(scene, "known-angle", **kw)
+    if name == "honest-data4":
+        return make_problem(scene, "linear", subdivide=4, **kw)
+    if name == "ltm-subdivide-2":
+        return make_problem(scene, "linear", subdivide=4, ltm=fine_ltm, **kw)
     if name.startswith("model-data"):
         return make_problem(scene, "linear", data="model", **kw)
     honest = make_problem(scene, "linear", **kw)
@@ -115,9 +107,9 @@ def main(argv=None) -> int:
     limit = 5.0 if args.quick else args.solve_time_limit
     out = __import__("pathlib").Path(args.out)
     fine_ltm = None
-    if any(v.startswith("fine-inversion") for v in variants):
+    if any(v.startswith("fine-inversion") or v == "ltm-subdivide-2" for v in variants):
         t = time.perf_counter()
-        fine_ltm = fine_inversion_ltm(scene, "linear")
+        fine_ltm = build_subdivided_ltm(scene, "linear", 2)
         print(f"fine inversion LTM {fine_ltm.shape} in {time.perf_counter() - t:.0f} s", flush=True)
     rows = []
     t_all = time.perf_counter()

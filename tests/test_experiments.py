@@ -157,3 +157,12 @@ def test_bench_ltm_build(tmp_path):
     rows = read(out)
     assert {r["model"] for r in rows} >= {"full", "intensity"}
     assert all(float(r["memory_ratio"]) > 0 and float(r["output_mb"]) > 0 for r in rows)
+
+
+def test_tv_floor(tmp_path):
+    """The TV floor study's code path (the fine-grid LTM included) on the tiny glossy scene."""
+    run("tv_floor", tmp_path, "--variants", "honest,ltm-subdivide-2")
+    rows = {r["variant"]: r for r in read(tmp_path / "tv_floor.csv")}
+    assert set(rows) == {"honest", "ltm-subdivide-2"}
+    assert float(rows["ltm-subdivide-2"]["model_mismatch"]) < float(rows["honest"]["model_mismatch"])
+    assert (tmp_path / "tv_floor.md").stat().st_size > 0

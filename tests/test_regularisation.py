@@ -171,3 +171,21 @@ def test_benchmark_runs_tv_with_a_rule_and_records_it(tmp_path):
     assert by.loc["scipy", "verdict"] == "n/a" and by.loc["scipy", "status"] == "unsupported"
     assert by.loc["admm", "reference_status"] == "optimal"
     assert by.loc["admm", "reference_certified_gap"] <= 1e-6  # the mid tier is verifiable
+
+
+def test_subdivided_ltm_is_the_simulation_discretisation():
+    """The LTM integrated over 2 x 2 sub-pixels and sub-patches reproduces the 2 x 2-finer
+    simulation exactly (its discretisation), and cuts the mismatch against finer data."""
+    from forward.fine_ltm import build_subdivided_ltm
+
+    scene = forward.load_scene("glossy-close-tiny")
+    fine = build_subdivided_ltm(scene, "linear", 2)
+    assert fine.shape == forward.build_ltm(scene, "linear").shape
+    same = make_problem(scene, "linear", ltm=fine, subdivide=2, camera_noise=False, lam=1e-4)
+    assert same.meta["model_mismatch"] < 1e-12 and same.meta["ltm_subdivide"] == 2
+    finer = make_problem(scene, "linear", subdivide=4, camera_noise=False, lam=1e-4)
+    ours = make_problem(scene, "linear", ltm_subdivide=2, subdivide=4, camera_noise=False,
+                        lam=1e-4)
+    assert ours.meta["model_mismatch"] < 0.5 * finer.meta["model_mismatch"]
+    with pytest.raises(ValueError, match="ltm_subdivide"):
+        build_subdivided_ltm(scene, "linear", 0)

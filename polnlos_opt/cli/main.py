@@ -246,7 +246,8 @@ def problem_and_rule(args):
         return make_problem(scene, args.model, image=args.image, noise=args.noise,
                             camera_noise=args.camera_noise, seed=args.seed,
                             constraints=args.constraints, frames=args.frames,
-                            data=args.data, subdivide=args.subdivide, **kw)
+                            data=args.data, subdivide=args.subdivide,
+                            ltm_subdivide=args.ltm_subdivide, **kw)
 
     return regularised_problem(build, name, weight, lam=lam,
                                grid=getattr(args, "weight_grid", None),
@@ -516,6 +517,10 @@ def _add_problem_args(s, scene: str = "thesis", noise: float = 0.0) -> None:
                         "comparison only)")
     s.add_argument("--subdivide", type=number(int, min=1, max=8), default=2, metavar="N",
                    help="physics data: monitor pixels and wall patches split N x N, 1 to 8")
+    s.add_argument("--ltm-subdivide", type=number(int, min=1, max=4), default=1, metavar="N",
+                   help="invert with the LTM integrated over N x N sub-pixels and sub-patches "
+                        "(forward/fine_ltm.py; costs N**4 x the LTM's memory while built), 1 "
+                        "to 4; keep it below --subdivide, or the model is the data's own")
     s.add_argument("--seed", type=SEED, default=0, help="seed of the camera and Gaussian noise, >= 0")
     s.add_argument("--lam", type=number(float, min=0, max=1e6), default=None,
                    help="Tikhonov weight relative to ||A||_2^2 (stored: lam * ||A||_2^2), 0 to "

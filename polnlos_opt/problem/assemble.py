@@ -115,7 +115,7 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
                  constraints: str = "exact", tikhonov: str = "s0", frames: str = "exact",
                  data: str = "physics", subdivide: int = 2,
                  ltm: forward.LTM | None = None, tv_weight: float = 0.0,
-                 tv_components=("s0",)) -> Problem:
+                 tv_components=("s0",), ltm_subdivide: int = 1) -> Problem:
     """The reconstruction problem of ``scene`` showing ``image`` at the scene's black level.
 
     ``model`` is the inversion model (default: the smallest adequate one, with its reasons).
@@ -128,6 +128,9 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
     ``lam * ||A||_2^2``). An ambient term is subtracted from y (it is known from the scene).
     ``ltm`` reuses a built inversion LTM (checked against the scene, model and frames).
     ``tv_weight`` is the relative TV weight on ``tv_components`` (see :func:`assemble_problem`).
+    ``ltm_subdivide`` > 1 inverts with the LTM integrated over that many sub-pixels and
+    sub-patches per side (:func:`forward.fine_ltm.build_subdivided_ltm`; keep it below
+    ``subdivide``, or the data's grid is the model's own).
     """
     if noise < 0 or not np.isfinite(noise):
         raise ProblemError(f"noise: must be >= 0, got {noise}")
@@ -135,7 +138,11 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
         raise ProblemError(f"data: must be one of {DATA_PATHS}, got {data!r}")
     choice = select_model(scene, model)
     check_problem_memory(scene, choice.model)
-    if ltm is None:
+    if ltm is None and ltm_subdivide != 1:
+        from forward.fine_ltm import build_subdivided_ltm
+
+        ltm = build_subdivided_ltm(scene, choice.model, ltm_subdivide, frames=frames)
+    elif ltm is None:
         ltm = forward.build_ltm(scene, choice.model, frames=frames)
     elif ltm.model != choice.model or ltm.scene_hash != scene.ltm_hash():
         raise ProblemError("ltm: built for another scene or model")
@@ -152,7 +159,7 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
     y_model = ltm.dense() @ x_true
     rng = np.random.default_rng(seed)
     meta = {"image": image, "noise": noise, "camera_noise": camera_noise, "seed": seed,
-            "data": data}
+            "data": data, "ltm_subdivide": int(ltm.info.get("subdivide", 1))}
     if data == "physics":
         sim = clean_physics_data(scene, image, ltm.n_out, subdivide, frames)
         y_clean = sim.y_clean - sim.ambient
