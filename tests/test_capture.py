@@ -420,6 +420,7 @@ def test_cli_arguments():
                       "--images", "a.png", "b.png"])
     a = p.parse_args(["reconstruct", "--scene", "tiny", "--calibration", "c.json",
                       "--images", "a", "b", "c", "d"])
-    assert a.backend == "clarabel" and a.lam == 1e-4 and a.dark is None and a.out is None
+    assert a.backend == "clarabel" and a.lam is None and a.dark is None and a.out is None
+    assert a.weight is None and a.regulariser is None  # the default: the weight rule
     with pytest.raises(CalibrationError, match="not found"):
         a.func(a)
