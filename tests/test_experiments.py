@@ -174,3 +174,10 @@ def test_bench_formulations(tmp_path):
     for key in (("ipopt", "factor-perspective"), ("nlopt", "lbfgs-polar")):
         assert by[key]["t_mid_s"] not in ("", "nan") and float(by[key]["t_mid_s"]) > 0, by[key]
     assert "ratio_to_clarabel" in (tmp_path / "formulations.md").read_text()
+def test_tv_floor(tmp_path):
+    """The TV floor study's code path (the fine-grid LTM included) on the tiny glossy scene."""
+    run("tv_floor", tmp_path, "--variants", "honest,ltm-subdivide-2")
+    rows = {r["variant"]: r for r in read(tmp_path / "tv_floor.csv")}
+    assert set(rows) == {"honest", "ltm-subdivide-2"}
+    assert float(rows["ltm-subdivide-2"]["model_mismatch"]) < float(rows["honest"]["model_mismatch"])
+    assert (tmp_path / "tv_floor.md").stat().st_size > 0

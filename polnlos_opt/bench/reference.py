@@ -16,6 +16,8 @@ The budget is the reference's own (:func:`reference_time_limit`, scaled by the p
 size: a solver's time limit says nothing about what its reference needs). ``target`` stops
 the pipeline once the certified gap is below it (default ``CERTIFIED_TARGET``; ``polnlos
 solve`` asks for a tenth of its tier).
+A TV problem is certified by its own Lagrangian bound (:func:`~polnlos_opt.problem.certificate.certify`)
+and stops at ``TV_CERTIFIED_TARGET`` (no polish).
 """
 
 from __future__ import annotations
@@ -33,6 +35,10 @@ CERTIFIED_TARGET = 1e-10
 #: the admm stage stops at this certified gap (its own, on a low-rank Q~ <= Q; the polish
 #: after it closes the rest)
 ADMM_TARGET = 1e-10
+#: TV problems: their certificate is the Lagrangian bound at the best TV dual (no polish);
+#: a reference certified to this gap verifies the mid tier (1e-6), and admm's last decades
+#: on TV cost minutes (results/tv/README.md), so the admm stage stops here
+TV_CERTIFIED_TARGET = 1e-7
 #: Clarabel's cost grows ~ n^3 (9-60 s at 2700 unknowns): above this it is not tried
 CLARABEL_MAX_N = 6000
 #: the smallest reference budget, s
@@ -51,26 +57,31 @@ def reference_time_limit(m: int, n: int) -> float:
 
 
 def certified_reference(problem, *, time_limit: float | None = None, clarabel_x=None,
-                        clarabel_seconds: float = 0.0, target: float = CERTIFIED_TARGET) -> dict:
+                        clarabel_seconds: float = 0.0, target: float = CERTIFIED_TARGET,
+                        clarabel_tv_dual=None) -> dict:
     """The reference of ``problem``: {x, objective, bound, certified_gap, source, status,
     seconds, time_limit, candidates}. ``time_limit`` is its budget, s (None:
     :func:`reference_time_limit` of the problem's shape). ``clarabel_x`` is Clarabel's answer
     when the caller already ran it (``clarabel_seconds`` its time); otherwise Clarabel runs
     here if n <= CLARABEL_MAX_N. Stops once the certified gap is <= ``target``. ``status`` is
-    "optimal" when the certified gap is within the loosest tier."""
+    "optimal" when the certified gap is within the loosest tier. TV problems: each candidate's
+    certificate also tries its backend's TV dual (``clarabel_tv_dual`` for a given
+    ``clarabel_x``)."""
     from .. import backends
 
     if time_limit is None:
         time_limit = reference_time_limit(problem.m, problem.n)
     target = min(float(target), TIERS["low"])
+    if problem.has_tv:
+        target = max(target, TV_CERTIFIED_TARGET)
     t0 = time.perf_counter()
     deadline = t0 + time_limit
     candidates = []
 
-    def add(source, x, seconds):
+    def add(source, x, seconds, tv_dual=None):
         if x is None or not np.all(np.isfinite(x)):
             return
-        cert = certify(problem, x)
+        cert = certify(problem, x, tv_dual=tv_dual)
         candidates.append({"source": source, "x": np.asarray(x, float), "cert": cert,
                            "seconds": seconds})
 
@@ -79,7 +90,8 @@ def certified_reference(problem, *, time_limit: float | None = None, clarabel_x=
             tol=1e-10, time_limit=max(1.0, 0.5 * time_limit)))
         clarabel_seconds = res.solve_seconds + res.build_seconds
         clarabel_x = res.x if res.status in ("optimal", "max_iter", "time_limit") else None
-    add("clarabel", clarabel_x, clarabel_seconds)
+        clarabel_tv_dual = res.info.get("tv_dual")
+    add("clarabel", clarabel_x, clarabel_seconds, clarabel_tv_dual)
     for _ in range(2):  # admm (time-boxed) then polish; twice when still short
         if candidates and min(c["cert"].certified_gap for c in candidates) <= target:
             break
@@ -94,10 +106,10 @@ def certified_reference(problem, *, time_limit: float | None = None, clarabel_x=
         if start is not None:
             extra["x0"] = start["x"]
         res = backends.run(problem, "admm", backends.SolverOptions(
-            tol=min(ADMM_TARGET, target), max_iter=1_000_000, time_limit=box, extra=extra))
+            tol=target if problem.has_tv else min(ADMM_TARGET, target), max_iter=1_000_000, time_limit=box, extra=extra))
         label = (start["source"] + "+admm") if start is not None else "admm"
-        add(label, res.x, time.perf_counter() - t1)
-        if time.perf_counter() < deadline:
+        add(label, res.x, time.perf_counter() - t1, res.info.get("tv_dual"))
+        if time.perf_counter() < deadline and not problem.has_tv:
             t1 = time.perf_counter()
             x_pol, cert = polish(problem, candidates[-1]["x"], target=target / 10)
             candidates.append({"source": label + "+polish", "x": x_pol, "cert": cert,
@@ -118,5 +130,5 @@ def certified_reference(problem, *, time_limit: float | None = None, clarabel_x=
                            for c in candidates]}
 
 
-__all__ = ["ADMM_TARGET", "CERTIFIED_TARGET", "CLARABEL_MAX_N", "certified_reference",
-           "reference_time_limit"]
+__all__ = ["ADMM_TARGET", "CERTIFIED_TARGET", "CLARABEL_MAX_N", "TV_CERTIFIED_TARGET",
+           "certified_reference", "reference_time_limit"]

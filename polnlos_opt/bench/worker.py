@@ -66,7 +66,9 @@ def _register_custom(label: str, module: str) -> None:
 
 
 def prepare(task: dict, send) -> dict:
-    """Build (or load) the LTM once and every listed problem on it.
+    """Build (or load) the LTM once and every listed problem on it; a problem whose weight
+    is a rule has it evaluated here (admm search solves, each capped at
+    ``task["rule_time_limit"]``), outside every timed solve, its time in the problem's meta.
 
     Returns ``{"problems": {key: problem_info}, "errors": {key: why}}``.
     """
@@ -85,10 +87,24 @@ def prepare(task: dict, send) -> dict:
                 raise BenchmarkError(f"scene {spec.label}: content changed since the sweep started")
             if ltm is None:
                 ltm = load_or_build_ltm(scene, pt["model"], pt["frames"], ltm_path)
-            p = make_problem(scene, pt["model"], image=pt["image"], noise=pt["noise"],
-                             camera_noise=pt["camera_noise"], seed=pt["seed"], lam=pt["lam"],
-                             constraints=pt["constraints"], tikhonov=pt["tikhonov"],
-                             frames=pt["frames"], ltm=ltm)
+            def build(**kw):
+                kw.setdefault("tikhonov", pt["tikhonov"])
+                return make_problem(scene, pt["model"], image=pt["image"], noise=pt["noise"],
+                                    camera_noise=pt["camera_noise"], seed=pt["seed"],
+                                    constraints=pt["constraints"], frames=pt["frames"], ltm=ltm,
+                                    **kw)
+
+            if pt.get("regulariser"):  # grid.regularisers: a number, or a rule evaluated here
+                from ..solvers.weight_search import regularised_problem
+
+                lam = pt["lam"] if pt["lam"] == pt["lam"] else None
+                p, _ = regularised_problem(
+                    build, pt["regulariser"], pt["weight"], lam=lam,
+                    time_limit=float(task.get("rule_time_limit", 30.0)))
+            else:
+                p = build(lam=pt["lam"])
+                p.meta.update(regulariser="tikhonov", weight_rule="number",
+                              weight_relative=pt["lam"], weight_rule_seconds=0.0)
             out["problems"][pt["key"]] = save_cached_problem(p, Path(pt["path"]))
         except (forward.SceneError, ValueError, MemoryError, OSError) as e:
             out["errors"][pt["key"]] = f"{type(e).__name__}: {e}"
@@ -157,7 +173,8 @@ def solve(task: dict, send) -> dict:
     out["trace"] = trace_rows(res.trace, f_ref, out["yty"])
     if is_reference:
         x_clar = res.x if np.all(np.isfinite(res.x)) else None
-        out["certificate"] = _certify_reference(problem, task, x_clar, seconds)
+        out["certificate"] = _certify_reference(problem, task, x_clar, seconds,
+                                                res.info.get("tv_dual"))
     return out
 
 
@@ -175,13 +192,14 @@ def _stream_trace(problem, f_ref, send) -> None:
     set_trace_sink(sink)
 
 
-def _certify_reference(problem, task: dict, clarabel_x, clarabel_seconds: float) -> dict:
+def _certify_reference(problem, task: dict, clarabel_x, clarabel_seconds: float,
+                       clarabel_tv_dual=None) -> dict:
     """The certified reference (:func:`.reference.certified_reference`) as JSON fields; its
     x is saved next to the task's x_path as ``<key>.certified.npy``."""
     limit = min(float(task.get("certify_time_limit", task["time_limit"])),
                 0.8 * METRICS_TIMEOUT)
     ref = certified_reference(problem, time_limit=limit, clarabel_x=clarabel_x,
-                              clarabel_seconds=clarabel_seconds)
+                              clarabel_seconds=clarabel_seconds, clarabel_tv_dual=clarabel_tv_dual)
     x = ref.pop("x")
     if x is not None and task.get("x_path"):
         xp = Path(task["x_path"]).with_suffix(".certified.npy")
