@@ -13,6 +13,34 @@ import numpy as np
 from numba import njit, prange
 
 MODEL_CODES = {"full": 0, "linear": 1, "intensity": 2, "known-angle": 3}
+#: wall models of ``forward.scene.Wall.model`` (params[7])
+WALL_CODES = {"thesis": 0, "pplastic": 1}
+#: monitor polarisation frames of ``forward.scene.Monitor.polarisation_frame`` (params[8])
+FRAME_CODES = {"projected": 0, "sheet": 1}
+N_PARAMS = 14
+
+
+@njit(cache=True, inline="always")
+def _smith_g1_beckmann(cos_t, m):
+    """Smith masking of one direction for Beckmann slopes ``m`` (Walter et al. 2007's rational
+    approximation, < 0.35% error; the form Mitsuba 3 uses), for cos_t = N.w in (0, 1]."""
+    sin2 = max(1.0 - cos_t * cos_t, 0.0)
+    if sin2 <= 0.0:
+        return 1.0
+    a = cos_t / (m * math.sqrt(sin2))
+    if a >= 1.6:
+        return 1.0
+    return (3.535 * a + 2.181 * a * a) / (1.0 + 2.276 * a + 2.577 * a * a)
+
+
+@njit(cache=True, inline="always")
+def _fresnel_ab(ci, n):
+    """(a, b) = ((Rs + Rp)/2, (Rs - Rp)/2) of dielectric reflection at incidence cosine ci."""
+    ci = min(max(ci, 0.0), 1.0)
+    ct = math.sqrt(max(1.0 - (1.0 - ci * ci) / (n * n), 0.0))
+    rs = (ci - n * ct) / (ci + n * ct)
+    rp = (n * ci - ct) / (n * ci + ct)
+    return 0.5 * (rs * rs + rp * rp), 0.5 * (rs * rs - rp * rp)
 
 
 @njit(cache=True, inline="always")
@@ -50,12 +78,26 @@ def fill_blocks(P, Vdir, xcV, xcam, Q, um, nm, params, occ, thesis, model, kvec,
 
     P (V, 3) patch centres, Vdir (V, 3) unit directions to the camera, xcV (V, 3) = x_cam x V,
     xcam (3,) camera x axis, Q (L, 3) pixel centres, um / nm (3,) monitor right axis / normal,
-    params = (A_pix, falloff, m, n, gamma_s, gamma_d eps_d, gamma_d eps_d delta_d),
+    params (N_PARAMS,) = (A_pix, falloff, m, n, specular weight, diffuse weight, diffuse
+    pass-through weight, wall code (WALL_CODES), monitor frame code (FRAME_CODES), the sheet
+    polariser's absorbing axis (3,), cos a, sin a of the polarisation angle a), the weights
+    with the radiometric convention's factors already applied (``forward.ltm._Geometry``);
     occ (15,) occluder description (occ[0] = 0: none), thesis: use the thesis frame shortcut,
     model: code from MODEL_CODES, kvec (4,) monitor Stokes direction for known-angle.
+
+    Wall code 0 is the thesis's polarised Cook-Torrance wall (Cook-Torrance G, a diffuse
+    partial depolariser); code 1 the ``pplastic`` wall (Smith G, and a Lambertian lobe between
+    two Fresnel transmissions: ``row_in = (T_a, T_b)`` in the frame s_in ~ N x L and
+    ``col_out = (T_a, T_b)`` in s_out ~ N x V, T_a = 1 - a, T_b = -b). Frame code 1 replaces the
+    monitor's reference axis (rows projected perpendicular to k) by the frame a tilted sheet
+    polariser makes: transmission axis t = k x A (A the absorbing axis, Korger et al. 2013),
+    turned back by -a about k so that the emitted Stokes vector stays ``kvec``.
     """
     A_pix, falloff, m, n, gs, ed, edd = (params[0], params[1], params[2], params[3], params[4],
                                          params[5], params[6])
+    pplastic = params[7] == 1.0
+    sheet = params[8] == 1.0
+    ax0, ax1, ax2, ca, sa = params[9], params[10], params[11], params[12], params[13]
     nV = P.shape[0]
     nL = Q.shape[0]
     n_out = out.shape[1]
@@ -84,6 +126,19 @@ def fill_blocks(P, Vdir, xcV, xcam, Q, um, nm, params, occ, thesis, model, kvec,
                         out[v, i, l, j] = 0.0
                 continue
             w = A_pix * cos_e ** (1.0 + falloff) / r2 * NL
+            if sheet:
+                # k = -l; t = k x A = A x l, b = k x t; reference x = cos(a) t - sin(a) b
+                tx = ax1 * lz - ax2 * ly
+                ty = ax2 * lx - ax0 * lz
+                tz = ax0 * ly - ax1 * lx
+                tn = math.sqrt(tx * tx + ty * ty + tz * tz)
+                tx, ty, tz = tx / tn, ty / tn, tz / tn
+                bx = tz * ly - ty * lz
+                by = tx * lz - tz * lx
+                bz = ty * lx - tx * ly
+                ux, uy, uz = ca * tx - sa * bx, ca * ty - sa * by, ca * tz - sa * bz
+            else:
+                ux, uy, uz = um[0], um[1], um[2]
             hx, hy, hz = lx + vx, ly + vy, lz + vz
             hn = math.sqrt(hx * hx + hy * hy + hz * hz)
             NH = hz / hn
@@ -91,8 +146,11 @@ def fill_blocks(P, Vdir, xcV, xcam, Q, um, nm, params, occ, thesis, model, kvec,
             c2 = max(min(NH, 1.0), 1e-12) ** 2
             D = math.exp(-(1.0 - c2) / c2 / (m * m)) * inv_pi_m2 / (c2 * c2)
             vh = max(VH, 1e-12)
-            G = min(1.0, 2.0 * NH * NV / vh, 2.0 * NH * NL / vh)
-            G = max(G, 0.0)
+            if pplastic:
+                G = _smith_g1_beckmann(NL, m) * _smith_g1_beckmann(NV, m)
+            else:
+                G = min(1.0, 2.0 * NH * NV / vh, 2.0 * NH * NL / vh)
+                G = max(G, 0.0)
             ci = min(max(VH, 0.0), 1.0)
             ct = math.sqrt(max(1.0 - (1.0 - ci * ci) / (n * n), 0.0))
             rs = (ci - n * ct) / (ci + n * ct)
@@ -105,11 +163,11 @@ def fill_blocks(P, Vdir, xcV, xcam, Q, um, nm, params, occ, thesis, model, kvec,
             sy = lz * vx - lx * vz
             sz = lx * vy - ly * vx
             if sx * sx + sy * sy + sz * sz < 1e-24:
-                ul = um[0] * lx + um[1] * ly + um[2] * lz
-                sx, sy, sz = um[0] - ul * lx, um[1] - ul * ly, um[2] - ul * lz
-            cin = sx * um[0] + sy * um[1] + sz * um[2]
-            sin_ = (sx * (um[1] * lz - um[2] * ly) + sy * (um[2] * lx - um[0] * lz)
-                    + sz * (um[0] * ly - um[1] * lx))
+                ul = ux * lx + uy * ly + uz * lz
+                sx, sy, sz = ux - ul * lx, uy - ul * ly, uz - ul * lz
+            cin = sx * ux + sy * uy + sz * uz
+            sin_ = (sx * (uy * lz - uz * ly) + sy * (uz * lx - ux * lz)
+                    + sz * (ux * ly - uy * lx))
             Ci, Si = _double_angle(cin, sin_)
             Co, So = _double_angle(sx * xcam[0] + sy * xcam[1] + sz * xcam[2],
                                    sx * xcV[v, 0] + sy * xcV[v, 1] + sz * xcV[v, 2])
@@ -118,6 +176,8 @@ def fill_blocks(P, Vdir, xcV, xcam, Q, um, nm, params, occ, thesis, model, kvec,
                 # frame of eq 3.8) equals 2 Rot(-theta_in) R_f Rot(theta_in) in the s-first frame.
                 f00, f01, f11, f22 = 2 * spec * a, 2 * spec * b, 2 * spec * a, 2 * spec * c
                 Co, So = Ci, -Si
+            elif pplastic:
+                f00, f01, f11, f22 = spec * a, spec * b, spec * a, spec * c
             else:
                 f00, f01, f11, f22 = spec * a + ed, spec * b, spec * a + edd, spec * c + edd
             r1a, r1b = f11 * Ci, f11 * Si
@@ -137,6 +197,32 @@ def fill_blocks(P, Vdir, xcV, xcam, Q, um, nm, params, occ, thesis, model, kvec,
                 M[1, 1] += edd
                 M[2, 2] += edd
                 M[3, 3] += edd
+            if pplastic and ed != 0.0:
+                # Lambertian lobe between two Fresnel transmissions, depolarised in between:
+                # ed * col_out(V) row_in(L), each in its own plane-of-incidence frame
+                aL, bL = _fresnel_ab(NL, n)
+                aV, bV = _fresnel_ab(NV, n)
+                qx, qy = -ly, lx  # s_in ~ N x L (z = 0); any axis at normal incidence (b = 0)
+                if qx * qx + qy * qy < 1e-24:
+                    qx, qy = 1.0, 0.0
+                Ci2, Si2 = _double_angle(qx * ux + qy * uy,
+                                         qx * (uy * lz - uz * ly) + qy * (uz * lx - ux * lz))
+                ox, oy = -vy, vx
+                if ox * ox + oy * oy < 1e-24:
+                    ox, oy = 1.0, 0.0
+                Co2, So2 = _double_angle(ox * xcam[0] + oy * xcam[1],
+                                         ox * xcV[v, 0] + oy * xcV[v, 1])
+                rin0, rin1, rin2 = 1.0 - aL, -bL * Ci2, -bL * Si2
+                cout0, cout1, cout2 = ed * (1.0 - aV), -ed * bV * Co2, ed * bV * So2
+                M[0, 0] += cout0 * rin0
+                M[0, 1] += cout0 * rin1
+                M[0, 2] += cout0 * rin2
+                M[1, 0] += cout1 * rin0
+                M[1, 1] += cout1 * rin1
+                M[1, 2] += cout1 * rin2
+                M[2, 0] += cout2 * rin0
+                M[2, 1] += cout2 * rin1
+                M[2, 2] += cout2 * rin2
             if model == 3:
                 for i in range(n_out):
                     acc = 0.0

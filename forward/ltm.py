@@ -39,12 +39,31 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from ._kernel import MODEL_CODES, fill_blocks, occluder_array
+from ._kernel import FRAME_CODES, MODEL_CODES, N_PARAMS, WALL_CODES, fill_blocks, occluder_array
 from .memory import format_bytes, require_memory
-from .scene import Scene
+from .scene import CONVENTIONS, Scene
 
 from .models import FORMATS, FRAMES, MODELS
 
+
+
+def radiometric_factors(convention: str) -> tuple[float, float]:
+    """(specular, diffuse) factors of a convention on the thesis's printed terms
+    ``gamma_s D G / ((N.L)(N.V))`` and ``gamma_d eps_d``: 1 and 1 for ``"thesis"``; 1/4 (the
+    normalised microfacet BRDF's ``D G / (4 (N.L)(N.V))``) and 1/pi (Lambertian) for
+    ``"physical"``."""
+    if convention == "thesis":
+        return 1.0, 1.0
+    if convention == "physical":
+        return 0.25, 1.0 / np.pi
+    raise ValueError(f"convention: must be one of {CONVENTIONS}, got {convention!r}")
+
+
+def check_frames(wall_model: str, frames: str) -> None:
+    """The thesis frame shortcut is eq 3.8's, for the thesis wall only."""
+    if frames == "thesis" and wall_model != "thesis":
+        raise ValueError(f"frames='thesis' is the thesis wall's printed shortcut (eq 3.8); "
+                         f"wall.model = {wall_model!r} needs frames='exact'")
 
 
 def model_shape(scene: Scene, model: str) -> tuple[int, int]:
@@ -97,13 +116,25 @@ class _Geometry:
         x_cam = ca.axes[0]
         self.vectors = (np.ascontiguousarray(x_cam), np.ascontiguousarray(u_m), np.ascontiguousarray(n_m))
         self.xc_cross_V = np.cross(x_cam, self.V)
-        self.params = np.array([mo.pixel_pitch ** 2, mo.falloff, wall.m, wall.n, wall.gamma_s,
-                                wall.gamma_d * wall.eps_d, wall.gamma_d * wall.eps_d * wall.delta_d])
+        spec_scale, diffuse_scale = radiometric_factors(scene.convention)
+        a = np.deg2rad(mo.polarisation_angle_deg)
+        right, up, _ = mo.axes
+        absorbing = -np.sin(a) * right + np.cos(a) * up  #: a sheet polariser's absorbing axis
+        self.params = np.zeros(N_PARAMS)
+        self.params[:7] = [mo.pixel_pitch ** 2, mo.falloff, wall.m, wall.n,
+                           wall.gamma_s * spec_scale, wall.gamma_d * wall.eps_d * diffuse_scale,
+                           wall.gamma_d * wall.eps_d * wall.delta_d * diffuse_scale]
+        self.params[7] = WALL_CODES[wall.model]
+        self.params[8] = FRAME_CODES[mo.polarisation_frame]
+        self.params[9:12] = absorbing
+        self.params[12:14] = np.cos(a), np.sin(a)
+        self.wall_model = wall.model
         self.occ = occluder_array(scene.occluder)
         self.kvec = mo.stokes_direction
 
     def fill(self, out4: np.ndarray, v0: int, v1: int, model: str, frames: str) -> None:
         """Write the blocks of patches v0..v1 into ``out4`` (v1 - v0, n_out, L, n_in)."""
+        check_frames(self.wall_model, frames)
         x_cam, u_m, n_m = self.vectors
         fill_blocks(self.P[v0:v1], self.V[v0:v1], self.xc_cross_V[v0:v1], x_cam, self.Q, u_m, n_m,
                     self.params, self.occ, frames == "thesis", MODEL_CODES[model], self.kvec, out4)
@@ -156,6 +187,7 @@ def build_ltm(scene: Scene, model: str = "linear", *, dtype=np.float64, fmt: str
     if isinstance(chunk_bytes, bool) or not isinstance(chunk_bytes, (int, np.integer)) \
             or chunk_bytes < 1:
         raise ValueError(f"chunk_bytes: must be a positive integer, got {chunk_bytes!r}")
+    check_frames(scene.wall.model, frames)
     t0 = time.perf_counter()
     n_in, n_out = model_shape(scene, model)
     V, L = scene.camera.n_patches, scene.monitor.n_pixels

@@ -45,6 +45,8 @@ __all__ = [
     "fresnel_mueller_thesis",
     "beckmann_D",
     "shadowing_G",
+    "smith_G1_beckmann",
+    "transmission_ab",
     "degree_of_polarisation",
     "is_realisable",
 ]
@@ -131,6 +133,27 @@ def shadowing_G(n_dot_h, n_dot_v, n_dot_l, v_dot_h):
     vh = np.maximum(np.asarray(v_dot_h, dtype=float), 1e-12)
     g = np.minimum(2.0 * n_dot_h * n_dot_v / vh, 2.0 * n_dot_h * n_dot_l / vh)
     return np.clip(g, 0.0, 1.0)
+
+
+def smith_G1_beckmann(cos_theta, m: float):
+    """Smith masking of one direction for Beckmann slopes ``m``: Walter et al. (2007)'s rational
+    approximation (< 0.35% error), the form Mitsuba 3 uses; ``cos_theta`` = N.w in (0, 1].
+    The pplastic wall's G is ``smith_G1_beckmann(N.L) * smith_G1_beckmann(N.V)``."""
+    c = np.clip(np.asarray(cos_theta, dtype=float), 1e-12, 1.0)
+    s = np.sqrt(np.maximum(1.0 - c * c, 0.0))
+    with np.errstate(divide="ignore"):
+        a = np.where(s > 0, c / (m * np.maximum(s, 1e-300)), np.inf)
+    a = np.minimum(a, 1.6)
+    g = (3.535 * a + 2.181 * a * a) / (1.0 + 2.276 * a + 2.577 * a * a)
+    return np.where(a >= 1.6, 1.0, g)
+
+
+def transmission_ab(cos_i, n: float):
+    """(T_a, T_b) = ((Ts + Tp)/2, (Ts - Tp)/2) = (1 - a, -b) of Fresnel power transmission in
+    the s-first frame, the first row and column of the pplastic wall's transmission Mueller
+    matrices (both refractions; transmittance is the same both ways)."""
+    a, b, _ = fresnel_abc(cos_i, n)
+    return 1.0 - a, -b
 
 
 def degree_of_polarisation(stokes) -> np.ndarray:

@@ -59,7 +59,12 @@ class Wall:
     n: float = 1.5  #: refractive index, > 1
     gamma_s: float = 0.3  #: specular weight in [0, 1]; gamma_d = 1 - gamma_s
     eps_d: float = 0.8  #: diffuse attenuation in [0, 1]
-    delta_d: float = 0.1  #: diffuse depolarisation coefficient in [0, 1]
+    delta_d: float = 0.1  #: diffuse depolarisation coefficient in [0, 1] (thesis wall only)
+    #: "thesis": the thesis's polarised Cook-Torrance wall (Cook-Torrance G, a diffuse partial
+    #: depolariser that passes delta_d of the incident polarisation); "pplastic": a physically
+    #: based dielectric (Smith G, a Lambertian lobe between two Fresnel transmissions,
+    #: depolarised in between: Baek et al. 2018, Mitsuba 3's ``pplastic``), delta_d = 0
+    model: str = "thesis"
 
     @property
     def gamma_d(self) -> float:
@@ -82,6 +87,10 @@ class Monitor:
     polarisation_angle_deg: float = 0.0  #: angle of linear polarisation from the rows, degrees
     polarisation_degree: float = 0.6  #: degree of linear polarisation of the emitted light
     polarisation_known: bool = False  #: angle and degree known: one unknown per pixel suffices
+    #: reference frame of the emitted polarisation per ray: "projected" (the rows projected
+    #: perpendicular to the ray) or "sheet" (the transmission axis a tilted sheet polariser
+    #: gives a ray, k x absorbing axis, Korger et al. 2013)
+    polarisation_frame: str = "projected"
 
     @property
     def axes(self):
@@ -208,18 +217,33 @@ class Scene:
     noise: Noise = field(default_factory=Noise)
     rho_max: float = 0.6  #: maximum degree of polarisation of a monitor pixel, (0, 1]
     description: str = ""
+    #: radiometry: "physical" (normalised microfacet BRDF D G F / (4 N.L N.V), Lambertian
+    #: diffuse with 1/pi, albedo checked <= 1) or "thesis" (the thesis's printed terms: 4x the
+    #: specular, pi x the diffuse, kept so the thesis's numbers stay reproducible)
+    convention: str = "physical"
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
+    def _hashed_dict(self) -> dict:
+        """``to_dict`` without the fields added after hashes were first recorded when they hold
+        the values those scenes meant (thesis radiometry and wall, projected frame), so the
+        built-in scenes' hashes (and every cache and result keyed by them) are unchanged."""
+        d = self.to_dict()
+        for sec, key, legacy in _LEGACY_FIELDS:
+            holder = d if sec is None else d[sec]
+            if holder.get(key) == legacy:
+                holder.pop(key)
+        return d
+
     def content_hash(self) -> str:
         """SHA-256 (first 16 hex digits) of the scene's content, for caches and results."""
-        blob = json.dumps(self.to_dict(), sort_keys=True, default=str).encode()
+        blob = json.dumps(self._hashed_dict(), sort_keys=True, default=str).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
     def ltm_hash(self) -> str:
         """Hash of only what the LTM depends on (not the name, noise, black level or I_max)."""
-        d = self.to_dict()
+        d = self._hashed_dict()
         for k in ("name", "description", "noise"):
             d.pop(k)
         for k in ("black_level", "I_max"):
@@ -241,13 +265,25 @@ class Scene:
         return new
 
 
+#: (section or None for top level, field, value) of fields left out of hashes at that value
+_LEGACY_FIELDS = ((None, "convention", "thesis"), ("wall", "model", "thesis"),
+                  ("monitor", "polarisation_frame", "projected"))
+CONVENTIONS = ("physical", "thesis")
+WALL_MODELS = ("thesis", "pplastic")
+POLARISATION_FRAMES = ("projected", "sheet")
+
 _SECTIONS = {"wall": Wall, "monitor": Monitor, "camera": Camera, "ambient": Ambient,
              "occluder": Occluder, "noise": Noise}
-_TOP_KEYS = {"name", "description", "rho_max"} | set(_SECTIONS)
+_TOP_KEYS = {"name", "description", "rho_max", "convention"} | set(_SECTIONS)
 #: sections a scene file must have; ``ambient`` and ``occluder`` absent mean none
 REQUIRED_SECTIONS = ("wall", "monitor", "camera", "noise")
 #: the only fields of a present section that may be left out, and what leaving them out means
-OPTIONAL_FIELDS = {"camera.intrinsics": "no pixel projection (wall patches only)"}
+OPTIONAL_FIELDS = {"camera.intrinsics": "no pixel projection (wall patches only)",
+                   "convention": "physical (normalised microfacet BRDF, Lambertian 1/pi, "
+                                 "albedo <= 1); the built-in scenes say \"thesis\"",
+                   "wall.model": "thesis (the thesis's polarised Cook-Torrance wall)",
+                   "monitor.polarisation_frame": "projected (rows projected perpendicular "
+                                                 "to each ray)"}
 #: at most this many monitor pixels and this many wall patches (an LTM of 10^6 x 10^6 blocks
 #: is far beyond any memory; larger grids are refused before anything is allocated)
 MAX_GRID = 10 ** 6
@@ -354,6 +390,8 @@ def scene_from_dict(data: dict, name: str | None = None) -> Scene:
     if "description" in data:
         kw["description"] = _coerce("scene", "description", data["description"], "")
     kw["rho_max"] = _coerce("scene", "rho_max", data["rho_max"], 0.0)
+    if "convention" in data:
+        kw["convention"] = _coerce("scene", "convention", data["convention"], "")
     for sec in _SECTIONS:
         if sec in data:
             kw[sec] = _section(sec, data[sec])
@@ -415,11 +453,22 @@ def validate_scene(s: Scene) -> Scene:
                    obj)
             _check_types(sec, obj)
     _check(0 < s.rho_max <= 1, "rho_max", "must be in (0, 1]", s.rho_max)
+    _check(s.convention in CONVENTIONS, "convention", f"must be one of {list(CONVENTIONS)}",
+           s.convention)
+    _check(w.model in WALL_MODELS, "wall.model", f"must be one of {list(WALL_MODELS)}", w.model)
+    _check(mo.polarisation_frame in POLARISATION_FRAMES, "monitor.polarisation_frame",
+           f"must be one of {list(POLARISATION_FRAMES)}", mo.polarisation_frame)
     _check(w.m > 0 and np.isfinite(w.m), "wall.m", "roughness must be > 0", w.m)
     _check(w.n > 1 and np.isfinite(w.n), "wall.n", "refractive index must be > 1", w.n)
     _check(0 <= w.gamma_s <= 1, "wall.gamma_s", "must be in [0, 1]", w.gamma_s)
     _check(0 <= w.eps_d <= 1, "wall.eps_d", "must be in [0, 1]", w.eps_d)
     _check(0 <= w.delta_d <= 1, "wall.delta_d", "must be in [0, 1]", w.delta_d)
+    _check(w.model != "pplastic" or w.delta_d == 0, "wall.delta_d",
+           "the pplastic wall passes no incident polarisation through its diffuse lobe (it is "
+           "depolarised between the two Fresnel transmissions): set delta_d = 0", w.delta_d)
+    from .radiometry import check_energy
+
+    check_energy(w, s.convention)
     for f in ("center", "normal", "up"):
         _finite(getattr(mo, f), f"monitor.{f}")
     _check(mo.rows >= 1, "monitor.rows", "must be >= 1", mo.rows)

@@ -212,11 +212,13 @@ def test_scene_classes_of_the_issue(tmp_path, text, field):
 
 def test_documented_scene_defaults_only():
     """The shipped scenes state every field but the documented optional ones."""
-    assert set(OPTIONAL_FIELDS) == {"camera.intrinsics"}
+    assert set(OPTIONAL_FIELDS) == {"camera.intrinsics", "convention", "wall.model",
+                                    "monitor.polarisation_frame"}
     for name in forward.builtin_scenes():
         d = tomllib.loads((SCENE_DIR / f"{name}.toml").read_text())
         s = forward.load_scene(name)
         assert s.name == d["name"] and s.rho_max == d["rho_max"]
+        assert d["convention"] == s.convention  # every built-in scene states its radiometry
 
 
 # --- benchmarks -----------------------------------------------------------------------------

@@ -276,7 +276,7 @@ def write_scene_toml(scene: Scene, path) -> Path:
     """Write ``scene`` as TOML (sections and fields that are None left out); returns the path.
     :func:`forward.load_scene` reads it back to an equal scene."""
     d = scene.to_dict()
-    lines = [f"{k} = {_toml_value(d[k])}" for k in ("name", "description", "rho_max")]
+    lines = [f"{k} = {_toml_value(d[k])}" for k in ("name", "description", "rho_max", "convention")]
     for sec in ("wall", "monitor", "camera", "ambient", "occluder", "noise"):
         if d.get(sec) is None:
             continue
