@@ -12,6 +12,9 @@ Mueller LTM with the monitor's true polarisation, monitor pixels and wall patche
 matrix that inverts it. ``data="model"`` is the old path, ``y = A x_true`` with the
 inversion's own LTM, kept only so its effect can be measured. The relative model mismatch
 ``||A x_true - y_clean|| / ||y_clean||`` is recorded in ``meta["model_mismatch"]``.
+``data="mitsuba"`` renders y with a second renderer nobody here wrote
+(:func:`forward.mitsuba.mitsuba_data`, the optional extra ``mitsuba``; ``mitsuba_spp`` samples
+per pixel), then the same camera and noise.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from forward.select import ModelChoice, select_model
 
 from .core import Problem, ProblemError, spectral_norm, tikhonov_weights
 
-DATA_PATHS = ("physics", "model")
+DATA_PATHS = ("physics", "model", "mitsuba")
 _CLEAN_CACHE: dict = {}  #: noiseless physics data of recent (scene, image, grid) choices
 _CLEAN_CACHE_SIZE = 16
 
@@ -43,6 +46,27 @@ def clean_physics_data(scene: forward.Scene, image: str, n_out: int, subdivide: 
             _CLEAN_CACHE.pop(next(iter(_CLEAN_CACHE)))
         _CLEAN_CACHE[key] = forward.simulate_data(scene, img, n_out=n_out, subdivide=subdivide,
                                                   camera_noise=False, frames=frames)
+    return _CLEAN_CACHE[key]
+
+
+def clean_mitsuba_data(scene: forward.Scene, image: str, n_out: int,
+                       spp: int) -> forward.SimulatedData:
+    """Noiseless Mitsuba rendering of ``scene`` showing test image ``image``, cached like
+    :func:`clean_physics_data`. ProblemError (with the reason) when Mitsuba is missing or
+    cannot render the scene."""
+    from forward.mitsuba import MitsubaSceneError, MitsubaUnavailable, mitsuba_data
+
+    key = ("mitsuba", scene.content_hash(), image, n_out, spp)
+    if key not in _CLEAN_CACHE:
+        mo = scene.monitor
+        img = make_image(image, mo.rows, mo.cols, black_level=mo.black_level)
+        try:
+            sim = mitsuba_data(scene, img, n_out=n_out, spp=spp)
+        except (MitsubaUnavailable, MitsubaSceneError) as e:
+            raise ProblemError(f"data='mitsuba': {e}") from None
+        if len(_CLEAN_CACHE) >= _CLEAN_CACHE_SIZE:
+            _CLEAN_CACHE.pop(next(iter(_CLEAN_CACHE)))
+        _CLEAN_CACHE[key] = sim
     return _CLEAN_CACHE[key]
 
 
@@ -115,7 +139,7 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
                  constraints: str = "exact", tikhonov: str = "s0", frames: str = "exact",
                  data: str = "physics", subdivide: int = 2,
                  ltm: forward.LTM | None = None, tv_weight: float = 0.0,
-                 tv_components=("s0",)) -> Problem:
+                 tv_components=("s0",), mitsuba_spp: int = 256) -> Problem:
     """The reconstruction problem of ``scene`` showing ``image`` at the scene's black level.
 
     ``model`` is the inversion model (default: the smallest adequate one, with its reasons).
@@ -128,6 +152,7 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
     ``lam * ||A||_2^2``). An ambient term is subtracted from y (it is known from the scene).
     ``ltm`` reuses a built inversion LTM (checked against the scene, model and frames).
     ``tv_weight`` is the relative TV weight on ``tv_components`` (see :func:`assemble_problem`).
+    ``mitsuba_spp``: samples per pixel of ``data="mitsuba"``.
     """
     if noise < 0 or not np.isfinite(noise):
         raise ProblemError(f"noise: must be >= 0, got {noise}")
@@ -155,6 +180,10 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
             "data": data}
     if data == "physics":
         sim = clean_physics_data(scene, image, ltm.n_out, subdivide, frames)
+        y_clean = sim.y_clean - sim.ambient
+        meta["simulation"] = dict(sim.info)
+    elif data == "mitsuba":
+        sim = clean_mitsuba_data(scene, image, ltm.n_out, mitsuba_spp)
         y_clean = sim.y_clean - sim.ambient
         meta["simulation"] = dict(sim.info)
     else:
