@@ -209,8 +209,8 @@ def render_stokes(scene: Scene, image, *, spp: int = 256, seed: int = 0,
     The camera samples radiance along the rays to the centres of ``subdivide`` x
     ``subdivide`` sub-patches of every patch (one ``radiancemeter`` each, in one ``batch``
     sensor: the points ``simulate_data(subdivide=...)`` samples), averaged to the patch;
-    ``spp`` samples per point and part (unpolarised, through the sheet), rounded to a power
-    of 4 by the low-discrepancy sampler. Returns the Stokes vectors and an info dict (seconds,
+    ``spp`` samples per point and part (unpolarised, through the sheet) in two halves of
+    the power of 4 nearest ``spp / 2`` (the low-discrepancy sampler's counts; ``info["spp"]``). Returns the Stokes vectors and an info dict (seconds,
     Monte Carlo relative error per component, estimated from two independent halves)."""
     if isinstance(spp, bool) or not isinstance(spp, (int, np.integer)) or spp < 2:
         raise ValueError(f"spp: must be an integer >= 2, got {spp!r}")
@@ -225,7 +225,8 @@ def render_stokes(scene: Scene, image, *, spp: int = 256, seed: int = 0,
     mi = _mitsuba()
     t0 = time.perf_counter()
     p = scene.monitor.polarisation_degree
-    half = max(spp // 2, 1)
+    # the low-discrepancy sampler takes powers of 4: each half gets the one nearest spp / 2
+    half = int(4 ** max(1, round(math.log(max(spp / 2, 1), 4))))
     parts = []
     # two independent halves of each part: their difference estimates the Monte Carlo error
     for k, sheet in ((0, False), (1, True)):
@@ -243,7 +244,7 @@ def render_stokes(scene: Scene, image, *, spp: int = 256, seed: int = 0,
     norm = np.linalg.norm(stokes, axis=0)
     rel = [float(np.linalg.norm(se[:, i]) / norm[i]) if norm[i] > 0 else 0.0 for i in range(4)]
     info = {"renderer": f"Mitsuba {mi.__version__} ({VARIANT}), stokes(path / volpath), "
-                        f"{SAMPLER}", "spp": int(spp), "seed": int(seed), "subdivide": int(subdivide),
+                        f"{SAMPLER}", "spp": 2 * half, "spp_asked": int(spp), "seed": int(seed), "subdivide": int(subdivide),
             "render_seconds": time.perf_counter() - t0,
             "mc_relative_error": rel, "bsdf": mitsuba_bsdf(scene),
             "emitted_polarisation": "sheet polariser (Mitsuba's tilted-sheet frame)"}
