@@ -23,13 +23,16 @@ The monitor's polarisation: data are linear in the emitted Stokes vector, and
 ``(1, p cos 2a, p sin 2a, 0) = (1 - p) (1, 0, 0, 0) + p (1, cos 2a, sin 2a, 0)``. The first
 part is rendered from unpolarised emitters (next-event estimation); the second as twice the
 rendering through an ideal ``polarizer`` sheet at angle a laid 5 mm in front of the screen
-(Mitsuba's tilted-sheet frame: compare with ``monitor.polarisation_frame = "sheet"``), by
-``volpath``, whose shadow rays pass null surfaces and apply their Mueller matrices. The trap
-measured in issue 24 (a sheet "in front of an area emitter" biased by 1.04-1.90x) is Mitsuba
-stopping shadow rays about 1e-3 of their length short of the emitter: a sheet closer than that
-lets next-event estimation through unfiltered; at 5 mm an opaque sheet renders black and twice
-the s0 through an ideal sheet on a Lambertian wall equals the unpolarised s0 to Monte Carlo
-noise (``tests/test_mitsuba.py``). The camera's analyser is applied afterwards (``forward.measure``) on the
+(Mitsuba's tilted-sheet frame: compare with ``monitor.polarisation_frame = "sheet"``) by the
+``path`` tracer, whose shadow rays the sheet blocks: that part converges by BSDF sampling
+alone (weight 1 after the delta sheet; ``max_depth = 3``). Traps measured here: (1) the bias
+issue 24 found (a sheet "in front of an area emitter" 1.04-1.90x) is Mitsuba stopping shadow
+rays about 1e-3 of their length short of the emitter: a sheet closer than that lets next-event
+estimation through unfiltered (at 5 mm an opaque sheet renders black); (2) ``volpath``, whose
+shadow rays cross null surfaces, is biased low through the sheet on glossy-close (twice the
+Lambertian s0 through it 0.926 of the unpolarised s0; ``path``: 0.995 at 64 spp), so it is not
+used. ``tests/test_mitsuba.py`` checks twice the s0 through the sheet on a Lambertian wall
+against the unpolarised s0. The camera's analyser is applied afterwards (``forward.measure``) on the
 rendered Stokes image, rotated per pixel from Mitsuba's Stokes frame (x = ray x camera up) to
 the project's (camera x projected perpendicular to the ray).
 
@@ -150,8 +153,8 @@ def _scene_dict(mi, scene: Scene, image: np.ndarray, spp: int, seed: int, sheet:
                                     "direction": direction.tolist(), "film": film}
     d = {"type": "scene",
          "integrator": {"type": "stokes",
-                        "integrator": {"type": "volpath" if sheet else "path",
-                                       "max_depth": 3 if sheet else 2, "hide_emitters": True}},
+                        "integrator": {"type": "path", "max_depth": 3 if sheet else 2,
+                                       "hide_emitters": True}},
          "sensor": {"type": "batch",
                     "film": {**film, "width": len(points)},
                     "sampler": {"type": SAMPLER, "sample_count": int(spp), "seed": int(seed)},

@@ -6,6 +6,12 @@ camera has none, the per-pixel Stokes unknowns collapse to one intensity when th
 polarisation angle and degree are known, the ambient term is included only when the scene
 has ambient light and occlusion only when it has an occluder. Every choice comes with its
 reason; larger models stay available on request and are reported as over-modelled.
+
+The wall model (``wall.model``) and radiometry (``convention``) are the scene's: the inverting
+LTM uses them, and so do the project's own data (``data="physics"``); :func:`wall_reason`
+says which wall rendered which data (Mitsuba's data, ``data="mitsuba"``, come from Mitsuba's
+own BSDFs: the pplastic wall exactly, the thesis wall without its delta_d pass-through and
+with Smith G), and the data's mismatch is reported as ``model_mismatch`` as for any data.
 """
 
 from __future__ import annotations
@@ -26,11 +32,14 @@ class ModelChoice:
     occluder: bool
     reasons: tuple
     warnings: tuple = field(default=())
+    wall_model: str = "thesis"  #: the inverting LTM's wall model (scene.wall.model)
+    convention: str = "thesis"  #: the inverting LTM's radiometry (scene.convention)
 
     def as_dict(self) -> dict:
         return {"model": self.model, "n_in": self.n_in, "n_out": self.n_out,
                 "n_unknowns": self.n_unknowns, "ambient": self.ambient, "occluder": self.occluder,
-                "reasons": list(self.reasons), "warnings": list(self.warnings)}
+                "reasons": list(self.reasons), "warnings": list(self.warnings),
+                "wall_model": self.wall_model, "convention": self.convention}
 
 
 def adequate_model(scene: Scene) -> tuple[str, list[str]]:
@@ -58,8 +67,42 @@ def adequate_model(scene: Scene) -> tuple[str, list[str]]:
 _SIZE = {"known-angle": 1, "intensity": 1, "linear": 3, "full": 4}
 
 
-def select_model(scene: Scene, requested: str | None = None) -> ModelChoice:
+WALL_DESCRIPTIONS = {
+    "thesis": "the thesis's polarised Cook-Torrance wall (Cook-Torrance G, diffuse partial "
+              "depolariser passing delta_d of the incident polarisation)",
+    "pplastic": "the pplastic dielectric (Smith G, Lambertian lobe between two Fresnel "
+                "transmissions, depolarised)"}
+
+
+def wall_reason(scene: Scene, data: str | None = None, data_scene: Scene | None = None) -> str:
+    """Which wall model inverts, and which rendered the data ``data`` (physics, model,
+    mitsuba; None: the inversion only) of ``data_scene`` (default: ``scene``)."""
+    w = scene.wall.model
+    src = data_scene if data_scene is not None else scene
+    d = src.wall.model
+    text = f"wall model {w} ({WALL_DESCRIPTIONS[w]}), {scene.convention} radiometry, inverts"
+    if data == "model":
+        text += "; the data are the inverting LTM's own (the inverse crime)"
+    elif data == "physics":
+        text += (f"; the data (physics) use the same wall" if (d, src.wall) == (w, scene.wall)
+                 and src.convention == scene.convention else
+                 f"; the data (physics) use wall model {d} ({src.convention} radiometry, wall "
+                 f"{src.wall}): wall-model mismatch is part of model_mismatch")
+    elif data == "mitsuba":
+        text += ("; the data are Mitsuba's rendering with its own pplastic BSDF" if d == "pplastic"
+                 else "; the data are Mitsuba's rendering of the thesis wall's physically based "
+                      "counterpart (pplastic specular lobe + Lambertian diffuse: no delta_d "
+                      "pass-through, Smith G)")
+        if d != w or src.wall != scene.wall:
+            text += f" of wall {src.wall}: wall-model mismatch is part of model_mismatch"
+    return text
+
+
+def select_model(scene: Scene, requested: str | None = None, data: str | None = None,
+                 data_scene: Scene | None = None) -> ModelChoice:
     """The model to use: the adequate one, or ``requested`` with warnings if it over-models.
+    ``data`` (optional: physics, model, mitsuba) and ``data_scene`` (the scene the data are
+    rendered from, default ``scene``) add which wall rendered the data.
 
     Raises ValueError for an unknown model name.
     """
@@ -93,7 +136,9 @@ def select_model(scene: Scene, requested: str | None = None) -> ModelChoice:
                    else "no ambient term (scene has no ambient light)")
     occl = scene.occluder is not None
     reasons.append("occluder visibility included" if occl else "no occluder in the scene")
+    reasons.append(wall_reason(scene, data, data_scene))
     n_in, n_out = model_shape(scene, model)
     return ModelChoice(model=model, n_in=n_in, n_out=n_out,
                        n_unknowns=n_in * scene.monitor.n_pixels, ambient=ambient, occluder=occl,
-                       reasons=tuple(reasons), warnings=tuple(warnings))
+                       reasons=tuple(reasons), warnings=tuple(warnings),
+                       wall_model=scene.wall.model, convention=scene.convention)

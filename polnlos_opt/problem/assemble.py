@@ -139,7 +139,8 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
                  constraints: str = "exact", tikhonov: str = "s0", frames: str = "exact",
                  data: str = "physics", subdivide: int = 2,
                  ltm: forward.LTM | None = None, tv_weight: float = 0.0,
-                 tv_components=("s0",), mitsuba_spp: int = 256) -> Problem:
+                 tv_components=("s0",), mitsuba_spp: int = 256,
+                 data_scene: forward.Scene | None = None) -> Problem:
     """The reconstruction problem of ``scene`` showing ``image`` at the scene's black level.
 
     ``model`` is the inversion model (default: the smallest adequate one, with its reasons).
@@ -152,13 +153,20 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
     ``lam * ||A||_2^2``). An ambient term is subtracted from y (it is known from the scene).
     ``ltm`` reuses a built inversion LTM (checked against the scene, model and frames).
     ``tv_weight`` is the relative TV weight on ``tv_components`` (see :func:`assemble_problem`).
-    ``mitsuba_spp``: samples per pixel of ``data="mitsuba"``.
+    ``mitsuba_spp``: samples per pixel of ``data="mitsuba"``. ``data_scene``: the scene the
+    data are simulated or rendered from when it is not the inverting one (another wall model
+    or radiometry on the same grids), so that one wall model inverts another's data; the
+    mismatch is reported as ever.
     """
     if noise < 0 or not np.isfinite(noise):
         raise ProblemError(f"noise: must be >= 0, got {noise}")
     if data not in DATA_PATHS:
         raise ProblemError(f"data: must be one of {DATA_PATHS}, got {data!r}")
-    choice = select_model(scene, model)
+    src = scene if data_scene is None else data_scene
+    if (src.monitor.rows, src.monitor.cols, src.camera.patches) != \
+            (scene.monitor.rows, scene.monitor.cols, scene.camera.patches):
+        raise ProblemError("data_scene: its monitor and patch grids must be the inverting scene's")
+    choice = select_model(scene, model, data=data, data_scene=data_scene)
     check_problem_memory(scene, choice.model)
     if ltm is None:
         ltm = forward.build_ltm(scene, choice.model, frames=frames)
@@ -179,11 +187,12 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
     meta = {"image": image, "noise": noise, "camera_noise": camera_noise, "seed": seed,
             "data": data}
     if data == "physics":
-        sim = clean_physics_data(scene, image, ltm.n_out, subdivide, frames)
+        sim = clean_physics_data(src, image, ltm.n_out, subdivide,
+                                 frames if src.wall.model == "thesis" else "exact")
         y_clean = sim.y_clean - sim.ambient
         meta["simulation"] = dict(sim.info)
     elif data == "mitsuba":
-        sim = clean_mitsuba_data(scene, image, ltm.n_out, mitsuba_spp)
+        sim = clean_mitsuba_data(src, image, ltm.n_out, mitsuba_spp)
         y_clean = sim.y_clean - sim.ambient
         meta["simulation"] = dict(sim.info)
     else:
@@ -202,6 +211,8 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
     if not finite:
         raise ProblemError(f"noise: {noise:g} x max(s0) makes the measurements too large for "
                            f"float64 (y^T y overflows); use a noise fraction such as 0.01")
+    meta["wall_model"], meta["convention"] = scene.wall.model, scene.convention
+    meta["data_wall_model"], meta["data_convention"] = src.wall.model, src.convention
     meta["model_mismatch"] = float(np.linalg.norm(y_model - y_clean)
                                    / max(np.linalg.norm(y_clean), np.finfo(float).tiny))
     return assemble_problem(scene, choice, ltm, y, lam=lam, tikhonov=tikhonov,
