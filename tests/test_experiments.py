@@ -157,3 +157,14 @@ def test_bench_ltm_build(tmp_path):
     rows = read(out)
     assert {r["model"] for r in rows} >= {"full", "intensity"}
     assert all(float(r["memory_ratio"]) > 0 and float(r["output_mb"]) > 0 for r in rows)
+
+
+def test_mitsuba_table(tmp_path):
+    pytest.importorskip("mitsuba")
+    run("mitsuba_table", tmp_path)
+    recon = read(tmp_path / "mitsuba.csv")
+    assert len(recon) == 7 and {r["statuses"] for r in recon} == {"optimal"}
+    assert {r["data"] for r in recon} == {"physics", "mitsuba"}
+    agree = read(tmp_path / "mitsuba_agreement.csv")
+    assert {r["wall"] for r in agree} == {"specular", "lambertian", "pplastic"}
+    assert "Cross-renderer" in (tmp_path / "mitsuba.md").read_text()

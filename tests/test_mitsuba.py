@@ -236,3 +236,39 @@ def test_make_problem_with_mitsuba_data():
     assert p_thesis.meta["wall_model"] == "thesis" and p_thesis.meta["data_wall_model"] == "pplastic"
     assert any("wall-model mismatch" in r for r in p_thesis.meta["model_reasons"])
     assert p_thesis.meta["model_mismatch"] > 3 * p.meta["model_mismatch"]
+
+
+def test_benchmark_files_choose_the_data_source(tmp_path):
+    """A benchmark's ``data`` key: physics keys unchanged, mitsuba problems keyed apart and
+    built from Mitsuba's rendering by the worker; a bad value is refused by name."""
+    from polnlos_opt.bench.grid import expand
+    from polnlos_opt.bench.spec import BenchmarkError, benchmark_from_dict
+
+    base = {"name": "m", "backends": ["admm"], "camera_noise": False,
+            "grid": {"scenes": [{"scene": "tiny", "label": "tiny-flat",
+                                 "monitor": {"falloff": 0.0, "polarisation_degree": 0.0}}],
+                     "models": ["linear"], "images": ["smiley"], "black_levels": [0.0],
+                     "noise_levels": [0.0], "lams": [1e-4], "constraints": ["exact"],
+                     "seeds": [0]}}
+    phys = benchmark_from_dict(base)
+    mits = benchmark_from_dict({**base, "data": "mitsuba", "mitsuba_spp": 64})
+    assert (phys.data, mits.data, mits.mitsuba_spp) == ("physics", "mitsuba", 64)
+    (kp, _), (km, _) = expand(phys)[0].popitem(), expand(mits)[0].popitem()
+    assert kp != km
+    with pytest.raises(BenchmarkError, match="data"):
+        benchmark_from_dict({**base, "data": "radiance"})
+    with pytest.raises(BenchmarkError, match="mitsuba_spp"):
+        benchmark_from_dict({**base, "mitsuba_spp": 0})
+    pytest.importorskip("mitsuba")
+    from polnlos_opt.bench import worker
+    from polnlos_opt.bench.cache import load_cached_problem
+
+    problems, _ = expand(mits)
+    ps = next(iter(problems.values()))
+    task = {"scene": dataclasses.asdict(ps.scene), "ltm_path": str(tmp_path / "ltm.npz"),
+            "problems": [{**ps.task_fields(), "scene_hash": ps.scene_hash,
+                          "path": str(tmp_path / "p.npz")}]}
+    out = worker.prepare(task, lambda msg: None)
+    assert not out["errors"], out["errors"]
+    p = load_cached_problem(tmp_path / "p.npz")
+    assert p.meta["data"] == "mitsuba" and p.meta["model_mismatch"] < 0.05

@@ -26,6 +26,14 @@ def _hash(obj) -> str:
 DATA_ID = "physics/subdivide=2"
 
 
+def data_id(bench) -> str:
+    """The data path's part of the problem key: :data:`DATA_ID` for the physics data (so keys
+    and caches of physics benchmarks are unchanged), ``mitsuba/spp=N`` for Mitsuba's."""
+    if getattr(bench, "data", "physics") == "mitsuba":
+        return f"mitsuba/spp={bench.mitsuba_spp}"
+    return DATA_ID
+
+
 @dataclass(frozen=True)
 class ProblemSpec:
     """One problem of the grid: a scene at a black level, a model, an image, a noise draw."""
@@ -44,6 +52,8 @@ class ProblemSpec:
     camera_noise: bool
     frames: str
     tikhonov: str
+    data: str = "physics"  #: Benchmark.data
+    mitsuba_spp: int = 256  #: Benchmark.mitsuba_spp
 
     @property
     def scenario(self) -> str:
@@ -56,7 +66,8 @@ class ProblemSpec:
         return {"key": self.key, "model": self.model, "image": self.image, "noise": self.noise,
                 "seed": self.seed, "lam": self.lam, "constraints": self.constraints,
                 "camera_noise": self.camera_noise, "frames": self.frames, "tikhonov": self.tikhonov,
-                "black_level": self.black_level}
+                "black_level": self.black_level, "data": self.data,
+                "mitsuba_spp": self.mitsuba_spp}
 
 
 @dataclass(frozen=True)
@@ -97,14 +108,15 @@ def expand(bench: Benchmark) -> tuple[dict, list]:
                                               "noise": noise, "seed": pseed, "lam": lam,
                                               "constraints": cons, "camera_noise": bench.camera_noise,
                                               "frames": bench.frames, "tikhonov": bench.tikhonov,
-                                              "data": DATA_ID}
+                                              "data": data_id(bench)}
                                     key = _hash(fields)
                                     ps = problems.setdefault(key, ProblemSpec(
                                         key=key, ltm_key=ltm_key, scene=sc, scene_hash=h,
                                         model=model, image=image, black_level=bl, noise=noise,
                                         seed=pseed, lam=lam, constraints=cons,
                                         camera_noise=bench.camera_noise, frames=bench.frames,
-                                        tikhonov=bench.tikhonov))
+                                        tikhonov=bench.tikhonov, data=bench.data,
+                                        mitsuba_spp=bench.mitsuba_spp))
                                     for tier in bench.tiers:
                                         for b in bench.backends:
                                             if not b.scheduled(sc.label, model):

@@ -16,6 +16,9 @@ A benchmark is a TOML file (built-in ones in ``polnlos_opt/bench/benchmarks/``):
                                   # the Gaussian noise_levels; false: Gaussian noise only
     frames = "exact"              # LTM frame chain (forward.ltm)
     tikhonov = "s0"               # Gamma of eq 3.13
+    data = "physics"              # how y is made: "physics" (forward.simulate) or "mitsuba"
+                                  # (rendered by Mitsuba 3, extra 'mitsuba'; monitor.falloff 0)
+    mitsuba_spp = 256             # Mitsuba samples per point (data = "mitsuba")
 
     [grid]                        # every list non-empty; the runs are the product
     scenes = ["tiny", { scene = "thesis", label = "thesis-32", camera = { patches = [32, 32] } }]
@@ -66,7 +69,8 @@ BENCH_DIR = Path(__file__).parent / "benchmarks"
 MAX_TIME_LIMIT = 1e6  #: s (11.6 days): a longer limit is a typo, and overflows timers
 
 _TOP_KEYS = {"name", "description", "time_limit", "reference_time_limit", "tier", "threads",
-             "trace", "save_x", "camera_noise", "frames", "tikhonov", "grid", "backends"}
+             "trace", "save_x", "camera_noise", "frames", "tikhonov", "grid", "backends",
+             "data", "mitsuba_spp"}
 _GRID_KEYS = ("scenes", "models", "images", "black_levels", "noise_levels", "lams",
               "constraints", "seeds")
 _BACKEND_KEYS = {"name", "label", "module", "tol", "max_iter", "time_limit", "trace", "extra",
@@ -155,6 +159,8 @@ class Benchmark:
     seeds: list
     backends: list
     source: str = ""  #: the TOML text it was read from
+    data: str = "physics"  #: how the worker makes y: "physics" or "mitsuba"
+    mitsuba_spp: int = 256  #: Mitsuba samples per point when data = "mitsuba"
 
     def n_runs(self) -> int:
         """Number of runs of the grid (:func:`.grid.expand`)."""
@@ -387,6 +393,10 @@ def benchmark_from_dict(data: dict, *, base_dir: Path = Path("."), source: str =
     tikhonov = data.get("tikhonov", "s0")
     if not isinstance(tikhonov, str) or tikhonov not in ("s0", "identity"):
         raise BenchmarkError(f"tikhonov: must be 's0' or 'identity', got {tikhonov!r}")
+    data_path = data.get("data", "physics")
+    if not isinstance(data_path, str) or data_path not in ("physics", "mitsuba"):
+        raise BenchmarkError(f"data: must be 'physics' or 'mitsuba', got {data_path!r}")
+    mitsuba_spp = _number(data, "mitsuba_spp", 256, positive=True, kind=int)
     grid = data.get("grid")
     if not isinstance(grid, dict):
         raise BenchmarkError("grid: missing [grid] table")
@@ -442,4 +452,5 @@ def benchmark_from_dict(data: dict, *, base_dir: Path = Path("."), source: str =
                      camera_noise=_flag(data, "camera_noise", True), frames=frames,
                      tikhonov=tikhonov, scenes=scenes, models=models, images=images,
                      black_levels=bls, noise_levels=noise, lams=lams, constraints=cons,
-                     seeds=seeds, backends=backend_specs, source=source)
+                     seeds=seeds, backends=backend_specs, source=source, data=data_path,
+                     mitsuba_spp=mitsuba_spp)

@@ -1,0 +1,187 @@
+"""A second renderer nobody here wrote: Mitsuba 3's data beside the project's own (issue 24).
+
+Part 1, cross-renderer agreement on tiny (physical radiometry, monitor.falloff = 0, the sheet
+polariser frame): walls pure specular (pplastic, gamma_s = 1), Lambertian (thesis wall,
+gamma_s = delta_d = 0) and pplastic; monitor light unpolarised (p = 0: Mitsuba's next-event
+estimation) and fully polarised (p = 1: through Mitsuba's polariser sheet, BSDF sampling
+only). Per Stokes component: rel = ||mitsuba - ours|| / ||ours||, mc = Mitsuba's Monte Carlo
+relative error (two independent halves), excess = sqrt(max(rel^2 - mc^2, 0)) the part of the
+difference Monte Carlo does not explain.
+
+Part 2, reconstructions on glossy-close and glossy (smiley, the scene's camera noise plus
+Gaussian noise ``--noise`` x peak s0, the linear model, Tikhonov on s0 at the oracle weight of
+seed 0 over ``--lams``, ``--seeds`` seeds, admm to a certified gap 1e-6:
+``common.seed_statistics``). Mitsuba's area emitters are Lambertian, so every row uses the
+scene with ``monitor.falloff = 0`` (both data sources and both inversions); the built-in
+scene (falloff 1, the project's own data, thesis wall) is the reference row. Rows: data
+source x wall that rendered the data x wall model of the inverting LTM:
+
+* own / thesis / thesis: the project's data and LTM as today (falloff 0);
+* mitsuba / thesis-counterpart / thesis: Mitsuba's pplastic specular lobe + Lambertian diffuse;
+* mitsuba / pplastic / thesis: Mitsuba's pplastic (the issue's 0.301 case);
+* own / pplastic / pplastic: the project's data and LTM with the physical wall (physical);
+* mitsuba / pplastic / pplastic: the goal row (physical);
+* mitsuba / pplastic / pplastic+sheet: the inversion in the sheet polariser's frame too.
+
+Writes results/mitsuba.{csv,md} (and mitsuba_agreement.csv). Usage::
+
+    flock /tmp/polnlos-heavy.lock .venv/bin/python experiments/mitsuba_table.py
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+import forward
+from forward.images import make_image
+from forward.mitsuba import render_stokes
+from polnlos_opt.problem.assemble import make_problem
+
+from common import markdown_table, parser, seed_statistics, write_table, write_text
+
+
+def physical(scene: forward.Scene, **changes) -> forward.Scene:
+    return dataclasses.replace(scene.with_changes(**changes), convention="physical")
+
+
+def agreement(spp_unpolarised: int, spp_polarised: int) -> list[dict]:
+    base = forward.load_scene("tiny")
+    forward.build_ltm(base, "linear")  # compile the kernel before timing anything
+    walls = {"specular": {"model": "pplastic", "gamma_s": 1.0, "delta_d": 0.0},
+             "lambertian": {"model": "thesis", "gamma_s": 0.0, "delta_d": 0.0},
+             "pplastic": {"model": "pplastic", "delta_d": 0.0}}
+    rows = []
+    for wall_name, wall in walls.items():
+        for p, spp in ((0.0, spp_unpolarised), (1.0, spp_polarised)):
+            sc = physical(base, wall=wall, monitor={"falloff": 0.0, "polarisation_frame": "sheet",
+                                                    "polarisation_degree": p})
+            img = make_image("smiley", sc.monitor.rows, sc.monitor.cols)
+            ours = forward.simulate_data(sc, img, n_out=4, subdivide=2,
+                                         camera_noise=False).y_clean.reshape(-1, 4)
+            t0 = time.perf_counter()
+            theirs, info = render_stokes(sc, img, spp=spp, subdivide=2)
+            sec = time.perf_counter() - t0
+            for i in range(3):
+                norm = np.linalg.norm(ours[:, i])
+                if norm == 0:
+                    rows.append({"wall": wall_name, "monitor_p": p, "component": f"s{i}",
+                                 "spp": info["spp"], "rel": np.nan, "mc": np.nan, "excess": np.nan,
+                                 "max_abs_mitsuba": float(np.abs(theirs[:, i]).max()),
+                                 "seconds": sec})
+                    continue
+                rel = float(np.linalg.norm(theirs[:, i] - ours[:, i]) / norm)
+                mc = float(info["mc_relative_error"][i])
+                rows.append({"wall": wall_name, "monitor_p": p, "component": f"s{i}",
+                             "spp": info["spp"], "rel": rel, "mc": mc,
+                             "excess": math.sqrt(max(rel ** 2 - mc ** 2, 0.0)),
+                             "max_abs_mitsuba": float(np.abs(theirs[:, i]).max()), "seconds": sec})
+            print(rows[-1], flush=True)
+    return rows
+
+
+def reconstructions(name: str, args) -> list[dict]:
+    builtin = forward.load_scene(name)
+    flat = builtin.with_changes(monitor={"falloff": 0.0})
+    pp_wall = {"model": "pplastic", "delta_d": 0.0}
+    thesis_pp = flat.with_changes(wall=pp_wall)  # pplastic wall, thesis radiometry
+    phys_pp = physical(flat, wall=pp_wall)
+    phys_pp_sheet = phys_pp.with_changes(monitor={"polarisation_frame": "sheet"})
+    configs = [  # label, data, data scene, inverting scene
+        ("built-in (falloff 1): own / thesis / thesis", "physics", builtin, builtin),
+        ("own / thesis / thesis", "physics", flat, flat),
+        ("mitsuba / thesis-counterpart / thesis", "mitsuba", flat, flat),
+        ("mitsuba / pplastic / thesis", "mitsuba", thesis_pp, flat),
+        ("own / pplastic / pplastic", "physics", phys_pp, phys_pp),
+        ("mitsuba / pplastic / pplastic", "mitsuba", phys_pp, phys_pp),
+        ("mitsuba / pplastic / pplastic+sheet", "mitsuba", phys_pp, phys_pp_sheet),
+    ]
+    rows, ltms = [], {}
+    for label, data, src, inv in configs:
+        key = inv.ltm_hash()
+        if key not in ltms:
+            ltms[key] = forward.build_ltm(inv, "linear")
+        ltm = ltms[key]
+        t0 = time.perf_counter()
+        first = make_problem(inv, "linear", noise=args.noise, seed=0, lam=args.lams[0], ltm=ltm,
+                             data=data, data_scene=src, mitsuba_spp=args.spp)
+        data_seconds = time.perf_counter() - t0
+        stats = seed_statistics(
+            lambda seed, lam: make_problem(inv, "linear", noise=args.noise, seed=seed, lam=lam,
+                                           ltm=ltm, data=data, data_scene=src,
+                                           mitsuba_spp=args.spp),
+            lams=args.lams, seeds=args.seeds)
+        sim = first.meta.get("simulation", {})
+        row = {"scene": name, "config": label, "data": data, "data_wall": src.wall.model,
+               "data_convention": src.convention, "inversion_wall": inv.wall.model,
+               "inversion_convention": inv.convention,
+               "inversion_frame": inv.monitor.polarisation_frame, "falloff": inv.monitor.falloff,
+               "model_mismatch": first.meta["model_mismatch"],
+               "mc_s0": (sim.get("mc_relative_error") or [np.nan])[0],
+               "spp": sim.get("spp", np.nan), "lam_oracle": stats["lam_oracle"],
+               "err_mean": stats["err_mean"], "err_min": stats["err_min"],
+               "err_max": stats["err_max"], "n_ok": stats["n_ok"], "statuses": stats["statuses"],
+               "data_seconds": data_seconds}
+        print(row, flush=True)
+        rows.append(row)
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = parser(__doc__.splitlines()[0])
+    ap.add_argument("--scenes", nargs="+", default=["glossy-close", "glossy"])
+    ap.add_argument("--spp", type=int, default=1024, help="Mitsuba samples per point (part 2)")
+    ap.add_argument("--agreement-spp", type=int, nargs=2, default=[4096, 16384],
+                    metavar=("UNPOLARISED", "POLARISED"), help="part 1 samples per point")
+    ap.add_argument("--noise", type=float, default=1e-3)
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--lams", type=float, nargs="+", default=[1e-7, 1e-6, 1e-5, 1e-4])
+    ap.add_argument("--skip-agreement", action="store_true")
+    args = ap.parse_args(argv)
+    if args.quick:  # smoke run: the tiny glossy-close, few samples, one seed
+        args.scenes, args.spp, args.agreement_spp = ["glossy-close-tiny"], 64, [64, 256]
+        args.seeds, args.lams = 1, [1e-6, 1e-5]
+    out = Path(args.out)
+    agree = [] if args.skip_agreement else agreement(*args.agreement_spp)
+    if agree:
+        write_table(agree, out / "mitsuba_agreement.csv")
+    recon = []
+    for name in args.scenes:  # tables rewritten after every scene: a stopped run keeps its rows
+        recon += reconstructions(name, args)
+        write_report(agree, recon, args, out)
+    return 0
+
+
+def write_report(agree: list[dict], recon: list[dict], args, out: Path) -> None:
+    write_table(recon, out / "mitsuba.csv")
+    md = ["# Mitsuba 3's data beside the project's own (issue 24)", "",
+          "Generated by `experiments/mitsuba_table.py` (see its docstring for the method).", ""]
+    if agree:
+        md += ["## Cross-renderer agreement on tiny (physical radiometry, falloff 0, sheet frame)",
+               "", "rel = ||mitsuba - ours|| / ||ours|| per component; mc = Mitsuba's Monte Carlo "
+               "relative error (two halves); excess = sqrt(max(rel^2 - mc^2, 0)). Lambertian "
+               "s1, s2: zero on both sides (max |mitsuba| shown).", "",
+               markdown_table(agree, ["wall", "monitor_p", "component", "spp", "rel", "mc",
+                                      "excess", "max_abs_mitsuba", "seconds"],
+                              {"rel": "{:.4f}", "mc": "{:.4f}", "excess": "{:.4f}",
+                               "max_abs_mitsuba": "{:.2g}", "seconds": "{:.0f}"}), ""]
+    md += [f"## Reconstructions (smiley, camera noise + {args.noise:g} x peak s0, linear model, "
+           f"Tikhonov on s0, oracle weight of seed 0, {args.seeds} seeds, admm certified gap "
+           f"1e-6; Mitsuba at {args.spp} samples per point)", "",
+           "config = data source / wall that rendered the data / wall of the inverting LTM; "
+           "every row but the first uses monitor.falloff = 0 (Mitsuba's emitters are "
+           "Lambertian).", "",
+           markdown_table(recon, ["scene", "config", "data_convention", "inversion_convention",
+                                  "model_mismatch", "mc_s0", "lam_oracle", "err_mean", "err_min",
+                                  "err_max", "n_ok"],
+                          {"model_mismatch": "{:.3f}", "mc_s0": "{:.3f}", "lam_oracle": "{:.0e}",
+                           "err_mean": "{:.3f}", "err_min": "{:.3f}", "err_max": "{:.3f}"}), ""]
+    write_text("\n".join(md), out / "mitsuba.md")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
