@@ -15,6 +15,15 @@ angle from the monitor frame to the p axis (theta_in + 90 deg, as eq 3.8's frame
 and an unrotated R_d; it equals ``2 Rot(-theta_in) R_f Rot(theta_in)`` (a single angle and a
 doubled specular term). :func:`build_ltm` builds either, so their difference can be measured.
 
+Radiometry (``scene.convention``, :func:`radiometric_factors`): the terms above are the
+thesis's ("thesis"); "physical" divides the specular term by 4 (the normalised microfacet BRDF
+``D G F / (4 (N.L)(N.V))``) and the diffuse by pi (Lambertian). The wall (``scene.wall.model``):
+"thesis" as above, or "pplastic" (Smith G for Cook-Torrance's, and instead of R_d the lobe
+``gamma_d eps_d col_out(V) row_in(L)`` of two Fresnel transmissions around a depolariser,
+each in its plane-of-incidence frame; ``forward._kernel``). The monitor frame
+(``monitor.polarisation_frame``): "projected" (rows projected perpendicular to k_in, above)
+or "sheet" (the frame a tilted sheet polariser gives each ray).
+
 Models (unknowns per pixel ``n_in``, measured components per patch ``n_out``):
 
 =============  ====  =====  =================================================================

@@ -18,7 +18,11 @@ A scene file states every field: ``rho_max`` and the sections ``[wall]``, ``[mon
 ``[camera]`` and ``[noise]`` with all their fields. The only defaults are these, and what
 they mean: ``name`` = the file's stem, ``description`` = "", no ``[ambient]`` section = no
 ambient light, no ``[occluder]`` section = nothing blocks the light, no
-``camera.intrinsics`` = no pixel projection (the camera sees wall patches only). An empty
+``camera.intrinsics`` = no pixel projection (the camera sees wall patches only), no
+``convention`` = "physical" radiometry (normalised microfacet BRDF, Lambertian 1/pi, albedo
+checked <= 1; the built-in scenes all say "thesis", the thesis's printed terms), no
+``wall.model`` = "thesis" (the thesis's wall; "pplastic" is the physically based one), no
+``monitor.polarisation_frame`` = "projected" (see :data:`OPTIONAL_FIELDS`). An empty
 file, a missing field, an unknown key, a wrong type (numeric strings, booleans where numbers
 go, floats where integers go), a non-finite number or an out-of-range value is an error.
 Grids are limited to :data:`MAX_GRID` monitor pixels and wall patches.

@@ -168,3 +168,4 @@ def test_mitsuba_table(tmp_path):
     agree = read(tmp_path / "mitsuba_agreement.csv")
     assert {r["wall"] for r in agree} == {"specular", "lambertian", "pplastic"}
     assert "Cross-renderer" in (tmp_path / "mitsuba.md").read_text()
+    assert len(read(tmp_path / "mitsuba_frames.csv")) == 2
