@@ -152,6 +152,9 @@ def cmd_ltm(args) -> int:
     rep["scene"] = scene.name
     rep["scene_hash"] = scene.content_hash()
     rep["black_level"] = mo.black_level
+    from forward.radiometry import max_albedo
+
+    rep["wall_albedo"] = {**max_albedo(scene.wall, scene.convention), "convention": scene.convention}
     if args.json:
         rep.pop("singular_values", None)
         print_json(rep)
@@ -162,6 +165,9 @@ def cmd_ltm(args) -> int:
             print(f"  model: {r}")
         for w in choice.warnings:
             print(f"  warning: {w}")
+        alb = rep["wall_albedo"]
+        print(f"  wall albedo: up to {alb['albedo']:.3g} ({scene.convention} radiometry"
+              + (", above 1: the thesis's printed terms" if alb["albedo"] > 1 else "") + ")")
         print(format_report(rep))
     return 0
 
