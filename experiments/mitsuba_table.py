@@ -162,7 +162,7 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-agreement", action="store_true")
     args = ap.parse_args(argv)
     if args.quick:  # smoke run: the tiny glossy-close, few samples, one seed
-        args.scenes, args.spp, args.agreement_spp = ["glossy-close-tiny"], 64, [64, 256]
+        args.scenes, args.spp, args.agreement_spp = ["glossy-close-tiny"], 16, [16, 16]
         args.seeds, args.lams = 1, [1e-6, 1e-5]
     out = Path(args.out)
     frames = frame_effect(["tiny", "glossy-close-tiny"] if args.quick else ["tiny", "glossy", "glossy-close"])
