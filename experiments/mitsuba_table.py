@@ -21,7 +21,10 @@ source x wall that rendered the data x wall model of the inverting LTM:
 * mitsuba / pplastic / thesis: Mitsuba's pplastic (the issue's 0.301 case);
 * own / pplastic / pplastic: the project's data and LTM with the physical wall (physical);
 * mitsuba / pplastic / pplastic: the goal row (physical);
-* mitsuba / pplastic / pplastic+sheet: the inversion in the sheet polariser's frame too.
+* mitsuba / pplastic / pplastic+sheet: the inversion in the sheet polariser's frame too;
+* own + Mitsuba-level noise / pplastic / pplastic: the project's data with Gaussian noise of
+  the Monte Carlo error Mitsuba's pplastic data carried (a control: what Monte Carlo noise
+  alone costs the inversion).
 
 Part 0: the monitor polarisation frame's effect on the project's own data (projected rows
 against a tilted sheet polariser's frame). Writes results/mitsuba.{csv,md} (and
@@ -119,18 +122,30 @@ def reconstructions(name: str, args) -> list[dict]:
         ("mitsuba / pplastic / pplastic", "mitsuba", phys_pp, phys_pp),
         ("mitsuba / pplastic / pplastic+sheet", "mitsuba", phys_pp, phys_pp_sheet),
     ]
-    rows, ltms = [], {}
+    configs.append(("own + Mitsuba-level noise / pplastic / pplastic", "physics", phys_pp, phys_pp))
+    rows, ltms, mc_noise = [], {}, None
     for label, data, src, inv in configs:
+        noise = args.noise
+        if label.startswith("own + Mitsuba-level noise"):
+            # Gaussian noise of the Monte Carlo error Mitsuba's pplastic data carried (its s0
+            # rms per patch, as a fraction of the peak s0) on top of --noise: what the
+            # inversion would lose to Monte Carlo noise alone
+            noise = float(np.hypot(args.noise, mc_noise))
         key = inv.ltm_hash()
         if key not in ltms:
             ltms[key] = forward.build_ltm(inv, "linear")
         ltm = ltms[key]
         t0 = time.perf_counter()
-        first = make_problem(inv, "linear", noise=args.noise, seed=0, lam=args.lams[0], ltm=ltm,
+        first = make_problem(inv, "linear", noise=noise, seed=0, lam=args.lams[0], ltm=ltm,
                              data=data, data_scene=src, mitsuba_spp=args.spp)
         data_seconds = time.perf_counter() - t0
+        if label == "mitsuba / pplastic / pplastic":
+            y = first.meta["simulation"]
+            s0 = (first.y[0::3] if first.n_components == 3 else first.y[0::first.n_components])
+            mc_noise = (y["mc_relative_error"][0] * float(np.linalg.norm(s0)) / np.sqrt(s0.size)
+                        / float(np.max(s0)))
         stats = seed_statistics(
-            lambda seed, lam: make_problem(inv, "linear", noise=args.noise, seed=seed, lam=lam,
+            lambda seed, lam: make_problem(inv, "linear", noise=noise, seed=seed, lam=lam,
                                            ltm=ltm, data=data, data_scene=src,
                                            mitsuba_spp=args.spp),
             lams=args.lams, seeds=args.seeds)
@@ -139,6 +154,7 @@ def reconstructions(name: str, args) -> list[dict]:
                "data_convention": src.convention, "inversion_wall": inv.wall.model,
                "inversion_convention": inv.convention,
                "inversion_frame": inv.monitor.polarisation_frame, "falloff": inv.monitor.falloff,
+               "noise": noise,
                "model_mismatch": first.meta["model_mismatch"],
                "mc_s0": (sim.get("mc_relative_error") or [np.nan])[0],
                "spp": sim.get("spp", np.nan), "lam_oracle": stats["lam_oracle"],
@@ -203,9 +219,10 @@ def write_report(agree: list[dict], recon: list[dict], frames: list[dict], args,
            "every row but the first uses monitor.falloff = 0 (Mitsuba's emitters are "
            "Lambertian).", "",
            markdown_table(recon, ["scene", "config", "data_convention", "inversion_convention",
-                                  "model_mismatch", "mc_s0", "lam_oracle", "err_mean", "err_min",
+                                  "noise", "model_mismatch", "mc_s0", "lam_oracle", "err_mean", "err_min",
                                   "err_max", "n_ok"],
-                          {"model_mismatch": "{:.3f}", "mc_s0": "{:.3f}", "lam_oracle": "{:.0e}",
+                          {"noise": "{:.2g}", "model_mismatch": "{:.3f}", "mc_s0": "{:.3f}",
+                           "lam_oracle": "{:.0e}",
                            "err_mean": "{:.3f}", "err_min": "{:.3f}", "err_max": "{:.3f}"}), ""]
     md += ["## The monitor's polarisation frame", "",
            "The project's data (built-in scenes: thesis wall and radiometry) with the sheet "

@@ -163,7 +163,7 @@ def test_mitsuba_table(tmp_path):
     pytest.importorskip("mitsuba")
     run("mitsuba_table", tmp_path)
     recon = read(tmp_path / "mitsuba.csv")
-    assert len(recon) == 7 and {r["statuses"] for r in recon} == {"optimal"}
+    assert len(recon) == 8 and {r["statuses"] for r in recon} == {"optimal"}
     assert {r["data"] for r in recon} == {"physics", "mitsuba"}
     agree = read(tmp_path / "mitsuba_agreement.csv")
     assert {r["wall"] for r in agree} == {"specular", "lambertian", "pplastic"}
