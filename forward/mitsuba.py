@@ -1,7 +1,7 @@
 """Data from a second renderer nobody here wrote: the scene's polariser images by Mitsuba 3.
 
 :func:`mitsuba_data` builds a Mitsuba scene from a :class:`forward.scene.Scene` alone (the
-wall, one rectangular area emitter per lit monitor pixel, the occluder, a pinhole camera),
+wall, one rectangular area emitter per lit monitor pixel (null BSDF), the occluder, a pinhole camera),
 renders the Stokes vectors the camera sees with Mitsuba's ``stokes`` integrator around its
 ``path`` tracer, maps camera rays to wall patches (one radiance meter per sub-patch centre, the
 points :func:`forward.simulate.simulate_data` samples) and returns the same :class:`forward.simulate.SimulatedData`
@@ -23,16 +23,18 @@ The monitor's polarisation: data are linear in the emitted Stokes vector, and
 ``(1, p cos 2a, p sin 2a, 0) = (1 - p) (1, 0, 0, 0) + p (1, cos 2a, sin 2a, 0)``. The first
 part is rendered from unpolarised emitters (next-event estimation); the second as twice the
 rendering through an ideal ``polarizer`` sheet at angle a laid 5 mm in front of the screen
-(Mitsuba's tilted-sheet frame: compare with ``monitor.polarisation_frame = "sheet"``) by the
-``path`` tracer, whose shadow rays the sheet blocks: that part converges by BSDF sampling
-alone (weight 1 after the delta sheet; ``max_depth = 3``). Traps measured here: (1) the bias
-issue 24 found (a sheet "in front of an area emitter" 1.04-1.90x) is Mitsuba stopping shadow
-rays about 1e-3 of their length short of the emitter: a sheet closer than that lets next-event
-estimation through unfiltered (at 5 mm an opaque sheet renders black); (2) ``volpath``, whose
-shadow rays cross null surfaces, is biased low through the sheet on glossy-close (twice the
-Lambertian s0 through it 0.926 of the unpolarised s0; ``path``: 0.995 at 64 spp), so it is not
-used. ``tests/test_mitsuba.py`` checks twice the s0 through the sheet on a Lambertian wall
-against the unpolarised s0. The camera's analyser is applied afterwards (``forward.measure``) on the
+(Mitsuba's tilted-sheet frame: compare with ``monitor.polarisation_frame = "sheet"``) by
+``volpath``, whose shadow rays cross null surfaces and apply their Mueller matrices. Traps
+measured here: (1) the bias issue 24 found (a sheet "in front of an area emitter" 1.04-1.90x)
+is Mitsuba stopping shadow rays about 1e-3 of their length short of the emitter: a sheet
+closer than that lets next-event estimation through unfiltered (at 5 mm an opaque sheet
+renders black); (2) past a null surface ``volpath``'s shadow ray runs on to the sampled
+emitter point and, if the emitter's shape has a non-null BSDF, is blocked by that very shape
+often enough to lose 7.5% of the light on glossy-close; the pixels' shapes therefore carry a
+``null`` BSDF (twice the Lambertian s0 through the sheet: 0.9999 of the unpolarised s0; the
+``path`` tracer, whose shadow rays the sheet blocks, is unbiased too but converges by BSDF
+sampling alone, about 4x slower). ``tests/test_mitsuba.py`` checks twice the s0 through the
+sheet on a Lambertian wall against the unpolarised s0. The camera's analyser is applied afterwards (``forward.measure``) on the
 rendered Stokes image, rotated per pixel from Mitsuba's Stokes frame (x = ray x camera up) to
 the project's (camera x projected perpendicular to the ray).
 
@@ -153,8 +155,8 @@ def _scene_dict(mi, scene: Scene, image: np.ndarray, spp: int, seed: int, sheet:
                                     "direction": direction.tolist(), "film": film}
     d = {"type": "scene",
          "integrator": {"type": "stokes",
-                        "integrator": {"type": "path", "max_depth": 3 if sheet else 2,
-                                       "hide_emitters": True}},
+                        "integrator": {"type": "volpath" if sheet else "path",
+                                       "max_depth": 3 if sheet else 2, "hide_emitters": True}},
          "sensor": {"type": "batch",
                     "film": {**film, "width": len(points)},
                     "sampler": {"type": SAMPLER, "sample_count": int(spp), "seed": int(seed)},
@@ -169,7 +171,7 @@ def _scene_dict(mi, scene: Scene, image: np.ndarray, spp: int, seed: int, sheet:
     for l, (q, L) in enumerate(zip(mo.pixel_centers(), radiance)):
         if L <= 0:
             continue
-        d[f"pixel_{l}"] = {"type": "rectangle", "bsdf": black,
+        d[f"pixel_{l}"] = {"type": "rectangle", "bsdf": {"type": "null"},
                            "to_world": _frame_matrix(mi, q, right * h, up * h, nrm),
                            "emitter": {"type": "area", "radiance": float(L)}}
     if sheet:

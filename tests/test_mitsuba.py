@@ -3,9 +3,7 @@
 Tolerances. Mitsuba renders with Monte Carlo noise; ``render_stokes`` estimates its relative
 error per component from two independent halves (``mc``). The data agree when, per Stokes
 component, ||mitsuba - ours|| / ||ours|| <= 1% + 3 mc; the fast tests also require mc small
-enough (< 2-3%) for that to be a real test. The slow test runs at 8192 samples per point.
-Through the polariser sheet Mitsuba's path tracer converges by BSDF sampling alone (its shadow
-rays are blocked there: ``forward/mitsuba.py``), so the polarised part is the noisy one. Everything here skips cleanly without Mitsuba (the extra ``mitsuba``), except
+enough (< 2-3%) for that to be a real test. The slow test runs at 4096 samples per point. Everything here skips cleanly without Mitsuba (the extra ``mitsuba``), except
 the tests of the error that names the extra.
 """
 
@@ -167,9 +165,9 @@ def test_sheet_is_unbiased_on_a_lambertian_wall():
     sc = _tiny(LAMBERTIAN)
     img = make_image("smiley", 8, 8)
     free = fm._render_once(mi, sc, img, 256, 1, False, 1)
-    through = fm._render_once(mi, sc, img, 1024, 2, True, 1)
-    np.testing.assert_allclose(2 * through[:, 0].sum(), free[:, 0].sum(), rtol=0.015)
-    assert np.linalg.norm(2 * through[:, 0] - free[:, 0]) / np.linalg.norm(free[:, 0]) < 0.15
+    through = fm._render_once(mi, sc, img, 256, 2, True, 1)
+    np.testing.assert_allclose(2 * through[:, 0].sum(), free[:, 0].sum(), rtol=0.01)
+    assert np.linalg.norm(2 * through[:, 0] - free[:, 0]) / np.linalg.norm(free[:, 0]) < 0.06
     d = fm._scene_dict(mi, sc, img, 16, 3, True, fm._sample_points(sc, 1))
     d["sheet"]["bsdf"]["transmittance"] = 0.0
     opaque = mi.load_dict(d)
@@ -181,12 +179,12 @@ def test_sheet_is_unbiased_on_a_lambertian_wall():
 @pytest.mark.parametrize("wall", [SPECULAR, LAMBERTIAN], ids=["specular", "lambertian"])
 def test_cross_renderer_fast(wall):
     """Few samples, fully polarised monitor light (only the part through the sheet is
-    rendered): agreement within 1% + 3 x the Monte Carlo error (which must be < 5%)."""
+    rendered): agreement within 1% + 3 x the Monte Carlo error (which must be < 3%)."""
     pytest.importorskip("mitsuba")
     sc = _tiny(wall, polarisation_degree=1.0)
-    ours, theirs, info = _agreement(sc, spp=2048, subdivide=2)
+    ours, theirs, info = _agreement(sc, spp=512, subdivide=2)
     comps = (0, 1, 2) if wall is SPECULAR else (0,)
-    _check(ours, theirs, info, comps, mc_cap=0.05)
+    _check(ours, theirs, info, comps, mc_cap=0.03)
     if wall is LAMBERTIAN:  # both depolarise completely: s1 = s2 = 0 exactly on both sides
         assert np.abs(ours[:, 1:3]).max() == 0.0 and np.abs(theirs[:, 1:3]).max() < 1e-12
 
@@ -209,10 +207,10 @@ def test_projected_frame_differs_from_the_sheet_mitsuba_renders():
 @pytest.mark.parametrize("wall", [SPECULAR, LAMBERTIAN, PPLASTIC],
                          ids=["specular", "lambertian", "pplastic"])
 def test_cross_renderer_slow(wall):
-    """8192 samples per point, 2 x 2 points per patch: within 1% + 3 mc with mc < 1%."""
+    """4096 samples per point, 2 x 2 points per patch: within 1% + 3 mc with mc < 1%."""
     pytest.importorskip("mitsuba")
     sc = _tiny(wall)
-    ours, theirs, info = _agreement(sc, spp=8192, subdivide=2)
+    ours, theirs, info = _agreement(sc, spp=4096, subdivide=2)
     comps = (0,) if wall is LAMBERTIAN else (0, 1, 2)
     _check(ours, theirs, info, comps, mc_cap=0.01)
 
