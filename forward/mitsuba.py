@@ -215,8 +215,9 @@ def render_stokes(scene: Scene, image, *, spp: int = 256, seed: int = 0,
     ``subdivide`` sub-patches of every patch (one ``radiancemeter`` each, in one ``batch``
     sensor: the points ``simulate_data(subdivide=...)`` samples), averaged to the patch;
     ``spp`` samples per point and part (unpolarised, through the sheet) in two halves of
-    the power of 4 nearest ``spp / 2`` (the low-discrepancy sampler's counts; ``info["spp"]``). Returns the Stokes vectors and an info dict (seconds,
-    Monte Carlo relative error per component, estimated from two independent halves)."""
+    the power of 4 nearest ``spp / 2`` (the low-discrepancy sampler's counts; ``info["spp"]``).
+    Returns the Stokes vectors and an info dict (seconds, Monte Carlo relative error per
+    component, estimated from two independent halves)."""
     if isinstance(spp, bool) or not isinstance(spp, (int, np.integer)) or spp < 2:
         raise ValueError(f"spp: must be an integer >= 2, got {spp!r}")
     subdivide = _check_subdivide(subdivide)
@@ -249,8 +250,8 @@ def render_stokes(scene: Scene, image, *, spp: int = 256, seed: int = 0,
     norm = np.linalg.norm(stokes, axis=0)
     rel = [float(np.linalg.norm(se[:, i]) / norm[i]) if norm[i] > 0 else 0.0 for i in range(4)]
     info = {"renderer": f"Mitsuba {mi.__version__} ({VARIANT}), stokes(path / volpath), "
-                        f"{SAMPLER}", "spp": 2 * half, "spp_asked": int(spp), "seed": int(seed), "subdivide": int(subdivide),
-            "render_seconds": time.perf_counter() - t0,
+                        f"{SAMPLER}", "spp": 2 * half, "spp_asked": int(spp), "seed": int(seed),
+            "subdivide": int(subdivide), "render_seconds": time.perf_counter() - t0,
             "mc_relative_error": rel, "bsdf": mitsuba_bsdf(scene),
             "emitted_polarisation": "sheet polariser (Mitsuba's tilted-sheet frame)"}
     if scene.wall.model == "thesis":
