@@ -174,6 +174,8 @@ def test_bench_formulations(tmp_path):
     for key in (("ipopt", "factor-perspective"), ("nlopt", "lbfgs-polar")):
         assert by[key]["t_mid_s"] not in ("", "nan") and float(by[key]["t_mid_s"]) > 0, by[key]
     assert "ratio_to_clarabel" in (tmp_path / "formulations.md").read_text()
+
+
 def test_tv_floor(tmp_path):
     """The TV floor study's code path (the fine-grid LTM included) on the tiny glossy scene."""
     run("tv_floor", tmp_path, "--variants", "honest,ltm-subdivide-2")
@@ -181,3 +183,15 @@ def test_tv_floor(tmp_path):
     assert set(rows) == {"honest", "ltm-subdivide-2"}
     assert float(rows["ltm-subdivide-2"]["model_mismatch"]) < float(rows["honest"]["model_mismatch"])
     assert (tmp_path / "tv_floor.md").stat().st_size > 0
+
+
+def test_mitsuba_table(tmp_path):
+    pytest.importorskip("mitsuba")
+    run("mitsuba_table", tmp_path)
+    recon = read(tmp_path / "mitsuba.csv")
+    assert len(recon) == 8 and {r["statuses"] for r in recon} == {"optimal"}
+    assert {r["data"] for r in recon} == {"physics", "mitsuba"}
+    agree = read(tmp_path / "mitsuba_agreement.csv")
+    assert {r["wall"] for r in agree} == {"specular", "lambertian", "pplastic"}
+    assert "Cross-renderer" in (tmp_path / "mitsuba.md").read_text()
+    assert len(read(tmp_path / "mitsuba_frames.csv")) == 2

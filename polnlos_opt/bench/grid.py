@@ -26,6 +26,14 @@ def _hash(obj) -> str:
 DATA_ID = "physics/subdivide=2"
 
 
+def data_id(bench) -> str:
+    """The data path's part of the problem key: :data:`DATA_ID` for the physics data (so keys
+    and caches of physics benchmarks are unchanged), ``mitsuba/spp=N`` for Mitsuba's."""
+    if getattr(bench, "data", "physics") == "mitsuba":
+        return f"mitsuba/spp={bench.mitsuba_spp}"
+    return DATA_ID
+
+
 @dataclass(frozen=True)
 class ProblemSpec:
     """One problem of the grid: a scene at a black level, a model, an image, a noise draw."""
@@ -46,6 +54,8 @@ class ProblemSpec:
     tikhonov: str
     regulariser: str = ""  #: "" = Tikhonov at lam (files without grid.regularisers)
     weight: float | str | None = None  #: a relative number or a rule (None: lam)
+    data: str = "physics"  #: Benchmark.data
+    mitsuba_spp: int = 256  #: Benchmark.mitsuba_spp
 
     @property
     def scenario(self) -> str:
@@ -63,7 +73,7 @@ class ProblemSpec:
                 "seed": self.seed, "lam": self.lam, "constraints": self.constraints,
                 "camera_noise": self.camera_noise, "frames": self.frames, "tikhonov": self.tikhonov,
                 "black_level": self.black_level, "regulariser": self.regulariser,
-                "weight": self.weight}
+                "weight": self.weight, "data": self.data, "mitsuba_spp": self.mitsuba_spp}
 
 
 def regulariser_axis(bench: Benchmark, scene_label: str, model: str) -> list:
@@ -131,7 +141,7 @@ def expand(bench: Benchmark) -> tuple[dict, list]:
                                               "noise": noise, "seed": pseed, "lam": lam,
                                               "constraints": cons, "camera_noise": bench.camera_noise,
                                               "frames": bench.frames, "tikhonov": bench.tikhonov,
-                                              "data": DATA_ID}
+                                              "data": data_id(bench)}
                                     if reg:
                                         fields.update(regulariser=reg, weight=weight)
                                     key = _hash(fields)
@@ -140,7 +150,8 @@ def expand(bench: Benchmark) -> tuple[dict, list]:
                                         model=model, image=image, black_level=bl, noise=noise,
                                         seed=pseed, lam=lam, constraints=cons,
                                         camera_noise=bench.camera_noise, frames=bench.frames,
-                                        tikhonov=bench.tikhonov, regulariser=reg, weight=weight))
+                                        tikhonov=bench.tikhonov, regulariser=reg, weight=weight,
+                                        data=bench.data, mitsuba_spp=bench.mitsuba_spp))
                                     for tier in bench.tiers:
                                         for b in bench.backends:
                                             if not b.scheduled(sc.label, model):

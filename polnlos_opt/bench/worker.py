@@ -92,7 +92,8 @@ def prepare(task: dict, send) -> dict:
                 return make_problem(scene, pt["model"], image=pt["image"], noise=pt["noise"],
                                     camera_noise=pt["camera_noise"], seed=pt["seed"],
                                     constraints=pt["constraints"], frames=pt["frames"], ltm=ltm,
-                                    **kw)
+                                    data=pt.get("data", "physics"),
+                                    mitsuba_spp=pt.get("mitsuba_spp", 256), **kw)
 
             if pt.get("regulariser"):  # grid.regularisers: a number, or a rule evaluated here
                 from ..solvers.weight_search import regularised_problem

@@ -152,6 +152,9 @@ def cmd_ltm(args) -> int:
     rep["scene"] = scene.name
     rep["scene_hash"] = scene.content_hash()
     rep["black_level"] = mo.black_level
+    from forward.radiometry import max_albedo
+
+    rep["wall_albedo"] = {**max_albedo(scene.wall, scene.convention), "convention": scene.convention}
     if args.json:
         rep.pop("singular_values", None)
         print_json(rep)
@@ -162,6 +165,9 @@ def cmd_ltm(args) -> int:
             print(f"  model: {r}")
         for w in choice.warnings:
             print(f"  warning: {w}")
+        alb = rep["wall_albedo"]
+        print(f"  wall albedo: up to {alb['albedo']:.3g} ({scene.convention} radiometry"
+              + (", above 1: the thesis's printed terms" if alb["albedo"] > 1 else "") + ")")
         print(format_report(rep))
     return 0
 
@@ -247,7 +253,8 @@ def problem_and_rule(args):
                             camera_noise=args.camera_noise, seed=args.seed,
                             constraints=args.constraints, frames=args.frames,
                             data=args.data, subdivide=args.subdivide,
-                            ltm_subdivide=args.ltm_subdivide, **kw)
+                            ltm_subdivide=args.ltm_subdivide,
+                            mitsuba_spp=getattr(args, "spp", 256), **kw)
 
     return regularised_problem(build, name, weight, lam=lam,
                                grid=getattr(args, "weight_grid", None),
@@ -561,10 +568,13 @@ def _add_problem_args(s, scene: str = "thesis", noise: float = 0.0) -> None:
     s.add_argument("--camera-noise", action=argparse.BooleanOptionalAction, default=True,
                    help="simulate the scene's camera: polariser images, shot and read noise, "
                         "quantisation")
-    s.add_argument("--data", choices=("physics", "model"), default="physics",
+    s.add_argument("--data", choices=("physics", "model", "mitsuba"), default="physics",
                    help="physics: y from the full Mueller model on a finer grid; model: "
                         "y = A x_true with the inverting LTM (the inverse crime, for "
-                        "comparison only)")
+                        "comparison only); mitsuba: rendered by Mitsuba 3 (optional extra "
+                        "'mitsuba'; monitor.falloff must be 0)")
+    s.add_argument("--spp", type=number(int, min=4, max=65536), default=256, metavar="N",
+                   help="mitsuba data: samples per pixel, 4 to 65536")
     s.add_argument("--subdivide", type=number(int, min=1, max=8), default=2, metavar="N",
                    help="physics data: monitor pixels and wall patches split N x N, 1 to 8")
     s.add_argument("--ltm-subdivide", type=number(int, min=1, max=4), default=1, metavar="N",

@@ -12,6 +12,9 @@ Mueller LTM with the monitor's true polarisation, monitor pixels and wall patche
 matrix that inverts it. ``data="model"`` is the old path, ``y = A x_true`` with the
 inversion's own LTM, kept only so its effect can be measured. The relative model mismatch
 ``||A x_true - y_clean|| / ||y_clean||`` is recorded in ``meta["model_mismatch"]``.
+``data="mitsuba"`` renders y with a second renderer nobody here wrote
+(:func:`forward.mitsuba.mitsuba_data`, the optional extra ``mitsuba``; ``mitsuba_spp`` samples
+per pixel), then the same camera and noise.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from forward.select import ModelChoice, select_model
 
 from .core import Problem, ProblemError, spectral_norm, tikhonov_weights
 
-DATA_PATHS = ("physics", "model")
+DATA_PATHS = ("physics", "model", "mitsuba")
 _CLEAN_CACHE: dict = {}  #: noiseless physics data of recent (scene, image, grid) choices
 _CLEAN_CACHE_SIZE = 16
 
@@ -43,6 +46,27 @@ def clean_physics_data(scene: forward.Scene, image: str, n_out: int, subdivide: 
             _CLEAN_CACHE.pop(next(iter(_CLEAN_CACHE)))
         _CLEAN_CACHE[key] = forward.simulate_data(scene, img, n_out=n_out, subdivide=subdivide,
                                                   camera_noise=False, frames=frames)
+    return _CLEAN_CACHE[key]
+
+
+def clean_mitsuba_data(scene: forward.Scene, image: str, n_out: int,
+                       spp: int) -> forward.SimulatedData:
+    """Noiseless Mitsuba rendering of ``scene`` showing test image ``image``, cached like
+    :func:`clean_physics_data`. ProblemError (with the reason) when Mitsuba is missing or
+    cannot render the scene."""
+    from forward.mitsuba import MitsubaSceneError, MitsubaUnavailable, mitsuba_data
+
+    key = ("mitsuba", scene.content_hash(), image, n_out, spp)
+    if key not in _CLEAN_CACHE:
+        mo = scene.monitor
+        img = make_image(image, mo.rows, mo.cols, black_level=mo.black_level)
+        try:
+            sim = mitsuba_data(scene, img, n_out=n_out, spp=spp)
+        except (MitsubaUnavailable, MitsubaSceneError) as e:
+            raise ProblemError(f"data='mitsuba': {e}") from None
+        if len(_CLEAN_CACHE) >= _CLEAN_CACHE_SIZE:
+            _CLEAN_CACHE.pop(next(iter(_CLEAN_CACHE)))
+        _CLEAN_CACHE[key] = sim
     return _CLEAN_CACHE[key]
 
 
@@ -127,7 +151,8 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
                  constraints: str = "exact", tikhonov: str = "s0", frames: str = "exact",
                  data: str = "physics", subdivide: int = 2,
                  ltm: forward.LTM | None = None, tv_weight: float = 0.0,
-                 tv_components=("s0",), ltm_subdivide: int = 1) -> Problem:
+                 tv_components=("s0",), ltm_subdivide: int = 1, mitsuba_spp: int = 256,
+                 data_scene: forward.Scene | None = None) -> Problem:
     """The reconstruction problem of ``scene`` showing ``image`` at the scene's black level.
 
     ``model`` is the inversion model (default: the smallest adequate one, with its reasons).
@@ -143,12 +168,20 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
     ``ltm_subdivide`` > 1 inverts with the LTM integrated over that many sub-pixels and
     sub-patches per side (:func:`forward.fine_ltm.build_subdivided_ltm`; keep it below
     ``subdivide``, or the data's grid is the model's own).
+    ``mitsuba_spp``: samples per pixel of ``data="mitsuba"``. ``data_scene``: the scene the
+    data are simulated or rendered from when it is not the inverting one (another wall model
+    or radiometry on the same grids), so that one wall model inverts another's data; the
+    mismatch is reported as ever.
     """
     if noise < 0 or not np.isfinite(noise):
         raise ProblemError(f"noise: must be >= 0, got {noise}")
     if data not in DATA_PATHS:
         raise ProblemError(f"data: must be one of {DATA_PATHS}, got {data!r}")
-    choice = select_model(scene, model)
+    src = scene if data_scene is None else data_scene
+    if (src.monitor.rows, src.monitor.cols, src.camera.patches) != \
+            (scene.monitor.rows, scene.monitor.cols, scene.camera.patches):
+        raise ProblemError("data_scene: its monitor and patch grids must be the inverting scene's")
+    choice = select_model(scene, model, data=data, data_scene=data_scene)
     check_problem_memory(scene, choice.model, subdivide=subdivide, data=data)
     if ltm is None and ltm_subdivide != 1:
         from forward.fine_ltm import build_subdivided_ltm
@@ -173,7 +206,12 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
     meta = {"image": image, "noise": noise, "camera_noise": camera_noise, "seed": seed,
             "data": data, "ltm_subdivide": int(ltm.info.get("subdivide", 1))}
     if data == "physics":
-        sim = clean_physics_data(scene, image, ltm.n_out, subdivide, frames)
+        sim = clean_physics_data(src, image, ltm.n_out, subdivide,
+                                 frames if src.wall.model == "thesis" else "exact")
+        y_clean = sim.y_clean - sim.ambient
+        meta["simulation"] = dict(sim.info)
+    elif data == "mitsuba":
+        sim = clean_mitsuba_data(src, image, ltm.n_out, mitsuba_spp)
         y_clean = sim.y_clean - sim.ambient
         meta["simulation"] = dict(sim.info)
     else:
@@ -192,6 +230,8 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
     if not finite:
         raise ProblemError(f"noise: {noise:g} x max(s0) makes the measurements too large for "
                            f"float64 (y^T y overflows); use a noise fraction such as 0.01")
+    meta["wall_model"], meta["convention"] = scene.wall.model, scene.convention
+    meta["data_wall_model"], meta["data_convention"] = src.wall.model, src.convention
     meta["model_mismatch"] = float(np.linalg.norm(y_model - y_clean)
                                    / max(np.linalg.norm(y_clean), np.finfo(float).tiny))
     return assemble_problem(scene, choice, ltm, y, lam=lam, tikhonov=tikhonov,
