@@ -116,7 +116,7 @@ def solve(task: dict, send) -> dict:
         send({"event": "solved", "seconds": 0.0})
         out = {"status": "unsupported", "seconds": 0.0, "iterations": 0,
                "message": f"clarabel not tried: n = {problem.n} > {CLARABEL_MAX_N} (cost ~ n^3)",
-               "yty": float(problem.y @ problem.y), "trace": []}
+               "yty": problem.yty, "trace": []}
         out["certificate"] = _certify_reference(problem, task, None, 0.0)
         return out
     send({"event": "started"})
@@ -145,7 +145,7 @@ def solve(task: dict, send) -> dict:
     if isinstance(diag, dict):  # a sampler: record what it estimates
         out.update({k: diag.get(k) for k in ("ess_per_second", "coverage_90", "rhat_max")},
                    converged=bool(diag.get("converged")))
-    out["yty"] = float(problem.y @ problem.y)
+    out["yty"] = problem.yty
     out["trace"] = trace_rows(res.trace, f_ref, out["yty"])
     if is_reference:
         x_clar = res.x if np.all(np.isfinite(res.x)) else None

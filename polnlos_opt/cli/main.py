@@ -258,7 +258,7 @@ def solve_verdict(p, res, tier: str, *, reference=None) -> dict:
         bounds.append(reference["bound"])
     else:
         bounds.append(polish(p, p.project(res.x))[1].bound)
-    own_gap = relative_gap_value(f, max(bounds), float(p.y @ p.y))  #: >= the true gap (d <= f*)
+    own_gap = relative_gap_value(f, max(bounds), p.yty)  #: >= the true gap (d <= f*)
     if reference is not None and reference.get("status") == "optimal":
         gap = p.relative_gap(res.x, reference["objective"])
         ref_cert = reference["certified_gap"]

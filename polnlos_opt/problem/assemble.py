@@ -16,6 +16,8 @@ inversion's own LTM, kept only so its effect can be measured. The relative model
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 import forward
@@ -27,6 +29,11 @@ from forward.select import ModelChoice, select_model
 from .core import Problem, ProblemError, spectral_norm, tikhonov_weights
 
 DATA_PATHS = ("physics", "model")
+#: how the inversion LTM is held: dense, compressed (forward.compress), or auto (by size)
+OPERATORS = ("dense", "compressed", "auto")
+#: ``operator="auto"`` compresses when the dense LTM would have more entries than this
+#: (about a 45 x 45 monitor of glossy-close's linear model: 1.2 GB as float64)
+AUTO_COMPRESS_ENTRIES = 150_000_000
 _CLEAN_CACHE: dict = {}  #: noiseless physics data of recent (scene, image, grid) choices
 _CLEAN_CACHE_SIZE = 16
 
@@ -115,7 +122,8 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
                  constraints: str = "exact", tikhonov: str = "s0", frames: str = "exact",
                  data: str = "physics", subdivide: int = 2,
                  ltm: forward.LTM | None = None, tv_weight: float = 0.0,
-                 tv_components=("s0",)) -> Problem:
+                 tv_components=("s0",), operator: str = "dense",
+                 compression: dict | None = None) -> Problem:
     """The reconstruction problem of ``scene`` showing ``image`` at the scene's black level.
 
     ``model`` is the inversion model (default: the smallest adequate one, with its reasons).
@@ -128,12 +136,28 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
     ``lam * ||A||_2^2``). An ambient term is subtracted from y (it is known from the scene).
     ``ltm`` reuses a built inversion LTM (checked against the scene, model and frames).
     ``tv_weight`` is the relative TV weight on ``tv_components`` (see :func:`assemble_problem`).
+    ``operator``: "dense" (the LTM as a dense matrix), "compressed" (:func:`compressed_problem`:
+    A = S_k V_k^T of :func:`forward.compress.compress_ltm`, never holding the LTM; options in
+    ``compression``) or "auto" (compressed above :data:`AUTO_COMPRESS_ENTRIES` entries).
     """
     if noise < 0 or not np.isfinite(noise):
         raise ProblemError(f"noise: must be >= 0, got {noise}")
     if data not in DATA_PATHS:
         raise ProblemError(f"data: must be one of {DATA_PATHS}, got {data!r}")
+    if operator not in OPERATORS:
+        raise ProblemError(f"operator: must be one of {OPERATORS}, got {operator!r}")
     choice = select_model(scene, model)
+    if operator == "auto":
+        est = problem_memory(scene, choice.model)
+        operator = "compressed" if est["m"] * est["n"] > AUTO_COMPRESS_ENTRIES else "dense"
+    if operator == "compressed":
+        if ltm is not None:
+            raise ProblemError("ltm: a built dense LTM cannot be reused by operator='compressed'")
+        return compressed_problem(scene, choice, image=image, noise=noise,
+                                  camera_noise=camera_noise, seed=seed, lam=lam,
+                                  constraints=constraints, tikhonov=tikhonov, frames=frames,
+                                  data=data, subdivide=subdivide, tv_weight=tv_weight,
+                                  tv_components=tv_components, **(compression or {}))
     check_problem_memory(scene, choice.model)
     if ltm is None:
         ltm = forward.build_ltm(scene, choice.model, frames=frames)
@@ -179,3 +203,136 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
                             constraints=constraints, x_true=x_true,
                             noise_std=std if (camera_noise or noise > 0) else None, meta=meta,
                             tv_weight=tv_weight, tv_components=tv_components)
+
+
+#: options of :func:`forward.compress.compress_ltm` a compressed problem accepts
+COMPRESSION_OPTIONS = ("rank", "rank_tol", "sketch_size", "method", "power_iterations",
+                       "corange_factor", "n_test", "chunk_bytes", "blas_threads")
+
+
+def x_norm_max(n_components: int, n_pixels: int, I_max: float, rho_max: float,
+               constraints: str) -> float:
+    """max ||x|| over the constraint set: per pixel s0 <= I_max and ||(s1, ...)|| <= rho s0
+    (exact) or <= s0 (thesis)."""
+    rho = 0.0 if n_components == 1 else (rho_max if constraints == "exact" else 1.0)
+    return float(I_max * np.sqrt(n_pixels * (1.0 + rho * rho)))
+
+
+def compressed_problem(scene: forward.Scene, choice: ModelChoice, *, image: str, noise: float,
+                       camera_noise: bool | None, seed: int, lam: float, constraints: str,
+                       tikhonov: str, frames: str, data: str, subdivide: int,
+                       tv_weight: float, tv_components, **options) -> Problem:
+    """The problem of :func:`make_problem` on the compressed LTM U_k S_k V_k^T.
+
+    Same data (the physics path, or ``data="model"``: y = A x_true with A x_true computed
+    exactly from A's blocks during the compression pass), same noise, same relative weights;
+    the Problem holds A = S_k V_k^T (k x n), y = U_k^T y_full and ls_offset =
+    ||y_full||^2 - ||U_k^T y_full||^2 (:mod:`.core`). The rank: ``options["rank"]``, else
+    singular values above ``rank_tol`` x sigma_1 with ``rank_tol`` = the data's relative noise
+    (rms noise std / max s0 of the clean data, clipped to [1e-5, 1e-2]; 1e-3 without noise).
+    ``meta["compression"]`` records the rank, the a-posteriori bound ``error_bound`` on
+    ||A - U_k S_k V_k^T||_2 (probability >= 1 - 10^-n_test), ``x_norm_max`` and the times;
+    :func:`polnlos_opt.problem.certificate.full_problem_bound` turns it into a bound on the
+    full objective.
+    """
+    from forward.compress import compress_ltm, compression_memory
+
+    unknown = sorted(set(options) - set(COMPRESSION_OPTIONS))
+    if unknown:
+        raise ProblemError(f"compression: unknown option(s) {unknown}; known: "
+                           f"{list(COMPRESSION_OPTIONS)}")
+    n_in, n_out = forward.model_shape(scene, choice.model)
+    est = compression_memory(scene, choice.model, options.get("sketch_size", 2000),
+                             method=options.get("method", "single-pass"))
+    mo = scene.monitor
+    img = make_image(image, mo.rows, mo.cols, black_level=mo.black_level)
+    x_true = forward.true_unknowns(scene, img, choice.model)
+    if camera_noise is None:
+        camera_noise = n_out != 4
+    elif camera_noise and n_out == 4:
+        raise ProblemError("camera_noise: a linear-polariser camera cannot measure s3 "
+                           "(use the linear model, or camera_noise=False)")
+    require_memory(est["total_bytes"],
+                   f"its compressed {choice.model} problem (A {est['m']} x {est['n']} never "
+                   f"stored; sketches and factors of size {est['sketch_size']})",
+                   f"scene {scene.name!r} (monitor.rows x monitor.cols, camera.patches)",
+                   hint="use a smaller grid or compression sketch_size")
+    meta = {"image": image, "noise": noise, "camera_noise": camera_noise, "seed": seed,
+            "data": data, "operator": "compressed"}
+    t0 = time.perf_counter()
+    sim = None
+    if data == "physics":
+        sim = clean_physics_data(scene, image, n_out, subdivide, frames)
+        meta["simulation"] = dict(sim.info)
+    data_seconds = time.perf_counter() - t0
+    offset_rows = np.zeros(est["m"])
+    if scene.ambient is not None and scene.ambient.intensity > 0:
+        offset_rows[0::n_out] = scene.ambient.intensity
+    rng = np.random.default_rng(seed)
+
+    def noisy(y_clean):
+        if camera_noise:
+            y, _, std = simulate_measurement(y_clean + offset_rows, scene, rng, n_components=n_out)
+            y = y - offset_rows
+        else:
+            y, std = y_clean.copy(), np.zeros_like(y_clean)
+        if noise > 0:
+            sigma = np.float64(noise) * np.max(y_clean[0::n_out])
+            if not np.isfinite(sigma) or not np.isfinite(sigma * sigma * y.size):
+                raise ProblemError(f"noise: {noise:g} x max(s0) makes the measurements too "
+                                   f"large for float64; use a noise fraction such as 0.01")
+            y = y + rng.normal(0.0, sigma, y.shape)
+            std = np.sqrt(std ** 2 + sigma ** 2)
+        return y, std
+
+    rank_tol = options.pop("rank_tol", None)
+    if sim is not None:
+        y_clean = sim.y_clean - sim.ambient
+        y, std = noisy(y_clean)
+        if rank_tol is None and options.get("rank") is None:
+            rel = float(np.sqrt(np.mean(std ** 2)) / max(np.max(y_clean[0::n_out]), 1e-300))
+            rank_tol = float(np.clip(rel, 1e-5, 1e-2)) if rel > 0 else 1e-3
+    try:
+        c = compress_ltm(scene, choice.model, frames=frames, extra_vectors=x_true, seed=seed,
+                         rank_tol=rank_tol, **options)
+    except ValueError as e:
+        raise ProblemError(f"compression: {e}") from None
+    y_model = c.products[:, 0]
+    if sim is None:
+        y_clean = y_model
+        y, std = noisy(y_clean)
+    if not (np.all(np.isfinite(y)) and np.isfinite(y @ y)):
+        raise ProblemError("y: the simulated measurements are not finite")
+    meta["model_mismatch"] = float(np.linalg.norm(y_model - y_clean)
+                                   / max(np.linalg.norm(y_clean), np.finfo(float).tiny))
+    z, ls_offset = c.project_data(y)
+    a_norm = c.a_norm
+    x_max = x_norm_max(n_in, mo.n_pixels, mo.I_max, scene.rho_max, constraints)
+    has_noise = bool(camera_noise or noise > 0)
+    meta["compression"] = {
+        "method": c.info["method"], "rank": c.rank, "m": est["m"], "n": est["n"],
+        "sketch_size": c.info["sketch_size"], "rank_tol": c.info["rank_tol"],
+        "rank_resolved": c.info["rank_resolved"], "error_bound": c.error_bound,
+        "error_bound_relative": c.error_bound / a_norm,
+        "error_estimate": c.error_estimate, "n_test": c.n_test,
+        "probability": 1.0 - 10.0 ** (-c.n_test), "x_norm_max": x_max,
+        "singular_values": c.sketch_singular_values.tolist(),
+        "seconds": {"data": data_seconds, "compression": c.info["total_seconds"],
+                    **c.info["seconds"]},
+        "kernel_seconds": c.info["kernel_seconds"],
+        "guarantee": ("with probability >= 1 - 10^-n_test: ||A - U_k S_k V_k^T||_2 <= "
+                      "error_bound, so |f_full(x) - f(x)| <= e (2 sqrt(ls(x)) + e), "
+                      "e = error_bound ||x|| <= error_bound x_norm_max, for every x"),
+    }
+    info = {"scene": scene.name, "scene_hash": scene.content_hash(), "model": choice.model,
+            "black_level": mo.black_level, "lam_relative": lam, "tikhonov": tikhonov,
+            "frames": frames, "model_reasons": list(choice.reasons), "tv_relative": tv_weight,
+            "model_warnings": list(choice.warnings), **meta}
+    if has_noise:
+        info["noise_sigma"] = float(np.sqrt(np.mean(std ** 2)))
+        info["noise_energy"] = float(np.sum(std ** 2))
+    return Problem(A=c.factor, y=z, n_components=n_in, I_max=mo.I_max, rho_max=scene.rho_max,
+                   lam=lam * a_norm ** 2, tikhonov_diag=tikhonov_weights(mo.n_pixels, n_in, tikhonov),
+                   constraints=constraints, image_shape=(mo.rows, mo.cols), x_true=x_true,
+                   meta=info, a_norm_given=a_norm, ls_offset=ls_offset,
+                   tv_weight=tv_weight * a_norm ** 2 * mo.I_max, tv_components=tv_components)

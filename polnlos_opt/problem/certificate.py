@@ -1,7 +1,7 @@
 """A certificate of optimality on the full objective (y^T y included), computed outside the
 backends: a dual bound d <= f* from a dual feasible point, and a polish that makes it tight.
 
-Problem (scaled units, :attr:`Problem.scaled`): f(u) = ||A u - y||^2 + lam ||d * u||^2 over
+Problem (scaled units, :attr:`Problem.scaled`): f(u) = ||A u - y||^2 + offset + lam ||d * u||^2 over
 K. For ANY point v (feasible or not) f is convex, so with g = grad f(v) and sigma_K the
 support function of the compact K (closed form per pixel),
 
@@ -114,7 +114,7 @@ def certify(problem, x, dual_point=None) -> Certificate:
     u = problem.to_scaled(problem._check_x(x))
     v = u if dual_point is None else problem.to_scaled(problem._check_x(dual_point))
     r, _ = _residual_and_gradient(sc, u)
-    f_hat = float(np.sum(r * r) + sc.lam * np.sum((np.asarray(sc.d, r.dtype) * u) ** 2))
+    f_hat = float(np.sum(r * r) + sc.offset + sc.lam * np.sum((np.asarray(sc.d, r.dtype) * u) ** 2))
     bregman, support = _scaled_gap(sc, u, v)
     gap_hat = bregman + support
     scale = problem.alpha ** 2
@@ -221,4 +221,38 @@ def polish(problem, x, *, rounds: int = 4, tol: float = ACTIVE_TOL, prox: float 
     return best_x, best
 
 
-__all__ = ["ACTIVE_TOL", "Certificate", "certify", "face_basis", "pixel_support_terms", "polish"]
+def full_problem_bound(problem, x, certified_gap: float) -> dict:
+    """What a certified gap of a compressed problem guarantees on the full problem.
+
+    For a compressed problem (``problem.compressed``: A = S_k V_k^T, ``meta["compression"]``
+    with ``error_bound`` eps >= ||A_full - U_k S_k V_k^T||_2, valid with probability
+    ``probability``, and ``x_norm_max`` R >= ||x|| on the constraint set) and x with a
+    certified relative gap g on the compressed objective f_c: with
+    delta(x) = eps ||x|| (2 sqrt(ls_c(x)) + eps ||x||) >= |f(x) - f_c(x)| (ls_c the
+    compressed least-squares term, ls_offset included),
+
+        f(x) - min f <= g max(f_c(x), GAP_FLOOR y^T y) + delta(x)
+                        + eps R (2 sqrt(f_c(x) + delta(x)) + 3 eps R)
+
+    (the last term bounds |f_c - f| at the full problem's unknown minimiser). Returned
+    relative to max(f_c(x) - delta(x), GAP_FLOOR y^T y) as ``full_gap_bound``, with its parts
+    (problem units). A full problem returns ``full_gap_bound`` = ``certified_gap``."""
+    x = problem._check_x(x)
+    f_c = problem.objective(x)
+    floor = max(GAP_FLOOR * problem.yty, np.finfo(float).tiny)
+    if not problem.compressed:
+        return {"full_gap_bound": float(certified_gap), "compressed": False}
+    comp = problem.meta["compression"]
+    eps, R = float(comp["error_bound"]), float(comp["x_norm_max"])
+    r = problem.A @ x - problem.y
+    ls_c = float(r @ r) + problem.ls_offset
+    delta_x = eps * float(np.linalg.norm(x)) * (2.0 * np.sqrt(ls_c) + eps * float(np.linalg.norm(x)))
+    delta_opt = eps * R * (2.0 * np.sqrt(f_c + delta_x) + 3.0 * eps * R)
+    absolute = float(certified_gap) * max(f_c, floor) + delta_x + delta_opt
+    return {"full_gap_bound": absolute / max(f_c - delta_x, floor), "compressed": True,
+            "objective_change_bound": delta_x, "minimiser_change_bound": delta_opt,
+            "probability": float(comp["probability"]), "error_bound": eps}
+
+
+__all__ = ["ACTIVE_TOL", "Certificate", "certify", "face_basis", "full_problem_bound",
+           "pixel_support_terms", "polish"]

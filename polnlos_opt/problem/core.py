@@ -1,7 +1,15 @@
 """The reconstruction problem and its independent checks: one definition for every backend.
 
-    minimise  f(x) = ||A x - y||^2 + lam ||tikhonov_diag * x||^2 + tv_weight TV(x)
+    minimise  f(x) = ||A x - y||^2 + ls_offset + lam ||tikhonov_diag * x||^2 + tv_weight TV(x)
               subject to x in K
+
+``ls_offset`` (>= 0, default 0) is a known constant of the least-squares term: a compressed
+problem (:func:`polnlos_opt.problem.assemble.make_problem` with ``operator="compressed"``)
+stores A = S_k V_k^T (k x n) and y = U_k^T y_full of the compressed LTM
+U_k S_k V_k^T (:mod:`forward.compress`), and ls_offset = ||y_full||^2 - ||U_k^T y_full||^2,
+so that ||A x - y||^2 + ls_offset = ||U_k S_k V_k^T x - y_full||^2 exactly: the same
+objective value as the full problem with the compressed LTM, y^T y of the full data in every
+gap normalisation (:attr:`Problem.yty`). Its truncation bound is ``meta["compression"]``.
 
 K is a per-pixel :mod:`polnlos_opt.constraints` set. TV(x) = sum over the ``tv_components``
 (default s0) and pixels of ||(D x_k)_p||_2, isotropic total variation with forward differences
@@ -63,6 +71,7 @@ class ScaledProblem:
     constraints: ConstraintSet  #: with I_max = 1
     tv_weight: float = 0.0  #: tv_hat (dimensionless)
     tv_op: sp.spmatrix | None = None  #: stacked gradient (2 P k, n), None without TV
+    offset: float = 0.0  #: ls_offset / alpha^2, the constant of the least-squares term
 
     @cached_property
     def gram(self) -> np.ndarray:
@@ -78,7 +87,8 @@ class ScaledProblem:
 
     @cached_property
     def yty(self) -> float:
-        return float(self.y @ self.y)
+        """||y||^2 of the full data: y^T y plus the least-squares offset."""
+        return float(self.y @ self.y) + self.offset
 
     @cached_property
     def lipschitz(self) -> float:
@@ -95,9 +105,9 @@ class ScaledProblem:
         return self.tv_op is not None and self.tv_weight > 0
 
     def smooth_objective(self, u) -> float:
-        """g(u) = ||A u - y||^2 + lam ||d * u||^2 (the objective without TV)."""
+        """g(u) = ||A u - y||^2 + offset + lam ||d * u||^2 (the objective without TV)."""
         r = self.A @ u - self.y
-        return float(r @ r + self.lam * np.sum((self.d * u) ** 2))
+        return float(r @ r + self.offset + self.lam * np.sum((self.d * u) ** 2))
 
     def smooth_gradient(self, u) -> np.ndarray:
         return 2.0 * (np.asarray(self.A.T @ (self.A @ u - self.y)).ravel() + self.lam * self.d ** 2 * u)
@@ -139,6 +149,9 @@ class Problem:
     tv_weight: float = 0.0
     #: Stokes components carrying TV (0 = s0, 1 = s1, 2 = s2; names accepted), sorted tuple
     tv_components: tuple = (0,)
+    #: known constant of the least-squares term (radiance^2), >= 0: a compressed problem's
+    #: ||y_full||^2 - ||U_k^T y_full||^2 (module docstring); 0 for a full problem
+    ls_offset: float = 0.0
 
     def __post_init__(self):
         self.validate()
@@ -196,6 +209,12 @@ class Problem:
             if self.x_true.shape != (n,):
                 raise ProblemError(f"x_true: expected shape ({n},), got {self.x_true.shape}")
         try:
+            self.ls_offset = float(self.ls_offset)
+        except (TypeError, ValueError):
+            raise ProblemError(f"ls_offset: must be a number, got {self.ls_offset!r}") from None
+        if not (np.isfinite(self.ls_offset) and self.ls_offset >= 0):
+            raise ProblemError(f"ls_offset: must be >= 0 and finite, got {self.ls_offset}")
+        try:
             self.tv_weight = float(self.tv_weight)
         except (TypeError, ValueError):
             raise ProblemError(f"tv_weight: must be a number, got {self.tv_weight!r}") from None
@@ -227,6 +246,16 @@ class Problem:
     @property
     def n_pixels(self) -> int:
         return self.n // self.n_components
+
+    @property
+    def yty(self) -> float:
+        """||y||^2 of the full data (y^T y + ls_offset), the gaps' normalisation."""
+        return float(self.y @ self.y) + self.ls_offset
+
+    @property
+    def compressed(self) -> bool:
+        """True for a compressed problem (A = S_k V_k^T of a compressed LTM)."""
+        return "compression" in self.meta
 
     @property
     def has_tv(self) -> bool:
@@ -268,7 +297,7 @@ class Problem:
                              constraints=make_constraints(self.constraints, self.n_components, 1.0,
                                                           self.rho_max),
                              tv_weight=self.tv_weight / (self.a_norm ** 2 * self.I_max),
-                             tv_op=self.tv_op)
+                             tv_op=self.tv_op, offset=self.ls_offset / a ** 2)
 
     def use_precomputed(self, *, a_norm: float | None = None, gram=None, Aty=None,
                         lipschitz: float | None = None) -> "Problem":
@@ -304,7 +333,7 @@ class Problem:
         """f(x) in the problem's units (TV term included when tv_weight > 0)."""
         x = self._check_x(x)
         r = self.A @ x - self.y
-        f = float(r @ r + self.lam * np.sum((self.tikhonov_diag * x) ** 2))
+        f = float(r @ r + self.ls_offset + self.lam * np.sum((self.tikhonov_diag * x) ** 2))
         return f + self.tv_weight * total_variation(x, self.tv_op) if self.has_tv else f
 
     def gradient(self, x) -> np.ndarray:
@@ -346,12 +375,12 @@ class Problem:
         if p is None:
             return float("nan")
         cert, f = dual_gap(sc, u, p)
-        return cert / max(f, GAP_FLOOR * float(sc.y @ sc.y), np.finfo(float).tiny)
+        return cert / max(f, GAP_FLOOR * sc.yty, np.finfo(float).tiny)
 
     def relative_gap(self, x, f_ref: float) -> float:
         """(f(x) - f_ref) / max(|f_ref|, GAP_FLOOR ||y||^2) (:mod:`.verdict`); negative means
         better than f_ref."""
-        return relative_gap_value(self.objective(x), f_ref, float(self.y @ self.y))
+        return relative_gap_value(self.objective(x), f_ref, self.yty)
 
     def image(self, x) -> np.ndarray:
         """The s0 (intensity) image of x, shape image_shape (or (n_pixels,))."""

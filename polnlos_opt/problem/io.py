@@ -1,7 +1,7 @@
 """Problem export / import (``.npz``, and ``.mat`` for MATLAB users).
 
 Schema (every array in the problem's own units, no hidden scaling): the file means exactly
-    minimise ||A x - y||^2 + lam ||tikhonov_diag * x||^2 + tv_weight TV(x)
+    minimise ||A x - y||^2 + ls_offset + lam ||tikhonov_diag * x||^2 + tv_weight TV(x)
     subject to the constraint set
 with x ordered pixel by pixel, s0 first, ``n_components`` per pixel, and TV(x) the isotropic
 total variation (forward differences, Neumann boundary, pixels row-major on image_shape) of
@@ -25,6 +25,9 @@ tv_components      optional (k,) int component indices carrying TV (0 = s0, 1 = 
                    absent = (0,)
 noise_std          optional (m,) per-entry noise std of y (used by the weight rules)
 a_norm             optional ||A||_2 (saves a Lanczos run on load)
+ls_offset          optional constant of the least-squares term, >= 0; absent = 0. A compressed
+                   problem (A = S_k V_k^T, y = U_k^T y_full) stores ||y_full||^2 - ||y||^2
+                   here and its truncation bound in meta_json["compression"]
 x_true             optional (n,) ground truth
 meta_json          optional JSON string of provenance (scene, model, seed, ...)
 =================  ======================================================================
@@ -44,7 +47,7 @@ every index in [0, n)); unsorted indices are accepted and sorted, repeated (row,
 entries are summed, as scipy does. A sparse ``A`` saved by MATLAB (a ``.mat`` sparse
 variable) is accepted under the same checks. Documented defaults: ``constraints`` "exact",
 ``image_shape`` none, ``schema_version`` 1, ``tv_weight`` 0, ``tv_components`` (0,), no
-``noise_std``, ``a_norm``, ``x_true`` or ``meta_json``. Any other key is refused, so a
+``noise_std``, ``a_norm``, ``x_true`` or ``meta_json``, ``ls_offset`` 0. Any other key is refused, so a
 misspelt key is never silently ignored. Problems whose dense n x n quadratic form would not
 fit in memory are refused with the estimate.
 """
@@ -74,7 +77,7 @@ CSR_KEYS = ("A_data", "A_indices", "A_indptr", "A_shape")
 #: optional keys; ``gram``, ``Aty``, ``lipschitz`` are the harness cache's precomputed
 #: quadratic form (:mod:`polnlos_opt.bench.cache`), read there
 OPTIONAL_KEYS = ("A", *CSR_KEYS, "constraints", "image_shape", "schema_version", "meta_json",
-                 "tv_weight", "tv_components", "noise_std", "a_norm", "x_true",
+                 "tv_weight", "tv_components", "noise_std", "a_norm", "x_true", "ls_offset",
                  "gram", "Aty", "lipschitz")
 _MAX_INT = 2 ** 62  #: integers beyond this are refused before any cast
 _NPY_MAGIC = b"\x93NUMPY"
@@ -106,6 +109,8 @@ def problem_arrays(p: Problem) -> dict:
         out["noise_std"] = np.asarray(p.noise_std, dtype=np.float64)
     if p.a_norm_given is not None:
         out["a_norm"] = np.float64(p.a_norm_given)
+    if p.ls_offset:
+        out["ls_offset"] = np.float64(p.ls_offset)
     if sp.issparse(p.A):
         A = sp.csr_matrix(p.A)
         out.update(A_data=A.data, A_indices=A.indices, A_indptr=A.indptr,
@@ -426,6 +431,7 @@ def load_problem(path: str | Path) -> Problem:
               a_norm_given=r.scalar("a_norm") if "a_norm" in d else None,
               noise_std=r.vector("noise_std", length=m) if "noise_std" in d else None,
               tv_weight=r.scalar("tv_weight") if "tv_weight" in d else 0.0,
+              ls_offset=r.scalar("ls_offset") if "ls_offset" in d else 0.0,
               tv_components=(tuple(int(k) for k in r.vector("tv_components", integer=True))
                              if "tv_components" in d else (0,)))
     try:

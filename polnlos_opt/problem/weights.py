@@ -65,6 +65,8 @@ def reweighted(problem: Problem, kind: str, relative: float) -> Problem:
 
 def noise_energy(problem: Problem) -> float:
     """sum_i noise_std_i^2 (radiance^2): the expected ||noise||^2 of y."""
+    if problem.noise_std is None and problem.meta.get("noise_energy") is not None:
+        return float(problem.meta["noise_energy"])  # a compressed problem: of the full data
     if problem.noise_std is None:
         raise ProblemError("noise_std: the discrepancy principle needs the data's noise std "
                            "(Problem.noise_std, recorded by make_problem and the camera model)")
@@ -72,9 +74,9 @@ def noise_energy(problem: Problem) -> float:
 
 
 def residual_sq(problem: Problem, x) -> float:
-    """||A x - y||^2 (radiance^2)."""
+    """||A x - y||^2 + ls_offset (radiance^2): the full data's residual for a compressed problem."""
     r = problem.A @ np.asarray(x, float) - problem.y
-    return float(r @ r)
+    return float(r @ r) + problem.ls_offset
 
 
 @dataclass

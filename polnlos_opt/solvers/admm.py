@@ -23,7 +23,9 @@ eigendecomposition F^T F = V diag(S) V^T; with M = F V, by Woodbury
 for every rho: a new penalty costs nothing, an iteration costs 4 n r flops (r = rank; the
 thesis-size linear LTM has r ~ 970 of n = 2700) and the formula never divides by small S.
 ``"eig"`` does the same with a full eigendecomposition of Q, ``"chol"`` caches a Cholesky factor
-of 2Q + rho I and refactorises whenever rho changes. Measured on the thesis-size problem (linear
+of 2Q + rho I and refactorises whenever rho changes; ``"woodbury"`` (:mod:`.admm_woodbury`,
+also what ``"lowrank"`` means for a wide A, i.e. a compressed problem's S_k V_k^T) never forms
+Q: a k x k Cholesky per rho and two products with A per iteration. Measured on the thesis-size problem (linear
 model, noise 0.01, 2 shared cores, 1 BLAS thread; 100 iterations, 3 rho changes): time to a 1e-6
 relative gap lowrank 2.2 s (factorisation 1.1-1.7 s, then ~4 ms per iteration), chol 3.0 s
 (each refactorisation ~0.9 s, ~10 ms per iteration), eig 9.9 s (the eigendecomposition alone
@@ -89,7 +91,7 @@ DEFAULTS = {"rho0": 1e-2, "alpha": 1.6, "factor": "lowrank", "rank_tol": 1e-13,
             "eps_abs": 1e-7, "eps_rel": 1e-7, "adapt_every": 10, "adapt_ratio": 2.0,
             "check_every": 10, "anderson": 5, "anderson_guard": 2.0, "blas_threads": 1,
             "x0": None, "tv_scale": 4.0, "reuse_factor": False, "tv_factor": "split"}
-FACTORS = ("lowrank", "eig", "chol")
+FACTORS = ("lowrank", "eig", "chol", "woodbury")
 #: defaults of TV runs where they differ (measured on the thesis scene, linear model, noise
 #: 1e-3, relative TV weights 2e-5 / 8e-5 / 3e-4 and a second seed: iterations to a 1e-6
 #: certified gap summed over the four 11330 with DEFAULTS, 9300 with these; Anderson costs
@@ -268,7 +270,11 @@ def solve(problem, options: SolverOptions) -> Result:
     o = _options(options, tv=problem.scaled.has_tv)
     t_build = time.perf_counter()
     sc = problem.scaled
-    _ = (sc.gram, sc.Aty, sc.yty)  # built with the library's threads (BLAS-3), timed as build
+    from .admm_woodbury import use_woodbury
+
+    # Q built with the library's threads (BLAS-3), timed as build; a wide A (a compressed
+    # problem) is never squared: admm_woodbury works on A itself
+    _ = (None if use_woodbury(sc, o["factor"]) else sc.gram, sc.Aty, sc.yty)
     build_seconds = time.perf_counter() - t_build
     with threadpool_limits(limits=o["blas_threads"], user_api="blas"):
         if sc.has_tv:
@@ -290,8 +296,12 @@ def _start(problem, x0, project) -> np.ndarray:
 
 
 def _solve(problem, options: SolverOptions, o: dict, build_seconds: float) -> Result:
+    from .admm_woodbury import WoodburySolver, use_woodbury
+
     sc = problem.scaled
-    Q, b, yty = sc.gram, sc.Aty, sc.yty
+    b, yty = sc.Aty, sc.yty
+    woodbury = use_woodbury(sc, o["factor"])
+    Q = None if woodbury else sc.gram
     n = sc.n
     K = sc.constraints
     project = projector(K)
@@ -301,7 +311,12 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float) -> Re
     tracer.start()
     t0 = tracer.t0
     deadline = t0 + options.time_limit
-    gram = make_gram_solver(Q, o["factor"], o["rank_tol"])
+    if woodbury:
+        gram = WoodburySolver(np.asarray(sc.A), sc.lam * sc.d ** 2)
+        apply_Q = gram.apply
+    else:
+        gram = make_gram_solver(Q, o["factor"], o["rank_tol"])
+        apply_Q = Q.__matmul__
     factor_seconds = time.perf_counter() - t0
 
     rho, alpha = float(o["rho0"]), float(o["alpha"])
@@ -310,7 +325,7 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float) -> Re
     accel = Anderson(int(o["anderson"])) if o["anderson"] else None
     # (z, w): state of the (possibly accelerated) map; a warm start also sets the dual to its
     # optimality value y = -grad f(z) (exact at the optimum, where -grad f is normal to K)
-    w = np.zeros(n) if o["x0"] is None else (b2 - 2.0 * (Q @ z)) / rho
+    w = np.zeros(n) if o["x0"] is None else (b2 - 2.0 * apply_Q(z)) / rho
     z_out = z.copy()  # the latest plain ADMM z: always exactly feasible
     fallback, res_prev = None, np.inf
     status, k = "max_iter", 0
@@ -336,7 +351,7 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float) -> Re
                           1e-300)
             r_prim, r_dual = prim / scale_p, dual / scale_d
         if check:
-            Qz = Q @ zp
+            Qz = apply_Q(zp)
             zQz = float(zp @ Qz)
             f_z = zQz - float(b2 @ zp) + yty
             cert = (gram.quad(zp - xt) + max(zQz - gram.quad(zp), 0.0)

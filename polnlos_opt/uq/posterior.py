@@ -229,8 +229,9 @@ def estimate_sigma(problem: Problem, x_map: np.ndarray) -> float:
     Q = AtA + problem.lam * np.diag(problem.tikhonov_diag ** 2)
     edf = float(np.trace(np.linalg.lstsq(Q, AtA, rcond=None)[0]))
     r = A @ x_map - problem.y
-    dof = max(problem.m - edf, 1.0)
-    return float(np.sqrt(r @ r / dof))
+    m = int(problem.meta["compression"]["m"]) if problem.compressed else problem.m
+    dof = max(m - edf, 1.0)  # a compressed problem: the full data's rows and residual
+    return float(np.sqrt((r @ r + problem.ls_offset) / dof))
 
 
 def map_estimate(problem: Problem) -> np.ndarray:

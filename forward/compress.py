@@ -1,0 +1,440 @@
+"""A compressed LTM, A ~ U_k S_k V_k^T, built chunk by chunk without ever holding A.
+
+Randomised range finder (Halko, Martinsson & Tropp, SIAM Review 53, 2011, "HMT") over the
+rows of A, computed a few wall patches at a time with the LTM kernel
+(:meth:`forward.ltm._Geometry.fill`) into a bounded scratch block and discarded:
+
+``method="single-pass"`` (default; Tropp, Yurtsever, Udell & Cevher, SIMAX 38, 2017, Alg. 4)
+    one pass over A computes the range sketch Y = A Omega (m x l) and the co-range sketch
+    W = Psi A (l2 x n, l2 = 2 l by default) with *sparse sign* test matrices (zeta = 8
+    nonzeros of +-1 per row of Omega / column of Psi), so a pass costs the kernel plus
+    2 zeta m n additions instead of a dense product with an n x l Gaussian matrix; then
+    Q = orth(Y), X = (Psi Q)^+ W (least squares), SVD X = U_x S V^T, U = Q U_x.
+``method="two-pass"`` (HMT Alg. 4.3 / 4.4)
+    pass 1: Y = A Omega (sparse sign); ``power_iterations`` q >= 0 extra pairs of passes
+    Y <- A (A^T Q) (dense products, re-orthonormalised); last pass: B = Q^T A (dense
+    product) and SVD B = U_b S V^T, U = Q U_b. Slower (a dense m x n x l product per pass)
+    but U_k S_k V_k^T = U_k U_k^T A exactly: the projection of A on a k-dimensional range.
+
+The rank k: given (``rank``), or the number of singular values of the sketch above
+``rank_tol * sigma_1`` (``rank_tol`` defaults to the data's relative noise level, the
+scale below which a singular direction carries less than the noise). ``sketch_size`` l must
+exceed k: a sketch whose smallest singular value is still above the threshold has not
+resolved the rank, and :func:`compress_ltm` says so (``info["rank_resolved"]`` False).
+
+The a-posteriori bound (HMT Lemma 4.1 and eq. 4.3): for r independent standard Gaussian
+vectors w_i drawn before the pass (their products A w_i are computed in the same pass, so
+they are independent of the approximation),
+
+    ||A - U_k S_k V_k^T||_2 <= error_bound = 10 sqrt(2/pi) max_i ||(A - U_k S_k V_k^T) w_i||
+
+holds with probability at least 1 - 10^-r (r = ``n_test``, default 10). What it guarantees
+for the least-squares term, with E = A - U_k S_k V_k^T, for every x:
+
+    | ||A x - y|| - ||U_k S_k V_k^T x - y|| | <= ||E x|| <= error_bound ||x||,
+
+so the objective of the compressed problem differs from the full one by at most
+``objective_bound(x) = error_bound ||x|| (2 sqrt(f_ls_c(x)) + error_bound ||x||)``
+(:func:`objective_change_bound`), and ``||x||`` is at most ``x_norm_max`` on the constraint
+set. ``error_estimate`` = sqrt(mean_i ||E w_i||^2) is the unbiased Frobenius-norm estimate
+(||E||_F^2 = E ||E w||^2), reported beside it.
+
+Precision: the kernel fills float64 blocks and every sketch accumulates in float64 (the
+sketches are additions, not BLAS products, so float32 would save no time; the certificate
+works on the compressed factor in float64). Memory: the scratch block (``chunk_bytes``),
+Y, W and the factors; :func:`compression_memory` estimates it and :func:`compress_ltm`
+refuses, before the pass, a sketch that would not fit (:func:`forward.memory.require_memory`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit, prange
+
+from .ltm import _Geometry, model_shape
+from .memory import format_bytes, require_memory
+from .models import FRAMES
+from .scene import Scene
+
+__all__ = ["CompressedLTM", "compress_ltm", "compression_memory", "objective_change_bound",
+           "compress_matrix_free", "stream_products", "METHODS", "ZETA"]
+
+METHODS = ("single-pass", "two-pass")
+#: nonzeros per row of Omega / per column of Psi of the sparse sign test matrices
+ZETA = 8
+#: smallest rank_tol: the sketch's SVD (from X X^T) resolves singular values down to ~1e-8 S_1
+MIN_RANK_TOL = 1e-7
+#: HMT eq. 4.3: ||E|| <= BOUND_FACTOR max_i ||E w_i|| with probability >= 1 - 10^-r
+BOUND_FACTOR = 10.0 * math.sqrt(2.0 / math.pi)
+
+
+@dataclass
+class CompressedLTM:
+    """A ~ U diag(S) Vt of an LTM (shape (m, n)), with its a-posteriori error bound.
+
+    ``U`` (m, k) orthonormal columns, ``S`` (k,) descending, ``Vt`` (k, n) orthonormal rows,
+    all float64. ``offset`` is the ambient term of the LTM's rows (as :class:`forward.LTM`).
+    ``products`` holds A @ v for the ``extra_vectors`` passed to :func:`compress_ltm`
+    (exact: computed from A's blocks during the pass, not from the factors).
+    """
+
+    U: np.ndarray
+    S: np.ndarray
+    Vt: np.ndarray
+    model: str
+    n_in: int
+    n_out: int
+    n_patches: int
+    n_pixels: int
+    frames: str
+    offset: np.ndarray
+    scene_hash: str
+    error_bound: float  #: ||A - U S Vt||_2 <= error_bound with probability >= 1 - 10^-n_test
+    error_estimate: float  #: sqrt(mean ||E w||^2), the Frobenius-norm estimate of E
+    n_test: int
+    sketch_singular_values: np.ndarray  #: every singular value of the sketch (length l)
+    products: np.ndarray | None = None  #: (m, p) A @ extra_vectors, exact
+    info: dict = field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.U.shape[0], self.Vt.shape[1])
+
+    @property
+    def rank(self) -> int:
+        return int(self.S.size)
+
+    @property
+    def factor(self) -> np.ndarray:
+        """diag(S) Vt (k, n): the matrix of the compressed least-squares term."""
+        return self.S[:, None] * self.Vt
+
+    @property
+    def a_norm(self) -> float:
+        """sigma_1 of the approximation (within error_bound of ||A||_2)."""
+        return float(self.S[0])
+
+    def project_data(self, y: np.ndarray) -> tuple[np.ndarray, float]:
+        """(U^T y, ||y||^2 - ||U^T y||^2): the compressed data and the objective's constant.
+
+        The constant is computed as ||y - U U^T y||^2 (a sum of squares, no cancellation)."""
+        y = np.asarray(y, float)
+        if y.shape != (self.shape[0],):
+            raise ValueError(f"y: expected shape ({self.shape[0]},), got {y.shape}")
+        z = self.U.T @ y
+        r = y - self.U @ z
+        return z, float(r @ r)
+
+
+# --- sparse sign sketches (numba) ----------------------------------------------------------
+@njit(parallel=True, cache=True)
+def _range_sketch(block, col_hash, col_sign, out):
+    """out[i, :] += sum_j block[i, j] * Omega[j, :], Omega[j, col_hash[j, t]] = col_sign[j, t]."""
+    rows, n = block.shape
+    zeta = col_hash.shape[1]
+    for i in prange(rows):
+        for j in range(n):
+            a = block[i, j]
+            if a != 0.0:
+                for t in range(zeta):
+                    out[i, col_hash[j, t]] += col_sign[j, t] * a
+
+
+@njit(parallel=True, cache=True)
+def _corange_sketch(block, row_hash, row_sign, out, n_blocks):
+    """out += Psi[:, rows] @ block, Psi[row_hash[i, t], i] = row_sign[i, t] (column-split)."""
+    rows, n = block.shape
+    zeta = row_hash.shape[1]
+    width = (n + n_blocks - 1) // n_blocks
+    for b in prange(n_blocks):
+        j0 = b * width
+        j1 = min(n, j0 + width)
+        for i in range(rows):
+            for t in range(zeta):
+                h = row_hash[i, t]
+                s = row_sign[i, t]
+                for j in range(j0, j1):
+                    out[h, j] += s * block[i, j]
+
+
+def _sparse_sign(rng, n_items: int, width: int, zeta: int):
+    """(hash, sign): zeta distinct targets in [0, width) and signs +-1 per item."""
+    zeta = min(zeta, width)
+    if width <= 4 * zeta:  # small: a random permutation prefix per item
+        hashes = np.argsort(rng.random((n_items, width)), axis=1)[:, :zeta]
+    else:  # draw with replacement, redraw the (rare) items with a repeated target
+        hashes = rng.integers(0, width, (n_items, zeta))
+        while True:
+            srt = np.sort(hashes, axis=1)
+            bad = np.flatnonzero(np.any(srt[:, 1:] == srt[:, :-1], axis=1))
+            if bad.size == 0:
+                break
+            hashes[bad] = rng.integers(0, width, (bad.size, zeta))
+    signs = rng.choice(np.array([-1.0, 1.0]), size=(n_items, zeta))
+    return np.ascontiguousarray(hashes, dtype=np.int64), signs
+
+
+def _sparse_matrix(hashes, signs, shape, transpose: bool):
+    import scipy.sparse as sp
+
+    items = np.repeat(np.arange(hashes.shape[0]), hashes.shape[1])
+    rows, cols = (hashes.ravel(), items) if transpose else (items, hashes.ravel())
+    return sp.csr_matrix((signs.ravel(), (rows, cols)), shape=shape)
+
+
+# --- the streaming driver ------------------------------------------------------------------
+class _Stream:
+    """Row chunks of A (a few wall patches each) filled by the LTM kernel into one scratch."""
+
+    def __init__(self, scene: Scene, model: str, frames: str, chunk_bytes: int):
+        self.n_in, self.n_out = model_shape(scene, model)
+        self.V, self.L = scene.camera.n_patches, scene.monitor.n_pixels
+        self.m, self.n = self.V * self.n_out, self.L * self.n_in
+        self.model, self.frames = model, frames
+        per_patch = self.n_out * self.n * 8
+        self.step = int(max(1, min(self.V, chunk_bytes // per_patch)))
+        self.scratch_bytes = self.step * per_patch
+        self.geometry = _Geometry(scene)
+        self.seconds = 0.0
+        self.passes = 0
+
+    def chunks(self):
+        """Yield (row0, row1, block) with block = A[row0:row1] (a view of the scratch)."""
+        scratch = np.empty((self.step, self.n_out, self.L, self.n_in))
+        self.passes += 1
+        for v0 in range(0, self.V, self.step):
+            v1 = min(self.V, v0 + self.step)
+            t0 = time.perf_counter()
+            view = scratch[: v1 - v0]
+            self.geometry.fill(view, v0, v1, self.model, self.frames)
+            self.seconds += time.perf_counter() - t0
+            yield v0 * self.n_out, v1 * self.n_out, view.reshape((v1 - v0) * self.n_out, self.n)
+
+
+def stream_products(scene: Scene, model: str, X: np.ndarray, *, frames: str = "exact",
+                    Y: np.ndarray | None = None, chunk_bytes: int = 256 * 2**20) -> dict:
+    """One pass over A's blocks: ``AX`` = A @ X (m, p) and, if ``Y`` (m, q) is given,
+    ``AtY`` = A^T @ Y (n, q). Exact (float64 blocks), memory = one scratch block + outputs."""
+    st = _Stream(scene, model, frames, int(chunk_bytes))
+    X = np.asarray(X, float).reshape(st.n, -1)
+    AX = np.empty((st.m, X.shape[1]))
+    AtY = None if Y is None else np.zeros((st.n, np.asarray(Y).reshape(st.m, -1).shape[1]))
+    Yr = None if Y is None else np.asarray(Y, float).reshape(st.m, -1)
+    t0 = time.perf_counter()
+    for r0, r1, block in st.chunks():
+        AX[r0:r1] = block @ X
+        if Yr is not None:
+            AtY += block.T @ Yr[r0:r1]
+    return {"AX": AX, "AtY": AtY, "seconds": time.perf_counter() - t0,
+            "kernel_seconds": st.seconds}
+
+
+def compression_memory(scene: Scene, model: str, sketch_size: int, *, method: str = "single-pass",
+                       corange_factor: float = 2.0, chunk_bytes: int = 256 * 2**20) -> dict:
+    """Bytes the compression needs at its peak (float64): scratch block, the sketches
+    (Y m x l, and for single-pass W l2 x n), Q, the small SVD and the factors."""
+    n_in, n_out = model_shape(scene, model)
+    m, n = scene.camera.n_patches * n_out, scene.monitor.n_pixels * n_in
+    l = int(min(sketch_size, m, n))
+    l2 = int(min(m, math.ceil(corange_factor * l))) if method == "single-pass" else 0
+    scratch = min(scene.camera.n_patches, max(1, chunk_bytes // (n_out * n * 8))) * n_out * n * 8
+    sketches = 8 * (m * l + l2 * n)
+    factors = 8 * (m * l + 2 * l * n + l * l)  # Q, X and its SVD workspace, U_x
+    return {"m": m, "n": n, "sketch_size": l, "corange_size": l2, "scratch_bytes": scratch,
+            "sketch_bytes": sketches, "total_bytes": scratch + sketches + factors}
+
+
+def _check_int(name: str, value, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ValueError(f"{name}: must be an integer >= {low}, got {value!r}")
+    return int(value)
+
+
+def _orth(Y: np.ndarray) -> np.ndarray:
+    """Orthonormal basis of range(Y) by Cholesky-QR2 (two Gram products, BLAS-3; a tiny
+    diagonal shift keeps the first Cholesky defined for a numerically rank-deficient Y)."""
+    import scipy.linalg as sla
+
+    for shift in (True, False):
+        G = Y.T @ Y
+        if shift:
+            G[np.diag_indices_from(G)] += 1e-13 * max(float(np.trace(G)), np.finfo(float).tiny)
+        R = sla.cholesky(G, lower=False, check_finite=False)
+        Y = sla.solve_triangular(R, Y.T, trans="T", lower=False, check_finite=False).T
+    return np.ascontiguousarray(Y)
+
+
+def _gram_svd(X: np.ndarray, keep: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(U, S, Vt) of the wide X (l, n) from the eigendecomposition of X X^T (BLAS-3): exact
+    singular values down to ~1e-7 S_1; rows of Vt kept for S > keep * S_1 only."""
+    w, U = np.linalg.eigh(X @ X.T)
+    order = np.argsort(w)[::-1]
+    S = np.sqrt(np.maximum(w[order], 0.0))
+    U = U[:, order]
+    k = max(1, int(np.count_nonzero(S > keep * S[0])))
+    Vt = (U[:, :k].T @ X) / S[:k, None]
+    return U, S, Vt
+
+
+def compress_ltm(scene: Scene, model: str = "linear", *, blas_threads: int | None = 1,
+                 **options) -> CompressedLTM:
+    """Compress the LTM of ``scene`` and ``model`` without storing it (module docstring);
+    ``options`` as :func:`compress_matrix_free`. The dense products run with
+    ``blas_threads`` BLAS threads (default 1: on 2 shared cores two threads were measured
+    4-5x slower for QR / SVD / GEMM than one; None = the library's default)."""
+    if blas_threads is None:
+        return compress_matrix_free(scene, model, **options)
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=_check_int("blas_threads", blas_threads, 1), user_api="blas"):
+        return compress_matrix_free(scene, model, **options)
+
+
+def compress_matrix_free(scene: Scene, model: str = "linear", *, rank: int | None = None,
+                 rank_tol: float | None = None, sketch_size: int = 2000,
+                 method: str = "single-pass", power_iterations: int = 0,
+                 corange_factor: float = 2.0, n_test: int = 10, seed: int = 0,
+                 frames: str = "exact", extra_vectors: np.ndarray | None = None,
+                 chunk_bytes: int = 256 * 2**20) -> CompressedLTM:
+    """Compress the LTM of ``scene`` and ``model`` without storing it (module docstring).
+
+    ``rank`` k, or ``rank_tol`` (k = #{S_i > rank_tol S_1}; default 1e-3, at least
+    :data:`MIN_RANK_TOL`; a given rank is capped at the count above it); ``sketch_size`` l
+    (capped at min(m, n); l >= min(m, n) with method "two-pass" is exact up to rounding);
+    ``power_iterations`` (two-pass only); ``corange_factor`` l2 / l (single-pass);
+    ``n_test`` Gaussian test vectors of the error bound; ``seed`` for every random draw;
+    ``extra_vectors`` (n,) or (n, p): their exact products with A are returned in
+    ``products`` (e.g. A x_true for the model mismatch). ``chunk_bytes`` bounds the scratch.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method: must be one of {METHODS}, got {method!r}")
+    if frames not in FRAMES:
+        raise ValueError(f"frames: must be one of {FRAMES}, got {frames!r}")
+    sketch_size = _check_int("sketch_size", sketch_size, 2)
+    power_iterations = _check_int("power_iterations", power_iterations, 0)
+    n_test = _check_int("n_test", n_test, 1)
+    chunk_bytes = _check_int("chunk_bytes", chunk_bytes, 1)
+    if power_iterations and method != "two-pass":
+        raise ValueError("power_iterations: needs method='two-pass' (a single pass cannot iterate)")
+    if rank is not None:
+        rank = _check_int("rank", rank, 1)
+    if rank_tol is None:
+        rank_tol = 1e-3
+    if isinstance(rank_tol, bool) or not isinstance(rank_tol, (int, float, np.floating)) \
+            or not (MIN_RANK_TOL <= rank_tol < 1):
+        raise ValueError(f"rank_tol: must be a number in [{MIN_RANK_TOL:g}, 1), got {rank_tol!r}")
+    if not (isinstance(corange_factor, (int, float)) and corange_factor >= 1):
+        raise ValueError(f"corange_factor: must be >= 1, got {corange_factor!r}")
+    t_start = time.perf_counter()
+    n_in, n_out = model_shape(scene, model)
+    m, n = scene.camera.n_patches * n_out, scene.monitor.n_pixels * n_in
+    l = min(sketch_size, m, n)
+    if rank is not None and rank > l:
+        raise ValueError(f"rank: {rank} exceeds the sketch size {l} (sketch_size, capped at "
+                         f"min(m, n) = {min(m, n)}); raise sketch_size")
+    mem = compression_memory(scene, model, l, method=method, corange_factor=corange_factor,
+                             chunk_bytes=chunk_bytes)
+    require_memory(mem["total_bytes"],
+                   f"the compressed {model} LTM (A {m} x {n}, sketch size {l}"
+                   + (f", co-range {mem['corange_size']}" if mem["corange_size"] else "") + ")",
+                   f"scene {scene.name!r} (monitor.rows x monitor.cols, camera.patches, "
+                   f"sketch_size)", hint="use a smaller grid or sketch_size")
+    rng = np.random.default_rng(seed)
+    col_hash, col_sign = _sparse_sign(rng, n, l, ZETA)
+    test = rng.standard_normal((n, n_test))
+    extra = None if extra_vectors is None else np.asarray(extra_vectors, float).reshape(n, -1)
+    probes = test if extra is None else np.hstack([test, extra])
+    st = _Stream(scene, model, frames, chunk_bytes)
+    times = {}
+    Y = np.zeros((m, l))
+    AP = np.empty((m, probes.shape[1]))
+    W = row_hash = row_sign = None
+    if method == "single-pass":
+        l2 = mem["corange_size"]
+        row_hash, row_sign = _sparse_sign(rng, m, l2, ZETA)
+        W = np.zeros((l2, n))
+    t0 = time.perf_counter()
+    for r0, r1, block in st.chunks():
+        _range_sketch(block, col_hash, col_sign, Y[r0:r1])
+        AP[r0:r1] = block @ probes
+        if W is not None:
+            _corange_sketch(block, row_hash[r0:r1], row_sign[r0:r1], W, 8)
+    times["sketch_pass"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    Q = _orth(Y)
+    del Y
+    times["orthonormalise"] = time.perf_counter() - t0
+    if method == "single-pass":
+        import scipy.linalg as sla
+
+        t0 = time.perf_counter()
+        PsiQ = _sparse_matrix(row_hash, row_sign, (W.shape[0], m), transpose=True) @ Q
+        X = sla.cho_solve(sla.cho_factor(PsiQ.T @ PsiQ, check_finite=False), PsiQ.T @ W,
+                          check_finite=False)  # Psi Q is well conditioned (an embedding)
+        del W
+        times["corange_solve"] = time.perf_counter() - t0
+    else:
+        for _ in range(power_iterations):
+            t0 = time.perf_counter()
+            Z = np.zeros((n, l))
+            for r0, r1, block in st.chunks():
+                Z += block.T @ Q[r0:r1]
+            Z = _orth(Z)
+            for r0, r1, block in st.chunks():
+                Q[r0:r1] = block @ Z
+            Q = _orth(Q)
+            times.setdefault("power_passes", 0.0)
+            times["power_passes"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        X = np.zeros((l, n))
+        for r0, r1, block in st.chunks():
+            X += Q[r0:r1].T @ block
+        times["projection_pass"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    Ux, S, Vt = _gram_svd(X, MIN_RANK_TOL)
+    del X
+    times["small_svd"] = time.perf_counter() - t0
+    sketch_sv = S.copy()
+    k = rank if rank is not None else max(1, int(np.count_nonzero(S > rank_tol * S[0])))
+    k = min(k, Vt.shape[0])
+    resolved = rank is not None or k < S.size
+    t0 = time.perf_counter()
+    U = Q @ Ux[:, :k]
+    del Q, Ux
+    S, Vt = S[:k].copy(), np.ascontiguousarray(Vt[:k])
+    times["factors"] = time.perf_counter() - t0
+    residual = AP[:, :n_test] - U @ (S[:, None] * (Vt @ test))
+    norms = np.linalg.norm(residual, axis=0)
+    offset = np.zeros(m)
+    if scene.ambient is not None and scene.ambient.intensity > 0:
+        offset[0::n_out] = scene.ambient.intensity
+    info = {"method": method, "sketch_size": l, "corange_size": mem["corange_size"],
+            "power_iterations": power_iterations, "zeta": ZETA, "seed": seed,
+            "rank_tol": None if rank is not None else float(rank_tol),
+            "rank_resolved": bool(resolved), "passes": st.passes,
+            "kernel_seconds": st.seconds, "seconds": times, "scratch_bytes": st.scratch_bytes,
+            "estimated_bytes": mem["total_bytes"],
+            "total_seconds": time.perf_counter() - t_start}
+    if not resolved:
+        info["warning"] = (f"every one of the sketch's {l} singular values is above rank_tol "
+                           f"{rank_tol:g} x sigma_1: the rank is not resolved; raise sketch_size")
+    return CompressedLTM(U=U, S=S, Vt=Vt, model=model, n_in=n_in, n_out=n_out,
+                         n_patches=scene.camera.n_patches, n_pixels=scene.monitor.n_pixels,
+                         frames=frames, offset=offset, scene_hash=scene.ltm_hash(),
+                         error_bound=float(BOUND_FACTOR * norms.max()),
+                         error_estimate=float(np.sqrt(np.mean(norms ** 2))), n_test=n_test,
+                         sketch_singular_values=sketch_sv,
+                         products=None if extra is None else AP[:, n_test:], info=info)
+
+
+def objective_change_bound(error_bound: float, x_norm: float, ls_residual: float) -> float:
+    """Bound on |f(x) - f_c(x)| for one x, f and f_c the full and compressed least-squares
+    terms: with e = error_bound ||x|| >= ||E x|| and r = ||U S Vt x - y|| (``ls_residual``,
+    i.e. sqrt of the compressed least-squares term), |f - f_c| <= e (2 r + e)."""
+    e = float(error_bound) * float(x_norm)
+    return e * (2.0 * float(ls_residual) + e)

@@ -1,0 +1,166 @@
+"""The compressed LTM (forward.compress) and the compressed problem against the dense ones."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from forward import build_ltm, load_scene
+from forward.compress import compress_ltm, compression_memory, stream_products
+from forward.memory import InsufficientMemoryError
+from polnlos_opt.problem.assemble import make_problem
+from polnlos_opt.problem.certificate import certify, full_problem_bound
+from polnlos_opt.problem.core import Problem, ProblemError
+from polnlos_opt.problem.io import load_problem, save_problem
+from polnlos_opt.solvers import run
+from polnlos_opt.solvers.base import SolverOptions
+
+
+def _scene(rows=8, patches=11):
+    return load_scene("glossy-close").with_changes(
+        monitor={"rows": rows, "cols": rows, "pixel_pitch": 0.3 / rows},
+        camera={"patches": (patches, patches)})
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return _scene()
+
+
+@pytest.fixture(scope="module")
+def dense_A(scene):
+    return build_ltm(scene, "linear").dense()
+
+
+@pytest.mark.parametrize("method", ["single-pass", "two-pass"])
+def test_factors_orthonormal_and_bound_holds(scene, dense_A, method):
+    s = np.linalg.svd(dense_A, compute_uv=False)
+    c = compress_ltm(scene, "linear", sketch_size=150, method=method, rank_tol=1e-2)
+    k = c.rank
+    assert k == np.count_nonzero(c.sketch_singular_values > 1e-2 * c.sketch_singular_values[0])
+    assert np.allclose(c.U.T @ c.U, np.eye(k), atol=1e-10)
+    assert np.allclose(c.Vt @ c.Vt.T, np.eye(k), atol=1e-8)
+    err = np.linalg.norm(dense_A - c.U @ c.factor, 2)
+    assert err >= s[k] * (1 - 1e-9)  # no rank-k matrix is closer than sigma_{k+1}
+    assert err <= c.error_bound  # the a-posteriori bound (probability 1 - 1e-10)
+    assert c.error_estimate <= np.linalg.norm(dense_A - c.U @ c.factor) * 3
+    assert c.info["rank_resolved"]
+
+
+def test_two_pass_full_sketch_is_exact_and_power_iterations_run(scene, dense_A):
+    c = compress_ltm(scene, "linear", sketch_size=10_000, method="two-pass", rank_tol=1e-7,
+                     power_iterations=1)
+    s = np.linalg.svd(dense_A, compute_uv=False)
+    assert c.rank == s.size
+    assert np.linalg.norm(c.U @ c.factor - dense_A, 2) <= 1e-7 * s[0]
+    assert c.info["passes"] == 4
+
+
+def test_extra_products_and_stream_products_are_exact(scene, dense_A):
+    rng = np.random.default_rng(1)
+    X = rng.standard_normal((dense_A.shape[1], 2))
+    Yv = rng.standard_normal((dense_A.shape[0], 1))
+    c = compress_ltm(scene, "linear", sketch_size=40, extra_vectors=X, chunk_bytes=50_000)
+    assert np.allclose(c.products, dense_A @ X, rtol=1e-12, atol=1e-14)
+    out = stream_products(scene, "linear", X, Y=Yv, chunk_bytes=50_000)
+    assert np.allclose(out["AX"], dense_A @ X, rtol=1e-12, atol=1e-14)
+    assert np.allclose(out["AtY"], dense_A.T @ Yv, rtol=1e-12, atol=1e-14)
+
+
+def test_bad_options_refused(scene):
+    with pytest.raises(ValueError, match="method"):
+        compress_ltm(scene, method="three-pass")
+    with pytest.raises(ValueError, match="power_iterations"):
+        compress_ltm(scene, power_iterations=1)
+    with pytest.raises(ValueError, match="rank: 500 exceeds"):
+        compress_ltm(scene, rank=500, sketch_size=100)
+    with pytest.raises(ValueError, match="rank_tol"):
+        compress_ltm(scene, rank_tol=2.0)
+
+
+def test_too_large_refused_up_front_with_estimate():
+    big = _scene(rows=1000, patches=1000)
+    est = compression_memory(big, "linear", 2000)
+    assert est["total_bytes"] > 1e11
+    with pytest.raises(InsufficientMemoryError, match="would need about .* available memory"):
+        compress_ltm(big, "linear")
+    with pytest.raises(InsufficientMemoryError, match="compressed linear problem .* available"):
+        make_problem(big, "linear", operator="compressed")
+
+
+def _pair(scene, rank_tol):
+    kw = dict(lam=1e-5, noise=1e-3, camera_noise=False, seed=3)
+    dense = make_problem(scene, "linear", **kw)
+    comp = make_problem(scene, "linear", operator="compressed",
+                        compression={"rank_tol": rank_tol, "sketch_size": 192}, **kw)
+    return dense, comp
+
+
+def test_compressed_objective_is_the_compressed_ltm_objective(scene):
+    dense, comp = _pair(scene, 1e-2)
+    c = comp.meta["compression"]
+    assert comp.A.shape == (c["rank"], dense.n) and c["rank"] < dense.n
+    assert comp.ls_offset > 0
+    # the one objective: ||S V^T x - U^T y||^2 + offset = ||U S V^T x - y||^2, full y^T y
+    assert comp.yty == pytest.approx(float(dense.y @ dense.y), rel=1e-12)
+    assert comp.meta["model_mismatch"] == pytest.approx(dense.meta["model_mismatch"], rel=1e-10)
+    rng = np.random.default_rng(0)
+    x = comp.project(rng.uniform(0, 1, dense.n))
+    f_full = dense.objective(x)
+    f_comp = comp.objective(x)
+    bound = full_problem_bound(comp, x, 0.0)
+    assert abs(f_full - f_comp) <= bound["objective_change_bound"]
+    cert = certify(comp, x)
+    assert cert.objective == pytest.approx(f_comp, rel=1e-12)  # offset inside the certificate
+
+
+def test_compressed_answer_matches_dense_and_certificates(scene):
+    dense, comp = _pair(scene, 1e-7)
+    assert comp.meta["compression"]["rank"] >= 0.98 * dense.n  # almost nothing truncated
+    opts = SolverOptions(tol=1e-9, max_iter=20000)
+    x_d = run(dense, "clarabel", opts).x
+    for backend in ("clarabel", "admm"):
+        r = run(comp, backend, opts)
+        assert r.status == "optimal"
+        assert dense.objective(r.x) == pytest.approx(dense.objective(x_d), rel=1e-6)
+        assert comp.objective(r.x) == pytest.approx(dense.objective(r.x), rel=1e-8)
+    # truncated: the compressed answer is still close on the full objective, and the
+    # compressed admm (Woodbury, A never squared) agrees with Clarabel on the compressed problem
+    dense, comp = _pair(scene, 1e-2)
+    assert comp.m < comp.n
+    r_a = run(comp, "admm", opts)
+    r_c = run(comp, "clarabel", opts)
+    assert r_a.info["factor"] == "woodbury"
+    assert comp.relative_gap(r_a.x, comp.objective(r_c.x)) < 1e-5
+    assert dense.relative_gap(r_a.x, dense.objective(x_d)) < 1e-2
+
+
+def test_problem_file_round_trip_keeps_offset(scene, tmp_path):
+    _, comp = _pair(scene, 1e-2)
+    for ext in ("npz", "mat"):
+        path = save_problem(comp, tmp_path / f"p.{ext}")
+        back = load_problem(path)
+        assert back.ls_offset == comp.ls_offset
+        assert back.compressed and back.meta["compression"]["rank"] == comp.m
+        x = comp.project(np.full(comp.n, 0.3))
+        assert back.objective(x) == pytest.approx(comp.objective(x), rel=1e-14)
+
+
+def test_negative_offset_refused(scene):
+    _, comp = _pair(scene, 1e-2)
+    with pytest.raises(ProblemError, match="ls_offset"):
+        dataclasses.replace(comp, ls_offset=-1.0)
+    with pytest.raises(ProblemError, match="ls_offset"):
+        Problem(A=np.eye(3), y=np.ones(3), n_components=1, I_max=1.0, rho_max=1.0, lam=0.0,
+                tikhonov_diag=np.ones(3), ls_offset=float("nan"))
+
+
+def test_auto_operator_and_unknown_option(scene):
+    p = make_problem(scene, "linear", lam=1e-5, operator="auto")
+    assert not p.compressed
+    with pytest.raises(ProblemError, match="compression: unknown option"):
+        make_problem(scene, "linear", operator="compressed", compression={"rnak": 3})
+    with pytest.raises(ProblemError, match="operator"):
+        make_problem(scene, "linear", operator="sparse")
