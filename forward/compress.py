@@ -255,17 +255,24 @@ def _check_int(name: str, value, low: int) -> int:
 
 
 def _orth(Y: np.ndarray) -> np.ndarray:
-    """Orthonormal basis of range(Y) by Cholesky-QR2 (two Gram products, BLAS-3; a tiny
-    diagonal shift keeps the first Cholesky defined for a numerically rank-deficient Y)."""
+    """Orthonormal basis of range(Y) by shifted Cholesky-QR3 (Fukaya et al., SISC 2020: three
+    Gram products, BLAS-3, the first with a shift that keeps it defined for a numerically
+    rank-deficient Y); Householder QR if a Cholesky still fails."""
     import scipy.linalg as sla
 
-    for shift in (True, False):
-        G = Y.T @ Y
-        if shift:
-            G[np.diag_indices_from(G)] += 1e-13 * max(float(np.trace(G)), np.finfo(float).tiny)
-        R = sla.cholesky(G, lower=False, check_finite=False)
-        Y = sla.solve_triangular(R, Y.T, trans="T", lower=False, check_finite=False).T
-    return np.ascontiguousarray(Y)
+    m, l = Y.shape
+    Y0 = Y
+    try:
+        for i in range(3):
+            G = Y.T @ Y
+            if i == 0:
+                G[np.diag_indices_from(G)] += 11 * (m * l + l * (l + 1)) * np.finfo(float).eps \
+                    * max(float(np.trace(G)), np.finfo(float).tiny)
+            R = sla.cholesky(G, lower=False, check_finite=False)
+            Y = sla.solve_triangular(R, Y.T, trans="T", lower=False, check_finite=False).T
+        return np.ascontiguousarray(Y)
+    except np.linalg.LinAlgError:
+        return sla.qr(Y0, mode="economic", check_finite=False)[0]
 
 
 def _gram_svd(X: np.ndarray, keep: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -50,28 +50,33 @@ class SimulatedData:
     info: dict = field(default_factory=dict)
 
 
-def fine_scene(scene: Scene, subdivide: int) -> Scene:
-    """``scene`` with monitor pixels and wall patches split ``subdivide x subdivide``.
+def fine_scene(scene: Scene, subdivide) -> Scene:
+    """``scene`` with monitor pixels and wall patches split ``subdivide x subdivide``
+    (an integer s, or a pair (s_monitor, s_wall) for different splits of the two).
 
     The screen and the camera's region of interest keep their size; pixel pitch becomes
-    ``pitch / subdivide``. Fine pixel (r, c) lies inside coarse pixel (r // s, c // s), and
+    ``pitch / s_monitor``. Fine pixel (r, c) lies inside coarse pixel (r // s, c // s), and
     fine patch (r, c) inside coarse patch (r // s, c // s).
     """
-    s = _check_subdivide(subdivide)
+    sm, sw = _check_subdivide(subdivide)
     mo, ca = scene.monitor, scene.camera
-    if max(mo.n_pixels, ca.n_patches) * s * s > MAX_GRID:
-        raise ValueError(f"subdivide: {s} x {s} sub-pixels and sub-patches exceed the "
-                         f"{MAX_GRID} limit of a grid ({mo.n_pixels} pixels, {ca.n_patches} "
+    if max(mo.n_pixels * sm * sm, ca.n_patches * sw * sw) > MAX_GRID:
+        raise ValueError(f"subdivide: {sm} x {sm} sub-pixels and {sw} x {sw} sub-patches exceed "
+                         f"the {MAX_GRID} limit of a grid ({mo.n_pixels} pixels, {ca.n_patches} "
                          f"patches); use a smaller subdivide")
     return scene.with_changes(
-        monitor={"rows": mo.rows * s, "cols": mo.cols * s, "pixel_pitch": mo.pixel_pitch / s},
-        camera={"patches": (ca.patches[0] * s, ca.patches[1] * s)})
+        monitor={"rows": mo.rows * sm, "cols": mo.cols * sm, "pixel_pitch": mo.pixel_pitch / sm},
+        camera={"patches": (ca.patches[0] * sw, ca.patches[1] * sw)})
 
 
-def _check_subdivide(subdivide) -> int:
-    if isinstance(subdivide, bool) or not isinstance(subdivide, (int, np.integer)) or subdivide < 1:
-        raise ValueError(f"subdivide: must be an integer >= 1, got {subdivide!r}")
-    return int(subdivide)
+def _check_subdivide(subdivide) -> tuple[int, int]:
+    """(s_monitor, s_wall) from an integer s (both) or a pair."""
+    pair = tuple(subdivide) if isinstance(subdivide, (tuple, list)) else (subdivide, subdivide)
+    if len(pair) != 2 or any(isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 1
+                             for s in pair):
+        raise ValueError(f"subdivide: must be an integer >= 1 or a pair (monitor, wall) of "
+                         f"them, got {subdivide!r}")
+    return int(pair[0]), int(pair[1])
 
 
 def _check_image(scene: Scene, image) -> np.ndarray:
@@ -114,18 +119,19 @@ def _clean_data(scene: Scene, image: np.ndarray, n_out: int, s: int, frames: str
                 chunk_bytes: int) -> tuple[np.ndarray, dict]:
     """Noiseless patch Stokes (n_patches, n_out) of the fine grid averaged to the coarse one."""
     fine = fine_scene(scene, s)
+    sm, s = _check_subdivide(s)  # s: the wall's split from here on
     mo = scene.monitor
     nx, ny = scene.camera.patches
     nx_f = nx * s
     L_f = fine.monitor.n_pixels
-    intensity = mo.I_max * np.repeat(np.repeat(image, s, axis=0), s, axis=1).ravel()
+    intensity = mo.I_max * np.repeat(np.repeat(image, sm, axis=0), sm, axis=1).ravel()
     geometry = _Geometry(fine)
     patches_per_coarse_row = s * nx_f
     bytes_per_coarse_row = patches_per_coarse_row * n_out * L_f * 8
     rows_per_chunk = int(max(1, min(ny, chunk_bytes // max(bytes_per_coarse_row, 1))))
     require_memory(rows_per_chunk * bytes_per_coarse_row,
                    f"the fine LTM's scratch ({rows_per_chunk} coarse patch row(s) of "
-                   f"{format_bytes(bytes_per_coarse_row)} on the {s} x {s} subdivided grid)",
+                   f"{format_bytes(bytes_per_coarse_row)} on the subdivided grid)",
                    f"scene {scene.name!r} (subdivide, monitor.rows x monitor.cols, camera.patches)")
     scratch = np.empty((rows_per_chunk * patches_per_coarse_row, n_out, L_f, 1))
     y = np.empty((ny, nx, n_out))
@@ -143,7 +149,7 @@ def _clean_data(scene: Scene, image: np.ndarray, n_out: int, s: int, frames: str
                                   "scratch_bytes": int(scratch.nbytes)}
 
 
-def simulate_data(scene: Scene, image, *, n_out: int | None = None, subdivide: int = 2,
+def simulate_data(scene: Scene, image, *, n_out: int | None = None, subdivide=2,
                   camera_noise: bool = True, noise: float = 0.0,
                   rng: np.random.Generator | int | None = None, frames: str = "exact",
                   chunk_bytes: int = 64 * 2**20) -> SimulatedData:
@@ -154,7 +160,10 @@ def simulate_data(scene: Scene, image, *, n_out: int | None = None, subdivide: i
     components per patch, 3 (s0, s1, s2 from a rotating linear polariser), 1 (one image
     without a polariser) or 4 (s3 too; noise-free or Gaussian only); default from
     ``scene.camera.polariser``. ``subdivide``: s, the fine grid splits monitor pixels and
-    wall patches s x s (s = 1 is the inversion grid). Noise: ``camera_noise`` runs the scene's
+    wall patches s x s (s = 1 is the inversion grid), or a pair (s_monitor, s_wall): the
+    cost grows as (s_monitor s_wall)^2, so (1, 2) or (2, 1) is the documented lower
+    subdivision for grids where (2, 2) takes too long (its mismatch measured in
+    ``results/compressed.md``). Memory is one scratch block of ``chunk_bytes``. Noise: ``camera_noise`` runs the scene's
     camera model (``scene.noise``); else ``noise`` > 0 adds Gaussian noise of std
     ``noise * max(s0 of y_clean)``; the two exclude each other. ``rng``: Generator or seed,
     needed only when noise is drawn. ``frames``: "exact" or the thesis shortcut "thesis".
@@ -187,7 +196,7 @@ def simulate_data(scene: Scene, image, *, n_out: int | None = None, subdivide: i
 
     info = {"simulated": ("full 4x4 Mueller LTM applied to the monitor's emitted Stokes vector "
                           f"{scene.monitor.stokes_direction.round(6).tolist()} per unit intensity"),
-            "subdivide": s, "frames": frames, "n_out": n_out,
+            "subdivide": s if s[0] != s[1] else s[0], "frames": frames, "n_out": n_out,
             "ambient": float(ambient[0, 0]), "occluder": scene.occluder is not None,
             "build_seconds": build_seconds, **grid}
     if camera_noise:

@@ -42,7 +42,8 @@ def clean_physics_data(scene: forward.Scene, image: str, n_out: int, subdivide: 
                        frames: str) -> forward.SimulatedData:
     """Noiseless :func:`forward.simulate_data` of ``scene`` showing test image ``image``,
     cached: seeds and weights of one scene share one fine-grid simulation."""
-    key = (scene.content_hash(), image, n_out, subdivide, frames)
+    key = (scene.content_hash(), image, n_out,
+           tuple(subdivide) if isinstance(subdivide, list) else subdivide, frames)
     if key not in _CLEAN_CACHE:
         mo = scene.monitor
         img = make_image(image, mo.rows, mo.cols, black_level=mo.black_level)
@@ -331,8 +332,31 @@ def compressed_problem(scene: forward.Scene, choice: ModelChoice, *, image: str,
     if has_noise:
         info["noise_sigma"] = float(np.sqrt(np.mean(std ** 2)))
         info["noise_energy"] = float(np.sum(std ** 2))
-    return Problem(A=c.factor, y=z, n_components=n_in, I_max=mo.I_max, rho_max=scene.rho_max,
-                   lam=lam * a_norm ** 2, tikhonov_diag=tikhonov_weights(mo.n_pixels, n_in, tikhonov),
-                   constraints=constraints, image_shape=(mo.rows, mo.cols), x_true=x_true,
-                   meta=info, a_norm_given=a_norm, ls_offset=ls_offset,
-                   tv_weight=tv_weight * a_norm ** 2 * mo.I_max, tv_components=tv_components)
+    problem = Problem(A=c.factor, y=z, n_components=n_in, I_max=mo.I_max,
+                      rho_max=scene.rho_max, lam=lam * a_norm ** 2,
+                      tikhonov_diag=tikhonov_weights(mo.n_pixels, n_in, tikhonov),
+                      constraints=constraints, image_shape=(mo.rows, mo.cols), x_true=x_true,
+                      meta=info, a_norm_given=a_norm, ls_offset=ls_offset,
+                      tv_weight=tv_weight * a_norm ** 2 * mo.I_max, tv_components=tv_components)
+    problem.full_data = y  #: the full (m,) data, for full_objective; not saved in files
+    return problem
+
+
+def full_objective(scene: forward.Scene, problem: Problem, x, y_full: np.ndarray | None = None,
+                   frames: str = "exact") -> float:
+    """The full problem's objective ||A x - y_full||^2 + lam ||d x||^2 (+ TV) at x, with A x
+    computed exactly from A's blocks in one streaming pass (:func:`forward.compress.
+    stream_products`; A never stored). ``y_full`` defaults to the ``full_data`` a compressed
+    problem keeps from :func:`compressed_problem`."""
+    from forward.compress import stream_products
+
+    y_full = getattr(problem, "full_data", None) if y_full is None else y_full
+    if y_full is None:
+        raise ProblemError("y_full: the full data are needed (a loaded problem file does not "
+                           "keep them)")
+    x = problem._check_x(x)
+    model = problem.meta.get("model")
+    Ax = stream_products(scene, model, x, frames=frames)["AX"][:, 0]
+    r = Ax - np.asarray(y_full, float)
+    reg = problem.objective(x) - (float(np.sum((problem.A @ x - problem.y) ** 2)) + problem.ls_offset)
+    return float(r @ r) + reg

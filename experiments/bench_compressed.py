@@ -1,0 +1,225 @@
+"""Benchmark: the compressed light-transport operator against the dense path, end to end.
+
+For glossy-close scaled to N x N monitor pixels (same 0.3 m screen, ceil(40 N / 30)^2 wall
+patches, linear model, camera noise, lam 1e-5 relative), one child process per path and size,
+so each peak memory (ru_maxrss of the child) is the path's own:
+
+* compressed: honest data (forward.simulate, chunked; ``--subdivide`` s x s, or the lower
+  ``--large-subdivide`` above ``--large-from`` pixels), compression (forward.compress: one
+  single-pass sketch over A's blocks, rank from the noise level), the certified admm solve on
+  the rank-k problem (Woodbury: no n x n matrix), the full objective at the answer by one
+  streaming pass over A (exact, A never stored), the a-posteriori bound;
+* dense: the dense LTM, the same data and noise (same seed), the dense admm solve; then the
+  dense objective at the compressed answer, the relative objective difference and the image
+  errors of both (where the dense path fits: ``--dense-max``).
+
+Prints the measured times, peaks and ratios side by side and writes
+``results/compressed.csv`` and ``results/compressed.md``. ``--quick`` runs 12 and 16 pixels.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import math
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def scaled_scene(N: int):
+    import forward
+
+    p = math.ceil(40 * N / 30)
+    return forward.load_scene("glossy-close").with_changes(
+        monitor={"rows": N, "cols": N, "pixel_pitch": 0.3 / N}, camera={"patches": (p, p)})
+
+
+def peak_gb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # kB on Linux
+
+
+def child(args) -> dict:
+    from polnlos_opt.problem.assemble import full_objective, make_problem
+    from polnlos_opt.problem.certificate import full_problem_bound
+    from polnlos_opt.solvers import run
+    from polnlos_opt.solvers.base import SolverOptions
+
+    N = args.size
+    scene = scaled_scene(N)
+    sub = args.large_subdivide if N >= args.large_from else args.subdivide
+    sub = tuple(sub) if len(sub) == 2 else sub[0]
+    kw = dict(lam=args.lam, seed=args.seed, subdivide=sub)
+    opts = SolverOptions(tol=args.tol, max_iter=20000, time_limit=args.time_limit, trace=False)
+    out = {"size": N, "path": args.path, "subdivide": str(sub)}
+    t0 = time.perf_counter()
+    if args.path == "compressed":
+        comp = {"rank_tol": args.rank_tol} if args.rank_tol else {}
+        comp["sketch_size"] = args.sketch_size
+        p = make_problem(scene, "linear", operator="compressed", compression=comp, **kw)
+        c = p.meta["compression"]
+        out.update(data_s=c["seconds"]["data"], compression_s=c["seconds"]["compression"],
+                   rank=c["rank"], sketch_size=c["sketch_size"], rank_tol=c["rank_tol"],
+                   error_bound_rel=c["error_bound_relative"], rank_resolved=c["rank_resolved"],
+                   compression_parts={k: round(v, 2) for k, v in c["seconds"].items()})
+    else:
+        import forward
+
+        t = time.perf_counter()
+        ltm = forward.build_ltm(scene, "linear")
+        out["build_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        p = make_problem(scene, "linear", ltm=ltm, **kw)
+        out["data_s"] = time.perf_counter() - t
+        del ltm
+    out["problem_s"] = time.perf_counter() - t0
+    if args.path == "dense" and args.lam_stored:
+        # the compressed problem's stored weight: its ||A||_2 is the sketch's sigma_1, a few
+        # 1e-7 off Lanczos; the agreement compares the same objective
+        out["lam_stored_dense"] = p.lam
+        p = dataclasses.replace(p, lam=args.lam_stored)
+    out.update(m=int(p.m), n=int(p.n), mismatch=p.meta["model_mismatch"], lam_stored=p.lam,
+               a_norm=p.a_norm)
+    t = time.perf_counter()
+    r = run(p, "admm", opts)
+    out["solve_s"] = time.perf_counter() - t
+    out.update(status=r.status, iterations=r.iterations, certified_gap=r.info.get("certified_gap"),
+               factor=r.info.get("factor"), objective=p.objective(r.x),
+               relative_error=p.relative_error(r.x))
+    out["end_to_end_s"] = time.perf_counter() - t0
+    np.save(args.x_out, r.x)
+    if args.path == "compressed":
+        t = time.perf_counter()
+        out["full_objective"] = full_objective(scene, p, r.x)
+        out["full_check_s"] = time.perf_counter() - t
+        b = full_problem_bound(p, r.x, r.info.get("certified_gap", float("nan")))
+        out["full_gap_bound"] = b["full_gap_bound"]
+    elif args.x_other:
+        x_c = np.load(args.x_other)
+        out["objective_at_compressed"] = p.objective(x_c)
+        out["relative_error_compressed"] = p.relative_error(x_c)
+    out["peak_gb"] = peak_gb()
+    return out
+
+
+def run_child(path: str, N: int, args, tmp: Path, x_other: str | None,
+              lam_stored: float | None = None) -> dict:
+    cmd = [sys.executable, __file__, "--child", path, "--size", str(N), "--x-out",
+           str(tmp / f"x-{path}-{N}.npy"), "--lam", str(args.lam), "--seed", str(args.seed),
+           "--tol", str(args.tol), "--time-limit", str(args.time_limit),
+           "--sketch-size", str(args.sketch_size), "--large-from", str(args.large_from),
+           "--subdivide", *map(str, args.subdivide), "--large-subdivide",
+           *map(str, args.large_subdivide)]
+    if args.rank_tol:
+        cmd += ["--rank-tol", str(args.rank_tol)]
+    if x_other:
+        cmd += ["--x-other", x_other]
+    if lam_stored:
+        cmd += ["--lam-stored", repr(lam_stored)]
+    t = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    if proc.returncode != 0:
+        return {"size": N, "path": path, "status": "crashed",
+                "message": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "",
+                "wall_s": time.perf_counter() - t}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def fmt(v, spec=".3g"):
+    return "" if v is None else (format(v, spec) if isinstance(v, float) else str(v))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[32, 64])
+    ap.add_argument("--dense-max", type=int, default=64, help="largest N of the dense path")
+    ap.add_argument("--lam", type=float, default=1e-5)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--tol", type=float, default=1e-6, help="admm's certified relative gap")
+    ap.add_argument("--time-limit", type=float, default=600.0)
+    ap.add_argument("--rank-tol", type=float, default=None, help="default: the noise level")
+    ap.add_argument("--sketch-size", type=int, default=2000)
+    ap.add_argument("--subdivide", type=int, nargs="+", default=[2])
+    ap.add_argument("--large-subdivide", type=int, nargs="+", default=[1, 2],
+                    help="(monitor, wall) split from --large-from pixels on")
+    ap.add_argument("--large-from", type=int, default=96)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", type=Path, default=ROOT / "results")
+    ap.add_argument("--child", choices=["compressed", "dense"])
+    ap.add_argument("--size", type=int)
+    ap.add_argument("--x-out")
+    ap.add_argument("--x-other")
+    ap.add_argument("--lam-stored", type=float)
+    args = ap.parse_args(argv)
+    if args.child:
+        args.path = args.child
+        print(json.dumps(child(args), default=float))
+        return 0
+    if args.quick:
+        args.sizes = [12, 16]
+    load = os.getloadavg()
+    rows = []
+    with tempfile.TemporaryDirectory() as tmpdir:
+        tmp = Path(tmpdir)
+        for N in args.sizes:
+            c = run_child("compressed", N, args, tmp, None)
+            rows.append(c)
+            print(json.dumps(c), flush=True)
+            if N <= args.dense_max:
+                x_c = tmp / f"x-compressed-{N}.npy"
+                d = run_child("dense", N, args, tmp, str(x_c) if x_c.exists() else None,
+                              c.get("lam_stored"))
+                rows.append(d)
+                print(json.dumps(d), flush=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    stem = "compressed-quick" if args.quick else "compressed"
+    keys = sorted({k for r in rows for k in r if k != "compression_parts"})
+    with open(args.out / f"{stem}.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r.get(k) for k in keys})
+    lines = [f"# Compressed vs dense operator, glossy-close at N x N (one run; load average "
+             f"{load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} at the start, 2 cores)", "",
+             "| N | path | n | rank | data s | compression s | solve s | end to end s | peak GB "
+             "| status | cert. gap | image error | objective |", "|" + "---|" * 13]
+    for r in rows:
+        lines.append("| " + " | ".join(fmt(r.get(k)) for k in (
+            "size", "path", "n", "rank", "data_s", "compression_s", "solve_s", "end_to_end_s",
+            "peak_gb", "status", "certified_gap", "relative_error", "objective")) + " |")
+    lines += ["", "Agreement (the dense objective f at the compressed answer x_c against the "
+              "dense answer x_d), time ratio compressed / dense:", ""]
+    by = {(r["size"], r["path"]): r for r in rows}
+    for N in args.sizes:
+        c, d = by.get((N, "compressed")), by.get((N, "dense"))
+        if c and d and d.get("objective_at_compressed") is not None:
+            rel = (d["objective_at_compressed"] - d["objective"]) / d["objective"]
+            ratio = c["end_to_end_s"] / d["end_to_end_s"]
+            lines.append(f"- N = {N}: (f(x_c) - f(x_d)) / f(x_d) = {rel:.2e}; the compressed "
+                         f"problem's full objective by streaming {c.get('full_objective'):.10e} vs "
+                         f"dense {d['objective_at_compressed']:.10e}; time ratio {ratio:.3f} "
+                         f"({c['end_to_end_s']:.1f} s / {d['end_to_end_s']:.1f} s); image error "
+                         f"{c['relative_error']:.4f} vs {d['relative_error']:.4f}")
+        elif c:
+            lines.append(f"- N = {N}: compressed only; full objective at x_c by streaming "
+                         f"{fmt(c.get('full_objective'), '.10e')} (check {fmt(c.get('full_check_s'))} s); "
+                         f"a-posteriori full-gap bound {fmt(c.get('full_gap_bound'))}")
+        if c and c.get("compression_parts"):
+            lines.append(f"  - compression stages (s): {c['compression_parts']}")
+    (args.out / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
