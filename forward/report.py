@@ -132,3 +132,68 @@ def format_report(rep: dict) -> str:
     lines.append(f"  camera measures {rep['measured_components']} component(s); unobservable: "
                  f"{', '.join(unobs) if unobs else 'none'}")
     return "\n".join(lines)
+
+
+# --- information against the monitor grid (compressed LTMs, never dense) -------------------
+#: tolerances (x sigma_1) of the effective-rank-against-grid table
+GRID_RANK_TOLS = (1e-2, 1e-3, 1e-4)
+
+
+def regridded_scene(scene, rows: int, cols: int | None = None):
+    """``scene`` with its monitor split into rows x cols pixels over the same screen, and the
+    camera's wall patches scaled by the same factor (rounded up): the same physical setup
+    discretised finer or coarser."""
+    cols = rows if cols is None else cols
+    mo, ca = scene.monitor, scene.camera
+    if rows < 1 or cols < 1:
+        raise ValueError(f"grid: rows and cols must be >= 1, got {rows} x {cols}")
+    scale = rows / mo.rows
+    pitch = mo.pixel_pitch * mo.rows / rows
+    if abs(pitch * cols - mo.pixel_pitch * mo.cols) > 1e-9 * pitch * cols:
+        raise ValueError(f"grid: {rows} x {cols} changes the screen's aspect ratio "
+                         f"({mo.rows} x {mo.cols}); keep rows / cols")
+    patches = tuple(int(np.ceil(p * scale - 1e-9)) for p in ca.patches)
+    return scene.with_changes(monitor={"rows": rows, "cols": cols, "pixel_pitch": pitch},
+                              camera={"patches": patches})
+
+
+def rank_against_grid(scene, model: str, grids, *, rank_tols=GRID_RANK_TOLS,
+                      sketch_size: int = 2000, frames: str = "exact", seed: int = 0) -> list[dict]:
+    """Effective rank (singular values above tol x sigma_1) of the scene's LTM at each
+    monitor grid N x N in ``grids`` (:func:`regridded_scene`), from the compressed LTM's
+    sketch (:func:`forward.compress.compress_ltm`, single pass; A never stored). A count equal
+    to the sketch size is a lower bound (``resolved`` False): raise ``sketch_size``. A count
+    that stops growing with N is the number of pixels' worth of information the wall carries."""
+    from .compress import compress_ltm
+
+    out = []
+    for N in grids:
+        s = regridded_scene(scene, int(N))
+        c = compress_ltm(s, model, sketch_size=sketch_size, frames=frames, seed=seed,
+                         rank_tol=min(rank_tols))
+        sv = c.sketch_singular_values
+        counts = {f"{t:g}": int(np.count_nonzero(sv > t * sv[0])) for t in rank_tols}
+        out.append({"grid": [int(N), int(N)], "patches": list(s.camera.patches),
+                    "m": c.shape[0], "n": c.shape[1], "sketch_size": int(sv.size),
+                    "effective_rank": counts,
+                    "resolved": {k: v < sv.size for k, v in counts.items()},
+                    "sigma_max": float(sv[0]), "error_bound_relative": c.error_bound / float(sv[0]),
+                    "seconds": c.info["total_seconds"]})
+    return out
+
+
+def format_rank_against_grid(rows: list[dict]) -> str:
+    """The table of :func:`rank_against_grid`, one line per grid ('>=' marks a lower bound)."""
+    if not rows:
+        return ""
+    tols = list(rows[0]["effective_rank"])
+    lines = ["effective rank against the monitor grid (singular values > tol x sigma_1; "
+             "compressed LTM sketch)",
+             f"  {'grid':>9s} {'patches':>9s} {'unknowns':>9s} " + " ".join(f"{t:>9s}" for t in tols)
+             + "   seconds"]
+    for r in rows:
+        cells = " ".join(f"{('>=' if not r['resolved'][t] else '') + str(r['effective_rank'][t]):>9s}"
+                         for t in tols)
+        lines.append(f"  {r['grid'][0]:>4d} x {r['grid'][1]:<3d} {r['patches'][0]:>4d} x "
+                     f"{r['patches'][1]:<3d} {r['n']:>9d} {cells}   {r['seconds']:.1f}")
+    return "\n".join(lines)

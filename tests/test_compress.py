@@ -164,3 +164,39 @@ def test_auto_operator_and_unknown_option(scene):
         make_problem(scene, "linear", operator="compressed", compression={"rnak": 3})
     with pytest.raises(ProblemError, match="operator"):
         make_problem(scene, "linear", operator="sparse")
+
+
+def test_cli_solve_and_export_compressed(tmp_path, capsys):
+    import json
+
+    from polnlos_opt.cli.main import main
+
+    argv = ["--scene", "tiny", "--noise", "1e-3", "--operator", "compressed", "--rank-tol", "1e-3"]
+    code = main(["solve", "--backend", "admm", "--no-reference", "--json", *argv])
+    out = json.loads(capsys.readouterr().out)
+    assert out["operator"] == "compressed" and code in (0, 1)
+    comp = out["compression"]
+    assert comp["rank"] <= comp["n"] and comp["error_bound"] > 0
+    assert comp["full_gap_bound"] >= out["certified_gap"]
+    path = tmp_path / "p.npz"
+    assert main(["export-problem", "--out", str(path), "--json", *argv]) == 0
+    capsys.readouterr()
+    back = load_problem(path)
+    assert back.compressed and back.ls_offset > 0
+    assert main(["solve", "--problem", str(path), "--backend", "clarabel", "--json"]) in (0, 1)
+    again = json.loads(capsys.readouterr().out)
+    assert again["objective"] == pytest.approx(out["objective"], rel=1e-5)
+
+
+def test_cli_rank_against_grid(capsys):
+    import json
+
+    from polnlos_opt.cli.main import main
+
+    assert main(["ltm", "--scene", "glossy-close", "--no-spectrum", "--rank-vs-grid", "6,9",
+                 "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    rows = rep["rank_against_grid"]
+    assert [r["grid"] for r in rows] == [[6, 6], [9, 9]]
+    assert rows[0]["n"] == 6 * 6 * 3 and rows[1]["patches"] == [12, 12]
+    assert rows[0]["effective_rank"]["0.01"] <= rows[0]["effective_rank"]["0.001"] <= rows[0]["n"]

@@ -149,6 +149,11 @@ def cmd_ltm(args) -> int:
     rep = structure_report(ltm, forward.true_unknowns(scene, image, choice.model),
                            zero_tol=args.zero_tol, spectrum=not args.no_spectrum)
     rep["model_choice"] = choice.as_dict()
+    if args.rank_vs_grid:
+        from forward.report import format_rank_against_grid, rank_against_grid
+
+        rep["rank_against_grid"] = rank_against_grid(scene, choice.model, args.rank_vs_grid,
+                                                     frames=args.frames)
     rep["scene"] = scene.name
     rep["scene_hash"] = scene.content_hash()
     rep["black_level"] = mo.black_level
@@ -163,6 +168,8 @@ def cmd_ltm(args) -> int:
         for w in choice.warnings:
             print(f"  warning: {w}")
         print(format_report(rep))
+        if rep.get("rank_against_grid"):
+            print(format_rank_against_grid(rep["rank_against_grid"]))
     return 0
 
 
@@ -172,10 +179,29 @@ def _problem_from_args(args):
 
     if getattr(args, "problem", None):
         return load_problem(args.problem)
+    compression = {k: getattr(args, k) for k in ("rank", "rank_tol", "sketch_size")
+                   if getattr(args, k, None) is not None}
     return make_problem(_scene(args), args.model, image=args.image, noise=args.noise,
                         camera_noise=args.camera_noise, seed=args.seed, lam=args.lam,
                         constraints=args.constraints, tikhonov=args.tikhonov, frames=args.frames,
-                        data=args.data, subdivide=args.subdivide)
+                        data=args.data, subdivide=args.subdivide,
+                        operator=getattr(args, "operator", "dense"), compression=compression)
+
+
+def compression_summary(p, x=None, certified_gap=None) -> dict | None:
+    """What a compressed problem's verdict rests on: rank, the a-posteriori bound and, for an
+    answer x with a certified gap, the bound it implies on the full problem's gap."""
+    if not p.compressed:
+        return None
+    c = p.meta["compression"]
+    out = {k: c.get(k) for k in ("method", "rank", "m", "n", "sketch_size", "rank_tol",
+                                 "rank_resolved", "error_bound", "error_bound_relative",
+                                 "error_estimate", "probability")}
+    if x is not None and certified_gap is not None and np.isfinite(certified_gap):
+        from ..problem.certificate import full_problem_bound
+
+        out["full_gap_bound"] = full_problem_bound(p, x, certified_gap)["full_gap_bound"]
+    return out
 
 
 def cmd_export_problem(args) -> int:
@@ -238,6 +264,12 @@ used. exit status: 0 verified at the tier; 1 ran but not verified (failed, unver
 claimed optimal); 2 bad input."""
 
 
+#: a wide (compressed) problem with more unknowns is not polished: its n x n reduced Hessian
+#: would not fit (19 GB at n = 49,152); the answer's own dual bound is then admm's x~-free
+#: Frank-Wolfe bound, or the reference's
+POLISH_MAX_WIDE_N = 20_000
+
+
 def solve_verdict(p, res, tier: str, *, reference=None) -> dict:
     """The independent verdict on ``res`` at ``tier``: gap to the certified ``reference``
     (:func:`polnlos_opt.bench.reference.certified_reference` output, or None: the answer's own
@@ -256,7 +288,7 @@ def solve_verdict(p, res, tier: str, *, reference=None) -> dict:
     bounds = [certify(p, res.x).bound]
     if reference is not None and reference.get("bound") is not None:
         bounds.append(reference["bound"])
-    else:
+    elif not (p.m < p.n and p.n > POLISH_MAX_WIDE_N):  # the polish forms an n x n matrix
         bounds.append(polish(p, p.project(res.x))[1].bound)
     own_gap = relative_gap_value(f, max(bounds), p.yty)  #: >= the true gap (d <= f*)
     if reference is not None and reference.get("status") == "optimal":
@@ -324,7 +356,11 @@ def cmd_solve(args) -> int:
            "data": p.meta.get("data"), "model_mismatch": p.meta.get("model_mismatch"),
            "model_warnings": p.meta.get("model_warnings", []),
            "reference": verdict["reference"],
-           "reference_status": reference["status"] if reference else None}
+           "reference_status": reference["status"] if reference else None,
+           "operator": "compressed" if p.compressed else "dense",
+           "compression": compression_summary(p, res.x if finite else None,
+                                              res.info.get("certified_gap",
+                                                           verdict["certified_gap"]))}
     if args.out and finite:
         _write_solution(args.out, p, res)
         out["out"] = args.out
@@ -338,6 +374,13 @@ def cmd_solve(args) -> int:
                   "model", "n_unknowns", "constraints", "data", "model_mismatch"):
             v = out[k]
             print(f"  {k:16s} {f'{v:.6g}' if isinstance(v, float) else v}")
+        comp = out["compression"]
+        if comp:
+            print(f"  {'operator':16s} compressed, rank {comp['rank']} of A {comp['m']} x "
+                  f"{comp['n']} ({comp['method']}); ||A - U S V^T|| <= "
+                  f"{comp['error_bound_relative']:.2e} ||A|| with probability "
+                  f"{comp['probability']:.10g}: the verdict is on the compressed objective; "
+                  f"on the full one the gap is <= {comp.get('full_gap_bound', float('nan')):.2e}")
         for w in out["model_warnings"]:
             print(f"  warning: {w}")
         if reference:
@@ -379,6 +422,17 @@ def _add_problem_args(s, scene: str = "thesis", noise: float = 0.0) -> None:
     s.add_argument("--subdivide", type=number(int, min=1, max=8), default=2, metavar="N",
                    help="physics data: monitor pixels and wall patches split N x N, 1 to 8")
     s.add_argument("--seed", type=SEED, default=0, help="seed of the camera and Gaussian noise, >= 0")
+    s.add_argument("--operator", choices=("dense", "compressed", "auto"), default="auto",
+                   help="the inversion LTM: dense, compressed (A ~ U_k S_k V_k^T by a randomised "
+                        "range finder, never stored: forward/compress.py), or auto (compressed "
+                        "above 1.5e8 LTM entries, about a 45 x 45 glossy-close monitor)")
+    s.add_argument("--rank", type=number(int, min=1, max=100000), default=None,
+                   help="compressed: the rank k; default from --rank-tol")
+    s.add_argument("--rank-tol", type=number(float, min=1e-7, max=0.5), default=None,
+                   help="compressed: keep singular values above this fraction of sigma_1; "
+                        "default the data's relative noise level")
+    s.add_argument("--sketch-size", type=number(int, min=2, max=100000), default=None,
+                   help="compressed: range-sketch columns l > k (default 2000)")
     s.add_argument("--lam", type=number(float, min=0, max=1e6), default=1e-4,
                    help="Tikhonov weight relative to ||A||_2^2 (stored: lam * ||A||_2^2), 0 to "
                         "1e6 (beyond, the regulariser alone decides and the scaling overflows)")
@@ -391,7 +445,19 @@ def _add_problem_args(s, scene: str = "thesis", noise: float = 0.0) -> None:
 
 LTM_EPILOG = """example:
   polnlos ltm --scene thesis --model linear --json
-  polnlos ltm --scene glossy-close --no-spectrum"""
+  polnlos ltm --scene glossy-close --no-spectrum
+  polnlos ltm --scene glossy-close --no-spectrum --rank-vs-grid 16,32,64"""
+
+
+def GRID_LIST(text: str) -> list[int]:
+    """A comma-separated list of monitor grid sizes N (2 to 512)."""
+    try:
+        grids = [int(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+    if not grids or any(g < 2 or g > 512 for g in grids):
+        raise argparse.ArgumentTypeError(f"grid sizes must be integers in [2, 512], got {text!r}")
+    return grids
 
 EXPORT_EPILOG = """examples:
   polnlos export-problem --scene thesis --model linear --out P.npz
@@ -433,6 +499,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--float32", action="store_true", help="build the LTM in float32")
     s.add_argument("--no-spectrum", action="store_true",
                    help="skip the singular values (faster on large scenes)")
+    s.add_argument("--rank-vs-grid", type=GRID_LIST, default=None, metavar="N1,N2,...",
+                   help="also the effective rank of the scene at monitor grids N x N (same "
+                        "screen, wall patches scaled alike) from compressed LTMs, never dense: "
+                        "how many pixels the scene can resolve (a 64 takes about a minute, "
+                        "128 about five)")
     s.add_argument("--json", action="store_true", help="one line of JSON on stdout")
     s.set_defaults(func=cmd_ltm, json_stdout=True)
 
