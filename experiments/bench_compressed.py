@@ -109,6 +109,20 @@ def child(args) -> dict:
         out["objective_at_compressed"] = p.objective(x_c)
         out["relative_error_compressed"] = p.relative_error(x_c)
     out["peak_gb"] = peak_gb()
+    if args.path == "compressed":
+        sv = np.asarray(p.meta["compression"]["singular_values"])
+        out["rank_counts"] = {f"{t:g}": int(np.count_nonzero(sv > t * sv[0]))
+                              for t in (1e-2, 1e-3, 1e-4)}
+        for name in (args.backends.split(",") if N <= args.backends_max and args.backends else []):
+            if name == "admm":
+                continue
+            t = time.perf_counter()
+            rb = run(p, name, opts)
+            out[f"{name}_s"] = time.perf_counter() - t
+            out[f"{name}_status"] = rb.status
+            out[f"{name}_relative_gap"] = (p.relative_gap(rb.x, out["objective"])
+                                           if np.all(np.isfinite(rb.x)) else None)
+    out["admm_s"] = out["solve_s"]
     return out
 
 
@@ -118,6 +132,7 @@ def run_child(path: str, N: int, args, tmp: Path, x_other: str | None,
            str(tmp / f"x-{path}-{N}.npy"), "--lam", str(args.lam), "--seed", str(args.seed),
            "--tol", str(args.tol), "--time-limit", str(args.time_limit),
            "--sketch-size", str(args.sketch_size), "--large-from", str(args.large_from),
+           "--backends", args.backends, "--backends-max", str(args.backends_max),
            "--subdivide", *map(str, args.subdivide), "--large-subdivide",
            *map(str, args.large_subdivide)]
     if args.rank_tol:
@@ -133,6 +148,55 @@ def run_child(path: str, N: int, args, tmp: Path, x_other: str | None,
                 "message": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "",
                 "wall_s": time.perf_counter() - t}
     return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+STAGES = {"compressed": ("data_s", "compression_s", "admm_s", "clarabel_s", "ipopt_s",
+                          "nlopt-mma_s", "end_to_end_s", "peak_gb"),
+          "dense": ("build_s", "data_s", "admm_s", "end_to_end_s", "peak_gb")}
+
+
+def growth_exponents(rows: list[dict]) -> dict:
+    """Least-squares slope of log(value) against log(n) per (path, stage), >= 2 sizes."""
+    out = {}
+    for path, stages in STAGES.items():
+        for st in stages:
+            pts = [(r["n"], r[st]) for r in rows if r.get("path") == path and r.get(st)
+                   and r.get("n") and r[st] > 0]
+            if len({n for n, _ in pts}) >= 2:
+                x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
+                out[(path, st)] = float(np.polyfit(x, y, 1)[0])
+    return out
+
+
+def scaling_section(rows: list[dict], out_dir: Path, stem: str) -> list[str]:
+    """Markdown lines: fitted growth exponents per stage and a log-log chart of them."""
+    exps = growth_exponents(rows)
+    if not exps:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_t, ax_m) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for (path, st), e in exps.items():
+        pts = sorted((r["n"], r[st]) for r in rows if r.get("path") == path and r.get(st))
+        ax = ax_m if st == "peak_gb" else ax_t
+        ax.loglog(*zip(*pts), "o-" if path == "compressed" else "s--",
+                  label=f"{path} {st.removesuffix('_s')} (n^{e:.2f})")
+    for ax, lab in ((ax_t, "seconds"), (ax_m, "peak memory, GB")):
+        ax.set_xlabel("unknowns n (3 N^2)")
+        ax.set_ylabel(lab)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle("glossy-close, linear model: cost against n (one run, 2 shared cores)")
+    fig.tight_layout()
+    fig.savefig(out_dir / f"{stem}-scaling.png", dpi=110)
+    plt.close(fig)
+    lines = ["", f"Fitted growth exponents (value ~ n^e over the sizes run; chart "
+             f"`{stem}-scaling.png`):", "", "| path | stage | e |", "|---|---|---|"]
+    lines += [f"| {p} | {s} | {e:.2f} |" for (p, s), e in exps.items()]
+    return lines
 
 
 def fmt(v, spec=".3g"):
@@ -154,6 +218,10 @@ def main(argv=None) -> int:
                     help="(monitor, wall) split from --large-from pixels on")
     ap.add_argument("--large-from", type=int, default=96)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--backends", default="admm,clarabel,ipopt,nlopt-mma",
+                    help="backends on the compressed problem (admm always)")
+    ap.add_argument("--backends-max", type=int, default=32,
+                    help="largest N the backends other than admm run on")
     ap.add_argument("--out", type=Path, default=ROOT / "results")
     ap.add_argument("--child", choices=["compressed", "dense"])
     ap.add_argument("--size", type=int)
@@ -216,6 +284,7 @@ def main(argv=None) -> int:
                          f"a-posteriori full-gap bound {fmt(c.get('full_gap_bound'))}")
         if c and c.get("compression_parts"):
             lines.append(f"  - compression stages (s): {c['compression_parts']}")
+    lines += scaling_section(rows, args.out, stem)
     (args.out / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

@@ -255,24 +255,29 @@ def _check_int(name: str, value, low: int) -> int:
 
 
 def _orth(Y: np.ndarray) -> np.ndarray:
-    """Orthonormal basis of range(Y) by shifted Cholesky-QR3 (Fukaya et al., SISC 2020: three
-    Gram products, BLAS-3, the first with a shift that keeps it defined for a numerically
-    rank-deficient Y); Householder QR if a Cholesky still fails."""
+    """Orthonormal basis of range(Y) by Cholesky-QR2 (two Gram products, BLAS-3: enough for
+    cond(Y) < 1e7, as a sketch of a decaying spectrum has), else shifted Cholesky-QR3
+    (Fukaya et al., SISC 2020: the first Gram matrix shifted so a numerically rank-deficient
+    Y still factors), else Householder QR."""
     import scipy.linalg as sla
 
     m, l = Y.shape
-    Y0 = Y
-    try:
-        for i in range(3):
-            G = Y.T @ Y
-            if i == 0:
-                G[np.diag_indices_from(G)] += 11 * (m * l + l * (l + 1)) * np.finfo(float).eps \
-                    * max(float(np.trace(G)), np.finfo(float).tiny)
-            R = sla.cholesky(G, lower=False, check_finite=False)
-            Y = sla.solve_triangular(R, Y.T, trans="T", lower=False, check_finite=False).T
-        return np.ascontiguousarray(Y)
-    except np.linalg.LinAlgError:
-        return sla.qr(Y0, mode="economic", check_finite=False)[0]
+    shift = 11 * (m * l + l * (l + 1)) * np.finfo(float).eps
+    for shifts in ((None, None), (shift, None, None)):
+        Z = Y
+        try:
+            for s in shifts:
+                G = Z.T @ Z
+                if s is not None:
+                    G[np.diag_indices_from(G)] += s * max(float(np.trace(G)), np.finfo(float).tiny)
+                R = sla.cholesky(G, lower=False, check_finite=False)
+                Z = sla.solve_triangular(R, Z.T, trans="T", lower=False, check_finite=False).T
+        except np.linalg.LinAlgError:
+            continue
+        # the last pass's input was orthonormal to ||G - I||: its output to ~eps (1 + that)^2
+        if np.linalg.norm(G - np.eye(l), "fro") < 1e-3:
+            return np.ascontiguousarray(Z)
+    return sla.qr(Y, mode="economic", check_finite=False)[0]
 
 
 def _gram_svd(X: np.ndarray, keep: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
