@@ -126,6 +126,35 @@ def child(args) -> dict:
     return out
 
 
+def subdivision_study(N: int, splits, out_dir: Path) -> list[str]:
+    """Time and model mismatch of the fine-grid data at N x N for each (monitor, wall) split,
+    and each split's distance from the finest one: what a lower subdivision gives up."""
+    import forward
+    from forward.compress import stream_products
+    from forward.images import make_image
+
+    scene = scaled_scene(N)
+    mo = scene.monitor
+    img = make_image("smiley", mo.rows, mo.cols, black_level=mo.black_level)
+    x_true = forward.true_unknowns(scene, img, "linear")
+    y_model = stream_products(scene, "linear", x_true)["AX"][:, 0]
+    rows = []
+    for split in splits:
+        t = time.perf_counter()
+        d = forward.simulate_data(scene, img, subdivide=split, camera_noise=False)
+        rows.append((split, time.perf_counter() - t, d.y_clean - d.ambient))
+    finest = rows[0][2]
+    lines = ["", f"Fine-grid data at N = {N} (glossy-close, smiley, no noise): time and what a "
+             f"lower subdivision leaves (split = (monitor, wall) sub-divisions):", "",
+             "| split | seconds | model mismatch ||A x_true - y|| / ||y|| | distance to "
+             f"{tuple(splits[0])} data |", "|---|---|---|---|"]
+    for split, secs, y in rows:
+        mis = np.linalg.norm(y_model - y) / np.linalg.norm(y)
+        dist = np.linalg.norm(y - finest) / np.linalg.norm(finest)
+        lines.append(f"| {tuple(split)} | {secs:.1f} | {mis:.4f} | {dist:.4f} |")
+    return lines
+
+
 def run_child(path: str, N: int, args, tmp: Path, x_other: str | None,
               lam_stored: float | None = None) -> dict:
     cmd = [sys.executable, __file__, "--child", path, "--size", str(N), "--x-out",
@@ -223,6 +252,8 @@ def main(argv=None) -> int:
     ap.add_argument("--backends-max", type=int, default=32,
                     help="largest N the backends other than admm run on")
     ap.add_argument("--out", type=Path, default=ROOT / "results")
+    ap.add_argument("--subdivision-study", type=int, metavar="N",
+                    help="only: data time and mismatch of each subdivision at N x N")
     ap.add_argument("--child", choices=["compressed", "dense"])
     ap.add_argument("--size", type=int)
     ap.add_argument("--x-out")
@@ -232,6 +263,16 @@ def main(argv=None) -> int:
     if args.child:
         args.path = args.child
         print(json.dumps(child(args), default=float))
+        return 0
+    if args.subdivision_study:
+        lines = subdivision_study(args.subdivision_study, [(2, 2), (1, 2), (2, 1), (1, 1)],
+                                  args.out)
+        load = os.getloadavg()
+        lines.append(f"\n(load average {load[0]:.1f} at the end, 2 cores)")
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / f"compressed-subdivision-{args.subdivision_study}.md").write_text(
+            "\n".join(lines) + "\n")
+        print("\n".join(lines))
         return 0
     if args.quick:
         args.sizes = [12, 16]

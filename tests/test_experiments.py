@@ -157,3 +157,20 @@ def test_bench_ltm_build(tmp_path):
     rows = read(out)
     assert {r["model"] for r in rows} >= {"full", "intensity"}
     assert all(float(r["memory_ratio"]) > 0 and float(r["output_mb"]) > 0 for r in rows)
+
+
+def test_bench_compressed(tmp_path):
+    run("bench_compressed", tmp_path, "--backends", "admm,clarabel")
+    rows = read(tmp_path / "compressed-quick.csv")
+    comp = {int(r["size"]): r for r in rows if r["path"] == "compressed"}
+    dense = {int(r["size"]): r for r in rows if r["path"] == "dense"}
+    assert set(comp) == set(dense) == {12, 16}
+    for N in comp:
+        assert comp[N]["status"] == dense[N]["status"] == "optimal"
+        assert int(comp[N]["rank"]) <= int(comp[N]["n"])
+        # the compressed answer on the dense objective, and the streamed full objective
+        f_d, f_at_c = float(dense[N]["objective"]), float(dense[N]["objective_at_compressed"])
+        assert (f_at_c - f_d) / f_d < 1e-4
+        assert float(comp[N]["full_objective"]) == pytest.approx(f_at_c, rel=1e-9)
+    assert (tmp_path / "compressed-quick-scaling.png").exists()
+    assert "growth exponents" in (tmp_path / "compressed-quick.md").read_text()
