@@ -195,3 +195,20 @@ def test_mitsuba_table(tmp_path):
     assert {r["wall"] for r in agree} == {"specular", "lambertian", "pplastic"}
     assert "Cross-renderer" in (tmp_path / "mitsuba.md").read_text()
     assert len(read(tmp_path / "mitsuba_frames.csv")) == 2
+
+
+def test_bench_compressed(tmp_path):
+    run("bench_compressed", tmp_path, "--backends", "admm,clarabel")
+    rows = read(tmp_path / "compressed-quick.csv")
+    comp = {int(r["size"]): r for r in rows if r["path"] == "compressed"}
+    dense = {int(r["size"]): r for r in rows if r["path"] == "dense"}
+    assert set(comp) == set(dense) == {12, 16}
+    for N in comp:
+        assert comp[N]["status"] == dense[N]["status"] == "optimal"
+        assert int(comp[N]["rank"]) <= int(comp[N]["n"])
+        # the compressed answer on the dense objective, and the streamed full objective
+        f_d, f_at_c = float(dense[N]["objective"]), float(dense[N]["objective_at_compressed"])
+        assert (f_at_c - f_d) / f_d < 1e-4
+        assert float(comp[N]["full_objective"]) == pytest.approx(f_at_c, rel=1e-9)
+    assert (tmp_path / "compressed-quick-scaling.png").exists()
+    assert "growth exponents" in (tmp_path / "compressed-quick.md").read_text()

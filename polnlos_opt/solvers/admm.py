@@ -25,7 +25,9 @@ h = rho + 2 lam d^2, so by Woodbury
 (:class:`DataFactorSolver`: C from the r x r Grams of the rows sharing a value of d^2, so a new
 rho costs one r x r Cholesky and inverse; an iteration 4 n r + r^2 flops). Its rank is the
 data's: the Tikhonov diagonal lifts the rank of Q, not of A^T A (glossy-close linear, noise
-1e-3: 1899 against 2355 for Q at 30 x 30; results/memory.md for 48 and 64). ``"lowrank-q"`` is
+1e-3: 1899 against 2355 for Q at 30 x 30; results/memory.md for 48 and 64). A wide A (m < n:
+a compressed problem's S_k V_k^T, :mod:`forward.compress`) needs no factorisation: F = A^T is
+exact, so its n x n A^T A is never formed. ``"lowrank-q"`` is
 the former default: the pivoted Cholesky of Q itself, Q ~ F F^T, and the eigendecomposition
 F^T F = V diag(S) V^T; with M = F V
 
@@ -210,6 +212,11 @@ def data_factor(sc, rank_tol: float, AtA: np.ndarray | None = None, *,
     instead (:func:`data_factor_panels`: no n x n array at all)."""
     cache = sc.__dict__.setdefault("_admm_data_factor", {})
     if rank_tol in cache:
+        return cache[rank_tol]
+    if isinstance(sc.A, np.ndarray) and sc.A.shape[0] < sc.A.shape[1]:
+        # a wide A (a compressed problem's S_k V_k^T, k < n): F = A^T is an exact factor of
+        # A^T A, so nothing is factorised and no n x n array is formed
+        cache[rank_tol] = (np.asfortranarray(sc.A.T), np.arange(sc.n))
         return cache[rank_tol]
     if panels:  # ``panels``: :func:`data_factor_panels`, A^T A never formed
         cache[rank_tol] = data_factor_panels(sc.A, rank_tol)
@@ -492,8 +499,9 @@ def solve(problem, options: SolverOptions) -> Result:
     # factors A^T A alone and needs no Q
     data_path = o["factor"] in ("lowrank", "lowrank-panels") and not sc.has_tv
     _ = (sc.Aty, sc.yty) if data_path else (sc.gram, sc.Aty, sc.yty)
-    AtA = data_gram(sc) if o["factor"] == "lowrank" and data_path and o["rank_tol"] not in \
-        sc.__dict__.get("_admm_data_factor", {}) else None
+    wide = isinstance(sc.A, np.ndarray) and sc.A.shape[0] < sc.A.shape[1]
+    AtA = data_gram(sc) if o["factor"] == "lowrank" and data_path and not wide and \
+        o["rank_tol"] not in sc.__dict__.get("_admm_data_factor", {}) else None
     build_seconds = time.perf_counter() - t_build
     with threadpool_limits(limits=o["blas_threads"], user_api="blas"):
         if sc.has_tv:
