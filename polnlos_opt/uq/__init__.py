@@ -6,7 +6,10 @@ sampled by :mod:`.cone_gibbs` (blocked Gibbs: exact HMC on the pixels' s0 scales
 per-pixel draws of the polarisation; the default for polarised models), by :mod:`.exact_hmc`
 (exact HMC on all of x: the reference, and the default for one unknown per pixel), or by the
 ensemble sampler emcee (:mod:`.emcee_sampler`: small dimensions only, refused or flagged
-unreliable otherwise). :func:`run_uq` runs any of them and returns samples + diagnostics.
+unreliable otherwise), or, at 10^3 to 10^4 unknowns, by the preconditioned proximal Langevin
+samplers of :mod:`.langevin` (MYULA, SK-ROCK, MALA on the Moreau-Yosida regularised posterior,
+which also carries a TV prior: :mod:`.langevin_target`). :func:`run_uq` runs any of them and
+returns samples + diagnostics.
 """
 
 from __future__ import annotations
@@ -14,15 +17,23 @@ from __future__ import annotations
 from dataclasses import dataclass
 from forward.lazy import lazy_getattr
 
-SAMPLERS = ("cone-gibbs", "exact-hmc", "emcee")
+SAMPLERS = ("cone-gibbs", "exact-hmc", "emcee", "skrock", "myula", "mala")
+#: the proximal Langevin samplers (:mod:`.langevin`): they take a problem's TV prior too
+LANGEVIN_SAMPLERS = ("skrock", "myula", "mala")
+#: above this many unknowns (or with a TV prior) the default is SK-ROCK: cone-gibbs's
+#: dense per-pixel sweeps cost O(n^2) per iteration (0 draws in 8 min on glossy-close)
+LANGEVIN_DIM = 1000
 #: kept draws per chain when the caller gives none (cone-gibbs: tau about 12 iterations on
 #: the tiny scene's linear model, so 3000 draws give > 50 tau and bulk ESS > 400)
 DEFAULT_SAMPLES = {"cone-gibbs": 3000, "exact-hmc": 1000}
 
 
-def default_sampler(n_components: int) -> str:
-    """The measured better sampler (results/uq/README.md): cone-gibbs for polarised models,
+def default_sampler(n_components: int, n: int | None = None, tv: bool = False) -> str:
+    """The measured better sampler (results/uq/README.md, results/uq/samplers.md): SK-ROCK
+    above ``LANGEVIN_DIM`` unknowns or with a TV prior; else cone-gibbs for polarised models,
     exact-hmc for one unknown per pixel (there cone-gibbs is exact HMC plus extra sweeps)."""
+    if tv or (n is not None and n > LANGEVIN_DIM):
+        return "skrock"
     return "cone-gibbs" if n_components > 1 else "exact-hmc"
 
 #: names loaded from their submodule on first use (keeps ``import polnlos_opt.uq`` cheap)
@@ -42,13 +53,30 @@ class UQRun:
 
 
 def run_uq(post, sampler: str | None = None, *, n_samples: int | None = None,
-           n_chains: int = 4, seed: int = 0, time_limit: float = 300.0,
+           n_chains: int | None = None, seed: int = 0, time_limit: float = 300.0,
            emcee_settings=None, progress: bool = False) -> UQRun:
     """Sample ``post`` with ``sampler`` (None: :func:`default_sampler`). cone-gibbs and
     exact-hmc: ``n_samples`` draws per chain (None: :data:`DEFAULT_SAMPLES`); emcee:
     ``n_chains`` ensembles run to the N > 50 tau rule (``emcee_settings`` overrides).
-    ``progress``: a bar or progress lines on stderr for runs longer than a few seconds."""
-    sampler = sampler or default_sampler(post.problem.n_components)
+    ``progress``: a bar or progress lines on stderr for runs longer than a few seconds.
+    Langevin samplers: ``post`` may be a :class:`~.langevin_target.LangevinTarget` (no dense
+    covariance built); ``n_samples`` fixes the steps per chain (None: the pilot's projection),
+    ``n_chains`` None means their default (16)."""
+    p = post.problem
+    sampler = sampler or default_sampler(p.n_components, p.n, p.has_tv)
+    if sampler in LANGEVIN_SAMPLERS:
+        from .langevin import DEFAULT_CHAINS, diagnose, sample
+        from .langevin_target import LangevinTarget
+
+        target = post if isinstance(post, LangevinTarget) else LangevinTarget(
+            p, post.sigma, weak_prior_std=post.weak_prior_std)
+        cs = sample(target, sampler, n_chains=n_chains or DEFAULT_CHAINS, seed=seed,
+                    time_limit=time_limit, n_steps=n_samples, progress=progress)
+        return UQRun(target, cs, diagnose(cs, target, p.x_true, time_limit))
+    if p.has_tv:
+        raise ValueError(f"sampler {sampler!r} samples the Tikhonov posterior only; a TV prior "
+                         f"needs one of {LANGEVIN_SAMPLERS}")
+    n_chains = n_chains or 4
     if sampler in DEFAULT_SAMPLES:
         n_samples = n_samples or DEFAULT_SAMPLES[sampler]
     if sampler == "cone-gibbs":
@@ -73,5 +101,5 @@ def run_uq(post, sampler: str | None = None, *, n_samples: int | None = None,
     raise ValueError(f"sampler: must be one of {SAMPLERS}, got {sampler!r}")
 
 
-__all__ = ["DEFAULT_SAMPLES", "SAMPLERS", "default_sampler", "Posterior", "TruncatedGaussian", "UQRun", "build_posterior", "run_uq",
+__all__ = ["DEFAULT_SAMPLES", "LANGEVIN_DIM", "LANGEVIN_SAMPLERS", "SAMPLERS", "default_sampler", "Posterior", "TruncatedGaussian", "UQRun", "build_posterior", "run_uq",
            "uq_problem"]
