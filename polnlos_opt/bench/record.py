@@ -156,6 +156,8 @@ class RunRecord(Record):
                                     "intervals", None)
     rhat_max: float | None = col("samplers: largest R-hat", None)
     converged: bool | None = col("samplers: every convergence check passed", None)
+    calibrated: bool | None = col("samplers: coverage of the truth within the binomial band of "
+                                  "nominal at 50/90/95%", None)
 
 
 @dataclass

@@ -144,13 +144,27 @@ def solve(task: dict, send) -> dict:
     diag = res.info.get("diagnostics") if isinstance(res.info, dict) else None
     if isinstance(diag, dict):  # a sampler: record what it estimates
         out.update({k: diag.get(k) for k in ("ess_per_second", "coverage_90", "rhat_max")},
-                   converged=bool(diag.get("converged")))
+                   converged=bool(diag.get("converged")),
+                   calibrated=(diag.get("calibration") or {}).get("calibrated"))
+        _save_uncertainty(task, res.info)
     out["yty"] = float(problem.y @ problem.y)
     out["trace"] = trace_rows(res.trace, f_ref, out["yty"])
     if is_reference:
         x_clar = res.x if np.all(np.isfinite(res.x)) else None
         out["certificate"] = _certify_reference(problem, task, x_clar, seconds)
     return out
+
+
+def _save_uncertainty(task: dict, info: dict) -> None:
+    """A sampler's per-unknown std and 90% interval beside its x (``<x_path>.uq.npz``), for
+    the report's uncertainty maps."""
+    if not task.get("x_path") or "posterior_std" not in info:
+        return
+    xp = Path(task["x_path"]).with_suffix(".uq.npz")
+    tmp = xp.with_name(xp.name + f".{os.getpid()}.tmp.npz")
+    np.savez(tmp, **{k: np.asarray(info[k]) for k in ("posterior_std", "lower_90", "upper_90")
+                     if k in info})
+    os.replace(tmp, xp)
 
 
 def _certify_reference(problem, task: dict, clarabel_x, clarabel_seconds: float) -> dict:

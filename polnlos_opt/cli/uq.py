@@ -8,8 +8,12 @@
    A low coverage from a converged sampler means the posterior (prior or noise model) does
    not match how the data were made, not that the sampler failed.
 
-Sampler (``--sampler``; default: cone-gibbs for polarised models, exact-hmc for one unknown
-per pixel, the measured faster ones). Runs longer than a few seconds show progress on stderr,
+Sampler (``--sampler``; default: skrock above 1000 unknowns (glossy-close: 2700), else
+cone-gibbs for polarised models, exact-hmc for one unknown per pixel, the measured faster
+ones). The Langevin samplers (skrock, myula, mala) run a pilot first and refuse, with the
+projection, a run that cannot converge within ``--time-limit``; an unconverged run's intervals
+are labelled as such, never printed as credible intervals. ``--out`` writes the uncertainty
+maps (posterior mean, std, 90% interval width, where the truth falls outside its interval). Runs longer than a few seconds show progress on stderr,
 and a run whose budget ends before convergence says so there in one line. ``--out`` is
 checked (created, writable) before sampling starts.
 
@@ -29,7 +33,12 @@ import forward
 from forward.images import IMAGE_NAMES
 from forward.models import MODELS
 
-from ..uq import DEFAULT_SAMPLES, SAMPLERS
+from ..uq import DEFAULT_SAMPLES, LANGEVIN_SAMPLERS, SAMPLERS
+
+#: what an unadjusted Langevin run's intervals carry besides Monte Carlo error
+UNADJUSTED_NOTE = ("unadjusted Langevin sampler: its draws follow the Moreau-Yosida "
+                   "regularised posterior with a step bias; both biases are measured against "
+                   "exact samplers in results/uq/samplers.md")
 from .jsonio import dumps, print_json
 from .main import BLACK_LEVEL, COUNT, POSITIVE, SECONDS, SEED, number, writable_dir
 
@@ -52,15 +61,20 @@ def add_parsers(subparsers) -> None:
     s.add_argument("--model", choices=MODELS, default=None,
                    help="model (default: the smallest adequate one for the scene)")
     s.add_argument("--sampler", choices=SAMPLERS, default=None,
-                   help="default: cone-gibbs for polarised models (linear, full), exact-hmc "
-                        "for one unknown per pixel (known-angle, intensity)")
+                   help="default: skrock (preconditioned SK-ROCK) above 1000 unknowns, else "
+                        "cone-gibbs for polarised models (linear, full), exact-hmc for one "
+                        "unknown per pixel (known-angle, intensity); mala is the "
+                        "Metropolis-adjusted Langevin sampler, myula the plain MY Langevin")
     s.add_argument("--samples", type=COUNT, default=None, metavar="N",
                    help=f"cone-gibbs / exact-hmc: draws per chain (default "
                         f"{DEFAULT_SAMPLES['cone-gibbs']} / {DEFAULT_SAMPLES['exact-hmc']}); "
                         f"emcee: maximum steps per ensemble (default 200000; it stops earlier "
-                        f"once N > 50 tau)")
-    s.add_argument("--chains", type=number(int, min=2), default=4,
-                   help="independent chains / ensembles (>= 2; 4 recommended for R-hat)")
+                        f"once N > 50 tau); skrock / myula / mala: steps per chain after "
+                        f"warm-up (default: as many as the pilot projects)")
+    s.add_argument("--chains", type=number(int, min=2), default=None,
+                   help="independent chains / ensembles (>= 2; default 4, and 16 for the "
+                        "Langevin samplers skrock, myula, mala, whose chains share each pass "
+                        "over the Gram's eigenvectors)")
     s.add_argument("--seed", type=SEED, default=0, help="seeds the noise and the samplers")
     s.add_argument("--noise", type=number(float, min=0, min_open=True, max=1), default=0.01,
                    metavar="SIGMA",
@@ -109,7 +123,7 @@ def _scene(args):
 def _check(args) -> None:
     if args.samples is not None and args.samples < 1:
         raise ValueError(f"--samples: must be >= 1, got {args.samples}")
-    if args.chains < 2:
+    if args.chains is not None and args.chains < 2:
         raise ValueError(f"--chains: must be >= 2 (4 recommended), got {args.chains}")
     if not args.noise > 0:
         raise ValueError(f"--noise: must be > 0 for uncertainty quantification, got {args.noise}")
@@ -128,11 +142,16 @@ def run(args) -> tuple[dict, object]:
     scene = _scene(args)
     problem = uq_problem(scene, args.model, image=args.image, noise=args.noise, seed=args.seed,
                          lam=args.lam, constraints=args.constraints)
-    post = build_posterior(problem, args.sigma, weak_prior_std=args.weak_prior_std)
-    sampler = args.sampler or default_sampler(problem.n_components)
+    sampler = args.sampler or default_sampler(problem.n_components, problem.n, problem.has_tv)
+    if sampler in LANGEVIN_SAMPLERS:  # no dense covariance: the Gram's eigenvectors only
+        from ..uq.langevin_target import LangevinTarget
+
+        post = LangevinTarget(problem, args.sigma, weak_prior_std=args.weak_prior_std)
+    else:
+        post = build_posterior(problem, args.sigma, weak_prior_std=args.weak_prior_std)
     emcee_settings = None
     if sampler == "emcee":
-        emcee_settings = EmceeSettings(n_ensembles=args.chains, seed=args.seed,
+        emcee_settings = EmceeSettings(n_ensembles=args.chains or 4, seed=args.seed,
                                        time_limit=args.time_limit, force=args.force,
                                        max_steps=args.samples or 200_000)
     res = run_uq(post, sampler, n_samples=args.samples, n_chains=args.chains,
@@ -142,11 +161,23 @@ def run(args) -> tuple[dict, object]:
         lower, upper = problem.constraint_set.entry_bounds(problem.n)
         res.diagnostics.calibrate(res.chains.flat, problem.x_true, lower, upper)
     diag = res.diagnostics.as_dict()
+    if problem.x_true is not None and res.chains.flat.shape[0] == 0:
+        diag["calibration"] = {"interval": diag["calibration"].get("interval"), "checked": False,
+                               "calibrated": None, "meaning": "the truth is known (simulated "
+                               "scene) but the sampler returned no draws to judge"}
+    if not diag["converged"] and diag["calibration"].get("checked"):
+        diag["calibration"]["meaning"] = ("NOT CONVERGED: these intervals come from chains "
+                                          "that failed the convergence checks and are not "
+                                          "credible intervals of the posterior; "
+                                          + diag["calibration"]["meaning"])
+    if sampler in ("skrock", "myula"):
+        diag["info"]["bias"] = UNADJUSTED_NOTE
     diag["calibrated"] = diag["calibration"].get("calibrated")
     summary = {k: diag[k] for k in KEYS}
     summary.update({"reason": diag["reason"], "sampler": sampler, "scene": scene.name,
                     "scene_hash": scene.content_hash(), "model": problem.meta["model"],
                     "unknowns": problem.n, "sigma": post.sigma, "sigma_source": post.sigma_source,
+                    "prior": "tikhonov + tv" if problem.has_tv else "tikhonov",
                     "n_chains": diag["n_chains"], "n_draws": diag["n_draws"],
                     "seconds": diag["seconds"], "ess_bulk_min": diag["ess_bulk_min"],
                     "ess_tail_min": diag["ess_tail_min"], "n_over_tau": diag["n_over_tau"],
@@ -212,13 +243,16 @@ def cmd_uq(args) -> int:
               f"({summary['sigma_source']})")
         print(f"sampler {summary['sampler']}: {summary['n_chains']} chains x "
               f"{summary['n_draws']} draws in {summary['seconds']:.2f} s")
+        if summary["info"].get("bias"):
+            print(f"  {summary['info']['bias']}")
         print("did the sampler converge?")
         for k in CONVERGENCE_KEYS:
             v = summary[k]
             print(f"  {k:15s} {'n/a' if v is None else f'{v:.4g}'}")
         print(f"  {'converged':15s} {str(summary['converged']).lower()} ({summary['reason']})")
         cal = summary["calibration"]
-        print(f"do the intervals contain the truth? ({cal['interval']} intervals)")
+        head = "" if summary["converged"] else " [NOT CONVERGED: indicative only]"
+        print(f"do the intervals contain the truth?{head} ({cal['interval']} intervals)")
         for lev, row in (cal.get("levels") or {}).items():
             print(f"  coverage_{int(round(100 * lev)):<6d} {row['coverage']:.3f} (nominal "
                   f"{lev:g}, band +-{row['band']:.3f}{', LOW' if row['low'] else ''})")

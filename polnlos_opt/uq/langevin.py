@@ -26,6 +26,11 @@ and, when that does not fit the time budget, stops there and says so (``info["re
 with the projection) instead of printing intervals from a run that cannot converge. Otherwise
 it runs that long (kept draws thinned to about tau / 4 per row) and is diagnosed by the same
 checks as every sampler (:func:`~.diagnostics.assess`).
+
+Draws: the chain's states projected onto the Stokes set (a chain of pi_lam wanders up to
+about sqrt(lam) outside it). Measured on the tiny scene against cone-gibbs (MY width 0.03):
+projecting cuts the bias of the 90% interval widths from 36% to 20% and of the means from
+4.3% to 2.9% of the exact interval width (results/uq/samplers.md); every draw is feasible.
 """
 
 from __future__ import annotations
@@ -45,9 +50,14 @@ SAMPLERS = ("myula", "skrock", "mala")
 MYULA_STEP = 1.0  #: h = MYULA_STEP / L (Durmus et al.'s gamma <= 1 / L)
 SKROCK_STEP = 0.5  #: SK-ROCK step in M-metric units (the Gaussian directions' curvature ~1)
 SKROCK_ETA = 0.05
+#: stages are chosen so that l_s >= SKROCK_MARGIN h L: at the edge of the stability interval
+#: (the smallest s with l_s >= h L) the chains diverged on the tiny scene (16 and 24 stages),
+#: with 13-19% to spare they did not
+SKROCK_MARGIN = 1.5
 MALA_ACCEPT = 0.574  #: target acceptance of MALA's step adaptation
 WARMUP_STEPS = {"myula": 2000, "skrock": 100, "mala": 2000}
 PILOT_STEPS = {"myula": 3000, "skrock": 150, "mala": 3000}
+WARMUP_CONTRACTION = 15.0  #: warm-up >= this / h steps: a start's offset shrinks by e^-15
 #: fractions of the time budget warm-up and pilot may take at most (the pilot's projection
 #: must come early enough to refuse a run before most of the budget is spent)
 WARMUP_SHARE, PILOT_SHARE = 0.2, 0.15
@@ -76,8 +86,8 @@ def steps_needed(tau: float, n_chains: int) -> float:
 
 
 def skrock_stages(h: float, L: float, eta: float = SKROCK_ETA) -> int:
-    """Smallest s with stable step l_s / L >= h."""
-    need = h * L
+    """Smallest s with stable step l_s / L >= ``SKROCK_MARGIN`` h."""
+    need = SKROCK_MARGIN * h * L
     s = 0.5 + math.sqrt((need + 1.5) / (2 - 4 * eta / 3))
     return max(2, int(math.ceil(s)))
 
@@ -203,7 +213,8 @@ def _sample(target, sampler, *, n_chains, seed, time_limit, n_steps, step, stage
     rng = np.random.default_rng([seed, 23])
     kernel = Kernel(target, sampler, step, stages)
     X = target.dispersed_starts(rng, n_chains) if x0 is None else np.array(x0, float)
-    warmup = WARMUP_STEPS[sampler] if warmup is None else int(warmup)
+    if warmup is None:  # the Gaussian directions contract like (1 - h)^steps in the M-metric
+        warmup = max(WARMUP_STEPS[sampler], int(math.ceil(WARMUP_CONTRACTION / kernel.h)))
     pilot = PILOT_STEPS[sampler] if pilot is None else int(pilot)
     t0 = time.perf_counter()
     deadline = t0 + time_limit
@@ -219,6 +230,7 @@ def _sample(target, sampler, *, n_chains, seed, time_limit, n_steps, step, stage
             "delta": target.delta, "rank": target.k, "lipschitz": target.lipschitz}
     if sampler == "skrock":
         info["stages"] = kernel.s
+    rows = [target.project(r) for r in rows]
     pilot_chains = np.stack(rows, axis=1) if rows else np.empty((n_chains, 0, target.n))
     tau = (float(np.nanmax(integrated_time(pilot_chains))) if p_done >= 32
            else float("inf"))
@@ -242,7 +254,7 @@ def _sample(target, sampler, *, n_chains, seed, time_limit, n_steps, step, stage
     bar.total = n_chains * (w_done + max(total, p_done))
     X, more, m_done = _run(kernel, X, max(total - p_done, 0), rng, thin, deadline, bar)
     seconds = time.perf_counter() - t0
-    kept = rows[thin - 1::thin] + more
+    kept = [target.project(r) for r in rows[thin - 1::thin] + more]
     time_limited = p_done + m_done < total
     bar.close(f"the {time_limit:g} s budget ended after {p_done + m_done} of {total} steps "
               f"per chain" if time_limited else None)
@@ -291,8 +303,13 @@ def diagnose(chains: ChainSet, target: LangevinTarget, truth=None,
 # --- solver-interface backends: the posterior mean -------------------------------------------
 
 def supports_named(problem, name: str):
-    if problem.n_components > 1 and problem.constraints != "exact" and name:
-        return True, ""
+    """Any problem (both constraint sets, Tikhonov and TV priors) whose noise std is known
+    (the likelihood needs it; options.extra["sigma"] cannot be seen here)."""
+    from .posterior import noise_sigma
+
+    if noise_sigma(problem) is None:
+        return False, (f"{name}: the noise std is not known from the problem (meta noise_sigma "
+                       f"or a simulated scene); the posterior needs it")
     return True, ""
 
 

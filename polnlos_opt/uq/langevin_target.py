@@ -46,7 +46,10 @@ from .posterior import WEAK_PRIOR_STD, noise_sigma
 #: changes by about 1%, the price of a rank 1030 instead of 2700 Gram on glossy-close)
 GRAM_FLOOR = 1e-2
 PRECOND_WIDTH = 0.3  #: delta = 1 / (PRECOND_WIDTH I_max)^2
-MY_WIDTH = 0.02  #: default lam = (MY_WIDTH I_max)^2 (and lam_tv the same)
+#: default lam = (MY_WIDTH I_max)^2 (and lam_tv the same): the MY term's curvature in the
+#: M-metric is then 1 / (delta lam) ~ 100, i.e. SK-ROCK with 6 stages at its default step;
+#: measured on glossy-close: 0.02 needed 9 stages for a 10% shorter tau (results/uq/samplers.md)
+MY_WIDTH = 0.03
 TV_PROX_ITERS = 30  #: dual projected-gradient iterations per TV proximal map (warm-started)
 
 

@@ -1,7 +1,8 @@
 """Figures and tables of posterior samples (matplotlib, Agg; no corner package needed).
 
 * :func:`posterior_maps`: intensity (s0) images of the truth, posterior mean, standard
-  deviation and the central credible interval's bounds and width.
+  deviation, the highest-density interval's bounds and width (one-sided at 0 and I_max), and
+  where the truth falls outside its interval (the uncertainty maps).
 * :func:`corner_plot`: pairwise 2-D histograms and 1-D marginals of a few unknowns.
 * :func:`trace_plot`: per-chain traces of a few unknowns.
 * :func:`coverage_table`: credible-interval coverage per level with its binomial error (markdown).
@@ -34,16 +35,22 @@ def posterior_maps(samples: np.ndarray, problem, path=None, level: float = 0.9, 
     shape = problem.image_shape or (s0.shape[1],)
     if len(shape) == 1:
         shape = (1, shape[0])
-    lo, hi = credible_interval(s0, level)
+    lo, hi = credible_interval(s0, level, np.zeros(s0.shape[1]),
+                               np.full(s0.shape[1], problem.I_max))
     panels = [("posterior mean", s0.mean(0)), ("posterior std", s0.std(0)),
               (f"{level:.0%} lower", lo), (f"{level:.0%} upper", hi), (f"{level:.0%} width", hi - lo)]
     if problem.x_true is not None:
-        panels.insert(0, ("truth", problem.x_true[0::c]))
+        truth = problem.x_true[0::c]
+        panels.insert(0, ("truth", truth))
+        outside = (truth < lo) | (truth > hi)
+        panels.append((f"truth outside {level:.0%} ({outside.mean():.0%})", outside * 1.0))
     fig, axes = plt.subplots(1, len(panels), figsize=(2.6 * len(panels), 2.8), squeeze=False)
     for ax, (name, img) in zip(axes[0], panels):
         spread = name.startswith("posterior std") or name.endswith("width")
-        im = ax.imshow(np.reshape(img, shape), cmap="magma" if spread else "gray",
-                       vmin=0, vmax=None if spread else problem.I_max)
+        miss = name.startswith("truth outside")
+        im = ax.imshow(np.reshape(img, shape), cmap="Reds" if miss else "magma" if spread
+                       else "gray", vmin=0, vmax=1 if miss else None if spread
+                       else problem.I_max)
         ax.set_title(name, fontsize=9)
         ax.set_xticks([])
         ax.set_yticks([])

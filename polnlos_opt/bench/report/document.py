@@ -277,6 +277,11 @@ def verdict_blocks(res, refs, scenarios, verdicts) -> list:
                           for b, why in sorted(v["failed"].items())]
         if v["na"]:
             parts.append(f"n/a (unsupported, not counted): {', '.join(v['na'])}.")
+        if v["samplers"]:
+            best = v.get("sampler_winner")
+            parts.append(f"Fastest sampler to a converged, calibrated posterior: **{best}** "
+                         f"({v['samplers'][best]['seconds']:.3g} s)." if best else
+                         "No sampler reached a converged, calibrated posterior in every run.")
         for b, est in v["samplers"].items():
             parts.append(f"{b} is a sampler, judged by what it estimates (medians over runs): "
                          f"posterior mean image error {est['relative_error']:.3g}, coverage of "

@@ -89,7 +89,11 @@ def backend_table(res):
     return pd.DataFrame(rows)
 
 
-def verdict_rows(res, samplers=("emcee",)) -> list[dict]:
+#: backends judged by what they estimate (polnlos_opt.backends.SAMPLER_BACKENDS)
+SAMPLERS = ("emcee", "skrock", "myula", "mala", "cone-gibbs")
+
+
+def verdict_rows(res, samplers=SAMPLERS) -> list[dict]:
     """Per (scenario, tier): the fastest backend whose every supported run succeeded
     (shifted geometric mean of time), its margin over the next (time ratio), one reason per
     backend that failed, and the backends that are n/a (unsupported). Samplers (backend_name
@@ -108,6 +112,12 @@ def verdict_rows(res, samplers=("emcee",)) -> list[dict]:
                     for k in ("relative_error", "coverage_90", "ess_per_second", "rhat_max")}
                 sampled[backend]["converged"] = (f"{int(sup['converged'].fillna(False).sum())}"
                                                  f"/{len(sup)}" if "converged" in sup else "?")
+                sampled[backend]["seconds"] = nanmedian(sup["seconds"]) if "seconds" in sup \
+                    else float("nan")
+                good = ("converged" in sup and bool(sup["converged"].fillna(False).all())
+                        and "calibrated" in sup and bool(sup["calibrated"].fillna(False)
+                                                         .astype(bool).all()))
+                sampled[backend]["converged_calibrated"] = good
                 continue
             if sup["success"].all():
                 times[backend] = _sgm(sup)
@@ -116,7 +126,9 @@ def verdict_rows(res, samplers=("emcee",)) -> list[dict]:
         ranked = sorted(times, key=times.get)
         winner = ranked[0] if ranked else None
         margin = (times[ranked[1]] / max(times[winner], 1e-12)) if len(ranked) > 1 else None
+        fit = {b: e["seconds"] for b, e in sampled.items() if e["converged_calibrated"]}
         rows.append({"scenario": scen, "tier": tier, "winner": winner,
+                     "sampler_winner": min(fit, key=fit.get) if fit else None,
                      "winner_seconds": times.get(winner), "runner_up": ranked[1] if len(ranked) > 1
                      else None, "margin": margin, "ranked": ranked, "failed": failed, "na": na,
                      "samplers": sampled})
@@ -147,7 +159,7 @@ def nanmedian(s) -> float:
     return float(np.median(v)) if v.size else float("nan")
 
 
-def performance_profile(res, samplers=("emcee",)):
+def performance_profile(res, samplers=SAMPLERS):
     """(taus, {backend: rho(tau)}, n_instances): Dolan-More over scenario x seed x tier.
 
     Each backend's fraction is over the instances it was run on and supports: unsupported

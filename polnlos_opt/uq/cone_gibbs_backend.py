@@ -1,0 +1,54 @@
+"""cone-gibbs (:mod:`.cone_gibbs`, the exact blocked Gibbs sampler) behind the solve interface,
+so the benchmark can schedule it beside the Langevin samplers and emcee: the posterior mean
+as x, status ``optimal`` only when every convergence check passed."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..solvers.base import Result, SolverOptions, trace_point
+from .posterior import noise_sigma
+
+NAME = "cone-gibbs"
+#: draws per chain when options.extra gives none (the CLI's default, DEFAULT_SAMPLES)
+DRAWS = 3000
+
+
+def supports(problem):
+    if problem.has_tv:
+        return False, "cone-gibbs: samples the Gaussian (Tikhonov) posterior only; use skrock"
+    if noise_sigma(problem) is None:
+        return False, "cone-gibbs: the noise std is not known from the problem"
+    return True, ""
+
+
+def solve(problem, options: SolverOptions) -> Result:
+    from .cone_gibbs import diagnose, sample_posterior
+    from .diagnostics import credible_interval
+    from .posterior import build_posterior
+
+    extra = dict(options.extra)
+    t0 = time.perf_counter()
+    post = build_posterior(problem, extra.pop("sigma", None))
+    build = time.perf_counter() - t0
+    cs = sample_posterior(post, int(extra.pop("n_samples", DRAWS)),
+                          n_chains=int(extra.pop("n_chains", 4)), time_limit=options.time_limit)
+    diag = diagnose(cs, problem.x_true)
+    flat = cs.flat
+    info = {"diagnostics": diag.as_dict(), "sigma": post.sigma}
+    if flat.shape[0] == 0:
+        x, status = np.full(problem.n, np.nan), "time_limit"
+    else:
+        x = flat.mean(axis=0)
+        status = "optimal" if diag.reliable else ("time_limit" if cs.info.get("time_limited")
+                                                  else "failed")
+        lo, hi = credible_interval(flat, 0.9, *problem.constraint_set.entry_bounds(problem.n))
+        info.update(posterior_std=flat.std(axis=0), lower_90=lo, upper_90=hi)
+    return Result(backend=NAME, x=x, status=status,
+                  iterations=int(cs.info.get("iterations_per_chain", 0)), build_seconds=build,
+                  solve_seconds=cs.seconds,
+                  trace=trace_point(problem, x, cs.seconds) if options.trace else [],
+                  message=f"posterior mean (not the MAP); converged={diag.converged}: "
+                          f"{diag.reason}", info=info)
