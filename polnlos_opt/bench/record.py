@@ -204,7 +204,7 @@ class ReferenceRecord(Record):
 OUTCOME_FIELDS = ("status", "message", "exit_code", "iterations", "seconds", "build_seconds",
                   "solve_seconds", "objective", "relative_gap", "max_violation", "optimality",
                   "relative_error", "psnr", "blas_threads", "blas", "worker_pid",
-                  "ess_per_second", "coverage_90", "rhat_max", "converged")
+                  "ess_per_second", "coverage_90", "rhat_max", "converged", "calibrated")
 
 
 def run_verdicts(status: str, gap, violation, certified_gap) -> dict:
