@@ -167,6 +167,8 @@ class RunRecord(Record):
     weight_rule_seconds: float | None = col("time of the weight rule (all its search solves), "
                                             "s, once per problem, outside the timed solves; 0 "
                                             "for a number", None)
+    calibrated: bool | None = col("samplers: coverage of the truth within the binomial band of "
+                                  "nominal at 50/90/95%", None)
 
 
 @dataclass
@@ -213,7 +215,7 @@ class ReferenceRecord(Record):
 OUTCOME_FIELDS = ("status", "message", "exit_code", "iterations", "seconds", "build_seconds",
                   "solve_seconds", "objective", "relative_gap", "max_violation", "optimality",
                   "relative_error", "psnr", "blas_threads", "blas", "worker_pid",
-                  "ess_per_second", "coverage_90", "rhat_max", "converged")
+                  "ess_per_second", "coverage_90", "rhat_max", "converged", "calibrated")
 
 
 def run_verdicts(status: str, gap, violation, certified_gap) -> dict:
