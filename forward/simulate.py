@@ -115,11 +115,13 @@ def _rng(rng) -> np.random.Generator:
                      f"got {rng!r}")
 
 
-def _chunking(scene: Scene, n_out: int, s: int, chunk_bytes: int) -> tuple[int, int, int]:
-    """(fine patches per coarse patch row, bytes per coarse row, coarse rows per chunk)."""
+def _chunking(scene: Scene, n_out: int, subdivide, chunk_bytes: int) -> tuple[int, int, int]:
+    """(fine patches per coarse patch row, bytes per coarse row, coarse rows per chunk) of the
+    grid split ``subdivide`` (s, or (s_monitor, s_wall))."""
+    sm, sw = _check_subdivide(subdivide)
     nx, ny = scene.camera.patches
-    patches_per_coarse_row = s * nx * s
-    bytes_per_coarse_row = patches_per_coarse_row * n_out * scene.monitor.n_pixels * s * s * 8
+    patches_per_coarse_row = sw * nx * sw
+    bytes_per_coarse_row = patches_per_coarse_row * n_out * scene.monitor.n_pixels * sm * sm * 8
     rows_per_chunk = int(max(1, min(ny, chunk_bytes // max(bytes_per_coarse_row, 1))))
     return patches_per_coarse_row, bytes_per_coarse_row, rows_per_chunk
 
@@ -128,7 +130,7 @@ def scratch_bytes(scene: Scene, n_out: int, subdivide: int = 2,
                   chunk_bytes: int = 64 * 2**20) -> int:
     """Bytes of the fine-grid chunk :func:`simulate_data` allocates (its peak, besides the
     (n_patches, n_out) outputs)."""
-    _, per_row, rows = _chunking(scene, n_out, _check_subdivide(subdivide), chunk_bytes)
+    _, per_row, rows = _chunking(scene, n_out, subdivide, chunk_bytes)
     return rows * per_row
 
 
@@ -136,14 +138,14 @@ def _clean_data(scene: Scene, image: np.ndarray, n_out: int, s: int, frames: str
                 chunk_bytes: int) -> tuple[np.ndarray, dict]:
     """Noiseless patch Stokes (n_patches, n_out) of the fine grid averaged to the coarse one."""
     fine = fine_scene(scene, s)
+    patches_per_coarse_row, bytes_per_coarse_row, rows_per_chunk = _chunking(
+        scene, n_out, s, chunk_bytes)
     sm, s = _check_subdivide(s)  # s: the wall's split from here on
     mo = scene.monitor
     nx, ny = scene.camera.patches
     L_f = fine.monitor.n_pixels
     intensity = mo.I_max * np.repeat(np.repeat(image, sm, axis=0), sm, axis=1).ravel()
     geometry = _Geometry(fine)
-    patches_per_coarse_row, bytes_per_coarse_row, rows_per_chunk = _chunking(
-        scene, n_out, s, chunk_bytes)
     require_memory(rows_per_chunk * bytes_per_coarse_row,
                    f"the fine LTM's scratch ({rows_per_chunk} coarse patch row(s) of "
                    f"{format_bytes(bytes_per_coarse_row)} on the subdivided grid)",
