@@ -220,7 +220,10 @@ def render_stokes(scene: Scene, image, *, spp: int = 256, seed: int = 0,
     component, estimated from two independent halves)."""
     if isinstance(spp, bool) or not isinstance(spp, (int, np.integer)) or spp < 2:
         raise ValueError(f"spp: must be an integer >= 2, got {spp!r}")
-    subdivide = _check_subdivide(subdivide)
+    sm, subdivide = _check_subdivide(subdivide)
+    if sm != subdivide:
+        raise ValueError(f"subdivide: Mitsuba data sample the wall only; give one integer, "
+                         f"got ({sm}, {subdivide})")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed: must be an integer >= 0, got {seed!r}")
     img = _check_image(scene, image)
