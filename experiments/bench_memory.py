@@ -93,7 +93,8 @@ def admm_rows(grids, time_limit, threads, tmp: Path) -> list[dict]:
     for g in grids:
         for factor in ("lowrank-q", "lowrank", "lowrank-panels"):
             t0 = time.perf_counter()
-            d = probe(g, f"build,admm:{factor}", str(tmp / "unused.npz"), time_limit, threads)
+            d = probe(g, f"build,admm:{factor}", str(tmp / f"problem-{g}.npz"), time_limit,
+                      threads)
             s = d["steps"][1]
             rows.append({"grid": f"{g}x{g}", "n": d["n"], "m": d["m"], "factor": factor,
                          "rank": s["rank"], "build_seconds": s["build_seconds"],

@@ -112,7 +112,9 @@ def main(argv=None) -> int:
 def _held(p) -> dict:
     """What the problem already holds (a later step's estimate does not count it twice)."""
     sc = p.__dict__.get("scaled")
-    return {"scaled": sc is not None, "gram": sc is not None and "gram" in sc.__dict__}
+    held = sc.__dict__ if sc is not None else {}
+    return {"scaled": sc is not None, "gram": "gram" in held,
+            "admm_factor": bool(held.get("_admm_data_factor"))}
 
 
 if __name__ == "__main__":

@@ -14,14 +14,18 @@ export              a 16 MiB write buffer per array (numpy streams arrays into t
 load                the arrays as declared in the file (A read once, in place) plus one
                     boolean mask of A's size for the finiteness check
 gram                the scaled twin A_hat (8 m n) and Q = A_hat^T A_hat + lam D^2 (8 n^2)
-admm                the scaled twin if not held, and A^T A (8 n^2, factorised in place by
-                    pivoted Cholesky and shrunk to its first r columns); with Q held, Q
-                    is copied instead of formed (the same 8 n^2)
+admm                the scaled twin if not held, and the larger of A^T A (8 n^2,
+                    factorised in place by pivoted Cholesky and shrunk to its first r
+                    columns; with Q held, Q is copied instead) and the factor with its
+                    r x r matrices (8 n r + 24 r^2, r = ``ADMM_RANK_FRACTION`` min(m, n));
+                    ``factor="lowrank-panels"`` never forms A^T A
 clarabel            A_hat and Q if not held, the upper triangle of 2Q as CSC
                     (12 n (n+1) / 2: values and int32 row indices) and Clarabel's KKT
                     system and its LDL factor (``CLARABEL_KKT`` x 8 n^2, measured)
-reference           Clarabel (n <= CLARABEL_MAX_N) or admm, whichever is larger, and the
-                    polish's reduced Hessian (``POLISH`` x 8 n^2 at most)
+reference           Clarabel (n <= CLARABEL_MAX_N), admm (only its r x r matrices when an
+                    earlier admm run left its factor), or the polish (Q, its reduced
+                    Hessian: (f + f^2) 8 n^2 for a fraction f of free directions, and the
+                    certificate's extended-precision block), whichever is largest
 other backends      A_hat and Q if not held (the quadratic form every one of them uses),
                     plus ``OTHER_EXTRA`` x 8 n^2
 ==================  ======================================================================
@@ -52,8 +56,12 @@ BACKEND_OVERHEAD = {"clarabel": 20 * MiB, "admm": 20 * MiB}
 DEFAULT_OVERHEAD = 30 * MiB
 #: Clarabel's KKT matrix and LDL factor of a dense P, in units of 8 n^2 (measured)
 CLARABEL_KKT = 7.0
-#: the polish's reduced Hessian Z^T Q (n_free x n) and H (n_free^2), worst case n_free = n
-POLISH = 2.0
+#: the polish's free directions as a fraction of n (measured 0.48 on glossy-close 24 x 24,
+#: linear, noise 1e-3): its Z^T Q (n_free x n) then H (n_free^2) take (f + f^2) 8 n^2
+POLISH_FREE_FRACTION = 0.5
+#: the certificate's block of A in extended precision (EXTENDED_BLOCK long doubles) and its
+#: products (:mod:`polnlos_opt.problem.certificate`)
+CERTIFICATE_BYTES = 40 * MiB
 #: the rank of admm's factor of A^T A as a fraction of min(m, n) (measured on glossy-close
 #: linear problems, noise 1e-3: 1899 of 2700 at 30 x 30, 3160 of 6912 at 48 x 48)
 ADMM_RANK_FRACTION = 0.6
@@ -152,10 +160,17 @@ def backend_bytes(backend: str, m: int, n: int, *, held: dict | None = None,
 
 
 def reference_bytes(m: int, n: int, *, held: dict | None = None) -> int:
-    """Peak increment of :func:`polnlos_opt.bench.reference.certified_reference`."""
+    """Peak increment of :func:`polnlos_opt.bench.reference.certified_reference`; ``held``
+    as for :func:`backend_bytes`, plus "admm_factor": admm's factor of A^T A cached on the
+    problem by an earlier admm run (the reference's admm then allocates only its r x r
+    matrices)."""
     held = held or {}
-    polish = gram_bytes(m, n, held=held) + int(POLISH * F64 * n * n)
-    runs = [backend_bytes("admm", m, n, held=held), polish]
+    f = POLISH_FREE_FRACTION
+    polish = gram_bytes(m, n, held=held) + int((f + f * f) * F64 * n * n) + CERTIFICATE_BYTES
+    r = admm_rank(m, n)
+    admm_run = (3 * F64 * r * r + BACKEND_OVERHEAD["admm"] if held.get("admm_factor")
+                else backend_bytes("admm", m, n, held=held))
+    runs = [admm_run, polish]
     if n <= CLARABEL_MAX_N:
         runs.append(backend_bytes("clarabel", m, n, held=held))
     return max(runs)
@@ -168,7 +183,7 @@ def solve_bytes(m: int, n: int, backend: str, *, reference: bool = True) -> int:
     run = backend_bytes(backend, m, n)
     if not reference:
         return run
-    after = {"scaled": True, "gram": backend != "admm"}
+    after = {"scaled": True, "gram": backend != "admm", "admm_factor": backend == "admm"}
     kept = F64 * m * n + (F64 * n * n if after["gram"] else 0)
     return max(run, kept + reference_bytes(m, n, held=after))
 
