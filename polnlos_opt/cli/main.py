@@ -326,6 +326,10 @@ def cmd_solve(args) -> int:
 
         check_solve_memory(p.m, p.n, args.backend, reference=args.reference,
                            field=f"problem file {args.problem}")
+    if args.time_limit is None:
+        from ..bench.reference import reference_time_limit
+
+        args.time_limit = reference_time_limit(p.m, p.n)
     opts = solvers.SolverOptions(tol=args.tol, max_iter=args.max_iter, time_limit=args.time_limit)
     res = solvers.run(p, args.backend, opts)
     reference = None
@@ -350,7 +354,7 @@ def cmd_solve(args) -> int:
            "optimality": ev.get("optimality"), "relative_error": ev.get("relative_error"),
            "psnr": ev.get("psnr"), "iterations": res.iterations,
            "build_seconds": res.build_seconds, "solve_seconds": res.solve_seconds,
-           "model": p.meta.get("model"), "n_unknowns": p.n, "constraints": p.constraints,
+           "time_limit": args.time_limit, "model": p.meta.get("model"), "n_unknowns": p.n, "constraints": p.constraints,
            "data": p.meta.get("data"), "model_mismatch": p.meta.get("model_mismatch"),
            "model_warnings": p.meta.get("model_warnings", []),
            "reference": verdict["reference"],
@@ -365,7 +369,7 @@ def cmd_solve(args) -> int:
         print(f"verdict: {verdict['reason']}")
         for k in ("objective", "relative_gap", "certified_gap", "max_violation", "optimality",
                   "relative_error", "psnr", "iterations", "build_seconds", "solve_seconds",
-                  "model", "n_unknowns", "constraints", "data", "model_mismatch"):
+                  "time_limit", "model", "n_unknowns", "constraints", "data", "model_mismatch"):
             v = out[k]
             print(f"  {k:16s} {f'{v:.6g}' if isinstance(v, float) else v}")
         for w in out["model_warnings"]:
@@ -496,8 +500,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--tol", type=number(float, min=0, max=1, min_open=True), default=1e-8,
                    help="the backend's own stopping tolerance, in (0, 1]")
     s.add_argument("--max-iter", type=COUNT, default=20000, help="iteration cap of the backend, >= 1")
-    s.add_argument("--time-limit", type=SECONDS, default=120.0, metavar="SECONDS",
-                   help="wall-clock limit of the backend, s, > 0")
+    s.add_argument("--time-limit", type=SECONDS, default=None, metavar="SECONDS",
+                   help="wall-clock limit of the backend, s, > 0 (default: scaled by the "
+                        "problem like the reference's budget, at least 120 s; stated in the "
+                        "output)")
     s.add_argument("--reference-time-limit", type=SECONDS, default=None, metavar="SECONDS",
                    help="budget of the certified reference, s, > 0 (default: its own, scaled by "
                         "the problem: polnlos_opt.bench.reference.reference_time_limit; stated "
