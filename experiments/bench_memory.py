@@ -152,12 +152,13 @@ def main(argv=None) -> int:
     ap.add_argument("--refuse", default="88,96", help="grids whose solve estimate is checked")
     ap.add_argument("--time-limit", type=float, default=1200.0)
     ap.add_argument("--threads", type=int, default=None, help="BLAS threads of the probes")
-    ap.add_argument("--quick", action="store_true", help="16 x 16 only, no admm comparison")
+    ap.add_argument("--quick", action="store_true",
+                    help="16 x 16 export and load only, no admm comparison")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent.parent / "results"))
     ap.add_argument("--tag", default="", help="suffix of the output files")
     args = ap.parse_args(argv)
     grids = [16] if args.quick else [int(g) for g in args.grids.split(",") if g]
-    paths = [p for p in args.paths.split(",") if p]
+    paths = ["export", "load"] if args.quick else [p for p in args.paths.split(",") if p]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

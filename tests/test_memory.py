@@ -170,3 +170,22 @@ def test_own_certificate_verifies_when_the_reference_is_looser():
     v = solve_verdict(p, res, "mid", reference=loose)
     assert v["verified"] and "of the answer itself" in v["reason"]
     assert v["certified_gap"] <= 1e-6
+
+
+# --- the experiments (seconds-long versions) ------------------------------------------------
+@needs_proc
+def test_bench_memory_quick(tmp_path):
+    out = subprocess.run([sys.executable, "experiments/bench_memory.py", "--quick", "--out",
+                          str(tmp_path)], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    rows = (tmp_path / "memory.csv").read_text().splitlines()
+    assert rows[0].startswith("grid,") and len(rows) == 4  # build, export, load
+    assert "within 25%" in out.stdout and (tmp_path / "memory.md").stat().st_size > 0
+
+
+def test_bench_blas_threads_quick(tmp_path):
+    out = subprocess.run([sys.executable, "experiments/bench_blas_threads.py", "--quick", "--out",
+                          str(tmp_path)], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = (tmp_path / "blas_threads.csv").read_text().splitlines()
+    assert len(lines) == 10 and "ratio_2_over_1" in lines[0]
