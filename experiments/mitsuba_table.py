@@ -174,7 +174,7 @@ def main(argv=None) -> int:
                     metavar=("UNPOLARISED", "POLARISED"), help="part 1 samples per point")
     ap.add_argument("--noise", type=float, default=1e-3)
     ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--lams", type=float, nargs="+", default=[1e-7, 1e-6, 1e-5, 1e-4])
+    ap.add_argument("--lams", type=float, nargs="+", default=[1e-6, 1e-5, 1e-4])
     ap.add_argument("--skip-agreement", action="store_true")
     args = ap.parse_args(argv)
     if args.quick:  # smoke run: the tiny glossy-close, few samples, one seed
