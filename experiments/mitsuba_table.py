@@ -183,10 +183,10 @@ def main(argv=None) -> int:
     out = Path(args.out)
     frames = frame_effect(["tiny", "glossy-close-tiny"] if args.quick else ["tiny", "glossy", "glossy-close"])
     write_table(frames, out / "mitsuba_frames.csv")
-    # glossy-close first (the goal scene), then the agreement on tiny, then the rest; the
-    # report is rewritten after every stage, so a stopped run keeps what it measured
+    # the agreement on tiny first (minutes), then glossy-close (the goal scene), then the rest;
+    # the report is rewritten after every stage, so a stopped run keeps what it measured
     agree, recon = [], []
-    order = list(args.scenes[:1]) + ["<agreement>"] + list(args.scenes[1:])
+    order = ["<agreement>"] + list(args.scenes)
     for stage in order:
         if stage == "<agreement>":
             if args.skip_agreement:
