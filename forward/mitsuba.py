@@ -215,7 +215,8 @@ def render_stokes(scene: Scene, image, *, spp: int = 256, seed: int = 0,
     ``subdivide`` sub-patches of every patch (one ``radiancemeter`` each, in one ``batch``
     sensor: the points ``simulate_data(subdivide=...)`` samples), averaged to the patch;
     ``spp`` samples per point and part (unpolarised, through the sheet) in two halves of
-    the power of 4 nearest ``spp / 2`` (the low-discrepancy sampler's counts; ``info["spp"]``).
+    the largest power of 4 not above ``spp / 2`` (the low-discrepancy sampler's counts; the
+    samples rendered are ``info["spp"]``).
     Returns the Stokes vectors and an info dict (seconds, Monte Carlo relative error per
     component, estimated from two independent halves)."""
     if isinstance(spp, bool) or not isinstance(spp, (int, np.integer)) or spp < 2:
@@ -231,8 +232,9 @@ def render_stokes(scene: Scene, image, *, spp: int = 256, seed: int = 0,
     mi = _mitsuba()
     t0 = time.perf_counter()
     p = scene.monitor.polarisation_degree
-    # the low-discrepancy sampler takes powers of 4: each half gets the one nearest spp / 2
-    half = int(4 ** max(1, round(math.log(max(spp / 2, 1), 4))))
+    # the low-discrepancy sampler takes powers of 4: each half gets the largest not above
+    # spp / 2 (at least 4), so spp = 2 * 4^k is rendered exactly, spp = 1024 as 512
+    half = int(4 ** max(1, math.floor(math.log(max(spp / 2, 1), 4) + 1e-9)))
     parts = []
     # two independent halves of each part: their difference estimates the Monte Carlo error
     for k, sheet in ((0, False), (1, True)):
