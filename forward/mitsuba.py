@@ -206,7 +206,7 @@ def _render_once(mi, scene: Scene, image, spp, seed, sheet, subdivide):
     return stokes.reshape(ny, s, nx, s, 4).mean(axis=(1, 3)).reshape(-1, 4)
 
 
-def render_stokes(scene: Scene, image, *, spp: int = 256, seed: int = 0,
+def render_stokes(scene: Scene, image, *, spp: int = 512, seed: int = 0,
                   subdivide: int = 2) -> tuple[np.ndarray, dict]:
     """Noiseless-camera patch Stokes vectors (n_patches, 4) of the monitor showing ``image``,
     rendered by Mitsuba in the project's camera frame, radiance units.
@@ -262,7 +262,7 @@ def render_stokes(scene: Scene, image, *, spp: int = 256, seed: int = 0,
     return stokes, info
 
 
-def mitsuba_data(scene: Scene, image, *, n_out: int | None = None, spp: int = 256, seed: int = 0,
+def mitsuba_data(scene: Scene, image, *, n_out: int | None = None, spp: int = 512, seed: int = 0,
                  subdivide: int = 2) -> SimulatedData:
     """Noise-free :class:`~forward.simulate.SimulatedData` rendered by Mitsuba (module
     docstring); the camera noise is added by the caller as for ``simulate_data``'s."""

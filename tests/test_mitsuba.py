@@ -224,13 +224,13 @@ def test_make_problem_with_mitsuba_data():
     from polnlos_opt.problem.assemble import make_problem
 
     sc = _tiny(PPLASTIC, polarisation_degree=0.0)
-    p = make_problem(sc, "linear", data="mitsuba", camera_noise=False, mitsuba_spp=256)
+    p = make_problem(sc, "linear", data="mitsuba", camera_noise=False, mitsuba_spp=512)
     assert p.meta["data"] == "mitsuba" and p.meta["data_wall_model"] == "pplastic"
     assert "Mitsuba" in p.meta["simulation"]["renderer"]
     assert p.meta["model_mismatch"] < 0.02
     thesis = sc.with_changes(wall={"model": "thesis"})
     p_thesis = make_problem(thesis, "linear", data="mitsuba", camera_noise=False,
-                            mitsuba_spp=256, data_scene=sc)
+                            mitsuba_spp=512, data_scene=sc)
     assert p_thesis.meta["wall_model"] == "thesis" and p_thesis.meta["data_wall_model"] == "pplastic"
     assert any("wall-model mismatch" in r for r in p_thesis.meta["model_reasons"])
     assert p_thesis.meta["model_mismatch"] > 3 * p.meta["model_mismatch"]

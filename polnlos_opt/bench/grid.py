@@ -53,7 +53,7 @@ class ProblemSpec:
     frames: str
     tikhonov: str
     data: str = "physics"  #: Benchmark.data
-    mitsuba_spp: int = 256  #: Benchmark.mitsuba_spp
+    mitsuba_spp: int = 512  #: Benchmark.mitsuba_spp
 
     @property
     def scenario(self) -> str:

@@ -18,7 +18,7 @@ A benchmark is a TOML file (built-in ones in ``polnlos_opt/bench/benchmarks/``):
     tikhonov = "s0"               # Gamma of eq 3.13
     data = "physics"              # how y is made: "physics" (forward.simulate) or "mitsuba"
                                   # (rendered by Mitsuba 3, extra 'mitsuba'; monitor.falloff 0)
-    mitsuba_spp = 256             # Mitsuba samples per point (data = "mitsuba")
+    mitsuba_spp = 512             # Mitsuba samples per point (data = "mitsuba")
 
     [grid]                        # every list non-empty; the runs are the product
     scenes = ["tiny", { scene = "thesis", label = "thesis-32", camera = { patches = [32, 32] } }]
@@ -160,7 +160,7 @@ class Benchmark:
     backends: list
     source: str = ""  #: the TOML text it was read from
     data: str = "physics"  #: how the worker makes y: "physics" or "mitsuba"
-    mitsuba_spp: int = 256  #: Mitsuba samples per point when data = "mitsuba"
+    mitsuba_spp: int = 512  #: Mitsuba samples per point when data = "mitsuba"
 
     def n_runs(self) -> int:
         """Number of runs of the grid (:func:`.grid.expand`)."""
@@ -396,7 +396,7 @@ def benchmark_from_dict(data: dict, *, base_dir: Path = Path("."), source: str =
     data_path = data.get("data", "physics")
     if not isinstance(data_path, str) or data_path not in ("physics", "mitsuba"):
         raise BenchmarkError(f"data: must be 'physics' or 'mitsuba', got {data_path!r}")
-    mitsuba_spp = _number(data, "mitsuba_spp", 256, positive=True, kind=int)
+    mitsuba_spp = _number(data, "mitsuba_spp", 512, positive=True, kind=int)
     grid = data.get("grid")
     if not isinstance(grid, dict):
         raise BenchmarkError("grid: missing [grid] table")

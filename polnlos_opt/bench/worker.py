@@ -86,7 +86,7 @@ def prepare(task: dict, send) -> dict:
                              camera_noise=pt["camera_noise"], seed=pt["seed"], lam=pt["lam"],
                              constraints=pt["constraints"], tikhonov=pt["tikhonov"],
                              frames=pt["frames"], ltm=ltm, data=pt.get("data", "physics"),
-                             mitsuba_spp=pt.get("mitsuba_spp", 256))
+                             mitsuba_spp=pt.get("mitsuba_spp", 512))
             out["problems"][pt["key"]] = save_cached_problem(p, Path(pt["path"]))
         except (forward.SceneError, ValueError, MemoryError, OSError) as e:
             out["errors"][pt["key"]] = f"{type(e).__name__}: {e}"

@@ -182,7 +182,7 @@ def _problem_from_args(args):
                         camera_noise=args.camera_noise, seed=args.seed, lam=args.lam,
                         constraints=args.constraints, tikhonov=args.tikhonov, frames=args.frames,
                         data=args.data, subdivide=args.subdivide,
-                        mitsuba_spp=getattr(args, "spp", 256))
+                        mitsuba_spp=getattr(args, "spp", 512))
 
 
 def cmd_export_problem(args) -> int:
@@ -384,8 +384,8 @@ def _add_problem_args(s, scene: str = "thesis", noise: float = 0.0) -> None:
                         "y = A x_true with the inverting LTM (the inverse crime, for "
                         "comparison only); mitsuba: rendered by Mitsuba 3 (optional extra "
                         "'mitsuba'; monitor.falloff must be 0)")
-    s.add_argument("--spp", type=number(int, min=4, max=65536), default=256, metavar="N",
-                   help="mitsuba data: samples per pixel, 4 to 65536")
+    s.add_argument("--spp", type=number(int, min=4, max=65536), default=512, metavar="N",
+                   help="mitsuba data: samples per wall point (rounded down to 2 x a power of 4), 4 to 65536")
     s.add_argument("--subdivide", type=number(int, min=1, max=8), default=2, metavar="N",
                    help="physics data: monitor pixels and wall patches split N x N, 1 to 8")
     s.add_argument("--seed", type=SEED, default=0, help="seed of the camera and Gaussian noise, >= 0")

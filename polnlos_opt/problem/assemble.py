@@ -139,7 +139,7 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
                  constraints: str = "exact", tikhonov: str = "s0", frames: str = "exact",
                  data: str = "physics", subdivide: int = 2,
                  ltm: forward.LTM | None = None, tv_weight: float = 0.0,
-                 tv_components=("s0",), mitsuba_spp: int = 256,
+                 tv_components=("s0",), mitsuba_spp: int = 512,
                  data_scene: forward.Scene | None = None) -> Problem:
     """The reconstruction problem of ``scene`` showing ``image`` at the scene's black level.
 
