@@ -123,6 +123,8 @@ def reconstructions(name: str, args) -> list[dict]:
         ("mitsuba / pplastic / pplastic+sheet", "mitsuba", phys_pp, phys_pp_sheet),
     ]
     configs.append(("own + Mitsuba-level noise / pplastic / pplastic", "physics", phys_pp, phys_pp))
+    if args.configs:
+        configs = [c for c in configs if any(c[0] == want for want in args.configs)]
     rows, ltms, mc_noise = [], {}, None
     for label, data, src, inv in configs:
         noise = args.noise
@@ -130,14 +132,17 @@ def reconstructions(name: str, args) -> list[dict]:
             # Gaussian noise of the Monte Carlo error Mitsuba's pplastic data carried (its s0
             # rms per patch, as a fraction of the peak s0) on top of --noise: what the
             # inversion would lose to Monte Carlo noise alone
+            if mc_noise is None:
+                continue
             noise = float(np.hypot(args.noise, mc_noise))
         key = inv.ltm_hash()
         if key not in ltms:
             ltms[key] = forward.build_ltm(inv, "linear")
         ltm = ltms[key]
         t0 = time.perf_counter()
+        sub = args.mitsuba_subdivide if data == "mitsuba" else 2
         first = make_problem(inv, "linear", noise=noise, seed=0, lam=args.lams[0], ltm=ltm,
-                             data=data, data_scene=src, mitsuba_spp=args.spp)
+                             data=data, data_scene=src, mitsuba_spp=args.spp, subdivide=sub)
         data_seconds = time.perf_counter() - t0
         if label == "mitsuba / pplastic / pplastic":
             y = first.meta["simulation"]
@@ -147,7 +152,7 @@ def reconstructions(name: str, args) -> list[dict]:
         stats = seed_statistics(
             lambda seed, lam: make_problem(inv, "linear", noise=noise, seed=seed, lam=lam,
                                            ltm=ltm, data=data, data_scene=src,
-                                           mitsuba_spp=args.spp),
+                                           mitsuba_spp=args.spp, subdivide=sub),
             lams=args.lams, seeds=args.seeds)
         sim = first.meta.get("simulation", {})
         row = {"scene": name, "config": label, "data": data, "data_wall": src.wall.model,
@@ -157,7 +162,8 @@ def reconstructions(name: str, args) -> list[dict]:
                "noise": noise,
                "model_mismatch": first.meta["model_mismatch"],
                "mc_s0": (sim.get("mc_relative_error") or [np.nan])[0],
-               "spp": sim.get("spp", np.nan), "lam_oracle": stats["lam_oracle"],
+               "spp": sim.get("spp", np.nan), "points_per_patch": sim.get("subdivide", 2) ** 2,
+               "lam_oracle": stats["lam_oracle"],
                "err_mean": stats["err_mean"], "err_min": stats["err_min"],
                "err_max": stats["err_max"], "n_ok": stats["n_ok"], "statuses": stats["statuses"],
                "data_seconds": data_seconds}
@@ -176,13 +182,20 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--lams", type=float, nargs="+", default=[1e-6, 1e-5, 1e-4])
     ap.add_argument("--skip-agreement", action="store_true")
+    ap.add_argument("--skip-frames", action="store_true")
+    ap.add_argument("--mitsuba-subdivide", type=int, default=2,
+                    help="Mitsuba's points per patch side (the project's own data: 2)")
+    ap.add_argument("--configs", nargs="*", default=None,
+                    help="only these rows (their config labels, see the docstring)")
     args = ap.parse_args(argv)
     if args.quick:  # smoke run: the tiny glossy-close, few samples, one seed
         args.scenes, args.spp, args.agreement_spp = ["glossy-close-tiny"], 16, [16, 16]
         args.seeds, args.lams = 1, [1e-6, 1e-5]
     out = Path(args.out)
-    frames = frame_effect(["tiny", "glossy-close-tiny"] if args.quick else ["tiny", "glossy", "glossy-close"])
-    write_table(frames, out / "mitsuba_frames.csv")
+    frames = []
+    if not args.skip_frames:
+        frames = frame_effect(["tiny", "glossy-close-tiny"] if args.quick else ["tiny", "glossy", "glossy-close"])
+        write_table(frames, out / "mitsuba_frames.csv")
     # the agreement on tiny first (minutes), then glossy-close (the goal scene), then the rest;
     # the report is rewritten after every stage, so a stopped run keeps what it measured
     agree, recon = [], []
@@ -219,16 +232,19 @@ def write_report(agree: list[dict], recon: list[dict], frames: list[dict], args,
                                "max_abs_mitsuba": "{:.2g}", "seconds": "{:.0f}"}), ""]
     md += [f"## Reconstructions (smiley, camera noise + {args.noise:g} x peak s0, linear model, "
            f"Tikhonov on s0, oracle weight of seed 0, {args.seeds} seeds, admm certified gap "
-           f"1e-6; Mitsuba at {args.spp} samples per point)", "",
+           f"1e-6; Mitsuba: spp samples per point, points_per_patch points per patch)", "",
            "config = data source / wall that rendered the data / wall of the inverting LTM; "
            "every row but the first uses monitor.falloff = 0 (Mitsuba's emitters are "
            "Lambertian).", "",
            markdown_table(recon, ["scene", "config", "data_convention", "inversion_convention",
-                                  "noise", "model_mismatch", "mc_s0", "lam_oracle", "err_mean", "err_min",
+                                  "noise", "model_mismatch", "mc_s0", "spp", "points_per_patch",
+                                  "lam_oracle", "err_mean", "err_min",
                                   "err_max", "n_ok"],
                           {"noise": "{:.2g}", "model_mismatch": "{:.3f}", "mc_s0": "{:.3f}",
                            "lam_oracle": "{:.0e}",
                            "err_mean": "{:.3f}", "err_min": "{:.3f}", "err_max": "{:.3f}"}), ""]
+    if not frames and (out / "mitsuba_frames.csv").exists():
+        frames = read_table(out / "mitsuba_frames.csv", text_columns=("scene",))
     md += ["## The monitor's polarisation frame", "",
            "The project's data (built-in scenes: thesis wall and radiometry) with the sheet "
            "polariser's frame against the projected rows: ||y_sheet - y_projected|| / "

@@ -49,19 +49,19 @@ def clean_physics_data(scene: forward.Scene, image: str, n_out: int, subdivide: 
     return _CLEAN_CACHE[key]
 
 
-def clean_mitsuba_data(scene: forward.Scene, image: str, n_out: int,
-                       spp: int) -> forward.SimulatedData:
+def clean_mitsuba_data(scene: forward.Scene, image: str, n_out: int, spp: int,
+                       subdivide: int = 2) -> forward.SimulatedData:
     """Noiseless Mitsuba rendering of ``scene`` showing test image ``image``, cached like
     :func:`clean_physics_data`. ProblemError (with the reason) when Mitsuba is missing or
     cannot render the scene."""
     from forward.mitsuba import MitsubaSceneError, MitsubaUnavailable, mitsuba_data
 
-    key = ("mitsuba", scene.content_hash(), image, n_out, spp)
+    key = ("mitsuba", scene.content_hash(), image, n_out, spp, subdivide)
     if key not in _CLEAN_CACHE:
         mo = scene.monitor
         img = make_image(image, mo.rows, mo.cols, black_level=mo.black_level)
         try:
-            sim = mitsuba_data(scene, img, n_out=n_out, spp=spp)
+            sim = mitsuba_data(scene, img, n_out=n_out, spp=spp, subdivide=subdivide)
         except (MitsubaUnavailable, MitsubaSceneError) as e:
             raise ProblemError(f"data='mitsuba': {e}") from None
         if len(_CLEAN_CACHE) >= _CLEAN_CACHE_SIZE:
@@ -153,7 +153,8 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
     ``lam * ||A||_2^2``). An ambient term is subtracted from y (it is known from the scene).
     ``ltm`` reuses a built inversion LTM (checked against the scene, model and frames).
     ``tv_weight`` is the relative TV weight on ``tv_components`` (see :func:`assemble_problem`).
-    ``mitsuba_spp``: samples per pixel of ``data="mitsuba"``. ``data_scene``: the scene the
+    ``mitsuba_spp``: samples per point of ``data="mitsuba"`` (which samples ``subdivide`` x
+    ``subdivide`` points per wall patch). ``data_scene``: the scene the
     data are simulated or rendered from when it is not the inverting one (another wall model
     or radiometry on the same grids), so that one wall model inverts another's data; the
     mismatch is reported as ever.
@@ -192,7 +193,7 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
         y_clean = sim.y_clean - sim.ambient
         meta["simulation"] = dict(sim.info)
     elif data == "mitsuba":
-        sim = clean_mitsuba_data(src, image, ltm.n_out, mitsuba_spp)
+        sim = clean_mitsuba_data(src, image, ltm.n_out, mitsuba_spp, subdivide)
         y_clean = sim.y_clean - sim.ambient
         meta["simulation"] = dict(sim.info)
     else:
