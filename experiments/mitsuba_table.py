@@ -47,7 +47,7 @@ from forward.images import make_image
 from forward.mitsuba import render_stokes
 from polnlos_opt.problem.assemble import make_problem
 
-from common import markdown_table, parser, seed_statistics, write_table, write_text
+from common import markdown_table, parser, read_table, seed_statistics, write_table, write_text
 
 
 def physical(scene: forward.Scene, **changes) -> forward.Scene:
@@ -123,6 +123,8 @@ def reconstructions(name: str, args) -> list[dict]:
         ("mitsuba / pplastic / pplastic+sheet", "mitsuba", phys_pp, phys_pp_sheet),
     ]
     configs.append(("own + Mitsuba-level noise / pplastic / pplastic", "physics", phys_pp, phys_pp))
+    if args.configs:
+        configs = [c for c in configs if any(c[0] == want for want in args.configs)]
     rows, ltms, mc_noise = [], {}, None
     for label, data, src, inv in configs:
         noise = args.noise
@@ -130,14 +132,17 @@ def reconstructions(name: str, args) -> list[dict]:
             # Gaussian noise of the Monte Carlo error Mitsuba's pplastic data carried (its s0
             # rms per patch, as a fraction of the peak s0) on top of --noise: what the
             # inversion would lose to Monte Carlo noise alone
+            if mc_noise is None:
+                continue
             noise = float(np.hypot(args.noise, mc_noise))
         key = inv.ltm_hash()
         if key not in ltms:
             ltms[key] = forward.build_ltm(inv, "linear")
         ltm = ltms[key]
         t0 = time.perf_counter()
+        sub = args.mitsuba_subdivide if data == "mitsuba" else 2
         first = make_problem(inv, "linear", noise=noise, seed=0, lam=args.lams[0], ltm=ltm,
-                             data=data, data_scene=src, mitsuba_spp=args.spp)
+                             data=data, data_scene=src, mitsuba_spp=args.spp, subdivide=sub)
         data_seconds = time.perf_counter() - t0
         if label == "mitsuba / pplastic / pplastic":
             y = first.meta["simulation"]
@@ -147,7 +152,7 @@ def reconstructions(name: str, args) -> list[dict]:
         stats = seed_statistics(
             lambda seed, lam: make_problem(inv, "linear", noise=noise, seed=seed, lam=lam,
                                            ltm=ltm, data=data, data_scene=src,
-                                           mitsuba_spp=args.spp),
+                                           mitsuba_spp=args.spp, subdivide=sub),
             lams=args.lams, seeds=args.seeds)
         sim = first.meta.get("simulation", {})
         row = {"scene": name, "config": label, "data": data, "data_wall": src.wall.model,
@@ -157,7 +162,8 @@ def reconstructions(name: str, args) -> list[dict]:
                "noise": noise,
                "model_mismatch": first.meta["model_mismatch"],
                "mc_s0": (sim.get("mc_relative_error") or [np.nan])[0],
-               "spp": sim.get("spp", np.nan), "lam_oracle": stats["lam_oracle"],
+               "spp": sim.get("spp", np.nan), "points_per_patch": sim.get("subdivide", 2) ** 2,
+               "lam_oracle": stats["lam_oracle"],
                "err_mean": stats["err_mean"], "err_min": stats["err_min"],
                "err_max": stats["err_max"], "n_ok": stats["n_ok"], "statuses": stats["statuses"],
                "data_seconds": data_seconds}
@@ -168,28 +174,37 @@ def reconstructions(name: str, args) -> list[dict]:
 
 def main(argv=None) -> int:
     ap = parser(__doc__.splitlines()[0])
-    ap.add_argument("--scenes", nargs="+", default=["glossy-close", "glossy"])
+    ap.add_argument("--scenes", nargs="*", default=["glossy-close", "glossy"])
     ap.add_argument("--spp", type=int, default=1024, help="Mitsuba samples per point (part 2)")
     ap.add_argument("--agreement-spp", type=int, nargs=2, default=[4096, 16384],
                     metavar=("UNPOLARISED", "POLARISED"), help="part 1 samples per point")
     ap.add_argument("--noise", type=float, default=1e-3)
     ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--lams", type=float, nargs="+", default=[1e-7, 1e-6, 1e-5, 1e-4])
+    ap.add_argument("--lams", type=float, nargs="+", default=[1e-6, 1e-5, 1e-4])
     ap.add_argument("--skip-agreement", action="store_true")
+    ap.add_argument("--skip-frames", action="store_true")
+    ap.add_argument("--mitsuba-subdivide", type=int, default=2,
+                    help="Mitsuba's points per patch side (the project's own data: 2)")
+    ap.add_argument("--configs", nargs="*", default=None,
+                    help="only these rows (their config labels, see the docstring)")
     args = ap.parse_args(argv)
     if args.quick:  # smoke run: the tiny glossy-close, few samples, one seed
         args.scenes, args.spp, args.agreement_spp = ["glossy-close-tiny"], 16, [16, 16]
         args.seeds, args.lams = 1, [1e-6, 1e-5]
     out = Path(args.out)
-    frames = frame_effect(["tiny", "glossy-close-tiny"] if args.quick else ["tiny", "glossy", "glossy-close"])
-    write_table(frames, out / "mitsuba_frames.csv")
-    # glossy-close first (the goal scene), then the agreement on tiny, then the rest; the
-    # report is rewritten after every stage, so a stopped run keeps what it measured
+    frames = []
+    if not args.skip_frames:
+        frames = frame_effect(["tiny", "glossy-close-tiny"] if args.quick else ["tiny", "glossy", "glossy-close"])
+        write_table(frames, out / "mitsuba_frames.csv")
+    # the agreement on tiny first (minutes), then glossy-close (the goal scene), then the rest;
+    # the report is rewritten after every stage, so a stopped run keeps what it measured
     agree, recon = [], []
-    order = list(args.scenes[:1]) + ["<agreement>"] + list(args.scenes[1:])
+    order = ["<agreement>"] + list(args.scenes)
     for stage in order:
         if stage == "<agreement>":
-            if args.skip_agreement:
+            if args.skip_agreement:  # keep the agreement measured by an earlier run
+                path = out / "mitsuba_agreement.csv"
+                agree = read_table(path, text_columns=("wall", "component")) if path.exists() else []
                 continue
             agree = agreement(*args.agreement_spp)
             write_table(agree, out / "mitsuba_agreement.csv")
@@ -201,6 +216,9 @@ def main(argv=None) -> int:
 
 
 def write_report(agree: list[dict], recon: list[dict], frames: list[dict], args, out: Path) -> None:
+    path = out / "mitsuba_agreement.csv"
+    if args.skip_agreement and path.exists():  # an earlier (or concurrent) run's agreement
+        agree = read_table(path, text_columns=("wall", "component"))
     md = ["# Mitsuba 3's data beside the project's own (issue 24)", "",
           "Generated by `experiments/mitsuba_table.py` (see its docstring for the method).", ""]
     if agree:
@@ -214,16 +232,19 @@ def write_report(agree: list[dict], recon: list[dict], frames: list[dict], args,
                                "max_abs_mitsuba": "{:.2g}", "seconds": "{:.0f}"}), ""]
     md += [f"## Reconstructions (smiley, camera noise + {args.noise:g} x peak s0, linear model, "
            f"Tikhonov on s0, oracle weight of seed 0, {args.seeds} seeds, admm certified gap "
-           f"1e-6; Mitsuba at {args.spp} samples per point)", "",
+           f"1e-6; Mitsuba: spp samples per point, points_per_patch points per patch)", "",
            "config = data source / wall that rendered the data / wall of the inverting LTM; "
            "every row but the first uses monitor.falloff = 0 (Mitsuba's emitters are "
            "Lambertian).", "",
            markdown_table(recon, ["scene", "config", "data_convention", "inversion_convention",
-                                  "noise", "model_mismatch", "mc_s0", "lam_oracle", "err_mean", "err_min",
+                                  "noise", "model_mismatch", "mc_s0", "spp", "points_per_patch",
+                                  "lam_oracle", "err_mean", "err_min",
                                   "err_max", "n_ok"],
                           {"noise": "{:.2g}", "model_mismatch": "{:.3f}", "mc_s0": "{:.3f}",
                            "lam_oracle": "{:.0e}",
                            "err_mean": "{:.3f}", "err_min": "{:.3f}", "err_max": "{:.3f}"}), ""]
+    if not frames and (out / "mitsuba_frames.csv").exists():
+        frames = read_table(out / "mitsuba_frames.csv", text_columns=("scene",))
     md += ["## The monitor's polarisation frame", "",
            "The project's data (built-in scenes: thesis wall and radiometry) with the sheet "
            "polariser's frame against the projected rows: ||y_sheet - y_projected|| / "

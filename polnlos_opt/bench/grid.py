@@ -55,7 +55,7 @@ class ProblemSpec:
     regulariser: str = ""  #: "" = Tikhonov at lam (files without grid.regularisers)
     weight: float | str | None = None  #: a relative number or a rule (None: lam)
     data: str = "physics"  #: Benchmark.data
-    mitsuba_spp: int = 256  #: Benchmark.mitsuba_spp
+    mitsuba_spp: int = 512  #: Benchmark.mitsuba_spp
 
     @property
     def scenario(self) -> str:

@@ -93,7 +93,7 @@ def prepare(task: dict, send) -> dict:
                                     camera_noise=pt["camera_noise"], seed=pt["seed"],
                                     constraints=pt["constraints"], frames=pt["frames"], ltm=ltm,
                                     data=pt.get("data", "physics"),
-                                    mitsuba_spp=pt.get("mitsuba_spp", 256), **kw)
+                                    mitsuba_spp=pt.get("mitsuba_spp", 512), **kw)
 
             if pt.get("regulariser"):  # grid.regularisers: a number, or a rule evaluated here
                 from ..solvers.weight_search import regularised_problem

@@ -263,7 +263,7 @@ def problem_and_rule(args):
                             constraints=args.constraints, frames=args.frames,
                             data=args.data, subdivide=args.subdivide,
                             ltm_subdivide=args.ltm_subdivide,
-                            mitsuba_spp=getattr(args, "spp", 256),
+                            mitsuba_spp=getattr(args, "spp", 512),
                             operator=getattr(args, "operator", "dense"),
                             compression=compression, **kw)
 
@@ -621,8 +621,8 @@ def _add_problem_args(s, scene: str = "thesis", noise: float = 0.0) -> None:
                         "y = A x_true with the inverting LTM (the inverse crime, for "
                         "comparison only); mitsuba: rendered by Mitsuba 3 (optional extra "
                         "'mitsuba'; monitor.falloff must be 0)")
-    s.add_argument("--spp", type=number(int, min=4, max=65536), default=256, metavar="N",
-                   help="mitsuba data: samples per pixel, 4 to 65536")
+    s.add_argument("--spp", type=number(int, min=4, max=65536), default=512, metavar="N",
+                   help="mitsuba data: samples per wall point (rounded down to 2 x a power of 4), 4 to 65536")
     s.add_argument("--subdivide", type=number(int, min=1, max=8), default=2, metavar="N",
                    help="physics data: monitor pixels and wall patches split N x N, 1 to 8")
     s.add_argument("--ltm-subdivide", type=number(int, min=1, max=4), default=1, metavar="N",

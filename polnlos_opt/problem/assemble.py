@@ -57,19 +57,19 @@ def clean_physics_data(scene: forward.Scene, image: str, n_out: int, subdivide: 
     return _CLEAN_CACHE[key]
 
 
-def clean_mitsuba_data(scene: forward.Scene, image: str, n_out: int,
-                       spp: int) -> forward.SimulatedData:
+def clean_mitsuba_data(scene: forward.Scene, image: str, n_out: int, spp: int,
+                       subdivide: int = 2) -> forward.SimulatedData:
     """Noiseless Mitsuba rendering of ``scene`` showing test image ``image``, cached like
     :func:`clean_physics_data`. ProblemError (with the reason) when Mitsuba is missing or
     cannot render the scene."""
     from forward.mitsuba import MitsubaSceneError, MitsubaUnavailable, mitsuba_data
 
-    key = ("mitsuba", scene.content_hash(), image, n_out, spp)
+    key = ("mitsuba", scene.content_hash(), image, n_out, spp, subdivide)
     if key not in _CLEAN_CACHE:
         mo = scene.monitor
         img = make_image(image, mo.rows, mo.cols, black_level=mo.black_level)
         try:
-            sim = mitsuba_data(scene, img, n_out=n_out, spp=spp)
+            sim = mitsuba_data(scene, img, n_out=n_out, spp=spp, subdivide=subdivide)
         except (MitsubaUnavailable, MitsubaSceneError) as e:
             raise ProblemError(f"data='mitsuba': {e}") from None
         if len(_CLEAN_CACHE) >= _CLEAN_CACHE_SIZE:
@@ -159,7 +159,7 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
                  constraints: str = "exact", tikhonov: str = "s0", frames: str = "exact",
                  data: str = "physics", subdivide: int = 2,
                  ltm: forward.LTM | None = None, tv_weight: float = 0.0,
-                 tv_components=("s0",), ltm_subdivide: int = 1, mitsuba_spp: int = 256,
+                 tv_components=("s0",), ltm_subdivide: int = 1, mitsuba_spp: int = 512,
                  data_scene: forward.Scene | None = None, operator: str = "dense",
                  compression: dict | None = None) -> Problem:
     """The reconstruction problem of ``scene`` showing ``image`` at the scene's black level.
@@ -177,7 +177,8 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
     ``ltm_subdivide`` > 1 inverts with the LTM integrated over that many sub-pixels and
     sub-patches per side (:func:`forward.fine_ltm.build_subdivided_ltm`; keep it below
     ``subdivide``, or the data's grid is the model's own).
-    ``mitsuba_spp``: samples per pixel of ``data="mitsuba"``. ``data_scene``: the scene the
+    ``mitsuba_spp``: samples per point of ``data="mitsuba"`` (which samples ``subdivide`` x
+    ``subdivide`` points per wall patch). ``data_scene``: the scene the
     data are simulated or rendered from when it is not the inverting one (another wall model
     or radiometry on the same grids), so that one wall model inverts another's data; the
     mismatch is reported as ever.
@@ -239,7 +240,7 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
         y_clean = sim.y_clean - sim.ambient
         meta["simulation"] = dict(sim.info)
     elif data == "mitsuba":
-        sim = clean_mitsuba_data(src, image, ltm.n_out, mitsuba_spp)
+        sim = clean_mitsuba_data(src, image, ltm.n_out, mitsuba_spp, subdivide)
         y_clean = sim.y_clean - sim.ambient
         meta["simulation"] = dict(sim.info)
     else:
