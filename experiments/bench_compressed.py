@@ -117,7 +117,7 @@ def child(args) -> dict:
             if name == "admm":
                 continue
             t = time.perf_counter()
-            rb = run(p, name, opts)
+            rb = run(p, name, dataclasses.replace(opts, time_limit=args.backend_time_limit))
             out[f"{name}_s"] = time.perf_counter() - t
             out[f"{name}_status"] = rb.status
             out[f"{name}_relative_gap"] = (p.relative_gap(rb.x, out["objective"])
@@ -162,6 +162,7 @@ def run_child(path: str, N: int, args, tmp: Path, x_other: str | None,
            "--tol", str(args.tol), "--time-limit", str(args.time_limit),
            "--sketch-size", str(args.sketch_size), "--large-from", str(args.large_from),
            "--backends", args.backends, "--backends-max", str(args.backends_max),
+           "--backend-time-limit", str(args.backend_time_limit),
            "--subdivide", *map(str, args.subdivide), "--large-subdivide",
            *map(str, args.large_subdivide)]
     if args.rank_tol:
@@ -249,8 +250,10 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--backends", default="admm,clarabel,ipopt,nlopt-mma",
                     help="backends on the compressed problem (admm always)")
-    ap.add_argument("--backends-max", type=int, default=32,
+    ap.add_argument("--backends-max", type=int, default=16,
                     help="largest N the backends other than admm run on")
+    ap.add_argument("--backend-time-limit", type=float, default=120.0)
+    ap.add_argument("--stem", default=None, help="output file stem (default compressed)")
     ap.add_argument("--out", type=Path, default=ROOT / "results")
     ap.add_argument("--subdivision-study", type=int, metavar="N",
                     help="only: data time and mismatch of each subdivision at N x N")
@@ -291,7 +294,7 @@ def main(argv=None) -> int:
                 rows.append(d)
                 print(json.dumps(d), flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
-    stem = "compressed-quick" if args.quick else "compressed"
+    stem = args.stem or ("compressed-quick" if args.quick else "compressed")
     keys = sorted({k for r in rows for k in r if k != "compression_parts"})
     with open(args.out / f"{stem}.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=keys)
