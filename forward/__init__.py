@@ -14,6 +14,7 @@ _EXPORTS = {
     "Scene": "scene", "SceneError": "scene", "builtin_scenes": "scene", "load_scene": "scene",
     "scene_from_dict": "scene", "validate_scene": "scene",
     "SimulatedData": "simulate", "simulate_data": "simulate",
+    "CompressedLTM": "compress", "compress_ltm": "compress",
 }
 
 __all__ = sorted(_EXPORTS)
