@@ -432,6 +432,11 @@ def compress_matrix_free(scene: Scene, model: str = "linear", *, rank: int | Non
             "kernel_seconds": st.seconds, "seconds": times, "scratch_bytes": st.scratch_bytes,
             "estimated_bytes": mem["total_bytes"],
             "total_seconds": time.perf_counter() - t_start}
+    if resolved and l < 1.5 * k:
+        info["warning"] = (f"sketch size {l} is less than 1.5 x the rank {k}: the single-pass "
+                           f"error can be several times sigma_(k+1) (measured at 64 x 64 "
+                           f"glossy-close: objective 3e-4 from the dense one with l = 2000, "
+                           f"k = 1759); raise sketch_size")
     if not resolved:
         info["warning"] = (f"every one of the sketch's {l} singular values is above rank_tol "
                            f"{rank_tol:g} x sigma_1: the rank is not resolved; raise sketch_size")
