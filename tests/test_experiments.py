@@ -157,3 +157,14 @@ def test_bench_ltm_build(tmp_path):
     rows = read(out)
     assert {r["model"] for r in rows} >= {"full", "intensity"}
     assert all(float(r["memory_ratio"]) > 0 and float(r["output_mb"]) > 0 for r in rows)
+
+
+def test_bench_samplers(tmp_path):
+    run("bench_samplers", tmp_path)
+    rows = read(tmp_path / "samplers_tiny.csv")
+    by = {r["sampler"]: r for r in rows}
+    assert set(by) == {"cone-gibbs", "skrock", "myula", "mala"}
+    assert by["skrock"]["converged"] == "True" and float(by["skrock"]["bias_width"]) >= 0
+    for name in ("myula", "mala"):  # converged, or refused with the pilot's projection
+        assert by[name]["converged"] == "True" or "projected" in by[name]["reason"]
+    assert (tmp_path / "maps_tiny_skrock.png").exists()

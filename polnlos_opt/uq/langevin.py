@@ -193,19 +193,21 @@ def _run(kernel, X, n_steps, rng, thin, deadline, bar=None, adapt=False):
 def sample(target: LangevinTarget, sampler: str, *, n_chains: int = DEFAULT_CHAINS, seed: int = 0,
            time_limit: float = 300.0, n_steps: int | None = None, step: float | None = None,
            stages: int | None = None, warmup: int | None = None, pilot: int | None = None,
-           progress: bool = False, x0: np.ndarray | None = None) -> ChainSet:
+           progress: bool = False, x0: np.ndarray | None = None,
+           keep_raw: bool = False) -> ChainSet:
     """Chains of ``sampler`` on ``target`` (module docstring). ``n_steps`` per chain after
-    warm-up (None: the pilot's projection); ``time_limit`` (s) covers warm-up, pilot and run."""
+    warm-up (None: the pilot's projection); ``time_limit`` (s) covers warm-up, pilot and run.
+    ``keep_raw``: also return the unprojected chain states (``info["raw_chains"]``)."""
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=BLAS_THREADS, user_api="blas"):
         return _sample(target, sampler, n_chains=n_chains, seed=seed, time_limit=time_limit,
                        n_steps=n_steps, step=step, stages=stages, warmup=warmup, pilot=pilot,
-                       progress=progress, x0=x0)
+                       progress=progress, x0=x0, keep_raw=keep_raw)
 
 
 def _sample(target, sampler, *, n_chains, seed, time_limit, n_steps, step, stages, warmup,
-            pilot, progress, x0) -> ChainSet:
+            pilot, progress, x0, keep_raw) -> ChainSet:
     if n_chains < 2:
         raise ValueError(f"n_chains: must be >= 2 (4 for a trusted R-hat), got {n_chains}")
     if not time_limit > 0:
@@ -230,6 +232,7 @@ def _sample(target, sampler, *, n_chains, seed, time_limit, n_steps, step, stage
             "delta": target.delta, "rank": target.k, "lipschitz": target.lipschitz}
     if sampler == "skrock":
         info["stages"] = kernel.s
+    raw_rows = rows
     rows = [target.project(r) for r in rows]
     pilot_chains = np.stack(rows, axis=1) if rows else np.empty((n_chains, 0, target.n))
     tau = (float(np.nanmax(integrated_time(pilot_chains))) if p_done >= 32
@@ -254,13 +257,16 @@ def _sample(target, sampler, *, n_chains, seed, time_limit, n_steps, step, stage
     bar.total = n_chains * (w_done + max(total, p_done))
     X, more, m_done = _run(kernel, X, max(total - p_done, 0), rng, thin, deadline, bar)
     seconds = time.perf_counter() - t0
-    kept = [target.project(r) for r in rows[thin - 1::thin] + more]
+    raw = raw_rows[thin - 1::thin] + more
+    kept = [target.project(r) for r in raw]
     time_limited = p_done + m_done < total
     bar.close(f"the {time_limit:g} s budget ended after {p_done + m_done} of {total} steps "
               f"per chain" if time_limited else None)
     chains = np.stack(kept, axis=1) if kept else np.empty((n_chains, 0, target.n))
     info.update(refused=False, time_limited=time_limited, thin=thin,
                 iterations_per_chain=w_done + p_done + m_done, steps_kept=p_done + m_done)
+    if keep_raw:
+        info["raw_chains"] = np.stack(raw, axis=1) if raw else chains
     return ChainSet(chains=chains, seconds=seconds, sampler=sampler, acceptance=kernel.acceptance,
                     info=info)
 
