@@ -237,7 +237,7 @@ def main(argv=None) -> int:
     ap.add_argument("--tv-time", type=float, default=600.0)
     args = ap.parse_args(argv)
     if args.quick:
-        args.parts, args.budget, args.ref_draws, args.my_widths = "tiny", 20.0, 1500, []
+        args.parts, args.budget, args.ref_draws, args.my_widths = "tiny", 10.0, 800, []
     Path(args.out).mkdir(parents=True, exist_ok=True)
     rows, figures = [], []
     parts = {"tiny": part_tiny, "glossy": part_glossy, "tv": part_tv}
