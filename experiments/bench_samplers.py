@@ -184,7 +184,6 @@ def part_tv(args, rows, figures):
     t0 = time.perf_counter()
     p = make_problem(forward.load_scene("glossy-close"), None, noise=0.01, camera_noise=False,
                      tv_weight=args.tv_weight, lam=1e-4)
-    p.meta["noise_sigma"] = float(0.01 * np.max(p.A @ p.x_true))
     build = time.perf_counter() - t0
     row, res = run_langevin("glossy-close TV", p, "skrock", args.tv_time)
     row["wall_s"] += build
