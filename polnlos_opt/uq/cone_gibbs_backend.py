@@ -27,6 +27,7 @@ def supports(problem):
 def solve(problem, options: SolverOptions) -> Result:
     from .cone_gibbs import diagnose, sample_posterior
     from .diagnostics import credible_interval
+    from .langevin import sampling_budget
     from .posterior import build_posterior
 
     extra = dict(options.extra)
@@ -34,7 +35,8 @@ def solve(problem, options: SolverOptions) -> Result:
     post = build_posterior(problem, extra.pop("sigma", None))
     build = time.perf_counter() - t0
     cs = sample_posterior(post, int(extra.pop("n_samples", DRAWS)),
-                          n_chains=int(extra.pop("n_chains", 4)), time_limit=options.time_limit)
+                          n_chains=int(extra.pop("n_chains", 4)),
+                          time_limit=sampling_budget(options.time_limit, build))
     diag = diagnose(cs, problem.x_true)
     flat = cs.flat
     info = {"diagnostics": diag.as_dict(), "sigma": post.sigma}

@@ -333,7 +333,10 @@ def solve(problem, options: SolverOptions) -> Result:
     t0 = time.perf_counter()
     post = build_posterior(problem, sigma)
     build = time.perf_counter() - t0
-    settings = EmceeSettings(time_limit=options.time_limit, max_steps=options.max_iter, **extra)
+    from .langevin import sampling_budget
+
+    settings = EmceeSettings(time_limit=sampling_budget(options.time_limit, build),
+                             max_steps=options.max_iter, **extra)
     run = sample(post, settings)
     diag = run.diagnostics
     if run.info.get("refused"):

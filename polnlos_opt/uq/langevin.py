@@ -308,6 +308,13 @@ def diagnose(chains: ChainSet, target: LangevinTarget, truth=None,
 
 # --- solver-interface backends: the posterior mean -------------------------------------------
 
+def sampling_budget(time_limit: float, spent: float) -> float:
+    """What a backend's sampler may use of ``time_limit`` after ``spent`` seconds of set-up
+    (the Gram's eigendecomposition, the posterior), keeping 10% + 2 s for the diagnostics
+    (arviz over every unknown): the harness kills a run at its time limit plus a grace."""
+    return max(0.9 * time_limit - spent - 2.0, 0.05 * time_limit)
+
+
 def supports_named(problem, name: str):
     """Any problem (both constraint sets, Tikhonov and TV priors) whose noise std is known
     (the likelihood needs it; options.extra["sigma"] cannot be seen here)."""
@@ -329,10 +336,11 @@ def solve_named(problem, options: SolverOptions, name: str) -> Result:
     t0 = time.perf_counter()
     target = LangevinTarget(problem, extra.pop("sigma", None))
     build = time.perf_counter() - t0
+    budget = sampling_budget(options.time_limit, build)
     cs = sample(target, name, n_chains=int(extra.pop("n_chains", DEFAULT_CHAINS)),
-                time_limit=options.time_limit, step=extra.pop("step", None),
+                time_limit=budget, step=extra.pop("step", None),
                 stages=extra.pop("stages", None), seed=int(extra.pop("seed", 0)))
-    diag = diagnose(cs, target, problem.x_true, options.time_limit)
+    diag = diagnose(cs, target, problem.x_true, budget)
     flat = cs.flat
     if flat.shape[0] == 0:
         x = np.full(problem.n, np.nan)

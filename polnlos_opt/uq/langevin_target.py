@@ -50,7 +50,9 @@ PRECOND_WIDTH = 0.3  #: delta = 1 / (PRECOND_WIDTH I_max)^2
 #: M-metric is then 1 / (delta lam) ~ 100, i.e. SK-ROCK with 6 stages at its default step;
 #: measured on glossy-close: 0.02 needed 9 stages for a 10% shorter tau (results/uq/samplers.md)
 MY_WIDTH = 0.03
-TV_PROX_ITERS = 30  #: dual projected-gradient iterations per TV proximal map (warm-started)
+#: accelerated dual projected-gradient iterations per TV proximal map, warm-started from the
+#: previous call (successive Langevin states differ little, so few are needed)
+TV_PROX_ITERS = 10
 
 
 def prior_precision(problem: Problem, sigma: float, weak_prior_std: float | None) -> np.ndarray:
@@ -113,6 +115,7 @@ class LangevinTarget:
         self.cset = problem.constraint_set
         self.beta = problem.tv_weight / (2 * self.sigma ** 2) if problem.has_tv else 0.0
         self.tv_op = problem.tv_op if self.beta > 0 else None
+        self._tv_opT = None if self.tv_op is None else self.tv_op.T.tocsr()
         self.lam_tv = self.lam
         self._tv_dual = None
         self.fast = False  #: float32 drift products (unadjusted samplers)
@@ -151,7 +154,7 @@ class LangevinTarget:
         p = self._tv_dual
         step = 1.0 / (8.0 * gamma)  # ||op||^2 <= 8 per component block
         q, t = p.copy(), 1.0
-        opT = op.T.tocsr()
+        opT = self._tv_opT
         for _ in range(TV_PROX_ITERS):
             grad = (op @ (X - gamma * (opT @ q.T).T).T).T
             p_new = q + step * grad

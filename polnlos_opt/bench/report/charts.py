@@ -346,6 +346,53 @@ def chart_reconstructions(res, out: Path, figdir: Path, stem: str,
     return _save(fig, figdir, stem)
 
 
+def chart_uncertainty(res, out: Path, figdir: Path, stem: str) -> str | None:
+    """Uncertainty maps of every sampler run that saved them (``<x_path>.uq.npz`` beside its
+    posterior mean): s0 posterior mean, std, 90% interval width and where the truth falls
+    outside its interval, one row per run."""
+    rows = []
+    for _, r in res.iterrows():
+        xp = str(r.get("x_path") or "")
+        if not xp or not (out / xp).with_suffix(".uq.npz").exists():
+            continue
+        truth = _truth(out, r["problem_key"])
+        if truth is None:
+            continue
+        with np.load((out / xp).with_suffix(".uq.npz")) as z:
+            uq = {k: z[k] for k in z.files}
+        if not {"posterior_std", "lower_90", "upper_90"} <= set(uq):
+            continue
+        rows.append((r, truth, np.load(out / xp), uq))
+    if not rows:
+        return None
+    plt = _plt()
+    fig, axes = plt.subplots(len(rows), 4, figsize=(7.2, 1.9 * len(rows) + 0.4), squeeze=False)
+    for i, (r, (x_true, c, shape, I_max), mean, uq) in enumerate(rows):
+        lo, hi = uq["lower_90"][0::c], uq["upper_90"][0::c]
+        panels = [("posterior mean", mean[0::c], "gray", (0, I_max)),
+                  ("std", uq["posterior_std"][0::c], "magma", (0, None)),
+                  ("90% width", hi - lo, "magma", (0, None))]
+        if x_true is not None:
+            t = x_true[0::c]
+            miss = (t < lo) | (t > hi)
+            panels.append((f"truth outside ({miss.mean():.0%})", miss * 1.0, "Reds", (0, 1)))
+        for j, ax in enumerate(axes[i]):
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if j >= len(panels):
+                continue
+            name, img, cmap, (vmin, vmax) = panels[j]
+            im = ax.imshow(np.reshape(img, shape), cmap=cmap, vmin=vmin, vmax=vmax,
+                           interpolation="nearest")
+            fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
+            ax.set_title(name, fontsize=8)
+        axes[i, 0].set_ylabel(f"{r['backend']}\n{r['scene']} {r['model']}\nbl "
+                              f"{r['black_level']:g}", fontsize=7)
+    fig.suptitle("uncertainty maps (s0) of the sampler runs", fontsize=9)
+    fig.tight_layout()
+    return _save(fig, figdir, stem)
+
+
 def chart_failure_maps(res, figdir: Path, stem: str, model: str) -> str | None:
     """Success rate (top) and median image error (bottom) over noise level x black level,
     one column per backend (all seeds, lambdas and constraint sets pooled)."""

@@ -7,7 +7,8 @@ from pathlib import Path
 from ...problem.verdict import TIERS
 from ..tables import atomic_write
 from .charts import (PROFILE_NOTE, chart_accuracy, chart_convergence, chart_failure_maps,
-                     chart_profile, chart_reconstructions, chart_scaling, styles_of)
+                     chart_profile, chart_reconstructions, chart_scaling, chart_uncertainty,
+                     styles_of)
 from .loading import ReportError, group_repeats, load_metadata, load_results
 from .render import fmt, render_html, render_md, table_rows
 from .statistics import SHIFT, backend_table, nanmedian, summary_table, verdict_rows
@@ -123,6 +124,11 @@ def write_report(out: str | Path) -> Path:
             recs.append(("img", rec, f"Scene {scene}: s0 images of the first seed, truth "
                                      f"first (the benchmark's description says what each "
                                      f"scene can show)."))
+    unc = chart_uncertainty(res, out, figdir, "uncertainty-maps")
+    if unc:
+        recs.append(("img", unc, "Sampler runs: posterior mean, per-pixel std, 90% "
+                                 "highest-density interval width and where the truth falls "
+                                 "outside its interval (converged or not: see the verdict)."))
     blocks.append(("section", "reconstructions", "Reconstructions", recs, False))
     maps = []
     for model in dict.fromkeys(res["model"]):
