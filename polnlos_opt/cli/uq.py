@@ -97,6 +97,11 @@ def add_parsers(subparsers) -> None:
                         "exact HMC's bounces grow in proportion to it (about 3200 per draw at "
                         "1, 9200 at 3 on the tiny scene's linear model), cone-gibbs's do not")
     s.add_argument("--time-limit", type=SECONDS, default=300.0, help="sampling budget, s")
+    s.add_argument("--my-width", type=POSITIVE, default=None, metavar="W",
+                   help="skrock / myula / mala: Moreau-Yosida width sqrt(lam) in units of "
+                        "I_max (default 0.03); smaller is less biased and slower (measured on "
+                        "the tiny scene: 0.03 -> 19%% wider 90%% intervals than the exact "
+                        "sampler, 0.01 -> 7%% at 0.6x the ESS/s; results/uq/samplers.md)")
     s.add_argument("--force", action="store_true",
                    help="emcee: sample even above its dimension limit (flagged unreliable)")
     s.add_argument("--json", action="store_true",
@@ -146,7 +151,8 @@ def run(args) -> tuple[dict, object]:
     if sampler in LANGEVIN_SAMPLERS:  # no dense covariance: the Gram's eigenvectors only
         from ..uq.langevin_target import LangevinTarget
 
-        post = LangevinTarget(problem, args.sigma, weak_prior_std=args.weak_prior_std)
+        width = {} if getattr(args, "my_width", None) is None else {"my_width": args.my_width}
+        post = LangevinTarget(problem, args.sigma, weak_prior_std=args.weak_prior_std, **width)
     else:
         post = build_posterior(problem, args.sigma, weak_prior_std=args.weak_prior_std)
     emcee_settings = None
