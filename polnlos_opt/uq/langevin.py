@@ -247,7 +247,7 @@ def _sample(target, sampler, *, n_chains, seed, time_limit, n_steps, step, stage
     total = need if n_steps is None else int(n_steps)
     thin = max(1, int(tau // 4))
     if n_steps is None and projected > time_limit:
-        bar.close(f"{sampler}: refused after its pilot: converging needs about {need} steps "
+        bar.close(f"refused after its pilot: converging needs about {need} steps "
                   f"per chain (tau {tau:.0f} measured over {p_done} pilot steps), projected "
                   f"{projected:.0f} s > the {time_limit:g} s budget")
         info.update(refused=True, time_limited=False, iterations_per_chain=w_done + p_done)
