@@ -99,11 +99,10 @@ def run_langevin(case, problem, sampler, time_limit, *, ref=None, my_width=None,
     kw = {} if my_width is None else {"my_width": my_width}
     target = LangevinTarget(problem, **kw)
     setup = time.perf_counter() - t0
-    cs = sample(target, sampler, n_chains=DEFAULT_CHAINS, seed=seed, time_limit=time_limit,
-                keep_raw=ref is not None)
+    cs = sample(target, sampler, n_chains=DEFAULT_CHAINS, seed=seed, time_limit=time_limit)
     res = UQRun(target, cs, diagnose(cs, target, problem.x_true, time_limit))
     wall = time.perf_counter() - t0
-    raw = cs.info.pop("raw_chains", None)
+    raw = cs.info.pop("raw_chains", None) if ref is not None else None
     raw = None if raw is None else raw.reshape(-1, problem.n)
     return row_of(case, res, wall, setup, ref, raw, target), res
 

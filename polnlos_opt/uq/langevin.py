@@ -70,6 +70,9 @@ DEFAULT_CHAINS = 16  #: chains share every pass over V (memory-bound), so 16 cos
 #: folded (tail) one, whose draws mix more slowly (measured on the tiny scene: skrock at 364
 #: steps per chain gave R-hat 1.018 where 4 predicted 1.008)
 RHAT_SIGMAS = 8.0
+#: kept rows per chain at most (thinning beyond tau / 4 when longer): the diagnostics (arviz
+#: rank R-hat, bulk and tail ESS over every unknown) took 55 s on 16 x 1000 x 900 draws
+MAX_ROWS = 400
 SAFETY = 1.2  #: projected steps are SAFETY x what the measured tau says
 
 
@@ -193,21 +196,21 @@ def _run(kernel, X, n_steps, rng, thin, deadline, bar=None, adapt=False):
 def sample(target: LangevinTarget, sampler: str, *, n_chains: int = DEFAULT_CHAINS, seed: int = 0,
            time_limit: float = 300.0, n_steps: int | None = None, step: float | None = None,
            stages: int | None = None, warmup: int | None = None, pilot: int | None = None,
-           progress: bool = False, x0: np.ndarray | None = None,
-           keep_raw: bool = False) -> ChainSet:
+           progress: bool = False, x0: np.ndarray | None = None) -> ChainSet:
     """Chains of ``sampler`` on ``target`` (module docstring). ``n_steps`` per chain after
     warm-up (None: the pilot's projection); ``time_limit`` (s) covers warm-up, pilot and run.
-    ``keep_raw``: also return the unprojected chain states (``info["raw_chains"]``)."""
+    The unprojected chain states come back too (``info["raw_chains"]``): convergence is
+    judged on them (a projected draw of a pixel pinned at a bound never moves)."""
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=BLAS_THREADS, user_api="blas"):
         return _sample(target, sampler, n_chains=n_chains, seed=seed, time_limit=time_limit,
                        n_steps=n_steps, step=step, stages=stages, warmup=warmup, pilot=pilot,
-                       progress=progress, x0=x0, keep_raw=keep_raw)
+                       progress=progress, x0=x0)
 
 
 def _sample(target, sampler, *, n_chains, seed, time_limit, n_steps, step, stages, warmup,
-            pilot, progress, x0, keep_raw) -> ChainSet:
+            pilot, progress, x0) -> ChainSet:
     if n_chains < 2:
         raise ValueError(f"n_chains: must be >= 2 (4 for a trusted R-hat), got {n_chains}")
     if not time_limit > 0:
@@ -232,8 +235,6 @@ def _sample(target, sampler, *, n_chains, seed, time_limit, n_steps, step, stage
             "delta": target.delta, "rank": target.k, "lipschitz": target.lipschitz}
     if sampler == "skrock":
         info["stages"] = kernel.s
-    raw_rows = rows
-    rows = [target.project(r) for r in rows]
     pilot_chains = np.stack(rows, axis=1) if rows else np.empty((n_chains, 0, target.n))
     tau = (float(np.nanmax(integrated_time(pilot_chains))) if p_done >= 32
            else float("inf"))
@@ -245,7 +246,7 @@ def _sample(target, sampler, *, n_chains, seed, time_limit, n_steps, step, stage
     projected = elapsed + max(need - p_done, 0) * sec_per_step
     info["projected_steps"], info["projected_seconds"] = need, projected
     total = need if n_steps is None else int(n_steps)
-    thin = max(1, int(tau // 4))
+    thin = max(1, int(tau // 4), int(math.ceil(total / MAX_ROWS)))
     if n_steps is None and projected > time_limit:
         bar.close(f"refused after its pilot: converging needs about {need} steps "
                   f"per chain (tau {tau:.0f} measured over {p_done} pilot steps), projected "
@@ -257,7 +258,7 @@ def _sample(target, sampler, *, n_chains, seed, time_limit, n_steps, step, stage
     bar.total = n_chains * (w_done + max(total, p_done))
     X, more, m_done = _run(kernel, X, max(total - p_done, 0), rng, thin, deadline, bar)
     seconds = time.perf_counter() - t0
-    raw = raw_rows[thin - 1::thin] + more
+    raw = rows[thin - 1::thin] + more
     kept = [target.project(r) for r in raw]
     time_limited = p_done + m_done < total
     bar.close(f"the {time_limit:g} s budget ended after {p_done + m_done} of {total} steps "
@@ -265,8 +266,7 @@ def _sample(target, sampler, *, n_chains, seed, time_limit, n_steps, step, stage
     chains = np.stack(kept, axis=1) if kept else np.empty((n_chains, 0, target.n))
     info.update(refused=False, time_limited=time_limited, thin=thin,
                 iterations_per_chain=w_done + p_done + m_done, steps_kept=p_done + m_done)
-    if keep_raw:
-        info["raw_chains"] = np.stack(raw, axis=1) if raw else chains
+    info["raw_chains"] = np.stack(raw, axis=1) if raw else chains
     return ChainSet(chains=chains, seconds=seconds, sampler=sampler, acceptance=kernel.acceptance,
                     info=info)
 
@@ -281,9 +281,11 @@ def refusal_reason(info: dict, time_limit: float | None = None) -> str:
 
 def diagnose(chains: ChainSet, target: LangevinTarget, truth=None,
              time_limit: float | None = None) -> Diagnostics:
-    """The shared checks (:func:`~.diagnostics.assess`); a refused run fails with its
-    projection, a MALA run also on its acceptance (0.2 to 0.9)."""
-    info = dict(chains.info)
+    """The shared checks (:func:`~.diagnostics.assess`) on the chain states (R-hat, ESS, tau),
+    coverage on the reported projected draws; a refused run fails with its projection, a
+    MALA run also on its acceptance (0.2 to 0.9)."""
+    info = {k: v for k, v in chains.info.items() if k != "raw_chains"}
+    raw = chains.info.get("raw_chains", chains.chains)
     C, N, d = chains.chains.shape
     reasons = []
     if info.get("refused"):
@@ -297,13 +299,16 @@ def diagnose(chains: ChainSet, target: LangevinTarget, truth=None,
                            ess_bulk_min=float("nan"), ess_tail_min=float("nan"),
                            ess_per_second=float("nan"), reliable=False,
                            reasons=reasons or [f"too few draws ({N})"], info=info)
-    tau = integrated_time(chains.chains) if N >= 8 else np.array([np.inf])
+    tau = integrated_time(raw) if N >= 8 else np.array([np.inf])
     p = target.problem
     bounds = p.constraint_set.entry_bounds(p.n)
     acc_range = (0.2, 0.9) if chains.sampler == "mala" else None
-    return assess(chains.sampler, chains.chains, chains.seconds, tau=tau, chain_length=N,
-                  acceptance=chains.acceptance, acceptance_range=acc_range, truth=truth,
+    diag = assess(chains.sampler, raw, chains.seconds, tau=tau, chain_length=N,
+                  acceptance=chains.acceptance, acceptance_range=acc_range, truth=None,
                   reasons=reasons, info=info, bounds=bounds)
+    if truth is not None:  # coverage from the reported (projected) draws
+        diag.calibrate(chains.flat, truth, *bounds)
+    return diag
 
 
 # --- solver-interface backends: the posterior mean -------------------------------------------
