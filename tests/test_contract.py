@@ -88,7 +88,7 @@ def test_unknown_option_is_refused(name, small_problem):
         assert "no_such_option" in res.message, res.message
 
 
-@pytest.mark.parametrize("name", [n for n in NAMES if n != "emcee"])
+@pytest.mark.parametrize("name", [n for n in NAMES if n not in backends.SAMPLER_BACKENDS])
 def test_optimisers_solve_the_small_problem(name, small_problem):
     res = backends.run(small_problem, name, SolverOptions(tol=1e-8, time_limit=30))
     _check_result(small_problem, res)
