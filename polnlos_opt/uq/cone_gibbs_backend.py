@@ -18,7 +18,8 @@ DRAWS = 3000
 
 def supports(problem):
     if problem.has_tv:
-        return False, "cone-gibbs: samples the Gaussian (Tikhonov) posterior only; use skrock"
+        return False, ("cone-gibbs: samples the Gaussian (Tikhonov) posterior only; a TV prior "
+                       "needs skrock, myula or mala")
     if noise_sigma(problem) is None:
         return False, "cone-gibbs: the noise std is not known from the problem"
     return True, ""

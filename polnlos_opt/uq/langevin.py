@@ -327,7 +327,7 @@ def supports_named(problem, name: str):
 
     if noise_sigma(problem) is None:
         return False, (f"{name}: the noise std is not known from the problem (meta noise_sigma "
-                       f"or a simulated scene); the posterior needs it")
+                       f"or a simulated scene); the posterior (Tikhonov or TV prior) needs it")
     return True, ""
 
 
