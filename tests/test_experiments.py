@@ -212,3 +212,14 @@ def test_bench_compressed(tmp_path):
         assert float(comp[N]["full_objective"]) == pytest.approx(f_at_c, rel=1e-9)
     assert (tmp_path / "compressed-quick-scaling.png").exists()
     assert "growth exponents" in (tmp_path / "compressed-quick.md").read_text()
+
+
+def test_bench_samplers(tmp_path):
+    run("bench_samplers", tmp_path)
+    rows = read(tmp_path / "samplers_tiny.csv")
+    by = {r["sampler"]: r for r in rows}
+    assert set(by) == {"cone-gibbs", "skrock", "myula", "mala"}
+    assert by["skrock"]["converged"] == "True" and float(by["skrock"]["bias_width"]) >= 0
+    for name in ("myula", "mala"):  # converged, or refused with the pilot's projection
+        assert by[name]["converged"] == "True" or "projected" in by[name]["reason"]
+    assert (tmp_path / "maps_tiny_skrock.png").exists()

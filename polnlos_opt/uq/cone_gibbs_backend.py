@@ -18,7 +18,8 @@ DRAWS = 3000
 
 def supports(problem):
     if problem.has_tv:
-        return False, "cone-gibbs: samples the Gaussian (Tikhonov) posterior only; use skrock"
+        return False, ("cone-gibbs: samples the Gaussian (Tikhonov) posterior only; a TV prior "
+                       "needs skrock, myula or mala")
     if noise_sigma(problem) is None:
         return False, "cone-gibbs: the noise std is not known from the problem"
     return True, ""
@@ -27,6 +28,7 @@ def supports(problem):
 def solve(problem, options: SolverOptions) -> Result:
     from .cone_gibbs import diagnose, sample_posterior
     from .diagnostics import credible_interval
+    from .langevin import sampling_budget
     from .posterior import build_posterior
 
     extra = dict(options.extra)
@@ -34,7 +36,8 @@ def solve(problem, options: SolverOptions) -> Result:
     post = build_posterior(problem, extra.pop("sigma", None))
     build = time.perf_counter() - t0
     cs = sample_posterior(post, int(extra.pop("n_samples", DRAWS)),
-                          n_chains=int(extra.pop("n_chains", 4)), time_limit=options.time_limit)
+                          n_chains=int(extra.pop("n_chains", 4)),
+                          time_limit=sampling_budget(options.time_limit, build))
     diag = diagnose(cs, problem.x_true)
     flat = cs.flat
     info = {"diagnostics": diag.as_dict(), "sigma": post.sigma}
