@@ -269,7 +269,7 @@ def problem_and_rule(args):
 
     return regularised_problem(build, name, weight, lam=lam,
                                grid=getattr(args, "weight_grid", None),
-                               time_limit=min(getattr(args, "time_limit", 30.0), 30.0))
+                               time_limit=min(getattr(args, "time_limit", None) or 30.0, 30.0))
 
 
 def rule_fields(p, outcome) -> dict:
