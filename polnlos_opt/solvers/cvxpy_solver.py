@@ -15,12 +15,13 @@ without it every formulation is ``unsupported`` with that instruction.
   solvers' default tolerances (Clarabel 1e-8, SCS 1e-4) are relative to the objective
   without y^T y, which a low-residual problem cancels almost entirely, so a "solved" status
   can be far from the optimum (results/formulations.md).
-* ``reduced-clarabel``, ``reduced-scs``: the scaled problem (||A_hat||_2 = 1) through a
-  factor of its Gram matrix, f = ||R u - b||^2 + (y^T y - ||b||^2) with
-  Q = A^T A + lam D^2 = R^T R (LAPACK's pivoted Cholesky dpstrf, rank r <= n at pivots above
-  ``PIVOT_TOL`` max diag Q; R^T b = A^T y), i.e. the R u - Q^T y of a QR of the stacked data
-  at n^3 / 3 flops instead of m n^2; the solvers' tolerances are set to ``options.tol``
-  (Clarabel tol_gap_abs / rel and tol_feas; SCS eps_abs / rel).
+* ``reduced-clarabel``, ``reduced-scs``: the scaled problem (||A_hat||_2 = 1) through the
+  low-rank factor of :mod:`.lowrank`, A^T A ~ R^T R (r x n, truncated where its bound on the
+  objective change stays below the tolerance's share, recorded as
+  ``info["truncation_bound_rel"]``), f ~ ||R u - b||^2 + lam ||d u||^2 + (y^T y - ||b||^2)
+  with R^T b = A^T y: the R u - Q^T y of a QR of A, r rows instead of m; the solvers'
+  tolerances are set to ``options.tol`` (Clarabel tol_gap_abs / rel and tol_feas; SCS
+  eps_abs / rel).
 
 Status: CVXPY's ``optimal`` -> optimal; ``user_limit`` or ``optimal_inaccurate`` at the iteration
 cap -> max_iter, at the time limit -> time_limit, else failed (a near miss is no claim);
@@ -43,7 +44,6 @@ from .base import Result, SolverOptions, trace_point
 NAME = "cvxpy"
 FORMULATIONS = ("reduced-clarabel", "natural-clarabel", "reduced-scs", "natural-scs")
 DEFAULT_FORMULATION = "reduced-clarabel"
-PIVOT_TOL = 1e-14  #: dpstrf's pivot tolerance, relative to the largest diagonal of Q
 INSTALL = "pip install 'polnlos-opt[cvxpy]' (cvxpy, with the Clarabel and SCS solvers)"
 
 
@@ -82,23 +82,21 @@ def _cone_constraints(cp, x, c: int, L: int, rho: float, s0_max: float, constrai
     return cons + [cp.abs(X[:, 1]) <= rho * s0, cp.SOC(s0, X[:, 1:], axis=1)]
 
 
-def _reduced_factor(sc):
-    """(R (r, n), b (r,), constant) with u^T Q u - 2 q^T u + y^T y = ||R u - b||^2 + const."""
+def _reduced_factor(sc, tol: float):
+    """(R (r, n), b (r,), constant, info) with u^T A^T A u - 2 q^T u + y^T y ~
+    ||R u - b||^2 + constant (A^T A ~ R^T R truncated at the tolerance, :mod:`.lowrank`)."""
     import scipy.linalg as sla
-    from scipy.linalg import lapack
 
-    Q = np.array(sc.gram, order="F")
-    n = Q.shape[0]
-    L, piv, rank, info = lapack.dpstrf(Q, tol=PIVOT_TOL * float(np.max(np.diag(Q))), lower=1)
-    if info < 0:
-        raise ValueError(f"dpstrf failed (info {info})")
-    rank = int(rank)
-    perm = np.asarray(piv, int) - 1
-    Lr = np.tril(L)[:, :rank]  # P^T Q P = Lr Lr^T
-    R = np.zeros((rank, n))
-    R[:, perm] = Lr.T
-    b = sla.solve_triangular(Lr[:rank, :rank], sc.Aty[perm][:rank], lower=True)
-    return R, b, float(sc.yty - b @ b)
+    from .lowrank import capped_factor, trace_tolerance
+
+    u0 = np.tile([0.5] + [0.0] * (sc.constraints.c - 1), sc.n // sc.constraints.c)
+    trace_tol = trace_tolerance(sc, u0, tol)
+    R, remainder = capped_factor(sc, trace_tol, 1.0)
+    if R is None or R.shape[0] == 0:
+        raise ValueError("the Gram factor has rank 0")
+    b = sla.lstsq(R.T, sc.Aty)[0]  # R^T b = q (q lies in the row space of A)
+    return R, b, float(sc.yty - b @ b), {"rank": int(R.shape[0]), "remainder_trace": remainder,
+                                          "trace_tol": trace_tol}
 
 
 def _settings(solver: str, options: SolverOptions, natural: bool, time_limit: float) -> dict:
@@ -136,10 +134,12 @@ def solve(problem, options: SolverOptions) -> Result:
         const = 0.0
     else:
         sc = problem.scaled
-        R, b, const = _reduced_factor(sc)
-        info["rank"] = int(R.shape[0])
+        R, b, const, factor_info = _reduced_factor(sc, float(options.tol))
+        info.update(factor_info)
         x = cp.Variable(n)
         objective = cp.sum_squares(R @ x - b)
+        if sc.lam > 0:
+            objective = objective + float(sc.lam) * cp.sum_squares(cp.multiply(sc.d, x))
         cons = _cone_constraints(cp, x, c, L, problem.rho_max, 1.0, problem.constraints)
     prob = cp.Problem(cp.Minimize(objective), cons)
     setup = time.perf_counter() - t0
@@ -182,6 +182,11 @@ def solve(problem, options: SolverOptions) -> Result:
     x_out = problem.project(xs) if np.all(np.isfinite(xs)) else xs
     if np.all(np.isfinite(xs)):
         info["projection_shift"] = float(np.max(np.abs(x_out - xs)) / problem.I_max)
+        if not natural:
+            from .lowrank import truncation_bound
+
+            info.update(truncation_bound(info["remainder_trace"], problem.scaled,
+                                         problem.to_scaled(x_out)))
     return Result(backend=NAME, x=x_out, status=status, iterations=iterations,
                   build_seconds=build, solve_seconds=solve_s,
                   trace=trace_point(problem, x_out, solve_s) if options.trace else [],
