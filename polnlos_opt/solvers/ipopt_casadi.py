@@ -148,8 +148,9 @@ class _IterationMonitor(ca.Callback):
     """IPOPT iteration callback: samples u = x[:n] into a Tracer and enforces the budgets.
 
     Called once per IPOPT iteration (0, 1, ...); asks IPOPT to stop (User_Requested_Stop)
-    once ``max_iter`` iterations are done or ``deadline`` (perf_counter seconds) has passed,
-    recording why in ``stop_reason``. Budgets live here, not in the IPOPT options, so one
+    once ``max_iter`` iterations are done or the next iteration (as long as the longest so
+    far) would end after ``deadline`` (perf_counter seconds), recording why in
+    ``stop_reason``: the limit is honoured from inside, not by the harness's kill. Budgets live here, not in the IPOPT options, so one
     cached nlpsol serves every max_iter / time_limit.
     """
 
@@ -162,6 +163,7 @@ class _IterationMonitor(ca.Callback):
     def reset(self, tracer: Tracer | None, max_iter: int, deadline: float) -> None:
         self.tracer, self.max_iter, self.deadline = tracer, max_iter, deadline
         self.iteration, self.stop_reason = -1, None
+        self.last_call, self.longest_step = None, 0.0
 
     def get_n_in(self):
         return ca.nlpsol_n_out()
@@ -189,9 +191,13 @@ class _IterationMonitor(ca.Callback):
         self.iteration += 1
         if self.tracer is not None and self.tracer.enabled:
             self.tracer.maybe(self.iteration, np.asarray(arg[0], float).ravel()[:self.n])
+        now = time.perf_counter()
+        if self.last_call is not None:
+            self.longest_step = max(self.longest_step, now - self.last_call)
+        self.last_call = now
         if self.iteration >= self.max_iter:
             self.stop_reason = "max_iter"
-        elif time.perf_counter() >= self.deadline:
+        elif now + self.longest_step >= self.deadline:  # the next iteration would overrun
             self.stop_reason = "time_limit"
         return [1 if self.stop_reason else 0]
 
@@ -449,9 +455,17 @@ def solve(problem, options: SolverOptions) -> Result:
     x_raw = problem.from_scaled(u_raw)
     finite = bool(np.all(np.isfinite(x_raw)))
     x = problem.project(x_raw) if finite else x_raw
-    if finite:
+    if mapped != "optimal":  # a stopped or failed run returns its best (projected) sample
+        samples = [problem.project(problem.from_scaled(u)) for _, u in tracer.samples]
+        samples = [v for v in samples if np.all(np.isfinite(v))]
+        best = min(samples, key=problem.objective, default=None)
+        if best is not None and (not finite or problem.objective(best) < problem.objective(x)):
+            x, finite = best, True
+            info["returned"] = "best sampled iterate (projected)"
+    if np.all(np.isfinite(x_raw)):
         info["ipopt_max_violation"] = problem.max_violation(x_raw)
         info["projection_shift"] = float(np.max(np.abs(x - x_raw)) / problem.I_max)
+    if finite:
         tracer.add(problem.to_scaled(x))
     if formulation == "factor" and finite:
         info.update(truncation_bound(info["remainder_trace"], sc, problem.to_scaled(x)))
