@@ -91,7 +91,7 @@ def _reduced_factor(sc, tol: float):
 
     u0 = np.tile([0.5] + [0.0] * (sc.constraints.c - 1), sc.n // sc.constraints.c)
     trace_tol = trace_tolerance(sc, u0, tol)
-    R, remainder = capped_factor(sc, trace_tol, 1.0)
+    R, remainder = capped_factor(sc, trace_tol, 1.0, high_rank=True)
     if R is None or R.shape[0] == 0:
         raise ValueError("the Gram factor has rank 0")
     b = sla.lstsq(R.T, sc.Aty)[0]  # R^T b = q (q lies in the row space of A)

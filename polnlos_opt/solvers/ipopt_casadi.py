@@ -111,9 +111,10 @@ FORMULATIONS = {"factor-perspective": ("factor", "perspective"),
                 "dense-squared": ("dense", "squared")}
 DEFAULT_FORMULATION = "factor-perspective"
 CONE_FORMS = ("squared", "perspective")
-#: the factor form is used while its rank is <= this share of n (else the dense Hessian): MUMPS
-#: eliminates u first, leaving a dense r x r front (r^3 / 3 flops) instead of n x n
-FACTOR_MAX_SHARE = 0.8
+#: the factor form is used while its rank is <= this share of n and <= lowrank.GREEDY_MAX_RANK
+#: (else the dense Hessian): measured on glossy-close (rank ~2000 of 2700 at tol 1e-7) the
+#: factor's LAPACK factorisation and CasADi build took > 30 s on the loaded machine
+FACTOR_MAX_SHARE = 0.25
 OWN_EXTRA = ("x0", "rank_tol", "tv_form")
 #: barrier rules of the perspective cone, tried in turn while one fails (neither a success
 #: nor a budget stop) and time remains. Measured: on the thesis scene the adaptive rule drives

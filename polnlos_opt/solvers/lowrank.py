@@ -74,10 +74,13 @@ def lapack_factor(G: np.ndarray, trace_tol: float) -> tuple[np.ndarray, float]:
     return W, min((n - rank) * pivot_tol, computed)
 
 
-def capped_factor(sc, trace_tol: float, max_share: float):
-    """(W, remainder trace) of A^T A at ``trace_tol`` if its rank is <= max_share n, else
-    (None, remainder): a factor of higher rank saves nothing over Q itself."""
+def capped_factor(sc, trace_tol: float, max_share: float, *, high_rank: bool = False):
+    """(W, remainder trace) of A^T A at ``trace_tol`` if its rank is <= max_share n (and, unless
+    ``high_rank``, <= GREEDY_MAX_RANK), else (None, remainder): a factor of higher rank saves
+    nothing over Q itself. ``high_rank`` finishes a high rank with LAPACK's blocked code."""
     cap = max(1, int(max_share * sc.n))
+    if not high_rank:
+        cap = min(cap, GREEDY_MAX_RANK)
     G = data_gram(sc)
     W, remainder = pivoted_cholesky(G, trace_tol, min(cap + 1, GREEDY_MAX_RANK))
     if remainder > trace_tol and W.shape[0] < cap + 1:  # a high rank: LAPACK's blocked code
