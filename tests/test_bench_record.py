@@ -31,7 +31,8 @@ def test_columns_are_the_record_fields_in_the_legacy_order():
     assert record.RESULT_COLUMNS[:n] == LEGACY_RESULT_COLUMNS
     assert record.RESULT_COLUMNS[n:] == ["reference_certified_gap", "verdict", "verdict_low",
                                          "verdict_mid", "verdict_high", "lower_bound",
-                                         "ess_per_second", "coverage_90", "rhat_max", "converged"]
+                                         "ess_per_second", "coverage_90", "rhat_max", "converged",
+                                         "formulation"]
     assert record.TRACE_COLUMNS == ["run_id", "attempt", "backend", "problem_key", "k", "seconds",
                                     "objective", "max_violation", "relative_gap", "relative_error"]
     assert record.REFERENCE_COLUMNS == ["problem_key", "scenario", "status", "objective",

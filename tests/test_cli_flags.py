@@ -64,7 +64,9 @@ def test_top_level_help_lists_every_command_with_a_line():
 def test_backend_choices_are_the_registry_and_problem_flag_is_described():
     sub = _subparsers(build_parser())
     backend = next(a for a in sub["solve"]._actions if a.dest == "backend")
-    assert list(backend.choices) == list(BACKENDS)
+    # NAME[:FORMULATION]: every registry name is listed in the help and checked on use
+    assert all(name in backend.help for name in BACKENDS)
+    assert main(["solve", "--backend", "no-such-backend"]) == 2
     problem = next(a for a in sub["export-problem"]._actions if a.dest == "problem")
     assert "export" in problem.help and "solve" not in problem.help
 
