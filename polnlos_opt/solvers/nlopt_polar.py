@@ -17,8 +17,8 @@ to leave. Hence:
 * ridge start: u_r = (Q + mu I)^-1 q (mu = :data:`RIDGE`, scaled units; Woodbury through the
   factor), projected onto K and mapped back (|phi| shrunk to :data:`START_SHRINK`, so no pixel
   starts on the surface's flat radial direction; pixels projected to the apex start there,
-  and the restarts decide whether they leave: measured on thesis-32, a floor t >= 1e-3
-  instead cost 4x the evaluations);
+  and the restarts decide whether they leave. Measured on thesis-32: a floor t >= 1e-3
+  instead cost 1.7x the evaluations, and a ridge of 1e-4 x mean diag Q (far weaker) 5x;
 * Gauss-Newton scaling: every variable is scaled by 1 / sqrt of the diagonal of J^T Q J at the
   start (J the map's Jacobian), so LBFGS's first metric is the right one per pixel;
 * restarts at the apex: after each LBFGS round the convex problem's optimality conditions are
