@@ -123,15 +123,16 @@ def solve(task: dict, send) -> dict:
         out["certificate"] = _certify_reference(problem, task, None, 0.0)
         return out
     f_ref = task.get("f_ref")
+    streaming = [0.0]  #: seconds spent streaming samples: not the backend's time
     if not is_reference:
-        _stream_trace(problem, f_ref, send)
+        _stream_trace(problem, f_ref, send, streaming)
     send({"event": "started"})
     t0 = time.perf_counter()
     try:
         res = backends.run(problem, task["backend_name"], options)
     finally:
         set_trace_sink(None)
-    seconds = time.perf_counter() - t0
+    seconds = time.perf_counter() - t0 - streaming[0]
     send({"event": "solved", "seconds": seconds})
     out = {"status": res.status, "message": res.message, "iterations": int(res.iterations),
            "seconds": seconds, "build_seconds": float(res.build_seconds),
@@ -161,16 +162,19 @@ def solve(task: dict, send) -> dict:
     return out
 
 
-def _stream_trace(problem, f_ref, send) -> None:
-    """Install a trace sink that sends each sample as a ``trace`` event (a trace row)."""
+def _stream_trace(problem, f_ref, send, spent: list) -> None:
+    """Install a trace sink that sends each sample as a ``trace`` event (a trace row),
+    adding the seconds it takes to ``spent[0]`` (subtracted from the run's time)."""
     yty = float(problem.y @ problem.y)
 
     def sink(seconds: float, u) -> None:
+        t = time.perf_counter()
         x = problem.from_scaled(u)
         if np.all(np.isfinite(x)):
             sample = (seconds, problem.objective(x), problem.max_violation(x),
                       problem.relative_error(x))
             send({"event": "trace", "row": trace_rows([sample], f_ref, yty)[0]})
+        spent[0] += time.perf_counter() - t
 
     set_trace_sink(sink)
 
