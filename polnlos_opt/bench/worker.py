@@ -136,7 +136,8 @@ def solve(task: dict, send) -> dict:
     send({"event": "solved", "seconds": seconds})
     out = {"status": res.status, "message": res.message, "iterations": int(res.iterations),
            "seconds": seconds, "build_seconds": float(res.build_seconds),
-           "solve_seconds": float(res.solve_seconds), "formulation": res.formulation}
+           "solve_seconds": max(float(res.solve_seconds) - streaming[0], 0.0),
+           "formulation": res.formulation}
     if np.all(np.isfinite(res.x)):
         ev = problem.evaluate(res.x, f_ref)
         out.update(objective=ev["objective"], max_violation=ev["max_violation"],
