@@ -32,7 +32,7 @@ def test_columns_are_the_record_fields_in_the_legacy_order():
     assert record.RESULT_COLUMNS[n:] == ["reference_certified_gap", "verdict", "verdict_low",
                                          "verdict_mid", "verdict_high", "lower_bound",
                                          "ess_per_second", "coverage_90", "rhat_max", "converged",
-                                         "regulariser", "weight_rule", "weight",
+                                         "formulation", "regulariser", "weight_rule", "weight",
                                          "weight_rule_seconds", "calibrated"]
     assert record.TRACE_COLUMNS == ["run_id", "attempt", "backend", "problem_key", "k", "seconds",
                                     "objective", "max_violation", "relative_gap", "relative_error"]
