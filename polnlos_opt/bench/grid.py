@@ -46,6 +46,7 @@ class ProblemSpec:
     tikhonov: str
     regulariser: str = ""  #: "" = Tikhonov at lam (files without grid.regularisers)
     weight: float | str | None = None  #: a relative number or a rule (None: lam)
+    weight_grid: tuple | None = None  #: (lo, hi, count) a rule tries (None: its default)
 
     @property
     def scenario(self) -> str:
@@ -63,11 +64,12 @@ class ProblemSpec:
                 "seed": self.seed, "lam": self.lam, "constraints": self.constraints,
                 "camera_noise": self.camera_noise, "frames": self.frames, "tikhonov": self.tikhonov,
                 "black_level": self.black_level, "regulariser": self.regulariser,
-                "weight": self.weight}
+                "weight": self.weight,
+                "weight_grid": list(self.weight_grid) if self.weight_grid else None}
 
 
 def regulariser_axis(bench: Benchmark, scene_label: str, model: str) -> list:
-    """(regulariser, weight, lam) of the grid for one scene and model: ("", None, lam) for
+    """(regulariser, weight, lam, weight grid) of the grid for one scene and model: ("", None, lam, None) for
     every lam of a file without ``grid.regularisers`` (and for "tikhonov" at a number: the
     problem keys of the plain Tikhonov grid are unchanged); otherwise each applicable
     regulariser at each of its weights, lam the weight (Tikhonov at a number), NaN (Tikhonov
@@ -77,19 +79,20 @@ def regulariser_axis(bench: Benchmark, scene_label: str, model: str) -> list:
     from ..problem.regularisation import REGULARISERS, TV_LAM
 
     if not bench.regularisers:
-        return [("", None, lam) for lam in bench.lams]
+        return [("", None, lam, None) for lam in bench.lams]
     out = []
     for r in bench.regularisers:
         if not r.applies(scene_label, model):
             continue
         tikhonov = REGULARISERS[r.name].kind == "lam"
         for w in (r.weights or tuple(bench.lams)):
+            grid = r.weight_grid if isinstance(w, str) else None
             if r.name == "tikhonov" and not isinstance(w, str):
-                out.append(("", None, float(w)))
+                out.append(("", None, float(w), None))
             elif tikhonov:
-                out.append((r.name, w, float(w) if not isinstance(w, str) else math.nan))
+                out.append((r.name, w, float(w) if not isinstance(w, str) else math.nan, grid))
             else:
-                out.append((r.name, w, TV_LAM))
+                out.append((r.name, w, TV_LAM, grid))
     return list(dict.fromkeys(out))
 
 
@@ -122,7 +125,7 @@ def expand(bench: Benchmark) -> tuple[dict, list]:
                                  "frames": bench.frames})
                 for image in bench.images:
                     for noise in bench.noise_levels:
-                        for reg, weight, lam in regulariser_axis(bench, sc.label, model):
+                        for reg, weight, lam, wgrid in regulariser_axis(bench, sc.label, model):
                             for cons in bench.constraints:
                                 for seed in bench.seeds:
                                     random = noise > 0 or bench.camera_noise
@@ -134,13 +137,16 @@ def expand(bench: Benchmark) -> tuple[dict, list]:
                                               "data": DATA_ID}
                                     if reg:
                                         fields.update(regulariser=reg, weight=weight)
+                                    if wgrid:
+                                        fields["weight_grid"] = list(wgrid)
                                     key = _hash(fields)
                                     ps = problems.setdefault(key, ProblemSpec(
                                         key=key, ltm_key=ltm_key, scene=sc, scene_hash=h,
                                         model=model, image=image, black_level=bl, noise=noise,
                                         seed=pseed, lam=lam, constraints=cons,
                                         camera_noise=bench.camera_noise, frames=bench.frames,
-                                        tikhonov=bench.tikhonov, regulariser=reg, weight=weight))
+                                        tikhonov=bench.tikhonov, regulariser=reg, weight=weight,
+                                        weight_grid=wgrid))
                                     for tier in bench.tiers:
                                         for b in bench.backends:
                                             if not b.scheduled(sc.label, model):

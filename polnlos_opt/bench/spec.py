@@ -34,7 +34,8 @@ tikhonov-all, tv, tv-s012). A plain name takes the weights ``lams`` (Tikhonov) o
 ``["quasi-optimality"]`` (TV); a table sets its own weight axis and where it applies::
 
     regularisers = ["tikhonov", { name = "tv", weights = ["quasi-optimality", 1e-5],
-                                  scenes = ["glossy-close"], models = ["linear"] }]
+                                  scenes = ["glossy-close"], models = ["linear"],
+                                  weight_grid = [1e-7, 1e-4, 7] }]
 
 A weight is a relative number >= 0 or a rule (quasi-optimality, l-curve, discrepancy, or
 oracle, which uses the truth). A rule is evaluated once per problem when the problem is
@@ -42,7 +43,8 @@ built (the prepare task: admm search solves, each capped at the benchmark's ``ti
 outside every timed solve; its chosen weight and its time are recorded in every run row
 (``regulariser``, ``weight_rule``, ``weight``, ``weight_rule_seconds``). A TV problem keeps
 the small Tikhonov term ``TV_LAM`` beside TV. ``scenes`` / ``models`` restrict the
-regulariser to those scene labels and models (empty: everywhere).
+regulariser to those scene labels and models (empty: everywhere); ``weight_grid`` is the
+(lo, hi, count) geometric grid a rule tries (default: ``DEFAULT_GRIDS`` of the weight kind).
 
 or, instead of the ``backends`` list, one table per backend (keys: name, label, tol,
 max_iter, time_limit, trace, extra; and ``module`` = "file.py" or "pkg.mod", custom
@@ -87,7 +89,7 @@ _TOP_KEYS = {"name", "description", "time_limit", "reference_time_limit", "tier"
 _GRID_KEYS = ("scenes", "models", "images", "black_levels", "noise_levels", "lams",
               "constraints", "seeds")
 _OPTIONAL_GRID_KEYS = ("regularisers",)
-_REGULARISER_KEYS = {"name", "weights", "scenes", "models"}
+_REGULARISER_KEYS = {"name", "weights", "weight_grid", "scenes", "models"}
 _BACKEND_KEYS = {"name", "label", "module", "tol", "max_iter", "time_limit", "trace", "extra",
                  "scenes", "models"}
 _SCENE_KEYS = {"scene", "label", "rho_max", "wall", "monitor", "camera", "ambient", "occluder",
@@ -158,6 +160,7 @@ class RegulariserSpec:
     weights: tuple  #: relative numbers or rule names; () for "tikhonov": the grid's lams
     scenes: tuple = ()
     models: tuple = ()
+    weight_grid: tuple | None = None  #: (lo, hi, count) a rule tries (None: DEFAULT_GRIDS)
 
     def applies(self, scene_label: str, model: str) -> bool:
         return ((not self.scenes or scene_label in self.scenes)
@@ -442,7 +445,16 @@ def _regulariser_specs(grid: dict, scenes: list, models: list) -> list:
             if bad:
                 raise BenchmarkError(f"{where}.{key}: {bad} not in the grid's {key} {allowed}")
             only[key] = tuple(v)
-        out.append(RegulariserSpec(name=name, weights=ws, **only))
+        grid_spec = None
+        if "weight_grid" in entry:
+            g = entry["weight_grid"]
+            if (not isinstance(g, list) or len(g) != 3 or any(isinstance(v, bool) for v in g)
+                    or not all(isinstance(v, (int, float)) for v in g) or not isinstance(g[2], int)
+                    or not (0 < g[0] < g[1] and math.isfinite(g[1]) and g[2] >= 3)):
+                raise BenchmarkError(f"{where}.weight_grid: expected [lo, hi, count] with "
+                                     f"0 < lo < hi and an integer count >= 3, got {g!r}")
+            grid_spec = (float(g[0]), float(g[1]), int(g[2]))
+        out.append(RegulariserSpec(name=name, weights=ws, weight_grid=grid_spec, **only))
     keys = [(r.name, r.weights, r.scenes, r.models) for r in out]
     if len(set(keys)) != len(keys):
         raise BenchmarkError("grid.regularisers: repeated entries")

@@ -95,8 +95,9 @@ def prepare(task: dict, send) -> dict:
                 from ..solvers.weight_search import regularised_problem
 
                 lam = pt["lam"] if pt["lam"] == pt["lam"] else None
+                grid = tuple(pt["weight_grid"]) if pt.get("weight_grid") else None
                 p, _ = regularised_problem(
-                    build, pt["regulariser"], pt["weight"], lam=lam,
+                    build, pt["regulariser"], pt["weight"], lam=lam, grid=grid,
                     time_limit=float(task.get("rule_time_limit", 30.0)))
             else:
                 p = build(lam=pt["lam"])
