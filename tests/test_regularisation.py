@@ -149,11 +149,17 @@ def test_benchmark_regulariser_axis_is_validated():
     plain = benchmark_from_dict({**BENCH, "grid": {k: v for k, v in BENCH["grid"].items()
                                                    if k != "regularisers"}})
     assert {r.run_id for r in expand(plain)[1]} <= {r.run_id for r in runs}  # keys unchanged
+    gridded = benchmark_from_dict({**BENCH, "grid": {**BENCH["grid"], "regularisers": [
+        {"name": "tv", "weights": ["l-curve"], "weight_grid": [1e-6, 1e-4, 5]}]}})
+    (ps,) = expand(gridded)[0].values()
+    assert ps.weight_grid == (1e-6, 1e-4, 5) and ps.task_fields()["weight_grid"] == [1e-6, 1e-4, 5]
     for reg, match in (("foo", "unknown regulariser"), ({"name": "tv", "weights": [-1.0]}, "weights"),
                        ({"name": "tv", "weights": ["1e-5"]}, "neither a number nor a rule"),
                        ({"name": "tv", "weights": []}, "empty"),
                        ({"name": "tv", "scenes": ["nosuch"]}, "scenes"),
-                       ({"name": "tv", "weight": [1e-5]}, "unknown key")):
+                       ({"name": "tv", "weight": [1e-5]}, "unknown key"),
+                       ({"name": "tv", "weight_grid": [1e-4, 1e-6, 4]}, "weight_grid"),
+                       ({"name": "tv", "weight_grid": [1e-6, 1e-4, 2.5]}, "weight_grid")):
         bad = {**BENCH, "grid": {**BENCH["grid"], "regularisers": [reg]}}
         with pytest.raises(BenchmarkError, match=match):
             benchmark_from_dict(bad)
