@@ -287,7 +287,7 @@ def write_rule(out_dir, fields: dict) -> list:
     ``out_dir`` when a rule chose the weight; returns the paths written."""
     import json
 
-    from ..problem.regularisation import RuleOutcome, plot_rule
+    from ..problem.regularisation import plot_rule
 
     rule = fields.get("rule")
     if rule is None:
@@ -296,10 +296,7 @@ def write_rule(out_dir, fields: dict) -> list:
     tmp = out / "weight_rule.json.tmp"
     tmp.write_text(json.dumps(fields, indent=1, allow_nan=False, default=str))
     tmp.replace(out / "weight_rule.json")
-    curve = RuleOutcome(rule["rule"], rule["kind"], rule["weight"], np.zeros(0), rule["weights"],
-                        [np.nan if c is None else c for c in rule["criterion"]], [], [],
-                        rule["seconds"], rule["solves"], rule["interior"], rule["uses_truth"])
-    plot_rule(curve, out / "weight_rule.png",
+    plot_rule(rule, out / "weight_rule.png",
               f"{fields['regulariser']}: {rule['label']}, chosen {rule['weight']:.3g}")
     return [str(out / "weight_rule.json"), str(out / "weight_rule.png")]
 

@@ -249,9 +249,9 @@ def choose_weight(problem: Problem, kind: str, rule: str, solve: Callable[[Probl
                        statuses() if statuses else [], errors)
 
 
-def plot_rule(outcome: RuleOutcome, path, title: str = "") -> None:
-    """A small figure of the rule's criterion over the weights tried, the choice marked
-    (PNG at ``path``, written atomically)."""
+def plot_rule(summary: dict, path, title: str = "") -> None:
+    """A small figure of a rule's criterion over the weights tried, the choice marked (PNG at
+    ``path``, written atomically); ``summary`` is :meth:`RuleOutcome.summary`."""
     import os
 
     import matplotlib
@@ -259,19 +259,19 @@ def plot_rule(outcome: RuleOutcome, path, title: str = "") -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    w = np.asarray(outcome.weights, float)
-    c = np.asarray(outcome.criterion, float)
+    w = np.asarray(summary["weights"], float)
+    c = np.asarray([np.nan if v is None else v for v in summary["criterion"]], float)
     ok = np.isfinite(c)
     fig, ax = plt.subplots(figsize=(4.2, 3.0))
     ax.plot(w[ok], c[ok], "o-", color="C0")
-    ax.axvline(outcome.weight, color="C3", ls="--", lw=1,
-               label=f"chosen {outcome.weight:.3g}")
+    ax.axvline(summary["weight"], color="C3", ls="--", lw=1,
+               label=f"chosen {summary['weight']:.3g}")
     ax.set_xscale("log")
-    if outcome.rule in ("quasi-optimality", "discrepancy", "oracle") and np.all(c[ok] > 0):
+    if summary["rule"] != "l-curve" and np.all(c[ok] > 0):
         ax.set_yscale("log")
-    ax.set_xlabel(f"relative {'TV weight' if outcome.kind == 'tv_weight' else 'lam'}")
-    ax.set_ylabel(outcome.rule + (" (truth)" if outcome.uses_truth else ""))
-    ax.set_title(title or f"{outcome.rule}: {outcome.criterion_name}", fontsize=7)
+    ax.set_xlabel(f"relative {'TV weight' if summary['kind'] == 'tv_weight' else 'lam'}")
+    ax.set_ylabel(summary["rule"] + (" (truth)" if summary["uses_truth"] else ""))
+    ax.set_title(title or f"{summary['rule']}: {summary['criterion_name']}", fontsize=7)
     ax.legend(fontsize=7)
     fig.tight_layout()
     tmp = f"{path}.tmp.png"
