@@ -24,10 +24,17 @@ does, and is labelled as such everywhere it is reported: it is the yardstick a r
 by, never available on photographs. Grid rules solve the problem at each weight of a geometric
 grid (:data:`DEFAULT_GRIDS`, per weight kind); :func:`choose_weight` returns the chosen weight
 and the rule's criterion over the weights tried (:class:`RuleOutcome`: the curve that is
-printed, saved and plotted). Measured on glossy-close (results/tv/README.md): quasi-optimality
-within 2-5% of the oracle's error on the smiley and equal to it on the bar over five seeds,
-the L-curve within 4-9%, the discrepancy principle up to 1.76x (model mismatch counts as
-noise there).
+printed, saved and plotted).
+
+Quasi-optimality here is the *largest interior local minimum* of the relative steps
+||x(w_k) - x(w_k+1)|| / ||x(w_k)|| (the global minimum when there is none): on a constrained
+problem the steps also vanish at the low end of a wide grid, where the regulariser stops
+acting, and the relative form keeps the shrinking of x at large weights from reading as
+stability (:func:`~polnlos_opt.problem.weights.quasi_optimal_weight`). Measured
+(results/tv/README.md, the global form, glossy-close over five seeds): quasi-optimality within
+2-5% of the oracle's error on the smiley and equal to it on the bar, the L-curve within 4-9%,
+the discrepancy principle up to 1.76x (model mismatch counts as noise there); the shipped form
+in results/tv_floor.md.
 """
 
 from __future__ import annotations
