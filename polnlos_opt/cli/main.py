@@ -236,7 +236,10 @@ def problem_and_rule(args):
             raise CLIError(f"--weight {weight}: a rule needs the problem built from --scene "
                            f"(a problem file is solved at its own weights)")
         from ..problem.weights import reweighted
-        return reweighted(p, kind, weight), None
+        q = reweighted(p, kind, weight)
+        q.meta.update(regulariser=q.meta.get("regulariser") or ("tv" if p.has_tv else "tikhonov"),
+                      weight_rule="number", weight_relative=weight, weight_rule_seconds=0.0)
+        return q, None
     from ..solvers.weight_search import regularised_problem
 
     name, weight, lam = resolve_weight(args)
