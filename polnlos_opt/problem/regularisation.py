@@ -26,8 +26,9 @@ grid (:data:`DEFAULT_GRIDS`, per weight kind); :func:`choose_weight` returns the
 and the rule's criterion over the weights tried (:class:`RuleOutcome`: the curve that is
 printed, saved and plotted).
 
-Quasi-optimality here is the *largest interior local minimum* of the relative steps
-||x(w_k) - x(w_k+1)|| / ||x(w_k)|| (the global minimum when there is none): on a constrained
+Quasi-optimality here is the largest weight at a local minimum of the relative steps
+||x(w_k) - x(w_k+1)|| / ||x(w_k)|| above the first step (the global minimum when there is
+none): on a constrained
 problem the steps also vanish at the low end of a wide grid, where the regulariser stops
 acting, and the relative form keeps the shrinking of x at large weights from reading as
 stability (:func:`~polnlos_opt.problem.weights.quasi_optimal_weight`). Measured
@@ -78,8 +79,8 @@ DEFAULT_RULE = "quasi-optimality"
 #: weight kind -> (lo, hi, count) of the geometric grid the grid rules solve on
 DEFAULT_GRIDS = {"lam": (1e-9, 1e-3, 13), "tv_weight": (1e-7, 1e-4, 7)}
 #: what each rule's criterion is, for tables and plots
-CRITERIA = {"quasi-optimality": "||x(w_k) - x(w_k+1)|| / ||x(w_k)|| (largest interior "
-                                "local minimum)",
+CRITERIA = {"quasi-optimality": "||x(w_k) - x(w_k+1)|| / ||x(w_k)|| (largest-weight local "
+                                "minimum above the first step)",
             "l-curve": "curvature of (log ||Ax-y||^2, log R(x)) (maximised)",
             "discrepancy": "||Ax-y||^2 / (tau sum noise_std^2) (target 1)",
             "oracle": "relative s0 error against the TRUTH (minimised; not a rule)"}

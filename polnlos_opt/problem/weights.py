@@ -190,17 +190,19 @@ def quasi_optimal_weight(kind: str, curve: list[CurvePoint], *,
     """The quasi-optimality choice on a weight curve (module docstring): w_k with the smallest
     ||x_k - x_k+1||; ``bracketed`` is False when it is an end of the grid.
 
-    ``interior``: the largest weight at an *interior local minimum* of the steps instead
-    (the global minimum when there is none): the most regularised of the stable solutions.
-    On a constrained problem the steps also vanish at the low end of a wide grid for a reason
+    ``interior``: the largest weight at a *local minimum* of the steps above the first
+    (steps k >= 1; the last step counts when it is below its left neighbour), the global
+    minimum when there is none: the most regularised of the stable solutions. On a
+    constrained problem the steps also vanish at the low end of a wide grid for a reason
     other than stability: there the regulariser no longer acts (x(w) tends to the constrained
-    least-squares answer), and the global minimum then sits at the grid's end. ``relative``:
-    the steps divided by ||x_k||, so that the shrinking of x(w) at large weights does not
-    read as stability."""
+    least-squares answer), and the global minimum then sits at the grid's low end.
+    ``relative``: the steps divided by ||x_k||, so that the shrinking of x(w) at large
+    weights does not read as stability."""
     steps = [quasi_step(curve, k, relative) for k in range(len(curve) - 1)]
     if interior:
-        local = [k for k in range(1, len(steps) - 1)
-                 if steps[k] <= steps[k - 1] and steps[k] <= steps[k + 1]]
+        last = len(steps) - 1
+        local = [k for k in range(1, len(steps))
+                 if steps[k] <= steps[k - 1] and (k == last or steps[k] <= steps[k + 1])]
         if local:
             return _choice(kind, curve, max(local))
     return _choice(kind, curve, int(np.argmin(steps)))
