@@ -166,3 +166,11 @@ def test_tv_floor(tmp_path):
     assert set(rows) == {"honest", "ltm-subdivide-2"}
     assert float(rows["ltm-subdivide-2"]["model_mismatch"]) < float(rows["honest"]["model_mismatch"])
     assert (tmp_path / "tv_floor.md").stat().st_size > 0
+
+
+def test_tv_goal(tmp_path):
+    import json
+
+    run("tv_goal", tmp_path, "--images", "bar")
+    (row,) = json.loads((tmp_path / "tv_goal.json").read_text())["rows"]
+    assert row["rule_error"] >= row["oracle_error"] > 0 and len(row["criterion"]) == 3
