@@ -223,3 +223,11 @@ def test_bench_samplers(tmp_path):
     for name in ("myula", "mala"):  # converged, or refused with the pilot's projection
         assert by[name]["converged"] == "True" or "projected" in by[name]["reason"]
     assert (tmp_path / "maps_tiny_skrock.png").exists()
+
+
+def test_tv_goal(tmp_path):
+    import json
+
+    run("tv_goal", tmp_path, "--images", "bar")
+    (row,) = json.loads((tmp_path / "tv_goal.json").read_text())["rows"]
+    assert row["rule_error"] >= row["oracle_error"] > 0 and len(row["criterion"]) == 3

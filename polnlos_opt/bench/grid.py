@@ -54,6 +54,7 @@ class ProblemSpec:
     tikhonov: str
     regulariser: str = ""  #: "" = Tikhonov at lam (files without grid.regularisers)
     weight: float | str | None = None  #: a relative number or a rule (None: lam)
+    weight_grid: tuple | None = None  #: (lo, hi, count) a rule tries (None: its default)
     data: str = "physics"  #: Benchmark.data
     mitsuba_spp: int = 512  #: Benchmark.mitsuba_spp
 
@@ -73,11 +74,13 @@ class ProblemSpec:
                 "seed": self.seed, "lam": self.lam, "constraints": self.constraints,
                 "camera_noise": self.camera_noise, "frames": self.frames, "tikhonov": self.tikhonov,
                 "black_level": self.black_level, "regulariser": self.regulariser,
-                "weight": self.weight, "data": self.data, "mitsuba_spp": self.mitsuba_spp}
+                "weight": self.weight,
+                "weight_grid": list(self.weight_grid) if self.weight_grid else None,
+                "data": self.data, "mitsuba_spp": self.mitsuba_spp}
 
 
 def regulariser_axis(bench: Benchmark, scene_label: str, model: str) -> list:
-    """(regulariser, weight, lam) of the grid for one scene and model: ("", None, lam) for
+    """(regulariser, weight, lam, weight grid) of the grid for one scene and model: ("", None, lam, None) for
     every lam of a file without ``grid.regularisers`` (and for "tikhonov" at a number: the
     problem keys of the plain Tikhonov grid are unchanged); otherwise each applicable
     regulariser at each of its weights, lam the weight (Tikhonov at a number), NaN (Tikhonov
@@ -87,19 +90,20 @@ def regulariser_axis(bench: Benchmark, scene_label: str, model: str) -> list:
     from ..problem.regularisation import REGULARISERS, TV_LAM
 
     if not bench.regularisers:
-        return [("", None, lam) for lam in bench.lams]
+        return [("", None, lam, None) for lam in bench.lams]
     out = []
     for r in bench.regularisers:
         if not r.applies(scene_label, model):
             continue
         tikhonov = REGULARISERS[r.name].kind == "lam"
         for w in (r.weights or tuple(bench.lams)):
+            grid = r.weight_grid if isinstance(w, str) else None
             if r.name == "tikhonov" and not isinstance(w, str):
-                out.append(("", None, float(w)))
+                out.append(("", None, float(w), None))
             elif tikhonov:
-                out.append((r.name, w, float(w) if not isinstance(w, str) else math.nan))
+                out.append((r.name, w, float(w) if not isinstance(w, str) else math.nan, grid))
             else:
-                out.append((r.name, w, TV_LAM))
+                out.append((r.name, w, TV_LAM, grid))
     return list(dict.fromkeys(out))
 
 
@@ -132,7 +136,7 @@ def expand(bench: Benchmark) -> tuple[dict, list]:
                                  "frames": bench.frames})
                 for image in bench.images:
                     for noise in bench.noise_levels:
-                        for reg, weight, lam in regulariser_axis(bench, sc.label, model):
+                        for reg, weight, lam, wgrid in regulariser_axis(bench, sc.label, model):
                             for cons in bench.constraints:
                                 for seed in bench.seeds:
                                     random = noise > 0 or bench.camera_noise
@@ -144,6 +148,8 @@ def expand(bench: Benchmark) -> tuple[dict, list]:
                                               "data": data_id(bench)}
                                     if reg:
                                         fields.update(regulariser=reg, weight=weight)
+                                    if wgrid:
+                                        fields["weight_grid"] = list(wgrid)
                                     key = _hash(fields)
                                     ps = problems.setdefault(key, ProblemSpec(
                                         key=key, ltm_key=ltm_key, scene=sc, scene_hash=h,
@@ -151,7 +157,8 @@ def expand(bench: Benchmark) -> tuple[dict, list]:
                                         seed=pseed, lam=lam, constraints=cons,
                                         camera_noise=bench.camera_noise, frames=bench.frames,
                                         tikhonov=bench.tikhonov, regulariser=reg, weight=weight,
-                                        data=bench.data, mitsuba_spp=bench.mitsuba_spp))
+                                        weight_grid=wgrid, data=bench.data,
+                                        mitsuba_spp=bench.mitsuba_spp))
                                     for tier in bench.tiers:
                                         for b in bench.backends:
                                             if not b.scheduled(sc.label, model):

@@ -249,7 +249,10 @@ def problem_and_rule(args):
             raise CLIError(f"--weight {weight}: a rule needs the problem built from --scene "
                            f"(a problem file is solved at its own weights)")
         from ..problem.weights import reweighted
-        return reweighted(p, kind, weight), None
+        q = reweighted(p, kind, weight)
+        q.meta.update(regulariser=q.meta.get("regulariser") or ("tv" if p.has_tv else "tikhonov"),
+                      weight_rule="number", weight_relative=weight, weight_rule_seconds=0.0)
+        return q, None
     from ..solvers.weight_search import regularised_problem
 
     name, weight, lam = resolve_weight(args)
@@ -305,7 +308,7 @@ def write_rule(out_dir, fields: dict) -> list:
     ``out_dir`` when a rule chose the weight; returns the paths written."""
     import json
 
-    from ..problem.regularisation import RuleOutcome, plot_rule
+    from ..problem.regularisation import plot_rule
 
     rule = fields.get("rule")
     if rule is None:
@@ -314,10 +317,7 @@ def write_rule(out_dir, fields: dict) -> list:
     tmp = out / "weight_rule.json.tmp"
     tmp.write_text(json.dumps(fields, indent=1, allow_nan=False, default=str))
     tmp.replace(out / "weight_rule.json")
-    curve = RuleOutcome(rule["rule"], rule["kind"], rule["weight"], np.zeros(0), rule["weights"],
-                        [np.nan if c is None else c for c in rule["criterion"]], [], [],
-                        rule["seconds"], rule["solves"], rule["interior"], rule["uses_truth"])
-    plot_rule(curve, out / "weight_rule.png",
+    plot_rule(rule, out / "weight_rule.png",
               f"{fields['regulariser']}: {rule['label']}, chosen {rule['weight']:.3g}")
     return [str(out / "weight_rule.json"), str(out / "weight_rule.png")]
 

@@ -24,10 +24,18 @@ does, and is labelled as such everywhere it is reported: it is the yardstick a r
 by, never available on photographs. Grid rules solve the problem at each weight of a geometric
 grid (:data:`DEFAULT_GRIDS`, per weight kind); :func:`choose_weight` returns the chosen weight
 and the rule's criterion over the weights tried (:class:`RuleOutcome`: the curve that is
-printed, saved and plotted). Measured on glossy-close (results/tv/README.md): quasi-optimality
-within 2-5% of the oracle's error on the smiley and equal to it on the bar over five seeds,
-the L-curve within 4-9%, the discrepancy principle up to 1.76x (model mismatch counts as
-noise there).
+printed, saved and plotted).
+
+Quasi-optimality here is the largest weight at a local minimum of the relative steps
+||x(w_k) - x(w_k+1)|| / ||x(w_k)|| above the first step (the global minimum when there is
+none): on a constrained
+problem the steps also vanish at the low end of a wide grid, where the regulariser stops
+acting, and the relative form keeps the shrinking of x at large weights from reading as
+stability (:func:`~polnlos_opt.problem.weights.quasi_optimal_weight`). Measured
+(results/tv/README.md, the global form, glossy-close over five seeds): quasi-optimality within
+2-5% of the oracle's error on the smiley and equal to it on the bar, the L-curve within 4-9%,
+the discrepancy principle up to 1.76x (model mismatch counts as noise there); the shipped form
+in results/tv_floor.md.
 """
 
 from __future__ import annotations
@@ -71,8 +79,8 @@ DEFAULT_RULE = "quasi-optimality"
 #: weight kind -> (lo, hi, count) of the geometric grid the grid rules solve on
 DEFAULT_GRIDS = {"lam": (1e-9, 1e-3, 13), "tv_weight": (1e-7, 1e-4, 7)}
 #: what each rule's criterion is, for tables and plots
-CRITERIA = {"quasi-optimality": "||x(w_k) - x(w_k+1)|| / ||x(w_k)|| (largest interior "
-                                "local minimum)",
+CRITERIA = {"quasi-optimality": "||x(w_k) - x(w_k+1)|| / ||x(w_k)|| (largest-weight local "
+                                "minimum above the first step)",
             "l-curve": "curvature of (log ||Ax-y||^2, log R(x)) (maximised)",
             "discrepancy": "||Ax-y||^2 / (tau sum noise_std^2) (target 1)",
             "oracle": "relative s0 error against the TRUTH (minimised; not a rule)"}
@@ -249,9 +257,9 @@ def choose_weight(problem: Problem, kind: str, rule: str, solve: Callable[[Probl
                        statuses() if statuses else [], errors)
 
 
-def plot_rule(outcome: RuleOutcome, path, title: str = "") -> None:
-    """A small figure of the rule's criterion over the weights tried, the choice marked
-    (PNG at ``path``, written atomically)."""
+def plot_rule(summary: dict, path, title: str = "") -> None:
+    """A small figure of a rule's criterion over the weights tried, the choice marked (PNG at
+    ``path``, written atomically); ``summary`` is :meth:`RuleOutcome.summary`."""
     import os
 
     import matplotlib
@@ -259,19 +267,19 @@ def plot_rule(outcome: RuleOutcome, path, title: str = "") -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    w = np.asarray(outcome.weights, float)
-    c = np.asarray(outcome.criterion, float)
+    w = np.asarray(summary["weights"], float)
+    c = np.asarray([np.nan if v is None else v for v in summary["criterion"]], float)
     ok = np.isfinite(c)
     fig, ax = plt.subplots(figsize=(4.2, 3.0))
     ax.plot(w[ok], c[ok], "o-", color="C0")
-    ax.axvline(outcome.weight, color="C3", ls="--", lw=1,
-               label=f"chosen {outcome.weight:.3g}")
+    ax.axvline(summary["weight"], color="C3", ls="--", lw=1,
+               label=f"chosen {summary['weight']:.3g}")
     ax.set_xscale("log")
-    if outcome.rule in ("quasi-optimality", "discrepancy", "oracle") and np.all(c[ok] > 0):
+    if summary["rule"] != "l-curve" and np.all(c[ok] > 0):
         ax.set_yscale("log")
-    ax.set_xlabel(f"relative {'TV weight' if outcome.kind == 'tv_weight' else 'lam'}")
-    ax.set_ylabel(outcome.rule + (" (truth)" if outcome.uses_truth else ""))
-    ax.set_title(title or f"{outcome.rule}: {outcome.criterion_name}", fontsize=7)
+    ax.set_xlabel(f"relative {'TV weight' if summary['kind'] == 'tv_weight' else 'lam'}")
+    ax.set_ylabel(summary["rule"] + (" (truth)" if summary["uses_truth"] else ""))
+    ax.set_title(title or f"{summary['rule']}: {summary['criterion_name']}", fontsize=7)
     ax.legend(fontsize=7)
     fig.tight_layout()
     tmp = f"{path}.tmp.png"
