@@ -76,7 +76,7 @@ def test_version_and_help_exit_zero(capsys):
     assert capsys.readouterr().out.strip() == f"polnlos {__version__}"
     assert main(["solve", "--help"]) == 0
     out = capsys.readouterr().out
-    assert "(default: clarabel)" in out and "examples:" in out
+    assert "(default: clarabel)" in " ".join(out.split()) and "examples:" in out
 
 
 BAD_FLAGS = [

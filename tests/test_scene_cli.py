@@ -144,7 +144,8 @@ def test_cli_solve_writes_outputs(tmp_path):
     # the reference stops at a tenth of the tier (mid: 1e-7), within its own stated budget
     assert out["reference"]["certified_gap"] <= 1e-7
     assert out["reference"]["seconds"] <= out["reference"]["time_limit"]
-    assert 0 <= out["relative_gap"] <= out["certified_gap"] + 1e-12 and out["tier"] == "mid"
+    # the answer may be the reference itself: its gap is 0 up to rounding
+    assert -1e-12 <= out["relative_gap"] <= out["certified_gap"] + 1e-12 and out["tier"] == "mid"
     x = np.load(tmp_path / "x.npy")
     assert x.shape == (192,)
     assert (tmp_path / "reconstruction.png").stat().st_size > 0
