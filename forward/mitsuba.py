@@ -42,7 +42,10 @@ Limits: Mitsuba's area emitters are Lambertian, so ``monitor.falloff`` must be 0
 otherwise, naming the field); ambient light is added afterwards as in ``simulate_data``. The
 variant is ``scalar_spectral_polarized`` (no LLVM needed; the ``llvm_*`` variants need a libLLVM
 newer than 15). Spectra are flat, so the three sRGB channels agree in expectation and are
-averaged.
+averaged. A seed does not make a rendering bit-reproducible: Mitsuba's scalar renderer gives a
+different Monte Carlo draw on each call even on one thread (measured on the tiny scene at 64
+samples: model mismatch 0.027-0.072 over four calls, 0.0066-0.0073 at 256), so compare runs by
+``info["mc_relative_error"]``, not by identity.
 """
 
 from __future__ import annotations

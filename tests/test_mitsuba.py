@@ -249,8 +249,8 @@ def test_benchmark_files_choose_the_data_source(tmp_path):
                      "noise_levels": [0.0], "lams": [1e-4], "constraints": ["exact"],
                      "seeds": [0]}}
     phys = benchmark_from_dict(base)
-    mits = benchmark_from_dict({**base, "data": "mitsuba", "mitsuba_spp": 64})
-    assert (phys.data, mits.data, mits.mitsuba_spp) == ("physics", "mitsuba", 64)
+    mits = benchmark_from_dict({**base, "data": "mitsuba", "mitsuba_spp": 256})
+    assert (phys.data, mits.data, mits.mitsuba_spp) == ("physics", "mitsuba", 256)
     (kp, _), (km, _) = expand(phys)[0].popitem(), expand(mits)[0].popitem()
     assert kp != km
     with pytest.raises(BenchmarkError, match="data"):
@@ -269,4 +269,6 @@ def test_benchmark_files_choose_the_data_source(tmp_path):
     out = worker.prepare(task, lambda msg: None)
     assert not out["errors"], out["errors"]
     p = load_cached_problem(tmp_path / "p.npz")
+    # 256 samples: mismatch 0.0066-0.0073 measured (64 gave 0.027-0.072: Mitsuba's draw
+    # differs per call, forward/mitsuba.py)
     assert p.meta["data"] == "mitsuba" and p.meta["model_mismatch"] < 0.05
