@@ -98,9 +98,13 @@ def problem_and_rule(args):
                             operator=getattr(args, "operator", "dense"),
                             compression=compression, **kw)
 
+    # the search solves stop by iterations (a load-independent curve); --time-limit, when
+    # given, caps each of them too, else only the hang guard does
+    from ..solvers.weight_search import SEARCH_WALL_GUARD
+
     return regularised_problem(build, name, weight, lam=lam,
                                grid=getattr(args, "weight_grid", None),
-                               time_limit=min(getattr(args, "time_limit", None) or 30.0, 30.0))
+                               time_limit=getattr(args, "time_limit", None) or SEARCH_WALL_GUARD)
 
 
 def rule_fields(p, outcome) -> dict:
@@ -125,6 +129,9 @@ def print_rule(fields: dict) -> None:
           f"{rule['label']} in {rule['seconds']:.1f} s ({rule['solves']} search solves, "
           f"{'interior' if rule['interior'] else 'AT AN END of the grid'}; statuses "
           f"{','.join(rule['statuses'])})")
+    if any(st != "optimal" for st in rule["statuses"]):
+        print("  warning: some search solves stopped at a limit: the criterion below is "
+              "inexact (give a larger --time-limit, or none)")
     print(f"  {'weight':>10s}  {rule['rule']}: {rule['criterion_name']}")
     for w, c in zip(rule["weights"], rule["criterion"]):
         mark = "  <- chosen" if w == rule["weight"] else ""

@@ -5,9 +5,11 @@
 :mod:`polnlos_opt.problem.weights`) call once per weight: each weight is solved once (memo by
 its relative value, 6 significant digits), by ``backend`` (default ``admm``, the fastest
 certified backend on both Tikhonov and TV problems) to a certified gap ``tol`` (default 1e-4:
-the image moves far less than between grid weights), each solve capped at ``time_limit``
-seconds; its last iterate is used also when a solve stops at a limit (the statuses are
-recorded). For TV problems admm keeps its factorisation between weights (``reuse_factor``:
+the image moves far less than between grid weights), each solve capped at ``max_iter``
+iterations (:data:`SEARCH_MAX_ITER`), so the rule's curve does not depend on the machine's
+load, and at ``time_limit`` seconds only as a guard against a hang
+(:data:`SEARCH_WALL_GUARD`); its last iterate is used also when a solve stops at a limit (the
+statuses are recorded and printed: a curve from capped solves is inexact). For TV problems admm keeps its factorisation between weights (``reuse_factor``:
 only the TV weight changes) and starts from the solution of the nearest weight solved so far.
 """
 
@@ -22,11 +24,15 @@ from . import run
 from .base import SolverOptions
 
 
+SEARCH_MAX_ITER = 20000  #: iterations per search solve (admm reaches gap 1e-4 on glossy-close TV)
+SEARCH_WALL_GUARD = 600.0  #: seconds per search solve: a hang guard, not the precision control
+
+
 class WeightSearch:
     """``search(problem) -> x`` for the reweightings of one base problem (module docstring)."""
 
     def __init__(self, kind: str, *, backend: str = "admm", tol: float = 1e-4,
-                 time_limit: float = 30.0, max_iter: int = 20000):
+                 time_limit: float = SEARCH_WALL_GUARD, max_iter: int = SEARCH_MAX_ITER):
         self.kind, self.backend = kind, backend
         self.tol, self.time_limit, self.max_iter = tol, time_limit, max_iter
         self.memo = {}  #: relative weight -> (x, status, seconds, iterations)
@@ -60,15 +66,16 @@ class WeightSearch:
 
 
 def regularised_problem(build, name: str, weight, *, lam: float | None = None, grid=None,
-                        time_limit: float = 30.0, backend: str = "admm", tol: float = 1e-4):
+                        time_limit: float = SEARCH_WALL_GUARD, backend: str = "admm",
+                        tol: float = 1e-4, max_iter: int = SEARCH_MAX_ITER):
     """(problem, RuleOutcome or None): the problem ``build(**kwargs)`` makes with regulariser
     ``name`` at ``weight`` (a relative number, or a rule name of
     :data:`~polnlos_opt.problem.regularisation.WEIGHT_RULES` evaluated here by a
     :class:`WeightSearch` over ``grid``, default the kind's
     :data:`~polnlos_opt.problem.regularisation.DEFAULT_GRIDS`). ``build`` takes
     make_problem's keyword arguments lam, tikhonov, tv_weight, tv_components. ``lam`` is the
-    Tikhonov weight beside TV; ``tol``, ``time_limit``: each search solve's certified gap and
-    cap. The problem's meta records ``regulariser``, ``weight_rule``
+    Tikhonov weight beside TV; ``tol``, ``max_iter``, ``time_limit``: each search solve's
+    certified gap, iteration cap and wall-clock guard. The problem's meta records ``regulariser``, ``weight_rule``
     ("number" or the rule), ``weight_relative`` and ``weight_rule_seconds``."""
     reg = regulariser(name)
     if not isinstance(weight, str):
@@ -79,7 +86,8 @@ def regularised_problem(build, name: str, weight, *, lam: float | None = None, g
     spec = grid if grid is not None else DEFAULT_GRIDS[reg.kind]
     hi = spec[1] if isinstance(spec, tuple) else max(spec)
     base = build(**problem_arguments(name, float(hi), lam=lam))
-    search = WeightSearch(reg.kind, backend=backend, time_limit=time_limit, tol=tol)
+    search = WeightSearch(reg.kind, backend=backend, time_limit=time_limit, tol=tol,
+                          max_iter=max_iter)
     outcome = choose_weight(base, reg.kind, weight, search, spec, statuses=search.statuses)
     p = reweighted(base, reg.kind, outcome.weight)
     p.meta.update(regulariser=name, weight_rule=weight, weight_relative=outcome.weight,
@@ -87,4 +95,4 @@ def regularised_problem(build, name: str, weight, *, lam: float | None = None, g
     return p, outcome
 
 
-__all__ = ["WeightSearch", "regularised_problem"]
+__all__ = ["WeightSearch", "regularised_problem", "SEARCH_MAX_ITER", "SEARCH_WALL_GUARD"]
