@@ -45,7 +45,7 @@ from forward.fine_ltm import build_subdivided_ltm
 from polnlos_opt.problem.assemble import assemble_problem, clean_physics_data, make_problem
 from polnlos_opt.problem.regularisation import choose_weight, grid_weights, parse_grid
 from polnlos_opt.problem.weights import reweighted
-from polnlos_opt.solvers.weight_search import WeightSearch
+from polnlos_opt.solvers.weight_search import SEARCH_WALL_GUARD, WeightSearch
 
 from common import RESULTS, markdown_table, parser, write_table, write_text
 
@@ -95,7 +95,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", default="1")
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--grid", default="1e-8,1e-4,9", help="lo,hi,count of relative TV weights")
-    ap.add_argument("--solve-time-limit", type=float, default=30.0)
+    ap.add_argument("--solve-time-limit", type=float, default=SEARCH_WALL_GUARD,
+                    help="wall-clock guard per search solve (they stop by iterations)")
     args = ap.parse_args(argv)
     variants = [v for v in args.variants.split(",") if v]
     bad = sorted(set(variants) - set(VARIANTS))
