@@ -267,3 +267,16 @@ def test_admm_matches_clarabel_on_the_thesis_scene():
     assert res.status == "optimal", res.message
     assert abs(p.relative_gap(res.x, ref.objective)) <= 1e-6
     assert p.max_violation(res.x) <= 1e-8
+
+
+@pytest.mark.parametrize("factor", ["lowrank", "lowrank-panels"])
+def test_a_truncated_factor_is_not_called_optimal(factor):
+    """Residuals that converge to the truncated factor's own problem are not an optimum of the
+    real one: status failed, naming rank_tol (before: ``optimal`` at certified gap 0.33)."""
+    p, _ = tiny_problem("linear", "exact")
+    res = run(p, "admm", SolverOptions(tol=1e-8, extra={"factor": factor, "rank_tol": 1e-4}))
+    assert res.info["rank"] < p.n
+    assert res.status == "failed" and "rank_tol" in res.message
+    assert res.info["certified_gap"] > 1e-2
+    exact = run(p, "admm", SolverOptions(tol=1e-8, extra={"factor": factor}))
+    assert exact.status == "optimal" and exact.info["certified_gap"] <= 1e-6

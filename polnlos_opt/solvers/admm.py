@@ -51,7 +51,9 @@ previous one is discarded for the plain ADMM iterate it replaced.
 Stopping, checked every ``check_every`` iterations (infinity norms; OSQP's definitions):
 primal residual |x~ - z| <= eps_abs + eps_rel max(|x~|, |z|) and dual residual
 |s| = |2Q~ x~ - 2b + rho w| <= eps_abs + eps_rel max(|2Q~ x~|, |2b|, |rho w|); or a certified
-relative duality gap <= ``options.tol``. The certificate: y^ = -grad f~(x~) = 2b - 2Q~ x~ comes
+relative duality gap <= ``options.tol`` (a residual stop where the factor's term
+z^T (Q - Q~) z / f(z) below exceeds ``RESIDUAL_GAP_SLACK`` x tol is ``failed``: the
+factor's approximate problem). The certificate: y^ = -grad f~(x~) = 2b - 2Q~ x~ comes
 free from the x-step and gives the dual bound d(y^) = y^T y - x~^T Q~ x~ - sigma_K(y^) <=
 min f~ <= min f (Q~ <= Q), so
 
@@ -105,6 +107,11 @@ DEFAULTS = {"rho0": 1e-2, "alpha": 1.6, "factor": "lowrank", "rank_tol": 1e-13,
             "eps_abs": 1e-7, "eps_rel": 1e-7, "adapt_every": 10, "adapt_ratio": 2.0,
             "check_every": 10, "anderson": 5, "anderson_guard": 2.0, "blas_threads": 1,
             "x0": None, "tv_scale": 4.0, "reuse_factor": False, "tv_factor": "split"}
+#: a residual-converged run is ``optimal`` only when the factor's share of its certified gap,
+#: z^T (Q - Q~) z / f(z), is within this factor of the tolerance; beyond it the iterates
+#: converged to the approximate Q~'s optimum (status ``failed``; measured: factor
+#: lowrank-panels at 64 x 64 stopped by residuals at certified gap 4.8e-2)
+RESIDUAL_GAP_SLACK = 100.0
 FACTORS = ("lowrank", "lowrank-panels", "lowrank-q", "eig", "chol")
 #: defaults of TV runs where they differ (measured on the thesis scene, linear model, noise
 #: 1e-3, relative TV weights 2e-5 / 8e-5 / 3e-4 and a second seed: iterations to a 1e-6
@@ -580,16 +587,23 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
             Qz = gram_times(sc, zp)
             zQz = float(zp @ Qz)
             f_z = zQz - float(b2 @ zp) + yty
-            cert = (gram.quad(zp - xt) + max(zQz - gram.quad(zp), 0.0)
-                    + support_function(K, y_hat) - float(y_hat @ zp))
+            approx = max(zQz - gram.quad(zp), 0.0)  # z^T (Q - Q~) z: the factor's share
+            cert = (gram.quad(zp - xt) + approx + support_function(K, y_hat)
+                    - float(y_hat @ zp))
             gap = cert / max(f_z, floor)
+            trunc = approx / max(f_z, floor)
             history.append((k, time.perf_counter() - t0, gap, r_prim, r_dual, rho))
             if options.verbose:
                 print(f"admm {k:6d} f {f_z:.12e} gap {gap:.2e} r_p {r_prim:.2e} "
                       f"r_d {r_dual:.2e} rho {rho:.2e}")
-            if gap <= options.tol or (prim <= o["eps_abs"] + o["eps_rel"] * scale_p
-                                      and dual <= o["eps_abs"] + o["eps_rel"] * scale_d):
+            if gap <= options.tol:
                 status = "optimal"
+                break
+            if (prim <= o["eps_abs"] + o["eps_rel"] * scale_p
+                    and dual <= o["eps_abs"] + o["eps_rel"] * scale_d):
+                # residuals converged: optimal unless the fixed point is another problem's,
+                # the factor's approximation z^T (Q - Q~) z alone above the tolerance
+                status = "optimal" if trunc <= RESIDUAL_GAP_SLACK * options.tol else "failed"
                 break
         if time.perf_counter() > deadline:
             status = "time_limit"
@@ -626,5 +640,7 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
     return Result(backend=NAME, x=problem.from_scaled(z_out), status=status, iterations=k,
                   build_seconds=build_seconds, solve_seconds=solve_seconds,
                   trace=tracer.finish(problem),
-                  message=f"admm {status} after {k} iterations (certified gap {gap:.2e})",
+                  message=f"admm {status} after {k} iterations (certified gap {gap:.2e})"
+                  + ("; the residuals converged to the factor's approximate problem: use a "
+                     "smaller rank_tol" if status == "failed" else ""),
                   info=info)
