@@ -79,6 +79,8 @@ def _run(capsys, argv):
     (["solve", "--weight", "quasi"], "--weight"),
     (["solve", "--weight-grid", "1e-3,1e-5,4"], "--weight-grid"),
     (["uq", "--weight", "-1"], "--weight"),
+    (["uq", "--regulariser", "tikhonov-all"], "--regulariser"),
+    (["uq", "--regulariser", "tv", "--weight", "1e-3", "--sampler", "cone-gibbs"], "--sampler"),
     (["export-problem", "--regulariser", "tv2", "--out", "P.npz"], "--regulariser"),
 ])
 def test_bad_regulariser_flags_are_one_error_line(capsys, argv, flag):

@@ -131,6 +131,18 @@ def _parser():
     return parser
 
 
+def test_cli_samples_a_tv_posterior(capsys):
+    """``uq --regulariser tv``: a TV prior beside the Tikhonov one, by the default Langevin
+    sampler, the prior named in the output."""
+    args = _parser().parse_args(["uq", "--scene", "tiny", "--model", "intensity",
+                                 "--regulariser", "tv", "--weight", "1e-3", "--samples", "50",
+                                 "--chains", "4", "--json"])
+    code = cmd_uq(args)
+    out = json.loads(capsys.readouterr().out)
+    assert out["sampler"] == "skrock" and out["prior"] == "tikhonov + tv"
+    assert code == (0 if out["converged"] else 1) and out["n_draws"] > 0
+
+
 def test_cli_maps_and_refusal(tmp_path, capsys):
     args = _parser().parse_args(["uq", "--scene", "tiny", "--model", "intensity", "--sampler",
                                  "skrock", "--json", "--out", str(tmp_path)])

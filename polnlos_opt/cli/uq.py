@@ -35,6 +35,12 @@ from forward.models import MODELS
 
 from ..uq import DEFAULT_SAMPLES, LANGEVIN_SAMPLERS, SAMPLERS
 
+#: the posteriors ``uq`` samples: Tikhonov on s0, or TV (on s0, or on s0-s2) beside it
+UQ_REGULARISERS = ("tikhonov", "tv", "tv-s012")
+#: the Tikhonov weight beside a TV prior when --lam is not given (relative): the posterior
+#: needs a proper Gaussian part; measured with SK-ROCK on glossy-close (results/uq/samplers.md)
+UQ_TV_LAM = 1e-4
+
 #: what an unadjusted Langevin run's intervals carry besides Monte Carlo error
 UNADJUSTED_NOTE = ("unadjusted Langevin sampler: its draws follow the Moreau-Yosida "
                    "regularised posterior with a step bias; both biases are measured against "
@@ -85,7 +91,8 @@ def add_parsers(subparsers) -> None:
                    help="absolute noise std assumed by the likelihood (default: the simulated one)")
     s.add_argument("--lam", type=number(float, min=0, max=1e6), default=None,
                    help="Tikhonov weight relative to ||A||_2^2 (the prior's precision on s0); "
-                        "the same as --weight (default: the --weight rule)")
+                        "the same as --weight (default: the --weight rule); beside a TV prior "
+                        f"(--regulariser tv) the Gaussian part kept (default {UQ_TV_LAM:g})")
     add_regulariser_args(s)
     s.add_argument("--image", choices=IMAGE_NAMES, default="smiley",
                    help="test image shown on the monitor (the truth the coverage is judged on)")
@@ -150,14 +157,25 @@ def run(args) -> tuple[dict, object]:
 
     _check(args)
     scene = _scene(args)
-    name, weight, _ = resolve_weight(args)
-    if name != "tikhonov":
-        raise ValueError(f"--regulariser {name}: the posterior's prior is Gaussian, Tikhonov on "
-                         f"s0 (and a weak prior on the other components); use tikhonov")
+    name, weight, lam_beside = resolve_weight(args)
+    if name not in UQ_REGULARISERS:
+        raise ValueError(f"--regulariser {name}: the posterior's prior is Tikhonov on s0 (a weak "
+                         f"prior on the other components), with TV beside it for the Langevin "
+                         f"samplers; choose from {', '.join(UQ_REGULARISERS)}")
+    tv = name != "tikhonov"
+    if tv and args.sampler and args.sampler not in LANGEVIN_SAMPLERS:
+        raise ValueError(f"--sampler {args.sampler}: a TV prior is sampled by the Langevin "
+                         f"samplers only ({', '.join(LANGEVIN_SAMPLERS)}): its proximal map")
+
+    def build(lam, tikhonov="s0", tv_weight=0.0, tv_components=("s0",)):
+        return uq_problem(scene, args.model, image=args.image, noise=args.noise,
+                          seed=args.seed, lam=lam, constraints=args.constraints,
+                          tv_weight=tv_weight, tv_components=tv_components)
+
+    # the rule's search solves stop by iterations; the sampling budget is not theirs
     problem, outcome = regularised_problem(
-        lambda lam, **_: uq_problem(scene, args.model, image=args.image, noise=args.noise,
-                                    seed=args.seed, lam=lam, constraints=args.constraints),
-        name, weight, grid=args.weight_grid, time_limit=min(args.time_limit, 30.0))
+        build, name, weight, grid=args.weight_grid,
+        lam=(lam_beside if lam_beside is not None else UQ_TV_LAM) if tv else None)
     sampler = args.sampler or default_sampler(problem.n_components, problem.n, problem.has_tv)
     if sampler in LANGEVIN_SAMPLERS:  # no dense covariance: the Gram's eigenvectors only
         from ..uq.langevin_target import LangevinTarget

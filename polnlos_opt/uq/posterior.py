@@ -285,14 +285,18 @@ def build_posterior(problem: Problem, sigma: float | None = None, *,
 
 def uq_problem(scene, model: str | None = None, *, image: str = "smiley", noise: float = 0.01,
                seed: int = 0, lam: float = 1e-4, constraints: str = "exact",
-               data: str = "physics") -> Problem:
+               data: str = "physics", tv_weight: float = 0.0,
+               tv_components: tuple = ("s0",)) -> Problem:
     """:func:`~polnlos_opt.problem.assemble.make_problem` with Gaussian noise only (std
     ``noise`` * max s0 of the clean measurement, recorded as ``meta["noise_sigma"]``): the
     noise model the posterior's likelihood states. ``data="model"`` simulates with the
-    inversion's own LTM (no model mismatch: for calibration checks such as SBC)."""
+    inversion's own LTM (no model mismatch: for calibration checks such as SBC).
+    ``tv_weight`` (relative) and ``tv_components``: a TV prior beside the Tikhonov one
+    (sampled by the Langevin samplers through its proximal map)."""
     from ..problem.assemble import make_problem
 
     if not noise > 0:
         raise ProblemError(f"noise: uncertainty quantification needs noise > 0, got {noise}")
     return make_problem(scene, model, image=image, noise=noise, seed=seed, lam=lam,
-                        constraints=constraints, camera_noise=False, data=data)
+                        constraints=constraints, camera_noise=False, data=data,
+                        tv_weight=tv_weight, tv_components=tuple(tv_components))
