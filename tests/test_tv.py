@@ -263,3 +263,29 @@ def test_experiment_quick_runs_end_to_end(tmp_path, monkeypatch):
     for ext in ("csv", "md", "png"):
         assert (tmp_path / f"tv_regularisers.{ext}").stat().st_size > 0
     sys.modules.pop("tv_regularisers", None)
+
+
+def test_clarabel_polish_around_the_solution_keeps_it_and_tightens_the_certificate(glossy_tv):
+    """The shifted polish (a solve in the step from the first solution) is a solve of the same
+    problem: same objective, feasible, and a certificate no looser than the first one's."""
+    import scipy.sparse as sp
+
+    from polnlos_opt.solvers import clarabel_solver as cs
+
+    p = glossy_tv
+    sc = p.scaled
+    G, h, cones = cs.conic_constraints(p)
+    G, h, cones, n_t = cs.tv_epigraph(p, G, h, cones)
+    P = sp.block_diag([cs.upper_csc(sc.gram, 2.0), sp.csc_matrix((n_t, n_t))], format="csc")
+    q = np.concatenate([-2.0 * sc.Aty, np.full(n_t, sc.tv_weight)])
+    sol, status = cs._clarabel(P, q, G, h, cones, SolverOptions(), 1e-6, 60.0)
+    assert status == "Solved"
+    gap0 = cs._tv_certificate(sc, sol, np.asarray(sol.x)[:p.n], n_t)
+    pol, status2 = cs._shifted_polish(P, q, G, h, cones, SolverOptions(), sol, 60.0)
+    u = pol.x[:p.n]
+    assert status2 in ("Solved", "AlmostSolved")
+    assert np.isclose(pol.obj_val, 0.5 * pol.x @ (P @ pol.x + P.T @ pol.x - P.diagonal() * pol.x)
+                      + q @ pol.x, rtol=1e-8, atol=1e-12)
+    assert p.max_violation(p.from_scaled(u)) <= 1e-8
+    gap = cs._tv_certificate(sc, pol, u, n_t)
+    assert gap <= max(gap0, 1e-9) and gap <= 1e-7, (gap0, gap)

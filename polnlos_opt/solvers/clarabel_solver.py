@@ -12,8 +12,9 @@ which leaves out y^T y; so a TV solve is certified on the full objective instead
 of its TV cones is the TV dual p of :func:`polnlos_opt.problem.core.dual_gap`, and the
 returned ``info["certified_gap"]`` is (f(u) - L(u, p)) / f(u). Status is ``optimal`` only if
 that gap is <= max(``options.tol``, ``CERTIFY_FLOOR``) and Clarabel solved it; when the
-first solve misses the floor, one polish solve at ``POLISH_TOL`` follows (its
-"AlmostSolved" accepted, since the certificate is checked independently).
+first solve misses the floor, up to ``MAX_POLISH`` polish solves follow, each in the step
+from the best solution so far (:func:`_shifted_polish`; "AlmostSolved" accepted, since the
+certificate is checked independently).
 """
 
 from __future__ import annotations
@@ -83,7 +84,10 @@ def upper_csc(Q: np.ndarray, scale: float = 1.0) -> sp.csc_matrix:
 STATUS_MAP = {"Solved": "optimal", "MaxIterations": "max_iter", "MaxTime": "time_limit"}
 #: second, tighter solve of a TV problem whose certificate missed CERTIFY_FLOOR; its
 #: "AlmostSolved" is accepted when the certificate then passes
-POLISH_TOL = 1e-12
+SHIFT_TOL = 1e-10  #: the polish around the first solution (_shifted_polish): Solved, not stalled
+#: polish solves at most, each from the best point so far: whether one stalls is sensitive to
+#: rounding (the same start to 1e-16 gave Solved at gap 1.7e-8 and AlmostSolved at 7.1e-7)
+MAX_POLISH = 3
 
 
 def _clarabel(P, q, G, h, cones, options: SolverOptions, tol: float, time_limit: float):
@@ -99,6 +103,31 @@ def _clarabel(P, q, G, h, cones, options: SolverOptions, tol: float, time_limit:
         setattr(settings, k, v)
     sol = clarabel.DefaultSolver(P, q, G, h, cones, settings).solve()
     return sol, str(sol.status)
+
+
+class _Shifted:
+    """A solve around x0 seen as one of the original problem (x, z, obj_val, iterations)."""
+
+    def __init__(self, sol, x0, obj0, iterations0):
+        self.x = x0 + np.asarray(sol.x, float)
+        self.z = np.asarray(sol.z, float)
+        self.obj_val = obj0 + float(sol.obj_val)
+        self.iterations = iterations0 + int(sol.iterations)
+
+
+def _shifted_polish(P, q, G, h, cones, options: SolverOptions, sol, time_limit: float):
+    """One more solve in the step d from the first solution x0 (minimise d^T P d / 2 +
+    grad(x0)^T d, G d + s = h - G x0), at ``SHIFT_TOL``. Clarabel's gap is relative to its
+    own objective, which leaves out y^T y: a TV problem's objective u^T Q u - 2 b^T u is
+    about -y^T y, so its relative tolerance is an absolute error of tol y^T y, far above the
+    full objective's share when the fit is good; around x0 the objective is small and
+    ``SHIFT_TOL`` is nearly absolute (measured on glossy-close, smiley, TV 1e-5: the certified
+    gap went from 7.4e-7, where a re-solve at tol 1e-12 stalled, to 1.7e-8)."""
+    x0 = np.asarray(sol.x, float)
+    Px0 = P @ x0 + P.T @ x0 - P.diagonal() * x0  # P holds the upper triangle
+    obj0 = 0.5 * float(x0 @ Px0) + float(q @ x0)
+    sol2, status = _clarabel(P, q + Px0, G, h - G @ x0, cones, options, SHIFT_TOL, time_limit)
+    return _Shifted(sol2, x0, obj0, int(sol.iterations)), status
 
 
 def _tv_dual(sol, n_t: int) -> np.ndarray:
@@ -138,17 +167,22 @@ def solve(problem, options: SolverOptions) -> Result:
     elif sc.has_tv:
         floor = max(options.tol, CERTIFY_FLOOR)
         gap = _tv_certificate(sc, sol, u, n_t)
-        if st in ("optimal", "failed") and not gap <= floor \
+        polishes = []
+        while st in ("optimal", "failed") and not gap <= floor and len(polishes) < MAX_POLISH \
                 and time.perf_counter() - t1 < options.time_limit:
-            sol2, status2 = _clarabel(P, q, G, h, cones, options, POLISH_TOL,
-                                      options.time_limit - (time.perf_counter() - t1))
+            sol2, status2 = _shifted_polish(P, q, G, h, cones, options, sol,
+                                            options.time_limit - (time.perf_counter() - t1))
             u2 = np.asarray(sol2.x, float)[:problem.n]
             gap2 = _tv_certificate(sc, sol2, u2, n_t) if np.all(np.isfinite(u2)) else np.inf
-            info["polish_status"] = status2
-            if gap2 < gap:
-                sol, u, gap, status = sol2, u2, gap2, status2
-                message = f"clarabel status {status} (polished at tol {POLISH_TOL:g})"
+            polishes.append((status2, gap2))
+            if not gap2 < gap:
+                break
+            sol, u, gap, status = sol2, u2, gap2, status2
+            message = (f"clarabel status {status} ({len(polishes)} polish solve"
+                       f"{'s' if len(polishes) > 1 else ''} around the solution)")
             st = "optimal" if gap <= floor and status in ("Solved", "AlmostSolved") else "failed"
+        if polishes:
+            info["polishes"] = [{"status": a, "certified_gap": b} for a, b in polishes]
         info["certified_gap"] = gap
         info["tv_dual"] = _tv_dual(sol, n_t)  #: for the independent certificate (scaled units)
         info["epigraph_objective_scaled"] = float(sol.obj_val) + sc.yty
