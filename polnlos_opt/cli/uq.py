@@ -33,7 +33,7 @@ import forward
 from forward.images import IMAGE_NAMES
 from forward.models import MODELS
 
-from ..uq import DEFAULT_SAMPLES, LANGEVIN_SAMPLERS, SAMPLERS
+from ..uq import DEFAULT_SAMPLES, LANGEVIN_SAMPLERS, REGION_METHODS, SAMPLERS
 
 #: what an unadjusted Langevin run's intervals carry besides Monte Carlo error
 UNADJUSTED_NOTE = ("unadjusted Langevin sampler: its draws follow the Moreau-Yosida "
@@ -61,11 +61,17 @@ def add_parsers(subparsers) -> None:
     s.add_argument("--scene", default="tiny", help="built-in scene name or TOML file")
     s.add_argument("--model", choices=MODELS, default=None,
                    help="model (default: the smallest adequate one for the scene)")
-    s.add_argument("--sampler", choices=SAMPLERS, default=None,
+    s.add_argument("--sampler", choices=SAMPLERS + REGION_METHODS, default=None,
                    help="default: skrock (preconditioned SK-ROCK) above 1000 unknowns, else "
                         "cone-gibbs for polarised models (linear, full), exact-hmc for one "
                         "unknown per pixel (known-angle, intensity); mala is the "
-                        "Metropolis-adjusted Langevin sampler, myula the plain MY Langevin")
+                        "Metropolis-adjusted Langevin sampler, myula the plain MY Langevin; "
+                        "map-region is no sampler: Pereyra's (2017) MAP-based approximate "
+                        "credible region from a certified MAP, with local intervals of s0 "
+                        "(seconds; approximate and conservative by construction)")
+    s.add_argument("--superpixel", type=number(int, min=1), default=1, metavar="B",
+                   help="map-region: local intervals per B x B superpixel (the superpixel "
+                        "set to one value; default 1: per pixel)")
     s.add_argument("--samples", type=COUNT, default=None, metavar="N",
                    help=f"cone-gibbs / exact-hmc: draws per chain (default "
                         f"{DEFAULT_SAMPLES['cone-gibbs']} / {DEFAULT_SAMPLES['exact-hmc']}); "
@@ -118,7 +124,9 @@ UQ_EPILOG = """examples:
   polnlos uq --scene tiny                      # polarised model, cone-gibbs, seconds
   polnlos uq --scene tiny --model known-angle --sampler exact-hmc --json
   polnlos uq --scene tiny --out uq-tiny/       # posterior maps, corner and trace plots
-exit status: 0 converged, 1 ran (or was refused) but did not converge, 2 bad input."""
+  polnlos uq --scene glossy-close --sampler map-region --out uq/   # seconds, conservative
+exit status: 0 converged (map-region: the MAP certified and the region computed), 1 ran (or
+was refused) but did not converge, 2 bad input."""
 
 
 def _scene(args):
@@ -150,14 +158,21 @@ def run(args) -> tuple[dict, object]:
 
     _check(args)
     scene = _scene(args)
-    name, weight, _ = resolve_weight(args)
-    if name != "tikhonov":
+    name, weight, lam_beside = resolve_weight(args)
+    takes_tv = args.sampler in REGION_METHODS + LANGEVIN_SAMPLERS
+    if name != "tikhonov" and not takes_tv:
         raise ValueError(f"--regulariser {name}: the posterior's prior is Gaussian, Tikhonov on "
-                         f"s0 (and a weak prior on the other components); use tikhonov")
+                         f"s0 (and a weak prior on the other components); use tikhonov, or "
+                         f"--sampler one of {', '.join(REGION_METHODS + LANGEVIN_SAMPLERS)} "
+                         f"(they take any regulariser, TV included)")
     problem, outcome = regularised_problem(
-        lambda lam, **_: uq_problem(scene, args.model, image=args.image, noise=args.noise,
-                                    seed=args.seed, lam=lam, constraints=args.constraints),
-        name, weight, grid=args.weight_grid, time_limit=min(args.time_limit, 30.0))
+        lambda lam, **kw: uq_problem(scene, args.model, image=args.image, noise=args.noise,
+                                     seed=args.seed, lam=lam, constraints=args.constraints,
+                                     **(kw if takes_tv else {})),
+        name, weight, lam=lam_beside, grid=args.weight_grid,
+        time_limit=min(args.time_limit, 30.0))
+    if args.sampler in REGION_METHODS:
+        return run_region(args, scene, problem, outcome)
     sampler = args.sampler or default_sampler(problem.n_components, problem.n, problem.has_tv)
     if sampler in LANGEVIN_SAMPLERS:  # no dense covariance: the Gram's eigenvectors only
         from ..uq.langevin_target import LangevinTarget
@@ -204,6 +219,57 @@ def run(args) -> tuple[dict, object]:
     return summary, res
 
 
+def run_region(args, scene, problem, outcome) -> tuple[dict, object]:
+    """The MAP-based region (:mod:`polnlos_opt.uq.map_region`) of the built problem: its
+    summary (the samplers' keys where they mean the same; ``converged`` is None: nothing was
+    sampled) and the :class:`~polnlos_opt.uq.map_region.MapRegion`."""
+    from ..uq.map_region import map_region
+
+    region = map_region(problem, args.sigma, weak_prior_std=args.weak_prior_std,
+                        superpixel=args.superpixel, time_limit=args.time_limit)
+    summary = region.summary()
+    summary.update({"sampler": "map-region", "converged": None, "calibrated":
+                    summary["calibration"].get("calibrated"), "scene": scene.name,
+                    "scene_hash": scene.content_hash(), "model": problem.meta["model"],
+                    "interval": summary["calibration"]["interval"], **rule_fields(problem, outcome)})
+    return summary, region
+
+
+def write_region_outputs(out_dir, summary: dict, region) -> list[str]:
+    """summary.json, and for a certified region posterior_maps.png (MAP, 90% local interval,
+    misses), coverage.md and posterior_summary.npz (map; s0_lower_<L>, s0_upper_<L> per
+    pixel for L = 50, 90, 95), every file labelled as the approximate MAP-based region."""
+    import matplotlib.pyplot as plt
+
+    from ..uq import plots
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = [out / "summary.json"]
+    written[0].write_text(dumps(summary, indent=1))
+    if not region.certified or 0.9 not in region.levels:
+        return [str(p) for p in written]
+    lo, hi = region.bounds(0.9)
+    fig = plots.region_maps(region.problem, region.x_map, lo, hi, level=0.9,
+                            truth=region.truth_s0, title=f"{summary['scene']}: {summary['method']}")
+    fig.savefig(out / "posterior_maps.png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    written.append(out / "posterior_maps.png")
+    if summary.get("coverage"):
+        plots.coverage_table([{"label": f"map-region ({summary['method']}) on {summary['scene']}"
+                                        f", s0 per {'pixel' if region.superpixel == 1 else 'superpixel'}",
+                               "coverage": summary["coverage"], "n": region.info["n_pixels"]}],
+                             path=out / "coverage.md")
+        written.append(out / "coverage.md")
+    arrays = {"map": region.x_map, "method": np.array(summary["method"])}
+    for lev, row in region.levels.items():
+        tag = int(round(100 * lev))
+        arrays[f"s0_lower_{tag}"], arrays[f"s0_upper_{tag}"] = row["lower"], row["upper"]
+    np.savez(out / "posterior_summary.npz", **arrays)
+    written.append(out / "posterior_summary.npz")
+    return [str(p) for p in written]
+
+
 def write_outputs(out_dir, summary: dict, res) -> list[str]:
     """Write summary.json, posterior_maps.png, corner.png, trace.png, coverage.md and
     posterior_summary.npz (mean, std, 90% interval) into ``out_dir``; returns the paths."""
@@ -245,6 +311,8 @@ def cmd_uq(args) -> int:
     import sys
 
     summary, res = run(args)
+    if summary["sampler"] in REGION_METHODS:
+        return _report_region(args, summary, res)
     reason = summary["reason"]
     budget_hit = (summary["info"].get("time_limited") or "time limit" in reason
                   or "time_limit" in reason)
@@ -280,3 +348,43 @@ def cmd_uq(args) -> int:
         for p in summary.get("written", []):
             print(f"  wrote {p}")
     return 0 if summary["converged"] else 1
+
+
+def _report_region(args, summary: dict, region) -> int:
+    """Outputs and text of a map-region run; exit 0 when the MAP was certified and the
+    region computed, 1 when not (no intervals are printed then)."""
+    if args.out:
+        summary["written"] = (write_region_outputs(args.out, summary, region)
+                              + write_rule(args.out, summary))
+    if args.json:
+        print_json(summary)
+        return 0 if region.certified else 1
+    print(f"scene {summary['scene']} ({summary['scene_hash']}), model {summary['model']}, "
+          f"{summary['unknowns']} unknowns, sigma {summary['sigma']:.3g} "
+          f"({summary['sigma_source']})")
+    print_rule(summary)
+    print(f"map-region: {summary['method']}; not a sampler, not a converged posterior")
+    gap = summary["u_gap_bound"]
+    print(f"  MAP from {summary['map_source']} (its own status: "
+          f"{summary['map_backend_status']}) in {summary['map_seconds']:.2f} s; certified "
+          f"bound U(x) - U* <= {gap:.3g}" if gap is not None and np.isfinite(gap) else
+          f"  MAP from {summary['map_source']}: no certificate")
+    print(f"  {'certified' if region.certified else 'NOT certified'}: {summary['reason']}")
+    if not region.certified:
+        return 1
+    per = "pixel" if region.superpixel == 1 else f"{region.superpixel} x {region.superpixel} superpixel"
+    print(f"local credible intervals of s0 per {per} ({summary['seconds']:.2f} s in all):")
+    for lev, row in summary["thresholds"].items():
+        w = summary["widths"][lev]
+        med = "n/a" if w["median"] is None else f"{w['median']:.4g}"
+        cov = (summary.get("coverage") or {}).get(lev)
+        print(f"  level {lev:g}: U <= U(MAP) + {row['margin']:.5g} (tau_alpha "
+              f"{row['tau_alpha']:.4g}), median width {med}"
+              + ("" if cov is None else f", truth inside {cov:.3f}")
+              + (f", {row['empty']} empty" if row["empty"] else ""))
+    cal = summary["calibration"]
+    calibrated = "n/a" if cal["calibrated"] is None else str(cal["calibrated"]).lower()
+    print(f"  {'calibrated':15s} {calibrated}: {cal['meaning']}")
+    for p in summary.get("written", []):
+        print(f"  wrote {p}")
+    return 0

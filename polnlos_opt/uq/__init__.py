@@ -9,7 +9,9 @@ ensemble sampler emcee (:mod:`.emcee_sampler`: small dimensions only, refused or
 unreliable otherwise), or, at 10^3 to 10^4 unknowns, by the preconditioned proximal Langevin
 samplers of :mod:`.langevin` (MYULA, SK-ROCK, MALA on the Moreau-Yosida regularised posterior,
 which also carries a TV prior: :mod:`.langevin_target`). :func:`run_uq` runs any of them and
-returns samples + diagnostics.
+returns samples + diagnostics. The seconds-fast alternative to sampling is
+:mod:`.map_region`: Pereyra's (2017) MAP-based approximate credible region and its local
+intervals, from a certified MAP (approximate and conservative by construction; no draws).
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ from dataclasses import dataclass
 from forward.lazy import lazy_getattr
 
 SAMPLERS = ("cone-gibbs", "exact-hmc", "emcee", "skrock", "myula", "mala")
+#: approximate credible regions without sampling (:mod:`.map_region`), chosen like a sampler
+REGION_METHODS = ("map-region",)
 #: the proximal Langevin samplers (:mod:`.langevin`): they take a problem's TV prior too
 LANGEVIN_SAMPLERS = ("skrock", "myula", "mala")
 #: above this many unknowns (or with a TV prior) the default is SK-ROCK: cone-gibbs's
@@ -101,5 +105,5 @@ def run_uq(post, sampler: str | None = None, *, n_samples: int | None = None,
     raise ValueError(f"sampler: must be one of {SAMPLERS}, got {sampler!r}")
 
 
-__all__ = ["DEFAULT_SAMPLES", "LANGEVIN_DIM", "LANGEVIN_SAMPLERS", "SAMPLERS", "default_sampler", "Posterior", "TruncatedGaussian", "UQRun", "build_posterior", "run_uq",
+__all__ = ["DEFAULT_SAMPLES", "LANGEVIN_DIM", "LANGEVIN_SAMPLERS", "REGION_METHODS", "SAMPLERS", "default_sampler", "Posterior", "TruncatedGaussian", "UQRun", "build_posterior", "run_uq",
            "uq_problem"]

@@ -64,6 +64,23 @@ def prior_precision(problem: Problem, sigma: float, weak_prior_std: float | None
     return prec
 
 
+def posterior_sigma(problem: Problem, sigma: float | None) -> tuple[float, str]:
+    """(sigma, where it came from): the argument, else the problem's known noise std
+    (:func:`~.posterior.noise_sigma`); ProblemError when neither (it is not estimated here)."""
+    if sigma is None:
+        known = noise_sigma(problem)
+        if known is None:
+            raise ProblemError("sigma: the noise std is not known from the problem; give "
+                               "sigma (the Langevin samplers and the MAP region do not "
+                               "estimate it)")
+        sigma, source = known
+    else:
+        source = "argument"
+    if not (np.isfinite(sigma) and sigma > 0):
+        raise ProblemError(f"sigma: must be > 0 and finite, got {sigma}")
+    return float(sigma), source
+
+
 def gram_eigen(problem: Problem, floor: float) -> tuple[np.ndarray, np.ndarray]:
     """(V (n, k), s (k,)) of A^T A = V diag(s) V^T, eigenvalues <= ``floor`` dropped."""
     A = problem.A
@@ -81,16 +98,7 @@ class LangevinTarget:
     def __init__(self, problem: Problem, sigma: float | None = None, *,
                  weak_prior_std: float | None = WEAK_PRIOR_STD, gram=None,
                  my_width: float = MY_WIDTH, precond_width: float = PRECOND_WIDTH):
-        if sigma is None:
-            known = noise_sigma(problem)
-            if known is None:
-                raise ProblemError("sigma: the noise std is not known from the problem; give "
-                                   "sigma (the Langevin samplers do not estimate it)")
-            sigma, self.sigma_source = known
-        else:
-            self.sigma_source = "argument"
-        if not (np.isfinite(sigma) and sigma > 0):
-            raise ProblemError(f"sigma: must be > 0 and finite, got {sigma}")
+        sigma, self.sigma_source = posterior_sigma(problem, sigma)
         if not (my_width > 0 and precond_width > 0):
             raise ProblemError("my_width and precond_width: must be > 0")
         self.problem, self.sigma = problem, float(sigma)

@@ -3,6 +3,8 @@
 * :func:`posterior_maps`: intensity (s0) images of the truth, posterior mean, standard
   deviation, the highest-density interval's bounds and width (one-sided at 0 and I_max), and
   where the truth falls outside its interval (the uncertainty maps).
+* :func:`region_maps`: the same maps for a MAP-based region (MAP, local interval bounds and
+  width, misses).
 * :func:`corner_plot`: pairwise 2-D histograms and 1-D marginals of a few unknowns.
 * :func:`trace_plot`: per-chain traces of a few unknowns.
 * :func:`coverage_table`: credible-interval coverage per level with its binomial error (markdown).
@@ -44,13 +46,39 @@ def posterior_maps(samples: np.ndarray, problem, path=None, level: float = 0.9, 
         panels.insert(0, ("truth", truth))
         outside = (truth < lo) | (truth > hi)
         panels.append((f"truth outside {level:.0%} ({outside.mean():.0%})", outside * 1.0))
+    return _draw_maps(panels, shape, problem.I_max, title, path)
+
+
+def region_maps(problem, x_map: np.ndarray, lower: np.ndarray, upper: np.ndarray,
+                path=None, level: float = 0.9, title: str = "", truth=None):
+    """The uncertainty maps of a MAP-based region (:mod:`.map_region`): s0 of the truth, the
+    MAP, the local interval's bounds and width (n_pixels,) and where the truth falls outside.
+    ``truth`` (n_pixels,) overrides the truth's s0 the misses are judged on (superpixels:
+    their mean)."""
+    c = problem.n_components
+    shape = problem.image_shape or (problem.n_pixels,)
+    if len(shape) == 1:
+        shape = (1, shape[0])
+    tag = f"{level:.0%} local"
+    panels = [("MAP", np.asarray(x_map)[0::c]), (f"{tag} lower", lower),
+              (f"{tag} upper", upper), (f"{tag} width", upper - lower)]
+    if problem.x_true is not None:
+        panels.insert(0, ("truth", problem.x_true[0::c]))
+        judged = problem.x_true[0::c] if truth is None else np.asarray(truth)
+        outside = ~((judged >= lower) & (judged <= upper))
+        panels.append((f"truth outside ({outside.mean():.0%})", outside * 1.0))
+    return _draw_maps(panels, shape, problem.I_max, title, path)
+
+
+def _draw_maps(panels, shape, I_max, title, path):
+    """One row of s0 images: grey for values (0..I_max), magma for spreads, red for misses."""
     fig, axes = plt.subplots(1, len(panels), figsize=(2.6 * len(panels), 2.8), squeeze=False)
     for ax, (name, img) in zip(axes[0], panels):
         spread = name.startswith("posterior std") or name.endswith("width")
         miss = name.startswith("truth outside")
         im = ax.imshow(np.reshape(img, shape), cmap="Reds" if miss else "magma" if spread
                        else "gray", vmin=0, vmax=1 if miss else None if spread
-                       else problem.I_max)
+                       else I_max)
         ax.set_title(name, fontsize=9)
         ax.set_xticks([])
         ax.set_yticks([])

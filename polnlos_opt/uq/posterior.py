@@ -285,14 +285,19 @@ def build_posterior(problem: Problem, sigma: float | None = None, *,
 
 def uq_problem(scene, model: str | None = None, *, image: str = "smiley", noise: float = 0.01,
                seed: int = 0, lam: float = 1e-4, constraints: str = "exact",
-               data: str = "physics") -> Problem:
+               data: str = "physics", **regularisation) -> Problem:
     """:func:`~polnlos_opt.problem.assemble.make_problem` with Gaussian noise only (std
     ``noise`` * max s0 of the clean measurement, recorded as ``meta["noise_sigma"]``): the
     noise model the posterior's likelihood states. ``data="model"`` simulates with the
-    inversion's own LTM (no model mismatch: for calibration checks such as SBC)."""
+    inversion's own LTM (no model mismatch: for calibration checks such as SBC).
+    ``regularisation``: make_problem's ``tikhonov``, ``tv_weight``, ``tv_components``."""
+    unknown = set(regularisation) - {"tikhonov", "tv_weight", "tv_components"}
+    if unknown:
+        raise TypeError(f"uq_problem: unexpected arguments {sorted(unknown)}")
     from ..problem.assemble import make_problem
 
     if not noise > 0:
         raise ProblemError(f"noise: uncertainty quantification needs noise > 0, got {noise}")
     return make_problem(scene, model, image=image, noise=noise, seed=seed, lam=lam,
-                        constraints=constraints, camera_noise=False, data=data)
+                        constraints=constraints, camera_noise=False, data=data,
+                        **regularisation)
