@@ -231,3 +231,14 @@ def test_tv_goal(tmp_path):
     run("tv_goal", tmp_path, "--images", "bar")
     (row,) = json.loads((tmp_path / "tv_goal.json").read_text())["rows"]
     assert row["rule_error"] >= row["oracle_error"] > 0 and len(row["criterion"]) == 3
+
+
+@pytest.mark.slow
+def test_map_region_experiment(tmp_path):
+    run("map_region", tmp_path, "--superpixels", "1,2")
+    rows = read(tmp_path / "map_region_quick.csv")
+    assert {(int(r["superpixel"]), float(r["level"])) for r in rows} == {
+        (b, lev) for b in (1, 2) for lev in (0.5, 0.9, 0.95)}
+    one = {float(r["level"]): r for r in rows if r["superpixel"] == "1"}
+    assert float(one[0.5]["ratio_median"]) > 1  # per pixel: wider than the exact sampler's
+    assert "Pereyra" in (tmp_path / "map_region_quick.md").read_text()

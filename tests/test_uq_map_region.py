@@ -155,3 +155,5 @@ def test_cli_map_region_outputs_and_bad_input(tmp_path, capsys):
                                      "--regulariser", "tv", "--weight", "1e-4"]))
     with pytest.raises(SystemExit):
         _parser().parse_args(["uq", "--sampler", "map-region", "--superpixel", "0"])
+    with pytest.raises(ValueError, match="--superpixel"):
+        cmd_uq(_parser().parse_args(["uq", "--scene", "tiny", "--superpixel", "2"]))

@@ -157,6 +157,9 @@ def run(args) -> tuple[dict, object]:
     from ..solvers.weight_search import regularised_problem
 
     _check(args)
+    if getattr(args, "superpixel", 1) != 1 and args.sampler not in REGION_METHODS:
+        raise ValueError(f"--superpixel {args.superpixel}: only --sampler map-region has "
+                         f"superpixels (a sampler's intervals are per unknown)")
     scene = _scene(args)
     name, weight, lam_beside = resolve_weight(args)
     takes_tv = args.sampler in REGION_METHODS + LANGEVIN_SAMPLERS

@@ -37,11 +37,15 @@ single pixel x(s0_p) = x^, so its interval always contains the MAP; a superpixel
 value may be excluded at every xi (interval NaN, counted). Each run checks a few endpoints
 against ``Problem.objective`` itself (``info["endpoint_check"]``).
 
-What the intervals are: approximate, conservative by construction (the region's mass is at
-least 1 - alpha and it is far larger in high dimension: n (1 + tau) against the Gaussian's
-exact chi2_n(1 - alpha) / 2 ~ n / 2), and pixel-wise slices of one joint region, not the
-marginal intervals a converged sampler gives; how conservative is measured against a
-converged sampler in results/uq/map_region.md.
+What the intervals are: the region is approximate and conservative by construction (its
+posterior mass is at least 1 - alpha, and far more in high dimension: its margin n (1 + tau)
+against the Gaussian's exact chi2_n(1 - alpha) / 2 ~ n / 2). Its local intervals are slices
+of that one joint region with every other pixel held at the MAP, not the marginal intervals a
+converged sampler gives: per pixel they grow like sqrt(n) conditional standard deviations
+(on glossy-close, 2,700 unknowns, every per-pixel interval is all of [0, I_max]), while a
+superpixel's slice can be narrower than the sampler's interval of the superpixel's mean.
+Measured against converged samplers: results/uq/map_region.md
+(``experiments/map_region.py``).
 """
 
 from __future__ import annotations
@@ -110,7 +114,8 @@ def posterior_problem(problem: Problem, sigma: float,
     lam = problem.lam if problem.lam > 0 else float(np.max(pen, initial=0.0)) or 1.0
     meta = dict(problem.meta or {})
     meta["posterior_of"] = {"sigma": float(sigma), "weak_prior_std": weak_prior_std}
-    return dataclasses.replace(problem, lam=lam, tikhonov_diag=np.sqrt(pen / lam), meta=meta)
+    return dataclasses.replace(problem, lam=lam, tikhonov_diag=np.sqrt(pen / lam), meta=meta,
+                               a_norm_given=problem.a_norm)
 
 
 def neg_log_posterior(post: Problem, sigma: float, x) -> float:
@@ -151,7 +156,7 @@ def certified_map(post: Problem, sigma: float, *, time_limit: float = 120.0, x0=
 
     def ok(c):
         return bool(c["x"] is not None and c["u_gap"] <= GAP_SHARE * post.n
-                    and c["cert"].max_violation == 0.0)
+                    and c["cert"].max_violation <= FEASIBLE_TOL)
 
     extra = {"eps_abs": 0.0, "eps_rel": 0.0}
     if x0 is not None:
@@ -436,7 +441,8 @@ def map_region(problem: Problem, sigma: float | None = None, *,
         gap = sol["u_gap_bound"]
         out.reason = (f"the MAP is not certified: {sol['source']} ended '{sol['backend_status']}'"
                       f" and the certified bound on U(x) - U* is {gap:.3g} (needs <= "
-                      f"{GAP_SHARE:g} n = {GAP_SHARE * problem.n:.3g}, and a feasible x): no "
+                      f"{GAP_SHARE:g} n = {GAP_SHARE * problem.n:.3g}, and a violation <= "
+                      f"{FEASIBLE_TOL:g}): no "
                       f"region is computed from an uncertified MAP")
         out.seconds = time.perf_counter() - t0
         return out
