@@ -17,8 +17,16 @@ maps (posterior mean, std, 90% interval width, where the truth falls outside its
 and a run whose budget ends before convergence says so there in one line. ``--out`` is
 checked (created, writable) before sampling starts.
 
-Exit status 0 when the sampler converged, 1 when it ran (or was refused) but did not; the
-exit status says nothing about calibration. Bad input raises ValueError (the main CLI
+``--sampler map-region`` samples nothing: Pereyra's (2017) MAP-based approximate credible
+region from a certified MAP of the same posterior, with local intervals of s0 per pixel or
+``--superpixel`` B x B superpixel (:mod:`polnlos_opt.uq.map_region`), written as the same
+files (maps, coverage table, summary) and labelled "approximate (MAP-based, Pereyra 2017),
+conservative by construction"; its ``converged`` is null, and no interval is printed from a
+MAP whose certificate fails.
+
+Exit status 0 when the sampler converged (map-region: the MAP was certified and the region
+computed), 1 when it ran (or was refused) but did not; the exit status says nothing about
+calibration. Bad input raises ValueError (the main CLI
 prints it as one ``error:`` line, status 2).
 """
 
@@ -124,7 +132,7 @@ UQ_EPILOG = """examples:
   polnlos uq --scene tiny                      # polarised model, cone-gibbs, seconds
   polnlos uq --scene tiny --model known-angle --sampler exact-hmc --json
   polnlos uq --scene tiny --out uq-tiny/       # posterior maps, corner and trace plots
-  polnlos uq --scene glossy-close --sampler map-region --out uq/   # seconds, conservative
+  polnlos uq --scene glossy-close --sampler map-region --superpixel 5 --out uq/  # seconds
 exit status: 0 converged (map-region: the MAP certified and the region computed), 1 ran (or
 was refused) but did not converge, 2 bad input."""
 
