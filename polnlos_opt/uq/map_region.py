@@ -254,12 +254,11 @@ class LocalIntervals:
         pat.sum_duplicates()
         pat = pat.tocoo()
         g, J = pat.row, pat.col
-        ODc = OD
         G0 = op @ self.x
         self.pair_J = J
         self.pair_base = np.stack([G0[2 * g] + _entries(OW, 2 * g, J),
                                    G0[2 * g + 1] + _entries(OW, 2 * g + 1, J)], axis=1)
-        self.pair_dir = np.stack([_entries(ODc, 2 * g, J), _entries(ODc, 2 * g + 1, J)], axis=1)
+        self.pair_dir = np.stack([_entries(OD, 2 * g, J), _entries(OD, 2 * g + 1, J)], axis=1)
         self.pair_ref = group_norms(G0)[g]
 
     def excess(self, t: np.ndarray, margin: float, which=None) -> np.ndarray:
