@@ -137,9 +137,15 @@ def run_part(part: str, args) -> tuple[list[dict], dict]:
                  n_samples=500 if args.quick else None)
     sampler_s = time.perf_counter() - t1
     d = res.diagnostics
-    if res.chains.flat.shape[0] == 0:
-        raise RuntimeError(f"{part}: {sampler} returned no draws ({d.reason})")
-    rows = compare(part, sampler, problem, region_by_b, res.chains.flat, problem.I_max)
+    if res.chains.flat.shape[0]:
+        rows = compare(part, sampler, problem, region_by_b, res.chains.flat, problem.I_max)
+    else:  # refused or stopped without draws: the region's own numbers, nothing to compare
+        rows = [{"part": part, "sampler": sampler, "superpixel": b, "level": lev,
+                 "superpixels": int(reg.info["n_superpixels"]),
+                 "region_width_median": float(np.nanmedian(np.subtract(*reg.bounds(lev)[::-1]))),
+                 "region_coverage": (reg.coverage or {}).get(lev),
+                 "region_empty": reg.levels[lev]["empty"]}
+                for b, reg in region_by_b.items() for lev in LEVELS]
     first = region_by_b[sizes[0]]
     meta = {"part": part, "unknowns": problem.n, "weight": weight, "prior": first.info["prior"],
             "build_seconds": build_s, "region_seconds": region_s,
@@ -186,8 +192,9 @@ def main(argv=None) -> int:
     ap.add_argument("--tiny-lam", type=float, default=1e-4)
     ap.add_argument("--tiny-budget", type=float, default=300.0)
     ap.add_argument("--budget", type=float, default=300.0, help="glossy sampler budget, s")
-    ap.add_argument("--tv-weight", type=float, default=1e-5)
-    ap.add_argument("--tv-lam", type=float, default=1e-7)
+    ap.add_argument("--tv-weight", type=float, default=1e-3,
+                    help="relative TV weight (the TV pilot of results/uq/samplers.md)")
+    ap.add_argument("--tv-lam", type=float, default=1e-4)
     ap.add_argument("--tv-budget", type=float, default=600.0)
     ap.add_argument("--out", default=str(RESULTS))
     args = ap.parse_args(argv)
