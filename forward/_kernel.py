@@ -72,6 +72,132 @@ def _occluded(px, py, pz, dx, dy, dz, occ):
     return hu <= occ[14] / 2 and hr <= occ[13] / 2
 
 
+@njit(cache=True, inline="always")
+def _pair_block(M, v, l, px, py, pz, vx, vy, vz, xcV, xcam, Q, um, nm, params, occ, thesis):
+    """The 4x4 Mueller block of (wall patch v, monitor pixel l) into ``M`` (entries the
+    block never sets are left as they are: zero when ``M`` starts zeroed) and its geometric
+    weight w (0.0 when the pair is invisible or occluded; ``M`` is then untouched)."""
+    A_pix, falloff, m, n, gs, ed, edd = (params[0], params[1], params[2], params[3], params[4],
+                                         params[5], params[6])
+    pplastic = params[7] == 1.0
+    sheet = params[8] == 1.0
+    ax0, ax1, ax2, ca, sa = params[9], params[10], params[11], params[12], params[13]
+    inv_pi_m2 = 1.0 / (math.pi * m * m)
+    NV = vz
+    dx = Q[l, 0] - px
+    dy = Q[l, 1] - py
+    dz = Q[l, 2] - pz
+    r2 = dx * dx + dy * dy + dz * dz
+    r = math.sqrt(r2)
+    lx, ly, lz = dx / r, dy / r, dz / r
+    NL = lz
+    cos_e = -(lx * nm[0] + ly * nm[1] + lz * nm[2])
+    visible = NL > 0.0 and cos_e > 0.0 and NV > 0.0
+    if visible and occ[0] != 0.0:
+        visible = not _occluded(px, py, pz, dx, dy, dz, occ)
+    if not visible:
+        return 0.0
+    w = A_pix * cos_e ** (1.0 + falloff) / r2 * NL
+    if sheet:
+        # k = -l; t = k x A = A x l, b = k x t; reference x = cos(a) t - sin(a) b
+        tx = ax1 * lz - ax2 * ly
+        ty = ax2 * lx - ax0 * lz
+        tz = ax0 * ly - ax1 * lx
+        tn = math.sqrt(tx * tx + ty * ty + tz * tz)
+        tx, ty, tz = tx / tn, ty / tn, tz / tn
+        bx = tz * ly - ty * lz
+        by = tx * lz - tz * lx
+        bz = ty * lx - tx * ly
+        ux, uy, uz = ca * tx - sa * bx, ca * ty - sa * by, ca * tz - sa * bz
+    else:
+        ux, uy, uz = um[0], um[1], um[2]
+    hx, hy, hz = lx + vx, ly + vy, lz + vz
+    hn = math.sqrt(hx * hx + hy * hy + hz * hz)
+    NH = hz / hn
+    VH = (hx * vx + hy * vy + hz * vz) / hn
+    c2 = max(min(NH, 1.0), 1e-12) ** 2
+    D = math.exp(-(1.0 - c2) / c2 / (m * m)) * inv_pi_m2 / (c2 * c2)
+    vh = max(VH, 1e-12)
+    if pplastic:
+        G = _smith_g1_beckmann(NL, m) * _smith_g1_beckmann(NV, m)
+    else:
+        G = min(1.0, 2.0 * NH * NV / vh, 2.0 * NH * NL / vh)
+        G = max(G, 0.0)
+    ci = min(max(VH, 0.0), 1.0)
+    ct = math.sqrt(max(1.0 - (1.0 - ci * ci) / (n * n), 0.0))
+    rs = (ci - n * ct) / (ci + n * ct)
+    rp = (n * ci - ct) / (n * ci + ct)
+    a = 0.5 * (rs * rs + rp * rp)
+    b = 0.5 * (rs * rs - rp * rp)
+    c = rs * rp
+    spec = gs * D * G / (NL * NV)
+    sx = ly * vz - lz * vy
+    sy = lz * vx - lx * vz
+    sz = lx * vy - ly * vx
+    if sx * sx + sy * sy + sz * sz < 1e-24:
+        ul = ux * lx + uy * ly + uz * lz
+        sx, sy, sz = ux - ul * lx, uy - ul * ly, uz - ul * lz
+    cin = sx * ux + sy * uy + sz * uz
+    sin_ = (sx * (uy * lz - uz * ly) + sy * (uz * lx - ux * lz)
+            + sz * (ux * ly - uy * lx))
+    Ci, Si = _double_angle(cin, sin_)
+    Co, So = _double_angle(sx * xcam[0] + sy * xcam[1] + sz * xcam[2],
+                           sx * xcV[v, 0] + sy * xcV[v, 1] + sz * xcV[v, 2])
+    if thesis:
+        # Rot(-theta_p) R_f^(3.8) Rot(theta_p), theta_p = theta_in + 90 deg (the p-first
+        # frame of eq 3.8) equals 2 Rot(-theta_in) R_f Rot(theta_in) in the s-first frame.
+        f00, f01, f11, f22 = 2 * spec * a, 2 * spec * b, 2 * spec * a, 2 * spec * c
+        Co, So = Ci, -Si
+    elif pplastic:
+        f00, f01, f11, f22 = spec * a, spec * b, spec * a, spec * c
+    else:
+        f00, f01, f11, f22 = spec * a + ed, spec * b, spec * a + edd, spec * c + edd
+    r1a, r1b = f11 * Ci, f11 * Si
+    r2a, r2b = -f22 * Si, f22 * Ci
+    M[0, 0] = f00
+    M[0, 1] = f01 * Ci
+    M[0, 2] = f01 * Si
+    M[1, 0] = Co * f01
+    M[1, 1] = Co * r1a + So * r2a
+    M[1, 2] = Co * r1b + So * r2b
+    M[2, 0] = -So * f01
+    M[2, 1] = -So * r1a + Co * r2a
+    M[2, 2] = -So * r1b + Co * r2b
+    M[3, 3] = f22
+    if thesis:
+        M[0, 0] += ed
+        M[1, 1] += edd
+        M[2, 2] += edd
+        M[3, 3] += edd
+    if pplastic and ed != 0.0:
+        # Lambertian lobe between two Fresnel transmissions, depolarised in between:
+        # ed * col_out(V) row_in(L), each in its own plane-of-incidence frame
+        aL, bL = _fresnel_ab(NL, n)
+        aV, bV = _fresnel_ab(NV, n)
+        qx, qy = -ly, lx  # s_in ~ N x L (z = 0); any axis at normal incidence (b = 0)
+        if qx * qx + qy * qy < 1e-24:
+            qx, qy = 1.0, 0.0
+        Ci2, Si2 = _double_angle(qx * ux + qy * uy,
+                                 qx * (uy * lz - uz * ly) + qy * (uz * lx - ux * lz))
+        ox, oy = -vy, vx
+        if ox * ox + oy * oy < 1e-24:
+            ox, oy = 1.0, 0.0
+        Co2, So2 = _double_angle(ox * xcam[0] + oy * xcam[1],
+                                 ox * xcV[v, 0] + oy * xcV[v, 1])
+        rin0, rin1, rin2 = 1.0 - aL, -bL * Ci2, -bL * Si2
+        cout0, cout1, cout2 = ed * (1.0 - aV), -ed * bV * Co2, ed * bV * So2
+        M[0, 0] += cout0 * rin0
+        M[0, 1] += cout0 * rin1
+        M[0, 2] += cout0 * rin2
+        M[1, 0] += cout1 * rin0
+        M[1, 1] += cout1 * rin1
+        M[1, 2] += cout1 * rin2
+        M[2, 0] += cout2 * rin0
+        M[2, 1] += cout2 * rin1
+        M[2, 2] += cout2 * rin2
+    return w
+
+
 @njit(parallel=True, cache=True)
 def fill_blocks(P, Vdir, xcV, xcam, Q, um, nm, params, occ, thesis, model, kvec, out):
     """Fill ``out`` (n_patches, n_out, n_pixels, n_in) with the model's Mueller blocks.
@@ -93,136 +219,22 @@ def fill_blocks(P, Vdir, xcV, xcam, Q, um, nm, params, occ, thesis, model, kvec,
     polariser makes: transmission axis t = k x A (A the absorbing axis, Korger et al. 2013),
     turned back by -a about k so that the emitted Stokes vector stays ``kvec``.
     """
-    A_pix, falloff, m, n, gs, ed, edd = (params[0], params[1], params[2], params[3], params[4],
-                                         params[5], params[6])
-    pplastic = params[7] == 1.0
-    sheet = params[8] == 1.0
-    ax0, ax1, ax2, ca, sa = params[9], params[10], params[11], params[12], params[13]
     nV = P.shape[0]
     nL = Q.shape[0]
     n_out = out.shape[1]
     n_in = out.shape[3]
-    inv_pi_m2 = 1.0 / (math.pi * m * m)
     for v in prange(nV):
         px, py, pz = P[v, 0], P[v, 1], P[v, 2]
         vx, vy, vz = Vdir[v, 0], Vdir[v, 1], Vdir[v, 2]
-        NV = vz
         M = np.zeros((4, 4))
         for l in range(nL):
-            dx = Q[l, 0] - px
-            dy = Q[l, 1] - py
-            dz = Q[l, 2] - pz
-            r2 = dx * dx + dy * dy + dz * dz
-            r = math.sqrt(r2)
-            lx, ly, lz = dx / r, dy / r, dz / r
-            NL = lz
-            cos_e = -(lx * nm[0] + ly * nm[1] + lz * nm[2])
-            visible = NL > 0.0 and cos_e > 0.0 and NV > 0.0
-            if visible and occ[0] != 0.0:
-                visible = not _occluded(px, py, pz, dx, dy, dz, occ)
-            if not visible:
+            w = _pair_block(M, v, l, px, py, pz, vx, vy, vz, xcV, xcam, Q, um, nm, params, occ,
+                            thesis)
+            if w == 0.0:
                 for i in range(n_out):
                     for j in range(n_in):
                         out[v, i, l, j] = 0.0
                 continue
-            w = A_pix * cos_e ** (1.0 + falloff) / r2 * NL
-            if sheet:
-                # k = -l; t = k x A = A x l, b = k x t; reference x = cos(a) t - sin(a) b
-                tx = ax1 * lz - ax2 * ly
-                ty = ax2 * lx - ax0 * lz
-                tz = ax0 * ly - ax1 * lx
-                tn = math.sqrt(tx * tx + ty * ty + tz * tz)
-                tx, ty, tz = tx / tn, ty / tn, tz / tn
-                bx = tz * ly - ty * lz
-                by = tx * lz - tz * lx
-                bz = ty * lx - tx * ly
-                ux, uy, uz = ca * tx - sa * bx, ca * ty - sa * by, ca * tz - sa * bz
-            else:
-                ux, uy, uz = um[0], um[1], um[2]
-            hx, hy, hz = lx + vx, ly + vy, lz + vz
-            hn = math.sqrt(hx * hx + hy * hy + hz * hz)
-            NH = hz / hn
-            VH = (hx * vx + hy * vy + hz * vz) / hn
-            c2 = max(min(NH, 1.0), 1e-12) ** 2
-            D = math.exp(-(1.0 - c2) / c2 / (m * m)) * inv_pi_m2 / (c2 * c2)
-            vh = max(VH, 1e-12)
-            if pplastic:
-                G = _smith_g1_beckmann(NL, m) * _smith_g1_beckmann(NV, m)
-            else:
-                G = min(1.0, 2.0 * NH * NV / vh, 2.0 * NH * NL / vh)
-                G = max(G, 0.0)
-            ci = min(max(VH, 0.0), 1.0)
-            ct = math.sqrt(max(1.0 - (1.0 - ci * ci) / (n * n), 0.0))
-            rs = (ci - n * ct) / (ci + n * ct)
-            rp = (n * ci - ct) / (n * ci + ct)
-            a = 0.5 * (rs * rs + rp * rp)
-            b = 0.5 * (rs * rs - rp * rp)
-            c = rs * rp
-            spec = gs * D * G / (NL * NV)
-            sx = ly * vz - lz * vy
-            sy = lz * vx - lx * vz
-            sz = lx * vy - ly * vx
-            if sx * sx + sy * sy + sz * sz < 1e-24:
-                ul = ux * lx + uy * ly + uz * lz
-                sx, sy, sz = ux - ul * lx, uy - ul * ly, uz - ul * lz
-            cin = sx * ux + sy * uy + sz * uz
-            sin_ = (sx * (uy * lz - uz * ly) + sy * (uz * lx - ux * lz)
-                    + sz * (ux * ly - uy * lx))
-            Ci, Si = _double_angle(cin, sin_)
-            Co, So = _double_angle(sx * xcam[0] + sy * xcam[1] + sz * xcam[2],
-                                   sx * xcV[v, 0] + sy * xcV[v, 1] + sz * xcV[v, 2])
-            if thesis:
-                # Rot(-theta_p) R_f^(3.8) Rot(theta_p), theta_p = theta_in + 90 deg (the p-first
-                # frame of eq 3.8) equals 2 Rot(-theta_in) R_f Rot(theta_in) in the s-first frame.
-                f00, f01, f11, f22 = 2 * spec * a, 2 * spec * b, 2 * spec * a, 2 * spec * c
-                Co, So = Ci, -Si
-            elif pplastic:
-                f00, f01, f11, f22 = spec * a, spec * b, spec * a, spec * c
-            else:
-                f00, f01, f11, f22 = spec * a + ed, spec * b, spec * a + edd, spec * c + edd
-            r1a, r1b = f11 * Ci, f11 * Si
-            r2a, r2b = -f22 * Si, f22 * Ci
-            M[0, 0] = f00
-            M[0, 1] = f01 * Ci
-            M[0, 2] = f01 * Si
-            M[1, 0] = Co * f01
-            M[1, 1] = Co * r1a + So * r2a
-            M[1, 2] = Co * r1b + So * r2b
-            M[2, 0] = -So * f01
-            M[2, 1] = -So * r1a + Co * r2a
-            M[2, 2] = -So * r1b + Co * r2b
-            M[3, 3] = f22
-            if thesis:
-                M[0, 0] += ed
-                M[1, 1] += edd
-                M[2, 2] += edd
-                M[3, 3] += edd
-            if pplastic and ed != 0.0:
-                # Lambertian lobe between two Fresnel transmissions, depolarised in between:
-                # ed * col_out(V) row_in(L), each in its own plane-of-incidence frame
-                aL, bL = _fresnel_ab(NL, n)
-                aV, bV = _fresnel_ab(NV, n)
-                qx, qy = -ly, lx  # s_in ~ N x L (z = 0); any axis at normal incidence (b = 0)
-                if qx * qx + qy * qy < 1e-24:
-                    qx, qy = 1.0, 0.0
-                Ci2, Si2 = _double_angle(qx * ux + qy * uy,
-                                         qx * (uy * lz - uz * ly) + qy * (uz * lx - ux * lz))
-                ox, oy = -vy, vx
-                if ox * ox + oy * oy < 1e-24:
-                    ox, oy = 1.0, 0.0
-                Co2, So2 = _double_angle(ox * xcam[0] + oy * xcam[1],
-                                         ox * xcV[v, 0] + oy * xcV[v, 1])
-                rin0, rin1, rin2 = 1.0 - aL, -bL * Ci2, -bL * Si2
-                cout0, cout1, cout2 = ed * (1.0 - aV), -ed * bV * Co2, ed * bV * So2
-                M[0, 0] += cout0 * rin0
-                M[0, 1] += cout0 * rin1
-                M[0, 2] += cout0 * rin2
-                M[1, 0] += cout1 * rin0
-                M[1, 1] += cout1 * rin1
-                M[1, 2] += cout1 * rin2
-                M[2, 0] += cout2 * rin0
-                M[2, 1] += cout2 * rin1
-                M[2, 2] += cout2 * rin2
             if model == 3:
                 for i in range(n_out):
                     acc = 0.0
@@ -233,6 +245,37 @@ def fill_blocks(P, Vdir, xcV, xcam, Q, um, nm, params, occ, thesis, model, kvec,
                 for i in range(n_out):
                     for j in range(n_in):
                         out[v, i, l, j] = w * M[i, j]
+
+
+@njit(parallel=True, cache=True)
+def apply_blocks(P, Vdir, xcV, xcam, Q, um, nm, params, occ, thesis, kvec, x, out):
+    """out[v, i] = sum_l w (M[v, l] @ kvec)[i] x[l] for every patch v (out (V, n_out)):
+    the known-angle LTM times x without writing a block. Same arguments as
+    :func:`fill_blocks`; pixels with x[l] == 0 are skipped (their terms are exactly 0)."""
+    nV = P.shape[0]
+    nL = Q.shape[0]
+    n_out = out.shape[1]
+    for v in prange(nV):
+        px, py, pz = P[v, 0], P[v, 1], P[v, 2]
+        vx, vy, vz = Vdir[v, 0], Vdir[v, 1], Vdir[v, 2]
+        M = np.zeros((4, 4))
+        acc = np.zeros(4)
+        for l in range(nL):
+            xl = x[l]
+            if xl == 0.0:
+                continue
+            w = _pair_block(M, v, l, px, py, pz, vx, vy, vz, xcV, xcam, Q, um, nm, params, occ,
+                            thesis)
+            if w == 0.0:
+                continue
+            wx = w * xl
+            for i in range(n_out):
+                s = 0.0
+                for j in range(4):
+                    s += M[i, j] * kvec[j]
+                acc[i] += wx * s
+        for i in range(n_out):
+            out[v, i] = acc[i]
 
 
 def occluder_array(occluder) -> np.ndarray:

@@ -48,6 +48,7 @@ refuses, before the pass, a sketch that would not fit (:func:`forward.memory.req
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -76,13 +77,19 @@ BOUND_FACTOR = 10.0 * math.sqrt(2.0 / math.pi)
 class CompressedLTM:
     """A ~ U diag(S) Vt of an LTM (shape (m, n)), with its a-posteriori error bound.
 
-    ``U`` (m, k) orthonormal columns, ``S`` (k,) descending, ``Vt`` (k, n) orthonormal rows,
-    all float64. ``offset`` is the ambient term of the LTM's rows (as :class:`forward.LTM`).
-    ``products`` holds A @ v for the ``extra_vectors`` passed to :func:`compress_ltm`
-    (exact: computed from A's blocks during the pass, not from the factors).
+    ``U`` (m, k) orthonormal columns is held as ``basis`` Q (m, l, orthonormal: the sketch's
+    range) times ``coefficients`` U_x (l, k): U = Q U_x is never formed unless asked for
+    (:attr:`U`; U^T y = U_x^T (Q^T y) costs m l). ``S`` (k,) descending, ``Vt`` (k, n)
+    orthonormal rows, all float64. ``offset`` is the ambient term of the LTM's rows (as
+    :class:`forward.LTM`). ``products`` holds A @ v for the ``extra_vectors`` passed to
+    :func:`compress_ltm` (exact: computed from A's blocks during the pass, not from the
+    factors). ``test_vectors`` (n, r) and ``test_products`` = A @ test_vectors (exact) are
+    the Gaussian probes of the error bound, kept so a truncation (:meth:`truncate`) gets its
+    own bound.
     """
 
-    U: np.ndarray
+    basis: np.ndarray
+    coefficients: np.ndarray
     S: np.ndarray
     Vt: np.ndarray
     model: str
@@ -98,15 +105,22 @@ class CompressedLTM:
     n_test: int
     sketch_singular_values: np.ndarray  #: every singular value of the sketch (length l)
     products: np.ndarray | None = None  #: (m, p) A @ extra_vectors, exact
+    test_vectors: np.ndarray | None = None  #: (n, n_test) the bound's Gaussian probes
+    test_products: np.ndarray | None = None  #: (m, n_test) A @ test_vectors, exact
     info: dict = field(default_factory=dict)
 
     @property
     def shape(self) -> tuple[int, int]:
-        return (self.U.shape[0], self.Vt.shape[1])
+        return (self.basis.shape[0], self.Vt.shape[1])
 
     @property
     def rank(self) -> int:
         return int(self.S.size)
+
+    @property
+    def U(self) -> np.ndarray:
+        """Q U_x (m, k), formed on demand (m l k flops, 8 m k bytes)."""
+        return self.basis @ self.coefficients
 
     @property
     def factor(self) -> np.ndarray:
@@ -125,9 +139,31 @@ class CompressedLTM:
         y = np.asarray(y, float)
         if y.shape != (self.shape[0],):
             raise ValueError(f"y: expected shape ({self.shape[0]},), got {y.shape}")
-        z = self.U.T @ y
-        r = y - self.U @ z
+        z = self.coefficients.T @ (self.basis.T @ y)
+        r = y - self.basis @ (self.coefficients @ z)
         return z, float(r @ r)
+
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        """U S Vt x (m,) or (m, p)."""
+        return self.basis @ (self.coefficients @ (self.S[:, None] * (self.Vt @ x))
+                             if np.ndim(x) == 2 else self.coefficients @ (self.S * (self.Vt @ x)))
+
+    def truncate(self, k: int) -> "CompressedLTM":
+        """The rank-k leading part (k <= rank), with its own a-posteriori bound from the kept
+        test products (shares the basis; the rank-k approximation of the same sketch)."""
+        k = int(k)
+        if not 1 <= k <= self.rank:
+            raise ValueError(f"k: must be in [1, {self.rank}], got {k}")
+        if self.test_products is None:
+            raise ValueError("truncate: this compression kept no test products")
+        S, Vt, Ux = self.S[:k].copy(), np.ascontiguousarray(self.Vt[:k]), self.coefficients[:, :k]
+        norms = np.linalg.norm(self.test_products - self.basis @ (Ux @ (S[:, None] * (
+            Vt @ self.test_vectors))), axis=0)
+        info = {**self.info, "truncated_from": self.rank}
+        return dataclasses.replace(self, coefficients=np.ascontiguousarray(Ux), S=S, Vt=Vt,
+                                   error_bound=float(BOUND_FACTOR * norms.max()),
+                                   error_estimate=float(np.sqrt(np.mean(norms ** 2))),
+                                   info=info)
 
 
 # --- sparse sign sketches (numba) ----------------------------------------------------------
@@ -280,16 +316,12 @@ def _orth(Y: np.ndarray) -> np.ndarray:
     return sla.qr(Y, mode="economic", check_finite=False)[0]
 
 
-def _gram_svd(X: np.ndarray, keep: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(U, S, Vt) of the wide X (l, n) from the eigendecomposition of X X^T (BLAS-3): exact
-    singular values down to ~1e-7 S_1; rows of Vt kept for S > keep * S_1 only."""
+def _gram_eig(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(U, S) of the wide X (l, n) = U diag(S) Vt from the eigendecomposition of X X^T
+    (BLAS-3): exact singular values down to ~1e-7 S_1; Vt = U^T X / S for the rows kept."""
     w, U = np.linalg.eigh(X @ X.T)
     order = np.argsort(w)[::-1]
-    S = np.sqrt(np.maximum(w[order], 0.0))
-    U = U[:, order]
-    k = max(1, int(np.count_nonzero(S > keep * S[0])))
-    Vt = (U[:, :k].T @ X) / S[:k, None]
-    return U, S, Vt
+    return U[:, order], np.sqrt(np.maximum(w[order], 0.0))
 
 
 def compress_ltm(scene: Scene, model: str = "linear", *, blas_threads: int | None = 1,
@@ -408,20 +440,22 @@ def compress_matrix_free(scene: Scene, model: str = "linear", *, rank: int | Non
             X += Q[r0:r1].T @ block
         times["projection_pass"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    Ux, S, Vt = _gram_svd(X, MIN_RANK_TOL)
+    Ux, S = _gram_eig(X)
+    sketch_sv = S.copy()
+    k_max = max(1, int(np.count_nonzero(S > MIN_RANK_TOL * S[0])))
+    k = rank if rank is not None else max(1, int(np.count_nonzero(S > rank_tol * S[0])))
+    k = min(k, k_max)
+    resolved = rank is not None or k < S.size
+    Vt = (Ux[:, :k].T @ X) / S[:k, None]  # only the k rows kept: k l n flops
     del X
     times["small_svd"] = time.perf_counter() - t0
-    sketch_sv = S.copy()
-    k = rank if rank is not None else max(1, int(np.count_nonzero(S > rank_tol * S[0])))
-    k = min(k, Vt.shape[0])
-    resolved = rank is not None or k < S.size
     t0 = time.perf_counter()
-    U = Q @ Ux[:, :k]
-    del Q, Ux
+    Ux = np.ascontiguousarray(Ux[:, :k])
     S, Vt = S[:k].copy(), np.ascontiguousarray(Vt[:k])
-    times["factors"] = time.perf_counter() - t0
-    residual = AP[:, :n_test] - U @ (S[:, None] * (Vt @ test))
+    test_products = np.ascontiguousarray(AP[:, :n_test])
+    residual = test_products - Q @ (Ux @ (S[:, None] * (Vt @ test)))
     norms = np.linalg.norm(residual, axis=0)
+    times["factors"] = time.perf_counter() - t0
     offset = np.zeros(m)
     if scene.ambient is not None and scene.ambient.intensity > 0:
         offset[0::n_out] = scene.ambient.intensity
@@ -440,13 +474,15 @@ def compress_matrix_free(scene: Scene, model: str = "linear", *, rank: int | Non
     if not resolved:
         info["warning"] = (f"every one of the sketch's {l} singular values is above rank_tol "
                            f"{rank_tol:g} x sigma_1: the rank is not resolved; raise sketch_size")
-    return CompressedLTM(U=U, S=S, Vt=Vt, model=model, n_in=n_in, n_out=n_out,
-                         n_patches=scene.camera.n_patches, n_pixels=scene.monitor.n_pixels,
-                         frames=frames, offset=offset, scene_hash=scene.ltm_hash(),
+    return CompressedLTM(basis=Q, coefficients=Ux, S=S, Vt=Vt, model=model, n_in=n_in,
+                         n_out=n_out, n_patches=scene.camera.n_patches,
+                         n_pixels=scene.monitor.n_pixels, frames=frames, offset=offset,
+                         scene_hash=scene.ltm_hash(),
                          error_bound=float(BOUND_FACTOR * norms.max()),
                          error_estimate=float(np.sqrt(np.mean(norms ** 2))), n_test=n_test,
                          sketch_singular_values=sketch_sv,
-                         products=None if extra is None else AP[:, n_test:], info=info)
+                         products=None if extra is None else AP[:, n_test:],
+                         test_vectors=test, test_products=test_products, info=info)
 
 
 def objective_change_bound(error_bound: float, x_norm: float, ls_residual: float) -> float:

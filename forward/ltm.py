@@ -48,7 +48,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from ._kernel import FRAME_CODES, MODEL_CODES, N_PARAMS, WALL_CODES, fill_blocks, occluder_array
+from ._kernel import (FRAME_CODES, MODEL_CODES, N_PARAMS, WALL_CODES, apply_blocks, fill_blocks,
+                      occluder_array)
 from .memory import format_bytes, require_memory
 from .scene import CONVENTIONS, Scene
 
@@ -147,6 +148,17 @@ class _Geometry:
         x_cam, u_m, n_m = self.vectors
         fill_blocks(self.P[v0:v1], self.V[v0:v1], self.xc_cross_V[v0:v1], x_cam, self.Q, u_m, n_m,
                     self.params, self.occ, frames == "thesis", MODEL_CODES[model], self.kvec, out4)
+
+    def apply_known_angle(self, x: np.ndarray, n_out: int, frames: str) -> np.ndarray:
+        """(n_patches, n_out): the known-angle LTM (the monitor's own polarisation) times the
+        pixel intensities ``x`` (L,), every pair computed and summed in registers (no block
+        is written: memory O(n_patches), time one kernel evaluation per pair with x != 0)."""
+        check_frames(self.wall_model, frames)
+        x_cam, u_m, n_m = self.vectors
+        out = np.zeros((self.P.shape[0], n_out))
+        apply_blocks(self.P, self.V, self.xc_cross_V, x_cam, self.Q, u_m, n_m, self.params,
+                     self.occ, frames == "thesis", self.kvec, np.ascontiguousarray(x, float), out)
+        return out
 
 
 def estimate_memory(scene: Scene, model: str = "full", dtype=np.float64, fmt: str = "dense",

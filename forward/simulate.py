@@ -13,8 +13,10 @@
 * then through the camera (:func:`forward.measure.simulate_measurement`: polariser images,
   shot / read noise, quantisation, demodulation), or plain Gaussian noise for comparison.
 
-The fine LTM is never stored: blocks of a few coarse patch rows are filled into a scratch
-array and multiplied into the output at once, so memory stays at ``chunk_bytes``.
+The fine LTM is never stored: the compiled kernel sums each (sub-patch, sub-pixel) pair's
+contribution in registers (``method="fused"``, memory O(patches), one kernel evaluation per
+pair with a lit sub-pixel), or, as the check, blocks of a few coarse patch rows are filled into
+a scratch array and multiplied (``method="blocks"``, memory ``chunk_bytes``).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from .scene import MAX_GRID, Scene
 
 __all__ = ["SimulatedData", "simulate_data", "model_mismatch", "fine_scene"]
 
+SIMULATION_METHODS = ("fused", "blocks")
 _DEFAULT_N_OUT = {"linear": 3, "full": 4, "none": 1}
 
 
@@ -127,16 +130,26 @@ def _chunking(scene: Scene, n_out: int, subdivide, chunk_bytes: int) -> tuple[in
 
 
 def scratch_bytes(scene: Scene, n_out: int, subdivide: int = 2,
-                  chunk_bytes: int = 64 * 2**20) -> int:
-    """Bytes of the fine-grid chunk :func:`simulate_data` allocates (its peak, besides the
-    (n_patches, n_out) outputs)."""
+                  chunk_bytes: int = 64 * 2**20, method: str = "fused") -> int:
+    """Bytes of the fine-grid scratch :func:`simulate_data` allocates (its peak, besides the
+    (n_patches, n_out) outputs): the fine patches' outputs (fused) or one chunk (blocks)."""
+    if method == "fused":
+        sm, sw = _check_subdivide(subdivide)
+        return 8 * n_out * scene.camera.n_patches * sw * sw
     _, per_row, rows = _chunking(scene, n_out, subdivide, chunk_bytes)
     return rows * per_row
 
 
-def _clean_data(scene: Scene, image: np.ndarray, n_out: int, s: int, frames: str,
-                chunk_bytes: int) -> tuple[np.ndarray, dict]:
-    """Noiseless patch Stokes (n_patches, n_out) of the fine grid averaged to the coarse one."""
+def _clean_data(scene: Scene, image: np.ndarray, n_out: int, s, frames: str,
+                chunk_bytes: int, method: str = "fused") -> tuple[np.ndarray, dict]:
+    """Noiseless patch Stokes (n_patches, n_out) of the fine grid averaged to the coarse one.
+
+    ``method="fused"``: the kernel sums every (sub-patch, sub-pixel) pair's contribution in
+    registers (:meth:`forward.ltm._Geometry.apply_known_angle`), no block is written and
+    black sub-pixels are skipped; ``"blocks"``: the fine LTM filled chunk by chunk into a
+    scratch of ``chunk_bytes`` and multiplied (the former path, kept as the check)."""
+    if method == "fused":
+        return _clean_data_fused(scene, image, n_out, s, frames)
     fine = fine_scene(scene, s)
     patches_per_coarse_row, bytes_per_coarse_row, rows_per_chunk = _chunking(
         scene, n_out, s, chunk_bytes)
@@ -166,10 +179,27 @@ def _clean_data(scene: Scene, image: np.ndarray, n_out: int, s: int, frames: str
                                   "scratch_bytes": int(scratch.nbytes)}
 
 
+def _clean_data_fused(scene: Scene, image: np.ndarray, n_out: int, s,
+                      frames: str) -> tuple[np.ndarray, dict]:
+    fine = fine_scene(scene, s)
+    sm, sw = _check_subdivide(s)
+    mo = scene.monitor
+    nx, ny = scene.camera.patches
+    intensity = mo.I_max * np.repeat(np.repeat(image, sm, axis=0), sm, axis=1).ravel()
+    fine_y = _Geometry(fine).apply_known_angle(intensity, n_out, frames)
+    # fine patches are row-major on the (ny sw) x (nx sw) grid: average each sw x sw block
+    y = fine_y.reshape(ny, sw, nx, sw, n_out).mean(axis=(1, 3))
+    return y.reshape(-1, n_out), {"fine_pixels": [fine.monitor.rows, fine.monitor.cols],
+                                  "fine_patches": list(fine.camera.patches), "n_chunks": 1,
+                                  "scratch_bytes": int(fine_y.nbytes), "method": "fused",
+                                  "pairs_evaluated": int(np.count_nonzero(intensity))
+                                  * fine.camera.n_patches}
+
+
 def simulate_data(scene: Scene, image, *, n_out: int | None = None, subdivide=2,
                   camera_noise: bool = True, noise: float = 0.0,
                   rng: np.random.Generator | int | None = None, frames: str = "exact",
-                  chunk_bytes: int = 64 * 2**20) -> SimulatedData:
+                  chunk_bytes: int = 64 * 2**20, method: str = "fused") -> SimulatedData:
     """What the scene's camera records of the monitor showing ``image``.
 
     ``image`` (rows, cols): monitor intensities as fractions of ``I_max`` in [0, 1], black
@@ -184,7 +214,10 @@ def simulate_data(scene: Scene, image, *, n_out: int | None = None, subdivide=2,
     camera model (``scene.noise``); else ``noise`` > 0 adds Gaussian noise of std
     ``noise * max(s0 of y_clean)``; the two exclude each other. ``rng``: Generator or seed,
     needed only when noise is drawn. ``frames``: "exact" or the thesis shortcut "thesis".
-    ``chunk_bytes`` bounds the scratch of the fine LTM blocks.
+    ``method``: "fused" (default: each pair's contribution summed in the kernel, no block
+    written, memory O(patches), black sub-pixels skipped) or "blocks" (the fine LTM filled
+    into a scratch of ``chunk_bytes`` and multiplied; the check of the fused path).
+    ``chunk_bytes`` bounds that scratch.
     """
     s = _check_subdivide(subdivide)
     img = _check_image(scene, image)
@@ -201,10 +234,12 @@ def simulate_data(scene: Scene, image, *, n_out: int | None = None, subdivide=2,
         raise ValueError(f"frames: must be one of {FRAMES}, got {frames!r}")
     if isinstance(chunk_bytes, bool) or not isinstance(chunk_bytes, (int, np.integer)) or chunk_bytes < 1:
         raise ValueError(f"chunk_bytes: must be a positive integer, got {chunk_bytes!r}")
+    if method not in SIMULATION_METHODS:
+        raise ValueError(f"method: must be one of {SIMULATION_METHODS}, got {method!r}")
     generator = _rng(rng) if (camera_noise or noise > 0) else None
 
     t0 = time.perf_counter()
-    stokes, grid = _clean_data(scene, img, n_out, s, frames, int(chunk_bytes))
+    stokes, grid = _clean_data(scene, img, n_out, s, frames, int(chunk_bytes), method)
     ambient = np.zeros_like(stokes)
     if scene.ambient is not None:
         ambient[:, 0] = scene.ambient.intensity

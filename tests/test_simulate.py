@@ -66,9 +66,19 @@ def test_chunked_build_equals_dense_fine_ltm():
     y_fine = (A @ intensity(fine, fine_img)).reshape(ny, s, nx, s, 3).mean(axis=(1, 3)).ravel()
     expected = y_fine + np.tile([0.01, 0.0, 0.0], nx * ny)
     for chunk_bytes in (1, 10**9):
-        data = clean(scene, img, subdivide=s, chunk_bytes=chunk_bytes)
+        data = clean(scene, img, subdivide=s, chunk_bytes=chunk_bytes, method="blocks")
         np.testing.assert_allclose(data.y_clean, expected, rtol=1e-12, atol=1e-15)
-    assert clean(scene, img, subdivide=s, chunk_bytes=1).info["n_chunks"] == ny
+    assert clean(scene, img, subdivide=s, chunk_bytes=1, method="blocks").info["n_chunks"] == ny
+    # the fused kernel (the default: no block written, black sub-pixels skipped) agrees
+    for split in (s, (1, 2), (2, 1)):
+        fused = clean(scene, img, subdivide=split)
+        blocks = clean(scene, img, subdivide=split, method="blocks")
+        assert fused.info["method"] == "fused"
+        np.testing.assert_allclose(fused.y_clean, blocks.y_clean, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(clean(scene, img, subdivide=s).y_clean, expected, rtol=1e-12,
+                               atol=1e-15)
+    with pytest.raises(ValueError, match="method"):
+        clean(scene, img, method="dense")
     np.testing.assert_allclose(data.ambient, np.tile([0.01, 0.0, 0.0], nx * ny))
 
 

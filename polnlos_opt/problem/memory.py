@@ -146,6 +146,10 @@ def backend_bytes(backend: str, m: int, n: int, *, held: dict | None = None,
     gram = gram_bytes(m, n, held=held)
     if backend == "admm":
         r = admm_rank(m, n)
+        if factor in (None, "lowrank", "lowrank-panels") and m < n:
+            # a wide A (a compressed problem's S_k V_k^T): F = A^T is the factor, a view of
+            # A_hat; only the r x r matrices (r = m) are allocated, no n x n array
+            return scaled + admm_solver_bytes(0, m) + BACKEND_OVERHEAD["admm"]
         if factor in (None, "lowrank"):  # A^T A factorised in place; Q is not formed
             work = max(q, admm_solver_bytes(n, r))
             return scaled + work + BACKEND_OVERHEAD["admm"]
