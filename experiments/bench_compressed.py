@@ -66,6 +66,9 @@ def child(args) -> dict:
     if args.path == "compressed":
         comp = {"rank_tol": args.rank_tol} if args.rank_tol else {}
         comp["sketch_size"] = args.sketch_size
+        comp["blas_threads"] = args.blas_threads
+        if args.ranks:  # one sketch, the largest rank kept; the others are its truncations
+            comp.update(rank=max(args.ranks), keep=True)
         p = make_problem(scene, "linear", operator="compressed", compression=comp, **kw)
         c = p.meta["compression"]
         out.update(data_s=c["seconds"]["data"], compression_s=c["seconds"]["compression"],
@@ -90,6 +93,9 @@ def child(args) -> dict:
         p = dataclasses.replace(p, lam=args.lam_stored)
     out.update(m=int(p.m), n=int(p.n), mismatch=p.meta["model_mismatch"], lam_stored=p.lam,
                a_norm=p.a_norm)
+    if args.path == "compressed" and args.ranks:
+        out["rank_study"] = rank_study(p, args, opts)
+        p.compression = None
     t = time.perf_counter()
     r = run(p, "admm", opts)
     out["solve_s"] = time.perf_counter() - t
@@ -108,6 +114,9 @@ def child(args) -> dict:
         x_c = np.load(args.x_other)
         out["objective_at_compressed"] = p.objective(x_c)
         out["relative_error_compressed"] = p.relative_error(x_c)
+        others = sorted(Path(args.x_other).parent.glob(f"x-rank-*-{N}.npy"))
+        out["objective_at_rank"] = {f.stem.split("-")[2]: p.objective(np.load(f))
+                                    for f in others}
     out["peak_gb"] = peak_gb()
     if args.path == "compressed":
         sv = np.asarray(p.meta["compression"]["singular_values"])
@@ -124,6 +133,28 @@ def child(args) -> dict:
                                            if np.all(np.isfinite(rb.x)) else None)
     out["admm_s"] = out["solve_s"]
     return out
+
+
+def rank_study(p, args, opts) -> list[dict]:
+    """admm on the truncations of one sketch to each rank of ``--ranks`` (answers saved
+    beside ``--x-out`` for the dense child to evaluate on the full problem)."""
+    from polnlos_opt.problem.assemble import truncate_problem
+    from polnlos_opt.solvers import run
+
+    rows = []
+    sv = np.asarray(p.meta["compression"]["singular_values"])
+    for k in sorted(args.ranks):
+        pk = truncate_problem(p, k)
+        t = time.perf_counter()
+        r = run(pk, "admm", opts)
+        np.save(Path(args.x_out).parent / f"x-rank-{k}-{args.size}.npy", r.x)
+        rows.append({"rank": k, "sigma_k_rel": float(sv[k - 1] / sv[0]),
+                     "error_bound_rel": pk.meta["compression"]["error_bound_relative"],
+                     "status": r.status, "iterations": r.iterations,
+                     "certified_gap": r.info.get("certified_gap"), "solve_s": time.perf_counter() - t,
+                     "objective": pk.objective(r.x), "relative_error": pk.relative_error(r.x)})
+        del pk
+    return rows
 
 
 def subdivision_study(N: int, splits, out_dir: Path) -> list[str]:
@@ -161,12 +192,15 @@ def run_child(path: str, N: int, args, tmp: Path, x_other: str | None,
            str(tmp / f"x-{path}-{N}.npy"), "--lam", str(args.lam), "--seed", str(args.seed),
            "--tol", str(args.tol), "--time-limit", str(args.time_limit),
            "--sketch-size", str(args.sketch_size), "--large-from", str(args.large_from),
+           "--blas-threads", str(args.blas_threads),
            "--backends", args.backends, "--backends-max", str(args.backends_max),
            "--backend-time-limit", str(args.backend_time_limit),
            "--subdivide", *map(str, args.subdivide), "--large-subdivide",
            *map(str, args.large_subdivide)]
     if args.rank_tol:
         cmd += ["--rank-tol", str(args.rank_tol)]
+    if args.ranks and path == "compressed":
+        cmd += ["--ranks", *map(str, args.ranks)]
     if x_other:
         cmd += ["--x-other", x_other]
     if lam_stored:
@@ -243,6 +277,11 @@ def main(argv=None) -> int:
     ap.add_argument("--time-limit", type=float, default=600.0)
     ap.add_argument("--rank-tol", type=float, default=None, help="default: the noise level")
     ap.add_argument("--sketch-size", type=int, default=2000)
+    ap.add_argument("--ranks", type=int, nargs="+", default=None,
+                    help="also solve the truncations of one sketch to these ranks (the "
+                         "largest is sketched) and evaluate each on the dense problem")
+    ap.add_argument("--blas-threads", type=int, default=1,
+                    help="BLAS threads of the compression's dense products")
     ap.add_argument("--subdivide", type=int, nargs="+", default=[2])
     ap.add_argument("--large-subdivide", type=int, nargs="+", default=[1, 2],
                     help="(monitor, wall) split from --large-from pixels on")
@@ -295,7 +334,8 @@ def main(argv=None) -> int:
                 print(json.dumps(d), flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     stem = args.stem or ("compressed-quick" if args.quick else "compressed")
-    keys = sorted({k for r in rows for k in r if k != "compression_parts"})
+    keys = sorted({k for r in rows for k in r
+                   if k not in ("compression_parts", "rank_study", "objective_at_rank")})
     with open(args.out / f"{stem}.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=keys)
         w.writeheader()
@@ -326,6 +366,19 @@ def main(argv=None) -> int:
             lines.append(f"- N = {N}: compressed only; full objective at x_c by streaming "
                          f"{fmt(c.get('full_objective'), '.10e')} (check {fmt(c.get('full_check_s'))} s); "
                          f"a-posteriori full-gap bound {fmt(c.get('full_gap_bound'))}")
+        if c and d and c.get("rank_study") and d.get("objective_at_rank"):
+            lines += ["", f"  Truncations of the N = {N} sketch (admm to the certified gap on each; "
+                      f"the dense objective at each answer against the dense optimum):", "",
+                      "  | rank k | sigma_k / sigma_1 | bound on ||E||_2 / sigma_1 | admm s | "
+                      "iterations | (f(x_k) - f(x_d)) / f(x_d) | image error |",
+                      "  |---|---|---|---|---|---|---|"]
+            for row in c["rank_study"]:
+                f_k = d["objective_at_rank"].get(str(row["rank"]))
+                rel_k = None if f_k is None else (f_k - d["objective"]) / d["objective"]
+                lines.append(f"  | {row['rank']} | {row['sigma_k_rel']:.2e} | "
+                             f"{row['error_bound_rel']:.2e} | {row['solve_s']:.1f} | "
+                             f"{row['iterations']} | {fmt(rel_k, '.2e')} | "
+                             f"{row['relative_error']:.4f} |")
         if c and c.get("compression_parts"):
             lines.append(f"  - compression stages (s): {c['compression_parts']}")
     lines += scaling_section(rows, args.out, stem)

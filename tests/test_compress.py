@@ -132,7 +132,7 @@ def test_compressed_answer_matches_dense_and_certificates(scene):
     assert comp.m < comp.n
     r_a = run(comp, "admm", opts)
     r_c = run(comp, "clarabel", opts)
-    assert r_a.info["factor"] == "lowrank" and r_a.info["rank"] == comp.m
+    assert r_a.info["factor"] == "lowrank-wide" and r_a.info["rank"] == comp.m
     assert comp.relative_gap(r_a.x, comp.objective(r_c.x)) < 1e-5
     assert dense.relative_gap(r_a.x, dense.objective(x_d)) < 1e-2
 
@@ -200,3 +200,43 @@ def test_cli_rank_against_grid(capsys):
     assert [r["grid"] for r in rows] == [[6, 6], [9, 9]]
     assert rows[0]["n"] == 6 * 6 * 3 and rows[1]["patches"] == [12, 12]
     assert rows[0]["effective_rank"]["0.01"] <= rows[0]["effective_rank"]["0.001"] <= rows[0]["n"]
+
+
+def test_truncated_problem_is_the_lower_rank_compression(scene):
+    from polnlos_opt.problem.assemble import truncate_problem
+
+    kw = dict(lam=1e-5, seed=3, noise=1e-3, camera_noise=False)
+    big = make_problem(scene, "linear", operator="compressed",
+                       compression={"rank": 120, "sketch_size": 180, "keep": True}, **kw)
+    direct = make_problem(scene, "linear", operator="compressed",
+                          compression={"rank": 60, "sketch_size": 180}, **kw)
+    cut = truncate_problem(big, 60)
+    assert cut.A.shape == direct.A.shape == (60, scene.monitor.n_pixels * 3)
+    np.testing.assert_allclose(cut.A, direct.A, rtol=1e-10, atol=1e-12 * abs(direct.A).max())
+    np.testing.assert_allclose(cut.y, direct.y, rtol=1e-10, atol=1e-12 * abs(direct.y).max())
+    assert cut.ls_offset == pytest.approx(direct.ls_offset, rel=1e-9)
+    c_cut, c_dir = cut.meta["compression"], direct.meta["compression"]
+    assert c_cut["error_bound"] == pytest.approx(c_dir["error_bound"], rel=1e-8)
+    assert c_cut["rank"] == 60 and c_cut["truncated_from"] == 120
+    with pytest.raises(ProblemError, match="keeps no factors"):
+        truncate_problem(direct, 10)
+
+
+def test_wide_admm_certificate_holds_independently(scene):
+    _, comp = _pair(scene, 1e-2)
+    r = run(comp, "admm", SolverOptions(tol=1e-7, max_iter=20000))
+    assert r.info["factor"] == "lowrank-wide" and r.status == "optimal"
+    # admm's own certified gap (its dual point recomputed exactly from x~) is a true bound:
+    # Clarabel's answer to 1e-10 is not better than admm's by more than it
+    ref = run(comp, "clarabel", SolverOptions(tol=1e-10, max_iter=20000))
+    f_a, f_c = comp.objective(r.x), comp.objective(ref.x)
+    assert (f_a - f_c) / f_a <= r.info["certified_gap"] + 1e-9
+
+
+def test_solve_memory_of_a_wide_problem_has_no_n_by_n():
+    from polnlos_opt.problem.memory import backend_bytes, solve_bytes
+
+    m, n = 1800, 49152  # a 128 x 128 compressed problem: Q would be 19 GB
+    assert backend_bytes("admm", m, n) < 8 * m * n + 8 * 4 * m * m + 2**30
+    assert solve_bytes(m, n, "admm", reference=False) < 8 * n * n / 10
+    assert backend_bytes("admm", n, m) > 8 * m * m  # a tall problem still factors A^T A

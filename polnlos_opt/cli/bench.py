@@ -18,6 +18,7 @@ BENCH_EPILOG = """examples:
   polnlos bench quick --backends admm,clarabel --scenarios S1,S3
   polnlos bench default --scenarios 'glossy-close|*' --force     # rerun those runs
   polnlos bench scaling --backends admm --repeat 5 --jobs 1      # median and spread of 5 runs
+  polnlos bench scaling --stages --sizes 16,32,64,128            # per-stage cost, compressed path
   polnlos bench FILE.toml --out out/ --timing-mode
 
 Output folder: results.csv (crash-safe journal, one row per run), traces.csv, references.csv,
@@ -34,6 +35,9 @@ def _names(text: str) -> list[str]:
 def cmd_bench(args) -> int:
     from ..bench import BenchmarkError, expand, load_benchmark, run_benchmark
     from ..bench.sweep import prepare_out_dir, select_runs
+
+    if args.stages:
+        return cmd_bench_stages(args)
 
     bench = load_benchmark(args.benchmark, allow_custom_backends=args.allow_custom_backends)
     if args.list:
@@ -64,6 +68,37 @@ def cmd_bench(args) -> int:
     elif summary.report_error:
         print(f"error: report not written: {summary.report_error}", file=sys.stderr)
     return 1 if summary.problem_errors else 0
+
+
+def cmd_bench_stages(args) -> int:
+    """``polnlos bench scaling --stages``: per-stage time and peak memory of the compressed
+    path at each ``--sizes`` N (:mod:`polnlos_opt.bench.stages`), into the output folder."""
+    from ..bench import BenchmarkError
+    from ..bench.stages import run_stages
+
+    if args.benchmark != "scaling":
+        raise BenchmarkError("--stages: only with the scaling benchmark (polnlos bench scaling "
+                             "--stages)")
+    out = Path(args.out) if args.out else Path("results") / "bench-scaling"
+    out.mkdir(parents=True, exist_ok=True)
+    backends = args.backends or ["admm", "clarabel", "ipopt", "nlopt-mma"]
+    rows = run_stages(args.sizes, out, quiet=args.quiet, backends=backends)
+    print(f"stages: {out / 'stages.md'} (and stages.csv, stages.png)")
+    if (out / "results.csv").exists():
+        from ..bench import write_report
+
+        print(f"report: {write_report(out)}")
+    return 0 if all(r.get("status") == "ok" for r in rows) else 1
+
+
+def _sizes(text: str) -> list[int]:
+    try:
+        sizes = [int(t) for t in _names(text)]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+    if not sizes or min(sizes) < 2:
+        raise argparse.ArgumentTypeError(f"sizes must be integers >= 2, got {text!r}")
+    return sizes
 
 
 def list_benchmark(bench) -> int:
@@ -134,6 +169,12 @@ def add_parsers(subparsers) -> None:
                    help="no progress output (otherwise a bar on a terminal, one line per "
                         "finished run in a log)")
     s.add_argument("--no-report", action="store_true", help="skip writing the report at the end")
+    s.add_argument("--stages", action="store_true",
+                   help="scaling only: per-stage time and peak memory (build, data, compression, "
+                        "each backend) of the compressed path for glossy-close at --sizes "
+                        "monitors, fitted exponents and a log-log chart (stages.md, .csv, .png)")
+    s.add_argument("--sizes", type=_sizes, default=[16, 32, 64, 96, 128], metavar="N,N",
+                   help="monitor sizes N (N x N pixels) of --stages (default 16,32,64,96,128)")
     s.add_argument("--allow-custom-backends", action="store_true",
                    help="allow backend tables with 'module' (runs that code in the workers)")
     s.set_defaults(func=cmd_bench)

@@ -271,7 +271,7 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
 
 #: options of :func:`forward.compress.compress_ltm` a compressed problem accepts
 COMPRESSION_OPTIONS = ("rank", "rank_tol", "sketch_size", "method", "power_iterations",
-                       "corange_factor", "n_test", "chunk_bytes", "blas_threads")
+                       "corange_factor", "n_test", "chunk_bytes", "blas_threads", "keep")
 
 
 def x_norm_max(n_components: int, n_pixels: int, I_max: float, rho_max: float,
@@ -349,6 +349,7 @@ def compressed_problem(scene: forward.Scene, choice: ModelChoice, *, image: str,
             std = np.sqrt(std ** 2 + sigma ** 2)
         return y, std
 
+    keep = bool(options.pop("keep", False))
     rank_tol = options.pop("rank_tol", None)
     if sim is not None:
         y_clean = sim.y_clean - sim.ambient
@@ -403,7 +404,31 @@ def compressed_problem(scene: forward.Scene, choice: ModelChoice, *, image: str,
                       meta=info, a_norm_given=a_norm, ls_offset=ls_offset,
                       tv_weight=tv_weight * a_norm ** 2 * mo.I_max, tv_components=tv_components)
     problem.full_data = y  #: the full (m,) data, for full_objective; not saved in files
+    if keep:  # the factors, for truncate_problem (costs their memory while the problem lives)
+        problem.compression = c
     return problem
+
+
+def truncate_problem(problem: Problem, k: int) -> Problem:
+    """The problem of a compressed ``problem`` (made with ``compression={"keep": True}``) at
+    the lower rank k: the same sketch's leading k factors, its own a-posteriori bound, the
+    same full data and weights (the stored Tikhonov weight unchanged: sigma_1 is the same)."""
+    import dataclasses
+
+    c = getattr(problem, "compression", None)
+    if c is None:
+        raise ProblemError("truncate_problem: the problem keeps no factors (make it with "
+                           "compression={'keep': True})")
+    ck = c.truncate(k)
+    z, ls_offset = ck.project_data(problem.full_data)
+    meta = dict(problem.meta)
+    meta["compression"] = {**meta["compression"], "rank": ck.rank,
+                           "error_bound": ck.error_bound,
+                           "error_bound_relative": ck.error_bound / ck.a_norm,
+                           "error_estimate": ck.error_estimate, "truncated_from": c.rank}
+    out = dataclasses.replace(problem, A=ck.factor, y=z, ls_offset=ls_offset, meta=meta)
+    out.full_data = problem.full_data
+    return out
 
 
 def full_objective(scene: forward.Scene, problem: Problem, x, y_full: np.ndarray | None = None,

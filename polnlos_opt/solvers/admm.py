@@ -383,6 +383,27 @@ class DataFactorSolver:
         return float(m @ m + vp @ (self.diag * vp))
 
 
+class WideFactorSolver(DataFactorSolver):
+    """:class:`DataFactorSolver` for a wide A (a compressed problem's S_k V_k^T: F = A^T
+    exact, r = k, Q~ = Q): :meth:`exact_pair` gives Q z and Q x~ from one two-column product
+    each way with F (F is read twice per check instead of four times: the products are
+    memory-bound), and the certificate's dual point y^ = 2b - 2 Q x~ is recomputed from x~
+    exactly. (A float32 copy of F for the x-step was tried: the Woodbury step cancels
+    ~||F||^2 / h, so its 1e-7 rounding grew to 1e-3 and admm stalled at 16 x 16.)"""
+
+    kind = "lowrank-wide"
+
+    def exact_pair(self, z, xt) -> tuple[np.ndarray, np.ndarray]:
+        """(Q z, Q x~) in float64 (Q = F F^T + lam diag(d^2) exactly for a wide A), from one
+        two-column product each way with F."""
+        Z = np.column_stack([z[self.perm], xt[self.perm]])
+        M = self.FpT @ Z
+        QZ = self.Fp @ M + self.diag[:, None] * Z
+        out = np.empty_like(QZ)
+        out[self.perm] = QZ
+        return out[:, 0], out[:, 1]
+
+
 def gram_times(sc, v) -> np.ndarray:
     """Q v: with the dense Q when the problem holds it, else A^T (A v) + lam d^2 v (Q is
     then never formed)."""
@@ -538,8 +559,9 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
     if o["factor"] in ("lowrank", "lowrank-panels"):
         panels = o["factor"] == "lowrank-panels" and AtA is None and "gram" not in sc.__dict__ \
             and isinstance(sc.A, np.ndarray)
-        gram = DataFactorSolver(*data_factor(sc, o["rank_tol"], AtA, panels=panels),
-                                sc.lam * sc.d ** 2)
+        wide = isinstance(sc.A, np.ndarray) and sc.A.shape[0] < sc.A.shape[1]
+        solver = WideFactorSolver if wide else DataFactorSolver
+        gram = solver(*data_factor(sc, o["rank_tol"], AtA, panels=panels), sc.lam * sc.d ** 2)
         del AtA
     else:
         gram = make_gram_solver(sc.gram, o["factor"], o["rank_tol"])
@@ -576,13 +598,24 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
             scale_d = max(float(np.max(np.abs(b2 - y_hat))), float(np.max(np.abs(b2))), y_abs,
                           1e-300)
             r_prim, r_dual = prim / scale_p, dual / scale_d
-        if check:
+        if check and isinstance(gram, WideFactorSolver):
+            # y^ = 2b - 2 Q x~ recomputed from x~ (Q~ = Q for a wide A): the bound holds
+            # whatever the rounding of the Woodbury x-step
+            Qz, Qx = gram.exact_pair(zp, xt)
+            y_hat = b2 - 2.0 * Qx
+            zQz = float(zp @ Qz)
+            f_z = zQz - float(b2 @ zp) + yty
+            cert = (max(float((zp - xt) @ (Qz - Qx)), 0.0) + support_function(K, y_hat)
+                    - float(y_hat @ zp))
+            gap = cert / max(f_z, floor)
+        elif check:
             Qz = gram_times(sc, zp)
             zQz = float(zp @ Qz)
             f_z = zQz - float(b2 @ zp) + yty
             cert = (gram.quad(zp - xt) + max(zQz - gram.quad(zp), 0.0)
                     + support_function(K, y_hat) - float(y_hat @ zp))
             gap = cert / max(f_z, floor)
+        if check:
             history.append((k, time.perf_counter() - t0, gap, r_prim, r_dual, rho))
             if options.verbose:
                 print(f"admm {k:6d} f {f_z:.12e} gap {gap:.2e} r_p {r_prim:.2e} "

@@ -147,6 +147,12 @@ def write_report(out: str | Path) -> Path:
         scaling.append(("table", [["backend (model)", "fitted slope of log t vs log n"]]
                         + [[k, fmt(v)] for k, v in slopes.items()]))
     blocks.append(("section", "scaling", "Scaling", scaling, True))
+    from ..stages import report_blocks
+
+    stage_blocks = report_blocks(out, figdir)
+    if stage_blocks:
+        blocks.append(("section", "stages", "Per-stage scaling (compressed operator)",
+                       stage_blocks, False))
 
     atomic_write(out / "report.md", render_md(blocks))
     atomic_write(out / "report.html", render_html(blocks, figdir, meta.get("name", "benchmark")))
