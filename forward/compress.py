@@ -182,7 +182,8 @@ def _range_sketch(block, col_hash, col_sign, out):
 
 @njit(parallel=True, cache=True)
 def _corange_sketch(block, row_hash, row_sign, out, n_blocks):
-    """out += Psi[:, rows] @ block, Psi[row_hash[i, t], i] = row_sign[i, t] (column-split)."""
+    """out += Psi[:, rows] @ block, Psi[row_hash[i, t], i] = row_sign[i, t] (column-split).
+    (Narrow cache-sized column tiles were measured slower at 64 x 64: 9.4 s against 7.7 s.)"""
     rows, n = block.shape
     zeta = row_hash.shape[1]
     width = (n + n_blocks - 1) // n_blocks
@@ -324,18 +325,83 @@ def _gram_eig(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return U[:, order], np.sqrt(np.maximum(w[order], 0.0))
 
 
+#: ``sketch_size="auto"``: the first sketch, and the oversampling l >= OVERSAMPLING k asked of
+#: the sketch that is kept (Tropp et al. 2017 sec. 7: the single-pass error approaches the
+#: best rank-k error only once l - k is a fair fraction of k; measured at 64 x 64: l = 2000,
+#: k = 1759 left the objective 3e-4 from the dense one)
+AUTO_FIRST_SKETCH = 2000
+OVERSAMPLING = 1.5
+
+
+def auto_sketch_size(sketch_sv: np.ndarray, rank_tol: float, limit: int) -> int | None:
+    """The sketch size a second sketch needs when the first (singular values
+    ``sketch_sv``, descending) does not resolve k = #{S > rank_tol S_1} with l >= 1.5 k:
+    k extrapolated log-linearly from the decay of the sketch's last resolved half, times
+    OVERSAMPLING (plus 10%), capped at ``limit``; None when the first sketch suffices."""
+    S = np.asarray(sketch_sv, float)
+    l = S.size
+    k = int(np.count_nonzero(S > rank_tol * S[0]))
+    if k * OVERSAMPLING <= l:
+        return None
+    # the sketch's trailing singular values are inflated by the tail it cannot resolve:
+    # fit the decay over its middle part (l/4 .. 3l/4), where it tracks A's
+    i = np.arange(l // 4, (3 * l) // 4)
+    slope, icpt = np.polyfit(i, np.log(np.maximum(S[i], 1e-300) / S[0]), 1)
+    k_est = max(k, int(np.ceil((math.log(rank_tol) - icpt) / slope))) if slope < 0 else 2 * l
+    return int(min(limit, math.ceil(1.1 * OVERSAMPLING * k_est)))
+
+
 def compress_ltm(scene: Scene, model: str = "linear", *, blas_threads: int | None = 1,
                  **options) -> CompressedLTM:
     """Compress the LTM of ``scene`` and ``model`` without storing it (module docstring);
-    ``options`` as :func:`compress_matrix_free`. The dense products run with
-    ``blas_threads`` BLAS threads (default 1: on 2 shared cores two threads were measured
-    4-5x slower for QR / SVD / GEMM than one; None = the library's default)."""
+    ``options`` as :func:`compress_matrix_free`, and ``sketch_size="auto"``: a first sketch
+    of AUTO_FIRST_SKETCH, then, when it does not hold OVERSAMPLING x the rank (rank or
+    rank_tol), one more pass with the size :func:`auto_sketch_size` extrapolates (capped by
+    memory: :func:`compression_memory` within the available memory); ``info["sketches"]``
+    lists both. The dense products run with ``blas_threads`` BLAS threads (default 1: on 2
+    shared cores two threads were measured 4-5x slower for QR / SVD / GEMM than one; None =
+    the library's default)."""
+    if options.get("sketch_size") == "auto":
+        return _compress_auto(scene, model, blas_threads=blas_threads, **options)
     if blas_threads is None:
         return compress_matrix_free(scene, model, **options)
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=_check_int("blas_threads", blas_threads, 1), user_api="blas"):
         return compress_matrix_free(scene, model, **options)
+
+
+def _compress_auto(scene: Scene, model: str, *, blas_threads, **options) -> CompressedLTM:
+    from .memory import available_bytes
+
+    n_in, n_out = model_shape(scene, model)
+    m, n = scene.camera.n_patches * n_out, scene.monitor.n_pixels * n_in
+    first = dict(options, sketch_size=min(AUTO_FIRST_SKETCH, m, n))
+    c = compress_ltm(scene, model, blas_threads=blas_threads, **first)
+    tol = options.get("rank_tol") or 1e-3
+    if options.get("rank") is not None:
+        tol = None
+    limit = min(m, n)
+    avail = available_bytes() or float("inf")
+    while limit > first["sketch_size"] and compression_memory(
+            scene, model, limit, method=options.get("method", "single-pass"),
+            corange_factor=options.get("corange_factor", 2.0))["total_bytes"] > 0.8 * avail:
+        limit = int(limit * 0.9)
+    if tol is None:
+        need = None if OVERSAMPLING * options["rank"] <= first["sketch_size"] else \
+            int(min(limit, math.ceil(OVERSAMPLING * options["rank"])))
+    else:
+        need = auto_sketch_size(c.sketch_singular_values, tol, limit)
+    sketches = [{"sketch_size": first["sketch_size"], "rank": c.rank,
+                 "seconds": c.info["total_seconds"]}]
+    if need is not None and need > first["sketch_size"]:
+        del c
+        c = compress_ltm(scene, model, blas_threads=blas_threads,
+                         **dict(options, sketch_size=need))
+        sketches.append({"sketch_size": need, "rank": c.rank, "seconds": c.info["total_seconds"]})
+        c.info["total_seconds"] = sum(s["seconds"] for s in sketches)
+    c.info["sketches"] = sketches
+    return c
 
 
 def compress_matrix_free(scene: Scene, model: str = "linear", *, rank: int | None = None,
@@ -466,7 +532,7 @@ def compress_matrix_free(scene: Scene, model: str = "linear", *, rank: int | Non
             "kernel_seconds": st.seconds, "seconds": times, "scratch_bytes": st.scratch_bytes,
             "estimated_bytes": mem["total_bytes"],
             "total_seconds": time.perf_counter() - t_start}
-    if resolved and l < 1.5 * k:
+    if resolved and l < OVERSAMPLING * k and l < min(m, n):
         info["warning"] = (f"sketch size {l} is less than 1.5 x the rank {k}: the single-pass "
                            f"error can be several times sigma_(k+1) (measured at 64 x 64 "
                            f"glossy-close: objective 3e-4 from the dense one with l = 2000, "

@@ -240,3 +240,26 @@ def test_solve_memory_of_a_wide_problem_has_no_n_by_n():
     assert backend_bytes("admm", m, n) < 8 * m * n + 8 * 4 * m * m + 2**30
     assert solve_bytes(m, n, "admm", reference=False) < 8 * n * n / 10
     assert backend_bytes("admm", n, m) > 8 * m * m  # a tall problem still factors A^T A
+
+
+def test_auto_sketch_takes_a_second_pass_when_the_first_is_too_small(scene, monkeypatch):
+    import forward.compress as fc
+    from polnlos_opt.problem.assemble import default_rank_tol
+
+    monkeypatch.setattr(fc, "AUTO_FIRST_SKETCH", 40)
+    c = fc.compress_ltm(scene, "linear", sketch_size="auto", rank_tol=1e-4)
+    first, second = c.info["sketches"]
+    assert first["sketch_size"] == 40 and first["rank"] == 40  # unresolved
+    assert second["sketch_size"] >= min(192, 1.5 * c.rank) and c.info["sketch_size"] == second[
+        "sketch_size"]
+    s = c.sketch_singular_values
+    assert c.rank == np.count_nonzero(s > 1e-4 * s[0])
+    # resolved at once: one pass
+    c1 = fc.compress_ltm(scene, "linear", sketch_size="auto", rank_tol=0.3)
+    assert len(c1.info["sketches"]) == 1 and 1.5 * c1.rank <= 40
+    assert fc.auto_sketch_size(np.logspace(0, -4, 100), 1e-3, 10**6) == int(np.ceil(1.1 * 1.5 * 75))
+    assert fc.auto_sketch_size(np.logspace(0, -4, 100), 1e-1, 10**6) is None
+    # the default rule: a tenth of the objective tolerance under the measured law
+    assert default_rank_tol(1e-6) == pytest.approx(np.sqrt(1e-7 / 60.0))
+    with pytest.raises(ProblemError, match="objective_tol"):
+        default_rank_tol(0.0)

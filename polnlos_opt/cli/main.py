@@ -487,9 +487,11 @@ def _add_problem_args(s, scene: str = "thesis", noise: float = 0.0) -> None:
                    help="compressed: the rank k; default from --rank-tol")
     s.add_argument("--rank-tol", type=number(float, min=1e-7, max=0.5), default=None,
                    help="compressed: keep singular values above this fraction of sigma_1; "
-                        "default the data's relative noise level")
+                        "default 4.1e-5, where the compressed answer's full objective is "
+                        "measured within 1e-7 of the full optimum")
     s.add_argument("--sketch-size", type=number(int, min=2, max=100000), default=None,
-                   help="compressed: range-sketch columns l > k (default 2000)")
+                   help="compressed: range-sketch columns l > k (default auto: 2000, and a "
+                        "second pass of 1.65 x the extrapolated rank when 2000 < 1.5 k)")
     s.add_argument("--lam", type=number(float, min=0, max=1e6), default=None,
                    help="Tikhonov weight relative to ||A||_2^2 (stored: lam * ||A||_2^2), 0 to "
                         "1e6 (beyond, the regulariser alone decides and the scaling overflows); "

@@ -270,8 +270,28 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
 
 
 #: options of :func:`forward.compress.compress_ltm` a compressed problem accepts
-COMPRESSION_OPTIONS = ("rank", "rank_tol", "sketch_size", "method", "power_iterations",
-                       "corange_factor", "n_test", "chunk_bytes", "blas_threads", "keep")
+COMPRESSION_OPTIONS = ("rank", "rank_tol", "objective_tol", "sketch_size", "method",
+                       "power_iterations", "corange_factor", "n_test", "chunk_bytes",
+                       "blas_threads", "keep")
+#: the default rank rule's target: the compressed answer's full objective within this of the
+#: full optimum (relative), the mid tier
+OBJECTIVE_TOL = 1e-6
+#: measured law of that distance against the truncation (glossy-close, linear, lam 1e-5,
+#: results/compressed-64.md): (f(x_k) - f(x_d)) / f(x_d) ~ c (sigma_(k+1) / sigma_1)^2 with
+#: c <= TRUNCATION_LAW (second order: the dropped directions meet a residual that is noise);
+#: the rule keeps a tenfold margin on it
+TRUNCATION_LAW = 60.0
+
+
+def default_rank_tol(objective_tol: float = OBJECTIVE_TOL) -> float:
+    """rank_tol of the default rule: sigma_k / sigma_1 at which the measured law puts the
+    objective distance at a tenth of ``objective_tol`` (1e-6: 4.1e-5)."""
+    from forward.compress import MIN_RANK_TOL
+
+    if isinstance(objective_tol, bool) or not isinstance(objective_tol, (int, float)) \
+            or not 0 < objective_tol < 1:
+        raise ProblemError(f"compression: objective_tol must be in (0, 1), got {objective_tol!r}")
+    return float(np.clip(np.sqrt(0.1 * objective_tol / TRUNCATION_LAW), MIN_RANK_TOL, 1e-2))
 
 
 def x_norm_max(n_components: int, n_pixels: int, I_max: float, rho_max: float,
@@ -292,8 +312,12 @@ def compressed_problem(scene: forward.Scene, choice: ModelChoice, *, image: str,
     exactly from A's blocks during the compression pass), same noise, same relative weights;
     the Problem holds A = S_k V_k^T (k x n), y = U_k^T y_full and ls_offset =
     ||y_full||^2 - ||U_k^T y_full||^2 (:mod:`.core`). The rank: ``options["rank"]``, else
-    singular values above ``rank_tol`` x sigma_1 with ``rank_tol`` = the data's relative noise
-    (rms noise std / max s0 of the clean data, clipped to [1e-5, 1e-2]; 1e-3 without noise).
+    singular values above ``rank_tol`` x sigma_1, by default :func:`default_rank_tol` of
+    ``objective_tol`` (default OBJECTIVE_TOL: the rank at which the compressed answer's full
+    objective is measured within a tenth of it of the full optimum), with the sketch size
+    "auto" (:func:`forward.compress.compress_ltm`: a second pass when the first sketch holds
+    less than 1.5 x that rank). The former default, rank_tol = the data's relative noise,
+    left 3e-4 at 64 x 64 (results/compressed-64.md).
     ``meta["compression"]`` records the rank, the a-posteriori bound ``error_bound`` on
     ||A - U_k S_k V_k^T||_2 (probability >= 1 - 10^-n_test), ``x_norm_max`` and the times;
     :func:`polnlos_opt.problem.certificate.full_problem_bound` turns it into a bound on the
@@ -306,7 +330,10 @@ def compressed_problem(scene: forward.Scene, choice: ModelChoice, *, image: str,
         raise ProblemError(f"compression: unknown option(s) {unknown}; known: "
                            f"{list(COMPRESSION_OPTIONS)}")
     n_in, n_out = forward.model_shape(scene, choice.model)
-    est = compression_memory(scene, choice.model, options.get("sketch_size", 2000),
+    from forward.compress import AUTO_FIRST_SKETCH
+
+    first = options.get("sketch_size", "auto")
+    est = compression_memory(scene, choice.model, AUTO_FIRST_SKETCH if first == "auto" else first,
                              method=options.get("method", "single-pass"))
     mo = scene.monitor
     img = make_image(image, mo.rows, mo.cols, black_level=mo.black_level)
@@ -351,12 +378,13 @@ def compressed_problem(scene: forward.Scene, choice: ModelChoice, *, image: str,
 
     keep = bool(options.pop("keep", False))
     rank_tol = options.pop("rank_tol", None)
+    objective_tol = options.pop("objective_tol", OBJECTIVE_TOL)
+    if rank_tol is None and options.get("rank") is None:
+        rank_tol = default_rank_tol(objective_tol)
+    options.setdefault("sketch_size", "auto")
     if sim is not None:
         y_clean = sim.y_clean - sim.ambient
         y, std = noisy(y_clean)
-        if rank_tol is None and options.get("rank") is None:
-            rel = float(np.sqrt(np.mean(std ** 2)) / max(np.max(y_clean[0::n_out]), 1e-300))
-            rank_tol = float(np.clip(rel, 1e-5, 1e-2)) if rel > 0 else 1e-3
     try:
         c = compress_ltm(scene, choice.model, frames=frames, extra_vectors=x_true, seed=seed,
                          rank_tol=rank_tol, **options)
@@ -377,6 +405,8 @@ def compressed_problem(scene: forward.Scene, choice: ModelChoice, *, image: str,
     meta["compression"] = {
         "method": c.info["method"], "rank": c.rank, "m": est["m"], "n": est["n"],
         "sketch_size": c.info["sketch_size"], "rank_tol": c.info["rank_tol"],
+        "sketches": c.info.get("sketches"),
+        "objective_tol": None if c.info["rank_tol"] is None else objective_tol,
         "rank_resolved": c.info["rank_resolved"], "error_bound": c.error_bound,
         "warning": c.info.get("warning"),
         "error_bound_relative": c.error_bound / a_norm,
