@@ -263,3 +263,22 @@ def test_auto_sketch_takes_a_second_pass_when_the_first_is_too_small(scene, monk
     assert default_rank_tol(1e-6) == pytest.approx(np.sqrt(1e-7 / 60.0))
     with pytest.raises(ProblemError, match="objective_tol"):
         default_rank_tol(0.0)
+
+
+def test_full_bound_uses_the_tikhonov_bound_on_the_minimiser(scene):
+    dense, comp = _pair(scene, 1e-2)
+    x_d = run(dense, "clarabel", SolverOptions(tol=1e-9, max_iter=20000)).x
+    r = run(comp, "admm", SolverOptions(tol=1e-7, max_iter=20000))
+    b = full_problem_bound(comp, r.x, r.info["certified_gap"])
+    from polnlos_opt.problem.certificate import _minimiser_norm_bound
+
+    R = b["minimiser_norm_bound"]
+    assert np.linalg.norm(x_d) <= R <= comp.meta["compression"]["x_norm_max"]
+    # the regulariser's bound itself holds for the full minimiser (and for a heavier weight
+    # it is the tighter one)
+    assert np.linalg.norm(x_d) <= _minimiser_norm_bound(dense, dense.objective(x_d) * 1.000001)
+    heavy = dataclasses.replace(comp, lam=comp.lam * 1e3)
+    assert full_problem_bound(heavy, r.x, 1e-6)["minimiser_norm_bound"] < R
+    # the bound holds: the full objective at x_c is within it of the full optimum
+    assert (dense.objective(r.x) - dense.objective(x_d)) / dense.objective(x_d) \
+        <= b["full_gap_bound"]

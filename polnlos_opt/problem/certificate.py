@@ -304,9 +304,13 @@ def full_problem_bound(problem, x, certified_gap: float) -> dict:
         f(x) - min f <= g max(f_c(x), GAP_FLOOR y^T y) + delta(x)
                         + eps R (2 sqrt(f_c(x) + delta(x)) + 3 eps R)
 
-    (the last term bounds |f_c - f| at the full problem's unknown minimiser). Returned
-    relative to max(f_c(x) - delta(x), GAP_FLOOR y^T y) as ``full_gap_bound``, with its parts
-    (problem units). A full problem returns ``full_gap_bound`` = ``certified_gap``."""
+    (the last term bounds |f_c - f| at the full problem's unknown minimiser x*). R is the
+    smaller of ``x_norm_max`` and what the Tikhonov term allows x*: f(x*) <= f(x) <=
+    f_c(x) + delta(x) and f >= lam ||d x||^2, so with d the s0 indicator and
+    ||(s1, s2)|| <= rho s0 per pixel, ||x*|| <= sqrt((1 + rho^2) (f_c(x) + delta(x)) / lam)
+    (``minimiser_norm_bound``). Returned relative to max(f_c(x) - delta(x), GAP_FLOOR y^T y)
+    as ``full_gap_bound``, with its parts (problem units). A full problem returns
+    ``full_gap_bound`` = ``certified_gap``."""
     x = problem._check_x(x)
     f_c = problem.objective(x)
     floor = max(GAP_FLOOR * problem.yty, np.finfo(float).tiny)
@@ -317,11 +321,30 @@ def full_problem_bound(problem, x, certified_gap: float) -> dict:
     r = problem.A @ x - problem.y
     ls_c = float(r @ r) + problem.ls_offset
     delta_x = eps * float(np.linalg.norm(x)) * (2.0 * np.sqrt(ls_c) + eps * float(np.linalg.norm(x)))
+    R = min(R, _minimiser_norm_bound(problem, f_c + delta_x))
     delta_opt = eps * R * (2.0 * np.sqrt(f_c + delta_x) + 3.0 * eps * R)
     absolute = float(certified_gap) * max(f_c, floor) + delta_x + delta_opt
     return {"full_gap_bound": absolute / max(f_c - delta_x, floor), "compressed": True,
             "objective_change_bound": delta_x, "minimiser_change_bound": delta_opt,
-            "probability": float(comp["probability"]), "error_bound": eps}
+            "probability": float(comp["probability"]), "error_bound": eps,
+            "minimiser_norm_bound": R}
+
+
+def _minimiser_norm_bound(problem, f_upper: float) -> float:
+    """Bound on ||x*|| of any x* with objective <= ``f_upper`` from its Tikhonov term
+    lam ||d x||^2 <= f_upper: every component weighted (||x|| <= sqrt(f / lam) / min d), or
+    d on s0 only with the cone ||(s1, ...)|| <= rho s0 (rho_max, or 1 for the thesis set):
+    sqrt((1 + rho^2) f / lam); inf otherwise."""
+    lam = float(problem.lam)
+    if not (lam > 0 and np.isfinite(f_upper)):
+        return float("inf")
+    d = np.asarray(problem.tikhonov_diag, float).reshape(-1, problem.n_components)
+    if np.all(d > 0):
+        return float(np.sqrt(f_upper / lam) / d.min())
+    if problem.n_components > 1 and np.all(d[:, 0] > 0) and not np.any(d[:, 1:]):
+        rho = float(problem.rho_max) if problem.constraints == "exact" else 1.0
+        return float(np.sqrt((1.0 + rho * rho) * f_upper / lam) / d[:, 0].min())
+    return float("inf")
 
 
 __all__ = ["ACTIVE_TOL", "Certificate", "certify", "face_basis", "full_problem_bound",
