@@ -278,7 +278,8 @@ def test_full_bound_uses_the_tikhonov_bound_on_the_minimiser(scene):
     # it is the tighter one)
     assert np.linalg.norm(x_d) <= _minimiser_norm_bound(dense, dense.objective(x_d) * 1.000001)
     heavy = dataclasses.replace(comp, lam=comp.lam * 1e3)
-    assert full_problem_bound(heavy, r.x, 1e-6)["minimiser_norm_bound"] < R
+    f = dense.objective(x_d)
+    assert _minimiser_norm_bound(heavy, f) == pytest.approx(_minimiser_norm_bound(comp, f) / 10 ** 1.5)
     # the bound holds: the full objective at x_c is within it of the full optimum
     assert (dense.objective(r.x) - dense.objective(x_d)) / dense.objective(x_d) \
         <= b["full_gap_bound"]
