@@ -65,10 +65,9 @@ def child(args) -> dict:
     t0 = time.perf_counter()
     if args.path == "compressed":
         comp = {"rank_tol": args.rank_tol} if args.rank_tol else {}
-        comp["sketch_size"] = args.sketch_size
+        if args.sketch_size:
+            comp["sketch_size"] = args.sketch_size
         comp["blas_threads"] = args.blas_threads
-        if args.ranks:  # one sketch, the largest rank kept; the others are its truncations
-            comp.update(rank=max(args.ranks), keep=True)
         p = make_problem(scene, "linear", operator="compressed", compression=comp, **kw)
         c = p.meta["compression"]
         out.update(data_s=c["seconds"]["data"], compression_s=c["seconds"]["compression"],
@@ -93,9 +92,6 @@ def child(args) -> dict:
         p = dataclasses.replace(p, lam=args.lam_stored)
     out.update(m=int(p.m), n=int(p.n), mismatch=p.meta["model_mismatch"], lam_stored=p.lam,
                a_norm=p.a_norm)
-    if args.path == "compressed" and args.ranks:
-        out["rank_study"] = rank_study(p, args, opts)
-        p.compression = None
     t = time.perf_counter()
     r = run(p, "admm", opts)
     out["solve_s"] = time.perf_counter() - t
@@ -118,6 +114,19 @@ def child(args) -> dict:
         out["objective_at_rank"] = {f.stem.split("-")[2]: p.objective(np.load(f))
                                     for f in others}
     out["peak_gb"] = peak_gb()
+    if args.path == "compressed" and args.ranks:
+        # after the timed path: one more sketch at the largest rank, its truncations solved
+        # (same data, same stored weight as the main problem)
+        t = time.perf_counter()
+        study = make_problem(scene, "linear", operator="compressed", compression={
+            "rank": max(args.ranks), "sketch_size": "auto", "keep": True,
+            "blas_threads": args.blas_threads}, **kw)
+        same_lam = dataclasses.replace(study, lam=p.lam)
+        same_lam.full_data, same_lam.compression = study.full_data, study.compression
+        study = same_lam
+        out["rank_study_compression_s"] = time.perf_counter() - t
+        out["rank_study"] = rank_study(study, args, opts)
+        del study
     if args.path == "compressed":
         sv = np.asarray(p.meta["compression"]["singular_values"])
         out["rank_counts"] = {f"{t:g}": int(np.count_nonzero(sv > t * sv[0]))
@@ -191,7 +200,7 @@ def run_child(path: str, N: int, args, tmp: Path, x_other: str | None,
     cmd = [sys.executable, __file__, "--child", path, "--size", str(N), "--x-out",
            str(tmp / f"x-{path}-{N}.npy"), "--lam", str(args.lam), "--seed", str(args.seed),
            "--tol", str(args.tol), "--time-limit", str(args.time_limit),
-           "--sketch-size", str(args.sketch_size), "--large-from", str(args.large_from),
+           "--large-from", str(args.large_from),
            "--blas-threads", str(args.blas_threads),
            "--backends", args.backends, "--backends-max", str(args.backends_max),
            "--backend-time-limit", str(args.backend_time_limit),
@@ -199,6 +208,8 @@ def run_child(path: str, N: int, args, tmp: Path, x_other: str | None,
            *map(str, args.large_subdivide)]
     if args.rank_tol:
         cmd += ["--rank-tol", str(args.rank_tol)]
+    if args.sketch_size:
+        cmd += ["--sketch-size", str(args.sketch_size)]
     if args.ranks and path == "compressed":
         cmd += ["--ranks", *map(str, args.ranks)]
     if x_other:
@@ -275,8 +286,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--tol", type=float, default=1e-6, help="admm's certified relative gap")
     ap.add_argument("--time-limit", type=float, default=600.0)
-    ap.add_argument("--rank-tol", type=float, default=None, help="default: the noise level")
-    ap.add_argument("--sketch-size", type=int, default=2000)
+    ap.add_argument("--rank-tol", type=float, default=None,
+                    help="default: the objective-tolerance rule (polnlos_opt.problem.assemble)")
+    ap.add_argument("--sketch-size", type=int, default=None, help="default: auto")
     ap.add_argument("--ranks", type=int, nargs="+", default=None,
                     help="also solve the truncations of one sketch to these ranks (the "
                          "largest is sketched) and evaluate each on the dense problem")
