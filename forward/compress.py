@@ -272,17 +272,20 @@ def stream_products(scene: Scene, model: str, X: np.ndarray, *, frames: str = "e
 
 def compression_memory(scene: Scene, model: str, sketch_size: int, *, method: str = "single-pass",
                        corange_factor: float = 2.0, chunk_bytes: int = 256 * 2**20) -> dict:
-    """Bytes the compression needs at its peak (float64): scratch block, the sketches
-    (Y m x l, and for single-pass W l2 x n), Q, the small SVD and the factors."""
+    """Bytes the compression needs at its peak (float64), the largest of its phases: the pass
+    (scratch block, the sketches Y m x l and, single-pass, W l2 x n), the orthonormalisation
+    (in Y's memory, beside W) and the co-range solve (Q, W, X l x n, Psi Q), then the small
+    SVD (Q, X, Vt <= l x n) and the l x l matrices."""
     n_in, n_out = model_shape(scene, model)
     m, n = scene.camera.n_patches * n_out, scene.monitor.n_pixels * n_in
     l = int(min(sketch_size, m, n))
     l2 = int(min(m, math.ceil(corange_factor * l))) if method == "single-pass" else 0
     scratch = min(scene.camera.n_patches, max(1, chunk_bytes // (n_out * n * 8))) * n_out * n * 8
     sketches = 8 * (m * l + l2 * n)
-    factors = 8 * (m * l + 2 * l * n + l * l)  # Q, X and its SVD workspace, U_x
+    phases = (scratch + sketches, sketches + 8 * (l * n + l2 * l), 8 * (m * l + 2 * l * n))
+    total = max(phases) + 8 * 3 * l * l
     return {"m": m, "n": n, "sketch_size": l, "corange_size": l2, "scratch_bytes": scratch,
-            "sketch_bytes": sketches, "total_bytes": scratch + sketches + factors}
+            "sketch_bytes": sketches, "total_bytes": total}
 
 
 def _check_int(name: str, value, low: int) -> int:
@@ -292,29 +295,31 @@ def _check_int(name: str, value, low: int) -> int:
 
 
 def _orth(Y: np.ndarray) -> np.ndarray:
-    """Orthonormal basis of range(Y) by Cholesky-QR2 (two Gram products, BLAS-3: enough for
-    cond(Y) < 1e7, as a sketch of a decaying spectrum has), else shifted Cholesky-QR3
-    (Fukaya et al., SISC 2020: the first Gram matrix shifted so a numerically rank-deficient
-    Y still factors), else Householder QR."""
+    """Orthonormal basis of range(Y), computed in Y's own memory (Y is overwritten; no
+    second m x l array): Cholesky-QR passes (a Gram product and a triangular solve each,
+    BLAS-3) until the Gram matrix of the pass's input is within 1e-3 of I (two passes for
+    cond(Y) < 1e7, as a sketch of a decaying spectrum has); a pass whose Gram matrix does
+    not factor is shifted (Fukaya et al., SISC 2020: shifted Cholesky-QR3, for a numerically
+    rank-deficient Y). Householder QR (a copy) if five passes do not orthonormalise."""
     import scipy.linalg as sla
 
     m, l = Y.shape
+    Y = np.ascontiguousarray(Y)
     shift = 11 * (m * l + l * (l + 1)) * np.finfo(float).eps
-    for shifts in ((None, None), (shift, None, None)):
-        Z = Y
+    Zt = Y.T  # (l, m), F order: the triangular solves write into Y's memory
+    for _ in range(5):
+        G = Zt @ Zt.T
+        done = np.linalg.norm(G - np.eye(l), "fro") < 1e-3
         try:
-            for s in shifts:
-                G = Z.T @ Z
-                if s is not None:
-                    G[np.diag_indices_from(G)] += s * max(float(np.trace(G)), np.finfo(float).tiny)
-                R = sla.cholesky(G, lower=False, check_finite=False)
-                Z = sla.solve_triangular(R, Z.T, trans="T", lower=False, check_finite=False).T
+            R = sla.cholesky(G, lower=False, check_finite=False)
         except np.linalg.LinAlgError:
-            continue
-        # the last pass's input was orthonormal to ||G - I||: its output to ~eps (1 + that)^2
-        if np.linalg.norm(G - np.eye(l), "fro") < 1e-3:
-            return np.ascontiguousarray(Z)
-    return sla.qr(Y, mode="economic", check_finite=False)[0]
+            G[np.diag_indices_from(G)] += shift * max(float(np.trace(G)), np.finfo(float).tiny)
+            R = sla.cholesky(G, lower=False, check_finite=False)
+        Zt = sla.solve_triangular(R, Zt, trans="T", lower=False, check_finite=False,
+                                  overwrite_b=True)
+        if done:  # the input was orthonormal to ||G - I||: the output to ~eps (1 + that)^2
+            return np.ascontiguousarray(Zt.T)
+    return sla.qr(Zt.T, mode="economic", check_finite=False)[0]
 
 
 def _gram_eig(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -360,9 +365,12 @@ def compress_ltm(scene: Scene, model: str = "linear", *, blas_threads: int | Non
     memory: :func:`compression_memory` within the available memory); ``info["sketches"]``
     lists both. The dense products run with ``blas_threads`` BLAS threads (default 1: on 2
     shared cores two threads were measured 4-5x slower for QR / SVD / GEMM than one; None =
-    the library's default)."""
+    the library's default). ``max_bytes`` caps the auto sketch's memory (default 0.8 x the
+    available memory); a capped sketch keeps the oversampling and lowers the rank."""
+    max_bytes = options.pop("max_bytes", None)
     if options.get("sketch_size") == "auto":
-        return _compress_auto(scene, model, blas_threads=blas_threads, **options)
+        return _compress_auto(scene, model, blas_threads=blas_threads, max_bytes=max_bytes,
+                              **options)
     if blas_threads is None:
         return compress_matrix_free(scene, model, **options)
     from threadpoolctl import threadpool_limits
@@ -371,7 +379,8 @@ def compress_ltm(scene: Scene, model: str = "linear", *, blas_threads: int | Non
         return compress_matrix_free(scene, model, **options)
 
 
-def _compress_auto(scene: Scene, model: str, *, blas_threads, **options) -> CompressedLTM:
+def _compress_auto(scene: Scene, model: str, *, blas_threads, max_bytes=None,
+                   **options) -> CompressedLTM:
     from .memory import available_bytes
 
     n_in, n_out = model_shape(scene, model)
@@ -382,11 +391,13 @@ def _compress_auto(scene: Scene, model: str, *, blas_threads, **options) -> Comp
     if options.get("rank") is not None:
         tol = None
     limit = min(m, n)
-    avail = available_bytes() or float("inf")
+    budget = 0.8 * (available_bytes() or float("inf"))
+    if max_bytes is not None:
+        budget = min(budget, float(max_bytes))
     while limit > first["sketch_size"] and compression_memory(
             scene, model, limit, method=options.get("method", "single-pass"),
-            corange_factor=options.get("corange_factor", 2.0))["total_bytes"] > 0.8 * avail:
-        limit = int(limit * 0.9)
+            corange_factor=options.get("corange_factor", 2.0))["total_bytes"] > budget:
+        limit = int(limit * 0.97)
     if tol is None:
         need = None if OVERSAMPLING * options["rank"] <= first["sketch_size"] else \
             int(min(limit, math.ceil(OVERSAMPLING * options["rank"])))
@@ -394,13 +405,21 @@ def _compress_auto(scene: Scene, model: str, *, blas_threads, **options) -> Comp
         need = auto_sketch_size(c.sketch_singular_values, tol, limit)
     sketches = [{"sketch_size": first["sketch_size"], "rank": c.rank,
                  "seconds": c.info["total_seconds"]}]
+    capped = need is not None and need >= limit and limit < min(m, n)
     if need is not None and need > first["sketch_size"]:
         del c
-        c = compress_ltm(scene, model, blas_threads=blas_threads,
-                         **dict(options, sketch_size=need))
+        second = dict(options, sketch_size=need)
+        if capped and options.get("rank") is None:
+            # memory holds no sketch of 1.5 x the rank asked: keep the oversampling, lower k
+            second["rank"] = int(need / OVERSAMPLING)
+        c = compress_ltm(scene, model, blas_threads=blas_threads, **second)
         sketches.append({"sketch_size": need, "rank": c.rank, "seconds": c.info["total_seconds"]})
         c.info["total_seconds"] = sum(s["seconds"] for s in sketches)
     c.info["sketches"] = sketches
+    if capped:
+        c.info["warning"] = (f"the sketch was capped at {need} columns by memory (budget "
+                             f"{format_bytes(budget)}): rank {c.rank} = sketch / "
+                             f"{OVERSAMPLING}, fewer than rank_tol asks")
     return c
 
 
@@ -485,7 +504,7 @@ def compress_matrix_free(scene: Scene, model: str = "linear", *, rank: int | Non
         t0 = time.perf_counter()
         PsiQ = _sparse_matrix(row_hash, row_sign, (W.shape[0], m), transpose=True) @ Q
         X = sla.cho_solve(sla.cho_factor(PsiQ.T @ PsiQ, check_finite=False), PsiQ.T @ W,
-                          check_finite=False)  # Psi Q is well conditioned (an embedding)
+                          check_finite=False, overwrite_b=True)  # Psi Q: an embedding
         del W
         times["corange_solve"] = time.perf_counter() - t0
     else:

@@ -86,9 +86,11 @@ class StagePeak:
 
 def measure_size(N: int, *, backends=("admm",), backends_max: int = 16, dense_max: int = 48,
                  subdivide=(2, 2), large_subdivide=(1, 2), large_from: int = 96,
-                 sketch_size: int = 2000, time_limit: float = 600.0, tol: float = 1e-6,
-                 blas_threads: int = 1) -> dict:
-    """One size's stages (module docstring), in this process."""
+                 sketch_size="auto", time_limit: float = 600.0, tol: float = 1e-6,
+                 blas_threads: int = 1, max_bytes: float = 6e9) -> dict:
+    """One size's stages (module docstring), in this process. The compression runs the
+    default rank rule, its sketch capped at ``max_bytes`` (default 6 GB, so that the path
+    stays within 8 GB end to end)."""
     import forward
 
     from ..problem.assemble import clean_physics_data, make_problem
@@ -110,11 +112,13 @@ def measure_size(N: int, *, backends=("admm",), backends_max: int = 16, dense_ma
     # the compression and the problem's assembly (camera noise, projection of y)
     with StagePeak() as st:
         p = make_problem(scene, "linear", lam=1e-5, subdivide=sub, operator="compressed",
-                         compression={"sketch_size": sketch_size, "blas_threads": blas_threads})
+                         compression={"sketch_size": sketch_size, "blas_threads": blas_threads,
+                                      "max_bytes": max_bytes})
     c = p.meta["compression"]
     out.update(compression_s=st.seconds, compression_peak_gb=st.peak / 1e9, m=c["m"], n=c["n"],
                rank=c["rank"], mismatch=p.meta["model_mismatch"],
-               error_bound_relative=c["error_bound_relative"])
+               error_bound_relative=c["error_bound_relative"], sketch_size=c["sketch_size"],
+               compression_warning=c.get("warning"))
     opts = SolverOptions(tol=tol, max_iter=50000, time_limit=time_limit, trace=False)
     f_admm = None
     for name in ["admm"] + [b for b in backends if b != "admm"]:

@@ -272,7 +272,7 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
 #: options of :func:`forward.compress.compress_ltm` a compressed problem accepts
 COMPRESSION_OPTIONS = ("rank", "rank_tol", "objective_tol", "sketch_size", "method",
                        "power_iterations", "corange_factor", "n_test", "chunk_bytes",
-                       "blas_threads", "keep")
+                       "blas_threads", "keep", "max_bytes")
 #: the default rank rule's target: the compressed answer's full objective within this of the
 #: full optimum (relative), the mid tier
 OBJECTIVE_TOL = 1e-6
