@@ -97,7 +97,14 @@ def _pair_block(M, v, l, px, py, pz, vx, vy, vz, xcV, xcam, Q, um, nm, params, o
         visible = not _occluded(px, py, pz, dx, dy, dz, occ)
     if not visible:
         return 0.0
-    w = A_pix * cos_e ** (1.0 + falloff) / r2 * NL
+    # the common falloffs 0 and 1 without the library's pow (c^1 = c and c^2 = c c exactly)
+    if falloff == 1.0:
+        ce = cos_e * cos_e
+    elif falloff == 0.0:
+        ce = cos_e
+    else:
+        ce = cos_e ** (1.0 + falloff)
+    w = A_pix * ce / r2 * NL
     if sheet:
         # k = -l; t = k x A = A x l, b = k x t; reference x = cos(a) t - sin(a) b
         tx = ax1 * lz - ax2 * ly
