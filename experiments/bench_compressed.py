@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+OVERSAMPLING = 1.5  #: the study's ranks are kept to those a sketch of 1.5 k can hold
 
 
 def scaled_scene(N: int):
@@ -118,6 +119,8 @@ def child(args) -> dict:
         # after the timed path: one more sketch at the largest rank, its truncations solved
         # (same data, same stored weight as the main problem)
         t = time.perf_counter()
+        ranks = [k for k in args.ranks if OVERSAMPLING * k <= min(p.n, c["m"])]
+        args.ranks = ranks or [min(p.n, c["m"]) // 2]
         study = make_problem(scene, "linear", operator="compressed", compression={
             "rank": max(args.ranks), "sketch_size": "auto", "keep": True,
             "blas_threads": args.blas_threads}, **kw)
@@ -366,7 +369,7 @@ def main(argv=None) -> int:
     by = {(r["size"], r["path"]): r for r in rows}
     for N in args.sizes:
         c, d = by.get((N, "compressed")), by.get((N, "dense"))
-        if c and d and d.get("objective_at_compressed") is not None:
+        if c and d and d.get("objective_at_compressed") is not None and "end_to_end_s" in c:
             rel = (d["objective_at_compressed"] - d["objective"]) / d["objective"]
             ratio = c["end_to_end_s"] / d["end_to_end_s"]
             lines.append(f"- N = {N}: (f(x_c) - f(x_d)) / f(x_d) = {rel:.2e}; the compressed "
@@ -374,6 +377,8 @@ def main(argv=None) -> int:
                          f"dense {d['objective_at_compressed']:.10e}; time ratio {ratio:.3f} "
                          f"({c['end_to_end_s']:.1f} s / {d['end_to_end_s']:.1f} s); image error "
                          f"{c['relative_error']:.4f} vs {d['relative_error']:.4f}")
+        elif c and c.get("status") == "crashed":
+            lines.append(f"- N = {N}: the compressed run crashed: {c.get('message')}")
         elif c:
             lines.append(f"- N = {N}: compressed only; full objective at x_c by streaming "
                          f"{fmt(c.get('full_objective'), '.10e')} (check {fmt(c.get('full_check_s'))} s); "
