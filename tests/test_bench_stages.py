@@ -59,3 +59,25 @@ def test_measure_size_runs_every_stage_at_8():
         assert row[f"{s}_s"] > 0 and row[f"{s}_peak_gb"] > 0
     assert row["admm_status"] == "optimal" and row["admm_certified_gap"] <= 1e-5
     assert abs(row["clarabel_relative_gap"]) < 1e-4
+
+
+def test_run_stages_keeps_other_sizes(tmp_path, monkeypatch):
+    import subprocess
+
+    import polnlos_opt.bench.stages as st
+
+    write_stages(_rows()[:2], tmp_path, chart=False)
+
+    class Done:
+        returncode, stderr = 1, "RuntimeError: no memory"
+        stdout = ""
+
+    monkeypatch.setattr(subprocess, "run", lambda *a, **k: Done())
+    monkeypatch.setattr(st, "write_stages", lambda rows, out, **k: write_stages(
+        rows, out, chart=False, **{kk: v for kk, v in k.items() if kk != "chart"}))
+    rows = st.run_stages([32, 128], tmp_path, quiet=True)
+    assert [(r["size"], r["status"]) for r in rows] == [(16, "ok"), (32, "failed"),
+                                                        (128, "failed")]
+    back = read_stages(tmp_path)
+    assert [r["size"] for r in back] == [16, 32, 128]
+    assert back[0]["status"] == "ok" and back[1]["message"] == "RuntimeError: no memory"

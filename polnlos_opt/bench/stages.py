@@ -231,10 +231,13 @@ def write_stages(rows: list[dict], out_dir: Path, *, note: str = "",
 
 def run_stages(sizes, out_dir: Path, *, quiet: bool = False, **options) -> list[dict]:
     """Each size in its own child process (so each peak is its own), then
-    :func:`write_stages`. A child that fails is a row with its message, never lost."""
+    :func:`write_stages`. A child that fails is a row with its message, never lost; rows of
+    other sizes already in the folder's stages.csv are kept (a size run again replaces its
+    row), so the sizes can be measured in separate runs."""
     rows = []
     load = os.getloadavg()
     for N in sizes:
+        load_now = os.getloadavg()[0]
         cmd = [sys.executable, "-m", "polnlos_opt.bench.stages", "--child", str(N),
                "--options", json.dumps(options)]
         t = time.perf_counter()
@@ -246,12 +249,18 @@ def run_stages(sizes, out_dir: Path, *, quiet: bool = False, **options) -> list[
             row = {"size": N, "status": "failed", "message": err[-1] if err else
                    f"exit status {proc.returncode}"}
         row["child_wall_seconds"] = time.perf_counter() - t
+        row["load_start"], row["load_end"] = load_now, os.getloadavg()[0]
         rows.append(row)
         if not quiet:
             print(json.dumps(row, default=float), flush=True)
     end = os.getloadavg()
+    if (Path(out_dir) / "stages.csv").exists():
+        done = {r["size"] for r in rows}
+        rows = sorted([r for r in read_stages(out_dir) if r.get("size") not in done] + rows,
+                      key=lambda r: r.get("size", 0))
     write_stages(rows, out_dir, note=f"One run, one child process per size; load average "
-                 f"{load[0]:.1f} at the start, {end[0]:.1f} at the end (2 cores). Options: "
+                 f"{load[0]:.1f} at the start, {end[0]:.1f} at the end of the last run (2 cores; "
+                 f"each row's own load average in its load_start / load_end). Options: "
                  f"{json.dumps(options)}.")
     return rows
 

@@ -88,7 +88,7 @@ def cmd_bench_stages(args) -> int:
         from ..bench import write_report
 
         print(f"report: {write_report(out)}")
-    return 0 if all(r.get("status") == "ok" for r in rows) else 1
+    return 0 if all(r.get("status") == "ok" for r in rows if r.get("size") in args.sizes) else 1
 
 
 def _sizes(text: str) -> list[int]:
