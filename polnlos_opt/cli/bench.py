@@ -82,7 +82,10 @@ def cmd_bench_stages(args) -> int:
     out = Path(args.out) if args.out else Path("results") / "bench-scaling"
     out.mkdir(parents=True, exist_ok=True)
     backends = args.backends or ["admm", "clarabel", "ipopt", "nlopt-mma"]
-    rows = run_stages(args.sizes, out, quiet=args.quiet, backends=backends)
+    # the compression's dense products: one BLAS thread with --timing-mode, else two (the
+    # stages run one size at a time; on 2 shared cores run them when nothing else is heavy)
+    rows = run_stages(args.sizes, out, quiet=args.quiet, backends=backends,
+                      blas_threads=1 if args.timing_mode else 2)
     print(f"stages: {out / 'stages.md'} (and stages.csv, stages.png)")
     if (out / "results.csv").exists():
         from ..bench import write_report
