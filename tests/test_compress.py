@@ -283,3 +283,4 @@ def test_full_bound_uses_the_tikhonov_bound_on_the_minimiser(scene):
     # the bound holds: the full objective at x_c is within it of the full optimum
     assert (dense.objective(r.x) - dense.objective(x_d)) / dense.objective(x_d) \
         <= b["full_gap_bound"]
+
