@@ -385,40 +385,52 @@ def _compress_auto(scene: Scene, model: str, *, blas_threads, max_bytes=None,
 
     n_in, n_out = model_shape(scene, model)
     m, n = scene.camera.n_patches * n_out, scene.monitor.n_pixels * n_in
-    first = dict(options, sketch_size=min(AUTO_FIRST_SKETCH, m, n))
-    c = compress_ltm(scene, model, blas_threads=blas_threads, **first)
-    tol = options.get("rank_tol") or 1e-3
-    if options.get("rank") is not None:
-        tol = None
+    method, cf = options.get("method", "single-pass"), options.get("corange_factor", 2.0)
+    # the largest sketch memory holds (max_bytes, or 0.8 x the available memory)
     limit = min(m, n)
     budget = 0.8 * (available_bytes() or float("inf"))
     if max_bytes is not None:
         budget = min(budget, float(max_bytes))
-    while limit > first["sketch_size"] and compression_memory(
-            scene, model, limit, method=options.get("method", "single-pass"),
-            corange_factor=options.get("corange_factor", 2.0))["total_bytes"] > budget:
+    while limit > 2 and compression_memory(scene, model, limit, method=method,
+                                           corange_factor=cf)["total_bytes"] > budget:
         limit = int(limit * 0.97)
-    if tol is None:
-        need = None if OVERSAMPLING * options["rank"] <= first["sketch_size"] else \
-            int(min(limit, math.ceil(OVERSAMPLING * options["rank"])))
-    else:
-        need = auto_sketch_size(c.sketch_singular_values, tol, limit)
-    sketches = [{"sketch_size": first["sketch_size"], "rank": c.rank,
-                 "seconds": c.info["total_seconds"]}]
-    capped = need is not None and need >= limit and limit < min(m, n)
-    if need is not None and need > first["sketch_size"]:
+    given = options.get("rank")
+    if given is not None:  # the rank is known: one pass with its oversampling
+        size = max(min(limit, math.ceil(OVERSAMPLING * given)), min(given, m, n))
+        c = compress_ltm(scene, model, blas_threads=blas_threads, **dict(options, sketch_size=size))
+        c.info["sketches"] = [{"sketch_size": size, "rank": c.rank,
+                               "seconds": c.info["total_seconds"]}]
+        return c
+    first_size = min(AUTO_FIRST_SKETCH, limit)
+    if limit <= 1.6 * AUTO_FIRST_SKETCH:
+        first_size = limit  # a second pass could grow the sketch by little: one pass at the cap
+    first = dict(options, sketch_size=first_size)
+    c = compress_ltm(scene, model, blas_threads=blas_threads, **first)
+    tol = options.get("rank_tol") or 1e-3
+    sketches = [{"sketch_size": first_size, "rank": c.rank, "seconds": c.info["total_seconds"]}]
+    need = auto_sketch_size(c.sketch_singular_values, tol, limit)
+    capped = limit < min(m, n) and (need is not None and need >= limit or
+                                    (need is None and OVERSAMPLING * c.rank > first_size))
+    if need is not None and need > first_size:
         del c
         second = dict(options, sketch_size=need)
-        if capped and options.get("rank") is None:
+        if capped:
             # memory holds no sketch of 1.5 x the rank asked: keep the oversampling, lower k
             second["rank"] = int(need / OVERSAMPLING)
         c = compress_ltm(scene, model, blas_threads=blas_threads, **second)
         sketches.append({"sketch_size": need, "rank": c.rank, "seconds": c.info["total_seconds"]})
         c.info["total_seconds"] = sum(s["seconds"] for s in sketches)
+    elif capped:  # the one sketch at the cap: keep its oversampling, lower k
+        k = int(first_size / OVERSAMPLING)
+        if k < c.rank:
+            t0 = time.perf_counter()
+            c = c.truncate(k)
+            c.info["total_seconds"] += time.perf_counter() - t0
+        sketches[0]["rank"] = c.rank
     c.info["sketches"] = sketches
     if capped:
-        c.info["warning"] = (f"the sketch was capped at {need} columns by memory (budget "
-                             f"{format_bytes(budget)}): rank {c.rank} = sketch / "
+        c.info["warning"] = (f"the sketch was capped at {c.info['sketch_size']} columns by "
+                             f"memory (budget {format_bytes(budget)}): rank {c.rank} = sketch / "
                              f"{OVERSAMPLING}, fewer than rank_tol asks")
     return c
 
