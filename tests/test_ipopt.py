@@ -109,7 +109,10 @@ def test_factor_truncation_follows_the_tolerance(problems):
         # the bound holds: f_hat(u) - f_W(u) = u^T E u <= trace(E) ||u||^2
         f_w = float(np.sum((W @ u) ** 2) + sc.lam * np.sum((sc.d * u) ** 2)
                     - 2 * sc.Aty @ u + sc.yty)
-        assert 0 <= sc.objective(u) - f_w <= remainder * float(u @ u) * (1 + 1e-9) + 1e-15
+        # (>= 0 up to the rounding of the two sums: the data moved by 1e-16 once the
+        # fine-grid simulation summed in the kernel, and an exact 0 came out as -9e-16)
+        assert -1e-12 * abs(f_w) <= sc.objective(u) - f_w <= remainder * float(u @ u) \
+            * (1 + 1e-9) + 1e-15
         ranks[tol] = W.shape[0]
     assert ranks[1e-3] < ranks[1e-10]
 
