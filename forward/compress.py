@@ -17,10 +17,12 @@ rows of A, computed a few wall patches at a time with the LTM kernel
     but U_k S_k V_k^T = U_k U_k^T A exactly: the projection of A on a k-dimensional range.
 
 The rank k: given (``rank``), or the number of singular values of the sketch above
-``rank_tol * sigma_1`` (``rank_tol`` defaults to the data's relative noise level, the
-scale below which a singular direction carries less than the noise). ``sketch_size`` l must
-exceed k: a sketch whose smallest singular value is still above the threshold has not
-resolved the rank, and :func:`compress_ltm` says so (``info["rank_resolved"]`` False).
+``rank_tol * sigma_1`` (default 1e-3 here; a compressed problem's default comes from its
+objective tolerance, :func:`polnlos_opt.problem.assemble.default_rank_tol`). ``sketch_size``
+l must exceed k, by OVERSAMPLING (1.5) for the single-pass error to approach the best rank-k
+error: a sketch whose smallest singular value is still above the threshold has not resolved
+the rank, and :func:`compress_ltm` says so (``info["rank_resolved"]`` False);
+``sketch_size="auto"`` takes a second, larger pass when the first holds less than 1.5 k.
 
 The a-posteriori bound (HMT Lemma 4.1 and eq. 4.3): for r independent standard Gaussian
 vectors w_i drawn before the pass (their products A w_i are computed in the same pass, so
