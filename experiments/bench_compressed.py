@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+OVERSAMPLING = 1.5  #: the study's ranks are kept to those a sketch of 1.5 k can hold
 
 
 def scaled_scene(N: int):
@@ -65,7 +66,9 @@ def child(args) -> dict:
     t0 = time.perf_counter()
     if args.path == "compressed":
         comp = {"rank_tol": args.rank_tol} if args.rank_tol else {}
-        comp["sketch_size"] = args.sketch_size
+        if args.sketch_size:
+            comp["sketch_size"] = args.sketch_size
+        comp["blas_threads"] = args.blas_threads
         p = make_problem(scene, "linear", operator="compressed", compression=comp, **kw)
         c = p.meta["compression"]
         out.update(data_s=c["seconds"]["data"], compression_s=c["seconds"]["compression"],
@@ -108,7 +111,25 @@ def child(args) -> dict:
         x_c = np.load(args.x_other)
         out["objective_at_compressed"] = p.objective(x_c)
         out["relative_error_compressed"] = p.relative_error(x_c)
+        others = sorted(Path(args.x_other).parent.glob(f"x-rank-*-{N}.npy"))
+        out["objective_at_rank"] = {f.stem.split("-")[2]: p.objective(np.load(f))
+                                    for f in others}
     out["peak_gb"] = peak_gb()
+    if args.path == "compressed" and args.ranks:
+        # after the timed path: one more sketch at the largest rank, its truncations solved
+        # (same data, same stored weight as the main problem)
+        t = time.perf_counter()
+        ranks = [k for k in args.ranks if OVERSAMPLING * k <= min(p.n, c["m"])]
+        args.ranks = ranks or [min(p.n, c["m"]) // 2]
+        study = make_problem(scene, "linear", operator="compressed", compression={
+            "rank": max(args.ranks), "sketch_size": "auto", "keep": True,
+            "blas_threads": args.blas_threads}, **kw)
+        same_lam = dataclasses.replace(study, lam=p.lam)
+        same_lam.full_data, same_lam.compression = study.full_data, study.compression
+        study = same_lam
+        out["rank_study_compression_s"] = time.perf_counter() - t
+        out["rank_study"] = rank_study(study, args, opts)
+        del study
     if args.path == "compressed":
         sv = np.asarray(p.meta["compression"]["singular_values"])
         out["rank_counts"] = {f"{t:g}": int(np.count_nonzero(sv > t * sv[0]))
@@ -124,6 +145,28 @@ def child(args) -> dict:
                                            if np.all(np.isfinite(rb.x)) else None)
     out["admm_s"] = out["solve_s"]
     return out
+
+
+def rank_study(p, args, opts) -> list[dict]:
+    """admm on the truncations of one sketch to each rank of ``--ranks`` (answers saved
+    beside ``--x-out`` for the dense child to evaluate on the full problem)."""
+    from polnlos_opt.problem.assemble import truncate_problem
+    from polnlos_opt.solvers import run
+
+    rows = []
+    sv = np.asarray(p.meta["compression"]["singular_values"])
+    for k in sorted(args.ranks):
+        pk = truncate_problem(p, k)
+        t = time.perf_counter()
+        r = run(pk, "admm", opts)
+        np.save(Path(args.x_out).parent / f"x-rank-{k}-{args.size}.npy", r.x)
+        rows.append({"rank": k, "sigma_k_rel": float(sv[k - 1] / sv[0]),
+                     "error_bound_rel": pk.meta["compression"]["error_bound_relative"],
+                     "status": r.status, "iterations": r.iterations,
+                     "certified_gap": r.info.get("certified_gap"), "solve_s": time.perf_counter() - t,
+                     "objective": pk.objective(r.x), "relative_error": pk.relative_error(r.x)})
+        del pk
+    return rows
 
 
 def subdivision_study(N: int, splits, out_dir: Path) -> list[str]:
@@ -160,13 +203,18 @@ def run_child(path: str, N: int, args, tmp: Path, x_other: str | None,
     cmd = [sys.executable, __file__, "--child", path, "--size", str(N), "--x-out",
            str(tmp / f"x-{path}-{N}.npy"), "--lam", str(args.lam), "--seed", str(args.seed),
            "--tol", str(args.tol), "--time-limit", str(args.time_limit),
-           "--sketch-size", str(args.sketch_size), "--large-from", str(args.large_from),
+           "--large-from", str(args.large_from),
+           "--blas-threads", str(args.blas_threads),
            "--backends", args.backends, "--backends-max", str(args.backends_max),
            "--backend-time-limit", str(args.backend_time_limit),
            "--subdivide", *map(str, args.subdivide), "--large-subdivide",
            *map(str, args.large_subdivide)]
     if args.rank_tol:
         cmd += ["--rank-tol", str(args.rank_tol)]
+    if args.sketch_size:
+        cmd += ["--sketch-size", str(args.sketch_size)]
+    if args.ranks and path == "compressed":
+        cmd += ["--ranks", *map(str, args.ranks)]
     if x_other:
         cmd += ["--x-other", x_other]
     if lam_stored:
@@ -241,8 +289,14 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--tol", type=float, default=1e-6, help="admm's certified relative gap")
     ap.add_argument("--time-limit", type=float, default=600.0)
-    ap.add_argument("--rank-tol", type=float, default=None, help="default: the noise level")
-    ap.add_argument("--sketch-size", type=int, default=2000)
+    ap.add_argument("--rank-tol", type=float, default=None,
+                    help="default: the objective-tolerance rule (polnlos_opt.problem.assemble)")
+    ap.add_argument("--sketch-size", type=int, default=None, help="default: auto")
+    ap.add_argument("--ranks", type=int, nargs="+", default=None,
+                    help="also solve the truncations of one sketch to these ranks (the "
+                         "largest is sketched) and evaluate each on the dense problem")
+    ap.add_argument("--blas-threads", type=int, default=1,
+                    help="BLAS threads of the compression's dense products")
     ap.add_argument("--subdivide", type=int, nargs="+", default=[2])
     ap.add_argument("--large-subdivide", type=int, nargs="+", default=[1, 2],
                     help="(monitor, wall) split from --large-from pixels on")
@@ -295,7 +349,8 @@ def main(argv=None) -> int:
                 print(json.dumps(d), flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     stem = args.stem or ("compressed-quick" if args.quick else "compressed")
-    keys = sorted({k for r in rows for k in r if k != "compression_parts"})
+    keys = sorted({k for r in rows for k in r
+                   if k not in ("compression_parts", "rank_study", "objective_at_rank")})
     with open(args.out / f"{stem}.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=keys)
         w.writeheader()
@@ -314,7 +369,7 @@ def main(argv=None) -> int:
     by = {(r["size"], r["path"]): r for r in rows}
     for N in args.sizes:
         c, d = by.get((N, "compressed")), by.get((N, "dense"))
-        if c and d and d.get("objective_at_compressed") is not None:
+        if c and d and d.get("objective_at_compressed") is not None and "end_to_end_s" in c:
             rel = (d["objective_at_compressed"] - d["objective"]) / d["objective"]
             ratio = c["end_to_end_s"] / d["end_to_end_s"]
             lines.append(f"- N = {N}: (f(x_c) - f(x_d)) / f(x_d) = {rel:.2e}; the compressed "
@@ -322,10 +377,25 @@ def main(argv=None) -> int:
                          f"dense {d['objective_at_compressed']:.10e}; time ratio {ratio:.3f} "
                          f"({c['end_to_end_s']:.1f} s / {d['end_to_end_s']:.1f} s); image error "
                          f"{c['relative_error']:.4f} vs {d['relative_error']:.4f}")
+        elif c and c.get("status") == "crashed":
+            lines.append(f"- N = {N}: the compressed run crashed: {c.get('message')}")
         elif c:
             lines.append(f"- N = {N}: compressed only; full objective at x_c by streaming "
                          f"{fmt(c.get('full_objective'), '.10e')} (check {fmt(c.get('full_check_s'))} s); "
                          f"a-posteriori full-gap bound {fmt(c.get('full_gap_bound'))}")
+        if c and d and c.get("rank_study") and d.get("objective_at_rank"):
+            lines += ["", f"  Truncations of the N = {N} sketch (admm to the certified gap on each; "
+                      f"the dense objective at each answer against the dense optimum):", "",
+                      "  | rank k | sigma_k / sigma_1 | bound on ||E||_2 / sigma_1 | admm s | "
+                      "iterations | (f(x_k) - f(x_d)) / f(x_d) | image error |",
+                      "  |---|---|---|---|---|---|---|"]
+            for row in c["rank_study"]:
+                f_k = d["objective_at_rank"].get(str(row["rank"]))
+                rel_k = None if f_k is None else (f_k - d["objective"]) / d["objective"]
+                lines.append(f"  | {row['rank']} | {row['sigma_k_rel']:.2e} | "
+                             f"{row['error_bound_rel']:.2e} | {row['solve_s']:.1f} | "
+                             f"{row['iterations']} | {fmt(rel_k, '.2e')} | "
+                             f"{row['relative_error']:.4f} |")
         if c and c.get("compression_parts"):
             lines.append(f"  - compression stages (s): {c['compression_parts']}")
     lines += scaling_section(rows, args.out, stem)

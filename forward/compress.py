@@ -17,10 +17,12 @@ rows of A, computed a few wall patches at a time with the LTM kernel
     but U_k S_k V_k^T = U_k U_k^T A exactly: the projection of A on a k-dimensional range.
 
 The rank k: given (``rank``), or the number of singular values of the sketch above
-``rank_tol * sigma_1`` (``rank_tol`` defaults to the data's relative noise level, the
-scale below which a singular direction carries less than the noise). ``sketch_size`` l must
-exceed k: a sketch whose smallest singular value is still above the threshold has not
-resolved the rank, and :func:`compress_ltm` says so (``info["rank_resolved"]`` False).
+``rank_tol * sigma_1`` (default 1e-3 here; a compressed problem's default comes from its
+objective tolerance, :func:`polnlos_opt.problem.assemble.default_rank_tol`). ``sketch_size``
+l must exceed k, by OVERSAMPLING (1.5) for the single-pass error to approach the best rank-k
+error: a sketch whose smallest singular value is still above the threshold has not resolved
+the rank, and :func:`compress_ltm` says so (``info["rank_resolved"]`` False);
+``sketch_size="auto"`` takes a second, larger pass when the first holds less than 1.5 k.
 
 The a-posteriori bound (HMT Lemma 4.1 and eq. 4.3): for r independent standard Gaussian
 vectors w_i drawn before the pass (their products A w_i are computed in the same pass, so
@@ -48,6 +50,7 @@ refuses, before the pass, a sketch that would not fit (:func:`forward.memory.req
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -76,13 +79,19 @@ BOUND_FACTOR = 10.0 * math.sqrt(2.0 / math.pi)
 class CompressedLTM:
     """A ~ U diag(S) Vt of an LTM (shape (m, n)), with its a-posteriori error bound.
 
-    ``U`` (m, k) orthonormal columns, ``S`` (k,) descending, ``Vt`` (k, n) orthonormal rows,
-    all float64. ``offset`` is the ambient term of the LTM's rows (as :class:`forward.LTM`).
-    ``products`` holds A @ v for the ``extra_vectors`` passed to :func:`compress_ltm`
-    (exact: computed from A's blocks during the pass, not from the factors).
+    ``U`` (m, k) orthonormal columns is held as ``basis`` Q (m, l, orthonormal: the sketch's
+    range) times ``coefficients`` U_x (l, k): U = Q U_x is never formed unless asked for
+    (:attr:`U`; U^T y = U_x^T (Q^T y) costs m l). ``S`` (k,) descending, ``Vt`` (k, n)
+    orthonormal rows, all float64. ``offset`` is the ambient term of the LTM's rows (as
+    :class:`forward.LTM`). ``products`` holds A @ v for the ``extra_vectors`` passed to
+    :func:`compress_ltm` (exact: computed from A's blocks during the pass, not from the
+    factors). ``test_vectors`` (n, r) and ``test_products`` = A @ test_vectors (exact) are
+    the Gaussian probes of the error bound, kept so a truncation (:meth:`truncate`) gets its
+    own bound.
     """
 
-    U: np.ndarray
+    basis: np.ndarray
+    coefficients: np.ndarray
     S: np.ndarray
     Vt: np.ndarray
     model: str
@@ -98,15 +107,22 @@ class CompressedLTM:
     n_test: int
     sketch_singular_values: np.ndarray  #: every singular value of the sketch (length l)
     products: np.ndarray | None = None  #: (m, p) A @ extra_vectors, exact
+    test_vectors: np.ndarray | None = None  #: (n, n_test) the bound's Gaussian probes
+    test_products: np.ndarray | None = None  #: (m, n_test) A @ test_vectors, exact
     info: dict = field(default_factory=dict)
 
     @property
     def shape(self) -> tuple[int, int]:
-        return (self.U.shape[0], self.Vt.shape[1])
+        return (self.basis.shape[0], self.Vt.shape[1])
 
     @property
     def rank(self) -> int:
         return int(self.S.size)
+
+    @property
+    def U(self) -> np.ndarray:
+        """Q U_x (m, k), formed on demand (m l k flops, 8 m k bytes)."""
+        return self.basis @ self.coefficients
 
     @property
     def factor(self) -> np.ndarray:
@@ -125,9 +141,31 @@ class CompressedLTM:
         y = np.asarray(y, float)
         if y.shape != (self.shape[0],):
             raise ValueError(f"y: expected shape ({self.shape[0]},), got {y.shape}")
-        z = self.U.T @ y
-        r = y - self.U @ z
+        z = self.coefficients.T @ (self.basis.T @ y)
+        r = y - self.basis @ (self.coefficients @ z)
         return z, float(r @ r)
+
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        """U S Vt x (m,) or (m, p)."""
+        return self.basis @ (self.coefficients @ (self.S[:, None] * (self.Vt @ x))
+                             if np.ndim(x) == 2 else self.coefficients @ (self.S * (self.Vt @ x)))
+
+    def truncate(self, k: int) -> "CompressedLTM":
+        """The rank-k leading part (k <= rank), with its own a-posteriori bound from the kept
+        test products (shares the basis; the rank-k approximation of the same sketch)."""
+        k = int(k)
+        if not 1 <= k <= self.rank:
+            raise ValueError(f"k: must be in [1, {self.rank}], got {k}")
+        if self.test_products is None:
+            raise ValueError("truncate: this compression kept no test products")
+        S, Vt, Ux = self.S[:k].copy(), np.ascontiguousarray(self.Vt[:k]), self.coefficients[:, :k]
+        norms = np.linalg.norm(self.test_products - self.basis @ (Ux @ (S[:, None] * (
+            Vt @ self.test_vectors))), axis=0)
+        info = {**self.info, "truncated_from": self.rank}
+        return dataclasses.replace(self, coefficients=np.ascontiguousarray(Ux), S=S, Vt=Vt,
+                                   error_bound=float(BOUND_FACTOR * norms.max()),
+                                   error_estimate=float(np.sqrt(np.mean(norms ** 2))),
+                                   info=info)
 
 
 # --- sparse sign sketches (numba) ----------------------------------------------------------
@@ -146,7 +184,8 @@ def _range_sketch(block, col_hash, col_sign, out):
 
 @njit(parallel=True, cache=True)
 def _corange_sketch(block, row_hash, row_sign, out, n_blocks):
-    """out += Psi[:, rows] @ block, Psi[row_hash[i, t], i] = row_sign[i, t] (column-split)."""
+    """out += Psi[:, rows] @ block, Psi[row_hash[i, t], i] = row_sign[i, t] (column-split).
+    (Narrow cache-sized column tiles were measured slower at 64 x 64: 9.4 s against 7.7 s.)"""
     rows, n = block.shape
     zeta = row_hash.shape[1]
     width = (n + n_blocks - 1) // n_blocks
@@ -235,17 +274,20 @@ def stream_products(scene: Scene, model: str, X: np.ndarray, *, frames: str = "e
 
 def compression_memory(scene: Scene, model: str, sketch_size: int, *, method: str = "single-pass",
                        corange_factor: float = 2.0, chunk_bytes: int = 256 * 2**20) -> dict:
-    """Bytes the compression needs at its peak (float64): scratch block, the sketches
-    (Y m x l, and for single-pass W l2 x n), Q, the small SVD and the factors."""
+    """Bytes the compression needs at its peak (float64), the largest of its phases: the pass
+    (scratch block, the sketches Y m x l and, single-pass, W l2 x n), the orthonormalisation
+    (in Y's memory, beside W) and the co-range solve (Q, W, X l x n, Psi Q), then the small
+    SVD (Q, X, Vt <= l x n) and the l x l matrices."""
     n_in, n_out = model_shape(scene, model)
     m, n = scene.camera.n_patches * n_out, scene.monitor.n_pixels * n_in
     l = int(min(sketch_size, m, n))
     l2 = int(min(m, math.ceil(corange_factor * l))) if method == "single-pass" else 0
     scratch = min(scene.camera.n_patches, max(1, chunk_bytes // (n_out * n * 8))) * n_out * n * 8
     sketches = 8 * (m * l + l2 * n)
-    factors = 8 * (m * l + 2 * l * n + l * l)  # Q, X and its SVD workspace, U_x
+    phases = (scratch + sketches, sketches + 8 * (l * n + l2 * l), 8 * (m * l + 2 * l * n))
+    total = max(phases) + 8 * 3 * l * l
     return {"m": m, "n": n, "sketch_size": l, "corange_size": l2, "scratch_bytes": scratch,
-            "sketch_bytes": sketches, "total_bytes": scratch + sketches + factors}
+            "sketch_bytes": sketches, "total_bytes": total}
 
 
 def _check_int(name: str, value, low: int) -> int:
@@ -255,55 +297,144 @@ def _check_int(name: str, value, low: int) -> int:
 
 
 def _orth(Y: np.ndarray) -> np.ndarray:
-    """Orthonormal basis of range(Y) by Cholesky-QR2 (two Gram products, BLAS-3: enough for
-    cond(Y) < 1e7, as a sketch of a decaying spectrum has), else shifted Cholesky-QR3
-    (Fukaya et al., SISC 2020: the first Gram matrix shifted so a numerically rank-deficient
-    Y still factors), else Householder QR."""
+    """Orthonormal basis of range(Y), computed in Y's own memory (Y is overwritten; no
+    second m x l array): Cholesky-QR passes (a Gram product and a triangular solve each,
+    BLAS-3) until the Gram matrix of the pass's input is within 1e-3 of I (two passes for
+    cond(Y) < 1e7, as a sketch of a decaying spectrum has); a pass whose Gram matrix does
+    not factor is shifted (Fukaya et al., SISC 2020: shifted Cholesky-QR3, for a numerically
+    rank-deficient Y). Householder QR (a copy) if five passes do not orthonormalise."""
     import scipy.linalg as sla
 
     m, l = Y.shape
+    Y = np.ascontiguousarray(Y)
     shift = 11 * (m * l + l * (l + 1)) * np.finfo(float).eps
-    for shifts in ((None, None), (shift, None, None)):
-        Z = Y
+    Zt = Y.T  # (l, m), F order: the triangular solves write into Y's memory
+    for _ in range(5):
+        G = Zt @ Zt.T
+        done = np.linalg.norm(G - np.eye(l), "fro") < 1e-3
         try:
-            for s in shifts:
-                G = Z.T @ Z
-                if s is not None:
-                    G[np.diag_indices_from(G)] += s * max(float(np.trace(G)), np.finfo(float).tiny)
-                R = sla.cholesky(G, lower=False, check_finite=False)
-                Z = sla.solve_triangular(R, Z.T, trans="T", lower=False, check_finite=False).T
+            R = sla.cholesky(G, lower=False, check_finite=False)
         except np.linalg.LinAlgError:
-            continue
-        # the last pass's input was orthonormal to ||G - I||: its output to ~eps (1 + that)^2
-        if np.linalg.norm(G - np.eye(l), "fro") < 1e-3:
-            return np.ascontiguousarray(Z)
-    return sla.qr(Y, mode="economic", check_finite=False)[0]
+            G[np.diag_indices_from(G)] += shift * max(float(np.trace(G)), np.finfo(float).tiny)
+            R = sla.cholesky(G, lower=False, check_finite=False)
+        Zt = sla.solve_triangular(R, Zt, trans="T", lower=False, check_finite=False,
+                                  overwrite_b=True)
+        if done:  # the input was orthonormal to ||G - I||: the output to ~eps (1 + that)^2
+            return np.ascontiguousarray(Zt.T)
+    return sla.qr(Zt.T, mode="economic", check_finite=False)[0]
 
 
-def _gram_svd(X: np.ndarray, keep: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(U, S, Vt) of the wide X (l, n) from the eigendecomposition of X X^T (BLAS-3): exact
-    singular values down to ~1e-7 S_1; rows of Vt kept for S > keep * S_1 only."""
+def _gram_eig(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(U, S) of the wide X (l, n) = U diag(S) Vt from the eigendecomposition of X X^T
+    (BLAS-3): exact singular values down to ~1e-7 S_1; Vt = U^T X / S for the rows kept."""
     w, U = np.linalg.eigh(X @ X.T)
     order = np.argsort(w)[::-1]
-    S = np.sqrt(np.maximum(w[order], 0.0))
-    U = U[:, order]
-    k = max(1, int(np.count_nonzero(S > keep * S[0])))
-    Vt = (U[:, :k].T @ X) / S[:k, None]
-    return U, S, Vt
+    return U[:, order], np.sqrt(np.maximum(w[order], 0.0))
+
+
+#: ``sketch_size="auto"``: the first sketch, and the oversampling l >= OVERSAMPLING k asked of
+#: the sketch that is kept (Tropp et al. 2017 sec. 7: the single-pass error approaches the
+#: best rank-k error only once l - k is a fair fraction of k; measured at 64 x 64: l = 2000,
+#: k = 1759 left the objective 3e-4 from the dense one)
+AUTO_FIRST_SKETCH = 2000
+OVERSAMPLING = 1.5
+
+
+def auto_sketch_size(sketch_sv: np.ndarray, rank_tol: float, limit: int) -> int | None:
+    """The sketch size a second sketch needs when the first (singular values
+    ``sketch_sv``, descending) does not resolve k = #{S > rank_tol S_1} with l >= 1.5 k:
+    k extrapolated log-linearly from the decay of the sketch's last resolved half, times
+    OVERSAMPLING (plus 10%), capped at ``limit``; None when the first sketch suffices."""
+    S = np.asarray(sketch_sv, float)
+    l = S.size
+    k = int(np.count_nonzero(S > rank_tol * S[0]))
+    if k * OVERSAMPLING <= l:
+        return None
+    # the sketch's trailing singular values are inflated by the tail it cannot resolve:
+    # fit the decay over its middle part (l/4 .. 3l/4), where it tracks A's
+    i = np.arange(l // 4, (3 * l) // 4)
+    slope, icpt = np.polyfit(i, np.log(np.maximum(S[i], 1e-300) / S[0]), 1)
+    k_est = max(k, int(np.ceil((math.log(rank_tol) - icpt) / slope))) if slope < 0 else 2 * l
+    return int(min(limit, math.ceil(1.1 * OVERSAMPLING * k_est)))
 
 
 def compress_ltm(scene: Scene, model: str = "linear", *, blas_threads: int | None = 1,
                  **options) -> CompressedLTM:
     """Compress the LTM of ``scene`` and ``model`` without storing it (module docstring);
-    ``options`` as :func:`compress_matrix_free`. The dense products run with
-    ``blas_threads`` BLAS threads (default 1: on 2 shared cores two threads were measured
-    4-5x slower for QR / SVD / GEMM than one; None = the library's default)."""
+    ``options`` as :func:`compress_matrix_free`, and ``sketch_size="auto"``: a first sketch
+    of AUTO_FIRST_SKETCH, then, when it does not hold OVERSAMPLING x the rank (rank or
+    rank_tol), one more pass with the size :func:`auto_sketch_size` extrapolates (capped by
+    memory: :func:`compression_memory` within the available memory); ``info["sketches"]``
+    lists both. The dense products run with ``blas_threads`` BLAS threads (default 1: on 2
+    shared cores two threads were measured 4-5x slower for QR / SVD / GEMM than one; None =
+    the library's default). ``max_bytes`` caps the auto sketch's memory (default 0.8 x the
+    available memory); a capped sketch keeps the oversampling and lowers the rank."""
+    max_bytes = options.pop("max_bytes", None)
+    if options.get("sketch_size") == "auto":
+        return _compress_auto(scene, model, blas_threads=blas_threads, max_bytes=max_bytes,
+                              **options)
     if blas_threads is None:
         return compress_matrix_free(scene, model, **options)
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=_check_int("blas_threads", blas_threads, 1), user_api="blas"):
         return compress_matrix_free(scene, model, **options)
+
+
+def _compress_auto(scene: Scene, model: str, *, blas_threads, max_bytes=None,
+                   **options) -> CompressedLTM:
+    from .memory import available_bytes
+
+    n_in, n_out = model_shape(scene, model)
+    m, n = scene.camera.n_patches * n_out, scene.monitor.n_pixels * n_in
+    method, cf = options.get("method", "single-pass"), options.get("corange_factor", 2.0)
+    # the largest sketch memory holds (max_bytes, or 0.8 x the available memory)
+    limit = min(m, n)
+    budget = 0.8 * (available_bytes() or float("inf"))
+    if max_bytes is not None:
+        budget = min(budget, float(max_bytes))
+    while limit > 2 and compression_memory(scene, model, limit, method=method,
+                                           corange_factor=cf)["total_bytes"] > budget:
+        limit = int(limit * 0.97)
+    given = options.get("rank")
+    if given is not None:  # the rank is known: one pass with its oversampling
+        size = max(min(limit, math.ceil(OVERSAMPLING * given)), min(given, m, n))
+        c = compress_ltm(scene, model, blas_threads=blas_threads, **dict(options, sketch_size=size))
+        c.info["sketches"] = [{"sketch_size": size, "rank": c.rank,
+                               "seconds": c.info["total_seconds"]}]
+        return c
+    first_size = min(AUTO_FIRST_SKETCH, limit)
+    if limit <= 1.6 * AUTO_FIRST_SKETCH:
+        first_size = limit  # a second pass could grow the sketch by little: one pass at the cap
+    first = dict(options, sketch_size=first_size)
+    c = compress_ltm(scene, model, blas_threads=blas_threads, **first)
+    tol = options.get("rank_tol") or 1e-3
+    sketches = [{"sketch_size": first_size, "rank": c.rank, "seconds": c.info["total_seconds"]}]
+    need = auto_sketch_size(c.sketch_singular_values, tol, limit)
+    capped = limit < min(m, n) and (need is not None and need >= limit or
+                                    (need is None and OVERSAMPLING * c.rank > first_size))
+    if need is not None and need > first_size:
+        del c
+        second = dict(options, sketch_size=need)
+        if capped:
+            # memory holds no sketch of 1.5 x the rank asked: keep the oversampling, lower k
+            second["rank"] = int(need / OVERSAMPLING)
+        c = compress_ltm(scene, model, blas_threads=blas_threads, **second)
+        sketches.append({"sketch_size": need, "rank": c.rank, "seconds": c.info["total_seconds"]})
+        c.info["total_seconds"] = sum(s["seconds"] for s in sketches)
+    elif capped:  # the one sketch at the cap: keep its oversampling, lower k
+        k = int(first_size / OVERSAMPLING)
+        if k < c.rank:
+            t0 = time.perf_counter()
+            c = c.truncate(k)
+            c.info["total_seconds"] += time.perf_counter() - t0
+        sketches[0]["rank"] = c.rank
+    c.info["sketches"] = sketches
+    if capped:
+        c.info["warning"] = (f"the sketch was capped at {c.info['sketch_size']} columns by "
+                             f"memory (budget {format_bytes(budget)}): rank {c.rank} = sketch / "
+                             f"{OVERSAMPLING}, fewer than rank_tol asks")
+    return c
 
 
 def compress_matrix_free(scene: Scene, model: str = "linear", *, rank: int | None = None,
@@ -387,7 +518,7 @@ def compress_matrix_free(scene: Scene, model: str = "linear", *, rank: int | Non
         t0 = time.perf_counter()
         PsiQ = _sparse_matrix(row_hash, row_sign, (W.shape[0], m), transpose=True) @ Q
         X = sla.cho_solve(sla.cho_factor(PsiQ.T @ PsiQ, check_finite=False), PsiQ.T @ W,
-                          check_finite=False)  # Psi Q is well conditioned (an embedding)
+                          check_finite=False, overwrite_b=True)  # Psi Q: an embedding
         del W
         times["corange_solve"] = time.perf_counter() - t0
     else:
@@ -408,20 +539,22 @@ def compress_matrix_free(scene: Scene, model: str = "linear", *, rank: int | Non
             X += Q[r0:r1].T @ block
         times["projection_pass"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    Ux, S, Vt = _gram_svd(X, MIN_RANK_TOL)
+    Ux, S = _gram_eig(X)
+    sketch_sv = S.copy()
+    k_max = max(1, int(np.count_nonzero(S > MIN_RANK_TOL * S[0])))
+    k = rank if rank is not None else max(1, int(np.count_nonzero(S > rank_tol * S[0])))
+    k = min(k, k_max)
+    resolved = rank is not None or k < S.size
+    Vt = (Ux[:, :k].T @ X) / S[:k, None]  # only the k rows kept: k l n flops
     del X
     times["small_svd"] = time.perf_counter() - t0
-    sketch_sv = S.copy()
-    k = rank if rank is not None else max(1, int(np.count_nonzero(S > rank_tol * S[0])))
-    k = min(k, Vt.shape[0])
-    resolved = rank is not None or k < S.size
     t0 = time.perf_counter()
-    U = Q @ Ux[:, :k]
-    del Q, Ux
+    Ux = np.ascontiguousarray(Ux[:, :k])
     S, Vt = S[:k].copy(), np.ascontiguousarray(Vt[:k])
-    times["factors"] = time.perf_counter() - t0
-    residual = AP[:, :n_test] - U @ (S[:, None] * (Vt @ test))
+    test_products = np.ascontiguousarray(AP[:, :n_test])
+    residual = test_products - Q @ (Ux @ (S[:, None] * (Vt @ test)))
     norms = np.linalg.norm(residual, axis=0)
+    times["factors"] = time.perf_counter() - t0
     offset = np.zeros(m)
     if scene.ambient is not None and scene.ambient.intensity > 0:
         offset[0::n_out] = scene.ambient.intensity
@@ -432,7 +565,7 @@ def compress_matrix_free(scene: Scene, model: str = "linear", *, rank: int | Non
             "kernel_seconds": st.seconds, "seconds": times, "scratch_bytes": st.scratch_bytes,
             "estimated_bytes": mem["total_bytes"],
             "total_seconds": time.perf_counter() - t_start}
-    if resolved and l < 1.5 * k:
+    if resolved and l < OVERSAMPLING * k and l < min(m, n):
         info["warning"] = (f"sketch size {l} is less than 1.5 x the rank {k}: the single-pass "
                            f"error can be several times sigma_(k+1) (measured at 64 x 64 "
                            f"glossy-close: objective 3e-4 from the dense one with l = 2000, "
@@ -440,13 +573,15 @@ def compress_matrix_free(scene: Scene, model: str = "linear", *, rank: int | Non
     if not resolved:
         info["warning"] = (f"every one of the sketch's {l} singular values is above rank_tol "
                            f"{rank_tol:g} x sigma_1: the rank is not resolved; raise sketch_size")
-    return CompressedLTM(U=U, S=S, Vt=Vt, model=model, n_in=n_in, n_out=n_out,
-                         n_patches=scene.camera.n_patches, n_pixels=scene.monitor.n_pixels,
-                         frames=frames, offset=offset, scene_hash=scene.ltm_hash(),
+    return CompressedLTM(basis=Q, coefficients=Ux, S=S, Vt=Vt, model=model, n_in=n_in,
+                         n_out=n_out, n_patches=scene.camera.n_patches,
+                         n_pixels=scene.monitor.n_pixels, frames=frames, offset=offset,
+                         scene_hash=scene.ltm_hash(),
                          error_bound=float(BOUND_FACTOR * norms.max()),
                          error_estimate=float(np.sqrt(np.mean(norms ** 2))), n_test=n_test,
                          sketch_singular_values=sketch_sv,
-                         products=None if extra is None else AP[:, n_test:], info=info)
+                         products=None if extra is None else AP[:, n_test:],
+                         test_vectors=test, test_products=test_products, info=info)
 
 
 def objective_change_bound(error_bound: float, x_norm: float, ls_residual: float) -> float:
