@@ -261,7 +261,9 @@ def speed_section(speed_scene, args, w_tv) -> dict:
                       f"{name}_iterations": fast.iterations,
                       f"{name}_factor_seconds": fast.info.get("factor_seconds"),
                       f"{name}_rank": fast.info.get("rank")})
-    ip = solvers.run(sp, "ipopt", solvers.SolverOptions(tol=1e-8, time_limit=120, trace=False))
+    # --quick is a smoke run: IPOPT capped at 10 s there (it used 88 s of the default suite)
+    ip = solvers.run(sp, "ipopt", solvers.SolverOptions(tol=1e-8, time_limit=10 if args.quick
+                                                        else 120, trace=False))
     speed.update({"ipopt_status": ip.status, "ipopt_seconds": ip.solve_seconds + ip.build_seconds,
                   "ipopt_certified_gap": sp.certified_gap(ip.x) if np.all(np.isfinite(ip.x))
                   else float("nan"), "ipopt_iterations": ip.iterations})

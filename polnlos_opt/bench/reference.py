@@ -56,6 +56,9 @@ def reference_time_limit(m: int, n: int) -> float:
     return max(REFERENCE_MIN_SECONDS, (2.0 * m * n * n + float(n) ** 3) / BUDGET_FLOPS_PER_SECOND)
 
 
+FIRST_ROUND_ITER = 5000  #: admm's first round after Clarabel (then polish; then the full box)
+
+
 def certified_reference(problem, *, time_limit: float | None = None, clarabel_x=None,
                         clarabel_seconds: float = 0.0, target: float = CERTIFIED_TARGET,
                         clarabel_tv_dual=None) -> dict:
@@ -92,7 +95,7 @@ def certified_reference(problem, *, time_limit: float | None = None, clarabel_x=
         clarabel_x = res.x if res.status in ("optimal", "max_iter", "time_limit") else None
         clarabel_tv_dual = res.info.get("tv_dual")
     add("clarabel", clarabel_x, clarabel_seconds, clarabel_tv_dual)
-    for _ in range(2):  # admm (time-boxed) then polish; twice when still short
+    for round_ in range(2):  # admm (time-boxed) then polish; twice when still short
         if candidates and min(c["cert"].certified_gap for c in candidates) <= target:
             break
         start = min(candidates, key=lambda c: c["cert"].certified_gap) if candidates else None
@@ -105,8 +108,13 @@ def certified_reference(problem, *, time_limit: float | None = None, clarabel_x=
         extra = {"eps_abs": 0.0, "eps_rel": 0.0}
         if start is not None:
             extra["x0"] = start["x"]
+        # a short first round: the polish needs admm's active set, not its last digits
+        # (tiny, noise 1e-6: admm's 20 s box, 45,000 iterations, ended at gap 8.7e-4 and the
+        # polish from it reached 6e-11 in 0.08 s); the full box only when that is not enough
+        first = round_ == 0 and clarabel_x is not None and not problem.has_tv
         res = backends.run(problem, "admm", backends.SolverOptions(
-            tol=target if problem.has_tv else min(ADMM_TARGET, target), max_iter=1_000_000, time_limit=box, extra=extra))
+            tol=target if problem.has_tv else min(ADMM_TARGET, target),
+            max_iter=FIRST_ROUND_ITER if first else 1_000_000, time_limit=box, extra=extra))
         label = (start["source"] + "+admm") if start is not None else "admm"
         add(label, res.x, time.perf_counter() - t1, res.info.get("tv_dual"))
         if time.perf_counter() < deadline and not problem.has_tv:
@@ -130,5 +138,5 @@ def certified_reference(problem, *, time_limit: float | None = None, clarabel_x=
                            for c in candidates]}
 
 
-__all__ = ["ADMM_TARGET", "CERTIFIED_TARGET", "CLARABEL_MAX_N", "TV_CERTIFIED_TARGET",
+__all__ = ["ADMM_TARGET", "CERTIFIED_TARGET", "CLARABEL_MAX_N", "FIRST_ROUND_ITER", "TV_CERTIFIED_TARGET",
            "certified_reference", "reference_time_limit"]
