@@ -241,7 +241,8 @@ def test_tv_factorisations_reach_the_certified_optimum(tv_factor):
     ref = run(p, "clarabel", SolverOptions(tol=1e-10))
     res = run(p, "admm", SolverOptions(tol=1e-7, extra={"tv_factor": tv_factor}))
     assert res.status == "optimal", res.message
-    assert res.info["factor"] == ("split" if tv_factor == "split" else "lowrank")
+    assert res.info["factor"] == {"auto": "dense", "dense": "dense", "split": "split",
+                                  "spectral": "lowrank"}[tv_factor]
     assert res.info["certified_gap"] <= 1e-7
     assert p.relative_gap(res.x, ref.objective) <= res.info["certified_gap"] + 1e-9
 

@@ -27,6 +27,7 @@ BACKENDS = {
     "clarabel": "polnlos_opt.solvers.clarabel_solver",
     "nlopt": "polnlos_opt.solvers.nlopt_solver",
     "cvxpy": "polnlos_opt.solvers.cvxpy_solver",
+    "pdhg": "polnlos_opt.solvers.pdhg_tv",
 }
 
 #: backend name -> its named formulations, the default (its best measured one,
@@ -44,6 +45,7 @@ FORMULATIONS = {
     "scipy": ("lsq-trust-constr",),
     "clarabel": ("quadratic-soc",),
     "cvxpy": ("reduced-clarabel", "natural-clarabel", "reduced-scs", "natural-scs"),
+    "pdhg": ("diag-precond",),
 }
 STANDARD = "standard"  #: the formulation name of a backend without named alternatives
 

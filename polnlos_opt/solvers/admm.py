@@ -80,10 +80,13 @@ projected; the dual starts at -grad f(x0); with TV the TV dual starts at
 tv_hat (op x0)_g / ||(op x0)_g|| (0 on flat groups) and the constraint dual takes the rest of
 -grad g(x0)), rho0, alpha, factor (lowrank, lowrank-q, eig, chol), rank_tol, eps_abs, eps_rel,
 adapt_every, adapt_ratio, check_every, anderson, anderson_guard, blas_threads, tv_scale,
-tv_factor (TV only: "split" or "spectral"), reuse_factor (TV only, default False: keep the last TV factorisation in this module and reuse
-it when the next TV run has the very same Q and TV operator objects, as a weight search over
-``reweighted`` copies of one problem has; ``info["factor_reused"]`` says so, and the reused
-run's time then excludes the factorisation, so benchmarks leave it off).
+tv_factor (TV only: "auto", "dense", "split" or "spectral"), polish (TV only, default True:
+the active-set Newton polish of :mod:`.tv_polish`), reuse_factor (TV only, default False: keep
+the last TV factorisations in this module and reuse them when the next TV run has the very
+same Q and TV operator objects, as a weight search over ``reweighted`` copies of one problem
+has; ``info["factor_reused"]`` says so, and the reused run's time then excludes the
+factorisation, so benchmarks leave it off). ``adapt_every`` 0 switches the penalty
+adaptation off (the TV default).
 """
 
 from __future__ import annotations
@@ -105,18 +108,21 @@ NAME = "admm"
 DEFAULTS = {"rho0": 1e-2, "alpha": 1.6, "factor": "lowrank", "rank_tol": 1e-13,
             "eps_abs": 1e-7, "eps_rel": 1e-7, "adapt_every": 10, "adapt_ratio": 2.0,
             "check_every": 10, "anderson": 5, "anderson_guard": 2.0, "blas_threads": 1,
-            "x0": None, "tv_scale": 4.0, "reuse_factor": False, "tv_factor": "split"}
+            "x0": None, "tv_scale": "auto", "reuse_factor": False, "tv_factor": "auto",
+            "polish": True}
 #: a residual-converged run is ``optimal`` only when the factor's share of its certified gap,
 #: z^T (Q - Q~) z / f(z), is within this factor of the tolerance; beyond it the iterates
 #: converged to the approximate Q~'s optimum (status ``failed``; measured: factor
 #: lowrank-panels at 64 x 64 stopped by residuals at certified gap 4.8e-2)
 RESIDUAL_GAP_SLACK = 100.0
-#: defaults of TV runs where they differ (measured on the thesis scene, linear model, noise
-#: 1e-3, relative TV weights 2e-5 / 8e-5 / 3e-4 and a second seed: iterations to a 1e-6
-#: certified gap summed over the four 11330 with DEFAULTS, 9300 with these; Anderson costs
-#: ~0.4 ms per iteration there, a third of a split-factor iteration, for no fewer iterations)
-TV_DEFAULTS = {"alpha": 1.8, "adapt_every": 50, "anderson": 0}
-TV_FACTORS = ("split", "spectral")
+#: defaults of TV runs where they differ: over-relaxation 1.8 and no Anderson (measured on
+#: the thesis scene, linear model, noise 1e-3, TV weights 2e-5 / 8e-5 / 3e-4: Anderson costs
+#: ~0.4 ms per iteration for no fewer iterations); fixed penalties rho0 1e-3 and the TV
+#: block's from the TV weight (``tv_scale`` "auto"), no residual balancing (measured against
+#: it in :mod:`.admm_tv`'s docstring: 1000x closer to the optimum after 1000 iterations)
+TV_DEFAULTS = {"alpha": 1.8, "adapt_every": 0, "anderson": 0, "rho0": 1e-3}
+#: TV x-step factorisations (:mod:`.admm_tv`); "auto": dense up to admm_tv.DENSE_MAX_N
+TV_FACTORS = ("auto", "dense", "split", "spectral")
 
 
 def supports(problem):
@@ -191,17 +197,22 @@ def _options(options: SolverOptions, tv: bool = False) -> dict:
         raise ValueError(f"tv_factor: must be one of {TV_FACTORS}, got {o['tv_factor']!r}")
     if not (0 < o["alpha"] < 2):
         raise ValueError(f"alpha: must be in (0, 2), got {o['alpha']}")
-    for key in ("rho0", "rank_tol", "anderson_guard", "tv_scale"):
+    for key in ("rho0", "rank_tol", "anderson_guard"):
         if not (o[key] > 0):
             raise ValueError(f"{key}: must be > 0, got {o[key]}")
+    if o["tv_scale"] != "auto" and not (isinstance(o["tv_scale"], (int, float))
+                                        and o["tv_scale"] > 0):
+        raise ValueError(f"tv_scale: must be 'auto' or > 0, got {o['tv_scale']!r}")
     if not (o["adapt_ratio"] >= 1):
         raise ValueError(f"adapt_ratio: must be >= 1, got {o['adapt_ratio']}")
     for key in ("eps_abs", "eps_rel"):
         if not (o[key] >= 0):
             raise ValueError(f"{key}: must be >= 0, got {o[key]}")
-    for key in ("adapt_every", "check_every"):
-        if int(o[key]) < 1:
-            raise ValueError(f"{key}: must be >= 1, got {o[key]}")
+    if int(o["check_every"]) < 1:
+        raise ValueError(f"check_every: must be >= 1, got {o['check_every']}")
+    if int(o["adapt_every"]) < 0:
+        raise ValueError(f"adapt_every: must be >= 0 (0: no penalty adaptation), got "
+                         f"{o['adapt_every']}")
     if o["blas_threads"] is not None and int(o["blas_threads"]) < 1:
         raise ValueError(f"blas_threads: must be >= 1 or None, got {o['blas_threads']}")
     if int(o["anderson"]) < 0:
@@ -285,7 +296,7 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
         z_out = zp
         tracer.maybe(k, zp)
         check = k % o["check_every"] == 0 or k == options.max_iter
-        adapt = k % o["adapt_every"] == 0
+        adapt = bool(o["adapt_every"]) and k % o["adapt_every"] == 0
         if check or adapt:
             y_hat = rho * (xt - z + w)  # = 2b - 2 Q~ x~
             prim = float(np.max(np.abs(xt - zp)))

@@ -5,43 +5,53 @@
 Total variation (``problem.has_tv``; :func:`solve_tv`): f(u) + tv_hat sum_g ||(op u)_g||, split
 as E u = (z1, z2), E = [I; beta op], z1 in K, the TV term on z2 (weight tv_hat / beta):
 
-    x~ = (2Q~ + rho H)^-1 (2b + rho (z1 - w1) + rho beta op^T (z2 - w2)),  H = I + beta^2 op^T op
+    x~ = (2Q + rho H)^-1 (2b + rho (z1 - w1) + rho beta op^T (z2 - w2)),  H = I + beta^2 op^T op
     v1 = alpha x~ + (1 - alpha) z1,  v2 = alpha beta op x~ + (1 - alpha) z2
     z1 = P_K(v1 + w1),  z2 = shrink(v2 + w2, tv_hat / (beta rho)),  w += v - z
 
-Linear algebra (``tv_factor``): ``"split"`` (default, :class:`TVSplitSolver`) factors A^T A
-alone, Q~ = F F^T + lam diag(d^2) with F of rank r (pivoted Cholesky as above; r = 102 on the
-thesis-size linear LTM, where Q's Tikhonov diagonal lifts the rank of Q to ~970), and puts the
-diagonal into the sparse part: per iteration one sparse solve and 4 n r flops, per new rho
-one sparse LU and r sparse solves. ``"spectral"`` (:class:`TVSpectralSolver`) keeps the
-low-rank factor M of Q (``factor``) and H sparse (one sparse LU), and Woodbury gives
+Penalties: the K block's rho and the TV block's rho beta^2 are fixed (``rho0``, default 1e-3
+for TV; ``tv_scale`` beta, default "auto": 0.5 (tv_hat / 1e-5)^0.3 rounded to a power of 2
+in [1/16, 4], so the TV block's penalty follows the TV weight) and ``adapt_every`` 0 (no
+residual balancing: a new rho costs a new factorisation). Measured on the default
+benchmark's glossy-close-tv problems and the 30 x 30 glossy-close at TV weights 1e-7..1e-4
+(relative objective above the certified optimum after 300 / 1000 iterations): the former
+defaults (rho0 1e-2, beta 4, residual balancing every 50) 1.2e-2 / 2.3e-3 (linear, bl 0.07,
+weight 1e-5: balancing settled at rho 6e-5); rho 1e-3, beta 0.5: 2.5e-6 / optimal; at weight
+1e-6 beta 0.25 (1e-3 / 0.25: 9.4e-6 / optimal, against 3.7e-5 / 1.2e-7 for beta 0.5); at
+1e-4 beta 1 (7.2e-6 / 1.1e-8).
+
+Linear algebra (``tv_factor``): ``"dense"`` (default up to ``DENSE_MAX_N`` unknowns,
+:class:`TVDenseSolver`) inverts 2Q + rho H once (Cholesky, then its inverse: n^3 flops, and
+an iteration is one symmetric matrix-vector product, BLAS dsymv over n^2 / 2 entries);
+measured at n = 1200 (one core, loaded): setup 0.22 s and 0.62 ms per iteration, against
+0.76 s and 2.2 ms for ``"split"`` (:class:`TVSplitSolver`: the low-rank factor F of A^T A and
+the diagonal in the sparse part, per iteration one sparse solve and 4 n r flops, per new rho
+one sparse LU, r sparse solves and n r^2 flops) and 0.09 s and 4.0 ms for two triangular
+solves with the Cholesky factor. ``"spectral"`` (:class:`TVSpectralSolver`) keeps the
+low-rank factor M of Q and H sparse (one sparse LU), and Woodbury gives
 (2 Q~ + rho H)^-1 v = (H^-1 v - N diag(1 / (S_H + rho / 2)) N^T v) / rho, where
 M^T H^-1 M = W diag(S_H) W^T and N = H^-1 M W: a new rho is free, an iteration costs 4 n
-rank(Q) flops. ``tv_scale`` = beta (default 4) balances the two blocks once; measured on the
-thesis scene (linear model, noise 1e-3, relative TV weight 1e-3, 6 s budget) the certified
-gap reached 2e-4 (beta 0.35), 7e-5 (1), 1.4e-5 (2), 1.1e-5 (4); balancing rho on the
-scale-normalised dual residual instead was 100x worse. Defaults of TV runs (``TV_DEFAULTS``):
-alpha 1.8, adapt_every 50, no Anderson. Measured (thesis scene, linear model, noise 1e-3,
-relative TV weight 8.15e-5, 1e-6 certified gap, one loaded machine): spectral with the plain
-defaults 1620 iterations, 6.1 s; split 1670, 2.7 s (factor 0.3 s instead of 1.1 s, ~1.3 ms
-per iteration instead of 3.3); split with ``TV_DEFAULTS`` 870, 1.6 s. Measured and not
-adopted: a warm start from the Tikhonov solution (1310 instead of 1000 iterations on this
-problem, 1790 instead of 2020 on a second seed, and the Tikhonov solve costs a rank-970
-factorisation), separate residual-balanced penalties for the two blocks (no fewer
-iterations on four problems), Anderson memory 3 or 10.
+rank(Q) flops. With ``reuse_factor`` (a weight search over ``reweighted`` copies of one
+problem) the last factorisations are kept in this module and reused when Q, the TV operator,
+rho and beta are the same objects and values: the TV weight does not enter 2Q + rho H.
 
-Certificate (the same idea on the full objective): the TV dual
-p = beta rho w2 lies in the discs of radius tv_hat after the shrink step, and with
-v = -(grad g~(x~) + op^T p)
+Stopping and the answer: the run stops when the certificate the verdict computes from a
+backend's TV dual (:func:`.tv_polish.certified_gap`: :func:`polnlos_opt.problem.core.
+dual_gap` on the exact Q at a feasible point) is <= ``options.tol``. The ADMM iterate z1 with
+p = P_disc(beta rho w2) carries that certificate only to first order, so once admm's own
+bound (below) is under 1e-2 the run hands (z1, p, the groups where z2 = 0) to the
+active-set Newton polish (:mod:`.tv_polish`, ``polish`` True by default), which identifies
+the faces and flat groups and solves the problem restricted to them; a polish that does not
+certify leaves the run going (retried after the iterate's bound fell 3x, at most about half
+the time polishing). The answer is the best-certified point of the run, its dual the
+returned ``info["tv_dual"]`` and its gap ``info["certified_gap"]``; admm's own bound (the
+same idea on the split's point x~ with Q~ from the factor: with v = -(grad g~(x~) + op^T p)
 
     f(z1) - min f <= (z1 - x~)^T Q~ (z1 - x~) + z1^T (Q - Q~) z1 + [sigma_K(v) - v^T z1]
                      + [tv_hat TV(z1) - p^T op z1],
 
-every term >= 0; a TV run claims ``optimal`` only when this certified relative gap is
-<= ``options.tol`` (no residual-based stop). The checks evaluate it without the term
-z1^T (Q - Q~) z1 >= 0 (which needs a dense Q product, ~2 ms at n = 2700) and add it only once
-the rest is <= tol, so the gap that stops the run is always the full one; the ``history``
-gaps before that are the cheaper lower bound. ``factor="chol"`` is not available with TV.
+every term >= 0) is ``info["admm_gap"]`` and only steers the polish. ``factor="chol"`` is not
+available with TV.
 """
 
 from __future__ import annotations
@@ -52,12 +62,15 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy.linalg import lapack
+from scipy.linalg import blas, lapack
+
+from forward.memory import require_memory
 
 from ..problem.regularisers import group_norms, project_groups, shrink_groups
 from ..problem.verdict import GAP_FLOOR
 from .admm import NAME, Anderson, _start, make_gram_solver, projector, support_function
 from .base import Result, SolverOptions, Tracer
+from .tv_polish import Finisher
 
 
 class TVSpectralSolver:
@@ -151,30 +164,79 @@ def lowrank_data_factor(sc, rank_tol: float) -> np.ndarray:
     return F
 
 
-#: the last TV factorisation, kept only for runs with ``reuse_factor`` (module docstring)
-_TV_FACTOR_CACHE: dict = {}
+#: factorisations kept for runs with ``reuse_factor`` (module docstring), newest last
+_TV_FACTOR_CACHE: list = []
+_TV_CACHE_SIZE = 3
+#: largest n factorised densely by default (an n x n inverse: 288 MB at n = 6000)
+DENSE_MAX_N = 6000
 
 
-def _tv_gram_solver(sc, op, opT, beta: float, o: dict):
-    """(TVSpectralSolver for Q and beta, reused?). With ``o["reuse_factor"]`` the last one is
-    kept and reused when Q and the TV operator are the very same objects (a TV reweighting of
-    one problem, :func:`polnlos_opt.problem.weights.reweighted`) and factor, rank_tol and beta
-    agree."""
+class TVDenseSolver:
+    """(2 Q + rho H)^-1, H = I + B, for one rho: the dense inverse (upper triangle) of the
+    Cholesky factor, applied by dsymv (module docstring); Q~ = Q exactly."""
+
+    kind = "dense"
+
+    def __init__(self, Q: np.ndarray, B: sp.spmatrix, rho: float):
+        n = Q.shape[0]
+        require_memory(8.0 * n * n, f"admm's dense {n} x {n} TV x-step inverse", "problem",
+                       hint="use tv_factor 'split'")
+        M = 2.0 * Q
+        M[np.diag_indices_from(M)] += rho
+        Bc = sp.coo_matrix(rho * B)
+        np.add.at(M, (Bc.row, Bc.col), Bc.data)
+        U, info = lapack.dpotrf(M, lower=0, overwrite_a=1, clean=0)
+        if info != 0:
+            raise RuntimeError(f"dpotrf: 2Q + rho H not positive definite (info {info})")
+        self._inv, info = lapack.dpotri(U, lower=0, overwrite_c=1)
+        if info != 0:
+            raise RuntimeError(f"dpotri: info {info}")
+        self.Q, self.rho, self.rank = Q, rho, n
+        self.factorisations = 1
+
+    def solve(self, v, rho):
+        if rho != self.rho:
+            raise ValueError("TVDenseSolver: factorised for one rho (adapt_every must be 0)")
+        return blas.dsymv(1.0, self._inv, v, lower=0)
+
+    def quad(self, v) -> float:
+        return float(v @ (self.Q @ v))
+
+    def gram_times(self, v) -> np.ndarray:
+        return self.Q @ v
+
+
+def tv_scale_auto(tv_hat: float) -> float:
+    """beta of ``tv_scale="auto"``: 0.5 (tv_hat / 1e-5)^0.3 as a power of 2 in [1/16, 4]."""
+    if not tv_hat > 0:
+        return 0.5
+    e = round(np.log2(0.5 * (tv_hat / 1e-5) ** 0.3))
+    return float(2.0 ** min(max(e, -4), 2))
+
+
+def _tv_gram_solver(sc, op, opT, beta: float, rho: float, o: dict):
+    """(x-step solver for Q, rho and beta, reused?), reused with ``o["reuse_factor"]`` when
+    Q and the TV operator are the very same objects (a TV reweighting of one problem,
+    :func:`polnlos_opt.problem.weights.reweighted`) and the rest of the key agrees."""
     Q, tv_op = sc.gram, sc.tv_op
-    key = (o["tv_factor"], o["factor"], float(o["rank_tol"]), beta)
-    last = _TV_FACTOR_CACHE.get("last")
-    if o["reuse_factor"] and last is not None and last[0] is Q and last[1] is tv_op \
-            and last[2] == key:
-        return last[3], True
+    kind = o["tv_factor"]
+    key = (kind, o["factor"], float(o["rank_tol"]), beta, rho if kind == "dense" else None)
+    if o["reuse_factor"]:
+        for entry in _TV_FACTOR_CACHE:
+            if entry[0] is Q and entry[1] is tv_op and entry[2] == key:
+                return entry[3], True
     B = beta ** 2 * (opT @ op)
-    if o["tv_factor"] == "split":
+    if kind == "dense":
+        gram = TVDenseSolver(Q, B, rho)
+    elif kind == "split":
         gram = TVSplitSolver(lowrank_data_factor(sc, o["rank_tol"]), sc.lam * sc.d ** 2, B)
     else:
         gram0 = make_gram_solver(Q, o["factor"], o["rank_tol"])
         gram = TVSpectralSolver(gram0.M, sp.identity(Q.shape[0], format="csc") + B)
         del gram0
     if o["reuse_factor"]:
-        _TV_FACTOR_CACHE["last"] = (Q, tv_op, key, gram)
+        _TV_FACTOR_CACHE.append((Q, tv_op, key, gram))
+        del _TV_FACTOR_CACHE[:-_TV_CACHE_SIZE]
     return gram, False
 
 
@@ -186,11 +248,16 @@ def solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> 
     project = projector(K)
     op = sp.csr_matrix(sc.tv_op)
     opT = sp.csr_matrix(op.T)
-    tv, beta = float(sc.tv_weight), float(o["tv_scale"])
-    if o["tv_factor"] == "spectral":
-        if o["factor"] == "chol":
-            raise ValueError("factor: 'chol' is not available for TV problems with tv_factor "
-                             "'spectral'; use 'lowrank' or 'eig'")
+    tv = float(sc.tv_weight)
+    beta = tv_scale_auto(tv) if o["tv_scale"] == "auto" else float(o["tv_scale"])
+    if o["tv_factor"] == "auto":
+        o = {**o, "tv_factor": "dense" if n <= DENSE_MAX_N else "split"}
+    if o["tv_factor"] == "spectral" and o["factor"] == "chol":
+        raise ValueError("factor: 'chol' is not available for TV problems with tv_factor "
+                         "'spectral'; use 'lowrank' or 'eig'")
+    if o["tv_factor"] == "dense" and o["adapt_every"]:
+        raise ValueError("adapt_every: the dense TV factorisation is for one rho; use 0 or "
+                         "tv_factor 'split'")
     z1 = _start(problem, o["x0"], project)
     z2 = beta * (op @ z1)
     n1, n2 = n, z2.size
@@ -199,10 +266,10 @@ def solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> 
     tracer.start()
     t0 = tracer.t0
     deadline = t0 + options.time_limit
-    gram, reused = _tv_gram_solver(sc, op, opT, beta, o)
+    rho, alpha = float(o["rho0"]), float(o["alpha"])
+    gram, reused = _tv_gram_solver(sc, op, opT, beta, rho, o)
     factor_seconds = time.perf_counter() - t0
 
-    rho, alpha = float(o["rho0"]), float(o["alpha"])
     b2 = 2.0 * b
     floor = max(GAP_FLOOR * yty, np.finfo(float).tiny)
     accel = Anderson(int(o["anderson"])) if o["anderson"] else None
@@ -215,11 +282,12 @@ def solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> 
         p0 = np.where(norms > 0, tv * Dz / np.maximum(norms, 1e-300), 0.0)
         w2 = p0 / (beta * rho)
         w1 = (2.0 * b - 2.0 * gram.gram_times(z1) - opT @ p0) / rho
-    z_out = z1.copy()
+    finish = Finisher(sc, options.tol, deadline, enabled=bool(o["polish"]))
+    z_out, p_out = z1.copy(), project_groups((beta * rho) * w2, tv)
     fallback, res_prev = None, np.inf
     status, k = "max_iter", 0
-    r_prim = r_dual = gap = float("inf")
-    counts = {"rho_changes": 0, "anderson_rejected": 0, "exact_checks": 0}
+    r_prim = r_dual = own = float("inf")
+    counts = {"rho_changes": 0, "anderson_rejected": 0}
     history = []
     for k in range(1, options.max_iter + 1):
         xt = gram.solve(b2 + rho * (z1 - w1) + (rho * beta) * (opT @ (z2 - w2)), rho)
@@ -232,7 +300,7 @@ def solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> 
         z_out = z1p
         tracer.maybe(k, z1p)
         check = k % o["check_every"] == 0 or k == options.max_iter
-        adapt = k % o["adapt_every"] == 0
+        adapt = bool(o["adapt_every"]) and k % o["adapt_every"] == 0
         if check or adapt:
             prim = max(float(np.max(np.abs(xt - z1p))), float(np.max(np.abs(e2 - z2p))))
             d1 = z1 - z1p + (alpha - 1) * (xt - z1)
@@ -244,26 +312,25 @@ def solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> 
             scale_d = max(float(np.max(np.abs(b2))), y_abs, 1e-300)
             r_prim, r_dual = prim / scale_p, dual / scale_d
         if check:
-            # cheap bound first: z^T (Q - Q~) z >= 0 is left out until the rest certifies
+            # admm's own bound on the factor's Q~ (module docstring; the term z^T (Q - Q~) z
+            # left out: it only steers the polish), then the verdict's certificate
             zQz_low = gram.quad(z1p)
             Dz = op @ z1p
             tv_z = float(np.sum(group_norms(Dz)))
             lin = yty - float(b2 @ z1p) + tv * tv_z
-            p = project_groups((beta * rho) * w2p, tv)
-            v = b2 - 2.0 * gram.gram_times(xt) - opT @ p
+            p_out = project_groups((beta * rho) * w2p, tv)
+            v = b2 - 2.0 * gram.gram_times(xt) - opT @ p_out
             cert = (gram.quad(z1p - xt) + max(support_function(K, v) - float(v @ z1p), 0.0)
-                    + max(tv * tv_z - float(p @ Dz), 0.0))
-            gap = cert / max(zQz_low + lin, floor)
-            if gap <= options.tol:
-                counts["exact_checks"] += 1
-                zQz = float(z1p @ (Q @ z1p))
-                cert += max(zQz - zQz_low, 0.0)
-                gap = cert / max(zQz + lin, floor)
-            history.append((k, time.perf_counter() - t0, gap, r_prim, r_dual, rho))
+                    + max(tv * tv_z - float(p_out @ Dz), 0.0))
+            own = cert / max(zQz_low + lin, floor)
+            flat = group_norms(z2p) == 0.0
+            done = finish.offer(z1p, p_out, flat, own)
+            history.append((k, time.perf_counter() - t0, own, r_prim, r_dual, rho))
             if options.verbose:
-                print(f"admm-tv {k:6d} f {zQz_low + lin:.12e} gap {gap:.2e} r_p {r_prim:.2e} "
-                      f"r_d {r_dual:.2e} rho {rho:.2e}")
-            if gap <= options.tol:
+                best = finish.best[2] if finish.best is not None else float("inf")
+                print(f"admm-tv {k:6d} f {zQz_low + lin:.12e} own gap {own:.2e} certified "
+                      f"{best:.2e} r_p {r_prim:.2e} r_d {r_dual:.2e} rho {rho:.2e}")
+            if done:
                 status = "optimal"
                 break
         if time.perf_counter() > deadline:
@@ -295,20 +362,23 @@ def solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> 
             z1, z2 = nxt[:n1], nxt[n1:n1 + n2]
             w1, w2 = nxt[n1 + n2:2 * n1 + n2], nxt[2 * n1 + n2:]
 
-    tracer.add(z_out)
+    if k > 0:
+        p_out = project_groups((beta * rho) * w2p, tv)
+    u_best, p_best, gap = finish.final(z_out, p_out)
+    tracer.add(u_best)
     solve_seconds = time.perf_counter() - t0
-    tv_dual = project_groups((beta * rho) * w2p, tv) if k > 0 else None
-    info = {"r_prim": r_prim, "r_dual": r_dual, "certified_gap": gap, "rho": rho, **counts,
-            "tv_dual": tv_dual,  #: the last TV dual (scaled units), for independent certificates
-            "factor": "split" if isinstance(gram, TVSplitSolver) else o["factor"],
-            "rank": gram.rank,
-            "factorisations": getattr(gram, "factorisations", 1),
+    info = {"r_prim": r_prim, "r_dual": r_dual, "certified_gap": gap, "admm_gap": own,
+            "rho": rho, **counts,
+            "tv_dual": p_best,  #: the answer's TV dual (scaled units), for the certificate
+            "factor": gram.kind if hasattr(gram, "kind") else o["factor"],
+            "rank": gram.rank, "factorisations": getattr(gram, "factorisations", 1),
             "factor_seconds": factor_seconds, "factor_reused": reused, "gap_tol": options.tol,
-            "tv_scale": beta, "anderson": int(o["anderson"]),
+            "tv_scale": beta, "anderson": int(o["anderson"]), **finish.info(),
             "history": history}
-    return Result(backend=NAME, x=problem.from_scaled(z_out), status=status, iterations=k,
+    polished = " (polished)" if finish.attempts and not np.array_equal(u_best, z_out) else ""
+    return Result(backend=NAME, x=problem.from_scaled(u_best), status=status, iterations=k,
                   build_seconds=build_seconds, solve_seconds=solve_seconds,
                   trace=tracer.finish(problem),
-                  message=f"admm (TV) {status} after {k} iterations (certified gap {gap:.2e})",
+                  message=f"admm (TV) {status} after {k} iterations{polished} (certified gap "
+                          f"{gap:.2e})",
                   info=info)
-
