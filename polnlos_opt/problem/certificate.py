@@ -347,5 +347,50 @@ def _minimiser_norm_bound(problem, f_upper: float) -> float:
     return float("inf")
 
 
-__all__ = ["ACTIVE_TOL", "Certificate", "certify", "face_basis", "full_problem_bound",
-           "pixel_support_terms", "polish"]
+def certify_at(problem, x, dual_point, tv_dual=None) -> Certificate:
+    """The certificate of x (problem units) from the Lagrangian bound at any point v
+    (``dual_point``, problem units) and TV dual p (``tv_dual``, scaled units, projected onto
+    its discs; ignored without TV): g convex and TV(u) >= p^T op u for every u, so
+
+        f* >= min_{u in K} g(v) + grad g(v)^T (u - v) + p^T op u,
+
+    and with u = x scaled the gap is, as a sum of non-negative terms (extended precision as
+    :func:`certify`), ||A (u - v)||^2 + lam ||d (u - v)||^2 + sum_pixels [sigma_Ki(-h_i) +
+    h_i^T u_i] + [tv TV(u) - p^T op u], h = grad g(v) + op^T p. With v = u it is the bound
+    :func:`certify` evaluates for a TV problem; a first-order method's unprojected iterate
+    (admm's x-step point, pdhg's u~) makes it second order in their distance. Valid for any
+    v and p."""
+    from .regularisers import group_norms, project_groups
+
+    sc = problem.scaled
+    u = problem.to_scaled(problem._check_x(x))
+    v = problem.to_scaled(problem._check_x(dual_point))
+    r, _ = _residual_and_gradient(sc, u)
+    d = np.asarray(sc.d, r.dtype)
+    f_hat = float(np.sum(r * r) + sc.offset + sc.lam * np.sum((d * u) ** 2))
+    uu = np.asarray(u, r.dtype)
+    du = uu - np.asarray(v, r.dtype)
+    Adu = _matvec(sc, du)
+    bregman = float(np.sum(Adu * Adu) + sc.lam * np.sum((d * du) ** 2))
+    _, g = _residual_and_gradient(sc, v)
+    tv_bracket = 0.0
+    if sc.has_tv:
+        p = project_groups(np.asarray(tv_dual if tv_dual is not None else
+                                      np.zeros(sc.tv_op.shape[0]), float).reshape(-1),
+                           sc.tv_weight)
+        Du = sc.tv_op @ u
+        tv_val = float(np.sum(group_norms(Du)))
+        f_hat += sc.tv_weight * tv_val
+        g = g + np.asarray(sc.tv_op.T @ p, r.dtype).ravel()
+        tv_bracket = max(sc.tv_weight * tv_val - float(p @ Du), 0.0)
+    support = float(np.sum(pixel_support_terms(sc.constraints, g, uu))) + tv_bracket
+    gap_hat = bregman + support
+    scale = problem.alpha ** 2
+    floor = max(f_hat, GAP_FLOOR * sc.yty, np.finfo(float).tiny)
+    return Certificate(objective=scale * f_hat, bound=scale * (f_hat - gap_hat),
+                       certified_gap=gap_hat / floor, bregman=bregman, support=support,
+                       max_violation=problem.max_violation(x))
+
+
+__all__ = ["ACTIVE_TOL", "Certificate", "certify", "certify_at", "face_basis",
+           "full_problem_bound", "pixel_support_terms", "polish"]

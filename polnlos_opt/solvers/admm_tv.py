@@ -35,23 +35,24 @@ rank(Q) flops. With ``reuse_factor`` (a weight search over ``reweighted`` copies
 problem) the last factorisations are kept in this module and reused when Q, the TV operator,
 rho and beta are the same objects and values: the TV weight does not enter 2Q + rho H.
 
-Stopping and the answer: the run stops when the certificate the verdict computes from a
-backend's TV dual (:func:`.tv_polish.certified_gap`: :func:`polnlos_opt.problem.core.
-dual_gap` on the exact Q at a feasible point) is <= ``options.tol``. The ADMM iterate z1 with
-p = P_disc(beta rho w2) carries that certificate only to first order, so once admm's own
-bound (below) is under 1e-2 the run hands (z1, p, the groups where z2 = 0) to the
-active-set Newton polish (:mod:`.tv_polish`, ``polish`` True by default), which identifies
-the faces and flat groups and solves the problem restricted to them; a polish that does not
-certify leaves the run going (retried after the iterate's bound fell 3x, at most about half
-the time polishing). The answer is the best-certified point of the run, its dual the
-returned ``info["tv_dual"]`` and its gap ``info["certified_gap"]``; admm's own bound (the
-same idea on the split's point x~ with Q~ from the factor: with v = -(grad g~(x~) + op^T p)
+Stopping and the answer: the certificate is the Lagrangian bound of the feasible iterate
+z1 at the split's point x~ and the TV dual p = P_disc(beta rho w2): with
+v = -(grad g(x~) + op^T p)
 
-    f(z1) - min f <= (z1 - x~)^T Q~ (z1 - x~) + z1^T (Q - Q~) z1 + [sigma_K(v) - v^T z1]
-                     + [tv_hat TV(z1) - p^T op z1],
+    f(z1) - min f <= (z1 - x~)^T Q (z1 - x~) + [sigma_K(v) - v^T z1] + [tv_hat TV(z1) - p^T op z1],
 
-every term >= 0) is ``info["admm_gap"]`` and only steers the polish. ``factor="chol"`` is not
-available with TV.
+every term >= 0 (:func:`polnlos_opt.problem.certificate.certify_at`, which the verdict
+computes from the answer's ``info["dual_point"]`` and ``info["tv_dual"]``). admm evaluates
+it with Q at every check (``info["admm_gap"]``; with a low-rank factor on Q~, the term
+z1^T (Q - Q~) z1 >= 0 left out) and stops when certify_at confirms it <= ``options.tol``.
+Where it is not yet within the tolerance but below 1e-2, the run also hands (z1, p, the
+groups where z2 = 0) to the active-set Newton polish (:mod:`.tv_polish`, ``polish`` True by
+default), which identifies the faces and flat groups and solves the problem restricted to
+them (its certificate: the bound at v = the polished point itself); a polish that does not
+certify leaves the run going (retried after the bound fell 3x, at most about half the time
+polishing). The answer is the best-certified point of the run with ``info["tv_dual"]``,
+``info["dual_point"]`` (None: the answer itself) and ``info["certified_gap"]``.
+``factor="chol"`` is not available with TV.
 """
 
 from __future__ import annotations
@@ -282,7 +283,7 @@ def solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> 
         p0 = np.where(norms > 0, tv * Dz / np.maximum(norms, 1e-300), 0.0)
         w2 = p0 / (beta * rho)
         w1 = (2.0 * b - 2.0 * gram.gram_times(z1) - opT @ p0) / rho
-    finish = Finisher(sc, options.tol, deadline, enabled=bool(o["polish"]))
+    finish = Finisher(problem, options.tol, deadline, enabled=bool(o["polish"]))
     z_out, p_out = z1.copy(), project_groups((beta * rho) * w2, tv)
     fallback, res_prev = None, np.inf
     status, k = "max_iter", 0
@@ -312,8 +313,9 @@ def solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> 
             scale_d = max(float(np.max(np.abs(b2))), y_abs, 1e-300)
             r_prim, r_dual = prim / scale_p, dual / scale_d
         if check:
-            # admm's own bound on the factor's Q~ (module docstring; the term z^T (Q - Q~) z
-            # left out: it only steers the polish), then the verdict's certificate
+            # admm's own bound, the Lagrangian bound at (x~, p) on the factor's Q~ (module
+            # docstring; exact for the dense factor, else the term z^T (Q - Q~) z >= 0 is
+            # left out here and the verdict's computation decides)
             zQz_low = gram.quad(z1p)
             Dz = op @ z1p
             tv_z = float(np.sum(group_norms(Dz)))
@@ -324,10 +326,10 @@ def solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> 
                     + max(tv * tv_z - float(p_out @ Dz), 0.0))
             own = cert / max(zQz_low + lin, floor)
             flat = group_norms(z2p) == 0.0
-            done = finish.offer(z1p, p_out, flat, own)
+            done = finish.offer(z1p, p_out, xt, flat, own)
             history.append((k, time.perf_counter() - t0, own, r_prim, r_dual, rho))
             if options.verbose:
-                best = finish.best[2] if finish.best is not None else float("inf")
+                best = finish.best[3] if finish.best is not None else float("inf")
                 print(f"admm-tv {k:6d} f {zQz_low + lin:.12e} own gap {own:.2e} certified "
                       f"{best:.2e} r_p {r_prim:.2e} r_d {r_dual:.2e} rho {rho:.2e}")
             if done:
@@ -364,12 +366,16 @@ def solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> 
 
     if k > 0:
         p_out = project_groups((beta * rho) * w2p, tv)
-    u_best, p_best, gap = finish.final(z_out, p_out)
+    checked = k > 0 and history and history[-1][0] == k  # own belongs to the last iterate
+    u_best, p_best, v_best, gap = finish.final(z_out, p_out, xt if k > 0 else None,
+                                               own if checked else float("inf"))
     tracer.add(u_best)
     solve_seconds = time.perf_counter() - t0
     info = {"r_prim": r_prim, "r_dual": r_dual, "certified_gap": gap, "admm_gap": own,
             "rho": rho, **counts,
             "tv_dual": p_best,  #: the answer's TV dual (scaled units), for the certificate
+            #: the point of its Lagrangian bound (problem units; None: the answer itself)
+            "dual_point": None if v_best is None else problem.from_scaled(v_best),
             "factor": gram.kind if hasattr(gram, "kind") else o["factor"],
             "rank": gram.rank, "factorisations": getattr(gram, "factorisations", 1),
             "factor_seconds": factor_seconds, "factor_reused": reused, "gap_tol": options.tol,

@@ -25,12 +25,12 @@ default benchmark's glossy-close-tv linear problems (iterations to a certified 1
 machine): bl 0.07 at TV weight 1e-5: scale 1e3 410, 3e2 890, 3e3 930; bl 0 at 1e-6: beta 0.5
 (admm's own) 2800, 0.125 (2 beta_admm^2) 780.
 
-Stopping and the answer are admm's (:mod:`.admm_tv`): the feasible point z = P_K(S1^-1 q +
-2 u~ - u) of the K block and the TV dual beta p carry the verdict's certificate
-(:func:`.tv_polish.certified_gap`) only to first order; the split's bound at u~ (the dual
-point 2 b - 2 Q u~ - beta op^T p, exact Q) steers the active-set Newton polish of
-:mod:`.tv_polish`, and the run stops when the verdict's certificate of its best point is
-<= ``options.tol``. A problem without TV (E = I) stops on the split's bound itself, the
+Stopping and the answer are admm's (:mod:`.admm_tv`): the certificate of the feasible point
+z = P_K(S1^-1 q + 2 u~ - u) of the K block is its Lagrangian bound at u~ and the TV dual
+beta p~ (:func:`polnlos_opt.problem.certificate.certify_at`, ``info["dual_point"]`` = u~),
+evaluated with Q at every check (:func:`split_bound`); the active-set Newton polish of
+:mod:`.tv_polish` joins in below 1e-2, and the run stops when certify_at confirms the best
+point's certificate <= ``options.tol``. A problem without TV (E = I) stops on the split's bound itself, the
 bound of :func:`polnlos_opt.problem.certificate.certify` at the dual point u~.
 Options (``extra``): x0, scale, tv_scale, relax, check_every, polish, reuse_factor,
 blas_threads.
@@ -186,7 +186,7 @@ def _solve(problem, options, o, build_seconds) -> Result:
         norms = np.repeat(group_norms(Du), 2)
         p = np.where(norms > 0, radius * Du / np.maximum(norms, 1e-300), 0.0)
         q = b2 - 2.0 * (sc.gram @ u) - beta * (opT @ p)
-    finish = Finisher(sc, options.tol, deadline, enabled=bool(o["polish"]))
+    finish = Finisher(problem, options.tol, deadline, enabled=bool(o["polish"]))
     z = u.copy()
     status, k, own = "max_iter", 0, float("inf")
     history = []
@@ -207,22 +207,25 @@ def _solve(problem, options, o, build_seconds) -> Result:
             history.append((k, time.perf_counter() - t0, own))
             if options.verbose:
                 print(f"pdhg {k:6d} split bound {own:.2e}")
-            if sc.has_tv and finish.offer(z, p_tv, group_norms(pt) < radius * (1 - 1e-12),
+            if sc.has_tv and finish.offer(z, p_tv, ut, group_norms(pt) < radius * (1 - 1e-12),
                                           own) or not sc.has_tv and own <= options.tol:
                 status = "optimal"
                 break
         if time.perf_counter() > deadline:
             status = "time_limit"
             break
-    p_tv = project_groups(beta * p, tv)
+    p_tv = project_groups(beta * pt, tv) if k > 0 else project_groups(beta * p, tv)
+    ut_last = ut if k > 0 else None
     if sc.has_tv:
-        u_best, p_best, gap = finish.final(z, p_tv)
+        own = split_bound(sc, z, ut, p_tv) if k > 0 else float("inf")
+        u_best, p_best, v_best, gap = finish.final(z, p_tv, ut_last, own)
     else:  # the split's bound at the last iterate is the answer's certificate
-        u_best, p_best = z, None
+        u_best, p_best, v_best = z, None, ut_last
         gap = own = split_bound(sc, z, ut, np.zeros(0)) if k > 0 else float("inf")
     tracer.add(u_best)
     solve_seconds = time.perf_counter() - t0
-    info = {"certified_gap": gap, "split_bound": own, "tv_dual": p_best, "scale": s,
+    info = {"certified_gap": gap, "split_bound": own, "tv_dual": p_best,
+            "dual_point": None if v_best is None else problem.from_scaled(v_best), "scale": s,
             "tv_scale": beta, "relax": relax, "factor_seconds": factor_seconds,
             "factor_reused": reused, "gap_tol": options.tol, **finish.info(),
             "history": history}

@@ -358,23 +358,31 @@ def polish_tv(sc, u: np.ndarray, p: np.ndarray | None = None, flat: np.ndarray |
         u_s = faces.u
         if faces.Z.shape[1] == 0:
             break
-        gn_s = group_norms(D @ u_s)
-        delta = huber * shrink ** (k - 1) * float(np.max(gn_s, initial=0.0))
         G_s = _gradient(sc, u_s)
-        dq, p_new = _newton_step(sc, u_s, G_s, p_cur, flat, faces, D, DT, prox, delta)
-        step = _truncate(K, u_s, np.asarray(faces.Z @ dq).ravel(), faces.free)
         f_s = sc.objective(u_s) if k == 1 else f_s
         tv_s = float(np.sum(group_norms(D @ u_s)))
-        alpha, u_new = 1.0, None
-        for _ in range(30):  # the objective's change, without cancellation against y^T y
-            cand = K.project(u_s + alpha * step)
-            d = cand - u_s
-            change = float(d @ G_s) + float(d @ (sc.gram @ d)) + tv * (
-                float(np.sum(group_norms(D @ cand))) - tv_s)
-            if change <= accept * abs(f_s):
-                u_new = cand
+        scale_s = float(np.max(group_norms(D @ u_s), initial=0.0))
+        # the exact Newton model first; a Huber-smoothed one (groups below delta quadratic)
+        # when that step is cut short: near-flat groups overshoot zero in the exact model
+        u_new, alpha, change = None, 0.0, np.inf
+        for delta in (0.0, huber * shrink ** (k - 1) * scale_s):
+            dq, p_try = _newton_step(sc, u_s, G_s, p_cur, flat, faces, D, DT, prox, delta)
+            step = _truncate(K, u_s, np.asarray(faces.Z @ dq).ravel(), faces.free)
+            a = 1.0
+            for _ in range(30):  # the objective's change, without cancellation against y^T y
+                cand = K.project(u_s + a * step)
+                d = cand - u_s
+                ch = float(d @ G_s) + float(d @ (sc.gram @ d)) + tv * (
+                    float(np.sum(group_norms(D @ cand))) - tv_s)
+                if ch <= accept * abs(f_s):
+                    break
+                a *= 0.5
+            else:
+                cand = None
+            if cand is not None and ch < change:
+                u_new, alpha, change, p_new = cand, a, ch, p_try
+            if alpha >= 0.5 or not huber:
                 break
-            alpha *= 0.5
         if u_new is None:
             best.history.append((k, best.gap, faces.Z.shape[1], int(flat.sum()), 0.0))
             break
@@ -397,8 +405,8 @@ def polish_tv(sc, u: np.ndarray, p: np.ndarray | None = None, flat: np.ndarray |
         mu_norm = group_norms(np.where(np.repeat(flat, 2), p_raw, 0.0))
         old = flat.copy()
         flat &= ~((mu_norm > tv * (1 + 1e-6)) & (age >= 2))
-        flat |= (gn <= max(flat_tol * max(float(gn.max(initial=0.0)), 1e-300), join * delta)) \
-            & (age >= 2)
+        flat |= (gn <= max(flat_tol * max(float(gn.max(initial=0.0)), 1e-300),
+                           join * huber * shrink ** (k - 1) * scale_s)) & (age >= 2)
         age = np.where(flat != old, 0, age + 1)
 
         if K.c > 1:  # release the faces whose multiplier turned negative
@@ -418,45 +426,58 @@ def polish_tv(sc, u: np.ndarray, p: np.ndarray | None = None, flat: np.ndarray |
 class Finisher:
     """What a first-order TV run returns and when it polishes (scaled units).
 
-    At each of the run's checks :meth:`offer` gets its feasible iterate u, TV dual p, the
-    groups its TV variable holds at exactly zero and its own progress measure (``own_gap``,
-    e.g. admm's certificate on its factor's Q~). Once that is below ``trigger`` it polishes
-    (:func:`polish_tv`, to the run's tolerance and deadline), again only after the iterate's
-    measure fell ``progress`` x and at least the last polish's own time has passed (polishing
-    takes at most about half the run). :attr:`best` is the best-certified (u, p, gap) seen;
-    :meth:`final` compares it with the run's last iterate. The gaps are
-    :func:`certified_gap` with the gradient from Q inside the run; a point is declared
-    certified only when the verdict's own computation (``exact``) confirms it <= tol."""
+    At each of the run's checks :meth:`offer` gets its feasible iterate u, TV dual p, its
+    unprojected point v (admm's x-step point, pdhg's u~), the groups its TV variable holds at
+    exactly zero and the Lagrangian bound of u at (v, p) (``own_gap``, computed by the run
+    with Q). That bound is second order in ||u - v||; where it is not yet within the
+    tolerance but below ``trigger``, the run's point is polished (:func:`polish_tv`, to the
+    run's tolerance and deadline), again only after the bound fell ``progress`` x and at least
+    the last polish's own time has passed (polishing takes at most about half the run).
+    :attr:`best` is the best (u, p, v, in-run gap) seen; a point counts as certified only
+    when the verdict's computation, :func:`polnlos_opt.problem.certificate.certify_at`
+    (extended precision, products with A), confirms it <= tol."""
 
-    def __init__(self, sc, tol: float, deadline: float, *, enabled: bool = True,
+    def __init__(self, problem, tol: float, deadline: float, *, enabled: bool = True,
                  trigger: float = 1e-2, progress: float = 3.0):
-        self.sc, self.tol, self.deadline = sc, float(tol), deadline
+        self.problem, self.sc = problem, problem.scaled
+        self.tol, self.deadline = float(tol), deadline
         self.enabled, self.trigger, self.progress = enabled, trigger, progress
-        self.target = self.tol  #: the in-run gap asked of a polish (lowered if rounding bites)
-        self.best = None  #: (u, p, gap)
+        self.target = self.tol  #: the in-run gap asked (lowered if rounding bites)
+        self.best = None  #: (u, p, v or None, in-run gap)
         self.exact = None  #: the verdict's gap of best, once computed
         self.attempts = self.rounds = 0
         self.seconds = 0.0
         self._next_time = -np.inf
         self._next_gap = np.inf
 
-    def _keep(self, u, p, gap) -> None:
-        if self.best is None or gap < self.best[2]:
-            self.best = (np.array(u, float), np.array(p, float), float(gap))
+    def _keep(self, u, p, v, gap) -> None:
+        if self.best is None or gap < self.best[3]:
+            self.best = (np.array(u, float), np.array(p, float),
+                         None if v is None else np.array(v, float), float(gap))
             self.exact = None
 
-    def _certified(self) -> bool:
-        """Whether the best point is certified <= tol by the verdict's computation."""
-        if self.best is None or self.best[2] > self.target:
-            return False
+    def _exact(self) -> float:
+        from ..problem.certificate import certify_at
+
         if self.exact is None:
-            self.exact = certified_gap(self.sc, self.best[0], self.best[1])[0]
-            if self.exact > self.tol:  # rounding of the in-run gap: ask more of the next
-                self.target = self.target / 10
+            u, p, v, _ = self.best
+            pr = self.problem
+            self.exact = certify_at(pr, pr.from_scaled(u), pr.from_scaled(u if v is None else v),
+                                    p).certified_gap
+        return self.exact
+
+    def _certified(self) -> bool:
+        if self.best is None or self.best[3] > self.target:
+            return False
+        if self._exact() > self.tol:  # rounding of the in-run gap: ask more of the next
+            self.target = self.target / 10
         return self.exact <= self.tol
 
-    def offer(self, u, p, flat, own_gap: float) -> bool:
-        """Polish when due (class docstring); True once the best point is certified."""
+    def offer(self, u, p, v, flat, own_gap: float) -> bool:
+        """Record the iterate, polish when due (class docstring); True once certified."""
+        self._keep(u, p, v, own_gap)
+        if self._certified():
+            return True
         now = time.perf_counter()
         if not (self.enabled and own_gap <= min(self.trigger, self._next_gap)
                 and now >= self._next_time and now < self.deadline):
@@ -467,20 +488,13 @@ class Finisher:
         self.seconds += res.seconds
         self._next_time = time.perf_counter() + res.seconds
         self._next_gap = own_gap / self.progress
-        self._keep(res.u, res.p, res.gap)
+        self._keep(res.u, res.p, None, res.gap)
         return self._certified()
 
-    def certify(self, u, p) -> bool:
-        """Certify the run's own iterate (no polish); True once the best point is certified."""
-        self._keep(u, p, certified_gap(self.sc, u, p, exact=False)[0])
-        return self._certified()
-
-    def final(self, u, p) -> tuple[np.ndarray, np.ndarray, float]:
-        """The best of the recorded points and the run's last (u, p), with the verdict's gap."""
-        self.certify(u, p)
-        if self.exact is None:
-            self.exact = certified_gap(self.sc, self.best[0], self.best[1])[0]
-        return self.best[0], self.best[1], self.exact
+    def final(self, u, p, v, own_gap: float):
+        """(u, p, v or None, the verdict's gap) of the best recorded point and the run's last."""
+        self._keep(u, p, v, own_gap)
+        return self.best[0], self.best[1], self.best[2], self._exact()
 
     def info(self) -> dict:
         return {"polish_attempts": self.attempts, "polish_rounds": self.rounds,
