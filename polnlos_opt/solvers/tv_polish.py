@@ -265,7 +265,7 @@ def _tv_hessian(w: np.ndarray, gn: np.ndarray, nonflat: np.ndarray, tv: float,
     """Block diagonal Hessian of the non-flat groups' TV (2 G, 2 G), Huber-smoothed below
     ||w|| = ``delta``: tv (I - w^ w^T) / ||w|| above it, tv I / delta below."""
     ng = gn.size
-    coef = np.where(nonflat, tv / np.maximum(gn, delta), 0.0)
+    coef = np.divide(tv, np.maximum(gn, delta), out=np.zeros(ng), where=nonflat)
     outer = nonflat & (gn >= delta)
     wx = np.where(outer, w[0::2] / np.maximum(gn, 1e-300), 0.0)
     wy = np.where(outer, w[1::2] / np.maximum(gn, 1e-300), 0.0)
@@ -286,10 +286,20 @@ def _newton_step(sc, u, G, p, flat, faces, D, DT, prox, delta=0.0):
     nonflat = ~flat & (gn > 0)
     pN = np.where(np.repeat(nonflat, 2),
                   tv * w / np.repeat(np.maximum(gn, max(delta, 1e-300)), 2), 0.0)
+    # a group released from the flat set opens along its multiplier: its TV gradient is that
+    # dual (on the circle), its direction held by a stiffness tv / delta_open across it
+    opening = ~flat & (gn == 0) & (group_norms(p) > 0)
+    w_open = np.where(np.repeat(opening, 2), p, 0.0)
+    pN = np.where(np.repeat(opening, 2), project_groups(w_open, tv), pN)
+    delta_open = 1e-3 * max(float(np.max(gn, initial=0.0)), 1e-300)
     DZ = (D @ Z).tocsr()
     QZ = np.asarray(Z.T @ sc.gram).T  # Q Z (n, n_free), Q symmetric
     H = 2.0 * np.asarray(Z.T @ QZ)
     H += (DZ.T @ _tv_hessian(w, gn, nonflat, tv, delta) @ DZ).toarray()
+    if opening.any():
+        H += (DZ.T @ _tv_hessian(w_open * delta_open / np.repeat(
+            np.maximum(group_norms(w_open), 1e-300), 2), np.where(opening, delta_open, 0.0),
+            opening, tv, 0.0) @ DZ).toarray()
     H += (Z.T @ faces.curvature(u.size) @ Z).toarray()
     H = 0.5 * (H + H.T)
     H[np.diag_indices_from(H)] += prox * max(float(np.max(np.diag(H), initial=0.0)), 1e-300)
@@ -314,9 +324,104 @@ def _newton_step(sc, u, G, p, flat, faces, D, DT, prox, delta=0.0):
     return dq, p_new  # p_new: unprojected (a flat group's multiplier may leave its disc)
 
 
+def repair_dual(sc, u: np.ndarray, p: np.ndarray, eps: float = 1e-9) -> np.ndarray:
+    """p with its free part re-chosen to minimise the certificate at u (scaled units).
+
+    Where u is flat between fixed pixels (both at the apex of their cone, or both at a bound
+    of a box model: a black region), a TV group's dual does not enter the stationarity of
+    any free direction and may be any point of its disc; the certificate then asks of each
+    fixed pixel i only a sign, (op^T p)_i + slack_i >= c_i (c_i = rho ||grad_s g|| - grad_t g
+    at an apex, -grad g at a lower bound, the reverse at an upper one), slack_i its support
+    term. This chooses those groups' p (the rows of op acting on fixed pixels only, where
+    op u = 0) by a small conic program, min sum slack over the discs (Clarabel: its absolute
+    accuracy on an optimum near zero is what the certificate needs), the rest of p kept."""
+    import clarabel
+
+    K, tv = sc.constraints, sc.tv_weight
+    c = K.c
+    D = sp.csr_matrix(sc.tv_op)
+    U = u.reshape(-1, c)
+    t = U[:, 0]
+    if c == 1:
+        low, high = t <= eps, t >= 1 - eps
+    else:
+        low = (t <= eps) & (np.linalg.norm(U[:, 1:], axis=1) <= eps)
+        high = np.zeros_like(low)
+    fixed = low | high
+    if not fixed.any():
+        return p
+    # rows of op acting on fixed pixels' s0 only, with (op u)_row = 0
+    pix_of = D.indices // c  # the pixel of each stored entry
+    comp_of = D.indices % c
+    rows = np.repeat(np.arange(D.shape[0]), np.diff(D.indptr))
+    bad = np.zeros(D.shape[0], bool)
+    np.logical_or.at(bad, rows, ~fixed[pix_of] | (comp_of != 0))
+    free = ~bad & (np.abs(D @ u) == 0) & (np.diff(D.indptr) > 0)
+    if not free.any():
+        return p
+    G = _gradient(sc, u)
+    Gp = G.reshape(-1, c)
+    rest = np.asarray(D.T @ np.where(free, 0.0, p)).reshape(-1, c)[:, 0]
+    touched = np.zeros(U.shape[0], bool)
+    touched[pix_of[np.repeat(free, np.diff(D.indptr))]] = True
+    pix = np.flatnonzero(touched & fixed)
+    if c == 1:
+        sign = np.where(low[pix], 1.0, -1.0)  # low: -(v) <= slack; high: v <= slack
+        rhs = sign * (-Gp[pix, 0] - rest[pix])
+    else:
+        sign = np.ones(pix.size)
+        rhs = K.rho * np.linalg.norm(Gp[pix, 1:], axis=1) - Gp[pix, 0] - rest[pix]
+    fr = np.flatnonzero(free)
+    k, m = fr.size, pix.size
+    # (op^T p)_pix for the free rows: sign * Dt_free p + slack >= rhs  ->  -(...) - slack <= -rhs
+    DtF = sp.csr_matrix(D[fr].T)[pix * c]
+    A_lin = sp.hstack([-sp.diags(sign) @ DtF, -sp.identity(m)], format="csc")
+    b_lin = -rhs
+    A_slack = sp.hstack([sp.csc_matrix((m, k)), -sp.identity(m)], format="csc")
+    # discs: both rows of a group free -> SOC(3); one free -> |p| <= sqrt(tv^2 - other^2)
+    grp = fr // 2
+    blocks, b_blocks, cones = [A_lin, A_slack], [b_lin, np.zeros(m)], \
+        [clarabel.NonnegativeConeT(2 * m)]
+    col = {r: j for j, r in enumerate(fr)}
+    soc_rows, soc_b, box_rows, box_b = [], [], [], []
+    for g in np.unique(grp):
+        r0, r1 = 2 * g, 2 * g + 1
+        if r0 in col and r1 in col:
+            soc_rows.append([None, col[r0], col[r1]])
+        else:
+            j = col[r0] if r0 in col else col[r1]
+            other = p[r1] if r0 in col else p[r0]
+            box_rows.append(j)
+            box_b.append(np.sqrt(max(tv * tv - other * other, 0.0)))
+    if box_rows:
+        e = sp.csc_matrix((np.ones(len(box_rows)), (np.arange(len(box_rows)), box_rows)),
+                          shape=(len(box_rows), k + m))
+        blocks += [e, -e]
+        b_blocks += [np.asarray(box_b), np.asarray(box_b)]
+        cones.append(clarabel.NonnegativeConeT(2 * len(box_rows)))
+    for r in soc_rows:  # (tv, p_a, p_b) in SOC: -[0; e_a; e_b] x + s = [tv; 0; 0]
+        e = sp.csc_matrix(([-1.0, -1.0], ([1, 2], [r[1], r[2]])), shape=(3, k + m))
+        blocks.append(e)
+        b_blocks.append(np.array([tv, 0.0, 0.0]))
+        cones.append(clarabel.SecondOrderConeT(3))
+    A = sp.vstack(blocks, format="csc")
+    b = np.concatenate(b_blocks)
+    q = np.concatenate([np.zeros(k), np.ones(m)])
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    settings.tol_gap_abs = settings.tol_feas = 1e-14
+    settings.tol_gap_rel = 1e-12
+    sol = clarabel.DefaultSolver(sp.csc_matrix((k + m, k + m)), q, A, b, cones, settings).solve()
+    if str(sol.status) not in ("Solved", "AlmostSolved"):
+        return p
+    out = p.copy()
+    out[fr] = np.asarray(sol.x, float)[:k]
+    return project_groups(out, tv)
+
+
 def polish_tv(sc, u: np.ndarray, p: np.ndarray | None = None, flat: np.ndarray | None = None,
               *, rounds: int = 8, target: float = 0.0, eps: float = 1e-9,
-              flat_tol: float = 1e-9, prox: float = 1e-13,
+              flat_tol: float = 1e-5, prox: float = 1e-13,
               deadline: float | None = None, huber: float = 1e-3, shrink: float = 0.3,
               join: float = 0.1, accept: float = 1e-10) -> PolishResult:
     """The best-certified of u and its active-set Newton polishes (module docstring), scaled
@@ -393,12 +498,20 @@ def polish_tv(sc, u: np.ndarray, p: np.ndarray | None = None, flat: np.ndarray |
         p_raw = np.where(nonflat2, tv * w / np.repeat(np.maximum(gn, 1e-300), 2), p_new)
         p_new = project_groups(p_raw, tv)
         gap, f_s = certified_gap(sc, u_new, p_new, exact=False)
+        if gap > target:
+            p_rep = repair_dual(sc, u_new, p_new, eps)
+            gap_rep, _ = certified_gap(sc, u_new, p_rep, exact=False)
+            if gap_rep < gap:
+                p_new, gap = p_rep, gap_rep
         best.history.append((k, gap, faces.Z.shape[1], int(flat.sum()), alpha))
         stalled = stalled + 1 if not gap < 0.5 * best.gap else 0
         if gap < best.gap:
             best.u, best.p, best.gap = u_new, p_new, gap
         best.rounds = k
-        if best.gap <= target or (stalled >= 2 and alpha < 1e-2) or stalled >= 4:
+        # a polish that is not converging quadratically from the start gives up early (the
+        # structure it was handed is not yet the solution's: the run goes on)
+        hopeless = k <= 3 and best.gap > gap0 * 10.0 ** (-k)
+        if best.gap <= target or (stalled >= 2 and alpha < 1e-2) or stalled >= 4 or hopeless:
             break
         # the flat set: release groups whose multiplier leaves the disc, add closed groups;
         # a group that just changed keeps its state one round (no flip-flopping)
@@ -432,16 +545,19 @@ class Finisher:
     with Q). That bound is second order in ||u - v||; where it is not yet within the
     tolerance but below ``trigger``, the run's point is polished (:func:`polish_tv`, to the
     run's tolerance and deadline), again only after the bound fell ``progress`` x and at least
-    the last polish's own time has passed (polishing takes at most about half the run).
+    ``wait`` x the last polish's own time has passed (polishing takes at most about a third
+    of the run), and at most ``max_attempts`` times.
     :attr:`best` is the best (u, p, v, in-run gap) seen; a point counts as certified only
     when the verdict's computation, :func:`polnlos_opt.problem.certificate.certify_at`
     (extended precision, products with A), confirms it <= tol."""
 
     def __init__(self, problem, tol: float, deadline: float, *, enabled: bool = True,
-                 trigger: float = 1e-2, progress: float = 3.0):
+                 trigger: float = 1e-3, progress: float = 3.0, wait: float = 1.0,
+                 max_attempts: int = 6):
         self.problem, self.sc = problem, problem.scaled
         self.tol, self.deadline = float(tol), deadline
         self.enabled, self.trigger, self.progress = enabled, trigger, progress
+        self.wait, self.max_attempts = wait, max_attempts
         self.target = self.tol  #: the in-run gap asked (lowered if rounding bites)
         self.best = None  #: (u, p, v or None, in-run gap)
         self.exact = None  #: the verdict's gap of best, once computed
@@ -480,13 +596,14 @@ class Finisher:
             return True
         now = time.perf_counter()
         if not (self.enabled and own_gap <= min(self.trigger, self._next_gap)
-                and now >= self._next_time and now < self.deadline):
+                and now >= self._next_time and now < self.deadline
+                and self.attempts < self.max_attempts):
             return False
         res = polish_tv(self.sc, u, p, flat, target=self.target, deadline=self.deadline)
         self.attempts += 1
         self.rounds += res.rounds
         self.seconds += res.seconds
-        self._next_time = time.perf_counter() + res.seconds
+        self._next_time = time.perf_counter() + self.wait * res.seconds
         self._next_gap = own_gap / self.progress
         self._keep(res.u, res.p, None, res.gap)
         return self._certified()
