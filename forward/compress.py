@@ -331,36 +331,12 @@ def _gram_eig(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return U[:, order], np.sqrt(np.maximum(w[order], 0.0))
 
 
-#: ``sketch_size="auto"``: the first sketch, and the oversampling l >= OVERSAMPLING k asked of
-#: the sketch that is kept (Tropp et al. 2017 sec. 7: the single-pass error approaches the
-#: best rank-k error only once l - k is a fair fraction of k; measured at 64 x 64: l = 2000,
-#: k = 1759 left the objective 3e-4 from the dense one)
-AUTO_FIRST_SKETCH = 2000
-OVERSAMPLING = 1.5
-
-
-def auto_sketch_size(sketch_sv: np.ndarray, rank_tol: float, limit: int) -> int | None:
-    """The sketch size a second sketch needs when the first (singular values
-    ``sketch_sv``, descending) does not resolve k = #{S > rank_tol S_1} with l >= 1.5 k:
-    k extrapolated log-linearly from the decay of the sketch's last resolved half, times
-    OVERSAMPLING (plus 10%), capped at ``limit``; None when the first sketch suffices."""
-    S = np.asarray(sketch_sv, float)
-    l = S.size
-    k = int(np.count_nonzero(S > rank_tol * S[0]))
-    if k * OVERSAMPLING <= l:
-        return None
-    # the sketch's trailing singular values are inflated by the tail it cannot resolve:
-    # fit the decay over its middle part (l/4 .. 3l/4), where it tracks A's
-    i = np.arange(l // 4, (3 * l) // 4)
-    slope, icpt = np.polyfit(i, np.log(np.maximum(S[i], 1e-300) / S[0]), 1)
-    k_est = max(k, int(np.ceil((math.log(rank_tol) - icpt) / slope))) if slope < 0 else 2 * l
-    return int(min(limit, math.ceil(1.1 * OVERSAMPLING * k_est)))
-
-
 def compress_ltm(scene: Scene, model: str = "linear", *, blas_threads: int | None = 1,
                  **options) -> CompressedLTM:
     """Compress the LTM of ``scene`` and ``model`` without storing it (module docstring);
-    ``options`` as :func:`compress_matrix_free`, and ``sketch_size="auto"``: a first sketch
+    ``options`` as :func:`compress_matrix_free`, and ``sketch_size="auto"``: by default the
+    two-pass range finder of :mod:`forward.compress_auto` (first sketch from the rank the
+    grid saturates at, basis k + 100 columns); with ``method="single-pass"`` a first sketch
     of AUTO_FIRST_SKETCH, then, when it does not hold OVERSAMPLING x the rank (rank or
     rank_tol), one more pass with the size :func:`auto_sketch_size` extrapolates (capped by
     memory: :func:`compression_memory` within the available memory); ``info["sketches"]``
@@ -369,73 +345,24 @@ def compress_ltm(scene: Scene, model: str = "linear", *, blas_threads: int | Non
     the library's default). ``max_bytes`` caps the auto sketch's memory (default 0.8 x the
     available memory); a capped sketch keeps the oversampling and lowers the rank."""
     max_bytes = options.pop("max_bytes", None)
+    if options.get("sketch_size") == "auto" and options.get("method", "two-pass") == "two-pass" \
+            and not options.get("power_iterations"):
+        from .compress_auto import auto_limit, auto_two_pass, blas_limits
+
+        limit, budget = auto_limit(scene, model, max_bytes, "two-pass")
+        with blas_limits(blas_threads):
+            return auto_two_pass(scene, model, limit=limit, budget=budget, **options)
     if options.get("sketch_size") == "auto":
-        return _compress_auto(scene, model, blas_threads=blas_threads, max_bytes=max_bytes,
-                              **options)
+        from .compress_auto import compress_auto_single
+
+        return compress_auto_single(scene, model, blas_threads=blas_threads,
+                                    max_bytes=max_bytes, **options)
     if blas_threads is None:
         return compress_matrix_free(scene, model, **options)
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=_check_int("blas_threads", blas_threads, 1), user_api="blas"):
         return compress_matrix_free(scene, model, **options)
-
-
-def _compress_auto(scene: Scene, model: str, *, blas_threads, max_bytes=None,
-                   **options) -> CompressedLTM:
-    from .memory import available_bytes
-
-    n_in, n_out = model_shape(scene, model)
-    m, n = scene.camera.n_patches * n_out, scene.monitor.n_pixels * n_in
-    method, cf = options.get("method", "single-pass"), options.get("corange_factor", 2.0)
-    # the largest sketch memory holds (max_bytes, or 0.8 x the available memory)
-    limit = min(m, n)
-    budget = 0.8 * (available_bytes() or float("inf"))
-    if max_bytes is not None:
-        budget = min(budget, float(max_bytes))
-    while limit > 2 and compression_memory(scene, model, limit, method=method,
-                                           corange_factor=cf)["total_bytes"] > budget:
-        limit = int(limit * 0.97)
-    given = options.get("rank")
-    if given is not None:  # the rank is known: one pass with its oversampling
-        size = max(min(limit, math.ceil(OVERSAMPLING * given)), min(given, m, n))
-        c = compress_ltm(scene, model, blas_threads=blas_threads, **dict(options, sketch_size=size))
-        c.info["sketches"] = [{"sketch_size": size, "rank": c.rank,
-                               "seconds": c.info["total_seconds"]}]
-        return c
-    first_size = min(AUTO_FIRST_SKETCH, limit)
-    if limit <= 1.6 * AUTO_FIRST_SKETCH:
-        first_size = limit  # a second pass could grow the sketch by little: one pass at the cap
-    first = dict(options, sketch_size=first_size)
-    c = compress_ltm(scene, model, blas_threads=blas_threads, **first)
-    tol = options.get("rank_tol") or 1e-3
-    if options.get("rank_atol"):  # the absolute floor, relative to the first sketch's S_1
-        tol = max(tol, float(options["rank_atol"]) / c.sketch_singular_values[0])
-    sketches = [{"sketch_size": first_size, "rank": c.rank, "seconds": c.info["total_seconds"]}]
-    need = auto_sketch_size(c.sketch_singular_values, tol, limit)
-    capped = limit < min(m, n) and (need is not None and need >= limit or
-                                    (need is None and OVERSAMPLING * c.rank > first_size))
-    if need is not None and need > first_size:
-        del c
-        second = dict(options, sketch_size=need)
-        if capped:
-            # memory holds no sketch of 1.5 x the rank asked: keep the oversampling, lower k
-            second["rank"] = int(need / OVERSAMPLING)
-        c = compress_ltm(scene, model, blas_threads=blas_threads, **second)
-        sketches.append({"sketch_size": need, "rank": c.rank, "seconds": c.info["total_seconds"]})
-        c.info["total_seconds"] = sum(s["seconds"] for s in sketches)
-    elif capped:  # the one sketch at the cap: keep its oversampling, lower k
-        k = int(first_size / OVERSAMPLING)
-        if k < c.rank:
-            t0 = time.perf_counter()
-            c = c.truncate(k)
-            c.info["total_seconds"] += time.perf_counter() - t0
-        sketches[0]["rank"] = c.rank
-    c.info["sketches"] = sketches
-    if capped:
-        c.info["warning"] = (f"the sketch was capped at {c.info['sketch_size']} columns by "
-                             f"memory (budget {format_bytes(budget)}): rank {c.rank} = sketch / "
-                             f"{OVERSAMPLING}, fewer than rank_tol asks")
-    return c
 
 
 def compress_matrix_free(scene: Scene, model: str = "linear", *, rank: int | None = None,
@@ -573,7 +500,7 @@ def compress_matrix_free(scene: Scene, model: str = "linear", *, rank: int | Non
             "kernel_seconds": st.seconds, "seconds": times, "scratch_bytes": st.scratch_bytes,
             "estimated_bytes": mem["total_bytes"],
             "total_seconds": time.perf_counter() - t_start}
-    if resolved and l < OVERSAMPLING * k and l < min(m, n):
+    if resolved and l < 1.5 * k and l < min(m, n):
         info["warning"] = (f"sketch size {l} is less than 1.5 x the rank {k}: the single-pass "
                            f"error can be several times sigma_(k+1) (measured at 64 x 64 "
                            f"glossy-close: objective 3e-4 from the dense one with l = 2000, "

@@ -244,10 +244,11 @@ def test_solve_memory_of_a_wide_problem_has_no_n_by_n():
 
 def test_auto_sketch_takes_a_second_pass_when_the_first_is_too_small(scene, monkeypatch):
     import forward.compress as fc
+    import forward.compress_auto as fca
     from polnlos_opt.problem.assemble import default_rank_tol
 
-    monkeypatch.setattr(fc, "AUTO_FIRST_SKETCH", 40)
-    c = fc.compress_ltm(scene, "linear", sketch_size="auto", rank_tol=1e-4)
+    monkeypatch.setattr(fca, "AUTO_FIRST_SKETCH", 40)
+    c = fc.compress_ltm(scene, "linear", sketch_size="auto", rank_tol=1e-4, method="single-pass")
     first, second = c.info["sketches"]
     assert first["sketch_size"] == 40 and first["rank"] == 40  # unresolved
     assert second["sketch_size"] >= min(192, 1.5 * c.rank) and c.info["sketch_size"] == second[
@@ -255,10 +256,10 @@ def test_auto_sketch_takes_a_second_pass_when_the_first_is_too_small(scene, monk
     s = c.sketch_singular_values
     assert c.rank == np.count_nonzero(s > 1e-4 * s[0])
     # resolved at once: one pass
-    c1 = fc.compress_ltm(scene, "linear", sketch_size="auto", rank_tol=0.3)
+    c1 = fc.compress_ltm(scene, "linear", sketch_size="auto", rank_tol=0.3, method="single-pass")
     assert len(c1.info["sketches"]) == 1 and 1.5 * c1.rank <= 40
-    assert fc.auto_sketch_size(np.logspace(0, -4, 100), 1e-3, 10**6) == int(np.ceil(1.1 * 1.5 * 75))
-    assert fc.auto_sketch_size(np.logspace(0, -4, 100), 1e-1, 10**6) is None
+    assert fca.auto_sketch_size(np.logspace(0, -4, 100), 1e-3, 10**6) == int(np.ceil(1.1 * 1.5 * 75))
+    assert fca.auto_sketch_size(np.logspace(0, -4, 100), 1e-1, 10**6) is None
     # the default rule: a tenth of the objective tolerance under the measured law
     assert default_rank_tol(1e-6) == pytest.approx(np.sqrt(1e-7 / 60.0))
     with pytest.raises(ProblemError, match="objective_tol"):
@@ -305,3 +306,31 @@ def test_absolute_floor_and_noise_floor_set_the_rank(scene, dense_A):
     with pytest.raises(ProblemError, match="noise_floor"):
         make_problem(scene, "linear", noise=0.01, operator="compressed",
                      compression={"noise_floor": -1})
+
+
+def test_auto_two_pass_matches_the_dense_svd_and_sizes_its_sketch(scene, dense_A, monkeypatch):
+    """The automatic two-pass range finder (forward.compress_auto): factors orthonormal, the
+    rank the dense SVD has at rank_tol, the a-posteriori bound above the true error, the
+    basis only k + OVERSAMPLING_COLUMNS wide; a first sketch too small for the rank (the
+    saturation table patched low) is followed by larger passes."""
+    import forward.compress_auto as fca
+
+    A = dense_A
+    s_true = np.linalg.svd(A, compute_uv=False)
+    tol = 1e-3
+    c = compress_ltm(scene, "linear", sketch_size="auto", rank_tol=tol)
+    assert c.info["method"] == "two-pass" and len(c.info["sketches"]) == 1
+    k_true = int(np.count_nonzero(s_true > tol * s_true[0]))
+    assert abs(c.rank - k_true) <= 1
+    np.testing.assert_allclose(c.S, s_true[:c.rank], rtol=1e-6)
+    U, Vt = c.U, c.Vt
+    np.testing.assert_allclose(U.T @ U, np.eye(c.rank), atol=1e-8)
+    np.testing.assert_allclose(Vt @ Vt.T, np.eye(c.rank), atol=1e-8)
+    err = np.linalg.norm(A - U @ (c.S[:, None] * Vt), 2)
+    assert err <= c.error_bound and err <= 3 * s_true[c.rank]
+    assert c.info["basis_size"] <= c.rank + fca.OVERSAMPLING_COLUMNS
+    monkeypatch.setattr(fca, "SATURATION", ((1e-3, 10), (4.1e-5, 12)))
+    c2 = compress_ltm(scene, "linear", sketch_size="auto", rank_tol=tol)
+    sizes = [s["sketch_size"] for s in c2.info["sketches"]]
+    assert len(sizes) >= 2 and sizes[0] < k_true <= sizes[-1] and sizes == sorted(sizes)
+    assert abs(c2.rank - k_true) <= 1 and c2.info["rank_resolved"]

@@ -338,11 +338,12 @@ def compressed_problem(scene: forward.Scene, choice: ModelChoice, *, image: str,
         raise ProblemError(f"compression: unknown option(s) {unknown}; known: "
                            f"{list(COMPRESSION_OPTIONS)}")
     n_in, n_out = forward.model_shape(scene, choice.model)
-    from forward.compress import AUTO_FIRST_SKETCH
+    from forward.compress_auto import AUTO_FIRST_SKETCH
 
     first = options.get("sketch_size", "auto")
     est = compression_memory(scene, choice.model, AUTO_FIRST_SKETCH if first == "auto" else first,
-                             method=options.get("method", "single-pass"))
+                             method=options.get("method", "two-pass" if first == "auto"
+                                                else "single-pass"))
     mo = scene.monitor
     img = make_image(image, mo.rows, mo.cols, black_level=mo.black_level)
     x_true = forward.true_unknowns(scene, img, choice.model)

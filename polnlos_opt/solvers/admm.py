@@ -86,7 +86,9 @@ the last TV factorisations in this module and reuse them when the next TV run ha
 same Q and TV operator objects, as a weight search over ``reweighted`` copies of one problem
 has; ``info["factor_reused"]`` says so, and the reused run's time then excludes the
 factorisation, so benchmarks leave it off). ``adapt_every`` 0 switches the penalty
-adaptation off (the TV default).
+adaptation off (the TV default). single ("auto", True, False): float32 x-steps for the first
+phase of a wide (compressed) problem (``WideFactorSolver``; "auto": from SINGLE_MIN_N
+unknowns).
 """
 
 from __future__ import annotations
@@ -109,12 +111,17 @@ DEFAULTS = {"rho0": 1e-2, "alpha": 1.6, "factor": "lowrank", "rank_tol": 1e-13,
             "eps_abs": 1e-7, "eps_rel": 1e-7, "adapt_every": 10, "adapt_ratio": 2.0,
             "check_every": 10, "anderson": 5, "anderson_guard": 2.0, "blas_threads": 1,
             "x0": None, "tv_scale": "auto", "reuse_factor": False, "tv_factor": "auto",
-            "polish": True}
+            "polish": True, "single": "auto"}
 #: a residual-converged run is ``optimal`` only when the factor's share of its certified gap,
 #: z^T (Q - Q~) z / f(z), is within this factor of the tolerance; beyond it the iterates
 #: converged to the approximate Q~'s optimum (status ``failed``; measured: factor
 #: lowrank-panels at 64 x 64 stopped by residuals at certified gap 4.8e-2)
 RESIDUAL_GAP_SLACK = 100.0
+#: a wide A from this many unknowns runs its first phase with float32 x-steps (``single``
+#: "auto"), until the certified gap is within SINGLE_UNTIL x the tolerance or stalls (it has
+#: not halved over five checks)
+SINGLE_MIN_N = 8000
+SINGLE_UNTIL = 1.0
 #: defaults of TV runs where they differ: over-relaxation 1.8 and no Anderson (measured on
 #: the thesis scene, linear model, noise 1e-3, TV weights 2e-5 / 8e-5 / 3e-4: Anderson costs
 #: ~0.4 ms per iteration for no fewer iterations); fixed penalties rho0 1e-3 and the TV
@@ -271,6 +278,10 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
         solver = WideFactorSolver if wide else DataFactorSolver
         gram = solver(*data_factor(sc, o["rank_tol"], AtA, panels=panels), sc.lam * sc.d ** 2)
         del AtA
+        # a wide (compressed) A: float32 x-steps until the certificate is near the tolerance
+        # or stalls, then float64 (WideFactorSolver; measured in admm's docstring)
+        gram.single = wide and (o["single"] is True or (o["single"] == "auto"
+                                                      and sc.n >= SINGLE_MIN_N))
     else:
         gram = make_gram_solver(sc.gram, o["factor"], o["rank_tol"])
     factor_seconds = time.perf_counter() - t0
@@ -287,7 +298,7 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
     status, k = "max_iter", 0
     r_prim = r_dual = gap = float("inf")
     counts = {"rho_changes": 0, "anderson_rejected": 0}
-    history = []
+    history, single_gaps, xt_check = [], [], None
     for k in range(1, options.max_iter + 1):
         xt = gram.solve(b2 + rho * (z - w), rho)
         v = alpha * xt + (1 - alpha) * z
@@ -326,7 +337,14 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
                     - float(y_hat @ zp))
             gap = cert / max(f_z, floor)
             trunc = approx / max(f_z, floor)
+        if check and getattr(gram, "single", False):
+            single_gaps.append(gap)
+            if gap <= SINGLE_UNTIL * options.tol or (len(single_gaps) > 5 and
+                                                      gap > 0.5 * single_gaps[-6]):
+                gram.release_single()  # near the tolerance, or the float32 floor: float64
+                counts["single_iterations"] = k
         if check:
+            xt_check = xt
             history.append((k, time.perf_counter() - t0, gap, r_prim, r_dual, rho))
             if options.verbose:
                 print(f"admm {k:6d} f {f_z:.12e} gap {gap:.2e} r_p {r_prim:.2e} "
@@ -334,7 +352,8 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
             if gap <= options.tol:
                 status = "optimal"
                 break
-            if (prim <= o["eps_abs"] + o["eps_rel"] * scale_p
+            if (not getattr(gram, "single", False)  # float32 steps: the certificate decides
+                    and prim <= o["eps_abs"] + o["eps_rel"] * scale_p
                     and dual <= o["eps_abs"] + o["eps_rel"] * scale_d):
                 # residuals converged: optimal unless the fixed point is another problem's,
                 # the factor's approximation z^T (Q - Q~) z alone above the tolerance
@@ -371,7 +390,9 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
     info = {"r_prim": r_prim, "r_dual": r_dual, "certified_gap": gap, "rho": rho, **counts,
             "factor": gram.kind, "rank": gram.rank, "factor_seconds": factor_seconds,
             "eps_abs": o["eps_abs"], "eps_rel": o["eps_rel"], "gap_tol": options.tol,
-            "anderson": int(o["anderson"]), "history": history}
+            "anderson": int(o["anderson"]), "history": history,
+            #: the point of the certificate's dual bound (problem units): x~ of the last check
+            "dual_point": problem.from_scaled(xt_check) if xt_check is not None else None}
     return Result(backend=NAME, x=problem.from_scaled(z_out), status=status, iterations=k,
                   build_seconds=build_seconds, solve_seconds=solve_seconds,
                   trace=tracer.finish(problem),

@@ -286,10 +286,48 @@ class WideFactorSolver(DataFactorSolver):
     exact, r = k, Q~ = Q): :meth:`exact_pair` gives Q z and Q x~ from one two-column product
     each way with F (F is read twice per check instead of four times: the products are
     memory-bound), and the certificate's dual point y^ = 2b - 2 Q x~ is recomputed from x~
-    exactly. (A float32 copy of F for the x-step was tried: the Woodbury step cancels
-    ~||F||^2 / h, so its 1e-7 rounding grew to 1e-3 and admm stalled at 16 x 16.)"""
+    exactly. With ``single`` True the x-step runs on a float32 copy of F (half the memory
+    traffic of its two memory-bound products) without losing the solve's accuracy: the
+    Woodbury step cancels ~||F||^2 / h, so float32 rounding of the solve itself is amplified
+    ~1 / rho (measured at 32 x 32: admm's certified gap grew from 3.6 to 75 in 600 float32
+    iterations), but the map v -> x is linear, so x = x_prev + solve32(v - v_prev) rounds
+    only the increment, which shrinks as admm converges; every ``REFRESH`` steps (and at a
+    new rho) x is solved afresh in float64, so the increments' rounding cannot accumulate."""
 
     kind = "lowrank-wide"
+    single = False
+    REFRESH = 10  #: float64 solves every this many x-steps while ``single``
+
+    def solve(self, v, rho):
+        """(2 Q~ + rho I)^-1 v; float32 increments while :attr:`single` (class docstring)."""
+        if not self.single:
+            return super().solve(v, rho)
+        fresh = rho != self._rho or getattr(self, "_last", None) is None \
+            or self._steps % self.REFRESH == 0
+        self._steps = getattr(self, "_steps", 0) + 1
+        if fresh:
+            x = super().solve(v, rho)
+        else:
+            v_prev, x_prev = self._last
+            x = x_prev + self._solve32(v - v_prev)
+        self._last = (v.copy(), x)
+        return x
+
+    def _solve32(self, v):
+        if getattr(self, "_Fp32", None) is None:
+            self._Fp32 = np.asarray(self.Fp, np.float32)
+        vp = v[self.perm]
+        t = (self._Fp32.T @ (vp / self._h).astype(np.float32)).astype(np.float64)
+        corr = self._Fp32 @ blas.dsymv(1.0, self._Cinv, t, lower=0).astype(np.float32)
+        xp = (vp - corr.astype(np.float64)) / self._h
+        x = np.empty_like(xp)
+        x[self.perm] = xp
+        return x
+
+    def release_single(self) -> None:
+        """Back to float64 x-steps; the float32 copy is freed."""
+        self.single = False
+        self._Fp32 = self._last = None
 
     def exact_pair(self, z, xt) -> tuple[np.ndarray, np.ndarray]:
         """(Q z, Q x~) in float64 (Q = F F^T + lam diag(d^2) exactly for a wide A), from one
