@@ -124,10 +124,10 @@ SINGLE_MIN_N = 8000
 SINGLE_UNTIL = 1.0
 #: defaults of TV runs where they differ: over-relaxation 1.8 and no Anderson (measured on
 #: the thesis scene, linear model, noise 1e-3, TV weights 2e-5 / 8e-5 / 3e-4: Anderson costs
-#: ~0.4 ms per iteration for no fewer iterations); fixed penalties rho0 1e-3 and the TV
-#: block's from the TV weight (``tv_scale`` "auto"), no residual balancing (measured against
-#: it in :mod:`.admm_tv`'s docstring: 1000x closer to the optimum after 1000 iterations)
-TV_DEFAULTS = {"alpha": 1.8, "adapt_every": 0, "anderson": 0, "rho0": 1e-3}
+#: ~0.4 ms per iteration for no fewer iterations); fixed penalties from the TV weight
+#: (``rho0`` and ``tv_scale`` "auto"), no residual balancing (measured against it in
+#: :mod:`.admm_tv`'s docstring: 1000x closer to the optimum after 1000 iterations)
+TV_DEFAULTS = {"alpha": 1.8, "adapt_every": 0, "anderson": 0, "rho0": "auto"}
 #: TV x-step factorisations (:mod:`.admm_tv`); "auto": dense up to admm_tv.DENSE_MAX_N
 TV_FACTORS = ("auto", "dense", "split", "spectral")
 
@@ -204,9 +204,12 @@ def _options(options: SolverOptions, tv: bool = False) -> dict:
         raise ValueError(f"tv_factor: must be one of {TV_FACTORS}, got {o['tv_factor']!r}")
     if not (0 < o["alpha"] < 2):
         raise ValueError(f"alpha: must be in (0, 2), got {o['alpha']}")
-    for key in ("rho0", "rank_tol", "anderson_guard"):
+    for key in ("rank_tol", "anderson_guard"):
         if not (o[key] > 0):
             raise ValueError(f"{key}: must be > 0, got {o[key]}")
+    if not (o["rho0"] == "auto" and tv) and not (isinstance(o["rho0"], (int, float))
+                                                and o["rho0"] > 0):
+        raise ValueError(f"rho0: must be > 0{' or auto' if tv else ''}, got {o['rho0']!r}")
     if o["tv_scale"] != "auto" and not (isinstance(o["tv_scale"], (int, float))
                                         and o["tv_scale"] > 0):
         raise ValueError(f"tv_scale: must be 'auto' or > 0, got {o['tv_scale']!r}")

@@ -9,16 +9,17 @@ as E u = (z1, z2), E = [I; beta op], z1 in K, the TV term on z2 (weight tv_hat /
     v1 = alpha x~ + (1 - alpha) z1,  v2 = alpha beta op x~ + (1 - alpha) z2
     z1 = P_K(v1 + w1),  z2 = shrink(v2 + w2, tv_hat / (beta rho)),  w += v - z
 
-Penalties: the K block's rho and the TV block's rho beta^2 are fixed (``rho0``, default 1e-3
-for TV; ``tv_scale`` beta, default "auto": 0.5 (tv_hat / 1e-5)^0.3 rounded to a power of 2
-in [1/16, 4], so the TV block's penalty follows the TV weight) and ``adapt_every`` 0 (no
-residual balancing: a new rho costs a new factorisation). Measured on the default
-benchmark's glossy-close-tv problems and the 30 x 30 glossy-close at TV weights 1e-7..1e-4
-(relative objective above the certified optimum after 300 / 1000 iterations): the former
-defaults (rho0 1e-2, beta 4, residual balancing every 50) 1.2e-2 / 2.3e-3 (linear, bl 0.07,
-weight 1e-5: balancing settled at rho 6e-5); rho 1e-3, beta 0.5: 2.5e-6 / optimal; at weight
-1e-6 beta 0.25 (1e-3 / 0.25: 9.4e-6 / optimal, against 3.7e-5 / 1.2e-7 for beta 0.5); at
-1e-4 beta 1 (7.2e-6 / 1.1e-8).
+Penalties: the K block's rho and the TV block's rho beta^2 are fixed, from the TV weight
+(``rho0`` "auto" for TV: :func:`rho_auto`, 1e-3 (tv_hat / 1e-5)^0.25; ``tv_scale`` "auto":
+:func:`tv_scale_auto`, beta = 0.5 (tv_hat / 1e-5)^0.11; both on coarse grids so a weight
+search reuses factorisations), and ``adapt_every`` 0 (no residual balancing: a new rho
+costs a new factorisation). Measured on the default benchmark's glossy-close-tv linear
+problem at black level 0.07 reweighted over 1e-7..1e-4 (relative objective above the
+certified optimum after 300 / 1000 iterations): the former defaults (rho0 1e-2, beta 4,
+residual balancing every 50) 1.2e-2 / 2.3e-3 at weight 1e-5 (balancing settled at rho 6e-5);
+rho 1e-3, beta 0.5: 2.5e-6 / optimal there, but at 1e-7 1.6e-3 / 2.1e-4 (rho 3e-4, beta 0.5:
+3.0e-3 / 8.4e-6) and at 1e-4 5.7e-5 / 6.6e-6 (3e-3, 0.5: 7.7e-6 / 3.9e-8); iterations to a
+certified 1e-4 at 1e-7: rho 1e-3 with beta 0.125 3080, the fitted rule (3.2e-4, 0.30) 620.
 
 Linear algebra (``tv_factor``): ``"dense"`` (default up to ``DENSE_MAX_N`` unknowns,
 :class:`TVDenseSolver`) inverts 2Q + rho H once (Cholesky, then its inverse: n^3 flops, and
@@ -208,11 +209,21 @@ class TVDenseSolver:
 
 
 def tv_scale_auto(tv_hat: float) -> float:
-    """beta of ``tv_scale="auto"``: 0.5 (tv_hat / 1e-5)^0.3 as a power of 2 in [1/16, 4]."""
+    """beta of ``tv_scale="auto"``: 0.5 (tv_hat / 1e-5)^0.11, on a grid of 2^(1/2) steps in
+    [1/8, 2] (module docstring; the grid lets a weight search reuse factorisations)."""
     if not tv_hat > 0:
         return 0.5
-    e = round(np.log2(0.5 * (tv_hat / 1e-5) ** 0.3))
-    return float(2.0 ** min(max(e, -4), 2))
+    e = round(2.0 * np.log2(0.5 * (tv_hat / 1e-5) ** 0.11))
+    return float(2.0 ** (min(max(e, -6), 2) / 2.0))
+
+
+def rho_auto(tv_hat: float) -> float:
+    """rho of ``rho0="auto"`` on TV problems: 1e-3 (tv_hat / 1e-5)^0.25, on a grid of
+    quarter decades in [1e-4, 1e-2] (module docstring)."""
+    if not tv_hat > 0:
+        return 1e-3
+    e = round(4.0 * (np.log10(1e-3) + 0.25 * np.log10(tv_hat / 1e-5)))
+    return float(10.0 ** (min(max(e, -16), -8) / 4.0))
 
 
 def _tv_gram_solver(sc, op, opT, beta: float, rho: float, o: dict):
@@ -267,7 +278,8 @@ def solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> 
     tracer.start()
     t0 = tracer.t0
     deadline = t0 + options.time_limit
-    rho, alpha = float(o["rho0"]), float(o["alpha"])
+    rho = rho_auto(tv) if o["rho0"] == "auto" else float(o["rho0"])
+    alpha = float(o["alpha"])
     gram, reused = _tv_gram_solver(sc, op, opT, beta, rho, o)
     factor_seconds = time.perf_counter() - t0
 

@@ -18,8 +18,8 @@ iteration is
 Lemma 2). T is fixed, so 2 Q + T^-1 is inverted once (Cholesky and its inverse, n^3 flops;
 an iteration is one dsymv over n^2 / 2 entries, the sparse TV products and the projections;
 cached across a weight search's reweighted copies with ``reuse_factor``, as admm's).
-``scale`` s (default 1e3, the reciprocal of admm's TV penalty rho0) and ``tv_scale`` beta
-balance the blocks; "auto" (default) is 2 beta_admm^2 (:func:`.admm_tv.tv_scale_auto`: here
+``scale`` s (default "auto": 1 / :func:`.admm_tv.rho_auto`, the reciprocal of admm's TV
+penalty) and ``tv_scale`` beta balance the blocks; "auto" (default) is 2 beta_admm^2 (:func:`.admm_tv.tv_scale_auto`: here
 the TV dual's step is beta / (2 s) where admm's penalty is rho beta_admm^2). Measured on the
 default benchmark's glossy-close-tv linear problems (iterations to a certified 1e-7, loaded
 machine): bl 0.07 at TV weight 1e-5: scale 1e3 410, 3e2 890, 3e3 930; bl 0 at 1e-6: beta 0.5
@@ -50,12 +50,12 @@ from forward.memory import require_memory
 from ..problem.regularisers import group_norms, project_groups
 from ..problem.verdict import GAP_FLOOR
 from .admm import _start, projector, support_function
-from .admm_tv import tv_scale_auto
+from .admm_tv import rho_auto, tv_scale_auto
 from .base import Result, SolverOptions, Tracer
 from .tv_polish import POLISH_MAX_N, Finisher
 
 NAME = "pdhg"
-DEFAULTS = {"x0": None, "scale": 1e3, "tv_scale": "auto", "relax": 1.8, "check_every": 10,
+DEFAULTS = {"x0": None, "scale": "auto", "tv_scale": "auto", "relax": 1.8, "check_every": 10,
             "polish": True, "reuse_factor": False, "blas_threads": 1}
 #: factorisations kept for runs with ``reuse_factor``, newest last
 _CACHE: list = []
@@ -73,8 +73,8 @@ def _options(options: SolverOptions) -> dict:
     if unknown:
         raise ValueError(f"extra: unknown pdhg options {sorted(unknown)}; known {sorted(DEFAULTS)}")
     o = {**DEFAULTS, **options.extra}
-    if not (isinstance(o["scale"], (int, float)) and o["scale"] > 0):
-        raise ValueError(f"scale: must be > 0, got {o['scale']!r}")
+    if o["scale"] != "auto" and not (isinstance(o["scale"], (int, float)) and o["scale"] > 0):
+        raise ValueError(f"scale: must be 'auto' or > 0, got {o['scale']!r}")
     if o["tv_scale"] != "auto" and not (isinstance(o["tv_scale"], (int, float))
                                         and o["tv_scale"] > 0):
         raise ValueError(f"tv_scale: must be 'auto' or > 0, got {o['tv_scale']!r}")
@@ -166,7 +166,8 @@ def _solve(problem, options, o, build_seconds) -> Result:
     op = _tv_operator(sc)
     opT = sp.csr_matrix(op.T)
     beta = 2.0 * tv_scale_auto(tv) ** 2 if o["tv_scale"] == "auto" else float(o["tv_scale"])
-    s, relax = float(o["scale"]), float(o["relax"])
+    s = 1.0 / rho_auto(tv) if o["scale"] == "auto" else float(o["scale"])
+    relax = float(o["relax"])
     tracer = Tracer(options.trace)
     tracer.start()
     t0 = tracer.t0

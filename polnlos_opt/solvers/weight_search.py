@@ -9,8 +9,16 @@ the image moves far less than between grid weights), each solve capped at ``max_
 iterations (:data:`SEARCH_MAX_ITER`), so the rule's curve does not depend on the machine's
 load, and at ``time_limit`` seconds only as a guard against a hang
 (:data:`SEARCH_WALL_GUARD`); its last iterate is used also when a solve stops at a limit (the
-statuses are recorded and printed: a curve from capped solves is inexact). For TV problems admm keeps its factorisation between weights (``reuse_factor``:
-only the TV weight changes) and starts from the solution of the nearest weight solved so far.
+statuses are recorded and printed: a curve from capped solves is inexact).
+
+What the solves share (the rule must cost a small multiple of one solve): the reweighted
+copies share the base problem's data and, for TV, its quadratic form Q (formed once, before
+the first copy is made, by :func:`regularised_problem`); admm (and pdhg) keep their TV
+x-step factorisations between weights (``reuse_factor``: only the TV weight changes, and the
+x-step's matrix does not depend on it for one penalty pair); a Tikhonov search shares admm's
+factor of A^T A between the copies (only lam's diagonal changes, which admm's Woodbury step
+takes per weight); and every solve starts from the solution of the nearest weight solved so
+far (the grid is walked from the largest weight down).
 """
 
 from __future__ import annotations
@@ -36,17 +44,31 @@ class WeightSearch:
         self.kind, self.backend = kind, backend
         self.tol, self.time_limit, self.max_iter = tol, time_limit, max_iter
         self.memo = {}  #: relative weight -> (x, status, seconds, iterations)
+        self._factors, self._A, self._a_norm = None, None, None
 
     def weight_of(self, p) -> float:
         key = "lam_relative" if self.kind == "lam" else "tv_relative"
         return float(f"{p.meta[key]:.6g}")
 
+    def _share(self, p) -> None:
+        """Give ``p`` the factor of A^T A admm computed for an earlier copy (same A and
+        scaling: only the weights differ) so it is factorised once per search."""
+        sc = p.scaled
+        if self._factors is None:
+            self._factors = sc.__dict__.setdefault("_admm_data_factor", {})
+        elif sc.A is self._A or (sc.A.shape == self._A.shape and p.a_norm == self._a_norm):
+            sc.__dict__.setdefault("_admm_data_factor", self._factors)
+        self._A, self._a_norm = sc.A, p.a_norm
+
     def __call__(self, p) -> np.ndarray:
         w = self.weight_of(p)
         if w not in self.memo:
             extra = {}
-            if self.backend == "admm" and p.has_tv:
-                extra["reuse_factor"] = True
+            if self.backend in ("admm", "pdhg"):
+                if p.has_tv:
+                    extra["reuse_factor"] = True
+                elif self.backend == "admm":
+                    self._share(p)
                 finite = [v for v in self.memo if np.all(np.isfinite(self.memo[v][0]))]
                 if finite:
                     near = min(finite, key=lambda v: abs(np.log(max(v, 1e-300) / max(w, 1e-300))))
@@ -86,6 +108,8 @@ def regularised_problem(build, name: str, weight, *, lam: float | None = None, g
     spec = grid if grid is not None else DEFAULT_GRIDS[reg.kind]
     hi = spec[1] if isinstance(spec, tuple) else max(spec)
     base = build(**problem_arguments(name, float(hi), lam=lam))
+    if reg.kind == "tv_weight" and backend in ("admm", "pdhg") and not base.compressed:
+        _ = base.scaled.gram  # formed once: every TV reweighting shares it
     search = WeightSearch(reg.kind, backend=backend, time_limit=time_limit, tol=tol,
                           max_iter=max_iter)
     outcome = choose_weight(base, reg.kind, weight, search, spec, statuses=search.statuses)
