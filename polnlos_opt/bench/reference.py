@@ -61,7 +61,7 @@ FIRST_ROUND_ITER = 5000  #: admm's first round after Clarabel (then polish; then
 
 def certified_reference(problem, *, time_limit: float | None = None, clarabel_x=None,
                         clarabel_seconds: float = 0.0, target: float = CERTIFIED_TARGET,
-                        clarabel_tv_dual=None) -> dict:
+                        clarabel_tv_dual=None, known=()) -> dict:
     """The reference of ``problem``: {x, objective, bound, certified_gap, source, status,
     seconds, time_limit, candidates}. ``time_limit`` is its budget, s (None:
     :func:`reference_time_limit` of the problem's shape). ``clarabel_x`` is Clarabel's answer
@@ -69,8 +69,14 @@ def certified_reference(problem, *, time_limit: float | None = None, clarabel_x=
     here if n <= CLARABEL_MAX_N. Stops once the certified gap is <= ``target``. ``status`` is
     "optimal" when the certified gap is within the loosest tier. TV problems: each candidate's
     certificate also tries its backend's TV dual (``clarabel_tv_dual`` for a given
-    ``clarabel_x``)."""
+    ``clarabel_x``). ``known``: points the caller already has (dicts with ``source``,
+    ``x`` and optionally ``tv_dual``, ``dual_point``, ``seconds``; e.g. the answer being
+    judged), certified first (:func:`~polnlos_opt.problem.certificate.certify`, and at a
+    given dual point :func:`~polnlos_opt.problem.certificate.certify_at`): when one is
+    within ``target`` nothing else runs (a TV answer certified to a tenth of the tier needs no
+    Clarabel solve, minutes at 2,700 unknowns)."""
     from .. import backends
+    from ..problem.certificate import certify_at
 
     if time_limit is None:
         time_limit = reference_time_limit(problem.m, problem.n)
@@ -88,7 +94,17 @@ def certified_reference(problem, *, time_limit: float | None = None, clarabel_x=
         candidates.append({"source": source, "x": np.asarray(x, float), "cert": cert,
                            "seconds": seconds})
 
-    if clarabel_x is None and problem.n <= CLARABEL_MAX_N:
+    for cand in known:
+        x, v, before = cand.get("x"), cand.get("dual_point"), len(candidates)
+        add(cand.get("source", "known point"), x, cand.get("seconds", 0.0), cand.get("tv_dual"))
+        if len(candidates) > before and v is not None and np.shape(v) == np.shape(x) \
+                and np.all(np.isfinite(v)):
+            cert = certify_at(problem, x, v, cand.get("tv_dual"))
+            if cert.certified_gap < candidates[-1]["cert"].certified_gap:
+                candidates[-1]["cert"] = cert
+    if candidates and min(c["cert"].certified_gap for c in candidates) <= target:
+        clarabel_x = None  # a known point is certified: nothing else runs
+    elif clarabel_x is None and problem.n <= CLARABEL_MAX_N:
         res = backends.run(problem, "clarabel", backends.SolverOptions(
             tol=1e-10, time_limit=max(1.0, 0.5 * time_limit)))
         clarabel_seconds = res.solve_seconds + res.build_seconds

@@ -166,8 +166,12 @@ def cmd_solve(args) -> int:
         from ..bench.reference import reference_time_limit
 
         args.time_limit = reference_time_limit(p.m, p.n)
+    extra = {}
+    if outcome is not None and args.backend in ("admm", "pdhg") \
+            and np.all(np.isfinite(outcome.x)):  # start where the weight rule's search ended
+        extra = {"x0": outcome.x, **({"reuse_factor": True} if p.has_tv else {})}
     opts = solvers.SolverOptions(tol=args.tol, max_iter=args.max_iter, time_limit=args.time_limit,
-                                 formulation=formulation)
+                                 formulation=formulation, extra=extra)
     res = solvers.run(p, args.backend, opts)
     reference = None
     if args.reference:
@@ -176,11 +180,15 @@ def cmd_solve(args) -> int:
         from ..problem.verdict import TIERS
 
         clar_x = res.x if args.backend == "clarabel" else None
+        # the answer is a known point: certified to a tenth of the tier, it is the reference
+        known = [] if clar_x is not None else [{
+            "source": f"{args.backend} (the answer)", "x": res.x, "seconds": res.solve_seconds,
+            "tv_dual": res.info.get("tv_dual"), "dual_point": res.info.get("dual_point")}]
         reference = certified_reference(p, time_limit=args.reference_time_limit,
                                         clarabel_x=clar_x, clarabel_seconds=res.solve_seconds,
                                         target=TIERS[args.tier] / 10,
                                         clarabel_tv_dual=res.info.get("tv_dual")
-                                        if clar_x is not None else None)
+                                        if clar_x is not None else None, known=known)
         reference.pop("x", None)
     verdict = solve_verdict(p, res, args.tier, reference=reference)
     finite = np.all(np.isfinite(res.x))

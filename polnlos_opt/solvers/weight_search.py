@@ -114,6 +114,8 @@ def regularised_problem(build, name: str, weight, *, lam: float | None = None, g
                           max_iter=max_iter)
     outcome = choose_weight(base, reg.kind, weight, search, spec, statuses=search.statuses)
     p = reweighted(base, reg.kind, outcome.weight)
+    if reg.kind == "lam" and backend == "admm":
+        search._share(p)  # the final solve reuses the search's factor of A^T A
     p.meta.update(regulariser=name, weight_rule=weight, weight_relative=outcome.weight,
                   weight_rule_seconds=outcome.seconds, weight_rule_curve=outcome.summary())
     return p, outcome
