@@ -119,14 +119,22 @@ def _save(fig, figdir: Path, stem: str) -> str:
     return f"{stem}.png"
 
 
+def _log_label(v, _):
+    """A log axis's plain-text tick label (module-level: figures are pickled)."""
+    e = math.floor(math.log10(v)) if v > 0 else 0
+    return f"{v:g}" if -3 <= e <= 3 else f"{v:.0e}".replace("e+0", "e").replace("e-0", "e-")
+
+
+def _plain_label(v, _):
+    return f"{v:g}"
+
+
 def _log_axes(ax, x=True, y=True) -> None:
     """Log scales with a few plain-text labels (mathtext tick labels are slow to draw):
     decades, or 1-2-5 steps when the data span less than two decades. Call after plotting."""
     from matplotlib.ticker import FuncFormatter, LogLocator, NullLocator
 
-    def label(v, _):
-        e = math.floor(math.log10(v)) if v > 0 else 0
-        return f"{v:g}" if -3 <= e <= 3 else f"{v:.0e}".replace("e+0", "e").replace("e-0", "e-")
+    label = _log_label
 
     for on, axis, setter, lim in ((x, ax.xaxis, ax.set_xscale, ax.get_xlim),
                                   (y, ax.yaxis, ax.set_yscale, ax.get_ylim)):
@@ -237,17 +245,24 @@ def chart_convergence(res, tr, scenario: str, styles, figdir: Path, stem: str) -
                         lw=0.8, alpha=0.6, marker=mk, mfc="none")
             else:
                 ax.text(0.5, 0.5, r["status"], transform=ax.transAxes, ha="center", fontsize=8)
-        _log_axes(ax)
         ax.set_title(b, fontsize=9)
-        ax.set_xlabel("time (s, log)", fontsize=8)
-        ax.set_ylabel("gap (solid), violation (dashed)", fontsize=7)
         ax.tick_params(labelsize=7)
         ax.grid(True, alpha=0.3)
+    _log_axes(axes.flat[0])  # shared axes: one set of locators serves every panel
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s, log)", fontsize=8)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("gap (solid),\nviolation (dashed)", fontsize=7)
+    for ax in axes.flat:
+        ax.label_outer()  # tick labels on the outer panels only (the axes are shared)
     for ax in list(axes.flat)[len(backends):]:
         ax.axis("off")
     fig.suptitle(f"convergence: relative gap (solid), max violation (dashed) vs time (s)\n{scenario}",
                  fontsize=9)
-    fig.tight_layout()
+    # fixed margins instead of tight_layout (which measured 36 of the report's 222 s under
+    # the profiler: it lays out every tick label of every panel twice)
+    fig.subplots_adjust(left=0.08, right=0.99, bottom=0.5 / (2.6 * rows) + 0.04,
+                        top=1 - 0.8 / (2.6 * rows) - 0.02, wspace=0.08, hspace=0.35)
     return _save(fig, figdir, stem)
 
 
@@ -272,7 +287,7 @@ def chart_profile(res, styles, figdir: Path, stem: str) -> tuple[str, str]:
                 markevery=st["markevery"], ms=5, lw=1.4,
                 label=b + (f" (= {same_as[b]})" if b in same_as else ""))
     ax.set_xscale("log", base=2)
-    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.xaxis.set_major_formatter(FuncFormatter(_plain_label))
     ax.set_ylim(-0.02, 1.02)
     ax.set_xlabel("tau: time / fastest successful time on the instance (log2)")
     ax.set_ylabel("fraction of instances solved")
