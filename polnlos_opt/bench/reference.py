@@ -56,7 +56,12 @@ def reference_time_limit(m: int, n: int) -> float:
     return max(REFERENCE_MIN_SECONDS, (2.0 * m * n * n + float(n) ** 3) / BUDGET_FLOPS_PER_SECOND)
 
 
-FIRST_ROUND_ITER = 5000  #: admm's first round after Clarabel (then polish; then the full box)
+#: admm's first round after Clarabel (then polish; then the full box): the polish needs its
+#: exactly projected active set, not its last digits. Measured on the default benchmark's
+#: glossy-close-tv linear data as a Tikhonov problem (n = 1200, lam 1e-5): 5000 iterations
+#: (18.4 s) left admm's certified gap at 1.0e-6, 500 (2.3 s) at 9.5e-7, and the polish after
+#: either reached 1.4e-12 (reference 22.8 s -> 6.7 s)
+FIRST_ROUND_ITER = 500
 
 
 def certified_reference(problem, *, time_limit: float | None = None, clarabel_x=None,
