@@ -279,7 +279,8 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
             and isinstance(sc.A, np.ndarray)
         wide = isinstance(sc.A, np.ndarray) and sc.A.shape[0] < sc.A.shape[1]
         solver = WideFactorSolver if wide else DataFactorSolver
-        gram = solver(*data_factor(sc, o["rank_tol"], AtA, panels=panels), sc.lam * sc.d ** 2)
+        gram = solver(*data_factor(sc, o["rank_tol"], AtA, panels=panels), sc.lam * sc.d ** 2,
+                      cache=sc.__dict__.get("_admm_data_factor"))
         del AtA
         # a wide (compressed) A: float32 x-steps until the certificate is near the tolerance
         # or stalls, then float64 (WideFactorSolver; measured in admm's docstring)

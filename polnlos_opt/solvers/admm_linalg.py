@@ -211,7 +211,8 @@ class DataFactorSolver:
     MAX_GROUPS = 4
     BLOCK = 1024  #: rows of F per dsyrk update
 
-    def __init__(self, Fp: np.ndarray, perm: np.ndarray, diag: np.ndarray):
+    def __init__(self, Fp: np.ndarray, perm: np.ndarray, diag: np.ndarray,
+                 cache: dict | None = None):
         self.Fp, self.perm = Fp, perm
         self.FpT = Fp.T
         self.diag = np.asarray(diag, float)[perm]  #: lam d^2 in the factor's row order
@@ -224,7 +225,12 @@ class DataFactorSolver:
         require_memory(8.0 * n_mats * r * r, f"admm's {n_mats} {r} x {r} matrices of its "
                        f"rank-{r} factor of A^T A", "problem",
                        hint="use factor 'chol' or a smaller grid")
-        if values.size <= self.MAX_GROUPS and r:
+        # the Grams depend on F and the row groups, not on lam: ``cache`` (admm's data-factor
+        # cache, shared by a weight search's reweightings) keeps them for the next weight
+        key = ("grams", id(Fp), groups.tobytes())
+        if cache is not None and key in cache and values.size <= self.MAX_GROUPS:
+            self.grams = cache[key]
+        elif values.size <= self.MAX_GROUPS and r:
             self.grams = [np.zeros((r, r), order="F") for _ in values]
             for i0 in range(0, Fp.shape[0], self.BLOCK):
                 block, g = Fp[i0:i0 + self.BLOCK], groups[i0:i0 + self.BLOCK]
@@ -233,6 +239,8 @@ class DataFactorSolver:
                     if rows.shape[0]:  # G += rows^T rows, upper triangle, in place
                         blas.dsyrk(1.0, rows.T, beta=1.0, c=G, trans=0, lower=0,
                                    overwrite_c=1)
+            if cache is not None:
+                cache[key] = self.grams
         self._C = np.empty((r, r), order="F")
         self._rho = None
 

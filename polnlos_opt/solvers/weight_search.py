@@ -45,6 +45,7 @@ class WeightSearch:
         self.tol, self.time_limit, self.max_iter = tol, time_limit, max_iter
         self.memo = {}  #: relative weight -> (x, status, seconds, iterations)
         self._factors, self._A, self._a_norm = None, None, None
+        self._rho = {}  #: relative weight -> admm's final penalty (a Tikhonov warm start)
 
     def weight_of(self, p) -> float:
         key = "lam_relative" if self.kind == "lam" else "tv_relative"
@@ -73,6 +74,9 @@ class WeightSearch:
                 if finite:
                     near = min(finite, key=lambda v: abs(np.log(max(v, 1e-300) / max(w, 1e-300))))
                     extra["x0"] = self.memo[near][0]
+                    if not p.has_tv and self.backend == "admm" and near in self._rho:
+                        extra["rho0"] = self._rho[near]  # its penalty too: each change of rho
+                        # costs admm a new r x r factorisation
             opts = SolverOptions(tol=self.tol, time_limit=self.time_limit, max_iter=self.max_iter,
                                  trace=False, extra=extra)
             res = run(p, self.backend, opts)
@@ -80,6 +84,8 @@ class WeightSearch:
                 raise ValueError(f"weight rule: the {self.backend} search solve at weight {w:g} "
                                  f"returned no answer ({res.status}: {res.message})")
             self.memo[w] = (res.x, res.status, res.solve_seconds, res.iterations)
+            if isinstance(res.info.get("rho"), float) and res.info["rho"] > 0:
+                self._rho[w] = res.info["rho"]
         return self.memo[w][0]
 
     def statuses(self) -> list:
