@@ -42,7 +42,7 @@ from polnlos_opt.bench.worker import solve as solve_in_process
 from polnlos_opt.problem.verdict import TIERS, relative_gap_value
 
 MID = TIERS["mid"]
-BACKENDS = ("clarabel", "admm", "pdhg")
+BACKENDS = ("clarabel", "admm", "pdhg", "fista")
 
 
 def benchmark_tv_problems(work: Path) -> dict:

@@ -21,7 +21,7 @@ from polnlos_opt.problem.weights import (CurvePoint, discrepancy_weight, lcurve_
                                          quasi_optimal_weight, reweighted, weight_curve)
 from polnlos_opt.solvers import SolverOptions
 
-TV_BACKENDS = ("admm", "clarabel", "ipopt", "pdhg")
+TV_BACKENDS = ("admm", "clarabel", "ipopt", "pdhg", "fista")
 
 
 def _tv_problem(seed=0, tv_weight=0.05, comps=(0,), shape=(3, 4), c=3) -> Problem:

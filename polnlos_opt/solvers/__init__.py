@@ -28,6 +28,7 @@ BACKENDS = {
     "nlopt": "polnlos_opt.solvers.nlopt_solver",
     "cvxpy": "polnlos_opt.solvers.cvxpy_solver",
     "pdhg": "polnlos_opt.solvers.pdhg_tv",
+    "fista": "polnlos_opt.solvers.fista_tv",
 }
 
 #: backend name -> its named formulations, the default (its best measured one,
@@ -46,6 +47,7 @@ FORMULATIONS = {
     "clarabel": ("quadratic-soc",),
     "cvxpy": ("reduced-clarabel", "natural-clarabel", "reduced-scs", "natural-scs"),
     "pdhg": ("diag-precond",),
+    "fista": ("dual-tv-prox",),
 }
 STANDARD = "standard"  #: the formulation name of a backend without named alternatives
 

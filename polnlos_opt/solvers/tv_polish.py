@@ -59,7 +59,7 @@ def certified_gap(sc, u: np.ndarray, p: np.ndarray | None, *,
     entry), for the checks inside a run."""
     if p is None or not np.all(np.isfinite(p)):
         return float("inf"), sc.objective(u)
-    if exact or "gram" not in sc.__dict__:
+    if exact or "gram" not in sc.__dict__ or not sc.has_tv:
         gap, f = dual_gap(sc, u, p)
     else:
         gap, f = _dual_gap_q(sc, u, project_groups(np.asarray(p, float), sc.tv_weight))
