@@ -158,6 +158,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="a 4 x 4 TV problem (smoke run)")
     ap.add_argument("--out", default=str(RESULTS))
     ap.add_argument("--backends", default=",".join(BACKENDS))
+    ap.add_argument("--full-backends", default="clarabel,admm,pdhg",
+                    help="backends on the full 30 x 30 problem (fista needs minutes there)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--time-limit", type=float, default=60.0, help="per run, s")
     ap.add_argument("--full-weight", type=float, default=1e-5)
@@ -183,9 +185,10 @@ def main(argv=None) -> int:
                                    args.time_limit, isolate=True)
                     rows += r
             if not args.no_full:
+                full_names = [b for b in args.full_backends.split(",") if b]
                 r, _ = measure(f"glossy-close 30x30 w={args.full_weight:g}",
-                               full_problem(args.full_weight), work, names, args.repeat,
-                               args.full_time_limit, isolate=True)
+                               full_problem(args.full_weight), work, full_names,
+                               max(1, args.repeat - 1), args.full_time_limit, isolate=True)
                 rows += r
     table = summary(rows)
     end = os.getloadavg()
