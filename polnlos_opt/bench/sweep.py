@@ -374,7 +374,8 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
         again = rejudge.get(key, []) if f_ref is not None else []
         if again:
             progress.total += len(again)
-        for r in runs_of.get(key, []) + again:
+        # the longest runs (by time limit) first: a short run last leaves no core idle
+        for r in sorted(runs_of.get(key, []) + again, key=lambda r: -r.options["time_limit"]):
             if repeat == 1 and reuses_reference(r, full_ref):  # repeats are all timed afresh
                 ok = record_run(tbl, r, _reused(full_ref, f_ref), ref, info[key], bench, meta,
                                 threads)
@@ -406,7 +407,8 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
             # a regulariser's problems (their rules solve for long) prepare on their own
             groups.setdefault((problems[key].ltm_key, problems[key].regulariser),
                               []).append(problems[key])
-    for group in groups.values():
+    # the largest problems first: their references (minutes) and runs set the sweep's tail
+    for group in sorted(groups.values(), key=lambda g: -_problem_size(g[0])):
         submit(prepare_task(group, out, threads=max(1, (os.cpu_count() or 1) // executor.jobs),
                             rule_time_limit=bench.time_limit))
 
@@ -471,6 +473,17 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
             summary.report_error = str(e)
     summary.seconds = time.monotonic() - t_begin
     return summary
+
+
+def _problem_size(ps: ProblemSpec) -> float:
+    """m x n of a problem spec's LTM (0 when its scene does not resolve: it fails later)."""
+    from ..problem.memory import problem_shape
+
+    try:
+        m, n = problem_shape(ps.scene.resolve(ps.black_level), ps.model)
+    except (ValueError, OSError):  # a bad scene is reported by its prepare task, not here
+        return 0.0
+    return float(m) * float(n)
 
 
 def reference_record(task: dict, res: dict) -> ReferenceRecord:
