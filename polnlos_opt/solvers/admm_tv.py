@@ -66,13 +66,11 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.linalg import blas, lapack
 
-from forward.memory import require_memory
-
 from ..problem.regularisers import group_norms, project_groups, shrink_groups
 from ..problem.verdict import GAP_FLOOR
 from .admm import NAME, Anderson, _start, make_gram_solver, projector, support_function
 from .base import Result, SolverOptions, Tracer
-from .tv_polish import Finisher
+from .tv_run import Finisher, check_dense_memory, dense_inverse
 
 
 class TVSpectralSolver:
@@ -181,18 +179,12 @@ class TVDenseSolver:
 
     def __init__(self, Q: np.ndarray, B: sp.spmatrix, rho: float):
         n = Q.shape[0]
-        require_memory(8.0 * n * n, f"admm's dense {n} x {n} TV x-step inverse", "problem",
-                       hint="use tv_factor 'split'")
+        check_dense_memory(n, "admm")
         M = 2.0 * Q
         M[np.diag_indices_from(M)] += rho
         Bc = sp.coo_matrix(rho * B)
         np.add.at(M, (Bc.row, Bc.col), Bc.data)
-        U, info = lapack.dpotrf(M, lower=0, overwrite_a=1, clean=0)
-        if info != 0:
-            raise RuntimeError(f"dpotrf: 2Q + rho H not positive definite (info {info})")
-        self._inv, info = lapack.dpotri(U, lower=0, overwrite_c=1)
-        if info != 0:
-            raise RuntimeError(f"dpotri: info {info}")
+        self._inv = dense_inverse(M, "2Q + rho H")
         self.Q, self.rho, self.rank = Q, rho, n
         self.factorisations = 1
 
@@ -254,7 +246,7 @@ def _tv_gram_solver(sc, op, opT, beta: float, rho: float, o: dict):
 
 def solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> Result:
     sc = problem.scaled
-    Q, b, yty = sc.gram, sc.Aty, sc.yty
+    b, yty = sc.Aty, sc.yty
     n = sc.n
     K = sc.constraints
     project = projector(K)

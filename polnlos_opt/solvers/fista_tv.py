@@ -29,12 +29,12 @@ import time
 
 import numpy as np
 import scipy.sparse as sp
-from threadpoolctl import threadpool_limits
 
 from ..problem.regularisers import group_norms, project_groups
 from .admm import _start, projector
 from .base import Result, SolverOptions, Tracer
-from .tv_polish import POLISH_MAX_N, Finisher, certified_gap
+from .tv_polish import POLISH_MAX_N, certified_gap
+from .tv_run import Finisher, solve_with
 
 NAME = "fista"
 DEFAULTS = {"x0": None, "inner": 10, "restart": True, "polish": True, "blas_threads": 1,
@@ -61,13 +61,7 @@ def _options(options: SolverOptions) -> dict:
 
 
 def solve(problem, options: SolverOptions) -> Result:
-    o = _options(options)
-    t_build = time.perf_counter()
-    sc = problem.scaled
-    _ = (sc.gram, sc.Aty, sc.yty)
-    build_seconds = time.perf_counter() - t_build
-    with threadpool_limits(limits=o["blas_threads"], user_api="blas"):
-        return _solve(problem, options, o, build_seconds)
+    return solve_with(_solve, problem, options, _options(options))
 
 
 def _solve(problem, options, o, build_seconds) -> Result:

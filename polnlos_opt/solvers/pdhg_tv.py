@@ -42,17 +42,15 @@ import time
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.linalg import blas, lapack
-from threadpoolctl import threadpool_limits
-
-from forward.memory import require_memory
+from scipy.linalg import blas
 
 from ..problem.regularisers import group_norms, project_groups
 from ..problem.verdict import GAP_FLOOR
 from .admm import _start, projector, support_function
 from .admm_tv import rho_auto, tv_scale_auto
 from .base import Result, SolverOptions, Tracer
-from .tv_polish import POLISH_MAX_N, Finisher
+from .tv_polish import POLISH_MAX_N
+from .tv_run import Finisher, check_dense_memory, dense_inverse, solve_with
 
 NAME = "pdhg"
 DEFAULTS = {"x0": None, "scale": "auto", "tv_scale": "auto", "relax": 1.8, "check_every": 10,
@@ -99,16 +97,10 @@ class _Inverse:
     """(2 Q + diag(1 / T))^-1 as the upper triangle of its dense inverse (dsymv)."""
 
     def __init__(self, Q: np.ndarray, T: np.ndarray):
-        n = Q.shape[0]
-        require_memory(8.0 * n * n, f"pdhg's dense {n} x {n} x-step inverse", "problem")
+        check_dense_memory(Q.shape[0], "pdhg")
         M = 2.0 * Q
         M[np.diag_indices_from(M)] += 1.0 / T
-        U, info = lapack.dpotrf(M, lower=0, overwrite_a=1, clean=0)
-        if info != 0:
-            raise RuntimeError(f"dpotrf: 2Q + T^-1 not positive definite (info {info})")
-        self.inv, info = lapack.dpotri(U, lower=0, overwrite_c=1)
-        if info != 0:
-            raise RuntimeError(f"dpotri: info {info}")
+        self.inv = dense_inverse(M, "2Q + T^-1")
 
     def __call__(self, v):
         return blas.dsymv(1.0, self.inv, v, lower=0)
@@ -150,13 +142,7 @@ def _tv_operator(sc) -> sp.csr_matrix:
 
 
 def solve(problem, options: SolverOptions) -> Result:
-    o = _options(options)
-    t_build = time.perf_counter()
-    sc = problem.scaled
-    _ = (sc.gram, sc.Aty, sc.yty)
-    build_seconds = time.perf_counter() - t_build
-    with threadpool_limits(limits=o["blas_threads"], user_api="blas"):
-        return _solve(problem, options, o, build_seconds)
+    return solve_with(_solve, problem, options, _options(options))
 
 
 def _solve(problem, options, o, build_seconds) -> Result:

@@ -1,6 +1,7 @@
 """Active-set Newton polish of a total-variation answer, and its certificate.
 
-First-order TV methods (:mod:`.admm_tv`, :mod:`.pdhg_tv`, :mod:`.fista_tv`) find the
+First-order TV methods (:mod:`.admm_tv`, :mod:`.pdhg_tv`, :mod:`.fista_tv`; what they share
+to stop and answer is in :mod:`.tv_run`) find the
 structure of the solution quickly (which pixels sit on which face of their Stokes cone,
 which TV groups are flat) but its last digits slowly. Like OSQP's solution polishing, this
 module takes that structure and solves the problem restricted to it by Newton's method
@@ -41,41 +42,11 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-from ..problem.core import dual_gap, support_function
 from ..problem.regularisers import group_norms, project_groups
-from ..problem.verdict import GAP_FLOOR
+from .tv_certificate import _gradient, certified_gap, repair_dual
 
 #: largest n the polish factorises (one dense n x n Cholesky per round)
 POLISH_MAX_N = 6000
-
-
-def certified_gap(sc, u: np.ndarray, p: np.ndarray | None, *,
-                  exact: bool = True) -> tuple[float, float]:
-    """(certified relative gap, f_hat(u)) of a feasible u with the TV dual p (projected onto
-    the discs): :func:`polnlos_opt.problem.core.dual_gap` relative to max(f, GAP_FLOOR y^T y),
-    the certificate the verdict computes from a backend's ``tv_dual``; inf for no p.
-    ``exact`` False: the same bound with the gradient 2 (Q u - b) from the problem's dense Q
-    (one n x n product instead of two with A; differs by rounding, ~1e-16 of |Q u| per
-    entry), for the checks inside a run."""
-    if p is None or not np.all(np.isfinite(p)):
-        return float("inf"), sc.objective(u)
-    if exact or "gram" not in sc.__dict__ or not sc.has_tv:
-        gap, f = dual_gap(sc, u, p)
-    else:
-        gap, f = _dual_gap_q(sc, u, project_groups(np.asarray(p, float), sc.tv_weight))
-    return gap / max(f, GAP_FLOOR * sc.yty, np.finfo(float).tiny), f
-
-
-def _dual_gap_q(sc, u, p) -> tuple[float, float]:
-    """:func:`polnlos_opt.problem.core.dual_gap` with grad g = 2 (Q u - b) (p in its discs)."""
-    Qu = sc.gram @ u
-    G = 2.0 * (Qu - sc.Aty)
-    Du = sc.tv_op @ u
-    tv_val = float(np.sum(group_norms(Du)))
-    f = float(u @ Qu) - 2.0 * float(sc.Aty @ u) + sc.yty + sc.tv_weight * tv_val
-    v = -G - np.asarray(sc.tv_op.T @ p).ravel()
-    tv_bracket = max(sc.tv_weight * tv_val - float(p @ Du), 0.0)
-    return support_function(sc.constraints, v) - float(v @ u) + tv_bracket, f
 
 
 @dataclass
@@ -89,11 +60,6 @@ class PolishResult:
     seconds: float = 0.0
     history: list = field(default_factory=list)  #: (round, gap, n_free, n_flat, step)
     last: tuple = ()  #: (u, p, flat) of the last round (diagnostics)
-
-
-def _gradient(sc, u) -> np.ndarray:
-    """grad g(u) = 2 (Q u - b) (scaled units)."""
-    return 2.0 * (sc.gram @ u - sc.Aty)
 
 
 def _perp_basis(sh: np.ndarray) -> np.ndarray:
@@ -119,7 +85,6 @@ class _Faces:
         c, rho = K.c, K.rho
         U = u.reshape(-1, c).copy()
         Gp = Gt.reshape(-1, c)
-        L = U.shape[0]
         rows, cols, vals = [], [], []
         ncol = 0
 
@@ -325,101 +290,6 @@ def _newton_step(sc, u, G, p, flat, faces, D, DT, prox, delta=0.0):
     return dq, p_new  # p_new: unprojected (a flat group's multiplier may leave its disc)
 
 
-def repair_dual(sc, u: np.ndarray, p: np.ndarray, eps: float = 1e-9) -> np.ndarray:
-    """p with its free part re-chosen to minimise the certificate at u (scaled units).
-
-    Where u is flat between fixed pixels (both at the apex of their cone, or both at a bound
-    of a box model: a black region), a TV group's dual does not enter the stationarity of
-    any free direction and may be any point of its disc; the certificate then asks of each
-    fixed pixel i only a sign, (op^T p)_i + slack_i >= c_i (c_i = rho ||grad_s g|| - grad_t g
-    at an apex, -grad g at a lower bound, the reverse at an upper one), slack_i its support
-    term. This chooses those groups' p (the rows of op acting on fixed pixels only, where
-    op u = 0) by a small conic program, min sum slack over the discs (Clarabel: its absolute
-    accuracy on an optimum near zero is what the certificate needs), the rest of p kept."""
-    import clarabel
-
-    K, tv = sc.constraints, sc.tv_weight
-    c = K.c
-    D = sp.csr_matrix(sc.tv_op)
-    U = u.reshape(-1, c)
-    t = U[:, 0]
-    if c == 1:
-        low, high = t <= eps, t >= 1 - eps
-    else:
-        low = (t <= eps) & (np.linalg.norm(U[:, 1:], axis=1) <= eps)
-        high = np.zeros_like(low)
-    fixed = low | high
-    if not fixed.any():
-        return p
-    # rows of op acting on fixed pixels' s0 only, with (op u)_row = 0
-    pix_of = D.indices // c  # the pixel of each stored entry
-    comp_of = D.indices % c
-    rows = np.repeat(np.arange(D.shape[0]), np.diff(D.indptr))
-    bad = np.zeros(D.shape[0], bool)
-    np.logical_or.at(bad, rows, ~fixed[pix_of] | (comp_of != 0))
-    free = ~bad & (np.abs(D @ u) == 0) & (np.diff(D.indptr) > 0)
-    if not free.any():
-        return p
-    G = _gradient(sc, u)
-    Gp = G.reshape(-1, c)
-    rest = np.asarray(D.T @ np.where(free, 0.0, p)).reshape(-1, c)[:, 0]
-    touched = np.zeros(U.shape[0], bool)
-    touched[pix_of[np.repeat(free, np.diff(D.indptr))]] = True
-    pix = np.flatnonzero(touched & fixed)
-    if c == 1:
-        sign = np.where(low[pix], 1.0, -1.0)  # low: -(v) <= slack; high: v <= slack
-        rhs = sign * (-Gp[pix, 0] - rest[pix])
-    else:
-        sign = np.ones(pix.size)
-        rhs = K.rho * np.linalg.norm(Gp[pix, 1:], axis=1) - Gp[pix, 0] - rest[pix]
-    fr = np.flatnonzero(free)
-    k, m = fr.size, pix.size
-    # (op^T p)_pix for the free rows: sign * Dt_free p + slack >= rhs  ->  -(...) - slack <= -rhs
-    DtF = sp.csr_matrix(D[fr].T)[pix * c]
-    A_lin = sp.hstack([-sp.diags(sign) @ DtF, -sp.identity(m)], format="csc")
-    b_lin = -rhs
-    A_slack = sp.hstack([sp.csc_matrix((m, k)), -sp.identity(m)], format="csc")
-    # discs: both rows of a group free -> SOC(3); one free -> |p| <= sqrt(tv^2 - other^2)
-    grp = fr // 2
-    blocks, b_blocks, cones = [A_lin, A_slack], [b_lin, np.zeros(m)], \
-        [clarabel.NonnegativeConeT(2 * m)]
-    col = {r: j for j, r in enumerate(fr)}
-    soc_rows, soc_b, box_rows, box_b = [], [], [], []
-    for g in np.unique(grp):
-        r0, r1 = 2 * g, 2 * g + 1
-        if r0 in col and r1 in col:
-            soc_rows.append([None, col[r0], col[r1]])
-        else:
-            j = col[r0] if r0 in col else col[r1]
-            other = p[r1] if r0 in col else p[r0]
-            box_rows.append(j)
-            box_b.append(np.sqrt(max(tv * tv - other * other, 0.0)))
-    if box_rows:
-        e = sp.csc_matrix((np.ones(len(box_rows)), (np.arange(len(box_rows)), box_rows)),
-                          shape=(len(box_rows), k + m))
-        blocks += [e, -e]
-        b_blocks += [np.asarray(box_b), np.asarray(box_b)]
-        cones.append(clarabel.NonnegativeConeT(2 * len(box_rows)))
-    for r in soc_rows:  # (tv, p_a, p_b) in SOC: -[0; e_a; e_b] x + s = [tv; 0; 0]
-        e = sp.csc_matrix(([-1.0, -1.0], ([1, 2], [r[1], r[2]])), shape=(3, k + m))
-        blocks.append(e)
-        b_blocks.append(np.array([tv, 0.0, 0.0]))
-        cones.append(clarabel.SecondOrderConeT(3))
-    A = sp.vstack(blocks, format="csc")
-    b = np.concatenate(b_blocks)
-    q = np.concatenate([np.zeros(k), np.ones(m)])
-    settings = clarabel.DefaultSettings()
-    settings.verbose = False
-    settings.tol_gap_abs = settings.tol_feas = 1e-14
-    settings.tol_gap_rel = 1e-12
-    sol = clarabel.DefaultSolver(sp.csc_matrix((k + m, k + m)), q, A, b, cones, settings).solve()
-    if str(sol.status) not in ("Solved", "AlmostSolved"):
-        return p
-    out = p.copy()
-    out[fr] = np.asarray(sol.x, float)[:k]
-    return project_groups(out, tv)
-
-
 def polish_tv(sc, u: np.ndarray, p: np.ndarray | None = None, flat: np.ndarray | None = None,
               *, rounds: int = 8, target: float = 0.0, eps: float = 1e-9,
               flat_tol: float = 1e-5, prox: float = 1e-13,
@@ -455,7 +325,7 @@ def polish_tv(sc, u: np.ndarray, p: np.ndarray | None = None, flat: np.ndarray |
                  tv * (D @ u) / np.repeat(np.maximum(gn, 1e-300), 2), 0.0)
     released = (np.zeros(u.size // K.c, bool),) * 2
     age = np.full(n_g, 2)  #: rounds since a group's flat state changed (hysteresis)
-    stalled = 0
+    stalled, f_s = 0, None
     for k in range(1, rounds + 1):
         if deadline is not None and time.perf_counter() > deadline:
             break
@@ -465,7 +335,7 @@ def polish_tv(sc, u: np.ndarray, p: np.ndarray | None = None, flat: np.ndarray |
         if faces.Z.shape[1] == 0:
             break
         G_s = _gradient(sc, u_s)
-        f_s = sc.objective(u_s) if k == 1 else f_s
+        f_s = sc.objective(u_s) if f_s is None else f_s
         tv_s = float(np.sum(group_norms(D @ u_s)))
         scale_s = float(np.max(group_norms(D @ u_s), initial=0.0))
         # the exact Newton model first; a Huber-smoothed one (groups below delta quadratic)
@@ -538,86 +408,4 @@ def polish_tv(sc, u: np.ndarray, p: np.ndarray | None = None, flat: np.ndarray |
     return best
 
 
-class Finisher:
-    """What a first-order TV run returns and when it polishes (scaled units).
-
-    At each of the run's checks :meth:`offer` gets its feasible iterate u, TV dual p, its
-    unprojected point v (admm's x-step point, pdhg's u~), the groups its TV variable holds at
-    exactly zero and the Lagrangian bound of u at (v, p) (``own_gap``, computed by the run
-    with Q). That bound is second order in ||u - v||; where it is not yet within the
-    tolerance but below ``trigger``, the run's point is polished (:func:`polish_tv`, to the
-    run's tolerance and deadline), again only after the bound fell ``progress`` x and at least
-    ``wait`` x the last polish's own time has passed (polishing takes at most about a third
-    of the run), and at most ``max_attempts`` times.
-    :attr:`best` is the best (u, p, v, in-run gap) seen; a point counts as certified only
-    when the verdict's computation, :func:`polnlos_opt.problem.certificate.certify_at`
-    (extended precision, products with A), confirms it <= tol."""
-
-    def __init__(self, problem, tol: float, deadline: float, *, enabled: bool = True,
-                 trigger: float = 1e-3, progress: float = 3.0, wait: float = 1.0,
-                 max_attempts: int = 6):
-        self.problem, self.sc = problem, problem.scaled
-        self.tol, self.deadline = float(tol), deadline
-        self.enabled, self.trigger, self.progress = enabled, trigger, progress
-        self.wait, self.max_attempts = wait, max_attempts
-        self.target = self.tol  #: the in-run gap asked (lowered if rounding bites)
-        self.best = None  #: (u, p, v or None, in-run gap)
-        self.exact = None  #: the verdict's gap of best, once computed
-        self.attempts = self.rounds = 0
-        self.seconds = 0.0
-        self._next_time = -np.inf
-        self._next_gap = np.inf
-
-    def _keep(self, u, p, v, gap) -> None:
-        if self.best is None or gap < self.best[3]:
-            self.best = (np.array(u, float), np.array(p, float),
-                         None if v is None else np.array(v, float), float(gap))
-            self.exact = None
-
-    def _exact(self) -> float:
-        from ..problem.certificate import certify_at
-
-        if self.exact is None:
-            u, p, v, _ = self.best
-            pr = self.problem
-            self.exact = certify_at(pr, pr.from_scaled(u), pr.from_scaled(u if v is None else v),
-                                    p).certified_gap
-        return self.exact
-
-    def _certified(self) -> bool:
-        if self.best is None or self.best[3] > self.target:
-            return False
-        if self._exact() > self.tol:  # rounding of the in-run gap: ask more of the next
-            self.target = self.target / 10
-        return self.exact <= self.tol
-
-    def offer(self, u, p, v, flat, own_gap: float) -> bool:
-        """Record the iterate, polish when due (class docstring); True once certified."""
-        self._keep(u, p, v, own_gap)
-        if self._certified():
-            return True
-        now = time.perf_counter()
-        if not (self.enabled and own_gap <= min(self.trigger, self._next_gap)
-                and now >= self._next_time and now < self.deadline
-                and self.attempts < self.max_attempts):
-            return False
-        res = polish_tv(self.sc, u, p, flat, target=self.target, deadline=self.deadline)
-        self.attempts += 1
-        self.rounds += res.rounds
-        self.seconds += res.seconds
-        self._next_time = time.perf_counter() + self.wait * res.seconds
-        self._next_gap = own_gap / self.progress
-        self._keep(res.u, res.p, None, res.gap)
-        return self._certified()
-
-    def final(self, u, p, v, own_gap: float):
-        """(u, p, v or None, the verdict's gap) of the best recorded point and the run's last."""
-        self._keep(u, p, v, own_gap)
-        return self.best[0], self.best[1], self.best[2], self._exact()
-
-    def info(self) -> dict:
-        return {"polish_attempts": self.attempts, "polish_rounds": self.rounds,
-                "polish_seconds": self.seconds}
-
-
-__all__ = ["Finisher", "POLISH_MAX_N", "PolishResult", "certified_gap", "polish_tv"]
+__all__ = ["POLISH_MAX_N", "PolishResult", "certified_gap", "polish_tv", "repair_dual"]

@@ -1,0 +1,129 @@
+"""What the first-order TV backends (:mod:`.admm_tv`, :mod:`.pdhg_tv`, :mod:`.fista_tv`)
+share: when to polish and what to return (:class:`Finisher`), the dense x-step inverse
+(:func:`dense_inverse`) and the solve wrapper (:func:`solve_with`)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.linalg import lapack
+from threadpoolctl import threadpool_limits
+
+from forward.memory import require_memory
+
+from .tv_polish import polish_tv
+
+
+def dense_inverse(M: np.ndarray, what: str) -> np.ndarray:
+    """The upper triangle of M^-1 for a symmetric positive definite M (overwritten): Cholesky
+    (dpotrf) then its inverse (dpotri), n^3 flops, applied by dsymv (one pass over n^2 / 2
+    entries per product: measured 0.62 ms at n = 1200, a sixth of two triangular solves)."""
+    U, info = lapack.dpotrf(M, lower=0, overwrite_a=1, clean=0)
+    if info != 0:
+        raise RuntimeError(f"dpotrf: {what} not positive definite (info {info})")
+    inv, info = lapack.dpotri(U, lower=0, overwrite_c=1)
+    if info != 0:
+        raise RuntimeError(f"dpotri: {what}: info {info}")
+    return inv
+
+
+def check_dense_memory(n: int, backend: str) -> None:
+    require_memory(8.0 * n * n, f"{backend}'s dense {n} x {n} x-step inverse", "problem",
+                   hint="a smaller grid, or admm with tv_factor 'split'")
+
+
+def solve_with(body, problem, options, o: dict):
+    """``body(problem, options, o, build_seconds)`` with Q, A^T y and y^T y formed first (the
+    build, timed) and ``o["blas_threads"]`` BLAS threads."""
+    t_build = time.perf_counter()
+    sc = problem.scaled
+    _ = (sc.gram, sc.Aty, sc.yty)
+    build_seconds = time.perf_counter() - t_build
+    with threadpool_limits(limits=o["blas_threads"], user_api="blas"):
+        return body(problem, options, o, build_seconds)
+
+
+class Finisher:
+    """What a first-order TV run returns and when it polishes (scaled units).
+
+    At each of the run's checks :meth:`offer` gets its feasible iterate u, TV dual p, its
+    unprojected point v (admm's x-step point, pdhg's u~), the groups its TV variable holds at
+    exactly zero and the Lagrangian bound of u at (v, p) (``own_gap``, computed by the run
+    with Q). That bound is second order in ||u - v||; where it is not yet within the
+    tolerance but below ``trigger``, the run's point is polished (:func:`polish_tv`, to the
+    run's tolerance and deadline), again only after the bound fell ``progress`` x and at least
+    ``wait`` x the last polish's own time has passed (polishing takes at most about a third
+    of the run), and at most ``max_attempts`` times.
+    :attr:`best` is the best (u, p, v, in-run gap) seen; a point counts as certified only
+    when the verdict's computation, :func:`polnlos_opt.problem.certificate.certify_at`
+    (extended precision, products with A), confirms it <= tol."""
+
+    def __init__(self, problem, tol: float, deadline: float, *, enabled: bool = True,
+                 trigger: float = 1e-3, progress: float = 3.0, wait: float = 1.0,
+                 max_attempts: int = 6):
+        self.problem, self.sc = problem, problem.scaled
+        self.tol, self.deadline = float(tol), deadline
+        self.enabled, self.trigger, self.progress = enabled, trigger, progress
+        self.wait, self.max_attempts = wait, max_attempts
+        self.target = self.tol  #: the in-run gap asked (lowered if rounding bites)
+        self.best = None  #: (u, p, v or None, in-run gap)
+        self.exact = None  #: the verdict's gap of best, once computed
+        self.attempts = self.rounds = 0
+        self.seconds = 0.0
+        self._next_time = -np.inf
+        self._next_gap = np.inf
+
+    def _keep(self, u, p, v, gap) -> None:
+        if self.best is None or gap < self.best[3]:
+            self.best = (np.array(u, float), np.array(p, float),
+                         None if v is None else np.array(v, float), float(gap))
+            self.exact = None
+
+    def _exact(self) -> float:
+        from ..problem.certificate import certify_at
+
+        if self.exact is None:
+            u, p, v, _ = self.best
+            pr = self.problem
+            self.exact = certify_at(pr, pr.from_scaled(u), pr.from_scaled(u if v is None else v),
+                                    p).certified_gap
+        return self.exact
+
+    def _certified(self) -> bool:
+        if self.best is None or self.best[3] > self.target:
+            return False
+        if self._exact() > self.tol:  # rounding of the in-run gap: ask more of the next
+            self.target = self.target / 10
+        return self.exact <= self.tol
+
+    def offer(self, u, p, v, flat, own_gap: float) -> bool:
+        """Record the iterate, polish when due (class docstring); True once certified."""
+        self._keep(u, p, v, own_gap)
+        if self._certified():
+            return True
+        now = time.perf_counter()
+        if not (self.enabled and own_gap <= min(self.trigger, self._next_gap)
+                and now >= self._next_time and now < self.deadline
+                and self.attempts < self.max_attempts):
+            return False
+        res = polish_tv(self.sc, u, p, flat, target=self.target, deadline=self.deadline)
+        self.attempts += 1
+        self.rounds += res.rounds
+        self.seconds += res.seconds
+        self._next_time = time.perf_counter() + self.wait * res.seconds
+        self._next_gap = own_gap / self.progress
+        self._keep(res.u, res.p, None, res.gap)
+        return self._certified()
+
+    def final(self, u, p, v, own_gap: float):
+        """(u, p, v or None, the verdict's gap) of the best recorded point and the run's last."""
+        self._keep(u, p, v, own_gap)
+        return self.best[0], self.best[1], self.best[2], self._exact()
+
+    def info(self) -> dict:
+        return {"polish_attempts": self.attempts, "polish_rounds": self.rounds,
+                "polish_seconds": self.seconds}
+
+
+__all__ = ["Finisher", "check_dense_memory", "dense_inverse", "solve_with"]
