@@ -141,4 +141,93 @@ def repair_dual(sc, u: np.ndarray, p: np.ndarray, eps: float = 1e-9) -> np.ndarr
     return project_groups(out, tv)
 
 
-__all__ = ["certified_gap", "repair_dual"]
+
+def best_dual_on(sc, u: np.ndarray, p: np.ndarray, rows: np.ndarray) -> np.ndarray | None:
+    """p with its entries ``rows`` (of op) chosen to minimise the certificate at u, the rest
+    kept (scaled units; s0-TV: op acts on s0 only), or None when the conic program fails.
+
+    With v = grad g(u) + op^T p, the certificate is sum_i gap_i + [tv TV(u) - p^T op u], where
+    per pixel gap_i = sigma_Ki(-v_i) + v_i^T u_i = max(v_i^T u_i, v_i^T u_i - v_t,i +
+    rho ||v_s,i||) (the apex and the top vertex of the pixel's triangle of (t, ||s||); for a box
+    model: max(v u, v u - v)). As a conic program in (p_rows, gap) with gap_i >= both terms
+    (linear and second-order cone rows) and p in its discs, min sum gap + the TV bracket (linear
+    in p) has its optimum near zero: unlike :func:`polnlos_opt.problem.core.best_tv_dual`,
+    whose objective sigma_K(...) is large and differs from the gap by a constant, Clarabel's
+    absolute accuracy is the certificate's. ``rows``: typically the flat groups' (their
+    multipliers are not unique where the flat constraints form cycles, and the Newton system's
+    least-norm choice can leave the discs) and those between fixed pixels."""
+    import clarabel
+
+    K, tv = sc.constraints, sc.tv_weight
+    c, rho = K.c, K.rho
+    D = sp.csr_matrix(sc.tv_op)
+    rows = np.unique(np.asarray(rows, np.int64))
+    if not rows.size:
+        return p
+    DF = D[rows]
+    pix_cols = np.unique(DF.indices)
+    if np.any(pix_cols % c != 0):  # TV on s1, s2 too: not this program
+        return None
+    pix = pix_cols // c
+    U = u.reshape(-1, c)
+    G = _gradient(sc, u).reshape(-1, c)
+    fixed_p = p.copy()
+    fixed_p[rows] = 0.0
+    base_t = (G[:, 0] + np.asarray(D.T @ fixed_p).reshape(-1, c)[:, 0])[pix]  # v_t w/o rows
+    Dt = sp.csr_matrix(DF.T)[pix * c]  # (pixels, rows): v_t = base_t + Dt p_rows
+    k, m = rows.size, pix.size
+    vu_const = base_t * U[pix, 0] + (np.sum(G[pix, 1:] * U[pix, 1:], axis=1) if c > 1 else 0.0)
+    # gap_i >= v_i.u_i = vu_const_i + u_t,i (Dt p)_i: s = gap - u_t Dt p - vu_const >= 0
+    A1 = sp.hstack([sp.diags(U[pix, 0]) @ Dt, -sp.identity(m)], format="csc")
+    b1 = -vu_const
+    blocks, rhs, cones = [A1], [b1], [clarabel.NonnegativeConeT(m)]
+    # gap_i - v.u_i + v_t,i >= rho ||v_s,i||: with w_i = gap_i - vu_i + v_t,i affine
+    coef_p = sp.diags(1.0 - U[pix, 0]) @ Dt  # d(v_t - v.u)/dp = (1 - u_t) Dt
+    const = base_t - vu_const
+    if c == 1:
+        A2 = sp.hstack([-coef_p, -sp.identity(m)], format="csc")
+        blocks.append(A2)
+        rhs.append(const)
+        cones.append(clarabel.NonnegativeConeT(m))
+    else:
+        d = c - 1
+        for i in range(m):  # (w_i, rho v_s,i) in SOC(c): w_i affine, v_s constant
+            row = sp.hstack([-coef_p[i], -sp.csc_matrix(([1.0], ([0], [i])), shape=(1, m))],
+                            format="csc")
+            blocks.append(sp.vstack([row, sp.csc_matrix((d, k + m))], format="csc"))
+            rhs.append(np.concatenate([[const[i]], rho * G[pix[i], 1:]]))
+            cones.append(clarabel.SecondOrderConeT(c))
+    # discs over the groups of the rows (a group's other row, if not free, fixed)
+    col = {r: j for j, r in enumerate(rows)}
+    for g in np.unique(rows // 2):
+        r0, r1 = 2 * g, 2 * g + 1
+        if r0 in col and r1 in col:
+            e = sp.csc_matrix(([-1.0, -1.0], ([1, 2], [col[r0], col[r1]])), shape=(3, k + m))
+            blocks.append(e)
+            rhs.append(np.array([tv, 0.0, 0.0]))
+            cones.append(clarabel.SecondOrderConeT(3))
+        else:
+            j = col[r0] if r0 in col else col[r1]
+            other = p[r1] if r0 in col else p[r0]
+            bound = np.sqrt(max(tv * tv - other * other, 0.0))
+            e = sp.csc_matrix(([1.0, -1.0], ([0, 1], [j, j])), shape=(2, k + m))
+            blocks.append(e)
+            rhs.append(np.array([bound, bound]))
+            cones.append(clarabel.NonnegativeConeT(2))
+    A = sp.vstack(blocks, format="csc")
+    b = np.concatenate(rhs)
+    Du_rows = np.asarray(DF @ u).ravel()
+    q = np.concatenate([-Du_rows, np.ones(m)])  # the TV bracket's -p^T op u, and sum gap
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    settings.tol_gap_abs = settings.tol_feas = 1e-14
+    settings.tol_gap_rel = 1e-12
+    sol = clarabel.DefaultSolver(sp.csc_matrix((k + m, k + m)), q, A, b, cones, settings).solve()
+    if str(sol.status) not in ("Solved", "AlmostSolved"):
+        return None
+    out = p.copy()
+    out[rows] = np.asarray(sol.x, float)[:k]
+    return project_groups(out, tv)
+
+
+__all__ = ["best_dual_on", "certified_gap", "repair_dual"]

@@ -43,7 +43,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 from ..problem.regularisers import group_norms, project_groups
-from .tv_certificate import _gradient, certified_gap, repair_dual
+from .tv_certificate import _gradient, best_dual_on, certified_gap, repair_dual
 
 #: largest n the polish factorises (one dense n x n Cholesky per round)
 POLISH_MAX_N = 6000
@@ -369,8 +369,13 @@ def polish_tv(sc, u: np.ndarray, p: np.ndarray | None = None, flat: np.ndarray |
         p_raw = np.where(nonflat2, tv * w / np.repeat(np.maximum(gn, 1e-300), 2), p_new)
         p_new = project_groups(p_raw, tv)
         gap, f_s = certified_gap(sc, u_new, p_new, exact=False)
-        if gap > target:
-            p_rep = repair_dual(sc, u_new, p_new, eps)
+        if gap > target:  # the duals the Newton system leaves free, chosen for the bound
+            p_rep = None
+            if gap <= 1e3 * max(target, 1e-12) and alpha == 1.0:  # near: worth a conic solve
+                rows = np.flatnonzero(np.repeat(flat | (gn == 0), 2))
+                p_rep = best_dual_on(sc, u_new, p_new, rows)
+            if p_rep is None:
+                p_rep = repair_dual(sc, u_new, p_new, eps)
             gap_rep, _ = certified_gap(sc, u_new, p_rep, exact=False)
             if gap_rep < gap:
                 p_new, gap = p_rep, gap_rep
