@@ -98,9 +98,10 @@ def compress_two_pass(scene: Scene, model: str, *, sketch_size: int, rank: int |
     floor = max(rank_tol * sketch_sv[0], float(rank_atol or 0.0))
     k_est = int(np.count_nonzero(sketch_sv > floor))
     resolved = rank is not None or k_est < l0 - 10 or l0 == min(m, n)
-    l1 = int(min(l0, max(rank or 0, k_est) + OVERSAMPLING_COLUMNS))
+    present = int(np.count_nonzero(sketch_sv > 1e-12 * sketch_sv[0]))  # W's numerical rank
+    l1 = int(min(l0, present, max(rank or 0, k_est) + OVERSAMPLING_COLUMNS))
     keep = order[:l1]
-    P = (W.T @ U_w[:, keep]) / np.maximum(sketch_sv[:l1], np.finfo(float).tiny)
+    P = (W.T @ U_w[:, keep]) / sketch_sv[:l1]
     del W, U_w
     times["sketch_svd"] = time.perf_counter() - t0
     t0 = time.perf_counter()

@@ -242,3 +242,14 @@ def test_map_region_experiment(tmp_path):
     one = {float(r["level"]): r for r in rows if r["superpixel"] == "1"}
     assert float(one[0.5]["ratio_median"]) > 1  # per pixel: wider than the exact sampler's
     assert "Pereyra" in (tmp_path / "map_region_quick.md").read_text()
+
+
+def test_bench_tv_solvers(tmp_path):
+    """The TV backends side by side with Clarabel (issue 33): one quick problem, every TV
+    backend, the summary's ratio column and the mid-tier verdicts."""
+    run("bench_tv_solvers", tmp_path)
+    rows = read(tmp_path / "tv_solvers_quick.csv")
+    assert {r["backend"] for r in rows} == {"clarabel", "admm", "pdhg", "fista"}
+    assert all(r["verified"] == "1/1" for r in rows), rows
+    assert {float(r["ratio_to_clarabel"]) for r in rows if r["backend"] == "clarabel"} == {1.0}
+    assert "ratio" in (tmp_path / "tv_solvers_quick.md").read_text()
