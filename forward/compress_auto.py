@@ -7,9 +7,10 @@ sparse sign, additions only) and the exact products with the error bound's Gauss
 the eigendecomposition of W W^T (l0 x l0; 2 l0^2 n flops) gives the sketch's spectrum, hence
 the rank k at ``rank_tol``, and its leading l1 = k + ``OVERSAMPLING_COLUMNS`` right singular
 directions P = W^T U_w / S (n x l1: no orthonormalisation of an m x l sketch); pass 2
-computes B = A P (m x l1, one GEMM per block of rows in single precision: its rounding,
-~1e-7 ||A||, lies far below the truncation sigma_k >= MIN_RANK_TOL sigma_1 and inside the
-a-posteriori bound, which is computed exactly), and the SVD of B (from B^T B, double) gives
+computes B = A P (m x l1, one GEMM per block of rows, in single precision above
+``SINGLE_FLOPS``: its rounding, ~1e-7 ||A||, lies far below the truncation sigma_k >=
+MIN_RANK_TOL sigma_1 and inside the a-posteriori bound, which is computed exactly; half the
+time of the double GEMM), and the SVD of B (from B^T B, double) gives
 A ~ U_k S_k (P V_k)^T. With a second pass the oversampling needs only ~100 columns (HMT
 sec. 4.2): the single-pass sketch needs l >= 1.5 k for its error to approach the best
 rank-k error (measured: l = 2000, k = 1759 left the objective 3e-4 from the dense one).
@@ -38,6 +39,9 @@ from .scene import Scene
 
 #: columns beyond the rank in the second pass's basis (HMT's oversampling p)
 OVERSAMPLING_COLUMNS = 100
+#: the projection pass runs in single precision above this m n l1 (multiply-adds; below it
+#: the pass is seconds in double and the factors are exact to rounding)
+SINGLE_FLOPS = 5e10
 #: measured saturation ranks (glossy-close, linear model): (rank_tol, rank)
 SATURATION = ((1e-3, 1400), (4.1e-5, 2400))
 
@@ -105,11 +109,13 @@ def compress_two_pass(scene: Scene, model: str, *, sketch_size: int, rank: int |
     del W, U_w
     times["sketch_svd"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    P32 = P.astype(np.float32)
-    B = np.empty((m, l1), np.float32)
+    single = float(m) * n * l1 > SINGLE_FLOPS  # below it the pass is cheap: exact products
+    dtype = np.float32 if single else np.float64
+    Pd = P.astype(dtype)
+    B = np.empty((m, l1), dtype)
     for r0, r1, block in st.chunks():
-        B[r0:r1] = block.astype(np.float32) @ P32
-    del P32
+        B[r0:r1] = block.astype(dtype, copy=False) @ Pd
+    del Pd
     times["projection_pass"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     B = B.astype(np.float64)
@@ -138,6 +144,7 @@ def compress_two_pass(scene: Scene, model: str, *, sketch_size: int, rank: int |
     if scene.ambient is not None and scene.ambient.intensity > 0:
         offset[0::n_out] = scene.ambient.intensity
     info = {"method": "two-pass", "sketch_size": l0, "basis_size": l1, "corange_size": 0,
+            "projection_precision": "single" if single else "double",
             "power_iterations": 0, "zeta": ZETA, "seed": seed,
             "rank_tol": None if rank is not None else float(rank_tol),
             "rank_atol": None if rank is not None or rank_atol is None else float(rank_atol),
