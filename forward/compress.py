@@ -254,20 +254,27 @@ class _Stream:
 
 
 def stream_products(scene: Scene, model: str, X: np.ndarray, *, frames: str = "exact",
-                    Y: np.ndarray | None = None, chunk_bytes: int = 256 * 2**20) -> dict:
+                    Y: np.ndarray | None = None, y_data: np.ndarray | None = None,
+                    chunk_bytes: int = 256 * 2**20) -> dict:
     """One pass over A's blocks: ``AX`` = A @ X (m, p) and, if ``Y`` (m, q) is given,
-    ``AtY`` = A^T @ Y (n, q). Exact (float64 blocks), memory = one scratch block + outputs."""
+    ``AtY`` = A^T @ Y (n, q); with ``y_data`` (m,), ``AtR`` = A^T (A X - y_data) (n, p), the
+    residuals' back-projection in the same pass. Exact (float64 blocks), memory = one
+    scratch block + outputs."""
     st = _Stream(scene, model, frames, int(chunk_bytes))
     X = np.asarray(X, float).reshape(st.n, -1)
     AX = np.empty((st.m, X.shape[1]))
     AtY = None if Y is None else np.zeros((st.n, np.asarray(Y).reshape(st.m, -1).shape[1]))
     Yr = None if Y is None else np.asarray(Y, float).reshape(st.m, -1)
+    yd = None if y_data is None else np.asarray(y_data, float).reshape(st.m, 1)
+    AtR = None if yd is None else np.zeros((st.n, X.shape[1]))
     t0 = time.perf_counter()
     for r0, r1, block in st.chunks():
         AX[r0:r1] = block @ X
         if Yr is not None:
             AtY += block.T @ Yr[r0:r1]
-    return {"AX": AX, "AtY": AtY, "seconds": time.perf_counter() - t0,
+        if yd is not None:
+            AtR += block.T @ (AX[r0:r1] - yd[r0:r1])
+    return {"AX": AX, "AtY": AtY, "AtR": AtR, "seconds": time.perf_counter() - t0,
             "kernel_seconds": st.seconds}
 
 

@@ -33,7 +33,9 @@ def test_columns_are_the_record_fields_in_the_legacy_order():
                                          "verdict_mid", "verdict_high", "lower_bound",
                                          "ess_per_second", "coverage_90", "rhat_max", "converged",
                                          "formulation", "regulariser", "weight_rule", "weight",
-                                         "weight_rule_seconds", "calibrated", "likelihood"]
+                                         "weight_rule_seconds", "calibrated", "likelihood",
+                                         "mean_error", "width_error", "reference_posterior",
+                                         "reference_mc_error", "convergence_check"]
     assert record.TRACE_COLUMNS == ["run_id", "attempt", "backend", "problem_key", "k", "seconds",
                                     "objective", "max_violation", "relative_gap", "relative_error"]
     assert record.REFERENCE_COLUMNS == ["problem_key", "scenario", "status", "objective",

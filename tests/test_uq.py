@@ -188,6 +188,26 @@ def test_hmc_flags_too_few_chains():
     assert not d.reliable and "only 2 independent chains" in d.reason
 
 
+@pytest.mark.parametrize("eps", [0.0, 1e-16, -1e-16])
+def test_a_state_on_a_wall_moving_out_is_reflected_not_carried_through(eps):
+    """The state a bounce leaves on (or, by rounding, just past) another wall, moving out:
+    the kernel reflects it at once. Before, that wall's outward crossing (just behind the
+    state) was taken for the next one a full arc later and the trajectory ran on outside
+    (final x -0.57 here; 24 of 13,200 scale steps of ``polnlos uq --scene tiny``)."""
+    import scipy.sparse as sp
+
+    lb = 0.5  # the box [0.5, 1] of a N(0, 1), the state at its floor, velocity -1
+    F = sp.csr_matrix(np.array([[1.0], [-1.0]]))
+    mu, Sigma = np.zeros(1), np.eye(1)
+    h0 = F @ mu + np.array([-lb, 1.0])
+    G = np.ascontiguousarray((F @ Sigma).T)
+    a, b = np.array([lb * (1 + eps)]), np.array([-1.0])
+    nb, finished = _move(mu, a, b, 1.0, F.indptr, F.indices, F.data, h0, G, Sigma,
+                         np.zeros((0, 1), np.int64), np.zeros(1), np.zeros(0), 1000)
+    assert finished and nb >= 1
+    assert lb - 1e-12 <= mu[0] + a[0] <= 1.0 + 1e-12
+
+
 def test_hmc_rejects_bad_input():
     post = build_posterior(truncated_problem())
     with pytest.raises(ValueError, match="feasible"):

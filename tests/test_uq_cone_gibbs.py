@@ -39,7 +39,7 @@ def test_tiled_scale_steps_match_rejection_sampling():
     cs = sample_posterior(post, 3000, n_chains=4, seed=4, block_pixels=1)
     d = diagnose(cs)
     assert d.reliable, d.reason
-    assert cs.info["scale_blocks_per_iteration"] == 2.0
+    assert cs.info["scale_blocks_per_iteration"] == 2.0 * cs.info["scale_steps"]
     assert ks_pvalues(cs.flat, ref, d.ess_bulk_min).min() > 1e-3
     with pytest.raises(ValueError, match="block_pixels"):
         ConeGibbs(post, block_pixels=0)

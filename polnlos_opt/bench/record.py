@@ -1,8 +1,10 @@
 """The run record: one declaration of every column a benchmark writes, and its types.
 
 :class:`RunRecord` (``results.csv``, one row per run), :class:`TraceRecord` (``traces.csv``,
-one row per trace sample) and :class:`ReferenceRecord` (``references.csv``, one row per
-Clarabel reference) are dataclasses; everything else is derived from their fields:
+one row per trace sample), :class:`ReferenceRecord` (``references.csv``, one row per
+Clarabel reference) and :class:`PosteriorRecord` (``posteriors.csv``, one row per reference
+posterior of a sampler scenario) are dataclasses; everything else is derived from their
+fields:
 
 * the CSV columns: the field names in declaration order (:func:`columns`; the order is the
   one earlier harness versions wrote, so their output folders still resume);
@@ -16,7 +18,10 @@ Success (qpbenchmark) is :func:`polnlos_opt.problem.verdict.success_flags`: the 
 status is ``optimal`` AND relative_gap <= tol AND max_violation <= tol at the tier's tol;
 ``success_low/mid/high`` give all three tiers. ``verdict*`` (:func:`run_verdicts`) adds
 ``unverifiable`` (a tier tighter than the reference's certified gap: never a success) and
-``n/a`` (an unsupported run). Columns added after the legacy ones come last.
+``n/a`` (an unsupported run). A sampler's success and verdicts are the sampler rule instead
+(:func:`.posterior_reference.sampler_verdicts`: converged on the harness's recheck of its
+draws AND its errors against the reference posterior within the tier). Columns added after
+the legacy ones come last.
 
 Traces: a backend's ``Result.trace`` is a list of samples ``(seconds, objective,
 max_violation, relative_error)`` (:data:`polnlos_opt.solvers.base.TRACE_FIELDS`, what
@@ -118,7 +123,9 @@ class RunRecord(Record):
     relative_error: float | None = col("||s0 - s0*|| / ||s0*|| against the true image")
     psnr: float | None = col("PSNR of s0 against the true image, dB")
     success: bool = col("successful at the run's tier: status optimal, gap and violation "
-                        "within the tier, tier verifiable")
+                        "within the tier, tier verifiable (samplers: converged on the harness's "
+                        "recheck of its draws AND mean and width errors against the reference "
+                        "posterior within the sampler tier, bench.posterior_reference)")
     success_low: bool = col("success checked at the low tier (1e-3)")
     success_mid: bool = col("success checked at the mid tier (1e-6)")
     success_high: bool = col("success checked at the high tier (1e-9)")
@@ -155,7 +162,8 @@ class RunRecord(Record):
     coverage_90: float | None = col("samplers: fraction of x_true inside the 90% highest-density "
                                     "intervals", None)
     rhat_max: float | None = col("samplers: largest R-hat", None)
-    converged: bool | None = col("samplers: every convergence check passed", None)
+    converged: bool | None = col("samplers: R-hat and bulk/tail ESS pass on the draws it "
+                                 "returned, rechecked by the harness (never its own claim)", None)
     formulation: str = col("named formulation the backend ran (polnlos_opt.backends."
                            "FORMULATIONS; its default is the first)", "")
     regulariser: str = col("regulariser: tikhonov, tikhonov-all, tv or tv-s012 "
@@ -171,6 +179,41 @@ class RunRecord(Record):
                                   "nominal at 50/90/95%", None)
     likelihood: str = col("samplers: the likelihood sampled ('per-entry camera noise, "
                           "whitened', or 'scalar ...' and why; polnlos_opt.uq.posterior)", "")
+    mean_error: float | None = col("samplers: RMS over the unknowns of (posterior mean - the "
+                                   "reference posterior's) / the reference's posterior std", None)
+    width_error: float | None = col("samplers: RMS over the unknowns of the relative error of "
+                                    "the 90% HPD interval widths against the reference's", None)
+    reference_posterior: str = col("samplers: the reference posterior's status (converged, not "
+                                   "converged, none; posteriors.csv says why)", "")
+    reference_mc_error: float | None = col("samplers: the reference posterior's Monte Carlo error "
+                                           "(the larger of its mean and width errors, same "
+                                           "units)", None)
+    convergence_check: str = col("samplers: the harness's recheck of the returned draws (R-hat, "
+                                 "bulk and tail ESS), in words; converged is its verdict", "")
+
+
+@dataclass
+class PosteriorRecord(Record):
+    """One row of ``posteriors.csv``: the reference posterior of a sampler scenario
+    (:func:`.posterior_reference.reference_posterior`) and its own diagnostics."""
+
+    problem_key: str
+    scenario: str
+    status: str  #: converged, not converged, none (no exact sampler for it) or failed
+    reason: str
+    sampler: str
+    n: int | None
+    chains: int | None
+    draws: int | None  #: per chain
+    rhat_max: float | None
+    ess_bulk_min: float | None
+    ess_tail_min: float | None
+    mc_error_mean: float | None  #: RMS over unknowns of sd / sqrt(bulk ESS), posterior stds
+    mc_error_width: float | None  #: RMS relative Monte Carlo error of the 90% interval widths
+    mc_error: float | None  #: the larger of the two
+    seconds: float | None
+    likelihood: str
+    finished_at: str
 
 
 @dataclass
@@ -218,7 +261,7 @@ OUTCOME_FIELDS = ("status", "message", "exit_code", "iterations", "seconds", "bu
                   "solve_seconds", "objective", "relative_gap", "max_violation", "optimality",
                   "relative_error", "psnr", "blas_threads", "blas", "worker_pid",
                   "ess_per_second", "coverage_90", "rhat_max", "converged", "calibrated",
-                  "likelihood")
+                  "likelihood", "mean_error", "width_error", "convergence_check")
 
 
 def run_verdicts(status: str, gap, violation, certified_gap) -> dict:
@@ -256,6 +299,7 @@ def columns(cls) -> list[str]:
 RESULT_COLUMNS = columns(RunRecord)
 TRACE_COLUMNS = columns(TraceRecord)
 REFERENCE_COLUMNS = columns(ReferenceRecord)
+POSTERIOR_COLUMNS = columns(PosteriorRecord)
 
 
 def parse_cell(text: str, kind):

@@ -17,7 +17,12 @@ still hold):
     ``forward.compress`` (single pass over A's blocks, never holding A);
 ``<backend>``
     each backend on the compressed problem (admm always, the others up to ``backends_max``),
-    with its status and certified gap.
+    with its status;
+``certify``
+    the independent certificates of admm's answer (:mod:`polnlos_opt.problem.check`): its
+    certified gap on the compressed objective and on the full problem (one streaming pass
+    over A's blocks, :func:`~polnlos_opt.problem.full_certificate.certify_full`); admm's
+    own claimed gap is kept apart as ``admm_own_gap``.
 
 :func:`growth_exponents` fits value ~ n^e per stage (least squares in log-log, n = 3 N^2
 unknowns); :func:`write_stages` writes ``stages.csv``, ``stages.md`` and the log-log chart
@@ -94,6 +99,8 @@ def measure_size(N: int, *, backends=("admm",), backends_max: int = 16, dense_ma
     import forward
 
     from ..problem.assemble import clean_physics_data, make_problem
+    from ..problem.check import own_certified_gap
+    from ..problem.full_certificate import certify_full
     from ..solvers import run
     from ..solvers.base import SolverOptions
 
@@ -128,9 +135,15 @@ def measure_size(N: int, *, backends=("admm",), backends_max: int = 16, dense_ma
             r = run(p, name, opts)
         out.update({f"{name}_s": st.seconds, f"{name}_peak_gb": st.peak / 1e9,
                     f"{name}_status": r.status})
-        if name == "admm":  # the certified answer the others are compared with
+        if name == "admm" and np.all(np.isfinite(r.x)):  # the answer the others are compared with
             f_admm = p.objective(r.x)
-            out["admm_certified_gap"] = r.info.get("certified_gap")
+            out["admm_own_gap"] = r.info.get("certified_gap")  # the backend's claim, kept apart
+            with StagePeak() as st:  # the independent certificates (problem.check)
+                out["admm_certified_gap"] = own_certified_gap(p, r.x,
+                                                              dual_point=r.info.get("dual_point"))
+                full = certify_full(p, r.x, scene)
+            out.update(certify_s=st.seconds, certify_peak_gb=st.peak / 1e9,
+                       admm_full_certified_gap=full.certified_gap, full_objective=full.objective)
         elif np.all(np.isfinite(r.x)):
             out[f"{name}_relative_gap"] = p.relative_gap(r.x, f_admm)
     out["status"] = "ok"
@@ -193,13 +206,16 @@ def write_stages(rows: list[dict], out_dir: Path, *, note: str = "",
               "|---|---|---|"]
     lines += [f"| {s} | {f(e_t.get(s))} | {f(e_m.get(s))} |" for s in stages]
     statuses = [f"N = {r['size']}: {s} {r.get(f'{s}_status')} ("
-                + (f"its certified gap {f(r.get('admm_certified_gap'))}" if s == "admm" else
+                + (f"certified gap {f(r.get('admm_certified_gap'))} on the compressed objective, "
+                   f"{f(r.get('admm_full_certified_gap'))} on the full problem; its own claim "
+                   f"{f(r.get('admm_own_gap'))}" if s == "admm" else
                    f"objective {f(r.get(f'{s}_relative_gap'))} relative to admm's")
                 + ")" for r in rows for s in stages if r.get(f"{s}_status")]
     if statuses:
-        lines += ["", "Backend outcomes on the compressed problem (admm's own certified gap on "
-                  "the compressed objective; the others' objective relative to admm's answer, "
-                  "so within admm's gap of certified): " + "; ".join(statuses) + "."]
+        lines += ["", "Backend outcomes on the compressed problem (admm's answer certified "
+                  "independently by problem.check: on the compressed objective and, by one "
+                  "streaming pass over A's blocks, on the full problem; the others' objective "
+                  "relative to admm's answer): " + "; ".join(statuses) + "."]
     (out_dir / "stages.md").write_text("\n".join(lines) + "\n")
     written = [out_dir / "stages.csv", out_dir / "stages.md"]
     if e_t and chart:

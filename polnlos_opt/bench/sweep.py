@@ -6,7 +6,10 @@ one *reference* task runs Clarabel at 1e-10 (unless the problem is too large for
 certifies and polishes (:mod:`.reference`): f_ref is the objective of the best point with a
 certified gap on the full objective, whichever backend found it; only a certified reference
 (status ``optimal``: certified gap within the low tier) counts, and a tier tighter than its
-certified gap is ``unverifiable``, never a success. Then every *run* task solves the
+certified gap is ``unverifiable``, never a success. A problem with sampler runs also gets
+one *posterior* task: its reference posterior from an exact sampler run long
+(:mod:`.posterior_reference`, cached in ``cache/posteriors`` and ``posteriors.csv``), which
+its sampler runs wait for and are judged against. Then every *run* task solves the
 problem with one backend. Every task runs in its own worker process (:mod:`.isolation`),
 on local threads or dask (:mod:`.executors`); the parent alone appends the records
 (:mod:`.record`) to the crash-safe tables (:mod:`.tables`).
@@ -43,8 +46,10 @@ from .executors import DaskExecutor, LocalExecutor, retry_on_resume
 from .grid import ProblemSpec, RunSpec, expand
 from .isolation import hard_limit, kill_live_workers
 from .metadata import run_metadata
-from .record import (OUTCOME_FIELDS, ReferenceRecord, RunRecord, TraceRecord, regap_trace,
-                     run_verdicts)
+from .posterior_reference import (POSTERIOR_TIME_LIMIT, is_sampler, posterior_path,
+                                  posterior_record, sampler_verdicts)
+from .record import (OUTCOME_FIELDS, PosteriorRecord, ReferenceRecord, RunRecord, TraceRecord,
+                     regap_trace, run_verdicts)
 from .spec import Benchmark, BenchmarkError
 from .tables import (atomic_write, open_tables, repeat_run_id, runs_frame, split_run_id,
                      sweeps_of, write_parquet, write_timings)
@@ -333,6 +338,8 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
     refs = {k: v for k, v in all_refs.items()
             if reference_is_final(v, bench.reference_time_limit)}
     retried = set(all_refs) - set(refs)  # their reference is computed again
+    posts = {r["problem_key"]: PosteriorRecord.from_row(r) for r in tbl["posteriors"].read()
+             if r["status"] != "failed"}  # a failed (killed, crashed) one is computed again
     todo = [r for r in runs if force or r.run_id not in finished]
     # runs judged without a certified reference are rerun once its retry certifies it
     rejudge = {} if force else {k: [r for r in runs if r.problem.key == k
@@ -347,6 +354,8 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
     for r in todo:
         runs_of.setdefault(r.problem.key, []).append(r)
     errors, pending, ready = {}, {}, set()
+    sampled = {r.problem.key for r in todo if is_sampler(r)}  #: problems that need a posterior
+    waiting = {}  #: problem key -> sampler runs waiting for its reference posterior
     n_done = n_fail = 0
     progress = Progress(len(todo), bench.name, quiet=quiet)
 
@@ -365,19 +374,29 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
                 "x_path": str(out / "cache" / "references" / f"{key}.npy"),
                 "log_path": str(out / "logs" / f"ref-{key}.log"), "scenario": ps.scenario})
 
-    def submit_runs(key):
+    def submit_posterior(key):
+        submit({"kind": "posterior", "id": key, "problem_path": str(ppath[key]),
+                "time_limit": POSTERIOR_TIME_LIMIT, "hard_limit": hard_limit(POSTERIOR_TIME_LIMIT),
+                "out_path": str(out / "cache" / "posteriors" / f"{key}.npz"),
+                "log_path": str(out / "logs" / f"posterior-{key}.log"),
+                "scenario": problems[key].scenario})
+
+    def submit_runs(key, only=None):
         nonlocal n_done, n_fail
         ref = refs[key]
         f_ref = reference_objective(ref)
         ref_json = out / "cache" / "references" / f"{key}.json"
         full_ref = read_json_or_none(ref_json)
-        again = rejudge.get(key, []) if f_ref is not None else []
+        again = rejudge.get(key, []) if f_ref is not None and only is None else []
         if again:
             progress.total += len(again)
-        for r in runs_of.get(key, []) + again:
+        for r in (runs_of.get(key, []) + again) if only is None else only:
+            if is_sampler(r) and key not in posts:  # judged against the reference posterior
+                waiting.setdefault(key, []).append(r)
+                continue
             if repeat == 1 and reuses_reference(r, full_ref):  # repeats are all timed afresh
                 ok = record_run(tbl, r, _reused(full_ref, f_ref), ref, info[key], bench, meta,
-                                threads)
+                                threads, posts.get(key))
                 n_done += 1
                 n_fail += not ok
                 progress.run_done(r, full_ref.get("status", "?"), full_ref.get("seconds"), ok)
@@ -388,11 +407,14 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
                     "time_limit": r.options["time_limit"],
                     "hard_limit": hard_limit(r.options["time_limit"]),
                     "x_path": str(out / "x" / f"{r.run_id}.npy") if bench.save_x else None,
+                    "posterior_path": posterior_path(out, posts.get(key)),
                     "log_path": str(out / "logs" / f"{r.run_id}.log")}, r)
 
     def problem_ready(key):
         ready.add(key)
         progress.problems(len(ready), len(needed))
+        if key in sampled and key not in posts:
+            submit_posterior(key)
         if key in refs:
             submit_runs(key)
         else:
@@ -433,6 +455,16 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
                             problem_ready(k)
                         else:
                             fail_problem(k, res.get("errors", {}).get(k) or res.get("message", "?"))
+                elif task["kind"] == "posterior":
+                    rec = posterior_record(task, res)
+                    atomic_write(out / "cache" / "posteriors" / f"{task['id']}.json",
+                                 json.dumps(res, default=float))
+                    tbl["posteriors"].append([rec.row()])
+                    posts[task["id"]] = rec
+                    progress.reference_done(f"{rec.scenario} (posterior)", rec.status,
+                                            _float(rec.seconds))
+                    if task["id"] in refs:
+                        submit_runs(task["id"], only=waiting.pop(task["id"], []))
                 elif task["kind"] == "reference":
                     rec = reference_record(task, res)
                     atomic_write(out / "cache" / "references" / f"{task['id']}.json",
@@ -444,7 +476,7 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
                     submit_runs(task["id"])
                 else:
                     ok = record_run(tbl, run, res, refs[run.problem.key], info[run.problem.key],
-                                    bench, meta, threads)
+                                    bench, meta, threads, posts.get(run.problem.key))
                     n_done += 1
                     n_fail += not ok
                     progress.run_done(run, res.get("status", "failed"), res.get("seconds"), ok)
@@ -552,7 +584,8 @@ def _float(v) -> float:
 
 
 def record_run(tbl: dict, r: RunSpec, res: dict, ref: ReferenceRecord, info: dict,
-               bench: Benchmark, meta: dict, threads: int) -> bool:
+               bench: Benchmark, meta: dict, threads: int,
+               posterior: PosteriorRecord | None = None) -> bool:
     """Append the run's trace rows, then its results row; True if successful at its tier.
 
     ``res`` is the worker's outcome (:func:`.worker.solve` or :func:`.isolation.execute_task`),
@@ -564,8 +597,14 @@ def record_run(tbl: dict, r: RunSpec, res: dict, ref: ReferenceRecord, info: dic
     status = res.get("status", "failed")
     f_ref = reference_objective(ref)
     cert_gap = ref.certified_gap if f_ref is not None else None
-    verdicts = run_verdicts(status, _float(res.get("relative_gap")),
-                            _float(res.get("max_violation")), cert_gap)
+    post = posterior if is_sampler(r) else None
+    if is_sampler(r):  # converged (rechecked) AND within the tier against the posterior
+        verdicts = sampler_verdicts(status, res.get("converged"), res.get("mean_error"),
+                                    res.get("width_error"), post.status if post else "",
+                                    post.mc_error if post else None)
+    else:
+        verdicts = run_verdicts(status, _float(res.get("relative_gap")),
+                                _float(res.get("max_violation")), cert_gap)
     flags = {t: v == "success" for t, v in verdicts.items()}
     trace = res.get("trace", [])
     tbl["traces"].append([TraceRecord(run_id=r.run_id, attempt=attempt, backend=r.backend.label,
@@ -590,6 +629,8 @@ def record_run(tbl: dict, r: RunSpec, res: dict, ref: ReferenceRecord, info: dic
         reference_certified_gap=cert_gap, verdict=verdicts[r.tier],
         verdict_low=verdicts["low"], verdict_mid=verdicts["mid"], verdict_high=verdicts["high"],
         lower_bound=ref.bound if f_ref is not None else None,
-        formulation=r.backend.formulation)
+        formulation=r.backend.formulation,
+        reference_posterior=(post.status if post else "none") if is_sampler(r) else "",
+        reference_mc_error=post.mc_error if post else None)
     tbl["results"].append([rec.row()])
     return flags[r.tier]

@@ -23,7 +23,8 @@ import json
 import os
 from pathlib import Path
 
-from .record import REFERENCE_COLUMNS, RESULT_COLUMNS, TRACE_COLUMNS, RunRecord, column_docs, kinds
+from .record import (POSTERIOR_COLUMNS, REFERENCE_COLUMNS, RESULT_COLUMNS, TRACE_COLUMNS, RunRecord,
+                     column_docs, kinds)
 from .spec import BenchmarkError
 
 
@@ -95,11 +96,13 @@ def cell(v) -> str:
 
 
 def open_tables(out: Path) -> dict:
-    """The three tables of an output folder: ``results``, ``traces``, ``references``."""
+    """The tables of an output folder: ``results``, ``traces``, ``references``,
+    ``posteriors`` (the samplers' reference posteriors)."""
     out = Path(out)
     return {"results": Table(out / "results.csv", RESULT_COLUMNS),
             "traces": Table(out / "traces.csv", TRACE_COLUMNS),
-            "references": Table(out / "references.csv", REFERENCE_COLUMNS)}
+            "references": Table(out / "references.csv", REFERENCE_COLUMNS),
+            "posteriors": Table(out / "posteriors.csv", POSTERIOR_COLUMNS)}
 
 
 def atomic_write(path: Path, text: str) -> None:

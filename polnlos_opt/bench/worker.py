@@ -1,4 +1,5 @@
-"""The worker side of a task: prepare (LTM and problems) or solve (a run or a reference).
+"""The worker side of a task: prepare (LTM and problems), solve (a run or a reference) or
+posterior (the reference posterior of a sampler scenario).
 
 A worker starts its own session, writes stdout and stderr to the task's log, pins BLAS
 threads (environment and threadpoolctl) and reports events to the parent as JSON messages:
@@ -169,13 +170,10 @@ def solve(task: dict, send) -> dict:
             np.save(tmp, res.x)
             os.replace(tmp, xp)
             out["x_path"] = str(xp)
-    diag = res.info.get("diagnostics") if isinstance(res.info, dict) else None
-    if isinstance(diag, dict):  # a sampler: record what it estimates
-        out.update({k: diag.get(k) for k in ("ess_per_second", "coverage_90", "rhat_max")},
-                   converged=bool(diag.get("converged")),
-                   calibrated=(diag.get("calibration") or {}).get("calibrated"),
-                   likelihood=str(res.info.get("likelihood", "")))
-        _save_uncertainty(task, res.info)
+    info = res.info if isinstance(res.info, dict) else {}
+    if isinstance(info.get("diagnostics"), dict) or "chains" in info:
+        out.update(_judge_sampler(problem, res, task))  # a sampler: its draws checked here
+        _save_uncertainty(task, info)
     out["yty"] = problem.yty
     out["trace"] = trace_rows(res.trace, f_ref, out["yty"])
     if is_reference:
@@ -183,6 +181,41 @@ def solve(task: dict, send) -> dict:
         out["certificate"] = _certify_reference(problem, task, x_clar, seconds,
                                                 res.info.get("tv_dual"))
     return out
+
+
+def _judge_sampler(problem, res, task: dict) -> dict:
+    """A sampler run judged from the draws it returned (``info["chains"]``, and emcee's
+    ``ess_chains``), never from its own diagnostics: the recheck of R-hat and ESS, the
+    coverage of the truth, and the errors against the reference posterior of
+    ``task["posterior_path"]`` (:mod:`.posterior_reference`)."""
+    from .posterior_reference import judge_draws, load_reference_arrays
+
+    chk = judge_draws(problem, res.info.get("chains"), res.info.get("ess_chains"),
+                      load_reference_arrays(task.get("posterior_path")))
+    seconds = float(res.solve_seconds)
+    return {"converged": bool(chk["converged"]), "rhat_max": chk["rhat_max"],
+            "ess_per_second": chk["ess_bulk_min"] / seconds if seconds > 0 else float("nan"),
+            "coverage_90": chk.get("coverage_90"), "calibrated": chk.get("calibrated"),
+            "likelihood": str(res.info.get("likelihood", "")),
+            "mean_error": chk.get("mean_error"), "width_error": chk.get("width_error"),
+            "convergence_check": chk["reason"]}
+
+
+def posterior(task: dict, send) -> dict:
+    """The reference posterior of the task's problem
+    (:func:`.posterior_reference.reference_posterior`): arrays saved to ``task["out_path"]``
+    (.npz, atomically), the summary returned."""
+    from .posterior_reference import reference_posterior, save_reference
+
+    problem = load_cached_problem(Path(task["problem_path"]))
+    send({"event": "started"})
+    summary, arrays = reference_posterior(problem, time_limit=float(task["time_limit"]),
+                                          seed=int(task.get("seed", 0)))
+    send({"event": "solved", "seconds": summary.get("seconds", 0.0)})
+    if arrays and summary["status"] == "converged":
+        summary["path"] = str(save_reference(Path(task["out_path"]), arrays))
+    return {"status": "optimal" if summary["status"] == "converged" else "failed",
+            "posterior": summary, "seconds": summary.get("seconds", 0.0)}
 
 
 def _save_uncertainty(task: dict, info: dict) -> None:
@@ -262,7 +295,7 @@ def worker_body(task: dict, conn) -> None:
     threading.Thread(target=_parent_watchdog, args=(os.getppid(),), daemon=True).start()
     threads, blas = pin_threads(int(n_threads) if n_threads else None)
     try:
-        out = prepare(task, send) if task["kind"] == "prepare" else solve(task, send)
+        out = {"prepare": prepare, "posterior": posterior}.get(task["kind"], solve)(task, send)
     except Exception as e:  # harness trouble inside the worker: reported, never a hang
         out = {"status": "failed", "message": f"worker error: {type(e).__name__}: {e}"}
     out.update(blas_threads=threads, blas=blas, worker_pid=os.getpid())

@@ -7,7 +7,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
 
 
 def weight_type(text: str):
@@ -156,19 +155,21 @@ def write_rule(out_dir, fields: dict) -> list:
     return [str(out / "weight_rule.json"), str(out / "weight_rule.png")]
 
 
-def compression_summary(p, x=None, certified_gap=None) -> dict | None:
-    """What a compressed problem's verdict rests on: rank, the a-posteriori bound and, for an
-    answer x with a certified gap, the bound it implies on the full problem's gap."""
+def compression_summary(p, verdict: dict | None = None) -> dict | None:
+    """What a compressed problem's verdict rests on: rank, the a-posteriori bound, the
+    compression's warning (a sketch capped by memory lowers the rank) and, from an
+    independent ``verdict`` (:func:`polnlos_opt.problem.check.answer_verdict`), the bound on
+    the full problem's gap and the norm bound beside it."""
     if not p.compressed:
         return None
     c = p.meta["compression"]
     out = {k: c.get(k) for k in ("method", "rank", "m", "n", "sketch_size", "rank_tol",
                                  "rank_resolved", "error_bound", "error_bound_relative",
-                                 "error_estimate", "probability")}
-    if x is not None and certified_gap is not None and np.isfinite(certified_gap):
-        from ..problem.certificate import full_problem_bound
-
-        out["full_gap_bound"] = full_problem_bound(p, x, certified_gap)["full_gap_bound"]
+                                 "error_estimate", "probability", "warning")}
+    full = (verdict or {}).get("full_certificate") or {}
+    if "full_gap" in full:
+        out["full_gap_bound"] = full["full_gap"]
+        out["norm_bound"] = full.get("norm_bound")
     return out
 
 

@@ -47,75 +47,24 @@ polnlos_opt.bench.reference); the answer's relative gap to it and its max violat
 within the tier's tolerance (--tier: low 1e-3, mid 1e-6, high 1e-9), and the tier must not be
 tighter than the reference's own certified gap (else "unverifiable"). Without a reference
 (--no-reference) the answer's own certified gap (from a dual bound: never below the true gap) is
-used. exit status: 0 verified at the tier; 1 ran but not verified (failed, unverifiable or not
-claimed optimal); 2 bad input."""
+used. A compressed operator is verified on the full problem (a dual bound from one pass over
+the LTM's blocks); its verdict on the compressed objective is printed beside it. exit status:
+0 verified at the tier; 1 ran but not verified (failed, unverifiable or not claimed optimal);
+2 bad input."""
 
 
-#: a wide (compressed) problem with more unknowns is not polished: its n x n reduced Hessian
-#: would not fit (19 GB at n = 49,152); the answer's own dual bound is then admm's x~-free
-#: Frank-Wolfe bound, or the reference's
-POLISH_MAX_WIDE_N = 20_000
+def solve_verdict(p, res, tier: str, *, reference=None, scene=None) -> dict:
+    """The independent verdict on ``res`` at ``tier``
+    (:func:`polnlos_opt.problem.check.answer_verdict`: gap to the certified ``reference`` or
+    the answer's own certificate, violation, ``verified`` and a sentence saying why; a
+    compressed problem judged on the full problem of ``scene``). The backend's own numbers
+    never enter it; a dual point it offers (``info["dual_point"]``) is a hint the certificate
+    evaluates itself."""
+    from ..problem.check import answer_verdict
 
-
-def solve_verdict(p, res, tier: str, *, reference=None) -> dict:
-    """The independent verdict on ``res`` at ``tier``: gap to the certified ``reference``
-    (:func:`polnlos_opt.bench.reference.certified_reference` output, or None: the answer's own
-    certificate), violation, ``verified`` and a sentence saying why."""
-    from ..problem.certificate import certify, polish
-    from ..problem.verdict import tier_verdicts
-    from ..problem.verdict import TIERS, relative_gap_value
-
-    tol = TIERS[tier]
-    if not np.all(np.isfinite(res.x)):
-        return {"tier": tier, "tol": tol, "verified": False, "result": "failed",
-                "reason": "the answer contains NaN or Inf", "relative_gap": None,
-                "certified_gap": None, "max_violation": None, "reference": None}
-    viol = p.max_violation(res.x)
-    f = p.objective(res.x)
-    bounds = [certify(p, res.x, tv_dual=res.info.get("tv_dual")).bound]
-    if reference is not None and reference.get("bound") is not None:
-        bounds.append(reference["bound"])
-    elif not (p.m < p.n and p.n > POLISH_MAX_WIDE_N):  # the polish forms an n x n matrix
-        bounds.append(polish(p, p.project(res.x))[1].bound)
-    #: >= the true gap: d <= f*, and f* >= 0 (a sum of squares and norms) bounds it too
-    own_gap = relative_gap_value(f, max(max(bounds), 0.0), p.yty)
-    if reference is not None and reference.get("status") == "optimal":
-        gap = p.relative_gap(res.x, reference["objective"])
-        ref_cert = reference["certified_gap"]
-        basis = (f"relative gap {gap:.2e} to the certified reference (its certified gap "
-                 f"{ref_cert:.1e}, from {reference['source']})")
-    else:
-        gap, ref_cert = own_gap, 0.0
-        basis = f"certified gap {own_gap:.2e} of the answer itself (dual bound, no reference)"
-    result = tier_verdicts(res.status, gap, viol, ref_cert)[tier]
-    if result == "unverifiable" and tier_verdicts(res.status, own_gap, viol, 0.0)[tier] == "success":
-        # the answer's own certified gap is within the tier: that is a certificate itself
-        gap, basis, result = own_gap, (f"certified gap {own_gap:.2e} of the answer itself (dual "
-                                       f"bound; the reference's certified gap {ref_cert:.1e} is "
-                                       f"looser)"), "success"
-    claim = "claims an optimum" if res.status == "optimal" else f"stopped with {res.status}"
-    if result == "success":
-        reason = f"verified at the {tier} tier (tol {tol:g}): {basis}, max violation {viol:.1e}"
-    elif result == "unverifiable":
-        reason = (f"unverifiable at the {tier} tier (tol {tol:g}): the reference's certified gap "
-                  f"{ref_cert:.1e} is looser than the tier")
-    else:
-        why = []
-        if res.status != "optimal":
-            why.append(f"the solver {claim}")
-        if not (gap <= tol):
-            why.append(f"{basis} exceeds {tol:g}")
-        if not (viol <= tol):
-            why.append(f"max violation {viol:.1e} exceeds {tol:g}")
-        lead = ("NOT verified: the solver claims an optimum but the independent check fails"
-                if res.status == "optimal" else "NOT verified")
-        reason = f"{lead} at the {tier} tier: " + "; ".join(why)
-    return {"tier": tier, "tol": tol, "verified": result == "success", "result": result,
-            "reason": reason, "relative_gap": gap, "certified_gap": own_gap,
-            "max_violation": viol,
-            "reference": None if reference is None else {
-                k: reference.get(k) for k in ("status", "objective", "bound", "certified_gap",
-                                              "source", "seconds", "time_limit")}}
+    return answer_verdict(p, res.x, res.status, tier, reference=reference,
+                          tv_dual=res.info.get("tv_dual"), dual_point=res.info.get("dual_point"),
+                          scene=scene)
 
 
 def _check_solve_memory(args) -> None:
@@ -182,7 +131,8 @@ def cmd_solve(args) -> int:
                                         clarabel_tv_dual=res.info.get("tv_dual")
                                         if clar_x is not None else None)
         reference.pop("x", None)
-    verdict = solve_verdict(p, res, args.tier, reference=reference)
+    scene = scene_of_args(args) if p.compressed and not args.problem else None
+    verdict = solve_verdict(p, res, args.tier, reference=reference, scene=scene)
     finite = np.all(np.isfinite(res.x))
     ev = p.evaluate(res.x) if finite else {}
     out = {"backend": args.backend, "formulation": res.formulation, "status": res.status,
@@ -201,9 +151,9 @@ def cmd_solve(args) -> int:
            "reference_status": reference["status"] if reference else None,
            **rule_fields(p, outcome),
            "operator": "compressed" if p.compressed else "dense",
-           "compression": compression_summary(p, res.x if finite else None,
-                                              res.info.get("certified_gap",
-                                                           verdict["certified_gap"]))}
+           "compression": compression_summary(p, verdict),
+           "compressed_verdict": verdict["compressed_verdict"],
+           "full_certificate": verdict["full_certificate"]}
     if args.out and finite:
         _write_solution(args.out, p, res)
         out["out"] = args.out
@@ -225,8 +175,11 @@ def cmd_solve(args) -> int:
             print(f"  {'operator':16s} compressed, rank {comp['rank']} of A {comp['m']} x "
                   f"{comp['n']} ({comp['method']}); ||A - U S V^T|| <= "
                   f"{comp['error_bound_relative']:.2e} ||A|| with probability "
-                  f"{comp['probability']:.10g}: the verdict is on the compressed objective; "
-                  f"on the full one the gap is <= {comp.get('full_gap_bound', float('nan')):.2e}")
+                  f"{comp['probability']:.10g}: the verdict is on the full problem")
+            if out["compressed_verdict"]:
+                print(f"  {'compressed':16s} {out['compressed_verdict']['reason']}")
+            if comp.get("warning"):
+                print(f"  warning: {comp['warning']}")
         for w in out["model_warnings"]:
             print(f"  warning: {w}")
         if reference:

@@ -57,6 +57,8 @@ def reweighted(problem: Problem, kind: str, relative: float) -> Problem:
     stored = relative * a2 if kind == "lam" else relative * a2 * problem.I_max
     meta = dict(problem.meta, **{("lam_relative" if kind == "lam" else "tv_relative"): relative})
     out = dataclasses.replace(problem, meta=meta, a_norm_given=problem.a_norm, **{kind: stored})
+    if getattr(problem, "full_data", None) is not None:  # a compressed problem's full data
+        out.full_data = problem.full_data
     if kind == "tv_weight" and "scaled" in problem.__dict__ and "gram" in problem.scaled.__dict__:
         sc = problem.scaled
         out.use_precomputed(gram=sc.gram, Aty=sc.Aty, lipschitz=sc.lipschitz)

@@ -16,7 +16,8 @@ updates, each of which leaves the posterior invariant:
    a slice variable u_l ~ U(0, s0_l^(c-1)) turns it into the lower bound
    s0_l >= u_l^(1/(c-1)), so s0 | t, u is a Gaussian (precision B^T P B, B the per-pixel
    (1, t_l) columns) truncated to a box: exact HMC (the :func:`~.exact_hmc._move` kernel,
-   linear walls only, trajectory length uniform in [pi/4, 3 pi/4]). It moves the strongly
+   linear walls only, trajectory length uniform in ``TRAJECTORY``), ``scale_steps`` times
+   per iteration with fresh slice values (``SCALE_STEPS``). It moves the strongly
    correlated s0 image (the LTM's blur) as a whole, together with the polarisation that
    rides on it. Images of more than ``BLOCK_PIXELS`` pixels are moved tile by tile (square
    tiles of at most that many pixels on a grid shifted at random each iteration, each
@@ -73,20 +74,33 @@ NAME = "cone-gibbs"
 BLOCK_PIXELS = 100
 CHUNK = 25  #: iterations per kernel call (the unit of reseeding, progress and time checks)
 PROPOSAL_ROUNDS = 16  #: rounds of (Gaussian, uniform, tilted) proposals before the fallback
-#: scale-step trajectories that fail (rounding escapes after thousands of bounces in a thin
-#: box, or the bounce limit) are rejected moves (state kept); more than this fraction of
-#: the iterations is a convergence failure
+#: scale-step trajectories that fail (the bounce limit; a state outside the box by more than
+#: ``tol``, which the kernel's wall rule no longer lets rounding cause) are rejected moves
+#: (state kept); more than this fraction of them is a convergence failure
 REJECTED_FRACTION = 1e-3
 TWO_PI = 2.0 * np.pi
+#: scale steps per iteration, each with fresh slice floors and a fresh velocity, and the range
+#: of their trajectory lengths (uniform): the scale step is what moves the slowest (s0, s1)
+#: mode of the tiny scene, and its floors (slice values, E = 2/3 s0 for c = 3) limit how far
+#: one trajectory moves a dim pixel down. Measured there (4 x 2000 draws, CPU time, worst
+#: bulk/tail ESS per CPU second): one step on [pi/4, 3pi/4] 71-80, two 95-98, two on
+#: [pi/8, 3pi/8] 120-122 (170 bounces per iteration, as one long one), three 128, two on
+#: [pi/16, 3pi/16] 62; more per-pixel sweeps left it as it was (70, 61)
+SCALE_STEPS = 2
+TRAJECTORY = (np.pi / 8, 3 * np.pi / 8)
 
 
 class ConeGibbs:
     """The blocked sampler on a :class:`~.posterior.Posterior` (see the module docstring)."""
 
     def __init__(self, post: Posterior, *, sweeps: int = 1, block_pixels: int = BLOCK_PIXELS,
-                 max_bounces: int = 100_000, tol: float = 1e-8):
+                 max_bounces: int = 100_000, tol: float = 1e-8,
+                 scale_steps: int = SCALE_STEPS):
         if sweeps < 1:
             raise ValueError(f"sweeps: must be >= 1, got {sweeps}")
+        if scale_steps < 1:
+            raise ValueError(f"scale_steps: must be >= 1, got {scale_steps}")
+        self.scale_steps = int(scale_steps)
         if block_pixels < 1:
             raise ValueError(f"block_pixels: must be >= 1, got {block_pixels}")
         self.block_pixels = int(block_pixels)
@@ -130,7 +144,7 @@ class ConeGibbs:
         return _chunk(x, r, self.P, self.mu, self.i0, self.c, self.rho, self.I_max,
                       self.thesis, n_iter, self.sweeps, seed, self.ny, self.nx,
                       self.block_pixels, self.Qinv, self.Lq, self.qe, self.Ue, self.max_bounces,
-                      self.tol, PROPOSAL_ROUNDS)
+                      self.tol, PROPOSAL_ROUNDS, self.scale_steps)
 
     def sample(self, n_samples: int, *, n_chains: int = 4, warmup: int | None = None,
                seed: int = 0, x0: np.ndarray | None = None, time_limit: float | None = None,
@@ -186,6 +200,7 @@ class ConeGibbs:
         return ChainSet(chains=out, seconds=seconds, sampler=NAME, setup_seconds=self.setup_seconds,
                         acceptance=1.0,
                         info={"warmup": warmup, "sweeps": self.sweeps,
+                              "scale_steps": self.scale_steps,
                               "block_pixels": self.block_pixels,
                               "scale_blocks_per_iteration": float(counts[5] / iters),
                               "bounces_per_iteration": float(counts[0] / iters),
@@ -407,18 +422,18 @@ def _scale_step(x, r, P, i0, c, I_max, pix, max_bounces, tol):
         h0[q] = mt[q] - lb[q]
         h0[nb + q] = I_max - mt[q]
         z[q] = np.random.standard_normal()
-    G = np.empty((nb, 2 * nb))
-    G[:, :nb] = St
-    G[:, nb:] = -St
     indptr = np.arange(2 * nb + 1)
     indices = np.empty(2 * nb, np.int64)
     data = np.empty(2 * nb)
     for q in range(nb):
         indices[q], indices[nb + q] = q, q
         data[q], data[nb + q] = 1.0, -1.0
+    G = np.empty((nb, 2 * nb))
+    G[:, :nb] = St
+    G[:, nb:] = -St
     a = step.copy()
     b = back_sub_t(Lc, z)
-    T = np.pi / 4 + (np.pi / 2) * np.random.random()
+    T = TRAJECTORY[0] + (TRAJECTORY[1] - TRAJECTORY[0]) * np.random.random()
     nbounce, finished = _move(mt, a, b, T, indptr, indices, data, h0, G, St,
                               np.zeros((0, 1), np.int64), np.zeros(1), np.zeros(0), max_bounces)
     if not finished:
@@ -445,7 +460,7 @@ def _scale_step(x, r, P, i0, c, I_max, pix, max_bounces, tol):
 
 @njit(cache=True)
 def _chunk(x, r, P, mu, i0, c, rho, I_max, thesis, n_iter, sweeps, seed, ny, nx,
-           block_pixels, Qinv, Lq, qe, Ue, max_bounces, tol, rounds):
+           block_pixels, Qinv, Lq, qe, Ue, max_bounces, tol, rounds, scale_steps):
     """``n_iter`` iterations from x (updated in place, r = P (x - mu) kept in step)."""
     np.random.seed(seed)
     n, L = x.shape[0], i0.shape[0]
@@ -454,14 +469,15 @@ def _chunk(x, r, P, mu, i0, c, rho, I_max, thesis, n_iter, sweeps, seed, ny, nx,
     counts = np.zeros(6, np.int64)
     for it in range(n_iter):
         # 1. the s0 scales at fixed normalised polarisation t = s / s0, block by block
-        order, starts = _scale_blocks(L, ny, nx, block_pixels)
-        for blk in range(starts.shape[0] - 1):
-            nb, outcome = _scale_step(x, r, P, i0, c, I_max, order[starts[blk]:starts[blk + 1]],
-                                      max_bounces, tol)
-            counts[0] += nb
-            counts[5] += 1
-            if outcome > 0:
-                counts[outcome] += 1
+        for _rep in range(scale_steps):
+            order, starts = _scale_blocks(L, ny, nx, block_pixels)
+            for blk in range(starts.shape[0] - 1):
+                nb, outcome = _scale_step(x, r, P, i0, c, I_max,
+                                          order[starts[blk]:starts[blk + 1]], max_bounces, tol)
+                counts[0] += nb
+                counts[5] += 1
+                if outcome > 0:
+                    counts[outcome] += 1
         # 2. per-pixel sweeps: s0_l | rest, then s_l | s0_l, rest
         for _ in range(sweeps):
             for l in range(L):

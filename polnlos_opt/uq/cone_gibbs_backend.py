@@ -1,6 +1,7 @@
 """cone-gibbs (:mod:`.cone_gibbs`, the exact blocked Gibbs sampler) behind the solve interface,
 so the benchmark can schedule it beside the Langevin samplers and emcee: the posterior mean
-as x, status ``optimal`` only when every convergence check passed."""
+as x, status ``optimal`` only when every convergence check passed; ``info["chains"]`` the
+draws (chains, draws, n), which the benchmark rechecks itself."""
 
 from __future__ import annotations
 
@@ -40,7 +41,7 @@ def solve(problem, options: SolverOptions) -> Result:
                           time_limit=sampling_budget(options.time_limit, build))
     diag = diagnose(cs, problem.x_true)
     flat = cs.flat
-    info = {"diagnostics": diag.as_dict(), "sigma": post.sigma}
+    info = {"diagnostics": diag.as_dict(), "sigma": post.sigma, "chains": cs.chains}
     if flat.shape[0] == 0:
         x, status = np.full(problem.n, np.nan), "time_limit"
     else:

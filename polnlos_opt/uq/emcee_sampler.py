@@ -323,7 +323,8 @@ def solve(problem, options: SolverOptions) -> Result:
     convergence check passed (which says nothing of the intervals' coverage: see
     ``info["diagnostics"]["calibration"]``).
 
-    ``info`` holds the diagnostics, sigma and the posterior standard deviation per unknown.
+    ``info`` holds the diagnostics, sigma, the posterior standard deviation per unknown and
+    the draws (``chains`` per ensemble for R-hat, ``ess_chains`` per walker for ESS).
 
     ``options.time_limit`` is the sampling budget, ``options.max_iter`` the steps per
     ensemble (``iterations`` reports the most any ensemble took); ``options.extra`` may set ``sigma`` and any :class:`EmceeSettings` field.
@@ -353,6 +354,7 @@ def solve(problem, options: SolverOptions) -> Result:
                   trace=trace_point(problem, x, diag.seconds) if options.trace else [],
                   message=f"posterior mean (not the MAP); converged={diag.converged}: {diag.reason}",
                   info={"diagnostics": diag.as_dict(), "sigma": post.sigma,
-                        "sigma_source": post.sigma_source,
+                        "sigma_source": post.sigma_source, "chains": run.chains.chains,
+                        "ess_chains": run.walker_chains,
                         "posterior_std": run.chains.flat.std(axis=0) if run.chains.flat.size
                         else np.full(problem.n, np.nan)})

@@ -24,6 +24,11 @@ At the first hit the velocity is reflected about the wall, v <- v - 2 (v.n)/(n^T
 Sigma n with n the constraint's gradient (the whitened-coordinate reflection written in x; it
 keeps v^T P v). Everything is vectorised over constraints and kept in x-space: after a bounce
 only O(n + k) work (F Sigma is precomputed), plus one O(n^2) velocity draw per iteration.
+Rounding cannot carry a trajectory out of the set: a linear wall the state touches (within
+``WALL_TOL`` of its scale) or has passed by rounding is reflected at once when the velocity
+leaves it; before, its outward crossing, just behind the state, was taken for the next one
+a full arc later, and the trajectory ran on outside (24 of 13,200 scale steps of ``polnlos
+uq --scene tiny`` ended outside and were rejected).
 Trajectory length ``trajectory="random"`` (default): uniform in [pi/4, 3 pi/4]; ``"fixed"``:
 pi/2 (an exact independent draw when no wall is hit). Measured integrated autocorrelation
 time (worst unknown, known-angle posteriors): 2.6 vs 3.2 iterations on the 8 x 8 problem,
@@ -49,6 +54,9 @@ from .progress import Progress
 NAME = "exact-hmc"
 TWO_PI = 2.0 * np.pi
 T_EPS = 1e-10  #: hits closer than this (in t) to the current wall contact are ignored
+#: a linear wall within WALL_TOL (relative to |h0| + amplitude) of the state, or past it by
+#: rounding, counts as touched: left outward it is reflected at once (never skipped)
+WALL_TOL = 1e-12
 QUAD_TOL = 1e-13  #: quadratic root accepted when q <= QUAD_TOL * (|A0| + r1 + r2)
 MAX_ROOT_STEPS = 300  #: safeguarded root steps per block (reached only at near-tangency)
 
@@ -232,15 +240,27 @@ def _move(mu, a, b, T, indptr, indices, data, h0, G, Sigma, qi, qw, mMm, max_bou
         t_hit, j_hit, is_quad = np.inf, -1, False
         for j in range(k):
             u2 = Fa[j] * Fa[j] + Fb[j] * Fb[j]
-            if u2 <= h0[j] * h0[j]:
+            if u2 <= h0[j] * h0[j] and h0[j] > 0.0:
                 continue
             h_now = h0[j] + Fa[j]
+            if h_now <= WALL_TOL * (abs(h0[j]) + abs(Fa[j]) + abs(Fb[j])):
+                # on the wall or (rounding) just past it: leaving it is a hit now (the
+                # reflection itself); entering it, its next outward crossing is an arc on
+                if Fb[j] < 0.0:
+                    t_hit, j_hit = 0.0, j
+                    break
+                u = np.sqrt(u2)
+                t = (np.arctan2(Fb[j], Fa[j]) + np.arccos(min(max(-h0[j] / u, -1.0), 1.0))) \
+                    % TWO_PI
+                if T_EPS < t < t_hit:
+                    t_hit, j_hit = t, j
+                continue
             t_best = min(t_hit, left)
-            if h_now > 0.0 and h_now * h_now >= t_best * t_best * u2:
+            if h_now * h_now >= t_best * t_best * u2:
                 continue
             u = np.sqrt(u2)
             t = (np.arctan2(Fb[j], Fa[j]) + np.arccos(-h0[j] / u)) % TWO_PI
-            if T_EPS < t < t_hit:
+            if t < t_hit:
                 t_hit, j_hit = t, j
         # quadratic blocks, examined in order of a lower bound on their hit time
         m = 0

@@ -390,8 +390,8 @@ def supports_named(problem, name: str):
 
 def solve_named(problem, options: SolverOptions, name: str) -> Result:
     """Posterior mean (not the MAP) of ``name``; status ``optimal`` only when every
-    convergence check passed; ``info`` holds the diagnostics and the per-unknown std and
-    90% interval. ``options.extra`` may set ``sigma``, ``n_chains``, ``step``, ``stages``."""
+    convergence check passed; ``info`` holds the diagnostics, the draws (``chains``) and the
+    per-unknown std and 90% interval. ``options.extra`` may set ``sigma``, ``n_chains``, ``step``, ``stages``."""
     from .diagnostics import credible_interval
 
     extra = dict(options.extra)
@@ -418,4 +418,5 @@ def solve_named(problem, options: SolverOptions, name: str) -> Result:
         "iterations_per_chain", 0)), build_seconds=build, solve_seconds=cs.seconds,
         trace=trace_point(problem, x, cs.seconds) if options.trace else [],
         message=f"posterior mean (not the MAP); converged={diag.converged}: {diag.reason}",
-        info={"diagnostics": diag.as_dict(), "sigma": target.sigma, **extra_info})
+        info={"diagnostics": diag.as_dict(), "sigma": target.sigma, "chains": cs.chains,
+              **extra_info})

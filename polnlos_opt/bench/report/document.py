@@ -9,9 +9,9 @@ from ..tables import atomic_write
 from .charts import (PROFILE_NOTE, chart_accuracy, chart_convergence, chart_failure_maps,
                      chart_profile, chart_reconstructions, chart_scaling, chart_uncertainty,
                      styles_of)
-from .loading import ReportError, group_repeats, load_metadata, load_results
+from .loading import ReportError, group_repeats, load_metadata, load_posteriors, load_results
 from .render import fmt, render_html, render_md, table_rows
-from .statistics import SHIFT, backend_table, nanmedian, summary_table, verdict_rows
+from .statistics import SAMPLERS, SHIFT, backend_table, nanmedian, summary_table, verdict_rows
 
 
 def write_report(out: str | Path) -> Path:
@@ -40,8 +40,9 @@ def write_report(out: str | Path) -> Path:
 
     blocks = [("h", 1, f"Benchmark report: {meta.get('name', first['benchmark'])}"),
               ("p", run_summary(res, meta, scenarios, backends))]
+    posts = load_posteriors(out)
     blocks.append(("section", "verdict", "Verdict",
-                   verdict_blocks(res, refs, scenarios, verdicts), False))
+                   verdict_blocks(res, refs, scenarios, verdicts, posts), False))
     blocks.append(("toc",))
 
     n_status = res["status"].value_counts()
@@ -253,10 +254,24 @@ def consistency_checks(res) -> list[str]:
     imp = res[res["message"].astype(str).str.startswith("backend import failed")]
     if len(imp):
         checks.append("backends that failed to import: " + ", ".join(sorted(set(imp["backend"]))))
-    claimed = res[(res["status"] == "optimal") & ~res["success"]]
+    sampler = res["backend_name"].isin(SAMPLERS) if "backend_name" in res else \
+        res["backend"].isin(SAMPLERS)
+    claimed = res[(res["status"] == "optimal") & ~res["success"] & ~sampler]
     if len(claimed):
         checks.append(f"{len(claimed)} run(s) claimed optimal but failed the independent check: "
                       + ", ".join(f"{b} x{c}" for b, c in claimed["backend"].value_counts().items()))
+    # a sampler's status optimal is its own claim to have converged: judged apart
+    conv = res["converged"].fillna(False).astype(bool) if "converged" in res else sampler & False
+    told = res[sampler & (res["status"] == "optimal") & ~conv]
+    if len(told):
+        checks.append(f"{len(told)} sampler run(s) claimed convergence but the harness's recheck "
+                      f"of their draws failed: " + ", ".join(
+                          f"{b} x{c}" for b, c in told["backend"].value_counts().items()))
+    off = res[sampler & conv & ~res["success"] & (res["verdict"] == "failed")]
+    if len(off):
+        checks.append(f"{len(off)} sampler run(s) converged but their mean or interval widths "
+                      f"miss the reference posterior by more than the tier: " + ", ".join(
+                          f"{b} x{c}" for b, c in off["backend"].value_counts().items()))
     if "repeat_statuses" in res:
         mixed = res[res["repeat_statuses"].astype(str).str.contains(",")]
         if len(mixed):
@@ -271,12 +286,66 @@ def consistency_checks(res) -> list[str]:
     return checks or ["No crashes, kills or inconsistent claims."]
 
 
-def verdict_blocks(res, refs, scenarios, verdicts) -> list:
+def sampler_table(res, scenarios, verdicts, posts) -> list[list[str]] | None:
+    """Per scenario with sampler runs: the fastest successful sampler (converged on the
+    recheck AND within the tier against the reference posterior), the reference posterior's
+    own diagnostics, every sampler's errors, and the truth's coverage in its own column."""
+    from ..posterior_reference import SAMPLER_TIERS
+
+    rows = [["#", "scenario", "sampler winner", "reference posterior (its own diagnostics)",
+             "samplers: converged (recheck), mean / width error, verdict",
+             "coverage of the truth (scene and model)"]]
+    for v in verdicts:
+        if not v["samplers"]:
+            continue
+        g = res[res["scenario"] == v["scenario"]]
+        p = posts[posts["problem_key"].isin(set(g["problem_key"]))] if len(posts) else posts
+        if len(p):
+            q = p.iloc[-1]
+            ref = (f"{q['sampler']} {q['status']}: R-hat {fmt(q['rhat_max'])}, ESS bulk "
+                   f"{fmt(q['ess_bulk_min'])} / tail {fmt(q['ess_tail_min'])}, MC error "
+                   f"{fmt(q['mc_error'])}, {fmt(q['seconds'])} s" if q["status"] != "none"
+                   else f"none: {q['reason']}")
+        else:
+            ref = "none"
+        win = v.get("sampler_winner")
+        est = v["samplers"]
+        tol = SAMPLER_TIERS.get(v["tier"], float("nan"))
+        rows.append([f"S{scenarios.index(v['scenario']) + 1}",
+                     f"{v['scenario']} ({v['tier']}, tol {tol:g})",
+                     f"**{win}** ({fmt(est[win]['sgm_seconds'])} s)" if win else "none", ref,
+                     "; ".join(f"{b}: {e['converged']}, {fmt(e['mean_error'])} / "
+                               f"{fmt(e['width_error'])}, {e['verdicts']}" for b, e in est.items()),
+                     "; ".join(f"{b} {fmt(e['coverage_90'])}" for b, e in est.items())])
+    return rows if len(rows) > 1 else None
+
+
+def verdict_blocks(res, refs, scenarios, verdicts, posts=None) -> list:
     """The report's opening: a table with per scenario and tier the fastest backend that
-    solved every run, its margin over the next and its independent check; then in words one
-    reason per failed backend, the n/a ones, and the samplers judged by their posterior
-    mean's image error (not an optimisation gap)."""
+    solved every run, its margin over the next and its independent check; the samplers'
+    table (the fastest sampler that converged and matches the reference posterior, with
+    the reference's own diagnostics); then in words one reason per failed backend, the n/a
+    ones, and each sampler's estimates."""
+    import pandas as pd
+
+    posts = pd.DataFrame(columns=["problem_key"]) if posts is None else posts
     blocks = [("table", verdict_table(res, refs, scenarios, verdicts), "verdict")]
+    samp = sampler_table(res, scenarios, verdicts, posts)
+    if samp:
+        from ..posterior_reference import SAMPLER_TIERS, VERIFY_FACTOR
+
+        blocks += [("table", samp, "sampler verdict"),
+                   ("p", "Samplers are judged like solvers, against a reference answer to the "
+                         "same question: the reference posterior from an exact sampler run "
+                         "long (posteriors.csv). A run succeeds when its draws pass R-hat and "
+                         "ESS on the harness's own recheck AND its posterior mean (RMS error in "
+                         "posterior stds) and 90% interval widths (RMS relative error) are "
+                         "within the tier: " + ", ".join(f"{k} {t:g}" for k, t in
+                                                         SAMPLER_TIERS.items())
+                         + f"; a tier tighter than {VERIFY_FACTOR:g} x the reference's own "
+                           "Monte Carlo error is unverifiable. The coverage of the truth is a "
+                           "property of the scene and the model (a truth on the constraint's "
+                           "boundary, the model's mismatch with the data), not of the sampler.")]
     items = []
     for v in verdicts:
         label = f"S{scenarios.index(v['scenario']) + 1} {v['scenario']}, tier {v['tier']}"
@@ -295,15 +364,19 @@ def verdict_blocks(res, refs, scenarios, verdicts) -> list:
             parts.append(f"n/a (unsupported, not counted): {', '.join(v['na'])}.")
         if v["samplers"]:
             best = v.get("sampler_winner")
-            parts.append(f"Fastest sampler to a converged, calibrated posterior: **{best}** "
-                         f"({v['samplers'][best]['seconds']:.3g} s)." if best else
-                         "No sampler reached a converged, calibrated posterior in every run.")
+            parts.append(f"Fastest sampler that converged and matches the reference posterior "
+                         f"within the tier: **{best}** ({v['samplers'][best]['sgm_seconds']:.3g}"
+                         f" s)." if best else "No sampler converged and matched the reference "
+                         "posterior within the tier in every run.")
         for b, est in v["samplers"].items():
-            parts.append(f"{b} is a sampler, judged by what it estimates (medians over runs): "
-                         f"posterior mean image error {est['relative_error']:.3g}, coverage of "
-                         f"the 90% highest-density intervals {est['coverage_90']:.3g}, "
-                         f"{est['ess_per_second']:.3g} ESS/s, R-hat {est['rhat_max']:.3g}, "
-                         f"converged in {est['converged']} runs.")
+            parts.append(f"{b} (sampler, medians over runs): converged in {est['converged']} "
+                         f"runs on the recheck of its draws, R-hat {est['rhat_max']:.3g}, "
+                         f"{est['ess_per_second']:.3g} ESS/s; against the reference posterior "
+                         f"({est['reference']}): mean error {est['mean_error']:.3g} posterior "
+                         f"stds, interval-width error {est['width_error']:.3g}; verdicts "
+                         f"{est['verdicts']}; posterior mean image error "
+                         f"{est['relative_error']:.3g}; coverage of the truth by its 90% "
+                         f"intervals {est['coverage_90']:.3g} (scene and model).")
         items.append(" ".join(parts))
     if len(refs) and "certified_gap" in refs:
         worst = refs["certified_gap"].max()

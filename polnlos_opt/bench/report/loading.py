@@ -10,8 +10,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ..record import (REFERENCE_COLUMNS, RESULT_COLUMNS, TRACE_COLUMNS, ReferenceRecord, RunRecord,
-                      TraceRecord, frame)
+from ..record import (POSTERIOR_COLUMNS, REFERENCE_COLUMNS, RESULT_COLUMNS, TRACE_COLUMNS,
+                      PosteriorRecord, ReferenceRecord, RunRecord, TraceRecord, frame)
 from ..tables import Table, split_run_id, timing_summary
 
 
@@ -34,6 +34,14 @@ def load_results(out: str | Path):
     refs = frame(Table(out / "references.csv", REFERENCE_COLUMNS).read(), ReferenceRecord)
     refs = refs.drop_duplicates("problem_key", keep="last")
     return res, tr, refs
+
+
+def load_posteriors(out: str | Path):
+    """The reference posteriors (``posteriors.csv``, the last row per problem) as a typed
+    DataFrame; empty for a folder without sampler runs (or from before the table)."""
+    path = Path(out) / "posteriors.csv"
+    rows = Table(path, POSTERIOR_COLUMNS).read() if path.exists() else []
+    return frame(rows, PosteriorRecord).drop_duplicates("problem_key", keep="last")
 
 
 #: what to do about a corrupt benchmark.json (the report reads results.csv without it)

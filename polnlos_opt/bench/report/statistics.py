@@ -6,7 +6,9 @@
   relative gap, image error and PSNR. ``unsupported`` runs are n/a: excluded from rates and
   means, counted apart.
 * The verdict (:func:`verdict_rows`): per scenario and tier the fastest backend that solved
-  every run, its margin over the next, a reason per failed backend.
+  every run, its margin over the next, a reason per failed backend; among the samplers the
+  fastest whose every run succeeded by the sampler rule (converged on the recheck of its
+  draws AND within the tier against the reference posterior, :mod:`..posterior_reference`).
 * Dolan-More performance profiles over the instances (scenario x seed x tier): for solver s,
   rho_s(tau) = fraction of instances solved within tau times the fastest solver's time.
 * The Pareto front of (time, error) points and the fitted scaling exponent.
@@ -100,7 +102,8 @@ def verdict_rows(res, samplers=SAMPLERS) -> list[dict]:
     """Per (scenario, tier): the fastest backend whose every supported run succeeded
     (shifted geometric mean of time), its margin over the next (time ratio), one reason per
     backend that failed, and the backends that are n/a (unsupported). Samplers (backend_name
-    in ``samplers``) are judged by what they estimate, not ranked on the gap."""
+    in ``samplers``) are not ranked on the gap: ``sampler_winner`` is the fastest whose every
+    run succeeded by the sampler rule (:func:`sampler_estimates`)."""
     rows = []
     for (scen, tier), g in res.groupby(["scenario", "tier"], sort=False):
         times, failed, na, sampled = {}, {}, [], {}
@@ -110,17 +113,7 @@ def verdict_rows(res, samplers=SAMPLERS) -> list[dict]:
                 na.append(backend)
                 continue
             if set(gb["backend_name"]) & set(samplers):
-                sampled[backend] = {
-                    k: nanmedian(sup[k]) if k in sup else float("nan")
-                    for k in ("relative_error", "coverage_90", "ess_per_second", "rhat_max")}
-                sampled[backend]["converged"] = (f"{int(sup['converged'].fillna(False).sum())}"
-                                                 f"/{len(sup)}" if "converged" in sup else "?")
-                sampled[backend]["seconds"] = nanmedian(sup["seconds"]) if "seconds" in sup \
-                    else float("nan")
-                good = ("converged" in sup and bool(sup["converged"].fillna(False).all())
-                        and "calibrated" in sup and bool(sup["calibrated"].fillna(False)
-                                                         .astype(bool).all()))
-                sampled[backend]["converged_calibrated"] = good
+                sampled[backend] = sampler_estimates(sup)
                 continue
             if sup["success"].all():
                 times[backend] = _sgm(sup)
@@ -129,13 +122,36 @@ def verdict_rows(res, samplers=SAMPLERS) -> list[dict]:
         ranked = sorted(times, key=times.get)
         winner = ranked[0] if ranked else None
         margin = (times[ranked[1]] / max(times[winner], 1e-12)) if len(ranked) > 1 else None
-        fit = {b: e["seconds"] for b, e in sampled.items() if e["converged_calibrated"]}
+        fit = {b: e["sgm_seconds"] for b, e in sampled.items() if e["solved"]}
         rows.append({"scenario": scen, "tier": tier, "winner": winner,
                      "sampler_winner": min(fit, key=fit.get) if fit else None,
                      "winner_seconds": times.get(winner), "runner_up": ranked[1] if len(ranked) > 1
                      else None, "margin": margin, "ranked": ranked, "failed": failed, "na": na,
                      "samplers": sampled})
     return rows
+
+
+def sampler_estimates(sup) -> dict:
+    """A sampler's runs in one scenario: medians of what it estimates and of its errors
+    against the reference posterior, converged count (the harness's recheck), whether every
+    run succeeded (the sampler rule, column ``success``) and the shifted geometric mean of
+    its time (a failed run charged its time limit)."""
+    def med(k):
+        return nanmedian(sup[k]) if k in sup else float("nan")
+
+    out = {k: med(k) for k in ("relative_error", "coverage_90", "ess_per_second", "rhat_max",
+                               "mean_error", "width_error", "reference_mc_error")}
+    conv = sup["converged"].fillna(False).astype(bool) if "converged" in sup else None
+    out["converged"] = f"{int(conv.sum())}/{len(sup)}" if conv is not None else "?"
+    out["seconds"] = med("seconds")
+    out["sgm_seconds"] = _sgm(sup)
+    out["solved"] = bool(len(sup)) and bool(sup["success"].all())
+    verdict = sup["verdict"].astype(str).replace("", "failed") if "verdict" in sup else None
+    out["verdicts"] = ", ".join(f"{k} {v}" for k, v in verdict.value_counts().items()) \
+        if verdict is not None else ""
+    out["reference"] = ", ".join(sorted({str(v) for v in sup.get("reference_posterior", [])
+                                         if str(v)})) or "none"
+    return out
 
 
 def failure_reason(bad) -> str:
