@@ -339,6 +339,9 @@ def test_end_to_end_photographs_to_reconstruction(scene, cal, true_cal, x_true, 
     assert args.func(args) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["solver"]["status"] == "optimal"
+    # verified independently (Clarabel's answer is 2.4e-4 above the certified optimum here:
+    # not verified at the mid tier, whatever its status says)
+    assert rep["solver"]["verified"] and rep["solver"]["relative_gap"] <= 1e-3
     assert rep["patches"]["masked_fraction"] == 0 and rep["problem"]["rows_dropped"] == 0
     assert rep["calibration"]["intrinsics_rms_px"] < 0.3
     assert 0.7 < rep["solver"]["residual_over_noise_rms"] < 1.5
@@ -354,7 +357,7 @@ def test_end_to_end_photographs_to_reconstruction(scene, cal, true_cal, x_true, 
     # far better than the best constant image (error 0.93 for the bar): a real recovery
     assert err < 0.1 * np.linalg.norm(t0 - t0.mean()) / np.linalg.norm(t0)
     md = (out / "report.md").read_text()
-    assert "reprojection RMS" in md and "status optimal" in md
+    assert "reprojection RMS" in md and "status optimal" in md and "verified at the low" in md
 
 
 def test_white_reference_fits_the_scale(scene, cal, true_cal, x_true):

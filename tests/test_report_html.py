@@ -263,3 +263,34 @@ def test_report_files_are_replaced_whole_or_not_at_all(report_dir, tmp_path, mon
     assert {n: (out / n).read_bytes() for n in before} == before
     write_report(out)
     assert (out / "report.md").read_text().startswith("# Benchmark report: html")
+
+
+def test_consistency_check_tells_samplers_from_optimisers():
+    """A converged sampler reports status optimal (its own claim to have converged): it is
+    never listed as "claimed optimal but failed the independent check"; a sampler whose
+    claim the recheck of its draws refutes, or whose draws miss the reference posterior, is
+    listed as such; an optimiser's refuted claim as before."""
+    import pandas as pd
+
+    from polnlos_opt.bench.report.document import consistency_checks
+
+    def row(backend, name, status, success, converged=None, verdict="", ref=""):
+        return {"backend": backend, "backend_name": name, "status": status, "success": success,
+                "converged": converged, "verdict": verdict, "reference_posterior": ref,
+                "relative_gap": 0.0, "max_violation": 0.0, "tier_tol": 1e-6, "killed": False,
+                "message": "", "reused_reference": False}
+
+    res = pd.DataFrame([
+        row("cone-gibbs", "cone-gibbs", "optimal", True, True, "success", "converged"),
+        row("skrock", "skrock", "optimal", False, True, "unverifiable", "none"),
+        row("emcee", "emcee", "optimal", False, False, "failed", "converged"),
+        row("myula", "myula", "optimal", False, True, "failed", "converged"),
+        row("nlopt", "nlopt", "optimal", False, verdict="failed"),
+        row("admm", "admm", "optimal", True, verdict="success")])
+    lines = consistency_checks(res)
+    assert "1 run(s) claimed optimal but failed the independent check: nlopt x1" in lines
+    assert any("claimed convergence but the harness's recheck of their draws failed: emcee x1"
+               in ln for ln in lines)
+    assert any("miss the reference posterior by more than the tier: myula x1" in ln
+               for ln in lines)
+    assert not any("cone-gibbs" in ln or "skrock" in ln for ln in lines)

@@ -105,6 +105,10 @@ def test_readme_commands_calibrate_and_reconstruct_end_to_end(folder, calibrated
     assert len(text.splitlines()) == 1
     rep = strict_json(text)
     assert rc == 0 and rep["solver"]["status"] == "optimal"
+    # the exit status is the independent check's (the default low tier), not the status
+    assert rep["solver"]["verified"] and rep["solver"]["tier"] == "low"
+    assert rep["solver"]["relative_gap"] <= 1e-3 and "verified at the low" in \
+        rep["solver"]["verdict_reason"]
     assert rep["patches"]["masked_fraction"] == 0
     assert rep["radiometric_scale"]["source"] == "white reference capture"
     assert rep["radiometric_scale"]["scale"] == pytest.approx(m["radiometric_scale_true"],
@@ -155,3 +159,35 @@ def test_failed_reconstruction_is_strict_json_and_exit_1(folder, calibrated, cap
     rep = strict_json(text)
     assert rep["solver"]["backend"] == "emcee" and rep["solver"]["status"] == "unsupported"
     assert (tmp_path / "rec" / "report.json").stat().st_size > 0
+
+
+LIAR = """
+import numpy as np
+from polnlos_opt.solvers.base import Result
+
+def supports(problem):
+    return True, ""
+
+def solve(problem, options):
+    x = np.zeros(problem.n)
+    x[0::problem.n_components] = 0.5 * problem.I_max
+    return Result(backend="liar", x=problem.project(x), status="optimal", iterations=1,
+                  message="optimal (certified gap 0.00e+00)", info={"certified_gap": 0.0})
+"""
+
+
+def test_reconstruct_exit_status_is_the_independent_checks(folder, calibrated, capsys,
+                                                           tmp_path, monkeypatch):
+    """A backend that claims an optimum with a bad x: exit 1 and says why (before, the exit
+    status was the backend's status)."""
+    from polnlos_opt import backends
+
+    (tmp_path / "liar_backend.py").write_text(LIAR)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setitem(backends.BACKENDS, "liar", "liar_backend")
+    m = json.loads((folder / "manifest.json").read_text())
+    rc, text = _run(m["commands"][1] + " --backend liar --json", capsys)
+    rep = strict_json(text)
+    assert rep["solver"]["status"] == "optimal" and rc == 1
+    assert not rep["solver"]["verified"] and rep["solver"]["verdict"] == "failed"
+    assert "claims an optimum but the independent check fails" in rep["solver"]["verdict_reason"]

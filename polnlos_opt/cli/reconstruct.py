@@ -4,8 +4,9 @@
 and writes a calibration JSON file; ``polnlos reconstruct`` runs
 :func:`polnlos_opt.reconstruct.reconstruct` on four polariser photographs of the wall. The
 radiometric scale comes from ``--scale``, ``--white-images`` or the calibration file.
-``reconstruct`` exits 0 when the solver reports an optimum, 1 otherwise (the report is still
-written). Flags are checked when parsed and ``--out`` before any work (one ``error:`` line
+``reconstruct`` exits 0 when the answer is verified independently at ``--tier`` (its own
+certified gap and violation: :func:`polnlos_opt.problem.check.answer_verdict`), 1 otherwise
+(the report is still written); the solver's own claim never decides. Flags are checked when parsed and ``--out`` before any work (one ``error:`` line
 naming the flag, exit 2); a bad file is a ValueError subclass naming it, which
 :func:`polnlos_opt.cli.main.main` prints the same way. With ``--json`` stdout carries one
 line of strict JSON (:func:`polnlos_opt.cli.jsonio.print_json`).
@@ -50,8 +51,9 @@ RECONSTRUCT_EPILOG = """examples:
   polnlos reconstruct ... --backend admm --lam 1e-6 --truth truth.npy --json
 
 Output (--out): x.npy, reconstruction.png, patches.npz, report.json and report.md.
-exit status: 0 the solver reports an optimum; 1 it does not (the report is still written);
-2 bad input."""
+exit status: 0 the answer is verified independently at --tier (its own certified gap and
+max violation within the tier); 1 it is not, whatever the solver claims (the report is still
+written); 2 bad input."""
 
 
 def cmd_calibrate(args) -> int:
@@ -101,6 +103,33 @@ def load_truth(path):
         raise ValueError(f"--truth {path!r}: not a readable .npy array ({e})") from None
 
 
+def _verify_with_reference(rec, tier: str) -> None:
+    """When the answer's own certificate does not verify it at ``tier`` (an interior-point
+    answer sits just inside its active faces, which the polish then misses), judge it
+    against the certified reference instead, as ``polnlos solve`` does
+    (:func:`polnlos_opt.bench.reference.certified_reference`); the report's verdict fields
+    are updated."""
+    import numpy as np
+
+    sol, res = rec.report["solver"], rec.result
+    if sol.get("verified") or not np.all(np.isfinite(res.x)):
+        return
+    from ..bench.reference import certified_reference
+    from ..problem.check import answer_verdict
+    from ..problem.verdict import TIERS
+
+    clar = res.x if sol["backend"] == "clarabel" else None
+    ref = certified_reference(rec.problem, clarabel_x=clar, clarabel_seconds=res.solve_seconds,
+                              target=TIERS[tier] / 10)
+    ref.pop("x", None)
+    check = answer_verdict(rec.problem, res.x, res.status, tier, reference=ref,
+                           tv_dual=res.info.get("tv_dual"), dual_point=res.info.get("dual_point"))
+    sol.update(verified=check["verified"], verdict=check["result"],
+               verdict_reason=check["reason"], relative_gap=check["relative_gap"],
+               reference={k: ref.get(k) for k in ("status", "objective", "certified_gap",
+                                                  "source", "seconds")})
+
+
 def cmd_reconstruct(args) -> int:
     if args.out is not None:
         writable_dir("--out", args.out)
@@ -119,7 +148,8 @@ def cmd_reconstruct(args) -> int:
                       min_valid_fraction=args.min_valid_fraction,
                       max_masked_fraction=args.max_masked_fraction,
                       camera_from_calibration=args.camera_from_calibration, options=options,
-                      x_true=truth)
+                      x_true=truth, tier=args.tier)
+    _verify_with_reference(rec, args.tier)
     pr = rec.report["problem"]
     fields = {"regulariser": pr["regulariser"], "weight_rule": pr["weight_rule"],
               "weight": pr["weight_relative"], "rule": pr["rule"]}
@@ -133,7 +163,8 @@ def cmd_reconstruct(args) -> int:
         sys.stdout.write(format_report(rec.report))
         if rec.files:
             print(f"\nwritten: {', '.join(str(p) for p in rec.files.values())}")
-    return 0 if rec.result.status == "optimal" else 1
+    # the independent check decides (problem.check), never the backend's own claim
+    return 0 if rec.report["solver"]["verified"] else 1
 
 
 def add_parsers(subparsers) -> None:
@@ -244,6 +275,11 @@ def add_parsers(subparsers) -> None:
                         "of the scene's")
     s.add_argument("--time-limit", type=SECONDS, default=60.0, metavar="SECONDS",
                    help="wall-clock limit of the solver, s, > 0")
+    s.add_argument("--tier", choices=("low", "mid", "high"), default="low",
+                   help="accuracy tier of the independent check that decides the exit status "
+                        "(the answer's certified gap, or its gap to the certified reference, "
+                        "and its violation): low 1e-3 (default: a photograph's noise dwarfs "
+                        "that share of the objective), mid 1e-6, high 1e-9")
     s.add_argument("--truth", default=None, metavar="FILE.npy",
                    help="the true monitor image (rows, cols; fractions of I_max), e.g. a "
                         "synthetic capture's truth.npy: reports the relative error and PSNR "

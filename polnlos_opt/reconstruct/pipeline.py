@@ -126,7 +126,7 @@ def reconstruct(scene, calibration, images, *, dark=None, backend: str = "clarab
                 max_masked_fraction: float = 0.5, camera_from_calibration: bool = False,
                 options: SolverOptions | None = None, x_true=None,
                 regulariser: str = "tikhonov", weight=None, tv_lam: float | None = None,
-                weight_grid=None) -> Reconstruction:
+                weight_grid=None, tier: str = "low") -> Reconstruction:
     """Run the whole path (module docstring). ``scene``/``calibration``: objects or files.
 
     ``images``: the polariser images (paths or raw arrays) in the order of
@@ -137,7 +137,10 @@ def reconstruct(scene, calibration, images, *, dark=None, backend: str = "clarab
     naming the problem; a solver failure is a recorded status. ``regulariser`` and ``weight``
     (a relative number or a rule, :mod:`polnlos_opt.problem.regularisation`; default: ``lam``)
     choose the regulariser; a rule is evaluated on the photographs' problem (``oracle`` only
-    with ``x_true``), ``tv_lam`` is the Tikhonov term beside TV.
+    with ``x_true``), ``tv_lam`` is the Tikhonov term beside TV. The answer is checked
+    independently at ``tier`` (:func:`polnlos_opt.problem.check.answer_verdict`: its own
+    certified gap and violation; ``report["solver"]["verified"]``), never by the backend's
+    claim.
     """
     t_start = time.perf_counter()
     if not (np.isfinite(lam) and lam >= 0):
@@ -250,12 +253,22 @@ def reconstruct(scene, calibration, images, *, dark=None, backend: str = "clarab
     x = result.x
     finite = bool(np.all(np.isfinite(x)))
     solved = {"backend": backend, "status": result.status, "message": result.message,
+              "verified": False, "verdict": "failed", "tier": tier,
+              "verdict_reason": "no finite answer to check",
               "iterations": result.iterations, "solve_seconds": result.solve_seconds,
               "build_seconds": result.build_seconds}
     if finite:
+        from ..problem.check import answer_verdict
+
         r = A @ x - y
         ystd = std.reshape(-1)[rows]
         solved.update(problem.evaluate(x))
+        check = answer_verdict(problem, x, result.status, tier,
+                               tv_dual=result.info.get("tv_dual"),
+                               dual_point=result.info.get("dual_point"))
+        solved.update(verified=check["verified"], verdict=check["result"],
+                      verdict_reason=check["reason"], tier=tier,
+                      certified_gap=check["certified_gap"], relative_gap=check["relative_gap"])
         solved["residual_relative"] = float(np.linalg.norm(r) / max(np.linalg.norm(y), 1e-300))
         solved["residual_over_noise_rms"] = float(np.sqrt(np.mean((r / ystd) ** 2)))
         if solved["residual_over_noise_rms"] > 3:
@@ -367,6 +380,7 @@ def format_report(rep: dict) -> str:
         f"{f(sol.get('residual_relative'))}, residual / noise (rms) "
         f"{f(sol.get('residual_over_noise_rms'))}",
     ]
+    lines.append(f"- verdict: {sol.get('verdict_reason', 'not checked')}")
     if sol.get("relative_error") is not None and np.isfinite(sol.get("relative_error", np.nan)):
         lines.append(f"- against the truth: relative error {f(sol['relative_error'])}, PSNR "
                      f"{f(sol['psnr'], '.2f')} dB")

@@ -11,7 +11,8 @@ from .charts import (PROFILE_NOTE, chart_accuracy, chart_convergence, chart_fail
                      styles_of)
 from .loading import ReportError, group_repeats, load_metadata, load_posteriors, load_results
 from .render import fmt, render_html, render_md, table_rows
-from .statistics import SAMPLERS, SHIFT, backend_table, nanmedian, summary_table, verdict_rows
+from .statistics import (SHIFT, backend_table, is_sampler_run, nanmedian, summary_table,
+                         verdict_rows)
 
 
 def write_report(out: str | Path) -> Path:
@@ -254,8 +255,7 @@ def consistency_checks(res) -> list[str]:
     imp = res[res["message"].astype(str).str.startswith("backend import failed")]
     if len(imp):
         checks.append("backends that failed to import: " + ", ".join(sorted(set(imp["backend"]))))
-    sampler = res["backend_name"].isin(SAMPLERS) if "backend_name" in res else \
-        res["backend"].isin(SAMPLERS)
+    sampler = is_sampler_run(res)
     claimed = res[(res["status"] == "optimal") & ~res["success"] & ~sampler]
     if len(claimed):
         checks.append(f"{len(claimed)} run(s) claimed optimal but failed the independent check: "

@@ -112,7 +112,7 @@ def verdict_rows(res, samplers=SAMPLERS) -> list[dict]:
             if not len(sup):
                 na.append(backend)
                 continue
-            if set(gb["backend_name"]) & set(samplers):
+            if is_sampler_run(gb, samplers).any():
                 sampled[backend] = sampler_estimates(sup)
                 continue
             if sup["success"].all():
@@ -129,6 +129,16 @@ def verdict_rows(res, samplers=SAMPLERS) -> list[dict]:
                      else None, "margin": margin, "ranked": ranked, "failed": failed, "na": na,
                      "samplers": sampled})
     return rows
+
+
+def is_sampler_run(res, samplers=SAMPLERS):
+    """Boolean Series: the runs of a sampler (a registered one, or any run the harness judged
+    against a reference posterior: its ``reference_posterior`` column is set)."""
+    by_name = res["backend_name"].isin(samplers) if "backend_name" in res else \
+        res["backend"].isin(samplers)
+    if "reference_posterior" in res:
+        by_name = by_name | (res["reference_posterior"].fillna("").astype(str) != "")
+    return by_name
 
 
 def sampler_estimates(sup) -> dict:
@@ -187,7 +197,7 @@ def performance_profile(res, samplers=SAMPLERS):
     if "status" in res:
         res = supported(res)
     if "backend_name" in res:
-        res = res[~res["backend_name"].isin(samplers)]
+        res = res[~is_sampler_run(res, samplers)]
     backends = list(dict.fromkeys(res["backend"]))
     inst = {}
     for _, r in res.iterrows():
