@@ -15,9 +15,10 @@ from .solvers import STATUSES, Result, SolverOptions
 #: backend name -> module, imported on first use (a missing library disables its backend only)
 BACKENDS = {**solvers.BACKENDS, "emcee": "polnlos_opt.uq.emcee_sampler",
             "skrock": "polnlos_opt.uq.langevin", "myula": "polnlos_opt.uq.langevin",
-            "mala": "polnlos_opt.uq.langevin", "cone-gibbs": "polnlos_opt.uq.cone_gibbs_backend"}
+            "mala": "polnlos_opt.uq.langevin", "cone-gibbs": "polnlos_opt.uq.cone_gibbs_backend",
+            "exact-hmc": "polnlos_opt.uq.cone_gibbs_backend"}
 #: backends that sample a posterior (judged by what they estimate, not ranked on a gap)
-SAMPLER_BACKENDS = ("emcee", "skrock", "myula", "mala", "cone-gibbs")
+SAMPLER_BACKENDS = ("emcee", "skrock", "myula", "mala", "cone-gibbs", "exact-hmc")
 #: backend name -> named formulations, default first (:data:`polnlos_opt.solvers.FORMULATIONS`)
 FORMULATIONS = {**solvers.FORMULATIONS, **{name: ("posterior-mean",) for name in SAMPLER_BACKENDS}}
 

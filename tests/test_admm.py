@@ -259,6 +259,29 @@ def test_anderson_solves_a_linear_fixed_point_fast():
     assert np.linalg.norm(s - fixed) <= 1e-8 * np.linalg.norm(fixed)
 
 
+def test_admm_matches_clarabel_on_the_thesis_scene_at_15_by_15():
+    """The fast version of the thesis-scale check below: the thesis scene (its matt wall
+    and geometry: the LTM that carries almost no image) regridded to 15 x 15 pixels over the
+    same screen (675 unknowns, 20 x 20 patches). admm agrees with Clarabel to 1e-6 and is
+    verified independently against the certified reference (measured: admm 2e-9 below
+    Clarabel's objective, 0.1 s against 1 s)."""
+    from forward.report import regridded_scene
+    from polnlos_opt.bench.reference import certified_reference
+    from polnlos_opt.problem.check import answer_verdict
+
+    p = make_problem(regridded_scene(forward.load_scene("thesis"), 15, 15), "linear",
+                     noise=0.01, seed=0)
+    assert p.n == 675
+    ref = run(p, "clarabel", SolverOptions(time_limit=120))
+    res = run(p, "admm", SolverOptions(time_limit=60))
+    assert res.status == "optimal", res.message
+    assert abs(p.relative_gap(res.x, ref.objective)) <= 1e-6
+    assert p.max_violation(res.x) <= 1e-8
+    cert = certified_reference(p, time_limit=60, target=1e-7)
+    v = answer_verdict(p, res.x, res.status, "mid", reference=cert)
+    assert v["verified"], v["reason"]
+
+
 @pytest.mark.slow
 def test_admm_matches_clarabel_on_the_thesis_scene():
     p = make_problem(forward.load_scene("thesis"), "linear", noise=0.01, seed=0)

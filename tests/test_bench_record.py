@@ -11,7 +11,6 @@ import pytest
 from polnlos_opt.bench import record
 from polnlos_opt.bench.record import ReferenceRecord, RunRecord, TraceRecord
 from polnlos_opt.bench.tables import Table, cell
-from polnlos_opt.problem.verdict import relative_gap_value
 
 #: the columns earlier harness versions wrote: their output folders must still resume
 LEGACY_RESULT_COLUMNS = [
@@ -100,8 +99,9 @@ def test_traces_of_three_and_four_values_are_normalised_once():
     f_ref, yty = 2.0, 10.0
     rows = record.trace_rows([(0.1, 3.0, 1e-3, 0.5), (0.2, 2.5, 0.0)], f_ref, yty)
     assert [r["k"] for r in rows] == [0, 1]
+    # (3 - 2) / max(|2|, GAP_FLOOR 10) = 0.5, written out (not computed by the code under test)
     assert rows[0] == {"k": 0, "seconds": 0.1, "objective": 3.0, "max_violation": 1e-3,
-                       "relative_gap": relative_gap_value(3.0, f_ref, yty), "relative_error": 0.5}
+                       "relative_gap": 0.5, "relative_error": 0.5}
     assert math.isnan(rows[1]["relative_error"]) and rows[1]["relative_gap"] == 0.25
     assert all(math.isnan(r["relative_gap"]) for r in record.trace_rows([(0, 1.0, 0.0)], None, 1.0))
     TraceRecord(run_id="r", attempt="a", backend="b", problem_key="p", **rows[1])

@@ -167,25 +167,77 @@ def test_auto_operator_and_unknown_option(scene):
 
 
 def test_cli_solve_and_export_compressed(tmp_path, capsys):
+    """A compressed problem is judged on the full problem: at rank-tol 1e-3 (rank 24 of 192)
+    the answer is verified on the compressed objective but its full-problem certificate is
+    far above the mid tier: unverifiable, exit 1; the file (no scene, no full data) has only
+    the norm bound, said so."""
     import json
 
     from polnlos_opt.cli.main import main
 
-    argv = ["--scene", "tiny", "--noise", "1e-3", "--operator", "compressed", "--rank-tol", "1e-3"]
+    argv = ["--scene", "tiny", "--noise", "1e-3", "--lam", "1e-5", "--operator", "compressed",
+            "--rank-tol", "1e-3"]
     code = main(["solve", "--backend", "admm", "--no-reference", "--json", *argv])
     out = json.loads(capsys.readouterr().out)
-    assert out["operator"] == "compressed" and code in (0, 1)
+    assert out["operator"] == "compressed" and code == 1 and out["verdict"] == "unverifiable"
+    assert out["compressed_verdict"]["result"] == "success"
+    assert out["compressed_verdict"]["certified_gap"] <= 1e-6
+    full = out["full_certificate"]
+    assert full["kind"] == "partial dual" and full["passes"] == 1
+    assert out["certified_gap"] == full["full_gap"] == full["certified_gap"] > 1e-5
+    assert "unverifiable on the full problem at the mid tier" in out["verdict_reason"]
     comp = out["compression"]
-    assert comp["rank"] <= comp["n"] and comp["error_bound"] > 0
-    assert comp["full_gap_bound"] >= out["certified_gap"]
+    assert comp["rank"] < comp["n"] and comp["error_bound"] > 0 and comp["warning"] is None
+    assert comp["full_gap_bound"] == full["full_gap"] and comp["norm_bound"] > full["full_gap"]
     path = tmp_path / "p.npz"
     assert main(["export-problem", "--out", str(path), "--json", *argv]) == 0
     capsys.readouterr()
     back = load_problem(path)
     assert back.compressed and back.ls_offset > 0
-    assert main(["solve", "--problem", str(path), "--backend", "clarabel", "--json"]) in (0, 1)
+    assert main(["solve", "--problem", str(path), "--backend", "clarabel", "--json"]) == 1
     again = json.loads(capsys.readouterr().out)
     assert again["objective"] == pytest.approx(out["objective"], rel=1e-5)
+    assert again["verdict"] == "unverifiable" and "no full-problem certificate" in \
+        again["verdict_reason"] and again["full_certificate"]["norm_bound"] > 1
+
+
+def test_cli_solve_compressed_verified_on_the_full_problem(capsys):
+    """The default rank rule on the tiny scene: the full-problem certificate is within the
+    low tier, so exit 0 and verified on the full problem."""
+    import json
+
+    from polnlos_opt.cli.main import main
+
+    code = main(["solve", "--backend", "admm", "--no-reference", "--json", "--scene", "tiny",
+                 "--noise", "1e-3", "--lam", "1e-5", "--operator", "compressed", "--tier", "low"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and out["verified"] and out["certified_gap"] <= 1e-3
+    assert "verified on the full problem at the low tier" in out["verdict_reason"]
+
+
+def test_full_certificate_bounds_the_true_full_gap(scene, dense_A):
+    """certify_full's bound d <= F* on the full problem (its optimum from the dense A), so its
+    certified gap is never below the true one; it is the partial dual (never looser than
+    the Frank-Wolfe bound on the full problem), from one streaming pass."""
+    from polnlos_opt.bench.reference import certified_reference
+    from polnlos_opt.problem.full_certificate import certify_full
+
+    _, comp = _pair(scene, 1e-2)
+    full = Problem(A=dense_A, y=comp.full_data, n_components=comp.n_components, I_max=comp.I_max,
+                   rho_max=comp.rho_max, lam=comp.lam, tikhonov_diag=comp.tikhonov_diag,
+                   constraints=comp.constraints, a_norm_given=comp.a_norm)
+    ref = certified_reference(full, time_limit=60)
+    assert ref["certified_gap"] < 1e-9
+    f_star = ref["objective"]
+    x_c = run(comp, "admm", SolverOptions(tol=1e-10, max_iter=20000)).x
+    for x in (x_c, comp.project(np.full(comp.n, 0.3))):
+        c = certify_full(comp, x, scene)
+        assert c.objective == pytest.approx(full.objective(x), rel=1e-10)
+        assert c.bound <= f_star * (1 + 1e-10) and c.kind == "partial dual" and c.passes == 1
+        true_gap = (c.objective - f_star) / c.objective
+        assert c.certified_gap >= true_gap * (1 - 1e-8)
+        assert c.certified_gap <= certify(full, x).certified_gap * (1 + 1e-9)  # <= Frank-Wolfe
+    assert certify_full(comp, x_c, scene).certified_gap < 0.6 * certify(full, x_c).certified_gap
 
 
 def test_cli_rank_against_grid(capsys):
@@ -269,8 +321,10 @@ def test_full_bound_uses_the_tikhonov_bound_on_the_minimiser(scene):
     dense, comp = _pair(scene, 1e-2)
     x_d = run(dense, "clarabel", SolverOptions(tol=1e-9, max_iter=20000)).x
     r = run(comp, "admm", SolverOptions(tol=1e-7, max_iter=20000))
-    b = full_problem_bound(comp, r.x, r.info["certified_gap"])
     from polnlos_opt.problem.certificate import _minimiser_norm_bound
+    from polnlos_opt.problem.check import own_certified_gap
+
+    b = full_problem_bound(comp, r.x, own_certified_gap(comp, r.x))  # the independent gap
 
     R = b["minimiser_norm_bound"]
     assert np.linalg.norm(x_d) <= R <= comp.meta["compression"]["x_norm_max"]

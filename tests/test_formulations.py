@@ -103,10 +103,13 @@ def test_a_killed_run_keeps_its_streamed_trace(tmp_path):
 
 
 def test_cli_solve_takes_a_formulation(capsys):
+    # 50 iterations stop it short (max_iter): exit 1, said so, whatever the formulation
     assert cli_main(["solve", "--backend", "nlopt:auglag-lbfgs", "--no-reference",
-                     "--max-iter", "50", "--json"]) in (0, 1)
+                     "--max-iter", "50", "--lam", "1e-5", "--json"]) == 1
     out = json.loads(capsys.readouterr().out)
     assert out["backend"] == "nlopt" and out["formulation"] == "auglag-lbfgs"
+    assert out["status"] == "max_iter" and not out["verified"]
+    assert "the solver stopped with max_iter" in out["verdict_reason"]
     assert cli_main(["solve", "--backend", "ipopt", "--formulation", "cubic"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: --formulation") and "factor-perspective" in err

@@ -77,15 +77,23 @@ def test_squared_cone_iterate_is_projected(problems):
     ("linear", "exact", "dense-perspective"),
     ("linear", "thesis", "factor-perspective"),
 ])
-def test_other_formulations_agree(problems, model, constraints, formulation):
+def test_other_formulations_agree(problems, model, constraints, formulation, monkeypatch):
+    """Every formulation agrees with Clarabel; a factor formulation runs its low-rank factor
+    (the tiny scene's rank exceeds FACTOR_MAX_SHARE n, where the default falls back to the
+    dense Hessian and says so: the share is lifted here, so the factor checks always run)."""
     p, ref = problems(model, constraints)
+    if formulation.startswith("factor"):
+        dense = solvers.run(p, "ipopt", SolverOptions(formulation=formulation))
+        assert dense.info["hessian_form"].startswith("dense (factor rank > 0.25 n")
+        monkeypatch.setattr(ipopt_casadi, "FACTOR_MAX_SHARE", 1.0)
     res = solvers.run(p, "ipopt", SolverOptions(formulation=formulation))
     assert_matches_reference(p, res, ref)
     info = res.info
     assert res.formulation == info["formulation"] == formulation
     if formulation.endswith("perspective"):  # IPOPT keeps these iterates feasible
         assert info["ipopt_max_violation"] <= VIOLATION_TOL
-    if info["hessian_form"] == "factor":  # else the rank was above FACTOR_MAX_SHARE n
+    assert info["hessian_form"] == ("factor" if formulation.startswith("factor") else "dense")
+    if formulation.startswith("factor"):
         r = info["structure"][-1]
         assert 0 < info["rank"] <= r <= p.n
         assert r % ipopt_casadi.RANK_BUCKET == 0 or r == p.n

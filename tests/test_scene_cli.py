@@ -167,15 +167,18 @@ def test_known_polarisation_without_polariser_keeps_one_unknown_and_the_polarise
 
 
 def test_cli_solve_says_when_a_claimed_optimum_fails_the_check():
-    r = run_cli("solve", "--backend", "admm", "--tol", "1e-2", "--max-iter", "20",
-                "--tier", "high", "--json")
+    """admm stopped at its own certified gap 1e-2 claims an optimum (30 iterations); the
+    high tier's independent check refutes it. (Before, --max-iter 20 stopped it at max_iter,
+    so the claimed-optimum branch of this test never ran.)"""
+    args = ("solve", "--backend", "admm", "--tol", "1e-2", "--max-iter", "2000", "--tier",
+            "high", "--lam", "1e-5")
+    r = run_cli(*args, "--json")
     out = json.loads(r.stdout)
-    assert r.returncode == 1 and not out["verified"]
-    if out["status"] == "optimal":
-        assert "claims an optimum but the independent check fails" in out["verdict_reason"]
-    text = run_cli("solve", "--backend", "admm", "--tol", "1e-2", "--max-iter", "20",
-                   "--tier", "high")
-    assert text.returncode == 1 and "NOT verified" in text.stdout
+    assert r.returncode == 1 and not out["verified"] and out["status"] == "optimal"
+    assert "claims an optimum but the independent check fails" in out["verdict_reason"]
+    assert 1e-9 < out["relative_gap"] <= 1e-2
+    text = run_cli(*args)
+    assert text.returncode == 1 and "NOT verified: the solver claims an optimum" in text.stdout
 
 
 def test_cli_solve_default_is_small_and_noisy():

@@ -230,9 +230,10 @@ def test_a_hmc_matches_closed_form_far_from_walls(trajectory):
     assert zm < 4.5 and zc < 5.0
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("pixels, c", [(2, 1), (2, 3)])
+@pytest.mark.parametrize("pixels, c", [(2, 1), pytest.param(2, 3, marks=pytest.mark.slow)])
 def test_a_emcee_matches_closed_form_far_from_walls(pixels, c):
+    """emcee against the closed form (walls immaterial); 2 x 1 is the default suite's fast
+    version (converged in about 11 s at load 4), 2 x 3 runs with the slow tests."""
     post = build_posterior(far_problem(pixels, c))
     run = es.sample(post, es.EmceeSettings(seed=3, time_limit=120))
     d = run.diagnostics
@@ -267,7 +268,7 @@ def test_b_hmc_marginals_match_rejection_sampling(constraints):
 
 @pytest.mark.parametrize("case, param", [
     ("box", "reject"),
-    pytest.param("one pixel", "reject", marks=pytest.mark.slow),
+    ("one pixel", "reject"),  # the default suite's emcee-vs-exact case on the cone (~20 s)
     pytest.param("one pixel", "transform", marks=pytest.mark.slow),
     pytest.param("two pixels", "reject", marks=pytest.mark.slow),
     pytest.param("two pixels thesis", "reject", marks=pytest.mark.slow)])
@@ -412,7 +413,16 @@ def test_cli_exact_hmc_json_and_outputs(tmp_path, capsys):
         assert key in out
     assert "reliable" not in out and "highest-density" in out["interval"]
     assert out["unknowns"] == 64 and out["acceptance"] == 1.0
-    assert code == (0 if out["converged"] else 1)
+    # exact HMC on this posterior converges in 4 x 300 draws; what it estimates matches a
+    # long independent run (the mean within 5 Monte Carlo errors in every unknown)
+    assert out["converged"] and code == 0, out["reason"]
+    assert out["rhat_max"] < 1.01 and out["ess_bulk_min"] >= 400
+    summary = np.load(tmp_path / "posterior_summary.npz")
+    p = uq_problem(forward.load_scene("tiny"), "known-angle", noise=0.01, seed=1,
+                   lam=out["weight"])
+    long = sample_posterior(build_posterior(p), 3000, n_chains=4, seed=9)
+    mcse = long.flat.std(0) * np.sqrt(1 / out["ess_bulk_min"] + 1 / 4000)
+    assert np.all(np.abs(summary["mean"] - long.flat.mean(0)) <= 5 * mcse)
     cal = out["calibration"]
     assert cal["calibrated"] == (not any(r["low"] for r in cal["levels"].values()))
     if not cal["calibrated"]:

@@ -95,7 +95,12 @@ def _cli(*extra):
 def test_cli_extrapolate(capsys):
     code = cmd_uq(_cli())
     out = json.loads(capsys.readouterr().out)
-    assert out["sampler"] == "skrock (extrapolated)" and code == (0 if out["converged"] else 1)
+    assert out["sampler"] == "skrock (extrapolated)"
+    # 60 steps per chain: neither coupled run converges (R-hat ~1.06, tail ESS ~130); the
+    # combined run is not converged, names each run's failed checks and exits 1
+    assert not out["converged"] and code == 1
+    assert "MY width 0.03:" in out["reason"] and "MY width 0.06:" in out["reason"]
+    assert "R-hat" in out["reason"]
     assert out["info"]["widths"] == [0.03, 0.06] and len(out["info"]["runs"]) == 2
     assert "Richardson-Romberg" in out["interval"] and out["coverage_90"] is not None
     assert out["likelihood"].startswith("scalar")  # the samplers' likelihood rule, recorded

@@ -173,7 +173,12 @@ def test_cli_samples_a_tv_posterior(capsys):
     code = cmd_uq(args)
     out = json.loads(capsys.readouterr().out)
     assert out["sampler"] == "skrock" and out["prior"] == "tikhonov + tv"
-    assert code == (0 if out["converged"] else 1) and out["n_draws"] > 0
+    # 4 chains of 50 steps (kept as 150 thinned-in draws) are far from converged on this
+    # posterior (R-hat ~1.6, bulk ESS ~120): the run says so, with the failed checks, and
+    # exits 1
+    assert out["n_draws"] > 0 and out["ess_bulk_min"] < 400 and out["rhat_max"] > 1.01
+    assert not out["converged"] and code == 1
+    assert "R-hat" in out["reason"] and "ESS bulk" in out["reason"]
 
 
 def test_cli_maps_and_refusal(tmp_path, capsys):
@@ -181,10 +186,22 @@ def test_cli_maps_and_refusal(tmp_path, capsys):
                                  "skrock", "--json", "--out", str(tmp_path)])
     code = cmd_uq(args)
     out = json.loads(capsys.readouterr().out)
-    assert code == (0 if out["converged"] else 1) and out["n_chains"] == 16
+    assert out["converged"] and code == 0 and out["n_chains"] == 16, out["reason"]
     assert out["calibration"]["checked"] and "Moreau-Yosida" in out["info"]["bias"]
     assert (tmp_path / "posterior_maps.png").exists()
-    assert set(np.load(tmp_path / "posterior_summary.npz")) >= {"mean", "std", "lower_90"}
+    summary = np.load(tmp_path / "posterior_summary.npz")
+    assert set(summary) >= {"mean", "std", "lower_90"}
+    # what it estimates, against exact HMC on the same posterior: the mean within the
+    # Moreau-Yosida bias (a few tenths of a posterior std), the std within 25%
+    from polnlos_opt.uq import build_posterior
+    from polnlos_opt.uq.exact_hmc import sample_posterior
+
+    p = uq_problem(forward.load_scene("tiny"), "intensity", noise=args.noise,
+                   lam=out["weight"])
+    exact = sample_posterior(build_posterior(p), 1000, n_chains=4, seed=5).flat
+    z = (summary["mean"] - exact.mean(0)) / exact.std(0)
+    assert np.sqrt(np.mean(z ** 2)) < 0.5, np.sqrt(np.mean(z ** 2))
+    assert np.median(np.abs(summary["std"] / exact.std(0) - 1)) < 0.25
     args = _parser().parse_args(["uq", "--scene", "tiny", "--sampler", "mala",
                                  "--time-limit", "1", "--json"])
     assert cmd_uq(args) == 1

@@ -40,14 +40,18 @@ import numpy as np
 #: converged exact sampler at the minimum ESS of 400 sits near 0.05 on both
 SAMPLER_TIERS = {"low": 0.3, "mid": 0.1, "high": 0.03}
 #: a tier is verifiable when the reference's Monte Carlo error is at most tol / VERIFY_FACTOR
-VERIFY_FACTOR = 3.0
-REFERENCE_ESS = 3000  #: bulk and tail ESS the reference runs to (MC error about 0.018 std)
+#: (mid: MC error <= 0.05, a reference of bulk ESS >= 400 in every unknown)
+VERIFY_FACTOR = 2.0
+#: bulk and tail ESS the reference runs to (MC error about 0.03 std), within its budget:
+#: exact HMC on the default benchmark's glossy-close intensity posterior (900 unknowns,
+#: 2,100-2,800 bounces per iteration) measured 5-7 worst ESS per CPU second at load 4
+REFERENCE_ESS = 1000
 REFERENCE_CHAINS = 8  #: independent chains of the reference (its width error from their spread)
 PILOT_DRAWS = 200  #: draws per chain of the pilot that measures the reference's ESS per draw
 #: exact samplers scale as n^2 per iteration: above this many unknowns no reference is made
 REFERENCE_MAX_N = 1000
 #: the reference's budget in the benchmark, s (pilot included); it stops at REFERENCE_ESS
-POSTERIOR_TIME_LIMIT = 120.0
+POSTERIOR_TIME_LIMIT = 90.0
 #: the interval the widths are of
 LEVEL = 0.9
 

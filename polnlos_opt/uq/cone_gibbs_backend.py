@@ -1,7 +1,9 @@
-"""cone-gibbs (:mod:`.cone_gibbs`, the exact blocked Gibbs sampler) behind the solve interface,
-so the benchmark can schedule it beside the Langevin samplers and emcee: the posterior mean
-as x, status ``optimal`` only when every convergence check passed; ``info["chains"]`` the
-draws (chains, draws, n), which the benchmark rechecks itself."""
+"""The exact samplers behind the solve interface: cone-gibbs (:mod:`.cone_gibbs`, the blocked
+Gibbs sampler, the default for polarised models) and exact-hmc (:mod:`.exact_hmc`, exact HMC
+on all of x, the default for one unknown per pixel), so the benchmark can schedule them
+beside the Langevin samplers and emcee: the posterior mean as x, status ``optimal`` only when
+every convergence check passed; ``info["chains"]`` the draws (chains, draws, n), which the
+benchmark rechecks itself."""
 
 from __future__ import annotations
 
@@ -13,21 +15,32 @@ from ..solvers.base import Result, SolverOptions, trace_point
 from .posterior import noise_sigma
 
 NAME = "cone-gibbs"
-#: draws per chain when options.extra gives none (the CLI's default, DEFAULT_SAMPLES)
-DRAWS = 3000
+#: draws per chain when options.extra gives none (the CLI's defaults, DEFAULT_SAMPLES)
+DRAWS = {"cone-gibbs": 3000, "exact-hmc": 1000}
 
 
-def supports(problem):
+def supports_named(problem, name: str):
     if problem.has_tv:
-        return False, ("cone-gibbs: samples the Gaussian (Tikhonov) posterior only; a TV prior "
-                       "needs skrock, myula or mala")
+        return False, (f"{name}: samples the Gaussian (Tikhonov) posterior only; a TV prior "
+                       f"needs skrock, myula or mala")
     if noise_sigma(problem) is None:
-        return False, "cone-gibbs: the noise std is not known from the problem"
+        return False, f"{name}: the noise std is not known from the problem"
     return True, ""
 
 
+def supports(problem):
+    return supports_named(problem, NAME)
+
+
 def solve(problem, options: SolverOptions) -> Result:
-    from .cone_gibbs import diagnose, sample_posterior
+    return solve_named(problem, options, NAME)
+
+
+def solve_named(problem, options: SolverOptions, name: str) -> Result:
+    if name == "exact-hmc":
+        from .exact_hmc import diagnose, sample_posterior
+    else:
+        from .cone_gibbs import diagnose, sample_posterior
     from .diagnostics import credible_interval
     from .langevin import sampling_budget
     from .posterior import build_posterior
@@ -36,7 +49,7 @@ def solve(problem, options: SolverOptions) -> Result:
     t0 = time.perf_counter()
     post = build_posterior(problem, extra.pop("sigma", None))
     build = time.perf_counter() - t0
-    cs = sample_posterior(post, int(extra.pop("n_samples", DRAWS)),
+    cs = sample_posterior(post, int(extra.pop("n_samples", DRAWS[name])),
                           n_chains=int(extra.pop("n_chains", 4)),
                           time_limit=sampling_budget(options.time_limit, build))
     diag = diagnose(cs, problem.x_true)
@@ -50,7 +63,7 @@ def solve(problem, options: SolverOptions) -> Result:
                                                   else "failed")
         lo, hi = credible_interval(flat, 0.9, *problem.constraint_set.entry_bounds(problem.n))
         info.update(posterior_std=flat.std(axis=0), lower_90=lo, upper_90=hi)
-    return Result(backend=NAME, x=x, status=status,
+    return Result(backend=name, x=x, status=status,
                   iterations=int(cs.info.get("iterations_per_chain", 0)), build_seconds=build,
                   solve_seconds=cs.seconds,
                   trace=trace_point(problem, x, cs.seconds) if options.trace else [],

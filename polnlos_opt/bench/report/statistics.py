@@ -95,7 +95,7 @@ def backend_table(res):
 
 
 #: backends judged by what they estimate (polnlos_opt.backends.SAMPLER_BACKENDS)
-SAMPLERS = ("emcee", "skrock", "myula", "mala", "cone-gibbs")
+SAMPLERS = ("emcee", "skrock", "myula", "mala", "cone-gibbs", "exact-hmc")
 
 
 def verdict_rows(res, samplers=SAMPLERS) -> list[dict]:
