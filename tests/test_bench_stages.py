@@ -58,6 +58,9 @@ def test_measure_size_runs_every_stage_at_8():
     for s in ("build", "data", "compression", "admm", "clarabel"):
         assert row[f"{s}_s"] > 0 and row[f"{s}_peak_gb"] > 0
     assert row["admm_status"] == "optimal" and row["admm_certified_gap"] <= 1e-5
+    # the independent certificates (problem.check), admm's own claim kept apart
+    assert row["certify_s"] > 0 and row["admm_full_certified_gap"] >= row["admm_certified_gap"]
+    assert "admm_own_gap" in row
     assert abs(row["clarabel_relative_gap"]) < 1e-4
 
 

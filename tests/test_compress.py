@@ -359,3 +359,25 @@ def test_absolute_floor_and_noise_floor_set_the_rank(scene, dense_A):
     with pytest.raises(ProblemError, match="noise_floor"):
         make_problem(scene, "linear", noise=0.01, operator="compressed",
                      compression={"noise_floor": -1})
+
+
+def test_the_compression_warning_reaches_the_user(monkeypatch, capsys):
+    """A sketch capped by memory lowers the rank with a warning: solve prints it (and
+    --json carries it) beside the verdict (before, it stayed in meta)."""
+    import json
+
+    from forward import compress
+    from polnlos_opt.cli.main import main
+
+    budget = compress.compression_memory(load_scene("tiny"), "linear", 60)["total_bytes"]
+    auto = compress._compress_auto
+    monkeypatch.setattr(compress, "_compress_auto",
+                        lambda *a, **k: auto(*a, **{**k, "max_bytes": budget}))
+    argv = ["solve", "--backend", "admm", "--no-reference", "--scene", "tiny", "--noise",
+            "1e-3", "--lam", "1e-5", "--operator", "compressed"]
+    main(argv + ["--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert "the sketch was capped" in out["compression"]["warning"]
+    assert any(w.startswith("compression: the sketch was capped") for w in out["model_warnings"])
+    main(argv)
+    assert "warning: compression: the sketch was capped" in capsys.readouterr().out

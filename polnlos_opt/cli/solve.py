@@ -178,8 +178,6 @@ def cmd_solve(args) -> int:
                   f"{comp['probability']:.10g}: the verdict is on the full problem")
             if out["compressed_verdict"]:
                 print(f"  {'compressed':16s} {out['compressed_verdict']['reason']}")
-            if comp.get("warning"):
-                print(f"  warning: {comp['warning']}")
         for w in out["model_warnings"]:
             print(f"  warning: {w}")
         if reference:

@@ -465,6 +465,10 @@ def cmd_uq(args) -> int:
     if not summary["converged"] and budget_hit:
         print(f"uq: the {args.time_limit:g} s budget ended before the sampler converged "
               f"({summary['reason']})", file=sys.stderr)
+    problem = getattr(getattr(res, "posterior", None), "problem", None)
+    warnings = [w for w in (getattr(problem, "meta", None) or {}).get("model_warnings", [])
+                if w.startswith("compression:")]  # a capped sketch lowered the rank
+    summary["warnings"] = warnings
     if args.out:
         writer = write_extrapolated_outputs if summary["sampler"].endswith(
             "(extrapolated)") else write_outputs
@@ -476,6 +480,8 @@ def cmd_uq(args) -> int:
               f"{summary['unknowns']} unknowns, sigma {summary['sigma']:.3g} "
               f"({summary['sigma_source']}), likelihood: {summary['likelihood']}")
         print_rule(summary)
+        for w in warnings:
+            print(f"  warning: {w}")
         print(f"sampler {summary['sampler']}: {summary['n_chains']} chains x "
               f"{summary['n_draws']} draws in {summary['seconds']:.2f} s")
         if summary["info"].get("bias"):

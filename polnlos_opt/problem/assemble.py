@@ -442,7 +442,8 @@ def compressed_problem(scene: forward.Scene, choice: ModelChoice, *, image: str,
     info = {"scene": scene.name, "scene_hash": scene.content_hash(), "model": choice.model,
             "black_level": mo.black_level, "lam_relative": lam, "tikhonov": tikhonov,
             "frames": frames, "model_reasons": list(choice.reasons), "tv_relative": tv_weight,
-            "model_warnings": list(choice.warnings), **meta}
+            "model_warnings": list(choice.warnings)
+            + ([f"compression: {c.info['warning']}"] if c.info.get("warning") else []), **meta}
     if has_noise:
         info["noise_sigma"] = float(np.sqrt(np.mean(std ** 2)))
         info["noise_energy"] = float(np.sum(std ** 2))
