@@ -53,6 +53,8 @@ def peak_gb() -> float:
 def child(args) -> dict:
     from polnlos_opt.problem.assemble import full_objective, make_problem
     from polnlos_opt.problem.certificate import full_problem_bound
+    from polnlos_opt.problem.check import own_certified_gap
+    from polnlos_opt.problem.full_certificate import certify_full
     from polnlos_opt.solvers import run
     from polnlos_opt.solvers.base import SolverOptions
 
@@ -96,7 +98,10 @@ def child(args) -> dict:
     t = time.perf_counter()
     r = run(p, "admm", opts)
     out["solve_s"] = time.perf_counter() - t
-    out.update(status=r.status, iterations=r.iterations, certified_gap=r.info.get("certified_gap"),
+    out.update(status=r.status, iterations=r.iterations,
+               admm_own_gap=r.info.get("certified_gap"),  # the backend's claim, kept apart
+               # the independent one (problem.check; the polish's n x n only where it is cheap)
+               certified_gap=own_certified_gap(p, r.x, polish_it=p.n <= 6000),
                factor=r.info.get("factor"), objective=p.objective(r.x),
                relative_error=p.relative_error(r.x))
     out["end_to_end_s"] = time.perf_counter() - t0
@@ -105,8 +110,10 @@ def child(args) -> dict:
         t = time.perf_counter()
         out["full_objective"] = full_objective(scene, p, r.x)
         out["full_check_s"] = time.perf_counter() - t
-        b = full_problem_bound(p, r.x, r.info.get("certified_gap", float("nan")))
+        b = full_problem_bound(p, r.x, out["certified_gap"])
         out["full_gap_bound"] = b["full_gap_bound"]
+        fc = certify_full(p, r.x, scene)  # the full problem's certificate, one pass
+        out["full_certified_gap"], out["full_certificate_s"] = fc.certified_gap, fc.seconds
     elif args.x_other:
         x_c = np.load(args.x_other)
         out["objective_at_compressed"] = p.objective(x_c)
@@ -163,7 +170,9 @@ def rank_study(p, args, opts) -> list[dict]:
         rows.append({"rank": k, "sigma_k_rel": float(sv[k - 1] / sv[0]),
                      "error_bound_rel": pk.meta["compression"]["error_bound_relative"],
                      "status": r.status, "iterations": r.iterations,
-                     "certified_gap": r.info.get("certified_gap"), "solve_s": time.perf_counter() - t,
+                     "admm_own_gap": r.info.get("certified_gap"),
+                     "certified_gap": own_certified_gap(pk, r.x, polish_it=pk.n <= 6000),
+                     "solve_s": time.perf_counter() - t,
                      "objective": pk.objective(r.x), "relative_error": pk.relative_error(r.x)})
         del pk
     return rows

@@ -139,8 +139,8 @@ def measure_size(N: int, *, backends=("admm",), backends_max: int = 16, dense_ma
             f_admm = p.objective(r.x)
             out["admm_own_gap"] = r.info.get("certified_gap")  # the backend's claim, kept apart
             with StagePeak() as st:  # the independent certificates (problem.check)
-                out["admm_certified_gap"] = own_certified_gap(p, r.x,
-                                                              dual_point=r.info.get("dual_point"))
+                out["admm_certified_gap"] = own_certified_gap(  # the polish: n x n, small n
+                    p, r.x, dual_point=r.info.get("dual_point"), polish_it=p.n <= 6000)
                 full = certify_full(p, r.x, scene)
             out.update(certify_s=st.seconds, certify_peak_gb=st.peak / 1e9,
                        admm_full_certified_gap=full.certified_gap, full_objective=full.objective)

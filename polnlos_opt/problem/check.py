@@ -33,10 +33,10 @@ def _hint(p, dual_point):
     return v if v.shape == (p.n,) and np.all(np.isfinite(v)) else None
 
 
-def own_certified_gap(p, x, *, tv_dual=None, dual_point=None) -> float:
+def own_certified_gap(p, x, *, tv_dual=None, dual_point=None, polish_it: bool = True) -> float:
     """The answer's own certified relative gap on ``p``'s objective: the best dual bound of
-    the Frank-Wolfe point, a hinted dual point and (where it fits) the polish; the bound is
-    floored at 0 (f* >= 0: a sum of squares and norms)."""
+    the Frank-Wolfe point, a hinted dual point and (where it fits, and ``polish_it``) the
+    polish; the bound is floored at 0 (f* >= 0: a sum of squares and norms)."""
     from .certificate import certify, polish
 
     f = p.objective(x)
@@ -44,7 +44,7 @@ def own_certified_gap(p, x, *, tv_dual=None, dual_point=None) -> float:
     hint = _hint(p, dual_point)
     if hint is not None and not p.has_tv:
         bounds.append(certify(p, x, dual_point=hint).bound)
-    if not (p.m < p.n and p.n > POLISH_MAX_WIDE_N):  # the polish forms an n x n matrix
+    if polish_it and not (p.m < p.n and p.n > POLISH_MAX_WIDE_N):  # it forms an n x n matrix
         bounds.append(polish(p, p.project(x))[1].bound)
     return relative_gap_value(f, max(max(bounds), 0.0), p.yty)
 
