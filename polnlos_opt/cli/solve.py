@@ -48,9 +48,9 @@ within the tier's tolerance (--tier: low 1e-3, mid 1e-6, high 1e-9), and the tie
 tighter than the reference's own certified gap (else "unverifiable"). Without a reference
 (--no-reference) the answer's own certified gap (from a dual bound: never below the true gap) is
 used. A compressed operator is verified on the full problem (a dual bound from one pass over
-the LTM's blocks); its verdict on the compressed objective is printed beside it. exit status:
-0 verified at the tier; 1 ran but not verified (failed, unverifiable or not claimed optimal);
-2 bad input."""
+the LTM's blocks); its verdict on the compressed objective is printed beside it.
+exit status: 0 verified at the tier; 1 ran but not verified (failed, unverifiable or not
+claimed optimal); 2 bad input."""
 
 
 def solve_verdict(p, res, tier: str, *, reference=None, scene=None) -> dict:
