@@ -161,25 +161,13 @@ def test_failed_reconstruction_is_strict_json_and_exit_1(folder, calibrated, cap
     assert (tmp_path / "rec" / "report.json").stat().st_size > 0
 
 
-LIAR = """
-import numpy as np
-from polnlos_opt.solvers.base import Result
-
-def supports(problem):
-    return True, ""
-
-def solve(problem, options):
-    x = np.zeros(problem.n)
-    x[0::problem.n_components] = 0.5 * problem.I_max
-    return Result(backend="liar", x=problem.project(x), status="optimal", iterations=1,
-                  message="optimal (certified gap 0.00e+00)", info={"certified_gap": 0.0})
-"""
-
 
 def test_reconstruct_exit_status_is_the_independent_checks(folder, calibrated, capsys,
                                                            tmp_path, monkeypatch):
     """A backend that claims an optimum with a bad x: exit 1 and says why (before, the exit
     status was the backend's status)."""
+    from test_lying_backends import LIAR
+
     from polnlos_opt import backends
 
     (tmp_path / "liar_backend.py").write_text(LIAR)
