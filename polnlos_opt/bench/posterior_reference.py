@@ -138,13 +138,19 @@ def reference_posterior(problem, *, time_limit: float, seed: int = 0,
     sampled, likelihood = likelihood_problem(problem)
     post = build_posterior(sampled)
     if sampler == "cone-gibbs":
-        from ..uq.cone_gibbs import sample_posterior
+        from ..uq.cone_gibbs import ConeGibbs
+
+        kernel = ConeGibbs(post)
     else:
-        from ..uq.exact_hmc import sample_posterior
+        from ..uq.exact_hmc import ExactHMC
+
+        kernel = ExactHMC(post.target)
     deadline = t0 + time_limit
-    pilot = sample_posterior(post, PILOT_DRAWS, n_chains=REFERENCE_CHAINS, seed=seed,
-                             time_limit=max(1.0, 0.25 * time_limit))
-    per_draw = pilot.seconds / max(pilot.chains.shape[1] * REFERENCE_CHAINS, 1)
+    x0 = post.initial_points(np.random.default_rng([seed, 1]), REFERENCE_CHAINS)
+    pilot = kernel.sample(PILOT_DRAWS, n_chains=REFERENCE_CHAINS, seed=seed, x0=x0,
+                          time_limit=max(1.0, 0.25 * time_limit))
+    iters = pilot.chains.shape[1] + pilot.info.get("warmup", 0)
+    per_draw = pilot.seconds / max(iters * REFERENCE_CHAINS, 1)
     pc = check_draws(pilot.chains)
     ess_per_draw = min(pc["ess_bulk_min"], pc["ess_tail_min"]) / max(pilot.chains.size
                                                                       / problem.n, 1)
@@ -154,9 +160,10 @@ def reference_posterior(problem, *, time_limit: float, seed: int = 0,
     draws = int(min(max(total / REFERENCE_CHAINS, 2 * PILOT_DRAWS),
                     max((deadline - time.perf_counter()) / max(per_draw, 1e-9) / REFERENCE_CHAINS,
                         PILOT_DRAWS)))
-    cs = sample_posterior(post, draws, n_chains=REFERENCE_CHAINS, seed=seed + 1,
-                          warmup=max(20, PILOT_DRAWS // 2),
-                          time_limit=max(1.0, deadline - time.perf_counter()))
+    # the main run goes on from where the pilot's chains are (past their warmup)
+    start = pilot.chains[:, -1] if pilot.chains.shape[1] else x0
+    cs = kernel.sample(draws, n_chains=REFERENCE_CHAINS, seed=seed + 1, x0=start, warmup=10,
+                       time_limit=max(1.0, deadline - time.perf_counter()))
     chains = cs.chains
     check = check_draws(chains)
     bounds = problem.constraint_set.entry_bounds(problem.n)

@@ -56,6 +56,9 @@ def write_report(out: str | Path) -> Path:
            "reference and max violation (relative to I_max) within the tier's "
            f"tolerance ({', '.join(f'{k} {v:g}' for k, v in TIERS.items())}), at a "
            "tier no tighter than the reference's certified gap (else unverifiable). "
+           "A sampler's success is the sampler rule instead: its draws pass R-hat and ESS "
+           "on the harness's recheck AND its posterior mean and interval widths are within "
+           "the sampler tier of the reference posterior (the Verdict's sampler table). "
            "Unsupported runs are n/a: excluded from success rates and time means."),
         ("table", [["item", "value"]] + [[k, fmt(v)] for k, v in env.items()])]
     blocks.append(("section", "about", "About this benchmark", about, True))
