@@ -171,7 +171,9 @@ def write_outputs(rows, ratios, header: list[str], out_csv: Path) -> None:
     lines = ["# Solver benchmark", ""] + [f"- {h}" for h in header] + [""] + table_lines(rows)
     lines += ["", "Target ratios:", ""]
     lines += [f"- {ratio_line(k, *v)}" for k, v in ratios.items()]
-    lines += ["", "Messages:", ""] + [f"- {r['backend']}: {r['message']}" for r in rows]
+    lines += ["", "The backends' own messages (their claims, never the check: the gaps above are "
+              "computed from each x against the reference):", ""] + [
+        f"- {r['backend']}: {r['message']}" for r in rows]
     tmp = md.with_suffix(".mdtmp")
     tmp.write_text("\n".join(lines) + "\n")
     tmp.replace(md)

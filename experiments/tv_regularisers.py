@@ -56,6 +56,16 @@ CONFIGS = {  # name -> (backend, constraints, weight kind, TV components)
 }
 
 
+def _certified(problem, res) -> float:
+    """The independent certified gap of a result (problem.certificate.certify, the backend's
+    TV dual only as a hint it checks itself); NaN without a finite x."""
+    from polnlos_opt.problem.certificate import certify
+
+    if not np.all(np.isfinite(res.x)):
+        return float("nan")
+    return certify(problem, res.x, tv_dual=res.info.get("tv_dual")).certified_gap
+
+
 class Search:
     """Memoised solves of one base problem's reweightings (module docstring): ``search(p)``
     returns x of ``backend`` (its last iterate also at a limit: the search needs images)."""
@@ -249,14 +259,16 @@ def speed_section(speed_scene, args, w_tv) -> dict:
     ref = solvers.run(sp, "clarabel", solvers.SolverOptions(time_limit=600, trace=False))
     speed = {"speed_scene": speed_scene.name, "speed_n": sp.n, "tv_relative": w_tv,
              "clarabel_status": ref.status, "clarabel_seconds": ref.solve_seconds + ref.build_seconds,
-             "clarabel_certified_gap": ref.info.get("certified_gap")}
+             "clarabel_own_gap": ref.info.get("certified_gap"),  # the backend's claim
+             "clarabel_certified_gap": _certified(sp, ref)}
     previous = {"tv_factor": "spectral", "alpha": 1.6, "adapt_every": 10, "anderson": 5}
     for name, extra in (("admm", {}), ("admm_previous_defaults", previous)):
         fast = solvers.run(sp, "admm", solvers.SolverOptions(tol=1e-6, time_limit=120,
                                                              trace=False, extra=extra))
         speed.update({f"{name}_status": fast.status,
                       f"{name}_seconds": fast.solve_seconds + fast.build_seconds,
-                      f"{name}_certified_gap": fast.info.get("certified_gap"),
+                      f"{name}_own_gap": fast.info.get("certified_gap"),
+                      f"{name}_certified_gap": _certified(sp, fast),
                       f"{name}_gap_to_clarabel": sp.relative_gap(fast.x, ref.objective),
                       f"{name}_iterations": fast.iterations,
                       f"{name}_factor_seconds": fast.info.get("factor_seconds"),
@@ -265,8 +277,7 @@ def speed_section(speed_scene, args, w_tv) -> dict:
     ip = solvers.run(sp, "ipopt", solvers.SolverOptions(tol=1e-8, time_limit=10 if args.quick
                                                         else 120, trace=False))
     speed.update({"ipopt_status": ip.status, "ipopt_seconds": ip.solve_seconds + ip.build_seconds,
-                  "ipopt_certified_gap": sp.certified_gap(ip.x) if np.all(np.isfinite(ip.x))
-                  else float("nan"), "ipopt_iterations": ip.iterations})
+                  "ipopt_certified_gap": _certified(sp, ip), "ipopt_iterations": ip.iterations})
     speed["time_ratio_admm_to_clarabel"] = speed["admm_seconds"] / speed["clarabel_seconds"]
     speed["time_ratio_admm_previous_to_clarabel"] = (speed["admm_previous_defaults_seconds"]
                                                      / speed["clarabel_seconds"])
