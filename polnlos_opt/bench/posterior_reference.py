@@ -20,7 +20,8 @@ returned, never from its own diagnostics) by
   interval widths against the reference's.
 
 At a tier (:data:`SAMPLER_TIERS`, tolerances on both errors, as the optimisers' tiers are on
-the gap) a run succeeds when it converged AND both errors are within the tolerance
+the gap) a run succeeds when it claims convergence (status ``optimal``), converged on the
+recheck AND both errors are within the tolerance
 (:func:`sampler_verdicts`); a tier tighter than ``VERIFY_FACTOR`` x the reference's own
 Monte Carlo error is ``unverifiable``, as is every tier without a converged reference (too
 big for an exact sampler, or a TV prior: said so). The fastest successful sampler wins the
@@ -46,7 +47,10 @@ VERIFY_FACTOR = 2.0
 #: exact HMC on the default benchmark's glossy-close intensity posterior (900 unknowns,
 #: 2,100-2,800 bounces per iteration) measured 5-7 worst ESS per CPU second at load 4
 REFERENCE_ESS = 1000
-REFERENCE_CHAINS = 8  #: independent chains of the reference (its width error from their spread)
+#: independent chains of the reference (its width error from their spread): 4 long chains
+#: rather than 8 short ones, whose split R-hat stayed above 1.01 on glossy-close intensity
+#: (8 x 135 draws: R-hat 1.018 at bulk ESS 434)
+REFERENCE_CHAINS = 4
 PILOT_DRAWS = 200  #: draws per chain of the pilot that measures the reference's ESS per draw
 #: exact samplers scale as n^2 per iteration: above this many unknowns no reference is made
 REFERENCE_MAX_N = 1000
@@ -160,16 +164,19 @@ def reference_posterior(problem, *, time_limit: float, seed: int = 0,
     draws = int(min(max(total / REFERENCE_CHAINS, 2 * PILOT_DRAWS),
                     max((deadline - time.perf_counter()) / max(per_draw, 1e-9) / REFERENCE_CHAINS,
                         PILOT_DRAWS)))
-    # the main run goes on from where the pilot's chains are (past their warmup)
+    # the main run goes on from where the pilot's chains are (past their warmup), and the
+    # pilot's draws are kept: each chain is the pilot's draws and then the main run's
     start = pilot.chains[:, -1] if pilot.chains.shape[1] else x0
+    draws = max(draws - pilot.chains.shape[1], PILOT_DRAWS // 2)
     cs = kernel.sample(draws, n_chains=REFERENCE_CHAINS, seed=seed + 1, x0=start, warmup=10,
                        time_limit=max(1.0, deadline - time.perf_counter()))
-    chains = cs.chains
+    chains = np.concatenate([pilot.chains, cs.chains], axis=1)
     check = check_draws(chains)
     bounds = problem.constraint_set.entry_bounds(problem.n)
     arrays = summary_arrays(chains.reshape(-1, problem.n), bounds) if chains.shape[1] else {}
     summary = {**base, **check, "likelihood": likelihood, "chains": int(chains.shape[0]),
-               "draws": int(chains.shape[1]), "sampling_seconds": float(cs.seconds),
+               "draws": int(chains.shape[1]),
+               "sampling_seconds": float(cs.seconds + pilot.seconds),
                "pilot_seconds": float(pilot.seconds),
                "escapes": int(cs.info.get("escapes", 0)), "stuck": int(cs.info.get("stuck", 0))}
     if not arrays or not check["converged"]:
@@ -217,15 +224,16 @@ def judge_draws(problem, chains, ess_chains=None, reference: dict | None = None)
 def sampler_verdicts(status: str, converged, mean_error, width_error, reference_status,
                      reference_mc_error) -> dict:
     """Tier -> "success" / "failed" / "unverifiable" / "n/a" of a sampler run: success =
-    converged (rechecked) AND mean and width errors within the tier's tolerance; a tier
-    tighter than VERIFY_FACTOR x the reference's MC error, or no converged reference, is
-    unverifiable (a run that did not converge fails whatever the reference)."""
+    it claims convergence (status optimal) AND converged on the harness's recheck AND mean
+    and width errors within the tier's tolerance (the optimisers' rule: claim and check); a
+    tier tighter than VERIFY_FACTOR x the reference's MC error, or no converged reference,
+    is unverifiable (a run that did not converge fails whatever the reference)."""
     if status == "unsupported":
         return {t: "n/a" for t in SAMPLER_TIERS}
     out = {}
     ok_ref = reference_status == "converged" and _finite(reference_mc_error)
     for tier, tol in SAMPLER_TIERS.items():
-        if not converged:
+        if not converged or status != "optimal":
             out[tier] = "failed"
         elif not ok_ref or VERIFY_FACTOR * reference_mc_error > tol:
             out[tier] = "unverifiable"
