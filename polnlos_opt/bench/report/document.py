@@ -305,7 +305,7 @@ def sampler_table(res, scenarios, verdicts, posts) -> list[list[str]] | None:
         p = posts[posts["problem_key"].isin(set(g["problem_key"]))] if len(posts) else posts
         if len(p):
             q = p.iloc[-1]
-            ref = (f"{q['sampler']} {q['status']}: R-hat {fmt(q['rhat_max'])}, ESS bulk "
+            ref = (f"{q['sampler']} {q['status']}: R-hat {q['rhat_max']:.4f}, ESS bulk "
                    f"{fmt(q['ess_bulk_min'])} / tail {fmt(q['ess_tail_min'])}, MC error "
                    f"{fmt(q['mc_error'])}, {fmt(q['seconds'])} s" if q["status"] != "none"
                    else f"none: {q['reason']}")
@@ -340,8 +340,9 @@ def verdict_blocks(res, refs, scenarios, verdicts, posts=None) -> list:
         blocks += [("table", samp, "sampler verdict"),
                    ("p", "Samplers are judged like solvers, against a reference answer to the "
                          "same question: the reference posterior from an exact sampler run "
-                         "long (posteriors.csv). A run succeeds when its draws pass R-hat and "
-                         "ESS on the harness's own recheck AND its posterior mean (RMS error in "
+                         "long (posteriors.csv). A run succeeds when it claims convergence, its "
+                         "draws pass R-hat and ESS on the harness's own recheck AND its "
+                         "posterior mean (RMS error in "
                          "posterior stds) and 90% interval widths (RMS relative error) are "
                          "within the tier: " + ", ".join(f"{k} {t:g}" for k, t in
                                                          SAMPLER_TIERS.items())
