@@ -106,3 +106,26 @@ def test_tier_verdicts():
     assert tier_verdicts("optimal", 1e-4, 0.0, 1e-12) == {"low": "success", "mid": "failed",
                                                          "high": "failed"}
     assert set(tier_verdicts("optimal", 0.0, 0.0, float("nan")).values()) == {"unverifiable"}
+
+
+def test_partial_dual_bound_is_valid_and_never_looser_than_frank_wolfe():
+    """The partial dual at 2 (A x - y) bounds f* from below (checked against Clarabel's
+    certified optimum) and is at least the Frank-Wolfe bound, for the exact cone with
+    Tikhonov on s0 or on every component, and for one unknown per pixel."""
+    import forward
+    from polnlos_opt.bench.reference import certified_reference
+    from polnlos_opt.problem.assemble import make_problem
+    from polnlos_opt.problem.certificate import certify
+    from polnlos_opt.problem.check import partial_dual_bound
+
+    scene = forward.load_scene("tiny")
+    for model, tik in (("linear", "s0"), ("linear", "identity"), ("intensity", "s0")):
+        p = make_problem(scene, model, noise=1e-3, lam=1e-4, seed=0, tikhonov=tik)
+        ref = certified_reference(p, time_limit=60)  # f* within its certified 1e-10
+        assert ref["certified_gap"] < 1e-9
+        f_star = ref["objective"]
+        rng = np.random.default_rng(1)
+        for x in (p.project(rng.uniform(0, 1, p.n)), p.project(np.full(p.n, 0.2))):
+            d = partial_dual_bound(p, x)
+            assert d <= f_star
+            assert d >= certify(p, x).bound - 1e-12 * abs(d)

@@ -35,18 +35,37 @@ def _hint(p, dual_point):
 
 def own_certified_gap(p, x, *, tv_dual=None, dual_point=None, polish_it: bool = True) -> float:
     """The answer's own certified relative gap on ``p``'s objective: the best dual bound of
-    the Frank-Wolfe point, a hinted dual point and (where it fits, and ``polish_it``) the
-    polish; the bound is floored at 0 (f* >= 0: a sum of squares and norms)."""
+    the Frank-Wolfe point, the partial dual at 2 (A x - y), a hinted dual point and (where
+    it fits, and ``polish_it``) the polish; the bound is floored at 0 (f* >= 0: a sum of
+    squares and norms)."""
     from .certificate import certify, polish
 
     f = p.objective(x)
     bounds = [certify(p, x, tv_dual=tv_dual).bound]
+    if not p.has_tv:  # the partial dual at 2 (A x - y): never looser than Frank-Wolfe's
+        bounds.append(partial_dual_bound(p, x))
     hint = _hint(p, dual_point)
     if hint is not None and not p.has_tv:
         bounds.append(certify(p, x, dual_point=hint).bound)
     if polish_it and not (p.m < p.n and p.n > POLISH_MAX_WIDE_N):  # it forms an n x n matrix
         bounds.append(polish(p, p.project(x))[1].bound)
     return relative_gap_value(f, max(max(bounds), 0.0), p.yty)
+
+
+def partial_dual_bound(p, x) -> float:
+    """The partial Fenchel dual bound d <= f* of ``p``'s own objective at the dual point
+    2 (A x - y) (the data term dualised, the Tikhonov term and the Stokes set kept:
+    :mod:`.full_certificate`), problem units; -inf where its per-pixel minimum is not closed
+    form (then the Frank-Wolfe bound stands)."""
+    from .full_certificate import _partial_terms
+
+    x = np.asarray(x, float)
+    h = 2.0 * np.asarray(p.A.T @ (p.A @ x - p.y)).ravel()
+    w = float(p.lam) * np.asarray(p.tikhonov_diag, float) ** 2
+    terms, _ = _partial_terms(p, h, x, w)
+    if terms is None:
+        return float("-inf")
+    return p.objective(x) - float(np.sum(np.asarray(terms, np.longdouble)))
 
 
 def _judge(p, x, status: str, tier: str, reference, own_gap: float, viol: float) -> dict:
@@ -169,4 +188,5 @@ def full_problem_gap(p, x, own_gap: float, scene) -> tuple[dict, float, str]:
     return record, gap, basis
 
 
-__all__ = ["POLISH_MAX_WIDE_N", "answer_verdict", "full_problem_gap", "own_certified_gap"]
+__all__ = ["POLISH_MAX_WIDE_N", "answer_verdict", "full_problem_gap", "own_certified_gap",
+           "partial_dual_bound"]
