@@ -15,8 +15,8 @@ updates, each of which leaves the posterior invariant:
    no cone wall is in the way. The change of variables s = s0 t has Jacobian prod s0_l^(c-1);
    a slice variable u_l ~ U(0, s0_l^(c-1)) turns it into the lower bound
    s0_l >= u_l^(1/(c-1)), so s0 | t, u is a Gaussian (precision B^T P B, B the per-pixel
-   (1, t_l) columns) truncated to a box: exact HMC (the :func:`~.exact_hmc._move` kernel,
-   linear walls only, trajectory length uniform in ``TRAJECTORY``), ``scale_steps`` times
+   (1, t_l) columns) truncated to a box: exact HMC (the box kernel
+   :func:`~.exact_hmc._move_box`, trajectory length uniform in ``TRAJECTORY``), ``scale_steps`` times
    per iteration with fresh slice values (``SCALE_STEPS``). It moves the strongly
    correlated s0 image (the LTM's blur) as a whole, together with the polarisation that
    rides on it. Images of more than ``BLOCK_PIXELS`` pixels are moved tile by tile (square
@@ -63,7 +63,7 @@ import numpy as np
 from numba import njit
 
 from .diagnostics import Diagnostics, assess, integrated_time
-from .exact_hmc import ChainSet, _move
+from .exact_hmc import ChainSet, _move_box
 from .posterior import Posterior
 from .progress import Progress
 from .truncated import back_sub_t, ball_min_lower, forward_sub, tilted_ball, trunc_normal
@@ -416,26 +416,13 @@ def _scale_step(x, r, P, i0, c, I_max, pix, max_bounces, tol):
     if k > 0:
         for q in range(nb):
             lb[q] = s0[q] * np.random.random() ** (1.0 / k)
-    h0 = np.empty(2 * nb)
     z = np.empty(nb)
     for q in range(nb):
-        h0[q] = mt[q] - lb[q]
-        h0[nb + q] = I_max - mt[q]
         z[q] = np.random.standard_normal()
-    indptr = np.arange(2 * nb + 1)
-    indices = np.empty(2 * nb, np.int64)
-    data = np.empty(2 * nb)
-    for q in range(nb):
-        indices[q], indices[nb + q] = q, q
-        data[q], data[nb + q] = 1.0, -1.0
-    G = np.empty((nb, 2 * nb))
-    G[:, :nb] = St
-    G[:, nb:] = -St
     a = step.copy()
     b = back_sub_t(Lc, z)
     T = TRAJECTORY[0] + (TRAJECTORY[1] - TRAJECTORY[0]) * np.random.random()
-    nbounce, finished = _move(mt, a, b, T, indptr, indices, data, h0, G, St,
-                              np.zeros((0, 1), np.int64), np.zeros(1), np.zeros(0), max_bounces)
+    nbounce, finished = _move_box(mt, a, b, T, lb, np.full(nb, I_max), St, max_bounces)
     if not finished:
         return nbounce, 1
     worst = 0.0

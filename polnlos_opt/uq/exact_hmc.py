@@ -104,6 +104,7 @@ class ExactHMC:
             self.qi = np.ascontiguousarray(target.quad_index, np.int64)
             self.qw = np.asarray(target.quad_weights, float)
         self.mMm = (self.mu[self.qi] ** 2) @ self.qw
+        self.box = box_bounds(F, target.g, self.mu.size) if target.quad_index is None else None
         self.move(target.interior if target.interior is not None else self.mu,
                   np.zeros_like(self.mu), 0.0)  # compiles the kernel (or loads it) here
         self.setup_seconds = time.perf_counter() - t0
@@ -115,9 +116,13 @@ class ExactHMC:
         """
         a = np.ascontiguousarray(x - self.mu)
         b = np.ascontiguousarray(v, float).copy()
-        nb, finished = _move(self.mu, a, b, float(T), self.F.indptr, self.F.indices, self.F.data,
-                             self.h0, self.G, self.Sigma, self.qi, self.qw, self.mMm,
-                             self.max_bounces)
+        if self.box is not None:  # one unknown per pixel: the box kernel
+            nb, finished = _move_box(self.mu, a, b, float(T), self.box[0], self.box[1],
+                                     self.Sigma, self.max_bounces)
+        else:
+            nb, finished = _move(self.mu, a, b, float(T), self.F.indptr, self.F.indices,
+                                 self.F.data, self.h0, self.G, self.Sigma, self.qi, self.qw,
+                                 self.mMm, self.max_bounces)
         return self.mu + a, nb, finished
 
     def sample(self, n_samples: int, *, n_chains: int = 4, warmup: int | None = None,
@@ -335,6 +340,85 @@ def _move(mu, a, b, T, indptr, indices, data, h0, G, Sigma, qi, qw, mMm, max_bou
         bounces += 1
         if bounces >= max_bounces:
             return bounces, False
+
+
+@njit(cache=True)
+def _move_box(mu, a, b, T, lo, hi, Sigma, max_bounces):
+    """:func:`_move` for a box lo <= x <= hi only (one wall pair per coordinate, either may
+    be infinite): the walls' values are a and b themselves, so a bounce costs one scan of x
+    and one rotation of (a, b) (no F a, F b to rotate, no F Sigma row to update: about half
+    the work of the general kernel). The same hit rule, the wall rule included."""
+    n = mu.shape[0]
+    left = T
+    bounces = 0
+    while True:
+        t_hit, j_hit, s_hit = np.inf, -1, 0.0
+        for i in range(n):
+            for side in range(2):
+                if side == 0:  # x_i - lo_i = (mu_i - lo_i) + a_i cos t + b_i sin t >= 0
+                    if lo[i] == -np.inf:
+                        continue
+                    h0, fa, fb, sg = mu[i] - lo[i], a[i], b[i], 1.0
+                else:  # hi_i - x_i
+                    if hi[i] == np.inf:
+                        continue
+                    h0, fa, fb, sg = hi[i] - mu[i], -a[i], -b[i], -1.0
+                u2 = fa * fa + fb * fb
+                if u2 <= h0 * h0 and h0 > 0.0:
+                    continue
+                h_now = h0 + fa
+                if h_now <= WALL_TOL * (abs(h0) + abs(fa) + abs(fb)):
+                    if fb < 0.0:  # on (or past) the wall, leaving: the reflection is now
+                        t_hit, j_hit, s_hit = 0.0, i, sg
+                        break
+                    u = np.sqrt(u2)
+                    t = (np.arctan2(fb, fa) + np.arccos(min(max(-h0 / u, -1.0), 1.0))) % TWO_PI
+                    if T_EPS < t < t_hit:
+                        t_hit, j_hit, s_hit = t, i, sg
+                    continue
+                t_best = min(t_hit, left)
+                if h_now * h_now >= t_best * t_best * u2:
+                    continue
+                u = np.sqrt(u2)
+                t = (np.arctan2(fb, fa) + np.arccos(-h0 / u)) % TWO_PI
+                if t < t_hit:
+                    t_hit, j_hit, s_hit = t, i, sg
+            if t_hit == 0.0:
+                break
+        if t_hit > left:
+            cs, sn = np.cos(left), np.sin(left)
+            for i in range(n):
+                a[i], b[i] = a[i] * cs + b[i] * sn, b[i] * cs - a[i] * sn
+            return bounces, True
+        cs, sn = np.cos(t_hit), np.sin(t_hit)
+        for i in range(n):
+            a[i], b[i] = a[i] * cs + b[i] * sn, b[i] * cs - a[i] * sn
+        # reflect b about the wall (gradient s e_j): b -= 2 b_j / Sigma_jj Sigma[j]
+        coef = 2.0 * b[j_hit] / Sigma[j_hit, j_hit]
+        row = Sigma[j_hit]
+        for i in range(n):
+            b[i] -= coef * row[i]
+        left -= t_hit
+        bounces += 1
+        if bounces >= max_bounces:
+            return bounces, False
+
+
+def box_bounds(F, g, n: int):
+    """(lo, hi) (n,) when every row of F x + g >= 0 bounds one coordinate (the box of one
+    unknown per pixel), else None: the general kernel is needed."""
+    F = F.tocsr()
+    if np.any(np.diff(F.indptr) != 1):
+        return None
+    lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
+    for i, v, c in zip(F.indices, F.data, np.asarray(g, float)):
+        if v > 0:
+            lo[i] = max(lo[i], -c / v)
+        elif v < 0:
+            hi[i] = min(hi[i], -c / v)
+        else:
+            return None
+    return lo, hi
 
 
 def sample_posterior(post: Posterior, n_samples: int, *, n_chains: int = 4, seed: int = 0,
