@@ -65,11 +65,13 @@ def main(argv=None) -> int:
     rows = 12 if args.quick else args.rows
     repeat = 1 if args.quick else args.repeat
 
-    from polnlos_opt.bench.memory_probe import resized_scene
-    from polnlos_opt.problem.assemble import make_problem
+    import forward
+    from forward.regrid import regridded_scene
+    from polnlos_opt.problem.spec import ProblemSpec
 
-    p = make_problem(resized_scene("glossy-close", rows, round(4 * rows / 3)), "linear",
-                     noise=1e-3)
+    p = ProblemSpec(scene=regridded_scene(forward.load_scene("glossy-close"), rows,
+                                      patches=round(4 * rows / 3)), model="linear",
+                    noise=0.001).build()
     ops = operations(p)
     load = os.getloadavg()
     print(f"glossy-close {rows} x {rows}, m {p.m}, n {p.n}; load average {load}", flush=True)

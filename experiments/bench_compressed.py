@@ -23,7 +23,6 @@ import argparse
 import csv
 import dataclasses
 import json
-import math
 import os
 import resource
 import subprocess
@@ -39,11 +38,11 @@ OVERSAMPLING = 1.5  #: the study's ranks are kept to those a sketch of 1.5 k can
 
 
 def scaled_scene(N: int):
+    """glossy-close with an N x N monitor on the same 0.3 m screen, the patches scaled alike."""
     import forward
+    from forward.regrid import regridded_scene
 
-    p = math.ceil(40 * N / 30)
-    return forward.load_scene("glossy-close").with_changes(
-        monitor={"rows": N, "cols": N, "pixel_pitch": 0.3 / N}, camera={"patches": (p, p)})
+    return regridded_scene(forward.load_scene("glossy-close"), N)
 
 
 def peak_gb() -> float:
@@ -51,7 +50,8 @@ def peak_gb() -> float:
 
 
 def child(args) -> dict:
-    from polnlos_opt.problem.assemble import full_objective, make_problem
+    from polnlos_opt.problem.assemble import full_objective
+    from polnlos_opt.problem.spec import ProblemSpec
     from polnlos_opt.problem.certificate import full_problem_bound
     from polnlos_opt.solvers import run
     from polnlos_opt.solvers.base import SolverOptions
@@ -60,7 +60,7 @@ def child(args) -> dict:
     scene = scaled_scene(N)
     sub = args.large_subdivide if N >= args.large_from else args.subdivide
     sub = tuple(sub) if len(sub) == 2 else sub[0]
-    kw = dict(lam=args.lam, seed=args.seed, subdivide=sub)
+    spec = ProblemSpec(scene, model="linear", weight=args.lam, seed=args.seed, subdivide=sub)
     opts = SolverOptions(tol=args.tol, max_iter=20000, time_limit=args.time_limit, trace=False)
     out = {"size": N, "path": args.path, "subdivide": str(sub)}
     t0 = time.perf_counter()
@@ -69,7 +69,7 @@ def child(args) -> dict:
         if args.sketch_size:
             comp["sketch_size"] = args.sketch_size
         comp["blas_threads"] = args.blas_threads
-        p = make_problem(scene, "linear", operator="compressed", compression=comp, **kw)
+        p = spec.replace(operator="compressed", compression=comp).build()
         c = p.meta["compression"]
         out.update(data_s=c["seconds"]["data"], compression_s=c["seconds"]["compression"],
                    rank=c["rank"], sketch_size=c["sketch_size"], rank_tol=c["rank_tol"],
@@ -82,7 +82,7 @@ def child(args) -> dict:
         ltm = forward.build_ltm(scene, "linear")
         out["build_s"] = time.perf_counter() - t
         t = time.perf_counter()
-        p = make_problem(scene, "linear", ltm=ltm, **kw)
+        p = spec.build(ltm=ltm)
         out["data_s"] = time.perf_counter() - t
         del ltm
     out["problem_s"] = time.perf_counter() - t0
@@ -121,9 +121,9 @@ def child(args) -> dict:
         t = time.perf_counter()
         ranks = [k for k in args.ranks if OVERSAMPLING * k <= min(p.n, c["m"])]
         args.ranks = ranks or [min(p.n, c["m"]) // 2]
-        study = make_problem(scene, "linear", operator="compressed", compression={
+        study = spec.replace(operator="compressed", compression={
             "rank": max(args.ranks), "sketch_size": "auto", "keep": True,
-            "blas_threads": args.blas_threads}, **kw)
+            "blas_threads": args.blas_threads}).build()
         same_lam = dataclasses.replace(study, lam=p.lam)
         same_lam.full_data, same_lam.compression = study.full_data, study.compression
         study = same_lam

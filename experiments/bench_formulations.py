@@ -44,7 +44,7 @@ ROWS = ([("ipopt", f) for f in backends.formulations("ipopt")]
 def problems(quick: bool) -> dict:
     """label -> Problem: the default benchmark's polarised scenes (or a tiny one)."""
     from polnlos_opt.bench.spec import SceneSpec, load_benchmark
-    from polnlos_opt.problem.assemble import make_problem
+    from polnlos_opt.problem.spec import ProblemSpec
 
     if quick:
         spec = SceneSpec("tiny-4x4", "tiny", {"monitor": {"rows": 4, "cols": 4,
@@ -55,8 +55,9 @@ def problems(quick: bool) -> dict:
         scenes = [s for s in load_benchmark("default").scenes if s.label != "tiny-3x3"]
     out = {}
     for s in scenes:
-        out[s.label] = make_problem(s.resolve(0.0), "linear", image="smiley", noise=1e-3,
-                                    camera_noise=True, seed=0, lam=1e-5, constraints="exact")
+        out[s.label] = ProblemSpec(scene=s.resolve(0.0), model="linear", weight=1e-05,
+                                   image="smiley", noise=0.001, camera_noise=True, seed=0,
+                                   constraints="exact").build()
     return out
 
 

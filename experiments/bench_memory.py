@@ -123,12 +123,13 @@ def refusal_rows(grids, backend: str) -> list[dict]:
     grids beyond the machine (nothing is built)."""
     from forward.memory import InsufficientMemoryError, available_bytes
 
-    from polnlos_opt.bench.memory_probe import resized_scene
-    from polnlos_opt.problem.assemble import check_problem_memory, problem_memory
+    import forward
+    from forward.regrid import regridded_scene
+    from polnlos_opt.problem.memory import check_problem_memory, problem_memory
 
     rows = []
     for g in grids:
-        scene = resized_scene("glossy-close", g, patches_for(g))
+        scene = regridded_scene(forward.load_scene("glossy-close"), g, patches=patches_for(g))
         for command, b in (("solve --backend " + backend, backend), ("export-problem", None)):
             est = problem_memory(scene, "linear", b, reference=b is not None)
             try:

@@ -35,11 +35,10 @@ from pathlib import Path
 
 import numpy as np
 
-import forward
-from polnlos_opt.uq import build_posterior, run_uq, uq_problem
+from polnlos_opt.uq import build_posterior, posterior_spec, run_uq
 from polnlos_opt.uq.cone_gibbs import diagnose as cg_diagnose
 from polnlos_opt.uq.cone_gibbs import sample_posterior
-from polnlos_opt.uq.diagnostics import credible_interval
+from polnlos_opt.uq.diagnostics import bias_against, summaries
 from polnlos_opt.uq.langevin_target import LangevinTarget
 
 RESULTS = Path(__file__).resolve().parents[1] / "results" / "uq"
@@ -51,19 +50,16 @@ FIELDS = ["case", "sampler", "unknowns", "converged", "reason", "chains", "draws
           "bias_mean_raw", "bias_std_raw", "bias_width_raw"]
 
 
-def summary_of(flat, problem):
-    lo, hi = credible_interval(flat, 0.9, *problem.constraint_set.entry_bounds(problem.n))
-    return flat.mean(0), flat.std(0), hi - lo
+def summary_of(flat, problem) -> dict:
+    """Mean, std and 90% interval per unknown (:func:`polnlos_opt.uq.diagnostics.summaries`)."""
+    return summaries(flat, problem.constraint_set.entry_bounds(problem.n), (0.9,))
 
 
 def bias(flat, ref, problem) -> tuple[float, float, float]:
-    """(mean, std, width) bias: medians over unknowns of |mean - mean_ref| / width_ref,
-    |std / std_ref - 1| and |width / width_ref - 1| (unknowns with a positive reference)."""
-    m, s, w = summary_of(flat, problem)
-    mr, sr, wr = ref
-    ok = (wr > 0) & (sr > 0)
-    return (float(np.median(np.abs(m - mr)[ok] / wr[ok])),
-            float(np.median(np.abs(s / sr - 1)[ok])), float(np.median(np.abs(w / wr - 1)[ok])))
+    """(mean, std, width) bias of ``flat``'s summary against ``ref``'s
+    (:func:`polnlos_opt.uq.diagnostics.bias_against`)."""
+    b = bias_against(summary_of(flat, problem), ref)
+    return b["bias_mean"], b["bias_std"], b["bias_width"]
 
 
 def row_of(case, res, wall, setup, ref=None, raw=None, target=None):
@@ -125,7 +121,7 @@ def maps(res, path, title):
 
 def part_tiny(args, rows, figures):
     print("1. tiny scene (linear, 192 unknowns): bias against the exact cone-gibbs", flush=True)
-    p = uq_problem(forward.load_scene("tiny"), None, noise=0.01)
+    p = posterior_spec(scene="tiny", noise=0.01).build()
     post = build_posterior(p)
     t0 = time.perf_counter()
     cs = sample_posterior(post, args.ref_draws, n_chains=4, seed=11)
@@ -154,7 +150,7 @@ def part_glossy(args, rows, figures):
     print("2. glossy-close (linear, 2700 unknowns): polnlos uq defaults, cone-gibbs, MALA",
           flush=True)
     t0 = time.perf_counter()
-    p = uq_problem(forward.load_scene("glossy-close"), None, noise=0.01)
+    p = posterior_spec(scene="glossy-close", noise=0.01).build()
     build = time.perf_counter() - t0
     row, sk = run_langevin("glossy-close", p, "skrock", args.glossy_time)
     row["wall_s"] += build
@@ -181,11 +177,9 @@ def part_glossy(args, rows, figures):
 def part_tv(args, rows, figures):
     print(f"3. glossy-close TV posterior (TV on s0, relative weight {args.tv_weight:g})",
           flush=True)
-    from polnlos_opt.problem.assemble import make_problem
-
     t0 = time.perf_counter()
-    p = make_problem(forward.load_scene("glossy-close"), None, noise=0.01, camera_noise=False,
-                     tv_weight=args.tv_weight, lam=1e-4)
+    p = posterior_spec(scene="glossy-close", operator="dense", regulariser="tv",
+                       weight=args.tv_weight, lam=1e-4).build()
     build = time.perf_counter() - t0
     row, res = run_langevin("glossy-close TV", p, "skrock", args.tv_time)
     row["wall_s"] += build
@@ -199,13 +193,13 @@ def part_large(args, rows, figures):
     compressed operator, as ``polnlos uq --operator auto`` builds it: SK-ROCK at its defaults
     on the compressed factor's Gram; wall time end to end (data, compression, Gram, sampling,
     diagnostics)."""
-    from polnlos_opt.bench.stages import scaled_scene
+    from bench_compressed import scaled_scene
 
     N = args.large_size
     print(f"4. glossy-close {N} x {N} (linear, {3 * N * N} unknowns), compressed operator",
           flush=True)
     t0 = time.perf_counter()
-    p = uq_problem(scaled_scene(N), None, noise=0.01)
+    p = posterior_spec(scene=scaled_scene(N), noise=0.01).build()
     build = time.perf_counter() - t0
     c = p.meta.get("compression") or {}
     print(f"  problem: {build:.0f} s, operator {p.meta.get('operator')}, rank {c.get('rank')} "

@@ -42,7 +42,7 @@ from polnlos_opt.backends import BACKENDS, SolverOptions
 from polnlos_opt.bench.cache import save_cached_problem
 from polnlos_opt.bench.isolation import execute_task
 from polnlos_opt.bench.worker import solve as solve_in_process
-from polnlos_opt.problem.assemble import make_problem
+from polnlos_opt.problem.spec import ProblemSpec
 from polnlos_opt.problem.verdict import relative_gap_value
 
 LEVELS = (1e-4, 1e-6)
@@ -197,8 +197,8 @@ def main(argv=None) -> int:
 
     t0 = time.perf_counter()
     scene = forward.load_scene(args.scene)
-    problem = make_problem(scene, "linear", image="smiley", noise=args.noise, seed=args.seed,
-                           constraints="exact")
+    problem = ProblemSpec(scene=scene, model="linear", image="smiley", noise=args.noise,
+                          seed=args.seed, constraints="exact").build()
     setup_s = time.perf_counter() - t0
     header = [f"scene {scene.name}: monitor {scene.monitor.rows}x{scene.monitor.cols}, "
               f"patches {scene.camera.patches[0]}x{scene.camera.patches[1]}, model linear, "

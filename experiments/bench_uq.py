@@ -40,7 +40,7 @@ import numpy as np
 
 import forward
 from polnlos_opt.problem import Problem
-from polnlos_opt.uq import build_posterior, run_uq, uq_problem
+from polnlos_opt.uq import build_posterior, posterior_spec, run_uq
 from polnlos_opt.uq import emcee_sampler as es
 from polnlos_opt.uq.cone_gibbs import CHUNK, ConeGibbs, diagnose, sample_posterior
 from polnlos_opt.uq.diagnostics import LEVELS, coverage, integrated_time
@@ -85,8 +85,8 @@ def compare(case, problem, args, rows, log):
 
 def sbc(args, log_line):
     """Simulation-based calibration (module docstring, part 2); returns the summary dict."""
-    base = uq_problem(forward.load_scene("tiny"), "linear", noise=0.01, seed=args.seed,
-                      data="model")
+    base = posterior_spec(scene="tiny", model="linear", noise=0.01, seed=args.seed,
+                          data="model").build()
     post0 = build_posterior(base)
     sigma = post0.sigma
     A = base.A.toarray() if hasattr(base.A, "toarray") else np.asarray(base.A)
@@ -141,7 +141,7 @@ def sbc(args, log_line):
 def thesis(args, log_line):
     """Part 3: time one chunk per chain, run or refuse against the budget."""
     t0 = time.perf_counter()
-    problem = uq_problem(forward.load_scene("thesis"), "linear", noise=0.01, seed=args.seed)
+    problem = posterior_spec(scene="thesis", model="linear", noise=0.01, seed=args.seed).build()
     post = build_posterior(problem)
     built = time.perf_counter() - t0
     sampler = ConeGibbs(post)
@@ -266,7 +266,8 @@ def main(argv=None):
 
     tiny = forward.load_scene("tiny")
     for model in args.models.split(","):
-        compare(f"tiny 8x8 {model}", uq_problem(tiny, model, noise=0.01, seed=args.seed),
+        compare(f"tiny 8x8 {model}", posterior_spec(scene=tiny, model=model, noise=0.01,
+                                                    seed=args.seed).build(),
                 args, rows, log)
     sbc_out = sbc(args, log_line) if args.sbc > 0 else None
     thesis_out = None

@@ -33,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import forward  # noqa: E402
 from common import dump_json, markdown_table, write_table, write_text  # noqa: E402
-from polnlos_opt.problem.assemble import make_problem  # noqa: E402
+from polnlos_opt.problem.spec import ProblemSpec  # noqa: E402
 from polnlos_opt.uq import build_posterior, run_uq  # noqa: E402
 from polnlos_opt.uq.posterior import WEAK_PRIOR_STD  # noqa: E402
 
@@ -53,8 +53,9 @@ def coverage_rows(seeds: int, draws: int) -> list[dict]:
         for bl in (0.0, 0.07):
             scene = tiny3x3(bl)
             for data in ("physics", "model"):
-                problems = [make_problem(scene, model, noise=0.001, camera_noise=True, seed=s,
-                                         lam=1e-5, data=data) for s in range(seeds)]
+                spec = ProblemSpec(scene=scene, model=model, weight=1e-5, noise=0.001,
+                                   camera_noise=True, data=data)
+                problems = [spec.replace(seed=s).build() for s in range(seeds)]
                 chi = float(np.mean([np.mean(((p.A @ p.x_true - p.y) / p.noise_std) ** 2)
                                      for p in problems]))
                 for lik in ("scalar", "whitened"):
@@ -84,8 +85,8 @@ def coverage_rows(seeds: int, draws: int) -> list[dict]:
 def closed_form_rows(replicates: int) -> list[dict]:
     rows = []
     for model in ("linear", "intensity"):
-        p = make_problem(tiny3x3(0.07), model, noise=0.001, camera_noise=True, seed=0, lam=1e-5,
-                         data="model")
+        p = ProblemSpec(scene=tiny3x3(0.07), model=model, weight=1e-05, noise=0.001,
+                        camera_noise=True, seed=0, data="model").build()
         prior = p.lam * p.tikhonov_diag ** 2 / p.meta["noise_sigma"] ** 2
         prior = prior + np.where(prior == 0, 1.0 / (WEAK_PRIOR_STD * p.I_max) ** 2, 0.0)
         for lik, sigma in (("scalar", p.meta["noise_sigma"]), ("whitened", None)):

@@ -157,15 +157,11 @@ def spread(stats: dict, key: str = "err") -> str:
 
 def at_grid(scene: forward.Scene, rows: int | None, patches: int | None) -> forward.Scene:
     """``scene`` with a rows x rows monitor (same screen size: the pitch scales) and
-    patches x patches wall patches (same ROI); None keeps the scene's own grid."""
-    changes = {}
-    if rows:
-        mo = scene.monitor
-        changes["monitor"] = {"rows": rows, "cols": rows,
-                              "pixel_pitch": mo.pixel_pitch * mo.rows / rows}
-    if patches:
-        changes["camera"] = {"patches": (patches, patches)}
-    return scene.with_changes(**changes) if changes else scene
+    patches x patches wall patches (same ROI); None keeps the scene's own monitor or patches
+    (:func:`forward.regrid.regridded_scene`)."""
+    from forward.regrid import regridded_scene
+
+    return regridded_scene(scene, rows, patches=patches or scene.camera.patches)
 
 
 def add_grid_args(ap, rows: int | None = None, patches: int | None = None) -> None:

@@ -54,7 +54,8 @@ import forward
 from forward.select import select_model
 from polnlos_opt import backends
 from polnlos_opt.bench.reference import certified_reference
-from polnlos_opt.problem.assemble import assemble_problem, clean_physics_data, make_problem
+from polnlos_opt.problem.assemble import assemble_problem, clean_physics_data
+from polnlos_opt.problem.spec import ProblemSpec
 
 from common import markdown_table, parser, read_table, save_figure, write_table, write_text
 from scene_sweep import base_scene
@@ -89,7 +90,8 @@ def perturbed(scene: forward.Scene, mismatch: str) -> forward.Scene:
 def cell_problem(truth, assumed, ltm_true, ltm_assumed, *, noise, seed, lam, image="smiley"):
     """Data from the true scene, inverted with the assumed scene's LTM; the mismatch
     ||A_assumed x_true - y_clean|| / ||y_clean|| is recorded in meta."""
-    p = make_problem(truth, "linear", image=image, noise=noise, seed=seed, lam=lam, ltm=ltm_true)
+    p = ProblemSpec(scene=truth, model="linear", weight=lam, image=image, noise=noise,
+                    seed=seed).build(ltm=ltm_true)
     if assumed is truth:
         return p
     sim = clean_physics_data(truth, image, ltm_true.n_out, 2, "exact")

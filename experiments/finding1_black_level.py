@@ -25,7 +25,7 @@ import numpy as np
 import forward
 from forward.images import make_image
 from forward.report import structure_report
-from polnlos_opt.problem.assemble import make_problem
+from polnlos_opt.problem.spec import ProblemSpec
 
 from common import (markdown_table, parser, save_figure, seed_statistics, spread, write_table,
                     write_text)
@@ -73,8 +73,8 @@ def main(argv=None) -> int:
                     forward.build_ltm(seen, model)
                 for noise in args.noise:
                     st = seed_statistics(
-                        lambda seed, lam: make_problem(seen, model, noise=noise, seed=seed,
-                                                       lam=lam, ltm=ltm),
+                        lambda seed, lam: ProblemSpec(scene=seen, model=model, weight=lam,
+                                                      noise=noise, seed=seed).build(ltm=ltm),
                         lams=args.lams, seeds=args.seeds, tol=args.tol,
                         time_limit=args.time_limit)
                     first = st.pop("first")

@@ -46,7 +46,7 @@ def channel_problem(template: Problem, scene, ltm, channel_img, noise, seed, lam
 
 
 def main(argv=None) -> int:
-    from polnlos_opt.problem.assemble import make_problem
+    from polnlos_opt.problem.spec import ProblemSpec
 
     ap = parser(__doc__.splitlines()[0])
     ap.add_argument("--scenes", nargs="+", default=["thesis", "glossy-close"])
@@ -70,7 +70,7 @@ def main(argv=None) -> int:
         for label in pipelines(scene):
             model, seen = pipeline_model(scene, label)
             ltm = forward.build_ltm(seen, model)
-            template = make_problem(seen, model, lam=args.lams[0], ltm=ltm)
+            template = ProblemSpec(scene=seen, model=model, weight=args.lams[0]).build(ltm=ltm)
             rgbs = {n: make_image(n, mo.rows, mo.cols, black_level=mo.black_level, rgb=True)
                     for n in args.images}
             first = rgbs[args.images[0]][..., 0]

@@ -21,11 +21,14 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import forward
-from polnlos_opt.problem.assemble import make_problem
+from polnlos_opt.problem.spec import ProblemSpec
 
 from common import (add_grid_args, at_grid, markdown_table, parser, save_figure, solve,
                     write_table, write_text)
 from finding2_colour import pipeline_model, pipelines
+
+#: the Tikhonov operator Gamma of eq 3.13 -> its regulariser
+REGULARISER = {"s0": "tikhonov", "identity": "tikhonov-all"}
 
 
 def main(argv=None) -> int:
@@ -57,8 +60,9 @@ def main(argv=None) -> int:
                             "relative_error": []}
                     statuses = []
                     for seed in range(args.seeds):
-                        p = make_problem(seen, model, image=args.image, noise=args.noise,
-                                         seed=seed, lam=lam, tikhonov=gamma, ltm=ltm)
+                        p = ProblemSpec(seen, model=model, image=args.image,
+                                        noise=args.noise, seed=seed, weight=lam,
+                                        regulariser=REGULARISER[gamma]).build(ltm=ltm)
                         res, ev = solve(p, args.backend, args.time_limit)
                         statuses.append(res.status)
                         if res.status != "optimal":

@@ -27,7 +27,8 @@ import numpy as np
 
 import forward
 from forward.select import select_model
-from polnlos_opt.problem.assemble import assemble_problem, make_problem
+from polnlos_opt.problem.assemble import assemble_problem
+from polnlos_opt.problem.spec import ProblemSpec
 
 from common import markdown_table, parser, scene_of, solve, write_table, write_text
 
@@ -74,7 +75,8 @@ def main(argv=None) -> int:
               "thesis shortcut (one angle, no 1/2)": th}
     runs = {k: [] for k in models}
     for seed in range(args.seeds):
-        p_ex = make_problem(scene, "linear", noise=args.noise, seed=seed, lam=args.lam, ltm=ex)
+        p_ex = ProblemSpec(scene=scene, model="linear", weight=args.lam, noise=args.noise,
+                           seed=seed).build(ltm=ex)
         for label, ltm in models.items():
             p = p_ex if ltm is ex else assemble_problem(
                 scene, choice, ltm, p_ex.y, lam=args.lam, x_true=p_ex.x_true,

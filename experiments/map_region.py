@@ -38,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import forward  # noqa: E402
 from common import dump_json, markdown_table, write_table, write_text  # noqa: E402
-from polnlos_opt.uq import build_posterior, run_uq, uq_problem  # noqa: E402
+from polnlos_opt.uq import build_posterior, posterior_spec, run_uq  # noqa: E402
 from polnlos_opt.uq import map_region as mr  # noqa: E402
 from polnlos_opt.uq.diagnostics import LEVELS, credible_interval  # noqa: E402
 
@@ -93,22 +93,25 @@ def compare(part, sampler, problem, region_by_b, flat, I_max) -> list[dict]:
 
 def build(part: str, args):
     """(problem, reference sampler, sampler time limit, how the weight was set)."""
-    from polnlos_opt.solvers.weight_search import regularised_problem
+    from functools import partial
+
+    from polnlos_opt.solvers.weight_search import WeightSearch
 
     if part == "tiny":
         scene = forward.load_scene("tiny")
         model = "intensity" if args.quick else None
-        p = uq_problem(scene, model, noise=0.01, lam=args.tiny_lam)
+        p = posterior_spec(scene=scene, model=model, weight=args.tiny_lam, noise=0.01).build()
         return p, ("exact-hmc" if args.quick else "cone-gibbs"), args.tiny_budget, \
             f"number {args.tiny_lam:g}"
     scene = forward.load_scene("glossy-close")
     if part == "glossy":
-        p, outcome = regularised_problem(
-            lambda lam, **_: uq_problem(scene, None, noise=0.01, lam=lam), "tikhonov",
-            "quasi-optimality", time_limit=30.0)
-        return p, "skrock", args.budget, (f"quasi-optimality -> {outcome.weight:g} in "
-                                          f"{outcome.seconds:.0f} s")
-    p = uq_problem(scene, None, noise=0.01, lam=args.tv_lam, tv_weight=args.tv_weight)
+        p = posterior_spec(scene=scene, noise=0.01, weight="quasi-optimality").build(
+            search=partial(WeightSearch, time_limit=30.0))
+        outcome = p.meta["weight_rule_curve"]
+        return p, "skrock", args.budget, (f"quasi-optimality -> {outcome['weight']:g} in "
+                                          f"{outcome['seconds']:.0f} s")
+    p = posterior_spec(scene=scene, regulariser="tv", weight=args.tv_weight, lam=args.tv_lam,
+                       noise=0.01).build()
     return p, "skrock", args.tv_budget, f"tv {args.tv_weight:g}, tikhonov {args.tv_lam:g}"
 
 

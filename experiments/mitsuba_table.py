@@ -45,7 +45,7 @@ import numpy as np
 import forward
 from forward.images import make_image
 from forward.mitsuba import render_stokes
-from polnlos_opt.problem.assemble import make_problem
+from polnlos_opt.problem.spec import ProblemSpec
 
 from common import markdown_table, parser, read_table, seed_statistics, write_table, write_text
 
@@ -141,8 +141,9 @@ def reconstructions(name: str, args) -> list[dict]:
         ltm = ltms[key]
         t0 = time.perf_counter()
         sub = args.mitsuba_subdivide if data == "mitsuba" else 2
-        first = make_problem(inv, "linear", noise=noise, seed=0, lam=args.lams[0], ltm=ltm,
-                             data=data, data_scene=src, mitsuba_spp=args.spp, subdivide=sub)
+        first = ProblemSpec(scene=inv, model="linear", weight=args.lams[0], noise=noise, seed=0,
+                            data=data, data_scene=src, mitsuba_spp=args.spp,
+                            subdivide=sub).build(ltm=ltm)
         data_seconds = time.perf_counter() - t0
         if label == "mitsuba / pplastic / pplastic":
             y = first.meta["simulation"]
@@ -150,9 +151,9 @@ def reconstructions(name: str, args) -> list[dict]:
             mc_noise = (y["mc_relative_error"][0] * float(np.linalg.norm(s0)) / np.sqrt(s0.size)
                         / float(np.max(s0)))
         stats = seed_statistics(
-            lambda seed, lam: make_problem(inv, "linear", noise=noise, seed=seed, lam=lam,
-                                           ltm=ltm, data=data, data_scene=src,
-                                           mitsuba_spp=args.spp, subdivide=sub),
+            lambda seed, lam: ProblemSpec(scene=inv, model="linear", weight=lam, noise=noise,
+                                          seed=seed, data=data, data_scene=src,
+                                          mitsuba_spp=args.spp, subdivide=sub).build(ltm=ltm),
             lams=args.lams, seeds=args.seeds)
         sim = first.meta.get("simulation", {})
         row = {"scene": name, "config": label, "data": data, "data_wall": src.wall.model,

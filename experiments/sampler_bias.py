@@ -44,8 +44,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import forward  # noqa: E402
 from common import at_grid, dump_json, markdown_table, write_table, write_text  # noqa: E402
-from polnlos_opt.uq import build_posterior, uq_problem  # noqa: E402
-from polnlos_opt.uq.diagnostics import credible_interval  # noqa: E402
+from polnlos_opt.uq import build_posterior, posterior_spec  # noqa: E402
+from polnlos_opt.uq.diagnostics import bias_against as bias, summaries  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parents[1] / "results" / "uq"
 TMP = Path("/tmp/polnlos-bias")
@@ -54,7 +54,7 @@ TMP = Path("/tmp/polnlos-bias")
 def scene_problem(scene: str):
     """The linear-model problem of ``scene`` (module docstring)."""
     if scene == "tiny":
-        return uq_problem(forward.load_scene("tiny"), None, noise=0.01)
+        return posterior_spec(scene="tiny", noise=0.01).build()
     if scene != "glossy16":
         raise SystemExit(f"--scene: tiny or glossy16, got {scene!r}")
     from sbc_glossy16 import replicate_problem
@@ -62,7 +62,8 @@ def scene_problem(scene: str):
     from polnlos_opt.uq.sbc import prior_draw
 
     sc = at_grid(forward.load_scene("glossy-close"), 16, 24)
-    base = uq_problem(sc, "linear", noise=0.01, lam=1e-4, seed=0, data="model")
+    base = posterior_spec(scene=sc, model="linear", weight=1e-4, noise=0.01, seed=0,
+                          data="model").build()
     post0 = build_posterior(base)
     A = base.A.toarray() if hasattr(base.A, "toarray") else np.asarray(base.A)
     rng = np.random.default_rng([0, 23, 16])  # sbc_glossy16's replicate 0 (seed 0)
@@ -72,19 +73,8 @@ def scene_problem(scene: str):
 
 
 def summary(flat: np.ndarray, problem) -> dict:
-    lo, hi = credible_interval(flat, 0.9, *problem.constraint_set.entry_bounds(problem.n))
-    return {"mean": flat.mean(0), "std": flat.std(0), "lo": lo, "hi": hi}
-
-
-def bias(s: dict, ref: dict) -> dict:
-    """Medians over unknowns with a positive reference width and std (bench_samplers.bias)."""
-    wr, sr = ref["hi"] - ref["lo"], ref["std"]
-    ok = (wr > 0) & (sr > 0)
-    w = s["hi"] - s["lo"]
-    return {"bias_mean": float(np.median(np.abs(s["mean"] - ref["mean"])[ok] / wr[ok])),
-            "bias_std": float(np.median(np.abs(s["std"] / sr - 1)[ok])),
-            "bias_width": float(np.median(np.abs(w / wr - 1)[ok])),
-            "width_ratio_median": float(np.median((w / wr)[ok]))}
+    """Mean, std and 90% interval per unknown (:func:`polnlos_opt.uq.diagnostics.summaries`)."""
+    return summaries(flat, problem.constraint_set.entry_bounds(problem.n), (0.9,))
 
 
 # --- stage 1: the exact reference --------------------------------------------------------------
@@ -152,7 +142,8 @@ def reference(args) -> int:
 
 META = ("rhat_max", "ess_bulk_min", "ess_tail_min", "tau_iterations", "draws_per_chain",
         "converged", "cpu_seconds")
-PARTS = ("mean", "std", "lo", "hi")
+#: summary key -> its name in the saved reference files (results/uq/bias_ref_<scene>.npz)
+PARTS = {"mean": "mean", "std": "std", (0.9, "lower"): "lo", (0.9, "upper"): "hi"}
 
 
 def load_reference(path: Path, problem, scene: str) -> tuple[dict, dict, dict]:
@@ -169,11 +160,12 @@ def load_reference(path: Path, problem, scene: str) -> tuple[dict, dict, dict]:
         b = summary(chains[C // 2:].reshape(-1, problem.n), problem)
         meta = {k: (z[k].item() if z[k].ndim == 0 else z[k]) for k in META}
         meta["chains"] = C
-        np.savez(small, **{k: ref[k] for k in PARTS}, **{f"a_{k}": a[k] for k in PARTS},
-                 **{f"b_{k}": b[k] for k in PARTS}, **meta)
+        np.savez(small, **{f"{pre}{name}": s[k] for pre, s in (("", ref), ("a_", a), ("b_", b))
+                           for k, name in PARTS.items()}, **meta)
     elif small.exists():
         z = np.load(small)
-        ref, a, b = ({k: z[f"{pre}{k}"] for k in PARTS} for pre in ("", "a_", "b_"))
+        ref, a, b = ({k: z[f"{pre}{name}"] for k, name in PARTS.items()}
+                     for pre in ("", "a_", "b_"))
         meta = {k: z[k].item() for k in META + ("chains",)}
         C = meta["chains"]
     else:
@@ -220,8 +212,8 @@ def compare(args) -> int:
         if len(ex.runs) > 1:
             rows.append(_run_row(sampler, f"MY width {2 * w:g} (coupled to {w:g})",
                                  ex.runs[1], ref, p, 2 * w, ex.runs[1].chains.seconds))
-        rr = {"mean": ex.mean, "std": ex.std, "lo": ex.intervals[0.9][0],
-              "hi": ex.intervals[0.9][1]}
+        rr = {"mean": ex.mean, "std": ex.std, (0.9, "lower"): ex.intervals[0.9][0],
+              (0.9, "upper"): ex.intervals[0.9][1]}
         row = {"sampler": sampler, "method": f"Richardson-Romberg over MY widths {w:g}, "
                f"{2 * w:g}", "my_width": w, "converged": ex.converged,
                "seconds": sum(r.chains.seconds for r in ex.runs), "wall_s": secs,

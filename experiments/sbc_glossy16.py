@@ -43,8 +43,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import forward  # noqa: E402
 from common import at_grid, dump_json, markdown_table, write_table, write_text  # noqa: E402
 from polnlos_opt.problem import Problem  # noqa: E402
-from polnlos_opt.uq import build_posterior, run_uq, uq_problem  # noqa: E402
-from polnlos_opt.uq.diagnostics import LEVELS, credible_interval, integrated_time  # noqa: E402
+from polnlos_opt.uq import build_posterior, posterior_spec, run_uq  # noqa: E402
+from polnlos_opt.uq.diagnostics import (LEVELS, bias_against, integrated_time,  # noqa: E402
+                                         summaries)
 from polnlos_opt.uq.sbc import prior_draw, rank_coverage, ranks  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parents[1] / "results" / "uq"
@@ -182,11 +183,6 @@ def truth_and_data(base: Problem, post0, r: int, seed: int) -> tuple[np.ndarray,
     return x, A @ x + post0.sigma * rng.standard_normal(A.shape[0])
 
 
-def summaries(flat: np.ndarray, p: Problem):
-    lo, hi = credible_interval(flat, 0.9, *p.constraint_set.entry_bounds(p.n))
-    return flat.mean(0), hi - lo
-
-
 def bias_rows(model: str, p: Problem, ref_draws: int, budget: float, quick: bool) -> list[dict]:
     """The unadjusted samplers against a long exact run on ``p`` (module docstring, part 2)."""
     from polnlos_opt.uq.langevin_target import LangevinTarget
@@ -195,12 +191,12 @@ def bias_rows(model: str, p: Problem, ref_draws: int, budget: float, quick: bool
     ref = run_uq(build_posterior(p), EXACT[model], n_samples=ref_draws, n_chains=4, seed=7,
                  time_limit=budget)
     ref_s = time.perf_counter() - t0
-    m_ref, w_ref = summaries(ref.chains.flat, p)
+    bounds = p.constraint_set.entry_bounds(p.n)
+    s_ref = summaries(ref.chains.flat, bounds, (0.9,))
     d = ref.diagnostics
     rows = [{"model": model, "sampler": EXACT[model], "role": "exact reference",
              "converged": d.converged, "seconds": ref_s, "ess_bulk_min": d.ess_bulk_min,
              "rhat_max": d.rhat_max}]
-    ok = w_ref > 0
     for name in ("skrock", "myula"):
         t0 = time.perf_counter()
         res = run_uq(LangevinTarget(p), name, seed=3, time_limit=budget,
@@ -211,10 +207,7 @@ def bias_rows(model: str, p: Problem, ref_draws: int, budget: float, quick: bool
                "converged": dd.converged, "reason": dd.reason, "seconds": secs,
                "ess_bulk_min": dd.ess_bulk_min, "rhat_max": dd.rhat_max}
         if res.chains.flat.shape[0]:
-            m, w = summaries(res.chains.flat, p)
-            row["bias_mean"] = float(np.median(np.abs(m - m_ref)[ok] / w_ref[ok]))
-            row["bias_width"] = float(np.median(np.abs(w / w_ref - 1)[ok]))
-            row["width_ratio_median"] = float(np.median((w / w_ref)[ok]))
+            row.update(bias_against(summaries(res.chains.flat, bounds, (0.9,)), s_ref))
             row["goal_met"] = bool(row["bias_mean"] <= 0.05 and row["bias_width"] <= 0.05)
         rows.append(row)
         print(f"{model} bias {name}: {row}", flush=True)
@@ -310,7 +303,8 @@ def main(argv=None) -> int:
              args.linear_ref_draws)):
         if reps <= 0 or model not in models:
             continue
-        base = uq_problem(scene, model, noise=0.01, lam=args.lam, seed=args.seed, data="model")
+        base = posterior_spec(scene=scene, model=model, weight=args.lam, noise=0.01,
+                              seed=args.seed, data="model").build()
         if model == "linear":
             out, first = sbc(model, base, reps, S, thin, args.warmup, args.seed,
                              thin_factor=args.thin_factor or None,

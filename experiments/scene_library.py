@@ -37,7 +37,7 @@ import numpy as np
 
 import forward
 from polnlos_opt import backends
-from polnlos_opt.problem.assemble import make_problem
+from polnlos_opt.problem.spec import ProblemSpec
 
 from common import markdown_table, save_figure, write_table, write_text, parser
 
@@ -70,7 +70,7 @@ def camera_scene(scene: forward.Scene, pipeline: str) -> forward.Scene:
 
 def solve_one(scene, model, ltm, *, noise, seed, lam, tol, time_limit):
     """(problem, result, seconds) of one honest-data Tikhonov reconstruction."""
-    p = make_problem(scene, model, noise=noise, seed=seed, lam=lam, ltm=ltm)
+    p = ProblemSpec(scene=scene, model=model, weight=lam, noise=noise, seed=seed).build(ltm=ltm)
     t0 = time.perf_counter()
     res = backends.run(p, "admm", backends.SolverOptions(tol=tol, time_limit=time_limit))
     return p, res, time.perf_counter() - t0

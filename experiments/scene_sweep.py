@@ -27,7 +27,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import forward
-from polnlos_opt.problem.assemble import make_problem
+from polnlos_opt.problem.spec import ProblemSpec
 
 from common import (at_grid, markdown_table, parser, save_figure, seed_statistics, write_table,
                     write_text)
@@ -68,7 +68,8 @@ def point(scene, model, *, noise, seeds, lams, tol, time_limit) -> dict:
     (:func:`common.seed_statistics`, with the model mismatch of every solved seed)."""
     ltm = forward.build_ltm(scene, model)
     st = seed_statistics(
-        lambda seed, lam: make_problem(scene, model, noise=noise, seed=seed, lam=lam, ltm=ltm),
+        lambda seed, lam: ProblemSpec(scene=scene, model=model, weight=lam, noise=noise,
+                                      seed=seed).build(ltm=ltm),
         lams=lams, seeds=seeds, tol=tol, time_limit=time_limit,
         keep=lambda p, x: {"model_mismatch": p.meta["model_mismatch"]})
     out = {k: st[k] for k in ("lam_oracle", "err_mean", "err_min", "err_max", "n_ok")}

@@ -35,7 +35,7 @@ import numpy as np
 
 import forward
 from forward.scene import Occluder
-from polnlos_opt.problem.assemble import make_problem
+from polnlos_opt.problem.spec import ProblemSpec
 
 from common import (add_grid_args, at_grid, markdown_table, parser, read_table,
                     seed_statistics, spread, write_table, write_text)
@@ -118,13 +118,14 @@ def main(argv=None) -> int:
                 for noise in args.noise:
                     if reg == "tv":
                         def build(seed, w, scene=scene, model=model, ltm=ltm, noise=noise):
-                            return make_problem(scene, model, noise=noise, seed=seed, lam=TV_LAM,
-                                                tv_weight=w, ltm=ltm)
+                            return ProblemSpec(scene=scene, model=model, regulariser="tv",
+                                               weight=w, lam=TV_LAM, noise=noise,
+                                               seed=seed).build(ltm=ltm)
                         grid = args.tvs
                     else:
                         def build(seed, w, scene=scene, model=model, ltm=ltm, noise=noise):
-                            return make_problem(scene, model, noise=noise, seed=seed, lam=w,
-                                                ltm=ltm)
+                            return ProblemSpec(scene=scene, model=model, weight=w, noise=noise,
+                                               seed=seed).build(ltm=ltm)
                         grid = args.lams
                     st = seed_statistics(build, lams=grid, seeds=args.seeds, tol=args.tol,
                                          time_limit=args.time_limit, keep=keep)

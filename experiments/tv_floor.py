@@ -42,7 +42,8 @@ import numpy as np
 import forward
 from forward.select import select_model
 from forward.fine_ltm import build_subdivided_ltm
-from polnlos_opt.problem.assemble import assemble_problem, clean_physics_data, make_problem
+from polnlos_opt.problem.assemble import assemble_problem, clean_physics_data
+from polnlos_opt.problem.spec import ProblemSpec
 from polnlos_opt.problem.regularisation import choose_weight, grid_weights, parse_grid
 from polnlos_opt.problem.weights import reweighted
 from polnlos_opt.solvers.weight_search import SEARCH_WALL_GUARD, WeightSearch
@@ -57,25 +58,24 @@ VARIANTS = ("honest", "noise-free", "model-data", "model-data-noise-free", "fine
 def variant_problem(name: str, scene, image: str, seed: int, noise: float, tv_hi: float,
                     fine_ltm):
     """The base problem (TV weight ``tv_hi``) of variant ``name`` (module docstring)."""
-    tv = {"lam": 1e-7, "tv_weight": tv_hi, "tv_components": ("s0",)}
-    if name == "tv-s012":
-        tv["tv_components"] = ("s0", "s1", "s2")
     quiet = name.endswith("noise-free")
-    kw = dict(image=image, seed=seed, noise=0.0 if quiet else noise,
-              camera_noise=False if quiet else None, **tv)
+    spec = ProblemSpec(scene, model="linear", image=image, seed=seed,
+                       noise=0.0 if quiet else noise, camera_noise=False if quiet else None,
+                       weight=tv_hi, lam=1e-7,
+                       regulariser="tv-s012" if name == "tv-s012" else "tv")
     if name == "known-angle":
-        return make_problem(scene, "known-angle", **kw)
+        return spec.replace(model="known-angle").build()
     if name == "honest-data4":
-        return make_problem(scene, "linear", subdivide=4, **kw)
+        return spec.replace(subdivide=4).build()
     if name == "ltm-subdivide-2":
-        return make_problem(scene, "linear", subdivide=4, ltm=fine_ltm, **kw)
+        return spec.replace(subdivide=4).build(ltm=fine_ltm)
     if name.startswith("model-data"):
-        return make_problem(scene, "linear", data="model", **kw)
-    honest = make_problem(scene, "linear", **kw)
+        return spec.replace(data="model").build()
+    honest = spec.build()
     if not name.startswith("fine-inversion"):
         return honest
     y_model_fine = fine_ltm.dense() @ honest.x_true
-    p = assemble_problem(scene, select_model(scene, "linear"), fine_ltm, honest.y, lam=tv["lam"],
+    p = assemble_problem(scene, select_model(scene, "linear"), fine_ltm, honest.y, lam=1e-7,
                          x_true=honest.x_true, noise_std=honest.noise_std,
                          meta={k: honest.meta[k] for k in ("image", "noise", "camera_noise",
                                                            "seed", "data")},

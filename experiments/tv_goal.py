@@ -15,7 +15,7 @@ import sys
 import time
 
 import forward
-from polnlos_opt.problem.assemble import make_problem
+from polnlos_opt.problem.spec import ProblemSpec
 from polnlos_opt.problem.regularisation import DEFAULT_GRIDS, choose_weight
 from polnlos_opt.problem.weights import reweighted
 from polnlos_opt.solvers.weight_search import WeightSearch
@@ -36,8 +36,8 @@ def main(argv=None) -> int:
     rows = []
     for image in [i for i in args.images.split(",") if i]:
         t0, c0 = time.perf_counter(), time.process_time()
-        p = make_problem(scene, "linear", image=image, noise=args.noise, seed=args.seed,
-                         lam=1e-7, tv_weight=grid[1])
+        p = ProblemSpec(scene, model="linear", image=image, noise=args.noise, seed=args.seed,
+                        regulariser="tv", weight=grid[1], lam=1e-7).build()
         search = WeightSearch("tv_weight", time_limit=1e6, max_iter=args.max_iter)
         rule = choose_weight(p, "tv_weight", "quasi-optimality", search, grid)
         oracle = choose_weight(p, "tv_weight", "oracle", search, grid)

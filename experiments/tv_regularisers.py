@@ -42,7 +42,7 @@ import numpy as np
 
 import forward
 from polnlos_opt import backends as solvers
-from polnlos_opt.problem.assemble import make_problem
+from polnlos_opt.problem.spec import ProblemSpec
 from polnlos_opt.problem.weights import (discrepancy_weight, lcurve_weight,
                                          quasi_optimal_weight, reweighted, weight_curve)
 
@@ -94,9 +94,10 @@ def run_configs(scene, image, args, grids, search, base, images) -> list[dict]:
     rows = []
     for name, (backend, constraints, kind, comps) in CONFIGS.items():
         key = (constraints, comps is not None)
-        tv_kw = {"tv_weight": 1e-3, "tv_components": comps} if comps else {}
-        p0 = make_problem(scene, "linear", image=image, noise=args.noise, seed=args.seed,
-                          lam=args.tv_lam if comps else 1e-4, constraints=constraints, **tv_kw)
+        reg = {"regulariser": "tv-s012" if len(comps) > 1 else "tv", "weight": 1e-3,
+               "lam": args.tv_lam} if comps else {"weight": 1e-4}
+        p0 = ProblemSpec(scene, model="linear", image=image, noise=args.noise, seed=args.seed,
+                         constraints=constraints, **reg).build()
         _ = p0.scaled.gram  # shared by every TV reweighting
         base[(image, name)] = p0
         grid = grids[kind]
@@ -137,8 +138,9 @@ def rule_study(scene_names, seeds, args, grid, search) -> tuple[list[dict], dict
         scene = forward.load_scene(scene_name)
         for seed in seeds:
             t0 = time.perf_counter()
-            p0 = make_problem(scene, "linear", image=args.rule_image, noise=args.noise, seed=seed,
-                              lam=args.tv_lam, tv_weight=float(grid[-1]), tv_components=("s0",))
+            p0 = ProblemSpec(scene, model="linear", image=args.rule_image, noise=args.noise,
+                             seed=seed, regulariser="tv", weight=float(grid[-1]),
+                             lam=args.tv_lam).build()
             _ = p0.scaled.gram
             solve = Search("admm", "tv_weight", tol, limit, max_iter)
             curve = weight_curve(p0, "tv_weight", solve, grid)
@@ -243,8 +245,8 @@ def speed_section(speed_scene, args, w_tv) -> dict:
     """admm (defaults; and the previous TV defaults: spectral factor, Anderson, alpha 1.6,
     adapt every 10) beside Clarabel and IPOPT on one TV problem, one run, each to a certified
     gap of 1e-6 (Clarabel and IPOPT: their own tolerance, the certified gap recorded)."""
-    sp = make_problem(speed_scene, "linear", noise=args.noise, seed=args.seed, lam=args.tv_lam,
-                      tv_weight=w_tv)
+    sp = ProblemSpec(speed_scene, model="linear", noise=args.noise, seed=args.seed,
+                     regulariser="tv", weight=w_tv, lam=args.tv_lam).build()
     _ = sp.scaled.gram
     ref = solvers.run(sp, "clarabel", solvers.SolverOptions(time_limit=600, trace=False))
     speed = {"speed_scene": speed_scene.name, "speed_n": sp.n, "tv_relative": w_tv,

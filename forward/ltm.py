@@ -51,22 +51,11 @@ import scipy.sparse as sp
 from ._kernel import (FRAME_CODES, MODEL_CODES, N_PARAMS, WALL_CODES, apply_blocks, fill_blocks,
                       occluder_array)
 from .memory import format_bytes, require_memory
-from .scene import CONVENTIONS, Scene
+from .radiometry import radiometric_factors
+from .scene import Scene
 
 from .models import FORMATS, FRAMES, MODELS
 
-
-
-def radiometric_factors(convention: str) -> tuple[float, float]:
-    """(specular, diffuse) factors of a convention on the thesis's printed terms
-    ``gamma_s D G / ((N.L)(N.V))`` and ``gamma_d eps_d``: 1 and 1 for ``"thesis"``; 1/4 (the
-    normalised microfacet BRDF's ``D G / (4 (N.L)(N.V))``) and 1/pi (Lambertian) for
-    ``"physical"``."""
-    if convention == "thesis":
-        return 1.0, 1.0
-    if convention == "physical":
-        return 0.25, 1.0 / np.pi
-    raise ValueError(f"convention: must be one of {CONVENTIONS}, got {convention!r}")
 
 
 def check_frames(wall_model: str, frames: str) -> None:

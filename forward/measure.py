@@ -30,10 +30,12 @@ a coarse ADC and little noise the rounding error is deterministic and the predic
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from forward.scene import Noise, Scene
+if TYPE_CHECKING:  # annotations only: the scene's validation imports this module
+    from forward.scene import Noise, Scene
 
 __all__ = [
     "STANDARD_ANGLES",

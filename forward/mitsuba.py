@@ -55,7 +55,7 @@ import time
 
 import numpy as np
 
-from .ltm import radiometric_factors
+from .radiometry import radiometric_factors
 from .mueller import rotator
 from .scene import Scene
 from .simulate import SimulatedData, _check_image, _check_n_out, _check_subdivide, fine_scene

@@ -37,8 +37,6 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
-    "depolariser",
-    "diffuse_mueller",
     "rotator",
     "fresnel_coefficients",
     "fresnel_mueller",
@@ -48,19 +46,7 @@ __all__ = [
     "smith_G1_beckmann",
     "transmission_ab",
     "degree_of_polarisation",
-    "is_realisable",
 ]
-
-
-def depolariser() -> np.ndarray:
-    """Ideal depolariser R_a (eq 3.3), shape (4, 4)."""
-    return np.diag([1.0, 0.0, 0.0, 0.0])
-
-
-def diffuse_mueller(eps_d: float, delta_d: float) -> np.ndarray:
-    """Attenuating partial depolariser R_d (eq 3.4), shape (4, 4); eps_d, delta_d in [0, 1]."""
-    d = eps_d * delta_d
-    return np.diag([eps_d, d, d, d])
 
 
 def rotator(theta) -> np.ndarray:
@@ -160,10 +146,3 @@ def degree_of_polarisation(stokes) -> np.ndarray:
     """Degree of polarisation |(s1, s2[, s3])| / s0 of Stokes vectors, shape (..., k)."""
     s = np.asarray(stokes, dtype=float)
     return np.linalg.norm(s[..., 1:], axis=-1) / np.maximum(s[..., 0], np.finfo(float).tiny)
-
-
-def is_realisable(stokes, rho_max: float = 1.0, atol: float = 1e-12) -> np.ndarray:
-    """True where s0 >= 0 and |(s1, s2[, s3])| <= rho_max s0 (to ``atol`` times s0 scale)."""
-    s = np.asarray(stokes, dtype=float)
-    scale = atol * np.maximum(np.abs(s[..., 0]), 1.0)
-    return (s[..., 0] >= -scale) & (np.linalg.norm(s[..., 1:], axis=-1) <= rho_max * s[..., 0] + scale)

@@ -7,7 +7,7 @@ geometric weight: for the thesis wall ``c_s gamma_s D G a(V.H) / ((N.L)(N.V)) + 
 eps_d``, for the pplastic wall Smith G replaces Cook-Torrance's and the diffuse term is
 ``c_d gamma_d eps_d (1 - a(N.L)) (1 - a(N.V))`` (a = (Rs + Rp) / 2). The convention's factors
 (c_s, c_d) are (1, 1) for "thesis" and (1/4, 1/pi) for "physical"
-(:func:`forward.ltm.radiometric_factors`). A physical wall reflects at most what it receives:
+(:func:`radiometric_factors`). A physical wall reflects at most what it receives:
 :func:`max_albedo` <= 1, which ``forward.scene.validate_scene`` checks for physical scenes.
 
 The specular integral is taken over half vectors (d omega_V = 4 (V.H) d omega_H) on a
@@ -20,25 +20,38 @@ from functools import lru_cache
 
 import numpy as np
 
+from .errors import SceneError
 from .mueller import beckmann_D, fresnel_abc, shadowing_G, smith_G1_beckmann
 
-__all__ = ["directional_albedo", "max_albedo", "check_energy", "INCIDENCE_DEG"]
+__all__ = ["CONVENTIONS", "INCIDENCE_DEG", "check_energy", "directional_albedo", "max_albedo",
+           "radiometric_factors"]
 
 #: incidence angles (degrees from the normal) at which the albedo is checked
 INCIDENCE_DEG = tuple(float(t) for t in range(0, 90, 5))
 _N_SLOPE, _N_AZIMUTH, _N_COS = 160, 96, 64
 
 
-def _factors(convention: str) -> tuple[float, float]:
-    from .ltm import radiometric_factors
+#: radiometric conventions: "physical" (normalised microfacet BRDF, Lambertian 1/pi) or
+#: "thesis" (the thesis's printed terms)
+CONVENTIONS = ("physical", "thesis")
 
-    return radiometric_factors(convention)
+
+def radiometric_factors(convention: str) -> tuple[float, float]:
+    """(specular, diffuse) factors of a convention on the thesis's printed terms
+    ``gamma_s D G / ((N.L)(N.V))`` and ``gamma_d eps_d``: 1 and 1 for ``"thesis"``; 1/4 (the
+    normalised microfacet BRDF's ``D G / (4 (N.L)(N.V))``) and 1/pi (Lambertian) for
+    ``"physical"``."""
+    if convention == "thesis":
+        return 1.0, 1.0
+    if convention == "physical":
+        return 0.25, 1.0 / np.pi
+    raise ValueError(f"convention: must be one of {CONVENTIONS}, got {convention!r}")
 
 
 def directional_albedo(wall, convention: str, incidence_deg: float) -> dict:
     """Albedo of ``wall`` (forward.scene.Wall) for unpolarised light at ``incidence_deg``:
     ``{"albedo", "specular", "diffuse"}`` (fractions of the incident power)."""
-    c_s, c_d = _factors(convention)
+    c_s, c_d = radiometric_factors(convention)
     th = np.deg2rad(incidence_deg)
     L = np.array([np.sin(th), 0.0, np.cos(th)])
     x, wx = np.polynomial.legendre.leggauss(_N_SLOPE)
@@ -91,8 +104,6 @@ def check_energy(wall, convention: str) -> None:
     """Refuse (``forward.scene.SceneError`` naming the fields) a wall that reflects more than it
     receives under the physical convention; the thesis convention is exempt (it is labelled:
     its albedo, pi gamma_d eps_d + 4x the specular, is above 1 for most walls)."""
-    from .scene import SceneError
-
     if convention != "physical":
         return
     alb = max_albedo(wall, convention)

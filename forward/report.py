@@ -24,6 +24,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 from .ltm import LTM
+from .regrid import regridded_scene
 from .threads import factorisation_threads
 
 COMPONENT_NAMES = ("s0", "s1", "s2", "s3")
@@ -141,28 +142,11 @@ def format_report(rep: dict) -> str:
 GRID_RANK_TOLS = (1e-2, 1e-3, 1e-4)
 
 
-def regridded_scene(scene, rows: int, cols: int | None = None):
-    """``scene`` with its monitor split into rows x cols pixels over the same screen, and the
-    camera's wall patches scaled by the same factor (rounded up): the same physical setup
-    discretised finer or coarser."""
-    cols = rows if cols is None else cols
-    mo, ca = scene.monitor, scene.camera
-    if rows < 1 or cols < 1:
-        raise ValueError(f"grid: rows and cols must be >= 1, got {rows} x {cols}")
-    scale = rows / mo.rows
-    pitch = mo.pixel_pitch * mo.rows / rows
-    if abs(pitch * cols - mo.pixel_pitch * mo.cols) > 1e-9 * pitch * cols:
-        raise ValueError(f"grid: {rows} x {cols} changes the screen's aspect ratio "
-                         f"({mo.rows} x {mo.cols}); keep rows / cols")
-    patches = tuple(int(np.ceil(p * scale - 1e-9)) for p in ca.patches)
-    return scene.with_changes(monitor={"rows": rows, "cols": cols, "pixel_pitch": pitch},
-                              camera={"patches": patches})
-
-
 def rank_against_grid(scene, model: str, grids, *, rank_tols=GRID_RANK_TOLS,
                       sketch_size: int = 2000, frames: str = "exact", seed: int = 0) -> list[dict]:
     """Effective rank (singular values above tol x sigma_1) of the scene's LTM at each
-    monitor grid N x N in ``grids`` (:func:`regridded_scene`), from the compressed LTM's
+    monitor grid N x N in ``grids`` (:func:`~forward.regrid.regridded_scene`), from the
+    compressed LTM's
     sketch (:func:`forward.compress.compress_ltm`, single pass; A never stored). A count equal
     to the sketch size is a lower bound (``resolved`` False): raise ``sketch_size``. A count
     that stops growing with N is the number of pixels' worth of information the wall carries."""

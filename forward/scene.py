@@ -39,11 +39,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import SceneError
+from .radiometry import CONVENTIONS
+
 SCENE_DIR = Path(__file__).parent / "scenes"
-
-
-class SceneError(ValueError):
-    """An invalid scene description; the message names the offending field."""
 
 
 def _unit(v, name: str) -> np.ndarray:
@@ -164,10 +163,6 @@ class Camera:
         X, Y = np.meshgrid(x, y)
         return np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], axis=1)
 
-    @property
-    def patch_area(self) -> float:
-        return self.roi_size[0] * self.roi_size[1] / self.n_patches
-
     def project(self, points: np.ndarray) -> np.ndarray:
         """Pinhole projection of world points (k, 3) to pixel coordinates (k, 2).
 
@@ -272,7 +267,6 @@ class Scene:
 #: (section or None for top level, field, value) of fields left out of hashes at that value
 _LEGACY_FIELDS = ((None, "convention", "thesis"), ("wall", "model", "thesis"),
                   ("monitor", "polarisation_frame", "projected"))
-CONVENTIONS = ("physical", "thesis")
 WALL_MODELS = ("thesis", "pplastic")
 POLARISATION_FRAMES = ("projected", "sheet")
 

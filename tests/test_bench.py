@@ -289,7 +289,7 @@ def test_bad_files_and_cli_defaults(tmp_path, capsys):
     assert args.benchmark == "default" and args.out is None and not args.timing_mode
     for name in ("default", "quick", "scaling"):
         b = load_benchmark(name)
-        assert b.n_runs() > 0 and set(b.backends[i].name for i in range(len(b.backends))) \
+        assert len(expand(b)[1]) > 0 and set(b.backends[i].name for i in range(len(b.backends))) \
             == set(backends.BACKENDS)
     default = load_benchmark("default")
     assert {s.resolve(0.0).monitor.rows for s in default.scenes} == {30, 3, 20}

@@ -3,7 +3,6 @@ DataFrame and the JSON; traces of 3 or 4 values are read in one place."""
 
 from __future__ import annotations
 
-import json
 import math
 
 import pytest
@@ -78,8 +77,6 @@ def test_a_record_survives_the_table_and_json(tmp_path):
     assert back.seconds == 0.25 and math.isnan(back.relative_gap) and back.psnr == math.inf
     assert back.killed is False and back.success is True and back.exit_code is None
     assert back.message == "two | lines" and back.x_path == "" and back.objective is None
-    js = json.loads(json.dumps(back.to_json(), allow_nan=False))
-    assert js["relative_gap"] is None and js["psnr"] is None and js["seconds"] == 0.25
     df = record.frame(t.read(), RunRecord)
     assert df["seconds"].dtype.kind == "f" and df["success"].dtype == bool
     assert df["n"].iloc[0] == 64 and df["options"].iloc[0] == {"tol": 1e-4, "extra": {}}

@@ -38,11 +38,12 @@ def _strict(text: str):
 MY_COMMANDS = ("scenes", "ltm", "export-problem", "solve", "bench", "report", "uq")
 
 
-@pytest.mark.parametrize("name", MY_COMMANDS)
+@pytest.mark.parametrize("name", MY_COMMANDS + ("calibrate", "reconstruct", "synth-capture"))
 def test_every_command_has_a_description_an_example_and_documented_options(name):
     sub = _subparsers(build_parser())[name]
     assert sub.description and "``" not in sub.description
-    assert sub.epilog and "example" in sub.epilog and "polnlos " in sub.epilog
+    assert max(len(line) for line in sub.description.splitlines()) <= 100
+    assert sub.epilog and "example" in sub.epilog and f"polnlos {name} " in sub.epilog
     text = sub.format_help()
     assert "``" not in text and "(default: None)" not in text
     formatter = sub._get_formatter()
@@ -97,7 +98,7 @@ BAD_FLAGS = [
     (["solve", "--backend", "nosuch"], "--backend"),
     (["ltm", "--zero-tol", "-1"], "--zero-tol"),
     (["ltm", "--zero-tol", "nan"], "--zero-tol"),
-    (["export-problem", "--seed", "-1", "--out", "P.npz"], "--seed"),
+    (["export-problem", "--seed", "-1", "--output", "P.npz"], "--seed"),
     (["bench", "--jobs", "0"], "--jobs"),
     (["bench", "--repeat", "-2"], "--repeat"),
     (["uq", "--seed", "-1"], "--seed"),
@@ -134,9 +135,9 @@ def test_out_is_checked_before_any_work(tmp_path, capsys):
     assert "--out" in capsys.readouterr().err
     assert main(["solve", "--out", str(blocker)]) == 2
     assert "not a folder" in capsys.readouterr().err
-    assert main(["export-problem", "--scene", "tiny", "--out", str(tmp_path / "P.txt")]) == 2
+    assert main(["export-problem", "--scene", "tiny", "--output", str(tmp_path / "P.txt")]) == 2
     assert ".npz or .mat" in capsys.readouterr().err
-    assert main(["export-problem", "--scene", "tiny", "--out", str(tmp_path)]) == 2
+    assert main(["export-problem", "--scene", "tiny", "--output", str(tmp_path)]) == 2
     assert "is a folder" in capsys.readouterr().err
     assert main(["bench", "quick", "--out", str(blocker)]) == 2
     assert "--out" in capsys.readouterr().err
@@ -208,15 +209,22 @@ def test_scenes_json_is_one_line(capsys):
 def test_grid_regrids_the_scene_over_the_same_screen(tmp_path, capsys):
     """--grid N: an N x N monitor over the same screen, patches scaled alike; a grid that
     changes a non-square monitor's aspect ratio is one error line."""
-    from polnlos_opt.cli.main import regrid, CLIError
     import forward
+    from forward.regrid import regridded_scene
 
-    s = regrid(forward.load_scene("glossy-close"), 64)
+    s = regridded_scene(forward.load_scene("glossy-close"), 64)
     assert (s.monitor.rows, s.monitor.cols, s.camera.patches) == (64, 64, (86, 86))
     assert abs(s.monitor.pixel_pitch * 64 - 0.3) < 1e-12
     wide = forward.load_scene("tiny").with_changes(monitor={"rows": 4, "cols": 6})
-    assert regrid(wide, 6).monitor.cols == 9
-    with pytest.raises(CLIError, match="--grid 3: the 4 x 6 monitor would get 4.5 columns"):
-        regrid(wide, 3)
+    assert regridded_scene(wide, 6).monitor.cols == 9
+    with pytest.raises(forward.SceneError, match="grid: 3 rows would give the 4 x 6 monitor 4.5"):
+        regridded_scene(wide, 3)
+    text = (Path(forward.__file__).parent / "scenes" / "tiny.toml").read_text()
+    wide_file = tmp_path / "wide.toml"
+    wide_file.write_text(text.replace("rows = 8", "rows = 4").replace("cols = 8", "cols = 6"))
+    assert main(["solve", "--scene", str(wide_file), "--grid", "3", "--no-reference"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --grid 3: 3 rows would give the 4 x 6 monitor 4.5") and \
+        err.count("\n") == 1, err
     assert main(["solve", "--scene", "tiny", "--grid", "4", "--no-reference", "--json"]) == 0
     assert _strict(capsys.readouterr().out.strip().splitlines()[-1])["n_unknowns"] == 48

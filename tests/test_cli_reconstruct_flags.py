@@ -21,7 +21,7 @@ COMMANDS = ("calibrate", "reconstruct", "synth-capture")
 #: required arguments of each command (files that do not exist: the flag errors come first)
 REQUIRED = {
     "calibrate": ["--views", "v1.png", "v2.png", "v3.png", "--wall-image", "w.png",
-                  "--board-origin", "0", "0", "--out", "cal.json"],
+                  "--board-origin", "0", "0", "--output", "cal.json"],
     "reconstruct": ["--scene", "tiny", "--calibration", "cal.json",
                     "--images", "a.png", "b.png", "c.png", "d.png"],
     "synth-capture": ["--out", "capture"],
@@ -32,23 +32,6 @@ def _subparsers():
     parser = build_parser()
     action = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
     return action.choices
-
-
-@pytest.mark.parametrize("name", COMMANDS)
-def test_command_has_a_description_examples_and_documented_options(name):
-    sub = _subparsers()[name]
-    assert sub.description and "``" not in sub.description
-    assert sub.epilog and "example" in sub.epilog and f"polnlos {name} " in sub.epilog
-    text = sub.format_help()
-    assert "``" not in text and "(default: None)" not in text
-    assert max(len(line) for line in sub.description.splitlines()) <= 100
-    formatter = sub._get_formatter()
-    for action in sub._actions:
-        if action.option_strings and action.dest != "help":
-            assert action.help, f"{name} {action.option_strings}: no help"
-            if action.default is not None and action.default is not False:
-                assert "default" in formatter._get_help_string(action), \
-                    f"{name} {action.option_strings}: default not shown"
 
 
 def test_reconstruct_backend_choices_are_the_registry():
@@ -132,10 +115,10 @@ def test_out_is_checked_before_any_work(capsys, tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("x")
     calib = ["calibrate", *REQUIRED["calibrate"][:-2]]
-    assert main([*calib, "--out", str(tmp_path)]) == 2
-    _one_error_line(capsys, "--out", "is a folder")
-    assert main([*calib, "--out", str(blocker / "cal.json")]) == 2
-    _one_error_line(capsys, "--out", "not a folder")
+    assert main([*calib, "--output", str(tmp_path)]) == 2
+    _one_error_line(capsys, "--output", "is a folder")
+    assert main([*calib, "--output", str(blocker / "cal.json")]) == 2
+    _one_error_line(capsys, "--output", "not a folder")
     assert main(["reconstruct", *REQUIRED["reconstruct"], "--out", str(blocker)]) == 2
     _one_error_line(capsys, "--out", "not a folder")
     assert main(["synth-capture", "--out", str(blocker)]) == 2

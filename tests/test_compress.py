@@ -179,7 +179,7 @@ def test_cli_solve_and_export_compressed(tmp_path, capsys):
     assert comp["rank"] <= comp["n"] and comp["error_bound"] > 0
     assert comp["full_gap_bound"] >= out["certified_gap"]
     path = tmp_path / "p.npz"
-    assert main(["export-problem", "--out", str(path), "--json", *argv]) == 0
+    assert main(["export-problem", "--output", str(path), "--json", *argv]) == 0
     capsys.readouterr()
     back = load_problem(path)
     assert back.compressed and back.ls_offset > 0

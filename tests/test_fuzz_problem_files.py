@@ -92,14 +92,18 @@ def key_mutations(draw):
     return sparse, key, value
 
 
-def check_key_case(path, sparse, key, value):
+def mutated(key, value, sparse=False) -> dict:
+    """The arrays of the base problem with ``key`` set to ``value`` (None: removed)."""
     arrays = problem_arrays(base_problem(sparse))
     if value is None:
         arrays.pop(key, None)
     else:
         arrays[key] = value
-    with open(path, "wb") as f:
-        np.savez(f, **arrays)  # pickles object arrays: the reader must refuse them
+    return arrays
+
+
+def check_load(path, key) -> None:
+    """The file loads into a valid problem, or is rejected with an error naming ``key``."""
     try:
         p = load_problem(path)
     except ProblemFileError as e:
@@ -108,6 +112,12 @@ def check_key_case(path, sparse, key, value):
         return
     assert_valid(p)
     event("documented acceptance")
+
+
+def check_key_case(path, sparse, key, value):
+    with open(path, "wb") as f:
+        np.savez(f, **mutated(key, value, sparse))  # pickles object arrays: the reader refuses
+    check_load(path, key)
 
 
 @FAST
@@ -124,23 +134,11 @@ def test_fuzz_problem_keys_long(tmp_path, case):
 
 
 def check_mat_key_case(path, key, value):
-    arrays = problem_arrays(base_problem())
-    if value is None:
-        arrays.pop(key, None)
-    else:
-        arrays[key] = value
     try:
-        sio.savemat(path, arrays)
+        sio.savemat(path, mutated(key, value))
     except Exception:  # a value MATLAB files cannot hold (datetime, ...): nothing to read
         assume(False)
-    try:
-        p = load_problem(path)
-    except ProblemFileError as e:
-        assert_clean(e, path, key)
-        event("rejected with a named error")
-        return
-    assert_valid(p)
-    event("documented acceptance")
+    check_load(path, key)
 
 
 @FAST

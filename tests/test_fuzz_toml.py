@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 
 import forward
 from forward.scene import OPTIONAL_FIELDS, SCENE_DIR
+from polnlos_opt.bench.grid import expand
 from polnlos_opt.bench.spec import _BACKEND_KEYS, BENCH_DIR, BenchmarkError, load_benchmark
 
 FAST = settings(max_examples=40, deadline=None, derandomize=True,
@@ -348,4 +349,4 @@ def test_non_utf8_benchmark_names_the_file(tmp_path):
 
 def test_shipped_benchmarks_load():
     for p in sorted(BENCH_DIR.glob("*.toml")):
-        assert load_benchmark(p).n_runs() > 0
+        assert len(expand(load_benchmark(p))[1]) > 0

@@ -20,9 +20,10 @@ import pytest
 import forward
 from forward import memory as fmem
 from polnlos_opt.bench import reference as bref
-from polnlos_opt.bench.memory_probe import resized_scene
+from forward.regrid import regridded_scene
 from polnlos_opt.problem import memory as est
-from polnlos_opt.problem.assemble import check_problem_memory, make_problem, problem_memory
+from polnlos_opt.problem.assemble import make_problem
+from polnlos_opt.problem.memory import check_problem_memory, problem_memory
 from polnlos_opt.solvers import SolverOptions, admm, run
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -74,7 +75,7 @@ def test_rss_probes_measure_an_allocation():
 
 
 def test_export_path_never_counts_the_quadratic_form():
-    scene = resized_scene("glossy-close", 96, 128)
+    scene = regridded_scene(forward.load_scene("glossy-close"), 96, patches=128)
     m, n = est.problem_shape(scene, "linear")
     export = problem_memory(scene, "linear")["total_bytes"]
     solve = problem_memory(scene, "linear", "admm", reference=True)["total_bytes"]
@@ -83,7 +84,7 @@ def test_export_path_never_counts_the_quadratic_form():
 
 
 def test_a_grid_that_fits_for_export_but_not_for_solve(monkeypatch):
-    scene = resized_scene("glossy-close", 40, 53)
+    scene = regridded_scene(forward.load_scene("glossy-close"), 40, patches=53)
     build = problem_memory(scene, "linear")["total_bytes"]
     solve = problem_memory(scene, "linear", "clarabel", reference=True)["total_bytes"]
     monkeypatch.setattr(fmem, "available_bytes", lambda: int((build + solve) / 2 / fmem.HEADROOM))

@@ -7,7 +7,7 @@ from scipy.optimize import minimize
 
 import forward
 from polnlos_opt import solvers
-from polnlos_opt.problem.constraints import StokesCone, ThesisConstraints, project_soc, project_triangle
+from polnlos_opt.problem.constraints import StokesCone, ThesisConstraints, project_triangle
 from polnlos_opt.problem import Problem, ProblemError, tikhonov_weights
 from polnlos_opt.problem.io import load_problem, save_problem
 from polnlos_opt.problem.assemble import make_problem
@@ -60,16 +60,6 @@ def test_cone_projection_known_formula():
         np.testing.assert_allclose(cone.project(np.concatenate([[t], s])), expected, atol=1e-12)
 
 
-def test_soc_projection_formula():
-    t, s = np.array([1.0, -3.0, 0.5]), np.array([[0.5, 0.0], [1.0, 0.0], [3.0, 4.0]])
-    t2, s2 = project_soc(t, s)
-    np.testing.assert_allclose(t2, [1.0, 0.0, 2.75])
-    np.testing.assert_allclose(s2[2], np.array([3.0, 4.0]) * 2.75 / 5)
-    assert np.all(s2[1] == 0)
-
-
-@pytest.mark.parametrize("cls", [StokesCone, ThesisConstraints])
-@pytest.mark.parametrize("c", [1, 3, 4])
 def test_projection_idempotent_nonexpansive_feasible(cls, c):
     K = cls(c, I_max=2.0, rho_max=0.6)
     x = RNG.normal(0, 2, size=40 * c)

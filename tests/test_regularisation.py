@@ -17,7 +17,8 @@ from polnlos_opt.problem.io import load_problem, save_problem
 from polnlos_opt.problem.regularisation import (DEFAULT_RULE, choose_weight, parse_weight,
                                                 problem_arguments)
 from polnlos_opt.problem.weights import reweighted
-from polnlos_opt.solvers.weight_search import WeightSearch, regularised_problem
+from polnlos_opt.problem.spec import ProblemSpec
+from polnlos_opt.solvers.weight_search import WeightSearch
 
 
 def test_weights_are_numbers_or_rules():
@@ -57,13 +58,15 @@ def test_oracle_needs_a_truth_and_discrepancy_a_noise_level():
 
 
 def test_tv_rule_records_its_choice_in_the_problem():
-    scene = forward.load_scene("glossy-close-tiny")
-    p, rule = regularised_problem(
-        lambda **kw: make_problem(scene, "linear", image="bar", noise=1e-3, **kw), "tv",
-        "l-curve", grid=(1e-6, 1e-4, 3))
+    spec = ProblemSpec("glossy-close-tiny", model="linear", image="bar", noise=1e-3,
+                       regulariser="tv", weight="l-curve", weight_grid=(1e-6, 1e-4, 3))
+    with pytest.raises(ValueError, match="search"):
+        spec.build()  # the problem layer runs no solver: a rule needs the search
+    p = spec.build(search=WeightSearch)
+    rule = p.meta["weight_rule_curve"]
     assert p.has_tv and p.meta["regulariser"] == "tv" and p.meta["weight_rule"] == "l-curve"
-    assert p.meta["tv_relative"] == rule.weight == 1e-5 and p.meta["weight_rule_seconds"] > 0
-    assert rule.summary()["criterion"][0] is None  # the L-curve has no curvature at an end
+    assert p.meta["tv_relative"] == rule["weight"] == 1e-5 and p.meta["weight_rule_seconds"] > 0
+    assert rule["criterion"][0] is None  # the L-curve has no curvature at an end
 
 
 def _run(capsys, argv):
@@ -80,8 +83,8 @@ def _run(capsys, argv):
     (["solve", "--weight-grid", "1e-3,1e-5,4"], "--weight-grid"),
     (["uq", "--weight", "-1"], "--weight"),
     (["uq", "--regulariser", "tikhonov-all"], "--regulariser"),
-    (["uq", "--regulariser", "tv", "--weight", "1e-3", "--sampler", "cone-gibbs"], "--sampler"),
-    (["export-problem", "--regulariser", "tv2", "--out", "P.npz"], "--regulariser"),
+    (["uq", "--regulariser", "tv", "--weight", "1e-3", "--backend", "cone-gibbs"], "--backend"),
+    (["export-problem", "--regulariser", "tv2", "--output", "P.npz"], "--regulariser"),
 ])
 def test_bad_regulariser_flags_are_one_error_line(capsys, argv, flag):
     code, out, err = _run(capsys, argv)
@@ -126,7 +129,7 @@ def test_solve_with_tv_at_a_number_and_the_default_rule(capsys, tmp_path):
 def test_export_problem_writes_the_chosen_weight(capsys, tmp_path):
     code, out, _ = _run(capsys, ["export-problem", "--scene", "tiny", "--regulariser", "tv",
                                  "--weight", "l-curve", "--weight-grid", "1e-6,1e-4,3",
-                                 "--out", str(tmp_path / "P.npz"), "--json"])
+                                 "--output", str(tmp_path / "P.npz"), "--json"])
     d = json.loads(out)
     q = load_problem(tmp_path / "P.npz")
     assert code == 0 and q.has_tv and d["weight_rule"] == "l-curve"
@@ -154,7 +157,8 @@ def test_benchmark_regulariser_axis_is_validated():
     gridded = benchmark_from_dict({**BENCH, "grid": {**BENCH["grid"], "regularisers": [
         {"name": "tv", "weights": ["l-curve"], "weight_grid": [1e-6, 1e-4, 5]}]}})
     (ps,) = expand(gridded)[0].values()
-    assert ps.weight_grid == (1e-6, 1e-4, 5) and ps.task_fields()["weight_grid"] == [1e-6, 1e-4, 5]
+    assert ps.spec.weight_grid == (1e-6, 1e-4, 5)
+    assert ps.task_fields()["spec"]["weight_grid"] == [1e-6, 1e-4, 5]
     for reg, match in (("foo", "unknown regulariser"), ({"name": "tv", "weights": [-1.0]}, "weights"),
                        ({"name": "tv", "weights": ["1e-5"]}, "neither a number nor a rule"),
                        ({"name": "tv", "weights": []}, "empty"),

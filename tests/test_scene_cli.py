@@ -181,7 +181,10 @@ def test_cli_solve_says_when_a_claimed_optimum_fails_the_check():
 def test_cli_solve_default_is_small_and_noisy():
     from polnlos_opt.cli.main import build_parser
 
+    from polnlos_opt.cli.problem_args import spec_of_args
+
     args = build_parser().parse_args(["solve"])
-    assert args.scene == "tiny" and args.noise > 0 and args.tier == "mid"
+    spec = spec_of_args(args, "solve")
+    assert spec.scene == "tiny" and spec.noise > 0 and args.tier == "mid"
     assert "exit status: 0 verified" in build_parser()._subparsers._group_actions[0] \
         .choices["solve"].format_help()

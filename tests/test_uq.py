@@ -12,9 +12,8 @@ import numpy as np
 import pytest
 from scipy.stats import ks_2samp
 
-import forward
 from polnlos_opt.problem import Problem, ProblemError, tikhonov_weights
-from polnlos_opt.uq import build_posterior, run_uq, uq_problem
+from polnlos_opt.uq import build_posterior, posterior_spec, run_uq
 from polnlos_opt.uq import emcee_sampler as es
 from polnlos_opt.uq import plots
 from polnlos_opt.uq.diagnostics import coverage, credible_interval
@@ -22,6 +21,18 @@ from polnlos_opt.uq.exact_hmc import (ExactHMC, _move, _quad_first_root, diagnos
                                       sample_posterior)
 from polnlos_opt.uq.posterior import estimate_sigma, noise_sigma
 from polnlos_opt.cli.uq import add_parsers, cmd_uq
+
+
+def rejection_sample(target, rng, size: int, max_draws: int = 10_000_000) -> np.ndarray:
+    """Exact reference: draws of N(mean, cov) of ``target`` that are feasible (small n only)."""
+    out, drawn = [], 0
+    while sum(len(o) for o in out) < size:
+        if drawn >= max_draws:
+            raise RuntimeError(f"rejection_sample: acceptance too low ({drawn} draws)")
+        X = target.sample_unconstrained(rng, 4096)
+        drawn += 4096
+        out.append(X[target.feasible(X, tol=0.0)])
+    return np.concatenate(out)[:size]
 
 
 def make_problem(L, c, x_true, *, m=None, sigma=0.1, lam=0.5, I_max=1.0, rho=0.6,
@@ -76,8 +87,8 @@ def test_posterior_closed_form_and_log_density():
     post = build_posterior(p)
     assert post.sigma == 0.05 and post.sigma_source == "meta.noise_sigma"
     Q = p.A.T @ p.A + p.lam * np.eye(3)
-    np.testing.assert_allclose(post.unconstrained_mean, np.linalg.solve(Q, p.A.T @ p.y), rtol=1e-10)
-    np.testing.assert_allclose(post.unconstrained_cov, 0.05 ** 2 * np.linalg.inv(Q), rtol=1e-10)
+    np.testing.assert_allclose(post.target.mean, np.linalg.solve(Q, p.A.T @ p.y), rtol=1e-10)
+    np.testing.assert_allclose(post.target.cov, 0.05 ** 2 * np.linalg.inv(Q), rtol=1e-10)
     assert post.weak_components == 0
     X = np.array([[0.1, 0.2, 0.3], [0.9, 0.5, 0.05], [0.4, 0.4, 0.4]])
     diff = post.log_density(X) - np.array([-p.objective(x) / (2 * 0.05 ** 2) for x in X])
@@ -122,11 +133,12 @@ def test_sigma_sources():
     assert abs(estimate_sigma(p, p.x_true) / 0.05 - 1) < 0.15
 
 
-def test_uq_problem_records_noise_sigma():
-    p = uq_problem(forward.load_scene("tiny"), "known-angle", noise=0.02, seed=1, data="model")
+def test_posterior_problem_records_noise_sigma():
+    p = posterior_spec(scene="tiny", model="known-angle", noise=0.02, seed=1,
+                       data="model").build()
     y_clean = p.A @ p.x_true
     assert p.meta["noise_sigma"] == pytest.approx(0.02 * y_clean[0::3].max())
-    q = uq_problem(forward.load_scene("tiny"), "known-angle", noise=0.02, seed=1)
+    q = posterior_spec(scene="tiny", model="known-angle", noise=0.02, seed=1).build()
     assert q.meta["data"] == "physics" and np.ptp(q.noise_std) == 0
     assert q.meta["noise_sigma"] == pytest.approx(q.noise_std[0])
     del p.meta["noise_sigma"]  # the relative meta["noise"] resolves through the named scene
@@ -135,7 +147,7 @@ def test_uq_problem_records_noise_sigma():
     p.meta["scene_hash"] = "0" * 16  # a scene changed since: not trusted
     assert noise_sigma(p) is None
     with pytest.raises(ProblemError, match="noise"):
-        uq_problem(forward.load_scene("tiny"), "known-angle", noise=0.0)
+        posterior_spec(scene="tiny", model="known-angle", noise=0.0).build()
 
 
 # --- exact HMC mechanics ----------------------------------------------------------------------
@@ -205,7 +217,7 @@ def test_a_hmc_matches_closed_form_far_from_walls(trajectory):
     d = diagnose(cs)
     assert cs.info["bounces_per_iteration"] == 0
     assert d.reliable, d.reason
-    zm, zc = moment_z_scores(cs.flat, post.unconstrained_mean, post.unconstrained_cov,
+    zm, zc = moment_z_scores(cs.flat, post.target.mean, post.target.cov,
                              d.ess_bulk_min)
     assert zm < 4.5 and zc < 5.0
 
@@ -218,7 +230,7 @@ def test_a_emcee_matches_closed_form_far_from_walls(pixels, c):
     d = run.diagnostics
     assert d.reliable, d.reason
     assert 0.2 < d.acceptance < 0.9 and d.n_over_tau > 50 and d.rhat_max < 1.01
-    zm, zc = moment_z_scores(run.chains.flat, post.unconstrained_mean, post.unconstrained_cov,
+    zm, zc = moment_z_scores(run.chains.flat, post.target.mean, post.target.cov,
                              d.ess_bulk_min)
     assert zm < 4.5 and zc < 5.0
 
@@ -231,15 +243,22 @@ def ks_pvalues(samples, reference, ess):
                      for i in range(samples.shape[1])])
 
 
-@pytest.mark.parametrize("constraints", ["exact", "thesis"])
-def test_b_hmc_marginals_match_rejection_sampling(constraints):
+def against_rejection(sample, diagnose, constraints: str, draws: int):
+    """(posterior, exact rejection draws, chains, diagnostics, KS p-values) of ``sample`` on
+    the truncated test posterior; the diagnostics must say the chains converged."""
     post = build_posterior(truncated_problem(constraints))
-    ref = post.target.rejection_sample(np.random.default_rng(11), 20000)
-    cs = sample_posterior(post, 1500, n_chains=4, seed=2)
+    ref = rejection_sample(post.target, np.random.default_rng(11), 20000)
+    cs = sample(post, draws, n_chains=4, seed=2)
     d = diagnose(cs)
     assert d.reliable, d.reason
+    return post, ref, cs, d, ks_pvalues(cs.flat, ref, d.ess_bulk_min)
+
+
+@pytest.mark.parametrize("constraints", ["exact", "thesis"])
+def test_b_hmc_marginals_match_rejection_sampling(constraints):
+    post, ref, cs, d, pvalues = against_rejection(sample_posterior, diagnose, constraints, 1500)
     assert cs.info["bounces_per_iteration"] > 0.5 and cs.info["escapes"] == 0
-    assert ks_pvalues(cs.flat, ref, d.ess_bulk_min).min() > 1e-3
+    assert pvalues.min() > 1e-3
     # the truncation matters: the unconstrained Gaussian would fail the same test
     unc = post.target.sample_unconstrained(np.random.default_rng(0), 6000)
     assert ks_pvalues(unc, ref, 6000).min() < 1e-6
@@ -256,7 +275,7 @@ def test_b_emcee_marginals_match_rejection_sampling(case, param):
                "two pixels": truncated_problem,
                "two pixels thesis": lambda: truncated_problem("thesis")}[case]()
     post = build_posterior(problem)
-    ref = post.target.rejection_sample(np.random.default_rng(12), 20000)
+    ref = rejection_sample(post.target, np.random.default_rng(12), 20000)
     unc = post.target.sample_unconstrained(np.random.default_rng(0), 6000)
     assert ks_pvalues(unc, ref, 6000).min() < 1e-6  # the truncation matters
     run = es.sample(post, es.EmceeSettings(seed=4, time_limit=200, param=param))
@@ -324,7 +343,7 @@ def test_emcee_refuses_high_dimension_with_advice():
     run = es.sample(build_posterior(p))
     d = run.diagnostics
     assert not d.reliable and d.reason.startswith("refused") and "coarser monitor grid" in d.reason
-    assert "--sampler exact-hmc" in d.reason  # one unknown per pixel
+    assert "--backend exact-hmc" in d.reason  # one unknown per pixel
     assert run.chains.chains.shape[1] == 0
     res = es.solve(p, es.SolverOptions())
     assert res.status == "unsupported" and "converged=False" in res.message
@@ -350,9 +369,9 @@ def test_a_emcee_solve_matches_closed_form_far_from_walls():
     d = res.info["diagnostics"]
     assert d["converged"] and d["n_over_tau"] > 50
     post = build_posterior(p)
-    sd = np.sqrt(np.diag(post.unconstrained_cov))
+    sd = np.sqrt(np.diag(post.target.cov))
     ess = d["ess_bulk_min"]
-    assert np.all(np.abs(res.x - post.unconstrained_mean) < 4.5 * sd / np.sqrt(ess))
+    assert np.all(np.abs(res.x - post.target.mean) < 4.5 * sd / np.sqrt(ess))
     assert np.all(np.abs(res.info["posterior_std"] / sd - 1) < 4.5 / np.sqrt(2 * ess))
 
 
@@ -408,13 +427,15 @@ def test_cli_emcee_refusal_text(capsys):
     assert cmd_uq(args) == 1
     text = capsys.readouterr().out
     assert "converged       false (refused: dimension 192 > " in text
-    assert "use --sampler cone-gibbs" in text  # the polarised model's sampler
+    assert "use --backend cone-gibbs" in text  # the polarised model's sampler
     assert "did the sampler converge?" in text and "do the intervals contain the truth?" in text
 
 
 def test_cli_bad_input(capsys):
-    with pytest.raises(SystemExit):  # refused by the flag's type, before any work
-        _parser().parse_args(["uq", "--noise", "0"])
+    with pytest.raises(ValueError, match="--noise"):  # noise-free data: refused before any work
+        cmd_uq(_parser().parse_args(["uq", "--noise", "0"]))
+    with pytest.raises(SystemExit):  # refused by the flag's type
+        _parser().parse_args(["uq", "--noise", "-1"])
     assert "--noise" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         _parser().parse_args(["uq", "--sampler", "metropolis"])

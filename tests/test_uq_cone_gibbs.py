@@ -15,27 +15,24 @@ from polnlos_opt.uq import build_posterior, default_sampler, run_uq
 from polnlos_opt.uq.cone_gibbs import ConeGibbs, diagnose, sample_posterior
 from polnlos_opt.uq.truncated import ball_min_lower, trunc_normal
 from polnlos_opt.uq.progress import Progress
-from test_uq import box_truncated, ks_pvalues, truncated_problem
+from test_uq import (against_rejection, box_truncated, ks_pvalues, rejection_sample,
+                     truncated_problem)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 
 
 @pytest.mark.parametrize("constraints", ["exact", "thesis"])
 def test_marginals_match_rejection_sampling(constraints):
-    post = build_posterior(truncated_problem(constraints))
-    ref = post.target.rejection_sample(np.random.default_rng(11), 20000)
-    cs = sample_posterior(post, 3000, n_chains=4, seed=2)
-    d = diagnose(cs)
-    assert d.reliable, d.reason
+    post, ref, cs, d, pvalues = against_rejection(sample_posterior, diagnose, constraints, 3000)
     assert np.all(post.target.feasible(cs.flat, tol=1e-12))
-    assert ks_pvalues(cs.flat, ref, d.ess_bulk_min).min() > 1e-3
+    assert pvalues.min() > 1e-3
     assert cs.info["fallback_fraction"] < 0.01
 
 
 def test_tiled_scale_steps_match_rejection_sampling():
     """block_pixels=1: one scale step per pixel on a shifted tiling (the large-image path)."""
     post = build_posterior(truncated_problem())
-    ref = post.target.rejection_sample(np.random.default_rng(12), 20000)
+    ref = rejection_sample(post.target, np.random.default_rng(12), 20000)
     cs = sample_posterior(post, 3000, n_chains=4, seed=4, block_pixels=1)
     d = diagnose(cs)
     assert d.reliable, d.reason
@@ -61,7 +58,7 @@ def test_scale_blocks_partition_the_image():
 
 def test_one_component_model_matches_rejection_sampling():
     post = build_posterior(box_truncated())
-    ref = post.target.rejection_sample(np.random.default_rng(3), 20000)
+    ref = rejection_sample(post.target, np.random.default_rng(3), 20000)
     cs = sample_posterior(post, 2000, n_chains=4, seed=5)
     d = diagnose(cs)
     assert d.reliable, d.reason

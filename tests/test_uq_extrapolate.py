@@ -118,7 +118,7 @@ def test_cli_extrapolate_writes_the_maps(tmp_path, capsys):
 def test_weight_rule_file_takes_a_refused_runs_nans(tmp_path):
     """A refused sampler's summary carries NaN (ESS, tau): weight_rule.json writes them as
     null (it raised 'Out of range float values' after the whole run before)."""
-    from polnlos_opt.cli.regularise import write_rule
+    from polnlos_opt.cli.output import write_rule
 
     rule = {"rule": "discrepancy", "weights": [1e-4, 1e-3], "criterion": [0.5, None],
             "weight": 1e-4, "kind": "lam", "uses_truth": False, "label": "discrepancy",

@@ -12,7 +12,7 @@ import forward
 from polnlos_opt import backends
 from polnlos_opt.problem import Problem, tikhonov_weights
 from polnlos_opt.solvers import SolverOptions
-from polnlos_opt.uq import default_sampler, run_uq, uq_problem
+from polnlos_opt.uq import default_sampler, posterior_spec, run_uq
 from polnlos_opt.uq.langevin import Kernel, diagnose, sample, skrock_stages, steps_needed
 from polnlos_opt.uq.langevin_target import LangevinTarget
 from polnlos_opt.cli.uq import add_parsers, cmd_uq
@@ -54,9 +54,11 @@ def test_preconditioner_is_the_inverse_metric():
     t = LangevinTarget(p)
     rng = np.random.default_rng(0)
     G = rng.normal(size=(3, p.n))
-    M = t.precondition(np.eye(p.n))
-    S = t.sqrt_precondition(np.eye(p.n))
-    assert np.allclose(S @ S.T, M, atol=1e-12)
+    S = t.sqrt_precondition(np.eye(p.n))  # M^(1/2), symmetric
+    M = S @ S.T
+    assert np.allclose(S, S.T, atol=1e-12)
+    assert np.allclose(M, np.eye(p.n) / t.delta + (t.V * (t.m - 1.0 / t.delta)) @ t.V.T,
+                       atol=1e-12)
     # ||d||^2 in M^-1 agrees with the dense inverse
     assert np.allclose(t.metric_norm2(G), np.einsum("ij,jk,ik->i", G, np.linalg.inv(M), G))
     # drift = M grad log pi_lam: compare with a finite-difference gradient of the energy
@@ -87,10 +89,11 @@ def test_wide_operator_gram_matches_the_dense_one():
 
 
 def test_compressed_problem_gives_the_dense_posteriors_gram():
-    """uq_problem(operator="compressed"): the sampler's Gram comes from the k x n factor and
+    """posterior_spec(operator="compressed"): the sampler's Gram comes from the k x n factor and
     matches the dense LTM's kept eigenvalues; the drift differs only by the dropped rank."""
     sc = forward.load_scene("tiny")
-    pc, pd = uq_problem(sc, None, operator="compressed"), uq_problem(sc, None, operator="dense")
+    pc = posterior_spec(scene=sc, operator="compressed").build()
+    pd = posterior_spec(scene=sc, operator="dense").build()
     assert pc.compressed and pc.A.shape[0] < pc.n and not pd.compressed
     tc, td = LangevinTarget(pc), LangevinTarget(pd)
     assert tc.k == td.k and tc.sigma == td.sigma
@@ -101,7 +104,7 @@ def test_compressed_problem_gives_the_dense_posteriors_gram():
 
 
 def test_tv_prox_minimises_its_objective():
-    p = uq_problem(forward.load_scene("tiny"), "intensity", noise=0.01)
+    p = posterior_spec(scene="tiny", model="intensity", noise=0.01).build()
     p.tv_weight = 1e-3
     t = LangevinTarget(p)
     rng = np.random.default_rng(0)
@@ -118,7 +121,7 @@ def test_tv_prox_minimises_its_objective():
 
 
 def test_skrock_on_the_tiny_scene_converges_with_feasible_draws():
-    p = uq_problem(forward.load_scene("tiny"), None, noise=0.01)
+    p = posterior_spec(scene="tiny", noise=0.01).build()
     assert default_sampler(p.n_components, p.n) == "cone-gibbs"
     assert default_sampler(3, 2700) == "skrock" and default_sampler(1, 64, tv=True) == "skrock"
     t = LangevinTarget(p)
@@ -131,7 +134,7 @@ def test_skrock_on_the_tiny_scene_converges_with_feasible_draws():
 
 
 def test_refused_before_the_run_from_its_own_pilot():
-    p = uq_problem(forward.load_scene("tiny"), None, noise=0.01)
+    p = posterior_spec(scene="tiny", noise=0.01).build()
     t = LangevinTarget(p)
     cs = sample(t, "mala", time_limit=2.0, n_chains=4)
     assert cs.info["refused"] and cs.chains.shape[1] == 0
@@ -149,7 +152,7 @@ def test_step_rules():
 
 
 def test_backend_interface():
-    p = uq_problem(forward.load_scene("tiny"), "intensity", noise=0.01)
+    p = posterior_spec(scene="tiny", model="intensity", noise=0.01).build()
     r = backends.run(p, "skrock", SolverOptions(time_limit=30))
     assert r.status == "optimal", r.message
     assert r.info["posterior_std"].shape == (p.n,) and np.all(r.info["lower_90"] <= r.x + 1e-12)

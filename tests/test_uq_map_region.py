@@ -11,10 +11,9 @@ import numpy as np
 import pytest
 from scipy import stats
 
-import forward
 from polnlos_opt.problem import Problem
 from polnlos_opt.uq import map_region as mr
-from polnlos_opt.uq import uq_problem
+from polnlos_opt.uq import posterior_spec
 from polnlos_opt.uq.langevin_target import LangevinTarget
 from polnlos_opt.cli.uq import add_parsers, cmd_uq
 
@@ -63,7 +62,7 @@ def test_exact_gaussian_intervals_and_conservative_threshold():
 
 
 def test_region_contains_map_and_shrinks_as_alpha_grows():
-    p = uq_problem(forward.load_scene("tiny"), None, noise=0.01, lam=1e-4)
+    p = posterior_spec(scene="tiny", weight=1e-4, noise=0.01).build()
     reg = mr.map_region(p)
     assert reg.certified, reg.reason
     s0 = reg.x_map[0::3]
@@ -84,8 +83,8 @@ def test_region_contains_map_and_shrinks_as_alpha_grows():
 
 @pytest.mark.parametrize("tv", [0.0, 1e-4])
 def test_superpixel_intervals_against_brute_force_on_U(tv):
-    p = uq_problem(forward.load_scene("tiny"), "intensity", noise=0.01,
-                   lam=1e-6 if tv else 1e-4, tv_weight=tv)
+    p = posterior_spec(scene="tiny", model="intensity", regulariser="tv" if tv else "tikhonov",
+                       weight=tv or 1e-4, lam=1e-6 if tv else None).build()
     reg = mr.map_region(p, superpixel=2, levels=(0.9,))
     assert reg.certified, reg.reason
     post = mr.posterior_problem(p, reg.sigma)
@@ -108,7 +107,7 @@ def test_superpixel_intervals_against_brute_force_on_U(tv):
 def test_U_is_the_samplers_posterior():
     """U differences equal the Langevin target's energy differences at feasible points (the
     MY terms vanish there; full Gram, no eigenvalue floor)."""
-    p = uq_problem(forward.load_scene("tiny"), None, noise=0.01, lam=1e-4)
+    p = posterior_spec(scene="tiny", weight=1e-4, noise=0.01).build()
     sigma = p.meta["noise_sigma"]
     s, V = np.linalg.eigh(p.A.T @ p.A)
     t = LangevinTarget(p, gram=(V, s))
@@ -121,7 +120,7 @@ def test_U_is_the_samplers_posterior():
 
 
 def test_uncertified_map_gives_no_region(monkeypatch):
-    p = uq_problem(forward.load_scene("tiny"), "intensity", noise=0.01, lam=1e-4)
+    p = posterior_spec(scene="tiny", model="intensity", weight=1e-4, noise=0.01).build()
     monkeypatch.setattr(mr, "GAP_SHARE", -1.0)  # no certificate can pass
     reg = mr.map_region(p)
     assert not reg.certified and "not certified" in reg.reason and not reg.levels

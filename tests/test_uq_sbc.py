@@ -8,7 +8,8 @@ from scipy.stats import ks_2samp
 from polnlos_opt.problem import Problem, tikhonov_weights
 from polnlos_opt.uq import build_posterior
 from polnlos_opt.uq.cone_gibbs import sample_posterior
-from polnlos_opt.uq.sbc import prior_draw, prior_precision, rank_coverage, ranks
+from polnlos_opt.uq.posterior import prior_precision
+from polnlos_opt.uq.sbc import prior_draw, rank_coverage, ranks
 
 
 def uninformative(constraints="exact", L=1):
@@ -24,7 +25,7 @@ def uninformative(constraints="exact", L=1):
 @pytest.mark.parametrize("constraints", ["exact", "thesis"])
 def test_prior_draw_is_the_posteriors_truncated_prior(constraints):
     post = build_posterior(uninformative(constraints))
-    prec = prior_precision(post)
+    prec = prior_precision(post.problem, post.sigma, post.weak_prior_std)
     assert np.allclose(np.diag(post.target.precision), prec, rtol=1e-6)
     rng = np.random.default_rng(1)
     X = np.array([prior_draw(rng, post) for _ in range(3000)])

@@ -268,11 +268,6 @@ class Calibration:
         return -self.rotation.T @ self.tvec
 
     @property
-    def camera_axes(self) -> np.ndarray:
-        """Rows: camera x (right), y (down), z (forward) axes in the wall frame."""
-        return self.rotation
-
-    @property
     def homography(self) -> np.ndarray:
         """H (3, 3): homogeneous wall (x, y, 1) -> undistorted pixel coordinates."""
         R = self.rotation

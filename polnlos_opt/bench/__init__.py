@@ -10,7 +10,7 @@ report.md / report.html).
 """
 
 from .executors import DaskExecutor, LocalExecutor
-from .grid import ProblemSpec, RunSpec, expand
+from .grid import GridProblem, RunSpec, expand
 from .isolation import execute_task, hard_limit
 from .record import (REFERENCE_COLUMNS, RESULT_COLUMNS, TRACE_COLUMNS, ReferenceRecord, RunRecord,
                      TraceRecord)
@@ -21,7 +21,7 @@ from .sweep import SweepSummary, run_benchmark
 from .tables import Table
 
 __all__ = ["BENCH_DIR", "BackendSpec", "Benchmark", "BenchmarkError", "DaskExecutor",
-           "LocalExecutor", "ProblemSpec", "REFERENCE_COLUMNS", "RESULT_COLUMNS", "ReferenceRecord",
+           "LocalExecutor", "GridProblem", "REFERENCE_COLUMNS", "RESULT_COLUMNS", "ReferenceRecord",
            "ReportError", "RunRecord", "RunSpec", "SceneSpec", "SweepSummary", "TRACE_COLUMNS",
            "Table", "TraceRecord", "benchmark_from_dict", "builtin_benchmarks", "execute_task",
            "expand", "hard_limit", "load_benchmark", "load_results", "run_benchmark",

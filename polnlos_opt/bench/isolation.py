@@ -8,8 +8,8 @@ a ``python -m polnlos_opt.bench.worker --worker FD`` subprocess. Scripts that ca
 ``hard_limit`` s after ``started`` (:func:`hard_limit`: time_limit + grace; status
 ``time_limit``); a worker that dies (os._exit, a signal, a segfault) is ``crashed``, with
 its exit code and log tail; one that makes no progress while starting (STARTUP_TIMEOUT) or
-computing metrics (METRICS_TIMEOUT) is killed and ``failed``. Trace rows a run streams while
-solving (``trace`` events) are kept: a run killed at its hard limit records them.
+computing metrics (:data:`.worker.METRICS_TIMEOUT`) is killed and ``failed``. Trace rows a run
+streams while solving (``trace`` events) are kept: a run killed at its hard limit records them.
 
 A task is a JSON-serialisable dict: ``kind`` ("prepare", "reference" or "run"), ``id``,
 ``log_path``, ``hard_limit`` and ``time_limit`` (s), ``threads``, and for a solve
@@ -31,7 +31,6 @@ from pathlib import Path
 from .metadata import REPO_ROOT
 
 STARTUP_TIMEOUT = 300.0  #: s for a worker to import, load its problem and start solving
-METRICS_TIMEOUT = 600.0  #: s for a worker's metrics after the solve
 _POLL_SECONDS = 60.0  #: longest single wait on a worker's pipe (deadlines are rechecked)
 
 _LIVE: set = set()
@@ -66,7 +65,9 @@ class _Worker:
     def __init__(self, task: dict, isolation: str):
         Path(task["log_path"]).parent.mkdir(parents=True, exist_ok=True)
         open(task["log_path"], "wb").close()
-        from .worker import THREAD_ENV, worker_body
+        from .worker import METRICS_TIMEOUT, THREAD_ENV, worker_body
+
+        self.metrics_timeout = METRICS_TIMEOUT
 
         if isolation == "forkserver":
             ctx = _forkserver_context()
@@ -179,7 +180,7 @@ def execute_task(task: dict, isolation: str | None = None) -> dict:
             elif msg["event"] == "trace":
                 streamed.append({**msg["row"], "k": len(streamed)})
             elif msg["event"] == "solved":
-                phase, deadline = "metrics", time.monotonic() + METRICS_TIMEOUT
+                phase, deadline = "metrics", time.monotonic() + worker.metrics_timeout
                 solved_seconds = msg["seconds"]
             elif msg["event"] == "done":
                 result = msg["result"]

@@ -26,18 +26,6 @@ import sys
 import time
 
 
-def resized_scene(name: str, rows: int, patches: int):
-    """Scene ``name`` with a rows x rows monitor (same screen: the pitch scales) and
-    patches x patches wall patches (same region of interest)."""
-    import forward
-
-    scene = forward.load_scene(name)
-    mo = scene.monitor
-    return scene.with_changes(monitor={"rows": rows, "cols": rows,
-                                       "pixel_pitch": mo.pixel_pitch * mo.rows / rows},
-                              camera={"patches": (patches, patches)})
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default="glossy-close")
@@ -58,10 +46,12 @@ def main(argv=None) -> int:
     from forward.memory import peak_rss_bytes, reset_peak_rss, rss_bytes
     from polnlos_opt import backends
     from polnlos_opt.problem import memory as est
-    from polnlos_opt.problem.assemble import make_problem
-    from polnlos_opt.problem.io import load_problem, save_problem
+    import forward
+    from forward.regrid import regridded_scene
+    from polnlos_opt.problem.io import load_bytes_of_file, load_problem, save_problem
+    from polnlos_opt.problem.spec import ProblemSpec
 
-    scene = resized_scene(args.scene, args.rows, args.patches)
+    scene = regridded_scene(forward.load_scene(args.scene), args.rows, patches=args.patches)
     shape = est.problem_shape(scene, args.model)
     steps, out = [s for s in args.steps.split(",") if s], []
     p = None
@@ -73,12 +63,12 @@ def main(argv=None) -> int:
         extra = {}
         if step == "build":
             estimate = est.build_bytes(scene, args.model)
-            p = make_problem(scene, args.model, noise=args.noise, lam=args.lam)
+            p = ProblemSpec(scene, model=args.model, noise=args.noise, weight=args.lam).build()
         elif step == "export":
             estimate = est.export_bytes(p.m, p.n)
             save_problem(p, args.file)
         elif step == "load":
-            estimate = est.load_bytes_of_file(args.file)
+            estimate = load_bytes_of_file(args.file)
             p = load_problem(args.file)
         elif step == "gram":
             estimate = est.gram_bytes(p.m, p.n)

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -52,11 +51,6 @@ class Record:
         """The record of a CSV row of text cells (missing or empty cells: None)."""
         return cls(**{c: parse_cell(row.get(c, ""), k) for c, k in kinds(cls).items()})
 
-    def to_json(self) -> dict:
-        """JSON-safe mapping (NaN and infinities as None)."""
-        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                for k, v in self.row().items()}
-
 
 def col(doc: str, default=dataclasses.MISSING):
     """A record field with its documentation (``metadata["doc"]``: meaning and unit), the one
@@ -70,7 +64,7 @@ class RunRecord(Record):
 
     run_id: str = col("id of the run: hash of problem, backend label and options, tier, time "
                       "limit and seed; repetition k >= 1 of --repeat N is '<hash>-r<k>'")
-    attempt: str = col("random id of this attempt (a --force rerun is a new attempt); trace "
+    attempt: str = col("random id of this attempt (a --rerun is a new attempt); trace "
                        "rows carry it")
     benchmark: str = col("benchmark name")
     scenario: str = col("scene label|model|bl=black level|noise=|lam=|constraints|image: "

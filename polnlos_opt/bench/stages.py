@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import os
 import subprocess
 import sys
@@ -42,15 +41,6 @@ DEFAULT_SIZES = (16, 32, 64, 96, 128)
 STAGES = ("build", "data", "compression")
 #: columns of stages.csv besides the per-stage ``<stage>_s`` / ``<stage>_peak_gb``
 FIELDS = ("size", "n", "m", "rank", "subdivide", "mismatch", "status", "message")
-
-
-def scaled_scene(N: int):
-    """glossy-close with an N x N monitor on the same 0.3 m screen, ceil(40 N / 30)^2 patches."""
-    import forward
-
-    p = math.ceil(40 * N / 30)
-    return forward.load_scene("glossy-close").with_changes(
-        monitor={"rows": N, "cols": N, "pixel_pitch": 0.3 / N}, camera={"patches": (p, p)})
 
 
 def _rss_bytes() -> int:
@@ -93,11 +83,15 @@ def measure_size(N: int, *, backends=("admm",), backends_max: int = 16, dense_ma
     stays within 8 GB end to end)."""
     import forward
 
-    from ..problem.assemble import clean_physics_data, make_problem
+    from forward.regrid import regridded_scene
+
+    from ..problem.assemble import clean_physics_data
+    from ..problem.spec import ProblemSpec
     from ..solvers import run
     from ..solvers.base import SolverOptions
 
-    scene = scaled_scene(N)
+    # glossy-close with an N x N monitor on the same 0.3 m screen, ceil(40 N / 30)^2 patches
+    scene = regridded_scene(forward.load_scene("glossy-close"), N)
     sub = tuple(large_subdivide if N >= large_from else subdivide)
     out = {"size": N, "subdivide": f"{sub[0]}x{sub[1]}"}
     if N <= dense_max:
@@ -108,12 +102,12 @@ def measure_size(N: int, *, backends=("admm",), backends_max: int = 16, dense_ma
     with StagePeak() as st:
         clean_physics_data(scene, "smiley", 3, sub, "exact")
     out.update(data_s=st.seconds, data_peak_gb=st.peak / 1e9)
-    # the problem reuses the data just simulated (make_problem's cache), so this stage is
+    # the problem reuses the data just simulated (the build's cache), so this stage is
     # the compression and the problem's assembly (camera noise, projection of y)
     with StagePeak() as st:
-        p = make_problem(scene, "linear", lam=1e-5, subdivide=sub, operator="compressed",
-                         compression={"sketch_size": sketch_size, "blas_threads": blas_threads,
-                                      "max_bytes": max_bytes})
+        p = ProblemSpec(scene, model="linear", weight=1e-5, subdivide=sub, operator="compressed",
+                        compression={"sketch_size": sketch_size, "blas_threads": blas_threads,
+                                     "max_bytes": max_bytes}).build()
     c = p.meta["compression"]
     out.update(compression_s=st.seconds, compression_peak_gb=st.peak / 1e9, m=c["m"], n=c["n"],
                rank=c["rank"], mismatch=p.meta["model_mismatch"],

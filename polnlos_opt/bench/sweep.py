@@ -40,7 +40,7 @@ from pathlib import Path
 from ..problem.verdict import TIERS, relative_gap_value
 from .cache import cached_problem_info, read_json_or_none
 from .executors import DaskExecutor, LocalExecutor, retry_on_resume
-from .grid import ProblemSpec, RunSpec, expand
+from .grid import GridProblem, RunSpec, expand
 from .isolation import hard_limit, kill_live_workers
 from .metadata import run_metadata
 from .record import (OUTCOME_FIELDS, ReferenceRecord, RunRecord, TraceRecord, regap_trace,
@@ -162,18 +162,19 @@ def _lock_out_dir(out: Path) -> int:
     return fd
 
 
-def prepare_out_dir(out: str | Path) -> Path:
-    """The output folder, created and checked writable before anything runs."""
-    out = Path(out).resolve()
+def prepare_out_dir(out: str | Path, flag: str = "--out") -> Path:
+    """The output folder, created and checked writable before anything runs (every
+    command's ``--out`` check: BenchmarkError naming ``flag`` and the folder)."""
+    out = Path(out)
     if out.exists() and not out.is_dir():
-        raise BenchmarkError(f"--out {out}: exists and is not a folder")
+        raise BenchmarkError(f"{flag} {out}: exists and is not a folder")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise BenchmarkError(f"--out {out}: cannot create the folder ({e.strerror or e})") from None
+        raise BenchmarkError(f"{flag} {out}: cannot create the folder ({e.strerror or e})") from None
     if not os.access(out, os.W_OK | os.X_OK):
-        raise BenchmarkError(f"--out {out}: the folder is not writable")
-    return out
+        raise BenchmarkError(f"{flag} {out}: the folder is not writable")
+    return out.resolve()
 
 
 def reference_is_final(ref: ReferenceRecord, time_limit: float) -> bool:
@@ -496,16 +497,16 @@ def reference_objective(ref: ReferenceRecord):
     return None
 
 
-def prepare_task(group: list[ProblemSpec], out: Path, threads: int = 1,
+def prepare_task(group: list[GridProblem], out: Path, threads: int = 1,
                  rule_time_limit: float = 30.0) -> dict:
     """The prepare task of problems sharing one ``ltm_key``: LTM and problem files in ``out``
     (weight rules: each search solve capped at ``rule_time_limit`` s)."""
     sc, ltm_key = group[0].scene, group[0].ltm_key
     task_id = ltm_key + (f"-{group[0].regulariser}" if group[0].regulariser else "")
     return {"kind": "prepare", "id": task_id, "rule_time_limit": rule_time_limit,
-            "scene": {"label": sc.label, "base": sc.base, "overrides": sc.overrides},
+            "scene_label": sc.label,
             "ltm_path": str(out / "cache" / "ltm" / f"{ltm_key}.npz"),
-            "problems": [{**ps.task_fields(), "scene_hash": ps.scene_hash,
+            "problems": [{**ps.task_fields(),
                           "path": str(out / "cache" / "problems" / f"{ps.key}.npz")}
                          for ps in group],
             "hard_limit": PREPARE_TIME_LIMIT, "time_limit": PREPARE_TIME_LIMIT,

@@ -23,6 +23,7 @@ import os
 import sys
 import threading
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -30,11 +31,11 @@ import numpy as np
 from .. import backends
 from ..solvers.base import set_trace_sink
 from .cache import load_cached_problem, load_or_build_ltm, save_cached_problem
-from .isolation import METRICS_TIMEOUT
 from .record import trace_rows
 from .reference import CLARABEL_MAX_N, certified_reference
-from .spec import BenchmarkError, SceneSpec
+from .spec import BenchmarkError
 
+METRICS_TIMEOUT = 600.0  #: s for a worker's metrics after the solve (then it is killed)
 #: thread-count variables of the BLAS / OpenMP libraries, set to the task's threads
 THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
               "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS", "NUMBA_NUM_THREADS",
@@ -66,47 +67,32 @@ def _register_custom(label: str, module: str) -> None:
 
 
 def prepare(task: dict, send) -> dict:
-    """Build (or load) the LTM once and every listed problem on it; a problem whose weight
-    is a rule has it evaluated here (admm search solves, each capped at
-    ``task["rule_time_limit"]``), outside every timed solve, its time in the problem's meta.
+    """Build (or load) the LTM once and every listed problem on it (each a
+    :class:`~polnlos_opt.problem.spec.ProblemSpec`); a problem whose weight is a rule has it
+    evaluated here (admm search solves, each capped at ``task["rule_time_limit"]``), outside
+    every timed solve, its time in the problem's meta.
 
     Returns ``{"problems": {key: problem_info}, "errors": {key: why}}``.
     """
     import forward
-    from ..problem.assemble import make_problem
+    from ..problem.spec import ProblemSpec
+    from ..solvers.weight_search import WeightSearch
 
     send({"event": "started"})
-    spec = SceneSpec(**task["scene"])
+    search = partial(WeightSearch, time_limit=float(task.get("rule_time_limit", 30.0)))
     ltm_path = Path(task["ltm_path"])
     out = {"problems": {}, "errors": {}}
     ltm = None
     for pt in task["problems"]:
         try:
-            scene = spec.resolve(pt["black_level"])
+            spec = ProblemSpec.from_dict(pt["spec"])
+            scene = spec.resolved_scene
             if scene.content_hash() != pt["scene_hash"]:
-                raise BenchmarkError(f"scene {spec.label}: content changed since the sweep started")
+                raise BenchmarkError(f"scene {task['scene_label']}: content changed since the "
+                                     f"sweep started")
             if ltm is None:
-                ltm = load_or_build_ltm(scene, pt["model"], pt["frames"], ltm_path)
-            def build(**kw):
-                kw.setdefault("tikhonov", pt["tikhonov"])
-                return make_problem(scene, pt["model"], image=pt["image"], noise=pt["noise"],
-                                    camera_noise=pt["camera_noise"], seed=pt["seed"],
-                                    constraints=pt["constraints"], frames=pt["frames"], ltm=ltm,
-                                    data=pt.get("data", "physics"),
-                                    mitsuba_spp=pt.get("mitsuba_spp", 512), **kw)
-
-            if pt.get("regulariser"):  # grid.regularisers: a number, or a rule evaluated here
-                from ..solvers.weight_search import regularised_problem
-
-                lam = pt["lam"] if pt["lam"] == pt["lam"] else None
-                grid = tuple(pt["weight_grid"]) if pt.get("weight_grid") else None
-                p, _ = regularised_problem(
-                    build, pt["regulariser"], pt["weight"], lam=lam, grid=grid,
-                    time_limit=float(task.get("rule_time_limit", 30.0)))
-            else:
-                p = build(lam=pt["lam"])
-                p.meta.update(regulariser="tikhonov", weight_rule="number",
-                              weight_relative=pt["lam"], weight_rule_seconds=0.0)
+                ltm = load_or_build_ltm(scene, spec.resolved_model, spec.frames, ltm_path)
+            p = spec.build(ltm=ltm, search=search)
             out["problems"][pt["key"]] = save_cached_problem(p, Path(pt["path"]))
         except (forward.SceneError, ValueError, MemoryError, OSError) as e:
             out["errors"][pt["key"]] = f"{type(e).__name__}: {e}"

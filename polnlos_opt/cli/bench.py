@@ -7,16 +7,21 @@ status 2.
 
 from __future__ import annotations
 
+import textwrap
+
 import argparse
+import dataclasses
 import os
 import sys
 from pathlib import Path
+
+from .jsonio import print_json
 
 BENCH_EPILOG = """examples:
   polnlos bench                                  # the default benchmark -> results/bench-default/
   polnlos bench quick --list                     # its scenarios (S1, S2, ...) and backends
   polnlos bench quick --backends admm,clarabel --scenarios S1,S3
-  polnlos bench default --scenarios 'glossy-close|*' --force     # rerun those runs
+  polnlos bench default --scenarios 'glossy-close|*' --rerun     # rerun those runs
   polnlos bench scaling --backends admm --repeat 5 --jobs 1      # median and spread of 5 runs
   polnlos bench scaling --stages --sizes 16,32,64,128            # per-stage cost, compressed path
   polnlos bench FILE.toml --out out/ --timing-mode
@@ -24,7 +29,7 @@ BENCH_EPILOG = """examples:
 Output folder: results.csv (crash-safe journal, one row per run), traces.csv, references.csv,
 results.parquet (typed; pandas.read_parquet), timings.csv (median and spread over --repeat),
 benchmark.json (benchmark, jobs, repeat, sweeps), report.md and report.html. Rerunning the
-same command resumes: runs already in results.csv are skipped (unless --force)."""
+same command resumes: runs already in results.csv are skipped (unless --rerun)."""
 
 
 def _names(text: str) -> list[str]:
@@ -41,7 +46,7 @@ def cmd_bench(args) -> int:
 
     bench = load_benchmark(args.benchmark, allow_custom_backends=args.allow_custom_backends)
     if args.list:
-        return list_benchmark(bench)
+        return list_benchmark(bench, args.json)
     if args.timing_mode and (args.dask or (args.jobs or 1) > 1):
         raise BenchmarkError("--timing-mode runs one worker at a time: drop --jobs/--dask")
     problems, runs = expand(bench)
@@ -59,14 +64,18 @@ def cmd_bench(args) -> int:
               file=sys.stderr)
     summary = run_benchmark(bench, out, jobs=jobs, dask=args.dask, timing_mode=args.timing_mode,
                             quiet=args.quiet, backends=args.backends, scenarios=args.scenarios,
-                            force=args.force, repeat=args.repeat, report=not args.no_report)
+                            force=args.rerun, repeat=args.repeat, report=not args.no_report)
     for key, why in summary.problem_errors.items():
         print(f"error: problem {key} not built: {why}", file=sys.stderr)
+    if summary.report_error:
+        print(f"error: report not written: {summary.report_error}", file=sys.stderr)
+    if args.json:
+        print_json({f.name: getattr(summary, f.name) for f in dataclasses.fields(summary)}
+                   | {"html": summary.report and summary.report.with_suffix(".html")})
+        return 1 if summary.problem_errors else 0
     print(summary.line())
     if summary.report is not None:
         print(f"report: {summary.report.with_suffix('.html')} (and report.md)")
-    elif summary.report_error:
-        print(f"error: report not written: {summary.report_error}", file=sys.stderr)
     return 1 if summary.problem_errors else 0
 
 
@@ -104,12 +113,23 @@ def _sizes(text: str) -> list[int]:
     return sizes
 
 
-def list_benchmark(bench) -> int:
-    """Print a benchmark's scenarios (S1, ...: the selectors of --scenarios) and backends."""
+def list_benchmark(bench, as_json: bool = False) -> int:
+    """Print a benchmark's scenarios (S1, ...: the selectors of --scenarios) and backends
+    (``as_json``: one JSON line)."""
     from ..bench import expand
     from ..bench.sweep import scenario_names
 
     problems, runs = expand(bench)
+    if as_json:
+        print_json({"benchmark": bench.name, "runs": len(runs), "problems": len(problems),
+                    "scenarios": [{"id": f"S{i + 1}", "name": name,
+                                   "runs": sum(r.problem.scenario == name for r in runs)}
+                                  for i, name in enumerate(scenario_names(problems))],
+                    "backends": [{"label": b.label, "name": b.name,
+                                  "formulation": b.formulation,
+                                  "runs": sum(r.backend.label == b.label for r in runs)}
+                                 for b in bench.backends]})
+        return 0
     print(f"benchmark {bench.name}: {len(runs)} runs, {len(problems)} problems")
     print("scenarios (--scenarios S1,S3 or a pattern such as 'tiny|*'):")
     for i, name in enumerate(scenario_names(problems)):
@@ -127,20 +147,25 @@ def list_benchmark(bench) -> int:
 def cmd_report(args) -> int:
     from ..bench import write_report
 
-    print(f"report: {write_report(args.dir)}")
+    path = write_report(args.dir)
+    if args.json:
+        print_json({"report": path, "html": path.with_suffix(".html"),
+                    "figures": path.parent / "figures"})
+    else:
+        print(f"report: {path}")
     return 0
 
 
 def add_parsers(subparsers) -> None:
     """Register ``bench`` and ``report`` on an argparse subparsers object."""
     from ..bench.spec import builtin_benchmarks
-    from .main import COUNT
+    from .common import COUNT, AliasAction
 
     s = subparsers.add_parser("bench", help="run a benchmark sweep (resumable) and write its report",
-                              description="Run every (problem, backend) of a benchmark in its own "
-                                          "worker process with a hard time limit, check every "
-                                          "answer against a certified reference, write the "
-                                          "report; rerunning resumes.",
+                              description=textwrap.fill(
+                                  "Run every (problem, backend) of a benchmark in its own worker "
+                                  "process with a hard time limit, check every answer against a "
+                                  "certified reference, write the report; rerunning resumes.", 90),
                               epilog=BENCH_EPILOG)
     s.add_argument("benchmark", nargs="?", default="default", metavar="NAME|FILE.toml",
                    help=f"built-in benchmark ({', '.join(builtin_benchmarks())}) or a TOML file "
@@ -155,9 +180,11 @@ def add_parsers(subparsers) -> None:
     s.add_argument("--scenarios", type=_names, default=None, metavar="S1,S3",
                    help="run only these scenarios: S<k> as numbered by --list and the report, a "
                         "scenario name, or a shell pattern such as 'thesis-32|*' (default: all)")
-    s.add_argument("--force", action="store_true",
+    s.add_argument("--rerun", action="store_true",
                    help="rerun the selected runs even when results.csv has them (new rows; the "
                         "report keeps the last)")
+    s.add_argument("--force", dest="rerun", action=AliasAction, nargs=0, const=True,
+                   canonical="--rerun", help="alias of --rerun")
     s.add_argument("--repeat", type=COUNT, default=1, metavar="N",
                    help="run every selected run N times; timings.csv and results.parquet give "
                         "the median and spread (implies --jobs 1 unless given)")
@@ -180,21 +207,27 @@ def add_parsers(subparsers) -> None:
                    help="monitor sizes N (N x N pixels) of --stages (default 16,32,64,96,128)")
     s.add_argument("--allow-custom-backends", action="store_true",
                    help="allow backend tables with 'module' (runs that code in the workers)")
-    s.set_defaults(func=cmd_bench)
+    s.add_argument("--json", action="store_true",
+                   help="one line of JSON on stdout: the sweep's summary (runs written, "
+                        "skipped, not successful, problems not built, seconds, report files); "
+                        "with --list the scenarios and backends")
+    s.set_defaults(func=cmd_bench, json_stdout=True)
 
     s = subparsers.add_parser("report", help="write report.md, report.html and charts of a "
                                              "benchmark output folder",
-                              description="Write report.md, report.html and figures/ of a "
-                                          "benchmark output folder (bench writes them itself "
-                                          "at the end of a sweep).",
+                              description=textwrap.fill(
+                                  "Write report.md, report.html and figures/ of a benchmark output "
+                                  "folder (bench writes them itself at the end of a sweep).", 90),
                               epilog="example:\n  polnlos report results/bench-default/")
     s.add_argument("dir", metavar="DIR", help="benchmark output folder (holding results.csv)")
-    s.set_defaults(func=cmd_report)
+    s.add_argument("--json", action="store_true",
+                   help="one line of JSON on stdout: the files written")
+    s.set_defaults(func=cmd_report, json_stdout=True)
 
 
 def build_parser() -> argparse.ArgumentParser:
     """A parser with only ``bench`` and ``report`` (the tests use it)."""
-    from .main import Parser
+    from .common import Parser
 
     p = Parser(prog="polnlos", description="Benchmark sweeps and their reports.")
     add_parsers(p.add_subparsers(dest="command", required=True, parser_class=Parser))

@@ -15,7 +15,7 @@ from __future__ import annotations
 from forward.images import IMAGE_NAMES
 
 from .jsonio import print_json
-from .main import SEED, CLIError, number, writable_dir
+from .common import SEED, CLIError, number, writable_dir
 
 #: relative Tikhonov weight of the suggested reconstruct command (tests/test_synth_capture.py)
 DEFAULT_LAM = 1e-8

@@ -10,8 +10,9 @@ the record's status saying why); anything a library prints goes to stderr
 
 from __future__ import annotations
 
+import textwrap
+
 import argparse
-import math
 import os
 import sys
 from pathlib import Path
@@ -19,137 +20,12 @@ from pathlib import Path
 import numpy as np
 
 import forward
-from forward.images import IMAGE_NAMES
-from forward.models import FRAMES, MODELS
 
 from .. import __version__
+from .common import NONNEG, CLIError, Parser, add_output_arg, output_of, writable_file
 from .jsonio import library_output_to_stderr, print_json
-from .regularise import (add_regulariser_args, compression_summary, print_rule,  # noqa: F401
-                         problem_and_rule, resolve_weight, rule_fields, weight_grid_type,
-                         weight_type, write_rule)
-
-
-class CLIError(Exception):
-    """A user-facing error: printed as one line, exit status 2."""
-
-
-class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
-    """Help with every option's default (unless its text already says it, or it has none)
-    and epilogs (examples) kept as written."""
-
-    def _get_help_string(self, action):
-        text = action.help or ""
-        if ("default" in text or action.default is None or action.default is False
-                or action.default == argparse.SUPPRESS or not action.option_strings):
-            return text
-        return text + " (default: %(default)s)"
-
-
-class Parser(argparse.ArgumentParser):
-    """An argparse parser whose usage errors are one ``error: ...`` line naming the flag,
-    exit status 2 (argparse's own form prints the whole usage first)."""
-
-    def __init__(self, *args, **kwargs):
-        kwargs.setdefault("formatter_class", HelpFormatter)
-        super().__init__(*args, **kwargs)
-
-    def error(self, message):
-        self.exit(2, f"error: {message} (see: {self.prog} --help)\n")
-
-
-def number(kind=float, *, min=None, max=None, min_open=False, max_open=False, unit=""):
-    """An argparse type: a finite ``kind`` (float or int) in [min, max] (``min_open``: > min,
-    ``max_open``: < max); the error names the accepted range (argparse adds the flag)."""
-    lo = "" if min is None else (f"> {min:g}" if min_open else f">= {min:g}")
-    hi = "" if max is None else (f"< {max:g}" if max_open else f"<= {max:g}")
-    if max == 2**63 - 1:
-        hi = "< 2**63"
-    want = " and ".join(x for x in (lo, hi) if x)
-    what = "an integer" if kind is int else "a finite number"
-    msg = f"must be {what}{' ' + want if want else ''}{' (' + unit + ')' if unit else ''}"
-
-    def parse(text: str):
-        try:
-            v = int(text) if kind is int else float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{msg}, got {text!r}") from None
-        bad = (not math.isfinite(v) or (min is not None and (v <= min if min_open else v < min))
-               or (max is not None and (v >= max if max_open else v > max)))
-        if bad:
-            raise argparse.ArgumentTypeError(f"{msg}, got {text!r}")
-        return v
-
-    parse.__name__ = kind.__name__  # argparse names the type in its messages
-    return parse
-
-
-def writable_dir(flag: str, path) -> Path:
-    """``path`` as a folder that exists (created here) and can be written; CLIError naming
-    ``flag`` otherwise. Called before any work, so a bad ``--out`` fails in the first second."""
-    out = Path(path)
-    if out.exists() and not out.is_dir():
-        raise CLIError(f"{flag} {out}: exists and is not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise CLIError(f"{flag} {out}: cannot create the folder ({e.strerror or e})") from None
-    if not os.access(out, os.W_OK | os.X_OK):
-        raise CLIError(f"{flag} {out}: the folder is not writable")
-    return out
-
-
-def writable_file(flag: str, path) -> Path:
-    """``path`` as a file whose folder exists (created here) and can be written; CLIError
-    naming ``flag`` otherwise (a folder given for a file, an unwritable parent)."""
-    out = Path(path)
-    if out.is_dir():
-        raise CLIError(f"{flag} {out}: is a folder, expected a file name")
-    writable_dir(flag, out.parent if str(out.parent) else ".")
-    if out.exists() and not os.access(out, os.W_OK):
-        raise CLIError(f"{flag} {out}: the file exists and is not writable")
-    return out
-
-
-#: checked argument types shared by the commands (each error names the flag)
-SEED = number(int, min=0, max=2**63 - 1)
-NONNEG = number(float, min=0)
-POSITIVE = number(float, min=0, min_open=True)
-SECONDS = number(float, min=0, min_open=True, max=1e7, unit="s")
-FRACTION = number(float, min=0, max=1)
-BLACK_LEVEL = number(float, min=0, max=1, max_open=True)
-COUNT = number(int, min=1)
-
-
-def scene_of_args(args):
-    """The scene of --scene, with --black-level and --grid applied."""
-    scene = forward.load_scene(args.scene)
-    if getattr(args, "black_level", None) is not None:
-        scene = scene.with_changes(monitor={"black_level": args.black_level})
-    if getattr(args, "grid", None) is not None:
-        scene = regrid(scene, args.grid)
-    return scene
-
-
-def regrid(scene, rows: int):
-    """``scene`` with ``rows`` monitor rows over the same screen (columns in proportion) and
-    its wall patches scaled alike (:func:`forward.report.regridded_scene`)."""
-    from forward.report import regridded_scene
-
-    mo = scene.monitor
-    cols = rows * mo.cols / mo.rows
-    if abs(cols - round(cols)) > 1e-9:
-        raise CLIError(f"--grid {rows}: the {mo.rows} x {mo.cols} monitor would get "
-                       f"{cols:g} columns; give a multiple of {mo.rows // math.gcd(mo.rows, mo.cols)}")
-    return regridded_scene(scene, rows, int(round(cols)))
-
-
-def add_grid_arg(s) -> None:
-    """--grid ROWS: the same scene discretised finer or coarser."""
-    s.add_argument("--grid", type=COUNT, default=None, metavar="ROWS",
-                   help="split the monitor into ROWS rows of pixels (columns in proportion) "
-                        "over the same screen, the wall patches scaled alike; default: the "
-                        "scene's own grid (large grids take the compressed operator: "
-                        "--operator auto)")
+from .output import print_rule, rule_fields, write_rule
+from .problem_args import add_problem_args, add_scene_args, problem_of_args, spec_of_args
 
 
 def cmd_scenes(args) -> int:
@@ -167,12 +43,13 @@ def cmd_ltm(args) -> int:
     from forward.report import format_report, structure_report
     from forward.select import select_model
 
-    scene = scene_of_args(args)
-    choice = select_model(scene, args.model)
-    ltm = forward.build_ltm(scene, choice.model, frames=args.frames,
+    spec = spec_of_args(args, "ltm")
+    scene = spec.resolved_scene
+    choice = select_model(scene, spec.model)
+    ltm = forward.build_ltm(scene, choice.model, frames=spec.frames,
                             dtype=np.float32 if args.float32 else np.float64)
     mo = scene.monitor
-    image = make_image(args.image, mo.rows, mo.cols, black_level=mo.black_level)
+    image = make_image(spec.image, mo.rows, mo.cols, black_level=mo.black_level)
     rep = structure_report(ltm, forward.true_unknowns(scene, image, choice.model),
                            zero_tol=args.zero_tol, spectrum=not args.no_spectrum)
     rep["model_choice"] = choice.as_dict()
@@ -180,7 +57,7 @@ def cmd_ltm(args) -> int:
         from forward.report import format_rank_against_grid, rank_against_grid
 
         rep["rank_against_grid"] = rank_against_grid(scene, choice.model, args.rank_vs_grid,
-                                                     frames=args.frames)
+                                                     frames=spec.frames)
     rep["scene"] = scene.name
     rep["scene_hash"] = scene.content_hash()
     rep["black_level"] = mo.black_level
@@ -192,7 +69,7 @@ def cmd_ltm(args) -> int:
         print_json(rep)
     else:
         print(f"scene {scene.name} ({scene.content_hash()}), black level {mo.black_level:g}, "
-              f"image {args.image}")
+              f"image {spec.image}")
         for r in choice.reasons:
             print(f"  model: {r}")
         for w in choice.warnings:
@@ -206,28 +83,23 @@ def cmd_ltm(args) -> int:
     return 0
 
 
-def _problem_from_args(args):
-    """The problem of the command's flags (:func:`problem_and_rule`, without the rule)."""
-    return problem_and_rule(args)[0]
-
-
 def cmd_export_problem(args) -> int:
     from ..problem.io import save_problem
 
-    writable_file("--out", args.out)
-    if Path(args.out).suffix.lower() not in (".npz", ".mat"):
-        raise CLIError(f"--out {args.out}: the problem file must end in .npz or .mat")
-    p, outcome = problem_and_rule(args)
-    path = save_problem(p, args.out)
+    writable_file("--output", output_of(args))
+    if Path(args.output).suffix.lower() not in (".npz", ".mat"):
+        raise CLIError(f"--output {args.output}: the problem file must end in .npz or .mat")
+    p = problem_of_args(args, "export-problem")
+    path = save_problem(p, args.output)
     info = {"out": str(path), "m": p.m, "n": p.n, "n_components": p.n_components, "lam": p.lam,
             "tv_weight": p.tv_weight, "constraints": p.constraints, "model": p.meta.get("model"),
             "data": p.meta.get("data"), "model_mismatch": p.meta.get("model_mismatch"),
-            **rule_fields(p, outcome)}
-    if outcome is not None:
-        rule_dir = Path(args.out).with_suffix("")
+            **rule_fields(p)}
+    if info["rule"] is not None:
+        rule_dir = Path(args.output).with_suffix("")
         rule_dir = rule_dir.parent / (rule_dir.name + "_weight_rule")
         rule_dir.mkdir(parents=True, exist_ok=True)
-        info["rule_files"] = write_rule(rule_dir, rule_fields(p, outcome))
+        info["rule_files"] = write_rule(rule_dir, rule_fields(p))
     if args.json:
         print_json(info)
     else:
@@ -238,71 +110,6 @@ def cmd_export_problem(args) -> int:
             print(f"data: {p.meta.get('data')}; model mismatch ||A x_true - y_clean|| / "
                   f"||y_clean|| = {p.meta['model_mismatch']:.3g}")
     return 0
-
-
-def _add_scene_args(s, scene: str) -> None:
-    """--scene, --model, --image, --black-level, --frames: the scene a problem is built from."""
-    s.add_argument("--scene", default=scene, metavar="NAME|FILE.toml",
-                   help="built-in scene (polnlos scenes) or a scene TOML file")
-    s.add_argument("--model", choices=MODELS, default=None,
-                   help="inversion model; default: the smallest adequate one for the scene, "
-                        "with the reasons printed")
-    s.add_argument("--image", choices=IMAGE_NAMES, default="smiley",
-                   help="test image shown on the hidden monitor")
-    s.add_argument("--black-level", type=BLACK_LEVEL, default=None, metavar="FRACTION",
-                   help="monitor black level as a fraction of I_max, in [0, 1); default: the "
-                        "scene's")
-    s.add_argument("--frames", choices=FRAMES, default="exact",
-                   help="Stokes frame chain of the LTM: exact, or the thesis's shortcut")
-    add_grid_arg(s)
-
-
-def _add_problem_args(s, scene: str = "thesis", noise: float = 0.0) -> None:
-    _add_scene_args(s, scene)
-    s.add_argument("--noise", type=FRACTION, default=noise, metavar="FRACTION",
-                   help="extra Gaussian noise on y: std as a fraction of the peak s0 of y, "
-                        "in [0, 1]")
-    s.add_argument("--camera-noise", action=argparse.BooleanOptionalAction, default=True,
-                   help="simulate the scene's camera: polariser images, shot and read noise, "
-                        "quantisation")
-    s.add_argument("--data", choices=("physics", "model", "mitsuba"), default="physics",
-                   help="physics: y from the full Mueller model on a finer grid; model: "
-                        "y = A x_true with the inverting LTM (the inverse crime, for "
-                        "comparison only); mitsuba: rendered by Mitsuba 3 (optional extra "
-                        "'mitsuba'; monitor.falloff must be 0)")
-    s.add_argument("--spp", type=number(int, min=4, max=65536), default=512, metavar="N",
-                   help="mitsuba data: samples per wall point (rounded down to 2 x a power of 4), 4 to 65536")
-    s.add_argument("--subdivide", type=number(int, min=1, max=8), default=2, metavar="N",
-                   help="physics data: monitor pixels and wall patches split N x N, 1 to 8")
-    s.add_argument("--ltm-subdivide", type=number(int, min=1, max=4), default=1, metavar="N",
-                   help="invert with the LTM integrated over N x N sub-pixels and sub-patches "
-                        "(forward/fine_ltm.py; costs N**4 x the LTM's memory while built), 1 "
-                        "to 4; keep it below --subdivide, or the model is the data's own")
-    s.add_argument("--seed", type=SEED, default=0, help="seed of the camera and Gaussian noise, >= 0")
-    s.add_argument("--operator", choices=("dense", "compressed", "auto"), default="auto",
-                   help="the inversion LTM: dense, compressed (A ~ U_k S_k V_k^T by a randomised "
-                        "range finder, never stored: forward/compress.py), or auto (compressed "
-                        "above 1.5e8 LTM entries, about a 45 x 45 glossy-close monitor)")
-    s.add_argument("--rank", type=number(int, min=1, max=100000), default=None,
-                   help="compressed: the rank k; default from --rank-tol")
-    s.add_argument("--rank-tol", type=number(float, min=1e-7, max=0.5), default=None,
-                   help="compressed: keep singular values above this fraction of sigma_1; "
-                        "default 4.1e-5, where the compressed answer's full objective is "
-                        "measured within 1e-7 of the full optimum")
-    s.add_argument("--sketch-size", type=number(int, min=2, max=100000), default=None,
-                   help="compressed: range-sketch columns l > k (default auto: 2000, and a "
-                        "second pass of 1.65 x the extrapolated rank when 2000 < 1.5 k)")
-    s.add_argument("--lam", type=number(float, min=0, max=1e6), default=None,
-                   help="Tikhonov weight relative to ||A||_2^2 (stored: lam * ||A||_2^2), 0 to "
-                        "1e6 (beyond, the regulariser alone decides and the scaling overflows); "
-                        "with a Tikhonov --regulariser the same as --weight; beside TV the small "
-                        "Tikhonov term (default 1e-7)")
-    s.add_argument("--tikhonov", choices=("s0", "identity"), default="s0",
-                   help="Tikhonov operator: s0 only, or every component")
-    add_regulariser_args(s)
-    s.add_argument("--constraints", choices=FRAMES, default="exact",
-                   help="exact Stokes cone, or the thesis's clipped form")
-    s.add_argument("--json", action="store_true", help="one line of JSON on stdout")
 
 
 LTM_EPILOG = """example:
@@ -322,8 +129,8 @@ def GRID_LIST(text: str) -> list[int]:
     return grids
 
 EXPORT_EPILOG = """examples:
-  polnlos export-problem --scene thesis --model linear --out P.npz
-  polnlos export-problem --scene tiny --noise 0.01 --out P.mat
+  polnlos export-problem --scene thesis --model linear --output P.npz
+  polnlos export-problem --scene tiny --noise 0.01 --output P.mat
 The file's schema: polnlos_opt/problem/io.py (version 2)."""
 
 def build_parser() -> argparse.ArgumentParser:
@@ -348,7 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Build a scene's light-transport matrix and print its "
                                    "structure and conditioning report.",
                        epilog=LTM_EPILOG)
-    _add_scene_args(s, "thesis")
+    add_scene_args(s, "ltm")
     s.add_argument("--zero-tol", type=NONNEG, default=1e-12,
                    help="entries with |a| <= zero_tol * max|A| count as zero (sparsity), >= 0")
     s.add_argument("--float32", action="store_true", help="build the LTM in float32")
@@ -364,16 +171,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("export-problem", help="write a scene's reconstruction problem to a file "
                                               "(.npz or .mat)",
-                       description="Build a scene's reconstruction problem (honest simulated "
-                                   "data, see README) and write it as a problem file for any "
-                                   "tool.",
+                       description=textwrap.fill(
+                           "Build a scene's reconstruction problem (honest simulated data, see "
+                           "README) and write it as a problem file for any tool.", 90),
                        epilog=EXPORT_EPILOG)
-    _add_problem_args(s)
+    add_problem_args(s, "export-problem")
     s.add_argument("--problem", default=None, metavar="FILE",
                    help="re-export an existing problem file (.npz/.mat) instead of building "
                         "one from --scene (e.g. .mat to .npz)")
-    s.add_argument("--out", required=True, metavar="FILE",
-                   help="problem file to write: P.npz or P.mat")
+    add_output_arg(s, "problem file to write: P.npz or P.mat")
     s.set_defaults(func=cmd_export_problem, json_stdout=True)
 
     from .solve import add_parser as add_solve_parser

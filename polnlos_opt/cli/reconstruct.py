@@ -17,16 +17,12 @@ import sys
 import textwrap
 from pathlib import Path
 
-from forward.models import FRAMES, MODELS
-
 from ..backends import BACKENDS
+from .common import (COUNT, POSITIVE, SECONDS, CLIError, add_output_arg, number, output_of,
+                     writable_dir, writable_file)
 from .jsonio import print_json
-from .main import (COUNT, POSITIVE, SECONDS, CLIError, add_regulariser_args, number,
-                   print_rule, resolve_weight, write_rule, writable_dir,
-                   writable_file)
-
-#: the relative Tikhonov weight, as ``polnlos solve --lam`` bounds it
-LAM = number(float, min=0, max=1e6)
+from .output import print_rule, write_rule
+from .problem_args import add_regulariser_args, add_scene_args, regulariser_of_args
 #: a fraction in [0, 1) (1 would accept a capture with every patch masked)
 OPEN_FRACTION = number(float, min=0, max=1, max_open=True)
 #: a fraction in (0, 1] (0 would accept a patch without a valid sample)
@@ -36,7 +32,7 @@ SQUARES = number(int, min=2, max=1000)
 
 CALIBRATE_EPILOG = """examples:
   polnlos calibrate --views calibration/view_*.png --wall-image calibration/wall.png \\
-      --board-origin 0.2 -0.1 --out calibration.json
+      --board-origin 0.2 -0.1 --output calibration.json
   polnlos synth-capture --out capture-tiny   # photographs to try, with the exact command
 
 The board is described by --squares, --square-length, --marker-length, --dictionary and
@@ -55,7 +51,7 @@ exit status: 0 the solver reports an optimum; 1 it does not (the report is still
 
 
 def cmd_calibrate(args) -> int:
-    out = writable_file("--out", args.out)
+    out = writable_file("--output", output_of(args))
     if not args.marker_length < args.square_length:
         raise CLIError(f"--marker-length {args.marker_length:g}: must be smaller than "
                        f"--square-length {args.square_length:g} (m)")
@@ -109,13 +105,14 @@ def cmd_reconstruct(args) -> int:
 
     options = SolverOptions(time_limit=args.time_limit)
     truth = load_truth(args.truth)
-    name, weight, tv_lam = resolve_weight(args)
+    name, weight, tv_lam = regulariser_of_args(args, "reconstruct")
     rec = reconstruct(args.scene, args.calibration, args.images, dark=args.dark,
                       backend=args.backend, out=args.out, scale=args.scale,
                       regulariser=name, weight=weight, tv_lam=tv_lam,
                       weight_grid=args.weight_grid,
                       white_images=args.white_images, model=args.model,
-                      constraints=args.constraints, max_code=args.max_code, gamma=args.gamma,
+                      frames=args.frames or "exact", constraints=args.constraints or "exact",
+                      max_code=args.max_code, gamma=args.gamma,
                       min_valid_fraction=args.min_valid_fraction,
                       max_masked_fraction=args.max_masked_fraction,
                       camera_from_calibration=args.camera_from_calibration, options=options,
@@ -180,8 +177,7 @@ def add_parsers(subparsers) -> None:
                    help="radiometric scale to store in the file, linear image units per "
                         "radiance unit, > 0 (default: none stored; reconstruct then needs "
                         "--scale or --white-images)")
-    s.add_argument("--out", required=True, metavar="FILE.json",
-                   help="calibration JSON file to write (its folder is created)")
+    add_output_arg(s, "calibration JSON file to write (its folder is created)")
     s.add_argument("--json", action="store_true",
                    help="one line of JSON on stdout: RMS errors, views used and rejected, "
                         "camera position, intrinsics")
@@ -197,9 +193,7 @@ def add_parsers(subparsers) -> None:
                     "scaled to radiance and inverted with a solver backend under the Stokes "
                     "constraints.", 90),
         epilog=RECONSTRUCT_EPILOG)
-    s.add_argument("--scene", required=True, metavar="NAME|FILE.toml",
-                   help="built-in scene (polnlos scenes) or a scene TOML file describing the "
-                        "room the photographs were taken in")
+    add_scene_args(s, "reconstruct", image=False, required=True)
     s.add_argument("--calibration", required=True, metavar="FILE.json",
                    help="calibration file written by 'polnlos calibrate'")
     s.add_argument("--images", nargs=4, required=True, metavar=("I0", "I45", "I90", "I135"),
@@ -215,16 +209,7 @@ def add_parsers(subparsers) -> None:
                         "(default: fitted to --white-images, else the calibration file's)")
     s.add_argument("--backend", choices=list(BACKENDS), default="clarabel",
                    help="solver backend (README: Backends)")
-    s.add_argument("--lam", type=LAM, default=None,
-                   help="Tikhonov weight relative to ||A||_2^2 of the kept rows (stored: "
-                        "lam * ||A||_2^2), 0 to 1e6: with a Tikhonov --regulariser the same as "
-                        "--weight, beside TV the small Tikhonov term (default 1e-7)")
-    add_regulariser_args(s)
-    s.add_argument("--model", choices=MODELS, default=None,
-                   help="inversion model; default: the smallest adequate one for the scene "
-                        "(s3 is never available: the camera has a linear polariser)")
-    s.add_argument("--constraints", choices=FRAMES, default="exact",
-                   help="exact Stokes cone, or the thesis's clipped form")
+    add_regulariser_args(s, "reconstruct")
     s.add_argument("--max-code", type=COUNT, default=None, metavar="CODE",
                    help="full-scale code of the images, integer >= 1 (default: 2**bit_depth - 1 "
                         "of the scene's sensor, capped by the file's bit depth)")

@@ -3,14 +3,17 @@
 
 from __future__ import annotations
 
+import textwrap
+
 from pathlib import Path
 
 import numpy as np
 
 from ..backends import BACKENDS
+from .common import COUNT, SECONDS, number, writable_dir
 from .jsonio import print_json
-from .main import COUNT, SECONDS, _add_problem_args, number, scene_of_args, writable_dir
-from .regularise import compression_summary, print_rule, problem_and_rule, rule_fields, write_rule
+from .output import compression_summary, print_rule, rule_fields, write_rule
+from .problem_args import add_problem_args, problem_of_args, spec_of_args
 
 
 def _write_solution(out_dir, p, res) -> None:
@@ -118,25 +121,25 @@ def solve_verdict(p, res, tier: str, *, reference=None) -> dict:
                                               "source", "seconds", "time_limit")}}
 
 
-def _check_solve_memory(args) -> None:
+def _check_solve_memory(args, spec) -> None:
     """Refuse, before building anything, a scene whose problem would not fit in memory when
     built and solved with ``args.backend`` (and the reference): the estimates of
     :mod:`polnlos_opt.problem.memory`."""
-    if getattr(args, "problem", None):
-        return
-    from forward.select import select_model
+    from ..problem.memory import check_problem_memory
 
-    from ..problem.assemble import check_problem_memory
-
-    scene = scene_of_args(args)
-    check_problem_memory(scene, select_model(scene, args.model).model, args.backend,
-                         reference=args.reference, subdivide=args.subdivide, data=args.data)
+    check_problem_memory(spec.resolved_scene, spec.resolved_model, args.backend,
+                         reference=args.reference, subdivide=spec.subdivide, data=spec.data)
 
 
 def backend_and_formulation(backend: str, formulation: str | None) -> tuple[str, str]:
-    """(registry name, named formulation) of ``--backend NAME[:FORMULATION]`` and
-    ``--formulation``; ValueError naming the choices (exit status 2)."""
+    """(registry name, named formulation) of ``--backend NAME[:FORMULATION]`` and its alias
+    ``--formulation``; ValueError naming the choices (exit status 2). The aliases
+    (``--formulation F``, :data:`polnlos_opt.solvers.ALIASES` such as ``nlopt-mma``) say on
+    stderr what they stand for."""
+    import sys
+
     from ..backends import resolve_formulation
+    from ..solvers import ALIASES
 
     name, named = backend.partition(":")[::2]
     if name not in BACKENDS:
@@ -144,9 +147,16 @@ def backend_and_formulation(backend: str, formulation: str | None) -> tuple[str,
     if named and formulation and named != formulation:
         raise ValueError(f"--formulation: {formulation!r} contradicts --backend {backend}")
     try:
-        return name, resolve_formulation(name, named or formulation or "")
+        resolved = resolve_formulation(name, named or formulation or "")
     except ValueError as e:
         raise ValueError(f"--formulation: {str(e).split(': ', 1)[1]}") from None
+    if formulation and not named:
+        print(f"note: --formulation {formulation} stands for --backend {name}:{formulation}",
+              file=sys.stderr)
+    if name in ALIASES:
+        print(f"note: --backend {name} stands for --backend {ALIASES[name]} (the same run)",
+              file=sys.stderr)
+    return name, resolved
 
 
 def cmd_solve(args) -> int:
@@ -155,8 +165,10 @@ def cmd_solve(args) -> int:
     if args.out:
         writable_dir("--out", args.out)
     args.backend, formulation = backend_and_formulation(args.backend, args.formulation)
-    _check_solve_memory(args)
-    p, outcome = problem_and_rule(args)
+    spec = None if args.problem else spec_of_args(args, "solve")
+    if spec is not None:
+        _check_solve_memory(args, spec)
+    p = problem_of_args(args, "solve", spec)
     if args.problem:
         from ..problem.memory import check_solve_memory
 
@@ -199,7 +211,7 @@ def cmd_solve(args) -> int:
            "model_warnings": p.meta.get("model_warnings", []),
            "reference": verdict["reference"],
            "reference_status": reference["status"] if reference else None,
-           **rule_fields(p, outcome),
+           **rule_fields(p),
            "operator": "compressed" if p.compressed else "dense",
            "compression": compression_summary(p, res.x if finite else None,
                                               res.info.get("certified_gap",
@@ -208,7 +220,7 @@ def cmd_solve(args) -> int:
         _write_solution(args.out, p, res)
         out["out"] = args.out
     if args.out:
-        out["rule_files"] = write_rule(args.out, rule_fields(p, outcome))
+        out["rule_files"] = write_rule(args.out, rule_fields(p))
     if args.json:
         print_json(out)
     else:
@@ -250,19 +262,19 @@ def add_parser(sub) -> None:
     """The ``solve`` command."""
     s = sub.add_parser("solve", help="solve a scene's problem (or a problem file) with a backend "
                                      "and verify the answer independently",
-                       description="Solve one problem (default: the tiny scene with 1% noise, "
-                                   "seconds) and check the answer independently.",
+                       description=textwrap.fill(
+                           "Solve one problem (default: the tiny scene with 1% noise, seconds) "
+                           "and check the answer independently.", 90),
                        epilog=SOLVE_EPILOG + "\n" + SOLVE_EXAMPLES)
-    _add_problem_args(s, scene="tiny", noise=0.01)
+    add_problem_args(s, "solve")
     s.add_argument("--problem", default=None, metavar="FILE",
                    help="solve a problem file (.npz/.mat) instead of building one from --scene")
     s.add_argument("--backend", default="clarabel", metavar="NAME[:FORMULATION]",
                    help="solver backend (README: Backends): " + ", ".join(BACKENDS)
-                        + "; NAME:FORMULATION picks a named formulation")
+                        + "; NAME:FORMULATION picks a named formulation (README: "
+                          "Formulations; NAME alone: its best measured one)")
     s.add_argument("--formulation", default=None, metavar="NAME",
-                   help="named formulation of the backend (README: Formulations; default: "
-                        "its best measured one), e.g. ipopt: factor-perspective, "
-                        "dense-squared; nlopt: lbfgs-polar, mma-constrained")
+                   help="alias: --backend NAME --formulation F is --backend NAME:F")
     s.add_argument("--tier", choices=("low", "mid", "high"), default="mid",
                    help="accuracy tier of the verdict: low 1e-3, mid 1e-6, high 1e-9")
     s.add_argument("--tol", type=number(float, min=0, max=1, min_open=True), default=1e-8,

@@ -8,7 +8,8 @@
    A low coverage from a converged sampler means the posterior (prior or noise model) does
    not match how the data were made, not that the sampler failed.
 
-Sampler (``--sampler``; default: skrock above 1000 unknowns (glossy-close: 2700), else
+Sampler (``--backend``, alias ``--sampler``; default: skrock above 1000 unknowns
+(glossy-close: 2700), else
 cone-gibbs for polarised models, exact-hmc for one unknown per pixel, the measured faster
 ones). The Langevin samplers (skrock, myula, mala) run a pilot first and refuse, with the
 projection, a run that cannot converge within ``--time-limit``; an unconverged run's intervals
@@ -22,7 +23,7 @@ their Richardson-Romberg summaries 2 S(W) - S(2 W) (mean, std, credible interval
 which cancel the MY bias to first order (:mod:`polnlos_opt.uq.extrapolate`); ``converged``
 only when both runs converged.
 
-``--sampler map-region`` samples nothing: Pereyra's (2017) MAP-based approximate credible
+``--backend map-region`` samples nothing: Pereyra's (2017) MAP-based approximate credible
 region from a certified MAP of the same posterior, with local intervals of s0 per pixel or
 ``--superpixel`` B x B superpixel (:mod:`polnlos_opt.uq.map_region`), written as the same
 files (maps, coverage table, summary) and labelled "approximate (MAP-based, Pereyra 2017),
@@ -38,30 +39,24 @@ prints it as one ``error:`` line, status 2).
 from __future__ import annotations
 
 import textwrap
-from pathlib import Path
 
 import numpy as np
 
-from forward.images import IMAGE_NAMES
-from forward.models import MODELS
-
 from ..uq import DEFAULT_SAMPLES, LANGEVIN_SAMPLERS, REGION_METHODS, SAMPLERS
+from .common import COUNT, POSITIVE, SECONDS, AliasAction, number, writable_dir
+from .jsonio import print_json
+from .output import print_rule, rule_fields, write_rule
+from .problem_args import add_data_args, add_regulariser_args, add_scene_args, spec_of_args
+from .uq_output import write_extrapolated_outputs, write_outputs, write_region_outputs
 
 #: the samplers ``--extrapolate`` applies to (unadjusted: their draws carry the MY bias)
 EXTRAPOLATED_SAMPLERS = ("skrock", "myula")
 
-#: the Tikhonov weight beside a TV prior when --lam is not given (relative): the posterior
-#: needs a proper Gaussian part; measured with SK-ROCK on glossy-close (results/uq/samplers.md)
-UQ_TV_LAM = 1e-4
-
+UQ_TIME_LIMIT = 300.0  #: s: the sampling budget when --time-limit is not given
 #: what an unadjusted Langevin run's intervals carry besides Monte Carlo error
 UNADJUSTED_NOTE = ("unadjusted Langevin sampler: its draws follow the Moreau-Yosida "
                    "regularised posterior with a step bias; both biases are measured against "
                    "exact samplers in results/uq/samplers.md")
-from .jsonio import dumps, print_json
-from .main import (BLACK_LEVEL, COUNT, POSITIVE, SECONDS, SEED, add_grid_arg,
-                   add_regulariser_args, number, scene_of_args,
-                   print_rule, resolve_weight, rule_fields, write_rule, writable_dir)
 
 #: convergence of the sampler, then calibration of its intervals: two separate answers
 CONVERGENCE_KEYS = ("ess_per_second", "acceptance", "tau", "n_over_tau", "rhat_max")
@@ -78,17 +73,20 @@ def add_parsers(subparsers) -> None:
             "sampler converge (R-hat, bulk and tail ESS, chain length in autocorrelation times), "
             "and do its credible intervals contain the truth (coverage against nominal).", 90),
         epilog=UQ_EPILOG)
-    s.add_argument("--scene", default="tiny", help="built-in scene name or TOML file")
-    s.add_argument("--model", choices=MODELS, default=None,
-                   help="model (default: the smallest adequate one for the scene)")
-    s.add_argument("--sampler", choices=SAMPLERS + REGION_METHODS, default=None,
-                   help="default: skrock (preconditioned SK-ROCK) above 1000 unknowns, else "
-                        "cone-gibbs for polarised models (linear, full), exact-hmc for one "
-                        "unknown per pixel (known-angle, intensity); mala is the "
-                        "Metropolis-adjusted Langevin sampler, myula the plain MY Langevin; "
-                        "map-region is no sampler: Pereyra's (2017) MAP-based approximate "
-                        "credible region from a certified MAP, with local intervals of s0 "
-                        "(seconds; approximate and conservative by construction)")
+    add_scene_args(s, "uq")
+    methods = SAMPLERS + REGION_METHODS
+    s.add_argument("--backend", choices=methods, default=None, metavar="SAMPLER",
+                   help=f"the backend, a sampler ({', '.join(methods)}); default: skrock "
+                        f"(preconditioned "
+                        f"SK-ROCK) above 1000 unknowns, else cone-gibbs for polarised models "
+                        f"(linear, full), exact-hmc for one unknown per pixel (known-angle, "
+                        f"intensity); mala is the Metropolis-adjusted Langevin sampler, myula "
+                        f"the plain MY Langevin; map-region is no sampler: Pereyra's (2017) "
+                        f"MAP-based approximate credible region from a certified MAP, with "
+                        f"local intervals of s0 (seconds; approximate and conservative by "
+                        f"construction)")
+    s.add_argument("--sampler", choices=methods, dest="backend", action=AliasAction,
+                   canonical="--backend {value}", help="alias of --backend")
     s.add_argument("--superpixel", type=number(int, min=1), default=1, metavar="B",
                    help="map-region: local intervals per B x B superpixel (the superpixel "
                         "set to one value; default 1: per pixel)")
@@ -102,36 +100,20 @@ def add_parsers(subparsers) -> None:
                    help="independent chains / ensembles (>= 2; default 4, and 16 for the "
                         "Langevin samplers skrock, myula, mala, whose chains share each pass "
                         "over the Gram's eigenvectors)")
-    s.add_argument("--seed", type=SEED, default=0, help="seeds the noise and the samplers")
-    s.add_argument("--noise", type=number(float, min=0, min_open=True, max=1), default=0.01,
-                   metavar="SIGMA",
-                   help="measurement noise std relative to the clean measurement's max s0 "
-                        "(the likelihood uses the same sigma)")
+    add_data_args(s, "uq")
     s.add_argument("--sigma", type=POSITIVE, default=None,
                    help="absolute noise std assumed by the likelihood (default: the simulated one)")
-    s.add_argument("--lam", type=number(float, min=0, max=1e6), default=None,
-                   help="Tikhonov weight relative to ||A||_2^2 (the prior's precision on s0); "
-                        "the same as --weight (default: the --weight rule); beside a TV prior "
-                        f"(--regulariser tv) the Gaussian part kept (default {UQ_TV_LAM:g})")
-    add_regulariser_args(s)
-    s.add_argument("--image", choices=IMAGE_NAMES, default="smiley",
-                   help="test image shown on the monitor (the truth the coverage is judged on)")
-    s.add_argument("--black-level", type=BLACK_LEVEL, default=None,
-                   help="monitor black level as a fraction of I_max (default: the scene's)")
-    s.add_argument("--constraints", choices=("exact", "thesis"), default="exact",
-                   help="exact: the Stokes cone |s| <= rho s0; thesis: the thesis's relaxed set")
+    add_regulariser_args(s, "uq")
     s.add_argument("--weak-prior-std", type=POSITIVE, default=10.0,
                    help="std (units of I_max) of the weak Gaussian prior on the components the "
                         "Tikhonov term leaves free (s1, s2): polarised models only; on the cone "
                         "(|s| <= rho s0 <= rho I_max) it is nearly flat, a modelling choice; "
                         "exact HMC's bounces grow in proportion to it (about 3200 per draw at "
                         "1, 9200 at 3 on the tiny scene's linear model), cone-gibbs's do not")
-    add_grid_arg(s)
-    s.add_argument("--operator", choices=("dense", "compressed", "auto"), default="auto",
-                   help="how the inversion LTM is held: dense, compressed (a low-rank LTM built "
-                        "without holding A; the Langevin samplers use its factors as their "
-                        "Gram), or auto (compressed above about a 45 x 45 monitor)")
-    s.add_argument("--time-limit", type=SECONDS, default=300.0, help="sampling budget, s")
+    s.add_argument("--time-limit", type=SECONDS, default=None, metavar="SECONDS",
+                   help=f"wall-clock limit of the sampler, s, > 0 (when given, each "
+                        f"weight-rule search solve is capped by it too) (default: "
+                        f"{UQ_TIME_LIMIT:g})")
     s.add_argument("--my-width", type=POSITIVE, default=None, metavar="W",
                    help="skrock / myula / mala: Moreau-Yosida width sqrt(lam) in units of "
                         "I_max (default 0.03); smaller is less biased and slower (measured on "
@@ -157,9 +139,9 @@ def add_parsers(subparsers) -> None:
 
 UQ_EPILOG = """examples:
   polnlos uq --scene tiny                      # polarised model, cone-gibbs, seconds
-  polnlos uq --scene tiny --model known-angle --sampler exact-hmc --json
+  polnlos uq --scene tiny --model known-angle --backend exact-hmc --json
   polnlos uq --scene tiny --out uq-tiny/       # posterior maps, corner and trace plots
-  polnlos uq --scene glossy-close --sampler map-region --superpixel 5 --out uq/  # seconds
+  polnlos uq --scene glossy-close --backend map-region --superpixel 5 --out uq/  # seconds
   polnlos uq --scene glossy-close --extrapolate --out uq/  # skrock, MY bias extrapolated away
 exit status: 0 converged (map-region: the MAP certified and the region computed), 1 ran (or
 was refused) but did not converge, 2 bad input."""
@@ -172,11 +154,7 @@ def _check(args) -> None:
         raise ValueError(f"--samples: must be >= 1, got {args.samples}")
     if args.chains is not None and args.chains < 2:
         raise ValueError(f"--chains: must be >= 2 (4 recommended), got {args.chains}")
-    if not args.noise > 0:
-        raise ValueError(f"--noise: must be > 0 for uncertainty quantification, got {args.noise}")
-    if args.time_limit <= 0:
-        raise ValueError(f"--time-limit: must be > 0, got {args.time_limit}")
-    named = args.sampler
+    named = args.backend
     if getattr(args, "extrapolate", False) and named not in (None,) + EXTRAPOLATED_SAMPLERS:
         raise ValueError(f"--extrapolate: only the unadjusted samplers "
                          f"{', '.join(EXTRAPOLATED_SAMPLERS)} carry a Moreau-Yosida bias to "
@@ -187,42 +165,42 @@ def _check(args) -> None:
 
 def run(args) -> tuple[dict, object]:
     """Build the problem and posterior, sample, and return (summary dict, UQRun)."""
-    from ..uq import build_posterior, default_sampler, run_uq, uq_problem
+    from functools import partial
+
+    from ..solvers.weight_search import SEARCH_WALL_GUARD, WeightSearch
+    from ..uq import build_posterior, default_sampler, posterior_spec, run_uq
     from ..uq.emcee_sampler import EmceeSettings
 
-    from ..solvers.weight_search import regularised_problem
-
     _check(args)
-    if getattr(args, "superpixel", 1) != 1 and args.sampler not in REGION_METHODS:
-        raise ValueError(f"--superpixel {args.superpixel}: only --sampler map-region has "
+    search = partial(WeightSearch, time_limit=args.time_limit or SEARCH_WALL_GUARD)
+    args.time_limit = args.time_limit or UQ_TIME_LIMIT
+    if getattr(args, "superpixel", 1) != 1 and args.backend not in REGION_METHODS:
+        raise ValueError(f"--superpixel {args.superpixel}: only --backend map-region has "
                          f"superpixels (a sampler's intervals are per unknown)")
-    scene = scene_of_args(args)
-    name, weight, lam_beside = resolve_weight(args)
-    # a TV prior without --sampler goes to the default sampler for TV (skrock)
-    takes_tv = args.sampler in REGION_METHODS + LANGEVIN_SAMPLERS or (
-        args.sampler is None and name.startswith("tv"))
+    spec = spec_of_args(args, "uq")
+    if spec.noise == 0 and not spec.effective_camera_noise:
+        raise ValueError("--noise: must be > 0 for uncertainty quantification without "
+                         "--camera-noise (noise-free data have no posterior to sample)")
+    spec = posterior_spec(spec)
+    scene, name, seed = spec.resolved_scene, spec.regulariser, spec.seed
+    # a TV prior without --backend goes to the default sampler for TV (skrock)
+    takes_tv = args.backend in REGION_METHODS + LANGEVIN_SAMPLERS or (
+        args.backend is None and name.startswith("tv"))
     if name != "tikhonov" and not takes_tv:
         raise ValueError(f"--regulariser {name}: the posterior's prior is Gaussian, Tikhonov on "
                          f"s0 (and a weak prior on the other components); use tikhonov, or "
-                         f"--sampler one of {', '.join(REGION_METHODS + LANGEVIN_SAMPLERS)} "
+                         f"--backend one of {', '.join(REGION_METHODS + LANGEVIN_SAMPLERS)} "
                          f"(they take any regulariser, TV included)")
-    problem, outcome = regularised_problem(
-        lambda lam, **kw: uq_problem(scene, args.model, image=args.image, noise=args.noise,
-                                     seed=args.seed, lam=lam, constraints=args.constraints,
-                                     operator=getattr(args, "operator", "auto"),
-                                     **(kw if takes_tv else {})),
-        name, weight, grid=args.weight_grid,
-        lam=(lam_beside if lam_beside is not None else UQ_TV_LAM) if name.startswith("tv")
-        else None)
-    if args.sampler in REGION_METHODS:
-        return run_region(args, scene, problem, outcome)
-    sampler = args.sampler or default_sampler(problem.n_components, problem.n, problem.has_tv)
+    problem = spec.build(search=search)
+    if args.backend in REGION_METHODS:
+        return run_region(args, scene, problem)
+    sampler = args.backend or default_sampler(problem.n_components, problem.n, problem.has_tv)
     if getattr(args, "extrapolate", False):
         if sampler not in EXTRAPOLATED_SAMPLERS:  # the default sampler (a named one: _check)
             raise ValueError(f"--extrapolate: only the unadjusted samplers "
                              f"{', '.join(EXTRAPOLATED_SAMPLERS)} carry a Moreau-Yosida bias to "
                              f"extrapolate away; the sampler here is {sampler}")
-        return run_extrapolated(args, scene, problem, outcome, sampler)
+        return run_extrapolated(args, scene, problem, sampler, seed)
     if sampler in LANGEVIN_SAMPLERS:  # no dense covariance: the Gram's eigenvectors only
         from ..uq.langevin_target import LangevinTarget
 
@@ -236,11 +214,11 @@ def run(args) -> tuple[dict, object]:
         likelihood = post.likelihood
     emcee_settings = None
     if sampler == "emcee":
-        emcee_settings = EmceeSettings(n_ensembles=args.chains or 4, seed=args.seed,
+        emcee_settings = EmceeSettings(n_ensembles=args.chains or 4, seed=seed,
                                        time_limit=args.time_limit, force=args.force,
                                        max_steps=args.samples or 200_000)
     res = run_uq(post, sampler, n_samples=args.samples, n_chains=args.chains,
-                 seed=args.seed, time_limit=args.time_limit, emcee_settings=emcee_settings,
+                 seed=seed, time_limit=args.time_limit, emcee_settings=emcee_settings,
                  progress=getattr(args, "progress", True))
     if problem.x_true is not None and res.chains.flat.shape[0] > 0:
         lower, upper = problem.constraint_set.entry_bounds(problem.n)
@@ -269,11 +247,11 @@ def run(args) -> tuple[dict, object]:
                     "ess_tail_min": diag["ess_tail_min"], "n_over_tau": diag["n_over_tau"],
                     "coverage": diag["coverage"], "calibration": diag["calibration"],
                     "interval": diag["calibration"]["interval"], "info": diag["info"],
-                    **rule_fields(problem, outcome)})
+                    **rule_fields(problem)})
     return summary, res
 
 
-def run_extrapolated(args, scene, problem, outcome, sampler: str) -> tuple[dict, object]:
+def run_extrapolated(args, scene, problem, sampler: str, seed: int = 0) -> tuple[dict, object]:
     """``--extrapolate``: :func:`~polnlos_opt.uq.extrapolate.extrapolated_run` of the built
     problem; its summary (the samplers' keys: the worst of the two runs' checks, coverage of
     the extrapolated intervals) and the :class:`~polnlos_opt.uq.extrapolate.Extrapolated`."""
@@ -284,7 +262,7 @@ def run_extrapolated(args, scene, problem, outcome, sampler: str) -> tuple[dict,
     sampled, likelihood = likelihood_problem(problem, args.sigma)
     ex = extrapolated_run(sampled, sampler, my_width=getattr(args, "my_width", None),
                           sigma=args.sigma, weak_prior_std=args.weak_prior_std,
-                          n_chains=args.chains, seed=args.seed, time_limit=args.time_limit,
+                          n_chains=args.chains, seed=seed, time_limit=args.time_limit,
                           n_steps=args.samples, progress=getattr(args, "progress", True))
     diags = [r.diagnostics for r in ex.runs]
     fine = ex.runs[0]
@@ -320,60 +298,11 @@ def run_extrapolated(args, scene, problem, outcome, sampler: str) -> tuple[dict,
                "prior": "tikhonov + tv" if problem.has_tv else "tikhonov",
                "n_chains": diags[0].n_chains, "n_draws": diags[0].n_draws,
                "seconds": ex.seconds, "coverage": ex.coverage, "calibration": cal,
-               "interval": cal["interval"], "info": info, **rule_fields(problem, outcome)}
+               "interval": cal["interval"], "info": info, **rule_fields(problem)}
     return summary, ex
 
 
-def _trace_picks(problem, std: np.ndarray) -> list[int]:
-    """The s0 unknowns of the largest, median and smallest posterior std (trace, corner)."""
-    s0_idx = np.arange(0, problem.n, problem.n_components)
-    order = s0_idx[np.argsort(std[s0_idx])]
-    return sorted({int(order[-1]), int(order[len(order) // 2]), int(order[0])})
-
-
-def _save_figures(out: Path, summary: dict, problem, written: list, figures) -> None:
-    """Save (name, figure) pairs and the coverage table into ``out``, appending to ``written``."""
-    import matplotlib.pyplot as plt
-
-    from ..uq import plots
-
-    for name, fig in figures:
-        fig.savefig(out / name, dpi=110, bbox_inches="tight")
-        plt.close(fig)
-        written.append(out / name)
-    if summary.get("coverage"):
-        plots.coverage_table([{"label": f"{summary['sampler']} on {summary['scene']}",
-                               "coverage": summary["coverage"], "n": problem.n}],
-                             path=out / "coverage.md")
-        written.append(out / "coverage.md")
-
-
-def write_extrapolated_outputs(out_dir, summary: dict, ex) -> list[str]:
-    """summary.json, and when extrapolated: posterior_maps.png (from the extrapolated
-    summaries), trace.png (the fine run's chains), coverage.md and posterior_summary.npz
-    (mean, std, lower_90, upper_90: extrapolated)."""
-    from ..uq import plots
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    written = [out / "summary.json"]
-    written[0].write_text(dumps(summary, indent=1))
-    if not ex.info.get("combined"):
-        return [str(p) for p in written]
-    problem = ex.runs[0].posterior.problem
-    lo, hi = ex.intervals[0.9]
-    picks = _trace_picks(problem, ex.std)
-    title = f"{summary['sampler']}, MY widths {ex.widths[0]:g} and {ex.widths[1]:g}"
-    _save_figures(out, summary, problem, written, [
-        ("posterior_maps.png", plots.summary_maps(problem, ex.mean, ex.std, lo, hi, title=title)),
-        ("trace.png", plots.trace_plot(ex.runs[0].chains.chains, picks))])
-    np.savez(out / "posterior_summary.npz", mean=ex.mean, std=ex.std, lower_90=lo, upper_90=hi,
-             method=np.array(summary["interval"]))
-    written.append(out / "posterior_summary.npz")
-    return [str(p) for p in written]
-
-
-def run_region(args, scene, problem, outcome) -> tuple[dict, object]:
+def run_region(args, scene, problem) -> tuple[dict, object]:
     """The MAP-based region (:mod:`polnlos_opt.uq.map_region`) of the built problem: its
     summary (the samplers' keys where they mean the same; ``converged`` is None: nothing was
     sampled) and the :class:`~polnlos_opt.uq.map_region.MapRegion`."""
@@ -388,69 +317,8 @@ def run_region(args, scene, problem, outcome) -> tuple[dict, object]:
     summary.update({"sampler": "map-region", "converged": None, "calibrated":
                     summary["calibration"].get("calibrated"), "scene": scene.name,
                     "scene_hash": scene.content_hash(), "model": problem.meta["model"],
-                    "interval": summary["calibration"]["interval"], **rule_fields(problem, outcome)})
+                    "interval": summary["calibration"]["interval"], **rule_fields(problem)})
     return summary, region
-
-
-def write_region_outputs(out_dir, summary: dict, region) -> list[str]:
-    """summary.json, and for a certified region posterior_maps.png (MAP, 90% local interval,
-    misses), coverage.md and posterior_summary.npz (map; s0_lower_<L>, s0_upper_<L> per
-    pixel for L = 50, 90, 95), every file labelled as the approximate MAP-based region."""
-    import matplotlib.pyplot as plt
-
-    from ..uq import plots
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    written = [out / "summary.json"]
-    written[0].write_text(dumps(summary, indent=1))
-    if not region.certified or 0.9 not in region.levels:
-        return [str(p) for p in written]
-    lo, hi = region.bounds(0.9)
-    fig = plots.region_maps(region.problem, region.x_map, lo, hi, level=0.9,
-                            truth=region.truth_s0, title=f"{summary['scene']}: {summary['method']}")
-    fig.savefig(out / "posterior_maps.png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    written.append(out / "posterior_maps.png")
-    if summary.get("coverage"):
-        plots.coverage_table([{"label": f"map-region ({summary['method']}) on {summary['scene']}"
-                                        f", s0 per {'pixel' if region.superpixel == 1 else 'superpixel'}",
-                               "coverage": summary["coverage"], "n": region.info["n_pixels"]}],
-                             path=out / "coverage.md")
-        written.append(out / "coverage.md")
-    arrays = {"map": region.x_map, "method": np.array(summary["method"])}
-    for lev, row in region.levels.items():
-        tag = int(round(100 * lev))
-        arrays[f"s0_lower_{tag}"], arrays[f"s0_upper_{tag}"] = row["lower"], row["upper"]
-    np.savez(out / "posterior_summary.npz", **arrays)
-    written.append(out / "posterior_summary.npz")
-    return [str(p) for p in written]
-
-
-def write_outputs(out_dir, summary: dict, res) -> list[str]:
-    """Write summary.json, posterior_maps.png, corner.png, trace.png, coverage.md and
-    posterior_summary.npz (mean, std, 90% interval) into ``out_dir``; returns the paths."""
-    from ..uq import plots
-    from ..uq.diagnostics import credible_interval
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    written = [out / "summary.json"]
-    written[0].write_text(dumps(summary, indent=1))
-    flat = res.chains.flat
-    if flat.shape[0] == 0:
-        return [str(p) for p in written]
-    problem = res.posterior.problem
-    std = flat.std(0)
-    picks = _trace_picks(problem, std)
-    _save_figures(out, summary, problem, written, [
-        ("posterior_maps.png", plots.posterior_maps(flat, problem)),
-        ("corner.png", plots.corner_plot(flat, picks, truth=problem.x_true)),
-        ("trace.png", plots.trace_plot(res.chains.chains, picks))])
-    lo, hi = credible_interval(flat, 0.9, *problem.constraint_set.entry_bounds(problem.n))
-    np.savez(out / "posterior_summary.npz", mean=flat.mean(0), std=std, lower_90=lo, upper_90=hi)
-    written.append(out / "posterior_summary.npz")
-    return [str(p) for p in written]
 
 
 def cmd_uq(args) -> int:

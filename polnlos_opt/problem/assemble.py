@@ -26,10 +26,11 @@ import numpy as np
 import forward
 from forward.images import make_image
 from forward.measure import simulate_measurement
-from forward.memory import format_bytes, require_memory
+from forward.memory import require_memory
 from forward.select import ModelChoice, select_model
 
 from .core import Problem, ProblemError, spectral_norm, tikhonov_weights
+from .memory import check_problem_memory, problem_memory
 
 DATA_PATHS = ("physics", "model", "mitsuba")
 #: how the inversion LTM is held: dense, compressed (forward.compress), or auto (by size)
@@ -119,39 +120,6 @@ def assemble_problem(scene: forward.Scene, choice: ModelChoice, ltm: forward.LTM
                    constraints=constraints, image_shape=(mo.rows, mo.cols), x_true=x_true,
                    meta=info, a_norm_given=a_norm, noise_std=noise_std,
                    tv_weight=tv_weight * a_norm ** 2 * mo.I_max, tv_components=tv_components)
-
-
-def problem_memory(scene: forward.Scene, model: str, backend: str | None = None, *,
-                   reference: bool = False, subdivide: int = 2, data: str = "physics") -> dict:
-    """Bytes a problem of ``scene`` and ``model`` needs at its peak (:mod:`.memory`):
-    building it, then (``backend`` given) solving it with ``backend`` (and the certified
-    reference); ``backend`` None is the export path, which never forms the quadratic form."""
-    from . import memory
-
-    m, n = memory.problem_shape(scene, model)
-    build = memory.build_bytes(scene, model, subdivide, data)
-    after = memory.export_bytes(m, n) if backend is None else memory.solve_bytes(
-        m, n, backend, reference=reference)
-    return {"m": m, "n": n, "ltm_bytes": 8 * m * n, "gram_bytes": 8 * n * n,
-            "build_bytes": build, "after_bytes": after,
-            "total_bytes": 8 * m * n + max(build - 8 * m * n, after)}
-
-
-def check_problem_memory(scene: forward.Scene, model: str, backend: str | None = None, *,
-                         reference: bool = False, subdivide: int = 2,
-                         data: str = "physics") -> None:
-    """Refuse (:class:`forward.memory.InsufficientMemoryError`, with the estimate and the
-    available memory) a problem that would not fit in memory, before building anything:
-    :func:`problem_memory` of the path (build only for ``backend`` None)."""
-    est = problem_memory(scene, model, backend, reference=reference, subdivide=subdivide,
-                         data=data)
-    then = ("" if backend is None else f", then solving it with {backend}"
-            + (" and its certified reference" if reference else ""))
-    require_memory(est["total_bytes"],
-                   f"its {model} problem (A {est['m']} x {est['n']}: {format_bytes(est['ltm_bytes'])}"
-                   f"; building it{then}, the {est['n']} x {est['n']} quadratic form being "
-                   f"{format_bytes(est['gram_bytes'])})",
-                   f"scene {scene.name!r} (monitor.rows x monitor.cols, camera.patches)")
 
 
 def make_problem(scene: forward.Scene, model: str | None = None, *, image: str = "smiley",

@@ -51,14 +51,6 @@ def project_triangle(t, r, t_max: float, rho: float):
     return np.where(inside, t, best_t), np.where(inside, r, best_r)
 
 
-def project_soc(t, s):
-    """Projection onto the second-order cone {|s| <= t}; t (k,), s (k, d)."""
-    norm = np.linalg.norm(s, axis=1)
-    t_new = np.where(norm <= t, t, np.where(norm <= -t, 0.0, 0.5 * (t + norm)))
-    scale = np.where(norm <= t, 1.0, np.where(norm <= -t, 0.0, t_new / np.maximum(norm, 1e-300)))
-    return t_new, s * scale[:, None]
-
-
 def project_thesis_set(x, c: int, rho: float, t_max: float) -> np.ndarray:
     """Exact Euclidean projection onto the thesis set, closed form, vectorised over pixels.
 

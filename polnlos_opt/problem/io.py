@@ -69,9 +69,8 @@ import scipy.sparse as sp
 
 from forward.memory import InsufficientMemoryError, require_memory
 
-from .memory import load_bytes
-
 from .core import Problem, ProblemError
+from .memory import load_bytes
 
 SCHEMA_VERSION = 2  #: 2 adds tv_weight, tv_components, noise_std, a_norm; 1 files still load
 
@@ -298,6 +297,20 @@ def _read_header(f, version):
     if version == (2, 0):
         return fmt.read_array_header_2_0(f)
     return fmt._read_array_header(f, version)
+
+
+def load_bytes_of_file(path: str | Path) -> int:
+    """:func:`load_bytes` from a ``.npz`` file's headers (no data read)."""
+    total, a_entries = 0, 0
+    with zipfile.ZipFile(path) as zf:
+        for info in zf.infolist():
+            with zf.open(info) as f:
+                shape, _, dtype = _read_header(f, np.lib.format.read_magic(f))
+            size = math.prod(shape)
+            total += size * dtype.itemsize
+            if info.filename in ("A.npy", "A_data.npy"):
+                a_entries = size
+    return load_bytes(total, a_entries)
 
 
 def _read_npz(path: Path) -> dict:

@@ -40,8 +40,6 @@ RSS (``experiments/bench_memory.py``, ``tests/test_memory.py``): within 25% on 1
 from __future__ import annotations
 
 import math
-import zipfile
-from pathlib import Path
 
 import forward
 from forward.memory import format_bytes, require_memory
@@ -97,24 +95,6 @@ def load_bytes(array_bytes: int, a_entries: int) -> int:
     """Peak increment of :func:`polnlos_opt.problem.io.load_problem`: the arrays as declared
     (``array_bytes``) and one boolean mask of A's ``a_entries``."""
     return array_bytes + a_entries + 8 * MiB
-
-
-def load_bytes_of_file(path: str | Path) -> int:
-    """:func:`load_bytes` from a ``.npz`` file's headers (no data read)."""
-    import numpy as np
-
-    from .io import _read_header
-
-    total, a_entries = 0, 0
-    with zipfile.ZipFile(path) as zf:
-        for info in zf.infolist():
-            with zf.open(info) as f:
-                shape, _, dtype = _read_header(f, np.lib.format.read_magic(f))
-            size = math.prod(shape)
-            total += size * dtype.itemsize
-            if info.filename in ("A.npy", "A_data.npy"):
-                a_entries = size
-    return load_bytes(total, a_entries)
 
 
 def gram_bytes(m: int, n: int, *, held: dict | None = None) -> int:
@@ -201,3 +181,34 @@ def check_solve_memory(m: int, n: int, backend: str, *, build: int = 0, referenc
                          f"{' and the certified reference' if reference else ''} (A {m} x {n}: "
                          f"{format_bytes(F64 * m * n)}, Q {format_bytes(F64 * n * n)})", field)
     return need
+
+
+def problem_memory(scene: forward.Scene, model: str, backend: str | None = None, *,
+                   reference: bool = False, subdivide: int = 2, data: str = "physics") -> dict:
+    """Bytes a problem of ``scene`` and ``model`` needs at its peak (the estimates above):
+    building it, then (``backend`` given) solving it with ``backend`` (and the certified
+    reference); ``backend`` None is the export path, which never forms the quadratic form."""
+    m, n = problem_shape(scene, model)
+    build = build_bytes(scene, model, subdivide, data)
+    after = export_bytes(m, n) if backend is None else solve_bytes(m, n, backend,
+                                                                   reference=reference)
+    return {"m": m, "n": n, "ltm_bytes": 8 * m * n, "gram_bytes": 8 * n * n,
+            "build_bytes": build, "after_bytes": after,
+            "total_bytes": 8 * m * n + max(build - 8 * m * n, after)}
+
+
+def check_problem_memory(scene: forward.Scene, model: str, backend: str | None = None, *,
+                         reference: bool = False, subdivide: int = 2,
+                         data: str = "physics") -> None:
+    """Refuse (:class:`forward.memory.InsufficientMemoryError`, with the estimate and the
+    available memory) a problem that would not fit in memory, before building anything:
+    :func:`problem_memory` of the path (build only for ``backend`` None)."""
+    est = problem_memory(scene, model, backend, reference=reference, subdivide=subdivide,
+                         data=data)
+    then = ("" if backend is None else f", then solving it with {backend}"
+            + (" and its certified reference" if reference else ""))
+    require_memory(est["total_bytes"],
+                   f"its {model} problem (A {est['m']} x {est['n']}: {format_bytes(est['ltm_bytes'])}"
+                   f"; building it{then}, the {est['n']} x {est['n']} quadratic form being "
+                   f"{format_bytes(est['gram_bytes'])})",
+                   f"scene {scene.name!r} (monitor.rows x monitor.cols, camera.patches)")

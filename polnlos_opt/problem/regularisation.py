@@ -257,6 +257,39 @@ def choose_weight(problem: Problem, kind: str, rule: str, solve: Callable[[Probl
                        statuses() if statuses else [], errors)
 
 
+def build_weight(name: str, weight, grid=None) -> float:
+    """The relative weight a problem is built at before :func:`settle_weight`: the number
+    itself, or for a rule the top of its grid (default :data:`DEFAULT_GRIDS`)."""
+    if not isinstance(weight, str):
+        return float(weight)
+    return float((grid if grid is not None else DEFAULT_GRIDS[regulariser(name).kind])[1])
+
+
+def settle_weight(base: Problem, name: str, weight, grid=None, search=None) -> Problem:
+    """``base`` (regulariser ``name`` built at :func:`build_weight`) with its weight settled:
+    a number as it is, a rule by :func:`choose_weight` over ``grid`` with the solves of
+    ``search(kind)`` (required then, e.g. :class:`polnlos_opt.solvers.weight_search.
+    WeightSearch`; the problem layer imports no solver), the problem reweighted to the
+    choice. The meta records ``regulariser``, ``weight_rule`` ("number" or the rule),
+    ``weight_relative``, ``weight_rule_seconds`` and for a rule its curve
+    ``weight_rule_curve`` (:meth:`RuleOutcome.summary`)."""
+    if not isinstance(weight, str):
+        base.meta.update(regulariser=name, weight_rule="number", weight_relative=float(weight),
+                         weight_rule_seconds=0.0)
+        return base
+    if search is None:
+        raise ProblemError(f"weight: the rule {weight!r} needs search solves (search="
+                           f"polnlos_opt.solvers.weight_search.WeightSearch)")
+    kind = regulariser(name).kind
+    solve = search(kind)
+    outcome = choose_weight(base, kind, weight, solve, grid,
+                            statuses=getattr(solve, "statuses", None))
+    p = reweighted(base, kind, outcome.weight)
+    p.meta.update(regulariser=name, weight_rule=weight, weight_relative=outcome.weight,
+                  weight_rule_seconds=outcome.seconds, weight_rule_curve=outcome.summary())
+    return p
+
+
 def plot_rule(summary: dict, path, title: str = "") -> None:
     """A small figure of a rule's criterion over the weights tried, the choice marked (PNG at
     ``path``, written atomically); ``summary`` is :meth:`RuleOutcome.summary`."""
@@ -289,6 +322,7 @@ def plot_rule(summary: dict, path, title: str = "") -> None:
 
 
 __all__ = ["CRITERIA", "DEFAULT_GRIDS", "DEFAULT_RULE", "REGULARISERS", "Regulariser",
-           "RuleOutcome", "TV_LAM", "WEIGHT_RULES", "check_rule_possible", "choose_weight",
+           "RuleOutcome", "TV_LAM", "WEIGHT_RULES", "build_weight", "check_rule_possible",
+           "choose_weight",
            "grid_weights", "parse_grid", "parse_weight", "plot_rule", "problem_arguments",
-           "regulariser"]
+           "regulariser", "settle_weight"]

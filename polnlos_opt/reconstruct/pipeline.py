@@ -45,8 +45,9 @@ from forward.select import select_model
 from .. import backends as solvers
 from ..problem import Problem, ProblemError
 from ..problem.assemble import assemble_problem
-from ..solvers.weight_search import regularised_problem
+from ..problem.regularisation import build_weight, problem_arguments, settle_weight
 from ..solvers.base import Result, SolverOptions
+from ..solvers.weight_search import WeightSearch
 
 __all__ = ["Reconstruction", "reconstruct", "default_max_code", "format_report", "to_jsonable",
            "truth_for", "write_outputs", "POSE_TOLERANCES"]
@@ -234,15 +235,15 @@ def reconstruct(scene, calibration, images, *, dark=None, backend: str = "clarab
             raise ValueError(f"truth: expected the monitor image ({mo.rows}, {mo.cols}) or "
                              f"the {choice.model} model's unknowns ({A_full.shape[1]},), got "
                              f"shape {x_true.shape}")
-    def build(**kw):
-        return assemble_problem(scene, choice, ltm, y, constraints=constraints, rows=rows,
-                                x_true=x_true, noise_std=std.reshape(-1)[rows],
-                                meta={"source": "photographs", "kept_patches": kept.tolist()},
-                                **kw)
-
-    problem, rule = regularised_problem(
-        build, regulariser, lam if weight is None else weight, lam=tv_lam, grid=weight_grid,
-        time_limit=min(30.0, options.time_limit if options is not None else 30.0))
+    weight = lam if weight is None else weight
+    base = assemble_problem(scene, choice, ltm, y, constraints=constraints, rows=rows,
+                            x_true=x_true, noise_std=std.reshape(-1)[rows],
+                            meta={"source": "photographs", "kept_patches": kept.tolist()},
+                            **problem_arguments(regulariser, build_weight(
+                                regulariser, weight, weight_grid), lam=tv_lam))
+    guard = min(30.0, options.time_limit if options is not None else 30.0)
+    problem = settle_weight(base, regulariser, weight, weight_grid,
+                            lambda kind: WeightSearch(kind, time_limit=guard))
     lam = problem.meta["lam_relative"]
     A, a_norm = problem.A, problem.a_norm
     result = solvers.run(problem, backend, options)
@@ -286,7 +287,7 @@ def reconstruct(scene, calibration, images, *, dark=None, backend: str = "clarab
                     "weight_rule": problem.meta.get("weight_rule"),
                     "weight_relative": problem.meta.get("weight_relative"),
                     "weight_rule_seconds": problem.meta.get("weight_rule_seconds"),
-                    "rule": rule.summary() if rule is not None else None},
+                    "rule": problem.meta.get("weight_rule_curve")},
         "solver": solved,
         "warnings": warnings,
         "seconds": time.perf_counter() - t_start,

@@ -208,7 +208,7 @@ def _commands(out: Path, board: BoardSpec, origin, angles, lam: float) -> list[s
                  f"{q('calibration/wall.png')} --board-origin {origin[0]:g} {origin[1]:g} "
                  f"--squares {board.squares_x} {board.squares_y} --square-length "
                  f"{board.square_length:g} --marker-length {board.marker_length:g} "
-                 f"--out {q('calibration.json')}")
+                 f"--output {q('calibration.json')}")
     reconstruct = (f"polnlos reconstruct --scene {q('scene.toml')} --calibration "
                    f"{q('calibration.json')} --images "
                    + " ".join(q(f"capture/pol_{a}.png") for a in angles)

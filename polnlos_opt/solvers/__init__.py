@@ -46,6 +46,9 @@ FORMULATIONS = {
     "cvxpy": ("reduced-clarabel", "natural-clarabel", "reduced-scs", "natural-scs"),
 }
 STANDARD = "standard"  #: the formulation name of a backend without named alternatives
+#: registry names that are another backend's named formulation: the same run, kept as names
+#: (the benchmark's labels and run ids use them)
+ALIASES = {"nlopt-mma": "nlopt:mma-constrained", "nlopt-ccsaq": "nlopt:ccsaq-constrained"}
 
 
 def split_backend(spec: str) -> tuple[str, str]:
@@ -139,6 +142,6 @@ def _run(problem, backend: str, options: SolverOptions, registry: dict | None) -
     return res
 
 
-__all__ = ["BACKENDS", "FORMULATIONS", "STATUSES", "Result", "SolverOptions", "Tracer",
+__all__ = ["ALIASES", "BACKENDS", "FORMULATIONS", "STATUSES", "Result", "SolverOptions", "Tracer",
            "available_backends", "backend_module", "formulations", "resolve_formulation", "run",
            "split_backend"]

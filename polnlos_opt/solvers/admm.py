@@ -93,14 +93,13 @@ import time
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from ..problem.constraints import project_thesis_set
+from ..problem.core import support_function
 from ..problem.verdict import GAP_FLOOR
+from .admm_parts import NAME, Anderson, projector, start_point
 from .admm_linalg import (FACTORS, CholeskySolver, DataFactorSolver, SpectralSolver,  # noqa: F401
                           WideFactorSolver, data_factor, data_factor_panels, data_gram,
                           gram_times, lowrank_factor, make_gram_solver, max_row_sum)
 from .base import Result, SolverOptions, Tracer
-
-NAME = "admm"
 
 DEFAULTS = {"rho0": 1e-2, "alpha": 1.6, "factor": "lowrank", "rank_tol": 1e-13,
             "eps_abs": 1e-7, "eps_rel": 1e-7, "adapt_every": 10, "adapt_ratio": 2.0,
@@ -123,63 +122,7 @@ def supports(problem):
     return True, ""
 
 
-def projector(constraints):
-    """The exact projection onto the constraint set (a function of one flat vector)."""
-    if constraints.name == "thesis" and constraints.c > 1:
-        c, rho, t_max = constraints.c, constraints.rho, constraints.I_max
-        return lambda u: project_thesis_set(u, c, rho, t_max)
-    return constraints.project
-
-
-def support_function(constraints, y) -> float:
-    """sigma_K(y) = max over u in K of y^T u (closed form per pixel)."""
-    c, rho, t_max = constraints.c, constraints.rho, constraints.I_max
-    Y = np.asarray(y).reshape(-1, c)
-    if c == 1:
-        lead = Y[:, 0]
-    elif constraints.name == "exact":
-        lead = Y[:, 0] + rho * np.linalg.norm(Y[:, 1:], axis=1)
-    else:  # max of g.s over |s1| <= rho, |s| <= 1
-        g1 = np.abs(Y[:, 1])
-        g_all = np.linalg.norm(Y[:, 1:], axis=1)
-        g_rest = np.linalg.norm(Y[:, 2:], axis=1)
-        lead = Y[:, 0] + np.where(g1 <= rho * g_all, g_all,
-                                  rho * g1 + np.sqrt(1 - rho * rho) * g_rest)
-    return float(t_max * np.sum(np.maximum(lead, 0.0)))
-
-
 # --- the solver ---------------------------------------------------------------------------
-class Anderson:
-    """Type-II Anderson acceleration of a fixed-point map s -> g(s), memory ``m``.
-
-    ``extrapolate(s, g)`` records the pair and returns g - dG gamma, gamma the least-squares
-    fit of the latest residual g - s by the residual differences (Walker & Ni 2011).
-    """
-
-    def __init__(self, memory: int):
-        if memory < 1:
-            raise ValueError(f"anderson: memory must be >= 1, got {memory}")
-        self.m = memory
-        self.reset()
-
-    def reset(self):
-        self.S, self.G = [], []
-
-    def extrapolate(self, s: np.ndarray, g: np.ndarray) -> np.ndarray:
-        self.S.append(s)
-        self.G.append(g)
-        if len(self.S) > self.m + 1:
-            self.S.pop(0)
-            self.G.pop(0)
-        if len(self.S) < 2:
-            return g
-        G = np.array(self.G)
-        F = G - np.array(self.S)
-        gamma = np.linalg.lstsq(np.diff(F, axis=0).T, F[-1], rcond=1e-12)[0]
-        out = g - gamma @ np.diff(G, axis=0)
-        return out if np.all(np.isfinite(out)) else g
-
-
 def _options(options: SolverOptions, tv: bool = False) -> dict:
     unknown = set(options.extra) - set(DEFAULTS)
     if unknown:
@@ -229,17 +172,6 @@ def solve(problem, options: SolverOptions) -> Result:
         return _solve(problem, options, o, build_seconds, AtA)
 
 
-def _start(problem, x0, project) -> np.ndarray:
-    """Scaled start: zero, or the warm start ``x0`` (problem units) projected onto K."""
-    n = problem.n
-    if x0 is None:
-        return np.zeros(n)
-    x0 = np.asarray(x0, float).reshape(-1)
-    if x0.shape != (n,) or not np.all(np.isfinite(x0)):
-        raise ValueError(f"x0: expected {n} finite entries, got shape {x0.shape}")
-    return project(problem.to_scaled(x0))
-
-
 def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
            AtA: np.ndarray | None = None) -> Result:
     sc = problem.scaled
@@ -247,7 +179,7 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
     n = sc.n
     K = sc.constraints
     project = projector(K)
-    z = _start(problem, o["x0"], project)
+    z = start_point(problem, o["x0"], project)
 
     tracer = Tracer(options.trace)
     tracer.start()

@@ -14,6 +14,8 @@ from scipy.linalg import blas, lapack
 
 from forward.memory import require_memory
 
+from .lowrank import data_gram
+
 #: admm's factorisations (``extra={"factor": ...}``)
 FACTORS = ("lowrank", "lowrank-panels", "lowrank-q", "eig", "chol")
 # --- linear algebra: (2 Q + rho I)^-1 for changing rho -----------------------------------
@@ -84,17 +86,6 @@ def max_row_sum(Q: np.ndarray, block: int = 256) -> float:
     temporary."""
     return float(max(np.max(np.sum(np.abs(Q[i:i + block]), axis=1))
                      for i in range(0, Q.shape[0], block)))
-
-
-def data_gram(sc) -> np.ndarray:
-    """A_hat^T A_hat, dense (n, n), C order, a fresh array :func:`data_factor` may overwrite
-    (Q copied with its diagonal removed when the problem already holds Q)."""
-    if "gram" in sc.__dict__:
-        AtA = np.array(sc.gram)
-        AtA[np.diag_indices_from(AtA)] -= sc.lam * sc.d ** 2
-        return AtA
-    AtA = sc.A.T @ sc.A
-    return AtA.toarray() if hasattr(AtA, "toarray") else np.ascontiguousarray(AtA)
 
 
 def data_factor(sc, rank_tol: float, AtA: np.ndarray | None = None, *,

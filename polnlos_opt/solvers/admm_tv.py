@@ -54,9 +54,11 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.linalg import lapack
 
+from ..problem.core import support_function
 from ..problem.regularisers import group_norms, project_groups, shrink_groups
 from ..problem.verdict import GAP_FLOOR
-from .admm import NAME, Anderson, _start, make_gram_solver, projector, support_function
+from .admm_linalg import make_gram_solver
+from .admm_parts import NAME, Anderson, projector, start_point
 from .base import Result, SolverOptions, Tracer
 
 
@@ -191,7 +193,7 @@ def solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> 
         if o["factor"] == "chol":
             raise ValueError("factor: 'chol' is not available for TV problems with tv_factor "
                              "'spectral'; use 'lowrank' or 'eig'")
-    z1 = _start(problem, o["x0"], project)
+    z1 = start_point(problem, o["x0"], project)
     z2 = beta * (op @ z1)
     n1, n2 = n, z2.size
 

@@ -81,6 +81,7 @@ def capped_factor(sc, trace_tol: float, max_share: float, *, high_rank: bool = F
     cap = max(1, int(max_share * sc.n))
     if not high_rank:
         cap = min(cap, GREEDY_MAX_RANK)
+    _ = sc.gram  # its callers need Q beside the factor: formed once, the factor's A^T A from it
     G = data_gram(sc)
     W, remainder = pivoted_cholesky(G, trace_tol, min(cap + 1, GREEDY_MAX_RANK))
     if remainder > trace_tol and W.shape[0] < cap + 1:  # a high rank: LAPACK's blocked code
@@ -91,10 +92,14 @@ def capped_factor(sc, trace_tol: float, max_share: float, *, high_rank: bool = F
 
 
 def data_gram(sc) -> np.ndarray:
-    """A^T A of the scaled problem (Q without the Tikhonov diagonal), dense (n, n)."""
-    AtA = sc.gram.copy()
-    AtA[np.diag_indices_from(AtA)] -= sc.lam * sc.d ** 2
-    return AtA
+    """A_hat^T A_hat, dense (n, n), C order, a fresh array (:func:`.admm_linalg.data_factor`
+    overwrites it): Q copied with its diagonal removed when the problem already holds Q."""
+    if "gram" in sc.__dict__:
+        AtA = np.array(sc.gram)
+        AtA[np.diag_indices_from(AtA)] -= sc.lam * sc.d ** 2
+        return AtA
+    AtA = sc.A.T @ sc.A
+    return AtA.toarray() if hasattr(AtA, "toarray") else np.ascontiguousarray(AtA)
 
 
 def trace_tolerance(sc, u0: np.ndarray, tol: float) -> float:

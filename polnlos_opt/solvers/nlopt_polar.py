@@ -60,6 +60,7 @@ import scipy.linalg as sla
 
 from .base import Result, SolverOptions, Tracer
 from .lowrank import TRUNCATION_SHARE, capped_factor, trace_tolerance, truncation_bound
+from .nlopt_common import CODE_NAMES, OPTIMAL_CODES, quadratic_objective
 
 RIDGE = 1e-4  #: ridge weight of the start, scaled units (||A_hat||_2 = 1)
 START_SHRINK = 0.999  #: |phi| of the start at most this (strictly inside the cone surface)
@@ -344,7 +345,6 @@ def solve_polar(problem, options: SolverOptions) -> Result:
 
 def solve_auglag(problem, options: SolverOptions) -> Result:
     """auglag-lbfgs (module docstring)."""
-    from .nlopt_solver import CODE_NAMES, OPTIMAL_CODES, quadratic_objective
 
     _check_extra(options, "auglag-lbfgs")
     t0 = time.perf_counter()

@@ -56,23 +56,15 @@ import nlopt
 import numpy as np
 
 from .base import Result, SolverOptions, Tracer
+from .nlopt_common import (CODE_NAMES, FEASIBILITY_TOL, OPTIMAL_CODES,  # noqa: F401
+                           quadratic_objective)
 from .scipy_solver import scaled_bounds, smooth_pixel_constraints, start_point
 
 NAME = "nlopt"
 ALGORITHMS = {"nlopt-mma": nlopt.LD_MMA, "nlopt-ccsaq": nlopt.LD_CCSAQ}
 BOX_ALGORITHMS = {"lbfgs": nlopt.LD_LBFGS, "mma": None}  #: None: the registry name's algorithm
-FEASIBILITY_TOL = 1e-9  #: scaled (relative to I_max) violation accepted for the kept iterate
 #: NLopt parameters set unless ``options.extra['params']`` overrides them (see module docstring)
 DEFAULT_PARAMS = {"dual_maxeval": 100}
-
-OPTIMAL_CODES = (nlopt.SUCCESS, nlopt.STOPVAL_REACHED, nlopt.FTOL_REACHED, nlopt.XTOL_REACHED)
-CODE_NAMES = {nlopt.SUCCESS: "SUCCESS", nlopt.STOPVAL_REACHED: "STOPVAL_REACHED",
-              nlopt.FTOL_REACHED: "FTOL_REACHED", nlopt.XTOL_REACHED: "XTOL_REACHED",
-              nlopt.MAXEVAL_REACHED: "MAXEVAL_REACHED", nlopt.MAXTIME_REACHED: "MAXTIME_REACHED",
-              nlopt.FAILURE: "FAILURE", nlopt.INVALID_ARGS: "INVALID_ARGS",
-              nlopt.OUT_OF_MEMORY: "OUT_OF_MEMORY", nlopt.ROUNDOFF_LIMITED: "ROUNDOFF_LIMITED",
-              nlopt.FORCED_STOP: "FORCED_STOP"}
-
 
 #: formulation of the ``nlopt`` registry name -> the registry name that runs it here
 CONSTRAINED = {"mma-constrained": "nlopt-mma", "ccsaq-constrained": "nlopt-ccsaq"}
@@ -102,27 +94,6 @@ def supports_named(problem, name: str):
         return False, (f"{name}: total variation is nonsmooth on flat regions, where MMA / CCSAQ "
                        "need a gradient; solve TV problems with admm, clarabel or ipopt")
     return True, ""
-
-
-def quadratic_objective(Q, q, c0: float, constraints, tracer, best: dict, evals: list, *,
-                        max_evals: int | None = None, feasibility_tol: float = FEASIBILITY_TOL):
-    """NLopt's objective f(u) = u^T Q u - 2 q^T u + c0 (scaled units) with its gradient,
-    counting evaluations in ``evals[0]``, tracing, and keeping in ``best`` the lowest f whose
-    point violates ``constraints`` by at most ``feasibility_tol``; past ``max_evals`` it
-    stops NLopt (its maxeval lets LBFGS evaluate once more)."""
-    def objective(u, grad):
-        if max_evals is not None and evals[0] >= max_evals:
-            raise nlopt.ForcedStop()
-        Qu = Q @ u
-        if grad.size:
-            grad[:] = 2.0 * (Qu - q)
-        f = float(u @ Qu - 2.0 * (q @ u) + c0)
-        evals[0] += 1
-        tracer.maybe(evals[0], u)
-        if f < best["f"] and constraints.max_violation(u) <= feasibility_tol:
-            best["f"], best["u"] = f, np.array(u)
-        return f
-    return objective
 
 
 def solve(problem, options: SolverOptions) -> Result:

@@ -1,6 +1,8 @@
 """The solves of a weight rule: one problem reweighted many times, memoised and warm-started.
 
-:class:`WeightSearch` is the ``solve`` callable that
+:class:`WeightSearch` (``search(kind)``, as :meth:`polnlos_opt.problem.spec.ProblemSpec.build`
+and :func:`polnlos_opt.problem.regularisation.settle_weight` take it) is the ``solve``
+callable that
 :func:`polnlos_opt.problem.regularisation.choose_weight` (and the rules of
 :mod:`polnlos_opt.problem.weights`) call once per weight: each weight is solved once (memo by
 its relative value, 6 significant digits), by ``backend`` (default ``admm``, the fastest
@@ -17,9 +19,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..problem.regularisation import (DEFAULT_GRIDS, choose_weight, problem_arguments,
-                                      regulariser)
-from ..problem.weights import reweighted
 from . import run
 from .base import SolverOptions
 
@@ -65,34 +64,4 @@ class WeightSearch:
         return sorted({v[1] for v in self.memo.values()})
 
 
-def regularised_problem(build, name: str, weight, *, lam: float | None = None, grid=None,
-                        time_limit: float = SEARCH_WALL_GUARD, backend: str = "admm",
-                        tol: float = 1e-4, max_iter: int = SEARCH_MAX_ITER):
-    """(problem, RuleOutcome or None): the problem ``build(**kwargs)`` makes with regulariser
-    ``name`` at ``weight`` (a relative number, or a rule name of
-    :data:`~polnlos_opt.problem.regularisation.WEIGHT_RULES` evaluated here by a
-    :class:`WeightSearch` over ``grid``, default the kind's
-    :data:`~polnlos_opt.problem.regularisation.DEFAULT_GRIDS`). ``build`` takes
-    make_problem's keyword arguments lam, tikhonov, tv_weight, tv_components. ``lam`` is the
-    Tikhonov weight beside TV; ``tol``, ``max_iter``, ``time_limit``: each search solve's
-    certified gap, iteration cap and wall-clock guard. The problem's meta records ``regulariser``, ``weight_rule``
-    ("number" or the rule), ``weight_relative`` and ``weight_rule_seconds``."""
-    reg = regulariser(name)
-    if not isinstance(weight, str):
-        p = build(**problem_arguments(name, float(weight), lam=lam))
-        p.meta.update(regulariser=name, weight_rule="number", weight_relative=float(weight),
-                      weight_rule_seconds=0.0)
-        return p, None
-    spec = grid if grid is not None else DEFAULT_GRIDS[reg.kind]
-    hi = spec[1] if isinstance(spec, tuple) else max(spec)
-    base = build(**problem_arguments(name, float(hi), lam=lam))
-    search = WeightSearch(reg.kind, backend=backend, time_limit=time_limit, tol=tol,
-                          max_iter=max_iter)
-    outcome = choose_weight(base, reg.kind, weight, search, spec, statuses=search.statuses)
-    p = reweighted(base, reg.kind, outcome.weight)
-    p.meta.update(regulariser=name, weight_rule=weight, weight_relative=outcome.weight,
-                  weight_rule_seconds=outcome.seconds, weight_rule_curve=outcome.summary())
-    return p, outcome
-
-
-__all__ = ["WeightSearch", "regularised_problem", "SEARCH_MAX_ITER", "SEARCH_WALL_GUARD"]
+__all__ = ["WeightSearch", "SEARCH_MAX_ITER", "SEARCH_WALL_GUARD"]

@@ -30,6 +30,10 @@ LANGEVIN_DIM = 1000
 #: kept draws per chain when the caller gives none (cone-gibbs: tau about 12 iterations on
 #: the tiny scene's linear model, so 3000 draws give > 50 tau and bulk ESS > 400)
 DEFAULT_SAMPLES = {"cone-gibbs": 3000, "exact-hmc": 1000}
+#: the problem a posterior is sampled on, unless told otherwise (``polnlos uq``'s defaults,
+#: :func:`posterior_spec`): Gaussian noise of 1% of the peak s0 only, the
+#: camera off (its likelihood states that sigma exactly), the operator chosen by size
+POSTERIOR_DEFAULTS = {"noise": 0.01, "camera_noise": False, "operator": "auto"}
 
 
 def default_sampler(n_components: int, n: int | None = None, tv: bool = False) -> str:
@@ -40,9 +44,27 @@ def default_sampler(n_components: int, n: int | None = None, tv: bool = False) -
         return "skrock"
     return "cone-gibbs" if n_components > 1 else "exact-hmc"
 
+def posterior_spec(spec=None, **fields):
+    """The problem spec a posterior is sampled on: ``spec``, or a
+    :class:`~polnlos_opt.problem.spec.ProblemSpec` of :data:`POSTERIOR_DEFAULTS` and
+    ``fields``; noise-free data are refused, and a compressed operator without rank options
+    gets :func:`~.langevin_target.posterior_compression` (its rank follows the posterior)."""
+    from ..problem import ProblemError
+    from ..problem.spec import ProblemSpec
+    from .langevin_target import posterior_compression
+
+    spec = ProblemSpec(**{**POSTERIOR_DEFAULTS, **fields}) if spec is None else spec
+    if spec.noise == 0 and not spec.effective_camera_noise:
+        raise ProblemError("noise: uncertainty quantification needs noisy data (noise > 0 "
+                           "or the camera's noise)")
+    if spec.operator != "dense" and not spec.compression:
+        spec = spec.replace(compression=posterior_compression(spec.resolved_scene))
+    return spec
+
+
 #: names loaded from their submodule on first use (keeps ``import polnlos_opt.uq`` cheap)
 _EXPORTS = {"Posterior": "posterior", "TruncatedGaussian": "posterior",
-            "build_posterior": "posterior", "uq_problem": "posterior",
+            "build_posterior": "posterior", "posterior_compression": "langevin_target",
             "Diagnostics": "diagnostics", "ChainSet": "exact_hmc"}
 
 
@@ -105,5 +127,7 @@ def run_uq(post, sampler: str | None = None, *, n_samples: int | None = None,
     raise ValueError(f"sampler: must be one of {SAMPLERS}, got {sampler!r}")
 
 
-__all__ = ["DEFAULT_SAMPLES", "LANGEVIN_DIM", "LANGEVIN_SAMPLERS", "REGION_METHODS", "SAMPLERS", "default_sampler", "Posterior", "TruncatedGaussian", "UQRun", "build_posterior", "run_uq",
-           "uq_problem"]
+__all__ = ["DEFAULT_SAMPLES", "LANGEVIN_DIM", "LANGEVIN_SAMPLERS", "POSTERIOR_DEFAULTS",
+           "REGION_METHODS", "SAMPLERS", "default_sampler", "Posterior", "TruncatedGaussian",
+           "UQRun", "build_posterior",
+           "posterior_compression", "posterior_spec", "run_uq"]

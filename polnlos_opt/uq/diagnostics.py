@@ -106,6 +106,30 @@ def credible_interval(samples: np.ndarray, level: float, lower=None,
     return lo, hi
 
 
+def summaries(flat: np.ndarray, bounds, levels=LEVELS) -> dict:
+    """Mean, std and highest-density interval bounds per unknown of draws ``flat`` (S, n):
+    {"mean", "std", (level, "lower"), (level, "upper")}."""
+    out = {"mean": flat.mean(0), "std": flat.std(0)}
+    for lev in levels:
+        out[(lev, "lower")], out[(lev, "upper")] = credible_interval(flat, lev, *bounds)
+    return out
+
+
+def bias_against(s: dict, ref: dict, level: float = 0.9) -> dict:
+    """A posterior's :func:`summaries` ``s`` against a reference's ``ref``: medians over the
+    unknowns with a positive reference width and std of |mean - mean_ref| / width_ref
+    (``bias_mean``), |std / std_ref - 1| (``bias_std``), |width / width_ref - 1|
+    (``bias_width``) and width / width_ref (``width_ratio_median``), widths of the ``level``
+    intervals."""
+    w = s[(level, "upper")] - s[(level, "lower")]
+    wr, sr = ref[(level, "upper")] - ref[(level, "lower")], ref["std"]
+    ok = (wr > 0) & (sr > 0)
+    return {"bias_mean": float(np.median(np.abs(s["mean"] - ref["mean"])[ok] / wr[ok])),
+            "bias_std": float(np.median(np.abs(s["std"] / sr - 1)[ok])),
+            "bias_width": float(np.median(np.abs(w / wr - 1)[ok])),
+            "width_ratio_median": float(np.median((w / wr)[ok]))}
+
+
 def coverage(samples: np.ndarray, truth: np.ndarray, levels=LEVELS, lower=None,
              upper=None) -> dict:
     """Fraction of parameters whose true value lies in its :func:`credible_interval`."""

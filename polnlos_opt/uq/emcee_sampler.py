@@ -66,9 +66,9 @@ def dimension_advice(dim: int, max_dim: int, n_components: int | None = None) ->
     """Why emcee is refused at ``dim`` and what to use instead (the default sampler of the
     model: cone-gibbs for polarised models, exact-hmc for one unknown per pixel)."""
     if n_components is None:
-        use = "--sampler cone-gibbs (polarised models) or exact-hmc (one unknown per pixel)"
+        use = "--backend cone-gibbs (polarised models) or exact-hmc (one unknown per pixel)"
     else:
-        use = "--sampler " + ("cone-gibbs" if n_components > 1 else "exact-hmc")
+        use = "--backend " + ("cone-gibbs" if n_components > 1 else "exact-hmc")
     return (f"dimension {dim} > {max_dim}: the ensemble stretch move is unreliable here (wrong "
             f"means/variances while traces look converged); use {use}, or model "
             f"no more than the scene needs: the known-angle model (one unknown per pixel), a "

@@ -33,18 +33,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .diagnostics import LEVELS, calibration, credible_interval
+from .diagnostics import LEVELS, calibration, summaries
 
 COARSE_FACTOR = 2.0  #: the second run's MY width is this times the first's
-
-
-def summaries(flat: np.ndarray, bounds, levels=LEVELS) -> dict:
-    """Mean, std and highest-density interval bounds per unknown of draws ``flat`` (S, n):
-    {"mean", "std", (level, "lower"), (level, "upper")}."""
-    out = {"mean": flat.mean(0), "std": flat.std(0)}
-    for lev in levels:
-        out[(lev, "lower")], out[(lev, "upper")] = credible_interval(flat, lev, *bounds)
-    return out
 
 
 def combine(fine: dict, coarse: dict, factor: float, bounds) -> dict:

@@ -7,8 +7,8 @@ Posterior (physical units, x (n,) pixel by pixel; the model of :mod:`.posterior`
     U(x) = ||A x - y||^2 / (2 sigma^2) + x^T diag(prior) x / 2,    beta = tv_weight / (2 sigma^2)
 
 ``prior`` is the Tikhonov precision lam d^2 / sigma^2 plus the weak prior 1 / (w I_max)^2 on
-the components the Tikhonov term leaves free (:func:`prior_precision`). The Gram A^T A enters
-only through its eigendecomposition V diag(s) V^T (V (n, k) orthonormal): computed densely here
+the components the Tikhonov term leaves free (:func:`.posterior.prior_precision`). The Gram
+A^T A enters only through its eigendecomposition V diag(s) V^T (V (n, k) orthonormal): computed densely here
 (eigenvalues below ``GRAM_FLOOR`` x delta, directions the data measure a hundred times more
 weakly than the Stokes set's own scale bounds them, are dropped), or given
 by the caller (a compressed operator's low-rank form), so every product costs O(n k).
@@ -39,7 +39,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..problem import Problem, ProblemError
-from .posterior import WEAK_PRIOR_STD, noise_sigma
+from .posterior import WEAK_PRIOR_STD, noise_sigma, prior_precision
 
 #: eigenvalues s / sigma^2 below GRAM_FLOOR x delta are dropped: directions the data measure
 #: a hundred times more weakly than the set's own scale bounds them (their posterior variance
@@ -61,13 +61,20 @@ def gram_floor_precision(I_max: float, precond_width: float = PRECOND_WIDTH) -> 
     return GRAM_FLOOR / (precond_width * float(I_max)) ** 2
 
 
-def prior_precision(problem: Problem, sigma: float, weak_prior_std: float | None) -> np.ndarray:
-    """The Gaussian prior's diagonal precision (n,): lam d^2 / sigma^2, and 1 / (w I_max)^2
-    where the Tikhonov term leaves a component free (w = ``weak_prior_std``; None: none)."""
-    prec = problem.lam * np.asarray(problem.tikhonov_diag, float) ** 2 / sigma ** 2
-    if weak_prior_std is not None:
-        prec = prec + np.where(prec == 0, 1.0 / (weak_prior_std * problem.I_max) ** 2, 0.0)
-    return prec
+#: a compressed posterior keeps the directions down to this share of the samplers' Gram floor
+#: (in precision; a third of it in singular value): the samplers drop those directions'
+#: precision but keep the data's pull A^T y along them, which a compression stopping at the
+#: floor would lose (measured on tiny: the drift within 0.4% of the dense target's at 0.1,
+#: 1.0% at 1, 0.1% at 0.01)
+COMPRESSION_FLOOR_SHARE = 0.1
+
+
+def posterior_compression(scene) -> dict:
+    """The compressed operator's options when its rank follows the posterior: ``noise_floor``
+    = COMPRESSION_FLOOR_SHARE x the Langevin samplers' Gram floor
+    (:func:`~.langevin_target.gram_floor_precision`) of the scene's I_max (``polnlos uq``'s
+    default; a ProblemSpec's ``compression``)."""
+    return {"noise_floor": COMPRESSION_FLOOR_SHARE * gram_floor_precision(scene.monitor.I_max)}
 
 
 def posterior_sigma(problem: Problem, sigma: float | None) -> tuple[float, str]:
@@ -146,10 +153,6 @@ class LangevinTarget:
         self._VT = self._V32 = self._VT32 = None
 
     # --- metric ------------------------------------------------------------------------------
-    def precondition(self, G: np.ndarray) -> np.ndarray:
-        """M G (rows of G)."""
-        return G / self.delta + ((G @ self.V) * (self.m - 1.0 / self.delta)) @ self.V.T
-
     def sqrt_precondition(self, Z: np.ndarray) -> np.ndarray:
         """M^(1/2) Z: standard normal rows Z become N(0, M) rows (float32 products when
         ``fast``, as the drift's: the noise needs no more)."""

@@ -7,7 +7,7 @@ Posterior (the samplers' own, :mod:`.langevin_target`): pi(x) ∝ exp(-U(x)) 1_K
     U(x) = f_post(x) / (2 sigma^2),   f_post(x) = ||A x - y||^2 + x^T diag(sigma^2 prior) x
                                                   + tv_weight TV(x),
 
-``prior`` = :func:`~.langevin_target.prior_precision` (the Tikhonov precision lam d^2 / sigma^2
+``prior`` = :func:`~.posterior.prior_precision` (the Tikhonov precision lam d^2 / sigma^2
 and the weak prior on the components it leaves free), sigma from
 :func:`~.langevin_target.posterior_sigma`. f_post is the problem's one objective
 (:meth:`Problem.objective`) of :func:`posterior_problem`, the same problem with its Tikhonov
@@ -61,7 +61,8 @@ import scipy.sparse as sp
 from ..problem import Problem, ProblemError
 from ..problem.regularisers import group_norms
 from .diagnostics import LEVELS, calibration
-from .langevin_target import posterior_sigma, prior_precision
+from .langevin_target import posterior_sigma
+from .posterior import prior_precision
 from .posterior import WEAK_PRIOR_STD
 
 METHOD = "map-region"

@@ -35,7 +35,8 @@ is the one rule (whiten, or why not), used by the posterior and by the sampler b
 (:func:`polnlos_opt.backends.run`), so every sampler sees the same likelihood.
 
 sigma comes from, in order: the ``sigma`` argument; ``problem.meta["noise_sigma"]``
-(absolute; :func:`uq_problem` stores it); the relative ``meta["noise"]`` of
+(absolute; the problem's build stores it whenever the data are noisy); the relative
+``meta["noise"]`` of
 :func:`~polnlos_opt.problem.assemble.make_problem` when the scene it names can be loaded and its
 hash matches; otherwise it is estimated from the MAP's residual,
 sigma^2 = ||A x_map - y||^2 / (m - edf), edf = trace(Q^-1 A^T A) (the ridge's effective
@@ -129,18 +130,6 @@ class TruncatedGaussian:
     def sample_unconstrained(self, rng, size: int) -> np.ndarray:
         return self.mean + rng.standard_normal((size, self.n)) @ self.cov_factor.T
 
-    def rejection_sample(self, rng, size: int, max_draws: int = 10_000_000) -> np.ndarray:
-        """Exact reference: draw from N(mean, cov), keep the feasible draws (small n only)."""
-        out, drawn = [], 0
-        batch = 4096
-        while sum(len(o) for o in out) < size:
-            if drawn >= max_draws:
-                raise RuntimeError(f"rejection_sample: acceptance too low ({drawn} draws)")
-            X = self.sample_unconstrained(rng, batch)
-            drawn += batch
-            out.append(X[self.feasible(X, tol=0.0)])
-        return np.concatenate(out)[:size]
-
 
 def constraint_rows(problem: Problem):
     """(F, g, quad_index, quad_weights, interior) for ``problem``'s set, physical units.
@@ -194,15 +183,6 @@ class Posterior:
     @property
     def n(self) -> int:
         return self.problem.n
-
-    @property
-    def unconstrained_mean(self) -> np.ndarray:
-        """Closed-form mean of the untruncated Gaussian (physical units)."""
-        return self.target.mean
-
-    @property
-    def unconstrained_cov(self) -> np.ndarray:
-        return self.target.cov
 
     def log_density(self, X) -> np.ndarray:
         return self.target.log_density(X)
@@ -328,6 +308,25 @@ def map_estimate(problem: Problem) -> np.ndarray:
     return res.x
 
 
+def weak_precision(problem: Problem, weak_prior_std: float | None) -> np.ndarray:
+    """The weak prior's diagonal precision (n,): 1 / (w I_max)^2 where the Tikhonov term
+    leaves a component free (lam d^2 = 0), else 0 (w = ``weak_prior_std``; None: zeros)."""
+    if weak_prior_std is None:
+        return np.zeros(problem.n)
+    if not weak_prior_std > 0:
+        raise ProblemError(f"weak_prior_std: must be > 0 or None, got {weak_prior_std}")
+    free = problem.lam * problem.tikhonov_diag ** 2 == 0
+    return np.where(free, 1.0 / (weak_prior_std * problem.I_max) ** 2, 0.0)
+
+
+def prior_precision(problem: Problem, sigma: float, weak_prior_std: float | None) -> np.ndarray:
+    """The Gaussian prior's diagonal precision (n,): lam d^2 / sigma^2 plus
+    :func:`weak_precision` (one definition for the posterior, the Langevin targets, the MAP
+    region and SBC's prior draws)."""
+    prec = problem.lam * np.asarray(problem.tikhonov_diag, float) ** 2 / sigma ** 2
+    return prec + weak_precision(problem, weak_prior_std)
+
+
 def build_posterior(problem: Problem, sigma: float | None = None, *,
                     weak_prior_std: float | None = WEAK_PRIOR_STD,
                     x_map: np.ndarray | None = None) -> Posterior:
@@ -352,10 +351,7 @@ def build_posterior(problem: Problem, sigma: float | None = None, *,
     pen = problem.lam * problem.tikhonov_diag ** 2
     P = (A.T @ A + np.diag(pen)) / sigma ** 2
     weak = pen == 0
-    if weak_prior_std is not None:
-        if not weak_prior_std > 0:
-            raise ProblemError(f"weak_prior_std: must be > 0 or None, got {weak_prior_std}")
-        P[np.diag_indices_from(P)] += np.where(weak, 1.0 / (weak_prior_std * problem.I_max) ** 2, 0)
+    P[np.diag_indices_from(P)] += weak_precision(problem, weak_prior_std)
     F, g, qi, qw, interior = constraint_rows(problem)
     target = TruncatedGaussian.from_precision(np.zeros(problem.n), P, F, g, qi, qw,
                                               scale=problem.I_max, interior=interior)
@@ -368,41 +364,3 @@ def build_posterior(problem: Problem, sigma: float | None = None, *,
                      weak_prior_std=weak_prior_std, weak_components=int(np.sum(weak)
                                                                          if weak_prior_std else 0),
                      info=info, likelihood=likelihood)
-
-
-#: a compressed posterior keeps the directions down to this share of the samplers' Gram floor
-#: (in precision; a third of it in singular value): the samplers drop those directions'
-#: precision but keep the data's pull A^T y along them, which a compression stopping at the
-#: floor would lose (measured on tiny: the drift within 0.4% of the dense target's at 0.1,
-#: 1.0% at 1, 0.1% at 0.01)
-COMPRESSION_FLOOR_SHARE = 0.1
-
-
-def uq_problem(scene, model: str | None = None, *, image: str = "smiley", noise: float = 0.01,
-               seed: int = 0, lam: float = 1e-4, constraints: str = "exact",
-               data: str = "physics", operator: str = "auto", compression: dict | None = None,
-               **regularisation) -> Problem:
-    """:func:`~polnlos_opt.problem.assemble.make_problem` with Gaussian noise only (std
-    ``noise`` * max s0 of the clean measurement, recorded as ``meta["noise_sigma"]``): the
-    noise model the posterior's likelihood states. ``data="model"`` simulates with the
-    inversion's own LTM (no model mismatch: for calibration checks such as SBC).
-    ``operator`` / ``compression``: make_problem's (default "auto": a compressed LTM above
-    its size threshold, whose low-rank form the Langevin samplers use as it is; by default
-    its rank follows the posterior: ``noise_floor`` = COMPRESSION_FLOOR_SHARE x the Langevin
-    samplers' Gram floor :func:`~.langevin_target.gram_floor_precision`).
-    ``regularisation``: make_problem's ``tikhonov``, ``tv_weight``, ``tv_components``."""
-    unknown = set(regularisation) - {"tikhonov", "tv_weight", "tv_components"}
-    if unknown:
-        raise TypeError(f"uq_problem: unexpected arguments {sorted(unknown)}")
-    from ..problem.assemble import make_problem
-
-    if not noise > 0:
-        raise ProblemError(f"noise: uncertainty quantification needs noise > 0, got {noise}")
-    if compression is None:
-        from .langevin_target import gram_floor_precision
-
-        compression = {"noise_floor": COMPRESSION_FLOOR_SHARE
-                       * gram_floor_precision(scene.monitor.I_max)}
-    return make_problem(scene, model, image=image, noise=noise, seed=seed, lam=lam,
-                        constraints=constraints, camera_noise=False, data=data,
-                        operator=operator, compression=compression, **regularisation)

@@ -17,17 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .posterior import Posterior
-
-
-def prior_precision(post: Posterior) -> np.ndarray:
-    """Diagonal of the prior's precision (n,): lam d^2 / sigma^2, and 1 / (w I_max)^2 where
-    the Tikhonov term leaves a component unpenalised (the weak prior of :mod:`.posterior`)."""
-    p = post.problem
-    prec = p.lam * np.asarray(p.tikhonov_diag, float) ** 2 / post.sigma ** 2
-    if post.weak_prior_std is not None:
-        prec = prec + np.where(prec == 0, 1.0 / (post.weak_prior_std * p.I_max) ** 2, 0.0)
-    return prec
+from .posterior import Posterior, prior_precision
 
 
 def prior_draw(rng: np.random.Generator, post: Posterior) -> np.ndarray:
@@ -37,7 +27,7 @@ def prior_draw(rng: np.random.Generator, post: Posterior) -> np.ndarray:
     probability exp(-x^T diag(prec) x / 2) <= 1)."""
     p = post.problem
     c, L, I = p.n_components, p.n // p.n_components, p.I_max
-    prec = prior_precision(post)
+    prec = prior_precision(p, post.sigma, post.weak_prior_std)
     x = np.empty(p.n)
     lo = np.array([0.0] + [-I] * (c - 1))
     hi = np.array([I] + [I] * (c - 1))
