@@ -164,6 +164,31 @@ def at_grid(scene: forward.Scene, rows: int | None, patches: int | None) -> forw
     return regridded_scene(scene, rows, patches=patches or scene.camera.patches)
 
 
+def finding_parser(description: str, default_lams: list, **quick) -> argparse.ArgumentParser:
+    """The parser of a thesis-finding experiment: --scenes, --lams, --noise, --seeds, admm,
+    a 16 x 16 monitor seen as 24 x 24 patches; ``quick`` the values --quick sets (the tiny
+    glossy-close scene at its own grid, 2 seeds)."""
+    ap = parser(description)
+    ap.add_argument("--scenes", nargs="+", default=["thesis", "glossy-close"])
+    ap.add_argument("--lams", type=float, nargs="+", default=default_lams,
+                    help="relative weights; the oracle on the first configuration, seed 0")
+    ap.add_argument("--noise", type=float, default=1e-3)
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.set_defaults(backend="admm", quick_values={"scenes": ["glossy-close-tiny"], "seeds": 2,
+                                                  "rows": None, "patches": None, **quick})
+    add_grid_args(ap, 16, 24)
+    return ap
+
+
+def parse(ap: argparse.ArgumentParser, argv) -> argparse.Namespace:
+    """``ap``'s arguments, with the values of ``--quick`` applied."""
+    args = ap.parse_args(argv)
+    if args.quick:
+        for k, v in getattr(args, "quick_values", {}).items():
+            setattr(args, k, v)
+    return args
+
+
 def add_grid_args(ap, rows: int | None = None, patches: int | None = None) -> None:
     """--rows / --patches: run a scene at a smaller grid (stated in the output)."""
     ap.add_argument("--rows", type=int, default=rows,

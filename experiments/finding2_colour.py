@@ -25,7 +25,7 @@ import forward
 from forward.images import make_image
 from polnlos_opt.problem import Problem
 
-from common import (add_grid_args, at_grid, markdown_table, parser, save_figure, solve,
+from common import (at_grid, finding_parser, markdown_table, parse, save_figure, solve,
                     write_table, write_text)
 
 
@@ -48,20 +48,10 @@ def channel_problem(template: Problem, scene, ltm, channel_img, noise, seed, lam
 def main(argv=None) -> int:
     from polnlos_opt.problem.spec import ProblemSpec
 
-    ap = parser(__doc__.splitlines()[0])
-    ap.add_argument("--scenes", nargs="+", default=["thesis", "glossy-close"])
+    ap = finding_parser(__doc__.splitlines()[0], [1e-7, 1e-6, 1e-5, 1e-4], images=["coin"],
+                        lams=[1e-5])
     ap.add_argument("--images", nargs="+", default=["coin", "candy", "pumpkin"])
-    ap.add_argument("--noise", type=float, default=1e-3)
-    ap.add_argument("--lams", type=float, nargs="+", default=[1e-7, 1e-6, 1e-5, 1e-4],
-                    help="relative weights; the oracle on the first image's R channel, seed 0")
-    ap.add_argument("--seeds", type=int, default=5)
-    ap.set_defaults(backend="admm")
-    add_grid_args(ap, 16, 24)
-    args = ap.parse_args(argv)
-    if args.quick:
-        args.rows = args.patches = None
-    if args.quick:
-        args.scenes, args.images, args.lams, args.seeds = ["glossy-close-tiny"], ["coin"], [1e-5], 2
+    args = parse(ap, argv)
     out = Path(args.out)
     rows, recon = [], {}
     for sname in args.scenes:

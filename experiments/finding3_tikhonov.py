@@ -23,7 +23,7 @@ import numpy as np
 import forward
 from polnlos_opt.problem.spec import ProblemSpec
 
-from common import (add_grid_args, at_grid, markdown_table, parser, save_figure, solve,
+from common import (at_grid, finding_parser, markdown_table, parse, save_figure, solve,
                     write_table, write_text)
 from finding2_colour import pipeline_model, pipelines
 
@@ -32,19 +32,10 @@ REGULARISER = {"s0": "tikhonov", "identity": "tikhonov-all"}
 
 
 def main(argv=None) -> int:
-    ap = parser(__doc__.splitlines()[0])
-    ap.add_argument("--scenes", nargs="+", default=["thesis", "glossy-close"])
-    ap.add_argument("--lams", type=float, nargs="+", default=[1e-8, 1e-6, 1e-4, 1e-3, 1e-2])
-    ap.add_argument("--noise", type=float, default=1e-3)
+    ap = finding_parser(__doc__.splitlines()[0], [1e-8, 1e-6, 1e-4, 1e-3, 1e-2],
+                        lams=[1e-6, 1e-3])
     ap.add_argument("--image", default="smiley")
-    ap.add_argument("--seeds", type=int, default=5)
-    ap.set_defaults(backend="admm")
-    add_grid_args(ap, 16, 24)
-    args = ap.parse_args(argv)
-    if args.quick:
-        args.rows = args.patches = None
-    if args.quick:
-        args.scenes, args.lams, args.seeds = ["glossy-close-tiny"], [1e-6, 1e-3], 2
+    args = parse(ap, argv)
     out = Path(args.out)
     rows = []
     for sname in args.scenes:

@@ -143,22 +143,15 @@ def test_warm_start_from_the_optimum_is_fast():
     assert abs(p.relative_gap(warm.x, ref.objective)) <= 1e-6
 
 
-@pytest.mark.parametrize("extra,word", [({"factor": "qr"}, "factor"), ({"alpha": 2.5}, "alpha"),
-                                        ({"rho0": -1.0}, "rho0"), ({"bogus": 1}, "bogus"),
-                                        ({"x0": np.zeros(3)}, "x0"),
-                                        ({"tv_factor": "qr"}, "tv_factor")])
-def test_bad_admm_options_are_reported(extra, word):
+@pytest.mark.parametrize("backend,extra,word", [
+    ("admm", {"factor": "qr"}, "factor"), ("admm", {"alpha": 2.5}, "alpha"),
+    ("admm", {"rho0": -1.0}, "rho0"), ("admm", {"bogus": 1}, "bogus"),
+    ("admm", {"x0": np.zeros(3)}, "x0"), ("admm", {"tv_factor": "qr"}, "tv_factor"),
+    ("admm-thesis", {"mu0": 0.0}, "mu0"), ("admm-thesis", {"beta": 0.5}, "beta"),
+    ("admm-thesis", {"dual_update": "up"}, "dual_update")])
+def test_bad_admm_options_are_reported(backend, extra, word):
     p, _ = tiny_problem("linear", "exact")
-    res = run(p, "admm", SolverOptions(extra=extra))
-    assert res.status == "failed"
-    assert word in res.message
-
-
-@pytest.mark.parametrize("extra,word", [({"mu0": 0.0}, "mu0"), ({"beta": 0.5}, "beta"),
-                                        ({"dual_update": "up"}, "dual_update")])
-def test_bad_admm_thesis_options_are_reported(extra, word):
-    p, _ = tiny_problem("linear", "exact")
-    res = run(p, "admm-thesis", SolverOptions(extra=extra))
+    res = run(p, backend, SolverOptions(extra=extra))
     assert res.status == "failed"
     assert word in res.message
 

@@ -7,7 +7,6 @@ status 2.
 
 from __future__ import annotations
 
-import textwrap
 
 import argparse
 import dataclasses
@@ -159,14 +158,14 @@ def cmd_report(args) -> int:
 def add_parsers(subparsers) -> None:
     """Register ``bench`` and ``report`` on an argparse subparsers object."""
     from ..bench.spec import builtin_benchmarks
-    from .common import COUNT, AliasAction
+    from .common import COUNT, AliasAction, command
 
-    s = subparsers.add_parser("bench", help="run a benchmark sweep (resumable) and write its report",
-                              description=textwrap.fill(
-                                  "Run every (problem, backend) of a benchmark in its own worker "
-                                  "process with a hard time limit, check every answer against a "
-                                  "certified reference, write the report; rerunning resumes.", 90),
-                              epilog=BENCH_EPILOG)
+    s = command(subparsers, "bench",
+                "run a benchmark sweep (resumable) and write its report",
+                "Run every (problem, backend) of a benchmark in its own worker process with a "
+                "hard time limit, check every answer against a certified reference, write the "
+                "report; rerunning resumes.",
+                BENCH_EPILOG)
     s.add_argument("benchmark", nargs="?", default="default", metavar="NAME|FILE.toml",
                    help=f"built-in benchmark ({', '.join(builtin_benchmarks())}) or a TOML file "
                         f"(default: default)")
@@ -213,12 +212,11 @@ def add_parsers(subparsers) -> None:
                         "with --list the scenarios and backends")
     s.set_defaults(func=cmd_bench, json_stdout=True)
 
-    s = subparsers.add_parser("report", help="write report.md, report.html and charts of a "
-                                             "benchmark output folder",
-                              description=textwrap.fill(
-                                  "Write report.md, report.html and figures/ of a benchmark output "
-                                  "folder (bench writes them itself at the end of a sweep).", 90),
-                              epilog="example:\n  polnlos report results/bench-default/")
+    s = command(subparsers, "report",
+                "write report.md, report.html and charts of a benchmark output folder",
+                "Write report.md, report.html and figures/ of a benchmark output folder (bench "
+                "writes them itself at the end of a sweep).",
+                "example:\n  polnlos report results/bench-default/")
     s.add_argument("dir", metavar="DIR", help="benchmark output folder (holding results.csv)")
     s.add_argument("--json", action="store_true",
                    help="one line of JSON on stdout: the files written")

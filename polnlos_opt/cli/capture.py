@@ -15,7 +15,7 @@ from __future__ import annotations
 from forward.images import IMAGE_NAMES
 
 from .jsonio import print_json
-from .common import SEED, CLIError, number, writable_dir
+from .common import SEED, CLIError, command, number, writable_dir
 
 #: relative Tikhonov weight of the suggested reconstruct command (tests/test_synth_capture.py)
 DEFAULT_LAM = 1e-8
@@ -53,12 +53,12 @@ def cmd_synth_capture(args) -> int:
 
 def add_parsers(subparsers) -> None:
     """Register ``synth-capture`` on an argparse ``add_subparsers()`` object."""
-    s = subparsers.add_parser(
-        "synth-capture", help="write a synthetic capture folder to try calibrate and reconstruct",
-        description="Write a synthetic capture folder, rendered from the forward model with "
-                    "the scene's camera noise,\nso that 'polnlos calibrate' and 'polnlos "
-                    "reconstruct' can be tried end to end from files.",
-        epilog=EPILOG)
+    s = command(subparsers, "synth-capture",
+                "write a synthetic capture folder to try calibrate and reconstruct",
+                "Write a synthetic capture folder, rendered from the forward model with the "
+                "scene's camera noise, so that 'polnlos calibrate' and 'polnlos reconstruct' can "
+                "be tried end to end from files.",
+                EPILOG)
     s.add_argument("--out", required=True, metavar="DIR",
                    help="folder to write (created; it must be empty unless --force)")
     s.add_argument("--scene", default="tiny", metavar="NAME|FILE.toml",

@@ -9,6 +9,7 @@ import argparse
 import math
 import os
 import sys
+import textwrap
 from pathlib import Path
 
 
@@ -131,3 +132,10 @@ def output_of(args) -> str:
     if args.output is None:
         raise CLIError("--output: required (the file to write)")
     return args.output
+
+
+def command(subparsers, name: str, summary: str, description: str, epilog: str):
+    """A command's parser: ``summary`` in ``polnlos --help``, ``description`` filled to 90
+    columns, ``epilog`` (its examples) kept as written."""
+    return subparsers.add_parser(name, help=summary, description=textwrap.fill(description, 90),
+                                 epilog=epilog)

@@ -10,7 +10,6 @@ the record's status saying why); anything a library prints goes to stderr
 
 from __future__ import annotations
 
-import textwrap
 
 import argparse
 import os
@@ -22,7 +21,7 @@ import numpy as np
 import forward
 
 from .. import __version__
-from .common import NONNEG, CLIError, Parser, add_output_arg, output_of, writable_file
+from .common import NONNEG, CLIError, Parser, add_output_arg, command, output_of, writable_file
 from .jsonio import library_output_to_stderr, print_json
 from .output import print_rule, rule_fields, write_rule
 from .problem_args import add_problem_args, add_scene_args, problem_of_args, spec_of_args
@@ -144,17 +143,18 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND",
                            parser_class=Parser)
 
-    s = sub.add_parser("scenes", help="list the built-in scenes",
-                       description="List the built-in scenes (forward/scenes/*.toml) with their "
-                                   "descriptions.",
-                       epilog="example:\n  polnlos scenes --json")
+    s = command(sub, "scenes",
+                "list the built-in scenes",
+                "List the built-in scenes (forward/scenes/*.toml) with their descriptions.",
+                "example:\n  polnlos scenes --json")
     s.add_argument("--json", action="store_true", help="a JSON list of {name, description}")
     s.set_defaults(func=cmd_scenes, json_stdout=True)
 
-    s = sub.add_parser("ltm", help="build a scene's LTM and print its structure report",
-                       description="Build a scene's light-transport matrix and print its "
-                                   "structure and conditioning report.",
-                       epilog=LTM_EPILOG)
+    s = command(sub, "ltm",
+                "build a scene's LTM and print its structure report",
+                "Build a scene's light-transport matrix and print its structure and conditioning "
+                "report.",
+                LTM_EPILOG)
     add_scene_args(s, "ltm")
     s.add_argument("--zero-tol", type=NONNEG, default=1e-12,
                    help="entries with |a| <= zero_tol * max|A| count as zero (sparsity), >= 0")
@@ -169,12 +169,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="one line of JSON on stdout")
     s.set_defaults(func=cmd_ltm, json_stdout=True)
 
-    s = sub.add_parser("export-problem", help="write a scene's reconstruction problem to a file "
-                                              "(.npz or .mat)",
-                       description=textwrap.fill(
-                           "Build a scene's reconstruction problem (honest simulated data, see "
-                           "README) and write it as a problem file for any tool.", 90),
-                       epilog=EXPORT_EPILOG)
+    s = command(sub, "export-problem",
+                "write a scene's reconstruction problem to a file (.npz or .mat)",
+                "Build a scene's reconstruction problem (honest simulated data, see README) and "
+                "write it as a problem file for any tool.",
+                EXPORT_EPILOG)
     add_problem_args(s, "export-problem")
     s.add_argument("--problem", default=None, metavar="FILE",
                    help="re-export an existing problem file (.npz/.mat) instead of building "

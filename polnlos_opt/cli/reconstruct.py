@@ -14,12 +14,11 @@ line of strict JSON (:func:`polnlos_opt.cli.jsonio.print_json`).
 from __future__ import annotations
 
 import sys
-import textwrap
 from pathlib import Path
 
 from ..backends import BACKENDS
-from .common import (COUNT, POSITIVE, SECONDS, CLIError, add_output_arg, number, output_of,
-                     writable_dir, writable_file)
+from .common import (COUNT, POSITIVE, SECONDS, CLIError, add_output_arg, command, number,
+                     output_of, writable_dir, writable_file)
 from .jsonio import print_json
 from .output import print_rule, write_rule
 from .problem_args import add_regulariser_args, add_scene_args, regulariser_of_args
@@ -136,14 +135,12 @@ def cmd_reconstruct(args) -> int:
 def add_parsers(subparsers) -> None:
     """Register ``calibrate`` and ``reconstruct`` on an argparse subparsers object (no
     OpenCV or solver library is imported here: ``polnlos --help`` stays light)."""
-    s = subparsers.add_parser(
-        "calibrate", help="camera intrinsics and wall pose from ChArUco photographs",
-        description=textwrap.fill(
-                    "Calibrate the camera from photographs of a ChArUco board: intrinsics and "
-                    "lens distortion from views at varied poses, the wall pose from one view "
-                    "of the board flat on the wall; writes a calibration JSON file for "
-                    "'polnlos reconstruct'.", 90),
-        epilog=CALIBRATE_EPILOG)
+    s = command(subparsers, "calibrate",
+                "camera intrinsics and wall pose from ChArUco photographs",
+                "Calibrate the camera from photographs of a ChArUco board: intrinsics and lens "
+                "distortion from views at varied poses, the wall pose from one view of the board "
+                "flat on the wall; writes a calibration JSON file for 'polnlos reconstruct'.",
+                CALIBRATE_EPILOG)
     s.add_argument("--views", nargs="+", required=True, metavar="IMAGE",
                    help="photographs of the board at varied poses (8-bit or 16-bit PNG/TIFF; at "
                         "least 3 in which the board is found), for the intrinsics")
@@ -183,16 +180,13 @@ def add_parsers(subparsers) -> None:
                         "camera position, intrinsics")
     s.set_defaults(func=cmd_calibrate, json_stdout=True)
 
-    s = subparsers.add_parser(
-        "reconstruct", help="reconstruct the hidden image from four polariser photographs of "
-                            "the wall",
-        description=textwrap.fill(
-                    "Reconstruct the hidden monitor image from four photographs of the wall "
-                    "through a linear polariser: the images are linearised, the saturated "
-                    "pixels masked, sampled on the scene's wall patches with the calibration, "
-                    "scaled to radiance and inverted with a solver backend under the Stokes "
-                    "constraints.", 90),
-        epilog=RECONSTRUCT_EPILOG)
+    s = command(subparsers, "reconstruct",
+                "reconstruct the hidden image from four polariser photographs of the wall",
+                "Reconstruct the hidden monitor image from four photographs of the wall through "
+                "a linear polariser: the images are linearised, the saturated pixels masked, "
+                "sampled on the scene's wall patches with the calibration, scaled to radiance "
+                "and inverted with a solver backend under the Stokes constraints.",
+                RECONSTRUCT_EPILOG)
     add_scene_args(s, "reconstruct", image=False, required=True)
     s.add_argument("--calibration", required=True, metavar="FILE.json",
                    help="calibration file written by 'polnlos calibrate'")

@@ -3,14 +3,13 @@
 
 from __future__ import annotations
 
-import textwrap
 
 from pathlib import Path
 
 import numpy as np
 
 from ..backends import BACKENDS
-from .common import COUNT, SECONDS, number, writable_dir
+from .common import COUNT, SECONDS, command, number, writable_dir
 from .jsonio import print_json
 from .output import compression_summary, print_rule, rule_fields, write_rule
 from .problem_args import add_problem_args, problem_of_args, spec_of_args
@@ -260,12 +259,12 @@ examples:
 
 def add_parser(sub) -> None:
     """The ``solve`` command."""
-    s = sub.add_parser("solve", help="solve a scene's problem (or a problem file) with a backend "
-                                     "and verify the answer independently",
-                       description=textwrap.fill(
-                           "Solve one problem (default: the tiny scene with 1% noise, seconds) "
-                           "and check the answer independently.", 90),
-                       epilog=SOLVE_EPILOG + "\n" + SOLVE_EXAMPLES)
+    s = command(sub, "solve",
+                "solve a scene's problem (or a problem file) with a backend and verify the "
+                "answer independently",
+                "Solve one problem (default: the tiny scene with 1% noise, seconds) and check "
+                "the answer independently.",
+                SOLVE_EPILOG + "\n" + SOLVE_EXAMPLES)
     add_problem_args(s, "solve")
     s.add_argument("--problem", default=None, metavar="FILE",
                    help="solve a problem file (.npz/.mat) instead of building one from --scene")

@@ -38,12 +38,11 @@ prints it as one ``error:`` line, status 2).
 
 from __future__ import annotations
 
-import textwrap
 
 import numpy as np
 
 from ..uq import DEFAULT_SAMPLES, LANGEVIN_SAMPLERS, REGION_METHODS, SAMPLERS
-from .common import COUNT, POSITIVE, SECONDS, AliasAction, number, writable_dir
+from .common import COUNT, POSITIVE, SECONDS, AliasAction, command, number, writable_dir
 from .jsonio import print_json
 from .output import print_rule, rule_fields, write_rule
 from .problem_args import add_data_args, add_regulariser_args, add_scene_args, spec_of_args
@@ -65,14 +64,14 @@ KEYS = CONVERGENCE_KEYS + ("converged", "coverage_90", "calibrated")
 
 def add_parsers(subparsers) -> None:
     """Register the ``uq`` command on an argparse ``add_subparsers()`` object."""
-    s = subparsers.add_parser(
-        "uq", help="posterior sampling and calibrated credible intervals",
-        description=textwrap.fill(
-            "Sample a scene's reconstruction posterior (truncated Gaussian: the Tikhonov prior, "
-            "the camera's noise, the Stokes cone) and answer two separate questions: did the "
-            "sampler converge (R-hat, bulk and tail ESS, chain length in autocorrelation times), "
-            "and do its credible intervals contain the truth (coverage against nominal).", 90),
-        epilog=UQ_EPILOG)
+    s = command(subparsers, "uq",
+                "posterior sampling and calibrated credible intervals",
+                "Sample a scene's reconstruction posterior (truncated Gaussian: the Tikhonov "
+                "prior, the camera's noise, the Stokes cone) and answer two separate questions: "
+                "did the sampler converge (R-hat, bulk and tail ESS, chain length in "
+                "autocorrelation times), and do its credible intervals contain the truth "
+                "(coverage against nominal).",
+                UQ_EPILOG)
     add_scene_args(s, "uq")
     methods = SAMPLERS + REGION_METHODS
     s.add_argument("--backend", choices=methods, default=None, metavar="SAMPLER",
