@@ -273,7 +273,9 @@ def problem_of_args(args, command: str, spec=None):
             raise CLIError(f"{refused[0]}: a problem file defines its scene, data, operator and "
                            f"regulariser; give --scene instead (or only --weight NUMBER to "
                            f"reweight the file's regulariser)")
-        return reweighted_file(load_problem(args.problem), getattr(args, "weight", None))
+        p = load_problem(args.problem)
+        p.meta.pop("weight_rule_curve", None)  # no rule runs now: the file's weight is given
+        return reweighted_file(p, getattr(args, "weight", None))
     spec = spec_of_args(args, command) if spec is None else spec
     return spec.build(search=partial(WeightSearch, time_limit=getattr(args, "time_limit", None)
                                      or SEARCH_WALL_GUARD))
