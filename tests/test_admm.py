@@ -14,7 +14,7 @@ import pytest
 import scipy.sparse as sp
 
 import forward
-from polnlos_opt.problem.constraints import ThesisConstraints, make_constraints
+from polnlos_opt.problem.constraints import ThesisConstraints, make_constraints, project_thesis_set
 from polnlos_opt.problem.assemble import make_problem
 from polnlos_opt.solvers import SolverOptions, run
 from polnlos_opt.solvers import admm, admm_tv
@@ -164,7 +164,7 @@ def test_thesis_projection_is_exact(c):
     rho = 0.6
     K = ThesisConstraints(c, 1.0, rho)
     pts = rng.normal(0.0, 1.0, (400, c)) + np.r_[0.5, np.zeros(c - 1)]
-    P = admm.project_thesis_set(pts.ravel(), c, rho, 1.0).reshape(-1, c)
+    P = project_thesis_set(pts.ravel(), c, rho, 1.0).reshape(-1, c)
     assert K.max_violation(P.ravel()) <= 1e-14
     feasible = K.clip(rng.normal(0.0, 1.0, (300, c)).ravel() + np.tile(np.r_[0.5, np.zeros(c - 1)],
                                                                      300)).reshape(-1, c)
@@ -175,7 +175,7 @@ def test_thesis_projection_is_exact(c):
     d_dyk = np.linalg.norm(dyk - pts, axis=1)
     assert np.all(d_ours <= d_dyk + 1e-12)
     inside = K.clip(pts.ravel())
-    np.testing.assert_allclose(admm.project_thesis_set(inside, c, rho, 1.0), inside, atol=1e-15)
+    np.testing.assert_allclose(project_thesis_set(inside, c, rho, 1.0), inside, atol=1e-15)
 
 
 @pytest.mark.parametrize("name,c", [("exact", 1), ("exact", 3), ("exact", 4), ("thesis", 3),
