@@ -60,6 +60,8 @@ def test_cone_projection_known_formula():
         np.testing.assert_allclose(cone.project(np.concatenate([[t], s])), expected, atol=1e-12)
 
 
+@pytest.mark.parametrize("cls", [StokesCone, ThesisConstraints])
+@pytest.mark.parametrize("c", [1, 3, 4])
 def test_projection_idempotent_nonexpansive_feasible(cls, c):
     K = cls(c, I_max=2.0, rho_max=0.6)
     x = RNG.normal(0, 2, size=40 * c)

@@ -7,11 +7,11 @@ Posterior (physical units, x (n,) pixel by pixel; the model of :mod:`.posterior`
     U(x) = ||A x - y||^2 / (2 sigma^2) + x^T diag(prior) x / 2,    beta = tv_weight / (2 sigma^2)
 
 ``prior`` is the Tikhonov precision lam d^2 / sigma^2 plus the weak prior 1 / (w I_max)^2 on
-the components the Tikhonov term leaves free (:func:`.posterior.prior_precision`). The Gram
-A^T A enters only through its eigendecomposition V diag(s) V^T (V (n, k) orthonormal): computed densely here
-(eigenvalues below ``GRAM_FLOOR`` x delta, directions the data measure a hundred times more
-weakly than the Stokes set's own scale bounds them, are dropped), or given
-by the caller (a compressed operator's low-rank form), so every product costs O(n k).
+the components the Tikhonov term leaves free (:func:`.posterior.prior_precision`). The Gram A^T
+A enters only through its eigendecomposition V diag(s) V^T (V (n, k) orthonormal): computed
+densely here (eigenvalues below ``GRAM_FLOOR`` x delta, directions the data measure a hundred
+times more weakly than the Stokes set's own scale bounds them, are dropped), or given by the
+caller (a compressed operator's low-rank form), so every product costs O(n k).
 
 Samplers target the Moreau-Yosida (MY) regularised posterior (Durmus, Moulines & Pereyra 2018)
 
