@@ -47,10 +47,6 @@ import forward
 
 from .core import Problem, ProblemError
 
-#: the physics data path's part of every benchmark problem key (make_problem's defaults)
-DATA_ID = "physics/subdivide=2"
-
-
 def content_key(obj) -> str:
     """16 hex digits of the SHA-256 of ``obj`` as sorted JSON (problem, LTM and run keys)."""
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
@@ -234,7 +230,8 @@ class ProblemSpec:
         return TV_LAM if self.lam is None else float(self.lam)
 
     def data_id(self) -> str:
-        """The data path's part of the key (:data:`DATA_ID` for the default physics data)."""
+        """The data path's part of the key ("physics/subdivide=2" for the default physics data,
+        as the benchmark has always keyed it)."""
         sub = self.subdivide
         sub_text = "x".join(map(str, sub)) if isinstance(sub, (tuple, list)) else str(sub)
         if self.data == "mitsuba":
@@ -331,4 +328,4 @@ def _number(v) -> bool:
     return isinstance(v, numbers.Real) and not isinstance(v, bool)
 
 
-__all__ = ["DATA_ID", "ProblemSpec", "content_key", "resolve_scene"]
+__all__ = ["ProblemSpec", "content_key", "resolve_scene"]
