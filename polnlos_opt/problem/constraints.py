@@ -19,6 +19,7 @@ For c = 1 (intensity, known-angle) both sets are the box 0 <= s0 <= I_max.
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 
 #: pixels from which the projection runs the numba kernel (:mod:`._cone_kernel`); below,
 #: the numpy closed form (no compilation or import cost for small problems)
@@ -226,3 +227,56 @@ def make_constraints(name: str, n_components: int, I_max: float, rho_max: float)
     if name not in CONSTRAINT_SETS:
         raise ValueError(f"constraints: must be one of {sorted(CONSTRAINT_SETS)}, got {name!r}")
     return CONSTRAINT_SETS[name](n_components, I_max, rho_max)
+
+
+def support_function(constraints: ConstraintSet, v) -> float:
+    """sigma_K(v) = max over u in K of v^T u (closed form per pixel; units of v times x)."""
+    c, rho, t_max = constraints.c, constraints.rho, constraints.I_max
+    V = np.asarray(v).reshape(-1, c)
+    if c == 1:
+        lead = V[:, 0]
+    elif constraints.name == "exact":
+        lead = V[:, 0] + rho * np.linalg.norm(V[:, 1:], axis=1)
+    else:  # max of g.s over |s1| <= rho, |s| <= 1
+        g1 = np.abs(V[:, 1])
+        g_all = np.linalg.norm(V[:, 1:], axis=1)
+        g_rest = np.linalg.norm(V[:, 2:], axis=1)
+        lead = V[:, 0] + np.where(g1 <= rho * g_all, g_all,
+                                  rho * g1 + np.sqrt(1 - rho * rho) * g_rest)
+    return float(t_max * np.sum(np.maximum(lead, 0.0)))
+
+
+def conic_constraints(n_components: int, n_pixels: int, rho: float, constraints: str):
+    """(C, h, cones) with C u + s = h, s in cones (Clarabel cone objects), describing the
+    scaled constraint set (I_max = 1): the s0 box (nonnegative rows), for the thesis set
+    |s1| <= rho s0 (two nonnegative rows), and per pixel (rho s0, s) (exact) or (s0, s)
+    (thesis) in a second-order cone. Column order: x's."""
+    import clarabel
+
+    c, L = n_components, n_pixels
+    n = c * L
+    s0 = np.arange(L) * c
+    rows, cols, vals, h = [], [], [], []
+    r = 0
+    rows += list(range(r, r + L)); cols += list(s0); vals += [-1.0] * L; h += [0.0] * L; r += L
+    rows += list(range(r, r + L)); cols += list(s0); vals += [1.0] * L; h += [1.0] * L; r += L
+    cones = [clarabel.NonnegativeConeT(2 * L)]
+    if c > 1 and constraints == "thesis":
+        for sign in (1.0, -1.0):
+            rows += list(range(r, r + L)) * 2
+            cols += list(s0 + 1) + list(s0)
+            vals += [sign] * L + [-rho] * L
+            h += [0.0] * L
+            r += L
+        cones = [clarabel.NonnegativeConeT(4 * L)]
+    if c > 1:
+        lead = 1.0 if constraints == "thesis" else rho
+        for l in range(L):
+            rows += list(range(r, r + c))
+            cols += list(range(l * c, l * c + c))
+            vals += [-lead] + [-1.0] * (c - 1)
+            h += [0.0] * c
+            r += c
+        cones += [clarabel.SecondOrderConeT(c)] * L
+    C = sp.csc_matrix((vals, (rows, cols)), shape=(r, n))
+    return C, np.asarray(h, float), cones

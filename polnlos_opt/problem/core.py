@@ -4,28 +4,24 @@
               subject to x in K
 
 ``ls_offset`` (>= 0, default 0) is a known constant of the least-squares term: a compressed
-problem (:func:`polnlos_opt.problem.assemble.make_problem` with ``operator="compressed"``)
-stores A = S_k V_k^T (k x n) and y = U_k^T y_full of the compressed LTM
-U_k S_k V_k^T (:mod:`forward.compress`), and ls_offset = ||y_full||^2 - ||U_k^T y_full||^2,
-so that ||A x - y||^2 + ls_offset = ||U_k S_k V_k^T x - y_full||^2 exactly: the same
-objective value as the full problem with the compressed LTM, y^T y of the full data in every
-gap normalisation (:attr:`Problem.yty`). Its truncation bound is ``meta["compression"]``.
+problem (``operator="compressed"``) stores A = S_k V_k^T (k x n) and y = U_k^T y_full of the
+compressed LTM U_k S_k V_k^T (:mod:`forward.compress`), and ls_offset = ||y_full||^2 -
+||U_k^T y_full||^2, so that ||A x - y||^2 + ls_offset = ||U_k S_k V_k^T x - y_full||^2
+exactly, y^T y of the full data in every gap normalisation (:attr:`Problem.yty`); its
+truncation bound is ``meta["compression"]``.
 
-K is a per-pixel :mod:`polnlos_opt.constraints` set. TV(x) = sum over the ``tv_components``
-(default s0) and pixels of ||(D x_k)_p||_2, isotropic total variation with forward differences
-on the ``image_shape`` grid (:mod:`.regularisers`); ``tv_weight`` = 0 (default) is the plain
-Tikhonov problem. Everything is stated in the units the
-problem is stored in ("physical" units). Backends solve the scaled twin
+K is a per-pixel :mod:`.constraints` set. TV(x) = sum over the ``tv_components`` (default s0)
+and pixels of ||(D x_k)_p||_2, isotropic total variation with forward differences on the
+``image_shape`` grid (:mod:`.regularisers`); ``tv_weight`` = 0 (default) is the plain Tikhonov
+problem. Everything is in the units the problem is stored in. Backends solve the scaled twin
 (:attr:`Problem.scaled`), x = I_max u, A_hat = A I_max / alpha, y_hat = y / alpha with
 alpha = ||A||_2 I_max, so u lies in [0, 1]-sized sets, ||A_hat||_2 = 1 and
 f(x) = alpha^2 f_hat(u) with lam_hat = lam / ||A||_2^2 and tv_hat = tv_weight / (||A||_2^2 I_max).
 
-Independent checks (used by the harness, never trusting a backend's own claim):
-``objective``, ``gradient``, ``violations`` / ``max_violation`` (relative: divided by I_max),
-``optimality`` (projected-gradient step in scaled units, 0 exactly at an optimum; for TV
-problems, where f has no gradient on flat regions, the certified relative duality gap of
-:meth:`Problem.certified_gap` instead), ``relative_gap`` and image metrics ``relative_error``
-and ``psnr``.
+Independent checks (never trusting a backend's own claim): ``objective``, ``gradient``,
+``violations`` / ``max_violation`` (relative to I_max), ``optimality`` (projected-gradient
+step in scaled units, 0 exactly at an optimum; for TV problems the certified relative gap of
+:meth:`Problem.certified_gap`), ``relative_gap``, ``relative_error`` and ``psnr``.
 
 The certificate (any problem; scaled units, g the smooth part, G = grad g(u), p the TV dual
 with ||p_g|| <= tv_hat per group, op the stacked gradient): for u in K
@@ -36,7 +32,7 @@ and f(u) - L(u, p) = [sigma_K(v) - v^T u] + [tv_hat TV(u) - p^T op u] with v = -
 both brackets >= 0 (:func:`dual_gap`). It is 0 exactly at an optimum with its optimal p.
 ``certified_gap`` chooses the p with the smallest bound by a sparse conic program (Clarabel,
 no dense matrix: min h^T lam s.t. C^T lam + op^T p = -G, lam in K*, ||p_g|| <= tv_hat, the
-conic dual of sigma_K written with :func:`conic_constraints`).
+conic dual of sigma_K written with :func:`.constraints.conic_constraints`).
 """
 
 from __future__ import annotations
@@ -50,7 +46,7 @@ import scipy.sparse.linalg as spla
 
 from forward.threads import factorisation_threads
 
-from .constraints import ConstraintSet, make_constraints
+from .constraints import ConstraintSet, conic_constraints, make_constraints, support_function
 from .regularisers import (group_norms, parse_components, project_groups, total_variation,
                            tv_operator, tv_subgradient)
 from .verdict import GAP_FLOOR, relative_gap_value
@@ -436,23 +432,6 @@ def spectral_norm(A) -> float:
         return float(spla.svds(A, k=1, v0=v0, tol=1e-12, return_singular_vectors=False)[0])
 
 
-def support_function(constraints: ConstraintSet, v) -> float:
-    """sigma_K(v) = max over u in K of v^T u (closed form per pixel; units of v times x)."""
-    c, rho, t_max = constraints.c, constraints.rho, constraints.I_max
-    V = np.asarray(v).reshape(-1, c)
-    if c == 1:
-        lead = V[:, 0]
-    elif constraints.name == "exact":
-        lead = V[:, 0] + rho * np.linalg.norm(V[:, 1:], axis=1)
-    else:  # max of g.s over |s1| <= rho, |s| <= 1
-        g1 = np.abs(V[:, 1])
-        g_all = np.linalg.norm(V[:, 1:], axis=1)
-        g_rest = np.linalg.norm(V[:, 2:], axis=1)
-        lead = V[:, 0] + np.where(g1 <= rho * g_all, g_all,
-                                  rho * g1 + np.sqrt(1 - rho * rho) * g_rest)
-    return float(t_max * np.sum(np.maximum(lead, 0.0)))
-
-
 def dual_gap(sc: ScaledProblem, u: np.ndarray, p: np.ndarray | None) -> tuple[float, float]:
     """(f_hat(u) - L(u, p), f_hat(u)) in scaled units, as the sum of the two nonnegative
     brackets of the module docstring (no cancellation). ``p`` (2 P k,) is the TV dual,
@@ -469,42 +448,6 @@ def dual_gap(sc: ScaledProblem, u: np.ndarray, p: np.ndarray | None) -> tuple[fl
         v = v - np.asarray(sc.tv_op.T @ p).ravel()
         tv_bracket = max(sc.tv_weight * tv_val - float(p @ Du), 0.0)
     return support_function(sc.constraints, v) - float(v @ u) + tv_bracket, f
-
-
-def conic_constraints(n_components: int, n_pixels: int, rho: float, constraints: str):
-    """(C, h, cones) with C u + s = h, s in cones (Clarabel cone objects), describing the
-    scaled constraint set (I_max = 1): the s0 box (nonnegative rows), for the thesis set
-    |s1| <= rho s0 (two nonnegative rows), and per pixel (rho s0, s) (exact) or (s0, s)
-    (thesis) in a second-order cone. Column order: x's."""
-    import clarabel
-
-    c, L = n_components, n_pixels
-    n = c * L
-    s0 = np.arange(L) * c
-    rows, cols, vals, h = [], [], [], []
-    r = 0
-    rows += list(range(r, r + L)); cols += list(s0); vals += [-1.0] * L; h += [0.0] * L; r += L
-    rows += list(range(r, r + L)); cols += list(s0); vals += [1.0] * L; h += [1.0] * L; r += L
-    cones = [clarabel.NonnegativeConeT(2 * L)]
-    if c > 1 and constraints == "thesis":
-        for sign in (1.0, -1.0):
-            rows += list(range(r, r + L)) * 2
-            cols += list(s0 + 1) + list(s0)
-            vals += [sign] * L + [-rho] * L
-            h += [0.0] * L
-            r += L
-        cones = [clarabel.NonnegativeConeT(4 * L)]
-    if c > 1:
-        lead = 1.0 if constraints == "thesis" else rho
-        for l in range(L):
-            rows += list(range(r, r + c))
-            cols += list(range(l * c, l * c + c))
-            vals += [-lead] + [-1.0] * (c - 1)
-            h += [0.0] * c
-            r += c
-        cones += [clarabel.SecondOrderConeT(c)] * L
-    C = sp.csc_matrix((vals, (rows, cols)), shape=(r, n))
-    return C, np.asarray(h, float), cones
 
 
 def best_tv_dual(sc: ScaledProblem, u: np.ndarray, tol: float = 1e-12) -> np.ndarray | None:

@@ -93,7 +93,7 @@ import time
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from ..problem.core import support_function
+from ..problem.constraints import support_function
 from ..problem.verdict import GAP_FLOOR
 from .admm_parts import NAME, Anderson, projector, start_point
 from .admm_linalg import (FACTORS, CholeskySolver, DataFactorSolver, SpectralSolver,  # noqa: F401

@@ -25,7 +25,7 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-from ..problem import core
+from ..problem import constraints, core
 from .base import Result, SolverOptions, trace_point
 
 NAME = "clarabel"
@@ -42,8 +42,8 @@ def supports(problem):
 
 def conic_constraints(problem):
     """(G, h, cones) with G u + s = h, s in cones, for the problem's constraint set (scaled)."""
-    return core.conic_constraints(problem.n_components, problem.n_pixels, problem.rho_max,
-                                  problem.constraints)
+    return constraints.conic_constraints(problem.n_components, problem.n_pixels,
+                                         problem.rho_max, problem.constraints)
 
 
 def tv_epigraph(problem, G: sp.spmatrix, h: np.ndarray, cones: list):
