@@ -79,6 +79,29 @@ def clean_mitsuba_data(scene: forward.Scene, image: str, n_out: int, spp: int,
     return _CLEAN_CACHE[key]
 
 
+def measured(y_clean: np.ndarray, offset: np.ndarray, scene: forward.Scene, rng, n_out: int,
+             camera_noise: bool, noise: float) -> tuple[np.ndarray, np.ndarray]:
+    """(y, per-entry noise std) of clean data ``y_clean`` (radiance, ambient ``offset``
+    removed): the scene's camera when ``camera_noise`` (:func:`forward.measure.
+    simulate_measurement` of y_clean + offset, the offset removed again), then seeded Gaussian
+    noise of std ``noise`` x max(s0 of y_clean); ProblemError when that overflows float64."""
+    if camera_noise:
+        y, _, std = simulate_measurement(y_clean + offset, scene, rng, n_components=n_out)
+        y = y - offset
+    else:
+        y, std = y_clean.copy(), np.zeros_like(y_clean)
+    with np.errstate(over="ignore", invalid="ignore"):
+        if noise > 0:
+            sigma = np.float64(noise) * np.max(y_clean[0::n_out])
+            y = y + rng.normal(0.0, sigma, y.shape) if np.isfinite(sigma) else y + np.inf
+            std = np.sqrt(std ** 2 + sigma ** 2)
+        finite = bool(np.all(np.isfinite(y)) and np.isfinite(y @ y) and np.all(np.isfinite(std)))
+    if not finite:
+        raise ProblemError(f"noise: {noise:g} x max(s0) makes the measurements too large for "
+                           f"float64 (y^T y overflows); use a noise fraction such as 0.01")
+    return y, std
+
+
 def assemble_problem(scene: forward.Scene, choice: ModelChoice, ltm: forward.LTM, y: np.ndarray, *,
                      lam: float, tikhonov: str = "s0", constraints: str = "exact",
                      rows: np.ndarray | None = None, x_true: np.ndarray | None = None,
@@ -213,20 +236,7 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
         meta["simulation"] = dict(sim.info)
     else:
         y_clean = y_model
-    if camera_noise:
-        y, _, std = simulate_measurement(y_clean + ltm.offset, scene, rng, n_components=ltm.n_out)
-        y = y - ltm.offset
-    else:
-        y, std = y_clean.copy(), np.zeros_like(y_clean)
-    with np.errstate(over="ignore", invalid="ignore"):
-        if noise > 0:
-            sigma = np.float64(noise) * np.max(y_clean[0::ltm.n_out])
-            y = y + rng.normal(0.0, sigma, y.shape) if np.isfinite(sigma) else y + np.inf
-            std = np.sqrt(std ** 2 + sigma ** 2)
-        finite = bool(np.all(np.isfinite(y)) and np.isfinite(y @ y) and np.all(np.isfinite(std)))
-    if not finite:
-        raise ProblemError(f"noise: {noise:g} x max(s0) makes the measurements too large for "
-                           f"float64 (y^T y overflows); use a noise fraction such as 0.01")
+    y, std = measured(y_clean, ltm.offset, scene, rng, ltm.n_out, camera_noise, noise)
     meta["wall_model"], meta["convention"] = scene.wall.model, scene.convention
     meta["data_wall_model"], meta["data_convention"] = src.wall.model, src.convention
     meta["model_mismatch"] = float(np.linalg.norm(y_model - y_clean)
@@ -337,21 +347,6 @@ def compressed_problem(scene: forward.Scene, choice: ModelChoice, *, image: str,
         offset_rows[0::n_out] = scene.ambient.intensity
     rng = np.random.default_rng(seed)
 
-    def noisy(y_clean):
-        if camera_noise:
-            y, _, std = simulate_measurement(y_clean + offset_rows, scene, rng, n_components=n_out)
-            y = y - offset_rows
-        else:
-            y, std = y_clean.copy(), np.zeros_like(y_clean)
-        if noise > 0:
-            sigma = np.float64(noise) * np.max(y_clean[0::n_out])
-            if not np.isfinite(sigma) or not np.isfinite(sigma * sigma * y.size):
-                raise ProblemError(f"noise: {noise:g} x max(s0) makes the measurements too "
-                                   f"large for float64; use a noise fraction such as 0.01")
-            y = y + rng.normal(0.0, sigma, y.shape)
-            std = np.sqrt(std ** 2 + sigma ** 2)
-        return y, std
-
     keep = bool(options.pop("keep", False))
     noise_floor = options.pop("noise_floor", None)
     if noise_floor is not None and not (isinstance(noise_floor, (int, float))
@@ -364,7 +359,7 @@ def compressed_problem(scene: forward.Scene, choice: ModelChoice, *, image: str,
     options.setdefault("sketch_size", "auto")
     if sim is not None:
         y_clean = sim.y_clean - sim.ambient
-        y, std = noisy(y_clean)
+        y, std = measured(y_clean, offset_rows, scene, rng, n_out, camera_noise, noise)
         if noise_floor is not None:  # the data's noise is known before the pass
             options["rank_atol"] = _noise_floor_atol(noise_floor, std)
     try:
@@ -375,13 +370,11 @@ def compressed_problem(scene: forward.Scene, choice: ModelChoice, *, image: str,
     y_model = c.products[:, 0]
     if sim is None:
         y_clean = y_model
-        y, std = noisy(y_clean)
+        y, std = measured(y_clean, offset_rows, scene, rng, n_out, camera_noise, noise)
         if noise_floor is not None:  # model data: the noise is known after the pass
             atol = _noise_floor_atol(noise_floor, std)
             c = c.truncate(max(1, int(np.count_nonzero(c.S > atol))))
             c.info["rank_atol"] = atol
-    if not (np.all(np.isfinite(y)) and np.isfinite(y @ y)):
-        raise ProblemError("y: the simulated measurements are not finite")
     meta["model_mismatch"] = float(np.linalg.norm(y_model - y_clean)
                                    / max(np.linalg.norm(y_clean), np.finfo(float).tiny))
     z, ls_offset = c.project_data(y)
