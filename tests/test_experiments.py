@@ -242,3 +242,24 @@ def test_map_region_experiment(tmp_path):
     one = {float(r["level"]): r for r in rows if r["superpixel"] == "1"}
     assert float(one[0.5]["ratio_median"]) > 1  # per pixel: wider than the exact sampler's
     assert "Pereyra" in (tmp_path / "map_region_quick.md").read_text()
+
+
+def test_compare_bench(tmp_path):
+    """Two result folders row by row: equal rows counted, a differing row listed with whether
+    a time limit was involved, cache files compared array by array."""
+    import numpy as np
+
+    mod = importlib.import_module("compare_bench")
+    head = "run_id,problem_key,scene_hash,status,verdict,objective,backend,scenario,seconds," \
+           "time_limit,killed\n"
+    for name, status in (("a", "optimal"), ("b", "time_limit")):
+        d = tmp_path / name
+        (d / "cache" / "problems").mkdir(parents=True)
+        (d / "cache" / "ltm").mkdir()
+        (d / "results.csv").write_text(head + f"r1,k1,h1,optimal,success,1.5,admm,s|x,1,15,False\n"
+                                       f"r2,k1,h1,{status},failed,2.5,ipopt,s|x,3,15,False\n")
+        np.savez(d / "cache" / "problems" / "k1.npz", y=np.arange(3.0), meta_json=np.array(name))
+    text = mod.compare(tmp_path / "a", tmp_path / "b")
+    assert "problem_key 2, scene_hash 2, status 1, verdict 2, objective 2" in text
+    assert "16 files" not in text and "1 files in both, 1 with every array equal" in text
+    assert "Rows that differ: 1, of which 1 had a run at its time limit" in text
