@@ -102,16 +102,6 @@ def cmd_bench_stages(args) -> int:
     return 0 if all(r.get("status") == "ok" for r in rows if r.get("size") in args.sizes) else 1
 
 
-def _sizes(text: str) -> list[int]:
-    try:
-        sizes = [int(t) for t in _names(text)]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
-    if not sizes or min(sizes) < 2:
-        raise argparse.ArgumentTypeError(f"sizes must be integers >= 2, got {text!r}")
-    return sizes
-
-
 def list_benchmark(bench, as_json: bool = False) -> int:
     """Print a benchmark's scenarios (S1, ...: the selectors of --scenarios) and backends
     (``as_json``: one JSON line)."""
@@ -158,14 +148,18 @@ def cmd_report(args) -> int:
 def add_parsers(subparsers) -> None:
     """Register ``bench`` and ``report`` on an argparse subparsers object."""
     from ..bench.spec import builtin_benchmarks
-    from .common import COUNT, AliasAction, command
+    from .common import COUNT, AliasAction, command, grid_sizes
 
     s = command(subparsers, "bench",
                 "run a benchmark sweep (resumable) and write its report",
                 "Run every (problem, backend) of a benchmark in its own worker process with a "
                 "hard time limit, check every answer against a certified reference, write the "
                 "report; rerunning resumes.",
-                BENCH_EPILOG)
+                BENCH_EPILOG,
+                cmd_bench,
+                json_help="one line of JSON on stdout: the sweep's summary (runs written, "
+                          "skipped, not successful, problems not built, seconds, report files); "
+                          "with --list the scenarios and backends")
     s.add_argument("benchmark", nargs="?", default="default", metavar="NAME|FILE.toml",
                    help=f"built-in benchmark ({', '.join(builtin_benchmarks())}) or a TOML file "
                         f"(default: default)")
@@ -202,25 +196,18 @@ def add_parsers(subparsers) -> None:
                    help="scaling only: per-stage time and peak memory (build, data, compression, "
                         "each backend) of the compressed path for glossy-close at --sizes "
                         "monitors, fitted exponents and a log-log chart (stages.md, .csv, .png)")
-    s.add_argument("--sizes", type=_sizes, default=[16, 32, 64, 96, 128], metavar="N,N",
+    s.add_argument("--sizes", type=grid_sizes(), default=[16, 32, 64, 96, 128], metavar="N,N",
                    help="monitor sizes N (N x N pixels) of --stages (default 16,32,64,96,128)")
     s.add_argument("--allow-custom-backends", action="store_true",
                    help="allow backend tables with 'module' (runs that code in the workers)")
-    s.add_argument("--json", action="store_true",
-                   help="one line of JSON on stdout: the sweep's summary (runs written, "
-                        "skipped, not successful, problems not built, seconds, report files); "
-                        "with --list the scenarios and backends")
-    s.set_defaults(func=cmd_bench, json_stdout=True)
 
     s = command(subparsers, "report",
                 "write report.md, report.html and charts of a benchmark output folder",
                 "Write report.md, report.html and figures/ of a benchmark output folder (bench "
                 "writes them itself at the end of a sweep).",
-                "example:\n  polnlos report results/bench-default/")
+                "example:\n  polnlos report results/bench-default/",
+                cmd_report, json_help="one line of JSON on stdout: the files written")
     s.add_argument("dir", metavar="DIR", help="benchmark output folder (holding results.csv)")
-    s.add_argument("--json", action="store_true",
-                   help="one line of JSON on stdout: the files written")
-    s.set_defaults(func=cmd_report, json_stdout=True)
 
 
 def build_parser() -> argparse.ArgumentParser:

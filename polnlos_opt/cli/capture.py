@@ -58,7 +58,10 @@ def add_parsers(subparsers) -> None:
                 "Write a synthetic capture folder, rendered from the forward model with the "
                 "scene's camera noise, so that 'polnlos calibrate' and 'polnlos reconstruct' can "
                 "be tried end to end from files.",
-                EPILOG)
+                EPILOG,
+                cmd_synth_capture,
+                json_help="print the manifest (files, board, true radiometric scale, commands) as "
+                          "one line of JSON")
     s.add_argument("--out", required=True, metavar="DIR",
                    help="folder to write (created; it must be empty unless --force)")
     s.add_argument("--scene", default="tiny", metavar="NAME|FILE.toml",
@@ -79,7 +82,3 @@ def add_parsers(subparsers) -> None:
     s.add_argument("--force", action="store_true",
                    help="write into a non-empty folder (its files of the same names are "
                         "overwritten)")
-    s.add_argument("--json", action="store_true",
-                   help="print the manifest (files, board, true radiometric scale, commands) as "
-                        "one line of JSON")
-    s.set_defaults(func=cmd_synth_capture, json_stdout=True)

@@ -89,6 +89,23 @@ def writable_file(flag: str, path) -> Path:
     return out
 
 
+def grid_sizes(max_size: int | None = None):
+    """An argparse type: comma-separated monitor grid sizes N, integers >= 2 (and at most
+    ``max_size``)."""
+    upto = f" and <= {max_size}" if max_size else ""
+
+    def parse(text: str) -> list[int]:
+        try:
+            sizes = [int(t) for t in text.split(",") if t.strip()]
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") \
+                from None
+        if not sizes or min(sizes) < 2 or (max_size and max(sizes) > max_size):
+            raise argparse.ArgumentTypeError(f"sizes must be integers >= 2{upto}, got {text!r}")
+        return sizes
+    return parse
+
+
 #: checked argument types shared by the commands (each error names the flag)
 SEED = number(int, min=0, max=2**63 - 1)
 NONNEG = number(float, min=0)
@@ -134,8 +151,14 @@ def output_of(args) -> str:
     return args.output
 
 
-def command(subparsers, name: str, summary: str, description: str, epilog: str):
+def command(subparsers, name: str, summary: str, description: str, epilog: str, func, *,
+            json_help: str = "one line of JSON on stdout"):
     """A command's parser: ``summary`` in ``polnlos --help``, ``description`` filled to 90
-    columns, ``epilog`` (its examples) kept as written."""
-    return subparsers.add_parser(name, help=summary, description=textwrap.fill(description, 90),
-                                 epilog=epilog)
+    columns, ``epilog`` (its examples) kept as written, ``func`` run on its arguments, and
+    ``--json`` (every command prints one line of strict JSON with it, library output on
+    stderr)."""
+    s = subparsers.add_parser(name, help=summary, description=textwrap.fill(description, 90),
+                              epilog=epilog)
+    s.add_argument("--json", action="store_true", help=json_help)
+    s.set_defaults(func=func, json_stdout=True)
+    return s

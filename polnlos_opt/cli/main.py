@@ -21,7 +21,8 @@ import numpy as np
 import forward
 
 from .. import __version__
-from .common import NONNEG, CLIError, Parser, add_output_arg, command, output_of, writable_file
+from .common import (NONNEG, CLIError, Parser, add_output_arg, command, grid_sizes, output_of,
+                     writable_file)
 from .jsonio import library_output_to_stderr, print_json
 from .output import print_rule, rule_fields, write_rule
 from .problem_args import add_problem_args, add_scene_args, problem_of_args, spec_of_args
@@ -117,16 +118,6 @@ LTM_EPILOG = """example:
   polnlos ltm --scene glossy-close --no-spectrum --rank-vs-grid 16,32,64"""
 
 
-def GRID_LIST(text: str) -> list[int]:
-    """A comma-separated list of monitor grid sizes N (2 to 512)."""
-    try:
-        grids = [int(t) for t in text.split(",") if t.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
-    if not grids or any(g < 2 or g > 512 for g in grids):
-        raise argparse.ArgumentTypeError(f"grid sizes must be integers in [2, 512], got {text!r}")
-    return grids
-
 EXPORT_EPILOG = """examples:
   polnlos export-problem --scene thesis --model linear --output P.npz
   polnlos export-problem --scene tiny --noise 0.01 --output P.mat
@@ -146,40 +137,38 @@ def build_parser() -> argparse.ArgumentParser:
     s = command(sub, "scenes",
                 "list the built-in scenes",
                 "List the built-in scenes (forward/scenes/*.toml) with their descriptions.",
-                "example:\n  polnlos scenes --json")
-    s.add_argument("--json", action="store_true", help="a JSON list of {name, description}")
-    s.set_defaults(func=cmd_scenes, json_stdout=True)
+                "example:\n  polnlos scenes --json",
+                cmd_scenes, json_help="a JSON list of {name, description}")
 
     s = command(sub, "ltm",
                 "build a scene's LTM and print its structure report",
                 "Build a scene's light-transport matrix and print its structure and conditioning "
                 "report.",
-                LTM_EPILOG)
+                LTM_EPILOG,
+                cmd_ltm)
     add_scene_args(s, "ltm")
     s.add_argument("--zero-tol", type=NONNEG, default=1e-12,
                    help="entries with |a| <= zero_tol * max|A| count as zero (sparsity), >= 0")
     s.add_argument("--float32", action="store_true", help="build the LTM in float32")
     s.add_argument("--no-spectrum", action="store_true",
                    help="skip the singular values (faster on large scenes)")
-    s.add_argument("--rank-vs-grid", type=GRID_LIST, default=None, metavar="N1,N2,...",
+    s.add_argument("--rank-vs-grid", type=grid_sizes(512), default=None, metavar="N1,N2,...",
                    help="also the effective rank of the scene at monitor grids N x N (same "
                         "screen, wall patches scaled alike) from compressed LTMs, never dense: "
                         "how many pixels the scene can resolve (a 64 takes about a minute, "
                         "128 about five)")
-    s.add_argument("--json", action="store_true", help="one line of JSON on stdout")
-    s.set_defaults(func=cmd_ltm, json_stdout=True)
 
     s = command(sub, "export-problem",
                 "write a scene's reconstruction problem to a file (.npz or .mat)",
                 "Build a scene's reconstruction problem (honest simulated data, see README) and "
                 "write it as a problem file for any tool.",
-                EXPORT_EPILOG)
+                EXPORT_EPILOG,
+                cmd_export_problem)
     add_problem_args(s, "export-problem")
     s.add_argument("--problem", default=None, metavar="FILE",
                    help="re-export an existing problem file (.npz/.mat) instead of building "
                         "one from --scene (e.g. .mat to .npz)")
     add_output_arg(s, "problem file to write: P.npz or P.mat")
-    s.set_defaults(func=cmd_export_problem, json_stdout=True)
 
     from .solve import add_parser as add_solve_parser
 

@@ -193,11 +193,10 @@ def add_regulariser_args(s, command: str) -> None:
 
 
 def add_problem_args(s, command: str) -> None:
-    """Every problem flag of ``command`` (scene, data, regulariser) and --json."""
+    """Every problem flag of ``command``: scene, data and regulariser."""
     add_scene_args(s, command)
     add_data_args(s, command)
     add_regulariser_args(s, command)
-    s.add_argument("--json", action="store_true", help="one line of JSON on stdout")
 
 
 def given_flags(args) -> list[str]:

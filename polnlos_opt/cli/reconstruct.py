@@ -140,7 +140,10 @@ def add_parsers(subparsers) -> None:
                 "Calibrate the camera from photographs of a ChArUco board: intrinsics and lens "
                 "distortion from views at varied poses, the wall pose from one view of the board "
                 "flat on the wall; writes a calibration JSON file for 'polnlos reconstruct'.",
-                CALIBRATE_EPILOG)
+                CALIBRATE_EPILOG,
+                cmd_calibrate,
+                json_help="one line of JSON on stdout: RMS errors, views used and rejected, "
+                          "camera position, intrinsics")
     s.add_argument("--views", nargs="+", required=True, metavar="IMAGE",
                    help="photographs of the board at varied poses (8-bit or 16-bit PNG/TIFF; at "
                         "least 3 in which the board is found), for the intrinsics")
@@ -175,10 +178,6 @@ def add_parsers(subparsers) -> None:
                         "radiance unit, > 0 (default: none stored; reconstruct then needs "
                         "--scale or --white-images)")
     add_output_arg(s, "calibration JSON file to write (its folder is created)")
-    s.add_argument("--json", action="store_true",
-                   help="one line of JSON on stdout: RMS errors, views used and rejected, "
-                        "camera position, intrinsics")
-    s.set_defaults(func=cmd_calibrate, json_stdout=True)
 
     s = command(subparsers, "reconstruct",
                 "reconstruct the hidden image from four polariser photographs of the wall",
@@ -186,7 +185,8 @@ def add_parsers(subparsers) -> None:
                 "a linear polariser: the images are linearised, the saturated pixels masked, "
                 "sampled on the scene's wall patches with the calibration, scaled to radiance "
                 "and inverted with a solver backend under the Stokes constraints.",
-                RECONSTRUCT_EPILOG)
+                RECONSTRUCT_EPILOG,
+                cmd_reconstruct, json_help="the report as one line of JSON on stdout")
     add_scene_args(s, "reconstruct", image=False, required=True)
     s.add_argument("--calibration", required=True, metavar="FILE.json",
                    help="calibration file written by 'polnlos calibrate'")
@@ -231,6 +231,3 @@ def add_parsers(subparsers) -> None:
                    help="folder for x.npy, reconstruction.png, patches.npz, report.json and "
                         "report.md (created; checked before any work; default: nothing "
                         "written)")
-    s.add_argument("--json", action="store_true",
-                   help="the report as one line of JSON on stdout")
-    s.set_defaults(func=cmd_reconstruct, json_stdout=True)

@@ -264,7 +264,8 @@ def add_parser(sub) -> None:
                 "answer independently",
                 "Solve one problem (default: the tiny scene with 1% noise, seconds) and check "
                 "the answer independently.",
-                SOLVE_EPILOG + "\n" + SOLVE_EXAMPLES)
+                SOLVE_EPILOG + "\n" + SOLVE_EXAMPLES,
+                cmd_solve)
     add_problem_args(s, "solve")
     s.add_argument("--problem", default=None, metavar="FILE",
                    help="solve a problem file (.npz/.mat) instead of building one from --scene")
@@ -292,4 +293,3 @@ def add_parser(sub) -> None:
                         "certified gap (default: the reference is computed)")
     s.add_argument("--out", default=None, metavar="DIR",
                    help="write x.npy and reconstruction.png into this folder")
-    s.set_defaults(func=cmd_solve, json_stdout=True)

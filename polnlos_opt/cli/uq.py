@@ -71,7 +71,9 @@ def add_parsers(subparsers) -> None:
                 "did the sampler converge (R-hat, bulk and tail ESS, chain length in "
                 "autocorrelation times), and do its credible intervals contain the truth "
                 "(coverage against nominal).",
-                UQ_EPILOG)
+                UQ_EPILOG,
+                cmd_uq,
+                json_help="print the summary as one line of strict JSON (NaN as null)")
     add_scene_args(s, "uq")
     methods = SAMPLERS + REGION_METHODS
     s.add_argument("--backend", choices=methods, default=None, metavar="SAMPLER",
@@ -129,11 +131,8 @@ def add_parsers(subparsers) -> None:
                         "glossy-close's linear model, 4.6%% against 19%% on the tiny scene")
     s.add_argument("--force", action="store_true",
                    help="emcee: sample even above its dimension limit (flagged unreliable)")
-    s.add_argument("--json", action="store_true",
-                   help="print the summary as one line of strict JSON (NaN as null)")
     s.add_argument("--out", default=None, metavar="DIR",
                    help="write summary.json, posterior maps, corner and trace plots, coverage table")
-    s.set_defaults(func=cmd_uq, json_stdout=True)
 
 
 UQ_EPILOG = """examples:
