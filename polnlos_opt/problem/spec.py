@@ -151,6 +151,7 @@ class ProblemSpec:
         check(self.constraints in ("exact", "thesis"), "constraints", "must be 'exact' or 'thesis'")
         check(_number(self.noise) and 0 <= self.noise and math.isfinite(self.noise), "noise",
               "must be a finite number >= 0")
+        object.__setattr__(self, "noise", float(self.noise))  # 0 and 0.0: one key
         check(isinstance(self.seed, numbers.Integral) and not isinstance(self.seed, bool)
               and self.seed >= 0, "seed", "must be an integer >= 0")
         object.__setattr__(self, "seed", int(self.seed))
