@@ -14,7 +14,7 @@ import pytest
 import scipy.sparse as sp
 
 import forward
-from polnlos_opt.problem.constraints import ThesisConstraints, make_constraints
+from polnlos_opt.problem.constraints import ThesisConstraints, make_constraints, project_thesis_set
 from polnlos_opt.problem.assemble import make_problem
 from polnlos_opt.solvers import SolverOptions, run
 from polnlos_opt.solvers import admm, admm_tv
@@ -143,22 +143,15 @@ def test_warm_start_from_the_optimum_is_fast():
     assert abs(p.relative_gap(warm.x, ref.objective)) <= 1e-6
 
 
-@pytest.mark.parametrize("extra,word", [({"factor": "qr"}, "factor"), ({"alpha": 2.5}, "alpha"),
-                                        ({"rho0": -1.0}, "rho0"), ({"bogus": 1}, "bogus"),
-                                        ({"x0": np.zeros(3)}, "x0"),
-                                        ({"tv_factor": "qr"}, "tv_factor")])
-def test_bad_admm_options_are_reported(extra, word):
+@pytest.mark.parametrize("backend,extra,word", [
+    ("admm", {"factor": "qr"}, "factor"), ("admm", {"alpha": 2.5}, "alpha"),
+    ("admm", {"rho0": -1.0}, "rho0"), ("admm", {"bogus": 1}, "bogus"),
+    ("admm", {"x0": np.zeros(3)}, "x0"), ("admm", {"tv_factor": "qr"}, "tv_factor"),
+    ("admm-thesis", {"mu0": 0.0}, "mu0"), ("admm-thesis", {"beta": 0.5}, "beta"),
+    ("admm-thesis", {"dual_update": "up"}, "dual_update")])
+def test_bad_admm_options_are_reported(backend, extra, word):
     p, _ = tiny_problem("linear", "exact")
-    res = run(p, "admm", SolverOptions(extra=extra))
-    assert res.status == "failed"
-    assert word in res.message
-
-
-@pytest.mark.parametrize("extra,word", [({"mu0": 0.0}, "mu0"), ({"beta": 0.5}, "beta"),
-                                        ({"dual_update": "up"}, "dual_update")])
-def test_bad_admm_thesis_options_are_reported(extra, word):
-    p, _ = tiny_problem("linear", "exact")
-    res = run(p, "admm-thesis", SolverOptions(extra=extra))
+    res = run(p, backend, SolverOptions(extra=extra))
     assert res.status == "failed"
     assert word in res.message
 
@@ -171,7 +164,7 @@ def test_thesis_projection_is_exact(c):
     rho = 0.6
     K = ThesisConstraints(c, 1.0, rho)
     pts = rng.normal(0.0, 1.0, (400, c)) + np.r_[0.5, np.zeros(c - 1)]
-    P = admm.project_thesis_set(pts.ravel(), c, rho, 1.0).reshape(-1, c)
+    P = project_thesis_set(pts.ravel(), c, rho, 1.0).reshape(-1, c)
     assert K.max_violation(P.ravel()) <= 1e-14
     feasible = K.clip(rng.normal(0.0, 1.0, (300, c)).ravel() + np.tile(np.r_[0.5, np.zeros(c - 1)],
                                                                      300)).reshape(-1, c)
@@ -182,7 +175,7 @@ def test_thesis_projection_is_exact(c):
     d_dyk = np.linalg.norm(dyk - pts, axis=1)
     assert np.all(d_ours <= d_dyk + 1e-12)
     inside = K.clip(pts.ravel())
-    np.testing.assert_allclose(admm.project_thesis_set(inside, c, rho, 1.0), inside, atol=1e-15)
+    np.testing.assert_allclose(project_thesis_set(inside, c, rho, 1.0), inside, atol=1e-15)
 
 
 @pytest.mark.parametrize("name,c", [("exact", 1), ("exact", 3), ("exact", 4), ("thesis", 3),
