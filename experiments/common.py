@@ -157,15 +157,36 @@ def spread(stats: dict, key: str = "err") -> str:
 
 def at_grid(scene: forward.Scene, rows: int | None, patches: int | None) -> forward.Scene:
     """``scene`` with a rows x rows monitor (same screen size: the pitch scales) and
-    patches x patches wall patches (same ROI); None keeps the scene's own grid."""
-    changes = {}
-    if rows:
-        mo = scene.monitor
-        changes["monitor"] = {"rows": rows, "cols": rows,
-                              "pixel_pitch": mo.pixel_pitch * mo.rows / rows}
-    if patches:
-        changes["camera"] = {"patches": (patches, patches)}
-    return scene.with_changes(**changes) if changes else scene
+    patches x patches wall patches (same ROI); None keeps the scene's own monitor or patches
+    (:func:`forward.regrid.regridded_scene`)."""
+    from forward.regrid import regridded_scene
+
+    return regridded_scene(scene, rows, patches=patches or scene.camera.patches)
+
+
+def finding_parser(description: str, default_lams: list, **quick) -> argparse.ArgumentParser:
+    """The parser of a thesis-finding experiment: --scenes, --lams, --noise, --seeds, admm,
+    a 16 x 16 monitor seen as 24 x 24 patches; ``quick`` the values --quick sets (the tiny
+    glossy-close scene at its own grid, 2 seeds)."""
+    ap = parser(description)
+    ap.add_argument("--scenes", nargs="+", default=["thesis", "glossy-close"])
+    ap.add_argument("--lams", type=float, nargs="+", default=default_lams,
+                    help="relative weights; the oracle on the first configuration, seed 0")
+    ap.add_argument("--noise", type=float, default=1e-3)
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.set_defaults(backend="admm", quick_values={"scenes": ["glossy-close-tiny"], "seeds": 2,
+                                                  "rows": None, "patches": None, **quick})
+    add_grid_args(ap, 16, 24)
+    return ap
+
+
+def parse(ap: argparse.ArgumentParser, argv) -> argparse.Namespace:
+    """``ap``'s arguments, with the values of ``--quick`` applied."""
+    args = ap.parse_args(argv)
+    if args.quick:
+        for k, v in getattr(args, "quick_values", {}).items():
+            setattr(args, k, v)
+    return args
 
 
 def add_grid_args(ap, rows: int | None = None, patches: int | None = None) -> None:
