@@ -142,7 +142,7 @@ def cmd_solve(args) -> int:
                                         clarabel_tv_dual=res.info.get("tv_dual")
                                         if clar_x is not None else None)
         reference.pop("x", None)
-    scene = spec.resolved_scene() if p.compressed and spec is not None else None
+    scene = spec.resolved_scene if p.compressed and spec is not None else None
     verdict = solve_verdict(p, res, args.tier, reference=reference, scene=scene)
     finite = np.all(np.isfinite(res.x))
     ev = p.evaluate(res.x) if finite else {}
