@@ -43,10 +43,11 @@ SAMPLER_TIERS = {"low": 0.3, "mid": 0.1, "high": 0.03}
 #: a tier is verifiable when the reference's Monte Carlo error is at most tol / VERIFY_FACTOR
 #: (mid: MC error <= 0.05, a reference of bulk ESS >= 400 in every unknown)
 VERIFY_FACTOR = 2.0
-#: bulk and tail ESS the reference runs to (MC error about 0.03 std), within its budget:
-#: exact HMC on the default benchmark's glossy-close intensity posterior (900 unknowns,
-#: 2,100-2,800 bounces per iteration) measured 5-7 worst ESS per CPU second at load 4
-REFERENCE_ESS = 1000
+#: bulk and tail ESS the reference aims at (with a 1.5 margin on the pilot's rate; MC error
+#: about 0.035 std, so the mid tier is verifiable), within its budget: exact HMC on the
+#: default benchmark's glossy-close intensity posterior (900 unknowns, 2,100-2,800 bounces
+#: per iteration, 8 us each on an idle core) measured 5-7 worst ESS per CPU second at load 4
+REFERENCE_ESS = 600
 #: independent chains of the reference (its width error from their spread): 4 long chains
 #: rather than 8 short ones, whose split R-hat stayed above 1.01 on glossy-close intensity
 #: (8 x 135 draws: R-hat 1.018 at bulk ESS 434)
