@@ -42,7 +42,7 @@ from polnlos_opt.backends import BACKENDS, SolverOptions
 from polnlos_opt.bench.cache import save_cached_problem
 from polnlos_opt.bench.isolation import execute_task
 from polnlos_opt.bench.worker import solve as solve_in_process
-from polnlos_opt.problem.assemble import make_problem
+from polnlos_opt.problem.spec import ProblemSpec
 from polnlos_opt.problem.verdict import relative_gap_value
 
 LEVELS = (1e-4, 1e-6)
@@ -171,7 +171,9 @@ def write_outputs(rows, ratios, header: list[str], out_csv: Path) -> None:
     lines = ["# Solver benchmark", ""] + [f"- {h}" for h in header] + [""] + table_lines(rows)
     lines += ["", "Target ratios:", ""]
     lines += [f"- {ratio_line(k, *v)}" for k, v in ratios.items()]
-    lines += ["", "Messages:", ""] + [f"- {r['backend']}: {r['message']}" for r in rows]
+    lines += ["", "The backends' own messages (their claims, never the check: the gaps above are "
+              "computed from each x against the reference):", ""] + [
+        f"- {r['backend']}: {r['message']}" for r in rows]
     tmp = md.with_suffix(".mdtmp")
     tmp.write_text("\n".join(lines) + "\n")
     tmp.replace(md)
@@ -197,8 +199,8 @@ def main(argv=None) -> int:
 
     t0 = time.perf_counter()
     scene = forward.load_scene(args.scene)
-    problem = make_problem(scene, "linear", image="smiley", noise=args.noise, seed=args.seed,
-                           constraints="exact")
+    problem = ProblemSpec(scene=scene, model="linear", image="smiley", noise=args.noise,
+                          seed=args.seed, constraints="exact").build()
     setup_s = time.perf_counter() - t0
     header = [f"scene {scene.name}: monitor {scene.monitor.rows}x{scene.monitor.cols}, "
               f"patches {scene.camera.patches[0]}x{scene.camera.patches[1]}, model linear, "

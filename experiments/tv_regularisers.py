@@ -42,7 +42,7 @@ import numpy as np
 
 import forward
 from polnlos_opt import backends as solvers
-from polnlos_opt.problem.assemble import make_problem
+from polnlos_opt.problem.spec import ProblemSpec
 from polnlos_opt.problem.weights import (discrepancy_weight, lcurve_weight,
                                          quasi_optimal_weight, reweighted, weight_curve)
 
@@ -54,6 +54,16 @@ CONFIGS = {  # name -> (backend, constraints, weight kind, TV components)
     "tv-s0": ("admm", "exact", "tv_weight", ("s0",)),
     "tv-s012": ("admm", "exact", "tv_weight", ("s0", "s1", "s2")),
 }
+
+
+def _certified(problem, res) -> float:
+    """The independent certified gap of a result (problem.certificate.certify, the backend's
+    TV dual only as a hint it checks itself); NaN without a finite x."""
+    from polnlos_opt.problem.certificate import certify
+
+    if not np.all(np.isfinite(res.x)):
+        return float("nan")
+    return certify(problem, res.x, tv_dual=res.info.get("tv_dual")).certified_gap
 
 
 class Search:
@@ -94,9 +104,10 @@ def run_configs(scene, image, args, grids, search, base, images) -> list[dict]:
     rows = []
     for name, (backend, constraints, kind, comps) in CONFIGS.items():
         key = (constraints, comps is not None)
-        tv_kw = {"tv_weight": 1e-3, "tv_components": comps} if comps else {}
-        p0 = make_problem(scene, "linear", image=image, noise=args.noise, seed=args.seed,
-                          lam=args.tv_lam if comps else 1e-4, constraints=constraints, **tv_kw)
+        reg = {"regulariser": "tv-s012" if len(comps) > 1 else "tv", "weight": 1e-3,
+               "lam": args.tv_lam} if comps else {"weight": 1e-4}
+        p0 = ProblemSpec(scene, model="linear", image=image, noise=args.noise, seed=args.seed,
+                         constraints=constraints, **reg).build()
         _ = p0.scaled.gram  # shared by every TV reweighting
         base[(image, name)] = p0
         grid = grids[kind]
@@ -137,8 +148,9 @@ def rule_study(scene_names, seeds, args, grid, search) -> tuple[list[dict], dict
         scene = forward.load_scene(scene_name)
         for seed in seeds:
             t0 = time.perf_counter()
-            p0 = make_problem(scene, "linear", image=args.rule_image, noise=args.noise, seed=seed,
-                              lam=args.tv_lam, tv_weight=float(grid[-1]), tv_components=("s0",))
+            p0 = ProblemSpec(scene, model="linear", image=args.rule_image, noise=args.noise,
+                             seed=seed, regulariser="tv", weight=float(grid[-1]),
+                             lam=args.tv_lam).build()
             _ = p0.scaled.gram
             solve = Search("admm", "tv_weight", tol, limit, max_iter)
             curve = weight_curve(p0, "tv_weight", solve, grid)
@@ -243,20 +255,22 @@ def speed_section(speed_scene, args, w_tv) -> dict:
     """admm (defaults; and the previous TV defaults: spectral factor, Anderson, alpha 1.6,
     adapt every 10) beside Clarabel and IPOPT on one TV problem, one run, each to a certified
     gap of 1e-6 (Clarabel and IPOPT: their own tolerance, the certified gap recorded)."""
-    sp = make_problem(speed_scene, "linear", noise=args.noise, seed=args.seed, lam=args.tv_lam,
-                      tv_weight=w_tv)
+    sp = ProblemSpec(speed_scene, model="linear", noise=args.noise, seed=args.seed,
+                     regulariser="tv", weight=w_tv, lam=args.tv_lam).build()
     _ = sp.scaled.gram
     ref = solvers.run(sp, "clarabel", solvers.SolverOptions(time_limit=600, trace=False))
     speed = {"speed_scene": speed_scene.name, "speed_n": sp.n, "tv_relative": w_tv,
              "clarabel_status": ref.status, "clarabel_seconds": ref.solve_seconds + ref.build_seconds,
-             "clarabel_certified_gap": ref.info.get("certified_gap")}
+             "clarabel_own_gap": ref.info.get("certified_gap"),  # the backend's claim
+             "clarabel_certified_gap": _certified(sp, ref)}
     previous = {"tv_factor": "spectral", "alpha": 1.6, "adapt_every": 10, "anderson": 5}
     for name, extra in (("admm", {}), ("admm_previous_defaults", previous)):
         fast = solvers.run(sp, "admm", solvers.SolverOptions(tol=1e-6, time_limit=120,
                                                              trace=False, extra=extra))
         speed.update({f"{name}_status": fast.status,
                       f"{name}_seconds": fast.solve_seconds + fast.build_seconds,
-                      f"{name}_certified_gap": fast.info.get("certified_gap"),
+                      f"{name}_own_gap": fast.info.get("certified_gap"),
+                      f"{name}_certified_gap": _certified(sp, fast),
                       f"{name}_gap_to_clarabel": sp.relative_gap(fast.x, ref.objective),
                       f"{name}_iterations": fast.iterations,
                       f"{name}_factor_seconds": fast.info.get("factor_seconds"),
@@ -265,8 +279,7 @@ def speed_section(speed_scene, args, w_tv) -> dict:
     ip = solvers.run(sp, "ipopt", solvers.SolverOptions(tol=1e-8, time_limit=10 if args.quick
                                                         else 120, trace=False))
     speed.update({"ipopt_status": ip.status, "ipopt_seconds": ip.solve_seconds + ip.build_seconds,
-                  "ipopt_certified_gap": sp.certified_gap(ip.x) if np.all(np.isfinite(ip.x))
-                  else float("nan"), "ipopt_iterations": ip.iterations})
+                  "ipopt_certified_gap": _certified(sp, ip), "ipopt_iterations": ip.iterations})
     speed["time_ratio_admm_to_clarabel"] = speed["admm_seconds"] / speed["clarabel_seconds"]
     speed["time_ratio_admm_previous_to_clarabel"] = (speed["admm_previous_defaults_seconds"]
                                                      / speed["clarabel_seconds"])

@@ -20,8 +20,8 @@ information a scene carries does not grow with the grid, the README's rank-vs-gr
 measured on glossy-close, linear model: 1,400 singular values above 1e-3 sigma_1 from 64 x 64
 on, 2,326 above 4.1e-5 at 64 x 64), capped by min(m, n) and the memory; a first sketch whose
 rank is not resolved (k within 10 of l0) is followed by a larger pass, extrapolated from
-its decay (:func:`auto_sketch_size`, at least 1.5 x; up to four sketches). Formerly the first sketch was 2,000
-columns and, at 64 x 64, a second single pass of 1.65 k followed: 46 s of the 197 s went to
+its decay (:func:`auto_sketch_size`, at least 1.5 x; up to four sketches). Formerly the
+first sketch was 2,000 columns and, at 64 x 64, a second single pass of 1.65 k followed: 46 s of the 197 s went to
 the first. ``method="single-pass"`` keeps the former automatic rule.
 """
 
@@ -32,7 +32,9 @@ import time
 
 import numpy as np
 
-from .compress import (CompressedLTM, _check_int, compress_ltm, compression_memory)
+from .compress_fixed import (BOUND_FACTOR, MIN_RANK_TOL, ZETA, CompressedLTM, compress_fixed,
+                             compression_memory)
+from .compress_stream import _corange_sketch, _sparse_sign, _Stream
 from .ltm import model_shape
 from .memory import format_bytes, require_memory
 from .scene import Scene
@@ -68,9 +70,6 @@ def compress_two_pass(scene: Scene, model: str, *, sketch_size: int, rank: int |
                       chunk_bytes: int = 256 * 2**20):
     """The co-range two-pass compression of the module docstring, first sketch
     ``sketch_size`` columns; options as :func:`forward.compress.compress_matrix_free`."""
-    from .compress import (BOUND_FACTOR, MIN_RANK_TOL, ZETA, CompressedLTM, _corange_sketch,
-                           _sparse_sign, _Stream)
-
     t_start = time.perf_counter()
     n_in, n_out = model_shape(scene, model)
     m, n = scene.camera.n_patches * n_out, scene.monitor.n_pixels * n_in
@@ -223,17 +222,6 @@ def auto_sketch_size(sketch_sv: np.ndarray, rank_tol: float, limit: int) -> int 
     return int(min(limit, math.ceil(1.1 * OVERSAMPLING * k_est)))
 
 
-def blas_limits(blas_threads):
-    """threadpool_limits for ``blas_threads`` (None: a no-op context)."""
-    import contextlib
-
-    from threadpoolctl import threadpool_limits
-
-    if blas_threads is None:
-        return contextlib.nullcontext()
-    return threadpool_limits(limits=_check_int("blas_threads", blas_threads, 1), user_api="blas")
-
-
 def auto_limit(scene: Scene, model: str, max_bytes, method: str) -> tuple[int, float]:
     """(largest sketch the memory holds, budget bytes): max_bytes or 0.8 x available."""
     from .memory import available_bytes
@@ -264,7 +252,8 @@ def compress_auto_single(scene: Scene, model: str, *, blas_threads, max_bytes=No
     given = options.get("rank")
     if given is not None:  # the rank is known: one pass with its oversampling
         size = max(min(limit, math.ceil(OVERSAMPLING * given)), min(given, m, n))
-        c = compress_ltm(scene, model, blas_threads=blas_threads, **dict(options, sketch_size=size))
+        c = compress_fixed(scene, model, blas_threads=blas_threads,
+                           **dict(options, sketch_size=size))
         c.info["sketches"] = [{"sketch_size": size, "rank": c.rank,
                                "seconds": c.info["total_seconds"]}]
         return c
@@ -272,7 +261,7 @@ def compress_auto_single(scene: Scene, model: str, *, blas_threads, max_bytes=No
     if limit <= 1.6 * AUTO_FIRST_SKETCH:
         first_size = limit  # a second pass could grow the sketch by little: one pass at the cap
     first = dict(options, sketch_size=first_size)
-    c = compress_ltm(scene, model, blas_threads=blas_threads, **first)
+    c = compress_fixed(scene, model, blas_threads=blas_threads, **first)
     tol = options.get("rank_tol") or 1e-3
     if options.get("rank_atol"):  # the absolute floor, relative to the first sketch's S_1
         tol = max(tol, float(options["rank_atol"]) / c.sketch_singular_values[0])
@@ -286,7 +275,7 @@ def compress_auto_single(scene: Scene, model: str, *, blas_threads, max_bytes=No
         if capped:
             # memory holds no sketch of 1.5 x the rank asked: keep the oversampling, lower k
             second["rank"] = int(need / OVERSAMPLING)
-        c = compress_ltm(scene, model, blas_threads=blas_threads, **second)
+        c = compress_fixed(scene, model, blas_threads=blas_threads, **second)
         sketches.append({"sketch_size": need, "rank": c.rank, "seconds": c.info["total_seconds"]})
         c.info["total_seconds"] = sum(s["seconds"] for s in sketches)
     elif capped:  # the one sketch at the cap: keep its oversampling, lower k

@@ -17,7 +17,8 @@ from polnlos_opt.problem.weights import reweighted
 from polnlos_opt.solvers import SolverOptions
 from polnlos_opt.solvers.admm_linalg import WideFactorSolver
 from polnlos_opt.solvers.tv_polish import certified_gap, polish_tv, repair_dual
-from polnlos_opt.solvers.weight_search import WeightSearch, regularised_problem
+from polnlos_opt.problem.spec import ProblemSpec
+from polnlos_opt.solvers.weight_search import WeightSearch
 
 
 @pytest.fixture(scope="module")
@@ -94,40 +95,43 @@ def test_dual_repair_certifies_a_flat_black_region():
     assert certified_gap(sc, u, fixed)[0] <= min(g_bad, 1e-12)
 
 
-def test_weight_search_shares_q_and_the_tv_factorisation(glossy_tv):
-    base = glossy_tv
-    _ = base.scaled.gram
+def test_weight_search_shares_q_and_the_tv_factorisation():
+    base = make_problem(forward.load_scene("glossy-close-tiny").with_changes(
+        monitor={"black_level": 0.0}), "linear", noise=1e-3, seed=1, lam=1e-7, tv_weight=1e-4)
     search = WeightSearch("tv_weight", tol=1e-4)
-    xs = [search(reweighted(base, "tv_weight", w)) for w in (1e-4, 1e-5)]
+    copies = [reweighted(base, "tv_weight", w) for w in (1e-4, 1e-5)]
+    xs = [search(q) for q in copies]
     assert all(np.all(np.isfinite(x)) for x in xs)
-    q1, q2 = (reweighted(base, "tv_weight", w) for w in (3e-5, 4e-5))
-    assert q1.scaled.gram is q2.scaled.gram is base.scaled.gram  # one Q for the search
+    assert copies[0].scaled.gram is copies[1].scaled.gram  # Q formed once for the search
+    final = reweighted(base, "tv_weight", 1e-5)
+    extra = search.start_of(final, "pdhg")
+    assert final.scaled.gram is copies[0].scaled.gram and extra["reuse_factor"]
+    np.testing.assert_array_equal(extra["x0"], xs[1])  # the final solve starts at its weight
     assert search.statuses() == ["optimal"]
 
 
 def test_tikhonov_search_factorises_a_t_a_once():
-    scene = forward.load_scene("tiny")
     calls = []
-
-    def build(**kw):
-        return make_problem(scene, "linear", noise=1e-2, seed=0, **kw)
-
+    import polnlos_opt.solvers.admm as admm_mod
     import polnlos_opt.solvers.admm_linalg as L
 
     orig = L.data_factor
     def counting(sc, *a, **k):
         calls.append("_admm_data_factor" in sc.__dict__ and bool(sc.__dict__["_admm_data_factor"]))
         return orig(sc, *a, **k)
-    import polnlos_opt.solvers.admm as admm_mod
 
+    searches = []
+    spec = ProblemSpec("tiny", model="linear", noise=1e-2, seed=0, regulariser="tikhonov",
+                       weight="quasi-optimality", weight_grid=(1e-6, 1e-3, 4))
     admm_mod.data_factor = counting
     try:
-        p, outcome = regularised_problem(build, "tikhonov", "quasi-optimality",
-                                         grid=(1e-6, 1e-3, 4))
+        p = spec.build(search=lambda kind: searches.append(WeightSearch(kind)) or searches[-1])
     finally:
         admm_mod.data_factor = orig
-    assert outcome.solves == 4 and len(calls) == 4
+    assert len(searches) == 1 and len(searches[0].memo) == 4 and len(calls) == 4
     assert calls[0] is False and all(calls[1:])  # computed once, then reused by every copy
+    extra = searches[0].start_of(p)
+    assert p.scaled.__dict__["_admm_data_factor"] and "x0" in extra and "rho0" in extra
 
 
 def test_reference_takes_a_certified_answer_and_skips_clarabel(glossy_tv, monkeypatch):

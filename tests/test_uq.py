@@ -12,9 +12,8 @@ import numpy as np
 import pytest
 from scipy.stats import ks_2samp
 
-import forward
 from polnlos_opt.problem import Problem, ProblemError, tikhonov_weights
-from polnlos_opt.uq import build_posterior, run_uq, uq_problem
+from polnlos_opt.uq import build_posterior, posterior_spec, run_uq
 from polnlos_opt.uq import emcee_sampler as es
 from polnlos_opt.uq import plots
 from polnlos_opt.uq.diagnostics import coverage, credible_interval
@@ -22,6 +21,18 @@ from polnlos_opt.uq.exact_hmc import (ExactHMC, _move, _quad_first_root, diagnos
                                       sample_posterior)
 from polnlos_opt.uq.posterior import estimate_sigma, noise_sigma
 from polnlos_opt.cli.uq import add_parsers, cmd_uq
+
+
+def rejection_sample(target, rng, size: int, max_draws: int = 10_000_000) -> np.ndarray:
+    """Exact reference: draws of N(mean, cov) of ``target`` that are feasible (small n only)."""
+    out, drawn = [], 0
+    while sum(len(o) for o in out) < size:
+        if drawn >= max_draws:
+            raise RuntimeError(f"rejection_sample: acceptance too low ({drawn} draws)")
+        X = target.sample_unconstrained(rng, 4096)
+        drawn += 4096
+        out.append(X[target.feasible(X, tol=0.0)])
+    return np.concatenate(out)[:size]
 
 
 def make_problem(L, c, x_true, *, m=None, sigma=0.1, lam=0.5, I_max=1.0, rho=0.6,
@@ -76,8 +87,8 @@ def test_posterior_closed_form_and_log_density():
     post = build_posterior(p)
     assert post.sigma == 0.05 and post.sigma_source == "meta.noise_sigma"
     Q = p.A.T @ p.A + p.lam * np.eye(3)
-    np.testing.assert_allclose(post.unconstrained_mean, np.linalg.solve(Q, p.A.T @ p.y), rtol=1e-10)
-    np.testing.assert_allclose(post.unconstrained_cov, 0.05 ** 2 * np.linalg.inv(Q), rtol=1e-10)
+    np.testing.assert_allclose(post.target.mean, np.linalg.solve(Q, p.A.T @ p.y), rtol=1e-10)
+    np.testing.assert_allclose(post.target.cov, 0.05 ** 2 * np.linalg.inv(Q), rtol=1e-10)
     assert post.weak_components == 0
     X = np.array([[0.1, 0.2, 0.3], [0.9, 0.5, 0.05], [0.4, 0.4, 0.4]])
     diff = post.log_density(X) - np.array([-p.objective(x) / (2 * 0.05 ** 2) for x in X])
@@ -122,11 +133,12 @@ def test_sigma_sources():
     assert abs(estimate_sigma(p, p.x_true) / 0.05 - 1) < 0.15
 
 
-def test_uq_problem_records_noise_sigma():
-    p = uq_problem(forward.load_scene("tiny"), "known-angle", noise=0.02, seed=1, data="model")
+def test_posterior_problem_records_noise_sigma():
+    p = posterior_spec(scene="tiny", model="known-angle", noise=0.02, seed=1,
+                       data="model").build()
     y_clean = p.A @ p.x_true
     assert p.meta["noise_sigma"] == pytest.approx(0.02 * y_clean[0::3].max())
-    q = uq_problem(forward.load_scene("tiny"), "known-angle", noise=0.02, seed=1)
+    q = posterior_spec(scene="tiny", model="known-angle", noise=0.02, seed=1).build()
     assert q.meta["data"] == "physics" and np.ptp(q.noise_std) == 0
     assert q.meta["noise_sigma"] == pytest.approx(q.noise_std[0])
     del p.meta["noise_sigma"]  # the relative meta["noise"] resolves through the named scene
@@ -135,7 +147,7 @@ def test_uq_problem_records_noise_sigma():
     p.meta["scene_hash"] = "0" * 16  # a scene changed since: not trusted
     assert noise_sigma(p) is None
     with pytest.raises(ProblemError, match="noise"):
-        uq_problem(forward.load_scene("tiny"), "known-angle", noise=0.0)
+        posterior_spec(scene="tiny", model="known-angle", noise=0.0).build()
 
 
 # --- exact HMC mechanics ----------------------------------------------------------------------
@@ -188,6 +200,26 @@ def test_hmc_flags_too_few_chains():
     assert not d.reliable and "only 2 independent chains" in d.reason
 
 
+@pytest.mark.parametrize("eps", [0.0, 1e-16, -1e-16])
+def test_a_state_on_a_wall_moving_out_is_reflected_not_carried_through(eps):
+    """The state a bounce leaves on (or, by rounding, just past) another wall, moving out:
+    the kernel reflects it at once. Before, that wall's outward crossing (just behind the
+    state) was taken for the next one a full arc later and the trajectory ran on outside
+    (final x -0.57 here; 24 of 13,200 scale steps of ``polnlos uq --scene tiny``)."""
+    import scipy.sparse as sp
+
+    lb = 0.5  # the box [0.5, 1] of a N(0, 1), the state at its floor, velocity -1
+    F = sp.csr_matrix(np.array([[1.0], [-1.0]]))
+    mu, Sigma = np.zeros(1), np.eye(1)
+    h0 = F @ mu + np.array([-lb, 1.0])
+    G = np.ascontiguousarray((F @ Sigma).T)
+    a, b = np.array([lb * (1 + eps)]), np.array([-1.0])
+    nb, finished = _move(mu, a, b, 1.0, F.indptr, F.indices, F.data, h0, G, Sigma,
+                         np.zeros((0, 1), np.int64), np.zeros(1), np.zeros(0), 1000)
+    assert finished and nb >= 1
+    assert lb - 1e-12 <= mu[0] + a[0] <= 1.0 + 1e-12
+
+
 def test_hmc_rejects_bad_input():
     post = build_posterior(truncated_problem())
     with pytest.raises(ValueError, match="feasible"):
@@ -205,20 +237,21 @@ def test_a_hmc_matches_closed_form_far_from_walls(trajectory):
     d = diagnose(cs)
     assert cs.info["bounces_per_iteration"] == 0
     assert d.reliable, d.reason
-    zm, zc = moment_z_scores(cs.flat, post.unconstrained_mean, post.unconstrained_cov,
+    zm, zc = moment_z_scores(cs.flat, post.target.mean, post.target.cov,
                              d.ess_bulk_min)
     assert zm < 4.5 and zc < 5.0
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("pixels, c", [(2, 1), (2, 3)])
+@pytest.mark.parametrize("pixels, c", [(2, 1), pytest.param(2, 3, marks=pytest.mark.slow)])
 def test_a_emcee_matches_closed_form_far_from_walls(pixels, c):
+    """emcee against the closed form (walls immaterial); 2 x 1 is the default suite's fast
+    version (converged in about 11 s at load 4), 2 x 3 runs with the slow tests."""
     post = build_posterior(far_problem(pixels, c))
     run = es.sample(post, es.EmceeSettings(seed=3, time_limit=120))
     d = run.diagnostics
     assert d.reliable, d.reason
     assert 0.2 < d.acceptance < 0.9 and d.n_over_tau > 50 and d.rhat_max < 1.01
-    zm, zc = moment_z_scores(run.chains.flat, post.unconstrained_mean, post.unconstrained_cov,
+    zm, zc = moment_z_scores(run.chains.flat, post.target.mean, post.target.cov,
                              d.ess_bulk_min)
     assert zm < 4.5 and zc < 5.0
 
@@ -231,15 +264,22 @@ def ks_pvalues(samples, reference, ess):
                      for i in range(samples.shape[1])])
 
 
-@pytest.mark.parametrize("constraints", ["exact", "thesis"])
-def test_b_hmc_marginals_match_rejection_sampling(constraints):
+def against_rejection(sample, diagnose, constraints: str, draws: int):
+    """(posterior, exact rejection draws, chains, diagnostics, KS p-values) of ``sample`` on
+    the truncated test posterior; the diagnostics must say the chains converged."""
     post = build_posterior(truncated_problem(constraints))
-    ref = post.target.rejection_sample(np.random.default_rng(11), 20000)
-    cs = sample_posterior(post, 1500, n_chains=4, seed=2)
+    ref = rejection_sample(post.target, np.random.default_rng(11), 20000)
+    cs = sample(post, draws, n_chains=4, seed=2)
     d = diagnose(cs)
     assert d.reliable, d.reason
+    return post, ref, cs, d, ks_pvalues(cs.flat, ref, d.ess_bulk_min)
+
+
+@pytest.mark.parametrize("constraints", ["exact", "thesis"])
+def test_b_hmc_marginals_match_rejection_sampling(constraints):
+    post, ref, cs, d, pvalues = against_rejection(sample_posterior, diagnose, constraints, 1500)
     assert cs.info["bounces_per_iteration"] > 0.5 and cs.info["escapes"] == 0
-    assert ks_pvalues(cs.flat, ref, d.ess_bulk_min).min() > 1e-3
+    assert pvalues.min() > 1e-3
     # the truncation matters: the unconstrained Gaussian would fail the same test
     unc = post.target.sample_unconstrained(np.random.default_rng(0), 6000)
     assert ks_pvalues(unc, ref, 6000).min() < 1e-6
@@ -247,7 +287,7 @@ def test_b_hmc_marginals_match_rejection_sampling(constraints):
 
 @pytest.mark.parametrize("case, param", [
     ("box", "reject"),
-    pytest.param("one pixel", "reject", marks=pytest.mark.slow),
+    ("one pixel", "reject"),  # the default suite's emcee-vs-exact case on the cone (~20 s)
     pytest.param("one pixel", "transform", marks=pytest.mark.slow),
     pytest.param("two pixels", "reject", marks=pytest.mark.slow),
     pytest.param("two pixels thesis", "reject", marks=pytest.mark.slow)])
@@ -256,7 +296,7 @@ def test_b_emcee_marginals_match_rejection_sampling(case, param):
                "two pixels": truncated_problem,
                "two pixels thesis": lambda: truncated_problem("thesis")}[case]()
     post = build_posterior(problem)
-    ref = post.target.rejection_sample(np.random.default_rng(12), 20000)
+    ref = rejection_sample(post.target, np.random.default_rng(12), 20000)
     unc = post.target.sample_unconstrained(np.random.default_rng(0), 6000)
     assert ks_pvalues(unc, ref, 6000).min() < 1e-6  # the truncation matters
     run = es.sample(post, es.EmceeSettings(seed=4, time_limit=200, param=param))
@@ -324,7 +364,7 @@ def test_emcee_refuses_high_dimension_with_advice():
     run = es.sample(build_posterior(p))
     d = run.diagnostics
     assert not d.reliable and d.reason.startswith("refused") and "coarser monitor grid" in d.reason
-    assert "--sampler exact-hmc" in d.reason  # one unknown per pixel
+    assert "--backend exact-hmc" in d.reason  # one unknown per pixel
     assert run.chains.chains.shape[1] == 0
     res = es.solve(p, es.SolverOptions())
     assert res.status == "unsupported" and "converged=False" in res.message
@@ -350,9 +390,9 @@ def test_a_emcee_solve_matches_closed_form_far_from_walls():
     d = res.info["diagnostics"]
     assert d["converged"] and d["n_over_tau"] > 50
     post = build_posterior(p)
-    sd = np.sqrt(np.diag(post.unconstrained_cov))
+    sd = np.sqrt(np.diag(post.target.cov))
     ess = d["ess_bulk_min"]
-    assert np.all(np.abs(res.x - post.unconstrained_mean) < 4.5 * sd / np.sqrt(ess))
+    assert np.all(np.abs(res.x - post.target.mean) < 4.5 * sd / np.sqrt(ess))
     assert np.all(np.abs(res.info["posterior_std"] / sd - 1) < 4.5 / np.sqrt(2 * ess))
 
 
@@ -392,7 +432,16 @@ def test_cli_exact_hmc_json_and_outputs(tmp_path, capsys):
         assert key in out
     assert "reliable" not in out and "highest-density" in out["interval"]
     assert out["unknowns"] == 64 and out["acceptance"] == 1.0
-    assert code == (0 if out["converged"] else 1)
+    # exact HMC on this posterior converges in 4 x 300 draws; what it estimates matches a
+    # long independent run (the mean within 5 Monte Carlo errors in every unknown)
+    assert out["converged"] and code == 0, out["reason"]
+    assert out["rhat_max"] < 1.01 and out["ess_bulk_min"] >= 400
+    summary = np.load(tmp_path / "posterior_summary.npz")
+    p = posterior_spec(scene="tiny", model="known-angle", noise=0.01, seed=1,
+                       weight=out["weight"]).build()
+    long = sample_posterior(build_posterior(p), 3000, n_chains=4, seed=9)
+    mcse = long.flat.std(0) * np.sqrt(1 / out["ess_bulk_min"] + 1 / 4000)
+    assert np.all(np.abs(summary["mean"] - long.flat.mean(0)) <= 5 * mcse)
     cal = out["calibration"]
     assert cal["calibrated"] == (not any(r["low"] for r in cal["levels"].values()))
     if not cal["calibrated"]:
@@ -408,13 +457,15 @@ def test_cli_emcee_refusal_text(capsys):
     assert cmd_uq(args) == 1
     text = capsys.readouterr().out
     assert "converged       false (refused: dimension 192 > " in text
-    assert "use --sampler cone-gibbs" in text  # the polarised model's sampler
+    assert "use --backend cone-gibbs" in text  # the polarised model's sampler
     assert "did the sampler converge?" in text and "do the intervals contain the truth?" in text
 
 
 def test_cli_bad_input(capsys):
-    with pytest.raises(SystemExit):  # refused by the flag's type, before any work
-        _parser().parse_args(["uq", "--noise", "0"])
+    with pytest.raises(ValueError, match="--noise"):  # noise-free data: refused before any work
+        cmd_uq(_parser().parse_args(["uq", "--noise", "0"]))
+    with pytest.raises(SystemExit):  # refused by the flag's type
+        _parser().parse_args(["uq", "--noise", "-1"])
     assert "--noise" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         _parser().parse_args(["uq", "--sampler", "metropolis"])

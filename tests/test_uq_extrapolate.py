@@ -95,7 +95,12 @@ def _cli(*extra):
 def test_cli_extrapolate(capsys):
     code = cmd_uq(_cli())
     out = json.loads(capsys.readouterr().out)
-    assert out["sampler"] == "skrock (extrapolated)" and code == (0 if out["converged"] else 1)
+    assert out["sampler"] == "skrock (extrapolated)"
+    # 60 steps per chain: neither coupled run converges (R-hat ~1.06, tail ESS ~130); the
+    # combined run is not converged, names each run's failed checks and exits 1
+    assert not out["converged"] and code == 1
+    assert "MY width 0.03:" in out["reason"] and "MY width 0.06:" in out["reason"]
+    assert "R-hat" in out["reason"]
     assert out["info"]["widths"] == [0.03, 0.06] and len(out["info"]["runs"]) == 2
     assert "Richardson-Romberg" in out["interval"] and out["coverage_90"] is not None
     assert out["likelihood"].startswith("scalar")  # the samplers' likelihood rule, recorded
@@ -118,7 +123,7 @@ def test_cli_extrapolate_writes_the_maps(tmp_path, capsys):
 def test_weight_rule_file_takes_a_refused_runs_nans(tmp_path):
     """A refused sampler's summary carries NaN (ESS, tau): weight_rule.json writes them as
     null (it raised 'Out of range float values' after the whole run before)."""
-    from polnlos_opt.cli.regularise import write_rule
+    from polnlos_opt.cli.output import write_rule
 
     rule = {"rule": "discrepancy", "weights": [1e-4, 1e-3], "criterion": [0.5, None],
             "weight": 1e-4, "kind": "lam", "uses_truth": False, "label": "discrepancy",

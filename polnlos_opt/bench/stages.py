@@ -17,7 +17,12 @@ still hold):
     ``forward.compress`` (single pass over A's blocks, never holding A);
 ``<backend>``
     each backend on the compressed problem (admm always, the others up to ``backends_max``),
-    with its status and certified gap.
+    with its status;
+``certify``
+    the independent certificates of admm's answer (:mod:`polnlos_opt.problem.check`): its
+    certified gap on the compressed objective and on the full problem (one streaming pass
+    over A's blocks, :func:`~polnlos_opt.problem.full_certificate.certify_full`); admm's
+    own claimed gap is kept apart as ``admm_own_gap``.
 
 :func:`growth_exponents` fits value ~ n^e per stage (least squares in log-log, n = 3 N^2
 unknowns); :func:`write_stages` writes ``stages.csv``, ``stages.md`` and the log-log chart
@@ -28,7 +33,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import os
 import subprocess
 import sys
@@ -42,15 +46,6 @@ DEFAULT_SIZES = (16, 32, 64, 96, 128)
 STAGES = ("build", "data", "compression")
 #: columns of stages.csv besides the per-stage ``<stage>_s`` / ``<stage>_peak_gb``
 FIELDS = ("size", "n", "m", "rank", "subdivide", "mismatch", "status", "message")
-
-
-def scaled_scene(N: int):
-    """glossy-close with an N x N monitor on the same 0.3 m screen, ceil(40 N / 30)^2 patches."""
-    import forward
-
-    p = math.ceil(40 * N / 30)
-    return forward.load_scene("glossy-close").with_changes(
-        monitor={"rows": N, "cols": N, "pixel_pitch": 0.3 / N}, camera={"patches": (p, p)})
 
 
 def _rss_bytes() -> int:
@@ -93,11 +88,17 @@ def measure_size(N: int, *, backends=("admm",), backends_max: int = 16, dense_ma
     stays within 8 GB end to end)."""
     import forward
 
-    from ..problem.assemble import clean_physics_data, make_problem
+    from forward.regrid import regridded_scene
+
+    from ..problem.assemble import clean_physics_data
+    from ..problem.check import own_certified_gap
+    from ..problem.full_certificate import certify_full
+    from ..problem.spec import ProblemSpec
     from ..solvers import run
     from ..solvers.base import SolverOptions
 
-    scene = scaled_scene(N)
+    # glossy-close with an N x N monitor on the same 0.3 m screen, ceil(40 N / 30)^2 patches
+    scene = regridded_scene(forward.load_scene("glossy-close"), N)
     sub = tuple(large_subdivide if N >= large_from else subdivide)
     out = {"size": N, "subdivide": f"{sub[0]}x{sub[1]}"}
     if N <= dense_max:
@@ -108,12 +109,12 @@ def measure_size(N: int, *, backends=("admm",), backends_max: int = 16, dense_ma
     with StagePeak() as st:
         clean_physics_data(scene, "smiley", 3, sub, "exact")
     out.update(data_s=st.seconds, data_peak_gb=st.peak / 1e9)
-    # the problem reuses the data just simulated (make_problem's cache), so this stage is
+    # the problem reuses the data just simulated (the build's cache), so this stage is
     # the compression and the problem's assembly (camera noise, projection of y)
     with StagePeak() as st:
-        p = make_problem(scene, "linear", lam=1e-5, subdivide=sub, operator="compressed",
-                         compression={"sketch_size": sketch_size, "blas_threads": blas_threads,
-                                      "max_bytes": max_bytes})
+        p = ProblemSpec(scene, model="linear", weight=1e-5, subdivide=sub, operator="compressed",
+                        compression={"sketch_size": sketch_size, "blas_threads": blas_threads,
+                                     "max_bytes": max_bytes}).build()
     c = p.meta["compression"]
     out.update(compression_s=st.seconds, compression_peak_gb=st.peak / 1e9, m=c["m"], n=c["n"],
                rank=c["rank"], mismatch=p.meta["model_mismatch"],
@@ -128,9 +129,15 @@ def measure_size(N: int, *, backends=("admm",), backends_max: int = 16, dense_ma
             r = run(p, name, opts)
         out.update({f"{name}_s": st.seconds, f"{name}_peak_gb": st.peak / 1e9,
                     f"{name}_status": r.status})
-        if name == "admm":  # the certified answer the others are compared with
+        if name == "admm" and np.all(np.isfinite(r.x)):  # the answer the others are compared with
             f_admm = p.objective(r.x)
-            out["admm_certified_gap"] = r.info.get("certified_gap")
+            out["admm_own_gap"] = r.info.get("certified_gap")  # the backend's claim, kept apart
+            with StagePeak() as st:  # the independent certificates (problem.check)
+                out["admm_certified_gap"] = own_certified_gap(  # the polish: n x n, small n
+                    p, r.x, dual_point=r.info.get("dual_point"), polish_it=p.n <= 6000)
+                full = certify_full(p, r.x, scene)
+            out.update(certify_s=st.seconds, certify_peak_gb=st.peak / 1e9,
+                       admm_full_certified_gap=full.certified_gap, full_objective=full.objective)
         elif np.all(np.isfinite(r.x)):
             out[f"{name}_relative_gap"] = p.relative_gap(r.x, f_admm)
     out["status"] = "ok"
@@ -193,13 +200,16 @@ def write_stages(rows: list[dict], out_dir: Path, *, note: str = "",
               "|---|---|---|"]
     lines += [f"| {s} | {f(e_t.get(s))} | {f(e_m.get(s))} |" for s in stages]
     statuses = [f"N = {r['size']}: {s} {r.get(f'{s}_status')} ("
-                + (f"its certified gap {f(r.get('admm_certified_gap'))}" if s == "admm" else
+                + (f"certified gap {f(r.get('admm_certified_gap'))} on the compressed objective, "
+                   f"{f(r.get('admm_full_certified_gap'))} on the full problem; its own claim "
+                   f"{f(r.get('admm_own_gap'))}" if s == "admm" else
                    f"objective {f(r.get(f'{s}_relative_gap'))} relative to admm's")
                 + ")" for r in rows for s in stages if r.get(f"{s}_status")]
     if statuses:
-        lines += ["", "Backend outcomes on the compressed problem (admm's own certified gap on "
-                  "the compressed objective; the others' objective relative to admm's answer, "
-                  "so within admm's gap of certified): " + "; ".join(statuses) + "."]
+        lines += ["", "Backend outcomes on the compressed problem (admm's answer certified "
+                  "independently by problem.check: on the compressed objective and, by one "
+                  "streaming pass over A's blocks, on the full problem; the others' objective "
+                  "relative to admm's answer): " + "; ".join(statuses) + "."]
     (out_dir / "stages.md").write_text("\n".join(lines) + "\n")
     written = [out_dir / "stages.csv", out_dir / "stages.md"]
     if e_t and chart:

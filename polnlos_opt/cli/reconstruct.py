@@ -4,8 +4,9 @@
 and writes a calibration JSON file; ``polnlos reconstruct`` runs
 :func:`polnlos_opt.reconstruct.reconstruct` on four polariser photographs of the wall. The
 radiometric scale comes from ``--scale``, ``--white-images`` or the calibration file.
-``reconstruct`` exits 0 when the solver reports an optimum, 1 otherwise (the report is still
-written). Flags are checked when parsed and ``--out`` before any work (one ``error:`` line
+``reconstruct`` exits 0 when the answer is verified independently at ``--tier`` (its own
+certified gap and violation: :func:`polnlos_opt.problem.check.answer_verdict`), 1 otherwise
+(the report is still written); the solver's own claim never decides. Flags are checked when parsed and ``--out`` before any work (one ``error:`` line
 naming the flag, exit 2); a bad file is a ValueError subclass naming it, which
 :func:`polnlos_opt.cli.main.main` prints the same way. With ``--json`` stdout carries one
 line of strict JSON (:func:`polnlos_opt.cli.jsonio.print_json`).
@@ -14,19 +15,14 @@ line of strict JSON (:func:`polnlos_opt.cli.jsonio.print_json`).
 from __future__ import annotations
 
 import sys
-import textwrap
 from pathlib import Path
 
-from forward.models import FRAMES, MODELS
-
 from ..backends import BACKENDS
+from .common import (COUNT, POSITIVE, SECONDS, CLIError, add_output_arg, command, number,
+                     output_of, writable_dir, writable_file)
 from .jsonio import print_json
-from .main import (COUNT, POSITIVE, SECONDS, CLIError, add_regulariser_args, number,
-                   print_rule, resolve_weight, write_rule, writable_dir,
-                   writable_file)
-
-#: the relative Tikhonov weight, as ``polnlos solve --lam`` bounds it
-LAM = number(float, min=0, max=1e6)
+from .output import print_rule, write_rule
+from .problem_args import add_regulariser_args, add_scene_args, regulariser_of_args
 #: a fraction in [0, 1) (1 would accept a capture with every patch masked)
 OPEN_FRACTION = number(float, min=0, max=1, max_open=True)
 #: a fraction in (0, 1] (0 would accept a patch without a valid sample)
@@ -36,7 +32,7 @@ SQUARES = number(int, min=2, max=1000)
 
 CALIBRATE_EPILOG = """examples:
   polnlos calibrate --views calibration/view_*.png --wall-image calibration/wall.png \\
-      --board-origin 0.2 -0.1 --out calibration.json
+      --board-origin 0.2 -0.1 --output calibration.json
   polnlos synth-capture --out capture-tiny   # photographs to try, with the exact command
 
 The board is described by --squares, --square-length, --marker-length, --dictionary and
@@ -50,12 +46,13 @@ RECONSTRUCT_EPILOG = """examples:
   polnlos reconstruct ... --backend admm --lam 1e-6 --truth truth.npy --json
 
 Output (--out): x.npy, reconstruction.png, patches.npz, report.json and report.md.
-exit status: 0 the solver reports an optimum; 1 it does not (the report is still written);
-2 bad input."""
+exit status: 0 the answer is verified independently at --tier (its own certified gap and
+max violation within the tier); 1 it is not, whatever the solver claims (the report is still
+written); 2 bad input."""
 
 
 def cmd_calibrate(args) -> int:
-    out = writable_file("--out", args.out)
+    out = writable_file("--output", output_of(args))
     if not args.marker_length < args.square_length:
         raise CLIError(f"--marker-length {args.marker_length:g}: must be smaller than "
                        f"--square-length {args.square_length:g} (m)")
@@ -101,6 +98,33 @@ def load_truth(path):
         raise ValueError(f"--truth {path!r}: not a readable .npy array ({e})") from None
 
 
+def _verify_with_reference(rec, tier: str) -> None:
+    """When the answer's own certificate does not verify it at ``tier`` (an interior-point
+    answer sits just inside its active faces, which the polish then misses), judge it
+    against the certified reference instead, as ``polnlos solve`` does
+    (:func:`polnlos_opt.bench.reference.certified_reference`); the report's verdict fields
+    are updated."""
+    import numpy as np
+
+    sol, res = rec.report["solver"], rec.result
+    if sol.get("verified") or not np.all(np.isfinite(res.x)):
+        return
+    from ..bench.reference import certified_reference
+    from ..problem.check import answer_verdict
+    from ..problem.verdict import TIERS
+
+    clar = res.x if sol["backend"] == "clarabel" else None
+    ref = certified_reference(rec.problem, clarabel_x=clar, clarabel_seconds=res.solve_seconds,
+                              target=TIERS[tier] / 10)
+    ref.pop("x", None)
+    check = answer_verdict(rec.problem, res.x, res.status, tier, reference=ref,
+                           tv_dual=res.info.get("tv_dual"), dual_point=res.info.get("dual_point"))
+    sol.update(verified=check["verified"], verdict=check["result"],
+               verdict_reason=check["reason"], relative_gap=check["relative_gap"],
+               reference={k: ref.get(k) for k in ("status", "objective", "certified_gap",
+                                                  "source", "seconds")})
+
+
 def cmd_reconstruct(args) -> int:
     if args.out is not None:
         writable_dir("--out", args.out)
@@ -109,17 +133,19 @@ def cmd_reconstruct(args) -> int:
 
     options = SolverOptions(time_limit=args.time_limit)
     truth = load_truth(args.truth)
-    name, weight, tv_lam = resolve_weight(args)
+    name, weight, tv_lam = regulariser_of_args(args, "reconstruct")
     rec = reconstruct(args.scene, args.calibration, args.images, dark=args.dark,
                       backend=args.backend, out=args.out, scale=args.scale,
                       regulariser=name, weight=weight, tv_lam=tv_lam,
                       weight_grid=args.weight_grid,
                       white_images=args.white_images, model=args.model,
-                      constraints=args.constraints, max_code=args.max_code, gamma=args.gamma,
+                      frames=args.frames or "exact", constraints=args.constraints or "exact",
+                      max_code=args.max_code, gamma=args.gamma,
                       min_valid_fraction=args.min_valid_fraction,
                       max_masked_fraction=args.max_masked_fraction,
                       camera_from_calibration=args.camera_from_calibration, options=options,
-                      x_true=truth)
+                      x_true=truth, tier=args.tier)
+    _verify_with_reference(rec, args.tier)
     pr = rec.report["problem"]
     fields = {"regulariser": pr["regulariser"], "weight_rule": pr["weight_rule"],
               "weight": pr["weight_relative"], "rule": pr["rule"]}
@@ -133,20 +159,22 @@ def cmd_reconstruct(args) -> int:
         sys.stdout.write(format_report(rec.report))
         if rec.files:
             print(f"\nwritten: {', '.join(str(p) for p in rec.files.values())}")
-    return 0 if rec.result.status == "optimal" else 1
+    # the independent check decides (problem.check), never the backend's own claim
+    return 0 if rec.report["solver"]["verified"] else 1
 
 
 def add_parsers(subparsers) -> None:
     """Register ``calibrate`` and ``reconstruct`` on an argparse subparsers object (no
     OpenCV or solver library is imported here: ``polnlos --help`` stays light)."""
-    s = subparsers.add_parser(
-        "calibrate", help="camera intrinsics and wall pose from ChArUco photographs",
-        description=textwrap.fill(
-                    "Calibrate the camera from photographs of a ChArUco board: intrinsics and "
-                    "lens distortion from views at varied poses, the wall pose from one view "
-                    "of the board flat on the wall; writes a calibration JSON file for "
-                    "'polnlos reconstruct'.", 90),
-        epilog=CALIBRATE_EPILOG)
+    s = command(subparsers, "calibrate",
+                "camera intrinsics and wall pose from ChArUco photographs",
+                "Calibrate the camera from photographs of a ChArUco board: intrinsics and lens "
+                "distortion from views at varied poses, the wall pose from one view of the board "
+                "flat on the wall; writes a calibration JSON file for 'polnlos reconstruct'.",
+                CALIBRATE_EPILOG,
+                cmd_calibrate,
+                json_help="one line of JSON on stdout: RMS errors, views used and rejected, "
+                          "camera position, intrinsics")
     s.add_argument("--views", nargs="+", required=True, metavar="IMAGE",
                    help="photographs of the board at varied poses (8-bit or 16-bit PNG/TIFF; at "
                         "least 3 in which the board is found), for the intrinsics")
@@ -180,26 +208,17 @@ def add_parsers(subparsers) -> None:
                    help="radiometric scale to store in the file, linear image units per "
                         "radiance unit, > 0 (default: none stored; reconstruct then needs "
                         "--scale or --white-images)")
-    s.add_argument("--out", required=True, metavar="FILE.json",
-                   help="calibration JSON file to write (its folder is created)")
-    s.add_argument("--json", action="store_true",
-                   help="one line of JSON on stdout: RMS errors, views used and rejected, "
-                        "camera position, intrinsics")
-    s.set_defaults(func=cmd_calibrate, json_stdout=True)
+    add_output_arg(s, "calibration JSON file to write (its folder is created)")
 
-    s = subparsers.add_parser(
-        "reconstruct", help="reconstruct the hidden image from four polariser photographs of "
-                            "the wall",
-        description=textwrap.fill(
-                    "Reconstruct the hidden monitor image from four photographs of the wall "
-                    "through a linear polariser: the images are linearised, the saturated "
-                    "pixels masked, sampled on the scene's wall patches with the calibration, "
-                    "scaled to radiance and inverted with a solver backend under the Stokes "
-                    "constraints.", 90),
-        epilog=RECONSTRUCT_EPILOG)
-    s.add_argument("--scene", required=True, metavar="NAME|FILE.toml",
-                   help="built-in scene (polnlos scenes) or a scene TOML file describing the "
-                        "room the photographs were taken in")
+    s = command(subparsers, "reconstruct",
+                "reconstruct the hidden image from four polariser photographs of the wall",
+                "Reconstruct the hidden monitor image from four photographs of the wall through "
+                "a linear polariser: the images are linearised, the saturated pixels masked, "
+                "sampled on the scene's wall patches with the calibration, scaled to radiance "
+                "and inverted with a solver backend under the Stokes constraints.",
+                RECONSTRUCT_EPILOG,
+                cmd_reconstruct, json_help="the report as one line of JSON on stdout")
+    add_scene_args(s, "reconstruct", image=False, required=True)
     s.add_argument("--calibration", required=True, metavar="FILE.json",
                    help="calibration file written by 'polnlos calibrate'")
     s.add_argument("--images", nargs=4, required=True, metavar=("I0", "I45", "I90", "I135"),
@@ -215,16 +234,7 @@ def add_parsers(subparsers) -> None:
                         "(default: fitted to --white-images, else the calibration file's)")
     s.add_argument("--backend", choices=list(BACKENDS), default="clarabel",
                    help="solver backend (README: Backends)")
-    s.add_argument("--lam", type=LAM, default=None,
-                   help="Tikhonov weight relative to ||A||_2^2 of the kept rows (stored: "
-                        "lam * ||A||_2^2), 0 to 1e6: with a Tikhonov --regulariser the same as "
-                        "--weight, beside TV the small Tikhonov term (default 1e-7)")
-    add_regulariser_args(s)
-    s.add_argument("--model", choices=MODELS, default=None,
-                   help="inversion model; default: the smallest adequate one for the scene "
-                        "(s3 is never available: the camera has a linear polariser)")
-    s.add_argument("--constraints", choices=FRAMES, default="exact",
-                   help="exact Stokes cone, or the thesis's clipped form")
+    add_regulariser_args(s, "reconstruct")
     s.add_argument("--max-code", type=COUNT, default=None, metavar="CODE",
                    help="full-scale code of the images, integer >= 1 (default: 2**bit_depth - 1 "
                         "of the scene's sensor, capped by the file's bit depth)")
@@ -244,6 +254,11 @@ def add_parsers(subparsers) -> None:
                         "of the scene's")
     s.add_argument("--time-limit", type=SECONDS, default=60.0, metavar="SECONDS",
                    help="wall-clock limit of the solver, s, > 0")
+    s.add_argument("--tier", choices=("low", "mid", "high"), default="low",
+                   help="accuracy tier of the independent check that decides the exit status "
+                        "(the answer's certified gap, or its gap to the certified reference, "
+                        "and its violation): low 1e-3 (default: a photograph's noise dwarfs "
+                        "that share of the objective), mid 1e-6, high 1e-9")
     s.add_argument("--truth", default=None, metavar="FILE.npy",
                    help="the true monitor image (rows, cols; fractions of I_max), e.g. a "
                         "synthetic capture's truth.npy: reports the relative error and PSNR "
@@ -252,6 +267,3 @@ def add_parsers(subparsers) -> None:
                    help="folder for x.npy, reconstruction.png, patches.npz, report.json and "
                         "report.md (created; checked before any work; default: nothing "
                         "written)")
-    s.add_argument("--json", action="store_true",
-                   help="the report as one line of JSON on stdout")
-    s.set_defaults(func=cmd_reconstruct, json_stdout=True)

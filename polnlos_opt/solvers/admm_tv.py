@@ -66,9 +66,11 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.linalg import blas, lapack
 
+from ..problem.constraints import support_function
 from ..problem.regularisers import group_norms, project_groups, shrink_groups
 from ..problem.verdict import GAP_FLOOR
-from .admm import NAME, Anderson, _start, make_gram_solver, projector, support_function
+from .admm_linalg import make_gram_solver
+from .admm_parts import NAME, Anderson, projector, start_point
 from .base import Result, SolverOptions, Tracer
 from .tv_run import Finisher, check_dense_memory, dense_inverse
 
@@ -262,7 +264,7 @@ def solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> 
     if o["tv_factor"] == "dense" and o["adapt_every"]:
         raise ValueError("adapt_every: the dense TV factorisation is for one rho; use 0 or "
                          "tv_factor 'split'")
-    z1 = _start(problem, o["x0"], project)
+    z1 = start_point(problem, o["x0"], project)
     z2 = beta * (op @ z1)
     n1, n2 = n, z2.size
 

@@ -31,7 +31,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..problem.regularisers import group_norms, project_groups
-from .admm import _start, projector
+from .admm_parts import projector, start_point
 from .base import Result, SolverOptions, Tracer
 from .tv_polish import POLISH_MAX_N, certified_gap
 from .tv_run import Finisher, solve_with
@@ -79,7 +79,7 @@ def _solve(problem, options, o, build_seconds) -> Result:
     tracer.start()
     t0 = tracer.t0
     deadline = t0 + options.time_limit
-    u = _start(problem, o["x0"], project)
+    u = start_point(problem, o["x0"], project)
     y, t_mom = u.copy(), 1.0
     r = np.zeros(op.shape[0])
     finish = Finisher(problem, options.tol, deadline, enabled=bool(o["polish"]) and sc.has_tv)

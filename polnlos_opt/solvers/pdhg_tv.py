@@ -46,7 +46,8 @@ from scipy.linalg import blas
 
 from ..problem.regularisers import group_norms, project_groups
 from ..problem.verdict import GAP_FLOOR
-from .admm import _start, projector, support_function
+from ..problem.constraints import support_function
+from .admm_parts import projector, start_point
 from .admm_tv import rho_auto, tv_scale_auto
 from .base import Result, SolverOptions, Tracer
 from .tv_polish import POLISH_MAX_N
@@ -165,7 +166,7 @@ def _solve(problem, options, o, build_seconds) -> Result:
     radius = tv / beta
     if not sc.has_tv:
         o = {**o, "polish": False}
-    u = _start(problem, o["x0"], project)
+    u = start_point(problem, o["x0"], project)
     q = np.zeros(n)
     p = np.zeros(op.shape[0])
     if o["x0"] is not None:  # the duals of a warm start from stationarity, as admm's

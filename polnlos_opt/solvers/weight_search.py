@@ -1,6 +1,8 @@
 """The solves of a weight rule: one problem reweighted many times, memoised and warm-started.
 
-:class:`WeightSearch` is the ``solve`` callable that
+:class:`WeightSearch` (``search(kind)``, as :meth:`polnlos_opt.problem.spec.ProblemSpec.build`
+and :func:`polnlos_opt.problem.regularisation.settle_weight` take it) is the ``solve``
+callable that
 :func:`polnlos_opt.problem.regularisation.choose_weight` (and the rules of
 :mod:`polnlos_opt.problem.weights`) call once per weight: each weight is solved once (memo by
 its relative value, 6 significant digits), by ``backend`` (default ``admm``, the fastest
@@ -12,22 +14,20 @@ load, and at ``time_limit`` seconds only as a guard against a hang
 statuses are recorded and printed: a curve from capped solves is inexact).
 
 What the solves share (the rule must cost a small multiple of one solve): the reweighted
-copies share the base problem's data and, for TV, its quadratic form Q (formed once, before
-the first copy is made, by :func:`regularised_problem`); admm (and pdhg) keep their TV
+copies share the base problem's data and, for TV, its quadratic form Q (formed for the first
+copy solved and installed in every later one); admm (and pdhg) keep their TV
 x-step factorisations between weights (``reuse_factor``: only the TV weight changes, and the
 x-step's matrix does not depend on it for one penalty pair); a Tikhonov search shares admm's
 factor of A^T A between the copies (only lam's diagonal changes, which admm's Woodbury step
 takes per weight); and every solve starts from the solution of the nearest weight solved so
-far (the grid is walked from the largest weight down).
+far (the grid is walked from the largest weight down). :meth:`WeightSearch.start_of` gives the
+final solve at the chosen weight the same start and shares.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..problem.regularisation import (DEFAULT_GRIDS, choose_weight, problem_arguments,
-                                      regulariser)
-from ..problem.weights import reweighted
 from . import run
 from .base import SolverOptions
 
@@ -46,6 +46,7 @@ class WeightSearch:
         self.memo = {}  #: relative weight -> (x, status, seconds, iterations)
         self._factors, self._A, self._a_norm = None, None, None
         self._rho = {}  #: relative weight -> admm's final penalty (a Tikhonov warm start)
+        self._tv = None  #: (A, y, a_norm, lam, Q, A^T y, Lipschitz) of the first TV copy
 
     def weight_of(self, p) -> float:
         key = "lam_relative" if self.kind == "lam" else "tv_relative"
@@ -61,22 +62,51 @@ class WeightSearch:
             sc.__dict__.setdefault("_admm_data_factor", self._factors)
         self._A, self._a_norm = sc.A, p.a_norm
 
+    def _share_tv(self, p) -> None:
+        """Give the TV reweighting ``p`` the quadratic form Q of the first copy (the same A, y
+        and lam: only the TV weight differs), so Q is formed once and admm's and pdhg's cached
+        x-step factorisations, keyed by Q itself, are reused."""
+        if p.compressed:
+            return
+        if self._tv is None:
+            sc = p.scaled
+            self._tv = (p.A, p.y, p.a_norm, p.lam, sc.gram, sc.Aty, sc.lipschitz)
+        elif p.A is self._tv[0] and p.y is self._tv[1] and (p.a_norm, p.lam) == self._tv[2:4] \
+                and "gram" not in p.scaled.__dict__:
+            p.use_precomputed(gram=self._tv[4], Aty=self._tv[5], lipschitz=self._tv[6])
+
+    def _nearest(self, w):
+        """The solved weight nearest ``w`` (log scale) with a finite answer, or None."""
+        finite = [v for v in self.memo if np.all(np.isfinite(self.memo[v][0]))]
+        return min(finite, key=lambda v: abs(np.log(max(v, 1e-300) / max(w, 1e-300))),
+                   default=None)
+
+    def start_of(self, p, backend: str | None = None) -> dict:
+        """``extra`` options for a solve of ``p`` (a reweighting of the searched problem, e.g.
+        the final solve at the chosen weight) by ``backend`` (default the search's): the
+        nearest solved weight's x as x0, and the shared Q / A^T A factor and TV
+        factorisation; {} for a backend other than admm and pdhg."""
+        backend = backend or self.backend
+        extra = {}
+        if backend not in ("admm", "pdhg"):
+            return extra
+        if p.has_tv:
+            self._share_tv(p)
+            extra["reuse_factor"] = True
+        elif backend == "admm":
+            self._share(p)
+        near = self._nearest(self.weight_of(p))
+        if near is not None:
+            extra["x0"] = self.memo[near][0]
+            if not p.has_tv and backend == "admm" and near in self._rho:
+                extra["rho0"] = self._rho[near]  # its penalty too: each change of rho costs
+                # admm a new r x r factorisation
+        return extra
+
     def __call__(self, p) -> np.ndarray:
         w = self.weight_of(p)
         if w not in self.memo:
-            extra = {}
-            if self.backend in ("admm", "pdhg"):
-                if p.has_tv:
-                    extra["reuse_factor"] = True
-                elif self.backend == "admm":
-                    self._share(p)
-                finite = [v for v in self.memo if np.all(np.isfinite(self.memo[v][0]))]
-                if finite:
-                    near = min(finite, key=lambda v: abs(np.log(max(v, 1e-300) / max(w, 1e-300))))
-                    extra["x0"] = self.memo[near][0]
-                    if not p.has_tv and self.backend == "admm" and near in self._rho:
-                        extra["rho0"] = self._rho[near]  # its penalty too: each change of rho
-                        # costs admm a new r x r factorisation
+            extra = self.start_of(p)
             opts = SolverOptions(tol=self.tol, time_limit=self.time_limit, max_iter=self.max_iter,
                                  trace=False, extra=extra)
             res = run(p, self.backend, opts)
@@ -93,38 +123,4 @@ class WeightSearch:
         return sorted({v[1] for v in self.memo.values()})
 
 
-def regularised_problem(build, name: str, weight, *, lam: float | None = None, grid=None,
-                        time_limit: float = SEARCH_WALL_GUARD, backend: str = "admm",
-                        tol: float = 1e-4, max_iter: int = SEARCH_MAX_ITER):
-    """(problem, RuleOutcome or None): the problem ``build(**kwargs)`` makes with regulariser
-    ``name`` at ``weight`` (a relative number, or a rule name of
-    :data:`~polnlos_opt.problem.regularisation.WEIGHT_RULES` evaluated here by a
-    :class:`WeightSearch` over ``grid``, default the kind's
-    :data:`~polnlos_opt.problem.regularisation.DEFAULT_GRIDS`). ``build`` takes
-    make_problem's keyword arguments lam, tikhonov, tv_weight, tv_components. ``lam`` is the
-    Tikhonov weight beside TV; ``tol``, ``max_iter``, ``time_limit``: each search solve's
-    certified gap, iteration cap and wall-clock guard. The problem's meta records ``regulariser``, ``weight_rule``
-    ("number" or the rule), ``weight_relative`` and ``weight_rule_seconds``."""
-    reg = regulariser(name)
-    if not isinstance(weight, str):
-        p = build(**problem_arguments(name, float(weight), lam=lam))
-        p.meta.update(regulariser=name, weight_rule="number", weight_relative=float(weight),
-                      weight_rule_seconds=0.0)
-        return p, None
-    spec = grid if grid is not None else DEFAULT_GRIDS[reg.kind]
-    hi = spec[1] if isinstance(spec, tuple) else max(spec)
-    base = build(**problem_arguments(name, float(hi), lam=lam))
-    if reg.kind == "tv_weight" and backend in ("admm", "pdhg") and not base.compressed:
-        _ = base.scaled.gram  # formed once: every TV reweighting shares it
-    search = WeightSearch(reg.kind, backend=backend, time_limit=time_limit, tol=tol,
-                          max_iter=max_iter)
-    outcome = choose_weight(base, reg.kind, weight, search, spec, statuses=search.statuses)
-    p = reweighted(base, reg.kind, outcome.weight)
-    if reg.kind == "lam" and backend == "admm":
-        search._share(p)  # the final solve reuses the search's factor of A^T A
-    p.meta.update(regulariser=name, weight_rule=weight, weight_relative=outcome.weight,
-                  weight_rule_seconds=outcome.seconds, weight_rule_curve=outcome.summary())
-    return p, outcome
-
-
-__all__ = ["WeightSearch", "regularised_problem", "SEARCH_MAX_ITER", "SEARCH_WALL_GUARD"]
+__all__ = ["WeightSearch", "SEARCH_MAX_ITER", "SEARCH_WALL_GUARD"]

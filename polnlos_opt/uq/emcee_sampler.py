@@ -66,9 +66,9 @@ def dimension_advice(dim: int, max_dim: int, n_components: int | None = None) ->
     """Why emcee is refused at ``dim`` and what to use instead (the default sampler of the
     model: cone-gibbs for polarised models, exact-hmc for one unknown per pixel)."""
     if n_components is None:
-        use = "--sampler cone-gibbs (polarised models) or exact-hmc (one unknown per pixel)"
+        use = "--backend cone-gibbs (polarised models) or exact-hmc (one unknown per pixel)"
     else:
-        use = "--sampler " + ("cone-gibbs" if n_components > 1 else "exact-hmc")
+        use = "--backend " + ("cone-gibbs" if n_components > 1 else "exact-hmc")
     return (f"dimension {dim} > {max_dim}: the ensemble stretch move is unreliable here (wrong "
             f"means/variances while traces look converged); use {use}, or model "
             f"no more than the scene needs: the known-angle model (one unknown per pixel), a "
@@ -323,7 +323,8 @@ def solve(problem, options: SolverOptions) -> Result:
     convergence check passed (which says nothing of the intervals' coverage: see
     ``info["diagnostics"]["calibration"]``).
 
-    ``info`` holds the diagnostics, sigma and the posterior standard deviation per unknown.
+    ``info`` holds the diagnostics, sigma, the posterior standard deviation per unknown and
+    the draws (``chains`` per ensemble for R-hat, ``ess_chains`` per walker for ESS).
 
     ``options.time_limit`` is the sampling budget, ``options.max_iter`` the steps per
     ensemble (``iterations`` reports the most any ensemble took); ``options.extra`` may set ``sigma`` and any :class:`EmceeSettings` field.
@@ -353,6 +354,7 @@ def solve(problem, options: SolverOptions) -> Result:
                   trace=trace_point(problem, x, diag.seconds) if options.trace else [],
                   message=f"posterior mean (not the MAP); converged={diag.converged}: {diag.reason}",
                   info={"diagnostics": diag.as_dict(), "sigma": post.sigma,
-                        "sigma_source": post.sigma_source,
+                        "sigma_source": post.sigma_source, "chains": run.chains.chains,
+                        "ess_chains": run.walker_chains,
                         "posterior_std": run.chains.flat.std(axis=0) if run.chains.flat.size
                         else np.full(problem.n, np.nan)})

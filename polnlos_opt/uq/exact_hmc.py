@@ -24,6 +24,11 @@ At the first hit the velocity is reflected about the wall, v <- v - 2 (v.n)/(n^T
 Sigma n with n the constraint's gradient (the whitened-coordinate reflection written in x; it
 keeps v^T P v). Everything is vectorised over constraints and kept in x-space: after a bounce
 only O(n + k) work (F Sigma is precomputed), plus one O(n^2) velocity draw per iteration.
+Rounding cannot carry a trajectory out of the set: a linear wall the state touches (within
+``WALL_TOL`` of its scale) or has passed by rounding is reflected at once when the velocity
+leaves it; before, its outward crossing, just behind the state, was taken for the next one
+a full arc later, and the trajectory ran on outside (24 of 13,200 scale steps of ``polnlos
+uq --scene tiny`` ended outside and were rejected).
 Trajectory length ``trajectory="random"`` (default): uniform in [pi/4, 3 pi/4]; ``"fixed"``:
 pi/2 (an exact independent draw when no wall is hit). Measured integrated autocorrelation
 time (worst unknown, known-angle posteriors): 2.6 vs 3.2 iterations on the 8 x 8 problem,
@@ -49,6 +54,9 @@ from .progress import Progress
 NAME = "exact-hmc"
 TWO_PI = 2.0 * np.pi
 T_EPS = 1e-10  #: hits closer than this (in t) to the current wall contact are ignored
+#: a linear wall within WALL_TOL (relative to |h0| + amplitude) of the state, or past it by
+#: rounding, counts as touched: left outward it is reflected at once (never skipped)
+WALL_TOL = 1e-12
 QUAD_TOL = 1e-13  #: quadratic root accepted when q <= QUAD_TOL * (|A0| + r1 + r2)
 MAX_ROOT_STEPS = 300  #: safeguarded root steps per block (reached only at near-tangency)
 
@@ -96,6 +104,7 @@ class ExactHMC:
             self.qi = np.ascontiguousarray(target.quad_index, np.int64)
             self.qw = np.asarray(target.quad_weights, float)
         self.mMm = (self.mu[self.qi] ** 2) @ self.qw
+        self.box = box_bounds(F, target.g, self.mu.size) if target.quad_index is None else None
         self.move(target.interior if target.interior is not None else self.mu,
                   np.zeros_like(self.mu), 0.0)  # compiles the kernel (or loads it) here
         self.setup_seconds = time.perf_counter() - t0
@@ -107,9 +116,13 @@ class ExactHMC:
         """
         a = np.ascontiguousarray(x - self.mu)
         b = np.ascontiguousarray(v, float).copy()
-        nb, finished = _move(self.mu, a, b, float(T), self.F.indptr, self.F.indices, self.F.data,
-                             self.h0, self.G, self.Sigma, self.qi, self.qw, self.mMm,
-                             self.max_bounces)
+        if self.box is not None:  # one unknown per pixel: the box kernel
+            nb, finished = _move_box(self.mu, a, b, float(T), self.box[0], self.box[1],
+                                     self.Sigma, self.max_bounces)
+        else:
+            nb, finished = _move(self.mu, a, b, float(T), self.F.indptr, self.F.indices,
+                                 self.F.data, self.h0, self.G, self.Sigma, self.qi, self.qw,
+                                 self.mMm, self.max_bounces)
         return self.mu + a, nb, finished
 
     def sample(self, n_samples: int, *, n_chains: int = 4, warmup: int | None = None,
@@ -232,15 +245,27 @@ def _move(mu, a, b, T, indptr, indices, data, h0, G, Sigma, qi, qw, mMm, max_bou
         t_hit, j_hit, is_quad = np.inf, -1, False
         for j in range(k):
             u2 = Fa[j] * Fa[j] + Fb[j] * Fb[j]
-            if u2 <= h0[j] * h0[j]:
+            if u2 <= h0[j] * h0[j] and h0[j] > 0.0:
                 continue
             h_now = h0[j] + Fa[j]
+            if h_now <= WALL_TOL * (abs(h0[j]) + abs(Fa[j]) + abs(Fb[j])):
+                # on the wall or (rounding) just past it: leaving it is a hit now (the
+                # reflection itself); entering it, its next outward crossing is an arc on
+                if Fb[j] < 0.0:
+                    t_hit, j_hit = 0.0, j
+                    break
+                u = np.sqrt(u2)
+                t = (np.arctan2(Fb[j], Fa[j]) + np.arccos(min(max(-h0[j] / u, -1.0), 1.0))) \
+                    % TWO_PI
+                if T_EPS < t < t_hit:
+                    t_hit, j_hit = t, j
+                continue
             t_best = min(t_hit, left)
-            if h_now > 0.0 and h_now * h_now >= t_best * t_best * u2:
+            if h_now * h_now >= t_best * t_best * u2:
                 continue
             u = np.sqrt(u2)
             t = (np.arctan2(Fb[j], Fa[j]) + np.arccos(-h0[j] / u)) % TWO_PI
-            if T_EPS < t < t_hit:
+            if t < t_hit:
                 t_hit, j_hit = t, j
         # quadratic blocks, examined in order of a lower bound on their hit time
         m = 0
@@ -315,6 +340,85 @@ def _move(mu, a, b, T, indptr, indices, data, h0, G, Sigma, qi, qw, mMm, max_bou
         bounces += 1
         if bounces >= max_bounces:
             return bounces, False
+
+
+@njit(cache=True)
+def _move_box(mu, a, b, T, lo, hi, Sigma, max_bounces):
+    """:func:`_move` for a box lo <= x <= hi only (one wall pair per coordinate, either may
+    be infinite): the walls' values are a and b themselves, so a bounce costs one scan of x
+    and one rotation of (a, b) (no F a, F b to rotate, no F Sigma row to update: about half
+    the work of the general kernel). The same hit rule, the wall rule included."""
+    n = mu.shape[0]
+    left = T
+    bounces = 0
+    while True:
+        t_hit, j_hit, s_hit = np.inf, -1, 0.0
+        for i in range(n):
+            for side in range(2):
+                if side == 0:  # x_i - lo_i = (mu_i - lo_i) + a_i cos t + b_i sin t >= 0
+                    if lo[i] == -np.inf:
+                        continue
+                    h0, fa, fb, sg = mu[i] - lo[i], a[i], b[i], 1.0
+                else:  # hi_i - x_i
+                    if hi[i] == np.inf:
+                        continue
+                    h0, fa, fb, sg = hi[i] - mu[i], -a[i], -b[i], -1.0
+                u2 = fa * fa + fb * fb
+                if u2 <= h0 * h0 and h0 > 0.0:
+                    continue
+                h_now = h0 + fa
+                if h_now <= WALL_TOL * (abs(h0) + abs(fa) + abs(fb)):
+                    if fb < 0.0:  # on (or past) the wall, leaving: the reflection is now
+                        t_hit, j_hit, s_hit = 0.0, i, sg
+                        break
+                    u = np.sqrt(u2)
+                    t = (np.arctan2(fb, fa) + np.arccos(min(max(-h0 / u, -1.0), 1.0))) % TWO_PI
+                    if T_EPS < t < t_hit:
+                        t_hit, j_hit, s_hit = t, i, sg
+                    continue
+                t_best = min(t_hit, left)
+                if h_now * h_now >= t_best * t_best * u2:
+                    continue
+                u = np.sqrt(u2)
+                t = (np.arctan2(fb, fa) + np.arccos(-h0 / u)) % TWO_PI
+                if t < t_hit:
+                    t_hit, j_hit, s_hit = t, i, sg
+            if t_hit == 0.0:
+                break
+        if t_hit > left:
+            cs, sn = np.cos(left), np.sin(left)
+            for i in range(n):
+                a[i], b[i] = a[i] * cs + b[i] * sn, b[i] * cs - a[i] * sn
+            return bounces, True
+        cs, sn = np.cos(t_hit), np.sin(t_hit)
+        for i in range(n):
+            a[i], b[i] = a[i] * cs + b[i] * sn, b[i] * cs - a[i] * sn
+        # reflect b about the wall (gradient s e_j): b -= 2 b_j / Sigma_jj Sigma[j]
+        coef = 2.0 * b[j_hit] / Sigma[j_hit, j_hit]
+        row = Sigma[j_hit]
+        for i in range(n):
+            b[i] -= coef * row[i]
+        left -= t_hit
+        bounces += 1
+        if bounces >= max_bounces:
+            return bounces, False
+
+
+def box_bounds(F, g, n: int):
+    """(lo, hi) (n,) when every row of F x + g >= 0 bounds one coordinate (the box of one
+    unknown per pixel), else None: the general kernel is needed."""
+    F = F.tocsr()
+    if np.any(np.diff(F.indptr) != 1):
+        return None
+    lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
+    for i, v, c in zip(F.indices, F.data, np.asarray(g, float)):
+        if v > 0:
+            lo[i] = max(lo[i], -c / v)
+        elif v < 0:
+            hi[i] = min(hi[i], -c / v)
+        else:
+            return None
+    return lo, hi
 
 
 def sample_posterior(post: Posterior, n_samples: int, *, n_chains: int = 4, seed: int = 0,
