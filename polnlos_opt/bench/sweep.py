@@ -33,29 +33,25 @@ report are written.
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..problem.verdict import TIERS, relative_gap_value
 from .cache import cached_problem_info, read_json_or_none
 from .executors import DaskExecutor, LocalExecutor, retry_on_resume
-from .grid import GridProblem, RunSpec, expand
+from .grid import expand
 from .isolation import hard_limit, kill_live_workers
 from .metadata import run_metadata
 from .posterior_reference import (POSTERIOR_TIME_LIMIT, is_sampler, posterior_path,
-                                  posterior_record, sampler_verdicts)
-from .record import (OUTCOME_FIELDS, PosteriorRecord, ReferenceRecord, RunRecord, TraceRecord,
-                     regap_trace, run_verdicts)
+                                  posterior_record)
+from .record import PosteriorRecord, ReferenceRecord
+from .progress import Progress
 from .spec import Benchmark, BenchmarkError
-from .tables import (atomic_write, open_tables, repeat_run_id, runs_frame, split_run_id,
-                     sweeps_of, write_parquet, write_timings)
-
-PREPARE_TIME_LIMIT = 3600.0  #: s for building one LTM and its problems
-
+from .sweep_tasks import (as_float, prepare_task, problem_size, record_run, reference_objective,
+                          reference_options, reference_record, reused_outcome, reuses_reference)
+from .tables import (atomic_write, open_tables, repeat_run_id, runs_frame, sweeps_of,
+                     write_parquet, write_timings)
 
 @dataclass
 class SweepSummary:
@@ -198,76 +194,6 @@ def reference_is_final(ref: ReferenceRecord, time_limit: float) -> bool:
     return not timed_out
 
 
-class Progress:
-    """Progress of a sweep on stderr: a tqdm bar on a terminal; otherwise (a log file, CI)
-    one line per finished run and per certified reference, and a line after
-    ``HEARTBEAT`` s without one, so a log never holds a bar of thousands of characters."""
-
-    HEARTBEAT = 60.0  #: s of silence after which a log gets a "still running" line
-
-    def __init__(self, total: int, name: str, *, quiet: bool = False, stream=None):
-        import sys
-
-        self.stream = stream if stream is not None else sys.stderr
-        self.total, self.name, self.quiet = total, name, quiet
-        self.n = self.failures = 0
-        self.bar = None
-        self.last_line = time.monotonic()
-        if not quiet and hasattr(self.stream, "isatty") and self.stream.isatty():
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, unit="run", desc=f"bench {name}", smoothing=0.05,
-                            file=self.stream)
-
-    def problems(self, ready: int, needed: int) -> None:
-        """``ready`` of ``needed`` problems are built."""
-        if self.bar is not None:
-            self.bar.set_description_str(f"bench {self.name} (problems {ready}/{needed})")
-
-    def _line(self, text: str) -> None:
-        if not self.quiet and self.bar is None:
-            self.stream.write(f"[{time.strftime('%H:%M:%S')}] bench {self.name} "
-                              f"{self.n}/{self.total}: {text}\n")
-            self.stream.flush()
-            self.last_line = time.monotonic()
-
-    def reference_done(self, scenario: str, status: str, seconds) -> None:
-        """A problem's reference is recorded (its runs start now)."""
-        t = f", {seconds:.3g} s" if isinstance(seconds, (int, float)) and math.isfinite(seconds) \
-            else ""
-        self._line(f"reference of {scenario}: {status}{t}")
-
-    def heartbeat(self, running: int) -> None:
-        """Called while waiting: a line in a log after HEARTBEAT s of silence."""
-        if time.monotonic() - self.last_line >= self.HEARTBEAT:
-            self._line(f"still running: {running} task(s) (LTMs, references or runs)")
-
-    def run_done(self, run, status: str, seconds, ok: bool) -> None:
-        """One run is recorded (``ok``: successful at its tier)."""
-        self.n += 1
-        self.failures += not ok
-        if self.bar is not None:
-            self.bar.update(1)
-            self.bar.set_postfix(failures=self.failures, refresh=False)
-            return
-        t = f"{seconds:.3g} s" if isinstance(seconds, (int, float)) and math.isfinite(seconds) \
-            else "no time"
-        self._line(f"{run.backend.label} on {run.problem.scenario} seed {run.seed}: {status}, "
-                   f"{t}, {'success' if ok else 'not successful'}")
-
-    def skipped(self, n_runs: int, why: str) -> None:
-        """``n_runs`` runs end without a record (their problem could not be built)."""
-        self.n += n_runs
-        if self.bar is not None:
-            self.bar.update(n_runs)
-        else:
-            self._line(f"{n_runs} run(s) skipped: {why}")
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-
-
 def run_benchmark(bench: Benchmark, out: str | Path, *, jobs: int | None = None,
                   dask: str | None = None, timing_mode: bool = False,
                   quiet: bool = False, backends: list | None = None,
@@ -398,7 +324,7 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
                 waiting.setdefault(key, []).append(r)
                 continue
             if repeat == 1 and reuses_reference(r, full_ref):  # repeats are all timed afresh
-                ok = record_run(tbl, r, _reused(full_ref, f_ref), ref, info[key], bench, meta,
+                ok = record_run(tbl, r, reused_outcome(full_ref, f_ref), ref, info[key], bench, meta,
                                 threads, posts.get(key))
                 n_done += 1
                 n_fail += not ok
@@ -432,7 +358,7 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
             groups.setdefault((problems[key].ltm_key, problems[key].regulariser),
                               []).append(problems[key])
     # the largest problems first: their references (minutes) and runs set the sweep's tail
-    for group in sorted(groups.values(), key=lambda g: -_problem_size(g[0])):
+    for group in sorted(groups.values(), key=lambda g: -problem_size(g[0])):
         submit(prepare_task(group, out, threads=max(1, (os.cpu_count() or 1) // executor.jobs),
                             rule_time_limit=bench.time_limit))
 
@@ -466,7 +392,7 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
                     tbl["posteriors"].append([rec.row()])
                     posts[task["id"]] = rec
                     progress.reference_done(f"{rec.scenario} (posterior)", rec.status,
-                                            _float(rec.seconds))
+                                            as_float(rec.seconds))
                     if task["id"] in refs:
                         submit_runs(task["id"], only=waiting.pop(task["id"], []))
                 elif task["kind"] == "reference":
@@ -475,8 +401,8 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
                                  json.dumps(res, default=float))
                     tbl["references"].append([rec.row()])
                     refs[task["id"]] = rec
-                    progress.reference_done(rec.scenario, rec.status, _float(rec.seconds)
-                                            + _float(rec.certify_seconds or 0.0))
+                    progress.reference_done(rec.scenario, rec.status, as_float(rec.seconds)
+                                            + as_float(rec.certify_seconds or 0.0))
                     submit_runs(task["id"])
                 else:
                     ok = record_run(tbl, run, res, refs[run.problem.key], info[run.problem.key],
@@ -507,145 +433,3 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
             summary.report_error = str(e)
     summary.seconds = time.monotonic() - t_begin
     return summary
-
-
-def _problem_size(gp: GridProblem) -> float:
-    """m x n of a grid problem's LTM (0 when its scene does not resolve: it fails later)."""
-    from ..problem.memory import problem_shape
-
-    try:
-        m, n = problem_shape(gp.spec.resolved_scene, gp.spec.resolved_model)
-    except (ValueError, OSError):  # a bad scene is reported by its prepare task, not here
-        return 0.0
-    return float(m) * float(n)
-
-
-def reference_record(task: dict, res: dict) -> ReferenceRecord:
-    """The references.csv row of a reference task's outcome: the certified point's objective
-    and status (:func:`.reference.certified_reference`), Clarabel's own in clarabel_*."""
-    cert = res.get("certificate") or {}
-    return ReferenceRecord(
-        problem_key=task["id"], scenario=task["scenario"],
-        status=cert.get("status", "failed"), objective=cert.get("objective"),
-        seconds=res.get("seconds"), max_violation=cert.get("max_violation"),
-        optimality=res.get("optimality"), iterations=res.get("iterations"),
-        message=res.get("message"), x_path=cert.get("x_path") or res.get("x_path"),
-        finished_at=time.strftime("%Y-%m-%dT%H:%M:%S"),
-        certified_gap=cert.get("certified_gap"), bound=cert.get("bound"),
-        source=cert.get("source", ""), clarabel_status=res.get("status", ""),
-        clarabel_objective=res.get("objective"), certify_seconds=cert.get("seconds"))
-
-
-def reference_objective(ref: ReferenceRecord):
-    """f_ref: the reference's objective when it is certified (status optimal), else None."""
-    if ref.status == "optimal" and ref.objective is not None and math.isfinite(ref.objective):
-        return ref.objective
-    return None
-
-
-def prepare_task(group: list[GridProblem], out: Path, threads: int = 1,
-                 rule_time_limit: float = 30.0) -> dict:
-    """The prepare task of problems sharing one ``ltm_key``: LTM and problem files in ``out``
-    (weight rules: each search solve capped at ``rule_time_limit`` s)."""
-    sc, ltm_key = group[0].scene, group[0].ltm_key
-    task_id = ltm_key + (f"-{group[0].regulariser}" if group[0].regulariser else "")
-    return {"kind": "prepare", "id": task_id, "rule_time_limit": rule_time_limit,
-            "scene_label": sc.label,
-            "ltm_path": str(out / "cache" / "ltm" / f"{ltm_key}.npz"),
-            "problems": [{**ps.task_fields(),
-                          "path": str(out / "cache" / "problems" / f"{ps.key}.npz")}
-                         for ps in group],
-            "hard_limit": PREPARE_TIME_LIMIT, "time_limit": PREPARE_TIME_LIMIT,
-            "log_path": str(out / "logs" / f"prepare-{task_id}.log"), "threads": threads}
-
-
-def reference_options(time_limit: float) -> dict:
-    """SolverOptions fields of the reference solve: Clarabel at REFERENCE_TOL, traced."""
-    from ..solvers.clarabel_solver import REFERENCE_TOL
-
-    return {"tol": REFERENCE_TOL, "max_iter": 20000, "trace": True, "verbose": False,
-            "extra": {}, "time_limit": time_limit}
-
-
-def reuses_reference(r: RunSpec, ref: dict | None) -> bool:
-    """A default-settings Clarabel run is the reference solve itself when that finished within
-    the run's time limit: the solver sees the same settings (Clarabel's tolerance is
-    min(REFERENCE_TOL, tol) and its iteration cap is below both max_iter), so it is not
-    solved twice."""
-    o, ro = r.options, reference_options(r.options["time_limit"])
-    return (ref is not None and r.backend.name == "clarabel" and r.backend.module is None
-            and not o["extra"] and o["trace"] == ro["trace"]
-            and o["max_iter"] >= ro["max_iter"] and o["tol"] >= ro["tol"]
-            and not ref.get("killed") and ref.get("status") in ("optimal", "failed", "max_iter")
-            and math.isfinite(_float(ref.get("seconds"))) and ref["seconds"] <= o["time_limit"])
-
-
-def _reused(ref: dict, f_ref) -> dict:
-    """The reference's outcome as a run's outcome (gaps against the reference itself)."""
-    res = dict(ref)
-    yty = _float(ref.get("yty"))
-    res["relative_gap"] = relative_gap_value(_float(ref.get("objective")), f_ref, yty)
-    res["trace"] = regap_trace(ref.get("trace", []), f_ref, yty)
-    res["reused_reference"] = True
-    res["message"] = f"{ref.get('message', '')} (the reference solve, reused)"
-    return res
-
-
-def _float(v) -> float:
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return float("nan")
-
-
-def record_run(tbl: dict, r: RunSpec, res: dict, ref: ReferenceRecord, info: dict,
-               bench: Benchmark, meta: dict, threads: int,
-               posterior: PosteriorRecord | None = None) -> bool:
-    """Append the run's trace rows, then its results row; True if successful at its tier.
-
-    ``res`` is the worker's outcome (:func:`.worker.solve` or :func:`.isolation.execute_task`),
-    ``info`` the problem's sizes (:func:`.cache.problem_info`), ``meta`` the machine
-    (:func:`.metadata.run_metadata`).
-    """
-    ps = r.problem
-    attempt = uuid.uuid4().hex[:12]
-    status = res.get("status", "failed")
-    f_ref = reference_objective(ref)
-    cert_gap = ref.certified_gap if f_ref is not None else None
-    post = posterior if is_sampler(r) else None
-    if is_sampler(r):  # converged (rechecked) AND within the tier against the posterior
-        verdicts = sampler_verdicts(status, res.get("converged"), res.get("mean_error"),
-                                    res.get("width_error"), post.status if post else "",
-                                    post.mc_error if post else None)
-    else:
-        verdicts = run_verdicts(status, _float(res.get("relative_gap")),
-                                _float(res.get("max_violation")), cert_gap)
-    flags = {t: v == "success" for t, v in verdicts.items()}
-    trace = res.get("trace", [])
-    tbl["traces"].append([TraceRecord(run_id=r.run_id, attempt=attempt, backend=r.backend.label,
-                                      problem_key=ps.key, **t).row() for t in trace])
-    outcome = {c: res.get(c) for c in OUTCOME_FIELDS}
-    outcome.update(status=status, message=res.get("message", ""))
-    rec = RunRecord(
-        run_id=r.run_id, attempt=attempt, benchmark=bench.name, scenario=ps.scenario,
-        problem_key=ps.key, scene=ps.scene.label, scene_hash=ps.scene_hash, model=ps.model,
-        image=ps.image, black_level=ps.black_level, noise=ps.noise,
-        lam=ps.lam if math.isfinite(ps.lam) else info.get("weight"),
-        constraints=ps.constraints, seed=r.seed, **info, backend=r.backend.label,
-        backend_name=r.backend.name, options=r.options, tier=r.tier, tier_tol=TIERS[r.tier],
-        time_limit=r.options["time_limit"], **outcome, killed=bool(res.get("killed", False)),
-        reused_reference=bool(res.get("reused_reference", False)),
-        f_ref=f_ref,
-        reference_status=ref.status, success=flags[r.tier], success_low=flags["low"],
-        success_mid=flags["mid"], success_high=flags["high"], trace_points=len(trace),
-        x_path=os.path.relpath(res["x_path"], tbl["results"].path.parent)
-        if res.get("x_path") else "", threads=threads,
-        started_at=time.strftime("%Y-%m-%dT%H:%M:%S"), **meta,
-        reference_certified_gap=cert_gap, verdict=verdicts[r.tier],
-        verdict_low=verdicts["low"], verdict_mid=verdicts["mid"], verdict_high=verdicts["high"],
-        lower_bound=ref.bound if f_ref is not None else None,
-        formulation=r.backend.formulation,
-        reference_posterior=(post.status if post else "none") if is_sampler(r) else "",
-        reference_mc_error=post.mc_error if post else None)
-    tbl["results"].append([rec.row()])
-    return flags[r.tier]
