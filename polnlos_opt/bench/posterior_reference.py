@@ -173,12 +173,25 @@ def reference_posterior(problem, *, time_limit: float, seed: int = 0,
                        time_limit=max(1.0, deadline - time.perf_counter()))
     chains = np.concatenate([pilot.chains, cs.chains], axis=1)
     check = check_draws(chains)
+    extended, sampling = 0, cs.seconds + pilot.seconds
+    while not check["converged"] and chains.shape[1] and deadline - time.perf_counter() > 2.0:
+        # the pilot's ESS rate was optimistic: the chains go on from where they are, each
+        # extension half the draws so far, while the budget lasts (the checks decide again)
+        more = kernel.sample(max(chains.shape[1] // 2, PILOT_DRAWS // 2),
+                             n_chains=REFERENCE_CHAINS, seed=seed + 2 + extended,
+                             x0=chains[:, -1], warmup=0,
+                             time_limit=max(1.0, deadline - time.perf_counter()))
+        if not more.chains.shape[1]:
+            break
+        chains = np.concatenate([chains, more.chains], axis=1)
+        check = check_draws(chains)
+        extended, sampling = extended + 1, sampling + more.seconds
     bounds = problem.constraint_set.entry_bounds(problem.n)
     arrays = summary_arrays(chains.reshape(-1, problem.n), bounds) if chains.shape[1] else {}
     summary = {**base, **check, "likelihood": likelihood, "chains": int(chains.shape[0]),
                "draws": int(chains.shape[1]),
-               "sampling_seconds": float(cs.seconds + pilot.seconds),
-               "pilot_seconds": float(pilot.seconds),
+               "sampling_seconds": float(sampling),
+               "pilot_seconds": float(pilot.seconds), "extensions": extended,
                "escapes": int(cs.info.get("escapes", 0)), "stuck": int(cs.info.get("stuck", 0))}
     if not arrays or not check["converged"]:
         summary.update(status="not converged", mc_error_mean=float("nan"),

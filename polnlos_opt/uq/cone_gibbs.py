@@ -232,12 +232,11 @@ def diagnose(chains: ChainSet, truth: np.ndarray | None = None) -> Diagnostics:
     if failed > REJECTED_FRACTION * iters:
         reasons.append(f"{failed} of {iters} scale-step trajectories failed (escaped the set "
                        f"through rounding or hit the bounce limit) and were rejected")
-    if info.get("time_limited"):
-        reasons.append("stopped at the time limit")
+    notes = ["stopped at the time limit"] if info.get("time_limited") else []
     C, N, _ = chains.chains.shape
     tau = integrated_time(chains.chains) if N >= 8 else np.array([np.inf])
     return assess(NAME, chains.chains, chains.seconds, tau=tau, chain_length=N,
-                  acceptance=1.0, truth=truth, reasons=reasons, info=dict(info))
+                  acceptance=1.0, truth=truth, reasons=reasons, notes=notes, info=dict(info))
 
 
 # --- kernels ---------------------------------------------------------------------------------

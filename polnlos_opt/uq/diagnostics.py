@@ -186,6 +186,9 @@ class Diagnostics:
     #: are right: that is :attr:`calibration`
     reliable: bool = True
     reasons: list = field(default_factory=list)  #: convergence checks that failed, in words
+    #: facts about the run that are not failures (a time limit that cut the chains short: the
+    #: checks above decide on the draws it returned)
+    notes: list = field(default_factory=list)
     info: dict = field(default_factory=dict)
     calibration: dict = field(default_factory=dict)  #: :func:`calibration` of the coverage
 
@@ -195,7 +198,8 @@ class Diagnostics:
 
     @property
     def reason(self) -> str:
-        return "; ".join(self.reasons) if self.reasons else "all convergence checks passed"
+        text = "; ".join(self.reasons) if self.reasons else "all convergence checks passed"
+        return f"{text} ({'; '.join(self.notes)})" if self.notes else text
 
     def calibrate(self, samples, truth, lower=None, upper=None) -> "Diagnostics":
         """Set coverage (highest-density intervals, one-sided at the bounds) and calibration."""
@@ -218,12 +222,14 @@ class Diagnostics:
 def assess(sampler: str, rhat_chains: np.ndarray, seconds: float, *, tau: np.ndarray,
            chain_length: int, ess_chains: np.ndarray | None = None, acceptance: float = 1.0,
            acceptance_range: tuple | None = None, truth: np.ndarray | None = None,
-           reasons: list | None = None, rhat_max: float = RHAT_MAX, min_ess: float = MIN_ESS,
+           reasons: list | None = None, notes: list | None = None,
+           rhat_max: float = RHAT_MAX, min_ess: float = MIN_ESS,
            tau_rule: float = TAU_RULE, info: dict | None = None,
            bounds: tuple | None = None, checked: dict | None = None) -> Diagnostics:
     """Run every check. ``rhat_chains`` (C, N, d) independent chains; ``ess_chains`` the
     array ESS is computed on (default the same); ``tau`` per parameter in steps of a chain
-    of ``chain_length`` steps; ``reasons`` already known failures (kept first); ``bounds``
+    of ``chain_length`` steps; ``reasons`` already known failures (kept first); ``notes``
+    facts that are not failures (:attr:`Diagnostics.notes`); ``bounds``
     (lower, upper) per parameter make the intervals one-sided at a bound; ``checked``
     {"rhat_max", "ess_bulk_min"} already computed on these very chains (a sampler's own
     recheck) is used instead of computing them again."""
@@ -268,5 +274,6 @@ def assess(sampler: str, rhat_chains: np.ndarray, seconds: float, *, tau: np.nda
                        acceptance=float(acceptance), tau=tau_max, n_over_tau=float(n_over),
                        rhat_max=r_max, ess_bulk_min=e_bulk, ess_tail_min=e_tail,
                        ess_per_second=e_bulk / seconds if seconds > 0 else float("nan"),
-                       coverage=cov, reliable=not reasons, reasons=reasons, info=dict(info or {}),
+                       coverage=cov, reliable=not reasons, reasons=reasons,
+                       notes=list(notes or []), info=dict(info or {}),
                        calibration=calibration(cov, d))

@@ -442,10 +442,9 @@ def diagnose(chains: ChainSet, truth: np.ndarray | None = None,
                        f"replaced by the previous state")
     if info.get("stuck"):
         reasons.append(f"{info['stuck']} trajectories hit the bounce limit")
-    if info.get("time_limited"):
-        reasons.append("stopped at the time limit")
+    notes = ["stopped at the time limit"] if info.get("time_limited") else []
     C, N, _ = chains.chains.shape
     tau = integrated_time(chains.chains) if N >= 8 else np.array([np.inf])
     return assess(NAME, chains.chains, chains.seconds, tau=tau, chain_length=N,
-                  acceptance=1.0, truth=truth, reasons=reasons, info=dict(info),
+                  acceptance=1.0, truth=truth, reasons=reasons, notes=notes, info=dict(info),
                   bounds=bounds)

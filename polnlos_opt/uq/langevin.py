@@ -338,8 +338,7 @@ def diagnose(chains: ChainSet, target: LangevinTarget, truth=None,
     reasons = []
     if info.get("refused"):
         reasons.append(refusal_reason(info, time_limit))
-    if info.get("time_limited"):
-        reasons.append("stopped at the time limit")
+    notes = ["stopped at the time limit"] if info.get("time_limited") else []
     short = [e for e in info.get("extensions") or [] if e.get("reason")]
     if short:
         reasons.append(f"rechecked after the projected steps: the chains' own tau "
@@ -352,7 +351,8 @@ def diagnose(chains: ChainSet, target: LangevinTarget, truth=None,
                            tau=float("nan"), n_over_tau=float("nan"), rhat_max=float("nan"),
                            ess_bulk_min=float("nan"), ess_tail_min=float("nan"),
                            ess_per_second=float("nan"), reliable=False,
-                           reasons=reasons or [f"too few draws ({N})"], info=info)
+                           reasons=reasons or [f"too few draws ({N})"], notes=notes,
+                           info=info)
     tau = integrated_time(raw) if N >= 8 else np.array([np.inf])
     p = target.problem
     bounds = p.constraint_set.entry_bounds(p.n)
@@ -361,7 +361,7 @@ def diagnose(chains: ChainSet, target: LangevinTarget, truth=None,
     checked = info.get("checked") if "raw_chains" in chains.info else None
     diag = assess(chains.sampler, raw, chains.seconds, tau=tau, chain_length=N,
                   acceptance=chains.acceptance, acceptance_range=acc_range, truth=None,
-                  reasons=reasons, info=info, bounds=bounds,
+                  reasons=reasons, notes=notes, info=info, bounds=bounds,
                   checked=checked if checked and checked["rows"] == raw.shape[1] else None)
     if truth is not None:  # coverage from the reported (projected) draws
         diag.calibrate(chains.flat, truth, *bounds)
