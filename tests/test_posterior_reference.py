@@ -41,3 +41,19 @@ def test_a_time_limited_run_is_judged_by_its_draws():
                                       time_limit=0.02))
     assert not short.reliable and short.reasons  # too few draws: a failure in its own words
     assert np.isfinite(d.ess_bulk_min)
+
+
+def test_the_reference_budget_is_the_benchmarks():
+    import pytest
+
+    from polnlos_opt.bench.spec import BenchmarkError, benchmark_from_dict, load_benchmark
+
+    assert load_benchmark("default").posterior_time_limit == pr.POSTERIOR_TIME_LIMIT
+    grid = {"scenes": ["tiny"], "models": ["intensity"], "images": ["smiley"],
+            "black_levels": [0.0], "noise_levels": [0.01], "lams": [1e-4],
+            "constraints": ["exact"], "seeds": [0]}
+    base = {"name": "b", "grid": grid, "backends": ["cone-gibbs"]}
+    assert benchmark_from_dict({**base, "posterior_time_limit": 12.5}).posterior_time_limit == 12.5
+    for bad in (-1.0, 0.0, "long", 1e9):
+        with pytest.raises(BenchmarkError, match="posterior_time_limit"):
+            benchmark_from_dict({**base, "posterior_time_limit": bad})

@@ -8,6 +8,7 @@ A benchmark is a TOML file (built-in ones in ``polnlos_opt/bench/benchmarks/``):
     time_limit = 10.0             # s per run, > 0: the backend's own limit; the worker is
                                   # killed (status time_limit) after time_limit + grace
     reference_time_limit = 600.0  # s for the Clarabel reference of each problem
+    posterior_time_limit = 90.0   # s for the reference posterior of each sampler scenario
     tier = "low"                  # or a list: low 1e-3, mid 1e-6, high 1e-9 (qpbenchmark)
     threads = 1                   # BLAS threads per worker (pinned, recorded)
     trace = true                  # iterative backends sample their path
@@ -89,10 +90,12 @@ from ..problem.verdict import TIERS
 from .entries import (_BACKEND_KEYS, GRID_KEYS, MAX_TIME_LIMIT, BackendSpec,  # noqa: F401
                       BenchmarkError, RegulariserSpec, SceneSpec, axis, backend_entries,
                       check_memory, flag, names, number, regulariser_entries, scene_entry)
+from .posterior_reference import POSTERIOR_TIME_LIMIT
 
 BENCH_DIR = Path(__file__).parent / "benchmarks"
 
-_TOP_KEYS = {"name", "description", "time_limit", "reference_time_limit", "tier", "threads",
+_TOP_KEYS = {"name", "description", "time_limit", "reference_time_limit",
+             "posterior_time_limit", "tier", "threads",
              "trace", "save_x", "camera_noise", "frames", "tikhonov", "grid", "backends",
              "data", "mitsuba_spp"}
 _OPTIONALGRID_KEYS = ("regularisers",)
@@ -127,6 +130,8 @@ class Benchmark:
     regularisers: list = field(default_factory=list)
     data: str = "physics"  #: how the worker makes y: "physics" or "mitsuba"
     mitsuba_spp: int = 512  #: Mitsuba samples per point when data = "mitsuba"
+    #: s for each sampler scenario's reference posterior
+    posterior_time_limit: float = POSTERIOR_TIME_LIMIT
 
 
 def builtin_benchmarks() -> list[str]:
@@ -181,7 +186,9 @@ def benchmark_from_dict(data: dict, *, base_dir: Path = Path("."), source: str =
         raise BenchmarkError(f"description: expected a string, got {description!r}")
     time_limit = number(data, "time_limit", 60.0, positive=True)
     ref_limit = number(data, "reference_time_limit", 600.0, positive=True)
-    for key, v in (("time_limit", time_limit), ("reference_time_limit", ref_limit)):
+    post_limit = number(data, "posterior_time_limit", POSTERIOR_TIME_LIMIT, positive=True)
+    for key, v in (("time_limit", time_limit), ("reference_time_limit", ref_limit),
+                   ("posterior_time_limit", post_limit)):
         if v > MAX_TIME_LIMIT:
             raise BenchmarkError(f"{key}: at most {MAX_TIME_LIMIT:g} s, got {v!r}")
     threads = number(data, "threads", 1, positive=True, kind=int)
@@ -252,7 +259,8 @@ def benchmark_from_dict(data: dict, *, base_dir: Path = Path("."), source: str =
         if len(set(vals)) != len(vals):
             raise BenchmarkError(f"grid.{ax}: repeated values {vals}")
     return Benchmark(name=name, description=description, time_limit=time_limit,
-                     reference_time_limit=ref_limit, tiers=tiers, threads=threads,
+                     reference_time_limit=ref_limit, posterior_time_limit=post_limit,
+                     tiers=tiers, threads=threads,
                      trace=flag(data, "trace", True), save_x=flag(data, "save_x", True),
                      camera_noise=flag(data, "camera_noise", True), frames=frames,
                      tikhonov=tikhonov, scenes=scenes, models=models, images=images,

@@ -46,7 +46,7 @@ from .executors import DaskExecutor, LocalExecutor, retry_on_resume
 from .grid import GridProblem, RunSpec, expand
 from .isolation import hard_limit, kill_live_workers
 from .metadata import run_metadata
-from .posterior_reference import (POSTERIOR_TIME_LIMIT, is_sampler, posterior_path,
+from .posterior_reference import (is_sampler, posterior_path,
                                   posterior_record, sampler_verdicts)
 from .record import (OUTCOME_FIELDS, PosteriorRecord, ReferenceRecord, RunRecord, TraceRecord,
                      regap_trace, run_verdicts)
@@ -377,7 +377,8 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
 
     def submit_posterior(key):
         submit({"kind": "posterior", "id": key, "problem_path": str(ppath[key]),
-                "time_limit": POSTERIOR_TIME_LIMIT, "hard_limit": hard_limit(POSTERIOR_TIME_LIMIT),
+                "time_limit": bench.posterior_time_limit,
+                "hard_limit": hard_limit(bench.posterior_time_limit),
                 "out_path": str(out / "cache" / "posteriors" / f"{key}.npz"),
                 "log_path": str(out / "logs" / f"posterior-{key}.log"),
                 "scenario": problems[key].scenario})
