@@ -38,7 +38,7 @@ def test_a_time_limited_run_is_judged_by_its_draws():
     assert d.reliable == (d.rhat_max < 1.01 and min(d.ess_bulk_min, d.ess_tail_min) >= 400)
     assert d.reliable, d.reason  # 3 s of this 6-unknown posterior is thousands of ESS
     short = diagnose(sample_posterior(post, 10 ** 7, n_chains=4, seed=0, warmup=50,
-                                      time_limit=0.02))
+                                      time_limit=0.002))
     assert not short.reliable and short.reasons  # too few draws: a failure in its own words
     assert np.isfinite(d.ess_bulk_min)
 

@@ -116,7 +116,8 @@ def cmd_solve(args) -> int:
     spec = None if args.problem else spec_of_args(args, "solve")
     if spec is not None:
         _check_solve_memory(args, spec)
-    p = problem_of_args(args, "solve", spec)
+    searches = []
+    p = problem_of_args(args, "solve", spec, searches)
     if args.problem:
         from ..problem.memory import check_solve_memory
 
@@ -126,8 +127,10 @@ def cmd_solve(args) -> int:
         from ..bench.reference import reference_time_limit
 
         args.time_limit = reference_time_limit(p.m, p.n)
+    # start where the weight rule's search ended, with its shared factors
+    extra = searches[-1].start_of(p, args.backend) if searches else {}
     opts = solvers.SolverOptions(tol=args.tol, max_iter=args.max_iter, time_limit=args.time_limit,
-                                 formulation=formulation)
+                                 formulation=formulation, extra=extra)
     res = solvers.run(p, args.backend, opts)
     reference = None
     if args.reference:
@@ -136,11 +139,15 @@ def cmd_solve(args) -> int:
         from ..problem.verdict import TIERS
 
         clar_x = res.x if args.backend == "clarabel" else None
+        # the answer is a known point: certified to a tenth of the tier, it is the reference
+        known = [] if clar_x is not None else [{
+            "source": f"{args.backend} (the answer)", "x": res.x, "seconds": res.solve_seconds,
+            "tv_dual": res.info.get("tv_dual"), "dual_point": res.info.get("dual_point")}]
         reference = certified_reference(p, time_limit=args.reference_time_limit,
                                         clarabel_x=clar_x, clarabel_seconds=res.solve_seconds,
                                         target=TIERS[args.tier] / 10,
                                         clarabel_tv_dual=res.info.get("tv_dual")
-                                        if clar_x is not None else None)
+                                        if clar_x is not None else None, known=known)
         reference.pop("x", None)
     scene = spec.resolved_scene if p.compressed and spec is not None else None
     verdict = solve_verdict(p, res, args.tier, reference=reference, scene=scene)

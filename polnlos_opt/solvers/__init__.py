@@ -27,6 +27,8 @@ BACKENDS = {
     "clarabel": "polnlos_opt.solvers.clarabel_solver",
     "nlopt": "polnlos_opt.solvers.nlopt_solver",
     "cvxpy": "polnlos_opt.solvers.cvxpy_solver",
+    "pdhg": "polnlos_opt.solvers.pdhg_tv",
+    "fista": "polnlos_opt.solvers.fista_tv",
 }
 
 #: backend name -> its named formulations, the default (its best measured one,
@@ -44,6 +46,8 @@ FORMULATIONS = {
     "scipy": ("lsq-trust-constr",),
     "clarabel": ("quadratic-soc",),
     "cvxpy": ("reduced-clarabel", "natural-clarabel", "reduced-scs", "natural-scs"),
+    "pdhg": ("diag-precond",),
+    "fista": ("dual-tv-prox",),
 }
 STANDARD = "standard"  #: the formulation name of a backend without named alternatives
 #: registry names that are another backend's named formulation: the same run, kept as names
