@@ -43,10 +43,9 @@ from .executors import DaskExecutor, LocalExecutor, retry_on_resume
 from .grid import expand
 from .isolation import hard_limit, kill_live_workers
 from .metadata import run_metadata
-from .posterior_reference import (POSTERIOR_TIME_LIMIT, is_sampler, posterior_path,
-                                  posterior_record)
-from .record import PosteriorRecord, ReferenceRecord
+from .posterior_reference import is_sampler, posterior_path, posterior_record
 from .progress import Progress
+from .record import PosteriorRecord, ReferenceRecord
 from .spec import Benchmark, BenchmarkError
 from .sweep_tasks import (as_float, prepare_task, problem_size, record_run, reference_objective,
                           reference_options, reference_record, reused_outcome, reuses_reference)
@@ -303,7 +302,8 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
 
     def submit_posterior(key):
         submit({"kind": "posterior", "id": key, "problem_path": str(ppath[key]),
-                "time_limit": POSTERIOR_TIME_LIMIT, "hard_limit": hard_limit(POSTERIOR_TIME_LIMIT),
+                "time_limit": bench.posterior_time_limit,
+                "hard_limit": hard_limit(bench.posterior_time_limit),
                 "out_path": str(out / "cache" / "posteriors" / f"{key}.npz"),
                 "log_path": str(out / "logs" / f"posterior-{key}.log"),
                 "scenario": problems[key].scenario})
