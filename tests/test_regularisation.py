@@ -43,7 +43,7 @@ def test_default_rule_is_near_the_oracle_on_the_tiny_scene():
     assert oracle.weight / 2 <= rule.weight <= 2 * oracle.weight
     err = reweighted(p, "lam", rule.weight).relative_error(rule.x)
     assert err <= 1.05 * min(oracle.errors)
-    assert len(rule.criterion) == len(rule.weights) == 13 and search.statuses() == ["optimal"]
+    assert len(rule.criterion) == len(rule.weights) <= 13 and search.statuses() == ["optimal"]
 
 
 def test_oracle_needs_a_truth_and_discrepancy_a_noise_level():
@@ -117,7 +117,7 @@ def test_solve_with_tv_at_a_number_and_the_default_rule(capsys, tmp_path):
                                  "--out", str(tmp_path)])
     d = json.loads(out)
     assert d["weight_rule"] == DEFAULT_RULE and d["rule"]["weight"] == d["weight"]
-    assert len(d["rule"]["weights"]) == 13 and not d["rule"]["uses_truth"]
+    assert 3 <= len(d["rule"]["weights"]) <= 13 and not d["rule"]["uses_truth"]
     assert (tmp_path / "weight_rule.png").stat().st_size > 0
     saved = json.loads((tmp_path / "weight_rule.json").read_text())
     assert saved["rule"]["weight"] == d["weight"]

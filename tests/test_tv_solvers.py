@@ -128,7 +128,7 @@ def test_tikhonov_search_factorises_a_t_a_once():
         p = spec.build(search=lambda kind: searches.append(WeightSearch(kind)) or searches[-1])
     finally:
         admm_mod.data_factor = orig
-    assert len(searches) == 1 and len(searches[0].memo) == 4 and len(calls) == 4
+    assert len(searches) == 1 and len(searches[0].memo) == len(calls) >= 3
     assert calls[0] is False and all(calls[1:])  # computed once, then reused by every copy
     extra = searches[0].start_of(p)
     assert p.scaled.__dict__["_admm_data_factor"] and "x0" in extra and "rho0" in extra
@@ -167,3 +167,19 @@ def test_wide_solver_float32_increments_track_float64():
         a, b = exact.solve(v, 1e-3), mixed.solve(v, 1e-3)
         assert np.linalg.norm(a - b) <= 1e-5 * np.linalg.norm(a), step
     assert np.linalg.norm(a - b) <= 1e-9 * np.linalg.norm(a)  # the increments shrank
+
+
+def test_quasi_optimality_stops_once_settled_with_the_full_curves_choice():
+    """The quasi-optimality walk (largest weight down) stops at its choice's lower neighbour:
+    the same weight as the rule on the full grid, fewer solves."""
+    from polnlos_opt.problem.regularisation import choose_weight
+    from polnlos_opt.problem.weights import quasi_optimal_weight, weight_curve
+
+    p = make_problem(forward.load_scene("tiny"), image="smiley", noise=0.01, seed=0, lam=1e-3)
+    search = WeightSearch("lam")
+    rule = choose_weight(p, "lam", "quasi-optimality", search)
+    full = quasi_optimal_weight("lam", weight_curve(p, "lam", search, np.logspace(-9, -3, 13)),
+                                interior=True, relative=True)
+    assert rule.weight == full.weight and rule.interior
+    assert len(rule.weights) < 13 and rule.weights == sorted(rule.weights)
+    assert rule.weights[-1] == pytest.approx(1e-3) and rule.weights[0] < rule.weight

@@ -48,8 +48,8 @@ from typing import Callable
 import numpy as np
 
 from .core import Problem, ProblemError
-from .weights import (discrepancy_weight, lcurve_weight, quasi_optimal_weight, quasi_step,
-                      reweighted, weight_curve)
+from .weights import (discrepancy_weight, lcurve_weight, quasi_optimal_weight, quasi_settled,
+                      quasi_step, reweighted, weight_curve)
 
 
 @dataclass(frozen=True)
@@ -239,7 +239,9 @@ def choose_weight(problem: Problem, kind: str, rule: str, solve: Callable[[Probl
         return RuleOutcome(rule, kind, c.weight, c.x, ws, [r / c.target_sq for r in res], res,
                            [float("nan")] * len(ws), seconds, len(c.evaluations), c.bracketed,
                            False, statuses() if statuses else [])
-    curve = weight_curve(problem, kind, solve, weights)
+    # quasi-optimality stops once its choice is settled (the weights below cannot change it)
+    curve = weight_curve(problem, kind, solve, weights,
+                         settled=quasi_settled if rule == "quasi-optimality" else None)
     if rule == "oracle":
         errors = [reweighted(problem, kind, c.weight).relative_error(c.x) for c in curve]
         i = int(np.nanargmin(errors))

@@ -163,9 +163,11 @@ def regulariser_value(problem: Problem, kind: str, x) -> float:
 
 
 def weight_curve(problem: Problem, kind: str, solve: Callable[[Problem], np.ndarray],
-                 weights) -> list[CurvePoint]:
+                 weights, settled: Callable[[list], bool] | None = None) -> list[CurvePoint]:
     """The solutions of ``problem`` reweighted to each relative weight (sorted ascending;
-    ``solve`` is called from the largest weight down, so a memoising caller can warm-start)."""
+    ``solve`` is called from the largest weight down, so a memoising caller can warm-start).
+    ``settled(curve)``: called on the curve so far (its top weights, ascending); True stops
+    the walk there (the weights below cannot change the rule's choice)."""
     ws = sorted({float(w) for w in weights})
     if len(ws) < 3 or ws[0] <= 0:
         raise ProblemError(f"weights: need >= 3 distinct positive weights, got {len(ws)}")
@@ -174,7 +176,23 @@ def weight_curve(problem: Problem, kind: str, solve: Callable[[Problem], np.ndar
         p = reweighted(problem, kind, w)
         x = np.asarray(solve(p), float)
         points.append(CurvePoint(w, x, residual_sq(p, x), regulariser_value(p, kind, x)))
+        if settled is not None and settled(points[::-1]):
+            break
     return points[::-1]
+
+
+def quasi_settled(curve: list[CurvePoint], relative: bool = True) -> bool:
+    """Whether the top part ``curve`` (ascending) of a weight curve already fixes the interior
+    quasi-optimality choice of :func:`quasi_optimal_weight`: a local minimum of the steps at
+    an index >= 1 of ``curve`` (its lower neighbour's step known). The choice is the largest
+    such weight and depends only on its two neighbouring steps, so solving the weights below
+    it cannot change it; without one the walk goes on (the global minimum needs them all)."""
+    if len(curve) < 3:
+        return False
+    steps = [quasi_step(curve, k, relative) for k in range(len(curve) - 1)]
+    last = len(steps) - 1
+    return any(steps[k] <= steps[k - 1] and (k == last or steps[k] <= steps[k + 1])
+               for k in range(1, len(steps)))
 
 
 def _choice(kind, curve, i) -> WeightChoice:
@@ -247,5 +265,5 @@ def oracle_weight(problem: Problem, kind: str, solve: Callable[[Problem], np.nda
 
 
 __all__ = ["WEIGHT_KINDS", "CurvePoint", "WeightChoice", "discrepancy_weight", "lcurve_weight",
-           "noise_energy", "oracle_weight", "quasi_optimal_weight", "quasi_step", "regulariser_value",
-           "residual_sq", "reweighted", "weight_curve"]
+           "noise_energy", "oracle_weight", "quasi_optimal_weight", "quasi_settled", "quasi_step",
+           "regulariser_value", "residual_sq", "reweighted", "weight_curve"]
