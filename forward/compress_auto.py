@@ -19,9 +19,7 @@ The first sketch l0: 10% above the rank the grid saturates at (:func:`saturation
 information a scene carries does not grow with the grid, the README's rank-vs-grid table;
 measured on glossy-close, linear model: 1,400 singular values above 1e-3 sigma_1 from 64 x 64
 on, 2,326 above 4.1e-5 at 64 x 64), capped by min(m, n) and the memory; a first sketch whose
-rank is not resolved (k within 10 of l0 in W's spectrum, and A P's exact spectrum not 50
-directions short of the basis: W's tail is lifted by the energy the sketch mixes in, so its
-count alone overstated k at 64 x 64 and cost a second pass) is followed by a larger pass, extrapolated from
+rank is not resolved (k within 10 of l0) is followed by a larger pass, extrapolated from
 its decay (:func:`auto_sketch_size`, at least 1.5 x; up to four sketches). Formerly the
 first sketch was 2,000 columns and, at 64 x 64, a second single pass of 1.65 k followed: 46 s of the 197 s went to
 the first. ``method="single-pass"`` keeps the former automatic rule.
@@ -129,10 +127,6 @@ def compress_two_pass(scene: Scene, model: str, *, sketch_size: int, rank: int |
     k = min(k, k_max, l1)
     if rank is None and k >= l1 - 5 and l1 < min(m, n):  # the basis was too narrow for k
         resolved = False
-    elif rank is None and k <= l1 - OVERSAMPLING_COLUMNS // 2:
-        # A P's exact spectrum falls below the threshold with 50 directions to spare: the
-        # sketch's own count (W's tail is lifted by the energy it mixes in) overstated k
-        resolved = True
     V_b = V_b[:, order[:k]]
     S = S_all[:k].copy()
     U = (B @ V_b) / S  # (m, k), orthonormal columns
