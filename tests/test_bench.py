@@ -20,6 +20,7 @@ from polnlos_opt.bench import (BENCH_DIR, RESULT_COLUMNS, TRACE_COLUMNS, Benchma
                                benchmark_from_dict, execute_task, expand, load_benchmark,
                                run_benchmark)
 from polnlos_opt.bench.cache import load_cached_problem
+from polnlos_opt.bench.posterior_reference import sampler_verdicts
 from polnlos_opt.bench.report import (fitted_slope, load_results, pareto_front,
                                       performance_profile, shifted_geometric_mean)
 from polnlos_opt.cli.bench import build_parser
@@ -108,8 +109,16 @@ def test_quick_end_to_end(tmp_path):
     for col in ("numpy", "scipy", "clarabel", "scene_hash", "git_commit", "host"):
         assert res[col].astype(str).str.len().gt(0).all() or col == "git_commit"
     assert (res["blas_threads"].dropna() == 1).all()
-    # success flags agree with the independent check, recomputed from the table ...
+    # success flags agree with the independent check, recomputed from the table (samplers:
+    # the sampler rule against the reference posterior; the posterior mean is not the MAP) ...
     for _, r in res.iterrows():
+        if r["backend"] in backends.SAMPLER_BACKENDS:
+            v = sampler_verdicts(r["status"], r["converged"], r["mean_error"], r["width_error"],
+                                 r["reference_posterior"], r["reference_mc_error"])
+            assert r["success"] == (v[r["tier"]] == "success")
+            assert not r["success"] or (r["status"] == "optimal" and r["converged"]
+                                        and r["mean_error"] <= 0.3 and r["width_error"] <= 0.3)
+            continue
         flags = success_flags(r["status"], r["relative_gap"], r["max_violation"])
         flags = {t: f and r["reference_certified_gap"] <= TIERS[t] for t, f in flags.items()}
         assert r["success"] == flags[r["tier"]]
