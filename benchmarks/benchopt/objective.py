@@ -1,0 +1,82 @@
+"""The polarised NLOS reconstruction problem of polnlos-opt, as a benchopt objective.
+
+    minimise  f(x) = ||A x - y||^2 + ls_offset + lam ||tikhonov_diag * x||^2 + tv_weight TV(x)
+    subject to, per pixel (x ordered pixel by pixel, s0 first, n_components per pixel),
+              0 <= s0 <= I_max and ||(s1, s2[, s3])||_2 <= rho_max s0   (constraints "exact")
+
+TV(x) is the isotropic total variation (forward differences, zero at the last row and column)
+of the ``tv_components`` images of shape ``image_shape``; ``constraints = "thesis"`` is the
+thesis's looser set (|s1| <= rho_max s0, ||s|| <= s0). Everything is in the problem's units.
+
+``evaluate_result(x)`` computes, with the project's one definition of each
+(:class:`polnlos_opt.problem.core.Problem`, :mod:`polnlos_opt.problem.verdict`):
+``value`` f(x); ``relative_gap`` (f(x) - f_ref) / max(|f_ref|, 1e-9 y^T y) to the certified
+reference of the problem (the harness's reference pipeline, cached; its own certified gap is
+``reference_certified_gap``); ``max_violation`` relative to I_max; ``relative_error`` and
+``psnr`` of the s0 image against the true image; ``tier`` the tightest accuracy tier the point
+passes (gap and violation within 1e-3 / 1e-6 / 1e-9, the tier verifiable by the reference's
+certificate: "high", "mid", "low", "none", or "unverifiable" when its gap passes a tier the
+reference cannot certify) and ``tier_level`` the same as 3 / 2 / 1 / 0 (NaN unverifiable). A
+benchopt point is a point, not a solver's claim: the tier is the independent check alone.
+
+Solvers receive (``get_objective``) the plain arrays of the problem (``A`` (m, n) ndarray,
+``y`` (m,), ``lam``, ``tikhonov_diag`` (n,), ``n_components``, ``I_max``, ``rho_max``,
+``constraints``, ``ls_offset``, ``tv_weight``, ``tv_components``, ``image_shape``), enough to
+solve it with nothing of ours, and ``problem``, the project's Problem object, for the thin
+wrappers over its backends. ``get_result`` returns ``dict(x=...)``, x of shape (n,).
+"""
+
+import math
+
+import numpy as np
+from benchopt import BaseObjective
+
+from benchmark_utils.problems import certified_reference
+from polnlos_opt.problem.verdict import TIERS, relative_gap_value, tier_verdicts
+
+TIER_LEVEL = {"none": 0, "low": 1, "mid": 2, "high": 3}
+
+
+class Objective(BaseObjective):
+    name = "polnlos"
+    url = "https://github.com/polnlos-opt/polnlos-opt"
+    requirements = []  # the project itself: `make install` (or pip install -e '.[test]')
+    min_benchopt_version = "1.10"
+
+    def set_data(self, problem, key, scenario):
+        self.problem, self.key, self.scenario = problem, key, scenario
+        self.reference = certified_reference(problem, key)
+
+    def get_objective(self):
+        p = self.problem
+        A = p.A.toarray() if hasattr(p.A, "toarray") else np.asarray(p.A)
+        return dict(A=A, y=p.y, lam=p.lam, tikhonov_diag=p.tikhonov_diag,
+                    n_components=p.n_components, I_max=p.I_max, rho_max=p.rho_max,
+                    constraints=p.constraints, ls_offset=p.ls_offset, tv_weight=p.tv_weight,
+                    tv_components=tuple(p.tv_components), image_shape=tuple(p.image_shape),
+                    problem=p)
+
+    def evaluate_result(self, x):
+        p, ref = self.problem, self.reference
+        x = np.asarray(x, dtype=float)
+        cert = ref.get("certified_gap")
+        cert = float(cert) if cert is not None else math.nan
+        if x.shape != (p.n,) or not np.all(np.isfinite(x)):  # a failed solve
+            return dict(value=math.nan, relative_gap=math.nan, max_violation=math.nan,
+                        relative_error=math.nan, psnr=math.nan, tier="none",
+                        tier_level=math.nan, reference_certified_gap=cert)
+        f, violation = p.objective(x), p.max_violation(x)
+        f_ref = ref.get("objective") if ref.get("status") == "optimal" else None
+        gap = relative_gap_value(f, f_ref, p.yty)
+        verdicts = tier_verdicts("optimal", gap, violation, cert)
+        tier = next((t for t in sorted(TIERS, key=TIERS.get) if verdicts[t] == "success"), None)
+        if tier is None:
+            passes = [t for t in TIERS if verdicts[t] == "unverifiable"
+                      and gap <= TIERS[t] and violation <= TIERS[t]]
+            tier = "unverifiable" if passes else "none"
+        return dict(value=f, relative_gap=gap, max_violation=violation,
+                    relative_error=p.relative_error(x), psnr=p.psnr(x), tier=tier,
+                    tier_level=TIER_LEVEL.get(tier, math.nan), reference_certified_gap=cert)
+
+    def get_one_result(self):
+        return dict(x=np.zeros(self.problem.n))  # feasible: every constraint set holds 0

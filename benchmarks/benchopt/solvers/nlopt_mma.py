@@ -1,0 +1,10 @@
+"""NLopt MMA with the cones as constraint rows (registry backend ``nlopt-mma``). Curve: its
+trace samples (:class:`benchmark_utils.wrappers.CallbackSolver`)."""
+
+import nlopt  # noqa: F401  (benchopt marks the solver unavailable without it)
+from benchmark_utils.wrappers import CallbackSolver
+
+
+class Solver(CallbackSolver):
+    name = "nlopt-mma"
+    backend = "nlopt-mma"
