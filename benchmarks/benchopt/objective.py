@@ -16,8 +16,11 @@ reference of the problem (the harness's reference pipeline, cached; its own cert
 ``psnr`` of the s0 image against the true image; ``tier`` the tightest accuracy tier the point
 passes (gap and violation within 1e-3 / 1e-6 / 1e-9, the tier verifiable by the reference's
 certificate: "high", "mid", "low", "none", or "unverifiable" when its gap passes a tier the
-reference cannot certify) and ``tier_level`` the same as 3 / 2 / 1 / 0 (NaN unverifiable). A
-benchopt point is a point, not a solver's claim: the tier is the independent check alone.
+reference cannot certify; :func:`polnlos_opt.bench.benchopt_table.tier_reached`) and
+``tier_level`` the same as 3 / 2 / 1 / 0 (NaN unverifiable). A benchopt point is a point, not a
+solver's claim: the tier is the independent check alone. ``reference_value`` (f_ref),
+``problem_key`` and ``scenario`` (the harness's key and scenario of the problem) link the
+points to ``polnlos bench``'s runs (:mod:`polnlos_opt.bench.benchopt_table`).
 
 Solvers receive (``get_objective``) the plain arrays of the problem (``A`` (m, n) ndarray,
 ``y`` (m,), ``lam``, ``tikhonov_diag`` (n,), ``n_components``, ``I_max``, ``rho_max``,
@@ -32,13 +35,16 @@ import numpy as np
 from benchopt import BaseObjective
 
 from benchmark_utils.problems import certified_reference
-from polnlos_opt.problem.verdict import TIERS, relative_gap_value, tier_verdicts
+from polnlos_opt.bench.benchopt_table import OBJECTIVE_NAME, tier_level, tier_reached
+from polnlos_opt.problem.verdict import relative_gap_value
 
-TIER_LEVEL = {"none": 0, "low": 1, "mid": 2, "high": 3}
+
+def _number(v) -> float:
+    return float(v) if v is not None else math.nan
 
 
 class Objective(BaseObjective):
-    name = "polnlos"
+    name = OBJECTIVE_NAME  # "polnlos"
     url = "https://github.com/polnlos-opt/polnlos-opt"
     requirements = []  # the project itself: `make install` (or pip install -e '.[test]')
     min_benchopt_version = "1.10"
@@ -59,24 +65,20 @@ class Objective(BaseObjective):
     def evaluate_result(self, x):
         p, ref = self.problem, self.reference
         x = np.asarray(x, dtype=float)
-        cert = ref.get("certified_gap")
-        cert = float(cert) if cert is not None else math.nan
-        if x.shape != (p.n,) or not np.all(np.isfinite(x)):  # a failed solve
+        cert = _number(ref.get("certified_gap"))
+        f_ref = _number(ref.get("objective")) if ref.get("status") == "optimal" else math.nan
+        link = dict(reference_certified_gap=cert, reference_value=f_ref, problem_key=self.key,
+                    scenario=self.scenario)
+        if x.shape != (p.n,) or not np.all(np.isfinite(x)):  # a failed solve: benchopt
             return dict(value=math.nan, relative_gap=math.nan, max_violation=math.nan,
                         relative_error=math.nan, psnr=math.nan, tier="none",
-                        tier_level=math.nan, reference_certified_gap=cert)
+                        tier_level=math.nan, **link)  # calls it diverged
         f, violation = p.objective(x), p.max_violation(x)
-        f_ref = ref.get("objective") if ref.get("status") == "optimal" else None
-        gap = relative_gap_value(f, f_ref, p.yty)
-        verdicts = tier_verdicts("optimal", gap, violation, cert)
-        tier = next((t for t in sorted(TIERS, key=TIERS.get) if verdicts[t] == "success"), None)
-        if tier is None:
-            passes = [t for t in TIERS if verdicts[t] == "unverifiable"
-                      and gap <= TIERS[t] and violation <= TIERS[t]]
-            tier = "unverifiable" if passes else "none"
+        gap = relative_gap_value(f, f_ref if math.isfinite(f_ref) else None, p.yty)
+        tier = tier_reached(gap, violation, cert)
         return dict(value=f, relative_gap=gap, max_violation=violation,
                     relative_error=p.relative_error(x), psnr=p.psnr(x), tier=tier,
-                    tier_level=TIER_LEVEL.get(tier, math.nan), reference_certified_gap=cert)
+                    tier_level=tier_level(tier), **link)
 
     def get_one_result(self):
         return dict(x=np.zeros(self.problem.n))  # feasible: every constraint set holds 0

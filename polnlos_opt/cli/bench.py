@@ -50,6 +50,8 @@ def cmd_bench(args) -> int:
                              "(polnlos bench NAME --list)")
     out = Path(args.out) if args.out else Path("results") / f"bench-{bench.name}"
     prepare_out_dir(out)
+    if args.benchopt_out:
+        _writable_dest(args.benchopt_out)
     jobs = args.jobs
     if jobs is None and not args.dask:
         jobs = 1 if (args.timing_mode or args.repeat > 1) else (os.cpu_count() or 1)
@@ -67,7 +69,24 @@ def cmd_bench(args) -> int:
         print(f"report: {summary.report.with_suffix('.html')} (and report.md)")
     elif summary.report_error:
         print(f"error: report not written: {summary.report_error}", file=sys.stderr)
+    if args.benchopt_out:
+        from ..bench.benchopt_table import write_benchopt
+
+        print(f"benchopt table: {write_benchopt(out, args.benchopt_out)}")
     return 1 if summary.problem_errors else 0
+
+
+def _writable_dest(dest: str) -> None:
+    """--benchopt-out: a .parquet file or a folder, created and writable before any work."""
+    from ..bench import BenchmarkError
+
+    folder = Path(dest).parent if Path(dest).suffix == ".parquet" else Path(dest)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise BenchmarkError(f"--benchopt-out: cannot create {folder} ({e.strerror or e})") from None
+    if not os.access(folder, os.W_OK):
+        raise BenchmarkError(f"--benchopt-out: {folder} is not writable")
 
 
 def cmd_bench_stages(args) -> int:
@@ -127,6 +146,11 @@ def list_benchmark(bench) -> int:
 def cmd_report(args) -> int:
     from ..bench import write_report
 
+    for path in args.add_benchopt or []:
+        from ..bench.benchopt_table import add_benchopt
+
+        n = add_benchopt(path, args.dir)
+        print(f"{n} benchopt run(s) from {path} added to {args.dir}")
     print(f"report: {write_report(args.dir)}")
     return 0
 
@@ -180,6 +204,9 @@ def add_parsers(subparsers) -> None:
                    help="monitor sizes N (N x N pixels) of --stages (default 16,32,64,96,128)")
     s.add_argument("--allow-custom-backends", action="store_true",
                    help="allow backend tables with 'module' (runs that code in the workers)")
+    s.add_argument("--benchopt-out", default=None, metavar="DIR|FILE.parquet",
+                   help="also write the runs as benchopt's result table (benchopt merge / "
+                        "plot; polnlos_opt/bench/benchopt_table.py)")
     s.set_defaults(func=cmd_bench)
 
     s = subparsers.add_parser("report", help="write report.md, report.html and charts of a "
@@ -189,6 +216,9 @@ def add_parsers(subparsers) -> None:
                                           "at the end of a sweep).",
                               epilog="example:\n  polnlos report results/bench-default/")
     s.add_argument("dir", metavar="DIR", help="benchmark output folder (holding results.csv)")
+    s.add_argument("--add-benchopt", action="append", metavar="RUN.parquet",
+                   help="first add the curves of a benchopt result table to the folder's runs "
+                        "(backend benchopt:<solver>; repeatable)")
     s.set_defaults(func=cmd_report)
 
 
