@@ -26,7 +26,9 @@ Solvers receive (``get_objective``) the plain arrays of the problem (``A`` (m, n
 ``y`` (m,), ``lam``, ``tikhonov_diag`` (n,), ``n_components``, ``I_max``, ``rho_max``,
 ``constraints``, ``ls_offset``, ``tv_weight``, ``tv_components``, ``image_shape``), enough to
 solve it with nothing of ours, and ``problem``, the project's Problem object, for the thin
-wrappers over its backends. ``get_result`` returns ``dict(x=...)``, x of shape (n,).
+wrappers over its backends. ``get_result`` returns ``dict(x=...)``, x of shape (n,); the
+wrappers add ``backend_seconds`` (the harness's ``seconds`` of the run, NaN inside a run),
+reported as ``backend_seconds``.
 """
 
 import math
@@ -34,7 +36,7 @@ import math
 import numpy as np
 from benchopt import BaseObjective
 
-from benchmark_utils.problems import certified_reference
+from benchmark_utils.problems import certified_reference, code_fingerprint
 from polnlos_opt.bench.benchopt_table import OBJECTIVE_NAME, tier_level, tier_reached
 from polnlos_opt.problem.verdict import relative_gap_value
 
@@ -48,10 +50,18 @@ class Objective(BaseObjective):
     url = "https://github.com/polnlos-opt/polnlos-opt"
     requirements = []  # the project itself: `make install` (or pip install -e '.[test]')
     min_benchopt_version = "1.10"
+    #: ``benchopt test`` runs the solvers on the tiny dataset (seconds per solve)
+    test_config = {"dataset": {"name": "tiny"}}
 
     def set_data(self, problem, key, scenario):
         self.problem, self.key, self.scenario = problem, key, scenario
         self.reference = certified_reference(problem, key)
+
+    def _get_state(self):
+        return {"code": code_fingerprint()}  # in benchopt's cache key: the code's version
+
+    def __setstate__(self, state):
+        pass  # the fingerprint only keys the cache; set_data rebuilds the rest
 
     def get_objective(self):
         p = self.problem
@@ -62,13 +72,13 @@ class Objective(BaseObjective):
                     tv_components=tuple(p.tv_components), image_shape=tuple(p.image_shape),
                     problem=p)
 
-    def evaluate_result(self, x):
+    def evaluate_result(self, x, backend_seconds=math.nan):
         p, ref = self.problem, self.reference
         x = np.asarray(x, dtype=float)
         cert = _number(ref.get("certified_gap"))
         f_ref = _number(ref.get("objective")) if ref.get("status") == "optimal" else math.nan
         link = dict(reference_certified_gap=cert, reference_value=f_ref, problem_key=self.key,
-                    scenario=self.scenario)
+                    scenario=self.scenario, backend_seconds=float(backend_seconds))
         if x.shape != (p.n,) or not np.all(np.isfinite(x)):  # a failed solve: benchopt
             return dict(value=math.nan, relative_gap=math.nan, max_violation=math.nan,
                         relative_error=math.nan, psnr=math.nan, tier="none",

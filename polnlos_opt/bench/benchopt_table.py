@@ -57,7 +57,7 @@ BENCHOPT_PREFIX = "benchopt:"
 #: the keys the benchmark's evaluate_result returns (objective_<key> columns)
 OBJECTIVE_KEYS = ("value", "relative_gap", "max_violation", "relative_error", "psnr", "tier",
                   "tier_level", "reference_certified_gap", "reference_value", "problem_key",
-                  "scenario")
+                  "scenario", "backend_seconds")
 #: tier name -> level (higher is tighter); "none" passes no tier
 TIER_LEVEL = {"none": 0, "low": 1, "mid": 2, "high": 3}
 #: RunRecord fields carried as polnlos_<field> columns (:func:`to_benchopt`)
@@ -178,8 +178,10 @@ def to_benchopt(res, traces):
                        run["max_violation"], run["relative_error"], run["psnr"]))
         for k, seconds, f, gap, viol, err, psnr in points:
             tier = tier_reached(gap, viol, cert)
+            last = k == len(points) - 1
             rows.append({**base, "sampling_strategy": strategy, "stop_val": float(k),
                          "time": _num(seconds), "objective_value": _num(f),
+                         "objective_backend_seconds": _num(seconds) if last else math.nan,
                          "objective_relative_gap": _num(gap),
                          "objective_max_violation": _num(viol),
                          "objective_relative_error": _num(err), "objective_psnr": _num(psnr),
@@ -216,7 +218,8 @@ def from_benchopt(df, tier: str = "mid") -> tuple[list[dict], list[dict]]:
     keys = ["objective_name", "solver_name", "dataset_name", "idx_rep"]
     keys = [k for k in keys if k in df.columns]
     for _, curve in df.groupby(keys, sort=False, dropna=False):
-        curve = curve.sort_values(["time", "stop_val"] if "stop_val" in curve else ["time"])
+        # benchopt's own order: the order the points were taken in (a tolerance curve's
+        # times are of separate solves, not one clock)
         carried = CARRIED_PREFIX + "run_id"
         if carried in curve and isinstance(curve[carried].iloc[-1], str):
             run = _carried_run(curve.iloc[-1])

@@ -22,9 +22,11 @@ else benchopt's ``cache`` setting + ``/polnlos``, else ``<benchmark>/__cache__/p
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import time
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -51,11 +53,13 @@ def cache_root() -> Path:
 
 def harness_benchmark(label: str, *, model: str = "linear", black_level: float = 0.0,
                       noise: float = 1e-3, seed: int = 0, lam: float = 1e-5,
-                      weight=None, backends=("admm",), tier: str = "mid"):
+                      weight=None, backends=("admm",), tier: str = "mid",
+                      time_limit: float | None = None):
     """The one-problem benchmark of ``polnlos bench`` for scene ``label`` at these grid
     values, with the default benchmark's settings and ``backends`` (registry names) at
     ``tier``. ``weight`` (a relative number or a rule name) replaces the regulariser's weight
-    on a TV scene; ``lam`` is the Tikhonov weight elsewhere."""
+    on a TV scene; ``lam`` is the Tikhonov weight elsewhere. ``time_limit``: the backends'
+    time limit, s (default: the default benchmark's; not part of the problem)."""
     from polnlos_opt.bench import BackendSpec, SceneSpec, load_benchmark
     from polnlos_opt.bench.spec import TIERS
 
@@ -81,7 +85,8 @@ def harness_benchmark(label: str, *, model: str = "linear", black_level: float =
     return dataclasses.replace(
         default, name=f"benchopt-{label}", scenes=[scene], models=[model],
         black_levels=[float(black_level)], noise_levels=[float(noise)], lams=[float(lam)],
-        seeds=[int(seed)], regularisers=regs, backends=specs, tiers=[tier])
+        seeds=[int(seed)], regularisers=regs, backends=specs, tiers=[tier],
+        time_limit=float(time_limit) if time_limit else default.time_limit)
 
 
 def problem_spec(label: str, **grid):
@@ -156,3 +161,22 @@ def certified_reference(problem, key: str) -> dict:
     tmp.write_text(json.dumps(info, default=float))
     os.replace(tmp, meta)
     return {**info, "x": ref["x"]}
+
+
+@lru_cache(maxsize=1)
+def code_fingerprint() -> str:
+    """16 hex digits of the SHA-256 of every source file of ``forward``, ``polnlos_opt`` and
+    this ``benchmark_utils``: part of benchopt's run-cache key (the objective's pickled state,
+    ``Objective._get_state``), which otherwise covers only the parameters and the files of the
+    objective, dataset and solver classes, so a cached curve is never reused across changes
+    to the code that made it."""
+    import forward
+    import polnlos_opt
+
+    h = hashlib.sha256()
+    for root in (Path(forward.__file__).parent, Path(polnlos_opt.__file__).parent,
+                 Path(__file__).parent):
+        for path in sorted(root.rglob("*.py")):
+            h.update(str(path.relative_to(root.parent)).encode())
+            h.update(path.read_bytes())
+    return h.hexdigest()[:16]

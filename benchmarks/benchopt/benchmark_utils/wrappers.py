@@ -13,13 +13,18 @@ the untimed ``pre_run_hook``), so a run here and a run of the harness pay for th
   (:func:`polnlos_opt.solvers.base.set_trace_sink`, the hook ``polnlos bench`` streams its
   traces with); every sample is a point of the curve (``get_next``: the next sample), and
   the time the callback spends evaluating is excluded from both clocks. The curve ends where
-  the backend's own stopping rule ends the run (admm: a certified gap <= ``tol``), or when
+  the backend's own stopping rule ends the run (admm: a certified gap <= ``tol``; the answer
+  it returns is the last point, at the time it returned), or when
   benchopt stops it (``--timeout``, ``-n``): the next sample then raises :class:`StopRun`
   inside the backend, which the registry records as a failed run, and the point benchopt
   evaluated last is the result. ``--timeout`` is also the backend's ``time_limit``.
 * :class:`ToleranceSolver` (interior-point backends: clarabel, ipopt, cvxpy):
   ``sampling_strategy = "tolerance"``, one solve per tolerance 1, 0.1, 0.01, ... down to the
   ``tol`` parameter; the last solve is the harness's run (its options exactly).
+
+``get_result`` also returns ``backend_seconds``: the wall time of ``backends.run`` less the
+time spent in the trace sink (the harness's ``seconds``; NaN for a point inside a run), so a
+curve's last ``time`` minus it is the wrapper's own overhead.
 
 A backend that does not support the problem (``supports``, e.g. nlopt on a TV problem) is
 skipped with its reason.
@@ -28,6 +33,7 @@ skipped with its reason.
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 from benchopt import BaseSolver
@@ -86,14 +92,20 @@ class BackendSolver(BaseSolver):
         self.run_problem = fresh_copy(self.problem)
         self.x = np.zeros(self.problem.n)
         self.status, self.message = "", ""
+        self.backend_seconds = math.nan
+        self.sink_seconds = 0.0
 
     def solve(self, options: backends.SolverOptions):
+        """``backends.run`` of the run's problem; ``backend_seconds`` its wall time less the
+        time spent in the trace sink (benchopt's evaluations): the harness's ``seconds``."""
+        t0 = time.perf_counter()
         res = backends.run(self.run_problem, self.backend, options)
+        self.backend_seconds = time.perf_counter() - t0 - self.sink_seconds
         self.status, self.message = res.status, res.message
         return res
 
     def get_result(self):
-        return dict(x=self.x)
+        return dict(x=self.x, backend_seconds=self.backend_seconds)
 
 
 class CallbackSolver(BackendSolver):
@@ -116,10 +128,13 @@ class CallbackSolver(BackendSolver):
         stopped = []
 
         def sink(seconds, u):
+            t0 = time.perf_counter()
             if stopped:
                 raise StopRun("benchopt's stopping criterion")
             self.x = problem.from_scaled(u)
-            if not callback():
+            go_on = callback()
+            self.sink_seconds += time.perf_counter() - t0
+            if not go_on:
                 stopped.append(True)
                 raise StopRun("benchopt's stopping criterion")
 
@@ -135,7 +150,8 @@ class CallbackSolver(BackendSolver):
         finally:
             set_trace_sink(None)
         if not stopped and np.all(np.isfinite(res.x)):
-            self.x = res.x  # the answer (benchopt evaluates it as the last point)
+            self.x = res.x  # the answer, returned after the last trace sample: its own point
+            callback()
 
 
 class ToleranceSchedule(StoppingCriterion):
@@ -150,7 +166,7 @@ class ToleranceSchedule(StoppingCriterion):
 
     def check_convergence(self, objective_list):
         stop_val = objective_list[-1]["stop_val"]
-        floor = self.solver.tol
+        floor = getattr(self.solver, "tol", HARNESS_TOL)
         done = stop_val <= floor * (1 + 1e-9)
         return done, 1.0 if done else math.log(min(stop_val, 1.0)) / math.log(floor)
 
@@ -162,7 +178,7 @@ class ToleranceSolver(BackendSolver):
     stopping_criterion = ToleranceSchedule()
 
     def get_next(self, stop_val):
-        return max(min(stop_val, 1.0) / 10.0, self.tol)
+        return max(min(stop_val, 1.0) / 10.0, getattr(self, "tol", HARNESS_TOL))
 
     def tolerance_options(self, tol: float) -> backends.SolverOptions:
         """The backend's options at a schedule tolerance above ``self.tol``."""
