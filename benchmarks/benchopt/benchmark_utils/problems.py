@@ -60,6 +60,7 @@ def harness_benchmark(label: str, *, model: str = "linear", black_level: float =
     ``tier``. ``weight`` (a relative number or a rule name) replaces the regulariser's weight
     on a TV scene; ``lam`` is the Tikhonov weight elsewhere. ``time_limit``: the backends'
     time limit, s (default: the default benchmark's; not part of the problem)."""
+    from polnlos_opt.backends import resolve_formulation
     from polnlos_opt.bench import BackendSpec, SceneSpec, load_benchmark
     from polnlos_opt.bench.spec import TIERS
 
@@ -78,10 +79,8 @@ def harness_benchmark(label: str, *, model: str = "linear", black_level: float =
     specs = []
     for name in backends:
         name, _, formulation = str(name).partition(":")
-        from polnlos_opt import backends as registry
-
         specs.append(BackendSpec(label=name, name=name,
-                                 formulation=registry.resolve_formulation(name, formulation)))
+                                 formulation=resolve_formulation(name, formulation)))
     return dataclasses.replace(
         default, name=f"benchopt-{label}", scenes=[scene], models=[model],
         black_levels=[float(black_level)], noise_levels=[float(noise)], lams=[float(lam)],

@@ -20,7 +20,8 @@ the untimed ``pre_run_hook``), so a run here and a run of the harness pay for th
   evaluated last is the result. ``--timeout`` is also the backend's ``time_limit``.
 * :class:`ToleranceSolver` (interior-point backends: clarabel, ipopt, cvxpy):
   ``sampling_strategy = "tolerance"``, one solve per tolerance 1, 0.1, 0.01, ... down to the
-  ``tol`` parameter; the last solve is the harness's run (its options exactly).
+  ``tol`` parameter; the last solve is the harness's run (its tolerance and options; the
+  time limit is :data:`DEFAULT_TIME_LIMIT`, as every solve here).
 
 ``get_result`` also returns ``backend_seconds``: the wall time of ``backends.run`` less the
 time spent in the trace sink (the harness's ``seconds``; NaN for a point inside a run), so a
