@@ -14,7 +14,7 @@ import pytest
 import scipy.sparse as sp
 
 import forward
-from polnlos_opt.problem.constraints import ThesisConstraints, make_constraints
+from polnlos_opt.problem.constraints import ThesisConstraints, make_constraints, project_thesis_set
 from polnlos_opt.problem.assemble import make_problem
 from polnlos_opt.solvers import SolverOptions, run
 from polnlos_opt.solvers import admm, admm_tv
@@ -143,22 +143,15 @@ def test_warm_start_from_the_optimum_is_fast():
     assert abs(p.relative_gap(warm.x, ref.objective)) <= 1e-6
 
 
-@pytest.mark.parametrize("extra,word", [({"factor": "qr"}, "factor"), ({"alpha": 2.5}, "alpha"),
-                                        ({"rho0": -1.0}, "rho0"), ({"bogus": 1}, "bogus"),
-                                        ({"x0": np.zeros(3)}, "x0"),
-                                        ({"tv_factor": "qr"}, "tv_factor")])
-def test_bad_admm_options_are_reported(extra, word):
+@pytest.mark.parametrize("backend,extra,word", [
+    ("admm", {"factor": "qr"}, "factor"), ("admm", {"alpha": 2.5}, "alpha"),
+    ("admm", {"rho0": -1.0}, "rho0"), ("admm", {"bogus": 1}, "bogus"),
+    ("admm", {"x0": np.zeros(3)}, "x0"), ("admm", {"tv_factor": "qr"}, "tv_factor"),
+    ("admm-thesis", {"mu0": 0.0}, "mu0"), ("admm-thesis", {"beta": 0.5}, "beta"),
+    ("admm-thesis", {"dual_update": "up"}, "dual_update")])
+def test_bad_admm_options_are_reported(backend, extra, word):
     p, _ = tiny_problem("linear", "exact")
-    res = run(p, "admm", SolverOptions(extra=extra))
-    assert res.status == "failed"
-    assert word in res.message
-
-
-@pytest.mark.parametrize("extra,word", [({"mu0": 0.0}, "mu0"), ({"beta": 0.5}, "beta"),
-                                        ({"dual_update": "up"}, "dual_update")])
-def test_bad_admm_thesis_options_are_reported(extra, word):
-    p, _ = tiny_problem("linear", "exact")
-    res = run(p, "admm-thesis", SolverOptions(extra=extra))
+    res = run(p, backend, SolverOptions(extra=extra))
     assert res.status == "failed"
     assert word in res.message
 
@@ -171,7 +164,7 @@ def test_thesis_projection_is_exact(c):
     rho = 0.6
     K = ThesisConstraints(c, 1.0, rho)
     pts = rng.normal(0.0, 1.0, (400, c)) + np.r_[0.5, np.zeros(c - 1)]
-    P = admm.project_thesis_set(pts.ravel(), c, rho, 1.0).reshape(-1, c)
+    P = project_thesis_set(pts.ravel(), c, rho, 1.0).reshape(-1, c)
     assert K.max_violation(P.ravel()) <= 1e-14
     feasible = K.clip(rng.normal(0.0, 1.0, (300, c)).ravel() + np.tile(np.r_[0.5, np.zeros(c - 1)],
                                                                      300)).reshape(-1, c)
@@ -182,7 +175,7 @@ def test_thesis_projection_is_exact(c):
     d_dyk = np.linalg.norm(dyk - pts, axis=1)
     assert np.all(d_ours <= d_dyk + 1e-12)
     inside = K.clip(pts.ravel())
-    np.testing.assert_allclose(admm.project_thesis_set(inside, c, rho, 1.0), inside, atol=1e-15)
+    np.testing.assert_allclose(project_thesis_set(inside, c, rho, 1.0), inside, atol=1e-15)
 
 
 @pytest.mark.parametrize("name,c", [("exact", 1), ("exact", 3), ("exact", 4), ("thesis", 3),
@@ -257,6 +250,29 @@ def test_anderson_solves_a_linear_fixed_point_fast():
     for _ in range(25):
         s = acc.extrapolate(s, G @ s + c)
     assert np.linalg.norm(s - fixed) <= 1e-8 * np.linalg.norm(fixed)
+
+
+def test_admm_matches_clarabel_on_the_thesis_scene_at_15_by_15():
+    """The fast version of the thesis-scale check below: the thesis scene (its matt wall
+    and geometry: the LTM that carries almost no image) regridded to 15 x 15 pixels over the
+    same screen (675 unknowns, 20 x 20 patches). admm agrees with Clarabel to 1e-6 and is
+    verified independently against the certified reference (measured: admm 2e-9 below
+    Clarabel's objective, 0.1 s against 1 s)."""
+    from forward.report import regridded_scene
+    from polnlos_opt.bench.reference import certified_reference
+    from polnlos_opt.problem.check import answer_verdict
+
+    p = make_problem(regridded_scene(forward.load_scene("thesis"), 15, 15), "linear",
+                     noise=0.01, seed=0)
+    assert p.n == 675
+    ref = run(p, "clarabel", SolverOptions(time_limit=120))
+    res = run(p, "admm", SolverOptions(time_limit=60))
+    assert res.status == "optimal", res.message
+    assert abs(p.relative_gap(res.x, ref.objective)) <= 1e-6
+    assert p.max_violation(res.x) <= 1e-8
+    cert = certified_reference(p, time_limit=60, target=1e-7)
+    v = answer_verdict(p, res.x, res.status, "mid", reference=cert)
+    assert v["verified"], v["reason"]
 
 
 @pytest.mark.slow

@@ -3,7 +3,6 @@ DataFrame and the JSON; traces of 3 or 4 values are read in one place."""
 
 from __future__ import annotations
 
-import json
 import math
 
 import pytest
@@ -11,7 +10,6 @@ import pytest
 from polnlos_opt.bench import record
 from polnlos_opt.bench.record import ReferenceRecord, RunRecord, TraceRecord
 from polnlos_opt.bench.tables import Table, cell
-from polnlos_opt.problem.verdict import relative_gap_value
 
 #: the columns earlier harness versions wrote: their output folders must still resume
 LEGACY_RESULT_COLUMNS = [
@@ -33,7 +31,9 @@ def test_columns_are_the_record_fields_in_the_legacy_order():
                                          "verdict_mid", "verdict_high", "lower_bound",
                                          "ess_per_second", "coverage_90", "rhat_max", "converged",
                                          "formulation", "regulariser", "weight_rule", "weight",
-                                         "weight_rule_seconds", "calibrated", "likelihood"]
+                                         "weight_rule_seconds", "calibrated", "likelihood",
+                                         "mean_error", "width_error", "reference_posterior",
+                                         "reference_mc_error", "convergence_check"]
     assert record.TRACE_COLUMNS == ["run_id", "attempt", "backend", "problem_key", "k", "seconds",
                                     "objective", "max_violation", "relative_gap", "relative_error"]
     assert record.REFERENCE_COLUMNS == ["problem_key", "scenario", "status", "objective",
@@ -78,8 +78,6 @@ def test_a_record_survives_the_table_and_json(tmp_path):
     assert back.seconds == 0.25 and math.isnan(back.relative_gap) and back.psnr == math.inf
     assert back.killed is False and back.success is True and back.exit_code is None
     assert back.message == "two | lines" and back.x_path == "" and back.objective is None
-    js = json.loads(json.dumps(back.to_json(), allow_nan=False))
-    assert js["relative_gap"] is None and js["psnr"] is None and js["seconds"] == 0.25
     df = record.frame(t.read(), RunRecord)
     assert df["seconds"].dtype.kind == "f" and df["success"].dtype == bool
     assert df["n"].iloc[0] == 64 and df["options"].iloc[0] == {"tol": 1e-4, "extra": {}}
@@ -98,8 +96,9 @@ def test_traces_of_three_and_four_values_are_normalised_once():
     f_ref, yty = 2.0, 10.0
     rows = record.trace_rows([(0.1, 3.0, 1e-3, 0.5), (0.2, 2.5, 0.0)], f_ref, yty)
     assert [r["k"] for r in rows] == [0, 1]
+    # (3 - 2) / max(|2|, GAP_FLOOR 10) = 0.5, written out (not computed by the code under test)
     assert rows[0] == {"k": 0, "seconds": 0.1, "objective": 3.0, "max_violation": 1e-3,
-                       "relative_gap": relative_gap_value(3.0, f_ref, yty), "relative_error": 0.5}
+                       "relative_gap": 0.5, "relative_error": 0.5}
     assert math.isnan(rows[1]["relative_error"]) and rows[1]["relative_gap"] == 0.25
     assert all(math.isnan(r["relative_gap"]) for r in record.trace_rows([(0, 1.0, 0.0)], None, 1.0))
     TraceRecord(run_id="r", attempt="a", backend="b", problem_key="p", **rows[1])

@@ -1,4 +1,5 @@
-"""The worker side of a task: prepare (LTM and problems) or solve (a run or a reference).
+"""The worker side of a task: prepare (LTM and problems), solve (a run or a reference) or
+posterior (the reference posterior of a sampler scenario).
 
 A worker starts its own session, writes stdout and stderr to the task's log, pins BLAS
 threads (environment and threadpoolctl) and reports events to the parent as JSON messages:
@@ -23,6 +24,7 @@ import os
 import sys
 import threading
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -30,11 +32,11 @@ import numpy as np
 from .. import backends
 from ..solvers.base import set_trace_sink
 from .cache import load_cached_problem, load_or_build_ltm, save_cached_problem
-from .isolation import METRICS_TIMEOUT
 from .record import trace_rows
 from .reference import CLARABEL_MAX_N, certified_reference
-from .spec import BenchmarkError, SceneSpec
+from .spec import BenchmarkError
 
+METRICS_TIMEOUT = 600.0  #: s for a worker's metrics after the solve (then it is killed)
 #: thread-count variables of the BLAS / OpenMP libraries, set to the task's threads
 THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
               "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS", "NUMBA_NUM_THREADS",
@@ -66,47 +68,32 @@ def _register_custom(label: str, module: str) -> None:
 
 
 def prepare(task: dict, send) -> dict:
-    """Build (or load) the LTM once and every listed problem on it; a problem whose weight
-    is a rule has it evaluated here (admm search solves, each capped at
-    ``task["rule_time_limit"]``), outside every timed solve, its time in the problem's meta.
+    """Build (or load) the LTM once and every listed problem on it (each a
+    :class:`~polnlos_opt.problem.spec.ProblemSpec`); a problem whose weight is a rule has it
+    evaluated here (admm search solves, each capped at ``task["rule_time_limit"]``), outside
+    every timed solve, its time in the problem's meta.
 
     Returns ``{"problems": {key: problem_info}, "errors": {key: why}}``.
     """
     import forward
-    from ..problem.assemble import make_problem
+    from ..problem.spec import ProblemSpec
+    from ..solvers.weight_search import WeightSearch
 
     send({"event": "started"})
-    spec = SceneSpec(**task["scene"])
+    search = partial(WeightSearch, time_limit=float(task.get("rule_time_limit", 30.0)))
     ltm_path = Path(task["ltm_path"])
     out = {"problems": {}, "errors": {}}
     ltm = None
     for pt in task["problems"]:
         try:
-            scene = spec.resolve(pt["black_level"])
+            spec = ProblemSpec.from_dict(pt["spec"])
+            scene = spec.resolved_scene
             if scene.content_hash() != pt["scene_hash"]:
-                raise BenchmarkError(f"scene {spec.label}: content changed since the sweep started")
+                raise BenchmarkError(f"scene {task['scene_label']}: content changed since the "
+                                     f"sweep started")
             if ltm is None:
-                ltm = load_or_build_ltm(scene, pt["model"], pt["frames"], ltm_path)
-            def build(**kw):
-                kw.setdefault("tikhonov", pt["tikhonov"])
-                return make_problem(scene, pt["model"], image=pt["image"], noise=pt["noise"],
-                                    camera_noise=pt["camera_noise"], seed=pt["seed"],
-                                    constraints=pt["constraints"], frames=pt["frames"], ltm=ltm,
-                                    data=pt.get("data", "physics"),
-                                    mitsuba_spp=pt.get("mitsuba_spp", 512), **kw)
-
-            if pt.get("regulariser"):  # grid.regularisers: a number, or a rule evaluated here
-                from ..solvers.weight_search import regularised_problem
-
-                lam = pt["lam"] if pt["lam"] == pt["lam"] else None
-                grid = tuple(pt["weight_grid"]) if pt.get("weight_grid") else None
-                p, _ = regularised_problem(
-                    build, pt["regulariser"], pt["weight"], lam=lam, grid=grid,
-                    time_limit=float(task.get("rule_time_limit", 30.0)))
-            else:
-                p = build(lam=pt["lam"])
-                p.meta.update(regulariser="tikhonov", weight_rule="number",
-                              weight_relative=pt["lam"], weight_rule_seconds=0.0)
+                ltm = load_or_build_ltm(scene, spec.resolved_model, spec.frames, ltm_path)
+            p = spec.build(ltm=ltm, search=search)
             out["problems"][pt["key"]] = save_cached_problem(p, Path(pt["path"]))
         except (forward.SceneError, ValueError, MemoryError, OSError) as e:
             out["errors"][pt["key"]] = f"{type(e).__name__}: {e}"
@@ -169,13 +156,10 @@ def solve(task: dict, send) -> dict:
             np.save(tmp, res.x)
             os.replace(tmp, xp)
             out["x_path"] = str(xp)
-    diag = res.info.get("diagnostics") if isinstance(res.info, dict) else None
-    if isinstance(diag, dict):  # a sampler: record what it estimates
-        out.update({k: diag.get(k) for k in ("ess_per_second", "coverage_90", "rhat_max")},
-                   converged=bool(diag.get("converged")),
-                   calibrated=(diag.get("calibration") or {}).get("calibrated"),
-                   likelihood=str(res.info.get("likelihood", "")))
-        _save_uncertainty(task, res.info)
+    info = res.info if isinstance(res.info, dict) else {}
+    if isinstance(info.get("diagnostics"), dict) or "chains" in info:
+        out.update(_judge_sampler(problem, res, task))  # a sampler: its draws checked here
+        _save_uncertainty(task, info)
     out["yty"] = problem.yty
     out["trace"] = trace_rows(res.trace, f_ref, out["yty"])
     if is_reference:
@@ -183,6 +167,41 @@ def solve(task: dict, send) -> dict:
         out["certificate"] = _certify_reference(problem, task, x_clar, seconds,
                                                 res.info.get("tv_dual"))
     return out
+
+
+def _judge_sampler(problem, res, task: dict) -> dict:
+    """A sampler run judged from the draws it returned (``info["chains"]``, and emcee's
+    ``ess_chains``), never from its own diagnostics: the recheck of R-hat and ESS, the
+    coverage of the truth, and the errors against the reference posterior of
+    ``task["posterior_path"]`` (:mod:`.posterior_reference`)."""
+    from .posterior_reference import judge_draws, load_reference_arrays
+
+    chk = judge_draws(problem, res.info.get("chains"), res.info.get("ess_chains"),
+                      load_reference_arrays(task.get("posterior_path")))
+    seconds = float(res.solve_seconds)
+    return {"converged": bool(chk["converged"]), "rhat_max": chk["rhat_max"],
+            "ess_per_second": chk["ess_bulk_min"] / seconds if seconds > 0 else float("nan"),
+            "coverage_90": chk.get("coverage_90"), "calibrated": chk.get("calibrated"),
+            "likelihood": str(res.info.get("likelihood", "")),
+            "mean_error": chk.get("mean_error"), "width_error": chk.get("width_error"),
+            "convergence_check": chk["reason"]}
+
+
+def posterior(task: dict, send) -> dict:
+    """The reference posterior of the task's problem
+    (:func:`.posterior_reference.reference_posterior`): arrays saved to ``task["out_path"]``
+    (.npz, atomically), the summary returned."""
+    from .posterior_reference import reference_posterior, save_reference
+
+    problem = load_cached_problem(Path(task["problem_path"]))
+    send({"event": "started"})
+    summary, arrays = reference_posterior(problem, time_limit=float(task["time_limit"]),
+                                          seed=int(task.get("seed", 0)))
+    send({"event": "solved", "seconds": summary.get("seconds", 0.0)})
+    if arrays and summary["status"] == "converged":
+        summary["path"] = str(save_reference(Path(task["out_path"]), arrays))
+    return {"status": "optimal" if summary["status"] == "converged" else "failed",
+            "posterior": summary, "seconds": summary.get("seconds", 0.0)}
 
 
 def _save_uncertainty(task: dict, info: dict) -> None:
@@ -262,7 +281,7 @@ def worker_body(task: dict, conn) -> None:
     threading.Thread(target=_parent_watchdog, args=(os.getppid(),), daemon=True).start()
     threads, blas = pin_threads(int(n_threads) if n_threads else None)
     try:
-        out = prepare(task, send) if task["kind"] == "prepare" else solve(task, send)
+        out = {"prepare": prepare, "posterior": posterior}.get(task["kind"], solve)(task, send)
     except Exception as e:  # harness trouble inside the worker: reported, never a hang
         out = {"status": "failed", "message": f"worker error: {type(e).__name__}: {e}"}
     out.update(blas_threads=threads, blas=blas, worker_pid=os.getpid())

@@ -3,14 +3,16 @@
 
 from __future__ import annotations
 
+
 from pathlib import Path
 
 import numpy as np
 
 from ..backends import BACKENDS
+from .common import COUNT, SECONDS, command, number, writable_dir
 from .jsonio import print_json
-from .main import COUNT, SECONDS, _add_problem_args, number, scene_of_args, writable_dir
-from .regularise import compression_summary, print_rule, problem_and_rule, rule_fields, write_rule
+from .output import compression_summary, print_rule, rule_fields, write_rule
+from .problem_args import add_problem_args, problem_of_args, spec_of_args
 
 
 def _write_solution(out_dir, p, res) -> None:
@@ -47,96 +49,45 @@ polnlos_opt.bench.reference); the answer's relative gap to it and its max violat
 within the tier's tolerance (--tier: low 1e-3, mid 1e-6, high 1e-9), and the tier must not be
 tighter than the reference's own certified gap (else "unverifiable"). Without a reference
 (--no-reference) the answer's own certified gap (from a dual bound: never below the true gap) is
-used. exit status: 0 verified at the tier; 1 ran but not verified (failed, unverifiable or not
+used. A compressed operator is verified on the full problem (a dual bound from one pass over
+the LTM's blocks); its verdict on the compressed objective is printed beside it.
+exit status: 0 verified at the tier; 1 ran but not verified (failed, unverifiable or not
 claimed optimal); 2 bad input."""
 
 
-#: a wide (compressed) problem with more unknowns is not polished: its n x n reduced Hessian
-#: would not fit (19 GB at n = 49,152); the answer's own dual bound is then admm's x~-free
-#: Frank-Wolfe bound, or the reference's
-POLISH_MAX_WIDE_N = 20_000
+def solve_verdict(p, res, tier: str, *, reference=None, scene=None) -> dict:
+    """The independent verdict on ``res`` at ``tier``
+    (:func:`polnlos_opt.problem.check.answer_verdict`: gap to the certified ``reference`` or
+    the answer's own certificate, violation, ``verified`` and a sentence saying why; a
+    compressed problem judged on the full problem of ``scene``). The backend's own numbers
+    never enter it; a dual point it offers (``info["dual_point"]``) is a hint the certificate
+    evaluates itself."""
+    from ..problem.check import answer_verdict
+
+    return answer_verdict(p, res.x, res.status, tier, reference=reference,
+                          tv_dual=res.info.get("tv_dual"), dual_point=res.info.get("dual_point"),
+                          scene=scene)
 
 
-def solve_verdict(p, res, tier: str, *, reference=None) -> dict:
-    """The independent verdict on ``res`` at ``tier``: gap to the certified ``reference``
-    (:func:`polnlos_opt.bench.reference.certified_reference` output, or None: the answer's own
-    certificate), violation, ``verified`` and a sentence saying why."""
-    from ..problem.certificate import certify, polish
-    from ..problem.verdict import tier_verdicts
-    from ..problem.verdict import TIERS, relative_gap_value
-
-    tol = TIERS[tier]
-    if not np.all(np.isfinite(res.x)):
-        return {"tier": tier, "tol": tol, "verified": False, "result": "failed",
-                "reason": "the answer contains NaN or Inf", "relative_gap": None,
-                "certified_gap": None, "max_violation": None, "reference": None}
-    viol = p.max_violation(res.x)
-    f = p.objective(res.x)
-    bounds = [certify(p, res.x, tv_dual=res.info.get("tv_dual")).bound]
-    if reference is not None and reference.get("bound") is not None:
-        bounds.append(reference["bound"])
-    elif not (p.m < p.n and p.n > POLISH_MAX_WIDE_N):  # the polish forms an n x n matrix
-        bounds.append(polish(p, p.project(res.x))[1].bound)
-    #: >= the true gap: d <= f*, and f* >= 0 (a sum of squares and norms) bounds it too
-    own_gap = relative_gap_value(f, max(max(bounds), 0.0), p.yty)
-    if reference is not None and reference.get("status") == "optimal":
-        gap = p.relative_gap(res.x, reference["objective"])
-        ref_cert = reference["certified_gap"]
-        basis = (f"relative gap {gap:.2e} to the certified reference (its certified gap "
-                 f"{ref_cert:.1e}, from {reference['source']})")
-    else:
-        gap, ref_cert = own_gap, 0.0
-        basis = f"certified gap {own_gap:.2e} of the answer itself (dual bound, no reference)"
-    result = tier_verdicts(res.status, gap, viol, ref_cert)[tier]
-    if result == "unverifiable" and tier_verdicts(res.status, own_gap, viol, 0.0)[tier] == "success":
-        # the answer's own certified gap is within the tier: that is a certificate itself
-        gap, basis, result = own_gap, (f"certified gap {own_gap:.2e} of the answer itself (dual "
-                                       f"bound; the reference's certified gap {ref_cert:.1e} is "
-                                       f"looser)"), "success"
-    claim = "claims an optimum" if res.status == "optimal" else f"stopped with {res.status}"
-    if result == "success":
-        reason = f"verified at the {tier} tier (tol {tol:g}): {basis}, max violation {viol:.1e}"
-    elif result == "unverifiable":
-        reason = (f"unverifiable at the {tier} tier (tol {tol:g}): the reference's certified gap "
-                  f"{ref_cert:.1e} is looser than the tier")
-    else:
-        why = []
-        if res.status != "optimal":
-            why.append(f"the solver {claim}")
-        if not (gap <= tol):
-            why.append(f"{basis} exceeds {tol:g}")
-        if not (viol <= tol):
-            why.append(f"max violation {viol:.1e} exceeds {tol:g}")
-        lead = ("NOT verified: the solver claims an optimum but the independent check fails"
-                if res.status == "optimal" else "NOT verified")
-        reason = f"{lead} at the {tier} tier: " + "; ".join(why)
-    return {"tier": tier, "tol": tol, "verified": result == "success", "result": result,
-            "reason": reason, "relative_gap": gap, "certified_gap": own_gap,
-            "max_violation": viol,
-            "reference": None if reference is None else {
-                k: reference.get(k) for k in ("status", "objective", "bound", "certified_gap",
-                                              "source", "seconds", "time_limit")}}
-
-
-def _check_solve_memory(args) -> None:
+def _check_solve_memory(args, spec) -> None:
     """Refuse, before building anything, a scene whose problem would not fit in memory when
     built and solved with ``args.backend`` (and the reference): the estimates of
     :mod:`polnlos_opt.problem.memory`."""
-    if getattr(args, "problem", None):
-        return
-    from forward.select import select_model
+    from ..problem.memory import check_problem_memory
 
-    from ..problem.assemble import check_problem_memory
-
-    scene = scene_of_args(args)
-    check_problem_memory(scene, select_model(scene, args.model).model, args.backend,
-                         reference=args.reference, subdivide=args.subdivide, data=args.data)
+    check_problem_memory(spec.resolved_scene, spec.resolved_model, args.backend,
+                         reference=args.reference, subdivide=spec.subdivide, data=spec.data)
 
 
 def backend_and_formulation(backend: str, formulation: str | None) -> tuple[str, str]:
-    """(registry name, named formulation) of ``--backend NAME[:FORMULATION]`` and
-    ``--formulation``; ValueError naming the choices (exit status 2)."""
+    """(registry name, named formulation) of ``--backend NAME[:FORMULATION]`` and its alias
+    ``--formulation``; ValueError naming the choices (exit status 2). The aliases
+    (``--formulation F``, :data:`polnlos_opt.solvers.ALIASES` such as ``nlopt-mma``) say on
+    stderr what they stand for."""
+    import sys
+
     from ..backends import resolve_formulation
+    from ..solvers import ALIASES
 
     name, named = backend.partition(":")[::2]
     if name not in BACKENDS:
@@ -144,9 +95,16 @@ def backend_and_formulation(backend: str, formulation: str | None) -> tuple[str,
     if named and formulation and named != formulation:
         raise ValueError(f"--formulation: {formulation!r} contradicts --backend {backend}")
     try:
-        return name, resolve_formulation(name, named or formulation or "")
+        resolved = resolve_formulation(name, named or formulation or "")
     except ValueError as e:
         raise ValueError(f"--formulation: {str(e).split(': ', 1)[1]}") from None
+    if formulation and not named:
+        print(f"note: --formulation {formulation} stands for --backend {name}:{formulation}",
+              file=sys.stderr)
+    if name in ALIASES:
+        print(f"note: --backend {name} stands for --backend {ALIASES[name]} (the same run)",
+              file=sys.stderr)
+    return name, resolved
 
 
 def cmd_solve(args) -> int:
@@ -155,8 +113,10 @@ def cmd_solve(args) -> int:
     if args.out:
         writable_dir("--out", args.out)
     args.backend, formulation = backend_and_formulation(args.backend, args.formulation)
-    _check_solve_memory(args)
-    p, outcome = problem_and_rule(args)
+    spec = None if args.problem else spec_of_args(args, "solve")
+    if spec is not None:
+        _check_solve_memory(args, spec)
+    p = problem_of_args(args, "solve", spec)
     if args.problem:
         from ..problem.memory import check_solve_memory
 
@@ -182,7 +142,8 @@ def cmd_solve(args) -> int:
                                         clarabel_tv_dual=res.info.get("tv_dual")
                                         if clar_x is not None else None)
         reference.pop("x", None)
-    verdict = solve_verdict(p, res, args.tier, reference=reference)
+    scene = spec.resolved_scene if p.compressed and spec is not None else None
+    verdict = solve_verdict(p, res, args.tier, reference=reference, scene=scene)
     finite = np.all(np.isfinite(res.x))
     ev = p.evaluate(res.x) if finite else {}
     out = {"backend": args.backend, "formulation": res.formulation, "status": res.status,
@@ -199,16 +160,16 @@ def cmd_solve(args) -> int:
            "model_warnings": p.meta.get("model_warnings", []),
            "reference": verdict["reference"],
            "reference_status": reference["status"] if reference else None,
-           **rule_fields(p, outcome),
+           **rule_fields(p),
            "operator": "compressed" if p.compressed else "dense",
-           "compression": compression_summary(p, res.x if finite else None,
-                                              res.info.get("certified_gap",
-                                                           verdict["certified_gap"]))}
+           "compression": compression_summary(p, verdict),
+           "compressed_verdict": verdict["compressed_verdict"],
+           "full_certificate": verdict["full_certificate"]}
     if args.out and finite:
         _write_solution(args.out, p, res)
         out["out"] = args.out
     if args.out:
-        out["rule_files"] = write_rule(args.out, rule_fields(p, outcome))
+        out["rule_files"] = write_rule(args.out, rule_fields(p))
     if args.json:
         print_json(out)
     else:
@@ -225,8 +186,9 @@ def cmd_solve(args) -> int:
             print(f"  {'operator':16s} compressed, rank {comp['rank']} of A {comp['m']} x "
                   f"{comp['n']} ({comp['method']}); ||A - U S V^T|| <= "
                   f"{comp['error_bound_relative']:.2e} ||A|| with probability "
-                  f"{comp['probability']:.10g}: the verdict is on the compressed objective; "
-                  f"on the full one the gap is <= {comp.get('full_gap_bound', float('nan')):.2e}")
+                  f"{comp['probability']:.10g}: the verdict is on the full problem")
+            if out["compressed_verdict"]:
+                print(f"  {'compressed':16s} {out['compressed_verdict']['reason']}")
         for w in out["model_warnings"]:
             print(f"  warning: {w}")
         if reference:
@@ -248,21 +210,22 @@ examples:
 
 def add_parser(sub) -> None:
     """The ``solve`` command."""
-    s = sub.add_parser("solve", help="solve a scene's problem (or a problem file) with a backend "
-                                     "and verify the answer independently",
-                       description="Solve one problem (default: the tiny scene with 1% noise, "
-                                   "seconds) and check the answer independently.",
-                       epilog=SOLVE_EPILOG + "\n" + SOLVE_EXAMPLES)
-    _add_problem_args(s, scene="tiny", noise=0.01)
+    s = command(sub, "solve",
+                "solve a scene's problem (or a problem file) with a backend and verify the "
+                "answer independently",
+                "Solve one problem (default: the tiny scene with 1% noise, seconds) and check "
+                "the answer independently.",
+                SOLVE_EPILOG + "\n" + SOLVE_EXAMPLES,
+                cmd_solve)
+    add_problem_args(s, "solve")
     s.add_argument("--problem", default=None, metavar="FILE",
                    help="solve a problem file (.npz/.mat) instead of building one from --scene")
     s.add_argument("--backend", default="clarabel", metavar="NAME[:FORMULATION]",
                    help="solver backend (README: Backends): " + ", ".join(BACKENDS)
-                        + "; NAME:FORMULATION picks a named formulation")
+                        + "; NAME:FORMULATION picks a named formulation (README: "
+                          "Formulations; NAME alone: its best measured one)")
     s.add_argument("--formulation", default=None, metavar="NAME",
-                   help="named formulation of the backend (README: Formulations; default: "
-                        "its best measured one), e.g. ipopt: factor-perspective, "
-                        "dense-squared; nlopt: lbfgs-polar, mma-constrained")
+                   help="alias: --backend NAME --formulation F is --backend NAME:F")
     s.add_argument("--tier", choices=("low", "mid", "high"), default="mid",
                    help="accuracy tier of the verdict: low 1e-3, mid 1e-6, high 1e-9")
     s.add_argument("--tol", type=number(float, min=0, max=1, min_open=True), default=1e-8,
@@ -281,4 +244,3 @@ def add_parser(sub) -> None:
                         "certified gap (default: the reference is computed)")
     s.add_argument("--out", default=None, metavar="DIR",
                    help="write x.npy and reconstruction.png into this folder")
-    s.set_defaults(func=cmd_solve, json_stdout=True)

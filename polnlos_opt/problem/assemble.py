@@ -26,10 +26,11 @@ import numpy as np
 import forward
 from forward.images import make_image
 from forward.measure import simulate_measurement
-from forward.memory import format_bytes, require_memory
+from forward.memory import require_memory
 from forward.select import ModelChoice, select_model
 
 from .core import Problem, ProblemError, spectral_norm, tikhonov_weights
+from .memory import check_problem_memory, problem_memory
 
 DATA_PATHS = ("physics", "model", "mitsuba")
 #: how the inversion LTM is held: dense, compressed (forward.compress), or auto (by size)
@@ -78,6 +79,29 @@ def clean_mitsuba_data(scene: forward.Scene, image: str, n_out: int, spp: int,
     return _CLEAN_CACHE[key]
 
 
+def measured(y_clean: np.ndarray, offset: np.ndarray, scene: forward.Scene, rng, n_out: int,
+             camera_noise: bool, noise: float) -> tuple[np.ndarray, np.ndarray]:
+    """(y, per-entry noise std) of clean data ``y_clean`` (radiance, ambient ``offset``
+    removed): the scene's camera when ``camera_noise`` (:func:`forward.measure.
+    simulate_measurement` of y_clean + offset, the offset removed again), then seeded Gaussian
+    noise of std ``noise`` x max(s0 of y_clean); ProblemError when that overflows float64."""
+    if camera_noise:
+        y, _, std = simulate_measurement(y_clean + offset, scene, rng, n_components=n_out)
+        y = y - offset
+    else:
+        y, std = y_clean.copy(), np.zeros_like(y_clean)
+    with np.errstate(over="ignore", invalid="ignore"):
+        if noise > 0:
+            sigma = np.float64(noise) * np.max(y_clean[0::n_out])
+            y = y + rng.normal(0.0, sigma, y.shape) if np.isfinite(sigma) else y + np.inf
+            std = np.sqrt(std ** 2 + sigma ** 2)
+        finite = bool(np.all(np.isfinite(y)) and np.isfinite(y @ y) and np.all(np.isfinite(std)))
+    if not finite:
+        raise ProblemError(f"noise: {noise:g} x max(s0) makes the measurements too large for "
+                           f"float64 (y^T y overflows); use a noise fraction such as 0.01")
+    return y, std
+
+
 def assemble_problem(scene: forward.Scene, choice: ModelChoice, ltm: forward.LTM, y: np.ndarray, *,
                      lam: float, tikhonov: str = "s0", constraints: str = "exact",
                      rows: np.ndarray | None = None, x_true: np.ndarray | None = None,
@@ -119,39 +143,6 @@ def assemble_problem(scene: forward.Scene, choice: ModelChoice, ltm: forward.LTM
                    constraints=constraints, image_shape=(mo.rows, mo.cols), x_true=x_true,
                    meta=info, a_norm_given=a_norm, noise_std=noise_std,
                    tv_weight=tv_weight * a_norm ** 2 * mo.I_max, tv_components=tv_components)
-
-
-def problem_memory(scene: forward.Scene, model: str, backend: str | None = None, *,
-                   reference: bool = False, subdivide: int = 2, data: str = "physics") -> dict:
-    """Bytes a problem of ``scene`` and ``model`` needs at its peak (:mod:`.memory`):
-    building it, then (``backend`` given) solving it with ``backend`` (and the certified
-    reference); ``backend`` None is the export path, which never forms the quadratic form."""
-    from . import memory
-
-    m, n = memory.problem_shape(scene, model)
-    build = memory.build_bytes(scene, model, subdivide, data)
-    after = memory.export_bytes(m, n) if backend is None else memory.solve_bytes(
-        m, n, backend, reference=reference)
-    return {"m": m, "n": n, "ltm_bytes": 8 * m * n, "gram_bytes": 8 * n * n,
-            "build_bytes": build, "after_bytes": after,
-            "total_bytes": 8 * m * n + max(build - 8 * m * n, after)}
-
-
-def check_problem_memory(scene: forward.Scene, model: str, backend: str | None = None, *,
-                         reference: bool = False, subdivide: int = 2,
-                         data: str = "physics") -> None:
-    """Refuse (:class:`forward.memory.InsufficientMemoryError`, with the estimate and the
-    available memory) a problem that would not fit in memory, before building anything:
-    :func:`problem_memory` of the path (build only for ``backend`` None)."""
-    est = problem_memory(scene, model, backend, reference=reference, subdivide=subdivide,
-                         data=data)
-    then = ("" if backend is None else f", then solving it with {backend}"
-            + (" and its certified reference" if reference else ""))
-    require_memory(est["total_bytes"],
-                   f"its {model} problem (A {est['m']} x {est['n']}: {format_bytes(est['ltm_bytes'])}"
-                   f"; building it{then}, the {est['n']} x {est['n']} quadratic form being "
-                   f"{format_bytes(est['gram_bytes'])})",
-                   f"scene {scene.name!r} (monitor.rows x monitor.cols, camera.patches)")
 
 
 def make_problem(scene: forward.Scene, model: str | None = None, *, image: str = "smiley",
@@ -245,20 +236,7 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
         meta["simulation"] = dict(sim.info)
     else:
         y_clean = y_model
-    if camera_noise:
-        y, _, std = simulate_measurement(y_clean + ltm.offset, scene, rng, n_components=ltm.n_out)
-        y = y - ltm.offset
-    else:
-        y, std = y_clean.copy(), np.zeros_like(y_clean)
-    with np.errstate(over="ignore", invalid="ignore"):
-        if noise > 0:
-            sigma = np.float64(noise) * np.max(y_clean[0::ltm.n_out])
-            y = y + rng.normal(0.0, sigma, y.shape) if np.isfinite(sigma) else y + np.inf
-            std = np.sqrt(std ** 2 + sigma ** 2)
-        finite = bool(np.all(np.isfinite(y)) and np.isfinite(y @ y) and np.all(np.isfinite(std)))
-    if not finite:
-        raise ProblemError(f"noise: {noise:g} x max(s0) makes the measurements too large for "
-                           f"float64 (y^T y overflows); use a noise fraction such as 0.01")
+    y, std = measured(y_clean, ltm.offset, scene, rng, ltm.n_out, camera_noise, noise)
     meta["wall_model"], meta["convention"] = scene.wall.model, scene.convention
     meta["data_wall_model"], meta["data_convention"] = src.wall.model, src.convention
     meta["model_mismatch"] = float(np.linalg.norm(y_model - y_clean)
@@ -369,21 +347,6 @@ def compressed_problem(scene: forward.Scene, choice: ModelChoice, *, image: str,
         offset_rows[0::n_out] = scene.ambient.intensity
     rng = np.random.default_rng(seed)
 
-    def noisy(y_clean):
-        if camera_noise:
-            y, _, std = simulate_measurement(y_clean + offset_rows, scene, rng, n_components=n_out)
-            y = y - offset_rows
-        else:
-            y, std = y_clean.copy(), np.zeros_like(y_clean)
-        if noise > 0:
-            sigma = np.float64(noise) * np.max(y_clean[0::n_out])
-            if not np.isfinite(sigma) or not np.isfinite(sigma * sigma * y.size):
-                raise ProblemError(f"noise: {noise:g} x max(s0) makes the measurements too "
-                                   f"large for float64; use a noise fraction such as 0.01")
-            y = y + rng.normal(0.0, sigma, y.shape)
-            std = np.sqrt(std ** 2 + sigma ** 2)
-        return y, std
-
     keep = bool(options.pop("keep", False))
     noise_floor = options.pop("noise_floor", None)
     if noise_floor is not None and not (isinstance(noise_floor, (int, float))
@@ -396,7 +359,7 @@ def compressed_problem(scene: forward.Scene, choice: ModelChoice, *, image: str,
     options.setdefault("sketch_size", "auto")
     if sim is not None:
         y_clean = sim.y_clean - sim.ambient
-        y, std = noisy(y_clean)
+        y, std = measured(y_clean, offset_rows, scene, rng, n_out, camera_noise, noise)
         if noise_floor is not None:  # the data's noise is known before the pass
             options["rank_atol"] = _noise_floor_atol(noise_floor, std)
     try:
@@ -407,13 +370,11 @@ def compressed_problem(scene: forward.Scene, choice: ModelChoice, *, image: str,
     y_model = c.products[:, 0]
     if sim is None:
         y_clean = y_model
-        y, std = noisy(y_clean)
+        y, std = measured(y_clean, offset_rows, scene, rng, n_out, camera_noise, noise)
         if noise_floor is not None:  # model data: the noise is known after the pass
             atol = _noise_floor_atol(noise_floor, std)
             c = c.truncate(max(1, int(np.count_nonzero(c.S > atol))))
             c.info["rank_atol"] = atol
-    if not (np.all(np.isfinite(y)) and np.isfinite(y @ y)):
-        raise ProblemError("y: the simulated measurements are not finite")
     meta["model_mismatch"] = float(np.linalg.norm(y_model - y_clean)
                                    / max(np.linalg.norm(y_clean), np.finfo(float).tiny))
     z, ls_offset = c.project_data(y)
@@ -442,7 +403,8 @@ def compressed_problem(scene: forward.Scene, choice: ModelChoice, *, image: str,
     info = {"scene": scene.name, "scene_hash": scene.content_hash(), "model": choice.model,
             "black_level": mo.black_level, "lam_relative": lam, "tikhonov": tikhonov,
             "frames": frames, "model_reasons": list(choice.reasons), "tv_relative": tv_weight,
-            "model_warnings": list(choice.warnings), **meta}
+            "model_warnings": list(choice.warnings)
+            + ([f"compression: {c.info['warning']}"] if c.info.get("warning") else []), **meta}
     if has_noise:
         info["noise_sigma"] = float(np.sqrt(np.mean(std ** 2)))
         info["noise_energy"] = float(np.sum(std ** 2))

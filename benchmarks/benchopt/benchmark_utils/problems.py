@@ -8,7 +8,7 @@ turns them into a one-problem :class:`polnlos_opt.bench.Benchmark` with the defa
 benchmark's settings (honest physics data, the scene's camera noise, exact frames, Tikhonov
 on s0, its TV regulariser rule on ``glossy-close-tv``), so the problem key is the one
 ``polnlos bench`` computes for the same grid point, and :func:`load_problem` builds it with
-the harness's prepare task (:func:`polnlos_opt.bench.worker.prepare`) into
+the harness's prepare task (:func:`polnlos_opt.bench.worker.prepare`: ``ProblemSpec.build``) into
 ``<cache>/cache/{ltm,problems}/`` and loads it as a worker does (quadratic form, A^T y,
 ||A||_2 and the Lipschitz constant installed: problem data, never timed).
 
@@ -89,8 +89,9 @@ def harness_benchmark(label: str, *, model: str = "linear", black_level: float =
 
 
 def problem_spec(label: str, **grid):
-    """The harness's :class:`polnlos_opt.bench.ProblemSpec` of one grid point (its key is
-    the one ``polnlos bench`` gives it)."""
+    """The harness's :class:`polnlos_opt.bench.GridProblem` of one grid point: its
+    :class:`polnlos_opt.problem.spec.ProblemSpec` (``.spec``, the one way a problem is built),
+    the key ``polnlos bench`` gives it (``.key``) and its scenario (``.scenario``)."""
     from polnlos_opt.bench import expand
 
     problems, _ = expand(harness_benchmark(label, **grid))
@@ -100,7 +101,7 @@ def problem_spec(label: str, **grid):
 
 
 def load_problem(label: str, **grid):
-    """(Problem, ProblemSpec) of a grid point: built once by the harness's prepare task into
+    """(Problem, GridProblem) of a grid point: built once by the harness's prepare task into
     the cache, then loaded as a worker loads it. ValueError naming the problem if it cannot
     be built."""
     from polnlos_opt.bench.cache import cached_problem_info, load_cached_problem
