@@ -22,11 +22,20 @@ solver's claim: the tier is the independent check alone. ``reference_value`` (f_
 ``problem_key`` and ``scenario`` (the harness's key and scenario of the problem) link the
 points to ``polnlos bench``'s runs (:mod:`polnlos_opt.bench.benchopt_table`).
 
+A sampler's result (``run_once``, :mod:`benchmark_utils.sampling`) also carries its draws
+(``chains`` (C, N, n), ``ess_chains``) and its claim (``status``): x is its posterior mean, and
+its point is judged as the harness judges a sampler run, against the problem's reference
+posterior: ``converged`` (1 / 0, R-hat and ESS recomputed from the draws), ``mean_error`` and
+``width_error`` (posterior stds; relative 90% widths), ``reference_mc_error``, and ``tier`` the
+tightest sampler tier (0.3 / 0.1 / 0.03) whose verdict is a success
+(:func:`polnlos_opt.bench.posterior_reference.sampler_verdicts`). An optimiser's point has NaN
+there and ``claimed_status`` "".
+
 Solvers receive (``get_objective``) the plain arrays of the problem (``A`` (m, n) ndarray,
 ``y`` (m,), ``lam``, ``tikhonov_diag`` (n,), ``n_components``, ``I_max``, ``rho_max``,
 ``constraints``, ``ls_offset``, ``tv_weight``, ``tv_components``, ``image_shape``), enough to
-solve it with nothing of ours, and ``problem``, the project's Problem object, for the thin
-wrappers over its backends. ``get_result`` returns ``dict(x=...)``, x of shape (n,); the
+solve it with nothing of ours, and ``problem``, the project's Problem object, ``scene_label``
+and ``model`` (the harness's scene label and model), for the thin wrappers over its backends. ``get_result`` returns ``dict(x=...)``, x of shape (n,); the
 wrappers add ``backend_seconds`` (the harness's ``seconds`` of the run, NaN inside a run),
 reported as ``backend_seconds``.
 """
@@ -37,8 +46,15 @@ import numpy as np
 from benchopt import BaseObjective
 
 from benchmark_utils.problems import certified_reference, code_fingerprint
-from polnlos_opt.bench.benchopt_table import OBJECTIVE_NAME, tier_level, tier_reached
+from benchmark_utils.sampling import judge_sample
+from polnlos_opt.bench.benchopt_table import (OBJECTIVE_NAME, tier_level, tier_reached,
+                                              tightest_tier)
 from polnlos_opt.problem.verdict import relative_gap_value
+
+
+#: the keys of a sampler's check, NaN (and claimed_status "") for an optimiser's point
+NO_SAMPLE = dict(claimed_status="", converged=math.nan, mean_error=math.nan,
+                 width_error=math.nan, reference_mc_error=math.nan)
 
 
 def _number(v) -> float:
@@ -53,8 +69,9 @@ class Objective(BaseObjective):
     #: ``benchopt test`` runs the solvers on the tiny dataset (seconds per solve)
     test_config = {"dataset": {"name": "tiny"}}
 
-    def set_data(self, problem, key, scenario):
+    def set_data(self, problem, key, scenario, scene_label, model):
         self.problem, self.key, self.scenario = problem, key, scenario
+        self.scene_label, self.model = scene_label, model
         self.reference = certified_reference(problem, key)
 
     def _get_state(self):
@@ -70,22 +87,30 @@ class Objective(BaseObjective):
                     n_components=p.n_components, I_max=p.I_max, rho_max=p.rho_max,
                     constraints=p.constraints, ls_offset=p.ls_offset, tv_weight=p.tv_weight,
                     tv_components=tuple(p.tv_components), image_shape=tuple(p.image_shape),
-                    problem=p)
+                    problem=p, scene_label=self.scene_label, model=self.model)
 
-    def evaluate_result(self, x, backend_seconds=math.nan):
+    def evaluate_result(self, x, backend_seconds=math.nan, chains=None, ess_chains=None,
+                        status=None):
         p, ref = self.problem, self.reference
         x = np.asarray(x, dtype=float)
         cert = _number(ref.get("certified_gap"))
         f_ref = _number(ref.get("objective")) if ref.get("status") == "optimal" else math.nan
         link = dict(reference_certified_gap=cert, reference_value=f_ref, problem_key=self.key,
-                    scenario=self.scenario, backend_seconds=float(backend_seconds))
+                    scenario=self.scenario, backend_seconds=float(backend_seconds),
+                    **NO_SAMPLE)
+        sampled = None
+        if status is not None:  # a sampler's run: judged on its draws (benchmark_utils.sampling)
+            sampled = judge_sample(p, self.key, chains, ess_chains, status)
+            link.update(claimed_status=str(status), **{k: sampled[k] for k in NO_SAMPLE
+                                                       if k in sampled})
         if x.shape != (p.n,) or not np.all(np.isfinite(x)):  # a failed solve: benchopt
             return dict(value=math.nan, relative_gap=math.nan, max_violation=math.nan,
                         relative_error=math.nan, psnr=math.nan, tier="none",
                         tier_level=math.nan, **link)  # calls it diverged
         f, violation = p.objective(x), p.max_violation(x)
         gap = relative_gap_value(f, f_ref if math.isfinite(f_ref) else None, p.yty)
-        tier = tier_reached(gap, violation, cert)
+        tier = tier_reached(gap, violation, cert) if sampled is None else \
+            tightest_tier(sampled["verdicts"])
         return dict(value=f, relative_gap=gap, max_violation=violation,
                     relative_error=p.relative_error(x), psnr=p.psnr(x), tier=tier,
                     tier_level=tier_level(tier), **link)

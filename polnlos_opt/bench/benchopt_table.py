@@ -46,7 +46,7 @@ import math
 import sys
 from pathlib import Path
 
-from ..problem.verdict import TIERS, tier_verdicts
+from ..problem.verdict import TIERS, success_flags
 
 #: benchopt's objective name of the benchmark in benchmarks/benchopt
 OBJECTIVE_NAME = "polnlos"
@@ -57,27 +57,39 @@ BENCHOPT_PREFIX = "benchopt:"
 #: the keys the benchmark's evaluate_result returns (objective_<key> columns)
 OBJECTIVE_KEYS = ("value", "relative_gap", "max_violation", "relative_error", "psnr", "tier",
                   "tier_level", "reference_certified_gap", "reference_value", "problem_key",
-                  "scenario", "backend_seconds")
+                  "scenario", "backend_seconds", "claimed_status", "converged", "mean_error",
+                  "width_error", "reference_mc_error")
+#: a sampler's check (NaN, and claimed_status "", on an optimiser's point)
+SAMPLER_KEYS = ("converged", "mean_error", "width_error", "reference_mc_error")
 #: tier name -> level (higher is tighter); "none" passes no tier
 TIER_LEVEL = {"none": 0, "low": 1, "mid": 2, "high": 3}
 #: RunRecord fields carried as polnlos_<field> columns (:func:`to_benchopt`)
 CARRIED_PREFIX = "polnlos_"
 
 
+def tightest_tier(verdicts: dict) -> str:
+    """The tightest tier whose verdict (tier -> "success" / "failed" / "unverifiable", as
+    :func:`polnlos_opt.problem.verdict.tier_verdicts` or
+    :func:`polnlos_opt.bench.posterior_reference.sampler_verdicts` give them) is a success,
+    else "none"."""
+    passed = [t for t, v in verdicts.items() if v == "success" and t in TIER_LEVEL]
+    return max(passed, key=TIER_LEVEL.get) if passed else "none"
+
+
 def tier_reached(gap, violation, certified_gap) -> str:
-    """The tightest tier a point passes by the independent checks alone (gap and violation
-    within the tier's tolerance, the tier verifiable: not tighter than the reference's
-    certified gap, :func:`polnlos_opt.problem.verdict.tier_verdicts`): "high", "mid", "low",
-    "unverifiable" (its gap passes a tier only the reference cannot certify) or "none"."""
+    """The tightest tier a point passes by the independent checks alone: the harness's rule
+    (:func:`polnlos_opt.bench.record.run_verdicts`) on the point taken as a claimed optimum,
+    so gap and violation decide; "unverifiable" when no tier succeeds but the checks pass
+    at a tier the reference cannot certify; else "none"."""
+    from .record import run_verdicts
+
     gap, violation = _num(gap), _num(violation)
-    verdicts = tier_verdicts("optimal", gap, violation, _num(certified_gap))
-    for tier in sorted(TIERS, key=TIERS.get):
-        if verdicts[tier] == "success":
-            return tier
-    if any(verdicts[t] == "unverifiable" and gap <= TIERS[t] and violation <= TIERS[t]
-           for t in TIERS):
+    verdicts = run_verdicts("optimal", gap, violation, _num(certified_gap))
+    tier = tightest_tier(verdicts)
+    if tier == "none" and any(success_flags("optimal", gap, violation)[t]
+                              and v == "unverifiable" for t, v in verdicts.items()):
         return "unverifiable"
-    return "none"
+    return tier
 
 
 def tier_level(tier: str) -> float:
@@ -131,6 +143,7 @@ def to_benchopt(res, traces):
     docstring."""
     import pandas as pd
 
+    from ..backends import SAMPLER_BACKENDS
     from .record import RunRecord
 
     fields = [f.name for f in dataclasses.fields(RunRecord)]
@@ -161,6 +174,10 @@ def to_benchopt(res, traces):
                 "benchmark-git-tag": str(run.get("git_commit") or ""),
                 "run_date": str(run.get("started_at") or ""),
                 **{CARRIED_PREFIX + f: _cell(run.get(f)) for f in fields}}
+        sampler = str(run["backend_name"]) in SAMPLER_BACKENDS
+        base.update({"objective_claimed_status": str(run["status"]) if sampler else "",
+                     **{f"objective_{k}": _num(run.get(k)) if sampler else math.nan
+                        for k in SAMPLER_KEYS}})
         trace = by_run.get((run["run_id"], run["attempt"]))
         strategy = "Iteration" if trace is not None and len(trace) else "Run_once"
         points = []
@@ -177,8 +194,9 @@ def to_benchopt(res, traces):
         points.append((len(points), run["seconds"], run["objective"], run["relative_gap"],
                        run["max_violation"], run["relative_error"], run["psnr"]))
         for k, seconds, f, gap, viol, err, psnr in points:
-            tier = tier_reached(gap, viol, cert)
             last = k == len(points) - 1
+            tier = tightest_tier({t: run.get(f"verdict_{t}") for t in TIERS}) \
+                if sampler and last else tier_reached(gap, viol, cert)
             rows.append({**base, "sampling_strategy": strategy, "stop_val": float(k),
                          "time": _num(seconds), "objective_value": _num(f),
                          "objective_backend_seconds": _num(seconds) if last else math.nan,
@@ -259,8 +277,8 @@ def _carried_run(row) -> dict:
 
 def _benchopt_run(curve, tier: str) -> dict:
     """A run record of one benchopt curve (its last point the answer)."""
+    from .posterior_reference import sampler_verdicts
     from .record import RunRecord, kinds, run_verdicts
-    from ..problem.verdict import success_flags
 
     last = curve.iloc[-1]
     solver, dataset = str(last["solver_name"]), str(last["dataset_name"])
@@ -269,9 +287,18 @@ def _benchopt_run(curve, tier: str) -> dict:
     run_id = "benchopt-" + hashlib.sha256(ident.encode()).hexdigest()[:16]
     gap, viol = _num(last.get("objective_relative_gap")), _num(last.get("objective_max_violation"))
     cert = _num(last.get("objective_reference_certified_gap"))
-    status = "optimal"
-    verdicts = run_verdicts(status, gap, viol, cert)
-    flags = success_flags(status, gap, viol)
+    claimed = last.get("objective_claimed_status")
+    sampler = isinstance(claimed, str) and claimed != ""
+    sample = {k: _num(last.get(f"objective_{k}")) for k in SAMPLER_KEYS}
+    status = claimed if sampler else "optimal"
+    if sampler:  # the harness's sampler rule on the point's own check
+        mc = sample["reference_mc_error"]
+        verdicts = sampler_verdicts(status, sample["converged"] == 1.0, sample["mean_error"],
+                                    sample["width_error"],
+                                    "converged" if math.isfinite(mc) else "", mc)
+    else:
+        verdicts = run_verdicts(status, gap, viol, cert)
+    flags = {t: v == "success" for t, v in verdicts.items()}
     params = {c[len("p_dataset_"):]: _plain(last[c]) for c in curve.columns
               if c.startswith("p_dataset_")}
     regulariser = "tv" if "weight" in params else "tikhonov"
@@ -290,7 +317,9 @@ def _benchopt_run(curve, tier: str) -> dict:
                     if c.startswith("p_solver_")},
         "tier": tier, "tier_tol": TIERS[tier], "time_limit": _num(last["time"]),
         "status": status,
-        "message": ("benchopt curve: its last point taken as the solver's answer (benchopt "
+        "message": ("benchopt sampler run: its claim and its draws' check as the objective "
+                    "recorded them" if sampler else
+                    "benchopt curve: its last point taken as the solver's answer (benchopt "
                     "records no solver status); judged by the independent checks"),
         "killed": False, "reused_reference": False,
         "iterations": int(_num(last.get("stop_val"))) if math.isfinite(
@@ -302,10 +331,8 @@ def _benchopt_run(curve, tier: str) -> dict:
         "relative_gap": gap, "max_violation": viol,
         "relative_error": _num(last.get("objective_relative_error")),
         "psnr": _num(last.get("objective_psnr")),
-        "success": bool(flags[tier] and verdicts[tier] == "success"),
-        "success_low": bool(flags["low"] and verdicts["low"] == "success"),
-        "success_mid": bool(flags["mid"] and verdicts["mid"] == "success"),
-        "success_high": bool(flags["high"] and verdicts["high"] == "success"),
+        "success": flags[tier], "success_low": flags["low"], "success_mid": flags["mid"],
+        "success_high": flags["high"],
         "x_path": "", "threads": 0, "started_at": str(last.get("run_date") or "")[:19],
         "machine": str(last.get("platform-architecture") or ""),
         "cpu": str(last.get("system-processor") or ""),
@@ -317,6 +344,11 @@ def _benchopt_run(curve, tier: str) -> dict:
         "verdict_high": verdicts["high"], "regulariser": regulariser,
         "weight_rule": params["weight"] if isinstance(params.get("weight"), str) else "number",
         "weight": _num(weight) if not isinstance(weight, str) else None})
+    if sampler:
+        mc = sample["reference_mc_error"]
+        run.update(converged=sample["converged"] == 1.0, mean_error=sample["mean_error"],
+                   width_error=sample["width_error"], reference_mc_error=mc,
+                   reference_posterior="converged" if math.isfinite(mc) else "none")
     return run
 
 

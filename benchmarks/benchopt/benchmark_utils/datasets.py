@@ -26,4 +26,5 @@ class HarnessDataset(BaseDataset):
 
     def get_data(self):
         problem, spec = load_problem(self.label, **self.grid())
-        return dict(problem=problem, key=spec.key, scenario=spec.scenario)
+        return dict(problem=problem, key=spec.key, scenario=spec.scenario,
+                    scene_label=self.label, model=self.model)

@@ -35,7 +35,7 @@ BENCHMARK_DIR = Path(__file__).resolve().parents[1]
 #: environment variable naming the cache folder (problems, LTMs, references)
 CACHE_ENV = "POLNLOS_BENCHOPT_CACHE"
 #: scene labels of the default benchmark the datasets use, plus the built-in tiny scene
-SCENE_LABELS = ("tiny", "thesis-32", "glossy-close", "glossy-close-tv")
+SCENE_LABELS = ("tiny", "tiny-3x3", "thesis-32", "glossy-close", "glossy-close-tv")
 
 
 def cache_root() -> Path:
