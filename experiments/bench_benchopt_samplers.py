@@ -17,6 +17,7 @@ Writes results/benchopt_samplers.{csv,md}.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -94,10 +95,26 @@ def main(argv=None) -> int:
     ap.add_argument("--harness", default=None, metavar="DIR",
                     help="a polnlos bench default output folder to compare with")
     ap.add_argument("--out", default=str(RESULTS))
+    ap.add_argument("--keep", default=None, metavar="FILE.parquet",
+                    help="also save benchopt's table here (with a .json of its time and load)")
+    ap.add_argument("--from", dest="source", default=None, metavar="FILE.parquet",
+                    help="tabulate a table --keep saved instead of running benchopt")
     args = ap.parse_args(argv)
-    before = load()
-    with tempfile.TemporaryDirectory(prefix="bench-benchopt-samplers-") as tmp:
-        df, seconds = run_benchopt(Path(tmp))
+    if args.source:
+        import pandas as pd
+
+        df = pd.read_parquet(args.source)
+        saved = json.loads(Path(args.source).with_suffix(".json").read_text())
+        seconds, before, after = saved["seconds"], saved["load_before"], saved["load_after"]
+    else:
+        before = load()
+        with tempfile.TemporaryDirectory(prefix="bench-benchopt-samplers-") as tmp:
+            df, seconds = run_benchopt(Path(tmp))
+        after = load()
+        if args.keep:
+            df.to_parquet(args.keep, index=False)
+            Path(args.keep).with_suffix(".json").write_text(json.dumps(
+                {"seconds": seconds, "load_before": before, "load_after": after}))
     harness = harness_runs(Path(args.harness)) if args.harness else {}
     rows = rows_of(df, harness)
     out = Path(args.out)
@@ -107,7 +124,7 @@ def main(argv=None) -> int:
     text = ("# benchopt samplers against the reference posterior (issue 32)\n\n"
             f"Measured by `python experiments/bench_benchopt_samplers.py"
             f"{' --harness ' + args.harness if args.harness else ''}` ({os.cpu_count()} CPUs "
-            f"shared; load average {before} -> {load()}; one BLAS thread). `benchopt run "
+            f"shared; load average {before} -> {after}; one BLAS thread). `benchopt run "
             f"benchmarks/benchopt -d tiny-3x3 -s " + " -s ".join(SAMPLERS) + f"`: "
             f"{seconds:.0f} s with empty caches (reference posteriors included). Each sampler "
             "runs once with the default benchmark's options on the models it schedules it "
