@@ -18,26 +18,14 @@ pytest.importorskip("benchopt")
 pd = pytest.importorskip("pandas")
 
 from test_benchopt import BENCH, BENCHOPT, _env  # noqa: E402
+from test_benchopt import HARNESS_TOML as TINY_TOML  # noqa: E402
 
-HARNESS_TOML = """
-name = "benchopt-sampler-check"
-time_limit = 15.0
-reference_time_limit = 300.0
-tier = "mid"
-threads = 1
-camera_noise = true
-backends = [{ name = "exact-hmc", time_limit = 45.0 }]
-
-[grid]
-scenes = [{ scene = "tiny", label = "tiny-3x3", monitor = { rows = 3, cols = 3, pixel_pitch = 0.08 }, camera = { patches = [8, 8] } }]
-models = ["intensity"]
-images = ["smiley"]
-black_levels = [0.0]
-noise_levels = [0.001]
-lams = [1e-5]
-constraints = ["exact"]
-seeds = [0]
-"""
+#: test_benchopt's one-problem benchmark at the sampler scene's grid point, with exact-hmc
+HARNESS_TOML = TINY_TOML.replace('"benchopt-tiny-check"', '"benchopt-sampler-check"').replace(
+    'backends = ["admm", "clarabel"]', 'backends = [{ name = "exact-hmc", time_limit = 45.0 }]'
+).replace('scenes = ["tiny"]', 'scenes = [{ scene = "tiny", label = "tiny-3x3", monitor = '
+          '{ rows = 3, cols = 3, pixel_pitch = 0.08 }, camera = { patches = [8, 8] } }]'
+).replace('models = ["linear"]', 'models = ["intensity"]')
 
 
 @pytest.fixture(scope="module")
