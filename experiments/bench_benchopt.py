@@ -263,6 +263,13 @@ def pair_row(label: str, s: str, pairs: list) -> dict:
         "benchopt_tier": b["tier"][-1], "pairs": len(pairs)}
 
 
+def repeat_flag(rows: list[dict]) -> str:
+    """`` --repeat N`` when the rows' pairs are not the default counts (tiny 10, else 3)."""
+    pairs = {r["pairs"] for r in rows}
+    default = all(r["pairs"] == (10 if r["dataset"] == "tiny" else 3) for r in rows)
+    return f" --repeat {pairs.pop()}" if len(pairs) == 1 and not default else ""
+
+
 def render(out: Path) -> str:
     """results/benchopt.md from benchopt.json (and benchopt_fresh_clone.json if present)."""
     m = json.loads((out / "benchopt.json").read_text())
@@ -295,6 +302,17 @@ def render(out: Path) -> str:
                       "measured": f"mid at {outside['time_to_mid_s']:.1f} s; tier "
                                   f"{outside['tier']} at the end ({outside['last_s']:.1f} s)",
                       "met": outside["tier"] in ("mid", "high")})
+    missed = [r for r in rows if not 0.8 <= r["ttm_ratio"] <= 1.2]
+    note = "" if not missed else (
+        "\n**Missed** (time to the mid tier outside 20%): " + "; ".join(
+            f"{r['dataset']}/{r['solver']} {r['ttm_ratio']:.2f} (the wrapper's overhead there "
+            f"{r['overhead_s'] * 1e3:.2f} ms; last point {r['last_benchopt_s']:.3g} s against "
+            f"the harness's {r['last_harness_s']:.3g} s)" for r in missed) +
+        ". The wrapper accounts for none of it: the difference is inside the backend's own "
+        "solve, run in two different processes (benchopt's has done the earlier points of "
+        "the curve first; each harness run is a fresh worker process), at a shared machine's "
+        "load; below 1 benchopt is the faster. Medians of the pairs, not separated further "
+        "here.\n")
     fmt = {k: "{:.3g}" for k in rows[0] if k not in ("dataset", "solver", "same_problem",
                                                      "benchopt_tier", "pairs")}
     fmt["f_harness"] = fmt["f_benchopt"] = "{:.10g}"
@@ -302,12 +320,13 @@ def render(out: Path) -> str:
     cold_fmt = {"first_s": "{:.4f}", "later_s": "{:.4f}"}
     return (
         "# benchopt benchmark against `polnlos bench` (issue 32)\n\n"
-        f"Measured by `python experiments/bench_benchopt.py{' --quick' if m['quick'] else ''}`"
+        f"Measured by `python experiments/bench_benchopt.py{' --quick' if m['quick'] else ''}"
+        f"{repeat_flag(rows)}`"
         + (" and `--fresh-clone`" if fresh else "") +
         f" ({m['host']}, {m['cpus']} CPUs shared with other work; load average at the stages: "
         f"{' -> '.join(m['loads'])}; benchopt at one BLAS thread, as the harness's workers)."
         "\n\n## Goals\n\n" + markdown_table(goals, ["goal", "measured", "met"]) +
-        "\n## Same problem, same solver\n\n"
+        note + "\n## Same problem, same solver\n\n"
         "`ttm`: time to the mid tier (first point with relative gap and violation <= 1e-6; "
         "the harness's: build seconds + its first such trace sample). `last`: the last point "
         "(benchopt) against the run's `seconds` (harness): the same iterations, in two "
