@@ -244,6 +244,17 @@ def test_map_region_experiment(tmp_path):
     assert "Pereyra" in (tmp_path / "map_region_quick.md").read_text()
 
 
+def test_bench_tv_solvers(tmp_path):
+    """The TV backends side by side with Clarabel (issue 33): one quick problem, every TV
+    backend, the summary's ratio column and the mid-tier verdicts."""
+    run("bench_tv_solvers", tmp_path)
+    rows = read(tmp_path / "tv_solvers_quick.csv")
+    assert {r["backend"] for r in rows} == {"clarabel", "admm", "pdhg", "fista"}
+    assert all(r["verified"] == "1/1" for r in rows), rows
+    assert {float(r["ratio_to_clarabel"]) for r in rows if r["backend"] == "clarabel"} == {1.0}
+    assert "ratio" in (tmp_path / "tv_solvers_quick.md").read_text()
+
+
 def test_compare_bench(tmp_path):
     """Two result folders row by row: equal rows counted, a differing row listed with whether
     a time limit was involved, cache files compared array by array."""

@@ -258,11 +258,12 @@ def spec_of_args(args, command: str):
     return spec
 
 
-def problem_of_args(args, command: str, spec=None):
+def problem_of_args(args, command: str, spec=None, searches: list | None = None):
     """The problem of a command's flags: the ``--problem`` file as it is (``--weight`` a
     number reweights its own regulariser; every other problem flag is refused: the file
     defines them), or ``spec`` (default :func:`spec_of_args`) built (a rule is evaluated here
-    by admm search solves, each capped by ``--time-limit`` when given)."""
+    by admm search solves, each capped by ``--time-limit`` when given; the searches made are
+    appended to ``searches``, so the final solve can start where they ended)."""
     from ..problem.io import load_problem
     from ..solvers.weight_search import SEARCH_WALL_GUARD, WeightSearch
 
@@ -276,8 +277,14 @@ def problem_of_args(args, command: str, spec=None):
         p.meta.pop("weight_rule_curve", None)  # no rule runs now: the file's weight is given
         return reweighted_file(p, getattr(args, "weight", None))
     spec = spec_of_args(args, command) if spec is None else spec
-    return spec.build(search=partial(WeightSearch, time_limit=getattr(args, "time_limit", None)
-                                     or SEARCH_WALL_GUARD))
+    def search(kind):
+        made = WeightSearch(kind, time_limit=getattr(args, "time_limit", None)
+                            or SEARCH_WALL_GUARD)
+        if searches is not None:
+            searches.append(made)
+        return made
+
+    return spec.build(search=search)
 
 
 def reweighted_file(p, weight):
