@@ -2,7 +2,8 @@
 them: against the problem's reference posterior (:mod:`polnlos_opt.bench.posterior_reference`).
 
 :func:`reference_posterior` is the harness's reference (an exact sampler run long: cone-gibbs
-on polarised models, exact HMC on one unknown per pixel, to ESS 600 within 90 s, with its
+on polarised models, exact HMC on one unknown per pixel, to ESS 600 within the default
+benchmark's ``posterior_time_limit``, with its
 Monte Carlo error), cached per problem key in ``<cache>/posteriors/`` as the harness caches it
 in its output folder; :func:`judge_sample` the harness's check of a run from the draws it
 returned (:func:`~polnlos_opt.bench.posterior_reference.judge_draws`: R-hat and ESS recomputed,
@@ -54,9 +55,9 @@ def harness_schedule(backend: str):
 
 def reference_posterior(problem, key: str) -> tuple[dict, dict]:
     """(summary, arrays) of the harness's reference posterior of ``problem``, cached as
-    ``<cache>/posteriors/<key>.{npz,json}`` (computed with the harness's budget and seed 0)."""
-    from polnlos_opt.bench.posterior_reference import (POSTERIOR_TIME_LIMIT,
-                                                       load_reference_arrays)
+    ``<cache>/posteriors/<key>.{npz,json}`` (computed with the default benchmark's budget,
+``posterior_time_limit``, and seed 0, as the harness computes it)."""
+    from polnlos_opt.bench.posterior_reference import load_reference_arrays
     from polnlos_opt.bench.posterior_reference import reference_posterior as pipeline
     from polnlos_opt.bench.posterior_reference import save_reference
 
@@ -70,7 +71,8 @@ def reference_posterior(problem, key: str) -> tuple[dict, dict]:
                 return summary, arrays or {}
         except (OSError, ValueError, KeyError):
             pass  # unreadable: computed again below
-    summary, arrays = pipeline(fresh_copy(problem), time_limit=POSTERIOR_TIME_LIMIT, seed=0)
+    _, bench = next(iter(_default_backends().values()))
+    summary, arrays = pipeline(fresh_copy(problem), time_limit=bench.posterior_time_limit, seed=0)
     folder.mkdir(parents=True, exist_ok=True)
     if arrays and summary["status"] == "converged":
         save_reference(npz, arrays)

@@ -6,7 +6,7 @@ tier's tolerance / 10; a solver parameter), on a fresh copy of the problem holdi
 precomputed quadratic form as a harness worker's does (:func:`.problems.fresh_copy`, made in
 the untimed ``pre_run_hook``), so a run here and a run of the harness pay for the same work.
 
-* :class:`CallbackSolver` (iterative backends: admm, admm-thesis, nlopt, scipy): one run,
+* :class:`CallbackSolver` (iterative backends: admm, admm-thesis, pdhg, fista, nlopt, scipy): one run,
   ``sampling_strategy = "callback"``. The backend's own trace sampler
   (:class:`polnlos_opt.solvers.base.Tracer`, 12 samples per decade of iterations) hands each
   sampled iterate to benchopt's callback through the registry's trace sink
