@@ -20,6 +20,7 @@ from polnlos_opt.bench import (BENCH_DIR, RESULT_COLUMNS, TRACE_COLUMNS, Benchma
                                benchmark_from_dict, execute_task, expand, load_benchmark,
                                run_benchmark)
 from polnlos_opt.bench.cache import load_cached_problem
+from polnlos_opt.bench.posterior_reference import sampler_verdicts
 from polnlos_opt.bench.report import (fitted_slope, load_results, pareto_front,
                                       performance_profile, shifted_geometric_mean)
 from polnlos_opt.cli.bench import build_parser
@@ -110,13 +111,20 @@ def test_quick_end_to_end(tmp_path):
     assert (res["blas_threads"].dropna() == 1).all()
     # success flags agree with the independent check, recomputed from the table ...
     for _, r in res.iterrows():
-        flags = success_flags(r["status"], r["relative_gap"], r["max_violation"])
-        flags = {t: f and r["reference_certified_gap"] <= TIERS[t] for t, f in flags.items()}
+        if r["backend_name"] in backends.SAMPLER_BACKENDS:  # judged on its draws, not its gap
+            verdicts = sampler_verdicts(r["status"], r["converged"], r["mean_error"],
+                                        r["width_error"], r["reference_posterior"],
+                                        r["reference_mc_error"])
+            flags = {t: v == "success" for t, v in verdicts.items()}
+            assert not r["success"] or (r["status"] == "optimal" and r["converged"])
+        else:
+            flags = success_flags(r["status"], r["relative_gap"], r["max_violation"])
+            flags = {t: f and r["reference_certified_gap"] <= TIERS[t] for t, f in flags.items()}
+            assert not r["success"] or (r["status"] == "optimal" and r["relative_gap"] <= 1e-3
+                                        and r["max_violation"] <= 1e-3)
         assert r["success"] == flags[r["tier"]]
         assert (r["success_low"], r["success_mid"], r["success_high"]) == \
             (flags["low"], flags["mid"], flags["high"])
-        assert not r["success"] or (r["status"] == "optimal"
-                                    and r["relative_gap"] <= 1e-3 and r["max_violation"] <= 1e-3)
     # ... and from the saved x, the cached problem and the reference objective
     checked = 0
     for _, r in res[res["x_path"].astype(str).str.len() > 0].iterrows():
