@@ -109,23 +109,22 @@ def test_quick_end_to_end(tmp_path):
     for col in ("numpy", "scipy", "clarabel", "scene_hash", "git_commit", "host"):
         assert res[col].astype(str).str.len().gt(0).all() or col == "git_commit"
     assert (res["blas_threads"].dropna() == 1).all()
-    # success flags agree with the independent check, recomputed from the table (samplers:
-    # the sampler rule against the reference posterior; the posterior mean is not the MAP) ...
+    # success flags agree with the independent check, recomputed from the table ...
     for _, r in res.iterrows():
-        if r["backend"] in backends.SAMPLER_BACKENDS:
-            v = sampler_verdicts(r["status"], r["converged"], r["mean_error"], r["width_error"],
-                                 r["reference_posterior"], r["reference_mc_error"])
-            assert r["success"] == (v[r["tier"]] == "success")
-            assert not r["success"] or (r["status"] == "optimal" and r["converged"]
-                                        and r["mean_error"] <= 0.3 and r["width_error"] <= 0.3)
-            continue
-        flags = success_flags(r["status"], r["relative_gap"], r["max_violation"])
-        flags = {t: f and r["reference_certified_gap"] <= TIERS[t] for t, f in flags.items()}
+        if r["backend_name"] in backends.SAMPLER_BACKENDS:  # judged on its draws, not its gap
+            verdicts = sampler_verdicts(r["status"], r["converged"], r["mean_error"],
+                                        r["width_error"], r["reference_posterior"],
+                                        r["reference_mc_error"])
+            flags = {t: v == "success" for t, v in verdicts.items()}
+            assert not r["success"] or (r["status"] == "optimal" and r["converged"])
+        else:
+            flags = success_flags(r["status"], r["relative_gap"], r["max_violation"])
+            flags = {t: f and r["reference_certified_gap"] <= TIERS[t] for t, f in flags.items()}
+            assert not r["success"] or (r["status"] == "optimal" and r["relative_gap"] <= 1e-3
+                                        and r["max_violation"] <= 1e-3)
         assert r["success"] == flags[r["tier"]]
         assert (r["success_low"], r["success_mid"], r["success_high"]) == \
             (flags["low"], flags["mid"], flags["high"])
-        assert not r["success"] or (r["status"] == "optimal"
-                                    and r["relative_gap"] <= 1e-3 and r["max_violation"] <= 1e-3)
     # ... and from the saved x, the cached problem and the reference objective
     checked = 0
     for _, r in res[res["x_path"].astype(str).str.len() > 0].iterrows():

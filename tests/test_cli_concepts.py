@@ -72,6 +72,8 @@ CONCEPTS = {
     "--stages": ("scaling: per-stage cost", "stage"),
     "--sizes": ("scaling: monitor sizes of --stages", "N,N"),
     "--allow-custom-backends": ("benchmark: allow custom backend code", "module"),
+    "--benchopt-out": ("benchmark: also write benchopt's result table", "DIR|FILE.parquet"),
+    "--add-benchopt": ("report: add a benchopt result table's curves", "RUN.parquet"),
     "--zero-tol": ("ltm: zero threshold of sparsity", "zero"),
     "--float32": ("ltm: float32 LTM", "float32"),
     "--no-spectrum": ("ltm: skip the singular values", "singular"),
