@@ -1,7 +1,7 @@
 """The camera pipeline (OpenCV): from photographs to the wall patches' Stokes values.
 
-* :mod:`.calibration`: ChArUco board detection, intrinsics and wall-pose fitting, the
-  :class:`Calibration` and its JSON file.
+* :mod:`.board`: the ChArUco board, its detection, intrinsics and wall-pose fitting.
+* :mod:`.calibration`: their result, the :class:`Calibration`, and its JSON file.
 * :mod:`.capture`: polariser photographs read, linearised and sampled on the wall patches
   (:class:`PatchStokes`), the radiometric scale fit.
 * :mod:`.synthetic`: rendered calibration shots and polariser photographs with camera noise.
