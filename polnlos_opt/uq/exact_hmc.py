@@ -223,6 +223,15 @@ def _quad_first_root(A0, A1, B1, A2, B2, t_max):
 
 
 @njit(cache=True)
+def _rotate(a, b, t):
+    """(a, b) <- (a cos t + b sin t, b cos t - a sin t) in place: the exact Hamiltonian flow of
+    a position offset a and velocity b over time t."""
+    cs, sn = np.cos(t), np.sin(t)
+    for i in range(a.shape[0]):
+        a[i], b[i] = a[i] * cs + b[i] * sn, b[i] * cs - a[i] * sn
+
+
+@njit(cache=True)
 def _move(mu, a, b, T, indptr, indices, data, h0, G, Sigma, qi, qw, mMm, max_bounces):
     """The exact trajectory kernel (see the module docstring); updates a (= x - mu) and b
     (= velocity) in place to the state at time T. Returns (bounces, finished)."""
@@ -300,15 +309,10 @@ def _move(mu, a, b, T, indptr, indices, data, h0, G, Sigma, qi, qw, mMm, max_bou
                 if t < t_hit:
                     t_hit, j_hit, is_quad = t, l, True
         if t_hit > left:
-            cs, sn = np.cos(left), np.sin(left)
-            for i in range(n):
-                a[i], b[i] = a[i] * cs + b[i] * sn, b[i] * cs - a[i] * sn
+            _rotate(a, b, left)
             return bounces, True
-        cs, sn = np.cos(t_hit), np.sin(t_hit)
-        for i in range(n):
-            a[i], b[i] = a[i] * cs + b[i] * sn, b[i] * cs - a[i] * sn
-        for j in range(k):
-            Fa[j], Fb[j] = Fa[j] * cs + Fb[j] * sn, Fb[j] * cs - Fa[j] * sn
+        _rotate(a, b, t_hit)
+        _rotate(Fa, Fb, t_hit)
         # reflect b about the wall: b -= 2 (b.grad)/(grad^T Sigma grad) Sigma grad
         if is_quad:
             nz = c
@@ -352,29 +356,29 @@ def _move_box(mu, a, b, T, lo, hi, Sigma, max_bounces):
     left = T
     bounces = 0
     while True:
-        t_hit, j_hit, s_hit = np.inf, -1, 0.0
+        t_hit, j_hit = np.inf, -1
         for i in range(n):
             for side in range(2):
                 if side == 0:  # x_i - lo_i = (mu_i - lo_i) + a_i cos t + b_i sin t >= 0
                     if lo[i] == -np.inf:
                         continue
-                    h0, fa, fb, sg = mu[i] - lo[i], a[i], b[i], 1.0
+                    h0, fa, fb = mu[i] - lo[i], a[i], b[i]
                 else:  # hi_i - x_i
                     if hi[i] == np.inf:
                         continue
-                    h0, fa, fb, sg = hi[i] - mu[i], -a[i], -b[i], -1.0
+                    h0, fa, fb = hi[i] - mu[i], -a[i], -b[i]
                 u2 = fa * fa + fb * fb
                 if u2 <= h0 * h0 and h0 > 0.0:
                     continue
                 h_now = h0 + fa
                 if h_now <= WALL_TOL * (abs(h0) + abs(fa) + abs(fb)):
                     if fb < 0.0:  # on (or past) the wall, leaving: the reflection is now
-                        t_hit, j_hit, s_hit = 0.0, i, sg
+                        t_hit, j_hit = 0.0, i
                         break
                     u = np.sqrt(u2)
                     t = (np.arctan2(fb, fa) + np.arccos(min(max(-h0 / u, -1.0), 1.0))) % TWO_PI
                     if T_EPS < t < t_hit:
-                        t_hit, j_hit, s_hit = t, i, sg
+                        t_hit, j_hit = t, i
                     continue
                 t_best = min(t_hit, left)
                 if h_now * h_now >= t_best * t_best * u2:
@@ -382,17 +386,13 @@ def _move_box(mu, a, b, T, lo, hi, Sigma, max_bounces):
                 u = np.sqrt(u2)
                 t = (np.arctan2(fb, fa) + np.arccos(-h0 / u)) % TWO_PI
                 if t < t_hit:
-                    t_hit, j_hit, s_hit = t, i, sg
+                    t_hit, j_hit = t, i
             if t_hit == 0.0:
                 break
         if t_hit > left:
-            cs, sn = np.cos(left), np.sin(left)
-            for i in range(n):
-                a[i], b[i] = a[i] * cs + b[i] * sn, b[i] * cs - a[i] * sn
+            _rotate(a, b, left)
             return bounces, True
-        cs, sn = np.cos(t_hit), np.sin(t_hit)
-        for i in range(n):
-            a[i], b[i] = a[i] * cs + b[i] * sn, b[i] * cs - a[i] * sn
+        _rotate(a, b, t_hit)
         # reflect b about the wall (gradient s e_j): b -= 2 b_j / Sigma_jj Sigma[j]
         coef = 2.0 * b[j_hit] / Sigma[j_hit, j_hit]
         row = Sigma[j_hit]
