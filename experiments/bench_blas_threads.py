@@ -32,7 +32,7 @@ from common import markdown_table, write_table  # noqa: E402
 
 def operations(p):
     from polnlos_opt.problem.certificate import certify, polish
-    from polnlos_opt.problem.core import spectral_norm
+    from polnlos_opt.problem.operator import spectral_norm
 
     sc = p.scaled
     A = sc.A

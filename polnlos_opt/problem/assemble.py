@@ -29,7 +29,8 @@ from forward.measure import simulate_measurement
 from forward.memory import require_memory
 from forward.select import ModelChoice, select_model
 
-from .core import Problem, ProblemError, spectral_norm, tikhonov_weights
+from .core import Problem, ProblemError, tikhonov_weights
+from .operator import spectral_norm
 from .memory import check_problem_memory, problem_memory
 
 DATA_PATHS = ("physics", "model", "mitsuba")

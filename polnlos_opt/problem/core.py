@@ -42,13 +42,11 @@ from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
-
-from forward.threads import factorisation_threads
 
 from .constraints import ConstraintSet, conic_constraints, make_constraints, support_function
 from .regularisers import (group_norms, parse_components, project_groups, total_variation,
                            tv_operator, tv_subgradient)
+from .operator import DataOperator
 from .verdict import GAP_FLOOR, relative_gap_value
 
 
@@ -70,19 +68,24 @@ class ScaledProblem:
     tv_weight: float = 0.0  #: tv_hat (dimensionless)
     tv_op: sp.spmatrix | None = None  #: stacked gradient (2 P k, n), None without TV
     offset: float = 0.0  #: ls_offset / alpha^2, the constant of the least-squares term
+    compressed: bool = False  #: A is a compressed problem's scaled S_k V_k^T
+
+    @cached_property
+    def op(self) -> DataOperator:
+        """A_hat behind the one :class:`~.operator.DataOperator` interface."""
+        return DataOperator(self.A, compressed=self.compressed)
 
     @cached_property
     def gram(self) -> np.ndarray:
         """Q = A^T A + lam diag(d^2), dense (n, n): one n x n array (the product's own
         result, the diagonal added in place; no second copy)."""
-        AtA = self.A.T @ self.A
-        Q = AtA.toarray() if sp.issparse(AtA) else np.asarray(AtA)
+        Q = self.op.gram()
         Q[np.diag_indices_from(Q)] += self.lam * self.d ** 2
         return Q
 
     @cached_property
     def Aty(self) -> np.ndarray:
-        return np.asarray(self.A.T @ self.y).ravel()
+        return self.op.rmatvec(self.y)
 
     @cached_property
     def yty(self) -> float:
@@ -109,7 +112,7 @@ class ScaledProblem:
         return float(r @ r + self.offset + self.lam * np.sum((self.d * u) ** 2))
 
     def smooth_gradient(self, u) -> np.ndarray:
-        return 2.0 * (np.asarray(self.A.T @ (self.A @ u - self.y)).ravel() + self.lam * self.d ** 2 * u)
+        return 2.0 * (self.op.rmatvec(self.A @ u - self.y) + self.lam * self.d ** 2 * u)
 
     def tv_value(self, u) -> float:
         """sum_g ||(tv_op u)_g||_2 (0 without TV)."""
@@ -279,9 +282,15 @@ class Problem:
         return make_constraints(self.constraints, self.n_components, self.I_max, self.rho_max)
 
     @cached_property
+    def op(self) -> DataOperator:
+        """A behind the one :class:`~.operator.DataOperator` interface (dense, sparse or
+        compressed)."""
+        return DataOperator(self.A, compressed=self.compressed)
+
+    @cached_property
     def a_norm(self) -> float:
-        """Spectral norm ||A||_2: ``a_norm_given``, else :func:`spectral_norm`."""
-        return self.a_norm_given if self.a_norm_given is not None else spectral_norm(self.A)
+        """Spectral norm ||A||_2: ``a_norm_given``, else the operator's norm estimate."""
+        return self.a_norm_given if self.a_norm_given is not None else self.op.norm_estimate()
 
     @property
     def alpha(self) -> float:
@@ -296,7 +305,8 @@ class Problem:
                              constraints=make_constraints(self.constraints, self.n_components, 1.0,
                                                           self.rho_max),
                              tv_weight=self.tv_weight / (self.a_norm ** 2 * self.I_max),
-                             tv_op=self.tv_op, offset=self.ls_offset / a ** 2)
+                             tv_op=self.tv_op, offset=self.ls_offset / a ** 2,
+                             compressed=self.compressed)
 
     def use_precomputed(self, *, a_norm: float | None = None, gram=None, Aty=None,
                         lipschitz: float | None = None) -> "Problem":
@@ -418,18 +428,6 @@ class Problem:
         if not np.all(np.isfinite(x)):
             raise ProblemError("x: contains NaN or Inf")
         return x
-
-
-def spectral_norm(A) -> float:
-    """||A||_2 by Lanczos (ARPACK svds, k = 1, fixed start vector: deterministic), rel. tol 1e-12.
-
-    A few dozen products with A and A^T instead of a full SVD; dense SVD for tiny matrices.
-    """
-    if min(A.shape) <= 2:
-        return float(np.linalg.norm(A.toarray() if sp.issparse(A) else A, 2))
-    v0 = np.ones(min(A.shape))
-    with factorisation_threads():  # measured 1.36x slower with 2 threads (forward.threads)
-        return float(spla.svds(A, k=1, v0=v0, tol=1e-12, return_singular_vectors=False)[0])
 
 
 def dual_gap(sc: ScaledProblem, u: np.ndarray, p: np.ndarray | None) -> tuple[float, float]:
