@@ -36,7 +36,6 @@ samplers' step sizes are set from these (``lipschitz``).
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
 
 from ..problem import Problem, ProblemError
 from .posterior import WEAK_PRIOR_STD, noise_sigma, prior_precision
@@ -95,21 +94,10 @@ def posterior_sigma(problem: Problem, sigma: float | None) -> tuple[float, str]:
 
 
 def gram_eigen(problem: Problem, floor: float) -> tuple[np.ndarray, np.ndarray]:
-    """(V (n, k), s (k,)) of A^T A = V diag(s) V^T, eigenvalues <= ``floor`` dropped.
-
-    A wide A (r x n, r < n: a compressed problem's S_k V_k^T) never forms the n x n Gram:
-    A A^T = W diag(s) W^T (r x r) gives V = A^T W diag(s)^(-1/2), O(r^2 n) and O(r n) memory."""
-    A = problem.A
-    if A.shape[0] < A.shape[1]:
-        A = A.toarray() if sp.issparse(A) else np.asarray(A, float)
-        s, W = np.linalg.eigh(A @ A.T)
-        keep = s > floor
-        V = (A.T @ W[:, keep]) / np.sqrt(s[keep])
-        return np.ascontiguousarray(V), s[keep]
-    AtA = (A.T @ A).toarray() if sp.issparse(A) else A.T @ A
-    s, V = np.linalg.eigh(AtA)
-    keep = s > floor
-    return np.ascontiguousarray(V[:, keep]), s[keep]
+    """(V (n, k), s (k,)) of A^T A = V diag(s) V^T, eigenvalues <= ``floor`` dropped
+    (:meth:`~polnlos_opt.problem.operator.DataOperator.gram_eigen`: a wide A never forms the
+    n x n Gram)."""
+    return problem.op.gram_eigen(floor)
 
 
 class LangevinTarget:
@@ -140,7 +128,7 @@ class LangevinTarget:
                 raise ProblemError(f"gram: V {V.shape} and s {s.shape} do not match n = {self.n}")
         self.V, self.s = V, s / self.sigma ** 2  #: likelihood precision per eigendirection
         self.k = V.shape[1]
-        self.b = np.asarray(problem.A.T @ problem.y, float).ravel() / self.sigma ** 2
+        self.b = problem.op.rmatvec(problem.y).astype(float, copy=False) / self.sigma ** 2
         self.m = 1.0 / (self.s + self.delta)  #: M's eigenvalues on span(V)
         self.lam = (my_width * self.I) ** 2
         self.cset = problem.constraint_set

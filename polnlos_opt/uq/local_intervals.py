@@ -97,7 +97,7 @@ class LocalIntervals:
         dHd, wHd, wHw = (np.zeros(self.n_super) for _ in range(3))
         for j0 in range(0, self.n_super, COLUMN_BLOCK):
             blk = slice(j0, min(j0 + COLUMN_BLOCK, self.n_super))
-            AD, AW = _dense(post.A @ D[:, blk]), _dense(post.A @ W[:, blk])
+            AD, AW = post.op.matmat(D[:, blk]), post.op.matmat(W[:, blk])
             dHd[blk] = np.einsum("ij,ij->j", AD, AD)
             wHd[blk] = np.einsum("ij,ij->j", AW, AD)
             wHw[blk] = np.einsum("ij,ij->j", AW, AW)
@@ -212,10 +212,6 @@ class LocalIntervals:
         d = self.D[:, j].toarray().ravel()
         w = self.W[:, j].toarray().ravel()
         return self.x + w + (xi - self.xi0[j]) * d
-
-
-def _dense(M) -> np.ndarray:
-    return M.toarray() if sp.issparse(M) else np.asarray(M)
 
 
 def _entries(M: sp.csc_matrix, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:

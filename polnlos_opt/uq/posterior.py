@@ -252,7 +252,7 @@ def whitened(problem: Problem) -> Problem:
         raise ProblemError("noise_std: whitening needs a positive noise std for every entry")
     sigma_rms = float(np.sqrt(np.mean(std ** 2)))
     w = 1.0 / std
-    A = (sp.diags(w) @ problem.A).tocsr() if sp.issparse(problem.A) else problem.A * w[:, None]
+    A = problem.op.row_scaled(w)
     meta = {**problem.meta, "noise_sigma": 1.0, "likelihood": WHITENED,
             "whitening": {"sigma_rms": sigma_rms, "std_min": float(np.min(std)),
                           "std_max": float(np.max(std)),
@@ -288,7 +288,7 @@ def noise_sigma(problem: Problem) -> tuple[float, str] | None:
 
 def estimate_sigma(problem: Problem, x_map: np.ndarray) -> float:
     """sigma from the MAP's residual: ||A x_map - y||^2 / (m - edf), edf of the ridge."""
-    A = problem.A.toarray() if sp.issparse(problem.A) else np.asarray(problem.A)
+    A = problem.op.dense()
     AtA = A.T @ A
     Q = AtA + problem.lam * np.diag(problem.tikhonov_diag ** 2)
     edf = float(np.trace(np.linalg.lstsq(Q, AtA, rcond=None)[0]))
@@ -347,7 +347,7 @@ def build_posterior(problem: Problem, sigma: float | None = None, *,
             source = "estimated from the MAP residual"
             if not sigma > 1e-12 * max(np.linalg.norm(problem.y), np.finfo(float).tiny):
                 raise ProblemError("sigma: the MAP fits y exactly (noise-free data?): give sigma")
-    A = problem.A.toarray() if sp.issparse(problem.A) else np.asarray(problem.A)
+    A = problem.op.dense()
     pen = problem.lam * problem.tikhonov_diag ** 2
     P = (A.T @ A + np.diag(pen)) / sigma ** 2
     weak = pen == 0
