@@ -79,32 +79,11 @@ def pixel_support_terms(constraints, g: np.ndarray, u: np.ndarray) -> np.ndarray
     return t_max * np.maximum(lead, 0.0) - np.sum(H * U, axis=1)
 
 
-#: entries of a dense A converted to extended precision at a time (a block of rows)
-EXTENDED_BLOCK = 2 ** 21
-
-
-def _row_blocks(sc):
-    """(rows, A block in extended precision) over a dense A, or one (slice, sparse A): the
-    products keep their digits without an extended copy of A (which would be 2x its size)."""
-    A = sc.A
-    if sp.issparse(A):
-        yield slice(0, A.shape[0]), A
-        return
-    step = max(1, EXTENDED_BLOCK // max(A.shape[1], 1))
-    for i0 in range(0, A.shape[0], step):
-        rows = slice(i0, min(A.shape[0], i0 + step))
-        yield rows, np.asarray(A[rows], np.longdouble)
-
-
-def _dtype(sc):
-    return float if sp.issparse(sc.A) else np.longdouble
-
-
 def _matvec(sc, u) -> np.ndarray:
     """A u in extended precision (dense A)."""
-    u = np.asarray(u, _dtype(sc))
+    u = np.asarray(u, sc.op.extended_dtype)
     out = np.empty(sc.A.shape[0], u.dtype)
-    for rows, Ab in _row_blocks(sc):
+    for rows, Ab in sc.op.row_blocks():
         out[rows] = np.asarray(Ab @ u).ravel()
     return out
 
@@ -112,12 +91,12 @@ def _matvec(sc, u) -> np.ndarray:
 def _residual_and_gradient(sc, u):
     """r = A u - y and grad f(u) = 2 (A^T r + lam d^2 u), in extended precision (one pass
     over A by blocks of rows)."""
-    dt = _dtype(sc)
+    dt = sc.op.extended_dtype
     u = np.asarray(u, dt)
     y, d = np.asarray(sc.y, dt), np.asarray(sc.d, dt)
     r = np.empty(sc.A.shape[0], dt)
     Atr = np.zeros(sc.A.shape[1], dt)
-    for rows, Ab in _row_blocks(sc):
+    for rows, Ab in sc.op.row_blocks():
         r[rows] = np.asarray(Ab @ u).ravel() - y[rows]
         Atr += np.asarray(Ab.T @ r[rows]).ravel()
     return r, 2 * (Atr + sc.lam * d * d * u)
@@ -125,7 +104,7 @@ def _residual_and_gradient(sc, u):
 
 def _scaled_gap(sc, u: np.ndarray, v: np.ndarray) -> tuple[float, float]:
     """(Bregman term, support term) of f(u) - d(v) in scaled units (extended precision)."""
-    uu = np.asarray(u, _dtype(sc))
+    uu = np.asarray(u, sc.op.extended_dtype)
     d = np.asarray(sc.d, uu.dtype)
     du = uu - np.asarray(v, uu.dtype)
     Adu = _matvec(sc, du)

@@ -57,8 +57,8 @@ CLARABEL_KKT = 7.0
 #: the polish's free directions as a fraction of n (measured 0.48 on glossy-close 24 x 24,
 #: linear, noise 1e-3): its Z^T Q (n_free x n) then H (n_free^2) take (f + f^2) 8 n^2
 POLISH_FREE_FRACTION = 0.5
-#: the certificate's block of A in extended precision (EXTENDED_BLOCK long doubles) and its
-#: products (:mod:`polnlos_opt.problem.certificate`)
+#: the certificate's block of A in extended precision (operator.EXTENDED_BLOCK long doubles)
+#: and its products (:mod:`polnlos_opt.problem.certificate`)
 CERTIFICATE_BYTES = 40 * MiB
 #: the rank of admm's factor of A^T A as a fraction of min(m, n) (measured on glossy-close
 #: linear problems, noise 1e-3: 1899 of 2700 at 30 x 30, 3160 of 6912 at 48 x 48)
