@@ -94,6 +94,41 @@ def save_figure(fig, path: Path) -> Path:
     return path
 
 
+def image_grid(rows: list, path: Path, *, panel=(2.2, 2.2), vmax=None, fontsize: int = 8,
+               row_labels=None) -> Path:
+    """Save a grid of images, one list of (title, image or None) per row: grey images on
+    [0, vmax] (``vmax`` one number, one per row, or None for each image's own range), RGB
+    images as they are; a missing image leaves its titled panel empty. ``panel`` (w, h) is
+    one panel's size in inches; ``row_labels`` name the rows on the left."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ncols = max(len(r) for r in rows)
+    fig, axes = plt.subplots(len(rows), ncols, figsize=(panel[0] * ncols, panel[1] * len(rows)),
+                             squeeze=False)
+    for i, row in enumerate(rows):
+        top = vmax[i] if isinstance(vmax, (list, tuple)) else vmax
+        for j, ax in enumerate(axes[i]):
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if j >= len(row):
+                ax.axis("off")
+                continue
+            title, img = row[j]
+            if img is not None:
+                ax.imshow(img, **({} if np.ndim(img) == 3 else
+                                  {"cmap": "gray", "vmin": 0, "vmax": top}))
+            ax.set_title(title, fontsize=fontsize)
+        if row_labels is not None:
+            axes[i, 0].set_ylabel(row_labels[i], fontsize=fontsize + 1)
+    fig.tight_layout()
+    save_figure(fig, path)
+    plt.close(fig)
+    return path
+
+
 def dump_json(obj, path: Path) -> Path:
     return write_text(json.dumps(obj, indent=2, default=float), path)
 

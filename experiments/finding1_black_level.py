@@ -14,20 +14,15 @@ Writes results/finding1_black_level.{csv,md,png} and finding1_structure.csv.
 
 from __future__ import annotations
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 from pathlib import Path
 
-import numpy as np
 
 import forward
 from forward.images import make_image
 from forward.report import structure_report
 from polnlos_opt.problem.spec import ProblemSpec
 
-from common import (markdown_table, parser, save_figure, seed_statistics, spread, write_table,
+from common import (image_grid, markdown_table, parser, seed_statistics, spread, write_table,
                     write_text)
 from scene_library import camera_scene, pipelines_for
 
@@ -116,23 +111,14 @@ def _figure(recon: dict, args, path: Path) -> None:
     """Seed-0 reconstructions: one row per (scene, black level), truth then every pipeline
     at every noise level."""
     keys = sorted({k[2:] for k in recon}, key=lambda k: (k[0], k[1]))
-    rows = [(n, bl) for n in args.scenes for bl in args.black_levels]
-    fig, axes = plt.subplots(len(rows), 1 + len(keys), figsize=(1.9 * (1 + len(keys)),
-                                                                 2.0 * len(rows)), squeeze=False)
-    for i, (name, bl) in enumerate(rows):
+    grid = []
+    for name, bl in [(n, bl) for n in args.scenes for bl in args.black_levels]:
         truth = next((v[0] for k, v in recon.items() if k[:2] == (name, bl) and v), None)
-        for j in range(1 + len(keys)):
-            ax = axes[i, j]
-            ax.axis("off")
-            img = truth if j == 0 else (recon.get((name, bl, *keys[j - 1])) or (None, None))[1]
-            if img is None:
-                continue
-            ax.imshow(img, cmap="gray", vmin=0, vmax=1)
-            title = f"{name}\nblack {bl:g}" if j == 0 else f"{keys[j - 1][0]}\nnoise {keys[j - 1][1]:g}"
-            ax.set_title(title, fontsize=7)
-    fig.tight_layout()
-    save_figure(fig, path)
-    plt.close(fig)
+        grid.append([(f"{name}\nblack {bl:g}", truth)]
+                    + [(f"{pipe}\nnoise {noise:g}", (recon.get((name, bl, pipe, noise))
+                                                     or (None, None))[1])
+                       for pipe, noise in keys])
+    image_grid(grid, path, panel=(1.9, 2.0), vmax=1.0, fontsize=7)
 
 
 if __name__ == "__main__":

@@ -15,17 +15,13 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 
 import forward
 from forward.images import make_image
 from polnlos_opt.problem import Problem
 
-from common import (at_grid, finding_parser, markdown_table, parse, save_figure, solve,
+from common import (at_grid, finding_parser, image_grid, markdown_table, parse, solve,
                     write_table, write_text)
 
 
@@ -99,17 +95,9 @@ def main(argv=None) -> int:
     write_table(rows, out / "finding2_colour.csv")
     keys = [(sn, n) for sn in args.scenes for n in args.images]
     labels = list(dict.fromkeys(r["model"] for r in rows))
-    fig, axes = plt.subplots(len(keys), 1 + len(labels), figsize=(2.2 * (1 + len(labels)),
-                                                                  2.2 * len(keys)), squeeze=False)
-    for i, (sn, name) in enumerate(keys):
-        for j, key in enumerate(["truth", *labels]):
-            if (sn, name, key) in recon:
-                axes[i, j].imshow(recon[(sn, name, key)])
-            axes[i, j].set_title(f"{sn} {name}: {key}", fontsize=8)
-            axes[i, j].axis("off")
-    fig.tight_layout()
-    save_figure(fig, out / "finding2_colour.png")
-    plt.close(fig)
+    image_grid([[(f"{sn} {name}: {key}", recon.get((sn, name, key)))
+                 for key in ["truth", *labels]] for sn, name in keys],
+               out / "finding2_colour.png")
     summary = []
     for sn, name in keys:
         for model in labels:

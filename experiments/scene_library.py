@@ -29,17 +29,13 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 
 import forward
 from polnlos_opt import backends
 from polnlos_opt.problem.spec import ProblemSpec
 
-from common import markdown_table, save_figure, write_table, write_text, parser
+from common import image_grid, markdown_table, write_table, write_text, parser
 
 SCENES = ["thesis", "occluder", "glossy", "lcd", "unpolarised", "close", "glossy-close"]
 QUICK_SCENES = ["tiny", "glossy-close-tiny", "occluder-tiny"]
@@ -149,27 +145,17 @@ def main(argv=None) -> int:
 
 
 def _figure(images: dict, names: list, path: Path) -> None:
-    pipes = list(PIPELINES)
-    fig, axes = plt.subplots(len(names), len(pipes) + 1, figsize=(2.2 * (len(pipes) + 1),
-                                                                   2.3 * len(names)),
-                             squeeze=False)
-    for i, name in enumerate(names):
+    grid, tops = [], []
+    for name in names:
         truth = next((v[1] for k, v in images.items() if k[0] == name), None)
-        axes[i, 0].set_ylabel(name, fontsize=9)
-        for j, title in enumerate(["truth"] + pipes):
-            ax = axes[i, j]
-            ax.set_xticks([])
-            ax.set_yticks([])
-            img = truth if j == 0 else images.get((name, title), (None,))[0]
-            if img is None:
-                ax.set_title(f"{title}: n/a", fontsize=8)
-                continue
-            ax.imshow(img, cmap="gray", vmin=0, vmax=max(float(np.max(truth)), 1e-12))
-            label = title if j == 0 else f"{title}\nerror {images[(name, title)][2]:.3f}"
-            ax.set_title(label, fontsize=8)
-    fig.tight_layout()
-    save_figure(fig, path)
-    plt.close(fig)
+        row = [("truth", truth)]
+        for title in PIPELINES:
+            got = images.get((name, title))
+            row.append((f"{title}: n/a", None) if got is None or got[0] is None else
+                       (f"{title}\nerror {got[2]:.3f}", got[0]))
+        grid.append(row)
+        tops.append(None if truth is None else max(float(np.max(truth)), 1e-12))
+    image_grid(grid, path, panel=(2.2, 2.3), vmax=tops, row_labels=names)
 
 
 if __name__ == "__main__":

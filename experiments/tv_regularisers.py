@@ -46,7 +46,7 @@ from polnlos_opt.problem.spec import ProblemSpec
 from polnlos_opt.problem.weights import (discrepancy_weight, lcurve_weight,
                                          quasi_optimal_weight, reweighted, weight_curve)
 
-from common import markdown_table, save_figure, write_table, write_text, parser
+from common import image_grid, markdown_table, write_table, write_text, parser
 
 CONFIGS = {  # name -> (backend, constraints, weight kind, TV components)
     "thesis": ("admm-thesis", "thesis", "lam", None),
@@ -103,7 +103,6 @@ def run_configs(scene, image, args, grids, search, base, images) -> list[dict]:
     search_tol, limit, rtol, max_iter = search
     rows = []
     for name, (backend, constraints, kind, comps) in CONFIGS.items():
-        key = (constraints, comps is not None)
         reg = {"regulariser": "tv-s012" if len(comps) > 1 else "tv", "weight": 1e-3,
                "lam": args.tv_lam} if comps else {"weight": 1e-4}
         p0 = ProblemSpec(scene, model="linear", image=image, noise=args.noise, seed=args.seed,
@@ -343,26 +342,14 @@ def run_configs_section(scene, args, grids, search, out, t_start) -> float:
           + "\n".join(f"- {k}: {v:.4g}" if isinstance(v, float) else f"- {k}: {v}"
                       for k, v in ratios.items()) + "\n")
     write_text(md, out / "tv_regularisers.md")
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    pairs = [(image, how) for image in image_names for how in ("discrepancy", "oracle")]
-    fig, axes = plt.subplots(len(pairs), len(CONFIGS) + 1,
-                             figsize=(2.6 * (len(CONFIGS) + 1), 2.7 * len(pairs)), squeeze=False)
-    for row_i, (image, how) in enumerate(pairs):
+    grid = []
+    for image in image_names:
         truth = base[(image, "tikhonov")].image(base[(image, "tikhonov")].x_true)
-        axes[row_i, 0].imshow(truth, cmap="gray", vmin=0, vmax=scene.monitor.I_max)
-        axes[row_i, 0].set_title(f"truth ({image})", fontsize=8)
-        for j, name in enumerate(CONFIGS, start=1):
-            axes[row_i, j].imshow(images[(image, name, how)], cmap="gray", vmin=0,
-                                  vmax=scene.monitor.I_max)
-            axes[row_i, j].set_title(f"{name} ({how})\nerr {err[(image, name, how)]:.3f}",
-                                     fontsize=8)
-    for a in axes.ravel():
-        a.set_xticks([]), a.set_yticks([])
-    fig.tight_layout()
-    save_figure(fig, out / "tv_regularisers.png")
-    plt.close(fig)
+        grid += [[(f"truth ({image})", truth)]
+                 + [(f"{name} ({how})\nerr {err[(image, name, how)]:.3f}",
+                     images[(image, name, how)]) for name in CONFIGS]
+                 for how in ("discrepancy", "oracle")]
+    image_grid(grid, out / "tv_regularisers.png", panel=(2.6, 2.7), vmax=scene.monitor.I_max)
     return next(r["weight_relative"] for r in rows
                 if r["config"] == "tv-s0" and r["weight_rule"] == "discrepancy")
 
