@@ -158,6 +158,7 @@ def rank_study(p, args, opts) -> list[dict]:
     """admm on the truncations of one sketch to each rank of ``--ranks`` (answers saved
     beside ``--x-out`` for the dense child to evaluate on the full problem)."""
     from polnlos_opt.problem.assemble import truncate_problem
+    from polnlos_opt.problem.check import own_certified_gap
     from polnlos_opt.solvers import run
 
     rows = []
@@ -243,15 +244,15 @@ STAGES = {"compressed": ("data_s", "compression_s", "admm_s", "clarabel_s", "ipo
 
 
 def growth_exponents(rows: list[dict]) -> dict:
-    """Least-squares slope of log(value) against log(n) per (path, stage), >= 2 sizes."""
+    """:func:`~polnlos_opt.bench.stages.loglog_slope` per (path, stage), >= 2 sizes."""
+    from polnlos_opt.bench.stages import loglog_slope
+
     out = {}
     for path, stages in STAGES.items():
         for st in stages:
-            pts = [(r["n"], r[st]) for r in rows if r.get("path") == path and r.get(st)
-                   and r.get("n") and r[st] > 0]
-            if len({n for n, _ in pts}) >= 2:
-                x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
-                out[(path, st)] = float(np.polyfit(x, y, 1)[0])
+            e = loglog_slope((r.get("n"), r.get(st)) for r in rows if r.get("path") == path)
+            if e is not None:
+                out[(path, st)] = e
     return out
 
 
@@ -260,26 +261,16 @@ def scaling_section(rows: list[dict], out_dir: Path, stem: str) -> list[str]:
     exps = growth_exponents(rows)
     if not exps:
         return []
-    import matplotlib
+    from polnlos_opt.bench.stages import scaling_chart
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (ax_t, ax_m) = plt.subplots(1, 2, figsize=(11, 4.2))
+    panels = {"seconds": [], "peak memory, GB": []}
     for (path, st), e in exps.items():
-        pts = sorted((r["n"], r[st]) for r in rows if r.get("path") == path and r.get(st))
-        ax = ax_m if st == "peak_gb" else ax_t
-        ax.loglog(*zip(*pts), "o-" if path == "compressed" else "s--",
-                  label=f"{path} {st.removesuffix('_s')} (n^{e:.2f})")
-    for ax, lab in ((ax_t, "seconds"), (ax_m, "peak memory, GB")):
-        ax.set_xlabel("unknowns n (3 N^2)")
-        ax.set_ylabel(lab)
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7)
-    fig.suptitle("glossy-close, linear model: cost against n (one run, 2 shared cores)")
-    fig.tight_layout()
-    fig.savefig(out_dir / f"{stem}-scaling.png", dpi=110)
-    plt.close(fig)
+        pts = [(r["n"], r[st]) for r in rows if r.get("path") == path and r.get(st)]
+        panels["peak memory, GB" if st == "peak_gb" else "seconds"].append(
+            (f"{path} {st.removesuffix('_s')} (n^{e:.2f})", pts,
+             "o-" if path == "compressed" else "s--"))
+    scaling_chart(list(panels.items()), "glossy-close, linear model: cost against n (one run, "
+                  "2 shared cores)", [out_dir / f"{stem}-scaling.png"])
     lines = ["", f"Fitted growth exponents (value ~ n^e over the sizes run; chart "
              f"`{stem}-scaling.png`):", "", "| path | stage | e |", "|---|---|---|"]
     lines += [f"| {p} | {s} | {e:.2f} |" for (p, s), e in exps.items()]

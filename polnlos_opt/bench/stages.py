@@ -151,17 +151,49 @@ def stage_names(rows: list[dict]) -> list[str]:
     return names
 
 
+def loglog_slope(pts) -> float | None:
+    """Least-squares slope e of log(value) against log(n) over (n, value) points with
+    value > 0 (value ~ n^e); None with fewer than 2 distinct n."""
+    pts = [(n, v) for n, v in pts if n and v and v > 0]
+    if len({n for n, _ in pts}) < 2:
+        return None
+    x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
+    return float(np.polyfit(x, y, 1)[0])
+
+
 def growth_exponents(rows: list[dict], key: str = "_s") -> dict[str, float]:
-    """Least-squares slope e of log(value) against log(n) per stage (>= 2 sizes):
-    value ~ n^e. ``key`` "_s" (time) or "_peak_gb" (memory)."""
+    """:func:`loglog_slope` per stage (>= 2 sizes): value ~ n^e. ``key`` "_s" (time) or
+    "_peak_gb" (memory)."""
     out = {}
     for st in stage_names(rows):
-        pts = [(r["n"], r[st + key]) for r in rows if r.get("n") and r.get(st + key)
-               and r[st + key] > 0]
-        if len({n for n, _ in pts}) >= 2:
-            x, y = np.log([p[0] for p in pts]), np.log([p[1] for p in pts])
-            out[st] = float(np.polyfit(x, y, 1)[0])
+        e = loglog_slope((r.get("n"), r.get(st + key)) for r in rows)
+        if e is not None:
+            out[st] = e
     return out
+
+
+def scaling_chart(panels: list, title: str, paths: list[Path]) -> list[Path]:
+    """A log-log chart, one panel per (ylabel, [(label, points (n, value), style)]) of
+    ``panels`` (side by side, x = unknowns n), saved to every path of ``paths``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4.2), squeeze=False)
+    for ax, (ylabel, series) in zip(axes[0], panels):
+        for label, pts, style in series:
+            ax.loglog(*zip(*sorted(pts)), style, label=label)
+        ax.set_xlabel("unknowns n = 3 N^2")
+        ax.set_ylabel(ylabel)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    for p in paths:
+        fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return list(paths)
 
 
 def write_stages(rows: list[dict], out_dir: Path, *, note: str = "",
@@ -213,29 +245,17 @@ def write_stages(rows: list[dict], out_dir: Path, *, note: str = "",
     (out_dir / "stages.md").write_text("\n".join(lines) + "\n")
     written = [out_dir / "stages.csv", out_dir / "stages.md"]
     if e_t and chart:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, (ax_t, ax_m) = plt.subplots(1, 2, figsize=(11, 4.2))
-        for ax, key, exps, lab in ((ax_t, "_s", e_t, "seconds"),
-                                   (ax_m, "_peak_gb", e_m, "peak RSS, GB")):
+        panels = []
+        for key, exps, lab in (("_s", e_t, "seconds"), ("_peak_gb", e_m, "peak RSS, GB")):
+            series = []
             for s in stages:
-                pts = sorted((r["n"], r[s + key]) for r in rows if r.get(s + key))
+                pts = [(r["n"], r[s + key]) for r in rows if r.get(s + key)]
                 if pts:
                     e = exps.get(s)
-                    ax.loglog(*zip(*pts), "o-", label=s + ("" if e is None else f" (n^{e:.2f})"))
-            ax.set_xlabel("unknowns n = 3 N^2")
-            ax.set_ylabel(lab)
-            ax.grid(True, which="both", alpha=0.3)
-            ax.legend(fontsize=7)
-        fig.suptitle("glossy-close, compressed operator: cost per stage against n")
-        fig.tight_layout()
-        fig.savefig(out_dir / "stages.png", dpi=110)
-        fig.savefig(out_dir / "stages.svg")
-        plt.close(fig)
-        written += [out_dir / "stages.png", out_dir / "stages.svg"]
+                    series.append((s + ("" if e is None else f" (n^{e:.2f})"), pts, "o-"))
+            panels.append((lab, series))
+        written += scaling_chart(panels, "glossy-close, compressed operator: cost per stage "
+                                 "against n", [out_dir / "stages.png", out_dir / "stages.svg"])
     return written
 
 
