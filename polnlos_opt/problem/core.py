@@ -55,6 +55,28 @@ class ProblemError(ValueError):
     """An invalid problem; the message names the offending field."""
 
 
+def _number(name: str, value, *, positive: bool = False) -> float:
+    """``value`` as a finite float, >= 0 (> 0 with ``positive``); else a ProblemError."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ProblemError(f"{name}: must be a number, got {value!r}") from None
+    if not (np.isfinite(v) and (v > 0 if positive else v >= 0)):
+        raise ProblemError(f"{name}: must be {'> 0' if positive else '>= 0'} and finite, got {v}")
+    return v
+
+
+def _vector(name: str, value, size: int, *, finite: bool = False) -> np.ndarray:
+    """``value`` as a float array of shape (size,) (``finite``: no NaN or Inf); else a
+    ProblemError."""
+    a = np.asarray(value, dtype=float)
+    if a.shape != (size,):
+        raise ProblemError(f"{name}: expected shape ({size},), got {a.shape}")
+    if finite and not np.all(np.isfinite(a)):
+        raise ProblemError(f"{name}: contains NaN or Inf")
+    return a
+
+
 @dataclass
 class ScaledProblem:
     """The numerically scaled twin: f_hat(u) = ||A u - y||^2 + lam ||d * u||^2
@@ -181,47 +203,26 @@ class Problem:
             raise ProblemError(f"n_components: must be 1, 3 or 4, got {self.n_components}")
         if n % self.n_components:
             raise ProblemError(f"A: {n} columns is not a multiple of n_components={self.n_components}")
-        if not (np.isfinite(self.I_max) and self.I_max > 0):
-            raise ProblemError(f"I_max: must be > 0 and finite, got {self.I_max}")
+        self.I_max = _number("I_max", self.I_max, positive=True)
         if not (0 < self.rho_max <= 1):
             raise ProblemError(f"rho_max: must be in (0, 1], got {self.rho_max}")
-        if not (np.isfinite(self.lam) and self.lam >= 0):
-            raise ProblemError(f"lam: must be >= 0 and finite, got {self.lam}")
-        self.tikhonov_diag = np.asarray(self.tikhonov_diag, dtype=float)
-        if self.tikhonov_diag.shape != (n,):
-            raise ProblemError(f"tikhonov_diag: expected shape ({n},), got {self.tikhonov_diag.shape}")
-        if not np.all(np.isfinite(self.tikhonov_diag)):
-            raise ProblemError("tikhonov_diag: contains NaN or Inf")
+        self.lam = _number("lam", self.lam)
+        self.tikhonov_diag = _vector("tikhonov_diag", self.tikhonov_diag, n, finite=True)
         if self.constraints not in ("exact", "thesis"):
             raise ProblemError(f"constraints: must be 'exact' or 'thesis', got {self.constraints!r}")
         if self.image_shape and int(np.prod(self.image_shape)) * self.n_components != n:
             raise ProblemError(f"image_shape: {self.image_shape} x {self.n_components} components "
                                f"does not match {n} unknowns")
-        if self.a_norm_given is not None and not (np.isfinite(self.a_norm_given)
-                                                  and self.a_norm_given > 0):
-            raise ProblemError(f"a_norm: must be > 0 and finite, got {self.a_norm_given}")
+        if self.a_norm_given is not None:
+            self.a_norm_given = _number("a_norm", self.a_norm_given, positive=True)
         if self.noise_std is not None:
-            self.noise_std = np.asarray(self.noise_std, dtype=float)
-            if self.noise_std.shape != (m,):
-                raise ProblemError(f"noise_std: expected shape ({m},), got {self.noise_std.shape}")
-            if not np.all(np.isfinite(self.noise_std)) or np.any(self.noise_std < 0):
+            self.noise_std = _vector("noise_std", self.noise_std, m, finite=True)
+            if np.any(self.noise_std < 0):
                 raise ProblemError("noise_std: must be finite and >= 0")
         if self.x_true is not None:
-            self.x_true = np.asarray(self.x_true, dtype=float)
-            if self.x_true.shape != (n,):
-                raise ProblemError(f"x_true: expected shape ({n},), got {self.x_true.shape}")
-        try:
-            self.ls_offset = float(self.ls_offset)
-        except (TypeError, ValueError):
-            raise ProblemError(f"ls_offset: must be a number, got {self.ls_offset!r}") from None
-        if not (np.isfinite(self.ls_offset) and self.ls_offset >= 0):
-            raise ProblemError(f"ls_offset: must be >= 0 and finite, got {self.ls_offset}")
-        try:
-            self.tv_weight = float(self.tv_weight)
-        except (TypeError, ValueError):
-            raise ProblemError(f"tv_weight: must be a number, got {self.tv_weight!r}") from None
-        if not (np.isfinite(self.tv_weight) and self.tv_weight >= 0):
-            raise ProblemError(f"tv_weight: must be >= 0 and finite, got {self.tv_weight}")
+            self.x_true = _vector("x_true", self.x_true, n)
+        self.ls_offset = _number("ls_offset", self.ls_offset)
+        self.tv_weight = _number("tv_weight", self.tv_weight)
         try:
             self.tv_components = parse_components(self.tv_components, self.n_components)
         except (TypeError, ValueError) as e:
