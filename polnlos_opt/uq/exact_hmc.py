@@ -231,6 +231,31 @@ def _rotate(a, b, t):
         a[i], b[i] = a[i] * cs + b[i] * sn, b[i] * cs - a[i] * sn
 
 
+@njit(cache=True, inline="always")
+def _wall_hit(h0, fa, fb, t_hit, left):
+    """The first outward crossing t of one linear wall h(t) = h0 + fa cos t + fb sin t >= 0
+    when it beats ``t_hit`` (else inf); 0.0 when the state is on the wall (or, by rounding,
+    just past it) and leaving it: the reflection is now. Entering it, its next outward
+    crossing is an arc on. |h'| <= u gives the lower bound h(0) / u on the hit time, which
+    skips walls that cannot beat min(t_hit, left)."""
+    u2 = fa * fa + fb * fb
+    if u2 <= h0 * h0 and h0 > 0.0:
+        return np.inf
+    h_now = h0 + fa
+    if h_now <= WALL_TOL * (abs(h0) + abs(fa) + abs(fb)):
+        if fb < 0.0:
+            return 0.0
+        u = np.sqrt(u2)
+        t = (np.arctan2(fb, fa) + np.arccos(min(max(-h0 / u, -1.0), 1.0))) % TWO_PI
+        return t if T_EPS < t < t_hit else np.inf
+    t_best = min(t_hit, left)
+    if h_now * h_now >= t_best * t_best * u2:
+        return np.inf
+    u = np.sqrt(u2)
+    t = (np.arctan2(fb, fa) + np.arccos(-h0 / u)) % TWO_PI
+    return t if t < t_hit else np.inf
+
+
 @njit(cache=True)
 def _move(mu, a, b, T, indptr, indices, data, h0, G, Sigma, qi, qw, mMm, max_bounces):
     """The exact trajectory kernel (see the module docstring); updates a (= x - mu) and b
@@ -249,33 +274,14 @@ def _move(mu, a, b, T, indptr, indices, data, h0, G, Sigma, qi, qw, mMm, max_bou
     left = T
     bounces = 0
     while True:
-        # linear rows: outward crossing of h0 + u cos(t - phi); |h'| <= u gives the lower
-        # bound h(0) / u on the hit time, which skips rows that cannot beat the best so far
+        # linear rows: outward crossing of h0 + u cos(t - phi) (:func:`_wall_hit`)
         t_hit, j_hit, is_quad = np.inf, -1, False
         for j in range(k):
-            u2 = Fa[j] * Fa[j] + Fb[j] * Fb[j]
-            if u2 <= h0[j] * h0[j] and h0[j] > 0.0:
-                continue
-            h_now = h0[j] + Fa[j]
-            if h_now <= WALL_TOL * (abs(h0[j]) + abs(Fa[j]) + abs(Fb[j])):
-                # on the wall or (rounding) just past it: leaving it is a hit now (the
-                # reflection itself); entering it, its next outward crossing is an arc on
-                if Fb[j] < 0.0:
-                    t_hit, j_hit = 0.0, j
-                    break
-                u = np.sqrt(u2)
-                t = (np.arctan2(Fb[j], Fa[j]) + np.arccos(min(max(-h0[j] / u, -1.0), 1.0))) \
-                    % TWO_PI
-                if T_EPS < t < t_hit:
-                    t_hit, j_hit = t, j
-                continue
-            t_best = min(t_hit, left)
-            if h_now * h_now >= t_best * t_best * u2:
-                continue
-            u = np.sqrt(u2)
-            t = (np.arctan2(Fb[j], Fa[j]) + np.arccos(-h0[j] / u)) % TWO_PI
+            t = _wall_hit(h0[j], Fa[j], Fb[j], t_hit, left)
             if t < t_hit:
                 t_hit, j_hit = t, j
+                if t == 0.0:
+                    break
         # quadratic blocks, examined in order of a lower bound on their hit time
         m = 0
         for l in range(L):
@@ -362,31 +368,15 @@ def _move_box(mu, a, b, T, lo, hi, Sigma, max_bounces):
                 if side == 0:  # x_i - lo_i = (mu_i - lo_i) + a_i cos t + b_i sin t >= 0
                     if lo[i] == -np.inf:
                         continue
-                    h0, fa, fb = mu[i] - lo[i], a[i], b[i]
+                    t = _wall_hit(mu[i] - lo[i], a[i], b[i], t_hit, left)
                 else:  # hi_i - x_i
                     if hi[i] == np.inf:
                         continue
-                    h0, fa, fb = hi[i] - mu[i], -a[i], -b[i]
-                u2 = fa * fa + fb * fb
-                if u2 <= h0 * h0 and h0 > 0.0:
-                    continue
-                h_now = h0 + fa
-                if h_now <= WALL_TOL * (abs(h0) + abs(fa) + abs(fb)):
-                    if fb < 0.0:  # on (or past) the wall, leaving: the reflection is now
-                        t_hit, j_hit = 0.0, i
-                        break
-                    u = np.sqrt(u2)
-                    t = (np.arctan2(fb, fa) + np.arccos(min(max(-h0 / u, -1.0), 1.0))) % TWO_PI
-                    if T_EPS < t < t_hit:
-                        t_hit, j_hit = t, i
-                    continue
-                t_best = min(t_hit, left)
-                if h_now * h_now >= t_best * t_best * u2:
-                    continue
-                u = np.sqrt(u2)
-                t = (np.arctan2(fb, fa) + np.arccos(-h0 / u)) % TWO_PI
+                    t = _wall_hit(hi[i] - mu[i], -a[i], -b[i], t_hit, left)
                 if t < t_hit:
                     t_hit, j_hit = t, i
+                    if t == 0.0:
+                        break
             if t_hit == 0.0:
                 break
         if t_hit > left:
