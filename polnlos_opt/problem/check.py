@@ -60,7 +60,7 @@ def partial_dual_bound(p, x) -> float:
     from .full_certificate import _partial_terms
 
     x = np.asarray(x, float)
-    h = 2.0 * np.asarray(p.A.T @ (p.A @ x - p.y)).ravel()
+    h = 2.0 * p.op.rmatvec(p.A @ x - p.y)
     w = float(p.lam) * np.asarray(p.tikhonov_diag, float) ** 2
     terms, _ = _partial_terms(p, h, x, w)
     if terms is None:
