@@ -114,3 +114,28 @@ def test_bad_input_refused():
         DataOperator(sp.eye(3, format="csr"), compressed=True)
     with pytest.raises(ValueError, match="w: expected shape"):
         DataOperator(np.ones((3, 2))).row_scaled(np.ones(2))
+
+
+#: modules that may still look at A's storage: the operator itself and the problem file
+#: writer (a sparse A is stored as CSR arrays); solvers/* move onto the operator next
+STORAGE_MODULES = {"polnlos_opt/problem/operator.py", "polnlos_opt/problem/io.py"}
+PENDING = ("polnlos_opt/solvers/",)
+
+
+def test_no_branch_on_a_type_outside_the_operator():
+    """The problem, its checks, the samplers, the harness and the CLI ask the operator;
+    none asks scipy whether A is sparse, or compares A's rows with its columns."""
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    branch = re.compile(r"issparse\((\w+\.)*A\)|\bA\.shape\[0\]\s*<\s*(\w+\.)*A\.shape\[1\]")
+    found = []
+    for path in sorted((root / "polnlos_opt").rglob("*.py")):
+        rel = path.relative_to(root).as_posix()
+        if rel in STORAGE_MODULES or rel.startswith(PENDING):
+            continue
+        for i, line in enumerate(path.read_text().splitlines(), 1):
+            if branch.search(line):
+                found.append(f"{rel}:{i}: {line.strip()}")
+    assert not found, "branches on A's type (use problem.op):\n" + "\n".join(found)

@@ -183,15 +183,17 @@ class Problem:
     def validate(self) -> "Problem":
         """Raise :class:`ProblemError` naming the first invalid field; called on construction."""
         A = self.A
-        if not (sp.issparse(A) or isinstance(A, np.ndarray)) or A.ndim != 2:
-            raise ProblemError("A: must be a 2-D numpy array or scipy sparse matrix")
+        try:
+            op = DataOperator(A)
+        except TypeError:
+            raise ProblemError("A: must be a 2-D numpy array or scipy sparse matrix") from None
         m, n = A.shape
         if m == 0 or n == 0:
             raise ProblemError(f"A: empty matrix of shape {A.shape}")
-        data = A.data if sp.issparse(A) else A
+        data = A.data if op.sparse else A
         if not np.all(np.isfinite(data)):
             raise ProblemError("A: contains NaN or Inf")
-        if (A.nnz == 0 if sp.issparse(A) else not np.any(A)) or not np.any(data):
+        if not np.any(data):
             raise ProblemError("A: all entries are zero")
         self.y = np.asarray(self.y, dtype=float)
         if self.y.shape != (m,):

@@ -115,7 +115,7 @@ def problem_arrays(p: Problem) -> dict:
         out["a_norm"] = np.float64(p.a_norm_given)
     if p.ls_offset:
         out["ls_offset"] = np.float64(p.ls_offset)
-    if sp.issparse(p.A):
+    if p.op.sparse:
         A = sp.csr_matrix(p.A)
         out.update(A_data=A.data, A_indices=A.indices, A_indptr=A.indptr,
                    A_shape=np.asarray(A.shape, dtype=np.int64))
