@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
-
-from ..solvers.base import Result, SolverOptions, trace_point
+from ..solvers.base import Result, SolverOptions
 from .posterior import noise_sigma
 
 NAME = "cone-gibbs"
@@ -41,8 +39,7 @@ def solve_named(problem, options: SolverOptions, name: str) -> Result:
         from .exact_hmc import diagnose, sample_posterior
     else:
         from .cone_gibbs import diagnose, sample_posterior
-    from .diagnostics import credible_interval
-    from .langevin import sampling_budget
+    from .langevin import chains_result, sampling_budget
     from .posterior import build_posterior
 
     extra = dict(options.extra)
@@ -53,19 +50,5 @@ def solve_named(problem, options: SolverOptions, name: str) -> Result:
                           n_chains=int(extra.pop("n_chains", 4)),
                           time_limit=sampling_budget(options.time_limit, build))
     diag = diagnose(cs, problem.x_true)
-    flat = cs.flat
-    info = {"diagnostics": diag.as_dict(), "sigma": post.sigma, "chains": cs.chains}
-    if flat.shape[0] == 0:
-        x, status = np.full(problem.n, np.nan), "time_limit"
-    else:
-        x = flat.mean(axis=0)
-        status = "optimal" if diag.reliable else ("time_limit" if cs.info.get("time_limited")
-                                                  else "failed")
-        lo, hi = credible_interval(flat, 0.9, *problem.constraint_set.entry_bounds(problem.n))
-        info.update(posterior_std=flat.std(axis=0), lower_90=lo, upper_90=hi)
-    return Result(backend=name, x=x, status=status,
-                  iterations=int(cs.info.get("iterations_per_chain", 0)), build_seconds=build,
-                  solve_seconds=cs.seconds,
-                  trace=trace_point(problem, x, cs.seconds) if options.trace else [],
-                  message=f"posterior mean (not the MAP); converged={diag.converged}: "
-                          f"{diag.reason}", info=info)
+    return chains_result(name, problem, options, cs, diag, build=build, sigma=post.sigma,
+                         empty_status="time_limit")

@@ -377,6 +377,33 @@ def sampling_budget(time_limit: float, spent: float) -> float:
     return max(0.9 * time_limit - spent - 2.0, 0.05 * time_limit)
 
 
+def chains_result(name: str, problem, options: SolverOptions, cs: ChainSet, diag, *,
+                  build: float, sigma: float, empty_status: str) -> Result:
+    """A sampler backend's :class:`Result` from its draws ``cs``: the posterior mean as x
+    (NaN and ``empty_status`` without draws), status ``optimal`` only when every convergence
+    check passed (else ``time_limit`` when the budget cut the chains, ``failed``); ``info``
+    holds the diagnostics, sigma, the draws (``chains``), the per-unknown std and 90%
+    interval."""
+    from .diagnostics import credible_interval
+
+    flat = cs.flat
+    info = {"diagnostics": diag.as_dict(), "sigma": sigma, "chains": cs.chains}
+    if flat.shape[0] == 0:
+        x, status = np.full(problem.n, np.nan), empty_status
+    else:
+        x = flat.mean(axis=0)
+        status = "optimal" if diag.reliable else ("time_limit" if cs.info.get("time_limited")
+                                                  else "failed")
+        lo, hi = credible_interval(flat, 0.9, *problem.constraint_set.entry_bounds(problem.n))
+        info.update(posterior_std=flat.std(axis=0), lower_90=lo, upper_90=hi)
+    return Result(backend=name, x=x, status=status,
+                  iterations=int(cs.info.get("iterations_per_chain", 0)), build_seconds=build,
+                  solve_seconds=cs.seconds,
+                  trace=trace_point(problem, x, cs.seconds) if options.trace else [],
+                  message=f"posterior mean (not the MAP); converged={diag.converged}: "
+                          f"{diag.reason}", info=info)
+
+
 def supports_named(problem, name: str):
     """Any problem (both constraint sets, Tikhonov and TV priors) whose noise std is known
     (the likelihood needs it; options.extra["sigma"] cannot be seen here)."""
@@ -392,8 +419,6 @@ def solve_named(problem, options: SolverOptions, name: str) -> Result:
     """Posterior mean (not the MAP) of ``name``; status ``optimal`` only when every
     convergence check passed; ``info`` holds the diagnostics, the draws (``chains``) and the
     per-unknown std and 90% interval. ``options.extra`` may set ``sigma``, ``n_chains``, ``step``, ``stages``."""
-    from .diagnostics import credible_interval
-
     extra = dict(options.extra)
     t0 = time.perf_counter()
     target = LangevinTarget(problem, extra.pop("sigma", None))
@@ -403,20 +428,5 @@ def solve_named(problem, options: SolverOptions, name: str) -> Result:
                 time_limit=budget, step=extra.pop("step", None),
                 stages=extra.pop("stages", None), seed=int(extra.pop("seed", 0)))
     diag = diagnose(cs, target, problem.x_true, budget)
-    flat = cs.flat
-    if flat.shape[0] == 0:
-        x = np.full(problem.n, np.nan)
-        status = "time_limit" if cs.info.get("refused") else "failed"
-        extra_info = {}
-    else:
-        x = flat.mean(axis=0)
-        status = "optimal" if diag.reliable else ("time_limit" if cs.info.get("time_limited")
-                                                  else "failed")
-        lo, hi = credible_interval(flat, 0.9, *problem.constraint_set.entry_bounds(problem.n))
-        extra_info = {"posterior_std": flat.std(axis=0), "lower_90": lo, "upper_90": hi}
-    return Result(backend=name, x=x, status=status, iterations=int(cs.info.get(
-        "iterations_per_chain", 0)), build_seconds=build, solve_seconds=cs.seconds,
-        trace=trace_point(problem, x, cs.seconds) if options.trace else [],
-        message=f"posterior mean (not the MAP); converged={diag.converged}: {diag.reason}",
-        info={"diagnostics": diag.as_dict(), "sigma": target.sigma, "chains": cs.chains,
-              **extra_info})
+    return chains_result(name, problem, options, cs, diag, build=build, sigma=target.sigma,
+                         empty_status="time_limit" if cs.info.get("refused") else "failed")
