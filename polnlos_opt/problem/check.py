@@ -35,10 +35,11 @@ def _hint(p, dual_point):
 
 def own_certified_gap(p, x, *, tv_dual=None, dual_point=None, polish_it: bool = True) -> float:
     """The answer's own certified relative gap on ``p``'s objective: the best dual bound of
-    the Frank-Wolfe point, the partial dual at 2 (A x - y), a hinted dual point and (where
+    the Frank-Wolfe point, the partial dual at 2 (A x - y), a hinted dual point (with TV:
+    :func:`.certificate.certify_at` at the hint and the TV dual) and (where
     it fits, and ``polish_it``) the polish; the bound is floored at 0 (f* >= 0: a sum of
     squares and norms)."""
-    from .certificate import certify, polish
+    from .certificate import certify, certify_at, polish
 
     f = p.objective(x)
     bounds = [certify(p, x, tv_dual=tv_dual).bound]
@@ -47,6 +48,8 @@ def own_certified_gap(p, x, *, tv_dual=None, dual_point=None, polish_it: bool = 
     hint = _hint(p, dual_point)
     if hint is not None and not p.has_tv:
         bounds.append(certify(p, x, dual_point=hint).bound)
+    elif hint is not None and tv_dual is not None:  # the Lagrangian bound at (v, p) of TV
+        bounds.append(certify_at(p, x, hint, tv_dual).bound)
     if polish_it and not (p.m < p.n and p.n > POLISH_MAX_WIDE_N):  # it forms an n x n matrix
         bounds.append(polish(p, p.project(x))[1].bound)
     return relative_gap_value(f, max(max(bounds), 0.0), p.yty)
