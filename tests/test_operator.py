@@ -117,14 +117,13 @@ def test_bad_input_refused():
 
 
 #: modules that may still look at A's storage: the operator itself and the problem file
-#: writer (a sparse A is stored as CSR arrays); solvers/* move onto the operator next
+#: writer (a sparse A is stored as CSR arrays)
 STORAGE_MODULES = {"polnlos_opt/problem/operator.py", "polnlos_opt/problem/io.py"}
-PENDING = ("polnlos_opt/solvers/",)
 
 
 def test_no_branch_on_a_type_outside_the_operator():
-    """The problem, its checks, the samplers, the harness and the CLI ask the operator;
-    none asks scipy whether A is sparse, or compares A's rows with its columns."""
+    """The problem, its checks, the backends, the samplers, the harness and the CLI ask the
+    operator; none asks scipy whether A is sparse, or compares A's rows with its columns."""
     import re
     from pathlib import Path
 
@@ -133,7 +132,7 @@ def test_no_branch_on_a_type_outside_the_operator():
     found = []
     for path in sorted((root / "polnlos_opt").rglob("*.py")):
         rel = path.relative_to(root).as_posix()
-        if rel in STORAGE_MODULES or rel.startswith(PENDING):
+        if rel in STORAGE_MODULES:
             continue
         for i, line in enumerate(path.read_text().splitlines(), 1):
             if branch.search(line):

@@ -85,6 +85,12 @@ class DataOperator:
         return self.m < self.n
 
     @property
+    def wide_dense(self) -> bool:
+        """A dense wide A (a compressed factor S_k V_k^T): A^T itself is an exact factor of
+        A^T A (admm factorises nothing and forms no n x n array)."""
+        return not self.sparse and self.wide
+
+    @property
     def nbytes(self) -> int:
         """Bytes the stored A holds (a sparse matrix: its data and index arrays)."""
         A = self.matrix

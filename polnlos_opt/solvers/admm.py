@@ -181,7 +181,7 @@ def solve(problem, options: SolverOptions) -> Result:
     # factors A^T A alone and needs no Q
     data_path = o["factor"] in ("lowrank", "lowrank-panels") and not sc.has_tv
     _ = (sc.Aty, sc.yty) if data_path else (sc.gram, sc.Aty, sc.yty)
-    wide = isinstance(sc.A, np.ndarray) and sc.A.shape[0] < sc.A.shape[1]
+    wide = sc.op.wide_dense
     AtA = data_gram(sc) if o["factor"] == "lowrank" and data_path and not wide and \
         o["rank_tol"] not in sc.__dict__.get("_admm_data_factor", {}) else None
     build_seconds = time.perf_counter() - t_build
@@ -208,8 +208,8 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
     deadline = t0 + options.time_limit
     if o["factor"] in ("lowrank", "lowrank-panels"):
         panels = o["factor"] == "lowrank-panels" and AtA is None and "gram" not in sc.__dict__ \
-            and isinstance(sc.A, np.ndarray)
-        wide = isinstance(sc.A, np.ndarray) and sc.A.shape[0] < sc.A.shape[1]
+            and not sc.op.sparse
+        wide = sc.op.wide_dense
         solver = WideFactorSolver if wide else DataFactorSolver
         gram = solver(*data_factor(sc, o["rank_tol"], AtA, panels=panels), sc.lam * sc.d ** 2,
                       cache=sc.__dict__.get("_admm_data_factor"))

@@ -102,7 +102,7 @@ def data_factor(sc, rank_tol: float, AtA: np.ndarray | None = None, *,
     cache = sc.__dict__.setdefault("_admm_data_factor", {})
     if rank_tol in cache:
         return cache[rank_tol]
-    if isinstance(sc.A, np.ndarray) and sc.A.shape[0] < sc.A.shape[1]:
+    if sc.op.wide_dense:
         # a wide A (a compressed problem's S_k V_k^T, k < n): F = A^T is an exact factor of
         # A^T A, so nothing is factorised and no n x n array is formed
         cache[rank_tol] = (np.asfortranarray(sc.A.T), np.arange(sc.n))
@@ -344,7 +344,7 @@ def gram_times(sc, v) -> np.ndarray:
     then never formed)."""
     if "gram" in sc.__dict__:
         return sc.gram @ v
-    return np.asarray(sc.A.T @ (sc.A @ v)).ravel() + sc.lam * sc.d ** 2 * v
+    return sc.op.rmatvec(sc.A @ v) + sc.lam * sc.d ** 2 * v
 
 
 def make_gram_solver(Q: np.ndarray, factor: str, rank_tol: float):

@@ -98,8 +98,7 @@ def data_gram(sc) -> np.ndarray:
         AtA = np.array(sc.gram)
         AtA[np.diag_indices_from(AtA)] -= sc.lam * sc.d ** 2
         return AtA
-    AtA = sc.A.T @ sc.A
-    return AtA.toarray() if hasattr(AtA, "toarray") else np.ascontiguousarray(AtA)
+    return np.ascontiguousarray(sc.op.gram())
 
 
 def trace_tolerance(sc, u0: np.ndarray, tol: float) -> float:

@@ -173,7 +173,7 @@ def _solve_box(problem, options: SolverOptions) -> Result:
     sc = problem.scaled
     reg = np.sqrt(sc.lam) * sc.d
     keep = reg != 0
-    if sp.issparse(sc.A):
+    if sc.op.sparse:
         A_aug = sp.vstack([sc.A, sp.diags(reg)[keep]], format="csr")
     else:
         A_aug = np.vstack([np.asarray(sc.A), np.diag(reg)[keep]])
