@@ -127,9 +127,15 @@ def certify(problem, x, dual_point=None, tv_dual=None) -> Certificate:
     r, _ = _residual_and_gradient(sc, u)
     f_hat = float(np.sum(r * r) + sc.offset + sc.lam * np.sum((np.asarray(sc.d, r.dtype) * u) ** 2))
     bregman, support = _scaled_gap(sc, u, v)
+    return _scaled_certificate(problem, x, f_hat, bregman, support)
+
+
+def _scaled_certificate(problem, x, f_hat: float, bregman: float, support: float):
+    """The :class:`Certificate` of x from its scaled objective ``f_hat`` and its scaled gap
+    bound bregman + support, in problem units, the gap relative to max(f, GAP_FLOOR y^T y)."""
     gap_hat = bregman + support
     scale = problem.alpha ** 2
-    floor = max(f_hat, GAP_FLOOR * sc.yty, np.finfo(float).tiny)
+    floor = max(f_hat, GAP_FLOOR * problem.scaled.yty, np.finfo(float).tiny)
     return Certificate(objective=scale * f_hat, bound=scale * (f_hat - gap_hat),
                        certified_gap=gap_hat / floor, bregman=bregman, support=support,
                        max_violation=problem.max_violation(x))
@@ -161,10 +167,7 @@ def _certify_tv(problem, x, u, tv_dual=None) -> Certificate:
         return Certificate(objective=scale * f_hat, bound=-np.inf, certified_gap=np.inf,
                            bregman=0.0, support=np.inf, max_violation=problem.max_violation(x))
     gap_hat, f_hat = best
-    floor = max(f_hat, GAP_FLOOR * sc.yty, np.finfo(float).tiny)
-    return Certificate(objective=scale * f_hat, bound=scale * (f_hat - gap_hat),
-                       certified_gap=gap_hat / floor, bregman=0.0, support=gap_hat,
-                       max_violation=problem.max_violation(x))
+    return _scaled_certificate(problem, x, f_hat, 0.0, gap_hat)
 
 
 # --- the polish: reduced Newton steps on the active faces ---------------------------------
@@ -363,12 +366,7 @@ def certify_at(problem, x, dual_point, tv_dual=None) -> Certificate:
         g = g + np.asarray(sc.tv_op.T @ p, r.dtype).ravel()
         tv_bracket = max(sc.tv_weight * tv_val - float(p @ Du), 0.0)
     support = float(np.sum(pixel_support_terms(sc.constraints, g, uu))) + tv_bracket
-    gap_hat = bregman + support
-    scale = problem.alpha ** 2
-    floor = max(f_hat, GAP_FLOOR * sc.yty, np.finfo(float).tiny)
-    return Certificate(objective=scale * f_hat, bound=scale * (f_hat - gap_hat),
-                       certified_gap=gap_hat / floor, bregman=bregman, support=support,
-                       max_violation=problem.max_violation(x))
+    return _scaled_certificate(problem, x, f_hat, bregman, support)
 
 
 __all__ = ["ACTIVE_TOL", "Certificate", "certify", "certify_at", "face_basis",
