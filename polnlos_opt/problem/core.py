@@ -50,7 +50,6 @@ from .operator import DataOperator
 from .verdict import GAP_FLOOR, relative_gap_value
 
 
-
 class ProblemError(ValueError):
     """An invalid problem; the message names the offending field."""
 
@@ -67,8 +66,7 @@ def _number(name: str, value, *, positive: bool = False) -> float:
 
 
 def _vector(name: str, value, size: int, *, finite: bool = False) -> np.ndarray:
-    """``value`` as a float array of shape (size,) (``finite``: no NaN or Inf); else a
-    ProblemError."""
+    """``value`` as a float array (size,), ``finite``: no NaN or Inf; else a ProblemError."""
     a = np.asarray(value, dtype=float)
     if a.shape != (size,):
         raise ProblemError(f"{name}: expected shape ({size},), got {a.shape}")
@@ -286,8 +284,7 @@ class Problem:
 
     @cached_property
     def op(self) -> DataOperator:
-        """A behind the one :class:`~.operator.DataOperator` interface (dense, sparse or
-        compressed)."""
+        """A behind the one :class:`~.operator.DataOperator` (dense, sparse or compressed)."""
         return DataOperator(self.A, compressed=self.compressed)
 
     @cached_property
