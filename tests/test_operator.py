@@ -110,8 +110,7 @@ def test_compressed_kind_is_the_problems_wide_factor(compressed_problem):
 def test_bad_input_refused():
     with pytest.raises(TypeError, match="2-D numpy array"):
         DataOperator(np.ones(3))
-    with pytest.raises(ValueError, match="dense factor"):
-        DataOperator(sp.eye(3, format="csr"), compressed=True)
+    assert DataOperator(sp.eye(3, format="csr"), compressed=True).kind == "sparse"
     with pytest.raises(ValueError, match="w: expected shape"):
         DataOperator(np.ones((3, 2))).row_scaled(np.ones(2))
 

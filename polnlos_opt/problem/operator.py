@@ -45,13 +45,11 @@ def spectral_norm(A) -> float:
 
 class DataOperator:
     """A (m, n) of one :data:`KINDS`; ``matrix`` is the stored array or sparse matrix itself
-    (no copy). ``compressed`` marks a dense A as a compressed problem's S_k V_k^T."""
+    (no copy). ``compressed`` marks a dense A as a compressed problem's S_k V_k^T (a sparse A
+    is "sparse" whatever its problem says: its storage decides every branch)."""
 
     def __init__(self, A, *, compressed: bool = False):
         if sp.issparse(A):
-            if compressed:
-                raise ValueError("a compressed operator is the dense factor S_k V_k^T, got a "
-                                 "sparse matrix")
             self.kind = "sparse"
         elif isinstance(A, np.ndarray) and A.ndim == 2:
             self.kind = "compressed" if compressed else "dense"
