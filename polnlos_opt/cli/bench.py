@@ -54,6 +54,8 @@ def cmd_bench(args) -> int:
                              "(polnlos bench NAME --list)")
     out = Path(args.out) if args.out else Path("results") / f"bench-{bench.name}"
     prepare_out_dir(out)
+    if args.benchopt_out:
+        _writable_dest(args.benchopt_out)
     jobs = args.jobs
     if jobs is None and not args.dask:
         jobs = 1 if (args.timing_mode or args.repeat > 1) else (os.cpu_count() or 1)
@@ -68,6 +70,11 @@ def cmd_bench(args) -> int:
         print(f"error: problem {key} not built: {why}", file=sys.stderr)
     if summary.report_error:
         print(f"error: report not written: {summary.report_error}", file=sys.stderr)
+    if args.benchopt_out:
+        from ..bench.benchopt_table import write_benchopt
+
+        print(f"benchopt table: {write_benchopt(out, args.benchopt_out)}",
+              file=sys.stderr if args.json else sys.stdout)
     if args.json:
         print_json({f.name: getattr(summary, f.name) for f in dataclasses.fields(summary)}
                    | {"html": summary.report and summary.report.with_suffix(".html")})
@@ -76,6 +83,19 @@ def cmd_bench(args) -> int:
     if summary.report is not None:
         print(f"report: {summary.report.with_suffix('.html')} (and report.md)")
     return 1 if summary.problem_errors else 0
+
+
+def _writable_dest(dest: str) -> None:
+    """--benchopt-out: a .parquet file or a folder, created and writable before any work."""
+    from ..bench import BenchmarkError
+
+    folder = Path(dest).parent if Path(dest).suffix == ".parquet" else Path(dest)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise BenchmarkError(f"--benchopt-out: cannot create {folder} ({e.strerror or e})") from None
+    if not os.access(folder, os.W_OK):
+        raise BenchmarkError(f"--benchopt-out: {folder} is not writable")
 
 
 def cmd_bench_stages(args) -> int:
@@ -136,6 +156,12 @@ def list_benchmark(bench, as_json: bool = False) -> int:
 def cmd_report(args) -> int:
     from ..bench import write_report
 
+    for path in args.add_benchopt or []:
+        from ..bench.benchopt_table import add_benchopt
+
+        n = add_benchopt(path, args.dir)
+        print(f"{n} benchopt run(s) from {path} added to {args.dir}",
+              file=sys.stderr if args.json else sys.stdout)
     path = write_report(args.dir)
     if args.json:
         print_json({"report": path, "html": path.with_suffix(".html"),
@@ -200,6 +226,9 @@ def add_parsers(subparsers) -> None:
                    help="monitor sizes N (N x N pixels) of --stages (default 16,32,64,96,128)")
     s.add_argument("--allow-custom-backends", action="store_true",
                    help="allow backend tables with 'module' (runs that code in the workers)")
+    s.add_argument("--benchopt-out", default=None, metavar="DIR|FILE.parquet",
+                   help="also write the runs as benchopt's result table (benchopt merge / "
+                        "plot; polnlos_opt/bench/benchopt_table.py)")
 
     s = command(subparsers, "report",
                 "write report.md, report.html and charts of a benchmark output folder",
@@ -208,6 +237,9 @@ def add_parsers(subparsers) -> None:
                 "example:\n  polnlos report results/bench-default/",
                 cmd_report, json_help="one line of JSON on stdout: the files written")
     s.add_argument("dir", metavar="DIR", help="benchmark output folder (holding results.csv)")
+    s.add_argument("--add-benchopt", action="append", metavar="RUN.parquet",
+                   help="first add the curves of a benchopt result table to the folder's runs "
+                        "(backend benchopt:<solver>; repeatable)")
 
 
 def build_parser() -> argparse.ArgumentParser:

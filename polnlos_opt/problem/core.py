@@ -42,19 +42,37 @@ from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
-
-from forward.threads import factorisation_threads
 
 from .constraints import ConstraintSet, conic_constraints, make_constraints, support_function
 from .regularisers import (group_norms, parse_components, project_groups, total_variation,
                            tv_operator, tv_subgradient)
+from .operator import DataOperator
 from .verdict import GAP_FLOOR, relative_gap_value
-
 
 
 class ProblemError(ValueError):
     """An invalid problem; the message names the offending field."""
+
+
+def _number(name: str, value, *, positive: bool = False) -> float:
+    """``value`` as a finite float, >= 0 (> 0 with ``positive``); else a ProblemError."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ProblemError(f"{name}: must be a number, got {value!r}") from None
+    if not (np.isfinite(v) and (v > 0 if positive else v >= 0)):
+        raise ProblemError(f"{name}: must be {'> 0' if positive else '>= 0'} and finite, got {v}")
+    return v
+
+
+def _vector(name: str, value, size: int, *, finite: bool = False) -> np.ndarray:
+    """``value`` as a float array (size,), ``finite``: no NaN or Inf; else a ProblemError."""
+    a = np.asarray(value, dtype=float)
+    if a.shape != (size,):
+        raise ProblemError(f"{name}: expected shape ({size},), got {a.shape}")
+    if finite and not np.all(np.isfinite(a)):
+        raise ProblemError(f"{name}: contains NaN or Inf")
+    return a
 
 
 @dataclass
@@ -70,19 +88,24 @@ class ScaledProblem:
     tv_weight: float = 0.0  #: tv_hat (dimensionless)
     tv_op: sp.spmatrix | None = None  #: stacked gradient (2 P k, n), None without TV
     offset: float = 0.0  #: ls_offset / alpha^2, the constant of the least-squares term
+    compressed: bool = False  #: A is a compressed problem's scaled S_k V_k^T
+
+    @cached_property
+    def op(self) -> DataOperator:
+        """A_hat behind the one :class:`~.operator.DataOperator` interface."""
+        return DataOperator(self.A, compressed=self.compressed)
 
     @cached_property
     def gram(self) -> np.ndarray:
         """Q = A^T A + lam diag(d^2), dense (n, n): one n x n array (the product's own
         result, the diagonal added in place; no second copy)."""
-        AtA = self.A.T @ self.A
-        Q = AtA.toarray() if sp.issparse(AtA) else np.asarray(AtA)
+        Q = self.op.gram()
         Q[np.diag_indices_from(Q)] += self.lam * self.d ** 2
         return Q
 
     @cached_property
     def Aty(self) -> np.ndarray:
-        return np.asarray(self.A.T @ self.y).ravel()
+        return self.op.rmatvec(self.y)
 
     @cached_property
     def yty(self) -> float:
@@ -109,7 +132,7 @@ class ScaledProblem:
         return float(r @ r + self.offset + self.lam * np.sum((self.d * u) ** 2))
 
     def smooth_gradient(self, u) -> np.ndarray:
-        return 2.0 * (np.asarray(self.A.T @ (self.A @ u - self.y)).ravel() + self.lam * self.d ** 2 * u)
+        return 2.0 * (self.op.rmatvec(self.A @ u - self.y) + self.lam * self.d ** 2 * u)
 
     def tv_value(self, u) -> float:
         """sum_g ||(tv_op u)_g||_2 (0 without TV)."""
@@ -158,15 +181,17 @@ class Problem:
     def validate(self) -> "Problem":
         """Raise :class:`ProblemError` naming the first invalid field; called on construction."""
         A = self.A
-        if not (sp.issparse(A) or isinstance(A, np.ndarray)) or A.ndim != 2:
-            raise ProblemError("A: must be a 2-D numpy array or scipy sparse matrix")
+        try:
+            op = DataOperator(A)
+        except TypeError:
+            raise ProblemError("A: must be a 2-D numpy array or scipy sparse matrix") from None
         m, n = A.shape
         if m == 0 or n == 0:
             raise ProblemError(f"A: empty matrix of shape {A.shape}")
-        data = A.data if sp.issparse(A) else A
+        data = A.data if op.sparse else A
         if not np.all(np.isfinite(data)):
             raise ProblemError("A: contains NaN or Inf")
-        if (A.nnz == 0 if sp.issparse(A) else not np.any(A)) or not np.any(data):
+        if not np.any(data):
             raise ProblemError("A: all entries are zero")
         self.y = np.asarray(self.y, dtype=float)
         if self.y.shape != (m,):
@@ -178,47 +203,26 @@ class Problem:
             raise ProblemError(f"n_components: must be 1, 3 or 4, got {self.n_components}")
         if n % self.n_components:
             raise ProblemError(f"A: {n} columns is not a multiple of n_components={self.n_components}")
-        if not (np.isfinite(self.I_max) and self.I_max > 0):
-            raise ProblemError(f"I_max: must be > 0 and finite, got {self.I_max}")
+        self.I_max = _number("I_max", self.I_max, positive=True)
         if not (0 < self.rho_max <= 1):
             raise ProblemError(f"rho_max: must be in (0, 1], got {self.rho_max}")
-        if not (np.isfinite(self.lam) and self.lam >= 0):
-            raise ProblemError(f"lam: must be >= 0 and finite, got {self.lam}")
-        self.tikhonov_diag = np.asarray(self.tikhonov_diag, dtype=float)
-        if self.tikhonov_diag.shape != (n,):
-            raise ProblemError(f"tikhonov_diag: expected shape ({n},), got {self.tikhonov_diag.shape}")
-        if not np.all(np.isfinite(self.tikhonov_diag)):
-            raise ProblemError("tikhonov_diag: contains NaN or Inf")
+        self.lam = _number("lam", self.lam)
+        self.tikhonov_diag = _vector("tikhonov_diag", self.tikhonov_diag, n, finite=True)
         if self.constraints not in ("exact", "thesis"):
             raise ProblemError(f"constraints: must be 'exact' or 'thesis', got {self.constraints!r}")
         if self.image_shape and int(np.prod(self.image_shape)) * self.n_components != n:
             raise ProblemError(f"image_shape: {self.image_shape} x {self.n_components} components "
                                f"does not match {n} unknowns")
-        if self.a_norm_given is not None and not (np.isfinite(self.a_norm_given)
-                                                  and self.a_norm_given > 0):
-            raise ProblemError(f"a_norm: must be > 0 and finite, got {self.a_norm_given}")
+        if self.a_norm_given is not None:
+            self.a_norm_given = _number("a_norm", self.a_norm_given, positive=True)
         if self.noise_std is not None:
-            self.noise_std = np.asarray(self.noise_std, dtype=float)
-            if self.noise_std.shape != (m,):
-                raise ProblemError(f"noise_std: expected shape ({m},), got {self.noise_std.shape}")
-            if not np.all(np.isfinite(self.noise_std)) or np.any(self.noise_std < 0):
+            self.noise_std = _vector("noise_std", self.noise_std, m, finite=True)
+            if np.any(self.noise_std < 0):
                 raise ProblemError("noise_std: must be finite and >= 0")
         if self.x_true is not None:
-            self.x_true = np.asarray(self.x_true, dtype=float)
-            if self.x_true.shape != (n,):
-                raise ProblemError(f"x_true: expected shape ({n},), got {self.x_true.shape}")
-        try:
-            self.ls_offset = float(self.ls_offset)
-        except (TypeError, ValueError):
-            raise ProblemError(f"ls_offset: must be a number, got {self.ls_offset!r}") from None
-        if not (np.isfinite(self.ls_offset) and self.ls_offset >= 0):
-            raise ProblemError(f"ls_offset: must be >= 0 and finite, got {self.ls_offset}")
-        try:
-            self.tv_weight = float(self.tv_weight)
-        except (TypeError, ValueError):
-            raise ProblemError(f"tv_weight: must be a number, got {self.tv_weight!r}") from None
-        if not (np.isfinite(self.tv_weight) and self.tv_weight >= 0):
-            raise ProblemError(f"tv_weight: must be >= 0 and finite, got {self.tv_weight}")
+            self.x_true = _vector("x_true", self.x_true, n)
+        self.ls_offset = _number("ls_offset", self.ls_offset)
+        self.tv_weight = _number("tv_weight", self.tv_weight)
         try:
             self.tv_components = parse_components(self.tv_components, self.n_components)
         except (TypeError, ValueError) as e:
@@ -279,9 +283,14 @@ class Problem:
         return make_constraints(self.constraints, self.n_components, self.I_max, self.rho_max)
 
     @cached_property
+    def op(self) -> DataOperator:
+        """A behind the one :class:`~.operator.DataOperator` (dense, sparse or compressed)."""
+        return DataOperator(self.A, compressed=self.compressed)
+
+    @cached_property
     def a_norm(self) -> float:
-        """Spectral norm ||A||_2: ``a_norm_given``, else :func:`spectral_norm`."""
-        return self.a_norm_given if self.a_norm_given is not None else spectral_norm(self.A)
+        """Spectral norm ||A||_2: ``a_norm_given``, else the operator's norm estimate."""
+        return self.a_norm_given if self.a_norm_given is not None else self.op.norm_estimate()
 
     @property
     def alpha(self) -> float:
@@ -296,7 +305,8 @@ class Problem:
                              constraints=make_constraints(self.constraints, self.n_components, 1.0,
                                                           self.rho_max),
                              tv_weight=self.tv_weight / (self.a_norm ** 2 * self.I_max),
-                             tv_op=self.tv_op, offset=self.ls_offset / a ** 2)
+                             tv_op=self.tv_op, offset=self.ls_offset / a ** 2,
+                             compressed=self.compressed)
 
     def use_precomputed(self, *, a_norm: float | None = None, gram=None, Aty=None,
                         lipschitz: float | None = None) -> "Problem":
@@ -418,18 +428,6 @@ class Problem:
         if not np.all(np.isfinite(x)):
             raise ProblemError("x: contains NaN or Inf")
         return x
-
-
-def spectral_norm(A) -> float:
-    """||A||_2 by Lanczos (ARPACK svds, k = 1, fixed start vector: deterministic), rel. tol 1e-12.
-
-    A few dozen products with A and A^T instead of a full SVD; dense SVD for tiny matrices.
-    """
-    if min(A.shape) <= 2:
-        return float(np.linalg.norm(A.toarray() if sp.issparse(A) else A, 2))
-    v0 = np.ones(min(A.shape))
-    with factorisation_threads():  # measured 1.36x slower with 2 threads (forward.threads)
-        return float(spla.svds(A, k=1, v0=v0, tol=1e-12, return_singular_vectors=False)[0])
 
 
 def dual_gap(sc: ScaledProblem, u: np.ndarray, p: np.ndarray | None) -> tuple[float, float]:
