@@ -18,7 +18,9 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 import forward
+from forward.scene import OPTIONAL_FIELDS
 from forward.scene import OPTIONAL_FIELDS, SCENE_DIR
+from polnlos_opt import backends
 from polnlos_opt.bench.grid import expand
 from polnlos_opt.bench.spec import _BACKEND_KEYS, BENCH_DIR, BenchmarkError, load_benchmark
 
@@ -131,8 +133,11 @@ def check_scene_case(path: Path, op, sec, key, value):
         return "rejected"
     # a documented acceptance: the scene reads back exactly what was written
     if op == "delete":  # only the documented defaults may be left out
-        assert sec is None and key in ("name", "description"), (sec, key)
+        field = key if sec is None else f"{sec}.{key}"
+        assert key in ("name", "description") and sec is None or field in OPTIONAL_FIELDS, field
         assert s.name == (path.stem if key == "name" else base_scene()["name"])
+        if field == "convention":
+            assert s.convention == "physical"
         return "accepted"
     if op == "drop":  # an optional section left out means none
         assert sec in ("occluder", "ambient") and getattr(s, sec) is None, sec
@@ -276,7 +281,9 @@ def check_benchmark_case(path: Path, op, sec, key, value):
     assert op in ("set", "delete", "backend", "scene"), (op, key, value)
     if op == "backend":
         assert key in _BACKEND_KEYS and key not in ("module",), (key, value)
-        assert not isinstance(value, str) or key in ("name", "label"), (key, value)
+        assert not isinstance(value, str) or key in ("name", "label", "formulation"), (key, value)
+        if key == "formulation":  # "" or a named formulation, resolved at load
+            assert b.backends[1].formulation == backends.resolve_formulation("admm", value)
     if op == "scene":
         got = getattr(b.scenes[1].resolve(0.0).monitor, key)
         assert not isinstance(value, (bool, str)) or type(got) is type(value), (key, value)
