@@ -11,8 +11,8 @@ _EXPORTS = {
     "LTM": "ltm", "build_ltm": "ltm", "estimate_memory": "ltm", "model_shape": "ltm",
     "reduction_matrix": "ltm", "true_unknowns": "ltm",
     "MODELS": "models", "FRAMES": "models",
-    "Scene": "scene", "SceneError": "scene", "builtin_scenes": "scene", "load_scene": "scene",
-    "scene_from_dict": "scene", "validate_scene": "scene",
+    "Scene": "scene", "SceneError": "scene", "builtin_scenes": "scene_toml", "load_scene": "scene_toml",
+    "scene_from_dict": "scene_toml", "validate_scene": "scene",
     "SimulatedData": "simulate", "simulate_data": "simulate",
     "CompressedLTM": "compress", "compress_ltm": "compress",
 }

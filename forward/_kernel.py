@@ -17,7 +17,8 @@ MODEL_CODES = {"full": 0, "linear": 1, "intensity": 2, "known-angle": 3}
 WALL_CODES = {"thesis": 0, "pplastic": 1}
 #: monitor polarisation frames of ``forward.scene.Monitor.polarisation_frame`` (params[8])
 FRAME_CODES = {"projected": 0, "sheet": 1}
-N_PARAMS = 14
+#: params[14:16]: the monitor's view-angle exponents (horizontal, vertical)
+N_PARAMS = 16
 
 
 @njit(cache=True, inline="always")
@@ -51,25 +52,65 @@ def _double_angle(c, s):
     return (c * c - s * s) / n2, 2.0 * c * s / n2
 
 
+@njit(cache=True, inline="always")
+def _pow_half(r, e):
+    """r ** (e / 2) for r >= 0, by multiplication (and one sqrt) for integer e <= 64."""
+    k = int(e)
+    if k != e or k > 64:
+        return r ** (0.5 * e)
+    out = math.sqrt(r) if k % 2 else 1.0
+    for _ in range(k // 2):
+        out *= r
+    return out
+
+
+@njit(cache=True, inline="always")
+def _slab(p, d, lo, hi, t0, t1):
+    """The slab test of one axis: the interval (t0, t1) of p + t d inside [lo, hi]."""
+    if abs(d) <= 1e-15:
+        return (t0, t1) if lo <= p <= hi else (1.0, 0.0)
+    ta, tb = (lo - p) / d, (hi - p) / d
+    if ta > tb:
+        ta, tb = tb, ta
+    return max(t0, ta), min(t1, tb)
+
+
+@njit(cache=True, inline="always")
+def _misses_box(px, py, pz, dx, dy, dz, occ):
+    """True when the segment p + t d, 0 < t < 1, misses the occluder's bounding box
+    (occ[0, 15:21] = x, y, z min / max of every rectangle)."""
+    t0, t1 = _slab(px, dx, occ[0, 15], occ[0, 16], 0.0, 1.0)
+    t0, t1 = _slab(py, dy, occ[0, 17], occ[0, 18], t0, t1)
+    t0, t1 = _slab(pz, dz, occ[0, 19], occ[0, 20], t0, t1)
+    return t0 > t1
+
+
 @njit(cache=True)
 def _occluded(px, py, pz, dx, dy, dz, occ):
-    """True when the segment from the patch (p) along d (to the pixel) hits the occluder."""
-    if occ[0] == 0.0:
+    """True when the segment from the patch (p) along d (to the pixel) hits any rectangle of
+    the occluder ``occ`` (K, 21): one row per rectangle (row 0 column 0 = 0: no occluder), the
+    bounding box of all of them in row 0 (:func:`occluder_array`)."""
+    if occ[0, 0] == 0.0:
         return False
-    cx, cy, cz = occ[1], occ[2], occ[3]
-    nx, ny, nz = occ[4], occ[5], occ[6]
-    denom = dx * nx + dy * ny + dz * nz
-    if abs(denom) <= 1e-15:
+    if occ.shape[0] > 1 and _misses_box(px, py, pz, dx, dy, dz, occ):
         return False
-    t = ((cx - px) * nx + (cy - py) * ny + (cz - pz) * nz) / denom
-    if t <= 0.0 or t >= 1.0:
-        return False
-    rx = px + t * dx - cx
-    ry = py + t * dy - cy
-    rz = pz + t * dz - cz
-    hu = abs(rx * occ[7] + ry * occ[8] + rz * occ[9])
-    hr = abs(rx * occ[10] + ry * occ[11] + rz * occ[12])
-    return hu <= occ[14] / 2 and hr <= occ[13] / 2
+    for k in range(occ.shape[0]):
+        cx, cy, cz = occ[k, 1], occ[k, 2], occ[k, 3]
+        nx, ny, nz = occ[k, 4], occ[k, 5], occ[k, 6]
+        denom = dx * nx + dy * ny + dz * nz
+        if abs(denom) <= 1e-15:
+            continue
+        t = ((cx - px) * nx + (cy - py) * ny + (cz - pz) * nz) / denom
+        if t <= 0.0 or t >= 1.0:
+            continue
+        rx = px + t * dx - cx
+        ry = py + t * dy - cy
+        rz = pz + t * dz - cz
+        hu = abs(rx * occ[k, 7] + ry * occ[k, 8] + rz * occ[k, 9])
+        hr = abs(rx * occ[k, 10] + ry * occ[k, 11] + rz * occ[k, 12])
+        if hu <= occ[k, 14] / 2 and hr <= occ[k, 13] / 2:
+            return True
+    return False
 
 
 @njit(cache=True, inline="always")
@@ -93,7 +134,7 @@ def _pair_block(M, v, l, px, py, pz, vx, vy, vz, xcV, xcam, Q, um, nm, params, o
     NL = lz
     cos_e = -(lx * nm[0] + ly * nm[1] + lz * nm[2])
     visible = NL > 0.0 and cos_e > 0.0 and NV > 0.0
-    if visible and occ[0] != 0.0:
+    if visible and occ[0, 0] != 0.0:
         visible = not _occluded(px, py, pz, dx, dy, dz, occ)
     if not visible:
         return 0.0
@@ -105,6 +146,19 @@ def _pair_block(M, v, l, px, py, pz, vx, vy, vz, xcV, xcam, Q, um, nm, params, o
     else:
         ce = cos_e ** (1.0 + falloff)
     w = A_pix * ce / r2 * NL
+    eh, ev = params[14], params[15]
+    if eh != 0.0 or ev != 0.0:
+        # LCD view-angle profile: cos(theta_h)^eh cos(theta_v)^ev of the emission direction
+        # k = -l, theta in the screen's horizontal (right, normal) and vertical (up, normal)
+        # planes; cos^2 = (k.n)^2 / ((k.n)^2 + (k.a)^2) for a = right, up (up = n x right)
+        kr = lx * um[0] + ly * um[1] + lz * um[2]
+        ku = (lx * (nm[1] * um[2] - nm[2] * um[1]) + ly * (nm[2] * um[0] - nm[0] * um[2])
+              + lz * (nm[0] * um[1] - nm[1] * um[0]))
+        c2 = cos_e * cos_e
+        w *= _pow_half(c2 / (c2 + kr * kr), eh) * _pow_half(c2 / (c2 + ku * ku), ev)
+    if gs == 0.0 and edd == 0.0 and not pplastic:
+        M[0, 0] = ed  # a purely diffuse, fully depolarising wall: diag(ed, 0, 0, 0)
+        return w
     if sheet:
         # k = -l; t = k x A = A x l, b = k x t; reference x = cos(a) t - sin(a) b
         tx = ax1 * lz - ax2 * ly
@@ -210,13 +264,17 @@ def fill_blocks(P, Vdir, xcV, xcam, Q, um, nm, params, occ, thesis, model, kvec,
     """Fill ``out`` (n_patches, n_out, n_pixels, n_in) with the model's Mueller blocks.
 
     P (V, 3) patch centres, Vdir (V, 3) unit directions to the camera, xcV (V, 3) = x_cam x V,
-    xcam (3,) camera x axis, Q (L, 3) pixel centres, um / nm (3,) monitor right axis / normal,
-    params (N_PARAMS,) = (A_pix, falloff, m, n, specular weight, diffuse weight, diffuse
+    xcam (3,) camera x axis, Q (L S, 3) the pixels' sample points (S per pixel, pixel by
+    pixel: S = 1 the centres; the block of a pixel is the sum over its S points, each
+    weighted A_pix / S), um / nm (3,) monitor right axis / normal,
+    params (N_PARAMS,) = (A_pix / S, falloff, m, n, specular weight, diffuse weight, diffuse
     pass-through weight, wall code (WALL_CODES), monitor frame code (FRAME_CODES), the sheet
-    polariser's absorbing axis (3,), cos a, sin a of the polarisation angle a), the weights
+    polariser's absorbing axis (3,), cos a, sin a of the polarisation angle a, the view-angle
+    exponents (horizontal, vertical)), the weights
     with the radiometric convention's factors already applied (``forward.ltm._Geometry``);
-    occ (15,) occluder description (occ[0] = 0: none), thesis: use the thesis frame shortcut,
-    model: code from MODEL_CODES, kvec (4,) monitor Stokes direction for known-angle.
+    occ (K, 21) occluder rectangles (:func:`occluder_array`; occ[0, 0] = 0: none), thesis: use
+    the thesis frame
+    shortcut, model: code from MODEL_CODES, kvec (4,) monitor Stokes direction for known-angle.
 
     Wall code 0 is the thesis's polarised Cook-Torrance wall (Cook-Torrance G, a diffuse
     partial depolariser); code 1 the ``pplastic`` wall (Smith G, and a Lambertian lobe between
@@ -227,16 +285,24 @@ def fill_blocks(P, Vdir, xcV, xcam, Q, um, nm, params, occ, thesis, model, kvec,
     turned back by -a about k so that the emitted Stokes vector stays ``kvec``.
     """
     nV = P.shape[0]
-    nL = Q.shape[0]
     n_out = out.shape[1]
+    nL = out.shape[2]
     n_in = out.shape[3]
+    n_sub = Q.shape[0] // nL
     for v in prange(nV):
         px, py, pz = P[v, 0], P[v, 1], P[v, 2]
         vx, vy, vz = Vdir[v, 0], Vdir[v, 1], Vdir[v, 2]
         M = np.zeros((4, 4))
+        acc = np.zeros((4, 4))
         for l in range(nL):
-            w = _pair_block(M, v, l, px, py, pz, vx, vy, vz, xcV, xcam, Q, um, nm, params, occ,
-                            thesis)
+            if n_sub == 1:
+                w = _pair_block(M, v, l, px, py, pz, vx, vy, vz, xcV, xcam, Q, um, nm, params,
+                                occ, thesis)
+                B = M
+            else:
+                w = _sum_samples(M, acc, v, l, n_sub, px, py, pz, vx, vy, vz, xcV, xcam, Q, um,
+                                 nm, params, occ, thesis)
+                B = acc
             if w == 0.0:
                 for i in range(n_out):
                     for j in range(n_in):
@@ -244,23 +310,45 @@ def fill_blocks(P, Vdir, xcV, xcam, Q, um, nm, params, occ, thesis, model, kvec,
                 continue
             if model == 3:
                 for i in range(n_out):
-                    acc = 0.0
+                    a = 0.0
                     for j in range(4):
-                        acc += M[i, j] * kvec[j]
-                    out[v, i, l, 0] = w * acc
+                        a += B[i, j] * kvec[j]
+                    out[v, i, l, 0] = w * a
             else:
                 for i in range(n_out):
                     for j in range(n_in):
-                        out[v, i, l, j] = w * M[i, j]
+                        out[v, i, l, j] = w * B[i, j]
+
+
+@njit(cache=True, inline="always")
+def _sum_samples(M, acc, v, l, n_sub, px, py, pz, vx, vy, vz, xcV, xcam, Q, um, nm, params, occ,
+                 thesis):
+    """acc = the sum of w M over pixel l's n_sub sample points Q[l n_sub + k]; returns 1.0
+    (the weights are inside acc), or 0.0 when no sample point is visible."""
+    for i in range(4):
+        for j in range(4):
+            acc[i, j] = 0.0
+    hit = 0.0
+    for k in range(n_sub):
+        w = _pair_block(M, v, l * n_sub + k, px, py, pz, vx, vy, vz, xcV, xcam, Q, um, nm,
+                        params, occ, thesis)
+        if w != 0.0:
+            hit = 1.0
+            for i in range(4):
+                for j in range(4):
+                    acc[i, j] += w * M[i, j]
+    return hit
 
 
 @njit(parallel=True, cache=True)
 def apply_blocks(P, Vdir, xcV, xcam, Q, um, nm, params, occ, thesis, kvec, x, out):
     """out[v, i] = sum_l w (M[v, l] @ kvec)[i] x[l] for every patch v (out (V, n_out)):
     the known-angle LTM times x without writing a block. Same arguments as
-    :func:`fill_blocks`; pixels with x[l] == 0 are skipped (their terms are exactly 0)."""
+    :func:`fill_blocks` (x (L,), Q (L S, 3)); pixels with x[l] == 0 are skipped (their terms
+    are exactly 0)."""
     nV = P.shape[0]
-    nL = Q.shape[0]
+    nL = x.shape[0]
+    n_sub = Q.shape[0] // nL
     n_out = out.shape[1]
     for v in prange(nV):
         px, py, pz = P[v, 0], P[v, 1], P[v, 2]
@@ -271,35 +359,48 @@ def apply_blocks(P, Vdir, xcV, xcam, Q, um, nm, params, occ, thesis, kvec, x, ou
             xl = x[l]
             if xl == 0.0:
                 continue
-            w = _pair_block(M, v, l, px, py, pz, vx, vy, vz, xcV, xcam, Q, um, nm, params, occ,
-                            thesis)
-            if w == 0.0:
-                continue
-            wx = w * xl
-            for i in range(n_out):
-                s = 0.0
-                for j in range(4):
-                    s += M[i, j] * kvec[j]
-                acc[i] += wx * s
+            for k in range(n_sub):
+                w = _pair_block(M, v, l * n_sub + k, px, py, pz, vx, vy, vz, xcV, xcam, Q, um,
+                                nm, params, occ, thesis)
+                if w == 0.0:
+                    continue
+                wx = w * xl
+                for i in range(n_out):
+                    s = 0.0
+                    for j in range(4):
+                        s += M[i, j] * kvec[j]
+                    acc[i] += wx * s
         for i in range(n_out):
             out[v, i] = acc[i]
 
 
 def occluder_array(occluder) -> np.ndarray:
-    """Pack an optional ``forward.scene.Occluder`` for the kernel, shape (15,)."""
-    occ = np.zeros(15)
+    """Pack an optional ``forward.scene.Occluder`` for the kernel, shape (K, 21): one row per
+    rectangle (the main one first, then ``parts``: flag, centre, normal, up, right, width,
+    height), and in row 0's columns 15:21 the bounding box of them all (x, y, z min / max);
+    a single zero row without an occluder."""
     if occluder is None:
-        return occ
-    on = np.asarray(occluder.normal, float)
-    on = on / np.linalg.norm(on)
-    ou = np.asarray(occluder.up, float)
-    ou = ou - (ou @ on) * on
-    ou = ou / np.linalg.norm(ou)
-    occ[0] = 1.0
-    occ[1:4] = occluder.center
-    occ[4:7] = on
-    occ[7:10] = ou
-    occ[10:13] = np.cross(ou, on)
-    occ[13] = occluder.width
-    occ[14] = occluder.height
+        return np.zeros((1, 21))
+    rects = occluder.rectangles()
+    occ = np.zeros((len(rects), 21))
+    corners = []
+    for k, r in enumerate(rects):
+        on = np.asarray(r.normal, float)
+        on = on / np.linalg.norm(on)
+        ou = np.asarray(r.up, float)
+        ou = ou - (ou @ on) * on
+        ou = ou / np.linalg.norm(ou)
+        occ[k, 0] = 1.0
+        occ[k, 1:4] = r.center
+        occ[k, 4:7] = on
+        occ[k, 7:10] = ou
+        occ[k, 10:13] = np.cross(ou, on)
+        occ[k, 13] = r.width
+        occ[k, 14] = r.height
+        half = np.cross(ou, on) * r.width / 2, ou * r.height / 2
+        corners += [np.asarray(r.center, float) + a * half[0] + b * half[1]
+                    for a in (-1, 1) for b in (-1, 1)]
+    pts = np.asarray(corners)
+    span = 1e-9 * max(1.0, float(np.abs(pts).max()))  # rounding margin of the slab test
+    occ[0, 15:21] = np.column_stack([pts.min(axis=0) - span, pts.max(axis=0) + span]).ravel()
     return occ

@@ -4,6 +4,13 @@ For wall patch v and monitor pixel l the per-pair Mueller block is::
 
     M[v, l] = w * Rot(theta_out) [gamma_s D G / ((N.L)(N.V)) R_f + gamma_d R_d] Rot(theta_in)
     w       = sigma_l (L.N) * visible,   sigma_l = A_pix cos(theta_e)**(1 + falloff) / r**2
+              * cos(theta_h)**e_h cos(theta_v)**e_v
+
+(``monitor.view_exponents`` = (e_h, e_v): an LCD's view-angle profile, theta_h / theta_v the
+emission angles in the screen's horizontal / vertical planes; A_pix = ``monitor.pixel_area``;
+``visible`` false when the ray crosses any rectangle of the occluder, parts included). With
+``monitor.samples`` = S > 1 a pixel's block is the sum over S x S midpoint-rule points of the
+pixel, each with A_pix / S^2.
 
 with R_f in the s-first frame (``forward.mueller``), theta_in the signed angle about
 k_in = -L from the monitor frame (x along the monitor rows) to the s axis s = L x V, and
@@ -90,7 +97,8 @@ class LTM:
     """A built light-transport matrix and what it means.
 
     ``matrix`` has shape (n_patches * n_out, n_pixels * n_in); ``offset`` is the ambient term C
-    of eq 3.11 in the same row layout (zeros when the scene has no ambient light).
+    of eq 3.11 in the same row layout (zeros when the scene has no ambient light, or when its
+    level is unknown, ``ambient.level = "unknown"``: the inversion then estimates it).
     """
 
     matrix: np.ndarray | sp.bsr_matrix
@@ -119,7 +127,7 @@ class _Geometry:
     def __init__(self, scene: Scene):
         mo, ca, wall = scene.monitor, scene.camera, scene.wall
         self.P = ca.patch_centers()
-        self.Q = mo.pixel_centers()
+        self.Q = mo.sample_points()
         u_m, _, n_m = mo.axes
         V = np.asarray(ca.position, float) - self.P
         self.V = V / np.linalg.norm(V, axis=1, keepdims=True)
@@ -131,13 +139,14 @@ class _Geometry:
         right, up, _ = mo.axes
         absorbing = -np.sin(a) * right + np.cos(a) * up  #: a sheet polariser's absorbing axis
         self.params = np.zeros(N_PARAMS)
-        self.params[:7] = [mo.pixel_pitch ** 2, mo.falloff, wall.m, wall.n,
+        self.params[:7] = [mo.pixel_area / mo.samples ** 2, mo.falloff, wall.m, wall.n,
                            wall.gamma_s * spec_scale, wall.gamma_d * wall.eps_d * diffuse_scale,
                            wall.gamma_d * wall.eps_d * wall.delta_d * diffuse_scale]
         self.params[7] = WALL_CODES[wall.model]
         self.params[8] = FRAME_CODES[mo.polarisation_frame]
         self.params[9:12] = absorbing
         self.params[12:14] = np.cos(a), np.sin(a)
+        self.params[14:16] = mo.view_exponents
         self.wall_model = wall.model
         self.occ = occluder_array(scene.occluder)
         self.kvec = mo.stokes_direction
@@ -247,7 +256,7 @@ def build_ltm(scene: Scene, model: str = "linear", *, dtype=np.float64, fmt: str
         matrix = out
     mem["measured_components"] = {"linear": 3, "full": 4, "none": 1}[scene.camera.polariser]
     offset = np.zeros(V * n_out)
-    if scene.ambient is not None and scene.ambient.intensity > 0:
+    if scene.ambient is not None and scene.ambient.intensity > 0 and scene.ambient.level == "known":
         offset[0::n_out] = scene.ambient.intensity
     return LTM(matrix=matrix, model=model, n_in=n_in, n_out=n_out, n_patches=V, n_pixels=L,
                frames=frames, offset=offset, build_seconds=time.perf_counter() - t0,

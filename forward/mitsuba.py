@@ -175,23 +175,24 @@ def _scene_dict(mi, scene: Scene, image: np.ndarray, spp: int, seed: int, sheet:
         if L <= 0:
             continue
         d[f"pixel_{l}"] = {"type": "rectangle", "bsdf": {"type": "null"},
-                           "to_world": _frame_matrix(mi, q, right * h, up * h, nrm),
+                           "to_world": _frame_matrix(mi, q, right * h, up * h * mo.pixel_aspect,
+                                                     nrm),
                            "emitter": {"type": "area", "radiance": float(L)}}
     if sheet:
-        hx, hy = mo.cols * h, mo.rows * h
+        hx, hy = mo.cols * h, mo.rows * h * mo.pixel_aspect
         d["sheet"] = {"type": "rectangle",
                       "bsdf": {"type": "polarizer", "theta": -float(mo.polarisation_angle_deg)},
                       "to_world": _frame_matrix(mi, np.asarray(mo.center, float) + _SHEET_OFFSET * nrm,
                                                 right * (hx + _SHEET_MARGIN),
                                                 up * (hy + _SHEET_MARGIN), nrm)}
-    if scene.occluder is not None:
-        o = scene.occluder
+    for k, o in enumerate(() if scene.occluder is None else scene.occluder.rectangles()):
         on = np.asarray(o.normal, float) / np.linalg.norm(o.normal)
         ou = np.asarray(o.up, float) - (np.asarray(o.up, float) @ on) * on
         ou /= np.linalg.norm(ou)
-        d["occluder"] = {"type": "rectangle", "bsdf": black,
-                         "to_world": _frame_matrix(mi, o.center, np.cross(ou, on) * o.width / 2,
-                                                   ou * o.height / 2, on)}
+        d["occluder" if k == 0 else f"occluder_{k}"] = {
+            "type": "rectangle", "bsdf": black,
+            "to_world": _frame_matrix(mi, o.center, np.cross(ou, on) * o.width / 2,
+                                      ou * o.height / 2, on)}
     return d
 
 
@@ -235,6 +236,9 @@ def render_stokes(scene: Scene, image, *, spp: int = 512, seed: int = 0,
         raise MitsubaSceneError(f"monitor.falloff: Mitsuba's area emitters are Lambertian "
                                 f"(falloff 0); this scene has {scene.monitor.falloff:g}: render a "
                                 f"copy with monitor.falloff = 0 (and invert with the same)")
+    if any(scene.monitor.view_exponents):
+        raise MitsubaSceneError(f"monitor.view_exponents: Mitsuba's area emitters are "
+                                f"Lambertian; this scene has {list(scene.monitor.view_exponents)}")
     mi = _mitsuba()
     t0 = time.perf_counter()
     p = scene.monitor.polarisation_degree

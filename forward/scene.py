@@ -10,8 +10,9 @@ Ordering conventions shared by every LTM and image in the project:
 * wall patch v = r * nx + c over the camera's region of interest, row 0 at the top (+y),
   column 0 at the left (-x); patch centres are the sample points.
 
-Scenes load from TOML (:func:`load_scene`); every field is validated and an invalid one
-raises :class:`SceneError` naming it by its dotted name (``occluder.width``), the file too.
+Scenes load from TOML (:func:`forward.scene_toml.load_scene`, also ``forward.load_scene``);
+every field is validated and an invalid one raises :class:`SceneError` naming it by its
+dotted name (``occluder.width``), the file too.
 Built-in scenes live in ``forward/scenes/*.toml``.
 
 A scene file states every field: ``rho_max`` and the sections ``[wall]``, ``[monitor]``,
@@ -22,7 +23,11 @@ ambient light, no ``[occluder]`` section = nothing blocks the light, no
 ``convention`` = "physical" radiometry (normalised microfacet BRDF, Lambertian 1/pi, albedo
 checked <= 1; the built-in scenes all say "thesis", the thesis's printed terms), no
 ``wall.model`` = "thesis" (the thesis's wall; "pplastic" is the physically based one), no
-``monitor.polarisation_frame`` = "projected" (see :data:`OPTIONAL_FIELDS`). An empty
+``monitor.polarisation_frame`` = "projected", no ``monitor.pixel_aspect`` = 1 (square
+pixels), no ``monitor.view_exponents`` = [0, 0] (no LCD view-angle profile), no
+``monitor.samples`` = 1 (the LTM samples pixel centres), no
+``ambient.level`` = "known", no ``[[occluder.parts]]`` = one rectangle (see
+:data:`OPTIONAL_FIELDS`). An empty
 file, a missing field, an unknown key, a wrong type (numeric strings, booleans where numbers
 go, floats where integers go), a non-finite number or an out-of-range value is an error.
 Grids are limited to :data:`MAX_GRID` monitor pixels and wall patches.
@@ -33,7 +38,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -95,6 +99,17 @@ class Monitor:
     #: perpendicular to the ray) or "sheet" (the transmission axis a tilted sheet polariser
     #: gives a ray, k x absorbing axis, Korger et al. 2013)
     polarisation_frame: str = "projected"
+    #: vertical pixel pitch / horizontal pitch (``pixel_pitch`` is the horizontal one): 1 for
+    #: square pixels; a real monitor's blocks of N x N screen pixels need not be square
+    pixel_aspect: float = 1.0
+    #: LCD view-angle profile (horizontal, vertical) exponents: the radiance is multiplied by
+    #: cos(theta_h)**e_h cos(theta_v)**e_v, theta_h = atan(k.right / k.normal) and theta_v =
+    #: atan(k.up / k.normal) the emission direction k's angles in the screen's horizontal and
+    #: vertical planes; (0, 0): none (the radial ``falloff`` alone)
+    view_exponents: tuple = (0.0, 0.0)
+    #: the LTM integrates each pixel over samples x samples points (midpoint rule, each a
+    #: point source of a 1 / samples^2 share of the pixel's area); 1: the pixel's centre
+    samples: int = 1
 
     @property
     def axes(self):
@@ -112,10 +127,27 @@ class Monitor:
         """Pixel centres, shape (rows * cols, 3), m."""
         right, up, _ = self.axes
         c = (np.arange(self.cols) - (self.cols - 1) / 2) * self.pixel_pitch
-        r = ((self.rows - 1) / 2 - np.arange(self.rows)) * self.pixel_pitch
+        r = ((self.rows - 1) / 2 - np.arange(self.rows)) * self.pixel_pitch * self.pixel_aspect
         pts = (np.asarray(self.center, float)[None, None, :]
                + r[:, None, None] * up + c[None, :, None] * right)
         return pts.reshape(-1, 3)
+
+    @property
+    def pixel_area(self) -> float:
+        """Area of one pixel, m^2."""
+        return self.pixel_pitch ** 2 * self.pixel_aspect
+
+    def sample_points(self) -> np.ndarray:
+        """The ``samples`` x ``samples`` midpoint-rule points of every pixel, pixel by pixel
+        (row-major within a pixel), shape (rows * cols * samples^2, 3), m."""
+        n = self.samples
+        if n == 1:
+            return self.pixel_centers()
+        right, up, _ = self.axes
+        off = (np.arange(n) + 0.5) / n - 0.5
+        sub = ((-off[:, None, None] * self.pixel_pitch * self.pixel_aspect) * up
+               + (off[None, :, None] * self.pixel_pitch) * right).reshape(-1, 3)
+        return (self.pixel_centers()[:, None, :] + sub[None, :, :]).reshape(-1, 3)
 
     @property
     def stokes_direction(self) -> np.ndarray:
@@ -187,17 +219,42 @@ class Ambient:
     """Uniform ambient light; reflected by the ideal depolariser R_a (eq 3.3)."""
 
     intensity: float = 0.0  #: s0 added to every wall patch, same units as the LTM output
+    #: "known": ``intensity`` is the known term C of eq 3.11, subtracted from the data;
+    #: "unknown": a constant background per measured channel (room light) whose level the
+    #: inversion estimates (one unknown per channel; ``intensity`` is then only what the
+    #: simulator adds)
+    level: str = "known"
 
 
 @dataclass(frozen=True)
-class Occluder:
-    """Opaque rectangle that blocks rays between monitor pixels and wall patches."""
+class Rectangle:
+    """An opaque planar rectangle: centre, normal, up (made perpendicular to the normal),
+    width along ``up x normal`` and height along ``up``, m."""
 
     center: tuple = (0.0, 0.0, 0.25)
     normal: tuple = (1.0, 0.0, 0.0)
     up: tuple = (0.0, 1.0, 0.0)
     width: float = 0.1  #: m
     height: float = 0.1  #: m
+
+
+@dataclass(frozen=True)
+class Occluder:
+    """Opaque rectangle that blocks rays between monitor pixels and wall patches, with optional
+    further rectangles ``parts`` (a chair's seat, back and legs): a ray is blocked when it
+    crosses any of them (each shadow exact, by ray-rectangle intersection per pair)."""
+
+    center: tuple = (0.0, 0.0, 0.25)
+    normal: tuple = (1.0, 0.0, 0.0)
+    up: tuple = (0.0, 1.0, 0.0)
+    width: float = 0.1  #: m
+    height: float = 0.1  #: m
+    parts: tuple = ()  #: further :class:`Rectangle` s, TOML ``[[occluder.parts]]`` tables
+
+    def rectangles(self) -> tuple:
+        """Every rectangle of the occluder, the main one first."""
+        main = Rectangle(self.center, self.normal, self.up, self.width, self.height)
+        return (main, *self.parts)
 
 
 @dataclass(frozen=True)
@@ -236,7 +293,7 @@ class Scene:
         d = self.to_dict()
         for sec, key, legacy in _LEGACY_FIELDS:
             holder = d if sec is None else d[sec]
-            if holder.get(key) == legacy:
+            if holder is not None and holder.get(key) == legacy:
                 holder.pop(key)
         return d
 
@@ -271,7 +328,11 @@ class Scene:
 
 #: (section or None for top level, field, value) of fields left out of hashes at that value
 _LEGACY_FIELDS = ((None, "convention", "thesis"), ("wall", "model", "thesis"),
-                  ("monitor", "polarisation_frame", "projected"))
+                  ("monitor", "polarisation_frame", "projected"), ("monitor", "pixel_aspect", 1.0),
+                  ("monitor", "view_exponents", (0.0, 0.0)), ("monitor", "samples", 1),
+                  ("ambient", "level", "known"),
+                  ("occluder", "parts", ()))
+AMBIENT_LEVELS = ("known", "unknown")
 CONVENTIONS = ("physical", "thesis")
 WALL_MODELS = ("thesis", "pplastic")
 POLARISATION_FRAMES = ("projected", "sheet")
@@ -287,14 +348,20 @@ OPTIONAL_FIELDS = {"camera.intrinsics": "no pixel projection (wall patches only)
                                  "albedo <= 1); the built-in scenes say \"thesis\"",
                    "wall.model": "thesis (the thesis's polarised Cook-Torrance wall)",
                    "monitor.polarisation_frame": "projected (rows projected perpendicular "
-                                                 "to each ray)"}
+                                                 "to each ray)",
+                   "monitor.pixel_aspect": "1 (square pixels)",
+                   "monitor.view_exponents": "[0, 0] (no view-angle profile beyond falloff)",
+                   "monitor.samples": "1 (the LTM samples each pixel at its centre)",
+                   "ambient.level": "known (intensity is the known ambient term)",
+                   "occluder.parts": "none (the one rectangle)"}
 #: at most this many monitor pixels and this many wall patches (an LTM of 10^6 x 10^6 blocks
 #: is far beyond any memory; larger grids are refused before anything is allocated)
 MAX_GRID = 10 ** 6
+MAX_SAMPLES = 16  #: at most 16 x 16 sample points per monitor pixel
 
 # field -> (kind, length) where kind in {"float", "int", "bool", "str"}; length for tuples.
 _VEC_LEN = {"center": 3, "normal": 3, "up": 3, "position": 3, "look_at": 3,
-            "roi_center": 2, "roi_size": 2, "patches": 2, "intrinsics": 6}
+            "roi_center": 2, "roi_size": 2, "patches": 2, "intrinsics": 6, "view_exponents": 2}
 _INT_VECTORS = {"patches"}
 
 
@@ -304,104 +371,6 @@ def _number_ok(x, integer: bool) -> bool:
     if integer:
         return isinstance(x, (int, np.integer))
     return isinstance(x, (int, float, np.integer, np.floating)) and bool(np.isfinite(x))
-
-
-def _coerce(section: str, key: str, value, default):
-    """The TOML ``value`` of ``section.key`` in the type of ``default``; SceneError naming the
-    field for a wrong type (numeric strings and booleans are not numbers) or a non-finite
-    number."""
-    where = f"{section}.{key}"
-    if key in _VEC_LEN or isinstance(default, tuple):
-        n = _VEC_LEN.get(key, len(default) if isinstance(default, tuple) else None)
-        if key == "polariser_angles_deg":
-            n = None
-        integer = key in _INT_VECTORS
-        kind = "integers" if integer else "finite numbers"
-        if not isinstance(value, (list, tuple)) or (n is not None and len(value) != n):
-            raise SceneError(f"{where}: expected a list of {n if n else 'some'} {kind}, "
-                             f"got {value!r}")
-        for x in value:
-            if not _number_ok(x, integer):
-                raise SceneError(f"{where}: expected {kind}, got {x!r}")
-        return tuple(int(x) if integer else float(x) for x in value)
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise SceneError(f"{where}: expected true or false, got {value!r}")
-        return value
-    if isinstance(default, int):
-        if not _number_ok(value, True):
-            raise SceneError(f"{where}: expected an integer, got {value!r}")
-        return int(value)
-    if isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise SceneError(f"{where}: expected a number, got {value!r}")
-        if not np.isfinite(value):
-            raise SceneError(f"{where}: must be finite, got {value!r}")
-        return float(value)
-    if isinstance(default, str):
-        if not isinstance(value, str):
-            raise SceneError(f"{where}: expected a string, got {value!r}")
-        return value
-    raise SceneError(f"{where}: unsupported value {value!r}")
-
-
-def _section(name: str, data) -> object:
-    cls = _SECTIONS[name]
-    if not isinstance(data, dict):
-        raise SceneError(f"{name}: expected a table, got {type(data).__name__}")
-    defaults = {f.name: (f.default if f.default is not dataclasses.MISSING else None)
-                for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(defaults))
-    if unknown:
-        raise SceneError(f"{name}: unknown key(s) {unknown}; allowed: {sorted(defaults)}")
-    missing = [k for k in defaults if k not in data and f"{name}.{k}" not in OPTIONAL_FIELDS]
-    if missing:
-        raise SceneError(f"{name}.{missing[0]}: missing (every field of [{name}] must be given; "
-                         f"missing: {', '.join(missing)})")
-    kw = {}
-    for k, v in data.items():
-        d = defaults[k]
-        if k == "intrinsics":
-            d = (0.0,) * 6
-        kw[k] = _coerce(name, k, v, d)
-    return cls(**kw)
-
-
-def scene_from_dict(data: dict, name: str | None = None) -> Scene:
-    """Build and validate a :class:`Scene` from a parsed TOML/JSON mapping.
-
-    Every field is required except the documented defaults: ``name`` (``name`` argument,
-    else "scene"), ``description`` (""), the ``ambient`` and ``occluder`` sections (absent:
-    none) and :data:`OPTIONAL_FIELDS`. SceneError names the first missing, unknown, mistyped,
-    non-finite or out-of-range field by its dotted name.
-    """
-    if not isinstance(data, dict):
-        raise SceneError("scene: expected a table")
-    if not data:
-        raise SceneError(f"scene: empty; a scene needs rho_max and the sections "
-                         f"{', '.join(f'[{s}]' for s in REQUIRED_SECTIONS)}")
-    unknown = sorted(set(data) - _TOP_KEYS)
-    if unknown:
-        raise SceneError(f"scene: unknown key(s) {unknown}; allowed: {sorted(_TOP_KEYS)}")
-    missing = [k for k in ("rho_max", *REQUIRED_SECTIONS) if k not in data]
-    if missing:
-        raise SceneError(f"{missing[0]}: missing (a scene needs rho_max and the sections "
-                         f"{', '.join(f'[{s}]' for s in REQUIRED_SECTIONS)}; missing: "
-                         f"{', '.join(missing)})")
-    kw = {"name": data.get("name", name or "scene")}
-    if not isinstance(kw["name"], str) or not kw["name"]:
-        raise SceneError(f"name: expected a non-empty string, got {kw['name']!r}")
-    if "description" in data:
-        kw["description"] = _coerce("scene", "description", data["description"], "")
-    kw["rho_max"] = _coerce("scene", "rho_max", data["rho_max"], 0.0)
-    if "convention" in data:
-        kw["convention"] = _coerce("scene", "convention", data["convention"], "")
-    for sec in _SECTIONS:
-        if sec in data:
-            kw[sec] = _section(sec, data[sec])
-    scene = Scene(**kw)
-    validate_scene(scene)
-    return scene
 
 
 def _check(cond: bool, field_name: str, msg: str, value) -> None:
@@ -420,6 +389,12 @@ def _check_types(section: str, obj) -> None:
     for f in dataclasses.fields(obj):
         v, d, where = getattr(obj, f.name), f.default, f"{section}.{f.name}"
         if f.name == "intrinsics" and v is None:
+            continue
+        if f.name == "parts":
+            _check(isinstance(v, (tuple, list)) and all(isinstance(r, Rectangle) for r in v),
+                   where, "expected a list of rectangles", v)
+            for i, r in enumerate(v):
+                _check_types(f"{where}[{i}]", r)
             continue
         if isinstance(d, tuple) or f.name == "intrinsics":
             integer, n = f.name in _INT_VECTORS, _VEC_LEN.get(f.name)
@@ -481,6 +456,13 @@ def validate_scene(s: Scene) -> Scene:
            f"{MAX_GRID} pixels", (mo.rows, mo.cols))
     _check(mo.pixel_pitch > 0 and np.isfinite(mo.pixel_pitch), "monitor.pixel_pitch",
            "must be > 0", mo.pixel_pitch)
+    _check(mo.pixel_aspect > 0, "monitor.pixel_aspect", "must be > 0", mo.pixel_aspect)
+    _check(min(mo.view_exponents) >= 0, "monitor.view_exponents",
+           "must be two numbers >= 0 (horizontal, vertical)", mo.view_exponents)
+    _check(1 <= mo.samples <= MAX_SAMPLES, "monitor.samples", f"must be in [1, {MAX_SAMPLES}]",
+           mo.samples)
+    _check(mo.rows * mo.cols * mo.samples ** 2 <= MAX_GRID, "monitor.samples",
+           f"rows x cols x samples^2 must be at most {MAX_GRID} points", mo.samples)
     _check(mo.falloff >= 0 and np.isfinite(mo.falloff), "monitor.falloff", "must be >= 0", mo.falloff)
     _check(mo.I_max > 0 and np.isfinite(mo.I_max), "monitor.I_max", "must be > 0", mo.I_max)
     _check(0 <= mo.black_level < 1, "monitor.black_level", "must be in [0, 1)", mo.black_level)
@@ -491,7 +473,7 @@ def validate_scene(s: Scene) -> Scene:
     # z is linear over the pixel grid: its corners bound every pixel
     rr, cc = _grid_corners(mo.rows, mo.cols)
     pix = (np.asarray(mo.center, float)[None, None, :]
-           + (((mo.rows - 1) / 2 - rr) * mo.pixel_pitch)[:, None, None] * up
+           + (((mo.rows - 1) / 2 - rr) * mo.pixel_pitch * mo.pixel_aspect)[:, None, None] * up
            + ((cc - (mo.cols - 1) / 2) * mo.pixel_pitch)[None, :, None] * right).reshape(-1, 3)
     _check(bool(np.all(pix[:, 2] > 0)), "monitor.center",
            "monitor is behind (or cuts) the wall plane z = 0: every pixel needs z > 0", mo.center)
@@ -537,41 +519,20 @@ def validate_scene(s: Scene) -> Scene:
     if s.ambient is not None:
         _check(s.ambient.intensity >= 0 and np.isfinite(s.ambient.intensity), "ambient.intensity",
                "must be >= 0", s.ambient.intensity)
+        _check(s.ambient.level in AMBIENT_LEVELS, "ambient.level",
+               f"must be one of {list(AMBIENT_LEVELS)}", s.ambient.level)
     if s.occluder is not None:
-        o = s.occluder
-        _finite(o.center, "occluder.center")
-        _check(o.width > 0, "occluder.width", "must be > 0", o.width)
-        _check(o.height > 0, "occluder.height", "must be > 0", o.height)
-        onrm = _unit(o.normal, "occluder.normal")
-        oup = _unit(o.up, "occluder.up")
-        _unit(oup - (oup @ onrm) * onrm, "occluder.up")
+        for i, o in enumerate(s.occluder.rectangles()):
+            where = "occluder" if i == 0 else f"occluder.parts[{i - 1}]"
+            _finite(o.center, f"{where}.center")
+            _check(o.width > 0, f"{where}.width", "must be > 0", o.width)
+            _check(o.height > 0, f"{where}.height", "must be > 0", o.height)
+            onrm = _unit(o.normal, f"{where}.normal")
+            oup = _unit(o.up, f"{where}.up")
+            _unit(oup - (oup @ onrm) * onrm, f"{where}.up")
     nz = s.noise
     _check(nz.full_well > 0, "noise.full_well", "must be > 0", nz.full_well)
     _check(nz.read_noise >= 0, "noise.read_noise", "must be >= 0", nz.read_noise)
     _check(1 <= nz.bit_depth <= 32, "noise.bit_depth", "must be in [1, 32]", nz.bit_depth)
     _check(0 < nz.exposure <= 1, "noise.exposure", "must be in (0, 1]", nz.exposure)
     return s
-
-
-def load_scene(path_or_name: str | Path) -> Scene:
-    """Load a scene from a TOML file or by built-in name (``thesis``, ``tiny``, ...)."""
-    p = Path(path_or_name)
-    if not p.suffix and (SCENE_DIR / f"{p.name}.toml").exists():
-        p = SCENE_DIR / f"{p.name}.toml"
-    if not p.exists():
-        raise SceneError(f"scene: no built-in scene or file named {str(path_or_name)!r}; "
-                         f"built-in: {builtin_scenes()}")
-    try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise SceneError(f"scene file {p}: not valid TOML ({e})") from None
-    except OSError as e:
-        raise SceneError(f"scene file {p}: unreadable ({e.strerror or e})") from None
-    try:
-        return scene_from_dict(data, name=p.stem)
-    except SceneError as e:
-        raise SceneError(f"scene file {p}: {e}") from None
-
-
-def builtin_scenes() -> list[str]:
-    return sorted(q.stem for q in SCENE_DIR.glob("*.toml"))

@@ -34,12 +34,15 @@ class ModelChoice:
     warnings: tuple = field(default=())
     wall_model: str = "thesis"  #: the inverting LTM's wall model (scene.wall.model)
     convention: str = "thesis"  #: the inverting LTM's radiometry (scene.convention)
+    #: an unknown constant background per measured channel is eliminated (ambient.level)
+    background: bool = False
 
     def as_dict(self) -> dict:
         return {"model": self.model, "n_in": self.n_in, "n_out": self.n_out,
                 "n_unknowns": self.n_unknowns, "ambient": self.ambient, "occluder": self.occluder,
                 "reasons": list(self.reasons), "warnings": list(self.warnings),
-                "wall_model": self.wall_model, "convention": self.convention}
+                "wall_model": self.wall_model, "convention": self.convention,
+                "background": self.background}
 
 
 def adequate_model(scene: Scene) -> tuple[str, list[str]]:
@@ -124,21 +127,38 @@ def select_model(scene: Scene, requested: str | None = None, data: str | None = 
         if requested == "intensity" and scene.camera.polariser != "none":
             warnings.append("intensity model discards the measured s1, s2 (the thesis's comparison)")
         reasons.append(f"model {requested} requested explicitly")
-    if model == "intensity" and scene.monitor.polarisation_degree > 0:
+    if model == "intensity" and scene.monitor.polarisation_degree > 0 and couples_polarisation(scene):
         warnings.append(f"under-modelled: the monitor emits light of degree of polarisation "
                         f"{scene.monitor.polarisation_degree:g}, and a camera without polariser "
                         f"still sees M01 s1 + M02 s2 in s0, which the intensity model (M00 only) "
                         f"ignores; the data's model mismatch is reported"
                         + ("; the known-angle model includes it" if scene.monitor.polarisation_known
                            else ""))
-    ambient = scene.ambient is not None and scene.ambient.intensity > 0
-    reasons.append("ambient term C included (scene has ambient light)" if ambient
-                   else "no ambient term (scene has no ambient light)")
+    if model == "intensity" and scene.monitor.polarisation_degree > 0 \
+            and not couples_polarisation(scene):
+        reasons.append("intensity model exact: the wall is purely diffuse (gamma_s = 0, the "
+                       "thesis wall's depolariser) and sends none of the monitor's s1, s2 into s0")
+    background = scene.ambient is not None and scene.ambient.level == "unknown"
+    ambient = background or (scene.ambient is not None and scene.ambient.intensity > 0)
+    reasons.append("unknown constant background per measured channel (ambient.level = "
+                   "'unknown'): one unknown each, eliminated exactly and reported"
+                   if background else "ambient term C included (scene has ambient light)"
+                   if ambient else "no ambient term (scene has no ambient light)")
     occl = scene.occluder is not None
-    reasons.append("occluder visibility included" if occl else "no occluder in the scene")
+    n_rect = 0 if not occl else len(scene.occluder.rectangles())
+    reasons.append(f"occluder visibility included ({n_rect} rectangle{'s' * (n_rect > 1)})"
+                   if occl else "no occluder in the scene")
     reasons.append(wall_reason(scene, data, data_scene))
     n_in, n_out = model_shape(scene, model)
     return ModelChoice(model=model, n_in=n_in, n_out=n_out,
                        n_unknowns=n_in * scene.monitor.n_pixels, ambient=ambient, occluder=occl,
                        reasons=tuple(reasons), warnings=tuple(warnings),
-                       wall_model=scene.wall.model, convention=scene.convention)
+                       wall_model=scene.wall.model, convention=scene.convention,
+                       background=background)
+
+
+def couples_polarisation(scene: Scene) -> bool:
+    """True when the wall can send a pixel's s1, s2 into the s0 it reflects: any specular
+    lobe (gamma_s > 0), or the pplastic wall's Fresnel-filtered diffuse lobe; the thesis wall
+    with gamma_s = 0 is an ideal diffuse depolariser for s0 (M01 = M02 = 0 exactly)."""
+    return scene.wall.gamma_s > 0 or scene.wall.model != "thesis"

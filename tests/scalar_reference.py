@@ -10,7 +10,9 @@ docstring and ``/work/shared/docs/model.md``:
     (theta_p = theta_in + 90 deg: the angle to the p axis, eq 3.8 being p-first)
 
     spec = D G / ((N.L)(N.V))   (D normalised Beckmann, so this is eq 3.5's D G / (pi ...))
-    w    = A_pix cos(theta_e)**(1 + falloff) / r**2 * (L.N), 0 if invisible or occluded
+    w    = A_pix cos(theta_e)**(1 + falloff) / r**2 * (L.N) cos(t_h)**e_h cos(t_v)**e_v,
+           0 if invisible or occluded (by any rectangle of the occluder); t_h, t_v the
+           emission direction's angles in the screen's horizontal and vertical planes
 
 * k_in = -L, source frame x = monitor right axis made perpendicular to k_in, y = k_in x x;
 * s = normalise(L x V); theta_in = atan2(s.y_src, s.x_src) (the angle about k_in that turns
@@ -107,10 +109,12 @@ def diffuse(eps_d: float, delta_d: float) -> np.ndarray:
 # --- geometry ------------------------------------------------------------------------------------
 
 def occluded(scene, P, Q) -> bool:
-    """True if the open segment P -> Q crosses the scene's occluder rectangle."""
+    """True if the open segment P -> Q crosses any rectangle of the scene's occluder."""
     o = scene.occluder
-    if o is None:
-        return False
+    return o is not None and any(_crosses(r, P, Q) for r in o.rectangles())
+
+
+def _crosses(o, P, Q) -> bool:
     on = _unit(_v(o.normal))
     ou = _perp(_v(o.up), on)
     orr = _cross(ou, on)
@@ -163,7 +167,14 @@ def pair_weight(scene, v: int, l: int) -> float:
     if NL <= 0 or NV <= 0 or cos_e <= 0 or occluded(scene, P, Q):
         return 0.0
     mo = scene.monitor
-    return mo.pixel_pitch ** 2 * cos_e ** (1.0 + mo.falloff) / (r * r) * NL
+    right, up = _v(mo.axes[0]), _v(mo.axes[1])
+    k = _scale(L, -1.0)  # emission direction, pixel to patch
+    t_h = math.atan2(_dot(k, right), cos_e)  # angle in the screen's horizontal plane
+    t_v = math.atan2(_dot(k, up), cos_e)  # and in its vertical plane
+    e_h, e_v = mo.view_exponents
+    view = math.cos(t_h) ** e_h * math.cos(t_v) ** e_v
+    area = mo.pixel_pitch * (mo.pixel_pitch * mo.pixel_aspect)
+    return area * cos_e ** (1.0 + mo.falloff) / (r * r) * NL * view
 
 
 def pair_block(scene, v: int, l: int, frames: str = "exact") -> np.ndarray:

@@ -11,8 +11,8 @@ its ray is intersected with a plane, the board's or the wall's (:func:`plane_coo
 * :func:`render_charuco_views`: 8-bit grey shots of the printed board (the board's texture
   sampled bilinearly where each sub-pixel sees it, 2 x 2 supersampling and area averaging,
   optional Gaussian blur and additive noise).
-* :func:`write_scene_toml`: a Scene as a TOML file that :func:`forward.load_scene` reads back,
-  to ship the scene (with the camera intrinsics) beside its photographs.
+* :func:`write_scene_toml` (defined in :mod:`forward.scene_toml`): a Scene as a TOML file
+  that :func:`forward.load_scene` reads back, to ship the scene beside its photographs.
 * :func:`render_polariser_photos`: the photographs through the polariser, inverse of
   :mod:`forward.camera.capture`: the forward model's patch Stokes vectors, Malus's law, each
   pixel painted with the wall patch it sees (nearest patch; an unpolarised background
@@ -23,7 +23,6 @@ Frames and conventions are those of :mod:`forward.camera.calibration`.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,6 +33,7 @@ from .calibration import BoardSpec, Calibration, CalibrationError
 from .capture import CaptureError, roi_patch_grid
 from ..measure import NoiseModel, stokes_to_images
 from ..scene import Noise, Scene
+from ..scene_toml import write_scene_toml  # noqa: F401  (re-exported: forward.camera)
 
 __all__ = [
     "normalised_pixel_coordinates",
@@ -261,28 +261,3 @@ def render_polariser_photos(scene: Scene, calibration: Calibration, x_true, nois
                            patch_index=index.reshape(H, W))
 
 
-# --- the scene beside the photographs -----------------------------------------------------
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    return repr(float(v)) if isinstance(v, float) else str(v)
-
-
-def write_scene_toml(scene: Scene, path) -> Path:
-    """Write ``scene`` as TOML (sections and fields that are None left out); returns the path.
-    :func:`forward.load_scene` reads it back to an equal scene."""
-    d = scene.to_dict()
-    lines = [f"{k} = {_toml_value(d[k])}" for k in ("name", "description", "rho_max", "convention")]
-    for sec in ("wall", "monitor", "camera", "ambient", "occluder", "noise"):
-        if d.get(sec) is None:
-            continue
-        lines.append(f"\n[{sec}]")
-        lines += [f"{k} = {_toml_value(v)}" for k, v in d[sec].items() if v is not None]
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text("\n".join(lines) + "\n")
-    return p
