@@ -98,7 +98,7 @@ class LTM:
 
     ``matrix`` has shape (n_patches * n_out, n_pixels * n_in); ``offset`` is the ambient term C
     of eq 3.11 in the same row layout (zeros when the scene has no ambient light, or when its
-    level is unknown, ``ambient.level = "unknown"``: the inversion then estimates it).
+    level is unknown, ``ambient.fit`` "constant" or "plane": the inversion then fits it).
     """
 
     matrix: np.ndarray | sp.bsr_matrix
@@ -256,7 +256,7 @@ def build_ltm(scene: Scene, model: str = "linear", *, dtype=np.float64, fmt: str
         matrix = out
     mem["measured_components"] = {"linear": 3, "full": 4, "none": 1}[scene.camera.polariser]
     offset = np.zeros(V * n_out)
-    if scene.ambient is not None and scene.ambient.intensity > 0 and scene.ambient.level == "known":
+    if scene.ambient is not None and scene.ambient.intensity > 0 and scene.ambient.fit == "none":
         offset[0::n_out] = scene.ambient.intensity
     return LTM(matrix=matrix, model=model, n_in=n_in, n_out=n_out, n_patches=V, n_pixels=L,
                frames=frames, offset=offset, build_seconds=time.perf_counter() - t0,

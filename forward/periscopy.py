@@ -47,7 +47,7 @@ SOURCE = ("GitHub repository Computational-Periscopy/Ordinary-Camera, "
           "Data/TestPosChair/chair_test.mat")
 CHANNELS = ("r", "g", "b")
 #: the occluder models a capture can be inverted with (:func:`chair_occluder`)
-OCCLUDER_MODELS = ("square", "square+legs", "chair")
+OCCLUDER_MODELS = ("none", "square", "square+legs", "chair")
 #: monitor block layouts: "screen" (blocks of 35 x 35 screen pixels side by side, the image
 #: ending at the authors' top-right block edges) or "authors" (``simulate_A``'s blocks, spaced
 #: by linspace over one block more than the image: pitch 36/35 and 29/28 of the block size)
@@ -63,6 +63,27 @@ CHAIR_BAR = (0.06, 0.075)  #: the front bar between the legs, from / to this far
 
 class CaptureFileError(ValueError):
     """A periscopy capture file that cannot be read; the message names the file and field."""
+
+
+@dataclass(frozen=True)
+class CaptureModel:
+    """The modelling choices of a capture's scene (what the model selection compares):
+    the occluder (:data:`OCCLUDER_MODELS`), the monitor block layout
+    (:data:`MONITOR_LAYOUTS`), the LCD view-angle exponents (horizontal, vertical; (0, 0):
+    Lambertian), the LTM's sample points per block side and the background fitted per
+    channel (``ambient.fit``: none, constant, plane)."""
+
+    occluder: str = "chair"
+    layout: str = "screen"
+    view_exponents: tuple = AUTHORS_VIEW_EXPONENTS
+    samples: int = 2
+    background: str = "constant"
+
+    def label(self) -> str:
+        e = self.view_exponents
+        view = "lambertian" if not any(e) else f"view {e[0]:g}/{e[1]:g}"
+        return (f"{self.occluder}, {self.layout} layout, {view}, N={self.samples}, "
+                f"background {self.background}")
 
 
 @dataclass
@@ -81,6 +102,7 @@ class PeriscopyCapture:
     occluder_ll: np.ndarray
     geometry: dict
     provenance: dict = field(default_factory=dict)
+    model: CaptureModel = field(default_factory=CaptureModel)  #: the scene's choices
 
     @property
     def n_channels(self) -> int:
@@ -90,15 +112,18 @@ class PeriscopyCapture:
         """The true image of ``channel`` as the unknown vector (n_pixels,), in [0, 1]."""
         return np.ascontiguousarray(self.truth[:, :, channel]).ravel()
 
-    def with_occluder(self, kind: str = "chair", ll=None) -> "PeriscopyCapture":
-        """The capture with the scene's occluder replaced by ``kind`` at seat corner ``ll``
-        (their frame; default the measured one)."""
+    def scene_for(self, model: CaptureModel | None = None, ll=None) -> Scene:
+        """The capture's scene under ``model`` (default: the one read) with the occluder's
+        seat corner at ``ll`` (their frame; default the tape-measured one)."""
         ll = self.occluder_ll if ll is None else np.asarray(ll, float)
-        occ = chair_occluder(kind, ll, self.geometry["D"])
-        scene = Scene(**{**self.scene.__dict__, "occluder": occ})
-        validate_scene(scene)
-        return PeriscopyCapture(scene, self.measurements, self.truth, self.occluder_ll,
-                                self.geometry, self.provenance)
+        return capture_scene(self.geometry, model or self.model, occluder_ll=ll,
+                             name=self.scene.name)
+
+    def with_model(self, model: CaptureModel | None = None, ll=None) -> "PeriscopyCapture":
+        """The capture with its scene replaced by :meth:`scene_for` (``model``, ``ll``)."""
+        return PeriscopyCapture(self.scene_for(model, ll), self.measurements, self.truth,
+                                self.occluder_ll, self.geometry, self.provenance,
+                                model or self.model)
 
 
 def to_ours(p, D: float) -> np.ndarray:
@@ -122,13 +147,14 @@ def chair_rectangles(kind: str, ll, D: float) -> list[Rectangle]:
     """The occluder ``kind`` (:data:`OCCLUDER_MODELS`) with its seat's lower-left corner at
     ``ll`` (their frame), as rectangles in our frame:
 
+    * ``none``: no occluder (:func:`capture_scene` only);
     * ``square``: the 7.5 cm vertical square of the file's ``Occluder`` (their localisation);
     * ``square+legs``: the square and two 1.5 cm legs from its lower corners to the floor;
     * ``chair``: the authors' chair of ``fig_S9.m``: a 4 mm seat (two horizontal planes)
       reaching 7.5 cm towards the wall, the back (a vertical square at the seat's wall-side
       edge), four 5 mm deep legs (front and back faces) and the front bar below the seat.
     """
-    if kind not in OCCLUDER_MODELS:
+    if kind not in OCCLUDER_MODELS[1:]:
         raise ValueError(f"occluder: must be one of {OCCLUDER_MODELS}, got {kind!r}")
     ll = np.asarray(ll, float)
     if ll.shape != (3,) or not np.all(np.isfinite(ll)) or not 0 < ll[2]:
@@ -202,22 +228,20 @@ def _load_mat(path: Path) -> dict:
                                f"{type(e).__name__}: {e}") from None
 
 
-def read_capture(path, *, occluder: str = "chair", layout: str = "screen",
-                 view_exponents=AUTHORS_VIEW_EXPONENTS, samples: int = 2) -> PeriscopyCapture:
-    """The capture in ``path`` (module docstring) as a :class:`PeriscopyCapture`.
+def read_capture(path, model: CaptureModel | None = None) -> PeriscopyCapture:
+    """The capture in ``path`` (module docstring) as a :class:`PeriscopyCapture` whose scene
+    follows ``model`` (:class:`CaptureModel`, default its defaults):
 
-    The scene: monitor blocks as ``layout`` (:data:`MONITOR_LAYOUTS`) with ``samples`` x
-    ``samples`` points per block in the LTM and the LCD view-angle profile
-    ``view_exponents`` (horizontal, vertical); a Lambertian wall (physical radiometry,
-    gamma_s = 0, albedo 1: the unknown albedo is part of the unknown scale); a camera without
-    polariser sampling the 126 x 126 grid (its position is not in the file and does not
-    matter on a Lambertian wall); an unknown constant background (``ambient.level =
-    "unknown"``); the occluder ``occluder`` (:data:`OCCLUDER_MODELS`) at the tape-measured
-    seat corner ``Occ_LLcorner``.
+    monitor blocks as ``model.layout`` with ``model.samples`` x ``model.samples`` points per
+    block in the LTM and the LCD view-angle profile ``model.view_exponents``; a Lambertian
+    wall (physical radiometry, gamma_s = 0, albedo 1: the unknown albedo is part of the
+    unknown scale); a camera without polariser sampling the 126 x 126 grid (its position is
+    not in the file and does not matter on a Lambertian wall); the background
+    ``model.background`` fitted (``ambient.fit``); the occluder ``model.occluder`` at the
+    tape-measured seat corner ``Occ_LLcorner``.
     """
     path = Path(path)
-    if layout not in MONITOR_LAYOUTS:
-        raise ValueError(f"layout: must be one of {MONITOR_LAYOUTS}, got {layout!r}")
+    model = model or CaptureModel()
     data = _load_mat(path)
     blocks = _field(data, "NumBlocks_sim", path, size=2, kind="positive").astype(int)
     rows, cols = int(blocks[0]), int(blocks[1])
@@ -254,8 +278,7 @@ def read_capture(path, *, occluder: str = "chair", layout: str = "screen",
                 "Mon_zdiscr_first_last": [mon_z[0], mon_z[-1]],
                 "occluder_ll_measured": ll.tolist(), "frame": "theirs: x along the wall, y "
                 "monitor -> wall, z up; ours = (x, z, D - y)"}
-    scene = capture_scene(geometry, layout=layout, view_exponents=view_exponents,
-                          samples=samples, occluder=occluder, name=path.stem)
+    scene = capture_scene(geometry, model, name=path.stem)
     meas = np.stack([photo[:, :, c].ravel() for c in range(3)])
     prov = {"file": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
             "source": SOURCE, "paper": "Saunders, Murray-Bruce and Goyal, Nature 565 (2019) "
@@ -266,7 +289,7 @@ def read_capture(path, *, occluder: str = "chair", layout: str = "screen",
     for k in ("TestLetter", "filename"):
         if k in data and np.asarray(data[k]).dtype.kind == "U":
             prov[k] = str(np.asarray(data[k]).ravel()[0])
-    return PeriscopyCapture(scene, meas, truth / 255.0, ll, geometry, prov)
+    return PeriscopyCapture(scene, meas, truth / 255.0, ll, geometry, prov, model)
 
 
 def monitor_of(geometry: dict, layout: str = "screen", view_exponents=AUTHORS_VIEW_EXPONENTS,
@@ -294,10 +317,16 @@ def monitor_of(geometry: dict, layout: str = "screen", view_exponents=AUTHORS_VI
                    samples=int(samples))
 
 
-def capture_scene(geometry: dict, *, layout: str = "screen",
-                  view_exponents=AUTHORS_VIEW_EXPONENTS, samples: int = 2,
-                  occluder: str | None = "chair", name: str = "periscopy") -> Scene:
-    """Our scene of a capture's ``geometry`` (:func:`read_capture`)."""
+def capture_scene(geometry: dict, model: CaptureModel | None = None, *, occluder_ll=None,
+                  name: str = "periscopy") -> Scene:
+    """Our scene of a capture's ``geometry`` (:func:`read_capture`) under ``model``, the
+    occluder's seat corner at ``occluder_ll`` (their frame; default the measured one)."""
+    model = model or CaptureModel()
+    for f, allowed in (("occluder", OCCLUDER_MODELS), ("layout", MONITOR_LAYOUTS)):
+        if getattr(model, f) not in allowed:
+            raise ValueError(f"{f}: must be one of {allowed}, got {getattr(model, f)!r}")
+    layout, view_exponents, samples = model.layout, model.view_exponents, model.samples
+    background, occluder = model.background, model.occluder
     D, n = geometry["D"], geometry["samples_per_side"]
     (x0, z0), (w, h) = geometry["FOV_LLCorner"], geometry["FOV_size"]
     centre = (x0 + w / 2, z0 + h / 2)
@@ -305,27 +334,72 @@ def capture_scene(geometry: dict, *, layout: str = "screen",
                     up=(0.0, 1.0, 0.0), roi_center=centre,
                     roi_size=(w * n / (n - 1), h * n / (n - 1)), patches=(n, n),
                     polariser="none", polariser_angles_deg=(0.0, 45.0, 90.0, 135.0))
-    occ = None if occluder is None else chair_occluder(
-        occluder, geometry["occluder_ll_measured"], D)
+    ll = geometry["occluder_ll_measured"] if occluder_ll is None else occluder_ll
+    occ = None if occluder == "none" else chair_occluder(occluder, ll, D)
     description = (f"Real capture of {SOURCE} (Saunders, Murray-Bruce and Goyal, Nature 2019): "
                    f"an LCD {D:g} m from a matt wall, a small chair between them, a colour "
                    f"camera without polariser sampling a {w:g} x {h:g} m patch of the wall at "
                    f"{n} x {n} points (both edges included: patch cells one spacing wide). "
                    f"Monitor layout '{layout}', LCD view-angle exponents "
                    f"{list(view_exponents)} (horizontal, vertical), {samples} x {samples} "
-                   f"points per block; occluder '{occluder}'. The camera position is not in "
+                   f"points per block; occluder '{occluder}'; background '{background}' fitted per "
+                   f"channel. The camera position is not in "
                    f"the file and does not matter on a Lambertian wall; the LCD's polarisation "
                    f"does not reach s0 off a purely diffuse wall.")
     scene = Scene(name=name, description=description,
                   wall=Wall(material="matt painted wall (Lambertian)", m=0.3, n=1.5, gamma_s=0.0,
                             eps_d=1.0, delta_d=0.0, model="thesis"),
                   monitor=monitor_of(geometry, layout, view_exponents, samples), camera=camera,
-                  ambient=Ambient(intensity=0.0, level="unknown"), occluder=occ,
+                  ambient=None if background == "none" else Ambient(intensity=0.0, fit=background),
+                  occluder=occ,
                   noise=Noise(full_well=2.0e6, read_noise=50.0, bit_depth=20, exposure=0.8),
                   rho_max=1.0, convention="physical")
     return validate_scene(scene)
 
 
-__all__ = ["AUTHORS_VIEW_EXPONENTS", "CHANNELS", "CaptureFileError", "MONITOR_LAYOUTS",
-           "OCCLUDER_MODELS", "PeriscopyCapture", "SOURCE", "capture_scene", "chair_occluder",
-           "chair_rectangles", "monitor_of", "read_capture", "to_ours"]
+def simulate_capture(capture: PeriscopyCapture, image: np.ndarray, *, model=None, ll=None,
+                     scale=None, background=None, sigma=None, subdivide=2,
+                     rng=None) -> PeriscopyCapture:
+    """A capture of the same geometry whose photo is simulated: the honest simulator
+    (:func:`forward.simulate_data`: every block split ``subdivide`` x ``subdivide`` with its
+    sample points, every wall cell likewise, averaged; the occluder ``model.occluder`` at
+    ``ll``) shows ``image`` ((rows, cols, 3) in [0, 1]), each channel times ``scale[c]`` plus
+    ``background[c]`` (a constant, or plane coefficients (a, b, c) on forward.fit's basis),
+    plus Gaussian noise of std ``sigma[c]`` (camera units; None: noise-free). The truth of
+    the result is ``image``; its provenance says it is simulated."""
+    from .fit import background_basis
+    from .simulate import simulate_data
+
+    model = model or capture.model
+    ll = capture.occluder_ll if ll is None else np.asarray(ll, float)
+    img = np.asarray(image, float)
+    if img.shape != capture.truth.shape:
+        raise ValueError(f"image: expected shape {capture.truth.shape}, got {img.shape}")
+    scene = capture.scene_for(model, ll)
+    scale = np.ones(3) if scale is None else np.asarray(scale, float)
+    gen = np.random.default_rng(rng)
+    meas = []
+    for c in range(img.shape[2]):
+        sim = simulate_data(scene, img[:, :, c], subdivide=subdivide, camera_noise=False)
+        y = scale[c] * (sim.y_clean - sim.ambient)
+        if background is not None:
+            coef = np.atleast_1d(np.asarray(background[c], float))
+            if coef.size not in (1, 3):
+                raise ValueError(f"background[{c}]: a constant or 3 plane coefficients, got "
+                                 f"{coef.tolist()}")
+            y = y + background_basis(scene, "constant" if coef.size == 1 else "plane") @ coef
+        if sigma is not None:
+            y = y + gen.normal(0.0, float(sigma[c]), y.shape)
+        meas.append(y)
+    prov = {"simulated": f"forward.simulate_data of {scene.name} (subdivide {subdivide}, "
+                         f"occluder {model.occluder} at {ll.tolist()}), scale "
+                         f"{scale.tolist()}, background {background}, noise std {sigma}",
+            "geometry_of": capture.provenance.get("file")}
+    return PeriscopyCapture(scene, np.asarray(meas), img, capture.occluder_ll, capture.geometry,
+                            prov, model)
+
+
+__all__ = ["AUTHORS_VIEW_EXPONENTS", "CHANNELS", "CaptureFileError", "CaptureModel",
+           "MONITOR_LAYOUTS", "OCCLUDER_MODELS", "PeriscopyCapture", "SOURCE", "capture_scene",
+           "chair_occluder", "chair_rectangles", "monitor_of", "read_capture",
+           "simulate_capture", "to_ours"]

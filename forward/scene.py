@@ -26,7 +26,7 @@ checked <= 1; the built-in scenes all say "thesis", the thesis's printed terms),
 ``monitor.polarisation_frame`` = "projected", no ``monitor.pixel_aspect`` = 1 (square
 pixels), no ``monitor.view_exponents`` = [0, 0] (no LCD view-angle profile), no
 ``monitor.samples`` = 1 (the LTM samples pixel centres), no
-``ambient.level`` = "known", no ``[[occluder.parts]]`` = one rectangle (see
+``ambient.fit`` = "none", no ``[[occluder.parts]]`` = one rectangle (see
 :data:`OPTIONAL_FIELDS`). An empty
 file, a missing field, an unknown key, a wrong type (numeric strings, booleans where numbers
 go, floats where integers go), a non-finite number or an out-of-range value is an error.
@@ -219,11 +219,12 @@ class Ambient:
     """Uniform ambient light; reflected by the ideal depolariser R_a (eq 3.3)."""
 
     intensity: float = 0.0  #: s0 added to every wall patch, same units as the LTM output
-    #: "known": ``intensity`` is the known term C of eq 3.11, subtracted from the data;
-    #: "unknown": a constant background per measured channel (room light) whose level the
-    #: inversion estimates (one unknown per channel; ``intensity`` is then only what the
-    #: simulator adds)
-    level: str = "known"
+    #: what the inversion fits of the ambient light: "none" (``intensity`` is the known term C
+    #: of eq 3.11, subtracted from the data), "constant" (an unknown constant background per
+    #: measured channel: room light; one unknown each) or "plane" (an unknown affine
+    #: background a + b x + c y per channel: three unknowns each). With a fit, ``intensity`` is
+    #: only what the simulator adds.
+    fit: str = "none"
 
 
 @dataclass(frozen=True)
@@ -330,9 +331,9 @@ class Scene:
 _LEGACY_FIELDS = ((None, "convention", "thesis"), ("wall", "model", "thesis"),
                   ("monitor", "polarisation_frame", "projected"), ("monitor", "pixel_aspect", 1.0),
                   ("monitor", "view_exponents", (0.0, 0.0)), ("monitor", "samples", 1),
-                  ("ambient", "level", "known"),
+                  ("ambient", "fit", "none"),
                   ("occluder", "parts", ()))
-AMBIENT_LEVELS = ("known", "unknown")
+AMBIENT_FITS = ("none", "constant", "plane")
 CONVENTIONS = ("physical", "thesis")
 WALL_MODELS = ("thesis", "pplastic")
 POLARISATION_FRAMES = ("projected", "sheet")
@@ -352,7 +353,7 @@ OPTIONAL_FIELDS = {"camera.intrinsics": "no pixel projection (wall patches only)
                    "monitor.pixel_aspect": "1 (square pixels)",
                    "monitor.view_exponents": "[0, 0] (no view-angle profile beyond falloff)",
                    "monitor.samples": "1 (the LTM samples each pixel at its centre)",
-                   "ambient.level": "known (intensity is the known ambient term)",
+                   "ambient.fit": "none (intensity is the known ambient term)",
                    "occluder.parts": "none (the one rectangle)"}
 #: at most this many monitor pixels and this many wall patches (an LTM of 10^6 x 10^6 blocks
 #: is far beyond any memory; larger grids are refused before anything is allocated)
@@ -519,8 +520,8 @@ def validate_scene(s: Scene) -> Scene:
     if s.ambient is not None:
         _check(s.ambient.intensity >= 0 and np.isfinite(s.ambient.intensity), "ambient.intensity",
                "must be >= 0", s.ambient.intensity)
-        _check(s.ambient.level in AMBIENT_LEVELS, "ambient.level",
-               f"must be one of {list(AMBIENT_LEVELS)}", s.ambient.level)
+        _check(s.ambient.fit in AMBIENT_FITS, "ambient.fit",
+               f"must be one of {list(AMBIENT_FITS)}", s.ambient.fit)
     if s.occluder is not None:
         for i, o in enumerate(s.occluder.rectangles()):
             where = "occluder" if i == 0 else f"occluder.parts[{i - 1}]"

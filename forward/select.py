@@ -18,6 +18,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from .ltm import MODELS, model_shape
 from .scene import Scene
 
@@ -34,8 +36,8 @@ class ModelChoice:
     warnings: tuple = field(default=())
     wall_model: str = "thesis"  #: the inverting LTM's wall model (scene.wall.model)
     convention: str = "thesis"  #: the inverting LTM's radiometry (scene.convention)
-    #: an unknown constant background per measured channel is eliminated (ambient.level)
-    background: bool = False
+    #: the background fitted per measured channel (ambient.fit): "none", "constant", "plane"
+    background: str = "none"
 
     def as_dict(self) -> dict:
         return {"model": self.model, "n_in": self.n_in, "n_out": self.n_out,
@@ -138,11 +140,12 @@ def select_model(scene: Scene, requested: str | None = None, data: str | None = 
             and not couples_polarisation(scene):
         reasons.append("intensity model exact: the wall is purely diffuse (gamma_s = 0, the "
                        "thesis wall's depolariser) and sends none of the monitor's s1, s2 into s0")
-    background = scene.ambient is not None and scene.ambient.level == "unknown"
-    ambient = background or (scene.ambient is not None and scene.ambient.intensity > 0)
-    reasons.append("unknown constant background per measured channel (ambient.level = "
-                   "'unknown'): one unknown each, eliminated exactly and reported"
-                   if background else "ambient term C included (scene has ambient light)"
+    background = "none" if scene.ambient is None else scene.ambient.fit
+    ambient = background != "none" or (scene.ambient is not None and scene.ambient.intensity > 0)
+    n_bg = {"constant": 1, "plane": 3}.get(background, 0)
+    reasons.append(f"unknown {background} background per measured channel (ambient.fit): "
+                   f"{n_bg} unknown{'s' * (n_bg > 1)} each, eliminated exactly and reported"
+                   if n_bg else "ambient term C included (scene has ambient light)"
                    if ambient else "no ambient term (scene has no ambient light)")
     occl = scene.occluder is not None
     n_rect = 0 if not occl else len(scene.occluder.rectangles())
@@ -162,3 +165,137 @@ def couples_polarisation(scene: Scene) -> bool:
     lobe (gamma_s > 0), or the pplastic wall's Fresnel-filtered diffuse lobe; the thesis wall
     with gamma_s = 0 is an ideal diffuse depolariser for s0 (M01 = M02 = 0 exactly)."""
     return scene.wall.gamma_s > 0 or scene.wall.model != "thesis"
+
+
+# --- model selection on a real capture (forward.periscopy) ---------------------------------
+#: the factors of a capture's model and their candidates, simplest first (a tie goes to the
+#: first: fewer parameters, or the cheaper discretisation)
+CAPTURE_FACTORS = {"background": ("none", "constant", "plane"),
+                   "view_exponents": ((0.0, 0.0), (1.0, 18.0)),
+                   "occluder": ("none", "square", "square+legs", "chair"),
+                   "layout": ("screen", "authors"),
+                   "samples": (1, 2, 3)}
+CRITERIA = ("bic", "aic")
+#: an information-criterion difference within this of the best counts as a tie
+IC_TIE = 2.0
+
+
+@dataclass
+class CandidateFit:
+    """One candidate model's fit to a capture's channels (:func:`forward.fit.tikhonov_fit`)."""
+
+    model: object  #: forward.periscopy.CaptureModel
+    channels: list  #: per channel: lam_rel, rss, relative_residual, df, gcv, aic, bic
+    aic: float  #: summed over channels
+    bic: float
+    parameters: float  #: effective parameters, summed over channels
+    seconds: float
+
+    def as_dict(self) -> dict:
+        keep = ("lam_rel", "relative_residual", "df", "aic", "bic", "background_mean")
+        return {"model": self.model.label(), "aic": self.aic, "bic": self.bic,
+                "parameters": self.parameters, "seconds": self.seconds,
+                "channels": [{k: c[k] for k in keep} for c in self.channels]}
+
+
+class _LTMCache:
+    """LTM, Gram and background-projected spectra of the scenes seen so far (one build per
+    scene, one Gram per LTM, one eigendecomposition per background)."""
+
+    def __init__(self):
+        self.store = {}
+
+    def spectrum(self, scene, background: str):
+        from .fit import Spectrum, background_basis, gram, orthonormal
+        from .ltm import build_ltm
+
+        key = scene.with_changes(ambient=None).ltm_hash()
+        if key not in self.store:
+            A = build_ltm(scene, "intensity").dense()
+            self.store[key] = {"A": A, "G": gram(A)}
+        entry = self.store[key]
+        if background not in entry:
+            Q = orthonormal(background_basis(scene, background))
+            entry[background] = (Q, Spectrum.of(entry["A"], Q, entry["G"]))
+        return entry["A"], *entry[background]
+
+
+def fit_capture_model(capture, model, *, ll=None, cache: _LTMCache | None = None,
+                      channels=None) -> CandidateFit:
+    """The GCV-Tikhonov fit of every channel of ``capture`` (:class:`forward.periscopy.
+    PeriscopyCapture`) under ``model`` with the occluder's seat corner at ``ll`` (their frame;
+    default the measured one), with AIC and BIC summed over the channels."""
+    import time
+
+    from .fit import tikhonov_fit
+
+    t0 = time.perf_counter()
+    cache = cache or _LTMCache()
+    scene = capture.scene_for(model, ll)
+    A, Q, spec = cache.spectrum(scene, model.background)
+    chans = range(capture.n_channels) if channels is None else channels
+    fits = [tikhonov_fit(spec, A, Q, capture.measurements[c]) for c in chans]
+    for f in fits:
+        f.pop("x")
+    return CandidateFit(model, fits, float(sum(f["aic"] for f in fits)),
+                        float(sum(f["bic"] for f in fits)),
+                        float(sum(f["parameters"] for f in fits)), time.perf_counter() - t0)
+
+
+@dataclass
+class CaptureSelection:
+    """The model the data chose, every candidate tried (in order) and why."""
+
+    model: object  #: forward.periscopy.CaptureModel
+    criterion: str
+    tried: list  #: CandidateFit of every distinct candidate, in the order tried
+    steps: list  #: per factor and pass: the candidates compared, the winner, the reason
+
+    def as_dict(self) -> dict:
+        return {"model": self.model.label(), "criterion": self.criterion,
+                "parameter_count": "sum over channels of (df + background parameters), df "
+                                   "= trace of the Tikhonov hat matrix at the GCV weight",
+                "tried": [c.as_dict() for c in self.tried], "steps": self.steps}
+
+
+def select_capture_model(capture, base=None, *, ll=None, criterion: str = "bic",
+                         factors=None, passes: int = 2, log=None) -> CaptureSelection:
+    """The capture model the photograph needs: factor by factor (:data:`CAPTURE_FACTORS`,
+    or ``factors``), each candidate fitted with every channel (:func:`fit_capture_model`)
+    and the one of least ``criterion`` (bic or aic; a difference within :data:`IC_TIE`
+    is a tie, won by the simpler candidate listed first) kept, over at most ``passes``
+    sweeps until nothing changes. Uses no ground truth. ``log(text)`` reports progress."""
+    import dataclasses
+
+    from .periscopy import CaptureModel
+
+    if criterion not in CRITERIA:
+        raise ValueError(f"criterion: must be one of {CRITERIA}, got {criterion!r}")
+    current = base or CaptureModel()
+    factors = factors or CAPTURE_FACTORS
+    cache, seen, tried, steps = _LTMCache(), {}, [], []
+    for sweep in range(passes):
+        changed = False
+        for name, options in factors.items():
+            fits = []
+            for value in options:
+                cand = dataclasses.replace(current, **{name: value})
+                if cand not in seen:
+                    seen[cand] = fit_capture_model(capture, cand, ll=ll, cache=cache)
+                    tried.append(seen[cand])
+                    if log:
+                        log(f"  {cand.label()}: {criterion} {getattr(seen[cand], criterion):.1f}")
+                fits.append(seen[cand])
+            scores = [getattr(f, criterion) for f in fits]
+            best = int(np.argmin(scores))
+            win = next(i for i, s in enumerate(scores) if s <= scores[best] + IC_TIE)
+            steps.append({"pass": sweep + 1, "factor": name,
+                          "candidates": [str(v) for v in options],
+                          criterion: scores, "chosen": str(options[win]),
+                          "reason": f"least {criterion}" if win == best else
+                                    f"within {IC_TIE:g} of the least {criterion}: the simpler"})
+            if fits[win].model != current:
+                current, changed = fits[win].model, True
+        if not changed:
+            break
+    return CaptureSelection(current, criterion, tried, steps)

@@ -214,7 +214,7 @@ def test_documented_scene_defaults_only():
     """The shipped scenes state every field but the documented optional ones."""
     assert set(OPTIONAL_FIELDS) == {"camera.intrinsics", "convention", "wall.model",
                                     "monitor.polarisation_frame", "monitor.pixel_aspect",
-                                    "monitor.view_exponents", "monitor.samples", "ambient.level",
+                                    "monitor.view_exponents", "monitor.samples", "ambient.fit",
                                     "occluder.parts"}
     for name in forward.builtin_scenes():
         d = tomllib.loads((SCENE_DIR / f"{name}.toml").read_text())

@@ -12,7 +12,8 @@ import pytest
 import scipy.io
 
 import forward
-from forward.periscopy import (CaptureFileError, chair_rectangles, read_capture, to_ours)
+from forward.periscopy import (CaptureFileError, CaptureModel, chair_rectangles, read_capture,
+                               to_ours)
 from forward.scene_toml import write_scene_toml
 from forward.select import select_model
 
@@ -46,7 +47,7 @@ def write(tmp_path, fields, name="c.mat") -> Path:
 
 def test_small_capture_reads_in_our_conventions(tmp_path):
     d = small_capture()
-    cap = read_capture(write(tmp_path, d), samples=1)
+    cap = read_capture(write(tmp_path, d), CaptureModel(samples=1))
     s = cap.scene
     assert cap.measurements.shape == (3, 64) and cap.truth.shape == (3, 4, 3)
     assert np.array_equal(cap.measurements[1], d["test_image1"][:, :, 1].ravel())
@@ -57,7 +58,7 @@ def test_small_capture_reads_in_our_conventions(tmp_path):
     assert Q[0, 0] > Q[1, 0] and Q[0, 1] > Q[4, 1] and np.allclose(Q[:, 2], 1.03)
     assert np.isclose(Q[0, 0], d["Mon_xdiscr"][0, -1] - 0.011156 / 2)
     assert np.isclose(Q[0, 1], d["Mon_zdiscr"][0, 0] - 0.010544 / 2)
-    assert s.camera.polariser == "none" and s.ambient.level == "unknown"
+    assert s.camera.polariser == "none" and s.ambient.fit == "constant"
     assert select_model(s).model == "intensity"
     back = forward.load_scene(write_scene_toml(s, tmp_path / "scene.toml"))
     assert back.ltm_hash() == s.ltm_hash()

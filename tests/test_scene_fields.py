@@ -54,7 +54,7 @@ def test_fields_change_the_hashes():
     changed = [base.with_changes(monitor={"pixel_aspect": 0.9}),
                base.with_changes(monitor={"view_exponents": (1.0, 18.0)}),
                base.with_changes(monitor={"samples": 2}),
-               base.with_changes(ambient={"intensity": 0.1, "level": "unknown"}),
+               base.with_changes(ambient={"intensity": 0.1, "fit": "constant"}),
                _scene()]
     hashes = {s.ltm_hash() for s in changed} | {base.ltm_hash()}
     assert len(hashes) == len(changed) + 1
@@ -67,7 +67,7 @@ def test_fields_change_the_hashes():
     ("monitor", {"samples": 0}, "monitor.samples"),
     ("monitor", {"samples": 17}, "monitor.samples"),
     ("monitor", {"samples": 2.0}, "monitor.samples"),
-    ("ambient", {"level": "maybe"}, "ambient.level"),
+    ("ambient", {"fit": "maybe"}, "ambient.fit"),
 ])
 def test_bad_values_name_their_field(section, change, field):
     with pytest.raises(SceneError, match=field.replace(".", r"\.")):
@@ -92,7 +92,7 @@ def test_bad_occluder_part_names_its_index(tmp_path):
 
 def test_toml_round_trip_with_the_new_fields(tmp_path):
     s = _scene(pixel_aspect=0.8, view_exponents=(1.0, 18.0), samples=3).with_changes(
-        ambient={"intensity": 0.01, "level": "unknown"})
+        ambient={"intensity": 0.01, "fit": "constant"})
     back = forward.load_scene(write_scene_toml(s, tmp_path / "s.toml"))
     assert back.to_dict() == s.to_dict()  # the name is written too
     assert len(tomllib.loads((tmp_path / "s.toml").read_text())["occluder"]["parts"]) == 1
@@ -139,7 +139,7 @@ def test_simulator_uses_the_fields():
     """The honest simulator sees the same view profile, parts and background: its noiseless
     data on a grid not subdivided equal the known-angle LTM times the image, plus ambient."""
     s = _scene(view_exponents=(1.0, 10.0), samples=2).with_changes(
-        ambient={"intensity": 0.02, "level": "unknown"})
+        ambient={"intensity": 0.02, "fit": "constant"})
     img = np.random.default_rng(1).random((s.monitor.rows, s.monitor.cols))
     sim = forward.simulate_data(s, img, subdivide=1, camera_noise=False)
     A = forward.build_ltm(s, "known-angle").dense()
@@ -150,11 +150,11 @@ def test_simulator_uses_the_fields():
 
 
 def test_model_selection_reports_them():
-    s = _scene().with_changes(ambient={"intensity": 0.0, "level": "unknown"},
+    s = _scene().with_changes(ambient={"intensity": 0.0, "fit": "constant"},
                               camera={"polariser": "none"},
                               wall={"gamma_s": 0.0})
     c = select_model(s)
-    assert c.model == "intensity" and c.background and not c.warnings
+    assert c.model == "intensity" and c.background == "constant" and not c.warnings
     text = json.dumps(c.as_dict())
     assert "eliminated exactly" in text and "2 rectangles" in text and "purely diffuse" in text
     glossy = s.with_changes(wall={"gamma_s": 0.3})

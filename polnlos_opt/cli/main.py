@@ -385,10 +385,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _add_plugin_parsers(sub) -> None:
     """Commands of the harness layers: bench, report, uq, calibrate, reconstruct,
-    synth-capture."""
-    from . import bench, capture, reconstruct, uq
+    synth-capture, periscopy."""
+    from . import bench, capture, periscopy, reconstruct, uq
 
-    for m in (bench, uq, reconstruct, capture):
+    for m in (bench, uq, reconstruct, capture, periscopy):
         m.add_parsers(sub)
 
 
