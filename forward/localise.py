@@ -16,12 +16,14 @@ tape-measured position (that enters only the comparison):
    the file's ``xhatvals`` / ``yhatvals`` / ``zhatvals``: x 0.30-0.60, y 0.35-0.65,
    z 0.125-0.275 m) on a coarse discretisation (3 x 3 blocks per unknown, the wall binned
    6 x 6), then 1.25 cm steps over +-2.5 cm around the best (2 x 2 blocks, wall / 3);
-2. Nelder-Mead from the best grid point on the full monitor (the wall binned ``wall_bin``);
-3. the Hessian of J at the optimum by central differences: the covariance 2 H^-1, the
-   statistical uncertainty were the residual white noise. It is not: model error dominates
-   (and the block sampling biases the depth, see results/periscopy.md), so the per-channel
-   estimates (one Newton step of each channel's own J_c from the joint optimum) are reported
-   too, and the experiment adds the spread over model variants.
+2. response surfaces on the full monitor (the wall binned ``wall_bin``): J on 3 x 3 x 3
+   points around the current estimate, a quadratic fitted, its minimum the next estimate
+   (J is jagged on the millimetre scale, where shadow edges jump between sample points: a
+   fitted quadratic averages over it where a local optimiser stops in a dent);
+3. the last quadratic's Hessian: the covariance 2 H^-1, the statistical uncertainty were
+   the residual white noise. It is not: model error dominates (results/periscopy.md), so
+   each channel's own quadratic's minimum is reported too, and the experiment adds the
+   spread over model variants.
 
 The authors (``table_S1.m``, ``occluderposgridsearch.m``) search a coarse grid and then
 coordinates one at a time, maximising the energy of the data projected on the leading
@@ -156,6 +158,17 @@ def _gcv_point(capture, model, ll, wall_bin, monitor_bin, Y):
 GRID_STAGES = ((0.05, None, 3, 6), (0.0125, 0.025, 2, 3))
 
 
+def stage_bins(capture, monitor_bin: int, wall_bin: int) -> tuple[int, int]:
+    """The bins a stage asks for, reduced for a small capture: at least 8 unknowns along
+    the monitor's shorter side, and at least twice as many wall samples as unknowns."""
+    mo, n = capture.scene.monitor, capture.scene.camera.patches[0]
+    mb = max(1, min(monitor_bin, min(mo.rows, mo.cols) // 8))
+    unknowns = -(-mo.rows // mb) * -(-mo.cols // mb)
+    wb = max([d for d in range(1, wall_bin + 1) if n % d == 0 and (n // d) ** 2 >= 2 * unknowns]
+             or [1])
+    return mb, wb
+
+
 def _grid_stage(capture, model, centre, axes, monitor_bin, wall_bin):
     """The best point of the grid ``axes`` (3 arrays of coordinates) and its J, with the
     weights fixed at the GCV choice at ``centre`` on this stage's discretisation."""
@@ -175,16 +188,40 @@ def _fixed_objective(capture, model, at, wall_bin, monitor_bin) -> _Objective:
                       [f["rss"] / max(spec.m_eff - f["df"], 1.0) for f in fits], monitor_bin)
 
 
+def _quadratic_fit(points: np.ndarray, values: np.ndarray):
+    """The least-squares quadratic q(p) = c + g.d + d^T H d / 2, d = p - mean(points), through
+    (points (k, 3), values (k,)): (its minimiser or None when H is not positive definite,
+    H, the rms misfit of the values)."""
+    o = points.mean(axis=0)
+    d = points - o
+    iu = np.triu_indices(3)
+    quad = np.stack([d[:, i] * d[:, j] * (0.5 if i == j else 1.0) for i, j in zip(*iu)], axis=1)
+    M = np.column_stack([np.ones(len(d)), d, quad])
+    coef, *_ = np.linalg.lstsq(M, values, rcond=None)
+    g, h = coef[1:4], coef[4:]
+    H = np.zeros((3, 3))
+    H[iu] = h
+    H = H + np.triu(H, 1).T
+    rms = float(np.sqrt(np.mean((M @ coef - values) ** 2)))
+    if not np.all(np.linalg.eigvalsh(H) > 0):
+        return None, H, rms
+    return o - np.linalg.solve(H, g), H, rms
+
+
 def localise_occluder(capture, model=None, *, box=AUTHORS_BOX, stages=GRID_STAGES,
-                      wall_bin: int = 2, hessian_step: float = 0.003, xatol: float = 5e-4,
-                      max_evaluations: int = 120, log=None) -> OccluderEstimate:
+                      wall_bin: int = 2, spacing: float = 0.006, rounds: int = 3,
+                      log=None) -> OccluderEstimate:
     """The occluder's seat corner estimated from ``capture``'s photograph under ``model``
     (default the capture's own), by the stages of the module docstring: the grids
     ``stages`` (:data:`GRID_STAGES`; the first spans ``box``, (x, y, z) ranges in their frame,
-    m), then Nelder-Mead on the full monitor (the wall binned ``wall_bin`` x ``wall_bin``),
-    then the Hessian."""
-    from scipy.optimize import minimize
-
+    m), then at most ``rounds`` response surfaces on the full monitor (the wall binned
+    ``wall_bin`` x ``wall_bin``): J on a 3 x 3 x 3 grid of ``spacing`` around the current
+    point, a quadratic fitted to it, its minimiser the next centre (clipped to the grid's
+    reach). The discrete sample points of each block make J jagged on the scale of
+    millimetres (every shadow edge jumps from sample to sample); a fitted quadratic averages
+    over that where a local optimiser would stop in any dent. The last quadratic's Hessian is
+    the curvature of the profile likelihood (covariance 2 H^-1); each channel's own quadratic
+    gives its own estimate."""
     model = model or capture.model
     t0 = time.perf_counter()
     records, evaluations = [], 0
@@ -195,6 +232,7 @@ def localise_occluder(capture, model=None, *, box=AUTHORS_BOX, stages=GRID_STAGE
             axes = [np.arange(lo, hi + step / 2, step) for lo, hi in box]
         else:
             axes = [c + np.arange(-half, half + step / 2, step) for c in best]
+        mb, wb = stage_bins(capture, mb, wb)
         best, value, n, _ = _grid_stage(capture, model, best, axes, mb, wb)
         evaluations += n
         records.append({"stage": "grid", "step": step, "points": n, "monitor_bin": mb,
@@ -203,48 +241,45 @@ def localise_occluder(capture, model=None, *, box=AUTHORS_BOX, stages=GRID_STAGE
         if log:
             log(f"  grid {step * 100:g} cm ({n} points, {mb} x {mb} blocks per unknown, wall "
                 f"/{wb}): best {np.round(best, 4).tolist()} ({time.perf_counter() - t:.0f} s)")
-    t1 = time.perf_counter()
+    wall_bin = stage_bins(capture, 1, wall_bin)[1]
     J = _fixed_objective(capture, model, best, wall_bin, 1)
-    simplex = best + np.vstack([np.zeros(3), 0.01 * np.eye(3)])
-    res = minimize(J, best, method="Nelder-Mead",
-                   options={"initial_simplex": simplex, "xatol": xatol, "fatol": 1e-3,
-                            "maxfev": max_evaluations})
-    ll = np.asarray(res.x, float)
-    records.append({"stage": "Nelder-Mead", "start": best.tolist(), "end": ll.tolist(),
-                    "evaluations": int(res.nfev), "converged": bool(res.success),
-                    "weights": J.lams.tolist(),
-                    "wall_bin": wall_bin, "seconds": time.perf_counter() - t1})
-    if log:
-        log(f"  Nelder-Mead: {res.nfev} evaluations, {np.round(ll, 4).tolist()} "
-            f"({time.perf_counter() - t1:.0f} s)")
-    # 3. central-difference Hessian of J and of each channel's J_c
-    t2 = time.perf_counter()
-    h = hessian_step
-    E = np.eye(3) * h
-    f0 = J.rss(ll) / J.sigma2
-    grad = np.zeros((len(f0), 3))
-    hess = np.zeros((len(f0), 3, 3))
-    for i in range(3):
-        fp, fm = J.rss(ll + E[i]) / J.sigma2, J.rss(ll - E[i]) / J.sigma2
-        grad[:, i] = (fp - fm) / (2 * h)
-        hess[:, i, i] = (fp - 2 * f0 + fm) / h ** 2
-        for k in range(i):
-            fpp = J.rss(ll + E[i] + E[k]) / J.sigma2
-            fpm = J.rss(ll + E[i] - E[k]) / J.sigma2
-            fmp = J.rss(ll - E[i] + E[k]) / J.sigma2
-            fmm = J.rss(ll - E[i] - E[k]) / J.sigma2
-            hess[:, i, k] = hess[:, k, i] = (fpp - fpm - fmp + fmm) / (4 * h * h)
-    H = hess.sum(axis=0)
+    offsets = spacing * np.array(np.meshgrid(*[[-1, 0, 1]] * 3, indexing="ij")).reshape(3, -1).T
+    centre = best
+    for r in range(rounds):
+        t = time.perf_counter()
+        pts = centre + offsets
+        per = np.array([J.rss(p) / J.sigma2 for p in pts])  # (27, channels)
+        total = per.sum(axis=1)
+        fit, H, rms = _quadratic_fit(pts, total)
+        lo, hi = centre - 1.5 * spacing, centre + 1.5 * spacing
+        nxt = pts[int(np.argmin(total))] if fit is None else np.clip(fit, lo, hi)
+        moved = float(np.max(np.abs(nxt - centre)))
+        records.append({"stage": "response surface", "round": r + 1, "centre": centre.tolist(),
+                        "spacing": spacing, "minimum": None if fit is None else fit.tolist(),
+                        "positive_definite": fit is not None, "misfit_rms": rms,
+                        "J_range": float(np.ptp(total)), "wall_bin": wall_bin,
+                        "seconds": time.perf_counter() - t})
+        if log:
+            log(f"  response surface {r + 1}: {np.round(nxt, 4).tolist()} (quadratic "
+                f"{'fits' if fit is not None else 'not convex: best point'}, misfit rms "
+                f"{rms:.3g} of a range {np.ptp(total):.3g}; {time.perf_counter() - t:.0f} s)")
+        centre = nxt
+        if moved < 0.5 * spacing:
+            break
+    # the estimate: the last fit's minimum (if convex and within reach), its curvature
+    ll = centre
     try:
         cov = 2.0 * np.linalg.inv(H)
     except np.linalg.LinAlgError:
         cov = np.full((3, 3), np.nan)
-    per = np.array([ll - np.linalg.lstsq(hc, gc, rcond=None)[0] for hc, gc in zip(hess, grad)])
-    records.append({"stage": "Hessian", "step": h, "hessian": H.tolist(),
-                    "positive_definite": bool(np.all(np.linalg.eigvalsh(H) > 0)),
-                    "seconds": time.perf_counter() - t2})
-    return OccluderEstimate(ll, cov, per, float(f0.sum()), evaluations + len(J.memo),
-                            time.perf_counter() - t0, records)
+    per_channel = []
+    for c in range(per.shape[1]):
+        m, _, _ = _quadratic_fit(pts, per[:, c])
+        per_channel.append(np.clip(m, lo, hi) if m is not None else pts[int(np.argmin(per[:, c]))])
+    records[-1]["hessian"] = H.tolist()
+    return OccluderEstimate(np.asarray(ll, float), cov, np.asarray(per_channel),
+                            float(J(ll)), evaluations + len(J.memo), time.perf_counter() - t0,
+                            records)
 
 
 __all__ = ["AUTHORS_BOX", "OccluderEstimate", "localise_occluder"]

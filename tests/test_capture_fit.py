@@ -108,23 +108,23 @@ def test_localisation_machinery_on_the_models_own_data(simulated, tmp_path):
     model = dataclasses.replace(cap.model, background="plane", samples=1)
     own = simulate_capture(cap, cap.truth, model=model, ll=true_ll, scale=[1e6] * 3,
                            background=[[1e4, 0.0, 0.0]] * 3, subdivide=1)
-    est = _localised(own, model, true_ll, max_evaluations=40)
-    assert np.linalg.norm(est.ll - true_ll) < 0.001, est.ll - true_ll
+    est = _localised(own, model, true_ll)
+    assert np.linalg.norm(est.ll - true_ll) < 0.003, est.ll - true_ll  # 6 mm response surface
     d = est.as_dict(cap.occluder_ll)
     assert np.isclose(d["distance"], np.linalg.norm(est.ll - cap.occluder_ll))
     assert est.per_channel.shape == (3, 3) and np.all(np.isfinite(est.std))
-    assert [s["stage"] for s in est.stages] == ["grid", "Nelder-Mead", "Hessian"]
+    assert [s["stage"] for s in est.stages][:2] == ["grid", "response surface"]
 
 
 @pytest.mark.slow
 def test_localisation_on_honest_data_needs_enough_block_samples(simulated):
     """Data of the honest simulator (4 x 4 points per block, wall cells averaged): with 4 x 4
-    sample points the model finds the position within a millimetre; with 2 x 2 its shadows'
-    penumbrae are coarser and the depth (y) comes out about a centimetre short (measured:
-    -12 mm on 2.5 cm blocks)."""
+    sample points the model finds the position within 3 mm; with 2 x 2 its shadows'
+    penumbrae are coarser and the depth (y) comes out short (measured with Nelder-Mead:
+    -12 mm on these 2.5 cm blocks)."""
     cap, true_ll = simulated
     good = _localised(cap, dataclasses.replace(cap.model, background="plane", samples=4), true_ll)
-    assert np.linalg.norm(good.ll - true_ll) < 0.002, good.ll - true_ll
+    assert np.linalg.norm(good.ll - true_ll) < 0.003, good.ll - true_ll
     coarse = _localised(cap, dataclasses.replace(cap.model, background="plane", samples=2), true_ll)
     assert coarse.ll[1] - true_ll[1] < -0.005
 

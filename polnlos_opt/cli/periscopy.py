@@ -161,6 +161,21 @@ def _occluder(args, cap, model, say) -> tuple[np.ndarray, dict]:
     return est.ll, info
 
 
+def reconstruct_channel(system, ch: int, reg: str, weight, *, lam=None, weight_grid=None,
+                        backend: str = "admm", tier: str = "mid", reference: bool = True,
+                        time_limit=None, reference_time_limit=None, max_iter: int = 20000,
+                        say=print) -> dict:
+    """Channel ``ch`` of a :class:`~polnlos_opt.reconstruct.periscopy.CaptureSystem` with
+    regulariser ``reg`` at ``weight`` (a number or a rule): the rule, the solve by
+    ``backend`` (I_max raised x 4 while a pixel sits at it, at most :data:`MAX_RAISES`
+    times), the certified reference and the verdict of ``polnlos solve`` at ``tier``, the
+    scale-free scores and the fitted background; ``x`` is the answer."""
+    args = argparse.Namespace(weight_grid=weight_grid, backend=backend, tier=tier,
+                              reference=reference, time_limit=time_limit,
+                              reference_time_limit=reference_time_limit, max_iter=max_iter)
+    return _solve_channel(args, system, ch, reg, weight, lam, say)
+
+
 def _solve_channel(args, system, ch, reg, weight, lam, say) -> dict:
     """Rule, solve (I_max raised while clipped), verdict and scores of one channel."""
     from .. import backends
