@@ -16,20 +16,11 @@ dotted name (``occluder.width``), the file too.
 Built-in scenes live in ``forward/scenes/*.toml``.
 
 A scene file states every field: ``rho_max`` and the sections ``[wall]``, ``[monitor]``,
-``[camera]`` and ``[noise]`` with all their fields. The only defaults are these, and what
-they mean: ``name`` = the file's stem, ``description`` = "", no ``[ambient]`` section = no
-ambient light, no ``[occluder]`` section = nothing blocks the light, no
-``camera.intrinsics`` = no pixel projection (the camera sees wall patches only), no
-``convention`` = "physical" radiometry (normalised microfacet BRDF, Lambertian 1/pi, albedo
-checked <= 1; the built-in scenes all say "thesis", the thesis's printed terms), no
-``wall.model`` = "thesis" (the thesis's wall; "pplastic" is the physically based one), no
-``monitor.polarisation_frame`` = "projected", no ``monitor.pixel_aspect`` = 1 (square
-pixels), no ``monitor.view_exponents`` = [0, 0] (no LCD view-angle profile), no
-``monitor.samples`` = 1 (the LTM samples pixel centres), no
-``ambient.fit`` = "none", no ``[[occluder.parts]]`` = one rectangle (see
-:data:`OPTIONAL_FIELDS`). An empty
-file, a missing field, an unknown key, a wrong type (numeric strings, booleans where numbers
-go, floats where integers go), a non-finite number or an out-of-range value is an error.
+``[camera]`` and ``[noise]`` with all their fields. The only defaults are ``name`` (the
+file's stem), ``description`` (""), absent ``[ambient]`` / ``[occluder]`` sections (none) and
+the fields of :data:`OPTIONAL_FIELDS`, each with what leaving it out means. An empty file, a
+missing field, an unknown key, a wrong type (numeric strings, booleans where numbers go,
+floats where integers go), a non-finite number or an out-of-range value is an error.
 Grids are limited to :data:`MAX_GRID` monitor pixels and wall patches.
 """
 
@@ -43,11 +34,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import SceneError
+from .placement import MAX_GRID, _check, _finite, check_placement
+from .radiometry import CONVENTIONS
+
 SCENE_DIR = Path(__file__).parent / "scenes"
-
-
-class SceneError(ValueError):
-    """An invalid scene description; the message names the offending field."""
 
 
 def _unit(v, name: str) -> np.ndarray:
@@ -99,17 +90,12 @@ class Monitor:
     #: perpendicular to the ray) or "sheet" (the transmission axis a tilted sheet polariser
     #: gives a ray, k x absorbing axis, Korger et al. 2013)
     polarisation_frame: str = "projected"
-    #: vertical pixel pitch / horizontal pitch (``pixel_pitch`` is the horizontal one): 1 for
-    #: square pixels; a real monitor's blocks of N x N screen pixels need not be square
-    pixel_aspect: float = 1.0
-    #: LCD view-angle profile (horizontal, vertical) exponents: the radiance is multiplied by
-    #: cos(theta_h)**e_h cos(theta_v)**e_v, theta_h = atan(k.right / k.normal) and theta_v =
-    #: atan(k.up / k.normal) the emission direction k's angles in the screen's horizontal and
-    #: vertical planes; (0, 0): none (the radial ``falloff`` alone)
+    pixel_aspect: float = 1.0  #: vertical / horizontal pitch (``pixel_pitch`` is horizontal)
+    #: LCD view-angle exponents (e_h, e_v): radiance x cos(theta_h)**e_h cos(theta_v)**e_v,
+    #: theta_h = atan(k.right / k.normal), theta_v = atan(k.up / k.normal) of the emission
+    #: direction k; (0, 0): none (the radial ``falloff`` alone)
     view_exponents: tuple = (0.0, 0.0)
-    #: the LTM integrates each pixel over samples x samples points (midpoint rule, each a
-    #: point source of a 1 / samples^2 share of the pixel's area); 1: the pixel's centre
-    samples: int = 1
+    samples: int = 1  #: the LTM integrates a pixel over samples x samples points (midpoint)
 
     @property
     def axes(self):
@@ -195,10 +181,6 @@ class Camera:
         y = self.roi_center[1] + h / 2 - (np.arange(ny) + 0.5) * h / ny
         X, Y = np.meshgrid(x, y)
         return np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], axis=1)
-
-    @property
-    def patch_area(self) -> float:
-        return self.roi_size[0] * self.roi_size[1] / self.n_patches
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """Pinhole projection of world points (k, 3) to pixel coordinates (k, 2).
@@ -334,7 +316,6 @@ _LEGACY_FIELDS = ((None, "convention", "thesis"), ("wall", "model", "thesis"),
                   ("ambient", "fit", "none"),
                   ("occluder", "parts", ()))
 AMBIENT_FITS = ("none", "constant", "plane")
-CONVENTIONS = ("physical", "thesis")
 WALL_MODELS = ("thesis", "pplastic")
 POLARISATION_FRAMES = ("projected", "sheet")
 
@@ -355,9 +336,6 @@ OPTIONAL_FIELDS = {"camera.intrinsics": "no pixel projection (wall patches only)
                    "monitor.samples": "1 (the LTM samples each pixel at its centre)",
                    "ambient.fit": "none (intensity is the known ambient term)",
                    "occluder.parts": "none (the one rectangle)"}
-#: at most this many monitor pixels and this many wall patches (an LTM of 10^6 x 10^6 blocks
-#: is far beyond any memory; larger grids are refused before anything is allocated)
-MAX_GRID = 10 ** 6
 MAX_SAMPLES = 16  #: at most 16 x 16 sample points per monitor pixel
 
 # field -> (kind, length) where kind in {"float", "int", "bool", "str"}; length for tuples.
@@ -372,16 +350,6 @@ def _number_ok(x, integer: bool) -> bool:
     if integer:
         return isinstance(x, (int, np.integer))
     return isinstance(x, (int, float, np.integer, np.floating)) and bool(np.isfinite(x))
-
-
-def _check(cond: bool, field_name: str, msg: str, value) -> None:
-    if not cond:
-        raise SceneError(f"{field_name}: {msg}, got {value!r}")
-
-
-def _finite(vals, field_name: str) -> None:
-    arr = np.asarray(vals, dtype=float)
-    _check(bool(np.all(np.isfinite(arr))), field_name, "must be finite", vals)
 
 
 def _check_types(section: str, obj) -> None:
@@ -411,11 +379,6 @@ def _check_types(section: str, obj) -> None:
             _check(_number_ok(v, False), where, "expected a finite number", v)
         elif isinstance(d, str):
             _check(isinstance(v, str), where, "expected a string", v)
-
-
-def _grid_corners(n_first: int, n_second: int) -> tuple[np.ndarray, np.ndarray]:
-    """Indices of the first/last entries of a grid's two axes (its corner samples)."""
-    return np.unique([0, n_first - 1]), np.unique([0, n_second - 1])
 
 
 def validate_scene(s: Scene) -> Scene:
@@ -470,53 +433,7 @@ def validate_scene(s: Scene) -> Scene:
     _check(0 <= mo.polarisation_degree <= 1, "monitor.polarisation_degree", "must be in [0, 1]",
            mo.polarisation_degree)
     _finite(mo.polarisation_angle_deg, "monitor.polarisation_angle_deg")
-    right, up, nrm = mo.axes
-    # z is linear over the pixel grid: its corners bound every pixel
-    rr, cc = _grid_corners(mo.rows, mo.cols)
-    pix = (np.asarray(mo.center, float)[None, None, :]
-           + (((mo.rows - 1) / 2 - rr) * mo.pixel_pitch * mo.pixel_aspect)[:, None, None] * up
-           + ((cc - (mo.cols - 1) / 2) * mo.pixel_pitch)[None, :, None] * right).reshape(-1, 3)
-    _check(bool(np.all(pix[:, 2] > 0)), "monitor.center",
-           "monitor is behind (or cuts) the wall plane z = 0: every pixel needs z > 0", mo.center)
-    _check(nrm[2] < 0, "monitor.normal", "the screen must face the wall (normal z < 0)", mo.normal)
-    for f in ("position", "look_at", "up", "roi_center", "roi_size"):
-        _finite(getattr(ca, f), f"camera.{f}")
-    _check(ca.roi_size[0] > 0 and ca.roi_size[1] > 0, "camera.roi_size", "must be > 0", ca.roi_size)
-    _check(len(ca.patches) == 2 and ca.patches[0] >= 1 and ca.patches[1] >= 1, "camera.patches",
-           "must be two integers >= 1", ca.patches)
-    _check(ca.n_patches <= MAX_GRID, "camera.patches", f"nx x ny must be at most {MAX_GRID} patches",
-           ca.patches)
-    _check(ca.polariser in ("linear", "full", "none"), "camera.polariser",
-           "must be 'linear', 'full' or 'none'", ca.polariser)
-    if ca.polariser != "none":
-        from .measure import analysis_matrix
-
-        try:
-            analysis_matrix(ca.polariser_angles_deg)
-        except ValueError as e:
-            raise SceneError(f"camera.polariser_angles_deg: {str(e).split(': ', 1)[-1]}") from None
-    _check(ca.position[2] > 0, "camera.position", "camera must be in front of the wall (z > 0)",
-           ca.position)
-    cam_right, _, fwd = ca.axes
-    # the depth along fwd is linear over the patch grid: some patch is in front of the
-    # camera exactly when some corner patch is
-    w_roi, h_roi = ca.roi_size
-    ix, iy = _grid_corners(ca.patches[0], ca.patches[1])
-    X, Y = np.meshgrid(ca.roi_center[0] - w_roi / 2 + (ix + 0.5) * w_roi / ca.patches[0],
-                       ca.roi_center[1] + h_roi / 2 - (iy + 0.5) * h_roi / ca.patches[1])
-    corners = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], axis=1)
-    rel = corners - np.asarray(ca.position)
-    _check(bool(np.any(rel @ fwd > 0)), "camera.look_at", "camera sees none of the wall ROI",
-           ca.look_at)
-    if ca.intrinsics is not None:
-        patches = ca.patch_centers()
-        fx, fy, cx, cy, wd, ht = ca.intrinsics
-        _check(fx > 0 and fy > 0 and wd >= 1 and ht >= 1, "camera.intrinsics",
-               "need fx, fy > 0 and width, height >= 1", ca.intrinsics)
-        uv = ca.project(patches)
-        inside = (uv[:, 0] >= 0) & (uv[:, 0] < wd) & (uv[:, 1] >= 0) & (uv[:, 1] < ht)
-        _check(bool(np.any(inside)), "camera.intrinsics",
-               "no wall patch of the ROI falls inside the image", ca.intrinsics)
+    check_placement(mo, ca)
     if s.ambient is not None:
         _check(s.ambient.intensity >= 0 and np.isfinite(s.ambient.intensity), "ambient.intensity",
                "must be >= 0", s.ambient.intensity)
