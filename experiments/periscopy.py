@@ -43,8 +43,9 @@ from forward.localise import localise_occluder  # noqa: E402
 from forward.periscopy import CHANNELS, CaptureModel, read_capture, simulate_capture  # noqa: E402
 from forward.select import select_capture_model  # noqa: E402
 from polnlos_opt.cli.periscopy import reconstruct_channel  # noqa: E402
-from polnlos_opt.reconstruct.periscopy import (camera_noise_sigma, capture_problem,  # noqa: E402
-                                               capture_system, plot_capture)
+from polnlos_opt.problem.capture import (camera_noise_sigma, capture_problem,  # noqa: E402
+                                         capture_system)
+from polnlos_opt.reconstruct.periscopy import plot_capture  # noqa: E402
 
 DEFAULT_CAPTURE = os.environ.get("POLNLOS_PERISCOPY", "/work/shared/data/periscopy/chair_test.mat")
 START = CaptureModel()  #: the authors' choices where they made one: chair, view 1/18, N = 2
@@ -177,14 +178,16 @@ def posterior(system, quick: bool) -> list[dict]:
     """Section 5: the TV posterior per channel by SK-ROCK (its weight as the rule chose for
     the TV reconstruction is not reused: the posterior's prior is the TV problem at the
     rule's weight, rebuilt here), maps and coverage of the scaled truth."""
-    from polnlos_opt.solvers.weight_search import regularised_problem
+    from polnlos_opt.problem.regularisation import build_weight, problem_arguments, settle_weight
+    from polnlos_opt.solvers.weight_search import WeightSearch
     from polnlos_opt.uq.langevin import diagnose, sample
     from polnlos_opt.uq.langevin_target import LangevinTarget
 
     out = []
     for c in range(system.capture.n_channels):
-        p, _ = regularised_problem(lambda **kw: capture_problem(system, c, **kw), "tv",
-                                   "quasi-optimality", lam=1e-4)
+        base = capture_problem(system, c, **problem_arguments(
+            "tv", build_weight("tv", "quasi-optimality"), lam=1e-4))
+        p = settle_weight(base, "tv", "quasi-optimality", search=WeightSearch)
         sigma = p.meta["noise_sigma"]
         target = LangevinTarget(p, sigma)
         t0 = time.perf_counter()

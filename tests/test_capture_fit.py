@@ -1,6 +1,6 @@
 """Fits of data to an LTM (forward/fit.py), model selection and occluder localisation on a
 capture (forward/select.py, forward/localise.py), and the real-data problem path
-(polnlos_opt/reconstruct/periscopy.py): on small simulated captures of the periscopy geometry
+(polnlos_opt/problem/capture.py): on small simulated captures of the periscopy geometry
 (the honest simulator, known truth), so they need no file and run in seconds."""
 
 from __future__ import annotations
@@ -130,8 +130,8 @@ def test_localisation_on_honest_data_needs_enough_block_samples(simulated):
 
 
 def test_capture_problem_is_the_full_projected_least_squares(simulated):
-    from polnlos_opt.reconstruct.periscopy import (background_fit, capture_problem,
-                                                   capture_system, image_scores)
+    from polnlos_opt.problem.capture import (background_fit, capture_problem, capture_system,
+                                             image_scores)
 
     cap, true_ll = simulated
     model = dataclasses.replace(cap.model, background="plane")

@@ -105,6 +105,15 @@ CONCEPTS = {
     "--camera-from-calibration": ("LTM with the calibrated camera", "calibrat"),
     "--truth": ("the true image", "FILE.npy"),
     "--width": ("sensor width", "px"),
+    "--occluder": ("periscopy: the occluder's seat corner", "estimate"),
+    "--select": ("periscopy: choose the model by BIC on the photograph", "BIC"),
+    "--no-select": ("periscopy: choose the model by BIC on the photograph", "BIC"),
+    "--occluder-model": ("periscopy: the occluder's shape", "occluder"),
+    "--layout": ("periscopy: the monitor's block layout", "layout"),
+    "--view-exponents": ("periscopy: LCD view-angle exponents", "H,V"),
+    "--block-samples": ("periscopy: LTM sample points per block", "N x N"),
+    "--background": ("periscopy: the background fitted per channel", "background"),
+    "--channels": ("periscopy: colour channels", "r,g,b"),
     "--height": ("sensor height", "px"),
 }
 #: where a flag's values may differ between commands, and why

@@ -9,7 +9,7 @@ four steps that use no ground truth (it enters only the scores):
    LCD view-angle profile, occluder shape, block layout, sample points, by BIC; ``--no-select``
    keeps the flags' model), then the occluder again if the model changed;
 3. per colour channel and regulariser (TV and Tikhonov; ``--regulariser`` one of them): the
-   problem (:func:`polnlos_opt.reconstruct.periscopy.capture_problem`: background eliminated,
+   problem (:func:`polnlos_opt.problem.capture.capture_problem`: background eliminated,
    rows reduced exactly, non-negative), the weight by ``--weight`` (default the rule
    quasi-optimality), the solve by ``--backend``, I_max raised while a pixel sits at it, and
    the verdict of ``polnlos solve`` (certified reference, gap and violation at ``--tier``);
@@ -30,8 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .common import COUNT, SECONDS, CLIError, command, number, writable_dir
 from .jsonio import dumps, print_json
-from .main import COUNT, SECONDS, CLIError, add_regulariser_args, number, writable_dir
+from .problem_args import add_regulariser_args, regulariser_of_args
 
 REGULARISERS = ("tv", "tikhonov")  #: the default: both, TV first
 DESCRIPTION = ("Reconstruct the hidden monitor of the real capture of Saunders, Murray-Bruce and "
@@ -86,9 +87,9 @@ def add_parsers(sub) -> None:
     from ..backends import BACKENDS
 
     d = CaptureModel()
-    s = sub.add_parser("periscopy", help="reconstruct the hidden monitor from a real periscopy "
-                                         "photograph (Saunders et al. 2019, chair_test.mat)",
-                       description=DESCRIPTION, epilog=EPILOG)
+    s = command(sub, "periscopy", "reconstruct the hidden monitor from a real periscopy "
+                                  "photograph (Saunders et al. 2019, chair_test.mat)",
+                DESCRIPTION, EPILOG, cmd_periscopy)
     s.add_argument("capture", metavar="CAPTURE.mat", help="the capture file (MATLAB v5)")
     s.add_argument("--occluder", type=_occluder_type, default="estimate",
                    metavar="estimate|measured|X,Y,Z",
@@ -102,17 +103,14 @@ def add_parsers(sub) -> None:
                    help="monitor block layout (the start of the selection)")
     s.add_argument("--view-exponents", type=_pair, default=d.view_exponents, metavar="H,V",
                    help="LCD view-angle exponents, horizontal and vertical (0,0: Lambertian)")
-    s.add_argument("--samples", type=number(int, min=1, max=8), default=d.samples, metavar="N",
-                   help="LTM sample points per block side, 1 to 8")
+    s.add_argument("--block-samples", type=number(int, min=1, max=8), default=d.samples,
+                   metavar="N", help="the LTM's N x N sample points per monitor block, 1 to 8")
     s.add_argument("--background", choices=("none", "constant", "plane"), default=d.background,
                    help="background fitted per channel")
-    s.add_argument("--channels", default="r,g,b", help="colour channels to reconstruct")
-    add_regulariser_args(s)
-    s.add_argument("--lam", type=number(float, min=0, max=1e6), default=None,
-                   help="the small Tikhonov term beside TV, relative (default 1e-7); with "
-                        "--regulariser tikhonov the same as --weight")
+    s.add_argument("--channels", default="r,g,b", help="colour channels to reconstruct, of r,g,b")
+    add_regulariser_args(s, "periscopy")
     s.add_argument("--backend", default="admm", choices=list(BACKENDS),
-                   help="solver of the final solve (the weight rule's searches use admm)")
+                   help="the backend of the final solve (the weight rule's searches use admm)")
     s.add_argument("--tier", choices=("low", "mid", "high"), default="mid",
                    help="accuracy tier of the verdict: low 1e-3, mid 1e-6, high 1e-9")
     s.add_argument("--time-limit", type=SECONDS, default=None, metavar="SECONDS",
@@ -122,12 +120,10 @@ def add_parsers(sub) -> None:
     s.add_argument("--no-reference", dest="reference", action="store_false",
                    help="skip the certified reference (the verdict then uses the answer's own "
                         "certified gap)")
-    s.add_argument("--max-iter", type=COUNT, default=20000, help="iteration cap of the backend")
+    s.add_argument("--max-iter", type=COUNT, default=20000, help="iteration cap of the backend, >= 1")
     s.add_argument("--out", default=None, metavar="DIR",
-                   help="write reconstruction.npy (29 x 36 x 3), reconstruction.png, "
-                        "summary.json and scene.toml here")
-    s.add_argument("--json", action="store_true", help="one line of JSON on stdout")
-    s.set_defaults(func=cmd_periscopy, json_stdout=True)
+                   help="the folder to write reconstruction.npy (29 x 36 x 3), "
+                        "reconstruction.png, summary.json and scene.toml into")
 
 
 def _say(args, text: str) -> None:
@@ -165,7 +161,7 @@ def reconstruct_channel(system, ch: int, reg: str, weight, *, lam=None, weight_g
                         backend: str = "admm", tier: str = "mid", reference: bool = True,
                         time_limit=None, reference_time_limit=None, max_iter: int = 20000,
                         say=print) -> dict:
-    """Channel ``ch`` of a :class:`~polnlos_opt.reconstruct.periscopy.CaptureSystem` with
+    """Channel ``ch`` of a :class:`~polnlos_opt.problem.capture.CaptureSystem` with
     regulariser ``reg`` at ``weight`` (a number or a rule): the rule, the solve by
     ``backend`` (I_max raised x 4 while a pixel sits at it, at most :data:`MAX_RAISES`
     times), the certified reference and the verdict of ``polnlos solve`` at ``tier``, the
@@ -180,10 +176,13 @@ def _solve_channel(args, system, ch, reg, weight, lam, say) -> dict:
     """Rule, solve (I_max raised while clipped), verdict and scores of one channel."""
     from .. import backends
     from ..bench.reference import certified_reference, reference_time_limit
+    from functools import partial
+
+    from ..problem.capture import background_fit, capture_problem, image_scores
+    from ..problem.regularisation import build_weight, settle_weight
     from ..problem.verdict import TIERS
-    from ..reconstruct.periscopy import background_fit, capture_problem, image_scores
-    from ..solvers.weight_search import SEARCH_WALL_GUARD, regularised_problem
-    from .regularise import rule_fields
+    from ..solvers.weight_search import SEARCH_WALL_GUARD, WeightSearch
+    from .output import rule_fields
     from .solve import solve_verdict
 
     t0 = time.perf_counter()
@@ -192,8 +191,9 @@ def _solve_channel(args, system, ch, reg, weight, lam, say) -> dict:
     def build(**kw):
         return capture_problem(system, ch, i_max=i_max[0], **kw)
 
-    p, outcome = regularised_problem(build, reg, weight, lam=lam, grid=args.weight_grid,
-                                     time_limit=args.time_limit or SEARCH_WALL_GUARD)
+    base = build(**_arguments(reg, build_weight(reg, weight, args.weight_grid), lam))
+    p = settle_weight(base, reg, weight, args.weight_grid,
+                      search=partial(WeightSearch, time_limit=args.time_limit or SEARCH_WALL_GUARD))
     t_rule = time.perf_counter() - t0
     limit = args.time_limit or reference_time_limit(p.m, p.n)
     opts = backends.SolverOptions(tol=1e-8, max_iter=args.max_iter, time_limit=limit)
@@ -224,7 +224,7 @@ def _solve_channel(args, system, ch, reg, weight, lam, say) -> dict:
     verdict = solve_verdict(p, res, args.tier, reference=reference)
     truth = system.capture.truth_unknowns(ch)
     scores = image_scores(res.x, truth, p.I_max) if finite else {}
-    return {"channel": p.meta["channel"], "regulariser": reg, **rule_fields(p, outcome),
+    return {"channel": p.meta["channel"], "regulariser": reg, **rule_fields(p),
             "backend": args.backend, "status": res.status, "iterations": res.iterations,
             "verified": verdict["verified"], "verdict": verdict["result"],
             "verdict_reason": verdict["reason"], "relative_gap": verdict["relative_gap"],
@@ -258,7 +258,7 @@ def cmd_periscopy(args) -> int:
     say = (lambda text: _say(args, text))
     t0 = time.perf_counter()
     model = CaptureModel(occluder=args.occluder_model, layout=args.layout,
-                         view_exponents=tuple(args.view_exponents), samples=args.samples,
+                         view_exponents=tuple(args.view_exponents), samples=args.block_samples,
                          background=args.background)
     cap = read_capture(args.capture, model)
     summary = {"capture": cap.provenance, "start_model": model.label()}
@@ -276,15 +276,14 @@ def cmd_periscopy(args) -> int:
     say(f"model: {model.label()}")
     summary["model"] = model.label()
     summary["model_fields"] = dataclasses.asdict(model)
-    from ..reconstruct.periscopy import capture_system
-    from .regularise import resolve_weight
+    from ..problem.capture import capture_system
 
     system = capture_system(cap, model, ll)
     summary["system_seconds"] = system.seconds
     results, images = [], {}
     for reg in regs:
         args.regulariser = reg
-        _, weight, lam = resolve_weight(args)
+        _, weight, lam = regulariser_of_args(args, "periscopy")
         images[reg] = np.zeros(cap.truth.shape)
         for ch in channels:
             r = _solve_channel(args, system, ch, reg, weight, lam, say)

@@ -40,6 +40,7 @@ COMMAND_DEFAULTS = {
     "uq": {"scene": "tiny", **POSTERIOR_DEFAULTS, "weight": "rule", "tv_lam": UQ_TV_LAM},
     "ltm": {"scene": "thesis"},
     "reconstruct": {"weight": "rule"},
+    "periscopy": {"weight": "rule"},
 }
 #: flag -> spec field of every problem flag (compression's three flags fill one field)
 FLAG_FIELDS = {"--scene": "scene", "--model": "model", "--image": "image",

@@ -106,8 +106,13 @@ def assemble_problem(scene: forward.Scene, choice: ModelChoice, ltm: forward.LTM
                      lam: float, tikhonov: str = "s0", constraints: str = "exact",
                      rows: np.ndarray | None = None, x_true: np.ndarray | None = None,
                      noise_std: np.ndarray | None = None, meta: dict | None = None,
-                     tv_weight: float = 0.0, tv_components=("s0",)) -> Problem:
+                     tv_weight: float = 0.0, tv_components=("s0",),
+                     background: bool = True) -> Problem:
     """A Problem from an inversion LTM and a measurement y (ambient offset already removed).
+    A background the scene fits (``ambient.fit`` constant or plane: unknown, one or three
+    coefficients per measured channel) is eliminated exactly here: A and y projected onto the
+    complement of its basis (:mod:`forward.fit`), the minimiser over x of a free background
+    (``background=False``: the caller did it, as :mod:`.capture` does).
 
     ``rows`` (indices into the LTM's rows) keeps only measured rows (masked patches dropped);
     ``y`` and ``noise_std`` are given for the kept rows. ``lam`` is relative: the stored
@@ -121,7 +126,17 @@ def assemble_problem(scene: forward.Scene, choice: ModelChoice, ltm: forward.LTM
     if not (np.isfinite(tv_weight) and tv_weight >= 0):
         raise ProblemError(f"tv_weight: must be >= 0 and finite, got {tv_weight}")
     A = ltm.dense()
-    if rows is not None:
+    fit = "none" if scene.ambient is None or not background else scene.ambient.fit
+    if fit != "none":
+        from forward.fit import background_basis, orthonormal, project_out
+
+        B = background_basis(scene, fit, ltm.n_out)
+        Q = orthonormal(B if rows is None else B[np.asarray(rows)])
+        A = project_out(Q, A if rows is None else A[np.asarray(rows)])
+        y = project_out(Q, np.asarray(y, float))
+        rows, a_norm = None, spectral_norm(A)
+        meta = {**(meta or {}), "background": fit, "background_parameters": Q.shape[1]}
+    elif rows is not None:
         A = A[np.asarray(rows)]
         a_norm = spectral_norm(A)
     else:  # a property of the LTM: computed once per LTM, shared by its problems
@@ -197,6 +212,9 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
         if data == "mitsuba" or data_scene is not None or ltm_subdivide != 1:
             raise ProblemError("operator: 'compressed' takes physics or model data of the "
                                "inverting scene itself at ltm_subdivide 1; use operator='dense'")
+        if scene.ambient is not None and scene.ambient.fit != "none":
+            raise ProblemError(f"operator: 'compressed' keeps no fitted background (ambient.fit "
+                               f"= {scene.ambient.fit!r}); use operator='dense'")
         return compressed_problem(scene, choice, image=image, noise=noise,
                                   camera_noise=camera_noise, seed=seed, lam=lam,
                                   constraints=constraints, tikhonov=tikhonov, frames=frames,
@@ -225,22 +243,30 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
     rng = np.random.default_rng(seed)
     meta = {"image": image, "noise": noise, "camera_noise": camera_noise, "seed": seed,
             "data": data, "ltm_subdivide": int(ltm.info.get("subdivide", 1))}
+    # a fitted (unknown) background stays in the data: the inversion eliminates it
+    known = scene.ambient is None or scene.ambient.fit == "none"
     if data == "physics":
         sim = clean_physics_data(src, image, ltm.n_out, subdivide,
                                  frames if src.wall.model == "thesis" else "exact")
-        y_clean = sim.y_clean - sim.ambient
+        y_clean = sim.y_clean - sim.ambient * known
         meta["simulation"] = dict(sim.info)
     elif data == "mitsuba":
         sim = clean_mitsuba_data(src, image, ltm.n_out, mitsuba_spp, subdivide)
-        y_clean = sim.y_clean - sim.ambient
+        y_clean = sim.y_clean - sim.ambient * known
         meta["simulation"] = dict(sim.info)
     else:
         y_clean = y_model
     y, std = measured(y_clean, ltm.offset, scene, rng, ltm.n_out, camera_noise, noise)
     meta["wall_model"], meta["convention"] = scene.wall.model, scene.convention
     meta["data_wall_model"], meta["data_convention"] = src.wall.model, src.convention
-    meta["model_mismatch"] = float(np.linalg.norm(y_model - y_clean)
-                                   / max(np.linalg.norm(y_clean), np.finfo(float).tiny))
+    diff, ref = y_model - y_clean, y_clean
+    if not known:  # the mismatch the inversion sees: both off the background's basis
+        from forward.fit import background_basis, orthonormal, project_out
+
+        Q = orthonormal(background_basis(scene, n_out=ltm.n_out))
+        diff, ref = project_out(Q, diff), project_out(Q, ref)
+    meta["model_mismatch"] = float(np.linalg.norm(diff)
+                                   / max(np.linalg.norm(ref), np.finfo(float).tiny))
     return assemble_problem(scene, choice, ltm, y, lam=lam, tikhonov=tikhonov,
                             constraints=constraints, x_true=x_true,
                             noise_std=std if (camera_noise or noise > 0) else None, meta=meta,
