@@ -26,7 +26,6 @@ Run: ``flock /tmp/polnlos-heavy.lock .venv/bin/python experiments/periscopy.py``
 from __future__ import annotations
 
 import dataclasses
-import os
 import sys
 import time
 from pathlib import Path
@@ -40,14 +39,15 @@ import forward  # noqa: E402
 from forward.fit import background_basis, truth_fit  # noqa: E402
 from forward.images import make_image  # noqa: E402
 from forward.localise import localise_occluder  # noqa: E402
-from forward.periscopy import CHANNELS, CaptureModel, read_capture, simulate_capture  # noqa: E402
+from forward.periscopy import (CHANNELS, CaptureModel, default_capture_path,  # noqa: E402
+                               read_capture, simulate_capture)
 from forward.select import select_capture_model  # noqa: E402
 from polnlos_opt.cli.periscopy import reconstruct_channel  # noqa: E402
 from polnlos_opt.problem.capture import (camera_noise_sigma, capture_problem,  # noqa: E402
                                          capture_system)
 from polnlos_opt.reconstruct.periscopy import plot_capture  # noqa: E402
 
-DEFAULT_CAPTURE = os.environ.get("POLNLOS_PERISCOPY", "/work/shared/data/periscopy/chair_test.mat")
+DEFAULT_CAPTURE = str(default_capture_path())
 START = CaptureModel()  #: the authors' choices where they made one: chair, view 1/18, N = 2
 SECOND_WALL_IMAGES = ("smiley", "coin", "pumpkin")
 

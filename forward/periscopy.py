@@ -46,6 +46,17 @@ from .scene import (Ambient, Camera, Monitor, Noise, Occluder, Rectangle, Scene,
 SOURCE = ("GitHub repository Computational-Periscopy/Ordinary-Camera, "
           "Data/TestPosChair/chair_test.mat")
 CHANNELS = ("r", "g", "b")
+#: where the issue asks the file to be read from when no path is given: beside the checkout
+SHARED_CAPTURE = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "periscopy" \
+    / "chair_test.mat"
+
+
+def default_capture_path() -> Path:
+    """The capture file when none is named: $POLNLOS_PERISCOPY, else :data:`SHARED_CAPTURE`
+    (``../shared/data/periscopy/chair_test.mat`` beside the checkout); it may be absent."""
+    import os
+
+    return Path(os.environ.get("POLNLOS_PERISCOPY") or SHARED_CAPTURE).resolve()
 #: the occluder models a capture can be inverted with (:func:`chair_occluder`)
 OCCLUDER_MODELS = ("none", "square", "square+legs", "chair")
 #: monitor block layouts: "screen" (blocks of 35 x 35 screen pixels side by side, the image
@@ -400,6 +411,7 @@ def simulate_capture(capture: PeriscopyCapture, image: np.ndarray, *, model=None
 
 
 __all__ = ["AUTHORS_VIEW_EXPONENTS", "CHANNELS", "CaptureFileError", "CaptureModel",
+           "SHARED_CAPTURE", "default_capture_path",
            "MONITOR_LAYOUTS", "OCCLUDER_MODELS", "PeriscopyCapture", "SOURCE", "capture_scene",
            "chair_occluder", "chair_rectangles", "monitor_of", "read_capture",
            "simulate_capture", "to_ours"]

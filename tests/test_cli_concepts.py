@@ -114,6 +114,8 @@ CONCEPTS = {
     "--block-samples": ("periscopy: LTM sample points per block", "N x N"),
     "--background": ("periscopy: the background fitted per channel", "background"),
     "--channels": ("periscopy: colour channels", "r,g,b"),
+    "--capture": ("a real periscopy photograph as the data", "FILE.mat"),
+    "--channel": ("--capture: the colour channel", "colour channel"),
     "--height": ("sensor height", "px"),
 }
 #: where a flag's values may differ between commands, and why

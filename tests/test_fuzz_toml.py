@@ -350,5 +350,11 @@ def test_non_utf8_benchmark_names_the_file(tmp_path):
 
 
 def test_shipped_benchmarks_load():
+    from forward.periscopy import default_capture_path
+
     for p in sorted(BENCH_DIR.glob("*.toml")):
+        if p.stem == "periscopy" and not default_capture_path().is_file():
+            with pytest.raises(BenchmarkError, match="POLNLOS_PERISCOPY"):  # not shipped
+                load_benchmark(p)
+            continue
         assert len(expand(load_benchmark(p))[1]) > 0

@@ -4,7 +4,6 @@ real file (not shipped: skipped with the reason when absent) in our frame and co
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -12,12 +11,12 @@ import pytest
 import scipy.io
 
 import forward
-from forward.periscopy import (CaptureFileError, CaptureModel, chair_rectangles, read_capture,
-                               to_ours)
+from forward.periscopy import (CaptureFileError, CaptureModel, chair_rectangles,
+                               default_capture_path, read_capture, to_ours)
 from forward.scene_toml import write_scene_toml
 from forward.select import select_model
 
-REAL = Path(os.environ.get("POLNLOS_PERISCOPY", "/work/shared/data/periscopy/chair_test.mat"))
+REAL = default_capture_path()
 needs_real = pytest.mark.skipif(
     not REAL.is_file(), reason=f"the periscopy capture {REAL} is absent (not shipped: download "
     "Data/TestPosChair/chair_test.mat of github.com/Computational-Periscopy/Ordinary-Camera and "

@@ -19,7 +19,7 @@ _REGULARISER_KEYS = {"name", "weights", "weight_grid", "scenes", "models"}
 _BACKEND_KEYS = {"name", "label", "module", "tol", "max_iter", "time_limit", "trace", "extra",
                  "scenes", "models", "formulation"}
 _SCENE_KEYS = {"scene", "label", "rho_max", "wall", "monitor", "camera", "ambient", "occluder",
-               "noise", "grid"}
+               "noise", "grid", "capture", "channel"}
 
 
 class BenchmarkError(ValueError):
@@ -34,6 +34,8 @@ class SceneSpec:
     base: str  #: built-in scene name or absolute path of a scene TOML
     overrides: dict = field(default_factory=dict)
     grid: int | None = None  #: monitor rows over the same screen (``--grid``); None: its own
+    capture: str | None = None  #: a real capture file as the data (absolute path), or None
+    channel: str = "r"  #: the capture's colour channel
 
     def resolve(self, black_level: float):
         """The validated :class:`forward.Scene` with this spec's overrides, ``black_level``
@@ -156,8 +158,10 @@ def scene_entry(entry, i: int, base_dir: Path) -> SceneSpec:
     grid = entry.get("grid")
     if grid is not None and (isinstance(grid, bool) or not isinstance(grid, int) or grid < 1):
         raise BenchmarkError(f"{where}.grid: expected monitor rows, an integer >= 1, got {grid!r}")
+    capture, channel = _capture_of(entry, where, base_dir)
     for k, v in entry.items():
-        if k not in ("scene", "label", "rho_max", "grid") and not isinstance(v, dict):
+        if k not in ("scene", "label", "rho_max", "grid", "capture", "channel") \
+                and not isinstance(v, dict):
             raise BenchmarkError(f"{where}.{k}: expected a table of {k} fields, got {v!r}")
     if isinstance(entry.get("monitor"), dict) and "black_level" in entry["monitor"]:
         raise BenchmarkError(f"{where}.monitor.black_level: the grid's black_levels set it; "
@@ -166,11 +170,13 @@ def scene_entry(entry, i: int, base_dir: Path) -> SceneSpec:
         p = Path(base)
         p = p if p.is_absolute() else (base_dir / p if (base_dir / p).exists() else p.resolve())
         base = str(p.resolve())
-    overrides = {k: v for k, v in entry.items() if k not in ("scene", "label", "grid")}
+    overrides = {k: v for k, v in entry.items()
+                 if k not in ("scene", "label", "grid", "capture", "channel")}
     label = entry.get("label")
     if label is not None and not isinstance(label, str):
         raise BenchmarkError(f"{where}.label: expected a string, got {label!r}")
-    spec = SceneSpec(label=label or "", base=base, overrides=overrides, grid=grid)
+    spec = SceneSpec(label=label or "", base=base, overrides=overrides, grid=grid,
+                     capture=capture, channel=channel)
     try:
         scene = spec.resolve(forward.load_scene(base).monitor.black_level)
     except (forward.SceneError, TypeError) as e:
@@ -179,6 +185,34 @@ def scene_entry(entry, i: int, base_dir: Path) -> SceneSpec:
         label = (scene.name if not overrides and grid is None
                  else f"{scene.name}-{scene.content_hash()[:6]}")
     return dataclasses.replace(spec, label=label)
+
+
+def _capture_of(entry: dict, where: str, base_dir: Path) -> tuple:
+    """(absolute capture path or None, channel) of a scene entry: ``capture`` (environment
+    variables expanded, relative to the benchmark file) must name an existing file."""
+    import os
+
+    capture, channel = entry.get("capture"), entry.get("channel", "r")
+    if capture is None:
+        if "channel" in entry:
+            raise BenchmarkError(f"{where}.channel: only a capture has colour channels")
+        return None, "r"
+    if not isinstance(capture, str) or not capture:
+        raise BenchmarkError(f"{where}.capture: expected a file name, got {capture!r}")
+    if channel not in ("r", "g", "b"):
+        raise BenchmarkError(f"{where}.channel: must be r, g or b, got {channel!r}")
+    from forward.periscopy import default_capture_path
+
+    # an unset $POLNLOS_PERISCOPY is the file beside the checkout (../shared/data/periscopy)
+    p = Path(os.path.expandvars(capture.replace("$POLNLOS_PERISCOPY",
+                                                str(default_capture_path()))))
+    p = p if p.is_absolute() else base_dir / p
+    if not p.is_file():
+        raise BenchmarkError(f"{where}.capture: no such file {capture!r} ({p}); download "
+                             f"Data/TestPosChair/chair_test.mat of the GitHub repository "
+                             f"Computational-Periscopy/Ordinary-Camera and set "
+                             f"POLNLOS_PERISCOPY to its path")
+    return str(p.resolve()), channel
 
 
 def check_memory(scenes: list, models: list) -> None:

@@ -105,10 +105,13 @@ def expand(bench: Benchmark) -> tuple[dict, list]:
                                     spec = ProblemSpec(
                                         scene=sc.base, scene_changes=sc.overrides,
                                         black_level=bl, grid=sc.grid, model=model, image=image,
-                                        noise=noise, camera_noise=bench.camera_noise, seed=seed,
-                                        constraints=cons, frames=bench.frames, data=bench.data,
+                                        noise=noise, camera_noise=bench.camera_noise
+                                        and sc.capture is None, seed=seed,
+                                        constraints=cons, frames=bench.frames,
+                                        data="capture" if sc.capture else bench.data,
                                         mitsuba_spp=bench.mitsuba_spp, regulariser=reg,
-                                        weight=weight, lam=lam, weight_grid=wgrid)
+                                        weight=weight, lam=lam, weight_grid=wgrid,
+                                        capture=sc.capture, channel=sc.channel)
                                     if not spec.seeded:
                                         spec = spec.replace(seed=0)
                                     key = spec.key()

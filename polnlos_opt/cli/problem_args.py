@@ -51,8 +51,10 @@ FLAG_FIELDS = {"--scene": "scene", "--model": "model", "--image": "image",
                "--rank": "compression", "--rank-tol": "compression",
                "--sketch-size": "compression", "--lam": "lam", "--regulariser": "regulariser",
                "--weight": "weight", "--weight-grid": "weight_grid",
-               "--constraints": "constraints"}
+               "--constraints": "constraints", "--capture": "capture", "--channel": "channel"}
 COMPRESSION_FLAGS = ("rank", "rank_tol", "sketch_size")
+#: what a capture file defines itself: its scene (unless --scene), data and their noise
+CAPTURE_OWN = ("scene", "noise", "camera_noise", "image")
 
 
 def default_of(command: str, field: str):
@@ -139,6 +141,12 @@ def add_data_args(s, command: str) -> None:
                         "(forward/fine_ltm.py; costs N**4 x the LTM's memory while built), 1 "
                         "to 4; keep it below --subdivide, or the model is the data's own "
                         "(default: 1)")
+    s.add_argument("--capture", default=None, metavar="FILE.mat",
+                   help="invert a real periscopy photograph (forward/periscopy.py, "
+                        "chair_test.mat of Saunders et al. 2019) instead of simulated data; "
+                        "its own scene unless --scene (default: none)")
+    s.add_argument("--channel", choices=("r", "g", "b"), default=None,
+                   help="--capture: the colour channel (default: r)")
     s.add_argument("--seed", type=SEED, default=None,
                    help="seed of the camera and Gaussian noise (and of a compression's "
                         "sketch), >= 0 (default: 0)")
@@ -242,8 +250,11 @@ def spec_of_args(args, command: str):
         v = getattr(args, flag[2:].replace("-", "_"), None)
         if v is not None:
             fields[field] = v
-        elif field in COMMAND_DEFAULTS.get(command, {}):
+        elif field in COMMAND_DEFAULTS.get(command, {}) and not (
+                getattr(args, "capture", None) and field in CAPTURE_OWN):
             fields[field] = default_of(command, field)
+    if getattr(args, "capture", None) and "scene" not in fields:
+        fields["scene"] = None  # the capture's own scene
     name, weight, lam = regulariser_of_args(args, command)
     fields.update(regulariser=name, weight=weight, lam=lam,
                   weight_grid=getattr(args, "weight_grid", None),

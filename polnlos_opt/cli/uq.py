@@ -176,7 +176,7 @@ def run(args) -> tuple[dict, object]:
         raise ValueError(f"--superpixel {args.superpixel}: only --backend map-region has "
                          f"superpixels (a sampler's intervals are per unknown)")
     spec = spec_of_args(args, "uq")
-    if spec.noise == 0 and not spec.effective_camera_noise:
+    if spec.noise == 0 and not spec.effective_camera_noise and spec.data != "capture":
         raise ValueError("--noise: must be > 0 for uncertainty quantification without "
                          "--camera-noise (noise-free data have no posterior to sample)")
     spec = posterior_spec(spec)

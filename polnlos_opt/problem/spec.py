@@ -14,7 +14,9 @@ The fields, by concept (units and defaults in the field comments):
   ``black_level``, ``grid`` (monitor rows over the same screen,
   :func:`forward.regrid.regridded_scene`);
 - model: ``model`` (None: the smallest adequate one), ``frames``, ``constraints``;
-- data: ``image``, ``data`` (physics, model or mitsuba), ``subdivide``, ``mitsuba_spp``,
+- data: ``image``, ``data`` (physics, model, mitsuba, or capture: a real photograph, the
+  ``capture`` file (:mod:`forward.periscopy`) and its ``channel``, inverted with ``scene`` or
+  with the capture's own scene when ``scene`` is None), ``subdivide``, ``mitsuba_spp``,
   ``data_scene`` (data of another wall or radiometry on the same grids);
 - noise, one meaning everywhere: ``camera_noise`` runs the scene's camera (polariser images,
   shot and read noise, quantisation; None: on wherever the camera measures the model's rows),
@@ -133,6 +135,8 @@ class ProblemSpec:
     weight: float | str = 1e-4  #: the regulariser's relative weight, or a weight rule
     lam: float | None = None  #: relative Tikhonov weight beside TV; None: TV_LAM
     weight_grid: tuple | None = None  #: (lo, hi, count) a rule tries; None: its kind's default
+    capture: str | None = None  #: data "capture": a periscopy capture file (forward.periscopy)
+    channel: str = "r"  #: data "capture": its colour channel, r, g or b
 
     def __post_init__(self):
         from .assemble import DATA_PATHS, OPERATORS
@@ -145,7 +149,17 @@ class ProblemSpec:
         check(self.regulariser in REGULARISERS, "regulariser",
               f"must be one of {list(REGULARISERS)}")
         object.__setattr__(self, "weight", parse_weight(self.weight))
-        check(self.data in DATA_PATHS, "data", f"must be one of {DATA_PATHS}")
+        if self.capture is not None and self.data == "physics":
+            object.__setattr__(self, "data", "capture")  # a capture file is the data
+        check(self.data in DATA_PATHS + ("capture",), "data",
+              f"must be one of {DATA_PATHS + ('capture',)}")
+        check((self.data == "capture") == (self.capture is not None), "capture",
+              "data 'capture' and a capture file go together")
+        check(self.channel in ("r", "g", "b"), "channel", "must be r, g or b")
+        if self.data == "capture":
+            check(self.noise == 0, "noise", "a capture's data are measured: no simulated noise")
+            check(not self.camera_noise, "camera_noise",
+                  "a capture's data are measured: no simulated camera")
         check(self.operator in OPERATORS, "operator", f"must be one of {OPERATORS}")
         check(self.frames in ("exact", "thesis"), "frames", "must be 'exact' or 'thesis'")
         check(self.constraints in ("exact", "thesis"), "constraints", "must be 'exact' or 'thesis'")
@@ -180,7 +194,12 @@ class ProblemSpec:
 
     @cached_property
     def resolved_scene(self) -> forward.Scene:
-        """The inverting scene (:func:`resolve_scene` of the scene fields)."""
+        """The inverting scene (:func:`resolve_scene` of the scene fields; with a capture and
+        ``scene`` None, the capture's own scene, :func:`forward.periscopy.read_capture`)."""
+        if self.capture is not None and self.scene is None:
+            from forward.periscopy import read_capture
+
+            return read_capture(self.capture).scene
         return resolve_scene(self.scene, self.scene_changes, self.black_level, self.grid)
 
     @cached_property
@@ -210,6 +229,8 @@ class ProblemSpec:
     def effective_camera_noise(self) -> bool:
         """Whether the camera runs: ``camera_noise``, or (None) whether it measures the
         model's rows (not s3)."""
+        if self.data == "capture":
+            return False  # measured data: nothing is simulated
         if self.camera_noise is not None:
             return self.camera_noise
         return forward.model_shape(self.resolved_scene, self.resolved_model)[1] != 4
@@ -233,6 +254,11 @@ class ProblemSpec:
     def data_id(self) -> str:
         """The data path's part of the key ("physics/subdivide=2" for the default physics data,
         as the benchmark has always keyed it)."""
+        if self.data == "capture":  # the file's content and the channel
+            import hashlib
+
+            digest = hashlib.sha256(Path(self.capture).read_bytes()).hexdigest()[:16]
+            return f"capture/{digest}/{self.channel}"
         sub = self.subdivide
         sub_text = "x".join(map(str, sub)) if isinstance(sub, (tuple, list)) else str(sub)
         if self.data == "mitsuba":
@@ -311,9 +337,17 @@ class ProblemSpec:
         return settle_weight(base, self.regulariser, self.weight, self.weight_grid, search)
 
     def _make(self, weight: float, ltm) -> Problem:
-        """make_problem of this spec with the regulariser at the relative ``weight``."""
+        """make_problem of this spec with the regulariser at the relative ``weight`` (a
+        capture: :func:`polnlos_opt.problem.capture.spec_problem`)."""
         from .assemble import make_problem
         from .regularisation import problem_arguments
+
+        if self.data == "capture":
+            from .capture import spec_problem
+
+            return spec_problem(self.capture, self.resolved_scene, self.channel, ltm=ltm,
+                                constraints=self.constraints,
+                                **problem_arguments(self.regulariser, weight, lam=self.lam))
 
         return make_problem(self.resolved_scene, self.resolved_model, image=self.image,
                             noise=self.noise, camera_noise=self.camera_noise,

@@ -54,9 +54,9 @@ def posterior_spec(spec=None, **fields):
     from .langevin_target import posterior_compression
 
     spec = ProblemSpec(**{**POSTERIOR_DEFAULTS, **fields}) if spec is None else spec
-    if spec.noise == 0 and not spec.effective_camera_noise:
+    if spec.noise == 0 and not spec.effective_camera_noise and spec.data != "capture":
         raise ProblemError("noise: uncertainty quantification needs noisy data (noise > 0 "
-                           "or the camera's noise)")
+                           "or the camera's noise, or a measured capture)")
     if spec.operator != "dense" and not spec.compression:
         spec = spec.replace(compression=posterior_compression(spec.resolved_scene))
     return spec
