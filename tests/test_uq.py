@@ -200,6 +200,26 @@ def test_hmc_flags_too_few_chains():
     assert not d.reliable and "only 2 independent chains" in d.reason
 
 
+@pytest.mark.parametrize("eps", [0.0, 1e-16, -1e-16])
+def test_a_state_on_a_wall_moving_out_is_reflected_not_carried_through(eps):
+    """The state a bounce leaves on (or, by rounding, just past) another wall, moving out:
+    the kernel reflects it at once. Before, that wall's outward crossing (just behind the
+    state) was taken for the next one a full arc later and the trajectory ran on outside
+    (final x -0.57 here; 24 of 13,200 scale steps of ``polnlos uq --scene tiny``)."""
+    import scipy.sparse as sp
+
+    lb = 0.5  # the box [0.5, 1] of a N(0, 1), the state at its floor, velocity -1
+    F = sp.csr_matrix(np.array([[1.0], [-1.0]]))
+    mu, Sigma = np.zeros(1), np.eye(1)
+    h0 = F @ mu + np.array([-lb, 1.0])
+    G = np.ascontiguousarray((F @ Sigma).T)
+    a, b = np.array([lb * (1 + eps)]), np.array([-1.0])
+    nb, finished = _move(mu, a, b, 1.0, F.indptr, F.indices, F.data, h0, G, Sigma,
+                         np.zeros((0, 1), np.int64), np.zeros(1), np.zeros(0), 1000)
+    assert finished and nb >= 1
+    assert lb - 1e-12 <= mu[0] + a[0] <= 1.0 + 1e-12
+
+
 def test_hmc_rejects_bad_input():
     post = build_posterior(truncated_problem())
     with pytest.raises(ValueError, match="feasible"):
@@ -222,9 +242,10 @@ def test_a_hmc_matches_closed_form_far_from_walls(trajectory):
     assert zm < 4.5 and zc < 5.0
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("pixels, c", [(2, 1), (2, 3)])
+@pytest.mark.parametrize("pixels, c", [(2, 1), pytest.param(2, 3, marks=pytest.mark.slow)])
 def test_a_emcee_matches_closed_form_far_from_walls(pixels, c):
+    """emcee against the closed form (walls immaterial); 2 x 1 is the default suite's fast
+    version (converged in about 11 s at load 4), 2 x 3 runs with the slow tests."""
     post = build_posterior(far_problem(pixels, c))
     run = es.sample(post, es.EmceeSettings(seed=3, time_limit=120))
     d = run.diagnostics
@@ -266,7 +287,7 @@ def test_b_hmc_marginals_match_rejection_sampling(constraints):
 
 @pytest.mark.parametrize("case, param", [
     ("box", "reject"),
-    pytest.param("one pixel", "reject", marks=pytest.mark.slow),
+    ("one pixel", "reject"),  # the default suite's emcee-vs-exact case on the cone (~20 s)
     pytest.param("one pixel", "transform", marks=pytest.mark.slow),
     pytest.param("two pixels", "reject", marks=pytest.mark.slow),
     pytest.param("two pixels thesis", "reject", marks=pytest.mark.slow)])
@@ -411,7 +432,16 @@ def test_cli_exact_hmc_json_and_outputs(tmp_path, capsys):
         assert key in out
     assert "reliable" not in out and "highest-density" in out["interval"]
     assert out["unknowns"] == 64 and out["acceptance"] == 1.0
-    assert code == (0 if out["converged"] else 1)
+    # exact HMC on this posterior converges in 4 x 300 draws; what it estimates matches a
+    # long independent run (the mean within 5 Monte Carlo errors in every unknown)
+    assert out["converged"] and code == 0, out["reason"]
+    assert out["rhat_max"] < 1.01 and out["ess_bulk_min"] >= 400
+    summary = np.load(tmp_path / "posterior_summary.npz")
+    p = posterior_spec(scene="tiny", model="known-angle", noise=0.01, seed=1,
+                       weight=out["weight"]).build()
+    long = sample_posterior(build_posterior(p), 3000, n_chains=4, seed=9)
+    mcse = long.flat.std(0) * np.sqrt(1 / out["ess_bulk_min"] + 1 / 4000)
+    assert np.all(np.abs(summary["mean"] - long.flat.mean(0)) <= 5 * mcse)
     cal = out["calibration"]
     assert cal["calibrated"] == (not any(r["low"] for r in cal["levels"].values()))
     if not cal["calibrated"]:
