@@ -12,7 +12,8 @@ four steps that use no ground truth (it enters only the scores):
    problem (:func:`polnlos_opt.problem.capture.capture_problem`: background eliminated,
    rows reduced exactly, non-negative), the weight by ``--weight`` (default the rule
    quasi-optimality), the solve by ``--backend``, I_max raised while a pixel sits at it, and
-   the verdict of ``polnlos solve`` (certified reference, gap and violation at ``--tier``);
+   the verdict of ``polnlos solve`` (:func:`polnlos_opt.problem.check.answer_verdict`:
+   certified reference, gap and violation at ``--tier``);
 4. scores against the truth (scale-free: error after the best scale, correlation), the
    figure beside the truth, and with ``--out DIR``: ``reconstruction.npy`` (29 x 36 x 3, the
    first regulariser; ``reconstruction_<name>.npy`` each), ``reconstruction.png``,
@@ -180,10 +181,10 @@ def _solve_channel(args, system, ch, reg, weight, lam, say) -> dict:
 
     from ..problem.capture import background_fit, capture_problem, image_scores
     from ..problem.regularisation import build_weight, settle_weight
+    from ..problem.check import answer_verdict
     from ..problem.verdict import TIERS
     from ..solvers.weight_search import SEARCH_WALL_GUARD, WeightSearch
     from .output import rule_fields
-    from .solve import solve_verdict
 
     t0 = time.perf_counter()
     i_max = [None]
@@ -221,7 +222,9 @@ def _solve_channel(args, system, ch, reg, weight, lam, say) -> dict:
                                         clarabel_seconds=res.solve_seconds,
                                         target=TIERS[args.tier] / 10)
         reference.pop("x", None)
-    verdict = solve_verdict(p, res, args.tier, reference=reference)
+    verdict = answer_verdict(p, res.x, res.status, args.tier, reference=reference,
+                             tv_dual=res.info.get("tv_dual"),
+                             dual_point=res.info.get("dual_point"))
     truth = system.capture.truth_unknowns(ch)
     scores = image_scores(res.x, truth, p.I_max) if finite else {}
     return {"channel": p.meta["channel"], "regulariser": reg, **rule_fields(p),
