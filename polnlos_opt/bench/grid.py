@@ -47,7 +47,8 @@ class GridProblem:
     def scenario(self) -> str:
         """Everything but the seed: runs of one scenario differ only by their noise draw."""
         text = (f"{self.scene.label}|{self.model}|bl={self.black_level:g}|noise={self.noise:g}"
-                f"|lam={self.lam:g}|{self.constraints}|{self.image}")
+                f"|lam={self.lam:g}|{self.constraints}|"
+                f"{'capture' if self.spec.data == 'capture' else self.image}")
         if self.regulariser:
             w = self.spec.weight
             text += f"|{self.regulariser}:{w if isinstance(w, str) else f'{w:g}'}"
