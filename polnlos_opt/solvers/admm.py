@@ -80,10 +80,15 @@ projected; the dual starts at -grad f(x0); with TV the TV dual starts at
 tv_hat (op x0)_g / ||(op x0)_g|| (0 on flat groups) and the constraint dual takes the rest of
 -grad g(x0)), rho0, alpha, factor (lowrank, lowrank-q, eig, chol), rank_tol, eps_abs, eps_rel,
 adapt_every, adapt_ratio, check_every, anderson, anderson_guard, blas_threads, tv_scale,
-tv_factor (TV only: "split" or "spectral"), reuse_factor (TV only, default False: keep the last TV factorisation in this module and reuse
-it when the next TV run has the very same Q and TV operator objects, as a weight search over
-``reweighted`` copies of one problem has; ``info["factor_reused"]`` says so, and the reused
-run's time then excludes the factorisation, so benchmarks leave it off).
+tv_factor (TV only: "auto", "dense", "split" or "spectral"), polish (TV only, default True:
+the active-set Newton polish of :mod:`.tv_polish`), reuse_factor (TV only, default False: keep
+the last TV factorisations in this module and reuse them when the next TV run has the very
+same Q and TV operator objects, as a weight search over ``reweighted`` copies of one problem
+has; ``info["factor_reused"]`` says so, and the reused run's time then excludes the
+factorisation, so benchmarks leave it off). ``adapt_every`` 0 switches the penalty
+adaptation off (the TV default). single ("auto", True, False): float32 x-steps for the first
+phase of a wide (compressed) problem (``WideFactorSolver``; "auto": from SINGLE_MIN_N
+unknowns).
 """
 
 from __future__ import annotations
@@ -104,18 +109,26 @@ from .base import Result, SolverOptions, Tracer
 DEFAULTS = {"rho0": 1e-2, "alpha": 1.6, "factor": "lowrank", "rank_tol": 1e-13,
             "eps_abs": 1e-7, "eps_rel": 1e-7, "adapt_every": 10, "adapt_ratio": 2.0,
             "check_every": 10, "anderson": 5, "anderson_guard": 2.0, "blas_threads": 1,
-            "x0": None, "tv_scale": 4.0, "reuse_factor": False, "tv_factor": "split"}
+            "x0": None, "tv_scale": "auto", "reuse_factor": False, "tv_factor": "auto",
+            "polish": True, "single": "auto"}
 #: a residual-converged run is ``optimal`` only when the factor's share of its certified gap,
 #: z^T (Q - Q~) z / f(z), is within this factor of the tolerance; beyond it the iterates
 #: converged to the approximate Q~'s optimum (status ``failed``; measured: factor
 #: lowrank-panels at 64 x 64 stopped by residuals at certified gap 4.8e-2)
 RESIDUAL_GAP_SLACK = 100.0
-#: defaults of TV runs where they differ (measured on the thesis scene, linear model, noise
-#: 1e-3, relative TV weights 2e-5 / 8e-5 / 3e-4 and a second seed: iterations to a 1e-6
-#: certified gap summed over the four 11330 with DEFAULTS, 9300 with these; Anderson costs
-#: ~0.4 ms per iteration there, a third of a split-factor iteration, for no fewer iterations)
-TV_DEFAULTS = {"alpha": 1.8, "adapt_every": 50, "anderson": 0}
-TV_FACTORS = ("split", "spectral")
+#: a wide A from this many unknowns runs its first phase with float32 x-steps (``single``
+#: "auto"), until the certified gap is within SINGLE_UNTIL x the tolerance or stalls (it has
+#: not halved over five checks)
+SINGLE_MIN_N = 8000
+SINGLE_UNTIL = 1.0
+#: defaults of TV runs where they differ: over-relaxation 1.8 and no Anderson (measured on
+#: the thesis scene, linear model, noise 1e-3, TV weights 2e-5 / 8e-5 / 3e-4: Anderson costs
+#: ~0.4 ms per iteration for no fewer iterations); fixed penalties from the TV weight
+#: (``rho0`` and ``tv_scale`` "auto"), no residual balancing (measured against it in
+#: :mod:`.admm_tv`'s docstring: 1000x closer to the optimum after 1000 iterations)
+TV_DEFAULTS = {"alpha": 1.8, "adapt_every": 0, "anderson": 0, "rho0": "auto"}
+#: TV x-step factorisations (:mod:`.admm_tv`); "auto": dense up to admm_tv.DENSE_MAX_N
+TV_FACTORS = ("auto", "dense", "split", "spectral")
 
 
 def supports(problem):
@@ -134,17 +147,25 @@ def _options(options: SolverOptions, tv: bool = False) -> dict:
         raise ValueError(f"tv_factor: must be one of {TV_FACTORS}, got {o['tv_factor']!r}")
     if not (0 < o["alpha"] < 2):
         raise ValueError(f"alpha: must be in (0, 2), got {o['alpha']}")
-    for key in ("rho0", "rank_tol", "anderson_guard", "tv_scale"):
+    for key in ("rank_tol", "anderson_guard"):
         if not (o[key] > 0):
             raise ValueError(f"{key}: must be > 0, got {o[key]}")
+    if not (o["rho0"] == "auto" and tv) and not (isinstance(o["rho0"], (int, float))
+                                                and o["rho0"] > 0):
+        raise ValueError(f"rho0: must be > 0{' or auto' if tv else ''}, got {o['rho0']!r}")
+    if o["tv_scale"] != "auto" and not (isinstance(o["tv_scale"], (int, float))
+                                        and o["tv_scale"] > 0):
+        raise ValueError(f"tv_scale: must be 'auto' or > 0, got {o['tv_scale']!r}")
     if not (o["adapt_ratio"] >= 1):
         raise ValueError(f"adapt_ratio: must be >= 1, got {o['adapt_ratio']}")
     for key in ("eps_abs", "eps_rel"):
         if not (o[key] >= 0):
             raise ValueError(f"{key}: must be >= 0, got {o[key]}")
-    for key in ("adapt_every", "check_every"):
-        if int(o[key]) < 1:
-            raise ValueError(f"{key}: must be >= 1, got {o[key]}")
+    if int(o["check_every"]) < 1:
+        raise ValueError(f"check_every: must be >= 1, got {o['check_every']}")
+    if int(o["adapt_every"]) < 0:
+        raise ValueError(f"adapt_every: must be >= 0 (0: no penalty adaptation), got "
+                         f"{o['adapt_every']}")
     if o["blas_threads"] is not None and int(o["blas_threads"]) < 1:
         raise ValueError(f"blas_threads: must be >= 1 or None, got {o['blas_threads']}")
     if int(o["anderson"]) < 0:
@@ -190,8 +211,13 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
             and isinstance(sc.A, np.ndarray)
         wide = isinstance(sc.A, np.ndarray) and sc.A.shape[0] < sc.A.shape[1]
         solver = WideFactorSolver if wide else DataFactorSolver
-        gram = solver(*data_factor(sc, o["rank_tol"], AtA, panels=panels), sc.lam * sc.d ** 2)
+        gram = solver(*data_factor(sc, o["rank_tol"], AtA, panels=panels), sc.lam * sc.d ** 2,
+                      cache=sc.__dict__.get("_admm_data_factor"))
         del AtA
+        # a wide (compressed) A: float32 x-steps until the certificate is near the tolerance
+        # or stalls, then float64 (WideFactorSolver; measured in admm's docstring)
+        gram.single = wide and (o["single"] is True or (o["single"] == "auto"
+                                                      and sc.n >= SINGLE_MIN_N))
     else:
         gram = make_gram_solver(sc.gram, o["factor"], o["rank_tol"])
     factor_seconds = time.perf_counter() - t0
@@ -208,7 +234,7 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
     status, k = "max_iter", 0
     r_prim = r_dual = gap = float("inf")
     counts = {"rho_changes": 0, "anderson_rejected": 0}
-    history = []
+    history, single_gaps, xt_check = [], [], None
     for k in range(1, options.max_iter + 1):
         xt = gram.solve(b2 + rho * (z - w), rho)
         v = alpha * xt + (1 - alpha) * z
@@ -217,7 +243,7 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
         z_out = zp
         tracer.maybe(k, zp)
         check = k % o["check_every"] == 0 or k == options.max_iter
-        adapt = k % o["adapt_every"] == 0
+        adapt = bool(o["adapt_every"]) and k % o["adapt_every"] == 0
         if check or adapt:
             y_hat = rho * (xt - z + w)  # = 2b - 2 Q~ x~
             prim = float(np.max(np.abs(xt - zp)))
@@ -247,7 +273,14 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
                     - float(y_hat @ zp))
             gap = cert / max(f_z, floor)
             trunc = approx / max(f_z, floor)
+        if check and getattr(gram, "single", False):
+            single_gaps.append(gap)
+            if gap <= SINGLE_UNTIL * options.tol or (len(single_gaps) > 5 and
+                                                      gap > 0.5 * single_gaps[-6]):
+                gram.release_single()  # near the tolerance, or the float32 floor: float64
+                counts["single_iterations"] = k
         if check:
+            xt_check = xt
             history.append((k, time.perf_counter() - t0, gap, r_prim, r_dual, rho))
             if options.verbose:
                 print(f"admm {k:6d} f {f_z:.12e} gap {gap:.2e} r_p {r_prim:.2e} "
@@ -255,7 +288,8 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
             if gap <= options.tol:
                 status = "optimal"
                 break
-            if (prim <= o["eps_abs"] + o["eps_rel"] * scale_p
+            if (not getattr(gram, "single", False)  # float32 steps: the certificate decides
+                    and prim <= o["eps_abs"] + o["eps_rel"] * scale_p
                     and dual <= o["eps_abs"] + o["eps_rel"] * scale_d):
                 # residuals converged: optimal unless the fixed point is another problem's,
                 # the factor's approximation z^T (Q - Q~) z alone above the tolerance
@@ -292,7 +326,9 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
     info = {"r_prim": r_prim, "r_dual": r_dual, "certified_gap": gap, "rho": rho, **counts,
             "factor": gram.kind, "rank": gram.rank, "factor_seconds": factor_seconds,
             "eps_abs": o["eps_abs"], "eps_rel": o["eps_rel"], "gap_tol": options.tol,
-            "anderson": int(o["anderson"]), "history": history}
+            "anderson": int(o["anderson"]), "history": history,
+            #: the point of the certificate's dual bound (problem units): x~ of the last check
+            "dual_point": problem.from_scaled(xt_check) if xt_check is not None else None}
     return Result(backend=NAME, x=problem.from_scaled(z_out), status=status, iterations=k,
                   build_seconds=build_seconds, solve_seconds=solve_seconds,
                   trace=tracer.finish(problem),
