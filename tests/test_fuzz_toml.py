@@ -219,7 +219,9 @@ def test_scene_classes_of_the_issue(tmp_path, text, field):
 def test_documented_scene_defaults_only():
     """The shipped scenes state every field but the documented optional ones."""
     assert set(OPTIONAL_FIELDS) == {"camera.intrinsics", "convention", "wall.model",
-                                    "monitor.polarisation_frame"}
+                                    "monitor.polarisation_frame", "monitor.pixel_aspect",
+                                    "monitor.view_exponents", "monitor.samples", "ambient.fit",
+                                    "occluder.parts"}
     for name in forward.builtin_scenes():
         d = tomllib.loads((SCENE_DIR / f"{name}.toml").read_text())
         s = forward.load_scene(name)
@@ -355,5 +357,11 @@ def test_non_utf8_benchmark_names_the_file(tmp_path):
 
 
 def test_shipped_benchmarks_load():
+    from forward.periscopy import default_capture_path
+
     for p in sorted(BENCH_DIR.glob("*.toml")):
+        if p.stem == "periscopy" and not default_capture_path().is_file():
+            with pytest.raises(BenchmarkError, match="POLNLOS_PERISCOPY"):  # not shipped
+                load_benchmark(p)
+            continue
         assert len(expand(load_benchmark(p))[1]) > 0

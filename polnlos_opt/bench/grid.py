@@ -47,7 +47,8 @@ class GridProblem:
     def scenario(self) -> str:
         """Everything but the seed: runs of one scenario differ only by their noise draw."""
         text = (f"{self.scene.label}|{self.model}|bl={self.black_level:g}|noise={self.noise:g}"
-                f"|lam={self.lam:g}|{self.constraints}|{self.image}")
+                f"|lam={self.lam:g}|{self.constraints}|"
+                f"{'capture' if self.spec.data == 'capture' else self.image}")
         if self.regulariser:
             w = self.spec.weight
             text += f"|{self.regulariser}:{w if isinstance(w, str) else f'{w:g}'}"
@@ -105,10 +106,13 @@ def expand(bench: Benchmark) -> tuple[dict, list]:
                                     spec = ProblemSpec(
                                         scene=sc.base, scene_changes=sc.overrides,
                                         black_level=bl, grid=sc.grid, model=model, image=image,
-                                        noise=noise, camera_noise=bench.camera_noise, seed=seed,
-                                        constraints=cons, frames=bench.frames, data=bench.data,
+                                        noise=noise, camera_noise=bench.camera_noise
+                                        and sc.capture is None, seed=seed,
+                                        constraints=cons, frames=bench.frames,
+                                        data="capture" if sc.capture else bench.data,
                                         mitsuba_spp=bench.mitsuba_spp, regulariser=reg,
-                                        weight=weight, lam=lam, weight_grid=wgrid)
+                                        weight=weight, lam=lam, weight_grid=wgrid,
+                                        capture=sc.capture, channel=sc.channel)
                                     if not spec.seeded:
                                         spec = spec.replace(seed=0)
                                     key = spec.key()
