@@ -133,8 +133,13 @@ def main(argv=None) -> int:
             "the tightest sampler tier (0.3 / 0.1 / 0.03) whose verdict is a success (the "
             "harness's rule: claim, recheck, both errors, the tier verifiable at 2 x the "
             "reference's MC error)."
-            + (" `h_*`: the harness's run of the same problem key and sampler." if harness
-               else "") + "\n\n" + markdown_table(rows, list(rows[0]), fmt))
+            + (" `h_*`: the harness's run of the same problem key and sampler (its own "
+               "folder, its own load). The seconds are not comparable: benchopt's are of one "
+               "process that has already run the samplers before it (numba kernels compiled "
+               "and loaded), the harness's of a fresh worker per run, which pays that first "
+               "call (exact-hmc on this problem: 3.6 s cold, 0.6 s warm in one process, "
+               "measured by hand)." if harness else "")
+            + "\n\n" + markdown_table(rows, list(rows[0]), fmt))
     write_text(text, out / "benchopt_samplers.md")
     print(text)
     return 0
