@@ -184,3 +184,40 @@ def test_outside_solver_imports_nothing_of_ours():
     names = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     names |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
     assert {n.split(".")[0] for n in names} <= {"numpy", "benchopt"}
+
+
+def _periscopy_run(tmp: Path, capture) -> tuple:
+    env = _env(tmp)
+    env["POLNLOS_PERISCOPY"] = str(capture)
+    env["POLNLOS_BENCHOPT_CACHE"] = str(tmp / "polnlos-cache")
+    out = tmp / "real.parquet"
+    cmd = [str(BENCHOPT), "run", str(BENCH), "-d", "periscopy", "-s", "admm", "-s", "clarabel",
+           "--no-plot", "--no-html", "-n", "20", "--output", str(out)]
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+    return done, out
+
+
+def test_the_real_photograph_is_skipped_saying_why_without_its_file(tmp_path):
+    done, out = _periscopy_run(tmp_path, tmp_path / "absent" / "chair_test.mat")
+    text = done.stdout + done.stderr
+    assert "skip" in text and "no such file" in text and "POLNLOS_PERISCOPY" in text, text[-2000:]
+    assert "Traceback" not in text and not out.exists()
+
+
+def test_the_real_photograph_as_a_dataset(tmp_path):
+    from forward.periscopy import default_capture_path
+
+    capture = default_capture_path()
+    if not capture.is_file():
+        pytest.skip(f"the periscopy capture is absent ({capture}; see results/periscopy.md)")
+    done, out = _periscopy_run(tmp_path, capture)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    df = pd.read_parquet(out)
+    last = df.groupby("solver_name").tail(1).set_index("solver_name")
+    # the benchmark's problem key for the g channel's Tikhonov problem, judged as the harness
+    assert set(last["objective_problem_key"]) == {"106a6e36034556f0"}
+    assert set(last["objective_scenario"]) == {
+        "periscopy-g|intensity|bl=0|noise=0|lam=nan|exact|capture|tikhonov:quasi-optimality"}
+    assert last.loc["clarabel[tol=1e-07]", "objective_tier"] in ("mid", "high")
+    assert (last["objective_relative_gap"].abs() < 1e-5).all()
+    assert (last["objective_max_violation"] <= 1e-9).all()

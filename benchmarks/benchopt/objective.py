@@ -69,7 +69,11 @@ class Objective(BaseObjective):
     #: ``benchopt test`` runs the solvers on the tiny dataset (seconds per solve)
     test_config = {"dataset": {"name": "tiny"}}
 
-    def set_data(self, problem, key, scenario, scene_label, model):
+    def skip(self, problem, key, scenario, scene_label, model, missing=None):
+        """A dataset whose data are absent (the real photograph's file) is skipped, saying why."""
+        return (True, missing) if missing else (False, None)
+
+    def set_data(self, problem, key, scenario, scene_label, model, missing=None):
         self.problem, self.key, self.scenario = problem, key, scenario
         self.scene_label, self.model = scene_label, model
         self.reference = certified_reference(problem, key)

@@ -36,6 +36,8 @@ BENCHMARK_DIR = Path(__file__).resolve().parents[1]
 CACHE_ENV = "POLNLOS_BENCHOPT_CACHE"
 #: scene labels of the default benchmark the datasets use, plus the built-in tiny scene
 SCENE_LABELS = ("tiny", "tiny-3x3", "thesis-32", "glossy-close", "glossy-close-tv")
+#: the real photograph's colour channels: scene labels of ``polnlos bench periscopy``
+CAPTURE_LABELS = ("periscopy-r", "periscopy-g", "periscopy-b")
 
 
 def cache_root() -> Path:
@@ -53,27 +55,40 @@ def cache_root() -> Path:
 
 def harness_benchmark(label: str, *, model: str = "linear", black_level: float = 0.0,
                       noise: float = 1e-3, seed: int = 0, lam: float = 1e-5,
-                      weight=None, backends=("admm",), tier: str = "mid",
+                      weight=None, regulariser: str = "tikhonov", backends=("admm",),
+                      tier: str = "mid",
                       time_limit: float | None = None):
     """The one-problem benchmark of ``polnlos bench`` for scene ``label`` at these grid
     values, with the default benchmark's settings and ``backends`` (registry names) at
     ``tier``. ``weight`` (a relative number or a rule name) replaces the regulariser's weight
     on a TV scene; ``lam`` is the Tikhonov weight elsewhere. ``time_limit``: the backends'
-    time limit, s (default: the default benchmark's; not part of the problem)."""
+    time limit, s (default: the default benchmark's; not part of the problem).
+
+    A ``periscopy-<channel>`` label is a colour channel of the real photograph, from the
+    ``periscopy`` benchmark (its settings: no added noise, the intensity model, Tikhonov or TV
+    by ``regulariser``, each weight by quasi-optimality); BenchmarkError naming the file when
+    the capture is absent."""
     from polnlos_opt.backends import resolve_formulation
     from polnlos_opt.bench import BackendSpec, SceneSpec, load_benchmark
     from polnlos_opt.bench.spec import TIERS
 
-    if label not in SCENE_LABELS:
-        raise ValueError(f"scene label: {label!r} is not one of {list(SCENE_LABELS)}")
+    if label not in SCENE_LABELS + CAPTURE_LABELS:
+        raise ValueError(f"scene label: {label!r} is not one of "
+                         f"{list(SCENE_LABELS + CAPTURE_LABELS)}")
     if tier not in TIERS:
         raise ValueError(f"tier: {tier!r} is not one of {list(TIERS)}")
-    default = load_benchmark("default")
+    capture = label in CAPTURE_LABELS
+    default = load_benchmark("periscopy" if capture else "default")
     if label == "tiny":
         scene = SceneSpec(label="tiny", base="tiny")
     else:
         scene = next(s for s in default.scenes if s.label == label)
-    regs = [r for r in default.regularisers if r.applies(label, model) and r.name != "tikhonov"]
+    if capture:  # the photo's own grid point; the regulariser is the dataset's choice
+        model, black_level, noise, seed = "intensity", 0.0, 0.0, 0
+        regs = [r for r in default.regularisers if r.name == regulariser]
+    else:
+        regs = [r for r in default.regularisers
+                if r.applies(label, model) and r.name != "tikhonov"]
     if regs and weight is not None:
         regs = [dataclasses.replace(r, weights=(weight,)) for r in regs]
     specs = []
