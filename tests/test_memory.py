@@ -105,7 +105,10 @@ def test_solve_refuses_before_building(monkeypatch, capsys):
 # --- admm: the factor of A^T A alone ------------------------------------------------------
 class _Scaled:
     def __init__(self, A, lam, d):
+        from polnlos_opt.problem.operator import DataOperator
+
         self.A, self.lam, self.d, self.n = A, lam, d, A.shape[1]
+        self.op = DataOperator(A)  # what admm.data_factor asks of a problem since main's 63b5aa5
 
 
 @pytest.mark.parametrize("diag_kind", ["s0", "many"])
