@@ -129,16 +129,8 @@ def repair_dual(sc, u: np.ndarray, p: np.ndarray, eps: float = 1e-9) -> np.ndarr
     A = sp.vstack(blocks, format="csc")
     b = np.concatenate(b_blocks)
     q = np.concatenate([np.zeros(k), np.ones(m)])
-    settings = clarabel.DefaultSettings()
-    settings.verbose = False
-    settings.tol_gap_abs = settings.tol_feas = 1e-14
-    settings.tol_gap_rel = 1e-12
-    sol = clarabel.DefaultSolver(sp.csc_matrix((k + m, k + m)), q, A, b, cones, settings).solve()
-    if str(sol.status) not in ("Solved", "AlmostSolved"):
-        return p
-    out = p.copy()
-    out[fr] = np.asarray(sol.x, float)[:k]
-    return project_groups(out, tv)
+    out = _free_duals_lp(p, fr, k, q, A, b, cones, tv)
+    return p if out is None else out
 
 
 
@@ -218,11 +210,21 @@ def best_dual_on(sc, u: np.ndarray, p: np.ndarray, rows: np.ndarray) -> np.ndarr
     b = np.concatenate(rhs)
     Du_rows = np.asarray(DF @ u).ravel()
     q = np.concatenate([-Du_rows, np.ones(m)])  # the TV bracket's -p^T op u, and sum gap
+    return _free_duals_lp(p, rows, k, q, A, b, cones, tv)
+
+
+def _free_duals_lp(p, rows, k: int, q, A, b, cones, tv):
+    """``p`` with its ``rows`` set to the first ``k`` entries of Clarabel's solution of the
+    linear conic program min q^T z, A z + s = b, s in ``cones`` (tight tolerances), projected
+    onto the TV dual groups; None when Clarabel does not solve it."""
+    import clarabel
+
     settings = clarabel.DefaultSettings()
     settings.verbose = False
     settings.tol_gap_abs = settings.tol_feas = 1e-14
     settings.tol_gap_rel = 1e-12
-    sol = clarabel.DefaultSolver(sp.csc_matrix((k + m, k + m)), q, A, b, cones, settings).solve()
+    n = len(q)
+    sol = clarabel.DefaultSolver(sp.csc_matrix((n, n)), q, A, b, cones, settings).solve()
     if str(sol.status) not in ("Solved", "AlmostSolved"):
         return None
     out = p.copy()
@@ -231,3 +233,4 @@ def best_dual_on(sc, u: np.ndarray, p: np.ndarray, rows: np.ndarray) -> np.ndarr
 
 
 __all__ = ["best_dual_on", "certified_gap", "repair_dual"]
+
