@@ -33,7 +33,7 @@ import time
 import numpy as np
 
 from .compress_fixed import (BOUND_FACTOR, MIN_RANK_TOL, ZETA, CompressedLTM, compress_fixed,
-                             compression_memory)
+                             compression_memory, error_probes)
 from .compress_stream import _corange_sketch, _sparse_sign, _Stream
 from .ltm import model_shape
 from .memory import format_bytes, require_memory
@@ -81,9 +81,7 @@ def compress_two_pass(scene: Scene, model: str, *, sketch_size: int, rank: int |
                    f"sketch_size)", hint="use a smaller grid or sketch_size")
     rng = np.random.default_rng(seed)
     row_hash, row_sign = _sparse_sign(rng, m, l0, ZETA)
-    test = rng.standard_normal((n, n_test))
-    extra = None if extra_vectors is None else np.asarray(extra_vectors, float).reshape(n, -1)
-    probes = test if extra is None else np.hstack([test, extra])
+    test, extra, probes = error_probes(rng, n, n_test, extra_vectors)
     times = {}
     W = np.zeros((l0, n))
     AP = np.empty((m, probes.shape[1]))

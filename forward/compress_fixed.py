@@ -239,6 +239,15 @@ def blas_limits(blas_threads):
     return threadpool_limits(limits=_check_int("blas_threads", blas_threads, 1), user_api="blas")
 
 
+def error_probes(rng, n: int, n_test: int, extra_vectors):
+    """(test, extra, probes) of a compression: ``n_test`` Gaussian test vectors (n, n_test)
+    of the error bound from ``rng``, the caller's ``extra_vectors`` (n, e) or None, and both
+    side by side (the columns every pass multiplies by A)."""
+    test = rng.standard_normal((n, n_test))
+    extra = None if extra_vectors is None else np.asarray(extra_vectors, float).reshape(n, -1)
+    return test, extra, test if extra is None else np.hstack([test, extra])
+
+
 def compress_fixed(scene: Scene, model: str = "linear", *, blas_threads: int | None = 1,
                    **options) -> CompressedLTM:
     """:func:`compress_matrix_free` (a given sketch size) with ``blas_threads`` BLAS threads."""
@@ -302,9 +311,7 @@ def compress_matrix_free(scene: Scene, model: str = "linear", *, rank: int | Non
                    f"sketch_size)", hint="use a smaller grid or sketch_size")
     rng = np.random.default_rng(seed)
     col_hash, col_sign = _sparse_sign(rng, n, l, ZETA)
-    test = rng.standard_normal((n, n_test))
-    extra = None if extra_vectors is None else np.asarray(extra_vectors, float).reshape(n, -1)
-    probes = test if extra is None else np.hstack([test, extra])
+    test, extra, probes = error_probes(rng, n, n_test, extra_vectors)
     st = _Stream(scene, model, frames, chunk_bytes)
     times = {}
     Y = np.zeros((m, l))
