@@ -17,7 +17,7 @@ import forward
 from polnlos_opt.problem.constraints import ThesisConstraints, make_constraints, project_thesis_set
 from polnlos_opt.problem.assemble import make_problem
 from polnlos_opt.solvers import SolverOptions, run
-from polnlos_opt.solvers import admm, admm_tv
+from polnlos_opt.solvers import admm, admm_parts, admm_tv
 
 MODELS = ("linear", "intensity", "known-angle", "full")
 SETS = ("exact", "thesis")
@@ -246,7 +246,7 @@ def test_anderson_solves_a_linear_fixed_point_fast():
     G = 0.95 * G / np.linalg.norm(G, 2)  # contraction, slow for plain iteration
     c = rng.normal(size=20)
     fixed = np.linalg.solve(np.eye(20) - G, c)
-    acc = admm.Anderson(20)
+    acc = admm_parts.Anderson(20)
     s = np.zeros(20)
     for _ in range(25):
         s = acc.extrapolate(s, G @ s + c)

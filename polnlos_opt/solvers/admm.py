@@ -100,7 +100,7 @@ from threadpoolctl import threadpool_limits
 
 from ..problem.constraints import support_function
 from ..problem.verdict import GAP_FLOOR
-from .admm_parts import NAME, Anderson, projector, start_point
+from .admm_parts import NAME, NextState, projector, start_point
 from .admm_linalg import (FACTORS, CholeskySolver, DataFactorSolver, SpectralSolver,  # noqa: F401
                           WideFactorSolver, data_factor, data_factor_panels, data_gram,
                           gram_times, lowrank_factor, make_gram_solver, max_row_sum)
@@ -225,15 +225,14 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
     rho, alpha = float(o["rho0"]), float(o["alpha"])
     b2 = 2.0 * b
     floor = max(GAP_FLOOR * yty, np.finfo(float).tiny)
-    accel = Anderson(int(o["anderson"])) if o["anderson"] else None
     # (z, w): state of the (possibly accelerated) map; a warm start also sets the dual to its
     # optimality value y = -grad f(z) (exact at the optimum, where -grad f is normal to K)
     w = np.zeros(n) if o["x0"] is None else (b2 - 2.0 * gram_times(sc, z)) / rho
     z_out = z.copy()  # the latest plain ADMM z: always exactly feasible
-    fallback, res_prev = None, np.inf
     status, k = "max_iter", 0
     r_prim = r_dual = gap = float("inf")
     counts = {"rho_changes": 0, "anderson_rejected": 0}
+    next_state = NextState(o, 1, counts)
     history, single_gaps, xt_check = [], [], None
     for k in range(1, options.max_iter + 1):
         xt = gram.solve(b2 + rho * (z - w), rho)
@@ -299,27 +298,8 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
             status = "time_limit"
             break
 
-        # next state: a penalty change, or Anderson extrapolation (safeguarded), or plain
-        res = float(np.sqrt(np.sum((zp - z) ** 2) + np.sum((wp - w) ** 2)))
-        if adapt and prim > 0 and dual > 0 and y_abs > 0:
-            new = float(np.clip(rho * np.sqrt(r_prim / (dual / y_abs)), 1e-10, 1e10))
-            if new > o["adapt_ratio"] * rho or new < rho / o["adapt_ratio"]:
-                z, w, rho = zp, wp * (rho / new), new
-                counts["rho_changes"] += 1
-                fallback, res_prev = None, np.inf
-                if accel is not None:
-                    accel.reset()
-                continue
-        if accel is None:
-            z, w = zp, wp
-        elif fallback is not None and res > o["anderson_guard"] * res_prev:
-            accel.reset()
-            counts["anderson_rejected"] += 1
-            (z, w), fallback, res_prev = fallback, None, np.inf
-        else:
-            nxt = accel.extrapolate(np.concatenate([z, w]), np.concatenate([zp, wp]))
-            fallback, res_prev = (zp, wp), res
-            z, w = nxt[:n], nxt[n:]
+        (z, w), rho = next_state([z, w], [zp, wp], rho,
+                                 (prim, dual, y_abs, r_prim) if adapt else None)
 
     tracer.add(z_out)
     solve_seconds = time.perf_counter() - t0

@@ -1,6 +1,6 @@
 """What both admm drivers share (:mod:`.admm` for Tikhonov problems, :mod:`.admm_tv` for TV):
-the registry name, the exact projection onto the constraint set, the scaled start point and
-type-II Anderson acceleration."""
+the registry name, the exact projection onto the constraint set, the scaled start point,
+type-II Anderson acceleration and the penalty / acceleration step between iterations."""
 
 from __future__ import annotations
 
@@ -59,3 +59,43 @@ class Anderson:
         gamma = np.linalg.lstsq(np.diff(F, axis=0).T, F[-1], rcond=1e-12)[0]
         out = g - gamma @ np.diff(G, axis=0)
         return out if np.all(np.isfinite(out)) else g
+
+
+class NextState:
+    """The next state of an ADMM map (a list of arrays, the primal blocks then the
+    ``n_duals`` scaled duals) from the current one and its plain step: a penalty change by
+    residual balance (duals rescaled by rho / rho+, the acceleration restarted), else a
+    safeguarded Anderson step (rejected, back to the last plain step, when the residual
+    grew more than ``anderson_guard`` x), else the plain step. ``counts`` gets
+    ``rho_changes`` and ``anderson_rejected``."""
+
+    def __init__(self, o: dict, n_duals: int, counts: dict):
+        self.accel = Anderson(int(o["anderson"])) if o["anderson"] else None
+        self.ratio, self.guard = o["adapt_ratio"], o["anderson_guard"]
+        self.n_duals, self.counts = n_duals, counts
+        self.fallback, self.res_prev = None, np.inf
+
+    def __call__(self, state: list, step: list, rho: float, balance=None):
+        """(next state, rho); ``balance`` = (prim, dual, y_abs, r_prim) on an adapt iteration."""
+        if balance is not None:
+            prim, dual, y_abs, r_prim = balance
+            if prim > 0 and dual > 0 and y_abs > 0:
+                new = float(np.clip(rho * np.sqrt(r_prim / (dual / y_abs)), 1e-10, 1e10))
+                if new > self.ratio * rho or new < rho / self.ratio:
+                    self.counts["rho_changes"] += 1
+                    self.fallback, self.res_prev = None, np.inf
+                    if self.accel is not None:
+                        self.accel.reset()
+                    k = len(step) - self.n_duals
+                    return step[:k] + [w * (rho / new) for w in step[k:]], new
+        if self.accel is None:
+            return step, rho
+        res = float(np.sqrt(sum(np.sum((b - a) ** 2) for a, b in zip(state, step))))
+        if self.fallback is not None and res > self.guard * self.res_prev:
+            self.accel.reset()
+            self.counts["anderson_rejected"] += 1
+            state, self.fallback, self.res_prev = self.fallback, None, np.inf
+            return state, rho
+        nxt = self.accel.extrapolate(np.concatenate(state), np.concatenate(step))
+        self.fallback, self.res_prev = step, res
+        return np.split(nxt, np.cumsum([a.size for a in state])[:-1]), rho

@@ -70,9 +70,9 @@ from ..problem.constraints import support_function
 from ..problem.regularisers import group_norms, project_groups, shrink_groups
 from ..problem.verdict import GAP_FLOOR
 from .admm_linalg import make_gram_solver
-from .admm_parts import NAME, Anderson, projector, start_point
+from .admm_parts import NAME, NextState, projector, start_point
 from .base import Result, SolverOptions, Tracer
-from .tv_run import Finisher, check_dense_memory, dense_inverse
+from .tv_run import Finisher, check_dense_memory, dense_inverse, tv_result
 
 
 class TVSpectralSolver:
@@ -279,7 +279,6 @@ def solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> 
 
     b2 = 2.0 * b
     floor = max(GAP_FLOOR * yty, np.finfo(float).tiny)
-    accel = Anderson(int(o["anderson"])) if o["anderson"] else None
     w1, w2 = np.zeros(n1), np.zeros(n2)
     if o["x0"] is not None:
         # dual warm start: p = tv_hat (op x0)_g / ||(op x0)_g|| (0 on flat groups) and the
@@ -291,10 +290,10 @@ def solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> 
         w1 = (2.0 * b - 2.0 * gram.gram_times(z1) - opT @ p0) / rho
     finish = Finisher(problem, options.tol, deadline, enabled=bool(o["polish"]))
     z_out, p_out = z1.copy(), project_groups((beta * rho) * w2, tv)
-    fallback, res_prev = None, np.inf
     status, k = "max_iter", 0
     r_prim = r_dual = own = float("inf")
     counts = {"rho_changes": 0, "anderson_rejected": 0}
+    next_state = NextState(o, 2, counts)
     history = []
     for k in range(1, options.max_iter + 1):
         xt = gram.solve(b2 + rho * (z1 - w1) + (rho * beta) * (opT @ (z2 - w2)), rho)
@@ -345,38 +344,14 @@ def solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> 
             status = "time_limit"
             break
 
-        res = float(np.sqrt(np.sum((z1p - z1) ** 2) + np.sum((z2p - z2) ** 2)
-                            + np.sum((w1p - w1) ** 2) + np.sum((w2p - w2) ** 2)))
-        if adapt and prim > 0 and dual > 0 and y_abs > 0:
-            new = float(np.clip(rho * np.sqrt(r_prim / (dual / y_abs)), 1e-10, 1e10))
-            if new > o["adapt_ratio"] * rho or new < rho / o["adapt_ratio"]:
-                z1, z2, w1, w2 = z1p, z2p, w1p * (rho / new), w2p * (rho / new)
-                rho = new
-                counts["rho_changes"] += 1
-                fallback, res_prev = None, np.inf
-                if accel is not None:
-                    accel.reset()
-                continue
-        if accel is None:
-            z1, z2, w1, w2 = z1p, z2p, w1p, w2p
-        elif fallback is not None and res > o["anderson_guard"] * res_prev:
-            accel.reset()
-            counts["anderson_rejected"] += 1
-            (z1, z2, w1, w2), fallback, res_prev = fallback, None, np.inf
-        else:
-            nxt = accel.extrapolate(np.concatenate([z1, z2, w1, w2]),
-                                    np.concatenate([z1p, z2p, w1p, w2p]))
-            fallback, res_prev = (z1p, z2p, w1p, w2p), res
-            z1, z2 = nxt[:n1], nxt[n1:n1 + n2]
-            w1, w2 = nxt[n1 + n2:2 * n1 + n2], nxt[2 * n1 + n2:]
+        (z1, z2, w1, w2), rho = next_state([z1, z2, w1, w2], [z1p, z2p, w1p, w2p], rho,
+                                           (prim, dual, y_abs, r_prim) if adapt else None)
 
     if k > 0:
         p_out = project_groups((beta * rho) * w2p, tv)
     checked = k > 0 and history and history[-1][0] == k  # own belongs to the last iterate
     u_best, p_best, v_best, gap = finish.final(z_out, p_out, xt if k > 0 else None,
                                                own if checked else float("inf"))
-    tracer.add(u_best)
-    solve_seconds = time.perf_counter() - t0
     info = {"r_prim": r_prim, "r_dual": r_dual, "certified_gap": gap, "admm_gap": own,
             "rho": rho, **counts,
             "tv_dual": p_best,  #: the answer's TV dual (scaled units), for the certificate
@@ -387,10 +362,5 @@ def solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> 
             "factor_seconds": factor_seconds, "factor_reused": reused, "gap_tol": options.tol,
             "tv_scale": beta, "anderson": int(o["anderson"]), **finish.info(),
             "history": history}
-    polished = " (polished)" if finish.attempts and not np.array_equal(u_best, z_out) else ""
-    return Result(backend=NAME, x=problem.from_scaled(u_best), status=status, iterations=k,
-                  build_seconds=build_seconds, solve_seconds=solve_seconds,
-                  trace=tracer.finish(problem),
-                  message=f"admm (TV) {status} after {k} iterations{polished} (certified gap "
-                          f"{gap:.2e})",
-                  info=info)
+    return tv_result(NAME, "admm (TV)", problem, (status, k, u_best, z_out, gap), tracer, finish,
+                     build_seconds, info)

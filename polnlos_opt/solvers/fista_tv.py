@@ -33,8 +33,8 @@ import scipy.sparse as sp
 from ..problem.regularisers import group_norms, project_groups
 from .admm_parts import projector, start_point
 from .base import Result, SolverOptions, Tracer
-from .tv_polish import POLISH_MAX_N, certified_gap
-from .tv_run import Finisher, solve_with
+from .tv_polish import certified_gap
+from .tv_run import Finisher, dense_supports, known_options, solve_with, tv_result
 
 NAME = "fista"
 DEFAULTS = {"x0": None, "inner": 10, "restart": True, "polish": True, "blas_threads": 1,
@@ -42,21 +42,14 @@ DEFAULTS = {"x0": None, "inner": 10, "restart": True, "polish": True, "blas_thre
 
 
 def supports(problem):
-    if problem.n > POLISH_MAX_N:
-        return False, f"fista: its dense quadratic form is for n <= {POLISH_MAX_N}, got {problem.n}"
-    return True, ""
+    return dense_supports(problem, "fista", "quadratic form")
 
 
 def _options(options: SolverOptions) -> dict:
-    unknown = set(options.extra) - set(DEFAULTS)
-    if unknown:
-        raise ValueError(f"extra: unknown fista options {sorted(unknown)}; known {sorted(DEFAULTS)}")
-    o = {**DEFAULTS, **options.extra}
+    o = known_options(options, "fista", DEFAULTS)
     for key in ("inner", "check_every"):
         if isinstance(o[key], bool) or not isinstance(o[key], int) or o[key] < 1:
             raise ValueError(f"{key}: must be an integer >= 1, got {o[key]!r}")
-    if o["blas_threads"] is not None and int(o["blas_threads"]) < 1:
-        raise ValueError(f"blas_threads: must be >= 1 or None, got {o['blas_threads']}")
     return o
 
 
@@ -118,12 +111,7 @@ def _solve(problem, options, o, build_seconds) -> Result:
     p_tv = project_groups(tv * r, tv)
     u_best, p_best, _, gap = finish.final(u, p_tv, None,
                                           certified_gap(sc, u, p_tv, exact=False)[0])
-    tracer.add(u_best)
     info = {"certified_gap": gap, "tv_dual": p_best, "dual_point": None, "lipschitz": L,
             "restarts": restarts, "inner": o["inner"], **finish.info(), "history": history}
-    polished = " (polished)" if finish.attempts and not np.array_equal(u_best, u) else ""
-    return Result(backend=NAME, x=problem.from_scaled(u_best), status=status, iterations=k,
-                  build_seconds=build_seconds, solve_seconds=time.perf_counter() - t0,
-                  trace=tracer.finish(problem),
-                  message=f"fista {status} after {k} iterations{polished} (certified gap "
-                          f"{gap:.2e})", info=info)
+    return tv_result(NAME, "fista", problem, (status, k, u_best, u, gap), tracer, finish,
+                     build_seconds, info)

@@ -98,7 +98,7 @@ import scipy.sparse as sp
 from ..problem.regularisers import tv_operator
 
 from .base import Result, SolverOptions, Tracer
-from .lowrank import capped_factor, pivoted_cholesky, trace_tolerance, truncation_bound
+from .lowrank import capped_factor, pivoted_cholesky, rank_tolerance, truncation_bound
 
 NAME = "ipopt"
 START_S0 = 0.5  #: default interior start for s0 (scaled units); s components start at 0
@@ -387,13 +387,7 @@ def solve(problem, options: SolverOptions) -> Result:
     n, c = problem.n, problem.n_components
     sc = problem.scaled
     u0 = start_point(problem, options)
-    if "rank_tol" in options.extra:
-        rank_tol = float(options.extra["rank_tol"])
-        if not rank_tol >= 0:
-            raise ValueError(f"extra['rank_tol']: must be >= 0, got {rank_tol}")
-    else:
-        rank_tol = trace_tolerance(sc, u0, float(options.tol))
-    matrix, r, info = _parameters(problem, hessian_form, rank_tol)
+    matrix, r, info = _parameters(problem, hessian_form, rank_tolerance(sc, u0, options))
     formulation = "factor" if r else "dense"
     tv_form = options.extra.get("tv_form", DEFAULT_TV_FORM)
     if tv_form not in CONE_FORMS:

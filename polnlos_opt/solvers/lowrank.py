@@ -112,6 +112,17 @@ def trace_tolerance(sc, u0: np.ndarray, tol: float) -> float:
     return TRUNCATION_SHARE * tol * max(F_DROP * f0, GAP_FLOOR * sc.yty) / norm2
 
 
+def rank_tolerance(sc, u0: np.ndarray, options) -> float:
+    """The trace tolerance of a run: ``options.extra["rank_tol"]`` (>= 0) when set, else
+    :func:`trace_tolerance` at the start u0 for ``options.tol``."""
+    if "rank_tol" in options.extra:
+        tol = float(options.extra["rank_tol"])
+        if not tol >= 0:
+            raise ValueError(f"extra['rank_tol']: must be >= 0, got {tol}")
+        return tol
+    return trace_tolerance(sc, u0, float(options.tol))
+
+
 def truncation_bound(remainder: float, sc, u: np.ndarray) -> dict:
     """The bound on f_hat(u) - f* due to the truncation at the answer u: absolute (scaled
     units) and relative to f_hat(u)."""
@@ -122,4 +133,4 @@ def truncation_bound(remainder: float, sc, u: np.ndarray) -> dict:
 
 __all__ = ["F_DROP", "NORM_GROWTH", "TRUNCATION_SHARE", "capped_factor", "data_gram", "lapack_factor",
            "pivoted_cholesky",
-           "trace_tolerance", "truncation_bound"]
+           "rank_tolerance", "trace_tolerance", "truncation_bound"]

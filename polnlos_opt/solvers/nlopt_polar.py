@@ -59,7 +59,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from .base import Result, SolverOptions, Tracer
-from .lowrank import TRUNCATION_SHARE, capped_factor, trace_tolerance, truncation_bound
+from .lowrank import TRUNCATION_SHARE, capped_factor, rank_tolerance, truncation_bound
 from .nlopt_common import CODE_NAMES, OPTIMAL_CODES, quadratic_objective
 
 RIDGE = 1e-4  #: ridge weight of the start, scaled units (||A_hat||_2 = 1)
@@ -178,12 +178,7 @@ def _start(problem, options: SolverOptions):
 
 def _gram(problem, options: SolverOptions, u_guess: np.ndarray):
     sc = problem.scaled
-    if "rank_tol" in options.extra:
-        trace_tol = float(options.extra["rank_tol"])
-        if not trace_tol >= 0:
-            raise ValueError(f"extra['rank_tol']: must be >= 0, got {trace_tol}")
-    else:
-        trace_tol = trace_tolerance(sc, u_guess, float(options.tol))
+    trace_tol = rank_tolerance(sc, u_guess, options)
     W, remainder = capped_factor(sc, trace_tol, FACTOR_MAX_SHARE)
     info = {"trace_tol": trace_tol, "hessian_form": "factor" if W is not None else "dense"}
     if W is not None:

@@ -50,8 +50,8 @@ from ..problem.constraints import support_function
 from .admm_parts import projector, start_point
 from .admm_tv import rho_auto, tv_scale_auto
 from .base import Result, SolverOptions, Tracer
-from .tv_polish import POLISH_MAX_N
-from .tv_run import Finisher, check_dense_memory, dense_inverse, solve_with
+from .tv_run import (Finisher, check_dense_memory, dense_inverse, dense_supports, known_options,
+                     solve_with, tv_result)
 
 NAME = "pdhg"
 DEFAULTS = {"x0": None, "scale": "auto", "tv_scale": "auto", "relax": 1.8, "check_every": 10,
@@ -62,16 +62,11 @@ _CACHE_SIZE = 3
 
 
 def supports(problem):
-    if problem.n > POLISH_MAX_N:
-        return False, f"pdhg: its dense x-step inverse is for n <= {POLISH_MAX_N}, got {problem.n}"
-    return True, ""
+    return dense_supports(problem, "pdhg", "x-step inverse")
 
 
 def _options(options: SolverOptions) -> dict:
-    unknown = set(options.extra) - set(DEFAULTS)
-    if unknown:
-        raise ValueError(f"extra: unknown pdhg options {sorted(unknown)}; known {sorted(DEFAULTS)}")
-    o = {**DEFAULTS, **options.extra}
+    o = known_options(options, "pdhg", DEFAULTS)
     if o["scale"] != "auto" and not (isinstance(o["scale"], (int, float)) and o["scale"] > 0):
         raise ValueError(f"scale: must be 'auto' or > 0, got {o['scale']!r}")
     if o["tv_scale"] != "auto" and not (isinstance(o["tv_scale"], (int, float))
@@ -81,8 +76,6 @@ def _options(options: SolverOptions) -> dict:
         raise ValueError(f"relax: must be in (0, 2), got {o['relax']!r}")
     if int(o["check_every"]) < 1:
         raise ValueError(f"check_every: must be >= 1, got {o['check_every']}")
-    if o["blas_threads"] is not None and int(o["blas_threads"]) < 1:
-        raise ValueError(f"blas_threads: must be >= 1 or None, got {o['blas_threads']}")
     return o
 
 
@@ -210,16 +203,10 @@ def _solve(problem, options, o, build_seconds) -> Result:
     else:  # the split's bound at the last iterate is the answer's certificate
         u_best, p_best, v_best = z, None, ut_last
         gap = own = split_bound(sc, z, ut, np.zeros(0)) if k > 0 else float("inf")
-    tracer.add(u_best)
-    solve_seconds = time.perf_counter() - t0
     info = {"certified_gap": gap, "split_bound": own, "tv_dual": p_best,
             "dual_point": None if v_best is None else problem.from_scaled(v_best), "scale": s,
             "tv_scale": beta, "relax": relax, "factor_seconds": factor_seconds,
             "factor_reused": reused, "gap_tol": options.tol, **finish.info(),
             "history": history}
-    polished = " (polished)" if finish.attempts and not np.array_equal(u_best, z) else ""
-    return Result(backend=NAME, x=problem.from_scaled(u_best), status=status, iterations=k,
-                  build_seconds=build_seconds, solve_seconds=solve_seconds,
-                  trace=tracer.finish(problem),
-                  message=f"pdhg {status} after {k} iterations{polished} (certified gap "
-                          f"{gap:.2e})", info=info)
+    return tv_result(NAME, "pdhg", problem, (status, k, u_best, z, gap), tracer, finish,
+                     build_seconds, info)

@@ -1,6 +1,7 @@
 """What the first-order TV backends (:mod:`.admm_tv`, :mod:`.pdhg_tv`, :mod:`.fista_tv`)
-share: when to polish and what to return (:class:`Finisher`), the dense x-step inverse
-(:func:`dense_inverse`) and the solve wrapper (:func:`solve_with`)."""
+share: when to polish and what to return (:class:`Finisher`, :func:`tv_result`), the dense
+x-step inverse (:func:`dense_inverse`), the size rule (:func:`dense_supports`), the options
+check (:func:`known_options`) and the solve wrapper (:func:`solve_with`)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,27 @@ from threadpoolctl import threadpool_limits
 
 from forward.memory import require_memory
 
-from .tv_polish import polish_tv
+from .base import Result
+from .tv_polish import POLISH_MAX_N, polish_tv
+
+
+def dense_supports(problem, name: str, what: str):
+    """(ok, reason): a backend whose dense n x n ``what`` is for n <= POLISH_MAX_N."""
+    if problem.n > POLISH_MAX_N:
+        return False, f"{name}: its dense {what} is for n <= {POLISH_MAX_N}, got {problem.n}"
+    return True, ""
+
+
+def known_options(options, name: str, defaults: dict) -> dict:
+    """``defaults`` updated by ``options.extra``; ValueError on an unknown key or a
+    ``blas_threads`` below 1."""
+    unknown = set(options.extra) - set(defaults)
+    if unknown:
+        raise ValueError(f"extra: unknown {name} options {sorted(unknown)}; known {sorted(defaults)}")
+    o = {**defaults, **options.extra}
+    if o["blas_threads"] is not None and int(o["blas_threads"]) < 1:
+        raise ValueError(f"blas_threads: must be >= 1 or None, got {o['blas_threads']}")
+    return o
 
 
 def dense_inverse(M: np.ndarray, what: str) -> np.ndarray:
@@ -126,4 +147,20 @@ class Finisher:
                 "polish_seconds": self.seconds}
 
 
-__all__ = ["Finisher", "check_dense_memory", "dense_inverse", "solve_with"]
+def tv_result(name: str, label: str, problem, run: tuple, tracer, finish: Finisher,
+              build_seconds: float, info: dict) -> Result:
+    """The :class:`Result` of a first-order TV run; ``run`` = (status, iterations, the answer
+    u_best and the run's last iterate (scaled), the verdict's gap); "(polished)" in the
+    message when the polish's point is the answer."""
+    status, k, u_best, u_last, gap = run
+    tracer.add(u_best)
+    polished = " (polished)" if finish.attempts and not np.array_equal(u_best, u_last) else ""
+    return Result(backend=name, x=problem.from_scaled(u_best), status=status, iterations=k,
+                  build_seconds=build_seconds, solve_seconds=time.perf_counter() - tracer.t0,
+                  trace=tracer.finish(problem),
+                  message=f"{label} {status} after {k} iterations{polished} (certified gap "
+                          f"{gap:.2e})", info=info)
+
+
+__all__ = ["Finisher", "check_dense_memory", "dense_inverse", "dense_supports", "known_options",
+           "solve_with", "tv_result"]
