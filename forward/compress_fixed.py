@@ -58,7 +58,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .compress_stream import _corange_sketch, _range_sketch, _sparse_matrix, _sparse_sign, _Stream
-from .ltm import model_shape
+from .ltm import LTMLayout, model_shape
 from .memory import require_memory
 from .models import FRAMES
 from .scene import Scene
@@ -76,14 +76,14 @@ BOUND_FACTOR = 10.0 * math.sqrt(2.0 / math.pi)
 
 
 @dataclass
-class CompressedLTM:
+class CompressedLTM(LTMLayout):
     """A ~ U diag(S) Vt of an LTM (shape (m, n)), with its a-posteriori error bound.
 
     ``U`` (m, k) orthonormal columns is held as ``basis`` Q (m, l, orthonormal: the sketch's
     range) times ``coefficients`` U_x (l, k): U = Q U_x is never formed unless asked for
     (:attr:`U`; U^T y = U_x^T (Q^T y) costs m l). ``S`` (k,) descending, ``Vt`` (k, n)
-    orthonormal rows, all float64. ``offset`` is the ambient term of the LTM's rows (as
-    :class:`forward.LTM`). ``products`` holds A @ v for the ``extra_vectors`` passed to
+    orthonormal rows, all float64; model, sizes, frames and offset as
+    :class:`forward.ltm.LTMLayout`. ``products`` holds A @ v for the ``extra_vectors`` passed to
     :func:`compress_ltm` (exact: computed from A's blocks during the pass, not from the
     factors). ``test_vectors`` (n, r) and ``test_products`` = A @ test_vectors (exact) are
     the Gaussian probes of the error bound, kept so a truncation (:meth:`truncate`) gets its
@@ -94,13 +94,6 @@ class CompressedLTM:
     coefficients: np.ndarray
     S: np.ndarray
     Vt: np.ndarray
-    model: str
-    n_in: int
-    n_out: int
-    n_patches: int
-    n_pixels: int
-    frames: str
-    offset: np.ndarray
     scene_hash: str
     error_bound: float  #: ||A - U S Vt||_2 <= error_bound with probability >= 1 - 10^-n_test
     error_estimate: float  #: sqrt(mean ||E w||^2), the Frobenius-norm estimate of E

@@ -82,15 +82,13 @@ def model_shape(scene: Scene, model: str) -> tuple[int, int]:
 
 
 @dataclass
-class LTM:
-    """A built light-transport matrix and what it means.
+class LTMLayout:
+    """What an LTM means, stored or compressed: its model, n_in Stokes components per pixel
+    and n_out per patch (rows n_patches * n_out, columns n_pixels * n_in), its frames, and
+    ``offset``, the ambient term C of eq 3.11 in the same row layout (zeros when the scene has
+    no ambient light, or when its level is unknown, ``ambient.fit`` "constant" or "plane":
+    the inversion then fits it)."""
 
-    ``matrix`` has shape (n_patches * n_out, n_pixels * n_in); ``offset`` is the ambient term C
-    of eq 3.11 in the same row layout (zeros when the scene has no ambient light, or when its
-    level is unknown, ``ambient.fit`` "constant" or "plane": the inversion then fits it).
-    """
-
-    matrix: np.ndarray | sp.bsr_matrix
     model: str
     n_in: int
     n_out: int
@@ -98,6 +96,14 @@ class LTM:
     n_pixels: int
     frames: str
     offset: np.ndarray
+
+
+@dataclass
+class LTM(LTMLayout):
+    """A built light-transport matrix: ``matrix`` (n_patches * n_out, n_pixels * n_in), the
+    layout's fields (:class:`LTMLayout`), its build time and its scene's LTM hash."""
+
+    matrix: np.ndarray | sp.bsr_matrix
     build_seconds: float
     scene_hash: str  #: Scene.ltm_hash() of the scene it was built for
     info: dict = field(default_factory=dict)
