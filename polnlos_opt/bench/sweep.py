@@ -362,6 +362,15 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
         submit(prepare_task(group, out, threads=max(1, (os.cpu_count() or 1) // executor.jobs),
                             rule_time_limit=bench.time_limit))
 
+    def cached_record(task, res):
+        """A reference's or posterior's record of the worker's answer, its JSON cached and its
+        row written (cache/references or cache/posteriors, the table of that name)."""
+        kind = task["kind"] + "s"
+        rec = (posterior_record if kind == "posteriors" else reference_record)(task, res)
+        atomic_write(out / "cache" / kind / f"{task['id']}.json", json.dumps(res, default=float))
+        tbl[kind].append([rec.row()])
+        return rec
+
     def fail_problem(key, why):
         errors[key] = why
         progress.skipped(len(runs_of.get(key, [])), f"problem {key} not built: {why}")
@@ -386,21 +395,13 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
                         else:
                             fail_problem(k, res.get("errors", {}).get(k) or res.get("message", "?"))
                 elif task["kind"] == "posterior":
-                    rec = posterior_record(task, res)
-                    atomic_write(out / "cache" / "posteriors" / f"{task['id']}.json",
-                                 json.dumps(res, default=float))
-                    tbl["posteriors"].append([rec.row()])
-                    posts[task["id"]] = rec
+                    rec = posts[task["id"]] = cached_record(task, res)
                     progress.reference_done(f"{rec.scenario} (posterior)", rec.status,
                                             as_float(rec.seconds))
                     if task["id"] in refs:
                         submit_runs(task["id"], only=waiting.pop(task["id"], []))
                 elif task["kind"] == "reference":
-                    rec = reference_record(task, res)
-                    atomic_write(out / "cache" / "references" / f"{task['id']}.json",
-                                 json.dumps(res, default=float))
-                    tbl["references"].append([rec.row()])
-                    refs[task["id"]] = rec
+                    rec = refs[task["id"]] = cached_record(task, res)
                     progress.reference_done(rec.scenario, rec.status, as_float(rec.seconds)
                                             + as_float(rec.certify_seconds or 0.0))
                     submit_runs(task["id"])
