@@ -18,31 +18,24 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import grid_toml
+
 pytest.importorskip("benchopt")
 pd = pytest.importorskip("pandas")
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT / "benchmarks" / "benchopt"
 BENCHOPT = Path(sys.executable).with_name("benchopt")
-HARNESS_TOML = """
-name = "benchopt-tiny-check"
-time_limit = 15.0
-reference_time_limit = 300.0
-tier = "mid"
-threads = 1
-camera_noise = true
-backends = ["admm", "clarabel"]
 
-[grid]
-scenes = ["tiny"]
-models = ["linear"]
-images = ["smiley"]
-black_levels = [0.0]
-noise_levels = [0.001]
-lams = [1e-5]
-constraints = ["exact"]
-seeds = [0]
-"""
+
+def harness_toml(name: str, backends: str, scene: str = '"tiny"', model: str = "linear") -> str:
+    """A one-problem benchmark of ``backends`` (a TOML list) at benchopt's dataset point."""
+    return (f'name = "{name}"\ntime_limit = 15.0\nreference_time_limit = 300.0\ntier = "mid"\n'
+            f'threads = 1\ncamera_noise = true\nbackends = {backends}\n\n'
+            + grid_toml(scene, model))
+
+
+HARNESS_TOML = harness_toml("benchopt-tiny-check", '["admm", "clarabel"]')
 
 
 def _env(tmp: Path) -> dict:
@@ -53,26 +46,35 @@ def _env(tmp: Path) -> dict:
     return env
 
 
+def run_both(tmp: Path, dataset: str, solvers: tuple, toml_text: str, *harness_args: str,
+             harness_codes=(0,)):
+    """``benchopt run`` of ``dataset`` with ``solvers`` (its table in tmp/run.parquet) and one
+    ``polnlos bench`` of ``toml_text`` (tmp/harness), both offline in ``tmp``; (benchopt's
+    table, the harness's results)."""
+    env = _env(tmp)
+    out = tmp / "run.parquet"
+    cmd = [str(BENCHOPT), "run", str(BENCH), "-d", dataset,
+           *(a for s in solvers for a in ("-s", s)), "--no-plot", "--output", str(out)]
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    toml = tmp / "harness.toml"
+    toml.write_text(toml_text)
+    harness = tmp / "harness"
+    cmd = [sys.executable, "-m", "polnlos_opt.cli", "bench", str(toml), "--out", str(harness),
+           "--jobs", "1", "--no-report", "--quiet", *harness_args]
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode in harness_codes, done.stdout[-2000:] + done.stderr[-2000:]
+    return pd.read_parquet(out), pd.read_parquet(harness / "results.parquet")
+
+
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     """(benchopt's table, the harness's results, the harness's benchopt table, tmp)."""
     tmp = tmp_path_factory.mktemp("benchopt")
-    env = _env(tmp)
-    out = tmp / "run.parquet"
-    cmd = [str(BENCHOPT), "run", str(BENCH), "-d", "tiny", "-s", "admm", "-s", "clarabel",
-           "--no-plot", "--output", str(out)]
-    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
-    toml = tmp / "tiny.toml"
-    toml.write_text(HARNESS_TOML)
-    harness = tmp / "harness"
-    cmd = [sys.executable, "-m", "polnlos_opt.cli", "bench", str(toml), "--out", str(harness),
-           "--jobs", "1", "--no-report", "--quiet", "--benchopt-out", str(tmp / "converted")]
-    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    bo, harness = run_both(tmp, "tiny", ("admm", "clarabel"), HARNESS_TOML,
+                           "--benchopt-out", str(tmp / "converted"))
     converted = tmp / "converted" / "polnlos-bench-harness.parquet"
-    return (pd.read_parquet(out), pd.read_parquet(harness / "results.parquet"),
-            pd.read_parquet(converted), tmp)
+    return bo, harness, pd.read_parquet(converted), tmp
 
 
 def test_benchopt_table(runs):

@@ -9,43 +9,26 @@ sampler row through the converter keeps the harness's sampler verdict.
 """
 
 import math
-import subprocess
-import sys
 
 import pytest
 
 pytest.importorskip("benchopt")
 pd = pytest.importorskip("pandas")
 
-from test_benchopt import BENCH, BENCHOPT, _env  # noqa: E402
-from test_benchopt import HARNESS_TOML as TINY_TOML  # noqa: E402
+from helpers import TINY_3X3  # noqa: E402
+from test_benchopt import harness_toml, run_both  # noqa: E402
 
 #: test_benchopt's one-problem benchmark at the sampler scene's grid point, with exact-hmc
-HARNESS_TOML = TINY_TOML.replace('"benchopt-tiny-check"', '"benchopt-sampler-check"').replace(
-    'backends = ["admm", "clarabel"]', 'backends = [{ name = "exact-hmc", time_limit = 45.0 }]'
-).replace('scenes = ["tiny"]', 'scenes = [{ scene = "tiny", label = "tiny-3x3", monitor = '
-          '{ rows = 3, cols = 3, pixel_pitch = 0.08 }, camera = { patches = [8, 8] } }]'
-).replace('models = ["linear"]', 'models = ["intensity"]')
+HARNESS_TOML = harness_toml("benchopt-sampler-check", '[{ name = "exact-hmc", time_limit = 45.0 }]',
+                            TINY_3X3, "intensity")
 
 
 @pytest.fixture(scope="module")
 def sampled(tmp_path_factory):
     """(benchopt's table, the harness's results, tmp)."""
     tmp = tmp_path_factory.mktemp("benchopt-samplers")
-    env = _env(tmp)
-    out = tmp / "run.parquet"
-    cmd = [str(BENCHOPT), "run", str(BENCH), "-d", "tiny-3x3[model=intensity]",
-           "-s", "exact-hmc", "-s", "admm", "--no-plot", "--output", str(out)]
-    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
-    toml = tmp / "tiny3.toml"
-    toml.write_text(HARNESS_TOML)
-    harness = tmp / "harness"
-    cmd = [sys.executable, "-m", "polnlos_opt.cli", "bench", str(toml), "--out", str(harness),
-           "--jobs", "1", "--no-report", "--quiet"]
-    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
-    assert done.returncode in (0, 1), done.stdout[-2000:] + done.stderr[-2000:]
-    return pd.read_parquet(out), pd.read_parquet(harness / "results.parquet"), tmp
+    return (*run_both(tmp, "tiny-3x3[model=intensity]", ("exact-hmc", "admm"), HARNESS_TOML,
+                      harness_codes=(0, 1)), tmp)
 
 
 def test_sampler_point_judged_against_the_reference_posterior(sampled):

@@ -30,6 +30,8 @@ from polnlos_opt.problem.check import answer_verdict
 from polnlos_opt.problem.core import Problem
 from polnlos_opt.solvers.base import Result, SolverOptions
 
+from helpers import TINY_3X3, grid_toml
+
 FORMS = ("dense", "sparse", "compressed")
 
 
@@ -186,16 +188,7 @@ reference_time_limit = 60.0
 tier = "low"
 backends = ["clarabel", {{ name = "liar", module = "{tmp_path / 'liar.py'}" }},
             {{ name = "liar-sampler", module = "{tmp_path / 'liar_sampler.py'}" }}]
-[grid]
-scenes = [{{ scene = "tiny", label = "tiny-3x3", monitor = {{ rows = 3, cols = 3, pixel_pitch = 0.08 }}, camera = {{ patches = [8, 8] }} }}]
-models = ["intensity"]
-images = ["smiley"]
-black_levels = [0.0]
-noise_levels = [0.001]
-lams = [1e-5]
-constraints = ["exact"]
-seeds = [0]
-''')
+''' + grid_toml(TINY_3X3, "intensity"))
     import polnlos_opt.backends as reg
 
     reg.SAMPLER_BACKENDS = reg.SAMPLER_BACKENDS + ("liar-sampler",)  # judged as a sampler
