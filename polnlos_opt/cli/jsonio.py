@@ -1,8 +1,8 @@
 """JSON output shared by the command-line modules: strict JSON on a clean stdout.
 
-* :func:`json_safe` turns numpy scalars and arrays into Python values and NaN / infinities
-  into ``null`` (the record's ``status`` says why a number is missing), so
-  :func:`print_json` always prints standard JSON (``allow_nan=False``).
+* :func:`~polnlos_opt.problem.jsonsafe.json_safe` turns numpy scalars and arrays into Python
+  values and NaN / infinities into ``null`` (the record's ``status`` says why a number is
+  missing), so :func:`print_json` always prints standard JSON (``allow_nan=False``).
 * :func:`library_output_to_stderr` points file descriptor 1 at stderr while a command works,
   so whatever a library prints (LAPACK's ``xerbla`` messages, IPOPT's banner, numba) never
   reaches stdout; :func:`print_json` writes to the saved stdout. Restored afterwards.
@@ -13,11 +13,12 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import json
-import math
 import os
 import sys
 
 import numpy as np
+
+from ..problem.jsonsafe import json_safe
 
 #: the real stdout while :func:`library_output_to_stderr` is active (a file object), else None
 _json_stream = None
@@ -30,22 +31,6 @@ def json_default(o):
     if isinstance(o, np.ndarray):
         return o.tolist()
     return str(o)
-
-
-def json_safe(obj):
-    """``obj`` with numpy values as Python values and non-finite floats as None (recursively
-    through dicts, lists and tuples)."""
-    if isinstance(obj, dict):
-        return {str(k): json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_safe(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return json_safe(obj.tolist())
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def dumps(obj, **kw) -> str:

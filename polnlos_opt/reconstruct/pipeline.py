@@ -39,18 +39,18 @@ import forward
 from forward.camera.calibration import Calibration
 from forward.camera.capture import (CaptureError, PatchStokes, PolarisationCapture, fit_radiometric_scale,
                              load_polariser_images, read_image, sample_wall_patches)
-from forward.images import make_image
 from forward.select import select_model
 
 from .. import backends as solvers
 from ..problem import Problem, ProblemError
 from ..problem.assemble import assemble_problem
+from ..problem.jsonsafe import json_safe
 from ..problem.regularisation import build_weight, problem_arguments, settle_weight
 from ..solvers.base import Result, SolverOptions
 from ..solvers.weight_search import WeightSearch
 
-__all__ = ["Reconstruction", "reconstruct", "default_max_code", "format_report", "to_jsonable",
-           "truth_for", "write_outputs", "POSE_TOLERANCES"]
+__all__ = ["Reconstruction", "reconstruct", "default_max_code", "format_report", "write_outputs",
+           "POSE_TOLERANCES"]
 
 #: calibration vs scene camera disagreement that triggers a warning (m, deg, deg)
 POSE_TOLERANCES = {"position_error_m": 0.02, "rotation_error_deg": 2.0, "x_axis_roll_deg": 1.0}
@@ -310,22 +310,8 @@ def reconstruct(scene, calibration, images, *, dark=None, backend: str = "clarab
     if out is not None:
         rec.files = write_outputs(rec, out)
         report["files"] = {k: str(v) for k, v in rec.files.items()}
-        Path(rec.files["report.json"]).write_text(json.dumps(to_jsonable(report), indent=2))
+        Path(rec.files["report.json"]).write_text(json.dumps(json_safe(report), indent=2))
     return rec
-
-
-def to_jsonable(o):
-    if isinstance(o, dict):
-        return {str(k): to_jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [to_jsonable(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return to_jsonable(o.tolist())
-    if isinstance(o, np.generic):
-        return to_jsonable(o.item())
-    if isinstance(o, float) and not np.isfinite(o):
-        return None if np.isnan(o) else ("inf" if o > 0 else "-inf")
-    return o
 
 
 def write_outputs(rec: Reconstruction, out) -> dict:
@@ -346,7 +332,7 @@ def write_outputs(rec: Reconstruction, out) -> dict:
         files["reconstruction.png"] = d / "reconstruction.png"
         if not cv2.imwrite(str(files["reconstruction.png"]), u8):
             raise OSError(f"{files['reconstruction.png']}: could not write image")
-    files["report.json"].write_text(json.dumps(to_jsonable(rec.report), indent=2))
+    files["report.json"].write_text(json.dumps(json_safe(rec.report), indent=2))
     files["report.md"].write_text(format_report(rec.report))
     return files
 
@@ -389,10 +375,3 @@ def format_report(rep: dict) -> str:
         lines += ["", "## Warnings", ""] + [f"- {w}" for w in rep["warnings"]]
     return "\n".join(lines) + "\n"
 
-
-def truth_for(scene: forward.Scene, image: str, model: str | None = None) -> np.ndarray:
-    """x_true of ``scene`` showing the named test image (for synthetic runs)."""
-    mo = scene.monitor
-    return forward.true_unknowns(scene, make_image(image, mo.rows, mo.cols,
-                                                   black_level=mo.black_level),
-                                 select_model(scene, model).model)
