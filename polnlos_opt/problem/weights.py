@@ -124,7 +124,7 @@ def discrepancy_weight(problem: Problem, kind: str, solve: Callable[[Problem], n
         w = min(w * grid_ratio, hi)
         x, r = evaluate(w)
         if r >= target:
-            w_hi, x_hi, r_hi = w, x, r
+            w_hi, r_hi = w, r
             break
         w_lo, x_lo, r_lo = w, x, r
     if w_hi is None:
@@ -133,9 +133,9 @@ def discrepancy_weight(problem: Problem, kind: str, solve: Callable[[Problem], n
         w = math.sqrt(w_lo * w_hi)
         x, r = evaluate(w)
         if r >= target:
-            w_hi, x_hi, r_hi = w, x, r
+            w_hi, r_hi = w, r
         else:
-            w_lo, x_lo, r_lo = w, x, r
+            w_lo, r_lo = w, r
     t = (math.log(target) - math.log(max(r_lo, 1e-300))) / max(
         math.log(max(r_hi, 1e-300)) - math.log(max(r_lo, 1e-300)), 1e-300)
     w = math.exp(math.log(w_lo) + min(max(t, 0.0), 1.0) * math.log(w_hi / w_lo))
