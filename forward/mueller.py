@@ -44,8 +44,6 @@ __all__ = [
     "beckmann_D",
     "shadowing_G",
     "smith_G1_beckmann",
-    "transmission_ab",
-    "degree_of_polarisation",
 ]
 
 
@@ -132,17 +130,3 @@ def smith_G1_beckmann(cos_theta, m: float):
     a = np.minimum(a, 1.6)
     g = (3.535 * a + 2.181 * a * a) / (1.0 + 2.276 * a + 2.577 * a * a)
     return np.where(a >= 1.6, 1.0, g)
-
-
-def transmission_ab(cos_i, n: float):
-    """(T_a, T_b) = ((Ts + Tp)/2, (Ts - Tp)/2) = (1 - a, -b) of Fresnel power transmission in
-    the s-first frame, the first row and column of the pplastic wall's transmission Mueller
-    matrices (both refractions; transmittance is the same both ways)."""
-    a, b, _ = fresnel_abc(cos_i, n)
-    return 1.0 - a, -b
-
-
-def degree_of_polarisation(stokes) -> np.ndarray:
-    """Degree of polarisation |(s1, s2[, s3])| / s0 of Stokes vectors, shape (..., k)."""
-    s = np.asarray(stokes, dtype=float)
-    return np.linalg.norm(s[..., 1:], axis=-1) / np.maximum(s[..., 0], np.finfo(float).tiny)

@@ -28,7 +28,9 @@ from forward.camera import (BoardSpec, Calibration, CalibrationError, CaptureErr
 from forward.measure import NoiseModel
 from polnlos_opt import solvers
 from polnlos_opt.problem.assemble import make_problem
-from polnlos_opt.reconstruct.pipeline import reconstruct, truth_for
+from forward.images import make_image
+from forward.select import select_model
+from polnlos_opt.reconstruct.pipeline import reconstruct
 from polnlos_opt.cli.reconstruct import add_parsers
 
 W, H, F = 640, 480, 600.0
@@ -43,6 +45,14 @@ VIEW_POSES = [((0.175, 0.125, -0.70), (0, -1, 0)), ((0.50, 0.10, -0.60), (0, -1,
               ((-0.15, 0.20, -0.60), (0, -1, 0)), ((0.20, 0.45, -0.60), (0, -1, 0)),
               ((0.20, -0.20, -0.65), (0, -1, 0)), ((0.40, 0.35, -0.55), (0.3, -1, 0)),
               ((0.00, -0.10, -0.60), (-0.3, -1, 0)), ((0.175, 0.125, -0.45), (1, -1, 0))]
+
+
+def truth_for(scene: forward.Scene, image: str, model: str | None = None) -> np.ndarray:
+    """x_true of ``scene`` showing the named test image (for synthetic runs)."""
+    mo = scene.monitor
+    return forward.true_unknowns(scene, make_image(image, mo.rows, mo.cols,
+                                                   black_level=mo.black_level),
+                                 select_model(scene, model).model)
 
 
 @pytest.fixture(autouse=True, scope="module")

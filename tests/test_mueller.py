@@ -12,10 +12,16 @@ from scipy import integrate
 
 import forward
 from forward import SceneError, build_ltm, load_scene
-from forward.mueller import (beckmann_D, degree_of_polarisation, fresnel_coefficients,
+from forward.mueller import (beckmann_D, fresnel_coefficients,
                              fresnel_mueller, fresnel_mueller_thesis, rotator, shadowing_G)
 
 import scalar_reference as ref
+
+def degree_of_polarisation(stokes) -> np.ndarray:
+    """Degree of polarisation |(s1, s2[, s3])| / s0 of Stokes vectors, shape (..., k)."""
+    s = np.asarray(stokes, dtype=float)
+    return np.linalg.norm(s[..., 1:], axis=-1) / np.maximum(s[..., 0], np.finfo(float).tiny)
+
 
 FAST = settings(max_examples=30, deadline=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])

@@ -93,8 +93,12 @@ def test_legacy_hashes_unchanged_new_fields_hashed():
 def test_pplastic_against_a_numpy_reference():
     """Kernel pplastic blocks against an independent numpy evaluation of one pair: specular
     (Smith G, s-first Fresnel) plus ed (T_a, T_b)_out (x) (T_a, T_b)_in in N x V / N x L frames."""
-    from forward.mueller import (beckmann_D, fresnel_abc, rotator, smith_G1_beckmann,
-                                 transmission_ab)
+    from forward.mueller import beckmann_D, fresnel_abc, rotator, smith_G1_beckmann
+
+    def transmission_ab(cos_i, n: float):
+        """(T_a, T_b) = (1 - a, -b) of Fresnel power transmission in the s-first frame."""
+        a, b, _ = fresnel_abc(cos_i, n)
+        return 1.0 - a, -b
 
     sc = _scene(model="pplastic", delta_d=0.0)
     w = sc.wall

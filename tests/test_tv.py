@@ -15,7 +15,7 @@ from polnlos_opt import backends
 from polnlos_opt.problem import Problem, ProblemError, tikhonov_weights
 from polnlos_opt.problem.assemble import make_problem
 from polnlos_opt.problem.io import load_problem, save_problem
-from polnlos_opt.problem.regularisers import (gradient, gradient_adjoint, gradient_operator,
+from polnlos_opt.problem.regularisers import (gradient, gradient_operator,
                                               shrink_groups, total_variation, tv_operator)
 from polnlos_opt.problem.weights import (CurvePoint, discrepancy_weight, lcurve_weight,
                                          quasi_optimal_weight, reweighted, weight_curve)
@@ -42,6 +42,17 @@ def _tv_problem(seed=0, tv_weight=0.05, comps=(0,), shape=(3, 4), c=3) -> Proble
 def glossy_tv():
     return make_problem(forward.load_scene("glossy-close-tiny"), "linear", noise=1e-3, seed=2,
                         lam=1e-6, tv_weight=1e-3)
+
+
+def gradient_adjoint(field: np.ndarray) -> np.ndarray:
+    """The matrix-free D^T of a (rows, cols, 2) field (minus the divergence), (rows, cols)."""
+    g = np.asarray(field, float)
+    out = np.zeros(g.shape[:2])
+    out[:-1] -= g[:-1, :, 0]
+    out[1:] += g[:-1, :, 0]
+    out[:, :-1] -= g[:, :-1, 1]
+    out[:, 1:] += g[:, :-1, 1]
+    return out
 
 
 # --- operator --------------------------------------------------------------------------

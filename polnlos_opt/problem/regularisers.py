@@ -58,16 +58,6 @@ def gradient(image: np.ndarray) -> np.ndarray:
     return out
 
 
-def gradient_adjoint(field: np.ndarray) -> np.ndarray:
-    """D^T of a (rows, cols, 2) field (minus the discrete divergence), shape (rows, cols)."""
-    g = np.asarray(field, float)
-    out = np.zeros(g.shape[:2])
-    out[:-1] -= g[:-1, :, 0]
-    out[1:] += g[:-1, :, 0]
-    out[:, :-1] -= g[:, :-1, 1]
-    out[:, 1:] += g[:, :-1, 1]
-    return out
-
 
 @lru_cache(maxsize=32)
 def _tv_operator(image_shape: tuple, n_components: int, components: tuple) -> sp.csr_matrix:
@@ -145,6 +135,6 @@ def parse_components(components, n_components: int) -> tuple:
     return tuple(sorted(out))
 
 
-__all__ = ["COMPONENT_NAMES", "GRADIENT_NORM_SQ_BOUND", "gradient", "gradient_adjoint",
+__all__ = ["COMPONENT_NAMES", "GRADIENT_NORM_SQ_BOUND", "gradient",
            "gradient_operator", "group_norms", "parse_components", "project_groups",
            "shrink_groups", "total_variation", "tv_operator", "tv_subgradient"]
