@@ -135,6 +135,20 @@ class AliasAction(argparse.Action):
         print(f"note: {given} stands for {self.canonical.format(value=value)}", file=sys.stderr)
 
 
+def add_tier_arg(s, default: str, why: str = "") -> None:
+    """``--tier``, the one accuracy tier of the verdict (problem.verdict.TIERS) of every
+    command that judges an answer; ``why`` explains the command's default."""
+    import math
+
+    from ..problem.verdict import TIERS
+
+    tiers = ", ".join(f"{k} 1e{round(math.log10(v))}" for k, v in TIERS.items())
+    s.add_argument("--tier", choices=tuple(TIERS), default=default,
+                   help=f"accuracy tier of the verdict (the answer's certified gap, or its gap "
+                        f"to the certified reference, and its violation), which sets the exit "
+                        f"status: {tiers} (default: {default}{why})")
+
+
 def add_output_arg(s, what: str) -> None:
     """``--output FILE`` of a command whose output is one file (``--out`` names a folder
     everywhere; here it is a documented alias of ``--output``)."""

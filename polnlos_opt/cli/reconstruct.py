@@ -18,8 +18,8 @@ import sys
 from pathlib import Path
 
 from ..backends import BACKENDS
-from .common import (COUNT, POSITIVE, SECONDS, CLIError, add_output_arg, command, number,
-                     output_of, writable_dir, writable_file)
+from .common import (COUNT, POSITIVE, SECONDS, CLIError, add_output_arg, add_tier_arg, command,
+                     number, output_of, writable_dir, writable_file)
 from .jsonio import print_json
 from .output import print_rule, write_rule
 from .problem_args import add_regulariser_args, add_scene_args, regulariser_of_args
@@ -254,11 +254,7 @@ def add_parsers(subparsers) -> None:
                         "of the scene's")
     s.add_argument("--time-limit", type=SECONDS, default=60.0, metavar="SECONDS",
                    help="wall-clock limit of the solver, s, > 0")
-    s.add_argument("--tier", choices=("low", "mid", "high"), default="low",
-                   help="accuracy tier of the independent check that decides the exit status "
-                        "(the answer's certified gap, or its gap to the certified reference, "
-                        "and its violation): low 1e-3 (default: a photograph's noise dwarfs "
-                        "that share of the objective), mid 1e-6, high 1e-9")
+    add_tier_arg(s, "low", ": a photograph's noise dwarfs that share of the objective")
     s.add_argument("--truth", default=None, metavar="FILE.npy",
                    help="the true monitor image (rows, cols; fractions of I_max), e.g. a "
                         "synthetic capture's truth.npy: reports the relative error and PSNR "

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..backends import BACKENDS
-from .common import COUNT, SECONDS, command, number, writable_dir
+from .common import COUNT, SECONDS, add_tier_arg, command, number, writable_dir
 from .jsonio import print_json
 from .output import compression_summary, print_rule, rule_fields, write_rule
 from .problem_args import add_problem_args, problem_of_args, spec_of_args
@@ -233,8 +233,7 @@ def add_parser(sub) -> None:
                           "Formulations; NAME alone: its best measured one)")
     s.add_argument("--formulation", default=None, metavar="NAME",
                    help="alias: --backend NAME --formulation F is --backend NAME:F")
-    s.add_argument("--tier", choices=("low", "mid", "high"), default="mid",
-                   help="accuracy tier of the verdict: low 1e-3, mid 1e-6, high 1e-9")
+    add_tier_arg(s, "mid")
     s.add_argument("--tol", type=number(float, min=0, max=1, min_open=True), default=1e-8,
                    help="the backend's own stopping tolerance, in (0, 1]")
     s.add_argument("--max-iter", type=COUNT, default=20000, help="iteration cap of the backend, >= 1")
