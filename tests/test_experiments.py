@@ -256,21 +256,31 @@ def test_bench_tv_solvers(tmp_path):
 
 
 def test_compare_bench(tmp_path):
-    """Two result folders row by row: equal rows counted, a differing row listed with whether
-    a time limit was involved, cache files compared array by array."""
+    """Two result folders row by row, per (scenario, backend, formulation): equal keys counted,
+    objectives within the tolerance, a differing status listed with whether a time limit was
+    involved, a row only in one folder named, cache files compared array by array."""
     import numpy as np
 
     mod = importlib.import_module("compare_bench")
-    head = "run_id,problem_key,scene_hash,status,verdict,objective,backend,scenario,seconds," \
-           "time_limit,killed\n"
-    for name, status in (("a", "optimal"), ("b", "time_limit")):
+    head = ("run_id,problem_key,scene_hash,status,verdict,objective,relative_error,backend,"
+            "formulation,scenario,seconds,time_limit,killed\n")
+    rows = {"a": ("r1,k1,h1,optimal,success,1.5,0.1,admm,f,s|x,1,15,False\n"
+                  "r2,k1,h1,optimal,success,2.5,0.2,ipopt,g,s|x,3,15,False\n"
+                  "r3,k1,h1,optimal,success,2.5,0.2,scipy,h,s|x,3,15,False\n"),
+            "b": ("q1,k1,h1,optimal,success,1.5000000001,0.1,admm,f,s|x,1,15,False\n"
+                  "q2,k1,h1,time_limit,failed,2.6,0.3,ipopt,g,s|x,15,15,False\n"
+                  "q4,k1,h1,optimal,success,2.5,0.2,clarabel,c,s|x,3,15,False\n")}
+    for name, text in rows.items():
         d = tmp_path / name
         (d / "cache" / "problems").mkdir(parents=True)
         (d / "cache" / "ltm").mkdir()
-        (d / "results.csv").write_text(head + f"r1,k1,h1,optimal,success,1.5,admm,s|x,1,15,False\n"
-                                       f"r2,k1,h1,{status},failed,2.5,ipopt,s|x,3,15,False\n")
+        (d / "results.csv").write_text(head + text)
         np.savez(d / "cache" / "problems" / "k1.npz", y=np.arange(3.0), meta_json=np.array(name))
-    text = mod.compare(tmp_path / "a", tmp_path / "b")
-    assert "problem_key 2, scene_hash 2, status 1, verdict 2, objective 2" in text
-    assert "16 files" not in text and "1 files in both, 1 with every array equal" in text
-    assert "Rows that differ: 1, of which 1 had a run at its time limit" in text
+    text, n_bad = mod.compare(tmp_path / "a", tmp_path / "b", 1e-6)
+    assert "3 and 3; 2 in both, 1 only before, 1 only after" in text
+    assert "problem_key 2, scene_hash 2, ltm_hash 2, status 1, verdict 1" in text
+    assert "objective 1 within rtol 1e-06 (0 bit-identical)" in text
+    assert "Statuses that differ: 1 (1 time-limit related)" in text
+    assert "Only before: s|x scipy h" in text and "Only after: s|x clarabel c" in text
+    assert "1 files in both, 1 with every array equal" in text
+    assert n_bad == 1  # the lost scipy row; the time-limited ipopt row is explained
