@@ -105,6 +105,7 @@ def compare(a: Path, b: Path, rtol: float) -> tuple[str, int]:
     only = {"before": sorted(set(ra.index) - set(rb.index)),
             "after": sorted(set(rb.index) - set(ra.index))}
     same = {k: sum(ra.at[r, k] == rb.at[r, k] for r in both) for k in EQUAL + CLOSE}
+    found = sum(ra.at[r, "ltm_hash"] not in ("", "missing") for r in both)
     near = {k: sum(close(ra.at[r, k], rb.at[r, k], rtol) for r in both) for k in CLOSE}
     rows = []
     for r in both:
@@ -126,6 +127,7 @@ def compare(a: Path, b: Path, rtol: float) -> tuple[str, int]:
              f"both, {len(only['before'])} only before, {len(only['after'])} only after.", "",
              f"Equal in both, of {len(both)}: "
              + ", ".join(f"{k} {same[k]}" for k in EQUAL)
+             + f" (LTM file found for {found})"
              + "; " + ", ".join(f"{k} {near[k]} within rtol {rtol:g} ({same[k]} bit-identical)"
                                 for k in CLOSE) + ".", "",
              f"Statuses that differ: {len(status_rows)} ({sum(r['time-limit related'] for r in status_rows)} "

@@ -278,7 +278,7 @@ def test_compare_bench(tmp_path):
         np.savez(d / "cache" / "problems" / "k1.npz", y=np.arange(3.0), meta_json=np.array(name))
     text, n_bad = mod.compare(tmp_path / "a", tmp_path / "b", 1e-6)
     assert "3 and 3; 2 in both, 1 only before, 1 only after" in text
-    assert "problem_key 2, scene_hash 2, ltm_hash 2, status 1, verdict 1" in text
+    assert "problem_key 2, scene_hash 2, ltm_hash 2, status 1, verdict 1 (LTM file found for 0)" in text
     assert "objective 1 within rtol 1e-06 (0 bit-identical)" in text
     assert "Statuses that differ: 1 (1 time-limit related)" in text
     assert "Only before: s|x scipy h" in text and "Only after: s|x clarabel c" in text
