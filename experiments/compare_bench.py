@@ -130,7 +130,8 @@ def compare(a: Path, b: Path, rtol: float) -> tuple[str, int]:
              + f" (LTM file found for {found})"
              + "; " + ", ".join(f"{k} {near[k]} within rtol {rtol:g} ({same[k]} bit-identical)"
                                 for k in CLOSE) + ".", "",
-             f"Statuses that differ: {len(status_rows)} ({sum(r['time-limit related'] for r in status_rows)} "
+             f"Statuses that differ: {len(status_rows)} "
+             f"({sum(r['time-limit related'] for r in status_rows)} "
              f"time-limit related). Rows that differ in anything: {len(rows)}, "
              f"{len(rows) - len(unexplained)} time-limit related, {len(unexplained)} not.", ""]
     for kind in ("problems", "ltm"):
