@@ -5,7 +5,8 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
-PYTEST_ARGS ?= --durations=25
+# -n auto: one test process per core (xdist); each keeps one BLAS thread (tests/conftest.py)
+PYTEST_ARGS ?= -n auto --durations=25
 
 .PHONY: run test install bench-ltm clean
 
