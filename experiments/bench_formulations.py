@@ -17,7 +17,6 @@ formulation <= 2). Writes results/formulations.csv and results/formulations.md.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
 import platform
@@ -27,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import RESULTS, markdown_table, write_table, write_text
+from common import bench_parser, markdown_table, write_table, write_text
 from polnlos_opt import backends
 from polnlos_opt.bench.cache import save_cached_problem
 from polnlos_opt.bench.isolation import execute_task
@@ -116,10 +115,7 @@ def measure(label: str, problem, work: Path, rows, time_limit: float, threads: i
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="tiny 4 x 4 scene (smoke run)")
-    ap.add_argument("--out", default=str(RESULTS))
-    ap.add_argument("--time-limit", type=float, default=60.0, help="per run, s")
+    ap = bench_parser(__doc__, quick="tiny 4 x 4 scene (smoke run)", time_limit=60.0)
     ap.add_argument("--only", default="", help="comma-separated backend[:formulation] rows")
     ap.add_argument("--blas-threads", type=int, default=1)
     args = ap.parse_args(argv)

@@ -22,7 +22,6 @@ results/memory.md (``--out``). Heavy grids: run under ``flock /tmp/polnlos-heavy
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import subprocess
@@ -34,7 +33,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from common import markdown_table, write_table  # noqa: E402
+from common import bench_parser, markdown_table, write_table  # noqa: E402
 
 PATHS = {"solve-admm": "build,admm,reference", "solve-clarabel": "build,clarabel,reference",
          "export": "build,export", "load": "load"}
@@ -146,16 +145,13 @@ def refusal_rows(grids, backend: str) -> list[dict]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = bench_parser(__doc__, quick="16 x 16 export and load only, no admm comparison",
+                      time_limit=1200.0)
     ap.add_argument("--grids", default="16,30", help="monitor sides, comma-separated")
     ap.add_argument("--paths", default=",".join(PATHS))
     ap.add_argument("--admm-grids", default="30", help="grids of the admm before/after runs ('' = none)")
     ap.add_argument("--refuse", default="88,96", help="grids whose solve estimate is checked")
-    ap.add_argument("--time-limit", type=float, default=1200.0)
     ap.add_argument("--threads", type=int, default=None, help="BLAS threads of the probes")
-    ap.add_argument("--quick", action="store_true",
-                    help="16 x 16 export and load only, no admm comparison")
-    ap.add_argument("--out", default=str(Path(__file__).resolve().parent.parent / "results"))
     ap.add_argument("--tag", default="", help="suffix of the output files")
     args = ap.parse_args(argv)
     grids = [16] if args.quick else [int(g) for g in args.grids.split(",") if g]

@@ -23,7 +23,6 @@ and results/tv_solvers.md. ``--quick``: a 4 x 4 TV problem, every backend once, 
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
 import platform
@@ -34,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import RESULTS, markdown_table, write_table, write_text
+from common import bench_parser, markdown_table, write_table, write_text
 from polnlos_opt import backends
 from polnlos_opt.bench.cache import load_cached_problem, save_cached_problem
 from polnlos_opt.bench.isolation import execute_task
@@ -154,14 +153,11 @@ def summary(rows: list[dict]) -> list[dict]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="a 4 x 4 TV problem (smoke run)")
-    ap.add_argument("--out", default=str(RESULTS))
+    ap = bench_parser(__doc__, quick="a 4 x 4 TV problem (smoke run)", time_limit=60.0)
     ap.add_argument("--backends", default=",".join(BACKENDS))
     ap.add_argument("--full-backends", default="clarabel,admm,pdhg",
                     help="backends on the full 30 x 30 problem (fista needs minutes there)")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--time-limit", type=float, default=60.0, help="per run, s")
     ap.add_argument("--full-weight", type=float, default=1e-5)
     ap.add_argument("--full-time-limit", type=float, default=300.0)
     ap.add_argument("--no-full", action="store_true", help="skip the full 30 x 30 problem")

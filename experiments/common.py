@@ -26,6 +26,17 @@ def parser(description: str) -> argparse.ArgumentParser:
     return ap
 
 
+def bench_parser(doc: str, *, quick: str, time_limit: float) -> argparse.ArgumentParser:
+    """The flags every benchmark script shares: ``--quick`` (a smoke run, ``quick`` says
+    which), ``--out`` (the folder of its tables) and ``--time-limit`` (per run, s); the
+    description is the first line of the script's docstring ``doc``."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help=quick)
+    ap.add_argument("--out", default=str(RESULTS), help="directory for tables and figures")
+    ap.add_argument("--time-limit", type=float, default=time_limit, help="per run, s")
+    return ap
+
+
 def scene_of(args) -> forward.Scene:
     return forward.load_scene("tiny" if args.quick else args.scene)
 
