@@ -18,22 +18,21 @@ def tiny_toml():
     return (SCENE_DIR / "tiny.toml").read_text()
 
 
-@pytest.mark.parametrize("section, key, value, field", [
-    ("monitor", "rows", "-3", "monitor.rows"),
-    ("monitor", "pixel_pitch", "-0.01", "monitor.pixel_pitch"),
-    ("wall", "m", "0.0", "wall.m"),
-    ("wall", "n", "1.0", "wall.n"),
-    ("wall", "gamma_s", "1.5", "wall.gamma_s"),
-    ("monitor", "center", "[0.0, 0.0, -0.5]", "monitor.center"),
-    ("camera", "position", "[0.5, 0.0, -1.0]", "camera.position"),
-    ("camera", "look_at", "[0.5, 0.0, 2.0]", "camera.look_at"),
-    ("monitor", "rows", '"eight"', "monitor.rows"),
-    ("wall", "eps_d", '"high"', "wall.eps_d"),
-    ("monitor", "colour", "1", "monitor"),
-    ("camera", "patches", "[12]", "camera.patches"),
-    ("monitor", "black_level", "1.0", "monitor.black_level"),
-])
-def test_invalid_scene_field_named(tmp_path, section, key, value, field):
+#: "section.key" set to a bad value; the error names that path (or the third item)
+INVALID_FIELDS = [("monitor.rows", "-3"), ("monitor.pixel_pitch", "-0.01"), ("wall.m", "0.0"),
+                  ("wall.n", "1.0"), ("wall.gamma_s", "1.5"),
+                  ("monitor.center", "[0.0, 0.0, -0.5]"),
+                  ("camera.position", "[0.5, 0.0, -1.0]"), ("camera.look_at", "[0.5, 0.0, 2.0]"),
+                  ("monitor.rows", '"eight"'), ("wall.eps_d", '"high"'),
+                  ("monitor.colour", "1", "monitor"), ("camera.patches", "[12]"),
+                  ("monitor.black_level", "1.0")]
+
+
+@pytest.mark.parametrize("case", INVALID_FIELDS, ids=lambda c: f"{c[0]}={c[1]}")
+def test_invalid_scene_field_named(tmp_path, case):
+    field, value, *named = case
+    section, key = field.split(".")
+    field = named[0] if named else field
     text = tiny_toml()
     lines, out, in_sec, done = text.splitlines(), [], None, False
     for line in lines:
