@@ -104,7 +104,7 @@ from .admm_parts import NAME, NextState, projector, start_point
 from .admm_linalg import (FACTORS, CholeskySolver, DataFactorSolver, SpectralSolver,  # noqa: F401
                           WideFactorSolver, data_factor, data_factor_panels, data_gram,
                           gram_times, lowrank_factor, make_gram_solver, max_row_sum)
-from .base import Result, SolverOptions, Tracer
+from .base import Result, SolverOptions, Tracer, auto_or_positive, check, known_options
 
 DEFAULTS = {"rho0": 1e-2, "alpha": 1.6, "factor": "lowrank", "rank_tol": 1e-13,
             "eps_abs": 1e-7, "eps_rel": 1e-7, "adapt_every": 10, "adapt_ratio": 2.0,
@@ -137,39 +137,22 @@ def supports(problem):
 
 # --- the solver ---------------------------------------------------------------------------
 def _options(options: SolverOptions, tv: bool = False) -> dict:
-    unknown = set(options.extra) - set(DEFAULTS)
-    if unknown:
-        raise ValueError(f"extra: unknown admm options {sorted(unknown)}; known {sorted(DEFAULTS)}")
-    o = {**DEFAULTS, **(TV_DEFAULTS if tv else {}), **options.extra}
-    if o["factor"] not in FACTORS:
-        raise ValueError(f"factor: must be one of {FACTORS}, got {o['factor']!r}")
-    if o["tv_factor"] not in TV_FACTORS:
-        raise ValueError(f"tv_factor: must be one of {TV_FACTORS}, got {o['tv_factor']!r}")
-    if not (0 < o["alpha"] < 2):
-        raise ValueError(f"alpha: must be in (0, 2), got {o['alpha']}")
+    o = known_options(options, "admm", DEFAULTS, TV_DEFAULTS if tv else None)
+    check(o["factor"] in FACTORS, "factor", f"one of {FACTORS}", repr(o["factor"]))
+    check(o["tv_factor"] in TV_FACTORS, "tv_factor", f"one of {TV_FACTORS}", repr(o["tv_factor"]))
+    check(0 < o["alpha"] < 2, "alpha", "in (0, 2)", o["alpha"])
     for key in ("rank_tol", "anderson_guard"):
-        if not (o[key] > 0):
-            raise ValueError(f"{key}: must be > 0, got {o[key]}")
-    if not (o["rho0"] == "auto" and tv) and not (isinstance(o["rho0"], (int, float))
-                                                and o["rho0"] > 0):
-        raise ValueError(f"rho0: must be > 0{' or auto' if tv else ''}, got {o['rho0']!r}")
-    if o["tv_scale"] != "auto" and not (isinstance(o["tv_scale"], (int, float))
-                                        and o["tv_scale"] > 0):
-        raise ValueError(f"tv_scale: must be 'auto' or > 0, got {o['tv_scale']!r}")
-    if not (o["adapt_ratio"] >= 1):
-        raise ValueError(f"adapt_ratio: must be >= 1, got {o['adapt_ratio']}")
+        check(o[key] > 0, key, "> 0", o[key])
+    check(o["rho0"] == "auto" and tv or isinstance(o["rho0"], (int, float)) and o["rho0"] > 0,
+          "rho0", f"> 0{' or auto' if tv else ''}", repr(o["rho0"]))
+    auto_or_positive(o, "tv_scale")
+    check(o["adapt_ratio"] >= 1, "adapt_ratio", ">= 1", o["adapt_ratio"])
     for key in ("eps_abs", "eps_rel"):
-        if not (o[key] >= 0):
-            raise ValueError(f"{key}: must be >= 0, got {o[key]}")
-    if int(o["check_every"]) < 1:
-        raise ValueError(f"check_every: must be >= 1, got {o['check_every']}")
-    if int(o["adapt_every"]) < 0:
-        raise ValueError(f"adapt_every: must be >= 0 (0: no penalty adaptation), got "
-                         f"{o['adapt_every']}")
-    if o["blas_threads"] is not None and int(o["blas_threads"]) < 1:
-        raise ValueError(f"blas_threads: must be >= 1 or None, got {o['blas_threads']}")
-    if int(o["anderson"]) < 0:
-        raise ValueError(f"anderson: must be >= 0, got {o['anderson']}")
+        check(o[key] >= 0, key, ">= 0", o[key])
+    check(int(o["check_every"]) >= 1, "check_every", ">= 1", o["check_every"])
+    check(int(o["adapt_every"]) >= 0, "adapt_every", ">= 0 (0: no penalty adaptation)",
+          o["adapt_every"])
+    check(int(o["anderson"]) >= 0, "anderson", ">= 0", o["anderson"])
     return o
 
 

@@ -37,7 +37,7 @@ import numpy as np
 import scipy.linalg as sla
 from threadpoolctl import threadpool_limits
 
-from .base import Result, SolverOptions, Tracer
+from .base import Result, SolverOptions, Tracer, check, known_options
 
 NAME = "admm-thesis"
 DEFAULTS = {"mu0": 1e-3, "beta": 1.5, "mu_max": 1e3, "dual_update": "ascent", "blas_threads": 1}
@@ -52,22 +52,12 @@ def supports(problem):
 
 
 def _options(options: SolverOptions) -> dict:
-    unknown = set(options.extra) - set(DEFAULTS)
-    if unknown:
-        raise ValueError(f"extra: unknown admm-thesis options {sorted(unknown)}; "
-                         f"known {sorted(DEFAULTS)}")
-    o = {**DEFAULTS, **options.extra}
-    if not (o["mu0"] > 0 and np.isfinite(o["mu0"])):
-        raise ValueError(f"mu0: must be > 0 and finite, got {o['mu0']}")
-    if not (o["beta"] >= 1):
-        raise ValueError(f"beta: must be >= 1, got {o['beta']}")
-    if not (o["mu_max"] >= o["mu0"]):
-        raise ValueError(f"mu_max: must be >= mu0 = {o['mu0']}, got {o['mu_max']}")
-    if o["blas_threads"] is not None and int(o["blas_threads"]) < 1:
-        raise ValueError(f"blas_threads: must be >= 1 or None, got {o['blas_threads']}")
-    if o["dual_update"] not in DUAL_UPDATES:
-        raise ValueError(f"dual_update: must be one of {sorted(DUAL_UPDATES)}, "
-                         f"got {o['dual_update']!r}")
+    o = known_options(options, "admm-thesis", DEFAULTS)
+    check(o["mu0"] > 0 and np.isfinite(o["mu0"]), "mu0", "> 0 and finite", o["mu0"])
+    check(o["beta"] >= 1, "beta", ">= 1", o["beta"])
+    check(o["mu_max"] >= o["mu0"], "mu_max", f">= mu0 = {o['mu0']}", o["mu_max"])
+    check(o["dual_update"] in DUAL_UPDATES, "dual_update", f"one of {sorted(DUAL_UPDATES)}",
+          repr(o["dual_update"]))
     return o
 
 

@@ -45,12 +45,34 @@ class SolverOptions:
     formulation: str = ""
 
     def __post_init__(self):
-        if not (self.tol > 0):
-            raise ValueError(f"tol: must be > 0, got {self.tol}")
-        if not (self.max_iter >= 1):
-            raise ValueError(f"max_iter: must be >= 1, got {self.max_iter}")
-        if not (self.time_limit > 0):
-            raise ValueError(f"time_limit: must be > 0, got {self.time_limit}")
+        check(self.tol > 0, "tol", "> 0", self.tol)
+        check(self.max_iter >= 1, "max_iter", ">= 1", self.max_iter)
+        check(self.time_limit > 0, "time_limit", "> 0", self.time_limit)
+
+
+def check(ok: bool, key: str, must: str, got) -> None:
+    """The one form of an option error: ValueError ``<key>: must be <must>, got <got>``
+    unless ``ok``."""
+    if not ok:
+        raise ValueError(f"{key}: must be {must}, got {got}")
+
+
+def auto_or_positive(o: dict, key: str) -> None:
+    """Check that option ``key`` is "auto" or a number > 0."""
+    check(o[key] == "auto" or isinstance(o[key], (int, float)) and o[key] > 0, key,
+          "'auto' or > 0", repr(o[key]))
+
+
+def known_options(options, name: str, defaults: dict, more: dict | None = None) -> dict:
+    """``defaults`` (then ``more``) updated by ``options.extra``; ValueError on a key not in
+    ``defaults`` or a ``blas_threads`` below 1."""
+    unknown = set(options.extra) - set(defaults)
+    if unknown:
+        raise ValueError(f"extra: unknown {name} options {sorted(unknown)}; known {sorted(defaults)}")
+    o = {**defaults, **(more or {}), **options.extra}
+    check(o["blas_threads"] is None or int(o["blas_threads"]) >= 1, "blas_threads",
+          ">= 1 or None", o["blas_threads"])
+    return o
 
 
 @dataclass

@@ -32,9 +32,9 @@ import scipy.sparse as sp
 
 from ..problem.regularisers import group_norms, project_groups
 from .admm_parts import projector, start_point
-from .base import Result, SolverOptions, Tracer
+from .base import Result, SolverOptions, Tracer, check, known_options
 from .tv_polish import certified_gap
-from .tv_run import Finisher, dense_supports, known_options, solve_with, tv_result
+from .tv_run import Finisher, dense_supports, solve_with, tv_result
 
 NAME = "fista"
 DEFAULTS = {"x0": None, "inner": 10, "restart": True, "polish": True, "blas_threads": 1,
@@ -48,8 +48,8 @@ def supports(problem):
 def _options(options: SolverOptions) -> dict:
     o = known_options(options, "fista", DEFAULTS)
     for key in ("inner", "check_every"):
-        if isinstance(o[key], bool) or not isinstance(o[key], int) or o[key] < 1:
-            raise ValueError(f"{key}: must be an integer >= 1, got {o[key]!r}")
+        check(not isinstance(o[key], bool) and isinstance(o[key], int) and o[key] >= 1, key,
+              "an integer >= 1", repr(o[key]))
     return o
 
 

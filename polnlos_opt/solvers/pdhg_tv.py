@@ -49,8 +49,8 @@ from ..problem.verdict import GAP_FLOOR
 from ..problem.constraints import support_function
 from .admm_parts import projector, start_point
 from .admm_tv import rho_auto, tv_scale_auto
-from .base import Result, SolverOptions, Tracer
-from .tv_run import (Finisher, check_dense_memory, dense_inverse, dense_supports, known_options,
+from .base import Result, SolverOptions, Tracer, auto_or_positive, check, known_options
+from .tv_run import (Finisher, check_dense_memory, dense_inverse, dense_supports,
                      solve_with, tv_result)
 
 NAME = "pdhg"
@@ -67,15 +67,11 @@ def supports(problem):
 
 def _options(options: SolverOptions) -> dict:
     o = known_options(options, "pdhg", DEFAULTS)
-    if o["scale"] != "auto" and not (isinstance(o["scale"], (int, float)) and o["scale"] > 0):
-        raise ValueError(f"scale: must be 'auto' or > 0, got {o['scale']!r}")
-    if o["tv_scale"] != "auto" and not (isinstance(o["tv_scale"], (int, float))
-                                        and o["tv_scale"] > 0):
-        raise ValueError(f"tv_scale: must be 'auto' or > 0, got {o['tv_scale']!r}")
-    if not (isinstance(o["relax"], (int, float)) and 0 < o["relax"] < 2):
-        raise ValueError(f"relax: must be in (0, 2), got {o['relax']!r}")
-    if int(o["check_every"]) < 1:
-        raise ValueError(f"check_every: must be >= 1, got {o['check_every']}")
+    auto_or_positive(o, "scale")
+    auto_or_positive(o, "tv_scale")
+    check(isinstance(o["relax"], (int, float)) and 0 < o["relax"] < 2, "relax", "in (0, 2)",
+          repr(o["relax"]))
+    check(int(o["check_every"]) >= 1, "check_every", ">= 1", o["check_every"])
     return o
 
 

@@ -1,7 +1,7 @@
 """What the first-order TV backends (:mod:`.admm_tv`, :mod:`.pdhg_tv`, :mod:`.fista_tv`)
 share: when to polish and what to return (:class:`Finisher`, :func:`tv_result`), the dense
-x-step inverse (:func:`dense_inverse`), the size rule (:func:`dense_supports`), the options
-check (:func:`known_options`) and the solve wrapper (:func:`solve_with`)."""
+x-step inverse (:func:`dense_inverse`), the size rule (:func:`dense_supports`), and the solve
+wrapper (:func:`solve_with`)."""
 
 from __future__ import annotations
 
@@ -22,18 +22,6 @@ def dense_supports(problem, name: str, what: str):
     if problem.n > POLISH_MAX_N:
         return False, f"{name}: its dense {what} is for n <= {POLISH_MAX_N}, got {problem.n}"
     return True, ""
-
-
-def known_options(options, name: str, defaults: dict) -> dict:
-    """``defaults`` updated by ``options.extra``; ValueError on an unknown key or a
-    ``blas_threads`` below 1."""
-    unknown = set(options.extra) - set(defaults)
-    if unknown:
-        raise ValueError(f"extra: unknown {name} options {sorted(unknown)}; known {sorted(defaults)}")
-    o = {**defaults, **options.extra}
-    if o["blas_threads"] is not None and int(o["blas_threads"]) < 1:
-        raise ValueError(f"blas_threads: must be >= 1 or None, got {o['blas_threads']}")
-    return o
 
 
 def dense_inverse(M: np.ndarray, what: str) -> np.ndarray:
@@ -162,5 +150,5 @@ def tv_result(name: str, label: str, problem, run: tuple, tracer, finish: Finish
                           f"{gap:.2e})", info=info)
 
 
-__all__ = ["Finisher", "check_dense_memory", "dense_inverse", "dense_supports", "known_options",
-           "solve_with", "tv_result"]
+__all__ = ["Finisher", "check_dense_memory", "dense_inverse", "dense_supports", "solve_with",
+           "tv_result"]
