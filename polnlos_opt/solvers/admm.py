@@ -104,7 +104,7 @@ from .admm_parts import NAME, NextState, projector, start_point
 from .admm_linalg import (FACTORS, CholeskySolver, DataFactorSolver, SpectralSolver,  # noqa: F401
                           WideFactorSolver, data_factor, data_factor_panels, data_gram,
                           gram_times, lowrank_factor, make_gram_solver, max_row_sum)
-from .base import Result, SolverOptions, Tracer, auto_or_positive, check, known_options
+from .base import Result, SolverOptions, auto_or_positive, check, known_options, start_clock
 
 DEFAULTS = {"rho0": 1e-2, "alpha": 1.6, "factor": "lowrank", "rank_tol": 1e-13,
             "eps_abs": 1e-7, "eps_rel": 1e-7, "adapt_every": 10, "adapt_ratio": 2.0,
@@ -185,10 +185,7 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
     project = projector(K)
     z = start_point(problem, o["x0"], project)
 
-    tracer = Tracer(options.trace)
-    tracer.start()
-    t0 = tracer.t0
-    deadline = t0 + options.time_limit
+    tracer, t0, deadline = start_clock(options)
     if o["factor"] in ("lowrank", "lowrank-panels"):
         panels = o["factor"] == "lowrank-panels" and AtA is None and "gram" not in sc.__dict__ \
             and not sc.op.sparse

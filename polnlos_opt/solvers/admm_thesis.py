@@ -37,7 +37,7 @@ import numpy as np
 import scipy.linalg as sla
 from threadpoolctl import threadpool_limits
 
-from .base import Result, SolverOptions, Tracer, check, known_options
+from .base import Result, SolverOptions, check, known_options, start_clock
 
 NAME = "admm-thesis"
 DEFAULTS = {"mu0": 1e-3, "beta": 1.5, "mu_max": 1e3, "dual_update": "ascent", "blas_threads": 1}
@@ -77,9 +77,7 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float) -> Re
     K = sc.constraints
     n = sc.n
     sign = DUAL_UPDATES[o["dual_update"]]
-    tracer = Tracer(options.trace)
-    tracer.start()
-    deadline = tracer.t0 + options.time_limit
+    tracer, _, deadline = start_clock(options)
     z = np.zeros(n)
     y = np.zeros(n)
     mu, factor, factor_mu, factorisations = float(o["mu0"]), None, None, 0

@@ -71,7 +71,7 @@ from ..problem.regularisers import group_norms, project_groups, shrink_groups
 from ..problem.verdict import GAP_FLOOR
 from .admm_linalg import make_gram_solver
 from .admm_parts import NAME, NextState, projector, start_point
-from .base import Result, SolverOptions, Tracer
+from .base import Result, SolverOptions, start_clock
 from .tv_run import Finisher, check_dense_memory, dense_inverse, tv_result
 
 
@@ -268,10 +268,7 @@ def solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> 
     z2 = beta * (op @ z1)
     n1, n2 = n, z2.size
 
-    tracer = Tracer(options.trace)
-    tracer.start()
-    t0 = tracer.t0
-    deadline = t0 + options.time_limit
+    tracer, t0, deadline = start_clock(options)
     rho = rho_auto(tv) if o["rho0"] == "auto" else float(o["rho0"])
     alpha = float(o["alpha"])
     gram, reused = _tv_gram_solver(sc, op, opT, beta, rho, o)

@@ -150,3 +150,11 @@ class Tracer:
                 out.append((t, problem.objective(x), problem.max_violation(x),
                             problem.relative_error(x)))
         return out
+
+
+def start_clock(options: SolverOptions) -> tuple[Tracer, float, float]:
+    """An iteration loop's clock: a started :class:`Tracer` (``options.trace``), its start
+    time t0 (perf_counter, s) and the deadline t0 + ``options.time_limit``."""
+    tracer = Tracer(options.trace)
+    tracer.start()
+    return tracer, tracer.t0, tracer.t0 + options.time_limit

@@ -32,7 +32,7 @@ import scipy.sparse as sp
 
 from ..problem.regularisers import group_norms, project_groups
 from .admm_parts import projector, start_point
-from .base import Result, SolverOptions, Tracer, check, known_options
+from .base import Result, SolverOptions, check, known_options, start_clock
 from .tv_polish import certified_gap
 from .tv_run import Finisher, dense_supports, solve_with, tv_result
 
@@ -68,10 +68,7 @@ def _solve(problem, options, o, build_seconds) -> Result:
     mu = tv / L
     step = 1.0 / (8.0 * mu) if mu > 0 else 0.0
     inner = o["inner"] if sc.has_tv else 0
-    tracer = Tracer(options.trace)
-    tracer.start()
-    t0 = tracer.t0
-    deadline = t0 + options.time_limit
+    tracer, t0, deadline = start_clock(options)
     u = start_point(problem, o["x0"], project)
     y, t_mom = u.copy(), 1.0
     r = np.zeros(op.shape[0])

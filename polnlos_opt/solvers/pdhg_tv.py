@@ -49,7 +49,7 @@ from ..problem.verdict import GAP_FLOOR
 from ..problem.constraints import support_function
 from .admm_parts import projector, start_point
 from .admm_tv import rho_auto, tv_scale_auto
-from .base import Result, SolverOptions, Tracer, auto_or_positive, check, known_options
+from .base import Result, SolverOptions, auto_or_positive, check, known_options, start_clock
 from .tv_run import (Finisher, check_dense_memory, dense_inverse, dense_supports,
                      solve_with, tv_result)
 
@@ -144,10 +144,7 @@ def _solve(problem, options, o, build_seconds) -> Result:
     beta = 2.0 * tv_scale_auto(tv) ** 2 if o["tv_scale"] == "auto" else float(o["tv_scale"])
     s = 1.0 / rho_auto(tv) if o["scale"] == "auto" else float(o["scale"])
     relax = float(o["relax"])
-    tracer = Tracer(options.trace)
-    tracer.start()
-    t0 = tracer.t0
-    deadline = t0 + options.time_limit
+    tracer, t0, deadline = start_clock(options)
     T, S1, S2 = steps(op, n, beta, s)
     inv, reused = _inverse(sc, T, (beta, s), bool(o["reuse_factor"]))
     factor_seconds = time.perf_counter() - t0
