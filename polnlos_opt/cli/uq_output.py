@@ -18,6 +18,14 @@ def _trace_picks(problem, std: np.ndarray) -> list[int]:
     return sorted({int(order[-1]), int(order[len(order) // 2]), int(order[0])})
 
 
+def _summary_json(out_dir, summary: dict) -> tuple[Path, list[Path]]:
+    """(folder, [its summary.json]): ``out_dir`` created and the summary written first."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(dumps(summary, indent=1))
+    return out, [out / "summary.json"]
+
+
 def _save_figures(out: Path, summary: dict, problem, written: list, figures) -> None:
     """Save (name, figure) pairs and the coverage table into ``out``, appending to ``written``."""
     import matplotlib.pyplot as plt
@@ -41,10 +49,7 @@ def write_extrapolated_outputs(out_dir, summary: dict, ex) -> list[str]:
     (mean, std, lower_90, upper_90: extrapolated)."""
     from ..uq import plots
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    written = [out / "summary.json"]
-    written[0].write_text(dumps(summary, indent=1))
+    out, written = _summary_json(out_dir, summary)
     if not ex.info.get("combined"):
         return [str(p) for p in written]
     problem = ex.runs[0].posterior.problem
@@ -68,10 +73,7 @@ def write_region_outputs(out_dir, summary: dict, region) -> list[str]:
 
     from ..uq import plots
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    written = [out / "summary.json"]
-    written[0].write_text(dumps(summary, indent=1))
+    out, written = _summary_json(out_dir, summary)
     if not region.certified or 0.9 not in region.levels:
         return [str(p) for p in written]
     lo, hi = region.bounds(0.9)
@@ -101,10 +103,7 @@ def write_outputs(out_dir, summary: dict, res) -> list[str]:
     from ..uq import plots
     from ..uq.diagnostics import credible_interval
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    written = [out / "summary.json"]
-    written[0].write_text(dumps(summary, indent=1))
+    out, written = _summary_json(out_dir, summary)
     flat = res.chains.flat
     if flat.shape[0] == 0:
         return [str(p) for p in written]
