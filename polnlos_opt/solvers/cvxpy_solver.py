@@ -39,6 +39,7 @@ import time
 
 import numpy as np
 
+from . import resolve_formulation
 from .base import Result, SolverOptions, trace_point
 
 NAME = "cvxpy"
@@ -116,10 +117,7 @@ def _settings(solver: str, options: SolverOptions, natural: bool, time_limit: fl
 def solve(problem, options: SolverOptions) -> Result:
     import cvxpy as cp
 
-    formulation = options.formulation or DEFAULT_FORMULATION
-    if formulation not in FORMULATIONS:
-        raise ValueError(f"formulation: cvxpy has no formulation {formulation!r}; "
-                         f"choices: {list(FORMULATIONS)}")
+    formulation = resolve_formulation(NAME, options.formulation)
     kind, solver = formulation.split("-")
     natural = kind == "natural"
     t0 = time.perf_counter()

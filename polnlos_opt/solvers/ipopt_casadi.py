@@ -97,6 +97,7 @@ import scipy.sparse as sp
 
 from ..problem.regularisers import tv_operator
 
+from . import resolve_formulation
 from .base import Result, SolverOptions, Tracer
 from .lowrank import capped_factor, pivoted_cholesky, rank_tolerance, truncation_bound
 
@@ -379,10 +380,7 @@ def _parameters(problem, hessian_form: str, trace_tol: float):
 def solve(problem, options: SolverOptions) -> Result:
     t0 = time.perf_counter()
     deadline = t0 + float(options.time_limit)  #: the build counts against the time limit
-    name = options.formulation or DEFAULT_FORMULATION
-    if name not in FORMULATIONS:
-        raise ValueError(f"formulation: ipopt has no formulation {name!r}; "
-                         f"choices: {list(FORMULATIONS)}")
+    name = resolve_formulation(NAME, options.formulation)
     hessian_form, cone_form = FORMULATIONS[name]
     n, c = problem.n, problem.n_components
     sc = problem.scaled
