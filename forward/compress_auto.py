@@ -4,25 +4,29 @@ two-pass range finder sized from the rank at which the grid saturates.
 ``method="two-pass"`` (the automatic default; HMT 2011, Alg. 4.1 on A^T, with the sparse sign
 sketch of :mod:`forward.compress`): pass 1 computes the co-range sketch W = Psi A (l0 x n,
 sparse sign, additions only) and the exact products with the error bound's Gaussian probes;
-the eigendecomposition of W W^T (l0 x l0; 2 l0^2 n flops) gives the sketch's spectrum, hence
-the rank k at ``rank_tol``, and its leading l1 = k + ``OVERSAMPLING_COLUMNS`` right singular
-directions P = W^T U_w / S (n x l1: no orthonormalisation of an m x l sketch); pass 2
-computes B = A P (m x l1, one GEMM per block of rows, in single precision above
-``SINGLE_FLOPS``: its rounding, ~1e-7 ||A||, lies far below the truncation sigma_k >=
-MIN_RANK_TOL sigma_1 and inside the a-posteriori bound, which is computed exactly; half the
-time of the double GEMM), and the SVD of B (from B^T B, double) gives
-A ~ U_k S_k (P V_k)^T. With a second pass the oversampling needs only ~100 columns (HMT
-sec. 4.2): the single-pass sketch needs l >= 1.5 k for its error to approach the best
-rank-k error (measured: l = 2000, k = 1759 left the objective 3e-4 from the dense one).
+the eigendecomposition of W W^T (l0 x l0; 2 l0^2 n flops) gives the sketch's spectrum and
+its count k_w at ``rank_tol``, and its leading l1 = 1.3 k_w + ``OVERSAMPLING_COLUMNS`` right
+singular directions P = W^T U_w / S (n x l1: no orthonormalisation of an m x l sketch; W's
+count falls short of A's rank, :data:`SKETCH_COUNT_BIAS`); pass 2 computes B = A P (m x l1,
+one GEMM per block of rows, in single precision above ``SINGLE_FLOPS``: its rounding,
+~1e-7 ||A||, lies far below the truncation sigma_k >= MIN_RANK_TOL sigma_1 and inside the
+a-posteriori bound, which is computed exactly; half the time of the double GEMM), and the SVD
+of B (from B^T B, double) gives the rank k from A P's exact spectrum and
+A ~ (B V_k S_k^-1) S_k (P V_k)^T (U = B V_k / S_k kept as B and V_k / S_k, not formed). With a
+second pass the oversampling needs only ~100 columns (HMT sec. 4.2): the single-pass sketch
+needs l >= 1.5 k for its error to approach the best rank-k error (measured: l = 2000,
+k = 1759 left the objective 3e-4 from the dense one).
 
 The first sketch l0: 10% above the rank the grid saturates at (:func:`saturation_rank`: the
 information a scene carries does not grow with the grid, the README's rank-vs-grid table;
 measured on glossy-close, linear model: 1,400 singular values above 1e-3 sigma_1 from 64 x 64
-on, 2,326 above 4.1e-5 at 64 x 64), capped by min(m, n) and the memory; a first sketch whose
-rank is not resolved (k within 10 of l0) is followed by a larger pass, extrapolated from
-its decay (:func:`auto_sketch_size`, at least 1.5 x; up to four sketches). Formerly the
-first sketch was 2,000 columns and, at 64 x 64, a second single pass of 1.65 k followed: 46 s of the 197 s went to
-the first. ``method="single-pass"`` keeps the former automatic rule.
+on, 2,321 above 4.1e-5 at 64 x 64), capped by min(m, n) and the memory; a first sketch whose
+rank is not resolved (A P's count within :data:`EDGE_COLUMNS` of the basis) is followed by a
+larger pass, extrapolated from its decay (:func:`auto_sketch_size`, at least 1.5 x; up to
+four sketches). Formerly the basis was k_w + 100: at 64 x 64 W counted 2,122 of A's 2,321,
+A P's count hit that basis and a second, 4,113-column sketch followed (~70 s of the 158 s
+compression).
+``method="single-pass"`` keeps the former automatic rule.
 """
 
 from __future__ import annotations
@@ -41,6 +45,14 @@ from .scene import Scene
 
 #: columns beyond the rank in the second pass's basis (HMT's oversampling p)
 OVERSAMPLING_COLUMNS = 100
+#: W's count of singular values above the threshold falls short of A's: W = Psi A damps
+#: A's i-th direction by the embedding's distortion on the leading i, which grows as i nears
+#: l0 (measured, glossy-close: 1,866 of A's 1,981 at 40 x 40, 2,122 of 2,321 at 64 x 64, first
+#: sketch 2,742); the basis takes (1 + this) x W's count + OVERSAMPLING_COLUMNS
+SKETCH_COUNT_BIAS = 0.3
+#: A P's last directions under-resolve A's (40 x 40: a basis of 1,966 counted 1,958 of
+#: A's 1,981): a rank within this many columns of the basis is not resolved
+EDGE_COLUMNS = OVERSAMPLING_COLUMNS // 2
 #: the projection pass runs in single precision above this m n l1 (multiply-adds; below it
 #: the pass is seconds in double and the factors are exact to rounding)
 SINGLE_FLOPS = 5e10
@@ -100,7 +112,9 @@ def compress_two_pass(scene: Scene, model: str, *, sketch_size: int, rank: int |
     k_est = int(np.count_nonzero(sketch_sv > floor))
     resolved = rank is not None or k_est < l0 - 10 or l0 == min(m, n)
     present = int(np.count_nonzero(sketch_sv > 1e-12 * sketch_sv[0]))  # W's numerical rank
-    l1 = int(min(l0, present, max(rank or 0, k_est) + OVERSAMPLING_COLUMNS))
+    wide = rank + OVERSAMPLING_COLUMNS if rank is not None else \
+        math.ceil((1 + SKETCH_COUNT_BIAS) * k_est) + OVERSAMPLING_COLUMNS
+    l1 = int(min(l0, present, wide))
     keep = order[:l1]
     P = (W.T @ U_w[:, keep]) / sketch_sv[:l1]
     del W, U_w
@@ -123,18 +137,17 @@ def compress_two_pass(scene: Scene, model: str, *, sketch_size: int, rank: int |
     floor = max(rank_tol * S_all[0], float(rank_atol or 0.0))
     k = rank if rank is not None else max(1, int(np.count_nonzero(S_all > floor)))
     k = min(k, k_max, l1)
-    if rank is None and k >= l1 - 5 and l1 < min(m, n):  # the basis was too narrow for k
+    if rank is None and k > l1 - EDGE_COLUMNS and l1 < min(m, n):  # basis too narrow for k
         resolved = False
     V_b = V_b[:, order[:k]]
     S = S_all[:k].copy()
-    U = (B @ V_b) / S  # (m, k), orthonormal columns
-    del B
+    coefficients = V_b / S  # U = B V_b / S (m, k, orthonormal), never formed: m l1 k flops
     Vt = np.ascontiguousarray((P @ V_b).T)  # (k, n)
     del P
     times["small_svd"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     test_products = np.ascontiguousarray(AP[:, :n_test])
-    residual = test_products - U @ (S[:, None] * (Vt @ test))
+    residual = test_products - B @ (coefficients @ (S[:, None] * (Vt @ test)))
     norms = np.linalg.norm(residual, axis=0)
     times["factors"] = time.perf_counter() - t0
     offset = np.zeros(m)
@@ -153,7 +166,7 @@ def compress_two_pass(scene: Scene, model: str, *, sketch_size: int, rank: int |
         info["warning"] = (f"{k_est} of the first sketch's {l0} singular values are above "
                            f"rank_tol {rank_tol:g} x sigma_1: the rank is not resolved; raise "
                            f"sketch_size")
-    return CompressedLTM(basis=np.ascontiguousarray(U), coefficients=np.eye(k), S=S, Vt=Vt,
+    return CompressedLTM(basis=B, coefficients=coefficients, S=S, Vt=Vt,
                          model=model, n_in=n_in, n_out=n_out,
                          n_patches=scene.camera.n_patches, n_pixels=scene.monitor.n_pixels,
                          frames=frames, offset=offset, scene_hash=scene.ltm_hash(),

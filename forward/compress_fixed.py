@@ -79,8 +79,9 @@ BOUND_FACTOR = 10.0 * math.sqrt(2.0 / math.pi)
 class CompressedLTM:
     """A ~ U diag(S) Vt of an LTM (shape (m, n)), with its a-posteriori error bound.
 
-    ``U`` (m, k) orthonormal columns is held as ``basis`` Q (m, l, orthonormal: the sketch's
-    range) times ``coefficients`` U_x (l, k): U = Q U_x is never formed unless asked for
+    ``U`` (m, k) orthonormal columns is held as ``basis`` Q (m, l: the sketch's range,
+    orthonormal here, A P in :mod:`forward.compress_auto`) times ``coefficients`` U_x (l, k):
+    U = Q U_x is never formed unless asked for
     (:attr:`U`; U^T y = U_x^T (Q^T y) costs m l). ``S`` (k,) descending, ``Vt`` (k, n)
     orthonormal rows, all float64. ``offset`` is the ambient term of the LTM's rows (as
     :class:`forward.LTM`). ``products`` holds A @ v for the ``extra_vectors`` passed to

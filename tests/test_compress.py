@@ -383,6 +383,9 @@ def test_auto_two_pass_matches_the_dense_svd_and_sizes_its_sketch(scene, dense_A
     err = np.linalg.norm(A - U @ (c.S[:, None] * Vt), 2)
     assert err <= c.error_bound and err <= 3 * s_true[c.rank]
     assert c.info["basis_size"] <= c.rank + fca.OVERSAMPLING_COLUMNS
+    # the rank is counted on A P: the sketch W = Psi A counts fewer (154 of 168 here)
+    sv = c.sketch_singular_values
+    assert np.count_nonzero(sv > tol * sv[0]) < k_true
     monkeypatch.setattr(fca, "SATURATION", ((1e-3, 10), (4.1e-5, 12)))
     c2 = compress_ltm(scene, "linear", sketch_size="auto", rank_tol=tol)
     sizes = [s["sketch_size"] for s in c2.info["sketches"]]
