@@ -129,3 +129,23 @@ def test_partial_dual_bound_is_valid_and_never_looser_than_frank_wolfe():
             d = partial_dual_bound(p, x)
             assert d <= f_star
             assert d >= certify(p, x).bound - 1e-12 * abs(d)
+
+
+
+def test_reference_second_round_is_short_once_past_the_high_tier(monkeypatch):
+    """A first admm + polish round that certifies past the high tier (1e-9) but short of the
+    target (here 1e-16, out of reach) is followed by a short admm round (FIRST_ROUND_ITER),
+    not the full box (measured 33 s on thesis-32 linear, for the same gap)."""
+    from polnlos_opt.bench import reference as R
+
+    calls = []
+    run = backends.run
+
+    def recording(problem, name, options):
+        calls.append((name, options.max_iter))
+        return run(problem, name, options)
+
+    monkeypatch.setattr(backends, "run", recording)
+    ref = R.certified_reference(random_cone_problem(seed=0), time_limit=60, target=1e-16)
+    assert R.SHORT_ROUND_BELOW == 1e-9 and ref["certified_gap"] <= R.SHORT_ROUND_BELOW
+    assert [c for c in calls if c[0] == "admm"] == [("admm", R.FIRST_ROUND_ITER)] * 2

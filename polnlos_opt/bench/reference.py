@@ -7,7 +7,8 @@ optimum on the shipped problems: the quadratic form's own gap leaves y^T y out),
 ``admm`` warm-started from the best point so far until its own certified gap reaches
 ``ADMM_TARGET`` (time-boxed: max(20 s, 3 x Clarabel's time) after a Clarabel answer, else the
 rest of the budget), then the reduced-Newton
-:func:`~polnlos_opt.problem.certificate.polish`; admm and polish once more if still short.
+:func:`~polnlos_opt.problem.certificate.polish`; admm and polish once more if still short
+(short again when the first round got past the high tier: ``SHORT_ROUND_BELOW``).
 Every candidate is certified independently of the backend that produced it; the one with the
 smallest certified gap is the reference. Measured on the default benchmark's thesis-32 linear
 problem (n = 2700, 1 core): Clarabel 12 s, certified gap 2.4e-8; + admm + polish 2.3e-11.
@@ -64,6 +65,14 @@ def reference_time_limit(m: int, n: int) -> float:
 FIRST_ROUND_ITER = 500
 
 
+#: the second admm round is FIRST_ROUND_ITER long too when the first round's polish left the
+#: certified gap below this (the high tier), the full box only above it. Measured: thesis-32
+#: linear of the default benchmark, first polish 3.8e-10, the full-box second round 33 s of
+#: admm + 6 s of polish ended at 3.8e-10 again; tiny (noise 1e-6), first polish 1.03e-10, the
+#: full box (20 s) + polish 8.3e-11, a 500-iteration round (0.13 s) + polish 8.7e-11
+SHORT_ROUND_BELOW = TIERS["high"]
+
+
 def certified_reference(problem, *, time_limit: float | None = None, clarabel_x=None,
                         clarabel_seconds: float = 0.0, target: float = CERTIFIED_TARGET,
                         clarabel_tv_dual=None, known=()) -> dict:
@@ -117,7 +126,8 @@ def certified_reference(problem, *, time_limit: float | None = None, clarabel_x=
         clarabel_tv_dual = res.info.get("tv_dual")
     add("clarabel", clarabel_x, clarabel_seconds, clarabel_tv_dual)
     for round_ in range(2):  # admm (time-boxed) then polish; twice when still short
-        if candidates and min(c["cert"].certified_gap for c in candidates) <= target:
+        best_gap = min((c["cert"].certified_gap for c in candidates), default=math.inf)
+        if best_gap <= target:
             break
         start = min(candidates, key=lambda c: c["cert"].certified_gap) if candidates else None
         box = deadline - time.perf_counter()
@@ -132,10 +142,13 @@ def certified_reference(problem, *, time_limit: float | None = None, clarabel_x=
         # a short first round: the polish needs admm's active set, not its last digits
         # (tiny, noise 1e-6: admm's 20 s box, 45,000 iterations, ended at gap 8.7e-4 and the
         # polish from it reached 6e-11 in 0.08 s); the full box only when that is not enough
-        first = round_ == 0 and clarabel_x is not None and not problem.has_tv
+        # polish ended short of the target but past SHORT_ROUND_BELOW: a second short round
+        # (a new active set for the polish), not the full box
+        short = not problem.has_tv and (clarabel_x is not None if round_ == 0
+                                        else best_gap <= SHORT_ROUND_BELOW)
         res = backends.run(problem, "admm", backends.SolverOptions(
             tol=target if problem.has_tv else min(ADMM_TARGET, target),
-            max_iter=FIRST_ROUND_ITER if first else 1_000_000, time_limit=box, extra=extra))
+            max_iter=FIRST_ROUND_ITER if short else 1_000_000, time_limit=box, extra=extra))
         label = (start["source"] + "+admm") if start is not None else "admm"
         add(label, res.x, time.perf_counter() - t1, res.info.get("tv_dual"))
         if time.perf_counter() < deadline and not problem.has_tv:
@@ -159,5 +172,6 @@ def certified_reference(problem, *, time_limit: float | None = None, clarabel_x=
                            for c in candidates]}
 
 
-__all__ = ["ADMM_TARGET", "CERTIFIED_TARGET", "CLARABEL_MAX_N", "FIRST_ROUND_ITER", "TV_CERTIFIED_TARGET",
-           "certified_reference", "reference_time_limit"]
+__all__ = ["ADMM_TARGET", "CERTIFIED_TARGET", "CLARABEL_MAX_N", "FIRST_ROUND_ITER",
+           "SHORT_ROUND_BELOW", "TV_CERTIFIED_TARGET", "certified_reference",
+           "reference_time_limit"]
