@@ -101,10 +101,13 @@ def child(args) -> dict:
     out.update(status=r.status, iterations=r.iterations,
                admm_own_gap=r.info.get("certified_gap"),  # the backend's claim, kept apart
                # the independent one (problem.check; the polish's n x n only where it is cheap)
-               certified_gap=own_certified_gap(p, r.x, polish_it=p.n <= 6000),
+               certified_gap=own_certified_gap(p, r.x, dual_point=r.info.get("dual_point"),
+                                               polish_it=p.n <= 6000),
                factor=r.info.get("factor"), objective=p.objective(r.x),
                relative_error=p.relative_error(r.x))
     out["end_to_end_s"] = time.perf_counter() - t0
+    # without admm's dual point: the Frank-Wolfe and partial-dual bounds only (first order)
+    out["certified_gap_no_hint"] = own_certified_gap(p, r.x, polish_it=False)
     np.save(args.x_out, r.x)
     if args.path == "compressed":
         t = time.perf_counter()
@@ -172,7 +175,8 @@ def rank_study(p, args, opts) -> list[dict]:
                      "error_bound_rel": pk.meta["compression"]["error_bound_relative"],
                      "status": r.status, "iterations": r.iterations,
                      "admm_own_gap": r.info.get("certified_gap"),
-                     "certified_gap": own_certified_gap(pk, r.x, polish_it=pk.n <= 6000),
+                     "certified_gap": own_certified_gap(
+                         pk, r.x, dual_point=r.info.get("dual_point"), polish_it=pk.n <= 6000),
                      "solve_s": time.perf_counter() - t,
                      "objective": pk.objective(r.x), "relative_error": pk.relative_error(r.x)})
         del pk
