@@ -68,7 +68,8 @@ def known_options(options, name: str, defaults: dict, more: dict | None = None) 
     ``defaults`` or a ``blas_threads`` below 1."""
     unknown = set(options.extra) - set(defaults)
     if unknown:
-        raise ValueError(f"extra: unknown {name} options {sorted(unknown)}; known {sorted(defaults)}")
+        raise ValueError(f"extra: unknown {name} options {sorted(unknown)}; "
+                         f"known {sorted(defaults)}")
     o = {**defaults, **(more or {}), **options.extra}
     check(o["blas_threads"] is None or int(o["blas_threads"]) >= 1, "blas_threads",
           ">= 1 or None", o["blas_threads"])
