@@ -63,13 +63,17 @@ def auto_or_positive(o: dict, key: str) -> None:
           "'auto' or > 0", repr(o[key]))
 
 
+def unknown_extra(options, name: str, known) -> None:
+    """ValueError naming the ``options.extra`` keys that backend ``name`` does not know."""
+    unknown = set(options.extra) - set(known)
+    if unknown:
+        raise ValueError(f"extra: unknown {name} options {sorted(unknown)}; known {sorted(known)}")
+
+
 def known_options(options, name: str, defaults: dict, more: dict | None = None) -> dict:
     """``defaults`` (then ``more``) updated by ``options.extra``; ValueError on a key not in
     ``defaults`` or a ``blas_threads`` below 1."""
-    unknown = set(options.extra) - set(defaults)
-    if unknown:
-        raise ValueError(f"extra: unknown {name} options {sorted(unknown)}; "
-                         f"known {sorted(defaults)}")
+    unknown_extra(options, name, defaults)
     o = {**defaults, **(more or {}), **options.extra}
     check(o["blas_threads"] is None or int(o["blas_threads"]) >= 1, "blas_threads",
           ">= 1 or None", o["blas_threads"])

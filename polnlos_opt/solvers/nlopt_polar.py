@@ -58,7 +58,7 @@ import nlopt
 import numpy as np
 import scipy.linalg as sla
 
-from .base import Result, SolverOptions, Tracer
+from .base import Result, SolverOptions, Tracer, unknown_extra
 from .lowrank import TRUNCATION_SHARE, capped_factor, rank_tolerance, truncation_bound
 from .nlopt_common import CODE_NAMES, OPTIMAL_CODES, quadratic_objective
 
@@ -158,13 +158,6 @@ def supports(problem, formulation: str):
     return True, ""
 
 
-def _check_extra(options: SolverOptions, formulation: str) -> None:
-    unknown = set(options.extra) - set(OWN_EXTRA)
-    if unknown:
-        raise ValueError(f"options.extra: unknown keys {sorted(unknown)} for nlopt:{formulation}; "
-                         f"expected {', '.join(OWN_EXTRA)}")
-
-
 def _start(problem, options: SolverOptions):
     """The scaled start: extra['x0'] projected onto K, or None (the ridge start)."""
     if "x0" not in options.extra:
@@ -190,7 +183,7 @@ def solve_polar(problem, options: SolverOptions) -> Result:
     """lbfgs-polar (module docstring)."""
     from ..problem.certificate import certify
 
-    _check_extra(options, "lbfgs-polar")
+    unknown_extra(options, "nlopt:lbfgs-polar", OWN_EXTRA)
     t0 = time.perf_counter()
     deadline = t0 + float(options.time_limit)
     sc = problem.scaled
@@ -341,7 +334,7 @@ def solve_polar(problem, options: SolverOptions) -> Result:
 def solve_auglag(problem, options: SolverOptions) -> Result:
     """auglag-lbfgs (module docstring)."""
 
-    _check_extra(options, "auglag-lbfgs")
+    unknown_extra(options, "nlopt:auglag-lbfgs", OWN_EXTRA)
     t0 = time.perf_counter()
     sc = problem.scaled
     n, c, rho, L = problem.n, problem.n_components, problem.rho_max, problem.n_pixels

@@ -55,7 +55,7 @@ import time
 import nlopt
 import numpy as np
 
-from .base import Result, SolverOptions, Tracer
+from .base import Result, SolverOptions, Tracer, unknown_extra
 from .nlopt_common import (CODE_NAMES, FEASIBILITY_TOL, OPTIMAL_CODES,  # noqa: F401
                            quadratic_objective)
 from .scipy_solver import scaled_bounds, smooth_pixel_constraints, start_point
@@ -128,10 +128,7 @@ def solve_named(problem, options: SolverOptions, name: str) -> Result:
     ok, reason = supports_named(problem, name)
     if not ok:
         raise ValueError(reason)
-    unknown = set(options.extra) - {"x0", "params", "box_algorithm"}
-    if unknown:
-        raise ValueError(f"options.extra: unknown keys {sorted(unknown)} for {name}; "
-                         "expected x0, params, box_algorithm")
+    unknown_extra(options, name, ("x0", "params", "box_algorithm"))
     box_choice = options.extra.get("box_algorithm", "lbfgs")
     if box_choice not in BOX_ALGORITHMS:
         raise ValueError(f"extra['box_algorithm']: must be one of {sorted(BOX_ALGORITHMS)}, "

@@ -38,7 +38,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import Bounds, LinearConstraint, NonlinearConstraint, lsq_linear, minimize
 
-from .base import Result, SolverOptions, Tracer, trace_point
+from .base import Result, SolverOptions, Tracer, trace_point, unknown_extra
 
 NAME = "scipy"
 BVLS_MAX_UNKNOWNS = 1000  #: lsq_linear uses "bvls" up to this many unknowns, "trf" beyond
@@ -157,9 +157,7 @@ EXTRA_KEYS = ("x0",)  #: the only ``options.extra`` key (cone models; the box so
 
 
 def solve(problem, options: SolverOptions) -> Result:
-    unknown = sorted(set(options.extra) - set(EXTRA_KEYS))
-    if unknown:
-        raise ValueError(f"extra: unknown scipy options {unknown}; known {list(EXTRA_KEYS)}")
+    unknown_extra(options, "scipy", EXTRA_KEYS)
     ok, reason = supports(problem)
     if not ok:
         raise ValueError(reason)
