@@ -69,14 +69,15 @@ from scipy.linalg import blas, lapack
 from ..problem.constraints import support_function
 from ..problem.regularisers import group_norms, project_groups, shrink_groups
 from ..problem.verdict import GAP_FLOOR
-from .admm_linalg import make_gram_solver
+from .admm_linalg import SpectralSolver, make_gram_solver
 from .admm_parts import NAME, NextState, projector, start_point
 from .base import Result, SolverOptions, start_clock
 from .tv_run import Finisher, check_dense_memory, dense_inverse, tv_result
 
 
-class TVSpectralSolver:
-    """(2 M M^T + rho H)^-1 for any rho, H = I + beta^2 op^T op (module docstring)."""
+class TVSpectralSolver(SpectralSolver):
+    """(2 M M^T + rho H)^-1 for any rho, H = I + beta^2 op^T op (module docstring); v^T Q~ v
+    as :class:`.admm_linalg.SpectralSolver`'s."""
 
     def __init__(self, M: np.ndarray, H: sp.spmatrix):
         self.M, self.MT = M, M.T
@@ -92,11 +93,6 @@ class TVSpectralSolver:
         if rho != self._rho:
             self._rho, self._coef = rho, 1.0 / (self.S + 0.5 * rho)
         return (self.H_solve(v) - self.N @ (self._coef * (self.NT @ v))) / rho
-
-    def quad(self, v) -> float:
-        """v^T Q~ v."""
-        m = self.MT @ v
-        return float(m @ m)
 
     def gram_times(self, v) -> np.ndarray:
         """Q~ v."""
