@@ -39,7 +39,7 @@ import numpy as np
 from .compress_fixed import (BOUND_FACTOR, MIN_RANK_TOL, ZETA, CompressedLTM, compress_fixed,
                              compression_memory, error_probes)
 from .compress_stream import _corange_sketch, _sparse_sign, _Stream
-from .ltm import model_shape
+from .ltm import ambient_offset, model_shape
 from .memory import format_bytes, require_memory
 from .scene import Scene
 
@@ -150,9 +150,6 @@ def compress_two_pass(scene: Scene, model: str, *, sketch_size: int, rank: int |
     residual = test_products - B @ (coefficients @ (S[:, None] * (Vt @ test)))
     norms = np.linalg.norm(residual, axis=0)
     times["factors"] = time.perf_counter() - t0
-    offset = np.zeros(m)
-    if scene.ambient is not None and scene.ambient.intensity > 0:
-        offset[0::n_out] = scene.ambient.intensity
     info = {"method": "two-pass", "sketch_size": l0, "basis_size": l1, "corange_size": 0,
             "projection_precision": "single" if single else "double",
             "power_iterations": 0, "zeta": ZETA, "seed": seed,
@@ -169,7 +166,8 @@ def compress_two_pass(scene: Scene, model: str, *, sketch_size: int, rank: int |
     return CompressedLTM(basis=B, coefficients=coefficients, S=S, Vt=Vt,
                          model=model, n_in=n_in, n_out=n_out,
                          n_patches=scene.camera.n_patches, n_pixels=scene.monitor.n_pixels,
-                         frames=frames, offset=offset, scene_hash=scene.ltm_hash(),
+                         frames=frames, offset=ambient_offset(scene, m, n_out),
+                         scene_hash=scene.ltm_hash(),
                          error_bound=float(BOUND_FACTOR * norms.max()),
                          error_estimate=float(np.sqrt(np.mean(norms ** 2))), n_test=n_test,
                          sketch_singular_values=sketch_sv,

@@ -58,7 +58,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .compress_stream import _corange_sketch, _range_sketch, _sparse_matrix, _sparse_sign, _Stream
-from .ltm import LTMLayout, model_shape
+from .ltm import LTMLayout, ambient_offset, model_shape
 from .memory import require_memory
 from .models import FRAMES
 from .scene import Scene
@@ -371,9 +371,6 @@ def compress_matrix_free(scene: Scene, model: str = "linear", *, rank: int | Non
     residual = test_products - Q @ (Ux @ (S[:, None] * (Vt @ test)))
     norms = np.linalg.norm(residual, axis=0)
     times["factors"] = time.perf_counter() - t0
-    offset = np.zeros(m)
-    if scene.ambient is not None and scene.ambient.intensity > 0:
-        offset[0::n_out] = scene.ambient.intensity
     info = {"method": method, "sketch_size": l, "corange_size": mem["corange_size"],
             "power_iterations": power_iterations, "zeta": ZETA, "seed": seed,
             "rank_tol": None if rank is not None else float(rank_tol),
@@ -392,8 +389,8 @@ def compress_matrix_free(scene: Scene, model: str = "linear", *, rank: int | Non
                            f"{rank_tol:g} x sigma_1: the rank is not resolved; raise sketch_size")
     return CompressedLTM(basis=Q, coefficients=Ux, S=S, Vt=Vt, model=model, n_in=n_in,
                          n_out=n_out, n_patches=scene.camera.n_patches,
-                         n_pixels=scene.monitor.n_pixels, frames=frames, offset=offset,
-                         scene_hash=scene.ltm_hash(),
+                         n_pixels=scene.monitor.n_pixels, frames=frames,
+                         offset=ambient_offset(scene, m, n_out), scene_hash=scene.ltm_hash(),
                          error_bound=float(BOUND_FACTOR * norms.max()),
                          error_estimate=float(np.sqrt(np.mean(norms ** 2))), n_test=n_test,
                          sketch_singular_values=sketch_sv,

@@ -250,12 +250,19 @@ def build_ltm(scene: Scene, model: str = "linear", *, dtype=np.float64, fmt: str
     else:
         matrix = out
     mem["measured_components"] = {"linear": 3, "full": 4, "none": 1}[scene.camera.polariser]
-    offset = np.zeros(V * n_out)
+    return LTM(matrix=matrix, model=model, n_in=n_in, n_out=n_out, n_patches=V, n_pixels=L,
+               frames=frames, offset=ambient_offset(scene, V * n_out, n_out),
+               build_seconds=time.perf_counter() - t0, scene_hash=scene.ltm_hash(), info=mem)
+
+
+def ambient_offset(scene: Scene, m: int, n_out: int) -> np.ndarray:
+    """The ambient term C of eq 3.11 (m,), in the LTM's row layout (n_out rows per patch, the
+    level on each patch's s0 row): zeros without ambient light or when its level is an unknown
+    of the model (``ambient.fit`` "constant" or "plane")."""
+    offset = np.zeros(m)
     if scene.ambient is not None and scene.ambient.intensity > 0 and scene.ambient.fit == "none":
         offset[0::n_out] = scene.ambient.intensity
-    return LTM(matrix=matrix, model=model, n_in=n_in, n_out=n_out, n_patches=V, n_pixels=L,
-               frames=frames, offset=offset, build_seconds=time.perf_counter() - t0,
-               scene_hash=scene.ltm_hash(), info=mem)
+    return offset
 
 
 def reduction_matrix(scene: Scene, n_components: int = 3) -> sp.csr_matrix:
