@@ -42,7 +42,7 @@ import forward
 from polnlos_opt.problem import Problem
 from polnlos_opt.uq import build_posterior, posterior_spec, run_uq
 from polnlos_opt.uq import emcee_sampler as es
-from polnlos_opt.uq.cone_gibbs import CHUNK, ConeGibbs, diagnose, sample_posterior
+from polnlos_opt.uq.cone_gibbs import CHUNK, ConeGibbs, sample_posterior
 from polnlos_opt.uq.diagnostics import LEVELS, coverage, integrated_time
 from polnlos_opt.uq.sbc import prior_draw, rank_coverage, ranks
 from scipy.stats import chi2 as chi2_dist

@@ -99,7 +99,7 @@ from ..problem.regularisers import tv_operator
 
 from . import resolve_formulation
 from .base import Result, SolverOptions, Tracer
-from .lowrank import capped_factor, pivoted_cholesky, rank_tolerance, truncation_bound
+from .lowrank import capped_factor, rank_tolerance, truncation_bound
 
 NAME = "ipopt"
 START_S0 = 0.5  #: default interior start for s0 (scaled units); s components start at 0
