@@ -19,7 +19,14 @@ four steps that use no ground truth (it enters only the scores):
    first regulariser; ``reconstruction_<name>.npy`` each), ``reconstruction.png``,
    ``summary.json`` and ``scene.toml`` (the chosen model).
 
-Exit status 0 when every solve is verified at the tier, 1 otherwise, 2 on bad input.
+With ``--uq``, the first regulariser's problem of each channel is also sampled
+(:mod:`polnlos_opt.reconstruct.periscopy_uq`: SK-ROCK, R-hat / ESS / tau checks, the posterior
+std per block, the truth's 90% coverage after the photo's and the posterior mean's scale);
+``--out`` adds ``posterior.npz`` (mean, std, lower, upper: 29 x 36 x 3, camera units, NaN in
+a channel not sampled) and ``posterior.png``.
+
+Exit status 0 when every solve is verified at the tier (and with ``--uq`` every posterior
+converged), 1 otherwise, 2 on bad input.
 """
 
 from __future__ import annotations
@@ -53,7 +60,10 @@ EPILOG = """examples:
 
 The file is not shipped: download Data/TestPosChair/chair_test.mat from the GitHub repository
 Computational-Periscopy/Ordinary-Camera.
-exit status: 0 every solve verified at the tier; 1 some not; 2 bad input."""
+  polnlos periscopy chair_test.mat --occluder measured --no-select --regulariser tv --uq \
+      --out p/                                  # + the posterior: uncertainty map, coverage
+exit status: 0 every solve verified at the tier (--uq: and every posterior converged); 1 some
+not; 2 bad input."""
 
 
 def _triple(text: str):
@@ -122,6 +132,15 @@ def add_parsers(sub) -> None:
                    help="skip the certified reference (the verdict then uses the answer's own "
                         "certified gap)")
     s.add_argument("--max-iter", type=COUNT, default=20000, help="iteration cap of the backend, >= 1")
+    s.add_argument("--uq", action="store_true",
+                   help="also sample the posterior of the first regulariser's problem per "
+                        "channel (its prior at the rule's weight) and report the uncertainty "
+                        "map and the truth's coverage (polnlos_opt/reconstruct/periscopy_uq.py); "
+                        "with --out: posterior.npz and posterior.png")
+    s.add_argument("--uq-sampler", choices=("skrock", "myula", "mala"), default="skrock",
+                   help="the Langevin sampler of --uq")
+    s.add_argument("--uq-time-limit", type=SECONDS, default=None, metavar="SECONDS",
+                   help="--uq: sampling budget per channel, s (default 300)")
     s.add_argument("--out", default=None, metavar="DIR",
                    help="the folder to write reconstruction.npy (29 x 36 x 3), "
                         "reconstruction.png, summary.json and scene.toml into")
@@ -170,15 +189,15 @@ def reconstruct_channel(system, ch: int, reg: str, weight, *, lam=None, weight_g
     args = argparse.Namespace(weight_grid=weight_grid, backend=backend, tier=tier,
                               reference=reference, time_limit=time_limit,
                               reference_time_limit=reference_time_limit, max_iter=max_iter)
-    return _solve_channel(args, system, ch, reg, weight, lam, say)
+    r = _solve_channel(args, system, ch, reg, weight, lam, say)
+    r.pop("problem")
+    return r
 
 
 def _solve_channel(args, system, ch, reg, weight, lam, say) -> dict:
     """Rule, solve (I_max raised while clipped), verdict and scores of one channel."""
     from .. import backends
     from ..bench.reference import certified_reference, reference_time_limit
-    from functools import partial
-
     from ..problem.capture import background_fit, capture_problem, image_scores
     from ..problem.regularisation import build_weight, settle_weight
     from ..problem.check import answer_verdict
@@ -192,12 +211,20 @@ def _solve_channel(args, system, ch, reg, weight, lam, say) -> dict:
     def build(**kw):
         return capture_problem(system, ch, i_max=i_max[0], **kw)
 
+    searches = []
+
+    def search(kind):
+        searches.append(WeightSearch(kind, time_limit=args.time_limit or SEARCH_WALL_GUARD))
+        return searches[-1]
+
     base = build(**_arguments(reg, build_weight(reg, weight, args.weight_grid), lam))
-    p = settle_weight(base, reg, weight, args.weight_grid,
-                      search=partial(WeightSearch, time_limit=args.time_limit or SEARCH_WALL_GUARD))
+    p = settle_weight(base, reg, weight, args.weight_grid, search=search)
     t_rule = time.perf_counter() - t0
     limit = args.time_limit or reference_time_limit(p.m, p.n)
-    opts = backends.SolverOptions(tol=1e-8, max_iter=args.max_iter, time_limit=limit)
+    # start where the rule's search ended, with its shared factors (as polnlos solve does)
+    extra = searches[-1].start_of(p, args.backend) if searches else {}
+    opts = backends.SolverOptions(tol=1e-8, max_iter=args.max_iter, time_limit=limit,
+                                  extra=extra)
     raises = 0
     while True:
         t1 = time.perf_counter()
@@ -215,6 +242,8 @@ def _solve_channel(args, system, ch, reg, weight, lam, say) -> dict:
                      if k in p.meta}
         p = build(**_arguments(reg, p.meta["weight_relative"], lam))
         p.meta.update(rule_meta)
+        if args.backend in ("admm", "pdhg"):  # the last answer lies inside the larger box
+            opts = dataclasses.replace(opts, extra={"x0": res.x})
     reference = None
     if args.reference and finite:
         reference = certified_reference(p, time_limit=args.reference_time_limit,
@@ -239,7 +268,7 @@ def _solve_channel(args, system, ch, reg, weight, lam, say) -> dict:
             "camera_noise_sigma": p.meta["camera_noise_sigma"],
             "seconds": {"rule": t_rule, "solve": t_solve,
                         "reference": None if reference is None else reference["seconds"]},
-            "x": res.x}
+            "x": res.x, "problem": p}
 
 
 def _arguments(reg, weight, lam):
@@ -283,7 +312,7 @@ def cmd_periscopy(args) -> int:
 
     system = capture_system(cap, model, ll)
     summary["system_seconds"] = system.seconds
-    results, images = [], {}
+    results, images, posts = [], {}, {}
     for reg in regs:
         args.regulariser = reg
         _, weight, lam = regulariser_of_args(args, "periscopy")
@@ -291,15 +320,25 @@ def cmd_periscopy(args) -> int:
         for ch in channels:
             r = _solve_channel(args, system, ch, reg, weight, lam, say)
             images[reg][:, :, ch] = r.pop("x").reshape(cap.truth.shape[:2])
+            problem = r.pop("problem")
+            if args.uq and reg == regs[0]:
+                posts[ch] = _posterior(args, problem, cap, ch, say)
             results.append(r)
             say(f"  {reg} {r['channel']}: weight {r['weight']:.3g} ({r['weight_rule']}), "
                 f"{r['status']}, {r['verdict']}; correlation {r.get('correlation', np.nan):.3f}, "
                 f"error after the best scale {r.get('error_after_scale', np.nan):.3f}")
     summary["results"] = results
+    if args.uq:
+        from ..reconstruct.periscopy_uq import posterior_fields
+
+        summary["posterior"] = [{"channel": r["channel"], "regulariser": regs[0],
+                                 "weight": r["weight"], **posterior_fields(posts[ch])}
+                                for r, ch in zip(results, channels)]
     summary["seconds"] = time.perf_counter() - t0
     summary["verified"] = all(r["verified"] for r in results)
     if args.out is not None:
-        summary["files"] = _write(Path(args.out), cap, system, images, regs, channels, summary)
+        summary["files"] = _write(Path(args.out), cap, system, images, regs, channels, summary,
+                                  posts)
     if args.json:
         print_json(summary)
     else:
@@ -307,10 +346,26 @@ def cmd_periscopy(args) -> int:
             print(f"{r['regulariser']:9s} {r['channel']}: {r['verdict_reason']}")
         if args.out is not None:
             print(f"wrote {', '.join(summary['files'])}")
-    return 0 if summary["verified"] else 1
+    converged = all(p["converged"] for p in posts.values())
+    return 0 if summary["verified"] and converged else 1
 
 
-def _write(out: Path, cap, system, images, regs, channels, summary) -> list[str]:
+def _posterior(args, problem, cap, ch, say) -> dict:
+    """``--uq``: the posterior of channel ``ch``'s solved ``problem`` (module
+    :mod:`polnlos_opt.reconstruct.periscopy_uq`), one line said."""
+    from ..reconstruct.periscopy_uq import channel_posterior
+
+    post = channel_posterior(problem, cap.truth_unknowns(ch), sampler=args.uq_sampler,
+                             time_limit=args.uq_time_limit, seed=ch)
+    cov = post["coverage"] or {}
+    say(f"    posterior ({args.uq_sampler}, {post['seconds']:.0f} s): converged "
+        f"{post['converged']} (R-hat {post['rhat_max']:.4f}, bulk ESS "
+        f"{post['ess_bulk_min']:.0f}, tail ESS {post['ess_tail_min']:.0f}); truth inside "
+        f"90%: " + ", ".join(f"{v['coverage']:.3f} ({k} scale)" for k, v in cov.items()))
+    return post
+
+
+def _write(out: Path, cap, system, images, regs, channels, summary, posts) -> list[str]:
     """The arrays, the figure, the scene and the summary (each written atomically)."""
     from forward.scene_toml import write_scene_toml
 
@@ -327,6 +382,18 @@ def _write(out: Path, cap, system, images, regs, channels, summary) -> list[str]
     plot_capture(out / "reconstruction.png", cap.truth, images, channels,
                  title=f"{summary['model']}")
     files.append(str(out / "reconstruction.png"))
+    if posts:
+        from ..reconstruct.periscopy_uq import plot_posteriors
+
+        arrays = {k: np.full(cap.truth.shape, np.nan) for k in ("mean", "std", "lower", "upper")}
+        for ch, post in posts.items():
+            for k, a in arrays.items():
+                a[:, :, ch] = np.asarray(post[k]).reshape(cap.truth.shape[:2])
+        with open(out / "posterior.npz.tmp", "wb") as f:
+            np.savez(f, **arrays)
+        (out / "posterior.npz.tmp").replace(out / "posterior.npz")
+        plot_posteriors(out / "posterior.png", cap.truth, posts)
+        files += [str(out / "posterior.npz"), str(out / "posterior.png")]
     files.append(str(write_scene_toml(system.scene, out / "scene.toml")))
     files.append(str(out / "summary.json"))
     tmp = out / "summary.json.tmp"
