@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import RESULTS, dump_json, save_figure, write_table, write_text  # noqa: E402
+from common import RESULTS, dump_json, write_table, write_text  # noqa: E402
 
 import forward  # noqa: E402
 from forward.fit import background_basis, truth_fit  # noqa: E402
@@ -43,9 +43,10 @@ from forward.periscopy import (CHANNELS, CaptureModel, default_capture_path,  # 
                                read_capture, simulate_capture)
 from forward.select import select_capture_model  # noqa: E402
 from polnlos_opt.cli.periscopy import reconstruct_channel  # noqa: E402
-from polnlos_opt.problem.capture import (camera_noise_sigma, capture_problem,  # noqa: E402
+from polnlos_opt.problem.capture import (capture_problem,  # noqa: E402
                                          capture_system)
 from polnlos_opt.reconstruct.periscopy import plot_capture  # noqa: E402
+from polnlos_opt.reconstruct.periscopy_uq import plot_posteriors, posterior_fields  # noqa: E402
 from periscopy_authors import authors_ltm  # noqa: E402
 
 DEFAULT_CAPTURE = str(default_capture_path())
@@ -112,98 +113,25 @@ def reconstructions(cap, model, ll, label: str, quick: bool, rule="quasi-optimal
     return {"rows": rows, "images": images, "system": system, "build_seconds": build}
 
 
-def posterior(system, quick: bool) -> list[dict]:
-    """Section 5: the TV posterior per channel by SK-ROCK (its weight as the rule chose for
-    the TV reconstruction is not reused: the posterior's prior is the TV problem at the
-    rule's weight, rebuilt here), maps and coverage of the scaled truth."""
+def posterior(system, quick: bool) -> dict:
+    """Section 5: the TV posterior per channel (:func:`polnlos_opt.reconstruct.periscopy_uq.
+    channel_posterior`, SK-ROCK) of the TV problem at the rule's weight, rebuilt here: the
+    uncertainty maps and the truth's coverage under both scales."""
     from polnlos_opt.problem.regularisation import build_weight, problem_arguments, settle_weight
+    from polnlos_opt.reconstruct.periscopy_uq import channel_posterior
     from polnlos_opt.solvers.weight_search import WeightSearch
-    from polnlos_opt.uq.langevin import diagnose, sample
-    from polnlos_opt.uq.langevin_target import LangevinTarget
 
-    out = []
+    out = {}
     for c in range(system.capture.n_channels):
         base = capture_problem(system, c, **problem_arguments(
             "tv", build_weight("tv", "quasi-optimality"), lam=1e-4))
         p = settle_weight(base, "tv", "quasi-optimality", search=WeightSearch)
-        sigma = p.meta["noise_sigma"]
-        target = LangevinTarget(p, sigma)
-        t0 = time.perf_counter()
-        budget = 60.0 if quick else 300.0
-        cs = sample(target, "skrock", seed=c, time_limit=budget)
-        d = diagnose(cs, target, p.x_true, budget)
-        draws = cs.flat
-        if len(draws) == 0:  # refused: the pilot projects more steps than the budget
-            draws = np.full((1, p.n), np.nan)
-        lo, hi = np.quantile(draws, [0.05, 0.95], axis=0)
-        inside = (p.x_true >= lo) & (p.x_true <= hi)
-        cov = (d.coverage or {}).get(0.9, float(inside.mean()) if len(cs.flat) else float("nan"))
-        out.append({"channel": CHANNELS[c], "sigma": sigma, "weight": p.meta["weight_relative"],
-                    "converged": d.converged, "reason": d.reason, "rhat_max": d.rhat_max,
-                    "ess_bulk_min": d.ess_bulk_min, "coverage_90": float(cov),
-                    "std_mean_relative": float(draws.std(axis=0).mean() / p.x_true.max()),
-                    "seconds": time.perf_counter() - t0,
-                    "mean": draws.mean(axis=0), "std": draws.std(axis=0), "inside": inside})
-        log(f"  posterior {CHANNELS[c]}: converged {d.converged} ({d.reason}), R-hat "
-            f"{d.rhat_max:.3f}, coverage {out[-1]['coverage_90']:.2f}")
+        out[c] = channel_posterior(p, system.capture.truth_unknowns(c), seed=c,
+                                   time_limit=60.0 if quick else 300.0)
+        out[c]["weight"] = p.meta["weight_relative"]
+        log(f"  posterior {CHANNELS[c]}: converged {out[c]['converged']} ({out[c]['reason']}), "
+            f"R-hat {out[c]['rhat_max']:.3f}")
     return out
-
-
-def second_wall(cap, model, ll, system, quick: bool) -> dict:
-    """Section 6: the scene library's images (and the mushroom) through the honest simulator
-    with this geometry (every block split 2 x 2, each part with the model's sample points),
-    the photo's fitted scale and background, and the photo's own camera noise; the residual structure (per channel relative residual of the true image, the
-    residual's radially averaged power spectrum and its autocorrelation length) beside the
-    photo's, and the TV reconstructions by the same rule."""
-    scale, bg, sigma = [], [], []
-    for c in range(cap.n_channels):
-        tf = truth_fit(system.A, cap.measurements[c], cap.truth_unknowns(c), system.B)
-        scale.append(tf["scale"])
-        bg.append(tf["background"])
-        sigma.append(camera_noise_sigma(cap.measurements[c].reshape(cap.scene.camera.patches[::-1])))
-    rows = _structure_row("photo (real)", cap, system)
-    out = {"structure": [rows], "reconstructions": [], "scale": scale, "background": bg,
-           "sigma": sigma}
-    rc = cap.truth.shape[:2]
-    images = {"mushroom (the photo's truth)": cap.truth}
-    for name in (SECOND_WALL_IMAGES[:1] if quick else SECOND_WALL_IMAGES):
-        images[name] = make_image(name, rc[0], rc[1], rgb=True)
-    for name, img in images.items():
-        sim = simulate_capture(cap, img, model=model, ll=ll, scale=scale, background=bg,
-                               sigma=sigma, subdivide=(2, 1), rng=1)
-        out["structure"].append(_structure_row(f"simulated: {name}", sim, system))
-        sys_sim = capture_system(sim, model, ll, ltm=system.A)
-        for c in range(sim.n_channels):
-            r = reconstruct_channel(sys_sim, c, "tv", "quasi-optimality", reference=False,
-                                    say=lambda t: None, time_limit=60.0 if quick else None)
-            out["reconstructions"].append({"image": name, "channel": CHANNELS[c],
-                                           "weight": r["weight"], "status": r["status"],
-                                           "verdict": r["verdict"],
-                                           "correlation": r["correlation"],
-                                           "error_after_scale": r["error_after_scale"]})
-        log(f"  second wall {name}: residual "
-            f"{[round(v, 3) for v in out['structure'][-1]['relative_residual']]}")
-    return out
-
-
-def _structure_row(label, cap, system) -> dict:
-    """The true image's residual structure of a capture under the system's LTM."""
-    n = cap.scene.camera.patches[0]
-    rel, corr_len, spectra = [], [], []
-    for c in range(cap.n_channels):
-        tf = truth_fit(system.A, cap.measurements[c], cap.truth_unknowns(c), system.B)
-        rel.append(tf["relative_residual"])
-        r = tf["residual"].reshape(n, n)
-        P = np.abs(np.fft.fft2(r - r.mean())) ** 2
-        ac = np.real(np.fft.ifft2(P))
-        ac = np.fft.fftshift(ac / ac.flat[0])
-        k = np.hypot(*np.meshgrid(np.fft.fftfreq(n), np.fft.fftfreq(n)))
-        radial = [float(P[(k >= lo) & (k < lo + 0.05)].mean()) for lo in np.arange(0, 0.5, 0.05)]
-        spectra.append((np.array(radial) / sum(radial)).tolist())
-        prof = ac[n // 2, n // 2:]
-        corr_len.append(float(np.argmax(prof < 0.5)))  # samples to half correlation
-    return {"data": label, "relative_residual": rel, "correlation_length_samples": corr_len,
-            "spectrum_low_fraction": [s[0] + s[1] for s in spectra], "spectrum": spectra}
 
 
 def quick_capture(out: Path):
@@ -299,12 +227,21 @@ def main(argv=None) -> int:
     if "uq" not in skip:
         log("5. TV posterior (SK-ROCK)")
         post = posterior(rec_est["system"], args.quick)
-        _plot_posterior(out / "posterior.png", cap, post)
-        summary["posterior"] = [{k: v for k, v in p.items() if k not in ("mean", "std", "inside")}
-                                for p in post]
+        plot_posteriors(out / "posterior.png", cap.truth, post)
+        summary["posterior"] = [{"channel": CHANNELS[c], **posterior_fields(p)}
+                                for c, p in post.items()]
     if "wall" not in skip:
         log("6. a second wall: the honest simulator with this geometry")
-        summary["second_wall"] = second_wall(cap, model, ll, rec_est["system"], args.quick)
+        from periscopy_simulated import simulated_walls
+
+        rc = cap.truth.shape[:2]
+        images = {"mushroom (the photo's truth)": cap.truth,
+                  **{n: make_image(n, rc[0], rc[1], rgb=True)
+                     for n in (SECOND_WALL_IMAGES[:1] if args.quick else SECOND_WALL_IMAGES)}}
+        walls = simulated_walls(cap, model, images, [0, 1, 2], ["tv"],
+                                time_limit=60.0 if args.quick else None)
+        walls.pop("images")
+        summary["second_wall"] = walls
     summary["seconds"] = time.perf_counter() - t_start
     dump_json(summary, out / "summary.json")
     write_table(summary["reconstructions"] and [
@@ -313,28 +250,6 @@ def main(argv=None) -> int:
     write_text(report(summary), out_root / ("periscopy-quick.md" if args.quick else "periscopy.md"))
     log(f"done in {summary['seconds']:.0f} s")
     return 0
-
-
-def _plot_posterior(path, cap, post) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    shape = cap.truth.shape[:2]
-    fig, axes = plt.subplots(len(post), 4, figsize=(11, 2.4 * len(post)), squeeze=False)
-    for i, p in enumerate(post):
-        top = np.nanmax(p["mean"]) if np.any(np.isfinite(p["mean"])) else 1.0
-        for j, (title, img, cmap) in enumerate((
-                ("posterior mean", p["mean"] / top, "gray"), ("posterior std", p["std"] / top, "magma"),
-                ("truth (scaled)", cap.truth[:, :, i].ravel(), "gray"),
-                ("truth inside 90%", p["inside"].astype(float), "RdYlGn"))):
-            axes[i, j].imshow(np.nan_to_num(img).reshape(shape), cmap=cmap, vmin=0,
-                              vmax=None if j == 1 else 1.0, interpolation="nearest")
-            axes[i, j].set_title(f"{p['channel']}: {title}", fontsize=8)
-            axes[i, j].axis("off")
-    fig.tight_layout()
-    save_figure(fig, path)
 
 
 def _fmt(v, spec=".3f"):
@@ -430,11 +345,14 @@ def report(s: dict) -> str:
     if "posterior" in s:
         L += ["", "## 5. The TV posterior (SK-ROCK)", "", "![posterior](periscopy/posterior.png)",
               "", "| channel | sigma (residual) | converged | R-hat max | coverage of the truth "
-              "(90%) | mean std / max | s |", "|---|---|---|---|---|---|---|"]
+              "(90%; photo / posterior-mean scale) | mean std / mean | s |",
+              "|---|---|---|---|---|---|---|"]
         for p in s["posterior"]:
+            cov = p["coverage_90"] or {}
             L.append(f"| {p['channel']} | {p['sigma']:.4g} | {p['converged']} | "
-                     f"{p['rhat_max']:.3f} | {p['coverage_90']:.2f} | "
-                     f"{p['std_mean_relative']:.3f} | {p['seconds']:.0f} |")
+                     f"{p['rhat_max']:.3f} | " + " / ".join(
+                         f"{v['coverage']:.2f}" for v in cov.values()) + " | "
+                     f"{p['std_relative']:.3f} | {p['seconds']:.0f} |")
     if "second_wall" in s:
         w = s["second_wall"]
         L += ["", "## 6. A second wall, simulated from the real one", "",
@@ -442,8 +360,8 @@ def report(s: dict) -> str:
               "share of the residual power |", "|---|---|---|---|"]
         for r in w["structure"]:
             L.append(f"| {r['data']} | {' / '.join(f'{v:.3f}' for v in r['relative_residual'])}"
-                     f" | {' / '.join(f'{v:.0f}' for v in r['correlation_length_samples'])} | "
-                     f"{' / '.join(f'{v:.2f}' for v in r['spectrum_low_fraction'])} |")
+                     f" | {' / '.join(f'{v:.0f}' for v in r['correlation_length'])} | "
+                     f"{' / '.join(f'{v:.2f}' for v in r['low_share'])} |")
         L += ["", "| simulated image | channel | weight | status | correlation | error |",
               "|---|---|---|---|---|---|"]
         for r in w["reconstructions"]:
