@@ -149,8 +149,9 @@ def _localise(sim, model, truth_ll) -> dict:
                                         if not isinstance(v, np.ndarray)}}
 
 
-def plot(path, walls) -> None:
-    """Truth beside the first regulariser's colour reconstruction per image."""
+def plot(path, walls, quick: bool) -> None:
+    """Truth beside the first regulariser's colour reconstruction per image of the scene
+    library (the photo's own truth is left out: the capture carries no licence)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -158,7 +159,9 @@ def plot(path, walls) -> None:
 
     from polnlos_opt.reconstruct.periscopy import colour_image
 
-    items = list(walls["images"].items())
+    items = [(k, v) for k, v in walls["images"].items() if k in IMAGES or quick]
+    if not items:
+        return
     fig, axes = plt.subplots(2, len(items), figsize=(2.4 * len(items), 4.0), squeeze=False)
     for j, (name, (img, rec)) in enumerate(items):
         axes[0, j].imshow(img, interpolation="nearest")
@@ -224,6 +227,15 @@ def report(w: dict, cmd: str, quick: bool, figure: str) -> str:
         L.append(f"| {r['image']} | {r['occluder']} | {r['regulariser']} | {r['channel']} | "
                  f"{r['weight']:.3g} | {r['status']} | {r['verified']} | {r['correlation']:.3f} | "
                  f"{r['error_after_scale']:.3f} | {r['seconds']:.1f} |")
+    rows = w["reconstructions"]
+    if rows:
+        met = sum(r["correlation"] >= 0.75 and r["error_after_scale"] <= 0.55 for r in rows)
+        L += ["", f"The issue's reconstruction goals (correlation >= 0.75, error after the best "
+              f"scale <= 0.55) on the simulated walls: met by {met} of {len(rows)} "
+              f"(correlation {min(r['correlation'] for r in rows):.3f} to "
+              f"{max(r['correlation'] for r in rows):.3f}, error "
+              f"{min(r['error_after_scale'] for r in rows):.3f} to "
+              f"{max(r['error_after_scale'] for r in rows):.3f})."]
     if "localisation" in w:
         loc = w["localisation"]
         L += ["", "## The occluder estimated from a simulated photo", "",
@@ -269,7 +281,7 @@ def main(argv=None) -> int:
     walls = simulated_walls(cap, model, images, channels, regs, localise=args.localise,
                             time_limit=60.0 if args.quick else None)
     stem = args.name + ("-quick" if args.quick else "")
-    plot(out / f"{stem}.png", walls)
+    plot(out / f"{stem}.png", walls, args.quick)
     cmd = ("flock /tmp/polnlos-heavy.lock .venv/bin/python experiments/periscopy_simulated.py "
            + " ".join(argv if argv is not None else sys.argv[1:]))
     write_text(report(walls, cmd.strip(), args.quick, f"{stem}.png"), out / f"{stem}.md")
