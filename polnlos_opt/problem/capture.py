@@ -49,6 +49,7 @@ from .core import Problem, ProblemError
 
 #: I_max = this factor x the uniform intensity that best explains the data (module docstring)
 I_MAX_FACTOR = 20.0
+REDUCTION_THREADS = 1  #: BLAS threads of the QR reduction (:func:`capture_system`)
 
 
 @dataclass
@@ -100,16 +101,20 @@ def capture_system(capture, model=None, ll=None, *, scene: forward.Scene | None 
     if A.shape != (scene.camera.n_patches, scene.monitor.n_pixels):
         raise ProblemError(f"ltm: expected shape {(scene.camera.n_patches, scene.monitor.n_pixels)}, "
                            f"got {A.shape}")
-    B = background_basis(scene)
-    Q = orthonormal(B)
-    aug = project_out(Q, np.column_stack([A, capture.measurements.T]))
     import scipy.linalg as sla
+    from threadpoolctl import threadpool_limits
 
-    Raug = sla.qr(aug, mode="r", overwrite_a=True, check_finite=False)[0]
-    n, c = A.shape[1], capture.n_channels
-    R, Z, T = Raug[:n, :n], Raug[:n, n:n + c], Raug[n:n + c, n:n + c]
-    offsets = np.array([float(T[:, j] @ T[:, j]) for j in range(c)])
-    a_norm = float(np.linalg.norm(R, 2))
+    # one BLAS thread: on the shared 2-core machine (load 3.5) the reduction of the real
+    # capture took 2.6 s with one thread and 6.1 s with two (28-84 s inside busy runs)
+    with threadpool_limits(limits=REDUCTION_THREADS, user_api="blas"):
+        B = background_basis(scene)
+        Q = orthonormal(B)
+        aug = project_out(Q, np.column_stack([A, capture.measurements.T]))
+        Raug = sla.qr(np.asfortranarray(aug), mode="r", overwrite_a=True, check_finite=False)[0]
+        n, c = A.shape[1], capture.n_channels
+        R, Z, T = Raug[:n, :n], Raug[:n, n:n + c], Raug[n:n + c, n:n + c]
+        offsets = np.array([float(T[:, j] @ T[:, j]) for j in range(c)])
+        a_norm = float(np.linalg.norm(R, 2))
     t2 = time.perf_counter()
     return CaptureSystem(capture, model, None if ll is None else np.asarray(ll, float), scene, A,
                          B, Q, np.ascontiguousarray(R), np.ascontiguousarray(Z), offsets, a_norm,
