@@ -57,11 +57,10 @@ EPILOG = """examples:
   polnlos periscopy chair_test.mat --out periscopy/          # the whole pipeline (minutes)
   polnlos periscopy chair_test.mat --occluder measured --no-select --out p/   # seconds per channel
   polnlos periscopy chair_test.mat --regulariser tv --weight l-curve --json
+  polnlos periscopy chair_test.mat --occluder measured --no-select --uq --out p/  # + posteriors
 
 The file is not shipped: download Data/TestPosChair/chair_test.mat from the GitHub repository
 Computational-Periscopy/Ordinary-Camera.
-  polnlos periscopy chair_test.mat --occluder measured --no-select --regulariser tv --uq \
-      --out p/                                  # + the posterior: uncertainty map, coverage
 exit status: 0 every solve verified at the tier (--uq: and every posterior converged); 1 some
 not; 2 bad input."""
 
