@@ -134,6 +134,13 @@ def posterior(system, quick: bool) -> dict:
     return out
 
 
+def capture_absent(script: str, path) -> str:
+    """The line a periscopy experiment prints when the capture file is not there."""
+    return (f"{script}: the capture {path} is absent (download Data/TestPosChair/chair_test.mat "
+            f"of github.com/Computational-Periscopy/Ordinary-Camera; --capture PATH or "
+            f"$POLNLOS_PERISCOPY)")
+
+
 def quick_capture(out: Path):
     """A small simulated capture of the real geometry (12 x 16 blocks over the same screen,
     24 x 24 wall samples) showing a random colour image, as a .mat file of the real format."""
@@ -174,9 +181,7 @@ def main(argv=None) -> int:
         cap = quick_capture(out)
         skip |= {"authors"}
     elif not Path(args.capture).is_file():
-        print(f"periscopy: the capture {args.capture} is absent (download "
-              f"Data/TestPosChair/chair_test.mat of github.com/Computational-Periscopy/"
-              f"Ordinary-Camera; --capture PATH or $POLNLOS_PERISCOPY)")
+        print(capture_absent("periscopy", args.capture))
         return 0
     else:
         cap = read_capture(args.capture, START)

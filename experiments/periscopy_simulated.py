@@ -267,9 +267,9 @@ def main(argv=None) -> int:
     if args.quick:
         cap, model = quick_capture(out), dataclasses.replace(MODEL, samples=2)
     elif not Path(args.capture).is_file():
-        print(f"periscopy_simulated: the capture {args.capture} is absent (download "
-              f"Data/TestPosChair/chair_test.mat of github.com/Computational-Periscopy/"
-              f"Ordinary-Camera; --capture PATH or $POLNLOS_PERISCOPY)")
+        from periscopy import capture_absent
+
+        print(capture_absent("periscopy_simulated", args.capture))
         return 0
     else:
         cap, model = read_capture(args.capture, MODEL), MODEL
