@@ -130,12 +130,6 @@ class PeriscopyCapture:
         return capture_scene(self.geometry, model or self.model, occluder_ll=ll,
                              name=self.scene.name)
 
-    def with_model(self, model: CaptureModel | None = None, ll=None) -> "PeriscopyCapture":
-        """The capture with its scene replaced by :meth:`scene_for` (``model``, ``ll``)."""
-        return PeriscopyCapture(self.scene_for(model, ll), self.measurements, self.truth,
-                                self.occluder_ll, self.geometry, self.provenance,
-                                model or self.model)
-
 
 def to_ours(p, D: float) -> np.ndarray:
     """Their (x, y, z) (..., 3) in our frame: (x, z, D - y)."""

@@ -275,9 +275,19 @@ def test_repeat_run_ids_round_trip():
     assert split_run_id(repeat_run_id("abc", 3)) == ("abc", 3)
 
 
-def test_readme_leads_to_the_output_and_documents_every_column():
-    from polnlos_opt.bench.tables import columns_markdown
+def columns_markdown() -> str:
+    """The Markdown table of results.parquet's columns (name, type, meaning and unit), as the
+    README shows it: generated from RunRecord and DERIVED_COLUMNS."""
+    from polnlos_opt.bench.record import RunRecord, column_docs
+    from polnlos_opt.bench.tables import DERIVED_COLUMNS
 
+    lines = ["| column | type | meaning |", "|---|---|---|"]
+    for name, kind, doc in column_docs(RunRecord) + DERIVED_COLUMNS:
+        lines.append(f"| `{name}` | {kind} | {doc.replace('|', chr(92) + '|')} |")
+    return "\n".join(lines)
+
+
+def test_readme_leads_to_the_output_and_documents_every_column():
     text = (ROOT / "README.md").read_text()
     first_block = text.split("```sh\n", 1)[1].split("```", 1)[0].splitlines()
     assert first_block[0].startswith("make run") and first_block[1].startswith("make test")

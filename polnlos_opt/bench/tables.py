@@ -239,12 +239,3 @@ def write_timings(out: Path, runs) -> Path:
     path = Path(out) / "timings.csv"
     atomic_write(path, timing_summary(runs).to_csv(index=False, float_format="%.6g"))
     return path
-
-
-def columns_markdown() -> str:
-    """The Markdown table of results.parquet's columns (name, type, meaning and unit), as the
-    README shows it: generated from :class:`.record.RunRecord` and :data:`DERIVED_COLUMNS`."""
-    lines = ["| column | type | meaning |", "|---|---|---|"]
-    for name, kind, doc in column_docs(RunRecord) + DERIVED_COLUMNS:
-        lines.append(f"| `{name}` | {kind} | {doc.replace('|', chr(92) + '|')} |")
-    return "\n".join(lines)
