@@ -42,6 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..figures import pyplot
+
 DEFAULT_SIZES = (16, 32, 64, 96, 128)
 STAGES = ("build", "data", "compression")
 #: columns of stages.csv besides the per-stage ``<stage>_s`` / ``<stage>_peak_gb``
@@ -175,10 +177,7 @@ def growth_exponents(rows: list[dict], key: str = "_s") -> dict[str, float]:
 def scaling_chart(panels: list, title: str, paths: list[Path]) -> list[Path]:
     """A log-log chart, one panel per (ylabel, [(label, points (n, value), style)]) of
     ``panels`` (side by side, x = unknowns n), saved to every path of ``paths``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4.2), squeeze=False)
     for ax, (ylabel, series) in zip(axes[0], panels):

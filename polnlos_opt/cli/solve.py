@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..backends import BACKENDS
+from ..figures import pyplot, save_png
 from .common import COUNT, SECONDS, add_tier_arg, command, number, writable_dir
 from .jsonio import print_json
 from .output import compression_summary, print_rule, rule_fields, write_rule
@@ -16,10 +17,7 @@ from .problem_args import add_problem_args, problem_of_args, spec_of_args
 
 
 def _write_solution(out_dir, p, res) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -38,9 +36,7 @@ def _write_solution(out_dir, p, res) -> None:
         ax.axis("off")
     fig.suptitle(f"{res.backend}: {res.status}")
     fig.tight_layout()
-    fig.savefig(out / "reconstruction.png.tmp.png", dpi=100)
-    plt.close(fig)
-    (out / "reconstruction.png.tmp.png").replace(out / "reconstruction.png")
+    save_png(fig, out / "reconstruction.png", dpi=100)
 
 
 SOLVE_EPILOG = """verdict: the solver's claim (status) is checked independently. The reference is

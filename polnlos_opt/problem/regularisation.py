@@ -47,6 +47,7 @@ from typing import Callable
 
 import numpy as np
 
+from ..figures import pyplot, save_png
 from .core import Problem, ProblemError
 from .weights import (discrepancy_weight, lcurve_weight, quasi_optimal_weight, quasi_settled,
                       quasi_step, reweighted, weight_curve)
@@ -295,12 +296,7 @@ def settle_weight(base: Problem, name: str, weight, grid=None, search=None) -> P
 def plot_rule(summary: dict, path, title: str = "") -> None:
     """A small figure of a rule's criterion over the weights tried, the choice marked (PNG at
     ``path``, written atomically); ``summary`` is :meth:`RuleOutcome.summary`."""
-    import os
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     w = np.asarray(summary["weights"], float)
     c = np.asarray([np.nan if v is None else v for v in summary["criterion"]], float)
@@ -317,10 +313,7 @@ def plot_rule(summary: dict, path, title: str = "") -> None:
     ax.set_title(title or f"{summary['rule']}: {summary['criterion_name']}", fontsize=7)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    tmp = f"{path}.tmp.png"
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_png(fig, path, dpi=100)
 
 
 __all__ = ["CRITERIA", "DEFAULT_GRIDS", "DEFAULT_RULE", "REGULARISERS", "Regulariser",

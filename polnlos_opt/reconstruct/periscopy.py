@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..figures import pyplot, save_png
+
 
 def colour_image(image: np.ndarray, percentile: float = 99.5) -> np.ndarray:
     """An (rows, cols, 3) reconstruction for display: each channel divided by its own
@@ -21,14 +23,9 @@ def colour_image(image: np.ndarray, percentile: float = 99.5) -> np.ndarray:
 def plot_capture(path, truth: np.ndarray, images: dict, channels, title: str = "") -> None:
     """The truth beside each reconstruction (``images``: name -> (rows, cols, 3)) in colour
     (:func:`colour_image`) and per channel, PNG at ``path`` (written atomically)."""
-    import os
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from forward.periscopy import CHANNELS
+
+    plt = pyplot()
 
     cols = 1 + len(channels)
     fig, axes = plt.subplots(1 + len(images), cols, figsize=(2.6 * cols, 2.2 * (1 + len(images))),
@@ -47,10 +44,7 @@ def plot_capture(path, truth: np.ndarray, images: dict, channels, title: str = "
         ax.axis("off")
     fig.suptitle(title + " (each channel scaled to its 99.5th percentile)", fontsize=7)
     fig.tight_layout()
-    tmp = f"{path}.tmp.png"
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_png(fig, path, dpi=110)
 
 
 __all__ = ["colour_image", "plot_capture"]

@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..figures import pyplot, save_png
+
 #: the coverage level of the map and the summary
 LEVEL = 0.9
 #: seconds of sampling per channel when the caller gives none
@@ -111,14 +113,9 @@ def plot_posteriors(path, truth: np.ndarray, posts: dict) -> None:
     """Per channel (``posts``: channel index -> :func:`channel_posterior`), a row: the truth
     after the photo scale, the posterior mean, the posterior std (the uncertainty map, same
     units), and where the truth lies inside its 90% interval; PNG at ``path`` (atomic)."""
-    import os
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from forward.periscopy import CHANNELS
+
+    plt = pyplot()
 
     shape = truth.shape[:2]
     fig, axes = plt.subplots(len(posts), 4, figsize=(10.5, 2.3 * len(posts)), squeeze=False)
@@ -141,10 +138,7 @@ def plot_posteriors(path, truth: np.ndarray, posts: dict) -> None:
     fig.suptitle("posterior (camera units); converged: " + ", ".join(
         f"{CHANNELS[c]} {p['converged']}" for c, p in posts.items()), fontsize=8)
     fig.tight_layout()
-    tmp = f"{path}.tmp.png"
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_png(fig, path, dpi=100)
 
 
 __all__ = ["LEVEL", "UQ_TIME_LIMIT", "channel_posterior", "plot_posteriors",

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ...figures import pyplot as _plt
 from .statistics import fitted_slope, nanmedian, pareto_front, performance_profile
 
 GAP_FLOOR_PLOT = 1e-16  #: relative gaps below this (or negative) are drawn at this value
@@ -34,15 +35,6 @@ PROFILE_NOTE = ("With three or more solvers the order of the non-best curves dep
                 "(the ratios are to the best solver of each instance). Each curve is over the "
                 "instances its backend supports (unsupported runs are n/a); samplers are "
                 "judged in the verdict instead.")
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def colours_of(backends):
