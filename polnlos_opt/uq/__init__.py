@@ -105,18 +105,14 @@ def run_uq(post, sampler: str | None = None, *, n_samples: int | None = None,
     n_chains = n_chains or 4
     if sampler in DEFAULT_SAMPLES:
         n_samples = n_samples or DEFAULT_SAMPLES[sampler]
-    if sampler == "cone-gibbs":
-        from .cone_gibbs import diagnose, sample_posterior
-
-        cs = sample_posterior(post, n_samples, n_chains=n_chains, seed=seed,
-                              time_limit=time_limit, progress=progress)
-        return UQRun(post, cs, diagnose(cs, post.problem.x_true))
-    if sampler == "exact-hmc":
-        from .exact_hmc import diagnose, sample_posterior
-
-        cs = sample_posterior(post, n_samples, n_chains=n_chains, seed=seed,
-                              time_limit=time_limit, progress=progress)
-        return UQRun(post, cs, diagnose(cs, post.problem.x_true))
+    if sampler in ("cone-gibbs", "exact-hmc"):
+        if sampler == "cone-gibbs":
+            from . import cone_gibbs as chain
+        else:
+            from . import exact_hmc as chain
+        cs = chain.sample_posterior(post, n_samples, n_chains=n_chains, seed=seed,
+                                    time_limit=time_limit, progress=progress)
+        return UQRun(post, cs, chain.diagnose(cs, post.problem.x_true))
     if sampler == "emcee":
         from .emcee_sampler import EmceeSettings, sample
 

@@ -158,13 +158,7 @@ class ConeGibbs:
             raise ValueError("n_samples and n_chains must be >= 1")
         warmup = max(20, n_samples // 10) if warmup is None else int(warmup)
         n = self.mu.shape[0]
-        if x0 is None:
-            x0 = np.tile(self.target.interior, (n_chains, 1))
-        x0 = np.array(np.atleast_2d(x0), float)
-        if x0.shape != (n_chains, n):
-            raise ValueError(f"x0: expected shape ({n_chains}, {n}), got {x0.shape}")
-        if not np.all(self.target.feasible(x0, tol=0.0)):
-            raise ValueError("x0: every start must be feasible")
+        x0 = self.target.starts(x0, n_chains)
         total = warmup + n_samples
         out = np.empty((n_chains, n_samples, n))
         counts = np.zeros(6, np.int64)

@@ -139,13 +139,7 @@ class ExactHMC:
         warmup = max(20, n_samples // 10) if warmup is None else int(warmup)
         rng = np.random.default_rng(seed)
         n = self.t.n
-        if x0 is None:
-            x0 = np.tile(self.t.interior, (n_chains, 1))
-        x0 = np.atleast_2d(np.asarray(x0, float))
-        if x0.shape != (n_chains, n):
-            raise ValueError(f"x0: expected shape ({n_chains}, {n}), got {x0.shape}")
-        if not np.all(self.t.feasible(x0, tol=0.0)):
-            raise ValueError("x0: every start must be feasible")
+        x0 = self.t.starts(x0, n_chains)
         out = np.empty((n_chains, n_samples, n))
         bounces = np.zeros((n_chains, warmup + n_samples), dtype=np.int64)
         escapes = stuck = 0

@@ -120,6 +120,17 @@ class TruncatedGaussian:
     def feasible(self, X, tol: float = 1e-9) -> np.ndarray:
         return self.violation(X) <= tol
 
+    def starts(self, x0, n_chains: int) -> np.ndarray:
+        """A new (n_chains, n) array of feasible chain starts: ``x0`` (None: the interior point
+        for every chain), its shape and feasibility checked."""
+        x0 = np.tile(self.interior, (n_chains, 1)) if x0 is None else x0
+        x0 = np.array(np.atleast_2d(x0), float)
+        if x0.shape != (n_chains, self.n):
+            raise ValueError(f"x0: expected shape ({n_chains}, {self.n}), got {x0.shape}")
+        if not np.all(self.feasible(x0, tol=0.0)):
+            raise ValueError("x0: every start must be feasible")
+        return x0
+
     def log_density(self, X) -> np.ndarray:
         """Unnormalised log density per row of X (N, n): -(x-mu)^T P (x-mu)/2, -inf outside."""
         X = np.atleast_2d(np.asarray(X, float))
