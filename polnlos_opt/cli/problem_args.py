@@ -69,24 +69,18 @@ def default_of(command: str, field: str):
     return f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
 
 
-def weight_type(text: str):
-    """The argparse type of ``--weight``: a finite number >= 0 or a rule name."""
-    from ..problem.regularisation import parse_weight
+def parsed_by(parse, prefix: str):
+    """The argparse type of ``parse`` (``--weight``: parse_weight, a finite number >= 0 or a
+    rule name; ``--weight-grid``: parse_grid, ``lo,hi,count``): its ValueError's message
+    without ``prefix``."""
 
-    try:
-        return parse_weight(text)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e).removeprefix("weight: ")) from None
+    def parse_arg(text: str):
+        try:
+            return parse(text)
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(str(e).removeprefix(prefix)) from None
 
-
-def weight_grid_type(text: str) -> tuple:
-    """The argparse type of ``--weight-grid``: ``lo,hi,count``."""
-    from ..problem.regularisation import parse_grid
-
-    try:
-        return parse_grid(text)
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(str(e).removeprefix("weight grid: ")) from None
+    return parse_arg
 
 
 def add_scene_args(s, command: str, *, image: bool = True, required: bool = False) -> None:
@@ -170,21 +164,23 @@ def add_data_args(s, command: str) -> None:
 
 def add_regulariser_args(s, command: str) -> None:
     """--regulariser, --weight, --weight-grid, --lam (and its alias --tikhonov), --constraints."""
-    from ..problem.regularisation import DEFAULT_GRIDS, REGULARISERS, TV_LAM, WEIGHT_RULES
+    from ..problem.regularisation import (DEFAULT_GRIDS, REGULARISERS, TV_LAM, WEIGHT_RULES,
+                                          parse_grid, parse_weight)
 
     d = partial(default_of, command)
     tv_lam = COMMAND_DEFAULTS.get(command, {}).get("tv_lam", TV_LAM)
     s.add_argument("--regulariser", choices=list(REGULARISERS), default=None,
                    help="; ".join(f"{k}: {v.description}" for k, v in REGULARISERS.items())
                         + " (default: tikhonov)")
-    s.add_argument("--weight", type=weight_type, default=None, metavar="NUMBER|RULE",
+    s.add_argument("--weight", type=parsed_by(parse_weight, "weight: "), metavar="NUMBER|RULE",
                    help=f"the regulariser's weight, relative to ||A||_2^2 (stored lam = w "
                         f"||A||_2^2, tv_weight = w ||A||_2^2 I_max): a number >= 0 or a rule "
                         f"evaluated on this problem: {', '.join(WEIGHT_RULES)} (oracle uses "
                         f"the ground truth: simulated scenes only); the chosen weight and the "
                         f"rule's curve are printed, and saved with --out (default: {d('weight')})")
     grids = "; ".join(f"{k} {lo:g},{hi:g},{n}" for k, (lo, hi, n) in DEFAULT_GRIDS.items())
-    s.add_argument("--weight-grid", type=weight_grid_type, default=None, metavar="LO,HI,COUNT",
+    s.add_argument("--weight-grid", type=parsed_by(parse_grid, "weight grid: "),
+                   metavar="LO,HI,COUNT",
                    help=f"geometric grid of relative weights a rule tries (default: {grids})")
     s.add_argument("--lam", type=number(float, min=0, max=1e6), default=None,
                    help=f"relative weight of the Tikhonov term, 0 to 1e6: with a Tikhonov "
