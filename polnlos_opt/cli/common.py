@@ -138,8 +138,6 @@ class AliasAction(argparse.Action):
 def add_tier_arg(s, default: str, why: str = "") -> None:
     """``--tier``, the one accuracy tier of the verdict (problem.verdict.TIERS) of every
     command that judges an answer; ``why`` explains the command's default."""
-    import math
-
     from ..problem.verdict import TIERS
 
     tiers = ", ".join(f"{k} 1e{round(math.log10(v))}" for k, v in TIERS.items())

@@ -255,8 +255,6 @@ class ProblemSpec:
         """The data path's part of the key ("physics/subdivide=2" for the default physics data,
         as the benchmark has always keyed it)."""
         if self.data == "capture":  # the file's content and the channel
-            import hashlib
-
             digest = hashlib.sha256(Path(self.capture).read_bytes()).hexdigest()[:16]
             return f"capture/{digest}/{self.channel}"
         sub = self.subdivide
