@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import COUNT, SECONDS, CLIError, command, number, writable_dir
+from .common import COUNT, SECONDS, CLIError, add_tier_arg, command, number, writable_dir
 from .jsonio import dumps, print_json
 from .problem_args import add_regulariser_args, regulariser_of_args
 
@@ -121,8 +121,7 @@ def add_parsers(sub) -> None:
     add_regulariser_args(s, "periscopy")
     s.add_argument("--backend", default="admm", choices=list(BACKENDS),
                    help="the backend of the final solve (the weight rule's searches use admm)")
-    s.add_argument("--tier", choices=("low", "mid", "high"), default="mid",
-                   help="accuracy tier of the verdict: low 1e-3, mid 1e-6, high 1e-9")
+    add_tier_arg(s, "mid")
     s.add_argument("--time-limit", type=SECONDS, default=None, metavar="SECONDS",
                    help="wall-clock limit of each solve, s (default: scaled by the problem)")
     s.add_argument("--reference-time-limit", type=SECONDS, default=None, metavar="SECONDS",
