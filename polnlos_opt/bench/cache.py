@@ -16,12 +16,13 @@ array, :func:`polnlos_opt.problem.io.load_problem`).
 from __future__ import annotations
 
 import json
-import os
 import zipfile
 import zlib
 from pathlib import Path
 
 import numpy as np
+
+from ..outputs import save_arrays
 
 #: what a truncated, corrupt or foreign ``.npz`` raises on load
 _UNREADABLE = (OSError, ValueError, KeyError, EOFError, IndexError, TypeError,
@@ -34,14 +35,6 @@ class CacheFileError(ValueError):
     """A cache file whose arrays do not fit the problem; the message names the file."""
 
 
-def _save_npz(path: Path, arrays: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
-    os.replace(tmp, path)
-
-
 def save_cached_problem(p, path: Path, *, quadratic_form: bool = True) -> dict:
     """Write problem ``p`` with ||A||_2 and (``quadratic_form``) its scaled Q, A_hat^T y and
     Lipschitz constant, atomically; returns :func:`problem_info`."""
@@ -52,7 +45,7 @@ def save_cached_problem(p, path: Path, *, quadratic_form: bool = True) -> dict:
     if quadratic_form:
         sc = p.scaled
         arrays.update(gram=sc.gram, Aty=sc.Aty, lipschitz=np.float64(sc.lipschitz))
-    _save_npz(Path(path), arrays)
+    save_arrays(path, arrays)
     return problem_info(path)
 
 
@@ -174,7 +167,7 @@ def load_or_build_ltm(scene, model: str, frames: str, path: Path):
     if ltm is not None:
         return ltm
     ltm = forward.build_ltm(scene, model, frames=frames)
-    _save_npz(Path(path), {"matrix": ltm.dense(), "offset": ltm.offset,
-                           "scene_hash": np.str_(ltm.scene_hash), "model": np.str_(model),
-                           "frames": np.str_(frames)})
+    save_arrays(path, {"matrix": ltm.dense(), "offset": ltm.offset,
+                       "scene_hash": np.str_(ltm.scene_hash), "model": np.str_(model),
+                       "frames": np.str_(frames)})
     return ltm

@@ -259,15 +259,9 @@ def sampler_verdicts(status: str, converged, mean_error, width_error, reference_
 
 def save_reference(path, arrays: dict):
     """The reference arrays (mean, std, lower_90, upper_90) as ``path`` (.npz, atomic)."""
-    import os
-    from pathlib import Path
+    from ..outputs import save_arrays
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp.npz")
-    np.savez(tmp, **{k: np.asarray(v, float) for k, v in arrays.items()})
-    os.replace(tmp, path)
-    return path
+    return save_arrays(path, {k: np.asarray(v, float) for k, v in arrays.items()})
 
 
 def load_reference_arrays(path) -> dict | None:

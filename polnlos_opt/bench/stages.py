@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..figures import pyplot
+from ..outputs import pyplot
 
 DEFAULT_SIZES = (16, 32, 64, 96, 128)
 STAGES = ("build", "data", "compression")

@@ -23,6 +23,7 @@ import json
 import os
 from pathlib import Path
 
+from ..outputs import atomic_write
 from .record import (POSTERIOR_COLUMNS, REFERENCE_COLUMNS, RESULT_COLUMNS, TRACE_COLUMNS, RunRecord,
                      column_docs, kinds)
 from .spec import BenchmarkError
@@ -103,19 +104,6 @@ def open_tables(out: Path) -> dict:
             "traces": Table(out / "traces.csv", TRACE_COLUMNS),
             "references": Table(out / "references.csv", REFERENCE_COLUMNS),
             "posteriors": Table(out / "posteriors.csv", POSTERIOR_COLUMNS)}
-
-
-def atomic_write(path: Path, text: str) -> None:
-    """Write ``path`` through a temporary file and a rename (never a half-written file)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 #: columns results.parquet adds to RunRecord's (derived from run_id): (name, type, meaning)

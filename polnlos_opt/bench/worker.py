@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import backends
+from ..outputs import save_arrays
 from ..solvers.base import set_trace_sink
 from .cache import load_cached_problem, load_or_build_ltm, save_cached_problem
 from .record import trace_rows
@@ -150,12 +151,7 @@ def solve(task: dict, send) -> dict:
                    psnr=ev["psnr"],
                    relative_gap=ev["relative_gap"] if ev["relative_gap"] is not None else float("nan"))
         if task.get("x_path"):
-            xp = Path(task["x_path"])
-            xp.parent.mkdir(parents=True, exist_ok=True)
-            tmp = xp.with_name(xp.name + f".{os.getpid()}.tmp.npy")
-            np.save(tmp, res.x)
-            os.replace(tmp, xp)
-            out["x_path"] = str(xp)
+            out["x_path"] = str(save_arrays(task["x_path"], res.x))
     info = res.info if isinstance(res.info, dict) else {}
     if isinstance(info.get("diagnostics"), dict) or "chains" in info:
         out.update(_judge_sampler(problem, res, task))  # a sampler: its draws checked here
@@ -209,11 +205,9 @@ def _save_uncertainty(task: dict, info: dict) -> None:
     the report's uncertainty maps."""
     if not task.get("x_path") or "posterior_std" not in info:
         return
-    xp = Path(task["x_path"]).with_suffix(".uq.npz")
-    tmp = xp.with_name(xp.name + f".{os.getpid()}.tmp.npz")
-    np.savez(tmp, **{k: np.asarray(info[k]) for k in ("posterior_std", "lower_90", "upper_90")
-                     if k in info})
-    os.replace(tmp, xp)
+    save_arrays(Path(task["x_path"]).with_suffix(".uq.npz"),
+                {k: np.asarray(info[k]) for k in ("posterior_std", "lower_90", "upper_90")
+                 if k in info})
 
 
 def _stream_trace(problem, f_ref, send, spent: list) -> None:
@@ -243,12 +237,7 @@ def _certify_reference(problem, task: dict, clarabel_x, clarabel_seconds: float,
                               clarabel_seconds=clarabel_seconds, clarabel_tv_dual=clarabel_tv_dual)
     x = ref.pop("x")
     if x is not None and task.get("x_path"):
-        xp = Path(task["x_path"]).with_suffix(".certified.npy")
-        xp.parent.mkdir(parents=True, exist_ok=True)
-        tmp = xp.with_name(xp.name + f".{os.getpid()}.tmp.npy")
-        np.save(tmp, x)
-        os.replace(tmp, xp)
-        ref["x_path"] = str(xp)
+        ref["x_path"] = str(save_arrays(Path(task["x_path"]).with_suffix(".certified.npy"), x))
     return ref
 
 

@@ -44,15 +44,14 @@ def write_rule(out_dir, fields: dict) -> list:
     """weight_rule.json and weight_rule.png (the rule's criterion over the weights tried) in
     ``out_dir`` when a rule chose the weight; returns the paths written."""
     from ..problem.regularisation import plot_rule
+    from ..outputs import atomic_write
     from .jsonio import dumps
 
     rule = fields.get("rule")
     if rule is None:
         return []
     out = Path(out_dir)
-    tmp = out / "weight_rule.json.tmp"
-    tmp.write_text(dumps(fields, indent=1))  # NaN (a refused sampler's ESS) as null
-    tmp.replace(out / "weight_rule.json")
+    atomic_write(out / "weight_rule.json", dumps(fields, indent=1))  # NaN (a sampler's ESS): null
     plot_rule(rule, out / "weight_rule.png",
               f"{fields['regulariser']}: {rule['label']}, chosen {rule['weight']:.3g}")
     return [str(out / "weight_rule.json"), str(out / "weight_rule.png")]

@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..outputs import atomic_write, save_arrays
 from .common import COUNT, SECONDS, CLIError, add_tier_arg, command, number, writable_dir
 from .jsonio import dumps, print_json
 from .problem_args import add_regulariser_args, regulariser_of_args
@@ -372,11 +373,7 @@ def _write(out: Path, cap, system, images, regs, channels, summary, posts) -> li
     files = []
     for i, reg in enumerate(regs):
         for name in ([f"reconstruction_{reg}.npy"] + (["reconstruction.npy"] if i == 0 else [])):
-            tmp = out / (name + ".tmp")
-            with open(tmp, "wb") as f:
-                np.save(f, images[reg])
-            tmp.replace(out / name)
-            files.append(str(out / name))
+            files.append(str(save_arrays(out / name, images[reg])))
     plot_capture(out / "reconstruction.png", cap.truth, images, channels,
                  title=f"{summary['model']}")
     files.append(str(out / "reconstruction.png"))
@@ -387,14 +384,10 @@ def _write(out: Path, cap, system, images, regs, channels, summary, posts) -> li
         for ch, post in posts.items():
             for k, a in arrays.items():
                 a[:, :, ch] = np.asarray(post[k]).reshape(cap.truth.shape[:2])
-        with open(out / "posterior.npz.tmp", "wb") as f:
-            np.savez(f, **arrays)
-        (out / "posterior.npz.tmp").replace(out / "posterior.npz")
+        save_arrays(out / "posterior.npz", arrays)
         plot_posteriors(out / "posterior.png", cap.truth, posts)
         files += [str(out / "posterior.npz"), str(out / "posterior.png")]
     files.append(str(write_scene_toml(system.scene, out / "scene.toml")))
     files.append(str(out / "summary.json"))
-    tmp = out / "summary.json.tmp"
-    tmp.write_text(dumps({**summary, "files": files}, indent=1))
-    tmp.replace(out / "summary.json")
+    atomic_write(out / "summary.json", dumps({**summary, "files": files}, indent=1))
     return files

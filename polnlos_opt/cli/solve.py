@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..backends import BACKENDS
-from ..figures import pyplot, save_png
+from ..outputs import pyplot, save_arrays, save_png
 from .common import COUNT, SECONDS, add_tier_arg, command, number, writable_dir
 from .jsonio import print_json
 from .output import compression_summary, print_rule, rule_fields, write_rule
@@ -21,10 +21,7 @@ def _write_solution(out_dir, p, res) -> None:
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    tmp = out / "x.npy.tmp"
-    with open(tmp, "wb") as f:
-        np.save(f, res.x)
-    tmp.replace(out / "x.npy")
+    save_arrays(out / "x.npy", res.x)
     shape = p.image_shape or (p.n_pixels, 1)
     panels = [("reconstruction (s0)", res.x[0::p.n_components].reshape(shape))]
     if p.x_true is not None:

@@ -47,7 +47,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..figures import pyplot, save_png
+from ..outputs import pyplot, save_png
 from .core import Problem, ProblemError
 from .weights import (discrepancy_weight, lcurve_weight, quasi_optimal_weight, quasi_settled,
                       quasi_step, reweighted, weight_curve)

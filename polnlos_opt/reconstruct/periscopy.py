@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..figures import pyplot, save_png
+from ..outputs import pyplot, save_png
 
 
 def colour_image(image: np.ndarray, percentile: float = 99.5) -> np.ndarray:

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..figures import pyplot, save_png
+from ..outputs import pyplot, save_png
 
 #: the coverage level of the map and the summary
 LEVEL = 0.9

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ...figures import pyplot as _plt
+from ...outputs import pyplot as _plt
 from .statistics import fitted_slope, nanmedian, pareto_front, performance_profile
 
 GAP_FLOOR_PLOT = 1e-16  #: relative gaps below this (or negative) are drawn at this value
