@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..backends import BACKENDS
+from ..outputs import pyplot, save_arrays, save_png
 from .common import COUNT, SECONDS, add_tier_arg, command, number, writable_dir
 from .jsonio import print_json
 from .output import compression_summary, print_rule, rule_fields, write_rule
@@ -16,17 +17,11 @@ from .problem_args import add_problem_args, problem_of_args, spec_of_args
 
 
 def _write_solution(out_dir, p, res) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    tmp = out / "x.npy.tmp"
-    with open(tmp, "wb") as f:
-        np.save(f, res.x)
-    tmp.replace(out / "x.npy")
+    save_arrays(out / "x.npy", res.x)
     shape = p.image_shape or (p.n_pixels, 1)
     panels = [("reconstruction (s0)", res.x[0::p.n_components].reshape(shape))]
     if p.x_true is not None:
@@ -38,9 +33,7 @@ def _write_solution(out_dir, p, res) -> None:
         ax.axis("off")
     fig.suptitle(f"{res.backend}: {res.status}")
     fig.tight_layout()
-    fig.savefig(out / "reconstruction.png.tmp.png", dpi=100)
-    plt.close(fig)
-    (out / "reconstruction.png.tmp.png").replace(out / "reconstruction.png")
+    save_png(fig, out / "reconstruction.png", dpi=100)
 
 
 SOLVE_EPILOG = """verdict: the solver's claim (status) is checked independently. The reference is
