@@ -7,6 +7,7 @@ import forward
 from polnlos_opt import solvers
 from polnlos_opt.problem.assemble import make_problem
 from polnlos_opt.solvers import SolverOptions, ipopt_casadi
+from polnlos_opt.solvers.lowrank import pivoted_cholesky
 
 GAP_TOL = 1e-6  # |f_ipopt - f_clarabel| / f_clarabel at the default tol = 1e-8
 VIOLATION_TOL = 1e-8
@@ -145,11 +146,11 @@ def test_pivoted_cholesky_reproduces_low_rank_gram():
     rng = np.random.default_rng(3)
     B = rng.normal(size=(7, 30))
     G = B.T @ B
-    W, remainder = ipopt_casadi.pivoted_cholesky(G, 1e-12)  # from .lowrank
+    W, remainder = pivoted_cholesky(G, 1e-12)
     assert W.shape == (7, 30)
     assert remainder <= 1e-12
     np.testing.assert_allclose(W.T @ W, G, atol=1e-12)
-    W3, remainder3 = ipopt_casadi.pivoted_cholesky(G, 0.5 * np.trace(G))
+    W3, remainder3 = pivoted_cholesky(G, 0.5 * np.trace(G))
     assert W3.shape[0] < 7 and remainder3 <= 0.5 * np.trace(G)
     assert remainder3 == pytest.approx(np.trace(G - W3.T @ W3), rel=1e-9)
 
