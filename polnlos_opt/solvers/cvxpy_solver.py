@@ -43,8 +43,6 @@ from . import resolve_formulation
 from .base import Result, SolverOptions, trace_point
 
 NAME = "cvxpy"
-FORMULATIONS = ("reduced-clarabel", "natural-clarabel", "reduced-scs", "natural-scs")
-DEFAULT_FORMULATION = "reduced-clarabel"
 INSTALL = "pip install 'polnlos-opt[cvxpy]' (cvxpy, with the Clarabel and SCS solvers)"
 
 
@@ -59,11 +57,11 @@ def _missing(formulation: str) -> str | None:
 
 
 def supports(problem):
-    return supports_formulation(problem, NAME, DEFAULT_FORMULATION)
+    return supports_formulation(problem, NAME, "")
 
 
 def supports_formulation(problem, name: str, formulation: str):
-    formulation = formulation or DEFAULT_FORMULATION
+    formulation = formulation or resolve_formulation(NAME)
     why = _missing(formulation)
     if why:
         return False, why
@@ -191,4 +189,4 @@ def solve(problem, options: SolverOptions) -> Result:
                   message=f"cvxpy {formulation}: {status_text}", info=info)
 
 
-__all__ = ["DEFAULT_FORMULATION", "FORMULATIONS", "solve", "supports", "supports_formulation"]
+__all__ = ["solve", "supports", "supports_formulation"]

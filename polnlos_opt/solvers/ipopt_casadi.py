@@ -1,9 +1,9 @@
 """IPOPT (MUMPS) through CasADi nlpsol/MX on the scaled problem.
 
-Named formulations (``options.formulation``, :data:`FORMULATIONS`; ``ipopt:<name>`` on the
-command line and in benchmark files), each a Hessian form and a cone form:
+Named formulations ``<Hessian form>-<cone form>`` (``options.formulation``, listed in
+:data:`polnlos_opt.solvers.FORMULATIONS`; ``ipopt:<name>`` in the CLI and benchmark files):
 
-* ``factor-perspective`` (default, ``DEFAULT_FORMULATION``: the fastest measured,
+* ``factor-perspective`` (default, the registry's first: the fastest measured,
   results/formulations.md), ``factor-squared``: the low-rank factor W below, where A^T A has
   one (rank <= ``FACTOR_MAX_SHARE`` n at the tolerance's truncation); otherwise the dense
   Hessian (``info["hessian_form"]`` says which ran);
@@ -105,12 +105,6 @@ NAME = "ipopt"
 START_S0 = 0.5  #: default interior start for s0 (scaled units); s components start at 0
 RANK_BUCKET = 32  #: factor rank rounded up to a multiple of this for cache reuse
 IPOPT_MAX_ITER = 10 ** 8  #: IPOPT's own cap; options.max_iter is enforced by the callback
-#: named formulation -> (Hessian form, cone form); the registry lists the same names
-FORMULATIONS = {"factor-perspective": ("factor", "perspective"),
-                "factor-squared": ("factor", "squared"),
-                "dense-perspective": ("dense", "perspective"),
-                "dense-squared": ("dense", "squared")}
-DEFAULT_FORMULATION = "factor-perspective"
 CONE_FORMS = ("squared", "perspective")
 #: the factor form is used while its rank is <= this share of n and <= lowrank.GREEDY_MAX_RANK
 #: (else the dense Hessian): measured on glossy-close (rank ~2000 of 2700 at tol 1e-7) the
@@ -381,7 +375,7 @@ def solve(problem, options: SolverOptions) -> Result:
     t0 = time.perf_counter()
     deadline = t0 + float(options.time_limit)  #: the build counts against the time limit
     name = resolve_formulation(NAME, options.formulation)
-    hessian_form, cone_form = FORMULATIONS[name]
+    hessian_form, cone_form = name.split("-")  # the registry's names: <Hessian>-<cone form>
     n, c = problem.n, problem.n_components
     sc = problem.scaled
     u0 = start_point(problem, options)

@@ -55,6 +55,7 @@ import time
 import nlopt
 import numpy as np
 
+from . import ALIASES, resolve_formulation, split_backend
 from .base import Result, SolverOptions, Tracer, unknown_extra
 from .nlopt_common import (CODE_NAMES, FEASIBILITY_TOL, OPTIMAL_CODES,  # noqa: F401
                            quadratic_objective)
@@ -67,8 +68,7 @@ BOX_ALGORITHMS = {"lbfgs": nlopt.LD_LBFGS, "mma": None}  #: None: the registry n
 DEFAULT_PARAMS = {"dual_maxeval": 100}
 
 #: formulation of the ``nlopt`` registry name -> the registry name that runs it here
-CONSTRAINED = {"mma-constrained": "nlopt-mma", "ccsaq-constrained": "nlopt-ccsaq"}
-DEFAULT_FORMULATION = "lbfgs-polar"
+CONSTRAINED = {split_backend(spec)[1]: alias for alias, spec in ALIASES.items()}
 
 
 def supports(problem):
@@ -78,7 +78,7 @@ def supports(problem):
 def supports_formulation(problem, name: str, formulation: str):
     """Support of registry ``name`` in ``formulation`` (see :func:`solve_named`)."""
     if name == "nlopt":
-        formulation = formulation or DEFAULT_FORMULATION
+        formulation = formulation or resolve_formulation(name)
         if formulation in CONSTRAINED:
             return supports_named(problem, CONSTRAINED[formulation])
         from .nlopt_polar import supports as polar_supports
@@ -114,16 +114,13 @@ def _dense_jacobian_filler(group, n: int):
 
 def solve_named(problem, options: SolverOptions, name: str) -> Result:
     if name == "nlopt":
-        formulation = options.formulation or DEFAULT_FORMULATION
+        formulation = resolve_formulation(name, options.formulation)  # ValueError if unknown
         if formulation in CONSTRAINED:
             return solve_named(problem, options, CONSTRAINED[formulation])
         from . import nlopt_polar
 
         solvers = {"lbfgs-polar": nlopt_polar.solve_polar,
                    "auglag-lbfgs": nlopt_polar.solve_auglag}
-        if formulation not in solvers:
-            raise ValueError(f"formulation: nlopt has no formulation {formulation!r}; choices: "
-                             f"{sorted(solvers) + sorted(CONSTRAINED)}")
         return solvers[formulation](problem, options)
     ok, reason = supports_named(problem, name)
     if not ok:
