@@ -34,10 +34,9 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import scipy.linalg as sla
-from threadpoolctl import threadpool_limits
 
-from .base import Result, SolverOptions, check, known_options, start_clock
+from .admm_linalg import CholeskySolver
+from .base import Result, SolverOptions, check, known_options, solve_with, start_clock
 
 NAME = "admm-thesis"
 DEFAULTS = {"mu0": 1e-3, "beta": 1.5, "mu_max": 1e3, "dual_update": "ascent", "blas_threads": 1}
@@ -62,35 +61,24 @@ def _options(options: SolverOptions) -> dict:
 
 
 def solve(problem, options: SolverOptions) -> Result:
-    o = _options(options)
-    t_build = time.perf_counter()
-    sc = problem.scaled
-    _ = (sc.gram, sc.Aty)  # built with the library's threads (BLAS-3), timed as build
-    build_seconds = time.perf_counter() - t_build
-    with threadpool_limits(limits=o["blas_threads"], user_api="blas"):
-        return _solve(problem, options, o, build_seconds)
+    return solve_with(_solve, problem, options, _options(options))
 
 
 def _solve(problem, options: SolverOptions, o: dict, build_seconds: float) -> Result:
     sc = problem.scaled
-    Q, b = sc.gram, sc.Aty
+    b = sc.Aty
     K = sc.constraints
     n = sc.n
     sign = DUAL_UPDATES[o["dual_update"]]
     tracer, _, deadline = start_clock(options)
     z = np.zeros(n)
     y = np.zeros(n)
-    mu, factor, factor_mu, factorisations = float(o["mu0"]), None, None, 0
+    mu, chol = float(o["mu0"]), CholeskySolver(sc.gram)  # refactorised when mu changes
     status, message, k = "max_iter", "", 0
     c_norm = dz_norm = float("inf")
     with np.errstate(over="ignore", invalid="ignore"):  # divergence is detected below
         for k in range(1, options.max_iter + 1):
-            if mu != factor_mu:
-                M = 2.0 * Q
-                M[np.diag_indices_from(M)] += mu
-                factor = sla.cho_factor(M, overwrite_a=True, check_finite=False)
-                factor_mu, factorisations = mu, factorisations + 1
-            x = sla.cho_solve(factor, 2.0 * b + mu * z + y, check_finite=False)
+            x = chol.solve(2.0 * b + mu * z + y, mu)
             if not np.all(np.isfinite(x)):
                 status, message = "failed", f"iterate diverged (non-finite) at iteration {k}"
                 break
@@ -119,5 +107,5 @@ def _solve(problem, options: SolverOptions, o: dict, build_seconds: float) -> Re
                   build_seconds=build_seconds, solve_seconds=solve_seconds,
                   trace=tracer.finish(problem), message=message,
                   info={"c_norm": c_norm, "dz_norm": dz_norm, "mu": mu,
-                        "factorisations": factorisations, "dual_update": o["dual_update"],
+                        "factorisations": chol.factorisations, "dual_update": o["dual_update"],
                         "mu0": o["mu0"], "beta": o["beta"], "mu_max": o["mu_max"]})

@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 #: optimal: the backend claims success; max_iter / time_limit: stopped at a limit with its
 #: best iterate; failed: error or non-success answer; unsupported: refused before solving;
@@ -163,3 +164,14 @@ def start_clock(options: SolverOptions) -> tuple[Tracer, float, float]:
     tracer = Tracer(options.trace)
     tracer.start()
     return tracer, tracer.t0, tracer.t0 + options.time_limit
+
+
+def solve_with(body, problem, options, o: dict):
+    """``body(problem, options, o, build_seconds)`` with Q, A^T y and y^T y formed first (the
+    build, timed) and ``o["blas_threads"]`` BLAS threads."""
+    t_build = time.perf_counter()
+    sc = problem.scaled
+    _ = (sc.gram, sc.Aty, sc.yty)
+    build_seconds = time.perf_counter() - t_build
+    with threadpool_limits(limits=o["blas_threads"], user_api="blas"):
+        return body(problem, options, o, build_seconds)

@@ -32,9 +32,9 @@ import scipy.sparse as sp
 
 from ..problem.regularisers import group_norms, project_groups
 from .admm_parts import projector, start_point
-from .base import Result, SolverOptions, check, known_options, start_clock
+from .base import Result, SolverOptions, check, known_options, solve_with, start_clock
 from .tv_polish import certified_gap
-from .tv_run import Finisher, dense_supports, solve_with, tv_result
+from .tv_run import Finisher, dense_supports, tv_result
 
 NAME = "fista"
 DEFAULTS = {"x0": None, "inner": 10, "restart": True, "polish": True, "blas_threads": 1,

@@ -1,7 +1,7 @@
 """What the first-order TV backends (:mod:`.admm_tv`, :mod:`.pdhg_tv`, :mod:`.fista_tv`)
 share: when to polish and what to return (:class:`Finisher`, :func:`tv_result`), the dense
-x-step inverse (:func:`dense_inverse`), the size rule (:func:`dense_supports`), and the solve
-wrapper (:func:`solve_with`)."""
+x-step inverse (:func:`dense_inverse`) and the size rule (:func:`dense_supports`); their solve
+wrapper is :func:`.base.solve_with`."""
 
 from __future__ import annotations
 
@@ -9,7 +9,6 @@ import time
 
 import numpy as np
 from scipy.linalg import lapack
-from threadpoolctl import threadpool_limits
 
 from forward.memory import require_memory
 
@@ -40,17 +39,6 @@ def dense_inverse(M: np.ndarray, what: str) -> np.ndarray:
 def check_dense_memory(n: int, backend: str) -> None:
     require_memory(8.0 * n * n, f"{backend}'s dense {n} x {n} x-step inverse", "problem",
                    hint="a smaller grid, or admm with tv_factor 'split'")
-
-
-def solve_with(body, problem, options, o: dict):
-    """``body(problem, options, o, build_seconds)`` with Q, A^T y and y^T y formed first (the
-    build, timed) and ``o["blas_threads"]`` BLAS threads."""
-    t_build = time.perf_counter()
-    sc = problem.scaled
-    _ = (sc.gram, sc.Aty, sc.yty)
-    build_seconds = time.perf_counter() - t_build
-    with threadpool_limits(limits=o["blas_threads"], user_api="blas"):
-        return body(problem, options, o, build_seconds)
 
 
 class Finisher:
@@ -150,5 +138,4 @@ def tv_result(name: str, label: str, problem, run: tuple, tracer, finish: Finish
                           f"{gap:.2e})", info=info)
 
 
-__all__ = ["Finisher", "check_dense_memory", "dense_inverse", "dense_supports", "solve_with",
-           "tv_result"]
+__all__ = ["Finisher", "check_dense_memory", "dense_inverse", "dense_supports", "tv_result"]
