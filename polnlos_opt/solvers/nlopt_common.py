@@ -1,6 +1,7 @@
 """What both NLopt modules share (:mod:`.nlopt_solver`: MMA and CCSAQ and the family's
-dispatch; :mod:`.nlopt_polar`: the polar map and AUGLAG): NLopt's return codes and the
-quadratic objective with its gradient, evaluation count, trace and best feasible point."""
+dispatch; :mod:`.nlopt_polar`: the polar map and AUGLAG): NLopt's return codes and their
+statuses, the quadratic objective with its gradient, evaluation count, trace and best feasible
+point, and the answer from that point and NLopt's last."""
 
 from __future__ import annotations
 
@@ -37,3 +38,23 @@ def quadratic_objective(Q, q, c0: float, constraints, tracer, best: dict, evals:
             best["f"], best["u"] = f, np.array(u)
         return f
     return objective
+
+
+def status_of(code) -> str:
+    """The status NLopt's return ``code`` claims (:data:`OPTIMAL_CODES`: optimal)."""
+    return ("optimal" if code in OPTIMAL_CODES else "max_iter" if code == nlopt.MAXEVAL_REACHED
+            else "time_limit" if code == nlopt.MAXTIME_REACHED else "failed")
+
+
+def best_point(sc, best_u, u_final: np.ndarray, lo, hi, tracer) -> np.ndarray:
+    """The lower objective of ``best_u`` (the best feasible evaluated point, or None) and
+    NLopt's last point projected onto K and clipped to [lo, hi] (if finite), traced; NaN if
+    neither (scaled units)."""
+    cands = [u for u in (best_u,) if u is not None]
+    if u_final.shape == (sc.n,) and np.all(np.isfinite(u_final)):
+        cands.append(np.clip(sc.constraints.project(u_final), lo, hi))
+    if not cands:
+        return np.full(sc.n, np.nan)
+    u = min(cands, key=sc.objective)
+    tracer.add(u)
+    return u

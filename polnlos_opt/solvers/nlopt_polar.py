@@ -60,7 +60,7 @@ import scipy.linalg as sla
 
 from .base import Result, SolverOptions, Tracer, unknown_extra
 from .lowrank import TRUNCATION_SHARE, capped_factor, rank_tolerance, truncation_bound
-from .nlopt_common import CODE_NAMES, OPTIMAL_CODES, quadratic_objective
+from .nlopt_common import CODE_NAMES, OPTIMAL_CODES, best_point, quadratic_objective, status_of
 
 RIDGE = 1e-4  #: ridge weight of the start, scaled units (||A_hat||_2 = 1)
 START_SHRINK = 0.999  #: |phi| of the start at most this (strictly inside the cone surface)
@@ -169,9 +169,8 @@ def _start(problem, options: SolverOptions):
     return problem.to_scaled(problem.project(x0))
 
 
-def _gram(problem, options: SolverOptions, u_guess: np.ndarray):
-    sc = problem.scaled
-    trace_tol = rank_tolerance(sc, u_guess, options)
+def _gram(sc, trace_tol: float):
+    """(Q u as :class:`_Gram`, its info): the factor at ``trace_tol`` where it pays."""
     W, remainder = capped_factor(sc, trace_tol, FACTOR_MAX_SHARE)
     info = {"trace_tol": trace_tol, "hessian_form": "factor" if W is not None else "dense"}
     if W is not None:
@@ -191,7 +190,7 @@ def solve_polar(problem, options: SolverOptions) -> Result:
     q, c0 = sc.Aty, sc.yty
     u_given = _start(problem, options)
     u_guess = u_given if u_given is not None else np.tile([0.5] + [0.0] * (c - 1), L)
-    Qm, info = _gram(problem, options, u_guess)
+    Qm, info = _gram(sc, rank_tolerance(sc, u_guess, options))
     refactored = False
     pmap = PolarMap(L, c, rho)
     if u_given is None:
@@ -291,12 +290,8 @@ def solve_polar(problem, options: SolverOptions) -> Result:
             refactored = True
             trace_tol = TRUNCATION_SHARE * float(options.tol) * float(sc.objective(u)) / \
                 max(float(u @ u), 1e-300)
-            W, remainder = capped_factor(sc, trace_tol, FACTOR_MAX_SHARE)
-            Qm = _Gram(sc, W)
-            info.update(trace_tol=trace_tol, refactored=True,
-                        hessian_form="factor" if W is not None else "dense")
-            if W is not None:
-                info.update(rank=int(W.shape[0]), remainder_trace=remainder)
+            Qm, new_info = _gram(sc, trace_tol)
+            info.update(new_info, refactored=True)
             best["f"], f_prev = np.inf, np.inf
             continue
         if not leave.any() and stalled:
@@ -342,7 +337,7 @@ def solve_auglag(problem, options: SolverOptions) -> Result:
     u0 = _start(problem, options)
     if u0 is None:
         u0 = np.tile([0.5] + [0.0] * (c - 1), L)
-    Qm, info = _gram(problem, options, u0)
+    Qm, info = _gram(sc, rank_tolerance(sc, u0, options))
     lo, hi = sc.constraints.entry_bounds(n)
     tracer = Tracer(options.trace)
     evals = [0]
@@ -389,14 +384,8 @@ def solve_auglag(problem, options: SolverOptions) -> Result:
     solve_s = time.perf_counter() - t1
     if evals[0] >= options.max_iter and code not in OPTIMAL_CODES:
         code = nlopt.MAXEVAL_REACHED  # our own stop at the cap (ForcedStop)
-    cands = [u for u in (best["u"],) if u is not None]
-    if np.all(np.isfinite(u_final)):
-        cands.append(np.clip(sc.constraints.project(u_final), lo, hi))
-    u = min(cands, key=sc.objective) if cands else np.full(n, np.nan)
-    if cands:
-        tracer.add(u)
-    status = ("optimal" if code in OPTIMAL_CODES else "max_iter" if code == nlopt.MAXEVAL_REACHED
-              else "time_limit" if code == nlopt.MAXTIME_REACHED else "failed")
+    u = best_point(sc, best["u"], u_final, lo, hi, tracer)
+    status = status_of(code)
     code_name = CODE_NAMES.get(code, str(code))
     evaluations = evals[0]
     info.update({"nlopt_result": code_name, "evaluations": evaluations,

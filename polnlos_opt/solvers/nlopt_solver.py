@@ -57,8 +57,8 @@ import numpy as np
 
 from . import ALIASES, resolve_formulation, split_backend
 from .base import Result, SolverOptions, Tracer, unknown_extra
-from .nlopt_common import (CODE_NAMES, FEASIBILITY_TOL, OPTIMAL_CODES,  # noqa: F401
-                           quadratic_objective)
+from .nlopt_common import (CODE_NAMES, FEASIBILITY_TOL,  # noqa: F401
+                           best_point, quadratic_objective, status_of)
 from .scipy_solver import scaled_bounds, smooth_pixel_constraints, start_point
 
 NAME = "nlopt"
@@ -193,24 +193,8 @@ def solve_named(problem, options: SolverOptions, name: str) -> Result:
     solve_s = time.perf_counter() - t1
     code = opt.last_optimize_result()
 
-    candidates = []
-    if best["u"] is not None:
-        candidates.append(best["u"])
-    if u_final.shape == (n,) and np.all(np.isfinite(u_final)):
-        candidates.append(np.clip(sc.constraints.project(u_final), lo, hi))
-    if candidates:
-        u = min(candidates, key=sc.objective)
-        tracer.add(u)
-    else:
-        u = np.full(n, np.nan)
-    if code in OPTIMAL_CODES:
-        status = "optimal"
-    elif code == nlopt.MAXEVAL_REACHED:
-        status = "max_iter"
-    elif code == nlopt.MAXTIME_REACHED:
-        status = "time_limit"
-    else:
-        status = "failed"
+    u = best_point(sc, best["u"], u_final, lo, hi, tracer)
+    status = status_of(code)
     code_name = CODE_NAMES.get(code, str(code))
     message = f"nlopt {opt.get_algorithm_name()}: {code_name}"
     if opt.get_errmsg():
