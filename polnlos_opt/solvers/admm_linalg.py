@@ -15,6 +15,7 @@ from scipy.linalg import blas, lapack
 from forward.memory import require_memory
 
 from .lowrank import data_gram
+from .tv_run import dense_inverse
 
 #: admm's factorisations (``extra={"factor": ...}``)
 FACTORS = ("lowrank", "lowrank-panels", "lowrank-q", "eig", "chol")
@@ -69,16 +70,26 @@ def lowrank_factor(Q: np.ndarray, rank_tol: float):
 
     Q - F F^T is PSD; ``rank_tol`` is relative to the largest row 1-norm of Q (>= ||Q||_2).
     """
-    n = Q.shape[0]
-    bound = max_row_sum(Q)
-    L, piv, rank, info = lapack.dpstrf(np.array(Q, order="F"), tol=rank_tol * bound, lower=1,
-                                       overwrite_a=1)
-    if info < 0:
-        raise RuntimeError(f"dpstrf: illegal argument {-info}")
-    F = np.zeros((n, rank))
-    F[piv - 1] = np.tril(L[:, :rank])
+    F = pivoted_factor(np.array(Q, order="F"), rank_tol * max_row_sum(Q))
     S, V = np.linalg.eigh(F.T @ F)
     return F @ V, np.maximum(S, 0.0)
+
+
+def dpstrf(G: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """(L, piv, rank) of LAPACK's pivoted Cholesky of G (F order, overwritten where LAPACK
+    can), stopped when the largest remaining pivot is below ``tol``."""
+    L, piv, rank, info = lapack.dpstrf(G, tol=tol, lower=1, overwrite_a=1)
+    if info < 0:
+        raise RuntimeError(f"dpstrf: illegal argument {-info}")
+    return L, piv, int(rank)
+
+
+def pivoted_factor(G: np.ndarray, tol: float) -> np.ndarray:
+    """F (n, r) with G ~ F F^T, the remainder G - F F^T PSD (:func:`dpstrf`; G overwritten)."""
+    L, piv, rank = dpstrf(G, tol)
+    F = np.zeros((G.shape[0], rank))
+    F[piv - 1] = np.tril(L[:, :rank])
+    return F
 
 
 def max_row_sum(Q: np.ndarray, block: int = 256) -> float:
@@ -116,13 +127,10 @@ def data_factor(sc, rank_tol: float, AtA: np.ndarray | None = None, *,
     bound = max_row_sum(AtA)
     # AtA is symmetric and C-ordered: its transpose is the same matrix in F order, which
     # dpstrf overwrites with L (lower) without a copy
-    L, piv, rank, info = lapack.dpstrf(AtA.T, tol=rank_tol * bound, lower=1, overwrite_a=1)
-    if info < 0:
-        raise RuntimeError(f"dpstrf: illegal argument {-info}")
+    L, piv, rank = dpstrf(AtA.T, rank_tol * bound)
     if not np.shares_memory(L, AtA):
         AtA = L.T.copy()  # a LAPACK wrapper that copied: keep its result
     del L
-    rank = int(rank)
     # columns 0..r-1 of the F-ordered L are the first r n entries of AtA's buffer: keep
     # those (a shrinking realloc returns the rest to the system)
     AtA.resize((rank * n,), refcheck=False)
@@ -164,10 +172,7 @@ def data_factor_panels(A: np.ndarray, rank_tol: float, block: int = 256):
         S = np.array(G[P], order="F")
         S += S.T
         S *= 0.5
-        L, piv, s, info = lapack.dpstrf(S, tol=tol, lower=1, overwrite_a=1)
-        if info < 0:
-            raise RuntimeError(f"dpstrf: illegal argument {-info}")
-        s = int(s)
+        L, piv, s = dpstrf(S, tol)
         if s == 0:
             break
         keep = np.asarray(piv[:s], np.int64) - 1
@@ -250,12 +255,7 @@ class DataFactorSolver:
         C[np.diag_indices_from(C)] += 0.5
         # C^-1 in place (upper triangle), applied by dsymv: 5x faster per iteration than two
         # triangular solves (measured at r = 1899: 1.1 ms against 5.6 ms); C >= I / 2
-        U, info = lapack.dpotrf(C, lower=0, overwrite_a=1, clean=0)
-        if info != 0:
-            raise RuntimeError(f"dpotrf: C not positive definite (info {info})")
-        self._Cinv, info = lapack.dpotri(U, lower=0, overwrite_c=1)
-        if info != 0:
-            raise RuntimeError(f"dpotri: info {info}")
+        self._Cinv = dense_inverse(C, "C")
         self._rho = rho
         self.factorisations += 1
 

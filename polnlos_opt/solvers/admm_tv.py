@@ -64,12 +64,12 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy.linalg import blas, lapack
+from scipy.linalg import blas
 
 from ..problem.constraints import support_function
 from ..problem.regularisers import group_norms, project_groups, shrink_groups
 from ..problem.verdict import GAP_FLOOR
-from .admm_linalg import SpectralSolver, make_gram_solver
+from .admm_linalg import SpectralSolver, make_gram_solver, pivoted_factor
 from .admm_parts import NAME, NextState, projector, start_point
 from .base import Result, SolverOptions, start_clock
 from .tv_run import Finisher, check_dense_memory, dense_inverse, tv_result
@@ -152,14 +152,7 @@ def lowrank_data_factor(sc, rank_tol: float) -> np.ndarray:
     ``rank_tol`` relative to its largest row 1-norm)."""
     AtA = np.array(sc.gram, order="F")
     AtA[np.diag_indices_from(AtA)] -= sc.lam * sc.d ** 2
-    n = AtA.shape[0]
-    bound = float(np.max(np.sum(np.abs(AtA), axis=1)))
-    L, piv, rank, info = lapack.dpstrf(AtA, tol=rank_tol * bound, lower=1, overwrite_a=1)
-    if info < 0:
-        raise RuntimeError(f"dpstrf: illegal argument {-info}")
-    F = np.zeros((n, rank))
-    F[piv - 1] = np.tril(L[:, :rank])
-    return F
+    return pivoted_factor(AtA, rank_tol * float(np.max(np.sum(np.abs(AtA), axis=1))))
 
 
 #: factorisations kept for runs with ``reuse_factor`` (module docstring), newest last
