@@ -72,7 +72,7 @@ from ..problem.verdict import GAP_FLOOR
 from .admm_linalg import SpectralSolver, make_gram_solver, pivoted_factor
 from .admm_parts import NAME, NextState, projector, start_point
 from .base import Result, SolverOptions, start_clock
-from .tv_run import Finisher, check_dense_memory, dense_inverse, tv_result
+from .tv_run import FactorCache, Finisher, check_dense_memory, dense_inverse, tv_result
 
 
 class TVSpectralSolver(SpectralSolver):
@@ -155,9 +155,7 @@ def lowrank_data_factor(sc, rank_tol: float) -> np.ndarray:
     return pivoted_factor(AtA, rank_tol * float(np.max(np.sum(np.abs(AtA), axis=1))))
 
 
-#: factorisations kept for runs with ``reuse_factor`` (module docstring), newest last
-_TV_FACTOR_CACHE: list = []
-_TV_CACHE_SIZE = 3
+_TV_FACTOR_CACHE = FactorCache()  #: kept for runs with ``reuse_factor`` (module docstring)
 #: largest n factorised densely by default (an n x n inverse: 288 MB at n = 6000)
 DENSE_MAX_N = 6000
 
@@ -213,26 +211,19 @@ def _tv_gram_solver(sc, op, opT, beta: float, rho: float, o: dict):
     """(x-step solver for Q, rho and beta, reused?), reused with ``o["reuse_factor"]`` when
     Q and the TV operator are the very same objects (a TV reweighting of one problem,
     :func:`polnlos_opt.problem.weights.reweighted`) and the rest of the key agrees."""
-    Q, tv_op = sc.gram, sc.tv_op
-    kind = o["tv_factor"]
+    Q, kind = sc.gram, o["tv_factor"]
     key = (kind, o["factor"], float(o["rank_tol"]), beta, rho if kind == "dense" else None)
-    if o["reuse_factor"]:
-        for entry in _TV_FACTOR_CACHE:
-            if entry[0] is Q and entry[1] is tv_op and entry[2] == key:
-                return entry[3], True
-    B = beta ** 2 * (opT @ op)
-    if kind == "dense":
-        gram = TVDenseSolver(Q, B, rho)
-    elif kind == "split":
-        gram = TVSplitSolver(lowrank_data_factor(sc, o["rank_tol"]), sc.lam * sc.d ** 2, B)
-    else:
+
+    def build():
+        B = beta ** 2 * (opT @ op)
+        if kind == "dense":
+            return TVDenseSolver(Q, B, rho)
+        if kind == "split":
+            return TVSplitSolver(lowrank_data_factor(sc, o["rank_tol"]), sc.lam * sc.d ** 2, B)
         gram0 = make_gram_solver(Q, o["factor"], o["rank_tol"])
-        gram = TVSpectralSolver(gram0.M, sp.identity(Q.shape[0], format="csc") + B)
-        del gram0
-    if o["reuse_factor"]:
-        _TV_FACTOR_CACHE.append((Q, tv_op, key, gram))
-        del _TV_FACTOR_CACHE[:-_TV_CACHE_SIZE]
-    return gram, False
+        return TVSpectralSolver(gram0.M, sp.identity(Q.shape[0], format="csc") + B)
+
+    return _TV_FACTOR_CACHE.get((Q, sc.tv_op), key, build, o["reuse_factor"])
 
 
 def solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> Result:

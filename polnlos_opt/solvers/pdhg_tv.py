@@ -51,14 +51,12 @@ from .admm_parts import projector, start_point
 from .admm_tv import rho_auto, tv_scale_auto
 from .base import (Result, SolverOptions, auto_or_positive, check, known_options, solve_with,
                    start_clock)
-from .tv_run import Finisher, check_dense_memory, dense_inverse, dense_supports, tv_result
+from .tv_run import FactorCache, Finisher, check_dense_memory, dense_inverse, dense_supports, tv_result
 
 NAME = "pdhg"
 DEFAULTS = {"x0": None, "scale": "auto", "tv_scale": "auto", "relax": 1.8, "check_every": 10,
             "polish": True, "reuse_factor": False, "blas_threads": 1}
-#: factorisations kept for runs with ``reuse_factor``, newest last
-_CACHE: list = []
-_CACHE_SIZE = 3
+_CACHE = FactorCache()  #: x-step inverses kept for runs with ``reuse_factor``
 
 
 def supports(problem):
@@ -94,19 +92,6 @@ class _Inverse:
 
     def __call__(self, v):
         return blas.dsymv(1.0, self.inv, v, lower=0)
-
-
-def _inverse(sc, T, key, reuse: bool):
-    Q = sc.gram
-    if reuse:
-        for entry in _CACHE:
-            if entry[0] is Q and entry[1] == key:
-                return entry[2], True
-    inv = _Inverse(Q, T)
-    if reuse:
-        _CACHE.append((Q, key, inv))
-        del _CACHE[:-_CACHE_SIZE]
-    return inv, False
 
 
 def split_bound(sc, z, ut, p_tv, Qz=None) -> float:
@@ -146,7 +131,8 @@ def _solve(problem, options, o, build_seconds) -> Result:
     relax = float(o["relax"])
     tracer, t0, deadline = start_clock(options)
     T, S1, S2 = steps(op, n, beta, s)
-    inv, reused = _inverse(sc, T, (beta, s), bool(o["reuse_factor"]))
+    inv, reused = _CACHE.get((sc.gram,), (beta, s), lambda: _Inverse(sc.gram, T),
+                             bool(o["reuse_factor"]))
     factor_seconds = time.perf_counter() - t0
     b2 = 2.0 * sc.Aty
     radius = tv / beta

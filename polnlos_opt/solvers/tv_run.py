@@ -36,6 +36,26 @@ def dense_inverse(M: np.ndarray, what: str) -> np.ndarray:
     return inv
 
 
+class FactorCache:
+    """The last ``size`` x-step factorisations of runs with ``reuse_factor``, newest last,
+    found by the identity of the matrices they factorise and a key of the other values."""
+
+    def __init__(self, size: int = 3):
+        self.size, self.entries = size, []
+
+    def get(self, mats: tuple, key, build, reuse: bool):
+        """(the cached factorisation of ``mats`` and ``key``, True), else (``build()``, False)
+        (kept when ``reuse``)."""
+        for entry in self.entries if reuse else ():
+            if all(a is b for a, b in zip(entry[0], mats)) and entry[1] == key:
+                return entry[2], True
+        value = build()
+        if reuse:
+            self.entries.append((mats, key, value))
+            del self.entries[:-self.size]
+        return value, False
+
+
 def check_dense_memory(n: int, backend: str) -> None:
     require_memory(8.0 * n * n, f"{backend}'s dense {n} x {n} x-step inverse", "problem",
                    hint="a smaller grid, or admm with tv_factor 'split'")
@@ -138,4 +158,4 @@ def tv_result(name: str, label: str, problem, run: tuple, tracer, finish: Finish
                           f"{gap:.2e})", info=info)
 
 
-__all__ = ["Finisher", "check_dense_memory", "dense_inverse", "dense_supports", "tv_result"]
+__all__ = ["FactorCache", "Finisher", "check_dense_memory", "dense_inverse", "dense_supports", "tv_result"]
