@@ -281,11 +281,12 @@ def test_clarabel_polish_around_the_solution_keeps_it_and_tightens_the_certifica
     problem: same objective, feasible, and a certificate no looser than the first one's."""
     import scipy.sparse as sp
 
+    from polnlos_opt.problem.constraints import conic_constraints
     from polnlos_opt.solvers import clarabel_solver as cs
 
     p = glossy_tv
     sc = p.scaled
-    G, h, cones = cs.conic_constraints(p)
+    G, h, cones = conic_constraints(p.n_components, p.n_pixels, p.rho_max, p.constraints)
     G, h, cones, n_t = cs.tv_epigraph(p, G, h, cones)
     P = sp.block_diag([cs.upper_csc(sc.gram, 2.0), sp.csc_matrix((n_t, n_t))], format="csc")
     q = np.concatenate([-2.0 * sc.Aty, np.full(n_t, sc.tv_weight)])

@@ -14,7 +14,7 @@ from scipy.linalg import blas, lapack
 
 from forward.memory import require_memory
 
-from .lowrank import data_gram
+from .lowrank import data_gram, dpstrf
 from .tv_run import dense_inverse
 
 #: admm's factorisations (``extra={"factor": ...}``)
@@ -73,15 +73,6 @@ def lowrank_factor(Q: np.ndarray, rank_tol: float):
     F = pivoted_factor(np.array(Q, order="F"), rank_tol * max_row_sum(Q))
     S, V = np.linalg.eigh(F.T @ F)
     return F @ V, np.maximum(S, 0.0)
-
-
-def dpstrf(G: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray, int]:
-    """(L, piv, rank) of LAPACK's pivoted Cholesky of G (F order, overwritten where LAPACK
-    can), stopped when the largest remaining pivot is below ``tol``."""
-    L, piv, rank, info = lapack.dpstrf(G, tol=tol, lower=1, overwrite_a=1)
-    if info < 0:
-        raise RuntimeError(f"dpstrf: illegal argument {-info}")
-    return L, piv, int(rank)
 
 
 def pivoted_factor(G: np.ndarray, tol: float) -> np.ndarray:

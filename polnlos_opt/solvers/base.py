@@ -97,11 +97,6 @@ class Result:
     info: dict = field(default_factory=dict)
     formulation: str = ""  #: the named formulation that ran (set by ``solvers.run``)
 
-    def summary(self) -> dict:
-        return {"backend": self.backend, "status": self.status, "objective": self.objective,
-                "iterations": self.iterations, "build_seconds": self.build_seconds,
-                "solve_seconds": self.solve_seconds, "message": self.message}
-
 
 #: process-wide receiver of trace samples as they are taken: ``sink(seconds, u)`` (scaled
 #: iterate) or None. The benchmark worker sets it (:func:`set_trace_sink`) to stream a run's

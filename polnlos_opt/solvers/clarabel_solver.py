@@ -40,12 +40,6 @@ def supports(problem):
     return True, ""
 
 
-def conic_constraints(problem):
-    """(G, h, cones) with G u + s = h, s in cones, for the problem's constraint set (scaled)."""
-    return constraints.conic_constraints(problem.n_components, problem.n_pixels,
-                                         problem.rho_max, problem.constraints)
-
-
 def tv_epigraph(problem, G: sp.spmatrix, h: np.ndarray, cones: list):
     """Append the TV epigraph: variables t (one per TV group) after u, rows
     (t_g, (op u)_g) in SOC(3); returns (G, h, cones, number of t)."""
@@ -147,7 +141,8 @@ def solve(problem, options: SolverOptions) -> Result:
     sc = problem.scaled
     P = upper_csc(sc.gram, 2.0)
     q = -2.0 * sc.Aty
-    G, h, cones = conic_constraints(problem)
+    G, h, cones = constraints.conic_constraints(problem.n_components, problem.n_pixels,
+                                                problem.rho_max, problem.constraints)
     n_t = 0
     if sc.has_tv:
         G, h, cones, n_t = tv_epigraph(problem, G, h, cones)

@@ -17,6 +17,7 @@ tighter when the a-posteriori bound exceeds ``tol`` (the start's estimate was op
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import lapack
 
 #: share of the tolerance the a-priori truncation may use (the rest is the solver's)
 TRUNCATION_SHARE = 0.1
@@ -54,19 +55,23 @@ def pivoted_cholesky(G: np.ndarray, trace_tol: float,
     return W[:r].copy(), remainder
 
 
+def dpstrf(G: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """(L, piv, rank) of LAPACK's pivoted Cholesky of G (F order, overwritten where LAPACK
+    can), stopped when the largest remaining pivot is below ``tol``."""
+    L, piv, rank, info = lapack.dpstrf(G, tol=tol, lower=1, overwrite_a=1)
+    if info < 0:
+        raise RuntimeError(f"dpstrf: illegal argument {-info}")
+    return L, piv, int(rank)
+
+
 def lapack_factor(G: np.ndarray, trace_tol: float) -> tuple[np.ndarray, float]:
     """The same kind of factor by LAPACK's blocked pivoted Cholesky (dpstrf, far faster than
     :func:`pivoted_cholesky` at high rank): stopped once every remaining pivot is below
     trace_tol / n, so the remainder's trace is <= trace_tol; returns (W, a bound on it: the
     smaller of (n - r) trace_tol / n and the computed trace(G) - ||W||_F^2 plus its rounding)."""
-    from scipy.linalg import lapack
-
     n = G.shape[0]
     pivot_tol = max(trace_tol, 0.0) / n
-    L, piv, rank, info = lapack.dpstrf(np.array(G, order="F"), tol=pivot_tol, lower=1)
-    if info < 0:
-        raise ValueError(f"dpstrf: illegal argument {-info}")
-    rank = int(rank)
+    L, piv, rank = dpstrf(np.array(G, order="F"), pivot_tol)
     W = np.zeros((rank, n))
     W[:, np.asarray(piv, int) - 1] = np.tril(L)[:, :rank].T
     trace = float(np.trace(G))
@@ -132,5 +137,5 @@ def truncation_bound(remainder: float, sc, u: np.ndarray) -> dict:
 
 
 __all__ = ["F_DROP", "NORM_GROWTH", "TRUNCATION_SHARE", "capped_factor", "data_gram", "lapack_factor",
-           "pivoted_cholesky",
+           "dpstrf", "pivoted_cholesky",
            "rank_tolerance", "trace_tolerance", "truncation_bound"]

@@ -59,7 +59,6 @@ class PolishResult:
     rounds: int = 0
     seconds: float = 0.0
     history: list = field(default_factory=list)  #: (round, gap, n_free, n_flat, step)
-    last: tuple = ()  #: (u, p, flat) of the last round (diagnostics)
 
 
 def _perp_basis(sh: np.ndarray) -> np.ndarray:
@@ -380,7 +379,6 @@ def polish_tv(sc, u: np.ndarray, p: np.ndarray | None = None, flat: np.ndarray |
             if gap_rep < gap:
                 p_new, gap = p_rep, gap_rep
         best.history.append((k, gap, faces.Z.shape[1], int(flat.sum()), alpha))
-        best.last = (u_new, p_new, flat.copy())
         stalled = stalled + 1 if not gap < 0.5 * best.gap else 0
         if gap < best.gap:
             best.u, best.p, best.gap = u_new, p_new, gap
