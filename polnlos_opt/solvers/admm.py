@@ -101,9 +101,8 @@ from threadpoolctl import threadpool_limits
 from ..problem.constraints import support_function
 from ..problem.verdict import GAP_FLOOR
 from .admm_parts import NAME, NextState, projector, start_point
-from .admm_linalg import (FACTORS, CholeskySolver, DataFactorSolver, SpectralSolver,  # noqa: F401
-                          WideFactorSolver, data_factor, data_factor_panels, data_gram,
-                          gram_times, lowrank_factor, make_gram_solver, max_row_sum)
+from .admm_linalg import (FACTORS, DataFactorSolver, WideFactorSolver, data_factor, data_gram,
+                          gram_times, make_gram_solver)
 from .base import Result, SolverOptions, auto_or_positive, check, known_options, start_clock
 
 DEFAULTS = {"rho0": 1e-2, "alpha": 1.6, "factor": "lowrank", "rank_tol": 1e-13,

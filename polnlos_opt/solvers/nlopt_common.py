@@ -1,7 +1,7 @@
 """What both NLopt modules share (:mod:`.nlopt_solver`: MMA and CCSAQ and the family's
 dispatch; :mod:`.nlopt_polar`: the polar map and AUGLAG): NLopt's return codes and their
 statuses, the quadratic objective with its gradient, evaluation count, trace and best feasible
-point, and the answer from that point and NLopt's last."""
+point, the callbacks' own errors, and the answer from that point and NLopt's last."""
 
 from __future__ import annotations
 
@@ -38,6 +38,21 @@ def quadratic_objective(Q, q, c0: float, constraints, tracer, best: dict, evals:
             best["f"], best["u"] = f, np.array(u)
         return f
     return objective
+
+
+def kept_errors(errors: list, fun):
+    """``fun`` appending its own error to ``errors`` before raising it (NLopt re-raises a
+    callback's error as a bare SystemError: the caller raises ``errors[0]`` instead);
+    NLopt's ForcedStop passes unrecorded."""
+    def call(*args):
+        try:
+            return fun(*args)
+        except nlopt.ForcedStop:
+            raise
+        except Exception as e:
+            errors.append(e)
+            raise
+    return call
 
 
 def status_of(code) -> str:

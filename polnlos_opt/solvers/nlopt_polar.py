@@ -60,7 +60,8 @@ import scipy.linalg as sla
 
 from .base import Result, SolverOptions, Tracer, unknown_extra
 from .lowrank import TRUNCATION_SHARE, capped_factor, rank_tolerance, truncation_bound
-from .nlopt_common import CODE_NAMES, OPTIMAL_CODES, best_point, quadratic_objective, status_of
+from .nlopt_common import (CODE_NAMES, OPTIMAL_CODES, best_point, kept_errors,
+                           quadratic_objective, status_of)
 
 RIDGE = 1e-4  #: ridge weight of the start, scaled units (||A_hat||_2 = 1)
 START_SHRINK = 0.999  #: |phi| of the start at most this (strictly inside the cone surface)
@@ -211,18 +212,11 @@ def solve_polar(problem, options: SolverOptions) -> Result:
     evals = [0]
     best = {"f": np.inf, "w": None}
 
-    errors: list = []
-
-    def objective(w, grad):
-        if evals[0] >= options.max_iter:  # NLopt's maxeval lets LBFGS evaluate once more
-            raise nlopt.ForcedStop()
-        try:
-            return _objective(w, grad)
-        except Exception as e:  # NLopt re-raises a callback's error as a bare one: keep ours
-            errors.append(e)
-            raise
+    errors: list = []  # the objective's own errors (kept_errors)
 
     def _objective(w, grad):
+        if evals[0] >= options.max_iter:  # NLopt's maxeval lets LBFGS evaluate once more
+            raise nlopt.ForcedStop()
         zz = w * scale
         u = pmap.u(zz)
         Qu = Qm @ u
@@ -235,6 +229,7 @@ def solve_polar(problem, options: SolverOptions) -> Result:
             best["f"], best["w"] = f, np.array(w)
         return f
 
+    objective = kept_errors(errors, _objective)
     w = np.clip(z / scale, lo, hi)
     build = time.perf_counter() - t0
     t1 = time.perf_counter()

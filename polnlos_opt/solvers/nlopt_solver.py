@@ -58,7 +58,7 @@ import numpy as np
 from . import ALIASES, resolve_formulation, split_backend
 from .base import Result, SolverOptions, Tracer, unknown_extra
 from .nlopt_common import (CODE_NAMES, FEASIBILITY_TOL,  # noqa: F401
-                           best_point, quadratic_objective, status_of)
+                           best_point, kept_errors, quadratic_objective, status_of)
 from .scipy_solver import scaled_bounds, smooth_pixel_constraints, start_point
 
 NAME = "nlopt"
@@ -145,22 +145,11 @@ def solve_named(problem, options: SolverOptions, name: str) -> Result:
     evals = [0]
 
     errors = []
-
-    def guarded(fun):
-        """Keep a callback's own error (NLopt re-raises it as a bare SystemError)."""
-        def call(*args):
-            try:
-                return fun(*args)
-            except Exception as e:
-                errors.append(e)
-                raise
-        return call
-
     objective = quadratic_objective(Q, q, c0, sc.constraints, tracer, best, evals)
 
     opt = nlopt.opt(algorithm, n)
     opt.set_exceptions_enabled(False)
-    opt.set_min_objective(guarded(objective))
+    opt.set_min_objective(kept_errors(errors, objective))
     opt.set_lower_bounds(lo)
     opt.set_upper_bounds(hi)
     for g in groups:
@@ -171,7 +160,7 @@ def solve_named(problem, options: SolverOptions, name: str) -> Result:
             if grad.size:
                 fill(grad, u)
 
-        opt.add_inequality_mconstraint(guarded(constraint), np.zeros(g.m))
+        opt.add_inequality_mconstraint(kept_errors(errors, constraint), np.zeros(g.m))
     opt.set_ftol_rel(options.tol)
     opt.set_xtol_rel(options.tol)
     opt.set_maxeval(int(options.max_iter))
