@@ -98,7 +98,7 @@ import scipy.sparse as sp
 from ..problem.regularisers import tv_operator
 
 from . import resolve_formulation
-from .base import Result, SolverOptions, Tracer
+from .base import Result, SolverOptions, Tracer, start_clock
 from .lowrank import capped_factor, rank_tolerance, truncation_bound
 
 NAME = "ipopt"
@@ -408,10 +408,8 @@ def solve(problem, options: SolverOptions) -> Result:
         lbu[free], ubu[free] = -np.inf, np.inf
     lbx = np.concatenate([lbu, np.full(r, -np.inf), np.zeros(nt)])
     ubx = np.concatenate([ubu, np.full(r, np.inf), np.full(nt, np.inf)])
-    tracer = Tracer(options.trace)
     build = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    tracer.start()
+    tracer, t1, _ = start_clock(options)
     monitor = model.callback
     monitor.reset(tracer, int(options.max_iter), deadline)
     iterations_before = 0

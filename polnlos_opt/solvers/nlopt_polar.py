@@ -58,7 +58,7 @@ import nlopt
 import numpy as np
 import scipy.linalg as sla
 
-from .base import Result, SolverOptions, Tracer, unknown_extra
+from .base import Result, SolverOptions, Tracer, start_clock, unknown_extra
 from .lowrank import TRUNCATION_SHARE, capped_factor, rank_tolerance, truncation_bound
 from .nlopt_common import (CODE_NAMES, OPTIMAL_CODES, best_point, kept_errors,
                            quadratic_objective, status_of)
@@ -208,7 +208,6 @@ def solve_polar(problem, options: SolverOptions) -> Result:
     hi = np.full((L, c), np.inf)
     lo[:, 0], hi[:, 0] = 0.0, 1.0
     lo, hi = lo.ravel() / scale, hi.ravel() / scale
-    tracer = Tracer(options.trace)
     evals = [0]
     best = {"f": np.inf, "w": None}
 
@@ -232,8 +231,7 @@ def solve_polar(problem, options: SolverOptions) -> Result:
     objective = kept_errors(errors, _objective)
     w = np.clip(z / scale, lo, hi)
     build = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    tracer.start()
+    tracer, t1, _ = start_clock(options)  # the objective's tracer
     rounds, restarts, codes, reason = 0, 0, [], ""
     f_prev = np.inf
     while True:

@@ -38,7 +38,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import Bounds, LinearConstraint, NonlinearConstraint, lsq_linear, minimize
 
-from .base import Result, SolverOptions, Tracer, trace_point, unknown_extra
+from .base import Result, SolverOptions, start_clock, trace_point, unknown_extra
 
 NAME = "scipy"
 BVLS_MAX_UNKNOWNS = 1000  #: lsq_linear uses "bvls" up to this many unknowns, "trf" beyond
@@ -215,21 +215,17 @@ def _solve_cones(problem, options: SolverOptions) -> Result:
     lo, hi = scaled_bounds(problem)
     u0 = start_point(problem, options)
     abs_tol = options.tol * TRUST_CONSTR_TOL_FACTOR
-    tracer = Tracer(options.trace)
-    deadline = [np.inf]
     stopped_by_time = [False]
 
     def callback(u, state):
         tracer.maybe(state.nit, u)
-        if time.perf_counter() > deadline[0]:
+        if time.perf_counter() > deadline:  # start_clock's, below
             stopped_by_time[0] = True
             return True
         return False
 
     build = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    tracer.start()
-    deadline[0] = t1 + options.time_limit
+    tracer, t1, deadline = start_clock(options)
     res = minimize(fun, u0, jac=True, hess=lambda u: H, method="trust-constr",
                    bounds=Bounds(lo, hi), constraints=constraints, callback=callback,
                    options={"gtol": abs_tol, "xtol": abs_tol, "barrier_tol": abs_tol,
