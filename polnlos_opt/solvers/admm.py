@@ -103,7 +103,9 @@ from ..problem.verdict import GAP_FLOOR
 from .admm_parts import NAME, NextState, projector, start_point
 from .admm_linalg import (FACTORS, DataFactorSolver, WideFactorSolver, data_factor, data_gram,
                           gram_times, make_gram_solver)
-from .base import Result, SolverOptions, auto_or_positive, check, known_options, start_clock
+from .admm_tv import solve_tv
+from .base import (Result, SolverOptions, auto_or_positive, check, known_options, solve_with,
+                   start_clock)
 
 DEFAULTS = {"rho0": 1e-2, "alpha": 1.6, "factor": "lowrank", "rank_tol": 1e-13,
             "eps_abs": 1e-7, "eps_rel": 1e-7, "adapt_every": 10, "adapt_ratio": 2.0,
@@ -157,21 +159,19 @@ def _options(options: SolverOptions, tv: bool = False) -> dict:
 
 def solve(problem, options: SolverOptions) -> Result:
     o = _options(options, tv=problem.scaled.has_tv)
+    if problem.scaled.has_tv:  # Q formed first, as every TV backend's
+        return solve_with(solve_tv, problem, options, o)
     t_build = time.perf_counter()
     sc = problem.scaled
     # built with the library's threads (BLAS-3), timed as build; the default Tikhonov path
     # factors A^T A alone and needs no Q
-    data_path = o["factor"] in ("lowrank", "lowrank-panels") and not sc.has_tv
+    data_path = o["factor"] in ("lowrank", "lowrank-panels")
     _ = (sc.Aty, sc.yty) if data_path else (sc.gram, sc.Aty, sc.yty)
     wide = sc.op.wide_dense
     AtA = data_gram(sc) if o["factor"] == "lowrank" and data_path and not wide and \
         o["rank_tol"] not in sc.__dict__.get("_admm_data_factor", {}) else None
     build_seconds = time.perf_counter() - t_build
     with threadpool_limits(limits=o["blas_threads"], user_api="blas"):
-        if sc.has_tv:
-            from .admm_tv import solve_tv
-
-            return solve_tv(problem, options, o, build_seconds)
         return _solve(problem, options, o, build_seconds, AtA)
 
 

@@ -56,7 +56,7 @@ import nlopt
 import numpy as np
 
 from . import ALIASES, resolve_formulation, split_backend
-from .base import Result, SolverOptions, Tracer, unknown_extra
+from .base import Result, SolverOptions, Tracer, check, unknown_extra
 from .nlopt_common import (CODE_NAMES, FEASIBILITY_TOL,  # noqa: F401
                            best_point, kept_errors, quadratic_objective, status_of)
 from .scipy_solver import scaled_bounds, smooth_pixel_constraints, start_point
@@ -127,9 +127,8 @@ def solve_named(problem, options: SolverOptions, name: str) -> Result:
         raise ValueError(reason)
     unknown_extra(options, name, ("x0", "params", "box_algorithm"))
     box_choice = options.extra.get("box_algorithm", "lbfgs")
-    if box_choice not in BOX_ALGORITHMS:
-        raise ValueError(f"extra['box_algorithm']: must be one of {sorted(BOX_ALGORITHMS)}, "
-                         f"got {box_choice!r}")
+    check(box_choice in BOX_ALGORITHMS, "extra['box_algorithm']",
+          f"one of {sorted(BOX_ALGORITHMS)}", repr(box_choice))
     t0 = time.perf_counter()
     sc = problem.scaled
     n = problem.n
