@@ -11,12 +11,10 @@ import numpy as np
 FEASIBILITY_TOL = 1e-9  #: scaled (relative to I_max) violation accepted for the kept iterate
 #: NLopt return codes counted as its claim of an optimum
 OPTIMAL_CODES = (nlopt.SUCCESS, nlopt.STOPVAL_REACHED, nlopt.FTOL_REACHED, nlopt.XTOL_REACHED)
-CODE_NAMES = {nlopt.SUCCESS: "SUCCESS", nlopt.STOPVAL_REACHED: "STOPVAL_REACHED",
-              nlopt.FTOL_REACHED: "FTOL_REACHED", nlopt.XTOL_REACHED: "XTOL_REACHED",
-              nlopt.MAXEVAL_REACHED: "MAXEVAL_REACHED", nlopt.MAXTIME_REACHED: "MAXTIME_REACHED",
-              nlopt.FAILURE: "FAILURE", nlopt.INVALID_ARGS: "INVALID_ARGS",
-              nlopt.OUT_OF_MEMORY: "OUT_OF_MEMORY", nlopt.ROUNDOFF_LIMITED: "ROUNDOFF_LIMITED",
-              nlopt.FORCED_STOP: "FORCED_STOP"}
+CODE_NAMES = {getattr(nlopt, name): name for name in (  #: return code -> its NLopt name
+    "SUCCESS", "STOPVAL_REACHED", "FTOL_REACHED", "XTOL_REACHED", "MAXEVAL_REACHED",
+    "MAXTIME_REACHED", "FAILURE", "INVALID_ARGS", "OUT_OF_MEMORY", "ROUNDOFF_LIMITED",
+    "FORCED_STOP")}
 
 
 def quadratic_objective(Q, q, c0: float, constraints, tracer, best: dict, evals: list, *,
