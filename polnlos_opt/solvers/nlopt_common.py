@@ -11,7 +11,7 @@ import numpy as np
 FEASIBILITY_TOL = 1e-9  #: scaled (relative to I_max) violation accepted for the kept iterate
 #: NLopt return codes counted as its claim of an optimum
 OPTIMAL_CODES = (nlopt.SUCCESS, nlopt.STOPVAL_REACHED, nlopt.FTOL_REACHED, nlopt.XTOL_REACHED)
-CODE_NAMES = {getattr(nlopt, name): name for name in (  #: return code -> its NLopt name
+CODE_NAMES = {getattr(nlopt, name): name for name in (  # return code -> its NLopt name
     "SUCCESS", "STOPVAL_REACHED", "FTOL_REACHED", "XTOL_REACHED", "MAXEVAL_REACHED",
     "MAXTIME_REACHED", "FAILURE", "INVALID_ARGS", "OUT_OF_MEMORY", "ROUNDOFF_LIMITED",
     "FORCED_STOP")}

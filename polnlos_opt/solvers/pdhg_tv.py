@@ -51,7 +51,8 @@ from .admm_parts import projector, start_point
 from .admm_tv import rho_auto, tv_scale_auto
 from .base import (Result, SolverOptions, auto_or_positive, check, known_options, solve_with,
                    start_clock)
-from .tv_run import FactorCache, Finisher, check_dense_memory, dense_inverse, dense_supports, tv_result
+from .tv_run import (FactorCache, Finisher, check_dense_memory, dense_inverse, dense_supports,
+                     tv_result)
 
 NAME = "pdhg"
 DEFAULTS = {"x0": None, "scale": "auto", "tv_scale": "auto", "relax": 1.8, "check_every": 10,

@@ -158,4 +158,5 @@ def tv_result(name: str, label: str, problem, run: tuple, tracer, finish: Finish
                           f"{gap:.2e})", info=info)
 
 
-__all__ = ["FactorCache", "Finisher", "check_dense_memory", "dense_inverse", "dense_supports", "tv_result"]
+__all__ = ["FactorCache", "Finisher", "check_dense_memory", "dense_inverse", "dense_supports",
+           "tv_result"]
