@@ -144,13 +144,8 @@ class Tracer:
                 self.t0 += time.perf_counter() - t  # the sink's time is not the solver's
 
     def finish(self, problem) -> list:
-        out = []
-        for t, u in self.samples:
-            x = problem.from_scaled(u)
-            if np.all(np.isfinite(x)):
-                out.append((t, problem.objective(x), problem.max_violation(x),
-                            problem.relative_error(x)))
-        return out
+        """The :func:`trace_point` of every sample with a finite iterate."""
+        return [p for t, u in self.samples for p in trace_point(problem, problem.from_scaled(u), t)]
 
 
 def start_clock(options: SolverOptions) -> tuple[Tracer, float, float]:
