@@ -188,7 +188,7 @@ def test_support_function_is_the_max_over_the_set(name, c):
     samples = K.clip(rng.uniform(-1.5, 1.5, (20000, 5 * c)).reshape(-1)).reshape(20000, 5 * c)
     assert np.max(samples @ y) <= sigma + 1e-12  # an upper bound over the set
     # and attained: the projection of a point far along y maximises y . u over the compact set
-    far = admm.projector(K)(1e7 * y)
+    far = admm_parts.projector(K)(1e7 * y)
     assert K.max_violation(far) <= 1e-12
     assert far @ y == pytest.approx(sigma, rel=1e-6, abs=1e-12)
 

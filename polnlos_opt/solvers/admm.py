@@ -100,7 +100,7 @@ from threadpoolctl import threadpool_limits
 
 from ..problem.constraints import support_function
 from ..problem.verdict import GAP_FLOOR
-from .admm_parts import NAME, NextState, projector, start_point
+from .admm_parts import NAME, NextState, scaled_setup, start_point
 from .admm_linalg import (FACTORS, DataFactorSolver, WideFactorSolver, data_factor, data_gram,
                           gram_times, make_gram_solver)
 from .admm_tv import solve_tv
@@ -177,11 +177,7 @@ def solve(problem, options: SolverOptions) -> Result:
 
 def _solve(problem, options: SolverOptions, o: dict, build_seconds: float,
            AtA: np.ndarray | None = None) -> Result:
-    sc = problem.scaled
-    b, yty = sc.Aty, sc.yty
-    n = sc.n
-    K = sc.constraints
-    project = projector(K)
+    sc, b, yty, n, K, project = scaled_setup(problem)
     z = start_point(problem, o["x0"], project)
 
     tracer, t0, deadline = start_clock(options)

@@ -19,6 +19,12 @@ def projector(constraints):
     return constraints.project
 
 
+def scaled_setup(problem):
+    """(sc, b = A^T y, y^T y, n, K, P_K) of an admm run: the scaled problem's pieces."""
+    sc = problem.scaled
+    return sc, sc.Aty, sc.yty, sc.n, sc.constraints, projector(sc.constraints)
+
+
 def start_point(problem, x0, project) -> np.ndarray:
     """Scaled start: zero, or the warm start ``x0`` (problem units) projected onto K."""
     n = problem.n

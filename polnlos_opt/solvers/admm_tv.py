@@ -70,7 +70,7 @@ from ..problem.constraints import support_function
 from ..problem.regularisers import group_norms, project_groups, shrink_groups
 from ..problem.verdict import GAP_FLOOR
 from .admm_linalg import SpectralSolver, make_gram_solver, pivoted_factor
-from .admm_parts import NAME, NextState, projector, start_point
+from .admm_parts import NAME, NextState, scaled_setup, start_point
 from .base import Result, SolverOptions, start_clock
 from .tv_run import FactorCache, Finisher, check_dense_memory, dense_inverse, tv_result
 
@@ -227,11 +227,7 @@ def _tv_gram_solver(sc, op, opT, beta: float, rho: float, o: dict):
 
 
 def solve_tv(problem, options: SolverOptions, o: dict, build_seconds: float) -> Result:
-    sc = problem.scaled
-    b, yty = sc.Aty, sc.yty
-    n = sc.n
-    K = sc.constraints
-    project = projector(K)
+    sc, b, yty, n, K, project = scaled_setup(problem)
     op = sp.csr_matrix(sc.tv_op)
     opT = sp.csr_matrix(op.T)
     tv = float(sc.tv_weight)
