@@ -38,15 +38,15 @@ def quadratic_objective(Q, q, c0: float, constraints, tracer, best: dict, evals:
     return objective
 
 
-def kept_errors(errors: list, fun):
+def kept_errors(errors: list, fun, stop=None):
     """``fun`` appending its own error to ``errors`` before raising it (NLopt re-raises a
-    callback's error as a bare SystemError: the caller raises ``errors[0]`` instead);
-    NLopt's ForcedStop passes unrecorded."""
+    callback's error as a bare SystemError: the caller raises ``errors[0]`` instead); once
+    ``stop()`` is True, NLopt's ForcedStop instead, unrecorded (as is what NLopt raises then)."""
     def call(*args):
+        if stop is not None and stop():
+            raise nlopt.ForcedStop()
         try:
             return fun(*args)
-        except nlopt.ForcedStop:
-            raise
         except Exception as e:
             errors.append(e)
             raise

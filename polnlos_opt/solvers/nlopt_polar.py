@@ -214,8 +214,6 @@ def solve_polar(problem, options: SolverOptions) -> Result:
     errors: list = []  # the objective's own errors (kept_errors)
 
     def _objective(w, grad):
-        if evals[0] >= options.max_iter:  # NLopt's maxeval lets LBFGS evaluate once more
-            raise nlopt.ForcedStop()
         zz = w * scale
         u = pmap.u(zz)
         Qu = Qm @ u
@@ -228,7 +226,8 @@ def solve_polar(problem, options: SolverOptions) -> Result:
             best["f"], best["w"] = f, np.array(w)
         return f
 
-    objective = kept_errors(errors, _objective)
+    # stopped at the cap: NLopt's maxeval lets LBFGS evaluate once more
+    objective = kept_errors(errors, _objective, lambda: evals[0] >= options.max_iter)
     w = np.clip(z / scale, lo, hi)
     build = time.perf_counter() - t0
     tracer, t1, _ = start_clock(options)  # the objective's tracer
