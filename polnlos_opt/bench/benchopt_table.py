@@ -39,7 +39,6 @@ do the same from the CLI.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import hashlib
 import json
 import math
@@ -47,6 +46,7 @@ import sys
 from pathlib import Path
 
 from ..problem.verdict import TIERS, success_flags
+from .record import RESULT_COLUMNS, RunRecord, as_float, kinds, run_verdicts
 
 #: benchopt's objective name of the benchmark in benchmarks/benchopt
 OBJECTIVE_NAME = "polnlos"
@@ -81,10 +81,8 @@ def tier_reached(gap, violation, certified_gap) -> str:
     (:func:`polnlos_opt.bench.record.run_verdicts`) on the point taken as a claimed optimum,
     so gap and violation decide; "unverifiable" when no tier succeeds but the checks pass
     at a tier the reference cannot certify; else "none"."""
-    from .record import run_verdicts
-
-    gap, violation = _num(gap), _num(violation)
-    verdicts = run_verdicts("optimal", gap, violation, _num(certified_gap))
+    gap, violation = as_float(gap), as_float(violation)
+    verdicts = run_verdicts("optimal", gap, violation, as_float(certified_gap))
     tier = tightest_tier(verdicts)
     if tier == "none" and any(success_flags("optimal", gap, violation)[t]
                               and v == "unverifiable" for t, v in verdicts.items()):
@@ -95,14 +93,6 @@ def tier_reached(gap, violation, certified_gap) -> str:
 def tier_level(tier: str) -> float:
     """:data:`TIER_LEVEL` of a tier name, NaN for "unverifiable"."""
     return float(TIER_LEVEL.get(tier, math.nan))
-
-
-def _num(v) -> float:
-    try:
-        v = float(v)
-    except (TypeError, ValueError):
-        return math.nan
-    return v
 
 
 def _value(v) -> str:
@@ -144,9 +134,7 @@ def to_benchopt(res, traces):
     import pandas as pd
 
     from ..backends import SAMPLER_BACKENDS
-    from .record import RunRecord
 
-    fields = [f.name for f in dataclasses.fields(RunRecord)]
     by_run = {k: g.sort_values("k") for k, g in traces.groupby(["run_id", "attempt"])} \
         if len(traces) else {}
     rows = []
@@ -154,17 +142,17 @@ def to_benchopt(res, traces):
         options = run["options"]
         options = json.loads(options) if isinstance(options, str) and options else options
         options = options if isinstance(options, dict) else {}
-        tol = _num(options.get("tol"))
+        tol = as_float(options.get("tol"))
         solver = parametrised_name(HARNESS_PREFIX + str(run["backend"]), {"tol": tol})
         params = dataset_params(run)
         dataset = parametrised_name(str(run["scene"]), params)
-        cert = _num(run.get("reference_certified_gap"))
+        cert = as_float(run.get("reference_certified_gap"))
         base = {"objective_name": OBJECTIVE_NAME, "obj_description": "",
                 "solver_name": solver, "solver_description": str(run.get("formulation") or ""),
                 "dataset_name": dataset, "idx_rep": _repeat(run), "p_solver_tol": tol,
                 **{f"p_dataset_{k}": v for k, v in params.items()},
                 "objective_reference_certified_gap": cert,
-                "objective_reference_value": _num(run.get("f_ref")),
+                "objective_reference_value": as_float(run.get("f_ref")),
                 "objective_problem_key": str(run["problem_key"]),
                 "objective_scenario": str(run["scenario"]),
                 "platform-architecture": str(run.get("machine") or ""),
@@ -173,21 +161,21 @@ def to_benchopt(res, traces):
                 "version-scipy": str(run.get("scipy") or ""),
                 "benchmark-git-tag": str(run.get("git_commit") or ""),
                 "run_date": str(run.get("started_at") or ""),
-                **{CARRIED_PREFIX + f: _cell(run.get(f)) for f in fields}}
+                **{CARRIED_PREFIX + f: _cell(run.get(f)) for f in RESULT_COLUMNS}}
         sampler = str(run["backend_name"]) in SAMPLER_BACKENDS
         base.update({"objective_claimed_status": str(run["status"]) if sampler else "",
-                     **{f"objective_{k}": _num(run.get(k)) if sampler else math.nan
+                     **{f"objective_{k}": as_float(run.get(k)) if sampler else math.nan
                         for k in SAMPLER_KEYS}})
         trace = by_run.get((run["run_id"], run["attempt"]))
         strategy = "Iteration" if trace is not None and len(trace) else "Run_once"
         points = []
         # PSNR = C - 20 log10(relative error) for one truth: C from the answer's pair
-        err_end, psnr_end = _num(run["relative_error"]), _num(run["psnr"])
+        err_end, psnr_end = as_float(run["relative_error"]), as_float(run["psnr"])
         c = psnr_end + 20 * math.log10(err_end) if err_end > 0 and math.isfinite(psnr_end) \
             else math.nan
         if trace is not None:
             for _, t in trace.iterrows():
-                err = _num(t["relative_error"])
+                err = as_float(t["relative_error"])
                 points.append((int(t["k"]), t["seconds"], t["objective"], t["relative_gap"],
                                t["max_violation"], err,
                                c - 20 * math.log10(err) if err > 0 else math.nan))
@@ -198,11 +186,11 @@ def to_benchopt(res, traces):
             tier = tightest_tier({t: run.get(f"verdict_{t}") for t in TIERS}) \
                 if sampler and last else tier_reached(gap, viol, cert)
             rows.append({**base, "sampling_strategy": strategy, "stop_val": float(k),
-                         "time": _num(seconds), "objective_value": _num(f),
-                         "objective_backend_seconds": _num(seconds) if last else math.nan,
-                         "objective_relative_gap": _num(gap),
-                         "objective_max_violation": _num(viol),
-                         "objective_relative_error": _num(err), "objective_psnr": _num(psnr),
+                         "time": as_float(seconds), "objective_value": as_float(f),
+                         "objective_backend_seconds": as_float(seconds) if last else math.nan,
+                         "objective_relative_gap": as_float(gap),
+                         "objective_max_violation": as_float(viol),
+                         "objective_relative_error": as_float(err), "objective_psnr": as_float(psnr),
                          "objective_tier": tier, "objective_tier_level": tier_level(tier)})
     return pd.DataFrame(rows)
 
@@ -248,11 +236,11 @@ def from_benchopt(df, tier: str = "mid") -> tuple[list[dict], list[dict]]:
         for k, (_, p) in enumerate(points.iterrows()):
             traces.append({"run_id": run["run_id"], "attempt": run["attempt"],
                            "backend": run["backend"], "problem_key": run["problem_key"],
-                           "k": k, "seconds": _num(p["time"]),
-                           "objective": _num(p["objective_value"]),
-                           "max_violation": _num(p.get("objective_max_violation")),
-                           "relative_gap": _num(p.get("objective_relative_gap")),
-                           "relative_error": _num(p.get("objective_relative_error"))})
+                           "k": k, "seconds": as_float(p["time"]),
+                           "objective": as_float(p["objective_value"]),
+                           "max_violation": as_float(p.get("objective_max_violation")),
+                           "relative_gap": as_float(p.get("objective_relative_gap")),
+                           "relative_error": as_float(p.get("objective_relative_error"))})
         run["trace_points"] = len(points)
         runs.append(run)
     return runs, traces
@@ -261,8 +249,6 @@ def from_benchopt(df, tier: str = "mid") -> tuple[list[dict], list[dict]]:
 def _carried_run(row) -> dict:
     """The run record a :func:`to_benchopt` row carries (its polnlos_<field> columns)."""
     import pandas as pd
-
-    from .record import RunRecord, kinds
 
     out = {}
     for name, kind in kinds(RunRecord).items():
@@ -278,18 +264,17 @@ def _carried_run(row) -> dict:
 def _benchopt_run(curve, tier: str) -> dict:
     """A run record of one benchopt curve (its last point the answer)."""
     from .posterior_reference import sampler_verdicts
-    from .record import RunRecord, kinds, run_verdicts
 
     last = curve.iloc[-1]
     solver, dataset = str(last["solver_name"]), str(last["dataset_name"])
     ident = json.dumps([str(last.get("objective_name")), solver, dataset,
                         str(last.get("idx_rep")), str(last.get("run_date"))])
     run_id = "benchopt-" + hashlib.sha256(ident.encode()).hexdigest()[:16]
-    gap, viol = _num(last.get("objective_relative_gap")), _num(last.get("objective_max_violation"))
-    cert = _num(last.get("objective_reference_certified_gap"))
+    gap, viol = as_float(last.get("objective_relative_gap")), as_float(last.get("objective_max_violation"))
+    cert = as_float(last.get("objective_reference_certified_gap"))
     claimed = last.get("objective_claimed_status")
     sampler = isinstance(claimed, str) and claimed != ""
-    sample = {k: _num(last.get(f"objective_{k}")) for k in SAMPLER_KEYS}
+    sample = {k: as_float(last.get(f"objective_{k}")) for k in SAMPLER_KEYS}
     status = claimed if sampler else "optimal"
     if sampler:  # the harness's sampler rule on the point's own check
         mc = sample["reference_mc_error"]
@@ -309,28 +294,28 @@ def _benchopt_run(curve, tier: str) -> dict:
         "scenario": str(last.get("objective_scenario") or dataset),
         "problem_key": str(last.get("objective_problem_key") or ""),
         "scene": split_name(dataset), "model": str(params.get("model", "")),
-        "image": "", "black_level": _num(params.get("black_level")),
-        "noise": _num(params.get("noise")),
-        "lam": _num(params.get("lam")), "constraints": "", "seed": params.get("seed"),
+        "image": "", "black_level": as_float(params.get("black_level")),
+        "noise": as_float(params.get("noise")),
+        "lam": as_float(params.get("lam")), "constraints": "", "seed": params.get("seed"),
         "backend": BENCHOPT_PREFIX + solver, "backend_name": split_name(solver),
         "options": {c[len("p_solver_"):]: _plain(last[c]) for c in curve.columns
                     if c.startswith("p_solver_")},
-        "tier": tier, "tier_tol": TIERS[tier], "time_limit": _num(last["time"]),
+        "tier": tier, "tier_tol": TIERS[tier], "time_limit": as_float(last["time"]),
         "status": status,
         "message": ("benchopt sampler run: its claim and its draws' check as the objective "
                     "recorded them" if sampler else
                     "benchopt curve: its last point taken as the solver's answer (benchopt "
                     "records no solver status); judged by the independent checks"),
         "killed": False, "reused_reference": False,
-        "iterations": int(_num(last.get("stop_val"))) if math.isfinite(
-            _num(last.get("stop_val"))) and str(last.get("sampling_strategy")) == "Iteration"
+        "iterations": int(as_float(last.get("stop_val"))) if math.isfinite(
+            as_float(last.get("stop_val"))) and str(last.get("sampling_strategy")) == "Iteration"
         else None,
-        "seconds": _num(last["time"]), "objective": _num(last["objective_value"]),
-        "f_ref": _num(last.get("objective_reference_value")),
+        "seconds": as_float(last["time"]), "objective": as_float(last["objective_value"]),
+        "f_ref": as_float(last.get("objective_reference_value")),
         "reference_status": "optimal" if math.isfinite(cert) and cert <= TIERS["low"] else "",
         "relative_gap": gap, "max_violation": viol,
-        "relative_error": _num(last.get("objective_relative_error")),
-        "psnr": _num(last.get("objective_psnr")),
+        "relative_error": as_float(last.get("objective_relative_error")),
+        "psnr": as_float(last.get("objective_psnr")),
         "success": flags[tier], "success_low": flags["low"], "success_mid": flags["mid"],
         "success_high": flags["high"],
         "x_path": "", "threads": 0, "started_at": str(last.get("run_date") or "")[:19],
@@ -343,7 +328,7 @@ def _benchopt_run(curve, tier: str) -> dict:
         "verdict_low": verdicts["low"], "verdict_mid": verdicts["mid"],
         "verdict_high": verdicts["high"], "regulariser": regulariser,
         "weight_rule": params["weight"] if isinstance(params.get("weight"), str) else "number",
-        "weight": _num(weight) if not isinstance(weight, str) else None})
+        "weight": as_float(weight) if not isinstance(weight, str) else None})
     if sampler:
         mc = sample["reference_mc_error"]
         run.update(converged=sample["converged"] == 1.0, mean_error=sample["mean_error"],
@@ -357,7 +342,7 @@ def _plain(v):
 
 
 def _int(v):
-    v = _num(v)
+    v = as_float(v)
     return int(v) if math.isfinite(v) else None
 
 
@@ -377,7 +362,6 @@ def write_benchopt(out_dir, dest) -> Path:
     or a folder that gets ``polnlos-bench-<folder>.parquet``), atomically; returns the path."""
     import os
 
-    from .record import RESULT_COLUMNS
     from .report import load_results
     from .tables import Table, runs_frame
 

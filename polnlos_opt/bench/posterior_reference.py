@@ -37,6 +37,8 @@ import time
 
 import numpy as np
 
+from .record import as_float
+
 #: tolerance of each tier on mean_error (posterior stds) and width_error (relative): a
 #: converged exact sampler at the minimum ESS of 400 sits near 0.05 on both
 SAMPLER_TIERS = {"low": 0.3, "mid": 0.1, "high": 0.03}
@@ -245,14 +247,14 @@ def sampler_verdicts(status: str, converged, mean_error, width_error, reference_
     if status == "unsupported":
         return {t: "n/a" for t in SAMPLER_TIERS}
     out = {}
-    ok_ref = reference_status == "converged" and _finite(reference_mc_error)
+    ok_ref = reference_status == "converged" and math.isfinite(as_float(reference_mc_error))
     for tier, tol in SAMPLER_TIERS.items():
         if not converged or status != "optimal":
             out[tier] = "failed"
         elif not ok_ref or VERIFY_FACTOR * reference_mc_error > tol:
             out[tier] = "unverifiable"
         else:
-            out[tier] = ("success" if _finite(mean_error) and _finite(width_error)
+            out[tier] = ("success" if math.isfinite(as_float(mean_error) + as_float(width_error))
                          and mean_error <= tol and width_error <= tol else "failed")
     return out
 
@@ -306,13 +308,6 @@ def posterior_record(task: dict, res: dict):
         mc_error_mean=p.get("mc_error_mean"), mc_error_width=p.get("mc_error_width"),
         mc_error=p.get("mc_error"), seconds=p.get("seconds", res.get("seconds")),
         likelihood=p.get("likelihood", ""), finished_at=time.strftime("%Y-%m-%dT%H:%M:%S"))
-
-
-def _finite(v) -> bool:
-    try:
-        return v is not None and math.isfinite(float(v))
-    except (TypeError, ValueError):
-        return False
 
 
 __all__ = ["PILOT_DRAWS", "POSTERIOR_TIME_LIMIT", "REFERENCE_CHAINS", "REFERENCE_ESS", "REFERENCE_MAX_N", "SAMPLER_TIERS",

@@ -296,6 +296,14 @@ REFERENCE_COLUMNS = columns(ReferenceRecord)
 POSTERIOR_COLUMNS = columns(PosteriorRecord)
 
 
+def as_float(v) -> float:
+    """``float(v)``, NaN for None or a value that is not a number."""
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
 def parse_cell(text: str, kind):
     """A cell's text as ``kind`` (the inverse of :func:`.tables.cell`); "" is None, except
     for ``str`` cells; unparsable numbers are NaN."""

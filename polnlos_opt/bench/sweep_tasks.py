@@ -14,7 +14,7 @@ from ..problem.verdict import TIERS, relative_gap_value
 from .grid import GridProblem, RunSpec
 from .posterior_reference import is_sampler, sampler_verdicts
 from .record import (OUTCOME_FIELDS, PosteriorRecord, ReferenceRecord, RunRecord, TraceRecord,
-                     regap_trace, run_verdicts)
+                     as_float, regap_trace, run_verdicts)
 from .spec import Benchmark
 
 PREPARE_TIME_LIMIT = 3600.0  #: s for building one LTM and its problems
@@ -100,13 +100,6 @@ def reused_outcome(ref: dict, f_ref) -> dict:
     res["reused_reference"] = True
     res["message"] = f"{ref.get('message', '')} (the reference solve, reused)"
     return res
-
-
-def as_float(v) -> float:
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return float("nan")
 
 
 def record_run(tbl: dict, r: RunSpec, res: dict, ref: ReferenceRecord, info: dict,
