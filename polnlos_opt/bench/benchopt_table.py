@@ -95,17 +95,12 @@ def tier_level(tier: str) -> float:
     return float(TIER_LEVEL.get(tier, math.nan))
 
 
-def _value(v) -> str:
-    """A parameter value as benchopt writes it in a parametrised name (str of the Python
-    value: 0.0, 1e-05, linear)."""
-    return str(v.item() if hasattr(v, "item") else v)
-
-
 def parametrised_name(name: str, params: dict) -> str:
-    """``name[k=v,...]`` with the parameters sorted, as benchopt names a parametrised class."""
+    """``name[k=v,...]`` with the parameters sorted, as benchopt names a parametrised class
+    (each value as str of the Python value: 0.0, 1e-05, linear)."""
     if not params:
         return name
-    return f"{name}[" + ",".join(f"{k}={_value(params[k])}" for k in sorted(params)) + "]"
+    return f"{name}[" + ",".join(f"{k}={_plain(params[k])}" for k in sorted(params)) + "]"
 
 
 def split_name(name: str) -> str:
