@@ -88,9 +88,7 @@ class RegulariserSpec:
     models: tuple = ()
     weight_grid: tuple | None = None  #: (lo, hi, count) a rule tries (None: DEFAULT_GRIDS)
 
-    def applies(self, scene_label: str, model: str) -> bool:
-        return ((not self.scenes or scene_label in self.scenes)
-                and (not self.models or model in self.models))
+    applies = BackendSpec.scheduled  #: whether it applies to a scene label and model
 
 
 def number(data, key, default, *, positive=False, nonneg=False, kind=float):
