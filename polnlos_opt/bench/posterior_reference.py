@@ -83,15 +83,13 @@ def check_draws(chains, ess_chains=None) -> dict:
     from ..uq.diagnostics import MIN_CHAINS, MIN_ESS, RHAT_MAX, ess, rhat
 
     chains = None if chains is None else np.asarray(chains, float)
-    if chains is None or chains.ndim != 3 or chains.shape[0] < 2 or chains.shape[1] < 4:
+    few = chains is None or chains.ndim != 3 or chains.shape[0] < 2 or chains.shape[1] < 4
+    if few or not np.all(np.isfinite(chains)):
         shape = "none" if chains is None else "x".join(map(str, chains.shape))
         return {"converged": False, "rhat_max": float("nan"), "ess_bulk_min": float("nan"),
                 "ess_tail_min": float("nan"), "n_chains": 0 if chains is None else chains.shape[0],
-                "reason": f"too few draws to check ({shape})"}
-    if not np.all(np.isfinite(chains)):
-        return {"converged": False, "rhat_max": float("nan"), "ess_bulk_min": float("nan"),
-                "ess_tail_min": float("nan"), "n_chains": chains.shape[0],
-                "reason": "the draws contain NaN or Inf"}
+                "reason": f"too few draws to check ({shape})" if few
+                else "the draws contain NaN or Inf"}
     src = chains if ess_chains is None else np.asarray(ess_chains, float)
     r = float(np.nanmax(rhat(chains)))
     eb, et = float(np.nanmin(ess(src, "bulk"))), float(np.nanmin(ess(src, "tail")))
