@@ -18,7 +18,7 @@ class Progress:
 
         self.stream = stream if stream is not None else sys.stderr
         self.total, self.name, self.quiet = total, name, quiet
-        self.n = self.failures = 0
+        self.n = self.failures = self.recorded = 0  #: runs ended, not successful, recorded
         self.bar = None
         self.last_line = time.monotonic()
         if not quiet and hasattr(self.stream, "isatty") and self.stream.isatty():
@@ -53,6 +53,7 @@ class Progress:
     def run_done(self, run, status: str, seconds, ok: bool) -> None:
         """One run is recorded (``ok``: successful at its tier)."""
         self.n += 1
+        self.recorded += 1
         self.failures += not ok
         if self.bar is not None:
             self.bar.update(1)

@@ -282,7 +282,6 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
     errors, pending, ready = {}, {}, set()
     sampled = {r.problem.key for r in todo if is_sampler(r)}  #: problems that need a posterior
     waiting = {}  #: problem key -> sampler runs waiting for its reference posterior
-    n_done = n_fail = 0
     progress = Progress(len(todo), bench.name, quiet=quiet)
 
     def submit(task, run=None):
@@ -309,7 +308,6 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
                 "scenario": problems[key].scenario})
 
     def submit_runs(key, only=None):
-        nonlocal n_done, n_fail
         ref = refs[key]
         f_ref = reference_objective(ref)
         ref_json = out / "cache" / "references" / f"{key}.json"
@@ -326,8 +324,6 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
             if repeat == 1 and reuses_reference(r, full_ref):  # repeats are all timed afresh
                 ok = record_run(tbl, r, reused_outcome(full_ref, f_ref), ref, info[key], bench, meta,
                                 threads, posts.get(key))
-                n_done += 1
-                n_fail += not ok
                 progress.run_done(r, full_ref.get("status", "?"), full_ref.get("seconds"), ok)
                 continue
             submit({"kind": "run", "id": r.run_id, "problem_path": str(ppath[key]),
@@ -408,8 +404,6 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
                 else:
                     ok = record_run(tbl, run, res, refs[run.problem.key], info[run.problem.key],
                                     bench, meta, threads, posts.get(run.problem.key))
-                    n_done += 1
-                    n_fail += not ok
                     progress.run_done(run, res.get("status", "failed"), res.get("seconds"), ok)
     except KeyboardInterrupt:
         executor.close(cancel=True)
@@ -418,8 +412,8 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
     finally:
         progress.close()
     executor.close()
-    summary = SweepSummary(out=out, total=len(runs), skipped=len(runs) - len(todo), done=n_done,
-                           failures=n_fail, problem_errors=errors,
+    summary = SweepSummary(out=out, total=len(runs), skipped=len(runs) - len(todo),
+                           done=progress.recorded, failures=progress.failures, problem_errors=errors,
                            seconds=time.monotonic() - t_begin, jobs=executor.jobs)
     if tbl["results"].read():
         runs_table = runs_frame(tbl["results"].read(), sweeps_of(out))
