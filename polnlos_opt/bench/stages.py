@@ -44,7 +44,6 @@ import numpy as np
 
 from ..outputs import pyplot
 
-DEFAULT_SIZES = (16, 32, 64, 96, 128)
 STAGES = ("build", "data", "compression")
 #: columns of stages.csv besides the per-stage ``<stage>_s`` / ``<stage>_peak_gb``
 FIELDS = ("size", "n", "m", "rank", "subdivide", "mismatch", "status", "message")
@@ -146,6 +145,11 @@ def measure_size(N: int, *, backends=("admm",), backends_max: int = 16, dense_ma
     return out
 
 
+def _cell(v) -> str:
+    """A stages.md / report cell: "" for None, floats to 3 digits."""
+    return "" if v is None else (f"{v:.3g}" if isinstance(v, float) else str(v))
+
+
 def stage_names(rows: list[dict]) -> list[str]:
     """Stages present in ``rows``, in order: build, data, compression, then the backends."""
     names = [s for s in STAGES if any(f"{s}_s" in r for r in rows)]
@@ -216,25 +220,22 @@ def write_stages(rows: list[dict], out_dir: Path, *, note: str = "",
              + " | " + " | ".join(f"{s} peak GB" for s in stages) + " |",
              "|" + "---|" * (5 + 2 * len(stages))]
 
-    def f(v):
-        return "" if v is None else (f"{v:.3g}" if isinstance(v, float) else str(v))
-
     for r in rows:
         if r.get("status") != "ok":
             lines.append(f"| {r.get('size')} | failed: {r.get('message', '')} |")
             continue
         lines.append(f"| {r['size']} | {r['n']} | {r['m']} | {r['rank']} | {r['subdivide']} | "
-                     + " | ".join(f(r.get(f"{s}_s")) for s in stages) + " | "
-                     + " | ".join(f(r.get(f"{s}_peak_gb")) for s in stages) + " |")
+                     + " | ".join(_cell(r.get(f"{s}_s")) for s in stages) + " | "
+                     + " | ".join(_cell(r.get(f"{s}_peak_gb")) for s in stages) + " |")
     lines += ["", "Fitted growth exponents (value ~ n^e, least squares in log-log over the "
               "sizes run; chart `stages.png`):", "", "| stage | time e | peak memory e |",
               "|---|---|---|"]
-    lines += [f"| {s} | {f(e_t.get(s))} | {f(e_m.get(s))} |" for s in stages]
+    lines += [f"| {s} | {_cell(e_t.get(s))} | {_cell(e_m.get(s))} |" for s in stages]
     statuses = [f"N = {r['size']}: {s} {r.get(f'{s}_status')} ("
-                + (f"certified gap {f(r.get('admm_certified_gap'))} on the compressed objective, "
-                   f"{f(r.get('admm_full_certified_gap'))} on the full problem; its own claim "
-                   f"{f(r.get('admm_own_gap'))}" if s == "admm" else
-                   f"objective {f(r.get(f'{s}_relative_gap'))} relative to admm's")
+                + (f"certified gap {_cell(r.get('admm_certified_gap'))} on the compressed objective, "
+                   f"{_cell(r.get('admm_full_certified_gap'))} on the full problem; its own claim "
+                   f"{_cell(r.get('admm_own_gap'))}" if s == "admm" else
+                   f"objective {_cell(r.get(f'{s}_relative_gap'))} relative to admm's")
                 + ")" for r in rows for s in stages if r.get(f"{s}_status")]
     if statuses:
         lines += ["", "Backend outcomes on the compressed problem (admm's answer certified "
@@ -341,18 +342,15 @@ def report_blocks(out_dir: Path, figdir: Path) -> list:
     stages = stage_names(rows)
     e_t, e_m = growth_exponents(rows, "_s"), growth_exponents(rows, "_peak_gb")
 
-    def f(v):
-        return "" if v is None else (f"{v:.3g}" if isinstance(v, float) else str(v))
-
     table = [["N", "n", "rank"] + [f"{s} s" for s in stages] + [f"{s} peak GB" for s in stages]]
     table += [[str(r["size"]), str(r["n"]), str(r.get("rank", ""))]
-              + [f(r.get(f"{s}_s")) for s in stages] + [f(r.get(f"{s}_peak_gb")) for s in stages]
+              + [_cell(r.get(f"{s}_s")) for s in stages] + [_cell(r.get(f"{s}_peak_gb")) for s in stages]
               for r in rows]
     blocks = [("p", "`polnlos bench scaling --stages`: glossy-close scaled to N x N, the "
                     "compressed operator; time and peak RSS of each stage (stages.csv, "
                     "stages.md)."), ("table", table),
               ("table", [["stage", "time exponent e (t ~ n^e)", "memory exponent"]]
-               + [[s, f(e_t.get(s)), f(e_m.get(s))] for s in stages])]
+               + [[s, _cell(e_t.get(s)), _cell(e_m.get(s))] for s in stages])]
     if (out_dir / "stages.png").exists():
         figdir.mkdir(parents=True, exist_ok=True)
         for ext in ("png", "svg"):
