@@ -103,7 +103,10 @@ def overlap_note(pairs, what: str = "curves") -> str:
             f"marker): {said}.")
 
 
-def _save(fig, figdir: Path, stem: str) -> str:
+def _save(fig, figdir: Path, stem: str, tight: bool = True) -> str:
+    """``fig`` (laid out tight, unless its margins are set) as PNG and SVG; the PNG's name."""
+    if tight:
+        fig.tight_layout()
     figdir.mkdir(parents=True, exist_ok=True)
     fig.savefig(figdir / f"{stem}.png", dpi=DPI)
     fig.savefig(figdir / f"{stem}.svg")
@@ -211,7 +214,6 @@ def chart_accuracy(res, tr, scenario: str, styles, figdir: Path, stem: str) -> t
     axes[0].legend(fontsize=7, loc="best")
     fig.suptitle(f"accuracy against time: {scenario}\n(curves: traces; o success, x failure, "
                  f"^ killed, v no answer: at the run's time on the top edge)", fontsize=9)
-    fig.tight_layout()
     return _save(fig, figdir, stem), " ".join(notes)
 
 
@@ -255,7 +257,7 @@ def chart_convergence(res, tr, scenario: str, styles, figdir: Path, stem: str) -
     # the profiler: it lays out every tick label of every panel twice)
     fig.subplots_adjust(left=0.08, right=0.99, bottom=0.5 / (2.6 * rows) + 0.04,
                         top=1 - 0.8 / (2.6 * rows) - 0.02, wspace=0.08, hspace=0.35)
-    return _save(fig, figdir, stem)
+    return _save(fig, figdir, stem, tight=False)
 
 
 def chart_profile(res, styles, figdir: Path, stem: str) -> tuple[str, str]:
@@ -286,7 +288,6 @@ def chart_profile(res, styles, figdir: Path, stem: str) -> tuple[str, str]:
     ax.set_title(f"Dolan-More performance profile ({n_inst} instances)", fontsize=9)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7.5, loc="lower right")
-    fig.tight_layout()
     return _save(fig, figdir, stem), overlap_note(pairs)
 
 
@@ -352,7 +353,6 @@ def chart_reconstructions(res, out: Path, figdir: Path, stem: str,
               if reg and first.get("weight") == first.get("weight") else "")
     fig.suptitle(f"reconstructions (s0): {first['scene']}, noise {first['noise']:g}, "
                  f"seed {first['seed']:g}" + (f", {reg}{weight}" if reg else ""), fontsize=9)
-    fig.tight_layout()
     return _save(fig, figdir, stem)
 
 
@@ -399,7 +399,6 @@ def chart_uncertainty(res, out: Path, figdir: Path, stem: str) -> str | None:
         axes[i, 0].set_ylabel(f"{r['backend']}\n{r['scene']} {r['model']}\nbl "
                               f"{r['black_level']:g}", fontsize=7)
     fig.suptitle("uncertainty maps (s0) of the sampler runs", fontsize=9)
-    fig.tight_layout()
     return _save(fig, figdir, stem)
 
 
@@ -446,7 +445,6 @@ def chart_failure_maps(res, figdir: Path, stem: str, model: str) -> str | None:
         axes[0, 0].set_ylabel("success\nblack level", fontsize=7)
         axes[1, 0].set_ylabel("image error\nblack level", fontsize=7)
     fig.suptitle(f"failure / stability map: model {model}", fontsize=9)
-    fig.tight_layout()
     return _save(fig, figdir, stem)
 
 
@@ -475,5 +473,4 @@ def chart_scaling(res, styles, figdir: Path, stem: str) -> tuple[str, dict]:
         ax.legend(fontsize=7, loc="best")
     else:
         ax.text(0.5, 0.5, "no successful runs", transform=ax.transAxes, ha="center")
-    fig.tight_layout()
     return _save(fig, figdir, stem), slopes
