@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...backends import SAMPLER_BACKENDS as SAMPLERS  # backends judged by what they estimate
+
 SHIFT = 10.0  #: s, shift of the shifted geometric mean (qpbenchmark)
 
 
@@ -92,10 +94,6 @@ def backend_table(res):
                      "crashed": int((g["status"] == "crashed").sum()),
                      "killed": int(g["killed"].sum())})
     return pd.DataFrame(rows)
-
-
-#: backends judged by what they estimate (polnlos_opt.backends.SAMPLER_BACKENDS)
-SAMPLERS = ("emcee", "skrock", "myula", "mala", "cone-gibbs", "exact-hmc")
 
 
 def verdict_rows(res, samplers=SAMPLERS) -> list[dict]:
