@@ -173,12 +173,16 @@ def reconstruct(scene, calibration, images, *, dark=None, backend: str = "clarab
                          f"never measures")
     warnings += list(choice.warnings)
 
-    cap = _capture(images, dark, scene, max_code, saturation_level, gamma, "polariser image")
+    def sampled(paths, role):
+        """The capture of ``paths`` and its wall patches."""
+        c = _capture(paths, dark, scene, max_code, saturation_level, gamma, role)
+        return c, sample_wall_patches(c, calibration, scene.camera,
+                                      samples_per_patch=samples_per_patch,
+                                      edge_margin_px=edge_margin_px,
+                                      min_valid_fraction=min_valid_fraction)
+
+    cap, patches = sampled(images, "polariser image")
     warnings += cap.warnings
-    patches = sample_wall_patches(cap, calibration, scene.camera,
-                                  samples_per_patch=samples_per_patch,
-                                  edge_margin_px=edge_margin_px,
-                                  min_valid_fraction=min_valid_fraction)
     summ = patches.summary()
     if patches.masked_fraction > max_masked_fraction:
         raise CaptureError(
@@ -199,12 +203,7 @@ def reconstruct(scene, calibration, images, *, dark=None, backend: str = "clarab
             raise ValueError(f"scale: must be > 0, got {scale!r}")
         scale_info = {"scale": float(scale), "source": "given"}
     elif white_images is not None:
-        wcap = _capture(white_images, dark, scene, max_code, saturation_level, gamma,
-                        "white image")
-        wpatch = sample_wall_patches(wcap, calibration, scene.camera,
-                                     samples_per_patch=samples_per_patch,
-                                     edge_margin_px=edge_margin_px,
-                                     min_valid_fraction=min_valid_fraction)
+        _, wpatch = sampled(white_images, "white image")
         mo = scene.monitor
         x_white = forward.true_unknowns(scene, np.ones((mo.rows, mo.cols)), choice.model)
         k, fit = fit_radiometric_scale(wpatch, A_full @ x_white + ltm.offset, ltm.n_out)
@@ -309,13 +308,11 @@ def reconstruct(scene, calibration, images, *, dark=None, backend: str = "clarab
                          problem=problem, result=result, kept_patches=kept, report=report)
     if out is not None:
         rec.files = write_outputs(rec, out)
-        report["files"] = {k: str(v) for k, v in rec.files.items()}
-        Path(rec.files["report.json"]).write_text(json.dumps(json_safe(report), indent=2))
     return rec
 
 
 def write_outputs(rec: Reconstruction, out) -> dict:
-    """Write x.npy, reconstruction.png, patches.npz, report.json and report.md into ``out``."""
+    """Write x.npy, reconstruction.png, patches.npz, report.json (listing them) and report.md."""
     d = Path(out)
     d.mkdir(parents=True, exist_ok=True)
     files = {"x.npy": d / "x.npy", "patches.npz": d / "patches.npz",
@@ -332,6 +329,7 @@ def write_outputs(rec: Reconstruction, out) -> dict:
         files["reconstruction.png"] = d / "reconstruction.png"
         if not cv2.imwrite(str(files["reconstruction.png"]), u8):
             raise OSError(f"{files['reconstruction.png']}: could not write image")
+    rec.report["files"] = {k: str(v) for k, v in files.items()}
     files["report.json"].write_text(json.dumps(json_safe(rec.report), indent=2))
     files["report.md"].write_text(format_report(rec.report))
     return files
