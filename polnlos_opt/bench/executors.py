@@ -79,8 +79,7 @@ class LocalExecutor:
 
     def wait(self, futures):
         """(done, pending) after the first completes or 1 s."""
-        done, pending = cf.wait(futures, timeout=1.0, return_when=cf.FIRST_COMPLETED)
-        return done, pending
+        return cf.wait(futures, timeout=1.0, return_when=cf.FIRST_COMPLETED)
 
     def close(self, cancel=False):
         self.pool.shutdown(wait=not cancel, cancel_futures=cancel)

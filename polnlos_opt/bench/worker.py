@@ -146,9 +146,8 @@ def solve(task: dict, send) -> dict:
            "formulation": res.formulation}
     if np.all(np.isfinite(res.x)):
         ev = problem.evaluate(res.x, f_ref)
-        out.update(objective=ev["objective"], max_violation=ev["max_violation"],
-                   optimality=ev["optimality"], relative_error=ev["relative_error"],
-                   psnr=ev["psnr"],
+        out.update({k: ev[k] for k in ("objective", "max_violation", "optimality", "relative_error",
+                                       "psnr")},
                    relative_gap=ev["relative_gap"] if ev["relative_gap"] is not None else float("nan"))
         if task.get("x_path"):
             out["x_path"] = str(save_arrays(task["x_path"], res.x))
