@@ -42,16 +42,13 @@ from pathlib import Path
 
 import numpy as np
 
+from forward.memory import rss_bytes
+
 from ..outputs import pyplot
 
 STAGES = ("build", "data", "compression")
 #: columns of stages.csv besides the per-stage ``<stage>_s`` / ``<stage>_peak_gb``
 FIELDS = ("size", "n", "m", "rank", "subdivide", "mismatch", "status", "message")
-
-
-def _rss_bytes() -> int:
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
 class StagePeak:
@@ -61,7 +58,7 @@ class StagePeak:
         self.period = period
 
     def __enter__(self):
-        self.peak = _rss_bytes()
+        self.peak = rss_bytes()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._sample, daemon=True)
         self._thread.start()
@@ -70,13 +67,13 @@ class StagePeak:
 
     def _sample(self):
         while not self._stop.wait(self.period):
-            self.peak = max(self.peak, _rss_bytes())
+            self.peak = max(self.peak, rss_bytes())
 
     def __exit__(self, *exc):
         self.seconds = time.perf_counter() - self.t0
         self._stop.set()
         self._thread.join()
-        self.peak = max(self.peak, _rss_bytes())
+        self.peak = max(self.peak, rss_bytes())
         return False
 
 
