@@ -288,24 +288,21 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
         task.setdefault("threads", threads)
         pending[executor.submit(task)] = (task, run)
 
+    def submit_problem_task(kind, key, limit, log, **fields):
+        """A reference or posterior task of problem ``key``: its own time limit and log."""
+        submit({"kind": kind, "id": key, "problem_path": str(ppath[key]), "time_limit": limit,
+                "hard_limit": hard_limit(limit), "log_path": str(out / "logs" / f"{log}-{key}.log"),
+                "scenario": problems[key].scenario, **fields})
+
     def submit_reference(key):
-        ps = problems[key]
-        submit({"kind": "reference", "id": key, "problem_path": str(ppath[key]),
-                "backend_name": "clarabel", "module": None,
-                "options": reference_options(bench.reference_time_limit),
-                "time_limit": bench.reference_time_limit,
-                "certify_time_limit": bench.reference_time_limit,
-                "hard_limit": hard_limit(bench.reference_time_limit),
-                "x_path": str(out / "cache" / "references" / f"{key}.npy"),
-                "log_path": str(out / "logs" / f"ref-{key}.log"), "scenario": ps.scenario})
+        limit = bench.reference_time_limit
+        submit_problem_task("reference", key, limit, "ref", backend_name="clarabel", module=None,
+                            options=reference_options(limit), certify_time_limit=limit,
+                            x_path=str(out / "cache" / "references" / f"{key}.npy"))
 
     def submit_posterior(key):
-        submit({"kind": "posterior", "id": key, "problem_path": str(ppath[key]),
-                "time_limit": bench.posterior_time_limit,
-                "hard_limit": hard_limit(bench.posterior_time_limit),
-                "out_path": str(out / "cache" / "posteriors" / f"{key}.npz"),
-                "log_path": str(out / "logs" / f"posterior-{key}.log"),
-                "scenario": problems[key].scenario})
+        submit_problem_task("posterior", key, bench.posterior_time_limit, "posterior",
+                            out_path=str(out / "cache" / "posteriors" / f"{key}.npz"))
 
     def submit_runs(key, only=None):
         ref = refs[key]
