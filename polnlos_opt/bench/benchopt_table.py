@@ -6,7 +6,7 @@ writes them), ``idx_rep``, ``sampling_strategy``, ``stop_val``, ``time`` (the so
 seconds), ``objective_value`` and one ``objective_<key>`` per key of the objective's
 ``evaluate_result``, ``p_solver_*`` / ``p_dataset_*`` parameters and provenance columns
 (``platform*``, ``system-*``, ``version-*``, ``run_date``). The benchmark shipped in
-``benchmarks/benchopt`` evaluates :data:`OBJECTIVE_KEYS`.
+``benchmarks/benchopt`` returns them from ``objective.py``'s ``evaluate_result``.
 
 * :func:`to_benchopt`: a ``polnlos bench`` output folder's runs and traces as benchopt rows:
   each trace sample a point (``Iteration``; its PSNR from its image error and the answer's
@@ -54,11 +54,6 @@ OBJECTIVE_NAME = "polnlos"
 HARNESS_PREFIX = "polnlos-bench:"
 #: backend labels of benchopt curves in our run record start with this
 BENCHOPT_PREFIX = "benchopt:"
-#: the keys the benchmark's evaluate_result returns (objective_<key> columns)
-OBJECTIVE_KEYS = ("value", "relative_gap", "max_violation", "relative_error", "psnr", "tier",
-                  "tier_level", "reference_certified_gap", "reference_value", "problem_key",
-                  "scenario", "backend_seconds", "claimed_status", "converged", "mean_error",
-                  "width_error", "reference_mc_error")
 #: a sampler's check (NaN, and claimed_status "", on an optimiser's point)
 SAMPLER_KEYS = ("converged", "mean_error", "width_error", "reference_mc_error")
 #: tier name -> level (higher is tighter); "none" passes no tier

@@ -72,24 +72,16 @@ def load_metadata(out: str | Path) -> dict:
     return meta
 
 
-#: columns :func:`group_repeats` adds to the results: (name, meaning)
-REPEAT_COLUMNS = [
-    ("run_group", "run id of repetition 0 (tables.split_run_id)"),
-    ("repeats", "repetitions of the run (1 without --repeat)"),
-    ("seconds_min", "fastest repetition, s"), ("seconds_max", "slowest repetition, s"),
-    ("seconds_iqr", "interquartile range of the repetitions' times, s"),
-    ("repeat_statuses", "statuses of the repetitions, comma-separated"),
-]
-
-
 def group_repeats(res, tr):
     """(runs, traces, timings): one row per run of ``res`` whatever ``--repeat`` was.
 
     The repetitions of a run (run ids ``<id>-r<k>``, grouped by ``run_group``) are folded
     into the row of its first repetition (its answer, status and checks: runs are
     deterministic, and repetitions whose statuses differ are listed in ``repeat_statuses``),
-    whose ``seconds`` becomes the median over the repetitions, with the columns of
-    :data:`REPEAT_COLUMNS`; traces are kept of the kept rows only. ``timings`` is
+    whose ``seconds`` becomes the median over the repetitions, with ``run_group`` (the run id of
+    repetition 0, tables.split_run_id), ``repeats`` (1 without --repeat), ``seconds_min`` /
+    ``seconds_max`` / ``seconds_iqr`` (fastest, slowest, interquartile range, s) and
+    ``repeat_statuses`` (comma-separated); traces are kept of the kept rows only. ``timings`` is
     :func:`polnlos_opt.bench.tables.timing_summary` (median, min, max, IQR per run)."""
     groups = [split_run_id(str(r)) for r in res["run_id"]]
     res = res.assign(run_group=[g for g, _ in groups], _repeat=[k for _, k in groups])
