@@ -121,6 +121,18 @@ def names(values, where: str, valid, noun: str) -> list:
     return values
 
 
+def restriction(entry: dict, where: str, key: str, allowed=None) -> tuple:
+    """``entry[key]`` (default []): a list of names, each in ``allowed`` (the grid's) when
+    given; as a tuple."""
+    v = entry.get(key, [])
+    if not isinstance(v, list) or not all(isinstance(x, str) and x for x in v):
+        raise BenchmarkError(f"{where}.{key}: expected a list of names, got {v!r}")
+    bad = sorted(set(v) - set(allowed)) if allowed is not None else []
+    if bad:
+        raise BenchmarkError(f"{where}.{key}: {bad} not in the grid's {key} {allowed}")
+    return tuple(v)
+
+
 def axis(grid, key):
     v = grid.get(key)
     if v is None:
@@ -274,12 +286,7 @@ def backend_entries(entry, i: int, allow_custom: bool) -> list[BackendSpec]:
     extra = entry.get("extra", {})
     if not isinstance(extra, dict):
         raise BenchmarkError(f"{where}.extra: expected a table, got {extra!r}")
-    only = {}
-    for key in ("scenes", "models"):
-        v = entry.get(key, [])
-        if not isinstance(v, list) or not all(isinstance(x, str) and x for x in v):
-            raise BenchmarkError(f"{where}.{key}: expected a list of names, got {v!r}")
-        only[key] = tuple(v)
+    only = {key: restriction(entry, where, key) for key in ("scenes", "models")}
     formulation = entry.get("formulation", "")
     if not isinstance(formulation, str):
         raise BenchmarkError(f"{where}.formulation: expected a formulation name, got "
@@ -329,15 +336,8 @@ def regulariser_entries(grid: dict, scenes: list, models: list) -> list:
                 raise BenchmarkError(f"{where}.weights: repeated values {list(ws)}")
         else:
             ws = () if kind == "lam" else (DEFAULT_RULE,)
-        only = {}
-        for key, allowed in (("scenes", [sc.label for sc in scenes]), ("models", models)):
-            v = entry.get(key, [])
-            if not isinstance(v, list) or not all(isinstance(x, str) and x for x in v):
-                raise BenchmarkError(f"{where}.{key}: expected a list of names, got {v!r}")
-            bad = sorted(set(v) - set(allowed))
-            if bad:
-                raise BenchmarkError(f"{where}.{key}: {bad} not in the grid's {key} {allowed}")
-            only[key] = tuple(v)
+        only = {key: restriction(entry, where, key, allowed)
+                for key, allowed in (("scenes", [sc.label for sc in scenes]), ("models", models))}
         grid_spec = None
         if "weight_grid" in entry:
             g = entry["weight_grid"]

@@ -89,7 +89,8 @@ from pathlib import Path
 from ..problem.verdict import TIERS
 from .entries import (_BACKEND_KEYS, GRID_KEYS, MAX_TIME_LIMIT, BackendSpec,  # noqa: F401
                       BenchmarkError, RegulariserSpec, SceneSpec, axis, backend_entries,
-                      check_memory, flag, names, number, regulariser_entries, scene_entry)
+                      check_memory, flag, names, number, regulariser_entries, restriction,
+                      scene_entry)
 from .posterior_reference import POSTERIOR_TIME_LIMIT
 
 BENCH_DIR = Path(__file__).parent / "benchmarks"
@@ -248,12 +249,9 @@ def benchmark_from_dict(data: dict, *, base_dir: Path = Path("."), source: str =
     dup = sorted({x for x in blabels if blabels.count(x) > 1})
     if dup:
         raise BenchmarkError(f"backends: labels must be unique, repeated: {dup} (set 'label')")
-    for i, b in enumerate(backend_specs):
+    for b in backend_specs:
         for key, allowed in (("scenes", [sc.label for sc in scenes]), ("models", models)):
-            bad = sorted(set(getattr(b, key)) - set(allowed))
-            if bad:
-                raise BenchmarkError(f"backends[{b.label}].{key}: {bad} not in the grid's "
-                                     f"{key} {allowed}")
+            restriction({key: list(getattr(b, key))}, f"backends[{b.label}]", key, allowed)
     for ax, vals in (("models", models), ("images", images), ("black_levels", bls),
                      ("noise_levels", noise), ("lams", lams), ("constraints", cons), ("seeds", seeds)):
         if len(set(vals)) != len(vals):
