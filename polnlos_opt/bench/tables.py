@@ -24,6 +24,7 @@ import os
 from pathlib import Path
 
 from ..outputs import atomic_write
+from .cache import read_json_or_none
 from .record import (POSTERIOR_COLUMNS, REFERENCE_COLUMNS, RESULT_COLUMNS, TRACE_COLUMNS, RunRecord,
                      column_docs, kinds)
 from .spec import BenchmarkError
@@ -170,10 +171,7 @@ def runs_frame(rows: list[dict], sweeps: list | None = None):
 
 def sweeps_of(out: Path) -> list:
     """benchmark.json's list of sweeps of an output folder ([] without a readable one)."""
-    try:
-        meta = json.loads((Path(out) / "benchmark.json").read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return []
+    meta = read_json_or_none(Path(out) / "benchmark.json")
     sweeps = meta.get("sweeps") if isinstance(meta, dict) else None
     return sweeps if isinstance(sweeps, list) else []
 
