@@ -18,9 +18,7 @@ on local threads or dask (:mod:`.executors`); the parent alone appends the recor
 run's time limit: :func:`reuses_reference`; not with ``--repeat`` > 1, where every repetition
 is timed afresh.)
 
-Success (qpbenchmark, :func:`polnlos_opt.problem.verdict.success_flags`): the backend's
-status is ``optimal`` AND relative_gap <= tol AND max_violation <= tol at the tier's tol, and
-the tier is verifiable (:func:`.record.run_verdicts`); ``unsupported`` runs are ``n/a``.
+Success and verdicts: :mod:`.record` (qpbenchmark's rule; ``unsupported`` runs are ``n/a``).
 Rerunning skips run ids already in ``results.csv`` (``force``: reruns them), except rows of
 tasks lost with their dask workers (:func:`.executors.retry_on_resume`); a reference
 that hit its time limit is not final: the next sweep computes it again and, once it is

@@ -10,9 +10,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from ..record import (POSTERIOR_COLUMNS, REFERENCE_COLUMNS, RESULT_COLUMNS, TRACE_COLUMNS,
-                      PosteriorRecord, ReferenceRecord, RunRecord, TraceRecord, frame)
-from ..tables import Table, split_run_id, timing_summary
+from ..record import PosteriorRecord, ReferenceRecord, RunRecord, TraceRecord, frame
+from ..tables import open_tables, split_run_id, timing_summary
 
 
 class ReportError(ValueError):
@@ -26,12 +25,13 @@ def load_results(out: str | Path):
     out = Path(out)
     if not (out / "results.csv").exists():
         raise ReportError(f"{out}: no results.csv (not a benchmark output folder?)")
-    res = frame(Table(out / "results.csv", RESULT_COLUMNS).read(), RunRecord)
+    tables = open_tables(out)
+    res = frame(tables["results"].read(), RunRecord)
     res = res.drop_duplicates("run_id", keep="last").reset_index(drop=True)
-    tr = frame(Table(out / "traces.csv", TRACE_COLUMNS).read(), TraceRecord)
+    tr = frame(tables["traces"].read(), TraceRecord)
     keep = set(zip(res["run_id"], res["attempt"]))
     tr = tr[[(a, b) in keep for a, b in zip(tr["run_id"], tr["attempt"])]].reset_index(drop=True)
-    refs = frame(Table(out / "references.csv", REFERENCE_COLUMNS).read(), ReferenceRecord)
+    refs = frame(tables["references"].read(), ReferenceRecord)
     refs = refs.drop_duplicates("problem_key", keep="last")
     return res, tr, refs
 
@@ -39,8 +39,7 @@ def load_results(out: str | Path):
 def load_posteriors(out: str | Path):
     """The reference posteriors (``posteriors.csv``, the last row per problem) as a typed
     DataFrame; empty for a folder without sampler runs (or from before the table)."""
-    path = Path(out) / "posteriors.csv"
-    rows = Table(path, POSTERIOR_COLUMNS).read() if path.exists() else []
+    rows = open_tables(out)["posteriors"].read()  # [] without the file
     return frame(rows, PosteriorRecord).drop_duplicates("problem_key", keep="last")
 
 
