@@ -198,13 +198,13 @@ def reconstruct(scene, calibration, images, *, dark=None, backend: str = "clarab
     ltm = forward.build_ltm(scene, choice.model, frames=frames)
     A_full = ltm.dense()
     scale_info: dict
+    mo = scene.monitor
     if scale is not None:
         if not (np.isfinite(scale) and scale > 0):
             raise ValueError(f"scale: must be > 0, got {scale!r}")
         scale_info = {"scale": float(scale), "source": "given"}
     elif white_images is not None:
         _, wpatch = sampled(white_images, "white image")
-        mo = scene.monitor
         x_white = forward.true_unknowns(scene, np.ones((mo.rows, mo.cols)), choice.model)
         k, fit = fit_radiometric_scale(wpatch, A_full @ x_white + ltm.offset, ltm.n_out)
         scale_info = {"source": "white reference capture", **fit,
@@ -228,7 +228,6 @@ def reconstruct(scene, calibration, images, *, dark=None, backend: str = "clarab
     y_all = meas.reshape(-1) - ltm.offset
     rows = _rows(kept, n_out)
     y = y_all[rows]
-    mo = scene.monitor
     if x_true is not None:
         x_true = np.asarray(x_true, float)
         if x_true.shape == (mo.rows, mo.cols):
