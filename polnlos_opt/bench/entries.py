@@ -144,9 +144,10 @@ def axis(grid, key):
     return v
 
 
-def table(entry, where: str, key: str, allowed: set, what: str) -> dict:
+def table(entry, where: str, key: str, allowed: set, what: str, noun: str = "") -> dict:
     """A list entry as its table: a string is ``{key: entry}``; a table must hold ``key`` and
-    only ``allowed`` keys (BenchmarkError naming ``where`` and ``what`` it expects)."""
+    only ``allowed`` keys (BenchmarkError naming ``where`` and ``what`` it expects); with a
+    ``noun``, ``key`` must be a non-empty string (BenchmarkError: expected ``noun``)."""
     if isinstance(entry, str):
         entry = {key: entry}
     if not isinstance(entry, dict) or key not in entry:
@@ -154,6 +155,8 @@ def table(entry, where: str, key: str, allowed: set, what: str) -> dict:
     unknown = sorted(set(entry) - allowed)
     if unknown:
         raise BenchmarkError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
+    if noun and (not isinstance(entry[key], str) or not entry[key]):
+        raise BenchmarkError(f"{where}.{key}: expected {noun}, got {entry[key]!r}")
     return entry
 
 
@@ -161,10 +164,8 @@ def scene_entry(entry, i: int, base_dir: Path) -> SceneSpec:
     import forward
 
     where = f"grid.scenes[{i}]"
-    entry = table(entry, where, "scene", _SCENE_KEYS, "a scene name, a file")
+    entry = table(entry, where, "scene", _SCENE_KEYS, "a scene name, a file", "a scene name or file")
     base = entry["scene"]
-    if not isinstance(base, str) or not base:
-        raise BenchmarkError(f"{where}.scene: expected a scene name or file, got {base!r}")
     grid = entry.get("grid")
     if grid is not None and (isinstance(grid, bool) or not isinstance(grid, int) or grid < 1):
         raise BenchmarkError(f"{where}.grid: expected monitor rows, an integer >= 1, got {grid!r}")
@@ -253,10 +254,8 @@ def backend_entries(entry, i: int, allow_custom: bool) -> list[BackendSpec]:
         name, formulation = entry.partition(":")[::2]
         entry = {"name": name, "label": entry, **({"formulation": formulation} if formulation
                                                    else {})}
-    entry = table(entry, where, "name", _BACKEND_KEYS, "a backend name")
+    entry = table(entry, where, "name", _BACKEND_KEYS, "a backend name", "a backend name")
     name = entry["name"]
-    if not isinstance(name, str) or not name:
-        raise BenchmarkError(f"{where}.name: expected a backend name, got {name!r}")
     module = entry.get("module")
     if module is not None:
         if not allow_custom:
