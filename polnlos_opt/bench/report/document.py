@@ -258,23 +258,19 @@ def consistency_checks(res) -> list[str]:
     imp = res[res["message"].astype(str).str.startswith("backend import failed")]
     if len(imp):
         checks.append("backends that failed to import: " + ", ".join(sorted(set(imp["backend"]))))
-    sampler = is_sampler_run(res)
-    claimed = res[(res["status"] == "optimal") & ~res["success"] & ~sampler]
-    if len(claimed):
-        checks.append(f"{len(claimed)} run(s) claimed optimal but failed the independent check: "
-                      + ", ".join(f"{b} x{c}" for b, c in claimed["backend"].value_counts().items()))
+    sampler, optimal = is_sampler_run(res), res["status"] == "optimal"
     # a sampler's status optimal is its own claim to have converged: judged apart
     conv = res["converged"].fillna(False).astype(bool) if "converged" in res else sampler & False
-    told = res[sampler & (res["status"] == "optimal") & ~conv]
-    if len(told):
-        checks.append(f"{len(told)} sampler run(s) claimed convergence but the harness's recheck "
-                      f"of their draws failed: " + ", ".join(
-                          f"{b} x{c}" for b, c in told["backend"].value_counts().items()))
-    off = res[sampler & conv & ~res["success"] & (res["verdict"] == "failed")]
-    if len(off):
-        checks.append(f"{len(off)} sampler run(s) converged but their mean or interval widths "
-                      f"miss the reference posterior by more than the tier: " + ", ".join(
-                          f"{b} x{c}" for b, c in off["backend"].value_counts().items()))
+    for bad, what in ((optimal & ~res["success"] & ~sampler,
+                       "run(s) claimed optimal but failed the independent check"),
+                      (sampler & optimal & ~conv, "sampler run(s) claimed convergence but the "
+                                                  "harness's recheck of their draws failed"),
+                      (sampler & conv & ~res["success"] & (res["verdict"] == "failed"),
+                       "sampler run(s) converged but their mean or interval widths miss the "
+                       "reference posterior by more than the tier")):
+        if bad.any():
+            checks.append(f"{int(bad.sum())} {what}: " + ", ".join(
+                f"{b} x{c}" for b, c in res[bad]["backend"].value_counts().items()))
     if "repeat_statuses" in res:
         mixed = res[res["repeat_statuses"].astype(str).str.contains(",")]
         if len(mixed):
