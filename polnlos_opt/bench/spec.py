@@ -199,15 +199,13 @@ def benchmark_from_dict(data: dict, *, base_dir: Path = Path("."), source: str =
         raise BenchmarkError(f"tier: each must be one of {list(TIERS)}, got {data.get('tier')!r}")
     if len(set(tiers)) != len(tiers):
         raise BenchmarkError(f"tier: repeated values {tiers}")
-    frames = data.get("frames", "exact")
-    if not isinstance(frames, str) or frames not in ("exact", "thesis"):
-        raise BenchmarkError(f"frames: must be 'exact' or 'thesis', got {frames!r}")
-    tikhonov = data.get("tikhonov", "s0")
-    if not isinstance(tikhonov, str) or tikhonov not in ("s0", "identity"):
-        raise BenchmarkError(f"tikhonov: must be 's0' or 'identity', got {tikhonov!r}")
-    data_path = data.get("data", "physics")
-    if not isinstance(data_path, str) or data_path not in ("physics", "mitsuba"):
-        raise BenchmarkError(f"data: must be 'physics' or 'mitsuba', got {data_path!r}")
+    choices = {}  #: key -> its value, one of the allowed strings
+    for key, default, allowed in (("frames", "exact", ("exact", "thesis")),
+                                  ("tikhonov", "s0", ("s0", "identity")),
+                                  ("data", "physics", ("physics", "mitsuba"))):
+        v = choices[key] = data.get(key, default)
+        if not isinstance(v, str) or v not in allowed:
+            raise BenchmarkError(f"{key}: must be {' or '.join(map(repr, allowed))}, got {v!r}")
     mitsuba_spp = number(data, "mitsuba_spp", 512, positive=True, kind=int)
     grid = data.get("grid")
     if not isinstance(grid, dict):
@@ -260,9 +258,9 @@ def benchmark_from_dict(data: dict, *, base_dir: Path = Path("."), source: str =
                      reference_time_limit=ref_limit, posterior_time_limit=post_limit,
                      tiers=tiers, threads=threads,
                      trace=flag(data, "trace", True), save_x=flag(data, "save_x", True),
-                     camera_noise=flag(data, "camera_noise", True), frames=frames,
-                     tikhonov=tikhonov, scenes=scenes, models=models, images=images,
+                     camera_noise=flag(data, "camera_noise", True), frames=choices["frames"],
+                     tikhonov=choices["tikhonov"], scenes=scenes, models=models, images=images,
                      black_levels=bls, noise_levels=noise, lams=lams, constraints=cons,
                      seeds=seeds, backends=backend_specs, source=source,
-                     regularisers=regulariser_entries(grid, scenes, models), data=data_path,
+                     regularisers=regulariser_entries(grid, scenes, models), data=choices["data"],
                      mitsuba_spp=mitsuba_spp)
