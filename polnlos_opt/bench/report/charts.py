@@ -167,7 +167,7 @@ def chart_accuracy(res, tr, scenario: str, styles, figdir: Path, stem: str) -> t
             finals = []
             st = styles[backend]
             c = st["color"]
-            first = True
+            legend = iter([backend])  # the backend's name on the first line it draws
             for _, r in gb.iterrows():
                 t = tr[tr["run_id"] == r["run_id"]].sort_values("seconds")
                 y = _clip_gap(t[col]) if col == "relative_gap" else t[col].to_numpy(float)
@@ -176,8 +176,7 @@ def chart_accuracy(res, tr, scenario: str, styles, figdir: Path, stem: str) -> t
                     curves.setdefault(backend, (x, y))
                     ax.plot(x, y, color=c, ls=st["ls"], marker=st["marker"],
                             markevery=st["markevery"], ms=4, alpha=0.85, lw=1.2,
-                            label=backend if first else None)
-                    first = False
+                            label=next(legend, None))
                 if r["status"] == "unsupported":
                     continue
                 fy = _clip_gap([r[col]])[0] if col == "relative_gap" else r[col]
@@ -188,8 +187,7 @@ def chart_accuracy(res, tr, scenario: str, styles, figdir: Path, stem: str) -> t
                 else:  # killed or no answer: drawn at its time on the top edge
                     fy, marker = NO_ANSWER_Y, "^" if r["killed"] else "v"
                 ax.plot([max(t_run, 1e-4)], [fy], marker, color=c, ms=6,
-                        label=backend if first else None)
-                first = False
+                        label=next(legend, None))
             medians.append((nanmedian([f[0] for f in finals]), nanmedian([f[1] for f in finals])))
         front = pareto_front(medians)
         if front:
