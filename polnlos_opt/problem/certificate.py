@@ -40,6 +40,7 @@ import scipy.sparse as sp
 
 from forward.threads import factorisation_threads
 
+from .constraints import support_lead
 from .verdict import GAP_FLOOR
 
 #: a pixel's constraint counts as active when it is within this distance (scaled units)
@@ -63,20 +64,10 @@ class Certificate:
 
 def pixel_support_terms(constraints, g: np.ndarray, u: np.ndarray) -> np.ndarray:
     """sigma_Ki(-g_i) + g_i^T u_i per pixel (n_pixels,): >= 0 for u_i in K_i."""
-    c, rho, t_max = constraints.c, constraints.rho, constraints.I_max
-    H = -np.asarray(g).reshape(-1, c)
-    U = np.asarray(u, H.dtype).reshape(-1, c)
-    if c == 1:
-        lead = H[:, 0]
-    elif constraints.name == "exact":
-        lead = H[:, 0] + rho * np.linalg.norm(H[:, 1:], axis=1)
-    else:  # thesis set: max of h_s . s over |s1| <= rho, |s| <= 1
-        h1 = np.abs(H[:, 1])
-        h_all = np.linalg.norm(H[:, 1:], axis=1)
-        h_rest = np.linalg.norm(H[:, 2:], axis=1)
-        lead = H[:, 0] + np.where(h1 <= rho * h_all, h_all,
-                                  rho * h1 + np.sqrt(1 - rho * rho) * h_rest)
-    return t_max * np.maximum(lead, 0.0) - np.sum(H * U, axis=1)
+    H = -np.asarray(g).reshape(-1, constraints.c)
+    U = np.asarray(u, H.dtype).reshape(-1, constraints.c)
+    lead = support_lead(constraints, H)
+    return constraints.I_max * np.maximum(lead, 0.0) - np.sum(H * U, axis=1)
 
 
 def _matvec(sc, u) -> np.ndarray:
@@ -102,18 +93,6 @@ def _residual_and_gradient(sc, u):
     return r, 2 * (Atr + sc.lam * d * d * u)
 
 
-def _scaled_gap(sc, u: np.ndarray, v: np.ndarray) -> tuple[float, float]:
-    """(Bregman term, support term) of f(u) - d(v) in scaled units (extended precision)."""
-    uu = np.asarray(u, sc.op.extended_dtype)
-    d = np.asarray(sc.d, uu.dtype)
-    du = uu - np.asarray(v, uu.dtype)
-    Adu = _matvec(sc, du)
-    bregman = float(np.sum(Adu * Adu) + sc.lam * np.sum((d * du) ** 2))
-    _, g = _residual_and_gradient(sc, v)
-    support = float(np.sum(pixel_support_terms(sc.constraints, g, uu)))
-    return bregman, support
-
-
 def certify(problem, x, dual_point=None, tv_dual=None) -> Certificate:
     """The certificate of x (problem units) from the bound at ``dual_point`` (problem units;
     default x itself, the Frank-Wolfe bound). Valid for any dual point. TV problems: the
@@ -123,11 +102,7 @@ def certify(problem, x, dual_point=None, tv_dual=None) -> Certificate:
     u = problem.to_scaled(problem._check_x(x))
     if sc.has_tv:
         return _certify_tv(problem, x, u, tv_dual)
-    v = u if dual_point is None else problem.to_scaled(problem._check_x(dual_point))
-    r, _ = _residual_and_gradient(sc, u)
-    f_hat = float(np.sum(r * r) + sc.offset + sc.lam * np.sum((np.asarray(sc.d, r.dtype) * u) ** 2))
-    bregman, support = _scaled_gap(sc, u, v)
-    return _scaled_certificate(problem, x, f_hat, bregman, support)
+    return certify_at(problem, x, x if dual_point is None else dual_point)
 
 
 def _scaled_certificate(problem, x, f_hat: float, bregman: float, support: float):

@@ -229,21 +229,24 @@ def make_constraints(name: str, n_components: int, I_max: float, rho_max: float)
     return CONSTRAINT_SETS[name](n_components, I_max, rho_max)
 
 
+def support_lead(constraints: ConstraintSet, V: np.ndarray) -> np.ndarray:
+    """Per pixel (rows of V, (n_pixels, c)): max over s0 = 1 of the pixel's set of V_i^T u_i,
+    so sigma_Ki(V_i) = I_max max(lead_i, 0) (closed form; V's dtype kept)."""
+    rho = constraints.rho
+    if constraints.c == 1:
+        return V[:, 0]
+    if constraints.name == "exact":
+        return V[:, 0] + rho * np.linalg.norm(V[:, 1:], axis=1)
+    g1 = np.abs(V[:, 1])  # thesis set: max of g.s over |s1| <= rho, |s| <= 1
+    g_all = np.linalg.norm(V[:, 1:], axis=1)
+    g_rest = np.linalg.norm(V[:, 2:], axis=1)
+    return V[:, 0] + np.where(g1 <= rho * g_all, g_all, rho * g1 + np.sqrt(1 - rho * rho) * g_rest)
+
+
 def support_function(constraints: ConstraintSet, v) -> float:
     """sigma_K(v) = max over u in K of v^T u (closed form per pixel; units of v times x)."""
-    c, rho, t_max = constraints.c, constraints.rho, constraints.I_max
-    V = np.asarray(v).reshape(-1, c)
-    if c == 1:
-        lead = V[:, 0]
-    elif constraints.name == "exact":
-        lead = V[:, 0] + rho * np.linalg.norm(V[:, 1:], axis=1)
-    else:  # max of g.s over |s1| <= rho, |s| <= 1
-        g1 = np.abs(V[:, 1])
-        g_all = np.linalg.norm(V[:, 1:], axis=1)
-        g_rest = np.linalg.norm(V[:, 2:], axis=1)
-        lead = V[:, 0] + np.where(g1 <= rho * g_all, g_all,
-                                  rho * g1 + np.sqrt(1 - rho * rho) * g_rest)
-    return float(t_max * np.sum(np.maximum(lead, 0.0)))
+    lead = support_lead(constraints, np.asarray(v).reshape(-1, constraints.c))
+    return float(constraints.I_max * np.sum(np.maximum(lead, 0.0)))
 
 
 def conic_constraints(n_components: int, n_pixels: int, rho: float, constraints: str):
