@@ -196,13 +196,12 @@ def reconstruct_channel(system, ch: int, reg: str, weight, *, lam=None, weight_g
 def _solve_channel(args, system, ch, reg, weight, lam, say) -> dict:
     """Rule, solve (I_max raised while clipped), verdict and scores of one channel."""
     from .. import backends
-    from ..bench.reference import certified_reference, reference_time_limit
+    from ..bench.reference import reference_time_limit
     from ..problem.capture import background_fit, capture_problem, image_scores
     from ..problem.regularisation import build_weight, settle_weight
-    from ..problem.check import answer_verdict
-    from ..problem.verdict import TIERS
     from ..solvers.weight_search import SEARCH_WALL_GUARD, WeightSearch
     from .output import rule_fields
+    from .solve import reference_of, solve_verdict
 
     t0 = time.perf_counter()
     i_max = [None]
@@ -245,14 +244,9 @@ def _solve_channel(args, system, ch, reg, weight, lam, say) -> dict:
             opts = dataclasses.replace(opts, extra={"x0": res.x})
     reference = None
     if args.reference and finite:
-        reference = certified_reference(p, time_limit=args.reference_time_limit,
-                                        clarabel_x=res.x if args.backend == "clarabel" else None,
-                                        clarabel_seconds=res.solve_seconds,
-                                        target=TIERS[args.tier] / 10)
-        reference.pop("x", None)
-    verdict = answer_verdict(p, res.x, res.status, args.tier, reference=reference,
-                             tv_dual=res.info.get("tv_dual"),
-                             dual_point=res.info.get("dual_point"))
+        reference = reference_of(p, res, args.backend, args.tier,
+                                 time_limit=args.reference_time_limit)
+    verdict = solve_verdict(p, res, args.tier, reference=reference)
     truth = system.capture.truth_unknowns(ch)
     scores = image_scores(res.x, truth, p.I_max) if finite else {}
     return {"channel": p.meta["channel"], "regulariser": reg, **rule_fields(p),

@@ -109,16 +109,10 @@ def _verify_with_reference(rec, tier: str) -> None:
     sol, res = rec.report["solver"], rec.result
     if sol.get("verified") or not np.all(np.isfinite(res.x)):
         return
-    from ..bench.reference import certified_reference
-    from ..problem.check import answer_verdict
-    from ..problem.verdict import TIERS
+    from .solve import reference_of, solve_verdict
 
-    clar = res.x if sol["backend"] == "clarabel" else None
-    ref = certified_reference(rec.problem, clarabel_x=clar, clarabel_seconds=res.solve_seconds,
-                              target=TIERS[tier] / 10)
-    ref.pop("x", None)
-    check = answer_verdict(rec.problem, res.x, res.status, tier, reference=ref,
-                           tv_dual=res.info.get("tv_dual"), dual_point=res.info.get("dual_point"))
+    ref = reference_of(rec.problem, res, sol["backend"], tier)
+    check = solve_verdict(rec.problem, res, tier, reference=ref)
     sol.update(verified=check["verified"], verdict=check["result"],
                verdict_reason=check["reason"], relative_gap=check["relative_gap"],
                reference={k: ref.get(k) for k in ("status", "objective", "certified_gap",

@@ -62,6 +62,19 @@ def solve_verdict(p, res, tier: str, *, reference=None, scene=None) -> dict:
                           scene=scene)
 
 
+def reference_of(p, res, backend: str, tier: str, **kw) -> dict:
+    """The certified reference of ``p`` (:func:`polnlos_opt.bench.reference.certified_reference`
+    with ``kw``), certified to a tenth of ``tier``, a clarabel answer ``res`` its first
+    candidate; without its point ``x``."""
+    from ..bench.reference import certified_reference
+    from ..problem.verdict import TIERS
+
+    ref = certified_reference(p, clarabel_x=res.x if backend == "clarabel" else None,
+                              clarabel_seconds=res.solve_seconds, target=TIERS[tier] / 10, **kw)
+    ref.pop("x", None)
+    return ref
+
+
 def _check_solve_memory(args, spec) -> None:
     """Refuse, before building anything, a scene whose problem would not fit in memory when
     built and solved with ``args.backend`` (and the reference): the estimates of
@@ -127,21 +140,14 @@ def cmd_solve(args) -> int:
     res = solvers.run(p, args.backend, opts)
     reference = None
     if args.reference:
-        from ..bench.reference import certified_reference
-
-        from ..problem.verdict import TIERS
-
-        clar_x = res.x if args.backend == "clarabel" else None
+        clarabel = args.backend == "clarabel"
         # the answer is a known point: certified to a tenth of the tier, it is the reference
-        known = [] if clar_x is not None else [{
+        known = [] if clarabel else [{
             "source": f"{args.backend} (the answer)", "x": res.x, "seconds": res.solve_seconds,
             "tv_dual": res.info.get("tv_dual"), "dual_point": res.info.get("dual_point")}]
-        reference = certified_reference(p, time_limit=args.reference_time_limit,
-                                        clarabel_x=clar_x, clarabel_seconds=res.solve_seconds,
-                                        target=TIERS[args.tier] / 10,
-                                        clarabel_tv_dual=res.info.get("tv_dual")
-                                        if clar_x is not None else None, known=known)
-        reference.pop("x", None)
+        reference = reference_of(p, res, args.backend, args.tier,
+                                 time_limit=args.reference_time_limit, known=known,
+                                 clarabel_tv_dual=res.info.get("tv_dual") if clarabel else None)
     scene = spec.resolved_scene if p.compressed and spec is not None else None
     verdict = solve_verdict(p, res, args.tier, reference=reference, scene=scene)
     finite = np.all(np.isfinite(res.x))
