@@ -33,7 +33,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -145,12 +147,6 @@ def add_parsers(sub) -> None:
                         "reconstruction.png, summary.json and scene.toml into")
 
 
-def _say(args, text: str) -> None:
-    import sys
-
-    print(text, file=sys.stderr if args.json else sys.stdout, flush=True)
-
-
 def _channels(text: str) -> list[int]:
     from forward.periscopy import CHANNELS
 
@@ -198,7 +194,7 @@ def _solve_channel(args, system, ch, reg, weight, lam, say) -> dict:
     from .. import backends
     from ..bench.reference import reference_time_limit
     from ..problem.capture import background_fit, capture_problem, image_scores
-    from ..problem.regularisation import build_weight, settle_weight
+    from ..problem.regularisation import build_weight, problem_arguments, settle_weight
     from ..solvers.weight_search import SEARCH_WALL_GUARD, WeightSearch
     from .output import rule_fields
     from .solve import reference_of, solve_verdict
@@ -215,7 +211,7 @@ def _solve_channel(args, system, ch, reg, weight, lam, say) -> dict:
         searches.append(WeightSearch(kind, time_limit=args.time_limit or SEARCH_WALL_GUARD))
         return searches[-1]
 
-    base = build(**_arguments(reg, build_weight(reg, weight, args.weight_grid), lam))
+    base = build(**problem_arguments(reg, build_weight(reg, weight, args.weight_grid), lam=lam))
     p = settle_weight(base, reg, weight, args.weight_grid, search=search)
     t_rule = time.perf_counter() - t0
     limit = args.time_limit or reference_time_limit(p.m, p.n)
@@ -238,7 +234,7 @@ def _solve_channel(args, system, ch, reg, weight, lam, say) -> dict:
         rule_meta = {k: p.meta[k] for k in ("regulariser", "weight_rule", "weight_relative",
                                             "weight_rule_seconds", "weight_rule_curve")
                      if k in p.meta}
-        p = build(**_arguments(reg, p.meta["weight_relative"], lam))
+        p = build(**problem_arguments(reg, float(p.meta["weight_relative"]), lam=lam))
         p.meta.update(rule_meta)
         if args.backend in ("admm", "pdhg"):  # the last answer lies inside the larger box
             opts = dataclasses.replace(opts, extra={"x0": res.x})
@@ -264,12 +260,6 @@ def _solve_channel(args, system, ch, reg, weight, lam, say) -> dict:
             "x": res.x, "problem": p}
 
 
-def _arguments(reg, weight, lam):
-    from ..problem.regularisation import problem_arguments
-
-    return problem_arguments(reg, float(weight), lam=lam)
-
-
 def cmd_periscopy(args) -> int:
     from forward.periscopy import CaptureModel, read_capture
 
@@ -280,7 +270,7 @@ def cmd_periscopy(args) -> int:
         raise CLIError(f"--regulariser {args.regulariser}: one colour channel has one unknown "
                        f"per block; choose tv or tikhonov")
     channels = _channels(args.channels)
-    say = (lambda text: _say(args, text))
+    say = partial(print, file=sys.stderr if args.json else sys.stdout, flush=True)
     t0 = time.perf_counter()
     model = CaptureModel(occluder=args.occluder_model, layout=args.layout,
                          view_exponents=tuple(args.view_exponents), samples=args.block_samples,

@@ -75,16 +75,6 @@ def reference_of(p, res, backend: str, tier: str, **kw) -> dict:
     return ref
 
 
-def _check_solve_memory(args, spec) -> None:
-    """Refuse, before building anything, a scene whose problem would not fit in memory when
-    built and solved with ``args.backend`` (and the reference): the estimates of
-    :mod:`polnlos_opt.problem.memory`."""
-    from ..problem.memory import check_problem_memory
-
-    check_problem_memory(spec.resolved_scene, spec.resolved_model, args.backend,
-                         reference=args.reference, subdivide=spec.subdivide, data=spec.data)
-
-
 def backend_and_formulation(backend: str, formulation: str | None) -> tuple[str, str]:
     """(registry name, named formulation) of ``--backend NAME[:FORMULATION]`` and its alias
     ``--formulation``; ValueError naming the choices (exit status 2). The aliases
@@ -119,14 +109,16 @@ def cmd_solve(args) -> int:
     if args.out:
         writable_dir("--out", args.out)
     args.backend, formulation = backend_and_formulation(args.backend, args.formulation)
+    from ..problem.memory import check_problem_memory, check_solve_memory
+
     spec = None if args.problem else spec_of_args(args, "solve")
-    if spec is not None:
-        _check_solve_memory(args, spec)
+    if spec is not None:  # refused before building anything: a problem that would not fit
+        # in memory when built and solved with the backend (and the reference)
+        check_problem_memory(spec.resolved_scene, spec.resolved_model, args.backend,
+                             reference=args.reference, subdivide=spec.subdivide, data=spec.data)
     searches = []
     p = problem_of_args(args, "solve", spec, searches)
     if args.problem:
-        from ..problem.memory import check_solve_memory
-
         check_solve_memory(p.m, p.n, args.backend, reference=args.reference,
                            field=f"problem file {args.problem}")
     if args.time_limit is None:
