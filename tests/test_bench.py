@@ -23,7 +23,7 @@ from polnlos_opt.bench.cache import load_cached_problem
 from polnlos_opt.bench.posterior_reference import sampler_verdicts
 from polnlos_opt.bench.report import (fitted_slope, load_results, pareto_front,
                                       performance_profile, shifted_geometric_mean)
-from polnlos_opt.cli.bench import build_parser
+from polnlos_opt.cli.main import build_parser
 from polnlos_opt.cli.main import main as cli_main
 from polnlos_opt.problem.verdict import TIERS, success_flags
 

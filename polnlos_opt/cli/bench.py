@@ -8,7 +8,6 @@ status 2.
 from __future__ import annotations
 
 
-import argparse
 import dataclasses
 import os
 import sys
@@ -240,12 +239,3 @@ def add_parsers(subparsers) -> None:
     s.add_argument("--add-benchopt", action="append", metavar="RUN.parquet",
                    help="first add the curves of a benchopt result table to the folder's runs "
                         "(backend benchopt:<solver>; repeatable)")
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """A parser with only ``bench`` and ``report`` (the tests use it)."""
-    from .common import Parser
-
-    p = Parser(prog="polnlos", description="Benchmark sweeps and their reports.")
-    add_parsers(p.add_subparsers(dest="command", required=True, parser_class=Parser))
-    return p
