@@ -75,8 +75,22 @@ def _vector(name: str, value, size: int, *, finite: bool = False) -> np.ndarray:
     return a
 
 
+class _HasOperator:
+    """What a problem and its scaled twin share: A behind one operator, and n."""
+
+    @cached_property
+    def op(self) -> DataOperator:
+        """A (A_hat of the scaled twin) behind the one :class:`~.operator.DataOperator`
+        interface (dense, sparse or compressed)."""
+        return DataOperator(self.A, compressed=self.compressed)
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[1]
+
+
 @dataclass
-class ScaledProblem:
+class ScaledProblem(_HasOperator):
     """The numerically scaled twin: f_hat(u) = ||A u - y||^2 + lam ||d * u||^2
     + tv_weight sum_g ||(tv_op u)_g||_2, u in K_hat."""
 
@@ -89,11 +103,6 @@ class ScaledProblem:
     tv_op: sp.spmatrix | None = None  #: stacked gradient (2 P k, n), None without TV
     offset: float = 0.0  #: ls_offset / alpha^2, the constant of the least-squares term
     compressed: bool = False  #: A is a compressed problem's scaled S_k V_k^T
-
-    @cached_property
-    def op(self) -> DataOperator:
-        """A_hat behind the one :class:`~.operator.DataOperator` interface."""
-        return DataOperator(self.A, compressed=self.compressed)
 
     @cached_property
     def gram(self) -> np.ndarray:
@@ -117,10 +126,6 @@ class ScaledProblem:
         """Lipschitz constant of grad f_hat: 2 ||Q||_2."""
         return 2.0 * float(np.linalg.eigvalsh(self.gram)[-1]) if self.n <= 6000 else 2.0 * (
             1.0 + self.lam * float(np.max(self.d ** 2)))
-
-    @property
-    def n(self) -> int:
-        return self.A.shape[1]
 
     @property
     def has_tv(self) -> bool:
@@ -149,7 +154,7 @@ class ScaledProblem:
 
 
 @dataclass
-class Problem:
+class Problem(_HasOperator):
     """A stored reconstruction problem (see the module docstring); x ordered pixel by pixel."""
 
     A: np.ndarray | sp.spmatrix
@@ -239,10 +244,6 @@ class Problem:
 
     # --- sizes and sets -------------------------------------------------------------------
     @property
-    def n(self) -> int:
-        return self.A.shape[1]
-
-    @property
     def m(self) -> int:
         return self.A.shape[0]
 
@@ -281,11 +282,6 @@ class Problem:
     @cached_property
     def constraint_set(self) -> ConstraintSet:
         return make_constraints(self.constraints, self.n_components, self.I_max, self.rho_max)
-
-    @cached_property
-    def op(self) -> DataOperator:
-        """A behind the one :class:`~.operator.DataOperator` (dense, sparse or compressed)."""
-        return DataOperator(self.A, compressed=self.compressed)
 
     @cached_property
     def a_norm(self) -> float:
