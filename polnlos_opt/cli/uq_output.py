@@ -26,8 +26,10 @@ def _summary_json(out_dir, summary: dict) -> tuple[Path, list[Path]]:
     return out, [out / "summary.json"]
 
 
-def _save_figures(out: Path, summary: dict, problem, written: list, figures) -> None:
-    """Save (name, figure) pairs and the coverage table into ``out``, appending to ``written``."""
+def _save_figures(out: Path, summary: dict, n: int, written: list, figures,
+                  label: str | None = None) -> None:
+    """Save (name, figure) pairs and the coverage table (of ``n`` unknowns, its row
+    ``label``, default "<sampler> on <scene>") into ``out``, appending to ``written``."""
     import matplotlib.pyplot as plt
 
     from ..uq import plots
@@ -37,8 +39,8 @@ def _save_figures(out: Path, summary: dict, problem, written: list, figures) -> 
         plt.close(fig)
         written.append(out / name)
     if summary.get("coverage"):
-        plots.coverage_table([{"label": f"{summary['sampler']} on {summary['scene']}",
-                               "coverage": summary["coverage"], "n": problem.n}],
+        plots.coverage_table([{"label": label or f"{summary['sampler']} on {summary['scene']}",
+                               "coverage": summary["coverage"], "n": n}],
                              path=out / "coverage.md")
         written.append(out / "coverage.md")
 
@@ -56,7 +58,7 @@ def write_extrapolated_outputs(out_dir, summary: dict, ex) -> list[str]:
     lo, hi = ex.intervals[0.9]
     picks = _trace_picks(problem, ex.std)
     title = f"{summary['sampler']}, MY widths {ex.widths[0]:g} and {ex.widths[1]:g}"
-    _save_figures(out, summary, problem, written, [
+    _save_figures(out, summary, problem.n, written, [
         ("posterior_maps.png", plots.summary_maps(problem, ex.mean, ex.std, lo, hi, title=title)),
         ("trace.png", plots.trace_plot(ex.runs[0].chains.chains, picks))])
     np.savez(out / "posterior_summary.npz", mean=ex.mean, std=ex.std, lower_90=lo, upper_90=hi,
@@ -69,8 +71,6 @@ def write_region_outputs(out_dir, summary: dict, region) -> list[str]:
     """summary.json, and for a certified region posterior_maps.png (MAP, 90% local interval,
     misses), coverage.md and posterior_summary.npz (map; s0_lower_<L>, s0_upper_<L> per
     pixel for L = 50, 90, 95), every file labelled as the approximate MAP-based region."""
-    import matplotlib.pyplot as plt
-
     from ..uq import plots
 
     out, written = _summary_json(out_dir, summary)
@@ -79,15 +79,9 @@ def write_region_outputs(out_dir, summary: dict, region) -> list[str]:
     lo, hi = region.bounds(0.9)
     fig = plots.region_maps(region.problem, region.x_map, lo, hi, level=0.9,
                             truth=region.truth_s0, title=f"{summary['scene']}: {summary['method']}")
-    fig.savefig(out / "posterior_maps.png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    written.append(out / "posterior_maps.png")
-    if summary.get("coverage"):
-        plots.coverage_table([{"label": f"map-region ({summary['method']}) on {summary['scene']}"
-                                        f", s0 per {'pixel' if region.superpixel == 1 else 'superpixel'}",
-                               "coverage": summary["coverage"], "n": region.info["n_pixels"]}],
-                             path=out / "coverage.md")
-        written.append(out / "coverage.md")
+    _save_figures(out, summary, region.info["n_pixels"], written, [("posterior_maps.png", fig)],
+                  f"map-region ({summary['method']}) on {summary['scene']}"
+                  f", s0 per {'pixel' if region.superpixel == 1 else 'superpixel'}")
     arrays = {"map": region.x_map, "method": np.array(summary["method"])}
     for lev, row in region.levels.items():
         tag = int(round(100 * lev))
@@ -110,7 +104,7 @@ def write_outputs(out_dir, summary: dict, res) -> list[str]:
     problem = res.posterior.problem
     std = flat.std(0)
     picks = _trace_picks(problem, std)
-    _save_figures(out, summary, problem, written, [
+    _save_figures(out, summary, problem.n, written, [
         ("posterior_maps.png", plots.posterior_maps(flat, problem)),
         ("corner.png", plots.corner_plot(flat, picks, truth=problem.x_true)),
         ("trace.png", plots.trace_plot(res.chains.chains, picks))])
