@@ -128,24 +128,22 @@ def list_benchmark(bench, as_json: bool = False) -> int:
     from ..bench.sweep import scenario_names
 
     problems, runs = expand(bench)
+    scenarios = [(f"S{i + 1}", name, sum(r.problem.scenario == name for r in runs))
+                 for i, name in enumerate(scenario_names(problems))]
+    backends = [(b, sum(r.backend.label == b.label for r in runs)) for b in bench.backends]
     if as_json:
         print_json({"benchmark": bench.name, "runs": len(runs), "problems": len(problems),
-                    "scenarios": [{"id": f"S{i + 1}", "name": name,
-                                   "runs": sum(r.problem.scenario == name for r in runs)}
-                                  for i, name in enumerate(scenario_names(problems))],
+                    "scenarios": [{"id": s, "name": name, "runs": n} for s, name, n in scenarios],
                     "backends": [{"label": b.label, "name": b.name,
-                                  "formulation": b.formulation,
-                                  "runs": sum(r.backend.label == b.label for r in runs)}
-                                 for b in bench.backends]})
+                                  "formulation": b.formulation, "runs": n}
+                                 for b, n in backends]})
         return 0
     print(f"benchmark {bench.name}: {len(runs)} runs, {len(problems)} problems")
     print("scenarios (--scenarios S1,S3 or a pattern such as 'tiny|*'):")
-    for i, name in enumerate(scenario_names(problems)):
-        n = sum(r.problem.scenario == name for r in runs)
-        print(f"  S{i + 1:<3d} {name}  ({n} runs)")
+    for s, name, n in scenarios:
+        print(f"  {s:<4s} {name}  ({n} runs)")
     print("backends (--backends a,b):")
-    for b in bench.backends:
-        n = sum(r.backend.label == b.label for r in runs)
+    for b, n in backends:
         extra = f" (registry name {b.name})" if b.name != b.label.partition(":")[0] else ""
         form = f" [formulation {b.formulation}]" if b.formulation else ""
         print(f"  {b.label}{extra}{form}  ({n} runs)")

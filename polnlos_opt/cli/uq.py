@@ -148,10 +148,6 @@ was refused) but did not converge, 2 bad input."""
 
 
 def _check(args) -> None:
-    if args.samples is not None and args.samples < 1:
-        raise ValueError(f"--samples: must be >= 1, got {args.samples}")
-    if args.chains is not None and args.chains < 2:
-        raise ValueError(f"--chains: must be >= 2 (4 recommended), got {args.chains}")
     named = args.backend
     if getattr(args, "extrapolate", False) and named not in (None,) + EXTRAPOLATED_SAMPLERS:
         raise ValueError(f"--extrapolate: only the unadjusted samplers "
