@@ -16,26 +16,16 @@ import json
 import os
 import sys
 
-import numpy as np
-
 from ..problem.jsonsafe import json_safe
 
 #: the real stdout while :func:`library_output_to_stderr` is active (a file object), else None
 _json_stream = None
 
 
-def json_default(o):
-    """``json.dumps`` fallback: numpy scalars and arrays as Python values, anything else as str."""
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
-
-
 def dumps(obj, **kw) -> str:
-    """Strict JSON text of ``obj`` (:func:`json_safe`; never NaN or Infinity)."""
-    return json.dumps(json_safe(obj), default=json_default, allow_nan=False, **kw)
+    """Strict JSON text of ``obj`` (:func:`json_safe`: no numpy value is left, so anything
+    else JSON has no type for, a path say, is its str; never NaN or Infinity)."""
+    return json.dumps(json_safe(obj), default=str, allow_nan=False, **kw)
 
 
 def print_json(obj) -> None:

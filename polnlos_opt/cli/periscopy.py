@@ -68,7 +68,9 @@ exit status: 0 every solve verified at the tier (--uq: and every posterior conve
 not; 2 bad input."""
 
 
-def _triple(text: str):
+def _occluder_type(text: str):
+    if text in ("measured", "estimate"):
+        return text
     try:
         v = [float(t) for t in text.split(",")]
     except ValueError:
@@ -77,10 +79,6 @@ def _triple(text: str):
         raise argparse.ArgumentTypeError(f"expected 'measured', 'estimate' or X,Y,Z in metres "
                                          f"(their frame), got {text!r}")
     return v
-
-
-def _occluder_type(text: str):
-    return text if text in ("measured", "estimate") else _triple(text)
 
 
 def _pair(text: str):
