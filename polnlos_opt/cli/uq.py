@@ -319,30 +319,35 @@ def cmd_uq(args) -> int:
     import sys
 
     summary, res = run(args)
-    if summary["sampler"] in REGION_METHODS:
-        return _report_region(args, summary, res)
-    reason = summary["reason"]
-    budget_hit = (summary["info"].get("time_limited") or "time limit" in reason
-                  or "time_limit" in reason)
-    if not summary["converged"] and budget_hit:
-        print(f"uq: the {args.time_limit:g} s budget ended before the sampler converged "
-              f"({summary['reason']})", file=sys.stderr)
-    problem = getattr(getattr(res, "posterior", None), "problem", None)
-    warnings = [w for w in (getattr(problem, "meta", None) or {}).get("model_warnings", [])
-                if w.startswith("compression:")]  # a capped sketch lowered the rank
-    summary["warnings"] = warnings
+    region = summary["sampler"] in REGION_METHODS
+    if not region:
+        reason = summary["reason"]
+        budget_hit = (summary["info"].get("time_limited") or "time limit" in reason
+                      or "time_limit" in reason)
+        if not summary["converged"] and budget_hit:
+            print(f"uq: the {args.time_limit:g} s budget ended before the sampler converged "
+                  f"({summary['reason']})", file=sys.stderr)
+        problem = getattr(getattr(res, "posterior", None), "problem", None)
+        summary["warnings"] = [w for w in (getattr(problem, "meta", None) or {}).get(
+            "model_warnings", []) if w.startswith("compression:")]  # a capped sketch's rank
     if args.out:
-        writer = write_extrapolated_outputs if summary["sampler"].endswith(
-            "(extrapolated)") else write_outputs
+        writer = (write_region_outputs if region else write_extrapolated_outputs
+                  if summary["sampler"].endswith("(extrapolated)") else write_outputs)
         summary["written"] = writer(args.out, summary, res) + write_rule(args.out, summary)
+    # exit 0: map-region, the MAP certified and the region computed; a sampler, converged
+    status = 0 if (res.certified if region else summary["converged"]) else 1
     if args.json:
         print_json(summary)
-    else:
-        print(f"scene {summary['scene']} ({summary['scene_hash']}), model {summary['model']}, "
-              f"{summary['unknowns']} unknowns, sigma {summary['sigma']:.3g} "
-              f"({summary['sigma_source']}), likelihood: {summary['likelihood']}")
-        print_rule(summary)
-        for w in warnings:
+        return status
+    print(f"scene {summary['scene']} ({summary['scene_hash']}), model {summary['model']}, "
+          f"{summary['unknowns']} unknowns, sigma {summary['sigma']:.3g} "
+          f"({summary['sigma_source']}), likelihood: {summary['likelihood']}")
+    print_rule(summary)
+    if region and not _print_region(summary, res):
+        return 1
+    cal = summary["calibration"]
+    if not region:
+        for w in summary["warnings"]:
             print(f"  warning: {w}")
         print(f"sampler {summary['sampler']}: {summary['n_chains']} chains x "
               f"{summary['n_draws']} draws in {summary['seconds']:.2f} s")
@@ -353,32 +358,21 @@ def cmd_uq(args) -> int:
             v = summary[k]
             print(f"  {k:15s} {'n/a' if v is None else f'{v:.4g}'}")
         print(f"  {'converged':15s} {str(summary['converged']).lower()} ({summary['reason']})")
-        cal = summary["calibration"]
         head = "" if summary["converged"] else " [NOT CONVERGED: indicative only]"
         print(f"do the intervals contain the truth?{head} ({cal['interval']} intervals)")
         for lev, row in (cal.get("levels") or {}).items():
             print(f"  coverage_{int(round(100 * lev)):<6d} {row['coverage']:.3f} (nominal "
                   f"{lev:g}, band +-{row['band']:.3f}{', LOW' if row['low'] else ''})")
-        calibrated = "n/a" if cal["calibrated"] is None else str(cal["calibrated"]).lower()
-        print(f"  {'calibrated':15s} {calibrated}: {cal['meaning']}")
-        for p in summary.get("written", []):
-            print(f"  wrote {p}")
-    return 0 if summary["converged"] else 1
+    calibrated = "n/a" if cal["calibrated"] is None else str(cal["calibrated"]).lower()
+    print(f"  {'calibrated':15s} {calibrated}: {cal['meaning']}")
+    for p in summary.get("written", []):
+        print(f"  wrote {p}")
+    return status
 
 
-def _report_region(args, summary: dict, region) -> int:
-    """Outputs and text of a map-region run; exit 0 when the MAP was certified and the
-    region computed, 1 when not (no intervals are printed then)."""
-    if args.out:
-        summary["written"] = (write_region_outputs(args.out, summary, region)
-                              + write_rule(args.out, summary))
-    if args.json:
-        print_json(summary)
-        return 0 if region.certified else 1
-    print(f"scene {summary['scene']} ({summary['scene_hash']}), model {summary['model']}, "
-          f"{summary['unknowns']} unknowns, sigma {summary['sigma']:.3g} "
-          f"({summary['sigma_source']}), likelihood: {summary['likelihood']}")
-    print_rule(summary)
+def _print_region(summary: dict, region) -> bool:
+    """The text of a map-region run between its head and its calibration; False when the MAP
+    was not certified (no intervals are printed then)."""
     print(f"map-region: {summary['method']}; not a sampler, not a converged posterior")
     gap = summary["u_gap_bound"]
     print(f"  MAP from {summary['map_source']} (its own status: "
@@ -387,7 +381,7 @@ def _report_region(args, summary: dict, region) -> int:
           f"  MAP from {summary['map_source']}: no certificate")
     print(f"  {'certified' if region.certified else 'NOT certified'}: {summary['reason']}")
     if not region.certified:
-        return 1
+        return False
     per = "pixel" if region.superpixel == 1 else f"{region.superpixel} x {region.superpixel} superpixel"
     print(f"local credible intervals of s0 per {per} ({summary['seconds']:.2f} s in all):")
     for lev, row in summary["thresholds"].items():
@@ -398,9 +392,4 @@ def _report_region(args, summary: dict, region) -> int:
               f"{row['tau_alpha']:.4g}), median width {med}"
               + ("" if cov is None else f", truth inside {cov:.3f}")
               + (f", {row['empty']} empty" if row["empty"] else ""))
-    cal = summary["calibration"]
-    calibrated = "n/a" if cal["calibrated"] is None else str(cal["calibrated"]).lower()
-    print(f"  {'calibrated':15s} {calibrated}: {cal['meaning']}")
-    for p in summary.get("written", []):
-        print(f"  wrote {p}")
-    return 0
+    return True
