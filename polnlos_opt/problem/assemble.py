@@ -246,17 +246,14 @@ def make_problem(scene: forward.Scene, model: str | None = None, *, image: str =
             "data": data, "ltm_subdivide": int(ltm.info.get("subdivide", 1))}
     # a fitted (unknown) background stays in the data: the inversion eliminates it
     known = scene.ambient is None or scene.ambient.fit == "none"
-    if data == "physics":
-        sim = clean_physics_data(src, image, ltm.n_out, subdivide,
-                                 frames if src.wall.model == "thesis" else "exact")
-        y_clean = sim.y_clean - sim.ambient * known
-        meta["simulation"] = dict(sim.info)
-    elif data == "mitsuba":
-        sim = clean_mitsuba_data(src, image, ltm.n_out, mitsuba_spp, subdivide)
-        y_clean = sim.y_clean - sim.ambient * known
-        meta["simulation"] = dict(sim.info)
-    else:
+    if data == "model":
         y_clean = y_model
+    else:
+        sim = (clean_mitsuba_data(src, image, ltm.n_out, mitsuba_spp, subdivide)
+               if data == "mitsuba" else clean_physics_data(
+                   src, image, ltm.n_out, subdivide, frames if src.wall.model == "thesis" else "exact"))
+        y_clean = sim.y_clean - sim.ambient * known
+        meta["simulation"] = dict(sim.info)
     y, std = measured(y_clean, ltm.offset, scene, rng, ltm.n_out, camera_noise, noise)
     meta["wall_model"], meta["convention"] = scene.wall.model, scene.convention
     meta["data_wall_model"], meta["data_convention"] = src.wall.model, src.convention

@@ -275,8 +275,7 @@ class Problem(_HasOperator):
 
     def total_variation(self, x) -> float:
         """TV(x) = sum over TV components and pixels of ||(D x_k)_p||_2 (units of x)."""
-        op = self.tv_op if self.has_tv else tv_operator(self.image_shape, self.n_components,
-                                                        self.tv_components)
+        op = tv_operator(self.image_shape, self.n_components, self.tv_components)  # = tv_op
         return total_variation(self._check_x(x), op)
 
     @cached_property
