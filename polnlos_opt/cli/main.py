@@ -96,8 +96,7 @@ def cmd_export_problem(args) -> int:
             "data": p.meta.get("data"), "model_mismatch": p.meta.get("model_mismatch"),
             **rule_fields(p)}
     if info["rule"] is not None:
-        rule_dir = Path(args.output).with_suffix("")
-        rule_dir = rule_dir.parent / (rule_dir.name + "_weight_rule")
+        rule_dir = Path(args.output).with_name(Path(args.output).stem + "_weight_rule")
         rule_dir.mkdir(parents=True, exist_ok=True)
         info["rule_files"] = write_rule(rule_dir, rule_fields(p))
     if args.json:

@@ -132,14 +132,13 @@ def save_problem(p: Problem, path: str | Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = problem_arrays(p)
     tmp = path.with_name(path.name + ".tmp")
-    if path.suffix == ".mat":
-        with open(tmp, "wb") as f:
-            sio.savemat(f, arrays, do_compression=True)
-    elif path.suffix == ".npz":
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
-    else:
+    if path.suffix not in (".mat", ".npz"):
         raise ProblemError(f"out: problem files end in .npz or .mat, got {path.name!r}")
+    with open(tmp, "wb") as f:
+        if path.suffix == ".mat":
+            sio.savemat(f, arrays, do_compression=True)
+        else:
+            np.savez(f, **arrays)
     os.replace(tmp, path)
     return path
 

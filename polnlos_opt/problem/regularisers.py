@@ -22,8 +22,6 @@ import scipy.sparse as sp
 
 #: names of the components TV may act on, by index in a pixel's Stokes vector
 COMPONENT_NAMES = ("s0", "s1", "s2")
-#: ||D||_2^2 <= 4 + 4 for forward differences in 2-D
-GRADIENT_NORM_SQ_BOUND = 8.0
 
 
 def _difference_1d(size: int) -> sp.csr_matrix:
@@ -135,6 +133,6 @@ def parse_components(components, n_components: int) -> tuple:
     return tuple(sorted(out))
 
 
-__all__ = ["COMPONENT_NAMES", "GRADIENT_NORM_SQ_BOUND", "gradient",
+__all__ = ["COMPONENT_NAMES", "gradient",
            "gradient_operator", "group_norms", "parse_components", "project_groups",
            "shrink_groups", "total_variation", "tv_operator", "tv_subgradient"]
