@@ -50,7 +50,7 @@ import numpy as np
 from ..outputs import pyplot, save_png
 from .core import Problem, ProblemError
 from .weights import (discrepancy_weight, lcurve_weight, quasi_optimal_weight, quasi_settled,
-                      quasi_step, reweighted, weight_curve)
+                      reweighted, weight_curve)
 
 
 @dataclass(frozen=True)
@@ -193,24 +193,6 @@ class RuleOutcome:
                 "statuses": list(self.statuses)}
 
 
-def _curve_criterion(rule: str, curve) -> list:
-    """The criterion of a grid rule at each grid weight (module docstring of :mod:`.weights`)."""
-    K = len(curve)
-    out = [float("nan")] * K
-    if rule == "quasi-optimality":
-        for k in range(K - 1):
-            out[k] = quasi_step(curve, k, relative=True)
-    elif rule == "l-curve":
-        pts = np.array([[math.log(max(c.residual_sq, 1e-300)), math.log(max(c.penalty, 1e-300))]
-                        for c in curve])
-        for k in range(1, K - 1):
-            a, b, c = pts[k - 1], pts[k], pts[k + 1]
-            cross = (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0])
-            denom = np.linalg.norm(b - a) * np.linalg.norm(c - b) * np.linalg.norm(c - a)
-            out[k] = 2.0 * cross / denom if denom > 0 else 0.0
-    return out
-
-
 def choose_weight(problem: Problem, kind: str, rule: str, solve: Callable[[Problem], np.ndarray],
                   grid=None, *, statuses: Callable[[], list] | None = None) -> RuleOutcome:
     """The relative weight of ``kind`` ("lam" or "tv_weight") that ``rule`` picks for
@@ -252,7 +234,7 @@ def choose_weight(problem: Problem, kind: str, rule: str, solve: Callable[[Probl
                   if rule == "quasi-optimality"
                   else lcurve_weight(kind, curve))
         choice_w, choice_x, interior = choice.weight, choice.x, choice.bracketed
-        crit = _curve_criterion(rule, curve)
+        crit = choice.criterion  # the rule's criterion at each grid weight (module .weights)
         errors = []
     return RuleOutcome(rule, kind, float(choice_w), choice_x, [c.weight for c in curve], crit,
                        [c.residual_sq for c in curve], [c.penalty for c in curve],

@@ -92,6 +92,7 @@ class WeightChoice:
     target_sq: float
     bracketed: bool
     evaluations: list = field(default_factory=list)
+    criterion: list = field(default_factory=list)  #: a grid rule's, per curve weight (NaN: none)
 
 
 def discrepancy_weight(problem: Problem, kind: str, solve: Callable[[Problem], np.ndarray], *,
@@ -195,10 +196,10 @@ def quasi_settled(curve: list[CurvePoint], relative: bool = True) -> bool:
                for k in range(1, len(steps)))
 
 
-def _choice(kind, curve, i) -> WeightChoice:
+def _choice(kind, curve, i, criterion) -> WeightChoice:
     c = curve[i]
     return WeightChoice(kind, c.weight, c.x, c.residual_sq, float("nan"), 0 < i < len(curve) - 1,
-                        [(p.weight, p.residual_sq) for p in curve])
+                        [(p.weight, p.residual_sq) for p in curve], criterion)
 
 
 def quasi_step(curve: list[CurvePoint], k: int, relative: bool = False) -> float:
@@ -226,8 +227,8 @@ def quasi_optimal_weight(kind: str, curve: list[CurvePoint], *,
         local = [k for k in range(1, len(steps))
                  if steps[k] <= steps[k - 1] and (k == last or steps[k] <= steps[k + 1])]
         if local:
-            return _choice(kind, curve, max(local))
-    return _choice(kind, curve, int(np.argmin(steps)))
+            return _choice(kind, curve, max(local), steps + [float("nan")])
+    return _choice(kind, curve, int(np.argmin(steps)), steps + [float("nan")])
 
 
 def lcurve_weight(kind: str, curve: list[CurvePoint]) -> WeightChoice:
@@ -236,14 +237,16 @@ def lcurve_weight(kind: str, curve: list[CurvePoint]) -> WeightChoice:
     pts = np.array([[math.log(max(c.residual_sq, 1e-300)), math.log(max(c.penalty, 1e-300))]
                     for c in curve])
     best, best_k = -math.inf, 1
+    kappas = [float("nan")] * len(curve)
     for k in range(1, len(curve) - 1):
         a, b, c = pts[k - 1], pts[k], pts[k + 1]
         cross = (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0])
         denom = np.linalg.norm(b - a) * np.linalg.norm(c - b) * np.linalg.norm(c - a)
         kappa = 2.0 * cross / denom if denom > 0 else 0.0
+        kappas[k] = kappa
         if kappa > best:
             best, best_k = kappa, k
-    return _choice(kind, curve, best_k)
+    return _choice(kind, curve, best_k, kappas)
 
 
 def oracle_weight(problem: Problem, kind: str, solve: Callable[[Problem], np.ndarray],
