@@ -26,10 +26,11 @@ def _summary_json(out_dir, summary: dict) -> tuple[Path, list[Path]]:
     return out, [out / "summary.json"]
 
 
-def _save_figures(out: Path, summary: dict, n: int, written: list, figures,
-                  label: str | None = None) -> None:
-    """Save (name, figure) pairs and the coverage table (of ``n`` unknowns, its row
-    ``label``, default "<sampler> on <scene>") into ``out``, appending to ``written``."""
+def _save_figures(out: Path, summary: dict, n: int, written: list, figures, arrays: dict,
+                  label: str | None = None) -> list[str]:
+    """Save (name, figure) pairs, the coverage table (of ``n`` unknowns, its row ``label``,
+    default "<sampler> on <scene>") and ``arrays`` as posterior_summary.npz into ``out``,
+    appending to ``written``; returns every path written."""
     import matplotlib.pyplot as plt
 
     from ..uq import plots
@@ -43,6 +44,9 @@ def _save_figures(out: Path, summary: dict, n: int, written: list, figures,
                                "coverage": summary["coverage"], "n": n}],
                              path=out / "coverage.md")
         written.append(out / "coverage.md")
+    np.savez(out / "posterior_summary.npz", **arrays)
+    written.append(out / "posterior_summary.npz")
+    return [str(p) for p in written]
 
 
 def write_extrapolated_outputs(out_dir, summary: dict, ex) -> list[str]:
@@ -58,13 +62,11 @@ def write_extrapolated_outputs(out_dir, summary: dict, ex) -> list[str]:
     lo, hi = ex.intervals[0.9]
     picks = _trace_picks(problem, ex.std)
     title = f"{summary['sampler']}, MY widths {ex.widths[0]:g} and {ex.widths[1]:g}"
-    _save_figures(out, summary, problem.n, written, [
+    return _save_figures(out, summary, problem.n, written, [
         ("posterior_maps.png", plots.summary_maps(problem, ex.mean, ex.std, lo, hi, title=title)),
-        ("trace.png", plots.trace_plot(ex.runs[0].chains.chains, picks))])
-    np.savez(out / "posterior_summary.npz", mean=ex.mean, std=ex.std, lower_90=lo, upper_90=hi,
-             method=np.array(summary["interval"]))
-    written.append(out / "posterior_summary.npz")
-    return [str(p) for p in written]
+        ("trace.png", plots.trace_plot(ex.runs[0].chains.chains, picks))],
+        dict(mean=ex.mean, std=ex.std, lower_90=lo, upper_90=hi,
+             method=np.array(summary["interval"])))
 
 
 def write_region_outputs(out_dir, summary: dict, region) -> list[str]:
@@ -79,16 +81,14 @@ def write_region_outputs(out_dir, summary: dict, region) -> list[str]:
     lo, hi = region.bounds(0.9)
     fig = plots.region_maps(region.problem, region.x_map, lo, hi, level=0.9,
                             truth=region.truth_s0, title=f"{summary['scene']}: {summary['method']}")
-    _save_figures(out, summary, region.info["n_pixels"], written, [("posterior_maps.png", fig)],
-                  f"map-region ({summary['method']}) on {summary['scene']}"
-                  f", s0 per {'pixel' if region.superpixel == 1 else 'superpixel'}")
     arrays = {"map": region.x_map, "method": np.array(summary["method"])}
     for lev, row in region.levels.items():
         tag = int(round(100 * lev))
         arrays[f"s0_lower_{tag}"], arrays[f"s0_upper_{tag}"] = row["lower"], row["upper"]
-    np.savez(out / "posterior_summary.npz", **arrays)
-    written.append(out / "posterior_summary.npz")
-    return [str(p) for p in written]
+    return _save_figures(out, summary, region.info["n_pixels"], written,
+                         [("posterior_maps.png", fig)], arrays,
+                         f"map-region ({summary['method']}) on {summary['scene']}"
+                         f", s0 per {'pixel' if region.superpixel == 1 else 'superpixel'}")
 
 
 def write_outputs(out_dir, summary: dict, res) -> list[str]:
@@ -104,11 +104,9 @@ def write_outputs(out_dir, summary: dict, res) -> list[str]:
     problem = res.posterior.problem
     std = flat.std(0)
     picks = _trace_picks(problem, std)
-    _save_figures(out, summary, problem.n, written, [
+    lo, hi = credible_interval(flat, 0.9, *problem.constraint_set.entry_bounds(problem.n))
+    return _save_figures(out, summary, problem.n, written, [
         ("posterior_maps.png", plots.posterior_maps(flat, problem)),
         ("corner.png", plots.corner_plot(flat, picks, truth=problem.x_true)),
-        ("trace.png", plots.trace_plot(res.chains.chains, picks))])
-    lo, hi = credible_interval(flat, 0.9, *problem.constraint_set.entry_bounds(problem.n))
-    np.savez(out / "posterior_summary.npz", mean=flat.mean(0), std=std, lower_90=lo, upper_90=hi)
-    written.append(out / "posterior_summary.npz")
-    return [str(p) for p in written]
+        ("trace.png", plots.trace_plot(res.chains.chains, picks))],
+        dict(mean=flat.mean(0), std=std, lower_90=lo, upper_90=hi))
