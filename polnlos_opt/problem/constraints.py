@@ -120,14 +120,27 @@ class ConstraintSet:
         return X[:, 0], X[:, 1:]
 
     def project(self, x) -> np.ndarray:
-        raise NotImplementedError
+        """The Euclidean projection of x (c = 1: the box; else the subclass's
+        ``_project_polarised``)."""
+        if self.c == 1:
+            return np.clip(self._split(x)[0], 0.0, self.I_max)
+        return self._project_polarised(x)
 
     def clip(self, x) -> np.ndarray:
-        raise NotImplementedError
+        """s0 clipped into [0, I_max], then (c > 1) the subclass's ``_clip_polarisation``."""
+        s0, s = self._split(x)
+        s0 = np.clip(s0, 0.0, self.I_max)
+        return s0 if self.c == 1 else self._clip_polarisation(s0, s)
 
     def violations(self, x) -> dict:
-        """Largest violation of each kind, in the units of x (0 when satisfied)."""
-        raise NotImplementedError
+        """Largest violation of each kind, in the units of x (0 when satisfied): the s0 box,
+        then (c > 1) the subclass's ``_polarisation_violations``."""
+        s0, s = self._split(x)
+        v = {"s0_lower": float(np.max(-s0, initial=0.0)),
+             "s0_upper": float(np.max(s0 - self.I_max, initial=0.0))}
+        if self.c > 1:
+            v.update(self._polarisation_violations(s0, s))
+        return v
 
     def max_violation(self, x) -> float:
         return max(self.violations(x).values())
@@ -141,20 +154,14 @@ class ConstraintSet:
             lo[:, 1:], hi[:, 1:] = -self.I_max, self.I_max
         return lo.ravel(), hi.ravel()
 
-    def _box_violations(self, s0) -> dict:
-        return {"s0_lower": float(np.max(-s0, initial=0.0)),
-                "s0_upper": float(np.max(s0 - self.I_max, initial=0.0))}
-
 
 class StokesCone(ConstraintSet):
     """0 <= s0 <= I_max and |(s1, s2[, s3])| <= rho_max s0 (the exact convex set)."""
 
     name = "exact"
 
-    def project(self, x) -> np.ndarray:
+    def _project_polarised(self, x) -> np.ndarray:
         X = np.ascontiguousarray(np.asarray(x, float).reshape(-1, self.c))
-        if self.c == 1:
-            return np.clip(X[:, 0], 0.0, self.I_max)
         if X.shape[0] < KERNEL_MIN_PIXELS:
             s0, s = X[:, 0], X[:, 1:]
             r = np.linalg.norm(s, axis=1)
@@ -167,22 +174,14 @@ class StokesCone(ConstraintSet):
         project_cone_rows(X, float(self.I_max), float(self.rho), out)
         return out.ravel()
 
-    def clip(self, x) -> np.ndarray:
-        """Thesis-style reset into range: clip s0, then shrink |s| radially to rho s0."""
-        s0, s = self._split(x)
-        s0 = np.clip(s0, 0.0, self.I_max)
-        if self.c == 1:
-            return s0
+    def _clip_polarisation(self, s0, s) -> np.ndarray:
+        """Thesis-style reset into range: (s0 clipped) |s| shrunk radially to rho s0."""
         r = np.linalg.norm(s, axis=1)
         scale = np.where(r > self.rho * s0, self.rho * s0 / np.maximum(r, 1e-300), 1.0)
         return np.column_stack([s0, s * scale[:, None]]).ravel()
 
-    def violations(self, x) -> dict:
-        s0, s = self._split(x)
-        v = self._box_violations(s0)
-        if self.c > 1:
-            v["cone"] = float(np.max(np.linalg.norm(s, axis=1) - self.rho * s0, initial=0.0))
-        return v
+    def _polarisation_violations(self, s0, s) -> dict:
+        return {"cone": float(np.max(np.linalg.norm(s, axis=1) - self.rho * s0, initial=0.0))}
 
 
 class ThesisConstraints(ConstraintSet):
@@ -190,11 +189,7 @@ class ThesisConstraints(ConstraintSet):
 
     name = "thesis"
 
-    def clip(self, x) -> np.ndarray:
-        s0, s = self._split(x)
-        s0 = np.clip(s0, 0.0, self.I_max)
-        if self.c == 1:
-            return s0
+    def _clip_polarisation(self, s0, s) -> np.ndarray:
         s = s.copy()
         s[:, 0] = np.clip(s[:, 0], -self.rho * s0, self.rho * s0)
         used = s[:, 0] ** 2
@@ -204,20 +199,13 @@ class ThesisConstraints(ConstraintSet):
             used = used + s[:, k] ** 2
         return np.column_stack([s0, s]).ravel()
 
-    def project(self, x) -> np.ndarray:
+    def _project_polarised(self, x) -> np.ndarray:
         """Exact Euclidean projection (closed form, :func:`project_thesis_set`)."""
-        s0, _ = self._split(x)
-        if self.c == 1:
-            return np.clip(s0, 0.0, self.I_max)
         return project_thesis_set(np.asarray(x, float), self.c, self.rho, self.I_max)
 
-    def violations(self, x) -> dict:
-        s0, s = self._split(x)
-        v = self._box_violations(s0)
-        if self.c > 1:
-            v["s1_bound"] = float(np.max(np.abs(s[:, 0]) - self.rho * s0, initial=0.0))
-            v["dop_bound"] = float(np.max(np.linalg.norm(s, axis=1) - s0, initial=0.0))
-        return v
+    def _polarisation_violations(self, s0, s) -> dict:
+        return {"s1_bound": float(np.max(np.abs(s[:, 0]) - self.rho * s0, initial=0.0)),
+                "dop_bound": float(np.max(np.linalg.norm(s, axis=1) - s0, initial=0.0))}
 
 
 CONSTRAINT_SETS = {"exact": StokesCone, "thesis": ThesisConstraints}
