@@ -97,7 +97,6 @@ def cmd_export_problem(args) -> int:
             **rule_fields(p)}
     if info["rule"] is not None:
         rule_dir = Path(args.output).with_name(Path(args.output).stem + "_weight_rule")
-        rule_dir.mkdir(parents=True, exist_ok=True)
         info["rule_files"] = write_rule(rule_dir, rule_fields(p))
     if args.json:
         print_json(info)

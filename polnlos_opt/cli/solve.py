@@ -20,8 +20,7 @@ def _write_solution(out_dir, p, res) -> None:
     plt = pyplot()
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    save_arrays(out / "x.npy", res.x)
+    save_arrays(out / "x.npy", res.x)  # creates the folder
     shape = p.image_shape or (p.n_pixels, 1)
     panels = [("reconstruction (s0)", res.x[0::p.n_components].reshape(shape))]
     if p.x_true is not None:
