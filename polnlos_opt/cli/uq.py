@@ -147,14 +147,12 @@ was refused) but did not converge, 2 bad input."""
 
 
 
-def _check(args) -> None:
-    named = args.backend
-    if getattr(args, "extrapolate", False) and named not in (None,) + EXTRAPOLATED_SAMPLERS:
+def _check(args, sampler) -> None:
+    """``--extrapolate`` refused unless ``sampler`` (None: not chosen yet) is unadjusted."""
+    if getattr(args, "extrapolate", False) and sampler not in (None,) + EXTRAPOLATED_SAMPLERS:
         raise ValueError(f"--extrapolate: only the unadjusted samplers "
                          f"{', '.join(EXTRAPOLATED_SAMPLERS)} carry a Moreau-Yosida bias to "
-                         f"extrapolate away; the sampler here is {named}")
-    if args.out:
-        writable_dir("--out", args.out)
+                         f"extrapolate away; the sampler here is {sampler}")
 
 
 def run(args) -> tuple[dict, object]:
@@ -165,7 +163,9 @@ def run(args) -> tuple[dict, object]:
     from ..uq import build_posterior, default_sampler, posterior_spec, run_uq
     from ..uq.emcee_sampler import EmceeSettings
 
-    _check(args)
+    _check(args, args.backend)
+    if args.out:
+        writable_dir("--out", args.out)
     search = partial(WeightSearch, time_limit=args.time_limit or SEARCH_WALL_GUARD)
     args.time_limit = args.time_limit or UQ_TIME_LIMIT
     if getattr(args, "superpixel", 1) != 1 and args.backend not in REGION_METHODS:
@@ -189,11 +189,8 @@ def run(args) -> tuple[dict, object]:
     if args.backend in REGION_METHODS:
         return run_region(args, scene, problem)
     sampler = args.backend or default_sampler(problem.n_components, problem.n, problem.has_tv)
+    _check(args, sampler)  # the default sampler (a named one: checked above)
     if getattr(args, "extrapolate", False):
-        if sampler not in EXTRAPOLATED_SAMPLERS:  # the default sampler (a named one: _check)
-            raise ValueError(f"--extrapolate: only the unadjusted samplers "
-                             f"{', '.join(EXTRAPOLATED_SAMPLERS)} carry a Moreau-Yosida bias to "
-                             f"extrapolate away; the sampler here is {sampler}")
         return run_extrapolated(args, scene, problem, sampler, seed)
     if sampler in LANGEVIN_SAMPLERS:  # no dense covariance: the Gram's eigenvectors only
         from ..uq.langevin_target import LangevinTarget
