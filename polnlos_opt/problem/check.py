@@ -46,10 +46,8 @@ def own_certified_gap(p, x, *, tv_dual=None, dual_point=None, polish_it: bool = 
     if not p.has_tv:  # the partial dual at 2 (A x - y): never looser than Frank-Wolfe's
         bounds.append(partial_dual_bound(p, x))
     hint = _hint(p, dual_point)
-    if hint is not None and not p.has_tv:
-        bounds.append(certify(p, x, dual_point=hint).bound)
-    elif hint is not None and tv_dual is not None:  # the Lagrangian bound at (v, p) of TV
-        bounds.append(certify_at(p, x, hint, tv_dual).bound)
+    if hint is not None and (not p.has_tv or tv_dual is not None):  # the Lagrangian bound
+        bounds.append(certify_at(p, x, hint, tv_dual).bound)  # at (v, p); without TV: certify's
     if polish_it and not (p.m < p.n and p.n > POLISH_MAX_WIDE_N):  # it forms an n x n matrix
         bounds.append(polish(p, p.project(x))[1].bound)
     return relative_gap_value(f, max(max(bounds), 0.0), p.yty)
