@@ -116,8 +116,7 @@ class DataOperator:
 
     def gram(self) -> np.ndarray:
         """A^T A, a new dense (n, n) array (the product's own result, no second copy)."""
-        AtA = self.matrix.T @ self.matrix
-        return AtA.toarray() if sp.issparse(AtA) else np.asarray(AtA)
+        return DataOperator(self.matrix.T).matmat(self.matrix)
 
     def gram_eigen(self, floor: float) -> tuple[np.ndarray, np.ndarray]:
         """(V (n, k), s (k,)) of A^T A = V diag(s) V^T, eigenvalues <= ``floor`` dropped.
