@@ -162,6 +162,7 @@ def run(args) -> tuple[dict, object]:
     from ..solvers.weight_search import SEARCH_WALL_GUARD, WeightSearch
     from ..uq import build_posterior, default_sampler, posterior_spec, run_uq
     from ..uq.emcee_sampler import EmceeSettings
+    from ..uq.posterior import likelihood_problem
 
     _check(args, args.backend)
     if args.out:
@@ -186,19 +187,18 @@ def run(args) -> tuple[dict, object]:
                          f"--backend one of {', '.join(REGION_METHODS + LANGEVIN_SAMPLERS)} "
                          f"(they take any regulariser, TV included)")
     problem = spec.build(search=search)
-    if args.backend in REGION_METHODS:
-        return run_region(args, scene, problem)
     sampler = args.backend or default_sampler(problem.n_components, problem.n, problem.has_tv)
     _check(args, sampler)  # the default sampler (a named one: checked above)
+    if sampler in REGION_METHODS + LANGEVIN_SAMPLERS:  # they take the likelihood's problem
+        sampled, likelihood = likelihood_problem(problem, args.sigma)
+    if sampler in REGION_METHODS:
+        return run_region(args, scene, problem, sampled, likelihood)
     if getattr(args, "extrapolate", False):
-        return run_extrapolated(args, scene, problem, sampler, seed)
+        return run_extrapolated(args, scene, problem, sampled, likelihood, sampler, seed)
     if sampler in LANGEVIN_SAMPLERS:  # no dense covariance: the Gram's eigenvectors only
         from ..uq.langevin_target import LangevinTarget
 
-        from ..uq.posterior import likelihood_problem
-
         width = {} if getattr(args, "my_width", None) is None else {"my_width": args.my_width}
-        sampled, likelihood = likelihood_problem(problem, args.sigma)
         post = LangevinTarget(sampled, args.sigma, weak_prior_std=args.weak_prior_std, **width)
     else:
         post = build_posterior(problem, args.sigma, weak_prior_std=args.weak_prior_std)
@@ -242,15 +242,14 @@ def run(args) -> tuple[dict, object]:
     return summary, res
 
 
-def run_extrapolated(args, scene, problem, sampler: str, seed: int = 0) -> tuple[dict, object]:
+def run_extrapolated(args, scene, problem, sampled, likelihood, sampler, seed):
     """``--extrapolate``: :func:`~polnlos_opt.uq.extrapolate.extrapolated_run` of the built
-    problem; its summary (the samplers' keys: the worst of the two runs' checks, coverage of
-    the extrapolated intervals) and the :class:`~polnlos_opt.uq.extrapolate.Extrapolated`."""
+    problem (``sampled``: its ``likelihood``'s problem); (its summary, the samplers' keys:
+    the worst of the two runs' checks, coverage of the extrapolated intervals; the
+    :class:`~polnlos_opt.uq.extrapolate.Extrapolated`)."""
     from ..uq.diagnostics import INTERVAL_KIND
     from ..uq.extrapolate import extrapolated_run
-    from ..uq.posterior import likelihood_problem
 
-    sampled, likelihood = likelihood_problem(problem, args.sigma)
     ex = extrapolated_run(sampled, sampler, my_width=getattr(args, "my_width", None),
                           sigma=args.sigma, weak_prior_std=args.weak_prior_std,
                           n_chains=args.chains, seed=seed, time_limit=args.time_limit,
@@ -293,14 +292,13 @@ def run_extrapolated(args, scene, problem, sampler: str, seed: int = 0) -> tuple
     return summary, ex
 
 
-def run_region(args, scene, problem) -> tuple[dict, object]:
-    """The MAP-based region (:mod:`polnlos_opt.uq.map_region`) of the built problem: its
-    summary (the samplers' keys where they mean the same; ``converged`` is None: nothing was
-    sampled) and the :class:`~polnlos_opt.uq.map_region.MapRegion`."""
+def run_region(args, scene, problem, sampled, likelihood) -> tuple[dict, object]:
+    """The MAP-based region (:mod:`polnlos_opt.uq.map_region`) of the built problem
+    (``sampled``: its ``likelihood``'s problem): its summary (the samplers' keys where they
+    mean the same; ``converged`` is None: nothing was sampled) and the
+    :class:`~polnlos_opt.uq.map_region.MapRegion`."""
     from ..uq.map_region import map_region
-    from ..uq.posterior import likelihood_problem
 
-    sampled, likelihood = likelihood_problem(problem, args.sigma)
     region = map_region(sampled, args.sigma, weak_prior_std=args.weak_prior_std,
                         superpixel=args.superpixel, time_limit=args.time_limit)
     summary = region.summary()
