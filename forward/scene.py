@@ -222,16 +222,12 @@ class Rectangle:
 
 
 @dataclass(frozen=True)
-class Occluder:
-    """Opaque rectangle that blocks rays between monitor pixels and wall patches, with optional
-    further rectangles ``parts`` (a chair's seat, back and legs): a ray is blocked when it
-    crosses any of them (each shadow exact, by ray-rectangle intersection per pair)."""
+class Occluder(Rectangle):
+    """Opaque rectangle (the :class:`Rectangle` fields) that blocks rays between monitor pixels
+    and wall patches, with optional further rectangles ``parts`` (a chair's seat, back and
+    legs): a ray is blocked when it crosses any of them (each shadow exact, by ray-rectangle
+    intersection per pair)."""
 
-    center: tuple = (0.0, 0.0, 0.25)
-    normal: tuple = (1.0, 0.0, 0.0)
-    up: tuple = (0.0, 1.0, 0.0)
-    width: float = 0.1  #: m
-    height: float = 0.1  #: m
     parts: tuple = ()  #: further :class:`Rectangle` s, TOML ``[[occluder.parts]]`` tables
 
     def rectangles(self) -> tuple:
@@ -360,7 +356,7 @@ def _check_types(section: str, obj) -> None:
         if f.name == "intrinsics" and v is None:
             continue
         if f.name == "parts":
-            _check(isinstance(v, (tuple, list)) and all(isinstance(r, Rectangle) for r in v),
+            _check(isinstance(v, (tuple, list)) and all(type(r) is Rectangle for r in v),
                    where, "expected a list of rectangles", v)
             for i, r in enumerate(v):
                 _check_types(f"{where}[{i}]", r)
