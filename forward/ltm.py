@@ -61,7 +61,7 @@ from .memory import format_bytes, require_memory
 from .radiometry import radiometric_factors
 from .scene import Scene
 
-from .models import FORMATS, FRAMES, MODELS
+from .models import FORMATS, FRAMES, MEASURED_COMPONENTS, MODELS
 
 
 
@@ -77,7 +77,7 @@ def model_shape(scene: Scene, model: str) -> tuple[int, int]:
     if model not in MODELS:
         raise ValueError(f"model: must be one of {MODELS}, got {model!r}")
     if model == "known-angle":
-        return 1, {"linear": 3, "full": 4, "none": 1}[scene.camera.polariser]
+        return 1, MEASURED_COMPONENTS[scene.camera.polariser]
     return {"full": (4, 4), "linear": (3, 3), "intensity": (1, 1)}[model]
 
 
@@ -228,11 +228,10 @@ def build_ltm(scene: Scene, model: str = "linear", *, dtype=np.float64, fmt: str
             out = np.empty(shape, dtype=dtype)
         elif out.shape != shape or out.dtype != dtype:
             raise ValueError(f"out: expected shape {shape} and dtype {dtype}, got {out.shape} {out.dtype}")
-        view = out.reshape(V, n_out, L, n_in)
-    data, indices, counts = [], [], []
-    if fmt == "dense":
-        g.fill(view, 0, V, model, frames)
+        g.fill(out.reshape(V, n_out, L, n_in), 0, V, model, frames)
+        matrix = out
     else:
+        data, indices, counts = [], [], []
         step = mem["patches_per_chunk"]
         blocks = np.empty((step, n_out, L, n_in), dtype=dtype)
         for v0 in range(0, V, step):
@@ -243,13 +242,10 @@ def build_ltm(scene: Scene, model: str = "linear", *, dtype=np.float64, fmt: str
             data.append(chunk.transpose(0, 2, 1, 3)[keep])
             indices.append(np.nonzero(keep)[1])
             counts.append(keep.sum(axis=1))
-    if fmt == "bsr":
         indptr = np.concatenate([[0], np.cumsum(np.concatenate(counts))])
         matrix = sp.bsr_matrix((np.concatenate(data), np.concatenate(indices), indptr),
                                shape=shape, blocksize=(n_out, n_in))
-    else:
-        matrix = out
-    mem["measured_components"] = {"linear": 3, "full": 4, "none": 1}[scene.camera.polariser]
+    mem["measured_components"] = MEASURED_COMPONENTS[scene.camera.polariser]
     return LTM(matrix=matrix, model=model, n_in=n_in, n_out=n_out, n_patches=V, n_pixels=L,
                frames=frames, offset=ambient_offset(scene, V * n_out, n_out),
                build_seconds=time.perf_counter() - t0, scene_hash=scene.ltm_hash(), info=mem)

@@ -4,3 +4,5 @@ so a command line can offer them as choices without loading the physics)."""
 MODELS = ("full", "linear", "intensity", "known-angle")
 FRAMES = ("exact", "thesis")
 FORMATS = ("dense", "bsr")
+#: Stokes components a camera measures per wall patch, by its polariser (camera.polariser)
+MEASURED_COMPONENTS = {"linear": 3, "full": 4, "none": 1}

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .ltm import FRAMES, _Geometry
+from .ltm import FRAMES, MEASURED_COMPONENTS, _Geometry
 from .measure import simulate_measurement
 from .memory import format_bytes, require_memory
 from .scene import MAX_GRID, Scene
@@ -34,7 +34,6 @@ from .scene import MAX_GRID, Scene
 __all__ = ["SimulatedData", "simulate_data", "model_mismatch", "fine_scene"]
 
 SIMULATION_METHODS = ("fused", "blocks")
-_DEFAULT_N_OUT = {"linear": 3, "full": 4, "none": 1}
 
 
 @dataclass(frozen=True)
@@ -97,7 +96,7 @@ def _check_image(scene: Scene, image) -> np.ndarray:
 
 def _check_n_out(scene: Scene, n_out, camera_noise: bool) -> int:
     if n_out is None:
-        return _DEFAULT_N_OUT[scene.camera.polariser]
+        return MEASURED_COMPONENTS[scene.camera.polariser]
     if isinstance(n_out, bool) or n_out not in (1, 3, 4):
         raise ValueError(f"n_out: must be 1 (intensity), 3 (s0, s1, s2) or 4 (with s3), got {n_out!r}")
     if n_out == 4 and camera_noise:
