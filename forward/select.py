@@ -16,7 +16,7 @@ with Smith G), and the data's mismatch is reported as ``model_mismatch`` as for 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -40,11 +40,7 @@ class ModelChoice:
     background: str = "none"
 
     def as_dict(self) -> dict:
-        return {"model": self.model, "n_in": self.n_in, "n_out": self.n_out,
-                "n_unknowns": self.n_unknowns, "ambient": self.ambient, "occluder": self.occluder,
-                "reasons": list(self.reasons), "warnings": list(self.warnings),
-                "wall_model": self.wall_model, "convention": self.convention,
-                "background": self.background}
+        return {**asdict(self), "reasons": list(self.reasons), "warnings": list(self.warnings)}
 
 
 def adequate_model(scene: Scene) -> tuple[str, list[str]]:
