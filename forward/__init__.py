@@ -9,7 +9,7 @@ from .lazy import lazy_getattr
 #: public name -> submodule that defines it
 _EXPORTS = {
     "LTM": "ltm", "build_ltm": "ltm", "estimate_memory": "ltm", "model_shape": "ltm",
-    "reduction_matrix": "ltm", "true_unknowns": "ltm",
+    "true_unknowns": "ltm",
     "MODELS": "models", "FRAMES": "models",
     "Scene": "scene", "SceneError": "scene", "builtin_scenes": "scene_toml", "load_scene": "scene_toml",
     "scene_from_dict": "scene_toml", "validate_scene": "scene",

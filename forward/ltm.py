@@ -261,15 +261,6 @@ def ambient_offset(scene: Scene, m: int, n_out: int) -> np.ndarray:
     return offset
 
 
-def reduction_matrix(scene: Scene, n_components: int = 3) -> sp.csr_matrix:
-    """K (L*n_components x L) with x = K I for known polarisation: A_known = A_model @ K."""
-    L = scene.monitor.n_pixels
-    k = scene.monitor.stokes_direction[:n_components]
-    rows = np.arange(L * n_components)
-    cols = np.repeat(np.arange(L), n_components)
-    return sp.csr_matrix((np.tile(k, L), (rows, cols)), shape=(L * n_components, L))
-
-
 def true_unknowns(scene: Scene, image: np.ndarray, model: str) -> np.ndarray:
     """The unknown vector x of ``model`` for a monitor showing ``image``.
 

@@ -11,6 +11,8 @@ import forward
 from forward.camera import calibration_from_camera
 from forward.camera.synthetic import normalised_pixel_coordinates, plane_coordinates
 
+from calibration_reference import pixels_to_wall
+
 INTRINSICS = (60.0, 61.0, 32.5, 23.5, 64, 48)
 
 
@@ -21,7 +23,7 @@ def test_import_forward_does_not_import_cv2():
 
 
 def test_pixel_rays_meet_the_wall_where_the_calibration_says():
-    """Pixel centres traced to the wall plane agree with ``Calibration.pixels_to_wall`` and
+    """Pixel centres traced to the wall plane agree with ``calibration_reference.pixels_to_wall`` and
     project back through ``wall_to_pixels`` (lens distortion included), to 1e-6 px."""
     camera = forward.load_scene("tiny").with_changes(camera={"intrinsics": INTRINSICS}).camera
     cal = calibration_from_camera(camera, [-0.15, 0.05, 0.001, -0.001, 0.0])
@@ -33,7 +35,7 @@ def test_pixel_rays_meet_the_wall_where_the_calibration_says():
     U, V = np.meshgrid(np.arange(64.0), np.arange(48.0))
     uv = np.column_stack([U.ravel(), V.ravel()])
     np.testing.assert_allclose(cal.wall_to_pixels(xy), uv, atol=1e-6)
-    np.testing.assert_allclose(cal.pixels_to_wall(uv), xy, atol=1e-5)
+    np.testing.assert_allclose(pixels_to_wall(cal, uv), xy, atol=1e-5)
 
 
 def test_supersampled_rays_and_points_behind_the_camera():

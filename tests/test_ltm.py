@@ -6,12 +6,22 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from forward import build_ltm, estimate_memory, load_scene, reduction_matrix
+from forward import build_ltm, estimate_memory, load_scene
 from forward.ltm import MODELS
 
 import scalar_reference as ref
 
 FRAMES = ("exact", "thesis")
+
+
+def reduction_matrix(scene, n_components: int = 3) -> sp.csr_matrix:
+    """K (L*n_components x L) with x = K I for known polarisation: A_known = A_model @ K (the
+    test's independent reference for the known-angle LTM)."""
+    L = scene.monitor.n_pixels
+    k = scene.monitor.stokes_direction[:n_components]
+    rows = np.arange(L * n_components)
+    cols = np.repeat(np.arange(L), n_components)
+    return sp.csr_matrix((np.tile(k, L), (rows, cols)), shape=(L * n_components, L))
 
 
 def _random_scene(seed: int, occluder: bool = False, ambient: float = 0.0, polariser="linear"):

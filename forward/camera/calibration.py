@@ -28,11 +28,10 @@ Frames and conventions
   ``X_cam = R X_wall + t`` as a Rodrigues vector ``rvec`` and ``tvec`` (metres).
 * Pixels: OpenCV coordinates, (0, 0) is the centre of the top-left pixel.
 
-The homography :attr:`Calibration.homography` ``H = K [r1 r2 t]`` maps homogeneous wall
-(x, y, 1) to *undistorted* pixel coordinates; :meth:`Calibration.wall_to_pixels` additionally
-applies the lens distortion (``cv2.projectPoints``) and is what image sampling uses; with zero
-distortion both agree. Calibrations are saved to and loaded from JSON (:meth:`Calibration.save`,
-:meth:`Calibration.load`) with every field validated.
+:meth:`Calibration.wall_to_pixels` maps wall (x, y) to pixel coordinates through the lens
+distortion (``cv2.projectPoints``): what image sampling uses (without distortion, the
+homography ``H = K [r1 r2 t]``). Calibrations are saved to and loaded from JSON
+(:meth:`Calibration.save`, :meth:`Calibration.load`) with every field validated.
 
 The board and both fitting steps live in :mod:`forward.camera.board` (re-exported here); this
 module holds their result, :class:`Calibration`. Synthetic photographs of the board from known
@@ -59,10 +58,6 @@ FORMAT = "polnlos-calibration"
 VERSION = 1
 _DIST_LENGTHS = (4, 5, 8, 12, 14)
 
-
-def _rows_times(points: np.ndarray, M: np.ndarray) -> np.ndarray:
-    """``points @ M`` for many (k, 3) rows (einsum: faster than BLAS matmul for 3 columns)."""
-    return np.einsum("ki,ij->kj", points, M)
 
 def pose_looking_at(position, look_at, up=(0.0, 1.0, 0.0)):
     """World-to-camera (R, t) of a camera at ``position`` looking at ``look_at``.
@@ -172,13 +167,6 @@ class Calibration:
         return -self.rotation.T @ self.tvec
 
     @property
-    def homography(self) -> np.ndarray:
-        """H (3, 3): homogeneous wall (x, y, 1) -> undistorted pixel coordinates."""
-        R = self.rotation
-        H = self.camera_matrix @ np.column_stack([R[:, 0], R[:, 1], self.tvec])
-        return H / H[2, 2]
-
-    @property
     def intrinsics(self) -> tuple:
         """(fx, fy, cx, cy, width, height) as :attr:`forward.scene.Camera.intrinsics`."""
         K = self.camera_matrix
@@ -197,19 +185,6 @@ class Calibration:
         z = pts @ self.rotation[2] + self.tvec[2]
         uv[z <= 0] = np.nan
         return uv
-
-    def pixels_to_wall(self, uv) -> np.ndarray:
-        """Wall (x, y) (k, 2) seen at pixel coordinates (k, 2); NaN where rays miss the wall."""
-        uv = np.asarray(uv, dtype=float).reshape(-1, 2)
-        n = cv2.undistortPoints(uv.reshape(-1, 1, 2), self.camera_matrix,
-                                self.dist_coeffs).reshape(-1, 2)
-        rays = _rows_times(np.column_stack([n, np.ones(len(n))]), self.rotation)  # wall frame
-        c = self.camera_position
-        with np.errstate(divide="ignore", invalid="ignore"):
-            lam = -c[2] / rays[:, 2]
-        out = c[None, :2] + lam[:, None] * rays[:, :2]
-        out[~(lam > 0)] = np.nan
-        return out
 
     def compare_camera(self, camera) -> dict:
         """Differences to a scene camera's pose (and intrinsics if it has them)."""
