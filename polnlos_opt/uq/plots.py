@@ -14,13 +14,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from ..outputs import atomic_write, pyplot
+from .diagnostics import LEVELS, credible_interval
 
-from .diagnostics import LEVELS, credible_interval  # noqa: E402
+plt = pyplot()
 
 
 def _save(fig, path):
@@ -50,9 +49,6 @@ def summary_maps(problem, mean: np.ndarray, std: np.ndarray, lower: np.ndarray,
 
 def _s0_maps(problem, mean, std, lo, hi, level, title, path):
     """Panels of s0 (n_pixels,) summaries: truth, mean, std, bounds, width, truth outside."""
-    shape = problem.image_shape or (problem.n_pixels,)
-    if len(shape) == 1:
-        shape = (1, shape[0])
     panels = [("posterior mean", mean), ("posterior std", std), (f"{level:.0%} lower", lo),
               (f"{level:.0%} upper", hi), (f"{level:.0%} width", hi - lo)]
     if problem.x_true is not None:
@@ -60,7 +56,7 @@ def _s0_maps(problem, mean, std, lo, hi, level, title, path):
         panels.insert(0, ("truth", truth))
         outside = (truth < lo) | (truth > hi)
         panels.append((f"truth outside {level:.0%} ({outside.mean():.0%})", outside * 1.0))
-    return _draw_maps(panels, shape, problem.I_max, title, path)
+    return _draw_maps(panels, problem, title, path)
 
 
 def region_maps(problem, x_map: np.ndarray, lower: np.ndarray, upper: np.ndarray,
@@ -70,9 +66,6 @@ def region_maps(problem, x_map: np.ndarray, lower: np.ndarray, upper: np.ndarray
     ``truth`` (n_pixels,) overrides the truth's s0 the misses are judged on (superpixels:
     their mean)."""
     c = problem.n_components
-    shape = problem.image_shape or (problem.n_pixels,)
-    if len(shape) == 1:
-        shape = (1, shape[0])
     tag = f"{level:.0%} local"
     panels = [("MAP", np.asarray(x_map)[0::c]), (f"{tag} lower", lower),
               (f"{tag} upper", upper), (f"{tag} width", upper - lower)]
@@ -81,18 +74,21 @@ def region_maps(problem, x_map: np.ndarray, lower: np.ndarray, upper: np.ndarray
         judged = problem.x_true[0::c] if truth is None else np.asarray(truth)
         outside = ~((judged >= lower) & (judged <= upper))
         panels.append((f"truth outside ({outside.mean():.0%})", outside * 1.0))
-    return _draw_maps(panels, shape, problem.I_max, title, path)
+    return _draw_maps(panels, problem, title, path)
 
 
-def _draw_maps(panels, shape, I_max, title, path):
+def _draw_maps(panels, problem, title, path):
     """One row of s0 images: grey for values (0..I_max), magma for spreads, red for misses."""
+    shape = problem.image_shape or (problem.n_pixels,)
+    if len(shape) == 1:
+        shape = (1, shape[0])
     fig, axes = plt.subplots(1, len(panels), figsize=(2.6 * len(panels), 2.8), squeeze=False)
     for ax, (name, img) in zip(axes[0], panels):
         spread = name.startswith("posterior std") or name.endswith("width")
         miss = name.startswith("truth outside")
         im = ax.imshow(np.reshape(img, shape), cmap="Reds" if miss else "magma" if spread
                        else "gray", vmin=0, vmax=1 if miss else None if spread
-                       else I_max)
+                       else problem.I_max)
         ax.set_title(name, fontsize=9)
         ax.set_xticks([])
         ax.set_yticks([])
@@ -162,6 +158,5 @@ def coverage_table(rows, levels=LEVELS, path=None) -> str:
         lines.append(f"| {row['label']} | {n} | " + " | ".join(cells) + " |")
     text = "\n".join(lines) + "\n\n± is the binomial standard error at the nominal level.\n"
     if path is not None:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_text(text)
+        atomic_write(path, text)
     return text
