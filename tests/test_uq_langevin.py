@@ -71,14 +71,12 @@ def test_preconditioner_is_the_inverse_metric():
 
 def test_wide_operator_gram_matches_the_dense_one():
     """A compressed problem's A (r x n, r < n) gives A^T A's eigenpairs without the n x n Gram."""
-    from polnlos_opt.uq.langevin_target import gram_eigen
-
     rng = np.random.default_rng(3)
     n, r = 12, 5
     A = rng.normal(size=(r, n)) * np.logspace(0, -3, r)[:, None]
     p = Problem(A=A, y=rng.normal(size=r), n_components=1, I_max=1.0, rho_max=0.6, lam=1e-3,
                 tikhonov_diag=np.ones(n), meta={"noise_sigma": 0.05})
-    V, s = gram_eigen(p, 1e-4)
+    V, s = p.op.gram_eigen(1e-4)
     s_dense, V_dense = np.linalg.eigh(A.T @ A)
     keep = s_dense > 1e-4
     assert V.shape == (n, int(keep.sum())) and len(s) == V.shape[1] < r

@@ -103,15 +103,12 @@ def run_uq(post, sampler: str | None = None, *, n_samples: int | None = None,
         raise ValueError(f"sampler {sampler!r} samples the Tikhonov posterior only; a TV prior "
                          f"needs one of {LANGEVIN_SAMPLERS}")
     n_chains = n_chains or 4
-    if sampler in DEFAULT_SAMPLES:
-        n_samples = n_samples or DEFAULT_SAMPLES[sampler]
-    if sampler in ("cone-gibbs", "exact-hmc"):
-        if sampler == "cone-gibbs":
-            from . import cone_gibbs as chain
-        else:
-            from . import exact_hmc as chain
-        cs = chain.sample_posterior(post, n_samples, n_chains=n_chains, seed=seed,
-                                    time_limit=time_limit, progress=progress)
+    if sampler in DEFAULT_SAMPLES:  # cone-gibbs, exact-hmc
+        from . import cone_gibbs, exact_hmc
+
+        chain = cone_gibbs if sampler == "cone-gibbs" else exact_hmc
+        cs = chain.sample_posterior(post, n_samples or DEFAULT_SAMPLES[sampler], n_chains=n_chains,
+                                    seed=seed, time_limit=time_limit, progress=progress)
         return UQRun(post, cs, chain.diagnose(cs, post.problem.x_true))
     if sampler == "emcee":
         from .emcee_sampler import EmceeSettings, sample

@@ -10,11 +10,10 @@ from __future__ import annotations
 import time
 
 from ..solvers.base import Result, SolverOptions
+from . import DEFAULT_SAMPLES  # draws per chain when options.extra gives none (the CLI's)
 from .posterior import noise_sigma
 
 NAME = "cone-gibbs"
-#: draws per chain when options.extra gives none (the CLI's defaults, DEFAULT_SAMPLES)
-DRAWS = {"cone-gibbs": 3000, "exact-hmc": 1000}
 
 
 def supports_named(problem, name: str):
@@ -46,7 +45,7 @@ def solve_named(problem, options: SolverOptions, name: str) -> Result:
     t0 = time.perf_counter()
     post = build_posterior(problem, extra.pop("sigma", None))
     build = time.perf_counter() - t0
-    cs = sample_posterior(post, int(extra.pop("n_samples", DRAWS[name])),
+    cs = sample_posterior(post, int(extra.pop("n_samples", DEFAULT_SAMPLES[name])),
                           n_chains=int(extra.pop("n_chains", 4)),
                           time_limit=sampling_budget(options.time_limit, build))
     diag = diagnose(cs, problem.x_true)

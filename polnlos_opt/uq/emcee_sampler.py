@@ -115,7 +115,7 @@ class FeasibleMap:
         N = Z.shape[0]
         B = Z.reshape(N, -1, self.c)
         z0 = B[..., 0]
-        s0 = self.I_max * _sigmoid(z0)
+        s0 = self.I_max * np.exp(-np.logaddexp(0, -z0))  # I_max sigmoid(z0)
         logj = math.log(self.I_max) - np.logaddexp(0, -z0) - np.logaddexp(0, z0)
         if self.c == 1:
             return s0.reshape(N, -1), logj.sum(axis=1)
@@ -151,10 +151,6 @@ def _tau(rows: np.ndarray) -> float:
     if len(rows) <= 8:
         return np.inf
     return float(np.max(integrated_time(np.swapaxes(rows, 0, 1))))
-
-
-def _sigmoid(z):
-    return np.exp(-np.logaddexp(0, -z))
 
 
 @dataclass

@@ -93,13 +93,6 @@ def posterior_sigma(problem: Problem, sigma: float | None) -> tuple[float, str]:
     return float(sigma), source
 
 
-def gram_eigen(problem: Problem, floor: float) -> tuple[np.ndarray, np.ndarray]:
-    """(V (n, k), s (k,)) of A^T A = V diag(s) V^T, eigenvalues <= ``floor`` dropped
-    (:meth:`~polnlos_opt.problem.operator.DataOperator.gram_eigen`: a wide A never forms the
-    n x n Gram)."""
-    return problem.op.gram_eigen(floor)
-
-
 class LangevinTarget:
     """pi_lam of the module docstring with its gradient, energy and preconditioner.
 
@@ -120,8 +113,9 @@ class LangevinTarget:
                                "without a weak prior): the Gaussian part is improper")
         self.delta = 1.0 / (precond_width * self.I) ** 2
         if gram is None:
-            V, s = gram_eigen(problem, gram_floor_precision(self.I, precond_width)
-                              * self.sigma ** 2)
+            # A^T A = V diag(s) V^T above the floor (a wide A never forms the n x n Gram)
+            V, s = problem.op.gram_eigen(gram_floor_precision(self.I, precond_width)
+                                         * self.sigma ** 2)
         else:
             V, s = (np.ascontiguousarray(gram[0], float), np.asarray(gram[1], float))
             if V.shape[0] != self.n or V.shape[1] != s.shape[0]:
