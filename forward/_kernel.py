@@ -35,13 +35,14 @@ def _smith_g1_beckmann(cos_t, m):
 
 
 @njit(cache=True, inline="always")
-def _fresnel_ab(ci, n):
-    """(a, b) = ((Rs + Rp)/2, (Rs - Rp)/2) of dielectric reflection at incidence cosine ci."""
+def _fresnel_abc(ci, n):
+    """(a, b, c) = ((Rs + Rp)/2, (Rs - Rp)/2, rs rp) of dielectric reflection at incidence
+    cosine ci (clipped to [0, 1])."""
     ci = min(max(ci, 0.0), 1.0)
     ct = math.sqrt(max(1.0 - (1.0 - ci * ci) / (n * n), 0.0))
     rs = (ci - n * ct) / (ci + n * ct)
     rp = (n * ci - ct) / (n * ci + ct)
-    return 0.5 * (rs * rs + rp * rp), 0.5 * (rs * rs - rp * rp)
+    return 0.5 * (rs * rs + rp * rp), 0.5 * (rs * rs - rp * rp), rs * rp
 
 
 @njit(cache=True, inline="always")
@@ -184,13 +185,7 @@ def _pair_block(M, v, l, px, py, pz, vx, vy, vz, xcV, xcam, Q, um, nm, params, o
     else:
         G = min(1.0, 2.0 * NH * NV / vh, 2.0 * NH * NL / vh)
         G = max(G, 0.0)
-    ci = min(max(VH, 0.0), 1.0)
-    ct = math.sqrt(max(1.0 - (1.0 - ci * ci) / (n * n), 0.0))
-    rs = (ci - n * ct) / (ci + n * ct)
-    rp = (n * ci - ct) / (n * ci + ct)
-    a = 0.5 * (rs * rs + rp * rp)
-    b = 0.5 * (rs * rs - rp * rp)
-    c = rs * rp
+    a, b, c = _fresnel_abc(VH, n)
     spec = gs * D * G / (NL * NV)
     sx = ly * vz - lz * vy
     sy = lz * vx - lx * vz
@@ -233,8 +228,8 @@ def _pair_block(M, v, l, px, py, pz, vx, vy, vz, xcV, xcam, Q, um, nm, params, o
     if pplastic and ed != 0.0:
         # Lambertian lobe between two Fresnel transmissions, depolarised in between:
         # ed * col_out(V) row_in(L), each in its own plane-of-incidence frame
-        aL, bL = _fresnel_ab(NL, n)
-        aV, bV = _fresnel_ab(NV, n)
+        aL, bL, _ = _fresnel_abc(NL, n)
+        aV, bV, _ = _fresnel_abc(NV, n)
         qx, qy = -ly, lx  # s_in ~ N x L (z = 0); any axis at normal incidence (b = 0)
         if qx * qx + qy * qy < 1e-24:
             qx, qy = 1.0, 0.0
@@ -245,17 +240,11 @@ def _pair_block(M, v, l, px, py, pz, vx, vy, vz, xcV, xcam, Q, um, nm, params, o
             ox, oy = 1.0, 0.0
         Co2, So2 = _double_angle(ox * xcam[0] + oy * xcam[1],
                                  ox * xcV[v, 0] + oy * xcV[v, 1])
-        rin0, rin1, rin2 = 1.0 - aL, -bL * Ci2, -bL * Si2
-        cout0, cout1, cout2 = ed * (1.0 - aV), -ed * bV * Co2, ed * bV * So2
-        M[0, 0] += cout0 * rin0
-        M[0, 1] += cout0 * rin1
-        M[0, 2] += cout0 * rin2
-        M[1, 0] += cout1 * rin0
-        M[1, 1] += cout1 * rin1
-        M[1, 2] += cout1 * rin2
-        M[2, 0] += cout2 * rin0
-        M[2, 1] += cout2 * rin1
-        M[2, 2] += cout2 * rin2
+        rin = (1.0 - aL, -bL * Ci2, -bL * Si2)
+        cout = (ed * (1.0 - aV), -ed * bV * Co2, ed * bV * So2)
+        for i in range(3):
+            for j in range(3):
+                M[i, j] += cout[i] * rin[j]
     return w
 
 
