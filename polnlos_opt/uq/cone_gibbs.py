@@ -373,7 +373,6 @@ def _scale_step(x, r, P, i0, c, I_max, pix, max_bounces, tol):
     updated (O(n c nb)). Returns (bounces, outcome): 0 moved, 1 stuck at the bounce limit,
     2 escaped (rounding; state kept)."""
     nb = pix.shape[0]
-    n = x.shape[0]
     k = c - 1
     B = np.zeros((nb, c))
     s0 = np.empty(nb)
@@ -429,11 +428,7 @@ def _scale_step(x, r, P, i0, c, I_max, pix, max_bounces, tol):
         base = i0[pix[q]]
         for j in range(c):
             new = v * B[q, j]
-            d = new - x[base + j]
-            if d != 0.0:
-                row = P[base + j]
-                for i in range(n):
-                    r[i] += row[i] * d
+            _add_column(r, P, base + j, new - x[base + j])
             x[base + j] = new
     return nbounce, 0
 
