@@ -13,8 +13,6 @@ from ..solvers.base import Result, SolverOptions
 from . import DEFAULT_SAMPLES  # draws per chain when options.extra gives none (the CLI's)
 from .posterior import noise_sigma
 
-NAME = "cone-gibbs"
-
 
 def supports_named(problem, name: str):
     if problem.has_tv:
@@ -23,14 +21,6 @@ def supports_named(problem, name: str):
     if noise_sigma(problem) is None:
         return False, f"{name}: the noise std is not known from the problem"
     return True, ""
-
-
-def supports(problem):
-    return supports_named(problem, NAME)
-
-
-def solve(problem, options: SolverOptions) -> Result:
-    return solve_named(problem, options, NAME)
 
 
 def solve_named(problem, options: SolverOptions, name: str) -> Result:
