@@ -184,8 +184,7 @@ def chair_rectangles(kind: str, ll, D: float) -> list[Rectangle]:
 def chair_occluder(kind: str, ll, D: float) -> Occluder:
     """:func:`chair_rectangles` as an :class:`Occluder` (the first rectangle the main one)."""
     first, *rest = chair_rectangles(kind, ll, D)
-    return Occluder(center=first.center, normal=first.normal, up=first.up, width=first.width,
-                    height=first.height, parts=tuple(rest))
+    return Occluder(**vars(first), parts=tuple(rest))
 
 
 # --- reading the file --------------------------------------------------------------------

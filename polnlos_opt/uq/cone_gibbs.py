@@ -78,7 +78,6 @@ PROPOSAL_ROUNDS = 16  #: rounds of (Gaussian, uniform, tilted) proposals before 
 #: ``tol``, which the kernel's wall rule no longer lets rounding cause) are rejected moves
 #: (state kept); more than this fraction of them is a convergence failure
 REJECTED_FRACTION = 1e-3
-TWO_PI = 2.0 * np.pi
 #: scale steps per iteration, each with fresh slice floors and a fresh velocity, and the range
 #: of their trajectory lengths (uniform): the scale step is what moves the slowest (s0, s1)
 #: mode of the tiny scene, and its floors (slice values, E = 2/3 s0 for c = 3) limit how far
