@@ -32,13 +32,9 @@ def available_bytes() -> int | None:
         return int(psutil.virtual_memory().available)
     except ImportError:
         pass
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
+    avail = _proc_field("/proc/meminfo", "MemAvailable")
+    if avail is not None:
+        return avail
     try:
         return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
     except (ValueError, OSError, AttributeError):
@@ -63,9 +59,9 @@ def require_memory(nbytes: float, what: str, field: str, *, hint: str = "use a s
                     f"machine's available memory ({format_bytes(avail)}); {hint}")
 
 
-def _status_kb(field: str) -> int | None:
+def _proc_field(path: str, field: str) -> int | None:
     try:
-        with open("/proc/self/status") as f:
+        with open(path) as f:
             for line in f:
                 if line.startswith(field + ":"):
                     return int(line.split()[1]) * 1024
@@ -76,12 +72,12 @@ def _status_kb(field: str) -> int | None:
 
 def rss_bytes() -> int | None:
     """Resident set size of this process now, bytes (None where /proc is missing)."""
-    return _status_kb("VmRSS")
+    return _proc_field("/proc/self/status", "VmRSS")
 
 
 def peak_rss_bytes() -> int | None:
     """Peak resident set size of this process since start or :func:`reset_peak_rss`, bytes."""
-    return _status_kb("VmHWM")
+    return _proc_field("/proc/self/status", "VmHWM")
 
 
 def reset_peak_rss() -> bool:
