@@ -83,10 +83,9 @@ def compress_two_pass(scene: Scene, model: str, *, sketch_size: int, rank: int |
     """The co-range two-pass compression of the module docstring, first sketch
     ``sketch_size`` columns; options as :func:`forward.compress.compress_matrix_free`."""
     t_start = time.perf_counter()
-    n_in, n_out = model_shape(scene, model)
-    m, n = scene.camera.n_patches * n_out, scene.monitor.n_pixels * n_in
-    l0 = int(min(sketch_size, m, n))
     st = _Stream(scene, model, frames, chunk_bytes)
+    n_in, n_out, m, n = st.n_in, st.n_out, st.m, st.n
+    l0 = int(min(sketch_size, m, n))
     require_memory(two_pass_memory(m, n, l0, st.scratch_bytes),
                    f"the compressed {model} LTM (A {m} x {n}, two-pass sketch of {l0})",
                    f"scene {scene.name!r} (monitor.rows x monitor.cols, camera.patches, "

@@ -290,8 +290,8 @@ def compress_matrix_free(scene: Scene, model: str = "linear", *, rank: int | Non
     if not (isinstance(corange_factor, (int, float)) and corange_factor >= 1):
         raise ValueError(f"corange_factor: must be >= 1, got {corange_factor!r}")
     t_start = time.perf_counter()
-    n_in, n_out = model_shape(scene, model)
-    m, n = scene.camera.n_patches * n_out, scene.monitor.n_pixels * n_in
+    st = _Stream(scene, model, frames, chunk_bytes)
+    n_in, n_out, m, n = st.n_in, st.n_out, st.m, st.n
     l = min(sketch_size, m, n)
     if rank is not None and rank > l:
         raise ValueError(f"rank: {rank} exceeds the sketch size {l} (sketch_size, capped at "
@@ -306,7 +306,6 @@ def compress_matrix_free(scene: Scene, model: str = "linear", *, rank: int | Non
     rng = np.random.default_rng(seed)
     col_hash, col_sign = _sparse_sign(rng, n, l, ZETA)
     test, extra, probes = error_probes(rng, n, n_test, extra_vectors)
-    st = _Stream(scene, model, frames, chunk_bytes)
     times = {}
     Y = np.zeros((m, l))
     AP = np.empty((m, probes.shape[1]))
