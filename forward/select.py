@@ -65,9 +65,6 @@ def adequate_model(scene: Scene) -> tuple[str, list[str]]:
     return "full", reasons
 
 
-_SIZE = {"known-angle": 1, "intensity": 1, "linear": 3, "full": 4}
-
-
 WALL_DESCRIPTIONS = {
     "thesis": "the thesis's polarised Cook-Torrance wall (Cook-Torrance G, diffuse partial "
               "depolariser passing delta_d of the incident polarisation)",
@@ -113,9 +110,10 @@ def select_model(scene: Scene, requested: str | None = None, data: str | None = 
     warnings = []
     model = requested or best
     if requested and requested != best:
-        if _SIZE[requested] > _SIZE[best]:
-            warnings.append(f"over-modelled: {requested} has {_SIZE[requested]} unknowns per pixel, "
-                            f"{best} ({_SIZE[best]}) is adequate for this scene")
+        size = {m: model_shape(scene, m)[0] for m in (requested, best)}  # unknowns per pixel
+        if size[requested] > size[best]:
+            warnings.append(f"over-modelled: {requested} has {size[requested]} unknowns per pixel, "
+                            f"{best} ({size[best]}) is adequate for this scene")
         if requested == "full" and scene.camera.polariser != "full":
             warnings.append("s3 is unobservable with this camera: its unknowns are fixed only by "
                             "the regulariser and constraints")
