@@ -14,6 +14,8 @@ LTM's memory while it is built (checked before allocating, as :func:`build_ltm` 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from .ltm import LTM, build_ltm, model_shape
@@ -39,10 +41,7 @@ def build_subdivided_ltm(scene: Scene, model: str = "linear", subdivide: int = 2
     del fine
     matrix = by_patch.reshape(-1, rows, s, cols, s, n_in).sum(axis=(2, 4)).reshape(
         by_patch.shape[0], rows * cols * n_in)
-    return LTM(matrix=np.ascontiguousarray(matrix), model=model, n_in=n_in, n_out=n_out,
-               n_patches=scene.camera.n_patches, n_pixels=scene.monitor.n_pixels,
-               frames=frames, offset=coarse.offset, build_seconds=coarse.build_seconds,
-               scene_hash=scene.ltm_hash(), info={"subdivide": s})
+    return dataclasses.replace(coarse, matrix=np.ascontiguousarray(matrix), info={"subdivide": s})
 
 
 __all__ = ["build_subdivided_ltm"]
