@@ -356,7 +356,8 @@ def _check_types(section: str, obj) -> None:
         if f.name == "intrinsics" and v is None:
             continue
         if f.name == "parts":
-            _check(isinstance(v, (tuple, list)) and all(type(r) is Rectangle for r in v),
+            _check(isinstance(v, (tuple, list)) and all(
+                isinstance(r, Rectangle) and not isinstance(r, Occluder) for r in v),
                    where, "expected a list of rectangles", v)
             for i, r in enumerate(v):
                 _check_types(f"{where}[{i}]", r)
