@@ -12,7 +12,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import cv2
@@ -85,8 +85,7 @@ class BoardSpec:
     def from_dict(cls, d) -> "BoardSpec":
         if not isinstance(d, dict):
             raise CalibrationError(f"board: expected an object, got {type(d).__name__}")
-        allowed = {"squares_x", "squares_y", "square_length", "marker_length", "dictionary",
-                   "legacy_pattern"}
+        allowed = {f.name for f in fields(cls)}
         unknown = sorted(set(d) - allowed)
         if unknown:
             raise CalibrationError(f"board: unknown key(s) {unknown}; allowed {sorted(allowed)}")
