@@ -78,7 +78,6 @@ PROPOSAL_ROUNDS = 16  #: rounds of (Gaussian, uniform, tilted) proposals before 
 #: ``tol``, which the kernel's wall rule no longer lets rounding cause) are rejected moves
 #: (state kept); more than this fraction of them is a convergence failure
 REJECTED_FRACTION = 1e-3
-TWO_PI = 2.0 * np.pi
 #: scale steps per iteration, each with fresh slice floors and a fresh velocity, and the range
 #: of their trajectory lengths (uniform): the scale step is what moves the slowest (s0, s1)
 #: mode of the tiny scene, and its floors (slice values, E = 2/3 s0 for c = 3) limit how far
@@ -373,7 +372,6 @@ def _scale_step(x, r, P, i0, c, I_max, pix, max_bounces, tol):
     updated (O(n c nb)). Returns (bounces, outcome): 0 moved, 1 stuck at the bounce limit,
     2 escaped (rounding; state kept)."""
     nb = pix.shape[0]
-    n = x.shape[0]
     k = c - 1
     B = np.zeros((nb, c))
     s0 = np.empty(nb)
@@ -429,11 +427,7 @@ def _scale_step(x, r, P, i0, c, I_max, pix, max_bounces, tol):
         base = i0[pix[q]]
         for j in range(c):
             new = v * B[q, j]
-            d = new - x[base + j]
-            if d != 0.0:
-                row = P[base + j]
-                for i in range(n):
-                    r[i] += row[i] * d
+            _add_column(r, P, base + j, new - x[base + j])
             x[base + j] = new
     return nbounce, 0
 
