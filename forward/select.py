@@ -16,7 +16,7 @@ with Smith G), and the data's mismatch is reported as ``model_mismatch`` as for 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -40,11 +40,7 @@ class ModelChoice:
     background: str = "none"
 
     def as_dict(self) -> dict:
-        return {"model": self.model, "n_in": self.n_in, "n_out": self.n_out,
-                "n_unknowns": self.n_unknowns, "ambient": self.ambient, "occluder": self.occluder,
-                "reasons": list(self.reasons), "warnings": list(self.warnings),
-                "wall_model": self.wall_model, "convention": self.convention,
-                "background": self.background}
+        return {**asdict(self), "reasons": list(self.reasons), "warnings": list(self.warnings)}
 
 
 def adequate_model(scene: Scene) -> tuple[str, list[str]]:
@@ -67,9 +63,6 @@ def adequate_model(scene: Scene) -> tuple[str, list[str]]:
         return "linear", reasons
     reasons.append("full polarimeter camera measures s3: 4 unknowns per pixel")
     return "full", reasons
-
-
-_SIZE = {"known-angle": 1, "intensity": 1, "linear": 3, "full": 4}
 
 
 WALL_DESCRIPTIONS = {
@@ -117,9 +110,10 @@ def select_model(scene: Scene, requested: str | None = None, data: str | None = 
     warnings = []
     model = requested or best
     if requested and requested != best:
-        if _SIZE[requested] > _SIZE[best]:
-            warnings.append(f"over-modelled: {requested} has {_SIZE[requested]} unknowns per pixel, "
-                            f"{best} ({_SIZE[best]}) is adequate for this scene")
+        size = {m: model_shape(scene, m)[0] for m in (requested, best)}  # unknowns per pixel
+        if size[requested] > size[best]:
+            warnings.append(f"over-modelled: {requested} has {size[requested]} unknowns per pixel, "
+                            f"{best} ({size[best]}) is adequate for this scene")
         if requested == "full" and scene.camera.polariser != "full":
             warnings.append("s3 is unobservable with this camera: its unknowns are fixed only by "
                             "the regulariser and constraints")

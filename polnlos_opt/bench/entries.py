@@ -88,9 +88,7 @@ class RegulariserSpec:
     models: tuple = ()
     weight_grid: tuple | None = None  #: (lo, hi, count) a rule tries (None: DEFAULT_GRIDS)
 
-    def applies(self, scene_label: str, model: str) -> bool:
-        return ((not self.scenes or scene_label in self.scenes)
-                and (not self.models or model in self.models))
+    applies = BackendSpec.scheduled  #: whether it applies to a scene label and model
 
 
 def number(data, key, default, *, positive=False, nonneg=False, kind=float):
@@ -123,6 +121,18 @@ def names(values, where: str, valid, noun: str) -> list:
     return values
 
 
+def restriction(entry: dict, where: str, key: str, allowed=None) -> tuple:
+    """``entry[key]`` (default []): a list of names, each in ``allowed`` (the grid's) when
+    given; as a tuple."""
+    v = entry.get(key, [])
+    if not isinstance(v, list) or not all(isinstance(x, str) and x for x in v):
+        raise BenchmarkError(f"{where}.{key}: expected a list of names, got {v!r}")
+    bad = sorted(set(v) - set(allowed)) if allowed is not None else []
+    if bad:
+        raise BenchmarkError(f"{where}.{key}: {bad} not in the grid's {key} {allowed}")
+    return tuple(v)
+
+
 def axis(grid, key):
     v = grid.get(key)
     if v is None:
@@ -134,9 +144,10 @@ def axis(grid, key):
     return v
 
 
-def table(entry, where: str, key: str, allowed: set, what: str) -> dict:
+def table(entry, where: str, key: str, allowed: set, what: str, noun: str = "") -> dict:
     """A list entry as its table: a string is ``{key: entry}``; a table must hold ``key`` and
-    only ``allowed`` keys (BenchmarkError naming ``where`` and ``what`` it expects)."""
+    only ``allowed`` keys (BenchmarkError naming ``where`` and ``what`` it expects); with a
+    ``noun``, ``key`` must be a non-empty string (BenchmarkError: expected ``noun``)."""
     if isinstance(entry, str):
         entry = {key: entry}
     if not isinstance(entry, dict) or key not in entry:
@@ -144,6 +155,8 @@ def table(entry, where: str, key: str, allowed: set, what: str) -> dict:
     unknown = sorted(set(entry) - allowed)
     if unknown:
         raise BenchmarkError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
+    if noun and (not isinstance(entry[key], str) or not entry[key]):
+        raise BenchmarkError(f"{where}.{key}: expected {noun}, got {entry[key]!r}")
     return entry
 
 
@@ -151,10 +164,8 @@ def scene_entry(entry, i: int, base_dir: Path) -> SceneSpec:
     import forward
 
     where = f"grid.scenes[{i}]"
-    entry = table(entry, where, "scene", _SCENE_KEYS, "a scene name, a file")
+    entry = table(entry, where, "scene", _SCENE_KEYS, "a scene name, a file", "a scene name or file")
     base = entry["scene"]
-    if not isinstance(base, str) or not base:
-        raise BenchmarkError(f"{where}.scene: expected a scene name or file, got {base!r}")
     grid = entry.get("grid")
     if grid is not None and (isinstance(grid, bool) or not isinstance(grid, int) or grid < 1):
         raise BenchmarkError(f"{where}.grid: expected monitor rows, an integer >= 1, got {grid!r}")
@@ -243,10 +254,8 @@ def backend_entries(entry, i: int, allow_custom: bool) -> list[BackendSpec]:
         name, formulation = entry.partition(":")[::2]
         entry = {"name": name, "label": entry, **({"formulation": formulation} if formulation
                                                    else {})}
-    entry = table(entry, where, "name", _BACKEND_KEYS, "a backend name")
+    entry = table(entry, where, "name", _BACKEND_KEYS, "a backend name", "a backend name")
     name = entry["name"]
-    if not isinstance(name, str) or not name:
-        raise BenchmarkError(f"{where}.name: expected a backend name, got {name!r}")
     module = entry.get("module")
     if module is not None:
         if not allow_custom:
@@ -276,12 +285,7 @@ def backend_entries(entry, i: int, allow_custom: bool) -> list[BackendSpec]:
     extra = entry.get("extra", {})
     if not isinstance(extra, dict):
         raise BenchmarkError(f"{where}.extra: expected a table, got {extra!r}")
-    only = {}
-    for key in ("scenes", "models"):
-        v = entry.get(key, [])
-        if not isinstance(v, list) or not all(isinstance(x, str) and x for x in v):
-            raise BenchmarkError(f"{where}.{key}: expected a list of names, got {v!r}")
-        only[key] = tuple(v)
+    only = {key: restriction(entry, where, key) for key in ("scenes", "models")}
     formulation = entry.get("formulation", "")
     if not isinstance(formulation, str):
         raise BenchmarkError(f"{where}.formulation: expected a formulation name, got "
@@ -331,15 +335,8 @@ def regulariser_entries(grid: dict, scenes: list, models: list) -> list:
                 raise BenchmarkError(f"{where}.weights: repeated values {list(ws)}")
         else:
             ws = () if kind == "lam" else (DEFAULT_RULE,)
-        only = {}
-        for key, allowed in (("scenes", [sc.label for sc in scenes]), ("models", models)):
-            v = entry.get(key, [])
-            if not isinstance(v, list) or not all(isinstance(x, str) and x for x in v):
-                raise BenchmarkError(f"{where}.{key}: expected a list of names, got {v!r}")
-            bad = sorted(set(v) - set(allowed))
-            if bad:
-                raise BenchmarkError(f"{where}.{key}: {bad} not in the grid's {key} {allowed}")
-            only[key] = tuple(v)
+        only = {key: restriction(entry, where, key, allowed)
+                for key, allowed in (("scenes", [sc.label for sc in scenes]), ("models", models))}
         grid_spec = None
         if "weight_grid" in entry:
             g = entry["weight_grid"]

@@ -37,6 +37,8 @@ import time
 
 import numpy as np
 
+from .record import as_float
+
 #: tolerance of each tier on mean_error (posterior stds) and width_error (relative): a
 #: converged exact sampler at the minimum ESS of 400 sits near 0.05 on both
 SAMPLER_TIERS = {"low": 0.3, "mid": 0.1, "high": 0.03}
@@ -81,15 +83,13 @@ def check_draws(chains, ess_chains=None) -> dict:
     from ..uq.diagnostics import MIN_CHAINS, MIN_ESS, RHAT_MAX, ess, rhat
 
     chains = None if chains is None else np.asarray(chains, float)
-    if chains is None or chains.ndim != 3 or chains.shape[0] < 2 or chains.shape[1] < 4:
+    few = chains is None or chains.ndim != 3 or chains.shape[0] < 2 or chains.shape[1] < 4
+    if few or not np.all(np.isfinite(chains)):
         shape = "none" if chains is None else "x".join(map(str, chains.shape))
         return {"converged": False, "rhat_max": float("nan"), "ess_bulk_min": float("nan"),
                 "ess_tail_min": float("nan"), "n_chains": 0 if chains is None else chains.shape[0],
-                "reason": f"too few draws to check ({shape})"}
-    if not np.all(np.isfinite(chains)):
-        return {"converged": False, "rhat_max": float("nan"), "ess_bulk_min": float("nan"),
-                "ess_tail_min": float("nan"), "n_chains": chains.shape[0],
-                "reason": "the draws contain NaN or Inf"}
+                "reason": f"too few draws to check ({shape})" if few
+                else "the draws contain NaN or Inf"}
     src = chains if ess_chains is None else np.asarray(ess_chains, float)
     r = float(np.nanmax(rhat(chains)))
     eb, et = float(np.nanmin(ess(src, "bulk"))), float(np.nanmin(ess(src, "tail")))
@@ -245,14 +245,14 @@ def sampler_verdicts(status: str, converged, mean_error, width_error, reference_
     if status == "unsupported":
         return {t: "n/a" for t in SAMPLER_TIERS}
     out = {}
-    ok_ref = reference_status == "converged" and _finite(reference_mc_error)
+    ok_ref = reference_status == "converged" and math.isfinite(as_float(reference_mc_error))
     for tier, tol in SAMPLER_TIERS.items():
         if not converged or status != "optimal":
             out[tier] = "failed"
         elif not ok_ref or VERIFY_FACTOR * reference_mc_error > tol:
             out[tier] = "unverifiable"
         else:
-            out[tier] = ("success" if _finite(mean_error) and _finite(width_error)
+            out[tier] = ("success" if math.isfinite(as_float(mean_error) + as_float(width_error))
                          and mean_error <= tol and width_error <= tol else "failed")
     return out
 
@@ -306,13 +306,6 @@ def posterior_record(task: dict, res: dict):
         mc_error_mean=p.get("mc_error_mean"), mc_error_width=p.get("mc_error_width"),
         mc_error=p.get("mc_error"), seconds=p.get("seconds", res.get("seconds")),
         likelihood=p.get("likelihood", ""), finished_at=time.strftime("%Y-%m-%dT%H:%M:%S"))
-
-
-def _finite(v) -> bool:
-    try:
-        return v is not None and math.isfinite(float(v))
-    except (TypeError, ValueError):
-        return False
 
 
 __all__ = ["PILOT_DRAWS", "POSTERIOR_TIME_LIMIT", "REFERENCE_CHAINS", "REFERENCE_ESS", "REFERENCE_MAX_N", "SAMPLER_TIERS",

@@ -18,9 +18,7 @@ on local threads or dask (:mod:`.executors`); the parent alone appends the recor
 run's time limit: :func:`reuses_reference`; not with ``--repeat`` > 1, where every repetition
 is timed afresh.)
 
-Success (qpbenchmark, :func:`polnlos_opt.problem.verdict.success_flags`): the backend's
-status is ``optimal`` AND relative_gap <= tol AND max_violation <= tol at the tier's tol, and
-the tier is verifiable (:func:`.record.run_verdicts`); ``unsupported`` runs are ``n/a``.
+Success and verdicts: :mod:`.record` (qpbenchmark's rule; ``unsupported`` runs are ``n/a``).
 Rerunning skips run ids already in ``results.csv`` (``force``: reruns them), except rows of
 tasks lost with their dask workers (:func:`.executors.retry_on_resume`); a reference
 that hit its time limit is not final: the next sweep computes it again and, once it is
@@ -282,34 +280,29 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
     errors, pending, ready = {}, {}, set()
     sampled = {r.problem.key for r in todo if is_sampler(r)}  #: problems that need a posterior
     waiting = {}  #: problem key -> sampler runs waiting for its reference posterior
-    n_done = n_fail = 0
     progress = Progress(len(todo), bench.name, quiet=quiet)
 
     def submit(task, run=None):
         task.setdefault("threads", threads)
         pending[executor.submit(task)] = (task, run)
 
+    def submit_problem_task(kind, key, limit, log, **fields):
+        """A reference or posterior task of problem ``key``: its own time limit and log."""
+        submit({"kind": kind, "id": key, "problem_path": str(ppath[key]), "time_limit": limit,
+                "hard_limit": hard_limit(limit), "log_path": str(out / "logs" / f"{log}-{key}.log"),
+                "scenario": problems[key].scenario, **fields})
+
     def submit_reference(key):
-        ps = problems[key]
-        submit({"kind": "reference", "id": key, "problem_path": str(ppath[key]),
-                "backend_name": "clarabel", "module": None,
-                "options": reference_options(bench.reference_time_limit),
-                "time_limit": bench.reference_time_limit,
-                "certify_time_limit": bench.reference_time_limit,
-                "hard_limit": hard_limit(bench.reference_time_limit),
-                "x_path": str(out / "cache" / "references" / f"{key}.npy"),
-                "log_path": str(out / "logs" / f"ref-{key}.log"), "scenario": ps.scenario})
+        limit = bench.reference_time_limit
+        submit_problem_task("reference", key, limit, "ref", backend_name="clarabel", module=None,
+                            options=reference_options(limit), certify_time_limit=limit,
+                            x_path=str(out / "cache" / "references" / f"{key}.npy"))
 
     def submit_posterior(key):
-        submit({"kind": "posterior", "id": key, "problem_path": str(ppath[key]),
-                "time_limit": bench.posterior_time_limit,
-                "hard_limit": hard_limit(bench.posterior_time_limit),
-                "out_path": str(out / "cache" / "posteriors" / f"{key}.npz"),
-                "log_path": str(out / "logs" / f"posterior-{key}.log"),
-                "scenario": problems[key].scenario})
+        submit_problem_task("posterior", key, bench.posterior_time_limit, "posterior",
+                            out_path=str(out / "cache" / "posteriors" / f"{key}.npz"))
 
     def submit_runs(key, only=None):
-        nonlocal n_done, n_fail
         ref = refs[key]
         f_ref = reference_objective(ref)
         ref_json = out / "cache" / "references" / f"{key}.json"
@@ -326,8 +319,6 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
             if repeat == 1 and reuses_reference(r, full_ref):  # repeats are all timed afresh
                 ok = record_run(tbl, r, reused_outcome(full_ref, f_ref), ref, info[key], bench, meta,
                                 threads, posts.get(key))
-                n_done += 1
-                n_fail += not ok
                 progress.run_done(r, full_ref.get("status", "?"), full_ref.get("seconds"), ok)
                 continue
             submit({"kind": "run", "id": r.run_id, "problem_path": str(ppath[key]),
@@ -408,8 +399,6 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
                 else:
                     ok = record_run(tbl, run, res, refs[run.problem.key], info[run.problem.key],
                                     bench, meta, threads, posts.get(run.problem.key))
-                    n_done += 1
-                    n_fail += not ok
                     progress.run_done(run, res.get("status", "failed"), res.get("seconds"), ok)
     except KeyboardInterrupt:
         executor.close(cancel=True)
@@ -418,8 +407,8 @@ def _sweep(bench, out, problems, runs, *, jobs, dask, timing_mode, quiet, force,
     finally:
         progress.close()
     executor.close()
-    summary = SweepSummary(out=out, total=len(runs), skipped=len(runs) - len(todo), done=n_done,
-                           failures=n_fail, problem_errors=errors,
+    summary = SweepSummary(out=out, total=len(runs), skipped=len(runs) - len(todo),
+                           done=progress.recorded, failures=progress.failures, problem_errors=errors,
                            seconds=time.monotonic() - t_begin, jobs=executor.jobs)
     if tbl["results"].read():
         runs_table = runs_frame(tbl["results"].read(), sweeps_of(out))

@@ -33,7 +33,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import sys
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -66,7 +68,9 @@ exit status: 0 every solve verified at the tier (--uq: and every posterior conve
 not; 2 bad input."""
 
 
-def _triple(text: str):
+def _occluder_type(text: str):
+    if text in ("measured", "estimate"):
+        return text
     try:
         v = [float(t) for t in text.split(",")]
     except ValueError:
@@ -75,10 +79,6 @@ def _triple(text: str):
         raise argparse.ArgumentTypeError(f"expected 'measured', 'estimate' or X,Y,Z in metres "
                                          f"(their frame), got {text!r}")
     return v
-
-
-def _occluder_type(text: str):
-    return text if text in ("measured", "estimate") else _triple(text)
 
 
 def _pair(text: str):
@@ -145,12 +145,6 @@ def add_parsers(sub) -> None:
                         "reconstruction.png, summary.json and scene.toml into")
 
 
-def _say(args, text: str) -> None:
-    import sys
-
-    print(text, file=sys.stderr if args.json else sys.stdout, flush=True)
-
-
 def _channels(text: str) -> list[int]:
     from forward.periscopy import CHANNELS
 
@@ -196,13 +190,12 @@ def reconstruct_channel(system, ch: int, reg: str, weight, *, lam=None, weight_g
 def _solve_channel(args, system, ch, reg, weight, lam, say) -> dict:
     """Rule, solve (I_max raised while clipped), verdict and scores of one channel."""
     from .. import backends
-    from ..bench.reference import certified_reference, reference_time_limit
+    from ..bench.reference import reference_time_limit
     from ..problem.capture import background_fit, capture_problem, image_scores
-    from ..problem.regularisation import build_weight, settle_weight
-    from ..problem.check import answer_verdict
-    from ..problem.verdict import TIERS
+    from ..problem.regularisation import build_weight, problem_arguments, settle_weight
     from ..solvers.weight_search import SEARCH_WALL_GUARD, WeightSearch
     from .output import rule_fields
+    from .solve import reference_of, solve_verdict
 
     t0 = time.perf_counter()
     i_max = [None]
@@ -216,7 +209,7 @@ def _solve_channel(args, system, ch, reg, weight, lam, say) -> dict:
         searches.append(WeightSearch(kind, time_limit=args.time_limit or SEARCH_WALL_GUARD))
         return searches[-1]
 
-    base = build(**_arguments(reg, build_weight(reg, weight, args.weight_grid), lam))
+    base = build(**problem_arguments(reg, build_weight(reg, weight, args.weight_grid), lam=lam))
     p = settle_weight(base, reg, weight, args.weight_grid, search=search)
     t_rule = time.perf_counter() - t0
     limit = args.time_limit or reference_time_limit(p.m, p.n)
@@ -239,20 +232,15 @@ def _solve_channel(args, system, ch, reg, weight, lam, say) -> dict:
         rule_meta = {k: p.meta[k] for k in ("regulariser", "weight_rule", "weight_relative",
                                             "weight_rule_seconds", "weight_rule_curve")
                      if k in p.meta}
-        p = build(**_arguments(reg, p.meta["weight_relative"], lam))
+        p = build(**problem_arguments(reg, float(p.meta["weight_relative"]), lam=lam))
         p.meta.update(rule_meta)
         if args.backend in ("admm", "pdhg"):  # the last answer lies inside the larger box
             opts = dataclasses.replace(opts, extra={"x0": res.x})
     reference = None
     if args.reference and finite:
-        reference = certified_reference(p, time_limit=args.reference_time_limit,
-                                        clarabel_x=res.x if args.backend == "clarabel" else None,
-                                        clarabel_seconds=res.solve_seconds,
-                                        target=TIERS[args.tier] / 10)
-        reference.pop("x", None)
-    verdict = answer_verdict(p, res.x, res.status, args.tier, reference=reference,
-                             tv_dual=res.info.get("tv_dual"),
-                             dual_point=res.info.get("dual_point"))
+        reference = reference_of(p, res, args.backend, args.tier,
+                                 time_limit=args.reference_time_limit)
+    verdict = solve_verdict(p, res, args.tier, reference=reference)
     truth = system.capture.truth_unknowns(ch)
     scores = image_scores(res.x, truth, p.I_max) if finite else {}
     return {"channel": p.meta["channel"], "regulariser": reg, **rule_fields(p),
@@ -270,12 +258,6 @@ def _solve_channel(args, system, ch, reg, weight, lam, say) -> dict:
             "x": res.x, "problem": p}
 
 
-def _arguments(reg, weight, lam):
-    from ..problem.regularisation import problem_arguments
-
-    return problem_arguments(reg, float(weight), lam=lam)
-
-
 def cmd_periscopy(args) -> int:
     from forward.periscopy import CaptureModel, read_capture
 
@@ -286,7 +268,7 @@ def cmd_periscopy(args) -> int:
         raise CLIError(f"--regulariser {args.regulariser}: one colour channel has one unknown "
                        f"per block; choose tv or tikhonov")
     channels = _channels(args.channels)
-    say = (lambda text: _say(args, text))
+    say = partial(print, file=sys.stderr if args.json else sys.stdout, flush=True)
     t0 = time.perf_counter()
     model = CaptureModel(occluder=args.occluder_model, layout=args.layout,
                          view_exponents=tuple(args.view_exponents), samples=args.block_samples,

@@ -20,8 +20,7 @@ def _write_solution(out_dir, p, res) -> None:
     plt = pyplot()
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    save_arrays(out / "x.npy", res.x)
+    save_arrays(out / "x.npy", res.x)  # creates the folder
     shape = p.image_shape or (p.n_pixels, 1)
     panels = [("reconstruction (s0)", res.x[0::p.n_components].reshape(shape))]
     if p.x_true is not None:
@@ -62,14 +61,17 @@ def solve_verdict(p, res, tier: str, *, reference=None, scene=None) -> dict:
                           scene=scene)
 
 
-def _check_solve_memory(args, spec) -> None:
-    """Refuse, before building anything, a scene whose problem would not fit in memory when
-    built and solved with ``args.backend`` (and the reference): the estimates of
-    :mod:`polnlos_opt.problem.memory`."""
-    from ..problem.memory import check_problem_memory
+def reference_of(p, res, backend: str, tier: str, **kw) -> dict:
+    """The certified reference of ``p`` (:func:`polnlos_opt.bench.reference.certified_reference`
+    with ``kw``), certified to a tenth of ``tier``, a clarabel answer ``res`` its first
+    candidate; without its point ``x``."""
+    from ..bench.reference import certified_reference
+    from ..problem.verdict import TIERS
 
-    check_problem_memory(spec.resolved_scene, spec.resolved_model, args.backend,
-                         reference=args.reference, subdivide=spec.subdivide, data=spec.data)
+    ref = certified_reference(p, clarabel_x=res.x if backend == "clarabel" else None,
+                              clarabel_seconds=res.solve_seconds, target=TIERS[tier] / 10, **kw)
+    ref.pop("x", None)
+    return ref
 
 
 def backend_and_formulation(backend: str, formulation: str | None) -> tuple[str, str]:
@@ -106,14 +108,16 @@ def cmd_solve(args) -> int:
     if args.out:
         writable_dir("--out", args.out)
     args.backend, formulation = backend_and_formulation(args.backend, args.formulation)
+    from ..problem.memory import check_problem_memory, check_solve_memory
+
     spec = None if args.problem else spec_of_args(args, "solve")
-    if spec is not None:
-        _check_solve_memory(args, spec)
+    if spec is not None:  # refused before building anything: a problem that would not fit
+        # in memory when built and solved with the backend (and the reference)
+        check_problem_memory(spec.resolved_scene, spec.resolved_model, args.backend,
+                             reference=args.reference, subdivide=spec.subdivide, data=spec.data)
     searches = []
     p = problem_of_args(args, "solve", spec, searches)
     if args.problem:
-        from ..problem.memory import check_solve_memory
-
         check_solve_memory(p.m, p.n, args.backend, reference=args.reference,
                            field=f"problem file {args.problem}")
     if args.time_limit is None:
@@ -127,21 +131,14 @@ def cmd_solve(args) -> int:
     res = solvers.run(p, args.backend, opts)
     reference = None
     if args.reference:
-        from ..bench.reference import certified_reference
-
-        from ..problem.verdict import TIERS
-
-        clar_x = res.x if args.backend == "clarabel" else None
+        clarabel = args.backend == "clarabel"
         # the answer is a known point: certified to a tenth of the tier, it is the reference
-        known = [] if clar_x is not None else [{
+        known = [] if clarabel else [{
             "source": f"{args.backend} (the answer)", "x": res.x, "seconds": res.solve_seconds,
             "tv_dual": res.info.get("tv_dual"), "dual_point": res.info.get("dual_point")}]
-        reference = certified_reference(p, time_limit=args.reference_time_limit,
-                                        clarabel_x=clar_x, clarabel_seconds=res.solve_seconds,
-                                        target=TIERS[args.tier] / 10,
-                                        clarabel_tv_dual=res.info.get("tv_dual")
-                                        if clar_x is not None else None, known=known)
-        reference.pop("x", None)
+        reference = reference_of(p, res, args.backend, args.tier,
+                                 time_limit=args.reference_time_limit, known=known,
+                                 clarabel_tv_dual=res.info.get("tv_dual") if clarabel else None)
     scene = spec.resolved_scene if p.compressed and spec is not None else None
     verdict = solve_verdict(p, res, args.tier, reference=reference, scene=scene)
     finite = np.all(np.isfinite(res.x))

@@ -147,18 +147,12 @@ was refused) but did not converge, 2 bad input."""
 
 
 
-def _check(args) -> None:
-    if args.samples is not None and args.samples < 1:
-        raise ValueError(f"--samples: must be >= 1, got {args.samples}")
-    if args.chains is not None and args.chains < 2:
-        raise ValueError(f"--chains: must be >= 2 (4 recommended), got {args.chains}")
-    named = args.backend
-    if getattr(args, "extrapolate", False) and named not in (None,) + EXTRAPOLATED_SAMPLERS:
+def _check(args, sampler) -> None:
+    """``--extrapolate`` refused unless ``sampler`` (None: not chosen yet) is unadjusted."""
+    if getattr(args, "extrapolate", False) and sampler not in (None,) + EXTRAPOLATED_SAMPLERS:
         raise ValueError(f"--extrapolate: only the unadjusted samplers "
                          f"{', '.join(EXTRAPOLATED_SAMPLERS)} carry a Moreau-Yosida bias to "
-                         f"extrapolate away; the sampler here is {named}")
-    if args.out:
-        writable_dir("--out", args.out)
+                         f"extrapolate away; the sampler here is {sampler}")
 
 
 def run(args) -> tuple[dict, object]:
@@ -168,8 +162,11 @@ def run(args) -> tuple[dict, object]:
     from ..solvers.weight_search import SEARCH_WALL_GUARD, WeightSearch
     from ..uq import build_posterior, default_sampler, posterior_spec, run_uq
     from ..uq.emcee_sampler import EmceeSettings
+    from ..uq.posterior import likelihood_problem
 
-    _check(args)
+    _check(args, args.backend)
+    if args.out:
+        writable_dir("--out", args.out)
     search = partial(WeightSearch, time_limit=args.time_limit or SEARCH_WALL_GUARD)
     args.time_limit = args.time_limit or UQ_TIME_LIMIT
     if getattr(args, "superpixel", 1) != 1 and args.backend not in REGION_METHODS:
@@ -190,22 +187,18 @@ def run(args) -> tuple[dict, object]:
                          f"--backend one of {', '.join(REGION_METHODS + LANGEVIN_SAMPLERS)} "
                          f"(they take any regulariser, TV included)")
     problem = spec.build(search=search)
-    if args.backend in REGION_METHODS:
-        return run_region(args, scene, problem)
     sampler = args.backend or default_sampler(problem.n_components, problem.n, problem.has_tv)
+    _check(args, sampler)  # the default sampler (a named one: checked above)
+    if sampler in REGION_METHODS + LANGEVIN_SAMPLERS:  # they take the likelihood's problem
+        sampled, likelihood = likelihood_problem(problem, args.sigma)
+    if sampler in REGION_METHODS:
+        return run_region(args, scene, problem, sampled, likelihood)
     if getattr(args, "extrapolate", False):
-        if sampler not in EXTRAPOLATED_SAMPLERS:  # the default sampler (a named one: _check)
-            raise ValueError(f"--extrapolate: only the unadjusted samplers "
-                             f"{', '.join(EXTRAPOLATED_SAMPLERS)} carry a Moreau-Yosida bias to "
-                             f"extrapolate away; the sampler here is {sampler}")
-        return run_extrapolated(args, scene, problem, sampler, seed)
+        return run_extrapolated(args, scene, problem, sampled, likelihood, sampler, seed)
     if sampler in LANGEVIN_SAMPLERS:  # no dense covariance: the Gram's eigenvectors only
         from ..uq.langevin_target import LangevinTarget
 
-        from ..uq.posterior import likelihood_problem
-
         width = {} if getattr(args, "my_width", None) is None else {"my_width": args.my_width}
-        sampled, likelihood = likelihood_problem(problem, args.sigma)
         post = LangevinTarget(sampled, args.sigma, weak_prior_std=args.weak_prior_std, **width)
     else:
         post = build_posterior(problem, args.sigma, weak_prior_std=args.weak_prior_std)
@@ -249,15 +242,14 @@ def run(args) -> tuple[dict, object]:
     return summary, res
 
 
-def run_extrapolated(args, scene, problem, sampler: str, seed: int = 0) -> tuple[dict, object]:
+def run_extrapolated(args, scene, problem, sampled, likelihood, sampler, seed):
     """``--extrapolate``: :func:`~polnlos_opt.uq.extrapolate.extrapolated_run` of the built
-    problem; its summary (the samplers' keys: the worst of the two runs' checks, coverage of
-    the extrapolated intervals) and the :class:`~polnlos_opt.uq.extrapolate.Extrapolated`."""
+    problem (``sampled``: its ``likelihood``'s problem); (its summary, the samplers' keys:
+    the worst of the two runs' checks, coverage of the extrapolated intervals; the
+    :class:`~polnlos_opt.uq.extrapolate.Extrapolated`)."""
     from ..uq.diagnostics import INTERVAL_KIND
     from ..uq.extrapolate import extrapolated_run
-    from ..uq.posterior import likelihood_problem
 
-    sampled, likelihood = likelihood_problem(problem, args.sigma)
     ex = extrapolated_run(sampled, sampler, my_width=getattr(args, "my_width", None),
                           sigma=args.sigma, weak_prior_std=args.weak_prior_std,
                           n_chains=args.chains, seed=seed, time_limit=args.time_limit,
@@ -300,14 +292,13 @@ def run_extrapolated(args, scene, problem, sampler: str, seed: int = 0) -> tuple
     return summary, ex
 
 
-def run_region(args, scene, problem) -> tuple[dict, object]:
-    """The MAP-based region (:mod:`polnlos_opt.uq.map_region`) of the built problem: its
-    summary (the samplers' keys where they mean the same; ``converged`` is None: nothing was
-    sampled) and the :class:`~polnlos_opt.uq.map_region.MapRegion`."""
+def run_region(args, scene, problem, sampled, likelihood) -> tuple[dict, object]:
+    """The MAP-based region (:mod:`polnlos_opt.uq.map_region`) of the built problem
+    (``sampled``: its ``likelihood``'s problem): its summary (the samplers' keys where they
+    mean the same; ``converged`` is None: nothing was sampled) and the
+    :class:`~polnlos_opt.uq.map_region.MapRegion`."""
     from ..uq.map_region import map_region
-    from ..uq.posterior import likelihood_problem
 
-    sampled, likelihood = likelihood_problem(problem, args.sigma)
     region = map_region(sampled, args.sigma, weak_prior_std=args.weak_prior_std,
                         superpixel=args.superpixel, time_limit=args.time_limit)
     summary = region.summary()
@@ -323,30 +314,35 @@ def cmd_uq(args) -> int:
     import sys
 
     summary, res = run(args)
-    if summary["sampler"] in REGION_METHODS:
-        return _report_region(args, summary, res)
-    reason = summary["reason"]
-    budget_hit = (summary["info"].get("time_limited") or "time limit" in reason
-                  or "time_limit" in reason)
-    if not summary["converged"] and budget_hit:
-        print(f"uq: the {args.time_limit:g} s budget ended before the sampler converged "
-              f"({summary['reason']})", file=sys.stderr)
-    problem = getattr(getattr(res, "posterior", None), "problem", None)
-    warnings = [w for w in (getattr(problem, "meta", None) or {}).get("model_warnings", [])
-                if w.startswith("compression:")]  # a capped sketch lowered the rank
-    summary["warnings"] = warnings
+    region = summary["sampler"] in REGION_METHODS
+    if not region:
+        reason = summary["reason"]
+        budget_hit = (summary["info"].get("time_limited") or "time limit" in reason
+                      or "time_limit" in reason)
+        if not summary["converged"] and budget_hit:
+            print(f"uq: the {args.time_limit:g} s budget ended before the sampler converged "
+                  f"({summary['reason']})", file=sys.stderr)
+        problem = getattr(getattr(res, "posterior", None), "problem", None)
+        summary["warnings"] = [w for w in (getattr(problem, "meta", None) or {}).get(
+            "model_warnings", []) if w.startswith("compression:")]  # a capped sketch's rank
     if args.out:
-        writer = write_extrapolated_outputs if summary["sampler"].endswith(
-            "(extrapolated)") else write_outputs
+        writer = (write_region_outputs if region else write_extrapolated_outputs
+                  if summary["sampler"].endswith("(extrapolated)") else write_outputs)
         summary["written"] = writer(args.out, summary, res) + write_rule(args.out, summary)
+    # exit 0: map-region, the MAP certified and the region computed; a sampler, converged
+    status = 0 if (res.certified if region else summary["converged"]) else 1
     if args.json:
         print_json(summary)
-    else:
-        print(f"scene {summary['scene']} ({summary['scene_hash']}), model {summary['model']}, "
-              f"{summary['unknowns']} unknowns, sigma {summary['sigma']:.3g} "
-              f"({summary['sigma_source']}), likelihood: {summary['likelihood']}")
-        print_rule(summary)
-        for w in warnings:
+        return status
+    print(f"scene {summary['scene']} ({summary['scene_hash']}), model {summary['model']}, "
+          f"{summary['unknowns']} unknowns, sigma {summary['sigma']:.3g} "
+          f"({summary['sigma_source']}), likelihood: {summary['likelihood']}")
+    print_rule(summary)
+    if region and not _print_region(summary, res):
+        return 1
+    cal = summary["calibration"]
+    if not region:
+        for w in summary["warnings"]:
             print(f"  warning: {w}")
         print(f"sampler {summary['sampler']}: {summary['n_chains']} chains x "
               f"{summary['n_draws']} draws in {summary['seconds']:.2f} s")
@@ -357,32 +353,21 @@ def cmd_uq(args) -> int:
             v = summary[k]
             print(f"  {k:15s} {'n/a' if v is None else f'{v:.4g}'}")
         print(f"  {'converged':15s} {str(summary['converged']).lower()} ({summary['reason']})")
-        cal = summary["calibration"]
         head = "" if summary["converged"] else " [NOT CONVERGED: indicative only]"
         print(f"do the intervals contain the truth?{head} ({cal['interval']} intervals)")
         for lev, row in (cal.get("levels") or {}).items():
             print(f"  coverage_{int(round(100 * lev)):<6d} {row['coverage']:.3f} (nominal "
                   f"{lev:g}, band +-{row['band']:.3f}{', LOW' if row['low'] else ''})")
-        calibrated = "n/a" if cal["calibrated"] is None else str(cal["calibrated"]).lower()
-        print(f"  {'calibrated':15s} {calibrated}: {cal['meaning']}")
-        for p in summary.get("written", []):
-            print(f"  wrote {p}")
-    return 0 if summary["converged"] else 1
+    calibrated = "n/a" if cal["calibrated"] is None else str(cal["calibrated"]).lower()
+    print(f"  {'calibrated':15s} {calibrated}: {cal['meaning']}")
+    for p in summary.get("written", []):
+        print(f"  wrote {p}")
+    return status
 
 
-def _report_region(args, summary: dict, region) -> int:
-    """Outputs and text of a map-region run; exit 0 when the MAP was certified and the
-    region computed, 1 when not (no intervals are printed then)."""
-    if args.out:
-        summary["written"] = (write_region_outputs(args.out, summary, region)
-                              + write_rule(args.out, summary))
-    if args.json:
-        print_json(summary)
-        return 0 if region.certified else 1
-    print(f"scene {summary['scene']} ({summary['scene_hash']}), model {summary['model']}, "
-          f"{summary['unknowns']} unknowns, sigma {summary['sigma']:.3g} "
-          f"({summary['sigma_source']}), likelihood: {summary['likelihood']}")
-    print_rule(summary)
+def _print_region(summary: dict, region) -> bool:
+    """The text of a map-region run between its head and its calibration; False when the MAP
+    was not certified (no intervals are printed then)."""
     print(f"map-region: {summary['method']}; not a sampler, not a converged posterior")
     gap = summary["u_gap_bound"]
     print(f"  MAP from {summary['map_source']} (its own status: "
@@ -391,7 +376,7 @@ def _report_region(args, summary: dict, region) -> int:
           f"  MAP from {summary['map_source']}: no certificate")
     print(f"  {'certified' if region.certified else 'NOT certified'}: {summary['reason']}")
     if not region.certified:
-        return 1
+        return False
     per = "pixel" if region.superpixel == 1 else f"{region.superpixel} x {region.superpixel} superpixel"
     print(f"local credible intervals of s0 per {per} ({summary['seconds']:.2f} s in all):")
     for lev, row in summary["thresholds"].items():
@@ -402,9 +387,4 @@ def _report_region(args, summary: dict, region) -> int:
               f"{row['tau_alpha']:.4g}), median width {med}"
               + ("" if cov is None else f", truth inside {cov:.3f}")
               + (f", {row['empty']} empty" if row["empty"] else ""))
-    cal = summary["calibration"]
-    calibrated = "n/a" if cal["calibrated"] is None else str(cal["calibrated"]).lower()
-    print(f"  {'calibrated':15s} {calibrated}: {cal['meaning']}")
-    for p in summary.get("written", []):
-        print(f"  wrote {p}")
-    return 0
+    return True
