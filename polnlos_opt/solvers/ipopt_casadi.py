@@ -98,7 +98,7 @@ import scipy.sparse as sp
 from ..problem.regularisers import tv_operator
 
 from . import resolve_formulation
-from .base import Result, SolverOptions, Tracer, start_clock
+from .base import Result, SolverOptions, Tracer, check, start_clock
 from .lowrank import capped_factor, rank_tolerance, truncation_bound
 
 NAME = "ipopt"
@@ -382,8 +382,7 @@ def solve(problem, options: SolverOptions) -> Result:
     matrix, r, info = _parameters(problem, hessian_form, rank_tolerance(sc, u0, options))
     formulation = "factor" if r else "dense"
     tv_form = options.extra.get("tv_form", DEFAULT_TV_FORM)
-    if tv_form not in CONE_FORMS:
-        raise ValueError(f"extra['tv_form']: must be one of {CONE_FORMS}, got {tv_form!r}")
+    check(tv_form in CONE_FORMS, "extra['tv_form']", f"one of {CONE_FORMS}", repr(tv_form))
     tv = ((tuple(int(v) for v in problem.image_shape), tuple(problem.tv_components), tv_form)
           if problem.has_tv else None)
     key = (n, c, problem.constraints if c > 1 else "box", cone_form if c > 1 else "none",
