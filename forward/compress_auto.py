@@ -77,12 +77,13 @@ def two_pass_memory(m: int, n: int, l0: int, scratch: int) -> int:
 
 
 def compress_two_pass(scene: Scene, model: str, *, sketch_size: int, rank: int | None = None,
-                      rank_tol: float = 1e-3, rank_atol: float | None = None, n_test: int = 10,
+                      rank_tol: float | None = 1e-3, rank_atol: float | None = None, n_test: int = 10,
                       seed: int = 0, frames: str = "exact", extra_vectors=None,
                       chunk_bytes: int = 256 * 2**20):
     """The co-range two-pass compression of the module docstring, first sketch
     ``sketch_size`` columns; options as :func:`forward.compress.compress_matrix_free`."""
     t_start = time.perf_counter()
+    rank_tol = 1e-3 if rank_tol is None else rank_tol  # with ``rank`` given, it only sizes W
     st = _Stream(scene, model, frames, chunk_bytes)
     n_in, n_out, m, n = st.n_in, st.n_out, st.m, st.n
     l0 = int(min(sketch_size, m, n))

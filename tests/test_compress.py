@@ -411,3 +411,12 @@ def test_the_compression_warning_reaches_the_user(monkeypatch, capsys):
     assert any(w.startswith("compression: the sketch was capped") for w in out["model_warnings"])
     main(argv)
     assert "warning: compression: the sketch was capped" in capsys.readouterr().out
+
+
+def test_a_given_rank_needs_no_rank_tol():
+    """compression={"rank": k} (rank_tol None) keeps exactly k columns, resolved."""
+    from polnlos_opt.problem.spec import ProblemSpec
+    p = ProblemSpec(scene="tiny", operator="compressed", compression={"rank": 40}).build()
+    info = p.meta["compression"]
+    assert (info["rank"], info["rank_tol"], info["rank_resolved"]) == (40, None, True)
+    assert p.op.shape == (40, 192)
