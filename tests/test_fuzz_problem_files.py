@@ -353,3 +353,18 @@ def test_fuzz_random_bytes(tmp_path, raw, suffix):
     with pytest.raises(ProblemFileError) as e:
         load_problem(path)
     assert_clean(e.value, path)
+
+
+def test_npy_format_3_members_load_like_format_1(tmp_path):
+    """numpy writes format 3.0 (a utf-8 header) for some dtypes; such a file is a valid problem."""
+    from polnlos_opt.problem.io import save_problem
+    p = base_problem()
+    save_problem(p, tmp_path / "v1.npz")
+    with zipfile.ZipFile(tmp_path / "v1.npz") as src, \
+            zipfile.ZipFile(tmp_path / "v3.npz", "w") as dst:
+        for info in src.infolist():
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.load(src.open(info)), version=(3, 0))
+            dst.writestr(info.filename, buf.getvalue())
+    a, b = load_problem(tmp_path / "v1.npz"), load_problem(tmp_path / "v3.npz")
+    assert np.array_equal(a.A, b.A) and np.array_equal(a.y, b.y) and a.lam == b.lam

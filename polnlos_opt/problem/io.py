@@ -293,9 +293,9 @@ def _read_header(f, version):
     fmt = np.lib.format
     if version == (1, 0):
         return fmt.read_array_header_1_0(f)
-    if version == (2, 0):
+    if version in ((2, 0), (3, 0)):  # 3.0 is 2.0 with a utf-8 header: ASCII for our dtypes
         return fmt.read_array_header_2_0(f)
-    return fmt._read_array_header(f, version)
+    raise ValueError(f"unsupported .npy format version {version}")
 
 
 def load_bytes_of_file(path: str | Path) -> int:
