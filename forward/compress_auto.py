@@ -37,10 +37,10 @@ import time
 import numpy as np
 
 from .compress_fixed import (BOUND_FACTOR, MIN_RANK_TOL, ZETA, CompressedLTM, compress_fixed,
-                             compression_memory, error_probes)
-from .compress_stream import _corange_sketch, _sparse_sign, _Stream
+                             compression_memory, sketch_draws)
+from .compress_stream import _corange_sketch, _Stream
 from .ltm import ambient_offset, model_shape
-from .memory import format_bytes, require_memory
+from .memory import format_bytes
 from .scene import Scene
 
 #: columns beyond the rank in the second pass's basis (HMT's oversampling p)
@@ -87,13 +87,10 @@ def compress_two_pass(scene: Scene, model: str, *, sketch_size: int, rank: int |
     st = _Stream(scene, model, frames, chunk_bytes)
     n_in, n_out, m, n = st.n_in, st.n_out, st.m, st.n
     l0 = int(min(sketch_size, m, n))
-    require_memory(two_pass_memory(m, n, l0, st.scratch_bytes),
-                   f"the compressed {model} LTM (A {m} x {n}, two-pass sketch of {l0})",
-                   f"scene {scene.name!r} (monitor.rows x monitor.cols, camera.patches, "
-                   f"sketch_size)", hint="use a smaller grid or sketch_size")
-    rng = np.random.default_rng(seed)
-    row_hash, row_sign = _sparse_sign(rng, m, l0, ZETA)
-    test, extra, probes = error_probes(rng, n, n_test, extra_vectors)
+    _, row_hash, row_sign, test, extra, probes = sketch_draws(
+        scene, two_pass_memory(m, n, l0, st.scratch_bytes),
+        f"the compressed {model} LTM (A {m} x {n}, two-pass sketch of {l0})", seed, (m, l0), n,
+        n_test, extra_vectors)
     times = {}
     W = np.zeros((l0, n))
     AP = np.empty((m, probes.shape[1]))

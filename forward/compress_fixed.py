@@ -242,6 +242,19 @@ def error_probes(rng, n: int, n_test: int, extra_vectors):
     return test, extra, test if extra is None else np.hstack([test, extra])
 
 
+def sketch_draws(scene: Scene, nbytes: int, what: str, seed: int, sign_shape: tuple, n: int,
+                 n_test: int, extra_vectors):
+    """Refuse a compression of ``scene`` needing ``nbytes`` beyond the available memory
+    (``what`` it builds), then draw from ``seed``, in this order: the sparse sign sketch of
+    ``sign_shape`` (rows, columns) and :func:`error_probes` for A's ``n`` columns.
+    Returns (rng, hashes, signs, test, extra, probes)."""
+    require_memory(nbytes, what, f"scene {scene.name!r} (monitor.rows x monitor.cols, "
+                   f"camera.patches, sketch_size)", hint="use a smaller grid or sketch_size")
+    rng = np.random.default_rng(seed)
+    hashes, signs = _sparse_sign(rng, *sign_shape, ZETA)
+    return (rng, hashes, signs, *error_probes(rng, n, n_test, extra_vectors))
+
+
 def compress_fixed(scene: Scene, model: str = "linear", *, blas_threads: int | None = 1,
                    **options) -> CompressedLTM:
     """:func:`compress_matrix_free` (a given sketch size) with ``blas_threads`` BLAS threads."""
@@ -298,14 +311,10 @@ def compress_matrix_free(scene: Scene, model: str = "linear", *, rank: int | Non
                          f"min(m, n) = {min(m, n)}); raise sketch_size")
     mem = compression_memory(scene, model, l, method=method, corange_factor=corange_factor,
                              chunk_bytes=chunk_bytes)
-    require_memory(mem["total_bytes"],
-                   f"the compressed {model} LTM (A {m} x {n}, sketch size {l}"
-                   + (f", co-range {mem['corange_size']}" if mem["corange_size"] else "") + ")",
-                   f"scene {scene.name!r} (monitor.rows x monitor.cols, camera.patches, "
-                   f"sketch_size)", hint="use a smaller grid or sketch_size")
-    rng = np.random.default_rng(seed)
-    col_hash, col_sign = _sparse_sign(rng, n, l, ZETA)
-    test, extra, probes = error_probes(rng, n, n_test, extra_vectors)
+    rng, col_hash, col_sign, test, extra, probes = sketch_draws(
+        scene, mem["total_bytes"], f"the compressed {model} LTM (A {m} x {n}, sketch size {l}"
+        + (f", co-range {mem['corange_size']}" if mem["corange_size"] else "") + ")",
+        seed, (n, l), n, n_test, extra_vectors)
     times = {}
     Y = np.zeros((m, l))
     AP = np.empty((m, probes.shape[1]))
