@@ -146,11 +146,9 @@ def test_every_run_records_its_formulation(small_problem):
         backends.run(small_problem, "nlopt:auglag-lbfgs", SolverOptions(formulation="lbfgs-polar"))
 
 
-def test_module_formulations_match_the_registry():
-    """A module that lists its formulations lists exactly the registry's, default first."""
+def test_formulations_are_declared_in_the_registry_only():
+    """Formulation names have one home, the registry: no backend module lists its own copy."""
     for name in backends.BACKENDS:
         mod = backends.backend_module(name)
-        declared = getattr(mod, "FORMULATIONS", None)
-        if declared is not None and name in ("ipopt", "cvxpy"):
-            assert tuple(declared) == backends.formulations(name)
-            assert mod.DEFAULT_FORMULATION == backends.formulations(name)[0]
+        for attr in ("FORMULATIONS", "DEFAULT_FORMULATION"):
+            assert not hasattr(mod, attr), f"{mod.__name__}.{attr} repeats the registry"
