@@ -15,8 +15,8 @@ from polnlos_opt import backends
 from polnlos_opt.problem import Problem, ProblemError, tikhonov_weights
 from polnlos_opt.problem.assemble import make_problem
 from polnlos_opt.problem.io import load_problem, save_problem
-from polnlos_opt.problem.regularisers import (gradient, gradient_operator,
-                                              shrink_groups, total_variation, tv_operator)
+from polnlos_opt.problem.regularisers import (gradient_operator, shrink_groups, total_variation,
+                                              tv_operator)
 from polnlos_opt.problem.weights import (CurvePoint, discrepancy_weight, lcurve_weight,
                                          quasi_optimal_weight, reweighted, weight_curve)
 from polnlos_opt.solvers import SolverOptions
@@ -42,6 +42,15 @@ def _tv_problem(seed=0, tv_weight=0.05, comps=(0,), shape=(3, 4), c=3) -> Proble
 def glossy_tv():
     return make_problem(forward.load_scene("glossy-close-tiny"), "linear", noise=1e-3, seed=2,
                         lam=1e-6, tv_weight=1e-3)
+
+
+def gradient(image: np.ndarray) -> np.ndarray:
+    """(rows, cols, 2) forward differences of a 2-D image (the matrix-free D)."""
+    v = np.asarray(image, float)
+    out = np.zeros(v.shape + (2,))
+    out[:-1, :, 0] = v[1:] - v[:-1]
+    out[:, :-1, 1] = v[:, 1:] - v[:, :-1]
+    return out
 
 
 def gradient_adjoint(field: np.ndarray) -> np.ndarray:

@@ -47,16 +47,6 @@ def gradient_operator(image_shape: tuple) -> sp.csr_matrix:
     return D
 
 
-def gradient(image: np.ndarray) -> np.ndarray:
-    """(rows, cols, 2) forward differences of a 2-D image (the matrix-free D)."""
-    v = np.asarray(image, float)
-    out = np.zeros(v.shape + (2,))
-    out[:-1, :, 0] = v[1:] - v[:-1]
-    out[:, :-1, 1] = v[:, 1:] - v[:, :-1]
-    return out
-
-
-
 @lru_cache(maxsize=32)
 def _tv_operator(image_shape: tuple, n_components: int, components: tuple) -> sp.csr_matrix:
     D = gradient_operator(image_shape)
@@ -133,6 +123,5 @@ def parse_components(components, n_components: int) -> tuple:
     return tuple(sorted(out))
 
 
-__all__ = ["COMPONENT_NAMES", "gradient",
-           "gradient_operator", "group_norms", "parse_components", "project_groups",
+__all__ = ["COMPONENT_NAMES", "gradient_operator", "group_norms", "parse_components", "project_groups",
            "shrink_groups", "total_variation", "tv_operator", "tv_subgradient"]
