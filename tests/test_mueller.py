@@ -260,13 +260,31 @@ def _blocks_of(scene, frames):
 def test_blocks_preserve_realisability(frames, scene, seed):
     rng = np.random.default_rng(seed)
     S = _stokes_samples(rng, 40)  # (k, 4), all with DoP <= 1
-    B = _blocks_of(scene, frames)
+    _assert_realisable(_blocks_of(scene, frames), S)
+
+
+def _assert_realisable(B, S):
+    """Every Mueller block of B (V, L, 4, 4) maps the Stokes vectors S (k, 4) into the cone."""
     assert np.all(np.isfinite(B))
-    out = np.einsum("vlij,kj->vlki", B, S)
-    scale = np.abs(B).max() + 1e-300
-    assert np.all(out[..., 0] >= -1e-12 * scale)
+    # on B's own scale: a tiny gamma_s gives entries near 1e-160, whose squares in the norm
+    # underflow to subnormals (DoP 1.39 unscaled, 1 + 1e-15 scaled)
+    out = np.einsum("vlij,kj->vlki", B / (np.abs(B).max() + 1e-300), S)
+    assert np.all(out[..., 0] >= -1e-12)
     pol = np.linalg.norm(out[..., 1:], axis=-1)
-    assert np.all(pol <= (1 + 1e-9) * out[..., 0] + 1e-12 * scale)
+    assert np.all(pol <= (1 + 1e-9) * out[..., 0] + 1e-12)
+
+
+def test_a_nearly_black_specular_wall_is_judged_on_its_own_scale():
+    """The case hypothesis found (gamma_s 2.3e-152, no diffuse term): entries near 1e-160."""
+    scene = load_scene("tiny").with_changes(
+        monitor={"rows": 3, "cols": 3, "falloff": 0.0},
+        camera={"position": (0.0, 0.0, 1.0), "look_at": (0.0, 0.0, 0.0), "up": (0.0, 1.0, 0.2),
+                "patches": (4, 4), "roi_size": (0.6, 0.6)},
+        wall={"m": 0.125, "n": 2.0, "gamma_s": 2.253275263523176e-152, "eps_d": 0.0,
+              "delta_d": 0.0})
+    B = _blocks_of(scene, "exact")
+    assert np.abs(B).max() < 1e-150
+    _assert_realisable(B, _stokes_samples(np.random.default_rng(0), 40))
 
 
 # --- mirror symmetry about x = 0 ------------------------------------------------------------------
