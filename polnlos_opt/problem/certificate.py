@@ -40,7 +40,6 @@ import scipy.sparse as sp
 
 from forward.threads import factorisation_threads
 
-from .constraints import support_lead
 from .verdict import GAP_FLOOR
 
 #: a pixel's constraint counts as active when it is within this distance (scaled units)
@@ -66,7 +65,7 @@ def pixel_support_terms(constraints, g: np.ndarray, u: np.ndarray) -> np.ndarray
     """sigma_Ki(-g_i) + g_i^T u_i per pixel (n_pixels,): >= 0 for u_i in K_i."""
     H = -np.asarray(g).reshape(-1, constraints.c)
     U = np.asarray(u, H.dtype).reshape(-1, constraints.c)
-    lead = support_lead(constraints, H)
+    lead = constraints.support_lead(H)
     return constraints.I_max * np.maximum(lead, 0.0) - np.sum(H * U, axis=1)
 
 

@@ -142,6 +142,12 @@ class ConstraintSet:
             v.update(self._polarisation_violations(s0, s))
         return v
 
+    def support_lead(self, V: np.ndarray) -> np.ndarray:
+        """Per pixel (rows of V, (n_pixels, c)): max over s0 = 1 of the pixel's set of V_i^T u_i,
+        so sigma_Ki(V_i) = I_max max(lead_i, 0) (closed form, the subclass's ``_polarised_lead``
+        for c > 1; V's dtype kept)."""
+        return V[:, 0] if self.c == 1 else V[:, 0] + self._polarised_lead(V[:, 1:])
+
     def max_violation(self, x) -> float:
         return max(self.violations(x).values())
 
@@ -183,6 +189,9 @@ class StokesCone(ConstraintSet):
     def _polarisation_violations(self, s0, s) -> dict:
         return {"cone": float(np.max(np.linalg.norm(s, axis=1) - self.rho * s0, initial=0.0))}
 
+    def _polarised_lead(self, G) -> np.ndarray:
+        return self.rho * np.linalg.norm(G, axis=1)  # max of g.s over |s| <= rho
+
 
 class ThesisConstraints(ConstraintSet):
     """0 <= s0 <= I_max, |s1| <= rho s0, s1^2 + s2^2 (+ s3^2) <= s0^2 (see module docstring)."""
@@ -207,6 +216,13 @@ class ThesisConstraints(ConstraintSet):
         return {"s1_bound": float(np.max(np.abs(s[:, 0]) - self.rho * s0, initial=0.0)),
                 "dop_bound": float(np.max(np.linalg.norm(s, axis=1) - s0, initial=0.0))}
 
+    def _polarised_lead(self, G) -> np.ndarray:
+        """max of g.s over |s1| <= rho, |s| <= 1."""
+        rho, g1 = self.rho, np.abs(G[:, 0])
+        g_all = np.linalg.norm(G, axis=1)
+        g_rest = np.linalg.norm(G[:, 1:], axis=1)
+        return np.where(g1 <= rho * g_all, g_all, rho * g1 + np.sqrt(1 - rho * rho) * g_rest)
+
 
 CONSTRAINT_SETS = {"exact": StokesCone, "thesis": ThesisConstraints}
 
@@ -217,23 +233,9 @@ def make_constraints(name: str, n_components: int, I_max: float, rho_max: float)
     return CONSTRAINT_SETS[name](n_components, I_max, rho_max)
 
 
-def support_lead(constraints: ConstraintSet, V: np.ndarray) -> np.ndarray:
-    """Per pixel (rows of V, (n_pixels, c)): max over s0 = 1 of the pixel's set of V_i^T u_i,
-    so sigma_Ki(V_i) = I_max max(lead_i, 0) (closed form; V's dtype kept)."""
-    rho = constraints.rho
-    if constraints.c == 1:
-        return V[:, 0]
-    if constraints.name == "exact":
-        return V[:, 0] + rho * np.linalg.norm(V[:, 1:], axis=1)
-    g1 = np.abs(V[:, 1])  # thesis set: max of g.s over |s1| <= rho, |s| <= 1
-    g_all = np.linalg.norm(V[:, 1:], axis=1)
-    g_rest = np.linalg.norm(V[:, 2:], axis=1)
-    return V[:, 0] + np.where(g1 <= rho * g_all, g_all, rho * g1 + np.sqrt(1 - rho * rho) * g_rest)
-
-
 def support_function(constraints: ConstraintSet, v) -> float:
     """sigma_K(v) = max over u in K of v^T u (closed form per pixel; units of v times x)."""
-    lead = support_lead(constraints, np.asarray(v).reshape(-1, constraints.c))
+    lead = constraints.support_lead(np.asarray(v).reshape(-1, constraints.c))
     return float(constraints.I_max * np.sum(np.maximum(lead, 0.0)))
 
 

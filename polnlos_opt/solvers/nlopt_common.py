@@ -63,7 +63,7 @@ def best_point(sc, best_u, u_final: np.ndarray, lo, hi, tracer) -> np.ndarray:
     """The lower objective of ``best_u`` (the best feasible evaluated point, or None) and
     NLopt's last point projected onto K and clipped to [lo, hi] (if finite), traced; NaN if
     neither (scaled units)."""
-    cands = [u for u in (best_u,) if u is not None]
+    cands = [] if best_u is None else [best_u]
     if u_final.shape == (sc.n,) and np.all(np.isfinite(u_final)):
         cands.append(np.clip(sc.constraints.project(u_final), lo, hi))
     if not cands:
