@@ -48,9 +48,10 @@ def pyplot():
     return plt
 
 
-def save_png(fig, path, dpi: int) -> None:
-    """``fig`` as the PNG ``path`` (through ``<path>.tmp.png``), then closed."""
+def save_png(fig, path, dpi: int, **savefig) -> None:
+    """``fig`` as the PNG ``path`` (through ``<path>.tmp.png``; ``savefig`` options passed
+    on), then closed."""
     tmp = f"{path}.tmp.png"
-    fig.savefig(tmp, dpi=dpi)
+    fig.savefig(tmp, dpi=dpi, **savefig)
     pyplot().close(fig)
     os.replace(tmp, path)

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..outputs import atomic_write, save_arrays, save_png
 from .jsonio import dumps
 
 
@@ -21,8 +22,7 @@ def _trace_picks(problem, std: np.ndarray) -> list[int]:
 def _summary_json(out_dir, summary: dict) -> tuple[Path, list[Path]]:
     """(folder, [its summary.json]): ``out_dir`` created and the summary written first."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.json").write_text(dumps(summary, indent=1))
+    atomic_write(out / "summary.json", dumps(summary, indent=1))
     return out, [out / "summary.json"]
 
 
@@ -31,21 +31,17 @@ def _save_figures(out: Path, summary: dict, n: int, written: list, figures, arra
     """Save (name, figure) pairs, the coverage table (of ``n`` unknowns, its row ``label``,
     default "<sampler> on <scene>") and ``arrays`` as posterior_summary.npz into ``out``,
     appending to ``written``; returns every path written."""
-    import matplotlib.pyplot as plt
-
     from ..uq import plots
 
     for name, fig in figures:
-        fig.savefig(out / name, dpi=110, bbox_inches="tight")
-        plt.close(fig)
+        save_png(fig, out / name, 110, bbox_inches="tight")
         written.append(out / name)
     if summary.get("coverage"):
         plots.coverage_table([{"label": label or f"{summary['sampler']} on {summary['scene']}",
                                "coverage": summary["coverage"], "n": n}],
                              path=out / "coverage.md")
         written.append(out / "coverage.md")
-    np.savez(out / "posterior_summary.npz", **arrays)
-    written.append(out / "posterior_summary.npz")
+    written.append(save_arrays(out / "posterior_summary.npz", arrays))
     return [str(p) for p in written]
 
 
